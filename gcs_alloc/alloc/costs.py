@@ -1,0 +1,80 @@
+"""Cost models f_C: from vehicle and task positions to the cost matrix c_ij.
+
+A cost model is evaluated on batches: vehicle positions ``(..., m, d)`` and task positions
+``(..., n, d)`` (leading axes broadcast) give costs ``(..., m, n)``. Every policy evaluates the same
+model at sigma points or samples, so a model must be a plain vectorised function of positions.
+Forbidden pairs are applied by the caller, not here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from gcs_alloc.alloc.problem import FloatArray, Problem
+from gcs_alloc.errors import InputError
+
+
+class CostModel(Protocol):
+    """Vectorised cost: ``(..., m, d)`` vehicles and ``(..., n, d)`` tasks to ``(..., m, n)``."""
+
+    @property
+    def name(self) -> str: ...
+
+    def __call__(self, vehicle_pos_m: FloatArray, task_pos_m: FloatArray) -> FloatArray: ...
+
+
+def _distance(vehicle_pos_m: FloatArray, task_pos_m: FloatArray) -> FloatArray:
+    diff = vehicle_pos_m[..., :, None, :] - task_pos_m[..., None, :, :]
+    return np.sqrt(np.einsum("...k,...k->...", diff, diff))
+
+
+@dataclass(frozen=True, slots=True)
+class DistanceCost:
+    """Straight-line distance in metres between vehicle and task."""
+
+    @property
+    def name(self) -> str:
+        return "distance"
+
+    def __call__(self, vehicle_pos_m: FloatArray, task_pos_m: FloatArray) -> FloatArray:
+        return _distance(vehicle_pos_m, task_pos_m)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TravelTimeCost:
+    """Straight-line travel time in seconds at each vehicle's cruise speed ``speed_m_s`` (m,)."""
+
+    speed_m_s: FloatArray
+
+    @property
+    def name(self) -> str:
+        return "travel_time"
+
+    def __call__(self, vehicle_pos_m: FloatArray, task_pos_m: FloatArray) -> FloatArray:
+        return _distance(vehicle_pos_m, task_pos_m) / self.speed_m_s[:, None]
+
+
+def make_cost(name: str, problem: Problem, default_speed_m_s: float | None = None) -> CostModel:
+    """The cost model called ``name`` ("distance" or "travel_time") for ``problem``.
+
+    Travel time needs every vehicle's ``speed_m_s`` or a ``default_speed_m_s``.
+    """
+    if name == "distance":
+        return DistanceCost()
+    if name == "travel_time":
+        speeds = np.array(problem.speed_m_s, dtype=np.float64)
+        missing = np.isnan(speeds)
+        if np.any(missing):
+            if default_speed_m_s is None:
+                vid = problem.vehicle_ids[int(np.flatnonzero(missing)[0])]
+                raise InputError(
+                    f"cost travel_time: vehicle {vid!r} has no speed_m_s and no default_speed_m_s"
+                )
+            if not (np.isfinite(default_speed_m_s) and default_speed_m_s > 0):
+                raise InputError("cost travel_time: default_speed_m_s must be a positive number")
+            speeds[missing] = default_speed_m_s
+        return TravelTimeCost(speeds)
+    raise InputError(f"cost: unknown cost {name!r} (expected 'distance' or 'travel_time')")

@@ -1,0 +1,122 @@
+"""Expected cost matrices E[c_ij] and their spread, by sigma points or by Monte Carlo.
+
+The assignment is chosen before the true positions are known, so by linearity of expectation the
+risk-neutral optimum is the assignment minimising Σ E[c_iσ(i)]. E[c_ij] depends only on vehicle i's
+and task j's own distributions, so the sigma points of that small joint distribution (dimension d,
+or 2d when the task is uncertain: 2d+1 or 4d+1 points) estimate it, instead of the 2L+1 points of
+the whole fleet's state. Monte Carlo gives the slow, seeded reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs_alloc.alloc.costs import CostModel
+from gcs_alloc.alloc.framework import cost_at
+from gcs_alloc.alloc.problem import FloatArray, Problem
+from gcs_alloc.alloc.sigma import SigmaParams, make_points
+
+#: Sigma points for the pairwise estimate: Julier's κ = 3 − p puts them √3 σ out on each axis,
+#: matching the fourth moment of a Gaussian along each axis.
+PAIR_SIGMA = SigmaParams()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class CostMoments:
+    """E[c_ij] (``mean``) and its standard deviation (``std``), both (m, n); +inf where forbidden."""
+
+    mean: FloatArray
+    std: FloatArray
+
+
+def _unit_spread(params: SigmaParams, dim: int) -> tuple[float, FloatArray, FloatArray]:
+    """Distance of the sigma points from the mean in σ units, and the weights, from filterpy."""
+    pts = make_points(params, dim)
+    unit = pts.sigma_points(np.zeros(dim), np.eye(dim))
+    return float(np.linalg.norm(unit[1])), np.asarray(pts.Wm), np.asarray(pts.Wc)
+
+
+def expected_cost_sigma(problem: Problem, cost_model: CostModel,
+                        params: SigmaParams = PAIR_SIGMA) -> CostMoments:
+    """E[c_ij] and std from the sigma points of each (vehicle i, task j) pair's joint state.
+
+    The joint covariance of a pair is block-diagonal, so its points are the centre, the vehicle's
+    points with the task at its mean, and (for an uncertain task) the task's points with the vehicle
+    at its mean; all pairs are evaluated at once.
+    """
+    m, n, d = problem.m, problem.n, problem.dim
+    centre = cost_at(cost_model, problem, problem.vehicle_mean_m, problem.task_mean_m)
+    mean = np.empty((m, n))
+    var = np.empty((m, n))
+    groups = [(d, ~problem.task_uncertain), (2 * d, problem.task_uncertain)]
+    for dim, cols in groups:
+        if not cols.any():
+            continue
+        spread, wm, wc = _unit_spread(params, dim)
+        # Vehicle offsets: rows of the symmetric root, scaled (points 1..d are +, d+1..2d are −).
+        off_v = spread * problem.vehicle_sqrt_m  # (m, d, d): off_v[i, k] is the k-th offset
+        plus_v = problem.vehicle_mean_m[None, :, :] + off_v.transpose(1, 0, 2)
+        minus_v = problem.vehicle_mean_m[None, :, :] - off_v.transpose(1, 0, 2)
+        costs = [centre[None]]
+        costs.append(cost_at(cost_model, problem, plus_v, problem.task_mean_m))
+        if dim == 2 * d:
+            off_t = spread * problem.task_sqrt_m
+            plus_t = problem.task_mean_m[None, :, :] + off_t.transpose(1, 0, 2)
+            costs.append(cost_at(cost_model, problem, problem.vehicle_mean_m, plus_t))
+        costs.append(cost_at(cost_model, problem, minus_v, problem.task_mean_m))
+        if dim == 2 * d:
+            minus_t = problem.task_mean_m[None, :, :] - off_t.transpose(1, 0, 2)
+            costs.append(cost_at(cost_model, problem, problem.vehicle_mean_m, minus_t))
+        stack = np.concatenate(costs, axis=0)[:, :, cols]  # (2·dim+1, m, n_cols)
+        with np.errstate(invalid="ignore"):
+            mu = np.tensordot(wm, stack, axes=1)
+            dev = stack - mu[None]
+            v = np.tensordot(wc, dev * dev, axes=1)
+        mean[:, cols] = mu
+        var[:, cols] = v
+    forbidden = problem.forbidden
+    std = np.sqrt(np.clip(np.where(forbidden, 0.0, var), 0.0, None))
+    mean[forbidden] = np.inf
+    std[forbidden] = np.inf
+    return CostMoments(mean=mean, std=std)
+
+
+def sample_positions(problem: Problem, rng: np.random.Generator,
+                     count: int) -> tuple[FloatArray, FloatArray]:
+    """``count`` draws of all true positions: vehicles (count, m, d) and tasks (count, n, d)."""
+    m, n, d = problem.m, problem.n, problem.dim
+    zv = rng.standard_normal((count, m, d))
+    veh = problem.vehicle_mean_m[None] + np.einsum("ikl,sil->sik", problem.vehicle_sqrt_m, zv)
+    task = np.broadcast_to(problem.task_mean_m, (count, n, d)).copy()
+    unc = np.flatnonzero(problem.task_uncertain)
+    if unc.size:
+        zt = rng.standard_normal((count, unc.size, d))
+        task[:, unc] += np.einsum("jkl,sjl->sjk", problem.task_sqrt_m[unc], zt)
+    return veh, task
+
+
+def expected_cost_monte_carlo(problem: Problem, cost_model: CostModel, samples: int,
+                              rng: np.random.Generator) -> CostMoments:
+    """E[c_ij] and std from ``samples`` seeded draws of the true positions."""
+    m, n = problem.m, problem.n
+    chunk = max(1, min(samples, 2_000_000 // max(1, m * n)))
+    total = np.zeros((m, n))
+    total_sq = np.zeros((m, n))
+    done = 0
+    while done < samples:
+        count = min(chunk, samples - done)
+        veh, task = sample_positions(problem, rng, count)
+        c = cost_at(cost_model, problem, veh, task)
+        with np.errstate(invalid="ignore"):
+            total += c.sum(axis=0)
+            total_sq += (c * c).sum(axis=0)
+        done += count
+    with np.errstate(invalid="ignore"):
+        mean = total / samples
+        var = np.clip(total_sq / samples - mean**2, 0.0, None)
+    mean[problem.forbidden] = np.inf
+    std = np.sqrt(var)
+    std[problem.forbidden] = np.inf
+    return CostMoments(mean=mean, std=std)

@@ -1,0 +1,233 @@
+"""The allocation problem as the core sees it: validated means and covariances in a local frame.
+
+Everything downstream (sigma points, policies, evaluation) takes a :class:`Problem`, so the checks
+live here once: finite positions, matching dimensions, unique ids, symmetric positive
+semi-definite covariances. Positions are in a local ENU frame in metres (2-D or 3-D), covariances
+in m². This module does no I/O and reads no clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gcs_alloc.errors import InputError
+
+#: Relative tolerance for symmetry and positive semi-definiteness, against the largest
+#: absolute eigenvalue (or 1 m², whichever is larger). Within it a covariance is symmetrised and
+#: negative eigenvalues are clipped to 0; beyond it the covariance is refused.
+PSD_RTOL = 1e-9
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class Vehicle:
+    """A vehicle's position estimate: mean ``position_m`` (d,) and ``covariance_m2`` (d, d).
+
+    ``speed_m_s`` is used only by the travel-time cost.
+    """
+
+    id: str
+    position_m: FloatArray
+    covariance_m2: FloatArray
+    speed_m_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class Task:
+    """A task location; ``covariance_m2`` is None when the location is known exactly."""
+
+    id: str
+    position_m: FloatArray
+    covariance_m2: FloatArray | None = None
+
+
+def psd_sqrt(cov: FloatArray) -> FloatArray:
+    """Symmetric square root S (S @ S = cov) of a symmetric PSD matrix, singular ones included.
+
+    A Cholesky factor fails as soon as one axis is known exactly; the eigen-decomposition does
+    not, and its clipped eigenvalues keep the root real.
+    """
+    w, v = np.linalg.eigh(cov)
+    w = np.clip(w, 0.0, None)
+    return (v * np.sqrt(w)) @ v.T
+
+
+def _check_covariance(raw: ArrayLike, dim: int, what: str) -> FloatArray:
+    try:
+        cov = np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: covariance_m2 is not a numeric matrix ({exc})") from None
+    if cov.shape != (dim, dim):
+        raise InputError(
+            f"{what}: covariance_m2 has shape {cov.shape}, expected ({dim}, {dim}) to match "
+            f"its {dim}-D position"
+        )
+    if not np.all(np.isfinite(cov)):
+        raise InputError(f"{what}: covariance_m2 contains NaN or inf")
+    scale = max(1.0, float(np.max(np.abs(cov))))
+    asym = float(np.max(np.abs(cov - cov.T)))
+    if asym > PSD_RTOL * scale:
+        raise InputError(f"{what}: covariance_m2 is not symmetric (max |P - P^T| = {asym:.3g})")
+    cov = 0.5 * (cov + cov.T)
+    w, v = np.linalg.eigh(cov)
+    if w[0] < -PSD_RTOL * max(1.0, float(np.max(np.abs(w)))):
+        raise InputError(
+            f"{what}: covariance_m2 is not positive semi-definite (smallest eigenvalue {w[0]:.3g})"
+        )
+    if w[0] < 0.0:
+        cov = (v * np.clip(w, 0.0, None)) @ v.T
+        cov = 0.5 * (cov + cov.T)
+    cov.setflags(write=False)
+    return cov
+
+
+def _check_position(raw: ArrayLike, what: str) -> FloatArray:
+    try:
+        pos = np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: position_m is not a list of numbers ({exc})") from None
+    if pos.ndim != 1 or pos.shape[0] not in (2, 3):
+        raise InputError(f"{what}: position_m must have 2 or 3 coordinates, got shape {pos.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise InputError(f"{what}: position_m contains NaN or inf")
+    pos.setflags(write=False)
+    return pos
+
+
+def _unique_ids(ids: Sequence[str], kind: str) -> None:
+    seen: set[str] = set()
+    for ident in ids:
+        if ident in seen:
+            raise InputError(f"duplicate {kind} id {ident!r}")
+        seen.add(ident)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class Problem:
+    """A validated allocation problem with ``m`` vehicles and ``n`` tasks in ``d`` dimensions.
+
+    Build it with :meth:`Problem.build`. Arrays are read-only.
+
+    Attributes
+    ----------
+    vehicle_ids, task_ids : tuple of str
+    vehicle_mean_m : (m, d) array
+    vehicle_cov_m2 : (m, d, d) array
+    task_mean_m : (n, d) array
+    task_cov_m2 : (n, d, d) array, zeros for tasks known exactly
+    task_uncertain : (n,) bool array, True where the task has a non-zero covariance
+    forbidden : (m, n) bool array, True for pairs that may never be assigned
+    speed_m_s : (m,) array of cruise speeds (NaN where not given; only travel time needs them)
+    """
+
+    vehicle_ids: tuple[str, ...]
+    task_ids: tuple[str, ...]
+    vehicle_mean_m: FloatArray
+    vehicle_cov_m2: FloatArray
+    task_mean_m: FloatArray
+    task_cov_m2: FloatArray
+    task_uncertain: NDArray[np.bool_]
+    forbidden: NDArray[np.bool_]
+    speed_m_s: FloatArray
+    vehicle_sqrt_m: FloatArray = field(repr=False)
+    task_sqrt_m: FloatArray = field(repr=False)
+
+    @property
+    def m(self) -> int:
+        return len(self.vehicle_ids)
+
+    @property
+    def n(self) -> int:
+        return len(self.task_ids)
+
+    @property
+    def dim(self) -> int:
+        return int(self.vehicle_mean_m.shape[1])
+
+    @classmethod
+    def build(
+        cls,
+        vehicles: Sequence[Vehicle],
+        tasks: Sequence[Task],
+        forbidden: Iterable[tuple[str, str]] = (),
+    ) -> Problem:
+        """Validate vehicles and tasks and stack them into arrays.
+
+        Raises
+        ------
+        InputError
+            Naming the vehicle or task and the field: empty fleet or task list, duplicate ids,
+            NaN/inf positions, mismatched dimensions, a covariance that is not symmetric or not
+            positive semi-definite (beyond :data:`PSD_RTOL`), an unknown id in ``forbidden``.
+        """
+        if not vehicles:
+            raise InputError("vehicles: the fleet is empty")
+        if not tasks:
+            raise InputError("tasks: the task list is empty")
+        _unique_ids([v.id for v in vehicles], "vehicle")
+        _unique_ids([t.id for t in tasks], "task")
+
+        v_pos = [_check_position(v.position_m, f"vehicle {v.id!r}") for v in vehicles]
+        dim = v_pos[0].shape[0]
+        for v, p in zip(vehicles, v_pos):
+            if p.shape[0] != dim:
+                raise InputError(
+                    f"vehicle {v.id!r}: position_m is {p.shape[0]}-D but vehicle "
+                    f"{vehicles[0].id!r} is {dim}-D"
+                )
+        t_pos = [_check_position(t.position_m, f"task {t.id!r}") for t in tasks]
+        for t, p in zip(tasks, t_pos):
+            if p.shape[0] != dim:
+                raise InputError(f"task {t.id!r}: position_m is {p.shape[0]}-D, vehicles are {dim}-D")
+
+        v_cov = [_check_covariance(v.covariance_m2, dim, f"vehicle {v.id!r}") for v in vehicles]
+        t_cov = [
+            np.zeros((dim, dim))
+            if t.covariance_m2 is None
+            else _check_covariance(t.covariance_m2, dim, f"task {t.id!r}")
+            for t in tasks
+        ]
+        speeds = []
+        for v in vehicles:
+            if v.speed_m_s is None:
+                speeds.append(np.nan)
+            elif not (np.isfinite(v.speed_m_s) and v.speed_m_s > 0):
+                raise InputError(f"vehicle {v.id!r}: speed_m_s must be a positive number")
+            else:
+                speeds.append(float(v.speed_m_s))
+
+        v_index = {v.id: i for i, v in enumerate(vehicles)}
+        t_index = {t.id: j for j, t in enumerate(tasks)}
+        mask = np.zeros((len(vehicles), len(tasks)), dtype=bool)
+        for pair in forbidden:
+            vid, tid = pair
+            if vid not in v_index:
+                raise InputError(f"forbidden: unknown vehicle id {vid!r}")
+            if tid not in t_index:
+                raise InputError(f"forbidden: unknown task id {tid!r}")
+            mask[v_index[vid], t_index[tid]] = True
+
+        def frozen(a: NDArray[np.generic]) -> NDArray[np.generic]:
+            a.setflags(write=False)
+            return a
+
+        vc = np.stack(v_cov)
+        tc = np.stack(t_cov)
+        return cls(
+            vehicle_ids=tuple(v.id for v in vehicles),
+            task_ids=tuple(t.id for t in tasks),
+            vehicle_mean_m=frozen(np.stack(v_pos)),
+            vehicle_cov_m2=frozen(vc),
+            task_mean_m=frozen(np.stack(t_pos)),
+            task_cov_m2=frozen(tc),
+            task_uncertain=frozen(np.any(tc != 0.0, axis=(1, 2))),
+            forbidden=frozen(mask),
+            speed_m_s=frozen(np.array(speeds)),
+            vehicle_sqrt_m=frozen(np.stack([psd_sqrt(c) for c in vc])),
+            task_sqrt_m=frozen(np.stack([psd_sqrt(c) for c in tc])),
+        )

@@ -1,0 +1,88 @@
+"""``gcs-alloc solve``: scenarios in (JSON, JSON Lines or stdin), one decision per line out.
+
+A user's mistake is one line on stderr naming the scenario and the field, and exit status 2;
+decisions already printed for earlier scenarios stay valid.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, TextIO
+
+from gcs_alloc.alloc.policies import solve
+from gcs_alloc.alloc.scenario import parse_scenario
+from gcs_alloc.errors import InputError
+
+EXIT_BAD_INPUT = 2
+
+
+def _documents(text: str, name: str, jsonl: bool) -> Iterator[tuple[str, Any]]:
+    """(location, decoded scenario) pairs; a ``.json`` file may hold one object or a list."""
+    if not jsonl:
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno} "
+                             f"column {exc.colno})") from None
+        if isinstance(doc, list):
+            for k, item in enumerate(doc):
+                yield f"{name} scenario {k}", item
+        else:
+            yield name, doc
+        return
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            doc = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{name} line {lineno}: not valid JSON ({exc.msg} at column "
+                             f"{exc.colno})") from None
+        yield f"{name} line {lineno}", doc
+
+
+def _read_input(path: str) -> tuple[str, str, bool]:
+    if path == "-":
+        text = sys.stdin.read()
+        stripped = text.strip()
+        # One pretty-printed object on stdin is one scenario; anything else is JSON Lines.
+        try:
+            json.loads(stripped)
+            return text, "stdin", False
+        except json.JSONDecodeError:
+            return text, "stdin", True
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read ({exc})") from None
+    if p.suffix == ".jsonl":
+        return text, path, True
+    if p.suffix == ".json":
+        return text, path, False
+    raise InputError(f"{path}: expected a .json or .jsonl file, or - for stdin")
+
+
+def run_solve(input_path: str, policy: str | None, out: TextIO, err: TextIO) -> int:
+    try:
+        text, name, jsonl = _read_input(input_path)
+        for where, doc in _documents(text, name, jsonl):
+            try:
+                sc = parse_scenario(doc, policy)
+                decision = solve(sc.problem, sc.policy, cost=sc.cost, config=sc.config)
+            except InputError as exc:
+                raise InputError(f"{where}: {exc}") from None
+            record = decision.to_json()
+            if sc.id is not None:
+                record = {"id": sc.id, **record}
+            out.write(json.dumps(record, allow_nan=False) + "\n")
+            out.flush()
+    except InputError as exc:
+        err.write(f"gcs-alloc solve: {exc}\n")
+        return EXIT_BAD_INPUT
+    return 0

@@ -1,0 +1,1 @@
+"""Human-facing renderings of decisions: text tables and figures (adapters: they write files)."""
