@@ -9,10 +9,11 @@ STAMP := $(VENV)/.installed
 venv: $(STAMP)
 
 # Re-installs whenever pyproject.toml or the pins change. constraints.txt pins every
-# transitive dependency, so a fresh install next month resolves to the same versions.
+# transitive dependency and the build backend (PIP_CONSTRAINT reaches pip's isolated build
+# environment too), so a fresh install next month resolves to the same versions.
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[test]'
+	PIP_CONSTRAINT=constraints.txt $(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
 demo: venv
@@ -22,7 +23,7 @@ test: venv
 	$(BIN)/python -m pytest -q
 
 bench: venv
-	$(BIN)/python benchmarks/policies.py
+	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from gcs_alloc import __version__
-from gcs_alloc.alloc.allocators import ALLOCATORS, assignment_matrix, hungarian
+from gcs_alloc.alloc.allocators import ALLOCATORS, Allocator, assignment_matrix, hungarian
 from gcs_alloc.alloc.costs import CostModel, DistanceCost
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.expected import (
@@ -72,7 +72,7 @@ class PolicyConfig:
 
 
 def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None = None,
-          config: PolicyConfig | None = None) -> Decision:
+          config: PolicyConfig | None = None, allocator: Allocator | None = None) -> Decision:
     """Decide who takes which task under ``policy``.
 
     Parameters
@@ -81,6 +81,8 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
     policy : one of :data:`POLICIES`
     cost : the cost model, default straight-line distance
     config : PolicyConfig, default parameters when None
+    allocator : any f_TA callable ``(m, n) cost -> (m,) task index or -1``; overrides
+        ``config.allocator`` (recorded in the decision's params as "custom")
 
     Returns
     -------
@@ -100,12 +102,12 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
     if policy not in POLICIES:
         raise InputError(f"policy: unknown policy {policy!r} (expected one of {', '.join(POLICIES)})")
     cfg = config or PolicyConfig()
-    if cfg.allocator not in ALLOCATORS:
+    if allocator is None and cfg.allocator not in ALLOCATORS:
         raise InputError(f"allocator: unknown allocator {cfg.allocator!r} "
                          f"(expected one of {', '.join(ALLOCATORS)})")
     if cfg.samples < 1:
         raise InputError("samples: must be at least 1")
-    f_ta = ALLOCATORS[cfg.allocator]
+    f_ta = allocator if allocator is not None else ALLOCATORS[cfg.allocator]
     cost_model = cost or DistanceCost()
 
     mean_cost = cost_at(cost_model, problem, problem.vehicle_mean_m, problem.task_mean_m)
@@ -126,6 +128,8 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
         chosen = f_ta(moments.mean)
 
     params: dict[str, Any] = {"cost": cost_model.name, **cfg.to_dict(), "version": __version__}
+    if allocator is not None:
+        params["allocator"] = "custom"
     return Decision(
         policy=policy,
         params=params,

@@ -194,6 +194,16 @@ def test_framework_is_allocator_agnostic():
     assert not np.allclose(res_g.gamma_s, res_h.gamma_s)
     d = solve(SCENARIO_2, "paper", config=PolicyConfig(allocator="greedy"))
     assert sorted(d.assignment.values()) == ["T1", "T2", "T3", "T4"]
+    # Any callable will do as f_TA: here one that counts its calls.
+    calls = []
+
+    def counting(cost):
+        calls.append(cost.shape)
+        return hungarian(cost)
+
+    d = solve(SCENARIO_2, "expected", allocator=counting)
+    assert d.params["allocator"] == "custom"
+    assert len(calls) == 1 + 17 + 1  # Γ0, the 2L+1 sigma points (L = 8), the expected-cost solve
 
 
 # --- allocators ----------------------------------------------------------------------------------

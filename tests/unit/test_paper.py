@@ -51,3 +51,18 @@ def test_policy_benchmark_smoke_run():
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "excess expected cost" in proc.stdout and "expected, julier" in proc.stdout
+
+
+def test_independent_sigma_vote_matches_the_framework_at_the_papers_spread():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "paper_sigma_search.py"
+    spec = importlib.util.spec_from_file_location("paper_sigma_search", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    from gcs_alloc.alloc.costs import DistanceCost
+    from gcs_alloc.alloc.framework import propagate_allocation
+    from gcs_alloc.alloc.policies import PAPER_SIGMA
+
+    ours = propagate_allocation(paper.scenario_2(), DistanceCost(), PAPER_SIGMA).gamma_s
+    np.testing.assert_allclose(mod.gamma_s(np.sqrt(3.0)), ours, atol=1e-12)
