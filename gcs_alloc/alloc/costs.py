@@ -27,8 +27,16 @@ class CostModel(Protocol):
 
 
 def _distance(vehicle_pos_m: FloatArray, task_pos_m: FloatArray) -> FloatArray:
-    diff = vehicle_pos_m[..., :, None, :] - task_pos_m[..., None, :, :]
-    return np.sqrt(np.einsum("...k,...k->...", diff, diff))
+    # One coordinate at a time: no (..., m, n, d) temporary, and every element is computed the
+    # same way whatever the batch shape, so a sigma point's costs do not depend on how it was
+    # batched (the fast and naive framework paths must see identical numbers).
+    acc: FloatArray | None = None
+    for k in range(vehicle_pos_m.shape[-1]):
+        t = vehicle_pos_m[..., :, None, k] - task_pos_m[..., None, :, k]
+        t *= t
+        acc = t if acc is None else np.add(acc, t, out=acc if acc.shape == t.shape else None)
+    assert acc is not None
+    return np.sqrt(acc)
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,7 +18,7 @@ import numpy as np
 from gcs_alloc.alloc.allocators import Allocator, IntArray, hungarian
 from gcs_alloc.alloc.costs import CostModel
 from gcs_alloc.alloc.problem import FloatArray, Problem
-from gcs_alloc.alloc.sigma import SigmaParams, stacked_sigma_points
+from gcs_alloc.alloc.sigma import SigmaParams, make_points, sigma_spread, stacked_sigma_points
 from gcs_alloc.errors import InputError
 
 #: Γs entries at or below this are "no net sigma-point support" for the interpretation policy.
@@ -56,38 +56,153 @@ def cost_at(cost_model: CostModel, problem: Problem, vehicle_pos_m: FloatArray,
     return c
 
 
+def _accumulate(problem: Problem, assignments: IntArray, wm: FloatArray,
+                wc: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Γs and Σs from per-point assignments (K, m), without forming any m×n matrix per point.
+
+    Most points leave most rows on their centre assignment, so Γs = (Σ w) Γ_0 + Σ_k w_k (Γ_k − Γ_0)
+    is summed over the changed rows only.
+    """
+    m, n = problem.m, problem.n
+    base = assignments[0]
+
+    def weighted(w: FloatArray) -> FloatArray:
+        g = np.zeros(m * n)
+        rows0 = np.flatnonzero(base >= 0)
+        g[rows0 * n + base[rows0]] = float(w.sum())
+        kk, rr = np.nonzero(assignments != base[None, :])
+        new = assignments[kk, rr]
+        old = base[rr]
+        keep_new = new >= 0
+        keep_old = old >= 0
+        g += np.bincount(rr[keep_new] * n + new[keep_new], weights=w[kk[keep_new]], minlength=m * n)
+        g -= np.bincount(rr[keep_old] * n + old[keep_old], weights=w[kk[keep_old]], minlength=m * n)
+        return g.reshape(m, n)
+
+    gamma_s = weighted(wm)
+    a_c = weighted(wc)
+    # Γ_k is binary, so Σ wc (Γ_k − Γs)² = A − 2 Γs A + Γs² Σwc with A = Σ wc Γ_k.
+    sigma_s = a_c - 2.0 * gamma_s * a_c + gamma_s**2 * float(wc.sum())
+    return gamma_s, sigma_s
+
+
+def _propagate_naive(problem: Problem, cost_model: CostModel, params: SigmaParams,
+                     allocator: Allocator) -> FrameworkResult:
+    """One allocator call per sigma point of the stacked state, exactly as the paper does it."""
+    pts = stacked_sigma_points(problem, params)
+    k_total = pts.wm.shape[0]
+    m, n = problem.m, problem.n
+    chunk = max(1, min(64, 4_000_000 // max(1, m * n)))
+    assignments = np.empty((k_total, m), dtype=np.intp)
+    for start in range(0, k_total, chunk):
+        stop = min(k_total, start + chunk)
+        costs = cost_at(cost_model, problem, pts.vehicle_pos_m[start:stop], pts.task_pos_m[start:stop])
+        if np.any(np.isnan(costs)):
+            raise InputError("cost model returned NaN at a sigma point")
+        for k in range(stop - start):
+            assignments[start + k] = allocator(costs[k])
+    gamma_s, sigma_s = _accumulate(problem, assignments, pts.wm, pts.wc)
+    return FrameworkResult(
+        gamma_s=gamma_s, sigma_s=sigma_s, point_assignments=assignments, wm=pts.wm, wc=pts.wc
+    )
+
+
+def _propagate_fast(problem: Problem, cost_model: CostModel, params: SigmaParams) -> FrameworkResult:
+    """The same result as the naive loop with Hungarian, by repairing the mean solution.
+
+    See :mod:`gcs_alloc.alloc.fast`. Needs finite costs (no forbidden pairs).
+    """
+    from gcs_alloc.alloc.fast import lsap_with_duals, repair_rows
+
+    m, n, d = problem.m, problem.n, problem.dim
+    size = max(m, n)
+    unc = np.flatnonzero(problem.task_uncertain)
+    big_l = d * (m + unc.size)
+    pts = make_points(params, big_l)
+    wm = np.asarray(pts.Wm, dtype=np.float64)
+    wc = np.asarray(pts.Wc, dtype=np.float64)
+    spread = sigma_spread(params, big_l)
+
+    mean_cost = np.asarray(cost_model(problem.vehicle_mean_m, problem.task_mean_m), dtype=np.float64)
+    if not np.all(np.isfinite(mean_cost)):
+        raise InputError("cost model returned NaN or inf at the mean positions")
+    square = np.zeros((size, size))
+    square[:m, :n] = mean_cost
+    col4row, u, v = lsap_with_duals(square)
+
+    assignments = np.empty((2 * big_l + 1, m), dtype=np.intp)
+    centre = col4row[:m].copy()
+    centre[centre >= n] = -1
+    assignments[0] = centre
+
+    # Vehicle i's points: mean ± spread · (row k of its symmetric root), k = 0..d-1.
+    off = spread * problem.vehicle_sqrt_m.transpose(1, 0, 2)  # (d, m, d)
+    veh_pts = np.concatenate([problem.vehicle_mean_m[None] + off, problem.vehicle_mean_m[None] - off])
+    rows = np.asarray(cost_model(veh_pts, problem.task_mean_m), dtype=np.float64)  # (2d, m, n)
+    if not np.all(np.isfinite(rows)):
+        raise InputError("cost model returned NaN or inf at a sigma point")
+    new_rows = np.zeros((m, 2 * d, size))
+    new_rows[:, :, :n] = rows.transpose(1, 0, 2)
+    del rows
+    # Filterpy's order: point 1 + b·d + k is +offset k of block b, point 1 + L + b·d + k its −.
+    block = np.arange(m)[:, None] * d + np.arange(d)[None, :]  # (m, d) state index
+    index = np.concatenate([1 + block, 1 + big_l + block], axis=1)  # (m, 2d)
+    repair_rows(square, u, v, col4row, np.arange(m), new_rows, index, assignments, m, n)
+    del new_rows
+
+    if unc.size:
+        # A task's point changes one column: the same repair on the transposed problem.
+        row4col = np.empty(size, np.int64)
+        row4col[col4row] = np.arange(size)
+        off_t = spread * problem.task_sqrt_m[unc].transpose(1, 0, 2)  # (d, q, d)
+        t_mean = problem.task_mean_m[unc]
+        task_pts = np.concatenate([t_mean[None] + off_t, t_mean[None] - off_t])
+        cols = np.asarray(cost_model(problem.vehicle_mean_m, task_pts), dtype=np.float64)  # (2d, m, q)
+        if not np.all(np.isfinite(cols)):
+            raise InputError("cost model returned NaN or inf at a sigma point")
+        new_cols = np.zeros((unc.size, 2 * d, size))
+        new_cols[:, :, :m] = cols.transpose(2, 0, 1)
+        q = unc.size
+        # Row t of the transposed problem is task t; its "column" is the (padded) vehicle.
+        task_out = np.empty((2 * d * q, size), dtype=np.intp)
+        local = np.arange(2 * d * q).reshape(q, 2 * d)
+        repair_rows(np.ascontiguousarray(square.T), v, u, row4col, unc, new_cols, local,
+                    task_out, size, size)
+        inv = np.empty_like(task_out)
+        np.put_along_axis(inv, task_out, np.broadcast_to(np.arange(size), task_out.shape), axis=1)
+        task_assign = inv[:, :m]
+        task_assign[task_assign >= n] = -1
+        tblock = (m + np.arange(q))[:, None] * d + np.arange(d)[None, :]
+        tindex = np.concatenate([1 + tblock, 1 + big_l + tblock], axis=1)  # (q, 2d)
+        assignments[tindex.ravel()] = task_assign
+
+    gamma_s, sigma_s = _accumulate(problem, assignments, wm, wc)
+    return FrameworkResult(gamma_s=gamma_s, sigma_s=sigma_s, point_assignments=assignments,
+                           wm=wm, wc=wc)
+
+
 def propagate_allocation(
     problem: Problem,
     cost_model: CostModel,
     params: SigmaParams,
     allocator: Allocator = hungarian,
     *,
-    chunk: int = 64,
+    method: str = "auto",
 ) -> FrameworkResult:
-    """Run the allocator at every sigma point of the stacked state and summarise (Γs, Σs)."""
-    pts = stacked_sigma_points(problem, params)
-    k_total = pts.wm.shape[0]
-    m, n = problem.m, problem.n
-    assignments = np.empty((k_total, m), dtype=np.intp)
-    for start in range(0, k_total, chunk):
-        stop = min(k_total, start + chunk)
-        costs = cost_at(cost_model, problem, pts.vehicle_pos_m[start:stop], pts.task_pos_m[start:stop])
-        if not np.all(np.isfinite(costs) | np.isinf(costs)):
-            raise InputError("cost model returned NaN at a sigma point")
-        for k in range(stop - start):
-            assignments[start + k] = allocator(costs[k])
-    # Γ_k is binary, so Σ wc (Γ_k − Γs)² = A − 2 Γs A + Γs² Σwc with A = Σ wc Γ_k.
-    gamma_s = np.zeros((m, n))
-    a_c = np.zeros((m, n))
-    rows = np.arange(m)
-    for k in range(k_total):
-        sel = assignments[k] >= 0
-        gamma_s[rows[sel], assignments[k][sel]] += pts.wm[k]
-        a_c[rows[sel], assignments[k][sel]] += pts.wc[k]
-    sigma_s = a_c - 2.0 * gamma_s * a_c + gamma_s**2 * float(pts.wc.sum())
-    return FrameworkResult(
-        gamma_s=gamma_s, sigma_s=sigma_s, point_assignments=assignments, wm=pts.wm, wc=pts.wc
-    )
+    """Run the allocator at every sigma point of the stacked state and summarise (Γs, Σs).
+
+    ``method``: ``"naive"`` calls the allocator at each of the 2L+1 points; ``"fast"`` repairs the
+    mean solution per point (Hungarian only, no forbidden pairs; same optimal assignments);
+    ``"auto"`` (default) takes the fast path wherever it applies.
+    """
+    fast_ok = allocator is hungarian and not problem.forbidden.any()
+    if method == "fast" and not fast_ok:
+        raise InputError("method 'fast' needs the hungarian allocator and no forbidden pairs")
+    if method not in ("auto", "fast", "naive"):
+        raise InputError(f"method: expected 'auto', 'fast' or 'naive', got {method!r}")
+    if method == "naive" or not fast_ok:
+        return _propagate_naive(problem, cost_model, params, allocator)
+    return _propagate_fast(problem, cost_model, params)
 
 
 def assignment_covariance(result: FrameworkResult) -> FloatArray:

@@ -83,6 +83,14 @@ def make_points(params: SigmaParams, dim: int) -> MerweScaledSigmaPoints | Julie
     return JulierSigmaPoints(dim, kappa=kappa, sqrt_method=psd_sqrt)
 
 
+def sigma_spread(params: SigmaParams, dim: int) -> float:
+    """√(L + λ): how many standard deviations out the points sit (filterpy's scaling)."""
+    kappa = params.kappa_for(dim)
+    if params.kind is SigmaKind.MERWE:
+        return float(np.sqrt(params.alpha**2 * (dim + kappa)))
+    return float(np.sqrt(dim + kappa))
+
+
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class StackedSigmaPoints:
     """The 2L+1 sigma points of a problem's stacked state, split back into positions.

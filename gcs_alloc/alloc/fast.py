@@ -1,0 +1,241 @@
+"""The paper's framework at fleet scale: re-solve each sigma point from the mean solution.
+
+With independent vehicles (block-diagonal joint covariance) a sigma point moves one vehicle, so
+it changes one row of the cost matrix (one column, for an uncertain task). Let σ be the optimal
+assignment of the mean problem with duals (u, v) and reduced costs c̄ = c − u − v ≥ 0. For vehicle
+i, one Dijkstra over the columns from σ(i) — the edge c → j weighs c̄[σ⁻¹(j), c], the row now on j
+moving to c — gives d(j), the cheapest way to free column j for vehicle i. A sigma point that gives
+row i the costs c′ is then solved exactly by j* = argmin_j (c′_j − v_j + d(j)), and its assignment
+is σ changed along the Dijkstra path to j*. So the 2L+1 full solves become one shortest-path tree
+per vehicle, cut short as soon as no column left can beat the best found for any of its points.
+
+Rectangular problems are padded to square with zero-cost dummy rows or columns (a vehicle on a
+dummy column has no task). Forbidden pairs (+inf) are not handled here: the caller falls back to
+the naive loop. The kernels are compiled with numba: a Python loop over ~10⁹ steps would not do.
+
+Why our own LSAP: SciPy's ``linear_sum_assignment`` returns no dual potentials, and this method
+needs them. :func:`lsap_with_duals` is the same shortest-augmenting-path algorithm (Crouse 2016,
+the one SciPy uses), returning u and v as well.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+from numpy.typing import NDArray
+
+from gcs_alloc.alloc.problem import FloatArray
+
+IntArray = NDArray[np.int64]
+
+
+@njit(cache=True)
+def _lsap(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - jit
+    n = cost.shape[0]
+    u = np.zeros(n)
+    v = np.zeros(n)
+    spc = np.empty(n)
+    path = np.full(n, -1, np.int64)
+    col4row = np.full(n, -1, np.int64)
+    row4col = np.full(n, -1, np.int64)
+    sr = np.zeros(n, np.bool_)
+    sc = np.zeros(n, np.bool_)
+    remaining = np.empty(n, np.int64)
+    for cur in range(n):
+        min_val = 0.0
+        num_rem = n
+        for it in range(n):
+            remaining[it] = n - it - 1
+        sr[:] = False
+        sc[:] = False
+        spc[:] = np.inf
+        sink = -1
+        i = cur
+        while sink == -1:
+            index = -1
+            lowest = np.inf
+            sr[i] = True
+            for it in range(num_rem):
+                j = remaining[it]
+                r = min_val + cost[i, j] - u[i] - v[j]
+                if r < spc[j]:
+                    path[j] = i
+                    spc[j] = r
+                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
+                    lowest = spc[j]
+                    index = it
+            min_val = lowest
+            if min_val == np.inf:
+                return col4row, u, v  # infeasible; not reachable with finite costs
+            j = remaining[index]
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+            sc[j] = True
+            num_rem -= 1
+            remaining[index] = remaining[num_rem]
+        u[cur] += min_val
+        for r in range(n):
+            if sr[r] and r != cur:
+                u[r] += min_val - spc[col4row[r]]
+        for j in range(n):
+            if sc[j]:
+                v[j] -= min_val - spc[j]
+        j = sink
+        while True:
+            r = path[j]
+            row4col[j] = r
+            nxt = col4row[r]
+            col4row[r] = j
+            j = nxt
+            if r == cur:
+                break
+    return col4row, u, v
+
+
+def lsap_with_duals(cost: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Optimal assignment of a square finite cost matrix, with dual potentials.
+
+    Returns ``col4row`` (n,), ``u`` (n,), ``v`` (n,) with ``cost − u[:, None] − v[None, :] ≥ 0``
+    (to rounding) and equality on the assigned pairs.
+    """
+    c = np.ascontiguousarray(cost, dtype=np.float64)
+    return _lsap(c)
+
+
+@njit(cache=True)
+def _reduced_transposed(cost: np.ndarray, u: np.ndarray, v: np.ndarray,
+                        row4col: np.ndarray) -> np.ndarray:  # pragma: no cover - jit
+    """rt[c, j] = c̄[σ⁻¹(j), c] (clipped at 0): the edge c → j, contiguous along j."""
+    n = cost.shape[0]
+    rt = np.empty((n, n))
+    for j in range(n):
+        r = row4col[j]
+        for c in range(n):
+            w = cost[r, c] - u[r] - v[c]
+            rt[c, j] = w if w > 0.0 else 0.0  # ≥ 0 in exact arithmetic
+    return rt
+
+
+@njit(cache=True, parallel=True)
+def _repair(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray,
+            owners: np.ndarray, new_rows: np.ndarray, point_index: np.ndarray,
+            out: np.ndarray, m_out: int, n_real: int) -> int:  # pragma: no cover - jit
+    """For group g (row ``owners[g]`` replaced by each of ``new_rows[g, k]``) write the optimal
+    column of rows 0..m_out-1 into ``out[point_index[g, k]]`` (columns ≥ n_real as -1).
+    Returns the number of Dijkstra steps taken."""
+    n = rt.shape[0]
+    groups, kp = new_rows.shape[0], new_rows.shape[1]
+    steps = 0
+    # Groups are independent: each thread gets its own Dijkstra buffers.
+    for g in prange(groups):
+        dist = np.empty(n)
+        pred = np.empty(n, np.int64)
+        done = np.zeros(n, np.bool_)
+        best = np.empty(kp)
+        arg = np.empty(kp, np.int64)
+        low = np.empty(kp)
+        low_at = np.empty(kp, np.int64)
+        g_steps = 0
+        i = owners[g]
+        s = col4row[i]
+        for k in range(kp):
+            best[k] = new_rows[g, k, s] - v[s]
+            arg[k] = s
+            lo = np.inf
+            at = -1
+            for j in range(n):
+                val = new_rows[g, k, j] - v[j]
+                if val < lo:
+                    lo = val
+                    at = j
+            low[k] = lo
+            low_at[k] = at
+        for j in range(n):
+            dist[j] = np.inf
+            done[j] = False
+        dist[s] = 0.0
+        pred[s] = -1
+        c = s
+        d_c = 0.0
+        while c != -1:
+            # Every column not yet settled is at least d_c away: stop when none can win.
+            go_on = False
+            for k in range(kp):
+                if low[k] + d_c < best[k]:
+                    go_on = True
+                    break
+            if not go_on:
+                break
+            done[c] = True
+            g_steps += 1
+            for k in range(kp):
+                val = new_rows[g, k, c] - v[c] + d_c
+                if val < best[k]:
+                    best[k] = val
+                    arg[k] = c
+                if low_at[k] == c:
+                    # The bound's column is settled: tighten it over the columns left.
+                    lo = np.inf
+                    at = -1
+                    for j in range(n):
+                        if not done[j]:
+                            val = new_rows[g, k, j] - v[j]
+                            if val < lo:
+                                lo = val
+                                at = j
+                    low[k] = lo
+                    low_at[k] = at
+            # Relax the edges out of c and find the next closest column in the same pass.
+            nxt = -1
+            d_next = np.inf
+            row = rt[c]
+            for j in range(n):
+                if done[j]:
+                    continue
+                nd = d_c + row[j]
+                if nd < dist[j]:
+                    dist[j] = nd
+                    pred[j] = c
+                if dist[j] < d_next:
+                    d_next = dist[j]
+                    nxt = j
+            c = nxt
+            d_c = d_next
+        for k in range(kp):
+            p = point_index[g, k]
+            for r in range(m_out):
+                col = col4row[r]
+                out[p, r] = col if col < n_real else -1
+            j = arg[k]
+            if i < m_out:
+                out[p, i] = j if j < n_real else -1
+            while j != s:
+                c = pred[j]
+                r = row4col[j]
+                if r < m_out:
+                    out[p, r] = c if c < n_real else -1
+                j = c
+        steps += g_steps
+    return steps
+
+
+def repair_rows(cost: FloatArray, u: FloatArray, v: FloatArray, col4row: IntArray,
+                owners: IntArray, new_rows: FloatArray, point_index: IntArray,
+                out: NDArray[np.intp], m_out: int, n_real: int) -> int:
+    """Optimal assignments when row ``owners[g]`` of ``cost`` is replaced by ``new_rows[g, k]``.
+
+    ``cost`` is square (n, n) with optimal ``col4row`` and duals ``u``, ``v``; ``new_rows`` is
+    (G, K, n). Writes the column of rows ``0..m_out-1`` for replacement (g, k) into
+    ``out[point_index[g, k]]``, with columns ``≥ n_real`` (padding) as -1. Returns the number of
+    Dijkstra steps taken (a measure of the work).
+    """
+    n = cost.shape[0]
+    col4row = col4row.astype(np.int64)
+    row4col = np.empty(n, np.int64)
+    row4col[col4row] = np.arange(n)
+    rt = _reduced_transposed(np.ascontiguousarray(cost), u, v, row4col)
+    return int(_repair(rt, v, col4row, row4col, owners.astype(np.int64),
+                       np.ascontiguousarray(new_rows, dtype=np.float64),
+                       point_index.astype(np.int64), out, m_out, n_real))

@@ -1,0 +1,123 @@
+"""The fast path of the framework gives the naive loop's answers, sigma point by sigma point."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
+
+from gcs_alloc.alloc import Problem, SigmaKind, SigmaParams, Task, Vehicle
+from gcs_alloc.alloc.costs import DistanceCost
+from gcs_alloc.alloc.fast import lsap_with_duals
+from gcs_alloc.alloc.framework import cost_at, propagate_allocation
+from gcs_alloc.alloc.sigma import stacked_sigma_points
+from gcs_alloc.errors import InputError
+
+
+@dataclass(frozen=True)
+class RoundedDistance:
+    """Distance rounded to whole metres: plenty of ties between assignments."""
+
+    @property
+    def name(self) -> str:
+        return "rounded"
+
+    def __call__(self, vp, tp):
+        return np.round(DistanceCost()(vp, tp))
+
+
+def random_problem(rng: np.random.Generator, m: int, n: int, d: int, uncertain: bool,
+                   grid: bool = False) -> Problem:
+    def pos() -> np.ndarray:
+        p = rng.uniform(0, 30, d)
+        return np.round(p / 3) * 3 if grid else p
+
+    vs = []
+    for i in range(m):
+        a = rng.normal(size=(d, d)) * rng.uniform(0.3, 3)
+        vs.append(Vehicle(id=f"v{i}", position_m=pos(), covariance_m2=a @ a.T))
+    ts = [Task(id=f"t{j}", position_m=pos(),
+               covariance_m2=np.eye(d) * rng.uniform(0.5, 4) if uncertain and rng.random() < 0.5 else None)
+          for j in range(n)]
+    return Problem.build(vs, ts)
+
+
+def point_costs(prob: Problem, cost_model, params: SigmaParams, assignments: np.ndarray) -> np.ndarray:
+    pts = stacked_sigma_points(prob, params)
+    c = cost_at(cost_model, prob, pts.vehicle_pos_m, pts.task_pos_m)
+    out = np.empty(len(c))
+    for k in range(len(c)):
+        a = assignments[k]
+        rows = np.flatnonzero(a >= 0)
+        out[k] = c[k, rows, a[rows]].sum()
+    return out
+
+
+def test_lsap_with_duals_is_optimal_and_dual_feasible():
+    rng = np.random.default_rng(5)
+    for size in (1, 2, 7, 40):
+        c = rng.uniform(0, 100, (size, size))
+        col4row, u, v = lsap_with_duals(c)
+        r, s = linear_sum_assignment(c)
+        assert c[np.arange(size), col4row].sum() == pytest.approx(c[r, s].sum())
+        reduced = c - u[:, None] - v[None, :]
+        assert reduced.min() > -1e-9
+        np.testing.assert_allclose(reduced[np.arange(size), col4row], 0.0, atol=1e-9)
+        assert sorted(col4row.tolist()) == list(range(size))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_fast_path_matches_naive_loop_per_sigma_point(seed):
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(1, 9))
+    n = int(rng.integers(1, 9))
+    d = int(rng.choice([2, 3]))
+    grid = seed % 3 == 0  # ties, through a lattice of positions and rounded costs
+    prob = random_problem(rng, m, n, d, uncertain=seed % 2 == 1, grid=grid)
+    cost = RoundedDistance() if grid else DistanceCost()
+    params = [SigmaParams(), SigmaParams(kind=SigmaKind.JULIER, kappa=1.0),
+              SigmaParams(kind=SigmaKind.MERWE, alpha=0.5, beta=2.0, kappa=0.0)][seed % 3]
+    naive = propagate_allocation(prob, cost, params, method="naive")
+    fast = propagate_allocation(prob, cost, params, method="fast")
+    assert fast.point_assignments.shape == naive.point_assignments.shape
+    for a in fast.point_assignments:  # each point's assignment is one-to-one
+        used = a[a >= 0]
+        assert len(used) == len(set(used.tolist())) == min(m, n)
+    # Same optimal cost at every sigma point; identical assignments wherever there are no ties.
+    np.testing.assert_allclose(point_costs(prob, cost, params, fast.point_assignments),
+                               point_costs(prob, cost, params, naive.point_assignments),
+                               rtol=1e-12, atol=1e-9)
+    if not grid:
+        np.testing.assert_array_equal(fast.point_assignments, naive.point_assignments)
+        np.testing.assert_allclose(fast.gamma_s, naive.gamma_s, atol=1e-12)
+        np.testing.assert_allclose(fast.sigma_s, naive.sigma_s, atol=1e-12)
+
+
+def test_fast_path_at_a_size_where_rows_move_far():
+    # Dense, overlapping fleet: many sigma points change the assignment along long paths.
+    rng = np.random.default_rng(99)
+    prob = Problem.build(
+        [Vehicle(id=f"v{i}", position_m=rng.uniform(0, 10, 2), covariance_m2=np.eye(2) * 6.0)
+         for i in range(40)],
+        [Task(id=f"t{j}", position_m=rng.uniform(0, 10, 2)) for j in range(35)],
+    )
+    naive = propagate_allocation(prob, DistanceCost(), SigmaParams(), method="naive")
+    fast = propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
+    changed = (naive.point_assignments != naive.point_assignments[0]).sum(axis=1)
+    assert changed.max() >= 4  # the test really exercises multi-row repairs
+    np.testing.assert_array_equal(fast.point_assignments, naive.point_assignments)
+
+
+def test_auto_takes_the_naive_path_where_the_fast_one_does_not_apply():
+    prob = Problem.build(
+        [Vehicle(id="a", position_m=np.array([0.0, 0.0]), covariance_m2=np.eye(2)),
+         Vehicle(id="b", position_m=np.array([5.0, 0.0]), covariance_m2=np.eye(2))],
+        [Task(id="x", position_m=np.array([1.0, 0.0])), Task(id="y", position_m=np.array([4.0, 0.0]))],
+        forbidden=[("a", "x")],
+    )
+    res = propagate_allocation(prob, DistanceCost(), SigmaParams())
+    assert (res.point_assignments[:, 0] == 1).all()  # a never gets x
+    with pytest.raises(InputError, match="fast"):
+        propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
