@@ -13,3 +13,15 @@ class GcsAllocError(Exception):
 
 class InputError(GcsAllocError, ValueError):
     """The caller's input is invalid; the message names the item and the field."""
+
+
+class ProtocolError(GcsAllocError):
+    """A MAVLink protocol exchange went wrong; the subclass says whose fault it was."""
+
+
+class LocalProtocolError(ProtocolError):
+    """We misused a protocol state machine (e.g. started a transfer while one is running)."""
+
+
+class RemoteProtocolError(ProtocolError):
+    """The peer broke the protocol, refused the operation, or stopped answering."""

@@ -1,0 +1,200 @@
+"""The thin shell that runs a sans-I/O :class:`MissionClient` over a real link and clock.
+
+What this is for: ``await upload_mission(link, target_system, items)`` and its download/clear
+siblings, each returning the client's terminal event, and :func:`upload_and_verify`, which reads
+the mission back and compares it by meaning (the check the daemon runs after every upload). Several run concurrently on one link (one
+per vehicle): each has its own subscriber queue and client, so one dead vehicle delays no other.
+
+What it must not do: protocol decisions. Everything about retries and results is the client's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import cast
+
+from gcs_alloc.errors import LocalProtocolError
+from gcs_alloc.links.mavlink_link import MavlinkLink
+from gcs_alloc.mission.client import (
+    ClearSucceeded,
+    DownloadSucceeded,
+    Event,
+    MissionClient,
+    MissionProtocolConfig,
+    TransferFailed,
+    UploadSucceeded,
+)
+from gcs_alloc.mission.items import (
+    HomePolicy,
+    ItemDifference,
+    MavMissionType,
+    MeaningTolerance,
+    MissionItem,
+    compare_missions,
+)
+
+__all__ = [
+    "VerifiedUpload",
+    "clear_mission",
+    "download_mission",
+    "run_client",
+    "upload_and_verify",
+    "upload_mission",
+]
+
+
+async def run_client(
+    link: MavlinkLink,
+    client: MissionClient,
+    start: Callable[[float], None],
+    *,
+    clock: Callable[[], float] = time.monotonic,
+) -> Event:
+    """Subscribe to ``link``, call ``start(now_s)``, and pump ``client`` until its event.
+
+    ``clock`` must be the link's clock (arrival times and deadlines share one time scale).
+    """
+    queue = link.subscribe()
+    try:
+        start(clock())
+        while True:
+            for msg in client.messages_to_send():
+                link.send(msg)
+            event = client.next_event()
+            if event is not None:
+                return event
+            deadline = client.next_deadline()
+            if deadline is None:
+                raise LocalProtocolError("mission client is idle without having reported an event")
+            try:
+                received = await asyncio.wait_for(queue.get(), max(0.0, deadline - clock()))
+            except TimeoutError:
+                client.handle_timer(clock())
+                continue
+            client.receive_message(received.msg, received.arrival_s)
+            while not queue.empty() and client.busy:
+                received = queue.get_nowait()
+                client.receive_message(received.msg, received.arrival_s)
+            client.handle_timer(clock())
+    finally:
+        link.unsubscribe(queue)
+
+
+def _client(
+    link: MavlinkLink,
+    target_system: int,
+    target_component: int,
+    mission_type: int,
+    config: MissionProtocolConfig | None,
+) -> MissionClient:
+    return MissionClient(
+        own_system=link.source_system,
+        own_component=link.source_component,
+        target_system=target_system,
+        target_component=target_component,
+        mission_type=mission_type,
+        config=config,
+    )
+
+
+async def upload_mission(
+    link: MavlinkLink,
+    target_system: int,
+    items: Sequence[MissionItem],
+    *,
+    target_component: int = 1,
+    mission_type: int = MavMissionType.MISSION,
+    config: MissionProtocolConfig | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> UploadSucceeded | TransferFailed:
+    """Upload ``items`` to ``target_system`` over ``link``; the result event (never raises on
+    a vehicle's refusal: see ``TransferFailed.to_exception()`` to turn it into an error)."""
+    client = _client(link, target_system, target_component, mission_type, config)
+    event = await run_client(
+        link, client, lambda now_s: client.start_upload(items, now_s), clock=clock
+    )
+    return cast(UploadSucceeded | TransferFailed, event)
+
+
+async def download_mission(
+    link: MavlinkLink,
+    target_system: int,
+    *,
+    target_component: int = 1,
+    mission_type: int = MavMissionType.MISSION,
+    config: MissionProtocolConfig | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> DownloadSucceeded | TransferFailed:
+    """Download the mission of ``target_system`` over ``link``."""
+    client = _client(link, target_system, target_component, mission_type, config)
+    event = await run_client(link, client, client.start_download, clock=clock)
+    return cast(DownloadSucceeded | TransferFailed, event)
+
+
+async def clear_mission(
+    link: MavlinkLink,
+    target_system: int,
+    *,
+    target_component: int = 1,
+    mission_type: int = MavMissionType.MISSION,
+    config: MissionProtocolConfig | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> ClearSucceeded | TransferFailed:
+    """Clear the mission of ``target_system`` over ``link`` (MISSION_CLEAR_ALL)."""
+    client = _client(link, target_system, target_component, mission_type, config)
+    event = await run_client(link, client, client.start_clear, clock=clock)
+    return cast(ClearSucceeded | TransferFailed, event)
+
+
+_DEFAULT_TOLERANCE = MeaningTolerance()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VerifiedUpload:
+    """An upload and the download that checked it.
+
+    ``verified`` is True only when the mission read back means the same as the one sent.
+    ``download`` is None when the upload failed outright (nothing worth reading back).
+    """
+
+    upload: UploadSucceeded | TransferFailed
+    download: DownloadSucceeded | TransferFailed | None
+    differences: tuple[ItemDifference, ...]
+    verified: bool
+
+
+async def upload_and_verify(
+    link: MavlinkLink,
+    target_system: int,
+    items: Sequence[MissionItem],
+    *,
+    home: HomePolicy = HomePolicy.COMPARE,
+    tolerance: MeaningTolerance = _DEFAULT_TOLERANCE,
+    target_component: int = 1,
+    config: MissionProtocolConfig | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> VerifiedUpload:
+    """Upload ``items``, then download and compare by meaning.
+
+    Also reads back after an upload that timed out with every item sent
+    (``TransferFailed.maybe_accepted``): a lost final ACK is common on lossy links, and the
+    vehicle then usually holds the mission. Use ``home=HomePolicy.VEHICLE_REPORTS`` for
+    ArduPilot, which reports its own home at seq 0.
+    """
+    uploaded = await upload_mission(
+        link, target_system, items, target_component=target_component, config=config, clock=clock
+    )
+    if isinstance(uploaded, TransferFailed) and not uploaded.maybe_accepted:
+        return VerifiedUpload(upload=uploaded, download=None, differences=(), verified=False)
+    downloaded = await download_mission(
+        link, target_system, target_component=target_component, config=config, clock=clock
+    )
+    if isinstance(downloaded, TransferFailed):
+        return VerifiedUpload(upload=uploaded, download=downloaded, differences=(), verified=False)
+    differences = tuple(compare_missions(items, downloaded.items, home=home, tolerance=tolerance))
+    return VerifiedUpload(
+        upload=uploaded, download=downloaded, differences=differences, verified=not differences
+    )

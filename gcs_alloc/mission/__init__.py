@@ -1,0 +1,68 @@
+"""Missions: item values and enums (``items``), task -> items (``planner``), and the sans-I/O
+mission-protocol client (``client``). Nothing here does I/O or reads a clock; ``gcs_alloc.links``
+runs the client over a real link.
+"""
+
+from gcs_alloc.mission.client import (
+    ClearSucceeded,
+    DownloadSucceeded,
+    Event,
+    FailureReason,
+    Fault,
+    MissionClient,
+    MissionProtocolConfig,
+    Operation,
+    TransferFailed,
+    UploadSucceeded,
+)
+from gcs_alloc.mission.items import (
+    HomePolicy,
+    ItemDifference,
+    MavAutopilot,
+    MavCmd,
+    MavFrame,
+    MavMissionResult,
+    MavMissionType,
+    MeaningTolerance,
+    MissionItem,
+    compare_missions,
+    item_from_message,
+    item_to_message,
+)
+from gcs_alloc.mission.planner import (
+    EndAction,
+    GeoPoint,
+    MissionTemplate,
+    PlannedMission,
+    plan_task_mission,
+)
+
+__all__ = [
+    "ClearSucceeded",
+    "DownloadSucceeded",
+    "EndAction",
+    "Event",
+    "FailureReason",
+    "Fault",
+    "GeoPoint",
+    "HomePolicy",
+    "ItemDifference",
+    "MavAutopilot",
+    "MavCmd",
+    "MavFrame",
+    "MavMissionResult",
+    "MavMissionType",
+    "MeaningTolerance",
+    "MissionClient",
+    "MissionItem",
+    "MissionProtocolConfig",
+    "MissionTemplate",
+    "Operation",
+    "PlannedMission",
+    "TransferFailed",
+    "UploadSucceeded",
+    "compare_missions",
+    "item_from_message",
+    "item_to_message",
+    "plan_task_mission",
+]

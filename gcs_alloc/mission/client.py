@@ -1,0 +1,830 @@
+"""The GCS side of the MAVLink mission protocol, as a sans-I/O state machine.
+
+What this is for: uploading, downloading and clearing one vehicle's mission (or fence, or rally
+list) reliably over a lossy link. One :class:`MissionClient` serves one (target system, target
+component, mission type) and runs one transfer at a time; the daemon keeps one per vehicle, so a
+slow vehicle never delays another.
+
+What it must not do: no sockets, no clock, no asyncio, no ``pymavlink.mavutil``. It is fed decoded
+messages and the time (``now_s``, monotonic seconds) and hands back messages to send, a deadline
+and events; a thin shell (``gcs_alloc.links.driver``) does the I/O.
+
+Theory of operation (h11/aioquic style)
+---------------------------------------
+The caller starts a transfer (:meth:`MissionClient.start_upload`, ``start_download``,
+``start_clear``), then loops: send everything :meth:`~MissionClient.messages_to_send` returns,
+wait for a message or until :meth:`~MissionClient.next_deadline`, pass what arrived to
+:meth:`~MissionClient.receive_message` or call :meth:`~MissionClient.handle_timer`, and read
+:meth:`~MissionClient.next_event` until it gives a terminal event (``UploadSucceeded``,
+``DownloadSucceeded``, ``ClearSucceeded`` or ``TransferFailed``).
+
+The exchanges (MAVLink mission protocol; spec defaults 1500 ms, 250 ms for items, 5 retries)::
+
+    upload:   COUNT(n) -> vehicle requests seq k (MISSION_REQUEST_INT or legacy MISSION_REQUEST)
+              -> MISSION_ITEM_INT(k) ... -> vehicle MISSION_ACK
+    download: REQUEST_LIST -> vehicle COUNT(n) -> REQUEST_INT(k) -> ITEM(k) ... -> our MISSION_ACK
+    clear:    CLEAR_ALL -> vehicle MISSION_ACK
+
+States and the messages each one acts on are in ``_TRANSITIONS`` (one table); anything else is
+ignored and counted in :attr:`MissionClient.ignored_messages`. Timeouts:
+
+- waiting for the first request after COUNT, for COUNT after REQUEST_LIST, for the ACK of
+  CLEAR_ALL: ``timeout_s``, then the message is sent again;
+- during an upload the vehicle drives (it re-requests lost items itself), so when it falls
+  silent for ``timeout_s`` we only count a retry and keep waiting; once every item has gone out
+  we send the last item again instead (it, or the final ACK, was lost: PX4 re-acknowledges a
+  repeated last item). If the ACK never comes, ``TransferFailed.maybe_accepted`` says so;
+- during a download each MISSION_REQUEST_INT waits ``item_timeout_s``, then is sent again.
+
+``max_retries`` bounds consecutive retries without progress; ``retries`` in the events counts
+all of them (plus items sent again because the vehicle asked twice), for the daemon's log.
+A MISSION_ACK with an error ends the transfer with its :class:`MavMissionResult`, except
+``INVALID_SEQUENCE`` during an upload: ArduPilot sends it for an out-of-order item and goes on
+requesting, so it is counted, not fatal (a vehicle that really gave up is caught by the timeout).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any, Final
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from gcs_alloc.errors import InputError, LocalProtocolError, ProtocolError, RemoteProtocolError
+from gcs_alloc.mission.items import (
+    MavMissionResult,
+    MavMissionType,
+    MissionItem,
+    item_from_message,
+    item_to_message,
+)
+
+__all__ = [
+    "ClearSucceeded",
+    "DownloadSucceeded",
+    "Event",
+    "FailureReason",
+    "Fault",
+    "MissionClient",
+    "MissionProtocolConfig",
+    "Operation",
+    "TransferFailed",
+    "UploadSucceeded",
+]
+
+
+class Operation(Enum):
+    """The kind of transfer."""
+
+    UPLOAD = "upload"
+    DOWNLOAD = "download"
+    CLEAR = "clear"
+
+
+class Fault(Enum):
+    """Whose fault a failed transfer is."""
+
+    LOCAL = "local"
+    """We cancelled it or misused the protocol."""
+    REMOTE = "remote"
+    """The vehicle refused, broke the protocol, or stopped answering (or the link lost it all)."""
+
+
+class FailureReason(Enum):
+    """Why a transfer failed."""
+
+    TIMEOUT = "timeout"
+    ERROR_ACK = "error_ack"
+    PROTOCOL_VIOLATION = "protocol_violation"
+    CANCELLED = "cancelled"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionProtocolConfig:
+    """Timeouts and retries of the mission protocol (defaults from the MAVLink spec).
+
+    Parameters
+    ----------
+    timeout_s : float
+        Wait for a COUNT, the first request, an ACK, or the vehicle's next request, s.
+    item_timeout_s : float
+        Wait for a requested item during a download, s.
+    max_retries : int
+        Consecutive retries without progress before the transfer fails (>= 0).
+    max_items : int
+        Largest mission accepted in a download (a larger COUNT is a protocol violation).
+    """
+
+    timeout_s: float = 1.5
+    item_timeout_s: float = 0.25
+    max_retries: int = 5
+    max_items: int = 65535
+
+    def __post_init__(self) -> None:
+        for name in ("timeout_s", "item_timeout_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+                raise InputError(f"MissionProtocolConfig.{name} must be > 0, got {value!r}")
+        if isinstance(self.max_retries, bool) or not isinstance(self.max_retries, int):
+            raise InputError(
+                f"MissionProtocolConfig.max_retries must be an int, got {self.max_retries!r}"
+            )
+        if self.max_retries < 0:
+            raise InputError(f"MissionProtocolConfig.max_retries={self.max_retries} must be >= 0")
+        if not 1 <= self.max_items <= 65535:
+            raise InputError(f"MissionProtocolConfig.max_items={self.max_items} not in [1, 65535]")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class UploadSucceeded:
+    """The vehicle acknowledged the whole mission with MAV_MISSION_ACCEPTED.
+
+    ``attempts`` counts MISSION_COUNT sends; ``retries`` counts every resend and every silent
+    period waited out; ``duration_s`` runs from ``start_upload`` to the ACK.
+    """
+
+    item_count: int
+    attempts: int
+    retries: int
+    duration_s: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DownloadSucceeded:
+    """The vehicle's whole list was read; we sent the final MISSION_ACK."""
+
+    items: tuple[MissionItem, ...]
+    attempts: int
+    retries: int
+    duration_s: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ClearSucceeded:
+    """The vehicle acknowledged MISSION_CLEAR_ALL with MAV_MISSION_ACCEPTED."""
+
+    attempts: int
+    retries: int
+    duration_s: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TransferFailed:
+    """A transfer ended without success.
+
+    Parameters
+    ----------
+    operation : Operation
+        What was attempted.
+    reason : FailureReason
+        Timeout, error ACK, protocol violation by the vehicle, or our cancel.
+    fault : Fault
+        Whose fault it is.
+    result : MavMissionResult | int | None
+        The MAV_MISSION_RESULT of the vehicle's error ACK, or the one we sent it, or None.
+    detail : str
+        One line for the operator's log.
+    items_sent : int
+        Upload: distinct items the vehicle requested and we sent.
+    item_count : int
+        Upload: items in the mission (0 for download and clear).
+    """
+
+    operation: Operation
+    reason: FailureReason
+    fault: Fault
+    result: int | None
+    detail: str
+    attempts: int
+    retries: int
+    duration_s: float
+    items_sent: int = 0
+    item_count: int = 0
+
+    @property
+    def maybe_accepted(self) -> bool:
+        """An upload timed out after every item went out: only the final ACK is missing, and
+        the vehicle may well hold the mission. Verify by downloading before uploading again."""
+        return (
+            self.operation is Operation.UPLOAD
+            and self.reason is FailureReason.TIMEOUT
+            and self.item_count > 0
+            and self.items_sent == self.item_count
+        )
+
+    @property
+    def retry_later(self) -> bool:
+        """Whether trying the same transfer again later is reasonable.
+
+        True for timeouts and for NO_SPACE (ArduPilot refuses uploads with it while booting:
+        "Only 0 items are supported"); the daemon decides, e.g. from HEARTBEAT.system_status.
+        """
+        return self.reason is FailureReason.TIMEOUT or self.result == MavMissionResult.NO_SPACE
+
+    def to_exception(self) -> ProtocolError:
+        """The error to raise for this failure: local or remote, as ``fault`` says."""
+        result = "" if self.result is None else f" ({_result_name(self.result)})"
+        text = f"mission {self.operation.value} failed: {self.reason.value}{result}: {self.detail}"
+        if self.fault is Fault.LOCAL:
+            return LocalProtocolError(text)
+        return RemoteProtocolError(text)
+
+
+Event = UploadSucceeded | DownloadSucceeded | ClearSucceeded | TransferFailed
+
+
+def _result_name(result: int) -> str:
+    try:
+        return MavMissionResult(result).name
+    except ValueError:
+        return str(result)
+
+
+class _State(Enum):
+    IDLE = "idle"
+    UPLOAD_AWAIT_FIRST_REQUEST = "upload_await_first_request"
+    UPLOAD_SENDING_ITEMS = "upload_sending_items"
+    DOWNLOAD_AWAIT_COUNT = "download_await_count"
+    DOWNLOAD_AWAIT_ITEM = "download_await_item"
+    CLEAR_AWAIT_ACK = "clear_await_ack"
+
+
+_OPERATION_OF: Final = {
+    _State.UPLOAD_AWAIT_FIRST_REQUEST: Operation.UPLOAD,
+    _State.UPLOAD_SENDING_ITEMS: Operation.UPLOAD,
+    _State.DOWNLOAD_AWAIT_COUNT: Operation.DOWNLOAD,
+    _State.DOWNLOAD_AWAIT_ITEM: Operation.DOWNLOAD,
+    _State.CLEAR_AWAIT_ACK: Operation.CLEAR,
+}
+
+_MISSION_MESSAGES: Final = frozenset(
+    {
+        "MISSION_ACK",
+        "MISSION_COUNT",
+        "MISSION_REQUEST",
+        "MISSION_REQUEST_INT",
+        "MISSION_ITEM",
+        "MISSION_ITEM_INT",
+        "MISSION_REQUEST_LIST",
+        "MISSION_CLEAR_ALL",
+    }
+)
+
+
+class MissionClient:
+    """Mission-protocol client for one vehicle component and one mission type.
+
+    Parameters
+    ----------
+    own_system, own_component : int
+        Our MAVLink address; messages the vehicle addresses to someone else (e.g. the
+        operator's GCS doing its own transfer) are ignored.
+    target_system, target_component : int
+        The vehicle's address. ``target_component=0`` accepts answers from any component.
+    mission_type : MavMissionType
+        Which list this client transfers; ``ALL`` only for :meth:`start_clear`.
+    config : MissionProtocolConfig
+        Timeouts and retries.
+
+    Examples
+    --------
+    >>> client = MissionClient(own_system=250, own_component=190, target_system=1)
+    >>> client.start_clear(now_s=0.0)
+    >>> [m.get_type() for m in client.messages_to_send()], client.next_deadline()
+    (['MISSION_CLEAR_ALL'], 1.5)
+    """
+
+    def __init__(
+        self,
+        *,
+        own_system: int,
+        own_component: int,
+        target_system: int,
+        target_component: int = 1,
+        mission_type: int = MavMissionType.MISSION,
+        config: MissionProtocolConfig | None = None,
+    ) -> None:
+        for name, value in (
+            ("own_system", own_system),
+            ("own_component", own_component),
+            ("target_system", target_system),
+            ("target_component", target_component),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
+                raise InputError(f"MissionClient {name}={value!r} must be an int in [0, 255]")
+        if own_system == 0 or target_system == 0:
+            raise InputError("MissionClient own_system and target_system must not be 0 (broadcast)")
+        try:
+            self.mission_type = MavMissionType(mission_type)
+        except ValueError as exc:
+            raise InputError(
+                f"MissionClient mission_type={mission_type!r} is not a MAV_MISSION_TYPE"
+            ) from exc
+        self.own_system = own_system
+        self.own_component = own_component
+        self.target_system = target_system
+        self.target_component = target_component
+        self.config = config if config is not None else MissionProtocolConfig()
+        self.ignored_messages = 0
+        """Mission-protocol messages dropped: other sender, addressee or type, stale, unexpected."""
+        self._state = _State.IDLE
+        self._outbox: list[Any] = []
+        self._events: deque[Event] = deque()
+        self._deadline: float | None = None
+        self._started_s = 0.0
+        self._attempts = 0
+        self._retries = 0
+        self._step_retries = 0
+        self._upload: tuple[MissionItem, ...] = ()
+        self._sent_seqs: set[int] = set()
+        self._last_sent_seq: int | None = None
+        self._reply_to = target_component
+        self._download_count = 0
+        self._downloaded: list[MissionItem] = []
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def busy(self) -> bool:
+        """Whether a transfer is running."""
+        return self._state is not _State.IDLE
+
+    @property
+    def state(self) -> str:
+        """The state's name, for logs and tests."""
+        return self._state.value
+
+    def start_upload(self, items: Sequence[MissionItem], now_s: float) -> None:
+        """Start uploading ``items`` (seq 0..n-1, this client's mission type).
+
+        Raises
+        ------
+        LocalProtocolError
+            If a transfer is running, ``items`` is empty (use :meth:`start_clear`: an empty
+            upload means "clear", and MAVSDK's vehicle side freezes after one), or the items
+            are not numbered 0..n-1 or are of another mission type.
+        """
+        self._require_idle("upload")
+        if self.mission_type is MavMissionType.ALL:
+            raise LocalProtocolError(
+                "cannot upload with mission_type ALL; use MISSION, FENCE or RALLY"
+            )
+        items = tuple(items)
+        if not items:
+            raise LocalProtocolError("empty upload: use start_clear() to remove a mission")
+        if len(items) > 65535:
+            raise LocalProtocolError(f"{len(items)} items do not fit MISSION_COUNT (max 65535)")
+        for index, item in enumerate(items):
+            if not isinstance(item, MissionItem):
+                raise LocalProtocolError(
+                    f"items[{index}] is {type(item).__name__}, not MissionItem"
+                )
+            if item.seq != index:
+                raise LocalProtocolError(
+                    f"items[{index}].seq is {item.seq}; items must be numbered 0..n-1"
+                )
+            if item.mission_type != self.mission_type:
+                raise LocalProtocolError(
+                    f"items[{index}].mission_type is {item.mission_type!r}, client is {self.mission_type!r}"
+                )
+        self._begin(_State.UPLOAD_AWAIT_FIRST_REQUEST, now_s)
+        self._upload = items
+        self._sent_seqs = set()
+        self._last_sent_seq = None
+        self._send_count()
+        self._deadline = now_s + self.config.timeout_s
+
+    def start_download(self, now_s: float) -> None:
+        """Start reading the vehicle's list.
+
+        Raises
+        ------
+        LocalProtocolError
+            If a transfer is running or this client's mission type is ALL.
+        """
+        self._require_idle("download")
+        if self.mission_type is MavMissionType.ALL:
+            raise LocalProtocolError("cannot download with mission_type ALL")
+        self._begin(_State.DOWNLOAD_AWAIT_COUNT, now_s)
+        self._downloaded = []
+        self._download_count = 0
+        self._send_request_list()
+        self._deadline = now_s + self.config.timeout_s
+
+    def start_clear(self, now_s: float) -> None:
+        """Start clearing the vehicle's list (MISSION_CLEAR_ALL).
+
+        Raises
+        ------
+        LocalProtocolError
+            If a transfer is running.
+        """
+        self._require_idle("clear")
+        self._begin(_State.CLEAR_AWAIT_ACK, now_s)
+        self._send_clear_all()
+        self._deadline = now_s + self.config.timeout_s
+
+    def cancel(self, now_s: float) -> None:
+        """Abandon the running transfer: tell the vehicle (OPERATION_CANCELLED) and fail it.
+
+        Raises
+        ------
+        LocalProtocolError
+            If no transfer is running.
+        """
+        if self._state is _State.IDLE:
+            raise LocalProtocolError("cancel(): no transfer is running")
+        self._send_ack(MavMissionResult.OPERATION_CANCELLED)
+        self._fail(
+            now_s,
+            FailureReason.CANCELLED,
+            Fault.LOCAL,
+            MavMissionResult.OPERATION_CANCELLED,
+            "cancelled by the caller",
+        )
+
+    def receive_message(self, msg: Any, now_s: float) -> None:
+        """Feed one decoded MAVLink message (any type; the irrelevant ones are ignored)."""
+        kind = msg.get_type()
+        if kind not in _MISSION_MESSAGES:
+            return
+        if not self._is_for_us(msg):
+            self.ignored_messages += 1
+            return
+        handler = _TRANSITIONS.get((self._state, kind))
+        if handler is None:
+            self.ignored_messages += 1
+            return
+        handler(self, msg, now_s)
+
+    def messages_to_send(self) -> list[Any]:
+        """The pymavlink messages to send now, in order (the caller packs them)."""
+        outbox, self._outbox = self._outbox, []
+        return outbox
+
+    def next_deadline(self) -> float | None:
+        """When :meth:`handle_timer` should next be called (``now_s`` scale), None if idle."""
+        return self._deadline
+
+    def handle_timer(self, now_s: float) -> None:
+        """Act on an expired deadline: resend, count a retry, or fail; no-op before it."""
+        if self._deadline is None or now_s < self._deadline:
+            return
+        if self._step_retries >= self.config.max_retries:
+            self._fail_timeout(now_s)
+            return
+        self._step_retries += 1
+        self._retries += 1
+        state = self._state
+        if state is _State.UPLOAD_AWAIT_FIRST_REQUEST:
+            self._send_count()
+            self._deadline = now_s + self.config.timeout_s
+        elif state is _State.UPLOAD_SENDING_ITEMS:
+            # The vehicle drives an upload and re-requests lost items itself: just wait. Once
+            # every item went out, the final ACK (or the last item) may be lost: send the last
+            # item again. A vehicle still waiting for it takes it; PX4 re-sends its ACK for a
+            # duplicate last item; ArduPilot NACKs it (INVALID_SEQUENCE, not fatal); MAVSDK
+            # ignores it.
+            if self._all_items_sent():
+                self._outbox.append(self._item_message(len(self._upload) - 1))
+            self._deadline = now_s + self.config.timeout_s
+        elif state is _State.DOWNLOAD_AWAIT_COUNT:
+            self._send_request_list()
+            self._deadline = now_s + self.config.timeout_s
+        elif state is _State.DOWNLOAD_AWAIT_ITEM:
+            self._send_request_int(len(self._downloaded))
+            self._deadline = now_s + self.config.item_timeout_s
+        elif state is _State.CLEAR_AWAIT_ACK:
+            self._send_clear_all()
+            self._deadline = now_s + self.config.timeout_s
+
+    def next_event(self) -> Event | None:
+        """The oldest event not yet read, or None."""
+        return self._events.popleft() if self._events else None
+
+    # ------------------------------------------------------------------ filtering
+
+    def _is_for_us(self, msg: Any) -> bool:
+        if msg.get_srcSystem() != self.target_system:
+            return False
+        if self.target_component != 0 and msg.get_srcComponent() != self.target_component:
+            return False
+        if getattr(msg, "target_system", 0) not in (0, self.own_system):
+            return False
+        if getattr(msg, "target_component", 0) not in (0, self.own_component):
+            return False
+        if self.mission_type is MavMissionType.ALL:
+            return True
+        return int(getattr(msg, "mission_type", 0)) == self.mission_type
+
+    # ------------------------------------------------------------------ transitions
+
+    def _on_upload_request(self, msg: Any, now_s: float) -> None:
+        seq = int(msg.seq)
+        count = len(self._upload)
+        if self._state is _State.UPLOAD_AWAIT_FIRST_REQUEST:
+            if seq != 0:
+                # A late request from an earlier transfer; the vehicle restarts at 0 on COUNT.
+                self.ignored_messages += 1
+                return
+            self._state = _State.UPLOAD_SENDING_ITEMS
+        if seq >= count:
+            self._send_ack(MavMissionResult.INVALID_SEQUENCE)
+            self._fail(
+                now_s,
+                FailureReason.PROTOCOL_VIOLATION,
+                Fault.REMOTE,
+                MavMissionResult.INVALID_SEQUENCE,
+                f"vehicle requested item {seq} of a {count}-item mission",
+            )
+            return
+        if seq in self._sent_seqs:
+            self._retries += 1  # the vehicle lost our item (or we lost its first request)
+        else:
+            self._step_retries = 0  # progress
+        self._sent_seqs.add(seq)
+        self._last_sent_seq = seq
+        self._reply_to = self._reply_component(msg)
+        self._outbox.append(self._item_message(seq))
+        self._deadline = now_s + self.config.timeout_s
+
+    def _on_upload_ack(self, msg: Any, now_s: float) -> None:
+        result = int(msg.type)
+        count = len(self._upload)
+        if result == MavMissionResult.ACCEPTED:
+            if not self._all_items_sent():
+                self.ignored_messages += 1  # stale ACK of an earlier transfer
+                return
+            self._succeed(
+                UploadSucceeded(
+                    item_count=count,
+                    attempts=self._attempts,
+                    retries=self._retries,
+                    duration_s=now_s - self._started_s,
+                )
+            )
+            return
+        if result == MavMissionResult.INVALID_SEQUENCE:
+            self._retries += 1  # ArduPilot: out-of-order item, it keeps requesting
+            return
+        self._fail(
+            now_s,
+            FailureReason.ERROR_ACK,
+            Fault.REMOTE,
+            _result_or_int(result),
+            f"vehicle refused the upload with {_result_name(result)}",
+        )
+
+    def _on_download_count(self, msg: Any, now_s: float) -> None:
+        count = int(msg.count)
+        if count > self.config.max_items:
+            self._send_ack(MavMissionResult.NO_SPACE)
+            self._fail(
+                now_s,
+                FailureReason.PROTOCOL_VIOLATION,
+                Fault.REMOTE,
+                MavMissionResult.NO_SPACE,
+                f"vehicle announced {count} items, more than max_items={self.config.max_items}",
+            )
+            return
+        self._step_retries = 0
+        if count == 0:
+            self._send_ack(MavMissionResult.ACCEPTED)
+            self._succeed_download(now_s)
+            return
+        self._download_count = count
+        self._state = _State.DOWNLOAD_AWAIT_ITEM
+        self._send_request_int(0)
+        self._deadline = now_s + self.config.item_timeout_s
+
+    def _on_download_item(self, msg: Any, now_s: float) -> None:
+        expected = len(self._downloaded)
+        if int(msg.seq) != expected:
+            self.ignored_messages += 1  # out of order or duplicate: re-requested on the timer
+            return
+        try:
+            item = item_from_message(msg)
+        except RemoteProtocolError as exc:
+            self._send_ack(MavMissionResult.ERROR)
+            self._fail(now_s, FailureReason.PROTOCOL_VIOLATION, Fault.REMOTE, None, str(exc))
+            return
+        self._downloaded.append(item)
+        self._step_retries = 0
+        if len(self._downloaded) == self._download_count:
+            self._send_ack(MavMissionResult.ACCEPTED)
+            self._succeed_download(now_s)
+            return
+        self._send_request_int(expected + 1)
+        self._deadline = now_s + self.config.item_timeout_s
+
+    def _on_download_duplicate_count(self, msg: Any, now_s: float) -> None:
+        # Our REQUEST_LIST was resent and both copies were answered; nothing to do.
+        self.ignored_messages += 1
+
+    def _on_error_ack(self, msg: Any, now_s: float) -> None:
+        result = int(msg.type)
+        if result == MavMissionResult.ACCEPTED:
+            self.ignored_messages += 1  # not an answer to anything we sent in this state
+            return
+        self._fail(
+            now_s,
+            FailureReason.ERROR_ACK,
+            Fault.REMOTE,
+            _result_or_int(result),
+            f"vehicle refused the {_OPERATION_OF[self._state].value} with {_result_name(result)}",
+        )
+
+    def _on_clear_ack(self, msg: Any, now_s: float) -> None:
+        result = int(msg.type)
+        if result != MavMissionResult.ACCEPTED:
+            self._on_error_ack(msg, now_s)
+            return
+        self._succeed(
+            ClearSucceeded(
+                attempts=self._attempts,
+                retries=self._retries,
+                duration_s=now_s - self._started_s,
+            )
+        )
+
+    # ------------------------------------------------------------------ helpers
+
+    def _require_idle(self, what: str) -> None:
+        if self._state is not _State.IDLE:
+            running = _OPERATION_OF[self._state].value
+            raise LocalProtocolError(
+                f"cannot start a {what} to system {self.target_system}: a {running} is running"
+            )
+
+    def _begin(self, state: _State, now_s: float) -> None:
+        self._state = state
+        self._started_s = now_s
+        self._attempts = 0
+        self._retries = 0
+        self._step_retries = 0
+
+    def _all_items_sent(self) -> bool:
+        return (
+            len(self._sent_seqs) == len(self._upload)
+            and self._last_sent_seq == len(self._upload) - 1
+        )
+
+    def _item_message(self, seq: int) -> Any:
+        return item_to_message(
+            self._upload[seq], target_system=self.target_system, target_component=self._reply_to
+        )
+
+    def _reply_component(self, msg: Any) -> int:
+        return self.target_component if self.target_component != 0 else int(msg.get_srcComponent())
+
+    def _send_count(self) -> None:
+        self._attempts += 1
+        self._outbox.append(
+            mavlink2.MAVLink_mission_count_message(
+                target_system=self.target_system,
+                target_component=self.target_component,
+                count=len(self._upload),
+                mission_type=int(self.mission_type),
+            )
+        )
+
+    def _send_request_list(self) -> None:
+        self._attempts += 1
+        self._outbox.append(
+            mavlink2.MAVLink_mission_request_list_message(
+                target_system=self.target_system,
+                target_component=self.target_component,
+                mission_type=int(self.mission_type),
+            )
+        )
+
+    def _send_request_int(self, seq: int) -> None:
+        self._outbox.append(
+            mavlink2.MAVLink_mission_request_int_message(
+                target_system=self.target_system,
+                target_component=self.target_component,
+                seq=seq,
+                mission_type=int(self.mission_type),
+            )
+        )
+
+    def _send_clear_all(self) -> None:
+        self._attempts += 1
+        self._outbox.append(
+            mavlink2.MAVLink_mission_clear_all_message(
+                target_system=self.target_system,
+                target_component=self.target_component,
+                mission_type=int(self.mission_type),
+            )
+        )
+
+    def _send_ack(self, result: MavMissionResult) -> None:
+        self._outbox.append(
+            mavlink2.MAVLink_mission_ack_message(
+                target_system=self.target_system,
+                target_component=self.target_component,
+                type=int(result),
+                mission_type=int(self.mission_type),
+            )
+        )
+
+    def _succeed(self, event: Event) -> None:
+        self._events.append(event)
+        self._reset()
+
+    def _succeed_download(self, now_s: float) -> None:
+        self._succeed(
+            DownloadSucceeded(
+                items=tuple(self._downloaded),
+                attempts=self._attempts,
+                retries=self._retries,
+                duration_s=now_s - self._started_s,
+            )
+        )
+
+    def _fail_timeout(self, now_s: float) -> None:
+        state = self._state
+        waits = {
+            _State.UPLOAD_AWAIT_FIRST_REQUEST: "a MISSION_REQUEST for MISSION_COUNT",
+            _State.UPLOAD_SENDING_ITEMS: (
+                "the MISSION_ACK after the last item (the vehicle may have the mission)"
+                if self._all_items_sent()
+                else f"the request after item {self._last_sent_seq}"
+            ),
+            _State.DOWNLOAD_AWAIT_COUNT: "MISSION_COUNT",
+            _State.DOWNLOAD_AWAIT_ITEM: f"item {len(self._downloaded)} of {self._download_count}",
+            _State.CLEAR_AWAIT_ACK: "the MISSION_ACK of MISSION_CLEAR_ALL",
+        }
+        self._fail(
+            now_s,
+            FailureReason.TIMEOUT,
+            Fault.REMOTE,
+            None,
+            f"no answer from system {self.target_system}: waited for {waits[state]} "
+            f"through {self._step_retries} retries",
+        )
+
+    def _fail(
+        self,
+        now_s: float,
+        reason: FailureReason,
+        fault: Fault,
+        result: int | None,
+        detail: str,
+    ) -> None:
+        self._events.append(
+            TransferFailed(
+                operation=_OPERATION_OF[self._state],
+                reason=reason,
+                fault=fault,
+                result=result,
+                detail=detail,
+                attempts=self._attempts,
+                retries=self._retries,
+                duration_s=now_s - self._started_s,
+                items_sent=len(self._sent_seqs) if self._state in _UPLOAD_STATES else 0,
+                item_count=len(self._upload) if self._state in _UPLOAD_STATES else 0,
+            )
+        )
+        self._reset()
+
+    def _reset(self) -> None:
+        self._state = _State.IDLE
+        self._deadline = None
+        self._upload = ()
+        self._sent_seqs = set()
+        self._last_sent_seq = None
+        self._downloaded = []
+        self._download_count = 0
+
+
+def _result_or_int(result: int) -> int:
+    try:
+        return MavMissionResult(result)
+    except ValueError:
+        return result
+
+
+_UPLOAD_STATES: Final = frozenset({_State.UPLOAD_AWAIT_FIRST_REQUEST, _State.UPLOAD_SENDING_ITEMS})
+
+_Handler = Callable[[MissionClient, Any, float], None]
+
+# The whole protocol: which message each state acts on, and how. Everything else is ignored.
+_TRANSITIONS: Final[dict[tuple[_State, str], _Handler]] = {
+    (_State.UPLOAD_AWAIT_FIRST_REQUEST, "MISSION_REQUEST_INT"): MissionClient._on_upload_request,
+    (_State.UPLOAD_AWAIT_FIRST_REQUEST, "MISSION_REQUEST"): MissionClient._on_upload_request,
+    (_State.UPLOAD_AWAIT_FIRST_REQUEST, "MISSION_ACK"): MissionClient._on_upload_ack,
+    (_State.UPLOAD_SENDING_ITEMS, "MISSION_REQUEST_INT"): MissionClient._on_upload_request,
+    (_State.UPLOAD_SENDING_ITEMS, "MISSION_REQUEST"): MissionClient._on_upload_request,
+    (_State.UPLOAD_SENDING_ITEMS, "MISSION_ACK"): MissionClient._on_upload_ack,
+    (_State.DOWNLOAD_AWAIT_COUNT, "MISSION_COUNT"): MissionClient._on_download_count,
+    (_State.DOWNLOAD_AWAIT_COUNT, "MISSION_ACK"): MissionClient._on_error_ack,
+    (_State.DOWNLOAD_AWAIT_ITEM, "MISSION_ITEM_INT"): MissionClient._on_download_item,
+    (_State.DOWNLOAD_AWAIT_ITEM, "MISSION_ITEM"): MissionClient._on_download_item,
+    (_State.DOWNLOAD_AWAIT_ITEM, "MISSION_COUNT"): MissionClient._on_download_duplicate_count,
+    (_State.DOWNLOAD_AWAIT_ITEM, "MISSION_ACK"): MissionClient._on_error_ack,
+    (_State.CLEAR_AWAIT_ACK, "MISSION_ACK"): MissionClient._on_clear_ack,
+}

@@ -1,0 +1,244 @@
+"""Mission planner: one task for one vehicle -> the mission items to upload.
+
+What this is for: turning "vehicle V goes to task T" into a short MAVLink mission from the
+configured template: (home,) takeoff, the task waypoint with its acceptance radius and loiter
+(hold) time, then hold there, return to launch, or land there. ArduPilot vehicles (known from
+HEARTBEAT.autopilot) get their home item at seq 0, which ArduPilot overwrites with its own home;
+exactly one item is marked current, because MAVSDK's vehicle side refuses an upload without one.
+
+What it must not do: no I/O, no clock, no protocol state. It returns values; the client uploads.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+from gcs_alloc.errors import InputError
+from gcs_alloc.mission.items import MavAutopilot, MavCmd, MavFrame, MissionItem
+
+__all__ = [
+    "EndAction",
+    "GeoPoint",
+    "MissionTemplate",
+    "PlannedMission",
+    "plan_task_mission",
+]
+
+
+class EndAction(Enum):
+    """What the vehicle does after the task."""
+
+    HOLD = "hold"
+    """Loiter at the task without time limit (MAV_CMD_NAV_LOITER_UNLIM)."""
+    RTL = "rtl"
+    """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
+    LAND = "land"
+    """Land at the task (MAV_CMD_NAV_LAND)."""
+
+
+def _check_finite(owner: str, name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise InputError(f"{owner}.{name} must be a finite number, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class GeoPoint:
+    """A position: latitude/longitude in degrees (WGS84) and altitude relative to home in m."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_rel_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("lat_deg", "lon_deg", "alt_rel_m"):
+            _check_finite("GeoPoint", name, getattr(self, name))
+        if not -90.0 <= self.lat_deg <= 90.0:
+            raise InputError(f"GeoPoint.lat_deg={self.lat_deg} is outside [-90, 90]")
+        if not -180.0 <= self.lon_deg <= 180.0:
+            raise InputError(f"GeoPoint.lon_deg={self.lon_deg} is outside [-180, 180]")
+
+    @property
+    def lat_degE7(self) -> int:
+        """Latitude as the MAVLink int32 (degE7)."""
+        return round(self.lat_deg * 1e7)
+
+    @property
+    def lon_degE7(self) -> int:
+        """Longitude as the MAVLink int32 (degE7)."""
+        return round(self.lon_deg * 1e7)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionTemplate:
+    """The shape of every task mission (the config's ``[mission]`` table).
+
+    Parameters
+    ----------
+    takeoff_alt_rel_m : float
+        Takeoff altitude above home, m (> 0).
+    acceptance_radius_m : float
+        Radius around the task within which it counts as reached, m (>= 0).
+    loiter_time_s : float
+        Time to hold at the task before the end action, s (>= 0).
+    end_action : EndAction
+        Hold at the task, return to launch, or land at the task.
+    include_takeoff : bool
+        Start with a takeoff item (turn off for vehicles that are always airborne).
+    """
+
+    takeoff_alt_rel_m: float = 10.0
+    acceptance_radius_m: float = 2.0
+    loiter_time_s: float = 0.0
+    end_action: EndAction = EndAction.HOLD
+    include_takeoff: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("takeoff_alt_rel_m", "acceptance_radius_m", "loiter_time_s"):
+            _check_finite("MissionTemplate", name, getattr(self, name))
+        if self.takeoff_alt_rel_m <= 0.0:
+            raise InputError(
+                f"MissionTemplate.takeoff_alt_rel_m={self.takeoff_alt_rel_m} must be > 0"
+            )
+        if self.acceptance_radius_m < 0.0:
+            raise InputError(
+                f"MissionTemplate.acceptance_radius_m={self.acceptance_radius_m} must be >= 0"
+            )
+        if self.loiter_time_s < 0.0:
+            raise InputError(f"MissionTemplate.loiter_time_s={self.loiter_time_s} must be >= 0")
+        if not isinstance(self.end_action, EndAction):
+            raise InputError(
+                f"MissionTemplate.end_action must be one of "
+                f"{[e.value for e in EndAction]}, got {self.end_action!r}"
+            )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlannedMission:
+    """The items to upload and where the task is among them.
+
+    ``task_seq`` is the seq whose MISSION_ITEM_REACHED means "the task is reached".
+    """
+
+    items: tuple[MissionItem, ...]
+    task_seq: int
+    has_home_item: bool
+
+
+def plan_task_mission(
+    *,
+    task: GeoPoint,
+    start: GeoPoint,
+    template: MissionTemplate,
+    autopilot: int,
+    home_alt_amsl_m: float = 0.0,
+    home: GeoPoint | None = None,
+) -> PlannedMission:
+    """Plan the mission that takes one vehicle to one task.
+
+    Parameters
+    ----------
+    task : GeoPoint
+        Where to go; ``alt_rel_m`` is the altitude above home at the task (> 0 unless landing).
+    start : GeoPoint
+        The vehicle's current position; the takeoff item is placed there (PX4 uses its
+        lat/lon, ArduPilot takes off where it stands).
+    template : MissionTemplate
+        Takeoff altitude, acceptance radius, loiter time and end action.
+    autopilot : int
+        HEARTBEAT.autopilot of the vehicle; :attr:`MavAutopilot.ARDUPILOTMEGA` adds the home
+        item at seq 0.
+    home_alt_amsl_m : float
+        Home altitude above mean sea level, m, for the ArduPilot home item (ArduPilot replaces
+        the item with its own home; the value only has to be plausible).
+    home : GeoPoint | None
+        Home position for the home item; ``start`` when None.
+
+    Returns
+    -------
+    PlannedMission
+        Items with seq from 0, the first real (non-home) item marked current.
+
+    Examples
+    --------
+    >>> plan = plan_task_mission(task=GeoPoint(lat_deg=47.3978, lon_deg=8.5456, alt_rel_m=20),
+    ...                          start=GeoPoint(lat_deg=47.3977, lon_deg=8.5455),
+    ...                          template=MissionTemplate(), autopilot=MavAutopilot.PX4)
+    >>> [item.command.name for item in plan.items]
+    ['NAV_TAKEOFF', 'NAV_WAYPOINT', 'NAV_LOITER_UNLIM']
+    """
+    _check_finite("plan_task_mission", "home_alt_amsl_m", home_alt_amsl_m)
+    if task.alt_rel_m <= 0.0 and template.end_action is not EndAction.LAND:
+        raise InputError(f"task.alt_rel_m={task.alt_rel_m} must be > 0 (above home)")
+    rel = MavFrame.GLOBAL_RELATIVE_ALT_INT
+    nan = math.nan
+    # Built without seq/current; both are assigned below so that they cannot disagree.
+    bodies: list[dict[str, object]] = []
+    has_home = autopilot == MavAutopilot.ARDUPILOTMEGA
+    if has_home:
+        where = home if home is not None else start
+        bodies.append(
+            {
+                "frame": MavFrame.GLOBAL_INT,
+                "command": MavCmd.NAV_WAYPOINT,
+                "x": where.lat_degE7,
+                "y": where.lon_degE7,
+                "z": float(home_alt_amsl_m),
+            }
+        )
+    if template.include_takeoff:
+        bodies.append(
+            {
+                "frame": rel,
+                "command": MavCmd.NAV_TAKEOFF,
+                "param4": nan,  # yaw: keep current heading
+                "x": start.lat_degE7,
+                "y": start.lon_degE7,
+                "z": float(template.takeoff_alt_rel_m),
+            }
+        )
+    task_index = len(bodies)
+    bodies.append(
+        {
+            "frame": rel,
+            "command": MavCmd.NAV_WAYPOINT,
+            "param1": float(template.loiter_time_s),  # hold time at the waypoint, s
+            "param2": float(template.acceptance_radius_m),
+            "param3": 0.0,  # pass through the waypoint centre
+            "param4": nan,  # yaw: unchanged
+            "x": task.lat_degE7,
+            "y": task.lon_degE7,
+            "z": float(task.alt_rel_m),
+        }
+    )
+    if template.end_action is EndAction.HOLD:
+        bodies.append(
+            {
+                "frame": rel,
+                "command": MavCmd.NAV_LOITER_UNLIM,
+                "param4": nan,
+                "x": task.lat_degE7,
+                "y": task.lon_degE7,
+                "z": float(task.alt_rel_m),
+            }
+        )
+    elif template.end_action is EndAction.RTL:
+        bodies.append({"frame": MavFrame.MISSION, "command": MavCmd.NAV_RETURN_TO_LAUNCH})
+    else:
+        bodies.append(
+            {
+                "frame": rel,
+                "command": MavCmd.NAV_LAND,
+                "param4": nan,
+                "x": task.lat_degE7,
+                "y": task.lon_degE7,
+                "z": 0.0,
+            }
+        )
+    first_real = 1 if has_home else 0
+    items = tuple(
+        MissionItem(seq=seq, current=seq == first_real, **body)  # type: ignore[arg-type]
+        for seq, body in enumerate(bodies)
+    )
+    return PlannedMission(items=items, task_seq=task_index, has_home_item=has_home)
