@@ -100,10 +100,19 @@ def paper_like(rng: np.random.Generator) -> Problem:
                   base.task_mean_m + rng.normal(0, 1.0, (4, 2)))
 
 
+def fleet(rng: np.random.Generator) -> Problem:
+    # A larger fleet at the density of the others: where L = d·m is large enough for the
+    # sigma points' spread √(L+κ) to matter.
+    m = int(rng.integers(15, 26))
+    side = 12.0 * np.sqrt(m)
+    return _build(rng.uniform(0, side, (m, 2)), [_cov2(rng, 0.5, 5, 4) for _ in range(m)],
+                  rng.uniform(0, side, (m, 2)))
+
+
 FAMILIES: dict[str, Callable[[np.random.Generator], Problem]] = {
     "heterogeneous": heterogeneous, "anisotropic": anisotropic, "clustered": clustered,
     "rectangular": rectangular, "3-D": three_d, "uncertain tasks": uncertain_tasks,
-    "paper-like": paper_like,
+    "paper-like": paper_like, "fleet 15-25": fleet,
 }
 
 

@@ -28,7 +28,7 @@ from gcs_alloc.alloc import Problem, Task, Vehicle
 from gcs_alloc.alloc.costs import DistanceCost
 from gcs_alloc.alloc.expected import expected_cost_sigma
 from gcs_alloc.alloc.framework import cost_at, propagate_allocation
-from gcs_alloc.alloc.policies import FRAMEWORK_SIGMA
+from gcs_alloc.alloc.policies import FRAMEWORK_SIGMA, PAPER_SIGMA
 from gcs_alloc.alloc.sigma import stacked_sigma_points
 
 
@@ -91,9 +91,10 @@ def main(argv: list[str] | None = None) -> int:
     propagate_allocation(fleet(4, 2, 0), cost, FRAMEWORK_SIGMA, method="fast")
 
     print(f"machine: {os.cpu_count()} cores; framework sigma points {FRAMEWORK_SIGMA.to_dict()}")
+    print("fast s: default sigma points (Julier κ=1, spread √(L+1)); κ=3−L s: the paper's (spread √3)")
     print(f"| {'m':>5} | {'d':>1} | {'2L+1':>6} | {'naive s':>10} | {'fast s':>8} | {'speed-up':>9} | "
-          f"{'fast peak MB':>12} | {'same':>5} | {'expected s':>10} |")
-    print(f"|{'-' * 7}|{'-' * 3}|{'-' * 8}|{'-' * 12}|{'-' * 10}|{'-' * 11}|{'-' * 14}|{'-' * 7}|{'-' * 12}|")
+          f"{'fast peak MB':>12} | {'same':>5} | {'κ=3−L s':>8} | {'expected s':>10} |")
+    print(f"|{'-' * 7}|{'-' * 3}|{'-' * 8}|{'-' * 12}|{'-' * 10}|{'-' * 11}|{'-' * 14}|{'-' * 7}|{'-' * 10}|{'-' * 12}|")
     for d in args.dims:
         for m in args.sizes:
             prob = fleet(m, d, seed=m * 10 + d)
@@ -111,10 +112,12 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 t_naive, same = est, "-"
                 naive_txt = f"{est:6.0f} est."
+            t_paper, _ = timed(lambda: propagate_allocation(prob, cost, PAPER_SIGMA, method="fast"),
+                               repeat)
             t_exp, _ = timed(lambda: linear_sum_assignment(expected_cost_sigma(prob, cost).mean),
                              3 if m <= 1000 else 1)
             print(f"| {m:>5} | {d} | {k_total:>6} | {naive_txt:>10} | {t_fast:8.4f} | "
-                  f"{t_naive / t_fast:8.0f}× | {mem:12.1f} | {same:>5} | {t_exp:10.4f} |", flush=True)
+                  f"{t_naive / t_fast:8.0f}× | {mem:12.1f} | {same:>5} | {t_paper:8.4f} | {t_exp:10.4f} |", flush=True)
     return 0
 
 

@@ -54,26 +54,31 @@ def expected_cost_sigma(problem: Problem, cost_model: CostModel,
     for dim, cols in groups:
         if not cols.any():
             continue
+        every = bool(cols.all())
         spread, wm, wc = _unit_spread(params, dim)
-        # Vehicle offsets: rows of the symmetric root, scaled (points 1..d are +, d+1..2d are −).
+        vmean = problem.vehicle_mean_m
+        tmean = problem.task_mean_m if every else problem.task_mean_m[cols]
         off_v = spread * problem.vehicle_sqrt_m  # (m, d, d): off_v[i, k] is the k-th offset
-        plus_v = problem.vehicle_mean_m[None, :, :] + off_v.transpose(1, 0, 2)
-        minus_v = problem.vehicle_mean_m[None, :, :] - off_v.transpose(1, 0, 2)
-        costs = [centre[None]]
-        costs.append(cost_at(cost_model, problem, plus_v, problem.task_mean_m))
-        if dim == 2 * d:
-            off_t = spread * problem.task_sqrt_m
-            plus_t = problem.task_mean_m[None, :, :] + off_t.transpose(1, 0, 2)
-            costs.append(cost_at(cost_model, problem, problem.vehicle_mean_m, plus_t))
-        costs.append(cost_at(cost_model, problem, minus_v, problem.task_mean_m))
-        if dim == 2 * d:
-            minus_t = problem.task_mean_m[None, :, :] - off_t.transpose(1, 0, 2)
-            costs.append(cost_at(cost_model, problem, problem.vehicle_mean_m, minus_t))
-        stack = np.concatenate(costs, axis=0)[:, :, cols]  # (2·dim+1, m, n_cols)
+        off_t = spread * (problem.task_sqrt_m if every else problem.task_sqrt_m[cols])
+        # Points in filterpy's order: centre, +vehicle offsets, (+task offsets), −vehicle, (−task).
+        # One (m, n_cols) matrix per point, summed as it comes: no stacked copy.
+        costs = [centre.copy() if every else centre[:, cols]]
+        for sign in (1.0, -1.0):
+            for k in range(d):
+                costs.append(np.asarray(cost_model(vmean + sign * off_v[:, k, :], tmean), dtype=np.float64))
+            if dim == 2 * d:
+                for k in range(d):
+                    costs.append(np.asarray(cost_model(vmean, tmean + sign * off_t[:, k, :]),
+                                            dtype=np.float64))
         with np.errstate(invalid="ignore"):
-            mu = np.tensordot(wm, stack, axes=1)
-            dev = stack - mu[None]
-            v = np.tensordot(wc, dev * dev, axes=1)
+            mu = np.zeros_like(costs[0])
+            for w, c in zip(wm, costs):
+                mu += w * c
+            v = np.zeros_like(mu)
+            for w, c in zip(wc, costs):
+                c -= mu
+                c *= c
+                v += w * c
         mean[:, cols] = mu
         var[:, cols] = v
     forbidden = problem.forbidden

@@ -118,8 +118,7 @@ def _reduced_transposed(cost: np.ndarray, u: np.ndarray, v: np.ndarray,
     return rt
 
 
-@njit(cache=True, parallel=True)
-def _repair(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray,
+def _repair_impl(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray,
             owners: np.ndarray, new_rows: np.ndarray, point_index: np.ndarray,
             out: np.ndarray, m_out: int, n_real: int) -> int:  # pragma: no cover - jit
     """For group g (row ``owners[g]`` replaced by each of ``new_rows[g, k]``) write the optimal
@@ -221,6 +220,14 @@ def _repair(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndar
     return steps
 
 
+# One body, two compilations: threads pay off from a few hundred rows; below that their start-up
+# costs more than the work.
+_repair_parallel = njit(cache=True, parallel=True)(_repair_impl)
+_repair_serial = njit(cache=True)(_repair_impl)
+#: Below this many (groups × columns) the serial kernel is used.
+PARALLEL_MIN_WORK = 50_000
+
+
 def repair_rows(cost: FloatArray, u: FloatArray, v: FloatArray, col4row: IntArray,
                 owners: IntArray, new_rows: FloatArray, point_index: IntArray,
                 out: NDArray[np.intp], m_out: int, n_real: int) -> int:
@@ -236,6 +243,7 @@ def repair_rows(cost: FloatArray, u: FloatArray, v: FloatArray, col4row: IntArra
     row4col = np.empty(n, np.int64)
     row4col[col4row] = np.arange(n)
     rt = _reduced_transposed(np.ascontiguousarray(cost), u, v, row4col)
-    return int(_repair(rt, v, col4row, row4col, owners.astype(np.int64),
+    kernel = _repair_parallel if len(owners) * n >= PARALLEL_MIN_WORK else _repair_serial
+    return int(kernel(rt, v, col4row, row4col, owners.astype(np.int64),
                        np.ascontiguousarray(new_rows, dtype=np.float64),
                        point_index.astype(np.int64), out, m_out, n_real))

@@ -121,3 +121,15 @@ def test_auto_takes_the_naive_path_where_the_fast_one_does_not_apply():
     assert (res.point_assignments[:, 0] == 1).all()  # a never gets x
     with pytest.raises(InputError, match="fast"):
         propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
+
+
+def test_parallel_kernel_gives_the_serial_kernels_answers(monkeypatch):
+    import gcs_alloc.alloc.fast as fast
+
+    rng = np.random.default_rng(7)
+    prob = random_problem(rng, 30, 25, 3, uncertain=True)
+    monkeypatch.setattr(fast, "PARALLEL_MIN_WORK", 10**12)
+    serial = propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
+    monkeypatch.setattr(fast, "PARALLEL_MIN_WORK", 0)
+    parallel = propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
+    np.testing.assert_array_equal(serial.point_assignments, parallel.point_assignments)
