@@ -1,0 +1,491 @@
+"""The vehicle registry: every (sysid, compid)'s latest good state, built from parsed MAVLink.
+
+What this is for: the daemon feeds each parsed message with :meth:`VehicleRegistry.ingest` and asks
+:meth:`VehicleRegistry.state` at decision time. The registry decodes through ``codec``, keeps the
+last good value of each message kind, refuses absurd telemetry while keeping the last good state
+(and counts refusals per vehicle and reason), chooses the covariance source (``state``), converts to
+the local ENU frame (``geo``), and flags a system id that two vehicles seem to share.
+
+What it must not do: read clocks (every method takes ``now_s``, monotonic seconds), touch sockets,
+propagate states in time (``propagate``) or decide anything about allocation.
+
+Theory of operation:
+
+* Positions and velocities come from GLOBAL_POSITION_INT only; the other messages feed the
+  covariance choice, identity and mission progress.
+* Messages from a component whose HEARTBEAT says it is not a flight controller (GCS, camera,
+  companion computer, ...) are ignored.
+* A position far from the last accepted one (more than ``jump_min_distance_m`` and faster than
+  ``max_speed_m_s``) is held back as a *pending jump* and rejected with ``POSITION_JUMP``; if the
+  next fix agrees with it the vehicle really moved (an estimator reset) and it is accepted. Two
+  vehicles on one sysid alternate, so their fixes never agree twice in a row: the state stays with
+  one of them, and ``jump_count_for_conflict`` jumps within ``conflict_window_s`` flag a conflict.
+* One (sysid, compid) sending HEARTBEATs with two (MAV_TYPE, autopilot) identities within
+  ``conflict_window_s`` is also flagged. A conflict clears after a window without new evidence.
+* ``time_boot_ms`` stepping back by more than ``reboot_backstep_ms`` is reported as a reboot (the
+  daemon must ask for its streams again).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Final
+
+import numpy as np
+
+from gcs_alloc.errors import InputError
+from gcs_alloc.geo import LocalFrame, vec_ned_to_enu
+from gcs_alloc.telemetry.codec import (
+    Decoded,
+    EkfStatusReport,
+    EstimatorStatus,
+    GlobalPosition,
+    GlobalPositionCov,
+    GpsRaw,
+    Heartbeat,
+    MissionCurrent,
+    MissionItemReached,
+    Odometry,
+    RejectReason,
+    TelemetryRejected,
+    decode,
+)
+from gcs_alloc.telemetry.state import (
+    ConflictKind,
+    RegistryConfig,
+    Sample,
+    SourceSamples,
+    SysidConflict,
+    VehicleKey,
+    VehicleState,
+    select_covariance,
+)
+
+__all__ = [
+    "IngestOutcome",
+    "IngestStatus",
+    "RegistryEvent",
+    "RegistryEventKind",
+    "VehicleRegistry",
+]
+
+_EARTH_RADIUS_M: Final = 6_371_008.8
+_TIME_TOLERANCE_S: Final = 1e-9
+
+
+class IngestStatus(StrEnum):
+    """What :meth:`VehicleRegistry.ingest` did with a message."""
+
+    ACCEPTED = "accepted"
+    IGNORED = "ignored"  # a message type we do not use, or from a non-vehicle component
+    REJECTED = "rejected"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class IngestOutcome:
+    """The result of ingesting one message; ``reason``/``detail`` are set when rejected."""
+
+    key: VehicleKey
+    status: IngestStatus
+    message_name: str
+    decoded: Decoded | None = None
+    reason: RejectReason | None = None
+    detail: str = ""
+
+
+class RegistryEventKind(StrEnum):
+    """Things the daemon should react to or log."""
+
+    VEHICLE_APPEARED = "vehicle_appeared"
+    VEHICLE_REBOOTED = "vehicle_rebooted"
+    SYSID_CONFLICT = "sysid_conflict"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RegistryEvent:
+    """One event, stamped with the ``now_s`` of the message that caused it."""
+
+    kind: RegistryEventKind
+    key: VehicleKey
+    time_s: float
+    detail: str
+
+
+def _ground_distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    """Great-circle distance (haversine, spherical earth): plenty for jump detection."""
+    p1, p2 = math.radians(lat1), math.radians(lat2)
+    dp = p2 - p1
+    dl = math.radians(lon2 - lon1)
+    a = math.sin(dp / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    return 2.0 * _EARTH_RADIUS_M * math.asin(min(1.0, math.sqrt(a)))
+
+
+@dataclass(slots=True)
+class _Record:
+    """Mutable per-vehicle bookkeeping (private; values handed out are frozen)."""
+
+    position: Sample[GlobalPosition] | None = None
+    pending_jump: Sample[GlobalPosition] | None = None
+    global_position_cov: Sample[GlobalPositionCov] | None = None
+    odometry: Sample[Odometry] | None = None
+    gps_raw: Sample[GpsRaw] | None = None
+    estimator_status: Sample[EstimatorStatus] | None = None
+    ekf_status: Sample[EkfStatusReport] | None = None
+    heartbeat: Sample[Heartbeat] | None = None
+    mission_current: Sample[MissionCurrent] | None = None
+    last_reached_seq: int | None = None
+    identities_seen_s: dict[tuple[int, int], float] = field(default_factory=dict)
+    last_seen_s: float = 0.0
+    rejections: Counter[RejectReason] = field(default_factory=Counter)
+
+
+class VehicleRegistry:
+    """The latest state of every vehicle heard, keyed by (sysid, compid).
+
+    Parameters
+    ----------
+    config
+        Freshness, defaults and detection thresholds.
+    frame
+        The local ENU frame for ``VehicleState.position_enu_m``; may be set later with
+        :meth:`set_frame` (e.g. the first vehicle's home), states have no ENU position until then.
+
+    Examples
+    --------
+    >>> from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+    >>> tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    >>> rx = mavlink2.MAVLink(None)
+    >>> reg = VehicleRegistry(RegistryConfig(), LocalFrame(lat_deg=47.0, lon_deg=8.0, alt_m=500.0))
+    >>> pos = mavlink2.MAVLink_global_position_int_message(0, 470000000, 80000000, 510000, 10000,
+    ...                                                   0, 0, 0, 65535)
+    >>> [msg] = rx.parse_buffer(pos.pack(tx))
+    >>> reg.ingest(msg, now_s=10.0).status.value
+    'accepted'
+    >>> state = reg.state(VehicleKey(1, 1), now_s=10.0)
+    >>> state.cov_source.value, [round(float(x), 3) for x in state.position_enu_m]
+    ('default', [0.0, 0.0, 10.0])
+    """
+
+    def __init__(self, config: RegistryConfig, frame: LocalFrame | None = None) -> None:
+        self._config = config
+        self._frame = frame
+        self._records: dict[VehicleKey, _Record] = {}
+        self._ignored_keys: set[VehicleKey] = set()
+        self._conflicts: dict[int, SysidConflict] = {}
+        self._jump_times: dict[int, deque[float]] = {}
+        self._events: list[RegistryEvent] = []
+        self._rejections_total: Counter[RejectReason] = Counter()
+        self._last_now_s: float = -math.inf
+
+    # --- configuration ---------------------------------------------------------------------------
+
+    @property
+    def config(self) -> RegistryConfig:
+        """The registry's settings."""
+        return self._config
+
+    @property
+    def frame(self) -> LocalFrame | None:
+        """The local ENU frame, if set."""
+        return self._frame
+
+    def set_frame(self, frame: LocalFrame) -> None:
+        """Set (or replace) the local frame; states computed afterwards use it."""
+        self._frame = frame
+
+    # --- input -----------------------------------------------------------------------------------
+
+    def _check_time(self, now_s: float) -> None:
+        if not math.isfinite(now_s):
+            raise InputError(f"now_s must be finite, got {now_s!r}")
+        if now_s < self._last_now_s - _TIME_TOLERANCE_S:
+            raise InputError(
+                f"now_s went backwards: {now_s!r} after {self._last_now_s!r} "
+                "(use a monotonic clock)"
+            )
+        self._last_now_s = max(self._last_now_s, now_s)
+
+    def ingest(self, msg: Any, now_s: float) -> IngestOutcome:
+        """Take one message parsed by pymavlink's generated codec, received at ``now_s``.
+
+        Returns
+        -------
+        IngestOutcome
+            ``REJECTED`` (with the reason, also counted) leaves the vehicle's last good state as
+            it was; ``IGNORED`` for messages the registry does not use.
+        """
+        self._check_time(now_s)
+        key = VehicleKey(int(msg.get_srcSystem()), int(msg.get_srcComponent()))
+        name = str(msg.get_type())
+        try:
+            decoded = decode(msg)
+        except TelemetryRejected as exc:
+            return self._reject(key, name, exc.reason, str(exc), now_s)
+        if decoded is None:
+            return IngestOutcome(key=key, status=IngestStatus.IGNORED, message_name=name)
+        if isinstance(decoded, Heartbeat) and not decoded.is_vehicle:
+            self._ignored_keys.add(key)
+            return IngestOutcome(
+                key=key, status=IngestStatus.IGNORED, message_name=name, decoded=decoded
+            )
+        if key in self._ignored_keys and not isinstance(decoded, Heartbeat):
+            return IngestOutcome(
+                key=key, status=IngestStatus.IGNORED, message_name=name, decoded=decoded
+            )
+        self._ignored_keys.discard(key)
+        return self._apply(key, name, decoded, now_s)
+
+    def _record(self, key: VehicleKey, now_s: float) -> _Record:
+        rec = self._records.get(key)
+        if rec is None:
+            rec = _Record()
+            self._records[key] = rec
+            self._events.append(
+                RegistryEvent(
+                    kind=RegistryEventKind.VEHICLE_APPEARED, key=key, time_s=now_s, detail=""
+                )
+            )
+        rec.last_seen_s = now_s
+        return rec
+
+    def _reject(
+        self, key: VehicleKey, name: str, reason: RejectReason, detail: str, now_s: float
+    ) -> IngestOutcome:
+        self._rejections_total[reason] += 1
+        rec = self._records.get(key)
+        if rec is not None:
+            rec.rejections[reason] += 1
+        return IngestOutcome(
+            key=key, status=IngestStatus.REJECTED, message_name=name, reason=reason, detail=detail
+        )
+
+    def _apply(self, key: VehicleKey, name: str, decoded: Decoded, now_s: float) -> IngestOutcome:
+        rec = self._record(key, now_s)
+        ok = IngestOutcome(
+            key=key, status=IngestStatus.ACCEPTED, message_name=name, decoded=decoded
+        )
+        if isinstance(decoded, GlobalPosition):
+            return self._apply_position(key, rec, name, decoded, now_s, ok)
+        if isinstance(decoded, Heartbeat):
+            self._apply_heartbeat(key, rec, decoded, now_s)
+        elif isinstance(decoded, GlobalPositionCov):
+            rec.global_position_cov = Sample(value=decoded, time_s=now_s)
+        elif isinstance(decoded, Odometry):
+            rec.odometry = Sample(value=decoded, time_s=now_s)
+        elif isinstance(decoded, GpsRaw):
+            rec.gps_raw = Sample(value=decoded, time_s=now_s)
+        elif isinstance(decoded, EstimatorStatus):
+            rec.estimator_status = Sample(value=decoded, time_s=now_s)
+        elif isinstance(decoded, EkfStatusReport):
+            rec.ekf_status = Sample(value=decoded, time_s=now_s)  # kept for logs, never a cov
+        elif isinstance(decoded, MissionCurrent):
+            rec.mission_current = Sample(value=decoded, time_s=now_s)
+        elif isinstance(decoded, MissionItemReached):
+            rec.last_reached_seq = decoded.seq
+        return ok
+
+    def _apply_heartbeat(self, key: VehicleKey, rec: _Record, hb: Heartbeat, now_s: float) -> None:
+        rec.heartbeat = Sample(value=hb, time_s=now_s)
+        identity = (int(hb.mav_type), int(hb.autopilot))
+        rec.identities_seen_s[identity] = now_s
+        window = self._config.conflict_window_s
+        recent = sorted(i for i, t in rec.identities_seen_s.items() if now_s - t <= window)
+        for i in [i for i, t in rec.identities_seen_s.items() if now_s - t > window]:
+            del rec.identities_seen_s[i]
+        if len(recent) > 1:
+            detail = (
+                f"HEARTBEATs from {key} within {window:g} s name (MAV_TYPE, autopilot) "
+                f"{', '.join(str(i) for i in recent)}"
+            )
+            self._flag_conflict(key, ConflictKind.HEARTBEAT_IDENTITY, detail, now_s)
+
+    def _apply_position(
+        self,
+        key: VehicleKey,
+        rec: _Record,
+        name: str,
+        pos: GlobalPosition,
+        now_s: float,
+        ok: IngestOutcome,
+    ) -> IngestOutcome:
+        cfg = self._config
+        last = rec.position
+        if last is not None:
+            if pos.time_boot_ms + cfg.reboot_backstep_ms < last.value.time_boot_ms:
+                self._events.append(
+                    RegistryEvent(
+                        kind=RegistryEventKind.VEHICLE_REBOOTED,
+                        key=key,
+                        time_s=now_s,
+                        detail=(
+                            f"time_boot_ms stepped back from {last.value.time_boot_ms} "
+                            f"to {pos.time_boot_ms}"
+                        ),
+                    )
+                )
+            if self._is_jump(last, pos, now_s):
+                pending = rec.pending_jump
+                if pending is not None and not self._is_jump(pending, pos, now_s):
+                    # Two fixes in a row agree on the new place: the vehicle really is there.
+                    rec.pending_jump = None
+                    rec.position = Sample(value=pos, time_s=now_s)
+                    return ok
+                rec.pending_jump = Sample(value=pos, time_s=now_s)
+                dist = _ground_distance_m(
+                    last.value.lat_deg, last.value.lon_deg, pos.lat_deg, pos.lon_deg
+                )
+                self._note_jump(key, dist, now_s)
+                return self._reject(
+                    key,
+                    name,
+                    RejectReason.POSITION_JUMP,
+                    f"{name}: fix {dist:.0f} m from the last accepted one "
+                    f"{now_s - last.time_s:.3f} s earlier",
+                    now_s,
+                )
+        rec.pending_jump = None
+        rec.position = Sample(value=pos, time_s=now_s)
+        return ok
+
+    def _is_jump(self, ref: Sample[GlobalPosition], pos: GlobalPosition, now_s: float) -> bool:
+        cfg = self._config
+        dist = _ground_distance_m(ref.value.lat_deg, ref.value.lon_deg, pos.lat_deg, pos.lon_deg)
+        dt = max(0.0, now_s - ref.time_s)
+        return dist > max(cfg.jump_min_distance_m, cfg.max_speed_m_s * dt)
+
+    def _note_jump(self, key: VehicleKey, dist_m: float, now_s: float) -> None:
+        cfg = self._config
+        times = self._jump_times.setdefault(key.sysid, deque())
+        times.append(now_s)
+        while times and now_s - times[0] > cfg.conflict_window_s:
+            times.popleft()
+        if len(times) >= cfg.jump_count_for_conflict:
+            detail = (
+                f"{len(times)} position jumps (last {dist_m:.0f} m) from {key} "
+                f"within {cfg.conflict_window_s:g} s"
+            )
+            self._flag_conflict(key, ConflictKind.POSITION_JUMPS, detail, now_s)
+
+    def _flag_conflict(
+        self, key: VehicleKey, kind: ConflictKind, detail: str, now_s: float
+    ) -> None:
+        existing = self.conflict(key.sysid, now_s)
+        first = existing.first_evidence_s if existing is not None else now_s
+        self._conflicts[key.sysid] = SysidConflict(
+            sysid=key.sysid,
+            kind=kind,
+            detail=detail,
+            first_evidence_s=first,
+            last_evidence_s=now_s,
+        )
+        if existing is None:
+            self._events.append(
+                RegistryEvent(
+                    kind=RegistryEventKind.SYSID_CONFLICT, key=key, time_s=now_s, detail=detail
+                )
+            )
+
+    # --- queries ---------------------------------------------------------------------------------
+
+    def keys(self) -> list[VehicleKey]:
+        """Every vehicle heard from (sorted), with or without a position yet."""
+        return sorted(self._records)
+
+    def last_seen_s(self, key: VehicleKey) -> float | None:
+        """Arrival time of the last decodable message from ``key`` (a held-back jump counts)."""
+        rec = self._records.get(key)
+        return None if rec is None else rec.last_seen_s
+
+    def heartbeat(self, key: VehicleKey) -> Heartbeat | None:
+        """The last HEARTBEAT of ``key``."""
+        rec = self._records.get(key)
+        return None if rec is None or rec.heartbeat is None else rec.heartbeat.value
+
+    def conflict(self, sysid: int, now_s: float) -> SysidConflict | None:
+        """The active shared-sysid conflict of ``sysid``, if evidence is recent enough."""
+        c = self._conflicts.get(sysid)
+        if c is None:
+            return None
+        if now_s - c.last_evidence_s > self._config.conflict_window_s:
+            del self._conflicts[sysid]
+            return None
+        return c
+
+    def rejection_counts(self, key: VehicleKey | None = None) -> Mapping[RejectReason, int]:
+        """Rejections per reason: of one vehicle, or in total (including unknown senders)."""
+        if key is None:
+            return dict(self._rejections_total)
+        rec = self._records.get(key)
+        return {} if rec is None else dict(rec.rejections)
+
+    def drain_events(self) -> list[RegistryEvent]:
+        """Events since the last call, oldest first."""
+        events, self._events = self._events, []
+        return events
+
+    def state(self, key: VehicleKey, now_s: float) -> VehicleState | None:
+        """The latest state of ``key`` (``None`` before its first accepted position).
+
+        ``now_s`` only decides whether a shared-sysid conflict is still active: the state is as of
+        its own fix time ``VehicleState.time_s``; use ``propagate`` to bring it to ``now_s``.
+        """
+        rec = self._records.get(key)
+        if rec is None or rec.position is None:
+            return None
+        pos = rec.position.value
+        t = rec.position.time_s
+        samples = SourceSamples(
+            global_position_cov=rec.global_position_cov,
+            odometry=rec.odometry,
+            gps_raw=rec.gps_raw,
+            estimator_status=rec.estimator_status,
+        )
+        cov_local, source, cov_time_s = select_covariance(
+            samples, ref_time_s=t, config=self._config
+        )
+        vel_local = vec_ned_to_enu(pos.vel_ned_m_s)
+        frame = self._frame
+        if frame is None:
+            position_enu = None
+            vel = vel_local
+            cov = cov_local
+        else:
+            position_enu = frame.to_enu_m(pos.lat_deg, pos.lon_deg, pos.alt_msl_m)
+            vel = frame.vec_enu_at_point_to_frame(vel_local, pos.lat_deg, pos.lon_deg)
+            cov = frame.cov_enu_at_point_to_frame(cov_local, pos.lat_deg, pos.lon_deg)
+        hb = rec.heartbeat
+        mc = rec.mission_current
+        return VehicleState(
+            key=key,
+            time_s=t,
+            time_boot_ms=pos.time_boot_ms,
+            lat_deg=pos.lat_deg,
+            lon_deg=pos.lon_deg,
+            alt_msl_m=pos.alt_msl_m,
+            alt_rel_m=pos.alt_rel_m,
+            heading_deg=pos.heading_deg,
+            position_enu_m=position_enu,
+            velocity_enu_m_s=np.asarray(vel, dtype=np.float64),
+            cov_enu_m2=cov,
+            cov_local_enu_m2=cov_local,
+            cov_source=source,
+            cov_time_s=cov_time_s,
+            heartbeat=None if hb is None else hb.value,
+            heartbeat_time_s=None if hb is None else hb.time_s,
+            mission_current=None if mc is None else mc.value,
+            last_reached_seq=rec.last_reached_seq,
+            sysid_conflict=self.conflict(key.sysid, now_s),
+        )
+
+    def states(self, now_s: float) -> dict[VehicleKey, VehicleState]:
+        """:meth:`state` of every vehicle that has a position, by key (sorted)."""
+        out: dict[VehicleKey, VehicleState] = {}
+        for key in sorted(self._records):
+            s = self.state(key, now_s)
+            if s is not None:
+                out[key] = s
+        return out

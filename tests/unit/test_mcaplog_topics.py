@@ -1,0 +1,316 @@
+"""gcs_alloc.mcaplog.topics: names, JSON Schemas, and the message builders.
+
+``jsonschema`` is not a dependency, so a small validator for the keywords our schemas use is
+below; it is itself tested against deliberately wrong messages.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from gcs_alloc.errors import InputError
+from gcs_alloc.mcaplog import topics as T
+from gcs_alloc.mcaplog.reader import read_finished
+from gcs_alloc.mcaplog.writer import McapLogWriter
+
+# --- a minimal JSON Schema validator (draft-07 keywords used by our schemas) -----------------
+
+_TYPES = {
+    "object": dict,
+    "array": list,
+    "string": str,
+    "boolean": bool,
+    "null": type(None),
+}
+
+
+def _is_type(value: Any, name: str) -> bool:
+    if name == "integer":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if name == "number":
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    return isinstance(value, _TYPES[name])
+
+
+def schema_errors(value: Any, schema: dict[str, Any], path: str = "$") -> list[str]:
+    errors: list[str] = []
+    if "type" in schema:
+        types = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
+        if not any(_is_type(value, t) for t in types):
+            return [f"{path}: {value!r} is not {types}"]
+    if "const" in schema and value != schema["const"]:
+        errors.append(f"{path}: {value!r} != {schema['const']!r}")
+    if "oneOf" in schema:
+        matches = sum(1 for s in schema["oneOf"] if not schema_errors(value, s, path))
+        if matches != 1:
+            errors.append(f"{path}: matches {matches} of oneOf")
+    if "minimum" in schema and value < schema["minimum"]:
+        errors.append(f"{path}: {value} < {schema['minimum']}")
+    if "maximum" in schema and value > schema["maximum"]:
+        errors.append(f"{path}: {value} > {schema['maximum']}")
+    if isinstance(value, dict):
+        for key in schema.get("required", []):
+            if key not in value:
+                errors.append(f"{path}: missing {key!r}")
+        props = schema.get("properties", {})
+        for key, item in value.items():
+            if key in props:
+                errors.extend(schema_errors(item, props[key], f"{path}.{key}"))
+            elif isinstance(schema.get("additionalProperties"), dict):
+                errors.extend(schema_errors(item, schema["additionalProperties"], f"{path}.{key}"))
+    if isinstance(value, list):
+        if "minItems" in schema and len(value) < schema["minItems"]:
+            errors.append(f"{path}: {len(value)} items < {schema['minItems']}")
+        if "maxItems" in schema and len(value) > schema["maxItems"]:
+            errors.append(f"{path}: {len(value)} items > {schema['maxItems']}")
+        if "items" in schema:
+            for i, item in enumerate(value):
+                errors.extend(schema_errors(item, schema["items"], f"{path}[{i}]"))
+    return errors
+
+
+# --- sample messages for every topic ---------------------------------------------------------
+
+COV = np.array([[4.0, 0.5, 0.1], [0.5, 9.0, 0.2], [0.1, 0.2, 16.0]])
+
+
+def location() -> dict[str, Any]:
+    return T.location_fix_message(
+        timestamp_ns=1_765_000_000_123_456_789,
+        frame_id="vehicle/1/1",
+        lat_deg=47.397742,
+        lon_deg=8.545594,
+        alt_m=498.0,
+        cov_enu_m2=COV,
+    )
+
+
+def samples() -> dict[str, dict[str, Any]]:
+    heartbeat = mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(
+        mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    )
+    raw = T.raw_telemetry_message(
+        data=heartbeat,
+        link="udpin:127.0.0.1:14540",
+        arrival_monotonic_s=12.5,
+        msg_name="HEARTBEAT",
+    )
+    assert raw is not None
+    return {
+        T.vehicle_location_topic(1, 1).name: location(),
+        T.TASKS_GEOJSON.name: T.geojson_message(
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "geometry": {"type": "Point", "coordinates": [8.5, 47.4]},
+                        "properties": {"task": "t1"},
+                    },
+                ],
+            }
+        ),
+        T.RAW_TELEMETRY.name: raw,
+        T.ALLOCATION_INPUT.name: {
+            "decision_id": 1,
+            "decision_monotonic_s": 100.0,
+            "software_version": "0.1.0",
+            "policy": "expected",
+            "policy_params": {},
+            "cost": {"kind": "distance"},
+            "seed": 7,
+            "frame": {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 488.0},
+            "vehicles": [
+                {
+                    "id": 1,
+                    "sysid": 1,
+                    "compid": 1,
+                    "position_m": [1.0, 2.0, 3.0],
+                    "covariance_m2": COV.tolist(),
+                    "cov_source": "default",
+                    "age_s": 0.2,
+                }
+            ],
+            "tasks": [{"id": "t1", "position_m": [10.0, 0.0]}],
+        },
+        T.DECISION.name: {
+            "decision_id": 1,
+            "decision_monotonic_s": 100.0,
+            "policy": "expected",
+            "assignment": {"1": "t1", "2": None},
+            "expected_cost": 12.5,
+            "confidence": 0.9,
+            "applied": True,
+        },
+        T.UPLOAD_RESULT.name: {
+            "vehicle_id": 1,
+            "sysid": 1,
+            "compid": 1,
+            "decision_id": 1,
+            "items": [{"seq": 0}],
+            "attempts": 1,
+            "retries": 2,
+            "result": "accepted",
+            "mav_mission_result": 0,
+            "duration_s": 0.4,
+            "verified": True,
+        },
+        T.DAEMON_EVENTS.name: {"kind": "start", "message": "gcs-alloc 0.1.0", "monotonic_s": 0.0},
+    }
+
+
+@pytest.mark.parametrize("topic_name", list(samples()))
+def test_sample_messages_validate_against_their_schema(topic_name: str) -> None:
+    topic = T.topic_for(topic_name)
+    assert topic is not None
+    assert schema_errors(samples()[topic_name], dict(topic.schema)) == []
+
+
+def test_the_validator_catches_wrong_messages() -> None:
+    schema = dict(T.LOCATION_FIX_SCHEMA)
+    bad = location()
+    bad["position_covariance"] = bad["position_covariance"][:8]
+    assert schema_errors(bad, schema)
+    bad = location()
+    bad["position_covariance_type"] = 4
+    assert schema_errors(bad, schema)
+    bad = location()
+    del bad["frame_id"]
+    assert schema_errors(bad, schema)
+    bad = samples()[T.DECISION.name]
+    bad["assignment"] = {"1": 2.5}
+    assert schema_errors(bad, dict(T.DECISION_SCHEMA))
+
+
+def test_location_fix_fields_as_foxglove_defines_them() -> None:
+    m = location()
+    assert set(m) == {
+        "timestamp",
+        "frame_id",
+        "latitude",
+        "longitude",
+        "altitude",
+        "position_covariance",
+        "position_covariance_type",
+    }
+    assert m["timestamp"] == {"sec": 1_765_000_000, "nsec": 123_456_789}
+    # ENU row-major: [0][1] is element 1, [1][0] element 3, [2][2] element 8.
+    assert m["position_covariance"] == COV.reshape(-1).tolist()
+    assert m["position_covariance_type"] == 3 == int(T.PositionCovarianceType.KNOWN)
+    assert all(isinstance(x, float) for x in m["position_covariance"])
+
+
+def test_location_fix_refuses_nan_and_wrong_shapes() -> None:
+    with pytest.raises(InputError, match="cov_enu_m2\\[1\\]\\[1\\]"):
+        T.location_fix_message(
+            timestamp_ns=0,
+            frame_id="",
+            lat_deg=0,
+            lon_deg=0,
+            alt_m=0,
+            cov_enu_m2=np.diag([1.0, math.nan, 1.0]),
+        )
+    with pytest.raises(InputError, match="3x3"):
+        T.location_fix_message(
+            timestamp_ns=0, frame_id="", lat_deg=0, lon_deg=0, alt_m=0, cov_enu_m2=np.eye(2)
+        )
+    with pytest.raises(InputError, match="timestamp_ns"):
+        T.location_fix_message(
+            timestamp_ns=1.5,  # type: ignore[arg-type]
+            frame_id="",
+            lat_deg=0,
+            lon_deg=0,
+            alt_m=0,
+            cov_enu_m2=np.eye(3),
+        )
+
+
+def test_geojson_is_one_string_that_parses_back() -> None:
+    fc = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "geometry": {"type": "LineString", "coordinates": [[8.5, 47.4], [8.6, 47.5]]},
+                "properties": {"vehicle": 1, "task": "t1"},
+            }
+        ],
+    }
+    m = T.geojson_message(fc)
+    assert list(m) == ["geojson"] and json.loads(m["geojson"]) == fc
+    with pytest.raises(InputError, match="GeoJSON"):
+        T.geojson_message({"features": []})
+
+
+def test_vehicle_topic_names() -> None:
+    t = T.vehicle_location_topic(12, 1)
+    assert t.name == "/vehicle/12/1/location" and t.schema_name == "foxglove.LocationFix"
+    assert T.parse_vehicle_location_topic(t.name) == (12, 1)
+    assert T.parse_vehicle_location_topic("/vehicle/300/1/location") is None
+    assert T.parse_vehicle_location_topic("/tasks") is None
+    assert T.topic_for("/tasks") is T.TASKS_GEOJSON
+    assert T.topic_for("/nope") is None
+    with pytest.raises(InputError, match="sysid"):
+        T.vehicle_location_topic(256, 1)
+
+
+def test_schemas_are_titled_by_their_schema_name_and_names_are_unique() -> None:
+    all_topics = [*T.STATIC_TOPICS, T.vehicle_location_topic(1, 1)]
+    assert len({t.name for t in all_topics}) == len(all_topics)
+    for t in all_topics:
+        decoded = json.loads(t.schema_bytes())
+        assert decoded["title"] == t.schema_name
+        assert decoded["type"] == "object"
+
+
+def signing_packet(key: bytes) -> bytes:
+    mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    packet: bytes = mavlink2.MAVLink_setup_signing_message(1, 1, key, 123456).pack(mav)
+    return packet
+
+
+def test_raw_telemetry_records_what_arrived_and_never_setup_signing() -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=5, srcComponent=1)
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)
+    m = T.raw_telemetry_message(data=hb, link="l", arrival_monotonic_s=1.25)
+    assert m is not None
+    assert base64.b64decode(m["data_b64"]) == hb
+    assert (m["sysid"], m["compid"], m["msgid"]) == (5, 1, 0)
+    key = bytes(range(1, 33))
+    packet = signing_packet(key)
+    assert T.raw_telemetry_message(data=packet, link="l", arrival_monotonic_s=1) is None
+    # Several frames in one datagram, one of them SETUP_SIGNING: dropped whole.
+    assert (
+        T.raw_telemetry_message(data=hb + signing_packet(key) + hb, link="l", arrival_monotonic_s=1)
+        is None
+    )
+    # Garbage around it cannot hide it either.
+    assert T.contains_setup_signing(b"\x00junk" + signing_packet(key))
+    assert not T.contains_setup_signing(hb + hb)
+
+
+def test_every_message_of_a_written_log_validates() -> None:
+    buf = io.BytesIO()
+    w = McapLogWriter(buf, software_version="test")
+    w.start(now_s=0.0)
+    for name, message in samples().items():
+        topic = T.topic_for(name)
+        assert topic is not None
+        w.register(topic)
+        w.write(topic, message, log_time_ns=1, publish_time_ns=1, now_s=0.0)
+    w.finish(now_s=0.0)
+    buf.seek(0)
+    logged = list(read_finished(buf))
+    assert len(logged) == len(samples())
+    for m in logged:
+        topic = T.topic_for(m.topic)
+        assert topic is not None and topic.schema_name == m.schema_name
+        assert schema_errors(m.data, dict(topic.schema)) == [], m.topic

@@ -1,0 +1,417 @@
+"""gcs_alloc.telemetry.registry/state: covariance source order, freshness, rejection, conflicts.
+
+Every message is packed by a "vehicle" codec and parsed by a "GCS" codec; time is advanced by
+hand (``now_s``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from gcs_alloc.errors import InputError
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.telemetry.codec import RejectReason
+from gcs_alloc.telemetry.registry import (
+    IngestStatus,
+    RegistryEventKind,
+    VehicleRegistry,
+)
+from gcs_alloc.telemetry.state import (
+    COVARIANCE_SOURCE_ORDER,
+    ConflictKind,
+    CovarianceSource,
+    RegistryConfig,
+    VehicleKey,
+)
+
+NAN = math.nan
+HOME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
+LAT_E7, LON_E7 = 473977420, 85455940
+V1 = VehicleKey(1, 1)
+
+
+class Vehicle:
+    """One simulated sender: packs messages as (sysid, compid) and has them parsed by a GCS."""
+
+    def __init__(self, sysid: int = 1, compid: int = 1) -> None:
+        self.tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.rx = mavlink2.MAVLink(None)
+
+    def __call__(self, msg: Any) -> Any:
+        [parsed] = self.rx.parse_buffer(msg.pack(self.tx))
+        return parsed
+
+    def gpi(
+        self,
+        *,
+        t_ms: int = 1000,
+        lat: int = LAT_E7,
+        lon: int = LON_E7,
+        alt: int = 498_000,
+        vx: int = 0,
+        vy: int = 0,
+        vz: int = 0,
+    ) -> Any:
+        return self(
+            mavlink2.MAVLink_global_position_int_message(
+                t_ms, lat, lon, alt, alt - 488_000, vx, vy, vz, 65535
+            )
+        )
+
+    def cov(self, block: list[list[float]] | None) -> Any:
+        flat = [NAN] + [0.0] * 35 if block is None else [0.0] * 36
+        if block is not None:
+            for i in range(3):
+                for j in range(3):
+                    flat[6 * i + j] = block[i][j]
+        return self(
+            mavlink2.MAVLink_global_position_int_cov_message(
+                1, 2, LAT_E7, LON_E7, 498_000, 10_000, 0.0, 0.0, 0.0, flat
+            )
+        )
+
+    def odometry(self, block: list[list[float]] | None, frame_id: int = 1) -> Any:
+        tri = [NAN] + [0.0] * 20
+        if block is not None:
+            tri = [0.0] * 21
+            tri[0], tri[1], tri[2] = block[0]
+            tri[6], tri[7] = block[1][1], block[1][2]
+            tri[11] = block[2][2]
+        return self(
+            mavlink2.MAVLink_odometry_message(
+                1, frame_id, 12, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, tri, [NAN] * 21
+            )
+        )
+
+    def gps(
+        self,
+        *,
+        eph: int = 120,
+        epv: int = 200,
+        h_acc: int = 1500,
+        v_acc: int = 2500,
+        fix_type: int = 3,
+    ) -> Any:
+        return self(
+            mavlink2.MAVLink_gps_raw_int_message(
+                1, fix_type, LAT_E7, LON_E7, 498_000, eph, epv, 0, 0, 10, 0, h_acc, v_acc
+            )
+        )
+
+    def estimator(self, h: float, v: float) -> Any:
+        return self(
+            mavlink2.MAVLink_estimator_status_message(1, 0x1F, 0.1, 0.2, 0.3, 0, 0, 0, h, v)
+        )
+
+    def heartbeat(
+        self,
+        mav_type: int = mavlink2.MAV_TYPE_QUADROTOR,
+        autopilot: int = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    ) -> Any:
+        return self(mavlink2.MAVLink_heartbeat_message(mav_type, autopilot, 0x51, 4, 4, 3))
+
+
+def registry(**cfg: Any) -> VehicleRegistry:
+    return VehicleRegistry(RegistryConfig(**cfg), HOME)
+
+
+def test_position_velocity_and_default_covariance() -> None:
+    reg, v = registry(), Vehicle()
+    out = reg.ingest(v.gpi(lat=LAT_E7 + 9000, vx=100, vy=-200, vz=50), now_s=1.0)
+    assert out.status is IngestStatus.ACCEPTED
+    s = reg.state(V1, now_s=1.0)
+    assert s is not None
+    assert s.position_enu_m is not None
+    assert s.position_enu_m[0] == pytest.approx(0.0, abs=1e-6)
+    assert s.position_enu_m[1] == pytest.approx(100.1, abs=0.1)  # 0.0009 deg of latitude
+    assert s.position_enu_m[2] == pytest.approx(10.0, abs=0.01)
+    # NED (north 1, east -2, down 0.5) m/s -> ENU (-2, 1, -0.5)
+    # (the tangent plane 100 m north is tilted by 100 m / R = 1.6e-5 rad against the frame)
+    assert np.allclose(s.velocity_enu_m_s, [-2.0, 1.0, -0.5], atol=1e-4)
+    assert s.cov_source is CovarianceSource.DEFAULT
+    assert np.allclose(s.cov_enu_m2, np.diag([100.0, 100.0, 225.0]), rtol=1e-6, atol=1e-2)
+    # at the vehicle's own tangent plane (for foxglove.LocationFix) it is exactly the default
+    assert np.array_equal(s.cov_local_enu_m2, np.diag([100.0, 100.0, 225.0]))
+    assert s.time_s == 1.0 and s.time_boot_ms == 1000
+    with pytest.raises(ValueError):
+        s.cov_enu_m2[0, 0] = 0.0  # read-only
+
+
+def feed_all_sources(reg: VehicleRegistry, v: Vehicle, now_s: float) -> None:
+    reg.ingest(v.cov([[4.0, 1.0, 0.5], [1.0, 9.0, 0.25], [0.5, 0.25, 16.0]]), now_s)
+    reg.ingest(v.odometry([[1.0, 0.2, 0.3], [0.2, 2.0, 0.1], [0.3, 0.1, 3.0]]), now_s)
+    reg.ingest(v.gps(), now_s)
+    reg.ingest(v.estimator(0.8, 1.2), now_s)
+
+
+def test_source_order_falls_back_as_better_sources_go_quiet() -> None:
+    """Stop each source in turn (positions keep coming): the next one in the order takes over."""
+    reg, v = registry(freshness_s=1.0), Vehicle()
+    t = 0.0
+    feed_all_sources(reg, v, t)
+    reg.ingest(v.gpi(), t)
+    expected: dict[CovarianceSource, Any] = {
+        CovarianceSource.GLOBAL_POSITION_INT_COV: [
+            [9.0, 1.0, 0.25],
+            [1.0, 4.0, 0.5],
+            [0.25, 0.5, 16.0],
+        ],
+        CovarianceSource.ODOMETRY: [[2.0, 0.2, -0.1], [0.2, 1.0, -0.3], [-0.1, -0.3, 3.0]],
+        CovarianceSource.GPS_RAW_INT_ACCURACY: np.diag([2.25, 2.25, 6.25]),
+        # PX4's horizontal accuracy is sqrt(var_E + var_N): 0.8^2 / 2 per axis.
+        CovarianceSource.ESTIMATOR_STATUS: np.diag([0.32, 0.32, 1.44]),
+        # HDOP 1.2 * UERE 5 m = 6 m horizontal RMS -> 18 m^2 per axis; VDOP 2 * 5 = 10 m.
+        CovarianceSource.GPS_RAW_INT_DOP: np.diag([18.0, 18.0, 100.0]),
+        CovarianceSource.DEFAULT: np.diag([100.0, 100.0, 225.0]),
+    }
+    seen = []
+    for source in COVARIANCE_SOURCE_ORDER:
+        s = reg.state(V1, now_s=t)
+        assert s is not None
+        seen.append(s.cov_source)
+        assert s.cov_source is source
+        assert np.allclose(s.cov_enu_m2, expected[source], rtol=1e-5, atol=1e-9), source
+        # Two seconds later the current best source stops; everything it outranks goes on.
+        t += 2.0
+        if source is CovarianceSource.GLOBAL_POSITION_INT_COV:
+            reg.ingest(v.odometry([[1.0, 0.2, 0.3], [0.2, 2.0, 0.1], [0.3, 0.1, 3.0]]), t)
+            reg.ingest(v.gps(), t)
+            reg.ingest(v.estimator(0.8, 1.2), t)
+        elif source is CovarianceSource.ODOMETRY:
+            reg.ingest(v.gps(), t)
+            reg.ingest(v.estimator(0.8, 1.2), t)
+        elif source is CovarianceSource.GPS_RAW_INT_ACCURACY:
+            reg.ingest(v.gps(h_acc=0, v_acc=0), t)  # the receiver stops giving accuracy
+            reg.ingest(v.estimator(0.8, 1.2), t)
+        elif source is CovarianceSource.ESTIMATOR_STATUS:
+            reg.ingest(v.gps(h_acc=0, v_acc=0), t)
+        reg.ingest(v.gpi(t_ms=int(1000 + t * 1000)), t)
+    assert seen == list(COVARIANCE_SOURCE_ORDER)
+
+
+def test_nan_first_cov_is_not_sent_and_next_source_is_used() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.cov(None), 0.0)
+    reg.ingest(v.odometry(None), 0.0)
+    reg.ingest(v.gps(), 0.0)
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.cov_source is CovarianceSource.GPS_RAW_INT_ACCURACY
+
+
+def test_odometry_in_a_heading_frame_is_not_used() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.odometry([[1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0]], frame_id=20), 0.0)  # FRD
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.cov_source is CovarianceSource.DEFAULT
+
+
+def test_missing_vertical_takes_the_default_vertical() -> None:
+    reg, v = registry(default_vertical_sigma_m=7.0), Vehicle()
+    reg.ingest(v.gps(h_acc=2000, v_acc=0), 0.0)
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None
+    assert np.allclose(np.diag(s.cov_enu_m2), [4.0, 4.0, 49.0], rtol=1e-6)
+
+
+def test_ekf_status_report_never_becomes_a_covariance() -> None:
+    reg, v = registry(), Vehicle()
+    out = reg.ingest(
+        v(mavlink2.MAVLink_ekf_status_report_message(0x1FF, 0.5, 0.01, 0.02, 0.1, 0)), 0.0
+    )
+    assert out.status is IngestStatus.ACCEPTED
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.cov_source is CovarianceSource.DEFAULT
+
+
+def test_absurd_position_is_rejected_counted_and_last_good_state_kept() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gpi(), 0.0)
+    before = reg.state(V1, 0.0)
+    out = reg.ingest(v.gpi(lat=950_000_000), 0.5)
+    assert out.status is IngestStatus.REJECTED
+    assert out.reason is RejectReason.LATITUDE_OUT_OF_RANGE
+    reg.ingest(v.gpi(lat=0, lon=0), 0.6)
+    reg.ingest(v.gpi(lat=-950_000_000), 0.7)
+    after = reg.state(V1, 0.7)
+    assert before is not None and after is not None
+    assert after.lat_deg == before.lat_deg and after.time_s == 0.0
+    assert reg.rejection_counts(V1) == {
+        RejectReason.LATITUDE_OUT_OF_RANGE: 2,
+        RejectReason.NO_POSITION: 1,
+    }
+    assert reg.rejection_counts()[RejectReason.LATITUDE_OUT_OF_RANGE] == 2
+
+
+def test_absurd_covariance_is_rejected_and_previous_sample_kept() -> None:
+    reg, v = registry(), Vehicle()
+    good = [[4.0, 0.0, 0.0], [0.0, 9.0, 0.0], [0.0, 0.0, 16.0]]
+    reg.ingest(v.cov(good), 0.0)
+    out = reg.ingest(v.cov([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), 0.1)
+    assert out.reason is RejectReason.COVARIANCE_NOT_PSD
+    reg.ingest(v.gpi(), 0.2)
+    s = reg.state(V1, 0.2)
+    assert s is not None and s.cov_source is CovarianceSource.GLOBAL_POSITION_INT_COV
+    assert np.allclose(np.diag(s.cov_enu_m2), [9.0, 4.0, 16.0], rtol=1e-6)
+    assert reg.rejection_counts(V1) == {RejectReason.COVARIANCE_NOT_PSD: 1}
+
+
+def test_non_vehicle_components_are_ignored() -> None:
+    reg = registry()
+    gcs = Vehicle(sysid=255, compid=190)
+    out = reg.ingest(gcs.heartbeat(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID), 0.0)
+    assert out.status is IngestStatus.IGNORED
+    assert reg.ingest(gcs.gpi(), 0.1).status is IngestStatus.IGNORED
+    assert reg.keys() == [] and reg.state(VehicleKey(255, 190), 0.1) is None
+
+
+def test_unused_messages_are_ignored() -> None:
+    reg, v = registry(), Vehicle()
+    out = reg.ingest(v(mavlink2.MAVLink_attitude_message(0, 0.1, 0.2, 0.3, 0, 0, 0)), 0.0)
+    assert out.status is IngestStatus.IGNORED
+
+
+def test_two_heartbeat_identities_on_one_sysid_are_flagged_then_clear() -> None:
+    reg = registry(conflict_window_s=10.0)
+    copter = Vehicle(sysid=7)
+    plane = Vehicle(sysid=7)
+    reg.ingest(copter.heartbeat(), 0.0)
+    reg.ingest(copter.gpi(), 0.0)
+    assert reg.conflict(7, 0.5) is None
+    reg.ingest(plane.heartbeat(mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4), 1.0)
+    c = reg.conflict(7, 1.0)
+    assert c is not None and c.kind is ConflictKind.HEARTBEAT_IDENTITY and c.sysid == 7
+    s = reg.state(VehicleKey(7, 1), 1.0)
+    assert s is not None and s.sysid_conflict is not None
+    kinds = [e.kind for e in reg.drain_events()]
+    assert kinds.count(RegistryEventKind.SYSID_CONFLICT) == 1
+    # Only the copter from now on: the conflict expires one window after the last evidence.
+    for t in np.arange(2.0, 25.0, 1.0):
+        reg.ingest(copter.heartbeat(), float(t))
+    assert reg.conflict(7, 24.0) is None
+
+
+def test_positions_jumping_back_and_forth_flag_a_shared_sysid() -> None:
+    reg = registry(jump_count_for_conflict=3)
+    a, b = Vehicle(sysid=3), Vehicle(sysid=3)
+    reg.ingest(a.gpi(), 0.0)
+    far = LAT_E7 + 450_000  # ~5 km north
+    outcomes = []
+    for k in range(1, 7):
+        t = 0.1 * k
+        src, lat = (b, far) if k % 2 else (a, LAT_E7)
+        outcomes.append(reg.ingest(src.gpi(t_ms=1000 + 100 * k, lat=lat), t))
+    assert [o.status for o in outcomes[::2]] == [IngestStatus.REJECTED] * 3
+    assert all(o.reason is RejectReason.POSITION_JUMP for o in outcomes[::2])
+    s = reg.state(VehicleKey(3, 1), 0.6)
+    assert s is not None and s.lat_deg == pytest.approx(47.397742)  # stayed with the first
+    c = reg.conflict(3, 0.6)
+    assert c is not None and c.kind is ConflictKind.POSITION_JUMPS
+    assert reg.rejection_counts(VehicleKey(3, 1))[RejectReason.POSITION_JUMP] == 3
+
+
+def test_a_real_relocation_is_accepted_on_the_second_agreeing_fix() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gpi(), 0.0)
+    far = LAT_E7 + 450_000
+    first = reg.ingest(v.gpi(t_ms=1100, lat=far), 0.1)
+    second = reg.ingest(v.gpi(t_ms=1200, lat=far + 10), 0.2)
+    assert first.status is IngestStatus.REJECTED and second.status is IngestStatus.ACCEPTED
+    s = reg.state(V1, 0.2)
+    assert s is not None and s.lat_deg == pytest.approx(far / 1e7)
+    assert reg.conflict(1, 0.2) is None
+
+
+def test_fast_but_plausible_motion_is_not_a_jump() -> None:
+    reg, v = registry(max_speed_m_s=150.0), Vehicle()
+    reg.ingest(v.gpi(), 0.0)
+    # 1.2 km in 10 s = 120 m/s: a fast plane, not a jump.
+    out = reg.ingest(v.gpi(t_ms=11_000, lat=LAT_E7 + 108_000), 10.0)
+    assert out.status is IngestStatus.ACCEPTED
+
+
+def test_reboot_and_appearance_events() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gpi(t_ms=600_000), 0.0)
+    reg.ingest(v.gpi(t_ms=601_000), 1.0)
+    reg.ingest(v.gpi(t_ms=500), 2.0)
+    events = reg.drain_events()
+    assert [e.kind for e in events] == [
+        RegistryEventKind.VEHICLE_APPEARED,
+        RegistryEventKind.VEHICLE_REBOOTED,
+    ]
+    assert events[1].time_s == 2.0 and "601000" in events[1].detail
+    assert reg.drain_events() == []
+
+
+def test_mission_progress_and_heartbeat_surface_in_state() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.heartbeat(), 0.0)
+    reg.ingest(v(mavlink2.MAVLink_mission_current_message(seq=2, total=4)), 0.0)
+    reg.ingest(v(mavlink2.MAVLink_mission_item_reached_message(seq=1)), 0.0)
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.heartbeat is not None and s.heartbeat.is_ardupilot
+    assert s.mission_current is not None and s.mission_current.seq == 2
+    assert s.last_reached_seq == 1
+
+
+def test_without_a_frame_there_is_no_enu_position_until_one_is_set() -> None:
+    reg, v = VehicleRegistry(RegistryConfig()), Vehicle()
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.position_enu_m is None
+    reg.set_frame(HOME)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.position_enu_m is not None
+    assert np.allclose(s.position_enu_m, [0.0, 0.0, 10.0], atol=1e-3)
+
+
+def test_time_must_not_go_backwards() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gpi(), 5.0)
+    with pytest.raises(InputError, match="backwards"):
+        reg.ingest(v.gpi(), 4.0)
+
+
+@pytest.mark.parametrize(
+    "bad", [{"freshness_s": 0.0}, {"user_range_error_m": -1.0}, {"max_speed_m_s": math.inf}]
+)
+def test_config_is_validated(bad: dict[str, Any]) -> None:
+    with pytest.raises(InputError, match=f"RegistryConfig.{next(iter(bad))}"):
+        RegistryConfig(**bad)
+
+
+def test_many_vehicles_are_kept_apart() -> None:
+    reg = registry()
+    for sysid in range(1, 21):
+        veh = Vehicle(sysid=sysid)
+        reg.ingest(veh.gpi(lat=LAT_E7 + 100 * sysid), 0.0)
+        if sysid % 2:
+            reg.ingest(veh.gps(), 0.0)
+    states = reg.states(0.0)
+    assert list(states) == [VehicleKey(s, 1) for s in range(1, 21)]
+    for key, s in states.items():
+        expected = (
+            CovarianceSource.GPS_RAW_INT_ACCURACY if key.sysid % 2 else CovarianceSource.DEFAULT
+        )
+        assert s.cov_source is expected
+        assert s.lat_deg == pytest.approx((LAT_E7 + 100 * key.sysid) / 1e7)
+
+
+def test_two_jumps_that_disagree_are_both_held_back() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gpi(), 0.0)
+    north = reg.ingest(v.gpi(t_ms=1100, lat=LAT_E7 + 450_000), 0.1)  # 5 km north
+    south = reg.ingest(v.gpi(t_ms=1200, lat=LAT_E7 - 450_000), 0.2)  # 10 km from that one
+    assert north.status is IngestStatus.REJECTED and south.status is IngestStatus.REJECTED
+    s = reg.state(V1, 0.2)
+    assert s is not None and s.lat_deg == pytest.approx(LAT_E7 / 1e7) and s.time_s == 0.0
