@@ -1,0 +1,305 @@
+"""The daemon's decision logic: when to replan, what to keep, when a task is done. No I/O.
+
+The shell (``runner``) feeds it the fleet as it stands (each eligible vehicle's propagated mean and
+covariance in the local ENU frame) and the time; it answers with a plan — vehicle → task — and
+what changed. Everything that makes a daemon livable beside an operator is here, testable with a
+hand-advanced clock:
+
+* **Replanning** on a period and on events: a vehicle joins or leaves, a task is done, the task set
+  changes.
+* **Hysteresis.** A vehicle keeps its task for at least ``min_dwell_s`` after it got it (it and its
+  task are taken out of the problem), and the rest of the plan changes only when the new plan
+  lowers the expected total cost of the vehicles concerned by more than ``min_improvement``
+  (a fraction) — unless the current plan leaves a vehicle idle that could work, or gives a vehicle
+  a task that no longer exists, in which case the new plan is taken as it is.
+* **Task completion**: MISSION_ITEM_REACHED for the task item, or the vehicle's mean within the
+  acceptance radius. A done task leaves the task set and frees its vehicle.
+
+It must not read clocks, touch sockets or MAVLink: times come in as ``now_s`` (monotonic seconds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs_alloc.alloc import Decision, PolicyConfig, Problem, Task, Vehicle, make_cost, solve
+from gcs_alloc.alloc.problem import FloatArray
+from gcs_alloc.errors import InputError
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class VehicleInput:
+    """One eligible vehicle at decision time (already propagated to ``now_s``)."""
+
+    sysid: int
+    mean_enu_m: FloatArray
+    cov_enu_m2: FloatArray
+    covariance_source: str
+    speed_m_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class TaskSpec:
+    """A task in the local ENU frame; ``cov_enu_m2`` None when its position is exact."""
+
+    id: str
+    name: str
+    enu_m: FloatArray
+    cov_enu_m2: FloatArray | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EngineConfig:
+    """Deciding parameters (see the module docstring)."""
+
+    policy: str = "expected"
+    policy_config: PolicyConfig = field(default_factory=PolicyConfig)
+    cost: str = "distance"
+    default_speed_m_s: float | None = None
+    replan_period_s: float = 10.0
+    min_improvement: float = 0.05
+    min_dwell_s: float = 20.0
+    acceptance_radius_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.replan_period_s <= 0:
+            raise InputError("replan_period_s must be > 0")
+        if not 0.0 <= self.min_improvement < 1.0:
+            raise InputError("min_improvement must be a fraction in [0, 1)")
+        if self.min_dwell_s < 0 or self.acceptance_radius_m <= 0:
+            raise InputError("min_dwell_s must be >= 0 and acceptance_radius_m > 0")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlanRow:
+    """One line of the operator's table."""
+
+    sysid: int
+    task_id: str | None
+    expected_cost: float | None
+    cost_std: float | None
+    confidence: float | None
+    covariance_source: str
+    pinned: bool
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class EngineDecision:
+    """The outcome of one replan.
+
+    ``decision`` is the core's decision for the vehicles that were free to move (None when none
+    were), computed from exactly ``solved_vehicles`` and ``solved_tasks``; ``pinned`` are the
+    pairs held by the dwell time; ``plan`` is the whole fleet's assignment afterwards; ``changes``
+    lists the vehicles whose task changed (old, new); ``kept_incumbent`` says the hysteresis kept
+    the previous plan.
+    """
+
+    now_s: float
+    reason: str
+    decision: Decision | None
+    plan: Mapping[int, str | None]
+    changes: Mapping[int, tuple[str | None, str | None]]
+    kept_incumbent: bool
+    incumbent_cost: float | None
+    candidate_cost: float | None
+    rows: tuple[PlanRow, ...]
+    solved_vehicles: tuple[VehicleInput, ...] = ()
+    solved_tasks: tuple[TaskSpec, ...] = ()
+    pinned: Mapping[int, str] = field(default_factory=dict)
+
+    def table(self) -> str:
+        """The compact table an operator reads: vehicle → task, cost, confidence, source."""
+        lines = [f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'conf':>5}  source"]
+        for r in self.rows:
+            cost = "-" if r.expected_cost is None else f"{r.expected_cost:9.2f}"
+            std = "-" if r.cost_std is None else f"{r.cost_std:7.2f}"
+            conf = "-" if r.confidence is None else f"{r.confidence:5.2f}"
+            pin = " (dwell)" if r.pinned else ""
+            lines.append(f"{r.sysid:>7}  {str(r.task_id or '-'):<12} {cost:>9} {std:>7} {conf:>5}  "
+                         f"{r.covariance_source}{pin}")
+        return "\n".join(lines)
+
+
+class AllocationEngine:
+    """Plan state across decisions. Not thread-safe; one per daemon."""
+
+    def __init__(self, config: EngineConfig, tasks: Sequence[TaskSpec]) -> None:
+        self._config = config
+        self._tasks: dict[str, TaskSpec] = {}
+        self._done: dict[str, float] = {}
+        self._plan: dict[int, str] = {}
+        self._changed_at: dict[int, float] = {}
+        self._last_decision_s: float | None = None
+        self._last_vehicles: frozenset[int] = frozenset()
+        self._pending: list[str] = []
+        self.set_tasks(tasks)
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    @property
+    def config(self) -> EngineConfig:
+        return self._config
+
+    @property
+    def plan(self) -> dict[int, str]:
+        return dict(self._plan)
+
+    @property
+    def tasks(self) -> dict[str, TaskSpec]:
+        return dict(self._tasks)
+
+    @property
+    def done_tasks(self) -> dict[str, float]:
+        return dict(self._done)
+
+    def open_tasks(self) -> list[TaskSpec]:
+        return [t for tid, t in self._tasks.items() if tid not in self._done]
+
+    def set_tasks(self, tasks: Sequence[TaskSpec]) -> list[str]:
+        """Replace the task set (a config reload); returns what changed, and asks for a replan."""
+        ids = [t.id for t in tasks]
+        if len(set(ids)) != len(ids):
+            raise InputError("tasks: duplicate task id")
+        old = self._tasks
+        new = {t.id: t for t in tasks}
+        changed = sorted(set(old) ^ set(new))
+        changed += sorted(tid for tid in set(old) & set(new)
+                          if not np.array_equal(old[tid].enu_m, new[tid].enu_m))
+        self._tasks = new
+        for vid, tid in list(self._plan.items()):
+            if tid not in new:
+                del self._plan[vid]
+        if changed or not old:
+            self._pending.append("tasks changed")
+        return changed
+
+    def task_done(self, task_id: str, now_s: float) -> bool:
+        """Mark a task done (idempotent); its vehicle is freed. True if it was open."""
+        if task_id not in self._tasks or task_id in self._done:
+            return False
+        self._done[task_id] = now_s
+        for vid, tid in list(self._plan.items()):
+            if tid == task_id:
+                del self._plan[vid]
+        self._pending.append(f"task {task_id} done")
+        return True
+
+    def release(self, sysid: int) -> None:
+        """Forget a vehicle's task (it left, or the operator took it over)."""
+        if self._plan.pop(sysid, None) is not None:
+            self._pending.append(f"vehicle {sysid} released")
+
+    def check_arrivals(self, vehicles: Iterable[VehicleInput], now_s: float) -> list[str]:
+        """Tasks whose assigned vehicle's mean is within the acceptance radius: marked done."""
+        done = []
+        for v in vehicles:
+            tid = self._plan.get(v.sysid)
+            if tid is None:
+                continue
+            dist = float(np.linalg.norm(v.mean_enu_m - self._tasks[tid].enu_m))
+            if dist <= self._config.acceptance_radius_m and self.task_done(tid, now_s):
+                done.append(tid)
+        return done
+
+    # --- deciding -----------------------------------------------------------------------------
+
+    def replan_reason(self, now_s: float, vehicles: Iterable[int]) -> str | None:
+        """Why a replan is due now, or None."""
+        current = frozenset(vehicles)
+        if self._pending:
+            return self._pending[0]
+        if self._last_decision_s is None:
+            return "first decision"
+        joined = current - self._last_vehicles
+        left = self._last_vehicles - current
+        if joined:
+            return f"vehicle(s) joined: {sorted(joined)}"
+        if left:
+            return f"vehicle(s) left: {sorted(left)}"
+        if now_s - self._last_decision_s >= self._config.replan_period_s:
+            return "period"
+        return None
+
+    def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str) -> EngineDecision:
+        """Replan for the eligible ``vehicles``; updates the plan and returns what happened."""
+        cfg = self._config
+        self._pending.clear()
+        self._last_decision_s = now_s
+        by_id = {v.sysid: v for v in vehicles}
+        self._last_vehicles = frozenset(by_id)
+        open_ids = {t.id for t in self.open_tasks()}
+        before = dict(self._plan)
+        # Drop pairs that are no longer valid: the vehicle left or the task is gone or done.
+        valid = {vid: tid for vid, tid in before.items() if vid in by_id and tid in open_ids}
+        pinned = {vid: tid for vid, tid in valid.items()
+                  if now_s - self._changed_at.get(vid, -np.inf) < cfg.min_dwell_s}
+        free_vehicles = [v for v in vehicles if v.sysid not in pinned]
+        free_tasks = [t for t in self.open_tasks() if t.id not in pinned.values()]
+
+        decision: Decision | None = None
+        kept = False
+        inc_cost = cand_cost = None
+        new_plan = dict(pinned)
+        if free_vehicles and free_tasks:
+            decision = self._solve(free_vehicles, free_tasks)
+            cand = {int(vid): tid for vid, tid in decision.assignment.items() if tid is not None}
+            incumbent = {vid: tid for vid, tid in valid.items() if vid not in pinned}
+            complete = len(incumbent) == len(cand)
+            if complete and incumbent:
+                vi = {vid: i for i, vid in enumerate(decision.vehicle_ids)}
+                ti = {tid: j for j, tid in enumerate(decision.task_ids)}
+                inc_cost = float(sum(decision.expected_cost[vi[str(v)], ti[t]] for v, t in incumbent.items()))
+                cand_cost = decision.total_expected_cost
+                if not cand_cost < inc_cost * (1.0 - cfg.min_improvement):
+                    kept = True
+            else:
+                cand_cost = decision.total_expected_cost
+            new_plan.update(incumbent if kept else cand)
+        self._plan = new_plan
+        changes: dict[int, tuple[str | None, str | None]] = {}
+        for vid in set(before) | set(new_plan) | set(by_id):
+            old, new = before.get(vid), new_plan.get(vid)
+            if old != new:
+                changes[vid] = (old, new)
+                if new is not None:
+                    self._changed_at[vid] = now_s
+        rows = self._rows(vehicles, decision, pinned)
+        return EngineDecision(now_s=now_s, reason=reason, decision=decision, plan=dict(new_plan),
+                              changes=changes, kept_incumbent=kept, incumbent_cost=inc_cost,
+                              candidate_cost=cand_cost, rows=rows,
+                              solved_vehicles=tuple(free_vehicles) if decision else (),
+                              solved_tasks=tuple(free_tasks) if decision else (),
+                              pinned=dict(pinned))
+
+    def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec]) -> Decision:
+        problem = Problem.build(
+            [Vehicle(id=str(v.sysid), position_m=v.mean_enu_m, covariance_m2=v.cov_enu_m2,
+                     speed_m_s=v.speed_m_s) for v in vehicles],
+            [Task(id=t.id, position_m=t.enu_m, covariance_m2=t.cov_enu_m2) for t in tasks],
+        )
+        cost = make_cost(self._config.cost, problem, self._config.default_speed_m_s)
+        return solve(problem, self._config.policy, cost=cost, config=self._config.policy_config)
+
+    def _rows(self, vehicles: Sequence[VehicleInput], decision: Decision | None,
+              pinned: Mapping[int, str]) -> tuple[PlanRow, ...]:
+        outcome: dict[str, Any] = {}
+        if decision is not None:
+            outcome = {o.vehicle_id: o for o in decision.vehicles}
+        rows = []
+        for v in sorted(vehicles, key=lambda x: x.sysid):
+            tid = self._plan.get(v.sysid)
+            o = outcome.get(str(v.sysid))
+            same = o is not None and o.task_id == tid
+            rows.append(PlanRow(
+                sysid=v.sysid, task_id=tid,
+                expected_cost=o.expected_cost if same else None,
+                cost_std=o.cost_std if same else None,
+                confidence=o.confidence if same else None,
+                covariance_source=v.covariance_source,
+                pinned=v.sysid in pinned,
+            ))
+        return tuple(rows)

@@ -1,0 +1,111 @@
+"""The daemon's decision logic, with a clock advanced by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
+
+COV = np.eye(3) * 1.0
+
+
+def veh(sysid: int, x: float, y: float, cov: np.ndarray = COV) -> VehicleInput:
+    return VehicleInput(sysid=sysid, mean_enu_m=np.array([x, y, 0.0]), cov_enu_m2=cov,
+                        covariance_source="gps_raw_int_accuracy")
+
+
+def task(tid: str, x: float, y: float) -> TaskSpec:
+    return TaskSpec(id=tid, name=tid, enu_m=np.array([x, y, 0.0]))
+
+
+TASKS = [task("A", 0, 10), task("B", 50, 10)]
+
+
+def engine(**kw) -> AllocationEngine:
+    cfg = EngineConfig(**{"min_dwell_s": 0.0, "min_improvement": 0.1, "replan_period_s": 5.0, **kw})
+    return AllocationEngine(cfg, TASKS)
+
+
+def test_first_decision_assigns_the_nearest_and_reports_changes():
+    e = engine()
+    fleet = [veh(1, 0, 0), veh(2, 50, 0)]
+    assert e.replan_reason(0.0, [1, 2]) is not None
+    out = e.decide(0.0, fleet, "first")
+    assert out.plan == {1: "A", 2: "B"}
+    assert out.changes == {1: (None, "A"), 2: (None, "B")}
+    assert "gps_raw_int_accuracy" in out.table() and " A " in out.table()
+    assert e.replan_reason(1.0, [1, 2]) is None
+    assert e.replan_reason(5.0, [1, 2]) == "period"
+
+
+def test_hysteresis_keeps_the_plan_unless_the_gain_is_large_enough():
+    e = engine(min_improvement=0.5)
+    e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
+    # The vehicles drift so that swapping would save a little: kept.
+    out = e.decide(10.0, [veh(1, 22, 0), veh(2, 28, 0)], "period")
+    assert out.kept_incumbent and out.plan == {1: "A", 2: "B"} and out.changes == {}
+    # Now swapping saves most of the cost: taken.
+    out = e.decide(20.0, [veh(1, 50, 0), veh(2, 0, 0)], "period")
+    assert not out.kept_incumbent
+    assert out.plan == {1: "B", 2: "A"}
+    assert out.incumbent_cost > out.candidate_cost
+
+
+def test_dwell_time_pins_a_recently_changed_vehicle():
+    e = engine(min_dwell_s=30.0, min_improvement=0.0)
+    e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
+    out = e.decide(10.0, [veh(1, 50, 0), veh(2, 0, 0)], "period")
+    assert out.plan == {1: "A", 2: "B"}  # both pinned: changed 10 s ago
+    assert all(r.pinned for r in out.rows)
+    out = e.decide(31.0, [veh(1, 50, 0), veh(2, 0, 0)], "period")
+    assert out.plan == {1: "B", 2: "A"}
+
+
+def test_a_vehicle_that_leaves_has_its_task_reallocated_and_returns_later():
+    e = engine(min_dwell_s=100.0)
+    e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0), veh(3, 45, 0)], "first")
+    assert e.plan == {1: "A", 2: "B"}
+    assert e.replan_reason(1.0, [1, 3]) == "vehicle(s) left: [2]"
+    out = e.decide(1.0, [veh(1, 0, 0), veh(3, 45, 0)], "left")
+    assert out.plan == {1: "A", 3: "B"}
+    assert out.changes == {2: ("B", None), 3: (None, "B")}
+    assert e.replan_reason(2.0, [1, 2, 3]) == "vehicle(s) joined: [2]"
+    out = e.decide(2.0, [veh(1, 0, 0), veh(2, 50, 0), veh(3, 45, 0)], "joined")
+    assert out.plan == {1: "A", 3: "B"}  # both pinned by dwell; 2 waits, nothing free
+
+
+def test_task_done_by_arrival_frees_the_vehicle_and_asks_for_a_replan():
+    e = engine()
+    e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
+    assert e.check_arrivals([veh(1, 0, 9.0), veh(2, 50, 0)], 3.0) == ["A"]
+    assert e.plan == {2: "B"}
+    assert e.replan_reason(3.0, [1, 2]) == "task A done"
+    out = e.decide(3.0, [veh(1, 0, 9.0), veh(2, 50, 0)], "done")
+    assert out.plan == {2: "B"} and 1 not in out.plan
+    assert not e.task_done("A", 4.0)  # idempotent
+    assert [t.id for t in e.open_tasks()] == ["B"]
+
+
+def test_reloading_tasks_drops_removed_ones_and_replans():
+    e = engine()
+    e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
+    changed = e.set_tasks([task("A", 0, 10), task("C", 55, 5)])
+    assert changed == ["B", "C"]
+    assert e.plan == {1: "A"}
+    assert e.replan_reason(1.0, [1, 2]) == "tasks changed"
+    out = e.decide(1.0, [veh(1, 0, 0), veh(2, 50, 0)], "tasks changed")
+    assert out.plan == {1: "A", 2: "C"}
+
+
+def test_more_vehicles_than_tasks_leaves_the_far_one_idle():
+    e = engine()
+    out = e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0), veh(3, 500, 500)], "first")
+    assert out.plan == {1: "A", 2: "B"}
+    row3 = [r for r in out.rows if r.sysid == 3][0]
+    assert row3.task_id is None and row3.expected_cost is None
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError, match="min_improvement"):
+        EngineConfig(min_improvement=1.5)
