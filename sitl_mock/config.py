@@ -1,0 +1,448 @@
+"""Configuration of mock vehicles and fleets: frozen dataclasses, validated when built.
+
+A scenario TOML file (``config/sitl-*.toml``) is loaded once into a :class:`FleetConfig` by
+:func:`load_scenario`; :func:`default_fleet` builds the CLI's ``--vehicles N`` fleet. This module
+never opens a socket and never reads a clock.
+
+Scenario TOML layout::
+
+    [fleet]
+    home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_msl_m = 488.0 }
+    base_port = 14540      # vehicle k talks to 127.0.0.1:(base_port + k - 1)
+    seed = 1
+    speedup = 1.0
+    # router_port = 14550  # put the whole fleet behind one port instead
+
+    [defaults]             # any [[vehicles]] key; applied to every vehicle that does not set it
+    flavour = "px4"
+    sigma_enu_m = [1.118, 1.118, 2.0]
+
+    [[vehicles]]
+    system_id = 1
+    enu_m = [10.0, 15.0, 0.0]   # start position, metres East, North, Up of home
+    [vehicles.faults.downlink]
+    loss_probability = 0.1
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from .constants import Flavour, MavMissionResult, MsgId
+from .errors import ConfigError
+from .geo import GeoPoint
+
+#: Home of the default fleet: PX4 SITL's default home (Zurich), ground at 488 m MSL.
+DEFAULT_HOME = GeoPoint(lat_deg=47.397742, lon_deg=8.545594, alt_msl_m=488.0)
+
+
+def _check_probability(name: str, value: float) -> None:
+    if not (0.0 <= value <= 1.0):
+        raise ConfigError(f"{name} must be a probability in [0, 1], got {value!r}")
+
+
+def _check_non_negative(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SilenceWindow:
+    """The link carries nothing from ``start_s`` to ``end_s`` (None: for good), fleet seconds."""
+
+    start_s: float
+    end_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_non_negative("silence start_s", self.start_s)
+        if self.end_s is not None and not self.end_s >= self.start_s:
+            raise ConfigError(f"silence end_s ({self.end_s}) must be >= start_s ({self.start_s})")
+
+    def covers(self, t_s: float) -> bool:
+        return t_s >= self.start_s and (self.end_s is None or t_s < self.end_s)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LinkFaults:
+    """Impairments of one direction of one vehicle's link, applied to whole datagrams.
+
+    Attributes
+    ----------
+    loss_probability : each datagram is dropped with this probability.
+    latency_s, jitter_s : each datagram is delivered ``latency_s + U(0, jitter_s)`` later.
+    duplicate_probability : a datagram is delivered twice (the copy re-drawn for delay).
+    reorder_probability : a datagram is held back ``reorder_delay_s`` more, so later ones overtake it.
+    corrupt_probability : one random byte of the datagram is flipped (the CRC then rejects it).
+    silences : windows (fleet-relative seconds) in which nothing passes.
+    """
+
+    loss_probability: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    duplicate_probability: float = 0.0
+    reorder_probability: float = 0.0
+    reorder_delay_s: float = 0.05
+    corrupt_probability: float = 0.0
+    silences: tuple[SilenceWindow, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("loss_probability", "duplicate_probability", "reorder_probability",
+                     "corrupt_probability"):
+            _check_probability(name, getattr(self, name))
+        for name in ("latency_s", "jitter_s", "reorder_delay_s"):
+            _check_non_negative(name, getattr(self, name))
+
+    @property
+    def is_clean(self) -> bool:
+        return self == LinkFaults()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleFaults:
+    """Faults of one vehicle.
+
+    ``uplink`` is GCS -> vehicle, ``downlink`` vehicle -> GCS. ``mission_reject`` makes every
+    upload end with that MAV_MISSION_RESULT right after MISSION_COUNT. ``response_delay_s`` makes a
+    slow responder: every mission-protocol and command reply leaves that much later.
+    """
+
+    uplink: LinkFaults = LinkFaults()
+    downlink: LinkFaults = LinkFaults()
+    mission_reject: MavMissionResult | None = None
+    response_delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_non_negative("response_delay_s", self.response_delay_s)
+        if self.mission_reject is MavMissionResult.MAV_MISSION_ACCEPTED:
+            raise ConfigError("mission_reject must be an error result, not MAV_MISSION_ACCEPTED")
+
+
+#: Default telemetry rates (Hz) per flavour. ArduPilot sends only HEARTBEAT until asked.
+DEFAULT_RATES_HZ: dict[Flavour, dict[MsgId, float]] = {
+    Flavour.PX4: {
+        MsgId.HEARTBEAT: 1.0,
+        MsgId.GLOBAL_POSITION_INT: 5.0,
+        MsgId.GPS_RAW_INT: 1.0,
+        MsgId.SYS_STATUS: 1.0,
+        MsgId.ODOMETRY: 5.0,
+        MsgId.ESTIMATOR_STATUS: 1.0,
+        MsgId.MISSION_CURRENT: 1.0,
+        MsgId.EXTENDED_SYS_STATE: 1.0,
+    },
+    Flavour.ARDUPILOT: {MsgId.HEARTBEAT: 1.0},
+}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleConfig:
+    """One emulated vehicle.
+
+    Attributes
+    ----------
+    system_id : MAVLink system id, 1..255 (component id is always 1).
+    flavour : which autopilot it imitates on the wire.
+    start_enu_m : start (and home) position, metres East/North/Up of the fleet home.
+    cov_enu_m2 : the position covariance it *reports* (3x3, local ENU, m^2).
+    vel_sigma_m_s : 1-sigma of each velocity component it reports.
+    error_scale : its actual errors are ``error_scale`` times the reported sigmas: > 1 makes an
+        over-confident vehicle, < 1 an under-confident one, 1 an honest one.
+    noise_correlation_time_s : correlation time of the (Gauss-Markov) estimate error; 0 draws an
+        independent error at every report.
+    rates_hz : overrides of the default telemetry rates, by message name; 0 disables.
+    send_global_position_int_cov : also stream GLOBAL_POSITION_INT_COV (either flavour).
+    boot_time_s : seconds after start during which an ``ardupilot`` vehicle refuses uploads with
+        MAV_MISSION_NO_SPACE and reports MAV_STATE_BOOT.
+    mission_capacity : most items it stores; a larger MISSION_COUNT is refused with NO_SPACE.
+    """
+
+    system_id: int
+    flavour: Flavour = Flavour.PX4
+    start_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    cov_enu_m2: tuple[tuple[float, float, float], ...] = (
+        (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 4.0))
+    vel_sigma_m_s: float = 0.1
+    error_scale: float = 1.0
+    noise_correlation_time_s: float = 0.0
+    rates_hz: Mapping[str, float] = field(default_factory=dict)
+    send_global_position_int_cov: bool = False
+    boot_time_s: float = 2.0
+    mission_capacity: int = 500
+    cruise_speed_m_s: float = 5.0
+    climb_rate_m_s: float = 2.5
+    descent_rate_m_s: float = 1.5
+    acceptance_radius_m: float = 2.0
+    rtl_alt_m: float = 15.0
+    battery_endurance_s: float = 1500.0
+    item_timeout_s: float = 0.25
+    retries: int = 5
+    faults: VehicleFaults = VehicleFaults()
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 255):
+            raise ConfigError(f"system_id must be an integer in 1..255, got {self.system_id!r}")
+        if len(self.start_enu_m) != 3 or not all(math.isfinite(v) for v in self.start_enu_m):
+            raise ConfigError(f"start_enu_m must be 3 finite numbers, got {self.start_enu_m!r}")
+        cov = self.cov_enu_m2
+        if len(cov) != 3 or any(len(row) != 3 for row in cov):
+            raise ConfigError(f"cov_enu_m2 must be 3x3, got {cov!r}")
+        for i in range(3):
+            for j in range(3):
+                if not math.isfinite(cov[i][j]) or abs(cov[i][j] - cov[j][i]) > 1e-12:
+                    raise ConfigError(f"cov_enu_m2 must be finite and symmetric, got {cov!r}")
+        # Positive definite: leading minors > 0.
+        m1 = cov[0][0]
+        m2 = cov[0][0] * cov[1][1] - cov[0][1] ** 2
+        m3 = (cov[0][0] * (cov[1][1] * cov[2][2] - cov[1][2] * cov[2][1])
+              - cov[0][1] * (cov[1][0] * cov[2][2] - cov[1][2] * cov[2][0])
+              + cov[0][2] * (cov[1][0] * cov[2][1] - cov[1][1] * cov[2][0]))
+        if not (m1 > 0 and m2 > 0 and m3 > 0):
+            raise ConfigError(f"cov_enu_m2 must be positive definite, got {cov!r}")
+        for name in ("vel_sigma_m_s", "noise_correlation_time_s", "boot_time_s",
+                     "item_timeout_s", "rtl_alt_m"):
+            _check_non_negative(name, getattr(self, name))
+        for name in ("error_scale", "cruise_speed_m_s", "climb_rate_m_s", "descent_rate_m_s",
+                     "acceptance_radius_m", "battery_endurance_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.mission_capacity, int) and self.mission_capacity >= 1):
+            raise ConfigError(f"mission_capacity must be an integer >= 1, got {self.mission_capacity!r}")
+        if not (isinstance(self.retries, int) and self.retries >= 0):
+            raise ConfigError(f"retries must be an integer >= 0, got {self.retries!r}")
+        for name, rate in self.rates_hz.items():
+            if name not in MsgId.__members__:
+                raise ConfigError(
+                    f"rates_hz: unknown message {name!r}; known: {', '.join(MsgId.__members__)}")
+            _check_non_negative(f"rates_hz.{name}", rate)
+
+    def default_rates_hz(self) -> dict[MsgId, float]:
+        """The rates it streams at start (flavour defaults, then ``rates_hz`` overrides)."""
+        rates = dict(DEFAULT_RATES_HZ[self.flavour])
+        if self.send_global_position_int_cov:
+            rates[MsgId.GLOBAL_POSITION_INT_COV] = 5.0
+        for name, rate in self.rates_hz.items():
+            rates[MsgId[name]] = rate
+        return rates
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FleetConfig:
+    """A fleet: its home, its vehicles, how they reach the GCS, the clock and the seed.
+
+    Attributes
+    ----------
+    home : origin of the local ENU frame the vehicles' start positions are given in.
+    base_port : vehicle with system id k sends to ``host:(base_port + k - 1)``.
+    router_port : if set, the whole fleet shares one socket sending to ``host:router_port``
+        (as behind a MAVLink router); incoming messages are routed by ``target_system``.
+    speedup : simulated time runs this many times faster than wall time (motion, loiter times,
+        battery); message rates and protocol timeouts stay in wall seconds so a GCS's own
+        timeouts keep their meaning.
+    seed : seeds every vehicle's noise and faults (vehicle k uses the stream ``(seed, k)``).
+    """
+
+    home: GeoPoint = DEFAULT_HOME
+    vehicles: tuple[VehicleConfig, ...]
+    base_port: int = 14540
+    router_port: int | None = None
+    host: str = "127.0.0.1"
+    speedup: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.vehicles:
+            raise ConfigError("a fleet needs at least one vehicle")
+        ids = [v.system_id for v in self.vehicles]
+        dupes = sorted({i for i in ids if ids.count(i) > 1})
+        if dupes:
+            raise ConfigError(f"duplicate system_id(s) in the fleet: {dupes}")
+        if not (math.isfinite(self.speedup) and self.speedup > 0):
+            raise ConfigError(f"speedup must be a finite number > 0, got {self.speedup!r}")
+        if self.router_port is None:
+            top = self.base_port + max(ids) - 1
+            if not (1 <= self.base_port and top <= 65535):
+                raise ConfigError(
+                    f"base_port {self.base_port} with system ids up to {max(ids)} leaves 1..65535")
+        elif not 1 <= self.router_port <= 65535:
+            raise ConfigError(f"router_port must be in 1..65535, got {self.router_port}")
+
+    def port_of(self, system_id: int) -> int:
+        """The UDP port the GCS listens on for vehicle ``system_id``."""
+        if self.router_port is not None:
+            return self.router_port
+        return self.base_port + system_id - 1
+
+
+def default_fleet(
+    n: int,
+    *,
+    flavour: Flavour = Flavour.PX4,
+    home: GeoPoint = DEFAULT_HOME,
+    base_port: int = 14540,
+    router_port: int | None = None,
+    speedup: float = 1.0,
+    seed: int = 0,
+    spacing_m: float = 5.0,
+    **vehicle_overrides: Any,
+) -> FleetConfig:
+    """The ``--vehicles N`` fleet: N vehicles on a square grid ``spacing_m`` apart around home.
+
+    Every vehicle reports 1 m (horizontal, per axis) and 2 m (vertical) 1-sigma; extra keyword
+    arguments are passed to every :class:`VehicleConfig` (e.g. ``boot_time_s=0``).
+    """
+    if not (isinstance(n, int) and 1 <= n <= 255):
+        raise ConfigError(f"number of vehicles must be in 1..255, got {n!r}")
+    side = math.ceil(math.sqrt(n))
+    vehicles = []
+    for k in range(1, n + 1):
+        row, col = divmod(k - 1, side)
+        vehicles.append(VehicleConfig(
+            system_id=k, flavour=flavour,
+            start_enu_m=((col - (side - 1) / 2) * spacing_m, (row - (side - 1) / 2) * spacing_m, 0.0),
+            **vehicle_overrides))
+    return FleetConfig(home=home, vehicles=tuple(vehicles), base_port=base_port,
+                       router_port=router_port, speedup=speedup, seed=seed)
+
+
+# --------------------------------------------------------------------------- TOML loading
+
+def _reject_unknown(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+
+
+def _link_faults(table: Mapping[str, Any], where: str) -> LinkFaults:
+    allowed = {f.name for f in fields(LinkFaults)}
+    _reject_unknown(table, allowed, where)
+    kwargs = dict(table)
+    if "silences" in kwargs:
+        windows = []
+        for i, w in enumerate(kwargs["silences"]):
+            if isinstance(w, Mapping):
+                _reject_unknown(w, {"start_s", "end_s"}, f"{where}.silences[{i}]")
+                windows.append(SilenceWindow(start_s=float(w["start_s"]),
+                                             end_s=None if w.get("end_s") is None else float(w["end_s"])))
+            else:
+                raise ConfigError(f"{where}.silences[{i}] must be a table {{start_s, end_s}}")
+        kwargs["silences"] = tuple(windows)
+    try:
+        return LinkFaults(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _vehicle_faults(table: Mapping[str, Any], where: str) -> VehicleFaults:
+    _reject_unknown(table, {"uplink", "downlink", "mission_reject", "response_delay_s"}, where)
+    reject = table.get("mission_reject")
+    if reject is not None:
+        try:
+            reject = (MavMissionResult[reject] if isinstance(reject, str)
+                      else MavMissionResult(int(reject)))
+        except (KeyError, ValueError):
+            raise ConfigError(f"{where}.mission_reject: not a MAV_MISSION_RESULT: {reject!r}") from None
+    try:
+        return VehicleFaults(
+            uplink=_link_faults(table.get("uplink", {}), f"{where}.uplink"),
+            downlink=_link_faults(table.get("downlink", {}), f"{where}.downlink"),
+            mission_reject=reject,
+            response_delay_s=float(table.get("response_delay_s", 0.0)),
+        )
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+_VEHICLE_KEYS = {f.name for f in fields(VehicleConfig)} - {"start_enu_m"} | {"enu_m", "sigma_enu_m"}
+
+
+def _vehicle(table: Mapping[str, Any], where: str) -> VehicleConfig:
+    _reject_unknown(table, _VEHICLE_KEYS, where)
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        if key == "enu_m":
+            kwargs["start_enu_m"] = tuple(float(v) for v in value)
+        elif key == "sigma_enu_m":
+            if "cov_enu_m2" in table:
+                raise ConfigError(f"{where}: give sigma_enu_m or cov_enu_m2, not both")
+            s = [float(v) for v in value]
+            if len(s) != 3:
+                raise ConfigError(f"{where}.sigma_enu_m must have 3 entries, got {value!r}")
+            kwargs["cov_enu_m2"] = tuple(
+                tuple(s[i] ** 2 if i == j else 0.0 for j in range(3)) for i in range(3))
+        elif key == "cov_enu_m2":
+            kwargs["cov_enu_m2"] = tuple(tuple(float(v) for v in row) for row in value)
+        elif key == "flavour":
+            try:
+                kwargs["flavour"] = Flavour(value)
+            except ValueError:
+                raise ConfigError(f"{where}.flavour must be 'ardupilot' or 'px4', got {value!r}") from None
+        elif key == "faults":
+            kwargs["faults"] = _vehicle_faults(value, f"{where}.faults")
+        elif key == "rates_hz":
+            kwargs["rates_hz"] = {str(k): float(v) for k, v in value.items()}
+        else:
+            kwargs[key] = value
+    try:
+        return VehicleConfig(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>") -> FleetConfig:
+    """Build a :class:`FleetConfig` from a parsed scenario table (see the module docstring)."""
+    _reject_unknown(data, {"fleet", "defaults", "vehicles", "description"}, source)
+    fleet = data.get("fleet", {})
+    _reject_unknown(fleet, {"home", "base_port", "router_port", "host", "speedup", "seed"},
+                    f"{source}: [fleet]")
+    defaults = data.get("defaults", {})
+    vehicles_t = data.get("vehicles", [])
+    if not vehicles_t:
+        raise ConfigError(f"{source}: no [[vehicles]] given")
+    vehicles = []
+    for i, v in enumerate(vehicles_t):
+        merged = {**defaults, **v}
+        if "faults" in defaults and "faults" in v:
+            merged["faults"] = {**defaults["faults"], **v["faults"]}
+        vehicles.append(_vehicle(merged, f"{source}: vehicles[{i}]"))
+    kwargs: dict[str, Any] = {}
+    if "home" in fleet:
+        home = fleet["home"]
+        _reject_unknown(home, {"lat_deg", "lon_deg", "alt_msl_m"}, f"{source}: fleet.home")
+        try:
+            kwargs["home"] = GeoPoint(lat_deg=float(home["lat_deg"]), lon_deg=float(home["lon_deg"]),
+                                      alt_msl_m=float(home.get("alt_msl_m", 0.0)))
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"{source}: fleet.home: {exc}") from None
+    for key in ("base_port", "router_port", "seed"):
+        if key in fleet:
+            kwargs[key] = int(fleet[key])
+    if "speedup" in fleet:
+        kwargs["speedup"] = float(fleet["speedup"])
+    if "host" in fleet:
+        kwargs["host"] = str(fleet["host"])
+    try:
+        return FleetConfig(vehicles=tuple(vehicles), **kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load_scenario(path: str | Path) -> FleetConfig:
+    """Load a scenario TOML file; errors name the file and the key."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read scenario: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML: {exc}") from None
+    return parse_scenario(data, source=str(p))

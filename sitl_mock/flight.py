@@ -1,0 +1,385 @@
+"""Kinematics and flight logic of one mock multicopter, sans-I/O, in simulated seconds.
+
+The vehicle is a point mass that flies straight legs at its cruise speed (climb and descent rates
+bound the vertical component), holds, lands and disarms. :class:`Autopilot` owns the *truth*
+(local ENU of the fleet home, metres) and the modes; it reads the stored mission from the
+:class:`~sitl_mock.mission.MissionServer` and tells it the current item. It never sees messages:
+the vehicle core turns MAVLink commands into calls here and :class:`FlightEvent` values into
+MISSION_CURRENT / MISSION_ITEM_REACHED. Time advances only through :meth:`Autopilot.advance`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from .config import VehicleConfig
+from .constants import Flavour, FlightMode, MavCmd, MavFrame, MavResult, MissionState
+from .geo import LocalFrame
+from .mission import MissionItem, MissionServer
+
+Vec3 = tuple[float, float, float]
+
+_MAX_STEPS_PER_ITEM_START = 1000  # bounds DO_JUMP loops without a NAV item
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ItemReached:
+    seq: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CurrentChanged:
+    seq: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Landed:
+    pass
+
+
+FlightEvent = ItemReached | CurrentChanged | Landed
+
+
+@dataclass(slots=True)
+class _Leg:
+    target: Vec3
+    radius_m: float
+
+
+@dataclass(slots=True)
+class _Goal:
+    """Legs to fly, then a hold (None: forever), then what to do next."""
+
+    legs: deque[_Leg]
+    hold_s: float | None = 0.0
+    seq: int | None = None  # mission item this goal flies, if any
+    then: str = "next"  # "next" (mission), "hold", "land", "loiter_mode"
+    reached_sent: bool = False
+    lands: bool = False
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+class Autopilot:
+    """Truth state and flight modes of one vehicle (see the module docstring)."""
+
+    def __init__(self, cfg: VehicleConfig, *, frame: LocalFrame, mission: MissionServer) -> None:
+        self.cfg = cfg
+        self.flavour = cfg.flavour
+        self.frame = frame
+        self.mission = mission
+        self.pos_enu_m: list[float] = list(cfg.start_enu_m)
+        self.vel_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
+        self.heading_deg = 0.0
+        self.home_enu_m: Vec3 = (cfg.start_enu_m[0], cfg.start_enu_m[1], cfg.start_enu_m[2])
+        self.armed = False
+        self.mode = FlightMode.STABILIZE if cfg.flavour is Flavour.ARDUPILOT else FlightMode.LOITER
+        self.mission_state = MissionState.MISSION_STATE_NO_MISSION
+        self.speed_m_s = cfg.cruise_speed_m_s
+        self.flight_time_s = 0.0
+        self._goal: _Goal | None = None
+        self._jumps_left: dict[int, int] = {}
+        self._events: deque[FlightEvent] = deque()
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def landed(self) -> bool:
+        return self.pos_enu_m[2] <= self.home_enu_m[2] + 1e-6
+
+    @property
+    def alt_rel_m(self) -> float:
+        return self.pos_enu_m[2] - self.home_enu_m[2]
+
+    @property
+    def active(self) -> bool:
+        """True while something moves (the core then updates the flight more often)."""
+        return self.armed and (self._goal is not None or not self.landed)
+
+    def next_event(self) -> FlightEvent | None:
+        return self._events.popleft() if self._events else None
+
+    def first_item_seq(self) -> int:
+        return 1 if self.flavour is Flavour.ARDUPILOT else 0
+
+    # ------------------------------------------------------------------ commands
+
+    def arm(self, *, booting: bool) -> MavResult:
+        if self.armed:
+            return MavResult.MAV_RESULT_ACCEPTED
+        if booting:
+            return MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+        if self.flavour is Flavour.ARDUPILOT and self.mode in (
+                FlightMode.AUTO, FlightMode.RTL, FlightMode.LAND):
+            return MavResult.MAV_RESULT_FAILED  # ArduCopter: "Mode not armable"
+        self.armed = True
+        self._enter_mode(self.mode)
+        return MavResult.MAV_RESULT_ACCEPTED
+
+    def disarm(self, *, force: bool) -> MavResult:
+        if not self.armed:
+            return MavResult.MAV_RESULT_ACCEPTED
+        if not self.landed and not force:
+            return MavResult.MAV_RESULT_FAILED  # not landed
+        self.armed = False
+        self._goal = None
+        self.vel_enu_m_s = (0.0, 0.0, 0.0)
+        if not self.landed:  # forced in the air: it falls; the mock puts it on the ground
+            self.pos_enu_m[2] = self.home_enu_m[2]
+            self._events.append(Landed())
+        return MavResult.MAV_RESULT_ACCEPTED
+
+    def set_mode(self, mode: FlightMode) -> MavResult:
+        if mode is FlightMode.TAKEOFF and self.flavour is Flavour.ARDUPILOT:
+            return MavResult.MAV_RESULT_UNSUPPORTED
+        self.mode = mode
+        self._enter_mode(mode)
+        return MavResult.MAV_RESULT_ACCEPTED
+
+    def takeoff(self, alt_rel_m: float) -> MavResult:
+        if not self.armed:
+            return MavResult.MAV_RESULT_FAILED
+        if self.flavour is Flavour.ARDUPILOT and self.mode is not FlightMode.GUIDED:
+            return MavResult.MAV_RESULT_FAILED  # ArduCopter takes off in GUIDED only
+        alt = alt_rel_m if alt_rel_m > 0 else 2.5
+        if self.flavour is Flavour.PX4:
+            self.mode = FlightMode.TAKEOFF
+        self._goal = _Goal(legs=deque([_Leg(self._here_at(self.home_enu_m[2] + alt), 0.0)]),
+                           hold_s=None, then="hold")
+        return MavResult.MAV_RESULT_ACCEPTED
+
+    def start_mission(self, first_seq: int | None) -> MavResult:
+        if self.mission.stored_count <= self.first_item_seq():
+            return MavResult.MAV_RESULT_FAILED  # no mission
+        seq = self.first_item_seq() if first_seq is None or first_seq <= 0 else first_seq
+        if seq >= self.mission.stored_count:
+            return MavResult.MAV_RESULT_DENIED
+        if (self.flavour is Flavour.ARDUPILOT and self.armed and self.landed
+                and self.mission.stored_item(seq).command != MavCmd.MAV_CMD_NAV_TAKEOFF):
+            return MavResult.MAV_RESULT_FAILED  # "Auto: Missing Takeoff Cmd"
+        self.mode = FlightMode.AUTO
+        self.mission.set_current(seq)
+        self._jumps_left.clear()
+        self._enter_mode(FlightMode.AUTO)
+        return MavResult.MAV_RESULT_ACCEPTED
+
+    def on_mission_changed(self) -> None:
+        """A new mission was stored (or cleared)."""
+        self._jumps_left.clear()
+        if self.mission.stored_count <= self.first_item_seq():
+            self.mission_state = MissionState.MISSION_STATE_NO_MISSION
+        else:
+            self.mission_state = MissionState.MISSION_STATE_NOT_STARTED
+        if self.mode is FlightMode.AUTO:
+            self._enter_mode(FlightMode.AUTO)
+
+    def on_current_set(self, seq: int) -> None:
+        """The GCS moved the current item (MISSION_SET_CURRENT)."""
+        if self.mode is FlightMode.AUTO and self.mission_state is MissionState.MISSION_STATE_ACTIVE:
+            self._start_item(seq)
+
+    # ------------------------------------------------------------------ time
+
+    def advance(self, dt_s: float) -> None:
+        """Advance the truth by ``dt_s`` simulated seconds."""
+        if dt_s <= 0:
+            return
+        if self.armed:
+            self.flight_time_s += dt_s
+        guard = 0
+        while dt_s > 1e-12 and guard < 10000:
+            guard += 1
+            goal = self._goal
+            if goal is None or not self.armed:
+                self.vel_enu_m_s = (0.0, 0.0, 0.0)
+                return
+            if goal.legs:
+                leg = goal.legs[0]
+                dx = [leg.target[i] - self.pos_enu_m[i] for i in range(3)]
+                dist = math.sqrt(dx[0] ** 2 + dx[1] ** 2 + dx[2] ** 2)
+                if dist <= leg.radius_m + 1e-9:
+                    goal.legs.popleft()
+                    if not goal.legs:
+                        self._arrived(goal)
+                    continue
+                dh = math.hypot(dx[0], dx[1])
+                speed = math.inf
+                if dh > 1e-9:
+                    speed = self.speed_m_s * dist / dh
+                rate = self.cfg.climb_rate_m_s if dx[2] > 0 else self.cfg.descent_rate_m_s
+                if abs(dx[2]) > 1e-9:
+                    speed = min(speed, rate * dist / abs(dx[2]))
+                unit = [d / dist for d in dx]
+                need_s = (dist - leg.radius_m) / speed
+                step_s = min(dt_s, need_s)
+                for i in range(3):
+                    self.pos_enu_m[i] += unit[i] * speed * step_s
+                self.vel_enu_m_s = (unit[0] * speed, unit[1] * speed, unit[2] * speed)
+                if dh > 1e-9:
+                    self.heading_deg = math.degrees(math.atan2(dx[0], dx[1])) % 360.0
+                dt_s -= step_s
+                if step_s >= need_s:
+                    goal.legs.popleft()
+                    if not goal.legs:
+                        self._arrived(goal)
+                continue
+            # Holding.
+            self.vel_enu_m_s = (0.0, 0.0, 0.0)
+            if goal.hold_s is None:
+                return
+            used = min(dt_s, goal.hold_s)
+            goal.hold_s -= used
+            dt_s -= used
+            if goal.hold_s <= 1e-12:
+                self._hold_done(goal)
+
+    # ------------------------------------------------------------------ internals
+
+    def _here_at(self, up_m: float) -> Vec3:
+        return (self.pos_enu_m[0], self.pos_enu_m[1], up_m)
+
+    def _enter_mode(self, mode: FlightMode) -> None:
+        if not self.armed:
+            self._goal = None
+            return
+        if mode is FlightMode.AUTO:
+            if self.mission.stored_count <= self.first_item_seq():
+                self._hold_here()
+                return
+            seq = self.mission.current_seq
+            if seq < self.first_item_seq():
+                seq = self.first_item_seq()
+            self._start_item(seq)
+        elif mode is FlightMode.RTL:
+            self._goal = self._rtl_goal(seq=None)
+        elif mode is FlightMode.LAND:
+            self._goal = _Goal(legs=deque([_Leg(self._here_at(self.home_enu_m[2]), 0.0)]),
+                               lands=True, then="hold")
+        elif mode is FlightMode.TAKEOFF:
+            self._goal = _Goal(legs=deque([_Leg(self._here_at(self.home_enu_m[2] + 2.5), 0.0)]),
+                               hold_s=None, then="hold")
+        elif self.landed:
+            self._goal = None
+        else:
+            self._hold_here()
+
+    def _hold_here(self) -> None:
+        self._goal = None if self.landed else _Goal(legs=deque(), hold_s=None, then="hold")
+
+    def _rtl_goal(self, seq: int | None) -> _Goal:
+        home = self.home_enu_m
+        climb_to = max(self.pos_enu_m[2], home[2] + self.cfg.rtl_alt_m)
+        legs = deque([
+            _Leg(self._here_at(climb_to), 0.0),
+            _Leg((home[0], home[1], climb_to), 0.0),
+            _Leg(home, 0.0),
+        ])
+        return _Goal(legs=legs, lands=True, seq=seq, then="next" if seq is not None else "hold")
+
+    def _item_target(self, item: MissionItem) -> Vec3:
+        if item.is_global and (item.x_int != 0 or item.y_int != 0):
+            e, n, _ = self.frame.to_enu(item.lat_deg, item.lon_deg, self.frame.origin.alt_msl_m)
+        else:
+            e, n = self.pos_enu_m[0], self.pos_enu_m[1]
+        if item.frame in (MavFrame.MAV_FRAME_GLOBAL, MavFrame.MAV_FRAME_GLOBAL_INT):
+            up = item.z - self.frame.origin.alt_msl_m
+        else:
+            up = self.home_enu_m[2] + item.z
+        return (e, n, up)
+
+    def _start_item(self, seq: int) -> None:
+        """Make item ``seq`` current, stepping over non-NAV items."""
+        for _ in range(_MAX_STEPS_PER_ITEM_START):
+            if seq >= self.mission.stored_count:
+                self._mission_complete()
+                return
+            self.mission.set_current(seq)
+            self._events.append(CurrentChanged(seq=seq))
+            self.mission_state = MissionState.MISSION_STATE_ACTIVE
+            item = self.mission.stored_item(seq)
+            cmd = item.command
+            if cmd == MavCmd.MAV_CMD_DO_CHANGE_SPEED:
+                if item.param2 > 0:
+                    self.speed_m_s = item.param2
+                seq += 1
+                continue
+            if cmd == MavCmd.MAV_CMD_DO_JUMP:
+                left = self._jumps_left.setdefault(seq, int(item.param2))
+                if left != 0 and 0 <= int(item.param1) < self.mission.stored_count:
+                    if left > 0:
+                        self._jumps_left[seq] = left - 1
+                    seq = int(item.param1)
+                else:
+                    seq += 1
+                continue
+            if cmd in (MavCmd.MAV_CMD_NAV_DELAY, MavCmd.MAV_CMD_CONDITION_DELAY):
+                self._goal = _Goal(legs=deque(), hold_s=max(0.0, item.param1), seq=seq)
+                return
+            if cmd == MavCmd.MAV_CMD_NAV_TAKEOFF:
+                up = self._item_target(item)[2]
+                legs = deque([_Leg(self._here_at(up), 0.0)]) if up > self.pos_enu_m[2] else deque()
+                self._goal = _Goal(legs=legs, seq=seq)
+                return
+            if cmd in (MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_TIME,
+                       MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LOITER_TURNS):
+                radius = item.param2 if (cmd == MavCmd.MAV_CMD_NAV_WAYPOINT and item.param2 > 0) \
+                    else self.cfg.acceptance_radius_m
+                hold: float | None = max(0.0, item.param1)
+                if cmd == MavCmd.MAV_CMD_NAV_LOITER_UNLIM:
+                    hold = None
+                elif cmd == MavCmd.MAV_CMD_NAV_LOITER_TURNS:
+                    r = abs(item.param3) or self.cfg.acceptance_radius_m
+                    hold = max(0.0, item.param1) * 2 * math.pi * r / self.speed_m_s
+                if hold is None or hold > 0:
+                    radius = 0.0  # it holds *at* the point; a pass-through uses the radius
+                self._goal = _Goal(legs=deque([_Leg(self._item_target(item), radius)]),
+                                   hold_s=hold, seq=seq)
+                return
+            if cmd == MavCmd.MAV_CMD_NAV_LAND:
+                e, n, _ = self._item_target(item)
+                legs = deque([_Leg((e, n, self.pos_enu_m[2]), 0.5), _Leg((e, n, self.home_enu_m[2]), 0.0)])
+                self._goal = _Goal(legs=legs, seq=seq, lands=True)
+                return
+            if cmd == MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                self._goal = self._rtl_goal(seq=seq)
+                return
+            seq += 1  # other DO_/CONDITION_ items: accepted, nothing to fly
+        self._mission_complete()
+
+    def _arrived(self, goal: _Goal) -> None:
+        if goal.lands:
+            self.pos_enu_m[2] = self.home_enu_m[2]
+            self.vel_enu_m_s = (0.0, 0.0, 0.0)
+        if goal.seq is not None and not goal.reached_sent:
+            goal.reached_sent = True
+            self._events.append(ItemReached(seq=goal.seq))
+        if goal.lands:
+            self.armed = False  # both autopilots disarm after landing
+            self._goal = None
+            self._events.append(Landed())
+            if goal.seq is not None:
+                self._mission_complete()
+            return
+        if goal.then == "hold" and self.mode is FlightMode.TAKEOFF:
+            self.mode = FlightMode.LOITER  # PX4 holds after a takeoff
+        if goal.hold_s is not None and goal.hold_s <= 0:
+            self._hold_done(goal)
+
+    def _hold_done(self, goal: _Goal) -> None:
+        if goal.seq is not None and not goal.reached_sent:
+            goal.reached_sent = True
+            self._events.append(ItemReached(seq=goal.seq))
+        if goal.then == "next" and goal.seq is not None:
+            self._start_item(goal.seq + 1)
+        else:
+            self._hold_here()
+
+    def _mission_complete(self) -> None:
+        self.mission_state = MissionState.MISSION_STATE_COMPLETE
+        if self.flavour is Flavour.PX4 and self.mode is FlightMode.AUTO:
+            self.mode = FlightMode.LOITER  # PX4 switches to Hold at the end of a mission
+        if self.armed:
+            self._hold_here()
+        else:
+            self._goal = None

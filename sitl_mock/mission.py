@@ -1,0 +1,527 @@
+"""The vehicle side of the MAVLink mission protocol, sans-I/O.
+
+Theory of operation
+-------------------
+:class:`MissionServer` holds the stored mission (type 0; fence and rally are answered
+MAV_MISSION_UNSUPPORTED) and the current item. A GCS drives it:
+
+* upload: MISSION_COUNT -> we request each seq (MISSION_REQUEST_INT, or legacy MISSION_REQUEST for
+  the ``ardupilot`` flavour, as ArduPilot does) -> MISSION_ITEM_INT or MISSION_ITEM -> ... ->
+  MISSION_ACK. An item that does not arrive within ``item_timeout_s`` is requested again, up to
+  ``retries`` times, then the upload ends with MAV_MISSION_OPERATION_CANCELLED. An out-of-sequence
+  item is ignored and the expected one requested again. An unsupported frame or command ends the
+  upload with an error ACK. If our final ACK was lost, the GCS re-sends the last item: we ACK again.
+  ``px4`` uploads are atomic (the old mission stays until the new one is complete); ``ardupilot``
+  writes items as they arrive, so a failed upload leaves a mix, as ArduPilot does.
+* download: MISSION_REQUEST_LIST -> MISSION_COUNT; every MISSION_REQUEST(_INT) is answered with
+  the item (MISSION_ITEM_INT for _INT, MISSION_ITEM for the legacy request). The GCS's final ACK is
+  optional. ``ardupilot`` reads back seq 0 as the current home and items in the plain frame
+  (GLOBAL_RELATIVE_ALT_INT 6 -> 3, GLOBAL_INT 5 -> 0, GLOBAL_TERRAIN_ALT_INT 11 -> 10), altitude
+  rounded to the centimetre it stores.
+* MISSION_CLEAR_ALL, MISSION_SET_CURRENT (answered with MISSION_CURRENT).
+
+Inputs are decoded pymavlink messages and ``now_s`` (monotonic seconds); outputs are pymavlink
+message objects from :meth:`messages_to_send`, and :class:`MissionEvent` values from
+:meth:`next_event`. No sockets, no clock: the caller feeds time.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .constants import Flavour, MavCmd, MavFrame, MavMissionResult, MavMissionType
+
+#: Frames a mission item may use. Local frames are refused; terrain frames need a terrain model
+#: the mock does not have, so they are refused too.
+SUPPORTED_FRAMES = frozenset({
+    MavFrame.MAV_FRAME_GLOBAL, MavFrame.MAV_FRAME_GLOBAL_INT,
+    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT, MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MavFrame.MAV_FRAME_MISSION,
+})
+
+#: Commands a mission may hold (the NAV ones are flown, the others accepted and stepped over,
+#: DO_CHANGE_SPEED and DO_JUMP are honoured).
+SUPPORTED_MISSION_COMMANDS = frozenset({
+    MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LOITER_TURNS,
+    MavCmd.MAV_CMD_NAV_LOITER_TIME, MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH, MavCmd.MAV_CMD_NAV_LAND,
+    MavCmd.MAV_CMD_NAV_TAKEOFF, MavCmd.MAV_CMD_NAV_DELAY, MavCmd.MAV_CMD_CONDITION_DELAY,
+    MavCmd.MAV_CMD_CONDITION_YAW, MavCmd.MAV_CMD_DO_JUMP, MavCmd.MAV_CMD_DO_CHANGE_SPEED,
+    MavCmd.MAV_CMD_DO_SET_HOME, MavCmd.MAV_CMD_DO_SET_SERVO, MavCmd.MAV_CMD_DO_SET_ROI_LOCATION,
+    MavCmd.MAV_CMD_DO_DIGICAM_CONTROL, MavCmd.MAV_CMD_DO_MOUNT_CONTROL,
+    MavCmd.MAV_CMD_DO_SET_CAM_TRIGG_DIST, MavCmd.MAV_CMD_IMAGE_START_CAPTURE,
+    MavCmd.MAV_CMD_IMAGE_STOP_CAPTURE,
+})
+
+_GLOBAL_FRAMES = frozenset({
+    MavFrame.MAV_FRAME_GLOBAL, MavFrame.MAV_FRAME_GLOBAL_INT,
+    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT, MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT, MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+})
+
+#: How ArduPilot stores (and so reads back) an _INT frame.
+_ARDUPILOT_PLAIN_FRAME = {
+    MavFrame.MAV_FRAME_GLOBAL_INT: MavFrame.MAV_FRAME_GLOBAL,
+    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionItem:
+    """A stored mission item, in MISSION_ITEM_INT terms.
+
+    For global frames ``x_int``/``y_int`` are latitude/longitude in degE7; for other frames they
+    are the integer params 5/6. ``z`` is the altitude in metres (frame-relative) or param 7.
+    """
+
+    seq: int
+    frame: int
+    command: int
+    current: int = 0
+    autocontinue: int = 1
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x_int: int = 0
+    y_int: int = 0
+    z: float = 0.0
+
+    @property
+    def is_global(self) -> bool:
+        return self.frame in _GLOBAL_FRAMES
+
+    @property
+    def lat_deg(self) -> float:
+        return self.x_int * 1e-7
+
+    @property
+    def lon_deg(self) -> float:
+        return self.y_int * 1e-7
+
+    @classmethod
+    def from_message(cls, msg: Any) -> MissionItem:
+        """From a decoded MISSION_ITEM_INT or (legacy, float degrees) MISSION_ITEM."""
+        if msg.get_type() == "MISSION_ITEM_INT":
+            x_int, y_int = int(msg.x), int(msg.y)
+        elif msg.frame in _GLOBAL_FRAMES:
+            x_int, y_int = round(msg.x * 1e7), round(msg.y * 1e7)
+        else:
+            x_int, y_int = round(msg.x), round(msg.y)
+        return cls(seq=int(msg.seq), frame=int(msg.frame), command=int(msg.command),
+                   current=int(msg.current), autocontinue=int(msg.autocontinue),
+                   param1=float(msg.param1), param2=float(msg.param2), param3=float(msg.param3),
+                   param4=float(msg.param4), x_int=x_int, y_int=y_int, z=float(msg.z))
+
+    def to_item_int(self, target_system: int, target_component: int) -> Any:
+        return mavlink2.MAVLink_mission_item_int_message(
+            target_system, target_component, self.seq, self.frame, self.command, self.current,
+            self.autocontinue, self.param1, self.param2, self.param3, self.param4,
+            self.x_int, self.y_int, self.z, MavMissionType.MAV_MISSION_TYPE_MISSION)
+
+    def to_item(self, target_system: int, target_component: int) -> Any:
+        scale = 1e-7 if self.is_global else 1.0
+        return mavlink2.MAVLink_mission_item_message(
+            target_system, target_component, self.seq, self.frame, self.command, self.current,
+            self.autocontinue, self.param1, self.param2, self.param3, self.param4,
+            self.x_int * scale, self.y_int * scale, self.z, MavMissionType.MAV_MISSION_TYPE_MISSION)
+
+
+# ------------------------------------------------------------------ opaque_id on the wire
+
+class _MissionAckOpaque(mavlink2.MAVLink_mission_ack_message):  # type: ignore[misc]
+    """MISSION_ACK with the MAVLink 2 extension ``opaque_id`` (uint32), which pymavlink 2.4.50's
+    generated dialect lacks. The extension goes after the base fields; CRC_EXTRA covers only the
+    base fields, so older decoders read the message and ignore the extra bytes."""
+
+    _wire = struct.Struct("<BBBBI")
+
+    def __init__(self, target_system: int, target_component: int, type: int,
+                 mission_type: int = 0, opaque_id: int = 0) -> None:
+        super().__init__(target_system, target_component, type, mission_type)
+        self.opaque_id = opaque_id
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self._wire.pack(
+            self.target_system, self.target_component, self.type, self.mission_type,
+            self.opaque_id), force_mavlink1=force_mavlink1)
+
+
+class _MissionCountOpaque(mavlink2.MAVLink_mission_count_message):  # type: ignore[misc]
+    """MISSION_COUNT with the ``opaque_id`` extension (see :class:`_MissionAckOpaque`)."""
+
+    _wire = struct.Struct("<HBBBI")
+
+    def __init__(self, target_system: int, target_component: int, count: int,
+                 mission_type: int = 0, opaque_id: int = 0) -> None:
+        super().__init__(target_system, target_component, count, mission_type)
+        self.opaque_id = opaque_id
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self._wire.pack(
+            self.count, self.target_system, self.target_component, self.mission_type,
+            self.opaque_id), force_mavlink1=force_mavlink1)
+
+
+# ----------------------------------------------------------------------------- events
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionUploaded:
+    """An upload completed and was accepted; ``count`` items are now stored."""
+
+    count: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionUploadFailed:
+    """An upload ended with an error ACK (``result``)."""
+
+    result: MavMissionResult
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionCleared:
+    """MISSION_CLEAR_ALL (or an empty upload) emptied the mission."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CurrentItemSet:
+    """The GCS set the current item with MISSION_SET_CURRENT."""
+
+    seq: int
+
+
+MissionEvent = MissionUploaded | MissionUploadFailed | MissionCleared | CurrentItemSet
+
+
+@dataclass(slots=True)
+class _Upload:
+    peer: tuple[int, int]
+    count: int
+    expected_seq: int
+    retries_left: int
+    deadline_s: float
+    items: list[MissionItem]
+
+
+class MissionServer:
+    """Vehicle side of the mission protocol (see the module docstring).
+
+    Parameters
+    ----------
+    system_id : our system id; messages addressed to another system are ignored.
+    flavour : ``ardupilot`` requests with MISSION_REQUEST, keeps seq 0 as home, reads back plain
+        frames, uploads non-atomically and refuses uploads with NO_SPACE while booting.
+    home_item : returns the item an ``ardupilot`` vehicle reports as seq 0 (its current home).
+    capacity : most items it stores; a larger MISSION_COUNT gets MAV_MISSION_NO_SPACE.
+    item_timeout_s, retries : re-request an item after ``item_timeout_s``, ``retries`` times.
+    booting_until_s : an ``ardupilot`` vehicle refuses uploads with NO_SPACE before this time.
+    reject_result : if set, every upload is refused with this result (a fault).
+    """
+
+    def __init__(
+        self,
+        *,
+        system_id: int,
+        flavour: Flavour,
+        home_item: Callable[[], MissionItem],
+        capacity: int = 500,
+        item_timeout_s: float = 0.25,
+        retries: int = 5,
+        booting_until_s: float = 0.0,
+        reject_result: MavMissionResult | None = None,
+    ) -> None:
+        self.system_id = system_id
+        self.flavour = flavour
+        self.capacity = capacity
+        self.item_timeout_s = item_timeout_s
+        self.retries = retries
+        self.booting_until_s = booting_until_s
+        self.reject_result = reject_result
+        self._home_item = home_item
+        self._items: list[MissionItem] = []
+        #: Id of the stored plan, sent in MISSION_COUNT and the final MISSION_ACK (0: none).
+        self.opaque_id = 0
+        self._current_seq = 0
+        self._upload: _Upload | None = None
+        # (peer, count) of the last accepted upload, to re-ACK a re-sent last item.
+        self._last_accepted: tuple[tuple[int, int], int] | None = None
+        self._out: list[Any] = []
+        self._events: deque[MissionEvent] = deque()
+
+    # ----------------------------------------------------------------- what is stored
+
+    @property
+    def items(self) -> tuple[MissionItem, ...]:
+        """The stored items as they would be read back (``ardupilot``: seq 0 is home)."""
+        return tuple(self._readback(i) for i in range(self.count))
+
+    @property
+    def count(self) -> int:
+        """Number of items a download returns (``ardupilot``: home included, so at least 1)."""
+        if self.flavour is Flavour.ARDUPILOT:
+            return max(1, len(self._items))
+        return len(self._items)
+
+    @property
+    def current_seq(self) -> int:
+        return self._current_seq
+
+    @property
+    def uploading(self) -> bool:
+        return self._upload is not None
+
+    def set_current(self, seq: int) -> None:
+        """Called by the flight logic when it moves to item ``seq``."""
+        self._current_seq = seq
+
+    def stored_item(self, seq: int) -> MissionItem:
+        """The item at ``seq`` as stored (frame as uploaded), for the flight logic."""
+        return self._items[seq]
+
+    @property
+    def stored_count(self) -> int:
+        return len(self._items)
+
+    # ------------------------------------------------------------------ sans-I/O API
+
+    def messages_to_send(self) -> list[Any]:
+        out, self._out = self._out, []
+        return out
+
+    def next_event(self) -> MissionEvent | None:
+        return self._events.popleft() if self._events else None
+
+    def next_deadline(self) -> float | None:
+        return self._upload.deadline_s if self._upload is not None else None
+
+    def handle_timer(self, now_s: float) -> None:
+        up = self._upload
+        if up is None or now_s < up.deadline_s:
+            return
+        if up.retries_left > 0:
+            up.retries_left -= 1
+            up.deadline_s = now_s + self.item_timeout_s
+            self._request(up.peer, up.expected_seq)
+        else:
+            self._finish_upload(MavMissionResult.MAV_MISSION_OPERATION_CANCELLED)
+
+    def receive_message(self, msg: Any, now_s: float) -> bool:
+        """Handle a mission-protocol message; returns False if it was not one (or not for us)."""
+        kind = msg.get_type()
+        handler = self._HANDLERS.get(kind)
+        if handler is None:
+            return False
+        if getattr(msg, "target_system", self.system_id) != self.system_id:
+            return False
+        if getattr(msg, "target_component", 1) not in (0, 1):
+            return False
+        handler(self, msg, (msg.get_srcSystem(), msg.get_srcComponent()), now_s)
+        return True
+
+    # ------------------------------------------------------------------ handlers
+
+    def _on_count(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        mission_type = getattr(msg, "mission_type", 0)
+        if mission_type != MavMissionType.MAV_MISSION_TYPE_MISSION:
+            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+            return
+        if self._upload is not None and self._upload.peer != peer:
+            self._ack(peer, MavMissionResult.MAV_MISSION_DENIED)  # busy with another GCS
+            return
+        self._upload = None
+        if self.reject_result is not None:
+            self._fail(peer, self.reject_result)
+            return
+        if self.flavour is Flavour.ARDUPILOT and now_s < self.booting_until_s:
+            # ArduPilot before its storage is up: "Only 0 items are supported".
+            self._fail(peer, MavMissionResult.MAV_MISSION_NO_SPACE)
+            return
+        count = int(msg.count)
+        if count > self.capacity:
+            self._fail(peer, MavMissionResult.MAV_MISSION_NO_SPACE)
+            return
+        if count == 0:
+            self._clear()
+            self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED)
+            self._last_accepted = None
+            return
+        self._upload = _Upload(peer=peer, count=count, expected_seq=0, retries_left=self.retries,
+                               deadline_s=now_s + self.item_timeout_s, items=[])
+        self._request(peer, 0)
+
+    def _on_item(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        if getattr(msg, "mission_type", 0) != MavMissionType.MAV_MISSION_TYPE_MISSION:
+            return
+        up = self._upload
+        if up is None:
+            last = self._last_accepted
+            if last is not None and last[0] == peer and msg.seq == last[1] - 1:
+                # Our ACK was lost.
+                self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, opaque_id=self.opaque_id)
+            return
+        if peer != up.peer:
+            return
+        if msg.seq != up.expected_seq:
+            if msg.seq > up.expected_seq:
+                self._request(peer, up.expected_seq)
+                up.deadline_s = now_s + self.item_timeout_s
+            return  # a duplicate of one we have: ignore
+        item = MissionItem.from_message(msg)
+        if item.frame not in SUPPORTED_FRAMES:
+            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED_FRAME)
+            return
+        if item.command not in SUPPORTED_MISSION_COMMANDS:
+            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED)
+            return
+        if self.flavour is Flavour.ARDUPILOT:
+            # ArduPilot stores the plain frame and altitude in centimetres, and writes items to
+            # storage as they come (so a failed upload is not rolled back).
+            plain = _ARDUPILOT_PLAIN_FRAME.get(MavFrame(item.frame), MavFrame(item.frame))
+            item = replace(item, frame=int(plain), z=round(item.z * 100.0) / 100.0)
+            if item.seq < len(self._items):
+                self._items[item.seq] = item
+            else:
+                self._items.append(item)
+        up.items.append(item)
+        up.expected_seq += 1
+        up.retries_left = self.retries
+        up.deadline_s = now_s + self.item_timeout_s
+        if up.expected_seq < up.count:
+            self._request(peer, up.expected_seq)
+            return
+        # Complete.
+        if self.flavour is Flavour.ARDUPILOT:
+            del self._items[up.count:]
+        else:
+            self._items = list(up.items)
+        self._upload = None
+        self._current_seq = 1 if (self.flavour is Flavour.ARDUPILOT and up.count > 1) else 0
+        self._last_accepted = (peer, up.count)
+        self._update_opaque_id()
+        self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, opaque_id=self.opaque_id)
+        self._events.append(MissionUploaded(count=up.count))
+
+    def _on_request_list(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        mission_type = getattr(msg, "mission_type", 0)
+        if mission_type != MavMissionType.MAV_MISSION_TYPE_MISSION:
+            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+            return
+        self._out.append(_MissionCountOpaque(
+            peer[0], peer[1], self.count, MavMissionType.MAV_MISSION_TYPE_MISSION, self.opaque_id))
+
+    def _on_request(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        mission_type = getattr(msg, "mission_type", 0)
+        if mission_type != MavMissionType.MAV_MISSION_TYPE_MISSION:
+            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+            return
+        seq = int(msg.seq)
+        if not 0 <= seq < self.count:
+            self._ack(peer, MavMissionResult.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        item = self._readback(seq)
+        if msg.get_type() == "MISSION_REQUEST_INT":
+            self._out.append(item.to_item_int(*peer))
+        else:
+            self._out.append(item.to_item(*peer))
+
+    def _on_ack(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        # The end of a download (optional), or a GCS cancelling our upload with an error.
+        up = self._upload
+        if up is not None and peer == up.peer and msg.type != MavMissionResult.MAV_MISSION_ACCEPTED:
+            self._upload = None
+
+    def _on_clear_all(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        mission_type = getattr(msg, "mission_type", 0)
+        if mission_type not in (MavMissionType.MAV_MISSION_TYPE_MISSION,
+                                MavMissionType.MAV_MISSION_TYPE_ALL):
+            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+            return
+        self._upload = None
+        self._last_accepted = None
+        self._clear()
+        self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, mission_type)
+
+    def _on_set_current(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        self.request_current(int(msg.seq))
+
+    def request_current(self, seq: int) -> bool:
+        """A GCS asks for item ``seq`` to be current (MISSION_SET_CURRENT or
+        MAV_CMD_DO_SET_MISSION_CURRENT); returns False (and changes nothing) if it is invalid.
+
+        Either way a :class:`CurrentItemSet` event follows, which the vehicle answers with
+        MISSION_CURRENT, as the spec asks.
+        """
+        ok = 0 <= seq < self.count
+        if ok:
+            if self.flavour is Flavour.ARDUPILOT and seq == 0 and self.count > 1:
+                seq = 1  # home cannot be the current item
+            self._current_seq = seq
+        self._events.append(CurrentItemSet(seq=self._current_seq))
+        return ok
+
+    _HANDLERS: dict[str, Callable[[MissionServer, Any, tuple[int, int], float], None]] = {
+        "MISSION_COUNT": _on_count,
+        "MISSION_ITEM_INT": _on_item,
+        "MISSION_ITEM": _on_item,
+        "MISSION_REQUEST_LIST": _on_request_list,
+        "MISSION_REQUEST_INT": _on_request,
+        "MISSION_REQUEST": _on_request,
+        "MISSION_ACK": _on_ack,
+        "MISSION_CLEAR_ALL": _on_clear_all,
+        "MISSION_SET_CURRENT": _on_set_current,
+    }
+
+    # ------------------------------------------------------------------ helpers
+
+    def _readback(self, seq: int) -> MissionItem:
+        if self.flavour is Flavour.ARDUPILOT and seq == 0:
+            item = replace(self._home_item(), seq=0)
+        else:
+            item = self._items[seq]
+        return replace(item, current=1 if seq == self._current_seq else 0)
+
+    def _clear(self) -> None:
+        self._items = []
+        self._current_seq = 0
+        self.opaque_id = 0
+        self._events.append(MissionCleared())
+
+    def _request(self, peer: tuple[int, int], seq: int) -> None:
+        if self.flavour is Flavour.ARDUPILOT:
+            msg = mavlink2.MAVLink_mission_request_message(
+                peer[0], peer[1], seq, MavMissionType.MAV_MISSION_TYPE_MISSION)
+        else:
+            msg = mavlink2.MAVLink_mission_request_int_message(
+                peer[0], peer[1], seq, MavMissionType.MAV_MISSION_TYPE_MISSION)
+        self._out.append(msg)
+
+    def _ack(self, peer: tuple[int, int], result: MavMissionResult, mission_type: int = 0,
+             opaque_id: int = 0) -> None:
+        self._out.append(_MissionAckOpaque(peer[0], peer[1], int(result), mission_type, opaque_id))
+
+    def _update_opaque_id(self) -> None:
+        # An id of the stored plan that changes when the plan does (0 means "none").
+        if not self._items:
+            self.opaque_id = 0
+            return
+        digest = zlib.crc32(repr([(i.frame, i.command, i.param1, i.param2, i.param3, i.param4,
+                                   i.x_int, i.y_int, i.z) for i in self._items]).encode())
+        self.opaque_id = digest or 1
+
+    def _fail(self, peer: tuple[int, int], result: MavMissionResult) -> None:
+        self._upload = None
+        self._ack(peer, result)
+        self._events.append(MissionUploadFailed(result=result))
+
+    def _finish_upload(self, result: MavMissionResult) -> None:
+        up = self._upload
+        assert up is not None
+        self._fail(up.peer, result)

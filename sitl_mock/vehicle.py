@@ -1,0 +1,560 @@
+"""One emulated vehicle on the wire, sans-I/O: telemetry, commands, mission protocol, flight.
+
+:class:`VehicleCore` is the whole vehicle minus its socket. Feed it decoded MAVLink messages with
+:meth:`~VehicleCore.receive_message`, call :meth:`~VehicleCore.handle_timer` when
+:meth:`~VehicleCore.next_deadline` has passed, and send what :meth:`~VehicleCore.messages_to_send`
+returns. ``now_s`` is the caller's monotonic clock in wall seconds; simulated time (flight,
+battery, ``time_boot_ms``) runs ``speedup`` times faster from ``start_s``. Message rates and
+protocol timeouts stay in wall seconds, so a real GCS's timeouts keep their meaning.
+
+What each flavour puts on the wire (units as MAVLink defines them):
+
+* both: HEARTBEAT (MAV_TYPE_QUADROTOR), GLOBAL_POSITION_INT, GPS_RAW_INT (``h_acc`` = RMS of the
+  East/North 1-sigma, ``v_acc`` = Up 1-sigma, mm; ``eph``/``epv`` = HDOP/VDOP x 100), SYS_STATUS,
+  MISSION_CURRENT, EXTENDED_SYS_STATE; HOME_POSITION and AUTOPILOT_VERSION on request.
+* ``px4``: ODOMETRY (local NED of home, ``pose_covariance`` upper triangle, m^2) and
+  ESTIMATOR_STATUS (``pos_horiz_accuracy`` = sqrt(var_E + var_N), as PX4's EKF2 computes eph).
+* ``ardupilot``: EKF_STATUS_REPORT (unitless test ratios); nothing but HEARTBEAT until a GCS asks
+  with REQUEST_DATA_STREAM or MAV_CMD_SET_MESSAGE_INTERVAL; DENIED for messages it does not send.
+* optional (``send_global_position_int_cov``): GLOBAL_POSITION_INT_COV, covariance in m^2 over
+  (north, east, up, v_north, v_east, v_down) of a local frame; the unused cross terms are 0.
+
+The estimate reported is ``truth + error`` with the error drawn from the reported covariance
+(:mod:`sitl_mock.estimator`); :meth:`VehicleCore.truth` gives the truth.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .config import DEFAULT_RATES_HZ, VehicleConfig, VehicleFaults
+from .constants import (
+    Flavour, FlightMode, MavAutopilot, MavCmd, MavDataStream, MavEstimatorType, MavFrame,
+    MavModeFlag, MavResult, MavState, MavType, MissionState, MsgId, Px4MainMode,
+    custom_mode_of, mode_from_custom, px4_custom_mode,
+)
+from .estimator import HonestEstimator
+from .flight import Autopilot, CurrentChanged, ItemReached, Landed
+from .geo import GeoPoint, LocalFrame
+from .mission import (
+    CurrentItemSet, MissionCleared, MissionItem, MissionServer, MissionUploaded,
+)
+
+_UERE_M = 1.5  # assumed user-equivalent range error: HDOP·UERE = sqrt(var_E + var_N), VDOP·UERE = sigma_U
+_FLIGHT_TICK_S = 0.1  # wall seconds between flight updates while the vehicle moves
+_ARM_FORCE_MAGIC = 21196
+
+_ARDUPILOT_STREAMS: dict[MavDataStream, tuple[MsgId, ...]] = {
+    MavDataStream.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        MsgId.SYS_STATUS, MsgId.GPS_RAW_INT, MsgId.MISSION_CURRENT),
+    MavDataStream.MAV_DATA_STREAM_POSITION: (MsgId.GLOBAL_POSITION_INT,),
+    MavDataStream.MAV_DATA_STREAM_EXTRA3: (MsgId.EKF_STATUS_REPORT, MsgId.EXTENDED_SYS_STATE),
+}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Truth:
+    """A vehicle's true state (what its estimate is noisy about)."""
+
+    position: GeoPoint
+    enu_m: tuple[float, float, float]
+    vel_enu_m_s: tuple[float, float, float]
+    alt_rel_m: float
+    armed: bool
+    landed: bool
+    mode: FlightMode
+    mission_state: MissionState
+    mission_current_seq: int
+    sim_time_s: float
+
+
+class VehicleCore:
+    """One vehicle, sans-I/O (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : the vehicle.
+    home : origin of the fleet's local ENU frame (``cfg.start_enu_m`` is relative to it).
+    rng : its source of randomness (estimate errors).
+    start_s : wall time it boots.
+    speedup : simulated seconds per wall second.
+    """
+
+    def __init__(self, cfg: VehicleConfig, *, home: GeoPoint, rng: np.random.Generator,
+                 start_s: float = 0.0, speedup: float = 1.0) -> None:
+        self.cfg = cfg
+        self.system_id = cfg.system_id
+        self.flavour = cfg.flavour
+        self.frame = LocalFrame(home)
+        self.start_s = start_s
+        self.speedup = speedup
+        self.faults: VehicleFaults = cfg.faults
+        self.booting_until_s = start_s + cfg.boot_time_s
+        self.mission = MissionServer(
+            system_id=cfg.system_id, flavour=cfg.flavour, home_item=self._home_item,
+            capacity=cfg.mission_capacity, item_timeout_s=cfg.item_timeout_s,
+            retries=cfg.retries, booting_until_s=self.booting_until_s,
+            reject_result=cfg.faults.mission_reject)
+        self.autopilot = Autopilot(cfg, frame=self.frame, mission=self.mission)
+        self.estimator = HonestEstimator(
+            cov_enu_m2=np.array(cfg.cov_enu_m2), vel_sigma_m_s=cfg.vel_sigma_m_s,
+            error_scale=cfg.error_scale, correlation_time_s=cfg.noise_correlation_time_s, rng=rng)
+        self.home_geo = self.frame.to_geo(*cfg.start_enu_m)
+        self._rates_hz: dict[MsgId, float] = cfg.default_rates_hz()
+        self._next_due: dict[MsgId, float] = {}
+        # Stagger each vehicle's streams a little so a fleet does not send in bursts.
+        self._phase_s = (cfg.system_id * 0.0137) % 0.2
+        for msg_id in self._rates_hz:
+            self._schedule_from(msg_id, start_s)
+        self._sim_s = 0.0
+        self._now_s = start_s
+        self._out: list[Any] = []
+        self._delayed: list[tuple[float, int, Any]] = []
+        self._order = itertools.count()
+        self._gcs: tuple[int, int] = (255, 190)
+        self._ekf_rng = np.random.default_rng(rng.integers(2**63))  # seeded from the same source
+
+    # ------------------------------------------------------------------ sans-I/O API
+
+    def receive_message(self, msg: Any, now_s: float) -> None:
+        """Handle one decoded message from a GCS."""
+        self._advance(now_s)
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.mission.receive_message(msg, now_s):
+            self._gcs = peer
+            self._drain_mission(now_s)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.target_system in (0, self.system_id) and msg.target_component in (0, 1):
+                self._gcs = peer
+                self._on_command(msg, peer, now_s)
+        elif kind == "REQUEST_DATA_STREAM":
+            if msg.target_system in (0, self.system_id):
+                self._on_request_data_stream(msg, now_s)
+        elif kind == "SET_MODE":
+            if msg.target_system == self.system_id:
+                self._on_set_mode_message(msg, peer, now_s)
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self._reply(mavlink2.MAVLink_timesync_message(int(now_s * 1e9), msg.ts1), now_s)
+        elif kind == "PING":
+            if msg.target_system == 0:
+                self._reply(mavlink2.MAVLink_ping_message(msg.time_usec, msg.seq, *peer), now_s)
+        self._drain_flight()
+
+    def handle_timer(self, now_s: float) -> None:
+        """Do whatever was due by ``now_s``: telemetry, re-requests, delayed replies."""
+        self._advance(now_s)
+        self.mission.handle_timer(now_s)
+        self._drain_mission(now_s)
+        self._drain_flight()
+        while self._delayed and self._delayed[0][0] <= now_s:
+            self._out.append(heapq.heappop(self._delayed)[2])
+        for msg_id, due in self._next_due.items():
+            if due <= now_s:
+                # Built for its scheduled time, so the estimate's epochs (and with them the
+                # noise a seeded vehicle draws) do not depend on how late the timer fired.
+                msg = self._build(msg_id, due)
+                if msg is not None:
+                    self._out.append(msg)
+                interval = 1.0 / self._rates_hz[msg_id]
+                nxt = due + interval
+                if nxt <= now_s:  # fell behind: skip whole periods, stay on the grid
+                    nxt = due + interval * (math.floor((now_s - due) / interval) + 1)
+                self._next_due[msg_id] = nxt
+
+    def next_deadline(self) -> float | None:
+        """The earliest wall time :meth:`handle_timer` has something to do."""
+        candidates = list(self._next_due.values())
+        d = self.mission.next_deadline()
+        if d is not None:
+            candidates.append(d)
+        if self._delayed:
+            candidates.append(self._delayed[0][0])
+        if self.autopilot.active:
+            candidates.append(self._now_s + _FLIGHT_TICK_S)
+        return min(candidates) if candidates else None
+
+    def messages_to_send(self) -> list[Any]:
+        out, self._out = self._out, []
+        return out
+
+    # ------------------------------------------------------------------ API for tests
+
+    def truth(self, now_s: float | None = None) -> Truth:
+        """The true state (advanced to ``now_s`` if given)."""
+        if now_s is not None:
+            self._advance(now_s)
+            self._drain_flight()
+        ap = self.autopilot
+        e, n, u = ap.pos_enu_m
+        return Truth(position=self.frame.to_geo(e, n, u), enu_m=(e, n, u),
+                     vel_enu_m_s=ap.vel_enu_m_s, alt_rel_m=ap.alt_rel_m, armed=ap.armed,
+                     landed=ap.landed, mode=ap.mode, mission_state=ap.mission_state,
+                     mission_current_seq=self.mission.current_seq, sim_time_s=self._sim_s)
+
+    def set_faults(self, faults: VehicleFaults) -> None:
+        self.faults = faults
+        self.mission.reject_result = faults.mission_reject
+
+    @property
+    def rates_hz(self) -> dict[MsgId, float]:
+        """Current stream rates (Hz) of the messages it streams."""
+        return {m: r for m, r in self._rates_hz.items() if m in self._next_due}
+
+    def supported_messages(self) -> frozenset[MsgId]:
+        common = {MsgId.HEARTBEAT, MsgId.SYS_STATUS, MsgId.GPS_RAW_INT, MsgId.GLOBAL_POSITION_INT,
+                  MsgId.MISSION_CURRENT, MsgId.HOME_POSITION, MsgId.AUTOPILOT_VERSION,
+                  MsgId.EXTENDED_SYS_STATE}
+        if self.flavour is Flavour.PX4:
+            common |= {MsgId.ODOMETRY, MsgId.ESTIMATOR_STATUS}
+        else:
+            common |= {MsgId.EKF_STATUS_REPORT}
+        if self.cfg.send_global_position_int_cov:
+            common.add(MsgId.GLOBAL_POSITION_INT_COV)
+        return frozenset(common)
+
+    # ------------------------------------------------------------------ time
+
+    def _advance(self, now_s: float) -> None:
+        if now_s <= self._now_s:
+            return
+        sim = (now_s - self.start_s) * self.speedup
+        self.autopilot.advance(sim - self._sim_s)
+        self._sim_s = sim
+        self._now_s = now_s
+
+    def _schedule_from(self, msg_id: MsgId, now_s: float) -> None:
+        rate = self._rates_hz.get(msg_id, 0.0)
+        if rate > 0:
+            self._next_due[msg_id] = now_s + self._phase_s % (1.0 / rate)
+        else:
+            self._next_due.pop(msg_id, None)
+
+    def _set_rate(self, msg_id: MsgId, rate_hz: float, now_s: float) -> None:
+        old = self._rates_hz.get(msg_id, 0.0)
+        self._rates_hz[msg_id] = rate_hz
+        if rate_hz <= 0:
+            self._next_due.pop(msg_id, None)
+        elif old != rate_hz or msg_id not in self._next_due:
+            self._next_due[msg_id] = now_s
+        # otherwise keep the running schedule
+
+    @property
+    def _time_boot_ms(self) -> int:
+        return int(self._sim_s * 1000) & 0xFFFFFFFF
+
+    @property
+    def _time_usec(self) -> int:
+        return int(self._sim_s * 1e6)
+
+    def _booting(self, now_s: float) -> bool:
+        return now_s < self.booting_until_s
+
+    # ------------------------------------------------------------------ replies
+
+    def _reply(self, msg: Any, now_s: float) -> None:
+        """Queue a protocol reply, late if the vehicle is a slow responder."""
+        delay = self.faults.response_delay_s
+        if delay > 0:
+            heapq.heappush(self._delayed, (now_s + delay, next(self._order), msg))
+        else:
+            self._out.append(msg)
+
+    def _drain_mission(self, now_s: float) -> None:
+        for msg in self.mission.messages_to_send():
+            self._reply(msg, now_s)
+        while (event := self.mission.next_event()) is not None:
+            if isinstance(event, (MissionUploaded, MissionCleared)):
+                self.autopilot.on_mission_changed()
+            elif isinstance(event, CurrentItemSet):
+                self.autopilot.on_current_set(event.seq)
+                self._reply(self._mission_current(), now_s)
+
+    def _drain_flight(self) -> None:
+        while (event := self.autopilot.next_event()) is not None:
+            if isinstance(event, ItemReached):
+                self._out.append(mavlink2.MAVLink_mission_item_reached_message(event.seq))
+            elif isinstance(event, CurrentChanged):
+                self._out.append(self._mission_current())
+            elif isinstance(event, Landed):
+                pass
+
+    # ------------------------------------------------------------------ commands
+
+    def _on_command(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        cmd = int(msg.command)
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        if msg.get_type() == "COMMAND_INT":
+            p += [float(msg.x), float(msg.y), float(msg.z)]
+        else:
+            p += [msg.param5, msg.param6, msg.param7]
+        after: Any = None
+        ap = self.autopilot
+        if cmd == MavCmd.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] >= 0.5:
+                result = ap.arm(booting=self._booting(now_s))
+            else:
+                result = ap.disarm(force=int(p[1]) == _ARM_FORCE_MAGIC)
+        elif cmd == MavCmd.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6]
+            if self.flavour is Flavour.PX4:  # PX4: param7 is AMSL, NaN means "default"
+                alt = 2.5 if math.isnan(alt) else alt - self.home_geo.alt_msl_m
+            result = ap.takeoff(0.0 if math.isnan(alt) else alt)
+        elif cmd == MavCmd.MAV_CMD_MISSION_START:
+            first = int(p[0]) if p[0] > 0 else None
+            result = ap.start_mission(first)
+        elif cmd == MavCmd.MAV_CMD_DO_SET_MODE:
+            result = self._set_mode_from(int(p[0]), int(p[1]), int(p[2]), packed=False)
+        elif cmd == MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = ap.set_mode(FlightMode.RTL)
+        elif cmd == MavCmd.MAV_CMD_NAV_LAND:
+            result = ap.set_mode(FlightMode.LAND)
+        elif cmd == MavCmd.MAV_CMD_DO_SET_MISSION_CURRENT:
+            ok = self.mission.request_current(int(p[0]))
+            result = MavResult.MAV_RESULT_ACCEPTED if ok else MavResult.MAV_RESULT_DENIED
+            self._drain_mission(now_s)
+        elif cmd == MavCmd.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._on_set_message_interval(int(p[0]), p[1], now_s)
+        elif cmd == MavCmd.MAV_CMD_REQUEST_MESSAGE:
+            result, after = self._on_request_message(int(p[0]), now_s)
+        elif cmd == MavCmd.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result, after = self._on_request_message(MsgId.AUTOPILOT_VERSION, now_s)
+        elif cmd == MavCmd.MAV_CMD_GET_HOME_POSITION:
+            result, after = self._on_request_message(MsgId.HOME_POSITION, now_s)
+        else:
+            result = MavResult.MAV_RESULT_UNSUPPORTED
+        self._reply(mavlink2.MAVLink_command_ack_message(cmd, int(result), 0, 0, peer[0], peer[1]),
+                    now_s)
+        if after is not None:
+            self._reply(after, now_s)
+        self._drain_flight()
+
+    def _set_mode_from(self, base_mode: int, custom: int, sub: int, *, packed: bool) -> MavResult:
+        if not base_mode & MavModeFlag.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return MavResult.MAV_RESULT_UNSUPPORTED  # only custom modes are supported
+        if self.flavour is Flavour.PX4 and not packed:
+            # DO_SET_MODE for PX4: param2 = main mode, param3 = sub mode (only for AUTO).
+            if custom not in Px4MainMode._value2member_map_:
+                return MavResult.MAV_RESULT_DENIED
+            custom = px4_custom_mode(Px4MainMode(custom), sub if custom == Px4MainMode.AUTO else 0)
+        mode = mode_from_custom(self.flavour, custom)
+        if mode is None:
+            return MavResult.MAV_RESULT_DENIED
+        return self.autopilot.set_mode(mode)
+
+    def _on_set_mode_message(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
+        result = self._set_mode_from(int(msg.base_mode), int(msg.custom_mode), 0, packed=True)
+        if self.flavour is Flavour.ARDUPILOT:  # ArduPilot acks SET_MODE with COMMAND_ACK(11)
+            self._reply(mavlink2.MAVLink_command_ack_message(11, int(result), 0, 0, *peer), now_s)
+
+    def _on_set_message_interval(self, msg_id: int, interval_us: float, now_s: float) -> MavResult:
+        if msg_id not in MsgId._value2member_map_ or MsgId(msg_id) not in self.supported_messages():
+            return MavResult.MAV_RESULT_DENIED
+        mid = MsgId(msg_id)
+        if interval_us < 0:
+            self._set_rate(mid, 0.0, now_s)
+        elif interval_us == 0:
+            # "Default rate": the rate PX4 streams it at by default, else 1 Hz.
+            self._set_rate(mid, DEFAULT_RATES_HZ[Flavour.PX4].get(mid, 1.0), now_s)
+        else:
+            self._set_rate(mid, 1e6 / interval_us, now_s)
+        return MavResult.MAV_RESULT_ACCEPTED
+
+    def _on_request_message(self, msg_id: int, now_s: float) -> tuple[MavResult, Any]:
+        if msg_id not in MsgId._value2member_map_ or MsgId(msg_id) not in self.supported_messages():
+            return MavResult.MAV_RESULT_DENIED, None
+        return MavResult.MAV_RESULT_ACCEPTED, self._build(MsgId(msg_id), now_s)
+
+    def _on_request_data_stream(self, msg: Any, now_s: float) -> None:
+        if self.flavour is not Flavour.ARDUPILOT:
+            return  # PX4 ignores REQUEST_DATA_STREAM
+        stream = int(msg.req_stream_id)
+        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+        if stream == MavDataStream.MAV_DATA_STREAM_ALL:
+            groups = list(_ARDUPILOT_STREAMS.values())
+        elif stream in MavDataStream._value2member_map_ and MavDataStream(stream) in _ARDUPILOT_STREAMS:
+            groups = [_ARDUPILOT_STREAMS[MavDataStream(stream)]]
+        else:
+            return
+        for group in groups:
+            for mid in group:
+                self._set_rate(mid, rate, now_s)
+
+    # ------------------------------------------------------------------ messages
+
+    def _home_item(self) -> MissionItem:
+        h = self.home_geo
+        return MissionItem(seq=0, frame=int(MavFrame.MAV_FRAME_GLOBAL), command=int(MavCmd.MAV_CMD_NAV_WAYPOINT),
+                           x_int=round(h.lat_deg * 1e7), y_int=round(h.lon_deg * 1e7),
+                           z=round(h.alt_msl_m * 100.0) / 100.0)
+
+    def _mission_current(self) -> Any:
+        total = self.mission.stored_count
+        if self.flavour is Flavour.ARDUPILOT:
+            total = max(0, total - 1)  # MISSION_CURRENT.total excludes home
+        mode = 1 if self.autopilot.mode is FlightMode.AUTO else 2
+        return mavlink2.MAVLink_mission_current_message(
+            self.mission.current_seq, total, int(self.autopilot.mission_state), mode)
+
+    def _estimate(self, now_s: float) -> tuple[GeoPoint, tuple[float, float, float], float]:
+        """Estimated (position, velocity ENU, relative altitude) at wall time ``now_s``."""
+        ap = self.autopilot
+        dp, dv = self.estimator.errors_at(round(now_s, 6))
+        e, n, u = (ap.pos_enu_m[0] + dp[0], ap.pos_enu_m[1] + dp[1], ap.pos_enu_m[2] + dp[2])
+        vel = (ap.vel_enu_m_s[0] + dv[0], ap.vel_enu_m_s[1] + dv[1], ap.vel_enu_m_s[2] + dv[2])
+        return self.frame.to_geo(e, n, u), vel, u - ap.home_enu_m[2]
+
+    def _build(self, msg_id: MsgId, now_s: float) -> Any:
+        builder = getattr(self, "_msg_" + msg_id.name.lower(), None)
+        return None if builder is None else builder(now_s)
+
+    def _msg_heartbeat(self, now_s: float) -> Any:
+        ap = self.autopilot
+        base = MavModeFlag.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if ap.mode in (FlightMode.AUTO, FlightMode.GUIDED, FlightMode.RTL, FlightMode.LAND,
+                       FlightMode.LOITER, FlightMode.TAKEOFF):
+            base |= MavModeFlag.MAV_MODE_FLAG_GUIDED_ENABLED
+        if ap.mode is FlightMode.AUTO:
+            base |= MavModeFlag.MAV_MODE_FLAG_AUTO_ENABLED
+        if ap.armed:
+            base |= MavModeFlag.MAV_MODE_FLAG_SAFETY_ARMED
+        if self._booting(now_s):
+            state = MavState.MAV_STATE_BOOT
+        else:
+            state = MavState.MAV_STATE_ACTIVE if ap.armed else MavState.MAV_STATE_STANDBY
+        autopilot = (MavAutopilot.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavour is Flavour.ARDUPILOT
+                     else MavAutopilot.MAV_AUTOPILOT_PX4)
+        return mavlink2.MAVLink_heartbeat_message(
+            MavType.MAV_TYPE_QUADROTOR, autopilot, int(base), custom_mode_of(self.flavour, ap.mode),
+            int(state), 3)
+
+    def _msg_global_position_int(self, now_s: float) -> Any:
+        pos, vel, rel = self._estimate(now_s)
+        return mavlink2.MAVLink_global_position_int_message(
+            self._time_boot_ms, round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
+            round(pos.alt_msl_m * 1000), round(rel * 1000),
+            _i16(vel[1] * 100), _i16(vel[0] * 100), _i16(-vel[2] * 100),
+            round(self.autopilot.heading_deg * 100) % 36000)
+
+    def _msg_gps_raw_int(self, now_s: float) -> Any:
+        pos, vel, _ = self._estimate(now_s)
+        est = self.estimator
+        h_acc_mm = round(est.sigma_h_axis_m * 1000)
+        v_acc_mm = round(est.sigma_v_m * 1000)
+        eph = min(65534, round(max(0.5, est.sigma_h_drms_m / _UERE_M) * 100))
+        epv = min(65534, round(max(0.5, est.sigma_v_m / _UERE_M) * 100))
+        ground = math.hypot(vel[0], vel[1])
+        cog = round(math.degrees(math.atan2(vel[0], vel[1])) % 360 * 100) if ground > 0.2 else 65535
+        return mavlink2.MAVLink_gps_raw_int_message(
+            self._time_usec, 3, round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
+            round(pos.alt_msl_m * 1000), eph, epv, min(65534, round(ground * 100)), cog, 14,
+            round(pos.alt_msl_m * 1000), h_acc_mm, v_acc_mm,
+            round(self.cfg.vel_sigma_m_s * 1000), 0, 0)
+
+    def _msg_sys_status(self, now_s: float) -> Any:
+        used = min(1.0, self.autopilot.flight_time_s / self.cfg.battery_endurance_s)
+        remaining = round(100 * (1 - used))
+        voltage_mv = round(16800 - 2800 * used)
+        current_ca = 1500 if self.autopilot.armed else 50
+        sensors = 0x0020_FC2F  # gyro, accel, mag, baro, GPS, motor outputs, battery, AHRS
+        return mavlink2.MAVLink_sys_status_message(
+            sensors, sensors, sensors, 250, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0,
+            0, 0, 0)
+
+    def _msg_mission_current(self, now_s: float) -> Any:
+        return self._mission_current()
+
+    def _msg_extended_sys_state(self, now_s: float) -> Any:
+        ap = self.autopilot
+        if ap.landed:
+            landed_state = 1  # MAV_LANDED_STATE_ON_GROUND
+        elif ap.vel_enu_m_s[2] > 0.3 and ap.alt_rel_m < 5:
+            landed_state = 3  # TAKEOFF
+        elif ap.vel_enu_m_s[2] < -0.3 and ap.mode in (FlightMode.LAND, FlightMode.RTL):
+            landed_state = 4  # LANDING
+        else:
+            landed_state = 2  # IN_AIR
+        return mavlink2.MAVLink_extended_sys_state_message(0, landed_state)
+
+    def _msg_home_position(self, now_s: float) -> Any:
+        h = self.home_geo
+        return mavlink2.MAVLink_home_position_message(
+            round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_msl_m * 1000),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._time_usec)
+
+    def _msg_autopilot_version(self, now_s: float) -> Any:
+        caps = (1 | 4 | 8 | 8192)  # MISSION_FLOAT | MISSION_INT | COMMAND_INT | MAVLINK2
+        if self.flavour is Flavour.ARDUPILOT:
+            version = (4 << 24) | (5 << 16) | (7 << 8) | 255  # 4.5.7 official
+            vendor, product = 0x1209, 0x5740
+        else:
+            version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
+            vendor, product = 0x26AC, 0x0011
+        return mavlink2.MAVLink_autopilot_version_message(
+            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, vendor, product,
+            0x5349_544C_0000 + self.system_id, [0] * 18)
+
+    def _msg_odometry(self, now_s: float) -> Any:
+        pos, vel, _ = self._estimate(now_s)
+        e, n, u = self.frame.to_enu(pos.lat_deg, pos.lon_deg, pos.alt_msl_m)
+        he, hn, hu = self.autopilot.home_enu_m
+        c = self.estimator.cov_enu_m2
+        # ENU -> NED: swap E/N, negate U.
+        t = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+        cn = t @ c @ t.T
+        pose = np.zeros((6, 6))
+        pose[:3, :3] = cn
+        pose[3, 3] = pose[4, 4] = 0.0004  # roll, pitch: 0.02 rad
+        pose[5, 5] = 0.0025  # yaw: 0.05 rad
+        vcov = np.zeros((6, 6))
+        vcov[:3, :3] = np.eye(3) * self.cfg.vel_sigma_m_s ** 2
+        vcov[3:, 3:] = np.eye(3) * 1e-4
+        iu = np.triu_indices(6)
+        yaw = math.radians(self.autopilot.heading_deg)
+        q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        return mavlink2.MAVLink_odometry_message(
+            self._time_usec, 1, 12, n - hn, e - he, -(u - hu), q,
+            vel[1], vel[0], -vel[2], 0.0, 0.0, 0.0,
+            [float(x) for x in pose[iu]], [float(x) for x in vcov[iu]], 0,
+            int(MavEstimatorType.MAV_ESTIMATOR_TYPE_AUTOPILOT), 100)
+
+    def _msg_estimator_status(self, now_s: float) -> Any:
+        est = self.estimator
+        flags = 1 | 2 | 4 | 8 | 16 | 32 | 256 | 512
+        return mavlink2.MAVLink_estimator_status_message(
+            self._time_usec, flags, 0.1, 0.1, 0.1, 0.05, 0.0, 0.0,
+            est.sigma_h_drms_m, est.sigma_v_m)
+
+    def _msg_ekf_status_report(self, now_s: float) -> Any:
+        # Square roots of innovation test ratios: unitless, small when healthy.
+        r = self._ekf_rng.uniform(0.02, 0.25, size=4)
+        flags = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20 | 0x80 | 0x100 | 0x200
+        return mavlink2.MAVLink_ekf_status_report_message(
+            flags, float(r[0]), float(r[1]), float(r[2]), float(r[3]), 0.0, 0.0)
+
+    def _msg_global_position_int_cov(self, now_s: float) -> Any:
+        pos, vel, rel = self._estimate(now_s)
+        c = self.estimator.cov_enu_m2
+        # Order (north, east, up, vn, ve, vd): swap E/N of the ENU covariance.
+        cov = np.zeros((6, 6))
+        perm = [1, 0, 2]
+        cov[:3, :3] = c[np.ix_(perm, perm)]
+        cov[3:, 3:] = np.eye(3) * self.cfg.vel_sigma_m_s ** 2
+        return mavlink2.MAVLink_global_position_int_cov_message(
+            self._time_usec, int(MavEstimatorType.MAV_ESTIMATOR_TYPE_GPS_INS),
+            round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7), round(pos.alt_msl_m * 1000),
+            round(rel * 1000), vel[1], vel[0], -vel[2], [float(x) for x in cov.ravel()])
+
+
+def _i16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))

@@ -1,0 +1,74 @@
+"""The daemon against the mock fleet over loopback UDP: missions of the logged decision arrive."""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.mcaplog.reader import read_finished
+from sitl_mock import Fleet, Flavour, default_fleet
+
+_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
+harness = importlib.util.module_from_spec(_spec)
+sys.modules["daemon_harness"] = harness
+_spec.loader.exec_module(harness)
+
+pytestmark = pytest.mark.integration
+
+
+def task_of_mission(items, tasks) -> str | None:
+    """Which task a vehicle's stored mission goes to (by the coordinates of its waypoints)."""
+    for it in items:
+        for t in tasks:
+            if it.x_int == round(t.lat_deg * 1e7) and it.y_int == round(t.lon_deg * 1e7):
+                return t.id
+    return None
+
+
+def missions_match(fleet, daemon, tasks) -> bool:
+    plan = daemon.engine.plan
+    if not plan or daemon.last_decision is None:
+        return False
+    uploads = daemon.status()["uploads"]
+    for handle in fleet:
+        want = plan.get(handle.system_id)
+        if want is None:
+            continue
+        if task_of_mission(handle.mission_items, tasks) != want:
+            return False
+        up = uploads.get(str(handle.system_id))
+        if up is None or up["task"] != want or not up["verified"]:
+            return False  # read back from the vehicle and compared by meaning
+    return True
+
+
+@pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
+def test_four_vehicles_get_the_missions_of_the_logged_decision(tmp_path: Path, flavour):
+    base = harness.free_udp_base(4)
+    cfg = default_fleet(4, base_port=base, flavour=flavour, boot_time_s=0.5, spacing_m=20.0)
+    tasks = harness.tasks_at(cfg.home, [(-10, 25), (10, 25), (-10, -25), (10, -25)])
+    with Fleet.start(cfg) as fleet:
+        daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path))
+        ok = asyncio.run(harness.run_until(daemon, lambda: missions_match(fleet, daemon, tasks), 30.0))
+        assert ok, f"plan {daemon.engine.plan}, stats {daemon.stats}"
+        got = {h.system_id: task_of_mission(h.mission_items, tasks) for h in fleet}
+    assert got == daemon.engine.plan
+    assert sorted(got.values()) == ["T1", "T2", "T3", "T4"]
+    # Nearest tasks: the grid's corners go to the tasks beyond them.
+    assert daemon.stats.uploads_succeeded >= 4
+    log = daemon.log_path
+    assert log is not None and log.exists()
+    msgs = list(read_finished(log))
+    topics_seen = {m.topic for m in msgs}
+    assert {"/alloc/input", "/alloc/decision", "/mission/upload", "/daemon/events",
+            "/telemetry/raw"} <= topics_seen
+    decisions = [m for m in msgs if m.topic == "/alloc/decision"]
+    assert decisions[-1].data["assignment"] == {str(k): v for k, v in sorted(got.items())}
+    assert any(t.startswith("/vehicle/") for t in topics_seen)
+    status = (tmp_path / "status.json").read_text()
+    assert '"plan"' in status
