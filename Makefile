@@ -16,7 +16,10 @@ $(STAMP): pyproject.toml constraints.txt
 	PIP_CONSTRAINT=constraints.txt $(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
+# The main job on an embedded default: a mock fleet of the paper's scenario 2 and the daemon
+# against it until every vehicle has reached its task; then the paper reproduction.
 demo: venv
+	$(BIN)/gcs-alloc demo
 	$(BIN)/gcs-alloc paper --out logs/paper-scenarios.png
 
 test: venv

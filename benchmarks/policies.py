@@ -157,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     cands = candidates(args.quick)
     cost = DistanceCost()
 
+    # Compile the numba kernels and warm the caches outside the timings.
+    for c in cands:
+        solve(paper_like(np.random.default_rng(0)), c.policy, config=c.config)
+
     excess: dict[str, list[float]] = {c.label: [] for c in cands}
     times: dict[str, list[float]] = {c.label: [] for c in cands}
     oracle_gap: list[float] = []

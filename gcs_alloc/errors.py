@@ -25,3 +25,25 @@ class LocalProtocolError(ProtocolError):
 
 class RemoteProtocolError(ProtocolError):
     """The peer broke the protocol, refused the operation, or stopped answering."""
+
+
+class ConfigError(GcsAllocError):
+    """A configuration file is invalid.
+
+    Carries the file, the key path in it (``tasks[2].lat_deg``; a TOML syntax error gives its line
+    and column instead) and what was expected; ``str()`` is ``FILE: KEY: PROBLEM``.
+    """
+
+    def __init__(self, file: str, key: str, problem: str) -> None:
+        super().__init__(f"{file}: {key}: {problem}")
+        self.file = file
+        self.key = key
+        self.problem = problem
+
+    def __reduce__(self) -> tuple[type[ConfigError], tuple[str, str, str]]:
+        return (type(self), (self.file, self.key, self.problem))
+
+
+class LinkError(GcsAllocError):
+    """A MAVLink link could not be opened (port in use, address not available, unknown host);
+    the message names the link."""

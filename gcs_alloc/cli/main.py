@@ -35,6 +35,27 @@ def _parser() -> argparse.ArgumentParser:
     paper.add_argument("--out", type=Path, default=Path("logs/paper-scenarios.png"),
                        help="PNG figure to write (default logs/paper-scenarios.png)")
     paper.add_argument("--no-figure", action="store_true", help="skip the figure")
+
+    check = sub.add_parser("check-config", help="validate a daemon config file without running")
+    check.add_argument("file", metavar="FILE",
+                       help="a daemon TOML config (e.g. config/daemon-demo.toml)")
+
+    run = sub.add_parser("run", help="run the daemon until SIGINT/SIGTERM (SIGHUP reloads tasks)")
+    run.add_argument("--config", required=True, type=Path, metavar="FILE")
+    run.add_argument("--exit-when-done", action="store_true",
+                     help="stop once every task is done and no upload is running")
+    run.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+
+    status = sub.add_parser("status", help="print the running daemon's current plan (status file)")
+    status.add_argument("--file", type=Path, default=Path("logs/status.json"), metavar="FILE",
+                        help="the [daemon] status_file of the daemon's config")
+
+    demo = sub.add_parser("demo", help="the whole loop on a mock fleet (what `make demo` runs)")
+    demo.add_argument("--config", type=Path, default=None, help="daemon config (default: the demo's)")
+    demo.add_argument("--fleet", type=Path, default=None, help="sitl-mock scenario (default: paper 2)")
+    demo.add_argument("--speedup", type=float, default=4.0, help="mock fleet speed-up (default 4)")
+    demo.add_argument("--timeout-s", type=float, default=55.0)
+    demo.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
     return parser
 
 
@@ -51,6 +72,27 @@ def main(argv: list[str] | None = None) -> int:
             sys.stderr.write("gcs-alloc paper: --samples must be at least 1\n")
             return 2
         return run_paper(args.samples, args.seed, None if args.no_figure else args.out, sys.stdout)
+    if args.command == "check-config":
+        from gcs_alloc.cli.check_config import run_check_config
+
+        return run_check_config(args.file, sys.stdout, sys.stderr)
+    if args.command == "run":
+        from gcs_alloc.cli.run import configure_logging, run_daemon
+
+        configure_logging(args.log_level)
+        return run_daemon(args.config, exit_when_done=args.exit_when_done, err=sys.stderr)
+    if args.command == "status":
+        from gcs_alloc.cli.run import show_status
+
+        return show_status(args.file, sys.stdout, sys.stderr)
+    if args.command == "demo":
+        from gcs_alloc.cli.demo import DEFAULT_CONFIG, DEFAULT_FLEET, run_demo
+        from gcs_alloc.cli.run import configure_logging
+
+        configure_logging(args.log_level)
+        return run_demo(config=args.config or DEFAULT_CONFIG, fleet=args.fleet or DEFAULT_FLEET,
+                        speedup=args.speedup, timeout_s=args.timeout_s, out=sys.stdout,
+                        err=sys.stderr)
     raise AssertionError(f"unhandled command {args.command}")
 
 

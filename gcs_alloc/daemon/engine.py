@@ -12,8 +12,16 @@ hand-advanced clock:
   lowers the expected total cost of the vehicles concerned by more than ``min_improvement``
   (a fraction) — unless the current plan leaves a vehicle idle that could work, or gives a vehicle
   a task that no longer exists, in which case the new plan is taken as it is.
+  A plan that is not complete (a vehicle joined, a task appeared) is compared with the incumbent
+  *extended*: its pairs kept, the rest assigned at least expected cost; so a joining vehicle does
+  not reshuffle everyone else for a marginal gain.
 * **Task completion**: MISSION_ITEM_REACHED for the task item, or the vehicle's mean within the
   acceptance radius. A done task leaves the task set and frees its vehicle.
+* **Seeding** (a restart): a vehicle found holding the mission of a task enters the plan with
+  that pair (:meth:`AllocationEngine.seed`), so it is kept unless a better plan is worth a change.
+* **Who is at the controls**: :func:`classify_flight_mode` reads a HEARTBEAT's mode per autopilot
+  (ArduCopter ``custom_mode`` numbers; PX4's main/sub mode packing; ``base_mode`` flags for
+  others) into manual / automatic, so the shell can hold a piloted vehicle out of the allocation.
 
 It must not read clocks, touch sockets or MAVLink: times come in as ``now_s`` (monotonic seconds).
 """
@@ -22,9 +30,11 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from gcs_alloc.alloc import Decision, PolicyConfig, Problem, Task, Vehicle, make_cost, solve
 from gcs_alloc.alloc.problem import FloatArray
@@ -64,6 +74,9 @@ class EngineConfig:
     min_improvement: float = 0.05
     min_dwell_s: float = 20.0
     acceptance_radius_m: float = 2.0
+    #: Allocate on the horizontal (east, north) plane only: the mission sets every altitude, so a
+    #: vehicle's height now says nothing about its cost to reach a task.
+    horizontal: bool = True
 
     def __post_init__(self) -> None:
         if self.replan_period_s <= 0:
@@ -124,6 +137,123 @@ class EngineDecision:
         return "\n".join(lines)
 
 
+# --- who is at the controls ----------------------------------------------------------------------
+
+
+class ModeClass(StrEnum):
+    """Whether a flight mode leaves the vehicle to its autopilot (and so to us)."""
+
+    AUTOMATIC = "automatic"
+    """The autopilot flies: a mission, guided/offboard, hold, return, land."""
+    MANUAL = "manual"
+    """A pilot flies it (sticks in the loop): the daemon keeps its hands off."""
+    UNKNOWN = "unknown"
+    """The autopilot and flags do not say (e.g. MAV_AUTOPILOT_GENERIC): treated as automatic."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FlightModeInfo:
+    """A HEARTBEAT's mode, decoded: ``name`` as the autopilot calls it, and its class."""
+
+    name: str
+    mode_class: ModeClass
+
+    @property
+    def manual(self) -> bool:
+        return self.mode_class is ModeClass.MANUAL
+
+
+_MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+_MAV_AUTOPILOT_PX4 = 12
+_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+_MAV_MODE_FLAG_AUTO_ENABLED = 4
+_MAV_MODE_FLAG_GUIDED_ENABLED = 8
+_MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
+
+#: ArduCopter ``custom_mode`` (COPTER_MODE in ardupilotmega.xml) -> (name, class). LOITER and
+#: POSHOLD hold position but fly the pilot's sticks, so they are manual; BRAKE, RTL, LAND are not.
+ARDUCOPTER_MODES: Mapping[int, tuple[str, ModeClass]] = {
+    0: ("STABILIZE", ModeClass.MANUAL), 1: ("ACRO", ModeClass.MANUAL),
+    2: ("ALT_HOLD", ModeClass.MANUAL), 3: ("AUTO", ModeClass.AUTOMATIC),
+    4: ("GUIDED", ModeClass.AUTOMATIC), 5: ("LOITER", ModeClass.MANUAL),
+    6: ("RTL", ModeClass.AUTOMATIC), 7: ("CIRCLE", ModeClass.AUTOMATIC),
+    9: ("LAND", ModeClass.AUTOMATIC), 11: ("DRIFT", ModeClass.MANUAL),
+    13: ("SPORT", ModeClass.MANUAL), 14: ("FLIP", ModeClass.MANUAL),
+    15: ("AUTOTUNE", ModeClass.MANUAL), 16: ("POSHOLD", ModeClass.MANUAL),
+    17: ("BRAKE", ModeClass.AUTOMATIC), 18: ("THROW", ModeClass.MANUAL),
+    19: ("AVOID_ADSB", ModeClass.AUTOMATIC), 20: ("GUIDED_NOGPS", ModeClass.AUTOMATIC),
+    21: ("SMART_RTL", ModeClass.AUTOMATIC), 22: ("FLOWHOLD", ModeClass.MANUAL),
+    23: ("FOLLOW", ModeClass.AUTOMATIC), 24: ("ZIGZAG", ModeClass.MANUAL),
+    25: ("SYSTEMID", ModeClass.MANUAL), 26: ("AUTOROTATE", ModeClass.AUTOMATIC),
+    27: ("AUTO_RTL", ModeClass.AUTOMATIC), 28: ("TURTLE", ModeClass.MANUAL),
+}
+
+#: PX4 main modes (``custom_mode`` bits 16..23, px4_custom_mode.h) -> (name, class).
+PX4_MAIN_MODES: Mapping[int, tuple[str, ModeClass]] = {
+    1: ("MANUAL", ModeClass.MANUAL), 2: ("ALTCTL", ModeClass.MANUAL),
+    3: ("POSCTL", ModeClass.MANUAL), 4: ("AUTO", ModeClass.AUTOMATIC),
+    5: ("ACRO", ModeClass.MANUAL), 6: ("OFFBOARD", ModeClass.AUTOMATIC),
+    7: ("STABILIZED", ModeClass.MANUAL), 8: ("RATTITUDE", ModeClass.MANUAL),
+    9: ("SIMPLE", ModeClass.MANUAL), 10: ("TERMINATION", ModeClass.AUTOMATIC),
+}
+
+#: PX4 AUTO sub modes (``custom_mode`` bits 24..31).
+PX4_AUTO_SUB_MODES: Mapping[int, str] = {
+    1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 7: "RTGS",
+    8: "FOLLOW_TARGET", 9: "PRECLAND", 10: "VTOL_TAKEOFF",
+}
+
+
+def classify_flight_mode(*, autopilot: int, base_mode: int, custom_mode: int) -> FlightModeInfo:
+    """Decode a HEARTBEAT's flight mode into a name and manual/automatic.
+
+    Parameters
+    ----------
+    autopilot : int
+        HEARTBEAT.autopilot (MAV_AUTOPILOT): ArduPilot and PX4 number their modes differently.
+    base_mode : int
+        HEARTBEAT.base_mode (MAV_MODE_FLAG bits); ``custom_mode`` counts only with
+        MAV_MODE_FLAG_CUSTOM_MODE_ENABLED set.
+    custom_mode : int
+        HEARTBEAT.custom_mode.
+
+    Notes
+    -----
+    ArduPilot numbers are those of ArduCopter (the vehicles this daemon flies). PX4 packs
+    ``main_mode`` in bits 16..23 and, for AUTO, ``sub_mode`` in bits 24..31. Other autopilots
+    (MAVSDK's vehicle calls itself GENERIC) are read from the standard flags: AUTO or GUIDED
+    enabled is automatic, MANUAL_INPUT alone is manual, nothing set is unknown. An unknown
+    number is UNKNOWN, never guessed manual.
+
+    Examples
+    --------
+    >>> classify_flight_mode(autopilot=12, base_mode=1, custom_mode=(4 << 16) | (4 << 24))
+    FlightModeInfo(name='AUTO.MISSION', mode_class=<ModeClass.AUTOMATIC: 'automatic'>)
+    >>> classify_flight_mode(autopilot=3, base_mode=1, custom_mode=0).manual
+    True
+    """
+    custom = int(custom_mode) & 0xFFFFFFFF
+    has_custom = bool(int(base_mode) & _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    if has_custom and autopilot == _MAV_AUTOPILOT_ARDUPILOTMEGA:
+        name, cls = ARDUCOPTER_MODES.get(custom, (f"MODE_{custom}", ModeClass.UNKNOWN))
+        return FlightModeInfo(name=name, mode_class=cls)
+    if has_custom and autopilot == _MAV_AUTOPILOT_PX4:
+        main = (custom >> 16) & 0xFF
+        sub = (custom >> 24) & 0xFF
+        name, cls = PX4_MAIN_MODES.get(main, (f"MAIN_{main}", ModeClass.UNKNOWN))
+        if main == 4:
+            name = f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
+        return FlightModeInfo(name=name, mode_class=cls)
+    flags = int(base_mode)
+    if flags & (_MAV_MODE_FLAG_AUTO_ENABLED | _MAV_MODE_FLAG_GUIDED_ENABLED):
+        return FlightModeInfo(name="AUTO" if flags & _MAV_MODE_FLAG_AUTO_ENABLED else "GUIDED",
+                              mode_class=ModeClass.AUTOMATIC)
+    if flags & _MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+        return FlightModeInfo(name="MANUAL", mode_class=ModeClass.MANUAL)
+    return FlightModeInfo(name=f"custom {custom}" if has_custom else "unknown",
+                          mode_class=ModeClass.UNKNOWN)
+
+
 class AllocationEngine:
     """Plan state across decisions. Not thread-safe; one per daemon."""
 
@@ -170,6 +300,7 @@ class AllocationEngine:
         changed += sorted(tid for tid in set(old) & set(new)
                           if not np.array_equal(old[tid].enu_m, new[tid].enu_m))
         self._tasks = new
+        self._done = {tid: t for tid, t in self._done.items() if tid in new}
         for vid, tid in list(self._plan.items()):
             if tid not in new:
                 del self._plan[vid]
@@ -192,6 +323,19 @@ class AllocationEngine:
         """Forget a vehicle's task (it left, or the operator took it over)."""
         if self._plan.pop(sysid, None) is not None:
             self._pending.append(f"vehicle {sysid} released")
+
+    def seed(self, sysid: int, task_id: str, now_s: float) -> bool:
+        """The vehicle already holds the mission of ``task_id`` (read back after a restart):
+        take the pair into the plan as if decided at ``now_s``, so the next decision keeps it
+        unless a change is worth it. False (and nothing changes) if the task is not open or
+        another vehicle already has it."""
+        if task_id not in self._tasks or task_id in self._done:
+            return False
+        if any(tid == task_id and vid != sysid for vid, tid in self._plan.items()):
+            return False
+        self._plan[sysid] = task_id
+        self._changed_at[sysid] = now_s
+        return True
 
     def check_arrivals(self, vehicles: Iterable[VehicleInput], now_s: float) -> list[str]:
         """Tasks whose assigned vehicle's mean is within the acceptance radius: marked done."""
@@ -249,16 +393,18 @@ class AllocationEngine:
             cand = {int(vid): tid for vid, tid in decision.assignment.items() if tid is not None}
             incumbent = {vid: tid for vid, tid in valid.items() if vid not in pinned}
             complete = len(incumbent) == len(cand)
-            if complete and incumbent:
-                vi = {vid: i for i, vid in enumerate(decision.vehicle_ids)}
-                ti = {tid: j for j, tid in enumerate(decision.task_ids)}
+            vi = {vid: i for i, vid in enumerate(decision.vehicle_ids)}
+            ti = {tid: j for j, tid in enumerate(decision.task_ids)}
+            cand_cost = decision.total_expected_cost
+            if incumbent and not complete:
+                # Keep what is there, fill the gaps at least expected cost; compare that.
+                incumbent = self._extend(incumbent, decision, vi, ti)
+            if incumbent and len(incumbent) == len(cand):
                 inc_cost = float(sum(decision.expected_cost[vi[str(v)], ti[t]] for v, t in incumbent.items()))
-                cand_cost = decision.total_expected_cost
                 if not cand_cost < inc_cost * (1.0 - cfg.min_improvement):
-                    kept = True
-            else:
-                cand_cost = decision.total_expected_cost
-            new_plan.update(incumbent if kept else cand)
+                    kept = complete or incumbent != cand
+                    cand = incumbent
+            new_plan.update(cand)
         self._plan = new_plan
         changes: dict[int, tuple[str | None, str | None]] = {}
         for vid in set(before) | set(new_plan) | set(by_id):
@@ -275,11 +421,35 @@ class AllocationEngine:
                               solved_tasks=tuple(free_tasks) if decision else (),
                               pinned=dict(pinned))
 
+    @staticmethod
+    def _extend(incumbent: Mapping[int, str], decision: Decision, vi: Mapping[str, int],
+                ti: Mapping[str, int]) -> dict[int, str]:
+        """``incumbent`` plus the cheapest (expected cost) assignment of the vehicles and tasks
+        it leaves free; pairs with a non-finite cost are left out."""
+        rows = [i for vid, i in vi.items() if int(vid) not in incumbent]
+        taken = set(incumbent.values())
+        cols = [j for tid, j in ti.items() if tid not in taken]
+        out = dict(incumbent)
+        if not rows or not cols:
+            return out
+        sub = decision.expected_cost[np.ix_(rows, cols)]
+        finite = np.isfinite(sub)
+        if not finite.any():
+            return out
+        big = (np.abs(sub[finite]).max() + 1.0) * (sub.size + 1)
+        r, c = linear_sum_assignment(np.where(finite, sub, big))
+        for a, b in zip(r, c, strict=True):
+            if finite[a, b]:
+                out[int(decision.vehicle_ids[rows[a]])] = decision.task_ids[cols[b]]
+        return out
+
     def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec]) -> Decision:
+        d = 2 if self._config.horizontal else 3
         problem = Problem.build(
-            [Vehicle(id=str(v.sysid), position_m=v.mean_enu_m, covariance_m2=v.cov_enu_m2,
+            [Vehicle(id=str(v.sysid), position_m=v.mean_enu_m[:d], covariance_m2=v.cov_enu_m2[:d, :d],
                      speed_m_s=v.speed_m_s) for v in vehicles],
-            [Task(id=t.id, position_m=t.enu_m, covariance_m2=t.cov_enu_m2) for t in tasks],
+            [Task(id=t.id, position_m=t.enu_m[:d],
+                  covariance_m2=None if t.cov_enu_m2 is None else t.cov_enu_m2[:d, :d]) for t in tasks],
         )
         cost = make_cost(self._config.cost, problem, self._config.default_speed_m_s)
         return solve(problem, self._config.policy, cost=cost, config=self._config.policy_config)

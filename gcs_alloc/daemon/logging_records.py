@@ -25,6 +25,7 @@ def decision_messages(*, decision_id: int, now_s: float, out: EngineDecision,
                       vehicles: Sequence[VehicleInput], engine: AllocationEngine,
                       frame: LocalFrame | None, geo_tasks: Mapping[str, Any]) -> Iterator[tuple[Topic, dict[str, Any]]]:
     cfg = engine.config
+    d = 2 if cfg.horizontal else 3  # what the core received (see EngineConfig.horizontal)
     frame_rec = {"lat_deg": frame.lat_deg, "lon_deg": frame.lon_deg, "alt_m": frame.alt_m} \
         if frame is not None else {"lat_deg": 0.0, "lon_deg": 0.0, "alt_m": 0.0}
     yield topics.ALLOCATION_INPUT, {
@@ -37,12 +38,12 @@ def decision_messages(*, decision_id: int, now_s: float, out: EngineDecision,
         "seed": cfg.policy_config.seed,
         "frame": frame_rec,
         "trigger": out.reason,
-        "vehicles": [{"id": str(v.sysid), "sysid": v.sysid, "position_m": [float(x) for x in v.mean_enu_m],
-                      "covariance_m2": _matrix(v.cov_enu_m2), "cov_source": v.covariance_source,
+        "vehicles": [{"id": str(v.sysid), "sysid": v.sysid, "position_m": [float(x) for x in v.mean_enu_m[:d]],
+                      "covariance_m2": _matrix(v.cov_enu_m2[:d, :d]), "cov_source": v.covariance_source,
                       "speed_m_s": v.speed_m_s}
                      for v in out.solved_vehicles],
-        "tasks": [{"id": t.id, "name": t.name, "position_m": [float(x) for x in t.enu_m],
-                   **({"covariance_m2": _matrix(t.cov_enu_m2)} if t.cov_enu_m2 is not None else {}),
+        "tasks": [{"id": t.id, "name": t.name, "position_m": [float(x) for x in t.enu_m[:d]],
+                   **({"covariance_m2": _matrix(t.cov_enu_m2[:d, :d])} if t.cov_enu_m2 is not None else {}),
                    **({k: getattr(geo_tasks[t.id], k) for k in ("lat_deg", "lon_deg", "alt_rel_m")}
                       if t.id in geo_tasks else {})}
                   for t in out.solved_tasks],

@@ -81,6 +81,8 @@ class GeoTask:
     lon_deg: float
     alt_rel_m: float
     sigma_m: float | None = None
+    #: A full ENU covariance (m²) instead of ``sigma_m``.
+    cov_enu_m2: Any = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -114,6 +116,11 @@ class DaemonSettings:
     tick_s: float = 0.1
     location_log_period_s: float = 0.5
     exit_when_done: bool = False
+    #: MAVLink 2 signing per connection string (gcs_alloc.links.signing.LinkSigning); absent: off.
+    link_signing: Mapping[str, Any] = field(default_factory=dict)
+    data_stream_rate_hz: int = 4
+    #: Cruise speed per system id for the travel-time cost (others: the engine's default).
+    vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -194,28 +201,32 @@ class Daemon:
         return 0
 
     async def _start(self) -> None:
+        # Links first, then the log: a port in use or a bad link leaves nothing behind.
         s = self.settings
+        opened: list[MavlinkLink] = []
+        try:
+            for conn in s.links:
+                opened.append(await open_link(conn, source_system=s.source_system,
+                                              source_component=s.source_component,
+                                              clock=self._clock, signing=s.link_signing.get(conn),
+                                              allowed_system_ids=s.fleet))
+        except (OSError, GcsAllocError) as exc:
+            for link in opened:
+                await link.close()
+            raise DaemonError(f"link {conn}: {exc}") from None
         try:
             s.log_dir.mkdir(parents=True, exist_ok=True)
             self._writer = McapLogWriter.create_in_dir(
                 s.log_dir, default_run_name(datetime.now(UTC)), software_version=__version__)
         except OSError as exc:
-            raise DaemonError(f"log directory {s.log_dir}: cannot create a log file ({exc})") from None
-        now = self._clock()
-        self._writer.start(now_s=now)
-        self._writer.register_all(topics.STATIC_TOPICS)
-        try:
-            for conn in s.links:
-                link = await open_link(conn, source_system=s.source_system,
-                                       source_component=s.source_component, clock=self._clock)
-                link.add_callback(lambda rec, link=link: self._on_received(link, rec))
-                self._links.append(link)
-        except (OSError, GcsAllocError) as exc:
-            for link in self._links:
+            for link in opened:
                 await link.close()
-            self._event("error", f"link {conn}: {exc}")
-            self._writer.finish(now_s=self._clock())
-            raise DaemonError(f"link {conn}: {exc}") from None
+            raise DaemonError(f"log directory {s.log_dir}: cannot create a log file ({exc})") from None
+        self._writer.start(now_s=self._clock())
+        self._writer.register_all(topics.STATIC_TOPICS)
+        for link in opened:
+            link.add_callback(lambda rec, link=link: self._on_received(link, rec))
+            self._links.append(link)
         self._event("start", f"gcs-alloc {__version__}: links {', '.join(s.links)}; "
                              f"{len(s.tasks)} tasks; policy {s.engine.policy}")
 
@@ -283,7 +294,10 @@ class Daemon:
         out = []
         for t in self._geo_tasks.values():
             enu = self.frame.to_enu_m(t.lat_deg, t.lon_deg, self.frame.alt_m + t.alt_rel_m)
-            cov = None if not t.sigma_m else np.eye(3) * t.sigma_m**2
+            if t.cov_enu_m2 is not None:
+                cov = np.array(t.cov_enu_m2, dtype=float)
+            else:
+                cov = None if not t.sigma_m else np.eye(3) * t.sigma_m**2
             out.append(TaskSpec(id=t.id, name=t.name, enu_m=np.asarray(enu, dtype=float), cov_enu_m2=cov))
         return out
 
@@ -294,7 +308,8 @@ class Daemon:
         self._requested_at[sysid] = now
         self.stats.stream_requests += 1
         # ArduPilot listens to REQUEST_DATA_STREAM; PX4 and ArduPilot both to SET_MESSAGE_INTERVAL.
-        link.send(mavlink2.MAVLink_request_data_stream_message(sysid, 1, MAV_DATA_STREAM_ALL, 5, 1))
+        link.send(mavlink2.MAVLink_request_data_stream_message(
+            sysid, 1, MAV_DATA_STREAM_ALL, self.settings.data_stream_rate_hz, 1))
         for name, rate in self.settings.message_rates_hz.items():
             msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
             if msgid is None or rate <= 0:
@@ -323,7 +338,8 @@ class Daemon:
             self._log_location(key, state, now)
             out.append(VehicleInput(sysid=key.sysid, mean_enu_m=np.array(p.position_enu_m),
                                     cov_enu_m2=np.array(p.cov_enu_m2),
-                                    covariance_source=p.cov_source.value))
+                                    covariance_source=p.cov_source.value,
+                                    speed_m_s=self.settings.vehicle_speeds_m_s.get(key.sysid)))
         return out
 
     def _tick(self) -> None:
@@ -419,7 +435,7 @@ class Daemon:
                 up.last_result = "verified" if s.verify_uploads else "accepted"
                 self.stats.uploads_succeeded += 1
                 if s.auto_start:
-                    self._start_mission(link, sysid)
+                    await self._start_mission(link, sysid)
                 return
             retry = isinstance(final, TransferFailed) and final.retry_later or not isinstance(
                 final, TransferFailed)
@@ -433,11 +449,25 @@ class Daemon:
                                      f"after {up.attempts} attempt(s)")
         self._statustext(f"gcs-alloc: upload to {sysid} failed: {up.last_result}")
 
-    def _start_mission(self, link: MavlinkLink, sysid: int) -> None:
-        link.send(mavlink2.MAVLink_command_long_message(
-            sysid, 1, MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-        link.send(mavlink2.MAVLink_command_long_message(
-            sysid, 1, MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0))
+    async def _start_mission(self, link: MavlinkLink, sysid: int, attempts: int = 10,
+                             every_s: float = 1.0) -> bool:
+        """Arm and MISSION_START until the vehicle's HEARTBEAT says armed (an autopilot that is
+        still booting refuses to arm with TEMPORARILY_REJECTED, so one try is not enough)."""
+        key = VehicleKey(sysid, 1)
+        for attempt in range(attempts):
+            hb = self.registry.heartbeat(key)
+            if attempt > 0 and hb is not None and hb.armed:
+                return True
+            link.send(mavlink2.MAVLink_command_long_message(
+                sysid, 1, MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+            link.send(mavlink2.MAVLink_command_long_message(
+                sysid, 1, MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0))
+            await asyncio.sleep(every_s)
+        hb = self.registry.heartbeat(key)
+        if hb is not None and hb.armed:
+            return True
+        self._event("start_failed", f"vehicle {sysid} did not arm after {attempts} tries")
+        return False
 
     def _statustext(self, text: str) -> None:
         for link in self._links:

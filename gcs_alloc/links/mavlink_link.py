@@ -3,7 +3,10 @@
 What this is for: bytes in, decoded messages out (with their arrival time), and messages out with
 our own system/component id. Garbled or truncated packets are counted, never raised; a TCP link
 reconnects by itself. Every subscriber (the telemetry ingest, each mission transfer) gets its own
-queue of everything received, so one slow consumer does not hold up another.
+queue of everything received, so one slow consumer does not hold up another. MAVLink 2 signing
+and the fleet allowlist (``signing``) are applied here, before any subscriber sees a message:
+dropped messages are counted by reason in ``LinkStats.rejected``, and only accepted messages teach
+the link where a system lives (a spoofed packet cannot redirect our uploads).
 
 What it must not do: know any protocol above framing. It uses pymavlink's generated codec, not
 ``mavutil``.
@@ -15,14 +18,21 @@ import asyncio
 import logging
 import struct
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from typing import Any, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from gcs_alloc.errors import InputError
+from gcs_alloc.errors import InputError, LinkError
 from gcs_alloc.links.endpoints import Endpoint, LinkKind, parse_connection_string
+from gcs_alloc.links.signing import (
+    IncomingFilter,
+    LinkSigning,
+    OutgoingSigner,
+    RejectReason,
+)
 
 __all__ = ["LinkStats", "MavlinkLink", "Received", "open_link"]
 
@@ -47,6 +57,7 @@ class LinkStats:
     datagrams_received: int = 0
     bytes_received: int = 0
     messages_received: int = 0
+    """Messages accepted and passed to subscribers."""
     bad_packets: int = 0
     """Bytes that were not a valid MAVLink packet: bad prefix, CRC, length, or truncation."""
     messages_sent: int = 0
@@ -56,6 +67,15 @@ class LinkStats:
     queue_overflows: int = 0
     """Received messages a full subscriber queue did not take."""
     connects: int = 0
+    rejected: Counter[RejectReason] = field(default_factory=Counter)
+    """Well-formed messages dropped by signing or the allowlist, by reason."""
+    unsigned_accepted: int = 0
+    """Unsigned messages passed because the link's signing mode is ``accept-unsigned``."""
+
+    @property
+    def messages_rejected(self) -> int:
+        """Total of :attr:`rejected`."""
+        return sum(self.rejected.values())
 
 
 class _Decoder:
@@ -128,6 +148,13 @@ class MavlinkLink:
     queue_size : int
         Capacity of each subscriber queue; when full, new messages for it are dropped and
         counted in ``stats.queue_overflows``.
+    signing : LinkSigning | None
+        MAVLink 2 signing of this link (mode, key, sign outgoing, link id); None is off.
+    allowed_system_ids : iterable of int | None
+        Only messages from these system ids are passed on (others are counted in
+        ``stats.rejected[RejectReason.NOT_ALLOWED]``); None passes every system id.
+    wall_clock : callable
+        Unix time in seconds, for signing timestamps (inject to test).
     """
 
     def __init__(
@@ -139,6 +166,9 @@ class MavlinkLink:
         clock: Callable[[], float] = time.monotonic,
         queue_size: int = 10_000,
         tcp_reconnect_s: float = 1.0,
+        signing: LinkSigning | None = None,
+        allowed_system_ids: Iterable[int] | None = None,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         for name, value in (
             ("source_system", source_system),
@@ -157,6 +187,12 @@ class MavlinkLink:
             file=None, srcSystem=source_system, srcComponent=source_component
         )
         self._decoder = _Decoder(self.stats)
+        self.signing = signing if signing is not None else LinkSigning()
+        allowed = None if allowed_system_ids is None else frozenset(allowed_system_ids)
+        self._filter = IncomingFilter(signing=self.signing, allowed_system_ids=allowed)
+        self._signer = OutgoingSigner(self.signing)
+        self._signer.configure(self._encoder)
+        self._wall_clock = wall_clock
         self._subscribers: list[asyncio.Queue[Received]] = []
         self._callbacks: list[Callable[[Received], None]] = []
         self._transport: asyncio.DatagramTransport | None = None
@@ -170,13 +206,27 @@ class MavlinkLink:
     # ------------------------------------------------------------------ lifecycle
 
     async def open(self) -> None:
-        """Bind or connect. For TCP, returns at once; the connection is made in the background."""
+        """Bind or connect. For TCP, returns at once; the connection is made in the background.
+
+        Raises
+        ------
+        LinkError
+            A UDP socket could not be bound (port in use, address not available), naming the
+            link.
+        """
         loop = asyncio.get_running_loop()
         kind = self.endpoint.kind
         if kind is LinkKind.UDPIN:
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=(self.endpoint.host, self.endpoint.port)
-            )
+            try:
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _UdpProtocol(self),
+                    local_addr=(self.endpoint.host, self.endpoint.port),
+                )
+            except OSError as exc:
+                raise LinkError(
+                    f"{self.endpoint}: cannot bind {self.endpoint.host}:{self.endpoint.port} "
+                    f"({exc.strerror or exc})"
+                ) from None
             self._transport = transport
         elif kind is LinkKind.UDPOUT:
             # Reply port: on loopback stay on loopback; otherwise any interface.
@@ -184,9 +234,14 @@ class MavlinkLink:
                 "127."
             )
             local_host = "127.0.0.1" if loopback else "0.0.0.0"
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=(local_host, 0)
-            )
+            try:
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _UdpProtocol(self), local_addr=(local_host, 0)
+                )
+            except OSError as exc:
+                raise LinkError(
+                    f"{self.endpoint}: cannot open a reply socket ({exc.strerror or exc})"
+                ) from None
             self._transport = transport
             self._last_peer = (self.endpoint.host, self.endpoint.port)
         else:
@@ -265,14 +320,21 @@ class MavlinkLink:
         if not messages:
             return
         now_s = self._clock()
-        if self.endpoint.kind is LinkKind.UDPIN:
-            if self._last_peer is None:
-                _log.info("%s: first packet from %s:%d", self.endpoint, *addr)
-            self._last_peer = addr
-            self._connected.set()
+        unix_time_s = self._wall_clock()
+        udpin = self.endpoint.kind is LinkKind.UDPIN
         for msg in messages:
+            reason = self._filter.check(msg, unix_time_s=unix_time_s)
+            if reason is not None:
+                # Never the message itself: a SETUP_SIGNING payload is a key.
+                self.stats.rejected[reason] += 1
+                continue
+            self.stats.unsigned_accepted = self._filter.unsigned_accepted
             self.stats.messages_received += 1
-            if self.endpoint.kind is LinkKind.UDPIN:
+            if udpin:
+                if self._last_peer is None:
+                    _log.info("%s: first packet from %s:%d", self.endpoint, *addr)
+                self._last_peer = addr
+                self._connected.set()
                 self._peers_by_system[int(msg.get_srcSystem())] = addr
             received = Received(msg=msg, arrival_s=now_s, peer=addr)
             for queue in self._subscribers:
@@ -291,7 +353,10 @@ class MavlinkLink:
         UDP ``udpin`` sends to the address the target system was last heard from (broadcast
         targets and unknown systems: the last peer heard). Returns False, and counts it, when
         there is nowhere to send yet.
+        Signed when the link's signing says so (timestamps from ``wall_clock``, strictly
+        increasing).
         """
+        self._signer.prepare(self._encoder, unix_time_s=self._wall_clock())
         data = msg.pack(self._encoder)
         self._encoder.seq = (self._encoder.seq + 1) % 256
         if self.endpoint.kind is LinkKind.TCP:
@@ -360,8 +425,13 @@ async def open_link(
     source_component: int,
     clock: Callable[[], float] = time.monotonic,
     queue_size: int = 10_000,
+    signing: LinkSigning | None = None,
+    allowed_system_ids: Iterable[int] | None = None,
+    wall_clock: Callable[[], float] = time.time,
 ) -> MavlinkLink:
     """Parse ``connection`` (e.g. ``"udpin:127.0.0.1:14550"``), open it, and return the link.
+
+    ``signing`` and ``allowed_system_ids`` as in :class:`MavlinkLink`.
 
     Close it with ``await link.close()`` (or use ``async with`` on an unopened MavlinkLink).
     """
@@ -374,6 +444,9 @@ async def open_link(
         source_component=source_component,
         clock=clock,
         queue_size=queue_size,
+        signing=signing,
+        allowed_system_ids=allowed_system_ids,
+        wall_clock=wall_clock,
     )
     await link.open()
     return link

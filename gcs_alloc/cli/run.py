@@ -1,0 +1,78 @@
+"""``gcs-alloc run``: the long-running daemon, with its signals; and ``gcs-alloc status``.
+
+SIGINT/SIGTERM stop it (the log is finished, exit 0); SIGHUP reloads the tasks (a broken task
+file is reported and the current tasks are kept). A broken config or a start-up failure (port in
+use, unwritable log directory) is one line on stderr and exit 2, with nothing half-started.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import TextIO
+
+from gcs_alloc.errors import GcsAllocError
+
+log = logging.getLogger(__name__)
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+
+
+async def _run(config_path: Path, exit_when_done: bool) -> int:
+    from gcs_alloc.daemon.assemble import geo_tasks, settings_from_config
+    from gcs_alloc.daemon.config import load_config, reload_tasks
+    from gcs_alloc.daemon.runner import Daemon
+
+    cfg = load_config(config_path)
+    daemon = Daemon(settings_from_config(cfg, exit_when_done=exit_when_done))
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+
+    def reload() -> None:
+        nonlocal cfg
+        try:
+            tasks, diff = reload_tasks(cfg)
+        except GcsAllocError as exc:
+            log.error("SIGHUP: keeping the current tasks: %s", exc)
+            return
+        daemon.reload(geo_tasks(tasks))
+        cfg = type(cfg)(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "tasks": tasks})
+        log.info("SIGHUP: %s", diff.summary())
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    loop.add_signal_handler(signal.SIGHUP, reload)
+    try:
+        return await daemon.run(stop)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            loop.remove_signal_handler(sig)
+
+
+def run_daemon(config_path: Path, *, exit_when_done: bool, err: TextIO) -> int:
+    try:
+        return asyncio.run(_run(config_path, exit_when_done))
+    except GcsAllocError as exc:
+        err.write(f"gcs-alloc run: {exc}\n")
+        return 2
+
+
+def show_status(path: Path, out: TextIO, err: TextIO) -> int:
+    try:
+        status = json.loads(path.read_text())
+    except FileNotFoundError:
+        err.write(f"gcs-alloc status: {path}: no status file (is the daemon running with "
+                  f"[daemon] status_file set?)\n")
+        return 2
+    except (OSError, json.JSONDecodeError) as exc:
+        err.write(f"gcs-alloc status: {path}: unreadable ({exc})\n")
+        return 2
+    out.write(json.dumps(status, indent=2) + "\n")
+    return 0

@@ -1,0 +1,555 @@
+"""The daemon config: shipped files load, every kind of mistake names the file and the key,
+task reloads and diffs, signing settings, and ``gcs-alloc check-config``'s exit codes."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import re
+import subprocess
+import sys
+import tomllib
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_alloc.alloc.sigma import SigmaKind
+from gcs_alloc.daemon import (
+    FleetMode,
+    FrameOrigin,
+    TaskConfig,
+    diff_tasks,
+    load_config,
+    load_tasks,
+    reload_tasks,
+)
+from gcs_alloc.daemon.config import DEFAULT_COMPONENT_ID, DEFAULT_SYSTEM_ID
+from gcs_alloc.errors import ConfigError, GcsAllocError
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.links import LinkKind, SigningMode
+from gcs_alloc.mission import EndAction, MissionTemplate
+from gcs_alloc.telemetry.propagate import PropagationConfig
+from gcs_alloc.telemetry.state import RegistryConfig
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIG_DIR = REPO / "config"
+GCS_ALLOC = REPO / ".venv" / "bin" / "gcs-alloc"
+SECRET = bytes(range(1, 33))
+
+BASE = """\
+links = ["udpin:127.0.0.1:14540"]
+
+[fleet]
+system_ids = [1, 2]
+
+[frame]
+origin = "home"
+lat_deg = 47.397742
+lon_deg = 8.545594
+alt_msl_m = 488.0
+
+[[tasks]]
+id = "T1"
+lat_deg = 47.3978
+lon_deg = 8.5457
+alt_rel_m = 10.0
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "daemon.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _error(tmp_path: Path, text: str) -> ConfigError:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.file == str(path)
+    assert str(info.value).startswith(f"{path}: {info.value.key}: ")
+    return info.value
+
+
+# --------------------------------------------------------------------------- shipped files
+
+
+@pytest.mark.parametrize("path", sorted(CONFIG_DIR.glob("daemon-*.toml")), ids=lambda p: p.name)
+def test_every_shipped_daemon_config_loads(path: Path) -> None:
+    config = load_config(path)
+    assert config.links and config.tasks
+    assert config.system_id not in config.fleet.system_ids
+
+
+def test_shipped_configs_exist() -> None:
+    assert {p.name for p in CONFIG_DIR.glob("daemon-*.toml")} >= {
+        "daemon-demo.toml", "daemon-example.toml"}
+
+
+def test_demo_is_the_papers_scenario_2_around_px4_home() -> None:
+    config = load_config(CONFIG_DIR / "daemon-demo.toml")
+    frame = config.frame.local_frame()
+    assert frame == LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
+    paper = {"T1": (5.0, 5.0), "T2": (2.5, 10.0), "T3": (10.0, 5.0), "T4": (5.0, 3.0)}
+    assert [t.id for t in config.tasks] == list(paper)
+    for task in config.tasks:
+        enu = frame.to_enu_m(task.lat_deg, task.lon_deg, frame.alt_m + task.alt_rel_m)
+        np.testing.assert_allclose(enu[:2], paper[task.id], atol=1e-3)
+        assert task.cov_enu_m2 is None  # the paper's tasks are known exactly
+    assert config.fleet.system_ids == (1, 2, 3, 4)
+    # Vehicle k of the mock fleet sends to 127.0.0.1:(14540 + k - 1).
+    assert [link.endpoint.port for link in config.links] == [14540, 14541, 14542, 14543]
+    assert all(link.endpoint.kind is LinkKind.UDPIN for link in config.links)
+
+
+def test_example_sets_every_telemetry_parameter_and_mentions_every_section() -> None:
+    path = CONFIG_DIR / "daemon-example.toml"
+    doc = tomllib.loads(path.read_text())
+    names = {f.name for f in fields(RegistryConfig)} | {f.name for f in fields(PropagationConfig)}
+    assert names <= set(doc["telemetry"])
+    text = path.read_text()
+    for section in ("[daemon]", "[mavlink]", "[[links]]", "[fleet]", "[frame]", "[policy]",
+                    "[policy.sigma]", "[policy.pair_sigma]", "[cost]", "[cost.cruise_speed_m_s]",
+                    "[mission]", "[replan]", "[telemetry]", "[telemetry.message_rates_hz]",
+                    "[signing]", "[[tasks]]", "tasks_file", "status_file", "sign_outgoing",
+                    "accept_unsigned", "key_file", "link_id", "signing ="):
+        assert section in text, section
+
+
+def test_example_values_reach_the_libraries() -> None:
+    config = load_config(CONFIG_DIR / "daemon-example.toml")
+    assert config.cost.type == "travel_time"
+    assert config.cost.speed_m_s(1) == 8.0 and config.cost.speed_m_s(3) == 5.0
+    assert config.policy.config.sigma.kind is SigmaKind.JULIER
+    assert config.policy.config.sigma.kappa == 1.0 and config.policy.config.pair_sigma.kappa is None
+    assert config.telemetry.registry == RegistryConfig()  # the example spells out the defaults
+    assert config.telemetry.propagation == PropagationConfig()
+    t3 = config.tasks[2].cov_enu_m2_array(2)
+    np.testing.assert_array_equal(t3, [[4.0, 1.0], [1.0, 9.0]])
+    t2 = config.tasks[1].cov_enu_m2_array()
+    np.testing.assert_array_equal(t2, np.diag([9.0, 9.0, 0.0]))
+
+
+# --------------------------------------------------------------------------- defaults
+
+
+def test_minimal_config_defaults(tmp_path: Path) -> None:
+    config = load_config(_write(tmp_path, BASE))
+    assert (config.system_id, config.component_id) == (DEFAULT_SYSTEM_ID, DEFAULT_COMPONENT_ID)
+    assert (config.system_id, config.component_id) == (246, 190)
+    assert config.daemon.auto_start is False
+    assert config.daemon.verify_after_upload is True
+    assert config.daemon.log_dir == tmp_path / "logs"  # relative to the config file
+    assert config.daemon.status_file is None
+    assert config.signing.key is None
+    assert [link.signing_mode for link in config.links] == [SigningMode.OFF]
+    assert config.link_signing(config.links[0]).mode is SigningMode.OFF
+    assert config.mission == MissionTemplate()
+    assert config.policy.name == "expected"
+    assert config.fleet.allowed_system_ids == frozenset({1, 2})
+    assert config.tasks[0].name == "T1"  # name defaults to the id
+    names = [r.name for r in config.telemetry.message_rates]
+    assert "GLOBAL_POSITION_INT" in names and "GPS_RAW_INT" in names
+    assert config.tasks_path == config.path
+
+
+def test_sections_map_onto_the_libraries(tmp_path: Path) -> None:
+    text = BASE + """
+[mission]
+takeoff_alt_rel_m = 25
+acceptance_radius_m = 3
+loiter_time_s = 4
+end_action = "rtl"
+include_takeoff = false
+
+[policy]
+name = "monte-carlo"
+samples = 500
+seed = 7
+allocator = "greedy"
+[policy.sigma]
+kind = "merwe"
+alpha = 0.5
+
+[replan]
+period_s = 3
+min_improvement = 0.2
+min_dwell_s = 0
+
+[telemetry]
+staleness_timeout_s = 2.5
+user_range_error_m = 3.0
+jump_count_for_conflict = 5
+[telemetry.message_rates_hz]
+GPS_RAW_INT = 0
+ATTITUDE = 10
+"""
+    config = load_config(_write(tmp_path, text))
+    assert config.mission == MissionTemplate(takeoff_alt_rel_m=25.0, acceptance_radius_m=3.0,
+                                             loiter_time_s=4.0, end_action=EndAction.RTL,
+                                             include_takeoff=False)
+    assert config.policy.name == "monte-carlo"
+    pc = config.policy.config
+    assert (pc.samples, pc.seed, pc.allocator) == (500, 7, "greedy")
+    assert pc.sigma.kind is SigmaKind.MERWE and pc.sigma.alpha == 0.5
+    assert (config.replan.period_s, config.replan.min_improvement, config.replan.min_dwell_s) == (
+        3.0, 0.2, 0.0)
+    assert config.telemetry.staleness_timeout_s == 2.5
+    assert config.telemetry.registry.user_range_error_m == 3.0
+    assert config.telemetry.registry.jump_count_for_conflict == 5
+    rates = {r.name: r for r in config.telemetry.message_rates}
+    assert "GPS_RAW_INT" not in rates  # 0 drops a default
+    assert rates["ATTITUDE"].msg_id == 30 and rates["ATTITUDE"].interval_us == 100_000
+
+
+def test_task_uncertainty_forms(tmp_path: Path) -> None:
+    text = BASE + """
+[[tasks]]
+id = "T2"
+lat_deg = 47.3978
+lon_deg = 8.5457
+alt_rel_m = 10.0
+sigma_m = [1.0, 2.0, 3.0]
+
+[[tasks]]
+id = "T3"
+lat_deg = 47.3978
+lon_deg = 8.5457
+alt_rel_m = 10.0
+cov_enu_m2 = [[2.0, 0.5, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 4.0]]
+"""
+    config = load_config(_write(tmp_path, text))
+    assert config.tasks[0].cov_enu_m2 is None
+    np.testing.assert_array_equal(config.tasks[1].cov_enu_m2_array(), np.diag([1.0, 4.0, 9.0]))
+    np.testing.assert_array_equal(config.tasks[2].cov_enu_m2_array()[0], [2.0, 0.5, 0.0])
+
+
+def test_discovery_mode_and_first_vehicle_home(tmp_path: Path) -> None:
+    text = BASE.replace("system_ids = [1, 2]", 'mode = "discovery"').replace(
+        'origin = "home"\nlat_deg = 47.397742\nlon_deg = 8.545594\nalt_msl_m = 488.0',
+        'origin = "first-vehicle-home"')
+    config = load_config(_write(tmp_path, text))
+    assert config.fleet.mode is FleetMode.DISCOVERY
+    assert config.fleet.allowed_system_ids is None
+    assert config.frame.origin is FrameOrigin.FIRST_VEHICLE_HOME
+    assert config.frame.local_frame() is None
+
+
+# --------------------------------------------------------------------------- errors
+
+
+CASES = [
+    # (replace this, with this, the key path, a piece of the problem)
+    ("[fleet]", "[fleeet]", "fleeet", "did you mean 'fleet'"),
+    ("lat_deg = 47.3978", "lat_dge = 47.3978", "tasks[0].lat_dge", "did you mean 'lat_deg'"),
+    ("lat_deg = 47.3978", "lat_deg = 95.0", "tasks[0].lat_deg", "expected <= 90"),
+    ("lat_deg = 47.3978", 'lat_deg = "47.3978"', "tasks[0].lat_deg", "expected a number"),
+    ("lat_deg = 47.3978", "lat_deg = nan", "tasks[0].lat_deg", "finite"),
+    ("lat_deg = 47.3978\n", "", "tasks[0].lat_deg", "required"),
+    ("alt_rel_m = 10.0", "alt_rel_m = 0", "tasks[0].alt_rel_m", "expected > 0"),
+    ('id = "T1"', 'id = ""', "tasks[0].id", "must not be empty"),
+    ("alt_rel_m = 10.0", "alt_rel_m = 10.0\nsigma_m = 1\ncov_enu_m2 = [[1, 0], [0, 1]]",
+     "tasks[0].cov_enu_m2", "not both"),
+    ("alt_rel_m = 10.0", "alt_rel_m = 10.0\ncov_enu_m2 = [[1, 2], [0, 1]]",
+     "tasks[0].cov_enu_m2", "symmetric"),
+    ("alt_rel_m = 10.0", "alt_rel_m = 10.0\ncov_enu_m2 = [[1, 2], [2, 1]]",
+     "tasks[0].cov_enu_m2", "positive semi-definite"),
+    ("alt_rel_m = 10.0", "alt_rel_m = 10.0\ncov_enu_m2 = [[1, 0, 0], [0, 1]]",
+     "tasks[0].cov_enu_m2[0]", "expected 2 numbers"),
+    ("alt_rel_m = 10.0", "alt_rel_m = 10.0\nsigma_m = [1, -2]", "tasks[0].sigma_m[1]", ">= 0"),
+    ("lon_deg = 8.5457", "lon_deg = 47.3978", "tasks[0]", "lat/lon swapped?"),
+    ('links = ["udpin:127.0.0.1:14540"]', "", "links", "required"),
+    ('links = ["udpin:127.0.0.1:14540"]', "links = []", "links", "non-empty"),
+    ("udpin:127.0.0.1:14540", "udpinn:127.0.0.1:14540", "links[0].connection",
+     "unsupported scheme"),
+    ("udpin:127.0.0.1:14540", "udpin:127.0.0.1:70000", "links[0].connection", "outside"),
+    ("udpin:127.0.0.1:14540", "/dev/ttyUSB0,57600", "links[0].connection", "serial"),
+    ('"udpin:127.0.0.1:14540"', '"udpin:127.0.0.1:14540", "udp:127.0.0.1:14540"',
+     "links[1].connection", "repeats links[0]"),
+    ('"udpin:127.0.0.1:14540"', '{ connection = "udpin:127.0.0.1:14540", signing = "require" }',
+     "links[0].signing", "needs a key"),
+    ('"udpin:127.0.0.1:14540"', '"tcp:127.0.0.1:5760", { connection = "tcp:127.0.0.1:5761", '
+     "link_id = 0 }", "links[1].link_id", "its own signing link id"),
+    ('"udpin:127.0.0.1:14540"', '{ connection = "udpin:127.0.0.1:14540", speed = 3 }',
+     "links[0].speed", "unknown key"),
+    ("[fleet]", "[mavlink]\nsystem_id = 2\n[fleet]", "fleet.system_ids[1]",
+     "our own mavlink.system_id"),
+    ("[fleet]", "[mavlink]\ncomponent_id = 1\n[fleet]", "mavlink.component_id",
+     "must not pose as a vehicle"),
+    ("[fleet]", "[mavlink]\nsystem_id = 256\n[fleet]", "mavlink.system_id", "expected <= 255"),
+    ("system_ids = [1, 2]", 'mode = "discovery"\nsystem_ids = [1]', "fleet.system_ids",
+     "not allowed"),
+    ("system_ids = [1, 2]", "system_ids = [1, 1]", "fleet.system_ids[1]", "listed twice"),
+    ("system_ids = [1, 2]", "system_ids = [0]", "fleet.system_ids[0]", "[1, 255]"),
+    ("system_ids = [1, 2]", 'mode = "swarm"', "fleet.mode", "'allowlist', 'discovery'"),
+    ("system_ids = [1, 2]", "", "fleet.system_ids", "required"),
+    ('origin = "home"', 'origin = "first-vehicle-home"', "frame.lat_deg", "not allowed"),
+    ("alt_msl_m = 488.0\n", "", "frame.alt_msl_m", "required"),
+    ("[frame]", '[policy]\nname = "best"\n[frame]', "policy.name", "'expected'"),
+    ("[frame]", '[policy.sigma]\nkind = "unscented"\n[frame]', "policy.sigma.kind",
+     "'merwe' or 'julier'"),
+    ("[frame]", "[policy.sigma]\nkapa = 1\n[frame]", "policy.sigma.kapa", "did you mean 'kappa'"),
+    ("[frame]", "[policy.sigma]\nkind = \"merwe\"\nalpha = -1\n[frame]", "policy.sigma.alpha",
+     "> 0"),
+    ("[frame]", "[policy]\nsamples = 0\n[frame]", "policy.samples", ">= 1"),
+    ("[frame]", '[cost]\ntype = "travel_time"\n[frame]', "cost.default_speed_m_s",
+     "system id(s) [1, 2]"),
+    ("[frame]", "[cost.cruise_speed_m_s]\n7 = 5.0\n[frame]", "cost.cruise_speed_m_s.7",
+     "not in fleet.system_ids"),
+    ("[frame]", '[cost]\ntype = "energy"\n[frame]', "cost.type", "'distance', 'travel_time'"),
+    ("[frame]", '[mission]\nend_action = "loiter"\n[frame]', "mission.end_action",
+     "'hold', 'rtl', 'land'"),
+    ("[frame]", "[mission]\ntakeoff_alt_rel_m = 0\n[frame]", "mission.takeoff_alt_rel_m", "> 0"),
+    ("[frame]", "[replan]\nmin_improvement = 1.5\n[frame]", "replan.min_improvement",
+     "fraction in [0, 1)"),
+    ("[frame]", "[replan]\nperiod_s = 0\n[frame]", "replan.period_s", "> 0"),
+    ("[frame]", "[telemetry]\nfreshness_s = 0\n[frame]", "telemetry.freshness_s", "> 0"),
+    ("[frame]", "[telemetry]\nstaleness_timeout_s = 0\n[frame]", "telemetry.staleness_timeout_s",
+     "> 0"),
+    ("[frame]", "[telemetry]\nuser_range_error = 5\n[frame]", "telemetry.user_range_error",
+     "did you mean 'user_range_error_m'"),
+    ("[frame]", "[telemetry]\njump_count_for_conflict = 2.5\n[frame]",
+     "telemetry.jump_count_for_conflict", "expected an integer"),
+    ("[frame]", "[telemetry.message_rates_hz]\nGLOBAL_POSITION_IN = 5\n[frame]",
+     "telemetry.message_rates_hz.GLOBAL_POSITION_IN", "did you mean 'GLOBAL_POSITION_INT'"),
+    ("[frame]", "[telemetry.message_rates_hz]\nSETUP_SIGNING = 1\n[frame]",
+     "telemetry.message_rates_hz.SETUP_SIGNING", "never requested"),
+    ("[frame]", "[daemon]\nauto_start = \"yes\"\n[frame]", "daemon.auto_start",
+     "expected true or false"),
+    ("[frame]", "[signing]\nkey_file = \"absent.key\"\n[frame]", "signing.key_file",
+     "no such file"),
+    ("[frame]", "[signing]\n[frame]", "signing.key_file", "required"),
+    ('links = ["udpin:127.0.0.1:14540"]', 'links = ["udpin:127.0.0.1:14540"]\n'
+     'tasks_file = "tasks.toml"', "tasks", "not both"),
+    ("[fleet]\nsystem_ids = [1, 2]", "[fleet]\nsystem_ids = [1, 2]\nlinks = [\"tcp:a:1\"]",
+     "fleet.links", "top-level key"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "key", "problem"), CASES,
+                         ids=[f"{c[2]}: {c[3]}" for c in CASES])
+def test_each_mistake_names_file_and_key(tmp_path: Path, old: str, new: str, key: str,
+                                         problem: str) -> None:
+    assert old in BASE
+    err = _error(tmp_path, BASE.replace(old, new, 1))
+    assert err.key == key
+    assert problem in err.problem
+
+
+def test_toml_syntax_errors_give_line_and_column(tmp_path: Path) -> None:
+    err = _error(tmp_path, BASE.replace("[fleet]", "[fleet]\nsystem_ids = [1, 2]"))
+    assert re.fullmatch(r"line 5 column \d+", err.key)
+    assert err.problem.startswith("invalid TOML: ")
+    err = _error(tmp_path, "[fleet\n")
+    assert re.fullmatch(r"line 1 column \d+", err.key)
+
+
+def test_discovery_refuses_an_own_id_a_vehicle_could_have(tmp_path: Path) -> None:
+    text = BASE.replace("system_ids = [1, 2]", 'mode = "discovery"').replace(
+        "[fleet]", "[mavlink]\nsystem_id = 100\n[fleet]")
+    err = _error(tmp_path, text)
+    assert err.key == "mavlink.system_id" and ">= 200" in err.problem
+
+
+def test_second_task_errors_carry_its_index(tmp_path: Path) -> None:
+    text = BASE + '\n[[tasks]]\nid = "T1"\nlat_deg = 47.0\nlon_deg = 8.5\nalt_rel_m = 5\n'
+    err = _error(tmp_path, text)
+    assert err.key == "tasks[1].id" and "tasks[0]" in err.problem
+
+
+def test_unreadable_and_non_toml_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "absent.toml")
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_config(tmp_path)
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_config(binary)
+
+
+def test_log_dir_that_is_a_file(tmp_path: Path) -> None:
+    (tmp_path / "logs").write_text("not a directory")
+    err = _error(tmp_path, BASE + '\n[daemon]\nlog_dir = "logs"\n')
+    assert err.key == "daemon.log_dir" and "not a directory" in err.problem
+
+
+def test_log_dir_not_writable(tmp_path: Path) -> None:
+    # /proc refuses new directories even to root, so this runs wherever the suite runs (CI is root).
+    err = _error(tmp_path, BASE + '\n[daemon]\nlog_dir = "/proc/gcs-alloc-test/logs"\n')
+    assert err.key == "daemon.log_dir"
+    assert "/proc/gcs-alloc-test/logs" in str(err)
+
+
+def test_config_error_is_a_gcs_alloc_error_and_pickles() -> None:
+    err = ConfigError("f.toml", "tasks[2].lat_deg", "expected <= 90, got 95")
+    assert isinstance(err, GcsAllocError)
+    again = pickle.loads(pickle.dumps(err))
+    assert (again.file, again.key, again.problem) == (err.file, err.key, err.problem)
+    assert str(again) == "f.toml: tasks[2].lat_deg: expected <= 90, got 95"
+
+
+# --------------------------------------------------------------------------- signing
+
+
+def _signed_config(tmp_path: Path, signing: str, links: str | None = None) -> Path:
+    key = tmp_path / "fleet.key"
+    key.write_text(SECRET.hex() + "\n")
+    key.chmod(0o600)
+    text = BASE if links is None else BASE.replace('links = ["udpin:127.0.0.1:14540"]', links)
+    return _write(tmp_path, text + f'\n[signing]\nkey_file = "fleet.key"\n{signing}\n')
+
+
+def test_signing_table_makes_links_require_signatures(tmp_path: Path) -> None:
+    config = load_config(_signed_config(tmp_path, ""))
+    assert config.signing.key is not None and config.signing.key.secret == SECRET
+    assert config.signing.key_file == tmp_path / "fleet.key"  # relative to the config file
+    link = config.links[0]
+    assert link.signing_mode is SigningMode.REQUIRE
+    ls = config.link_signing(link)
+    assert ls.mode is SigningMode.REQUIRE and ls.key == config.signing.key and ls.signs
+    assert ls.link_id == 0
+
+
+def test_accept_unsigned_and_per_link_override(tmp_path: Path) -> None:
+    links = ('links = ["udpin:127.0.0.1:14540", { connection = "tcp:127.0.0.1:5760", '
+             'signing = "off", link_id = 9 }]')
+    config = load_config(_signed_config(tmp_path, "accept_unsigned = true\nsign_outgoing = false",
+                                        links))
+    assert [link.signing_mode for link in config.links] == [SigningMode.ACCEPT_UNSIGNED,
+                                                            SigningMode.OFF]
+    assert config.links[1].link_id == 9
+    assert config.link_signing(config.links[0]).signs is False  # sign_outgoing = false
+    assert config.link_signing(config.links[1]).key is None
+
+
+def test_malformed_key_file_is_a_config_error(tmp_path: Path) -> None:
+    (tmp_path / "fleet.key").write_text("not a key")
+    err = _error(tmp_path, BASE + '\n[signing]\nkey_file = "fleet.key"\n')
+    assert err.key == "signing.key_file" and "64 hex digits" in err.problem
+
+
+def test_the_key_never_appears_in_the_config_views(tmp_path: Path) -> None:
+    import json
+
+    from gcs_alloc.cli.check_config import summary
+
+    config = load_config(_signed_config(tmp_path, ""))
+    texts = [json.dumps(config.to_dict()), "\n".join(summary(config)), repr(config)]
+    for text in texts:
+        assert SECRET.hex() not in text and SECRET.hex().upper() not in text
+        assert str(list(SECRET)) not in text
+    assert config.signing.key is not None
+    assert config.signing.key.fingerprint in texts[0]
+
+
+# --------------------------------------------------------------------------- task reload and diff
+
+
+def test_tasks_file_reload_and_diff(tmp_path: Path) -> None:
+    tasks = tmp_path / "tasks.toml"
+    task = '[[tasks]]\nid = "{id}"\nname = "{name}"\nlat_deg = {lat}\nlon_deg = 8.5457\n' \
+           'alt_rel_m = 10.0\n'
+    tasks.write_text(task.format(id="A", name="a", lat=47.3978)
+                     + task.format(id="B", name="b", lat=47.3979)
+                     + task.format(id="C", name="c", lat=47.3980))
+    text = BASE.split("[[tasks]]")[0].replace(
+        'links = ["udpin:127.0.0.1:14540"]',
+        'tasks_file = "tasks.toml"\nlinks = ["udpin:127.0.0.1:14540"]')
+    config = load_config(_write(tmp_path, text))
+    assert [t.id for t in config.tasks] == ["A", "B", "C"]
+    assert config.tasks_path == tasks
+
+    # Edit: A renamed, B moved, C removed, D added.
+    tasks.write_text(task.format(id="A", name="renamed", lat=47.3978)
+                     + task.format(id="B", name="b", lat=47.3990)
+                     + task.format(id="D", name="d", lat=47.3981))
+    new, diff = reload_tasks(config)
+    assert [t.id for t in new] == ["A", "B", "D"]
+    assert [t.id for t in diff.added] == ["D"]
+    assert [t.id for t in diff.removed] == ["C"]
+    assert {c.new.id: c.fields for c in diff.changed} == {"A": ("name",), "B": ("lat_deg",)}
+    assert [c.moved for c in diff.changed] == [False, True]
+    assert diff.needs_replan and not diff.empty
+    assert diff.summary() == "+D -C ~A(name) ~B(lat_deg)"
+
+    # A broken edit is an error naming the tasks file; the caller keeps its tasks.
+    tasks.write_text(task.format(id="A", name="a", lat=147.0))
+    with pytest.raises(ConfigError) as info:
+        reload_tasks(config)
+    assert info.value.file == str(tasks) and info.value.key == "tasks[0].lat_deg"
+    tasks.write_text("[[tasks]]\nid = 'A'\n[fleet]\n")
+    with pytest.raises(ConfigError, match="fleet: unknown key"):
+        reload_tasks(config)
+
+
+def test_load_tasks_reads_a_full_config_too(tmp_path: Path) -> None:
+    path = _write(tmp_path, BASE)
+    assert load_tasks(path) == load_config(path).tasks
+
+
+def test_diff_of_identical_sets_is_empty() -> None:
+    a = TaskConfig(id="T", name="T", lat_deg=47.0, lon_deg=8.0, alt_rel_m=5.0)
+    diff = diff_tasks([a], [a])
+    assert diff.empty and not diff.needs_replan and diff.unchanged == ("T",)
+    assert diff.summary() == "no change"
+    renamed = TaskConfig(id="T", name="other", lat_deg=47.0, lon_deg=8.0, alt_rel_m=5.0)
+    assert not diff_tasks([a], [renamed]).needs_replan
+
+
+def test_load_config_is_cheap_enough_to_call_on_sighup() -> None:
+    import time
+
+    start = time.perf_counter()
+    for _ in range(20):
+        load_config(CONFIG_DIR / "daemon-example.toml")
+    assert (time.perf_counter() - start) / 20 < 0.25  # generous: it measures ~2 ms
+
+
+# --------------------------------------------------------------------------- check-config
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    exe = [str(GCS_ALLOC)] if GCS_ALLOC.exists() else [sys.executable, "-m", "gcs_alloc.cli.main"]
+    return subprocess.run([*exe, *args], capture_output=True, text=True, timeout=60, cwd=REPO)
+
+
+def test_check_config_ok_prints_a_summary() -> None:
+    done = _run("check-config", "config/daemon-demo.toml")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[0].endswith("daemon-demo.toml: ok")
+    assert "allowlist [1, 2, 3, 4]" in done.stdout and "T1, T2, T3, T4" in done.stdout
+    assert done.stderr == ""
+
+
+def test_check_config_error_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    path = _write(tmp_path, BASE.replace("lat_deg = 47.3978", "lat_deg = 95.0"))
+    done = _run("check-config", str(path))
+    assert done.returncode == 2
+    assert done.stdout == ""
+    assert done.stderr == (f"gcs-alloc check-config: {path}: tasks[0].lat_deg: "
+                           "expected <= 90, got 95\n")
+
+
+@pytest.mark.parametrize("text", ["[fleet\n", "links = 3\n",
+                                  BASE + "\n[signing]\nkey_file = 'x'\n"])
+def test_check_config_never_prints_a_traceback(tmp_path: Path, text: str) -> None:
+    done = _run("check-config", str(_write(tmp_path, text)))
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr and len(done.stderr.splitlines()) == 1
+    assert done.stderr.startswith("gcs-alloc check-config: ")
+
+
+def test_check_config_missing_file() -> None:
+    done = _run("check-config", "config/no-such-file.toml")
+    assert done.returncode == 2
+    assert done.stderr == "gcs-alloc check-config: config/no-such-file.toml: file: no such file\n"
+
+
+def test_other_sub_commands_are_still_there() -> None:
+    done = _run("--help")
+    assert done.returncode == 0
+    for command in ("solve", "paper", "check-config"):
+        assert command in done.stdout
