@@ -93,7 +93,10 @@ def sample_positions(problem: Problem, rng: np.random.Generator,
     """``count`` draws of all true positions: vehicles (count, m, d) and tasks (count, n, d)."""
     m, n, d = problem.m, problem.n, problem.dim
     zv = rng.standard_normal((count, m, d))
-    veh = problem.vehicle_mean_m[None] + np.einsum("ikl,sil->sik", problem.vehicle_sqrt_m, zv)
+    if problem.joint_sqrt_m is not None:
+        veh = problem.vehicle_mean_m[None] + (zv.reshape(count, m * d) @ problem.joint_sqrt_m.T).reshape(count, m, d)
+    else:
+        veh = problem.vehicle_mean_m[None] + np.einsum("ikl,sil->sik", problem.vehicle_sqrt_m, zv)
     task = np.broadcast_to(problem.task_mean_m, (count, n, d)).copy()
     unc = np.flatnonzero(problem.task_uncertain)
     if unc.size:

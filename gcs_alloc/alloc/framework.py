@@ -195,9 +195,10 @@ def propagate_allocation(
     mean solution per point (Hungarian only, no forbidden pairs; same optimal assignments);
     ``"auto"`` (default) takes the fast path wherever it applies.
     """
-    fast_ok = allocator is hungarian and not problem.forbidden.any()
+    fast_ok = allocator is hungarian and not problem.forbidden.any() and not problem.correlated
     if method == "fast" and not fast_ok:
-        raise InputError("method 'fast' needs the hungarian allocator and no forbidden pairs")
+        raise InputError("method 'fast' needs the hungarian allocator, no forbidden pairs and "
+                         "independent vehicles")
     if method not in ("auto", "fast", "naive"):
         raise InputError(f"method: expected 'auto', 'fast' or 'naive', got {method!r}")
     if method == "naive" or not fast_ok:

@@ -136,6 +136,13 @@ class Problem:
     speed_m_s: FloatArray
     vehicle_sqrt_m: FloatArray = field(repr=False)
     task_sqrt_m: FloatArray = field(repr=False)
+    joint_cov_m2: FloatArray | None = None
+    joint_sqrt_m: FloatArray | None = field(default=None, repr=False)
+
+    @property
+    def correlated(self) -> bool:
+        """True when the vehicles' errors are correlated (a joint covariance was given)."""
+        return self.joint_cov_m2 is not None
 
     @property
     def m(self) -> int:
@@ -155,6 +162,7 @@ class Problem:
         vehicles: Sequence[Vehicle],
         tasks: Sequence[Task],
         forbidden: Iterable[tuple[str, str]] = (),
+        joint_covariance_m2: ArrayLike | None = None,
     ) -> Problem:
         """Validate vehicles and tasks and stack them into arrays.
 
@@ -163,7 +171,16 @@ class Problem:
         InputError
             Naming the vehicle or task and the field: empty fleet or task list, duplicate ids,
             NaN/inf positions, mismatched dimensions, a covariance that is not symmetric or not
-            positive semi-definite (beyond :data:`PSD_RTOL`), an unknown id in ``forbidden``.
+            positive semi-definite (beyond :data:`PSD_RTOL`), an unknown id in ``forbidden``, a
+            ``joint_covariance_m2`` whose diagonal blocks are not the vehicles' covariances.
+
+        Notes
+        -----
+        ``joint_covariance_m2`` (d·m × d·m, vehicles in order, their coordinates together) gives
+        correlated vehicle errors, e.g. from a shared GNSS error. Its diagonal blocks must equal
+        the vehicles' own ``covariance_m2``. The paper's framework and Monte Carlo then use the
+        joint distribution (the naive path: the fast path needs independent vehicles); E[c_ij]
+        depends only on the marginals, so ``expected`` is unchanged.
         """
         if not vehicles:
             raise InputError("vehicles: the fleet is empty")
@@ -218,6 +235,17 @@ class Problem:
 
         vc = np.stack(v_cov)
         tc = np.stack(t_cov)
+        joint = joint_sqrt = None
+        if joint_covariance_m2 is not None:
+            size = dim * len(vehicles)
+            joint = _check_covariance(joint_covariance_m2, size, "joint_covariance_m2")
+            for i, v in enumerate(vehicles):
+                blk = joint[i * dim:(i + 1) * dim, i * dim:(i + 1) * dim]
+                if not np.allclose(blk, vc[i], rtol=1e-9, atol=1e-12):
+                    raise InputError(f"joint_covariance_m2: diagonal block of vehicle {v.id!r} "
+                                     f"differs from its covariance_m2")
+            joint_sqrt = psd_sqrt(joint)
+            joint_sqrt.setflags(write=False)
         return cls(
             vehicle_ids=tuple(v.id for v in vehicles),
             task_ids=tuple(t.id for t in tasks),
@@ -230,4 +258,6 @@ class Problem:
             speed_m_s=frozen(np.array(speeds)),
             vehicle_sqrt_m=frozen(np.stack([psd_sqrt(c) for c in vc])),
             task_sqrt_m=frozen(np.stack([psd_sqrt(c) for c in tc])),
+            joint_cov_m2=joint,
+            joint_sqrt_m=joint_sqrt,
         )

@@ -17,7 +17,8 @@ from gcs_alloc.alloc.problem import Problem, Task, Vehicle
 from gcs_alloc.alloc.sigma import SigmaParams
 from gcs_alloc.errors import InputError
 
-_SCENARIO_KEYS = {"id", "vehicles", "tasks", "policy", "cost", "forbidden", "params"}
+_SCENARIO_KEYS = {"id", "vehicles", "tasks", "policy", "cost", "forbidden", "params",
+                  "joint_covariance_m2"}
 _VEHICLE_KEYS = {"id", "position_m", "covariance_m2", "speed_m_s"}
 _TASK_KEYS = {"id", "position_m", "covariance_m2"}
 _PARAM_KEYS = {"sigma", "pair_sigma", "samples", "seed", "allocator"}
@@ -142,7 +143,9 @@ def parse_scenario(raw: Any, policy_override: str | None = None) -> Scenario:
         if not isinstance(pair, list) or len(pair) != 2:
             raise InputError(f"forbidden[{k}]: expected [vehicle_id, task_id]")
         forbidden.append((_ident(pair[0], f"forbidden[{k}][0]"), _ident(pair[1], f"forbidden[{k}][1]")))
-    problem = Problem.build(vehicles, tasks, forbidden)
+    joint = sc.get("joint_covariance_m2")
+    problem = Problem.build(vehicles, tasks, forbidden,
+                            joint_covariance_m2=None if joint is None else _matrix(joint, "joint_covariance_m2"))
 
     cost_raw = sc.get("cost", "distance")
     default_speed = None

@@ -118,10 +118,18 @@ def stacked_sigma_points(problem: Problem, params: SigmaParams) -> StackedSigmaP
     big_l = mean.shape[0]
     nblocks = len(blocks)
 
+    joint = problem.joint_cov_m2
+    md = m * d
+
     def block_sqrt(scaled: FloatArray) -> FloatArray:
-        # The stacked covariance is block-diagonal; its symmetric root is the block-wise root.
+        # The stacked covariance is block-diagonal (vehicles jointly when correlated); its
+        # symmetric root is the block-wise root.
         out = np.zeros_like(scaled)
-        for b in range(nblocks):
+        start_b = 0
+        if joint is not None:
+            out[:md, :md] = psd_sqrt(scaled[:md, :md])
+            start_b = m
+        for b in range(start_b, nblocks):
             s = slice(b * d, (b + 1) * d)
             out[s, s] = psd_sqrt(scaled[s, s])
         return out
@@ -130,6 +138,8 @@ def stacked_sigma_points(problem: Problem, params: SigmaParams) -> StackedSigmaP
     for b, blk in enumerate(blocks):
         s = slice(b * d, (b + 1) * d)
         cov[s, s] = blk
+    if joint is not None:
+        cov[:md, :md] = joint
     pts = make_points(params, big_l)
     pts.sqrt = block_sqrt
     sig = pts.sigma_points(mean, cov)

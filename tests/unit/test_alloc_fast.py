@@ -133,3 +133,75 @@ def test_parallel_kernel_gives_the_serial_kernels_answers(monkeypatch):
     monkeypatch.setattr(fast, "PARALLEL_MIN_WORK", 0)
     parallel = propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
     np.testing.assert_array_equal(serial.point_assignments, parallel.point_assignments)
+
+
+# --- correlated vehicles: the general path ---------------------------------------------------
+
+def correlated_problem(rho: float) -> Problem:
+    """Two vehicles between two tasks whose east errors are correlated with coefficient rho."""
+    var = 4.0
+    cov = np.diag([var, 0.25])
+    joint = np.zeros((4, 4))
+    joint[:2, :2] = cov
+    joint[2:, 2:] = cov
+    joint[0, 2] = joint[2, 0] = rho * var
+    return Problem.build(
+        [Vehicle(id="a", position_m=np.array([0.0, 0.0]), covariance_m2=cov),
+         Vehicle(id="b", position_m=np.array([3.0, 0.0]), covariance_m2=cov)],
+        [Task(id="x", position_m=np.array([-1.0, 0.0])), Task(id="y", position_m=np.array([4.5, 0.0]))],
+        joint_covariance_m2=joint,
+    )
+
+
+def test_correlated_sigma_points_reproduce_the_joint_covariance():
+    from filterpy.kalman import unscented_transform
+
+    prob = correlated_problem(0.9)
+    pts = stacked_sigma_points(prob, SigmaParams())
+    x = pts.vehicle_pos_m.reshape(len(pts.wm), -1)
+    mean, cov = unscented_transform(x, pts.wm, pts.wc)
+    np.testing.assert_allclose(mean, prob.vehicle_mean_m.ravel(), atol=1e-12)
+    np.testing.assert_allclose(cov, prob.joint_cov_m2, atol=1e-9)
+
+
+def test_correlated_samples_follow_the_joint_covariance():
+    from gcs_alloc.alloc.expected import sample_positions
+
+    prob = correlated_problem(0.9)
+    veh, _ = sample_positions(prob, np.random.default_rng(0), 200_000)
+    emp = np.cov(veh.reshape(len(veh), -1).T)
+    np.testing.assert_allclose(emp, prob.joint_cov_m2, atol=0.05)
+
+
+def test_correlated_problems_take_the_general_path_and_every_policy_works():
+    from gcs_alloc.alloc import POLICIES, PolicyConfig, solve
+
+    prob = correlated_problem(0.95)
+    with pytest.raises(InputError, match="independent vehicles"):
+        propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
+    joint = propagate_allocation(prob, DistanceCost(), SigmaParams())  # auto: naive
+    indep = propagate_allocation(
+        Problem.build([Vehicle(id=v, position_m=prob.vehicle_mean_m[i], covariance_m2=prob.vehicle_cov_m2[i])
+                       for i, v in enumerate(prob.vehicle_ids)],
+                      [Task(id=t, position_m=prob.task_mean_m[j]) for j, t in enumerate(prob.task_ids)]),
+        DistanceCost(), SigmaParams())
+    # Correlation moves the vehicles together at the sigma points: the votes differ.
+    assert not np.allclose(joint.gamma_s, indep.gamma_s)
+    for policy in POLICIES:
+        d = solve(prob, policy, config=PolicyConfig(samples=2000))
+        assert sorted(d.assignment.values()) == ["x", "y"]
+
+
+def test_joint_covariance_must_agree_with_the_vehicles():
+    cov = np.eye(2)
+    vs = [Vehicle(id="a", position_m=np.zeros(2), covariance_m2=cov),
+          Vehicle(id="b", position_m=np.ones(2), covariance_m2=cov)]
+    ts = [Task(id="x", position_m=np.zeros(2))]
+    with pytest.raises(InputError, match="diagonal block of vehicle 'b'"):
+        Problem.build(vs, ts, joint_covariance_m2=np.diag([1, 1, 2, 1.0]))
+    with pytest.raises(InputError, match="joint_covariance_m2.*shape"):
+        Problem.build(vs, ts, joint_covariance_m2=np.eye(3))
+    bad = np.eye(4)
+    bad[0, 2] = bad[2, 0] = 1.5  # correlation above 1: not PSD
+    with pytest.raises(InputError, match="joint_covariance_m2.*positive semi-definite"):
+        Problem.build(vs, ts, joint_covariance_m2=bad)
