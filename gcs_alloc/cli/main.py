@@ -50,6 +50,11 @@ def _parser() -> argparse.ArgumentParser:
     status.add_argument("--file", type=Path, default=Path("logs/status.json"), metavar="FILE",
                         help="the [daemon] status_file of the daemon's config")
 
+    from gcs_alloc.cli import replay, report
+
+    replay.add_parser(sub)
+    report.add_parser(sub)
+
     demo = sub.add_parser("demo", help="the whole loop on a mock fleet (what `make demo` runs)")
     demo.add_argument("--config", type=Path, default=None, help="daemon config (default: the demo's)")
     demo.add_argument("--fleet", type=Path, default=None, help="sitl-mock scenario (default: paper 2)")
@@ -93,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         return run_demo(config=args.config or DEFAULT_CONFIG, fleet=args.fleet or DEFAULT_FLEET,
                         speedup=args.speedup, timeout_s=args.timeout_s, out=sys.stdout,
                         err=sys.stderr)
+    if getattr(args, "run", None) is not None:
+        return int(args.run(args))
     raise AssertionError(f"unhandled command {args.command}")
 
 

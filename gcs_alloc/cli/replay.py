@@ -42,11 +42,19 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="X",
                    help=f"figures agree when |a-b| <= X*max(1,|a|,|b|) (default "
                         f"{DEFAULT_TOLERANCE:g})")
+    p.add_argument("--from-telemetry", action="store_true",
+                   help="re-run the whole pipeline (decoding, covariance source, frame, "
+                        "propagation) from the raw telemetry in the log at each decision time, "
+                        "and compare the inputs as well as the decisions")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="with --from-telemetry: take the pipeline's settings from this daemon "
+                        "config instead of the log")
     p.set_defaults(run=run)
 
 
 class _Progress:
-    """A one-line progress bar on a terminal's stderr (nothing when it is not a terminal)."""
+    """A one-line progress bar on a terminal's stderr, for files over a few MB (nothing when
+    stderr is not a terminal)."""
 
     def __init__(self, err: TextIO) -> None:
         self._err = err
@@ -54,11 +62,12 @@ class _Progress:
         self._shown = False
 
     def __call__(self, done: int, total: int) -> None:
-        if not self._on or total < 20:
+        if not self._on or total < 4_000_000:
             return
         width = 30
         filled = width * done // total
-        self._err.write(f"\rreplay [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+        self._err.write(f"\rreplay [{'#' * filled}{'.' * (width - filled)}] "
+                        f"{100 * done // total:3d}% of {total / 1e6:.0f} MB")
         self._err.flush()
         self._shown = True
 
@@ -86,6 +95,9 @@ def render_text(report: ReplayReport) -> str:
         state = (f"CUT SHORT after byte {report.good_bytes} ({report.read_error}): replayed "
                  f"as far as it goes")
     lines.append(f"{report.path}: log schema {report.log_schema_version}{who}; {state}")
+    if report.from_telemetry:
+        lines.append(f"from telemetry: {report.raw_packets} raw packets re-ingested; pipeline "
+                     f"settings {report.pipeline_source}")
     window = ""
     if report.start_s is not None or report.end_s is not None:
         window = (f" in [{'-' if report.start_s is None else report.start_s}, "
@@ -149,6 +161,19 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
+def _pipeline_from_config(path: str) -> Any:
+    """The pipeline settings of a daemon config file (as ``gcs-alloc run`` would use them)."""
+    from gcs_alloc.daemon.assemble import settings_from_config
+    from gcs_alloc.daemon.config import load_config
+    from gcs_alloc.mcaplog.records import PipelineSettings
+
+    settings = settings_from_config(load_config(path))
+    return PipelineSettings(registry=settings.registry, propagation=settings.propagation,
+                            fleet=settings.fleet,
+                            horizontal=bool(getattr(settings.engine, "horizontal", False)),
+                            speeds_m_s=dict(settings.vehicle_speeds_m_s))
+
+
 def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """Run ``gcs-alloc replay`` with parsed ``args``; returns the exit status."""
     out = sys.stdout if out is None else out
@@ -159,10 +184,20 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     if args.start is not None and args.end is not None and args.start > args.end:
         err.write("gcs-alloc replay: --start is after --end\n")
         return EXIT_UNREADABLE
+    from_telemetry = bool(getattr(args, "from_telemetry", False))
+    config_path = getattr(args, "config", None)
+    if config_path is not None and not from_telemetry:
+        err.write("gcs-alloc replay: --config only applies with --from-telemetry\n")
+        return EXIT_UNREADABLE
+    if from_telemetry and args.policy is not None:
+        err.write("gcs-alloc replay: --policy and --from-telemetry do not go together\n")
+        return EXIT_UNREADABLE
     progress = _Progress(err)
     try:
+        pipeline = None if config_path is None else _pipeline_from_config(config_path)
         report = replay_log(args.log, policy=args.policy, start_s=args.start, end_s=args.end,
-                            tolerance=args.tolerance, progress=progress)
+                            tolerance=args.tolerance, progress=progress,
+                            from_telemetry=from_telemetry, pipeline=pipeline)
     except GcsAllocError as exc:
         progress.close()
         err.write(f"gcs-alloc replay: {exc}\n")

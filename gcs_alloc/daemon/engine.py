@@ -123,6 +123,8 @@ class EngineDecision:
     solved_vehicles: tuple[VehicleInput, ...] = ()
     solved_tasks: tuple[TaskSpec, ...] = ()
     pinned: Mapping[int, str] = field(default_factory=dict)
+    #: The Problem the core solved (None when nothing was free): what the log records for replay.
+    problem: Problem | None = None
 
     def table(self) -> str:
         """The compact table an operator reads: vehicle → task, cost, confidence, source."""
@@ -266,6 +268,7 @@ class AllocationEngine:
         self._last_decision_s: float | None = None
         self._last_vehicles: frozenset[int] = frozenset()
         self._pending: list[str] = []
+        self._last_problem: Problem | None = None
         self.set_tasks(tasks)
 
     # --- inputs -------------------------------------------------------------------------------
@@ -419,7 +422,8 @@ class AllocationEngine:
                               candidate_cost=cand_cost, rows=rows,
                               solved_vehicles=tuple(free_vehicles) if decision else (),
                               solved_tasks=tuple(free_tasks) if decision else (),
-                              pinned=dict(pinned))
+                              pinned=dict(pinned),
+                              problem=self._last_problem if decision is not None else None)
 
     @staticmethod
     def _extend(incumbent: Mapping[int, str], decision: Decision, vi: Mapping[str, int],
@@ -452,6 +456,7 @@ class AllocationEngine:
                   covariance_m2=None if t.cov_enu_m2 is None else t.cov_enu_m2[:d, :d]) for t in tasks],
         )
         cost = make_cost(self._config.cost, problem, self._config.default_speed_m_s)
+        self._last_problem = problem
         return solve(problem, self._config.policy, cost=cost, config=self._config.policy_config)
 
     def _rows(self, vehicles: Sequence[VehicleInput], decision: Decision | None,

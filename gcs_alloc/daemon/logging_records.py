@@ -98,3 +98,12 @@ def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], res
         "detail": detail,
         "monotonic_s": now_s,
     }
+
+
+def tasks_geojson(geo_tasks: Mapping[str, Any], done: Mapping[str, float]) -> dict[str, Any]:
+    """The ``foxglove.GeoJSON`` message of the task set (done tasks flagged)."""
+    features = [{"type": "Feature",
+                 "geometry": {"type": "Point", "coordinates": [t.lon_deg, t.lat_deg]},
+                 "properties": {"name": t.name, "id": tid, "done": tid in done}}
+                for tid, t in geo_tasks.items()]
+    return topics.geojson_message({"type": "FeatureCollection", "features": features})

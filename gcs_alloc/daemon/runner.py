@@ -7,10 +7,23 @@ the mission protocol is the client's. What it adds is wiring and lifecycle:
 * every message from every link goes to the registry and, raw, to the log;
 * each vehicle is asked for the telemetry the daemon needs when it first appears and again after
   a reboot, and again while no position has arrived (real autopilots send little unless asked);
-* on each tick it propagates the fleet to now, lets the engine check arrivals and replan, and for
-  each changed assignment starts (or replaces) an upload to that vehicle — uploads run
-  concurrently, one task per vehicle, so a slow or dead vehicle never delays another;
-* the status file and STATUSTEXT tell the operator; SIGHUP reloads tasks (through ``reload``).
+* before a vehicle's first decision its current mission is read back (the *inventory*): one that
+  already is the mission of an open task (compared by meaning with what the planner makes for
+  that task) seeds the engine's plan and is not uploaded again — a restart costs no uploads;
+* on each tick it propagates the fleet to now, lets the engine check arrivals and replan, and
+  brings every live vehicle's mission in line with the plan (*reconcile*): an upload (or clear)
+  per vehicle whose mission is not the planned one — uploads run concurrently, one asyncio task
+  per vehicle, so a slow or dead vehicle never delays another. Timeouts and a vehicle giving up
+  mid-upload (OPERATION_CANCELLED, ArduPilot's item timeout) are retried; a refusal (an error
+  ACK) is final: reported, and the vehicle is held out for ``upload_failure_hold_s`` so that its
+  task goes to another;
+* it respects the operator: a vehicle that is armed in a manual mode (HEARTBEAT, decoded per
+  autopilot by ``engine.classify_flight_mode``), or whose mission is no longer the one we
+  uploaded (MISSION_CURRENT.total changed, or a periodic read-back differs), is *held*: out of
+  the allocation, never uploaded to, logged and told, until it is back in an automatic mode (a
+  manual hold) or :meth:`Daemon.release` is called;
+* the status file and STATUSTEXT tell the operator; a 1 Hz HEARTBEAT (MAV_TYPE_GCS) lets routers
+  and GCSs see us; SIGHUP reloads tasks (through ``reload``).
 
 Teardown mirrors setup: uploads are cancelled (bounded wait), the log is finished, links closed.
 """
@@ -30,20 +43,36 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from enum import StrEnum
+
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
-from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, EngineDecision, TaskSpec, VehicleInput
+from gcs_alloc.daemon.engine import (
+    AllocationEngine,
+    EngineConfig,
+    EngineDecision,
+    FlightModeInfo,
+    TaskSpec,
+    VehicleInput,
+    classify_flight_mode,
+)
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
-from gcs_alloc.links.driver import clear_mission, upload_and_verify, upload_mission
+from gcs_alloc.links.driver import clear_mission, download_mission, upload_and_verify, upload_mission
 from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link
 from gcs_alloc.mcaplog import topics
 from gcs_alloc.mcaplog.writer import McapLogWriter, default_run_name
-from gcs_alloc.mission.client import MissionProtocolConfig, TransferFailed, UploadSucceeded
-from gcs_alloc.mission.items import HomePolicy
-from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, plan_task_mission
+from gcs_alloc.mission.client import (
+    DownloadSucceeded,
+    FailureReason,
+    MissionProtocolConfig,
+    TransferFailed,
+    UploadSucceeded,
+)
+from gcs_alloc.mission.items import HomePolicy, MavCmd, MavMissionResult, MissionItem, compare_missions
+from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, PlannedMission, plan_task_mission
 from gcs_alloc.telemetry.enums import MavAutopilot
 from gcs_alloc.telemetry.propagate import PropagationConfig, propagate
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
@@ -65,6 +94,14 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_MISSION_START = 300
 MAV_DATA_STREAM_ALL = 0
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_BOOT = 1
+MAV_STATE_ACTIVE = 4
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_INFO = 6
+UINT16_MAX = 65535
 
 
 class DaemonError(GcsAllocError):
@@ -93,6 +130,21 @@ class DaemonSettings:
     vehicle's home (its position minus its relative altitude). ``fleet`` None admits every
     vehicle heard; otherwise only those system ids. ``exit_when_done`` stops the daemon once every
     task is done and no upload is running (the demo uses it).
+
+    Startup and restart: ``read_missions_first`` reads each vehicle's mission before its first
+    decision (a mission already matching an open task is kept, not uploaded again). The first
+    decision waits, at most ``startup_max_wait_s`` after the first vehicle is heard, until every
+    member of a configured ``fleet`` has been read — or, discovering, ``startup_settle_s`` after
+    the first vehicle is heard and until the vehicles heard have been read.
+
+    Uploads: ``upload_attempts`` per assignment, ``upload_retry_s`` apart, for failures worth
+    retrying (timeouts, NO_SPACE while booting, OPERATION_CANCELLED, a read-back that differs);
+    a refusal holds the vehicle out for ``upload_failure_hold_s`` (0: never).
+
+    The operator: ``hold_manual_modes`` holds a vehicle armed in a manual mode (also disarmed
+    with ``hold_manual_when_disarmed``) once the mode has lasted ``manual_mode_debounce_s``;
+    ``watch_missions`` holds a vehicle whose mission someone else changed, seen from
+    MISSION_CURRENT.total or a read-back every ``mission_check_period_s`` (None: never).
     """
 
     links: tuple[str, ...]
@@ -116,21 +168,87 @@ class DaemonSettings:
     tick_s: float = 0.1
     location_log_period_s: float = 0.5
     exit_when_done: bool = False
+    read_missions_first: bool = True
+    startup_settle_s: float = 1.0
+    startup_max_wait_s: float = 15.0
+    upload_failure_hold_s: float = 60.0
+    hold_manual_modes: bool = True
+    hold_manual_when_disarmed: bool = False
+    manual_mode_debounce_s: float = 1.5
+    watch_missions: bool = True
+    mission_check_period_s: float | None = 30.0
+    heartbeat_period_s: float | None = 1.0
     #: MAVLink 2 signing per connection string (gcs_alloc.links.signing.LinkSigning); absent: off.
     link_signing: Mapping[str, Any] = field(default_factory=dict)
     data_stream_rate_hz: int = 4
     #: Cruise speed per system id for the travel-time cost (others: the engine's default).
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        for name in ("upload_retry_s", "startup_settle_s", "startup_max_wait_s",
+                     "upload_failure_hold_s", "manual_mode_debounce_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise DaemonError(f"DaemonSettings.{name}: expected a number >= 0, got {value!r}")
+        for name in ("tick_s", "mission_check_period_s", "heartbeat_period_s"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int | float) and value > 0):
+                raise DaemonError(f"DaemonSettings.{name}: expected a number > 0, got {value!r}")
+        if self.upload_attempts < 1:
+            raise DaemonError(f"DaemonSettings.upload_attempts: expected >= 1, got {self.upload_attempts}")
+
+
+class HoldReason(StrEnum):
+    """Why a vehicle is held out of the allocation. Values appear in logs: keep them stable."""
+
+    MANUAL_MODE = "manual_mode"
+    """A pilot flies it; ends when it is back in an automatic mode (or on release)."""
+    MISSION_CHANGED = "mission_changed"
+    """Its mission is no longer the one we uploaded; ends on release."""
+    UPLOAD_FAILED = "upload_failed"
+    """It refused our mission; ends after ``upload_failure_hold_s`` (or on release)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Hold:
+    """One reason a vehicle is out of the allocation; ``until_s`` None: until released."""
+
+    reason: HoldReason
+    since_s: float
+    detail: str
+    until_s: float | None = None
+
 
 @dataclass(slots=True)
 class _UploadState:
+    """What we last asked a vehicle to hold (``task_id`` None: an empty mission), and how it went.
+
+    ``items`` are what the vehicle holds once ``ok`` (the mission verified, or cleared);
+    ``final`` marks a refusal not to retry; ``ended_s`` when the job ended.
+    """
+
     task_id: str | None
     task: asyncio.Task[None] | None = None
     verified: bool = False
     task_seq: int | None = None
     attempts: int = 0
     last_result: str = "pending"
+    items: tuple[MissionItem, ...] = ()
+    has_home: bool = False
+    ok: bool = False
+    final: bool = False
+    ended_s: float | None = None
+    total_seen: bool = False
+    checked_s: float | None = None
+
+    @property
+    def running(self) -> bool:
+        return self.task is not None and not self.task.done()
+
+    @property
+    def expected_total(self) -> int:
+        """MISSION_CURRENT.total for our mission (it excludes an ArduPilot home item)."""
+        return len(self.items) - (1 if self.has_home else 0)
 
 
 @dataclass(slots=True)
@@ -146,10 +264,36 @@ class DaemonStats:
     upload_retries: int = 0
     stream_requests: int = 0
     tasks_done: int = 0
+    missions_read: int = 0
+    missions_already_held: int = 0
+    mission_checks: int = 0
+    missions_changed: int = 0
+    holds: int = 0
+    statustexts: int = 0
 
 
 def _wall_ns(wall_clock: Callable[[], float]) -> int:
     return int(wall_clock() * 1e9)
+
+
+def _retryable(final: Any, verified_differs: bool) -> bool:
+    """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
+    OPERATION_CANCELLED (the vehicle's own item timeout: a lossy link), a read-back that
+    differs. An error ACK that refuses the mission is final."""
+    if not isinstance(final, TransferFailed):
+        return True  # accepted, but the read-back failed or differed
+    if final.retry_later or final.reason is FailureReason.TIMEOUT:
+        return True
+    return final.result == MavMissionResult.OPERATION_CANCELLED or verified_differs
+
+
+def _result_name(final: Any) -> str:
+    result = getattr(final, "result", None)
+    if result is not None:
+        return str(getattr(result, "name", None) or MavMissionResult(result).name
+                   if result in MavMissionResult._value2member_map_ else result)
+    reason = getattr(final, "reason", None)
+    return str(getattr(reason, "value", None) or type(final).__name__)
 
 
 class Daemon:
@@ -174,9 +318,22 @@ class Daemon:
         self._registered: set[str] = set()
         self._decision_id = 0
         self._last_status_s = -math.inf
+        self._last_heartbeat_s = -math.inf
         self.last_decision: EngineDecision | None = None
         self.decisions: list[EngineDecision] = []
         self._stop: asyncio.Event | None = None
+        # Startup: each vehicle's mission is read before its first decision.
+        self._first_heard_s: float | None = None
+        self._reading: dict[int, asyncio.Task[None]] = {}
+        self._ready: set[int] = set()
+        # The operator: holds, flight modes, suspected mission changes, mission checks.
+        self._holds: dict[int, dict[HoldReason, Hold]] = {}
+        self._modes: dict[int, tuple[FlightModeInfo, bool, int]] = {}
+        self._manual_since: dict[int, float] = {}
+        self._released_mode: dict[int, int] = {}
+        self._suspect: dict[int, str] = {}
+        self._checks: dict[int, asyncio.Task[None]] = {}
+        self.told: list[str] = []
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
                                        alt_m=settings.origin[2]))
@@ -227,11 +384,21 @@ class Daemon:
         for link in opened:
             link.add_callback(lambda rec, link=link: self._on_received(link, rec))
             self._links.append(link)
+        from gcs_alloc.mcaplog import records
+
         self._event("start", f"gcs-alloc {__version__}: links {', '.join(s.links)}; "
-                             f"{len(s.tasks)} tasks; policy {s.engine.policy}")
+                             f"{len(s.tasks)} tasks; policy {s.engine.policy}",
+                    details={records.PIPELINE_DETAILS_KEY: records.pipeline_details(
+                        registry=s.registry, propagation=s.propagation, fleet=s.fleet,
+                        horizontal=s.engine.horizontal, speeds_m_s=s.vehicle_speeds_m_s)})
+
+    def _jobs(self) -> list[asyncio.Task[None]]:
+        jobs = [u.task for u in self._uploads.values() if u.task is not None]
+        jobs += list(self._reading.values()) + list(self._checks.values())
+        return [t for t in jobs if not t.done()]
 
     async def _teardown(self) -> None:
-        pending = [u.task for u in self._uploads.values() if u.task is not None and not u.task.done()]
+        pending = self._jobs()
         for t in pending:
             t.cancel()
         if pending:
@@ -250,6 +417,102 @@ class Daemon:
         self._event("config_reload", f"tasks reloaded; changed: {changed}")
         return changed
 
+    # --- the operator -------------------------------------------------------------------------
+
+    @property
+    def holds(self) -> dict[int, dict[HoldReason, Hold]]:
+        """Vehicles held out of the allocation, with why (a copy)."""
+        return {k: dict(v) for k, v in self._holds.items() if v}
+
+    def release(self, sysid: int) -> bool:
+        """The operator gives ``sysid`` back: every hold ends, and it rejoins the allocation on
+        the next tick (a manual mode it is in now no longer holds it; a new one will). Its
+        mission is then made the planned one again. False if it was not held."""
+        held = self._holds.pop(sysid, {})
+        mode = self._modes.get(sysid)
+        if mode is not None:
+            self._released_mode[sysid] = mode[2]
+        self._manual_since.pop(sysid, None)
+        self._suspect.pop(sysid, None)
+        up = self._uploads.get(sysid)
+        if up is not None and HoldReason.UPLOAD_FAILED in held:
+            up.final = False
+        if not held:
+            return False
+        self._event("hold_released", f"vehicle {sysid}: released by the operator "
+                                     f"(was held: {', '.join(sorted(held))})")
+        self._statustext(f"gcs-alloc: vehicle {sysid} released")
+        return True
+
+    def _hold(self, sysid: int, reason: HoldReason, detail: str, now: float,
+              until_s: float | None = None) -> None:
+        holds = self._holds.setdefault(sysid, {})
+        if reason in holds:
+            return
+        holds[reason] = Hold(reason=reason, since_s=now, detail=detail, until_s=until_s)
+        self.stats.holds += 1
+        # Hands off: no upload or check runs to a held vehicle.
+        up = self._uploads.get(sysid)
+        if up is not None and up.running and reason is not HoldReason.UPLOAD_FAILED:
+            assert up.task is not None
+            up.task.cancel()
+            up.ok = False
+            up.last_result = "cancelled: vehicle held"
+        check = self._checks.pop(sysid, None)
+        if check is not None:
+            check.cancel()
+        self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}")
+        self._statustext(f"gcs-alloc: {sysid} held: {reason.value} {detail}", MAV_SEVERITY_WARNING)
+
+    def _unhold(self, sysid: int, reason: HoldReason, why: str) -> None:
+        holds = self._holds.get(sysid, {})
+        if holds.pop(reason, None) is None:
+            return
+        self._event("hold_ended", f"vehicle {sysid}: {reason.value}: {why}")
+        self._statustext(f"gcs-alloc: {sysid} back: {why}")
+        if not holds:
+            self._holds.pop(sysid, None)
+
+    def _held(self, sysid: int) -> bool:
+        return bool(self._holds.get(sysid))
+
+    def _on_heartbeat(self, sysid: int, msg: Any, now: float) -> None:
+        info = classify_flight_mode(autopilot=int(msg.autopilot), base_mode=int(msg.base_mode),
+                                    custom_mode=int(msg.custom_mode))
+        armed = bool(int(msg.base_mode) & MAV_MODE_FLAG_SAFETY_ARMED)
+        custom = int(msg.custom_mode)
+        self._modes[sysid] = (info, armed, custom)
+        if self._released_mode.get(sysid, custom) != custom:
+            del self._released_mode[sysid]  # the mode changed since the release
+        piloted = info.manual and (armed or self.settings.hold_manual_when_disarmed)
+        if piloted:
+            self._manual_since.setdefault(sysid, now)
+        else:
+            self._manual_since.pop(sysid, None)
+
+    def _update_holds(self, now: float) -> None:
+        s = self.settings
+        for sysid, holds in list(self._holds.items()):
+            hold = holds.get(HoldReason.MANUAL_MODE)
+            if hold is not None and sysid not in self._manual_since:
+                info = self._modes[sysid][0]
+                self._unhold(sysid, HoldReason.MANUAL_MODE, f"in {info.name}")
+            hold = holds.get(HoldReason.UPLOAD_FAILED)
+            if hold is not None and hold.until_s is not None and now >= hold.until_s:
+                up = self._uploads.get(sysid)
+                if up is not None:
+                    up.final = False
+                self._unhold(sysid, HoldReason.UPLOAD_FAILED, "hold time over, trying again")
+        if not s.hold_manual_modes:
+            return
+        for sysid, since in self._manual_since.items():
+            if now - since < s.manual_mode_debounce_s or sysid in self._released_mode:
+                continue
+            if HoldReason.MANUAL_MODE not in self._holds.get(sysid, {}):
+                info, armed, _ = self._modes[sysid]
+                self._hold(sysid, HoldReason.MANUAL_MODE,
+                           f"{info.name}{' armed' if armed else ''}", now)
+
     # --- ingest -------------------------------------------------------------------------------
 
     def _on_received(self, link: MavlinkLink, rec: Received) -> None:
@@ -267,22 +530,44 @@ class Daemon:
             return
         self._route[sysid] = link
         self.registry.ingest(msg, now)
-        if msg.get_type() == "MISSION_ITEM_REACHED":
+        kind = msg.get_type()
+        if kind == "MISSION_ITEM_REACHED":
             up = self._uploads.get(sysid)
             if up is not None and up.verified and up.task_id is not None and msg.seq == up.task_seq:
                 if self.engine.task_done(up.task_id, now):
                     self.stats.tasks_done += 1
                     self._event("task_done", f"vehicle {sysid} reached task {up.task_id}")
+        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
+                int(msg.autopilot) != MAV_AUTOPILOT_INVALID:
+            self._on_heartbeat(sysid, msg, now)
+        elif kind == "MISSION_CURRENT":
+            self._on_mission_current(sysid, msg, now)
         for ev in self.registry.drain_events():
             self._event(ev.kind.value, f"{ev.key}: {ev.detail}")
             if ev.kind in (RegistryEventKind.VEHICLE_APPEARED, RegistryEventKind.VEHICLE_REBOOTED):
                 self._request_streams(ev.key.sysid, now)
+                if self._first_heard_s is None:
+                    self._first_heard_s = now
         if self.frame is None and self.settings.origin is None:
             state = self.registry.state(VehicleKey(sysid, msg.get_srcComponent()), now) \
-                if msg.get_type() == "GLOBAL_POSITION_INT" else None
+                if kind == "GLOBAL_POSITION_INT" else None
             if state is not None:
                 self._set_frame(LocalFrame(lat_deg=state.lat_deg, lon_deg=state.lon_deg,
                                            alt_m=state.alt_msl_m - state.alt_rel_m))
+
+    def _on_mission_current(self, sysid: int, msg: Any, now: float) -> None:
+        """MISSION_CURRENT.total is the cheap sign that someone else changed the mission."""
+        up = self._uploads.get(sysid)
+        if (not self.settings.watch_missions or up is None or not up.ok or up.task_id is None
+                or up.running or up.ended_s is None or now < up.ended_s + 0.5):
+            return
+        total = int(getattr(msg, "total", 0))
+        if total == up.expected_total:
+            up.total_seen = True
+        elif (total not in (0, UINT16_MAX) or up.total_seen) and sysid not in self._suspect:
+            # 0 / UINT16_MAX: no mission, or a vehicle that does not fill the field in; only
+            # believed from one that has shown our count before.
+            self._suspect[sysid] = f"MISSION_CURRENT.total {total}, ours {up.expected_total}"
 
     def _set_frame(self, frame: LocalFrame) -> None:
         self.frame = frame
@@ -336,6 +621,8 @@ class Daemon:
             if p.stale:
                 continue
             self._log_location(key, state, now)
+            if key.sysid not in self._ready or self._held(key.sysid):
+                continue
             out.append(VehicleInput(sysid=key.sysid, mean_enu_m=np.array(p.position_enu_m),
                                     cov_enu_m2=np.array(p.cov_enu_m2),
                                     covariance_source=p.cov_source.value,
@@ -345,13 +632,19 @@ class Daemon:
     def _tick(self) -> None:
         now = self._clock()
         if self.frame is not None:
+            self._update_holds(now)
+            self._read_new_vehicles(now)
             vehicles = self._eligible(now)
             for tid in self.engine.check_arrivals(vehicles, now):
                 self.stats.tasks_done += 1
                 self._event("task_done", f"task {tid} reached (within acceptance radius)")
             reason = self.engine.replan_reason(now, [v.sysid for v in vehicles])
-            if reason is not None and vehicles:
+            if reason is not None and vehicles and self._may_decide(now):
                 self._decide(now, vehicles, reason)
+            if self.last_decision is not None:
+                self._reconcile(now, vehicles)
+            self._watch_missions(now)
+        self._send_heartbeat(now)
         if self._writer is not None:
             self._writer.poll(now)
         self._write_status(now)
@@ -360,68 +653,247 @@ class Daemon:
             self._event("done", "every task is done")
             self._stop.set()
 
+    def _may_decide(self, now: float) -> bool:
+        """The first decision waits for the fleet to be heard and its missions read."""
+        if self.last_decision is not None:
+            return True
+        first = self._first_heard_s
+        if first is None:
+            return False
+        if now - first >= self.settings.startup_max_wait_s:
+            return True
+        if self.settings.fleet is not None:
+            return self.settings.fleet <= self._ready  # a configured fleet: every member
+        if now - first < self.settings.startup_settle_s:
+            return False
+        return not any(not t.done() for t in self._reading.values())
+
     def _uploading(self) -> bool:
-        return any(u.task is not None and not u.task.done() for u in self._uploads.values())
+        return any(u.running for u in self._uploads.values())
 
     def _decide(self, now: float, vehicles: Sequence[VehicleInput], reason: str) -> None:
+        previous_plan = self.engine.plan
         out = self.engine.decide(now, vehicles, reason)
         self._decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out
         self.decisions.append(out)
-        self._log_decision(out, vehicles, now)
+        self._log_decision(out, vehicles, now, previous_plan)
         log.info("decision %d (%s):\n%s", self._decision_id, reason, out.table())
         for sysid, (old, new) in sorted(out.changes.items()):
             self._statustext(f"gcs-alloc: vehicle {sysid} -> {new or 'none'} (was {old or 'none'})")
-            self._start_upload(sysid, new)
+
+    def _reconcile(self, now: float, vehicles: Sequence[VehicleInput]) -> None:
+        """Bring each live, free vehicle's mission in line with the plan (uploads run
+        concurrently; a stale or held vehicle is left alone until it is back)."""
+        plan = self.engine.plan
+        for v in vehicles:
+            hb = self.registry.heartbeat(VehicleKey(v.sysid, 1))
+            if hb is not None and hb.system_status == MAV_STATE_BOOT:
+                continue  # ArduPilot refuses uploads (NO_SPACE) until its storage is up
+            want = plan.get(v.sysid)
+            up = self._uploads.get(v.sysid)
+            if up is None:
+                if want is not None:
+                    self._start_upload(v.sysid, want)
+            elif up.task_id != want:
+                self._start_upload(v.sysid, want)
+            elif (not up.running and not up.ok and not up.final and up.ended_s is not None
+                  and now - up.ended_s >= self.settings.upload_retry_s):
+                self._start_upload(v.sysid, want)  # e.g. it went silent during the last one
+
+    # --- startup: read what each vehicle holds ------------------------------------------------
+
+    def _read_new_vehicles(self, now: float) -> None:
+        for key in self.registry.keys():
+            sysid = key.sysid
+            if sysid in self._ready or sysid in self._reading:
+                continue
+            if self.settings.fleet is not None and sysid not in self.settings.fleet:
+                continue
+            if self.registry.heartbeat(key) is None or sysid not in self._route:
+                continue  # its autopilot decides what its missions look like
+            if not self.settings.read_missions_first:
+                self._ready.add(sysid)
+                continue
+            self._reading[sysid] = asyncio.get_running_loop().create_task(
+                self._read_mission(sysid, key), name=f"read mission {sysid}")
+
+    def _plan_for(self, sysid: int, task_id: str, autopilot: int,
+                  start: GeoPoint | None) -> PlannedMission:
+        task = self._geo_tasks[task_id]
+        if start is None:
+            start = GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg)
+        return plan_task_mission(
+            task=GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg, alt_rel_m=task.alt_rel_m),
+            start=start, template=self.settings.template, autopilot=autopilot,
+            home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0)
+
+    def _autopilot(self, key: VehicleKey) -> int:
+        hb = self.registry.heartbeat(key)
+        return int(hb.autopilot) if hb is not None else 0
+
+    def _task_held(self, key: VehicleKey,
+                   items: Sequence[MissionItem]) -> tuple[str, PlannedMission] | None:
+        """The open task whose mission ``items`` are (by meaning; the takeoff item's place is the
+        vehicle's own start, so the planner is given that), or None."""
+        if not items:
+            return None
+        autopilot = self._autopilot(key)
+        home = HomePolicy.VEHICLE_REPORTS if autopilot == MavAutopilot.ARDUPILOTMEGA else \
+            HomePolicy.COMPARE
+        takeoff = next((it for it in items if it.command == MavCmd.NAV_TAKEOFF), None)
+        start = None if takeoff is None else GeoPoint(lat_deg=takeoff.x * 1e-7,
+                                                      lon_deg=takeoff.y * 1e-7)
+        taken = set(self.engine.plan.values())
+        for t in self.engine.open_tasks():
+            if t.id in taken or t.id not in self._geo_tasks:
+                continue
+            with contextlib.suppress(GcsAllocError):
+                planned = self._plan_for(key.sysid, t.id, autopilot, start)
+                if not compare_missions(planned.items, items, home=home):
+                    return t.id, planned
+        return None
+
+    async def _read_mission(self, sysid: int, key: VehicleKey) -> None:
+        s = self.settings
+        try:
+            link = self._route[sysid]
+            got = await download_mission(link, sysid, config=s.mission_protocol, clock=self._clock)
+            now = self._clock()
+            if not isinstance(got, DownloadSucceeded):
+                self._event("mission_read_failed", f"vehicle {sysid}: {got.detail}; treated as unknown")
+                return
+            self.stats.missions_read += 1
+            held = self._task_held(key, got.items)
+            if held is not None:
+                task_id, planned = held
+                if self.engine.seed(sysid, task_id, now):
+                    self._uploads[sysid] = _UploadState(
+                        task_id=task_id, verified=True, task_seq=planned.task_seq,
+                        last_result="already held", items=planned.items,
+                        has_home=planned.has_home_item, ok=True, ended_s=now, checked_s=now)
+                    self.stats.missions_already_held += 1
+                    self._event("mission_found", f"vehicle {sysid} already holds the mission "
+                                                 f"of task {task_id}: kept, not uploaded")
+                    return
+            real = len(got.items) - (1 if self._autopilot(key) == MavAutopilot.ARDUPILOTMEGA else 0)
+            if real > 0:
+                self._event("mission_found", f"vehicle {sysid} holds a mission of {len(got.items)} "
+                                             "items that is none of our tasks")
+        finally:
+            self._ready.add(sysid)
+
+    # --- watching the missions we uploaded ----------------------------------------------------
+
+    def _watch_missions(self, now: float) -> None:
+        s = self.settings
+        if not s.watch_missions:
+            return
+        for sysid, up in self._uploads.items():
+            if (not up.ok or up.task_id is None or up.running or self._held(sysid)
+                    or sysid in self._checks or up.checked_s is None):
+                continue
+            why = self._suspect.pop(sysid, None)
+            if why is None and s.mission_check_period_s is not None and \
+                    now - up.checked_s >= s.mission_check_period_s:
+                why = "periodic check"
+            if why is None:
+                continue
+            up.checked_s = now
+            self._checks[sysid] = asyncio.get_running_loop().create_task(
+                self._check_mission(sysid, up, why), name=f"check mission {sysid}")
+
+    async def _check_mission(self, sysid: int, up: _UploadState, why: str) -> None:
+        try:
+            link = self._route[sysid]
+            got = await download_mission(link, sysid, config=self.settings.mission_protocol,
+                                         clock=self._clock)
+            now = self._clock()
+            self.stats.mission_checks += 1
+            if not isinstance(got, DownloadSucceeded) or self._uploads.get(sysid) is not up \
+                    or up.running:
+                return  # no answer (a silent vehicle is the staleness test's job), or superseded
+            home = HomePolicy.VEHICLE_REPORTS if up.has_home else HomePolicy.COMPARE
+            diffs = compare_missions(up.items, got.items, home=home)
+            if not diffs:
+                return
+            self.stats.missions_changed += 1
+            up.ok = up.verified = False
+            up.last_result = "changed by someone else"
+            up.ended_s = now
+            first = diffs[0]
+            self._hold(sysid, HoldReason.MISSION_CHANGED,
+                       f"not ours ({why}; {len(diffs)} differences, first {first.field} "
+                       f"at seq {first.seq})", now)
+        finally:
+            self._checks.pop(sysid, None)
+
+    def _send_heartbeat(self, now: float) -> None:
+        period = self.settings.heartbeat_period_s
+        if period is None or now - self._last_heartbeat_s < period:
+            return
+        self._last_heartbeat_s = now
+        for link in self._links:
+            link.send(mavlink2.MAVLink_heartbeat_message(
+                MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3))
 
     # --- uploads ------------------------------------------------------------------------------
 
     def _start_upload(self, sysid: int, task_id: str | None) -> None:
         prev = self._uploads.get(sysid)
-        if prev is not None and prev.task is not None and not prev.task.done():
+        if prev is not None and prev.running:
+            assert prev.task is not None
             prev.task.cancel()
+        check = self._checks.pop(sysid, None)
+        if check is not None:
+            check.cancel()
         state = _UploadState(task_id=task_id)
         self._uploads[sysid] = state
         state.task = asyncio.get_running_loop().create_task(
             self._upload(sysid, state), name=f"upload {sysid}")
 
     async def _upload(self, sysid: int, up: _UploadState) -> None:
+        try:
+            await self._upload_attempts(sysid, up)
+        finally:
+            up.ended_s = self._clock()
+
+    async def _upload_attempts(self, sysid: int, up: _UploadState) -> None:
         s = self.settings
         link = self._route.get(sysid)
         key = next((k for k in self.registry.keys() if k.sysid == sysid), None)
         if link is None or key is None:
             return
-        hb = self.registry.heartbeat(key)
-        autopilot = int(hb.autopilot) if hb is not None else 0
+        autopilot = self._autopilot(key)
         ardupilot = autopilot == MavAutopilot.ARDUPILOTMEGA
         t0 = self._clock()
         if up.task_id is None:
             result = await clear_mission(link, sysid, config=s.mission_protocol, clock=self._clock)
             up.last_result = type(result).__name__
-            self._log_upload(sysid, None, [], result, 1, t0)
+            up.ok = not isinstance(result, TransferFailed)
+            self._log_upload(sysid, None, [], result, 1, t0, verified=up.ok)
             return
-        task = self._geo_tasks[up.task_id]
         state = self.registry.state(key, t0)
-        start = GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg) if state is None else \
-            GeoPoint(lat_deg=state.lat_deg, lon_deg=state.lon_deg)
-        planned = plan_task_mission(
-            task=GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg, alt_rel_m=task.alt_rel_m),
-            start=start, template=s.template, autopilot=autopilot,
-            home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0)
+        start = None if state is None else GeoPoint(lat_deg=state.lat_deg, lon_deg=state.lon_deg)
+        planned = self._plan_for(sysid, up.task_id, autopilot, start)
         up.task_seq = planned.task_seq
+        up.has_home = planned.has_home_item
         self.stats.uploads_started += 1
         for attempt in range(1, s.upload_attempts + 1):
             up.attempts = attempt
+            differs = False
             if s.verify_uploads:
                 res = await upload_and_verify(
                     link, sysid, planned.items,
                     home=HomePolicy.VEHICLE_REPORTS if ardupilot else HomePolicy.COMPARE,
                     config=s.mission_protocol, clock=self._clock)
                 ok = res.verified
-                final: Any = res.upload if not ok or res.download is None else res.upload
+                final: Any = res.upload
+                differs = bool(res.differences)
                 detail = "" if ok else (
-                    f"{len(res.differences)} differences" if res.differences else "not verified")
+                    f"{len(res.differences)} differences" if res.differences else
+                    "read-back failed" if isinstance(res.download, TransferFailed) else "not verified")
             else:
                 final = await upload_mission(link, sysid, planned.items, config=s.mission_protocol,
                                              clock=self._clock)
@@ -431,23 +903,29 @@ class Daemon:
             self._log_upload(sysid, up.task_id, planned.items, final, attempt, t0, verified=ok,
                              detail=detail)
             if ok:
-                up.verified = True
+                up.verified = up.ok = True
+                up.items = planned.items
+                up.checked_s = self._clock()
                 up.last_result = "verified" if s.verify_uploads else "accepted"
                 self.stats.uploads_succeeded += 1
                 if s.auto_start:
                     await self._start_mission(link, sysid)
                 return
-            retry = isinstance(final, TransferFailed) and final.retry_later or not isinstance(
-                final, TransferFailed)
-            up.last_result = getattr(getattr(final, "result", None), "name", None) or \
-                getattr(getattr(final, "reason", None), "value", "failed")
-            if not retry:
+            up.last_result = _result_name(final) if isinstance(final, TransferFailed) else detail
+            if not _retryable(final, differs):
+                up.final = True
                 break
-            await asyncio.sleep(s.upload_retry_s)
+            if attempt < s.upload_attempts:
+                await asyncio.sleep(s.upload_retry_s)
         self.stats.uploads_failed += 1
         self._event("upload_failed", f"vehicle {sysid}: task {up.task_id}: {up.last_result} "
                                      f"after {up.attempts} attempt(s)")
-        self._statustext(f"gcs-alloc: upload to {sysid} failed: {up.last_result}")
+        self._statustext(f"gcs-alloc: upload to {sysid} failed: {up.last_result}",
+                         MAV_SEVERITY_WARNING)
+        if up.final and s.upload_failure_hold_s > 0:
+            now = self._clock()
+            self._hold(sysid, HoldReason.UPLOAD_FAILED, f"refused: {up.last_result}", now,
+                       until_s=now + s.upload_failure_hold_s)
 
     async def _start_mission(self, link: MavlinkLink, sysid: int, attempts: int = 10,
                              every_s: float = 1.0) -> bool:
@@ -469,21 +947,26 @@ class Daemon:
         self._event("start_failed", f"vehicle {sysid} did not arm after {attempts} tries")
         return False
 
-    def _statustext(self, text: str) -> None:
+    def _statustext(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+        self.stats.statustexts += 1
+        self.told.append(text)
+        del self.told[:-100]
         for link in self._links:
-            link.send(mavlink2.MAVLink_statustext_message(6, text[:50].encode()))  # MAV_SEVERITY_INFO
+            link.send(mavlink2.MAVLink_statustext_message(severity, text[:50].encode()))
 
     # --- the log and the status file ----------------------------------------------------------
 
-    def _event(self, kind: str, message: str) -> None:
+    def _event(self, kind: str, message: str, details: Mapping[str, Any] | None = None) -> None:
         log.info("%s: %s", kind, message)
         if self._writer is None:
             return
         now = self._clock()
         ns = _wall_ns(self._wall)
+        record: dict[str, Any] = {"kind": kind, "message": message, "monotonic_s": now}
+        if details:
+            record["details"] = dict(details)
         with contextlib.suppress(GcsAllocError):
-            self._writer.write(topics.DAEMON_EVENTS, {"kind": kind, "message": message,
-                                                      "monotonic_s": now},
+            self._writer.write(topics.DAEMON_EVENTS, record,
                                log_time_ns=ns, publish_time_ns=ns, now_s=now)
 
     def _log_location(self, key: VehicleKey, state: Any, now: float) -> None:
@@ -502,16 +985,33 @@ class Daemon:
             self._registered.add(topic.name)
         self._writer.write(topic, msg, log_time_ns=ns, publish_time_ns=ns, now_s=now)
 
-    def _log_decision(self, out: EngineDecision, vehicles: Sequence[VehicleInput], now: float) -> None:
+    def _log_decision(self, out: EngineDecision, vehicles: Sequence[VehicleInput], now: float,
+                      previous_plan: Mapping[int, str]) -> None:
+        """The allocation input exactly as the core received it, and the decision in full
+        (``gcs_alloc.mcaplog.records``: what replay reads), then the tasks for the map."""
         if self._writer is None:
             return
         from gcs_alloc.daemon import logging_records
+        from gcs_alloc.mcaplog import records
 
+        cfg = self.settings.engine
         ns = _wall_ns(self._wall)
-        for topic, message in logging_records.decision_messages(
-                decision_id=self._decision_id, now_s=now, out=out, vehicles=vehicles,
-                engine=self.engine, frame=self.frame, geo_tasks=self._geo_tasks):
-            self._writer.write(topic, message, log_time_ns=ns, publish_time_ns=ns, now_s=now)
+        inp = records.allocation_input_record(
+            decision_id=self._decision_id, now_s=now, problem=out.problem, cost_name=cfg.cost,
+            default_speed_m_s=cfg.default_speed_m_s, policy=cfg.policy,
+            policy_config=cfg.policy_config, frame=self.frame, trigger=out.reason,
+            vehicle_meta={str(v.sysid): {"sysid": v.sysid, "cov_source": v.covariance_source}
+                          for v in out.solved_vehicles},
+            previous_plan=previous_plan, min_improvement=cfg.min_improvement,
+            pinned=out.pinned, fleet=[v.sysid for v in vehicles])
+        self._writer.write(topics.ALLOCATION_INPUT, inp, log_time_ns=ns, publish_time_ns=ns,
+                           now_s=now)
+        self._writer.write(topics.DECISION, records.decision_record_from(self._decision_id, out),
+                           log_time_ns=ns, publish_time_ns=ns, now_s=now)
+        if self.frame is not None:
+            self._writer.write(topics.TASKS_GEOJSON,
+                               logging_records.tasks_geojson(self._geo_tasks, self.engine.done_tasks),
+                               log_time_ns=ns, publish_time_ns=ns, now_s=now)
 
     def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
                     attempt: int, t0: float, *, verified: bool = False, detail: str = "") -> None:
@@ -538,8 +1038,15 @@ class Daemon:
             "tasks_open": [t.id for t in self.engine.open_tasks()],
             "tasks_done": sorted(self.engine.done_tasks),
             "uploads": {str(k): {"task": u.task_id, "result": u.last_result, "attempts": u.attempts,
-                                 "verified": u.verified} for k, u in sorted(self._uploads.items())},
+                                 "verified": u.verified, "final": u.final}
+                        for k, u in sorted(self._uploads.items())},
+            "held": {str(k): {r.value: {"detail": h.detail, "since_monotonic_s": h.since_s,
+                                        "until_monotonic_s": h.until_s} for r, h in v.items()}
+                     for k, v in sorted(self._holds.items()) if v},
+            "modes": {str(k): {"mode": m[0].name, "class": m[0].mode_class.value, "armed": m[1]}
+                      for k, m in sorted(self._modes.items())},
             "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),
+            "vehicles_ready": sorted(self._ready),
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
         }
 

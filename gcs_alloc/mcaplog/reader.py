@@ -177,6 +177,8 @@ class StreamLogReader:
         self._topics = None if topics is None else frozenset(topics)
         self._summary: ReadSummary | None = None
         self._used = False
+        self._metadata: dict[str, dict[str, str]] = {}
+        self._counting: _CountingReader | None = None
 
     @property
     def summary(self) -> ReadSummary:
@@ -184,6 +186,26 @@ class StreamLogReader:
         if self._summary is None:
             raise LogReadError(self._name, "the log has not been read to its end yet")
         return self._summary
+
+    @property
+    def metadata(self) -> Mapping[str, Mapping[str, str]]:
+        """The Metadata records read *so far* (a gcs-alloc log writes its own before any chunk,
+        so it is known by the first message)."""
+        return self._metadata
+
+    @property
+    def log_schema_version(self) -> int | None:
+        """``log_schema_version`` from the metadata read so far (see :attr:`metadata`)."""
+        raw = self._metadata.get(LOG_METADATA_NAME, {}).get("log_schema_version")
+        try:
+            return None if raw is None else int(raw)
+        except ValueError:
+            return None
+
+    @property
+    def bytes_read(self) -> int:
+        """Bytes consumed from the source so far (for progress on long files)."""
+        return 0 if self._counting is None else self._counting.count
 
     def __iter__(self) -> Iterator[LoggedMessage]:
         if self._used:
@@ -200,12 +222,13 @@ class StreamLogReader:
 
     def _iter(self, raw: IO[bytes]) -> Iterator[LoggedMessage]:
         counting = _CountingReader(raw)
+        self._counting = counting
         reader = StreamReader(
             cast(IO[bytes], counting), validate_crcs=True, record_size_limit=_RECORD_SIZE_LIMIT
         )
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        metadata: dict[str, dict[str, str]] = {}
+        metadata = self._metadata
         library = ""
         delivered = 0
         good_bytes = 0

@@ -187,56 +187,118 @@ RAW_TELEMETRY_SCHEMA: Final[Mapping[str, Any]] = {
     "required": ["link", "arrival_monotonic_s", "data_b64"],
 }
 
-_VEHICLE_INPUT: Final = {
+_NUMBER_OR_NULL: Final = {"type": ["number", "null"]}
+_MATRIX_OR_NULLS: Final = {
+    "type": "array",
+    "items": {"type": "array", "items": _NUMBER_OR_NULL},
+}
+_SIGMA_PARAMS: Final = {
     "type": "object",
     "properties": {
-        "id": _ID,
-        "sysid": _INT,
-        "compid": _INT,
+        "kind": {"type": "string", "enum": ["julier", "merwe"]},
+        "alpha": _NUMBER,
+        "beta": _NUMBER,
+        "kappa": _NUMBER_OR_NULL,
+    },
+    "required": ["kind", "alpha", "beta", "kappa"],
+}
+
+_VEHICLE_INPUT: Final = {
+    "type": "object",
+    "description": "One vehicle as the core received it (id, mean, covariance, speed), plus what "
+    "the daemon knew about it (sysid, covariance source, fix age, ...).",
+    "properties": {
+        "id": _STR,
         "position_m": _VEC23,
         "covariance_m2": _MATRIX,
+        "speed_m_s": _NUMBER_OR_NULL,
+        "sysid": _INT,
+        "compid": _INT,
         "velocity_m_s": _VEC23,
         "cov_source": _STR,
         "fix_monotonic_s": _NUMBER,
         "age_s": _NUMBER,
     },
-    "required": ["id", "position_m", "covariance_m2"],
+    "required": ["id", "position_m", "covariance_m2", "speed_m_s"],
 }
 
 _TASK_INPUT: Final = {
     "type": "object",
     "properties": {
-        "id": _ID,
+        "id": _STR,
         "name": _STR,
         "position_m": _VEC23,
-        "covariance_m2": _MATRIX,
+        "covariance_m2": {"type": ["array", "null"], "items": {"type": "array", "items": _NUMBER}},
         "lat_deg": _NUMBER,
         "lon_deg": _NUMBER,
         "alt_rel_m": _NUMBER,
     },
-    "required": ["id", "position_m"],
+    "required": ["id", "position_m", "covariance_m2"],
 }
 
 ALLOCATION_INPUT_SCHEMA: Final[Mapping[str, Any]] = {
     "title": "gcs_alloc.AllocationInput",
-    "description": "Everything one decision was computed from, exactly as the core received it.",
+    "description": "Everything one decision was computed from, exactly as the core received it "
+    "(floats as Python writes them, so they read back bit for bit). Written and read by "
+    "gcs_alloc.mcaplog.records.",
     "type": "object",
     "properties": {
         "decision_id": _INT,
         "decision_monotonic_s": _NUMBER,
         "software_version": _STR,
+        "trigger": _STR,
         "policy": _STR,
-        "policy_params": {"type": "object"},
-        "cost": {"type": "object"},
+        "policy_params": {
+            "type": "object",
+            "properties": {
+                "sigma": _SIGMA_PARAMS,
+                "pair_sigma": _SIGMA_PARAMS,
+                "samples": _INT,
+                "seed": _INT,
+                "allocator": _STR,
+            },
+            "required": ["sigma", "pair_sigma", "samples", "seed", "allocator"],
+        },
+        "cost": {
+            "type": "object",
+            "properties": {
+                "type": {"type": "string", "enum": ["distance", "travel_time"]},
+                "default_speed_m_s": _NUMBER_OR_NULL,
+            },
+            "required": ["type", "default_speed_m_s"],
+        },
         "seed": {"type": ["integer", "null"]},
         "frame": {
-            "type": "object",
+            "type": ["object", "null"],
             "properties": {"lat_deg": _NUMBER, "lon_deg": _NUMBER, "alt_m": _NUMBER},
             "required": ["lat_deg", "lon_deg", "alt_m"],
         },
         "vehicles": {"type": "array", "items": _VEHICLE_INPUT},
         "tasks": {"type": "array", "items": _TASK_INPUT},
-        "trigger": _STR,
+        "forbidden": {
+            "type": "array",
+            "items": {"type": "array", "items": _STR, "minItems": 2, "maxItems": 2},
+        },
+        "hysteresis": {
+            "type": ["object", "null"],
+            "description": "What the daemon's hysteresis compared the new plan with: the "
+            "incumbent pairs of the vehicles in this problem, and the improvement it needed",
+            "properties": {
+                "incumbent": {"type": "object", "additionalProperties": _STR},
+                "min_improvement": _NUMBER,
+            },
+            "required": ["incumbent", "min_improvement"],
+        },
+        "pinned": {
+            "type": "object",
+            "description": "Pairs held out of the problem by the dwell time: vehicle -> task",
+            "additionalProperties": _STR,
+        },
+        "fleet": {
+            "type": "array",
+            "description": "Every vehicle eligible at this decision, pinned ones included",
+            "items": _STR,
+        },
     },
     "required": [
         "decision_id",
@@ -244,32 +306,103 @@ ALLOCATION_INPUT_SCHEMA: Final[Mapping[str, Any]] = {
         "software_version",
         "policy",
         "policy_params",
+        "cost",
         "seed",
         "frame",
         "vehicles",
         "tasks",
+        "forbidden",
+    ],
+}
+
+_CORE_DECISION: Final = {
+    "type": ["object", "null"],
+    "description": "The core's Decision.to_json() for the vehicles that were free to move "
+    "(null when none were); null in expected_cost/cost_std is +inf (a forbidden pair)",
+    "properties": {
+        "policy": _STR,
+        "assignment": {"type": "object", "additionalProperties": {"type": ["string", "null"]}},
+        "total_expected_cost": _NUMBER,
+        "vehicles": {"type": "array", "items": {"type": "object"}},
+        "params": {"type": "object"},
+        "vehicle_ids": {"type": "array", "items": _STR},
+        "task_ids": {"type": "array", "items": _STR},
+        "gamma0": _MATRIX_OR_NULLS,
+        "gamma_s": _MATRIX_OR_NULLS,
+        "sigma_s": _MATRIX_OR_NULLS,
+        "expected_cost": _MATRIX_OR_NULLS,
+        "cost_std": _MATRIX_OR_NULLS,
+    },
+    "required": [
+        "policy",
+        "assignment",
+        "total_expected_cost",
+        "params",
+        "vehicle_ids",
+        "task_ids",
+        "gamma0",
+        "gamma_s",
+        "sigma_s",
+        "expected_cost",
+        "cost_std",
     ],
 }
 
 DECISION_SCHEMA: Final[Mapping[str, Any]] = {
     "title": "gcs_alloc.Decision",
-    "description": "One allocation decision in full.",
+    "description": "One allocation decision in full: the plan the fleet got, what changed, the "
+    "hysteresis figures, the operator's table and the core's decision. Written and read by "
+    "gcs_alloc.mcaplog.records.",
     "type": "object",
     "properties": {
         "decision_id": _INT,
         "decision_monotonic_s": _NUMBER,
-        "policy": _STR,
+        "reason": _STR,
+        "policy": {"type": ["string", "null"]},
         "assignment": {
             "type": "object",
-            "description": "vehicle id (as a string) -> task id, or null for no task",
-            "additionalProperties": {"type": ["string", "integer", "null"]},
+            "description": "The whole fleet's plan afterwards: vehicle id (a string) -> task id",
+            "additionalProperties": {"type": ["string", "null"]},
         },
-        "expected_cost": {"type": ["number", "null"]},
-        "confidence": {"type": ["number", "null"]},
+        "changes": {
+            "type": "object",
+            "description": "vehicle id -> [old task, new task] for the vehicles whose task changed",
+            "additionalProperties": {
+                "type": "array",
+                "items": {"type": ["string", "null"]},
+                "minItems": 2,
+                "maxItems": 2,
+            },
+        },
         "applied": {"type": "boolean", "description": "False when hysteresis kept the old plan"},
+        "kept_incumbent": {"type": "boolean"},
+        "incumbent_cost": _NUMBER_OR_NULL,
+        "candidate_cost": _NUMBER_OR_NULL,
+        "expected_cost": {
+            "type": ["number", "null"],
+            "description": "Expected total cost of the free vehicles' plan as applied",
+        },
+        "confidence": {
+            "type": ["number", "null"],
+            "description": "The lowest confidence (clipped Γs) among the free vehicles' pairs",
+        },
         "rows": {"type": "array", "items": {"type": "object"}},
+        "table": _STR,
+        "core": _CORE_DECISION,
     },
-    "required": ["decision_id", "decision_monotonic_s", "policy", "assignment"],
+    "required": [
+        "decision_id",
+        "decision_monotonic_s",
+        "reason",
+        "policy",
+        "assignment",
+        "changes",
+        "applied",
+        "kept_incumbent",
+        "incumbent_cost",
+        "candidate_cost",
+        "core",
+    ],
 }
 
 UPLOAD_RESULT_SCHEMA: Final[Mapping[str, Any]] = {

@@ -1,7 +1,9 @@
 """gcs_alloc.mcaplog.topics: names, JSON Schemas, and the message builders.
 
-``jsonschema`` is not a dependency, so a small validator for the keywords our schemas use is
-below; it is itself tested against deliberately wrong messages.
+``jsonschema`` is not a dependency, so ``gcs_alloc.mcaplog.validate`` checks the keywords our
+schemas use; it is itself tested against deliberately wrong messages (and against ``jsonschema``
+in test_replay_records.py where that is installed). The allocation input and decision samples
+are built by ``gcs_alloc.mcaplog.records`` from a solved problem, as the daemon builds them.
 """
 
 from __future__ import annotations
@@ -16,72 +18,47 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from gcs_alloc.alloc import Decision, PolicyConfig, Problem, Task, Vehicle, solve
 from gcs_alloc.errors import InputError
+from gcs_alloc.mcaplog import records
 from gcs_alloc.mcaplog import topics as T
+from gcs_alloc.mcaplog.validate import schema_errors
 from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.mcaplog.writer import McapLogWriter
-
-# --- a minimal JSON Schema validator (draft-07 keywords used by our schemas) -----------------
-
-_TYPES = {
-    "object": dict,
-    "array": list,
-    "string": str,
-    "boolean": bool,
-    "null": type(None),
-}
-
-
-def _is_type(value: Any, name: str) -> bool:
-    if name == "integer":
-        return isinstance(value, int) and not isinstance(value, bool)
-    if name == "number":
-        return isinstance(value, int | float) and not isinstance(value, bool)
-    return isinstance(value, _TYPES[name])
-
-
-def schema_errors(value: Any, schema: dict[str, Any], path: str = "$") -> list[str]:
-    errors: list[str] = []
-    if "type" in schema:
-        types = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
-        if not any(_is_type(value, t) for t in types):
-            return [f"{path}: {value!r} is not {types}"]
-    if "const" in schema and value != schema["const"]:
-        errors.append(f"{path}: {value!r} != {schema['const']!r}")
-    if "oneOf" in schema:
-        matches = sum(1 for s in schema["oneOf"] if not schema_errors(value, s, path))
-        if matches != 1:
-            errors.append(f"{path}: matches {matches} of oneOf")
-    if "minimum" in schema and value < schema["minimum"]:
-        errors.append(f"{path}: {value} < {schema['minimum']}")
-    if "maximum" in schema and value > schema["maximum"]:
-        errors.append(f"{path}: {value} > {schema['maximum']}")
-    if isinstance(value, dict):
-        for key in schema.get("required", []):
-            if key not in value:
-                errors.append(f"{path}: missing {key!r}")
-        props = schema.get("properties", {})
-        for key, item in value.items():
-            if key in props:
-                errors.extend(schema_errors(item, props[key], f"{path}.{key}"))
-            elif isinstance(schema.get("additionalProperties"), dict):
-                errors.extend(schema_errors(item, schema["additionalProperties"], f"{path}.{key}"))
-    if isinstance(value, list):
-        if "minItems" in schema and len(value) < schema["minItems"]:
-            errors.append(f"{path}: {len(value)} items < {schema['minItems']}")
-        if "maxItems" in schema and len(value) > schema["maxItems"]:
-            errors.append(f"{path}: {len(value)} items > {schema['maxItems']}")
-        if "items" in schema:
-            for i, item in enumerate(value):
-                errors.extend(schema_errors(item, schema["items"], f"{path}[{i}]"))
-    return errors
-
 
 # --- sample messages for every topic ---------------------------------------------------------
 
 COV = np.array([[4.0, 0.5, 0.1], [0.5, 9.0, 0.2], [0.1, 0.2, 16.0]])
 
 
+def _solved() -> tuple[Problem, Decision]:
+    problem = Problem.build(
+        [Vehicle(id="1", position_m=[1.0, 2.0, 3.0], covariance_m2=COV),
+         Vehicle(id="2", position_m=[30.0, 2.0, 3.0], covariance_m2=np.eye(3))],
+        [Task(id="t1", position_m=[10.0, 0.0, 0.0]),
+         Task(id="t2", position_m=[25.0, 5.0, 0.0], covariance_m2=np.eye(3))],
+        forbidden=[("2", "t1")],
+    )
+    return problem, solve(problem, "expected")
+
+
+def allocation_input() -> dict[str, Any]:
+    problem, _ = _solved()
+    return records.allocation_input_record(
+        decision_id=1, now_s=100.0, problem=problem, cost_name="distance",
+        default_speed_m_s=None, policy="expected", policy_config=PolicyConfig(seed=7),
+        frame={"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 488.0}, trigger="first decision",
+        vehicle_meta={"1": {"sysid": 1, "compid": 1, "cov_source": "default", "age_s": 0.2}},
+        previous_plan={}, min_improvement=0.05)
+
+
+def decision() -> dict[str, Any]:
+    _, d = _solved()
+    return records.decision_record(
+        decision_id=1, now_s=100.0, decision=d, plan={1: "t1", 2: "t2"},
+        changes={1: (None, "t1"), 2: (None, "t2")}, kept_incumbent=False,
+        incumbent_cost=None, candidate_cost=d.total_expected_cost, reason="first decision",
+        rows=[{"sysid": 1, "task_id": "t1"}], table="vehicle task")
 def location() -> dict[str, Any]:
     return T.location_fix_message(
         timestamp_ns=1_765_000_000_123_456_789,
@@ -119,37 +96,8 @@ def samples() -> dict[str, dict[str, Any]]:
             }
         ),
         T.RAW_TELEMETRY.name: raw,
-        T.ALLOCATION_INPUT.name: {
-            "decision_id": 1,
-            "decision_monotonic_s": 100.0,
-            "software_version": "0.1.0",
-            "policy": "expected",
-            "policy_params": {},
-            "cost": {"kind": "distance"},
-            "seed": 7,
-            "frame": {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 488.0},
-            "vehicles": [
-                {
-                    "id": 1,
-                    "sysid": 1,
-                    "compid": 1,
-                    "position_m": [1.0, 2.0, 3.0],
-                    "covariance_m2": COV.tolist(),
-                    "cov_source": "default",
-                    "age_s": 0.2,
-                }
-            ],
-            "tasks": [{"id": "t1", "position_m": [10.0, 0.0]}],
-        },
-        T.DECISION.name: {
-            "decision_id": 1,
-            "decision_monotonic_s": 100.0,
-            "policy": "expected",
-            "assignment": {"1": "t1", "2": None},
-            "expected_cost": 12.5,
-            "confidence": 0.9,
-            "applied": True,
-        },
+        T.ALLOCATION_INPUT.name: allocation_input(),
+        T.DECISION.name: decision(),
         T.UPLOAD_RESULT.name: {
             "vehicle_id": 1,
             "sysid": 1,

@@ -1,0 +1,267 @@
+"""gcs_alloc.mcaplog.records: core objects -> /alloc/input and /alloc/decision -> the same bits.
+
+Every round trip goes through the writer's JSON encoder (what lands in the file), and a re-solve of
+the problem read back must equal the original decision bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+
+from gcs_alloc.alloc import (
+    POLICIES,
+    Decision,
+    PolicyConfig,
+    Problem,
+    Task,
+    Vehicle,
+    make_cost,
+    solve,
+)
+from gcs_alloc.alloc.sigma import SigmaKind, SigmaParams
+from gcs_alloc.errors import InputError
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.mcaplog import records as R
+from gcs_alloc.mcaplog.topics import ALLOCATION_INPUT_SCHEMA, DECISION_SCHEMA
+from gcs_alloc.mcaplog.validate import schema_errors
+from gcs_alloc.mcaplog.writer import encode_json
+
+FRAME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
+MATRICES = ("gamma0", "gamma_s", "sigma_s", "expected_cost", "cost_std", "task_of_vehicle")
+
+
+def rcov(rng: np.random.Generator, d: int) -> np.ndarray:
+    a = rng.normal(size=(d, d))
+    return a @ a.T * rng.uniform(0.1, 5.0) + 0.01 * np.eye(d)
+
+
+def problem(seed: int = 3, d: int = 3, m: int = 5, n: int = 4) -> Problem:
+    """Awkward on purpose: non-round floats, speeds on some vehicles only, uncertain and exact
+    tasks, a forbidden pair, a singular covariance (clipped by Problem.build)."""
+    rng = np.random.default_rng(seed)
+    vehicles = [Vehicle(id=str(i + 1), position_m=rng.normal(size=d) * 30.0,
+                        covariance_m2=rcov(rng, d), speed_m_s=None if i % 2 else 7.3)
+                for i in range(m)]
+    u = rng.normal(size=d)
+    singular = np.outer(u, u)  # rank 1: eigh gives tiny negative eigenvalues, clipped
+    vehicles[0] = Vehicle(id="1", position_m=rng.normal(size=d) * 30.0, covariance_m2=singular)
+    tasks = [Task(id=f"T{j}", position_m=rng.normal(size=d) * 30.0,
+                  covariance_m2=None if j % 2 else rcov(rng, d)) for j in range(n)]
+    return Problem.build(vehicles, tasks, [("2", "T1")])
+
+
+def through_file(message: dict[str, Any]) -> Any:
+    return json.loads(encode_json(message))
+
+
+def input_record(p: Problem, policy: str, cfg: PolicyConfig, **kw: Any) -> dict[str, Any]:
+    args: dict[str, Any] = {
+        "decision_id": 7, "now_s": 123.456789, "problem": p, "cost_name": "travel_time",
+        "default_speed_m_s": 4.2, "policy": policy, "policy_config": cfg, "frame": FRAME,
+        "trigger": "period",
+    }
+    args.update(kw)
+    return R.allocation_input_record(**args)
+
+
+def assert_same_decision(a: Decision, b: Decision) -> None:
+    assert a.policy == b.policy and a.vehicle_ids == b.vehicle_ids and a.task_ids == b.task_ids
+    assert a.assignment == b.assignment
+    for name in MATRICES:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert np.array_equal(x, y, equal_nan=True), name  # bit for bit, inf included
+    assert a.total_expected_cost == b.total_expected_cost
+    assert a.params == b.params
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_a_resolve_of_the_logged_input_is_bit_for_bit_the_logged_decision(policy: str) -> None:
+    p = problem()
+    cfg = PolicyConfig(samples=300, seed=11,
+                       sigma=SigmaParams(kind=SigmaKind.MERWE, alpha=0.7, beta=2.0, kappa=0.5))
+    original = solve(p, policy, cost=make_cost("travel_time", p, 4.2), config=cfg)
+    rec = through_file(input_record(p, policy, cfg))
+    assert schema_errors(rec, ALLOCATION_INPUT_SCHEMA) == []
+    p2, cost2, policy2, cfg2 = R.problem_from_record(rec)
+    assert policy2 == policy and cfg2 == cfg and cost2.name == "travel_time"
+    for name in ("vehicle_mean_m", "vehicle_cov_m2", "task_mean_m", "task_cov_m2",
+                 "task_uncertain", "forbidden", "vehicle_sqrt_m", "task_sqrt_m"):
+        assert np.array_equal(getattr(p, name), getattr(p2, name)), name
+    assert np.array_equal(p.speed_m_s, p2.speed_m_s, equal_nan=True)
+    assert_same_decision(solve(p2, policy2, cost=cost2, config=cfg2), original)
+
+
+def test_2d_problems_and_the_distance_cost_round_trip() -> None:
+    p = problem(seed=9, d=2, m=3, n=6)
+    rec = through_file(input_record(p, "expected", PolicyConfig(), cost_name="distance",
+                                    default_speed_m_s=None, frame=None))
+    inp = R.read_allocation_input(rec)
+    assert inp.frame is None and inp.cost_name == "distance" and inp.problem is not None
+    assert inp.problem.dim == 2 and inp.problem.task_ids == p.task_ids
+    assert_same_decision(solve(inp.problem, "expected", cost=inp.cost), solve(p, "expected"))
+
+
+def test_the_input_record_carries_meta_frame_hysteresis_and_exact_floats() -> None:
+    p = problem()
+    meta = {1: {"sysid": 1, "compid": 1, "cov_source": "gps_raw_int_accuracy",
+                "age_s": np.float64(0.1 + 0.2), "velocity_m_s": np.array([0.1, -3.0, 0.0])}}
+    rec = through_file(input_record(p, "expected", PolicyConfig(), vehicle_meta=meta,
+                                    previous_plan={1: "T0", 2: "gone", 3: None, 4: "T3"},
+                                    min_improvement=0.05))
+    assert rec["vehicles"][0]["age_s"] == 0.1 + 0.2  # 0.30000000000000004, not rounded
+    assert rec["vehicles"][0]["velocity_m_s"] == [0.1, -3.0, 0.0]
+    assert rec["vehicles"][0]["position_m"] == p.vehicle_mean_m[0].tolist()
+    assert rec["frame"] == {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
+    assert rec["forbidden"] == [["2", "T1"]]
+    assert rec["tasks"][1]["covariance_m2"] is None and rec["tasks"][0]["covariance_m2"]
+    inp = R.read_allocation_input(rec)
+    assert inp.decision_id == 7 and inp.now_s == 123.456789 and inp.trigger == "period"
+    assert inp.frame == FRAME
+    # The incumbent: previous pairs of this problem's vehicles whose task is still in it.
+    assert inp.incumbent == {"1": "T0", "4": "T3"} and inp.min_improvement == 0.05
+    assert inp.vehicle_meta["1"]["cov_source"] == "gps_raw_int_accuracy"
+    assert inp.vehicle_meta["2"] == {}
+
+
+def test_input_record_refuses_what_it_cannot_log_faithfully() -> None:
+    p = problem()
+    with pytest.raises(InputError, match="may not override"):
+        input_record(p, "expected", PolicyConfig(), vehicle_meta={"1": {"position_m": [0, 0]}})
+    with pytest.raises(InputError, match="unknown vehicle"):
+        input_record(p, "expected", PolicyConfig(), vehicle_meta={"99": {"sysid": 99}})
+    with pytest.raises(InputError, match="not a finite number"):
+        input_record(p, "expected", PolicyConfig(), vehicle_meta={"1": {"age_s": float("inf")}})
+    with pytest.raises(InputError, match="policy"):
+        input_record(p, "greedy-ish", PolicyConfig())
+    with pytest.raises(InputError, match="cost"):
+        input_record(p, "expected", PolicyConfig(), cost_name="fuel")
+    with pytest.raises(InputError, match="previous_plan"):
+        input_record(p, "expected", PolicyConfig(), min_improvement=0.05)
+    with pytest.raises(InputError, match="default_speed_m_s"):
+        input_record(p, "expected", PolicyConfig(), default_speed_m_s=None)  # vehicles lack speed
+
+
+def test_an_input_with_nothing_to_solve_reads_back_without_a_problem() -> None:
+    rec = through_file(input_record(None, "expected", PolicyConfig(), previous_plan={1: "T0"},
+                                    min_improvement=0.1))
+    assert schema_errors(rec, ALLOCATION_INPUT_SCHEMA) == []
+    inp = R.read_allocation_input(rec)
+    assert inp.problem is None and inp.cost is None and inp.incumbent == {}
+    with pytest.raises(R.RecordError, match="no problem"):
+        R.problem_from_record(rec)
+
+
+def test_malformed_input_records_name_the_decision_and_the_field() -> None:
+    good = through_file(input_record(problem(), "expected", PolicyConfig()))
+    bad = json.loads(json.dumps(good))
+    bad["vehicles"][2]["position_m"] = "north"
+    with pytest.raises(R.RecordError, match=r"decision 7: \$\.vehicles\[2\]\.position_m"):
+        R.read_allocation_input(bad)
+    bad = json.loads(json.dumps(good))
+    del bad["policy_params"]["sigma"]
+    with pytest.raises(R.RecordError, match="sigma"):
+        R.read_allocation_input(bad)
+    bad = json.loads(json.dumps(good))
+    bad["vehicles"][1]["covariance_m2"] = [[1.0, 0.0, 0.0], [0.0, -5.0, 0.0], [0.0, 0.0, 1.0]]
+    with pytest.raises(R.RecordError, match="not positive semi-definite"):
+        R.read_allocation_input(bad)
+    with pytest.raises(R.RecordError, match="JSON object"):
+        R.read_allocation_input([1, 2])
+
+
+def decision_rec(d: Decision | None, **kw: Any) -> dict[str, Any]:
+    args: dict[str, Any] = {
+        "decision_id": 7, "now_s": 123.456789, "decision": d, "plan": {1: "T0", 3: "T2"},
+        "changes": {3: ("T1", "T2")}, "kept_incumbent": False, "incumbent_cost": 10.5,
+        "candidate_cost": None if d is None else d.total_expected_cost, "reason": "period",
+    }
+    args.update(kw)
+    return R.decision_record(**args)
+
+
+def test_the_decision_record_round_trips_the_core_decision_exactly() -> None:
+    p = problem()
+    d = solve(p, "paper", cost=make_cost("travel_time", p, 4.2))
+    assert np.isinf(d.expected_cost).any()  # the forbidden pair: +inf -> null -> +inf
+    rec = through_file(decision_rec(d, rows=[{"sysid": 1, "task_id": "T0", "pinned": False}],
+                                    table="the table"))
+    assert schema_errors(rec, DECISION_SCHEMA) == []
+    logged = R.read_decision_record(rec)
+    assert logged.decision is not None
+    assert_same_decision(logged.decision, d)
+    assert logged.plan == {"1": "T0", "3": "T2"} and logged.changes == {"3": ("T1", "T2")}
+    assert logged.candidate_cost == d.total_expected_cost and logged.incumbent_cost == 10.5
+    assert logged.expected_cost == d.total_expected_cost  # applied: the candidate's
+    assert logged.rows == ({"sysid": 1, "task_id": "T0", "pinned": False},)
+    assert logged.table == "the table" and logged.reason == "period"
+    # Confidence: the lowest clipped Γs of the free vehicles' planned pairs.
+    ti = {t: j for j, t in enumerate(d.task_ids)}
+    assert logged.confidence == min(min(1.0, max(0.0, float(d.gamma_s[0, ti["T0"]]))),
+                                    min(1.0, max(0.0, float(d.gamma_s[2, ti["T2"]]))))
+
+
+def test_decision_record_of_an_engine_decision_and_of_nothing_solved() -> None:
+    from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
+
+    engine = AllocationEngine(EngineConfig(min_dwell_s=0.0),
+                              [TaskSpec(id="A", name="a", enu_m=np.array([0.0, 10.0, 0.0])),
+                               TaskSpec(id="B", name="b", enu_m=np.array([50.0, 10.0, 0.0]))])
+    fleet = [VehicleInput(sysid=k, mean_enu_m=np.array([50.0 * (k - 1), 0.0, 0.0]),
+                          cov_enu_m2=np.eye(3), covariance_source="default") for k in (1, 2)]
+    ed = engine.decide(0.0, fleet, "first decision")
+    rec = through_file(R.decision_record_from(3, ed))
+    assert schema_errors(rec, DECISION_SCHEMA) == []
+    logged = R.read_decision_record(rec)
+    assert logged.plan == {"1": "A", "2": "B"} and logged.changes == {"1": (None, "A"),
+                                                                       "2": (None, "B")}
+    assert logged.rows[0]["covariance_source"] == "default" and "vehicle" in (logged.table or "")
+    nothing = through_file(decision_rec(None, kept_incumbent=False, incumbent_cost=None))
+    assert schema_errors(nothing, DECISION_SCHEMA) == []
+    got = R.read_decision_record(nothing)
+    assert got.decision is None and got.policy is None and got.confidence is None
+
+
+def test_malformed_decision_records_are_refused_with_the_field() -> None:
+    d = solve(problem(), "expected")
+    good = through_file(decision_rec(d))
+    bad = json.loads(json.dumps(good))
+    bad["core"]["assignment"]["1"] = "T99"
+    with pytest.raises(R.RecordError, match="unknown task 'T99'"):
+        R.read_decision_record(bad)
+    bad = json.loads(json.dumps(good))
+    bad["core"]["gamma_s"] = bad["core"]["gamma_s"][:-1]
+    with pytest.raises(R.RecordError, match="core.gamma_s: shape"):
+        R.read_decision_record(bad)
+    bad = json.loads(json.dumps(good))
+    bad["changes"]["3"] = ["T1"]
+    with pytest.raises(R.RecordError, match=r"\$\.changes\.3"):
+        R.read_decision_record(bad)
+
+
+def test_the_validator_agrees_with_jsonschema_where_it_is_installed() -> None:
+    jsonschema = pytest.importorskip("jsonschema")
+    d = solve(problem(), "expected")
+    good_in = through_file(input_record(problem(), "expected", PolicyConfig()))
+    good_dec = through_file(decision_rec(d))
+    bad_in = json.loads(json.dumps(good_in))
+    bad_in["vehicles"][0]["covariance_m2"] = [["x"]]
+    for rec, schema in ((good_in, ALLOCATION_INPUT_SCHEMA), (good_dec, DECISION_SCHEMA),
+                        (bad_in, ALLOCATION_INPUT_SCHEMA)):
+        theirs = list(jsonschema.Draft7Validator(schema).iter_errors(rec))
+        assert (schema_errors(rec, schema) == []) == (theirs == [])
+
+
+def test_the_logged_covariance_is_used_as_is_not_repaired_twice() -> None:
+    # Problem.build clips the singular covariance's tiny negative eigenvalues; doing that again
+    # on the clipped matrix moves its last bits (by 1e-15 with this machine's LAPACK), so the
+    # reader must not rebuild it naively.
+    p = problem()
+    logged = p.vehicle_cov_m2[0]
+    rec = through_file(input_record(p, "expected", PolicyConfig()))
+    p2, *_ = R.problem_from_record(rec)
+    assert np.array_equal(p2.vehicle_cov_m2[0], logged)
