@@ -297,6 +297,10 @@ class DaemonSettings:
     verify_after_upload: bool = True
     log_dir: Path = Path("logs")
     status_file: Path | None = None
+    log_max_mb: float | None = None
+    """Start a new numbered log part once the current one passes this size (None: never)."""
+    log_max_minutes: float | None = None
+    """Start a new numbered log part once the current one is this old (None: never)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -1017,7 +1021,8 @@ def _check_dir_writable(r: _Reader, key: str, path: Path) -> None:
 
 def _daemon(r: _Reader, raw: Any, base: Path) -> DaemonSettings:
     t = {} if raw is _MISSING else r.table(
-        raw, "daemon", ("auto_start", "verify_after_upload", "log_dir", "status_file"))
+        raw, "daemon", ("auto_start", "verify_after_upload", "log_dir", "status_file",
+                        "log_max_mb", "log_max_minutes"))
     log_dir = r.path(t, "daemon", "log_dir", base, Path(os.path.normpath(base / "logs")))
     _check_dir_writable(r, "daemon.log_dir", log_dir)
     status = r.path(t, "daemon", "status_file", base, None)
@@ -1028,6 +1033,8 @@ def _daemon(r: _Reader, raw: Any, base: Path) -> DaemonSettings:
         verify_after_upload=r.boolean(t, "daemon", "verify_after_upload", True),
         log_dir=log_dir,
         status_file=status,
+        log_max_mb=r.number(t, "daemon", "log_max_mb", None, low=0.01),
+        log_max_minutes=r.number(t, "daemon", "log_max_minutes", None, low=0.1),
     )
 
 
