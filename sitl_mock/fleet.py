@@ -36,7 +36,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .config import FleetConfig, SilenceWindow, VehicleFaults
-from .constants import Flavour
+from .constants import Flavour, FlightMode, MavResult
 from .errors import FleetError
 from .faults import FaultyLink
 from .geo import GeoPoint
@@ -163,13 +163,38 @@ class VehicleHandle:
         self.set_faults(new)
 
     def counters(self) -> dict[str, int]:
-        """Datagrams sent/received and dropped/corrupted/duplicated by its faults."""
+        """Datagrams sent/received and dropped/corrupted/duplicated by its faults; mission
+        uploads begun and accepted by the vehicle."""
         s = self._slot
         with self._fleet._lock:
             return {"sent": s.sent, "received_messages": s.received,
                     "downlink_dropped": s.downlink.dropped, "uplink_dropped": s.uplink.dropped,
                     "downlink_corrupted": s.downlink.corrupted,
-                    "downlink_duplicated": s.downlink.duplicated}
+                    "downlink_duplicated": s.downlink.duplicated,
+                    "mission_uploads_started": s.core.mission.uploads_started,
+                    "mission_uploads_accepted": s.core.mission.uploads_accepted}
+
+    # The operator's hand (see VehicleCore.operator_*): what a pilot or another GCS does.
+
+    def set_mode(self, mode: FlightMode) -> MavResult:
+        """The pilot switches the vehicle to ``mode`` (as with the RC mode switch)."""
+        with self._fleet._lock:
+            result = self._slot.core.operator_set_mode(mode, self._fleet.now_s())
+            self._fleet._wake()
+            return result
+
+    def arm(self) -> MavResult:
+        """The pilot arms the vehicle."""
+        with self._fleet._lock:
+            result = self._slot.core.operator_arm(self._fleet.now_s())
+            self._fleet._wake()
+            return result
+
+    def load_mission(self, items: list[MissionItem] | tuple[MissionItem, ...]) -> None:
+        """Someone else replaces the stored mission with ``items`` (empty: clears it)."""
+        with self._fleet._lock:
+            self._slot.core.operator_load_mission(items, self._fleet.now_s())
+            self._fleet._wake()
 
 
 class Fleet:

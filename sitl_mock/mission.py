@@ -255,6 +255,9 @@ class MissionServer:
         self._last_accepted: tuple[tuple[int, int], int] | None = None
         self._out: list[Any] = []
         self._events: deque[MissionEvent] = deque()
+        #: Uploads begun (a MISSION_COUNT of the mission type that was not refused) and completed.
+        self.uploads_started = 0
+        self.uploads_accepted = 0
 
     # ----------------------------------------------------------------- what is stored
 
@@ -355,6 +358,7 @@ class MissionServer:
             return
         self._upload = _Upload(peer=peer, count=count, expected_seq=0, retries_left=self.retries,
                                deadline_s=now_s + self.item_timeout_s, items=[])
+        self.uploads_started += 1
         self._request(peer, 0)
 
     def _on_item(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
@@ -406,8 +410,30 @@ class MissionServer:
         self._current_seq = 1 if (self.flavour is Flavour.ARDUPILOT and up.count > 1) else 0
         self._last_accepted = (peer, up.count)
         self._update_opaque_id()
+        self.uploads_accepted += 1
         self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, opaque_id=self.opaque_id)
         self._events.append(MissionUploaded(count=up.count))
+
+    def store(self, items: list[MissionItem] | tuple[MissionItem, ...]) -> None:
+        """Store ``items`` as if someone else (another GCS behind a router, a companion computer)
+        had uploaded them: the mission changes under the GCS talking to us, which sees it only
+        in MISSION_CURRENT and by reading the mission back. An empty list clears it."""
+        self._upload = None
+        self._last_accepted = None
+        if not items:
+            self._clear()
+            return
+        stored = []
+        for seq, item in enumerate(items):
+            item = replace(item, seq=seq)
+            if self.flavour is Flavour.ARDUPILOT:
+                plain = _ARDUPILOT_PLAIN_FRAME.get(MavFrame(item.frame), MavFrame(item.frame))
+                item = replace(item, frame=int(plain), z=round(item.z * 100.0) / 100.0)
+            stored.append(item)
+        self._items = stored
+        self._current_seq = 1 if (self.flavour is Flavour.ARDUPILOT and len(stored) > 1) else 0
+        self._update_opaque_id()
+        self._events.append(MissionUploaded(count=len(stored)))
 
     def _on_request_list(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
         mission_type = getattr(msg, "mission_type", 0)

@@ -206,6 +206,31 @@ class VehicleCore:
         self.faults = faults
         self.mission.reject_result = faults.mission_reject
 
+    # The operator's hand: what a pilot with an RC transmitter, or another GCS the vehicle talks
+    # to behind a router, does to the vehicle without the GCS under test seeing the exchange.
+
+    def operator_set_mode(self, mode: FlightMode, now_s: float) -> MavResult:
+        """The pilot flips the mode switch (the next HEARTBEAT reports the new mode)."""
+        self._advance(now_s)
+        result = self.autopilot.set_mode(mode)
+        self._drain_flight()
+        return result
+
+    def operator_arm(self, now_s: float) -> MavResult:
+        """The pilot arms the vehicle."""
+        self._advance(now_s)
+        result = self.autopilot.arm(booting=self._booting(now_s))
+        self._drain_flight()
+        return result
+
+    def operator_load_mission(self, items: list[MissionItem] | tuple[MissionItem, ...],
+                              now_s: float) -> None:
+        """Someone else uploads ``items`` (seq renumbered from 0; empty clears the mission)."""
+        self._advance(now_s)
+        self.mission.store(items)
+        self._drain_mission(now_s)
+        self._out.append(self._mission_current())
+
     @property
     def rates_hz(self) -> dict[MsgId, float]:
         """Current stream rates (Hz) of the messages it streams."""

@@ -53,6 +53,8 @@ def settings_from_config(cfg: DaemonConfig, *, exit_when_done: bool = False) -> 
         link_signing={link.connection: cfg.link_signing(link) for link in cfg.links},
         data_stream_rate_hz=cfg.telemetry.data_stream_rate_hz,
         vehicle_speeds_m_s=dict(cfg.cost.cruise_speed_m_s),
+        log_max_bytes=None if cfg.daemon.log_max_mb is None else int(cfg.daemon.log_max_mb * 2**20),
+        log_max_age_s=None if cfg.daemon.log_max_minutes is None else cfg.daemon.log_max_minutes * 60.0,
     )
     if rates:
         settings = replace(settings, message_rates_hz=rates)

@@ -403,7 +403,8 @@ class AllocationEngine:
                 # Keep what is there, fill the gaps at least expected cost; compare that.
                 incumbent = self._extend(incumbent, decision, vi, ti)
             if incumbent and len(incumbent) == len(cand):
-                inc_cost = float(sum(decision.expected_cost[vi[str(v)], ti[t]] for v, t in incumbent.items()))
+                inc_cost = float(sum(decision.expected_cost[vi[str(v)], ti[t]]
+                                     for v, t in incumbent.items()))
                 if not cand_cost < inc_cost * (1.0 - cfg.min_improvement):
                     kept = complete or incumbent != cand
                     cand = incumbent

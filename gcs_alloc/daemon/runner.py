@@ -60,10 +60,16 @@ from gcs_alloc.daemon.engine import (
 )
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
-from gcs_alloc.links.driver import clear_mission, download_mission, upload_and_verify, upload_mission
+from gcs_alloc.links.driver import (
+    clear_mission,
+    download_mission,
+    upload_and_verify,
+    upload_mission,
+)
 from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link
 from gcs_alloc.mcaplog import topics
-from gcs_alloc.mcaplog.writer import McapLogWriter, default_run_name
+from gcs_alloc.mcaplog.rotating import RotatingLogWriter
+from gcs_alloc.mcaplog.writer import default_run_name
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
     FailureReason,
@@ -71,7 +77,13 @@ from gcs_alloc.mission.client import (
     TransferFailed,
     UploadSucceeded,
 )
-from gcs_alloc.mission.items import HomePolicy, MavCmd, MavMissionResult, MissionItem, compare_missions
+from gcs_alloc.mission.items import (
+    HomePolicy,
+    MavCmd,
+    MavMissionResult,
+    MissionItem,
+    compare_missions,
+)
 from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, PlannedMission, plan_task_mission
 from gcs_alloc.telemetry.enums import MavAutopilot
 from gcs_alloc.telemetry.propagate import PropagationConfig, propagate
@@ -170,7 +182,7 @@ class DaemonSettings:
     exit_when_done: bool = False
     read_missions_first: bool = True
     startup_settle_s: float = 1.0
-    startup_max_wait_s: float = 15.0
+    startup_max_wait_s: float = 5.0
     upload_failure_hold_s: float = 60.0
     hold_manual_modes: bool = True
     hold_manual_when_disarmed: bool = False
@@ -183,6 +195,9 @@ class DaemonSettings:
     data_stream_rate_hz: int = 4
     #: Cruise speed per system id for the travel-time cost (others: the engine's default).
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
+    #: Rotate the log into numbered parts past this size / age (None: never).
+    log_max_bytes: int | None = None
+    log_max_age_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("upload_retry_s", "startup_settle_s", "startup_max_wait_s",
@@ -195,7 +210,8 @@ class DaemonSettings:
             if value is not None and not (isinstance(value, int | float) and value > 0):
                 raise DaemonError(f"DaemonSettings.{name}: expected a number > 0, got {value!r}")
         if self.upload_attempts < 1:
-            raise DaemonError(f"DaemonSettings.upload_attempts: expected >= 1, got {self.upload_attempts}")
+            raise DaemonError("DaemonSettings.upload_attempts: expected >= 1, "
+                              f"got {self.upload_attempts}")
 
 
 class HoldReason(StrEnum):
@@ -288,10 +304,13 @@ def _retryable(final: Any, verified_differs: bool) -> bool:
 
 
 def _result_name(final: Any) -> str:
+    """MAV_MISSION_RESULT name of a failure's ACK, else its reason (``timeout``, ...)."""
     result = getattr(final, "result", None)
     if result is not None:
-        return str(getattr(result, "name", None) or MavMissionResult(result).name
-                   if result in MavMissionResult._value2member_map_ else result)
+        try:
+            return MavMissionResult(int(result)).name
+        except ValueError:
+            return str(result)
     reason = getattr(final, "reason", None)
     return str(getattr(reason, "value", None) or type(final).__name__)
 
@@ -314,7 +333,7 @@ class Daemon:
         self._uploads: dict[int, _UploadState] = {}
         self._requested_at: dict[int, float] = {}
         self._location_logged_at: dict[int, float] = {}
-        self._writer: McapLogWriter | None = None
+        self._writer: RotatingLogWriter | None = None
         self._registered: set[str] = set()
         self._decision_id = 0
         self._last_status_s = -math.inf
@@ -373,13 +392,14 @@ class Daemon:
             raise DaemonError(f"link {conn}: {exc}") from None
         try:
             s.log_dir.mkdir(parents=True, exist_ok=True)
-            self._writer = McapLogWriter.create_in_dir(
-                s.log_dir, default_run_name(datetime.now(UTC)), software_version=__version__)
+            self._writer = RotatingLogWriter(
+                s.log_dir, default_run_name(datetime.now(UTC)), software_version=__version__,
+                max_bytes=s.log_max_bytes, max_age_s=s.log_max_age_s)
+            self._writer.start(now_s=self._clock())
         except OSError as exc:
             for link in opened:
                 await link.close()
             raise DaemonError(f"log directory {s.log_dir}: cannot create a log file ({exc})") from None
-        self._writer.start(now_s=self._clock())
         self._writer.register_all(topics.STATIC_TOPICS)
         for link in opened:
             link.add_callback(lambda rec, link=link: self._on_received(link, rec))
@@ -685,8 +705,10 @@ class Daemon:
 
     def _reconcile(self, now: float, vehicles: Sequence[VehicleInput]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (uploads run
-        concurrently; a stale or held vehicle is left alone until it is back)."""
+        concurrently; a stale or held vehicle is left alone until it is back). A vehicle that
+        lost its task to another is cleared; one whose task is done keeps its mission."""
         plan = self.engine.plan
+        done = self.engine.done_tasks
         for v in vehicles:
             hb = self.registry.heartbeat(VehicleKey(v.sysid, 1))
             if hb is not None and hb.system_status == MAV_STATE_BOOT:
@@ -697,6 +719,8 @@ class Daemon:
                 if want is not None:
                     self._start_upload(v.sysid, want)
             elif up.task_id != want:
+                if want is None and up.task_id in done:
+                    continue  # its task is done: it finishes the mission (hold, RTL, land)
                 self._start_upload(v.sysid, want)
             elif (not up.running and not up.ok and not up.final and up.ended_s is not None
                   and now - up.ended_s >= self.settings.upload_retry_s):
@@ -719,7 +743,7 @@ class Daemon:
             self._reading[sysid] = asyncio.get_running_loop().create_task(
                 self._read_mission(sysid, key), name=f"read mission {sysid}")
 
-    def _plan_for(self, sysid: int, task_id: str, autopilot: int,
+    def _plan_for(self, task_id: str, autopilot: int,
                   start: GeoPoint | None) -> PlannedMission:
         task = self._geo_tasks[task_id]
         if start is None:
@@ -745,12 +769,11 @@ class Daemon:
         takeoff = next((it for it in items if it.command == MavCmd.NAV_TAKEOFF), None)
         start = None if takeoff is None else GeoPoint(lat_deg=takeoff.x * 1e-7,
                                                       lon_deg=takeoff.y * 1e-7)
-        taken = set(self.engine.plan.values())
         for t in self.engine.open_tasks():
-            if t.id in taken or t.id not in self._geo_tasks:
+            if t.id not in self._geo_tasks:
                 continue
             with contextlib.suppress(GcsAllocError):
-                planned = self._plan_for(key.sysid, t.id, autopilot, start)
+                planned = self._plan_for(t.id, autopilot, start)
                 if not compare_missions(planned.items, items, home=home):
                     return t.id, planned
         return None
@@ -762,21 +785,26 @@ class Daemon:
             got = await download_mission(link, sysid, config=s.mission_protocol, clock=self._clock)
             now = self._clock()
             if not isinstance(got, DownloadSucceeded):
-                self._event("mission_read_failed", f"vehicle {sysid}: {got.detail}; treated as unknown")
+                self._event("mission_read_failed",
+                            f"vehicle {sysid}: {got.detail}; treated as unknown")
                 return
             self.stats.missions_read += 1
             held = self._task_held(key, got.items)
             if held is not None:
                 task_id, planned = held
-                if self.engine.seed(sysid, task_id, now):
-                    self._uploads[sysid] = _UploadState(
-                        task_id=task_id, verified=True, task_seq=planned.task_seq,
-                        last_result="already held", items=planned.items,
-                        has_home=planned.has_home_item, ok=True, ended_s=now, checked_s=now)
+                seeded = self.engine.seed(sysid, task_id, now)
+                # Known either way: if the plan gives that task to another, reconcile changes it.
+                self._uploads[sysid] = _UploadState(
+                    task_id=task_id, verified=True, task_seq=planned.task_seq,
+                    last_result="already held" if seeded else "holds a task planned for another",
+                    items=planned.items, has_home=planned.has_home_item, ok=True, ended_s=now,
+                    checked_s=now)
+                if seeded:
                     self.stats.missions_already_held += 1
-                    self._event("mission_found", f"vehicle {sysid} already holds the mission "
-                                                 f"of task {task_id}: kept, not uploaded")
-                    return
+                self._event("mission_found", f"vehicle {sysid} already holds the mission of task "
+                                             f"{task_id}: " + ("kept, not uploaded" if seeded else
+                                                               "planned for another vehicle"))
+                return
             real = len(got.items) - (1 if self._autopilot(key) == MavAutopilot.ARDUPILOTMEGA else 0)
             if real > 0:
                 self._event("mission_found", f"vehicle {sysid} holds a mission of {len(got.items)} "
@@ -876,7 +904,7 @@ class Daemon:
             return
         state = self.registry.state(key, t0)
         start = None if state is None else GeoPoint(lat_deg=state.lat_deg, lon_deg=state.lon_deg)
-        planned = self._plan_for(sysid, up.task_id, autopilot, start)
+        planned = self._plan_for(up.task_id, autopilot, start)
         up.task_seq = planned.task_seq
         up.has_home = planned.has_home_item
         self.stats.uploads_started += 1
@@ -893,7 +921,8 @@ class Daemon:
                 differs = bool(res.differences)
                 detail = "" if ok else (
                     f"{len(res.differences)} differences" if res.differences else
-                    "read-back failed" if isinstance(res.download, TransferFailed) else "not verified")
+                    "read-back failed" if isinstance(res.download, TransferFailed)
+                    else "not verified")
             else:
                 final = await upload_mission(link, sysid, planned.items, config=s.mission_protocol,
                                              clock=self._clock)

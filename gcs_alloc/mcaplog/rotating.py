@@ -67,8 +67,10 @@ class RotatingLogWriter:
 
     @property
     def path(self) -> Path | None:
-        """The part being written."""
-        return None if self._part is None else self._part.path
+        """The part being written (after :meth:`finish`, the last one written)."""
+        if self._part is not None:
+            return self._part.path
+        return self.paths[-1] if self.paths else None
 
     @property
     def messages_written(self) -> int:

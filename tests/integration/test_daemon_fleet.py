@@ -72,3 +72,27 @@ def test_four_vehicles_get_the_missions_of_the_logged_decision(tmp_path: Path, f
     assert any(t.startswith("/vehicle/") for t in topics_seen)
     status = (tmp_path / "status.json").read_text()
     assert '"plan"' in status
+
+
+def test_log_rotates_into_parts_that_each_replay(tmp_path: Path):
+    import subprocess
+    import time as _time
+
+    base = harness.free_udp_base(4)
+    cfg = default_fleet(4, base_port=base, boot_time_s=0.5, spacing_m=20.0)
+    tasks = harness.tasks_at(cfg.home, [(-10, 25), (10, 25), (-10, -25), (10, -25)])
+    with Fleet.start(cfg) as fleet:
+        settings = harness.settings_for(cfg, tasks, tmp_path, log_max_age_s=1.0)
+        daemon = Daemon(settings)
+        t_end = _time.monotonic() + 4.0
+        asyncio.run(harness.run_until(daemon, lambda: _time.monotonic() > t_end, 20.0))
+    parts = sorted(tmp_path.glob("*.mcap"))
+    assert len(parts) >= 3
+    total_decisions = 0
+    for p in parts:
+        msgs = list(read_finished(p))  # every part is finished
+        total_decisions += sum(m.topic == "/alloc/decision" for m in msgs)
+        proc = subprocess.run([str(Path(sys.executable).with_name("gcs-alloc")), "replay", str(p)],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert total_decisions == daemon.stats.decisions
