@@ -1037,6 +1037,8 @@ class Daemon:
                            now_s=now)
         self._writer.write(topics.DECISION, records.decision_record_from(self._decision_id, out),
                            log_time_ns=ns, publish_time_ns=ns, now_s=now)
+        # A decision is never lost: it goes to disk now, not at the next periodic flush.
+        self._writer.flush(now)
         if self.frame is not None:
             self._writer.write(topics.TASKS_GEOJSON,
                                logging_records.tasks_geojson(self._geo_tasks, self.engine.done_tasks),
@@ -1055,6 +1057,7 @@ class Daemon:
             duration_s=now - t0, verified=verified, detail=detail, now_s=now)
         self._writer.write(topics.UPLOAD_RESULT, message, log_time_ns=ns, publish_time_ns=ns,
                            now_s=now)
+        self._writer.flush(now)  # what a vehicle was told is not lost either
 
     def status(self) -> dict[str, Any]:
         """The current plan as JSON-ready data (what the status file holds)."""
