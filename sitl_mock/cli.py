@@ -115,11 +115,14 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+        stop_error: SitlMockError | None = None
         try:
             fleet.stop()
         except SitlMockError as exc:
-            print(f"sitl-mock: {exc}", file=sys.stderr)
-            return 1
+            stop_error = exc
+    if stop_error is not None:
+        print(f"sitl-mock: {stop_error}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -9,7 +9,6 @@ it took, stops the fleet, and exits 0. Exit 1 if the loop did not close in time.
 from __future__ import annotations
 
 import asyncio
-import os
 import signal
 import subprocess
 import sys

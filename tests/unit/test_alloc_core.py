@@ -23,7 +23,6 @@ from gcs_alloc.alloc.costs import DistanceCost
 from gcs_alloc.alloc.expected import expected_cost_monte_carlo, expected_cost_sigma
 from gcs_alloc.alloc.framework import (
     assignment_covariance,
-    interpret,
     interpretation_matrix,
     propagate_allocation,
 )

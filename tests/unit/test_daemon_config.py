@@ -3,7 +3,6 @@ task reloads and diffs, signing settings, and ``gcs-alloc check-config``'s exit 
 
 from __future__ import annotations
 
-import os
 import pickle
 import re
 import subprocess

@@ -7,13 +7,11 @@ deliberate change of the log or of the decisions makes these tests fail.
 
 from __future__ import annotations
 
-import io
 import json
 import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 
 from gcs_alloc.mcaplog import topics
 from gcs_alloc.mcaplog.reader import read_finished, read_stream
