@@ -83,6 +83,16 @@ def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], res
                    attempt: int, duration_s: float, verified: bool, detail: str,
                    now_s: float) -> dict[str, Any]:
     mav_result = getattr(result, "result", None)
+    reason = getattr(result, "reason", None)
+    if mav_result is not None:
+        outcome = str(getattr(mav_result, "name", mav_result))
+    elif reason is not None:
+        outcome = str(getattr(reason, "value", reason))  # timeout, cancelled, ...
+    else:
+        outcome = type(result).__name__
+    if verified and type(result).__name__ == "TransferFailed":
+        # The final ACK was lost, but the read-back shows the vehicle holds the mission.
+        outcome = f"{outcome}; verified by read-back"
     return {
         "vehicle_id": str(sysid),
         "sysid": sysid,
@@ -91,7 +101,8 @@ def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], res
                    "x": it.x, "y": it.y, "z": it.z} for it in items],
         "attempts": attempt,
         "retries": int(getattr(result, "retries", 0)),
-        "result": type(result).__name__ if mav_result is None else str(getattr(mav_result, "name", mav_result)),
+        "result": outcome,
+        "transfer": type(result).__name__,
         "mav_mission_result": None if mav_result is None else int(mav_result),
         "duration_s": duration_s,
         "verified": verified,

@@ -31,6 +31,7 @@ Teardown mirrors setup: uploads are cancelled (bounded wait), the log is finishe
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import logging
@@ -288,6 +289,21 @@ class DaemonStats:
     statustexts: int = 0
 
 
+def _link_stats(link: MavlinkLink) -> dict[str, Any]:
+    """A link's counters as JSON: what it received, garbled, and dropped by reason."""
+    st = link.stats
+    out: dict[str, Any] = {}
+    for name in ("datagrams_received", "bytes_received", "messages_received", "bad_packets",
+                 "unknown_messages", "messages_sent", "send_failures", "dropped_no_peer",
+                 "queue_overflows", "connects", "unsigned_accepted"):
+        if hasattr(st, name):
+            out[name] = getattr(st, name)
+    rejected = getattr(st, "rejected", None)
+    if rejected:
+        out["rejected"] = {str(getattr(k, "value", k)): v for k, v in dict(rejected).items()}
+    return out
+
+
 def _wall_ns(wall_clock: Callable[[], float]) -> int:
     return int(wall_clock() * 1e9)
 
@@ -339,7 +355,9 @@ class Daemon:
         self._last_status_s = -math.inf
         self._last_heartbeat_s = -math.inf
         self.last_decision: EngineDecision | None = None
-        self.decisions: list[EngineDecision] = []
+        #: The most recent decisions (the log has them all): bounded, so a daemon that runs for
+        #: days does not grow with every decision.
+        self.decisions: collections.deque[EngineDecision] = collections.deque(maxlen=256)
         self._stop: asyncio.Event | None = None
         # Startup: each vehicle's mission is read before its first decision.
         self._first_heard_s: float | None = None
@@ -1080,6 +1098,7 @@ class Daemon:
             "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),
             "vehicles_ready": sorted(self._ready),
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
+            "links": {str(link.endpoint): _link_stats(link) for link in self._links},
         }
 
     def _write_status(self, now: float, force: bool = False) -> None:

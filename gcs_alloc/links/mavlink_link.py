@@ -21,7 +21,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Self
+from typing import Any, Final, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -59,7 +59,11 @@ class LinkStats:
     messages_received: int = 0
     """Messages accepted and passed to subscribers."""
     bad_packets: int = 0
-    """Bytes that were not a valid MAVLink packet: bad prefix, CRC, length, or truncation."""
+    """Stretches of bytes that gave no valid MAVLink packet: junk, a bad CRC, length or header,
+    truncation (a corrupted frame with junk around it counts once)."""
+    unknown_messages: int = 0
+    """Frames with a message id the dialect lacks: unverifiable (no CRC_EXTRA), so dropped.
+    Junk that begins with a start marker usually counts here rather than in bad_packets."""
     messages_sent: int = 0
     send_failures: int = 0
     dropped_no_peer: int = 0
@@ -78,47 +82,127 @@ class LinkStats:
         return sum(self.rejected.values())
 
 
+_MAGIC_V1: Final = 0xFE
+_MAGIC_V2: Final = 0xFD
+_HEADER_LEN_V1: Final = 6
+_HEADER_LEN_V2: Final = 10
+_CRC_LEN: Final = 2
+_SIGNATURE_LEN: Final = 13
+_IFLAG_SIGNED: Final = 0x01
+_DECODE_ERRORS: Final = (mavlink2.MAVError, struct.error, ValueError, IndexError, TypeError)
+
+
 class _Decoder:
-    """MAVLink 2 (and 1) framing with garbage counted, not raised."""
+    """MAVLink 2 (and 1) framing with garbage counted, not raised, and resynchronisation.
+
+    pymavlink's own parser, after a frame fails (bad CRC, truncated, a junk byte that looks like
+    a start marker), throws away as many bytes as the bad header claimed (up to 280): good frames
+    behind it in the same datagram or TCP stream are lost with it, and a run of junk can chain
+    that loss. This scanner instead retries one byte after the start of a frame that failed, so
+    every intact frame is found wherever it sits. pymavlink's generated codec still checks each
+    candidate (length, CRC with CRC_EXTRA, payload); signing is checked later by
+    ``IncomingFilter``.
+
+    Counting: ``bad_packets`` counts stretches of bytes that gave no message (a run of junk, a
+    corrupted or truncated frame, or both together count once); frames with a message id this
+    dialect does not know cannot be CRC-checked (no CRC_EXTRA), so they are dropped and counted
+    in ``unknown_messages`` instead of reaching subscribers with made-up contents (junk that
+    starts with a start marker mostly lands there too: most 24-bit message ids are unknown).
+    """
 
     def __init__(self, stats: LinkStats) -> None:
         self._stats = stats
-        self._stream = self._new_parser()
-
-    @staticmethod
-    def _new_parser() -> Any:
-        parser = mavlink2.MAVLink(file=None)
-        parser.robust_parsing = True  # bad bytes become MAVLink_bad_data instead of exceptions
-        return parser
+        # decode() only: header, length, CRC, payload. No key: signing is IncomingFilter's job.
+        self._codec = mavlink2.MAVLink(file=None)
+        self._pending = bytearray()
+        self._stream_in_bad = False
 
     def datagram(self, data: bytes) -> list[Any]:
-        # A fresh parser per datagram: a truncated packet cannot swallow the next datagram.
-        parser = self._new_parser()
-        messages = self._parse(parser, data)
-        if parser.buf_len() > 0:
-            self._stats.bad_packets += 1
+        """Every message in one datagram (a datagram never continues in the next one)."""
+        messages, _, _ = self._scan(bytes(data), final=True, in_bad=False)
         return messages
 
     def stream(self, data: bytes) -> list[Any]:
-        return self._parse(self._stream, data)
+        """Every message completed by ``data`` on a byte stream (TCP); keeps a partial frame."""
+        self._pending += data
+        messages, consumed, self._stream_in_bad = self._scan(
+            bytes(self._pending), final=False, in_bad=self._stream_in_bad
+        )
+        del self._pending[:consumed]
+        return messages
 
     def reset_stream(self) -> None:
-        self._stream = self._new_parser()
+        self._pending = bytearray()
+        self._stream_in_bad = False
 
-    def _parse(self, parser: Any, data: bytes) -> list[Any]:
-        try:
-            decoded = parser.parse_buffer(data) or []
-        except (mavlink2.MAVError, struct.error, ValueError, IndexError, TypeError) as exc:
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an incomplete frame kept from the stream (never more than one frame)."""
+        return len(self._pending)
+
+    def _bad(self, in_bad: bool) -> bool:
+        if not in_bad:
             self._stats.bad_packets += 1
-            _log.debug("undecodable MAVLink bytes: %s", exc)
-            return []
-        good = []
-        for msg in decoded:
-            if isinstance(msg, mavlink2.MAVLink_bad_data) or msg.get_type() == "BAD_DATA":
-                self._stats.bad_packets += 1
-            else:
-                good.append(msg)
-        return good
+        return True
+
+    def _scan(self, buf: bytes, *, final: bool, in_bad: bool) -> tuple[list[Any], int, bool]:
+        """Messages in ``buf``, bytes consumed, and whether it ends inside a bad stretch.
+
+        ``final``: nothing follows ``buf`` (a datagram), so an incomplete frame is garbage;
+        otherwise scanning stops at it and it is kept for the next call.
+        """
+        out: list[Any] = []
+        pos = 0
+        n = len(buf)
+        while pos < n:
+            magic = buf[pos]
+            if magic != _MAGIC_V2 and magic != _MAGIC_V1:
+                in_bad = self._bad(in_bad)
+                v2 = buf.find(_MAGIC_V2, pos)
+                v1 = buf.find(_MAGIC_V1, pos)
+                starts = [i for i in (v1, v2) if i >= 0]
+                pos = min(starts) if starts else n
+                continue
+            v2_frame = magic == _MAGIC_V2
+            need = 3 if v2_frame else 2
+            if n - pos < need:
+                if not final:
+                    break
+                in_bad = self._bad(in_bad)
+                pos = n
+                continue
+            payload_len = buf[pos + 1]
+            flags = buf[pos + 2] if v2_frame else 0
+            length = (_HEADER_LEN_V2 if v2_frame else _HEADER_LEN_V1) + payload_len + _CRC_LEN
+            if flags & _IFLAG_SIGNED:
+                length += _SIGNATURE_LEN
+            if n - pos < length:
+                if not final:
+                    break
+                in_bad = self._bad(in_bad)  # truncated: a real frame may start inside it
+                pos += 1
+                continue
+            msg = None
+            if not flags & ~_IFLAG_SIGNED:  # unknown incompat flags: the spec says drop
+                try:
+                    msg = self._codec.decode(bytearray(buf[pos : pos + length]))
+                except _DECODE_ERRORS as exc:
+                    _log.debug("undecodable MAVLink frame: %s", exc)
+            if msg is None:
+                in_bad = self._bad(in_bad)
+                pos += 1
+                continue
+            if isinstance(msg, mavlink2.MAVLink_unknown):
+                # Unverifiable: rescan inside it (it may be junk hiding a real frame), but count
+                # its bytes as this, not as bad packets: a newer autopilot's message is no fault.
+                self._stats.unknown_messages += 1
+                in_bad = True
+                pos += 1
+                continue
+            out.append(msg)
+            in_bad = False
+            pos += length
+        return out, pos, in_bad
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
@@ -126,7 +210,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self._link = link
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._link._on_datagram(data, (str(addr[0]), int(addr[1])))
+        self._link.feed_datagram(data, (str(addr[0]), int(addr[1])))
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable etc. on loopback when the peer is not (yet) listening.
@@ -311,10 +395,26 @@ class MavlinkLink:
         """Call ``callback(received)`` for every message, in the event loop."""
         self._callbacks.append(callback)
 
-    def _on_datagram(self, data: bytes, addr: Address) -> None:
+    def feed_datagram(self, data: bytes, peer: Address) -> None:
+        """Handle one datagram from ``peer`` as if it had just arrived on the socket.
+
+        What the UDP socket calls; public for tests without sockets and for adapters that read
+        datagrams themselves. Garbage is counted in :attr:`stats`, never raised.
+        """
         self.stats.datagrams_received += 1
         self.stats.bytes_received += len(data)
-        self._dispatch(self._decoder.datagram(data), addr)
+        self._dispatch(self._decoder.datagram(data), peer)
+
+    def feed_stream(self, data: bytes, peer: Address) -> None:
+        """Handle bytes of a byte stream (TCP, a serial port) from ``peer``.
+
+        A frame split across calls is completed by the next call (at most one frame is kept);
+        after garbage the next intact frame is found again.
+        """
+        self.stats.bytes_received += len(data)
+        self._dispatch(self._decoder.stream(data), peer)
+
+    _on_datagram = feed_datagram
 
     def _dispatch(self, messages: list[Any], addr: Address) -> None:
         if not messages:
@@ -405,8 +505,7 @@ class MavlinkLink:
                     data = await reader.read(65536)
                     if not data:
                         break
-                    self.stats.bytes_received += len(data)
-                    self._dispatch(self._decoder.stream(data), (host, port))
+                    self.feed_stream(data, (host, port))
             except OSError as exc:
                 _log.info("%s: connection lost: %s", self.endpoint, exc)
             finally:

@@ -131,6 +131,8 @@ class RejectReason(StrEnum):
     ACCURACY_NEGATIVE = "accuracy_negative"
     ACCURACY_TOO_LARGE = "accuracy_too_large"
     POSITION_JUMP = "position_jump"
+    OUT_OF_ORDER = "out_of_order"
+    """Older than the last accepted sample of its kind (a reordered or late duplicate packet)."""
 
 
 class TelemetryRejected(GcsAllocError, ValueError):

@@ -23,7 +23,11 @@ Theory of operation:
 * One (sysid, compid) sending HEARTBEATs with two (MAV_TYPE, autopilot) identities within
   ``conflict_window_s`` is also flagged. A conflict clears after a window without new evidence.
 * ``time_boot_ms`` stepping back by more than ``reboot_backstep_ms`` is reported as a reboot (the
-  daemon must ask for its streams again).
+  daemon must ask for its streams again). Stepping back by less is a reordered (or late
+  duplicated) packet: an older fix than the one held, rejected with ``OUT_OF_ORDER`` so that a
+  radio that reorders cannot move the vehicle back along its track. The covariance sources are
+  treated alike on their ``time_usec`` (same threshold, in microseconds). Equal times are
+  accepted: some senders never fill them in.
 """
 
 from __future__ import annotations
@@ -74,6 +78,12 @@ __all__ = [
 ]
 
 _EARTH_RADIUS_M: Final = 6_371_008.8
+_SOURCE_SLOTS: Final[dict[type, str]] = {
+    GlobalPositionCov: "global_position_cov",
+    Odometry: "odometry",
+    GpsRaw: "gps_raw",
+    EstimatorStatus: "estimator_status",
+}
 _TIME_TOLERANCE_S: Final = 1e-9
 
 
@@ -272,14 +282,13 @@ class VehicleRegistry:
             return self._apply_position(key, rec, name, decoded, now_s, ok)
         if isinstance(decoded, Heartbeat):
             self._apply_heartbeat(key, rec, decoded, now_s)
-        elif isinstance(decoded, GlobalPositionCov):
-            rec.global_position_cov = Sample(value=decoded, time_s=now_s)
-        elif isinstance(decoded, Odometry):
-            rec.odometry = Sample(value=decoded, time_s=now_s)
-        elif isinstance(decoded, GpsRaw):
-            rec.gps_raw = Sample(value=decoded, time_s=now_s)
-        elif isinstance(decoded, EstimatorStatus):
-            rec.estimator_status = Sample(value=decoded, time_s=now_s)
+        elif isinstance(decoded, GlobalPositionCov | Odometry | GpsRaw | EstimatorStatus):
+            slot = _SOURCE_SLOTS[type(decoded)]
+            held: Sample[Any] | None = getattr(rec, slot)
+            if held is not None and self._older(decoded.time_usec, held.value.time_usec, 1000):
+                return self._out_of_order(key, name, "time_usec", decoded.time_usec,
+                                          held.value.time_usec, now_s)
+            setattr(rec, slot, Sample(value=decoded, time_s=now_s))
         elif isinstance(decoded, EkfStatusReport):
             rec.ekf_status = Sample(value=decoded, time_s=now_s)  # kept for logs, never a cov
         elif isinstance(decoded, MissionCurrent):
@@ -315,6 +324,9 @@ class VehicleRegistry:
         cfg = self._config
         last = rec.position
         if last is not None:
+            if self._older(pos.time_boot_ms, last.value.time_boot_ms, 1):
+                return self._out_of_order(key, name, "time_boot_ms", pos.time_boot_ms,
+                                          last.value.time_boot_ms, now_s)
             if pos.time_boot_ms + cfg.reboot_backstep_ms < last.value.time_boot_ms:
                 self._events.append(
                     RegistryEvent(
@@ -350,6 +362,22 @@ class VehicleRegistry:
         rec.pending_jump = None
         rec.position = Sample(value=pos, time_s=now_s)
         return ok
+
+    def _older(self, new_time: int, held_time: int, units_per_ms: int) -> bool:
+        """``new_time`` is before ``held_time``, but not by enough to be a reboot."""
+        back = held_time - new_time
+        return 0 < back <= self._config.reboot_backstep_ms * units_per_ms
+
+    def _out_of_order(
+        self, key: VehicleKey, name: str, field: str, got: int, held: int, now_s: float
+    ) -> IngestOutcome:
+        return self._reject(
+            key,
+            name,
+            RejectReason.OUT_OF_ORDER,
+            f"{name}.{field} {got} is older than the {held} already accepted",
+            now_s,
+        )
 
     def _is_jump(self, ref: Sample[GlobalPosition], pos: GlobalPosition, now_s: float) -> bool:
         cfg = self._config
