@@ -35,7 +35,12 @@ class VehicleOutcome:
 
 
 def _json_matrix(a: FloatArray) -> list[list[float | None]]:
-    return [[float(x) if np.isfinite(x) else None for x in row] for row in a]
+    rows: list[list[float | None]] = np.asarray(a, dtype=np.float64).tolist()
+    finite = np.isfinite(a)
+    if not finite.all():  # forbidden pairs (+inf) become null, row by row
+        for i, j in zip(*np.nonzero(~finite)):
+            rows[int(i)][int(j)] = None
+    return rows
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)

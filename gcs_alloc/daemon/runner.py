@@ -351,6 +351,7 @@ class Daemon:
         self._location_logged_at: dict[int, float] = {}
         self._writer: RotatingLogWriter | None = None
         self._registered: set[str] = set()
+        self._finished_log: Path | None = None
         self._decision_id = 0
         self._last_status_s = -math.inf
         self._last_heartbeat_s = -math.inf
@@ -379,7 +380,7 @@ class Daemon:
 
     @property
     def log_path(self) -> Path | None:
-        return None if self._writer is None else self._writer.path
+        return self._finished_log if self._writer is None else self._writer.path
 
     async def run(self, stop: asyncio.Event) -> int:
         """Run until ``stop`` is set (or, with ``exit_when_done``, until every task is done)."""
@@ -446,7 +447,9 @@ class Daemon:
         self._write_status(self._clock(), force=True)
         if self._writer is not None:
             self._event("stop", f"stopped after {self.stats.decisions} decisions")
-            self._writer.finish(now_s=self._clock())
+            writer, self._writer = self._writer, None  # a job still unwinding logs nothing more
+            writer.finish(now_s=self._clock())
+            self._finished_log = writer.path
 
     def reload(self, tasks: Sequence[GeoTask]) -> list[str]:
         """New task set (SIGHUP): the engine replans on its next tick. Returns changed ids."""

@@ -57,7 +57,7 @@ async def run_client(
 
     ``clock`` must be the link's clock (arrival times and deadlines share one time scale).
     """
-    queue = link.subscribe()
+    queue = link.subscribe(client.target_system)
     try:
         start(clock())
         while True:
@@ -69,11 +69,15 @@ async def run_client(
             deadline = client.next_deadline()
             if deadline is None:
                 raise LocalProtocolError("mission client is idle without having reported an event")
-            try:
-                received = await asyncio.wait_for(queue.get(), max(0.0, deadline - clock()))
-            except TimeoutError:
-                client.handle_timer(clock())
-                continue
+            if queue.empty():
+                try:
+                    async with asyncio.timeout(max(0.0, deadline - clock())):
+                        received = await queue.get()
+                except TimeoutError:
+                    client.handle_timer(clock())
+                    continue
+            else:
+                received = queue.get_nowait()
             client.receive_message(received.msg, received.arrival_s)
             while not queue.empty() and client.busy:
                 received = queue.get_nowait()

@@ -15,6 +15,8 @@ What it must not do: know any protocol above framing. It uses pymavlink's genera
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import socket
 import logging
 import struct
 import time
@@ -39,6 +41,10 @@ __all__ = ["LinkStats", "MavlinkLink", "Received", "open_link"]
 _log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
+
+
+#: SO_RCVBUF asked for on UDP links (the kernel caps it at net.core.rmem_max).
+UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -278,6 +284,7 @@ class MavlinkLink:
         self._signer.configure(self._encoder)
         self._wall_clock = wall_clock
         self._subscribers: list[asyncio.Queue[Received]] = []
+        self._by_system: dict[int, list[asyncio.Queue[Received]]] = {}
         self._callbacks: list[Callable[[Received], None]] = []
         self._transport: asyncio.DatagramTransport | None = None
         self._peers_by_system: dict[int, Address] = {}
@@ -312,6 +319,7 @@ class MavlinkLink:
                     f"({exc.strerror or exc})"
                 ) from None
             self._transport = transport
+            self._grow_receive_buffer()
         elif kind is LinkKind.UDPOUT:
             # Reply port: on loopback stay on loopback; otherwise any interface.
             loopback = self.endpoint.host in ("localhost", "::1") or self.endpoint.host.startswith(
@@ -327,9 +335,18 @@ class MavlinkLink:
                     f"{self.endpoint}: cannot open a reply socket ({exc.strerror or exc})"
                 ) from None
             self._transport = transport
+            self._grow_receive_buffer()
             self._last_peer = (self.endpoint.host, self.endpoint.port)
         else:
             self._tcp_task = asyncio.create_task(self._tcp_loop(), name=f"tcp {self.endpoint}")
+
+    def _grow_receive_buffer(self) -> None:
+        # The default (~200 kB) holds only tens of milliseconds of a 200-vehicle fleet's telemetry;
+        # the kernel caps the request at net.core.rmem_max.
+        sock = None if self._transport is None else self._transport.get_extra_info("socket")
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
 
     async def close(self) -> None:
         """Close the socket(s) and stop reconnecting."""
@@ -380,16 +397,27 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ receiving
 
-    def subscribe(self) -> asyncio.Queue[Received]:
-        """A new queue that gets every message received from now on."""
+    def subscribe(self, system_id: int | None = None) -> asyncio.Queue[Received]:
+        """A new queue that gets every message received from now on — or, with ``system_id``,
+        only that system's (a mission transfer to one vehicle need not wake for 199 others)."""
         queue: asyncio.Queue[Received] = asyncio.Queue(maxsize=self._queue_size)
-        self._subscribers.append(queue)
+        if system_id is None:
+            self._subscribers.append(queue)
+        else:
+            self._by_system.setdefault(int(system_id), []).append(queue)
         return queue
 
     def unsubscribe(self, queue: asyncio.Queue[Received]) -> None:
         """Stop feeding ``queue`` (no error if it was not subscribed)."""
         if queue in self._subscribers:
             self._subscribers.remove(queue)
+            return
+        for sysid, queues in list(self._by_system.items()):
+            if queue in queues:
+                queues.remove(queue)
+                if not queues:
+                    del self._by_system[sysid]
+                return
 
     def add_callback(self, callback: Callable[[Received], None]) -> None:
         """Call ``callback(received)`` for every message, in the event loop."""
@@ -437,7 +465,11 @@ class MavlinkLink:
                 self._connected.set()
                 self._peers_by_system[int(msg.get_srcSystem())] = addr
             received = Received(msg=msg, arrival_s=now_s, peer=addr)
-            for queue in self._subscribers:
+            targets = self._subscribers
+            per_system = self._by_system.get(int(msg.get_srcSystem())) if self._by_system else None
+            if per_system:
+                targets = [*targets, *per_system]
+            for queue in targets:
                 try:
                     queue.put_nowait(received)
                 except asyncio.QueueFull:

@@ -88,6 +88,14 @@ class RecordError(McapLogError, ValueError):
 def _plain(value: Any, where: str) -> Any:
     """``value`` as plain JSON data: numpy arrays and scalars converted losslessly."""
     if isinstance(value, np.ndarray):
+        # One vectorised check instead of a recursive call per element: a decision at m = 200
+        # carries several (m, n) matrices, and this is on the daemon's decision path.
+        if value.dtype.kind == "f":
+            if not np.all(np.isfinite(value)):
+                raise InputError(f"{where}: holds a value that is not a finite number")
+            return value.tolist()
+        if value.dtype.kind in "iub":
+            return value.tolist()
         return _plain(value.tolist(), where)
     if isinstance(value, np.generic):
         return _plain(value.item(), where)
@@ -100,6 +108,10 @@ def _plain(value: Any, where: str) -> Any:
     if isinstance(value, Mapping):
         return {str(k): _plain(v, f"{where}.{k}") for k, v in value.items()}
     if isinstance(value, list | tuple):
+        # Fast path for the rows of a matrix: plain finite numbers need no per-element call.
+        if all(type(v) is float or type(v) is int for v in value):
+            if all(math.isfinite(v) for v in value):
+                return list(value)
         return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
     if hasattr(value, "value") and isinstance(value.value, str | int):  # an Enum
         return value.value
