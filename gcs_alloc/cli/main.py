@@ -50,6 +50,11 @@ def _parser() -> argparse.ArgumentParser:
     status.add_argument("--file", type=Path, default=Path("logs/status.json"), metavar="FILE",
                         help="the [daemon] status_file of the daemon's config")
 
+    release = sub.add_parser("release", help="give a held vehicle back to the allocation")
+    release.add_argument("sysid", type=int, help="the vehicle's system id")
+    release.add_argument("--file", type=Path, default=Path("logs/status.json"), metavar="FILE",
+                         help="the [daemon] status_file of the running daemon's config")
+
     from gcs_alloc.cli import replay, report
 
     replay.add_parser(sub)
@@ -90,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         from gcs_alloc.cli.run import show_status
 
         return show_status(args.file, sys.stdout, sys.stderr)
+    if args.command == "release":
+        from gcs_alloc.cli.run import release_vehicle
+
+        return release_vehicle(args.sysid, args.file, sys.stdout, sys.stderr)
     if args.command == "demo":
         from gcs_alloc.cli.demo import DEFAULT_CONFIG, DEFAULT_FLEET, run_demo
         from gcs_alloc.cli.run import configure_logging

@@ -76,3 +76,31 @@ def show_status(path: Path, out: TextIO, err: TextIO) -> int:
         return 2
     out.write(json.dumps(status, indent=2) + "\n")
     return 0
+
+
+def release_vehicle(sysid: int, status_path: Path, out: TextIO, err: TextIO,
+                    timeout_s: float = 5.0) -> int:
+    """Ask the running daemon to release a held vehicle (through its status file's request box)."""
+    import os
+    import time
+
+    if not status_path.exists():
+        err.write(f"gcs-alloc release: {status_path}: no status file (is the daemon running with "
+                  f"[daemon] status_file set?)\n")
+        return 2
+    box = status_path.with_name(status_path.name + ".requests")
+    box.mkdir(exist_ok=True)
+    name = f"release-{sysid}-{os.getpid()}{int(time.time() * 1000) % 100000}"
+    (box / name).write_text("")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            answer = json.loads(status_path.read_text()).get("requests", {}).get(name)
+        except (OSError, json.JSONDecodeError):
+            answer = None
+        if answer is not None:
+            out.write(f"vehicle {sysid}: {answer}\n")
+            return 0
+        time.sleep(0.1)
+    err.write(f"gcs-alloc release: no answer from the daemon within {timeout_s:.0f} s\n")
+    return 1

@@ -352,6 +352,7 @@ class Daemon:
         self._writer: RotatingLogWriter | None = None
         self._registered: set[str] = set()
         self._finished_log: Path | None = None
+        self._answers: dict[str, str] = {}
         self._decision_id = 0
         self._last_status_s = -math.inf
         self._last_heartbeat_s = -math.inf
@@ -1102,13 +1103,38 @@ class Daemon:
             "vehicles_ready": sorted(self._ready),
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
             "links": {str(link.endpoint): _link_stats(link) for link in self._links},
+            "requests": dict(self._answers),
         }
+
+    def _take_requests(self) -> None:
+        """Operator requests dropped next to the status file (``gcs-alloc release``): one file
+        per request in ``<status_file>.requests/``, named ``release-<sysid>-<id>``; each is
+        carried out, answered in the status file under ``requests``, and removed."""
+        path = self.settings.status_path
+        if path is None:
+            return
+        box = path.with_name(path.name + ".requests")
+        try:
+            names = sorted(os.listdir(box))
+        except OSError:
+            return
+        for name in names:
+            parts = name.split("-")
+            answer = "unknown request"
+            if len(parts) >= 3 and parts[0] == "release" and parts[1].isdigit():
+                answer = "released" if self.release(int(parts[1])) else "was not held"
+            self._answers[name] = answer
+            with contextlib.suppress(OSError):
+                os.remove(box / name)
+        while len(self._answers) > 50:
+            self._answers.pop(next(iter(self._answers)))
 
     def _write_status(self, now: float, force: bool = False) -> None:
         path = self.settings.status_path
         if path is None or (not force and now - self._last_status_s < 1.0):
             return
         self._last_status_s = now
+        self._take_requests()
         tmp = path.with_suffix(path.suffix + ".tmp")
         try:
             tmp.write_text(json.dumps(self.status(), indent=1))

@@ -177,3 +177,37 @@ def test_a_vehicle_whose_mission_someone_else_changed_is_held_until_released(tmp
     assert len(harness.events(daemon.log_path, "hold_released")) == 1
     assert daemon.stats.missions_changed == 1
     assert any(t.startswith("gcs-alloc: 1 held: mission_changed") for t in daemon.told)
+
+
+def test_gcs_alloc_release_gives_a_held_vehicle_back(tmp_path):
+    import subprocess
+
+    cfg, tasks = three_vehicles()
+    settings = harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3}),
+                                    mission_check_period_s=None)
+    status = settings.status_path
+    exe = str(Path(sys.executable).with_name("gcs-alloc"))
+
+    def release(sysid: int) -> subprocess.CompletedProcess:
+        return subprocess.run([exe, "release", str(sysid), "--file", str(status)],
+                              capture_output=True, text=True, timeout=30)
+
+    async def scenario(fleet: Fleet, daemon: Daemon) -> None:
+        async with harness.Running(daemon) as run:
+            assert await run.until(lambda: everyone_holds_the_plan(fleet, daemon, tasks), 15.0)
+            await asyncio.sleep(0.6)
+            fleet.vehicle(1).load_mission(foreign_mission(cfg, False))
+            assert await run.until(lambda: HoldReason.MISSION_CHANGED in daemon.holds.get(1, {}), 10.0)
+            done = await asyncio.to_thread(release, 1)
+            assert done.returncode == 0 and done.stdout.strip() == "vehicle 1: released", done
+            again = await asyncio.to_thread(release, 1)
+            assert again.returncode == 0 and again.stdout.strip() == "vehicle 1: was not held"
+            assert await run.until(lambda: 1 in daemon.engine.plan and
+                                   everyone_holds_the_plan(fleet, daemon, tasks), 15.0), daemon.status()
+
+    with Fleet.start(cfg) as fleet:
+        daemon = Daemon(settings)
+        asyncio.run(scenario(fleet, daemon))
+    missing = subprocess.run([exe, "release", "1", "--file", str(tmp_path / "nope.json")],
+                             capture_output=True, text=True, timeout=30)
+    assert missing.returncode == 2 and "no status file" in missing.stderr
