@@ -353,6 +353,7 @@ class Daemon:
         self._registered: set[str] = set()
         self._finished_log: Path | None = None
         self._answers: dict[str, str] = {}
+        self._connects_seen: dict[int, int] = {}
         self._decision_id = 0
         self._last_status_s = -math.inf
         self._last_heartbeat_s = -math.inf
@@ -671,8 +672,22 @@ class Daemon:
                                     speed_m_s=self.settings.vehicle_speeds_m_s.get(key.sysid)))
         return out
 
+    def _check_reconnects(self, now: float) -> None:
+        """A link that (re)connected: ask its vehicles for their telemetry again — an autopilot
+        may have forgotten the rates asked on the old connection."""
+        for link in self._links:
+            seen = self._connects_seen.get(id(link), 0)
+            if link.stats.connects > seen:
+                self._connects_seen[id(link)] = link.stats.connects
+                if seen > 0:
+                    routed = sorted(sysid for sysid, lk in self._route.items() if lk is link)
+                    self._event("link_reconnected", f"{link.endpoint}: asking {routed} again")
+                    for sysid in routed:
+                        self._request_streams(sysid, now)
+
     def _tick(self) -> None:
         now = self._clock()
+        self._check_reconnects(now)
         if self.frame is not None:
             self._update_holds(now)
             self._read_new_vehicles(now)
