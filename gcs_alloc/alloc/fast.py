@@ -118,6 +118,23 @@ def _reduced_transposed(cost: np.ndarray, u: np.ndarray, v: np.ndarray,
     return rt
 
 
+@njit(cache=True)
+def _floor(row: np.ndarray, v: np.ndarray, done: np.ndarray,
+           skip_done: bool) -> tuple[float, int]:  # pragma: no cover - jit
+    """min_j (row[j] − v[j]) and its column, over the unsettled columns when ``skip_done``: the
+    bound below which no column can still beat a point's best."""
+    lo = np.inf
+    at = -1
+    for j in range(row.shape[0]):
+        if skip_done and done[j]:
+            continue
+        val = row[j] - v[j]
+        if val < lo:
+            lo = val
+            at = j
+    return lo, at
+
+
 def _repair_impl(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray,
             owners: np.ndarray, new_rows: np.ndarray, point_index: np.ndarray,
             out: np.ndarray, m_out: int, n_real: int) -> int:  # pragma: no cover - jit
@@ -142,15 +159,7 @@ def _repair_impl(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np
         for k in range(kp):
             best[k] = new_rows[g, k, s] - v[s]
             arg[k] = s
-            lo = np.inf
-            at = -1
-            for j in range(n):
-                val = new_rows[g, k, j] - v[j]
-                if val < lo:
-                    lo = val
-                    at = j
-            low[k] = lo
-            low_at[k] = at
+            low[k], low_at[k] = _floor(new_rows[g, k], v, done, False)
         for j in range(n):
             dist[j] = np.inf
             done[j] = False
@@ -176,16 +185,7 @@ def _repair_impl(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np
                     arg[k] = c
                 if low_at[k] == c:
                     # The bound's column is settled: tighten it over the columns left.
-                    lo = np.inf
-                    at = -1
-                    for j in range(n):
-                        if not done[j]:
-                            val = new_rows[g, k, j] - v[j]
-                            if val < lo:
-                                lo = val
-                                at = j
-                    low[k] = lo
-                    low_at[k] = at
+                    low[k], low_at[k] = _floor(new_rows[g, k], v, done, True)
             # Relax the edges out of c and find the next closest column in the same pass.
             nxt = -1
             d_next = np.inf

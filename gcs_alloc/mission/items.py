@@ -28,6 +28,8 @@ from typing import Any, Final
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.errors import InputError, RemoteProtocolError
+# One definition of each MAVLink enum (generated and checked against pymavlink there).
+from gcs_alloc.telemetry.enums import MavAutopilot, MavFrame
 
 __all__ = [
     "GLOBAL_FRAMES",
@@ -44,26 +46,6 @@ __all__ = [
     "item_from_message",
     "item_to_message",
 ]
-
-
-class MavFrame(IntEnum):
-    """MAV_FRAME: the coordinate frame of a mission item's x, y, z."""
-
-    GLOBAL = 0
-    LOCAL_NED = 1
-    MISSION = 2
-    GLOBAL_RELATIVE_ALT = 3
-    LOCAL_ENU = 4
-    GLOBAL_INT = 5
-    GLOBAL_RELATIVE_ALT_INT = 6
-    LOCAL_OFFSET_NED = 7
-    BODY_NED = 8
-    BODY_OFFSET_NED = 9
-    GLOBAL_TERRAIN_ALT = 10
-    GLOBAL_TERRAIN_ALT_INT = 11
-    BODY_FRD = 12
-    LOCAL_FRD = 20
-    LOCAL_FLU = 21
 
 
 class MavCmd(IntEnum):
@@ -112,14 +94,6 @@ class MavMissionType(IntEnum):
     FENCE = 1
     RALLY = 2
     ALL = 255
-
-
-class MavAutopilot(IntEnum):
-    """The MAV_AUTOPILOT values (HEARTBEAT.autopilot) that change how missions are built."""
-
-    GENERIC = 0
-    ARDUPILOTMEGA = 3
-    PX4 = 12
 
 
 GLOBAL_FRAMES: Final = frozenset(

@@ -21,7 +21,7 @@ from typing import IO, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from gcs_alloc.alloc import PolicyConfig, Problem, Task, Vehicle
+from gcs_alloc.alloc import PolicyConfig
 from gcs_alloc.daemon.engine import (
     AllocationEngine,
     EngineConfig,
@@ -41,7 +41,7 @@ from gcs_alloc.mcaplog.records import (
 from gcs_alloc.mcaplog.writer import McapLogWriter
 from gcs_alloc.telemetry.registry import VehicleRegistry
 
-__all__ = ["SyntheticLog", "engine_problem", "write_synthetic_log", "write_synthetic_telemetry_log"]
+__all__ = ["SyntheticLog", "write_synthetic_log", "write_synthetic_telemetry_log"]
 
 FRAME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
 _NS = 1_000_000_000
@@ -55,25 +55,6 @@ class SyntheticLog:
     decisions: tuple[EngineDecision, ...]
     decision_ids: tuple[int, ...]
     solved: int  # decisions with a core decision (a problem was solved)
-
-
-def engine_problem(ed: EngineDecision, config: EngineConfig) -> Problem | None:
-    """The :class:`Problem` the engine solved for ``ed``, rebuilt as ``AllocationEngine._solve``
-    builds it (from ``ed.solved_vehicles``/``solved_tasks``, horizontal when configured).
-
-    A stand-in until the engine hands out the problem itself; replay catches any drift between
-    the two (that is how the switch to horizontal problems showed up).
-    """
-    if ed.decision is None:
-        return None
-    d = 2 if getattr(config, "horizontal", False) else 3
-    return Problem.build(
-        [Vehicle(id=str(v.sysid), position_m=v.mean_enu_m[:d], covariance_m2=v.cov_enu_m2[:d, :d],
-                 speed_m_s=v.speed_m_s) for v in ed.solved_vehicles],
-        [Task(id=t.id, position_m=t.enu_m[:d],
-              covariance_m2=None if t.cov_enu_m2 is None else t.cov_enu_m2[:d, :d])
-         for t in ed.solved_tasks],
-    )
 
 
 def write_synthetic_log(
@@ -135,7 +116,7 @@ def write_synthetic_log(
         previous_plan = engine.plan
         reason = engine.replan_reason(now_s, [v.sysid for v in fleet]) or "period"
         ed = engine.decide(now_s, fleet, reason)
-        problem = getattr(ed, "problem", None) or engine_problem(ed, cfg)
+        problem = ed.problem  # exactly what the engine solved
         decision_id = step + 1
         t_ns = _WALL0_NS + int(now_s * _NS)
         meta = {str(v.sysid): {"sysid": v.sysid, "compid": 1, "cov_source": v.covariance_source,
@@ -273,7 +254,7 @@ def write_synthetic_telemetry_log(
             continue
         previous_plan = engine.plan
         ed = engine.decide(now, fleet, reason)
-        problem = getattr(ed, "problem", None) or engine_problem(ed, cfg)
+        problem = ed.problem  # exactly what the engine solved
         decision_id = len(ids) + 1
         ns = _WALL0_NS + int(now * _NS)
         meta = {str(v.sysid): {"sysid": v.sysid, "compid": 1, "cov_source": v.covariance_source}
