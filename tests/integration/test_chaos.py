@@ -23,10 +23,8 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import importlib.util
 import json
 import os
-import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -41,11 +39,7 @@ from gcs_alloc.mission.client import MissionProtocolConfig
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from sitl_mock import Fleet, Flavour, LinkFaults, MavMissionResult, VehicleFaults, default_fleet
 
-_spec = importlib.util.spec_from_file_location(
-    "daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules["daemon_harness"] = harness
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 

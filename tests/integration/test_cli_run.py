@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 import signal
@@ -15,10 +14,7 @@ import pytest
 
 from gcs_alloc.mcaplog.reader import read_finished
 
-_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("daemon_harness", harness)
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import importlib.util
 import sys
 from pathlib import Path
 
@@ -13,10 +12,7 @@ from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
 from sitl_mock import Fleet, Flavour, default_fleet
 
-_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules["daemon_harness"] = harness
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 

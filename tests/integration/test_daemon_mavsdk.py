@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import importlib.util
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +18,7 @@ import pytest
 from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
 from gcs_alloc.mcaplog.reader import read_finished
 
-_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules["daemon_harness"] = harness
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 

@@ -5,7 +5,6 @@ told, its mission left alone — until it is back in an automatic mode or releas
 from __future__ import annotations
 
 import asyncio
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -16,10 +15,7 @@ from gcs_alloc.daemon.engine import ModeClass, classify_flight_mode
 from gcs_alloc.daemon.runner import Daemon, HoldReason
 from sitl_mock import Fleet, Flavour, FlightMode, MissionItem, default_fleet
 
-_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules["daemon_harness"] = harness
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 PX4_AUTO, PX4_MISSION, PX4_LOITER = 4, 4, 3
 

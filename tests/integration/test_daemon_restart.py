@@ -8,8 +8,6 @@ joins does not make the rest of the plan change for a marginal gain.
 from __future__ import annotations
 
 import asyncio
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,10 +18,7 @@ from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
 from sitl_mock import Fleet, Flavour, default_fleet
 
-_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules["daemon_harness"] = harness
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 TASKS_ENU = [(-10, 25), (10, 25), (-10, -25), (10, -25)]
 

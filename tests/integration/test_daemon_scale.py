@@ -4,8 +4,6 @@ mission of the logged decision, read back from the vehicle itself (issue 4, "Don
 from __future__ import annotations
 
 import asyncio
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,10 +14,7 @@ from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.mission.client import MissionProtocolConfig
 from sitl_mock import Fleet
 
-_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules["daemon_harness"] = harness
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 

@@ -6,7 +6,6 @@ that is already there; both logs are readable (the first up to its last flush).
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 import signal
@@ -20,10 +19,7 @@ import pytest
 from gcs_alloc.mcaplog.reader import read_finished, read_stream
 from sitl_mock import Fleet, LinkFaults, VehicleFaults, load_scenario
 
-_spec = importlib.util.spec_from_file_location("daemon_harness", Path(__file__).with_name("daemon_harness.py"))
-harness = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("daemon_harness", harness)
-_spec.loader.exec_module(harness)
+import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
