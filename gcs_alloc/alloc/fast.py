@@ -135,115 +135,160 @@ def _floor(row: np.ndarray, v: np.ndarray, done: np.ndarray,
     return lo, at
 
 
-def _repair_impl(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray,
-            owners: np.ndarray, new_rows: np.ndarray, point_index: np.ndarray,
-            out: np.ndarray, m_out: int, n_real: int) -> int:  # pragma: no cover - jit
-    """For group g (row ``owners[g]`` replaced by each of ``new_rows[g, k]``) write the optimal
-    column of rows 0..m_out-1 into ``out[point_index[g, k]]`` (columns ≥ n_real as -1).
-    Returns the number of Dijkstra steps taken."""
+@njit(cache=True)
+def _repair_group(g: int, rt: np.ndarray, v: np.ndarray, col4row: np.ndarray,
+                  row4col: np.ndarray, owners: np.ndarray, new_rows: np.ndarray,
+                  point_index: np.ndarray, out: np.ndarray, m_out: int,
+                  n_real: int) -> int:  # pragma: no cover - jit
+    """Group g: row ``owners[g]`` replaced by each of ``new_rows[g, k]``; write the optimal column
+    of rows 0..m_out-1 into ``out[point_index[g, k]]`` (columns ≥ n_real as -1). Returns the
+    number of Dijkstra steps taken. Allocates its own buffers, so groups can run on threads."""
     n = rt.shape[0]
-    groups, kp = new_rows.shape[0], new_rows.shape[1]
-    steps = 0
-    # Groups are independent: each thread gets its own Dijkstra buffers.
-    for g in prange(groups):
-        dist = np.empty(n)
-        pred = np.empty(n, np.int64)
-        done = np.zeros(n, np.bool_)
-        best = np.empty(kp)
-        arg = np.empty(kp, np.int64)
-        low = np.empty(kp)
-        low_at = np.empty(kp, np.int64)
-        g_steps = 0
-        i = owners[g]
-        s = col4row[i]
+    kp = new_rows.shape[1]
+    dist = np.empty(n)
+    pred = np.empty(n, np.int64)
+    done = np.zeros(n, np.bool_)
+    best = np.empty(kp)
+    arg = np.empty(kp, np.int64)
+    low = np.empty(kp)
+    low_at = np.empty(kp, np.int64)
+    remaining = np.empty(n, np.int64)
+    g_steps = 0
+    i = owners[g]
+    s = col4row[i]
+    for k in range(kp):
+        best[k] = new_rows[g, k, s] - v[s]
+        arg[k] = s
+        low[k], low_at[k] = _floor(new_rows[g, k], v, done, False)
+    for j in range(n):
+        dist[j] = np.inf
+        done[j] = False
+        remaining[j] = j
+    num_rem = n
+    at = s  # where c sits in remaining
+    dist[s] = 0.0
+    pred[s] = -1
+    c = s
+    d_c = 0.0
+    while c != -1:
+        # Every column not yet settled is at least d_c away: stop when none can win.
+        go_on = False
         for k in range(kp):
-            best[k] = new_rows[g, k, s] - v[s]
-            arg[k] = s
-            low[k], low_at[k] = _floor(new_rows[g, k], v, done, False)
-        for j in range(n):
-            dist[j] = np.inf
-            done[j] = False
-        dist[s] = 0.0
-        pred[s] = -1
-        c = s
-        d_c = 0.0
-        while c != -1:
-            # Every column not yet settled is at least d_c away: stop when none can win.
-            go_on = False
-            for k in range(kp):
-                if low[k] + d_c < best[k]:
-                    go_on = True
-                    break
-            if not go_on:
+            if low[k] + d_c < best[k]:
+                go_on = True
                 break
-            done[c] = True
-            g_steps += 1
-            for k in range(kp):
-                val = new_rows[g, k, c] - v[c] + d_c
-                if val < best[k]:
-                    best[k] = val
-                    arg[k] = c
-                if low_at[k] == c:
-                    # The bound's column is settled: tighten it over the columns left.
-                    low[k], low_at[k] = _floor(new_rows[g, k], v, done, True)
-            # Relax the edges out of c and find the next closest column in the same pass.
-            nxt = -1
-            d_next = np.inf
-            row = rt[c]
-            for j in range(n):
-                if done[j]:
-                    continue
-                nd = d_c + row[j]
-                if nd < dist[j]:
-                    dist[j] = nd
-                    pred[j] = c
-                if dist[j] < d_next:
-                    d_next = dist[j]
-                    nxt = j
-            c = nxt
-            d_c = d_next
+        if not go_on:
+            break
+        done[c] = True
+        g_steps += 1
         for k in range(kp):
-            p = point_index[g, k]
-            for r in range(m_out):
-                col = col4row[r]
-                out[p, r] = col if col < n_real else -1
-            j = arg[k]
-            if i < m_out:
-                out[p, i] = j if j < n_real else -1
-            while j != s:
-                c = pred[j]
-                r = row4col[j]
-                if r < m_out:
-                    out[p, r] = c if c < n_real else -1
-                j = c
-        steps += g_steps
+            val = new_rows[g, k, c] - v[c] + d_c
+            if val < best[k]:
+                best[k] = val
+                arg[k] = c
+            if low_at[k] == c:
+                # The bound's column is settled: tighten it over the columns left.
+                low[k], low_at[k] = _floor(new_rows[g, k], v, done, True)
+        # Relax the edges out of c and find the next closest column in the same pass, over
+        # the columns not yet settled only (swap-removed from ``remaining``). Ties go to the
+        # lowest column, as a scan in column order would give.
+        num_rem -= 1
+        remaining[at] = remaining[num_rem]
+        nxt = -1
+        d_next = np.inf
+        row = rt[c]
+        for it in range(num_rem):
+            j = remaining[it]
+            nd = d_c + row[j]
+            dj = dist[j]
+            if nd < dj:
+                dist[j] = nd
+                pred[j] = c
+                dj = nd
+            if dj < d_next or (dj == d_next and j < nxt):
+                d_next = dj
+                nxt = j
+                at = it
+        c = nxt
+        d_c = d_next
+    for k in range(kp):
+        p = point_index[g, k]
+        for r in range(m_out):
+            col = col4row[r]
+            out[p, r] = col if col < n_real else -1
+        j = arg[k]
+        if i < m_out:
+            out[p, i] = j if j < n_real else -1
+        while j != s:
+            c = pred[j]
+            r = row4col[j]
+            if r < m_out:
+                out[p, r] = c if c < n_real else -1
+            j = c
+    return g_steps
+
+
+# Two loops over the groups, one threaded: threads pay off from a few hundred rows; below that
+# their start-up costs more than the work. (Two module-level functions, not one body jitted
+# twice: numba's cache keys on the Python function, so the second dispatcher of one function
+# loads whichever compilation was cached first, and the parallel one silently ran serial.)
+@njit(cache=True, parallel=True)
+def _repair_parallel(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray,
+                     owners: np.ndarray, new_rows: np.ndarray, point_index: np.ndarray,
+                     out: np.ndarray, m_out: int, n_real: int) -> int:  # pragma: no cover - jit
+    steps = 0
+    for g in prange(new_rows.shape[0]):
+        steps += _repair_group(g, rt, v, col4row, row4col, owners, new_rows, point_index, out,
+                               m_out, n_real)
     return steps
 
 
-# One body, two compilations: threads pay off from a few hundred rows; below that their start-up
-# costs more than the work.
-_repair_parallel = njit(cache=True, parallel=True)(_repair_impl)
-_repair_serial = njit(cache=True)(_repair_impl)
+@njit(cache=True)
+def _repair_serial(rt: np.ndarray, v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray,
+                   owners: np.ndarray, new_rows: np.ndarray, point_index: np.ndarray,
+                   out: np.ndarray, m_out: int, n_real: int) -> int:  # pragma: no cover - jit
+    steps = 0
+    for g in range(new_rows.shape[0]):
+        steps += _repair_group(g, rt, v, col4row, row4col, owners, new_rows, point_index, out,
+                               m_out, n_real)
+    return steps
+
+
 #: Below this many (groups × columns) the serial kernel is used.
 PARALLEL_MIN_WORK = 50_000
 
 
-def repair_rows(cost: FloatArray, u: FloatArray, v: FloatArray, col4row: IntArray,
-                owners: IntArray, new_rows: FloatArray, point_index: IntArray,
-                out: NDArray[np.intp], m_out: int, n_real: int) -> int:
-    """Optimal assignments when row ``owners[g]`` of ``cost`` is replaced by ``new_rows[g, k]``.
+class RowRepair:
+    """Re-solves of a square finite cost matrix with one row replaced, from its optimum.
 
-    ``cost`` is square (n, n) with optimal ``col4row`` and duals ``u``, ``v``; ``new_rows`` is
-    (G, K, n). Writes the column of rows ``0..m_out-1`` for replacement (g, k) into
-    ``out[point_index[g, k]]``, with columns ``≥ n_real`` (padding) as -1. Returns the number of
-    Dijkstra steps taken (a measure of the work).
+    ``cost`` is (n, n) with optimal ``col4row`` and duals ``u``, ``v`` (from
+    :func:`lsap_with_duals`). Building it computes the reduced costs once (one n×n array); each
+    :meth:`rows` call then repairs any number of replaced rows against them.
     """
-    n = cost.shape[0]
-    col4row = col4row.astype(np.int64)
-    row4col = np.empty(n, np.int64)
-    row4col[col4row] = np.arange(n)
-    rt = _reduced_transposed(np.ascontiguousarray(cost), u, v, row4col)
-    kernel = _repair_parallel if len(owners) * n >= PARALLEL_MIN_WORK else _repair_serial
-    return int(kernel(rt, v, col4row, row4col, owners.astype(np.int64),
-                       np.ascontiguousarray(new_rows, dtype=np.float64),
-                       point_index.astype(np.int64), out, m_out, n_real))
+
+    __slots__ = ("_col4row", "_row4col", "_rt", "_v")
+
+    def __init__(self, cost: FloatArray, u: FloatArray, v: FloatArray, col4row: IntArray) -> None:
+        n = cost.shape[0]
+        self._col4row = np.ascontiguousarray(col4row, dtype=np.int64)
+        self._row4col = np.empty(n, np.int64)
+        self._row4col[self._col4row] = np.arange(n)
+        self._v = np.ascontiguousarray(v, dtype=np.float64)
+        self._rt = _reduced_transposed(np.ascontiguousarray(cost, dtype=np.float64),
+                                       np.ascontiguousarray(u, dtype=np.float64), self._v,
+                                       self._row4col)
+
+    def rows(self, owners: IntArray, new_rows: FloatArray, point_index: IntArray,
+             out: NDArray[np.intp], m_out: int, n_real: int) -> int:
+        """Optimal assignments when row ``owners[g]`` is replaced by ``new_rows[g, k]``.
+
+        ``new_rows`` is (G, K, n). Writes the column of rows ``0..m_out-1`` for replacement
+        (g, k) into ``out[point_index[g, k]]``, with columns ``≥ n_real`` (padding) as -1.
+        Returns the number of Dijkstra steps taken (a measure of the work).
+        """
+        n = self._rt.shape[0]
+        kernel = _repair_parallel if len(owners) * n >= PARALLEL_MIN_WORK else _repair_serial
+        return int(kernel(self._rt, self._v, self._col4row, self._row4col,
+                          np.ascontiguousarray(owners, dtype=np.int64),
+                          np.ascontiguousarray(new_rows, dtype=np.float64),
+                          np.ascontiguousarray(point_index, dtype=np.int64), out, m_out, n_real))

@@ -107,12 +107,16 @@ def _propagate_naive(problem: Problem, cost_model: CostModel, params: SigmaParam
     )
 
 
+#: Vehicles whose sigma-point cost rows are built and repaired together on the fast path.
+_ROW_CHUNK = 256
+
+
 def _propagate_fast(problem: Problem, cost_model: CostModel, params: SigmaParams) -> FrameworkResult:
     """The same result as the naive loop with Hungarian, by repairing the mean solution.
 
     See :mod:`gcs_alloc.alloc.fast`. Needs finite costs (no forbidden pairs).
     """
-    from gcs_alloc.alloc.fast import lsap_with_duals, repair_rows
+    from gcs_alloc.alloc.fast import RowRepair, lsap_with_duals
 
     m, n, d = problem.m, problem.n, problem.dim
     size = max(m, n)
@@ -138,17 +142,20 @@ def _propagate_fast(problem: Problem, cost_model: CostModel, params: SigmaParams
     # Vehicle i's points: mean ± spread · (row k of its symmetric root), k = 0..d-1.
     off = spread * problem.vehicle_sqrt_m.transpose(1, 0, 2)  # (d, m, d)
     veh_pts = np.concatenate([problem.vehicle_mean_m[None] + off, problem.vehicle_mean_m[None] - off])
-    rows = np.asarray(cost_model(veh_pts, problem.task_mean_m), dtype=np.float64)  # (2d, m, n)
-    if not np.all(np.isfinite(rows)):
-        raise InputError("cost model returned NaN or inf at a sigma point")
-    new_rows = np.zeros((m, 2 * d, size))
-    new_rows[:, :, :n] = rows.transpose(1, 0, 2)
-    del rows
     # Filterpy's order: point 1 + b·d + k is +offset k of block b, point 1 + L + b·d + k its −.
     block = np.arange(m)[:, None] * d + np.arange(d)[None, :]  # (m, d) state index
     index = np.concatenate([1 + block, 1 + big_l + block], axis=1)  # (m, 2d)
-    repair_rows(square, u, v, col4row, np.arange(m), new_rows, index, assignments, m, n)
-    del new_rows
+    # A few hundred vehicles at a time: their rows stay in cache between the cost model and the
+    # kernel, and memory stays O(chunk · n) instead of O(m · n) for the rows.
+    by_row = RowRepair(square, u, v, col4row)
+    for lo in range(0, m, _ROW_CHUNK):
+        hi = min(m, lo + _ROW_CHUNK)
+        rows = np.asarray(cost_model(veh_pts[:, lo:hi], problem.task_mean_m), dtype=np.float64)
+        if not np.all(np.isfinite(rows)):  # (2d, hi − lo, n)
+            raise InputError("cost model returned NaN or inf at a sigma point")
+        new_rows = np.zeros((hi - lo, 2 * d, size))
+        new_rows[:, :, :n] = rows.transpose(1, 0, 2)
+        by_row.rows(np.arange(lo, hi), new_rows, index[lo:hi], assignments, m, n)
 
     if unc.size:
         # A task's point changes one column: the same repair on the transposed problem.
@@ -166,8 +173,7 @@ def _propagate_fast(problem: Problem, cost_model: CostModel, params: SigmaParams
         # Row t of the transposed problem is task t; its "column" is the (padded) vehicle.
         task_out = np.empty((2 * d * q, size), dtype=np.intp)
         local = np.arange(2 * d * q).reshape(q, 2 * d)
-        repair_rows(np.ascontiguousarray(square.T), v, u, row4col, unc, new_cols, local,
-                    task_out, size, size)
+        RowRepair(square.T, v, u, row4col).rows(unc, new_cols, local, task_out, size, size)
         inv = np.empty_like(task_out)
         np.put_along_axis(inv, task_out, np.broadcast_to(np.arange(size), task_out.shape), axis=1)
         task_assign = inv[:, :m]

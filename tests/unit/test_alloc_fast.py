@@ -133,6 +133,12 @@ def test_parallel_kernel_gives_the_serial_kernels_answers(monkeypatch):
     monkeypatch.setattr(fast, "PARALLEL_MIN_WORK", 0)
     parallel = propagate_allocation(prob, DistanceCost(), SigmaParams(), method="fast")
     np.testing.assert_array_equal(serial.point_assignments, parallel.point_assignments)
+    # The threaded kernel really ran on threads: numba starts its threading layer on the first
+    # parallel region. (One Python function jitted twice with cache=True shares one cache entry,
+    # so the "parallel" dispatcher loaded the serial compilation and never started it.)
+    import numba
+
+    assert numba.threading_layer() in ("omp", "tbb", "workqueue")
 
 
 # --- correlated vehicles: the general path ---------------------------------------------------
