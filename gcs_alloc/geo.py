@@ -19,6 +19,7 @@ at the origin (a rotation by about distance / earth radius, ~1e-3 rad at 6 km); 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Final
@@ -158,6 +159,21 @@ def _check_geodetic(lat_deg: float, lon_deg: float, alt_m: float, what: str) -> 
         raise InputError(f"{what}: alt_m {alt_m!r} is beyond +-{_MAX_ABS_ALT_M:g} m")
 
 
+@functools.lru_cache(maxsize=64)
+def _origin_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+    # A frame's origin in ECEF, once per frame instead of once per converted point (the daemon
+    # converts every fix of every vehicle); pymap3d's own function, so the same numbers.
+    x, y, z = pymap3d.geodetic2ecef(lat_deg, lon_deg, alt_m, deg=True)
+    return float(x), float(y), float(z)
+
+
+@functools.lru_cache(maxsize=64)
+def _enu_from_ecef(lat_deg: float, lon_deg: float) -> NDArray[np.float64]:
+    r = ecef_to_enu_rotation(lat_deg, lon_deg)
+    r.setflags(write=False)
+    return r
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LocalFrame:
     """A local East-North-Up frame in metres, tangent to WGS-84 at its origin.
@@ -188,14 +204,15 @@ class LocalFrame:
     @property
     def enu_from_ecef(self) -> NDArray[np.float64]:
         """Rotation from ECEF axes to this frame's ENU axes (3x3)."""
-        return ecef_to_enu_rotation(self.lat_deg, self.lon_deg)
+        return _enu_from_ecef(self.lat_deg, self.lon_deg)
 
     def to_enu_m(self, lat_deg: float, lon_deg: float, alt_m: float) -> NDArray[np.float64]:
         """Position of a geodetic point in this frame: array([east_m, north_m, up_m])."""
         _check_geodetic(lat_deg, lon_deg, alt_m, "point")
-        e, n, u = pymap3d.geodetic2enu(
-            lat_deg, lon_deg, alt_m, self.lat_deg, self.lon_deg, self.alt_m, deg=True
-        )
+        # pymap3d.geodetic2enu's steps, with the origin's ECEF computed once per frame.
+        x1, y1, z1 = pymap3d.geodetic2ecef(lat_deg, lon_deg, alt_m, deg=True)
+        x2, y2, z2 = _origin_ecef(self.lat_deg, self.lon_deg, self.alt_m)
+        e, n, u = pymap3d.uvw2enu(x1 - x2, y1 - y2, z1 - z2, self.lat_deg, self.lon_deg, deg=True)
         return np.array([float(e), float(n), float(u)])
 
     def to_geodetic(self, enu_m: ArrayLike) -> tuple[float, float, float]:
@@ -231,6 +248,17 @@ class LocalFrame:
         c = _as_cov3(cov_enu_m2, "cov_enu_m2")
         r = self.point_to_frame_rotation(lat_deg, lon_deg)
         return _symmetrize(r @ c @ r.T)
+
+    def vec_and_cov_at_point_to_frame(
+        self, vec_enu: ArrayLike, cov_enu_m2: ArrayLike, lat_deg: float, lon_deg: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`vec_enu_at_point_to_frame` and :meth:`cov_enu_at_point_to_frame` of one
+        point, with its rotation computed once."""
+        v = _as_vec3(vec_enu, "vec_enu")
+        c = _as_cov3(cov_enu_m2, "cov_enu_m2")
+        r = self.point_to_frame_rotation(lat_deg, lon_deg)
+        out: NDArray[np.float64] = r @ v
+        return out, _symmetrize(r @ c @ r.T)
 
     def cov_ned_at_point_to_frame(
         self, cov_ned_m2: ArrayLike, lat_deg: float, lon_deg: float

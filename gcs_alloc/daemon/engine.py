@@ -340,14 +340,15 @@ class AllocationEngine:
         self._changed_at[sysid] = now_s
         return True
 
-    def check_arrivals(self, vehicles: Iterable[VehicleInput], now_s: float) -> list[str]:
-        """Tasks whose assigned vehicle's mean is within the acceptance radius: marked done."""
+    def check_arrivals(self, means_enu_m: Mapping[int, FloatArray], now_s: float) -> list[str]:
+        """Tasks whose assigned vehicle's mean (``means_enu_m``: sysid to ENU position now) is
+        within the acceptance radius: marked done."""
         done = []
-        for v in vehicles:
-            tid = self._plan.get(v.sysid)
+        for sysid, mean in means_enu_m.items():
+            tid = self._plan.get(sysid)
             if tid is None:
                 continue
-            dist = float(np.linalg.norm(v.mean_enu_m - self._tasks[tid].enu_m))
+            dist = float(np.linalg.norm(mean - self._tasks[tid].enu_m))
             if dist <= self._config.acceptance_radius_m and self.task_done(tid, now_s):
                 done.append(tid)
         return done

@@ -10,7 +10,7 @@ the mission protocol is the client's. What it adds is wiring and lifecycle:
 * before a vehicle's first decision its current mission is read back (the *inventory*): one that
   already is the mission of an open task (compared by meaning with what the planner makes for
   that task) seeds the engine's plan and is not uploaded again — a restart costs no uploads;
-* on each tick it propagates the fleet to now, lets the engine check arrivals and replan, and
+* on each tick it brings the fleet to now, lets the engine check arrivals and replan, and
   brings every live vehicle's mission in line with the plan (*reconcile*): an upload (or clear)
   per vehicle whose mission is not the planned one — uploads run concurrently, one asyncio task
   per vehicle, so a slow or dead vehicle never delays another. Timeouts and a vehicle giving up
@@ -24,6 +24,13 @@ the mission protocol is the client's. What it adds is wiring and lifecycle:
   manual hold) or :meth:`Daemon.release` is called;
 * the status file and STATUSTEXT tell the operator; a 1 Hz HEARTBEAT (MAV_TYPE_GCS) lets routers
   and GCSs see us; SIGHUP reloads tasks (through ``reload``).
+
+Ticks come every ``tick_s`` and also at once when the set of eligible vehicles may have grown
+(a vehicle's startup read finished, or a fix arrived from a vehicle that was not eligible): a
+joining vehicle is decided on within one tick's work of the telemetry that made it eligible, not
+one or two tick periods later. A tick is cheap when nothing is decided: states are the
+registry's cached ones and only their means are brought to now; the covariances are propagated
+for a decision only.
 
 Teardown mirrors setup: uploads are cancelled (bounded wait), the log is finished, links closed.
 """
@@ -87,9 +94,9 @@ from gcs_alloc.mission.items import (
 )
 from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, PlannedMission, plan_task_mission
 from gcs_alloc.telemetry.enums import MavAutopilot
-from gcs_alloc.telemetry.propagate import PropagationConfig, propagate
+from gcs_alloc.telemetry.propagate import PropagationConfig, is_stale, mean_at, propagate
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
-from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey
+from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -362,6 +369,10 @@ class Daemon:
         #: days does not grow with every decision.
         self.decisions: collections.deque[EngineDecision] = collections.deque(maxlen=256)
         self._stop: asyncio.Event | None = None
+        # Set to tick at once (see the module docstring); the vehicles eligible at the last tick.
+        self._wake = asyncio.Event()
+        self._wake_at_s: float | None = None
+        self._eligible_ids: frozenset[int] = frozenset()
         # Startup: each vehicle's mission is read before its first decision.
         self._first_heard_s: float | None = None
         self._reading: dict[int, asyncio.Task[None]] = {}
@@ -388,14 +399,25 @@ class Daemon:
         """Run until ``stop`` is set (or, with ``exit_when_done``, until every task is done)."""
         self._stop = stop
         await self._start()
+        stopper = asyncio.get_running_loop().create_task(self._wake_on(stop), name="stop watch")
         try:
             while not stop.is_set():
+                self._wake.clear()
+                self._wake_at_s = None
                 self._tick()
+                wait_s = self.settings.tick_s
+                if self._wake_at_s is not None:
+                    wait_s = min(wait_s, max(0.0, self._wake_at_s - self._clock()))
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), self.settings.tick_s)
+                    await asyncio.wait_for(self._wake.wait(), wait_s)
         finally:
+            stopper.cancel()
             await self._teardown()
         return 0
+
+    async def _wake_on(self, stop: asyncio.Event) -> None:
+        await stop.wait()
+        self._wake.set()
 
     async def _start(self) -> None:
         # Links first, then the log: a port in use or a bad link leaves nothing behind.
@@ -583,6 +605,11 @@ class Daemon:
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
                 int(msg.autopilot) != MAV_AUTOPILOT_INVALID:
             self._on_heartbeat(sysid, msg, now)
+            self._read_if_new(VehicleKey(sysid, 1))
+        elif (kind == "GLOBAL_POSITION_INT" and sysid in self._ready
+              and sysid not in self._eligible_ids and not self._held(sysid)
+              and self.registry.conflict(sysid, now) is None):
+            self._kick()  # it may be eligible now (a first fix, or back from stale)
         elif kind == "MISSION_CURRENT":
             self._on_mission_current(sysid, msg, now)
         for ev in self.registry.drain_events():
@@ -647,7 +674,8 @@ class Daemon:
 
     # --- the tick -----------------------------------------------------------------------------
 
-    def _eligible(self, now: float) -> list[VehicleInput]:
+    def _eligible(self, now: float) -> list[VehicleState]:
+        """The states of the vehicles that take part now (fresh, ready, not held, no conflict)."""
         out = []
         for key in self.registry.keys():
             if self.settings.fleet is not None and key.sysid not in self.settings.fleet:
@@ -660,17 +688,28 @@ class Daemon:
                 continue
             if state.position_enu_m is None or state.sysid_conflict is not None:
                 continue
-            p = propagate(state, now, self.settings.propagation)
-            if p.stale:
+            if is_stale(state, now, self.settings.propagation):
                 continue
             self._log_location(key, state, now)
             if key.sysid not in self._ready or self._held(key.sysid):
                 continue
-            out.append(VehicleInput(sysid=key.sysid, mean_enu_m=np.array(p.position_enu_m),
+            out.append(state)
+        return out
+
+    def _inputs(self, states: Sequence[VehicleState], now: float) -> list[VehicleInput]:
+        """The allocation's input: each state propagated to ``now``, covariance included."""
+        out = []
+        for state in states:
+            p = propagate(state, now, self.settings.propagation)
+            out.append(VehicleInput(sysid=state.key.sysid, mean_enu_m=np.array(p.position_enu_m),
                                     cov_enu_m2=np.array(p.cov_enu_m2),
                                     covariance_source=p.cov_source.value,
-                                    speed_m_s=self.settings.vehicle_speeds_m_s.get(key.sysid)))
+                                    speed_m_s=self.settings.vehicle_speeds_m_s.get(state.key.sysid)))
         return out
+
+    def _kick(self) -> None:
+        """Tick at once: the eligible set may have grown."""
+        self._wake.set()
 
     def _check_reconnects(self, now: float) -> None:
         """A link that (re)connected: ask its vehicles for their telemetry again — an autopilot
@@ -691,15 +730,19 @@ class Daemon:
         if self.frame is not None:
             self._update_holds(now)
             self._read_new_vehicles(now)
-            vehicles = self._eligible(now)
-            for tid in self.engine.check_arrivals(vehicles, now):
+            states = self._eligible(now)
+            ids = [st.key.sysid for st in states]
+            self._eligible_ids = frozenset(ids)
+            plan = self.engine.plan
+            means = {st.key.sysid: mean_at(st, now) for st in states if st.key.sysid in plan}
+            for tid in self.engine.check_arrivals(means, now):
                 self.stats.tasks_done += 1
                 self._event("task_done", f"task {tid} reached (within acceptance radius)")
-            reason = self.engine.replan_reason(now, [v.sysid for v in vehicles])
-            if reason is not None and vehicles and self._may_decide(now):
-                self._decide(now, vehicles, reason)
+            reason = self.engine.replan_reason(now, ids)
+            if reason is not None and states and self._may_decide(now):
+                self._decide(now, self._inputs(states, now), reason)
             if self.last_decision is not None:
-                self._reconcile(now, vehicles)
+                self._reconcile(now, ids)
             self._watch_missions(now)
         self._send_heartbeat(now)
         if self._writer is not None:
@@ -719,9 +762,12 @@ class Daemon:
             return False
         if now - first >= self.settings.startup_max_wait_s:
             return True
+        # Tick at the deadline that may let it decide (reads finishing kick on their own).
+        self._wake_at_s = first + self.settings.startup_max_wait_s
         if self.settings.fleet is not None:
             return self.settings.fleet <= self._ready  # a configured fleet: every member
         if now - first < self.settings.startup_settle_s:
+            self._wake_at_s = first + self.settings.startup_settle_s
             return False
         return not any(not t.done() for t in self._reading.values())
 
@@ -740,45 +786,50 @@ class Daemon:
         for sysid, (old, new) in sorted(out.changes.items()):
             self._statustext(f"gcs-alloc: vehicle {sysid} -> {new or 'none'} (was {old or 'none'})")
 
-    def _reconcile(self, now: float, vehicles: Sequence[VehicleInput]) -> None:
+    def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (uploads run
         concurrently; a stale or held vehicle is left alone until it is back). A vehicle that
         lost its task to another is cleared; one whose task is done keeps its mission."""
         plan = self.engine.plan
         done = self.engine.done_tasks
-        for v in vehicles:
-            hb = self.registry.heartbeat(VehicleKey(v.sysid, 1))
+        for sysid in sysids:
+            hb = self.registry.heartbeat(VehicleKey(sysid, 1))
             if hb is not None and hb.system_status == MAV_STATE_BOOT:
                 continue  # ArduPilot refuses uploads (NO_SPACE) until its storage is up
-            want = plan.get(v.sysid)
-            up = self._uploads.get(v.sysid)
+            want = plan.get(sysid)
+            up = self._uploads.get(sysid)
             if up is None:
                 if want is not None:
-                    self._start_upload(v.sysid, want)
+                    self._start_upload(sysid, want)
             elif up.task_id != want:
                 if want is None and up.task_id in done:
                     continue  # its task is done: it finishes the mission (hold, RTL, land)
-                self._start_upload(v.sysid, want)
+                self._start_upload(sysid, want)
             elif (not up.running and not up.ok and not up.final and up.ended_s is not None
                   and now - up.ended_s >= self.settings.upload_retry_s):
-                self._start_upload(v.sysid, want)  # e.g. it went silent during the last one
+                self._start_upload(sysid, want)  # e.g. it went silent during the last one
 
     # --- startup: read what each vehicle holds ------------------------------------------------
 
     def _read_new_vehicles(self, now: float) -> None:
         for key in self.registry.keys():
-            sysid = key.sysid
-            if sysid in self._ready or sysid in self._reading:
-                continue
-            if self.settings.fleet is not None and sysid not in self.settings.fleet:
-                continue
-            if self.registry.heartbeat(key) is None or sysid not in self._route:
-                continue  # its autopilot decides what its missions look like
-            if not self.settings.read_missions_first:
-                self._ready.add(sysid)
-                continue
-            self._reading[sysid] = asyncio.get_running_loop().create_task(
-                self._read_mission(sysid, key), name=f"read mission {sysid}")
+            self._read_if_new(key)
+
+    def _read_if_new(self, key: VehicleKey) -> None:
+        """Start the startup read of ``key``'s mission, once, as soon as it can be done."""
+        sysid = key.sysid
+        if sysid in self._ready or sysid in self._reading or self.frame is None:
+            return
+        if self.settings.fleet is not None and sysid not in self.settings.fleet:
+            return
+        if self.registry.heartbeat(key) is None or sysid not in self._route:
+            return  # its autopilot decides what its missions look like
+        if not self.settings.read_missions_first:
+            self._ready.add(sysid)
+            self._kick()
+            return
+        self._reading[sysid] = asyncio.get_running_loop().create_task(
+            self._read_mission(sysid, key), name=f"read mission {sysid}")
 
     def _plan_for(self, task_id: str, autopilot: int,
                   start: GeoPoint | None) -> PlannedMission:
@@ -848,6 +899,7 @@ class Daemon:
                                              "items that is none of our tasks")
         finally:
             self._ready.add(sysid)
+            self._kick()
 
     # --- watching the missions we uploaded ----------------------------------------------------
 

@@ -212,6 +212,14 @@ def is_stale(state: VehicleState, now_s: float, config: PropagationConfig) -> bo
     return age_s(state, now_s) > config.staleness_timeout_s
 
 
+def mean_at(state: VehicleState, now_s: float) -> NDArray[np.float64]:
+    """The mean ENU position at ``now_s`` alone: :func:`propagate`'s ``position_enu_m`` without
+    the covariance (constant velocity from the fix)."""
+    if state.position_enu_m is None:
+        raise InputError(f"vehicle {state.key}: no local ENU position (the registry has no frame)")
+    return state.position_enu_m + state.velocity_enu_m_s * age_s(state, now_s)
+
+
 def propagate(state: VehicleState, now_s: float, config: PropagationConfig) -> PropagatedState:
     """Bring ``state`` from its fix time to ``now_s`` (monotonic seconds, same clock).
 

@@ -184,6 +184,8 @@ class VehicleRegistry:
         self._config = config
         self._frame = frame
         self._records: dict[VehicleKey, _Record] = {}
+        # state() per key, built once per change of its record (its arrays are read-only).
+        self._states: dict[VehicleKey, VehicleState] = {}
         self._ignored_keys: set[VehicleKey] = set()
         self._conflicts: dict[int, SysidConflict] = {}
         self._jump_times: dict[int, deque[float]] = {}
@@ -206,6 +208,7 @@ class VehicleRegistry:
     def set_frame(self, frame: LocalFrame) -> None:
         """Set (or replace) the local frame; states computed afterwards use it."""
         self._frame = frame
+        self._states.clear()
 
     # --- input -----------------------------------------------------------------------------------
 
@@ -274,6 +277,7 @@ class VehicleRegistry:
         )
 
     def _apply(self, key: VehicleKey, name: str, decoded: Decoded, now_s: float) -> IngestOutcome:
+        self._states.pop(key, None)
         rec = self._record(key, now_s)
         ok = IngestOutcome(
             key=key, status=IngestStatus.ACCEPTED, message_name=name, decoded=decoded
@@ -464,6 +468,10 @@ class VehicleRegistry:
         rec = self._records.get(key)
         if rec is None or rec.position is None:
             return None
+        conflict = self.conflict(key.sysid, now_s)
+        cached = self._states.get(key)
+        if cached is not None and cached.sysid_conflict is conflict:
+            return cached
         pos = rec.position.value
         t = rec.position.time_s
         samples = SourceSamples(
@@ -483,11 +491,11 @@ class VehicleRegistry:
             cov = cov_local
         else:
             position_enu = frame.to_enu_m(pos.lat_deg, pos.lon_deg, pos.alt_msl_m)
-            vel = frame.vec_enu_at_point_to_frame(vel_local, pos.lat_deg, pos.lon_deg)
-            cov = frame.cov_enu_at_point_to_frame(cov_local, pos.lat_deg, pos.lon_deg)
+            vel, cov = frame.vec_and_cov_at_point_to_frame(vel_local, cov_local, pos.lat_deg,
+                                                           pos.lon_deg)
         hb = rec.heartbeat
         mc = rec.mission_current
-        return VehicleState(
+        state = VehicleState(
             key=key,
             time_s=t,
             time_boot_ms=pos.time_boot_ms,
@@ -506,8 +514,10 @@ class VehicleRegistry:
             heartbeat_time_s=None if hb is None else hb.time_s,
             mission_current=None if mc is None else mc.value,
             last_reached_seq=rec.last_reached_seq,
-            sysid_conflict=self.conflict(key.sysid, now_s),
+            sysid_conflict=conflict,
         )
+        self._states[key] = state
+        return state
 
     def states(self, now_s: float) -> dict[VehicleKey, VehicleState]:
         """:meth:`state` of every vehicle that has a position, by key (sorted)."""

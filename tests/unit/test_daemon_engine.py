@@ -78,7 +78,8 @@ def test_a_vehicle_that_leaves_has_its_task_reallocated_and_returns_later():
 def test_task_done_by_arrival_frees_the_vehicle_and_asks_for_a_replan():
     e = engine()
     e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
-    assert e.check_arrivals([veh(1, 0, 9.0), veh(2, 50, 0)], 3.0) == ["A"]
+    assert e.check_arrivals({v.sysid: v.mean_enu_m for v in [veh(1, 0, 9.0), veh(2, 50, 0)]},
+                            3.0) == ["A"]
     assert e.plan == {2: "B"}
     assert e.replan_reason(3.0, [1, 2]) == "task A done"
     out = e.decide(3.0, [veh(1, 0, 9.0), veh(2, 50, 0)], "done")
