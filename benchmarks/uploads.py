@@ -22,6 +22,12 @@ every silent period waited out), per job. ``--telemetry px4`` keeps the vehicles
 PX4's default telemetry (about 16 messages/s each) during the uploads, as real ones do;
 ``heartbeat`` leaves only HEARTBEAT, to show what the streams cost.
 
+``--waits`` compares the mission client's waits for a reply side by side: ``adaptive`` (the
+default: each vehicle's measured round trip, SRTT + 4·RTTVAR within [0.2 s, 1.5 s], doubled per
+resend) and ``spec`` (the fixed 1.5 s of the MAVLink spec). As the daemon does, every vehicle's
+mission is read once before the timed jobs (the daemon's startup read), which times its round
+trip; each vehicle keeps one ``RoundTripEstimate`` for all its transfers.
+
     python benchmarks/uploads.py                               # 100 × 10 items, seeds 0-2
     python benchmarks/uploads.py --vehicles 5 --singles 2 --seeds 0 --telemetry heartbeat
 
@@ -48,9 +54,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from daemon_load import FleetProcess, free_udp_port, kernel_udp_drops, split_cpus  # noqa: E402
 
-from gcs_alloc.links.driver import upload_mission  # noqa: E402
+from gcs_alloc.links.driver import download_mission, upload_mission  # noqa: E402
 from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link  # noqa: E402
-from gcs_alloc.mission.client import UploadSucceeded  # noqa: E402
+from gcs_alloc.mission.client import (  # noqa: E402
+    MissionProtocolConfig,
+    RoundTripEstimate,
+    UploadSucceeded,
+)
 from gcs_alloc.mission.items import MavCmd, MavFrame, MissionItem  # noqa: E402
 from sitl_mock import FleetConfig, Flavour, LinkFaults, VehicleFaults, default_fleet  # noqa: E402
 
@@ -75,6 +85,7 @@ class Job:
 class SeedResult:
     seed: int
     telemetry: str
+    waits: str
     singles: list[Job]
     concurrent: list[Job]
     total_s: float
@@ -104,11 +115,15 @@ def fleet_config(n: int, port: int, loss: float, telemetry: str, seed: int) -> F
                          faults=VehicleFaults(uplink=lossy, downlink=lossy))
 
 
-async def job(link: MavlinkLink, sysid: int, items: Sequence[MissionItem], attempts: int) -> Job:
+WAITS = {"adaptive": MissionProtocolConfig(), "spec": MissionProtocolConfig(min_timeout_s=1.5)}
+
+
+async def job(link: MavlinkLink, sysid: int, items: Sequence[MissionItem], attempts: int,
+              config: MissionProtocolConfig, round_trip: RoundTripEstimate) -> Job:
     t0 = time.monotonic()
     retries = 0
     for attempt in range(1, attempts + 1):
-        result = await upload_mission(link, sysid, items)
+        result = await upload_mission(link, sysid, items, config=config, round_trip=round_trip)
         retries += result.retries
         if isinstance(result, UploadSucceeded):
             return Job(sysid=sysid, duration_s=time.monotonic() - t0, attempts=attempt,
@@ -118,7 +133,7 @@ async def job(link: MavlinkLink, sysid: int, items: Sequence[MissionItem], attem
 
 
 async def run_seed(*, vehicles: int, items: int, loss: float, seed: int, singles: int,
-                   attempts: int, telemetry: str) -> SeedResult:
+                   attempts: int, telemetry: str, waits: str) -> SeedResult:
     port = free_udp_port()
     cfg = fleet_config(vehicles, port, loss, telemetry, seed)
     plan = mission(items, cfg.home.lat_deg, cfg.home.lon_deg)
@@ -140,10 +155,16 @@ async def run_seed(*, vehicles: int, items: int, loss: float, seed: int, singles
             await asyncio.sleep(0.05)
         if len(heard) < vehicles:
             raise RuntimeError(f"heard only {len(heard)} of {vehicles} vehicles")
+        config = WAITS[waits]
+        trips = {s: RoundTripEstimate() for s in range(1, vehicles + 1)}
+        # The daemon's startup read (untimed): it also times each vehicle's round trip.
+        await asyncio.gather(*(download_mission(link, s, config=config, round_trip=trips[s])
+                               for s in range(1, vehicles + 1)))
         before, _, _ = fleet.counters()
-        alone = [await job(link, sysid, plan, attempts) for sysid in range(1, singles + 1)]
+        alone = [await job(link, sysid, plan, attempts, config, trips[sysid])
+                 for sysid in range(1, singles + 1)]
         l0, w0 = time.thread_time(), time.monotonic()
-        together = await asyncio.gather(*(job(link, s, plan, attempts)
+        together = await asyncio.gather(*(job(link, s, plan, attempts, config, trips[s])
                                           for s in range(1, vehicles + 1)))
         l1, w1 = time.thread_time(), time.monotonic()
         after, _, _ = await asyncio.to_thread(fleet.stop)
@@ -155,7 +176,7 @@ async def run_seed(*, vehicles: int, items: int, loss: float, seed: int, singles
                    for s in after)
     dropped = sum(c["uplink_dropped"] + c["downlink_dropped"] for c in after.values())
     carried = sum(c["sent"] + c["received_messages"] for c in after.values())
-    return SeedResult(seed=seed, telemetry=telemetry, singles=alone, concurrent=list(together),
+    return SeedResult(seed=seed, telemetry=telemetry, waits=waits, singles=alone, concurrent=list(together),
                       total_s=w1 - w0, loop_cpu=(l1 - l0) / (w1 - w0), accepted=accepted,
                       dropped_fraction=dropped / max(1, dropped + carried), kernel_drops=drops)
 
@@ -166,7 +187,7 @@ def _p(values: Sequence[float], q: float) -> float:
 
 def print_table(results: Sequence[SeedResult]) -> None:
     print()
-    print(f"{'telemetry':>9} {'seed':>4} {'alone med s':>11} {'alone max s':>11} {'total s':>7} "
+    print(f"{'telemetry':>9} {'waits':>8} {'seed':>4} {'alone med s':>11} {'alone max s':>11} {'total s':>7} "
           f"{'ratio':>5} {'ratio vs max alone':>18} {'conc med s':>10} {'conc p95 s':>10} "
           f"{'retries alone':>13} {'retries conc':>12} {'>1 attempt':>10} {'failed':>6} "
           f"{'accepted':>8} {'loss seen':>9} {'loop CPU':>8} {'kernel drops':>12}")
@@ -176,7 +197,7 @@ def print_table(results: Sequence[SeedResult]) -> None:
         med_a = statistics.median(a)
         ratio = r.total_s / med_a
         kd = "n/a" if r.kernel_drops is None else str(r.kernel_drops)
-        print(f"{r.telemetry:>9} {r.seed:>4} {med_a:>11.2f} {max(a):>11.2f} {r.total_s:>7.2f} "
+        print(f"{r.telemetry:>9} {r.waits:>8} {r.seed:>4} {med_a:>11.2f} {max(a):>11.2f} {r.total_s:>7.2f} "
               f"{ratio:>5.1f} {r.total_s / max(a):>18.1f} {statistics.median(c):>10.2f} "
               f"{_p(c, 95):>10.2f} {statistics.mean(j.retries for j in r.singles):>13.1f} "
               f"{statistics.mean(j.retries for j in r.concurrent):>12.1f} "
@@ -195,6 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--attempts", type=int, default=5, help="upload_mission calls per job at most")
     p.add_argument("--telemetry", default="px4,heartbeat",
                    help=f"comma-separated, of {', '.join(TELEMETRY)}")
+    p.add_argument("--waits", default="adaptive,spec",
+                   help=f"comma-separated, of {', '.join(WAITS)}")
     args = p.parse_args(argv)
     if not 1 <= args.vehicles <= 255:
         p.error("--vehicles must be in 1..255 (8-bit system ids)")
@@ -212,14 +235,20 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{100 * args.loss:.0f}% loss each way; {args.singles} uploads alone, then all "
           f"{args.vehicles} at once; up to {args.attempts} attempts per job; "
           f"{os.cpu_count()} CPUs, {where}", flush=True)
+    waits = args.waits.split(",")
+    for w in waits:
+        if w not in WAITS:
+            p.error(f"--waits: unknown {w!r}; known: {', '.join(WAITS)}")
     results = []
     for kind in kinds:
-        for seed in seeds:
-            r = asyncio.run(run_seed(vehicles=args.vehicles, items=args.items, loss=args.loss,
-                                     seed=seed, singles=args.singles, attempts=args.attempts,
-                                     telemetry=kind))
-            results.append(r)
-            print(f"telemetry {kind}, seed {seed}: total {r.total_s:.2f} s", flush=True)
+        for w in waits:
+            for seed in seeds:
+                r = asyncio.run(run_seed(vehicles=args.vehicles, items=args.items, loss=args.loss,
+                                         seed=seed, singles=args.singles, attempts=args.attempts,
+                                         telemetry=kind, waits=w))
+                results.append(r)
+                print(f"telemetry {kind}, waits {w}, seed {seed}: total {r.total_s:.2f} s",
+                      flush=True)
     print_table(results)
     return 0
 

@@ -82,6 +82,7 @@ from gcs_alloc.mission.client import (
     DownloadSucceeded,
     FailureReason,
     MissionProtocolConfig,
+    RoundTripEstimate,
     TransferFailed,
     UploadSucceeded,
 )
@@ -384,6 +385,8 @@ class Daemon:
         self._released_mode: dict[int, int] = {}
         self._suspect: dict[int, str] = {}
         self._checks: dict[int, asyncio.Task[None]] = {}
+        # Each vehicle's mission-protocol round trip, shared by all its transfers.
+        self._round_trips: dict[int, RoundTripEstimate] = {}
         self.told: list[str] = []
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
@@ -841,6 +844,9 @@ class Daemon:
             start=start, template=self.settings.template, autopilot=autopilot,
             home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0)
 
+    def _round_trip(self, sysid: int) -> RoundTripEstimate:
+        return self._round_trips.setdefault(sysid, RoundTripEstimate())
+
     def _autopilot(self, key: VehicleKey) -> int:
         hb = self.registry.heartbeat(key)
         return int(hb.autopilot) if hb is not None else 0
@@ -870,7 +876,8 @@ class Daemon:
         s = self.settings
         try:
             link = self._route[sysid]
-            got = await download_mission(link, sysid, config=s.mission_protocol, clock=self._clock)
+            got = await download_mission(link, sysid, config=s.mission_protocol, clock=self._clock,
+                                         round_trip=self._round_trip(sysid))
             now = self._clock()
             if not isinstance(got, DownloadSucceeded):
                 self._event("mission_read_failed",
@@ -925,7 +932,7 @@ class Daemon:
         try:
             link = self._route[sysid]
             got = await download_mission(link, sysid, config=self.settings.mission_protocol,
-                                         clock=self._clock)
+                                         clock=self._clock, round_trip=self._round_trip(sysid))
             now = self._clock()
             self.stats.mission_checks += 1
             if not isinstance(got, DownloadSucceeded) or self._uploads.get(sysid) is not up \
@@ -986,7 +993,8 @@ class Daemon:
         ardupilot = autopilot == MavAutopilot.ARDUPILOTMEGA
         t0 = self._clock()
         if up.task_id is None:
-            result = await clear_mission(link, sysid, config=s.mission_protocol, clock=self._clock)
+            result = await clear_mission(link, sysid, config=s.mission_protocol, clock=self._clock,
+                                         round_trip=self._round_trip(sysid))
             up.last_result = type(result).__name__
             up.ok = not isinstance(result, TransferFailed)
             self._log_upload(sysid, None, [], result, 1, t0, verified=up.ok)
@@ -1004,7 +1012,8 @@ class Daemon:
                 res = await upload_and_verify(
                     link, sysid, planned.items,
                     home=HomePolicy.VEHICLE_REPORTS if ardupilot else HomePolicy.COMPARE,
-                    config=s.mission_protocol, clock=self._clock)
+                    config=s.mission_protocol, clock=self._clock,
+                    round_trip=self._round_trip(sysid))
                 ok = res.verified
                 final: Any = res.upload
                 differs = bool(res.differences)
@@ -1014,7 +1023,7 @@ class Daemon:
                     else "not verified")
             else:
                 final = await upload_mission(link, sysid, planned.items, config=s.mission_protocol,
-                                             clock=self._clock)
+                                             clock=self._clock, round_trip=self._round_trip(sysid))
                 ok = isinstance(final, UploadSucceeded)
                 detail = ""
             self.stats.upload_retries += getattr(final, "retries", 0)

@@ -24,6 +24,7 @@ from gcs_alloc.mission.client import (
     Event,
     MissionClient,
     MissionProtocolConfig,
+    RoundTripEstimate,
     TransferFailed,
     UploadSucceeded,
 )
@@ -93,6 +94,7 @@ def _client(
     target_component: int,
     mission_type: int,
     config: MissionProtocolConfig | None,
+    round_trip: RoundTripEstimate | None,
 ) -> MissionClient:
     return MissionClient(
         own_system=link.source_system,
@@ -101,6 +103,7 @@ def _client(
         target_component=target_component,
         mission_type=mission_type,
         config=config,
+        round_trip=round_trip,
     )
 
 
@@ -113,10 +116,14 @@ async def upload_mission(
     mission_type: int = MavMissionType.MISSION,
     config: MissionProtocolConfig | None = None,
     clock: Callable[[], float] = time.monotonic,
+    round_trip: RoundTripEstimate | None = None,
 ) -> UploadSucceeded | TransferFailed:
     """Upload ``items`` to ``target_system`` over ``link``; the result event (never raises on
-    a vehicle's refusal: see ``TransferFailed.to_exception()`` to turn it into an error)."""
-    client = _client(link, target_system, target_component, mission_type, config)
+    a vehicle's refusal: see ``TransferFailed.to_exception()`` to turn it into an error).
+
+    Pass the vehicle's ``round_trip`` (one object per vehicle, kept by the caller) to every
+    transfer of that vehicle, so that each starts with the waits the last one measured."""
+    client = _client(link, target_system, target_component, mission_type, config, round_trip)
     event = await run_client(
         link, client, lambda now_s: client.start_upload(items, now_s), clock=clock
     )
@@ -131,9 +138,10 @@ async def download_mission(
     mission_type: int = MavMissionType.MISSION,
     config: MissionProtocolConfig | None = None,
     clock: Callable[[], float] = time.monotonic,
+    round_trip: RoundTripEstimate | None = None,
 ) -> DownloadSucceeded | TransferFailed:
     """Download the mission of ``target_system`` over ``link``."""
-    client = _client(link, target_system, target_component, mission_type, config)
+    client = _client(link, target_system, target_component, mission_type, config, round_trip)
     event = await run_client(link, client, client.start_download, clock=clock)
     return cast(DownloadSucceeded | TransferFailed, event)
 
@@ -146,9 +154,10 @@ async def clear_mission(
     mission_type: int = MavMissionType.MISSION,
     config: MissionProtocolConfig | None = None,
     clock: Callable[[], float] = time.monotonic,
+    round_trip: RoundTripEstimate | None = None,
 ) -> ClearSucceeded | TransferFailed:
     """Clear the mission of ``target_system`` over ``link`` (MISSION_CLEAR_ALL)."""
-    client = _client(link, target_system, target_component, mission_type, config)
+    client = _client(link, target_system, target_component, mission_type, config, round_trip)
     event = await run_client(link, client, client.start_clear, clock=clock)
     return cast(ClearSucceeded | TransferFailed, event)
 
@@ -180,6 +189,7 @@ async def upload_and_verify(
     target_component: int = 1,
     config: MissionProtocolConfig | None = None,
     clock: Callable[[], float] = time.monotonic,
+    round_trip: RoundTripEstimate | None = None,
 ) -> VerifiedUpload:
     """Upload ``items``, then download and compare by meaning.
 
@@ -189,12 +199,14 @@ async def upload_and_verify(
     ArduPilot, which reports its own home at seq 0.
     """
     uploaded = await upload_mission(
-        link, target_system, items, target_component=target_component, config=config, clock=clock
+        link, target_system, items, target_component=target_component, config=config, clock=clock,
+        round_trip=round_trip,
     )
     if isinstance(uploaded, TransferFailed) and not uploaded.maybe_accepted:
         return VerifiedUpload(upload=uploaded, download=None, differences=(), verified=False)
     downloaded = await download_mission(
-        link, target_system, target_component=target_component, config=config, clock=clock
+        link, target_system, target_component=target_component, config=config, clock=clock,
+        round_trip=round_trip,
     )
     if isinstance(downloaded, TransferFailed):
         return VerifiedUpload(upload=uploaded, download=downloaded, differences=(), verified=False)

@@ -29,14 +29,20 @@ States and the messages each one acts on are in ``_TRANSITIONS`` (one table); an
 ignored and counted in :attr:`MissionClient.ignored_messages`. Timeouts:
 
 - waiting for the first request after COUNT, for COUNT after REQUEST_LIST, for the ACK of
-  CLEAR_ALL: ``timeout_s``, then the message is sent again;
+  CLEAR_ALL (and for the final ACK, below): the vehicle's smoothed round trip plus four times
+  its variation (RFC 6298's SRTT + 4·RTTVAR, from the replies to messages sent once, kept across
+  transfers in a :class:`RoundTripEstimate`), doubled at each resend, within
+  [``min_timeout_s``, ``timeout_s``]; ``timeout_s`` until the first reply is measured. A lost
+  COUNT or ACK on a fast link then costs a few round trips instead of the spec's 1.5 s;
 - during an upload the vehicle drives (it re-requests lost items itself), so when it falls
   silent for ``timeout_s`` we only count a retry and keep waiting; once every item has gone out
   we send the last item again instead (it, or the final ACK, was lost: PX4 re-acknowledges a
   repeated last item). If the ACK never comes, ``TransferFailed.maybe_accepted`` says so;
 - during a download each MISSION_REQUEST_INT waits ``item_timeout_s``, then is sent again.
 
-``max_retries`` bounds consecutive retries without progress; ``retries`` in the events counts
+``max_retries`` sets the patience: a transfer fails after ``max_retries`` resends and
+``(max_retries + 1)`` waits of ``timeout_s`` (``item_timeout_s`` for download items) without
+progress, however short the adaptive waits were; ``retries`` in the events counts
 all of them (plus items sent again because the vehicle asked twice), for the daemon's log.
 A MISSION_ACK with an error ends the transfer with its :class:`MavMissionResult`, except
 ``INVALID_SEQUENCE`` during an upload: ArduPilot sends it for an out-of-order item and goes on
@@ -112,20 +118,27 @@ class MissionProtocolConfig:
         Wait for a COUNT, the first request, an ACK, or the vehicle's next request, s.
     item_timeout_s : float
         Wait for a requested item during a download, s.
+    min_timeout_s : float or None
+        Shortest adaptive wait for a reply, s (``<= timeout_s``; equal to it: the spec's fixed
+        timeout). None: 0.2 s, or ``timeout_s`` if that is shorter.
     max_retries : int
-        Consecutive retries without progress before the transfer fails (>= 0).
+        Resends without progress before the transfer may fail (>= 0); it fails once it has
+        also waited ``(max_retries + 1) * timeout_s`` since its last progress.
     max_items : int
         Largest mission accepted in a download (a larger COUNT is a protocol violation).
     """
 
     timeout_s: float = 1.5
     item_timeout_s: float = 0.25
+    min_timeout_s: float | None = None
     max_retries: int = 5
     max_items: int = 65535
 
     def __post_init__(self) -> None:
-        for name in ("timeout_s", "item_timeout_s"):
+        for name in ("timeout_s", "item_timeout_s", "min_timeout_s"):
             value = getattr(self, name)
+            if value is None and name == "min_timeout_s":
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
                 raise InputError(f"MissionProtocolConfig.{name} must be > 0, got {value!r}")
         if isinstance(self.max_retries, bool) or not isinstance(self.max_retries, int):
@@ -136,6 +149,53 @@ class MissionProtocolConfig:
             raise InputError(f"MissionProtocolConfig.max_retries={self.max_retries} must be >= 0")
         if not 1 <= self.max_items <= 65535:
             raise InputError(f"MissionProtocolConfig.max_items={self.max_items} not in [1, 65535]")
+        if self.min_timeout_s is not None and self.min_timeout_s > self.timeout_s:
+            raise InputError(f"MissionProtocolConfig.min_timeout_s={self.min_timeout_s} is above "
+                             f"timeout_s={self.timeout_s}")
+
+
+    @property
+    def reply_floor_s(self) -> float:
+        """The shortest adaptive wait in effect."""
+        if self.min_timeout_s is None:
+            return min(_DEFAULT_MIN_TIMEOUT_S, self.timeout_s)
+        return self.min_timeout_s
+
+
+_DEFAULT_MIN_TIMEOUT_S: Final = 0.2
+
+
+class RoundTripEstimate:
+    """One vehicle's round trip (RFC 6298: SRTT and RTTVAR), shared by its transfers.
+
+    Mutable on purpose: every client of one vehicle feeds it, so a transfer starts with what
+    the last one measured. Samples come only from replies to a message sent once (Karn's rule:
+    after a resend, which copy was answered is unknown).
+    """
+
+    __slots__ = ("rttvar_s", "samples", "srtt_s")
+
+    def __init__(self) -> None:
+        self.srtt_s: float | None = None
+        self.rttvar_s = 0.0
+        self.samples = 0
+
+    def add(self, rtt_s: float) -> None:
+        """One measured round trip, s (negative or non-finite ones are ignored)."""
+        if not (rtt_s >= 0.0 and rtt_s < float("inf")):
+            return
+        if self.srtt_s is None:
+            self.srtt_s, self.rttvar_s = rtt_s, rtt_s / 2
+        else:
+            self.rttvar_s = 0.75 * self.rttvar_s + 0.25 * abs(self.srtt_s - rtt_s)
+            self.srtt_s = 0.875 * self.srtt_s + 0.125 * rtt_s
+        self.samples += 1
+
+    def wait_s(self, floor_s: float, cap_s: float) -> float:
+        """SRTT + 4·RTTVAR within [floor_s, cap_s]; ``cap_s`` before the first sample."""
+        if self.srtt_s is None:
+            return cap_s
+        return min(cap_s, max(floor_s, self.srtt_s + 4.0 * self.rttvar_s))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -306,6 +366,7 @@ class MissionClient:
         target_component: int = 1,
         mission_type: int = MavMissionType.MISSION,
         config: MissionProtocolConfig | None = None,
+        round_trip: RoundTripEstimate | None = None,
     ) -> None:
         for name, value in (
             ("own_system", own_system),
@@ -328,6 +389,8 @@ class MissionClient:
         self.target_system = target_system
         self.target_component = target_component
         self.config = config if config is not None else MissionProtocolConfig()
+        #: This vehicle's round trip (pass the same object to its next clients).
+        self.round_trip = round_trip if round_trip is not None else RoundTripEstimate()
         self.ignored_messages = 0
         """Mission-protocol messages dropped: other sender, addressee or type, stale, unexpected."""
         self._state = _State.IDLE
@@ -338,6 +401,9 @@ class MissionClient:
         self._attempts = 0
         self._retries = 0
         self._step_retries = 0
+        self._progress_s = 0.0
+        # The message whose reply is timed: when it went out, and whether it was sent once.
+        self._probe_s: float | None = None
         self._upload: tuple[MissionItem, ...] = ()
         self._sent_seqs: set[int] = set()
         self._last_sent_seq: int | None = None
@@ -395,7 +461,7 @@ class MissionClient:
         self._sent_seqs = set()
         self._last_sent_seq = None
         self._send_count()
-        self._deadline = now_s + self.config.timeout_s
+        self._await_reply(now_s)
 
     def start_download(self, now_s: float) -> None:
         """Start reading the vehicle's list.
@@ -412,7 +478,7 @@ class MissionClient:
         self._downloaded = []
         self._download_count = 0
         self._send_request_list()
-        self._deadline = now_s + self.config.timeout_s
+        self._await_reply(now_s)
 
     def start_clear(self, now_s: float) -> None:
         """Start clearing the vehicle's list (MISSION_CLEAR_ALL).
@@ -425,7 +491,7 @@ class MissionClient:
         self._require_idle("clear")
         self._begin(_State.CLEAR_AWAIT_ACK, now_s)
         self._send_clear_all()
-        self._deadline = now_s + self.config.timeout_s
+        self._await_reply(now_s)
 
     def cancel(self, now_s: float) -> None:
         """Abandon the running transfer: tell the vehicle (OPERATION_CANCELLED) and fail it.
@@ -473,15 +539,20 @@ class MissionClient:
         """Act on an expired deadline: resend, count a retry, or fail; no-op before it."""
         if self._deadline is None or now_s < self._deadline:
             return
-        if self._step_retries >= self.config.max_retries:
+        state = self._state
+        cap = self.config.item_timeout_s if state is _State.DOWNLOAD_AWAIT_ITEM else \
+            self.config.timeout_s
+        patience = (self.config.max_retries + 1) * cap
+        if (self._step_retries >= self.config.max_retries
+                and now_s - self._progress_s >= patience - 1e-9):
             self._fail_timeout(now_s)
             return
         self._step_retries += 1
         self._retries += 1
-        state = self._state
+        self._probe_s = None  # resent: its reply is not a clean sample
         if state is _State.UPLOAD_AWAIT_FIRST_REQUEST:
             self._send_count()
-            self._deadline = now_s + self.config.timeout_s
+            self._resend_wait(now_s)
         elif state is _State.UPLOAD_SENDING_ITEMS:
             # The vehicle drives an upload and re-requests lost items itself: just wait. Once
             # every item went out, the final ACK (or the last item) may be lost: send the last
@@ -490,16 +561,21 @@ class MissionClient:
             # ignores it.
             if self._all_items_sent():
                 self._outbox.append(self._item_message(len(self._upload) - 1))
-            self._deadline = now_s + self.config.timeout_s
+                self._resend_wait(now_s)
+            else:
+                self._deadline = now_s + self.config.timeout_s
         elif state is _State.DOWNLOAD_AWAIT_COUNT:
             self._send_request_list()
-            self._deadline = now_s + self.config.timeout_s
+            self._resend_wait(now_s)
         elif state is _State.DOWNLOAD_AWAIT_ITEM:
             self._send_request_int(len(self._downloaded))
             self._deadline = now_s + self.config.item_timeout_s
         elif state is _State.CLEAR_AWAIT_ACK:
             self._send_clear_all()
-            self._deadline = now_s + self.config.timeout_s
+            self._resend_wait(now_s)
+        if self._deadline is not None and self._progress_s + patience > now_s:
+            # The give-up moment is the same as with fixed waits, however short these were.
+            self._deadline = min(self._deadline, self._progress_s + patience)
 
     def next_event(self) -> Event | None:
         """The oldest event not yet read, or None."""
@@ -541,15 +617,25 @@ class MissionClient:
                 f"vehicle requested item {seq} of a {count}-item mission",
             )
             return
-        if seq in self._sent_seqs:
+        resent = seq in self._sent_seqs
+        if resent:
             self._retries += 1  # the vehicle lost our item (or we lost its first request)
+            self._probe_s = None
         else:
-            self._step_retries = 0  # progress
+            self._sample(now_s)
+            self._made_progress(now_s)
         self._sent_seqs.add(seq)
         self._last_sent_seq = seq
         self._reply_to = self._reply_component(msg)
         self._outbox.append(self._item_message(seq))
-        self._deadline = now_s + self.config.timeout_s
+        if self._all_items_sent():
+            self._await_reply(now_s)  # the final ACK
+            if resent:
+                self._probe_s = None
+        else:
+            # The vehicle's next request times this item (unless it went out before).
+            self._probe_s = None if resent else now_s
+            self._deadline = now_s + self.config.timeout_s
 
     def _on_upload_ack(self, msg: Any, now_s: float) -> None:
         result = int(msg.type)
@@ -558,6 +644,7 @@ class MissionClient:
             if not self._all_items_sent():
                 self.ignored_messages += 1  # stale ACK of an earlier transfer
                 return
+            self._sample(now_s)
             self._succeed(
                 UploadSucceeded(
                     item_count=count,
@@ -590,7 +677,8 @@ class MissionClient:
                 f"vehicle announced {count} items, more than max_items={self.config.max_items}",
             )
             return
-        self._step_retries = 0
+        self._sample(now_s)
+        self._made_progress(now_s)
         if count == 0:
             self._send_ack(MavMissionResult.ACCEPTED)
             self._succeed_download(now_s)
@@ -612,7 +700,7 @@ class MissionClient:
             self._fail(now_s, FailureReason.PROTOCOL_VIOLATION, Fault.REMOTE, None, str(exc))
             return
         self._downloaded.append(item)
-        self._step_retries = 0
+        self._made_progress(now_s)
         if len(self._downloaded) == self._download_count:
             self._send_ack(MavMissionResult.ACCEPTED)
             self._succeed_download(now_s)
@@ -642,6 +730,7 @@ class MissionClient:
         if result != MavMissionResult.ACCEPTED:
             self._on_error_ack(msg, now_s)
             return
+        self._sample(now_s)
         self._succeed(
             ClearSucceeded(
                 attempts=self._attempts,
@@ -664,7 +753,28 @@ class MissionClient:
         self._started_s = now_s
         self._attempts = 0
         self._retries = 0
+        self._made_progress(now_s)
+
+    def _made_progress(self, now_s: float) -> None:
         self._step_retries = 0
+        self._progress_s = now_s
+
+    def _await_reply(self, now_s: float) -> None:
+        """A message that the vehicle answers went out once: time it, wait adaptively."""
+        self._probe_s = now_s
+        self._deadline = now_s + self.round_trip.wait_s(self.config.reply_floor_s,
+                                                        self.config.timeout_s)
+
+    def _resend_wait(self, now_s: float) -> None:
+        # Exponential back-off from the adaptive wait, capped at the spec's timeout.
+        base = self.round_trip.wait_s(self.config.reply_floor_s, self.config.timeout_s)
+        self._deadline = now_s + min(self.config.timeout_s, base * 2.0 ** self._step_retries)
+
+    def _sample(self, now_s: float) -> None:
+        """A reply to the timed message arrived: a round-trip sample, if it was sent once."""
+        if self._probe_s is not None:
+            self.round_trip.add(now_s - self._probe_s)
+            self._probe_s = None
 
     def _all_items_sent(self) -> bool:
         return (

@@ -59,12 +59,11 @@ def test_daemon_load_prints_its_tables_with_no_message_lost() -> None:
 def test_uploads_prints_its_table_and_every_upload_succeeds() -> None:
     out = _run("uploads.py", "--vehicles", "5", "--singles", "2", "--seeds", "0",
                "--telemetry", "heartbeat")
-    rows = _table_rows(out, "telemetry", "seed")
-    assert len(rows) == 1
-    row = rows[0]
-    assert row[:2] == ["heartbeat", "0"]
-    total_s, ratio = float(row[4]), float(row[5])
-    assert total_s > 0 and ratio > 0
-    failed, accepted = int(row[12]), int(row[13])
-    assert failed == 0
-    assert accepted >= 5 + 2  # every concurrent job and both single ones reached the vehicles
+    rows = _table_rows(out, "telemetry", "waits", "seed")
+    assert [r[:3] for r in rows] == [["heartbeat", "adaptive", "0"], ["heartbeat", "spec", "0"]]
+    for row in rows:
+        total_s, ratio = float(row[5]), float(row[6])
+        assert total_s > 0 and ratio > 0
+        failed, accepted = int(row[13]), int(row[14])
+        assert failed == 0
+        assert accepted >= 5 + 2  # every concurrent job and both single ones reached the vehicles

@@ -32,6 +32,7 @@ from gcs_alloc.mission import (
     MissionItem,
     MissionProtocolConfig,
     Operation,
+    RoundTripEstimate,
     TransferFailed,
     UploadSucceeded,
     item_from_message,
@@ -413,32 +414,46 @@ def test_lost_item_is_sent_again_and_counted_as_a_retry() -> None:
     assert [m.seq for m in wire.sent_up if m.get_type() == "MISSION_ITEM_INT"] == [0, 1, 1, 1, 2, 3]
 
 
+#: The spec's fixed waits (no adaptive timeout): min_timeout_s = timeout_s.
+SPEC_WAITS = MissionProtocolConfig(min_timeout_s=1.5)
+#: After the zero-latency wire's first reply the adaptive wait is its floor, 0.2 s, doubled at
+#: each resend up to 1.5 s: resends 0.2, 0.6, 1.4, 2.9, 4.4, 5.9, 7.4 and 8.9 s after the last
+#: item, and the give-up at 9 s, as with fixed waits (6 × 1.5 s).
+ADAPTIVE_RESENDS = 8
+
+
 @pytest.mark.parametrize("flavour", ["mavsdk", "ardupilot"])
-def test_lost_final_ack_times_out_but_says_the_vehicle_may_have_the_mission(flavour: str) -> None:
+@pytest.mark.parametrize(("config", "resends"), [(SPEC_WAITS, 5), (None, ADAPTIVE_RESENDS)])
+def test_lost_final_ack_times_out_but_says_the_vehicle_may_have_the_mission(
+        flavour: str, config: MissionProtocolConfig | None, resends: int) -> None:
     items = sample_items(3)
     vehicle = ScriptedVehicle(flavour=flavour)
-    event, wire = upload(items, vehicle, drop_nth("MISSION_ACK", "down", {0}))
+    event, wire = upload(items, vehicle, drop_nth("MISSION_ACK", "down", {0}), config=config)
     assert isinstance(event, TransferFailed)
     assert event.reason is FailureReason.TIMEOUT
     assert (event.items_sent, event.item_count) == (3, 3) and event.maybe_accepted
     assert "may have the mission" in event.detail
-    assert event.duration_s == pytest.approx(6 * 1.5)
+    assert event.duration_s == pytest.approx(6 * 1.5)  # the same patience either way
     # The last item was offered again on each timeout.
     assert [m.seq for m in wire.sent_up if m.get_type() == "MISSION_ITEM_INT"] == [0, 1, 2] + [
         2
-    ] * 5
+    ] * resends
     assert tuple(vehicle.stored) == items  # which is why the daemon verifies by downloading
 
 
-def test_lost_final_ack_is_recovered_from_a_vehicle_that_re_acks_the_last_item() -> None:
+@pytest.mark.parametrize(("config", "wait_s"), [(SPEC_WAITS, 1.5), (None, 0.2)])
+def test_lost_final_ack_is_recovered_from_a_vehicle_that_re_acks_the_last_item(
+        config: MissionProtocolConfig | None, wait_s: float) -> None:
     items = sample_items(3)
     vehicle = ScriptedVehicle(flavour="px4")
-    event, _ = upload(items, vehicle, drop_nth("MISSION_ACK", "down", {0}))
+    event, _ = upload(items, vehicle, drop_nth("MISSION_ACK", "down", {0}), config=config)
     assert isinstance(event, UploadSucceeded)
-    assert event.retries == 1 and event.duration_s == pytest.approx(1.5)
+    assert event.retries == 1 and event.duration_s == pytest.approx(wait_s)
 
 
-def test_last_item_lost_and_vehicle_silent_is_recovered_by_resending_it() -> None:
+@pytest.mark.parametrize(("config", "wait_s"), [(SPEC_WAITS, 1.5), (None, 0.2)])
+def test_last_item_lost_and_vehicle_silent_is_recovered_by_resending_it(
+        config: MissionProtocolConfig | None, wait_s: float) -> None:
     # The last item is lost and so are all of the vehicle's re-requests for it.
     items = sample_items(3)
     vehicle = ScriptedVehicle(max_retries=10)
@@ -456,9 +471,9 @@ def test_last_item_lost_and_vehicle_silent_is_recovered_by_resending_it() -> Non
             and vehicle.requests[2] > 1
         )
 
-    event, _ = upload(items, vehicle, drop)
+    event, _ = upload(items, vehicle, drop, config=config)
     assert isinstance(event, UploadSucceeded) and tuple(vehicle.stored) == items
-    assert len(last_item_sends) == 2 and event.duration_s == pytest.approx(1.5)
+    assert len(last_item_sends) == 2 and event.duration_s == pytest.approx(wait_s)
 
 
 def test_download_lost_request_list_and_count_are_retried() -> None:
@@ -913,3 +928,45 @@ def test_nan_params_survive_the_wire() -> None:
         )
     )
     assert math.isnan(back.param4)
+
+
+# --- adaptive waits: the vehicle's round trip ------------------------------------------------
+
+def test_round_trip_estimate_follows_rfc_6298() -> None:
+    est = RoundTripEstimate()
+    assert est.wait_s(0.2, 1.5) == 1.5  # nothing measured: the spec's timeout
+    est.add(0.1)
+    assert (est.srtt_s, est.rttvar_s) == (0.1, 0.05)
+    assert est.wait_s(0.2, 1.5) == pytest.approx(0.3)  # 0.1 + 4 × 0.05
+    est.add(0.5)
+    assert est.rttvar_s == pytest.approx(0.75 * 0.05 + 0.25 * 0.4)
+    assert est.srtt_s == pytest.approx(0.875 * 0.1 + 0.125 * 0.5)
+    assert est.wait_s(0.2, 0.4) == 0.4  # capped
+    for bad in (-1.0, float("nan"), float("inf")):
+        est.add(bad)
+    assert est.samples == 2
+
+
+def test_a_lost_count_costs_the_measured_wait_once_the_vehicle_was_timed() -> None:
+    items = sample_items(3)
+    est = RoundTripEstimate()
+    first, _ = upload(items, ScriptedVehicle(), round_trip=est)
+    assert isinstance(first, UploadSucceeded) and first.duration_s == 0.0
+    # COUNT → first request, two item → next request, last item → ACK: four clean replies.
+    assert est.samples == 4 and est.srtt_s == 0.0
+    again, _ = upload(items, ScriptedVehicle(), drop_nth("MISSION_COUNT", "up", {0}),
+                      round_trip=est)
+    assert isinstance(again, UploadSucceeded) and again.attempts == 2
+    assert again.duration_s == pytest.approx(0.2)  # the floor, not the spec's 1.5 s
+    # Karn's rule: the reply to the resent COUNT is no sample; the three others are.
+    assert est.samples == 4 + 3
+
+
+def test_a_fresh_vehicle_gets_the_spec_timeout_for_a_lost_count() -> None:
+    event, _ = upload(sample_items(2), ScriptedVehicle(), drop_nth("MISSION_COUNT", "up", {0}))
+    assert isinstance(event, UploadSucceeded) and event.duration_s == pytest.approx(1.5)
+
+
+def test_min_timeout_above_timeout_is_refused() -> None:
+    with pytest.raises(InputError, match="min_timeout_s"):
+        MissionProtocolConfig(timeout_s=1.0, min_timeout_s=2.0)
