@@ -40,6 +40,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -297,6 +298,19 @@ class DaemonStats:
     statustexts: int = 0
 
 
+def _freeze_heap() -> None:
+    """Move every object alive now out of the cyclic garbage collector's reach.
+
+    The daemon's long-lived objects (modules, numba's and scipy's state, the config) are ~10⁵
+    objects; a full collection walks them all — about 50 ms on the 2-core test machine, at a
+    moment the collector picks, such as in the middle of a decision. Frozen, they are skipped;
+    reference counting still frees whatever of them is released later (only a frozen *cycle*
+    would stay, and these are created once).
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def _link_stats(link: MavlinkLink) -> dict[str, Any]:
     """A link's counters as JSON: what it received, garbled, and dropped by reason."""
     st = link.stats
@@ -402,6 +416,7 @@ class Daemon:
         """Run until ``stop`` is set (or, with ``exit_when_done``, until every task is done)."""
         self._stop = stop
         await self._start()
+        _freeze_heap()
         stopper = asyncio.get_running_loop().create_task(self._wake_on(stop), name="stop watch")
         try:
             while not stop.is_set():
@@ -781,6 +796,8 @@ class Daemon:
         previous_plan = self.engine.plan
         out = self.engine.decide(now, vehicles, reason)
         self._decision_id += 1
+        if self._decision_id == 1:
+            _freeze_heap()  # what the first decision loaded (compiled kernels, caches) stays
         self.stats.decisions += 1
         self.last_decision = out
         self.decisions.append(out)
