@@ -407,6 +407,7 @@ class MissionClient:
         self._upload: tuple[MissionItem, ...] = ()
         self._sent_seqs: set[int] = set()
         self._last_sent_seq: int | None = None
+        self._repeated_last = False  # the last item was offered again (final ACK lost?)
         self._reply_to = target_component
         self._download_count = 0
         self._downloaded: list[MissionItem] = []
@@ -460,6 +461,7 @@ class MissionClient:
         self._upload = items
         self._sent_seqs = set()
         self._last_sent_seq = None
+        self._repeated_last = False
         self._send_count()
         self._await_reply(now_s)
 
@@ -557,10 +559,12 @@ class MissionClient:
             # The vehicle drives an upload and re-requests lost items itself: just wait. Once
             # every item went out, the final ACK (or the last item) may be lost: send the last
             # item again. A vehicle still waiting for it takes it; PX4 re-sends its ACK for a
-            # duplicate last item; ArduPilot NACKs it (INVALID_SEQUENCE, not fatal); MAVSDK
-            # ignores it.
+            # duplicate last item; ArduPilot, no longer receiving, answers MAV_MISSION_ERROR
+            # (GCS_MAVLINK::handle_mission_item: the upload ended, so the failure says
+            # maybe_accepted and the caller reads back); MAVSDK ignores it.
             if self._all_items_sent():
                 self._outbox.append(self._item_message(len(self._upload) - 1))
+                self._repeated_last = True
                 self._resend_wait(now_s)
             else:
                 self._deadline = now_s + self.config.timeout_s
@@ -656,6 +660,19 @@ class MissionClient:
             return
         if result == MavMissionResult.INVALID_SEQUENCE:
             self._retries += 1  # ArduPilot: out-of-order item, it keeps requesting
+            return
+        if self._repeated_last and self._all_items_sent():
+            # Our final ACK was lost and we offered the last item again: ArduPilot answers an
+            # item outside an upload with MAV_MISSION_ERROR. The vehicle's upload has ended —
+            # accepted or refused, its lost ACK said which: read the mission back to know.
+            self._fail(
+                now_s,
+                FailureReason.TIMEOUT,
+                Fault.REMOTE,
+                _result_or_int(result),
+                "no MISSION_ACK for the last item; the vehicle answered it again with "
+                f"{_result_name(result)}, so its upload had ended (it may have the mission)",
+            )
             return
         self._fail(
             now_s,
@@ -777,10 +794,10 @@ class MissionClient:
             self._probe_s = None
 
     def _all_items_sent(self) -> bool:
-        return (
-            len(self._sent_seqs) == len(self._upload)
-            and self._last_sent_seq == len(self._upload) - 1
-        )
+        # Every item went out at least once. (Not "the last one sent was the last item": a late
+        # duplicate request for an earlier item, answered after the last, made the real ACK
+        # look stale and the upload time out with the mission on board.)
+        return len(self._sent_seqs) == len(self._upload)
 
     def _item_message(self, seq: int) -> Any:
         return item_to_message(

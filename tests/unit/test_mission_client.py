@@ -970,3 +970,67 @@ def test_a_fresh_vehicle_gets_the_spec_timeout_for_a_lost_count() -> None:
 def test_min_timeout_above_timeout_is_refused() -> None:
     with pytest.raises(InputError, match="min_timeout_s"):
         MissionProtocolConfig(timeout_s=1.0, min_timeout_s=2.0)
+
+
+# --- the end of an upload, seen from a vehicle that answers late or in ArduPilot's way -----
+
+def _from_vehicle(msg: Any) -> Any:
+    enc = mavlink2.MAVLink(None, srcSystem=VEHICLE_SYSTEM, srcComponent=VEHICLE_COMPONENT)
+    [out] = mavlink2.MAVLink(None).parse_buffer(msg.pack(enc))
+    return out
+
+
+def _request(seq: int) -> Any:
+    return _from_vehicle(mavlink2.MAVLink_mission_request_int_message(GCS_SYSTEM, GCS_COMPONENT,
+                                                                      seq, 0))
+
+
+def _ack(result: MavMissionResult) -> Any:
+    return _from_vehicle(mavlink2.MAVLink_mission_ack_message(GCS_SYSTEM, GCS_COMPONENT,
+                                                              int(result), 0))
+
+
+def test_a_late_duplicate_request_does_not_hide_the_final_ack() -> None:
+    # Found by benchmarks/mission_loss.py with jitter and no loss: the vehicle's re-request for
+    # item 0 arrives after item 1 went out; its ACCEPTED must still end the upload.
+    client = make_client()
+    client.start_upload(sample_items(2), 0.0)
+    client.messages_to_send()
+    for seq, t in ((0, 0.04), (1, 0.08), (0, 0.30)):
+        client.receive_message(_request(seq), t)
+        client.messages_to_send()
+    client.receive_message(_ack(MavMissionResult.ACCEPTED), 0.32)
+    event = client.next_event()
+    assert isinstance(event, UploadSucceeded) and event.duration_s == pytest.approx(0.32)
+
+
+def test_ardupilots_error_for_the_repeated_last_item_says_the_vehicle_may_have_it() -> None:
+    # The final ACK is lost; the client offers the last item again; ArduPilot, whose upload has
+    # ended, answers an item outside an upload with MAV_MISSION_ERROR. That is no refusal of the
+    # mission: the failure says maybe_accepted, so the caller reads the mission back.
+    client = make_client()
+    client.start_upload(sample_items(2), 0.0)
+    client.messages_to_send()
+    client.receive_message(_request(0), 0.04)
+    client.receive_message(_request(1), 0.08)
+    client.messages_to_send()
+    deadline = client.next_deadline()
+    assert deadline is not None
+    client.handle_timer(deadline)
+    assert [m.seq for m in client.messages_to_send()] == [1]  # the last item again
+    client.receive_message(_ack(MavMissionResult.ERROR), deadline + 0.04)
+    event = client.next_event()
+    assert isinstance(event, TransferFailed) and event.maybe_accepted
+    assert event.result == MavMissionResult.ERROR and "may have the mission" in event.detail
+
+
+def test_an_error_ack_before_any_repeat_is_still_a_refusal() -> None:
+    client = make_client()
+    client.start_upload(sample_items(2), 0.0)
+    client.messages_to_send()
+    client.receive_message(_request(0), 0.04)
+    client.receive_message(_request(1), 0.08)
+    client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
+    event = client.next_event()
+    assert isinstance(event, TransferFailed) and event.reason is FailureReason.ERROR_ACK
+    assert not event.maybe_accepted
