@@ -10,7 +10,8 @@ MAV_MISSION_UNSUPPORTED) and the current item. A GCS drives it:
   MISSION_ACK. An item that does not arrive within ``item_timeout_s`` is requested again, up to
   ``retries`` times, then the upload ends with MAV_MISSION_OPERATION_CANCELLED. An out-of-sequence
   item is ignored and the expected one requested again. An unsupported frame or command ends the
-  upload with an error ACK. If our final ACK was lost, the GCS re-sends the last item: we ACK again.
+  upload with an error ACK. If our final ACK was lost, the GCS re-sends the last item: ``px4`` ACKs
+  again; ``ardupilot`` answers MAV_MISSION_ERROR, as ArduPilot does for any item while not receiving.
   ``px4`` uploads are atomic (the old mission stays until the new one is complete); ``ardupilot``
   writes items as they arrive, so a failed upload leaves a mix, as ArduPilot does.
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT; every MISSION_REQUEST(_INT) is answered with
@@ -366,9 +367,14 @@ class MissionServer:
             return
         up = self._upload
         if up is None:
+            if self.flavour is Flavour.ARDUPILOT:
+                # GCS_MAVLINK::handle_mission_item: an item while not receiving is answered
+                # MAV_MISSION_ERROR, a repeated last item after a lost ACK included.
+                self._ack(peer, MavMissionResult.MAV_MISSION_ERROR)
+                return
             last = self._last_accepted
             if last is not None and last[0] == peer and msg.seq == last[1] - 1:
-                # Our ACK was lost.
+                # Our ACK was lost (PX4 acknowledges the repeated last item again).
                 self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, opaque_id=self.opaque_id)
             return
         if peer != up.peer:

@@ -407,7 +407,7 @@ class MissionClient:
         self._upload: tuple[MissionItem, ...] = ()
         self._sent_seqs: set[int] = set()
         self._last_sent_seq: int | None = None
-        self._repeated_last = False  # the last item was offered again (final ACK lost?)
+        self._repeated_item = False  # some item went out more than once
         self._reply_to = target_component
         self._download_count = 0
         self._downloaded: list[MissionItem] = []
@@ -461,7 +461,7 @@ class MissionClient:
         self._upload = items
         self._sent_seqs = set()
         self._last_sent_seq = None
-        self._repeated_last = False
+        self._repeated_item = False
         self._send_count()
         self._await_reply(now_s)
 
@@ -564,7 +564,7 @@ class MissionClient:
             # maybe_accepted and the caller reads back); MAVSDK ignores it.
             if self._all_items_sent():
                 self._outbox.append(self._item_message(len(self._upload) - 1))
-                self._repeated_last = True
+                self._repeated_item = True
                 self._resend_wait(now_s)
             else:
                 self._deadline = now_s + self.config.timeout_s
@@ -625,6 +625,7 @@ class MissionClient:
         if resent:
             self._retries += 1  # the vehicle lost our item (or we lost its first request)
             self._probe_s = None
+            self._repeated_item = True
         else:
             self._sample(now_s)
             self._made_progress(now_s)
@@ -661,17 +662,19 @@ class MissionClient:
         if result == MavMissionResult.INVALID_SEQUENCE:
             self._retries += 1  # ArduPilot: out-of-order item, it keeps requesting
             return
-        if self._repeated_last and self._all_items_sent():
-            # Our final ACK was lost and we offered the last item again: ArduPilot answers an
-            # item outside an upload with MAV_MISSION_ERROR. The vehicle's upload has ended —
-            # accepted or refused, its lost ACK said which: read the mission back to know.
+        if (result == MavMissionResult.ERROR and self._repeated_item
+                and self._all_items_sent()):
+            # An item went out twice (a re-request answered, or the last one offered again
+            # after the final ACK was lost), and ArduPilot answers an item that arrives after
+            # its upload ended with MAV_MISSION_ERROR. So this may be the answer to a copy, not
+            # a refusal: the upload ended, and its own ACK (maybe lost) said how. Read back.
             self._fail(
                 now_s,
                 FailureReason.TIMEOUT,
                 Fault.REMOTE,
                 _result_or_int(result),
-                "no MISSION_ACK for the last item; the vehicle answered it again with "
-                f"{_result_name(result)}, so its upload had ended (it may have the mission)",
+                f"{_result_name(result)} after every item went out, one of them twice: the "
+                "answer to a copy arriving after the upload ended (it may have the mission)",
             )
             return
         self._fail(
