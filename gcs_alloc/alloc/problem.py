@@ -57,6 +57,58 @@ def psd_sqrt(cov: FloatArray) -> FloatArray:
     return (v * np.sqrt(w)) @ v.T
 
 
+def _psd_sqrt_stack(covs: FloatArray) -> FloatArray:
+    """:func:`psd_sqrt` of each matrix of a (k, d, d) stack, in one LAPACK batch (bit for bit
+    the same as one call per matrix)."""
+    w, v = np.linalg.eigh(covs)
+    w = np.clip(w, 0.0, None)
+    out: FloatArray = (v * np.sqrt(w)[..., None, :]) @ np.swapaxes(v, -1, -2)
+    return out
+
+
+def _check_covariances(raws: Sequence[ArrayLike], dim: int, whats: Sequence[str]) -> FloatArray:
+    """:func:`_check_covariance` of many at once (a (k, d, d) stack, read-only), with the same
+    numbers and the same error for the first bad one: the checks are vectorised, the few
+    covariances that need clipping are repaired one by one."""
+    covs = []
+    for raw, what in zip(raws, whats, strict=True):
+        try:
+            cov = np.array(raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            break  # _check_covariance below names it, after the ones before it are checked
+        if cov.shape != (dim, dim):
+            break
+        covs.append(cov)
+    k = len(covs)
+    if k:
+        c = np.stack(covs)
+        ct = np.swapaxes(c, -1, -2)
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(c).all(axis=(1, 2))
+            scale = np.maximum(1.0, np.abs(c).max(axis=(1, 2)))
+            asym = np.abs(c - ct).max(axis=(1, 2))
+            bad = ~finite | (asym > PSD_RTOL * scale)
+        c = 0.5 * (c + ct)
+        w = v = None
+        if not bad.any():
+            w, v = np.linalg.eigh(c)
+            bad = w[:, 0] < -PSD_RTOL * np.maximum(1.0, np.abs(w).max(axis=1))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            _check_covariance(raws[i], dim, whats[i])  # raises with the exact message
+            raise AssertionError("unreachable: the vectorised check disagrees")  # pragma: no cover
+        assert w is not None and v is not None
+        for i in np.flatnonzero(w[:, 0] < 0.0):
+            fixed = (v[i] * np.clip(w[i], 0.0, None)) @ v[i].T
+            c[i] = 0.5 * (fixed + fixed.T)
+    if k < len(raws):
+        _check_covariance(raws[k], dim, whats[k])  # raises: not numeric, or the wrong shape
+        raise AssertionError("unreachable: covariance accepted on its own")  # pragma: no cover
+    out = c if k else np.zeros((0, dim, dim))
+    out.setflags(write=False)
+    return out
+
+
 def _check_covariance(raw: ArrayLike, dim: int, what: str) -> FloatArray:
     try:
         cov = np.array(raw, dtype=np.float64)
@@ -202,13 +254,13 @@ class Problem:
             if p.shape[0] != dim:
                 raise InputError(f"task {t.id!r}: position_m is {p.shape[0]}-D, vehicles are {dim}-D")
 
-        v_cov = [_check_covariance(v.covariance_m2, dim, f"vehicle {v.id!r}") for v in vehicles]
-        t_cov = [
-            np.zeros((dim, dim))
-            if t.covariance_m2 is None
-            else _check_covariance(t.covariance_m2, dim, f"task {t.id!r}")
-            for t in tasks
-        ]
+        vc = np.array(_check_covariances([v.covariance_m2 for v in vehicles], dim,
+                                         [f"vehicle {v.id!r}" for v in vehicles]))
+        uncertain = [j for j, t in enumerate(tasks) if t.covariance_m2 is not None]
+        tc = np.zeros((len(tasks), dim, dim))
+        if uncertain:
+            tc[uncertain] = _check_covariances([tasks[j].covariance_m2 for j in uncertain], dim,
+                                               [f"task {tasks[j].id!r}" for j in uncertain])
         speeds = []
         for v in vehicles:
             if v.speed_m_s is None:
@@ -233,8 +285,6 @@ class Problem:
             a.setflags(write=False)
             return a
 
-        vc = np.stack(v_cov)
-        tc = np.stack(t_cov)
         joint = joint_sqrt = None
         if joint_covariance_m2 is not None:
             size = dim * len(vehicles)
@@ -256,8 +306,8 @@ class Problem:
             task_uncertain=frozen(np.any(tc != 0.0, axis=(1, 2))),
             forbidden=frozen(mask),
             speed_m_s=frozen(np.array(speeds)),
-            vehicle_sqrt_m=frozen(np.stack([psd_sqrt(c) for c in vc])),
-            task_sqrt_m=frozen(np.stack([psd_sqrt(c) for c in tc])),
+            vehicle_sqrt_m=frozen(_psd_sqrt_stack(vc)),
+            task_sqrt_m=frozen(_psd_sqrt_stack(tc)),
             joint_cov_m2=joint,
             joint_sqrt_m=joint_sqrt,
         )
