@@ -20,6 +20,7 @@ the one SciPy uses), returning u and v as well.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
@@ -287,8 +288,13 @@ class RowRepair:
         Returns the number of Dijkstra steps taken (a measure of the work).
         """
         n = self._rt.shape[0]
-        kernel = _repair_parallel if len(owners) * n >= PARALLEL_MIN_WORK else _repair_serial
-        return int(kernel(self._rt, self._v, self._col4row, self._row4col,
-                          np.ascontiguousarray(owners, dtype=np.int64),
-                          np.ascontiguousarray(new_rows, dtype=np.float64),
-                          np.ascontiguousarray(point_index, dtype=np.int64), out, m_out, n_real))
+        args = (self._rt, self._v, self._col4row, self._row4col,
+                np.ascontiguousarray(owners, dtype=np.int64),
+                np.ascontiguousarray(new_rows, dtype=np.float64),
+                np.ascontiguousarray(point_index, dtype=np.int64), out, m_out, n_real)
+        if len(owners) * n < PARALLEL_MIN_WORK:
+            return int(_repair_serial(*args))
+        # One vehicle at a time to whichever thread is free: their trees differ a lot in size,
+        # and equal static shares left one thread waiting (0.93 -> 0.87 s at m = 1000, 3-D).
+        with numba.parallel_chunksize(1):
+            return int(_repair_parallel(*args))

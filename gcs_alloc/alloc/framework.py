@@ -65,18 +65,21 @@ def _accumulate(problem: Problem, assignments: IntArray, wm: FloatArray,
     """
     m, n = problem.m, problem.n
     base = assignments[0]
+    rows0 = np.flatnonzero(base >= 0)
+    # The changed (point, row) pairs, found once for both weightings.
+    kk, rr = np.nonzero(assignments != base[None, :])
+    new = assignments[kk, rr]
+    old = base[rr]
+    keep_new = new >= 0
+    keep_old = old >= 0
+    cell_new, k_new = rr[keep_new] * n + new[keep_new], kk[keep_new]
+    cell_old, k_old = rr[keep_old] * n + old[keep_old], kk[keep_old]
 
     def weighted(w: FloatArray) -> FloatArray:
         g = np.zeros(m * n)
-        rows0 = np.flatnonzero(base >= 0)
         g[rows0 * n + base[rows0]] = float(w.sum())
-        kk, rr = np.nonzero(assignments != base[None, :])
-        new = assignments[kk, rr]
-        old = base[rr]
-        keep_new = new >= 0
-        keep_old = old >= 0
-        g += np.bincount(rr[keep_new] * n + new[keep_new], weights=w[kk[keep_new]], minlength=m * n)
-        g -= np.bincount(rr[keep_old] * n + old[keep_old], weights=w[kk[keep_old]], minlength=m * n)
+        g += np.bincount(cell_new, weights=w[k_new], minlength=m * n)
+        g -= np.bincount(cell_old, weights=w[k_old], minlength=m * n)
         return g.reshape(m, n)
 
     gamma_s = weighted(wm)
