@@ -232,9 +232,18 @@ def test_downlink_loss_and_silence_through_the_api(gcs):
                         faults=VehicleFaults(downlink=LinkFaults(loss_probability=0.5)))
     with Fleet.start(cfg) as fleet:
         gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT")
-        n = sum(1 for m in gcs.collect(1.0) if m.get_type() == "GLOBAL_POSITION_INT")
-        assert 30 <= n <= 70  # 100 sent at 100 Hz, half lost
         v = fleet.vehicle(1)
+        before = v.counters()
+        got = gcs.collect(1.0)
+        after = v.counters()
+        # ~100 sent at 100 Hz (fewer if a loaded machine makes the fleet skip periods), half lost:
+        # judged against what the vehicle says it sent and dropped, not against the clock.
+        sent = after["sent"] - before["sent"]  # datagrams that left the fault model
+        dropped = after["downlink_dropped"] - before["downlink_dropped"]
+        assert sent + dropped >= 40
+        assert 0.3 <= dropped / (sent + dropped) <= 0.7
+        assert abs(len(got) - sent) <= 5  # every one not dropped arrived (± those in flight)
+        assert sum(1 for m in got if m.get_type() == "GLOBAL_POSITION_INT") >= 0.8 * sent
         v.set_faults(VehicleFaults())
         v.silence(duration_s=1.0)
         t0 = time.monotonic()
