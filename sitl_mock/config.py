@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +100,12 @@ class LinkFaults:
     @property
     def is_clean(self) -> bool:
         return self == LinkFaults()
+
+    def with_silence(self, window: SilenceWindow, now_s: float) -> LinkFaults:
+        """These faults plus ``window``; windows already over at ``now_s`` are dropped, so a
+        link silenced again and again (a soak's churn) keeps only the windows that still matter."""
+        kept = tuple(w for w in self.silences if w.end_s is None or w.end_s > now_s)
+        return replace(self, silences=(*kept, window))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

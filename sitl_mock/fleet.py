@@ -157,9 +157,8 @@ class VehicleHandle:
             f = self._slot.core.faults
             new = replace(
                 f,
-                uplink=replace(f.uplink, silences=f.uplink.silences + (window,)) if uplink else f.uplink,
-                downlink=replace(f.downlink, silences=f.downlink.silences + (window,))
-                if downlink else f.downlink)
+                uplink=f.uplink.with_silence(window, now) if uplink else f.uplink,
+                downlink=f.downlink.with_silence(window, now) if downlink else f.downlink)
         self.set_faults(new)
 
     def counters(self) -> dict[str, int]:

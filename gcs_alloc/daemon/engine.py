@@ -29,7 +29,7 @@ It must not read clocks, touch sockets or MAVLink: times come in as ``now_s`` (m
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
@@ -125,6 +125,17 @@ class EngineDecision:
     pinned: Mapping[int, str] = field(default_factory=dict)
     #: The Problem the core solved (None when nothing was free): what the log records for replay.
     problem: Problem | None = None
+    #: True for a copy from :meth:`summary`: ``decision``, ``problem`` and the solved inputs were
+    #: dropped (None / empty), not "nothing was free".
+    summarised: bool = False
+
+    def summary(self) -> EngineDecision:
+        """This decision without the core's matrices, the Problem and the solved inputs: what a
+        history of many decisions keeps (the MCAP log has them in full). In full a decision
+        grows with vehicles × tasks (~107 KiB at 48 × 40, ~1.6 MB at 200 × 200); the summary
+        keeps the plan, the changes, the costs and the table (~9 KiB at 48 × 40)."""
+        return replace(self, decision=None, problem=None, solved_vehicles=(), solved_tasks=(),
+                       summarised=True)
 
     def table(self) -> str:
         """The compact table an operator reads: vehicle → task, cost, confidence, source."""

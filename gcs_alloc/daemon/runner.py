@@ -380,8 +380,10 @@ class Daemon:
         self._last_status_s = -math.inf
         self._last_heartbeat_s = -math.inf
         self.last_decision: EngineDecision | None = None
-        #: The most recent decisions (the log has them all): bounded, so a daemon that runs for
-        #: days does not grow with every decision.
+        #: The most recent decisions as summaries (``EngineDecision.summary``: no matrices; the
+        #: log has them all in full, ``last_decision`` is the latest in full): bounded in number
+        #: and in size, so a daemon that runs for days does not grow with every decision (256
+        #: full ones were ~27 MiB at 48 vehicles × 40 tasks, ~400 MiB at 200 × 200).
         self.decisions: collections.deque[EngineDecision] = collections.deque(maxlen=256)
         self._stop: asyncio.Event | None = None
         # Set to tick at once (see the module docstring); the vehicles eligible at the last tick.
@@ -800,7 +802,7 @@ class Daemon:
             _freeze_heap()  # what the first decision loaded (compiled kernels, caches) stays
         self.stats.decisions += 1
         self.last_decision = out
-        self.decisions.append(out)
+        self.decisions.append(out.summary())
         self._log_decision(out, vehicles, now, previous_plan)
         log.info("decision %d (%s):\n%s", self._decision_id, reason, out.table())
         for sysid, (old, new) in sorted(out.changes.items()):

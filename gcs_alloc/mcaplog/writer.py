@@ -21,6 +21,20 @@ without summary whose complete chunks are readable by the non-seeking stream rea
 ``flush_interval_s`` (checked on every write and on :meth:`poll`) and every
 ``flush_every_messages`` messages; what a SIGKILL loses is at most what came after the last flush.
 ``fsync=True`` adds ``os.fsync`` to each flush, for power loss rather than process death.
+
+Memory: mcap's Writer keeps, for the summary that ``finish()`` writes, one ``ChunkIndex``
+dataclass per chunk written (with a dict of message-index offsets, one entry per channel in the
+chunk): ~0.5 kB for a chunk of one channel, ~2.3 kB for one of 26 (2.5 kB on average in the
+soak), never released until ``finish``. Flushing often (the daemon flushes after every decision
+and every upload result: ~3 chunks/s in the 50-vehicle soak) makes many chunks, so the daemon
+grew by ~29 MiB/h from this alone. This
+writer swaps that list for :class:`PackedChunkIndexes`, which serialises each index at once into
+the exact bytes ``finish()`` writes (77 + 10 per channel bytes: ~90 B for one channel, ~340 B
+for 26) and keeps at most ``chunk_index_memory_cap_bytes`` (1 MiB) of them in memory; the rest
+waits in an anonymous temporary file (one descriptor per part, from the first spill) until
+``finish()``. The file is byte-for-byte the same. The summary itself still grows with the number
+of chunks (``finish()`` builds it in memory once); rotate the log into parts
+(``RotatingLogWriter``, ``log_max_bytes`` / ``log_max_age_s``) for runs of days.
 """
 
 from __future__ import annotations
@@ -30,13 +44,16 @@ import binascii
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping
+import tempfile
+from collections.abc import Iterable, Iterator, Mapping
 from datetime import UTC, datetime
 from enum import Enum
 from pathlib import Path
 from typing import IO, Any, Final
 
 import numpy as np
+from mcap.data_stream import RecordBuilder
+from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 
 from gcs_alloc.errors import InputError
@@ -55,6 +72,7 @@ from gcs_alloc.mcaplog.topics import (
 __all__ = [
     "Compression",
     "McapLogWriter",
+    "PackedChunkIndexes",
     "WriterState",
     "default_run_name",
     "encode_json",
@@ -62,6 +80,113 @@ __all__ = [
 ]
 
 _MAX_SUFFIX: Final = 9999
+
+#: Chunk-index bytes a log part keeps in memory before moving them to a temporary file (~3000
+#: chunks of the daemon's log, where a chunk index is ~350 B).
+CHUNK_INDEX_MEMORY_CAP_BYTES: Final = 1024 * 1024
+
+#: mcap 1.6.0's ``Writer`` keeps its chunk indexes in this (name-mangled) attribute.
+_WRITER_CHUNK_INDEXES: Final = "_Writer__chunk_indices"
+
+
+class _RawRecords:
+    """Already serialised summary records; ``write`` appends them as they are."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.write(self._data)
+
+
+class PackedChunkIndexes:
+    """Stands in for mcap ``Writer``'s list of ``ChunkIndex`` records, in bounded memory.
+
+    ``Writer`` only appends to that list (once per chunk) and, in ``finish()``, iterates it
+    calling ``record.write(summary_builder)``. Here each index is serialised when appended (the
+    bytes it would write in ``finish``) into one ``bytearray``; once that holds
+    ``memory_cap_bytes`` it is moved to an anonymous temporary file (created on the first spill,
+    unlinked at once, closed by :meth:`close`: one file descriptor per log part from then on).
+    Iteration gives a single record that writes them all, so the summary is byte-for-byte what
+    the list would have given.
+
+    Parameters
+    ----------
+    memory_cap_bytes
+        Most bytes kept in memory (about ``memory_cap_bytes / 350`` chunks of the daemon's log).
+    """
+
+    __slots__ = ("_buf", "_count", "_spill", "_spilled_bytes", "_cap")
+
+    def __init__(self, memory_cap_bytes: int = CHUNK_INDEX_MEMORY_CAP_BYTES) -> None:
+        if isinstance(memory_cap_bytes, bool) or memory_cap_bytes < 1:
+            raise InputError(f"memory_cap_bytes must be >= 1, got {memory_cap_bytes!r}")
+        self._cap = int(memory_cap_bytes)
+        self._buf = bytearray()
+        self._count = 0
+        self._spill: IO[bytes] | None = None
+        self._spilled_bytes = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._buf += builder.end()
+        self._count += 1
+        if len(self._buf) >= self._cap:
+            if self._spill is None:
+                self._spill = tempfile.TemporaryFile(prefix="gcs-alloc-chunk-index-")  # noqa: SIM115
+            self._spill.write(self._buf)
+            self._spilled_bytes += len(self._buf)
+            self._buf = bytearray()  # a new one: clearing would keep the old capacity
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self) -> Iterator[_RawRecords]:
+        if self._spill is not None:
+            self._spill.flush()
+            self._spill.seek(0)
+            data = self._spill.read()
+            self._spill.seek(0, os.SEEK_END)
+            yield _RawRecords(data + self._buf)
+        elif self._buf:
+            yield _RawRecords(bytes(self._buf))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of records held, in memory and spilled (= the summary's chunk-index group)."""
+        return self._spilled_bytes + len(self._buf)
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes of records held in memory (at most ``memory_cap_bytes``)."""
+        return len(self._buf)
+
+    @property
+    def spilled(self) -> bool:
+        """Whether a temporary file holds part of the records."""
+        return self._spill is not None
+
+    def close(self) -> None:
+        """Close the temporary file, if any (after ``finish()``; the records are then gone)."""
+        if self._spill is not None:
+            self._spill.close()
+            self._spill = None
+
+
+def _pack_chunk_indexes(writer: Writer, memory_cap_bytes: int) -> PackedChunkIndexes | None:
+    """Swap ``writer``'s chunk-index list for a :class:`PackedChunkIndexes` (before any chunk).
+
+    None, leaving the writer as it was, if this mcap version keeps them elsewhere.
+    """
+    held = getattr(writer, _WRITER_CHUNK_INDEXES, None)
+    if not isinstance(held, list) or held:
+        return None
+    packed = PackedChunkIndexes(memory_cap_bytes)
+    setattr(writer, _WRITER_CHUNK_INDEXES, packed)
+    return packed
 
 
 class Compression(Enum):
@@ -171,6 +296,9 @@ class McapLogWriter:
         Chunk compression; ``os.fsync`` after each flush.
     metadata
         Extra string key/values stored in the ``gcs_alloc`` metadata record.
+    chunk_index_memory_cap_bytes
+        Most bytes of the summary's chunk index kept in memory; beyond that they wait in an
+        anonymous temporary file until :meth:`finish` (see :class:`PackedChunkIndexes`).
 
     Examples
     --------
@@ -199,6 +327,7 @@ class McapLogWriter:
         compression: Compression = Compression.ZSTD,
         fsync: bool = False,
         metadata: Mapping[str, str] | None = None,
+        chunk_index_memory_cap_bytes: int = CHUNK_INDEX_MEMORY_CAP_BYTES,
     ) -> None:
         if not (math.isfinite(flush_interval_s) and flush_interval_s > 0):
             raise InputError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
@@ -206,6 +335,10 @@ class McapLogWriter:
             raise InputError(f"flush_every_messages must be >= 1, got {flush_every_messages!r}")
         if chunk_size_bytes < 1:
             raise InputError(f"chunk_size_bytes must be >= 1, got {chunk_size_bytes!r}")
+        if isinstance(chunk_index_memory_cap_bytes, bool) or chunk_index_memory_cap_bytes < 1:
+            raise InputError("chunk_index_memory_cap_bytes must be >= 1, got "
+                             f"{chunk_index_memory_cap_bytes!r}")
+        self._chunk_index_cap = int(chunk_index_memory_cap_bytes)
         self._output = output
         self._path: Path | None = None if not isinstance(output, Path | str) else Path(output)
         self._software_version = software_version
@@ -221,6 +354,7 @@ class McapLogWriter:
         self._stream: IO[bytes] | None = None
         self._owns_stream = False
         self._writer: Writer | None = None
+        self._chunk_indexes: PackedChunkIndexes | None = None
         self._state = WriterState.NEW
         self._schema_ids: dict[str, tuple[int, bytes]] = {}
         self._channels: dict[str, tuple[int, Topic]] = {}
@@ -273,6 +407,23 @@ class McapLogWriter:
         """Raw records refused because they held a SETUP_SIGNING packet."""
         return self._dropped_signing
 
+    @property
+    def chunk_index_bytes(self) -> int | None:
+        """Bytes held for the summary's chunk index (grows ~80-600 B per chunk written);
+        None if this mcap version's Writer could not be given :class:`PackedChunkIndexes`."""
+        return None if self._chunk_indexes is None else self._chunk_indexes.nbytes
+
+    @property
+    def chunk_index_memory_bytes(self) -> int | None:
+        """Of :attr:`chunk_index_bytes`, those in memory (at most the cap; the rest is in a
+        temporary file); None as for :attr:`chunk_index_bytes`."""
+        return None if self._chunk_indexes is None else self._chunk_indexes.memory_bytes
+
+    @property
+    def chunks_written(self) -> int | None:
+        """Chunks written so far (None as for :attr:`chunk_index_bytes`)."""
+        return None if self._chunk_indexes is None else len(self._chunk_indexes)
+
     def topics(self) -> list[Topic]:
         """The topics registered so far, in registration order."""
         return [t for _, t in self._channels.values()]
@@ -304,6 +455,7 @@ class McapLogWriter:
             chunk_size=self._chunk_size,
             compression=self._compression.value,
         )
+        self._chunk_indexes = _pack_chunk_indexes(self._writer, self._chunk_index_cap)
         self._writer.start(profile="", library=f"gcs-alloc {self._software_version}")
         meta = {
             **self._metadata,
@@ -487,6 +639,8 @@ class McapLogWriter:
         writer = self._require(WriterState.STARTED, "finish")
         _check_now(now_s)
         writer.finish()  # type: ignore[no-untyped-call]
+        if self._chunk_indexes is not None:
+            self._chunk_indexes.close()
         self._state = WriterState.FINISHED
         self._pending = 0
         self._flush_stream()
@@ -497,6 +651,8 @@ class McapLogWriter:
         """Close the file without a summary (as a crash would); for tests and emergencies."""
         if self._owns_stream and self._stream is not None and not self._stream.closed:
             self._stream.close()
+        if self._chunk_indexes is not None:
+            self._chunk_indexes.close()
         self._state = WriterState.FINISHED
 
     def __enter__(self) -> McapLogWriter:

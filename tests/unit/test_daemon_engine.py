@@ -110,3 +110,19 @@ def test_more_vehicles_than_tasks_leaves_the_far_one_idle():
 def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="min_improvement"):
         EngineConfig(min_improvement=1.5)
+
+
+def test_a_decision_summary_keeps_what_an_operator_reads_and_drops_the_matrices():
+    import pickle
+
+    rng = np.random.default_rng(3)
+    tasks = [task(f"T{j}", *rng.uniform(-200, 200, 2)) for j in range(40)]
+    e = AllocationEngine(EngineConfig(min_dwell_s=0.0), tasks)
+    out = e.decide(0.0, [veh(i + 1, *rng.uniform(-200, 200, 2)) for i in range(40)], "first")
+    s = out.summary()
+    assert out.decision is not None and out.problem is not None and not out.summarised
+    assert s.summarised and s.decision is None and s.problem is None and s.solved_vehicles == ()
+    assert (s.plan, s.changes, s.candidate_cost, s.table()) == (out.plan, out.changes,
+                                                               out.candidate_cost, out.table())
+    # The whole point: a history of summaries does not grow with vehicles × tasks.
+    assert len(pickle.dumps(s)) * 5 < len(pickle.dumps(out))
