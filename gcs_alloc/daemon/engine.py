@@ -267,6 +267,66 @@ def classify_flight_mode(*, autopilot: int, base_mode: int, custom_mode: int) ->
                           mode_class=ModeClass.UNKNOWN)
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class HysteresisVerdict:
+    """What the hysteresis made of a candidate: ``plan`` is the free vehicles' plan applied."""
+
+    kept_incumbent: bool
+    incumbent_cost: float | None
+    candidate_cost: float
+    plan: dict[str, str]
+
+
+def hysteresis(decision: Decision, incumbent: Mapping[str, str],
+               min_improvement: float) -> HysteresisVerdict:
+    """Keep the incumbent (the free vehicles' previous pairs, vehicle id → task id) unless the
+    core's candidate is cheaper by more than ``min_improvement``. An incumbent that covers fewer
+    pairs than the candidate (a vehicle left, a task appeared) is first extended at least
+    expected cost over the vehicles and tasks it leaves free, and that is what is compared.
+
+    The engine decides with it and ``gcs-alloc replay`` re-derives with it: one rule.
+    """
+    cand = {vid: tid for vid, tid in decision.assignment.items() if tid is not None}
+    cand_cost = decision.total_expected_cost
+    complete = len(incumbent) == len(cand)
+    vi = {vid: i for i, vid in enumerate(decision.vehicle_ids)}
+    ti = {tid: j for j, tid in enumerate(decision.task_ids)}
+    inc = dict(incumbent)
+    if inc and not complete:
+        inc = _extend(inc, decision, vi, ti)
+    if inc and len(inc) == len(cand):
+        inc_cost = float(sum(decision.expected_cost[vi[v], ti[t]] for v, t in inc.items()))
+        if not cand_cost < inc_cost * (1.0 - min_improvement):
+            return HysteresisVerdict(kept_incumbent=complete or inc != cand,
+                                     incumbent_cost=inc_cost, candidate_cost=cand_cost, plan=inc)
+        return HysteresisVerdict(kept_incumbent=False, incumbent_cost=inc_cost,
+                                 candidate_cost=cand_cost, plan=cand)
+    return HysteresisVerdict(kept_incumbent=False, incumbent_cost=None, candidate_cost=cand_cost,
+                             plan=cand)
+
+
+def _extend(incumbent: Mapping[str, str], decision: Decision, vi: Mapping[str, int],
+            ti: Mapping[str, int]) -> dict[str, str]:
+    """``incumbent`` plus the cheapest (expected cost) assignment of the vehicles and tasks it
+    leaves free; pairs with a non-finite cost are left out."""
+    rows = [i for vid, i in vi.items() if vid not in incumbent]
+    taken = set(incumbent.values())
+    cols = [j for tid, j in ti.items() if tid not in taken]
+    out = dict(incumbent)
+    if not rows or not cols:
+        return out
+    sub = decision.expected_cost[np.ix_(rows, cols)]
+    finite = np.isfinite(sub)
+    if not finite.any():
+        return out
+    big = (np.abs(sub[finite]).max() + 1.0) * (sub.size + 1)
+    r, c = linear_sum_assignment(np.where(finite, sub, big))
+    for a, b in zip(r, c, strict=True):
+        if finite[a, b]:
+            out[decision.vehicle_ids[rows[a]]] = decision.task_ids[cols[b]]
+    return out
+
+
 class AllocationEngine:
     """Plan state across decisions. Not thread-safe; one per daemon."""
 
@@ -405,22 +465,11 @@ class AllocationEngine:
         new_plan = dict(pinned)
         if free_vehicles and free_tasks:
             decision = self._solve(free_vehicles, free_tasks)
-            cand = {int(vid): tid for vid, tid in decision.assignment.items() if tid is not None}
-            incumbent = {vid: tid for vid, tid in valid.items() if vid not in pinned}
-            complete = len(incumbent) == len(cand)
-            vi = {vid: i for i, vid in enumerate(decision.vehicle_ids)}
-            ti = {tid: j for j, tid in enumerate(decision.task_ids)}
-            cand_cost = decision.total_expected_cost
-            if incumbent and not complete:
-                # Keep what is there, fill the gaps at least expected cost; compare that.
-                incumbent = self._extend(incumbent, decision, vi, ti)
-            if incumbent and len(incumbent) == len(cand):
-                inc_cost = float(sum(decision.expected_cost[vi[str(v)], ti[t]]
-                                     for v, t in incumbent.items()))
-                if not cand_cost < inc_cost * (1.0 - cfg.min_improvement):
-                    kept = complete or incumbent != cand
-                    cand = incumbent
-            new_plan.update(cand)
+            incumbent = {str(vid): tid for vid, tid in valid.items() if vid not in pinned}
+            verdict = hysteresis(decision, incumbent, cfg.min_improvement)
+            kept, inc_cost, cand_cost = (verdict.kept_incumbent, verdict.incumbent_cost,
+                                         verdict.candidate_cost)
+            new_plan.update({int(vid): tid for vid, tid in verdict.plan.items()})
         self._plan = new_plan
         changes: dict[int, tuple[str | None, str | None]] = {}
         for vid in set(before) | set(new_plan) | set(by_id):
@@ -437,28 +486,6 @@ class AllocationEngine:
                               solved_tasks=tuple(free_tasks) if decision else (),
                               pinned=dict(pinned),
                               problem=self._last_problem if decision is not None else None)
-
-    @staticmethod
-    def _extend(incumbent: Mapping[int, str], decision: Decision, vi: Mapping[str, int],
-                ti: Mapping[str, int]) -> dict[int, str]:
-        """``incumbent`` plus the cheapest (expected cost) assignment of the vehicles and tasks
-        it leaves free; pairs with a non-finite cost are left out."""
-        rows = [i for vid, i in vi.items() if int(vid) not in incumbent]
-        taken = set(incumbent.values())
-        cols = [j for tid, j in ti.items() if tid not in taken]
-        out = dict(incumbent)
-        if not rows or not cols:
-            return out
-        sub = decision.expected_cost[np.ix_(rows, cols)]
-        finite = np.isfinite(sub)
-        if not finite.any():
-            return out
-        big = (np.abs(sub[finite]).max() + 1.0) * (sub.size + 1)
-        r, c = linear_sum_assignment(np.where(finite, sub, big))
-        for a, b in zip(r, c, strict=True):
-            if finite[a, b]:
-                out[int(decision.vehicle_ids[rows[a]])] = decision.task_ids[cols[b]]
-        return out
 
     def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec]) -> Decision:
         d = 2 if self._config.horizontal else 3

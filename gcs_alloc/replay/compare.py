@@ -25,6 +25,7 @@ import numpy as np
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.policies import POLICIES, solve
 from gcs_alloc.alloc.problem import FloatArray
+from gcs_alloc.daemon.engine import hysteresis
 from gcs_alloc.errors import GcsAllocError, InputError
 from gcs_alloc.mcaplog.records import AllocationInput, LoggedDecision
 
@@ -245,20 +246,6 @@ def compare_core(logged: Decision, replayed: Decision, tolerance: float,
     return worst
 
 
-def _hysteresis(replayed: Decision, incumbent: Mapping[str, str], min_improvement: float
-                ) -> tuple[bool, float | None, float, dict[str, str]]:
-    """The engine's verdict (kept, incumbent cost, candidate cost, free vehicles' plan)."""
-    cand = {vid: tid for vid, tid in replayed.assignment.items() if tid is not None}
-    cand_cost = replayed.total_expected_cost
-    if incumbent and len(incumbent) == len(cand):
-        vi = {vid: i for i, vid in enumerate(replayed.vehicle_ids)}
-        ti = {tid: j for j, tid in enumerate(replayed.task_ids)}
-        inc_cost = float(sum(replayed.expected_cost[vi[v], ti[t]] for v, t in incumbent.items()))
-        kept = not cand_cost < inc_cost * (1.0 - min_improvement)
-        return kept, inc_cost, cand_cost, dict(incumbent) if kept else cand
-    return False, None, cand_cost, cand
-
-
 def _compare_number(name: str, logged: float | None, replayed: float | None, tolerance: float,
                     diffs: list[Difference]) -> float:
     if logged is None or replayed is None:
@@ -291,7 +278,9 @@ def _compare_engine(inp: AllocationInput, logged: LoggedDecision, replayed: Deci
                 return float("inf")
         return _compare_number("candidate_cost", logged.candidate_cost,
                                replayed.total_expected_cost, tolerance, diffs)
-    kept, inc_cost, cand_cost, plan = _hysteresis(replayed, inp.incumbent, inp.min_improvement)
+    verdict = hysteresis(replayed, inp.incumbent, inp.min_improvement)
+    kept, inc_cost, cand_cost, plan = (verdict.kept_incumbent, verdict.incumbent_cost,
+                                       verdict.candidate_cost, verdict.plan)
     worst = 0.0
     if kept != logged.kept_incumbent:
         diffs.append(Difference(field="kept_incumbent", logged=logged.kept_incumbent,

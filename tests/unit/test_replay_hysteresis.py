@@ -1,0 +1,62 @@
+"""Replay re-derives the hysteresis with the engine's own rule, extension included.
+
+When a vehicle that held a task leaves and an idle one could take it, the incumbent has fewer
+pairs than the candidate; the engine extends it at least expected cost and compares that. Replay
+used to skip the extension and call such decisions "not kept": 6 of 43 decisions of a 3-minute
+soak log (all "vehicle(s) left") disagreed with the log.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.mcaplog.records import (
+    allocation_input_record,
+    decision_record_from,
+    read_allocation_input,
+    read_decision_record,
+)
+from gcs_alloc.replay.compare import Status, replay_decision
+
+COV = np.diag([4.0, 4.0, 9.0])
+
+
+def veh(sysid: int, x: float, y: float) -> VehicleInput:
+    return VehicleInput(sysid=sysid, mean_enu_m=np.array([x, y, 10.0]), cov_enu_m2=COV,
+                        covariance_source="default")
+
+
+def test_a_kept_incumbent_after_a_vehicle_left_replays_identically():
+    cfg = EngineConfig(min_dwell_s=0.0, min_improvement=0.5)  # a large hysteresis: keep
+    tasks = [TaskSpec(id=t, name=t, enu_m=np.array([x, 0.0, 0.0]))
+             for t, x in (("A", 0.0), ("B", 100.0), ("C", 200.0))]
+    engine = AllocationEngine(cfg, tasks)
+    engine.decide(0.0, [veh(1, 0, 5), veh(2, 100, 5), veh(3, 150, 0)], "first")
+    assert engine.plan == {1: "A", 2: "B", 3: "C"}
+    # Vehicle 4 joins next to C: the hysteresis keeps the (complete) plan, 4 stays idle.
+    joined = engine.decide(1.0, [veh(1, 0, 5), veh(2, 100, 5), veh(3, 150, 0), veh(4, 200, 30)],
+                           "joined")
+    assert joined.kept_incumbent and 4 not in engine.plan
+    previous = engine.plan
+    # Vehicle 2 leaves. Candidate: 3 -> B, 4 -> C. Incumbent {1: A, 3: C}, extended with 4 -> B
+    # (the only pair left), is within 50 % of it: kept, through the extension.
+    left = [veh(1, 0, 5), veh(3, 150, 0), veh(4, 200, 30)]
+    reason = engine.replan_reason(2.0, [v.sysid for v in left])
+    assert reason is not None and "left" in reason
+    out = engine.decide(2.0, left, reason)
+    assert out.kept_incumbent and engine.plan == {1: "A", 3: "C", 4: "B"}
+
+    inp = read_allocation_input(json.loads(json.dumps(allocation_input_record(
+        decision_id=3, now_s=2.0, problem=out.problem, cost_name=cfg.cost,
+        default_speed_m_s=cfg.default_speed_m_s, policy=cfg.policy,
+        policy_config=cfg.policy_config, frame=LocalFrame(lat_deg=47.0, lon_deg=8.0, alt_m=400.0),
+        trigger=reason, vehicle_meta={}, previous_plan=previous,
+        min_improvement=cfg.min_improvement, pinned=out.pinned, fleet=[1, 3, 4],
+        software_version="test"))))
+    logged = read_decision_record(json.loads(json.dumps(decision_record_from(3, out))))
+    got = replay_decision(inp, logged)
+    assert got.status is Status.IDENTICAL, got.differences
