@@ -99,8 +99,11 @@ class RotatingLogWriter:
         part = self._current()
         ok = part.write_raw_telemetry(data, link=link, arrival_monotonic_s=arrival_monotonic_s,
                                       log_time_ns=log_time_ns, now_s=now_s, msg_name=msg_name)
-        for t in part.topics():
-            self._topics.setdefault(t.name, t)
+        if part.topic_count != len(self._topics):
+            # The part registered a topic of its own (the raw-telemetry one, on first use): carry
+            # it to the next parts. Checked by count, not by walking every topic per message.
+            for t in part.topics():
+                self._topics.setdefault(t.name, t)
         return ok
 
     def poll(self, now_s: float) -> bool:

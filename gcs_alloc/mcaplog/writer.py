@@ -428,6 +428,11 @@ class McapLogWriter:
         """The topics registered so far, in registration order."""
         return [t for _, t in self._channels.values()]
 
+    @property
+    def topic_count(self) -> int:
+        """How many topics are registered (cheap: no list is built)."""
+        return len(self._channels)
+
     # --- lifecycle -------------------------------------------------------------------------------
 
     def _require(self, state: WriterState, action: str) -> Writer:
