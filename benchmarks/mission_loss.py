@@ -297,21 +297,23 @@ def _fmt_s(values: Sequence[float], q: float | None) -> str:
     return f"{value:.2f}"
 
 
-def max_of_fleet_ratio(durations: Sequence[float], fleet: int, draws: int = 2000) -> float:
-    """E[max of ``fleet`` independent uploads] / median of one, by a seeded bootstrap over the
-    row's upload times: what 100 uploads at once would take against one alone with no
-    contention at all — the floor of ``benchmarks/uploads.py``'s ratio."""
+def max_of_fleet_ratio(durations: Sequence[float], fleet: int,
+                       draws: int = 5000) -> tuple[float, float]:
+    """E[max of ``fleet`` independent uploads] / median of one, and the share of fleets where
+    that ratio exceeds 5, by a seeded bootstrap over the row's upload times: what 100 uploads at
+    once would take against one alone with no contention at all — the floor of
+    ``benchmarks/uploads.py``'s ratio (issue 6 asks for at most 5×)."""
     d = np.asarray(durations, dtype=np.float64)
-    rng = np.random.default_rng(0)
-    worst = d[rng.integers(0, d.size, size=(draws, fleet))].max(axis=1)
-    return float(worst.mean() / np.median(d))
+    rng = np.random.default_rng(1)
+    ratio = d[rng.integers(0, d.size, size=(draws, fleet))].max(axis=1) / np.median(d)
+    return float(ratio.mean()), float((ratio > 5.0).mean())
 
 
 def table(rows: Sequence[Row], fleet: int = 100) -> list[str]:
     lines = [
         "| flavour | loss both ways | waits | warm-up read | succeeded | timed out, vehicle "
         "holds it | failed | succeeded on a re-ACK | median / p95 / max time (succeeded) | "
-        f"mean retries | max of {fleet} ÷ median |",
+        f"mean retries | max of {fleet} ÷ median (share > 5×) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -322,9 +324,10 @@ def table(rows: Sequence[Row], fleet: int = 100) -> list[str]:
         first_ack_lost = sum(o.kind == "ok" and o.first_ack_lost for o in r.outcomes)
         retries = statistics.mean(o.retries for o in r.outcomes)
         every = [o.duration_s for o in r.outcomes]  # a failed job's time counts: it ends late
+        mean_ratio, above = max_of_fleet_ratio(every, fleet)
         lines.append(f"| {r.flavour} | {100 * r.loss:g}% | {r.waits} | {r.warmup} | {len(ok)} | "
                      f"{held} | {failed} | {first_ack_lost} | {times} | {retries:.2f} | "
-                     f"{max_of_fleet_ratio(every, fleet):.1f}× |")
+                     f"{mean_ratio:.1f}× ({100 * above:.0f}%) |")
     return lines
 
 

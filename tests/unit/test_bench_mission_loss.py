@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "benchmarks" / "mission_loss.py"
 COLUMNS = ("flavour", "loss both ways", "waits", "warm-up read", "succeeded",
            "timed out, vehicle holds it", "failed", "succeeded on a re-ACK",
-           "median / p95 / max time (succeeded)", "mean retries", "max of 100 ÷ median")
+           "median / p95 / max time (succeeded)", "mean retries",
+           "max of 100 ÷ median (share > 5×)")
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
@@ -74,7 +75,7 @@ def test_no_loss_every_upload_succeeds_at_once_whatever_the_waits() -> None:
         assert (r["succeeded"], r["timed out, vehicle holds it"], r["failed"]) == ("20", "0", "0")
         assert r["succeeded on a re-ACK"] == "0"
         assert r["mean retries"] == "0.00"
-        assert r["max of 100 ÷ median"] == "1.0×"  # every upload takes the same time
+        assert r["max of 100 ÷ median (share > 5×)"] == "1.0× (0%)"  # every upload takes the same time
         # COUNT -> request 0, then 8 items each answered: 9 round trips of 2 x 20 ms.
         assert r["median / p95 / max time (succeeded)"] == "0.36 / 0.36 / 0.36 s"
     times = {key(r): r["median / p95 / max time (succeeded)"] for r in rows}
