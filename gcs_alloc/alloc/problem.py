@@ -98,9 +98,9 @@ def _check_covariances(raws: Sequence[ArrayLike], dim: int, whats: Sequence[str]
             _check_covariance(raws[i], dim, whats[i])  # raises with the exact message
             raise AssertionError("unreachable: the vectorised check disagrees")  # pragma: no cover
         assert w is not None and v is not None
-        for i in np.flatnonzero(w[:, 0] < 0.0):
-            fixed = (v[i] * np.clip(w[i], 0.0, None)) @ v[i].T
-            c[i] = 0.5 * (fixed + fixed.T)
+        for neg in np.flatnonzero(w[:, 0] < 0.0):  # clipped one by one, as _check_covariance
+            fixed = (v[neg] * np.clip(w[neg], 0.0, None)) @ v[neg].T
+            c[neg] = 0.5 * (fixed + fixed.T)
     if k < len(raws):
         _check_covariance(raws[k], dim, whats[k])  # raises: not numeric, or the wrong shape
         raise AssertionError("unreachable: covariance accepted on its own")  # pragma: no cover
