@@ -13,14 +13,12 @@ Bounded for CI: ``derandomize=True`` (the same examples every run), no example d
 
 from __future__ import annotations
 
-import json
-import os
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -38,6 +36,8 @@ from gcs_alloc.links import (
 from gcs_alloc.telemetry.registry import VehicleRegistry
 from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey
 
+from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
+
 CORPUS = Path(__file__).resolve().parents[1] / "data" / "fuzz" / "link"
 KEY = SigningKey(bytes(range(7, 39)))
 NOW_UNIX_S = 1_765_000_000.0
@@ -45,27 +45,12 @@ PEER = ("127.0.0.1", 14540)
 HOME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
 LAT_E7, LON_E7 = 473977420, 85455940
 
-FUZZ = settings(
-    max_examples=300,
-    deadline=None,
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
-
+FUZZ = fuzz_settings(300)
 FED: Counter[str] = Counter()
 """Packets (datagrams or stream chunks) fed to a link, by kind of input."""
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _report_counts() -> Any:
-    yield
-    path = os.environ.get("GCS_FUZZ_COUNTS")
-    if path:
-        p = Path(path)
-        old = json.loads(p.read_text()) if p.exists() else {}
-        old.update({f"link.{k}": v for k, v in FED.items()})
-        p.write_text(json.dumps(old, indent=1, sort_keys=True))
+_report_counts = count_reporter("link", FED)
 
 
 # --------------------------------------------------------------------------- frames and links

@@ -18,14 +18,11 @@ from __future__ import annotations
 
 import heapq
 import itertools
-import json
-import os
 from collections import Counter
-from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -40,21 +37,14 @@ from sitl_mock.constants import Flavour
 from sitl_mock.mission import MissionItem as MockItem
 from sitl_mock.mission import MissionServer
 
-FUZZ = settings(max_examples=200, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
+
+FUZZ = fuzz_settings(200)
 FED: Counter[str] = Counter()
 GIVE_UP_S = 600.0  # simulated seconds: far beyond any sane retry budget
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _report_counts() -> Any:
-    yield
-    path = os.environ.get("GCS_FUZZ_COUNTS")
-    if path:
-        p = Path(path)
-        old = json.loads(p.read_text()) if p.exists() else {}
-        old.update({f"mission.{k}": v for k, v in FED.items()})
-        p.write_text(json.dumps(old, indent=1, sort_keys=True))
+_report_counts = count_reporter("mission", FED)
 
 
 class Codec:

@@ -18,9 +18,7 @@ Messages ingested are counted in ``FED`` (written to ``$GCS_FUZZ_COUNTS`` if set
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -28,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -39,32 +37,19 @@ from gcs_alloc.telemetry.propagate import PropagationConfig, propagate
 from gcs_alloc.telemetry.registry import IngestStatus, VehicleRegistry
 from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey, VehicleState
 
+from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
+
 CORPUS = Path(__file__).resolve().parents[1] / "data" / "fuzz" / "telemetry"
 HOME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
 LAT_E7, LON_E7 = 473977420, 85455940
 V1 = VehicleKey(1, 1)
 NAN = math.nan
 
-FUZZ = settings(
-    max_examples=250,
-    deadline=None,
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
-
+FUZZ = fuzz_settings(250)
 FED: Counter[str] = Counter()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _report_counts() -> Any:
-    yield
-    path = os.environ.get("GCS_FUZZ_COUNTS")
-    if path:
-        p = Path(path)
-        old = json.loads(p.read_text()) if p.exists() else {}
-        old.update({f"telemetry.{k}": v for k, v in FED.items()})
-        p.write_text(json.dumps(old, indent=1, sort_keys=True))
+_report_counts = count_reporter("telemetry", FED)
 
 
 class Wire:
