@@ -17,32 +17,6 @@ import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (con
 pytestmark = pytest.mark.integration
 
 
-def task_of_mission(items, tasks) -> str | None:
-    """Which task a vehicle's stored mission goes to (by the coordinates of its waypoints)."""
-    for it in items:
-        for t in tasks:
-            if it.x_int == round(t.lat_deg * 1e7) and it.y_int == round(t.lon_deg * 1e7):
-                return t.id
-    return None
-
-
-def missions_match(fleet, daemon, tasks) -> bool:
-    plan = daemon.engine.plan
-    if not plan or daemon.last_decision is None:
-        return False
-    uploads = daemon.status()["uploads"]
-    for handle in fleet:
-        want = plan.get(handle.system_id)
-        if want is None:
-            continue
-        if task_of_mission(handle.mission_items, tasks) != want:
-            return False
-        up = uploads.get(str(handle.system_id))
-        if up is None or up["task"] != want or not up["verified"]:
-            return False  # read back from the vehicle and compared by meaning
-    return True
-
-
 @pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
 def test_four_vehicles_get_the_missions_of_the_logged_decision(tmp_path: Path, flavour):
     base = harness.free_udp_base(4)
@@ -50,9 +24,10 @@ def test_four_vehicles_get_the_missions_of_the_logged_decision(tmp_path: Path, f
     tasks = harness.tasks_at(cfg.home, [(-10, 25), (10, 25), (-10, -25), (10, -25)])
     with Fleet.start(cfg) as fleet:
         daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path))
-        ok = asyncio.run(harness.run_until(daemon, lambda: missions_match(fleet, daemon, tasks), 30.0))
+        ok = asyncio.run(harness.run_until(
+            daemon, lambda: harness.holds_plan(fleet, daemon, tasks), 30.0))
         assert ok, f"plan {daemon.engine.plan}, stats {daemon.stats}"
-        got = {h.system_id: task_of_mission(h.mission_items, tasks) for h in fleet}
+        got = {h.system_id: harness.task_of_mission(h.mission_items, tasks) for h in fleet}
     assert got == daemon.engine.plan
     assert sorted(got.values()) == ["T1", "T2", "T3", "T4"]
     # Nearest tasks: the grid's corners go to the tasks beyond them.
@@ -77,7 +52,7 @@ def test_log_rotates_into_parts_that_each_replay(tmp_path: Path):
     base = harness.free_udp_base(4)
     cfg = default_fleet(4, base_port=base, boot_time_s=0.5, spacing_m=20.0)
     tasks = harness.tasks_at(cfg.home, [(-10, 25), (10, 25), (-10, -25), (10, -25)])
-    with Fleet.start(cfg) as fleet:
+    with Fleet.start(cfg):
         settings = harness.settings_for(cfg, tasks, tmp_path, log_max_age_s=1.0)
         daemon = Daemon(settings)
         t_end = _time.monotonic() + 4.0
