@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gcs_alloc.mission.client import (  # noqa: E402
@@ -63,14 +64,13 @@ from gcs_alloc.mission.client import (  # noqa: E402
     UploadSucceeded,
 )
 from gcs_alloc.mission.items import (  # noqa: E402
-    MavCmd,
-    MavFrame,
     MissionItem,
     compare_missions,
     item_from_message,
 )
 from sitl_mock import Flavour, MissionServer  # noqa: E402
 from sitl_mock import MissionItem as VehicleItem  # noqa: E402
+from uploads import mission as uploads_mission  # noqa: E402
 
 GCS_SYSTEM, GCS_COMPONENT = 250, 190
 VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
@@ -224,16 +224,8 @@ class Pair:
 
 @functools.cache
 def mission(n: int, alt_m: float) -> tuple[MissionItem, ...]:
-    """``n`` waypoints on a small circle around home, ``alt_m`` above it (cached: immutable)."""
-    out = []
-    for k in range(n):
-        a = 2 * math.pi * k / n
-        out.append(MissionItem(
-            seq=k, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, command=MavCmd.NAV_WAYPOINT,
-            current=k == 0, autocontinue=True, param2=2.0,
-            x=round((HOME_LAT_DEG + 2e-4 * math.sin(a)) * 1e7),
-            y=round((HOME_LON_DEG + 3e-4 * math.cos(a)) * 1e7), z=alt_m))
-    return tuple(out)
+    """``uploads.py``'s ``n`` waypoints around home, ``alt_m`` above it (cached: immutable)."""
+    return tuple(uploads_mission(n, HOME_LAT_DEG, HOME_LON_DEG, alt_m))
 
 
 def _vehicle_item(item: MissionItem) -> VehicleItem:

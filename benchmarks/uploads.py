@@ -95,8 +95,9 @@ class SeedResult:
     kernel_drops: int | None
 
 
-def mission(n: int, home_lat_deg: float, home_lon_deg: float) -> list[MissionItem]:
-    """``n`` waypoints on a small circle around home, 20 m above it."""
+def mission(n: int, home_lat_deg: float, home_lon_deg: float,
+            alt_m: float = 20.0) -> list[MissionItem]:
+    """``n`` waypoints on a small circle around home, ``alt_m`` above it."""
     out = []
     for k in range(n):
         a = 2 * math.pi * k / n
@@ -104,7 +105,7 @@ def mission(n: int, home_lat_deg: float, home_lon_deg: float) -> list[MissionIte
             seq=k, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, command=MavCmd.NAV_WAYPOINT,
             current=k == 0, autocontinue=True, param2=2.0,
             x=round((home_lat_deg + 2e-4 * math.sin(a)) * 1e7),
-            y=round((home_lon_deg + 3e-4 * math.cos(a)) * 1e7), z=20.0))
+            y=round((home_lon_deg + 3e-4 * math.cos(a)) * 1e7), z=alt_m))
     return out
 
 

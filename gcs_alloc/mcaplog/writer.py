@@ -164,11 +164,6 @@ class PackedChunkIndexes:
         """Bytes of records held in memory (at most ``memory_cap_bytes``)."""
         return len(self._buf)
 
-    @property
-    def spilled(self) -> bool:
-        """Whether a temporary file holds part of the records."""
-        return self._spill is not None
-
     def close(self) -> None:
         """Close the temporary file, if any (after ``finish()``; the records are then gone)."""
         if self._spill is not None:
