@@ -663,6 +663,7 @@ class Daemon:
         self.frame = frame
         self.registry.set_frame(frame)
         self.engine.set_tasks(self._task_specs())
+        self._read_new_vehicles()  # those heard before the frame: their HEARTBEAT came too early
 
     def _task_specs(self) -> list[TaskSpec]:
         assert self.frame is not None
@@ -749,7 +750,6 @@ class Daemon:
         self._check_reconnects(now)
         if self.frame is not None:
             self._update_holds(now)
-            self._read_new_vehicles(now)
             states = self._eligible(now)
             ids = [st.key.sysid for st in states]
             self._eligible_ids = frozenset(ids)
@@ -833,12 +833,13 @@ class Daemon:
 
     # --- startup: read what each vehicle holds ------------------------------------------------
 
-    def _read_new_vehicles(self, now: float) -> None:
+    def _read_new_vehicles(self) -> None:
         for key in self.registry.keys():
             self._read_if_new(key)
 
     def _read_if_new(self, key: VehicleKey) -> None:
-        """Start the startup read of ``key``'s mission, once, as soon as it can be done."""
+        """Start the startup read of ``key``'s mission, once, as soon as it can be done: on its
+        first HEARTBEAT, or when the frame is set if that came later (not on every tick)."""
         sysid = key.sysid
         if sysid in self._ready or sysid in self._reading or self.frame is None:
             return
