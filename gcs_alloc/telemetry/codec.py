@@ -22,8 +22,16 @@ Unit and meaning notes (common.xml, checked against pymavlink 2.4.50):
   metres!). The MAVLink 2 extensions ``h_acc``/``v_acc`` are 1-sigma in mm, 0 = unknown. Without a
   3D fix the accuracy fields are meaningless and decode as ``None``.
 * ODOMETRY (#331): ``pose_covariance`` float[21] = upper triangle, row-major, of the 6x6 over
-  (x, y, z, roll, pitch, yaw) in ``frame_id``'s axes (PX4: MAV_FRAME_LOCAL_NED, m^2); NaN first =
-  unknown. Only the 3x3 position block is kept.
+  (x, y, z, roll, pitch, yaw) in ``frame_id``'s axes (m^2); NaN first = unknown. Only the 3x3
+  position block is kept: indices 0, 6, 11 are the x, y, z variances, 1, 2, 7 the xy, xz, yz
+  covariances. PX4 v1.15.2 (``src/modules/mavlink/streams/ODOMETRY.hpp``) fills every element with
+  NaN, then writes only the six variances EKF2 publishes (0, 6, 11 position; 15, 18, 20 attitude),
+  with ``frame_id`` MAV_FRAME_LOCAL_NED (EKF2's ``PublishOdometry`` always sets pose frame NED; the
+  stream would say LOCAL_FRD for an FRD pose frame, which EKF2 never uses). So: a NaN *covariance*
+  (1, 2, 7) means "correlation unknown" and is read as 0 (the variances alone, axes taken as
+  independent); a NaN *variance* (0, 6 or 11) means the block is unknown (``None``). +-inf anywhere
+  in the block, a negative variance, or a block that is not positive semi-definite once the
+  unknowns are 0, is refused (the detail says which elements were NaN).
 * ESTIMATOR_STATUS (#230): ``pos_horiz_accuracy``/``pos_vert_accuracy`` in m, 1 sigma (PX4: the
   horizontal one is sqrt(P_nn + P_ee)); 0, NaN or +inf (PX4 without a global origin) is read as
   "not given". The ``*_ratio`` fields are innovation test ratios, unitless.
@@ -239,7 +247,10 @@ class GpsRaw:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Odometry:
-    """ODOMETRY (#331). ``pos_cov_m2`` is on ``frame_id``'s axes, ``None`` when unknown."""
+    """ODOMETRY (#331). ``pos_cov_m2`` is on ``frame_id``'s axes, ``None`` when unknown.
+
+    A NaN covariance between two axes (PX4 sends only the variances) is 0 in ``pos_cov_m2``.
+    """
 
     time_usec: int
     frame_id: int
@@ -367,14 +378,32 @@ def check_position_covariance(
         NaN/inf entries, a negative variance, a variance beyond ``MAX_POSITION_VARIANCE_M2``,
         asymmetry beyond float32 rounding, or a negative eigenvalue beyond rounding (not PSD).
     """
+    return _check_position_covariance(cov_m2, message_name=message_name, field=field, note="")
+
+
+def _check_position_covariance(
+    cov_m2: NDArray[np.float64] | Sequence[Sequence[float]],
+    *,
+    message_name: str,
+    field: str,
+    note: str,
+) -> Mat3 | None:
+    """:func:`check_position_covariance`, with ``note`` added to every refusal's detail."""
     c = np.asarray(cov_m2, dtype=np.float64)
     if c.shape != (3, 3):
         raise TelemetryRejected(
-            RejectReason.COVARIANCE_NOT_FINITE, message_name, field, f"shape {c.shape} != (3, 3)"
+            RejectReason.COVARIANCE_NOT_FINITE,
+            message_name,
+            field,
+            f"shape {c.shape} != (3, 3){note}",
         )
     if not np.all(np.isfinite(c)):
+        bad = c[~np.isfinite(c)].tolist()
         raise TelemetryRejected(
-            RejectReason.COVARIANCE_NOT_FINITE, message_name, field, "NaN or inf in position block"
+            RejectReason.COVARIANCE_NOT_FINITE,
+            message_name,
+            field,
+            f"non-finite {bad} in position block{note}",
         )
     if not np.any(c):
         return None
@@ -384,19 +413,19 @@ def check_position_covariance(
             RejectReason.COVARIANCE_NEGATIVE_VARIANCE,
             message_name,
             field,
-            f"variances {diag.tolist()} include a negative one",
+            f"variances {diag.tolist()} include a negative one{note}",
         )
     if np.any(diag > MAX_POSITION_VARIANCE_M2):
         raise TelemetryRejected(
             RejectReason.COVARIANCE_TOO_LARGE,
             message_name,
             field,
-            f"variances {diag.tolist()} exceed {MAX_POSITION_VARIANCE_M2:g} m^2",
+            f"variances {diag.tolist()} exceed {MAX_POSITION_VARIANCE_M2:g} m^2{note}",
         )
     scale = float(np.max(diag))
     if np.max(np.abs(c - c.T)) > _SYM_REL_TOL * scale + 1e-12:
         raise TelemetryRejected(
-            RejectReason.COVARIANCE_NOT_SYMMETRIC, message_name, field, f"{c.tolist()}"
+            RejectReason.COVARIANCE_NOT_SYMMETRIC, message_name, field, f"{c.tolist()}{note}"
         )
     sym = 0.5 * (c + c.T)
     min_eig = float(np.min(np.linalg.eigvalsh(sym)))
@@ -405,7 +434,7 @@ def check_position_covariance(
             RejectReason.COVARIANCE_NOT_PSD,
             message_name,
             field,
-            f"smallest eigenvalue {min_eig:g} m^2 < 0",
+            f"smallest eigenvalue {min_eig:g} m^2 < 0{note}",
         )
     return _mat3(sym)
 
@@ -528,12 +557,29 @@ def _gps_raw_int(msg: Any) -> GpsRaw:
     )
 
 
-def _upper_triangle_to_full(values: Sequence[float], n: int) -> NDArray[np.float64]:
-    full = np.zeros((n, n), dtype=np.float64)
-    iu = np.triu_indices(n)
-    full[iu] = np.asarray(values, dtype=np.float64)
-    full.T[iu] = np.asarray(values, dtype=np.float64)
-    return full
+# ODOMETRY.pose_covariance: where the position block sits in the row-major upper triangle of the
+# 6x6 (row 0 is 0..5, row 1 is 6..10, row 2 is 11..14): variances and covariances (row, col).
+_POSE_POS_VARIANCES: Final = ((0, 0, 0), (6, 1, 1), (11, 2, 2))
+_POSE_POS_COVARIANCES: Final = ((1, 0, 1), (2, 0, 2), (7, 1, 2))
+
+
+def _pose_position_block(raw: Sequence[float], name: str) -> Mat3 | None:
+    """The position block of ODOMETRY.pose_covariance, NaN read as the module docstring says."""
+    if any(math.isnan(raw[i]) for i, _, _ in _POSE_POS_VARIANCES):
+        return None  # [0] NaN is the spec's "unknown"; a variance unknown on any axis is too
+    block = np.zeros((3, 3), dtype=np.float64)
+    for i, r, _ in _POSE_POS_VARIANCES:
+        block[r, r] = raw[i]
+    unknown = []
+    for i, r, c in _POSE_POS_COVARIANCES:
+        if math.isnan(raw[i]):
+            unknown.append(i)  # unknown correlation (PX4 sends NaN): independent axes
+        else:
+            block[r, c] = block[c, r] = raw[i]
+    note = f" (pose_covariance{unknown} NaN, read as 0)" if unknown else ""
+    return _check_position_covariance(
+        block, message_name=name, field="pose_covariance", note=note
+    )
 
 
 def _odometry(msg: Any) -> Odometry:
@@ -543,14 +589,7 @@ def _odometry(msg: Any) -> Odometry:
         raise TelemetryRejected(
             RejectReason.COVARIANCE_NOT_FINITE, name, "pose_covariance", f"{len(raw)} floats"
         )
-    pos_cov: Mat3 | None
-    if math.isnan(raw[0]):
-        pos_cov = None
-    else:
-        full = _upper_triangle_to_full(raw, 6)
-        pos_cov = check_position_covariance(
-            full[:3, :3], message_name=name, field="pose_covariance"
-        )
+    pos_cov = _pose_position_block(raw, name)
     return Odometry(
         time_usec=int(msg.time_usec),
         frame_id=int(msg.frame_id),

@@ -13,6 +13,15 @@ Theory of operation:
 
 * Positions and velocities come from GLOBAL_POSITION_INT only; the other messages feed the
   covariance choice, identity and mission progress.
+* No fix, no position. GLOBAL_POSITION_INT at lat = lon = 0 (ArduPilot before its EKF has an
+  origin) is refused with ``NO_POSITION`` and is never a position, nor the reference of the jump
+  filter. While the latest GPS_RAW_INT says ``fix_type`` < GPS_FIX_TYPE_3D_FIX, or the latest
+  position report was (0, 0), or the position held arrived while there was no 3-D fix,
+  :meth:`VehicleRegistry.state` is ``None`` (the daemon then asks for the streams again) and
+  :meth:`VehicleRegistry.fix_problem` says why. The latest GPS_RAW_INT counts however old it is:
+  a vehicle that said "no fix" has not said otherwise. A vehicle that never sends GPS_RAW_INT is
+  judged on GLOBAL_POSITION_INT alone. The first position after a fix (or after (0, 0)) starts
+  afresh: it is not compared with the one before for a jump.
 * Messages from a component whose HEARTBEAT says it is not a flight controller (GCS, camera,
   companion computer, ...) are ignored.
 * A position far from the last accepted one (more than ``jump_min_distance_m`` and faster than
@@ -139,6 +148,10 @@ class _Record:
     """Mutable per-vehicle bookkeeping (private; values handed out are frozen)."""
 
     position: Sample[GlobalPosition] | None = None
+    # The held position arrived while the latest GPS_RAW_INT (if any) said 3-D fix.
+    position_had_fix: bool = False
+    # Arrival time of a (0, 0) GLOBAL_POSITION_INT newer than the position held, if it is the last.
+    no_position_s: float | None = None
     pending_jump: Sample[GlobalPosition] | None = None
     global_position_cov: Sample[GlobalPositionCov] | None = None
     odometry: Sample[Odometry] | None = None
@@ -237,6 +250,8 @@ class VehicleRegistry:
         try:
             decoded = decode(msg)
         except TelemetryRejected as exc:
+            if exc.reason is RejectReason.NO_POSITION and name == "GLOBAL_POSITION_INT":
+                self._note_no_position(key, msg, now_s)
             return self._reject(key, name, exc.reason, str(exc), now_s)
         if decoded is None:
             return IngestOutcome(key=key, status=IngestStatus.IGNORED, message_name=name)
@@ -275,6 +290,23 @@ class VehicleRegistry:
         return IngestOutcome(
             key=key, status=IngestStatus.REJECTED, message_name=name, reason=reason, detail=detail
         )
+
+    def _note_no_position(self, key: VehicleKey, msg: Any, now_s: float) -> None:
+        """A (0, 0) GLOBAL_POSITION_INT: the vehicle says it has no position now."""
+        rec = self._records.get(key)
+        if rec is None or key in self._ignored_keys:
+            return
+        held = rec.position
+        t_ms = int(getattr(msg, "time_boot_ms", 0))
+        if held is not None and self._older(t_ms, held.value.time_boot_ms, 1):
+            return  # a late packet from before the fix held: it says nothing about now
+        rec.no_position_s = now_s
+        self._states.pop(key, None)
+
+    @staticmethod
+    def _has_no_fix(rec: _Record) -> bool:
+        """The latest GPS_RAW_INT says less than a 3-D fix (no GPS_RAW_INT: no evidence)."""
+        return rec.gps_raw is not None and not rec.gps_raw.value.has_3d_fix
 
     def _apply(self, key: VehicleKey, name: str, decoded: Decoded, now_s: float) -> IngestOutcome:
         self._states.pop(key, None)
@@ -327,6 +359,10 @@ class VehicleRegistry:
     ) -> IngestOutcome:
         cfg = self._config
         last = rec.position
+        with_fix = not self._has_no_fix(rec)
+        # Only fixes with a 3-D fix, with no (0, 0) between them, are compared for a jump: the
+        # first position after a fix is where the vehicle is, whatever its estimator said before.
+        compare = with_fix and rec.position_had_fix and rec.no_position_s is None
         if last is not None:
             if self._older(pos.time_boot_ms, last.value.time_boot_ms, 1):
                 return self._out_of_order(key, name, "time_boot_ms", pos.time_boot_ms,
@@ -343,12 +379,11 @@ class VehicleRegistry:
                         ),
                     )
                 )
-            if self._is_jump(last, pos, now_s):
+            if compare and self._is_jump(last, pos, now_s):
                 pending = rec.pending_jump
                 if pending is not None and not self._is_jump(pending, pos, now_s):
                     # Two fixes in a row agree on the new place: the vehicle really is there.
-                    rec.pending_jump = None
-                    rec.position = Sample(value=pos, time_s=now_s)
+                    self._hold_position(rec, pos, now_s, with_fix)
                     return ok
                 rec.pending_jump = Sample(value=pos, time_s=now_s)
                 dist = _ground_distance_m(
@@ -363,9 +398,15 @@ class VehicleRegistry:
                     f"{now_s - last.time_s:.3f} s earlier",
                     now_s,
                 )
+        self._hold_position(rec, pos, now_s, with_fix)
+        return ok
+
+    @staticmethod
+    def _hold_position(rec: _Record, pos: GlobalPosition, now_s: float, with_fix: bool) -> None:
         rec.pending_jump = None
         rec.position = Sample(value=pos, time_s=now_s)
-        return ok
+        rec.position_had_fix = with_fix
+        rec.no_position_s = None
 
     def _older(self, new_time: int, held_time: int, units_per_ms: int) -> bool:
         """``new_time`` is before ``held_time``, but not by enough to be a reboot."""
@@ -459,14 +500,41 @@ class VehicleRegistry:
         events, self._events = self._events, []
         return events
 
+    def fix_problem(self, key: VehicleKey) -> str | None:
+        """Why ``key`` has no usable position now, for a status line; ``None`` if it has one.
+
+        For a vehicle heard, this is ``None`` exactly when :meth:`state` is not ``None``; e.g.
+        ``"no 3-D fix (GPS_RAW_INT fix_type 1)"``, ``"position (0, 0): estimator has no origin
+        yet"``, ``"no GLOBAL_POSITION_INT yet"``. ``None`` for a vehicle never heard.
+        """
+        rec = self._records.get(key)
+        return None if rec is None else self._fix_problem(rec)
+
+    def _fix_problem(self, rec: _Record) -> str | None:
+        problems = []
+        gps = rec.gps_raw
+        if gps is not None and not gps.value.has_3d_fix:
+            problems.append(f"no 3-D fix (GPS_RAW_INT fix_type {int(gps.value.fix_type)})")
+        if rec.no_position_s is not None:
+            problems.append("position (0, 0): estimator has no origin yet")
+        elif rec.position is None:
+            problems.append("no GLOBAL_POSITION_INT yet")
+        elif not rec.position_had_fix and not problems:
+            problems.append("no GLOBAL_POSITION_INT since the 3-D fix yet")
+        return "; ".join(problems) or None
+
     def state(self, key: VehicleKey, now_s: float) -> VehicleState | None:
-        """The latest state of ``key`` (``None`` before its first accepted position).
+        """The latest state of ``key``; ``None`` while it has no usable position.
+
+        That is: before its first accepted position, and whenever :meth:`fix_problem` says why
+        (no 3-D fix in the latest GPS_RAW_INT, the latest GLOBAL_POSITION_INT at (0, 0), or no
+        position since the fix came).
 
         ``now_s`` only decides whether a shared-sysid conflict is still active: the state is as of
         its own fix time ``VehicleState.time_s``; use ``propagate`` to bring it to ``now_s``.
         """
         rec = self._records.get(key)
-        if rec is None or rec.position is None:
+        if rec is None or rec.position is None or self._fix_problem(rec) is not None:
             return None
         conflict = self.conflict(key.sysid, now_s)
         cached = self._states.get(key)
@@ -520,7 +588,7 @@ class VehicleRegistry:
         return state
 
     def states(self, now_s: float) -> dict[VehicleKey, VehicleState]:
-        """:meth:`state` of every vehicle that has a position, by key (sorted)."""
+        """:meth:`state` of every vehicle that has a usable position, by key (sorted)."""
         out: dict[VehicleKey, VehicleState] = {}
         for key in sorted(self._records):
             s = self.state(key, now_s)

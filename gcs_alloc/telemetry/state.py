@@ -14,7 +14,9 @@ sending GLOBAL_POSITION_INT_COV falls back to the next source while its position
 1. GLOBAL_POSITION_INT_COV position block (m^2, lat/lon/alt = north/east/up axes: an assumption,
    see ``codec``); a NaN first element means "not sent".
 2. ODOMETRY pose covariance, position block, when ``frame_id`` is MAV_FRAME_LOCAL_NED (or
-   LOCAL_ENU); other frames (FRD/FLU follow the vehicle's heading) are not used.
+   LOCAL_ENU); other frames (FRD/FLU follow the vehicle's heading) are not used. PX4 (EKF2, frame
+   LOCAL_NED) sends the variances and NaN for every covariance: the codec reads those as 0
+   (unknown correlations), so PX4's estimator variances are used, not its GPS accuracy.
 3. GPS_RAW_INT ``h_acc``/``v_acc``, 1 sigma: variance h_acc^2 on east *and* on north (the
    receiver's horizontal figure taken per axis: conservative, since receivers do not say whether
    it is per axis or radial), v_acc^2 up.

@@ -220,7 +220,13 @@ def test_absurd_covariance_is_rejected_and_the_last_good_one_kept(
         msg = cov_msg(feed.t_us + 1, [diag[0], 0, 0, 0, diag[1], 0, 0, 0, diag[2]])
     else:
         msg = odometry(feed.t_us + 1, [diag[0], 0, 0, diag[1], 0, diag[2]])
-    reject_keeps_state(feed, msg, reason, f"absurd_covariance_{source}")
+    if source == "odometry" and math.isnan(bad):
+        # ODOMETRY: a NaN variance on any axis is the sender's "unknown" (PX4 fills with NaN),
+        # not an error: accepted, with no position covariance.
+        out = feed.ingest(msg, f"absurd_covariance_{source}")
+        assert out.status is IngestStatus.ACCEPTED and out.decoded.pos_cov_m2 is None
+    else:
+        reject_keeps_state(feed, msg, reason, f"absurd_covariance_{source}")
     feed.good_fix()
     state = feed.state()
     assert state is not None

@@ -286,6 +286,89 @@ def test_odometry_nan_first_means_unknown_and_bad_block_is_refused() -> None:
     assert rejected(odometry(tri)).reason is RejectReason.COVARIANCE_NEGATIVE_VARIANCE
 
 
+def px4_pose_covariance(var_x: float, var_y: float, var_z: float) -> list[float]:
+    """What PX4 v1.15.2 sends (src/modules/mavlink/streams/ODOMETRY.hpp): all NaN, then EKF2's
+    variances at 0, 6, 11 (x, y, z, local NED) and 15, 18, 20 (roll, pitch, yaw)."""
+    tri = [NAN] * 21
+    tri[0], tri[6], tri[11] = var_x, var_y, var_z
+    tri[15], tri[18], tri[20] = 1e-4, 1e-4, 4e-3
+    return tri
+
+
+def px4_odometry(pose_cov: list[float]) -> Any:
+    # PX4: frame_id and child_frame_id MAV_FRAME_LOCAL_NED (EKF2 pose and velocity frames NED).
+    return wire(
+        mavlink2.MAVLink_odometry_message(
+            time_usec=35_000_000,
+            frame_id=mavlink2.MAV_FRAME_LOCAL_NED,
+            child_frame_id=mavlink2.MAV_FRAME_LOCAL_NED,
+            x=1.0,
+            y=2.0,
+            z=-3.0,
+            q=[1, 0, 0, 0],
+            vx=0.0,
+            vy=0.0,
+            vz=0.0,
+            rollspeed=0,
+            pitchspeed=0,
+            yawspeed=0,
+            pose_covariance=pose_cov,
+            velocity_covariance=px4_pose_covariance(0.01, 0.01, 0.02),
+            reset_counter=0,
+            estimator_type=mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT,
+            quality=0,
+        )
+    )
+
+
+def test_odometry_px4_diagonal_with_nan_correlations_is_used_with_zero_correlations() -> None:
+    """PX4's pattern: the variances given, every covariance NaN (unknown) -> read as 0."""
+    d = decode(px4_odometry(px4_pose_covariance(0.041, 0.041, 0.09)))
+    assert d is not None and d.frame_id == enums.MavFrame.LOCAL_NED  # type: ignore[union-attr]
+    np.testing.assert_allclose(
+        d.pos_cov_m2, np.diag([0.041, 0.041, 0.09]), rtol=1e-6, atol=0.0  # type: ignore[union-attr]
+    )
+
+
+def test_odometry_some_correlations_given_and_others_nan() -> None:
+    tri = px4_pose_covariance(4.0, 9.0, 16.0)
+    tri[1] = 1.0  # xy given; xz, yz unknown
+    d = decode(odometry(tri))
+    assert d is not None
+    assert d.pos_cov_m2 == ((4.0, 1.0, 0.0), (1.0, 9.0, 0.0), (0.0, 0.0, 16.0))  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize("axis_index", [0, 6, 11])
+def test_odometry_nan_variance_on_any_axis_means_unknown(axis_index: int) -> None:
+    tri = px4_pose_covariance(0.041, 0.041, 0.09)
+    tri[axis_index] = NAN
+    d = decode(px4_odometry(tri))
+    assert d is not None and d.pos_cov_m2 is None  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize(
+    ("changes", "reason"),
+    [
+        ({6: -0.041}, RejectReason.COVARIANCE_NEGATIVE_VARIANCE),
+        ({11: math.inf}, RejectReason.COVARIANCE_NOT_FINITE),
+        ({1: math.inf}, RejectReason.COVARIANCE_NOT_FINITE),  # inf is not "unknown"
+        ({0: 2e8}, RejectReason.COVARIANCE_TOO_LARGE),
+        # xy and yz correlated at 0.9, xz unknown: with xz read as 0 the block is not PSD.
+        ({0: 1.0, 6: 1.0, 11: 1.0, 1: 0.9, 7: 0.9}, RejectReason.COVARIANCE_NOT_PSD),
+    ],
+)
+def test_odometry_with_nan_correlations_still_refuses_bad_variances(
+    changes: dict[int, float], reason: RejectReason
+) -> None:
+    tri = px4_pose_covariance(0.041, 0.041, 0.09)
+    for i, v in changes.items():
+        tri[i] = v
+    err = rejected(px4_odometry(tri))
+    assert err.reason is reason and err.field == "pose_covariance"
+    assert str(err).startswith(f"ODOMETRY.pose_covariance: {reason.value}: ")
+    assert "NaN, read as 0" in str(err)  # the reader knows the unknowns were taken as 0
+
+
 # --- ESTIMATOR_STATUS, EKF_STATUS_REPORT -----------------------------------------------------
 
 

@@ -96,10 +96,26 @@ class Vehicle:
         h_acc: int = 1500,
         v_acc: int = 2500,
         fix_type: int = 3,
+        t_us: int = 1,
+        lat: int = LAT_E7,
+        lon: int = LON_E7,
     ) -> Any:
         return self(
             mavlink2.MAVLink_gps_raw_int_message(
-                1, fix_type, LAT_E7, LON_E7, 498_000, eph, epv, 0, 0, 10, 0, h_acc, v_acc
+                t_us, fix_type, lat, lon, 498_000, eph, epv, 0, 0, 10, 0, h_acc, v_acc
+            )
+        )
+
+    def px4_odometry(self, var_x: float, var_y: float, var_z: float, t_us: int = 1) -> Any:
+        """As PX4 v1.15.2 sends it (streams/ODOMETRY.hpp): LOCAL_NED, variances, NaN elsewhere."""
+        tri = [NAN] * 21
+        tri[0], tri[6], tri[11] = var_x, var_y, var_z
+        tri[15], tri[18], tri[20] = 1e-4, 1e-4, 4e-3
+        return self(
+            mavlink2.MAVLink_odometry_message(
+                t_us, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED, 0, 0, -10,
+                [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, tri, list(tri), 0,
+                mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0,
             )
         )
 
@@ -239,15 +255,11 @@ def test_absurd_position_is_rejected_counted_and_last_good_state_kept() -> None:
     out = reg.ingest(v.gpi(lat=950_000_000), 0.5)
     assert out.status is IngestStatus.REJECTED
     assert out.reason is RejectReason.LATITUDE_OUT_OF_RANGE
-    reg.ingest(v.gpi(lat=0, lon=0), 0.6)
     reg.ingest(v.gpi(lat=-950_000_000), 0.7)
     after = reg.state(V1, 0.7)
     assert before is not None and after is not None
     assert after.lat_deg == before.lat_deg and after.time_s == 0.0
-    assert reg.rejection_counts(V1) == {
-        RejectReason.LATITUDE_OUT_OF_RANGE: 2,
-        RejectReason.NO_POSITION: 1,
-    }
+    assert reg.rejection_counts(V1) == {RejectReason.LATITUDE_OUT_OF_RANGE: 2}
     assert reg.rejection_counts()[RejectReason.LATITUDE_OUT_OF_RANGE] == 2
 
 
@@ -415,3 +427,135 @@ def test_two_jumps_that_disagree_are_both_held_back() -> None:
     assert north.status is IngestStatus.REJECTED and south.status is IngestStatus.REJECTED
     s = reg.state(V1, 0.2)
     assert s is not None and s.lat_deg == pytest.approx(LAT_E7 / 1e7) and s.time_s == 0.0
+
+
+# --- PX4's ODOMETRY covariance -----------------------------------------------------------------
+
+
+def test_px4_odometry_variances_with_nan_correlations_outrank_gps_accuracy() -> None:
+    """PX4 SITL: ODOMETRY variances 0.041 m^2 (NaN elsewhere), GPS_RAW_INT h_acc 0.9 m."""
+    reg, v = registry(), Vehicle()
+    px4 = mavlink2.MAV_AUTOPILOT_PX4
+    assert reg.ingest(v.heartbeat(autopilot=px4), 0.0).status is IngestStatus.ACCEPTED
+    assert reg.ingest(v.gps(h_acc=900, v_acc=1400), 0.0).status is IngestStatus.ACCEPTED
+    assert reg.ingest(v.px4_odometry(0.041, 0.041, 0.09), 0.0).status is IngestStatus.ACCEPTED
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.cov_source is CovarianceSource.ODOMETRY
+    # NED variances (0.041, 0.041, 0.09) on ENU axes: east/north swap, no correlations.
+    np.testing.assert_allclose(
+        s.cov_local_enu_m2, np.diag([0.041, 0.041, 0.09]), rtol=1e-6, atol=1e-12
+    )
+    np.testing.assert_allclose(s.cov_enu_m2, np.diag([0.041, 0.041, 0.09]), rtol=1e-5, atol=1e-7)
+    assert reg.rejection_counts(V1) == {}
+
+
+def test_px4_odometry_with_a_nan_variance_gives_way_to_gps_accuracy() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gps(h_acc=900, v_acc=1400), 0.0)
+    assert reg.ingest(v.px4_odometry(0.041, NAN, 0.09), 0.0).status is IngestStatus.ACCEPTED
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.cov_source is CovarianceSource.GPS_RAW_INT_ACCURACY
+    assert np.allclose(np.diag(s.cov_local_enu_m2), [0.81, 0.81, 1.96])
+
+
+# --- no fix, no allocation -----------------------------------------------------------------------
+
+
+def test_ardupilot_before_gps_lock_has_no_state_and_says_why() -> None:
+    """ArduCopter boot: GPS_RAW_INT fix_type 1 at (0, 0), GLOBAL_POSITION_INT at (0, 0); then a
+    fix, still (0, 0) until the EKF has its origin; then the real place, accepted at once."""
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.heartbeat(), 0.0)
+    assert reg.fix_problem(V1) == "no GLOBAL_POSITION_INT yet"
+    reg.ingest(v.gps(fix_type=1, lat=0, lon=0, h_acc=0, v_acc=0), 0.1)
+    out = reg.ingest(v.gpi(t_ms=5_000, lat=0, lon=0), 0.2)
+    assert out.status is IngestStatus.REJECTED and out.reason is RejectReason.NO_POSITION
+    assert reg.state(V1, 0.2) is None and reg.states(0.2) == {}
+    assert reg.fix_problem(V1) == (
+        "no 3-D fix (GPS_RAW_INT fix_type 1); position (0, 0): estimator has no origin yet"
+    )
+    reg.ingest(v.gps(t_us=20_000_000, fix_type=3), 20.0)
+    reg.ingest(v.gpi(t_ms=20_100, lat=0, lon=0), 20.1)
+    assert reg.state(V1, 20.1) is None
+    assert reg.fix_problem(V1) == "position (0, 0): estimator has no origin yet"
+    reg.ingest(v.gps(t_us=24_900_000, fix_type=3), 24.9)
+    out = reg.ingest(v.gpi(t_ms=25_000), 25.0)
+    assert out.status is IngestStatus.ACCEPTED
+    s = reg.state(V1, 25.0)
+    assert s is not None and s.position_enu_m is not None and reg.fix_problem(V1) is None
+    assert np.allclose(s.position_enu_m, [0.0, 0.0, 10.0], atol=1e-3)
+    assert s.cov_source is CovarianceSource.GPS_RAW_INT_ACCURACY
+    assert reg.rejection_counts(V1) == {RejectReason.NO_POSITION: 2}  # and no POSITION_JUMP
+
+
+@pytest.mark.parametrize("fix_type", [0, 1, 2])
+def test_without_a_3d_fix_positions_are_held_but_not_handed_out(fix_type: int) -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gps(fix_type=fix_type), 0.0)
+    assert reg.ingest(v.gpi(), 0.0).status is IngestStatus.ACCEPTED
+    assert reg.state(V1, 0.0) is None and reg.states(0.0) == {}
+    assert reg.fix_problem(V1) == f"no 3-D fix (GPS_RAW_INT fix_type {fix_type})"
+
+
+def test_fix_type_1_to_3_the_first_position_after_the_fix_is_accepted_not_a_jump() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gps(t_us=1_000_000, fix_type=1), 1.0)
+    # Without a fix the estimator's idea of the place is 5 km off: held, never handed out.
+    assert reg.ingest(v.gpi(t_ms=1_000, lat=LAT_E7 + 450_000), 1.0).status is IngestStatus.ACCEPTED
+    assert reg.state(V1, 1.0) is None
+    reg.ingest(v.gps(t_us=2_000_000, fix_type=3), 2.0)
+    # The fix came, but the position held is from before it.
+    assert reg.state(V1, 2.0) is None
+    assert reg.fix_problem(V1) == "no GLOBAL_POSITION_INT since the 3-D fix yet"
+    out = reg.ingest(v.gpi(t_ms=2_100), 2.1)
+    assert out.status is IngestStatus.ACCEPTED  # not a POSITION_JUMP from the pre-fix place
+    s = reg.state(V1, 2.1)
+    assert s is not None and s.lat_deg == pytest.approx(LAT_E7 / 1e7) and s.time_s == 2.1
+    assert reg.fix_problem(V1) is None and reg.rejection_counts(V1) == {}
+    # From now on jumps are caught again.
+    jump = reg.ingest(v.gpi(t_ms=2_200, lat=LAT_E7 + 450_000), 2.2)
+    assert jump.reason is RejectReason.POSITION_JUMP
+
+
+def test_losing_the_fix_withdraws_the_state_until_the_fix_and_a_position_return() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gps(t_us=1_000_000), 1.0)
+    reg.ingest(v.gpi(t_ms=1_000), 1.0)
+    assert reg.state(V1, 1.0) is not None
+    reg.ingest(v.gps(t_us=2_000_000, fix_type=1), 2.0)
+    assert reg.state(V1, 2.0) is None
+    assert reg.fix_problem(V1) == "no 3-D fix (GPS_RAW_INT fix_type 1)"
+    reg.ingest(v.gps(t_us=3_000_000, fix_type=6), 3.0)  # RTK fixed counts as a 3-D fix
+    assert reg.state(V1, 3.0) is not None  # the position held was taken with a fix
+
+
+def test_a_vehicle_without_gps_raw_int_works_on_global_position_int_alone() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.heartbeat(), 0.0)
+    reg.ingest(v.gpi(), 0.0)
+    s = reg.state(V1, 0.0)
+    assert s is not None and s.position_enu_m is not None
+    assert reg.fix_problem(V1) is None
+    assert reg.fix_problem(VehicleKey(9, 1)) is None  # never heard
+
+
+def test_position_0_0_after_a_fix_withdraws_the_state_and_a_late_one_does_not() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.heartbeat(), 0.0)
+    reg.ingest(v.gpi(t_ms=600_000), 0.0)
+    assert reg.state(V1, 0.0) is not None  # now cached
+    late = reg.ingest(v.gpi(t_ms=599_500, lat=0, lon=0), 0.1)  # reordered, from before the fix
+    assert late.reason is RejectReason.NO_POSITION
+    assert reg.state(V1, 0.1) is not None and reg.fix_problem(V1) is None
+    # After a reboot the estimator has no origin again: no position until it has one.
+    reg.ingest(v.gpi(t_ms=3_000, lat=0, lon=0), 1.0)
+    assert reg.state(V1, 1.0) is None
+    assert reg.fix_problem(V1) == "position (0, 0): estimator has no origin yet"
+    # The first real position is accepted wherever it is (here 5 km away), not held as a jump.
+    out = reg.ingest(v.gpi(t_ms=30_000, lat=LAT_E7 + 450_000), 30.0)
+    assert out.status is IngestStatus.ACCEPTED
+    s = reg.state(V1, 30.0)
+    assert s is not None and s.lat_deg == pytest.approx((LAT_E7 + 450_000) / 1e7)
+    assert reg.rejection_counts(V1) == {RejectReason.NO_POSITION: 2}
