@@ -64,10 +64,11 @@ from gcs_alloc.mission.client import (  # noqa: E402
     UploadSucceeded,
 )
 from gcs_alloc.mission.items import (  # noqa: E402
+    HomePolicy,
     MissionItem,
-    compare_missions,
     item_from_message,
 )
+from gcs_alloc.mission.stored import StorageModel, verify_readback  # noqa: E402
 from sitl_mock import Flavour, MissionServer  # noqa: E402
 from sitl_mock import MissionItem as VehicleItem  # noqa: E402
 from uploads import mission as uploads_mission  # noqa: E402
@@ -265,7 +266,13 @@ def run_seed(*, seed: int, flavour: Flavour, loss: float, config: MissionProtoco
     uploader = client()
     uploader.start_upload(plan, pair.now_s)
     ended = pair.run(uploader)
-    held = not compare_missions(plan, pair.stored_mission())
+    # Compared as the vehicle's firmware stores it (ArduPilot keeps less than it is sent, and
+    # seq 0 is its home).
+    ardupilot = flavour == Flavour.ARDUPILOT
+    held = not verify_readback(
+        plan, pair.stored_mission(),
+        model=StorageModel.ARDUPILOT if ardupilot else StorageModel.EXACT,
+        home=HomePolicy.VEHICLE_REPORTS if ardupilot else HomePolicy.COMPARE)
     first_ack_lost = pair.first_accept_lost is True
     if isinstance(ended, UploadSucceeded):
         if not held:

@@ -14,7 +14,7 @@ import asyncio
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, Protocol, cast
 
 from gcs_alloc.errors import LocalProtocolError
 from gcs_alloc.links.mavlink_link import MavlinkLink
@@ -34,14 +34,17 @@ from gcs_alloc.mission.items import (
     MavMissionType,
     MeaningTolerance,
     MissionItem,
-    compare_missions,
 )
+from gcs_alloc.mission.command import CommandConfig, CommandEvent, CommandExchange
+from gcs_alloc.mission.stored import StorageModel, verify_readback
 
 __all__ = [
     "VerifiedUpload",
     "clear_mission",
     "download_mission",
+    "pump",
     "run_client",
+    "run_command",
     "upload_and_verify",
     "upload_mission",
 ]
@@ -185,6 +188,7 @@ async def upload_and_verify(
     items: Sequence[MissionItem],
     *,
     home: HomePolicy = HomePolicy.COMPARE,
+    storage: StorageModel = StorageModel.EXACT,
     tolerance: MeaningTolerance = _DEFAULT_TOLERANCE,
     target_component: int = 1,
     config: MissionProtocolConfig | None = None,
@@ -196,7 +200,8 @@ async def upload_and_verify(
     Also reads back after an upload that timed out with every item sent
     (``TransferFailed.maybe_accepted``): a lost final ACK is common on lossy links, and the
     vehicle then usually holds the mission. Use ``home=HomePolicy.VEHICLE_REPORTS`` for
-    ArduPilot, which reports its own home at seq 0.
+    ArduPilot, which reports its own home at seq 0, and ``storage`` for an autopilot that stores
+    less than it is sent (:mod:`gcs_alloc.mission.stored`).
     """
     uploaded = await upload_mission(
         link, target_system, items, target_component=target_component, config=config, clock=clock,
@@ -210,7 +215,77 @@ async def upload_and_verify(
     )
     if isinstance(downloaded, TransferFailed):
         return VerifiedUpload(upload=uploaded, download=downloaded, differences=(), verified=False)
-    differences = tuple(compare_missions(items, downloaded.items, home=home, tolerance=tolerance))
+    differences = tuple(verify_readback(items, downloaded.items, model=storage, home=home,
+                                        tolerance=tolerance))
     return VerifiedUpload(
         upload=uploaded, download=downloaded, differences=differences, verified=not differences
     )
+
+
+class _Machine(Protocol):
+    """What :func:`pump` drives: a sans-I/O exchange with one vehicle."""
+
+    @property
+    def done(self) -> bool: ...
+    def messages_to_send(self) -> list[Any]: ...
+    def next_deadline(self) -> float | None: ...
+    def receive_message(self, msg: Any, now_s: float) -> Any: ...
+    def handle_timer(self, now_s: float) -> None: ...
+
+
+async def pump(
+    link: MavlinkLink,
+    machine: _Machine,
+    target_system: int,
+    *,
+    clock: Callable[[], float] = time.monotonic,
+    on_progress: Callable[[], None] | None = None,
+) -> None:
+    """Feed ``machine`` every message from ``target_system`` and its timers until it is done;
+    send what it hands back. ``on_progress`` runs after each step (to read its events)."""
+    queue = link.subscribe(target_system)
+    try:
+        while True:
+            for msg in machine.messages_to_send():
+                link.send(msg)
+            if on_progress is not None:
+                on_progress()
+            if machine.done:
+                return
+            deadline = machine.next_deadline()
+            if deadline is None:
+                raise LocalProtocolError(f"{type(machine).__name__} is idle but not done")
+            try:
+                async with asyncio.timeout(max(0.0, deadline - clock())):
+                    received = await queue.get()
+            except TimeoutError:
+                machine.handle_timer(clock())
+                continue
+            machine.receive_message(received.msg, received.arrival_s)
+            while not queue.empty():
+                received = queue.get_nowait()
+                machine.receive_message(received.msg, received.arrival_s)
+            machine.handle_timer(clock())
+    finally:
+        link.unsubscribe(queue)
+
+
+async def run_command(
+    link: MavlinkLink,
+    target_system: int,
+    command: int,
+    params: Sequence[float] = (),
+    *,
+    target_component: int = 1,
+    config: CommandConfig | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> CommandEvent:
+    """Send one COMMAND_LONG and return its verdict (:mod:`gcs_alloc.mission.command`)."""
+    exchange = CommandExchange(
+        own_system=link.source_system, own_component=link.source_component,
+        target_system=target_system, target_component=target_component, command=command,
+        params=params, now_s=clock(), config=config)
+    await pump(link, exchange, target_system, clock=clock)
+    event = exchange.next_event()
+    assert event is not None
+    return event

@@ -383,6 +383,42 @@ class ItemDifference:
     field: str
     sent: object
     received: object
+    expected: object = None
+    """What the autopilot should have read back when it stores less than it is sent
+    (:mod:`gcs_alloc.mission.stored`); None when that is ``sent`` itself."""
+
+    def describe(self) -> str:
+        """One line for an operator: ``seq 2 param1: sent 2.5, expected 2.0, got 0.0``."""
+        where = "count" if self.seq is None else f"seq {self.seq} {self.field}"
+        expected = "" if self.expected is None else f", expected {_show(self.expected)}"
+        return f"{where}: sent {_show(self.sent)}{expected}, got {_show(self.received)}"
+
+    def as_record(self) -> dict[str, object]:
+        """JSON-ready (NaN as the string "NaN", enums as ints)."""
+        out: dict[str, object] = {"seq": self.seq, "field": self.field,
+                                  "sent": _jsonable_value(self.sent),
+                                  "received": _jsonable_value(self.received)}
+        if self.expected is not None:
+            out["expected"] = _jsonable_value(self.expected)
+        return out
+
+
+def _show(value: object) -> str:
+    if isinstance(value, IntEnum):
+        return f"{int(value)} ({value.name})"
+    if isinstance(value, float):
+        return "NaN" if math.isnan(value) else f"{value:g}"
+    return str(value)
+
+
+def _jsonable_value(value: object) -> object:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, IntEnum):
+        return int(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value) if not math.isnan(value) else "NaN"
+    return value
 
 
 def _float32_ulp(value: float) -> float:
