@@ -58,7 +58,8 @@ async def _demo(config: Path, fleet: Path, speedup: float, timeout_s: float, out
         out.write("\nfinal plan and uploads:\n")
         for sysid, up in sorted(daemon.status()["uploads"].items()):
             out.write(f"  vehicle {sysid}: task {up['task']}, {up['result']}, "
-                      f"attempts {up['attempts']}, verified {up['verified']}\n")
+                      f"attempts {up['attempts']}, verified {up['verified']}, "
+                      f"start: {up.get('start') or '-'}\n")
         out.write(f"tasks done: {sorted(daemon.engine.done_tasks)}\n")
         out.write(f"log: {daemon.log_path}\n")
         out.write(f"{'every task reached' if done else 'NOT every task reached'} in "

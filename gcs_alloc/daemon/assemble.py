@@ -12,6 +12,7 @@ from dataclasses import replace
 from gcs_alloc.daemon.config import DaemonConfig, FleetMode, TaskConfig
 from gcs_alloc.daemon.engine import EngineConfig
 from gcs_alloc.daemon.runner import DaemonSettings, GeoTask
+from gcs_alloc.mission.start import StartConfig
 
 
 def geo_tasks(tasks: Sequence[TaskConfig]) -> tuple[GeoTask, ...]:
@@ -47,6 +48,7 @@ def settings_from_config(cfg: DaemonConfig, *, exit_when_done: bool = False) -> 
         propagation=cfg.telemetry.propagation,
         template=cfg.mission,
         auto_start=cfg.daemon.auto_start,
+        start=StartConfig(give_up_s=cfg.daemon.start_timeout_s),
         verify_uploads=cfg.daemon.verify_after_upload,
         status_path=cfg.daemon.status_file,
         exit_when_done=exit_when_done,

@@ -293,7 +293,10 @@ class DaemonSettings:
     """The ``[daemon]`` table."""
 
     auto_start: bool = False
-    """False: upload only. True: after a verified upload also switch to AUTO and start."""
+    """False: upload only. True: after a verified upload (or a kept mission found at startup
+    that the vehicle is not flying) also start it, with the autopilot's own sequence."""
+    start_timeout_s: float = 120.0
+    """How long a start may wait for the vehicle to be armable and accept it."""
     verify_after_upload: bool = True
     log_dir: Path = Path("logs")
     status_file: Path | None = None
@@ -1021,8 +1024,8 @@ def _check_dir_writable(r: _Reader, key: str, path: Path) -> None:
 
 def _daemon(r: _Reader, raw: Any, base: Path) -> DaemonSettings:
     t = {} if raw is _MISSING else r.table(
-        raw, "daemon", ("auto_start", "verify_after_upload", "log_dir", "status_file",
-                        "log_max_mb", "log_max_minutes"))
+        raw, "daemon", ("auto_start", "start_timeout_s", "verify_after_upload", "log_dir",
+                        "status_file", "log_max_mb", "log_max_minutes"))
     log_dir = r.path(t, "daemon", "log_dir", base, Path(os.path.normpath(base / "logs")))
     _check_dir_writable(r, "daemon.log_dir", log_dir)
     status = r.path(t, "daemon", "status_file", base, None)
@@ -1030,6 +1033,7 @@ def _daemon(r: _Reader, raw: Any, base: Path) -> DaemonSettings:
         raise r.error("daemon.status_file", f"{status} is a directory, expected a file name")
     return DaemonSettings(
         auto_start=r.boolean(t, "daemon", "auto_start", False),
+        start_timeout_s=r.number(t, "daemon", "start_timeout_s", 120.0, low=1.0),
         verify_after_upload=r.boolean(t, "daemon", "verify_after_upload", True),
         log_dir=log_dir,
         status_file=status,

@@ -14,7 +14,7 @@ from gcs_alloc.mcaplog import topics
 
 def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
                    attempt: int, duration_s: float, verified: bool, detail: str,
-                   now_s: float) -> dict[str, Any]:
+                   now_s: float, differences: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
     mav_result = getattr(result, "result", None)
     reason = getattr(result, "reason", None)
     if mav_result is not None:
@@ -40,6 +40,7 @@ def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], res
         "duration_s": duration_s,
         "verified": verified,
         "detail": detail,
+        "differences": [dict(d) for d in differences],
         "monotonic_s": now_s,
     }
 

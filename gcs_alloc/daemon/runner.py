@@ -72,6 +72,8 @@ from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.driver import (
     clear_mission,
     download_mission,
+    pump,
+    run_command,
     upload_and_verify,
     upload_mission,
 )
@@ -87,13 +89,22 @@ from gcs_alloc.mission.client import (
     TransferFailed,
     UploadSucceeded,
 )
+from gcs_alloc.mission.command import CommandAcked, CommandConfig, MavCommand, result_name
 from gcs_alloc.mission.items import (
     HomePolicy,
+    ItemDifference,
     MavCmd,
     MavMissionResult,
     MissionItem,
-    compare_missions,
 )
+from gcs_alloc.mission.start import (
+    MissionStarted,
+    MissionStarter,
+    StartConfig,
+    StartFailed,
+    StartRefused,
+)
+from gcs_alloc.mission.stored import StorageModel, storage_model_for, verify_readback
 from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, PlannedMission, plan_task_mission
 from gcs_alloc.telemetry.enums import MavAutopilot
 from gcs_alloc.telemetry.propagate import PropagationConfig, is_stale, mean_at, propagate
@@ -112,9 +123,6 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = {
     "MISSION_CURRENT": 1.0,
     "HOME_POSITION": 0.2,
 }
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_MISSION_START = 300
 MAV_DATA_STREAM_ALL = 0
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
@@ -182,6 +190,8 @@ class DaemonSettings:
     template: MissionTemplate = field(default_factory=MissionTemplate)
     mission_protocol: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
     auto_start: bool = False
+    #: How a start waits and retries (``gcs_alloc.mission.start``).
+    start: StartConfig = field(default_factory=StartConfig)
     verify_uploads: bool = True
     upload_attempts: int = 6
     upload_retry_s: float = 2.0
@@ -266,6 +276,9 @@ class _UploadState:
     ended_s: float | None = None
     total_seen: bool = False
     checked_s: float | None = None
+    differences: tuple[ItemDifference, ...] = ()
+    start_result: str | None = None
+    item_reached: bool = False
 
     @property
     def running(self) -> bool:
@@ -341,6 +354,13 @@ def _retryable(final: Any, verified_differs: bool) -> bool:
     return final.result == MavMissionResult.OPERATION_CANCELLED or verified_differs
 
 
+def _differences_text(diffs: Sequence[ItemDifference], shown: int = 4) -> str:
+    """``2 differences: seq 2 param2: sent 2, expected 0, got 5; ...`` for logs and operators."""
+    head = "; ".join(d.describe() for d in diffs[:shown])
+    more = f"; and {len(diffs) - shown} more" if len(diffs) > shown else ""
+    return f"{len(diffs)} difference{'s' if len(diffs) != 1 else ''}: {head}{more}"
+
+
 def _result_name(final: Any) -> str:
     """MAV_MISSION_RESULT name of a failure's ACK, else its reason (``timeout``, ...)."""
     result = getattr(final, "result", None)
@@ -392,6 +412,7 @@ class Daemon:
         self._eligible_ids: frozenset[int] = frozenset()
         # Startup: each vehicle's mission is read before its first decision.
         self._first_heard_s: float | None = None
+        self._first_eligible_s: float | None = None
         self._reading: dict[int, asyncio.Task[None]] = {}
         self._ready: set[int] = set()
         # The operator: holds, flight modes, suspected mission changes, mission checks.
@@ -403,6 +424,12 @@ class Daemon:
         self._checks: dict[int, asyncio.Task[None]] = {}
         # Each vehicle's mission-protocol round trip, shared by all its transfers.
         self._round_trips: dict[int, RoundTripEstimate] = {}
+        # Mission starts (auto_start) running, one per vehicle.
+        self._starts: dict[int, asyncio.Task[None]] = {}
+        # SET_MESSAGE_INTERVAL: one exchange at a time per vehicle (an ACK does not say which
+        # message it answers); what a vehicle refused is not asked again until it reboots.
+        self._interval_jobs: dict[int, asyncio.Task[None]] = {}
+        self._intervals_refused: dict[int, dict[str, str]] = {}
         self.told: list[str] = []
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
@@ -478,6 +505,7 @@ class Daemon:
     def _jobs(self) -> list[asyncio.Task[None]]:
         jobs = [u.task for u in self._uploads.values() if u.task is not None]
         jobs += list(self._reading.values()) + list(self._checks.values())
+        jobs += list(self._starts.values()) + list(self._interval_jobs.values())
         return [t for t in jobs if not t.done()]
 
     async def _teardown(self) -> None:
@@ -546,6 +574,7 @@ class Daemon:
         check = self._checks.pop(sysid, None)
         if check is not None:
             check.cancel()
+        self._cancel_start(sysid, "vehicle held")
         self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}")
         self._statustext(f"gcs-alloc: {sysid} held: {reason.value} {detail}", MAV_SEVERITY_WARNING)
 
@@ -622,6 +651,12 @@ class Daemon:
                 if self.engine.task_done(up.task_id, now):
                     self.stats.tasks_done += 1
                     self._event("task_done", f"vehicle {sysid} reached task {up.task_id}")
+                if not up.item_reached:  # the vehicle's own word, even after the position's
+                    up.item_reached = True
+                    self._event("task_item_reached",
+                                f"vehicle {sysid} reached task {up.task_id} "
+                                f"(MISSION_ITEM_REACHED seq {msg.seq})",
+                                details={"sysid": sysid, "task_id": up.task_id, "seq": msg.seq})
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
                 int(msg.autopilot) != MAV_AUTOPILOT_INVALID:
             self._on_heartbeat(sysid, msg, now)
@@ -635,6 +670,8 @@ class Daemon:
         for ev in self.registry.drain_events():
             self._event(ev.kind.value, f"{ev.key}: {ev.detail}")
             if ev.kind in (RegistryEventKind.VEHICLE_APPEARED, RegistryEventKind.VEHICLE_REBOOTED):
+                if ev.kind is RegistryEventKind.VEHICLE_REBOOTED:
+                    self._intervals_refused.pop(ev.key.sysid, None)  # new firmware, maybe
                 self._request_streams(ev.key.sysid, now)
                 if self._first_heard_s is None:
                     self._first_heard_s = now
@@ -686,12 +723,31 @@ class Daemon:
         # ArduPilot listens to REQUEST_DATA_STREAM; PX4 and ArduPilot both to SET_MESSAGE_INTERVAL.
         link.send(mavlink2.MAVLink_request_data_stream_message(
             sysid, 1, MAV_DATA_STREAM_ALL, self.settings.data_stream_rate_hz, 1))
+        job = self._interval_jobs.get(sysid)
+        if job is None or job.done():
+            self._interval_jobs[sysid] = asyncio.get_running_loop().create_task(
+                self._ask_intervals(sysid, link), name=f"message intervals {sysid}")
+
+    async def _ask_intervals(self, sysid: int, link: MavlinkLink) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for each message, one at a time, reading each ACK. A
+        refusal (ArduPilot: DENIED for what it never sends; PX4: FAILED) is logged once and not
+        asked again; an unanswered one is asked again next time."""
+        refused = self._intervals_refused.setdefault(sysid, {})
+        config = CommandConfig(ack_timeout_s=0.5, max_resends=1)
         for name, rate in self.settings.message_rates_hz.items():
             msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
-            if msgid is None or rate <= 0:
+            if msgid is None or rate <= 0 or name in refused:
                 continue
-            link.send(mavlink2.MAVLink_command_long_message(
-                sysid, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(msgid), 1e6 / rate, 0, 0, 0, 0, 0))
+            verdict = await run_command(link, sysid, MavCommand.SET_MESSAGE_INTERVAL,
+                                        (float(msgid), 1e6 / rate), config=config,
+                                        clock=self._clock)
+            if isinstance(verdict, CommandAcked) and not verdict.accepted:
+                refused[name] = result_name(verdict.result)
+                self._event("interval_refused",
+                            f"vehicle {sysid}: SET_MESSAGE_INTERVAL {name} ({msgid}): "
+                            f"{result_name(verdict.result)}; not asked again",
+                            details={"sysid": sysid, "message": name, "msgid": msgid,
+                                     "result": int(verdict.result)})
 
     # --- the tick -----------------------------------------------------------------------------
 
@@ -759,7 +815,7 @@ class Daemon:
                 self.stats.tasks_done += 1
                 self._event("task_done", f"task {tid} reached (within acceptance radius)")
             reason = self.engine.replan_reason(now, ids)
-            if reason is not None and states and self._may_decide(now):
+            if reason is not None and states and self._may_decide(now, self._eligible_ids):
                 self._decide(now, self._inputs(states, now), reason)
             if self.last_decision is not None:
                 self._reconcile(now, ids)
@@ -773,23 +829,31 @@ class Daemon:
             self._event("done", "every task is done")
             self._stop.set()
 
-    def _may_decide(self, now: float) -> bool:
-        """The first decision waits for the fleet to be heard and its missions read."""
+    def _may_decide(self, now: float, eligible: frozenset[int]) -> bool:
+        """The first decision waits for the fleet to be heard, its missions read and its
+        positions in (a real autopilot gives its first position 30 s or more after its first
+        HEARTBEAT: deciding on the first vehicle with a fix would hand out tasks one vehicle at
+        a time) — at most ``startup_max_wait_s`` after the first vehicle was eligible."""
         if self.last_decision is not None:
             return True
         first = self._first_heard_s
         if first is None:
             return False
-        if now - first >= self.settings.startup_max_wait_s:
+        if self._first_eligible_s is None:
+            self._first_eligible_s = now
+        deadline = max(first, self._first_eligible_s) + self.settings.startup_max_wait_s
+        if now >= deadline:
             return True
         # Tick at the deadline that may let it decide (reads finishing kick on their own).
-        self._wake_at_s = first + self.settings.startup_max_wait_s
-        if self.settings.fleet is not None:
-            return self.settings.fleet <= self._ready  # a configured fleet: every member
+        self._wake_at_s = deadline
+        if self.settings.fleet is not None:  # a configured fleet: every member
+            return self.settings.fleet <= self._ready and self.settings.fleet <= eligible
         if now - first < self.settings.startup_settle_s:
             self._wake_at_s = first + self.settings.startup_settle_s
             return False
-        return not any(not t.done() for t in self._reading.values())
+        if any(not t.done() for t in self._reading.values()):
+            return False
+        return self._ready <= eligible
 
     def _uploading(self) -> bool:
         return any(u.running for u in self._uploads.values())
@@ -871,6 +935,13 @@ class Daemon:
         hb = self.registry.heartbeat(key)
         return int(hb.autopilot) if hb is not None else 0
 
+    def _storage(self, key: VehicleKey) -> StorageModel:
+        """What the vehicle's autopilot keeps of an item (its read-back is compared with that)."""
+        hb = self.registry.heartbeat(key)
+        if hb is None:
+            return StorageModel.EXACT
+        return storage_model_for(int(hb.autopilot), int(hb.mav_type))
+
     def _task_held(self, key: VehicleKey,
                    items: Sequence[MissionItem]) -> tuple[str, PlannedMission] | None:
         """The open task whose mission ``items`` are (by meaning; the takeoff item's place is the
@@ -888,7 +959,7 @@ class Daemon:
                 continue
             with contextlib.suppress(GcsAllocError):
                 planned = self._plan_for(t.id, autopilot, start)
-                if not compare_missions(planned.items, items, home=home):
+                if not verify_readback(planned.items, items, model=self._storage(key), home=home):
                     return t.id, planned
         return None
 
@@ -919,6 +990,10 @@ class Daemon:
                 self._event("mission_found", f"vehicle {sysid} already holds the mission of task "
                                              f"{task_id}: " + ("kept, not uploaded" if seeded else
                                                                "planned for another vehicle"))
+                if seeded and s.auto_start and not self._flying_it(sysid):
+                    # A kept mission must also be flown (e.g. the daemon restarted before the
+                    # vehicle was started, or after it landed disarmed).
+                    self._begin_start(sysid, self._uploads[sysid], "kept mission")
                 return
             real = len(got.items) - (1 if self._autopilot(key) == MavAutopilot.ARDUPILOTMEGA else 0)
             if real > 0:
@@ -959,17 +1034,17 @@ class Daemon:
                     or up.running:
                 return  # no answer (a silent vehicle is the staleness test's job), or superseded
             home = HomePolicy.VEHICLE_REPORTS if up.has_home else HomePolicy.COMPARE
-            diffs = compare_missions(up.items, got.items, home=home)
+            diffs = verify_readback(up.items, got.items, model=self._storage(VehicleKey(sysid, 1)),
+                                    home=home)
             if not diffs:
                 return
             self.stats.missions_changed += 1
             up.ok = up.verified = False
             up.last_result = "changed by someone else"
             up.ended_s = now
-            first = diffs[0]
+            up.differences = tuple(diffs)
             self._hold(sysid, HoldReason.MISSION_CHANGED,
-                       f"not ours ({why}; {len(diffs)} differences, first {first.field} "
-                       f"at seq {first.seq})", now)
+                       f"not ours ({why}; {_differences_text(diffs)})", now)
         finally:
             self._checks.pop(sysid, None)
 
@@ -992,6 +1067,7 @@ class Daemon:
         check = self._checks.pop(sysid, None)
         if check is not None:
             check.cancel()
+        self._cancel_start(sysid, "new upload")
         state = _UploadState(task_id=task_id)
         self._uploads[sysid] = state
         state.task = asyncio.get_running_loop().create_task(
@@ -1011,6 +1087,7 @@ class Daemon:
             return
         autopilot = self._autopilot(key)
         ardupilot = autopilot == MavAutopilot.ARDUPILOTMEGA
+        storage = self._storage(key)
         t0 = self._clock()
         if up.task_id is None:
             result = await clear_mission(link, sysid, config=s.mission_protocol, clock=self._clock,
@@ -1032,13 +1109,14 @@ class Daemon:
                 res = await upload_and_verify(
                     link, sysid, planned.items,
                     home=HomePolicy.VEHICLE_REPORTS if ardupilot else HomePolicy.COMPARE,
-                    config=s.mission_protocol, clock=self._clock,
+                    storage=storage, config=s.mission_protocol, clock=self._clock,
                     round_trip=self._round_trip(sysid))
                 ok = res.verified
                 final: Any = res.upload
                 differs = bool(res.differences)
+                up.differences = res.differences
                 detail = "" if ok else (
-                    f"{len(res.differences)} differences" if res.differences else
+                    _differences_text(res.differences) if res.differences else
                     "read-back failed" if isinstance(res.download, TransferFailed)
                     else "not verified")
             else:
@@ -1048,7 +1126,7 @@ class Daemon:
                 detail = ""
             self.stats.upload_retries += getattr(final, "retries", 0)
             self._log_upload(sysid, up.task_id, planned.items, final, attempt, t0, verified=ok,
-                             detail=detail)
+                             detail=detail, differences=up.differences)
             if ok:
                 up.verified = up.ok = True
                 up.items = planned.items
@@ -1056,7 +1134,7 @@ class Daemon:
                 up.last_result = "verified" if s.verify_uploads else "accepted"
                 self.stats.uploads_succeeded += 1
                 if s.auto_start:
-                    await self._start_mission(link, sysid)
+                    self._begin_start(sysid, up, "uploaded")
                 return
             up.last_result = _result_name(final) if isinstance(final, TransferFailed) else detail
             if not _retryable(final, differs):
@@ -1074,25 +1152,76 @@ class Daemon:
             self._hold(sysid, HoldReason.UPLOAD_FAILED, f"refused: {up.last_result}", now,
                        until_s=now + s.upload_failure_hold_s)
 
-    async def _start_mission(self, link: MavlinkLink, sysid: int, attempts: int = 10,
-                             every_s: float = 1.0) -> bool:
-        """Arm and MISSION_START until the vehicle's HEARTBEAT says armed (an autopilot that is
-        still booting refuses to arm with TEMPORARILY_REJECTED, so one try is not enough)."""
+    # --- starting missions (auto_start) -------------------------------------------------------
+
+    def _flying_it(self, sysid: int) -> bool:
+        """Armed in the mode that flies a mission (ArduPilot AUTO, PX4 AUTO.MISSION)."""
+        mode = self._modes.get(sysid)
+        if mode is None or not mode[1]:
+            return False
+        name = mode[0].name
+        return name in ("AUTO", "AUTO.MISSION") or self._autopilot(VehicleKey(sysid, 1)) not in (
+            MavAutopilot.ARDUPILOTMEGA, MavAutopilot.PX4)
+
+    def _begin_start(self, sysid: int, up: _UploadState, why: str) -> None:
+        """Make the vehicle fly the mission ``up`` it holds (a task of its own; a new upload or
+        a hold cancels it)."""
+        link = self._route.get(sysid)
+        if link is None or up.task_seq is None:
+            return
+        self._cancel_start(sysid, "superseded")
+        up.start_result = "starting"
+        self._starts[sysid] = asyncio.get_running_loop().create_task(
+            self._start_mission(link, sysid, up, why), name=f"start mission {sysid}")
+
+    def _cancel_start(self, sysid: int, why: str) -> None:
+        job = self._starts.pop(sysid, None)
+        if job is not None and not job.done():
+            job.cancel()
+            up = self._uploads.get(sysid)
+            if up is not None and up.start_result == "starting":
+                up.start_result = f"cancelled: {why}"
+
+    async def _start_mission(self, link: MavlinkLink, sysid: int, up: _UploadState,
+                             why: str) -> None:
         key = VehicleKey(sysid, 1)
-        for attempt in range(attempts):
-            hb = self.registry.heartbeat(key)
-            if attempt > 0 and hb is not None and hb.armed:
-                return True
-            link.send(mavlink2.MAVLink_command_long_message(
-                sysid, 1, MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-            link.send(mavlink2.MAVLink_command_long_message(
-                sysid, 1, MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0))
-            await asyncio.sleep(every_s)
         hb = self.registry.heartbeat(key)
-        if hb is not None and hb.armed:
-            return True
-        self._event("start_failed", f"vehicle {sysid} did not arm after {attempts} tries")
-        return False
+        assert up.task_seq is not None
+        starter = MissionStarter(
+            own_system=link.source_system, own_component=link.source_component,
+            target_system=sysid, autopilot=self._autopilot(key), task_seq=up.task_seq,
+            now_s=self._clock(), config=self.settings.start,
+            heartbeat=hb)  # what the last HEARTBEAT said; a fresh one follows within a second
+
+        def report() -> None:
+            while (ev := starter.next_event()) is not None:
+                if isinstance(ev, StartRefused):
+                    up.start_result = f"refused, retrying: {ev.describe()}"
+                    self._event("start_refused", f"vehicle {sysid}: {ev.describe()}",
+                                details={"sysid": sysid, "step": ev.step, "result": ev.result,
+                                         "reasons": list(ev.reasons)})
+                elif isinstance(ev, MissionStarted):
+                    up.start_result = "started"
+                    self._event("mission_started",
+                                f"vehicle {sysid} flies task {up.task_id} ({why}; "
+                                f"{', '.join(ev.steps) or 'already flying it'}; "
+                                f"{ev.elapsed_s:.1f} s, "
+                                f"{ev.attempts} attempt(s))",
+                                details={"sysid": sysid, "task_id": up.task_id,
+                                         "steps": list(ev.steps), "elapsed_s": ev.elapsed_s})
+                elif isinstance(ev, StartFailed):
+                    up.start_result = f"failed: {ev.detail}"
+                    self._event("start_failed", f"vehicle {sysid}: {ev.detail}",
+                                details={"sysid": sysid, "step": ev.step, "result": ev.result,
+                                         "reasons": list(ev.reasons)})
+                    self._statustext(f"gcs-alloc: {sysid} not started: {ev.detail}",
+                                     MAV_SEVERITY_WARNING)
+
+        try:
+            await pump(link, starter, sysid, clock=self._clock, on_progress=report)
+        finally:
+            if self._starts.get(sysid) is asyncio.current_task():
+                del self._starts[sysid]
 
     def _statustext(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
         self.stats.statustexts += 1
@@ -1163,7 +1292,8 @@ class Daemon:
                                log_time_ns=ns, publish_time_ns=ns, now_s=now)
 
     def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
-                    attempt: int, t0: float, *, verified: bool = False, detail: str = "") -> None:
+                    attempt: int, t0: float, *, verified: bool = False, detail: str = "",
+                    differences: Sequence[ItemDifference] = ()) -> None:
         if self._writer is None:
             return
         from gcs_alloc.daemon import logging_records
@@ -1172,7 +1302,8 @@ class Daemon:
         ns = _wall_ns(self._wall)
         message = logging_records.upload_message(
             sysid=sysid, task_id=task_id, items=items, result=result, attempt=attempt,
-            duration_s=now - t0, verified=verified, detail=detail, now_s=now)
+            duration_s=now - t0, verified=verified, detail=detail, now_s=now,
+            differences=[d.as_record() for d in differences])
         self._writer.write(topics.UPLOAD_RESULT, message, log_time_ns=ns, publish_time_ns=ns,
                            now_s=now)
         self._writer.flush(now)  # what a vehicle was told is not lost either
@@ -1188,7 +1319,9 @@ class Daemon:
             "tasks_open": [t.id for t in self.engine.open_tasks()],
             "tasks_done": sorted(self.engine.done_tasks),
             "uploads": {str(k): {"task": u.task_id, "result": u.last_result, "attempts": u.attempts,
-                                 "verified": u.verified, "final": u.final}
+                                 "verified": u.verified, "final": u.final,
+                                 "differences": [d.as_record() for d in u.differences],
+                                 "start": u.start_result}
                         for k, u in sorted(self._uploads.items())},
             "held": {str(k): {r.value: {"detail": h.detail, "since_monotonic_s": h.since_s,
                                         "until_monotonic_s": h.until_s} for r, h in v.items()}
@@ -1196,10 +1329,15 @@ class Daemon:
             "modes": {str(k): {"mode": m[0].name, "class": m[0].mode_class.value, "armed": m[1]}
                       for k, m in sorted(self._modes.items())},
             "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),
+            # Heard, but no position the allocation may use, and why (no 3-D fix, (0, 0), ...).
+            "no_position": {str(k.sysid): why for k in sorted(self.registry.keys())
+                            if (why := self.registry.fix_problem(k)) is not None},
             "vehicles_ready": sorted(self._ready),
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
             "links": {str(link.endpoint): _link_stats(link) for link in self._links},
             "requests": dict(self._answers),
+            "intervals_refused": {str(k): dict(v) for k, v in sorted(self._intervals_refused.items())
+                                  if v},
         }
 
     def _take_requests(self) -> None:

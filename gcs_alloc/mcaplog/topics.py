@@ -422,6 +422,12 @@ UPLOAD_RESULT_SCHEMA: Final[Mapping[str, Any]] = {
         "duration_s": _NUMBER,
         "verified": {"type": ["boolean", "null"]},
         "started_monotonic_s": _NUMBER,
+        "differences": {
+            "type": "array",
+            "description": "How the read-back differed in meaning: seq, field, sent, received "
+                           "and, where the autopilot stores less than it is sent, expected.",
+            "items": {"type": "object", "required": ["seq", "field", "sent", "received"]},
+        },
     },
     "required": ["vehicle_id", "sysid", "items", "attempts", "retries", "result", "duration_s"],
 }
