@@ -2,6 +2,7 @@
 
     sitl-mock --vehicles N [--base-port 14540] [--flavour ardupilot|px4] [--seed S]
               [--speedup X] [--home LAT,LON,ALT] [--router-port P] [--boot-time-s T]
+              [--boot short|firmware]
     sitl-mock --scenario config/sitl-paper-scenario-2.toml [--base-port ...] [...]
 
 Vehicle k (system id k) sends to UDP 127.0.0.1:(base_port + k - 1) and answers whoever talks to it
@@ -18,7 +19,7 @@ import sys
 import threading
 from types import FrameType
 
-from .config import DEFAULT_HOME, FleetConfig, default_fleet, load_scenario
+from .config import BOOT_PRESETS, DEFAULT_HOME, FleetConfig, boot_from_name, default_fleet, load_scenario
 from .constants import Flavour
 from .errors import SitlMockError
 from .fleet import Fleet
@@ -51,7 +52,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, help="simulated seconds per wall second (default 1)")
     p.add_argument("--home", type=_home, help="LAT,LON,ALT of home (default PX4 SITL's Zurich)")
     p.add_argument("--boot-time-s", type=float,
-                   help="seconds an ardupilot vehicle refuses uploads after start (default 2)")
+                   help="short boot: every boot milestone this many seconds after start (default 2)")
+    p.add_argument("--boot", choices=BOOT_PRESETS,
+                   help="boot milestones: 'short' (default, fast) or 'firmware' (~30-37 s, as the "
+                        "real SITL binaries)")
     return p
 
 
@@ -75,11 +79,17 @@ def build_config(args: argparse.Namespace) -> FleetConfig:
             vehicles = tuple(dataclasses.replace(v, flavour=Flavour(args.flavour)) for v in vehicles)
         if args.boot_time_s is not None:
             vehicles = tuple(dataclasses.replace(v, boot_time_s=args.boot_time_s) for v in vehicles)
+        if args.boot is not None:
+            vehicles = tuple(dataclasses.replace(v, boot=boot_from_name(args.boot, v.flavour))
+                             for v in vehicles)
         return dataclasses.replace(cfg, vehicles=vehicles, **overrides)  # type: ignore[arg-type]
-    extra = {} if args.boot_time_s is None else {"boot_time_s": args.boot_time_s}
+    extra: dict[str, object] = {} if args.boot_time_s is None else {"boot_time_s": args.boot_time_s}
+    flavour = Flavour(args.flavour) if args.flavour else Flavour.PX4
+    if args.boot is not None:
+        extra["boot"] = boot_from_name(args.boot, flavour)
     return default_fleet(
         args.vehicles,
-        flavour=Flavour(args.flavour) if args.flavour else Flavour.PX4,
+        flavour=flavour,
         home=args.home or DEFAULT_HOME,
         base_port=args.base_port if args.base_port is not None else 14540,
         router_port=args.router_port,

@@ -128,6 +128,81 @@ class VehicleFaults:
             raise ConfigError("mission_reject must be an error result, not MAV_MISSION_ACCEPTED")
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class BootProfile:
+    """When each boot milestone is reached, in (wall) seconds from the vehicle's start.
+
+    A milestone at ``t`` is reached for ``now >= t``. Before it the vehicle says so on the wire as
+    its firmware does (see :mod:`sitl_mock.vehicle`):
+
+    mission_storage_s : ``ardupilot`` refuses uploads with NO_SPACE ("Only 0 items are supported")
+        and reports MAV_STATE_BOOT before this.
+    imu_ok_s : ``ardupilot``: "Gyros inconsistent" (its IMUs settle) before this.
+    gps_fix_s : GPS_RAW_INT has fix_type < 3 and lat = lon = 0 before this.
+    position_s : the estimator has a position (EKF origin): before it ``ardupilot`` sends
+        GLOBAL_POSITION_INT with lat = lon = 0, ``px4`` sends no GLOBAL_POSITION_INT at all.
+    home_s : home is set (HOME_POSITION; ``ardupilot`` reads seq 0 back as home, (0, 0, 0) before).
+    prearm_ok_s : pre-arm checks pass (arming allowed; SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK).
+    ekf_gps_s : ``ardupilot`` only: the EKF uses GPS from this time (EKF_STATUS_REPORT leaves
+        constant-position mode); before it a mode that needs a position refuses to arm with
+        "Need Position Estimate" even though the SYS_STATUS pre-arm bit is already set.
+    mission_check_s : ``px4`` only: for this long after an upload its navigator has not checked
+        the new mission, and MISSION_START is DENIED ("No valid mission").
+
+    :meth:`short` (every milestone at one time, the mock's fast default) and :meth:`firmware_like`
+    (the milestones spread as the real SITL binaries reach them) are the two presets.
+    """
+
+    mission_storage_s: float = 0.0
+    imu_ok_s: float = 0.0
+    gps_fix_s: float = 0.0
+    position_s: float = 0.0
+    home_s: float = 0.0
+    prearm_ok_s: float = 0.0
+    ekf_gps_s: float = 0.0
+    mission_check_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _check_non_negative(f"boot.{f.name}", getattr(self, f.name))
+        if not self.gps_fix_s <= self.position_s <= self.prearm_ok_s:
+            raise ConfigError("boot milestones must come in the order gps_fix_s <= position_s "
+                              f"<= prearm_ok_s, got {self!r}")
+
+    @classmethod
+    def short(cls, t_s: float) -> BootProfile:
+        """The mock's fast default (not what firmware does): position, fix and home from the
+        start, storage, IMUs and pre-arm checks ready after ``t_s``, no mission-check delay."""
+        return cls(mission_storage_s=t_s, imu_ok_s=t_s, gps_fix_s=0.0, position_s=0.0,
+                   home_s=0.0, prearm_ok_s=t_s)
+
+    @classmethod
+    def firmware_like(cls, flavour: Flavour) -> BootProfile:
+        """The milestones as the real SITL binaries reach them (tests/data/transcripts/*-boot)."""
+        return FIRMWARE_BOOT[flavour]
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+#: Boot milestones of the real SITL binaries. PX4 v1.15.2 SIH: from tests/data/transcripts/px4-*
+#: (GPS fix 0.8 s, HOME_POSITION 2.8 s, GLOBAL_POSITION_INT 33-35 s, SYS_STATUS pre-arm bit
+#: 35.6-37.5 s). ArduCopter V4.8.0-dev (64a9c787): tests/data/transcripts/ardupilot-boot (BOOT
+#: until "ArduPilot Ready" 2.5 s, EKF aligned 6 s, GPS detected and GLOBAL_POSITION_INT non-zero
+#: 10 s, home / EKF origin 20 s, SYS_STATUS pre-arm bit in GUIDED 24 s, "EKF3 IMU0 is using GPS"
+#: 41.5 s, and only then an arm in GUIDED accepted (42.1-42.5 s; before: "Need Position Estimate").
+FIRMWARE_BOOT: dict[Flavour, BootProfile] = {
+    Flavour.ARDUPILOT: BootProfile(mission_storage_s=2.5, imu_ok_s=6.0, gps_fix_s=10.0,
+                                   position_s=10.0, home_s=20.0, prearm_ok_s=24.0,
+                                   ekf_gps_s=42.0),
+    Flavour.PX4: BootProfile(mission_storage_s=0.0, imu_ok_s=0.0, gps_fix_s=1.0,
+                             position_s=35.0, home_s=3.0, prearm_ok_s=37.0, mission_check_s=0.2),
+}
+
+#: Names accepted for ``boot`` in a scenario or on the command line.
+BOOT_PRESETS = ("short", "firmware")
+
+
 #: Default telemetry rates (Hz) per flavour. ArduPilot sends only HEARTBEAT until asked.
 DEFAULT_RATES_HZ: dict[Flavour, dict[MsgId, float]] = {
     Flavour.PX4: {
@@ -161,8 +236,12 @@ class VehicleConfig:
         independent error at every report.
     rates_hz : overrides of the default telemetry rates, by message name; 0 disables.
     send_global_position_int_cov : also stream GLOBAL_POSITION_INT_COV (either flavour).
-    boot_time_s : seconds after start during which an ``ardupilot`` vehicle refuses uploads with
-        MAV_MISSION_NO_SPACE and reports MAV_STATE_BOOT.
+    boot_time_s : the short boot (the default): every boot milestone is reached this many seconds
+        after start (see :class:`BootProfile`); ignored when ``boot`` is given.
+    boot : the boot milestones one by one (:meth:`BootProfile.firmware_like` for the firmware's
+        ~30 s); None: :meth:`BootProfile.short` of ``boot_time_s``.
+    disarm_delay_s : disarm this long after arming if still on the ground and not taking off
+        (ArduCopter DISARM_DELAY, PX4 COM_DISARM_PRFLT: 10 s by default); 0 never.
     mission_capacity : most items it stores; a larger MISSION_COUNT is refused with NO_SPACE.
     """
 
@@ -177,6 +256,8 @@ class VehicleConfig:
     rates_hz: Mapping[str, float] = field(default_factory=dict)
     send_global_position_int_cov: bool = False
     boot_time_s: float = 2.0
+    boot: BootProfile | None = None
+    disarm_delay_s: float = 10.0
     mission_capacity: int = 500
     cruise_speed_m_s: float = 5.0
     climb_rate_m_s: float = 2.5
@@ -209,7 +290,7 @@ class VehicleConfig:
         if not (m1 > 0 and m2 > 0 and m3 > 0):
             raise ConfigError(f"cov_enu_m2 must be positive definite, got {cov!r}")
         for name in ("vel_sigma_m_s", "noise_correlation_time_s", "boot_time_s",
-                     "item_timeout_s", "rtl_alt_m"):
+                     "item_timeout_s", "rtl_alt_m", "disarm_delay_s"):
             _check_non_negative(name, getattr(self, name))
         for name in ("error_scale", "cruise_speed_m_s", "climb_rate_m_s", "descent_rate_m_s",
                      "acceptance_radius_m", "battery_endurance_s"):
@@ -225,6 +306,11 @@ class VehicleConfig:
                 raise ConfigError(
                     f"rates_hz: unknown message {name!r}; known: {', '.join(MsgId.__members__)}")
             _check_non_negative(f"rates_hz.{name}", rate)
+
+    @property
+    def boot_profile(self) -> BootProfile:
+        """The boot milestones in force (``boot``, else the short boot of ``boot_time_s``)."""
+        return self.boot if self.boot is not None else BootProfile.short(self.boot_time_s)
 
     def default_rates_hz(self) -> dict[MsgId, float]:
         """The rates it streams at start (flavour defaults, then ``rates_hz`` overrides)."""
@@ -365,6 +451,30 @@ def _vehicle_faults(table: Mapping[str, Any], where: str) -> VehicleFaults:
         raise ConfigError(f"{where}: {exc}") from None
 
 
+def boot_from_name(name: str, flavour: Flavour) -> BootProfile | None:
+    """``"firmware"`` -> :meth:`BootProfile.firmware_like`, ``"short"`` -> None (the default)."""
+    if name == "firmware":
+        return BootProfile.firmware_like(flavour)
+    if name == "short":
+        return None
+    raise ConfigError(f"boot must be one of {list(BOOT_PRESETS)} or a table, got {name!r}")
+
+
+def _boot(value: Any, flavour: Flavour, where: str) -> BootProfile | None:
+    if isinstance(value, str):
+        try:
+            return boot_from_name(value, flavour)
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{where} must be a preset name {list(BOOT_PRESETS)} or a table")
+    _reject_unknown(value, {f.name for f in fields(BootProfile)}, where)
+    try:
+        return BootProfile(**{k: float(v) for k, v in value.items()})
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
 _VEHICLE_KEYS = {f.name for f in fields(VehicleConfig)} - {"start_enu_m"} | {"enu_m", "sigma_enu_m"}
 
 
@@ -391,6 +501,11 @@ def _vehicle(table: Mapping[str, Any], where: str) -> VehicleConfig:
                 raise ConfigError(f"{where}.flavour must be 'ardupilot' or 'px4', got {value!r}") from None
         elif key == "faults":
             kwargs["faults"] = _vehicle_faults(value, f"{where}.faults")
+        elif key == "boot":
+            # A preset depends on the flavour; an unknown flavour is reported by its own key.
+            flavour = table.get("flavour", Flavour.PX4.value)
+            kwargs["boot"] = _boot(value, Flavour(flavour) if flavour in Flavour._value2member_map_
+                                   else Flavour.PX4, f"{where}.boot")
         elif key == "rates_hz":
             kwargs["rates_hz"] = {str(k): float(v) for k, v in value.items()}
         else:

@@ -39,7 +39,12 @@ class Landed:
     pass
 
 
-FlightEvent = ItemReached | CurrentChanged | Landed
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AutoDisarmed:
+    """Armed on the ground without taking off for ``disarm_delay_s``: it disarmed itself."""
+
+
+FlightEvent = ItemReached | CurrentChanged | Landed | AutoDisarmed
 
 
 @dataclass(slots=True)
@@ -81,6 +86,7 @@ class Autopilot:
         self._goal: _Goal | None = None
         self._jumps_left: dict[int, int] = {}
         self._events: deque[FlightEvent] = deque()
+        self._ground_idle_s = 0.0
 
     # ------------------------------------------------------------------ state
 
@@ -105,15 +111,17 @@ class Autopilot:
 
     # ------------------------------------------------------------------ commands
 
-    def arm(self, *, booting: bool) -> MavResult:
+    def arm(self, *, booting: bool, any_mode: bool = False) -> MavResult:
+        """Arm (the vehicle core decides about pre-arm checks; ``booting`` refuses)."""
         if self.armed:
             return MavResult.MAV_RESULT_ACCEPTED
         if booting:
             return MavResult.MAV_RESULT_TEMPORARILY_REJECTED
-        if self.flavour is Flavour.ARDUPILOT and self.mode in (
+        if self.flavour is Flavour.ARDUPILOT and not any_mode and self.mode in (
                 FlightMode.AUTO, FlightMode.RTL, FlightMode.LAND):
             return MavResult.MAV_RESULT_FAILED  # ArduCopter: "Mode not armable"
         self.armed = True
+        self._ground_idle_s = 0.0
         self._enter_mode(self.mode)
         return MavResult.MAV_RESULT_ACCEPTED
 
@@ -187,6 +195,16 @@ class Autopilot:
             return
         if self.armed:
             self.flight_time_s += dt_s
+        delay = self.cfg.disarm_delay_s
+        if self.armed and self.landed and self._goal is None and delay > 0:
+            # Copter::auto_disarm_check / PX4 COM_DISARM_PRFLT: on the ground, not taking off.
+            self._ground_idle_s += dt_s
+            if self._ground_idle_s >= delay:
+                self.disarm(force=False)
+                self._events.append(AutoDisarmed())
+                return
+        else:
+            self._ground_idle_s = 0.0
         guard = 0
         while dt_s > 1e-12 and guard < 10000:
             guard += 1

@@ -5,8 +5,10 @@ Theory of operation
 :class:`MissionServer` holds the stored mission (type 0; fence and rally are answered
 MAV_MISSION_UNSUPPORTED) and the current item. A GCS drives it:
 
-* upload: MISSION_COUNT -> we request each seq (MISSION_REQUEST_INT, or legacy MISSION_REQUEST for
-  the ``ardupilot`` flavour, as ArduPilot does) -> MISSION_ITEM_INT or MISSION_ITEM -> ... ->
+* upload: MISSION_COUNT -> we request each seq (``ardupilot``: always legacy MISSION_REQUEST, as
+  ArduPilot does; ``px4``: MISSION_REQUEST until the GCS has used an _INT message, then
+  MISSION_REQUEST_INT, as PX4's ``_int_mode`` does; a MISSION_ACK UNSUPPORTED from the GCS
+  mid-upload switches the request kind and asks again) -> MISSION_ITEM_INT or MISSION_ITEM -> ... ->
   MISSION_ACK. An item that does not arrive within ``item_timeout_s`` is requested again, up to
   ``retries`` times, then the upload ends with MAV_MISSION_OPERATION_CANCELLED. An out-of-sequence
   item is ignored and the expected one requested again. An unsupported frame or command ends the
@@ -16,9 +18,13 @@ MAV_MISSION_UNSUPPORTED) and the current item. A GCS drives it:
   writes items as they arrive, so a failed upload leaves a mix, as ArduPilot does.
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT; every MISSION_REQUEST(_INT) is answered with
   the item (MISSION_ITEM_INT for _INT, MISSION_ITEM for the legacy request). The GCS's final ACK is
-  optional. ``ardupilot`` reads back seq 0 as the current home and items in the plain frame
-  (GLOBAL_RELATIVE_ALT_INT 6 -> 3, GLOBAL_INT 5 -> 0, GLOBAL_TERRAIN_ALT_INT 11 -> 10), altitude
-  rounded to the centimetre it stores.
+  optional. ``ardupilot`` stores and reads back what ArduCopter's AP_Mission keeps of each item
+  (:mod:`sitl_mock.ap_mission`: param1 only of a NAV_WAYPOINT, plain frames, whole centimetres,
+  NaN refused outside param4), reads seq 0 back as the current home ((0, 0, 0) before home is
+  set), refuses a download while an upload is under way (DENIED), and says (as
+  :class:`MissionText` from :meth:`MissionServer.next_text`, which the vehicle sends as STATUSTEXT) what ArduPilot says
+  ("Flight plan received", "Only 0 items are supported", "got MISSION_REQUEST; use
+  MISSION_REQUEST_INT!").
 * MISSION_CLEAR_ALL, MISSION_SET_CURRENT (answered with MISSION_CURRENT).
 
 Inputs are decoded pymavlink messages and ``now_s`` (monotonic seconds); outputs are pymavlink
@@ -37,7 +43,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from .constants import Flavour, MavCmd, MavFrame, MavMissionResult, MavMissionType
+from . import ap_mission
+from .constants import Flavour, MavCmd, MavFrame, MavMissionResult, MavMissionType, MavSeverity
 
 #: Frames a mission item may use. Local frames are refused; terrain frames need a terrain model
 #: the mock does not have, so they are refused too.
@@ -60,19 +67,21 @@ SUPPORTED_MISSION_COMMANDS = frozenset({
     MavCmd.MAV_CMD_IMAGE_STOP_CAPTURE,
 })
 
+#: Commands PX4 takes in a global frame (MavlinkMissionManager::parse_mavlink_mission_item);
+#: any other command there is MAV_MISSION_UNSUPPORTED (a DO_ item goes in MAV_FRAME_MISSION).
+_PX4_GLOBAL_COMMANDS = frozenset({
+    MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LOITER_TIME,
+    MavCmd.MAV_CMD_NAV_LAND, MavCmd.MAV_CMD_NAV_TAKEOFF, MavCmd.MAV_CMD_DO_SET_ROI_LOCATION,
+})
+
+_PX4_PLAIN_FRAME = {MavFrame.MAV_FRAME_GLOBAL_INT: MavFrame.MAV_FRAME_GLOBAL,
+                    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT}
+
 _GLOBAL_FRAMES = frozenset({
     MavFrame.MAV_FRAME_GLOBAL, MavFrame.MAV_FRAME_GLOBAL_INT,
     MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT, MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT, MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 })
-
-#: How ArduPilot stores (and so reads back) an _INT frame.
-_ARDUPILOT_PLAIN_FRAME = {
-    MavFrame.MAV_FRAME_GLOBAL_INT: MavFrame.MAV_FRAME_GLOBAL,
-    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-}
-
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MissionItem:
@@ -199,6 +208,14 @@ class CurrentItemSet:
     seq: int
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionText:
+    """What the firmware says about the exchange in STATUSTEXT (the vehicle sends it)."""
+
+    severity: MavSeverity
+    text: str
+
+
 MissionEvent = MissionUploaded | MissionUploadFailed | MissionCleared | CurrentItemSet
 
 
@@ -256,6 +273,10 @@ class MissionServer:
         self._last_accepted: tuple[tuple[int, int], int] | None = None
         self._out: list[Any] = []
         self._events: deque[MissionEvent] = deque()
+        self._request_warning_sent = False
+        self._texts: deque[MissionText] = deque()
+        # PX4's _int_mode: starts false, follows the last _INT / legacy message from the GCS.
+        self._int_mode = False
         #: Uploads begun (a MISSION_COUNT of the mission type that was not refused) and completed.
         self.uploads_started = 0
         self.uploads_accepted = 0
@@ -269,9 +290,8 @@ class MissionServer:
 
     @property
     def count(self) -> int:
-        """Number of items a download returns (``ardupilot``: home included, so at least 1)."""
-        if self.flavour is Flavour.ARDUPILOT:
-            return max(1, len(self._items))
+        """Number of items a download returns (``ardupilot``: home included once a mission was
+        stored; 0 on a fresh or cleared vehicle, as ``AP_Mission::num_commands``)."""
         return len(self._items)
 
     @property
@@ -302,6 +322,10 @@ class MissionServer:
 
     def next_event(self) -> MissionEvent | None:
         return self._events.popleft() if self._events else None
+
+    def next_text(self) -> MissionText | None:
+        """What the firmware would say in STATUSTEXT about the exchange (the vehicle sends it)."""
+        return self._texts.popleft() if self._texts else None
 
     def next_deadline(self) -> float | None:
         return self._upload.deadline_s if self._upload is not None else None
@@ -345,12 +369,16 @@ class MissionServer:
             self._fail(peer, self.reject_result)
             return
         if self.flavour is Flavour.ARDUPILOT and now_s < self.booting_until_s:
-            # ArduPilot before its storage is up: "Only 0 items are supported".
+            # ArduPilot before its storage is up (MissionItemProtocol::handle_mission_count).
             self._fail(peer, MavMissionResult.MAV_MISSION_NO_SPACE)
+            self._text(MavSeverity.MAV_SEVERITY_WARNING, "Only 0 items are supported")
             return
         count = int(msg.count)
         if count > self.capacity:
             self._fail(peer, MavMissionResult.MAV_MISSION_NO_SPACE)
+            if self.flavour is Flavour.ARDUPILOT:
+                self._text(MavSeverity.MAV_SEVERITY_WARNING,
+                           f"Only {self.capacity} items are supported")
             return
         if count == 0:
             self._clear()
@@ -360,6 +388,7 @@ class MissionServer:
         self._upload = _Upload(peer=peer, count=count, expected_seq=0, retries_left=self.retries,
                                deadline_s=now_s + self.item_timeout_s, items=[])
         self.uploads_started += 1
+        self._request_warning_sent = False
         self._request(peer, 0)
 
     def _on_item(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
@@ -385,21 +414,29 @@ class MissionServer:
                 up.deadline_s = now_s + self.item_timeout_s
             return  # a duplicate of one we have: ignore
         item = MissionItem.from_message(msg)
-        if item.frame not in SUPPORTED_FRAMES:
-            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED_FRAME)
-            return
-        if item.command not in SUPPORTED_MISSION_COMMANDS:
-            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED)
-            return
+        self._int_mode = msg.get_type() == "MISSION_ITEM_INT"
         if self.flavour is Flavour.ARDUPILOT:
-            # ArduPilot stores the plain frame and altitude in centimetres, and writes items to
-            # storage as they come (so a failed upload is not rolled back).
-            plain = _ARDUPILOT_PLAIN_FRAME.get(MavFrame(item.frame), MavFrame(item.frame))
-            item = replace(item, frame=int(plain), z=round(item.z * 100.0) / 100.0)
+            if msg.get_type() == "MISSION_ITEM" and ap_mission.has_location(item.command):
+                item = replace(item, x_int=ap_mission.legacy_degE7(msg.x),
+                               y_int=ap_mission.legacy_degE7(msg.y))
+            stored = (ap_mission.store(item) if item.command in SUPPORTED_MISSION_COMMANDS
+                      else MavMissionResult.MAV_MISSION_UNSUPPORTED)
+            if isinstance(stored, MavMissionResult):
+                self._fail(peer, stored)
+                return
+            # ArduPilot writes items to storage as they come (a failed upload is not rolled back).
+            item = stored
             if item.seq < len(self._items):
                 self._items[item.seq] = item
             else:
                 self._items.append(item)
+        elif item.frame not in SUPPORTED_FRAMES:
+            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED_FRAME)
+            return
+        elif item.command not in SUPPORTED_MISSION_COMMANDS or (
+                item.frame in _GLOBAL_FRAMES and item.command not in _PX4_GLOBAL_COMMANDS):
+            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED)
+            return
         up.items.append(item)
         up.expected_seq += 1
         up.retries_left = self.retries
@@ -418,6 +455,8 @@ class MissionServer:
         self._update_opaque_id()
         self.uploads_accepted += 1
         self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, opaque_id=self.opaque_id)
+        if self.flavour is Flavour.ARDUPILOT:
+            self._text(MavSeverity.MAV_SEVERITY_INFO, "Flight plan received")
         self._events.append(MissionUploaded(count=up.count))
 
     def store(self, items: list[MissionItem] | tuple[MissionItem, ...]) -> None:
@@ -432,9 +471,11 @@ class MissionServer:
         stored = []
         for seq, item in enumerate(items):
             item = replace(item, seq=seq)
-            if self.flavour is Flavour.ARDUPILOT:
-                plain = _ARDUPILOT_PLAIN_FRAME.get(MavFrame(item.frame), MavFrame(item.frame))
-                item = replace(item, frame=int(plain), z=round(item.z * 100.0) / 100.0)
+            if self.flavour is Flavour.ARDUPILOT and seq > 0:
+                kept = ap_mission.store(item)
+                if isinstance(kept, MavMissionResult):
+                    raise ValueError(f"ArduPilot refuses item {seq} with {kept.name}: {item!r}")
+                item = kept
             stored.append(item)
         self._items = stored
         self._current_seq = 1 if (self.flavour is Flavour.ARDUPILOT and len(stored) > 1) else 0
@@ -446,6 +487,9 @@ class MissionServer:
         if mission_type != MavMissionType.MAV_MISSION_TYPE_MISSION:
             self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
             return
+        if self.flavour is Flavour.ARDUPILOT and self._upload is not None:
+            self._ack(peer, MavMissionResult.MAV_MISSION_DENIED)  # someone is uploading
+            return
         self._out.append(_MissionCountOpaque(
             peer[0], peer[1], self.count, MavMissionType.MAV_MISSION_TYPE_MISSION, self.opaque_id))
 
@@ -455,18 +499,40 @@ class MissionServer:
             self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
             return
         seq = int(msg.seq)
-        if not 0 <= seq < self.count:
+        if (self.flavour is Flavour.ARDUPILOT and self._upload is not None
+                and msg.get_type() == "MISSION_REQUEST_INT"):
+            self._ack(peer, MavMissionResult.MAV_MISSION_DENIED)  # someone is uploading
+            return
+        home_always = self.flavour is Flavour.ARDUPILOT and seq == 0  # get_item: home always reads
+        if not (0 <= seq < self.count or home_always):
             self._ack(peer, MavMissionResult.MAV_MISSION_INVALID_SEQUENCE)
             return
         item = self._readback(seq)
+        self._int_mode = msg.get_type() == "MISSION_REQUEST_INT"
+        if self.flavour is Flavour.PX4 and not self._int_mode:
+            # PX4 in float mode sends the plain frame of an _INT one.
+            item = replace(item, frame=int(_PX4_PLAIN_FRAME.get(MavFrame(item.frame),
+                                                                MavFrame(item.frame))))
         if msg.get_type() == "MISSION_REQUEST_INT":
             self._out.append(item.to_item_int(*peer))
         else:
             self._out.append(item.to_item(*peer))
+            if self.flavour is Flavour.ARDUPILOT and not self._request_warning_sent:
+                self._request_warning_sent = True
+                self._text(MavSeverity.MAV_SEVERITY_WARNING,
+                           "got MISSION_REQUEST; use MISSION_REQUEST_INT!")
 
     def _on_ack(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
         # The end of a download (optional), or a GCS cancelling our upload with an error.
         up = self._upload
+        if (self.flavour is Flavour.PX4 and up is not None and peer == up.peer
+                and msg.type == MavMissionResult.MAV_MISSION_UNSUPPORTED):
+            # PX4 (handle_mission_ack, GETLIST): the GCS does not take this request kind; switch
+            # between MISSION_REQUEST and MISSION_REQUEST_INT and ask again.
+            self._int_mode = not self._int_mode
+            up.deadline_s = now_s + self.item_timeout_s
+            self._request(peer, up.expected_seq)
+            return
         if up is not None and peer == up.peer and msg.type != MavMissionResult.MAV_MISSION_ACCEPTED:
             self._upload = None
 
@@ -514,11 +580,11 @@ class MissionServer:
     # ------------------------------------------------------------------ helpers
 
     def _readback(self, seq: int) -> MissionItem:
-        if self.flavour is Flavour.ARDUPILOT and seq == 0:
-            item = replace(self._home_item(), seq=0)
-        else:
-            item = self._items[seq]
-        return replace(item, current=1 if seq == self._current_seq else 0)
+        if self.flavour is Flavour.ARDUPILOT:
+            # get_item compares the command id with the current nav index: current reads 0.
+            item = replace(self._home_item(), seq=0) if seq == 0 else self._items[seq]
+            return replace(item, current=0)
+        return replace(self._items[seq], current=1 if seq == self._current_seq else 0)
 
     def _clear(self) -> None:
         self._items = []
@@ -527,13 +593,17 @@ class MissionServer:
         self._events.append(MissionCleared())
 
     def _request(self, peer: tuple[int, int], seq: int) -> None:
-        if self.flavour is Flavour.ARDUPILOT:
+        # ArduPilot always requests with MISSION_REQUEST; PX4 with the mode it is in.
+        if self.flavour is Flavour.ARDUPILOT or not self._int_mode:
             msg = mavlink2.MAVLink_mission_request_message(
                 peer[0], peer[1], seq, MavMissionType.MAV_MISSION_TYPE_MISSION)
         else:
             msg = mavlink2.MAVLink_mission_request_int_message(
                 peer[0], peer[1], seq, MavMissionType.MAV_MISSION_TYPE_MISSION)
         self._out.append(msg)
+
+    def _text(self, severity: MavSeverity, text: str) -> None:
+        self._texts.append(MissionText(severity=severity, text=text))
 
     def _ack(self, peer: tuple[int, int], result: MavMissionResult, mission_type: int = 0,
              opaque_id: int = 0) -> None:

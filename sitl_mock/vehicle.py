@@ -12,10 +12,33 @@ What each flavour puts on the wire (units as MAVLink defines them):
 * both: HEARTBEAT (MAV_TYPE_QUADROTOR), GLOBAL_POSITION_INT, GPS_RAW_INT (``h_acc`` = RMS of the
   East/North 1-sigma, ``v_acc`` = Up 1-sigma, mm; ``eph``/``epv`` = HDOP/VDOP x 100), SYS_STATUS,
   MISSION_CURRENT, EXTENDED_SYS_STATE; HOME_POSITION and AUTOPILOT_VERSION on request.
-* ``px4``: ODOMETRY (local NED of home, ``pose_covariance`` upper triangle, m^2) and
+* ``px4``: ODOMETRY (local NED of home, ``pose_covariance`` upper triangle, m^2: the diagonal
+  given, NaN elsewhere, as PX4's streams/ODOMETRY.hpp sends it) and
   ESTIMATOR_STATUS (``pos_horiz_accuracy`` = sqrt(var_E + var_N), as PX4's EKF2 computes eph).
 * ``ardupilot``: EKF_STATUS_REPORT (unitless test ratios); nothing but HEARTBEAT until a GCS asks
   with REQUEST_DATA_STREAM or MAV_CMD_SET_MESSAGE_INTERVAL; DENIED for messages it does not send.
+
+Boot (:class:`~sitl_mock.config.BootProfile`, wall seconds after ``start_s``), as the firmware
+shows it: before the GPS fix GPS_RAW_INT has fix_type 1 and lat = lon = 0; before the estimator
+has a position ``ardupilot`` sends GLOBAL_POSITION_INT with lat = lon = 0 and ``px4`` sends none
+(nor ODOMETRY); before home is set there is no HOME_POSITION (``ardupilot`` answers
+MAV_CMD_GET_HOME_POSITION with FAILED) and ``ardupilot`` reads mission seq 0 back as (0, 0, 0).
+
+Arming and starting, per flavour (the firmware's own code, see docs/sitl-mock-fidelity.md):
+
+* ``ardupilot`` (ArduCopter ``AP_Arming::arm``, ``GCS_MAVLINK_Copter::handle_MAV_CMD_MISSION_START``,
+  ``ModeAuto::init``): an arm refused is COMMAND_ACK FAILED with the reasons in STATUSTEXT
+  ("Arm: EKF attitude is bad", "Arm: Gyros inconsistent", "Arm: AHRS: waiting for home",
+  "Arm: Need Position Estimate", "Arm: Mode requires mission", "Arm: Auto mode not armable"); the pre-arm reasons of the current
+  mode are repeated as "PreArm: ..." every 30 s, and SYS_STATUS carries
+  MAV_SYS_STATUS_PREARM_CHECK healthy only once they pass. MISSION_START (param1 = param2 = 0, else
+  DENIED) switches to AUTO: disarmed it is always ACCEPTED (and the vehicle then cannot arm);
+  armed on the ground it needs a mission starting with NAV_TAKEOFF ("Auto: Missing Takeoff Cmd",
+  FAILED). The working start is GUIDED -> arm -> MISSION_START.
+* ``px4`` (Commander): an arm refused is TEMPORARILY_REJECTED; MISSION_START without a mission is
+  DENIED ("Mission start denied! No valid mission"), else it switches to AUTO.MISSION *and arms*
+  (TEMPORARILY_REJECTED if it cannot); it arms in AUTO.MISSION.
+* both disarm on the ground ``disarm_delay_s`` after arming if they do not take off.
 * optional (``send_global_position_int_cov``): GLOBAL_POSITION_INT_COV, covariance in m^2 over
   (north, east, up, v_north, v_east, v_down) of a local frame; the unused cross terms are 0.
 
@@ -35,21 +58,35 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .config import DEFAULT_RATES_HZ, VehicleConfig, VehicleFaults
+from . import ap_mission
 from .constants import (
-    Flavour, FlightMode, MavAutopilot, MavCmd, MavDataStream, MavEstimatorType, MavFrame,
-    MavModeFlag, MavResult, MavState, MavType, MissionState, MsgId, Px4MainMode,
-    custom_mode_of, mode_from_custom, px4_custom_mode,
+    EkfStatusFlags, Flavour, FlightMode, GpsFixType, MavAutopilot, MavCmd, MavDataStream,
+    MavEstimatorType, MavFrame, MavModeFlag, MavResult, MavSeverity, MavState, MavSysStatusSensor,
+    MavType, MissionState, MsgId, Px4MainMode, custom_mode_of, mode_from_custom, px4_custom_mode,
 )
 from .estimator import HonestEstimator
-from .flight import Autopilot, CurrentChanged, ItemReached, Landed
+from .flight import Autopilot, AutoDisarmed, CurrentChanged, ItemReached, Landed
 from .geo import GeoPoint, LocalFrame
 from .mission import (
-    CurrentItemSet, MissionCleared, MissionItem, MissionServer, MissionUploaded,
+    CurrentItemSet, MissionCleared, MissionItem, MissionServer, MissionText, MissionUploaded,
 )
 
 _UERE_M = 1.5  # assumed user-equivalent range error: HDOP·UERE = sqrt(var_E + var_N), VDOP·UERE = sigma_U
 _FLIGHT_TICK_S = 0.1  # wall seconds between flight updates while the vehicle moves
 _ARM_FORCE_MAGIC = 21196
+_PREARM_DISPLAY_PERIOD_S = 30.0  # AP_Arming PREARM_DISPLAY_PERIOD
+
+
+#: Messages ArduPilot has no ap_message for (``mavlink_id_to_ap_message_id`` gives MSG_LAST): a
+#: SET_MESSAGE_INTERVAL for them is DENIED with "No ap_message for mavlink id (N)" (SITL builds).
+ARDUPILOT_NO_AP_MESSAGE = frozenset({
+    MsgId.GLOBAL_POSITION_INT_COV, MsgId.ESTIMATOR_STATUS, MsgId.ODOMETRY})
+
+#: ArduCopter modes that need a position (``Mode::requires_position``), of those the mock has.
+_AP_MODES_NEEDING_POSITION = frozenset({
+    FlightMode.GUIDED, FlightMode.AUTO, FlightMode.LOITER, FlightMode.RTL})
+#: ArduCopter modes that refuse to arm (``Mode::allows_arming``), with the name it prints.
+_AP_MODES_NOT_ARMABLE = {FlightMode.AUTO: "Auto", FlightMode.RTL: "RTL", FlightMode.LAND: "Land"}
 
 _ARDUPILOT_STREAMS: dict[MavDataStream, tuple[MsgId, ...]] = {
     MavDataStream.MAV_DATA_STREAM_EXTENDED_STATUS: (
@@ -96,7 +133,8 @@ class VehicleCore:
         self.start_s = start_s
         self.speedup = speedup
         self.faults: VehicleFaults = cfg.faults
-        self.booting_until_s = start_s + cfg.boot_time_s
+        self.boot = cfg.boot_profile
+        self.booting_until_s = start_s + self.boot.mission_storage_s
         self.mission = MissionServer(
             system_id=cfg.system_id, flavour=cfg.flavour, home_item=self._home_item,
             capacity=cfg.mission_capacity, item_timeout_s=cfg.item_timeout_s,
@@ -120,6 +158,9 @@ class VehicleCore:
         self._order = itertools.count()
         self._gcs: tuple[int, int] = (255, 190)
         self._ekf_rng = np.random.default_rng(rng.integers(2**63))  # seeded from the same source
+        self._home_announced = False
+        self._mission_valid_from_s = start_s
+        self._next_prearm_report_s = start_s + _PREARM_DISPLAY_PERIOD_S
 
     # ------------------------------------------------------------------ sans-I/O API
 
@@ -159,6 +200,18 @@ class VehicleCore:
         self._drain_flight()
         while self._delayed and self._delayed[0][0] <= now_s:
             self._out.append(heapq.heappop(self._delayed)[2])
+        if not self._home_announced and self._reached("home_s", now_s):
+            # Both autopilots send HOME_POSITION when home is set (AP_AHRS::set_home sends
+            # MSG_HOME); a home set at start, before anyone listens, is not announced.
+            self._home_announced = True
+            if self.boot.home_s > 0:
+                self._out.append(self._msg_home_position(now_s))
+        if self.flavour is Flavour.ARDUPILOT and now_s >= self._next_prearm_report_s:
+            # AP_Arming::update: the failing pre-arm checks every PREARM_DISPLAY_PERIOD.
+            self._next_prearm_report_s = now_s + _PREARM_DISPLAY_PERIOD_S
+            if not self.autopilot.armed:
+                for reason in self._ardupilot_prearm_failures(self.autopilot.mode, now_s):
+                    self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "PreArm: " + reason)
         for msg_id, due in self._next_due.items():
             if due <= now_s:
                 # Built for its scheduled time, so the estimate's epochs (and with them the
@@ -182,6 +235,12 @@ class VehicleCore:
             candidates.append(self._delayed[0][0])
         if self.autopilot.active:
             candidates.append(self._now_s + _FLIGHT_TICK_S)
+        elif self.autopilot.armed:  # idle on the ground: the disarm delay runs
+            candidates.append(self._now_s + 1.0)
+        if not self._home_announced:
+            candidates.append(self.start_s + self.boot.home_s)
+        if self.flavour is Flavour.ARDUPILOT:
+            candidates.append(self._next_prearm_report_s)
         return min(candidates) if candidates else None
 
     def messages_to_send(self) -> list[Any]:
@@ -219,7 +278,7 @@ class VehicleCore:
     def operator_arm(self, now_s: float) -> MavResult:
         """The pilot arms the vehicle."""
         self._advance(now_s)
-        result = self.autopilot.arm(booting=self._booting(now_s))
+        result = self._arm(now_s, report=False)
         self._drain_flight()
         return result
 
@@ -253,6 +312,12 @@ class VehicleCore:
     def _advance(self, now_s: float) -> None:
         if now_s <= self._now_s:
             return
+        if (self.flavour is Flavour.ARDUPILOT and self._now_s < self.booting_until_s <= now_s
+                and not self.autopilot.armed):
+            # ArduCopter reads its flight-mode switch at the end of init ("ArduPilot Ready"):
+            # SITL's is in the STABILIZE position, so a mode set while booting is undone
+            # (transcript ardupilot-boot: GUIDED at 1.1 s, STABILIZE again at 2.5 s).
+            self.autopilot.set_mode(FlightMode.STABILIZE)
         sim = (now_s - self.start_s) * self.speedup
         self.autopilot.advance(sim - self._sim_s)
         self._sim_s = sim
@@ -285,6 +350,132 @@ class VehicleCore:
     def _booting(self, now_s: float) -> bool:
         return now_s < self.booting_until_s
 
+    def _reached(self, milestone: str, now_s: float | None = None) -> bool:
+        """Has boot milestone ``milestone`` (a :class:`BootProfile` field) been reached?"""
+        t = self._now_s if now_s is None else now_s
+        return t - self.start_s >= float(getattr(self.boot, milestone))
+
+    @property
+    def home_set(self) -> bool:
+        return self._reached("home_s")
+
+    # ------------------------------------------------------------------ arming
+
+    def _ardupilot_prearm_failures(self, mode: FlightMode, now_s: float) -> list[str]:
+        """What ArduCopter's pre-arm checks say in ``mode`` at ``now_s`` (empty: they pass).
+
+        The reasons and their phases as tests/data/transcripts/ardupilot-arming shows them: EKF
+        not aligned, IMUs settling, then for a mode that needs a position AP_Arming::gps_checks
+        (home) and AP_Arming_Copter::mandatory_position_checks ("Need Position Estimate"), and
+        AP_Arming::mission_checks in AUTO without a mission.
+        """
+        reasons = []
+        if not self._reached("imu_ok_s", now_s):
+            # Before the EKF has aligned (ardupilot-arming, 4 s after start).
+            reasons += ["Need Alt Estimate", "Accels inconsistent", "EKF attitude is bad"]
+        elif not self._reached("home_s", now_s):
+            reasons.append("Gyros inconsistent")  # seen at 14 s, gone by 30 s (ardupilot-arming)
+        if mode in _AP_MODES_NEEDING_POSITION:
+            # No "GPS 1: Bad fix" before the GPS is detected: there is no GPS instance to check.
+            if not self._reached("home_s", now_s):
+                reasons.append("AHRS: waiting for home")
+            elif not self._reached("ekf_gps_s", now_s):
+                # copter.position_ok() needs the EKF on GPS (ardupilot-start: refused until 42 s
+                # although the SYS_STATUS pre-arm bit was set at 24 s).
+                reasons.append("Need Position Estimate")
+        if mode is FlightMode.AUTO and self.mission.stored_count <= 1:
+            reasons.append("Mode requires mission")  # AP_Arming::mission_checks
+        return reasons
+
+    def _prearm_ok(self, now_s: float) -> bool:
+        """The SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK health bit.
+
+        On ArduCopter it is the result of the checks for the mode it is in *now*: transcript
+        ardupilot-start shows it healthy at 24 s in STABILIZE, unhealthy again in AUTO (25 s) and
+        GUIDED (31 s, 37 s: "Need Position Estimate"), and healthy in GUIDED at 42 s, when the arm
+        succeeds.
+        """
+        if self.autopilot.armed:
+            return True
+        if self.flavour is Flavour.ARDUPILOT:
+            failures = self._ardupilot_prearm_failures(self.autopilot.mode, now_s)
+            return self._reached("prearm_ok_s", now_s) and not failures
+        return self._reached("prearm_ok_s", now_s)
+
+    def _arm(self, now_s: float, *, report: bool = True, forced: bool = False) -> MavResult:
+        """Arm as the flavour's firmware does (see the module docstring)."""
+        ap = self.autopilot
+        if ap.armed:
+            return MavResult.MAV_RESULT_ACCEPTED
+        if self.flavour is Flavour.ARDUPILOT:
+            # AP_Arming::arm: pre_arm_checks() && arm_checks(); a forced arm skips both.
+            reasons = [] if forced else self._ardupilot_prearm_failures(ap.mode, now_s)
+            if not reasons and not forced and ap.mode in _AP_MODES_NOT_ARMABLE:
+                reasons = [f"{_AP_MODES_NOT_ARMABLE[ap.mode]} mode not armable"]
+            if reasons:
+                if report:
+                    for reason in reasons:
+                        self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "Arm: " + reason)
+                return MavResult.MAV_RESULT_FAILED
+            result = ap.arm(booting=False, any_mode=forced)
+            if result is MavResult.MAV_RESULT_ACCEPTED and report:
+                self._text(MavSeverity.MAV_SEVERITY_INFO, "Arming motors")  # SITL builds say so
+            return result
+        # PX4 Commander::arm: a refusal is TRANSITION_DENIED -> TEMPORARILY_REJECTED.
+        # A mode's requirements are arming checks too: AUTO.MISSION needs a valid mission.
+        no_mission = ap.mode is FlightMode.AUTO and not self._px4_mission_valid(now_s)
+        if not forced and (no_mission or not self._reached("prearm_ok_s", now_s)):
+            if report:
+                self._text(MavSeverity.MAV_SEVERITY_CRITICAL,
+                           "Arming denied: Resolve system health failures first")
+            return MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+        return ap.arm(booting=False)
+
+    def _start_mission(self, first: float, last: float, now_s: float) -> MavResult:
+        """MAV_CMD_MISSION_START as the flavour's firmware handles it."""
+        ap = self.autopilot
+        if self.flavour is Flavour.ARDUPILOT:
+            # GCS_MAVLINK_Copter::handle_MAV_CMD_MISSION_START, Copter::set_mode, ModeAuto::init.
+            if first != 0 or last != 0:
+                return MavResult.MAV_RESULT_DENIED  # first/last item not supported
+            if not ap.armed:
+                ap.set_mode(FlightMode.AUTO)  # disarmed: any mode may be entered
+                return MavResult.MAV_RESULT_ACCEPTED
+            if ap.mode is FlightMode.AUTO:
+                return MavResult.MAV_RESULT_ACCEPTED
+            failure = None
+            if not self._reached("prearm_ok_s", now_s):
+                failure = "requires position"
+            elif self.mission.stored_count <= ap.first_item_seq():
+                failure = "init failed"
+            elif ap.landed and self.mission.stored_item(ap.first_item_seq()).command \
+                    != MavCmd.MAV_CMD_NAV_TAKEOFF:
+                self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "Auto: Missing Takeoff Cmd")
+                failure = "init failed"
+            if failure is not None:
+                self._text(MavSeverity.MAV_SEVERITY_WARNING,
+                           f"Mode change to Auto failed: {failure}")
+                return MavResult.MAV_RESULT_FAILED
+            return ap.start_mission(None)
+        # PX4 Commander VEHICLE_CMD_MISSION_START: AUTO.MISSION and arm.
+        if not self._px4_mission_valid(now_s):
+            self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "Mission start denied! No valid mission")
+            return MavResult.MAV_RESULT_DENIED
+        if not (math.isfinite(first) and -1 <= first < self.mission.stored_count):
+            return MavResult.MAV_RESULT_DENIED
+        was_armed = ap.armed
+        if self._arm(now_s, report=False) is not MavResult.MAV_RESULT_ACCEPTED:
+            return MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+        if not was_armed:
+            self._text(MavSeverity.MAV_SEVERITY_INFO, "Armed by mission start")
+        return ap.start_mission(int(first) if first > 0 else None)
+
+    def _px4_mission_valid(self, now_s: float) -> bool:
+        return self.mission.stored_count > 0 and now_s >= self._mission_valid_from_s
+
+    def _text(self, severity: MavSeverity, text: str) -> None:
+        self._out.append(mavlink2.MAVLink_statustext_message(int(severity), text.encode()[:50]))
+
     # ------------------------------------------------------------------ replies
 
     def _reply(self, msg: Any, now_s: float) -> None:
@@ -301,9 +492,14 @@ class VehicleCore:
         while (event := self.mission.next_event()) is not None:
             if isinstance(event, (MissionUploaded, MissionCleared)):
                 self.autopilot.on_mission_changed()
+                # PX4's navigator checks a new mission asynchronously (BootProfile.mission_check_s;
+                # transcript px4-start: DENIED 12 ms after the upload's ACK, accepted 3 s later).
+                self._mission_valid_from_s = now_s + self.boot.mission_check_s
             elif isinstance(event, CurrentItemSet):
                 self.autopilot.on_current_set(event.seq)
                 self._reply(self._mission_current(), now_s)
+        while (text := self.mission.next_text()) is not None:
+            self._text(text.severity, text.text)
 
     def _drain_flight(self) -> None:
         while (event := self.autopilot.next_event()) is not None:
@@ -311,6 +507,9 @@ class VehicleCore:
                 self._out.append(mavlink2.MAVLink_mission_item_reached_message(event.seq))
             elif isinstance(event, CurrentChanged):
                 self._out.append(self._mission_current())
+            elif isinstance(event, AutoDisarmed):
+                if self.flavour is Flavour.ARDUPILOT:
+                    self._text(MavSeverity.MAV_SEVERITY_INFO, "Disarming motors")
             elif isinstance(event, Landed):
                 pass
 
@@ -326,18 +525,21 @@ class VehicleCore:
         after: Any = None
         ap = self.autopilot
         if cmd == MavCmd.MAV_CMD_COMPONENT_ARM_DISARM:
+            forced = math.isfinite(p[1]) and round(p[1]) == _ARM_FORCE_MAGIC  # NaN: not given
             if p[0] >= 0.5:
-                result = ap.arm(booting=self._booting(now_s))
+                result = self._arm(now_s, forced=forced)
             else:
-                result = ap.disarm(force=int(p[1]) == _ARM_FORCE_MAGIC)
+                was_armed = ap.armed
+                result = ap.disarm(force=forced)
+                if (was_armed and not ap.armed and self.flavour is Flavour.ARDUPILOT):
+                    self._text(MavSeverity.MAV_SEVERITY_INFO, "Disarming motors")
         elif cmd == MavCmd.MAV_CMD_NAV_TAKEOFF:
             alt = p[6]
             if self.flavour is Flavour.PX4:  # PX4: param7 is AMSL, NaN means "default"
                 alt = 2.5 if math.isnan(alt) else alt - self.home_geo.alt_msl_m
             result = ap.takeoff(0.0 if math.isnan(alt) else alt)
         elif cmd == MavCmd.MAV_CMD_MISSION_START:
-            first = int(p[0]) if p[0] > 0 else None
-            result = ap.start_mission(first)
+            result = self._start_mission(p[0], p[1], now_s)
         elif cmd == MavCmd.MAV_CMD_DO_SET_MODE:
             result = self._set_mode_from(int(p[0]), int(p[1]), int(p[2]), packed=False)
         elif cmd == MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -349,13 +551,15 @@ class VehicleCore:
             result = MavResult.MAV_RESULT_ACCEPTED if ok else MavResult.MAV_RESULT_DENIED
             self._drain_mission(now_s)
         elif cmd == MavCmd.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._on_set_message_interval(int(p[0]), p[1], now_s)
+            result = self._on_set_message_interval(round(p[0]), p[1], p[2], now_s)
         elif cmd == MavCmd.MAV_CMD_REQUEST_MESSAGE:
             result, after = self._on_request_message(int(p[0]), now_s)
         elif cmd == MavCmd.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result, after = self._on_request_message(MsgId.AUTOPILOT_VERSION, now_s)
         elif cmd == MavCmd.MAV_CMD_GET_HOME_POSITION:
             result, after = self._on_request_message(MsgId.HOME_POSITION, now_s)
+            if not self.home_set:
+                result, after = MavResult.MAV_RESULT_FAILED, None  # both: no home yet
         else:
             result = MavResult.MAV_RESULT_UNSUPPORTED
         self._reply(mavlink2.MAVLink_command_ack_message(cmd, int(result), 0, 0, peer[0], peer[1]),
@@ -382,9 +586,19 @@ class VehicleCore:
         if self.flavour is Flavour.ARDUPILOT:  # ArduPilot acks SET_MODE with COMMAND_ACK(11)
             self._reply(mavlink2.MAVLink_command_ack_message(11, int(result), 0, 0, *peer), now_s)
 
-    def _on_set_message_interval(self, msg_id: int, interval_us: float, now_s: float) -> MavResult:
-        if msg_id not in MsgId._value2member_map_ or MsgId(msg_id) not in self.supported_messages():
-            return MavResult.MAV_RESULT_DENIED
+    def _on_set_message_interval(self, msg_id: int, interval_us: float, param3: float,
+                                 now_s: float) -> MavResult:
+        known = msg_id in MsgId._value2member_map_ and MsgId(msg_id) in self.supported_messages()
+        if self.flavour is Flavour.ARDUPILOT:
+            # GCS_MAVLINK::handle_command_set_message_interval / set_message_interval.
+            if param3 != 0:
+                return MavResult.MAV_RESULT_DENIED
+            if not known:
+                self._text(MavSeverity.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
+                return MavResult.MAV_RESULT_DENIED
+        elif not known or msg_id == MsgId.HEARTBEAT:
+            # MavlinkReceiver::set_message_interval: no such stream (or HEARTBEAT) -> FAILED.
+            return MavResult.MAV_RESULT_FAILED
         mid = MsgId(msg_id)
         if interval_us < 0:
             self._set_rate(mid, 0.0, now_s)
@@ -398,6 +612,7 @@ class VehicleCore:
     def _on_request_message(self, msg_id: int, now_s: float) -> tuple[MavResult, Any]:
         if msg_id not in MsgId._value2member_map_ or MsgId(msg_id) not in self.supported_messages():
             return MavResult.MAV_RESULT_DENIED, None
+        # Accepted; a message the vehicle cannot build yet (no home, no position) is not sent.
         return MavResult.MAV_RESULT_ACCEPTED, self._build(MsgId(msg_id), now_s)
 
     def _on_request_data_stream(self, msg: Any, now_s: float) -> None:
@@ -418,10 +633,14 @@ class VehicleCore:
     # ------------------------------------------------------------------ messages
 
     def _home_item(self) -> MissionItem:
+        """Seq 0 as ArduPilot reads it back: its home, (0, 0, 0) before home is set."""
         h = self.home_geo
+        if not self.home_set:
+            return MissionItem(seq=0, frame=int(MavFrame.MAV_FRAME_GLOBAL),
+                               command=int(MavCmd.MAV_CMD_NAV_WAYPOINT))
         return MissionItem(seq=0, frame=int(MavFrame.MAV_FRAME_GLOBAL), command=int(MavCmd.MAV_CMD_NAV_WAYPOINT),
                            x_int=round(h.lat_deg * 1e7), y_int=round(h.lon_deg * 1e7),
-                           z=round(h.alt_msl_m * 100.0) / 100.0)
+                           z=ap_mission.home_z_m(round(h.alt_msl_m * 100.0)))
 
     def _mission_current(self) -> Any:
         total = self.mission.stored_count
@@ -455,6 +674,8 @@ class VehicleCore:
             base |= MavModeFlag.MAV_MODE_FLAG_SAFETY_ARMED
         if self._booting(now_s):
             state = MavState.MAV_STATE_BOOT
+        elif self.flavour is Flavour.PX4 and not self._reached("prearm_ok_s", now_s):
+            state = MavState.MAV_STATE_UNINIT  # PX4 SITL: 0 until its checks first pass
         else:
             state = MavState.MAV_STATE_ACTIVE if ap.armed else MavState.MAV_STATE_STANDBY
         autopilot = (MavAutopilot.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavour is Flavour.ARDUPILOT
@@ -465,6 +686,13 @@ class VehicleCore:
 
     def _msg_global_position_int(self, now_s: float) -> Any:
         pos, vel, rel = self._estimate(now_s)
+        if not self._reached("position_s", now_s):
+            if self.flavour is Flavour.PX4:
+                return None  # PX4 publishes no global position before the estimator has one
+            # ArduPilot: ahrs.get_location() fails, the message goes out with lat = lon = 0.
+            return mavlink2.MAVLink_global_position_int_message(
+                self._time_boot_ms, 0, 0, 0, round(self.autopilot.alt_rel_m * 1000), 0, 0, 0,
+                round(self.autopilot.heading_deg * 100) % 36000)
         return mavlink2.MAVLink_global_position_int_message(
             self._time_boot_ms, round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
             round(pos.alt_msl_m * 1000), round(rel * 1000),
@@ -480,8 +708,15 @@ class VehicleCore:
         epv = min(65534, round(max(0.5, est.sigma_v_m / _UERE_M) * 100))
         ground = math.hypot(vel[0], vel[1])
         cog = round(math.degrees(math.atan2(vel[0], vel[1])) % 360 * 100) if ground > 0.2 else 65535
+        if not self._reached("gps_fix_s", now_s):
+            # ArduPilot SITL: NO_GPS until its GPS is detected; PX4: no fix.
+            fix = (GpsFixType.GPS_FIX_TYPE_NO_GPS if self.flavour is Flavour.ARDUPILOT
+                   else GpsFixType.GPS_FIX_TYPE_NO_FIX)
+            return mavlink2.MAVLink_gps_raw_int_message(
+                self._time_usec, int(fix), 0, 0, 0, 65535, 65535, 0,
+                65535, 0, 0, 0, 0, 0, 0, 0)
         return mavlink2.MAVLink_gps_raw_int_message(
-            self._time_usec, 3, round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
+            self._time_usec, int(GpsFixType.GPS_FIX_TYPE_3D_FIX), round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
             round(pos.alt_msl_m * 1000), eph, epv, min(65534, round(ground * 100)), cog, 14,
             round(pos.alt_msl_m * 1000), h_acc_mm, v_acc_mm,
             round(self.cfg.vel_sigma_m_s * 1000), 0, 0)
@@ -491,9 +726,29 @@ class VehicleCore:
         remaining = round(100 * (1 - used))
         voltage_mv = round(16800 - 2800 * used)
         current_ca = 1500 if self.autopilot.armed else 50
-        sensors = 0x0020_FC2F  # gyro, accel, mag, baro, GPS, motor outputs, battery, AHRS
+        S = MavSysStatusSensor
+        sensors = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | S.MAV_SYS_STATUS_SENSOR_3D_MAG | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                   | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                   | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                   | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                   | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                   | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | S.MAV_SYS_STATUS_AHRS)
+        health = sensors
+        if not self._reached("gps_fix_s", now_s):
+            health &= ~S.MAV_SYS_STATUS_SENSOR_GPS
+        if not self._reached("position_s", now_s):
+            health &= ~S.MAV_SYS_STATUS_AHRS
+        if self.flavour is Flavour.ARDUPILOT:
+            # GCS_MAVLINK::send_sys_status: the pre-arm bit is present and enabled, healthy once
+            # the pre-arm checks pass.
+            sensors |= S.MAV_SYS_STATUS_PREARM_CHECK
+            if self._prearm_ok(now_s):
+                health |= S.MAV_SYS_STATUS_PREARM_CHECK
+        elif self._prearm_ok(now_s):
+            health |= S.MAV_SYS_STATUS_PREARM_CHECK  # PX4 sets it in health only
         return mavlink2.MAVLink_sys_status_message(
-            sensors, sensors, sensors, 250, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0,
+            int(sensors), int(sensors), int(health), 250, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0,
             0, 0, 0)
 
     def _msg_mission_current(self, now_s: float) -> Any:
@@ -512,6 +767,8 @@ class VehicleCore:
         return mavlink2.MAVLink_extended_sys_state_message(0, landed_state)
 
     def _msg_home_position(self, now_s: float) -> Any:
+        if not self._reached("home_s", now_s):
+            return None  # GCS_MAVLINK::send_home_position sends nothing before home is set
         h = self.home_geo
         return mavlink2.MAVLink_home_position_message(
             round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_msl_m * 1000),
@@ -530,6 +787,7 @@ class VehicleCore:
             0x5349_544C_0000 + self.system_id, [0] * 18)
 
     def _msg_odometry(self, now_s: float) -> Any:
+        # PX4 sends ODOMETRY (local position) from its first second, long before a global one.
         pos, vel, _ = self._estimate(now_s)
         e, n, u = self.frame.to_enu(pos.lat_deg, pos.lon_deg, pos.alt_msl_m)
         he, hn, hu = self.autopilot.home_enu_m
@@ -544,6 +802,11 @@ class VehicleCore:
         vcov = np.zeros((6, 6))
         vcov[:3, :3] = np.eye(3) * self.cfg.vel_sigma_m_s ** 2
         vcov[3:, 3:] = np.eye(3) * 1e-4
+        # PX4's ODOMETRY stream (streams/ODOMETRY.hpp): every element NaN, then the diagonal of
+        # the upper triangle set from the variances: the correlations are not given.
+        off = ~np.eye(6, dtype=bool)
+        pose[off] = math.nan
+        vcov[off] = math.nan
         iu = np.triu_indices(6)
         yaw = math.radians(self.autopilot.heading_deg)
         q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
@@ -563,7 +826,18 @@ class VehicleCore:
     def _msg_ekf_status_report(self, now_s: float) -> Any:
         # Square roots of innovation test ratios: unitless, small when healthy.
         r = self._ekf_rng.uniform(0.02, 0.25, size=4)
-        flags = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20 | 0x80 | 0x100 | 0x200
+        F = EkfStatusFlags
+        if not self._reached("imu_ok_s", now_s):
+            flags = F.EKF_UNINITIALIZED
+        elif not self._reached("ekf_gps_s", now_s):
+            # Aligned, not using GPS: constant-position mode (167 in ardupilot-boot).
+            flags = (F.EKF_ATTITUDE | F.EKF_VELOCITY_HORIZ | F.EKF_VELOCITY_VERT
+                     | F.EKF_POS_VERT_ABS | F.EKF_CONST_POS_MODE)
+        else:  # using GPS (831 in ardupilot-boot)
+            flags = (F.EKF_ATTITUDE | F.EKF_VELOCITY_HORIZ | F.EKF_VELOCITY_VERT
+                     | F.EKF_POS_HORIZ_REL | F.EKF_POS_HORIZ_ABS | F.EKF_POS_VERT_ABS
+                     | F.EKF_PRED_POS_HORIZ_REL | F.EKF_PRED_POS_HORIZ_ABS)
+        flags = int(flags)
         return mavlink2.MAVLink_ekf_status_report_message(
             flags, float(r[0]), float(r[1]), float(r[2]), float(r[3]), 0.0, 0.0)
 

@@ -103,15 +103,18 @@ def test_mavsdk_connects_reads_position_and_round_trips_a_mission(flavour):
         if flavour is Flavour.PX4:
             assert [_key(b) for b in back] == [_key(i) for i in items]  # unchanged
         else:
-            # ArduPilot's rules: seq 0 is home (frame GLOBAL, MSL), items come back in the plain
-            # frame (6 -> 3); everything else unchanged.
+            # ArduCopter's rules (AP_Mission, and real SITL's read-back in
+            # tests/data/transcripts): seq 0 is home (frame GLOBAL, MSL), items come back in the
+            # plain frame (6 -> 3) and NAV_WAYPOINT keeps param1 only (param2 reads back 0).
             home = fleet.vehicle(1).truth().position
             assert (back[0].frame, back[0].x, back[0].y) == (
                 0, round(home.lat_deg * 1e7), round(home.lon_deg * 1e7))
             assert back[0].z == pytest.approx(home.alt_msl_m)
             for b, i in zip(back[1:], items[1:]):
-                assert b.frame == 3
-                assert _key(b)[2:] == _key(i)[2:] and b.seq == i.seq
+                assert b.frame == 3 and b.seq == i.seq and b.param2 == 0.0
+                expected = list(_key(i))
+                expected[5] = 0.0  # param2
+                assert list(_key(b))[2:] == expected[2:]
 
     _run(scenario)
 

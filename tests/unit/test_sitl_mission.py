@@ -68,12 +68,16 @@ def upload(m: MissionServer, n: int, now: float = 0.0) -> list[tuple[str, int]]:
     return log
 
 
-@pytest.mark.parametrize("flavour, request_kind", [
-    (Flavour.PX4, "MISSION_REQUEST_INT"), (Flavour.ARDUPILOT, "MISSION_REQUEST")])
-def test_upload_requests_each_item_with_the_flavours_message_and_acks(flavour, request_kind):
+@pytest.mark.parametrize("flavour, first_kind, request_kind", [
+    # PX4 starts in float mode (mavlink_mission.h ``_int_mode{false}``; transcript px4-mission)
+    # and switches to MISSION_REQUEST_INT once the GCS sends MISSION_ITEM_INT.
+    (Flavour.PX4, "MISSION_REQUEST", "MISSION_REQUEST_INT"),
+    (Flavour.ARDUPILOT, "MISSION_REQUEST", "MISSION_REQUEST")])
+def test_upload_requests_each_item_with_the_flavours_message_and_acks(flavour, first_kind,
+                                                                     request_kind):
     m = make(flavour)
     log = upload(m, 3)
-    assert log == [(request_kind, 0), (request_kind, 1), (request_kind, 2), ("MISSION_ACK", 0)]
+    assert log == [(first_kind, 0), (request_kind, 1), (request_kind, 2), ("MISSION_ACK", 0)]
     assert events(m) == [MissionUploaded(count=3)]
     assert m.stored_count == 3
 
@@ -99,12 +103,12 @@ def test_legacy_mission_item_is_accepted_and_stored_as_int():
 def test_lost_item_is_requested_again_after_the_item_timeout():
     m = make(item_timeout_s=0.25, retries=5)
     m.receive_message(count(2), 0.0)
-    assert out_types(m) == [("MISSION_REQUEST_INT", 0)]
+    assert out_types(m) == [("MISSION_REQUEST", 0)]  # PX4 starts in float mode
     assert m.next_deadline() == pytest.approx(0.25)
     m.handle_timer(0.2)
     assert out_types(m) == []
     m.handle_timer(0.25)
-    assert out_types(m) == [("MISSION_REQUEST_INT", 0)]
+    assert out_types(m) == [("MISSION_REQUEST", 0)]
     m.receive_message(item_int(0), 0.3)
     assert out_types(m) == [("MISSION_REQUEST_INT", 1)]
     m.receive_message(item_int(1), 0.31)
@@ -121,7 +125,7 @@ def test_upload_gives_up_after_retries_with_operation_cancelled():
         t = m.next_deadline()
         m.handle_timer(t)
         out = out_types(m)
-        requests += sum(1 for k, _ in out if k == "MISSION_REQUEST_INT")
+        requests += sum(1 for k, _ in out if k in ("MISSION_REQUEST", "MISSION_REQUEST_INT"))
         if ("MISSION_ACK", R.MAV_MISSION_OPERATION_CANCELLED) in out:
             break
     assert requests == 2
@@ -168,7 +172,7 @@ def test_ardupilot_refuses_uploads_with_no_space_while_booting_px4_does_not():
     assert out_types(ap) == [("MISSION_REQUEST", 0)]
     px4 = make(Flavour.PX4, booting_until_s=2.0)
     px4.receive_message(count(2), 1.0)
-    assert out_types(px4) == [("MISSION_REQUEST_INT", 0)]
+    assert out_types(px4) == [("MISSION_REQUEST", 0)]  # PX4 starts in float mode
 
 
 @pytest.mark.parametrize("frame, command, result", [
@@ -239,8 +243,13 @@ def test_download_of_a_seq_beyond_the_count_is_invalid_sequence():
 
 
 def test_empty_ardupilot_mission_still_reads_back_home():
+    # A fresh ArduCopter answers MISSION_REQUEST_LIST with count 0 (transcript ardupilot-mission)
+    # but still reads seq 0 back as home (MissionItemProtocol_Waypoints::get_item).
     m = make(Flavour.ARDUPILOT)
-    assert m.count == 1 and m.items[0].x_int == HOME.x_int
+    assert m.count == 0
+    m.receive_message(gcs(mavlink2.MAVLink_mission_request_int_message(SYSID, 1, 0, 0)), 0.0)
+    (item,) = m.messages_to_send()
+    assert item.get_type() == "MISSION_ITEM_INT" and item.x == HOME.x_int
 
 
 def test_clear_all_empties_and_acks():

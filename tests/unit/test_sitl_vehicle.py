@@ -369,9 +369,10 @@ def test_px4_goes_to_hold_after_the_last_item():
 
 
 def test_mission_start_without_a_mission_fails():
+    # PX4 Commander (VEHICLE_CMD_MISSION_START): DENIED when the mission is missing.
     d = vehicle(Flavour.PX4)
     command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert command(d, MavCmd.MAV_CMD_MISSION_START).result == MavResult.MAV_RESULT_FAILED
+    assert command(d, MavCmd.MAV_CMD_MISSION_START).result == MavResult.MAV_RESULT_DENIED
 
 
 def test_rtl_command_returns_home_and_lands():
@@ -392,10 +393,10 @@ def test_rtl_command_returns_home_and_lands():
 def test_slow_responder_answers_late():
     d = vehicle(Flavour.PX4, faults=VehicleFaults(response_delay_s=0.8))
     out = d.send(mavlink2.MAVLink_mission_count_message(3, 1, 1, 0))
-    assert not [m for m in out if m.get_type() == "MISSION_REQUEST_INT"]
+    assert not [m for m in out if m.get_type() == "MISSION_REQUEST"]
     t0 = d.now_s
     d.advance(1.0)
-    (req,) = d.of_type("MISSION_REQUEST_INT")
+    (req,) = d.of_type("MISSION_REQUEST")  # PX4 starts in float mode
     got_at = [t for t, m in d.sent if m is req][0]
     assert got_at == pytest.approx(t0 + 0.8)
 
@@ -411,7 +412,9 @@ def test_ardupilot_boot_time_no_space_then_accepts():
     d.advance(0.5)
     assert d.of_type("HEARTBEAT")[-1].system_status == 1  # MAV_STATE_BOOT
     out = d.send(mavlink2.MAVLink_mission_count_message(3, 1, 2, 0))
-    assert [(m.get_type(), m.type) for m in out] == [("MISSION_ACK", MavMissionResult.MAV_MISSION_NO_SPACE)]
+    # ArduPilot also says "Only 0 items are supported" in a STATUSTEXT.
+    assert [(m.get_type(), m.type) for m in out if m.get_type() != "STATUSTEXT"] == \
+        [("MISSION_ACK", MavMissionResult.MAV_MISSION_NO_SPACE)]
     d.advance(3.0)
     assert d.of_type("HEARTBEAT")[-1].system_status == 3  # STANDBY
     out = d.send(mavlink2.MAVLink_mission_count_message(3, 1, 2, 0))
