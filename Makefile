@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench soak clean
+.PHONY: venv demo test test-sitl sitl-ardupilot sitl-px4 bench soak clean
 
 venv: $(STAMP)
 
@@ -24,6 +24,17 @@ demo: venv
 
 test: venv
 	$(BIN)/python -m pytest -q
+
+# Real autopilots, outside `make test`: build the SITL binaries from a source checkout you point
+# at (the scripts say what they need), then fly gcs-alloc against them (README: Real autopilots).
+sitl-ardupilot:
+	scripts/sitl/build-ardupilot.sh
+
+sitl-px4:
+	scripts/sitl/build-px4.sh
+
+test-sitl: venv
+	$(BIN)/python -m pytest -q -m sitl -s tests/sitl
 
 # Every benchmark but the soak (30 minutes by default: `make soak`).
 bench: venv

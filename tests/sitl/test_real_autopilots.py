@@ -1,0 +1,239 @@
+"""`gcs-alloc run` against real ArduCopter and PX4 SITL (built from their sources).
+
+`make test-sitl` runs these (``-m sitl``); `make test` never does. Each test is skipped, saying
+exactly what is missing and how to build it, when the binaries are absent
+(``ARDUPILOT_SRC=... make sitl-ardupilot``, ``PX4_SRC=... make sitl-px4``).
+
+They show, per autopilot: every task reached (MISSION_ITEM_REACHED and position) with every last
+upload verified and no vehicle held; a vehicle killed mid-flight loses its task to another; a
+daemon SIGKILLed and restarted uploads nothing already there and starts a kept mission the
+vehicle is not flying; an operator's manual mode holds a vehicle and AUTO gives it back; an
+operator's own mission holds it as not ours until `gcs-alloc release`.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fleet import (  # this folder is on sys.path (conftest.py)
+    BIN,
+    DaemonProcess,
+    Operator,
+    RealFleet,
+    Task,
+    distance_m,
+    kinds,
+    skip_reason,
+    write_config,
+)
+
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
+AUTOPILOTS = ["ardupilot", "px4"]
+# Three vehicles 8 m apart; tasks 40-80 m away.
+HOMES = [(0.0, 0.0), (8.0, 0.0), (16.0, 0.0)]
+TASKS = [Task("T1", 40.0, 30.0), Task("T2", -30.0, 50.0), Task("T3", 60.0, -45.0)]
+REACH_S = 240.0  # boot (ArduCopter ~30 s, PX4 ~35 s to a position) + flight + margin
+
+MANUAL = {"ardupilot": (5, 0), "px4": (3, 0)}  # LOITER; POSCTL
+AUTO = {"ardupilot": (3, 0), "px4": (4, 4)}  # AUTO; AUTO.MISSION
+
+
+def need(autopilot: str) -> None:
+    why = skip_reason(autopilot)
+    if why is not None:
+        pytest.skip(why)
+
+
+def all_done(tasks: list[Task]) -> Any:
+    return lambda st: sorted(st.get("tasks_done", [])) == sorted(t.id for t in tasks)
+
+
+def verified_plan(st: dict[str, Any]) -> dict[str, Any]:
+    return {k: u for k, u in st.get("uploads", {}).items() if u.get("task")}
+
+
+def wait_events(daemon: DaemonProcess, kind: str, needles: list[str], timeout_s: float
+                ) -> list[dict[str, Any]]:
+    """The log's events once every needle appears in an event of ``kind`` (the vehicle's
+    MISSION_ITEM_REACHED can come a few seconds after the daemon saw it within the radius)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        events = daemon.events()
+        texts = kinds(events, kind)
+        missing = [n for n in needles if not any(n in t for t in texts)]
+        if not missing or time.monotonic() > deadline:
+            assert not missing, f"no {kind} event with {missing}; got {texts}"
+            return events
+        time.sleep(1.0)
+
+
+def report(name: str, figures: dict[str, Any]) -> None:
+    """Figures for the README's "Real autopilots" section (pytest -s shows them)."""
+    print(f"\nSITL FIGURES {name}: " + ", ".join(f"{k}={v}" for k, v in figures.items()))
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_every_task_reached_every_upload_verified_none_held(autopilot: str, tmp_path: Path
+                                                            ) -> None:
+    need(autopilot)
+    with RealFleet(autopilot, HOMES, tmp_path) as fleet:
+        t0 = time.monotonic()
+        cfg = write_config(tmp_path / "daemon.toml", fleet, TASKS)
+        # The operator's own link to each vehicle.
+        ops = [Operator(fleet.operator_endpoint(k + 1), k + 1) for k in range(3)]
+        with DaemonProcess(cfg) as daemon:
+            st = daemon.wait_for("every task done", all_done(TASKS), REACH_S)
+            elapsed = time.monotonic() - t0
+            # Who flew what (a done task leaves the plan; the uploads remember it).
+            plan = {int(k): u["task"] for k, u in st["uploads"].items() if u.get("task")}
+            # Reached as the vehicle says it (MISSION_ITEM_REACHED of the task item) ...
+            events = wait_events(daemon, "task_item_reached",
+                                 [f"vehicle {v} reached task {t}" for v, t in plan.items()], 30.0)
+            st = daemon.status()
+            by_task = {t.id: t for t in TASKS}
+            positions = {}
+            for sysid in plan:
+                positions[sysid] = ops[sysid - 1].position(10.0)
+        for op in ops:
+            op.close()
+    assert sorted(plan.values()) == ["T1", "T2", "T3"]
+    for sysid, task_id in plan.items():
+        up = st["uploads"][str(sysid)]
+        assert up["verified"] and up["differences"] == [], up
+        assert up["start"] == "started", up
+        pos = positions[sysid]
+        assert pos is not None, f"no position from vehicle {sysid}"
+        assert distance_m(pos, by_task[task_id].lat_lon) < 5.0, (sysid, task_id, pos)
+    # ... and where it is (above, from the operator's link).
+    assert st.get("held", {}) == {}
+    assert not kinds(events, "upload_failed") and not kinds(events, "start_failed")
+    refused = kinds(events, "start_refused")
+    report(f"{autopilot} reach", {"start_to_all_reached_s": f"{elapsed:.0f}",
+                                  "uploads": st["stats"]["uploads_started"],
+                                  "upload_retries": st["stats"]["upload_retries"],
+                                  "start_refusals": len(refused),
+                                  "intervals_refused": st.get("intervals_refused")})
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_instance_killed_mid_flight_loses_its_task_to_another(autopilot: str, tmp_path: Path
+                                                              ) -> None:
+    need(autopilot)
+    tasks = TASKS[:2]  # three vehicles, two tasks: one waits
+    with RealFleet(autopilot, HOMES, tmp_path) as fleet:
+        cfg = write_config(tmp_path / "daemon.toml", fleet, tasks)
+        with DaemonProcess(cfg) as daemon:
+            st = daemon.wait_for(
+                "both tasks started",
+                lambda st: sum(1 for u in verified_plan(st).values()
+                               if u.get("start") == "started") == 2, REACH_S)
+            victim = int(next(k for k, v in st["plan"].items() if v == "T1"))
+            fleet.instances[victim - 1].kill()
+            killed_s = time.monotonic()
+            st = daemon.wait_for(
+                "T1 given to another vehicle",
+                lambda st: any(v == "T1" and int(k) != victim for k, v in st["plan"].items()),
+                60.0)
+            moved_s = time.monotonic() - killed_s
+            heir = int(next(k for k, v in st["plan"].items() if v == "T1"))
+            st = daemon.wait_for("T1 reached by its new vehicle", lambda st: "T1" in
+                                 st.get("tasks_done", []), REACH_S)
+            wait_events(daemon, "task_item_reached", [f"vehicle {heir} reached task T1"], 30.0)
+    assert heir != victim
+    report(f"{autopilot} kill", {"kill_to_reassigned_s": f"{moved_s:.1f}"})
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_daemon_sigkilled_and_restarted_reuploads_nothing_and_flies_kept_missions(
+        autopilot: str, tmp_path: Path) -> None:
+    need(autopilot)
+    with RealFleet(autopilot, HOMES, tmp_path) as fleet:
+        # 1. Upload only, then SIGKILL: the vehicles hold their missions but fly none.
+        cfg = write_config(tmp_path / "daemon.toml", fleet, TASKS, auto_start=False)
+        first = DaemonProcess(cfg)
+        st = first.wait_for("three verified uploads",
+                            lambda st: sum(1 for u in verified_plan(st).values()
+                                           if u.get("verified")) == 3, REACH_S)
+        first.kill()
+        plan1 = st["plan"]
+        # 2. Restart with auto_start: the kept missions are found, not uploaded, and started.
+        write_config(cfg, fleet, TASKS, auto_start=True)
+        second = DaemonProcess(cfg)
+        st = second.wait_for("kept missions started",
+                             lambda st: sum(1 for u in verified_plan(st).values()
+                                            if u.get("start") == "started") == 3, REACH_S)
+        assert st["stats"]["uploads_started"] == 0, st["stats"]
+        assert st["stats"]["missions_already_held"] == 3
+        assert st["plan"] == plan1
+        events2 = second.events()
+        # 3. SIGKILL mid-flight, restart: still no upload, and vehicles flying their mission are
+        #    left alone (no new start).
+        second.kill()
+        third = DaemonProcess(cfg)
+        st = third.wait_for("every task done", all_done(TASKS), REACH_S)
+        events3 = third.events()
+        third.stop()
+    assert len(kinds(events2, "mission_found")) == 3
+    assert len(kinds(events2, "mission_started")) == 3
+    assert st["stats"]["uploads_started"] == 0, st["stats"]
+    assert st["stats"]["missions_already_held"] == 3
+    flying = [m for m in kinds(events3, "mission_started")]
+    assert len(flying) < 3, flying  # those still in AUTO were not started again
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_operator_own_mission_holds_until_release_manual_mode_holds_auto_releases(
+        autopilot: str, tmp_path: Path) -> None:
+    need(autopilot)
+    tasks = TASKS[:1] + [Task("T2", 20.0, 60.0)]
+    with RealFleet(autopilot, HOMES[:2], tmp_path) as fleet:
+        cfg = write_config(tmp_path / "daemon.toml", fleet, tasks)
+        with DaemonProcess(cfg) as daemon:
+            daemon.wait_for("both started",
+                            lambda st: sum(1 for u in verified_plan(st).values()
+                                           if u.get("start") == "started") == 2, REACH_S)
+            sysid = 1
+            op = Operator(fleet.operator_endpoint(sysid), sysid)
+            try:
+                # The operator's own mission (one item fewer than ours): held as not ours ...
+                lat, lon = fleet.homes[0]
+                items = [(3, 22, lat, lon, 12.0), (3, 16, lat + 2e-4, lon, 12.0)]
+                if autopilot == "ardupilot":
+                    items.insert(0, (0, 16, lat, lon, 488.0))  # seq 0: home
+                assert op.upload(items) == 0
+                daemon.wait_for("vehicle 1 held (mission changed)", lambda st: "mission_changed"
+                                in st.get("held", {}).get("1", {}), 60.0)
+                time.sleep(5)
+                st = daemon.status()
+                assert "mission_changed" in st["held"]["1"]  # ... and stays so
+                assert st["uploads"]["1"]["differences"], st["uploads"]["1"]
+                # ... until released: then it gets the plan's mission again.
+                subprocess.run([str(BIN / "gcs-alloc"), "release", "1", "--file",
+                                str(daemon.status_path)], check=True, timeout=30)
+                daemon.wait_for("vehicle 1 back with our mission",
+                                lambda st: "1" not in st.get("held", {}) and
+                                st["uploads"].get("1", {}).get("attempts", 0) > 0 and
+                                st["uploads"]["1"].get("result") in ("verified",
+                                                                      "ClearSucceeded"), 90.0)
+                # A manual mode (armed): held after the debounce, out of the allocation.
+                if autopilot == "px4":
+                    op.start_sticks()  # PX4 refuses a manual mode in flight without sticks
+                assert op.set_mode(*MANUAL[autopilot]) == 0
+                daemon.wait_for("vehicle 1 held (manual)", lambda st: "manual_mode" in
+                                st.get("held", {}).get("1", {}), 30.0)
+                # Back to AUTO: released.
+                assert op.set_mode(*AUTO[autopilot]) == 0
+                op.stop_sticks()
+                daemon.wait_for("vehicle 1 released", lambda st: "1" not in st.get("held", {}),
+                                30.0)
+            finally:
+                op.close()
+            events = daemon.events()
+    assert any("manual_mode" in m for m in kinds(events, "vehicle_held"))
+    assert any("mission_changed" in m for m in kinds(events, "vehicle_held"))
+    assert kinds(events, "hold_released") and kinds(events, "hold_ended")
