@@ -1219,6 +1219,10 @@ class Daemon:
 
         try:
             await pump(link, starter, sysid, clock=self._clock, on_progress=report)
+        except asyncio.CancelledError:
+            if up.start_result is not None and up.start_result.startswith(("starting", "refused")):
+                up.start_result = "cancelled"  # a new upload, a hold, or the daemon stopping
+            raise
         finally:
             if self._starts.get(sysid) is asyncio.current_task():
                 del self._starts[sysid]

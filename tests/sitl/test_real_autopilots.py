@@ -13,6 +13,7 @@ operator's own mission holds it as not ours until `gcs-alloc release`.
 
 from __future__ import annotations
 
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -135,6 +136,12 @@ def test_instance_killed_mid_flight_loses_its_task_to_another(autopilot: str, tm
             victim = int(next(k for k, v in st["plan"].items() if v == "T1"))
             fleet.instances[victim - 1].kill()
             killed_s = time.monotonic()
+            left = re.compile(rf"vehicle\(s\) left: \[[^\]]*\b{victim}\b")
+            deadline = killed_s + 60.0
+            while not left.search(daemon.output()) and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert left.search(daemon.output()), daemon.output()[-3000:]
+            left_s = time.monotonic() - killed_s  # seen as gone (staleness_timeout_s = 5 s)
             st = daemon.wait_for(
                 "T1 given to another vehicle",
                 lambda st: any(v == "T1" and int(k) != victim for k, v in st["plan"].items()),
@@ -145,7 +152,8 @@ def test_instance_killed_mid_flight_loses_its_task_to_another(autopilot: str, tm
                                  st.get("tasks_done", []), REACH_S)
             wait_events(daemon, "task_item_reached", [f"vehicle {heir} reached task T1"], 30.0)
     assert heir != victim
-    report(f"{autopilot} kill", {"kill_to_reassigned_s": f"{moved_s:.1f}"})
+    report(f"{autopilot} kill", {"kill_to_left_s": f"{left_s:.1f}",
+                                 "kill_to_reassigned_s": f"{moved_s:.1f}"})
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
