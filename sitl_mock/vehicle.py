@@ -68,7 +68,7 @@ from .estimator import HonestEstimator
 from .flight import Autopilot, AutoDisarmed, CurrentChanged, ItemReached, Landed
 from .geo import GeoPoint, LocalFrame
 from .mission import (
-    CurrentItemSet, MissionCleared, MissionItem, MissionServer, MissionText, MissionUploaded,
+    CurrentItemSet, MissionCleared, MissionItem, MissionServer, MissionUploaded,
 )
 
 _UERE_M = 1.5  # assumed user-equivalent range error: HDOP·UERE = sqrt(var_E + var_N), VDOP·UERE = sigma_U

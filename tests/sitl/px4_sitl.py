@@ -35,7 +35,7 @@ import subprocess
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 from sitl_process import REPO_ROOT, SitlProcess, read_env_file
 
