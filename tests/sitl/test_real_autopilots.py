@@ -178,7 +178,9 @@ def test_daemon_sigkilled_and_restarted_reuploads_nothing_and_flies_kept_mission
         assert st["stats"]["uploads_started"] == 0, st["stats"]
         assert st["stats"]["missions_already_held"] == 3
         assert st["plan"] == plan1
-        events2 = second.events()
+        # (events reach the file at the writer's next periodic flush)
+        events2 = wait_events(second, "mission_started",
+                              [f"vehicle {k} flies task" for k in (1, 2, 3)], 30.0)
         # 3. SIGKILL mid-flight, restart: still no upload, and vehicles flying their mission are
         #    left alone (no new start).
         second.kill()
