@@ -78,6 +78,7 @@ from gcs_alloc.links.driver import (
     upload_mission,
 )
 from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link
+from gcs_alloc.links.statustext import statustext_messages
 from gcs_alloc.mcaplog import topics
 from gcs_alloc.mcaplog.rotating import RotatingLogWriter
 from gcs_alloc.mcaplog.writer import default_run_name
@@ -431,6 +432,7 @@ class Daemon:
         self._interval_jobs: dict[int, asyncio.Task[None]] = {}
         self._intervals_refused: dict[int, dict[str, str]] = {}
         self.told: list[str] = []
+        self._statustext_id = 0
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
                                        alt_m=settings.origin[2]))
@@ -1231,8 +1233,11 @@ class Daemon:
         self.stats.statustexts += 1
         self.told.append(text)
         del self.told[:-100]
-        for link in self._links:
-            link.send(mavlink2.MAVLink_statustext_message(severity, text[:50].encode()))
+        # Longer than 50 bytes: MAVLink 2 chunks (id, chunk_seq) that GCSs reassemble.
+        self._statustext_id = self._statustext_id % 0xFFFF + 1
+        for msg in statustext_messages(text, severity, self._statustext_id):
+            for link in self._links:
+                link.send(msg)
 
     # --- the log and the status file ----------------------------------------------------------
 

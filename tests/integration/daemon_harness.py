@@ -175,11 +175,24 @@ class GcsListener(asyncio.DatagramProtocol):
                              if m.get_type() != "BAD_DATA")
 
     def statustexts(self) -> list[str]:
+        """Every text received, a chunked one (MAVLink 2 ``id``/``chunk_seq``) reassembled as a
+        GCS does: its chunks in order, complete at the first chunk shorter than 50 bytes."""
         out = []
+        partial: dict[tuple[int, int], dict[int, str]] = {}
         for m in self.messages:
-            if m.get_type() == "STATUSTEXT":
-                text = m.text
-                out.append(text.decode(errors="replace") if isinstance(text, bytes) else str(text))
+            if m.get_type() != "STATUSTEXT":
+                continue
+            text = m.text
+            text = text.decode(errors="replace") if isinstance(text, bytes) else str(text)
+            text_id = int(getattr(m, "id", 0) or 0)
+            if text_id == 0:
+                out.append(text)
+                continue
+            chunks = partial.setdefault((m.get_srcSystem(), text_id), {})
+            chunks[int(m.chunk_seq)] = text
+            if len(text.encode()) < 50:
+                out.append("".join(chunks[k] for k in sorted(chunks)))
+                del partial[(m.get_srcSystem(), text_id)]
         return out
 
     @classmethod

@@ -86,24 +86,34 @@ def test_a_vehicle_that_never_becomes_armable_is_reported_with_why(tmp_path: Pat
     cfg = fleet_config(Flavour.ARDUPILOT, never, harness.free_udp_base(2))
     tasks = harness.tasks_at(cfg.home, TASKS_ENU)
     with Fleet.start(cfg) as fleet:
-        daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2}),
-                                             auto_start=True, start=StartConfig(give_up_s=4.0)))
 
-        async def go() -> None:
-            async with harness.Running(daemon) as run:
-                assert await run.until(
-                    lambda: all((u.get("start") or "").startswith("failed")
-                                for u in daemon.status()["uploads"].values())
-                    and len(daemon.status()["uploads"]) == 2, 30.0), daemon.status()
+        async def go() -> tuple[Daemon, list[str]]:
+            gcs, gcs_port = await harness.GcsListener.open()  # the operator's GCS
+            daemon = Daemon(harness.settings_for(
+                cfg, tasks, tmp_path, fleet=frozenset({1, 2}), auto_start=True,
+                start=StartConfig(give_up_s=4.0), extra_links=(f"udpout:127.0.0.1:{gcs_port}",)))
+            try:
+                async with harness.Running(daemon) as run:
+                    assert await run.until(
+                        lambda: all((u.get("start") or "").startswith("failed")
+                                    for u in daemon.status()["uploads"].values())
+                        and len(daemon.status()["uploads"]) == 2, 30.0), daemon.status()
+                    await asyncio.sleep(0.3)
+            finally:
+                gcs.close()
+            return daemon, gcs.statustexts()
 
-        asyncio.run(go())
+        daemon, heard = asyncio.run(go())
         truths = [h.truth() for h in fleet]
     assert not any(t.armed for t in truths)  # never sent an arm it would refuse
     failed = harness.events(daemon.log_path, "start_failed")
     assert len(failed) == 2
     for e in failed:
         assert "not started after 4 s" in e["message"] and "pre-arm" in e["message"], e
-    assert any("not started" in t for t in daemon.told)
+    told = [t for t in daemon.told if "not started" in t]
+    assert len(told) == 2 and all(len(t) > 50 for t in told)
+    # The operator's GCS gets the whole reason, in MAVLink 2 chunks, not its first 50 bytes.
+    assert sorted(t for t in heard if "not started" in t) == sorted(told)
 
 
 def test_a_kept_mission_the_vehicle_is_not_flying_is_started_after_a_restart(
