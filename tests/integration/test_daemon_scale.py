@@ -4,6 +4,7 @@ mission of the logged decision, read back from the vehicle itself (issue 4, "Don
 from __future__ import annotations
 
 import asyncio
+import re
 from pathlib import Path
 
 import numpy as np
@@ -76,5 +77,9 @@ def test_started_missions_are_flown_and_a_vehicle_at_its_task_keeps_its_mission(
     assert sorted(held.values()) == ["T1", "T2", "T3", "T4"]  # still their own missions
     assert daemon.stats.uploads_started == 4 and not daemon.holds
     assert modes == {"AUTO"}
+    # Done either way: the vehicle's MISSION_ITEM_REACHED ("vehicle 2 reached task T4") or its
+    # position within the radius ("task T4 reached (within acceptance radius)"), whichever first
+    # (ArduCopter keeps no per-item radius, so either can win).
     reached = harness.events(daemon.log_path, "task_done")
-    assert sorted(e["message"].split()[-1] for e in reached) == ["T1", "T2", "T3", "T4"]
+    assert sorted(re.search(r"task (\S+)", e["message"]).group(1) for e in reached) == [
+        "T1", "T2", "T3", "T4"]
