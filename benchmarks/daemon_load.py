@@ -61,13 +61,19 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs_alloc.daemon.engine import EngineConfig  # noqa: E402
-from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask  # noqa: E402
-from gcs_alloc.geo import LocalFrame  # noqa: E402
-from gcs_alloc.links.mavlink_link import MavlinkLink  # noqa: E402
-from gcs_alloc.telemetry.registry import IngestStatus  # noqa: E402
-from sitl_mock import (  # noqa: E402
-    Fleet, FleetConfig, Flavour, LinkFaults, SilenceWindow, VehicleFaults, default_fleet,
+from gcs_alloc.daemon.engine import EngineConfig
+from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.links.mavlink_link import MavlinkLink
+from gcs_alloc.telemetry.registry import IngestStatus
+from sitl_mock import (
+    Flavour,
+    Fleet,
+    FleetConfig,
+    LinkFaults,
+    SilenceWindow,
+    VehicleFaults,
+    default_fleet,
 )
 
 #: What every mock vehicle streams from the start (the flavour's other defaults off).

@@ -54,7 +54,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs_alloc.mission.client import (  # noqa: E402
+from uploads import mission as uploads_mission
+
+from gcs_alloc.mission.client import (
     DownloadSucceeded,
     Event,
     MissionClient,
@@ -63,15 +65,14 @@ from gcs_alloc.mission.client import (  # noqa: E402
     TransferFailed,
     UploadSucceeded,
 )
-from gcs_alloc.mission.items import (  # noqa: E402
+from gcs_alloc.mission.items import (
     HomePolicy,
     MissionItem,
     item_from_message,
 )
-from gcs_alloc.mission.stored import StorageModel, verify_readback  # noqa: E402
-from sitl_mock import Flavour, MissionServer  # noqa: E402
-from sitl_mock import MissionItem as VehicleItem  # noqa: E402
-from uploads import mission as uploads_mission  # noqa: E402
+from gcs_alloc.mission.stored import StorageModel, verify_readback
+from sitl_mock import Flavour, MissionServer
+from sitl_mock import MissionItem as VehicleItem
 
 GCS_SYSTEM, GCS_COMPONENT = 250, 190
 VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
@@ -310,9 +311,9 @@ def max_of_fleet_ratio(durations: Sequence[float], fleet: int,
 
 def table(rows: Sequence[Row], fleet: int = 100) -> list[str]:
     lines = [
-        "| flavour | loss both ways | waits | warm-up read | succeeded | timed out, vehicle "
+        ("| flavour | loss both ways | waits | warm-up read | succeeded | timed out, vehicle "
         "holds it | failed | succeeded on a re-ACK | median / p95 / max time (succeeded) | "
-        f"mean retries | max of {fleet} ÷ median (share > 5×) |",
+        f"mean retries | max of {fleet} ÷ median (share > 5×) |"),
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:

@@ -16,6 +16,7 @@ Prints figures; asserts nothing about time. Usage:
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import multiprocessing as mp
 import os
@@ -101,7 +102,7 @@ def measure(n: int, window_s: float, warmup_s: float = 1.0) -> dict[str, float]:
     os.sched_setaffinity(0, set(cpus))
     gpi = [counts[(fd, k, GPI)] / window_s for fd, k in keys]
     # How far apart consecutive positions of one vehicle arrive, against the nominal 0.2 s.
-    dev = sorted(abs(b - a - 0.2) for ts in arrivals.values() for a, b in zip(ts, ts[1:]))
+    dev = sorted(abs(b - a - 0.2) for ts in arrivals.values() for a, b in itertools.pairwise(ts))
     p99_dev_s = dev[int(0.99 * (len(dev) - 1))] if dev else math.inf
     hb = [counts[(fd, k, HEARTBEAT)] / window_s for fd, k in keys]
     return {"n": n, "window_s": window_s, "gpi_mean_hz": sum(gpi) / n, "gpi_min_hz": min(gpi),

@@ -54,14 +54,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs_alloc.daemon.engine import EngineConfig  # noqa: E402
-from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask  # noqa: E402
-from gcs_alloc.geo import LocalFrame  # noqa: E402
-from gcs_alloc.mission.client import MissionProtocolConfig  # noqa: E402
-from gcs_alloc.telemetry.propagate import PropagationConfig  # noqa: E402
-from sitl_mock import (  # noqa: E402
-    Fleet,
+from gcs_alloc.daemon.engine import EngineConfig
+from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.mission.client import MissionProtocolConfig
+from gcs_alloc.telemetry.propagate import PropagationConfig
+from sitl_mock import (
     Flavour,
+    Fleet,
     LinkFaults,
     MavMissionResult,
     VehicleFaults,
@@ -145,7 +145,7 @@ def gc_type_counts() -> collections.Counter[str]:
     return counts
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _repo_relative(filename: str) -> str | None:
     """``filename`` relative to the repository, or None outside it."""
     try:

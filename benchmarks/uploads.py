@@ -52,17 +52,17 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from daemon_load import FleetProcess, free_udp_port, kernel_udp_drops, split_cpus  # noqa: E402
+from daemon_load import FleetProcess, free_udp_port, kernel_udp_drops, split_cpus
 
-from gcs_alloc.links.driver import download_mission, upload_mission  # noqa: E402
-from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link  # noqa: E402
-from gcs_alloc.mission.client import (  # noqa: E402
+from gcs_alloc.links.driver import download_mission, upload_mission
+from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link
+from gcs_alloc.mission.client import (
     MissionProtocolConfig,
     RoundTripEstimate,
     UploadSucceeded,
 )
-from gcs_alloc.mission.items import MavCmd, MavFrame, MissionItem  # noqa: E402
-from sitl_mock import FleetConfig, Flavour, LinkFaults, VehicleFaults, default_fleet  # noqa: E402
+from gcs_alloc.mission.items import MavCmd, MavFrame, MissionItem
+from sitl_mock import Flavour, FleetConfig, LinkFaults, VehicleFaults, default_fleet
 
 TELEMETRY = {
     "px4": {},  # the flavour's defaults

@@ -55,7 +55,8 @@ def scenario_2() -> Problem:
 
 
 def _index(matrix: np.ndarray) -> IntArray:
-    return np.argmax(matrix, axis=1).astype(np.intp)
+    out: IntArray = np.argmax(matrix, axis=1).astype(np.intp)
+    return out
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)

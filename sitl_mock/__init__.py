@@ -16,8 +16,15 @@ The pieces, from the wire inwards:
 """
 
 from .config import (
-    DEFAULT_HOME, FleetConfig, LinkFaults, SilenceWindow, VehicleConfig, VehicleFaults,
-    default_fleet, load_scenario, parse_scenario,
+    DEFAULT_HOME,
+    FleetConfig,
+    LinkFaults,
+    SilenceWindow,
+    VehicleConfig,
+    VehicleFaults,
+    default_fleet,
+    load_scenario,
+    parse_scenario,
 )
 from .constants import Flavour, FlightMode, MavMissionResult
 from .errors import ConfigError, FleetError, SitlMockError
@@ -27,8 +34,27 @@ from .mission import MissionItem, MissionServer
 from .vehicle import Truth, VehicleCore
 
 __all__ = [
-    "DEFAULT_HOME", "ConfigError", "Fleet", "FleetConfig", "FleetError", "Flavour", "FlightMode",
-    "GeoPoint", "LinkFaults", "LocalFrame", "MavMissionResult", "MissionItem", "MissionServer",
-    "SilenceWindow", "SitlMockError", "Truth", "VehicleConfig", "VehicleCore", "VehicleFaults",
-    "VehicleHandle", "default_fleet", "load_scenario", "parse_scenario",
+    "DEFAULT_HOME",
+    "ConfigError",
+    "Flavour",
+    "Fleet",
+    "FleetConfig",
+    "FleetError",
+    "FlightMode",
+    "GeoPoint",
+    "LinkFaults",
+    "LocalFrame",
+    "MavMissionResult",
+    "MissionItem",
+    "MissionServer",
+    "SilenceWindow",
+    "SitlMockError",
+    "Truth",
+    "VehicleConfig",
+    "VehicleCore",
+    "VehicleFaults",
+    "VehicleHandle",
+    "default_fleet",
+    "load_scenario",
+    "parse_scenario",
 ]

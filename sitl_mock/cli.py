@@ -18,8 +18,16 @@ import signal
 import sys
 import threading
 from types import FrameType
+from typing import Any
 
-from .config import BOOT_PRESETS, DEFAULT_HOME, FleetConfig, boot_from_name, default_fleet, load_scenario
+from .config import (
+    BOOT_PRESETS,
+    DEFAULT_HOME,
+    FleetConfig,
+    boot_from_name,
+    default_fleet,
+    load_scenario,
+)
 from .constants import Flavour
 from .errors import SitlMockError
 from .fleet import Fleet
@@ -83,7 +91,7 @@ def build_config(args: argparse.Namespace) -> FleetConfig:
             vehicles = tuple(dataclasses.replace(v, boot=boot_from_name(args.boot, v.flavour))
                              for v in vehicles)
         return dataclasses.replace(cfg, vehicles=vehicles, **overrides)  # type: ignore[arg-type]
-    extra: dict[str, object] = {} if args.boot_time_s is None else {"boot_time_s": args.boot_time_s}
+    extra: dict[str, Any] = {} if args.boot_time_s is None else {"boot_time_s": args.boot_time_s}
     flavour = Flavour(args.flavour) if args.flavour else Flavour.PX4
     if args.boot is not None:
         extra["boot"] = boot_from_name(args.boot, flavour)

@@ -31,6 +31,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import replace
 from types import TracebackType
+from typing import Self
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -52,8 +53,19 @@ _RECV_BYTES = 65535
 class _Slot:
     """A vehicle and its link: codec, socket, destination, faulty links."""
 
-    __slots__ = ("core", "encoder", "parser", "sock", "dest", "uplink", "downlink", "deadline",
-                 "index", "sent", "received")
+    __slots__ = (
+        "core",
+        "deadline",
+        "dest",
+        "downlink",
+        "encoder",
+        "index",
+        "parser",
+        "received",
+        "sent",
+        "sock",
+        "uplink",
+    )
 
     def __init__(self, core: VehicleCore, sock: socket.socket, dest: tuple[str, int],
                  uplink: FaultyLink, downlink: FaultyLink, index: int) -> None:
@@ -288,7 +300,7 @@ class Fleet:
         self._wake_w.close()
         self._selector.close()
 
-    def __enter__(self) -> Fleet:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
@@ -360,7 +372,7 @@ class Fleet:
                         assert isinstance(sock, socket.socket)
                         self._receive(sock, now)
                     self._service_due(now)
-        except BaseException as exc:  # noqa: BLE001 - reported by stop()
+        except BaseException as exc:  # reported by stop()
             log.exception("sitl-mock fleet thread failed")
             self._error = exc
 

@@ -266,8 +266,7 @@ class Autopilot:
                 self._hold_here()
                 return
             seq = self.mission.current_seq
-            if seq < self.first_item_seq():
-                seq = self.first_item_seq()
+            seq = max(seq, self.first_item_seq())
             self._start_item(seq)
         elif mode is FlightMode.RTL:
             self._goal = self._rtl_goal(seq=None)

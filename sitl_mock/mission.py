@@ -39,7 +39,7 @@ import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -159,9 +159,10 @@ class _MissionAckOpaque(mavlink2.MAVLink_mission_ack_message):  # type: ignore[m
         self.opaque_id = opaque_id
 
     def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self._wire.pack(
+        packed: bytes = self._pack(mav, self.crc_extra, self._wire.pack(
             self.target_system, self.target_component, self.type, self.mission_type,
             self.opaque_id), force_mavlink1=force_mavlink1)
+        return packed
 
 
 class _MissionCountOpaque(mavlink2.MAVLink_mission_count_message):  # type: ignore[misc]
@@ -175,9 +176,10 @@ class _MissionCountOpaque(mavlink2.MAVLink_mission_count_message):  # type: igno
         self.opaque_id = opaque_id
 
     def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self._wire.pack(
+        packed: bytes = self._pack(mav, self.crc_extra, self._wire.pack(
             self.count, self.target_system, self.target_component, self.mission_type,
             self.opaque_id), force_mavlink1=force_mavlink1)
+        return packed
 
 
 # ----------------------------------------------------------------------------- events
@@ -565,7 +567,7 @@ class MissionServer:
         self._events.append(CurrentItemSet(seq=self._current_seq))
         return ok
 
-    _HANDLERS: dict[str, Callable[[MissionServer, Any, tuple[int, int], float], None]] = {
+    _HANDLERS: ClassVar[dict[str, Callable[[MissionServer, Any, tuple[int, int], float], None]]] = {
         "MISSION_COUNT": _on_count,
         "MISSION_ITEM_INT": _on_item,
         "MISSION_ITEM": _on_item,

@@ -57,18 +57,40 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from .config import DEFAULT_RATES_HZ, VehicleConfig, VehicleFaults
 from . import ap_mission
+from .config import DEFAULT_RATES_HZ, VehicleConfig, VehicleFaults
 from .constants import (
-    EkfStatusFlags, Flavour, FlightMode, GpsFixType, MavAutopilot, MavCmd, MavDataStream,
-    MavEstimatorType, MavFrame, MavModeFlag, MavResult, MavSeverity, MavState, MavSysStatusSensor,
-    MavType, MissionState, MsgId, Px4MainMode, custom_mode_of, mode_from_custom, px4_custom_mode,
+    EkfStatusFlags,
+    Flavour,
+    FlightMode,
+    GpsFixType,
+    MavAutopilot,
+    MavCmd,
+    MavDataStream,
+    MavEstimatorType,
+    MavFrame,
+    MavModeFlag,
+    MavResult,
+    MavSeverity,
+    MavState,
+    MavSysStatusSensor,
+    MavType,
+    MissionState,
+    MsgId,
+    Px4MainMode,
+    custom_mode_of,
+    mode_from_custom,
+    px4_custom_mode,
 )
 from .estimator import HonestEstimator
-from .flight import Autopilot, AutoDisarmed, CurrentChanged, ItemReached, Landed
+from .flight import AutoDisarmed, Autopilot, CurrentChanged, ItemReached, Landed
 from .geo import GeoPoint, LocalFrame
 from .mission import (
-    CurrentItemSet, MissionCleared, MissionItem, MissionServer, MissionUploaded,
+    CurrentItemSet,
+    MissionCleared,
+    MissionItem,
+    MissionServer,
+    MissionUploaded,
 )
 
 _UERE_M = 1.5  # assumed user-equivalent range error: HDOP·UERE = sqrt(var_E + var_N), VDOP·UERE = sigma_U
@@ -187,9 +209,8 @@ class VehicleCore:
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self._reply(mavlink2.MAVLink_timesync_message(int(now_s * 1e9), msg.ts1), now_s)
-        elif kind == "PING":
-            if msg.target_system == 0:
-                self._reply(mavlink2.MAVLink_ping_message(msg.time_usec, msg.seq, *peer), now_s)
+        elif kind == "PING" and msg.target_system == 0:
+            self._reply(mavlink2.MAVLink_ping_message(msg.time_usec, msg.seq, *peer), now_s)
         self._drain_flight()
 
     def handle_timer(self, now_s: float) -> None:
@@ -837,9 +858,8 @@ class VehicleCore:
             flags = (F.EKF_ATTITUDE | F.EKF_VELOCITY_HORIZ | F.EKF_VELOCITY_VERT
                      | F.EKF_POS_HORIZ_REL | F.EKF_POS_HORIZ_ABS | F.EKF_POS_VERT_ABS
                      | F.EKF_PRED_POS_HORIZ_REL | F.EKF_PRED_POS_HORIZ_ABS)
-        flags = int(flags)
         return mavlink2.MAVLink_ekf_status_report_message(
-            flags, float(r[0]), float(r[1]), float(r[2]), float(r[3]), 0.0, 0.0)
+            int(flags), float(r[0]), float(r[1]), float(r[2]), float(r[3]), 0.0, 0.0)
 
     def _msg_global_position_int_cov(self, now_s: float) -> Any:
         pos, vel, rel = self._estimate(now_s)

@@ -13,7 +13,9 @@ from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import linear_sum_assignment
+
+# SciPy ships no type information and the project does not depend on scipy-stubs.
+from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError

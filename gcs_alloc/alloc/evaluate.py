@@ -73,8 +73,8 @@ def evaluate_assignments(
             sq[ORACLE] += float((tot * tot).sum())
         done += count
     out = {}
-    for name in sums:
-        mean = sums[name] / samples
+    for name, total in sums.items():
+        mean = total / samples
         var = max(0.0, sq[name] / samples - mean * mean)
         out[name] = CostEstimate(mean=mean, std_error=float(np.sqrt(var / samples)), samples=samples)
     return out

@@ -115,7 +115,7 @@ def _reduced_transposed(cost: np.ndarray, u: np.ndarray, v: np.ndarray,
         r = row4col[j]
         for c in range(n):
             w = cost[r, c] - u[r] - v[c]
-            rt[c, j] = w if w > 0.0 else 0.0  # ≥ 0 in exact arithmetic
+            rt[c, j] = max(0.0, w)  # ≥ 0 in exact arithmetic
     return rt
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -22,6 +23,8 @@ from gcs_alloc.errors import InputError
 PSD_RTOL = 1e-9
 
 FloatArray = NDArray[np.float64]
+
+_ScalarT = TypeVar("_ScalarT", bound=np.generic)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -54,7 +57,8 @@ def psd_sqrt(cov: FloatArray) -> FloatArray:
     """
     w, v = np.linalg.eigh(cov)
     w = np.clip(w, 0.0, None)
-    return (v * np.sqrt(w)) @ v.T
+    out: FloatArray = (v * np.sqrt(w)) @ v.T
+    return out
 
 
 def _psd_sqrt_stack(covs: FloatArray) -> FloatArray:
@@ -259,8 +263,9 @@ class Problem:
         uncertain = [j for j, t in enumerate(tasks) if t.covariance_m2 is not None]
         tc = np.zeros((len(tasks), dim, dim))
         if uncertain:
-            tc[uncertain] = _check_covariances([tasks[j].covariance_m2 for j in uncertain], dim,
-                                               [f"task {tasks[j].id!r}" for j in uncertain])
+            tc[uncertain] = _check_covariances(
+                [t.covariance_m2 for t in tasks if t.covariance_m2 is not None], dim,
+                [f"task {tasks[j].id!r}" for j in uncertain])
         speeds = []
         for v in vehicles:
             if v.speed_m_s is None:
@@ -281,7 +286,7 @@ class Problem:
                 raise InputError(f"forbidden: unknown task id {tid!r}")
             mask[v_index[vid], t_index[tid]] = True
 
-        def frozen(a: NDArray[np.generic]) -> NDArray[np.generic]:
+        def frozen(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
             a.setflags(write=False)
             return a
 

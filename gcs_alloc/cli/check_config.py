@@ -52,14 +52,14 @@ def summary(config: DaemonConfig) -> list[str]:
         + (f" ({ids}; {uncertain} with uncertainty)" if c.tasks else ""),
         f"  frame:     {frame}",
         f"  policy:    {c.policy.name} ({c.policy.config.allocator}), cost {cost}",
-        f"  mission:   takeoff {m.takeoff_alt_rel_m:g} m, acceptance {m.acceptance_radius_m:g} m, "
-        f"loiter {m.loiter_time_s:g} s, then {m.end_action.value}",
-        f"  replan:    every {c.replan.period_s:g} s; change only for > "
-        f"{100 * c.replan.min_improvement:g}% and after {c.replan.min_dwell_s:g} s dwell",
-        f"  telemetry: stale after {c.telemetry.staleness_timeout_s:g} s; "
-        f"{len(c.telemetry.message_rates)} messages requested",
-        f"  uploads:   verify {'on' if c.daemon.verify_after_upload else 'off'}, "
-        f"auto_start {'on' if c.daemon.auto_start else 'off'}",
+        (f"  mission:   takeoff {m.takeoff_alt_rel_m:g} m, acceptance {m.acceptance_radius_m:g} m, "
+         f"loiter {m.loiter_time_s:g} s, then {m.end_action.value}"),
+        (f"  replan:    every {c.replan.period_s:g} s; change only for > "
+         f"{100 * c.replan.min_improvement:g}% and after {c.replan.min_dwell_s:g} s dwell"),
+        (f"  telemetry: stale after {c.telemetry.staleness_timeout_s:g} s; "
+         f"{len(c.telemetry.message_rates)} messages requested"),
+        (f"  uploads:   verify {'on' if c.daemon.verify_after_upload else 'off'}, "
+         f"auto_start {'on' if c.daemon.auto_start else 'off'}"),
         f"  logs:      {c.daemon.log_dir}"
         + (f"; status {c.daemon.status_file}" if c.daemon.status_file else ""),
         f"  signing:   {signing}",

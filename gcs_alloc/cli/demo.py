@@ -37,8 +37,11 @@ async def _demo(config: Path, fleet: Path, speedup: float, timeout_s: float, out
     cfg = load_config(config)
     settings = replace(settings_from_config(cfg, exit_when_done=True))
     t0 = time.monotonic()
-    proc = subprocess.Popen([*_sitl_mock(), "--scenario", str(fleet), "--speedup", str(speedup)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # The mock fleet is a plain child process, started (and its first line read) before the
+    # daemon's loop has anything to do; blocking here is deliberate.
+    proc = subprocess.Popen(  # noqa: ASYNC220
+        [*_sitl_mock(), "--scenario", str(fleet), "--speedup", str(speedup)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert proc.stdout is not None
         first = proc.stdout.readline().strip()
@@ -56,10 +59,10 @@ async def _demo(config: Path, fleet: Path, speedup: float, timeout_s: float, out
         if daemon.decisions:
             out.write(daemon.decisions[0].table() + "\n")
         out.write("\nfinal plan and uploads:\n")
-        for sysid, up in sorted(daemon.status()["uploads"].items()):
-            out.write(f"  vehicle {sysid}: task {up['task']}, {up['result']}, "
-                      f"attempts {up['attempts']}, verified {up['verified']}, "
-                      f"start: {up.get('start') or '-'}\n")
+        out.writelines(f"  vehicle {sysid}: task {up['task']}, {up['result']}, "
+                       f"attempts {up['attempts']}, verified {up['verified']}, "
+                       f"start: {up.get('start') or '-'}\n"
+                       for sysid, up in sorted(daemon.status()["uploads"].items()))
         out.write(f"tasks done: {sorted(daemon.engine.done_tasks)}\n")
         out.write(f"log: {daemon.log_path}\n")
         out.write(f"{'every task reached' if done else 'NOT every task reached'} in "

@@ -14,8 +14,7 @@ from gcs_alloc.alloc.policies import FRAMEWORK_SIGMA, PAPER_SIGMA
 
 def _matrix(name: str, a: np.ndarray, out: TextIO) -> None:
     out.write(f"  {name} =\n")
-    for row in a:
-        out.write("    [" + "  ".join(f"{x:6.3f}" for x in row) + "]\n")
+    out.writelines("    [" + "  ".join(f"{x:6.3f}" for x in row) + "]\n" for row in a)
 
 
 def _pairs(ids: tuple[str, ...], tids: tuple[str, ...], a: np.ndarray) -> str:
@@ -47,8 +46,8 @@ def run_paper(samples: int, seed: int, figure: Path | None, out: TextIO) -> int:
             _matrix("Σs", d.sigma_s, out)
             _matrix("Γf", np.eye(prob.n)[d.task_of_vehicle], out)
         out.write("  assignments:\n")
-        for name, dec in rep.decisions.items():
-            out.write(f"    {name:<14} {_pairs(prob.vehicle_ids, prob.task_ids, dec.task_of_vehicle)}\n")
+        out.writelines(f"    {name:<14} {_pairs(prob.vehicle_ids, prob.task_ids, dec.task_of_vehicle)}\n"
+                       for name, dec in rep.decisions.items())
         base = rep.costs["mean"].mean
         out.write("  expected overall cost (Monte Carlo, common samples):\n")
         out.write(f"    {'assignment':<22} {'E[C] m':>9} {'± s.e.':>8} {'vs Γ0':>8}\n")

@@ -23,10 +23,11 @@ daemon is started from.
 from __future__ import annotations
 
 import difflib
+import functools
 import math
 import os
-import tempfile
 import re
+import tempfile
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
@@ -38,8 +39,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.alloc.allocators import ALLOCATORS
-from gcs_alloc.alloc.policies import DEFAULT_POLICY, FRAMEWORK_SIGMA, POLICIES, PolicyConfig
 from gcs_alloc.alloc.expected import PAIR_SIGMA
+from gcs_alloc.alloc.policies import DEFAULT_POLICY, FRAMEWORK_SIGMA, POLICIES, PolicyConfig
 from gcs_alloc.alloc.sigma import SigmaParams
 from gcs_alloc.errors import ConfigError, InputError
 from gcs_alloc.geo import LocalFrame
@@ -518,7 +519,7 @@ class _Reader:
 
     def enum(self, raw: Mapping[str, Any], key: str, name: str, cls: type[_E],
              default: Any = _MISSING) -> Any:
-        options = [e.value for e in cls]  # type: ignore[attr-defined]
+        options = [e.value for e in cls]
         value = self.choice(raw, key, name, options, default)
         return value if isinstance(value, cls) else cls(value)
 
@@ -649,7 +650,7 @@ def _links(r: _Reader, raw: Any, default_mode: SigningMode,
             raise r.error(_join(key, "connection"),
                           f"{text!r}: serial links are not supported yet; put a router "
                           "(mavlink-routerd, MAVProxy) on the serial port and use udpin/udpout/tcp")
-        endpoint = r.wrap(_join(key, "connection"), lambda text=text: parse_connection_string(text))
+        endpoint = r.wrap(_join(key, "connection"), functools.partial(parse_connection_string, text))
         mode = SigningMode(r.choice(t, key, "signing", modes, default_mode.value))
         if mode is not SigningMode.OFF and not have_key:
             raise r.error(_join(key, "signing"),
@@ -834,7 +835,7 @@ def _policy(r: _Reader, raw: Any) -> PolicySettings:
             sigmas[sub] = default
             continue
         st = r.table(t[sub], key, _SIGMA_KEYS)
-        sigmas[sub] = _core_call(r, key, lambda st=st, key=key: SigmaParams.from_dict(st, key))
+        sigmas[sub] = _core_call(r, key, functools.partial(SigmaParams.from_dict, st, key))
     return PolicySettings(name=name, config=PolicyConfig(
         sigma=sigmas["sigma"], pair_sigma=sigmas["pair_sigma"], samples=samples, seed=seed,
         allocator=allocator))
@@ -931,7 +932,7 @@ def _telemetry(r: _Reader, raw: Any) -> TelemetryConfig:
     allowed = (*_REGISTRY_FIELDS, *_PROPAGATION_FIELDS, "message_rates_hz", "data_stream_rate_hz")
     t = r.table(raw, "telemetry", allowed)
     parts: dict[str, dict[str, Any]] = {"registry": {}, "propagation": {}}
-    for name, value in t.items():
+    for name in t:
         if name in ("message_rates_hz", "data_stream_rate_hz"):
             continue
         f = _REGISTRY_FIELDS.get(name) or _PROPAGATION_FIELDS[name]

@@ -31,12 +31,22 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
-from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-from gcs_alloc.alloc import Decision, PolicyConfig, Problem, Task, Vehicle, make_cost, solve
+# SciPy ships no type information and the project does not depend on scipy-stubs.
+from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
+
+from gcs_alloc.alloc import (
+    Decision,
+    PolicyConfig,
+    Problem,
+    Task,
+    Vehicle,
+    VehicleOutcome,
+    make_cost,
+    solve,
+)
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError
 
@@ -145,7 +155,7 @@ class EngineDecision:
             std = "-" if r.cost_std is None else f"{r.cost_std:7.2f}"
             conf = "-" if r.confidence is None else f"{r.confidence:5.2f}"
             pin = " (dwell)" if r.pinned else ""
-            lines.append(f"{r.sysid:>7}  {str(r.task_id or '-'):<12} {cost:>9} {std:>7} {conf:>5}  "
+            lines.append(f"{r.sysid:>7}  {r.task_id or '-'!s:<12} {cost:>9} {std:>7} {conf:>5}  "
                          f"{r.covariance_source}{pin}")
         return "\n".join(lines)
 
@@ -501,19 +511,20 @@ class AllocationEngine:
 
     def _rows(self, vehicles: Sequence[VehicleInput], decision: Decision | None,
               pinned: Mapping[int, str]) -> tuple[PlanRow, ...]:
-        outcome: dict[str, Any] = {}
+        outcome: dict[str, VehicleOutcome] = {}
         if decision is not None:
             outcome = {o.vehicle_id: o for o in decision.vehicles}
         rows = []
         for v in sorted(vehicles, key=lambda x: x.sysid):
             tid = self._plan.get(v.sysid)
             o = outcome.get(str(v.sysid))
-            same = o is not None and o.task_id == tid
+            if o is not None and o.task_id != tid:
+                o = None  # the solver's pair is not the plan's: no figures for this row
             rows.append(PlanRow(
                 sysid=v.sysid, task_id=tid,
-                expected_cost=o.expected_cost if same else None,
-                cost_std=o.cost_std if same else None,
-                confidence=o.confidence if same else None,
+                expected_cost=None if o is None else o.expected_cost,
+                cost_std=None if o is None else o.cost_std,
+                confidence=None if o is None else o.confidence,
                 covariance_source=v.covariance_source,
                 pinned=v.sysid in pinned,
             ))

@@ -40,6 +40,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import functools
 import gc
 import json
 import logging
@@ -49,15 +50,15 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
-
-from enum import StrEnum
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
+from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.daemon.engine import (
     AllocationEngine,
     EngineConfig,
@@ -98,6 +99,7 @@ from gcs_alloc.mission.items import (
     MavMissionResult,
     MissionItem,
 )
+from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, PlannedMission, plan_task_mission
 from gcs_alloc.mission.start import (
     MissionStarted,
     MissionStarter,
@@ -106,7 +108,6 @@ from gcs_alloc.mission.start import (
     StartRefused,
 )
 from gcs_alloc.mission.stored import StorageModel, storage_model_for, verify_readback
-from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, PlannedMission, plan_task_mission
 from gcs_alloc.telemetry.enums import MavAutopilot
 from gcs_alloc.telemetry.propagate import PropagationConfig, is_stale, mean_at, propagate
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
@@ -494,7 +495,7 @@ class Daemon:
             raise DaemonError(f"log directory {s.log_dir}: cannot create a log file ({exc})") from None
         self._writer.register_all(topics.STATIC_TOPICS)
         for link in opened:
-            link.add_callback(lambda rec, link=link: self._on_received(link, rec))
+            link.add_callback(functools.partial(self._on_received, link))
             self._links.append(link)
         from gcs_alloc.mcaplog import records
 
@@ -709,6 +710,7 @@ class Daemon:
         out = []
         for t in self._geo_tasks.values():
             enu = self.frame.to_enu_m(t.lat_deg, t.lon_deg, self.frame.alt_m + t.alt_rel_m)
+            cov: FloatArray | None
             if t.cov_enu_m2 is not None:
                 cov = np.array(t.cov_enu_m2, dtype=float)
             else:
@@ -756,7 +758,7 @@ class Daemon:
     def _eligible(self, now: float) -> list[VehicleState]:
         """The states of the vehicles that take part now (fresh, ready, not held, no conflict)."""
         out = []
-        for key in self.registry.keys():
+        for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
             if self.settings.fleet is not None and key.sysid not in self.settings.fleet:
                 continue
             state = self.registry.state(key, now)
@@ -900,7 +902,7 @@ class Daemon:
     # --- startup: read what each vehicle holds ------------------------------------------------
 
     def _read_new_vehicles(self) -> None:
-        for key in self.registry.keys():
+        for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
             self._read_if_new(key)
 
     def _read_if_new(self, key: VehicleKey) -> None:
@@ -1084,7 +1086,8 @@ class Daemon:
     async def _upload_attempts(self, sysid: int, up: _UploadState) -> None:
         s = self.settings
         link = self._route.get(sysid)
-        key = next((k for k in self.registry.keys() if k.sysid == sysid), None)
+        # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
+        key = next((k for k in self.registry.keys() if k.sysid == sysid), None)  # noqa: SIM118
         if link is None or key is None:
             return
         autopilot = self._autopilot(key)
@@ -1337,7 +1340,8 @@ class Daemon:
                      for k, v in sorted(self._holds.items()) if v},
             "modes": {str(k): {"mode": m[0].name, "class": m[0].mode_class.value, "armed": m[1]}
                       for k, m in sorted(self._modes.items())},
-            "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),
+            # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
+            "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),  # noqa: SIM118
             # Heard, but no position the allocation may use, and why (no 3-D fix, (0, 0), ...).
             "no_position": {str(k.sysid): why for k in sorted(self.registry.keys())
                             if (why := self.registry.fix_problem(k)) is not None},

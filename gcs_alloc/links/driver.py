@@ -28,6 +28,7 @@ from gcs_alloc.mission.client import (
     TransferFailed,
     UploadSucceeded,
 )
+from gcs_alloc.mission.command import CommandConfig, CommandEvent, CommandExchange
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
@@ -35,7 +36,6 @@ from gcs_alloc.mission.items import (
     MeaningTolerance,
     MissionItem,
 )
-from gcs_alloc.mission.command import CommandConfig, CommandEvent, CommandExchange
 from gcs_alloc.mission.stored import StorageModel, verify_readback
 
 __all__ = [

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 import logging
+import socket
 import struct
 import time
 from collections import Counter

@@ -26,9 +26,10 @@ import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Any, Final, TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_alloc import __version__
 from gcs_alloc.alloc.costs import CostModel, make_cost
@@ -53,8 +54,8 @@ __all__ = [
     "allocation_input_record",
     "decision_record",
     "decision_record_from",
-    "problem_from_record",
     "pipeline_details",
+    "problem_from_record",
     "read_allocation_input",
     "read_decision_record",
     "read_pipeline_details",
@@ -109,9 +110,9 @@ def _plain(value: Any, where: str) -> Any:
         return {str(k): _plain(v, f"{where}.{k}") for k, v in value.items()}
     if isinstance(value, list | tuple):
         # Fast path for the rows of a matrix: plain finite numbers need no per-element call.
-        if all(type(v) is float or type(v) is int for v in value):
-            if all(math.isfinite(v) for v in value):
-                return list(value)
+        if (all(type(v) is float or type(v) is int for v in value)
+                and all(math.isfinite(v) for v in value)):
+            return list(value)
         return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
     if hasattr(value, "value") and isinstance(value.value, str | int):  # an Enum
         return value.value
@@ -152,7 +153,10 @@ def _check(topic: str, rec: Any, schema: Mapping[str, Any]) -> int | None:
     return decision_id
 
 
-def _frozen(a: FloatArray) -> FloatArray:
+_ScalarT = TypeVar("_ScalarT", bound=np.generic)
+
+
+def _frozen(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
     a.setflags(write=False)
     return a
 

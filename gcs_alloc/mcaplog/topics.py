@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -517,7 +518,7 @@ def topic_for(name: str) -> Topic | None:
 
 def _finite(name: str, value: float) -> float:
     v = float(value)
-    if v != v or v in (float("inf"), float("-inf")):
+    if not math.isfinite(v):
         raise InputError(f"{name} must be finite, got {value!r}")
     return v
 

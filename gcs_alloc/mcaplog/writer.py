@@ -49,7 +49,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from datetime import UTC, datetime
 from enum import Enum
 from pathlib import Path
-from typing import IO, Any, Final
+from typing import IO, Any, Final, Self
 
 import numpy as np
 from mcap.data_stream import RecordBuilder
@@ -118,7 +118,7 @@ class PackedChunkIndexes:
         Most bytes kept in memory (about ``memory_cap_bytes / 350`` chunks of the daemon's log).
     """
 
-    __slots__ = ("_buf", "_count", "_spill", "_spilled_bytes", "_cap")
+    __slots__ = ("_buf", "_cap", "_count", "_spill", "_spilled_bytes")
 
     def __init__(self, memory_cap_bytes: int = CHUNK_INDEX_MEMORY_CAP_BYTES) -> None:
         if isinstance(memory_cap_bytes, bool) or memory_cap_bytes < 1:
@@ -132,7 +132,8 @@ class PackedChunkIndexes:
     def append(self, index: ChunkIndex) -> None:
         builder = RecordBuilder()
         index.write(builder)
-        self._buf += builder.end()
+        # mcap 1.6 ships py.typed but leaves RecordBuilder.end() (-> bytes) unannotated.
+        self._buf += builder.end()  # type: ignore[no-untyped-call]
         self._count += 1
         if len(self._buf) >= self._cap:
             if self._spill is None:
@@ -655,7 +656,7 @@ class McapLogWriter:
             self._chunk_indexes.close()
         self._state = WriterState.FINISHED
 
-    def __enter__(self) -> McapLogWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -28,6 +28,7 @@ from typing import Any, Final
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.errors import InputError, RemoteProtocolError
+
 # One definition of each MAVLink enum (generated and checked against pymavlink there).
 from gcs_alloc.telemetry.enums import MavAutopilot, MavFrame
 

@@ -38,7 +38,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, Final
 
 from gcs_alloc.mission.command import (
     CommandAcked,
@@ -74,6 +74,10 @@ _GPS_FIX_3D = 3
 _TRANSIENT = frozenset({MavResult.TEMPORARILY_REJECTED, MavResult.FAILED})
 
 
+# One shared default, as before (CommandConfig is frozen, so sharing it is safe).
+_DEFAULT_COMMAND: Final = CommandConfig()
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class StartConfig:
     """Patience of a mission start, seconds.
@@ -87,7 +91,7 @@ class StartConfig:
     confirm_s: float = 5.0
     status_wait_s: float = 3.0
     recheck_s: float = 1.5
-    command: CommandConfig = CommandConfig()
+    command: CommandConfig = _DEFAULT_COMMAND
 
     def __post_init__(self) -> None:
         for name in ("give_up_s", "retry_s", "confirm_s", "status_wait_s", "recheck_s"):

@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Final
+from typing import Any, Final, TypedDict
 
 import numpy as np
 
@@ -119,6 +119,16 @@ class WhatIf:
                 "policy": self.policy, "logged_cost": self.logged_cost,
                 "what_if_cost": self.what_if_cost, "delta": self.delta,
                 "parts": [p.to_json() for p in self.parts]}
+
+
+class _ReplayHeader(TypedDict):
+    """The fields of a :class:`DecisionReplay` that every outcome of :func:`replay_decision`
+    shares."""
+
+    decision_id: int | None
+    now_s: float | None
+    t_s: float | None
+    trigger: str | None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -314,8 +324,8 @@ def replay_decision(inp: AllocationInput, logged: LoggedDecision, *,
                          f"(expected one of {', '.join(POLICIES)})")
     diffs: list[Difference] = []
     notes: list[str] = []
-    base = {"decision_id": inp.decision_id, "now_s": inp.now_s, "t_s": t_s,
-            "trigger": inp.trigger}
+    base: _ReplayHeader = {"decision_id": inp.decision_id, "now_s": inp.now_s, "t_s": t_s,
+                           "trigger": inp.trigger}
     if inp.now_s != logged.now_s:
         diffs.append(Difference(field="decision_monotonic_s", logged=logged.now_s,
                                 replayed=inp.now_s, detail="input and decision disagree"))

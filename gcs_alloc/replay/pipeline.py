@@ -75,7 +75,7 @@ def eligible_vehicles(registry: VehicleRegistry, now_s: float, settings: Pipelin
                       ) -> list[VehicleInput]:
     """The vehicles the daemon would hand the engine at ``now_s`` (see the module docstring)."""
     out = []
-    for key in registry.keys():
+    for key in registry.keys():  # noqa: SIM118 - VehicleRegistry is no dict: keys() sorts
         if settings.fleet is not None and key.sysid not in settings.fleet:
             continue
         state = registry.state(key, now_s)

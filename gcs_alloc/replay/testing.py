@@ -173,12 +173,12 @@ def _position_packets(mav: Any, pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray, 
                       time_boot_ms: int) -> list[bytes]:
     lat, lon, alt = FRAME.to_geodetic(pos_enu_m)
     gpi = mavlink2.MAVLink_global_position_int_message(
-        time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        int(round(pos_enu_m[2] * 1000)), int(round(vel_enu_m_s[1] * 100)),
-        int(round(vel_enu_m_s[0] * 100)), int(round(-vel_enu_m_s[2] * 100)), 65535)
+        time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+        round(pos_enu_m[2] * 1000), round(vel_enu_m_s[1] * 100),
+        round(vel_enu_m_s[0] * 100), round(-vel_enu_m_s[2] * 100), 65535)
     gps = mavlink2.MAVLink_gps_raw_int_message(
-        time_boot_ms * 1000, 3, int(round(lat * 1e7)), int(round(lon * 1e7)),
-        int(round(alt * 1000)), 90, 140, 65535, 65535, 12, int(round(alt * 1000)), h_acc_mm,
+        time_boot_ms * 1000, 3, round(lat * 1e7), round(lon * 1e7),
+        round(alt * 1000), 90, 140, 65535, 65535, 12, round(alt * 1000), h_acc_mm,
         2 * h_acc_mm, 0, 0, 0)
     return [bytes(gpi.pack(mav)), bytes(gps.pack(mav))]
 

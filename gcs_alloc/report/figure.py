@@ -12,12 +12,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Ellipse  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Ellipse
 
-from gcs_alloc.alloc.allocators import IntArray  # noqa: E402
-from gcs_alloc.alloc.problem import Problem  # noqa: E402
+from gcs_alloc.alloc.allocators import IntArray
+from gcs_alloc.alloc.problem import Problem
 
 #: Line styles for the assignments drawn, in order.
 _STYLES = [("0.45", "--", 1.4), ("tab:red", "-", 2.0), ("tab:green", ":", 2.4), ("tab:purple", "-.", 1.6)]
@@ -47,13 +47,13 @@ def draw_scenarios(panels: Sequence[tuple[str, Problem, Mapping[str, IntArray]]]
             ax.plot(*prob.task_mean_m[j, :2], "x", color="tab:blue", ms=10, mew=2.5)
             ax.annotate(tid, prob.task_mean_m[j, :2], textcoords="offset points",
                         xytext=(6, -12), fontsize=9, color="tab:blue")
-        for (label, a), (col, ls, lw) in zip(assignments.items(), _STYLES):
+        for (label, a), (line_col, ls, lw) in zip(assignments.items(), _STYLES):
             first = True
             for i, j in enumerate(a.tolist()):
                 if j < 0:
                     continue
                 p, q = prob.vehicle_mean_m[i, :2], prob.task_mean_m[j, :2]
-                ax.plot([p[0], q[0]], [p[1], q[1]], color=col, ls=ls, lw=lw,
+                ax.plot([p[0], q[0]], [p[1], q[1]], color=line_col, ls=ls, lw=lw,
                         label=label if first else None)
                 first = False
         ax.set_title(title)

@@ -27,25 +27,25 @@ from typing import IO, Any, Final
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from gcs_alloc.mcaplog.reader import EndState, StreamLogReader  # noqa: E402
-from gcs_alloc.mcaplog.records import (  # noqa: E402
+from gcs_alloc.mcaplog.reader import EndState, StreamLogReader
+from gcs_alloc.mcaplog.records import (
     AllocationInput,
     LoggedDecision,
     RecordError,
     read_allocation_input,
     read_decision_record,
 )
-from gcs_alloc.mcaplog.topics import (  # noqa: E402
+from gcs_alloc.mcaplog.topics import (
     ALLOCATION_INPUT,
     DAEMON_EVENTS,
     DECISION,
     LOG_SCHEMA_VERSION,
     UPLOAD_RESULT,
 )
-from gcs_alloc.report.figure import draw_scenarios  # noqa: E402
+from gcs_alloc.report.figure import draw_scenarios
 
 __all__ = ["DecisionView", "ReportData", "collect", "render_html", "write_report"]
 
@@ -118,13 +118,14 @@ def collect(source: Path | str | IO[bytes]) -> ReportData:
     if summary.log_schema_version != LOG_SCHEMA_VERSION:
         errors.append(f"log schema version {summary.log_schema_version}: this report reads "
                       f"version {LOG_SCHEMA_VERSION}; records may be misread")
-    times = [x.now_s for x in [*inputs.values(), *decisions.values()]]
+    times = [x.now_s for x in inputs.values()] + [x.now_s for x in decisions.values()]
     t0 = min(times) if times else 0.0
     views = []
     for did in sorted(set(inputs) | set(decisions)):
-        inp, dec = inputs.get(did), decisions.get(did)
-        now = inp.now_s if inp is not None else (dec.now_s if dec is not None else t0)
-        views.append(DecisionView(decision_id=did, t_s=now - t0, inp=inp, dec=dec))
+        view_inp, view_dec = inputs.get(did), decisions.get(did)
+        now = (view_inp.now_s if view_inp is not None
+               else (view_dec.now_s if view_dec is not None else t0))
+        views.append(DecisionView(decision_id=did, t_s=now - t0, inp=view_inp, dec=view_dec))
     return ReportData(path=name, software_version=summary.software_version,
                       log_schema_version=summary.log_schema_version, end=summary.end,
                       good_bytes=summary.good_bytes, decisions=tuple(views),
@@ -277,12 +278,12 @@ def render_html(data: ReportData, *, max_maps: int = DEFAULT_MAX_MAPS,
     solved = sum(1 for v in data.decisions if v.dec is not None and v.dec.decision is not None)
     changed = sum(1 for v in data.decisions if v.dec is not None and v.dec.changes)
     out.append("<table>")
-    for k, v in (("log", data.path), ("written by", f"gcs-alloc {data.software_version}"),
-                 ("log schema version", data.log_schema_version),
-                 ("decisions", f"{len(data.decisions)} ({solved} solved, {changed} changed the "
-                               "plan)"),
-                 ("uploads", len(data.uploads)), ("daemon events", len(data.events))):
-        out.append(f"<tr><th>{e(k)}</th><td>{_fmt(v)}</td></tr>")
+    for k, val in (("log", data.path), ("written by", f"gcs-alloc {data.software_version}"),
+                   ("log schema version", data.log_schema_version),
+                   ("decisions", (f"{len(data.decisions)} ({solved} solved, {changed} changed "
+                                  "the plan)")),
+                   ("uploads", len(data.uploads)), ("daemon events", len(data.events))):
+        out.append(f"<tr><th>{e(k)}</th><td>{_fmt(val)}</td></tr>")
     out.append("</table>")
     if data.end is EndState.TRUNCATED:
         out.append(f"<p class='warn'>This log was <b>cut short</b> (the daemon did not finish "
@@ -350,8 +351,8 @@ def _decision_html(v: DecisionView, with_map: bool, workdir: Path,
     e = html.escape
     dec, inp = v.dec, v.inp
     trigger = "" if inp is None or not inp.trigger else f" — {e(inp.trigger)}"
-    parts = [f"<figure id='decision-{v.decision_id}'><h3>Decision {v.decision_id} at "
-             f"t = {v.t_s:.1f} s{trigger}</h3>"]
+    parts = [(f"<figure id='decision-{v.decision_id}'><h3>Decision {v.decision_id} at "
+              f"t = {v.t_s:.1f} s{trigger}</h3>")]
     if dec is None:
         parts.append("<p class='warn'>Its decision record is not in the log (cut short?).</p>")
     else:

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink is imported: MAVLink 2 extensions
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
@@ -135,9 +135,7 @@ class Session:
         kind = msg.get_type()
         if kind in KEPT:
             return True
-        if kind not in SAMPLED:
-            return False
-        return True  # sampled by thin() when written
+        return kind in SAMPLED  # sampled by thin() when written
 
     def pump(self, duration_s: float, until: Callable[[Any], bool] | None = None) -> Any:
         """Receive for ``duration_s`` (GCS HEARTBEAT at 1 Hz); stop early when ``until(msg)``."""
@@ -467,7 +465,7 @@ def record(autopilot: str, scenario: str, *, from_mock: bool, out_dir: Path) -> 
     doc = {
         "firmware": firmware,
         "autopilot": autopilot,
-        "recorded_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "recorded_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "scenario": scenario,
         "home": list(HOME),
         "gcs": [GCS_SYSID, GCS_COMPID],

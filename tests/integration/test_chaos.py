@@ -29,6 +29,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import daemon_harness as harness
 import numpy as np
 import pytest
 
@@ -37,9 +38,7 @@ from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.mission.client import MissionProtocolConfig
 from gcs_alloc.telemetry.propagate import PropagationConfig
-from sitl_mock import Fleet, Flavour, LinkFaults, MavMissionResult, VehicleFaults, default_fleet
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
+from sitl_mock import Flavour, Fleet, LinkFaults, MavMissionResult, VehicleFaults, default_fleet
 
 pytestmark = pytest.mark.integration
 
@@ -55,8 +54,8 @@ def chaos_fleet(seed: int):
     cfg = default_fleet(N, base_port=harness.free_udp_base(N), boot_time_s=0.5, spacing_m=15.0,
                         seed=seed, item_timeout_s=0.8,
                         faults=VehicleFaults(uplink=CHAOS, downlink=CHAOS))
-    special = {REFUSER: dict(mission_reject=MavMissionResult.MAV_MISSION_DENIED),
-               SLOW: dict(response_delay_s=0.4)}
+    special = {REFUSER: {"mission_reject": MavMissionResult.MAV_MISSION_DENIED},
+               SLOW: {"response_delay_s": 0.4}}
     vehicles = []
     for v in cfg.vehicles:
         faults = dataclasses.replace(v.faults, **special.get(v.system_id, {}))
@@ -114,8 +113,8 @@ def test_chaos_fleet_ends_with_the_missions_of_the_last_logged_decision(tmp_path
     def why_not(fleet: Fleet, daemon: Daemon) -> str:
         plan = daemon.engine.plan
         uploads = daemon.status()["uploads"]
-        lines = [f"plan has {len(plan)} of {N_TASKS}; silent {silent}; "
-                 f"holds {sorted(daemon.holds)}"]
+        lines = [(f"plan has {len(plan)} of {N_TASKS}; silent {silent}; "
+                 f"holds {sorted(daemon.holds)}")]
         for h in fleet:
             if not live(h):
                 continue

@@ -10,11 +10,10 @@ import sys
 import time
 from pathlib import Path
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.mcaplog.reader import read_finished
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]

@@ -10,6 +10,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.engine import EngineConfig
@@ -17,8 +18,6 @@ from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from sitl_mock import Fleet, MavMissionResult, VehicleFaults, default_fleet
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 

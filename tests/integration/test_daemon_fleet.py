@@ -6,13 +6,12 @@ import asyncio
 import sys
 from pathlib import Path
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
-from sitl_mock import Fleet, Flavour, default_fleet
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
+from sitl_mock import Flavour, Fleet, default_fleet
 
 pytestmark = pytest.mark.integration
 

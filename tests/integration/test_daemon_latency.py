@@ -13,14 +13,13 @@ import dataclasses
 import time
 from pathlib import Path
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.telemetry.state import VehicleKey
 from sitl_mock import Fleet, default_fleet
 from sitl_mock.config import LinkFaults, SilenceWindow, VehicleFaults
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 
@@ -46,7 +45,7 @@ def test_first_decision_and_a_join_do_not_wait_for_the_tick(tmp_path: Path):
             assert await r.until(lambda: harness.holds_plan(fleet, daemon, tasks, {1, 2}), 3.0), \
                 f"first two: plan {daemon.engine.plan}, status {daemon.status()['uploads']}"
             t_first = time.monotonic() - t0
-            heard = await r.until(lambda: VehicleKey(JOINER, 1) in daemon.registry.keys(), 10.0)
+            heard = await r.until(lambda: VehicleKey(JOINER, 1) in daemon.registry.keys(), 10.0)  # noqa: SIM118 - not a dict
             assert heard, "the joiner was never heard"
             t_heard = time.monotonic()
             ok = await r.until(lambda: JOINER in daemon.engine.plan

@@ -13,12 +13,11 @@ import math
 from pathlib import Path
 from typing import Any
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
 from gcs_alloc.mcaplog.reader import read_finished
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 

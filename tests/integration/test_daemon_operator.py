@@ -9,13 +9,12 @@ import json
 import sys
 from pathlib import Path
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.engine import ModeClass, classify_flight_mode
 from gcs_alloc.daemon.runner import Daemon, HoldReason
-from sitl_mock import Fleet, Flavour, FlightMode, MissionItem, default_fleet
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
+from sitl_mock import Flavour, Fleet, FlightMode, MissionItem, default_fleet
 
 PX4_AUTO, PX4_MISSION, PX4_LOITER = 4, 4, 3
 

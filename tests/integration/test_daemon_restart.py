@@ -10,15 +10,14 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
+import daemon_harness as harness
 import numpy as np
 import pytest
 
 from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
-from sitl_mock import Fleet, Flavour, default_fleet
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
+from sitl_mock import Flavour, Fleet, default_fleet
 
 TASKS_ENU = [(-10, 25), (10, 25), (-10, -25), (10, -25)]
 

@@ -7,6 +7,7 @@ import asyncio
 import re
 from pathlib import Path
 
+import daemon_harness as harness
 import numpy as np
 import pytest
 
@@ -14,8 +15,6 @@ from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.mission.client import MissionProtocolConfig
 from sitl_mock import Fleet
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 

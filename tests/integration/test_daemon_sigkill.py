@@ -14,12 +14,11 @@ import sys
 import time
 from pathlib import Path
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.mcaplog.reader import read_finished, read_stream
 from sitl_mock import Fleet, LinkFaults, VehicleFaults, load_scenario
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
@@ -101,7 +100,7 @@ def test_sigkill_mid_upload_then_restart_reuses_the_missions_and_both_logs_read(
     msgs, summary = read_stream(killed[0])
     assert summary.end.value == "truncated"
     assert any(m.topic == "/alloc/decision" for m in msgs)  # flushed before the kill
-    finished = [p for p in logs if p not in killed][0]
+    finished = next(p for p in logs if p not in killed)
     assert any(m.topic == "/alloc/decision" for m in read_finished(finished))
     proc = subprocess.run([GCS_ALLOC, "replay", str(killed[0])], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "CUT SHORT" in proc.stdout

@@ -13,16 +13,15 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
+import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mission.start import StartConfig
 from gcs_alloc.telemetry.codec import RejectReason
-from sitl_mock import Fleet, Flavour, default_fleet
+from sitl_mock import Flavour, Fleet, default_fleet
 from sitl_mock.config import BootProfile
 from sitl_mock.constants import FlightMode
-
-import daemon_harness as harness  # noqa: E402 - this folder is on sys.path (conftest.py)
 
 pytestmark = pytest.mark.integration
 TASKS_ENU = [(-12.0, 20.0), (12.0, 20.0)]

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from sitl_mock import DEFAULT_HOME, Fleet, Flavour, FlightMode, LocalFrame, default_fleet
+from sitl_mock import DEFAULT_HOME, Flavour, Fleet, FlightMode, LocalFrame, default_fleet
 from sitl_mock.constants import MissionState
 
 pytestmark = pytest.mark.integration

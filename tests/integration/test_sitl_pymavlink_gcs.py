@@ -23,7 +23,13 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import (
-    DEFAULT_HOME, Fleet, Flavour, LinkFaults, LocalFrame, VehicleFaults, default_fleet,
+    DEFAULT_HOME,
+    Flavour,
+    Fleet,
+    LinkFaults,
+    LocalFrame,
+    VehicleFaults,
+    default_fleet,
 )
 
 pytestmark = pytest.mark.integration

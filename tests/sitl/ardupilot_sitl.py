@@ -48,8 +48,8 @@ import math
 import os
 import subprocess
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 from sitl_process import REPO_ROOT, SitlProcess, read_env_file
 
@@ -183,7 +183,7 @@ class ArduCopterSitl(SitlProcess):
         self.instance = instance
         self.sysid = instance + 1
         self.port = BASE_PORT + 10 * instance
-        self.endpoint = "tcp:127.0.0.1:%d" % self.port
+        self.endpoint = f"tcp:127.0.0.1:{self.port}"
         self.home = (lat, lon, alt, hdg)
         self.workdir = Path(workdir)
         self.rundir = self.workdir / f"arducopter-{instance}"

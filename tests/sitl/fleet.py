@@ -24,8 +24,8 @@ from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import ardupilot_sitl  # noqa: E402 - this folder is on sys.path (conftest.py)
-import px4_sitl  # noqa: E402
+import ardupilot_sitl
+import px4_sitl
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -159,7 +159,7 @@ class DaemonProcess:
         self.log_dir = config.parent / "logs"
         self.started_s = time.monotonic()
         self._old_logs = set(self.log_dir.glob("*.mcap")) if self.log_dir.exists() else set()
-        self._out = open(config.parent / f"daemon-{int(time.time() * 1000)}.out", "w")  # noqa: SIM115
+        self._out = open(config.parent / f"daemon-{int(time.time() * 1000)}.out", "w")
         self.proc = subprocess.Popen(
             [str(BIN / "gcs-alloc"), "run", "--config", str(config), "--log-level", "info"],
             stdout=self._out, stderr=subprocess.STDOUT)
@@ -193,8 +193,8 @@ class DaemonProcess:
     def events(self) -> list[dict[str, Any]]:
         """Every /daemon/events record of this run's log(s), in order (stream reader: works
         after SIGKILL)."""
-        from mcap.stream_reader import StreamReader  # the real mcap library
         from mcap.records import Channel, Message
+        from mcap.stream_reader import StreamReader  # the real mcap library
 
         out: list[dict[str, Any]] = []
         for log in sorted(set(self.log_dir.glob("*.mcap")) - self._old_logs):

@@ -236,7 +236,7 @@ class Px4Sitl(SitlProcess):
             str(self.rootfs),
             str(build / "etc"),
         ]
-        self._log_file = open(self.log_path, "wb")  # noqa: SIM115 (open while px4 runs)
+        self._log_file = open(self.log_path, "wb")
         self.started_at = time.monotonic()
         self._proc = subprocess.Popen(
             cmd,

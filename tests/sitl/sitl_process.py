@@ -12,7 +12,7 @@ import signal
 import subprocess
 from collections import deque
 from pathlib import Path
-from typing import Any, IO
+from typing import IO, Any
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 

@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from fleet import (  # this folder is on sys.path (conftest.py)
     BIN,
     DaemonProcess,

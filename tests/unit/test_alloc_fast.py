@@ -124,7 +124,7 @@ def test_auto_takes_the_naive_path_where_the_fast_one_does_not_apply():
 
 
 def test_parallel_kernel_gives_the_serial_kernels_answers(monkeypatch):
-    import gcs_alloc.alloc.fast as fast
+    from gcs_alloc.alloc import fast
 
     rng = np.random.default_rng(7)
     prob = random_problem(rng, 30, 25, 3, uncertain=True)

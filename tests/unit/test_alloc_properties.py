@@ -61,6 +61,6 @@ def test_every_policy_returns_a_valid_one_to_one_assignment(prob, policy, alloca
 def test_hungarian_is_never_worse_than_greedy(m, n, seed):
     c = np.random.default_rng(seed).uniform(0, 10, (m, n))
     h, g = hungarian(c), greedy(c)
-    cost = lambda a: c[np.flatnonzero(a >= 0), a[a >= 0]].sum()  # noqa: E731
+    cost = lambda a: c[np.flatnonzero(a >= 0), a[a >= 0]].sum()
     assert cost(h) <= cost(g) + 1e-9
     assert (h >= 0).sum() == (g >= 0).sum() == min(m, n)

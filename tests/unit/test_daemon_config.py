@@ -269,8 +269,8 @@ CASES = [
      "links[1].connection", "repeats links[0]"),
     ('"udpin:127.0.0.1:14540"', '{ connection = "udpin:127.0.0.1:14540", signing = "require" }',
      "links[0].signing", "needs a key"),
-    ('"udpin:127.0.0.1:14540"', '"tcp:127.0.0.1:5760", { connection = "tcp:127.0.0.1:5761", '
-     "link_id = 0 }", "links[1].link_id", "its own signing link id"),
+    ('"udpin:127.0.0.1:14540"', ('"tcp:127.0.0.1:5760", { connection = "tcp:127.0.0.1:5761", '
+     "link_id = 0 }"), "links[1].link_id", "its own signing link id"),
     ('"udpin:127.0.0.1:14540"', '{ connection = "udpin:127.0.0.1:14540", speed = 3 }',
      "links[0].speed", "unknown key"),
     ("[fleet]", "[mavlink]\nsystem_id = 2\n[fleet]", "fleet.system_ids[1]",
@@ -320,8 +320,8 @@ CASES = [
     ("[frame]", "[signing]\nkey_file = \"absent.key\"\n[frame]", "signing.key_file",
      "no such file"),
     ("[frame]", "[signing]\n[frame]", "signing.key_file", "required"),
-    ('links = ["udpin:127.0.0.1:14540"]', 'links = ["udpin:127.0.0.1:14540"]\n'
-     'tasks_file = "tasks.toml"', "tasks", "not both"),
+    ('links = ["udpin:127.0.0.1:14540"]', ('links = ["udpin:127.0.0.1:14540"]\n'
+     'tasks_file = "tasks.toml"'), "tasks", "not both"),
     ("[fleet]\nsystem_ids = [1, 2]", "[fleet]\nsystem_ids = [1, 2]\nlinks = [\"tcp:a:1\"]",
      "fleet.links", "top-level key"),
 ]

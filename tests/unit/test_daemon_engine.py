@@ -103,7 +103,7 @@ def test_more_vehicles_than_tasks_leaves_the_far_one_idle():
     e = engine()
     out = e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0), veh(3, 500, 500)], "first")
     assert out.plan == {1: "A", 2: "B"}
-    row3 = [r for r in out.rows if r.sysid == 3][0]
+    row3 = next(r for r in out.rows if r.sysid == 3)
     assert row3.task_id is None and row3.expected_cost is None
 
 

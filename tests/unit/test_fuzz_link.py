@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
 from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -35,8 +36,6 @@ from gcs_alloc.links import (
 )
 from gcs_alloc.telemetry.registry import VehicleRegistry
 from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey
-
-from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
 
 CORPUS = Path(__file__).resolve().parents[1] / "data" / "fuzz" / "link"
 KEY = SigningKey(bytes(range(7, 39)))

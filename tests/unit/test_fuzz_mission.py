@@ -22,6 +22,7 @@ from collections import Counter
 from typing import Any
 
 import pytest
+from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
 from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -36,8 +37,6 @@ from gcs_alloc.mission.items import MavCmd, MavFrame, MissionItem
 from sitl_mock.constants import Flavour
 from sitl_mock.mission import MissionItem as MockItem
 from sitl_mock.mission import MissionServer
-
-from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
 
 FUZZ = fuzz_settings(200)
 FED: Counter[str] = Counter()
@@ -150,7 +149,7 @@ def test_an_upload_over_a_faulty_radio_always_ends_and_tells_the_truth(
     n: int, fates: list[tuple[bool, bool, float]], flavour: Flavour
 ) -> None:
     items = mission(n)
-    event, vehicle, radio, t_end = run_upload(items, fates, flavour)
+    event, vehicle, _radio, _t_end = run_upload(items, fates, flavour)
     FED["uploads"] += 1
     assert isinstance(event, UploadSucceeded | TransferFailed), event
     if isinstance(event, UploadSucceeded):

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
 from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -36,8 +37,6 @@ from gcs_alloc.telemetry.codec import MAX_POSITION_VARIANCE_M2, RejectReason
 from gcs_alloc.telemetry.propagate import PropagationConfig, propagate
 from gcs_alloc.telemetry.registry import IngestStatus, VehicleRegistry
 from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey, VehicleState
-
-from fuzzing import count_reporter, fuzz_settings  # this folder is on sys.path (conftest.py)
 
 CORPUS = Path(__file__).resolve().parents[1] / "data" / "fuzz" / "telemetry"
 HOME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog import topics
 from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.mcaplog.rotating import RotatingLogWriter
-from gcs_alloc.errors import InputError
 
 
 def event(k: int) -> dict:

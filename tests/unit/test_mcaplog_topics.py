@@ -22,8 +22,8 @@ from gcs_alloc.alloc import Decision, PolicyConfig, Problem, Task, Vehicle, solv
 from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog import records
 from gcs_alloc.mcaplog import topics as T
-from gcs_alloc.mcaplog.validate import schema_errors
 from gcs_alloc.mcaplog.reader import read_finished
+from gcs_alloc.mcaplog.validate import schema_errors
 from gcs_alloc.mcaplog.writer import McapLogWriter
 
 # --- sample messages for every topic ---------------------------------------------------------

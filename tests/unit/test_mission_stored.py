@@ -25,8 +25,8 @@ REL_INT = MavFrame.GLOBAL_RELATIVE_ALT_INT
 
 
 def item(command: int, **kw: object) -> MissionItem:
-    base: dict[str, object] = dict(seq=1, frame=REL_INT, command=command, x=473977420,
-                                   y=85455940, z=20.0)
+    base: dict[str, object] = {"seq": 1, "frame": REL_INT, "command": command, "x": 473977420,
+                                   "y": 85455940, "z": 20.0}
     base.update(kw)
     return MissionItem(**base)  # type: ignore[arg-type]
 

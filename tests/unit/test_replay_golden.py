@@ -12,7 +12,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 from gcs_alloc.mcaplog import topics
 from gcs_alloc.mcaplog.reader import read_finished, read_stream
 from gcs_alloc.mcaplog.validate import schema_errors

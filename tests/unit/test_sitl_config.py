@@ -10,8 +10,15 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import (
-    ConfigError, Flavour, GeoPoint, LocalFrame, MavMissionResult, VehicleConfig, default_fleet,
-    load_scenario, parse_scenario,
+    ConfigError,
+    Flavour,
+    GeoPoint,
+    LocalFrame,
+    MavMissionResult,
+    VehicleConfig,
+    default_fleet,
+    load_scenario,
+    parse_scenario,
 )
 from sitl_mock import constants as C
 from sitl_mock.cli import _parser, build_config

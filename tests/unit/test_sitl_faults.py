@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -68,7 +70,7 @@ def test_reordering_lets_later_packets_overtake():
     got = [p for _, p in push_all(link(reorder_probability=0.2, reorder_delay_s=0.05), data)]
     assert sorted(got, key=data.index) == data  # nothing lost
     assert got != data
-    inversions = sum(1 for a, b in zip(got, got[1:]) if data.index(a) > data.index(b))
+    inversions = sum(1 for a, b in itertools.pairwise(got) if data.index(a) > data.index(b))
     assert inversions > 50
 
 
@@ -100,8 +102,8 @@ def test_silence_windows_drop_everything_inside_them():
 
 
 def test_faults_replay_from_their_seed():
-    kw = dict(loss_probability=0.2, jitter_s=0.05, duplicate_probability=0.1,
-              reorder_probability=0.1, corrupt_probability=0.1)
+    kw = {"loss_probability": 0.2, "jitter_s": 0.05, "duplicate_probability": 0.1,
+              "reorder_probability": 0.1, "corrupt_probability": 0.1}
     a = push_all(link(7, **kw), packets(300))
     b = push_all(link(7, **kw), packets(300))
     c = push_all(link(8, **kw), packets(300))
@@ -109,8 +111,8 @@ def test_faults_replay_from_their_seed():
     assert a != c
 
 
-@pytest.mark.parametrize("kw", [dict(loss_probability=1.5), dict(latency_s=-1.0),
-                                dict(corrupt_probability=-0.1)])
+@pytest.mark.parametrize("kw", [{"loss_probability": 1.5}, {"latency_s": -1.0},
+                                {"corrupt_probability": -0.1}])
 def test_invalid_faults_are_refused_with_the_key(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         LinkFaults(**kw)

@@ -9,7 +9,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock.constants import Flavour, MavFrame, MavMissionResult
 from sitl_mock.mission import (
-    CurrentItemSet, MissionCleared, MissionItem, MissionServer, MissionUploaded,
+    CurrentItemSet,
+    MissionCleared,
+    MissionItem,
+    MissionServer,
+    MissionUploaded,
     MissionUploadFailed,
 )
 from sitl_mock.testing import GcsCodec

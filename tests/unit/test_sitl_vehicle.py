@@ -11,8 +11,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import DEFAULT_HOME, LocalFrame, VehicleConfig, VehicleCore, VehicleFaults
 from sitl_mock.constants import (
-    CopterMode, Flavour, FlightMode, MavCmd, MavMissionResult, MavResult, MissionState, MsgId,
-    Px4AutoSubMode, Px4MainMode, px4_custom_mode,
+    CopterMode,
+    Flavour,
+    FlightMode,
+    MavCmd,
+    MavMissionResult,
+    MavResult,
+    MissionState,
+    MsgId,
+    Px4AutoSubMode,
+    Px4MainMode,
+    px4_custom_mode,
 )
 from sitl_mock.testing import CoreDriver
 
@@ -397,7 +406,7 @@ def test_slow_responder_answers_late():
     t0 = d.now_s
     d.advance(1.0)
     (req,) = d.of_type("MISSION_REQUEST")  # PX4 starts in float mode
-    got_at = [t for t, m in d.sent if m is req][0]
+    got_at = next(t for t, m in d.sent if m is req)
     assert got_at == pytest.approx(t0 + 0.8)
 
 

@@ -7,10 +7,10 @@ the soak. ``LinkFaults.with_silence`` keeps only the windows still open.
 
 from __future__ import annotations
 
+import numpy as np
+
 from sitl_mock.config import LinkFaults, SilenceWindow
 from sitl_mock.faults import FaultyLink
-
-import numpy as np
 
 
 def test_silencing_1000_times_keeps_only_the_windows_still_open() -> None:
