@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-sitl sitl-ardupilot sitl-px4 bench soak clean
+.PHONY: venv demo test test-unit lint typecheck test-sitl sitl-ardupilot sitl-px4 bench soak clean
 
 venv: $(STAMP)
 
@@ -13,7 +13,7 @@ venv: $(STAMP)
 # environment too), so a fresh install next month resolves to the same versions.
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	PIP_CONSTRAINT=constraints.txt $(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	PIP_CONSTRAINT=constraints.txt $(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test,dev]'
 	touch $(STAMP)
 
 # The main job on an embedded default: a mock fleet of the paper's scenario 2 and the daemon
@@ -24,6 +24,17 @@ demo: venv
 
 test: venv
 	$(BIN)/python -m pytest -q
+
+# The unit tests alone (no sockets): seconds, for the edit-test loop.
+test-unit: venv
+	$(BIN)/python -m pytest -q tests/unit tests/conformance
+
+# Habits that run in CI too (.ci/run): ruff at the project's settings, mypy --strict.
+lint: venv
+	$(BIN)/ruff check gcs_alloc sitl_mock tests benchmarks
+
+typecheck: venv
+	$(BIN)/mypy gcs_alloc sitl_mock
 
 # Real autopilots, outside `make test`: build the SITL binaries from a source checkout you point
 # at (the scripts say what they need), then fly gcs-alloc against them (README: Real autopilots).
