@@ -17,7 +17,8 @@ from gcs_alloc.alloc.policies import POLICIES
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.replay import DEFAULT_TOLERANCE, ReplayReport, Status, replay_log
 
-EXIT_OK, EXIT_DIFFERS, EXIT_UNREADABLE = 0, 1, 2
+#: A log that cannot be read (0 identical and 1 differs come from ReplayReport.exit_code).
+EXIT_UNREADABLE = 2
 
 
 def add_parser(subparsers: Any) -> None:
@@ -75,10 +76,6 @@ class _Progress:
         if self._shown:
             self._err.write("\n")
             self._err.flush()
-
-
-def _fmt_cost(x: float | None) -> str:
-    return "-" if x is None else f"{x:.3f}"
 
 
 def _fmt_t(t: float | None) -> str:

@@ -30,7 +30,7 @@ import re
 import tempfile
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields
 from enum import Enum, StrEnum
 from pathlib import Path
 from typing import Any, Final, TypeVar
@@ -46,7 +46,7 @@ from gcs_alloc.errors import ConfigError, InputError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.endpoints import Endpoint, parse_connection_string
 from gcs_alloc.links.signing import LinkSigning, SigningKey, SigningMode, load_key_file
-from gcs_alloc.mission.planner import EndAction, GeoPoint, MissionTemplate
+from gcs_alloc.mission.planner import EndAction, MissionTemplate
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
@@ -175,10 +175,6 @@ class TaskConfig:
             return None
         return np.array(self.cov_enu_m2, dtype=np.float64)[:dim, :dim]
 
-    def geo_point(self) -> GeoPoint:
-        """For the mission planner."""
-        return GeoPoint(lat_deg=self.lat_deg, lon_deg=self.lon_deg, alt_rel_m=self.alt_rel_m)
-
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class FrameConfig:
@@ -242,11 +238,6 @@ class MessageRate:
     name: str
     msg_id: int
     rate_hz: float
-
-    @property
-    def interval_us(self) -> int:
-        """For MAV_CMD_SET_MESSAGE_INTERVAL (param2, microseconds)."""
-        return round(1e6 / self.rate_hz)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -332,32 +323,6 @@ class DaemonConfig:
     def link_signing(self, link: LinkConfig) -> LinkSigning:
         """``open_link(..., signing=config.link_signing(link))``."""
         return self.signing.for_link(link)
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-able view (for the log's config events). The key appears as its fingerprint."""
-        out = _jsonable(self)
-        assert isinstance(out, dict)
-        return out
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, SigningKey):
-        return {"source": value.source, "fingerprint": value.fingerprint}
-    if isinstance(value, Enum):
-        return value.value
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, Endpoint):
-        return str(value)
-    if isinstance(value, PolicyConfig):
-        return value.to_dict()
-    if is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _jsonable(getattr(value, f.name)) for f in fields(value)}
-    if isinstance(value, tuple | list):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

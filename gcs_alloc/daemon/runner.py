@@ -311,6 +311,7 @@ class DaemonStats:
     missions_changed: int = 0
     holds: int = 0
     statustexts: int = 0
+    log_write_errors: int = 0
 
 
 def _freeze_heap() -> None:
@@ -434,6 +435,7 @@ class Daemon:
         self._intervals_refused: dict[int, dict[str, str]] = {}
         self.told: list[str] = []
         self._statustext_id = 0
+        self._log_error_said_s = -math.inf
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
                                        alt_m=settings.origin[2]))
@@ -637,10 +639,12 @@ class Daemon:
         now = rec.arrival_s
         self.stats.messages += 1
         if self._writer is not None:
-            with contextlib.suppress(GcsAllocError):
+            try:
                 self._writer.write_raw_telemetry(data=bytes(msg.get_msgbuf()), link=str(link.endpoint),
                                                  arrival_monotonic_s=now, msg_name=msg.get_type(),
                                                  log_time_ns=_wall_ns(self._wall), now_s=now)
+            except GcsAllocError as exc:
+                self._log_write_failed("raw telemetry", exc, now)
         sysid = msg.get_srcSystem()
         if self.settings.fleet is not None and sysid not in self.settings.fleet:
             self.stats.ignored_sysid += 1
@@ -961,10 +965,14 @@ class Daemon:
         for t in self.engine.open_tasks():
             if t.id not in self._geo_tasks:
                 continue
-            with contextlib.suppress(GcsAllocError):
+            try:
                 planned = self._plan_for(t.id, autopilot, start)
-                if not verify_readback(planned.items, items, model=self._storage(key), home=home):
-                    return t.id, planned
+            except GcsAllocError as exc:  # e.g. a takeoff point the planner refuses
+                log.debug("vehicle %s: task %s not planned for its mission check: %s",
+                          key.sysid, t.id, exc)
+                continue
+            if not verify_readback(planned.items, items, model=self._storage(key), home=home):
+                return t.id, planned
         return None
 
     async def _read_mission(self, sysid: int, key: VehicleKey) -> None:
@@ -1253,9 +1261,20 @@ class Daemon:
         record: dict[str, Any] = {"kind": kind, "message": message, "monotonic_s": now}
         if details:
             record["details"] = dict(details)
-        with contextlib.suppress(GcsAllocError):
+        try:
             self._writer.write(topics.DAEMON_EVENTS, record,
                                log_time_ns=ns, publish_time_ns=ns, now_s=now)
+        except GcsAllocError as exc:
+            self._log_write_failed(f"event {kind}", exc, now)
+
+    def _log_write_failed(self, what: str, exc: GcsAllocError, now: float) -> None:
+        """A write to the MCAP log failed (disk full, ...): counted, and said on stderr at most
+        every 10 s — the daemon keeps flying the fleet either way."""
+        self.stats.log_write_errors += 1
+        if now - self._log_error_said_s >= 10.0:
+            self._log_error_said_s = now
+            log.error("MCAP log: %s not written (%d failed writes so far): %s", what,
+                      self.stats.log_write_errors, exc)
 
     def _log_location(self, key: VehicleKey, state: Any, now: float) -> None:
         if self._writer is None:

@@ -37,7 +37,6 @@ import logging
 import os
 import stat
 import struct
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -351,17 +350,6 @@ class IncomingFilter:
             return RejectReason.REPLAY
         self._stream_timestamps[stream] = timestamp
         return None
-
-    def forget_streams(self, system_ids: Iterable[int] | None = None) -> None:
-        """Forget the stream timestamps (of ``system_ids``, or all): e.g. after a vehicle's key
-        was changed on purpose and its clock restarted."""
-        if system_ids is None:
-            self._stream_timestamps.clear()
-            return
-        drop = set(system_ids)
-        for stream in [s for s in self._stream_timestamps if s[1] in drop]:
-            del self._stream_timestamps[stream]
-
 
 class OutgoingSigner:
     """Keeps a pymavlink encoder's signing state right for the spec.

@@ -102,3 +102,29 @@ def test_a_refusing_vehicle_is_reported_and_a_slow_one_delays_no_other(tmp_path:
     others = [v for v in plan if v != 2]
     assert all(done_at[v] < done_at[2] for v in others if v in done_at), (done_at, took)
     assert max(took[v] for v in others) < took[2] / 2, took
+
+
+def test_a_log_that_cannot_be_written_is_said_and_counted_and_the_fleet_still_flies(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture):
+    from gcs_alloc.errors import GcsAllocError
+
+    cfg = default_fleet(2, base_port=harness.free_udp_base(2), spacing_m=20.0, boot_time_s=0.0)
+    tasks = harness.tasks_at(cfg.home, [(-10, -25), (10, -25)])
+    daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2})))
+
+    def disk_full(*args: object, **kwargs: object) -> None:
+        raise GcsAllocError("no space left on device")
+
+    async def scenario(fleet: Fleet) -> None:
+        async with harness.Running(daemon) as run:
+            assert await run.until(lambda: daemon._writer is not None, 5.0)
+            assert daemon._writer is not None
+            daemon._writer.write_raw_telemetry = disk_full  # type: ignore[method-assign]
+            assert await run.until(lambda: harness.holds_plan(fleet, daemon, tasks), 15.0)
+
+    with caplog.at_level("ERROR", logger="gcs_alloc.daemon.runner"), Fleet.start(cfg) as fleet:
+        asyncio.run(scenario(fleet))
+    assert daemon.stats.log_write_errors > 10
+    said = [r.getMessage() for r in caplog.records if "MCAP log" in r.getMessage()]
+    assert said and "no space left on device" in said[0] and "raw telemetry" in said[0]
+    assert len(said) <= 3  # at most every 10 s, not once per message
