@@ -105,8 +105,9 @@ def test_a_refusing_vehicle_is_reported_and_a_slow_one_delays_no_other(tmp_path:
 
 
 def test_a_log_that_cannot_be_written_is_said_and_counted_and_the_fleet_still_flies(
-        tmp_path: Path, caplog: pytest.LogCaptureFixture):
+        tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch):
     from gcs_alloc.errors import GcsAllocError
+    from gcs_alloc.mcaplog.rotating import RotatingLogWriter
 
     cfg = default_fleet(2, base_port=harness.free_udp_base(2), spacing_m=20.0, boot_time_s=0.0)
     tasks = harness.tasks_at(cfg.home, [(-10, -25), (10, -25)])
@@ -115,12 +116,12 @@ def test_a_log_that_cannot_be_written_is_said_and_counted_and_the_fleet_still_fl
     def disk_full(*args: object, **kwargs: object) -> None:
         raise GcsAllocError("no space left on device")
 
+    monkeypatch.setattr(RotatingLogWriter, "write_raw_telemetry", disk_full)
+
     async def scenario(fleet: Fleet) -> None:
         async with harness.Running(daemon) as run:
-            assert await run.until(lambda: daemon._writer is not None, 5.0)
-            assert daemon._writer is not None
-            daemon._writer.write_raw_telemetry = disk_full  # type: ignore[method-assign]
-            assert await run.until(lambda: harness.holds_plan(fleet, daemon, tasks), 15.0)
+            assert await run.until(lambda: harness.holds_plan(fleet, daemon, tasks)
+                                   and daemon.stats.messages > 20, 15.0)
 
     with caplog.at_level("ERROR", logger="gcs_alloc.daemon.runner"), Fleet.start(cfg) as fleet:
         asyncio.run(scenario(fleet))
