@@ -91,7 +91,7 @@ from gcs_alloc.mission.client import (
     TransferFailed,
     UploadSucceeded,
 )
-from gcs_alloc.mission.command import CommandAcked, CommandConfig, MavCommand, result_name
+from gcs_alloc.mission.command import CommandAcked, CommandConfig, result_name
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
@@ -106,6 +106,7 @@ from gcs_alloc.mission.start import (
     StartConfig,
     StartFailed,
     StartRefused,
+    flies_mission,
 )
 from gcs_alloc.mission.stored import StorageModel, storage_model_for, verify_readback
 from gcs_alloc.telemetry.enums import MavAutopilot
@@ -746,7 +747,7 @@ class Daemon:
             msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
             if msgid is None or rate <= 0 or name in refused:
                 continue
-            verdict = await run_command(link, sysid, MavCommand.SET_MESSAGE_INTERVAL,
+            verdict = await run_command(link, sysid, MavCmd.SET_MESSAGE_INTERVAL,
                                         (float(msgid), 1e6 / rate), config=config,
                                         clock=self._clock)
             if isinstance(verdict, CommandAcked) and not verdict.accepted:
@@ -1170,11 +1171,8 @@ class Daemon:
     def _flying_it(self, sysid: int) -> bool:
         """Armed in the mode that flies a mission (ArduPilot AUTO, PX4 AUTO.MISSION)."""
         mode = self._modes.get(sysid)
-        if mode is None or not mode[1]:
-            return False
-        name = mode[0].name
-        return name in ("AUTO", "AUTO.MISSION") or self._autopilot(VehicleKey(sysid, 1)) not in (
-            MavAutopilot.ARDUPILOTMEGA, MavAutopilot.PX4)
+        return mode is not None and flies_mission(
+            autopilot=self._autopilot(VehicleKey(sysid, 1)), armed=mode[1], custom_mode=mode[2])
 
     def _begin_start(self, sysid: int, up: _UploadState, why: str) -> None:
         """Make the vehicle fly the mission ``up`` it holds (a task of its own; a new upload or

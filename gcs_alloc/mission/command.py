@@ -38,7 +38,6 @@ __all__ = [
     "CommandEvent",
     "CommandExchange",
     "CommandTimedOut",
-    "MavCommand",
     "MavResult",
 ]
 
@@ -56,16 +55,6 @@ class MavResult(IntEnum):
     COMMAND_LONG_ONLY = 7
     COMMAND_INT_ONLY = 8
     COMMAND_UNSUPPORTED_MAV_FRAME = 9
-
-
-class MavCommand(IntEnum):
-    """The MAV_CMD ids gcs-alloc sends as commands."""
-
-    DO_SET_MODE = 176
-    DO_SET_MISSION_CURRENT = 224
-    MISSION_START = 300
-    COMPONENT_ARM_DISARM = 400
-    SET_MESSAGE_INTERVAL = 511
 
 
 def result_name(result: int) -> str:
@@ -124,8 +113,9 @@ class CommandExchange:
 
     Examples
     --------
+    >>> from gcs_alloc.mission.items import MavCmd
     >>> ex = CommandExchange(own_system=246, own_component=190, target_system=1,
-    ...                      command=MavCommand.COMPONENT_ARM_DISARM, params=(1,), now_s=0.0)
+    ...                      command=MavCmd.COMPONENT_ARM_DISARM, params=(1,), now_s=0.0)
     >>> [m.get_type() for m in ex.messages_to_send()], ex.next_deadline()
     (['COMMAND_LONG'], 1.0)
     >>> ex.handle_timer(1.0); ex.messages_to_send()[0].confirmation

@@ -50,7 +50,7 @@ __all__ = [
 
 
 class MavCmd(IntEnum):
-    """The subset of MAV_CMD that gcs-alloc plans or expects to read back."""
+    """The subset of MAV_CMD that gcs-alloc plans, expects to read back, or sends as a command."""
 
     NAV_WAYPOINT = 16
     NAV_LOITER_UNLIM = 17
@@ -64,7 +64,11 @@ class MavCmd(IntEnum):
     DO_JUMP = 177
     DO_CHANGE_SPEED = 178
     DO_SET_HOME = 179
+    DO_SET_MODE = 176
+    DO_SET_MISSION_CURRENT = 224
     MISSION_START = 300
+    COMPONENT_ARM_DISARM = 400
+    SET_MESSAGE_INTERVAL = 511
 
 
 class MavMissionResult(IntEnum):

@@ -45,11 +45,11 @@ from gcs_alloc.mission.command import (
     CommandConfig,
     CommandExchange,
     CommandTimedOut,
-    MavCommand,
     MavResult,
     result_name,
 )
-from gcs_alloc.telemetry.enums import MavAutopilot
+from gcs_alloc.mission.items import MavCmd
+from gcs_alloc.telemetry.enums import GpsFixType, MavAutopilot, MavModeFlag
 
 __all__ = [
     "MissionStarted",
@@ -59,18 +59,16 @@ __all__ = [
     "StartFailed",
     "StartRefused",
     "StartStep",
+    "flies_mission",
     "start_steps",
 ]
 
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
-_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-_MAV_MODE_FLAG_SAFETY_ARMED = 128
 _COPTER_GUIDED = 4
 _COPTER_AUTO = 3
 _PX4_MAIN_AUTO = 4
 _PX4_SUB_MISSION = 4
 _PX4_AUTO_MISSION = (_PX4_MAIN_AUTO << 16) | (_PX4_SUB_MISSION << 24)
-_GPS_FIX_3D = 3
 _TRANSIENT = frozenset({MavResult.TEMPORARILY_REJECTED, MavResult.FAILED})
 
 
@@ -105,7 +103,7 @@ class StartStep:
     """One command of a start sequence."""
 
     name: str
-    command: MavCommand
+    command: MavCmd
     params: tuple[float, ...] = ()
     needs_ready: bool = False
     """Sent only once the vehicle reports it can arm, in a SYS_STATUS that came at least
@@ -113,21 +111,13 @@ class StartStep:
     pre-arm checks once a second, for the mode it is in *now*)."""
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class _Target:
-    """What a HEARTBEAT must show once the sequence has run."""
-
-    armed: bool
-    custom_mode: int | None  # None: any mode
-
-
 def _arm() -> StartStep:
-    return StartStep(name="arm", command=MavCommand.COMPONENT_ARM_DISARM, params=(1.0,),
+    return StartStep(name="arm", command=MavCmd.COMPONENT_ARM_DISARM, params=(1.0,),
                      needs_ready=True)
 
 
 def _set_current(seq: int) -> StartStep:
-    return StartStep(name=f"set current item {seq}", command=MavCommand.DO_SET_MISSION_CURRENT,
+    return StartStep(name=f"set current item {seq}", command=MavCmd.DO_SET_MISSION_CURRENT,
                      params=(float(seq),))
 
 
@@ -141,20 +131,20 @@ def start_steps(*, autopilot: int, armed: bool, custom_mode: int | None,
     ap = int(autopilot)
     if ap == MavAutopilot.ARDUPILOTMEGA:
         if not armed:
-            return (StartStep(name="set mode GUIDED", command=MavCommand.DO_SET_MODE,
-                              params=(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _COPTER_GUIDED)),
+            return (StartStep(name="set mode GUIDED", command=MavCmd.DO_SET_MODE,
+                              params=(MavModeFlag.CUSTOM_MODE_ENABLED, _COPTER_GUIDED)),
                     _arm(),
-                    StartStep(name="start mission", command=MavCommand.MISSION_START))
+                    StartStep(name="start mission", command=MavCmd.MISSION_START))
         if custom_mode == _COPTER_AUTO:
             return (_set_current(task_seq),)
         return (_set_current(task_seq),
-                StartStep(name="start mission", command=MavCommand.MISSION_START))
+                StartStep(name="start mission", command=MavCmd.MISSION_START))
     if ap == MavAutopilot.PX4:
-        mode = StartStep(name="set mode AUTO.MISSION", command=MavCommand.DO_SET_MODE,
-                         params=(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _PX4_MAIN_AUTO,
+        mode = StartStep(name="set mode AUTO.MISSION", command=MavCmd.DO_SET_MODE,
+                         params=(MavModeFlag.CUSTOM_MODE_ENABLED, _PX4_MAIN_AUTO,
                                  _PX4_SUB_MISSION))
         if not armed:  # Commander: MISSION_START = switch to AUTO_MISSION and arm, in one
-            return (StartStep(name="start mission", command=MavCommand.MISSION_START,
+            return (StartStep(name="start mission", command=MavCmd.MISSION_START,
                               needs_ready=True),)
         # PX4 1.15 answers MAV_CMD_DO_SET_MISSION_CURRENT with UNSUPPORTED (SITL, issue 11); in
         # AUTO.MISSION it flies a new upload from the item the upload marked current.
@@ -162,17 +152,21 @@ def start_steps(*, autopilot: int, armed: bool, custom_mode: int | None,
             return ()
         return (mode,)
     if not armed:
-        return (_arm(), StartStep(name="start mission", command=MavCommand.MISSION_START))
-    return (StartStep(name="start mission", command=MavCommand.MISSION_START),)
+        return (_arm(), StartStep(name="start mission", command=MavCmd.MISSION_START))
+    return (StartStep(name="start mission", command=MavCmd.MISSION_START),)
 
 
-def _target(autopilot: int) -> _Target:
+def flies_mission(*, autopilot: int, armed: bool, custom_mode: int | None) -> bool:
+    """Whether a HEARTBEAT (``armed``, ``custom_mode``) says the vehicle is flying its mission:
+    armed in ArduPilot's AUTO or PX4's AUTO.MISSION (any mode for other autopilots)."""
+    if not armed:
+        return False
     ap = int(autopilot)
     if ap == MavAutopilot.ARDUPILOTMEGA:
-        return _Target(armed=True, custom_mode=_COPTER_AUTO)
+        return custom_mode == _COPTER_AUTO
     if ap == MavAutopilot.PX4:
-        return _Target(armed=True, custom_mode=_PX4_AUTO_MISSION)
-    return _Target(armed=True, custom_mode=None)
+        return custom_mode == _PX4_AUTO_MISSION
+    return True
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -344,19 +338,17 @@ class MissionStarter:
         return None
 
     def _fix_ok(self) -> bool:
-        return self._fix_type is None or self._fix_type >= _GPS_FIX_3D
+        return self._fix_type is None or self._fix_type >= GpsFixType._3D_FIX
 
     def _on_heartbeat(self, msg: Any) -> None:
         base = int(msg.base_mode)
-        self._armed = bool(base & _MAV_MODE_FLAG_SAFETY_ARMED)
-        self._custom_mode = int(msg.custom_mode) if base & _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED \
+        self._armed = bool(base & MavModeFlag.SAFETY_ARMED)
+        self._custom_mode = int(msg.custom_mode) if base & MavModeFlag.CUSTOM_MODE_ENABLED \
             else None
 
     def _confirmed(self) -> bool:
-        target = _target(self.autopilot)
-        if bool(self._armed) != target.armed:
-            return False
-        return target.custom_mode is None or self._custom_mode == target.custom_mode
+        return flies_mission(autopilot=self.autopilot, armed=bool(self._armed),
+                             custom_mode=self._custom_mode)
 
     def _advance(self, now_s: float) -> None:
         if self._phase is _Phase.DONE:
@@ -449,7 +441,7 @@ class MissionStarter:
         """PX4 answers MISSION_START with DENIED ("Mission start denied! No valid mission")
         until its navigator has checked the mission, which needs a position: after an upload
         we just verified, that is a "not yet", not a "no"."""
-        return (self.autopilot == MavAutopilot.PX4 and step.command == MavCommand.MISSION_START
+        return (self.autopilot == MavAutopilot.PX4 and step.command == MavCmd.MISSION_START
                 and result == MavResult.DENIED)
 
     def _refused(self, now_s: float, *, step: str, result: int | None, extra: str = "") -> None:

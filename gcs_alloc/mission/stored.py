@@ -168,12 +168,15 @@ def verify_readback(
     """
     # A field is right when it reads back as stored or, from a firmware that keeps more than the
     # one these rules were taken from, as sent: either way the vehicle holds our mission.
+    diffs = compare_missions(stored_mission(sent, model), received, home=home,
+                             tolerance=tolerance)
+    if not diffs:
+        return []
     as_sent = {(d.seq, d.field) for d in compare_missions(sent, received, home=home,
                                                           tolerance=tolerance)}
-    expected = stored_mission(sent, model)
     by_seq = {it.seq: it for it in sent}
     out = []
-    for d in compare_missions(expected, received, home=home, tolerance=tolerance):
+    for d in diffs:
         if (d.seq, d.field) not in as_sent:
             continue
         original = by_seq.get(d.seq) if d.seq is not None else None

@@ -15,9 +15,9 @@ from gcs_alloc.mission.command import (
     CommandConfig,
     CommandExchange,
     CommandTimedOut,
-    MavCommand,
     MavResult,
 )
+from gcs_alloc.mission.items import MavCmd
 from gcs_alloc.mission.start import (
     MAV_SYS_STATUS_PREARM_CHECK,
     MissionStarted,
@@ -86,7 +86,7 @@ def events(machine: MissionStarter) -> list[Any]:
 
 def test_command_resent_with_confirmation_counting_up_then_timed_out() -> None:
     ex = CommandExchange(own_system=GCS[0], own_component=GCS[1], target_system=1,
-                         command=MavCommand.MISSION_START, now_s=0.0,
+                         command=MavCmd.MISSION_START, now_s=0.0,
                          config=CommandConfig(ack_timeout_s=1.0, max_resends=2))
     confirmations = [m.confirmation for m in ex.messages_to_send()]
     for t in (1.0, 2.0, 3.0):
@@ -99,7 +99,7 @@ def test_command_resent_with_confirmation_counting_up_then_timed_out() -> None:
 
 def test_in_progress_stops_resends_and_waits_for_the_final_ack() -> None:
     ex = CommandExchange(own_system=GCS[0], own_component=GCS[1], target_system=1,
-                         command=MavCommand.COMPONENT_ARM_DISARM, params=(1,), now_s=0.0,
+                         command=MavCmd.COMPONENT_ARM_DISARM, params=(1,), now_s=0.0,
                          config=CommandConfig(ack_timeout_s=1.0, in_progress_timeout_s=5.0))
     ex.messages_to_send()
     assert ex.receive_message(ack(400, MavResult.IN_PROGRESS), 0.5)
@@ -112,7 +112,7 @@ def test_in_progress_stops_resends_and_waits_for_the_final_ack() -> None:
 
 def test_ack_for_another_gcs_or_command_is_not_ours() -> None:
     ex = CommandExchange(own_system=GCS[0], own_component=GCS[1], target_system=1,
-                         command=MavCommand.COMPONENT_ARM_DISARM, params=(1,), now_s=0.0)
+                         command=MavCmd.COMPONENT_ARM_DISARM, params=(1,), now_s=0.0)
     assert not ex.receive_message(ack(400, MavResult.FAILED, target=255), 0.1)  # MAVProxy's
     assert not ex.receive_message(ack(300, MavResult.ACCEPTED), 0.1)
     assert not ex.receive_message(ack(400, MavResult.ACCEPTED, sysid=2), 0.1)
