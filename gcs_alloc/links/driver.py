@@ -61,34 +61,39 @@ async def run_client(
 
     ``clock`` must be the link's clock (arrival times and deadlines share one time scale).
     """
-    queue = link.subscribe(client.target_system)
-    try:
-        start(clock())
-        while True:
-            for msg in client.messages_to_send():
-                link.send(msg)
-            event = client.next_event()
-            if event is not None:
-                return event
-            deadline = client.next_deadline()
-            if deadline is None:
-                raise LocalProtocolError("mission client is idle without having reported an event")
-            if queue.empty():
-                try:
-                    async with asyncio.timeout(max(0.0, deadline - clock())):
-                        received = await queue.get()
-                except TimeoutError:
-                    client.handle_timer(clock())
-                    continue
-            else:
-                received = queue.get_nowait()
-            client.receive_message(received.msg, received.arrival_s)
-            while not queue.empty() and client.busy:
-                received = queue.get_nowait()
-                client.receive_message(received.msg, received.arrival_s)
-            client.handle_timer(clock())
-    finally:
-        link.unsubscribe(queue)
+    until = _UntilEvent(client)
+    start(clock())
+    await pump(link, until, client.target_system, clock=clock)
+    assert until.event is not None
+    return until.event
+
+
+class _UntilEvent:
+    """A :class:`MissionClient` as :func:`pump` drives it: done at its first event, fed only
+    while its transfer runs."""
+
+    def __init__(self, client: MissionClient) -> None:
+        self.client = client
+        self.event: Event | None = None
+
+    @property
+    def done(self) -> bool:
+        if self.event is None:
+            self.event = self.client.next_event()
+        return self.event is not None
+
+    def messages_to_send(self) -> list[Any]:
+        return self.client.messages_to_send()
+
+    def next_deadline(self) -> float | None:
+        return self.client.next_deadline()
+
+    def receive_message(self, msg: Any, now_s: float) -> None:
+        if self.client.busy:
+            self.client.receive_message(msg, now_s)
+
+    def handle_timer(self, now_s: float) -> None:
+        self.client.handle_timer(now_s)
 
 
 def _client(
