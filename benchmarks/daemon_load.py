@@ -61,10 +61,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs_alloc.daemon.engine import EngineConfig
-from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
+from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.mavlink_link import MavlinkLink
+from gcs_alloc.supervisor.engine import EngineConfig
+from gcs_alloc.supervisor.policy import StreamPolicy
 from gcs_alloc.telemetry.registry import IngestStatus
 from sitl_mock import (
     Flavour,
@@ -386,7 +388,7 @@ async def run_once(*, vehicles: int, joiners: int, tasks: int, duration_s: float
         links=(f"udpin:127.0.0.1:{port}",), tasks=geo_tasks, log_dir=log_dir,
         origin=(home.lat_deg, home.lon_deg, home.alt_msl_m),
         engine=EngineConfig(),  # the defaults: replan every 10 s, dwell 20 s, 5% improvement
-        message_rates_hz=dict(DAEMON_RATES_HZ),
+        streams=StreamPolicy(message_rates_hz=dict(DAEMON_RATES_HZ)),
         tick_s=tick_s if warmup_tick_s is None else warmup_tick_s)
     daemon = Daemon(settings)
     if not decision_log:  # what-if: the decision's MCAP records cost nothing

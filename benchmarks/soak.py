@@ -54,10 +54,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs_alloc.daemon.engine import EngineConfig
-from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
+from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mission.client import MissionProtocolConfig
+from gcs_alloc.supervisor.engine import EngineConfig
+from gcs_alloc.supervisor.policy import UploadPolicy
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from sitl_mock import (
     Flavour,
@@ -369,7 +371,7 @@ async def soak(args: argparse.Namespace, fleet: Fleet, cfg: Any, log_dir: Path,
         engine=EngineConfig(replan_period_s=5.0, min_dwell_s=0.0, min_improvement=0.05),
         propagation=PropagationConfig(staleness_timeout_s=2.0),
         mission_protocol=MissionProtocolConfig(timeout_s=1.5, item_timeout_s=0.8, max_retries=8),
-        upload_failure_hold_s=120.0, upload_retry_s=1.0, status_path=log_dir / "status.json")
+        uploads=UploadPolicy(refusal_hold_s=120.0, retry_s=1.0), status_path=log_dir / "status.json")
     daemon = Daemon(settings)
     if args.patch_decisions_maxlen is not None:
         # A measurement aid, not a fix: Daemon.decisions is runner.py's (see the report).

@@ -10,9 +10,10 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 from gcs_alloc.daemon.config import DaemonConfig, FleetMode, TaskConfig
-from gcs_alloc.daemon.engine import EngineConfig
-from gcs_alloc.daemon.runner import DaemonSettings, GeoTask
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
 from gcs_alloc.mission.start import StartConfig
+from gcs_alloc.supervisor.engine import EngineConfig
+from gcs_alloc.supervisor.policy import StartPolicy, StreamPolicy, UploadPolicy
 
 
 def geo_tasks(tasks: Sequence[TaskConfig]) -> tuple[GeoTask, ...]:
@@ -47,17 +48,18 @@ def settings_from_config(cfg: DaemonConfig, *, exit_when_done: bool = False) -> 
         registry=cfg.telemetry.registry,
         propagation=cfg.telemetry.propagation,
         template=cfg.mission,
-        auto_start=cfg.daemon.auto_start,
-        start=StartConfig(give_up_s=cfg.daemon.start_timeout_s),
-        verify_uploads=cfg.daemon.verify_after_upload,
+        start=StartPolicy(auto=cfg.daemon.auto_start,
+                          exchange=StartConfig(give_up_s=cfg.daemon.start_timeout_s)),
+        uploads=UploadPolicy(verify=cfg.daemon.verify_after_upload),
         status_path=cfg.daemon.status_file,
         exit_when_done=exit_when_done,
         link_signing={link.connection: cfg.link_signing(link) for link in cfg.links},
-        data_stream_rate_hz=cfg.telemetry.data_stream_rate_hz,
         vehicle_speeds_m_s=dict(cfg.cost.cruise_speed_m_s),
         log_max_bytes=None if cfg.daemon.log_max_mb is None else int(cfg.daemon.log_max_mb * 2**20),
         log_max_age_s=None if cfg.daemon.log_max_minutes is None else cfg.daemon.log_max_minutes * 60.0,
     )
+    streams = StreamPolicy(data_stream_rate_hz=cfg.telemetry.data_stream_rate_hz)
     if rates:
-        settings = replace(settings, message_rates_hz=rates)
+        streams = replace(streams, message_rates_hz=rates)
+    settings = replace(settings, streams=streams)
     return settings

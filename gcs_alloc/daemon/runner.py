@@ -48,7 +48,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
@@ -59,15 +59,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
 from gcs_alloc.alloc.problem import FloatArray
-from gcs_alloc.daemon.engine import (
-    AllocationEngine,
-    EngineConfig,
-    EngineDecision,
-    FlightModeInfo,
-    TaskSpec,
-    VehicleInput,
-    classify_flight_mode,
-)
+from gcs_alloc.daemon.settings import DaemonError, DaemonSettings, GeoTask
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.driver import (
@@ -86,12 +78,11 @@ from gcs_alloc.mcaplog.writer import default_run_name
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
     FailureReason,
-    MissionProtocolConfig,
     RoundTripEstimate,
     TransferFailed,
     UploadSucceeded,
 )
-from gcs_alloc.mission.command import CommandAcked, CommandConfig, result_name
+from gcs_alloc.mission.command import CommandAcked, result_name
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
@@ -99,33 +90,30 @@ from gcs_alloc.mission.items import (
     MavMissionResult,
     MissionItem,
 )
-from gcs_alloc.mission.planner import GeoPoint, MissionTemplate, PlannedMission, plan_task_mission
+from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_task_mission
 from gcs_alloc.mission.start import (
     MissionStarted,
     MissionStarter,
-    StartConfig,
     StartFailed,
     StartRefused,
     flies_mission,
 )
 from gcs_alloc.mission.stored import StorageModel, storage_model_for, verify_readback
+from gcs_alloc.supervisor.engine import (
+    AllocationEngine,
+    EngineDecision,
+    FlightModeInfo,
+    TaskSpec,
+    VehicleInput,
+    classify_flight_mode,
+)
 from gcs_alloc.telemetry.enums import MavAutopilot
-from gcs_alloc.telemetry.propagate import PropagationConfig, is_stale, mean_at, propagate
+from gcs_alloc.telemetry.propagate import is_stale, mean_at, propagate
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
-from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey, VehicleState
+from gcs_alloc.telemetry.state import VehicleKey, VehicleState
 
 log = logging.getLogger(__name__)
 
-#: Telemetry the daemon asks every vehicle for, in Hz (MAV_CMD_SET_MESSAGE_INTERVAL).
-DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = {
-    "GLOBAL_POSITION_INT": 5.0,
-    "GPS_RAW_INT": 2.0,
-    "GLOBAL_POSITION_INT_COV": 2.0,
-    "ODOMETRY": 2.0,
-    "ESTIMATOR_STATUS": 1.0,
-    "MISSION_CURRENT": 1.0,
-    "HOME_POSITION": 0.2,
-}
 MAV_DATA_STREAM_ALL = 0
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
@@ -135,106 +123,6 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_INFO = 6
 UINT16_MAX = 65535
-
-
-class DaemonError(GcsAllocError):
-    """The daemon could not start (a port in use, an unwritable log directory, ...)."""
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class GeoTask:
-    """A task as configured: geodetic, altitude above home; ``sigma_m`` 1σ per axis or None."""
-
-    id: str
-    name: str
-    lat_deg: float
-    lon_deg: float
-    alt_rel_m: float
-    sigma_m: float | None = None
-    #: A full ENU covariance (m²) instead of ``sigma_m``.
-    cov_enu_m2: Any = None
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class DaemonSettings:
-    """Everything the shell needs; ``gcs_alloc.daemon.config`` builds it from TOML.
-
-    ``origin`` (lat_deg, lon_deg, alt_msl_m) of the local ENU frame; None takes the first
-    vehicle's home (its position minus its relative altitude). ``fleet`` None admits every
-    vehicle heard; otherwise only those system ids. ``exit_when_done`` stops the daemon once every
-    task is done and no upload is running (the demo uses it).
-
-    Startup and restart: ``read_missions_first`` reads each vehicle's mission before its first
-    decision (a mission already matching an open task is kept, not uploaded again). The first
-    decision waits, at most ``startup_max_wait_s`` after the first vehicle is heard, until every
-    member of a configured ``fleet`` has been read — or, discovering, ``startup_settle_s`` after
-    the first vehicle is heard and until the vehicles heard have been read.
-
-    Uploads: ``upload_attempts`` per assignment, ``upload_retry_s`` apart, for failures worth
-    retrying (timeouts, NO_SPACE while booting, OPERATION_CANCELLED, a read-back that differs);
-    a refusal holds the vehicle out for ``upload_failure_hold_s`` (0: never).
-
-    The operator: ``hold_manual_modes`` holds a vehicle armed in a manual mode (also disarmed
-    with ``hold_manual_when_disarmed``) once the mode has lasted ``manual_mode_debounce_s``;
-    ``watch_missions`` holds a vehicle whose mission someone else changed, seen from
-    MISSION_CURRENT.total or a read-back every ``mission_check_period_s`` (None: never).
-    """
-
-    links: tuple[str, ...]
-    tasks: tuple[GeoTask, ...]
-    log_dir: Path
-    source_system: int = 245
-    source_component: int = 190
-    fleet: frozenset[int] | None = None
-    origin: tuple[float, float, float] | None = None
-    engine: EngineConfig = field(default_factory=EngineConfig)
-    registry: RegistryConfig = field(default_factory=RegistryConfig)
-    propagation: PropagationConfig = field(default_factory=PropagationConfig)
-    template: MissionTemplate = field(default_factory=MissionTemplate)
-    mission_protocol: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
-    auto_start: bool = False
-    #: How a start waits and retries (``gcs_alloc.mission.start``).
-    start: StartConfig = field(default_factory=StartConfig)
-    verify_uploads: bool = True
-    upload_attempts: int = 6
-    upload_retry_s: float = 2.0
-    status_path: Path | None = None
-    message_rates_hz: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_MESSAGE_RATES_HZ))
-    tick_s: float = 0.1
-    location_log_period_s: float = 0.5
-    exit_when_done: bool = False
-    read_missions_first: bool = True
-    startup_settle_s: float = 1.0
-    startup_max_wait_s: float = 5.0
-    upload_failure_hold_s: float = 60.0
-    hold_manual_modes: bool = True
-    hold_manual_when_disarmed: bool = False
-    manual_mode_debounce_s: float = 1.5
-    watch_missions: bool = True
-    mission_check_period_s: float | None = 30.0
-    heartbeat_period_s: float | None = 1.0
-    #: MAVLink 2 signing per connection string (gcs_alloc.links.signing.LinkSigning); absent: off.
-    link_signing: Mapping[str, Any] = field(default_factory=dict)
-    data_stream_rate_hz: int = 4
-    #: Cruise speed per system id for the travel-time cost (others: the engine's default).
-    vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
-    #: Rotate the log into numbered parts past this size / age (None: never).
-    log_max_bytes: int | None = None
-    log_max_age_s: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("upload_retry_s", "startup_settle_s", "startup_max_wait_s",
-                     "upload_failure_hold_s", "manual_mode_debounce_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise DaemonError(f"DaemonSettings.{name}: expected a number >= 0, got {value!r}")
-        for name in ("tick_s", "mission_check_period_s", "heartbeat_period_s"):
-            value = getattr(self, name)
-            if value is not None and not (isinstance(value, int | float) and value > 0):
-                raise DaemonError(f"DaemonSettings.{name}: expected a number > 0, got {value!r}")
-        if self.upload_attempts < 1:
-            raise DaemonError("DaemonSettings.upload_attempts: expected >= 1, "
-                              f"got {self.upload_attempts}")
 
 
 class HoldReason(StrEnum):
@@ -604,7 +492,7 @@ class Daemon:
         self._modes[sysid] = (info, armed, custom)
         if self._released_mode.get(sysid, custom) != custom:
             del self._released_mode[sysid]  # the mode changed since the release
-        piloted = info.manual and (armed or self.settings.hold_manual_when_disarmed)
+        piloted = info.manual and (armed or self.settings.holds.manual_when_disarmed)
         if piloted:
             self._manual_since.setdefault(sysid, now)
         else:
@@ -623,10 +511,10 @@ class Daemon:
                 if up is not None:
                     up.final = False
                 self._unhold(sysid, HoldReason.UPLOAD_FAILED, "hold time over, trying again")
-        if not s.hold_manual_modes:
+        if not s.holds.manual_modes:
             return
         for sysid, since in self._manual_since.items():
-            if now - since < s.manual_mode_debounce_s or sysid in self._released_mode:
+            if now - since < s.holds.manual_debounce_s or sysid in self._released_mode:
                 continue
             if HoldReason.MANUAL_MODE not in self._holds.get(sysid, {}):
                 info, armed, _ = self._modes[sysid]
@@ -693,8 +581,9 @@ class Daemon:
     def _on_mission_current(self, sysid: int, msg: Any, now: float) -> None:
         """MISSION_CURRENT.total is the cheap sign that someone else changed the mission."""
         up = self._uploads.get(sysid)
-        if (not self.settings.watch_missions or up is None or not up.ok or up.task_id is None
-                or up.running or up.ended_s is None or now < up.ended_s + 0.5):
+        if (not self.settings.holds.watch_missions or up is None or not up.ok or up.task_id is None
+                or up.running or up.ended_s is None
+                or now < up.ended_s + self.settings.holds.total_grace_s):
             return
         total = int(getattr(msg, "total", 0))
         if total == up.expected_total:
@@ -731,7 +620,7 @@ class Daemon:
         self.stats.stream_requests += 1
         # ArduPilot listens to REQUEST_DATA_STREAM; PX4 and ArduPilot both to SET_MESSAGE_INTERVAL.
         link.send(mavlink2.MAVLink_request_data_stream_message(
-            sysid, 1, MAV_DATA_STREAM_ALL, self.settings.data_stream_rate_hz, 1))
+            sysid, 1, MAV_DATA_STREAM_ALL, self.settings.streams.data_stream_rate_hz, 1))
         job = self._interval_jobs.get(sysid)
         if job is None or job.done():
             self._interval_jobs[sysid] = asyncio.get_running_loop().create_task(
@@ -742,8 +631,8 @@ class Daemon:
         refusal (ArduPilot: DENIED for what it never sends; PX4: FAILED) is logged once and not
         asked again; an unanswered one is asked again next time."""
         refused = self._intervals_refused.setdefault(sysid, {})
-        config = CommandConfig(ack_timeout_s=0.5, max_resends=1)
-        for name, rate in self.settings.message_rates_hz.items():
+        config = self.settings.streams.interval_command
+        for name, rate in self.settings.streams.message_rates_hz.items():
             msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
             if msgid is None or rate <= 0 or name in refused:
                 continue
@@ -769,7 +658,7 @@ class Daemon:
             state = self.registry.state(key, now)
             if state is None:
                 # Heard but no position: ask again every few seconds.
-                if now - self._requested_at.get(key.sysid, -math.inf) > 3.0:
+                if now - self._requested_at.get(key.sysid, -math.inf) > self.settings.streams.rerequest_s:
                     self._request_streams(key.sysid, now)
                 continue
             if state.position_enu_m is None or state.sysid_conflict is not None:
@@ -850,15 +739,15 @@ class Daemon:
             return False
         if self._first_eligible_s is None:
             self._first_eligible_s = now
-        deadline = max(first, self._first_eligible_s) + self.settings.startup_max_wait_s
+        deadline = max(first, self._first_eligible_s) + self.settings.startup.max_wait_s
         if now >= deadline:
             return True
         # Tick at the deadline that may let it decide (reads finishing kick on their own).
         self._wake_at_s = deadline
         if self.settings.fleet is not None:  # a configured fleet: every member
             return self.settings.fleet <= self._ready and self.settings.fleet <= eligible
-        if now - first < self.settings.startup_settle_s:
-            self._wake_at_s = first + self.settings.startup_settle_s
+        if now - first < self.settings.startup.settle_s:
+            self._wake_at_s = first + self.settings.startup.settle_s
             return False
         if any(not t.done() for t in self._reading.values()):
             return False
@@ -901,7 +790,7 @@ class Daemon:
                     continue  # its task is done: it finishes the mission (hold, RTL, land)
                 self._start_upload(sysid, want)
             elif (not up.running and not up.ok and not up.final and up.ended_s is not None
-                  and now - up.ended_s >= self.settings.upload_retry_s):
+                  and now - up.ended_s >= self.settings.uploads.retry_s):
                 self._start_upload(sysid, want)  # e.g. it went silent during the last one
 
     # --- startup: read what each vehicle holds ------------------------------------------------
@@ -920,7 +809,7 @@ class Daemon:
             return
         if self.registry.heartbeat(key) is None or sysid not in self._route:
             return  # its autopilot decides what its missions look like
-        if not self.settings.read_missions_first:
+        if not self.settings.startup.read_missions_first:
             self._ready.add(sysid)
             self._kick()
             return
@@ -1003,7 +892,7 @@ class Daemon:
                 self._event("mission_found", f"vehicle {sysid} already holds the mission of task "
                                              f"{task_id}: " + ("kept, not uploaded" if seeded else
                                                                "planned for another vehicle"))
-                if seeded and s.auto_start and not self._flying_it(sysid):
+                if seeded and s.start.auto and not self._flying_it(sysid):
                     # A kept mission must also be flown (e.g. the daemon restarted before the
                     # vehicle was started, or after it landed disarmed).
                     self._begin_start(sysid, self._uploads[sysid], "kept mission")
@@ -1020,15 +909,15 @@ class Daemon:
 
     def _watch_missions(self, now: float) -> None:
         s = self.settings
-        if not s.watch_missions:
+        if not s.holds.watch_missions:
             return
         for sysid, up in self._uploads.items():
             if (not up.ok or up.task_id is None or up.running or self._held(sysid)
                     or sysid in self._checks or up.checked_s is None):
                 continue
             why = self._suspect.pop(sysid, None)
-            if why is None and s.mission_check_period_s is not None and \
-                    now - up.checked_s >= s.mission_check_period_s:
+            if why is None and s.holds.mission_check_period_s is not None and \
+                    now - up.checked_s >= s.holds.mission_check_period_s:
                 why = "periodic check"
             if why is None:
                 continue
@@ -1062,7 +951,7 @@ class Daemon:
             self._checks.pop(sysid, None)
 
     def _send_heartbeat(self, now: float) -> None:
-        period = self.settings.heartbeat_period_s
+        period = self.settings.operator.heartbeat_period_s
         if period is None or now - self._last_heartbeat_s < period:
             return
         self._last_heartbeat_s = now
@@ -1116,10 +1005,10 @@ class Daemon:
         up.task_seq = planned.task_seq
         up.has_home = planned.has_home_item
         self.stats.uploads_started += 1
-        for attempt in range(1, s.upload_attempts + 1):
+        for attempt in range(1, s.uploads.attempts + 1):
             up.attempts = attempt
             differs = False
-            if s.verify_uploads:
+            if s.uploads.verify:
                 res = await upload_and_verify(
                     link, sysid, planned.items,
                     home=HomePolicy.VEHICLE_REPORTS if ardupilot else HomePolicy.COMPARE,
@@ -1145,26 +1034,26 @@ class Daemon:
                 up.verified = up.ok = True
                 up.items = planned.items
                 up.checked_s = self._clock()
-                up.last_result = "verified" if s.verify_uploads else "accepted"
+                up.last_result = "verified" if s.uploads.verify else "accepted"
                 self.stats.uploads_succeeded += 1
-                if s.auto_start:
+                if s.start.auto:
                     self._begin_start(sysid, up, "uploaded")
                 return
             up.last_result = _result_name(final) if isinstance(final, TransferFailed) else detail
             if not _retryable(final, differs):
                 up.final = True
                 break
-            if attempt < s.upload_attempts:
-                await asyncio.sleep(s.upload_retry_s)
+            if attempt < s.uploads.attempts:
+                await asyncio.sleep(s.uploads.retry_s)
         self.stats.uploads_failed += 1
         self._event("upload_failed", f"vehicle {sysid}: task {up.task_id}: {up.last_result} "
                                      f"after {up.attempts} attempt(s)")
         self._statustext(f"gcs-alloc: upload to {sysid} failed: {up.last_result}",
                          MAV_SEVERITY_WARNING)
-        if up.final and s.upload_failure_hold_s > 0:
+        if up.final and s.uploads.refusal_hold_s > 0:
             now = self._clock()
             self._hold(sysid, HoldReason.UPLOAD_FAILED, f"refused: {up.last_result}", now,
-                       until_s=now + s.upload_failure_hold_s)
+                       until_s=now + s.uploads.refusal_hold_s)
 
     # --- starting missions (auto_start) -------------------------------------------------------
 
@@ -1201,7 +1090,7 @@ class Daemon:
         starter = MissionStarter(
             own_system=link.source_system, own_component=link.source_component,
             target_system=sysid, autopilot=self._autopilot(key), task_seq=up.task_seq,
-            now_s=self._clock(), config=self.settings.start,
+            now_s=self._clock(), config=self.settings.start.exchange,
             heartbeat=hb)  # what the last HEARTBEAT said; a fresh one follows within a second
 
         def report() -> None:
@@ -1277,7 +1166,7 @@ class Daemon:
     def _log_location(self, key: VehicleKey, state: Any, now: float) -> None:
         if self._writer is None:
             return
-        if now - self._location_logged_at.get(key.sysid, -math.inf) < self.settings.location_log_period_s:
+        if now - self._location_logged_at.get(key.sysid, -math.inf) < self.settings.operator.location_log_period_s:
             return
         self._location_logged_at[key.sysid] = now
         ns = _wall_ns(self._wall)
@@ -1395,7 +1284,8 @@ class Daemon:
 
     def _write_status(self, now: float, force: bool = False) -> None:
         path = self.settings.status_path
-        if path is None or (not force and now - self._last_status_s < 1.0):
+        if path is None or (not force and
+                            now - self._last_status_s < self.settings.operator.status_period_s):
             return
         self._last_status_s = now
         self._take_requests()

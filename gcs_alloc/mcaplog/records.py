@@ -5,7 +5,7 @@ side cannot silently break the other. :func:`allocation_input_record` turns the 
 was given (a :class:`~gcs_alloc.alloc.Problem`, cost, policy and its config) into the
 ``gcs_alloc.AllocationInput`` message; :func:`read_allocation_input` / :func:`problem_from_record`
 turn it back into objects the core solves to the *same bits*. :func:`decision_record` does the
-same for the engine's outcome (``gcs_alloc.daemon.engine.EngineDecision``'s fields) and
+same for the engine's outcome (``gcs_alloc.supervisor.engine.EngineDecision``'s fields) and
 :func:`read_decision_record` reads it back, the core's :class:`~gcs_alloc.alloc.Decision`
 included.
 

@@ -25,9 +25,9 @@ import numpy as np
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.policies import POLICIES, solve
 from gcs_alloc.alloc.problem import FloatArray
-from gcs_alloc.daemon.engine import hysteresis
 from gcs_alloc.errors import GcsAllocError, InputError
 from gcs_alloc.mcaplog.records import AllocationInput, LoggedDecision
+from gcs_alloc.supervisor.engine import hysteresis
 
 __all__ = [
     "DEFAULT_TOLERANCE",

@@ -35,7 +35,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from gcs_alloc.alloc.costs import make_cost
 from gcs_alloc.alloc.policies import solve
 from gcs_alloc.alloc.problem import Problem, Task, Vehicle
-from gcs_alloc.daemon.engine import VehicleInput
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.mcaplog.records import (
     PIPELINE_DETAILS_KEY,
@@ -51,6 +50,7 @@ from gcs_alloc.replay.compare import (
     compare_core,
     deviation,
 )
+from gcs_alloc.supervisor.engine import VehicleInput
 from gcs_alloc.telemetry.propagate import PropagationConfig, propagate
 from gcs_alloc.telemetry.registry import VehicleRegistry
 from gcs_alloc.telemetry.state import RegistryConfig

@@ -1,7 +1,7 @@
 """Small synthetic decision logs for tests and demos: the real engine, the real writer.
 
 What this is for: :func:`write_synthetic_log` moves a seeded little fleet through a few replans
-with :class:`gcs_alloc.daemon.engine.AllocationEngine`, and logs each one as the daemon does —
+with :class:`gcs_alloc.supervisor.engine.AllocationEngine`, and logs each one as the daemon does —
 ``/alloc/input`` (built by :func:`gcs_alloc.mcaplog.records.allocation_input_record` from the
 problem the engine solved) then ``/alloc/decision`` — plus a few upload results and daemon events,
 through :class:`~gcs_alloc.mcaplog.writer.McapLogWriter`. :func:`write_synthetic_telemetry_log`
@@ -22,13 +22,6 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.alloc import PolicyConfig
-from gcs_alloc.daemon.engine import (
-    AllocationEngine,
-    EngineConfig,
-    EngineDecision,
-    TaskSpec,
-    VehicleInput,
-)
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mcaplog import topics as T
 from gcs_alloc.mcaplog.records import (
@@ -39,6 +32,13 @@ from gcs_alloc.mcaplog.records import (
     pipeline_details,
 )
 from gcs_alloc.mcaplog.writer import McapLogWriter
+from gcs_alloc.supervisor.engine import (
+    AllocationEngine,
+    EngineConfig,
+    EngineDecision,
+    TaskSpec,
+    VehicleInput,
+)
 from gcs_alloc.telemetry.registry import VehicleRegistry
 
 __all__ = ["SyntheticLog", "write_synthetic_log", "write_synthetic_telemetry_log"]

@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from gcs_alloc.daemon.engine import EngineConfig
-from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
+from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
 from gcs_alloc.geo import LocalFrame
+from gcs_alloc.supervisor.engine import EngineConfig
 
 
 def _ephemeral_low(default: int = 32768) -> int:

@@ -33,10 +33,11 @@ import daemon_harness as harness
 import numpy as np
 import pytest
 
-from gcs_alloc.daemon.engine import EngineConfig
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.mission.client import MissionProtocolConfig
+from gcs_alloc.supervisor.engine import EngineConfig
+from gcs_alloc.supervisor.policy import StartupPolicy, UploadPolicy
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from sitl_mock import Flavour, Fleet, LinkFaults, MavMissionResult, VehicleFaults, default_fleet
 
@@ -84,7 +85,8 @@ def test_chaos_fleet_ends_with_the_missions_of_the_last_logged_decision(tmp_path
         cfg, tasks, tmp_path, fleet=frozenset(range(1, N + 1)),
         propagation=PropagationConfig(staleness_timeout_s=1.5),
         mission_protocol=MissionProtocolConfig(timeout_s=1.5, item_timeout_s=0.8, max_retries=8),
-        upload_failure_hold_s=600.0, upload_retry_s=0.5, startup_max_wait_s=6.0,
+        uploads=UploadPolicy(refusal_hold_s=600.0, retry_s=0.5),
+        startup=StartupPolicy(max_wait_s=6.0),
         engine=EngineConfig(replan_period_s=3.0, min_dwell_s=0.0, min_improvement=0.05))
     silent: list[int] = []
     at_open: Counter[str] = Counter()

@@ -13,9 +13,10 @@ from pathlib import Path
 import daemon_harness as harness
 import pytest
 
-from gcs_alloc.daemon.engine import EngineConfig
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
+from gcs_alloc.supervisor.engine import EngineConfig
+from gcs_alloc.supervisor.policy import UploadPolicy
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from sitl_mock import Fleet, MavMissionResult, VehicleFaults, default_fleet
 
@@ -70,7 +71,7 @@ def test_a_refusing_vehicle_is_reported_and_a_slow_one_delays_no_other(tmp_path:
         dataclasses.replace(v, faults=faults.get(v.system_id, v.faults)) for v in cfg.vehicles))
     tasks = harness.tasks_at(cfg.home, [(-20, -35), (0, -35), (20, -35), (-35, 0)])
     settings = harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset(range(1, 7)),
-                                    upload_failure_hold_s=600.0)
+                                    uploads=UploadPolicy(refusal_hold_s=600.0))
 
     async def scenario(fleet: Fleet, daemon: Daemon) -> None:
         async with harness.Running(daemon) as run:

@@ -17,6 +17,7 @@ import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.supervisor.policy import StartupPolicy
 from gcs_alloc.telemetry.state import VehicleKey
 from sitl_mock import Fleet, default_fleet
 from sitl_mock.config import LinkFaults, SilenceWindow, VehicleFaults
@@ -36,7 +37,7 @@ def test_first_decision_and_a_join_do_not_wait_for_the_tick(tmp_path: Path):
         dataclasses.replace(v, faults=silent) if v.system_id == JOINER else v for v in cfg.vehicles))
     tasks = harness.tasks_at(cfg.home, [(-10, 30), (10, 30), (0, -30)])
     settings = dataclasses.replace(harness.settings_for(cfg, tasks, tmp_path), tick_s=TICK_S,
-                                   startup_settle_s=0.5, startup_max_wait_s=1.0)
+                                   startup=StartupPolicy(settle_s=0.5, max_wait_s=1.0))
 
     async def scenario() -> tuple[float, float, float]:
         daemon = Daemon(settings)

@@ -16,7 +16,8 @@ from typing import Any
 import daemon_harness as harness
 import pytest
 
-from gcs_alloc.daemon.runner import Daemon, DaemonSettings, GeoTask
+from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
 from gcs_alloc.mcaplog.reader import read_finished
 
 pytestmark = pytest.mark.integration

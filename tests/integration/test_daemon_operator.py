@@ -12,8 +12,9 @@ from pathlib import Path
 import daemon_harness as harness
 import pytest
 
-from gcs_alloc.daemon.engine import ModeClass, classify_flight_mode
 from gcs_alloc.daemon.runner import Daemon, HoldReason
+from gcs_alloc.supervisor.engine import ModeClass, classify_flight_mode
+from gcs_alloc.supervisor.policy import HoldPolicy
 from sitl_mock import Flavour, Fleet, FlightMode, MissionItem, default_fleet
 
 PX4_AUTO, PX4_MISSION, PX4_LOITER = 4, 4, 3
@@ -76,7 +77,7 @@ def test_a_piloted_vehicle_is_held_until_it_is_back_in_an_automatic_mode(tmp_pat
         gcs, gcs_port = await harness.GcsListener.open()
         daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3}),
                                              extra_links=(f"udpout:127.0.0.1:{gcs_port}",),
-                                             manual_mode_debounce_s=0.5))
+                                             holds=HoldPolicy(manual_debounce_s=0.5)))
         try:
             async with harness.Running(daemon) as run:
                 assert await run.until(lambda: everyone_holds_the_plan(fleet, daemon, tasks), 15.0)
@@ -140,7 +141,7 @@ def test_a_vehicle_whose_mission_someone_else_changed_is_held_until_released(tmp
     # only the periodic read-back can tell.
     period = 1.0 if same_count else None
     settings = harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3}),
-                                    mission_check_period_s=period)
+                                    holds=HoldPolicy(mission_check_period_s=period))
 
     async def scenario(fleet: Fleet, daemon: Daemon) -> None:
         async with harness.Running(daemon) as run:
@@ -179,7 +180,7 @@ def test_gcs_alloc_release_gives_a_held_vehicle_back(tmp_path):
 
     cfg, tasks = three_vehicles()
     settings = harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3}),
-                                    mission_check_period_s=None)
+                                    holds=HoldPolicy(mission_check_period_s=None))
     status = settings.status_path
     exe = str(Path(sys.executable).with_name("gcs-alloc"))
 

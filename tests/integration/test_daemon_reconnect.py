@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from gcs_alloc.daemon.runner import Daemon, DaemonSettings
+from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.daemon.settings import DaemonSettings
 
 pytestmark = pytest.mark.integration
 

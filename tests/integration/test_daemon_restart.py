@@ -14,9 +14,9 @@ import daemon_harness as harness
 import numpy as np
 import pytest
 
-from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
+from gcs_alloc.supervisor.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 from sitl_mock import Flavour, Fleet, default_fleet
 
 TASKS_ENU = [(-10, 25), (10, 25), (-10, -25), (10, -25)]

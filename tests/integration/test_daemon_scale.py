@@ -14,6 +14,7 @@ import pytest
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mcaplog.reader import read_finished
 from gcs_alloc.mission.client import MissionProtocolConfig
+from gcs_alloc.supervisor.policy import StartPolicy
 from sitl_mock import Fleet
 
 pytestmark = pytest.mark.integration
@@ -67,7 +68,7 @@ def test_started_missions_are_flown_and_a_vehicle_at_its_task_keeps_its_mission(
     tasks = harness.tasks_at(cfg.home, [(-10, 45), (10, 45), (-10, -45), (10, -45)])
     with Fleet.start(cfg) as fleet:
         daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3, 4}),
-                                             auto_start=True, exit_when_done=True))
+                                             start=StartPolicy(auto=True), exit_when_done=True))
         asyncio.run(asyncio.wait_for(daemon.run(asyncio.Event()), 25.0))
         held = {h.system_id: harness.task_of_mission(h.mission_items, tasks) for h in fleet}
         modes = {h.truth().mode.name for h in fleet}

@@ -18,6 +18,7 @@ import pytest
 
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mission.start import StartConfig
+from gcs_alloc.supervisor.policy import StartPolicy, StartupPolicy
 from gcs_alloc.telemetry.codec import RejectReason
 from sitl_mock import Flavour, Fleet, default_fleet
 from sitl_mock.config import BootProfile
@@ -49,7 +50,8 @@ def test_every_mission_is_started_with_the_autopilots_sequence(tmp_path: Path, f
     tasks = harness.tasks_at(cfg.home, TASKS_ENU)
     with Fleet.start(cfg) as fleet:
         daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2}),
-                                             auto_start=True, startup_max_wait_s=15.0))
+                                             start=StartPolicy(auto=True),
+                                             startup=StartupPolicy(max_wait_s=15.0)))
 
         async def go() -> None:
             async with harness.Running(daemon) as run:
@@ -89,8 +91,9 @@ def test_a_vehicle_that_never_becomes_armable_is_reported_with_why(tmp_path: Pat
         async def go() -> tuple[Daemon, list[str]]:
             gcs, gcs_port = await harness.GcsListener.open()  # the operator's GCS
             daemon = Daemon(harness.settings_for(
-                cfg, tasks, tmp_path, fleet=frozenset({1, 2}), auto_start=True,
-                start=StartConfig(give_up_s=4.0), extra_links=(f"udpout:127.0.0.1:{gcs_port}",)))
+                cfg, tasks, tmp_path, fleet=frozenset({1, 2}),
+                start=StartPolicy(auto=True, exchange=StartConfig(give_up_s=4.0)),
+                extra_links=(f"udpout:127.0.0.1:{gcs_port}",)))
             try:
                 async with harness.Running(daemon) as run:
                     assert await run.until(
@@ -121,7 +124,7 @@ def test_a_kept_mission_the_vehicle_is_not_flying_is_started_after_a_restart(
     tasks = harness.tasks_at(cfg.home, TASKS_ENU)
     with Fleet.start(cfg) as fleet:
         first = Daemon(harness.settings_for(cfg, tasks, tmp_path / "1", fleet=frozenset({1, 2}),
-                                            auto_start=False))
+                                            start=StartPolicy(auto=False)))
 
         async def upload_only() -> None:
             async with harness.Running(first) as run:
@@ -130,7 +133,7 @@ def test_a_kept_mission_the_vehicle_is_not_flying_is_started_after_a_restart(
         asyncio.run(upload_only())
         assert not any(h.truth().armed for h in fleet)
         second = Daemon(harness.settings_for(cfg, tasks, tmp_path / "2", fleet=frozenset({1, 2}),
-                                             auto_start=True))
+                                             start=StartPolicy(auto=True)))
 
         async def restart() -> None:
             async with harness.Running(second) as run:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
+from gcs_alloc.supervisor.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 
 COV = np.eye(3) * 1.0
 

@@ -12,7 +12,6 @@ import json
 
 import numpy as np
 
-from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mcaplog.records import (
     allocation_input_record,
@@ -21,6 +20,7 @@ from gcs_alloc.mcaplog.records import (
     read_decision_record,
 )
 from gcs_alloc.replay.compare import Status, replay_decision
+from gcs_alloc.supervisor.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 
 COV = np.diag([4.0, 4.0, 9.0])
 

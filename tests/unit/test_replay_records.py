@@ -206,7 +206,7 @@ def test_the_decision_record_round_trips_the_core_decision_exactly() -> None:
 
 
 def test_decision_record_of_an_engine_decision_and_of_nothing_solved() -> None:
-    from gcs_alloc.daemon.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
+    from gcs_alloc.supervisor.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 
     engine = AllocationEngine(EngineConfig(min_dwell_s=0.0),
                               [TaskSpec(id="A", name="a", enu_m=np.array([0.0, 10.0, 0.0])),

@@ -1,0 +1,174 @@
+"""The supervisor's tunables, one frozen type per concern, each with its defaults.
+
+These are the only place a default lives: the configuration file is parsed straight into them
+(``gcs_alloc.daemon.config``), tests build them directly, and the reference documentation is
+generated from them. Each checks its own values and names the field it refuses.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from gcs_alloc.errors import InputError
+from gcs_alloc.mission.command import CommandConfig
+from gcs_alloc.mission.start import StartConfig
+
+__all__ = [
+    "DEFAULT_MESSAGE_RATES_HZ",
+    "HoldPolicy",
+    "OperatorPolicy",
+    "StartPolicy",
+    "StartupPolicy",
+    "StreamPolicy",
+    "UploadPolicy",
+]
+
+#: Telemetry asked of every vehicle, Hz (MAV_CMD_SET_MESSAGE_INTERVAL), in the order asked. PX4
+#: sends the covariance sources (ODOMETRY, ESTIMATOR_STATUS, GLOBAL_POSITION_INT_COV); ArduPilot
+#: refuses those, harmlessly (each refusal is logged once). SYS_STATUS carries the pre-arm bit a
+#: mission start waits for.
+DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
+    "GLOBAL_POSITION_INT": 5.0,
+    "GPS_RAW_INT": 2.0,
+    "GLOBAL_POSITION_INT_COV": 2.0,
+    "ODOMETRY": 5.0,
+    "ESTIMATOR_STATUS": 1.0,
+    "EKF_STATUS_REPORT": 1.0,
+    "MISSION_CURRENT": 1.0,
+    "SYS_STATUS": 1.0,
+})
+
+
+def _check(owner: object, *, at_least_zero: tuple[str, ...] = (),
+           positive_or_none: tuple[str, ...] = (), at_least_one: tuple[str, ...] = ()) -> None:
+    """Refuse a value that is not a finite number in range, naming ``Type.field``."""
+    cls = type(owner).__name__
+    for name in at_least_zero:
+        value = getattr(owner, name)
+        if isinstance(value, bool) or not isinstance(value, int | float) \
+                or not math.isfinite(value) or value < 0:
+            raise InputError(f"{cls}.{name}: expected a number >= 0, got {value!r}")
+    for name in positive_or_none:
+        value = getattr(owner, name)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)
+                                  or not math.isfinite(value) or value <= 0):
+            raise InputError(f"{cls}.{name}: expected a number > 0 (or none), got {value!r}")
+    for name in at_least_one:
+        value = getattr(owner, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise InputError(f"{cls}.{name}: expected an integer >= 1, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class UploadPolicy:
+    """How a vehicle is given the mission of its task."""
+
+    verify: bool = True
+    """Read the mission back after each upload and compare it, by meaning, with what was sent."""
+    attempts: int = 6
+    """Attempts per assignment for failures worth retrying (timeouts, NO_SPACE while booting,
+    OPERATION_CANCELLED, a read-back that differs)."""
+    retry_s: float = 2.0
+    """Pause between attempts, and before an upload interrupted by silence is tried again."""
+    refusal_hold_s: float = 60.0
+    """A vehicle that refuses a mission (an error ACK) is held out this long so that its task
+    goes to another; 0: never held."""
+
+    def __post_init__(self) -> None:
+        _check(self, at_least_zero=("retry_s", "refusal_hold_s"), at_least_one=("attempts",))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class HoldPolicy:
+    """When a vehicle is held out of the allocation because someone else is in charge of it."""
+
+    manual_modes: bool = True
+    """Hold a vehicle armed in a manual mode (a pilot flies it) until it is back in an
+    automatic mode."""
+    manual_when_disarmed: bool = False
+    """... also when it is disarmed."""
+    manual_debounce_s: float = 1.5
+    """A manual mode holds once it has lasted this long (a mode switch passing through one
+    does not)."""
+    watch_missions: bool = True
+    """Hold a vehicle whose mission someone else changed (MISSION_CURRENT.total, or a read-back
+    that differs) until the operator releases it."""
+    mission_check_period_s: float | None = 30.0
+    """Read each of our missions back this often to see it is still ours (none: never)."""
+    total_grace_s: float = 0.5
+    """After an upload ends, MISSION_CURRENT.total is believed only this much later (a vehicle
+    may still report the old count)."""
+
+    def __post_init__(self) -> None:
+        _check(self, at_least_zero=("manual_debounce_s", "total_grace_s"),
+               positive_or_none=("mission_check_period_s",))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StartupPolicy:
+    """The first decision, and what is read before it."""
+
+    read_missions_first: bool = True
+    """Read each vehicle's mission before its first decision: one already holding the mission of
+    an open task keeps it and is not uploaded again (a restart costs no uploads)."""
+    settle_s: float = 1.0
+    """Discovering (no fleet configured): wait at least this long after the first vehicle is
+    heard, and until those heard are read, before the first decision."""
+    max_wait_s: float = 5.0
+    """The first decision waits at most this long after the first vehicle had a position."""
+
+    def __post_init__(self) -> None:
+        _check(self, at_least_zero=("settle_s", "max_wait_s"))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StreamPolicy:
+    """The telemetry each vehicle is asked for."""
+
+    message_rates_hz: Mapping[str, float] = field(default=DEFAULT_MESSAGE_RATES_HZ)
+    """Message name → rate (Hz) asked with MAV_CMD_SET_MESSAGE_INTERVAL, one at a time; a
+    refusal is not asked again until the vehicle reboots. A rate of 0 asks nothing."""
+    data_stream_rate_hz: int = 4
+    """REQUEST_DATA_STREAM (MAV_DATA_STREAM_ALL) rate, for ArduPilot; 0: never sent."""
+    rerequest_s: float = 3.0
+    """A vehicle heard without a position is asked again this often."""
+    interval_command: CommandConfig = field(
+        default_factory=lambda: CommandConfig(ack_timeout_s=0.5, max_resends=1))
+    """Patience of each SET_MESSAGE_INTERVAL exchange."""
+
+    def __post_init__(self) -> None:
+        _check(self, at_least_zero=("data_stream_rate_hz",), positive_or_none=("rerequest_s",))
+        for name, rate in self.message_rates_hz.items():
+            if isinstance(rate, bool) or not isinstance(rate, int | float) \
+                    or not math.isfinite(rate) or rate < 0:
+                raise InputError(f"StreamPolicy.message_rates_hz[{name!r}]: expected a rate "
+                                 f">= 0 Hz, got {rate!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StartPolicy:
+    """Whether, and with what patience, a vehicle is made to fly the mission it was given."""
+
+    auto: bool = False
+    """False: upload only. True: after a verified upload (or a kept mission found at startup
+    that the vehicle is not flying) also start it, with the autopilot's own sequence."""
+    exchange: StartConfig = field(default_factory=StartConfig)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class OperatorPolicy:
+    """What the operator's side sees, and how often."""
+
+    heartbeat_period_s: float | None = 1.0
+    """Our HEARTBEAT (MAV_TYPE_GCS) on every link, so routers and GCSs see us (none: never)."""
+    status_period_s: float = 1.0
+    """The status file is rewritten (and its request box read) this often."""
+    location_log_period_s: float = 0.5
+    """Each vehicle's position goes to the log at most this often."""
+
+    def __post_init__(self) -> None:
+        _check(self, at_least_zero=("status_period_s", "location_log_period_s"),
+               positive_or_none=("heartbeat_period_s",))
