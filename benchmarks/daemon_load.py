@@ -213,7 +213,7 @@ class _TimedSet(set):  # type: ignore[type-arg]
         super().add(item)
 
 
-#: Parts of the runner timed per call (all inside its tick except ``_on_received``).
+#: Parts timed per call: the shell's ``_on_received``, the rest the supervisor's (inside a tick).
 PARTS = ("_on_received", "_eligible", "_decide", "_log_decision", "_reconcile", "_watch_missions")
 
 
@@ -284,9 +284,9 @@ class Probe:
         #: Where a tick's time goes: seconds per call of each part, during the joins.
         self.parts: dict[str, list[float]] = {name: [] for name in PARTS}
         for name in PARTS:
-            self._time_method(daemon, name)
-        self.ready = _TimedSet(daemon._ready, clock)
-        daemon._ready = self.ready
+            self._time_method(daemon if name == "_on_received" else daemon.supervisor, name)
+        self.ready = _TimedSet(daemon.supervisor.ready, clock)
+        daemon.supervisor.ready = self.ready
 
 
 _SEND_HOOKS: list[Callable[[Any], None]] = []
@@ -392,7 +392,7 @@ async def run_once(*, vehicles: int, joiners: int, tasks: int, duration_s: float
         tick_s=tick_s if warmup_tick_s is None else warmup_tick_s)
     daemon = Daemon(settings)
     if not decision_log:  # what-if: the decision's MCAP records cost nothing
-        daemon._log_decision = lambda *a, **kw: None  # type: ignore[method-assign]
+        daemon.supervisor._log_decision = lambda *a, **kw: None  # type: ignore[method-assign]
     probe = Probe(daemon)
     joiner_ids = list(range(vehicles + 1, vehicles + joiners + 1))
 

@@ -9,9 +9,9 @@ eligibility rules — and the vehicles this gives are compared with the logged a
 re-made from the *re-derived* vehicles and compared with the logged one. A difference here and
 none in plain replay points at ingest, not at the allocation.
 
-:func:`eligible_vehicles` mirrors ``gcs_alloc.daemon.runner.Daemon._eligible`` (without its side
-effects: stream requests, location logging). Keep the two in step — or better, have the daemon
-call one shared function; replay's tests would then guard the daemon's own code.
+:func:`eligible_vehicles` is the supervisor's own eligibility rule
+(``gcs_alloc.supervisor.eligibility``, without the startup read and the holds, which the log does
+not carry), so replay's tests guard the daemon's code.
 
 The pipeline's settings (registry, propagation, fleet, horizontal) come from the caller, else
 from the ``pipeline`` details of the daemon's ``start`` event in the log, else the defaults
@@ -50,8 +50,9 @@ from gcs_alloc.replay.compare import (
     compare_core,
     deviation,
 )
+from gcs_alloc.supervisor.eligibility import eligible_inputs
 from gcs_alloc.supervisor.engine import VehicleInput
-from gcs_alloc.telemetry.propagate import PropagationConfig, propagate
+from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.registry import VehicleRegistry
 from gcs_alloc.telemetry.state import RegistryConfig
 
@@ -73,22 +74,11 @@ class RawPacket:
 
 def eligible_vehicles(registry: VehicleRegistry, now_s: float, settings: PipelineSettings
                       ) -> list[VehicleInput]:
-    """The vehicles the daemon would hand the engine at ``now_s`` (see the module docstring)."""
-    out = []
-    for key in registry.keys():  # noqa: SIM118 - VehicleRegistry is no dict: keys() sorts
-        if settings.fleet is not None and key.sysid not in settings.fleet:
-            continue
-        state = registry.state(key, now_s)
-        if state is None or state.position_enu_m is None or state.sysid_conflict is not None:
-            continue
-        p = propagate(state, now_s, settings.propagation)
-        if p.stale:
-            continue
-        out.append(VehicleInput(sysid=key.sysid, mean_enu_m=np.array(p.position_enu_m),
-                                cov_enu_m2=np.array(p.cov_enu_m2),
-                                covariance_source=p.cov_source.value,
-                                speed_m_s=settings.speeds_m_s.get(key.sysid)))
-    return out
+    """The vehicles the daemon would hand the engine at ``now_s``: the supervisor's own rule
+    (``gcs_alloc.supervisor.eligibility``), without its startup read and holds, which the log
+    does not carry."""
+    return eligible_inputs(registry, now_s, fleet=settings.fleet,
+                           propagation=settings.propagation, speeds_m_s=settings.speeds_m_s)
 
 
 def pipeline_from_events(events: list[Any]) -> PipelineSettings | None:

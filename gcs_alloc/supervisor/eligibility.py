@@ -1,0 +1,58 @@
+"""Which vehicles take part in a decision, and as what: one rule for the daemon and for replay.
+
+A vehicle takes part when the registry has a position for it in the local frame, no other
+vehicle claims its system id, and its fix is not stale; it enters the allocation propagated to
+the decision time, covariance included. The supervisor adds its own conditions on top (the
+startup read is done, no hold); replay (``gcs_alloc.replay.pipeline``) re-derives the logged
+inputs with exactly these functions, so its tests guard the daemon's code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+
+import numpy as np
+
+from gcs_alloc.supervisor.engine import VehicleInput
+from gcs_alloc.telemetry.propagate import PropagationConfig, is_stale, propagate
+from gcs_alloc.telemetry.registry import VehicleRegistry
+from gcs_alloc.telemetry.state import VehicleKey, VehicleState
+
+__all__ = ["eligible_inputs", "positioned", "vehicle_input"]
+
+
+def positioned(registry: VehicleRegistry, key: VehicleKey, now_s: float,
+               propagation: PropagationConfig) -> VehicleState | None:
+    """``key``'s state if it may be allocated on: a local position, no system-id conflict, a
+    fix that is not stale. None otherwise."""
+    state = registry.state(key, now_s)
+    if state is None or state.position_enu_m is None or state.sysid_conflict is not None:
+        return None
+    if is_stale(state, now_s, propagation):
+        return None
+    return state
+
+
+def vehicle_input(state: VehicleState, now_s: float, propagation: PropagationConfig,
+                  speeds_m_s: Mapping[int, float]) -> VehicleInput:
+    """The allocation's view of ``state``: propagated to ``now_s``, covariance included."""
+    p = propagate(state, now_s, propagation)
+    return VehicleInput(sysid=state.key.sysid, mean_enu_m=np.array(p.position_enu_m),
+                        cov_enu_m2=np.array(p.cov_enu_m2), covariance_source=p.cov_source.value,
+                        speed_m_s=speeds_m_s.get(state.key.sysid))
+
+
+def eligible_inputs(registry: VehicleRegistry, now_s: float, *, fleet: Iterable[int] | None,
+                    propagation: PropagationConfig, speeds_m_s: Mapping[int, float],
+                    admitted: Callable[[int], bool] = lambda sysid: True) -> list[VehicleInput]:
+    """Every vehicle of ``fleet`` (None: all heard) that is :func:`positioned` and
+    ``admitted``, as :func:`vehicle_input` at ``now_s``, in system-id order."""
+    members = None if fleet is None else frozenset(fleet)
+    out = []
+    for key in registry.keys():  # noqa: SIM118 - VehicleRegistry is no dict: keys() sorts
+        if members is not None and key.sysid not in members:
+            continue
+        state = positioned(registry, key, now_s, propagation)
+        if state is not None and admitted(key.sysid):
+            out.append(vehicle_input(state, now_s, propagation, speeds_m_s))
+    return out

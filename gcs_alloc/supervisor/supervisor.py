@@ -1,0 +1,1189 @@
+"""The fleet supervisor: everything the daemon decides about its vehicles, with no I/O.
+
+Fed every MAVLink message (``receive``), the time (``tick``), and the results of the jobs it
+asked for (``job_done``), it answers with actions (``gcs_alloc.supervisor.actions``) that its
+shell carries out on sockets, files and the clock. Its jobs, in the daemon's words:
+
+* every vehicle is asked for the telemetry the allocation needs when it first appears, again
+  after a reboot or a reconnect, and again while no position has arrived — REQUEST_DATA_STREAM
+  for ArduPilot and SET_MESSAGE_INTERVAL per message, one exchange at a time (an ACK does not
+  say which message it answers); a refusal is remembered until the vehicle reboots;
+* before a vehicle's first decision its current mission is read back (the *inventory*): one
+  that already is the mission of an open task (compared by meaning with what the planner makes
+  for that task) seeds the engine's plan and is not uploaded again — a restart costs no uploads.
+  The first decision waits for the fleet's reads and positions (``StartupPolicy``);
+* each tick brings the fleet to now, lets the engine check arrivals and replan, and brings
+  every live vehicle's mission in line with the plan (*reconcile*): an upload or clear per
+  vehicle whose mission is not the planned one, each a job of its own, so a slow vehicle never
+  delays another. Failures worth retrying are tried again ``UploadPolicy.retry_s`` later (a
+  deadline, not a sleep); a refusal is final and holds the vehicle out for
+  ``refusal_hold_s`` so that its task goes to another;
+* with ``StartPolicy.auto`` a vehicle that holds its mission is made to fly it
+  (``gcs_alloc.mission.start``: the autopilot's own sequence);
+* it respects the operator: a vehicle armed in a manual mode, or whose mission is no longer the
+  one we uploaded (MISSION_CURRENT.total changed, or a periodic read-back differs), is *held*:
+  out of the allocation, never uploaded to, logged and told, until it is back in an automatic
+  mode (a manual hold) or :meth:`FleetSupervisor.release` is called;
+* the log gets every decision, upload and event; the operator's GCS a STATUSTEXT for what
+  matters and our 1 Hz HEARTBEAT.
+
+Each vehicle's mission is a :class:`MissionJob` whose :class:`Phase` says where it is, with the
+deadline of its next step. A tick is cheap when nothing is decided: states are the registry's
+cached ones and only their means are brought to now; covariances are propagated for a decision.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from gcs_alloc import __version__
+from gcs_alloc.alloc.problem import FloatArray
+from gcs_alloc.daemon import logging_records
+from gcs_alloc.errors import GcsAllocError
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.links.driver import VerifiedUpload
+from gcs_alloc.mcaplog import records, topics
+from gcs_alloc.mission.client import (
+    DownloadSucceeded,
+    FailureReason,
+    RoundTripEstimate,
+    TransferFailed,
+    UploadSucceeded,
+)
+from gcs_alloc.mission.command import CommandAcked, CommandExchange, result_name
+from gcs_alloc.mission.items import (
+    HomePolicy,
+    ItemDifference,
+    MavCmd,
+    MavMissionResult,
+    MissionItem,
+)
+from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_task_mission
+from gcs_alloc.mission.start import (
+    MissionStarted,
+    MissionStarter,
+    StartFailed,
+    StartRefused,
+    flies_mission,
+)
+from gcs_alloc.mission.stored import StorageModel, storage_model_for, verify_readback
+from gcs_alloc.supervisor import actions as act
+from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
+from gcs_alloc.supervisor.engine import (
+    AllocationEngine,
+    EngineDecision,
+    FlightModeInfo,
+    TaskSpec,
+    VehicleInput,
+    classify_flight_mode,
+)
+from gcs_alloc.telemetry.enums import MavAutopilot
+from gcs_alloc.telemetry.propagate import mean_at
+from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
+from gcs_alloc.telemetry.state import VehicleKey, VehicleState
+
+__all__ = ["FleetSupervisor", "Hold", "HoldReason", "MissionJob", "Phase", "SupervisorStats"]
+
+log = logging.getLogger(__name__)
+
+MAV_DATA_STREAM_ALL = 0
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_BOOT = 1
+MAV_STATE_ACTIVE = 4
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_INFO = 6
+UINT16_MAX = 65535
+
+
+class HoldReason(StrEnum):
+    """Why a vehicle is held out of the allocation. Values appear in logs: keep them stable."""
+
+    MANUAL_MODE = "manual_mode"
+    """A pilot flies it; ends when it is back in an automatic mode (or on release)."""
+    MISSION_CHANGED = "mission_changed"
+    """Its mission is no longer the one we uploaded; ends on release."""
+    UPLOAD_FAILED = "upload_failed"
+    """It refused our mission; ends after ``UploadPolicy.refusal_hold_s`` (or on release)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Hold:
+    """One reason a vehicle is out of the allocation; ``until_s`` None: until released."""
+
+    reason: HoldReason
+    since_s: float
+    detail: str
+    until_s: float | None = None
+
+
+class Phase(StrEnum):
+    """Where a vehicle's mission job stands."""
+
+    SENDING = "sending"
+    """An upload (or clear) job runs."""
+    RETRY_WAIT = "retry_wait"
+    """An attempt failed in a way worth retrying; the next starts at ``retry_at_s``."""
+    HELD = "held"
+    """The vehicle holds the mission (verified, accepted, or cleared)."""
+    GAVE_UP = "gave_up"
+    """Every attempt failed, or the job was cut short; reconcile tries again later."""
+    REFUSED = "refused"
+    """The vehicle refused it (an error ACK): not retried until released or the hold is over."""
+
+
+@dataclass(slots=True)
+class MissionJob:
+    """What we last asked a vehicle to hold (``task_id`` None: an empty mission), and how it
+    went. ``items`` are what the vehicle holds once ``phase`` is HELD; ``ended_s`` when the
+    last attempt ended."""
+
+    task_id: str | None
+    phase: Phase = Phase.SENDING
+    job: int | None = None
+    planned: PlannedMission | None = None
+    verified: bool = False
+    task_seq: int | None = None
+    attempts: int = 0
+    attempt_started_s: float = 0.0
+    retry_at_s: float | None = None
+    last_result: str = "pending"
+    items: tuple[MissionItem, ...] = ()
+    has_home: bool = False
+    ended_s: float | None = None
+    total_seen: bool = False
+    checked_s: float | None = None
+    differences: tuple[ItemDifference, ...] = ()
+    start_result: str | None = None
+    item_reached: bool = False
+
+    @property
+    def running(self) -> bool:
+        """An attempt runs or the next one is due: the vehicle's mission is being changed."""
+        return self.phase in (Phase.SENDING, Phase.RETRY_WAIT)
+
+    @property
+    def ok(self) -> bool:
+        return self.phase is Phase.HELD
+
+    @property
+    def final(self) -> bool:
+        return self.phase is Phase.REFUSED
+
+    @property
+    def expected_total(self) -> int:
+        """MISSION_CURRENT.total for our mission (it excludes an ArduPilot home item)."""
+        return len(self.items) - (1 if self.has_home else 0)
+
+
+@dataclass(slots=True)
+class SupervisorStats:
+    """Counters for the status file, the log and tests (the shell counts messages, log write
+    errors and STATUSTEXTs here too)."""
+
+    messages: int = 0
+    ignored_sysid: int = 0
+    decisions: int = 0
+    uploads_started: int = 0
+    uploads_succeeded: int = 0
+    uploads_failed: int = 0
+    upload_retries: int = 0
+    stream_requests: int = 0
+    tasks_done: int = 0
+    missions_read: int = 0
+    missions_already_held: int = 0
+    mission_checks: int = 0
+    missions_changed: int = 0
+    holds: int = 0
+    statustexts: int = 0
+    log_write_errors: int = 0
+
+
+class _JobKind(StrEnum):
+    READ = "read"
+    CHECK = "check"
+    MISSION = "mission"
+    START = "start"
+    INTERVAL = "interval"
+
+
+@dataclass(slots=True)
+class _Job:
+    kind: _JobKind
+    sysid: int
+    mission: MissionJob | None = None
+    machine: Any = None
+    why: str = ""
+    message: str = ""  # INTERVAL: the message asked for
+
+
+@dataclass(slots=True)
+class _Intervals:
+    """The SET_MESSAGE_INTERVAL requests still to ask a vehicle, one at a time."""
+
+    pending: list[tuple[str, int, float]] = field(default_factory=list)
+    job: int | None = None
+
+
+def retryable(final: Any, verified_differs: bool) -> bool:
+    """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
+    OPERATION_CANCELLED (the vehicle's own item timeout: a lossy link), a read-back that
+    differs. An error ACK that refuses the mission is final."""
+    if not isinstance(final, TransferFailed):
+        return True  # accepted, but the read-back failed or differed
+    if final.retry_later or final.reason is FailureReason.TIMEOUT:
+        return True
+    return final.result == MavMissionResult.OPERATION_CANCELLED or verified_differs
+
+
+def differences_text(diffs: Sequence[ItemDifference], shown: int = 4) -> str:
+    """``2 differences: seq 2 param2: sent 2, expected 0, got 5; ...`` for logs and operators."""
+    head = "; ".join(d.describe() for d in diffs[:shown])
+    more = f"; and {len(diffs) - shown} more" if len(diffs) > shown else ""
+    return f"{len(diffs)} difference{'s' if len(diffs) != 1 else ''}: {head}{more}"
+
+
+def failure_name(final: Any) -> str:
+    """MAV_MISSION_RESULT name of a failure's ACK, else its reason (``timeout``, ...)."""
+    result = getattr(final, "result", None)
+    if result is not None:
+        try:
+            return MavMissionResult(int(result)).name
+        except ValueError:
+            return str(result)
+    reason = getattr(final, "reason", None)
+    return str(getattr(reason, "value", None) or type(final).__name__)
+
+
+class FleetSupervisor:
+    """The daemon's decisions (see the module docstring). ``settings`` is a
+    ``gcs_alloc.daemon.settings.DaemonSettings``; only the units' parts are read here."""
+
+    def __init__(self, settings: Any, *, now_s: float = 0.0) -> None:
+        self.settings = settings
+        self.stats = SupervisorStats()
+        self.registry = VehicleRegistry(settings.registry)
+        self.engine = AllocationEngine(settings.engine, [])
+        self.frame: LocalFrame | None = None
+        self.geo_tasks: dict[str, Any] = {t.id: t for t in settings.tasks}
+        self.last_decision: EngineDecision | None = None
+        self.decision_id = 0
+        self._out: list[act.Action] = []
+        self._jobs: dict[int, _Job] = {}
+        self._next_job = 0
+        self._routed: dict[int, int] = {}  # sysid -> link index
+        self.missions: dict[int, MissionJob] = {}
+        self._requested_at: dict[int, float] = {}
+        self._location_logged_at: dict[int, float] = {}
+        self._registered: set[str] = set()
+        self._last_heartbeat_s = -math.inf
+        # Set to tick at once (the eligible set may have grown); a deadline to tick at.
+        self._kicked = False
+        self._wake_at_s: float | None = None
+        self._eligible_ids: frozenset[int] = frozenset()
+        # Startup: each vehicle's mission is read before its first decision.
+        self._first_heard_s: float | None = None
+        self._first_eligible_s: float | None = None
+        self._reading: dict[int, int] = {}  # sysid -> job
+        self.ready: set[int] = set()
+        # The operator: holds, flight modes, suspected mission changes, mission checks.
+        self._holds: dict[int, dict[HoldReason, Hold]] = {}
+        self.modes: dict[int, tuple[FlightModeInfo, bool, int]] = {}
+        self._manual_since: dict[int, float] = {}
+        self._released_mode: dict[int, int] = {}
+        self._suspect: dict[int, str] = {}
+        self._checks: dict[int, int] = {}  # sysid -> job
+        self._round_trips: dict[int, RoundTripEstimate] = {}
+        self._starts: dict[int, int] = {}  # sysid -> job
+        self._intervals: dict[int, _Intervals] = {}
+        self.intervals_refused: dict[int, dict[str, str]] = {}
+        self._done = False
+        if settings.origin is not None:
+            self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
+                                       alt_m=settings.origin[2]))
+
+    # --- the shell's side ---------------------------------------------------------------------
+
+    def take_actions(self) -> list[act.Action]:
+        """What to do now, in order (and forget it)."""
+        out, self._out = self._out, []
+        return out
+
+    def next_deadline(self) -> float | None:
+        """When the next :meth:`tick` is needed at the latest beyond the shell's period (-inf:
+        at once), or None."""
+        if self._kicked:
+            return -math.inf
+        times = [m.retry_at_s for m in self.missions.values()
+                 if m.phase is Phase.RETRY_WAIT and m.retry_at_s is not None]
+        if self._wake_at_s is not None:
+            times.append(self._wake_at_s)
+        return min(times) if times else None
+
+    def route(self, sysid: int) -> int | None:
+        """The index of the link ``sysid`` was last heard on."""
+        return self._routed.get(sysid)
+
+    def running_jobs(self) -> list[int]:
+        return list(self._jobs)
+
+    def stop_jobs(self) -> None:
+        """The daemon stops: every job is cancelled (and said so in the status)."""
+        for job_id, job in list(self._jobs.items()):
+            if job.kind is _JobKind.START and job.mission is not None:
+                self._start_cancelled(job.mission, None)
+            self._out.append(act.CancelJob(job_id))
+        self._jobs.clear()
+
+    # --- lifecycle ----------------------------------------------------------------------------
+
+    def started(self, links: Sequence[str], now_s: float) -> None:
+        s = self.settings
+        self._event("start", f"gcs-alloc {__version__}: links {', '.join(links)}; {len(s.tasks)} tasks; "
+                             f"policy {s.engine.policy}", now_s,
+                    details={records.PIPELINE_DETAILS_KEY: records.pipeline_details(
+                        registry=s.registry, propagation=s.propagation, fleet=s.fleet,
+                        horizontal=s.engine.horizontal, speeds_m_s=s.vehicle_speeds_m_s)})
+
+    def reload(self, tasks: Sequence[Any], now_s: float) -> list[str]:
+        """New task set (SIGHUP): the engine replans on its next tick. Returns changed ids."""
+        self.geo_tasks = {t.id: t for t in tasks}
+        changed = self.engine.set_tasks(self._task_specs()) if self.frame is not None else []
+        self._event("config_reload", f"tasks reloaded; changed: {changed}", now_s)
+        return changed
+
+    # --- the operator -------------------------------------------------------------------------
+
+    @property
+    def holds(self) -> dict[int, dict[HoldReason, Hold]]:
+        """Vehicles held out of the allocation, with why (a copy)."""
+        return {k: dict(v) for k, v in self._holds.items() if v}
+
+    def held(self, sysid: int) -> bool:
+        return bool(self._holds.get(sysid))
+
+    def release(self, sysid: int, now_s: float) -> bool:
+        """The operator gives ``sysid`` back: every hold ends, and it rejoins the allocation on
+        the next tick (a manual mode it is in now no longer holds it; a new one will). Its
+        mission is then made the planned one again. False if it was not held."""
+        held = self._holds.pop(sysid, {})
+        mode = self.modes.get(sysid)
+        if mode is not None:
+            self._released_mode[sysid] = mode[2]
+        self._manual_since.pop(sysid, None)
+        self._suspect.pop(sysid, None)
+        mission = self.missions.get(sysid)
+        if mission is not None and HoldReason.UPLOAD_FAILED in held and mission.final:
+            mission.phase = Phase.GAVE_UP
+        if not held:
+            return False
+        self._event("hold_released", f"vehicle {sysid}: released by the operator "
+                                     f"(was held: {', '.join(sorted(held))})", now_s)
+        self._tell(f"gcs-alloc: vehicle {sysid} released")
+        return True
+
+    def _hold(self, sysid: int, reason: HoldReason, detail: str, now: float,
+              until_s: float | None = None) -> None:
+        holds = self._holds.setdefault(sysid, {})
+        if reason in holds:
+            return
+        holds[reason] = Hold(reason=reason, since_s=now, detail=detail, until_s=until_s)
+        self.stats.holds += 1
+        # Hands off: no upload or check runs to a held vehicle.
+        mission = self.missions.get(sysid)
+        if mission is not None and mission.running and reason is not HoldReason.UPLOAD_FAILED:
+            self._cancel_job(mission.job)
+            mission.job = None
+            mission.phase = Phase.GAVE_UP
+            mission.ended_s = now
+            mission.last_result = "cancelled: vehicle held"
+        self._cancel_job(self._checks.pop(sysid, None))
+        self._cancel_start(sysid, "vehicle held")
+        self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}", now)
+        self._tell(f"gcs-alloc: {sysid} held: {reason.value} {detail}", MAV_SEVERITY_WARNING)
+
+    def _unhold(self, sysid: int, reason: HoldReason, why: str, now: float) -> None:
+        holds = self._holds.get(sysid, {})
+        if holds.pop(reason, None) is None:
+            return
+        self._event("hold_ended", f"vehicle {sysid}: {reason.value}: {why}", now)
+        self._tell(f"gcs-alloc: {sysid} back: {why}")
+        if not holds:
+            self._holds.pop(sysid, None)
+
+    def _on_heartbeat(self, sysid: int, msg: Any, now: float) -> None:
+        info = classify_flight_mode(autopilot=int(msg.autopilot), base_mode=int(msg.base_mode),
+                                    custom_mode=int(msg.custom_mode))
+        armed = bool(int(msg.base_mode) & MAV_MODE_FLAG_SAFETY_ARMED)
+        custom = int(msg.custom_mode)
+        self.modes[sysid] = (info, armed, custom)
+        if self._released_mode.get(sysid, custom) != custom:
+            del self._released_mode[sysid]  # the mode changed since the release
+        piloted = info.manual and (armed or self.settings.holds.manual_when_disarmed)
+        if piloted:
+            self._manual_since.setdefault(sysid, now)
+        else:
+            self._manual_since.pop(sysid, None)
+
+    def _update_holds(self, now: float) -> None:
+        policy = self.settings.holds
+        for sysid, holds in list(self._holds.items()):
+            hold = holds.get(HoldReason.MANUAL_MODE)
+            if hold is not None and sysid not in self._manual_since:
+                info = self.modes[sysid][0]
+                self._unhold(sysid, HoldReason.MANUAL_MODE, f"in {info.name}", now)
+            hold = holds.get(HoldReason.UPLOAD_FAILED)
+            if hold is not None and hold.until_s is not None and now >= hold.until_s:
+                mission = self.missions.get(sysid)
+                if mission is not None and mission.final:
+                    mission.phase = Phase.GAVE_UP
+                self._unhold(sysid, HoldReason.UPLOAD_FAILED, "hold time over, trying again", now)
+        if not policy.manual_modes:
+            return
+        for sysid, since in self._manual_since.items():
+            if now - since < policy.manual_debounce_s or sysid in self._released_mode:
+                continue
+            if HoldReason.MANUAL_MODE not in self._holds.get(sysid, {}):
+                info, armed, _ = self.modes[sysid]
+                self._hold(sysid, HoldReason.MANUAL_MODE,
+                           f"{info.name}{' armed' if armed else ''}", now)
+
+    # --- ingest -------------------------------------------------------------------------------
+
+    def receive(self, msg: Any, link: int, now: float) -> None:
+        """Every message from every link (``link``: its index), at its arrival time."""
+        sysid = msg.get_srcSystem()
+        if self.settings.fleet is not None and sysid not in self.settings.fleet:
+            self.stats.ignored_sysid += 1
+            return
+        self._routed[sysid] = link
+        self.registry.ingest(msg, now)
+        kind = msg.get_type()
+        if kind == "MISSION_ITEM_REACHED":
+            self._on_item_reached(sysid, msg, now)
+        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
+                int(msg.autopilot) != MAV_AUTOPILOT_INVALID:
+            self._on_heartbeat(sysid, msg, now)
+            self._read_if_new(VehicleKey(sysid, 1), now)
+        elif (kind == "GLOBAL_POSITION_INT" and sysid in self.ready
+              and sysid not in self._eligible_ids and not self.held(sysid)
+              and self.registry.conflict(sysid, now) is None):
+            self._kicked = True  # it may be eligible now (a first fix, or back from stale)
+        elif kind == "MISSION_CURRENT":
+            self._on_mission_current(sysid, msg, now)
+        for ev in self.registry.drain_events():
+            self._event(ev.kind.value, f"{ev.key}: {ev.detail}", now)
+            if ev.kind in (RegistryEventKind.VEHICLE_APPEARED, RegistryEventKind.VEHICLE_REBOOTED):
+                if ev.kind is RegistryEventKind.VEHICLE_REBOOTED:
+                    self.intervals_refused.pop(ev.key.sysid, None)  # new firmware, maybe
+                self._request_streams(ev.key.sysid, now)
+                if self._first_heard_s is None:
+                    self._first_heard_s = now
+        if self.frame is None and self.settings.origin is None and kind == "GLOBAL_POSITION_INT":
+            state = self.registry.state(VehicleKey(sysid, msg.get_srcComponent()), now)
+            if state is not None:
+                self._set_frame(LocalFrame(lat_deg=state.lat_deg, lon_deg=state.lon_deg,
+                                           alt_m=state.alt_msl_m - state.alt_rel_m), now)
+
+    def link_reconnected(self, link: int, now: float) -> list[int]:
+        """A link (re)connected: its vehicles are asked for their telemetry again — an autopilot
+        may have forgotten the rates asked on the old connection. Returns those asked."""
+        routed = sorted(sysid for sysid, lk in self._routed.items() if lk == link)
+        for sysid in routed:
+            self._request_streams(sysid, now)
+        return routed
+
+    def _on_item_reached(self, sysid: int, msg: Any, now: float) -> None:
+        mission = self.missions.get(sysid)
+        if mission is None or not mission.verified or mission.task_id is None \
+                or msg.seq != mission.task_seq:
+            return
+        if self.engine.task_done(mission.task_id, now):
+            self.stats.tasks_done += 1
+            self._event("task_done", f"vehicle {sysid} reached task {mission.task_id}", now)
+        if not mission.item_reached:  # the vehicle's own word, even after the position's
+            mission.item_reached = True
+            self._event("task_item_reached",
+                        f"vehicle {sysid} reached task {mission.task_id} "
+                        f"(MISSION_ITEM_REACHED seq {msg.seq})", now,
+                        details={"sysid": sysid, "task_id": mission.task_id, "seq": msg.seq})
+
+    def _on_mission_current(self, sysid: int, msg: Any, now: float) -> None:
+        """MISSION_CURRENT.total is the cheap sign that someone else changed the mission."""
+        mission = self.missions.get(sysid)
+        if (not self.settings.holds.watch_missions or mission is None or not mission.ok
+                or mission.task_id is None or mission.ended_s is None
+                or now < mission.ended_s + self.settings.holds.total_grace_s):
+            return
+        total = int(getattr(msg, "total", 0))
+        if total == mission.expected_total:
+            mission.total_seen = True
+        elif (total not in (0, UINT16_MAX) or mission.total_seen) and sysid not in self._suspect:
+            # 0 / UINT16_MAX: no mission, or a vehicle that does not fill the field in; only
+            # believed from one that has shown our count before.
+            self._suspect[sysid] = f"MISSION_CURRENT.total {total}, ours {mission.expected_total}"
+
+    def _set_frame(self, frame: LocalFrame, now: float = 0.0) -> None:
+        self.frame = frame
+        self.registry.set_frame(frame)
+        self.engine.set_tasks(self._task_specs())
+        for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
+            self._read_if_new(key, now)  # those heard before the frame: HEARTBEAT came early
+
+    def _task_specs(self) -> list[TaskSpec]:
+        assert self.frame is not None
+        out = []
+        for t in self.geo_tasks.values():
+            enu = self.frame.to_enu_m(t.lat_deg, t.lon_deg, self.frame.alt_m + t.alt_rel_m)
+            cov: FloatArray | None
+            if t.cov_enu_m2 is not None:
+                cov = np.array(t.cov_enu_m2, dtype=float)
+            else:
+                cov = None if not t.sigma_m else np.eye(3) * t.sigma_m**2
+            out.append(TaskSpec(id=t.id, name=t.name, enu_m=np.asarray(enu, dtype=float),
+                                cov_enu_m2=cov))
+        return out
+
+    # --- telemetry requests -------------------------------------------------------------------
+
+    def _request_streams(self, sysid: int, now: float) -> None:
+        if sysid not in self._routed:
+            return
+        policy = self.settings.streams
+        self._requested_at[sysid] = now
+        self.stats.stream_requests += 1
+        # ArduPilot listens to REQUEST_DATA_STREAM; PX4 and ArduPilot both to SET_MESSAGE_INTERVAL.
+        self._out.append(act.Send(mavlink2.MAVLink_request_data_stream_message(
+            sysid, 1, MAV_DATA_STREAM_ALL, policy.data_stream_rate_hz, 1), sysid))
+        queue = self._intervals.setdefault(sysid, _Intervals())
+        if queue.job is not None:
+            return  # asking already; what this round adds is asked next time
+        refused = self.intervals_refused.setdefault(sysid, {})
+        queue.pending = []
+        for name, rate in policy.message_rates_hz.items():
+            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
+            if msgid is not None and rate > 0 and name not in refused:
+                queue.pending.append((name, int(msgid), float(rate)))
+        self._ask_next_interval(sysid, now)
+
+    def _ask_next_interval(self, sysid: int, now: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for the next message, reading its ACK before the next.
+        A refusal (ArduPilot: DENIED for what it never sends; PX4: FAILED) is logged once and
+        not asked again; an unanswered one is asked again next time."""
+        queue = self._intervals[sysid]
+        queue.job = None
+        if not queue.pending:
+            return
+        name, msgid, rate = queue.pending.pop(0)
+        exchange = CommandExchange(
+            own_system=self.settings.source_system, own_component=self.settings.source_component,
+            target_system=sysid, target_component=1, command=MavCmd.SET_MESSAGE_INTERVAL,
+            params=(float(msgid), 1e6 / rate), now_s=now,
+            config=self.settings.streams.interval_command)
+        queue.job = self._run(act.Exchange, _Job(_JobKind.INTERVAL, sysid, machine=exchange,
+                                                 message=name),
+                              machine=exchange, what=f"SET_MESSAGE_INTERVAL {name}")
+
+    def _interval_done(self, job: _Job, now: float) -> None:
+        verdict = job.machine.next_event()
+        if isinstance(verdict, CommandAcked) and not verdict.accepted:
+            name = job.message
+            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
+            self.intervals_refused.setdefault(job.sysid, {})[name] = result_name(verdict.result)
+            self._event("interval_refused",
+                        f"vehicle {job.sysid}: SET_MESSAGE_INTERVAL {name} ({msgid}): "
+                        f"{result_name(verdict.result)}; not asked again", now,
+                        details={"sysid": job.sysid, "message": name, "msgid": msgid,
+                                 "result": int(verdict.result)})
+        self._ask_next_interval(job.sysid, now)
+
+    # --- the tick -----------------------------------------------------------------------------
+
+    def tick(self, now: float) -> None:
+        """Bring everything to ``now``: holds, arrivals, a decision if one is due, each
+        vehicle's mission, the checks of our missions, our HEARTBEAT."""
+        self._kicked = False
+        self._wake_at_s = None
+        if self.frame is not None:
+            self._update_holds(now)
+            states = self._eligible(now)
+            ids = [st.key.sysid for st in states]
+            self._eligible_ids = frozenset(ids)
+            plan = self.engine.plan
+            means = {st.key.sysid: mean_at(st, now) for st in states if st.key.sysid in plan}
+            for tid in self.engine.check_arrivals(means, now):
+                self.stats.tasks_done += 1
+                self._event("task_done", f"task {tid} reached (within acceptance radius)", now)
+            reason = self.engine.replan_reason(now, ids)
+            if reason is not None and states and self._may_decide(now, self._eligible_ids):
+                self._decide(now, [vehicle_input(st, now, self.settings.propagation,
+                                                 self.settings.vehicle_speeds_m_s)
+                                   for st in states], reason)
+            self._retry_due(now)
+            if self.last_decision is not None:
+                self._reconcile(now, ids)
+            self._watch_missions(now)
+        self._heartbeat(now)
+        if (self.settings.exit_when_done and not self._done and self.frame is not None
+                and self.engine.tasks and not self.engine.open_tasks() and not self.uploading()):
+            self._done = True
+            self._event("done", "every task is done", now)
+            self._out.append(act.Stop("every task is done"))
+
+    def _eligible(self, now: float) -> list[VehicleState]:
+        """The states of the vehicles that take part now (fresh, ready, not held, no conflict);
+        vehicles heard without a position are asked again, positions logged."""
+        out = []
+        for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
+            if self.settings.fleet is not None and key.sysid not in self.settings.fleet:
+                continue
+            if self.registry.state(key, now) is None:
+                if now - self._requested_at.get(key.sysid, -math.inf) > \
+                        self.settings.streams.rerequest_s:
+                    self._request_streams(key.sysid, now)
+                continue
+            state = positioned(self.registry, key, now, self.settings.propagation)
+            if state is None:
+                continue
+            self._log_location(key, state, now)
+            if key.sysid not in self.ready or self.held(key.sysid):
+                continue
+            out.append(state)
+        return out
+
+    def _may_decide(self, now: float, eligible: frozenset[int]) -> bool:
+        """The first decision waits for the fleet to be heard, its missions read and its
+        positions in (a real autopilot gives its first position 30 s or more after its first
+        HEARTBEAT: deciding on the first vehicle with a fix would hand out tasks one vehicle at
+        a time) — at most ``StartupPolicy.max_wait_s`` after the first vehicle was eligible."""
+        if self.last_decision is not None:
+            return True
+        first = self._first_heard_s
+        if first is None:
+            return False
+        if self._first_eligible_s is None:
+            self._first_eligible_s = now
+        policy = self.settings.startup
+        deadline = max(first, self._first_eligible_s) + policy.max_wait_s
+        if now >= deadline:
+            return True
+        # Tick at the deadline that may let it decide (reads finishing kick on their own).
+        self._wake_at_s = deadline
+        fleet = self.settings.fleet
+        if fleet is not None:  # a configured fleet: every member
+            return bool(fleet <= self.ready and fleet <= eligible)
+        if now - first < policy.settle_s:
+            self._wake_at_s = first + policy.settle_s
+            return False
+        if self._reading:
+            return False
+        return self.ready <= eligible
+
+    def uploading(self) -> bool:
+        return any(m.running for m in self.missions.values())
+
+    def _decide(self, now: float, vehicles: Sequence[VehicleInput], reason: str) -> None:
+        previous_plan = self.engine.plan
+        out = self.engine.decide(now, vehicles, reason)
+        self.decision_id += 1
+        self.stats.decisions += 1
+        self.last_decision = out
+        self._log_decision(out, vehicles, now, previous_plan)
+        for sysid, (old, new) in sorted(out.changes.items()):
+            self._tell(f"gcs-alloc: vehicle {sysid} -> {new or 'none'} (was {old or 'none'})")
+
+    def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
+        """Bring each live, free vehicle's mission in line with the plan (a stale or held
+        vehicle is left alone until it is back). A vehicle that lost its task to another is
+        cleared; one whose task is done keeps its mission."""
+        plan = self.engine.plan
+        done = self.engine.done_tasks
+        for sysid in sysids:
+            hb = self.registry.heartbeat(VehicleKey(sysid, 1))
+            if hb is not None and hb.system_status == MAV_STATE_BOOT:
+                continue  # ArduPilot refuses uploads (NO_SPACE) until its storage is up
+            want = plan.get(sysid)
+            mission = self.missions.get(sysid)
+            if mission is None:
+                if want is not None:
+                    self._start_mission_job(sysid, want, now)
+            elif mission.task_id != want:
+                if want is None and mission.task_id in done:
+                    continue  # its task is done: it finishes the mission (hold, RTL, land)
+                self._start_mission_job(sysid, want, now)
+            elif (mission.phase is Phase.GAVE_UP and mission.ended_s is not None
+                  and now - mission.ended_s >= self.settings.uploads.retry_s):
+                self._start_mission_job(sysid, want, now)  # e.g. it went silent during the last
+
+    # --- startup: read what each vehicle holds ------------------------------------------------
+
+    def _read_if_new(self, key: VehicleKey, now: float) -> None:
+        """Start the startup read of ``key``'s mission, once, as soon as it can be done: on its
+        first HEARTBEAT, or when the frame is set if that came later (not on every tick)."""
+        sysid = key.sysid
+        if sysid in self.ready or sysid in self._reading or self.frame is None:
+            return
+        if self.settings.fleet is not None and sysid not in self.settings.fleet:
+            return
+        if self.registry.heartbeat(key) is None or sysid not in self._routed:
+            return  # its autopilot decides what its missions look like
+        if not self.settings.startup.read_missions_first:
+            self.ready.add(sysid)
+            self._kicked = True
+            return
+        self._reading[sysid] = self._run(act.Download, _Job(_JobKind.READ, sysid))
+
+    def _read_done(self, job: _Job, got: Any, now: float) -> None:
+        sysid = job.sysid
+        key = VehicleKey(sysid, 1)
+        self._reading.pop(sysid, None)
+        self.ready.add(sysid)
+        self._kicked = True
+        if not isinstance(got, DownloadSucceeded):
+            self._event("mission_read_failed",
+                        f"vehicle {sysid}: {getattr(got, 'detail', got)}; treated as unknown", now)
+            return
+        self.stats.missions_read += 1
+        found = self._task_held(key, got.items)
+        if found is not None:
+            task_id, planned = found
+            seeded = self.engine.seed(sysid, task_id, now)
+            # Known either way: if the plan gives that task to another, reconcile changes it.
+            self.missions[sysid] = MissionJob(
+                task_id=task_id, phase=Phase.HELD, planned=planned, verified=True,
+                task_seq=planned.task_seq,
+                last_result="already held" if seeded else "holds a task planned for another",
+                items=planned.items, has_home=planned.has_home_item, ended_s=now, checked_s=now)
+            if seeded:
+                self.stats.missions_already_held += 1
+            self._event("mission_found", f"vehicle {sysid} already holds the mission of task "
+                                         f"{task_id}: " + ("kept, not uploaded" if seeded else
+                                                           "planned for another vehicle"), now)
+            if seeded and self.settings.start.auto and not self._flying_it(sysid):
+                # A kept mission must also be flown (e.g. the daemon restarted before the
+                # vehicle was started, or after it landed disarmed).
+                self._begin_start(sysid, self.missions[sysid], "kept mission", now)
+            return
+        real = len(got.items) - (1 if self._autopilot(key) == MavAutopilot.ARDUPILOTMEGA else 0)
+        if real > 0:
+            self._event("mission_found", f"vehicle {sysid} holds a mission of {len(got.items)} "
+                                         "items that is none of our tasks", now)
+
+    def _plan_for(self, task_id: str, autopilot: int, start: GeoPoint | None) -> PlannedMission:
+        task = self.geo_tasks[task_id]
+        if start is None:
+            start = GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg)
+        return plan_task_mission(
+            task=GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg, alt_rel_m=task.alt_rel_m),
+            start=start, template=self.settings.template, autopilot=autopilot,
+            home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0)
+
+    def _round_trip(self, sysid: int) -> RoundTripEstimate:
+        return self._round_trips.setdefault(sysid, RoundTripEstimate())
+
+    def _autopilot(self, key: VehicleKey) -> int:
+        hb = self.registry.heartbeat(key)
+        return int(hb.autopilot) if hb is not None else 0
+
+    def _storage(self, key: VehicleKey) -> StorageModel:
+        """What the vehicle's autopilot keeps of an item (its read-back is compared with that)."""
+        hb = self.registry.heartbeat(key)
+        if hb is None:
+            return StorageModel.EXACT
+        return storage_model_for(int(hb.autopilot), int(hb.mav_type))
+
+    def _home_policy(self, key: VehicleKey) -> HomePolicy:
+        return HomePolicy.VEHICLE_REPORTS if self._autopilot(key) == MavAutopilot.ARDUPILOTMEGA \
+            else HomePolicy.COMPARE
+
+    def _task_held(self, key: VehicleKey,
+                   items: Sequence[MissionItem]) -> tuple[str, PlannedMission] | None:
+        """The open task whose mission ``items`` are (by meaning; the takeoff item's place is the
+        vehicle's own start, so the planner is given that), or None."""
+        if not items:
+            return None
+        autopilot = self._autopilot(key)
+        takeoff = next((it for it in items if it.command == MavCmd.NAV_TAKEOFF), None)
+        start = None if takeoff is None else GeoPoint(lat_deg=takeoff.x * 1e-7,
+                                                      lon_deg=takeoff.y * 1e-7)
+        for t in self.engine.open_tasks():
+            if t.id not in self.geo_tasks:
+                continue
+            try:
+                planned = self._plan_for(t.id, autopilot, start)
+            except GcsAllocError as exc:  # e.g. a takeoff point the planner refuses
+                log.debug("vehicle %s: task %s not planned for its mission check: %s",
+                          key.sysid, t.id, exc)
+                continue
+            if not verify_readback(planned.items, items, model=self._storage(key),
+                                   home=self._home_policy(key)):
+                return t.id, planned
+        return None
+
+    # --- watching the missions we uploaded ----------------------------------------------------
+
+    def _watch_missions(self, now: float) -> None:
+        policy = self.settings.holds
+        if not policy.watch_missions:
+            return
+        for sysid, mission in self.missions.items():
+            if (not mission.ok or mission.task_id is None or self.held(sysid)
+                    or sysid in self._checks or mission.checked_s is None):
+                continue
+            why = self._suspect.pop(sysid, None)
+            if why is None and policy.mission_check_period_s is not None and \
+                    now - mission.checked_s >= policy.mission_check_period_s:
+                why = "periodic check"
+            if why is None:
+                continue
+            mission.checked_s = now
+            self._checks[sysid] = self._run(act.Download, _Job(_JobKind.CHECK, sysid,
+                                                               mission=mission, why=why))
+
+    def _check_done(self, job: _Job, got: Any, now: float) -> None:
+        sysid = job.sysid
+        mission = job.mission
+        self._checks.pop(sysid, None)
+        self.stats.mission_checks += 1
+        if not isinstance(got, DownloadSucceeded) or self.missions.get(sysid) is not mission \
+                or mission is None or mission.running:
+            return  # no answer (a silent vehicle is the staleness test's job), or superseded
+        home = HomePolicy.VEHICLE_REPORTS if mission.has_home else HomePolicy.COMPARE
+        diffs = verify_readback(mission.items, got.items,
+                                model=self._storage(VehicleKey(sysid, 1)), home=home)
+        if not diffs:
+            return
+        self.stats.missions_changed += 1
+        mission.phase = Phase.GAVE_UP
+        mission.verified = False
+        mission.last_result = "changed by someone else"
+        mission.ended_s = now
+        mission.differences = tuple(diffs)
+        self._hold(sysid, HoldReason.MISSION_CHANGED,
+                   f"not ours ({job.why}; {differences_text(diffs)})", now)
+
+    def _heartbeat(self, now: float) -> None:
+        period = self.settings.operator.heartbeat_period_s
+        if period is None or now - self._last_heartbeat_s < period:
+            return
+        self._last_heartbeat_s = now
+        self._out.append(act.Send(mavlink2.MAVLink_heartbeat_message(
+            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)))
+
+    # --- uploads ------------------------------------------------------------------------------
+
+    def _start_mission_job(self, sysid: int, task_id: str | None, now: float) -> None:
+        prev = self.missions.get(sysid)
+        if prev is not None and prev.running:
+            self._cancel_job(prev.job)
+        self._cancel_job(self._checks.pop(sysid, None))
+        self._cancel_start(sysid, "new upload")
+        mission = MissionJob(task_id=task_id)
+        self.missions[sysid] = mission
+        # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
+        key = next((k for k in self.registry.keys() if k.sysid == sysid), None)  # noqa: SIM118
+        if sysid not in self._routed or key is None:
+            mission.phase = Phase.GAVE_UP
+            mission.ended_s = now
+            return
+        mission.attempt_started_s = now
+        if task_id is None:
+            mission.attempts = 1
+            mission.job = self._run(act.Clear, _Job(_JobKind.MISSION, sysid, mission=mission))
+            return
+        state = self.registry.state(key, now)
+        start = None if state is None else GeoPoint(lat_deg=state.lat_deg, lon_deg=state.lon_deg)
+        planned = self._plan_for(task_id, self._autopilot(key), start)
+        mission.planned = planned
+        mission.task_seq = planned.task_seq
+        mission.has_home = planned.has_home_item
+        self.stats.uploads_started += 1
+        self._attempt(sysid, mission, now)
+
+    def _attempt(self, sysid: int, mission: MissionJob, now: float) -> None:
+        assert mission.planned is not None
+        key = VehicleKey(sysid, 1)
+        mission.attempts += 1
+        mission.attempt_started_s = now
+        mission.phase = Phase.SENDING
+        mission.retry_at_s = None
+        mission.job = self._run(act.Upload, _Job(_JobKind.MISSION, sysid, mission=mission),
+                                items=tuple(mission.planned.items),
+                                verify=self.settings.uploads.verify,
+                                home=self._home_policy(key), storage=self._storage(key))
+
+    def _retry_due(self, now: float) -> None:
+        for sysid, mission in self.missions.items():
+            if mission.phase is Phase.RETRY_WAIT and mission.retry_at_s is not None \
+                    and now >= mission.retry_at_s:
+                self._attempt(sysid, mission, now)
+
+    def _mission_done(self, job: _Job, result: Any, now: float) -> None:
+        sysid = job.sysid
+        mission = job.mission
+        assert mission is not None
+        mission.job = None
+        mission.ended_s = now
+        policy = self.settings.uploads
+        if mission.task_id is None:  # a clear
+            mission.last_result = type(result).__name__
+            ok = not isinstance(result, TransferFailed)
+            mission.phase = Phase.HELD if ok else Phase.GAVE_UP
+            self._log_upload(sysid, None, [], result, 1, mission.attempt_started_s, now,
+                             verified=ok)
+            return
+        assert mission.planned is not None
+        items = mission.planned.items
+        differs = False
+        if isinstance(result, VerifiedUpload):
+            ok = result.verified
+            final: Any = result.upload
+            differs = bool(result.differences)
+            mission.differences = result.differences
+            detail = "" if ok else (
+                differences_text(result.differences) if result.differences else
+                "read-back failed" if isinstance(result.download, TransferFailed)
+                else "not verified")
+        else:
+            final = result
+            ok = isinstance(result, UploadSucceeded)
+            detail = result.detail if isinstance(result, act.JobError) else ""
+        self.stats.upload_retries += getattr(final, "retries", 0)
+        self._log_upload(sysid, mission.task_id, items, final, mission.attempts,
+                         mission.attempt_started_s, now, verified=ok, detail=detail,
+                         differences=mission.differences)
+        if ok:
+            mission.phase = Phase.HELD
+            mission.verified = True
+            mission.items = tuple(items)
+            mission.checked_s = now
+            mission.last_result = "verified" if policy.verify else "accepted"
+            self.stats.uploads_succeeded += 1
+            if self.settings.start.auto:
+                self._begin_start(sysid, mission, "uploaded", now)
+            return
+        mission.last_result = failure_name(final) if isinstance(final, TransferFailed) else detail
+        if not retryable(final, differs):
+            mission.phase = Phase.REFUSED
+        elif mission.attempts < policy.attempts:
+            mission.phase = Phase.RETRY_WAIT
+            mission.retry_at_s = now + policy.retry_s
+            return
+        else:
+            mission.phase = Phase.GAVE_UP
+        self.stats.uploads_failed += 1
+        self._event("upload_failed", f"vehicle {sysid}: task {mission.task_id}: "
+                                     f"{mission.last_result} after {mission.attempts} attempt(s)",
+                    now)
+        self._tell(f"gcs-alloc: upload to {sysid} failed: {mission.last_result}",
+                   MAV_SEVERITY_WARNING)
+        if mission.final and policy.refusal_hold_s > 0:
+            self._hold(sysid, HoldReason.UPLOAD_FAILED, f"refused: {mission.last_result}", now,
+                       until_s=now + policy.refusal_hold_s)
+
+    # --- starting missions (StartPolicy.auto) -------------------------------------------------
+
+    def _flying_it(self, sysid: int) -> bool:
+        """Armed in the mode that flies a mission (ArduPilot AUTO, PX4 AUTO.MISSION)."""
+        mode = self.modes.get(sysid)
+        return mode is not None and flies_mission(
+            autopilot=self._autopilot(VehicleKey(sysid, 1)), armed=mode[1], custom_mode=mode[2])
+
+    def _begin_start(self, sysid: int, mission: MissionJob, why: str, now: float) -> None:
+        """Make the vehicle fly the mission it holds (a job of its own; a new upload or a hold
+        cancels it)."""
+        if sysid not in self._routed or mission.task_seq is None:
+            return
+        self._cancel_start(sysid, "superseded")
+        mission.start_result = "starting"
+        key = VehicleKey(sysid, 1)
+        starter = MissionStarter(
+            own_system=self.settings.source_system, own_component=self.settings.source_component,
+            target_system=sysid, autopilot=self._autopilot(key), task_seq=mission.task_seq,
+            now_s=now, config=self.settings.start.exchange,
+            heartbeat=self.registry.heartbeat(key))  # a fresh one follows within a second
+        self._starts[sysid] = self._run(
+            act.Exchange, _Job(_JobKind.START, sysid, mission=mission, machine=starter, why=why),
+            machine=starter, what="mission start")
+
+    def _cancel_start(self, sysid: int, why: str) -> None:
+        job_id = self._starts.pop(sysid, None)
+        job = self._jobs.get(job_id) if job_id is not None else None
+        if job is not None and job.mission is not None:
+            self._start_cancelled(job.mission, why)
+        self._cancel_job(job_id)
+
+    @staticmethod
+    def _start_cancelled(mission: MissionJob, why: str | None) -> None:
+        result = mission.start_result or ""
+        if result == "starting":
+            mission.start_result = f"cancelled: {why}" if why else "cancelled"
+        elif result.startswith("refused"):
+            mission.start_result = "cancelled"
+
+    def _start_progress(self, job: _Job, now: float) -> None:
+        mission = job.mission
+        assert mission is not None
+        sysid = job.sysid
+        while (ev := job.machine.next_event()) is not None:
+            if isinstance(ev, StartRefused):
+                mission.start_result = f"refused, retrying: {ev.describe()}"
+                self._event("start_refused", f"vehicle {sysid}: {ev.describe()}", now,
+                            details={"sysid": sysid, "step": ev.step, "result": ev.result,
+                                     "reasons": list(ev.reasons)})
+            elif isinstance(ev, MissionStarted):
+                mission.start_result = "started"
+                self._event("mission_started",
+                            f"vehicle {sysid} flies task {mission.task_id} ({job.why}; "
+                            f"{', '.join(ev.steps) or 'already flying it'}; "
+                            f"{ev.elapsed_s:.1f} s, {ev.attempts} attempt(s))", now,
+                            details={"sysid": sysid, "task_id": mission.task_id,
+                                     "steps": list(ev.steps), "elapsed_s": ev.elapsed_s})
+            elif isinstance(ev, StartFailed):
+                mission.start_result = f"failed: {ev.detail}"
+                self._event("start_failed", f"vehicle {sysid}: {ev.detail}", now,
+                            details={"sysid": sysid, "step": ev.step, "result": ev.result,
+                                     "reasons": list(ev.reasons)})
+                self._tell(f"gcs-alloc: {sysid} not started: {ev.detail}", MAV_SEVERITY_WARNING)
+
+    # --- jobs ---------------------------------------------------------------------------------
+
+    def _run(self, kind: type[act.JobAction], job: _Job, **work: Any) -> int:
+        self._next_job += 1
+        job_id = self._next_job
+        self._jobs[job_id] = job
+        if kind is act.Exchange:
+            self._out.append(act.Exchange(job_id, job.sysid, **work))
+        else:
+            self._out.append(kind(job=job_id, sysid=job.sysid,  # type: ignore[call-arg]
+                                  round_trip=self._round_trip(job.sysid), **work))
+        return job_id
+
+    def _cancel_job(self, job_id: int | None) -> None:
+        if job_id is not None and self._jobs.pop(job_id, None) is not None:
+            self._out.append(act.CancelJob(job_id))
+
+    def job_progress(self, job_id: int, now: float) -> None:
+        """An exchange took a step: its events are read as they happen."""
+        job = self._jobs.get(job_id)
+        if job is not None and job.kind is _JobKind.START:
+            self._start_progress(job, now)
+
+    def job_done(self, job_id: int, result: Any, now: float) -> None:
+        """``job_id`` ended with ``result`` (see ``actions``); unknown jobs are ignored."""
+        job = self._jobs.pop(job_id, None)
+        if job is None:
+            return
+        if job.kind is _JobKind.READ:
+            self._read_done(job, result, now)
+        elif job.kind is _JobKind.CHECK:
+            self._check_done(job, result, now)
+        elif job.kind is _JobKind.MISSION:
+            self._mission_done(job, result, now)
+        elif job.kind is _JobKind.START:
+            self._start_progress(job, now)
+            if self._starts.get(job.sysid) == job_id:
+                del self._starts[job.sysid]
+        elif job.kind is _JobKind.INTERVAL:
+            self._interval_done(job, now)
+
+    def job_failed(self, job_id: int, error: str, now: float) -> None:
+        """A job ended without a result (the link closed, a local error): said, and treated
+        as a vehicle that did not answer."""
+        job = self._jobs.get(job_id)
+        if job is None:
+            return
+        self._event("job_failed", f"vehicle {job.sysid}: {job.kind.value} job: {error}", now)
+        self.job_done(job_id, act.JobError(error), now)
+
+    # --- what the operator and the log get ----------------------------------------------------
+
+    def _tell(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+        self._out.append(act.Tell(text, severity))
+
+    def _event(self, kind: str, message: str, now: float,
+               details: Mapping[str, Any] | None = None) -> None:
+        record: dict[str, Any] = {"kind": kind, "message": message, "monotonic_s": now}
+        if details:
+            record["details"] = dict(details)
+        self._out.append(act.Record(topics.DAEMON_EVENTS, record))
+
+    def _log_location(self, key: VehicleKey, state: Any, now: float) -> None:
+        if now - self._location_logged_at.get(key.sysid, -math.inf) < \
+                self.settings.operator.location_log_period_s:
+            return
+        self._location_logged_at[key.sysid] = now
+        self._out.append(act.LogLocation(sysid=key.sysid, compid=key.compid,
+                                         lat_deg=state.lat_deg, lon_deg=state.lon_deg,
+                                         alt_msl_m=state.alt_msl_m,
+                                         cov_enu_m2=state.cov_local_enu_m2))
+
+    def _log_decision(self, out: EngineDecision, vehicles: Sequence[VehicleInput], now: float,
+                      previous_plan: Mapping[int, str]) -> None:
+        """The allocation input exactly as the core received it, and the decision in full
+        (``gcs_alloc.mcaplog.records``: what replay reads), then the tasks for the map."""
+        cfg = self.settings.engine
+        inp = records.allocation_input_record(
+            decision_id=self.decision_id, now_s=now, problem=out.problem, cost_name=cfg.cost,
+            default_speed_m_s=cfg.default_speed_m_s, policy=cfg.policy,
+            policy_config=cfg.policy_config, frame=self.frame, trigger=out.reason,
+            vehicle_meta={str(v.sysid): {"sysid": v.sysid, "cov_source": v.covariance_source}
+                          for v in out.solved_vehicles},
+            previous_plan=previous_plan, min_improvement=cfg.min_improvement,
+            pinned=out.pinned, fleet=[v.sysid for v in vehicles])
+        self._out.append(act.Record(topics.ALLOCATION_INPUT, inp))
+        # A decision is never lost: it goes to disk now, not at the next periodic flush.
+        self._out.append(act.Record(topics.DECISION,
+                                    records.decision_record_from(self.decision_id, out),
+                                    flush=True))
+        if self.frame is not None:
+            self._out.append(act.Record(topics.TASKS_GEOJSON, logging_records.tasks_geojson(
+                self.geo_tasks, self.engine.done_tasks)))
+
+    def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
+                    attempt: int, t0: float, now: float, *, verified: bool = False,
+                    detail: str = "", differences: Sequence[ItemDifference] = ()) -> None:
+        message = logging_records.upload_message(
+            sysid=sysid, task_id=task_id, items=items, result=result, attempt=attempt,
+            duration_s=now - t0, verified=verified, detail=detail, now_s=now,
+            differences=[d.as_record() for d in differences])
+        # What a vehicle was told is not lost either.
+        self._out.append(act.Record(topics.UPLOAD_RESULT, message, flush=True))
+
+    def status(self) -> dict[str, Any]:
+        """The plan and every vehicle's state as JSON-ready data (the shell adds its own)."""
+        plan = self.engine.plan
+        return {
+            "plan": {str(k): v for k, v in sorted(plan.items())},
+            "tasks_open": [t.id for t in self.engine.open_tasks()],
+            "tasks_done": sorted(self.engine.done_tasks),
+            "uploads": {str(k): {"task": m.task_id, "result": m.last_result,
+                                 "attempts": m.attempts, "verified": m.verified,
+                                 "final": m.final, "phase": m.phase.value,
+                                 "differences": [d.as_record() for d in m.differences],
+                                 "start": m.start_result}
+                        for k, m in sorted(self.missions.items())},
+            "held": {str(k): {r.value: {"detail": h.detail, "since_monotonic_s": h.since_s,
+                                        "until_monotonic_s": h.until_s} for r, h in v.items()}
+                     for k, v in sorted(self._holds.items()) if v},
+            "modes": {str(k): {"mode": m[0].name, "class": m[0].mode_class.value, "armed": m[1]}
+                      for k, m in sorted(self.modes.items())},
+            # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
+            "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),  # noqa: SIM118
+            # Heard, but no position the allocation may use, and why (no 3-D fix, (0, 0), ...).
+            "no_position": {str(k.sysid): why for k in sorted(self.registry.keys())
+                            if (why := self.registry.fix_problem(k)) is not None},
+            "vehicles_ready": sorted(self.ready),
+            "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
+            "intervals_refused": {str(k): dict(v)
+                                  for k, v in sorted(self.intervals_refused.items()) if v},
+        }
