@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
 from gcs_alloc.errors import LocalProtocolError
@@ -31,12 +30,11 @@ from gcs_alloc.mission.client import (
 from gcs_alloc.mission.command import CommandConfig, CommandEvent, CommandExchange
 from gcs_alloc.mission.items import (
     HomePolicy,
-    ItemDifference,
     MavMissionType,
     MeaningTolerance,
     MissionItem,
 )
-from gcs_alloc.mission.stored import StorageModel, verify_readback
+from gcs_alloc.mission.stored import StorageModel, VerifiedUpload, verify_readback
 
 __all__ = [
     "VerifiedUpload",
@@ -171,20 +169,6 @@ async def clear_mission(
 
 
 _DEFAULT_TOLERANCE = MeaningTolerance()
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class VerifiedUpload:
-    """An upload and the download that checked it.
-
-    ``verified`` is True only when the mission read back means the same as the one sent.
-    ``download`` is None when the upload failed outright (nothing worth reading back).
-    """
-
-    upload: UploadSucceeded | TransferFailed
-    download: DownloadSucceeded | TransferFailed | None
-    differences: tuple[ItemDifference, ...]
-    verified: bool
 
 
 async def upload_and_verify(

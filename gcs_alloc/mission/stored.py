@@ -27,8 +27,10 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Sequence
+from dataclasses import dataclass
 from enum import Enum
 
+from gcs_alloc.mission.client import DownloadSucceeded, TransferFailed, UploadSucceeded
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
@@ -40,7 +42,7 @@ from gcs_alloc.mission.items import (
 )
 from gcs_alloc.telemetry.enums import MavAutopilot
 
-__all__ = ["StorageModel", "storage_model_for", "stored_form", "stored_mission", "verify_readback"]
+__all__ = ["StorageModel", "VerifiedUpload", "storage_model_for", "stored_form", "stored_mission", "verify_readback"]
 
 _UINT16_MAX = 65535
 # MAV_TYPE values of ArduPlane builds (fixed wing and its VTOL variants): AP_Mission packs
@@ -186,3 +188,17 @@ def verify_readback(
         out.append(ItemDifference(seq=d.seq, field=d.field, sent=sent_value, received=d.received,
                                   expected=None if same else d.sent))
     return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VerifiedUpload:
+    """An upload and the download that checked it.
+
+    ``verified`` is True only when the mission read back means the same as the one sent.
+    ``download`` is None when the upload failed outright (nothing worth reading back).
+    """
+
+    upload: UploadSucceeded | TransferFailed
+    download: DownloadSucceeded | TransferFailed | None
+    differences: tuple[ItemDifference, ...]
+    verified: bool

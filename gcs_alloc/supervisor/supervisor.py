@@ -39,7 +39,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -49,7 +49,6 @@ from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.daemon import logging_records
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
-from gcs_alloc.links.driver import VerifiedUpload
 from gcs_alloc.mcaplog import records, topics
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
@@ -74,7 +73,12 @@ from gcs_alloc.mission.start import (
     StartRefused,
     flies_mission,
 )
-from gcs_alloc.mission.stored import StorageModel, storage_model_for, verify_readback
+from gcs_alloc.mission.stored import (
+    StorageModel,
+    VerifiedUpload,
+    storage_model_for,
+    verify_readback,
+)
 from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import (
@@ -89,6 +93,9 @@ from gcs_alloc.telemetry.enums import MavAutopilot
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
+
+if TYPE_CHECKING:  # the shell's settings type composes the units' policies; no import at run time
+    from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
 
 __all__ = ["FleetSupervisor", "Hold", "HoldReason", "MissionJob", "Phase", "SupervisorStats"]
 
@@ -265,16 +272,16 @@ def failure_name(final: Any) -> str:
 
 
 class FleetSupervisor:
-    """The daemon's decisions (see the module docstring). ``settings`` is a
-    ``gcs_alloc.daemon.settings.DaemonSettings``; only the units' parts are read here."""
+    """The daemon's decisions (see the module docstring); of ``settings`` only the units'
+    policies, the fleet, the origin, the tasks and our MAVLink identity are read here."""
 
-    def __init__(self, settings: Any, *, now_s: float = 0.0) -> None:
+    def __init__(self, settings: DaemonSettings) -> None:
         self.settings = settings
         self.stats = SupervisorStats()
         self.registry = VehicleRegistry(settings.registry)
         self.engine = AllocationEngine(settings.engine, [])
         self.frame: LocalFrame | None = None
-        self.geo_tasks: dict[str, Any] = {t.id: t for t in settings.tasks}
+        self.geo_tasks: dict[str, GeoTask] = {t.id: t for t in settings.tasks}
         self.last_decision: EngineDecision | None = None
         self.decision_id = 0
         self._out: list[act.Action] = []
@@ -354,7 +361,7 @@ class FleetSupervisor:
                         registry=s.registry, propagation=s.propagation, fleet=s.fleet,
                         horizontal=s.engine.horizontal, speeds_m_s=s.vehicle_speeds_m_s)})
 
-    def reload(self, tasks: Sequence[Any], now_s: float) -> list[str]:
+    def reload(self, tasks: Sequence[GeoTask], now_s: float) -> list[str]:
         """New task set (SIGHUP): the engine replans on its next tick. Returns changed ids."""
         self.geo_tasks = {t.id: t for t in tasks}
         changed = self.engine.set_tasks(self._task_specs()) if self.frame is not None else []
