@@ -245,7 +245,13 @@ class MavlinkLink:
         ``stats.rejected[RejectReason.NOT_ALLOWED]``); None passes every system id.
     wall_clock : callable
         Unix time in seconds, for signing timestamps (inject to test).
+    peer_timeout_s : float
+        ``udpin``: a peer not heard from for this long gets no more untargeted messages
+        (HEARTBEAT, STATUSTEXT); at most ``MAX_PEERS`` are kept, the longest silent dropped first.
     """
+
+    #: ``udpin``: how many peers get untargeted messages (a router, a few GCSs, the vehicles).
+    MAX_PEERS = 64
 
     def __init__(
         self,
@@ -259,6 +265,7 @@ class MavlinkLink:
         signing: LinkSigning | None = None,
         allowed_system_ids: Iterable[int] | None = None,
         wall_clock: Callable[[], float] = time.time,
+        peer_timeout_s: float = 30.0,
     ) -> None:
         for name, value in (
             ("source_system", source_system),
@@ -289,6 +296,8 @@ class MavlinkLink:
         self._transport: asyncio.DatagramTransport | None = None
         self._peers_by_system: dict[int, Address] = {}
         self._last_peer: Address | None = None
+        self._peer_heard_s: dict[Address, float] = {}  # udpin: every peer, last heard
+        self._peer_timeout_s = peer_timeout_s
         self._tcp_writer: asyncio.StreamWriter | None = None
         self._tcp_task: asyncio.Task[None] | None = None
         self._connected = asyncio.Event()
@@ -464,6 +473,7 @@ class MavlinkLink:
                 self._last_peer = addr
                 self._connected.set()
                 self._peers_by_system[int(msg.get_srcSystem())] = addr
+                self._heard_peer(addr, now_s)
             received = Received(msg=msg, arrival_s=now_s, peer=addr)
             targets = self._subscribers
             per_system = self._by_system.get(int(msg.get_srcSystem())) if self._by_system else None
@@ -482,8 +492,10 @@ class MavlinkLink:
     def send(self, msg: Any) -> bool:
         """Pack ``msg`` as MAVLink 2 from our system/component and send it.
 
-        UDP ``udpin`` sends to the address the target system was last heard from (broadcast
-        targets and unknown systems: the last peer heard). Returns False, and counts it, when
+        UDP ``udpin`` sends a targeted message to the address its target system was last heard
+        from (an unknown system: the last peer heard), and an untargeted one (HEARTBEAT,
+        STATUSTEXT, ``target_system`` 0) to every peer heard within ``peer_timeout_s`` — a
+        router and each GCS behind its own port all hear us. Returns False, and counts it, when
         there is nowhere to send yet.
         Signed when the link's signing says so (timestamps from ``wall_clock``, strictly
         increasing).
@@ -502,18 +514,44 @@ class MavlinkLink:
             self.stats.dropped_no_peer += 1
             return False
         target = int(getattr(msg, "target_system", 0))
-        addr = self._peers_by_system.get(target, self._last_peer)
-        if addr is None:
+        if target == 0 and self.endpoint.kind is LinkKind.UDPIN:
+            addrs = self._live_peers()
+        else:
+            addr = self._peers_by_system.get(target, self._last_peer)
+            addrs = [] if addr is None else [addr]
+        if not addrs:
             self.stats.dropped_no_peer += 1
             return False
-        try:
-            self._transport.sendto(data, addr)
-        except OSError as exc:
-            self.stats.send_failures += 1
-            _log.debug("%s: send to %s failed: %s", self.endpoint, addr, exc)
-            return False
-        self.stats.messages_sent += 1
-        return True
+        sent = False
+        for addr in addrs:
+            try:
+                self._transport.sendto(data, addr)
+                sent = True
+            except OSError as exc:
+                self.stats.send_failures += 1
+                _log.debug("%s: send to %s failed: %s", self.endpoint, addr, exc)
+        if sent:
+            self.stats.messages_sent += 1
+        return sent
+
+    def _heard_peer(self, addr: Address, now_s: float) -> None:
+        heard = self._peer_heard_s
+        if addr not in heard and len(heard) >= self.MAX_PEERS:
+            del heard[min(heard, key=heard.__getitem__)]
+        heard[addr] = now_s
+
+    def _live_peers(self) -> list[Address]:
+        """``udpin`` peers heard within ``peer_timeout_s`` (the last one heard always)."""
+        now_s = self._clock()
+        live = [a for a, t in self._peer_heard_s.items() if now_s - t <= self._peer_timeout_s]
+        if not live and self._last_peer is not None:
+            live = [self._last_peer]
+        return live
+
+    @property
+    def peers(self) -> list[Address]:
+        """``udpin``: the peers untargeted messages go to now."""
+        return self._live_peers()
 
     # ------------------------------------------------------------------ TCP
 

@@ -204,6 +204,60 @@ def test_udpin_learns_the_peer_and_sends_with_our_ids() -> None:
     run(scenario)
 
 
+def test_udpin_sends_untargeted_messages_to_every_peer_and_targeted_ones_to_theirs() -> None:
+    """A router and two GCSs on one ``udpin`` port: HEARTBEAT and STATUSTEXT reach all three
+    (not only the last one heard), a command to system 7 only the peer system 7 spoke from, and
+    a peer silent for longer than ``peer_timeout_s`` gets no more untargeted messages."""
+    now = [100.0]
+
+    async def recv_all(sock: socket.socket) -> list[Any]:
+        out: list[Any] = []
+        loop = asyncio.get_running_loop()
+        try:
+            while True:
+                data = await asyncio.wait_for(loop.sock_recv(sock, 4096), 0.3)
+                out.extend(mavlink2.MAVLink(None).parse_buffer(data) or [])
+        except TimeoutError:
+            return out
+
+    async def scenario() -> None:
+        link = await open_link("udpin:127.0.0.1:0", source_system=GCS_SYSTEM,
+                               source_component=GCS_COMPONENT, clock=lambda: now[0])
+        assert isinstance(link, MavlinkLink)
+        port = link.local_address[1] if link.local_address else 0
+        queue = link.subscribe()
+        socks = []
+        try:
+            for sysid in (7, 255, 254):  # a vehicle (via a router) and two GCSs
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sock.bind(("127.0.0.1", 0))
+                sock.setblocking(False)
+                socks.append(sock)
+                codec = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+                sock.sendto(heartbeat().pack(codec), ("127.0.0.1", port))
+                await asyncio.wait_for(queue.get(), 2.0)
+            assert sorted(link.peers) == sorted(s.getsockname() for s in socks)
+            assert link.send(heartbeat())
+            assert link.send(mavlink2.MAVLink_statustext_message(6, b"gcs-alloc: hello"))
+            assert link.send(mavlink2.MAVLink_command_long_message(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+            got = [[m.get_type() for m in await recv_all(sock)] for sock in socks]
+            assert got[0] == ["HEARTBEAT", "STATUSTEXT", "COMMAND_LONG"]
+            assert got[1] == got[2] == ["HEARTBEAT", "STATUSTEXT"]
+            now[0] += 31.0  # the two GCSs fall silent; the vehicle speaks again
+            codec = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
+            socks[0].sendto(heartbeat().pack(codec), ("127.0.0.1", port))
+            await asyncio.wait_for(queue.get(), 2.0)
+            assert link.send(heartbeat())
+            got = [[m.get_type() for m in await recv_all(sock)] for sock in socks]
+            assert got == [["HEARTBEAT"], [], []]
+        finally:
+            for sock in socks:
+                sock.close()
+            await link.close()
+
+    run(scenario)
+
+
 def test_garbage_is_counted_and_good_packets_still_arrive() -> None:
     async def scenario() -> None:
         link, port = await gcs_link()
