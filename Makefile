@@ -31,10 +31,10 @@ test-unit: venv
 
 # Habits that run in CI too (.ci/run): ruff at the project's settings, mypy --strict.
 lint: venv
-	$(BIN)/ruff check gcs_alloc sitl_mock tests benchmarks
+	$(BIN)/ruff check gcs_alloc sitl_mock tests benchmarks scripts
 
 typecheck: venv
-	$(BIN)/mypy gcs_alloc sitl_mock
+	$(BIN)/mypy gcs_alloc sitl_mock scripts/gen_mavlink_vocab.py
 
 # Real autopilots, outside `make test`: build the SITL binaries from a source checkout you point
 # at (the scripts say what they need), then fly gcs-alloc against them (README: Real autopilots).
