@@ -18,6 +18,7 @@ from typing import Any, Protocol, cast
 
 from gcs_alloc.errors import LocalProtocolError
 from gcs_alloc.links.mavlink_link import MavlinkLink
+from gcs_alloc.mavlink_vocab import MavMissionType
 from gcs_alloc.mission.client import (
     ClearSucceeded,
     DownloadSucceeded,
@@ -29,13 +30,7 @@ from gcs_alloc.mission.client import (
     UploadSucceeded,
 )
 from gcs_alloc.mission.command import CommandConfig, CommandEvent, CommandExchange
-from gcs_alloc.mission.items import (
-    HomePolicy,
-    ItemDifference,
-    MavMissionType,
-    MeaningTolerance,
-    MissionItem,
-)
+from gcs_alloc.mission.items import HomePolicy, ItemDifference, MeaningTolerance, MissionItem
 from gcs_alloc.mission.stored import StorageModel, verify_readback
 
 __all__ = [

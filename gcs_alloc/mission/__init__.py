@@ -1,8 +1,16 @@
-"""Missions: item values and enums (``items``), task -> items (``planner``), and the sans-I/O
-mission-protocol client (``client``). Nothing here does I/O or reads a clock; ``gcs_alloc.links``
-runs the client over a real link.
+"""Missions: item values (``items``), task -> items (``planner``), and the sans-I/O
+mission-protocol client (``client``), with the MAVLink enums they use (from
+``gcs_alloc.mavlink_vocab``). Nothing here does I/O or reads a clock; ``gcs_alloc.links`` runs the
+client over a real link.
 """
 
+from gcs_alloc.mavlink_vocab import (
+    MavAutopilot,
+    MavCmd,
+    MavFrame,
+    MavMissionResult,
+    MavMissionType,
+)
 from gcs_alloc.mission.client import (
     ClearSucceeded,
     DownloadSucceeded,
@@ -19,11 +27,6 @@ from gcs_alloc.mission.client import (
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
-    MavAutopilot,
-    MavCmd,
-    MavFrame,
-    MavMissionResult,
-    MavMissionType,
     MeaningTolerance,
     MissionItem,
     compare_missions,

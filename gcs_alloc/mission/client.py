@@ -60,13 +60,8 @@ from typing import Any, Final
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.errors import InputError, LocalProtocolError, ProtocolError, RemoteProtocolError
-from gcs_alloc.mission.items import (
-    MavMissionResult,
-    MavMissionType,
-    MissionItem,
-    item_from_message,
-    item_to_message,
-)
+from gcs_alloc.mavlink_vocab import MavMissionResult, MavMissionType
+from gcs_alloc.mission.items import MissionItem, item_from_message, item_to_message
 
 __all__ = [
     "ClearSucceeded",

@@ -25,12 +25,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.errors import LocalProtocolError
+from gcs_alloc.mavlink_vocab import MavResult  # re-exported: the starter and tests use it from here
 
 __all__ = [
     "CommandAcked",
@@ -40,21 +40,6 @@ __all__ = [
     "CommandTimedOut",
     "MavResult",
 ]
-
-
-class MavResult(IntEnum):
-    """MAV_RESULT: the ``result`` of a COMMAND_ACK."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-    COMMAND_LONG_ONLY = 7
-    COMMAND_INT_ONLY = 8
-    COMMAND_UNSUPPORTED_MAV_FRAME = 9
 
 
 def result_name(result: int) -> str:

@@ -1,4 +1,4 @@
-"""Mission items as values, the MAVLink enums they use, and their one wire conversion.
+"""Mission items as values and their one wire conversion.
 
 What this is for: a :class:`MissionItem` is the frozen, validated value of one MAVLink mission
 item (the fields of MISSION_ITEM_INT). It is what the planner produces, what the mission-protocol
@@ -29,8 +29,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.errors import InputError, RemoteProtocolError
 
-# One definition of each MAVLink enum (generated and checked against pymavlink there).
-from gcs_alloc.telemetry.enums import MavAutopilot, MavFrame
+# The MAVLink enums of mission items, re-exported here for gcs_alloc.mission and the daemon; they
+# are generated, with the rest of the vocabulary, in gcs_alloc.mavlink_vocab.
+from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame, MavMissionResult, MavMissionType
 
 __all__ = [
     "GLOBAL_FRAMES",
@@ -47,58 +48,6 @@ __all__ = [
     "item_from_message",
     "item_to_message",
 ]
-
-
-class MavCmd(IntEnum):
-    """The subset of MAV_CMD that gcs-alloc plans, expects to read back, or sends as a command."""
-
-    NAV_WAYPOINT = 16
-    NAV_LOITER_UNLIM = 17
-    NAV_LOITER_TURNS = 18
-    NAV_LOITER_TIME = 19
-    NAV_RETURN_TO_LAUNCH = 20
-    NAV_LAND = 21
-    NAV_TAKEOFF = 22
-    NAV_DELAY = 93
-    CONDITION_DELAY = 112
-    DO_JUMP = 177
-    DO_CHANGE_SPEED = 178
-    DO_SET_HOME = 179
-    DO_SET_MODE = 176
-    DO_SET_MISSION_CURRENT = 224
-    MISSION_START = 300
-    COMPONENT_ARM_DISARM = 400
-    SET_MESSAGE_INTERVAL = 511
-
-
-class MavMissionResult(IntEnum):
-    """MAV_MISSION_RESULT: the ``type`` of a MISSION_ACK."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM1 = 6
-    INVALID_PARAM2 = 7
-    INVALID_PARAM3 = 8
-    INVALID_PARAM4 = 9
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
-
-
-class MavMissionType(IntEnum):
-    """MAV_MISSION_TYPE: which of a vehicle's separately stored lists a transfer is about."""
-
-    MISSION = 0
-    FENCE = 1
-    RALLY = 2
-    ALL = 255
 
 
 GLOBAL_FRAMES: Final = frozenset(

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from enum import Enum
 
 from gcs_alloc.errors import InputError
-from gcs_alloc.mission.items import MavAutopilot, MavCmd, MavFrame, MissionItem
+from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame
+from gcs_alloc.mission.items import MissionItem
 
 __all__ = [
     "EndAction",

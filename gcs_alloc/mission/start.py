@@ -40,16 +40,22 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any, Final
 
+from gcs_alloc.mavlink_vocab import (
+    CopterMode,
+    GpsFixType,
+    MavAutopilot,
+    MavCmd,
+    MavModeFlag,
+    MavResult,
+    MavSysStatusSensor,
+)
 from gcs_alloc.mission.command import (
     CommandAcked,
     CommandConfig,
     CommandExchange,
     CommandTimedOut,
-    MavResult,
     result_name,
 )
-from gcs_alloc.mission.items import MavCmd
-from gcs_alloc.telemetry.enums import GpsFixType, MavAutopilot, MavModeFlag
 
 __all__ = [
     "MissionStarted",
@@ -63,9 +69,7 @@ __all__ = [
     "start_steps",
 ]
 
-MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
-_COPTER_GUIDED = 4
-_COPTER_AUTO = 3
+# PX4's custom_mode packing (px4_custom_mode.h) is no MAVLink enum.
 _PX4_MAIN_AUTO = 4
 _PX4_SUB_MISSION = 4
 _PX4_AUTO_MISSION = (_PX4_MAIN_AUTO << 16) | (_PX4_SUB_MISSION << 24)
@@ -132,10 +136,10 @@ def start_steps(*, autopilot: int, armed: bool, custom_mode: int | None,
     if ap == MavAutopilot.ARDUPILOTMEGA:
         if not armed:
             return (StartStep(name="set mode GUIDED", command=MavCmd.DO_SET_MODE,
-                              params=(MavModeFlag.CUSTOM_MODE_ENABLED, _COPTER_GUIDED)),
+                              params=(MavModeFlag.CUSTOM_MODE_ENABLED, CopterMode.GUIDED)),
                     _arm(),
                     StartStep(name="start mission", command=MavCmd.MISSION_START))
-        if custom_mode == _COPTER_AUTO:
+        if custom_mode == CopterMode.AUTO:
             return (_set_current(task_seq),)
         return (_set_current(task_seq),
                 StartStep(name="start mission", command=MavCmd.MISSION_START))
@@ -163,7 +167,7 @@ def flies_mission(*, autopilot: int, armed: bool, custom_mode: int | None) -> bo
         return False
     ap = int(autopilot)
     if ap == MavAutopilot.ARDUPILOTMEGA:
-        return custom_mode == _COPTER_AUTO
+        return custom_mode == CopterMode.AUTO
     if ap == MavAutopilot.PX4:
         return custom_mode == _PX4_AUTO_MISSION
     return True
@@ -301,9 +305,9 @@ class MissionStarter:
             present = int(msg.onboard_control_sensors_present)
             # ArduPilot marks the pre-arm bit present; PX4 1.15 sets only its health bit, once
             # its checks pass (~35 s after boot in SITL), so for PX4 its absence means "not yet".
-            if present & MAV_SYS_STATUS_PREARM_CHECK or self.autopilot == MavAutopilot.PX4:
-                self._prearm_ok = bool(int(msg.onboard_control_sensors_health)
-                                       & MAV_SYS_STATUS_PREARM_CHECK)
+            prearm = MavSysStatusSensor.PREARM_CHECK
+            if present & prearm or self.autopilot == MavAutopilot.PX4:
+                self._prearm_ok = bool(int(msg.onboard_control_sensors_health) & prearm)
             self._health_known = True
             self._status_s = now_s
         elif kind == "GPS_RAW_INT":
@@ -338,7 +342,7 @@ class MissionStarter:
         return None
 
     def _fix_ok(self) -> bool:
-        return self._fix_type is None or self._fix_type >= GpsFixType._3D_FIX
+        return self._fix_type is None or self._fix_type >= GpsFixType.TYPE_3D_FIX
 
     def _on_heartbeat(self, msg: Any) -> None:
         base = int(msg.base_mode)

@@ -29,23 +29,24 @@ import struct
 from collections.abc import Sequence
 from enum import Enum
 
+from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame, MavType
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
-    MavCmd,
-    MavFrame,
     MeaningTolerance,
     MissionItem,
     compare_missions,
 )
-from gcs_alloc.telemetry.enums import MavAutopilot
 
 __all__ = ["StorageModel", "storage_model_for", "stored_form", "stored_mission", "verify_readback"]
 
 _UINT16_MAX = 65535
 # MAV_TYPE values of ArduPlane builds (fixed wing and its VTOL variants): AP_Mission packs
 # NAV_WAYPOINT for Plane differently (APM_BUILD_TYPE(APM_BUILD_ArduPlane)).
-_PLANE_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})
+_PLANE_TYPES = frozenset({
+    MavType.FIXED_WING, MavType.VTOL_DUOROTOR, MavType.VTOL_QUADROTOR, MavType.VTOL_TILTROTOR,
+    MavType.VTOL_RESERVED2, MavType.VTOL_RESERVED3, MavType.VTOL_RESERVED4, MavType.VTOL_RESERVED5,
+})
 
 
 class StorageModel(Enum):

@@ -53,7 +53,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_alloc.errors import GcsAllocError
-from gcs_alloc.telemetry.enums import GpsFixType, MavAutopilot, MavModeFlag, MavType
+from gcs_alloc.mavlink_vocab import GpsFixType, MavAutopilot, MavModeFlag, MavType, MissionState
 
 __all__ = [
     "DECODED_MESSAGE_NAMES",
@@ -242,7 +242,7 @@ class GpsRaw:
     @property
     def has_3d_fix(self) -> bool:
         """fix_type >= GPS_FIX_TYPE_3D_FIX."""
-        return int(self.fix_type) >= GpsFixType._3D_FIX
+        return int(self.fix_type) >= GpsFixType.TYPE_3D_FIX
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -533,7 +533,7 @@ def _gps_raw_int(msg: Any) -> GpsRaw:
     fix_type = _enum_or_int(GpsFixType, msg.fix_type)
     lat_deg, lon_deg = _check_lat_lon(name, msg.lat, msg.lon)
     alt_msl_m = _check_alt(name, "alt", msg.alt)
-    has_3d = int(fix_type) >= GpsFixType._3D_FIX
+    has_3d = int(fix_type) >= GpsFixType.TYPE_3D_FIX
     # 0 is no DOP a receiver can have: read it, like UINT16_MAX, as "not given".
     hdop = None if msg.eph in (0, UINT16_MAX) or not has_3d else msg.eph / 100.0
     vdop = None if msg.epv in (0, UINT16_MAX) or not has_3d else msg.epv / 100.0
@@ -636,7 +636,7 @@ def _mission_current(msg: Any) -> MissionCurrent:
         seq=int(msg.seq),
         total=None if total in (0, UINT16_MAX) else total,
         no_mission=total == UINT16_MAX,
-        mission_state=None if state == 0 else state,
+        mission_state=None if state == MissionState.UNKNOWN else state,
         mission_mode=None if mode == 0 else mode,
     )
 

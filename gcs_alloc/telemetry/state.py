@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 
 from gcs_alloc.errors import InputError
 from gcs_alloc.geo import cov_ned_to_enu, cov_neu_to_enu
+from gcs_alloc.mavlink_vocab import MavFrame
 from gcs_alloc.telemetry.codec import (
     EstimatorStatus,
     GlobalPositionCov,
@@ -53,7 +54,6 @@ from gcs_alloc.telemetry.codec import (
     MissionCurrent,
     Odometry,
 )
-from gcs_alloc.telemetry.enums import MavFrame
 
 __all__ = [
     "COVARIANCE_SOURCE_ORDER",

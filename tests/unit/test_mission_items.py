@@ -95,10 +95,10 @@ def test_round_trip_through_mission_item_int_is_exact() -> None:
 
 def test_unknown_command_and_frame_values_are_kept_as_ints() -> None:
     msg = wire(
-        mavlink2.MAVLink_mission_item_int_message(1, 1, 0, 2, 31000, 0, 1, 1, 2, 3, 4, 5, 6, 7.0, 0)
+        mavlink2.MAVLink_mission_item_int_message(1, 1, 0, 2, 65000, 0, 1, 1, 2, 3, 4, 5, 6, 7.0, 0)
     )
     got = item_from_message(msg)
-    assert got.command == 31000 and not isinstance(got.command, MavCmd)
+    assert got.command == 65000 and not isinstance(got.command, MavCmd)  # no MAV_CMD
     assert got.frame is MavFrame.MISSION and (got.x, got.y) == (5, 6)
 
 

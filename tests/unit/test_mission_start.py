@@ -19,7 +19,6 @@ from gcs_alloc.mission.command import (
 )
 from gcs_alloc.mission.items import MavCmd
 from gcs_alloc.mission.start import (
-    MAV_SYS_STATUS_PREARM_CHECK,
     MissionStarted,
     MissionStarter,
     StartConfig,
@@ -33,6 +32,7 @@ ARDUPILOT, PX4, GENERIC = 3, 12, 0
 ARMED = 128
 CUSTOM = 1
 COPTER_AUTO, COPTER_GUIDED = 3, 4
+MAV_SYS_STATUS_PREARM_CHECK = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 PX4_AUTO_MISSION = (4 << 16) | (4 << 24)
 PX4_AUTO_LOITER = (4 << 16) | (3 << 24)
 

@@ -7,7 +7,6 @@ would on a link.
 from __future__ import annotations
 
 import math
-from enum import Enum
 from typing import Any
 
 import numpy as np
@@ -16,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from gcs_alloc import mavlink_vocab as enums
 from gcs_alloc.errors import GcsAllocError
-from gcs_alloc.telemetry import enums
 from gcs_alloc.telemetry.codec import (
     EkfStatusReport,
     GlobalPosition,
@@ -462,25 +461,6 @@ def test_unused_message_decodes_to_none_and_bad_data_is_refused() -> None:
     assert decode(att) is None
     err = rejected(mavlink2.MAVLink_bad_data(b"\x00\x01", "invalid MAVLink prefix"))
     assert err.reason is RejectReason.BAD_DATA
-
-
-@pytest.mark.parametrize(
-    ("enum_type", "prefix"),
-    [
-        (enums.MavType, "MAV_TYPE_"),
-        (enums.MavAutopilot, "MAV_AUTOPILOT_"),
-        (enums.MavState, "MAV_STATE_"),
-        (enums.MavModeFlag, "MAV_MODE_FLAG_"),
-        (enums.GpsFixType, "GPS_FIX_TYPE_"),
-        (enums.EstimatorStatusFlags, "ESTIMATOR_"),
-        (enums.MavEstimatorType, "MAV_ESTIMATOR_TYPE_"),
-        (enums.MavFrame, "MAV_FRAME_"),
-    ],
-)
-def test_enums_mirror_pymavlink_constants(enum_type: type[Enum], prefix: str) -> None:
-    for member in enum_type:
-        name = member.name.lstrip("_")
-        assert getattr(mavlink2, prefix + name) == member.value, member
 
 
 # --- properties of the covariance check ------------------------------------------------------
