@@ -335,7 +335,7 @@ def make_fleet(n: int, seed: int) -> Any:
     cfg = default_fleet(n, base_port=free_udp_base(n, seed), boot_time_s=0.5, spacing_m=15.0,
                         seed=seed, item_timeout_s=0.6,
                         faults=VehicleFaults(uplink=FAULTS, downlink=FAULTS))
-    special = {3: {"mission_reject": MavMissionResult.MAV_MISSION_DENIED},
+    special = {3: {"mission_reject": MavMissionResult.DENIED},
                5: {"response_delay_s": 0.4}}
     vehicles = []
     for v in cfg.vehicles:

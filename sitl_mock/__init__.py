@@ -26,10 +26,11 @@ from .config import (
     load_scenario,
     parse_scenario,
 )
-from .constants import Flavour, FlightMode, MavMissionResult
+from .constants import Flavour, FlightMode
 from .errors import ConfigError, FleetError, SitlMockError
 from .fleet import Fleet, VehicleHandle
 from .geo import GeoPoint, LocalFrame
+from .mavlink_vocab import MavMissionResult
 from .mission import MissionItem, MissionServer
 from .vehicle import Truth, VehicleCore
 

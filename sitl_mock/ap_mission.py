@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .constants import MavCmd, MavFrame, MavMissionResult
+from .mavlink_vocab import MavCmd, MavFrame, MavMissionResult, MavMountMode
 
 if TYPE_CHECKING:  # mission.py imports this module
     from .mission import MissionItem
@@ -40,26 +40,26 @@ _ALT_MAX_M = 83000.0
 
 #: Commands whose content is a Location (``AP_Mission::stored_in_location``), of those the mock takes.
 _LOCATION_COMMANDS = frozenset({
-    MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LOITER_TURNS,
-    MavCmd.MAV_CMD_NAV_LOITER_TIME, MavCmd.MAV_CMD_NAV_LAND, MavCmd.MAV_CMD_NAV_TAKEOFF,
-    MavCmd.MAV_CMD_DO_SET_HOME, MavCmd.MAV_CMD_DO_SET_ROI_LOCATION,
+    MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TURNS,
+    MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF,
+    MavCmd.DO_SET_HOME, MavCmd.DO_SET_ROI_LOCATION,
 })
 
 #: ``sanity_check_params``: commands whose param4 may be NaN (none may have NaN elsewhere).
 _NAN_PARAM4_OK = frozenset({
-    MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LAND,
-    MavCmd.MAV_CMD_NAV_TAKEOFF,
+    MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LAND,
+    MavCmd.NAV_TAKEOFF,
 })
 
-_INVALID_PARAM = (MavMissionResult.MAV_MISSION_INVALID_PARAM1,
-                  MavMissionResult.MAV_MISSION_INVALID_PARAM2,
-                  MavMissionResult.MAV_MISSION_INVALID_PARAM3,
-                  MavMissionResult.MAV_MISSION_INVALID_PARAM4)
+_INVALID_PARAM = (MavMissionResult.INVALID_PARAM1,
+                  MavMissionResult.INVALID_PARAM2,
+                  MavMissionResult.INVALID_PARAM3,
+                  MavMissionResult.INVALID_PARAM4)
 
-_ABSOLUTE_FRAMES = frozenset({MavFrame.MAV_FRAME_MISSION, MavFrame.MAV_FRAME_GLOBAL,
-                              MavFrame.MAV_FRAME_GLOBAL_INT})
-_RELATIVE_FRAMES = frozenset({MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                              MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+_ABSOLUTE_FRAMES = frozenset({MavFrame.MISSION, MavFrame.GLOBAL,
+                              MavFrame.GLOBAL_INT})
+_RELATIVE_FRAMES = frozenset({MavFrame.GLOBAL_RELATIVE_ALT,
+                              MavFrame.GLOBAL_RELATIVE_ALT_INT})
 
 
 def _f32(x: float) -> float:
@@ -96,14 +96,14 @@ def store(item: MissionItem) -> MissionItem | MavMissionResult:
     out = [0.0, 0.0, 0.0, 0.0]
     x_int = y_int = 0
     z = 0.0
-    if cmd == MavCmd.MAV_CMD_NAV_WAYPOINT:
+    if cmd == MavCmd.NAV_WAYPOINT:
         if p1 < 0 or p1 > 0xFFFF:
-            return MavMissionResult.MAV_MISSION_INVALID_PARAM1
+            return MavMissionResult.INVALID_PARAM1
         out[0] = float(int(p1))
-    elif cmd == MavCmd.MAV_CMD_NAV_LOITER_UNLIM:
+    elif cmd == MavCmd.NAV_LOITER_UNLIM:
         radius = _uint(abs(p3), 16)
         out[2] = -float(radius) if p3 < 0 else float(radius)
-    elif cmd == MavCmd.MAV_CMD_NAV_LOITER_TURNS:
+    elif cmd == MavCmd.NAV_LOITER_TURNS:
         turns, fractional = p1, False
         if 0 < turns < 1:
             turns, fractional = turns * 256.0, True
@@ -114,57 +114,57 @@ def store(item: MissionItem) -> MissionItem | MavMissionResult:
         r = -float(high) if p3 < 0 else float(high)
         out[2] = r * 10 if big else r
         out[3] = 1.0 if p4 > 0 else 0.0
-    elif cmd == MavCmd.MAV_CMD_NAV_LOITER_TIME:
+    elif cmd == MavCmd.NAV_LOITER_TIME:
         out[0] = float(_uint(p1, 16))
         out[2] = -1.0 if p3 < 0 else 1.0
         out[3] = 1.0 if p4 > 0 else 0.0
-    elif cmd == MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+    elif cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
         pass
-    elif cmd == MavCmd.MAV_CMD_NAV_LAND:
+    elif cmd == MavCmd.NAV_LAND:
         out[0] = float(_uint(p1, 16))
         out[3] = -1.0 if (not math.isnan(p4) and p4 < 0) else 1.0
-    elif cmd == MavCmd.MAV_CMD_NAV_TAKEOFF:
+    elif cmd == MavCmd.NAV_TAKEOFF:
         out[0] = float(_uint(p1, 16))
-    elif cmd == MavCmd.MAV_CMD_NAV_DELAY:
+    elif cmd == MavCmd.NAV_DELAY:
         out = [_f32(p1), float(_int(p2, 8)), float(_int(p3, 8)), float(_int(p4, 8))]
-    elif cmd == MavCmd.MAV_CMD_CONDITION_DELAY:
+    elif cmd == MavCmd.CONDITION_DELAY:
         out[0] = _f32(p1)
-    elif cmd == MavCmd.MAV_CMD_CONDITION_YAW:
+    elif cmd == MavCmd.CONDITION_YAW:
         out = [_f32(p1), _f32(p2), float(_int(p3, 8)), float(_uint(p4, 8))]
-    elif cmd == MavCmd.MAV_CMD_DO_JUMP:
+    elif cmd == MavCmd.DO_JUMP:
         out[0], out[1] = float(_uint(p1, 16)), float(_int(p2, 16))
-    elif cmd == MavCmd.MAV_CMD_DO_CHANGE_SPEED:
+    elif cmd == MavCmd.DO_CHANGE_SPEED:
         out[0], out[1], out[2] = float(_uint(p1, 8)), _f32(p2), _f32(p3)
-    elif cmd in (MavCmd.MAV_CMD_DO_SET_HOME, MavCmd.MAV_CMD_DO_SET_ROI_LOCATION,
-                 MavCmd.MAV_CMD_IMAGE_STOP_CAPTURE):
+    elif cmd in (MavCmd.DO_SET_HOME, MavCmd.DO_SET_ROI_LOCATION,
+                 MavCmd.IMAGE_STOP_CAPTURE):
         out[0] = float(_uint(p1, 16))
-    elif cmd == MavCmd.MAV_CMD_DO_SET_SERVO:
+    elif cmd == MavCmd.DO_SET_SERVO:
         out[0], out[1] = float(_uint(p1, 8)), float(_uint(p2, 16))
-    elif cmd == MavCmd.MAV_CMD_DO_DIGICAM_CONTROL:
+    elif cmd == MavCmd.DO_DIGICAM_CONTROL:
         out = [float(_uint(p1, 8)), float(_uint(p2, 8)), float(_int(p3, 8)), float(_uint(p4, 8))]
         x_int, y_int = _uint(item.x_int, 8), _uint(item.y_int, 8)
-    elif cmd == MavCmd.MAV_CMD_DO_MOUNT_CONTROL:
+    elif cmd == MavCmd.DO_MOUNT_CONTROL:
         out[0], out[1], out[2] = _f32(p1), _f32(p2), _f32(p3)
-        z = 2.0  # MAV_MOUNT_MODE_MAVLINK_TARGETING
-    elif cmd == MavCmd.MAV_CMD_DO_SET_CAM_TRIGG_DIST:
+        z = float(MavMountMode.MAVLINK_TARGETING)
+    elif cmd == MavCmd.DO_SET_CAM_TRIGG_DIST:
         out[0], out[2] = _f32(p1), float(_uint(p3, 8))
-    elif cmd == MavCmd.MAV_CMD_IMAGE_START_CAPTURE:
+    elif cmd == MavCmd.IMAGE_START_CAPTURE:
         out = [float(_uint(p1, 8)), _f32(p2), float(_uint(p3, 16)), float(_uint(p4, 16))]
     else:
-        return MavMissionResult.MAV_MISSION_UNSUPPORTED
-    frame = MavFrame.MAV_FRAME_GLOBAL
+        return MavMissionResult.UNSUPPORTED
+    frame = MavFrame.GLOBAL
     if has_location(cmd):
         if not -900_000_000 <= item.x_int <= 900_000_000:
-            return MavMissionResult.MAV_MISSION_INVALID_PARAM5_X
+            return MavMissionResult.INVALID_PARAM5_X
         if not -1_800_000_000 <= item.y_int <= 1_800_000_000:
-            return MavMissionResult.MAV_MISSION_INVALID_PARAM6_Y
+            return MavMissionResult.INVALID_PARAM6_Y
         if math.isnan(item.z) or abs(item.z) >= _ALT_MAX_M:
-            return MavMissionResult.MAV_MISSION_INVALID_PARAM7
+            return MavMissionResult.INVALID_PARAM7
         if item.frame in _RELATIVE_FRAMES:
-            frame = MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT
+            frame = MavFrame.GLOBAL_RELATIVE_ALT
         elif item.frame not in _ABSOLUTE_FRAMES:
             # Terrain frames (10/11) are stored by a SITL build; the mock has no terrain model.
-            return MavMissionResult.MAV_MISSION_UNSUPPORTED_FRAME
+            return MavMissionResult.UNSUPPORTED_FRAME
         alt_cm = int(np.float32(item.z) * np.float32(100.0))  # int32:24 of a float: truncated
         x_int, y_int = item.x_int, item.y_int
         z = float(np.float32(alt_cm) * np.float32(0.01))

@@ -33,9 +33,10 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .constants import Flavour, MavMissionResult, MsgId
+from .constants import Flavour
 from .errors import ConfigError
 from .geo import GeoPoint
+from .mavlink_vocab import MavMissionResult, MsgId
 
 #: Home of the default fleet: PX4 SITL's default home (Zurich), ground at 488 m MSL.
 DEFAULT_HOME = GeoPoint(lat_deg=47.397742, lon_deg=8.545594, alt_msl_m=488.0)
@@ -124,7 +125,7 @@ class VehicleFaults:
 
     def __post_init__(self) -> None:
         _check_non_negative("response_delay_s", self.response_delay_s)
-        if self.mission_reject is MavMissionResult.MAV_MISSION_ACCEPTED:
+        if self.mission_reject is MavMissionResult.ACCEPTED:
             raise ConfigError("mission_reject must be an error result, not MAV_MISSION_ACCEPTED")
 
 
@@ -436,8 +437,9 @@ def _vehicle_faults(table: Mapping[str, Any], where: str) -> VehicleFaults:
     reject = table.get("mission_reject")
     if reject is not None:
         try:
-            reject = (MavMissionResult[reject] if isinstance(reject, str)
-                      else MavMissionResult(int(reject)))
+            # The MAVLink name ("MAV_MISSION_DENIED") or the member's ("DENIED"), or the number.
+            reject = (MavMissionResult[reject.removeprefix("MAV_MISSION_")]
+                      if isinstance(reject, str) else MavMissionResult(int(reject)))
         except (KeyError, ValueError):
             raise ConfigError(f"{where}.mission_reject: not a MAV_MISSION_RESULT: {reject!r}") from None
     try:

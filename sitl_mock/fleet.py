@@ -37,10 +37,11 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .config import FleetConfig, SilenceWindow, VehicleFaults
-from .constants import Flavour, FlightMode, MavResult
+from .constants import Flavour, FlightMode
 from .errors import FleetError
 from .faults import FaultyLink
 from .geo import GeoPoint
+from .mavlink_vocab import MavResult
 from .mission import MissionItem
 from .vehicle import Truth, VehicleCore
 

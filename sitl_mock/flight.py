@@ -15,8 +15,9 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .config import VehicleConfig
-from .constants import Flavour, FlightMode, MavCmd, MavFrame, MavResult, MissionState
+from .constants import Flavour, FlightMode
 from .geo import LocalFrame
+from .mavlink_vocab import MavCmd, MavFrame, MavResult, MissionState
 from .mission import MissionItem, MissionServer
 
 Vec3 = tuple[float, float, float]
@@ -80,7 +81,7 @@ class Autopilot:
         self.home_enu_m: Vec3 = (cfg.start_enu_m[0], cfg.start_enu_m[1], cfg.start_enu_m[2])
         self.armed = False
         self.mode = FlightMode.STABILIZE if cfg.flavour is Flavour.ARDUPILOT else FlightMode.LOITER
-        self.mission_state = MissionState.MISSION_STATE_NO_MISSION
+        self.mission_state = MissionState.NO_MISSION
         self.speed_m_s = cfg.cruise_speed_m_s
         self.flight_time_s = 0.0
         self._goal: _Goal | None = None
@@ -114,77 +115,77 @@ class Autopilot:
     def arm(self, *, booting: bool, any_mode: bool = False) -> MavResult:
         """Arm (the vehicle core decides about pre-arm checks; ``booting`` refuses)."""
         if self.armed:
-            return MavResult.MAV_RESULT_ACCEPTED
+            return MavResult.ACCEPTED
         if booting:
-            return MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+            return MavResult.TEMPORARILY_REJECTED
         if self.flavour is Flavour.ARDUPILOT and not any_mode and self.mode in (
                 FlightMode.AUTO, FlightMode.RTL, FlightMode.LAND):
-            return MavResult.MAV_RESULT_FAILED  # ArduCopter: "Mode not armable"
+            return MavResult.FAILED  # ArduCopter: "Mode not armable"
         self.armed = True
         self._ground_idle_s = 0.0
         self._enter_mode(self.mode)
-        return MavResult.MAV_RESULT_ACCEPTED
+        return MavResult.ACCEPTED
 
     def disarm(self, *, force: bool) -> MavResult:
         if not self.armed:
-            return MavResult.MAV_RESULT_ACCEPTED
+            return MavResult.ACCEPTED
         if not self.landed and not force:
-            return MavResult.MAV_RESULT_FAILED  # not landed
+            return MavResult.FAILED  # not landed
         self.armed = False
         self._goal = None
         self.vel_enu_m_s = (0.0, 0.0, 0.0)
         if not self.landed:  # forced in the air: it falls; the mock puts it on the ground
             self.pos_enu_m[2] = self.home_enu_m[2]
             self._events.append(Landed())
-        return MavResult.MAV_RESULT_ACCEPTED
+        return MavResult.ACCEPTED
 
     def set_mode(self, mode: FlightMode) -> MavResult:
         if mode is FlightMode.TAKEOFF and self.flavour is Flavour.ARDUPILOT:
-            return MavResult.MAV_RESULT_UNSUPPORTED
+            return MavResult.UNSUPPORTED
         self.mode = mode
         self._enter_mode(mode)
-        return MavResult.MAV_RESULT_ACCEPTED
+        return MavResult.ACCEPTED
 
     def takeoff(self, alt_rel_m: float) -> MavResult:
         if not self.armed:
-            return MavResult.MAV_RESULT_FAILED
+            return MavResult.FAILED
         if self.flavour is Flavour.ARDUPILOT and self.mode is not FlightMode.GUIDED:
-            return MavResult.MAV_RESULT_FAILED  # ArduCopter takes off in GUIDED only
+            return MavResult.FAILED  # ArduCopter takes off in GUIDED only
         alt = alt_rel_m if alt_rel_m > 0 else 2.5
         if self.flavour is Flavour.PX4:
             self.mode = FlightMode.TAKEOFF
         self._goal = _Goal(legs=deque([_Leg(self._here_at(self.home_enu_m[2] + alt), 0.0)]),
                            hold_s=None, then="hold")
-        return MavResult.MAV_RESULT_ACCEPTED
+        return MavResult.ACCEPTED
 
     def start_mission(self, first_seq: int | None) -> MavResult:
         if self.mission.stored_count <= self.first_item_seq():
-            return MavResult.MAV_RESULT_FAILED  # no mission
+            return MavResult.FAILED  # no mission
         seq = self.first_item_seq() if first_seq is None or first_seq <= 0 else first_seq
         if seq >= self.mission.stored_count:
-            return MavResult.MAV_RESULT_DENIED
+            return MavResult.DENIED
         if (self.flavour is Flavour.ARDUPILOT and self.armed and self.landed
-                and self.mission.stored_item(seq).command != MavCmd.MAV_CMD_NAV_TAKEOFF):
-            return MavResult.MAV_RESULT_FAILED  # "Auto: Missing Takeoff Cmd"
+                and self.mission.stored_item(seq).command != MavCmd.NAV_TAKEOFF):
+            return MavResult.FAILED  # "Auto: Missing Takeoff Cmd"
         self.mode = FlightMode.AUTO
         self.mission.set_current(seq)
         self._jumps_left.clear()
         self._enter_mode(FlightMode.AUTO)
-        return MavResult.MAV_RESULT_ACCEPTED
+        return MavResult.ACCEPTED
 
     def on_mission_changed(self) -> None:
         """A new mission was stored (or cleared)."""
         self._jumps_left.clear()
         if self.mission.stored_count <= self.first_item_seq():
-            self.mission_state = MissionState.MISSION_STATE_NO_MISSION
+            self.mission_state = MissionState.NO_MISSION
         else:
-            self.mission_state = MissionState.MISSION_STATE_NOT_STARTED
+            self.mission_state = MissionState.NOT_STARTED
         if self.mode is FlightMode.AUTO:
             self._enter_mode(FlightMode.AUTO)
 
     def on_current_set(self, seq: int) -> None:
         """The GCS moved the current item (MISSION_SET_CURRENT)."""
-        if self.mode is FlightMode.AUTO and self.mission_state is MissionState.MISSION_STATE_ACTIVE:
+        if self.mode is FlightMode.AUTO and self.mission_state is MissionState.ACTIVE:
             self._start_item(seq)
 
     # ------------------------------------------------------------------ time
@@ -299,7 +300,7 @@ class Autopilot:
             e, n, _ = self.frame.to_enu(item.lat_deg, item.lon_deg, self.frame.origin.alt_msl_m)
         else:
             e, n = self.pos_enu_m[0], self.pos_enu_m[1]
-        if item.frame in (MavFrame.MAV_FRAME_GLOBAL, MavFrame.MAV_FRAME_GLOBAL_INT):
+        if item.frame in (MavFrame.GLOBAL, MavFrame.GLOBAL_INT):
             up = item.z - self.frame.origin.alt_msl_m
         else:
             up = self.home_enu_m[2] + item.z
@@ -313,15 +314,15 @@ class Autopilot:
                 return
             self.mission.set_current(seq)
             self._events.append(CurrentChanged(seq=seq))
-            self.mission_state = MissionState.MISSION_STATE_ACTIVE
+            self.mission_state = MissionState.ACTIVE
             item = self.mission.stored_item(seq)
             cmd = item.command
-            if cmd == MavCmd.MAV_CMD_DO_CHANGE_SPEED:
+            if cmd == MavCmd.DO_CHANGE_SPEED:
                 if item.param2 > 0:
                     self.speed_m_s = item.param2
                 seq += 1
                 continue
-            if cmd == MavCmd.MAV_CMD_DO_JUMP:
+            if cmd == MavCmd.DO_JUMP:
                 left = self._jumps_left.setdefault(seq, int(item.param2))
                 if left != 0 and 0 <= int(item.param1) < self.mission.stored_count:
                     if left > 0:
@@ -330,22 +331,22 @@ class Autopilot:
                 else:
                     seq += 1
                 continue
-            if cmd in (MavCmd.MAV_CMD_NAV_DELAY, MavCmd.MAV_CMD_CONDITION_DELAY):
+            if cmd in (MavCmd.NAV_DELAY, MavCmd.CONDITION_DELAY):
                 self._goal = _Goal(legs=deque(), hold_s=max(0.0, item.param1), seq=seq)
                 return
-            if cmd == MavCmd.MAV_CMD_NAV_TAKEOFF:
+            if cmd == MavCmd.NAV_TAKEOFF:
                 up = self._item_target(item)[2]
                 legs = deque([_Leg(self._here_at(up), 0.0)]) if up > self.pos_enu_m[2] else deque()
                 self._goal = _Goal(legs=legs, seq=seq)
                 return
-            if cmd in (MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_TIME,
-                       MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LOITER_TURNS):
-                radius = item.param2 if (cmd == MavCmd.MAV_CMD_NAV_WAYPOINT and item.param2 > 0) \
+            if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME,
+                       MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TURNS):
+                radius = item.param2 if (cmd == MavCmd.NAV_WAYPOINT and item.param2 > 0) \
                     else self.cfg.acceptance_radius_m
                 hold: float | None = max(0.0, item.param1)
-                if cmd == MavCmd.MAV_CMD_NAV_LOITER_UNLIM:
+                if cmd == MavCmd.NAV_LOITER_UNLIM:
                     hold = None
-                elif cmd == MavCmd.MAV_CMD_NAV_LOITER_TURNS:
+                elif cmd == MavCmd.NAV_LOITER_TURNS:
                     r = abs(item.param3) or self.cfg.acceptance_radius_m
                     hold = max(0.0, item.param1) * 2 * math.pi * r / self.speed_m_s
                 if hold is None or hold > 0:
@@ -353,12 +354,12 @@ class Autopilot:
                 self._goal = _Goal(legs=deque([_Leg(self._item_target(item), radius)]),
                                    hold_s=hold, seq=seq)
                 return
-            if cmd == MavCmd.MAV_CMD_NAV_LAND:
+            if cmd == MavCmd.NAV_LAND:
                 e, n, _ = self._item_target(item)
                 legs = deque([_Leg((e, n, self.pos_enu_m[2]), 0.5), _Leg((e, n, self.home_enu_m[2]), 0.0)])
                 self._goal = _Goal(legs=legs, seq=seq, lands=True)
                 return
-            if cmd == MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
                 self._goal = self._rtl_goal(seq=seq)
                 return
             seq += 1  # other DO_/CONDITION_ items: accepted, nothing to fly
@@ -393,7 +394,7 @@ class Autopilot:
             self._hold_here()
 
     def _mission_complete(self) -> None:
-        self.mission_state = MissionState.MISSION_STATE_COMPLETE
+        self.mission_state = MissionState.COMPLETE
         if self.flavour is Flavour.PX4 and self.mode is FlightMode.AUTO:
             self.mode = FlightMode.LOITER  # PX4 switches to Hold at the end of a mission
         if self.armed:

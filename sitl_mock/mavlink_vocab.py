@@ -28,12 +28,14 @@ __all__ = [
     "MavMissionResult",
     "MavMissionType",
     "MavModeFlag",
+    "MavMountMode",
     "MavProtocolCapability",
     "MavResult",
     "MavSeverity",
     "MavState",
     "MavSysStatusSensor",
     "MavType",
+    "MavVtolState",
     "MissionState",
     "MsgId",
 ]
@@ -1029,6 +1031,27 @@ class MavModeFlag(IntFlag):
     SAFETY_ARMED = 0x80
 
 
+class MavMountMode(IntEnum):
+    """MAV_MOUNT_MODE: a mount's (gimbal's) mode, e.g. MAV_CMD_DO_MOUNT_CONTROL param7."""
+
+    #: Load and keep safe position (Roll,Pitch,Yaw) from permanent memory and stop stabilization
+    RETRACT = 0
+    #: Load and keep neutral position (Roll,Pitch,Yaw) from permanent memory.
+    NEUTRAL = 1
+    #: Load neutral position and start MAVLink Roll,Pitch,Yaw control with stabilization
+    MAVLINK_TARGETING = 2
+    #: Load neutral position and start RC Roll,Pitch,Yaw control with stabilization
+    RC_TARGETING = 3
+    #: Load neutral position and start to point to Lat,Lon,Alt
+    GPS_POINT = 4
+    #: Gimbal tracks system with specified system ID
+    SYSID_TARGET = 5
+    #: Gimbal tracks home position
+    HOME_LOCATION = 6
+    #: Gimbal tracks next waypoint location with offset
+    WPNEXT_OFFSET = 7
+
+
 class MavProtocolCapability(IntFlag):
     """MAV_PROTOCOL_CAPABILITY: bits of AUTOPILOT_VERSION.capabilities."""
 
@@ -1283,6 +1306,21 @@ class MavType(IntEnum):
     #: VTOL hybrid of helicopter and autogyro.
     VTOL_GYRODYNE = 47
     GRIPPER = 48
+
+
+class MavVtolState(IntEnum):
+    """MAV_VTOL_STATE: EXTENDED_SYS_STATE.vtol_state (UNDEFINED: not a VTOL)."""
+
+    #: MAV is not configured as VTOL
+    UNDEFINED = 0
+    #: VTOL is in transition from multicopter to fixed-wing
+    TRANSITION_TO_FW = 1
+    #: VTOL is in transition from fixed-wing to multicopter
+    TRANSITION_TO_MC = 2
+    #: VTOL is in multicopter state
+    MC = 3
+    #: VTOL is in fixed-wing state
+    FW = 4
 
 
 class MissionState(IntEnum):

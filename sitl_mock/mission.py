@@ -44,43 +44,51 @@ from typing import Any, ClassVar
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from . import ap_mission
-from .constants import Flavour, MavCmd, MavFrame, MavMissionResult, MavMissionType, MavSeverity
+from .constants import Flavour
+from .mavlink_vocab import (
+    MavCmd,
+    MavComponent,
+    MavFrame,
+    MavMissionResult,
+    MavMissionType,
+    MavSeverity,
+)
 
 #: Frames a mission item may use. Local frames are refused; terrain frames need a terrain model
 #: the mock does not have, so they are refused too.
 SUPPORTED_FRAMES = frozenset({
-    MavFrame.MAV_FRAME_GLOBAL, MavFrame.MAV_FRAME_GLOBAL_INT,
-    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT, MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    MavFrame.MAV_FRAME_MISSION,
+    MavFrame.GLOBAL, MavFrame.GLOBAL_INT,
+    MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT,
+    MavFrame.MISSION,
 })
 
 #: Commands a mission may hold (the NAV ones are flown, the others accepted and stepped over,
 #: DO_CHANGE_SPEED and DO_JUMP are honoured).
 SUPPORTED_MISSION_COMMANDS = frozenset({
-    MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LOITER_TURNS,
-    MavCmd.MAV_CMD_NAV_LOITER_TIME, MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH, MavCmd.MAV_CMD_NAV_LAND,
-    MavCmd.MAV_CMD_NAV_TAKEOFF, MavCmd.MAV_CMD_NAV_DELAY, MavCmd.MAV_CMD_CONDITION_DELAY,
-    MavCmd.MAV_CMD_CONDITION_YAW, MavCmd.MAV_CMD_DO_JUMP, MavCmd.MAV_CMD_DO_CHANGE_SPEED,
-    MavCmd.MAV_CMD_DO_SET_HOME, MavCmd.MAV_CMD_DO_SET_SERVO, MavCmd.MAV_CMD_DO_SET_ROI_LOCATION,
-    MavCmd.MAV_CMD_DO_DIGICAM_CONTROL, MavCmd.MAV_CMD_DO_MOUNT_CONTROL,
-    MavCmd.MAV_CMD_DO_SET_CAM_TRIGG_DIST, MavCmd.MAV_CMD_IMAGE_START_CAPTURE,
-    MavCmd.MAV_CMD_IMAGE_STOP_CAPTURE,
+    MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TURNS,
+    MavCmd.NAV_LOITER_TIME, MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.NAV_LAND,
+    MavCmd.NAV_TAKEOFF, MavCmd.NAV_DELAY, MavCmd.CONDITION_DELAY,
+    MavCmd.CONDITION_YAW, MavCmd.DO_JUMP, MavCmd.DO_CHANGE_SPEED,
+    MavCmd.DO_SET_HOME, MavCmd.DO_SET_SERVO, MavCmd.DO_SET_ROI_LOCATION,
+    MavCmd.DO_DIGICAM_CONTROL, MavCmd.DO_MOUNT_CONTROL,
+    MavCmd.DO_SET_CAM_TRIGG_DIST, MavCmd.IMAGE_START_CAPTURE,
+    MavCmd.IMAGE_STOP_CAPTURE,
 })
 
 #: Commands PX4 takes in a global frame (MavlinkMissionManager::parse_mavlink_mission_item);
 #: any other command there is MAV_MISSION_UNSUPPORTED (a DO_ item goes in MAV_FRAME_MISSION).
 _PX4_GLOBAL_COMMANDS = frozenset({
-    MavCmd.MAV_CMD_NAV_WAYPOINT, MavCmd.MAV_CMD_NAV_LOITER_UNLIM, MavCmd.MAV_CMD_NAV_LOITER_TIME,
-    MavCmd.MAV_CMD_NAV_LAND, MavCmd.MAV_CMD_NAV_TAKEOFF, MavCmd.MAV_CMD_DO_SET_ROI_LOCATION,
+    MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TIME,
+    MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF, MavCmd.DO_SET_ROI_LOCATION,
 })
 
-_PX4_PLAIN_FRAME = {MavFrame.MAV_FRAME_GLOBAL_INT: MavFrame.MAV_FRAME_GLOBAL,
-                    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT}
+_PX4_PLAIN_FRAME = {MavFrame.GLOBAL_INT: MavFrame.GLOBAL,
+                    MavFrame.GLOBAL_RELATIVE_ALT_INT: MavFrame.GLOBAL_RELATIVE_ALT}
 
 _GLOBAL_FRAMES = frozenset({
-    MavFrame.MAV_FRAME_GLOBAL, MavFrame.MAV_FRAME_GLOBAL_INT,
-    MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT, MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT, MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    MavFrame.GLOBAL, MavFrame.GLOBAL_INT,
+    MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT,
+    MavFrame.GLOBAL_TERRAIN_ALT, MavFrame.GLOBAL_TERRAIN_ALT_INT,
 })
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -134,14 +142,14 @@ class MissionItem:
         return mavlink2.MAVLink_mission_item_int_message(
             target_system, target_component, self.seq, self.frame, self.command, self.current,
             self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.x_int, self.y_int, self.z, MavMissionType.MAV_MISSION_TYPE_MISSION)
+            self.x_int, self.y_int, self.z, MavMissionType.MISSION)
 
     def to_item(self, target_system: int, target_component: int) -> Any:
         scale = 1e-7 if self.is_global else 1.0
         return mavlink2.MAVLink_mission_item_message(
             target_system, target_component, self.seq, self.frame, self.command, self.current,
             self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.x_int * scale, self.y_int * scale, self.z, MavMissionType.MAV_MISSION_TYPE_MISSION)
+            self.x_int * scale, self.y_int * scale, self.z, MavMissionType.MISSION)
 
 
 # ------------------------------------------------------------------ opaque_id on the wire
@@ -154,7 +162,7 @@ class _MissionAckOpaque(mavlink2.MAVLink_mission_ack_message):  # type: ignore[m
     _wire = struct.Struct("<BBBBI")
 
     def __init__(self, target_system: int, target_component: int, type: int,
-                 mission_type: int = 0, opaque_id: int = 0) -> None:
+                 mission_type: int = MavMissionType.MISSION, opaque_id: int = 0) -> None:
         super().__init__(target_system, target_component, type, mission_type)
         self.opaque_id = opaque_id
 
@@ -171,7 +179,7 @@ class _MissionCountOpaque(mavlink2.MAVLink_mission_count_message):  # type: igno
     _wire = struct.Struct("<HBBBI")
 
     def __init__(self, target_system: int, target_component: int, count: int,
-                 mission_type: int = 0, opaque_id: int = 0) -> None:
+                 mission_type: int = MavMissionType.MISSION, opaque_id: int = 0) -> None:
         super().__init__(target_system, target_component, count, mission_type)
         self.opaque_id = opaque_id
 
@@ -341,7 +349,7 @@ class MissionServer:
             up.deadline_s = now_s + self.item_timeout_s
             self._request(up.peer, up.expected_seq)
         else:
-            self._finish_upload(MavMissionResult.MAV_MISSION_OPERATION_CANCELLED)
+            self._finish_upload(MavMissionResult.OPERATION_CANCELLED)
 
     def receive_message(self, msg: Any, now_s: float) -> bool:
         """Handle a mission-protocol message; returns False if it was not one (or not for us)."""
@@ -351,7 +359,8 @@ class MissionServer:
             return False
         if getattr(msg, "target_system", self.system_id) != self.system_id:
             return False
-        if getattr(msg, "target_component", 1) not in (0, 1):
+        if getattr(msg, "target_component", MavComponent.AUTOPILOT1) not in (
+                MavComponent.ALL, MavComponent.AUTOPILOT1):
             return False
         handler(self, msg, (msg.get_srcSystem(), msg.get_srcComponent()), now_s)
         return True
@@ -359,12 +368,12 @@ class MissionServer:
     # ------------------------------------------------------------------ handlers
 
     def _on_count(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
-        mission_type = getattr(msg, "mission_type", 0)
-        if mission_type != MavMissionType.MAV_MISSION_TYPE_MISSION:
-            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+        mission_type = getattr(msg, "mission_type", MavMissionType.MISSION)
+        if mission_type != MavMissionType.MISSION:
+            self._ack(peer, MavMissionResult.UNSUPPORTED, mission_type)
             return
         if self._upload is not None and self._upload.peer != peer:
-            self._ack(peer, MavMissionResult.MAV_MISSION_DENIED)  # busy with another GCS
+            self._ack(peer, MavMissionResult.DENIED)  # busy with another GCS
             return
         self._upload = None
         if self.reject_result is not None:
@@ -372,19 +381,19 @@ class MissionServer:
             return
         if self.flavour is Flavour.ARDUPILOT and now_s < self.booting_until_s:
             # ArduPilot before its storage is up (MissionItemProtocol::handle_mission_count).
-            self._fail(peer, MavMissionResult.MAV_MISSION_NO_SPACE)
-            self._text(MavSeverity.MAV_SEVERITY_WARNING, "Only 0 items are supported")
+            self._fail(peer, MavMissionResult.NO_SPACE)
+            self._text(MavSeverity.WARNING, "Only 0 items are supported")
             return
         count = int(msg.count)
         if count > self.capacity:
-            self._fail(peer, MavMissionResult.MAV_MISSION_NO_SPACE)
+            self._fail(peer, MavMissionResult.NO_SPACE)
             if self.flavour is Flavour.ARDUPILOT:
-                self._text(MavSeverity.MAV_SEVERITY_WARNING,
+                self._text(MavSeverity.WARNING,
                            f"Only {self.capacity} items are supported")
             return
         if count == 0:
             self._clear()
-            self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED)
+            self._ack(peer, MavMissionResult.ACCEPTED)
             self._last_accepted = None
             return
         self._upload = _Upload(peer=peer, count=count, expected_seq=0, retries_left=self.retries,
@@ -394,19 +403,19 @@ class MissionServer:
         self._request(peer, 0)
 
     def _on_item(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
-        if getattr(msg, "mission_type", 0) != MavMissionType.MAV_MISSION_TYPE_MISSION:
+        if getattr(msg, "mission_type", MavMissionType.MISSION) != MavMissionType.MISSION:
             return
         up = self._upload
         if up is None:
             if self.flavour is Flavour.ARDUPILOT:
                 # GCS_MAVLINK::handle_mission_item: an item while not receiving is answered
                 # MAV_MISSION_ERROR, a repeated last item after a lost ACK included.
-                self._ack(peer, MavMissionResult.MAV_MISSION_ERROR)
+                self._ack(peer, MavMissionResult.ERROR)
                 return
             last = self._last_accepted
             if last is not None and last[0] == peer and msg.seq == last[1] - 1:
                 # Our ACK was lost (PX4 acknowledges the repeated last item again).
-                self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, opaque_id=self.opaque_id)
+                self._ack(peer, MavMissionResult.ACCEPTED, opaque_id=self.opaque_id)
             return
         if peer != up.peer:
             return
@@ -422,7 +431,7 @@ class MissionServer:
                 item = replace(item, x_int=ap_mission.legacy_degE7(msg.x),
                                y_int=ap_mission.legacy_degE7(msg.y))
             stored = (ap_mission.store(item) if item.command in SUPPORTED_MISSION_COMMANDS
-                      else MavMissionResult.MAV_MISSION_UNSUPPORTED)
+                      else MavMissionResult.UNSUPPORTED)
             if isinstance(stored, MavMissionResult):
                 self._fail(peer, stored)
                 return
@@ -433,11 +442,11 @@ class MissionServer:
             else:
                 self._items.append(item)
         elif item.frame not in SUPPORTED_FRAMES:
-            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED_FRAME)
+            self._fail(peer, MavMissionResult.UNSUPPORTED_FRAME)
             return
         elif item.command not in SUPPORTED_MISSION_COMMANDS or (
                 item.frame in _GLOBAL_FRAMES and item.command not in _PX4_GLOBAL_COMMANDS):
-            self._fail(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED)
+            self._fail(peer, MavMissionResult.UNSUPPORTED)
             return
         up.items.append(item)
         up.expected_seq += 1
@@ -456,9 +465,9 @@ class MissionServer:
         self._last_accepted = (peer, up.count)
         self._update_opaque_id()
         self.uploads_accepted += 1
-        self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, opaque_id=self.opaque_id)
+        self._ack(peer, MavMissionResult.ACCEPTED, opaque_id=self.opaque_id)
         if self.flavour is Flavour.ARDUPILOT:
-            self._text(MavSeverity.MAV_SEVERITY_INFO, "Flight plan received")
+            self._text(MavSeverity.INFO, "Flight plan received")
         self._events.append(MissionUploaded(count=up.count))
 
     def store(self, items: list[MissionItem] | tuple[MissionItem, ...]) -> None:
@@ -485,29 +494,29 @@ class MissionServer:
         self._events.append(MissionUploaded(count=len(stored)))
 
     def _on_request_list(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
-        mission_type = getattr(msg, "mission_type", 0)
-        if mission_type != MavMissionType.MAV_MISSION_TYPE_MISSION:
-            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+        mission_type = getattr(msg, "mission_type", MavMissionType.MISSION)
+        if mission_type != MavMissionType.MISSION:
+            self._ack(peer, MavMissionResult.UNSUPPORTED, mission_type)
             return
         if self.flavour is Flavour.ARDUPILOT and self._upload is not None:
-            self._ack(peer, MavMissionResult.MAV_MISSION_DENIED)  # someone is uploading
+            self._ack(peer, MavMissionResult.DENIED)  # someone is uploading
             return
         self._out.append(_MissionCountOpaque(
-            peer[0], peer[1], self.count, MavMissionType.MAV_MISSION_TYPE_MISSION, self.opaque_id))
+            peer[0], peer[1], self.count, MavMissionType.MISSION, self.opaque_id))
 
     def _on_request(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
-        mission_type = getattr(msg, "mission_type", 0)
-        if mission_type != MavMissionType.MAV_MISSION_TYPE_MISSION:
-            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+        mission_type = getattr(msg, "mission_type", MavMissionType.MISSION)
+        if mission_type != MavMissionType.MISSION:
+            self._ack(peer, MavMissionResult.UNSUPPORTED, mission_type)
             return
         seq = int(msg.seq)
         if (self.flavour is Flavour.ARDUPILOT and self._upload is not None
                 and msg.get_type() == "MISSION_REQUEST_INT"):
-            self._ack(peer, MavMissionResult.MAV_MISSION_DENIED)  # someone is uploading
+            self._ack(peer, MavMissionResult.DENIED)  # someone is uploading
             return
         home_always = self.flavour is Flavour.ARDUPILOT and seq == 0  # get_item: home always reads
         if not (0 <= seq < self.count or home_always):
-            self._ack(peer, MavMissionResult.MAV_MISSION_INVALID_SEQUENCE)
+            self._ack(peer, MavMissionResult.INVALID_SEQUENCE)
             return
         item = self._readback(seq)
         self._int_mode = msg.get_type() == "MISSION_REQUEST_INT"
@@ -521,33 +530,33 @@ class MissionServer:
             self._out.append(item.to_item(*peer))
             if self.flavour is Flavour.ARDUPILOT and not self._request_warning_sent:
                 self._request_warning_sent = True
-                self._text(MavSeverity.MAV_SEVERITY_WARNING,
+                self._text(MavSeverity.WARNING,
                            "got MISSION_REQUEST; use MISSION_REQUEST_INT!")
 
     def _on_ack(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
         # The end of a download (optional), or a GCS cancelling our upload with an error.
         up = self._upload
         if (self.flavour is Flavour.PX4 and up is not None and peer == up.peer
-                and msg.type == MavMissionResult.MAV_MISSION_UNSUPPORTED):
+                and msg.type == MavMissionResult.UNSUPPORTED):
             # PX4 (handle_mission_ack, GETLIST): the GCS does not take this request kind; switch
             # between MISSION_REQUEST and MISSION_REQUEST_INT and ask again.
             self._int_mode = not self._int_mode
             up.deadline_s = now_s + self.item_timeout_s
             self._request(peer, up.expected_seq)
             return
-        if up is not None and peer == up.peer and msg.type != MavMissionResult.MAV_MISSION_ACCEPTED:
+        if up is not None and peer == up.peer and msg.type != MavMissionResult.ACCEPTED:
             self._upload = None
 
     def _on_clear_all(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
-        mission_type = getattr(msg, "mission_type", 0)
-        if mission_type not in (MavMissionType.MAV_MISSION_TYPE_MISSION,
-                                MavMissionType.MAV_MISSION_TYPE_ALL):
-            self._ack(peer, MavMissionResult.MAV_MISSION_UNSUPPORTED, mission_type)
+        mission_type = getattr(msg, "mission_type", MavMissionType.MISSION)
+        if mission_type not in (MavMissionType.MISSION,
+                                MavMissionType.ALL):
+            self._ack(peer, MavMissionResult.UNSUPPORTED, mission_type)
             return
         self._upload = None
         self._last_accepted = None
         self._clear()
-        self._ack(peer, MavMissionResult.MAV_MISSION_ACCEPTED, mission_type)
+        self._ack(peer, MavMissionResult.ACCEPTED, mission_type)
 
     def _on_set_current(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
         self.request_current(int(msg.seq))
@@ -598,16 +607,17 @@ class MissionServer:
         # ArduPilot always requests with MISSION_REQUEST; PX4 with the mode it is in.
         if self.flavour is Flavour.ARDUPILOT or not self._int_mode:
             msg = mavlink2.MAVLink_mission_request_message(
-                peer[0], peer[1], seq, MavMissionType.MAV_MISSION_TYPE_MISSION)
+                peer[0], peer[1], seq, MavMissionType.MISSION)
         else:
             msg = mavlink2.MAVLink_mission_request_int_message(
-                peer[0], peer[1], seq, MavMissionType.MAV_MISSION_TYPE_MISSION)
+                peer[0], peer[1], seq, MavMissionType.MISSION)
         self._out.append(msg)
 
     def _text(self, severity: MavSeverity, text: str) -> None:
         self._texts.append(MissionText(severity=severity, text=text))
 
-    def _ack(self, peer: tuple[int, int], result: MavMissionResult, mission_type: int = 0,
+    def _ack(self, peer: tuple[int, int], result: MavMissionResult,
+             mission_type: int = MavMissionType.MISSION,
              opaque_id: int = 0) -> None:
         self._out.append(_MissionAckOpaque(peer[0], peer[1], int(result), mission_type, opaque_id))
 

@@ -60,23 +60,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from . import ap_mission
 from .config import DEFAULT_RATES_HZ, VehicleConfig, VehicleFaults
 from .constants import (
-    EkfStatusFlags,
     Flavour,
     FlightMode,
-    GpsFixType,
-    MavAutopilot,
-    MavCmd,
-    MavDataStream,
-    MavEstimatorType,
-    MavFrame,
-    MavModeFlag,
-    MavResult,
-    MavSeverity,
-    MavState,
-    MavSysStatusSensor,
-    MavType,
-    MissionState,
-    MsgId,
     Px4MainMode,
     custom_mode_of,
     mode_from_custom,
@@ -85,6 +70,27 @@ from .constants import (
 from .estimator import HonestEstimator
 from .flight import AutoDisarmed, Autopilot, CurrentChanged, ItemReached, Landed
 from .geo import GeoPoint, LocalFrame
+from .mavlink_vocab import (
+    EkfStatusFlags,
+    EstimatorStatusFlags,
+    GpsFixType,
+    MavAutopilot,
+    MavCmd,
+    MavDataStream,
+    MavEstimatorType,
+    MavFrame,
+    MavLandedState,
+    MavModeFlag,
+    MavProtocolCapability,
+    MavResult,
+    MavSeverity,
+    MavState,
+    MavSysStatusSensor,
+    MavType,
+    MavVtolState,
+    MissionState,
+    MsgId,
+)
 from .mission import (
     CurrentItemSet,
     MissionCleared,
@@ -111,10 +117,10 @@ _AP_MODES_NEEDING_POSITION = frozenset({
 _AP_MODES_NOT_ARMABLE = {FlightMode.AUTO: "Auto", FlightMode.RTL: "RTL", FlightMode.LAND: "Land"}
 
 _ARDUPILOT_STREAMS: dict[MavDataStream, tuple[MsgId, ...]] = {
-    MavDataStream.MAV_DATA_STREAM_EXTENDED_STATUS: (
+    MavDataStream.EXTENDED_STATUS: (
         MsgId.SYS_STATUS, MsgId.GPS_RAW_INT, MsgId.MISSION_CURRENT),
-    MavDataStream.MAV_DATA_STREAM_POSITION: (MsgId.GLOBAL_POSITION_INT,),
-    MavDataStream.MAV_DATA_STREAM_EXTRA3: (MsgId.EKF_STATUS_REPORT, MsgId.EXTENDED_SYS_STATE),
+    MavDataStream.POSITION: (MsgId.GLOBAL_POSITION_INT,),
+    MavDataStream.EXTRA3: (MsgId.EKF_STATUS_REPORT, MsgId.EXTENDED_SYS_STATE),
 }
 
 
@@ -232,7 +238,7 @@ class VehicleCore:
             self._next_prearm_report_s = now_s + _PREARM_DISPLAY_PERIOD_S
             if not self.autopilot.armed:
                 for reason in self._ardupilot_prearm_failures(self.autopilot.mode, now_s):
-                    self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "PreArm: " + reason)
+                    self._text(MavSeverity.CRITICAL, "PreArm: " + reason)
         for msg_id, due in self._next_due.items():
             if due <= now_s:
                 # Built for its scheduled time, so the estimate's epochs (and with them the
@@ -427,7 +433,7 @@ class VehicleCore:
         """Arm as the flavour's firmware does (see the module docstring)."""
         ap = self.autopilot
         if ap.armed:
-            return MavResult.MAV_RESULT_ACCEPTED
+            return MavResult.ACCEPTED
         if self.flavour is Flavour.ARDUPILOT:
             # AP_Arming::arm: pre_arm_checks() && arm_checks(); a forced arm skips both.
             reasons = [] if forced else self._ardupilot_prearm_failures(ap.mode, now_s)
@@ -436,20 +442,20 @@ class VehicleCore:
             if reasons:
                 if report:
                     for reason in reasons:
-                        self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "Arm: " + reason)
-                return MavResult.MAV_RESULT_FAILED
+                        self._text(MavSeverity.CRITICAL, "Arm: " + reason)
+                return MavResult.FAILED
             result = ap.arm(booting=False, any_mode=forced)
-            if result is MavResult.MAV_RESULT_ACCEPTED and report:
-                self._text(MavSeverity.MAV_SEVERITY_INFO, "Arming motors")  # SITL builds say so
+            if result is MavResult.ACCEPTED and report:
+                self._text(MavSeverity.INFO, "Arming motors")  # SITL builds say so
             return result
         # PX4 Commander::arm: a refusal is TRANSITION_DENIED -> TEMPORARILY_REJECTED.
         # A mode's requirements are arming checks too: AUTO.MISSION needs a valid mission.
         no_mission = ap.mode is FlightMode.AUTO and not self._px4_mission_valid(now_s)
         if not forced and (no_mission or not self._reached("prearm_ok_s", now_s)):
             if report:
-                self._text(MavSeverity.MAV_SEVERITY_CRITICAL,
+                self._text(MavSeverity.CRITICAL,
                            "Arming denied: Resolve system health failures first")
-            return MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+            return MavResult.TEMPORARILY_REJECTED
         return ap.arm(booting=False)
 
     def _start_mission(self, first: float, last: float, now_s: float) -> MavResult:
@@ -458,37 +464,37 @@ class VehicleCore:
         if self.flavour is Flavour.ARDUPILOT:
             # GCS_MAVLINK_Copter::handle_MAV_CMD_MISSION_START, Copter::set_mode, ModeAuto::init.
             if first != 0 or last != 0:
-                return MavResult.MAV_RESULT_DENIED  # first/last item not supported
+                return MavResult.DENIED  # first/last item not supported
             if not ap.armed:
                 ap.set_mode(FlightMode.AUTO)  # disarmed: any mode may be entered
-                return MavResult.MAV_RESULT_ACCEPTED
+                return MavResult.ACCEPTED
             if ap.mode is FlightMode.AUTO:
-                return MavResult.MAV_RESULT_ACCEPTED
+                return MavResult.ACCEPTED
             failure = None
             if not self._reached("prearm_ok_s", now_s):
                 failure = "requires position"
             elif self.mission.stored_count <= ap.first_item_seq():
                 failure = "init failed"
             elif ap.landed and self.mission.stored_item(ap.first_item_seq()).command \
-                    != MavCmd.MAV_CMD_NAV_TAKEOFF:
-                self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "Auto: Missing Takeoff Cmd")
+                    != MavCmd.NAV_TAKEOFF:
+                self._text(MavSeverity.CRITICAL, "Auto: Missing Takeoff Cmd")
                 failure = "init failed"
             if failure is not None:
-                self._text(MavSeverity.MAV_SEVERITY_WARNING,
+                self._text(MavSeverity.WARNING,
                            f"Mode change to Auto failed: {failure}")
-                return MavResult.MAV_RESULT_FAILED
+                return MavResult.FAILED
             return ap.start_mission(None)
         # PX4 Commander VEHICLE_CMD_MISSION_START: AUTO.MISSION and arm.
         if not self._px4_mission_valid(now_s):
-            self._text(MavSeverity.MAV_SEVERITY_CRITICAL, "Mission start denied! No valid mission")
-            return MavResult.MAV_RESULT_DENIED
+            self._text(MavSeverity.CRITICAL, "Mission start denied! No valid mission")
+            return MavResult.DENIED
         if not (math.isfinite(first) and -1 <= first < self.mission.stored_count):
-            return MavResult.MAV_RESULT_DENIED
+            return MavResult.DENIED
         was_armed = ap.armed
-        if self._arm(now_s, report=False) is not MavResult.MAV_RESULT_ACCEPTED:
-            return MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+        if self._arm(now_s, report=False) is not MavResult.ACCEPTED:
+            return MavResult.TEMPORARILY_REJECTED
         if not was_armed:
-            self._text(MavSeverity.MAV_SEVERITY_INFO, "Armed by mission start")
+            self._text(MavSeverity.INFO, "Armed by mission start")
         return ap.start_mission(int(first) if first > 0 else None)
 
     def _px4_mission_valid(self, now_s: float) -> bool:
@@ -530,7 +536,7 @@ class VehicleCore:
                 self._out.append(self._mission_current())
             elif isinstance(event, AutoDisarmed):
                 if self.flavour is Flavour.ARDUPILOT:
-                    self._text(MavSeverity.MAV_SEVERITY_INFO, "Disarming motors")
+                    self._text(MavSeverity.INFO, "Disarming motors")
             elif isinstance(event, Landed):
                 pass
 
@@ -545,7 +551,7 @@ class VehicleCore:
             p += [msg.param5, msg.param6, msg.param7]
         after: Any = None
         ap = self.autopilot
-        if cmd == MavCmd.MAV_CMD_COMPONENT_ARM_DISARM:
+        if cmd == MavCmd.COMPONENT_ARM_DISARM:
             forced = math.isfinite(p[1]) and round(p[1]) == _ARM_FORCE_MAGIC  # NaN: not given
             if p[0] >= 0.5:
                 result = self._arm(now_s, forced=forced)
@@ -553,36 +559,36 @@ class VehicleCore:
                 was_armed = ap.armed
                 result = ap.disarm(force=forced)
                 if (was_armed and not ap.armed and self.flavour is Flavour.ARDUPILOT):
-                    self._text(MavSeverity.MAV_SEVERITY_INFO, "Disarming motors")
-        elif cmd == MavCmd.MAV_CMD_NAV_TAKEOFF:
+                    self._text(MavSeverity.INFO, "Disarming motors")
+        elif cmd == MavCmd.NAV_TAKEOFF:
             alt = p[6]
             if self.flavour is Flavour.PX4:  # PX4: param7 is AMSL, NaN means "default"
                 alt = 2.5 if math.isnan(alt) else alt - self.home_geo.alt_msl_m
             result = ap.takeoff(0.0 if math.isnan(alt) else alt)
-        elif cmd == MavCmd.MAV_CMD_MISSION_START:
+        elif cmd == MavCmd.MISSION_START:
             result = self._start_mission(p[0], p[1], now_s)
-        elif cmd == MavCmd.MAV_CMD_DO_SET_MODE:
+        elif cmd == MavCmd.DO_SET_MODE:
             result = self._set_mode_from(int(p[0]), int(p[1]), int(p[2]), packed=False)
-        elif cmd == MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        elif cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             result = ap.set_mode(FlightMode.RTL)
-        elif cmd == MavCmd.MAV_CMD_NAV_LAND:
+        elif cmd == MavCmd.NAV_LAND:
             result = ap.set_mode(FlightMode.LAND)
-        elif cmd == MavCmd.MAV_CMD_DO_SET_MISSION_CURRENT:
+        elif cmd == MavCmd.DO_SET_MISSION_CURRENT:
             ok = self.mission.request_current(int(p[0]))
-            result = MavResult.MAV_RESULT_ACCEPTED if ok else MavResult.MAV_RESULT_DENIED
+            result = MavResult.ACCEPTED if ok else MavResult.DENIED
             self._drain_mission(now_s)
-        elif cmd == MavCmd.MAV_CMD_SET_MESSAGE_INTERVAL:
+        elif cmd == MavCmd.SET_MESSAGE_INTERVAL:
             result = self._on_set_message_interval(round(p[0]), p[1], p[2], now_s)
-        elif cmd == MavCmd.MAV_CMD_REQUEST_MESSAGE:
+        elif cmd == MavCmd.REQUEST_MESSAGE:
             result, after = self._on_request_message(int(p[0]), now_s)
-        elif cmd == MavCmd.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+        elif cmd == MavCmd.REQUEST_AUTOPILOT_CAPABILITIES:
             result, after = self._on_request_message(MsgId.AUTOPILOT_VERSION, now_s)
-        elif cmd == MavCmd.MAV_CMD_GET_HOME_POSITION:
+        elif cmd == MavCmd.GET_HOME_POSITION:
             result, after = self._on_request_message(MsgId.HOME_POSITION, now_s)
             if not self.home_set:
-                result, after = MavResult.MAV_RESULT_FAILED, None  # both: no home yet
+                result, after = MavResult.FAILED, None  # both: no home yet
         else:
-            result = MavResult.MAV_RESULT_UNSUPPORTED
+            result = MavResult.UNSUPPORTED
         self._reply(mavlink2.MAVLink_command_ack_message(cmd, int(result), 0, 0, peer[0], peer[1]),
                     now_s)
         if after is not None:
@@ -590,22 +596,23 @@ class VehicleCore:
         self._drain_flight()
 
     def _set_mode_from(self, base_mode: int, custom: int, sub: int, *, packed: bool) -> MavResult:
-        if not base_mode & MavModeFlag.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return MavResult.MAV_RESULT_UNSUPPORTED  # only custom modes are supported
+        if not base_mode & MavModeFlag.CUSTOM_MODE_ENABLED:
+            return MavResult.UNSUPPORTED  # only custom modes are supported
         if self.flavour is Flavour.PX4 and not packed:
             # DO_SET_MODE for PX4: param2 = main mode, param3 = sub mode (only for AUTO).
             if custom not in Px4MainMode._value2member_map_:
-                return MavResult.MAV_RESULT_DENIED
+                return MavResult.DENIED
             custom = px4_custom_mode(Px4MainMode(custom), sub if custom == Px4MainMode.AUTO else 0)
         mode = mode_from_custom(self.flavour, custom)
         if mode is None:
-            return MavResult.MAV_RESULT_DENIED
+            return MavResult.DENIED
         return self.autopilot.set_mode(mode)
 
     def _on_set_mode_message(self, msg: Any, peer: tuple[int, int], now_s: float) -> None:
         result = self._set_mode_from(int(msg.base_mode), int(msg.custom_mode), 0, packed=True)
         if self.flavour is Flavour.ARDUPILOT:  # ArduPilot acks SET_MODE with COMMAND_ACK(11)
-            self._reply(mavlink2.MAVLink_command_ack_message(11, int(result), 0, 0, *peer), now_s)
+            self._reply(mavlink2.MAVLink_command_ack_message(
+                mavlink2.MAVLINK_MSG_ID_SET_MODE, int(result), 0, 0, *peer), now_s)
 
     def _on_set_message_interval(self, msg_id: int, interval_us: float, param3: float,
                                  now_s: float) -> MavResult:
@@ -613,13 +620,13 @@ class VehicleCore:
         if self.flavour is Flavour.ARDUPILOT:
             # GCS_MAVLINK::handle_command_set_message_interval / set_message_interval.
             if param3 != 0:
-                return MavResult.MAV_RESULT_DENIED
+                return MavResult.DENIED
             if not known:
-                self._text(MavSeverity.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
-                return MavResult.MAV_RESULT_DENIED
+                self._text(MavSeverity.INFO, f"No ap_message for mavlink id ({msg_id})")
+                return MavResult.DENIED
         elif not known or msg_id == MsgId.HEARTBEAT:
             # MavlinkReceiver::set_message_interval: no such stream (or HEARTBEAT) -> FAILED.
-            return MavResult.MAV_RESULT_FAILED
+            return MavResult.FAILED
         mid = MsgId(msg_id)
         if interval_us < 0:
             self._set_rate(mid, 0.0, now_s)
@@ -628,20 +635,20 @@ class VehicleCore:
             self._set_rate(mid, DEFAULT_RATES_HZ[Flavour.PX4].get(mid, 1.0), now_s)
         else:
             self._set_rate(mid, 1e6 / interval_us, now_s)
-        return MavResult.MAV_RESULT_ACCEPTED
+        return MavResult.ACCEPTED
 
     def _on_request_message(self, msg_id: int, now_s: float) -> tuple[MavResult, Any]:
         if msg_id not in MsgId._value2member_map_ or MsgId(msg_id) not in self.supported_messages():
-            return MavResult.MAV_RESULT_DENIED, None
+            return MavResult.DENIED, None
         # Accepted; a message the vehicle cannot build yet (no home, no position) is not sent.
-        return MavResult.MAV_RESULT_ACCEPTED, self._build(MsgId(msg_id), now_s)
+        return MavResult.ACCEPTED, self._build(MsgId(msg_id), now_s)
 
     def _on_request_data_stream(self, msg: Any, now_s: float) -> None:
         if self.flavour is not Flavour.ARDUPILOT:
             return  # PX4 ignores REQUEST_DATA_STREAM
         stream = int(msg.req_stream_id)
         rate = float(msg.req_message_rate) if msg.start_stop else 0.0
-        if stream == MavDataStream.MAV_DATA_STREAM_ALL:
+        if stream == MavDataStream.ALL:
             groups = list(_ARDUPILOT_STREAMS.values())
         elif stream in MavDataStream._value2member_map_ and MavDataStream(stream) in _ARDUPILOT_STREAMS:
             groups = [_ARDUPILOT_STREAMS[MavDataStream(stream)]]
@@ -657,9 +664,9 @@ class VehicleCore:
         """Seq 0 as ArduPilot reads it back: its home, (0, 0, 0) before home is set."""
         h = self.home_geo
         if not self.home_set:
-            return MissionItem(seq=0, frame=int(MavFrame.MAV_FRAME_GLOBAL),
-                               command=int(MavCmd.MAV_CMD_NAV_WAYPOINT))
-        return MissionItem(seq=0, frame=int(MavFrame.MAV_FRAME_GLOBAL), command=int(MavCmd.MAV_CMD_NAV_WAYPOINT),
+            return MissionItem(seq=0, frame=int(MavFrame.GLOBAL),
+                               command=int(MavCmd.NAV_WAYPOINT))
+        return MissionItem(seq=0, frame=int(MavFrame.GLOBAL), command=int(MavCmd.NAV_WAYPOINT),
                            x_int=round(h.lat_deg * 1e7), y_int=round(h.lon_deg * 1e7),
                            z=ap_mission.home_z_m(round(h.alt_msl_m * 100.0)))
 
@@ -685,24 +692,24 @@ class VehicleCore:
 
     def _msg_heartbeat(self, now_s: float) -> Any:
         ap = self.autopilot
-        base = MavModeFlag.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag.MAV_MODE_FLAG_STABILIZE_ENABLED
+        base = MavModeFlag.CUSTOM_MODE_ENABLED | MavModeFlag.STABILIZE_ENABLED
         if ap.mode in (FlightMode.AUTO, FlightMode.GUIDED, FlightMode.RTL, FlightMode.LAND,
                        FlightMode.LOITER, FlightMode.TAKEOFF):
-            base |= MavModeFlag.MAV_MODE_FLAG_GUIDED_ENABLED
+            base |= MavModeFlag.GUIDED_ENABLED
         if ap.mode is FlightMode.AUTO:
-            base |= MavModeFlag.MAV_MODE_FLAG_AUTO_ENABLED
+            base |= MavModeFlag.AUTO_ENABLED
         if ap.armed:
-            base |= MavModeFlag.MAV_MODE_FLAG_SAFETY_ARMED
+            base |= MavModeFlag.SAFETY_ARMED
         if self._booting(now_s):
-            state = MavState.MAV_STATE_BOOT
+            state = MavState.BOOT
         elif self.flavour is Flavour.PX4 and not self._reached("prearm_ok_s", now_s):
-            state = MavState.MAV_STATE_UNINIT  # PX4 SITL: 0 until its checks first pass
+            state = MavState.UNINIT  # PX4 SITL: 0 until its checks first pass
         else:
-            state = MavState.MAV_STATE_ACTIVE if ap.armed else MavState.MAV_STATE_STANDBY
-        autopilot = (MavAutopilot.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavour is Flavour.ARDUPILOT
-                     else MavAutopilot.MAV_AUTOPILOT_PX4)
+            state = MavState.ACTIVE if ap.armed else MavState.STANDBY
+        autopilot = (MavAutopilot.ARDUPILOTMEGA if self.flavour is Flavour.ARDUPILOT
+                     else MavAutopilot.PX4)
         return mavlink2.MAVLink_heartbeat_message(
-            MavType.MAV_TYPE_QUADROTOR, autopilot, int(base), custom_mode_of(self.flavour, ap.mode),
+            MavType.QUADROTOR, autopilot, int(base), custom_mode_of(self.flavour, ap.mode),
             int(state), 3)
 
     def _msg_global_position_int(self, now_s: float) -> Any:
@@ -731,13 +738,13 @@ class VehicleCore:
         cog = round(math.degrees(math.atan2(vel[0], vel[1])) % 360 * 100) if ground > 0.2 else 65535
         if not self._reached("gps_fix_s", now_s):
             # ArduPilot SITL: NO_GPS until its GPS is detected; PX4: no fix.
-            fix = (GpsFixType.GPS_FIX_TYPE_NO_GPS if self.flavour is Flavour.ARDUPILOT
-                   else GpsFixType.GPS_FIX_TYPE_NO_FIX)
+            fix = (GpsFixType.NO_GPS if self.flavour is Flavour.ARDUPILOT
+                   else GpsFixType.NO_FIX)
             return mavlink2.MAVLink_gps_raw_int_message(
                 self._time_usec, int(fix), 0, 0, 0, 65535, 65535, 0,
                 65535, 0, 0, 0, 0, 0, 0, 0)
         return mavlink2.MAVLink_gps_raw_int_message(
-            self._time_usec, int(GpsFixType.GPS_FIX_TYPE_3D_FIX), round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
+            self._time_usec, int(GpsFixType.TYPE_3D_FIX), round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
             round(pos.alt_msl_m * 1000), eph, epv, min(65534, round(ground * 100)), cog, 14,
             round(pos.alt_msl_m * 1000), h_acc_mm, v_acc_mm,
             round(self.cfg.vel_sigma_m_s * 1000), 0, 0)
@@ -748,26 +755,26 @@ class VehicleCore:
         voltage_mv = round(16800 - 2800 * used)
         current_ca = 1500 if self.autopilot.armed else 50
         S = MavSysStatusSensor
-        sensors = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | S.MAV_SYS_STATUS_SENSOR_3D_MAG | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                   | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                   | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                   | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                   | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                   | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | S.MAV_SYS_STATUS_AHRS)
+        sensors = (S.SENSOR_3D_GYRO | S.SENSOR_3D_ACCEL
+                   | S.SENSOR_3D_MAG | S.SENSOR_ABSOLUTE_PRESSURE
+                   | S.SENSOR_GPS | S.SENSOR_ANGULAR_RATE_CONTROL
+                   | S.SENSOR_ATTITUDE_STABILIZATION
+                   | S.SENSOR_YAW_POSITION | S.SENSOR_Z_ALTITUDE_CONTROL
+                   | S.SENSOR_XY_POSITION_CONTROL
+                   | S.SENSOR_MOTOR_OUTPUTS | S.AHRS)
         health = sensors
         if not self._reached("gps_fix_s", now_s):
-            health &= ~S.MAV_SYS_STATUS_SENSOR_GPS
+            health &= ~S.SENSOR_GPS
         if not self._reached("position_s", now_s):
-            health &= ~S.MAV_SYS_STATUS_AHRS
+            health &= ~S.AHRS
         if self.flavour is Flavour.ARDUPILOT:
             # GCS_MAVLINK::send_sys_status: the pre-arm bit is present and enabled, healthy once
             # the pre-arm checks pass.
-            sensors |= S.MAV_SYS_STATUS_PREARM_CHECK
+            sensors |= S.PREARM_CHECK
             if self._prearm_ok(now_s):
-                health |= S.MAV_SYS_STATUS_PREARM_CHECK
+                health |= S.PREARM_CHECK
         elif self._prearm_ok(now_s):
-            health |= S.MAV_SYS_STATUS_PREARM_CHECK  # PX4 sets it in health only
+            health |= S.PREARM_CHECK  # PX4 sets it in health only
         return mavlink2.MAVLink_sys_status_message(
             int(sensors), int(sensors), int(health), 250, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0,
             0, 0, 0)
@@ -778,14 +785,15 @@ class VehicleCore:
     def _msg_extended_sys_state(self, now_s: float) -> Any:
         ap = self.autopilot
         if ap.landed:
-            landed_state = 1  # MAV_LANDED_STATE_ON_GROUND
+            landed_state = MavLandedState.ON_GROUND
         elif ap.vel_enu_m_s[2] > 0.3 and ap.alt_rel_m < 5:
-            landed_state = 3  # TAKEOFF
+            landed_state = MavLandedState.TAKEOFF
         elif ap.vel_enu_m_s[2] < -0.3 and ap.mode in (FlightMode.LAND, FlightMode.RTL):
-            landed_state = 4  # LANDING
+            landed_state = MavLandedState.LANDING
         else:
-            landed_state = 2  # IN_AIR
-        return mavlink2.MAVLink_extended_sys_state_message(0, landed_state)
+            landed_state = MavLandedState.IN_AIR
+        return mavlink2.MAVLink_extended_sys_state_message(int(MavVtolState.UNDEFINED),
+                                                           int(landed_state))
 
     def _msg_home_position(self, now_s: float) -> Any:
         if not self._reached("home_s", now_s):
@@ -796,7 +804,8 @@ class VehicleCore:
             0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._time_usec)
 
     def _msg_autopilot_version(self, now_s: float) -> Any:
-        caps = (1 | 4 | 8 | 8192)  # MISSION_FLOAT | MISSION_INT | COMMAND_INT | MAVLINK2
+        P = MavProtocolCapability
+        caps = P.MISSION_FLOAT | P.MISSION_INT | P.COMMAND_INT | P.MAVLINK2
         if self.flavour is Flavour.ARDUPILOT:
             version = (4 << 24) | (5 << 16) | (7 << 8) | 255  # 4.5.7 official
             vendor, product = 0x1209, 0x5740
@@ -804,7 +813,7 @@ class VehicleCore:
             version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
             vendor, product = 0x26AC, 0x0011
         return mavlink2.MAVLink_autopilot_version_message(
-            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, vendor, product,
+            int(caps), version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, vendor, product,
             0x5349_544C_0000 + self.system_id, [0] * 18)
 
     def _msg_odometry(self, now_s: float) -> Any:
@@ -832,16 +841,19 @@ class VehicleCore:
         yaw = math.radians(self.autopilot.heading_deg)
         q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         return mavlink2.MAVLink_odometry_message(
-            self._time_usec, 1, 12, n - hn, e - he, -(u - hu), q,
+            self._time_usec, int(MavFrame.LOCAL_NED), int(MavFrame.BODY_FRD),
+            n - hn, e - he, -(u - hu), q,
             vel[1], vel[0], -vel[2], 0.0, 0.0, 0.0,
             [float(x) for x in pose[iu]], [float(x) for x in vcov[iu]], 0,
-            int(MavEstimatorType.MAV_ESTIMATOR_TYPE_AUTOPILOT), 100)
+            int(MavEstimatorType.AUTOPILOT), 100)
 
     def _msg_estimator_status(self, now_s: float) -> Any:
         est = self.estimator
-        flags = 1 | 2 | 4 | 8 | 16 | 32 | 256 | 512
+        E = EstimatorStatusFlags
+        flags = (E.ATTITUDE | E.VELOCITY_HORIZ | E.VELOCITY_VERT | E.POS_HORIZ_REL
+                 | E.POS_HORIZ_ABS | E.POS_VERT_ABS | E.PRED_POS_HORIZ_REL | E.PRED_POS_HORIZ_ABS)
         return mavlink2.MAVLink_estimator_status_message(
-            self._time_usec, flags, 0.1, 0.1, 0.1, 0.05, 0.0, 0.0,
+            self._time_usec, int(flags), 0.1, 0.1, 0.1, 0.05, 0.0, 0.0,
             est.sigma_h_drms_m, est.sigma_v_m)
 
     def _msg_ekf_status_report(self, now_s: float) -> Any:
@@ -849,15 +861,15 @@ class VehicleCore:
         r = self._ekf_rng.uniform(0.02, 0.25, size=4)
         F = EkfStatusFlags
         if not self._reached("imu_ok_s", now_s):
-            flags = F.EKF_UNINITIALIZED
+            flags = F.UNINITIALIZED
         elif not self._reached("ekf_gps_s", now_s):
             # Aligned, not using GPS: constant-position mode (167 in ardupilot-boot).
-            flags = (F.EKF_ATTITUDE | F.EKF_VELOCITY_HORIZ | F.EKF_VELOCITY_VERT
-                     | F.EKF_POS_VERT_ABS | F.EKF_CONST_POS_MODE)
+            flags = (F.ATTITUDE | F.VELOCITY_HORIZ | F.VELOCITY_VERT
+                     | F.POS_VERT_ABS | F.CONST_POS_MODE)
         else:  # using GPS (831 in ardupilot-boot)
-            flags = (F.EKF_ATTITUDE | F.EKF_VELOCITY_HORIZ | F.EKF_VELOCITY_VERT
-                     | F.EKF_POS_HORIZ_REL | F.EKF_POS_HORIZ_ABS | F.EKF_POS_VERT_ABS
-                     | F.EKF_PRED_POS_HORIZ_REL | F.EKF_PRED_POS_HORIZ_ABS)
+            flags = (F.ATTITUDE | F.VELOCITY_HORIZ | F.VELOCITY_VERT
+                     | F.POS_HORIZ_REL | F.POS_HORIZ_ABS | F.POS_VERT_ABS
+                     | F.PRED_POS_HORIZ_REL | F.PRED_POS_HORIZ_ABS)
         return mavlink2.MAVLink_ekf_status_report_message(
             int(flags), float(r[0]), float(r[1]), float(r[2]), float(r[3]), 0.0, 0.0)
 
@@ -870,7 +882,7 @@ class VehicleCore:
         cov[:3, :3] = c[np.ix_(perm, perm)]
         cov[3:, 3:] = np.eye(3) * self.cfg.vel_sigma_m_s ** 2
         return mavlink2.MAVLink_global_position_int_cov_message(
-            self._time_usec, int(MavEstimatorType.MAV_ESTIMATOR_TYPE_GPS_INS),
+            self._time_usec, int(MavEstimatorType.GPS_INS),
             round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7), round(pos.alt_msl_m * 1000),
             round(rel * 1000), vel[1], vel[0], -vel[2], [float(x) for x in cov.ravel()])
 

@@ -54,7 +54,7 @@ def chaos_fleet(seed: int):
     cfg = default_fleet(N, base_port=harness.free_udp_base(N), boot_time_s=0.5, spacing_m=15.0,
                         seed=seed, item_timeout_s=0.8,
                         faults=VehicleFaults(uplink=CHAOS, downlink=CHAOS))
-    special = {REFUSER: {"mission_reject": MavMissionResult.MAV_MISSION_DENIED},
+    special = {REFUSER: {"mission_reject": MavMissionResult.DENIED},
                SLOW: {"response_delay_s": 0.4}}
     vehicles = []
     for v in cfg.vehicles:
@@ -182,7 +182,7 @@ def test_chaos_fleet_ends_with_the_missions_of_the_last_logged_decision(tmp_path
     assert REFUSER in failed_vehicles
     assert set(failed_vehicles) <= {REFUSER, *silent}, failed_events  # no live vehicle gave up
     refused = [u for u in task_uploads if u["sysid"] == REFUSER]
-    denied = int(MavMissionResult.MAV_MISSION_DENIED)
+    denied = int(MavMissionResult.DENIED)
     assert refused and all(u["mav_mission_result"] == denied and u["attempts"] == 1
                            for u in refused), refused
     assert failed_vehicles.count(REFUSER) == len(refused)  # one refusal, one failure, no retry

@@ -64,7 +64,7 @@ def test_a_refusing_vehicle_is_reported_and_a_slow_one_delays_no_other(tmp_path:
     # 6 vehicles on a 20 m grid: (-20,-20) (0,-20) (20,-20) / (-20,0) (0,0) (20,0).
     # Tasks just beyond vehicles 1..4; 5 and 6 start idle.
     cfg = default_fleet(6, base_port=harness.free_udp_base(6), spacing_m=20.0, boot_time_s=0.0)
-    faults = {1: VehicleFaults(mission_reject=MavMissionResult.MAV_MISSION_DENIED),
+    faults = {1: VehicleFaults(mission_reject=MavMissionResult.DENIED),
               2: VehicleFaults(response_delay_s=0.35)}
     cfg = dataclasses.replace(cfg, vehicles=tuple(
         dataclasses.replace(v, faults=faults.get(v.system_id, v.faults)) for v in cfg.vehicles))

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from sitl_mock import DEFAULT_HOME, Flavour, Fleet, FlightMode, LocalFrame, default_fleet
-from sitl_mock.constants import MissionState
+from sitl_mock.mavlink_vocab import MissionState
 
 pytestmark = pytest.mark.integration
 
@@ -138,7 +138,7 @@ def test_mavsdk_px4_clear_and_mission_progress_in_flight():
                     if progress.current == progress.total:
                         break
                 truth = fleet.vehicle(1).truth()
-                assert truth.mission_state is MissionState.MISSION_STATE_COMPLETE
+                assert truth.mission_state is MissionState.COMPLETE
                 assert truth.mode is FlightMode.LOITER  # PX4 holds after the last item
                 assert math.dist(truth.enu_m, (30.0, 20.0, 12.0)) < 1.6  # last waypoint
                 await mission.clear_mission()

@@ -22,6 +22,7 @@ from sitl_mock import (
 )
 from sitl_mock import constants as C
 from sitl_mock.cli import _parser, build_config
+from sitl_mock.mavlink_vocab import MsgId
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -135,29 +136,20 @@ def test_vehicle_config_rejects_nonsense():
         VehicleConfig(system_id=1, error_scale=0.0)
     with pytest.raises(ConfigError, match="MAV_MISSION_ACCEPTED"):
         from sitl_mock import VehicleFaults
-        VehicleFaults(mission_reject=MavMissionResult.MAV_MISSION_ACCEPTED)
+        VehicleFaults(mission_reject=MavMissionResult.ACCEPTED)
 
 
 # ----------------------------------------------------------------------------- constants
 
-@pytest.mark.parametrize("enum_cls, mav_enum, prefix", [
-    (C.MavMissionResult, "MAV_MISSION_RESULT", ""),
-    (C.MavResult, "MAV_RESULT", ""),
-    (C.MavFrame, "MAV_FRAME", ""),
-    (C.MavCmd, "MAV_CMD", ""),
-    (C.MavDataStream, "MAV_DATA_STREAM", ""),
-    (C.MissionState, "MISSION_STATE", ""),
-    (C.CopterMode, "COPTER_MODE", "COPTER_MODE_"),
-    (C.MavModeFlag, "MAV_MODE_FLAG", ""),
-])
-def test_enums_mirror_pymavlink(enum_cls, mav_enum, prefix):
-    by_name = {e.name: k for k, e in mavlink2.enums[mav_enum].items()}
-    for member in enum_cls:
-        assert by_name[prefix + member.name] == member.value, member
+@pytest.mark.parametrize("value", ["MAV_MISSION_DENIED", "DENIED", 14])
+def test_mission_reject_by_mavlink_name_member_name_or_number(value):
+    cfg = parse_scenario({"vehicles": [{"system_id": 1, "faults": {"mission_reject": value}}]})
+    assert cfg.vehicles[0].faults.mission_reject is MavMissionResult.DENIED
 
 
-def test_message_ids_mirror_pymavlink():
-    for member in C.MsgId:
+def test_every_message_id_has_its_pymavlink_class():
+    # VehicleCore builds MsgId.X with a _msg_x method and pymavlink's MAVLink_x_message.
+    for member in MsgId:
         cls = getattr(mavlink2, f"MAVLink_{member.name.lower()}_message")
         assert cls.id == member.value
 

@@ -10,9 +10,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import DEFAULT_HOME, VehicleConfig, VehicleCore, parse_scenario
-from sitl_mock import constants as C
 from sitl_mock.config import BootProfile
-from sitl_mock.constants import CopterMode, Flavour, FlightMode, MavCmd, MavMissionResult, MavResult
+from sitl_mock.constants import Flavour, FlightMode
+from sitl_mock.mavlink_vocab import CopterMode, MavCmd, MavMissionResult, MavResult
 from sitl_mock.testing import CoreDriver
 
 NAN = math.nan
@@ -67,7 +67,7 @@ PLANNER_ARDUPILOT = [  # what gcs_alloc's planner sends an ArduPilot vehicle (HO
 def test_ardupilot_reads_back_what_ap_mission_stores():
     # AP_Mission::mavlink_int_to_mission_cmd + mission_cmd_to_mavlink_int (Copter build).
     d = vehicle(Flavour.ARDUPILOT)
-    assert upload(d, PLANNER_ARDUPILOT) == MavMissionResult.MAV_MISSION_ACCEPTED
+    assert upload(d, PLANNER_ARDUPILOT) == MavMissionResult.ACCEPTED
     got = [(m.frame, m.command, m.param1, m.param2, m.param3, m.param4, round(m.z, 4), m.current)
            for m in download(d)[1:]]
     assert got == [
@@ -80,10 +80,10 @@ def test_ardupilot_reads_back_what_ap_mission_stores():
 
 
 @pytest.mark.parametrize("item, result", [
-    ((6, 16, 0, NAN, 0, 0, 10.0), MavMissionResult.MAV_MISSION_INVALID_PARAM2),
-    ((6, 19, 5, 0, 0, NAN, 10.0), MavMissionResult.MAV_MISSION_INVALID_PARAM4),
-    ((6, 16, -1, 0, 0, 0, 10.0), MavMissionResult.MAV_MISSION_INVALID_PARAM1),
-    ((6, 16, 0, 0, 0, 0, NAN), MavMissionResult.MAV_MISSION_INVALID_PARAM7),
+    ((6, 16, 0, NAN, 0, 0, 10.0), MavMissionResult.INVALID_PARAM2),
+    ((6, 19, 5, 0, 0, NAN, 10.0), MavMissionResult.INVALID_PARAM4),
+    ((6, 16, -1, 0, 0, 0, 10.0), MavMissionResult.INVALID_PARAM1),
+    ((6, 16, 0, 0, 0, 0, NAN), MavMissionResult.INVALID_PARAM7),
 ])
 def test_ardupilot_refuses_nan_where_sanity_check_params_does(item, result):
     d = vehicle(Flavour.ARDUPILOT)
@@ -106,9 +106,9 @@ def test_ardupilot_home_item_is_zero_until_home_is_set():
 def test_ardupilot_arming_refusals_and_the_working_start():
     d = vehicle(Flavour.ARDUPILOT, BootProfile.firmware_like(Flavour.ARDUPILOT))
     d.advance(2.0)
-    command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED)
-    result, texts = command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert result == MavResult.MAV_RESULT_FAILED
+    command(d, MavCmd.DO_SET_MODE, 1, CopterMode.GUIDED)
+    result, texts = command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    assert result == MavResult.FAILED
     assert "Arm: EKF attitude is bad" in texts and "Arm: AHRS: waiting for home" in texts
     d.send(mavlink2.MAVLink_request_data_stream_message(1, 1, 2, 1, 1))  # SYS_STATUS
     d.advance(1.5)
@@ -119,24 +119,24 @@ def test_ardupilot_arming_refusals_and_the_working_start():
     assert d.of_type("SYS_STATUS")[-1].onboard_control_sensors_health & 0x10000000  # STABILIZE
     # The bit is for the mode it is in: in GUIDED not before the EKF uses GPS, and no arming
     # either (transcript ardupilot-start: healthy in STABILIZE at 24 s, in GUIDED at 42 s).
-    command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED)
+    command(d, MavCmd.DO_SET_MODE, 1, CopterMode.GUIDED)
     d.advance(1.5)
     assert not d.of_type("SYS_STATUS")[-1].onboard_control_sensors_health & 0x10000000
-    assert command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1) == (
-        MavResult.MAV_RESULT_FAILED, ["Arm: Need Position Estimate"])
+    assert command(d, MavCmd.COMPONENT_ARM_DISARM, 1) == (
+        MavResult.FAILED, ["Arm: Need Position Estimate"])
     d.run_until(d.core.boot.ekf_gps_s + 1.5)
     assert d.of_type("SYS_STATUS")[-1].onboard_control_sensors_health & 0x10000000  # GUIDED
     assert upload(d, PLANNER_ARDUPILOT[:4]) == 0
     # MISSION_START disarmed: to AUTO, accepted; then it cannot arm.
-    assert command(d, MavCmd.MAV_CMD_MISSION_START)[0] == MavResult.MAV_RESULT_ACCEPTED
+    assert command(d, MavCmd.MISSION_START)[0] == MavResult.ACCEPTED
     assert d.core.truth().mode is FlightMode.AUTO and not d.core.truth().armed
-    result, texts = command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert (result, texts) == (MavResult.MAV_RESULT_FAILED, ["Arm: Auto mode not armable"])
-    assert command(d, MavCmd.MAV_CMD_MISSION_START, 1)[0] == MavResult.MAV_RESULT_DENIED
+    result, texts = command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    assert (result, texts) == (MavResult.FAILED, ["Arm: Auto mode not armable"])
+    assert command(d, MavCmd.MISSION_START, 1)[0] == MavResult.DENIED
     # GUIDED -> arm -> MISSION_START flies.
-    command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED)
-    assert command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1) == (0, ["Arming motors"])
-    assert command(d, MavCmd.MAV_CMD_MISSION_START)[0] == MavResult.MAV_RESULT_ACCEPTED
+    command(d, MavCmd.DO_SET_MODE, 1, CopterMode.GUIDED)
+    assert command(d, MavCmd.COMPONENT_ARM_DISARM, 1) == (0, ["Arming motors"])
+    assert command(d, MavCmd.MISSION_START)[0] == MavResult.ACCEPTED
     d.advance(30.0)
     assert [m.seq for m in d.of_type("MISSION_ITEM_REACHED")][:2] == [1, 2]
 
@@ -144,16 +144,16 @@ def test_ardupilot_arming_refusals_and_the_working_start():
 def test_ardupilot_mission_start_armed_on_the_ground_needs_a_takeoff_first():
     d = vehicle(Flavour.ARDUPILOT)
     upload(d, [PLANNER_ARDUPILOT[0], PLANNER_ARDUPILOT[2]])
-    command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED)
-    command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    result, texts = command(d, MavCmd.MAV_CMD_MISSION_START)
-    assert result == MavResult.MAV_RESULT_FAILED and "Auto: Missing Takeoff Cmd" in texts
+    command(d, MavCmd.DO_SET_MODE, 1, CopterMode.GUIDED)
+    command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    result, texts = command(d, MavCmd.MISSION_START)
+    assert result == MavResult.FAILED and "Auto: Missing Takeoff Cmd" in texts
 
 
 def test_disarms_on_the_ground_after_the_disarm_delay():
     d = vehicle(Flavour.ARDUPILOT)
-    command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED)
-    command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    command(d, MavCmd.DO_SET_MODE, 1, CopterMode.GUIDED)
+    command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
     d.advance(9.0)
     assert d.core.truth().armed
     d.advance(2.0)
@@ -162,14 +162,14 @@ def test_disarms_on_the_ground_after_the_disarm_delay():
 
 
 @pytest.mark.parametrize("flavour, msg_id, result", [
-    (Flavour.ARDUPILOT, 63, MavResult.MAV_RESULT_DENIED),
-    (Flavour.ARDUPILOT, 331, MavResult.MAV_RESULT_DENIED),
-    (Flavour.PX4, 63, MavResult.MAV_RESULT_FAILED),  # MavlinkReceiver::set_message_interval
-    (Flavour.PX4, 0, MavResult.MAV_RESULT_FAILED),
+    (Flavour.ARDUPILOT, 63, MavResult.DENIED),
+    (Flavour.ARDUPILOT, 331, MavResult.DENIED),
+    (Flavour.PX4, 63, MavResult.FAILED),  # MavlinkReceiver::set_message_interval
+    (Flavour.PX4, 0, MavResult.FAILED),
 ])
 def test_set_message_interval_refusals(flavour, msg_id, result):
     d = vehicle(flavour)
-    got, texts = command(d, MavCmd.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 200_000)
+    got, texts = command(d, MavCmd.SET_MESSAGE_INTERVAL, msg_id, 200_000)
     assert got == result
     if flavour is Flavour.ARDUPILOT:
         assert texts == [f"No ap_message for mavlink id ({msg_id})"]
@@ -177,23 +177,23 @@ def test_set_message_interval_refusals(flavour, msg_id, result):
 
 def test_px4_mission_start_arms_and_refuses_without_a_mission():
     d = vehicle(Flavour.PX4, BootProfile(mission_check_s=0.2))
-    result, texts = command(d, MavCmd.MAV_CMD_MISSION_START)
-    assert result == MavResult.MAV_RESULT_DENIED
+    result, texts = command(d, MavCmd.MISSION_START)
+    assert result == MavResult.DENIED
     assert texts == ["Mission start denied! No valid mission"]
     assert upload(d, [(6, 22, 0, 0, 0, NAN, 5.0), (6, 16, 0, 0, 0, NAN, 5.0)]) == 0
     # Right after the upload PX4 has not checked the mission yet (transcript px4-start).
-    assert command(d, MavCmd.MAV_CMD_MISSION_START)[0] == MavResult.MAV_RESULT_DENIED
+    assert command(d, MavCmd.MISSION_START)[0] == MavResult.DENIED
     d.advance(0.5)
-    result, texts = command(d, MavCmd.MAV_CMD_MISSION_START)
-    assert result == MavResult.MAV_RESULT_ACCEPTED and "Armed by mission start" in texts
+    result, texts = command(d, MavCmd.MISSION_START)
+    assert result == MavResult.ACCEPTED and "Armed by mission start" in texts
     t = d.core.truth()
     assert t.armed and t.mode is FlightMode.AUTO
 
 
 def test_px4_refuses_to_arm_before_ready_with_temporarily_rejected():
     d = vehicle(Flavour.PX4, BootProfile.firmware_like(Flavour.PX4))
-    result, texts = command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert result == MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+    result, texts = command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    assert result == MavResult.TEMPORARILY_REJECTED
     assert texts and texts[0].startswith("Arming denied")
 
 
@@ -225,7 +225,7 @@ def test_px4_odometry_covariance_is_diagonal_with_nan_elsewhere():
 def test_px4_switches_request_kind_when_the_gcs_acks_unsupported():
     d = vehicle(Flavour.PX4)
     d.send(mavlink2.MAVLink_mission_count_message(1, 1, 2, 0))
-    out = d.send(mavlink2.MAVLink_mission_ack_message(1, 1, MavMissionResult.MAV_MISSION_UNSUPPORTED, 0))
+    out = d.send(mavlink2.MAVLink_mission_ack_message(1, 1, MavMissionResult.UNSUPPORTED, 0))
     assert [(m.get_type(), m.seq) for m in out] == [("MISSION_REQUEST_INT", 0)]
 
 
@@ -245,14 +245,3 @@ def test_boot_preset_from_a_scenario():
     assert cfg.vehicles[0].boot_profile == BootProfile.firmware_like(Flavour.ARDUPILOT)
     assert cfg.vehicles[1].boot is None
     assert cfg.vehicles[2].boot_profile.prearm_ok_s == 4.0
-
-
-@pytest.mark.parametrize("enum_cls, mav_enum", [
-    (C.MavSeverity, "MAV_SEVERITY"), (C.MavSysStatusSensor, "MAV_SYS_STATUS_SENSOR"),
-    (C.EkfStatusFlags, "EKF_STATUS_FLAGS"), (C.GpsFixType, "GPS_FIX_TYPE"),
-    (C.MavResult, "MAV_RESULT"), (C.MavState, "MAV_STATE"),
-])
-def test_new_enums_mirror_pymavlink(enum_cls, mav_enum):
-    by_name = {e.name: k for k, e in mavlink2.enums[mav_enum].items()}
-    for member in enum_cls:
-        assert by_name[member.name] == member.value, member

@@ -7,7 +7,8 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl_mock.constants import Flavour, MavFrame, MavMissionResult
+from sitl_mock.constants import Flavour
+from sitl_mock.mavlink_vocab import MavFrame, MavMissionResult
 from sitl_mock.mission import (
     CurrentItemSet,
     MissionCleared,
@@ -116,7 +117,7 @@ def test_lost_item_is_requested_again_after_the_item_timeout():
     m.receive_message(item_int(0), 0.3)
     assert out_types(m) == [("MISSION_REQUEST_INT", 1)]
     m.receive_message(item_int(1), 0.31)
-    assert out_types(m) == [("MISSION_ACK", R.MAV_MISSION_ACCEPTED)]
+    assert out_types(m) == [("MISSION_ACK", R.ACCEPTED)]
 
 
 def test_upload_gives_up_after_retries_with_operation_cancelled():
@@ -130,12 +131,12 @@ def test_upload_gives_up_after_retries_with_operation_cancelled():
         m.handle_timer(t)
         out = out_types(m)
         requests += sum(1 for k, _ in out if k in ("MISSION_REQUEST", "MISSION_REQUEST_INT"))
-        if ("MISSION_ACK", R.MAV_MISSION_OPERATION_CANCELLED) in out:
+        if ("MISSION_ACK", R.OPERATION_CANCELLED) in out:
             break
     assert requests == 2
     assert t == pytest.approx(0.75)
     assert not m.uploading
-    assert events(m) == [MissionUploadFailed(result=R.MAV_MISSION_OPERATION_CANCELLED)]
+    assert events(m) == [MissionUploadFailed(result=R.OPERATION_CANCELLED)]
 
 
 def test_out_of_sequence_item_is_ignored_and_the_expected_one_rerequested():
@@ -164,14 +165,14 @@ def test_lost_final_ack_is_sent_again_when_the_last_item_is_resent():
 def test_more_items_than_capacity_is_no_space():
     m = make(capacity=3)
     m.receive_message(count(4), 0.0)
-    assert out_types(m) == [("MISSION_ACK", R.MAV_MISSION_NO_SPACE)]
+    assert out_types(m) == [("MISSION_ACK", R.NO_SPACE)]
     assert not m.uploading
 
 
 def test_ardupilot_refuses_uploads_with_no_space_while_booting_px4_does_not():
     ap = make(Flavour.ARDUPILOT, booting_until_s=2.0)
     ap.receive_message(count(2), 1.0)
-    assert out_types(ap) == [("MISSION_ACK", R.MAV_MISSION_NO_SPACE)]
+    assert out_types(ap) == [("MISSION_ACK", R.NO_SPACE)]
     ap.receive_message(count(2), 2.5)
     assert out_types(ap) == [("MISSION_REQUEST", 0)]
     px4 = make(Flavour.PX4, booting_until_s=2.0)
@@ -180,9 +181,9 @@ def test_ardupilot_refuses_uploads_with_no_space_while_booting_px4_does_not():
 
 
 @pytest.mark.parametrize("frame, command, result", [
-    (MavFrame.MAV_FRAME_LOCAL_NED, 16, R.MAV_MISSION_UNSUPPORTED_FRAME),
-    (MavFrame.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, 16, R.MAV_MISSION_UNSUPPORTED_FRAME),
-    (6, 31000, R.MAV_MISSION_UNSUPPORTED),  # MAV_CMD_WAYPOINT_USER_1
+    (MavFrame.LOCAL_NED, 16, R.UNSUPPORTED_FRAME),
+    (MavFrame.GLOBAL_TERRAIN_ALT_INT, 16, R.UNSUPPORTED_FRAME),
+    (6, 31000, R.UNSUPPORTED),  # MAV_CMD_WAYPOINT_USER_1
 ])
 def test_unsupported_frame_or_command_ends_the_upload_with_an_error_ack(frame, command, result):
     m = make()
@@ -199,9 +200,9 @@ def test_fence_and_rally_are_unsupported(mission_type):
     m.receive_message(count(2, mission_type=mission_type), 0.0)
     out = m.messages_to_send()
     assert [(o.get_type(), o.type, o.mission_type) for o in out] == [
-        ("MISSION_ACK", R.MAV_MISSION_UNSUPPORTED, mission_type)]
+        ("MISSION_ACK", R.UNSUPPORTED, mission_type)]
     m.receive_message(gcs(mavlink2.MAVLink_mission_request_list_message(SYSID, 1, mission_type)), 0)
-    assert out_types(m) == [("MISSION_ACK", R.MAV_MISSION_UNSUPPORTED)]
+    assert out_types(m) == [("MISSION_ACK", R.UNSUPPORTED)]
 
 
 def test_px4_download_returns_items_unchanged_with_int_and_legacy_requests():
@@ -234,7 +235,7 @@ def test_ardupilot_reads_back_home_at_seq0_plain_frames_and_rounded_altitude():
         got += m.messages_to_send()
     home, first, second = got
     assert (home.frame, home.x, home.y, home.z) == (0, HOME.x_int, HOME.y_int, HOME.z)
-    assert first.frame == MavFrame.MAV_FRAME_GLOBAL_RELATIVE_ALT  # uploaded as 6, read back as 3
+    assert first.frame == MavFrame.GLOBAL_RELATIVE_ALT  # uploaded as 6, read back as 3
     assert first.z == pytest.approx(11.12, abs=1e-6)  # stored in centimetres
     assert second.frame == 3
 
@@ -243,7 +244,7 @@ def test_download_of_a_seq_beyond_the_count_is_invalid_sequence():
     m = make()
     upload(m, 1)
     m.receive_message(gcs(mavlink2.MAVLink_mission_request_int_message(SYSID, 1, 5, 0)), 1.0)
-    assert out_types(m) == [("MISSION_ACK", R.MAV_MISSION_INVALID_SEQUENCE)]
+    assert out_types(m) == [("MISSION_ACK", R.INVALID_SEQUENCE)]
 
 
 def test_empty_ardupilot_mission_still_reads_back_home():
@@ -286,10 +287,10 @@ def test_set_current_moves_the_current_item_and_ignores_invalid_seq():
 
 
 def test_reject_fault_answers_count_with_the_chosen_result():
-    m = make(reject_result=R.MAV_MISSION_DENIED)
+    m = make(reject_result=R.DENIED)
     m.receive_message(count(2), 0.0)
-    assert out_types(m) == [("MISSION_ACK", R.MAV_MISSION_DENIED)]
-    assert events(m) == [MissionUploadFailed(result=R.MAV_MISSION_DENIED)]
+    assert out_types(m) == [("MISSION_ACK", R.DENIED)]
+    assert events(m) == [MissionUploadFailed(result=R.DENIED)]
 
 
 def test_px4_upload_is_atomic_ardupilot_is_not():
@@ -302,7 +303,7 @@ def test_px4_upload_is_atomic_ardupilot_is_not():
         m.receive_message(item_int(1, z=50.0), 1.0)
         m.messages_to_send()
         m.handle_timer(5.0)  # item 2 never comes: the upload fails
-        assert out_types(m) == [("MISSION_ACK", R.MAV_MISSION_OPERATION_CANCELLED)]
+        assert out_types(m) == [("MISSION_ACK", R.OPERATION_CANCELLED)]
         assert m.stored_item(1).z == expected_seq1_z, flavour
 
 
@@ -312,7 +313,7 @@ def test_second_gcs_is_denied_while_an_upload_is_in_progress():
     m.messages_to_send()
     other = GcsCodec(system_id=254, component_id=190)
     m.receive_message(other(mavlink2.MAVLink_mission_count_message(SYSID, 1, 2, 0)), 0.01)
-    assert out_types(m) == [("MISSION_ACK", R.MAV_MISSION_DENIED)]
+    assert out_types(m) == [("MISSION_ACK", R.DENIED)]
     assert m.uploading
 
 

@@ -10,18 +10,14 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import DEFAULT_HOME, LocalFrame, VehicleConfig, VehicleCore, VehicleFaults
-from sitl_mock.constants import (
+from sitl_mock.constants import Flavour, FlightMode, Px4AutoSubMode, Px4MainMode, px4_custom_mode
+from sitl_mock.mavlink_vocab import (
     CopterMode,
-    Flavour,
-    FlightMode,
     MavCmd,
     MavMissionResult,
     MavResult,
     MissionState,
     MsgId,
-    Px4AutoSubMode,
-    Px4MainMode,
-    px4_custom_mode,
 )
 from sitl_mock.testing import CoreDriver
 
@@ -85,11 +81,11 @@ def test_ardupilot_sends_only_heartbeat_until_asked_then_the_requested_streams()
 
 def test_set_message_interval_changes_rates_and_disables():
     d = vehicle(Flavour.ARDUPILOT)
-    ack = command(d, MavCmd.MAV_CMD_SET_MESSAGE_INTERVAL, MsgId.GLOBAL_POSITION_INT, 100_000)
-    assert ack.result == MavResult.MAV_RESULT_ACCEPTED
+    ack = command(d, MavCmd.SET_MESSAGE_INTERVAL, MsgId.GLOBAL_POSITION_INT, 100_000)
+    assert ack.result == MavResult.ACCEPTED
     d.run_until(2.0)
     assert 19 <= len(d.of_type("GLOBAL_POSITION_INT")) <= 21
-    command(d, MavCmd.MAV_CMD_SET_MESSAGE_INTERVAL, MsgId.GLOBAL_POSITION_INT, -1)
+    command(d, MavCmd.SET_MESSAGE_INTERVAL, MsgId.GLOBAL_POSITION_INT, -1)
     d.run_until(4.0)
     assert not d.of_type("GLOBAL_POSITION_INT", since_s=2.01)
 
@@ -98,18 +94,18 @@ def test_set_message_interval_changes_rates_and_disables():
                                     MsgId.GLOBAL_POSITION_INT_COV])
 def test_ardupilot_denies_messages_it_does_not_send(msg_id):
     d = vehicle(Flavour.ARDUPILOT)
-    assert command(d, MavCmd.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 200_000).result == \
-        MavResult.MAV_RESULT_DENIED
-    assert command(d, MavCmd.MAV_CMD_REQUEST_MESSAGE, msg_id).result == MavResult.MAV_RESULT_DENIED
+    assert command(d, MavCmd.SET_MESSAGE_INTERVAL, msg_id, 200_000).result == \
+        MavResult.DENIED
+    assert command(d, MavCmd.REQUEST_MESSAGE, msg_id).result == MavResult.DENIED
 
 
 @pytest.mark.parametrize("flavour", list(Flavour))
 def test_request_message_answers_autopilot_version_and_home_position(flavour):
     d = vehicle(flavour)
-    assert command(d, MavCmd.MAV_CMD_REQUEST_MESSAGE, MsgId.AUTOPILOT_VERSION).result == 0
+    assert command(d, MavCmd.REQUEST_MESSAGE, MsgId.AUTOPILOT_VERSION).result == 0
     (av,) = d.of_type("AUTOPILOT_VERSION")
     assert av.capabilities & 4 and av.capabilities & 8192  # MISSION_INT, MAVLINK2
-    command(d, MavCmd.MAV_CMD_REQUEST_MESSAGE, MsgId.HOME_POSITION)
+    command(d, MavCmd.REQUEST_MESSAGE, MsgId.HOME_POSITION)
     (home,) = d.of_type("HOME_POSITION")
     assert home.latitude == round(DEFAULT_HOME.lat_deg * 1e7)
     assert home.altitude == round(DEFAULT_HOME.alt_msl_m * 1000)
@@ -198,16 +194,16 @@ def test_same_seed_replays_identically_and_another_seed_differs():
 
 def test_unknown_command_is_unsupported():
     d = vehicle()
-    assert command(d, 31010).result == MavResult.MAV_RESULT_UNSUPPORTED  # MAV_CMD_USER_1
+    assert command(d, 31010).result == MavResult.UNSUPPORTED  # MAV_CMD_USER_1
 
 
 def test_ardupilot_set_mode_uses_copter_mode_numbers():
     d = vehicle(Flavour.ARDUPILOT)
     for mode in (CopterMode.GUIDED, CopterMode.AUTO, CopterMode.LOITER, CopterMode.RTL):
-        assert command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, mode).result == 0
+        assert command(d, MavCmd.DO_SET_MODE, 1, mode).result == 0
         d.advance(1.0)
         assert d.of_type("HEARTBEAT")[-1].custom_mode == mode
-    assert command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, 99).result == MavResult.MAV_RESULT_DENIED
+    assert command(d, MavCmd.DO_SET_MODE, 1, 99).result == MavResult.DENIED
 
 
 def test_px4_set_mode_uses_main_and_sub_mode():
@@ -217,7 +213,7 @@ def test_px4_set_mode_uses_main_and_sub_mode():
              (Px4MainMode.AUTO, Px4AutoSubMode.RTL, FlightMode.RTL),
              (Px4MainMode.OFFBOARD, 0, FlightMode.GUIDED)]
     for main, sub, mode in cases:
-        assert command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, main, sub).result == 0
+        assert command(d, MavCmd.DO_SET_MODE, 1, main, sub).result == 0
         assert d.core.truth().mode is mode
         d.advance(1.0)
         assert d.of_type("HEARTBEAT")[-1].custom_mode == px4_custom_mode(main, sub)
@@ -225,18 +221,18 @@ def test_px4_set_mode_uses_main_and_sub_mode():
 
 def test_arm_takeoff_and_land_in_guided():
     d = vehicle(Flavour.ARDUPILOT)
-    assert command(d, MavCmd.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == \
-        MavResult.MAV_RESULT_FAILED  # not armed
-    command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED)
-    assert command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+    assert command(d, MavCmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == \
+        MavResult.FAILED  # not armed
+    command(d, MavCmd.DO_SET_MODE, 1, CopterMode.GUIDED)
+    assert command(d, MavCmd.COMPONENT_ARM_DISARM, 1).result == 0
     d.advance(1.0)
     assert d.of_type("HEARTBEAT")[-1].base_mode & 128  # SAFETY_ARMED
-    assert command(d, MavCmd.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == 0
+    assert command(d, MavCmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == 0
     d.advance(6.0)  # 10 m at 2.5 m/s
     assert d.core.truth().alt_rel_m == pytest.approx(10.0, abs=0.2)
-    assert command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == \
-        MavResult.MAV_RESULT_FAILED  # flying
-    assert command(d, MavCmd.MAV_CMD_NAV_LAND).result == 0
+    assert command(d, MavCmd.COMPONENT_ARM_DISARM, 0).result == \
+        MavResult.FAILED  # flying
+    assert command(d, MavCmd.NAV_LAND).result == 0
     d.advance(8.0)  # 10 m at 1.5 m/s
     t = d.core.truth()
     assert t.landed and not t.armed
@@ -244,20 +240,20 @@ def test_arm_takeoff_and_land_in_guided():
 
 def test_ardupilot_refuses_to_arm_in_auto_and_while_booting():
     d = vehicle(Flavour.ARDUPILOT)
-    command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.AUTO)
-    assert command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == MavResult.MAV_RESULT_FAILED
+    command(d, MavCmd.DO_SET_MODE, 1, CopterMode.AUTO)
+    assert command(d, MavCmd.COMPONENT_ARM_DISARM, 1).result == MavResult.FAILED
     b = vehicle(Flavour.PX4, boot_time_s=3.0)
-    assert command(b, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == \
-        MavResult.MAV_RESULT_TEMPORARILY_REJECTED
+    assert command(b, MavCmd.COMPONENT_ARM_DISARM, 1).result == \
+        MavResult.TEMPORARILY_REJECTED
     b.advance(3.0)
-    assert command(b, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+    assert command(b, MavCmd.COMPONENT_ARM_DISARM, 1).result == 0
 
 
 def test_global_position_int_units():
     d = vehicle(Flavour.PX4, cov_enu_m2=((1e-6, 0, 0), (0, 1e-6, 0), (0, 0, 1e-6)),
                 vel_sigma_m_s=1e-6)
-    command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    command(d, MavCmd.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, DEFAULT_HOME.alt_msl_m + 20)
+    command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    command(d, MavCmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, DEFAULT_HOME.alt_msl_m + 20)
     d.advance(2.0)
     assert d.of_type("GLOBAL_POSITION_INT")[-1].vz == -250  # climbing at 2.5 m/s: NED, cm/s
     d.advance(8.0)  # 20 m reached after 8 s: holding
@@ -274,15 +270,15 @@ def test_global_position_int_units():
 def test_command_int_and_set_current_are_answered():
     d = vehicle(Flavour.PX4)
     out = d.send(mavlink2.MAVLink_command_int_message(
-        3, 1, 0, MavCmd.MAV_CMD_DO_SET_MODE, 0, 0, 1, Px4MainMode.AUTO, Px4AutoSubMode.LOITER,
+        3, 1, 0, MavCmd.DO_SET_MODE, 0, 0, 1, Px4MainMode.AUTO, Px4AutoSubMode.LOITER,
         0, 0, 0, 0.0))
     assert [(m.get_type(), m.result) for m in out] == [("COMMAND_ACK", 0)]
     _upload(d, [(16, 3, 0, 0, 0, 5.0)] * 3)
     out = d.send(mavlink2.MAVLink_mission_set_current_message(3, 1, 2))
     assert [(m.get_type(), m.seq, m.total) for m in out] == [("MISSION_CURRENT", 2, 3)]
-    assert command(d, MavCmd.MAV_CMD_DO_SET_MISSION_CURRENT, 1).result == 0
+    assert command(d, MavCmd.DO_SET_MISSION_CURRENT, 1).result == 0
     assert d.of_type("MISSION_CURRENT")[-1].seq == 1
-    assert command(d, MavCmd.MAV_CMD_DO_SET_MISSION_CURRENT, 7).result == MavResult.MAV_RESULT_DENIED
+    assert command(d, MavCmd.DO_SET_MISSION_CURRENT, 7).result == MavResult.DENIED
 
 
 def test_messages_for_another_system_are_ignored():
@@ -309,7 +305,7 @@ def _upload(d: CoreDriver, items: list[tuple[int, int, float, float, float, floa
             3, 1, seq, frame, cmd, int(seq == 0), 1, p1, 0.0, 0.0, 0.0,
             round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), z, 0))
     acks = [m for m in out if m.get_type() == "MISSION_ACK"]
-    assert acks and acks[-1].type == MavMissionResult.MAV_MISSION_ACCEPTED
+    assert acks and acks[-1].type == MavMissionResult.ACCEPTED
 
 
 @pytest.mark.parametrize("flavour", list(Flavour))
@@ -317,17 +313,17 @@ def test_auto_flies_the_items_in_order_and_reports_progress(flavour):
     d = vehicle(flavour, speedup=10.0)
     items = [(16, 0, 0, 0.0, 0.0, 488.0)] if flavour is Flavour.ARDUPILOT else []  # AP: home
     items += [
-        (MavCmd.MAV_CMD_NAV_TAKEOFF, 3, 0, 0.0, 0.0, 10.0),
-        (MavCmd.MAV_CMD_NAV_WAYPOINT, 3, 0, 50.0, 0.0, 10.0),
-        (MavCmd.MAV_CMD_NAV_LOITER_TIME, 3, 5.0, 50.0, 50.0, 20.0),
-        (MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH, 2, 0, 0.0, 0.0, 0.0),
+        (MavCmd.NAV_TAKEOFF, 3, 0, 0.0, 0.0, 10.0),
+        (MavCmd.NAV_WAYPOINT, 3, 0, 50.0, 0.0, 10.0),
+        (MavCmd.NAV_LOITER_TIME, 3, 5.0, 50.0, 50.0, 20.0),
+        (MavCmd.NAV_RETURN_TO_LAUNCH, 2, 0, 0.0, 0.0, 0.0),
     ]
     _upload(d, items)
     first = 1 if flavour is Flavour.ARDUPILOT else 0
     if flavour is Flavour.ARDUPILOT:
-        command(d, MavCmd.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED)
-    assert command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
-    assert command(d, MavCmd.MAV_CMD_MISSION_START, 0, 0).result == 0
+        command(d, MavCmd.DO_SET_MODE, 1, CopterMode.GUIDED)
+    assert command(d, MavCmd.COMPONENT_ARM_DISARM, 1).result == 0
+    assert command(d, MavCmd.MISSION_START, 0, 0).result == 0
     seen: list[tuple[float, float, float]] = []
     for _ in range(3000):
         d.advance(0.05)
@@ -336,7 +332,7 @@ def test_auto_flies_the_items_in_order_and_reports_progress(flavour):
             break
     t = d.core.truth()
     assert t.landed and not t.armed
-    assert t.mission_state is MissionState.MISSION_STATE_COMPLETE
+    assert t.mission_state is MissionState.COMPLETE
     reached = [m.seq for m in d.of_type("MISSION_ITEM_REACHED")]
     assert reached == [first, first + 1, first + 2, first + 3]
     currents = [m.seq for m in d.of_type("MISSION_CURRENT")]
@@ -354,11 +350,11 @@ def test_auto_flies_the_items_in_order_and_reports_progress(flavour):
 
 def test_loiter_time_holds_for_its_time():
     d = vehicle(Flavour.PX4)
-    _upload(d, [(MavCmd.MAV_CMD_NAV_TAKEOFF, 3, 0, 0, 0, 5.0),
-                (MavCmd.MAV_CMD_NAV_LOITER_TIME, 3, 10.0, 0, 0, 5.0),
-                (MavCmd.MAV_CMD_NAV_WAYPOINT, 3, 0, 20, 0, 5.0)])
-    command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    command(d, MavCmd.MAV_CMD_MISSION_START)
+    _upload(d, [(MavCmd.NAV_TAKEOFF, 3, 0, 0, 0, 5.0),
+                (MavCmd.NAV_LOITER_TIME, 3, 10.0, 0, 0, 5.0),
+                (MavCmd.NAV_WAYPOINT, 3, 0, 20, 0, 5.0)])
+    command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    command(d, MavCmd.MISSION_START)
     d.advance(2.5)  # climbed 5 m at 2.5 m/s: at the loiter point at t = 2 s
     d.advance(9.0)  # t = 11.5
     assert np.allclose(d.core.truth().enu_m, (0, 0, 5.0), atol=1e-6)  # still loitering
@@ -369,28 +365,28 @@ def test_loiter_time_holds_for_its_time():
 
 def test_px4_goes_to_hold_after_the_last_item():
     d = vehicle(Flavour.PX4)
-    _upload(d, [(MavCmd.MAV_CMD_NAV_TAKEOFF, 3, 0, 0, 0, 5.0)])
-    command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    command(d, MavCmd.MAV_CMD_MISSION_START)
+    _upload(d, [(MavCmd.NAV_TAKEOFF, 3, 0, 0, 0, 5.0)])
+    command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    command(d, MavCmd.MISSION_START)
     d.advance(5.0)
     t = d.core.truth()
-    assert t.mode is FlightMode.LOITER and t.mission_state is MissionState.MISSION_STATE_COMPLETE
+    assert t.mode is FlightMode.LOITER and t.mission_state is MissionState.COMPLETE
 
 
 def test_mission_start_without_a_mission_fails():
     # PX4 Commander (VEHICLE_CMD_MISSION_START): DENIED when the mission is missing.
     d = vehicle(Flavour.PX4)
-    command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert command(d, MavCmd.MAV_CMD_MISSION_START).result == MavResult.MAV_RESULT_DENIED
+    command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    assert command(d, MavCmd.MISSION_START).result == MavResult.DENIED
 
 
 def test_rtl_command_returns_home_and_lands():
     d = vehicle(Flavour.PX4, start_enu_m=(10.0, 0.0, 0.0))
-    command(d, MavCmd.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    command(d, MavCmd.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, DEFAULT_HOME.alt_msl_m + 5)
+    command(d, MavCmd.COMPONENT_ARM_DISARM, 1)
+    command(d, MavCmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, DEFAULT_HOME.alt_msl_m + 5)
     d.advance(3.0)
     d.core.autopilot.pos_enu_m[0] = 60.0  # as if it had flown away
-    assert command(d, MavCmd.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == 0
+    assert command(d, MavCmd.NAV_RETURN_TO_LAUNCH).result == 0
     d.advance(40.0)
     t = d.core.truth()
     assert t.landed and not t.armed
@@ -411,9 +407,9 @@ def test_slow_responder_answers_late():
 
 
 def test_mission_reject_fault_on_a_vehicle():
-    d = vehicle(Flavour.ARDUPILOT, faults=VehicleFaults(mission_reject=MavMissionResult.MAV_MISSION_ERROR))
+    d = vehicle(Flavour.ARDUPILOT, faults=VehicleFaults(mission_reject=MavMissionResult.ERROR))
     out = d.send(mavlink2.MAVLink_mission_count_message(3, 1, 3, 0))
-    assert [(m.get_type(), m.type) for m in out] == [("MISSION_ACK", MavMissionResult.MAV_MISSION_ERROR)]
+    assert [(m.get_type(), m.type) for m in out] == [("MISSION_ACK", MavMissionResult.ERROR)]
 
 
 def test_ardupilot_boot_time_no_space_then_accepts():
@@ -423,7 +419,7 @@ def test_ardupilot_boot_time_no_space_then_accepts():
     out = d.send(mavlink2.MAVLink_mission_count_message(3, 1, 2, 0))
     # ArduPilot also says "Only 0 items are supported" in a STATUSTEXT.
     assert [(m.get_type(), m.type) for m in out if m.get_type() != "STATUSTEXT"] == \
-        [("MISSION_ACK", MavMissionResult.MAV_MISSION_NO_SPACE)]
+        [("MISSION_ACK", MavMissionResult.NO_SPACE)]
     d.advance(3.0)
     assert d.of_type("HEARTBEAT")[-1].system_status == 3  # STANDBY
     out = d.send(mavlink2.MAVLink_mission_count_message(3, 1, 2, 0))
