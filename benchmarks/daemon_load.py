@@ -69,8 +69,8 @@ from gcs_alloc.telemetry.registry import IngestStatus
 from sitl_mock import (
     Flavour,
     Fleet,
-    FleetConfig,
     LinkFaults,
+    MockFleetConfig,
     SilenceWindow,
     VehicleFaults,
     default_fleet,
@@ -86,7 +86,7 @@ DAEMON_RATES_HZ = {"GLOBAL_POSITION_INT": 10.0, "GPS_RAW_INT": 5.0, "MISSION_CUR
 
 # --------------------------------------------------------------------------- the fleet process
 
-def _fleet_child(config: FleetConfig, cpu: int | None, conn: Any) -> None:
+def _fleet_child(config: MockFleetConfig, cpu: int | None, conn: Any) -> None:
     """Run ``config`` until told to stop; answer commands on ``conn``."""
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
@@ -121,7 +121,7 @@ class FleetProcess:
     started); ``stop()`` the same, final. ``unsilence`` lifts every silence window of vehicles.
     """
 
-    def __init__(self, config: FleetConfig, cpu: int | None) -> None:
+    def __init__(self, config: MockFleetConfig, cpu: int | None) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_fleet_child, args=(config, cpu, child), daemon=True)
@@ -356,7 +356,7 @@ def make_tasks(home: Any, count: int, half_side_m: float, seed: int) -> tuple[Ge
     return tuple(out)
 
 
-def fleet_config(vehicles: int, joiners: int, port: int, seed: int) -> FleetConfig:
+def fleet_config(vehicles: int, joiners: int, port: int, seed: int) -> MockFleetConfig:
     """Every vehicle starts silent on its downlink; the run lifts the silences."""
     silent = VehicleFaults(downlink=LinkFaults(silences=(SilenceWindow(start_s=0.0),)))
     return default_fleet(vehicles + joiners, router_port=port, flavour=Flavour.PX4,

@@ -62,7 +62,7 @@ from gcs_alloc.mission.client import (
     UploadSucceeded,
 )
 from gcs_alloc.mission.items import MavCmd, MavFrame, MissionItem
-from sitl_mock import Flavour, FleetConfig, LinkFaults, VehicleFaults, default_fleet
+from sitl_mock import Flavour, LinkFaults, MockFleetConfig, VehicleFaults, default_fleet
 
 TELEMETRY = {
     "px4": {},  # the flavour's defaults
@@ -109,7 +109,7 @@ def mission(n: int, home_lat_deg: float, home_lon_deg: float,
     return out
 
 
-def fleet_config(n: int, port: int, loss: float, telemetry: str, seed: int) -> FleetConfig:
+def fleet_config(n: int, port: int, loss: float, telemetry: str, seed: int) -> MockFleetConfig:
     lossy = LinkFaults(loss_probability=loss)
     return default_fleet(n, router_port=port, flavour=Flavour.PX4, seed=seed, boot_time_s=0.0,
                          rates_hz=TELEMETRY[telemetry],

@@ -17,8 +17,8 @@ The pieces, from the wire inwards:
 
 from .config import (
     DEFAULT_HOME,
-    FleetConfig,
     LinkFaults,
+    MockFleetConfig,
     SilenceWindow,
     VehicleConfig,
     VehicleFaults,
@@ -29,7 +29,7 @@ from .config import (
 from .constants import Flavour, FlightMode
 from .errors import ConfigError, FleetError, SitlMockError
 from .fleet import Fleet, VehicleHandle
-from .geo import GeoPoint, LocalFrame
+from .geo import GeoPosition, LocalFrame
 from .mavlink_vocab import MavMissionResult
 from .mission import MissionItem, MissionServer
 from .vehicle import Truth, VehicleCore
@@ -39,15 +39,15 @@ __all__ = [
     "ConfigError",
     "Flavour",
     "Fleet",
-    "FleetConfig",
     "FleetError",
     "FlightMode",
-    "GeoPoint",
+    "GeoPosition",
     "LinkFaults",
     "LocalFrame",
     "MavMissionResult",
     "MissionItem",
     "MissionServer",
+    "MockFleetConfig",
     "SilenceWindow",
     "SitlMockError",
     "Truth",

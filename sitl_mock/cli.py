@@ -23,7 +23,7 @@ from typing import Any
 from .config import (
     BOOT_PRESETS,
     DEFAULT_HOME,
-    FleetConfig,
+    MockFleetConfig,
     boot_from_name,
     default_fleet,
     load_scenario,
@@ -31,17 +31,17 @@ from .config import (
 from .constants import Flavour
 from .errors import SitlMockError
 from .fleet import Fleet
-from .geo import GeoPoint
+from .geo import GeoPosition
 
 
-def _home(text: str) -> GeoPoint:
+def _home(text: str) -> GeoPosition:
     parts = text.split(",")
     if len(parts) not in (2, 3):
         raise argparse.ArgumentTypeError(f"--home wants LAT,LON[,ALT], got {text!r}")
     try:
         values = [float(p) for p in parts]
-        return GeoPoint(lat_deg=values[0], lon_deg=values[1],
-                        alt_msl_m=values[2] if len(values) == 3 else 0.0)
+        return GeoPosition(lat_deg=values[0], lon_deg=values[1],
+                           alt_msl_m=values[2] if len(values) == 3 else 0.0)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"--home {text!r}: {exc}") from None
 
@@ -67,7 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def build_config(args: argparse.Namespace) -> FleetConfig:
+def build_config(args: argparse.Namespace) -> MockFleetConfig:
     """The fleet the options describe (scenario or ``--vehicles``, then overrides)."""
     if args.scenario is not None:
         cfg = load_scenario(args.scenario)

@@ -1,6 +1,6 @@
 """Configuration of mock vehicles and fleets: frozen dataclasses, validated when built.
 
-A scenario TOML file (``config/sitl-*.toml``) is loaded once into a :class:`FleetConfig` by
+A scenario TOML file (``config/sitl-*.toml``) is loaded once into a :class:`MockFleetConfig` by
 :func:`load_scenario`; :func:`default_fleet` builds the CLI's ``--vehicles N`` fleet. This module
 never opens a socket and never reads a clock.
 
@@ -35,11 +35,11 @@ from typing import Any
 
 from .constants import Flavour
 from .errors import ConfigError
-from .geo import GeoPoint
+from .geo import GeoPosition
 from .mavlink_vocab import MavMissionResult, MsgId
 
 #: Home of the default fleet: PX4 SITL's default home (Zurich), ground at 488 m MSL.
-DEFAULT_HOME = GeoPoint(lat_deg=47.397742, lon_deg=8.545594, alt_msl_m=488.0)
+DEFAULT_HOME = GeoPosition(lat_deg=47.397742, lon_deg=8.545594, alt_msl_m=488.0)
 
 
 def _check_probability(name: str, value: float) -> None:
@@ -324,7 +324,7 @@ class VehicleConfig:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class FleetConfig:
+class MockFleetConfig:
     """A fleet: its home, its vehicles, how they reach the GCS, the clock and the seed.
 
     Attributes
@@ -339,7 +339,7 @@ class FleetConfig:
     seed : seeds every vehicle's noise and faults (vehicle k uses the stream ``(seed, k)``).
     """
 
-    home: GeoPoint = DEFAULT_HOME
+    home: GeoPosition = DEFAULT_HOME
     vehicles: tuple[VehicleConfig, ...]
     base_port: int = 14540
     router_port: int | None = None
@@ -375,14 +375,14 @@ def default_fleet(
     n: int,
     *,
     flavour: Flavour = Flavour.PX4,
-    home: GeoPoint = DEFAULT_HOME,
+    home: GeoPosition = DEFAULT_HOME,
     base_port: int = 14540,
     router_port: int | None = None,
     speedup: float = 1.0,
     seed: int = 0,
     spacing_m: float = 5.0,
     **vehicle_overrides: Any,
-) -> FleetConfig:
+) -> MockFleetConfig:
     """The ``--vehicles N`` fleet: N vehicles on a square grid ``spacing_m`` apart around home.
 
     Every vehicle reports 1 m (horizontal, per axis) and 2 m (vertical) 1-sigma; extra keyword
@@ -398,8 +398,8 @@ def default_fleet(
             system_id=k, flavour=flavour,
             start_enu_m=((col - (side - 1) / 2) * spacing_m, (row - (side - 1) / 2) * spacing_m, 0.0),
             **vehicle_overrides))
-    return FleetConfig(home=home, vehicles=tuple(vehicles), base_port=base_port,
-                       router_port=router_port, speedup=speedup, seed=seed)
+    return MockFleetConfig(home=home, vehicles=tuple(vehicles), base_port=base_port,
+                           router_port=router_port, speedup=speedup, seed=seed)
 
 
 # --------------------------------------------------------------------------- TOML loading
@@ -520,8 +520,8 @@ def _vehicle(table: Mapping[str, Any], where: str) -> VehicleConfig:
         raise ConfigError(f"{where}: {exc}") from None
 
 
-def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>") -> FleetConfig:
-    """Build a :class:`FleetConfig` from a parsed scenario table (see the module docstring)."""
+def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>") -> MockFleetConfig:
+    """Build a :class:`MockFleetConfig` from a parsed scenario table (see the module docstring)."""
     _reject_unknown(data, {"fleet", "defaults", "vehicles", "description"}, source)
     fleet = data.get("fleet", {})
     _reject_unknown(fleet, {"home", "base_port", "router_port", "host", "speedup", "seed"},
@@ -541,8 +541,9 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>") -> Fl
         home = fleet["home"]
         _reject_unknown(home, {"lat_deg", "lon_deg", "alt_msl_m"}, f"{source}: fleet.home")
         try:
-            kwargs["home"] = GeoPoint(lat_deg=float(home["lat_deg"]), lon_deg=float(home["lon_deg"]),
-                                      alt_msl_m=float(home.get("alt_msl_m", 0.0)))
+            kwargs["home"] = GeoPosition(lat_deg=float(home["lat_deg"]),
+                                         lon_deg=float(home["lon_deg"]),
+                                         alt_msl_m=float(home.get("alt_msl_m", 0.0)))
         except (KeyError, ValueError) as exc:
             raise ConfigError(f"{source}: fleet.home: {exc}") from None
     for key in ("base_port", "router_port", "seed"):
@@ -553,12 +554,12 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>") -> Fl
     if "host" in fleet:
         kwargs["host"] = str(fleet["host"])
     try:
-        return FleetConfig(vehicles=tuple(vehicles), **kwargs)
+        return MockFleetConfig(vehicles=tuple(vehicles), **kwargs)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
 
 
-def load_scenario(path: str | Path) -> FleetConfig:
+def load_scenario(path: str | Path) -> MockFleetConfig:
     """Load a scenario TOML file; errors name the file and the key."""
     p = Path(path)
     try:

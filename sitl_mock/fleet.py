@@ -36,11 +36,11 @@ from typing import Self
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from .config import FleetConfig, SilenceWindow, VehicleFaults
+from .config import MockFleetConfig, SilenceWindow, VehicleFaults
 from .constants import Flavour, FlightMode
 from .errors import FleetError
 from .faults import FaultyLink
-from .geo import GeoPoint
+from .geo import GeoPosition
 from .mavlink_vocab import MavResult
 from .mission import MissionItem
 from .vehicle import Truth, VehicleCore
@@ -139,7 +139,7 @@ class VehicleHandle:
         with self._fleet._lock:
             return self._slot.core.truth(self._fleet.now_s())
 
-    def truth_position(self) -> GeoPoint:
+    def truth_position(self) -> GeoPosition:
         """The vehicle's true position now (WGS-84, altitude MSL)."""
         return self.truth().position
 
@@ -213,7 +213,7 @@ class Fleet:
     """A running fleet of emulated vehicles. Build with :meth:`start`; stop with :meth:`stop`
     or by leaving the ``with`` block."""
 
-    def __init__(self, config: FleetConfig) -> None:
+    def __init__(self, config: MockFleetConfig) -> None:
         self.config = config
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -235,7 +235,7 @@ class Fleet:
     # ------------------------------------------------------------------ lifecycle
 
     @classmethod
-    def start(cls, config: FleetConfig) -> Fleet:
+    def start(cls, config: MockFleetConfig) -> Fleet:
         """Bind the sockets and start serving ``config``'s vehicles in a background thread."""
         fleet = cls(config)
         try:

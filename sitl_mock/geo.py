@@ -15,7 +15,7 @@ _WGS84_E2 = 6.69437999014e-3
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class GeoPoint:
+class GeoPosition:
     """A WGS-84 position; ``alt_msl_m`` is height above mean sea level (the mock has no geoid)."""
 
     lat_deg: float
@@ -35,7 +35,7 @@ class GeoPoint:
 class LocalFrame:
     """A local East-North-Up tangent frame at ``origin``."""
 
-    origin: GeoPoint
+    origin: GeoPosition
 
     @property
     def _radii_m(self) -> tuple[float, float]:
@@ -45,10 +45,10 @@ class LocalFrame:
         m_m = _WGS84_A_M * (1.0 - _WGS84_E2) / (1.0 - _WGS84_E2 * s2) ** 1.5  # meridional
         return m_m, n_m * math.cos(lat)
 
-    def to_geo(self, east_m: float, north_m: float, up_m: float) -> GeoPoint:
+    def to_geo(self, east_m: float, north_m: float, up_m: float) -> GeoPosition:
         """The geodetic point ``(east_m, north_m, up_m)`` from the origin."""
         m_m, p_m = self._radii_m
-        return GeoPoint(
+        return GeoPosition(
             lat_deg=self.origin.lat_deg + math.degrees(north_m / m_m),
             lon_deg=self.origin.lon_deg + math.degrees(east_m / p_m),
             alt_msl_m=self.origin.alt_msl_m + up_m,

@@ -69,7 +69,7 @@ from .constants import (
 )
 from .estimator import HonestEstimator
 from .flight import AutoDisarmed, Autopilot, CurrentChanged, ItemReached, Landed
-from .geo import GeoPoint, LocalFrame
+from .geo import GeoPosition, LocalFrame
 from .mavlink_vocab import (
     EkfStatusFlags,
     EstimatorStatusFlags,
@@ -128,7 +128,7 @@ _ARDUPILOT_STREAMS: dict[MavDataStream, tuple[MsgId, ...]] = {
 class Truth:
     """A vehicle's true state (what its estimate is noisy about)."""
 
-    position: GeoPoint
+    position: GeoPosition
     enu_m: tuple[float, float, float]
     vel_enu_m_s: tuple[float, float, float]
     alt_rel_m: float
@@ -152,7 +152,7 @@ class VehicleCore:
     speedup : simulated seconds per wall second.
     """
 
-    def __init__(self, cfg: VehicleConfig, *, home: GeoPoint, rng: np.random.Generator,
+    def __init__(self, cfg: VehicleConfig, *, home: GeoPosition, rng: np.random.Generator,
                  start_s: float = 0.0, speedup: float = 1.0) -> None:
         self.cfg = cfg
         self.system_id = cfg.system_id
@@ -678,7 +678,7 @@ class VehicleCore:
         return mavlink2.MAVLink_mission_current_message(
             self.mission.current_seq, total, int(self.autopilot.mission_state), mode)
 
-    def _estimate(self, now_s: float) -> tuple[GeoPoint, tuple[float, float, float], float]:
+    def _estimate(self, now_s: float) -> tuple[GeoPosition, tuple[float, float, float], float]:
         """Estimated (position, velocity ENU, relative altitude) at wall time ``now_s``."""
         ap = self.autopilot
         dp, dv = self.estimator.errors_at(round(now_s, 6))

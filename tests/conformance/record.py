@@ -410,7 +410,7 @@ def real_vehicle(autopilot: str, workdir: Path) -> Iterator[tuple[Any, float, in
 def mock_vehicle(autopilot: str, workdir: Path) -> Iterator[tuple[Any, float, int, str]]:
     import socket
 
-    from sitl_mock import Fleet, FleetConfig, GeoPoint, VehicleConfig
+    from sitl_mock import Fleet, GeoPosition, MockFleetConfig, VehicleConfig
     from sitl_mock.config import BootProfile
     from sitl_mock.constants import Flavour
 
@@ -420,10 +420,10 @@ def mock_vehicle(autopilot: str, workdir: Path) -> Iterator[tuple[Any, float, in
         port = probe.getsockname()[1]
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID,
                                       source_component=GCS_COMPID)
-    cfg = FleetConfig(home=GeoPoint(lat_deg=HOME[0], lon_deg=HOME[1], alt_msl_m=HOME[2]),
-                      vehicles=(VehicleConfig(system_id=1, flavour=flavour,
-                                              boot=BootProfile.firmware_like(flavour)),),
-                      base_port=port)
+    cfg = MockFleetConfig(home=GeoPosition(lat_deg=HOME[0], lon_deg=HOME[1], alt_msl_m=HOME[2]),
+                          vehicles=(VehicleConfig(system_id=1, flavour=flavour,
+                                                  boot=BootProfile.firmware_like(flavour)),),
+                          base_port=port)
     t0 = time.monotonic()
     fleet = Fleet.start(cfg)
     try:

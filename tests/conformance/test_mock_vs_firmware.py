@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl_mock import GeoPoint, VehicleConfig, VehicleCore
+from sitl_mock import GeoPosition, VehicleConfig, VehicleCore
 from sitl_mock.config import BootProfile
 from sitl_mock.constants import Flavour
 from sitl_mock.testing import CoreDriver, GcsCodec
@@ -111,7 +111,7 @@ def replay(doc: dict[str, Any]) -> Replay:
                   if m["from"] == "gcs" and m["fields"].get("target_system")), 1)
     cfg = VehicleConfig(system_id=int(sysid), flavour=flavour,
                         boot=BootProfile.firmware_like(flavour))
-    core = VehicleCore(cfg, home=GeoPoint(lat_deg=lat, lon_deg=lon, alt_msl_m=alt),
+    core = VehicleCore(cfg, home=GeoPosition(lat_deg=lat, lon_deg=lon, alt_msl_m=alt),
                        rng=np.random.default_rng(0), start_s=0.0)
     gcs_sys, gcs_comp = doc.get("gcs", [250, 190])
     d = CoreDriver(core, gcs=GcsCodec(gcs_sys, gcs_comp))

@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from sitl_mock import (
     ConfigError,
     Flavour,
-    GeoPoint,
+    GeoPosition,
     LocalFrame,
     MavMissionResult,
     VehicleConfig,
@@ -110,7 +110,7 @@ def test_cli_options_build_the_fleet():
                                  "--home=-35.36,149.16,584", "--boot-time-s", "0"])
     cfg = build_config(args)
     assert len(cfg.vehicles) == 3 and cfg.base_port == 15100 and cfg.seed == 9
-    assert cfg.speedup == 4.0 and cfg.home == GeoPoint(lat_deg=-35.36, lon_deg=149.16, alt_msl_m=584.0)
+    assert cfg.speedup == 4.0 and cfg.home == GeoPosition(lat_deg=-35.36, lon_deg=149.16, alt_msl_m=584.0)
     assert all(v.flavour is Flavour.ARDUPILOT and v.boot_time_s == 0 for v in cfg.vehicles)
 
 
@@ -175,7 +175,7 @@ def test_sitl_mock_never_imports_gcs_alloc():
 
 
 def test_local_frame_round_trips_and_scales():
-    frame = LocalFrame(GeoPoint(lat_deg=-35.363262, lon_deg=149.165237, alt_msl_m=584.0))
+    frame = LocalFrame(GeoPosition(lat_deg=-35.363262, lon_deg=149.165237, alt_msl_m=584.0))
     p = frame.to_geo(1000.0, -2000.0, 30.0)
     assert frame.to_enu(p.lat_deg, p.lon_deg, p.alt_msl_m) == pytest.approx((1000.0, -2000.0, 30.0))
     # One degree of latitude is ~111 km.
