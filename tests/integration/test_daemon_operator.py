@@ -15,6 +15,7 @@ import pytest
 from gcs_alloc.daemon.engine import ModeClass, classify_flight_mode
 from gcs_alloc.daemon.runner import Daemon, HoldReason
 from sitl_mock import Flavour, Fleet, FlightMode, MissionItem, default_fleet
+from sitl_mock.mavlink_vocab import MavResult
 
 PX4_AUTO, PX4_MISSION, PX4_LOITER = 4, 4, 3
 
@@ -82,7 +83,7 @@ def test_a_piloted_vehicle_is_held_until_it_is_back_in_an_automatic_mode(tmp_pat
                 assert await run.until(lambda: everyone_holds_the_plan(fleet, daemon, tasks), 15.0)
                 assert daemon.engine.plan == {1: "T1", 2: "T2"}
                 v1 = fleet.vehicle(1)
-                assert v1.arm().name == "MAV_RESULT_ACCEPTED"
+                assert v1.arm() is MavResult.ACCEPTED
                 v1.set_mode(FlightMode.STABILIZE)  # the pilot takes the sticks
                 assert await run.until(lambda: HoldReason.MANUAL_MODE in daemon.holds.get(1, {}), 10.0)
                 # Out of the allocation: T1 goes to vehicle 3; vehicle 1's mission is left alone.
