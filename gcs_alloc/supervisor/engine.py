@@ -49,6 +49,7 @@ from gcs_alloc.alloc import (
 )
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError
+from gcs_alloc.mavlink_vocab import MavAutopilot, MavModeFlag
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -186,13 +187,6 @@ class FlightModeInfo:
         return self.mode_class is ModeClass.MANUAL
 
 
-_MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-_MAV_AUTOPILOT_PX4 = 12
-_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-_MAV_MODE_FLAG_AUTO_ENABLED = 4
-_MAV_MODE_FLAG_GUIDED_ENABLED = 8
-_MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
-
 #: ArduCopter ``custom_mode`` (COPTER_MODE in ardupilotmega.xml) -> (name, class). LOITER and
 #: POSHOLD hold position but fly the pilot's sticks, so they are manual; BRAKE, RTL, LAND are not.
 ARDUCOPTER_MODES: Mapping[int, tuple[str, ModeClass]] = {
@@ -210,6 +204,9 @@ ARDUCOPTER_MODES: Mapping[int, tuple[str, ModeClass]] = {
     25: ("SYSTEMID", ModeClass.MANUAL), 26: ("AUTOROTATE", ModeClass.AUTOMATIC),
     27: ("AUTO_RTL", ModeClass.AUTOMATIC), 28: ("TURTLE", ModeClass.MANUAL),
 }
+
+#: PX4's AUTO main mode, whose sub mode (bits 24..31) names it (not a MAVLink enum).
+_PX4_MAIN_AUTO = 4
 
 #: PX4 main modes (``custom_mode`` bits 16..23, px4_custom_mode.h) -> (name, class).
 PX4_MAIN_MODES: Mapping[int, tuple[str, ModeClass]] = {
@@ -256,22 +253,22 @@ def classify_flight_mode(*, autopilot: int, base_mode: int, custom_mode: int) ->
     True
     """
     custom = int(custom_mode) & 0xFFFFFFFF
-    has_custom = bool(int(base_mode) & _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-    if has_custom and autopilot == _MAV_AUTOPILOT_ARDUPILOTMEGA:
+    has_custom = bool(int(base_mode) & MavModeFlag.CUSTOM_MODE_ENABLED)
+    if has_custom and autopilot == MavAutopilot.ARDUPILOTMEGA:
         name, cls = ARDUCOPTER_MODES.get(custom, (f"MODE_{custom}", ModeClass.UNKNOWN))
         return FlightModeInfo(name=name, mode_class=cls)
-    if has_custom and autopilot == _MAV_AUTOPILOT_PX4:
+    if has_custom and autopilot == MavAutopilot.PX4:
         main = (custom >> 16) & 0xFF
         sub = (custom >> 24) & 0xFF
         name, cls = PX4_MAIN_MODES.get(main, (f"MAIN_{main}", ModeClass.UNKNOWN))
-        if main == 4:
+        if main == _PX4_MAIN_AUTO:
             name = f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
         return FlightModeInfo(name=name, mode_class=cls)
     flags = int(base_mode)
-    if flags & (_MAV_MODE_FLAG_AUTO_ENABLED | _MAV_MODE_FLAG_GUIDED_ENABLED):
-        return FlightModeInfo(name="AUTO" if flags & _MAV_MODE_FLAG_AUTO_ENABLED else "GUIDED",
+    if flags & (MavModeFlag.AUTO_ENABLED | MavModeFlag.GUIDED_ENABLED):
+        return FlightModeInfo(name="AUTO" if flags & MavModeFlag.AUTO_ENABLED else "GUIDED",
                               mode_class=ModeClass.AUTOMATIC)
-    if flags & _MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+    if flags & MavModeFlag.MANUAL_INPUT_ENABLED:
         return FlightModeInfo(name="MANUAL", mode_class=ModeClass.MANUAL)
     return FlightModeInfo(name=f"custom {custom}" if has_custom else "unknown",
                           mode_class=ModeClass.UNKNOWN)

@@ -49,6 +49,15 @@ from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.daemon import logging_records
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
+from gcs_alloc.mavlink_vocab import (
+    MavAutopilot,
+    MavComponent,
+    MavDataStream,
+    MavModeFlag,
+    MavSeverity,
+    MavState,
+    MavType,
+)
 from gcs_alloc.mcaplog import records, topics
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
@@ -89,7 +98,6 @@ from gcs_alloc.supervisor.engine import (
     VehicleInput,
     classify_flight_mode,
 )
-from gcs_alloc.telemetry.enums import MavAutopilot
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
@@ -101,14 +109,7 @@ __all__ = ["FleetSupervisor", "Hold", "HoldReason", "MissionJob", "Phase", "Supe
 
 log = logging.getLogger(__name__)
 
-MAV_DATA_STREAM_ALL = 0
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_BOOT = 1
-MAV_STATE_ACTIVE = 4
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_SEVERITY_WARNING = 4
-MAV_SEVERITY_INFO = 6
+#: MISSION_CURRENT.total of a vehicle that does not fill the field in.
 UINT16_MAX = 65535
 
 
@@ -241,6 +242,11 @@ class _Intervals:
     job: int | None = None
 
 
+def _autopilot_key(sysid: int) -> VehicleKey:
+    """The vehicle's autopilot (component 1): its HEARTBEAT, its missions."""
+    return VehicleKey(sysid, MavComponent.AUTOPILOT1)
+
+
 def retryable(final: Any, verified_differs: bool) -> bool:
     """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
     OPERATION_CANCELLED (the vehicle's own item timeout: a lossy link), a read-back that
@@ -363,9 +369,25 @@ class FleetSupervisor:
 
     def reload(self, tasks: Sequence[GeoTask], now_s: float) -> list[str]:
         """New task set (SIGHUP): the engine replans on its next tick. Returns changed ids."""
+        before = self.geo_tasks
         self.geo_tasks = {t.id: t for t in tasks}
         changed = self.engine.set_tasks(self._task_specs()) if self.frame is not None else []
         self._event("config_reload", f"tasks reloaded; changed: {changed}", now_s)
+        # A task that kept its id but moved: the vehicle given it holds the old place. Its
+        # mission is made again at the next reconcile (if the plan still gives it that task).
+        moved = {tid for tid, t in self.geo_tasks.items() if tid in before and
+                 (before[tid].lat_deg, before[tid].lon_deg, before[tid].alt_rel_m)
+                 != (t.lat_deg, t.lon_deg, t.alt_rel_m)}
+        for sysid, mission in self.missions.items():
+            if mission.task_id in moved:
+                if mission.running:
+                    self._cancel_job(mission.job)
+                    mission.job = None
+                self._cancel_start(sysid, "task changed")
+                mission.phase = Phase.GAVE_UP
+                mission.verified = False
+                mission.ended_s = -math.inf
+                mission.last_result = "task changed: to be uploaded again"
         return changed
 
     # --- the operator -------------------------------------------------------------------------
@@ -383,6 +405,8 @@ class FleetSupervisor:
         the next tick (a manual mode it is in now no longer holds it; a new one will). Its
         mission is then made the planned one again. False if it was not held."""
         held = self._holds.pop(sysid, {})
+        if not held:
+            return False  # nothing changes: a manual mode it is in may still hold it
         mode = self.modes.get(sysid)
         if mode is not None:
             self._released_mode[sysid] = mode[2]
@@ -391,8 +415,6 @@ class FleetSupervisor:
         mission = self.missions.get(sysid)
         if mission is not None and HoldReason.UPLOAD_FAILED in held and mission.final:
             mission.phase = Phase.GAVE_UP
-        if not held:
-            return False
         self._event("hold_released", f"vehicle {sysid}: released by the operator "
                                      f"(was held: {', '.join(sorted(held))})", now_s)
         self._tell(f"gcs-alloc: vehicle {sysid} released")
@@ -416,7 +438,7 @@ class FleetSupervisor:
         self._cancel_job(self._checks.pop(sysid, None))
         self._cancel_start(sysid, "vehicle held")
         self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}", now)
-        self._tell(f"gcs-alloc: {sysid} held: {reason.value} {detail}", MAV_SEVERITY_WARNING)
+        self._tell(f"gcs-alloc: {sysid} held: {reason.value} {detail}", MavSeverity.WARNING)
 
     def _unhold(self, sysid: int, reason: HoldReason, why: str, now: float) -> None:
         holds = self._holds.get(sysid, {})
@@ -430,7 +452,7 @@ class FleetSupervisor:
     def _on_heartbeat(self, sysid: int, msg: Any, now: float) -> None:
         info = classify_flight_mode(autopilot=int(msg.autopilot), base_mode=int(msg.base_mode),
                                     custom_mode=int(msg.custom_mode))
-        armed = bool(int(msg.base_mode) & MAV_MODE_FLAG_SAFETY_ARMED)
+        armed = bool(int(msg.base_mode) & MavModeFlag.SAFETY_ARMED)
         custom = int(msg.custom_mode)
         self.modes[sysid] = (info, armed, custom)
         if self._released_mode.get(sysid, custom) != custom:
@@ -477,10 +499,10 @@ class FleetSupervisor:
         kind = msg.get_type()
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
-        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and \
-                int(msg.autopilot) != MAV_AUTOPILOT_INVALID:
+        elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
+                int(msg.autopilot) != MavAutopilot.INVALID:
             self._on_heartbeat(sysid, msg, now)
-            self._read_if_new(VehicleKey(sysid, 1), now)
+            self._read_if_new(_autopilot_key(sysid), now)
         elif (kind == "GLOBAL_POSITION_INT" and sysid in self.ready
               and sysid not in self._eligible_ids and not self.held(sysid)
               and self.registry.conflict(sysid, now) is None):
@@ -570,7 +592,7 @@ class FleetSupervisor:
         self.stats.stream_requests += 1
         # ArduPilot listens to REQUEST_DATA_STREAM; PX4 and ArduPilot both to SET_MESSAGE_INTERVAL.
         self._out.append(act.Send(mavlink2.MAVLink_request_data_stream_message(
-            sysid, 1, MAV_DATA_STREAM_ALL, policy.data_stream_rate_hz, 1), sysid))
+            sysid, MavComponent.AUTOPILOT1, MavDataStream.ALL, policy.data_stream_rate_hz, 1), sysid))
         queue = self._intervals.setdefault(sysid, _Intervals())
         if queue.job is not None:
             return  # asking already; what this round adds is asked next time
@@ -593,7 +615,7 @@ class FleetSupervisor:
         name, msgid, rate = queue.pending.pop(0)
         exchange = CommandExchange(
             own_system=self.settings.source_system, own_component=self.settings.source_component,
-            target_system=sysid, target_component=1, command=MavCmd.SET_MESSAGE_INTERVAL,
+            target_system=sysid, target_component=MavComponent.AUTOPILOT1, command=MavCmd.SET_MESSAGE_INTERVAL,
             params=(float(msgid), 1e6 / rate), now_s=now,
             config=self.settings.streams.interval_command)
         queue.job = self._run(act.Exchange, _Job(_JobKind.INTERVAL, sysid, machine=exchange,
@@ -715,8 +737,8 @@ class FleetSupervisor:
         plan = self.engine.plan
         done = self.engine.done_tasks
         for sysid in sysids:
-            hb = self.registry.heartbeat(VehicleKey(sysid, 1))
-            if hb is not None and hb.system_status == MAV_STATE_BOOT:
+            hb = self.registry.heartbeat(_autopilot_key(sysid))
+            if hb is not None and hb.system_status == MavState.BOOT:
                 continue  # ArduPilot refuses uploads (NO_SPACE) until its storage is up
             want = plan.get(sysid)
             mission = self.missions.get(sysid)
@@ -751,7 +773,7 @@ class FleetSupervisor:
 
     def _read_done(self, job: _Job, got: Any, now: float) -> None:
         sysid = job.sysid
-        key = VehicleKey(sysid, 1)
+        key = _autopilot_key(sysid)
         self._reading.pop(sysid, None)
         self.ready.add(sysid)
         self._kicked = True
@@ -866,7 +888,7 @@ class FleetSupervisor:
             return  # no answer (a silent vehicle is the staleness test's job), or superseded
         home = HomePolicy.VEHICLE_REPORTS if mission.has_home else HomePolicy.COMPARE
         diffs = verify_readback(mission.items, got.items,
-                                model=self._storage(VehicleKey(sysid, 1)), home=home)
+                                model=self._storage(_autopilot_key(sysid)), home=home)
         if not diffs:
             return
         self.stats.missions_changed += 1
@@ -884,7 +906,7 @@ class FleetSupervisor:
             return
         self._last_heartbeat_s = now
         self._out.append(act.Send(mavlink2.MAVLink_heartbeat_message(
-            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)))
+            MavType.GCS, MavAutopilot.INVALID, 0, 0, MavState.ACTIVE, 3)))
 
     # --- uploads ------------------------------------------------------------------------------
 
@@ -918,7 +940,7 @@ class FleetSupervisor:
 
     def _attempt(self, sysid: int, mission: MissionJob, now: float) -> None:
         assert mission.planned is not None
-        key = VehicleKey(sysid, 1)
+        key = _autopilot_key(sysid)
         mission.attempts += 1
         mission.attempt_started_s = now
         mission.phase = Phase.SENDING
@@ -992,7 +1014,7 @@ class FleetSupervisor:
                                      f"{mission.last_result} after {mission.attempts} attempt(s)",
                     now)
         self._tell(f"gcs-alloc: upload to {sysid} failed: {mission.last_result}",
-                   MAV_SEVERITY_WARNING)
+                   MavSeverity.WARNING)
         if mission.final and policy.refusal_hold_s > 0:
             self._hold(sysid, HoldReason.UPLOAD_FAILED, f"refused: {mission.last_result}", now,
                        until_s=now + policy.refusal_hold_s)
@@ -1003,7 +1025,7 @@ class FleetSupervisor:
         """Armed in the mode that flies a mission (ArduPilot AUTO, PX4 AUTO.MISSION)."""
         mode = self.modes.get(sysid)
         return mode is not None and flies_mission(
-            autopilot=self._autopilot(VehicleKey(sysid, 1)), armed=mode[1], custom_mode=mode[2])
+            autopilot=self._autopilot(_autopilot_key(sysid)), armed=mode[1], custom_mode=mode[2])
 
     def _begin_start(self, sysid: int, mission: MissionJob, why: str, now: float) -> None:
         """Make the vehicle fly the mission it holds (a job of its own; a new upload or a hold
@@ -1012,7 +1034,7 @@ class FleetSupervisor:
             return
         self._cancel_start(sysid, "superseded")
         mission.start_result = "starting"
-        key = VehicleKey(sysid, 1)
+        key = _autopilot_key(sysid)
         starter = MissionStarter(
             own_system=self.settings.source_system, own_component=self.settings.source_component,
             target_system=sysid, autopilot=self._autopilot(key), task_seq=mission.task_seq,
@@ -1060,7 +1082,7 @@ class FleetSupervisor:
                 self._event("start_failed", f"vehicle {sysid}: {ev.detail}", now,
                             details={"sysid": sysid, "step": ev.step, "result": ev.result,
                                      "reasons": list(ev.reasons)})
-                self._tell(f"gcs-alloc: {sysid} not started: {ev.detail}", MAV_SEVERITY_WARNING)
+                self._tell(f"gcs-alloc: {sysid} not started: {ev.detail}", MavSeverity.WARNING)
 
     # --- jobs ---------------------------------------------------------------------------------
 
@@ -1114,7 +1136,7 @@ class FleetSupervisor:
 
     # --- what the operator and the log get ----------------------------------------------------
 
-    def _tell(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+    def _tell(self, text: str, severity: int = MavSeverity.INFO) -> None:
         self._out.append(act.Tell(text, severity))
 
     def _event(self, kind: str, message: str, now: float,
