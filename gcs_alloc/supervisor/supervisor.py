@@ -657,7 +657,7 @@ class FleetSupervisor:
                 self._decide(now, [vehicle_input(st, now, self.settings.propagation,
                                                  self.settings.vehicle_speeds_m_s)
                                    for st in states], reason)
-            self._retry_due(now)
+            self._retry_due(now, self._eligible_ids)
             if self.last_decision is not None:
                 self._reconcile(now, ids)
             self._watch_missions(now)
@@ -950,11 +950,23 @@ class FleetSupervisor:
                                 verify=self.settings.uploads.verify,
                                 home=self._home_policy(key), storage=self._storage(key))
 
-    def _retry_due(self, now: float) -> None:
+    def _retry_due(self, now: float, eligible: frozenset[int]) -> None:
+        """The next attempt of each upload whose retry deadline has come — only to a vehicle
+        that still takes part and is still planned for that task: one that left (stale, held)
+        or lost the task gives up, and reconcile deals with it when it is back."""
+        plan = self.engine.plan if self.last_decision is not None else {}
         for sysid, mission in self.missions.items():
-            if mission.phase is Phase.RETRY_WAIT and mission.retry_at_s is not None \
-                    and now >= mission.retry_at_s:
+            if mission.phase is not Phase.RETRY_WAIT or mission.retry_at_s is None \
+                    or now < mission.retry_at_s:
+                continue
+            if sysid in eligible and plan.get(sysid) == mission.task_id:
                 self._attempt(sysid, mission, now)
+                continue
+            mission.phase = Phase.GAVE_UP
+            mission.retry_at_s = None
+            mission.ended_s = now
+            mission.last_result = (f"{mission.last_result}; not retried: "
+                                   + ("vehicle left" if sysid not in eligible else "plan changed"))
 
     def _mission_done(self, job: _Job, result: Any, now: float) -> None:
         sysid = job.sysid
@@ -1018,6 +1030,8 @@ class FleetSupervisor:
         if mission.final and policy.refusal_hold_s > 0:
             self._hold(sysid, HoldReason.UPLOAD_FAILED, f"refused: {mission.last_result}", now,
                        until_s=now + policy.refusal_hold_s)
+        elif mission.final:  # never held out: tried again like any failure, retry_s later
+            mission.phase = Phase.GAVE_UP
 
     # --- starting missions (StartPolicy.auto) -------------------------------------------------
 
@@ -1122,6 +1136,13 @@ class FleetSupervisor:
             self._start_progress(job, now)
             if self._starts.get(job.sysid) == job_id:
                 del self._starts[job.sysid]
+            if isinstance(result, act.JobError) and job.mission is not None:
+                job.mission.start_result = f"failed: {result.detail}"
+                self._event("start_failed", f"vehicle {job.sysid}: {result.detail}", now,
+                            details={"sysid": job.sysid, "step": None, "result": None,
+                                     "reasons": [result.detail]})
+                self._tell(f"gcs-alloc: {job.sysid} not started: {result.detail}",
+                           MavSeverity.WARNING)
         elif job.kind is _JobKind.INTERVAL:
             self._interval_done(job, now)
 
