@@ -40,10 +40,11 @@ def demo_files(tmp_path: Path) -> tuple[Path, Path, int]:
 
 def test_demo_closes_the_loop_and_exits_0(tmp_path: Path):
     config, scenario, _ = demo_files(tmp_path)
-    t0 = time.monotonic()
+    # The timeout only bounds the run: that the daemon stops as soon as every task is done and
+    # no upload runs is tests/unit/test_supervisor_operator.py::
+    # test_exit_when_done_stops_once_every_task_is_done_and_no_upload_runs.
     proc = subprocess.run([str(BIN / "gcs-alloc"), "demo", "--config", str(config), "--fleet",
                            str(scenario)], capture_output=True, text=True, timeout=90)
-    elapsed = time.monotonic() - t0
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "every task reached" in proc.stdout
     assert re.search(r"tasks done: \['T1', 'T2', 'T3', 'T4'\]", proc.stdout)
@@ -51,7 +52,6 @@ def test_demo_closes_the_loop_and_exits_0(tmp_path: Path):
     logs = list((tmp_path / "logs").glob("*.mcap"))
     assert len(logs) == 1
     assert any(m.topic == "/alloc/decision" for m in read_finished(logs[0]))
-    assert elapsed < 60
 
 
 def test_run_stops_cleanly_on_sigterm_with_a_readable_log(tmp_path: Path):

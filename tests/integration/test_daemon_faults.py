@@ -95,14 +95,17 @@ def test_a_refusing_vehicle_is_reported_and_a_slow_one_delays_no_other(tmp_path:
     assert status["uploads"]["1"]["final"] and not status["uploads"]["1"]["verified"]
     assert daemon.stats.uploads_failed == 1
     assert any("upload to 1 failed" in t for t in daemon.told)
-    # The slow vehicle took far longer than the others, which finished as if alone.
+    # The slow vehicle delayed no other: every other planned vehicle held its verified mission
+    # before the slow one did (an order of logged events, not a duration: each upload being a
+    # job of its own, started together and ended on its own answer, is pinned with a
+    # hand-advanced clock in tests/unit/test_supervisor_uploads.py::
+    # test_a_slow_vehicle_delays_no_other).
     uploads = [m.data for m in read_finished(daemon.log_path) if m.topic == "/mission/upload"
                and m.data["verified"]]
     done_at = {u["sysid"]: u["monotonic_s"] for u in uploads}
     took = {u["sysid"]: u["duration_s"] for u in uploads}
     others = [v for v in plan if v != 2]
     assert all(done_at[v] < done_at[2] for v in others if v in done_at), (done_at, took)
-    assert max(took[v] for v in others) < took[2] / 2, took
 
 
 def test_a_log_that_cannot_be_written_is_said_and_counted_and_the_fleet_still_flies(

@@ -1,16 +1,23 @@
 """A vehicle that becomes eligible is decided on at once, not at the next tick (or the one after).
 
-The daemon here ticks every 4 s. A vehicle that joins starts its mission read on its first
-HEARTBEAT, and the read finishing wakes the loop, so the decision and the upload follow within
-the work of one tick. Before, the read waited for a tick and the decision for the next: at least
-one tick period (4 s here) from a join to the first MISSION_COUNT.
+The daemon here ticks every 600 s: far longer than the test may run, so the periodic tick can
+decide nothing in it. A vehicle that joins starts its mission read on its first HEARTBEAT; the
+read finishing (or the first position of a vehicle already read) makes the supervisor's next
+deadline -inf and wakes the shell's loop, so the decision and the upload follow at once. The
+first decision is woken the same way, at the startup policy's settle time. Had either waited
+for a tick, the bounded waits below would run out.
+
+How soon, exactly, is the supervisor's property, pinned with a hand-advanced clock in
+tests/unit/test_supervisor_startup.py:
+test_a_joining_vehicle_is_decided_on_at_the_tick_after_its_position and
+test_discovering_the_first_decision_waits_settle_s_and_for_the_reads_of_those_heard. This test
+holds the shell to it end to end, with no bound on wall-clock time but the test's own.
 """
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
-import time
 from pathlib import Path
 
 import daemon_harness as harness
@@ -24,9 +31,10 @@ from sitl_mock.config import LinkFaults, SilenceWindow, VehicleFaults
 
 pytestmark = pytest.mark.integration
 
-TICK_S = 4.0
+TICK_S = 600.0  # never reached: only deadlines and wake-ups can make this daemon decide
 JOINER = 3
 JOIN_AT_S = 2.5  # fleet seconds: the joiner's downlink is silent until then
+BOUND_S = 30.0  # bounds the test run only, far below TICK_S
 
 
 def test_first_decision_and_a_join_do_not_wait_for_the_tick(tmp_path: Path):
@@ -39,27 +47,25 @@ def test_first_decision_and_a_join_do_not_wait_for_the_tick(tmp_path: Path):
     settings = dataclasses.replace(harness.settings_for(cfg, tasks, tmp_path), tick_s=TICK_S,
                                    startup=StartupPolicy(settle_s=0.5, max_wait_s=1.0))
 
-    async def scenario() -> tuple[float, float, float]:
+    async def scenario() -> Daemon:
         daemon = Daemon(settings)
         async with harness.Running(daemon) as r:
-            t0 = time.monotonic()
-            assert await r.until(lambda: harness.holds_plan(fleet, daemon, tasks, {1, 2}), 3.0), \
+            first_two = await r.until(lambda: harness.holds_plan(fleet, daemon, tasks, {1, 2}),
+                                      BOUND_S)
+            assert first_two, \
                 f"first two: plan {daemon.engine.plan}, status {daemon.status()['uploads']}"
-            t_first = time.monotonic() - t0
-            heard = await r.until(lambda: VehicleKey(JOINER, 1) in daemon.registry.keys(), 10.0)  # noqa: SIM118 - not a dict
+            heard = await r.until(lambda: VehicleKey(JOINER, 1) in daemon.registry.keys(), BOUND_S)  # noqa: SIM118 - not a dict
             assert heard, "the joiner was never heard"
-            t_heard = time.monotonic()
             ok = await r.until(lambda: JOINER in daemon.engine.plan
-                               and harness.holds_plan(fleet, daemon, tasks, {JOINER}), 10.0)
+                               and harness.holds_plan(fleet, daemon, tasks, {JOINER}), BOUND_S)
             assert ok, f"joiner: plan {daemon.engine.plan}, status {daemon.status()['uploads']}"
-            t_join = time.monotonic() - t_heard
-            return t_first, t_join, float(daemon.stats.decisions)
+        return daemon
 
     with Fleet.start(cfg) as fleet:
-        t_first, t_join, decisions = asyncio.run(scenario())
-    # Discovering: the first decision comes at the settle time (0.5 s) after the first vehicle
-    # was heard, the upload and its read-back after it; the joiner's read, decision, upload and
-    # read-back within well under one tick period of its first message.
-    assert t_first < TICK_S / 2, f"first two held their missions {t_first:.2f} s after start"
-    assert t_join < TICK_S / 2, f"the joiner held its mission {t_join:.2f} s after it was heard"
-    assert decisions >= 2
+        daemon = asyncio.run(scenario())
+    # Each decision was taken at a wake-up (no tick period passed); the joiner's came after the
+    # first one unless it was heard before that (a slow start), and then it was in the first.
+    first = daemon.decisions[0]
+    assert {1, 2} <= set(first.plan)
+    if JOINER not in {r.sysid for r in first.rows}:
+        assert f"vehicle(s) joined: [{JOINER}]" in [d.reason for d in list(daemon.decisions)[1:]]

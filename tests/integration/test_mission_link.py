@@ -423,9 +423,13 @@ def test_a_dead_vehicle_delays_no_other() -> None:
                     isinstance(dead_event, TransferFailed)
                     and dead_event.reason is FailureReason.TIMEOUT
                 )
-                assert (
-                    finished[1] < 0.3 < (FAST.max_retries + 1) * FAST.timeout_s * 0.9 < finished[2]
-                )
+                # The live upload ended while the dead one still waited out its resends (an
+                # order, no duration bound; the dead one's (max_retries + 1) x timeout_s is
+                # pinned with a hand clock in tests/unit/test_mission_client.py::
+                # test_every_count_lost_fails_after_max_retries_with_timeout). The lower bound
+                # below can only grow on a loaded machine.
+                assert finished[1] < finished[2]
+                assert (FAST.max_retries + 1) * FAST.timeout_s * 0.9 < finished[2]
                 assert dead_event.attempts == FAST.max_retries + 1
         finally:
             await link.close()
