@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from gcs_alloc.errors import GcsAllocError
 
-__all__ = ["LogReadError", "LogStateError", "McapLogError"]
+__all__ = ["LogReadError", "LogStateError", "McapLogError", "RecordError"]
 
 
 class McapLogError(GcsAllocError):
@@ -31,3 +31,21 @@ class LogReadError(McapLogError):
         self.offset = offset
         where = "" if offset is None else f" at byte {offset}"
         super().__init__(f"{path}{where}: {message}")
+
+
+class RecordError(McapLogError, ValueError):
+    """A logged record does not have the shape its schema says, or cannot be rebuilt.
+
+    Attributes
+    ----------
+    topic : str
+        The record's topic (e.g. ``"/alloc/input"``), or its schema name.
+    decision_id : int | None
+        The record's decision id, when it has one that could be read.
+    """
+
+    def __init__(self, topic: str, decision_id: int | None, message: str) -> None:
+        self.topic = topic
+        self.decision_id = decision_id
+        which = "" if decision_id is None else f" decision {decision_id}"
+        super().__init__(f"{topic}{which}: {message}")
