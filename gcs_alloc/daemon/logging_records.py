@@ -1,7 +1,8 @@
-"""The daemon's upload and task-map records for the MCAP log (JSON-ready dicts). No I/O here.
+"""The daemon's upload, event and task-map records for the MCAP log (JSON-ready dicts). No I/O.
 
-The allocation input and the decision are written through ``gcs_alloc.mcaplog.records``, the one
-module replay reads them back with.
+Each is built through its type (``gcs_alloc.mcaplog.messages``), whose generated schema the
+channel registers. The allocation input and the decision are written through
+``gcs_alloc.mcaplog.records``, the one module replay reads them back with.
 """
 
 from __future__ import annotations
@@ -10,11 +11,20 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from gcs_alloc.mcaplog import topics
+from gcs_alloc.mcaplog.messages import (
+    DaemonEventRecord,
+    ItemDifferenceRecord,
+    UploadItemRecord,
+    UploadResultRecord,
+)
 
 
-def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
-                   attempt: int, duration_s: float, verified: bool, detail: str,
-                   now_s: float, differences: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
+def upload_record(*, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
+                  attempt: int, duration_s: float, verified: bool, detail: str,
+                  now_s: float, differences: Sequence[Mapping[str, Any]] = ()
+                  ) -> UploadResultRecord:
+    """The ``gcs_alloc.UploadResult`` record of one upload (``result`` is the mission client's
+    outcome; ``differences`` are ``ItemDifference.as_record()`` dicts)."""
     mav_result = getattr(result, "result", None)
     reason = getattr(result, "reason", None)
     if mav_result is not None:
@@ -26,23 +36,39 @@ def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], res
     if verified and type(result).__name__ == "TransferFailed":
         # The final ACK was lost, but the read-back shows the vehicle holds the mission.
         outcome = f"{outcome}; verified by read-back"
-    return {
-        "vehicle_id": str(sysid),
-        "sysid": sysid,
-        "task_id": task_id,
-        "items": [{"seq": it.seq, "command": int(it.command), "frame": int(it.frame),
-                   "x": it.x, "y": it.y, "z": it.z} for it in items],
-        "attempts": attempt,
-        "retries": int(getattr(result, "retries", 0)),
-        "result": outcome,
-        "transfer": type(result).__name__,
-        "mav_mission_result": None if mav_result is None else int(mav_result),
-        "duration_s": duration_s,
-        "verified": verified,
-        "detail": detail,
-        "differences": [dict(d) for d in differences],
-        "monotonic_s": now_s,
-    }
+    return UploadResultRecord(
+        vehicle_id=str(sysid),
+        sysid=sysid,
+        task_id=task_id,
+        items=tuple(UploadItemRecord(seq=it.seq, command=int(it.command), frame=int(it.frame),
+                                     x=it.x, y=it.y, z=it.z) for it in items),
+        attempts=attempt,
+        retries=int(getattr(result, "retries", 0)),
+        result=outcome,
+        transfer=type(result).__name__,
+        mav_mission_result=None if mav_result is None else int(mav_result),
+        duration_s=duration_s,
+        verified=verified,
+        detail=detail,
+        differences=tuple(ItemDifferenceRecord.from_json(d, validate=False) for d in differences),
+        monotonic_s=now_s,
+    )
+
+
+def upload_message(*, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
+                   attempt: int, duration_s: float, verified: bool, detail: str,
+                   now_s: float, differences: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
+    """:func:`upload_record` as the JSON-ready dict the writer takes."""
+    return upload_record(sysid=sysid, task_id=task_id, items=items, result=result,
+                         attempt=attempt, duration_s=duration_s, verified=verified,
+                         detail=detail, now_s=now_s, differences=differences).to_json()
+
+
+def event_message(kind: str, message: str, *, now_s: float,
+                  details: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The ``gcs_alloc.DaemonEvent`` message (``details`` left out when empty)."""
+    return DaemonEventRecord(kind=kind, message=message, monotonic_s=now_s,
+                             details=dict(details) if details else None).to_json()
 
 
 def tasks_geojson(geo_tasks: Mapping[str, Any], done: Mapping[str, float]) -> dict[str, Any]:

@@ -1,13 +1,17 @@
 """Core objects <-> the ``/alloc/input`` and ``/alloc/decision`` records: the one place for both.
 
 What this is for: the daemon writes, and replay reads, exactly these records, so a change of one
-side cannot silently break the other. :func:`allocation_input_record` turns the problem the core
-was given (a :class:`~gcs_alloc.alloc.Problem`, cost, policy and its config) into the
-``gcs_alloc.AllocationInput`` message; :func:`read_allocation_input` / :func:`problem_from_record`
-turn it back into objects the core solves to the *same bits*. :func:`decision_record` does the
-same for the engine's outcome (``gcs_alloc.daemon.engine.EngineDecision``'s fields) and
-:func:`read_decision_record` reads it back, the core's :class:`~gcs_alloc.alloc.Decision`
-included.
+side cannot silently break the other. :func:`build_allocation_input` turns the problem the core
+was given (a :class:`~gcs_alloc.alloc.Problem`, cost, policy and its config) into the typed
+:class:`~gcs_alloc.mcaplog.messages.AllocationInputRecord` (``gcs_alloc.AllocationInput``);
+:func:`read_allocation_input` / :func:`problem_from_record` parse a logged one (checked against
+the schema generated from that type) back into objects the core solves to the *same bits*.
+:func:`build_decision` does the same for the engine's outcome
+(``gcs_alloc.daemon.engine.EngineDecision``'s fields, as a
+:class:`~gcs_alloc.mcaplog.messages.DecisionRecord`) and :func:`read_decision_record` reads it
+back, the core's :class:`~gcs_alloc.alloc.Decision` included. :func:`allocation_input_record`,
+:func:`decision_record` and :func:`decision_record_from` give the JSON-ready dicts the writer
+takes.
 
 Exactness. Every float goes through ``float.__repr__`` (JSON), which round-trips exactly; numpy
 arrays are written with ``tolist()`` (float64 -> Python float, no rounding). The covariances
@@ -16,6 +20,10 @@ written are the ones the :class:`Problem` holds (already symmetrised and clipped
 those exact arrays back, so a second symmetrise/clip pass cannot move a bit. ``+inf`` (a forbidden
 pair's cost) is JSON ``null`` in the decision's matrices and reads back as ``+inf``.
 
+Records are not validated against their schema when written (they are built through their types,
+and checking a decision at 200 x 200 costs tens of milliseconds the daemon's decision path does
+not need to spend); they are when read, and the tests check every kind written.
+
 What it must not do: write files (``writer`` does), solve anything, or import the daemon (it
 accepts any object with the engine's attribute names).
 """
@@ -23,10 +31,11 @@ accepts any object with the engine's attribute names).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Final, TypeVar
+from typing import Any, Final, Literal, ParamSpec, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,9 +48,20 @@ from gcs_alloc.alloc.problem import FloatArray, Problem, Task, Vehicle, psd_sqrt
 from gcs_alloc.alloc.sigma import SigmaParams
 from gcs_alloc.errors import InputError
 from gcs_alloc.geo import LocalFrame
-from gcs_alloc.mcaplog.errors import McapLogError
-from gcs_alloc.mcaplog.topics import ALLOCATION_INPUT_SCHEMA, DECISION_SCHEMA
-from gcs_alloc.mcaplog.validate import schema_errors
+from gcs_alloc.mcaplog.errors import RecordError
+from gcs_alloc.mcaplog.messages import (
+    AllocationInputRecord,
+    CoreDecisionRecord,
+    CostRecord,
+    DecisionRecord,
+    FrameRecord,
+    HysteresisRecord,
+    PolicyParamsRecord,
+    TaskEntry,
+    VehicleEntry,
+)
+from gcs_alloc.mcaplog.schema import JsonRecord
+from gcs_alloc.mcaplog.topics import ALLOCATION_INPUT, DECISION
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
@@ -52,6 +72,8 @@ __all__ = [
     "PipelineSettings",
     "RecordError",
     "allocation_input_record",
+    "build_allocation_input",
+    "build_decision",
     "decision_record",
     "decision_record_from",
     "pipeline_details",
@@ -61,26 +83,12 @@ __all__ = [
     "read_pipeline_details",
 ]
 
-#: Fields of a vehicle entry that the core's problem owns; ``vehicle_meta`` may not override them.
-_CORE_VEHICLE_FIELDS: Final = frozenset({"id", "position_m", "covariance_m2", "speed_m_s"})
+_COSTS: Final[Mapping[str, Literal["distance", "travel_time"]]] = {
+    "distance": "distance", "travel_time": "travel_time"}
 
-
-class RecordError(McapLogError, ValueError):
-    """A logged record does not have the shape its schema says, or cannot be rebuilt.
-
-    Attributes
-    ----------
-    topic : str
-        ``"/alloc/input"`` or ``"/alloc/decision"``.
-    decision_id : int | None
-        The record's decision id, when it could be read.
-    """
-
-    def __init__(self, topic: str, decision_id: int | None, message: str) -> None:
-        self.topic = topic
-        self.decision_id = decision_id
-        which = "" if decision_id is None else f" decision {decision_id}"
-        super().__init__(f"{topic}{which}: {message}")
+#: What ``vehicle_meta`` may record about a vehicle: the entry's fields the core does not own.
+_VEHICLE_META_FIELDS: Final = frozenset(
+    f.name for f in dataclasses.fields(VehicleEntry)) - VehicleEntry.CORE_FIELDS
 
 
 # --- helpers -------------------------------------------------------------------------------------
@@ -130,30 +138,58 @@ def _opt_float(value: float | None, where: str) -> float | None:
     return v
 
 
-def _frame_dict(frame: LocalFrame | Mapping[str, Any] | None) -> dict[str, float] | None:
+def _finite(value: float, where: str) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(f"{where}: {value!r} is not a finite number")
+    return v
+
+
+def _frame_record(frame: LocalFrame | Mapping[str, Any] | None) -> FrameRecord | None:
     if frame is None:
         return None
     if isinstance(frame, LocalFrame):
-        return {"lat_deg": frame.lat_deg, "lon_deg": frame.lon_deg, "alt_m": frame.alt_m}
+        return FrameRecord(lat_deg=frame.lat_deg, lon_deg=frame.lon_deg, alt_m=frame.alt_m)
     try:
-        return {k: float(frame[k]) for k in ("lat_deg", "lon_deg", "alt_m")}
+        return FrameRecord(lat_deg=float(frame["lat_deg"]), lon_deg=float(frame["lon_deg"]),
+                           alt_m=float(frame["alt_m"]))
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"frame: expected lat_deg, lon_deg and alt_m ({exc})") from None
 
 
-def _check(topic: str, rec: Any, schema: Mapping[str, Any]) -> int | None:
-    if not isinstance(rec, Mapping):
-        raise RecordError(topic, None, f"expected a JSON object, got {type(rec).__name__}")
-    raw_id = rec.get("decision_id")
-    decision_id = raw_id if isinstance(raw_id, int) and not isinstance(raw_id, bool) else None
-    errors = schema_errors(dict(rec), schema)
-    if errors:
-        more = "" if len(errors) == 1 else f" (and {len(errors) - 1} more)"
-        raise RecordError(topic, decision_id, f"{errors[0]}{more}")
-    return decision_id
+def _vehicle_entry(problem: Problem, i: int, extra: Mapping[str, Any]) -> VehicleEntry:
+    vid = problem.vehicle_ids[i]
+    clash = sorted(set(extra) & VehicleEntry.CORE_FIELDS)
+    if clash:
+        raise InputError(f"vehicle_meta[{vid!r}]: may not override {clash}")
+    unknown = sorted(set(extra) - _VEHICLE_META_FIELDS)
+    if unknown:
+        raise InputError(f"vehicle_meta[{vid!r}]: no field {unknown} in a vehicle entry "
+                         f"(it records {', '.join(sorted(_VEHICLE_META_FIELDS))})")
+    entry = {
+        "id": vid,
+        "position_m": problem.vehicle_mean_m[i].tolist(),
+        "covariance_m2": problem.vehicle_cov_m2[i].tolist(),
+        "speed_m_s": _opt_float(float(problem.speed_m_s[i]), f"vehicle {vid!r} speed_m_s"),
+        **_plain(dict(extra), f"vehicle_meta[{vid!r}]"),
+    }
+    return VehicleEntry.from_json(entry, validate=False)  # lists to tuples, as read back
 
 
 _ScalarT = TypeVar("_ScalarT", bound=np.generic)
+_P = ParamSpec("_P")
+
+
+def _as_json(build: Callable[_P, JsonRecord], name: str) -> Callable[_P, dict[str, Any]]:
+    """``build`` followed by ``to_json()``, with ``build``'s (typed) signature."""
+
+    @functools.wraps(build)
+    def as_json(*args: _P.args, **kwargs: _P.kwargs) -> dict[str, Any]:
+        return build(*args, **kwargs).to_json()
+
+    as_json.__name__ = as_json.__qualname__ = name
+    as_json.__doc__ = f"``{build.__name__}(...).to_json()``: the dict the writer takes."
+    return as_json
 
 
 def _frozen(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
@@ -164,7 +200,7 @@ def _frozen(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
 # --- /alloc/input --------------------------------------------------------------------------------
 
 
-def allocation_input_record(
+def build_allocation_input(
     *,
     decision_id: int,
     now_s: float,
@@ -181,8 +217,8 @@ def allocation_input_record(
     pinned: Mapping[Any, str] | None = None,
     fleet: Sequence[Any] | None = None,
     software_version: str = __version__,
-) -> dict[str, Any]:
-    """The ``gcs_alloc.AllocationInput`` message for one decision.
+) -> AllocationInputRecord:
+    """The ``gcs_alloc.AllocationInput`` record for one decision.
 
     Parameters
     ----------
@@ -203,9 +239,10 @@ def allocation_input_record(
     trigger
         Why the replan happened (the engine's ``reason``).
     vehicle_meta
-        Per vehicle id (the problem's id, or the sysid): extra JSON-able facts merged into the
-        vehicle's entry, e.g. ``sysid``, ``compid``, ``cov_source``, ``fix_monotonic_s``,
-        ``age_s``, ``velocity_m_s``. They may not override the core's fields.
+        Per vehicle id (the problem's id, or the sysid): what the daemon knew about it, by the
+        names of :class:`~gcs_alloc.mcaplog.messages.VehicleEntry`'s fields (``sysid``,
+        ``compid``, ``cov_source``, ``fix_monotonic_s``, ``age_s``, ``velocity_m_s``); numpy
+        values are converted. They may not override the core's fields.
     previous_plan
         The engine's plan just before this decision (vehicle id or sysid -> task id). With
         ``min_improvement`` it records the hysteresis' incumbent (the previous pairs of this
@@ -224,54 +261,42 @@ def allocation_input_record(
     ------
     InputError
         An unknown policy or cost, non-finite numbers, a ``vehicle_meta`` entry for an unknown
-        vehicle or one that overrides a core field.
+        vehicle, one that overrides a core field, or one with a field a vehicle entry lacks.
     """
     if isinstance(decision_id, bool) or not isinstance(decision_id, int | np.integer):
         raise InputError(f"decision_id must be an int, got {decision_id!r}")
     if policy not in POLICIES:
         raise InputError(
             f"policy: unknown policy {policy!r} (expected one of {', '.join(POLICIES)})")
-    if cost_name not in ("distance", "travel_time"):
+    cost_type = _COSTS.get(cost_name)
+    if cost_type is None:
         raise InputError(f"cost: unknown cost {cost_name!r} (expected 'distance' or 'travel_time')")
     speed = _opt_float(default_speed_m_s, "default_speed_m_s")
     meta = {str(k): v for k, v in (vehicle_meta or {}).items()}
-    vehicles: list[dict[str, Any]] = []
-    tasks: list[dict[str, Any]] = []
-    forbidden: list[list[str]] = []
+    vehicles: list[VehicleEntry] = []
+    tasks: list[TaskEntry] = []
+    forbidden: list[tuple[str, str]] = []
     if problem is not None:
         make_cost(cost_name, problem, speed)  # refuses what the core would refuse
         unknown = sorted(set(meta) - set(problem.vehicle_ids))
         if unknown:
             raise InputError(f"vehicle_meta: unknown vehicle id(s) {unknown}")
         for i, vid in enumerate(problem.vehicle_ids):
-            entry: dict[str, Any] = {
-                "id": vid,
-                "position_m": problem.vehicle_mean_m[i].tolist(),
-                "covariance_m2": problem.vehicle_cov_m2[i].tolist(),
-                "speed_m_s": _opt_float(float(problem.speed_m_s[i]), f"vehicle {vid!r} speed_m_s"),
-            }
-            extra = meta.get(vid, {})
-            clash = sorted(set(extra) & _CORE_VEHICLE_FIELDS)
-            if clash:
-                raise InputError(f"vehicle_meta[{vid!r}]: may not override {clash}")
-            entry.update(_plain(dict(extra), f"vehicle_meta[{vid!r}]"))
-            vehicles.append(entry)
+            vehicles.append(_vehicle_entry(problem, i, meta.get(vid, {})))
         for j, tid in enumerate(problem.task_ids):
-            tasks.append({
-                "id": tid,
-                "position_m": problem.task_mean_m[j].tolist(),
-                "covariance_m2": (
-                    problem.task_cov_m2[j].tolist() if bool(problem.task_uncertain[j]) else None
-                ),
-            })
+            cov = problem.task_cov_m2[j] if bool(problem.task_uncertain[j]) else None
+            tasks.append(TaskEntry(
+                id=tid,
+                position_m=tuple(problem.task_mean_m[j].tolist()),
+                covariance_m2=None if cov is None else tuple(tuple(r) for r in cov.tolist()),
+            ))
         for i, j in zip(*np.nonzero(problem.forbidden)):
-            forbidden.append([problem.vehicle_ids[int(i)], problem.task_ids[int(j)]])
-    hysteresis: dict[str, Any] | None = None
+            forbidden.append((problem.vehicle_ids[int(i)], problem.task_ids[int(j)]))
+    hysteresis: HysteresisRecord | None = None
     if min_improvement is not None:
         if previous_plan is None:
             raise InputError("previous_plan is needed with min_improvement: the engine's plan "
                              "just before this decision ({} when there was none)")
-        mi = _opt_float(min_improvement, "min_improvement")
         incumbent: dict[str, str] = {}
         if problem is not None and previous_plan:
             prev = {str(k): v for k, v in previous_plan.items()}
@@ -281,24 +306,30 @@ def allocation_input_record(
                 for vid in problem.vehicle_ids
                 if prev.get(vid) is not None and prev[vid] in open_tasks
             }
-        hysteresis = {"incumbent": incumbent, "min_improvement": mi}
-    return {
-        "decision_id": int(decision_id),
-        "decision_monotonic_s": float(now_s),
-        "software_version": software_version,
-        "trigger": str(trigger),
-        "policy": policy,
-        "policy_params": policy_config.to_dict(),
-        "seed": int(policy_config.seed),
-        "cost": {"type": cost_name, "default_speed_m_s": speed},
-        "frame": _frame_dict(frame),
-        "vehicles": vehicles,
-        "tasks": tasks,
-        "forbidden": forbidden,
-        "hysteresis": hysteresis,
-        "pinned": {str(k): str(v) for k, v in (pinned or {}).items()},
-        "fleet": [str(v) for v in (fleet or ())],
-    }
+        hysteresis = HysteresisRecord(incumbent=incumbent,
+                                      min_improvement=_finite(min_improvement, "min_improvement"))
+    return AllocationInputRecord(
+        decision_id=int(decision_id),
+        decision_monotonic_s=float(now_s),
+        software_version=software_version,
+        trigger=str(trigger),
+        policy=policy,
+        policy_params=PolicyParamsRecord.from_json(policy_config.to_dict(), validate=False),
+        seed=int(policy_config.seed),
+        cost=CostRecord(type=cost_type, default_speed_m_s=speed),
+        frame=_frame_record(frame),
+        vehicles=tuple(vehicles),
+        tasks=tuple(tasks),
+        forbidden=tuple(forbidden),
+        hysteresis=hysteresis,
+        pinned={str(k): str(v) for k, v in (pinned or {}).items()},
+        fleet=tuple(str(v) for v in (fleet or ())),
+    )
+
+
+allocation_input_record: Final = _as_json(build_allocation_input, "allocation_input_record")
+"""``allocation_input_record(**same keywords)``: :func:`build_allocation_input` as the JSON-ready
+dict the writer takes."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -307,7 +338,8 @@ class AllocationInput:
 
     ``problem`` and ``cost`` are ``None`` when the record holds no vehicles or no tasks (nothing
     was solved). ``incumbent`` and ``min_improvement`` are ``None`` when the daemon did not
-    record its hysteresis.
+    record its hysteresis. ``vehicle_meta`` holds, per vehicle id, the non-core fields of its
+    entry that were recorded (:meth:`~gcs_alloc.mcaplog.messages.VehicleEntry.meta`).
     """
 
     decision_id: int
@@ -328,35 +360,38 @@ class AllocationInput:
     fleet: tuple[str, ...] = ()
 
 
-def _policy_config(params: Mapping[str, Any]) -> PolicyConfig:
+def _policy_config(params: PolicyParamsRecord) -> PolicyConfig:
     return PolicyConfig(
-        sigma=SigmaParams.from_dict(dict(params["sigma"]), "policy_params.sigma"),
-        pair_sigma=SigmaParams.from_dict(dict(params["pair_sigma"]), "policy_params.pair_sigma"),
-        samples=int(params["samples"]),
-        seed=int(params["seed"]),
-        allocator=str(params["allocator"]),
+        sigma=SigmaParams.from_dict(params.sigma.to_json(), "policy_params.sigma"),
+        pair_sigma=SigmaParams.from_dict(params.pair_sigma.to_json(), "policy_params.pair_sigma"),
+        samples=params.samples,
+        seed=params.seed,
+        allocator=params.allocator,
     )
 
 
-def _exact_problem(rec: Mapping[str, Any]) -> Problem:
+def _exact_problem(rec: AllocationInputRecord) -> Problem:
     vehicles = [
-        Vehicle(id=v["id"], position_m=v["position_m"], covariance_m2=v["covariance_m2"],
-                speed_m_s=v["speed_m_s"])
-        for v in rec["vehicles"]
+        Vehicle(id=v.id, position_m=np.asarray(v.position_m, dtype=np.float64),
+                covariance_m2=np.asarray(v.covariance_m2, dtype=np.float64),
+                speed_m_s=v.speed_m_s)
+        for v in rec.vehicles
     ]
     tasks = [
-        Task(id=t["id"], position_m=t["position_m"], covariance_m2=t["covariance_m2"])
-        for t in rec["tasks"]
+        Task(id=t.id, position_m=np.asarray(t.position_m, dtype=np.float64),
+             covariance_m2=None if t.covariance_m2 is None
+             else np.asarray(t.covariance_m2, dtype=np.float64))
+        for t in rec.tasks
     ]
-    built = Problem.build(vehicles, tasks, [(p[0], p[1]) for p in rec["forbidden"]])
+    built = Problem.build(vehicles, tasks, list(rec.forbidden))
     # Put back the arrays exactly as logged: they are the ones the core used (already
     # symmetrised/clipped), and a second pass of that repair could move their last bits.
     d = built.dim
-    v_cov = np.array([v["covariance_m2"] for v in rec["vehicles"]], dtype=np.float64)
+    v_cov = np.array([v.covariance_m2 for v in rec.vehicles], dtype=np.float64)
     t_cov = np.zeros((built.n, d, d))
-    for j, t in enumerate(rec["tasks"]):
-        if t["covariance_m2"] is not None:
-            t_cov[j] = np.array(t["covariance_m2"], dtype=np.float64)
+    for j, t in enumerate(rec.tasks):
+        if t.covariance_m2 is not None:
+            t_cov[j] = np.array(t.covariance_m2, dtype=np.float64)
     return dataclasses.replace(
         built,
         vehicle_cov_m2=_frozen(v_cov),
@@ -368,7 +403,7 @@ def _exact_problem(rec: Mapping[str, Any]) -> Problem:
 
 
 def read_allocation_input(rec: Any) -> AllocationInput:
-    """Check an ``/alloc/input`` message against its schema and rebuild the core's objects.
+    """Parse an ``/alloc/input`` message (checked against its schema) into the core's objects.
 
     Raises
     ------
@@ -376,53 +411,39 @@ def read_allocation_input(rec: Any) -> AllocationInput:
         The record breaks its schema (the message names the field's path), or its contents are
         refused by the core (a covariance that is not PSD, an unknown policy, ...).
     """
-    topic = "/alloc/input"
-    decision_id = _check(topic, rec, ALLOCATION_INPUT_SCHEMA)
-    assert decision_id is not None  # required integer, checked by the schema
+    topic = ALLOCATION_INPUT.name
+    r = AllocationInputRecord.from_json(rec, topic=topic)
     try:
-        policy = str(rec["policy"])
-        if policy not in POLICIES:
-            raise InputError(f"policy: unknown policy {policy!r}")
-        config = _policy_config(rec["policy_params"])
-        cost_name = str(rec["cost"]["type"])
-        speed = rec["cost"]["default_speed_m_s"]
-        speed = None if speed is None else float(speed)
-        frame_raw = rec["frame"]
-        frame = None if frame_raw is None else LocalFrame(
-            lat_deg=float(frame_raw["lat_deg"]), lon_deg=float(frame_raw["lon_deg"]),
-            alt_m=float(frame_raw["alt_m"]))
+        if r.policy not in POLICIES:
+            raise InputError(f"policy: unknown policy {r.policy!r}")
+        config = _policy_config(r.policy_params)
+        frame = None if r.frame is None else LocalFrame(
+            lat_deg=r.frame.lat_deg, lon_deg=r.frame.lon_deg, alt_m=r.frame.alt_m)
         problem: Problem | None = None
         cost: CostModel | None = None
-        if rec["vehicles"] and rec["tasks"]:
-            problem = _exact_problem(rec)
-            cost = make_cost(cost_name, problem, speed)
-        hyst = rec.get("hysteresis")
-        incumbent = None if hyst is None else {str(k): str(v) for k, v in hyst["incumbent"].items()}
-        min_improvement = None if hyst is None else float(hyst["min_improvement"])
+        if r.vehicles and r.tasks:
+            problem = _exact_problem(r)
+            cost = make_cost(r.cost.type, problem, r.cost.default_speed_m_s)
     except InputError as exc:
-        raise RecordError(topic, decision_id, str(exc)) from exc
-    meta = {
-        str(v["id"]): {k: x for k, x in v.items() if k not in _CORE_VEHICLE_FIELDS}
-        for v in rec["vehicles"]
-    }
-    trigger = rec.get("trigger")
+        raise RecordError(topic, r.decision_id, str(exc)) from exc
+    hyst = r.hysteresis
     return AllocationInput(
-        decision_id=decision_id,
-        now_s=float(rec["decision_monotonic_s"]),
-        software_version=str(rec["software_version"]),
-        trigger=None if trigger is None else str(trigger),
-        policy=policy,
+        decision_id=r.decision_id,
+        now_s=r.decision_monotonic_s,
+        software_version=r.software_version,
+        trigger=r.trigger,
+        policy=r.policy,
         policy_config=config,
-        cost_name=cost_name,
-        default_speed_m_s=speed,
+        cost_name=r.cost.type,
+        default_speed_m_s=r.cost.default_speed_m_s,
         frame=frame,
         problem=problem,
         cost=cost,
-        vehicle_meta=meta,
-        incumbent=incumbent,
-        min_improvement=min_improvement,
-        pinned={str(k): str(v) for k, v in rec.get("pinned", {}).items()},
-        fleet=tuple(str(v) for v in rec.get("fleet", ())),
+        vehicle_meta={v.id: v.meta() for v in r.vehicles},
+        incumbent=None if hyst is None else dict(hyst.incumbent),
+        min_improvement=None if hyst is None else hyst.min_improvement,
+        pinned=dict(r.pinned),
+        fleet=r.fleet,
     )
 
 
@@ -438,7 +459,7 @@ def problem_from_record(rec: Any) -> tuple[Problem, CostModel, str, PolicyConfig
     """
     inp = read_allocation_input(rec)
     if inp.problem is None or inp.cost is None:
-        raise RecordError("/alloc/input", inp.decision_id, "the record holds no problem "
+        raise RecordError(ALLOCATION_INPUT.name, inp.decision_id, "the record holds no problem "
                           "(no vehicle or no task was free to move)")
     return inp.problem, inp.cost, inp.policy, inp.policy_config
 
@@ -466,7 +487,7 @@ def _applied_confidence(decision: Decision, plan: Mapping[str, str | None]) -> f
     return min(values) if values else None
 
 
-def decision_record(
+def build_decision(
     *,
     decision_id: int,
     now_s: float,
@@ -479,13 +500,14 @@ def decision_record(
     reason: str,
     rows: Sequence[Any] = (),
     table: str | None = None,
-) -> dict[str, Any]:
-    """The ``gcs_alloc.Decision`` message for one replan (the engine's ``EngineDecision``).
+) -> DecisionRecord:
+    """The ``gcs_alloc.Decision`` record for one replan (the engine's ``EngineDecision``).
 
     Parameters
     ----------
     decision
-        The core's decision for the free vehicles (``None`` when nothing was solved).
+        The core's decision for the free vehicles (``None`` when nothing was solved); recorded
+        as its ``Decision.to_json()``.
     plan
         The whole fleet's plan afterwards, vehicle id or sysid -> task id.
     changes
@@ -508,31 +530,39 @@ def decision_record(
     if isinstance(decision_id, bool) or not isinstance(decision_id, int | np.integer):
         raise InputError(f"decision_id must be an int, got {decision_id!r}")
     plan_s = {str(k): (None if v is None else str(v)) for k, v in plan.items()}
-    changes_s: dict[str, list[str | None]] = {}
+    changes_s: dict[str, tuple[str | None, str | None]] = {}
     for k, pair in changes.items():
         old, new = pair
-        changes_s[str(k)] = [None if old is None else str(old), None if new is None else str(new)]
+        changes_s[str(k)] = (None if old is None else str(old), None if new is None else str(new))
     inc = _opt_float(incumbent_cost, "incumbent_cost")
     cand = _opt_float(candidate_cost, "candidate_cost")
-    out: dict[str, Any] = {
-        "decision_id": int(decision_id),
-        "decision_monotonic_s": float(now_s),
-        "reason": str(reason),
-        "policy": None if decision is None else decision.policy,
-        "assignment": plan_s,
-        "changes": changes_s,
-        "applied": not kept_incumbent,
-        "kept_incumbent": bool(kept_incumbent),
-        "incumbent_cost": inc,
-        "candidate_cost": cand,
-        "expected_cost": inc if kept_incumbent else cand,
-        "confidence": None if decision is None else _applied_confidence(decision, plan_s),
-        "rows": [_row_dict(r, f"rows[{i}]") for i, r in enumerate(rows)],
-        "core": None if decision is None else _plain(decision.to_json(), "decision"),
-    }
-    if table is not None:
-        out["table"] = str(table)
-    return out
+    core = None
+    if decision is not None:
+        # The core's own JSON form, numpy-free and checked finite; trusted, so not validated.
+        core = CoreDecisionRecord.from_json(_plain(decision.to_json(), "decision"),
+                                            validate=False)
+    return DecisionRecord(
+        decision_id=int(decision_id),
+        decision_monotonic_s=float(now_s),
+        reason=str(reason),
+        policy=None if decision is None else decision.policy,
+        assignment=plan_s,
+        changes=changes_s,
+        applied=not kept_incumbent,
+        kept_incumbent=bool(kept_incumbent),
+        incumbent_cost=inc,
+        candidate_cost=cand,
+        expected_cost=inc if kept_incumbent else cand,
+        confidence=None if decision is None else _applied_confidence(decision, plan_s),
+        rows=tuple(_row_dict(r, f"rows[{i}]") for i, r in enumerate(rows)),
+        table=None if table is None else str(table),
+        core=core,
+    )
+
+
+decision_record: Final = _as_json(build_decision, "decision_record")
+"""``decision_record(**same keywords)``: :func:`build_decision` as the JSON-ready dict the writer
+takes."""
 
 
 def decision_record_from(decision_id: int, engine_decision: Any) -> dict[str, Any]:
@@ -567,79 +597,69 @@ class LoggedDecision:
     decision: Decision | None
 
 
-def _matrix(raw: Any, shape: tuple[int, int], null: float, where: str) -> FloatArray:
+def _matrix(raw: Sequence[Sequence[float | None]], shape: tuple[int, int], null: float,
+            where: str) -> FloatArray:
     a = np.array([[null if x is None else x for x in row] for row in raw], dtype=np.float64)
     if a.shape != shape:
         raise InputError(f"{where}: shape {a.shape}, expected {shape}")
     return a
 
 
-def _core_decision(core: Mapping[str, Any]) -> Decision:
-    vids = tuple(str(v) for v in core["vehicle_ids"])
-    tids = tuple(str(t) for t in core["task_ids"])
+def _core_decision(core: CoreDecisionRecord) -> Decision:
+    vids, tids = core.vehicle_ids, core.task_ids
     shape = (len(vids), len(tids))
     ti = {t: j for j, t in enumerate(tids)}
-    assignment = core["assignment"]
-    if set(assignment) != set(vids):
+    if set(core.assignment) != set(vids):
         raise InputError("core.assignment: its vehicles are not core.vehicle_ids")
     chosen = np.full(len(vids), -1, dtype=np.intp)
     for i, vid in enumerate(vids):
-        tid = assignment[vid]
+        tid = core.assignment[vid]
         if tid is not None:
             if tid not in ti:
                 raise InputError(f"core.assignment[{vid!r}]: unknown task {tid!r}")
             chosen[i] = ti[tid]
     return Decision(
-        policy=str(core["policy"]),
-        params=dict(core["params"]),
+        policy=core.policy,
+        params=dict(core.params),
         vehicle_ids=vids,
         task_ids=tids,
         task_of_vehicle=chosen,
-        gamma0=_matrix(core["gamma0"], shape, math.nan, "core.gamma0"),
-        gamma_s=_matrix(core["gamma_s"], shape, math.nan, "core.gamma_s"),
-        sigma_s=_matrix(core["sigma_s"], shape, math.nan, "core.sigma_s"),
-        expected_cost=_matrix(core["expected_cost"], shape, math.inf, "core.expected_cost"),
-        cost_std=_matrix(core["cost_std"], shape, math.inf, "core.cost_std"),
+        gamma0=_matrix(core.gamma0, shape, math.nan, "core.gamma0"),
+        gamma_s=_matrix(core.gamma_s, shape, math.nan, "core.gamma_s"),
+        sigma_s=_matrix(core.sigma_s, shape, math.nan, "core.sigma_s"),
+        expected_cost=_matrix(core.expected_cost, shape, math.inf, "core.expected_cost"),
+        cost_std=_matrix(core.cost_std, shape, math.inf, "core.cost_std"),
     )
 
 
 def read_decision_record(rec: Any) -> LoggedDecision:
-    """Check a ``/alloc/decision`` message against its schema and read it back.
+    """Parse an ``/alloc/decision`` message (checked against its schema).
 
     Raises
     ------
     RecordError
         The record breaks its schema or its core decision is inconsistent (names the field).
     """
-    topic = "/alloc/decision"
-    decision_id = _check(topic, rec, DECISION_SCHEMA)
-    assert decision_id is not None
+    topic = DECISION.name
+    r = DecisionRecord.from_json(rec, topic=topic)
     try:
-        core = rec["core"]
-        decision = None if core is None else _core_decision(core)
+        decision = None if r.core is None else _core_decision(r.core)
     except InputError as exc:
-        raise RecordError(topic, decision_id, str(exc)) from exc
-    changes = {str(k): (v[0], v[1]) for k, v in rec["changes"].items()}
-    table = rec.get("table")
-
-    def opt(key: str) -> float | None:
-        v = rec.get(key)
-        return None if v is None else float(v)
-
+        raise RecordError(topic, r.decision_id, str(exc)) from exc
     return LoggedDecision(
-        decision_id=decision_id,
-        now_s=float(rec["decision_monotonic_s"]),
-        reason=str(rec["reason"]),
-        policy=rec["policy"],
-        plan={str(k): v for k, v in rec["assignment"].items()},
-        changes=changes,
-        kept_incumbent=bool(rec["kept_incumbent"]),
-        incumbent_cost=opt("incumbent_cost"),
-        candidate_cost=opt("candidate_cost"),
-        expected_cost=opt("expected_cost"),
-        confidence=opt("confidence"),
-        rows=tuple(dict(r) for r in rec.get("rows", ())),
-        table=None if table is None else str(table),
+        decision_id=r.decision_id,
+        now_s=r.decision_monotonic_s,
+        reason=r.reason,
+        policy=r.policy,
+        plan=dict(r.assignment),
+        changes=dict(r.changes),
+        kept_incumbent=r.kept_incumbent,
+        incumbent_cost=r.incumbent_cost,
+        candidate_cost=r.candidate_cost,
+        expected_cost=r.expected_cost,
+        confidence=r.confidence,
+        rows=tuple(dict(x) for x in r.rows),
+        table=r.table,
         decision=decision,
     )
 

@@ -9,10 +9,12 @@ Foxglove's well-known schemas so that the log opens on Foxglove's map:
   0..3 (UNKNOWN, APPROXIMATED, DIAGONAL_KNOWN, KNOWN), ``timestamp`` {sec, nsec}, ``frame_id``.
 * ``/tasks`` - ``foxglove.GeoJSON``: one ``geojson`` string (tasks and assignment lines).
 
-and our own ``gcs_alloc.*`` schemas: raw telemetry as it arrived, the allocation input, the
-decision, each upload's result, and daemon events. Their required fields are the contract replay
-relies on; extra fields are allowed (``additionalProperties`` is left open) so the daemon can add
-detail without a schema bump. Changing a required field means bumping :data:`LOG_SCHEMA_VERSION`.
+and our own ``gcs_alloc.*`` topics: raw telemetry as it arrived, the allocation input, the
+decision, each upload's result, and daemon events. Each carries one record type of
+:mod:`gcs_alloc.mcaplog.messages` and registers the JSON Schema generated from it
+(:mod:`gcs_alloc.mcaplog.schema`). Their required fields are the contract replay relies on;
+extra fields are allowed (``additionalProperties`` is left open) so the daemon can add detail
+without a schema bump. Changing a required field means bumping :data:`LOG_SCHEMA_VERSION`.
 
 What it must not do: write files, or know how the allocation core computes anything.
 
@@ -33,6 +35,14 @@ from enum import IntEnum
 from typing import Any, Final
 
 from gcs_alloc.errors import InputError
+from gcs_alloc.mcaplog.messages import (
+    AllocationInputRecord,
+    DaemonEventRecord,
+    DecisionRecord,
+    RawTelemetryRecord,
+    UploadResultRecord,
+)
+from gcs_alloc.mcaplog.schema import JsonRecord
 
 __all__ = [
     "ALLOCATION_INPUT",
@@ -54,6 +64,7 @@ __all__ = [
     "location_fix_message",
     "parse_vehicle_location_topic",
     "raw_telemetry_message",
+    "raw_telemetry_record",
     "topic_for",
     "vehicle_location_topic",
 ]
@@ -73,11 +84,24 @@ SETUP_SIGNING_MSGID: Final = 256
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Topic:
-    """A channel of the log: topic name, schema name and its JSON Schema."""
+    """A channel of the log: topic name, schema name and its JSON Schema.
+
+    ``record`` is the record type of our own topics (the schema is generated from it); ``None``
+    for the Foxglove topics, whose schemas are Foxglove's.
+    """
 
     name: str
     schema_name: str
     schema: Mapping[str, Any]
+    record: type[JsonRecord] | None = None
+
+    @classmethod
+    def of_record(cls, name: str, record: type[JsonRecord]) -> Topic:
+        """The topic ``name`` carrying ``record``: its schema name and generated schema."""
+        if record.SCHEMA_NAME is None:
+            raise InputError(f"{record.__name__} is not a top-level record (no SCHEMA_NAME)")
+        return cls(name=name, schema_name=record.SCHEMA_NAME, schema=record.json_schema(),
+                   record=record)
 
     def schema_bytes(self) -> bytes:
         """The schema as stored in the MCAP Schema record (UTF-8 JSON, keys sorted)."""
@@ -95,13 +119,6 @@ class PositionCovarianceType(IntEnum):
 
 # --- schemas -------------------------------------------------------------------------------------
 
-_NUMBER: Final = {"type": "number"}
-_INT: Final = {"type": "integer"}
-_STR: Final = {"type": "string"}
-_ID: Final = {"type": ["string", "integer"]}
-_VEC3: Final = {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3}
-_VEC23: Final = {"type": "array", "items": _NUMBER, "minItems": 2, "maxItems": 3}
-_MATRIX: Final = {"type": "array", "items": {"type": "array", "items": _NUMBER}}
 _TIME: Final = {
     "type": "object",
     "title": "time",
@@ -169,299 +186,19 @@ GEOJSON_SCHEMA: Final[Mapping[str, Any]] = {
     "required": ["geojson"],
 }
 
-RAW_TELEMETRY_SCHEMA: Final[Mapping[str, Any]] = {
-    "title": "gcs_alloc.RawTelemetry",
-    "description": "One MAVLink packet exactly as it arrived (SETUP_SIGNING never logged).",
-    "type": "object",
-    "properties": {
-        "link": {"type": "string", "description": "Link name or connection string it came in on"},
-        "arrival_monotonic_s": {
-            "type": "number",
-            "description": "The daemon's monotonic clock at arrival: the now_s ingest ran with",
-        },
-        "data_b64": {"type": "string", "description": "The packet's bytes, base64 (RFC 4648)"},
-        "sysid": _INT,
-        "compid": _INT,
-        "msgid": _INT,
-        "msg_name": _STR,
-    },
-    "required": ["link", "arrival_monotonic_s", "data_b64"],
-}
-
-_NUMBER_OR_NULL: Final = {"type": ["number", "null"]}
-_MATRIX_OR_NULLS: Final = {
-    "type": "array",
-    "items": {"type": "array", "items": _NUMBER_OR_NULL},
-}
-_SIGMA_PARAMS: Final = {
-    "type": "object",
-    "properties": {
-        "kind": {"type": "string", "enum": ["julier", "merwe"]},
-        "alpha": _NUMBER,
-        "beta": _NUMBER,
-        "kappa": _NUMBER_OR_NULL,
-    },
-    "required": ["kind", "alpha", "beta", "kappa"],
-}
-
-_VEHICLE_INPUT: Final = {
-    "type": "object",
-    "description": "One vehicle as the core received it (id, mean, covariance, speed), plus what "
-    "the daemon knew about it (sysid, covariance source, fix age, ...).",
-    "properties": {
-        "id": _STR,
-        "position_m": _VEC23,
-        "covariance_m2": _MATRIX,
-        "speed_m_s": _NUMBER_OR_NULL,
-        "sysid": _INT,
-        "compid": _INT,
-        "velocity_m_s": _VEC23,
-        "cov_source": _STR,
-        "fix_monotonic_s": _NUMBER,
-        "age_s": _NUMBER,
-    },
-    "required": ["id", "position_m", "covariance_m2", "speed_m_s"],
-}
-
-_TASK_INPUT: Final = {
-    "type": "object",
-    "properties": {
-        "id": _STR,
-        "name": _STR,
-        "position_m": _VEC23,
-        "covariance_m2": {"type": ["array", "null"], "items": {"type": "array", "items": _NUMBER}},
-        "lat_deg": _NUMBER,
-        "lon_deg": _NUMBER,
-        "alt_rel_m": _NUMBER,
-    },
-    "required": ["id", "position_m", "covariance_m2"],
-}
-
-ALLOCATION_INPUT_SCHEMA: Final[Mapping[str, Any]] = {
-    "title": "gcs_alloc.AllocationInput",
-    "description": "Everything one decision was computed from, exactly as the core received it "
-    "(floats as Python writes them, so they read back bit for bit). Written and read by "
-    "gcs_alloc.mcaplog.records.",
-    "type": "object",
-    "properties": {
-        "decision_id": _INT,
-        "decision_monotonic_s": _NUMBER,
-        "software_version": _STR,
-        "trigger": _STR,
-        "policy": _STR,
-        "policy_params": {
-            "type": "object",
-            "properties": {
-                "sigma": _SIGMA_PARAMS,
-                "pair_sigma": _SIGMA_PARAMS,
-                "samples": _INT,
-                "seed": _INT,
-                "allocator": _STR,
-            },
-            "required": ["sigma", "pair_sigma", "samples", "seed", "allocator"],
-        },
-        "cost": {
-            "type": "object",
-            "properties": {
-                "type": {"type": "string", "enum": ["distance", "travel_time"]},
-                "default_speed_m_s": _NUMBER_OR_NULL,
-            },
-            "required": ["type", "default_speed_m_s"],
-        },
-        "seed": {"type": ["integer", "null"]},
-        "frame": {
-            "type": ["object", "null"],
-            "properties": {"lat_deg": _NUMBER, "lon_deg": _NUMBER, "alt_m": _NUMBER},
-            "required": ["lat_deg", "lon_deg", "alt_m"],
-        },
-        "vehicles": {"type": "array", "items": _VEHICLE_INPUT},
-        "tasks": {"type": "array", "items": _TASK_INPUT},
-        "forbidden": {
-            "type": "array",
-            "items": {"type": "array", "items": _STR, "minItems": 2, "maxItems": 2},
-        },
-        "hysteresis": {
-            "type": ["object", "null"],
-            "description": "What the daemon's hysteresis compared the new plan with: the "
-            "incumbent pairs of the vehicles in this problem, and the improvement it needed",
-            "properties": {
-                "incumbent": {"type": "object", "additionalProperties": _STR},
-                "min_improvement": _NUMBER,
-            },
-            "required": ["incumbent", "min_improvement"],
-        },
-        "pinned": {
-            "type": "object",
-            "description": "Pairs held out of the problem by the dwell time: vehicle -> task",
-            "additionalProperties": _STR,
-        },
-        "fleet": {
-            "type": "array",
-            "description": "Every vehicle eligible at this decision, pinned ones included",
-            "items": _STR,
-        },
-    },
-    "required": [
-        "decision_id",
-        "decision_monotonic_s",
-        "software_version",
-        "policy",
-        "policy_params",
-        "cost",
-        "seed",
-        "frame",
-        "vehicles",
-        "tasks",
-        "forbidden",
-    ],
-}
-
-_CORE_DECISION: Final = {
-    "type": ["object", "null"],
-    "description": "The core's Decision.to_json() for the vehicles that were free to move "
-    "(null when none were); null in expected_cost/cost_std is +inf (a forbidden pair)",
-    "properties": {
-        "policy": _STR,
-        "assignment": {"type": "object", "additionalProperties": {"type": ["string", "null"]}},
-        "total_expected_cost": _NUMBER,
-        "vehicles": {"type": "array", "items": {"type": "object"}},
-        "params": {"type": "object"},
-        "vehicle_ids": {"type": "array", "items": _STR},
-        "task_ids": {"type": "array", "items": _STR},
-        "gamma0": _MATRIX_OR_NULLS,
-        "gamma_s": _MATRIX_OR_NULLS,
-        "sigma_s": _MATRIX_OR_NULLS,
-        "expected_cost": _MATRIX_OR_NULLS,
-        "cost_std": _MATRIX_OR_NULLS,
-    },
-    "required": [
-        "policy",
-        "assignment",
-        "total_expected_cost",
-        "params",
-        "vehicle_ids",
-        "task_ids",
-        "gamma0",
-        "gamma_s",
-        "sigma_s",
-        "expected_cost",
-        "cost_std",
-    ],
-}
-
-DECISION_SCHEMA: Final[Mapping[str, Any]] = {
-    "title": "gcs_alloc.Decision",
-    "description": "One allocation decision in full: the plan the fleet got, what changed, the "
-    "hysteresis figures, the operator's table and the core's decision. Written and read by "
-    "gcs_alloc.mcaplog.records.",
-    "type": "object",
-    "properties": {
-        "decision_id": _INT,
-        "decision_monotonic_s": _NUMBER,
-        "reason": _STR,
-        "policy": {"type": ["string", "null"]},
-        "assignment": {
-            "type": "object",
-            "description": "The whole fleet's plan afterwards: vehicle id (a string) -> task id",
-            "additionalProperties": {"type": ["string", "null"]},
-        },
-        "changes": {
-            "type": "object",
-            "description": "vehicle id -> [old task, new task] for the vehicles whose task changed",
-            "additionalProperties": {
-                "type": "array",
-                "items": {"type": ["string", "null"]},
-                "minItems": 2,
-                "maxItems": 2,
-            },
-        },
-        "applied": {"type": "boolean", "description": "False when hysteresis kept the old plan"},
-        "kept_incumbent": {"type": "boolean"},
-        "incumbent_cost": _NUMBER_OR_NULL,
-        "candidate_cost": _NUMBER_OR_NULL,
-        "expected_cost": {
-            "type": ["number", "null"],
-            "description": "Expected total cost of the free vehicles' plan as applied",
-        },
-        "confidence": {
-            "type": ["number", "null"],
-            "description": "The lowest confidence (clipped Γs) among the free vehicles' pairs",
-        },
-        "rows": {"type": "array", "items": {"type": "object"}},
-        "table": _STR,
-        "core": _CORE_DECISION,
-    },
-    "required": [
-        "decision_id",
-        "decision_monotonic_s",
-        "reason",
-        "policy",
-        "assignment",
-        "changes",
-        "applied",
-        "kept_incumbent",
-        "incumbent_cost",
-        "candidate_cost",
-        "core",
-    ],
-}
-
-UPLOAD_RESULT_SCHEMA: Final[Mapping[str, Any]] = {
-    "title": "gcs_alloc.UploadResult",
-    "description": "One mission upload to one vehicle and how it ended.",
-    "type": "object",
-    "properties": {
-        "vehicle_id": _ID,
-        "sysid": _INT,
-        "compid": _INT,
-        "decision_id": {"type": ["integer", "null"]},
-        "items": {"type": "array", "items": {"type": "object"}},
-        "attempts": _INT,
-        "retries": _INT,
-        "result": {"type": "string", "description": "e.g. accepted, error_ack, timeout"},
-        "mav_mission_result": {"type": ["integer", "null"]},
-        "duration_s": _NUMBER,
-        "verified": {"type": ["boolean", "null"]},
-        "started_monotonic_s": _NUMBER,
-        "differences": {
-            "type": "array",
-            "description": "How the read-back differed in meaning: seq, field, sent, received "
-                           "and, where the autopilot stores less than it is sent, expected.",
-            "items": {"type": "object", "required": ["seq", "field", "sent", "received"]},
-        },
-    },
-    "required": ["vehicle_id", "sysid", "items", "attempts", "retries", "result", "duration_s"],
-}
-
-DAEMON_EVENT_SCHEMA: Final[Mapping[str, Any]] = {
-    "title": "gcs_alloc.DaemonEvent",
-    "description": "Start, stop, config reload, errors and other things the daemon did or saw.",
-    "type": "object",
-    "properties": {
-        "kind": {"type": "string", "description": "e.g. start, stop, config_reload, error"},
-        "message": _STR,
-        "monotonic_s": _NUMBER,
-        "details": {"type": "object"},
-    },
-    "required": ["kind", "message"],
-}
+# Our own schemas: generated from the record types (gcs_alloc.mcaplog.messages), never by hand.
+RAW_TELEMETRY_SCHEMA: Final[Mapping[str, Any]] = RawTelemetryRecord.json_schema()
+ALLOCATION_INPUT_SCHEMA: Final[Mapping[str, Any]] = AllocationInputRecord.json_schema()
+DECISION_SCHEMA: Final[Mapping[str, Any]] = DecisionRecord.json_schema()
+UPLOAD_RESULT_SCHEMA: Final[Mapping[str, Any]] = UploadResultRecord.json_schema()
+DAEMON_EVENT_SCHEMA: Final[Mapping[str, Any]] = DaemonEventRecord.json_schema()
 
 TASKS_GEOJSON: Final = Topic(name="/tasks", schema_name="foxglove.GeoJSON", schema=GEOJSON_SCHEMA)
-RAW_TELEMETRY: Final = Topic(
-    name="/telemetry/raw", schema_name="gcs_alloc.RawTelemetry", schema=RAW_TELEMETRY_SCHEMA
-)
-ALLOCATION_INPUT: Final = Topic(
-    name="/alloc/input", schema_name="gcs_alloc.AllocationInput", schema=ALLOCATION_INPUT_SCHEMA
-)
-DECISION: Final = Topic(
-    name="/alloc/decision", schema_name="gcs_alloc.Decision", schema=DECISION_SCHEMA
-)
-UPLOAD_RESULT: Final = Topic(
-    name="/mission/upload", schema_name="gcs_alloc.UploadResult", schema=UPLOAD_RESULT_SCHEMA
-)
-DAEMON_EVENTS: Final = Topic(
-    name="/daemon/events", schema_name="gcs_alloc.DaemonEvent", schema=DAEMON_EVENT_SCHEMA
-)
+RAW_TELEMETRY: Final = Topic.of_record("/telemetry/raw", RawTelemetryRecord)
+ALLOCATION_INPUT: Final = Topic.of_record("/alloc/input", AllocationInputRecord)
+DECISION: Final = Topic.of_record("/alloc/decision", DecisionRecord)
+UPLOAD_RESULT: Final = Topic.of_record("/mission/upload", UploadResultRecord)
+DAEMON_EVENTS: Final = Topic.of_record("/daemon/events", DaemonEventRecord)
 
 STATIC_TOPICS: Final = (
     TASKS_GEOJSON,
@@ -625,10 +362,10 @@ def _frame_ids(data: bytes) -> tuple[int, int, int] | None:
     return None
 
 
-def raw_telemetry_message(
+def raw_telemetry_record(
     *, data: bytes, link: str, arrival_monotonic_s: float, msg_name: str | None = None
-) -> dict[str, Any] | None:
-    """A ``gcs_alloc.RawTelemetry`` message, or ``None`` for bytes that must not be logged.
+) -> RawTelemetryRecord | None:
+    """A ``gcs_alloc.RawTelemetry`` record, or ``None`` for bytes that must not be logged.
 
     ``None`` when ``data`` holds a SETUP_SIGNING frame: its payload is the signing key.
     ``sysid``/``compid``/``msgid`` are read from the frame header when ``data`` starts with one.
@@ -638,14 +375,20 @@ def raw_telemetry_message(
     raw = bytes(data)
     if contains_setup_signing(raw):
         return None
-    out: dict[str, Any] = {
-        "link": link,
-        "arrival_monotonic_s": _finite("arrival_monotonic_s", arrival_monotonic_s),
-        "data_b64": base64.b64encode(raw).decode("ascii"),
-    }
     ids = _frame_ids(raw)
-    if ids is not None:
-        out["sysid"], out["compid"], out["msgid"] = ids
-    if msg_name is not None:
-        out["msg_name"] = msg_name
-    return out
+    sysid, compid, msgid = (None, None, None) if ids is None else ids
+    return RawTelemetryRecord(
+        link=link,
+        arrival_monotonic_s=_finite("arrival_monotonic_s", arrival_monotonic_s),
+        data_b64=base64.b64encode(raw).decode("ascii"),
+        sysid=sysid, compid=compid, msgid=msgid, msg_name=msg_name,
+    )
+
+
+def raw_telemetry_message(
+    *, data: bytes, link: str, arrival_monotonic_s: float, msg_name: str | None = None
+) -> dict[str, Any] | None:
+    """:func:`raw_telemetry_record` as the JSON-ready dict the writer encodes."""
+    record = raw_telemetry_record(data=data, link=link, arrival_monotonic_s=arrival_monotonic_s,
+                                  msg_name=msg_name)
+    return None if record is None else record.to_json()

@@ -58,6 +58,7 @@ from mcap.writer import CompressionType, Writer
 
 from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog.errors import LogStateError
+from gcs_alloc.mcaplog.schema import JsonRecord
 from gcs_alloc.mcaplog.topics import (
     LOG_METADATA_NAME,
     LOG_SCHEMA_VERSION,
@@ -508,7 +509,7 @@ class McapLogWriter:
     def write(
         self,
         topic: Topic | str,
-        message: Mapping[str, Any],
+        message: Mapping[str, Any] | JsonRecord,
         *,
         log_time_ns: int,
         publish_time_ns: int,
@@ -521,7 +522,8 @@ class McapLogWriter:
         topic
             A registered :class:`Topic` or its name.
         message
-            JSON-able mapping; it must hold the top-level fields its schema requires.
+            A record of the topic's type (:mod:`gcs_alloc.mcaplog.messages`), or a JSON-able
+            mapping (such as its ``to_json()``) holding the top-level fields the schema requires.
         log_time_ns
             When it was recorded, int ns (wall clock since the UNIX epoch, for Foxglove).
         publish_time_ns
@@ -535,6 +537,11 @@ class McapLogWriter:
         if entry is None:
             raise LogStateError(f"topic {name!r} is not registered")
         channel_id, registered = entry
+        if isinstance(message, JsonRecord):
+            if registered.record is not None and not isinstance(message, registered.record):
+                raise InputError(f"topic {name!r} carries {registered.record.__name__}, not "
+                                 f"{type(message).__name__}")
+            message = message.to_json()
         missing = [k for k in registered.schema.get("required", ()) if k not in message]
         if missing:
             raise InputError(f"message for {name!r} lacks required field(s) {missing}")

@@ -37,6 +37,7 @@ from gcs_alloc.alloc.policies import solve
 from gcs_alloc.alloc.problem import Problem, Task, Vehicle
 from gcs_alloc.daemon.engine import VehicleInput
 from gcs_alloc.errors import GcsAllocError
+from gcs_alloc.mcaplog.messages import DaemonEventRecord
 from gcs_alloc.mcaplog.records import (
     PIPELINE_DETAILS_KEY,
     AllocationInput,
@@ -44,6 +45,7 @@ from gcs_alloc.mcaplog.records import (
     PipelineSettings,
     read_pipeline_details,
 )
+from gcs_alloc.mcaplog.topics import DAEMON_EVENTS
 from gcs_alloc.replay.compare import (
     DecisionReplay,
     Difference,
@@ -92,17 +94,27 @@ def eligible_vehicles(registry: VehicleRegistry, now_s: float, settings: Pipelin
 
 
 def pipeline_from_events(events: list[Any]) -> PipelineSettings | None:
-    """The pipeline settings of the first ``start`` event that carries them, if any."""
+    """The pipeline settings of the first ``start`` event that carries them, if any.
+
+    Raises
+    ------
+    RecordError
+        That ``start`` event breaks its schema, or its pipeline settings are malformed.
+    """
     for data in events:
         if isinstance(data, dict) and data.get("kind") == "start":
-            details = data.get("details")
-            if isinstance(details, dict) and PIPELINE_DETAILS_KEY in details:
-                return read_pipeline_details(details[PIPELINE_DETAILS_KEY])
+            event = DaemonEventRecord.from_json(data, topic=DAEMON_EVENTS.name)
+            if event.details is not None and PIPELINE_DETAILS_KEY in event.details:
+                return read_pipeline_details(event.details[PIPELINE_DETAILS_KEY])
     return None
 
 
 def raw_packet(data: Any) -> RawPacket | None:
-    """A :class:`RawPacket` from a ``/telemetry/raw`` message (``None`` if malformed)."""
+    """A :class:`RawPacket` from a ``/telemetry/raw`` message (``None`` if malformed).
+
+    Not checked against the schema: jsonschema takes ~55 us per packet, three times pymavlink's
+    parse of it, for the two fields replay uses (each checked here).
+    """
     if not isinstance(data, dict):
         return None
     try:

@@ -31,6 +31,7 @@ from gcs_alloc.daemon.engine import (
 )
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mcaplog import topics as T
+from gcs_alloc.mcaplog.messages import DaemonEventRecord, UploadItemRecord, UploadResultRecord
 from gcs_alloc.mcaplog.records import (
     PIPELINE_DETAILS_KEY,
     PipelineSettings,
@@ -96,7 +97,7 @@ def write_synthetic_log(
                       flush_interval_s=1e9, flush_every_messages=10_000)
     w.start(now_s=0.0)
     w.register_all(T.STATIC_TOPICS)
-    w.write(T.DAEMON_EVENTS, {"kind": "start", "message": "synthetic", "monotonic_s": 0.0},
+    w.write(T.DAEMON_EVENTS, DaemonEventRecord(kind="start", message="synthetic", monotonic_s=0.0),
             log_time_ns=_WALL0_NS, publish_time_ns=_WALL0_NS, now_s=0.0)
     out: list[EngineDecision] = []
     ids: list[int] = []
@@ -135,13 +136,12 @@ def write_synthetic_log(
             if new is None:
                 continue
             retries = int(rng.integers(0, 3))
-            upload: dict[str, Any] = {
-                "vehicle_id": sysid, "sysid": sysid, "compid": 1, "decision_id": decision_id,
-                "items": [{"seq": 0}, {"seq": 1, "task": new}], "attempts": 1 + retries,
-                "retries": retries, "result": "accepted", "mav_mission_result": 0,
-                "duration_s": float(rng.uniform(0.05, 0.6)), "verified": True,
-                "started_monotonic_s": now_s,
-            }
+            upload = UploadResultRecord(
+                vehicle_id=sysid, sysid=sysid, compid=1, decision_id=decision_id, task_id=new,
+                items=(UploadItemRecord(seq=0), UploadItemRecord(seq=1)), attempts=1 + retries,
+                retries=retries, result="accepted", mav_mission_result=0,
+                duration_s=float(rng.uniform(0.05, 0.6)), verified=True,
+                started_monotonic_s=now_s)
             w.write(T.UPLOAD_RESULT, upload, log_time_ns=t_ns + 2000, publish_time_ns=t_ns,
                     now_s=now_s)
         if flush_each_step:
@@ -160,7 +160,7 @@ def write_synthetic_log(
                 pos[sysid] = pos[sysid] + delta * min(1.0, 8.0 / dist)
     if finish:
         end_s = 100.0 + period_s * steps
-        w.write(T.DAEMON_EVENTS, {"kind": "stop", "message": "done", "monotonic_s": end_s},
+        w.write(T.DAEMON_EVENTS, DaemonEventRecord(kind="stop", message="done", monotonic_s=end_s),
                 log_time_ns=_WALL0_NS + int(end_s * _NS),
                 publish_time_ns=_WALL0_NS + int(end_s * _NS), now_s=end_s)
         w.finish(end_s)
@@ -223,8 +223,8 @@ def write_synthetic_telemetry_log(
         registry=settings.registry, propagation=settings.propagation, fleet=settings.fleet,
         horizontal=cfg.horizontal if hasattr(cfg, "horizontal") else settings.horizontal,
         speeds_m_s=settings.speeds_m_s)}
-    w.write(T.DAEMON_EVENTS, {"kind": "start", "message": "synthetic", "monotonic_s": 100.0,
-                              "details": details},
+    w.write(T.DAEMON_EVENTS, DaemonEventRecord(kind="start", message="synthetic",
+                                               monotonic_s=100.0, details=details),
             log_time_ns=_WALL0_NS, publish_time_ns=_WALL0_NS, now_s=100.0)
     parser = mavlink2.MAVLink(None)
     out: list[EngineDecision] = []

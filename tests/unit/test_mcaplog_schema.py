@@ -1,22 +1,38 @@
 """Typed records: schemas generated from the types, JSON both ways, jsonschema validation.
 
-The generator's rules are checked on a small record of every supported field type.
+The generator's rules are checked on a small record of every supported field type; then, for
+every topic of ours, the generated schema must accept the records the real builders write (and
+the golden log's old ones) and refuse a broken one, naming the field.
 """
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import jsonschema
+import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from gcs_alloc.alloc import Vehicle
+from gcs_alloc.alloc import PolicyConfig, Problem, Task, Vehicle, solve
+from gcs_alloc.daemon import logging_records
+from gcs_alloc.errors import InputError
+from gcs_alloc.mcaplog import messages as M
+from gcs_alloc.mcaplog import records as R
+from gcs_alloc.mcaplog import topics as T
 from gcs_alloc.mcaplog.errors import RecordError
+from gcs_alloc.mcaplog.reader import read_finished, read_stream
 from gcs_alloc.mcaplog.schema import JsonRecord, Meta, json_schema, schema_errors
-from gcs_alloc.mcaplog.writer import encode_json
+from gcs_alloc.mcaplog.writer import McapLogWriter, encode_json
+from gcs_alloc.mission.client import FailureReason, Fault, Operation, TransferFailed
+from gcs_alloc.mission.items import ItemDifference, MavMissionResult, MissionItem
+
+GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden-demo.mcap"
 
 # --- the generator on one record of every supported field type -------------------------------
 
@@ -166,3 +182,168 @@ def test_a_broken_record_is_refused_naming_the_field() -> None:
     del data["i"]
     with pytest.raises(RecordError, match="missing field 'i'"):
         Toy.from_json(data, validate=False)
+
+
+# --- our topics: what the daemon writes, and what the golden log holds ------------------------
+
+
+def _solved() -> tuple[Problem, Any]:
+    cov = np.array([[4.0, 0.5, 0.1], [0.5, 9.0, 0.2], [0.1, 0.2, 16.0]])
+    problem = Problem.build(
+        [Vehicle(id="1", position_m=np.array([1.0, 2.0, 3.0]), covariance_m2=cov),
+         Vehicle(id="2", position_m=np.array([30.0, 2.0, 3.0]), covariance_m2=np.eye(3))],
+        [Task(id="t1", position_m=np.array([10.0, 0.0, 0.0])),
+         Task(id="t2", position_m=np.array([25.0, 5.0, 0.0]), covariance_m2=np.eye(3))],
+        forbidden=[("2", "t1")],
+    )
+    return problem, solve(problem, "expected")
+
+
+def written_records() -> dict[str, JsonRecord]:
+    """One record per topic of ours, built by the code the daemon writes them with."""
+    problem, decision = _solved()
+    heartbeat = mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(
+        mavlink2.MAVLink(None, srcSystem=1, srcComponent=1))
+    raw = T.raw_telemetry_record(data=heartbeat, link="udpin:127.0.0.1:14540",
+                                 arrival_monotonic_s=12.5, msg_name="HEARTBEAT")
+    assert raw is not None
+    failed = TransferFailed(operation=Operation.UPLOAD, reason=FailureReason.ERROR_ACK,
+                            fault=Fault.REMOTE, result=MavMissionResult.NO_SPACE,
+                            detail="no space", attempts=1, retries=2, duration_s=0.4)
+    return {
+        T.RAW_TELEMETRY.name: raw,
+        T.ALLOCATION_INPUT.name: R.build_allocation_input(
+            decision_id=1, now_s=100.0, problem=problem, cost_name="distance",
+            default_speed_m_s=None, policy="expected", policy_config=PolicyConfig(seed=7),
+            frame={"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 488.0}, trigger="first decision",
+            vehicle_meta={"1": {"sysid": 1, "compid": 1, "cov_source": "default",
+                                "age_s": np.float64(0.2), "velocity_m_s": np.zeros(3)}},
+            previous_plan={}, min_improvement=0.05, pinned={"3": "t9"}, fleet=[1, 2, 3]),
+        T.DECISION.name: R.build_decision(
+            decision_id=1, now_s=100.0, decision=decision, plan={1: "t1", 2: "t2"},
+            changes={1: (None, "t1"), 2: (None, "t2")}, kept_incumbent=False,
+            incumbent_cost=None, candidate_cost=decision.total_expected_cost,
+            reason="first decision", rows=[{"sysid": 1, "task_id": "t1"}], table="vehicle task"),
+        T.UPLOAD_RESULT.name: logging_records.upload_record(
+            sysid=2, task_id="t2", items=[MissionItem(seq=0), MissionItem(seq=1, x=473977420,
+                                                                          y=85455940, z=20.0)],
+            result=failed, attempt=1, duration_s=0.4, verified=False, detail="no space",
+            now_s=101.0, differences=[ItemDifference(seq=1, field="param2", sent=2.0,
+                                                     received=0.0, expected=0.0).as_record(),
+                                      ItemDifference(seq=None, field="count", sent=2,
+                                                     received=1).as_record()]),
+        T.DAEMON_EVENTS.name: M.DaemonEventRecord(kind="start", message="gcs-alloc 0.1.0",
+                                                  monotonic_s=0.0, details={"pipeline": {}}),
+    }
+
+
+#: Per topic: a field of the written record to break, and the path the error must name.
+BREAKS: dict[str, tuple[Any, str]] = {
+    T.RAW_TELEMETRY.name: (lambda d: d.update(arrival_monotonic_s="soon"),
+                           r"\$\.arrival_monotonic_s: expected number"),
+    T.ALLOCATION_INPUT.name: (lambda d: d["vehicles"][1].update(position_m="north"),
+                              r"\$\.vehicles\[1\]\.position_m: expected array"),
+    T.DECISION.name: (lambda d: d["core"]["gamma_s"][1].__setitem__(0, "x"),
+                      r"\$\.core\.gamma_s\[1\]\[0\]: expected number or null"),
+    T.UPLOAD_RESULT.name: (lambda d: d["differences"][0].pop("received"),
+                           r"\$\.differences\[0\]: 'received' is a required property"),
+    T.DAEMON_EVENTS.name: (lambda d: d.update(kind=3), r"\$\.kind: expected string"),
+}
+
+
+def our_topics() -> list[T.Topic]:
+    return [t for t in T.STATIC_TOPICS if t.record is not None]
+
+
+def test_every_topic_of_ours_registers_the_schema_generated_from_its_type() -> None:
+    assert {t.name for t in our_topics()} == set(written_records()) == set(BREAKS)
+    for topic in our_topics():
+        assert topic.record is not None
+        assert topic.schema == topic.record.json_schema()
+        assert topic.schema_name == topic.record.SCHEMA_NAME == topic.schema["title"]
+        jsonschema.Draft202012Validator.check_schema(topic.schema)
+        assert json.loads(topic.schema_bytes()) == topic.schema
+
+
+@pytest.mark.parametrize("name", [t.name for t in our_topics()])
+def test_the_schema_accepts_what_is_written_and_refuses_it_broken(name: str) -> None:
+    topic = T.topic_for(name)
+    assert topic is not None and topic.record is not None
+    record = written_records()[name]
+    assert isinstance(record, topic.record)
+    data = json.loads(encode_json(record.to_json()))  # what lands in the file
+    assert schema_errors(data, topic.schema) == []
+    assert jsonschema.Draft202012Validator(topic.schema).is_valid(data)
+    assert topic.record.from_json(data) == record
+    for required in topic.schema["required"]:
+        broken = json.loads(json.dumps(data))
+        del broken[required]
+        with pytest.raises(RecordError, match=f"'{required}' is a required property"):
+            topic.record.from_json(broken, topic=name)
+    breaking, path = BREAKS[name]
+    broken = json.loads(json.dumps(data))
+    breaking(broken)
+    with pytest.raises(RecordError, match=f"^{name}( decision 1)?: {path}"):
+        topic.record.from_json(broken, topic=name)
+    assert not jsonschema.Draft202012Validator(topic.schema).is_valid(broken)
+
+
+def test_vehicle_meta_is_what_a_vehicle_entry_records() -> None:
+    problem, _ = _solved()
+    args: dict[str, Any] = {
+        "decision_id": 1, "now_s": 1.0, "problem": problem, "cost_name": "distance",
+        "default_speed_m_s": None, "policy": "expected", "policy_config": PolicyConfig(),
+        "frame": None, "trigger": "t",
+    }
+    with pytest.raises(InputError, match=r"vehicle_meta\['1'\]: no field \['colour'\]"):
+        R.build_allocation_input(**args, vehicle_meta={"1": {"colour": "red"}})
+    rec = R.build_allocation_input(**args, vehicle_meta={"2": {"sysid": 2, "age_s": 1}})
+    assert rec.vehicles[1].meta() == {"sysid": 2, "age_s": 1.0}
+    assert rec.vehicles[0].meta() == {}
+
+
+def test_the_writer_takes_a_record_of_the_topic_and_refuses_another() -> None:
+    records = written_records()
+    buf = io.BytesIO()
+    w = McapLogWriter(buf, software_version="test")
+    w.start(now_s=0.0)
+    w.register_all(T.STATIC_TOPICS)
+    w.write(T.DECISION, records[T.DECISION.name], log_time_ns=1, publish_time_ns=1, now_s=0.0)
+    with pytest.raises(InputError, match="carries DecisionRecord, not DaemonEventRecord"):
+        w.write(T.DECISION, records[T.DAEMON_EVENTS.name], log_time_ns=1, publish_time_ns=1,
+                now_s=0.0)
+    w.finish(now_s=0.0)
+    buf.seek(0)
+    (m,) = read_finished(buf)
+    assert m.data == records[T.DECISION.name].to_json()
+
+
+def test_the_golden_log_reads_into_the_types() -> None:
+    # Written before the types existed, with the hand-written schemas: each record parses, and
+    # writing it back gives the same data, less the optional fields it spelled out as null (and
+    # plus empty defaults of fields added since, such as an upload's differences).
+    msgs, summary = read_stream(GOLDEN)
+    assert summary.end.value == "complete"
+    seen = set()
+    for m in msgs:
+        topic = T.topic_for(m.topic)
+        if topic is None or topic.record is None:
+            continue
+        record = topic.record.from_json(m.data, topic=m.topic)
+        again = record.to_json()
+        assert topic.record.from_json(again) == record
+        defaults_added = {k for k, v in again.items() if k not in m.data and v in ([], {})}
+        assert _without_optional_nulls(m.data, topic.schema) == {
+            k: v for k, v in again.items() if k not in defaults_added}
+        seen.add(m.topic)
+    assert seen == {t.name for t in our_topics()}
+
+
+def _without_optional_nulls(data: Any, schema: Mapping[str, Any]) -> Any:
+    if isinstance(data, dict) and "properties" in schema:
+        props, required = schema["properties"], set(schema.get("required", ()))
+        return {k: _without_optional_nulls(v, props[k]) if k in props else v
+                for k, v in data.items() if v is not None or k in required}
+    if isinstance(data, list) and isinstance(schema.get("items"), Mapping):
+        return [_without_optional_nulls(v, schema["items"]) for v in data]
+    return data

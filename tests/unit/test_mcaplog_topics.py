@@ -1,9 +1,9 @@
 """gcs_alloc.mcaplog.topics: names, JSON Schemas, and the message builders.
 
-``jsonschema`` is not a dependency, so ``gcs_alloc.mcaplog.validate`` checks the keywords our
-schemas use; it is itself tested against deliberately wrong messages (and against ``jsonschema``
-in test_replay_records.py where that is installed). The allocation input and decision samples
-are built by ``gcs_alloc.mcaplog.records`` from a solved problem, as the daemon builds them.
+Messages are checked with ``jsonschema`` (``gcs_alloc.mcaplog.schema.schema_errors``); our own
+topics' schemas are generated from their record types (test_mcaplog_schema.py). The allocation
+input and decision samples are built by ``gcs_alloc.mcaplog.records`` from a solved problem, as
+the daemon builds them.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog import records
 from gcs_alloc.mcaplog import topics as T
 from gcs_alloc.mcaplog.reader import read_finished
-from gcs_alloc.mcaplog.validate import schema_errors
+from gcs_alloc.mcaplog.schema import schema_errors
 from gcs_alloc.mcaplog.writer import McapLogWriter
 
 # --- sample messages for every topic ---------------------------------------------------------

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from gcs_alloc.mcaplog import topics
 from gcs_alloc.mcaplog.reader import read_finished, read_stream
-from gcs_alloc.mcaplog.validate import schema_errors
+from gcs_alloc.mcaplog.schema import schema_errors
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden-demo.mcap"
 GCS_ALLOC = str(Path(sys.executable).with_name("gcs-alloc"))

@@ -26,8 +26,8 @@ from gcs_alloc.alloc.sigma import SigmaKind, SigmaParams
 from gcs_alloc.errors import InputError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mcaplog import records as R
+from gcs_alloc.mcaplog.schema import schema_errors
 from gcs_alloc.mcaplog.topics import ALLOCATION_INPUT_SCHEMA, DECISION_SCHEMA
-from gcs_alloc.mcaplog.validate import schema_errors
 from gcs_alloc.mcaplog.writer import encode_json
 
 FRAME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
@@ -243,17 +243,31 @@ def test_malformed_decision_records_are_refused_with_the_field() -> None:
         R.read_decision_record(bad)
 
 
-def test_the_validator_agrees_with_jsonschema_where_it_is_installed() -> None:
-    jsonschema = pytest.importorskip("jsonschema")
+def test_the_validator_agrees_with_stock_jsonschema() -> None:
+    # schema_errors is jsonschema with a faster ``items`` for arrays of scalars (the matrices):
+    # same verdict and same error paths as jsonschema's own draft 2020-12 validator.
+    import jsonschema
+
     d = solve(problem(), "expected")
     good_in = through_file(input_record(problem(), "expected", PolicyConfig()))
     good_dec = through_file(decision_rec(d))
     bad_in = json.loads(json.dumps(good_in))
     bad_in["vehicles"][0]["covariance_m2"] = [["x"]]
+    bad_dec = json.loads(json.dumps(good_dec))
+    bad_dec["core"]["gamma_s"][2][1] = "0.5"
+    bad_dec["core"]["cost_std"][0][0] = True  # a bool is no JSON number
     for rec, schema in ((good_in, ALLOCATION_INPUT_SCHEMA), (good_dec, DECISION_SCHEMA),
-                        (bad_in, ALLOCATION_INPUT_SCHEMA)):
-        theirs = list(jsonschema.Draft7Validator(schema).iter_errors(rec))
-        assert (schema_errors(rec, schema) == []) == (theirs == [])
+                        (bad_in, ALLOCATION_INPUT_SCHEMA), (bad_dec, DECISION_SCHEMA)):
+        theirs = list(jsonschema.Draft202012Validator(schema).iter_errors(rec))
+        ours = schema_errors(rec, schema)
+        assert len(ours) == len(theirs)
+        assert sorted(e.split(":")[0] for e in ours) == sorted(
+            "$" + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in e.absolute_path)
+            for e in theirs)
+    assert schema_errors(bad_dec, DECISION_SCHEMA) == [
+        "$.core.gamma_s[2][1]: expected number or null, got str '0.5'",
+        "$.core.cost_std[0][0]: expected number or null, got bool True",
+    ]
 
 
 def test_the_logged_covariance_is_used_as_is_not_repaired_twice() -> None:

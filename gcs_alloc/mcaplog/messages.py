@@ -1,0 +1,330 @@
+"""The typed records of our own topics: one frozen dataclass per record kind, and its parts.
+
+What this is for: these types are the log's contract. The JSON Schema each channel registers is
+generated from them (:mod:`gcs_alloc.mcaplog.schema`), the daemon writes through them
+(``records``, ``topics``, ``gcs_alloc.daemon.logging_records`` build them and call
+:meth:`~gcs_alloc.mcaplog.schema.JsonRecord.to_json`), and replay reads into them
+(:meth:`~gcs_alloc.mcaplog.schema.JsonRecord.from_json` validates first and names the bad
+field). A field without a default is required; a defaulted field left at ``None`` is not
+written. Class docstrings and ``Meta`` descriptions become the schema's descriptions. Changing or
+removing a required field means bumping ``topics.LOG_SCHEMA_VERSION``; adding an optional one
+does not (readers ignore fields they do not know).
+
+The Foxglove messages (``foxglove.LocationFix``, ``foxglove.GeoJSON``) are not here: their
+schemas are Foxglove's, fixed, in ``topics``.
+
+What it must not do: import the allocation core or numpy (``records`` converts), or hold
+anything that is not JSON data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Annotated, Any, ClassVar, Literal
+
+from gcs_alloc.mcaplog.schema import JsonRecord, Meta
+
+__all__ = [
+    "AllocationInputRecord",
+    "CoreDecisionRecord",
+    "CoreVehicleRecord",
+    "CostRecord",
+    "DaemonEventRecord",
+    "DecisionRecord",
+    "FrameRecord",
+    "HysteresisRecord",
+    "ItemDifferenceRecord",
+    "PolicyParamsRecord",
+    "RawTelemetryRecord",
+    "SigmaRecord",
+    "TaskEntry",
+    "UploadItemRecord",
+    "UploadResultRecord",
+    "VehicleEntry",
+]
+
+Vec23 = Annotated[tuple[float, ...], Meta(min_items=2, max_items=3)]
+"""A position or velocity in the local ENU frame: (east, north) or (east, north, up)."""
+
+Matrix = tuple[tuple[float, ...], ...]
+"""A small matrix (a covariance), row-major."""
+
+MatrixOrNulls = Sequence[Sequence[float | None]]
+"""One of the core decision's m x n matrices; ``null`` stands for a non-finite entry. Kept as the
+lists it is written and read as (no per-element copy: these are the big ones)."""
+
+
+# --- /telemetry/raw ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RawTelemetryRecord(JsonRecord):
+    """One MAVLink packet exactly as it arrived (SETUP_SIGNING never logged)."""
+
+    SCHEMA_NAME: ClassVar[str] = "gcs_alloc.RawTelemetry"
+
+    link: Annotated[str, Meta("Link name or connection string it came in on")]
+    arrival_monotonic_s: Annotated[
+        float, Meta("The daemon's monotonic clock at arrival: the now_s ingest ran with")]
+    data_b64: Annotated[str, Meta("The packet's bytes, base64 (RFC 4648)")]
+    sysid: int | None = None
+    compid: int | None = None
+    msgid: int | None = None
+    msg_name: str | None = None
+
+
+# --- /alloc/input --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SigmaRecord(JsonRecord):
+    """Sigma-point parameters (gcs_alloc.alloc.sigma.SigmaParams.to_dict)."""
+
+    kind: Literal["julier", "merwe"]
+    alpha: float
+    beta: float
+    kappa: float | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PolicyParamsRecord(JsonRecord):
+    """The policy's configuration (gcs_alloc.alloc.policies.PolicyConfig.to_dict)."""
+
+    sigma: SigmaRecord
+    pair_sigma: SigmaRecord
+    samples: int
+    seed: int
+    allocator: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CostRecord(JsonRecord):
+    """The cost model, as given to gcs_alloc.alloc.make_cost."""
+
+    type: Literal["distance", "travel_time"]
+    default_speed_m_s: float | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FrameRecord(JsonRecord):
+    """The origin of the local ENU frame."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleEntry(JsonRecord):
+    """One vehicle as the core received it (id, mean, covariance, speed), plus what the daemon
+    knew about it (sysid, covariance source, fix age, ...)."""
+
+    id: str
+    position_m: Vec23
+    covariance_m2: Matrix
+    speed_m_s: float | None
+    sysid: int | None = None
+    compid: int | None = None
+    velocity_m_s: Vec23 | None = None
+    cov_source: str | None = None
+    fix_monotonic_s: float | None = None
+    age_s: float | None = None
+
+    #: Fields the core's problem owns (the rest is what the daemon knew: ``meta``).
+    CORE_FIELDS: ClassVar[frozenset[str]] = frozenset(
+        {"id", "position_m", "covariance_m2", "speed_m_s"})
+
+    def meta(self) -> dict[str, Any]:
+        """The daemon's facts about the vehicle that were recorded (its non-core fields)."""
+        out = self.to_json()
+        for name in self.CORE_FIELDS:
+            out.pop(name, None)
+        return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TaskEntry(JsonRecord):
+    """One task as the core received it; covariance_m2 is null for an exact position."""
+
+    id: str
+    position_m: Vec23
+    covariance_m2: Matrix | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class HysteresisRecord(JsonRecord):
+    """What the daemon's hysteresis compared the new plan with: the incumbent pairs of the
+    vehicles in this problem, and the improvement it needed."""
+
+    incumbent: Mapping[str, str]
+    min_improvement: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AllocationInputRecord(JsonRecord):
+    """Everything one decision was computed from, exactly as the core received it (floats as
+    Python writes them, so they read back bit for bit). Written and read by
+    gcs_alloc.mcaplog.records."""
+
+    SCHEMA_NAME: ClassVar[str] = "gcs_alloc.AllocationInput"
+
+    decision_id: int
+    decision_monotonic_s: float
+    software_version: str
+    trigger: str | None = None
+    policy: str
+    policy_params: PolicyParamsRecord
+    seed: int | None
+    cost: CostRecord
+    frame: FrameRecord | None
+    vehicles: tuple[VehicleEntry, ...]
+    tasks: tuple[TaskEntry, ...]
+    forbidden: tuple[tuple[str, str], ...]
+    hysteresis: HysteresisRecord | None = None
+    pinned: Annotated[
+        Mapping[str, str],
+        Meta("Pairs held out of the problem by the dwell time: vehicle -> task"),
+    ] = field(default_factory=dict)
+    fleet: Annotated[
+        tuple[str, ...], Meta("Every vehicle eligible at this decision, pinned ones included")
+    ] = ()
+
+
+# --- /alloc/decision -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CoreVehicleRecord(JsonRecord):
+    """One vehicle's share of the core's decision (gcs_alloc.alloc.decision.VehicleOutcome)."""
+
+    id: str
+    task: str | None = None
+    expected_cost: float | None = None
+    cost_std: float | None = None
+    confidence: float | None = None
+    weight_share: float | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CoreDecisionRecord(JsonRecord):
+    """The core's Decision.to_json() for the vehicles that were free to move (null when none
+    were); null in expected_cost/cost_std is +inf (a forbidden pair)."""
+
+    policy: str
+    assignment: Mapping[str, str | None]
+    total_expected_cost: float
+    vehicles: tuple[CoreVehicleRecord, ...] = ()
+    params: Mapping[str, Any]
+    vehicle_ids: tuple[str, ...]
+    task_ids: tuple[str, ...]
+    gamma0: MatrixOrNulls
+    gamma_s: MatrixOrNulls
+    sigma_s: MatrixOrNulls
+    expected_cost: MatrixOrNulls
+    cost_std: MatrixOrNulls
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DecisionRecord(JsonRecord):
+    """One allocation decision in full: the plan the fleet got, what changed, the hysteresis
+    figures, the operator's table and the core's decision. Written and read by
+    gcs_alloc.mcaplog.records."""
+
+    SCHEMA_NAME: ClassVar[str] = "gcs_alloc.Decision"
+
+    decision_id: int
+    decision_monotonic_s: float
+    reason: str
+    policy: str | None
+    assignment: Annotated[
+        Mapping[str, str | None],
+        Meta("The whole fleet's plan afterwards: vehicle id (a string) -> task id"),
+    ]
+    changes: Annotated[
+        Mapping[str, tuple[str | None, str | None]],
+        Meta("vehicle id -> [old task, new task] for the vehicles whose task changed"),
+    ]
+    applied: Annotated[bool, Meta("False when hysteresis kept the old plan")]
+    kept_incumbent: bool
+    incumbent_cost: float | None
+    candidate_cost: float | None
+    expected_cost: Annotated[
+        float | None, Meta("Expected total cost of the free vehicles' plan as applied")] = None
+    confidence: Annotated[
+        float | None,
+        Meta("The lowest confidence (clipped Γs) among the free vehicles' pairs"),
+    ] = None
+    rows: Annotated[
+        tuple[Mapping[str, Any], ...],
+        Meta("The operator's table, one object per vehicle (the engine's PlanRow fields)"),
+    ] = ()
+    table: Annotated[str | None, Meta("The operator's table as text")] = None
+    core: CoreDecisionRecord | None
+
+
+# --- /mission/upload -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class UploadItemRecord(JsonRecord):
+    """One mission item sent (x, y in degE7 for global frames, z in metres)."""
+
+    seq: int
+    command: int | None = None
+    frame: int | None = None
+    x: int | None = None
+    y: int | None = None
+    z: float | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ItemDifferenceRecord(JsonRecord):
+    """How the read-back differed in meaning: seq (null for the count), field, sent, received
+    and, where the autopilot stores less than it is sent, expected."""
+
+    seq: int | None
+    field: str
+    sent: Any
+    received: Any
+    expected: Any = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class UploadResultRecord(JsonRecord):
+    """One mission upload to one vehicle and how it ended."""
+
+    SCHEMA_NAME: ClassVar[str] = "gcs_alloc.UploadResult"
+
+    vehicle_id: str | int
+    sysid: int
+    compid: int | None = None
+    decision_id: int | None = None
+    task_id: str | None = None
+    items: tuple[UploadItemRecord, ...]
+    attempts: int
+    retries: int
+    result: Annotated[str, Meta("e.g. accepted, error_ack, timeout")]
+    transfer: Annotated[str | None, Meta("How the transfer ended (the client's outcome)")] = None
+    mav_mission_result: int | None = None
+    duration_s: float
+    verified: bool | None = None
+    detail: str | None = None
+    started_monotonic_s: float | None = None
+    differences: tuple[ItemDifferenceRecord, ...] = ()
+    monotonic_s: float | None = None
+
+
+# --- /daemon/events ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DaemonEventRecord(JsonRecord):
+    """Start, stop, config reload, errors and other things the daemon did or saw."""
+
+    SCHEMA_NAME: ClassVar[str] = "gcs_alloc.DaemonEvent"
+
+    kind: Annotated[str, Meta("e.g. start, stop, config_reload, error")]
+    message: str
+    monotonic_s: float | None = None
+    details: Mapping[str, Any] | None = None
