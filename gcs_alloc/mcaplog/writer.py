@@ -27,8 +27,9 @@ dataclass per chunk written (with a dict of message-index offsets, one entry per
 chunk): ~0.5 kB for a chunk of one channel, ~2.3 kB for one of 26 (2.5 kB on average in the
 soak), never released until ``finish``. Flushing often (the daemon flushes after every decision
 and every upload result: ~3 chunks/s in the 50-vehicle soak) makes many chunks, so the daemon
-grew by ~29 MiB/h from this alone. This
-writer swaps that list for :class:`PackedChunkIndexes`, which serialises each index at once into
+grew by ~29 MiB/h from this alone. mcap's public API has no way to bound that (see
+:func:`_pack_chunk_indexes`, the one place that reaches into the Writer), so this writer gives
+it a :class:`PackedChunkIndexes` instead of its list, which serialises each index at once into
 the exact bytes ``finish()`` writes (77 + 10 per channel bytes: ~90 B for one channel, ~340 B
 for 26) and keeps at most ``chunk_index_memory_cap_bytes`` (1 MiB) of them in memory; the rest
 waits in an anonymous temporary file (one descriptor per part, from the first spill) until
@@ -41,7 +42,10 @@ from __future__ import annotations
 
 import base64
 import binascii
+import functools
+import importlib.metadata
 import json
+import logging
 import math
 import os
 import tempfile
@@ -86,8 +90,7 @@ _MAX_SUFFIX: Final = 9999
 #: chunks of the daemon's log, where a chunk index is ~350 B).
 CHUNK_INDEX_MEMORY_CAP_BYTES: Final = 1024 * 1024
 
-#: mcap 1.6.0's ``Writer`` keeps its chunk indexes in this (name-mangled) attribute.
-_WRITER_CHUNK_INDEXES: Final = "_Writer__chunk_indices"
+log = logging.getLogger(__name__)
 
 
 class _RawRecords:
@@ -174,16 +177,39 @@ class PackedChunkIndexes:
 
 
 def _pack_chunk_indexes(writer: Writer, memory_cap_bytes: int) -> PackedChunkIndexes | None:
-    """Swap ``writer``'s chunk-index list for a :class:`PackedChunkIndexes` (before any chunk).
+    """Give ``writer`` a :class:`PackedChunkIndexes` for its chunk indexes (before any chunk).
 
-    None, leaving the writer as it was, if this mcap version keeps them elsewhere.
+    The one place that touches a private attribute of mcap, because its public API cannot bound
+    this memory (mcap 1.6.0, the newest release): ``Writer.__finalize_chunk`` appends a
+    ``ChunkIndex`` to ``self.__chunk_indices`` for every chunk, unconditionally - the
+    ``index_types`` option only decides whether ``finish()`` *writes* them (without
+    ``IndexType.CHUNK`` they are still kept, and the file loses its chunk index) - and the list
+    cannot be passed in or reached from a subclass (the name is mangled per class). The public
+    ways around it change the file: ``use_chunking=False`` keeps no chunk indexes but writes no
+    chunks, so no compression (the golden log's messages take 161 kB instead of 56 kB
+    chunked with the daemon's flushes: 2.9 times) and no chunk or message index for seeking
+    readers; rotating into parts bounds the memory only per part, not per writer. (mcap's Rust
+    writer answered the same growth with an unchunked mode, foxglove/mcap#1201.)
+
+    Returns None, leaving the writer as it was (mcap's own list, memory growing per chunk), if
+    this mcap version keeps them elsewhere; that is logged once, and
+    ``tests/unit/test_soak_bounds_mcap.py`` fails on it.
     """
-    held = getattr(writer, _WRITER_CHUNK_INDEXES, None)
+    attribute = "_Writer__chunk_indices"  # mcap.writer.Writer's self.__chunk_indices
+    held = getattr(writer, attribute, None)
     if not isinstance(held, list) or held:
+        _warn_unpacked()
         return None
     packed = PackedChunkIndexes(memory_cap_bytes)
-    setattr(writer, _WRITER_CHUNK_INDEXES, packed)
+    setattr(writer, attribute, packed)
     return packed
+
+
+@functools.cache
+def _warn_unpacked() -> None:
+    log.warning("mcap %s's Writer keeps its chunk indexes differently from 1.6.0: they are not "
+                "packed, and the writer's memory grows by ~0.5-2.5 kB per flush until finish()",
+                importlib.metadata.version("mcap"))
 
 
 class Compression(Enum):

@@ -9,12 +9,16 @@ per flush, that the bytes held are exactly those records, and that the file is u
 
 from __future__ import annotations
 
+import collections
+import importlib.metadata
 import io
+import logging
 import tracemalloc
 from typing import Any
 
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 import gcs_alloc.mcaplog.writer as writer_module
 from gcs_alloc.mcaplog import topics
@@ -150,3 +154,39 @@ def test_an_empty_log_still_has_a_valid_summary() -> None:
     buf.seek(0)
     summary = make_reader(buf).get_summary()
     assert summary is not None and summary.chunk_indexes == []
+
+
+def test_mcap_writer_still_keeps_its_chunk_indexes_where_the_workaround_expects() -> None:
+    # writer._pack_chunk_indexes swaps a private list of mcap's Writer (its public API cannot
+    # bound that memory). This fails when an mcap release moves it: look again at whether the
+    # public API can do it by then, else follow the list to its new place.
+    w = McapLogWriter(io.BytesIO(), software_version="test")
+    w.start(now_s=0.0)
+    version = importlib.metadata.version("mcap")
+    assert w.chunks_written == 0, f"mcap {version}: chunk indexes are no longer packed"
+    w.register(topics.DAEMON_EVENTS)
+    for k in range(3):
+        w.write(topics.DAEMON_EVENTS, {"kind": "tick", "message": str(k)}, log_time_ns=k + 1,
+                publish_time_ns=k + 1, now_s=0.0)
+        w.flush(now_s=0.0)
+    assert w.chunks_written == 3  # mcap appended one index per chunk to what we gave it
+    w.finish(now_s=0.0)
+
+
+def test_a_writer_whose_chunk_indexes_cannot_be_packed_still_works_and_says_so(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    class OtherWriter(Writer):  # as if a new mcap kept its chunk indexes in something else
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self._Writer__chunk_indices: collections.deque[Any] = collections.deque()
+
+    monkeypatch.setattr(writer_module, "Writer", OtherWriter)
+    writer_module._warn_unpacked.cache_clear()
+    buf = io.BytesIO()
+    with caplog.at_level(logging.WARNING, logger=writer_module.__name__):
+        w = _write_log(buf)
+    writer_module._warn_unpacked.cache_clear()
+    assert w.chunks_written is None and w.chunk_index_bytes is None
+    assert "not packed" in caplog.text
+    buf.seek(0)
+    assert len(list(read_finished(buf))) == w.messages_written  # mcap's own way: unbounded
