@@ -5,8 +5,9 @@ generated from them (:mod:`gcs_alloc.mcaplog.schema`), the daemon writes through
 (``records``, ``topics``, ``gcs_alloc.daemon.logging_records`` build them and call
 :meth:`~gcs_alloc.mcaplog.schema.JsonRecord.to_json`), and replay reads into them
 (:meth:`~gcs_alloc.mcaplog.schema.JsonRecord.from_json` validates first and names the bad
-field). A field without a default is required; a defaulted field left at ``None`` is not
-written. Class docstrings and ``Meta`` descriptions become the schema's descriptions. Changing or
+field). A field without a default is required; every field is written (``None`` as ``null``)
+but those marked ``OMIT_NONE``, which are written only when set, as the daemon has always
+written them. Class docstrings and ``Meta`` descriptions become the schema's descriptions. Changing or
 removing a required field means bumping ``topics.LOG_SCHEMA_VERSION``; adding an optional one
 does not (readers ignore fields they do not know).
 
@@ -23,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar, Literal
 
-from gcs_alloc.mcaplog.schema import JsonRecord, Meta
+from gcs_alloc.mcaplog.schema import OMIT_NONE, JsonRecord, Meta
 
 __all__ = [
     "AllocationInputRecord",
@@ -68,10 +69,10 @@ class RawTelemetryRecord(JsonRecord):
     arrival_monotonic_s: Annotated[
         float, Meta("The daemon's monotonic clock at arrival: the now_s ingest ran with")]
     data_b64: Annotated[str, Meta("The packet's bytes, base64 (RFC 4648)")]
-    sysid: int | None = None
-    compid: int | None = None
-    msgid: int | None = None
-    msg_name: str | None = None
+    sysid: Annotated[int | None, OMIT_NONE] = None
+    compid: Annotated[int | None, OMIT_NONE] = None
+    msgid: Annotated[int | None, OMIT_NONE] = None
+    msg_name: Annotated[str | None, OMIT_NONE] = None
 
 
 # --- /alloc/input --------------------------------------------------------------------------------
@@ -124,12 +125,12 @@ class VehicleEntry(JsonRecord):
     position_m: Vec23
     covariance_m2: Matrix
     speed_m_s: float | None
-    sysid: int | None = None
-    compid: int | None = None
-    velocity_m_s: Vec23 | None = None
-    cov_source: str | None = None
-    fix_monotonic_s: float | None = None
-    age_s: float | None = None
+    sysid: Annotated[int | None, OMIT_NONE] = None
+    compid: Annotated[int | None, OMIT_NONE] = None
+    cov_source: Annotated[str | None, OMIT_NONE] = None
+    fix_monotonic_s: Annotated[float | None, OMIT_NONE] = None
+    age_s: Annotated[float | None, OMIT_NONE] = None
+    velocity_m_s: Annotated[Vec23 | None, OMIT_NONE] = None
 
     #: Fields the core's problem owns (the rest is what the daemon knew: ``meta``).
     CORE_FIELDS: ClassVar[frozenset[str]] = frozenset(
@@ -259,8 +260,8 @@ class DecisionRecord(JsonRecord):
         tuple[Mapping[str, Any], ...],
         Meta("The operator's table, one object per vehicle (the engine's PlanRow fields)"),
     ] = ()
-    table: Annotated[str | None, Meta("The operator's table as text")] = None
     core: CoreDecisionRecord | None
+    table: Annotated[str | None, Meta("The operator's table as text"), OMIT_NONE] = None
 
 
 # --- /mission/upload -----------------------------------------------------------------------------
@@ -271,11 +272,11 @@ class UploadItemRecord(JsonRecord):
     """One mission item sent (x, y in degE7 for global frames, z in metres)."""
 
     seq: int
-    command: int | None = None
-    frame: int | None = None
-    x: int | None = None
-    y: int | None = None
-    z: float | None = None
+    command: Annotated[int | None, OMIT_NONE] = None
+    frame: Annotated[int | None, OMIT_NONE] = None
+    x: Annotated[int | None, OMIT_NONE] = None
+    y: Annotated[int | None, OMIT_NONE] = None
+    z: Annotated[float | None, OMIT_NONE] = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -287,7 +288,7 @@ class ItemDifferenceRecord(JsonRecord):
     field: str
     sent: Any
     received: Any
-    expected: Any = None
+    expected: Annotated[Any, OMIT_NONE] = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -298,8 +299,8 @@ class UploadResultRecord(JsonRecord):
 
     vehicle_id: str | int
     sysid: int
-    compid: int | None = None
-    decision_id: int | None = None
+    compid: Annotated[int | None, OMIT_NONE] = None
+    decision_id: Annotated[int | None, OMIT_NONE] = None
     task_id: str | None = None
     items: tuple[UploadItemRecord, ...]
     attempts: int
@@ -310,7 +311,7 @@ class UploadResultRecord(JsonRecord):
     duration_s: float
     verified: bool | None = None
     detail: str | None = None
-    started_monotonic_s: float | None = None
+    started_monotonic_s: Annotated[float | None, OMIT_NONE] = None
     differences: tuple[ItemDifferenceRecord, ...] = ()
     monotonic_s: float | None = None
 
@@ -327,4 +328,4 @@ class DaemonEventRecord(JsonRecord):
     kind: Annotated[str, Meta("e.g. start, stop, config_reload, error")]
     message: str
     monotonic_s: float | None = None
-    details: Mapping[str, Any] | None = None
+    details: Annotated[Mapping[str, Any] | None, OMIT_NONE] = None

@@ -27,7 +27,7 @@ from gcs_alloc.mcaplog import records as R
 from gcs_alloc.mcaplog import topics as T
 from gcs_alloc.mcaplog.errors import RecordError
 from gcs_alloc.mcaplog.reader import read_finished, read_stream
-from gcs_alloc.mcaplog.schema import JsonRecord, Meta, json_schema, schema_errors
+from gcs_alloc.mcaplog.schema import OMIT_NONE, JsonRecord, Meta, json_schema, schema_errors
 from gcs_alloc.mcaplog.writer import McapLogWriter, encode_json
 from gcs_alloc.mission.client import FailureReason, Fault, Operation, TransferFailed
 from gcs_alloc.mission.items import ItemDifference, MavMissionResult, MissionItem
@@ -57,6 +57,7 @@ class Toy(JsonRecord):
     s: Annotated[str, Meta("a string")]
     b: bool
     opt: float | None = None
+    hidden: Annotated[int | None, OMIT_NONE] = None
     nullable: str | None
     kind: Literal["a", "b"]
     vec: Annotated[tuple[float, ...], Meta(min_items=2, max_items=3)]
@@ -93,6 +94,7 @@ def test_the_schema_follows_the_annotations() -> None:
             "s": {"type": "string", "description": "a string"},
             "b": {"type": "boolean"},
             "opt": {"type": ["number", "null"]},
+            "hidden": {"type": ["integer", "null"]},
             "nullable": {"type": ["string", "null"]},
             "kind": {"type": "string", "enum": ["a", "b"]},
             "vec": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 3},
@@ -129,24 +131,30 @@ def test_types_with_no_json_form_are_refused() -> None:
     class BadUnion(JsonRecord):
         x: Leaf | str
 
+    @dataclass(frozen=True, slots=True, kw_only=True)
+    class OmittedButRequired(JsonRecord):
+        x: Annotated[int | None, OMIT_NONE]
+
     for bad in (BadSet, BadTuple, BadKeys):
         with pytest.raises(TypeError):
             json_schema(bad)
     with pytest.raises(TypeError, match="not all scalars"):
         BadUnion(x="s").to_json()
+    with pytest.raises(TypeError, match="OMIT_NONE needs a default"):
+        OmittedButRequired(x=1).to_json()
     with pytest.raises(TypeError, match="not a JsonRecord"):
         json_schema(Vehicle)
 
 
-def test_to_json_writes_lists_and_leaves_out_unset_optional_fields() -> None:
+def test_to_json_writes_every_field_but_unset_omit_none_ones() -> None:
     out = toy().to_json()
-    assert out == {"i": 1, "x": 2.5, "s": "s", "b": True, "nullable": None, "kind": "a",
-                   "vec": [1.0, 2.0], "pair": ["p", "q"], "names": {"1": None}, "anything": {},
-                   "leaf": {"n": 3}, "leaves": [{"n": 4}, {"n": 5}], "matrix": [[1.0, None]],
-                   "either": 0}
+    assert out == {"i": 1, "x": 2.5, "s": "s", "b": True, "opt": None, "nullable": None,
+                   "kind": "a", "vec": [1.0, 2.0], "pair": ["p", "q"], "names": {"1": None},
+                   "anything": {}, "leaf": {"n": 3}, "leaves": [{"n": 4}, {"n": 5}],
+                   "matrix": [[1.0, None]], "raw": None, "either": 0}
     assert list(out) == [f for f in Toy.__dataclass_fields__ if f in out]  # declaration order
-    assert "opt" not in out and "raw" not in out  # defaulted and None: not written
-    assert out["nullable"] is None  # required: written as null
+    assert "hidden" not in out  # OMIT_NONE and None: not written
+    assert toy(hidden=2).to_json()["hidden"] == 2
     assert schema_errors(out, json_schema(Toy)) == []
     assert json.loads(encode_json(out)) == out
 
@@ -320,8 +328,8 @@ def test_the_writer_takes_a_record_of_the_topic_and_refuses_another() -> None:
 
 def test_the_golden_log_reads_into_the_types() -> None:
     # Written before the types existed, with the hand-written schemas: each record parses, and
-    # writing it back gives the same data, less the optional fields it spelled out as null (and
-    # plus empty defaults of fields added since, such as an upload's differences).
+    # writing it back gives the same data, plus the fields added since (an upload's transfer,
+    # differences) at their defaults.
     msgs, summary = read_stream(GOLDEN)
     assert summary.end.value == "complete"
     seen = set()
@@ -332,18 +340,7 @@ def test_the_golden_log_reads_into_the_types() -> None:
         record = topic.record.from_json(m.data, topic=m.topic)
         again = record.to_json()
         assert topic.record.from_json(again) == record
-        defaults_added = {k for k, v in again.items() if k not in m.data and v in ([], {})}
-        assert _without_optional_nulls(m.data, topic.schema) == {
-            k: v for k, v in again.items() if k not in defaults_added}
+        added = {k for k, v in again.items() if k not in m.data and v in (None, [], {})}
+        assert {k: v for k, v in again.items() if k not in added} == m.data
         seen.add(m.topic)
     assert seen == {t.name for t in our_topics()}
-
-
-def _without_optional_nulls(data: Any, schema: Mapping[str, Any]) -> Any:
-    if isinstance(data, dict) and "properties" in schema:
-        props, required = schema["properties"], set(schema.get("required", ()))
-        return {k: _without_optional_nulls(v, props[k]) if k in props else v
-                for k, v in data.items() if v is not None or k in required}
-    if isinstance(data, list) and isinstance(schema.get("items"), Mapping):
-        return [_without_optional_nulls(v, schema["items"]) for v in data]
-    return data
