@@ -252,10 +252,14 @@ def test_downlink_loss_and_silence_through_the_api(gcs):
         assert sum(1 for m in got if m.get_type() == "GLOBAL_POSITION_INT") >= 0.8 * sent
         v.set_faults(VehicleFaults())
         v.silence(duration_s=1.0)
-        t0 = time.monotonic()
-        assert gcs.collect(0.8) == []
-        first = gcs.wait_for(lambda m: True, timeout_s=3.0)
-        assert first is not None and time.monotonic() - t0 >= 0.9
+        sent_then = v.counters()["sent"]
+        gcs.collect(0.8)  # the window; what arrives in it left before (a loaded reader lags)
+        # Judged by the vehicle's own count, not by arrival times: nothing left it while silent
+        # (one datagram may have been on its way out as the silence began) ...
+        assert v.counters()["sent"] - sent_then <= 1
+        # ... and once the silence is over it speaks again.
+        assert gcs.wait_for(lambda m: True, timeout_s=3.0) is not None
+        assert gcs.wait_for(lambda m: v.counters()["sent"] > sent_then + 5, timeout_s=3.0)
 
 
 def test_reported_positions_scatter_around_the_truth(gcs):
