@@ -128,7 +128,7 @@ class StartupPolicy:
 class StreamPolicy:
     """The telemetry each vehicle is asked for."""
 
-    message_rates_hz: Mapping[str, float] = field(default=DEFAULT_MESSAGE_RATES_HZ)
+    message_rates_hz: Mapping[str, float] = field(default_factory=lambda: DEFAULT_MESSAGE_RATES_HZ)
     """Message name → rate (Hz) asked with MAV_CMD_SET_MESSAGE_INTERVAL, one at a time; a
     refusal is not asked again until the vehicle reboots. A rate of 0 asks nothing."""
     data_stream_rate_hz: int = 4
