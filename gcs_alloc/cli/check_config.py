@@ -9,15 +9,15 @@ from __future__ import annotations
 
 from typing import TextIO
 
-from gcs_alloc.daemon.config import DaemonConfig, FleetMode, FrameOrigin, load_config
+from gcs_alloc.daemon.config import FleetMode, LoadedConfig, load_config
 from gcs_alloc.errors import ConfigError
 
 EXIT_BAD_CONFIG = 2
 
 
-def summary(config: DaemonConfig) -> list[str]:
+def summary(config: LoadedConfig) -> list[str]:
     """The lines printed on success (no key material: the key shows as its fingerprint)."""
-    c = config
+    c, s = config, config.settings
     links = ", ".join(
         link.connection + ("" if link.signing_mode.value == "off" else f" [{link.signing_mode}]")
         for link in c.links
@@ -26,42 +26,45 @@ def summary(config: DaemonConfig) -> list[str]:
         fleet = f"allowlist {list(c.fleet.system_ids)}"
     else:
         fleet = "discovery (any autopilot that sends a HEARTBEAT)"
-    if c.frame.origin is FrameOrigin.HOME:
-        frame = f"home {c.frame.lat_deg:.7f}, {c.frame.lon_deg:.7f}, {c.frame.alt_msl_m:g} m MSL"
+    if s.origin is not None:
+        lat, lon, alt = s.origin
+        frame = f"home {lat:.7f}, {lon:.7f}, {alt:g} m MSL"
     else:
         frame = "the first vehicle's home"
-    ids = ", ".join(t.id for t in c.tasks[:8]) + (", ..." if len(c.tasks) > 8 else "")
-    uncertain = sum(t.cov_enu_m2 is not None for t in c.tasks)
-    cost = c.cost.type
-    if c.cost.type == "travel_time":
-        default = "none" if c.cost.default_speed_m_s is None else f"{c.cost.default_speed_m_s:g}"
-        cost += f" (default speed {default} m/s, {len(c.cost.cruise_speed_m_s)} per vehicle)"
-    m = c.mission
-    if c.signing.key is None:
+    ids = ", ".join(t.id for t in s.tasks[:8]) + (", ..." if len(s.tasks) > 8 else "")
+    uncertain = sum(t.cov_enu_m2_array() is not None for t in s.tasks)
+    e = s.engine
+    cost = e.cost
+    if e.cost == "travel_time":
+        default = "none" if e.default_speed_m_s is None else f"{e.default_speed_m_s:g}"
+        cost += f" (default speed {default} m/s, {len(s.vehicle_speeds_m_s)} per vehicle)"
+    m = s.template
+    if c.signing is None or c.signing.key is None:
         signing = "off"
     else:
         signing = (f"key {c.signing.key.source} (fingerprint {c.signing.key.fingerprint}), "
                    f"default {c.signing.default_mode}, "
                    f"{'signing' if c.signing.sign_outgoing else 'not signing'} outgoing")
+    requested = sum(hz > 0 for hz in s.streams.message_rates_hz.values())
     return [
         f"{c.path}: ok",
-        f"  mavlink:   system {c.system_id}, component {c.component_id}",
+        f"  mavlink:   system {s.source_system}, component {s.source_component}",
         f"  links:     {len(c.links)}: {links}",
         f"  fleet:     {fleet}",
-        f"  tasks:     {len(c.tasks)} from {c.tasks_path.name}"
-        + (f" ({ids}; {uncertain} with uncertainty)" if c.tasks else ""),
+        f"  tasks:     {len(s.tasks)} from {c.tasks_path.name}"
+        + (f" ({ids}; {uncertain} with uncertainty)" if s.tasks else ""),
         f"  frame:     {frame}",
-        f"  policy:    {c.policy.name} ({c.policy.config.allocator}), cost {cost}",
+        f"  policy:    {e.policy} ({e.policy_config.allocator}), cost {cost}",
         (f"  mission:   takeoff {m.takeoff_alt_rel_m:g} m, acceptance {m.acceptance_radius_m:g} m, "
          f"loiter {m.loiter_time_s:g} s, then {m.end_action.value}"),
-        (f"  replan:    every {c.replan.period_s:g} s; change only for > "
-         f"{100 * c.replan.min_improvement:g}% and after {c.replan.min_dwell_s:g} s dwell"),
-        (f"  telemetry: stale after {c.telemetry.staleness_timeout_s:g} s; "
-         f"{len(c.telemetry.message_rates)} messages requested"),
-        (f"  uploads:   verify {'on' if c.daemon.verify_after_upload else 'off'}, "
-         f"auto_start {'on' if c.daemon.auto_start else 'off'}"),
-        f"  logs:      {c.daemon.log_dir}"
-        + (f"; status {c.daemon.status_file}" if c.daemon.status_file else ""),
+        (f"  replan:    every {e.replan_period_s:g} s; change only for > "
+         f"{100 * e.min_improvement:g}% and after {e.min_dwell_s:g} s dwell"),
+        (f"  telemetry: stale after {s.propagation.staleness_timeout_s:g} s; "
+         f"{requested} messages requested"),
+        (f"  uploads:   verify {'on' if s.uploads.verify else 'off'}, "
+         f"{s.uploads.attempts} attempts; start {'on' if s.start.auto else 'off'}"),
+        f"  logs:      {s.log_dir}"
+        + (f"; status {s.status_path}" if s.status_path else ""),
         f"  signing:   {signing}",
     ]
 

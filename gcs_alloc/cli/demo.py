@@ -30,12 +30,10 @@ def _sitl_mock() -> list[str]:
 
 
 async def _demo(config: Path, fleet: Path, speedup: float, timeout_s: float, out: TextIO) -> int:
-    from gcs_alloc.daemon.assemble import settings_from_config
     from gcs_alloc.daemon.config import load_config
     from gcs_alloc.daemon.runner import Daemon
 
-    cfg = load_config(config)
-    settings = replace(settings_from_config(cfg, exit_when_done=True))
+    settings = replace(load_config(config).settings, exit_when_done=True)
     t0 = time.monotonic()
     # The mock fleet is a plain child process, started (and its first line read) before the
     # daemon's loop has anything to do; blocking here is deliberate.

@@ -160,11 +160,10 @@ def _json_safe(obj: Any) -> Any:
 
 def _pipeline_from_config(path: str) -> Any:
     """The pipeline settings of a daemon config file (as ``gcs-alloc run`` would use them)."""
-    from gcs_alloc.daemon.assemble import settings_from_config
     from gcs_alloc.daemon.config import load_config
     from gcs_alloc.mcaplog.records import PipelineSettings
 
-    settings = settings_from_config(load_config(path))
+    settings = load_config(path).settings
     return PipelineSettings(registry=settings.registry, propagation=settings.propagation,
                             fleet=settings.fleet,
                             horizontal=bool(getattr(settings.engine, "horizontal", False)),

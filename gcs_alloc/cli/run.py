@@ -26,12 +26,16 @@ def configure_logging(level: str) -> None:
 
 
 async def _run(config_path: Path, exit_when_done: bool) -> int:
-    from gcs_alloc.daemon.assemble import geo_tasks, settings_from_config
+    from dataclasses import replace
+
     from gcs_alloc.daemon.config import load_config, reload_tasks
     from gcs_alloc.daemon.runner import Daemon
 
     cfg = load_config(config_path)
-    daemon = Daemon(settings_from_config(cfg, exit_when_done=exit_when_done))
+    settings = cfg.settings
+    if exit_when_done:
+        settings = replace(settings, exit_when_done=True)
+    daemon = Daemon(settings)
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
 
@@ -42,8 +46,8 @@ async def _run(config_path: Path, exit_when_done: bool) -> int:
         except GcsAllocError as exc:
             log.error("SIGHUP: keeping the current tasks: %s", exc)
             return
-        daemon.reload(geo_tasks(tasks))
-        cfg = type(cfg)(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "tasks": tasks})
+        daemon.reload(tasks)
+        cfg = cfg.with_tasks(tasks)
         log.info("SIGHUP: %s", diff.summary())
 
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -1,49 +1,39 @@
-"""The daemon: its configuration (``config``), and the shell that runs it.
+"""The daemon: its settings (``settings``), its configuration file (``config``), and the shell
+that runs it (``runner``).
 
-``gcs_alloc.daemon.config`` turns a TOML file into a validated :class:`DaemonConfig`; it is
-re-exported here. The loop and the CLI's ``run`` live in their own modules.
+``gcs_alloc.daemon.config`` parses a TOML file into a :class:`LoadedConfig` (the runner's
+:class:`DaemonSettings` and the file's own facts); its entry points are re-exported here.
 """
 
 from gcs_alloc.daemon.config import (
-    CostConfig,
-    DaemonConfig,
-    DaemonSettings,
     FleetConfig,
     FleetMode,
     FrameConfig,
     FrameOrigin,
     LinkConfig,
-    MessageRate,
-    PolicySettings,
-    ReplanConfig,
+    LoadedConfig,
     SigningConfig,
     TaskChange,
-    TaskConfig,
     TaskDiff,
-    TelemetryConfig,
     diff_tasks,
     load_config,
     load_tasks,
     reload_tasks,
 )
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
 
 __all__ = [
-    "CostConfig",
-    "DaemonConfig",
     "DaemonSettings",
     "FleetConfig",
     "FleetMode",
     "FrameConfig",
     "FrameOrigin",
+    "GeoTask",
     "LinkConfig",
-    "MessageRate",
-    "PolicySettings",
-    "ReplanConfig",
+    "LoadedConfig",
     "SigningConfig",
     "TaskChange",
-    "TaskConfig",
     "TaskDiff",
-    "TelemetryConfig",
     "diff_tasks",
     "load_config",
     "load_tasks",

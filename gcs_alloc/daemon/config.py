@@ -1,23 +1,28 @@
-"""The daemon's configuration: one TOML file, loaded once into validated frozen dataclasses.
+"""The daemon's configuration file: TOML parsed straight into the typed settings.
 
-What this is for: :func:`load_config` reads ``config/daemon-*.toml`` (``tomllib``) and returns a
-:class:`DaemonConfig` whose every value has been checked; :func:`load_tasks` / :func:`reload_tasks`
-re-read only the tasks (SIGHUP) and :func:`diff_tasks` says what changed. Every mistake is a
-:class:`~gcs_alloc.errors.ConfigError` naming the file, the key path (``tasks[2].lat_deg``) and
-what was expected. Unknown keys are errors, with a suggestion when one is close: a typo must not
-silently fall back to a default.
+What this is for: :func:`load_config` reads a ``config/daemon-*.toml`` and returns a
+:class:`LoadedConfig`: the runner's :class:`~gcs_alloc.daemon.settings.DaemonSettings` (built from
+each unit's own types, so every default is theirs) and the few facts about the file the CLI needs
+beside them (its path, the tasks file, the links' signing, the fleet mode, the frame). A task
+reload (SIGHUP) re-reads only the tasks (:func:`reload_tasks`) and :func:`diff_tasks` says what
+changed.
 
-What it must not do: open sockets, start anything, create directories or files, or log the
+How: :data:`SCHEMA` lists the file's tables and, for every key, the field of the type it fills.
+Each value is converted to that field's type by msgspec (``msgspec.convert``, strict: no string
+for a number, no number for a boolean); the types' own ``__post_init__`` checks do the ranges;
+what spans keys (a link needs a key file, a task far from home, our id among the vehicles') is a
+second pass here. Every mistake is a :class:`~gcs_alloc.errors.ConfigError` naming the file, the
+key path as written (``tasks[2].lat_deg``) and what was expected. Unknown keys are errors, with a
+suggestion when one is close: a typo must not silently fall back to a default. The reference
+(``docs/reference-configuration.md``) and ``config/daemon-example.toml`` are generated from
+:data:`SCHEMA` and the fields' docstrings by ``scripts/gen_config_reference.py``.
+
+Relative paths (key file, log directory, status file, tasks file) are relative to the directory
+of the file that names them, so a config means the same wherever the daemon is started from.
+
+What it must not do: open sockets, start anything, create directories or files, or show the
 signing key (it is read here so that a bad key file fails at load, and kept in a
 :class:`~gcs_alloc.links.signing.SigningKey`, which never shows its bytes).
-
-Where names come from: the policy, sigma-point, allocator and cost names are the allocation
-core's (``gcs_alloc.alloc``); ``[mission]`` maps onto the planner's :class:`MissionTemplate`;
-``[telemetry]`` keys are the field names of the telemetry package's :class:`RegistryConfig` and
-:class:`PropagationConfig`, read from those classes, so the two cannot drift apart. Relative
-paths (key file, log directory, status file, tasks file) are relative to the directory of the
-file that names them, not to the working directory, so a config means the same wherever the
-daemon is started from.
 """
 
 from __future__ import annotations
@@ -29,88 +34,83 @@ import os
 import re
 import tempfile
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+import types
+import typing
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import MISSING, dataclass, field, fields, replace
 from enum import Enum, StrEnum
 from pathlib import Path
-from typing import Any, Final, TypeVar
+from typing import Any, Final
 
+import msgspec
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.alloc.allocators import ALLOCATORS
-from gcs_alloc.alloc.expected import PAIR_SIGMA
-from gcs_alloc.alloc.policies import DEFAULT_POLICY, FRAMEWORK_SIGMA, POLICIES, PolicyConfig
+from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
 from gcs_alloc.alloc.sigma import SigmaParams
-from gcs_alloc.errors import ConfigError, InputError
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
+from gcs_alloc.errors import ConfigError, GcsAllocError, InputError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.endpoints import Endpoint, parse_connection_string
 from gcs_alloc.links.signing import LinkSigning, SigningKey, SigningMode, load_key_file
-from gcs_alloc.mission.planner import EndAction, MissionTemplate
+from gcs_alloc.mission.client import MissionProtocolConfig
+from gcs_alloc.mission.command import CommandConfig
+from gcs_alloc.mission.planner import MissionTemplate
+from gcs_alloc.mission.start import StartConfig
+from gcs_alloc.supervisor.engine import EngineConfig
+from gcs_alloc.supervisor.policy import (
+    HoldPolicy,
+    OperatorPolicy,
+    StartPolicy,
+    StartupPolicy,
+    StreamPolicy,
+    UploadPolicy,
+)
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
 __all__ = [
     "COST_TYPES",
-    "DEFAULT_COMPONENT_ID",
-    "DEFAULT_MESSAGE_RATES_HZ",
-    "DEFAULT_SYSTEM_ID",
-    "DISCOVERY_MIN_OWN_SYSTEM_ID",
-    "CostConfig",
-    "DaemonConfig",
-    "DaemonSettings",
+    "SCHEMA",
     "FleetConfig",
     "FleetMode",
     "FrameConfig",
     "FrameOrigin",
+    "Key",
     "LinkConfig",
-    "MessageRate",
-    "PolicySettings",
-    "ReplanConfig",
+    "LoadedConfig",
     "SigningConfig",
+    "Table",
     "TaskChange",
-    "TaskConfig",
     "TaskDiff",
-    "TelemetryConfig",
+    "default_of",
     "diff_tasks",
     "load_config",
     "load_tasks",
     "reload_tasks",
 ]
 
-#: Our MAVLink system id unless configured. Not 255 (QGroundControl, Mission Planner and MAVProxy
-#: use it) and not 245 (MAVSDK's default), so the daemon never shares an id with the operator's
-#: GCS; above the range autopilots and SITL instances number themselves from (1, 2, ...).
-DEFAULT_SYSTEM_ID: Final = 246
-#: Our component id unless configured: MAV_COMP_ID_MISSIONPLANNER (190), what a GCS that uploads
-#: missions calls itself. Component 1 (MAV_COMP_ID_AUTOPILOT1) is refused: we never pose as a
-#: vehicle.
-DEFAULT_COMPONENT_ID: Final = mavlink2.MAV_COMP_ID_MISSIONPLANNER
-#: In discovery mode any system may turn out to be a vehicle, so our own id must be at least this
-#: (the conventional GCS range; vehicles number themselves from 1).
-DISCOVERY_MIN_OWN_SYSTEM_ID: Final = 200
-#: Messages asked of every vehicle (MAV_CMD_SET_MESSAGE_INTERVAL), Hz; ``[telemetry.
-#: message_rates_hz]`` overrides single entries, 0 drops one. PX4 sends the covariance sources
-#: (ODOMETRY, ESTIMATOR_STATUS, GLOBAL_POSITION_INT_COV); ArduPilot refuses those, harmlessly.
-DEFAULT_MESSAGE_RATES_HZ: Final[Mapping[str, float]] = {
-    "GLOBAL_POSITION_INT": 5.0,
-    "GPS_RAW_INT": 2.0,
-    "GLOBAL_POSITION_INT_COV": 2.0,
-    "ODOMETRY": 5.0,
-    "ESTIMATOR_STATUS": 1.0,
-    "EKF_STATUS_REPORT": 1.0,
-    "MISSION_CURRENT": 1.0,
-    "SYS_STATUS": 1.0,
-}
 COST_TYPES: Final = ("distance", "travel_time")
 _MESSAGE_IDS: Final[Mapping[str, int]] = {
     cls.msgname: msg_id for msg_id, cls in mavlink2.mavlink_map.items()
 }
 _NEVER_REQUEST: Final = frozenset({"SETUP_SIGNING"})
-_MAX_RATE_HZ: Final = 1000.0
+_SERIAL_HINT: Final = re.compile(r"^(serial:|/dev/|com\d+)", re.IGNORECASE)
+#: How a file sets an optional value (a field that may be None) to None: TOML has no null.
+NONE: Final = "none"
 
 
-# ================================================================================= value types
+def _field_default(cls: type[Any], name: str) -> Any:
+    f = cls.__dataclass_fields__[name]
+    if f.default is not MISSING:
+        return f.default
+    if f.default_factory is not MISSING:
+        return f.default_factory()
+    raise KeyError(f"{cls.__name__}.{name} has no default")
+
+
+# ================================================================== what the file says beside
 
 
 class FleetMode(StrEnum):
@@ -132,205 +132,194 @@ class FrameOrigin(StrEnum):
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class LinkConfig:
-    """One MAVLink link: where, and how it signs."""
-
-    connection: str
-    """The connection string as written (e.g. ``udpin:0.0.0.0:14550``)."""
-    endpoint: Endpoint
-    signing_mode: SigningMode
-    link_id: int
-    """Our MAVLink 2 signing link id on this link (0..255, unique among our links)."""
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
 class FleetConfig:
-    """The systems that may take part."""
+    """The ``[fleet]`` table: the systems that may take part (the settings' ``fleet``)."""
 
-    mode: FleetMode
+    mode: FleetMode = FleetMode.ALLOWLIST
+    """"allowlist": only system_ids take part, packets from any other system are dropped and
+    counted on every link; "discovery": any system that sends an autopilot HEARTBEAT joins."""
     system_ids: tuple[int, ...] = ()
-    """Sorted; empty in discovery mode."""
+    """The vehicles' MAVLink system ids (1..255), with mode = "allowlist"."""
+
+    def __post_init__(self) -> None:
+        if self.mode is FleetMode.DISCOVERY:
+            if self.system_ids:
+                raise InputError('FleetConfig.system_ids: not allowed with mode = '
+                                    '"discovery" (use mode = "allowlist")')
+            return
+        if not self.system_ids:
+            raise InputError('FleetConfig.system_ids: required with mode = "allowlist" (a '
+                                'non-empty array of system ids), or set mode = "discovery"')
+        seen: set[int] = set()
+        for k, sysid in enumerate(self.system_ids):
+            if not 1 <= sysid <= 255:
+                raise InputError(f"FleetConfig.system_ids[{k}]: expected an integer in "
+                                    f"[1, 255], got {sysid}")
+            if sysid in seen:
+                raise InputError(f"FleetConfig.system_ids[{k}]: {sysid} is listed twice")
+            seen.add(sysid)
+        object.__setattr__(self, "system_ids", tuple(sorted(seen)))
 
     @property
     def allowed_system_ids(self) -> frozenset[int] | None:
-        """For the links' allowlist: None in discovery mode."""
+        """The settings' ``fleet``: None in discovery mode."""
         return frozenset(self.system_ids) if self.mode is FleetMode.ALLOWLIST else None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class TaskConfig:
-    """A task: where (WGS84, altitude above home) and, optionally, how uncertain that is."""
-
-    id: str
-    name: str
-    lat_deg: float
-    lon_deg: float
-    alt_rel_m: float
-    cov_enu_m2: tuple[tuple[float, float, float], ...] | None = None
-    """3x3 ENU covariance, m^2 (row-major), or None when the position is exact."""
-
-    def cov_enu_m2_array(self, dim: int = 3) -> np.ndarray[Any, np.dtype[np.float64]] | None:
-        """The covariance as a (dim, dim) array (dim 2: the horizontal block), or None."""
-        if self.cov_enu_m2 is None:
-            return None
-        return np.array(self.cov_enu_m2, dtype=np.float64)[:dim, :dim]
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
 class FrameConfig:
-    """The local ENU frame's origin."""
+    """The ``[frame]`` table: the local ENU frame's origin (the settings' ``origin``)."""
 
-    origin: FrameOrigin
+    origin: FrameOrigin | None = None
+    """"home": at lat_deg/lon_deg/alt_msl_m; "first-vehicle-home": where the first vehicle heard
+    is (give no lat/lon/alt then). Default: "home" when lat_deg is given."""
     lat_deg: float | None = None
+    """Latitude of home, WGS84 degrees (origin = "home")."""
     lon_deg: float | None = None
+    """Longitude of home, WGS84 degrees (origin = "home")."""
     alt_msl_m: float | None = None
+    """Altitude of home above mean sea level, metres (origin = "home")."""
     max_task_distance_m: float = 50_000.0
-    """With a given home, a task farther than this is refused (lat/lon swapped, a sign lost)."""
+    """With origin = "home", a task farther than this from it is refused (lat/lon swapped, a
+    sign lost)."""
 
-    def local_frame(self) -> LocalFrame | None:
-        """The frame for a given home; None when it is the first vehicle's home."""
+    def __post_init__(self) -> None:
+        given = [n for n in ("lat_deg", "lon_deg", "alt_msl_m") if getattr(self, n) is not None]
+        origin = self.origin
+        if origin is None:
+            origin = FrameOrigin.HOME if self.lat_deg is not None else FrameOrigin.FIRST_VEHICLE_HOME
+            object.__setattr__(self, "origin", origin)
+        if not self.max_task_distance_m > 0:
+            raise InputError(f"FrameConfig.max_task_distance_m: expected > 0, got "
+                                f"{self.max_task_distance_m:g}")
+        if origin is FrameOrigin.FIRST_VEHICLE_HOME:
+            if given:
+                raise InputError(f'FrameConfig.{given[0]}: not allowed with origin = '
+                                    '"first-vehicle-home"')
+            return
+        for name, low, high in (("lat_deg", -90.0, 90.0), ("lon_deg", -180.0, 180.0),
+                                ("alt_msl_m", -500.0, 10_000.0)):
+            value = getattr(self, name)
+            if value is None:
+                raise InputError(f'FrameConfig.{name}: required (a number) with origin = '
+                                    '"home"')
+            if not low <= value <= high:
+                raise InputError(f"FrameConfig.{name}: expected a number in [{low:g}, "
+                                    f"{high:g}], got {value:g}")
+        self.local_frame()
+
+    @property
+    def origin_lla(self) -> tuple[float, float, float] | None:
+        """The settings' ``origin``: (lat_deg, lon_deg, alt_msl_m), or None."""
         if self.origin is not FrameOrigin.HOME:
             return None
         assert self.lat_deg is not None and self.lon_deg is not None and self.alt_msl_m is not None
-        return LocalFrame(lat_deg=self.lat_deg, lon_deg=self.lon_deg, alt_m=self.alt_msl_m)
+        return (self.lat_deg, self.lon_deg, self.alt_msl_m)
 
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class PolicySettings:
-    """The allocation policy by the core's name, and the core's parameters."""
-
-    name: str = DEFAULT_POLICY
-    config: PolicyConfig = field(default_factory=PolicyConfig)
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class CostConfig:
-    """The cost: the core's ``distance`` (m) or ``travel_time`` (s, per-vehicle cruise speeds)."""
-
-    type: str = "distance"
-    default_speed_m_s: float | None = None
-    cruise_speed_m_s: tuple[tuple[int, float], ...] = ()
-    """(system id, m/s) pairs, sorted by system id."""
-
-    def speed_m_s(self, system_id: int) -> float | None:
-        """The cruise speed of a vehicle: its own, else the default (None if neither)."""
-        for sysid, speed in self.cruise_speed_m_s:
-            if sysid == system_id:
-                return speed
-        return self.default_speed_m_s
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class ReplanConfig:
-    """When to decide again, and the hysteresis that keeps missions from flapping."""
-
-    period_s: float = 10.0
-    min_improvement: float = 0.05
-    """A vehicle's mission changes only if the new plan is cheaper by more than this fraction."""
-    min_dwell_s: float = 20.0
-    """... and not within this long of its last change."""
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class MessageRate:
-    """A message to request from every vehicle, at ``rate_hz``."""
-
-    name: str
-    msg_id: int
-    rate_hz: float
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class TelemetryConfig:
-    """Ingest settings: what to ask for, and the registry's and propagation's parameters."""
-
-    registry: RegistryConfig = field(default_factory=RegistryConfig)
-    propagation: PropagationConfig = field(default_factory=PropagationConfig)
-    message_rates: tuple[MessageRate, ...] = ()
-    data_stream_rate_hz: int = 4
-    """REQUEST_DATA_STREAM (MAV_DATA_STREAM_ALL) rate for autopilots that need it; 0: never."""
-
-    @property
-    def staleness_timeout_s(self) -> float:
-        return self.propagation.staleness_timeout_s
+    def local_frame(self) -> LocalFrame | None:
+        """The frame for a given home; None when it is the first vehicle's home."""
+        lla = self.origin_lla
+        return None if lla is None else LocalFrame(lat_deg=lla[0], lon_deg=lla[1], alt_m=lla[2])
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SigningConfig:
-    """The ``[signing]`` table: the key, and the default mode of the links."""
+    """The ``[signing]`` table: MAVLink 2 signing, off without it."""
 
-    key_file: Path | None = None
-    key: SigningKey | None = None
+    key_file: Path
+    """The 32-byte key: 32 raw bytes or 64 hex digits (e.g. ``python3 -c "import secrets;
+    print(secrets.token_hex(32))"``, or the SHA-256 of a passphrase as MAVProxy's ``signing setup
+    PASSPHRASE`` makes it); chmod 600 it."""
     accept_unsigned: bool = False
-    sign_outgoing: bool = True
+    """false: links default to "require" (unsigned and badly signed packets dropped and
+    counted); true: to "accept-unsigned", for a transition (unsigned packets pass, counted; badly
+    signed ones are still dropped)."""
+    sign_outgoing: bool = _field_default(LinkSigning, "sign_outgoing")
+    """Sign what we send on the links that check signatures."""
+    key: SigningKey | None = field(default=None, compare=False)
+    """The key read from ``key_file`` (never shows its bytes)."""
 
     @property
     def default_mode(self) -> SigningMode:
-        """OFF without a key; else REQUIRE, or ACCEPT_UNSIGNED when ``accept_unsigned``."""
-        if self.key is None:
-            return SigningMode.OFF
+        """The links' mode unless they say: REQUIRE, or ACCEPT_UNSIGNED with accept_unsigned."""
         return SigningMode.ACCEPT_UNSIGNED if self.accept_unsigned else SigningMode.REQUIRE
 
-    def for_link(self, link: LinkConfig) -> LinkSigning:
-        """The link adapter's signing settings for ``link``."""
-        key = self.key if link.signing_mode is not SigningMode.OFF else None
-        return LinkSigning(
-            mode=link.signing_mode, key=key, sign_outgoing=self.sign_outgoing,
-            link_id=link.link_id,
-        )
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LinkConfig:
+    """One of ``links``: where, and how it signs (a plain string is ``connection`` alone)."""
+
+    connection: str
+    """udpin:HOST:PORT (bind, answer whoever sends: PX4 SITL, a router's UDP client endpoint;
+    udp: is an alias), udpout:HOST:PORT (send there, listen on an ephemeral port) or
+    tcp:HOST:PORT (connect, reconnecting by itself: ArduPilot SITL :5760). Serial ports are not
+    supported: put mavlink-routerd or MAVProxy on the radio and use UDP."""
+    signing: SigningMode | None = None
+    """"off", "require" or "accept-unsigned"; default: off without [signing], else [signing]'s
+    (after loading: always set)."""
+    link_id: int | None = None
+    """Our MAVLink 2 signing link id on this link (0..255, unique among our links); default:
+    the link's index in links (after loading: always set)."""
+    endpoint: Endpoint = field(init=False, repr=False, compare=False)
+    """The parsed ``connection``."""
+
+    def __post_init__(self) -> None:
+        text = self.connection.strip()
+        if _SERIAL_HINT.match(text):
+            raise InputError(f"LinkConfig.connection: {self.connection!r}: serial links are "
+                                "not supported yet; put a router (mavlink-routerd, MAVProxy) on "
+                                "the serial port and use udpin/udpout/tcp")
+        try:
+            endpoint = parse_connection_string(text)
+        except InputError as exc:
+            raise InputError(f"LinkConfig.connection: {exc}") from None
+        object.__setattr__(self, "endpoint", endpoint)
+        if self.link_id is not None and not 0 <= self.link_id <= 255:
+            raise InputError(f"LinkConfig.link_id: expected an integer in [0, 255], got "
+                                f"{self.link_id}")
+
+    @property
+    def signing_mode(self) -> SigningMode:
+        return SigningMode.OFF if self.signing is None else self.signing
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class DaemonSettings:
-    """The ``[daemon]`` table."""
+class LoadedConfig:
+    """A loaded daemon config file: the runner's settings, and what the CLI needs beside them.
 
-    auto_start: bool = False
-    """False: upload only. True: after a verified upload (or a kept mission found at startup
-    that the vehicle is not flying) also start it, with the autopilot's own sequence."""
-    start_timeout_s: float = 120.0
-    """How long a start may wait for the vehicle to be armable and accept it."""
-    verify_after_upload: bool = True
-    log_dir: Path = Path("logs")
-    status_file: Path | None = None
-    log_max_mb: float | None = None
-    """Start a new numbered log part once the current one passes this size (None: never)."""
-    log_max_minutes: float | None = None
-    """Start a new numbered log part once the current one is this old (None: never)."""
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class DaemonConfig:
-    """Everything the daemon is told, validated. Build it with :func:`load_config`."""
+    Build it with :func:`load_config`. Nothing here has a default of its own: the file's values
+    are in ``settings`` (or in the small file-only types ``links``, ``fleet``, ``frame``,
+    ``signing``, whose defaults are theirs).
+    """
 
     path: Path
     """The file it was loaded from (absolute)."""
-    system_id: int = DEFAULT_SYSTEM_ID
-    component_id: int = DEFAULT_COMPONENT_ID
-    links: tuple[LinkConfig, ...]
-    fleet: FleetConfig
-    tasks: tuple[TaskConfig, ...]
+    settings: DaemonSettings
     tasks_path: Path
     """Where :func:`reload_tasks` reads the tasks again (this file, or its ``tasks_file``)."""
+    links: tuple[LinkConfig, ...]
+    fleet: FleetConfig
     frame: FrameConfig
-    policy: PolicySettings = field(default_factory=PolicySettings)
-    cost: CostConfig = field(default_factory=CostConfig)
-    mission: MissionTemplate = field(default_factory=MissionTemplate)
-    replan: ReplanConfig = field(default_factory=ReplanConfig)
-    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
-    signing: SigningConfig = field(default_factory=SigningConfig)
-    daemon: DaemonSettings = field(default_factory=DaemonSettings)
+    signing: SigningConfig | None = None
 
-    def link_signing(self, link: LinkConfig) -> LinkSigning:
-        """``open_link(..., signing=config.link_signing(link))``."""
-        return self.signing.for_link(link)
+    @property
+    def tasks(self) -> tuple[GeoTask, ...]:
+        return self.settings.tasks
+
+    def with_tasks(self, tasks: Sequence[GeoTask]) -> LoadedConfig:
+        """The same config with other tasks (after a reload)."""
+        return replace(self, settings=replace(self.settings, tasks=tuple(tasks)))
+
+
+# ================================================================================ task reload
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class TaskChange:
     """A task whose id stayed but whose contents changed (``fields``: which ones)."""
 
-    old: TaskConfig
-    new: TaskConfig
+    old: GeoTask
+    new: GeoTask
     fields: tuple[str, ...]
 
     @property
@@ -343,8 +332,8 @@ class TaskChange:
 class TaskDiff:
     """What changed between two task sets, by task id (each part in the new file's order)."""
 
-    added: tuple[TaskConfig, ...] = ()
-    removed: tuple[TaskConfig, ...] = ()
+    added: tuple[GeoTask, ...] = ()
+    removed: tuple[GeoTask, ...] = ()
     changed: tuple[TaskChange, ...] = ()
     unchanged: tuple[str, ...] = ()
 
@@ -364,20 +353,20 @@ class TaskDiff:
         return " ".join(parts) if parts else "no change"
 
 
-def diff_tasks(old: Sequence[TaskConfig], new: Sequence[TaskConfig]) -> TaskDiff:
+def diff_tasks(old: Sequence[GeoTask], new: Sequence[GeoTask]) -> TaskDiff:
     """Compare two task sets by id.
 
     Examples
     --------
-    >>> a = TaskConfig(id="T1", name="a", lat_deg=47.0, lon_deg=8.0, alt_rel_m=10.0)
-    >>> b = TaskConfig(id="T2", name="b", lat_deg=47.0, lon_deg=8.1, alt_rel_m=10.0)
-    >>> moved = TaskConfig(id="T1", name="a", lat_deg=47.001, lon_deg=8.0, alt_rel_m=10.0)
+    >>> a = GeoTask(id="T1", name="a", lat_deg=47.0, lon_deg=8.0, alt_rel_m=10.0)
+    >>> b = GeoTask(id="T2", name="b", lat_deg=47.0, lon_deg=8.1, alt_rel_m=10.0)
+    >>> moved = GeoTask(id="T1", name="a", lat_deg=47.001, lon_deg=8.0, alt_rel_m=10.0)
     >>> diff_tasks([a, b], [moved]).summary()
     '-T2 ~T1(lat_deg)'
     """
     old_by_id = {t.id: t for t in old}
     new_ids = {t.id for t in new}
-    added: list[TaskConfig] = []
+    added: list[GeoTask] = []
     changed: list[TaskChange] = []
     unchanged: list[str] = []
     for task in new:
@@ -387,132 +376,327 @@ def diff_tasks(old: Sequence[TaskConfig], new: Sequence[TaskConfig]) -> TaskDiff
         elif before == task:
             unchanged.append(task.id)
         else:
-            differing = tuple(
-                f.name for f in fields(TaskConfig)
-                if getattr(before, f.name) != getattr(task, f.name)
-            )
+            differing = tuple(f.name for f in fields(GeoTask)
+                              if getattr(before, f.name) != getattr(task, f.name))
             changed.append(TaskChange(old=before, new=task, fields=differing))
     removed = tuple(t for t in old if t.id not in new_ids)
     return TaskDiff(added=tuple(added), removed=removed, changed=tuple(changed),
                     unchanged=tuple(unchanged))
 
 
+# ================================================================================== the schema
+
+_NO_EXAMPLE: Final[Any] = object()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Key:
+    """One key of the file: it fills field ``field`` of ``owner``, the type at ``node``.
+
+    ``node`` is where that instance sits: ``settings`` (the :class:`DaemonSettings`),
+    ``settings.engine.policy_config``, ...; or a file-only type: ``fleet``, ``frame``,
+    ``signing``, ``links[]``, ``tasks[]``. The default, the type and the docstring are the
+    field's; ``doc`` is for the few fields whose owner (a type of another unit) has none, or whose
+    meaning in the file differs (units, forms).
+    """
+
+    name: str
+    node: str
+    owner: type[Any]
+    field: str
+    doc: str = ""
+    hint: Any = None
+    """The file's type when it is not the field's (a file unit, another form)."""
+    scale: float | None = None
+    """The field's value is the file's times this (``log_max_mb`` → bytes)."""
+    choices: tuple[str, ...] = ()
+    low: float | None = None
+    low_open: bool = False
+    """Bounds the owner does not check itself."""
+    alias_of: str = ""
+    """An older name, still read, of the key at this path (``start.auto``)."""
+    default: Any = _NO_EXAMPLE
+    """The file's default when the field has none (``log_dir``: ``logs`` next to the file)."""
+    example: Any = _NO_EXAMPLE
+    """Shown (commented out) in the generated example when the default is none or required."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Table:
+    """One table of the file (``path`` "": the top level) and its keys, in the file's order."""
+
+    path: str
+    doc: str
+    keys: tuple[Key, ...] = ()
+    array: bool = False
+    """An array of tables (``[[links]]``, ``[[tasks]]``)."""
+    mapping: Key | None = None
+    """A table of free names (message names, system ids), each value filling ``mapping``."""
+    required: str = ""
+    """Why the file must have it, when it must."""
+    optional: bool = False
+    """Its presence changes the meaning (``[signing]``): the example shows it commented out."""
+
+
+def _keys(owner: type[Any], node: str, names: str = "", *, skip: str = "",
+          opts: Mapping[str, Mapping[str, Any]] | None = None,
+          **extra: Mapping[str, Any]) -> tuple[Key, ...]:
+    """Keys for fields of ``owner`` (``names``: "key=field ...", default all but ``skip``);
+    ``opts`` and ``extra``: a key's other attributes, by its name."""
+    extra = {**(opts or {}), **extra}
+    if names:
+        pairs = [(n.partition("=")[0], n.partition("=")[2] or n) for n in names.split()]
+    else:
+        pairs = [(f.name, f.name) for f in fields(owner) if f.init and f.name not in skip.split()]
+    return tuple(Key(name=k, node=node, owner=owner, field=f, **extra.get(k, {}))
+                 for k, f in pairs)
+
+
+_SIGMA_DOCS: Final[Mapping[str, Mapping[str, Any]]] = {
+    "kind": {"doc": 'The sigma-point family: "julier" (uses kappa) or "merwe" (alpha, beta, '
+                    "kappa)."},
+    "alpha": {"doc": "Spread of the merwe family (> 0; unused by julier).", "low": 0.0,
+              "low_open": True},
+    "beta": {"doc": "Prior-knowledge weight of the merwe family (2 suits Gaussians; unused by "
+                    "julier)."},
+    "kappa": {"doc": f'Scaling; "{NONE}": 3 - L, which puts the points sqrt(3) standard '
+                     "deviations out on every axis whatever the dimension L."},
+}
+_COMMAND_DOCS: Final[Mapping[str, Mapping[str, Any]]] = {
+    "ack_timeout_s": {"doc": "Wait this long for a COMMAND_ACK before sending the command "
+                             "again, s."},
+    "max_resends": {"doc": "Send it again at most this many times, then give up."},
+    "in_progress_timeout_s": {"doc": "After an IN_PROGRESS ACK, wait this long for the final "
+                                     "one (renewed by each further IN_PROGRESS), s."},
+}
+
+#: The file, table by table, in the order of the reference and the example.
+SCHEMA: Final[tuple[Table, ...]] = (
+    Table(path="", doc="Top-level keys (in TOML they must come before the first [table] header).",
+          keys=(Key(name="tasks_file", node="file", owner=LoadedConfig, field="tasks_path",
+                    hint=Path, default=None,
+                    doc="Read the tasks from this file (only [[tasks]] in it) instead of this "
+                        "one's [[tasks]], so that an operator can edit them and send SIGHUP "
+                        "without touching the rest. Give tasks_file or [[tasks]], not both.",
+                    example="tasks.toml"),)),
+    Table(path="links", array=True, required="at least one connection string (e.g. links = "
+          '["udpin:0.0.0.0:14550"])',
+          doc="The MAVLink links, any number: an array of connection strings "
+              '(links = ["udpin:0.0.0.0:14551", "tcp:127.0.0.1:5760"]) or of tables ([[links]]).',
+          keys=_keys(LinkConfig, "links[]", skip="endpoint",
+                     connection={"example": "udpin:0.0.0.0:14551"})),
+    Table(path="mavlink", doc="Our own address on the MAVLink network.",
+          keys=_keys(DaemonSettings, "settings",
+                     "system_id=source_system component_id=source_component")),
+    Table(path="fleet", doc="The systems that take part.", keys=_keys(FleetConfig, "fleet",
+          system_ids={"example": [1, 2, 3]}),
+          required='mode = "allowlist" with system_ids = [...], or mode = "discovery"'),
+    Table(path="frame", doc="The local East-North-Up frame the allocation works in.",
+          keys=_keys(FrameConfig, "frame", lat_deg={"example": 47.397742},
+                     lon_deg={"example": 8.545594}, alt_msl_m={"example": 488.0})),
+    Table(path="daemon", doc="The daemon process: its logs, status file and loop.", keys=(
+        *_keys(DaemonSettings, "settings", "log_dir status_file=status_path",
+               log_dir={"default": "logs",
+                        "doc": "Where each run writes its MCAP log, never overwriting one (it "
+                               "is created if missing, and must be writable)."},
+               status_file={"example": "logs/status.json"}),
+        Key(name="log_max_mb", node="settings", owner=DaemonSettings, field="log_max_bytes",
+            hint=float | None, scale=2.0**20, low=0.01, example=256,
+            doc="Start a new numbered log part (<run>-part002.mcap, ...) once the current one "
+                "is this large, MiB (none: never)."),
+        Key(name="log_max_minutes", node="settings", owner=DaemonSettings,
+            field="log_max_age_s", hint=float | None, scale=60.0, low=0.1, example=360,
+            doc="... or once it is this old, minutes (none: never)."),
+        *_keys(DaemonSettings, "settings", "tick_s exit_when_done"),
+        Key(name="auto_start", node="settings.start", owner=StartPolicy, field="auto",
+            alias_of="start.auto"),
+        Key(name="start_timeout_s", node="settings.start.exchange", owner=StartConfig,
+            field="give_up_s", alias_of="start.give_up_s"),
+        Key(name="verify_after_upload", node="settings.uploads", owner=UploadPolicy,
+            field="verify", alias_of="uploads.verify"),
+    )),
+    Table(path="policy", doc="The allocation: the core's policy and its parameters.", keys=(
+        Key(name="name", node="settings.engine", owner=EngineConfig, field="policy",
+            choices=POLICIES,
+            doc='"mean" (the paper\'s Gamma_0, ignores uncertainty), "paper" (the paper\'s '
+                'framework and interpretation policy), "expected" (minimum expected total '
+                'cost), "monte-carlo" (a seeded reference).'),
+        *_keys(PolicyConfig, "settings.engine.policy_config", "allocator samples seed",
+               allocator={"choices": tuple(ALLOCATORS),
+                          "doc": 'f_TA, the assignment solver: "hungarian" (optimal) or '
+                                 '"greedy".'},
+               samples={"low": 1.0, "doc": "Samples of the true positions, for monte-carlo."},
+               seed={"low": 0.0, "doc": "Seed of monte-carlo's random generator."}),
+    )),
+    Table(path="policy.sigma", doc="Sigma points of the paper's framework (Gamma_s, Sigma_s, the "
+          '"paper" policy, and every decision\'s confidence).',
+          keys=_keys(SigmaParams, "settings.engine.policy_config.sigma", opts=_SIGMA_DOCS)),
+    Table(path="policy.pair_sigma", doc='Sigma points of each pair\'s expected cost, for '
+          '"expected".',
+          keys=_keys(SigmaParams, "settings.engine.policy_config.pair_sigma", opts=_SIGMA_DOCS)),
+    Table(path="cost", doc="What a vehicle pays to reach a task.", keys=(
+        Key(name="type", node="settings.engine", owner=EngineConfig, field="cost",
+            choices=COST_TYPES,
+            doc='"distance" (metres) or "travel_time" (seconds at each vehicle\'s cruise '
+                "speed: every vehicle needs one, from [cost.cruise_speed_m_s] or "
+                "default_speed_m_s)."),
+        *_keys(EngineConfig, "settings.engine", "default_speed_m_s horizontal",
+               default_speed_m_s={"low": 0.0, "low_open": True, "example": 5.0,
+                                  "doc": "The cruise speed of a vehicle not in "
+                                         "[cost.cruise_speed_m_s], m/s (travel_time)."}),
+    )),
+    Table(path="cost.cruise_speed_m_s", doc="Cruise speed per vehicle: system id = m/s (with an "
+          'allowlist, ids of fleet.system_ids).',
+          mapping=Key(name="SYSTEM_ID", node="settings", owner=DaemonSettings,
+                      field="vehicle_speeds_m_s", example={"1": 8.0, "2": 6.0})),
+    Table(path="replan", doc="When to decide again, and the hysteresis that keeps missions "
+          "from flapping.", keys=_keys(
+              EngineConfig, "settings.engine",
+              "period_s=replan_period_s min_improvement min_dwell_s",
+              period_s={"doc": "Decide again this often, s (and on events: a vehicle joins or "
+                               "leaves, a task is done, the tasks are reloaded)."},
+              min_improvement={"doc": "A vehicle's mission changes only if the new plan is "
+                                      "cheaper by more than this fraction (0.05 = 5%) ..."},
+              min_dwell_s={"doc": "... and not within this long of its last change, s."})),
+    Table(path="mission", doc="Every task mission: (home at seq 0 for ArduPilot,) takeoff, the "
+          "task waypoint, then the end action.", keys=_keys(MissionTemplate, "settings.template")),
+    Table(path="mission_protocol", doc="Timeouts and retries of mission uploads and downloads "
+          "(defaults from the MAVLink spec).",
+          keys=_keys(MissionProtocolConfig, "settings.mission_protocol")),
+    Table(path="uploads", doc="How a vehicle is given the mission of its task.",
+          keys=_keys(UploadPolicy, "settings.uploads")),
+    Table(path="start", doc="Whether, and with what patience, a vehicle is made to fly the "
+          "mission it was given.", keys=(
+              *_keys(StartPolicy, "settings.start", "auto"),
+              *_keys(StartConfig, "settings.start.exchange", skip="command", give_up_s={
+                  "doc": "The whole start may take this long, the wait for the vehicle to be "
+                         "armable included (ArduCopter needs ~30 s after boot, PX4 ~35 s), s."},
+                  retry_s={"doc": "After a transient refusal (not armable yet, no answer), "
+                                  "start the sequence again this much later, s."},
+                  confirm_s={"doc": "After the last command is accepted, a HEARTBEAT must show "
+                                    "the vehicle armed in the mission's mode within this "
+                                    "long, s (else it counts as transient)."},
+                  status_wait_s={"doc": "Wait at most this long for a SYS_STATUS (the first, "
+                                        "or one saying the vehicle can arm) before going on, s."},
+                  recheck_s={"doc": "A step that needs the vehicle armable waits for a "
+                                    "SYS_STATUS at least this long after the previous step "
+                                    "(ArduPilot re-runs its pre-arm checks once a second), s."}),
+          )),
+    Table(path="start.command", doc="Patience of each command of a start (arm, mode, "
+          "MISSION_START).",
+          keys=_keys(CommandConfig, "settings.start.exchange.command", opts=_COMMAND_DOCS)),
+    Table(path="holds", doc="When a vehicle is held out of the allocation because someone else "
+          "is in charge of it.", keys=_keys(HoldPolicy, "settings.holds")),
+    Table(path="startup", doc="The first decision, and what is read before it.",
+          keys=_keys(StartupPolicy, "settings.startup")),
+    Table(path="telemetry", doc="Ingest: what each vehicle is asked for, how its covariance is "
+          "sourced, absurd fixes, and propagation to decision time.", keys=(
+              *_keys(PropagationConfig, "settings.propagation", "staleness_timeout_s"),
+              *_keys(RegistryConfig, "settings.registry"),
+              *_keys(PropagationConfig, "settings.propagation", skip="staleness_timeout_s"),
+              *_keys(StreamPolicy, "settings.streams", "data_stream_rate_hz rerequest_s"),
+          )),
+    Table(path="telemetry.message_rates_hz", doc="MAV_CMD_SET_MESSAGE_INTERVAL per message, "
+          "asked of every vehicle (again after a reconnect or reboot), Hz. These are the "
+          "defaults: an entry overrides one, 0 drops it, and any message of the ardupilotmega "
+          "dialect may be added.",
+          mapping=Key(name="MESSAGE_NAME", node="settings.streams", owner=StreamPolicy,
+                      field="message_rates_hz")),
+    Table(path="telemetry.interval_command", doc="Patience of each SET_MESSAGE_INTERVAL.",
+          keys=_keys(CommandConfig, "settings.streams.interval_command", opts=_COMMAND_DOCS)),
+    Table(path="operator", doc="What the operator's side sees, and how often.",
+          keys=_keys(OperatorPolicy, "settings.operator")),
+    Table(path="signing", optional=True, doc="MAVLink 2 signing (off without this table): links "
+          'default to "require", or to "accept-unsigned" with accept_unsigned. Replayed packets '
+          "(timestamp not increasing per link id, system id and component id) are always "
+          "dropped.", keys=_keys(SigningConfig, "signing", "key_file accept_unsigned "
+                                 "sign_outgoing", key_file={"example": "fleet.key"})),
+    Table(path="tasks", array=True, doc="The tasks, reloaded on SIGHUP (here, or in tasks_file).",
+          keys=_keys(GeoTask, "tasks[]", id={"example": "T1"}, lat_deg={"example": 47.3978},
+                     lon_deg={"example": 8.5457}, alt_rel_m={"example": 15.0},
+                     sigma_m={"hint": float | tuple[float, ...] | None, "example": 3.0,
+                              "doc": "1-sigma position uncertainty, metres: a number (East and "
+                                     "North alike, up exact) or [east, north(, up)]; read into "
+                                     "cov_enu_m2. Give sigma_m or cov_enu_m2, not both."},
+                     cov_enu_m2={"hint": tuple[tuple[float, ...], ...] | None,
+                                 "example": [[4.0, 1.0], [1.0, 9.0]]})),
+)
+
+_TABLES: Final = {t.path: t for t in SCHEMA}
+_TOP_KEYS: Final = tuple(dict.fromkeys(
+    [k.name for k in _TABLES[""].keys] + [t.path.split(".")[0] for t in SCHEMA if t.path]))
+#: (node, field) → the key path that fills it (not an alias).
+_PRIMARY: Final = {(k.node, k.field): (t.path + "." + k.name).lstrip(".")
+                   for t in SCHEMA for k in t.keys if not k.alias_of}
+
+
+def _children(path: str) -> list[str]:
+    """The names of the sub-tables of table ``path``."""
+    depth = path.count(".") + 1 if path else 0
+    return [t.path.split(".")[depth] for t in SCHEMA
+            if t.path.startswith(path + "." if path else "") and t.path.count(".") == depth
+            and t.path]
+
+
+_HINTS: Final[dict[type[Any], dict[str, Any]]] = {}
+
+
+def _hints(cls: type[Any]) -> dict[str, Any]:
+    """The resolved field types of a dataclass (its annotations are strings)."""
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _node_type(node: str) -> type[Any]:
+    """The type of the instance at a settings node (``settings.engine.policy_config``)."""
+    cls: type[Any] = DaemonSettings
+    for name in node.split(".")[1:]:
+        cls = _hints(cls)[name]
+    return cls
+
+
+def default_of(key: Key) -> Any:
+    """The default of ``key`` in the file's terms (MISSING: required), from its owner's field
+    as it sits in the settings (``telemetry.interval_command.ack_timeout_s`` is 0.5: that is
+    StreamPolicy's default command, not CommandConfig's)."""
+    if key.default is not _NO_EXAMPLE:
+        return key.default
+    if key.node.startswith("settings."):
+        value: Any = _field_default(DaemonSettings, key.node.split(".")[1])
+        for name in key.node.split(".")[2:]:
+            value = getattr(value, name)
+        value = getattr(value, key.field)
+    else:
+        f = key.owner.__dataclass_fields__[key.field]
+        if f.default is MISSING and f.default_factory is MISSING:
+            return MISSING
+        value = _field_default(key.owner, key.field)
+    if key.scale is not None and value is not None:
+        value = value / key.scale
+    return value
+
+
 # ================================================================================= the reader
 
-_T = TypeVar("_T")
-_MISSING: Final = object()
 
+@dataclass(frozen=True, slots=True)
+class _Source:
+    """A file being read, and how errors name it (as the user wrote it)."""
 
-class _Reader:
-    """Typed access to decoded TOML with errors that name the file and the key path."""
+    file: Path
+    name: str
 
-    def __init__(self, file: Path, name: str | None = None) -> None:
-        self.file = file.absolute()
-        self.name = name if name is not None else str(file)
-        """How errors name the file: as the user wrote it."""
+    @classmethod
+    def of(cls, path: str | os.PathLike[str], name: str | None = None) -> _Source:
+        return cls(Path(path).absolute(), os.fspath(path) if name is None else name)
 
     def error(self, key: str, problem: str) -> ConfigError:
         return ConfigError(self.name, key, problem)
 
-    def table(self, raw: Any, key: str, allowed: Sequence[str]) -> dict[str, Any]:
-        if not isinstance(raw, dict):
-            raise self.error(key, f"expected a table, got {_kind(raw)}")
-        for name in raw:
-            if name not in allowed:
-                raise self.error(_join(key, name), _unknown(name, allowed, nested=bool(key)))
-        return raw
-
-    def number(self, raw: Mapping[str, Any], key: str, name: str, default: Any = _MISSING, *,
-               low: float | None = None, high: float | None = None,
-               low_open: bool = False) -> Any:
-        path = _join(key, name)
-        if name not in raw:
-            if default is _MISSING:
-                raise self.error(path, "required (a number)")
-            return default
-        value = raw[name]
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(path, f"expected a number, got {_kind(value)}")
-        if not math.isfinite(value):
-            raise self.error(path, f"expected a finite number, got {value!r}")
-        _check_range(self, path, float(value), low, high, low_open)
-        return float(value)
-
-    def integer(self, raw: Mapping[str, Any], key: str, name: str, default: Any = _MISSING, *,
-                low: int | None = None, high: int | None = None) -> Any:
-        path = _join(key, name)
-        if name not in raw:
-            if default is _MISSING:
-                raise self.error(path, "required (an integer)")
-            return default
-        value = raw[name]
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(path, f"expected an integer, got {_kind(value)}")
-        _check_range(self, path, value, low, high, False)
-        return value
-
-    def boolean(self, raw: Mapping[str, Any], key: str, name: str, default: bool) -> bool:
-        if name not in raw:
-            return default
-        value = raw[name]
-        if not isinstance(value, bool):
-            raise self.error(_join(key, name), f"expected true or false, got {_kind(value)}")
-        return value
-
-    def string(self, raw: Mapping[str, Any], key: str, name: str, default: Any = _MISSING) -> Any:
-        path = _join(key, name)
-        if name not in raw:
-            if default is _MISSING:
-                raise self.error(path, "required (a string)")
-            return default
-        value = raw[name]
-        if not isinstance(value, str):
-            raise self.error(path, f"expected a string, got {_kind(value)}")
-        if not value.strip():
-            raise self.error(path, "must not be empty")
-        return value
-
-    def choice(self, raw: Mapping[str, Any], key: str, name: str, options: Sequence[str],
-               default: Any = _MISSING) -> Any:
-        path = _join(key, name)
-        if name not in raw and default is not _MISSING:
-            return default
-        value = self.string(raw, key, name)
-        if value not in options:
-            raise self.error(path, f"expected one of {_quoted(options)}, got {value!r}")
-        return value
-
-    def enum(self, raw: Mapping[str, Any], key: str, name: str, cls: type[_E],
-             default: Any = _MISSING) -> Any:
-        options = [e.value for e in cls]
-        value = self.choice(raw, key, name, options, default)
-        return value if isinstance(value, cls) else cls(value)
-
-    def path(self, raw: Mapping[str, Any], key: str, name: str, base: Path,
-             default: Any = _MISSING) -> Any:
-        value = self.string(raw, key, name, default)
-        if value is None or isinstance(value, Path):
-            return value
+    def path(self, value: str) -> Path:
         p = Path(os.path.expanduser(value))
-        return Path(os.path.normpath(p if p.is_absolute() else base / p))
-
-    def wrap(self, key: str, call: Callable[[], _T]) -> _T:
-        """Run a library validator; turn its InputError into a ConfigError at ``key``."""
-        try:
-            return call()
-        except InputError as exc:
-            raise self.error(key, str(exc)) from None
-
-
-_E = TypeVar("_E", bound=Enum)
-
-
-def _check_range(reader: _Reader, path: str, value: float, low: float | None,
-                 high: float | None, low_open: bool) -> None:
-    if low is not None and (value <= low if low_open else value < low):
-        raise reader.error(path, f"expected {'>' if low_open else '>='} {low:g}, got {value:g}")
-    if high is not None and value > high:
-        raise reader.error(path, f"expected <= {high:g}, got {value:g}")
+        return Path(os.path.normpath(p if p.is_absolute() else self.file.parent / p))
 
 
 def _join(key: str, name: str | int) -> str:
@@ -548,29 +732,28 @@ def _unknown(name: str, allowed: Sequence[str], *, nested: bool = False) -> str:
     return f"unknown key{hint} (expected one of {', '.join(sorted(allowed))})"
 
 
-# ================================================================================= sections
+def _table(src: _Source, raw: Any, key: str, allowed: Sequence[str]) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise src.error(key or "file", f"expected a table, got {_kind(raw)}")
+    for name in raw:
+        if name not in allowed:
+            raise src.error(_join(key, name), _unknown(name, allowed, nested=bool(key)))
+    return raw
 
-_TOP_KEYS: Final = (
-    "tasks_file", "daemon", "mavlink", "links", "fleet", "frame", "tasks", "policy", "cost",
-    "mission", "replan", "telemetry", "signing",
-)
-_TASK_KEYS: Final = ("id", "name", "lat_deg", "lon_deg", "alt_rel_m", "sigma_m", "cov_enu_m2")
 
-
-def _read_toml(r: _Reader) -> dict[str, Any]:
-    path = r.file
+def _read_toml(src: _Source) -> dict[str, Any]:
     try:
-        data = path.read_bytes()
+        data = src.file.read_bytes()
     except FileNotFoundError:
-        raise r.error("file", "no such file") from None
+        raise src.error("file", "no such file") from None
     except IsADirectoryError:
-        raise r.error("file", "is a directory, expected a TOML file") from None
+        raise src.error("file", "is a directory, expected a TOML file") from None
     except OSError as exc:
-        raise r.error("file", f"cannot read ({exc.strerror})") from None
+        raise src.error("file", f"cannot read ({exc.strerror})") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
-        raise r.error("file", "not UTF-8 text (expected a TOML file)") from None
+        raise src.error("file", "not UTF-8 text (expected a TOML file)") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -579,399 +762,299 @@ def _read_toml(r: _Reader) -> dict[str, Any]:
         if match:
             where = f"line {match.group(1)} column {match.group(2)}"
             problem = problem[: match.start()].strip()
-        raise r.error(where, f"invalid TOML: {problem}") from None
+        raise src.error(where, f"invalid TOML: {problem}") from None
 
 
-def _mavlink(r: _Reader, raw: Any) -> tuple[int, int]:
-    t = r.table(raw, "mavlink", ("system_id", "component_id"))
-    sysid = r.integer(t, "mavlink", "system_id", DEFAULT_SYSTEM_ID, low=1, high=255)
-    compid = r.integer(t, "mavlink", "component_id", DEFAULT_COMPONENT_ID, low=1, high=255)
-    if compid == mavlink2.MAV_COMP_ID_AUTOPILOT1:
-        raise r.error("mavlink.component_id",
-                      "1 is MAV_COMP_ID_AUTOPILOT1, a vehicle's autopilot; the daemon must not "
-                      f"pose as a vehicle (default {DEFAULT_COMPONENT_ID})")
-    return sysid, compid
+# ------------------------------------------------------------------------- one value, typed
+
+_NOUNS: Final = {"int": "an integer", "float": "a number", "bool": "true or false",
+                 "str": "a string", "array": "an array", "object": "a table",
+                 "null": f'"{NONE}"'}
+_MSGSPEC_ERROR: Final = re.compile(
+    r"^Expected `(?P<want>[^`]+)`(?: of length (?P<len>\d+))?, got `(?P<got>[^`]+)`.*?"
+    r"(?: - at `\$(?P<at>[^`]*)`)?$")
 
 
-_SERIAL_HINT: Final = re.compile(r"^(serial:|/dev/|com\d+)", re.IGNORECASE)
+def _optional(hint: Any) -> tuple[Any, bool]:
+    """(the hint without None, whether None was allowed)."""
+    args = typing.get_args(hint)
+    if isinstance(hint, types.UnionType) and type(None) in args:
+        rest = tuple(a for a in args if a is not type(None))
+        return (rest[0] if len(rest) == 1 else functools.reduce(lambda a, b: a | b, rest)), True
+    return hint, False
 
 
-def _links(r: _Reader, raw: Any, default_mode: SigningMode,
-           have_key: bool) -> tuple[LinkConfig, ...]:
-    if raw is _MISSING:
-        raise r.error("links", "required: at least one connection string (e.g. "
-                               "links = [\"udpin:0.0.0.0:14550\"])")
+def _walk_values(value: Any, at: str = "") -> Iterator[tuple[str, Any]]:
+    yield at, value
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _walk_values(v, f"{at}[{i}]")
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            yield from _walk_values(v, f"{at}.{k}")
+
+
+def _at(value: Any, at: str) -> Any:
+    for index in re.findall(r"\[(\d+)\]", at):
+        value = value[int(index)]
+    return value
+
+
+def _convert(src: _Source, path: str, raw: Any, key: Key) -> Any:
+    """``raw`` (decoded TOML) as the key's type, or a ConfigError at ``path``."""
+    hint = key.hint if key.hint is not None else _hints(key.owner)[key.field]
+    base, optional = _optional(hint)
+    if optional and raw == NONE:
+        return None
+    for at, v in _walk_values(raw):
+        if isinstance(v, float) and not math.isfinite(v):
+            raise src.error(path + at, f"expected a finite number, got {v!r}")
+    if base is Path or base is str or key.choices:
+        if not isinstance(raw, str):
+            what = "a path (a string)" if base is Path else "a string"
+            raise src.error(path, f"expected {what}, got {_kind(raw)}")
+        if not raw.strip():
+            raise src.error(path, "must not be empty")
+        if key.choices and raw not in key.choices:
+            raise src.error(path, f"expected one of {_quoted(key.choices)}, got {raw!r}")
+        return src.path(raw) if base is Path else raw
+    if isinstance(base, type) and issubclass(base, Enum):
+        values = [e.value for e in base]
+        if raw not in values:
+            raise src.error(path, f"expected one of {_quoted(values)}, got {_kind(raw)}")
+        return base(raw)
+    try:
+        value = msgspec.convert(raw, base)
+    except msgspec.ValidationError as exc:
+        text = str(exc)
+        m = _MSGSPEC_ERROR.match(text)
+        if m is None:
+            raise src.error(path, text[:1].lower() + text[1:]) from None
+        at = m.group("at") or ""
+        want = " or ".join(_NOUNS.get(w, w) for w in m.group("want").split(" | "))
+        if optional and not at:
+            want += f' or "{NONE}"'
+        if m.group("len"):
+            want = f"{want} of {m.group('len')}"
+        raise src.error(path + at, f"expected {want}, got {_kind(_at(raw, at))}") from None
+    if key.low is not None and (value <= key.low if key.low_open else value < key.low):
+        raise src.error(path, f"expected {'>' if key.low_open else '>='} {key.low:g}, "
+                              f"got {value:g}")
+    if key.scale is not None:
+        value = value * key.scale
+        if _optional(_hints(key.owner)[key.field])[0] is int:
+            value = round(value)
+    return value
+
+
+# -------------------------------------------------------------------- a table into its types
+
+_TYPE_FIELD: Final = re.compile(
+    r"^(?:(?P<type>[A-Z]\w*)[.: ])?(?P<field>[a-z_]\w*)(?P<sub>(?:\[[^\]]*\])*)"
+    r"(?:=(?P<value>\S+))?:?\s+(?P<problem>.*)$", re.DOTALL)
+
+
+class _Given:
+    """Values read from the file, by node and field, and the key path each came from."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, dict[str, Any]] = {}
+        self.paths: dict[str, dict[str, str]] = {}
+
+    def set(self, src: _Source, node: str, name: str, value: Any, path: str) -> None:
+        before = self.paths.get(node, {}).get(name)
+        if before is not None:
+            raise src.error(path, f"also given as {before}: give one of them")
+        self.put(node, name, value, path)
+
+    def put(self, node: str, name: str, value: Any, path: str) -> None:
+        """A value the loader derives (it may replace what the file said, at the same path)."""
+        self.values.setdefault(node, {})[name] = value
+        self.paths.setdefault(node, {}).setdefault(name, path)
+
+    def path(self, node: str, name: str, fallback: str) -> str:
+        return self.paths.get(node, {}).get(name) or _PRIMARY.get((node, name), fallback)
+
+
+def _located(src: _Source, exc: Exception, cls: type[Any], node: str, given: _Given,
+             fallback: str) -> ConfigError:
+    """A type's refusal (``Type.field: problem``, ``field must be ...``) at the key path."""
+    text = str(exc)
+    m = _TYPE_FIELD.match(text)
+    names = {f.name for f in fields(cls)}
+    if m is None or m.group("field") not in names or m.group("type") not in (None, cls.__name__):
+        return src.error(fallback, text.removeprefix(cls.__name__).lstrip(".: "))
+    key = given.path(node, m.group("field"), fallback)
+    sub = re.sub(r"\['([^']*)'\]", r".\1", m.group("sub") or "")
+    problem, value = m.group("problem"), m.group("value")
+    if value and problem.startswith(("is ", "not ")):
+        problem = f"{value} {problem}"
+    elif value and "got" not in problem:
+        problem += f" (got {value})"
+    return src.error(key + sub, problem)
+
+
+def _build(src: _Source, cls: type[Any], node: str, given: _Given, fallback: str,
+           default: Any = None, extra: Mapping[str, Any] | None = None) -> Any:
+    kwargs = {**given.values.get(node, {}), **(extra or {})}
+    try:
+        return replace(default, **kwargs) if default is not None else cls(**kwargs)
+    except (GcsAllocError, ValueError, TypeError) as exc:
+        raise _located(src, exc, cls, node, given, fallback) from None
+
+
+def _read_table(src: _Source, raw: Any, table: Table, path: str, given: _Given,
+                node_of: Mapping[str, str] | None = None) -> None:
+    """Check one table's keys and convert its values into ``given`` (``node_of``: the nodes of
+    an array's item, ``links[]`` → ``links[2]``)."""
+    keys = {k.name: k for k in table.keys}
+    t = _table(src, raw, path, [*keys, *_children(table.path)])
+    for name, value in t.items():
+        key = keys.get(name)
+        if key is None:
+            continue  # a sub-table: read on its own
+        node = (node_of or {}).get(key.node, key.node)
+        given.set(src, node, key.field, _convert(src, _join(path, name), value, key),
+                  _join(path, name))
+
+
+def _required(src: _Source, cls: type[Any], node: str, given: _Given, path: str) -> None:
+    have = given.values.get(node, {})
+    for f in fields(cls):
+        if f.init and f.default is MISSING and f.default_factory is MISSING \
+                and f.name not in have:
+            hint = _hints(cls)[f.name]
+            noun = "a path" if hint is Path else _NOUNS.get(getattr(hint, "__name__", ""),
+                                                              "a value")
+            raise src.error(_join(path, f.name), f"required ({noun})")
+
+
+# ================================================================================= sections
+
+
+def _links(src: _Source, raw: Any, signing: SigningConfig | None) -> tuple[LinkConfig, ...]:
+    table = _TABLES["links"]
+    if raw is None:
+        raise src.error("links", f"required: {table.required}")
     if not isinstance(raw, list) or not raw:
-        raise r.error("links", "expected a non-empty array of connection strings or tables")
-    modes = [m.value for m in SigningMode]
-    links: list[LinkConfig] = []
+        raise src.error("links", "expected a non-empty array of connection strings or tables")
+    out: list[LinkConfig] = []
     for k, item in enumerate(raw):
-        key = _join("links", k)
-        if isinstance(item, str):
-            item = {"connection": item}
-        t = r.table(item, key, ("connection", "signing", "link_id"))
-        text = r.string(t, key, "connection")
-        if _SERIAL_HINT.match(text.strip()):
-            raise r.error(_join(key, "connection"),
-                          f"{text!r}: serial links are not supported yet; put a router "
-                          "(mavlink-routerd, MAVProxy) on the serial port and use udpin/udpout/tcp")
-        endpoint = r.wrap(_join(key, "connection"), functools.partial(parse_connection_string, text))
-        mode = SigningMode(r.choice(t, key, "signing", modes, default_mode.value))
-        if mode is not SigningMode.OFF and not have_key:
-            raise r.error(_join(key, "signing"),
-                          f"{mode.value!r} needs a key: set signing.key_file")
-        link_id = r.integer(t, key, "link_id", k, low=0, high=255)
-        for other in links:
-            if other.endpoint == endpoint:
-                raise r.error(_join(key, "connection"),
-                              f"{text!r} repeats links[{links.index(other)}]")
-            if other.link_id == link_id:
-                raise r.error(_join(key, "link_id"),
-                              f"{link_id} is also links[{links.index(other)}]'s; each link needs "
-                              "its own signing link id")
-        links.append(LinkConfig(connection=text, endpoint=endpoint, signing_mode=mode,
-                                link_id=link_id))
-    return tuple(links)
-
-
-def _fleet(r: _Reader, raw: Any, own_sysid: int) -> FleetConfig:
-    if raw is _MISSING:
-        raise r.error("fleet", "required: mode = \"allowlist\" with system_ids = [...], or "
-                               "mode = \"discovery\"")
-    t = r.table(raw, "fleet", ("mode", "system_ids"))
-    mode = r.enum(t, "fleet", "mode", FleetMode, FleetMode.ALLOWLIST)
-    if mode is FleetMode.DISCOVERY:
-        if "system_ids" in t:
-            raise r.error("fleet.system_ids",
-                          "not allowed with mode = \"discovery\" (use mode = \"allowlist\")")
-        if own_sysid < DISCOVERY_MIN_OWN_SYSTEM_ID:
-            raise r.error("mavlink.system_id",
-                          f"{own_sysid} could be a vehicle's: with fleet.mode = \"discovery\" "
-                          f"it must be >= {DISCOVERY_MIN_OWN_SYSTEM_ID}")
-        return FleetConfig(mode=mode)
-    if "system_ids" not in t:
-        raise r.error("fleet.system_ids",
-                      "required with mode = \"allowlist\" (or set mode = \"discovery\")")
-    ids = t["system_ids"]
-    if not isinstance(ids, list) or not ids:
-        raise r.error("fleet.system_ids", "expected a non-empty array of integers in [1, 255]")
-    seen: set[int] = set()
-    for k, value in enumerate(ids):
-        key = _join("fleet.system_ids", k)
-        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
-            raise r.error(key, f"expected an integer in [1, 255], got {_kind(value)}")
-        if value in seen:
-            raise r.error(key, f"{value} is listed twice")
-        if value == own_sysid:
-            raise r.error(key, f"{value} is our own mavlink.system_id: the daemon must not "
-                               "share a system id with a vehicle")
-        seen.add(value)
-    return FleetConfig(mode=mode, system_ids=tuple(sorted(seen)))
-
-
-def _frame(r: _Reader, raw: Any) -> FrameConfig:
-    if raw is _MISSING:
-        return FrameConfig(origin=FrameOrigin.FIRST_VEHICLE_HOME)
-    t = r.table(raw, "frame", ("origin", "lat_deg", "lon_deg", "alt_msl_m",
-                               "max_task_distance_m"))
-    origin = r.enum(t, "frame", "origin", FrameOrigin,
-                    FrameOrigin.HOME if "lat_deg" in t else FrameOrigin.FIRST_VEHICLE_HOME)
-    max_dist = r.number(t, "frame", "max_task_distance_m", 50_000.0, low=0.0, low_open=True)
-    if origin is FrameOrigin.FIRST_VEHICLE_HOME:
-        for name in ("lat_deg", "lon_deg", "alt_msl_m"):
-            if name in t:
-                raise r.error(_join("frame", name),
-                              "not allowed with origin = \"first-vehicle-home\"")
-        return FrameConfig(origin=origin, max_task_distance_m=max_dist)
-    lat = r.number(t, "frame", "lat_deg", low=-90.0, high=90.0)
-    lon = r.number(t, "frame", "lon_deg", low=-180.0, high=180.0)
-    alt = r.number(t, "frame", "alt_msl_m", low=-500.0, high=10_000.0)
-    frame = FrameConfig(origin=origin, lat_deg=lat, lon_deg=lon, alt_msl_m=alt,
-                        max_task_distance_m=max_dist)
-    r.wrap("frame", frame.local_frame)
-    return frame
-
-
-def _matrix(r: _Reader, raw: Any, key: str) -> np.ndarray[Any, np.dtype[np.float64]]:
-    if not isinstance(raw, list) or len(raw) not in (2, 3):
-        raise r.error(key, "expected a 2x2 or 3x3 array of numbers (m^2, ENU)")
-    n = len(raw)
-    rows: list[list[float]] = []
-    for i, row in enumerate(raw):
-        if not isinstance(row, list) or len(row) != n:
-            raise r.error(_join(key, i), f"expected {n} numbers (a {n}x{n} matrix)")
-        for j, v in enumerate(row):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise r.error(f"{key}[{i}][{j}]", f"expected a finite number, got {_kind(v)}")
-        rows.append([float(v) for v in row])
-    m = np.array(rows)
-    if not np.allclose(m, m.T, rtol=1e-9, atol=1e-12):
-        raise r.error(key, "must be symmetric")
-    eig = np.linalg.eigvalsh(m)
-    if eig.min() < -1e-9 * max(1.0, float(np.abs(eig).max())):
-        raise r.error(key, f"must be positive semi-definite (smallest eigenvalue {eig.min():g})")
-    return m
-
-
-def _task_cov(r: _Reader, t: Mapping[str, Any],
-              key: str) -> tuple[tuple[float, float, float], ...] | None:
-    if "sigma_m" in t and "cov_enu_m2" in t:
-        raise r.error(_join(key, "cov_enu_m2"), "give sigma_m or cov_enu_m2, not both")
-    full = np.zeros((3, 3))
-    if "sigma_m" in t:
-        raw = t["sigma_m"]
-        path = _join(key, "sigma_m")
-        if isinstance(raw, list):
-            if len(raw) not in (2, 3):
-                raise r.error(path, "expected a number or [east, north(, up)] 1-sigma metres")
-            sig = []
-            for i, v in enumerate(raw):
-                if isinstance(v, bool) or not isinstance(v, int | float) or not (
-                    math.isfinite(v) and v >= 0
-                ):
-                    raise r.error(_join(path, i), f"expected a finite number >= 0 (1-sigma "
-                                                  f"metres), got {_kind(v)}")
-                sig.append(float(v))
-        else:
-            if isinstance(raw, bool) or not isinstance(raw, int | float):
-                raise r.error(path, f"expected a number (1-sigma metres, horizontal) or "
-                                    f"[east, north(, up)], got {_kind(raw)}")
-            s = r.number(t, key, "sigma_m", low=0.0)
-            sig = [s, s]
-        for i, s in enumerate(sig):
-            full[i, i] = s * s
-    elif "cov_enu_m2" in t:
-        m = _matrix(r, t["cov_enu_m2"], _join(key, "cov_enu_m2"))
-        full[: m.shape[0], : m.shape[1]] = m
-    else:
-        return None
-    if not full.any():
-        return None
-    return tuple(tuple(float(x) for x in row) for row in full)  # type: ignore[misc]
-
-
-def _tasks(r: _Reader, raw: Any, key: str, frame: FrameConfig | None) -> tuple[TaskConfig, ...]:
-    if raw is _MISSING:
-        return ()
-    if not isinstance(raw, list):
-        raise r.error(key, "expected an array of tables ([[tasks]])")
-    local = frame.local_frame() if frame is not None else None
-    out: list[TaskConfig] = []
-    index_of: dict[str, int] = {}
-    for k, item in enumerate(raw):
-        tk = _join(key, k)
-        t = r.table(item, tk, _TASK_KEYS)
-        task_id = r.string(t, tk, "id")
-        if task_id in index_of:
-            raise r.error(_join(tk, "id"), f"{task_id!r} is also {key}[{index_of[task_id]}]'s id")
-        index_of[task_id] = k
-        name = r.string(t, tk, "name", task_id)
-        lat = r.number(t, tk, "lat_deg", low=-90.0, high=90.0)
-        lon = r.number(t, tk, "lon_deg", low=-180.0, high=180.0)
-        alt = r.number(t, tk, "alt_rel_m", low=0.0, high=10_000.0, low_open=True)
-        cov = _task_cov(r, t, tk)
-        if local is not None and frame is not None:
-            enu = local.to_enu_m(lat, lon, local.alt_m + alt)
-            dist = float(np.hypot(enu[0], enu[1]))
-            if dist > frame.max_task_distance_m:
-                raise r.error(tk, f"{dist / 1000:.1f} km from the home in [frame], beyond "
-                                  f"frame.max_task_distance_m = {frame.max_task_distance_m:g} m "
-                                  "(lat/lon swapped?)")
-        out.append(TaskConfig(id=task_id, name=name, lat_deg=lat, lon_deg=lon, alt_rel_m=alt,
-                              cov_enu_m2=cov))
+        path = _join("links", k)
+        given = _Given()
+        _read_table(src, {"connection": item} if isinstance(item, str) else item, table, path,
+                    given, {"links[]": path})
+        _required(src, LinkConfig, path, given, path)
+        link = _build(src, LinkConfig, path, given, path)
+        if link.signing is None:
+            link = replace(link, signing=None if signing is None else signing.default_mode)
+        elif link.signing is not SigningMode.OFF and signing is None:
+            raise src.error(_join(path, "signing"),
+                            f"{link.signing.value!r} needs a key: set signing.key_file")
+        if link.link_id is None:
+            link = replace(link, link_id=k)
+        for j, other in enumerate(out):
+            if other.endpoint == link.endpoint:
+                raise src.error(_join(path, "connection"),
+                                f"{link.connection!r} repeats links[{j}]")
+            if other.link_id == link.link_id:
+                raise src.error(_join(path, "link_id"),
+                                f"{link.link_id} is also links[{j}]'s; each link needs its own "
+                                "signing link id")
+        out.append(link)
     return tuple(out)
 
 
-_SIGMA_KEYS: Final = ("kind", "alpha", "beta", "kappa")
+def _tasks(src: _Source, raw: Any, frame: FrameConfig | None) -> tuple[GeoTask, ...]:
+    if raw is None:
+        return ()
+    if not isinstance(raw, list):
+        raise src.error("tasks", "expected an array of tables ([[tasks]])")
+    local = frame.local_frame() if frame is not None else None
+    out: list[GeoTask] = []
+    index_of: dict[str, int] = {}
+    for k, item in enumerate(raw):
+        path = _join("tasks", k)
+        given = _Given()
+        _read_table(src, item, _TABLES["tasks"], path, given, {"tasks[]": path})
+        values = given.values.get(path, {})
+        sigma = values.get("sigma_m")
+        if sigma is not None:
+            if values.get("cov_enu_m2") is not None:
+                raise src.error(_join(path, "cov_enu_m2"), "give sigma_m or cov_enu_m2, not both")
+            sig = (sigma, sigma) if isinstance(sigma, float) else sigma
+            if len(sig) not in (2, 3):
+                raise src.error(_join(path, "sigma_m"),
+                                "expected a number or [east, north(, up)] 1-sigma metres")
+            for i, s in enumerate(sig):
+                if s < 0:
+                    at = "" if isinstance(sigma, float) else f"[{i}]"
+                    raise src.error(_join(path, "sigma_m") + at,
+                                    f"expected a number >= 0 (1-sigma metres), got {s:g}")
+            values["sigma_m"] = None  # the file's forms: a covariance, as the runner uses it
+            values["cov_enu_m2"] = tuple(tuple(float(s * s) if i == j else 0.0
+                                               for j in range(3))
+                                         for i, s in enumerate([*sig, 0.0][:3]))
+        _required(src, GeoTask, path, given, path)
+        task: GeoTask = _build(src, GeoTask, path, given, path)
+        if task.id in index_of:
+            raise src.error(_join(path, "id"), f"{task.id!r} is also tasks[{index_of[task.id]}]'s id")
+        index_of[task.id] = k
+        if local is not None and frame is not None:
+            enu = local.to_enu_m(task.lat_deg, task.lon_deg, local.alt_m + task.alt_rel_m)
+            dist = float(np.hypot(enu[0], enu[1]))
+            if dist > frame.max_task_distance_m:
+                raise src.error(path, f"{dist / 1000:.1f} km from the home in [frame], beyond "
+                                      f"frame.max_task_distance_m = "
+                                      f"{frame.max_task_distance_m:g} m (lat/lon swapped?)")
+        out.append(task)
+    return tuple(out)
 
 
-def _policy(r: _Reader, raw: Any) -> PolicySettings:
-    if raw is _MISSING:
-        return PolicySettings()
-    t = r.table(raw, "policy", ("name", "allocator", "samples", "seed", "sigma", "pair_sigma"))
-    name = r.choice(t, "policy", "name", POLICIES, DEFAULT_POLICY)
-    allocator = r.choice(t, "policy", "allocator", tuple(ALLOCATORS), "hungarian")
-    samples = r.integer(t, "policy", "samples", 20_000, low=1)
-    seed = r.integer(t, "policy", "seed", 0, low=0)
-    sigmas: dict[str, SigmaParams] = {}
-    for sub, default in (("sigma", FRAMEWORK_SIGMA), ("pair_sigma", PAIR_SIGMA)):
-        key = _join("policy", sub)
-        if sub not in t:
-            sigmas[sub] = default
-            continue
-        st = r.table(t[sub], key, _SIGMA_KEYS)
-        sigmas[sub] = _core_call(r, key, functools.partial(SigmaParams.from_dict, st, key))
-    return PolicySettings(name=name, config=PolicyConfig(
-        sigma=sigmas["sigma"], pair_sigma=sigmas["pair_sigma"], samples=samples, seed=seed,
-        allocator=allocator))
-
-
-def _core_call(r: _Reader, key: str, call: Callable[[], _T]) -> _T:
-    """The core's messages read ``key.sub: problem``: split them into key and problem."""
-    try:
-        return call()
-    except InputError as exc:
-        text = str(exc)
-        where, sep, problem = text.partition(": ")
-        if sep and where.startswith(key):
-            raise r.error(where, problem) from None
-        raise r.error(key, text) from None
-
-
-def _cost(r: _Reader, raw: Any, fleet: FleetConfig) -> CostConfig:
-    if raw is _MISSING:
-        return CostConfig()
-    t = r.table(raw, "cost", ("type", "default_speed_m_s", "cruise_speed_m_s"))
-    kind = r.choice(t, "cost", "type", COST_TYPES, "distance")
-    default = r.number(t, "cost", "default_speed_m_s", None, low=0.0, low_open=True)
-    speeds: dict[int, float] = {}
-    if "cruise_speed_m_s" in t:
-        key = "cost.cruise_speed_m_s"
-        st = t["cruise_speed_m_s"]
-        if not isinstance(st, dict):
-            raise r.error(key, "expected a table of system id = speed in m/s (e.g. 1 = 8.0)")
-        for name in st:
-            if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
-                raise r.error(_join(key, name), "expected a system id in [1, 255] as the key")
-            sysid = int(name)
-            if fleet.mode is FleetMode.ALLOWLIST and sysid not in fleet.system_ids:
-                raise r.error(_join(key, name), f"system id {sysid} is not in fleet.system_ids")
-            speeds[sysid] = r.number(st, key, name, low=0.0, low_open=True)
-    if kind == "travel_time" and default is None:
-        missing = [s for s in fleet.system_ids if s not in speeds]
-        if fleet.mode is FleetMode.DISCOVERY or missing:
-            who = ("discovered vehicles" if fleet.mode is FleetMode.DISCOVERY
-                   else f"system id(s) {missing}")
-            raise r.error("cost.default_speed_m_s",
-                          f"required for type = \"travel_time\": {who} have no cruise_speed_m_s")
-    return CostConfig(type=kind, default_speed_m_s=default,
-                      cruise_speed_m_s=tuple(sorted(speeds.items())))
-
-
-def _mission(r: _Reader, raw: Any) -> MissionTemplate:
-    if raw is _MISSING:
-        return MissionTemplate()
-    t = r.table(raw, "mission", ("takeoff_alt_rel_m", "acceptance_radius_m", "loiter_time_s",
-                                 "end_action", "include_takeoff"))
-    d = MissionTemplate()
-    return r.wrap("mission", lambda: MissionTemplate(
-        takeoff_alt_rel_m=r.number(t, "mission", "takeoff_alt_rel_m", d.takeoff_alt_rel_m,
-                                   low=0.0, low_open=True),
-        acceptance_radius_m=r.number(t, "mission", "acceptance_radius_m",
-                                     d.acceptance_radius_m, low=0.0, low_open=True),
-        loiter_time_s=r.number(t, "mission", "loiter_time_s", d.loiter_time_s, low=0.0),
-        end_action=r.enum(t, "mission", "end_action", EndAction, d.end_action),
-        include_takeoff=r.boolean(t, "mission", "include_takeoff", d.include_takeoff),
-    ))
-
-
-def _replan(r: _Reader, raw: Any) -> ReplanConfig:
-    if raw is _MISSING:
-        return ReplanConfig()
-    t = r.table(raw, "replan", ("period_s", "min_improvement", "min_dwell_s"))
-    d = ReplanConfig()
-    improvement = r.number(t, "replan", "min_improvement", d.min_improvement, low=0.0)
-    if improvement >= 1.0:
-        raise r.error("replan.min_improvement",
-                      f"expected a fraction in [0, 1) (0.05 = 5%), got {improvement:g}")
-    return ReplanConfig(
-        period_s=r.number(t, "replan", "period_s", d.period_s, low=0.0, low_open=True),
-        min_improvement=improvement,
-        min_dwell_s=r.number(t, "replan", "min_dwell_s", d.min_dwell_s, low=0.0),
-    )
-
-
-def _dataclass_fields(cls: type[Any]) -> dict[str, Any]:
-    return {f.name: f for f in fields(cls)}
-
-
-_REGISTRY_FIELDS: Final = _dataclass_fields(RegistryConfig)
-_PROPAGATION_FIELDS: Final = _dataclass_fields(PropagationConfig)
-_CLASS_FIELD: Final = re.compile(r"^(?:RegistryConfig|PropagationConfig)\.(\w+)[:= ]\s*(.*)$")
-
-
-def _telemetry(r: _Reader, raw: Any) -> TelemetryConfig:
-    defaults_rates = _message_rates(r, {}, "telemetry.message_rates_hz")
-    if raw is _MISSING:
-        return TelemetryConfig(message_rates=defaults_rates)
-    allowed = (*_REGISTRY_FIELDS, *_PROPAGATION_FIELDS, "message_rates_hz", "data_stream_rate_hz")
-    t = r.table(raw, "telemetry", allowed)
-    parts: dict[str, dict[str, Any]] = {"registry": {}, "propagation": {}}
-    for name in t:
-        if name in ("message_rates_hz", "data_stream_rate_hz"):
-            continue
-        f = _REGISTRY_FIELDS.get(name) or _PROPAGATION_FIELDS[name]
-        target = parts["registry" if name in _REGISTRY_FIELDS else "propagation"]
-        is_int = f.type in ("int", int)
-        if is_int:
-            target[name] = r.integer(t, "telemetry", name, low=0)
-        else:
-            target[name] = r.number(t, "telemetry", name, low=0.0)
-
-    def build(cls: Callable[..., _T], kwargs: dict[str, Any]) -> _T:
-        try:
-            return cls(**kwargs)
-        except InputError as exc:
-            m = _CLASS_FIELD.match(str(exc))
-            if m:
-                raise r.error(_join("telemetry", m.group(1)), m.group(2)) from None
-            raise r.error("telemetry", str(exc)) from None
-
-    registry = build(RegistryConfig, parts["registry"])
-    propagation = build(PropagationConfig, parts["propagation"])
-    rates_raw = t.get("message_rates_hz", {})
-    if not isinstance(rates_raw, dict):
-        raise r.error("telemetry.message_rates_hz",
-                      "expected a table of MESSAGE_NAME = rate in Hz (0: do not request)")
-    rates = _message_rates(r, rates_raw, "telemetry.message_rates_hz")
-    stream_hz = r.integer(t, "telemetry", "data_stream_rate_hz", 4, low=0, high=65535)
-    return TelemetryConfig(registry=registry, propagation=propagation, message_rates=rates,
-                           data_stream_rate_hz=stream_hz)
-
-
-def _message_rates(r: _Reader, raw: Mapping[str, Any], key: str) -> tuple[MessageRate, ...]:
-    merged: dict[str, float] = dict(DEFAULT_MESSAGE_RATES_HZ)
-    for name in raw:
-        path = _join(key, name)
+def _message_rates(src: _Source, raw: dict[str, Any], given: _Given) -> None:
+    table = _TABLES["telemetry.message_rates_hz"]
+    assert table.mapping is not None
+    merged = dict(_field_default(StreamPolicy, "message_rates_hz"))
+    for name, value in raw.items():
+        path = _join(table.path, name)
         if name in _NEVER_REQUEST:
-            raise r.error(path, "never requested (it carries a signing key)")
+            raise src.error(path, "never requested (it carries a signing key)")
         if name not in _MESSAGE_IDS:
             close = difflib.get_close_matches(name, list(_MESSAGE_IDS), n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise r.error(path, f"not a MAVLink message name{hint}")
-        merged[name] = r.number(raw, key, name, low=0.0, high=_MAX_RATE_HZ)
-    return tuple(
-        MessageRate(name=name, msg_id=_MESSAGE_IDS[name], rate_hz=hz)
-        for name, hz in sorted(merged.items(), key=lambda kv: _MESSAGE_IDS[kv[0]])
-        if hz > 0
-    )
+            raise src.error(path, f"not a MAVLink message name{hint}")
+        merged[name] = _convert(src, path, value, replace(table.mapping, hint=float))
+    given.set(src, "settings.streams", "message_rates_hz",
+              {name: hz for name, hz in merged.items() if hz > 0}, table.path)
 
 
-def _signing(r: _Reader, raw: Any, base: Path) -> SigningConfig:
-    if raw is _MISSING:
-        return SigningConfig()
-    t = r.table(raw, "signing", ("key_file", "accept_unsigned", "sign_outgoing"))
-    key_file = r.path(t, "signing", "key_file", base)
-    key = r.wrap("signing.key_file", lambda: load_key_file(key_file))
-    return SigningConfig(
-        key_file=key_file,
-        key=key,
-        accept_unsigned=r.boolean(t, "signing", "accept_unsigned", False),
-        sign_outgoing=r.boolean(t, "signing", "sign_outgoing", True),
-    )
+def _cruise_speeds(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
+                   given: _Given) -> None:
+    table = _TABLES["cost.cruise_speed_m_s"]
+    assert table.mapping is not None
+    speeds: dict[int, float] = {}
+    for name, value in raw.items():
+        path = _join(table.path, name)
+        if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
+            raise src.error(path, "expected a system id in [1, 255] as the key")
+        if fleet.mode is FleetMode.ALLOWLIST and int(name) not in fleet.system_ids:
+            raise src.error(path, f"system id {name} is not in fleet.system_ids")
+        speeds[int(name)] = _convert(src, path, value,
+                                     replace(table.mapping, hint=float, low=0.0, low_open=True))
+    given.set(src, "settings", "vehicle_speeds_m_s", speeds, table.path)
 
 
-def _check_dir_writable(r: _Reader, key: str, path: Path) -> None:
+def _check_dir_writable(src: _Source, key: str, path: Path) -> None:
     probe = path
     while not probe.exists():
         if probe.parent == probe:
             break
         probe = probe.parent
     if probe == path and not path.is_dir():
-        raise r.error(key, f"{path} exists and is not a directory")
+        raise src.error(key, f"{path} exists and is not a directory")
     if probe.is_dir() and not os.access(probe, os.W_OK | os.X_OK):
         what = "is" if probe == path else f"would be created in {probe}, which is"
-        raise r.error(key, f"{path} {what} not writable")
+        raise src.error(key, f"{path} {what} not writable")
     # os.access says yes to root everywhere; only trying tells (e.g. /proc, a read-only mount).
     # The probe leaves nothing behind.
     try:
@@ -985,33 +1068,37 @@ def _check_dir_writable(r: _Reader, key: str, path: Path) -> None:
             first.mkdir()
             first.rmdir()
     except OSError as exc:
-        raise r.error(key, f"{path} is not writable ({exc.strerror or exc})") from None
+        raise src.error(key, f"{path} is not writable ({exc.strerror or exc})") from None
 
 
-def _daemon(r: _Reader, raw: Any, base: Path) -> DaemonSettings:
-    t = {} if raw is _MISSING else r.table(
-        raw, "daemon", ("auto_start", "start_timeout_s", "verify_after_upload", "log_dir",
-                        "status_file", "log_max_mb", "log_max_minutes"))
-    log_dir = r.path(t, "daemon", "log_dir", base, Path(os.path.normpath(base / "logs")))
-    _check_dir_writable(r, "daemon.log_dir", log_dir)
-    status = r.path(t, "daemon", "status_file", base, None)
-    if status is not None and status.is_dir():
-        raise r.error("daemon.status_file", f"{status} is a directory, expected a file name")
-    return DaemonSettings(
-        auto_start=r.boolean(t, "daemon", "auto_start", False),
-        start_timeout_s=r.number(t, "daemon", "start_timeout_s", 120.0, low=1.0),
-        verify_after_upload=r.boolean(t, "daemon", "verify_after_upload", True),
-        log_dir=log_dir,
-        status_file=status,
-        log_max_mb=r.number(t, "daemon", "log_max_mb", None, low=0.01),
-        log_max_minutes=r.number(t, "daemon", "log_max_minutes", None, low=0.1),
-    )
+def _lookup(doc: Mapping[str, Any], path: str) -> Any:
+    value: Any = doc
+    for name in path.split("."):
+        if not isinstance(value, dict) or name not in value:
+            return None
+        value = value[name]
+    return value
 
 
-# ================================================================================= entry points
+def _settings_node(src: _Source, node: str, given: _Given) -> Any:
+    """The instance at ``node`` with what the file gave, on top of the default it sits on."""
+    children = {n.split(".")[node.count(".") + 1] for n in given.values
+                if n.startswith(node + ".")}
+    built = {name: _settings_node(src, f"{node}.{name}", given) for name in sorted(children)}
+    cls = _node_type(node)
+    if node == "settings":
+        return _build(src, cls, node, given, "file", extra=built)
+    default: Any = _field_default(DaemonSettings, node.split(".")[1])
+    for name in node.split(".")[2:]:
+        default = getattr(default, name)
+    table = next((t.path for t in SCHEMA for k in t.keys if k.node == node), node)
+    return _build(src, cls, node, given, table, default=default, extra=built)
 
 
-def load_config(path: str | os.PathLike[str]) -> DaemonConfig:
+# ================================================================================ entry points
+
+
+def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
     """Read and validate a daemon config file.
 
     Cheap (a few milliseconds, no I/O besides reading the file, its tasks file and the key
@@ -1022,52 +1109,115 @@ def load_config(path: str | os.PathLike[str]) -> DaemonConfig:
     ConfigError
         The first problem found, naming the file, the key path and what was expected.
     """
-    r = _Reader(Path(path), os.fspath(path))
-    file = r.file
-    doc = r.table(_read_toml(r), "", _TOP_KEYS)
-    base = file.parent
-    get = doc.get
-    system_id, component_id = _mavlink(r, get("mavlink", {}))
-    signing = _signing(r, get("signing", _MISSING), base)
-    links = _links(r, get("links", _MISSING), signing.default_mode, signing.key is not None)
-    fleet = _fleet(r, get("fleet", _MISSING), system_id)
-    frame = _frame(r, get("frame", _MISSING))
-    tasks, tasks_path = _tasks_of_document(r, doc, frame)
-    return DaemonConfig(
-        path=file,
-        system_id=system_id,
-        component_id=component_id,
-        links=links,
-        fleet=fleet,
-        tasks=tasks,
-        tasks_path=tasks_path,
-        frame=frame,
-        policy=_policy(r, get("policy", _MISSING)),
-        cost=_cost(r, get("cost", _MISSING), fleet),
-        mission=_mission(r, get("mission", _MISSING)),
-        replan=_replan(r, get("replan", _MISSING)),
-        telemetry=_telemetry(r, get("telemetry", _MISSING)),
-        signing=signing,
-        daemon=_daemon(r, get("daemon", _MISSING), base),
-    )
+    src = _Source.of(path)
+    doc = _table(src, _read_toml(src), "", _TOP_KEYS)
+    given = _Given()
+    for table in SCHEMA:
+        raw = _lookup(doc, table.path) if table.path else doc
+        if raw is None or table.array:
+            continue
+        if table.mapping is None:
+            _read_table(src, raw, table, table.path, given)
+        elif table.path == "telemetry.message_rates_hz":
+            _message_rates(src, _table(src, raw, table.path, list(raw) if isinstance(raw, dict)
+                                       else ()), given)
+    for table in SCHEMA:  # tables whose absence is a mistake
+        if table.required and not table.array and table.path not in doc:
+            raise src.error(table.path, f"required: {table.required}")
+
+    fleet = _build(src, FleetConfig, "fleet", given, "fleet")
+    frame = _build(src, FrameConfig, "frame", given, "frame")
+    signing = None
+    if "signing" in doc:
+        _required(src, SigningConfig, "signing", given, "signing")
+        signing = _build(src, SigningConfig, "signing", given, "signing")
+        try:
+            signing = replace(signing, key=load_key_file(signing.key_file))
+        except GcsAllocError as exc:
+            raise src.error(given.path("signing", "key_file", "signing"), str(exc)) from None
+    links = _links(src, doc.get("links"), signing)
+    cruise = _lookup(doc, "cost.cruise_speed_m_s")
+    if cruise is not None:
+        _cruise_speeds(src, _table(src, cruise, "cost.cruise_speed_m_s",
+                                   list(cruise) if isinstance(cruise, dict) else ()),
+                       fleet, given)
+    tasks, tasks_path = _tasks_of_document(src, doc, frame)
+
+    own = given.values.get("settings", {}).get("source_system",
+                                               _field_default(DaemonSettings, "source_system"))
+    for k, sysid in enumerate(doc.get("fleet", {}).get("system_ids", [])):
+        if sysid == own:
+            raise src.error(_join("fleet.system_ids", k), f"{sysid} is our own "
+                            "mavlink.system_id: the daemon must not share a system id with a "
+                            "vehicle")
+    log_dir = given.values.get("settings", {}).get("log_dir", src.path("logs"))
+    _check_dir_writable(src, "daemon.log_dir", log_dir)
+    status = given.values.get("settings", {}).get("status_path")
+    if status is not None and status.is_dir():
+        raise src.error("daemon.status_file", f"{status} is a directory, expected a file name")
+    radius = given.values.get("settings.template", {}).get("acceptance_radius_m")
+    if radius is not None:  # the engine's "task done" radius is the mission's (> 0)
+        given.put("settings.engine", "acceptance_radius_m", max(radius, 1e-3),
+                  "mission.acceptance_radius_m")
+    root = {"links": (tuple(link.connection for link in links), "links"),
+            "tasks": (tasks, "tasks"), "log_dir": (log_dir, "daemon.log_dir"),
+            "fleet": (fleet.allowed_system_ids, "fleet.system_ids"),
+            "origin": (frame.origin_lla, "frame"),
+            "link_signing": (_link_signing(links, signing), "signing")}
+    for name, (value, key) in root.items():
+        given.put("settings", name, value, key)
+    settings: DaemonSettings = _settings_node(src, "settings", given)
+
+    engine = settings.engine
+    if engine.cost == "travel_time" and engine.default_speed_m_s is None:
+        missing = [s for s in fleet.system_ids if s not in settings.vehicle_speeds_m_s]
+        if fleet.mode is FleetMode.DISCOVERY or missing:
+            who = ("discovered vehicles" if fleet.mode is FleetMode.DISCOVERY
+                   else f"system id(s) {missing}")
+            raise src.error("cost.default_speed_m_s",
+                            f'required for type = "travel_time": {who} have no cruise_speed_m_s')
+    return LoadedConfig(path=src.file, settings=settings, tasks_path=tasks_path, links=links,
+                        fleet=fleet, frame=frame, signing=signing)
 
 
-def _tasks_of_document(r: _Reader, doc: Mapping[str, Any],
-                       frame: FrameConfig | None) -> tuple[tuple[TaskConfig, ...], Path]:
+def _link_signing(links: Sequence[LinkConfig],
+                  signing: SigningConfig | None) -> dict[str, LinkSigning]:
+    """Each link's signing as the link adapter takes it (OFF links too: their link id)."""
+    out: dict[str, LinkSigning] = {}
+    for link in links:
+        assert link.link_id is not None
+        if signing is None:
+            out[link.connection] = LinkSigning(link_id=link.link_id)
+            continue
+        on = link.signing_mode is not SigningMode.OFF
+        out[link.connection] = LinkSigning(mode=link.signing_mode, key=signing.key if on else None,
+                                           sign_outgoing=signing.sign_outgoing,
+                                           link_id=link.link_id)
+    return out
+
+
+def _tasks_of_document(src: _Source, doc: Mapping[str, Any],
+                       frame: FrameConfig | None) -> tuple[tuple[GeoTask, ...], Path]:
     if "tasks_file" not in doc:
-        return _tasks(r, doc.get("tasks", _MISSING), "tasks", frame), r.file
+        return _tasks(src, doc.get("tasks"), frame), src.file
     if "tasks" in doc:
-        raise r.error("tasks", "give tasks_file or [[tasks]], not both")
-    tasks_path = r.path(doc, "", "tasks_file", r.file.parent)
+        raise src.error("tasks", "give tasks_file or [[tasks]], not both")
+    given = _Given()
+    _read_table(src, {"tasks_file": doc["tasks_file"]}, _TABLES[""], "", given)
+    tasks_path: Path = given.values["file"]["tasks_path"]
     name = doc["tasks_file"]
-    shown = name if Path(name).is_absolute() else os.path.join(os.path.dirname(r.name), name)
-    tr = _Reader(tasks_path, os.path.normpath(shown))
-    tdoc = tr.table(_read_toml(tr), "", ("tasks",))
-    return _tasks(tr, tdoc.get("tasks", _MISSING), "tasks", frame), tr.file
+    shown = name if Path(name).is_absolute() else os.path.join(os.path.dirname(src.name), name)
+    return _tasks_file(_Source(tasks_path, os.path.normpath(shown)), frame), tasks_path
+
+
+def _tasks_file(src: _Source, frame: FrameConfig | None) -> tuple[GeoTask, ...]:
+    """A tasks file: ``[[tasks]]`` and nothing else."""
+    doc = _table(src, _read_toml(src), "", ("tasks",))
+    return _tasks(src, doc.get("tasks"), frame)
 
 
 def load_tasks(path: str | os.PathLike[str],
-               frame: FrameConfig | None = None) -> tuple[TaskConfig, ...]:
+               frame: FrameConfig | None = None) -> tuple[GeoTask, ...]:
     """Read only the tasks: from a tasks file (``[[tasks]]`` and nothing else), or from a full
     daemon config (following its ``tasks_file``). With ``frame`` (a given home), tasks too far
     from it are refused, as at load.
@@ -1076,12 +1226,12 @@ def load_tasks(path: str | os.PathLike[str],
     ------
     ConfigError
     """
-    r = _Reader(Path(path), os.fspath(path))
-    doc = r.table(_read_toml(r), "", _TOP_KEYS)
-    return _tasks_of_document(r, doc, frame)[0]
+    src = _Source.of(path)
+    doc = _table(src, _read_toml(src), "", _TOP_KEYS)
+    return _tasks_of_document(src, doc, frame)[0]
 
 
-def reload_tasks(config: DaemonConfig) -> tuple[tuple[TaskConfig, ...], TaskDiff]:
+def reload_tasks(config: LoadedConfig) -> tuple[tuple[GeoTask, ...], TaskDiff]:
     """The tasks as the files say now, and how they differ from ``config.tasks`` (SIGHUP).
 
     On error the caller keeps its current tasks: nothing here has side effects.
@@ -1089,7 +1239,5 @@ def reload_tasks(config: DaemonConfig) -> tuple[tuple[TaskConfig, ...], TaskDiff
     if config.tasks_path == config.path:
         tasks = load_tasks(config.path, config.frame)
     else:  # a tasks file: only [[tasks]] in it, as at load
-        r = _Reader(config.tasks_path)
-        doc = r.table(_read_toml(r), "", ("tasks",))
-        tasks = _tasks(r, doc.get("tasks", _MISSING), "tasks", config.frame)
+        tasks = _tasks_file(_Source.of(config.tasks_path), config.frame)
     return tasks, diff_tasks(config.tasks, tasks)

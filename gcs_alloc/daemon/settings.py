@@ -1,18 +1,24 @@
 """What the daemon is told: the shell's own settings and each unit's typed policy.
 
-``gcs_alloc.daemon.config`` builds :class:`DaemonSettings` from TOML; tests and benchmarks build
-it directly. Every default lives in the types named here (the unit that uses a tunable owns it).
+``gcs_alloc.daemon.config`` parses the TOML file straight into :class:`DaemonSettings`; tests and
+benchmarks build it directly. Every default lives in the types named here (the unit that uses a
+tunable owns it), and each type checks its own values, naming ``Type.field`` in the
+:class:`~gcs_alloc.errors.InputError` it raises; the file's reference
+(``docs/reference-configuration.md``) is generated from these fields and their docstrings.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gcs_alloc.errors import GcsAllocError
+import numpy as np
+
+from gcs_alloc.errors import GcsAllocError, InputError
+from gcs_alloc.links.signing import LinkSigning
 from gcs_alloc.mission.client import MissionProtocolConfig
 from gcs_alloc.mission.planner import MissionTemplate
 from gcs_alloc.supervisor.engine import EngineConfig
@@ -27,56 +33,162 @@ from gcs_alloc.supervisor.policy import (
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
-__all__ = ["DaemonError", "DaemonSettings", "GeoTask"]
+__all__ = ["DISCOVERY_MIN_SOURCE_SYSTEM", "DaemonError", "DaemonSettings", "GeoTask"]
+
+#: MAV_COMP_ID_AUTOPILOT1: a vehicle's autopilot. The daemon never calls itself that.
+_AUTOPILOT_COMPONENT = 1
+#: With no fleet configured any system may turn out to be a vehicle, so our own system id must be
+#: at least this (the conventional GCS range; vehicles number themselves from 1).
+DISCOVERY_MIN_SOURCE_SYSTEM = 200
+
+Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 
 
 class DaemonError(GcsAllocError):
     """The daemon could not start (a port in use, an unwritable log directory, ...)."""
 
 
+def _number(owner: str, name: str, value: object, *, low: float | None = None,
+            high: float | None = None, low_open: bool = False) -> float:
+    """``value`` as a float, or an InputError naming ``owner.name``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{owner}.{name}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise InputError(f"{owner}.{name}: expected a finite number, got {value!r}")
+    if low is not None and (value <= low if low_open else value < low):
+        raise InputError(f"{owner}.{name}: expected {'>' if low_open else '>='} {low:g}, "
+                         f"got {value:g}")
+    if high is not None and value > high:
+        raise InputError(f"{owner}.{name}: expected <= {high:g}, got {value:g}")
+    return float(value)
+
+
+def _covariance(raw: object) -> Matrix3 | None:
+    """A 2x2 or 3x3 symmetric PSD matrix (m², ENU) as a 3x3 tuple (a 2x2 is the horizontal block;
+    up is then exact); None when every entry is 0 (an exact position)."""
+    where = "GeoTask.cov_enu_m2"
+    if not isinstance(raw, Sequence) or isinstance(raw, str) or len(raw) not in (2, 3):
+        raise InputError(f"{where}: expected a 2x2 or 3x3 array of numbers (m^2, ENU)")
+    n = len(raw)
+    full = np.zeros((3, 3))
+    for i, row in enumerate(raw):
+        if not isinstance(row, Sequence) or isinstance(row, str) or len(row) != n:
+            raise InputError(f"{where}[{i}]: expected {n} numbers (a {n}x{n} matrix)")
+        for j, v in enumerate(row):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InputError(f"{where}[{i}][{j}]: expected a finite number, got {v!r}")
+            full[i, j] = float(v)
+    m = full[:n, :n]
+    if not np.allclose(m, m.T, rtol=1e-9, atol=1e-12):
+        raise InputError(f"{where}: must be symmetric")
+    eig = np.linalg.eigvalsh(m)
+    if eig.min() < -1e-9 * max(1.0, float(np.abs(eig).max())):
+        raise InputError(f"{where}: must be positive semi-definite (smallest eigenvalue "
+                         f"{eig.min():g})")
+    if not full.any():
+        return None
+    r0, r1, r2 = (tuple(float(x) for x in row) for row in full)
+    return ((r0[0], r0[1], r0[2]), (r1[0], r1[1], r1[2]), (r2[0], r2[1], r2[2]))
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class GeoTask:
-    """A task as configured: geodetic, altitude above home; ``sigma_m`` 1σ per axis or None."""
+    """A task as configured: where (WGS84, altitude above home) and how uncertain that is.
+
+    The one configured-task type: the file's ``[[tasks]]`` are read into it, the runner turns it
+    into the engine's local :class:`~gcs_alloc.supervisor.engine.TaskSpec`, and a task reload
+    (SIGHUP) compares two sets of it (:func:`gcs_alloc.daemon.config.diff_tasks`). Checked at
+    construction: a bad value raises :class:`~gcs_alloc.errors.InputError` naming the field.
+    """
 
     id: str
-    name: str
+    """Unique among the tasks; the name the log, the status file and the plan use."""
+    name: str = ""
+    """A label for people (empty: the id)."""
     lat_deg: float
+    """Latitude, WGS84 degrees."""
     lon_deg: float
+    """Longitude, WGS84 degrees."""
     alt_rel_m: float
+    """Altitude above home, metres (> 0)."""
     sigma_m: float | None = None
-    #: A full ENU covariance (m²) instead of ``sigma_m``.
-    cov_enu_m2: Any = None
+    """1-sigma position uncertainty, metres, the same on every axis (none: exact, or see
+    ``cov_enu_m2``)."""
+    cov_enu_m2: Matrix3 | None = None
+    """Position covariance in the local ENU frame, m²: a 3x3 (or 2x2, the horizontal block)
+    symmetric positive semi-definite matrix, kept as 3x3 (none: exact, or see ``sigma_m``)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.id, str) or not self.id.strip():
+            raise InputError(f"GeoTask.id: must not be empty, got {self.id!r}")
+        if not isinstance(self.name, str):
+            raise InputError(f"GeoTask.name: expected a string, got {self.name!r}")
+        if not self.name.strip():
+            object.__setattr__(self, "name", self.id)
+        object.__setattr__(self, "lat_deg",
+                           _number("GeoTask", "lat_deg", self.lat_deg, low=-90.0, high=90.0))
+        object.__setattr__(self, "lon_deg",
+                           _number("GeoTask", "lon_deg", self.lon_deg, low=-180.0, high=180.0))
+        object.__setattr__(self, "alt_rel_m", _number("GeoTask", "alt_rel_m", self.alt_rel_m,
+                                                      low=0.0, low_open=True, high=10_000.0))
+        if self.sigma_m is not None:
+            if self.cov_enu_m2 is not None:
+                raise InputError("GeoTask.cov_enu_m2: give sigma_m or cov_enu_m2, not both")
+            object.__setattr__(self, "sigma_m",
+                               _number("GeoTask", "sigma_m", self.sigma_m, low=0.0))
+        if self.cov_enu_m2 is not None:
+            object.__setattr__(self, "cov_enu_m2", _covariance(self.cov_enu_m2))
+
+    def cov_enu_m2_array(self, dim: int = 3) -> np.ndarray[Any, np.dtype[np.float64]] | None:
+        """The covariance as a (dim, dim) array (dim 2: the horizontal block), or None when the
+        position is exact. ``sigma_m`` gives sigma_m² on the diagonal."""
+        if self.cov_enu_m2 is not None:
+            return np.array(self.cov_enu_m2, dtype=np.float64)[:dim, :dim]
+        if self.sigma_m:
+            return np.eye(dim) * self.sigma_m**2
+        return None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class DaemonSettings:
-    """Everything the daemon needs.
+    """Everything the daemon needs: the shell's own settings and each unit's.
 
-    The shell's own: ``links`` (connection strings), ``log_dir`` and rotation
-    (``log_max_bytes`` / ``log_max_age_s``, None: never), ``status_path``, our MAVLink identity,
-    ``link_signing`` per connection string, ``tick_s``, and ``exit_when_done`` (stop once every
-    task is done and no upload runs; the demo uses it). ``origin`` (lat_deg, lon_deg, alt_msl_m)
-    of the local ENU frame, None: the first vehicle's home. ``fleet`` None admits every vehicle
-    heard; otherwise only those system ids.
-
-    The units' own: the engine's, the telemetry registry's and propagation's, the mission
+    The units' own are the engine's, the telemetry registry's and propagation's, the mission
     template and protocol, and the supervisor's policies (``gcs_alloc.supervisor.policy``).
     """
 
     links: tuple[str, ...]
+    """The MAVLink connection strings to open (``udpin:HOST:PORT``, ``udpout:...``, ``tcp:...``)."""
     tasks: tuple[GeoTask, ...]
+    """The tasks to allocate."""
     log_dir: Path
-    source_system: int = 245
+    """Where each run writes its MCAP log (created if missing)."""
+    source_system: int = 246
+    """Our MAVLink system id. Not 255 (QGroundControl, Mission Planner, MAVProxy) and not 245
+    (MAVSDK), so we never share an id with the operator's GCS; with no fleet configured it must
+    be >= 200, above the ids vehicles number themselves with."""
     source_component: int = 190
+    """Our MAVLink component id: MAV_COMP_ID_MISSIONPLANNER, what a GCS that uploads missions
+    calls itself; 1 (an autopilot) is refused: we never pose as a vehicle."""
     fleet: frozenset[int] | None = None
+    """The system ids that take part (packets from others are dropped and counted on every
+    link); None admits any system that sends an autopilot HEARTBEAT."""
     origin: tuple[float, float, float] | None = None
+    """The local ENU frame's origin (lat_deg, lon_deg, alt_msl_m); None: the first vehicle's
+    home."""
     status_path: Path | None = None
+    """A JSON file kept up to date with the current plan (what ``gcs-alloc status`` reads);
+    None: none."""
     tick_s: float = 0.1
+    """The daemon loop's longest sleep between two looks at its timers, seconds."""
     exit_when_done: bool = False
-    #: MAVLink 2 signing per connection string (gcs_alloc.links.signing.LinkSigning); absent: off.
-    link_signing: Mapping[str, Any] = field(default_factory=dict)
+    """Stop once every task is done and no upload runs (the demo does)."""
+    link_signing: Mapping[str, LinkSigning] = field(default_factory=dict)
+    """MAVLink 2 signing per connection string; a link not named here is unsigned."""
     log_max_bytes: int | None = None
+    """Start a new numbered log part once the current one is this large (None: never)."""
     log_max_age_s: float | None = None
+    """Start a new numbered log part once the current one is this old (None: never)."""
     engine: EngineConfig = field(default_factory=EngineConfig)
     registry: RegistryConfig = field(default_factory=RegistryConfig)
     propagation: PropagationConfig = field(default_factory=PropagationConfig)
@@ -88,10 +200,37 @@ class DaemonSettings:
     streams: StreamPolicy = field(default_factory=StreamPolicy)
     start: StartPolicy = field(default_factory=StartPolicy)
     operator: OperatorPolicy = field(default_factory=OperatorPolicy)
-    #: Cruise speed per system id for the travel-time cost (others: the engine's default).
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
+    """Cruise speed per system id for the travel-time cost, m/s (others: the engine's
+    ``default_speed_m_s``)."""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.tick_s, int | float) and math.isfinite(self.tick_s)
-                and self.tick_s > 0):
-            raise DaemonError(f"DaemonSettings.tick_s: expected a number > 0, got {self.tick_s!r}")
+        _number("DaemonSettings", "tick_s", self.tick_s, low=0.0, low_open=True)
+        for name in ("source_system", "source_component"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
+                raise InputError(f"DaemonSettings.{name}: expected an integer in [1, 255], "
+                                 f"got {value!r}")
+        if self.source_component == _AUTOPILOT_COMPONENT:
+            raise InputError("DaemonSettings.source_component: 1 is MAV_COMP_ID_AUTOPILOT1, a "
+                             "vehicle's autopilot; the daemon must not pose as a vehicle "
+                             "(default 190)")
+        if self.fleet is None:
+            if self.source_system < DISCOVERY_MIN_SOURCE_SYSTEM:
+                raise InputError(f"DaemonSettings.source_system: {self.source_system} could be "
+                                 "a vehicle's: with no fleet (discovery) it must be >= "
+                                 f"{DISCOVERY_MIN_SOURCE_SYSTEM}")
+        elif self.source_system in self.fleet:
+            raise InputError(f"DaemonSettings.fleet: {self.source_system} is our own "
+                             "source_system: the daemon must not share a system id with a vehicle")
+        if self.log_max_bytes is not None and (isinstance(self.log_max_bytes, bool)
+                                               or not isinstance(self.log_max_bytes, int)
+                                               or self.log_max_bytes <= 0):
+            raise InputError(f"DaemonSettings.log_max_bytes: expected an integer > 0 (or "
+                             f"None), got {self.log_max_bytes!r}")
+        if self.log_max_age_s is not None:
+            _number("DaemonSettings", "log_max_age_s", self.log_max_age_s, low=0.0,
+                    low_open=True)
+        for sysid, speed in self.vehicle_speeds_m_s.items():
+            _number("DaemonSettings", f"vehicle_speeds_m_s[{sysid}]", speed, low=0.0,
+                    low_open=True)

@@ -18,6 +18,7 @@ from gcs_alloc.mission.start import StartConfig
 
 __all__ = [
     "DEFAULT_MESSAGE_RATES_HZ",
+    "MAX_MESSAGE_RATE_HZ",
     "HoldPolicy",
     "OperatorPolicy",
     "StartPolicy",
@@ -40,6 +41,8 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
     "MISSION_CURRENT": 1.0,
     "SYS_STATUS": 1.0,
 })
+#: The fastest rate a message may be asked for (SET_MESSAGE_INTERVAL takes an interval in µs).
+MAX_MESSAGE_RATE_HZ = 1000.0
 
 
 def _check(owner: object, *, at_least_zero: tuple[str, ...] = (),
@@ -140,12 +143,16 @@ class StreamPolicy:
     """Patience of each SET_MESSAGE_INTERVAL exchange."""
 
     def __post_init__(self) -> None:
-        _check(self, at_least_zero=("data_stream_rate_hz",), positive_or_none=("rerequest_s",))
-        for name, rate in self.message_rates_hz.items():
-            if isinstance(rate, bool) or not isinstance(rate, int | float) \
-                    or not math.isfinite(rate) or rate < 0:
+        _check(self, positive_or_none=("rerequest_s",))
+        rate = self.data_stream_rate_hz
+        if isinstance(rate, bool) or not isinstance(rate, int) or not 0 <= rate <= 65535:
+            raise InputError(f"StreamPolicy.data_stream_rate_hz: expected an integer in "
+                             f"[0, 65535] (a MAVLink uint16), got {rate!r}")
+        for name, hz in self.message_rates_hz.items():
+            if isinstance(hz, bool) or not isinstance(hz, int | float) \
+                    or not math.isfinite(hz) or not 0 <= hz <= MAX_MESSAGE_RATE_HZ:
                 raise InputError(f"StreamPolicy.message_rates_hz[{name!r}]: expected a rate "
-                                 f">= 0 Hz, got {rate!r}")
+                                 f"in [0, {MAX_MESSAGE_RATE_HZ:g}] Hz, got {hz!r}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -156,6 +163,7 @@ class StartPolicy:
     """False: upload only. True: after a verified upload (or a kept mission found at startup
     that the vehicle is not flying) also start it, with the autopilot's own sequence."""
     exchange: StartConfig = field(default_factory=StartConfig)
+    """The start exchange's patience (``gcs_alloc.mission.start``)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -16,19 +16,20 @@ import pytest
 
 from gcs_alloc.alloc.sigma import SigmaKind
 from gcs_alloc.daemon import (
+    DaemonSettings,
     FleetMode,
     FrameOrigin,
-    TaskConfig,
+    GeoTask,
     diff_tasks,
     load_config,
     load_tasks,
     reload_tasks,
 )
-from gcs_alloc.daemon.config import DEFAULT_COMPONENT_ID, DEFAULT_SYSTEM_ID
 from gcs_alloc.errors import ConfigError, GcsAllocError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links import LinkKind, SigningMode
 from gcs_alloc.mission import EndAction, MissionTemplate
+from gcs_alloc.supervisor.policy import DEFAULT_MESSAGE_RATES_HZ, StartPolicy, UploadPolicy
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
@@ -79,7 +80,7 @@ def _error(tmp_path: Path, text: str) -> ConfigError:
 def test_every_shipped_daemon_config_loads(path: Path) -> None:
     config = load_config(path)
     assert config.links and config.tasks
-    assert config.system_id not in config.fleet.system_ids
+    assert config.settings.source_system not in config.fleet.system_ids
 
 
 def test_shipped_configs_exist() -> None:
@@ -119,12 +120,11 @@ def test_example_sets_every_telemetry_parameter_and_mentions_every_section() -> 
 
 def test_example_values_reach_the_libraries() -> None:
     config = load_config(CONFIG_DIR / "daemon-example.toml")
-    assert config.cost.type == "travel_time"
-    assert config.cost.speed_m_s(1) == 8.0 and config.cost.speed_m_s(3) == 5.0
-    assert config.policy.config.sigma.kind is SigmaKind.JULIER
-    assert config.policy.config.sigma.kappa == 1.0 and config.policy.config.pair_sigma.kappa is None
-    assert config.telemetry.registry == RegistryConfig()  # the example spells out the defaults
-    assert config.telemetry.propagation == PropagationConfig()
+    s = config.settings
+    assert s.engine.policy_config.sigma.kind is SigmaKind.JULIER
+    assert s.engine.policy_config.sigma.kappa == 1.0 and s.engine.policy_config.pair_sigma.kappa is None
+    assert s.registry == RegistryConfig()  # the example spells out the defaults
+    assert s.propagation == PropagationConfig()
     t3 = config.tasks[2].cov_enu_m2_array(2)
     np.testing.assert_array_equal(t3, [[4.0, 1.0], [1.0, 9.0]])
     t2 = config.tasks[1].cov_enu_m2_array()
@@ -136,22 +136,24 @@ def test_example_values_reach_the_libraries() -> None:
 
 def test_minimal_config_defaults(tmp_path: Path) -> None:
     config = load_config(_write(tmp_path, BASE))
-    assert (config.system_id, config.component_id) == (DEFAULT_SYSTEM_ID, DEFAULT_COMPONENT_ID)
-    assert (config.system_id, config.component_id) == (246, 190)
-    assert config.daemon.auto_start is False
-    assert config.daemon.verify_after_upload is True
-    assert config.daemon.log_dir == tmp_path / "logs"  # relative to the config file
-    assert config.daemon.status_file is None
-    assert config.signing.key is None
+    s = config.settings
+    assert (s.source_system, s.source_component) == (246, 190)
+    assert s.start == StartPolicy() and s.uploads == UploadPolicy()
+    assert s.log_dir == tmp_path / "logs"  # relative to the config file
+    assert s.status_path is None
+    assert config.signing is None
+    assert [(ls.mode, ls.link_id) for ls in s.link_signing.values()] == [(SigningMode.OFF, 0)]
     assert [link.signing_mode for link in config.links] == [SigningMode.OFF]
-    assert config.link_signing(config.links[0]).mode is SigningMode.OFF
-    assert config.mission == MissionTemplate()
-    assert config.policy.name == "expected"
-    assert config.fleet.allowed_system_ids == frozenset({1, 2})
+    assert s.template == MissionTemplate()
+    assert s.engine.policy == "expected"
+    assert s.fleet == frozenset({1, 2}) == config.fleet.allowed_system_ids
+    assert s.origin == (47.397742, 8.545594, 488.0)
     assert config.tasks[0].name == "T1"  # name defaults to the id
-    names = [r.name for r in config.telemetry.message_rates]
-    assert "GLOBAL_POSITION_INT" in names and "GPS_RAW_INT" in names
+    assert s.streams.message_rates_hz == DEFAULT_MESSAGE_RATES_HZ
     assert config.tasks_path == config.path
+    bare = DaemonSettings(links=s.links, tasks=s.tasks, log_dir=s.log_dir, fleet=s.fleet,
+                          origin=s.origin, link_signing=s.link_signing)
+    assert s == bare  # every default is the types' own
 
 
 def test_sections_map_onto_the_libraries(tmp_path: Path) -> None:
@@ -185,22 +187,25 @@ jump_count_for_conflict = 5
 GPS_RAW_INT = 0
 ATTITUDE = 10
 """
-    config = load_config(_write(tmp_path, text))
-    assert config.mission == MissionTemplate(takeoff_alt_rel_m=25.0, acceptance_radius_m=3.0,
-                                             loiter_time_s=4.0, end_action=EndAction.RTL,
-                                             include_takeoff=False)
-    assert config.policy.name == "monte-carlo"
-    pc = config.policy.config
+    s = load_config(_write(tmp_path, text)).settings
+    assert s.template == MissionTemplate(takeoff_alt_rel_m=25.0, acceptance_radius_m=3.0,
+                                         loiter_time_s=4.0, end_action=EndAction.RTL,
+                                         include_takeoff=False)
+    assert s.engine.acceptance_radius_m == 3.0  # "task done" is the mission's radius
+    assert s.engine.policy == "monte-carlo"
+    pc = s.engine.policy_config
     assert (pc.samples, pc.seed, pc.allocator) == (500, 7, "greedy")
     assert pc.sigma.kind is SigmaKind.MERWE and pc.sigma.alpha == 0.5
-    assert (config.replan.period_s, config.replan.min_improvement, config.replan.min_dwell_s) == (
-        3.0, 0.2, 0.0)
-    assert config.telemetry.staleness_timeout_s == 2.5
-    assert config.telemetry.registry.user_range_error_m == 3.0
-    assert config.telemetry.registry.jump_count_for_conflict == 5
-    rates = {r.name: r for r in config.telemetry.message_rates}
+    assert pc.sigma.kappa == 1.0  # the rest of the default framework sigma points
+    e = s.engine
+    assert (e.replan_period_s, e.min_improvement, e.min_dwell_s) == (3.0, 0.2, 0.0)
+    assert s.propagation.staleness_timeout_s == 2.5
+    assert s.registry.user_range_error_m == 3.0
+    assert s.registry.jump_count_for_conflict == 5
+    rates = s.streams.message_rates_hz
     assert "GPS_RAW_INT" not in rates  # 0 drops a default
-    assert rates["ATTITUDE"].msg_id == 30 and rates["ATTITUDE"].rate_hz == 10.0
+    assert rates["ATTITUDE"] == 10.0
+    assert list(rates)[:2] == ["GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT_COV"]
 
 
 def test_task_uncertainty_forms(tmp_path: Path) -> None:
@@ -231,9 +236,9 @@ def test_discovery_mode_and_first_vehicle_home(tmp_path: Path) -> None:
         'origin = "first-vehicle-home"')
     config = load_config(_write(tmp_path, text))
     assert config.fleet.mode is FleetMode.DISCOVERY
-    assert config.fleet.allowed_system_ids is None
+    assert config.fleet.allowed_system_ids is None and config.settings.fleet is None
     assert config.frame.origin is FrameOrigin.FIRST_VEHICLE_HOME
-    assert config.frame.local_frame() is None
+    assert config.frame.local_frame() is None and config.settings.origin is None
 
 
 # --------------------------------------------------------------------------- errors
@@ -277,7 +282,7 @@ CASES = [
      "our own mavlink.system_id"),
     ("[fleet]", "[mavlink]\ncomponent_id = 1\n[fleet]", "mavlink.component_id",
      "must not pose as a vehicle"),
-    ("[fleet]", "[mavlink]\nsystem_id = 256\n[fleet]", "mavlink.system_id", "expected <= 255"),
+    ("[fleet]", "[mavlink]\nsystem_id = 256\n[fleet]", "mavlink.system_id", "[1, 255]"),
     ("system_ids = [1, 2]", 'mode = "discovery"\nsystem_ids = [1]', "fleet.system_ids",
      "not allowed"),
     ("system_ids = [1, 2]", "system_ids = [1, 1]", "fleet.system_ids[1]", "listed twice"),
@@ -288,7 +293,7 @@ CASES = [
     ("alt_msl_m = 488.0\n", "", "frame.alt_msl_m", "required"),
     ("[frame]", '[policy]\nname = "best"\n[frame]', "policy.name", "'expected'"),
     ("[frame]", '[policy.sigma]\nkind = "unscented"\n[frame]', "policy.sigma.kind",
-     "'merwe' or 'julier'"),
+     "'merwe', 'julier'"),
     ("[frame]", "[policy.sigma]\nkapa = 1\n[frame]", "policy.sigma.kapa", "did you mean 'kappa'"),
     ("[frame]", "[policy.sigma]\nkind = \"merwe\"\nalpha = -1\n[frame]", "policy.sigma.alpha",
      "> 0"),
@@ -403,11 +408,12 @@ def _signed_config(tmp_path: Path, signing: str, links: str | None = None) -> Pa
 
 def test_signing_table_makes_links_require_signatures(tmp_path: Path) -> None:
     config = load_config(_signed_config(tmp_path, ""))
+    assert config.signing is not None
     assert config.signing.key is not None and config.signing.key.secret == SECRET
     assert config.signing.key_file == tmp_path / "fleet.key"  # relative to the config file
     link = config.links[0]
     assert link.signing_mode is SigningMode.REQUIRE
-    ls = config.link_signing(link)
+    ls = config.settings.link_signing[link.connection]
     assert ls.mode is SigningMode.REQUIRE and ls.key == config.signing.key and ls.signs
     assert ls.link_id == 0
 
@@ -420,8 +426,10 @@ def test_accept_unsigned_and_per_link_override(tmp_path: Path) -> None:
     assert [link.signing_mode for link in config.links] == [SigningMode.ACCEPT_UNSIGNED,
                                                             SigningMode.OFF]
     assert config.links[1].link_id == 9
-    assert config.link_signing(config.links[0]).signs is False  # sign_outgoing = false
-    assert config.link_signing(config.links[1]).key is None
+    signing = config.settings.link_signing
+    assert signing["udpin:127.0.0.1:14540"].signs is False  # sign_outgoing = false
+    assert signing["tcp:127.0.0.1:5760"].key is None
+    assert signing["tcp:127.0.0.1:5760"].link_id == 9
 
 
 def test_malformed_key_file_is_a_config_error(tmp_path: Path) -> None:
@@ -439,7 +447,7 @@ def test_the_key_never_appears_in_the_config_views(tmp_path: Path) -> None:
     for text in texts:
         assert SECRET.hex() not in text and SECRET.hex().upper() not in text
         assert str(list(SECRET)) not in text
-    assert config.signing.key is not None
+    assert config.signing is not None and config.signing.key is not None
     assert config.signing.key.fingerprint in texts[0]
 
 
@@ -489,11 +497,11 @@ def test_load_tasks_reads_a_full_config_too(tmp_path: Path) -> None:
 
 
 def test_diff_of_identical_sets_is_empty() -> None:
-    a = TaskConfig(id="T", name="T", lat_deg=47.0, lon_deg=8.0, alt_rel_m=5.0)
+    a = GeoTask(id="T", name="T", lat_deg=47.0, lon_deg=8.0, alt_rel_m=5.0)
     diff = diff_tasks([a], [a])
     assert diff.empty and not diff.needs_replan and diff.unchanged == ("T",)
     assert diff.summary() == "no change"
-    renamed = TaskConfig(id="T", name="other", lat_deg=47.0, lon_deg=8.0, alt_rel_m=5.0)
+    renamed = GeoTask(id="T", name="other", lat_deg=47.0, lon_deg=8.0, alt_rel_m=5.0)
     assert not diff_tasks([a], [renamed]).needs_replan
 
 
