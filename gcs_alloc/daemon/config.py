@@ -136,8 +136,8 @@ class FleetConfig:
     """The ``[fleet]`` table: the systems that may take part (the settings' ``fleet``)."""
 
     mode: FleetMode = FleetMode.ALLOWLIST
-    """"allowlist": only system_ids take part, packets from any other system are dropped and
-    counted on every link; "discovery": any system that sends an autopilot HEARTBEAT joins."""
+    """Who takes part: "allowlist" only system_ids (packets from any other system are dropped
+    and counted on every link), "discovery" any system that sends an autopilot HEARTBEAT."""
     system_ids: tuple[int, ...] = ()
     """The vehicles' MAVLink system ids (1..255), with mode = "allowlist"."""
 
@@ -171,8 +171,9 @@ class FrameConfig:
     """The ``[frame]`` table: the local ENU frame's origin (the settings' ``origin``)."""
 
     origin: FrameOrigin | None = None
-    """"home": at lat_deg/lon_deg/alt_msl_m; "first-vehicle-home": where the first vehicle heard
-    is (give no lat/lon/alt then). Default: "home" when lat_deg is given."""
+    """Where the frame is: "home" at lat_deg/lon_deg/alt_msl_m, or "first-vehicle-home" where
+    the first vehicle heard is (give no lat/lon/alt then); none: "home" when lat_deg is
+    given."""
     lat_deg: float | None = None
     """Latitude of home, WGS84 degrees (origin = "home")."""
     lon_deg: float | None = None
@@ -255,11 +256,11 @@ class LinkConfig:
     tcp:HOST:PORT (connect, reconnecting by itself: ArduPilot SITL :5760). Serial ports are not
     supported: put mavlink-routerd or MAVProxy on the radio and use UDP."""
     signing: SigningMode | None = None
-    """"off", "require" or "accept-unsigned"; default: off without [signing], else [signing]'s
-    (after loading: always set)."""
+    """What this link does about signatures: "off", "require" or "accept-unsigned"; none: off
+    without [signing], else [signing]'s (after loading: always set)."""
     link_id: int | None = None
-    """Our MAVLink 2 signing link id on this link (0..255, unique among our links); default:
-    the link's index in links (after loading: always set)."""
+    """Our MAVLink 2 signing link id on this link (0..255, unique among our links); none: the
+    link's index in links (after loading: always set)."""
     endpoint: Endpoint = field(init=False, repr=False, compare=False)
     """The parsed ``connection``."""
 
@@ -418,7 +419,13 @@ class Key:
     default: Any = _NO_EXAMPLE
     """The file's default when the field has none (``log_dir``: ``logs`` next to the file)."""
     example: Any = _NO_EXAMPLE
-    """Shown (commented out) in the generated example when the default is none or required."""
+    """Shown in the generated example (commented out, unless required or ``needed``)."""
+    needed: bool = False
+    """The example must set it to load (``fleet.system_ids`` with the default allowlist)."""
+
+    @property
+    def has_example(self) -> bool:
+        return self.example is not _NO_EXAMPLE
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -459,8 +466,8 @@ _SIGMA_DOCS: Final[Mapping[str, Mapping[str, Any]]] = {
               "low_open": True},
     "beta": {"doc": "Prior-knowledge weight of the merwe family (2 suits Gaussians; unused by "
                     "julier)."},
-    "kappa": {"doc": f'Scaling; "{NONE}": 3 - L, which puts the points sqrt(3) standard '
-                     "deviations out on every axis whatever the dimension L."},
+    "kappa": {"doc": f'Secondary scaling ("{NONE}": 3 - L, which puts the points sqrt(3) '
+                     "standard deviations out on every axis whatever the dimension L)."},
 }
 _COMMAND_DOCS: Final[Mapping[str, Mapping[str, Any]]] = {
     "ack_timeout_s": {"doc": "Wait this long for a COMMAND_ACK before sending the command "
@@ -484,15 +491,17 @@ SCHEMA: Final[tuple[Table, ...]] = (
           doc="The MAVLink links, any number: an array of connection strings "
               '(links = ["udpin:0.0.0.0:14551", "tcp:127.0.0.1:5760"]) or of tables ([[links]]).',
           keys=_keys(LinkConfig, "links[]", skip="endpoint",
-                     connection={"example": "udpin:0.0.0.0:14551"})),
+                     connection={"example": "udpin:0.0.0.0:14551"},
+                     signing={"example": "require"}, link_id={"example": 0})),
     Table(path="mavlink", doc="Our own address on the MAVLink network.",
           keys=_keys(DaemonSettings, "settings",
                      "system_id=source_system component_id=source_component")),
     Table(path="fleet", doc="The systems that take part.", keys=_keys(FleetConfig, "fleet",
-          system_ids={"example": [1, 2, 3]}),
+          system_ids={"example": [1, 2, 3], "needed": True}),
           required='mode = "allowlist" with system_ids = [...], or mode = "discovery"'),
     Table(path="frame", doc="The local East-North-Up frame the allocation works in.",
-          keys=_keys(FrameConfig, "frame", lat_deg={"example": 47.397742},
+          keys=_keys(FrameConfig, "frame", origin={"example": "home"},
+                     lat_deg={"example": 47.397742},
                      lon_deg={"example": 8.545594}, alt_msl_m={"example": 488.0})),
     Table(path="daemon", doc="The daemon process: its logs, status file and loop.", keys=(
         *_keys(DaemonSettings, "settings", "log_dir status_file=status_path",
@@ -612,7 +621,8 @@ SCHEMA: Final[tuple[Table, ...]] = (
           "dropped.", keys=_keys(SigningConfig, "signing", "key_file accept_unsigned "
                                  "sign_outgoing", key_file={"example": "fleet.key"})),
     Table(path="tasks", array=True, doc="The tasks, reloaded on SIGHUP (here, or in tasks_file).",
-          keys=_keys(GeoTask, "tasks[]", id={"example": "T1"}, lat_deg={"example": 47.3978},
+          keys=_keys(GeoTask, "tasks[]", id={"example": "T1"}, name={"example": "north-east"},
+                     lat_deg={"example": 47.3978},
                      lon_deg={"example": 8.5457}, alt_rel_m={"example": 15.0},
                      sigma_m={"hint": float | tuple[float, ...] | None, "example": 3.0,
                               "doc": "1-sigma position uncertainty, metres: a number (East and "

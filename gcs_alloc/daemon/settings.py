@@ -177,8 +177,8 @@ class DaemonSettings:
     """The local ENU frame's origin (lat_deg, lon_deg, alt_msl_m); None: the first vehicle's
     home."""
     status_path: Path | None = None
-    """A JSON file kept up to date with the current plan (what ``gcs-alloc status`` reads);
-    None: none."""
+    """A JSON file kept up to date with the current plan, what ``gcs-alloc status`` reads (and
+    its request box, what ``gcs-alloc release`` writes)."""
     tick_s: float = 0.1
     """The daemon loop's longest sleep between two looks at its timers, seconds."""
     exit_when_done: bool = False

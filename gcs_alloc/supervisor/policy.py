@@ -160,8 +160,8 @@ class StartPolicy:
     """Whether, and with what patience, a vehicle is made to fly the mission it was given."""
 
     auto: bool = False
-    """False: upload only. True: after a verified upload (or a kept mission found at startup
-    that the vehicle is not flying) also start it, with the autopilot's own sequence."""
+    """Start the mission once uploaded and verified (or a kept mission found at startup that the
+    vehicle is not flying), with the autopilot's own sequence; false: upload only."""
     exchange: StartConfig = field(default_factory=StartConfig)
     """The start exchange's patience (``gcs_alloc.mission.start``)."""
 

@@ -114,21 +114,20 @@ def test_example_sets_every_telemetry_parameter_and_mentions_every_section() -> 
                     "[policy.sigma]", "[policy.pair_sigma]", "[cost]", "[cost.cruise_speed_m_s]",
                     "[mission]", "[replan]", "[telemetry]", "[telemetry.message_rates_hz]",
                     "[signing]", "[[tasks]]", "tasks_file", "status_file", "sign_outgoing",
-                    "accept_unsigned", "key_file", "link_id", "signing ="):
+                    "accept_unsigned", "key_file", "link_id", "signing =", "[uploads]",
+                    "[holds]", "[startup]", "[start]", "[start.command]", "[operator]",
+                    "[mission_protocol]", "[telemetry.interval_command]", "auto_start",
+                    "start_timeout_s", "verify_after_upload"):
         assert section in text, section
 
 
 def test_example_values_reach_the_libraries() -> None:
-    config = load_config(CONFIG_DIR / "daemon-example.toml")
-    s = config.settings
+    s = load_config(CONFIG_DIR / "daemon-example.toml").settings
     assert s.engine.policy_config.sigma.kind is SigmaKind.JULIER
-    assert s.engine.policy_config.sigma.kappa == 1.0 and s.engine.policy_config.pair_sigma.kappa is None
+    assert s.engine.policy_config.sigma.kappa == 1.0
+    assert s.engine.policy_config.pair_sigma.kappa is None
     assert s.registry == RegistryConfig()  # the example spells out the defaults
     assert s.propagation == PropagationConfig()
-    t3 = config.tasks[2].cov_enu_m2_array(2)
-    np.testing.assert_array_equal(t3, [[4.0, 1.0], [1.0, 9.0]])
-    t2 = config.tasks[1].cov_enu_m2_array()
-    np.testing.assert_array_equal(t2, np.diag([9.0, 9.0, 0.0]))
 
 
 # --------------------------------------------------------------------------- defaults
@@ -223,11 +222,29 @@ lat_deg = 47.3978
 lon_deg = 8.5457
 alt_rel_m = 10.0
 cov_enu_m2 = [[2.0, 0.5, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 4.0]]
+
+[[tasks]]
+id = "T4"
+lat_deg = 47.3978
+lon_deg = 8.5457
+alt_rel_m = 10.0
+sigma_m = 3.0
+
+[[tasks]]
+id = "T5"
+lat_deg = 47.3978
+lon_deg = 8.5457
+alt_rel_m = 10.0
+cov_enu_m2 = [[4.0, 1.0], [1.0, 9.0]]
 """
     config = load_config(_write(tmp_path, text))
-    assert config.tasks[0].cov_enu_m2 is None
+    assert config.tasks[0].cov_enu_m2 is None and config.tasks[0].cov_enu_m2_array() is None
     np.testing.assert_array_equal(config.tasks[1].cov_enu_m2_array(), np.diag([1.0, 4.0, 9.0]))
     np.testing.assert_array_equal(config.tasks[2].cov_enu_m2_array()[0], [2.0, 0.5, 0.0])
+    # A number is East and North alike, up exact (as before the types were merged).
+    np.testing.assert_array_equal(config.tasks[3].cov_enu_m2_array(), np.diag([9.0, 9.0, 0.0]))
+    np.testing.assert_array_equal(config.tasks[4].cov_enu_m2_array(2), [[4.0, 1.0], [1.0, 9.0]])
+    assert config.tasks[4].cov_enu_m2 == ((4.0, 1.0, 0.0), (1.0, 9.0, 0.0), (0.0, 0.0, 0.0))
 
 
 def test_discovery_mode_and_first_vehicle_home(tmp_path: Path) -> None:
@@ -239,6 +256,73 @@ def test_discovery_mode_and_first_vehicle_home(tmp_path: Path) -> None:
     assert config.fleet.allowed_system_ids is None and config.settings.fleet is None
     assert config.frame.origin is FrameOrigin.FIRST_VEHICLE_HOME
     assert config.frame.local_frame() is None and config.settings.origin is None
+
+
+def test_older_daemon_keys_are_still_read(tmp_path: Path) -> None:
+    text = BASE + "\n[daemon]\nauto_start = true\nstart_timeout_s = 150.0\nverify_after_upload = false\n"
+    s = load_config(_write(tmp_path, text)).settings
+    assert s.start.auto is True and s.start.exchange.give_up_s == 150.0
+    assert s.uploads.verify is False
+    err = _error(tmp_path, text + "\n[start]\nauto = false\n")
+    assert err.key == "start.auto" and "daemon.auto_start" in err.problem
+
+
+def test_new_tables_reach_the_policies(tmp_path: Path) -> None:
+    text = BASE + """
+[daemon]
+log_max_mb = 1.5
+log_max_minutes = 2
+tick_s = 0.05
+[uploads]
+attempts = 2
+[holds]
+mission_check_period_s = "none"
+[startup]
+max_wait_s = 9
+[start]
+give_up_s = 30
+[start.command]
+max_resends = 1
+[telemetry]
+rerequest_s = 1.5
+[telemetry.interval_command]
+max_resends = 3
+[operator]
+heartbeat_period_s = "none"
+[mission_protocol]
+timeout_s = 2.0
+[cost]
+horizontal = false
+"""
+    s = load_config(_write(tmp_path, text)).settings
+    assert s.log_max_bytes == int(1.5 * 2**20) and s.log_max_age_s == 120.0 and s.tick_s == 0.05
+    assert s.uploads.attempts == 2 and s.holds.mission_check_period_s is None
+    assert s.startup.max_wait_s == 9.0 and s.start.exchange.give_up_s == 30.0
+    assert s.start.exchange.command.max_resends == 1
+    # A partial table sits on the default it replaces: the interval command keeps its 0.5 s.
+    assert (s.streams.interval_command.max_resends, s.streams.interval_command.ack_timeout_s) == (
+        3, 0.5)
+    assert s.streams.rerequest_s == 1.5 and s.operator.heartbeat_period_s is None
+    assert s.mission_protocol.timeout_s == 2.0 and s.engine.horizontal is False
+
+
+def test_the_sitl_tests_config_writer_loads(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(REPO / "tests" / "sitl"))
+    monkeypatch.setenv("MAVLINK20", "1")
+    import fleet as sitl_fleet
+
+    class Fleet:
+        links = ("tcp:127.0.0.1:5760", "tcp:127.0.0.1:5770")
+        instances = (object(), object())
+
+    tasks = [sitl_fleet.Task("T1", 10.0, 20.0), sitl_fleet.Task("T2", -10.0, 5.0)]
+    path = sitl_fleet.write_config(tmp_path / "daemon.toml", Fleet(), tasks,
+                                   extra_daemon="log_max_mb = 64")
+    config = load_config(path)
+    s = config.settings
+    assert s.start.auto is True and s.start.exchange.give_up_s == 150.0 and s.uploads.verify
+    assert s.fleet == frozenset({1, 2}) and [t.id for t in s.tasks] == ["T1", "T2"]
+    assert s.status_path == tmp_path / "status.json" and s.log_max_bytes == 64 * 2**20
 
 
 # --------------------------------------------------------------------------- errors
