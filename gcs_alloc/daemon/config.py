@@ -387,7 +387,7 @@ def diff_tasks(old: Sequence[GeoTask], new: Sequence[GeoTask]) -> TaskDiff:
 
 # ================================================================================== the schema
 
-_NO_EXAMPLE: Final[Any] = object()
+_UNSET: Final[Any] = object()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -416,16 +416,16 @@ class Key:
     """Bounds the owner does not check itself."""
     alias_of: str = ""
     """An older name, still read, of the key at this path (``start.auto``)."""
-    default: Any = _NO_EXAMPLE
+    default: Any = _UNSET
     """The file's default when the field has none (``log_dir``: ``logs`` next to the file)."""
-    example: Any = _NO_EXAMPLE
+    example: Any = _UNSET
     """Shown in the generated example (commented out, unless required or ``needed``)."""
     needed: bool = False
     """The example must set it to load (``fleet.system_ids`` with the default allowlist)."""
 
     @property
     def has_example(self) -> bool:
-        return self.example is not _NO_EXAMPLE
+        return self.example is not _UNSET
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -635,6 +635,7 @@ SCHEMA: Final[tuple[Table, ...]] = (
 _TABLES: Final = {t.path: t for t in SCHEMA}
 _TOP_KEYS: Final = tuple(dict.fromkeys(
     [k.name for k in _TABLES[""].keys] + [t.path.split(".")[0] for t in SCHEMA if t.path]))
+_KEYS: Final = {(t.path + "." + k.name).lstrip("."): k for t in SCHEMA for k in t.keys}
 #: (node, field) → the key path that fills it (not an alias).
 _PRIMARY: Final = {(k.node, k.field): (t.path + "." + k.name).lstrip(".")
                    for t in SCHEMA for k in t.keys if not k.alias_of}
@@ -670,7 +671,7 @@ def default_of(key: Key) -> Any:
     """The default of ``key`` in the file's terms (MISSING: required), from its owner's field
     as it sits in the settings (``telemetry.interval_command.ack_timeout_s`` is 0.5: that is
     StreamPolicy's default command, not CommandConfig's)."""
-    if key.default is not _NO_EXAMPLE:
+    if key.default is not _UNSET:
         return key.default
     if key.node.startswith("settings."):
         value: Any = _field_default(DaemonSettings, key.node.split(".")[1])
@@ -1160,7 +1161,8 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
             raise src.error(_join("fleet.system_ids", k), f"{sysid} is our own "
                             "mavlink.system_id: the daemon must not share a system id with a "
                             "vehicle")
-    log_dir = given.values.get("settings", {}).get("log_dir", src.path("logs"))
+    log_dir = given.values.get("settings", {}).get("log_dir") or src.path(
+        default_of(_KEYS["daemon.log_dir"]))
     _check_dir_writable(src, "daemon.log_dir", log_dir)
     status = given.values.get("settings", {}).get("status_path")
     if status is not None and status.is_dir():
