@@ -25,7 +25,7 @@ demo: venv
 test: venv
 	$(BIN)/python -m pytest -q
 
-# The unit tests alone (no sockets): seconds, for the edit-test loop.
+# The unit tests alone (no sockets): about a minute and a half, for the edit-test loop.
 test-unit: venv
 	$(BIN)/python -m pytest -q tests/unit tests/conformance
 

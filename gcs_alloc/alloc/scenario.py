@@ -1,6 +1,6 @@
 """Scenarios as plain data (decoded JSON) to a Problem, a cost model, a policy and its config.
 
-This is the schema of ``gcs-alloc solve`` (see the README): it checks every field's type and names
+This is the schema of ``gcs-alloc solve`` (see docs/method-policy.md): it checks every field's type and names
 the field by its path (``vehicles[2].covariance_m2``) when it refuses one. No file I/O here.
 """
 

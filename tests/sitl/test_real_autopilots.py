@@ -73,7 +73,7 @@ def wait_events(daemon: DaemonProcess, kind: str, needles: list[str], timeout_s:
 
 
 def report(name: str, figures: dict[str, Any]) -> None:
-    """Figures for the README's "Real autopilots" section (pytest -s shows them)."""
+    """Figures for docs/guide-daemon.md, "Real autopilots" (pytest -s shows them)."""
     print(f"\nSITL FIGURES {name}: " + ", ".join(f"{k}={v}" for k, v in figures.items()))
 
 
