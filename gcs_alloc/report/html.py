@@ -1,14 +1,18 @@
 """``gcs-alloc report``: one self-contained HTML page (PNGs embedded) a person would rather look at.
 
-What this is for: read a decision log (finished or cut short) and show, in order, the map of
-vehicles with their 1σ/2σ ellipses, the tasks and the assignment lines at each decision (drawn by
-:func:`gcs_alloc.report.figure.draw_scenarios`), the expected cost and the confidence over time,
-the uploads with their retries and durations, each decision's operator table, and the daemon's
-events. :func:`collect` reads the log into :class:`ReportData`; :func:`render_html` turns it into
-the page; :func:`write_report` does both and writes the file (and, if asked, the PNGs).
+What this is for: show a decision log (finished or cut short) as an operator reads it: the fleet
+over time (each vehicle's planned task, when it was held or stale, its uploads), the expected
+cost and the confidence over time, the uploads as they ended (verified, accepted but not
+verified, failed and why, cleared) each linked to the decision it carried out, every decision
+with its map and what it did in words that agree with its record, and the daemon's events as
+sentences. :func:`gcs_alloc.report.data.collect` reads the log into ``ReportData``;
+:func:`render_html` turns it into the page; :func:`write_report` does both and writes the file
+(and, if asked, the PNGs).
 
-The map of a decision shows the vehicles and tasks of its allocation input, i.e. those that were
-free to move; vehicles held by the dwell time are listed under it.
+A decision's map shows every vehicle the log knew of at that time, each in its own colour (by
+system id, the same in every figure): those the solver was given with their 1σ/2σ ellipses,
+those kept on their task by the dwell time, and — at their last logged position — those held
+out of the allocation or stale.
 
 What it must not do: change the log, or be imported by the daemon (matplotlib is slow to load).
 """
@@ -17,223 +21,38 @@ from __future__ import annotations
 
 import base64
 import html
-import io
-import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Final
+from typing import Any, Final
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
-from gcs_alloc.mcaplog.reader import EndState, StreamLogReader
-from gcs_alloc.mcaplog.records import (
-    AllocationInput,
-    LoggedDecision,
-    RecordError,
-    read_allocation_input,
-    read_decision_record,
+from gcs_alloc.mcaplog.reader import EndState
+from gcs_alloc.report import figure
+from gcs_alloc.report.data import (
+    COST_UNITS,
+    DecisionView,
+    EventView,
+    ReportData,
+    UploadOutcome,
+    UploadView,
+    collect,
 )
-from gcs_alloc.mcaplog.topics import (
-    ALLOCATION_INPUT,
-    DAEMON_EVENTS,
-    DECISION,
-    LOG_SCHEMA_VERSION,
-    UPLOAD_RESULT,
-)
-from gcs_alloc.report.figure import draw_scenarios
+from gcs_alloc.report.figure import MapState, MapTask, MapVehicle, vehicle_colour
 
-__all__ = ["DecisionView", "ReportData", "collect", "render_html", "write_report"]
+__all__ = ["DEFAULT_MAX_MAPS", "DecisionView", "ReportData", "collect", "render_html",
+           "write_report"]
 
-_NS: Final = 1e9
 #: At most this many maps by default: the first, every decision that changed something, the last.
 DEFAULT_MAX_MAPS: Final = 24
 
-
-@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
-class DecisionView:
-    """One decision with its input (either may be missing in a log cut short)."""
-
-    decision_id: int
-    t_s: float
-    inp: AllocationInput | None
-    dec: LoggedDecision | None
+_COST_NAMES: Final = {"distance": "expected distance", "travel_time": "expected travel time"}
 
 
-@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
-class ReportData:
-    """Everything the page shows, read from one log."""
-
-    path: str
-    software_version: str | None
-    log_schema_version: int | None
-    end: EndState
-    good_bytes: int
-    decisions: tuple[DecisionView, ...]
-    uploads: tuple[dict[str, Any], ...]
-    events: tuple[dict[str, Any], ...]
-    errors: tuple[str, ...] = field(default=())
-    t0_s: float = 0.0
-
-
-def collect(source: Path | str | IO[bytes]) -> ReportData:
-    """Read a log (finished or cut short) into :class:`ReportData`.
-
-    Malformed records are listed in ``errors`` rather than failing the report.
-
-    Raises
-    ------
-    LogReadError
-        The file cannot be read at all (see :mod:`gcs_alloc.mcaplog.reader`).
-    """
-    name = str(source) if isinstance(source, Path | str) else "<stream>"
-    reader = StreamLogReader(source, topics=(ALLOCATION_INPUT.name, DECISION.name,
-                                             UPLOAD_RESULT.name, DAEMON_EVENTS.name))
-    inputs: dict[int, AllocationInput] = {}
-    decisions: dict[int, LoggedDecision] = {}
-    uploads: list[dict[str, Any]] = []
-    events: list[dict[str, Any]] = []
-    errors: list[str] = []
-    for m in reader:
-        if m.topic == ALLOCATION_INPUT.name:
-            try:
-                inp = read_allocation_input(m.data)
-                inputs[inp.decision_id] = inp
-            except RecordError as exc:
-                errors.append(str(exc))
-        elif m.topic == DECISION.name:
-            try:
-                dec = read_decision_record(m.data)
-                decisions[dec.decision_id] = dec
-            except RecordError as exc:
-                errors.append(str(exc))
-        elif isinstance(m.data, dict):
-            item = {**m.data, "_log_time_s": m.log_time_ns / _NS}
-            (uploads if m.topic == UPLOAD_RESULT.name else events).append(item)
-    summary = reader.summary
-    if summary.log_schema_version != LOG_SCHEMA_VERSION:
-        errors.append(f"log schema version {summary.log_schema_version}: this report reads "
-                      f"version {LOG_SCHEMA_VERSION}; records may be misread")
-    times = [x.now_s for x in inputs.values()] + [x.now_s for x in decisions.values()]
-    t0 = min(times) if times else 0.0
-    views = []
-    for did in sorted(set(inputs) | set(decisions)):
-        view_inp, view_dec = inputs.get(did), decisions.get(did)
-        now = (view_inp.now_s if view_inp is not None
-               else (view_dec.now_s if view_dec is not None else t0))
-        views.append(DecisionView(decision_id=did, t_s=now - t0, inp=view_inp, dec=view_dec))
-    return ReportData(path=name, software_version=summary.software_version,
-                      log_schema_version=summary.log_schema_version, end=summary.end,
-                      good_bytes=summary.good_bytes, decisions=tuple(views),
-                      uploads=tuple(uploads), events=tuple(events), errors=tuple(errors), t0_s=t0)
-
-
-# --- figures ---------------------------------------------------------------------------------
-
-
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return buf.getvalue()
-
-
-def _map_png(view: DecisionView, workdir: Path) -> bytes | None:
-    inp, dec = view.inp, view.dec
-    if inp is None or inp.problem is None:
-        return None
-    problem = inp.problem
-    assignments: dict[str, Any] = {}
-    vi = {t: j for j, t in enumerate(problem.task_ids)}
-    if dec is not None:
-        applied = np.array([vi.get(dec.plan.get(v) or "", -1) for v in problem.vehicle_ids])
-        assignments["plan applied"] = applied
-        if dec.decision is not None and not np.array_equal(dec.decision.task_of_vehicle, applied):
-            assignments[f"{dec.decision.policy} (kept out by hysteresis)"] = (
-                dec.decision.task_of_vehicle)
-    title = f"decision {view.decision_id} at t = {view.t_s:.1f} s"
-    if inp.trigger:
-        title += f" ({inp.trigger})"
-    path = draw_scenarios([(title, problem, assignments)], workdir / f"d{view.decision_id}.png")
-    return path.read_bytes()
-
-
-def _series_png(data: ReportData) -> bytes | None:
-    rows = [(v.t_s, v.dec) for v in data.decisions if v.dec is not None]
-    if not rows:
-        return None
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9.5, 6.0), sharex=True)
-    t = [r[0] for r in rows]
-    cost = [np.nan if d.expected_cost is None else d.expected_cost for _, d in rows]
-    ax1.plot(t, cost, "o-", color="tab:blue", label="expected cost of the free vehicles' plan")
-    changed = [(tt, c) for (tt, d), c in zip(rows, cost) if d.changes]
-    if changed:
-        ax1.plot(*zip(*changed), "s", mfc="none", mec="tab:red", ms=11, label="plan changed")
-    kept = [(tt, c) for (tt, d), c in zip(rows, cost) if d.kept_incumbent]
-    if kept:
-        ax1.plot(*zip(*kept), "x", color="0.4", ms=8, label="kept by hysteresis")
-    ax1.set_ylabel("E[cost]")
-    ax1.grid(True, alpha=0.3)
-    ax1.legend(fontsize=8, loc="best")
-    per_vehicle: dict[str, list[tuple[float, float]]] = {}
-    for tt, d in rows:
-        core = d.decision
-        if core is None:
-            continue
-        tj = {tid: j for j, tid in enumerate(core.task_ids)}
-        for i, vid in enumerate(core.vehicle_ids):
-            tid = d.plan.get(vid)
-            if tid in tj:
-                share = float(core.gamma_s[i, tj[tid]])
-                per_vehicle.setdefault(vid, []).append((tt, min(1.0, max(0.0, share))))
-    for vid, pts in sorted(per_vehicle.items()):
-        ax2.plot(*zip(*pts), ".-", label=f"vehicle {vid}", alpha=0.8)
-    ax2.set_ylim(-0.05, 1.05)
-    ax2.set_ylabel("confidence (Γs of its pair)")
-    ax2.set_xlabel("t since the first decision (s)")
-    ax2.grid(True, alpha=0.3)
-    if per_vehicle:
-        ax2.legend(fontsize=8, loc="best", ncol=2)
-    fig.tight_layout()
-    return _png(fig)
-
-
-def _uploads_png(data: ReportData) -> bytes | None:
-    ups = [u for u in data.uploads if isinstance(u.get("duration_s"), int | float)]
-    if not ups:
-        return None
-    t_log0 = min(u["_log_time_s"] for u in ups)
-    fig, ax = plt.subplots(figsize=(9.5, 3.6))
-    ok = [u for u in ups if str(u.get("result", "")).lower() in ("accepted", "ok", "success")]
-    bad = [u for u in ups if u not in ok]
-    for group, colour, label in ((ok, "tab:green", "accepted"), (bad, "tab:red", "failed")):
-        if not group:
-            continue
-        x = [u["_log_time_s"] - t_log0 for u in group]
-        y = [u["duration_s"] for u in group]
-        size = [30 + 40 * int(u.get("retries", 0) or 0) for u in group]
-        ax.scatter(x, y, s=size, c=colour, alpha=0.7, label=f"{label} (size: retries)")
-        for u, xx, yy in zip(group, x, y):
-            ax.annotate(str(u.get("sysid", u.get("vehicle_id", "?"))), (xx, yy), fontsize=7,
-                        textcoords="offset points", xytext=(4, 4))
-    ax.set_xlabel("t since the first upload (s)")
-    ax.set_ylabel("upload duration (s)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _png(fig)
-
-
-# --- the page ----------------------------------------------------------------------------------
-
-
-def _img(png: bytes, alt: str) -> str:
+def _img(png: bytes, alt: str, name: str) -> str:
     b64 = base64.b64encode(png).decode("ascii")
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}">'
+    return (f'<img class="figure" data-figure="{html.escape(name)}" alt="{html.escape(alt)}" '
+            f'src="data:image/png;base64,{b64}">')
 
 
 def _fmt(x: Any, spec: str = ".3f") -> str:
@@ -244,8 +63,30 @@ def _fmt(x: Any, spec: str = ".3f") -> str:
     return html.escape(str(x))
 
 
-def _choose_maps(views: Sequence[DecisionView], max_maps: int) -> list[DecisionView]:
-    drawable = [v for v in views if v.inp is not None and v.inp.problem is not None]
+def _swatch(sysid: int | str | None) -> str:
+    if sysid is None:
+        return "-"
+    return (f"<span class='veh' style='border-color:{vehicle_colour(sysid)}'>"
+            f"<i style='background:{vehicle_colour(sysid)}'></i>{html.escape(str(sysid))}</span>")
+
+
+def _cost(x: float | None, unit: str | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.2f} {unit}" if unit else f"{x:.3f}"
+
+
+def _drawable(v: DecisionView, data: ReportData) -> bool:
+    """A map has something to show: the solver's problem, or pinned vehicles whose positions
+    the log holds."""
+    if v.inp is None:
+        return False
+    return v.inp.problem is not None or (
+        bool(v.inp.pinned) and any(t.enu_m.shape[0] for t in data.vehicles.values()))
+
+
+def _choose_maps(data: ReportData, max_maps: int) -> list[DecisionView]:
+    drawable = [v for v in data.decisions if _drawable(v, data)]
     if len(drawable) <= max_maps:
         return drawable
     keep = {drawable[0].decision_id, drawable[-1].decision_id}
@@ -258,33 +99,77 @@ _CSS: Final = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;
 max-width:1100px;color:#222;padding:0 1em}
 h1{font-size:1.5em}h2{font-size:1.2em;margin-top:2em;border-bottom:1px solid #ccc}
+h3{font-size:1.05em;margin-bottom:.3em}
 table{border-collapse:collapse;font-size:.9em;margin:.5em 0}
-td,th{border:1px solid #ddd;padding:.2em .6em;text-align:left}th{background:#f4f4f4}
+td,th{border:1px solid #ddd;padding:.2em .6em;text-align:left;vertical-align:top}
+th{background:#f4f4f4}
 .warn{background:#fff3cd;border:1px solid #e0c060;padding:.5em 1em}
-.bad{color:#b00}pre{background:#f7f7f7;padding:.5em;overflow-x:auto;font-size:.85em}
-img{max-width:100%;display:block;margin:.5em 0}figure{margin:1em 0}
+.bad{color:#b00}.note{color:#555;font-size:.9em}
+pre{background:#f7f7f7;padding:.5em;overflow-x:auto;font-size:.85em}
+img{max-width:100%;display:block;margin:.5em 0}section.decision{margin:1.5em 0}
+.scroll{max-height:32em;overflow-y:auto;border:1px solid #eee}
+.badge{display:inline-block;padding:0 .45em;border-radius:.6em;font-size:.85em;white-space:nowrap}
+.verified,.cleared{background:#e3f4e1;color:#1d5e1a}
+.accepted{background:#fff1d6;color:#7a4b00}
+.failed,.clear-failed{background:#fbe0de;color:#9b1c12}
+.veh{display:inline-block;border-left:4px solid;padding-left:.3em;font-weight:600}
+.veh i{display:none}
+tr:target{background:#fff7c2}
 """
+
+_BADGE: Final = {UploadOutcome.VERIFIED: "verified", UploadOutcome.ACCEPTED: "accepted",
+                 UploadOutcome.FAILED: "failed", UploadOutcome.CLEARED: "cleared",
+                 UploadOutcome.CLEAR_FAILED: "clear-failed"}
+
+
+def _badge(u: UploadView) -> str:
+    return f"<span class='badge {_BADGE[u.outcome]}'>{html.escape(u.outcome.value)}</span>"
+
+
+def _cost_label(data: ReportData) -> str:
+    names = sorted({v.inp.cost_name for v in data.decisions if v.inp is not None})
+    if len(names) == 1:
+        unit = COST_UNITS.get(names[0])
+        what = _COST_NAMES.get(names[0], names[0])
+        return f"E[cost]: {what} ({unit})" if unit else f"E[cost]: {what}"
+    if names:
+        return "E[cost] (" + ", ".join(f"{COST_UNITS.get(n, '?')} for {n}" for n in names) + ")"
+    return "E[cost] (unit not in the log)"
 
 
 def render_html(data: ReportData, *, max_maps: int = DEFAULT_MAX_MAPS,
                 png_sink: dict[str, bytes] | None = None) -> str:
     """The page for ``data``; each PNG made is also put in ``png_sink`` (name -> bytes)."""
     sink = {} if png_sink is None else png_sink
-    out: list[str] = []
     e = html.escape
-    out.append(f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>gcs-alloc report: "
-               f"{e(Path(data.path).name)}</title><style>{_CSS}</style></head><body>")
-    out.append(f"<h1>gcs-alloc decision log — {e(Path(data.path).name)}</h1>")
+    ts = data.time
+    out: list[str] = []
+    title = e(Path(data.path).name)
+    out.append(f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+               f"<meta name='viewport' content='width=device-width, initial-scale=1'>"
+               f"<title>gcs-alloc report: {title}</title><style>{_CSS}</style></head><body>")
+    out.append(f"<h1>gcs-alloc decision log — {title}</h1>")
     solved = sum(1 for v in data.decisions if v.dec is not None and v.dec.decision is not None)
     changed = sum(1 for v in data.decisions if v.dec is not None and v.dec.changes)
-    out.append("<table>")
+    counts = {o: sum(1 for u in data.uploads if u.outcome is o) for o in UploadOutcome}
+    up_text = ", ".join(f"{n} {o.value}" for o, n in counts.items() if n) or "none"
+    retried = sum(1 for u in data.uploads if u.retried_ok is not None)
+    if retried:
+        up_text += f" ({retried} failed attempt{'s' if retried > 1 else ''} made good later)"
+    out.append("<table class='summary'>")
     for k, val in (("log", data.path), ("written by", f"gcs-alloc {data.software_version}"),
                    ("log schema version", data.log_schema_version),
+                   ("length", ts.text(ts.span_s) if ts.unit != "s" else f"{ts.span_s:.1f} s"),
+                   ("vehicles", ", ".join(str(s) for s in data.sysids) or "none"),
                    ("decisions", (f"{len(data.decisions)} ({solved} solved, {changed} changed "
                                   "the plan)")),
-                   ("uploads", len(data.uploads)), ("daemon events", len(data.events))):
+                   ("uploads", f"{len(data.uploads)}: {up_text}"),
+                   ("daemon events", len(data.events))):
         out.append(f"<tr><th>{e(k)}</th><td>{_fmt(val)}</td></tr>")
     out.append("</table>")
+    out.append(f"<p class='note'>Times are {e(ts.label)}"
+               + ("" if ts.unit == "s" else f", as {'h:mm:ss' if ts.unit == 'h' else 'm:ss'}")
+               + ". Each vehicle has one colour, by its system id, in every figure.</p>")
     if data.end is EndState.TRUNCATED:
         out.append(f"<p class='warn'>This log was <b>cut short</b> (the daemon did not finish "
                    f"it, e.g. it was killed): everything up to byte {data.good_bytes} is shown."
@@ -292,99 +177,353 @@ def render_html(data: ReportData, *, max_maps: int = DEFAULT_MAX_MAPS,
     for err in data.errors:
         out.append(f"<p class='warn bad'>{e(err)}</p>")
 
-    out.append("<h2>Expected cost and confidence over time</h2>")
-    series = _series_png(data)
-    if series is None:
+    out.append("<h2 id='fleet'>The fleet over time</h2>")
+    if data.sysids:
+        png = _timeline_png(data)
+        sink["fleet-timeline.png"] = png
+        out.append(_img(png, "each vehicle's planned task, holds, stale spans and uploads over "
+                             "time", "fleet-timeline"))
+    else:
+        out.append("<p>No vehicle in this log.</p>")
+
+    out.append("<h2 id='cost'>Expected cost and confidence over time</h2>")
+    if not any(v.dec is not None for v in data.decisions):
         out.append("<p>No decision in this log.</p>")
     else:
-        sink["cost-confidence.png"] = series
-        out.append(_img(series, "expected cost and confidence over time"))
+        png = _series_png(data)
+        sink["cost-confidence.png"] = png
+        out.append(_img(png, "expected cost and confidence over time", "cost-confidence"))
 
-    out.append("<h2>Uploads</h2>")
-    up_png = _uploads_png(data)
-    if up_png is None:
-        out.append("<p>No upload in this log.</p>")
-    else:
-        sink["uploads.png"] = up_png
-        out.append(_img(up_png, "uploads: duration and retries"))
-        out.append("<table><tr><th>vehicle</th><th>decision</th><th>task</th><th>attempts</th>"
-                   "<th>retries</th><th>result</th><th>duration (s)</th><th>verified</th></tr>")
-        for u in data.uploads:
-            task = u.get("task_id")
-            if task is None:
-                items = u.get("items") or []
-                task = next((i.get("task") for i in items if isinstance(i, dict)
-                             and i.get("task")), None)
-            cls = "" if str(u.get("result", "")).lower() == "accepted" else " class='bad'"
-            out.append(f"<tr{cls}><td>{_fmt(u.get('sysid', u.get('vehicle_id')))}</td>"
-                       f"<td>{_fmt(u.get('decision_id'))}</td><td>{_fmt(task)}</td>"
-                       f"<td>{_fmt(u.get('attempts'))}</td><td>{_fmt(u.get('retries'))}</td>"
-                       f"<td>{_fmt(u.get('result'))}</td><td>{_fmt(u.get('duration_s'))}</td>"
-                       f"<td>{_fmt(u.get('verified'))}</td></tr>")
-        out.append("</table>")
+    out.append("<h2 id='uploads'>Uploads</h2>")
+    out.append(_uploads_html(data, sink))
 
-    out.append("<h2>Decisions</h2>")
-    maps = {v.decision_id for v in _choose_maps(data.decisions, max_maps)}
-    if len(maps) < sum(1 for v in data.decisions if v.inp is not None and v.inp.problem):
-        out.append(f"<p>Maps are drawn for {len(maps)} decisions: the first, the last and those "
-                   "that changed the plan.</p>")
-    with tempfile.TemporaryDirectory(prefix="gcs-alloc-report-") as tmp:
-        for v in data.decisions:
-            out.append(_decision_html(v, v.decision_id in maps, Path(tmp), sink))
+    out.append("<h2 id='decisions'>Decisions</h2>")
+    maps = {v.decision_id for v in _choose_maps(data, max_maps)}
+    drawable = sum(1 for v in data.decisions if _drawable(v, data))
+    if len(maps) < drawable:
+        out.append(f"<p>Maps are drawn for {len(maps)} of {drawable} decisions: the first, the "
+                   "last and those that changed the plan.</p>")
+    for v in data.decisions:
+        out.append(_decision_html(v, data, v.decision_id in maps, sink))
 
-    out.append("<h2>Daemon events</h2>")
-    if not data.events:
-        out.append("<p>None.</p>")
-    else:
-        out.append("<table><tr><th>t (s)</th><th>kind</th><th>message</th></tr>")
-        t_ev0 = min(ev["_log_time_s"] for ev in data.events)
-        for ev in data.events:
-            out.append(f"<tr><td>{ev['_log_time_s'] - t_ev0:.1f}</td><td>{_fmt(ev.get('kind'))}"
-                       f"</td><td>{_fmt(ev.get('message'))}</td></tr>")
-        out.append("</table>")
+    out.append("<h2 id='events'>Daemon events</h2>")
+    out.append(_events_html(data.events, data))
     out.append("</body></html>")
     return "\n".join(out)
 
 
-def _decision_html(v: DecisionView, with_map: bool, workdir: Path,
+# --- figures of the whole log ------------------------------------------------------------------
+
+
+def _timeline_png(data: ReportData) -> bytes:
+    end = data.time.span_s
+    tasks: dict[int, list[tuple[float, float, str]]] = {}
+    views = [v for v in data.decisions if v.dec is not None]
+    done_at: dict[str, float] = {}
+    for ev in data.events:
+        if ev.kind == "task_done" and ev.task_id is not None:
+            done_at.setdefault(ev.task_id, ev.t_s)
+    for k, v in enumerate(views):
+        assert v.dec is not None
+        b = views[k + 1].t_s if k + 1 < len(views) else end
+        for vid, tid in v.dec.plan.items():
+            if tid is None or not vid.isdigit():
+                continue
+            stop = min(b, done_at.get(tid, b)) if done_at.get(tid, b) > v.t_s else b
+            spans = tasks.setdefault(int(vid), [])
+            if spans and spans[-1][2] == tid and abs(spans[-1][1] - v.t_s) < 1e-6:
+                spans[-1] = (spans[-1][0], stop, tid)
+            else:
+                spans.append((v.t_s, stop, tid))
+    held = {s: [(h.start_s, end if h.end_s is None else h.end_s, ", ".join(h.reasons))
+                for h in tr.holds] for s, tr in data.vehicles.items()}
+    stale = {s: list(tr.stale) for s, tr in data.vehicles.items()}
+    uploads = [(u.sysid, u.t_end_s, u.outcome) for u in data.uploads if u.sysid is not None]
+    decisions = [(v.t_s, bool(v.dec and v.dec.changes)) for v in data.decisions]
+    return figure.draw_fleet_timeline(data.time, data.sysids, tasks, held, stale,
+                                      uploads, decisions)
+
+
+def _series_png(data: ReportData) -> bytes:
+    cost: list[tuple[float, float | None, bool, bool]] = []
+    confidence: dict[int, list[tuple[float, float]]] = {}
+    for v in data.decisions:
+        d = v.dec
+        if d is None:
+            continue
+        cost.append((v.t_s, d.expected_cost, bool(d.changes), d.kept_incumbent))
+        core = d.decision
+        if core is None:
+            continue
+        tj = {tid: j for j, tid in enumerate(core.task_ids)}
+        for i, vid in enumerate(core.vehicle_ids):
+            tid = d.plan.get(vid)
+            if tid in tj and vid.isdigit():
+                share = float(core.gamma_s[i, tj[tid]])
+                confidence.setdefault(int(vid), []).append(
+                    (v.t_s, min(1.0, max(0.0, share))))
+    return figure.draw_cost_confidence(data.time, _cost_label(data), cost, confidence)
+
+
+# --- uploads ---------------------------------------------------------------------------------
+
+
+def _uploads_html(data: ReportData, sink: dict[str, bytes]) -> str:
+    if not data.uploads:
+        return "<p>No upload in this log.</p>"
+    ts = data.time
+    parts = []
+    pts = [(u.sysid, u.t_end_s, u.duration_s, u.outcome) for u in data.uploads
+           if u.sysid is not None and u.duration_s is not None]
+    if pts:
+        png = figure.draw_uploads(ts, pts)
+        sink["uploads.png"] = png
+        parts.append(_img(png, "uploads: when each ended, how long it took, and its result",
+                          "uploads"))
+    parts.append("<div class='scroll'><table class='uploads'><tr><th>#</th><th>vehicle</th>"
+                 "<th>decision</th><th>task</th><th>attempt</th><th>retries</th>"
+                 "<th>result</th><th>started</th><th>duration (s)</th></tr>")
+    for u in data.uploads:
+        if u.decision_id is None:
+            dec = "-"
+        else:
+            how = " title='the last decision before this upload that gave the vehicle " \
+                  "this task (the record names none)'" if u.decision_inferred else ""
+            dec = f"<a href='#decision-{u.decision_id}'{how}>{u.decision_id}</a>"
+        result = _badge(u)
+        if u.why:
+            result += f" {html.escape(u.why)}"
+        if u.retried_ok is not None:
+            later = data.uploads[u.retried_ok]
+            result += (f" <span class='note'>— tried again: <a href='#upload-{later.index}'>"
+                       f"{html.escape(later.outcome.value)}</a></span>")
+        task = "(clear)" if u.task_id is None else html.escape(u.task_id)
+        parts.append(
+            f"<tr id='upload-{u.index}' class='upload' data-outcome='{u.outcome.value}'>"
+            f"<td>{u.index + 1}</td><td>{_swatch(u.sysid)}</td><td>{dec}</td><td>{task}</td>"
+            f"<td>{_fmt(u.attempts)}</td><td>{_fmt(u.retries)}</td>"
+            f"<td class='result'>{result}</td><td>{html.escape(ts.text(u.t_start_s))}</td>"
+            f"<td>{_fmt(u.duration_s)}</td></tr>")
+    parts.append("</table></div>")
+    if data.decision_ids_inferred:
+        parts.append("<p class='note'>The log's upload records name no decision: each is "
+                     "linked to the last decision before it started that gave the vehicle that "
+                     "task (for a clear: that left it without one).</p>")
+    return "\n".join(parts)
+
+
+# --- one decision ------------------------------------------------------------------------------
+
+
+def _names(vids: Sequence[str]) -> str:
+    return ", ".join(f"vehicle {v}" for v in vids)
+
+
+def _verdict(v: DecisionView) -> list[str]:
+    """What the decision did, in sentences that follow its record."""
+    dec, inp = v.dec, v.inp
+    assert dec is not None
+    unit = v.cost_unit
+    out: list[str] = []
+    pinned = dict(inp.pinned) if inp is not None else {}
+    fleet = list(inp.fleet) if inp is not None else []
+    if dec.decision is None:
+        if fleet and len(pinned) == len(fleet):
+            out.append(f"Nothing to solve: every eligible vehicle ({_names(sorted(pinned))}) "
+                       "keeps its task for the dwell time.")
+        elif not fleet:
+            out.append("Nothing to solve: no vehicle was eligible.")
+        else:
+            out.append("Nothing to solve: no vehicle or no open task was free to move.")
+        return out
+    cand, inc = dec.candidate_cost, dec.incumbent_cost
+    mi = inp.min_improvement if inp is not None else None
+    need = f"{mi:.0%}" if mi is not None else "enough"
+    solver = {k: t for k, t in dec.decision.assignment.items() if t is not None}
+    incumbent = dict(inp.incumbent or {}) if inp is not None else {}
+    if dec.kept_incumbent:
+        if solver == incumbent or (cand is not None and inc is not None and cand == inc
+                                   and solver == {k: dec.plan.get(k) for k in solver}):
+            out.append(f"The solver's best plan is the one being flown (E[cost] "
+                       f"{_cost(cand, unit)}): nothing to change.")
+        else:
+            gain = "" if cand is None or inc is None or inc == 0 else \
+                f", {100 * (inc - cand) / inc:.1f} % cheaper"
+            out.append(f"Kept the plan being flown (E[cost] {_cost(inc, unit)}): the solver's "
+                       f"(E[cost] {_cost(cand, unit)}{gain}) is not {need} cheaper.")
+            if len(incumbent) < len(solver):
+                added = sorted(k for k in dec.plan if k in solver and k not in incumbent
+                               and dec.plan.get(k) is not None)
+                if added:
+                    out.append("The plan being flown was extended to "
+                               + ", ".join(f"vehicle {k} → {dec.plan[k]}" for k in added)
+                               + " (they had no task).")
+    elif inc is None:
+        out.append(f"New plan for the free vehicles: E[cost] {_cost(cand, unit)}.")
+    else:
+        out.append(f"Applied the solver's plan: E[cost] {_cost(cand, unit)} against "
+                   f"{_cost(inc, unit)} for the plan being flown"
+                   + (f" ({100 * (inc - cand) / inc:.1f} % cheaper; needs {need})."
+                      if cand is not None and inc else "."))
+    if dec.confidence is not None:
+        out[-1] += f" Lowest confidence in a planned pair: {dec.confidence:.2f}."
+    return out
+
+
+def _changes(v: DecisionView) -> str | None:
+    dec, inp = v.dec, v.inp
+    assert dec is not None
+    if not dec.changes:
+        return "No vehicle changed task." if dec.decision is not None else None
+    fleet = set(inp.fleet) if inp is not None else set()
+    items = []
+    for k, (old, new) in sorted(dec.changes.items(), key=lambda kv: (len(kv[0]), kv[0])):
+        text = f"vehicle {html.escape(k)}: {html.escape(old or 'none')} → " \
+               f"{html.escape(new or 'none')}"
+        if new is None and old is not None:
+            if old in v.done_before:
+                text += f" ({html.escape(old)} done)"
+            elif fleet and k not in fleet:
+                text += " (not eligible: held, stale or gone)"
+            else:
+                text += f" ({html.escape(old)} no longer open)"
+        items.append(text)
+    return "Changes: " + "; ".join(items) + "."
+
+
+def _map_content(v: DecisionView, data: ReportData) -> tuple[list[MapVehicle], list[MapTask],
+                                                             dict[int | str, str] | None]:
+    inp, dec = v.inp, v.dec
+    assert inp is not None
+    plan = dict(dec.plan) if dec is not None else {}
+    vehicles: list[MapVehicle] = []
+    seen: set[str] = set()
+    prob = inp.problem
+    if prob is not None:
+        for i, vid in enumerate(prob.vehicle_ids):
+            seen.add(vid)
+            mean = prob.vehicle_mean_m[i]
+            vehicles.append(MapVehicle(
+                sysid=int(vid) if vid.isdigit() else vid, mean_m=(float(mean[0]), float(mean[1])),
+                cov_m2=np.asarray(prob.vehicle_cov_m2[i])[:2, :2], state=MapState.FREE,
+                task_id=plan.get(vid)))
+    for sysid, track in data.vehicles.items():
+        vid = str(sysid)
+        if vid in seen:
+            continue
+        k = track.last_fix(v.t_s)
+        if k is None or track.enu_m.shape[0] <= k:
+            continue
+        age = v.t_s - float(track.t_s[k])
+        limit = 3.0 * (track.period_s or 0.5)
+        hold = track.hold_at(v.t_s)
+        if vid in inp.pinned:
+            state, note, task = MapState.PINNED, "dwell", inp.pinned[vid]
+        elif hold is not None:
+            state, note, task = MapState.HELD, "held: " + ", ".join(hold.reasons), None
+        elif track.stale_at(v.t_s) or age > max(limit, 1.0):
+            state, note, task = MapState.STALE, f"stale, {data.time.text(age)} old", None
+        else:
+            state, note, task = MapState.OUT, "not eligible", None
+        cov = track.cov_enu_m2[k][:2, :2]
+        enu = track.enu_m[k]
+        if not np.all(np.isfinite(enu[:2])):
+            continue
+        vehicles.append(MapVehicle(sysid=sysid, mean_m=(float(enu[0]), float(enu[1])),
+                                   cov_m2=cov, state=state, task_id=task, note=note))
+    if v.tasks:
+        tasks = [MapTask(id=t.id, east_m=t.east_m, north_m=t.north_m,
+                         done=t.done or t.id in v.done_before) for t in v.tasks]
+    elif prob is not None:
+        tasks = [MapTask(id=tid, east_m=float(prob.task_mean_m[j, 0]),
+                         north_m=float(prob.task_mean_m[j, 1]))
+                 for j, tid in enumerate(prob.task_ids)]
+    else:
+        tasks = []
+    candidate: dict[int | str, str] | None = None
+    if dec is not None and dec.decision is not None and dec.kept_incumbent:
+        solver = {k: t for k, t in dec.decision.assignment.items() if t is not None}
+        if any(plan.get(k) != t for k, t in solver.items()):
+            candidate = {int(k) if k.isdigit() else k: t for k, t in solver.items()}
+    return vehicles, tasks, candidate
+
+
+def _decision_html(v: DecisionView, data: ReportData, with_map: bool,
                    sink: dict[str, bytes]) -> str:
     e = html.escape
     dec, inp = v.dec, v.inp
+    when = data.time.text(v.t_s)
     trigger = "" if inp is None or not inp.trigger else f" — {e(inp.trigger)}"
-    parts = [(f"<figure id='decision-{v.decision_id}'><h3>Decision {v.decision_id} at "
-              f"t = {v.t_s:.1f} s{trigger}</h3>")]
+    parts = [(f"<section class='decision' id='decision-{v.decision_id}'><h3>Decision "
+              f"{v.decision_id} at t = {e(when)}{trigger}</h3>")]
     if dec is None:
         parts.append("<p class='warn'>Its decision record is not in the log (cut short?).</p>")
     else:
-        verdict = "kept the incumbent plan (hysteresis)" if dec.kept_incumbent else "applied"
-        parts.append(f"<p>Plan {verdict}; expected cost {_fmt(dec.expected_cost)} "
-                     f"(candidate {_fmt(dec.candidate_cost)}, incumbent "
-                     f"{_fmt(dec.incumbent_cost)}); lowest confidence {_fmt(dec.confidence)}."
-                     "</p>")
-        if dec.changes:
-            ch = ", ".join(f"{e(k)}: {e(str(a or '-'))} → {e(str(b or '-'))}"
-                           for k, (a, b) in sorted(dec.changes.items()))
-            parts.append(f"<p>Changes: {ch}</p>")
+        parts.append(f"<p class='verdict'>{e(' '.join(_verdict(v)))}</p>")
+        changes = _changes(v)
+        if changes:
+            parts.append(f"<p class='changes'>{changes}</p>")
     if inp is not None and inp.pinned:
-        pins = ", ".join(f"{e(k)} → {e(t)}" for k, t in sorted(inp.pinned.items()))
-        parts.append(f"<p>Held by the dwell time (not on the map): {pins}</p>")
-    if with_map:
-        png = _map_png(v, workdir)
-        if png is not None:
+        pins = ", ".join(f"vehicle {e(k)} → {e(t)}" for k, t in sorted(inp.pinned.items()))
+        parts.append(f"<p>Kept on their task by the dwell time (not in the solver's problem): "
+                     f"{pins}.</p>")
+    others = []
+    for sysid, track in data.vehicles.items():
+        hold = track.hold_at(v.t_s)
+        if hold is not None:
+            others.append(f"vehicle {sysid} held ({e(', '.join(hold.reasons))})")
+        elif track.stale_at(v.t_s):
+            others.append(f"vehicle {sysid} stale (its position records had stopped)")
+    if others:
+        parts.append(f"<p>Out of the allocation: {'; '.join(others)}.</p>")
+    ups = data.uploads_of(v.decision_id)
+    if ups:
+        items = []
+        for u in ups:
+            what = "clear" if u.task_id is None else f"→ {e(u.task_id)}"
+            why = f" ({e(u.why)})" if u.why else ""
+            items.append(f"<a href='#upload-{u.index}'>vehicle {u.sysid} {what}: "
+                         f"{e(u.outcome.value)}{why}</a>")
+        parts.append(f"<p class='led-to'>Uploads it led to: {', '.join(items)}.</p>")
+    if with_map and inp is not None:
+        vehicles, tasks, candidate = _map_content(v, data)
+        if vehicles or tasks:
+            title = f"decision {v.decision_id} at t = {when}"
+            if inp.trigger:
+                title += f" ({inp.trigger})"
+            png = figure.draw_decision_map(title, vehicles, tasks, candidate)
             sink[f"decision-{v.decision_id:05d}.png"] = png
-            parts.append(_img(png, f"map of decision {v.decision_id}"))
+            parts.append(_img(png, f"map of decision {v.decision_id}",
+                              f"decision-{v.decision_id}"))
+    unit = v.cost_unit
     if dec is not None and dec.table:
         parts.append(f"<details><summary>operator table</summary><pre>{e(dec.table)}</pre>"
                      "</details>")
     elif dec is not None and dec.decision is not None:
         rows = "".join(
-            f"<tr><td>{e(o.vehicle_id)}</td><td>{_fmt(o.task_id)}</td>"
-            f"<td>{_fmt(o.expected_cost)}</td><td>{_fmt(o.cost_std)}</td>"
+            f"<tr><td>{_swatch(o.vehicle_id)}</td><td>{_fmt(o.task_id)}</td>"
+            f"<td>{_cost(o.expected_cost, unit)}</td><td>{_cost(o.cost_std, unit)}</td>"
             f"<td>{_fmt(o.confidence, '.2f')}</td></tr>" for o in dec.decision.vehicles)
         parts.append("<table><tr><th>vehicle</th><th>task</th><th>E[cost]</th><th>± std</th>"
                      f"<th>confidence</th></tr>{rows}</table>")
-    parts.append("</figure>")
+    parts.append("</section>")
     return "\n".join(parts)
+
+
+# --- events --------------------------------------------------------------------------------------
+
+
+def _events_html(events: Sequence[EventView], data: ReportData) -> str:
+    if not events:
+        return "<p>None.</p>"
+    rows = [("<div class='scroll'><table class='events'><tr><th>t</th><th>vehicle</th>"
+             "<th>event</th><th>what happened</th></tr>")]
+    for ev in events:
+        rows.append(f"<tr><td>{html.escape(data.time.text(ev.t_s))}</td>"
+                    f"<td>{_swatch(ev.sysid)}</td><td><code>{html.escape(ev.kind)}</code></td>"
+                    f"<td>{html.escape(ev.text)}</td></tr>")
+    rows.append("</table></div>")
+    return "\n".join(rows)
 
 
 def write_report(source: Path | str, out_path: Path | str, *, max_maps: int = DEFAULT_MAX_MAPS,

@@ -44,23 +44,24 @@ def test_the_page_is_self_contained_with_maps_series_and_uploads(log_file: Path,
     assert "5 decisions" in stdout
     page = out.read_text(encoding="utf-8")
     pngs = images(page)
-    # One map per solved decision (4 of 5: one had every vehicle held by the dwell time), the
-    # cost/confidence series and the uploads figure.
-    assert len(pngs) == 4 + 2 and all(p.startswith(PNG_MAGIC) for p in pngs)
+    # One map per solved decision (4 of 5: one had every vehicle held by the dwell time, and
+    # this log holds no positions to draw them at), the fleet timeline, the cost/confidence
+    # series and the uploads figure.
+    assert len(pngs) == 4 + 3 and all(p.startswith(PNG_MAGIC) for p in pngs)
     assert not re.search(r'(src|href)="(?!data:)', page)  # nothing fetched from elsewhere
-    for needle in ("Decision 1 at t = 0.0 s", "Expected cost and confidence", "Uploads",
-                   "operator table", "Daemon events", "kept the incumbent plan"):
+    for needle in ("Decision 1 at t = 100.0 s", "Expected cost and confidence", "Uploads",
+                   "operator table", "Daemon events", "is the one being flown"):
         assert needle in page, needle
-    assert page.count("<tr><td>") + page.count("<tr class='bad'><td>") >= 4  # upload rows
+    assert page.count("<tr id='upload-") == 4
     files = sorted(p.name for p in (tmp_path / "png").iterdir())
-    assert "cost-confidence.png" in files and "uploads.png" in files
+    assert {"fleet-timeline.png", "cost-confidence.png", "uploads.png"} <= set(files)
     assert sum(1 for f in files if f.startswith("decision-")) == 4
 
 
 def test_max_maps_limits_the_maps(log_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "page.html"
     assert run_cli(str(log_file), "--out", str(out), "--max-maps", "2")[0] == 0
-    assert len(images(out.read_text(encoding="utf-8"))) == 2 + 2
+    assert len(images(out.read_text(encoding="utf-8"))) == 2 + 3
     assert run_cli(str(log_file), "--out", str(out), "--max-maps", "0")[0] == 2
 
 
