@@ -70,18 +70,21 @@ def write_synthetic_log(
     period_s: float = 10.0,
     sigma_range_m: tuple[float, float] = (0.5, 6.0),
     spread_m: float = 100.0,
+    cost: str = "distance",
 ) -> SyntheticLog:
     """Write a log of ``steps`` replans of a seeded fleet; ``finish=False`` leaves it unfinished.
 
     Vehicles start scattered, fly towards their task at a few m/s with covariances that grow
     and shrink (1σ along the long axis drawn from ``sigma_range_m``; positions within
     ``spread_m`` of the origin); the engine runs with a short dwell and a 5 % hysteresis, so the
-    log holds first decisions, kept incumbents and changes.
+    log holds first decisions, kept incumbents and changes. ``cost="travel_time"`` costs
+    seconds at 5 m/s instead of metres.
     """
     rng = np.random.default_rng(seed)
     cfg = EngineConfig(policy=policy, policy_config=PolicyConfig(samples=2000, seed=seed),
                        replan_period_s=period_s, min_improvement=0.05, min_dwell_s=15.0,
-                       acceptance_radius_m=1.0)
+                       acceptance_radius_m=1.0, cost=cost,
+                       default_speed_m_s=5.0 if cost == "travel_time" else None)
     task_specs = [
         TaskSpec(id=f"T{j + 1}", name=f"task {j + 1}",
                  enu_m=np.array([*rng.uniform(-0.8 * spread_m, 0.8 * spread_m, size=2), 10.0]),

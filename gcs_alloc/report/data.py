@@ -759,12 +759,11 @@ def _event_view(t: float, r: Mapping[str, Any], views: Sequence[DecisionView]) -
 
 
 def _planned_vehicle(views: Sequence[DecisionView], tid: str, t_s: float) -> int | None:
-    """The vehicle the last decision before ``t_s`` had on task ``tid``."""
+    """The vehicle the plan last had on task ``tid`` before ``t_s``."""
     for v in reversed(views):
         if v.dec is None or v.t_s > t_s + 1e-6:
             continue
         for vid, task in v.dec.plan.items():
             if task == tid and vid.isdigit():
                 return int(vid)
-        return None
     return None

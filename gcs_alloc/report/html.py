@@ -192,7 +192,8 @@ def render_html(data: ReportData, *, max_maps: int = DEFAULT_MAX_MAPS,
     else:
         png = _series_png(data)
         sink["cost-confidence.png"] = png
-        out.append(_img(png, "expected cost and confidence over time", "cost-confidence"))
+        out.append(_img(png, f"{_cost_label(data)} and each vehicle's confidence over time",
+                        "cost-confidence"))
 
     out.append("<h2 id='uploads'>Uploads</h2>")
     out.append(_uploads_html(data, sink))
@@ -340,37 +341,47 @@ def _verdict(v: DecisionView) -> list[str]:
     mi = inp.min_improvement if inp is not None else None
     need = f"{mi:.0%}" if mi is not None else "enough"
     solver = {k: t for k, t in dec.decision.assignment.items() if t is not None}
+    applied = {k: dec.plan.get(k) for k in dec.decision.vehicle_ids if dec.plan.get(k)}
     incumbent = dict(inp.incumbent or {}) if inp is not None else {}
-    if dec.kept_incumbent:
-        if solver == incumbent or (cand is not None and inc is not None and cand == inc
-                                   and solver == {k: dec.plan.get(k) for k in solver}):
-            out.append(f"The solver's best plan is the one being flown (E[cost] "
-                       f"{_cost(cand, unit)}): nothing to change.")
-        else:
-            gain = "" if cand is None or inc is None or inc == 0 else \
-                f", {100 * (inc - cand) / inc:.1f} % cheaper"
-            out.append(f"Kept the plan being flown (E[cost] {_cost(inc, unit)}): the solver's "
-                       f"(E[cost] {_cost(cand, unit)}{gain}) is not {need} cheaper.")
-            if len(incumbent) < len(solver):
-                added = sorted(k for k in dec.plan if k in solver and k not in incumbent
-                               and dec.plan.get(k) is not None)
-                if added:
-                    out.append("The plan being flown was extended to "
-                               + ", ".join(f"vehicle {k} → {dec.plan[k]}" for k in added)
-                               + " (they had no task).")
-    elif inc is None:
+    added = sorted((k for k in applied if k not in incumbent), key=lambda k: (len(k), k))
+    extension = ", ".join(f"vehicle {k} → {applied[k]}" for k in added)
+    gain = "" if cand is None or not inc else f", {100 * (inc - cand) / inc:.1f} % cheaper"
+    if dec.kept_incumbent and solver == applied:
+        out.append(f"For the free vehicles, the solver's best plan is the one being flown "
+                   f"(E[cost] {_cost(cand, unit)}).")
+    elif dec.kept_incumbent:
+        out.append(f"Kept the plan being flown (E[cost] {_cost(inc, unit)}): the solver's "
+                   f"(E[cost] {_cost(cand, unit)}{gain}) is not {need} cheaper.")
+        if incumbent and extension:
+            out.append(f"It was extended to the vehicles that had no task: {extension}.")
+    elif inc is None or not incumbent:
         out.append(f"New plan for the free vehicles: E[cost] {_cost(cand, unit)}.")
+    elif cand is not None and mi is not None and not cand < inc * (1.0 - mi):
+        # Not cheaper by enough, and applied all the same: it is the incumbent extended.
+        out.append(f"The plan being flown, extended to the vehicles that had no task"
+                   f"{': ' + extension if extension else ''} (E[cost] {_cost(cand, unit)}).")
     else:
         out.append(f"Applied the solver's plan: E[cost] {_cost(cand, unit)} against "
-                   f"{_cost(inc, unit)} for the plan being flown"
-                   + (f" ({100 * (inc - cand) / inc:.1f} % cheaper; needs {need})."
-                      if cand is not None and inc else "."))
+                   f"{_cost(inc, unit)} for the plan being flown ({gain.lstrip(', ')}; "
+                   f"needs {need}).")
     if dec.confidence is not None:
         out[-1] += f" Lowest confidence in a planned pair: {dec.confidence:.2f}."
     return out
 
 
-def _changes(v: DecisionView) -> str | None:
+def _why_out(vid: str, v: DecisionView, data: ReportData) -> str:
+    """Why a vehicle was not among the decision's eligible ones, as far as the log says."""
+    track = data.vehicles.get(int(vid)) if vid.isdigit() else None
+    if track is not None:
+        hold = track.hold_at(v.t_s + 1e-6)
+        if hold is not None:
+            return "held: " + ", ".join(hold.reasons)
+        if track.stale_at(v.t_s + 1e-6) or (track.t_s.size and track.t_s[-1] < v.t_s - 1.0):
+            return "stale: its position records had stopped"
+    return "not eligible"
+
+
+def _changes(v: DecisionView, data: ReportData) -> str | None:
     dec, inp = v.dec, v.inp
     assert dec is not None
     if not dec.changes:
@@ -384,7 +395,7 @@ def _changes(v: DecisionView) -> str | None:
             if old in v.done_before:
                 text += f" ({html.escape(old)} done)"
             elif fleet and k not in fleet:
-                text += " (not eligible: held, stale or gone)"
+                text += f" ({_why_out(k, v, data)})"
             else:
                 text += f" ({html.escape(old)} no longer open)"
         items.append(text)
@@ -460,7 +471,7 @@ def _decision_html(v: DecisionView, data: ReportData, with_map: bool,
         parts.append("<p class='warn'>Its decision record is not in the log (cut short?).</p>")
     else:
         parts.append(f"<p class='verdict'>{e(' '.join(_verdict(v)))}</p>")
-        changes = _changes(v)
+        changes = _changes(v, data)
         if changes:
             parts.append(f"<p class='changes'>{changes}</p>")
     if inp is not None and inp.pinned:
