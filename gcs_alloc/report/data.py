@@ -16,7 +16,8 @@ needs to read it is derived here, once, for every figure and table alike:
 * each event as a sentence with its vehicle (``vehicle_appeared 1/1:`` becomes "vehicle 1
   appeared (component 1)"; "task T3 reached" names the vehicle the plan had on T3);
 * each vehicle's track: its logged positions, when it was held (``vehicle_held``,
-  ``hold_ended``, ``hold_released``) and when it was stale (its position records stop).
+  ``hold_ended``, ``hold_released``) and when it was stale (its position records stop while
+  the other vehicles' go on; a gap of all of them at once is the daemon's, kept apart).
 
 What it must not do: change the log, draw, or import matplotlib (:mod:`.figure` draws).
 """
@@ -391,6 +392,8 @@ class ReportData:
     errors: tuple[str, ...] = field(default=())
     t0_monotonic_s: float = 0.0
     decision_ids_inferred: bool = False
+    quiet: tuple[tuple[float, float], ...] = ()
+    """Spans with no vehicle position logged at all (the daemon logged nothing then)."""
 
     @property
     def sysids(self) -> list[int]:
@@ -515,19 +518,20 @@ def collect(source: Path | str | IO[bytes]) -> ReportData:
             done_before=frozenset(tid for td, tid in done_at if td <= t)))
 
     upload_views, inferred = _uploads(uploads, views, mono, t0)
+    quiet = _quiet([np.sort(np.array([s - offset - t0 for s, _ in fx])) for fx in fixes.values()])
     tracks = {sysid: _track(sysid, [(s - offset - t0, r) for s, r in fx], raw_events, frame,
-                            t_end - t0)
+                            t_end - t0, quiet)
               for sysid, fx in sorted(fixes.items())}
     for sysid in {_hold_sysid(r) for _, r in raw_events} - set(tracks) - {None}:
         assert sysid is not None
-        tracks[sysid] = _track(sysid, [], raw_events, frame, t_end - t0)
+        tracks[sysid] = _track(sysid, [], raw_events, frame, t_end - t0, quiet)
     return ReportData(
         path=name, software_version=summary.software_version,
         log_schema_version=summary.log_schema_version, end=summary.end,
         good_bytes=summary.good_bytes, decisions=tuple(views), uploads=tuple(upload_views),
         events=tuple(_event_view(t, r, views) for t, r in raw_events),
         vehicles=dict(sorted(tracks.items())), time=scale, errors=tuple(errors),
-        t0_monotonic_s=t0, decision_ids_inferred=inferred)
+        t0_monotonic_s=t0, decision_ids_inferred=inferred, quiet=quiet)
 
 
 def _task_points(geojson: Any, frame: LocalFrame | None) -> list[TaskPoint]:
@@ -646,9 +650,44 @@ def _hold_sysid(r: Mapping[str, Any]) -> int | None:
     return None if m is None else int(m.group(1))
 
 
+def _period(times: np.ndarray) -> float | None:
+    gaps = np.diff(times)
+    return float(np.median(gaps)) if gaps.size else None
+
+
+def _quiet(tracks: Sequence[np.ndarray]) -> tuple[tuple[float, float], ...]:
+    """Spans in which no vehicle's position was logged at all (between the first and the
+    last, of ``tracks``: each vehicle's sorted times): the daemon logged nothing then (busy,
+    or every vehicle silent at once), which says nothing about any one vehicle."""
+    periods = [p for p in map(_period, tracks) if p is not None]
+    if not periods:
+        return ()
+    times = np.sort(np.concatenate(tracks))
+    period = float(np.median(periods))
+    limit = max(_STALE_PERIODS * period, _STALE_MIN_S)
+    return tuple((a + period, b) for a, b in pairwise(times.tolist()) if b - a > limit)
+
+
+def _minus(span: tuple[float, float], cuts: Sequence[tuple[float, float]],
+           shortest: float) -> list[tuple[float, float]]:
+    """``span`` less the ``cuts`` (sorted, disjoint), pieces shorter than ``shortest`` left out."""
+    out, (a, b) = [], span
+    for c, d in cuts:
+        if d <= a or c >= b:
+            continue
+        if c > a:
+            out.append((a, c))
+        a = max(a, d)
+    if b > a:
+        out.append((a, b))
+    return [(x, y) for x, y in out if y - x >= shortest]
+
+
 def _track(sysid: int, fixes: Sequence[tuple[float, Mapping[str, Any]]],
            events: Sequence[tuple[float, Mapping[str, Any]]], frame: LocalFrame | None,
-           end_s: float) -> VehicleTrack:
+           end_s: float, quiet: Sequence[tuple[float, float]]) -> VehicleTrack:
+    """A vehicle's track. A gap in its position records is stale except where no vehicle's
+    were logged (``quiet``, see :func:`_quiet`): that gap was the daemon's."""
     t, enu, cov = [], [], []
     for ts, r in sorted(fixes, key=lambda x: x[0]):
         t.append(ts)
@@ -663,16 +702,13 @@ def _track(sysid: int, fixes: Sequence[tuple[float, Mapping[str, Any]]],
             enu.append(np.full(3, np.nan))
             cov.append(np.full((3, 3), np.nan))
     times = np.asarray(t, dtype=np.float64)
-    gaps = np.diff(times)
-    period = float(np.median(gaps)) if gaps.size else None
+    period = _period(times)
     stale: list[tuple[float, float]] = []
-    if period is not None and times.size:
+    if period is not None:
         limit = max(_STALE_PERIODS * period, _STALE_MIN_S)
-        for a, b in pairwise(times.tolist()):
-            if b - a > limit:
-                stale.append((a + period, b))
-        if end_s - times[-1] > limit:
-            stale.append((float(times[-1]) + period, end_s))
+        gaps = [(a, b) for a, b in pairwise([*times.tolist(), end_s]) if b - a > limit]
+        for a, b in gaps:
+            stale += _minus((a + period, b), quiet, limit - period)
     return VehicleTrack(
         sysid=sysid, t_s=times,
         enu_m=np.asarray(enu, dtype=np.float64).reshape(-1, 3),

@@ -52,6 +52,7 @@ _PALETTE: Final = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377
 _TASK_COLOUR: Final = "black"
 _HELD_COLOUR: Final = "#c0392b"
 _STALE_COLOUR: Final = "0.55"
+_QUIET_COLOUR: Final = "#fdf3c4"
 
 #: Marker, face and edge of each upload outcome ("v": the vehicle's colour; red: it failed).
 OUTCOME_STYLE: Final[Mapping[UploadOutcome, tuple[str, str, str]]] = {
@@ -251,17 +252,22 @@ def draw_fleet_timeline(scale: TimeScale, sysids: Sequence[int],
                         held: Mapping[int, Sequence[tuple[float, float, str]]],
                         stale: Mapping[int, Sequence[tuple[float, float]]],
                         uploads: Sequence[tuple[int, float, UploadOutcome]],
-                        decisions: Sequence[tuple[float, bool]]) -> bytes:
+                        decisions: Sequence[tuple[float, bool]],
+                        quiet: Sequence[tuple[float, float]] = ()) -> bytes:
     """One row per vehicle over the whole log: the task the plan gave it (a bar in its
     colour), when it was held (hatched red) or stale (grey), its uploads (markers by
-    outcome); decisions that changed the plan as thin lines. Spans are (start, end[, text])
-    in s since the log's start."""
+    outcome); decisions that changed the plan as thin lines; ``quiet`` spans (no vehicle's
+    position logged at all) as a pale band across all. Spans are (start, end[, text]) in s
+    since the log's start."""
     rows = list(sysids)
     fig, ax = plt.subplots(figsize=(10.0, 1.6 + 0.5 * max(len(rows), 3)))
     y_of = {s: k for k, s in enumerate(reversed(rows))}
     f = scale.axis
     for t, changed in decisions:
-        ax.axvline(f(t), color="0.75" if changed else "0.9", lw=0.8, zorder=0)
+        if changed:
+            ax.axvline(f(t), color="0.75", lw=0.8, zorder=0)
+    for a, b in quiet:
+        ax.axvspan(f(a), f(b), facecolor=_QUIET_COLOUR, edgecolor="none", zorder=0)
     min_label = 0.035 * scale.span_s
     for s in rows:
         y, col = y_of[s], vehicle_colour(s)
@@ -298,6 +304,8 @@ def draw_fleet_timeline(scale: TimeScale, sysids: Sequence[int],
                              label="held"))
     if any(stale.values()):
         handles.append(Patch(facecolor=_STALE_COLOUR, alpha=0.45, label="stale (no position)"))
+    if quiet:
+        handles.append(Patch(facecolor=_QUIET_COLOUR, label="no position logged\nfor any vehicle"))
     handles += _outcome_handles({o for _, _, o in uploads})
     if any(c for _, c in decisions):
         handles.append(Line2D([], [], color="0.75", lw=0.8, label="plan changed"))
@@ -322,8 +330,9 @@ def _outcome_handles(outcomes: set[UploadOutcome]) -> list[Any]:
 def draw_cost_confidence(scale: TimeScale, cost_label: str,
                          cost: Sequence[tuple[float, float | None, bool, bool]],
                          confidence: Mapping[int, Sequence[tuple[float, float]]]) -> bytes:
-    """E[cost] of the free vehicles' plan at each decision ((t, cost, changed, kept)) and each
-    vehicle's confidence in its planned pair, over the whole log."""
+    """E[cost] of the free vehicles' plan at each decision ((t, cost, changed, kept_out):
+    kept_out when the hysteresis kept the solver's different plan out) and each vehicle's
+    confidence in its planned pair, over the whole log."""
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10.0, 6.4), sharex=True)
     f = scale.axis
     pts = [(f(t), c) for t, c, _, _ in cost if c is not None]
@@ -341,7 +350,7 @@ def draw_cost_confidence(scale: TimeScale, cost_label: str,
                      label="solver's plan kept out (hysteresis)")
         top = max(c for _, c in pts)
         ax1.set_ylim(0.0, top * 1.15 if top > 0 else 1.0)
-        ax1.legend(fontsize=8, loc="lower left")
+        ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     else:
         ax1.set_ylim(0.0, 1.0)
         ax1.text(0.5, 0.5, "no decision solved a problem", transform=ax1.transAxes,
@@ -357,7 +366,7 @@ def draw_cost_confidence(scale: TimeScale, cost_label: str,
     ax2.set_ylabel("confidence in its pair, Γs (0–1)")
     ax2.grid(True, alpha=0.3)
     if confidence:
-        ax2.legend(fontsize=8, loc="lower left", ncol=min(len(confidence), 6))
+        ax2.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     _time_axis(ax2, scale)
     fig.tight_layout()
     return fig_png(fig)

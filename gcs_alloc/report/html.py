@@ -28,6 +28,7 @@ from typing import Any, Final
 import numpy as np
 
 from gcs_alloc.mcaplog.reader import EndState
+from gcs_alloc.mcaplog.records import LoggedDecision
 from gcs_alloc.report import figure
 from gcs_alloc.report.data import (
     COST_UNITS,
@@ -114,7 +115,7 @@ img{max-width:100%;display:block;margin:.5em 0}section.decision{margin:1.5em 0}
 .failed,.clear-failed{background:#fbe0de;color:#9b1c12}
 .veh{display:inline-block;border-left:4px solid;padding-left:.3em;font-weight:600}
 .veh i{display:none}
-tr:target{background:#fff7c2}
+tr:target{background:#fff7c2}td.t{white-space:nowrap}
 """
 
 _BADGE: Final = {UploadOutcome.VERIFIED: "verified", UploadOutcome.ACCEPTED: "accepted",
@@ -242,7 +243,7 @@ def _timeline_png(data: ReportData) -> bytes:
     uploads = [(u.sysid, u.t_end_s, u.outcome) for u in data.uploads if u.sysid is not None]
     decisions = [(v.t_s, bool(v.dec and v.dec.changes)) for v in data.decisions]
     return figure.draw_fleet_timeline(data.time, data.sysids, tasks, held, stale,
-                                      uploads, decisions)
+                                      uploads, decisions, data.quiet)
 
 
 def _series_png(data: ReportData) -> bytes:
@@ -252,8 +253,8 @@ def _series_png(data: ReportData) -> bytes:
         d = v.dec
         if d is None:
             continue
-        cost.append((v.t_s, d.expected_cost, bool(d.changes), d.kept_incumbent))
         core = d.decision
+        cost.append((v.t_s, d.expected_cost, bool(d.changes), _kept_out(d) is not None))
         if core is None:
             continue
         tj = {tid: j for j, tid in enumerate(core.task_ids)}
@@ -303,7 +304,8 @@ def _uploads_html(data: ReportData, sink: dict[str, bytes]) -> str:
             f"<tr id='upload-{u.index}' class='upload' data-outcome='{u.outcome.value}'>"
             f"<td>{u.index + 1}</td><td>{_swatch(u.sysid)}</td><td>{dec}</td><td>{task}</td>"
             f"<td>{_fmt(u.attempts)}</td><td>{_fmt(u.retries)}</td>"
-            f"<td class='result'>{result}</td><td>{html.escape(ts.text(u.t_start_s))}</td>"
+            f"<td class='result'>{result}</td>"
+            f"<td class='t'>{html.escape(ts.text(u.t_start_s))}</td>"
             f"<td>{_fmt(u.duration_s)}</td></tr>")
     parts.append("</table></div>")
     if data.decision_ids_inferred:
@@ -334,6 +336,8 @@ def _verdict(v: DecisionView) -> list[str]:
                        "keeps its task for the dwell time.")
         elif not fleet:
             out.append("Nothing to solve: no vehicle was eligible.")
+        elif v.tasks and all(t.done or t.id in v.done_before for t in v.tasks):
+            out.append("Nothing to solve: every task is done.")
         else:
             out.append("Nothing to solve: no vehicle or no open task was free to move.")
         return out
@@ -451,12 +455,18 @@ def _map_content(v: DecisionView, data: ReportData) -> tuple[list[MapVehicle], l
                  for j, tid in enumerate(prob.task_ids)]
     else:
         tasks = []
-    candidate: dict[int | str, str] | None = None
-    if dec is not None and dec.decision is not None and dec.kept_incumbent:
-        solver = {k: t for k, t in dec.decision.assignment.items() if t is not None}
-        if any(plan.get(k) != t for k, t in solver.items()):
-            candidate = {int(k) if k.isdigit() else k: t for k, t in solver.items()}
+    kept_out = None if dec is None else _kept_out(dec)
+    candidate: dict[int | str, str] | None = None if kept_out is None else {
+        int(k) if k.isdigit() else k: t for k, t in kept_out.items()}
     return vehicles, tasks, candidate
+
+
+def _kept_out(dec: LoggedDecision) -> dict[str, str] | None:
+    """The solver's plan when the hysteresis kept it out (it differs from the plan applied)."""
+    if dec.decision is None or not dec.kept_incumbent:
+        return None
+    solver = {k: t for k, t in dec.decision.assignment.items() if t is not None}
+    return solver if any(dec.plan.get(k) != t for k, t in solver.items()) else None
 
 
 def _decision_html(v: DecisionView, data: ReportData, with_map: bool,
@@ -530,7 +540,7 @@ def _events_html(events: Sequence[EventView], data: ReportData) -> str:
     rows = [("<div class='scroll'><table class='events'><tr><th>t</th><th>vehicle</th>"
              "<th>event</th><th>what happened</th></tr>")]
     for ev in events:
-        rows.append(f"<tr><td>{html.escape(data.time.text(ev.t_s))}</td>"
+        rows.append(f"<tr><td class='t'>{html.escape(data.time.text(ev.t_s))}</td>"
                     f"<td>{_swatch(ev.sysid)}</td><td><code>{html.escape(ev.kind)}</code></td>"
                     f"<td>{html.escape(ev.text)}</td></tr>")
     rows.append("</table></div>")

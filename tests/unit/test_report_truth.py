@@ -301,3 +301,35 @@ def test_the_page_embeds_only_png_it_made(operator: Rendered):
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
     for s in srcs:
         assert base64.b64decode(s.split(",", 1)[1]).startswith(b"\x89PNG")
+
+
+def test_a_gap_in_every_vehicles_positions_is_the_daemons_not_a_stale_vehicle(tmp_path: Path):
+    from gcs_alloc.mcaplog import topics
+    from gcs_alloc.mcaplog.writer import McapLogWriter
+    from gcs_alloc.replay.testing import FRAME
+
+    path = tmp_path / "quiet.mcap"
+    w = McapLogWriter(path, software_version="test")
+    w.start(now_s=0.0)
+    w.register_all(topics.STATIC_TOPICS)
+    wall0 = 1_765_000_000 * 10**9
+    lat, lon, alt = FRAME.to_geodetic((0.0, 0.0, 10.0))
+    for sysid in (1, 2):
+        w.register(topics.vehicle_location_topic(sysid, 1))
+    # Both vehicles every 0.5 s, none from 3 s to 6 s (the daemon was busy); vehicle 2 alone
+    # stops at 8 s while vehicle 1 goes on to 12 s.
+    for k in range(25):
+        t = 0.5 * k
+        for sysid in (1, 2):
+            if 3.0 < t < 6.0 or (sysid == 2 and t > 8.0):
+                continue
+            ns = wall0 + int(t * 1e9)
+            w.write(topics.vehicle_location_topic(sysid, 1), topics.location_fix_message(
+                timestamp_ns=ns, frame_id=f"vehicle_{sysid}", lat_deg=lat, lon_deg=lon,
+                alt_m=alt, cov_enu_m2=[[4.0, 0, 0], [0, 4.0, 0], [0, 0, 9.0]]),
+                log_time_ns=ns, publish_time_ns=ns, now_s=t)
+    w.finish(12.0)
+    data = collect(path)
+    assert data.quiet == ((3.5, 6.0),)
+    assert data.vehicles[1].stale == ()
+    assert data.vehicles[2].stale == ((8.5, 12.0),)
