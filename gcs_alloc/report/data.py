@@ -549,6 +549,8 @@ def _task_points(geojson: Any, frame: LocalFrame | None) -> list[TaskPoint]:
             geom, props = f["geometry"], f.get("properties", {})
             if geom.get("type") != "Point":
                 continue  # assignment lines, ellipses: drawn from the decision itself
+            if str(props.get("kind", "task")) != "task" or "sysid" in props:
+                continue  # a vehicle's point, should the map carry them
             lon, lat = float(geom["coordinates"][0]), float(geom["coordinates"][1])
             e, n, _ = frame.to_enu_m(lat, lon, frame.alt_m)
             tid = str(props.get("id", props.get("name", "?")))
