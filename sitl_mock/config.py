@@ -138,7 +138,8 @@ class BootProfile:
 
     mission_storage_s : ``ardupilot`` refuses uploads with NO_SPACE ("Only 0 items are supported")
         and reports MAV_STATE_BOOT before this.
-    imu_ok_s : ``ardupilot``: "Gyros inconsistent" (its IMUs settle) before this.
+    imu_ok_s : ``ardupilot``: "Gyros inconsistent" (its IMUs settle) before this; ``px4``: its
+        first health report (SYS_STATUS shows no sensor present or enabled before this).
     gps_fix_s : GPS_RAW_INT has fix_type < 3 and lat = lon = 0 before this.
     position_s : the estimator has a position (EKF origin): before it ``ardupilot`` sends
         GLOBAL_POSITION_INT with lat = lon = 0, ``px4`` sends no GLOBAL_POSITION_INT at all.
@@ -187,7 +188,7 @@ class BootProfile:
 
 
 #: Boot milestones of the real SITL binaries. PX4 v1.15.2 SIH: from tests/data/transcripts/px4-*
-#: (GPS fix 0.8 s, HOME_POSITION 2.8 s, GLOBAL_POSITION_INT 33-35 s, SYS_STATUS pre-arm bit
+#: (GPS fix 0.8 s, first health report in SYS_STATUS 2.7-3.4 s, HOME_POSITION 2.8 s, GLOBAL_POSITION_INT 33-35 s, SYS_STATUS pre-arm bit
 #: 35.6-37.5 s). ArduCopter V4.8.0-dev (64a9c787): tests/data/transcripts/ardupilot-boot (BOOT
 #: until "ArduPilot Ready" 2.5 s, EKF aligned 6 s, GPS detected and GLOBAL_POSITION_INT non-zero
 #: 10 s, home / EKF origin 20 s, SYS_STATUS pre-arm bit in GUIDED 24 s, "EKF3 IMU0 is using GPS"
@@ -196,7 +197,7 @@ FIRMWARE_BOOT: dict[Flavour, BootProfile] = {
     Flavour.ARDUPILOT: BootProfile(mission_storage_s=2.5, imu_ok_s=6.0, gps_fix_s=10.0,
                                    position_s=10.0, home_s=20.0, prearm_ok_s=24.0,
                                    ekf_gps_s=42.0),
-    Flavour.PX4: BootProfile(mission_storage_s=0.0, imu_ok_s=0.0, gps_fix_s=1.0,
+    Flavour.PX4: BootProfile(mission_storage_s=0.0, imu_ok_s=3.0, gps_fix_s=1.0,
                              position_s=35.0, home_s=3.0, prearm_ok_s=37.0, mission_check_s=0.2),
 }
 

@@ -29,6 +29,7 @@ __all__ = [
     "MavMissionType",
     "MavModeFlag",
     "MavMountMode",
+    "MavParamType",
     "MavProtocolCapability",
     "MavResult",
     "MavSeverity",
@@ -1050,6 +1051,31 @@ class MavMountMode(IntEnum):
     HOME_LOCATION = 6
     #: Gimbal tracks next waypoint location with offset
     WPNEXT_OFFSET = 7
+
+
+class MavParamType(IntEnum):
+    """MAV_PARAM_TYPE: the ``param_type`` of PARAM_VALUE and PARAM_SET (how to read param_value)."""
+
+    #: 8-bit unsigned integer
+    UINT8 = 1
+    #: 8-bit signed integer
+    INT8 = 2
+    #: 16-bit unsigned integer
+    UINT16 = 3
+    #: 16-bit signed integer
+    INT16 = 4
+    #: 32-bit unsigned integer
+    UINT32 = 5
+    #: 32-bit signed integer
+    INT32 = 6
+    #: 64-bit unsigned integer
+    UINT64 = 7
+    #: 64-bit signed integer
+    INT64 = 8
+    #: 32-bit floating-point
+    REAL32 = 9
+    #: 64-bit floating-point
+    REAL64 = 10
 
 
 class MavProtocolCapability(IntFlag):

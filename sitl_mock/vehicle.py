@@ -10,8 +10,10 @@ protocol timeouts stay in wall seconds, so a real GCS's timeouts keep their mean
 What each flavour puts on the wire (units as MAVLink defines them):
 
 * both: HEARTBEAT (MAV_TYPE_QUADROTOR), GLOBAL_POSITION_INT, GPS_RAW_INT (``h_acc`` = RMS of the
-  East/North 1-sigma, ``v_acc`` = Up 1-sigma, mm; ``eph``/``epv`` = HDOP/VDOP x 100), SYS_STATUS,
-  MISSION_CURRENT, EXTENDED_SYS_STATE; HOME_POSITION and AUTOPILOT_VERSION on request.
+  East/North 1-sigma, ``v_acc`` = Up 1-sigma, mm; ``eph``/``epv`` = HDOP/VDOP x 100), SYS_STATUS
+  (the flavour's present/enabled/health bits, :mod:`sitl_mock.sys_status`), MISSION_CURRENT,
+  EXTENDED_SYS_STATE; HOME_POSITION and AUTOPILOT_VERSION on request; the parameter protocol
+  over a few real parameters (:mod:`sitl_mock.params`).
 * ``px4``: ODOMETRY (local NED of home, ``pose_covariance`` upper triangle, m^2: the diagonal
   given, NaN elsewhere, as PX4's streams/ODOMETRY.hpp sends it) and
   ESTIMATOR_STATUS (``pos_horiz_accuracy`` = sqrt(var_E + var_N), as PX4's EKF2 computes eph).
@@ -85,7 +87,6 @@ from .mavlink_vocab import (
     MavResult,
     MavSeverity,
     MavState,
-    MavSysStatusSensor,
     MavType,
     MavVtolState,
     MissionState,
@@ -98,11 +99,14 @@ from .mission import (
     MissionServer,
     MissionUploaded,
 )
+from .params import ParameterServer
+from .sys_status import SensorState, sys_status_bits
 
 _UERE_M = 1.5  # assumed user-equivalent range error: HDOP·UERE = sqrt(var_E + var_N), VDOP·UERE = sigma_U
 _FLIGHT_TICK_S = 0.1  # wall seconds between flight updates while the vehicle moves
 _ARM_FORCE_MAGIC = 21196
 _PREARM_DISPLAY_PERIOD_S = 30.0  # AP_Arming PREARM_DISPLAY_PERIOD
+_LOG_PERSIST_S = 15.0  # AP_Logger HAL_LOGGER_ARM_PERSIST: logs this long after a refusal/disarm
 
 
 #: Messages ArduPilot has no ap_message for (``mavlink_id_to_ap_message_id`` gives MSG_LAST): a
@@ -169,6 +173,7 @@ class VehicleCore:
             retries=cfg.retries, booting_until_s=self.booting_until_s,
             reject_result=cfg.faults.mission_reject)
         self.autopilot = Autopilot(cfg, frame=self.frame, mission=self.mission)
+        self.params = ParameterServer(flavour=cfg.flavour, system_id=cfg.system_id)
         self.estimator = HonestEstimator(
             cov_enu_m2=np.array(cfg.cov_enu_m2), vel_sigma_m_s=cfg.vel_sigma_m_s,
             error_scale=cfg.error_scale, correlation_time_s=cfg.noise_correlation_time_s, rng=rng)
@@ -189,6 +194,7 @@ class VehicleCore:
         self._home_announced = False
         self._mission_valid_from_s = start_s
         self._next_prearm_report_s = start_s + _PREARM_DISPLAY_PERIOD_S
+        self._logging_until_s = -math.inf  # ArduPilot: logging while disarmed until then
 
     # ------------------------------------------------------------------ sans-I/O API
 
@@ -202,6 +208,8 @@ class VehicleCore:
         if self.mission.receive_message(msg, now_s):
             self._gcs = peer
             self._drain_mission(now_s)
+        elif self.params.receive_message(msg):
+            self._drain_params(now_s)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system in (0, self.system_id) and msg.target_component in (0, 1):
                 self._gcs = peer
@@ -427,6 +435,10 @@ class VehicleCore:
         if self.flavour is Flavour.ARDUPILOT:
             failures = self._ardupilot_prearm_failures(self.autopilot.mode, now_s)
             return self._reached("prearm_ok_s", now_s) and not failures
+        # PX4's health report: can it arm in this mode? AUTO.MISSION needs a valid mission
+        # (px4-arming: the bit drops when AUTO.MISSION is entered without one).
+        if self.autopilot.mode is FlightMode.AUTO and not self._px4_mission_valid(now_s):
+            return False
         return self._reached("prearm_ok_s", now_s)
 
     def _arm(self, now_s: float, *, report: bool = True, forced: bool = False) -> MavResult:
@@ -443,6 +455,7 @@ class VehicleCore:
                 if report:
                     for reason in reasons:
                         self._text(MavSeverity.CRITICAL, "Arm: " + reason)
+                self._logging_until_s = now_s + _LOG_PERSIST_S  # AP_Logger logs the refusal
                 return MavResult.FAILED
             result = ap.arm(booting=False, any_mode=forced)
             if result is MavResult.ACCEPTED and report:
@@ -528,6 +541,12 @@ class VehicleCore:
         while (text := self.mission.next_text()) is not None:
             self._text(text.severity, text.text)
 
+    def _drain_params(self, now_s: float) -> None:
+        for msg in self.params.messages_to_send():
+            self._reply(msg, now_s)
+        while (text := self.params.next_text()) is not None:
+            self._text(text.severity, text.text)
+
     def _drain_flight(self) -> None:
         while (event := self.autopilot.next_event()) is not None:
             if isinstance(event, ItemReached):
@@ -537,6 +556,7 @@ class VehicleCore:
             elif isinstance(event, AutoDisarmed):
                 if self.flavour is Flavour.ARDUPILOT:
                     self._text(MavSeverity.INFO, "Disarming motors")
+                    self._logging_until_s = self._now_s + _LOG_PERSIST_S
             elif isinstance(event, Landed):
                 pass
 
@@ -560,10 +580,12 @@ class VehicleCore:
                 result = ap.disarm(force=forced)
                 if (was_armed and not ap.armed and self.flavour is Flavour.ARDUPILOT):
                     self._text(MavSeverity.INFO, "Disarming motors")
+                    self._logging_until_s = now_s + _LOG_PERSIST_S
         elif cmd == MavCmd.NAV_TAKEOFF:
             alt = p[6]
             if self.flavour is Flavour.PX4:  # PX4: param7 is AMSL, NaN means "default"
-                alt = 2.5 if math.isnan(alt) else alt - self.home_geo.alt_msl_m
+                alt = (self.params.value("MIS_TAKEOFF_ALT") if math.isnan(alt)
+                       else alt - self.home_geo.alt_msl_m)
             result = ap.takeoff(0.0 if math.isnan(alt) else alt)
         elif cmd == MavCmd.MISSION_START:
             result = self._start_mission(p[0], p[1], now_s)
@@ -754,30 +776,28 @@ class VehicleCore:
         remaining = round(100 * (1 - used))
         voltage_mv = round(16800 - 2800 * used)
         current_ca = 1500 if self.autopilot.armed else 50
-        S = MavSysStatusSensor
-        sensors = (S.SENSOR_3D_GYRO | S.SENSOR_3D_ACCEL
-                   | S.SENSOR_3D_MAG | S.SENSOR_ABSOLUTE_PRESSURE
-                   | S.SENSOR_GPS | S.SENSOR_ANGULAR_RATE_CONTROL
-                   | S.SENSOR_ATTITUDE_STABILIZATION
-                   | S.SENSOR_YAW_POSITION | S.SENSOR_Z_ALTITUDE_CONTROL
-                   | S.SENSOR_XY_POSITION_CONTROL
-                   | S.SENSOR_MOTOR_OUTPUTS | S.AHRS)
-        health = sensors
-        if not self._reached("gps_fix_s", now_s):
-            health &= ~S.SENSOR_GPS
-        if not self._reached("position_s", now_s):
-            health &= ~S.AHRS
-        if self.flavour is Flavour.ARDUPILOT:
-            # GCS_MAVLINK::send_sys_status: the pre-arm bit is present and enabled, healthy once
-            # the pre-arm checks pass.
-            sensors |= S.PREARM_CHECK
-            if self._prearm_ok(now_s):
-                health |= S.PREARM_CHECK
-        elif self._prearm_ok(now_s):
-            health |= S.PREARM_CHECK  # PX4 sets it in health only
+        present, enabled, health = sys_status_bits(self.flavour, self._sensor_state(now_s))
         return mavlink2.MAVLink_sys_status_message(
-            int(sensors), int(sensors), int(health), 250, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0,
+            present, enabled, health, 250, voltage_mv, current_ca, remaining, 0, 0, 0, 0, 0, 0,
             0, 0, 0)
+
+    def _sensor_state(self, now_s: float) -> SensorState:
+        """What the SYS_STATUS bits are made of (:mod:`sitl_mock.sys_status`), from the boot
+        milestones: the GPS is detected and has its fix at ``gps_fix_s``; ArduPilot's EKF has its
+        origin at ``home_s``; PX4 reports its sensors from ``imu_ok_s`` and uses the GPS from
+        ``position_s``."""
+        ap = self.autopilot
+        return SensorState(
+            sensors_reported=self._reached("imu_ok_s", now_s),
+            gps_detected=self._reached("gps_fix_s", now_s),
+            gps_fix=self._reached("gps_fix_s", now_s),
+            ekf_ok=self._reached("home_s", now_s),
+            gps_in_use=self._reached("position_s", now_s),
+            prearm_ok=self._prearm_ok(now_s),
+            mode=ap.mode,
+            fence_enabled=self.params.value("FENCE_ENABLE") != 0
+            if self.flavour is Flavour.ARDUPILOT else False,
+            logging=ap.armed or now_s < self._logging_until_s)
 
     def _msg_mission_current(self, now_s: float) -> Any:
         return self._mission_current()
@@ -812,6 +832,8 @@ class VehicleCore:
         else:
             version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
             vendor, product = 0x26AC, 0x0011
+            # Mavlink::send_autopilot_capabilities: integers travel bytewise in param_value.
+            caps |= P.PARAM_FLOAT | P.PARAM_ENCODE_BYTEWISE
         return mavlink2.MAVLink_autopilot_version_message(
             int(caps), version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, vendor, product,
             0x5349_544C_0000 + self.system_id, [0] * 18)

@@ -11,7 +11,9 @@ sysid) on a hand-advanced clock, and the answers are compared by meaning:
 * every downloaded item: frame, command, params (NaN = NaN), x/y (degE7, +-1), z (+-1 cm);
 * the STATUSTEXT reasons that belong to an exchange (substring), and the set of "PreArm:" reasons;
 * boot milestones: GPS fix, position (lat/lon non-zero), home, pre-arm checks passing; same
-  order, times within a tolerance.
+  order, times within a tolerance;
+* SYS_STATUS: every present/enabled/health bit the firmware reports at a time is reported so by
+  the mock within the milestone tolerance (what a GCS shows as fence, AHRS, GPS, pre-arm...).
 
 What the mock cannot emulate is listed in :data:`EXCLUSIONS`, by name, with the reason; every
 other difference fails the test. Files named ``*-DEV-from-mock.json`` were recorded from the mock
@@ -35,6 +37,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from sitl_mock import GeoPosition, VehicleConfig, VehicleCore
 from sitl_mock.config import BootProfile
 from sitl_mock.constants import Flavour
+from sitl_mock.mavlink_vocab import MavSysStatusSensor
 from sitl_mock.testing import CoreDriver, GcsCodec
 
 DIR = Path(__file__).resolve().parents[1] / "data" / "transcripts"
@@ -54,6 +57,10 @@ EXCLUSIONS: dict[tuple[str, str], str] = {
         "ArduCopter SITL's vehicle (and so the home it sets) sits 0.1 m above the home altitude "
         "it is given (488.1 m for 488.0); the mock's home is the given one",
     ("ardupilot", "MISSION_REQUEST(seq 0) z"): "as above, for the legacy download",
+    ("px4", "SYS_STATUS health AHRS=0"):
+        "PX4's EKF2 reports AHRS unhealthy for a moment while it starts fusing GPS (px4-boot "
+        "and px4-arming at 35.5 s, with 'Preflight Fail: horizontal velocity unstable') or in "
+        "its first health report (px4-start at 2.7 s): transients the mock does not emulate",
 }
 
 #: Boot milestone tolerance: max(_TOL_S, _TOL_REL * firmware time).
@@ -297,6 +304,40 @@ def compare_boot(doc: dict[str, Any], rp: Replay) -> list[str]:
     return diffs
 
 
+def _sys_status_bits(entries: list[Entry]) -> list[tuple[float, dict[str, int]]]:
+    return [(e.t_s, {m: int(e.fields[f"onboard_control_sensors_{m}"])
+                     for m in ("present", "enabled", "health")})
+            for e in entries if e.source == "vehicle" and e.kind == "SYS_STATUS"]
+
+
+def compare_sys_status(doc: dict[str, Any], rp: Replay) -> list[str]:
+    """Each bit of each firmware SYS_STATUS, by value, must be shown by the mock within the
+    milestone tolerance of its time (phases start a little earlier or later on the mock)."""
+    fw = _sys_status_bits(_entries(doc))
+    mock = _sys_status_bits(rp.entries)
+    if not fw:
+        return []
+    diffs: list[str] = []
+    said: set[tuple[str, str, int]] = set()
+    for t, masks in fw:
+        tol = max(_TOL_S, _TOL_REL * t)
+        near = [m for tm, m in mock if abs(tm - t) <= tol]
+        for mask, bits in masks.items():
+            for sensor in MavSysStatusSensor:
+                bit = int(sensor)
+                if bit & (bit - 1):
+                    continue  # a combination, not one bit
+                want = int(bool(bits & bit))
+                if any(int(bool(m[mask] & bit)) == want for m in near):
+                    continue
+                key = (mask, sensor.name, want)
+                if key not in said:  # once per bit, at its first time
+                    said.add(key)
+                    diffs.append(f"SYS_STATUS {mask} {sensor.name}={want} at {t:.1f}s: the mock "
+                                 f"never shows it within {tol:.1f} s")
+    return diffs
+
+
 # ----------------------------------------------------------------------------- the tests
 
 def _excluded(doc: dict[str, Any], diffs: list[str]) -> list[str]:
@@ -314,7 +355,7 @@ def test_mock_answers_as_the_firmware_did(path: Path) -> None:
     if "DEV-from-mock" not in path.name:
         assert "NOT FIRMWARE" not in doc["firmware"], f"{path.name} was recorded from the mock"
     mock = replay(doc)
-    diffs = compare_exchanges(doc, mock) + compare_boot(doc, mock)
+    diffs = compare_exchanges(doc, mock) + compare_boot(doc, mock) + compare_sys_status(doc, mock)
     diffs = _excluded(doc, diffs)
     assert not diffs, f"{path.name} ({doc['firmware']}):\n  " + "\n  ".join(diffs)
 
