@@ -34,6 +34,7 @@ from gcs_alloc.links.signing import (
     LinkSigning,
     OutgoingSigner,
     RejectReason,
+    SigningMode,
 )
 
 __all__ = ["LinkStats", "MavlinkLink", "Received", "open_link"]
@@ -248,6 +249,8 @@ class MavlinkLink:
     peer_timeout_s : float
         ``udpin``: a peer not heard from for this long gets no more untargeted messages
         (HEARTBEAT, STATUSTEXT); at most ``MAX_PEERS`` are kept, the longest silent dropped first.
+        On an unsigned link a peer counts even when the allowlist drops its messages (a GCS
+        beside an allowlisted fleet hears us; nothing targeted is sent to it).
     """
 
     #: ``udpin``: how many peers get untargeted messages (a router, a few GCSs, the vehicles).
@@ -464,6 +467,13 @@ class MavlinkLink:
             if reason is not None:
                 # Never the message itself: a SETUP_SIGNING payload is a key.
                 self.stats.rejected[reason] += 1
+                if (udpin and reason is RejectReason.NOT_ALLOWED
+                        and self.signing.mode is SigningMode.OFF):
+                    # The allowlist says whose messages we believe, not who hears us: a GCS
+                    # (system 255) beside an allowlisted fleet still gets our HEARTBEAT and
+                    # STATUSTEXT. Nothing targeted follows it, and on an unsigned link anyone
+                    # could get the same by claiming an allowed system id.
+                    self._heard_peer(addr, now_s)
                 continue
             self.stats.unsigned_accepted = self._filter.unsigned_accepted
             self.stats.messages_received += 1

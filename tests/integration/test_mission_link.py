@@ -29,6 +29,7 @@ from gcs_alloc.links import (
     upload_and_verify,
     upload_mission,
 )
+from gcs_alloc.links.signing import RejectReason
 from gcs_alloc.mission import (
     DownloadSucceeded,
     FailureReason,
@@ -253,6 +254,53 @@ def test_udpin_sends_untargeted_messages_to_every_peer_and_targeted_ones_to_thei
         finally:
             for sock in socks:
                 sock.close()
+            await link.close()
+
+    run(scenario)
+
+
+def test_udpin_announces_to_a_gcs_the_fleet_allowlist_drops_but_sends_it_nothing_targeted() -> None:
+    """An allowlisted fleet (system 7) and a GCS (255) on one ``udpin`` port: the GCS's messages
+    are dropped (counted), yet our HEARTBEAT and STATUSTEXT reach it (MAVProxy as the GCS beside
+    gcs-alloc); a command to system 7 goes to system 7's address only."""
+
+    async def recv_types(sock: socket.socket) -> list[str]:
+        out: list[str] = []
+        loop = asyncio.get_running_loop()
+        try:
+            while True:
+                data = await asyncio.wait_for(loop.sock_recv(sock, 4096), 0.3)
+                out.extend(m.get_type() for m in mavlink2.MAVLink(None).parse_buffer(data) or [])
+        except TimeoutError:
+            return out
+
+    async def scenario() -> None:
+        link = await open_link("udpin:127.0.0.1:0", source_system=GCS_SYSTEM,
+                               source_component=GCS_COMPONENT, allowed_system_ids={7})
+        assert isinstance(link, MavlinkLink)
+        port = link.local_address[1] if link.local_address else 0
+        queue = link.subscribe()
+        vehicle, gcs = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        try:
+            for sock, sysid in ((gcs, 255), (vehicle, 7)):
+                sock.bind(("127.0.0.1", 0))
+                sock.setblocking(False)
+                sock.sendto(heartbeat().pack(mavlink2.MAVLink(None, srcSystem=sysid,
+                                                              srcComponent=1)), ("127.0.0.1", port))
+            got = await asyncio.wait_for(queue.get(), 2.0)
+            assert got.msg.get_srcSystem() == 7 and queue.empty()  # 255 was not passed on
+            assert link.stats.rejected[RejectReason.NOT_ALLOWED] == 1
+            assert link.send(heartbeat())
+            assert link.send(mavlink2.MAVLink_statustext_message(6, b"gcs-alloc: hello"))
+            assert link.send(mavlink2.MAVLink_command_long_message(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+            assert link.send(mavlink2.MAVLink_command_long_message(255, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+            # 255's command follows the last peer accepted (the vehicle), never the GCS.
+            assert await recv_types(vehicle) == ["HEARTBEAT", "STATUSTEXT", "COMMAND_LONG",
+                                                 "COMMAND_LONG"]
+            assert await recv_types(gcs) == ["HEARTBEAT", "STATUSTEXT"]
+        finally:
+            vehicle.close()
+            gcs.close()
             await link.close()
 
     run(scenario)
