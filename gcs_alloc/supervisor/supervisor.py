@@ -124,6 +124,14 @@ class HoldReason(StrEnum):
     """It refused our mission; ends after ``UploadPolicy.refusal_hold_s`` (or on release)."""
 
 
+#: How a hold reads on a GCS's one-line banner.
+_HOLD_LABEL: dict[HoldReason, str] = {
+    HoldReason.MANUAL_MODE: "manual mode",
+    HoldReason.MISSION_CHANGED: "mission changed",
+    HoldReason.UPLOAD_FAILED: "upload failed",
+}
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Hold:
     """One reason a vehicle is out of the allocation; ``until_s`` None: until released."""
@@ -417,7 +425,7 @@ class FleetSupervisor:
             mission.phase = Phase.GAVE_UP
         self._event("hold_released", f"vehicle {sysid}: released by the operator "
                                      f"(was held: {', '.join(sorted(held))})", now_s)
-        self._tell(f"gcs-alloc: vehicle {sysid} released")
+        self._tell(f"gcs-alloc: veh {sysid} released by the operator")
         return True
 
     def _hold(self, sysid: int, reason: HoldReason, detail: str, now: float,
@@ -438,15 +446,20 @@ class FleetSupervisor:
         self._cancel_job(self._checks.pop(sysid, None))
         self._cancel_start(sysid, "vehicle held")
         self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}", now)
-        self._tell(f"gcs-alloc: {sysid} held: {reason.value} {detail}", MavSeverity.WARNING)
+        self._tell(f"gcs-alloc: veh {sysid} held ({_HOLD_LABEL[reason]}): {detail}",
+                   MavSeverity.WARNING)
 
     def _unhold(self, sysid: int, reason: HoldReason, why: str, now: float) -> None:
         holds = self._holds.get(sysid, {})
         if holds.pop(reason, None) is None:
             return
         self._event("hold_ended", f"vehicle {sysid}: {reason.value}: {why}", now)
-        self._tell(f"gcs-alloc: {sysid} back: {why}")
-        if not holds:
+        if holds:  # another reason still holds it
+            still = ", ".join(_HOLD_LABEL[r] for r in sorted(holds))
+            self._tell(f"gcs-alloc: veh {sysid} still held ({still}); "
+                       f"{_HOLD_LABEL[reason]} over: {why}")
+        else:
+            self._tell(f"gcs-alloc: veh {sysid} back ({_HOLD_LABEL[reason]} over): {why}")
             self._holds.pop(sysid, None)
 
     def _on_heartbeat(self, sysid: int, msg: Any, now: float) -> None:
@@ -728,7 +741,8 @@ class FleetSupervisor:
         self.last_decision = out
         self._log_decision(out, vehicles, now, previous_plan)
         for sysid, (old, new) in sorted(out.changes.items()):
-            self._tell(f"gcs-alloc: vehicle {sysid} -> {new or 'none'} (was {old or 'none'})")
+            was = "" if old is None else f" (was {old})"
+            self._tell(f"gcs-alloc: veh {sysid} -> {new or 'no task'}{was}")
 
     def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
@@ -1025,7 +1039,7 @@ class FleetSupervisor:
         self._event("upload_failed", f"vehicle {sysid}: task {mission.task_id}: "
                                      f"{mission.last_result} after {mission.attempts} attempt(s)",
                     now)
-        self._tell(f"gcs-alloc: upload to {sysid} failed: {mission.last_result}",
+        self._tell(f"gcs-alloc: veh {sysid} upload failed: {mission.last_result}",
                    MavSeverity.WARNING)
         if mission.final and policy.refusal_hold_s > 0:
             self._hold(sysid, HoldReason.UPLOAD_FAILED, f"refused: {mission.last_result}", now,
@@ -1096,7 +1110,8 @@ class FleetSupervisor:
                 self._event("start_failed", f"vehicle {sysid}: {ev.detail}", now,
                             details={"sysid": sysid, "step": ev.step, "result": ev.result,
                                      "reasons": list(ev.reasons)})
-                self._tell(f"gcs-alloc: {sysid} not started: {ev.detail}", MavSeverity.WARNING)
+                self._tell(f"gcs-alloc: veh {sysid} not started: {ev.detail}",
+                           MavSeverity.WARNING)
 
     # --- jobs ---------------------------------------------------------------------------------
 
@@ -1141,7 +1156,7 @@ class FleetSupervisor:
                 self._event("start_failed", f"vehicle {job.sysid}: {result.detail}", now,
                             details={"sysid": job.sysid, "step": None, "result": None,
                                      "reasons": [result.detail]})
-                self._tell(f"gcs-alloc: {job.sysid} not started: {result.detail}",
+                self._tell(f"gcs-alloc: veh {job.sysid} not started: {result.detail}",
                            MavSeverity.WARNING)
         elif job.kind is _JobKind.INTERVAL:
             self._interval_done(job, now)
@@ -1158,6 +1173,9 @@ class FleetSupervisor:
     # --- what the operator and the log get ----------------------------------------------------
 
     def _tell(self, text: str, severity: int = MavSeverity.INFO) -> None:
+        """A STATUSTEXT for the operator's GCS. Most GCSs show one line of it, often only its
+        first 50-byte chunk: so the vehicle and what happened come first ("gcs-alloc: veh 3
+        held (mission changed): ..."), the details after."""
         self._out.append(act.Tell(text, severity))
 
     def _event(self, kind: str, message: str, now: float,

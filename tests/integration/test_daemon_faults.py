@@ -94,7 +94,7 @@ def test_a_refusing_vehicle_is_reported_and_a_slow_one_delays_no_other(tmp_path:
     assert "upload_failed" in status["held"]["1"]
     assert status["uploads"]["1"]["final"] and not status["uploads"]["1"]["verified"]
     assert daemon.stats.uploads_failed == 1
-    assert any("upload to 1 failed" in t for t in daemon.told)
+    assert any(t.startswith("gcs-alloc: veh 1 upload failed") for t in daemon.told)
     # The slow vehicle delayed no other: every other planned vehicle held its verified mission
     # before the slow one did (an order of logged events, not a duration: each upload being a
     # job of its own, started together and ended on its own answer, is pinned with a

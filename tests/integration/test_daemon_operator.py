@@ -118,8 +118,8 @@ def test_a_piloted_vehicle_is_held_until_it_is_back_in_an_automatic_mode(tmp_pat
     assert [e["message"] for e in held] == [f"vehicle 1: manual_mode: {mode} armed"]
     assert len(harness.events(daemon.log_path, "hold_ended")) == 1
     # Told on the wire: the operator's GCS received STATUSTEXTs.
-    assert any(t.startswith("gcs-alloc: 1 held: manual_mode") for t in told), told
-    assert any(t.startswith("gcs-alloc: 1 back") for t in told), told
+    assert any(t.startswith("gcs-alloc: veh 1 held (manual mode)") for t in told), told
+    assert any(t.startswith("gcs-alloc: veh 1 back (manual mode over)") for t in told), told
 
 
 def foreign_mission(cfg, same_count: bool) -> list[MissionItem]:
@@ -173,7 +173,7 @@ def test_a_vehicle_whose_mission_someone_else_changed_is_held_until_released(tmp
     assert ("periodic check" if same_count else "MISSION_CURRENT.total 2, ours 3") in held[0]["message"]
     assert len(harness.events(daemon.log_path, "hold_released")) == 1
     assert daemon.stats.missions_changed == 1
-    assert any(t.startswith("gcs-alloc: 1 held: mission_changed") for t in daemon.told)
+    assert any(t.startswith("gcs-alloc: veh 1 held (mission changed)") for t in daemon.told)
 
 
 def test_gcs_alloc_release_gives_a_held_vehicle_back(tmp_path):

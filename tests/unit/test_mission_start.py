@@ -294,9 +294,9 @@ def test_px4_waits_for_its_prearm_health_bit_and_retries_a_denied_start() -> Non
 def test_a_long_statustext_goes_in_chunks_a_short_one_alone() -> None:
     from gcs_alloc.links.statustext import statustext_messages
 
-    (one,) = statustext_messages("gcs-alloc: vehicle 1 released", 6, 9)
+    (one,) = statustext_messages("gcs-alloc: veh 1 released by the operator", 6, 9)
     assert (one.id, one.chunk_seq) == (0, 0)
-    text = "gcs-alloc: 2 not started: arm: COMMAND_ACK FAILED: Arm: Need Position Estimate"
+    text = "gcs-alloc: veh 2 not started: arm: COMMAND_ACK FAILED: Arm: Need Position Estimate"
     msgs = [carry(m) for m in statustext_messages(text, 4, 9)]  # through the real codec
     assert [(m.id, m.chunk_seq, m.severity) for m in msgs] == [(9, 0, 4), (9, 1, 4)]
     assert "".join(m.text for m in msgs) == text

@@ -91,7 +91,7 @@ def test_a_piloted_vehicle_is_held_after_the_debounce_until_back_in_an_automatic
     assert running.job in sh.cancelled  # hands off: its upload stops
     assert [e["message"] for e in sh.events("vehicle_held", mark)] == [
         f"vehicle 1: manual_mode: {name} armed"]
-    assert f"gcs-alloc: 1 held: manual_mode {name} armed" in told(sh, mark)
+    assert f"gcs-alloc: veh 1 held (manual mode): {name} armed" in told(sh, mark)
     assert sh.sup.status()["uploads"]["1"]["result"] == "cancelled: vehicle held"
     # Out of the allocation: T1 goes to the spare vehicle; vehicle 1 is left alone.
     assert sh.sup.engine.plan == {2: "T2", 3: "T1"}
@@ -149,7 +149,7 @@ def test_a_released_vehicle_is_not_held_again_by_the_manual_mode_it_is_in():
     assert sh.sup.release(1, sh.now)
     sh.collect()
     assert [e["kind"] for e in sh.events(since=mark)] == ["hold_released"]
-    assert "gcs-alloc: vehicle 1 released" in told(sh, mark)
+    assert "gcs-alloc: veh 1 released by the operator" in told(sh, mark)
     sh.run(5.0, 0.5)
     assert not sh.sup.holds and sh.sup.engine.plan.get(1) == "T1"
     # A new manual mode holds it again.
@@ -181,7 +181,7 @@ def test_a_changed_mission_total_is_checked_and_holds_the_vehicle_until_released
                                       f"(MISSION_CURRENT.total 2, ours {ours}; ")
     assert sh.sup.stats.missions_changed == 1
     assert sh.sup.status()["uploads"]["1"]["result"] == "changed by someone else"
-    assert any(t.startswith("gcs-alloc: 1 held: mission_changed") for t in told(sh, mark))
+    assert any(t.startswith("gcs-alloc: veh 1 held (mission changed): not ours") for t in told(sh, mark))
     # Out of the allocation; its mission left alone — and it stays so: only a release ends it.
     sh.run(10.0, 1.0)
     assert sh.sup.engine.plan == {2: "T2", 3: "T1"} and sh.task_of(3) == "T1"

@@ -220,7 +220,7 @@ def test_an_upload_that_fails_every_attempt_gives_up_and_is_tried_again_after_re
     assert sh.phase(1) == "gave_up"
     [failed] = sh.events("upload_failed")
     assert failed["message"] == "vehicle 1: task T1: timeout after 2 attempt(s)"
-    assert "gcs-alloc: upload to 1 failed: timeout" in [t.text for t in sh.actions(act.Tell)]
+    assert "gcs-alloc: veh 1 upload failed: timeout" in [t.text for t in sh.actions(act.Tell)]
     assert sh.sup.stats.uploads_failed == 1 and not sh.sup.holds  # no answer is no refusal
     assert 1 in sh.sup.engine.plan
     # Reconcile tries again, retry_s after the last attempt ended.
@@ -249,7 +249,7 @@ def test_a_refusal_holds_the_vehicle_out_gives_its_task_to_another_then_retries_
     assert status["held"]["1"]["upload_failed"]["until_monotonic_s"] == refused_at + 60.0
     [failed] = sh.events("upload_failed")
     assert failed["message"] == "vehicle 1: task T1: DENIED after 1 attempt(s)"
-    assert "gcs-alloc: upload to 1 failed: DENIED" in [t.text for t in sh.actions(act.Tell)]
+    assert "gcs-alloc: veh 1 upload failed: DENIED" in [t.text for t in sh.actions(act.Tell)]
     assert sh.sup.stats.uploads_failed == 1
     # Its task went to the spare vehicle, which holds it now.
     assert sh.sup.engine.plan == {2: "T2", 3: "T1"} and sh.task_of(3) == "T1"
@@ -408,7 +408,7 @@ def test_a_transient_refusal_is_retried_and_a_vehicle_that_never_can_arm_is_repo
     assert failed["details"]["sysid"] == 2
     assert "not started after 20 s" in failed["message"] and "pre-arm" in failed["message"]
     [said] = [t for t in sh.actions(act.Tell) if "not started" in t.text]
-    assert said.text.startswith("gcs-alloc: 2 not started: not started after 20 s")
+    assert said.text.startswith("gcs-alloc: veh 2 not started: not started after 20 s")
     assert said.severity == mavlink2.MAV_SEVERITY_WARNING
     assert not v2.armed  # never sent an arm it would refuse
     status = sh.sup.status()["uploads"]
