@@ -19,7 +19,13 @@ Checked: both operator sockets get gcs-alloc's HEARTBEAT (MAV_TYPE_GCS, 245/190)
 every STATUSTEXT it told, a long one in MAVLink 2 chunks reassembled; MAVProxy's own mission and
 parameter fetches, sent again and again while gcs-alloc uploads and reads back, complete ("Received
 7 parameters", the uploaded mission listed); gcs-alloc's uploads verify; MAVProxy reports no
-fence breach for the ArduPilot vehicle it follows (sitl_mock's SYS_STATUS bits).
+fence breach for the ArduPilot vehicle it follows (sitl_mock's SYS_STATUS bits); what GCS A sends
+into its output reaches neither B nor A again.
+
+Run headless as an operator would script it: ``mavproxy.py --master=udpin:127.0.0.1:F
+--master=udpout:127.0.0.1:G --out=udp:127.0.0.1:D --out=udp:127.0.0.1:A --out=udp:127.0.0.1:B
+--target-system=1 --state-basedir=DIR`` with commands on stdin (``--daemon`` or
+``--non-interactive`` would stop it reading them); no --map or --console, so no wxPython.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from typing import IO, Any
 
 import daemon_harness as harness
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.daemon.runner import Daemon, HoldReason
 from gcs_alloc.daemon.settings import DaemonSettings
@@ -46,6 +53,7 @@ from sitl_mock import Flavour, Fleet, MissionItem, default_fleet
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 OURS = (245, 190)
+OTHER_GCS = 200  # operator GCS A's own system id
 
 
 class MavProxy:
@@ -101,11 +109,24 @@ class TimedListener(harness.GcsListener):
     def __init__(self) -> None:
         super().__init__()
         self.times: list[float] = []
+        self.mavproxy: tuple[str, int] | None = None  # where MAVProxy's output sends from
+        self._codec = mavlink2.MAVLink(None, srcSystem=OTHER_GCS, srcComponent=190)
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.mavproxy = (str(addr[0]), int(addr[1]))
         before = len(self.messages)
         super().datagram_received(data, addr)
         self.times.extend([time.monotonic()] * (len(self.messages) - before))
+
+    def say(self, text: str) -> None:
+        """Send a HEARTBEAT and a STATUSTEXT back into MAVProxy's output, as a GCS there would."""
+        assert self.transport is not None and self.mavproxy is not None
+        for msg in (mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
+                    mavlink2.MAVLink_statustext_message(6, text.encode())):
+            self.transport.sendto(msg.pack(self._codec), self.mavproxy)
+
+    def from_system(self, sysid: int) -> list[Any]:
+        return [m for m in self.messages if m.get_srcSystem() == sysid]
 
     def ours(self, kind: str, since_s: float = 0.0, until_s: float = float("inf")) -> list[Any]:
         return [m for t, m in zip(self.times, self.messages, strict=True)
@@ -180,9 +201,12 @@ def test_the_operators_gcs_hears_gcs_alloc_through_mavproxy_and_their_traffic_cr
                 if told_before is None:
                     told_before = len(daemon.told)
                 assert mavproxy.proc.poll() is None, mavproxy.lines
-                # The daemon's HEARTBEAT at ~1 Hz, counted over a window at both operator GCSs.
+                # The daemon's HEARTBEAT at ~1 Hz, counted over a window at both operator GCSs;
+                # meanwhile GCS A talks into its MAVProxy output (only a master may hear it).
                 t0 = time.monotonic()
-                await asyncio.sleep(6.0)
+                for _ in range(6):
+                    gcs_a.say("operator A here")
+                    await asyncio.sleep(1.0)
                 window = (t0, time.monotonic())
                 # A long text: someone else's mission on vehicle 2 holds it ("... not ours ...").
                 fleet.vehicle(2).load_mission(someone_elses_mission(cfg))
@@ -230,3 +254,9 @@ def test_the_operators_gcs_hears_gcs_alloc_through_mavproxy_and_their_traffic_cr
         missing = [t for t in told if t not in heard]
         assert not missing, f"missing {missing}; heard {heard}"
         assert any(m.id != 0 for m in gcs.ours("STATUSTEXT")), "no chunked STATUSTEXT"
+        assert any(t.startswith("gcs-alloc: veh 2 held (mission changed): not ours (")
+                   for t in heard), heard
+        assert any(re.match(r"gcs-alloc: veh \d -> ", t) for t in heard), heard
+        # MAVProxy routes an --out's messages to a master only: not to B, not back to A.
+        assert gcs.from_system(OTHER_GCS) == []
+    assert "operator A here" not in out and "gcs-alloc" not in out  # nor does it print them
