@@ -36,7 +36,6 @@ import math
 import struct
 import zlib
 from collections import deque
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -163,11 +162,9 @@ class ParameterServer:
     ----------
     flavour : whose parameter set and protocol behaviour.
     system_id, component_id : the vehicle's address (requests for others are ignored).
-    overrides : initial values by name (names it does not have raise ``KeyError``).
     """
 
-    def __init__(self, *, flavour: Flavour, system_id: int, component_id: int = 1,
-                 overrides: Mapping[str, float] | None = None) -> None:
+    def __init__(self, *, flavour: Flavour, system_id: int, component_id: int = 1) -> None:
         self.flavour = flavour
         self.system_id = system_id
         self.component_id = component_id
@@ -176,12 +173,6 @@ class ParameterServer:
         self._index = {p.name: i for i, p in enumerate(specs)}
         self._values: dict[str, float] = {p.name: float(p.default) for p in specs}
         self._values[_SYSID_PARAM[flavour]] = float(system_id)
-        for name, value in (overrides or {}).items():
-            if name not in self._index:
-                raise KeyError(f"{flavour.value} mock has no parameter {name!r}")
-            self._values[name] = decode_value(
-                flavour, specs[self._index[name]].type, encode_value(
-                    flavour, specs[self._index[name]].type, value))
         self._out: list[Any] = []
         self._texts: deque[ParamText] = deque()
         self.lists_sent = 0

@@ -119,6 +119,10 @@ def test_unknown_parameters_are_not_answered_and_px4_says_so_for_an_index_or_a_s
         ["[pm] unknown param ID: 99"]
     assert texts(param_set(px4, "NO_SUCH", 1.0, MavParamType.REAL32)) == \
         ["[pm] unknown param: NO_SUCH"]
+    # PX4's "stop sending the list" is no parameter, and no unknown one either.
+    assert param_set(px4, "_HASH_CHECK", 0.0, MavParamType.UINT32) == []
+    (hash_value,) = read(px4, "_HASH_CHECK")
+    assert hash_value.param_index == 0xFFFF and hash_value.param_type == MavParamType.UINT32
 
 
 def test_ardupilot_set_rounds_to_the_integer_type_and_echoes_the_value():
