@@ -2,13 +2,16 @@
 
 A fleet of mock multicopters that speak MAVLink 2 over UDP like ArduPilot or PX4: HEARTBEAT,
 position telemetry whose noise is drawn from the covariance they report, the vehicle side of the
-mission protocol, commands, flight in AUTO, and seeded fault injection per vehicle and direction.
+mission and parameter protocols, commands, flight in AUTO, and seeded fault injection per vehicle
+and direction.
 
 The pieces, from the wire inwards:
 
 * :mod:`sitl_mock.fleet` -- :class:`Fleet`, the only I/O (sockets, a thread, the clock);
 * :mod:`sitl_mock.vehicle` -- :class:`VehicleCore`, one vehicle, sans-I/O;
 * :mod:`sitl_mock.mission` -- the vehicle side of the mission protocol, sans-I/O;
+* :mod:`sitl_mock.params`, :mod:`sitl_mock.sys_status` -- a few real parameters over the
+  parameter protocol, and the SYS_STATUS sensor bits, per flavour as the firmware has them;
 * :mod:`sitl_mock.flight`, :mod:`sitl_mock.estimator`, :mod:`sitl_mock.faults` -- truth,
   honest noise, link impairments;
 * :mod:`sitl_mock.config` -- frozen configuration and scenario TOML loading;
