@@ -11,9 +11,12 @@ venv: $(STAMP)
 # Re-installs whenever pyproject.toml or the pins change. constraints.txt pins every
 # transitive dependency and the build backend (PIP_CONSTRAINT reaches pip's isolated build
 # environment too), so a fresh install next month resolves to the same versions.
-$(STAMP): pyproject.toml constraints.txt
+$(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	PIP_CONSTRAINT=constraints.txt $(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test,dev]'
+	# MAVProxy, the operator's GCS in tests/integration/test_gcs_mavproxy.py, without the GUI
+	# packages it declares (vtk, opencv: 1.4 GB installed) that its headless use never imports.
+	PIP_CONSTRAINT=constraints.txt $(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps MAVProxy pyserial pynmeagps defusedxml
 	touch $(STAMP)
 
 # The main job on an embedded default: a mock fleet of the paper's scenario 2 and the daemon
