@@ -87,16 +87,31 @@ def test_sigkill_mid_upload_then_restart_reuses_the_missions_and_both_logs_read(
         second.send_signal(signal.SIGTERM)
         _, err = second.communicate(timeout=20)
         assert second.returncode == 0, err
-    # Vehicles that already held a mission got no new upload; the others got exactly what they lacked.
-    for sysid, n in held.items():
-        if n > 0:
-            assert after[sysid] == n, (sysid, held, after)
-        else:
-            assert after[sysid] >= 1
     logs = sorted((tmp_path / "logs").glob("*.mcap"))
     assert len(logs) == 2
     killed = [p for p in logs if read_stream(p)[1].end.value != "complete"]
     assert len(killed) == 1
+    second_log = list(read_finished(next(p for p in logs if p not in killed)))
+    # The second daemon found the missions already there and kept them: no vehicle was sent the
+    # mission it already held. (Its plan may still move a vehicle to another task — e.g. when the
+    # first daemon decided before the whole fleet was in, under load — and that is an upload.)
+    kept = {}
+    for m in second_log:
+        if m.topic == "/daemon/events" and m.data["kind"] == "mission_found" \
+                and "kept, not uploaded" in m.data["message"]:
+            found = re.search(r"vehicle (\d+) already holds the mission of task (\S+):",
+                              m.data["message"])
+            assert found, m.data["message"]
+            kept[int(found.group(1))] = found.group(2)
+    assert len(kept) >= 2 and set(kept) <= {k for k, n in held.items() if n > 0}, (kept, held)
+    resent = [(u.data["sysid"], u.data["task_id"]) for u in second_log
+              if u.topic == "/mission/upload" and kept.get(u.data["sysid"]) == u.data["task_id"]]
+    assert not resent, (kept, resent)
+    for sysid, task in kept.items():
+        moved = any(u.topic == "/mission/upload" and u.data["sysid"] == sysid for u in second_log)
+        assert after[sysid] == held[sysid] or moved, (sysid, task, held, after)
+    # Those that held nothing got what they lacked.
+    assert all(after[sysid] >= 1 for sysid, n in held.items() if n == 0), (held, after)
     msgs, summary = read_stream(killed[0])
     assert summary.end.value == "truncated"
     assert any(m.topic == "/alloc/decision" for m in msgs)  # flushed before the kill
