@@ -88,10 +88,10 @@ class RotatingLogWriter:
             self.register(t)
 
     def write(self, topic: Topic | str, message: Mapping[str, Any], *, log_time_ns: int,
-              publish_time_ns: int, now_s: float) -> None:
+              publish_time_ns: int, now_s: float) -> bytes:
         self._maybe_rotate(now_s)
-        self._current().write(topic, message, log_time_ns=log_time_ns,
-                              publish_time_ns=publish_time_ns, now_s=now_s)
+        return self._current().write(topic, message, log_time_ns=log_time_ns,
+                                     publish_time_ns=publish_time_ns, now_s=now_s)
 
     def write_raw_telemetry(self, data: bytes, *, link: str, arrival_monotonic_s: float,
                             log_time_ns: int, now_s: float, msg_name: str | None = None) -> bool:
@@ -129,12 +129,13 @@ class RotatingLogWriter:
             raise InputError("the rotating log is not started (or already finished)")
         return self._part
 
-    def _open_part(self, now_s: float) -> None:
+    def _open_part(self, now_s: float, sequences: Mapping[str, int] | None = None) -> None:
         self._part_no += 1
         stem = self._run if self._part_no == 1 else f"{self._run}-part{self._part_no:03d}"
         part = McapLogWriter.create_in_dir(
             self._dir, stem, software_version=self._version,
-            metadata={"run": self._run, "part": str(self._part_no)}, **self._options)
+            metadata={"run": self._run, "part": str(self._part_no)}, sequences=sequences,
+            **self._options)
         part.start(now_s=now_s)
         for t in self._topics.values():
             part.register(t)
@@ -158,4 +159,5 @@ class RotatingLogWriter:
             self._written_before += part.messages_written
             part.finish(now_s)
             self._part = None
-            self._open_part(now_s)
+            # Each channel's MCAP sequence goes on across parts: a gap means a lost message.
+            self._open_part(now_s, part.sequences())

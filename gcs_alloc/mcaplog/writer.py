@@ -322,6 +322,9 @@ class McapLogWriter:
     chunk_index_memory_cap_bytes
         Most bytes of the summary's chunk index kept in memory; beyond that they wait in an
         anonymous temporary file until :meth:`finish` (see :class:`PackedChunkIndexes`).
+    sequences
+        The last MCAP ``sequence`` written per topic name, to go on from (a rotated log's
+        next part continues its predecessor's; see :meth:`sequences`).
 
     Examples
     --------
@@ -351,6 +354,7 @@ class McapLogWriter:
         fsync: bool = False,
         metadata: Mapping[str, str] | None = None,
         chunk_index_memory_cap_bytes: int = CHUNK_INDEX_MEMORY_CAP_BYTES,
+        sequences: Mapping[str, int] | None = None,
     ) -> None:
         if not (math.isfinite(flush_interval_s) and flush_interval_s > 0):
             raise InputError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
@@ -381,6 +385,8 @@ class McapLogWriter:
         self._state = WriterState.NEW
         self._schema_ids: dict[str, tuple[int, bytes]] = {}
         self._channels: dict[str, tuple[int, Topic]] = {}
+        # The MCAP ``sequence`` of the last message per topic (u32, wrapping): 1 is the first.
+        self._sequences: dict[str, int] = dict(sequences or {})
         self._last_flush_s = 0.0
         self._pending = 0
         self._messages_written = 0
@@ -446,6 +452,10 @@ class McapLogWriter:
     def chunks_written(self) -> int | None:
         """Chunks written so far (None as for :attr:`chunk_index_bytes`)."""
         return None if self._chunk_indexes is None else len(self._chunk_indexes)
+
+    def sequences(self) -> dict[str, int]:
+        """The last MCAP ``sequence`` written per topic name (a copy)."""
+        return dict(self._sequences)
 
     def topics(self) -> list[Topic]:
         """The topics registered so far, in registration order."""
@@ -540,8 +550,12 @@ class McapLogWriter:
         log_time_ns: int,
         publish_time_ns: int,
         now_s: float,
-    ) -> None:
+    ) -> bytes:
         """Append one message to a registered topic, then flush if the policy says so.
+
+        Each message gets its channel's next MCAP ``sequence`` (1, 2, ... per topic, wrapping
+        at 2**32), so a reader can tell a gap from a quiet channel. Returns the message's
+        JSON bytes as written (the live view sends the same bytes).
 
         Parameters
         ----------
@@ -574,15 +588,19 @@ class McapLogWriter:
         if name == RAW_TELEMETRY.name:
             self._check_raw_record(message)
         data = encode_json(message)
+        sequence = self._sequences.get(name, 0) % 0xFFFF_FFFF + 1
         writer.add_message(
             channel_id=channel_id,
             log_time=_check_ns("log_time_ns", log_time_ns),
             data=data,
             publish_time=_check_ns("publish_time_ns", publish_time_ns),
+            sequence=sequence,
         )
+        self._sequences[name] = sequence
         self._messages_written += 1
         self._pending += 1
         self._maybe_flush(_check_now(now_s))
+        return data
 
     def _check_raw_record(self, message: Mapping[str, Any]) -> None:
         # Last line of defence: the raw topic never carries SETUP_SIGNING, however it was built.
