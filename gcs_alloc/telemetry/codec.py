@@ -37,6 +37,9 @@ Unit and meaning notes (common.xml, checked against pymavlink 2.4.50):
   "not given". The ``*_ratio`` fields are innovation test ratios, unitless.
 * EKF_STATUS_REPORT (#193, ArduPilot): its "variances" are innovation test ratios, unitless; they
   decode to ``*_test_ratio`` fields so nobody mistakes them for m^2.
+* SYS_STATUS (#1): ``voltage_battery`` mV (UINT16_MAX = unknown), ``current_battery`` cA (-1 =
+  unknown), ``battery_remaining`` % (-1 = unknown); the sensor bitmasks as sent. Decoded for the
+  log and the operator only: nothing about the allocation depends on it.
 * An all-zero covariance block is read as "not given" (senders zero-fill what they do not know), not
   as perfect knowledge.
 """
@@ -73,6 +76,7 @@ __all__ = [
     "MissionItemReached",
     "Odometry",
     "RejectReason",
+    "SysStatus",
     "TelemetryRejected",
     "Vec3",
     "check_position_covariance",
@@ -297,6 +301,18 @@ class MissionCurrent:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class SysStatus:
+    """SYS_STATUS (#1): the battery (``None`` = the vehicle does not say) and the sensor bits."""
+
+    battery_voltage_v: float | None
+    battery_current_a: float | None
+    battery_remaining_pct: int | None
+    sensors_present: int
+    sensors_enabled: int
+    sensors_health: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class MissionItemReached:
     """MISSION_ITEM_REACHED (#46)."""
 
@@ -313,6 +329,7 @@ Decoded: TypeAlias = (
     | EkfStatusReport
     | MissionCurrent
     | MissionItemReached
+    | SysStatus
 )
 
 
@@ -641,6 +658,20 @@ def _mission_current(msg: Any) -> MissionCurrent:
     )
 
 
+def _sys_status(msg: Any) -> SysStatus:
+    voltage_mv = int(msg.voltage_battery)
+    current_ca = int(msg.current_battery)
+    remaining = int(msg.battery_remaining)
+    return SysStatus(
+        battery_voltage_v=None if voltage_mv == UINT16_MAX else voltage_mv / 1000.0,
+        battery_current_a=None if current_ca < 0 else current_ca / 100.0,
+        battery_remaining_pct=None if not 0 <= remaining <= 100 else remaining,
+        sensors_present=int(msg.onboard_control_sensors_present),
+        sensors_enabled=int(msg.onboard_control_sensors_enabled),
+        sensors_health=int(msg.onboard_control_sensors_health),
+    )
+
+
 def _mission_item_reached(msg: Any) -> MissionItemReached:
     return MissionItemReached(seq=int(msg.seq))
 
@@ -655,6 +686,7 @@ _DECODERS: Final[dict[str, Callable[[Any], Decoded]]] = {
     "EKF_STATUS_REPORT": _ekf_status_report,
     "MISSION_CURRENT": _mission_current,
     "MISSION_ITEM_REACHED": _mission_item_reached,
+    "SYS_STATUS": _sys_status,
 }
 
 DECODED_MESSAGE_NAMES: Final = frozenset(_DECODERS)

@@ -12,7 +12,8 @@ propagate states in time (``propagate``) or decide anything about allocation.
 Theory of operation:
 
 * Positions and velocities come from GLOBAL_POSITION_INT only; the other messages feed the
-  covariance choice, identity and mission progress.
+  covariance choice, identity and mission progress. SYS_STATUS (the battery) is only kept for
+  the log and the operator (:meth:`VehicleRegistry.sys_status`): it changes nothing else.
 * No fix, no position. GLOBAL_POSITION_INT at lat = lon = 0 (ArduPilot before its EKF has an
   origin) is refused with ``NO_POSITION`` and is never a position, nor the reference of the jump
   filter. While the latest GPS_RAW_INT says ``fix_type`` < GPS_FIX_TYPE_3D_FIX, or the latest
@@ -64,6 +65,7 @@ from gcs_alloc.telemetry.codec import (
     MissionItemReached,
     Odometry,
     RejectReason,
+    SysStatus,
     TelemetryRejected,
     decode,
 )
@@ -160,6 +162,7 @@ class _Record:
     ekf_status: Sample[EkfStatusReport] | None = None
     heartbeat: Sample[Heartbeat] | None = None
     mission_current: Sample[MissionCurrent] | None = None
+    sys_status: Sample[SysStatus] | None = None
     last_reached_seq: int | None = None
     identities_seen_s: dict[tuple[int, int], float] = field(default_factory=dict)
     last_seen_s: float = 0.0
@@ -255,6 +258,8 @@ class VehicleRegistry:
             return self._reject(key, name, exc.reason, str(exc), now_s)
         if decoded is None:
             return IngestOutcome(key=key, status=IngestStatus.IGNORED, message_name=name)
+        if isinstance(decoded, SysStatus):
+            return self._apply_sys_status(key, name, decoded, now_s)
         if isinstance(decoded, Heartbeat) and not decoded.is_vehicle:
             self._ignored_keys.add(key)
             return IngestOutcome(
@@ -332,6 +337,19 @@ class VehicleRegistry:
         elif isinstance(decoded, MissionItemReached):
             rec.last_reached_seq = decoded.seq
         return ok
+
+    def _apply_sys_status(self, key: VehicleKey, name: str, status: SysStatus,
+                          now_s: float) -> IngestOutcome:
+        """Kept for the log and the operator, apart from the rest: it never makes a vehicle
+        known (no record, no ``vehicle_appeared``), counts as no sign of life and leaves the
+        cached state alone, so that what the allocation sees is as it was without it."""
+        rec = self._records.get(key)
+        if rec is None or key in self._ignored_keys:
+            return IngestOutcome(key=key, status=IngestStatus.IGNORED, message_name=name,
+                                 decoded=status)
+        rec.sys_status = Sample(value=status, time_s=now_s)
+        return IngestOutcome(key=key, status=IngestStatus.ACCEPTED, message_name=name,
+                             decoded=status)
 
     def _apply_heartbeat(self, key: VehicleKey, rec: _Record, hb: Heartbeat, now_s: float) -> None:
         rec.heartbeat = Sample(value=hb, time_s=now_s)
@@ -472,6 +490,16 @@ class VehicleRegistry:
         """Arrival time of the last decodable message from ``key`` (a held-back jump counts)."""
         rec = self._records.get(key)
         return None if rec is None else rec.last_seen_s
+
+    def sys_status(self, key: VehicleKey) -> SysStatus | None:
+        """``key``'s latest SYS_STATUS (battery, sensor bits), or None."""
+        rec = self._records.get(key)
+        return None if rec is None or rec.sys_status is None else rec.sys_status.value
+
+    def gps_raw(self, key: VehicleKey) -> GpsRaw | None:
+        """``key``'s latest GPS_RAW_INT (fix type, satellites, accuracies), or None."""
+        rec = self._records.get(key)
+        return None if rec is None or rec.gps_raw is None else rec.gps_raw.value
 
     def heartbeat(self, key: VehicleKey) -> Heartbeat | None:
         """The last HEARTBEAT of ``key``."""
