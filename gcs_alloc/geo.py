@@ -30,6 +30,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from gcs_alloc.errors import InputError
 
+_WGS84_A_M: Final = 6_378_137.0
+_WGS84_E2: Final = 6.694_379_990_14e-3
+
 __all__ = [
     "NED_TO_ENU",
     "NEU_TO_ENU",
@@ -222,6 +225,37 @@ class LocalFrame:
             v[0], v[1], v[2], self.lat_deg, self.lon_deg, self.alt_m, deg=True
         )
         return float(lat), float(lon), float(alt)
+
+    def to_geodetic_many(self, enu_m: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                          NDArray[np.float64]]:
+        """:meth:`to_geodetic` of each row of ``enu_m`` (shape (n, 3)): arrays of lat_deg,
+        lon_deg, alt_m."""
+        v = np.asarray(enu_m, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3 or not np.all(np.isfinite(v)):
+            raise InputError(f"enu_m must be a finite (n, 3) array, got shape {v.shape}")
+        lat, lon, alt = pymap3d.enu2geodetic(
+            v[:, 0], v[:, 1], v[:, 2], self.lat_deg, self.lon_deg, self.alt_m, deg=True
+        )
+        return (np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64),
+                np.asarray(alt, dtype=np.float64))
+
+    @staticmethod
+    def offsets_to_geodetic(lat_deg: ArrayLike, lon_deg: ArrayLike, d_east_m: ArrayLike,
+                            d_north_m: ArrayLike) -> tuple[NDArray[np.float64],
+                                                           NDArray[np.float64]]:
+        """(lat_deg, lon_deg) of points ``d_east_m``/``d_north_m`` away from (``lat_deg``,
+        ``lon_deg``), on the WGS84 ellipsoid's local radii of curvature: a first-order step, for
+        drawing small shapes (an ellipse around a vehicle) without a full conversion per point.
+        The error grows with the square of the distance: ~1.6 mm at 100 m, ~16 cm at 1 km.
+        Arguments broadcast (e.g. centres of shape (n, 1) with offsets of shape (n, p))."""
+        phi = np.radians(np.asarray(lat_deg, dtype=np.float64))
+        s2 = np.sin(phi) ** 2
+        a, e2 = _WGS84_A_M, _WGS84_E2
+        meridian = a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5
+        normal = a / np.sqrt(1.0 - e2 * s2)
+        lat = np.asarray(lat_deg) + np.degrees(np.asarray(d_north_m) / meridian)
+        lon = np.asarray(lon_deg) + np.degrees(np.asarray(d_east_m) / (normal * np.cos(phi)))
+        return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
 
     def point_to_frame_rotation(self, lat_deg: float, lon_deg: float) -> NDArray[np.float64]:
         """Rotation R with x_frame_enu = R @ x_enu_at_point, for the tangent plane at the point."""

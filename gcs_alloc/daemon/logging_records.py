@@ -16,6 +16,7 @@ from gcs_alloc.mcaplog.messages import (
     ItemDifferenceRecord,
     UploadItemRecord,
     UploadResultRecord,
+    VehicleStatusRecord,
 )
 
 
@@ -78,3 +79,25 @@ def tasks_geojson(geo_tasks: Mapping[str, Any], done: Mapping[str, float]) -> di
                  "properties": {"name": t.name, "id": tid, "done": tid in done}}
                 for tid, t in geo_tasks.items()]
     return topics.geojson_message({"type": "FeatureCollection", "features": features})
+
+
+def vehicle_status_message(*, sysid: int, compid: int, now_s: float, fix_age_s: float,
+                           mode: str | None, mode_class: str | None, armed: bool | None,
+                           held: tuple[str, ...], task: str | None, mission: str | None,
+                           battery: Any, gps: Any, fix_type: int | None, cov_source: str,
+                           horizontal_sigma_m: float) -> dict[str, Any]:
+    """The ``gcs_alloc.VehicleStatus`` message (``battery``: the codec's ``SysStatus`` or None;
+    ``gps``: its ``GpsRaw`` or None)."""
+    fix_name = None
+    if gps is not None:
+        fix_name = getattr(gps.fix_type, "name", None) or str(int(gps.fix_type))
+    return VehicleStatusRecord(
+        sysid=sysid, compid=compid, monotonic_s=now_s, fix_age_s=fix_age_s, mode=mode,
+        mode_class=mode_class, armed=armed, held=held, task=task, mission=mission,
+        battery_remaining_pct=None if battery is None else battery.battery_remaining_pct,
+        battery_voltage_v=None if battery is None else battery.battery_voltage_v,
+        battery_current_a=None if battery is None else battery.battery_current_a,
+        gps_fix_type=fix_type, gps_fix=fix_name,
+        satellites_visible=None if gps is None else gps.satellites_visible,
+        cov_source=cov_source, horizontal_sigma_m=horizontal_sigma_m,
+    ).to_json()

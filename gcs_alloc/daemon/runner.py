@@ -49,7 +49,7 @@ from gcs_alloc.links.driver import (
 )
 from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link
 from gcs_alloc.links.statustext import statustext_messages
-from gcs_alloc.mcaplog import topics
+from gcs_alloc.mcaplog import foxglove, topics
 from gcs_alloc.mcaplog.rotating import RotatingLogWriter
 from gcs_alloc.mcaplog.writer import default_run_name
 from gcs_alloc.supervisor import actions as act
@@ -126,6 +126,12 @@ class Daemon:
         self.told: list[str] = []
         self._statustext_id = 0
         self._log_error_said_s = -math.inf
+        #: Decisions whose plans are still to be drawn (``_write_plans``).
+        self._plans: list[act.LogPlan] = []
+        self._plans_scheduled = False
+        #: Vehicles whose position was logged in this ``_apply``: their transforms and lines.
+        self._moved: dict[int, tuple[tuple[float, float, float],
+                                     tuple[float, float, float] | None]] = {}
 
     # --- what tests and the CLI read ----------------------------------------------------------
 
@@ -227,6 +233,7 @@ class Daemon:
             await link.close()
         now = self._clock()
         self._write_status(now, force=True)
+        self._write_plans()
         if self._writer is not None:
             self._write_event("stop", f"stopped after {self.stats.decisions} decisions", now)
             writer, self._writer = self._writer, None  # a job still unwinding logs nothing more
@@ -305,6 +312,8 @@ class Daemon:
                 self._statustext(action.text, action.severity)
             elif isinstance(action, act.LogLocation):
                 self._log_location(action)
+            elif isinstance(action, act.LogPlan):
+                self._plans.append(action)
             elif isinstance(action, act.CancelJob):
                 task = self._jobs.pop(action.job, None)
                 if task is not None:
@@ -314,6 +323,9 @@ class Daemon:
                     self._stop.set()
             else:
                 self._spawn(action)
+        self._write_scene_moves()
+        if self._plans:
+            self._schedule_plans()
         deadline = self.supervisor.next_deadline()
         if deadline is not None and deadline <= self._clock():
             self._wake.set()
@@ -386,11 +398,17 @@ class Daemon:
     def _write_record(self, topic: topics.Topic, message: Mapping[str, Any], *,
                       flush: bool = False) -> None:
         now = self._clock()
-        if topic.name == topics.DAEMON_EVENTS.name:
-            log.info("%s: %s", message.get("kind"), message.get("message"))
         if self._writer is None:
+            if topic.name == topics.DAEMON_EVENTS.name:
+                log.info("%s: %s", message.get("kind"), message.get("message"))
             return
         ns = int(self._wall() * 1e9)
+        if topic.name == topics.DAEMON_EVENTS.name:
+            kind, text = str(message.get("kind")), str(message.get("message"))
+            log.info("%s: %s", kind, text)
+            # The same event for Foxglove's Log panel.
+            self._write_record(topics.LOG, foxglove.log_message(timestamp_ns=ns, kind=kind,
+                                                                message=text))
         try:
             if topic.name not in self._registered:
                 self._writer.register(topic)
@@ -407,10 +425,51 @@ class Daemon:
 
     def _log_location(self, fix: act.LogLocation) -> None:
         msg = topics.location_fix_message(
-            timestamp_ns=int(self._wall() * 1e9), frame_id=f"vehicle_{fix.sysid}",
+            timestamp_ns=int(self._wall() * 1e9), frame_id=foxglove.vehicle_frame_id(fix.sysid),
             lat_deg=fix.lat_deg, lon_deg=fix.lon_deg, alt_m=fix.alt_msl_m,
-            cov_enu_m2=fix.cov_enu_m2)
+            cov_enu_m2=fix.cov_enu_m2,
+            cov_type=foxglove.covariance_type(fix.cov_source, fix.cov_enu_m2))
         self._write_record(topics.vehicle_location_topic(fix.sysid, fix.compid), msg)
+        if fix.position_enu_m is not None:
+            self._moved[fix.sysid] = (fix.position_enu_m, fix.task_enu_m)
+
+    def _schedule_plans(self) -> None:
+        """Draw the decisions' plans once the loop has let their jobs start (the pictures cost
+        ~10 ms at 20 vehicles; the first MISSION_COUNT should not wait for them); at once when
+        no loop runs."""
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            self._write_plans()
+            return
+        if not self._plans_scheduled:
+            self._plans_scheduled = True
+            loop.call_soon(self._write_plans)
+
+    def _write_plans(self) -> None:
+        """``/plan`` (the Map panel) and ``/scene`` (the 3D panel) of each decision logged."""
+        self._plans_scheduled = False
+        plans, self._plans = self._plans, []
+        for plan in plans:
+            self._write_record(topics.PLAN_GEOJSON, foxglove.plan_geojson(
+                plan.frame, plan.vehicles, plan.tasks, decision_id=plan.decision_id))
+            self._write_record(topics.SCENE, foxglove.scene_update(
+                timestamp_ns=int(self._wall() * 1e9), vehicles=plan.vehicles, tasks=plan.tasks))
+
+    def _write_scene_moves(self) -> None:
+        """The vehicles whose positions were logged since the last call, in two messages: one
+        ``/tf`` with their transforms, one ``/scene`` that redraws their assignment lines."""
+        if not self._moved:
+            return
+        moved, self._moved = self._moved, {}
+        ns = int(self._wall() * 1e9)
+        self._write_record(topics.TRANSFORMS, foxglove.frame_transforms(
+            timestamp_ns=ns, positions_enu_m={s: p for s, (p, _) in moved.items()}))
+        lines = [foxglove.assignment_line_update(timestamp_ns=ns, sysid=s, from_enu_m=p,
+                                                 to_enu_m=t) for s, (p, t) in moved.items()]
+        self._write_record(topics.SCENE, {
+            "deletions": [d for m in lines for d in m["deletions"]],
+            "entities": [e for m in lines for e in m["entities"]]})
 
     def _log_write_failed(self, what: str, exc: GcsAllocError, now: float) -> None:
         """A write to the MCAP log failed (disk full, ...): counted, and said on stderr at most

@@ -11,8 +11,9 @@ written them. Class docstrings and ``Meta`` descriptions become the schema's des
 removing a required field means bumping ``topics.LOG_SCHEMA_VERSION``; adding an optional one
 does not (readers ignore fields they do not know).
 
-The Foxglove messages (``foxglove.LocationFix``, ``foxglove.GeoJSON``) are not here: their
-schemas are Foxglove's, fixed, in ``topics``.
+The Foxglove messages (``foxglove.LocationFix``, ``GeoJSON``, ``Log``, ``SceneUpdate``,
+``FrameTransforms``) are not here: their schemas are Foxglove's, vendored verbatim
+(``foxglove_schemas``), and ``foxglove`` builds them.
 
 What it must not do: import the allocation core or numpy (``records`` converts), or hold
 anything that is not JSON data.
@@ -43,6 +44,7 @@ __all__ = [
     "UploadItemRecord",
     "UploadResultRecord",
     "VehicleEntry",
+    "VehicleStatusRecord",
 ]
 
 Vec23 = Annotated[tuple[float, ...], Meta(min_items=2, max_items=3)]
@@ -329,3 +331,36 @@ class DaemonEventRecord(JsonRecord):
     message: str
     monotonic_s: float | None = None
     details: Annotated[Mapping[str, Any] | None, OMIT_NONE] = None
+
+
+# --- /vehicle/<sysid>/<compid>/state -------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleStatusRecord(JsonRecord):
+    """One vehicle's decoded state besides its position, logged with each of its positions: who
+    flies it, its battery and fix, where its covariance comes from, and what the daemon makes of
+    it. ``null``: the vehicle has not said (no HEARTBEAT, SYS_STATUS or GPS_RAW_INT yet, or a
+    field it leaves unknown)."""
+
+    SCHEMA_NAME: ClassVar[str] = "gcs_alloc.VehicleStatus"
+
+    sysid: int
+    compid: int
+    monotonic_s: Annotated[float, Meta("The daemon's clock when this was logged")]
+    fix_age_s: Annotated[float, Meta("How old the position fix behind it is, s")]
+    mode: Annotated[str | None, Meta("Flight mode name (e.g. AUTO, POSCTL)")] = None
+    mode_class: Annotated[str | None, Meta("automatic, manual or unknown")] = None
+    armed: bool | None = None
+    held: Annotated[tuple[str, ...], Meta("Why it is held out of the allocation, if it is")] = ()
+    task: Annotated[str | None, Meta("The task the plan gives it")] = None
+    mission: Annotated[str | None, Meta("Its mission job: phase and last result")] = None
+    battery_remaining_pct: int | None = None
+    battery_voltage_v: float | None = None
+    battery_current_a: float | None = None
+    gps_fix_type: Annotated[int | None, Meta("GPS_RAW_INT.fix_type (GPS_FIX_TYPE)")] = None
+    gps_fix: Annotated[str | None, Meta("Its name (e.g. TYPE_3D_FIX, TYPE_RTK_FIXED)")] = None
+    satellites_visible: int | None = None
+    cov_source: Annotated[str, Meta("Where its position covariance comes from")]
+    horizontal_sigma_m: Annotated[
+        float, Meta("Square root of the largest eigenvalue of the horizontal covariance, m")]

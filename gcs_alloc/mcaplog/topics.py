@@ -1,16 +1,26 @@
 """Topic names of the gcs-alloc MCAP log and the JSON Schema of each.
 
 What this is for: one table that the writer, the reader, replay and the tests agree on. Every
-channel is JSON-encoded (``message_encoding="json"``) with a ``jsonschema`` schema. Two topics use
-Foxglove's well-known schemas so that the log opens on Foxglove's map:
+channel is JSON-encoded (``message_encoding="json"``) with a ``jsonschema`` schema. These use Foxglove's
+well-known schemas (verbatim from foxglove-sdk, :mod:`gcs_alloc.mcaplog.foxglove_schemas`), so
+that the log opens on Foxglove's Map, 3D and Log panels (:mod:`gcs_alloc.mcaplog.foxglove`
+builds them):
 
 * ``/vehicle/<sysid>/<compid>/location`` - ``foxglove.LocationFix``: latitude/longitude (deg),
   altitude (m), ``position_covariance`` float64[9] ENU m^2 row-major, ``position_covariance_type``
-  0..3 (UNKNOWN, APPROXIMATED, DIAGONAL_KNOWN, KNOWN), ``timestamp`` {sec, nsec}, ``frame_id``.
-* ``/tasks`` - ``foxglove.GeoJSON``: one ``geojson`` string (tasks and assignment lines).
+  0..3 (UNKNOWN, APPROXIMATED, DIAGONAL_KNOWN, KNOWN) by covariance source, ``timestamp``
+  {sec, nsec}, ``frame_id`` ``vehicle_<sysid>``.
+* ``/tasks`` - ``foxglove.GeoJSON``: one ``geojson`` string (the task points).
+* ``/plan`` - ``foxglove.GeoJSON``: each decision's plan (assignment lines, 1σ/2σ ellipses of
+  every vehicle's horizontal covariance and of uncertain tasks).
+* ``/log`` - ``foxglove.Log``: every daemon event (beside ``/daemon/events``), its level by kind.
+* ``/scene`` - ``foxglove.SceneUpdate`` in the local ENU frame ``local_enu``: tasks, vehicles
+  and their covariance ellipsoids, assignment lines.
+* ``/tf`` - ``foxglove.FrameTransforms``: ``local_enu`` → ``vehicle_<sysid>``.
 
 and our own ``gcs_alloc.*`` topics: raw telemetry as it arrived, the allocation input, the
-decision, each upload's result, and daemon events. Each carries one record type of
+decision, each upload's result, daemon events, and each vehicle's decoded state
+(``/vehicle/<sysid>/<compid>/state``: mode, armed, battery, fix, covariance source). Each carries one record type of
 :mod:`gcs_alloc.mcaplog.messages` and registers the JSON Schema generated from it
 (:mod:`gcs_alloc.mcaplog.schema`). Their required fields are the contract replay relies on;
 extra fields are allowed (``additionalProperties`` is left open) so the daemon can add detail
@@ -35,12 +45,14 @@ from enum import IntEnum
 from typing import Any, Final
 
 from gcs_alloc.errors import InputError
+from gcs_alloc.mcaplog import foxglove_schemas
 from gcs_alloc.mcaplog.messages import (
     AllocationInputRecord,
     DaemonEventRecord,
     DecisionRecord,
     RawTelemetryRecord,
     UploadResultRecord,
+    VehicleStatusRecord,
 )
 from gcs_alloc.mcaplog.schema import JsonRecord
 
@@ -48,14 +60,18 @@ __all__ = [
     "ALLOCATION_INPUT",
     "DAEMON_EVENTS",
     "DECISION",
+    "LOG",
     "LOG_METADATA_NAME",
     "LOG_SCHEMA_VERSION",
     "MESSAGE_ENCODING",
+    "PLAN_GEOJSON",
     "RAW_TELEMETRY",
+    "SCENE",
     "SCHEMA_ENCODING",
     "SETUP_SIGNING_MSGID",
     "STATIC_TOPICS",
     "TASKS_GEOJSON",
+    "TRANSFORMS",
     "UPLOAD_RESULT",
     "PositionCovarianceType",
     "Topic",
@@ -67,6 +83,7 @@ __all__ = [
     "raw_telemetry_record",
     "topic_for",
     "vehicle_location_topic",
+    "vehicle_state_topic",
 ]
 
 LOG_SCHEMA_VERSION: Final = 1
@@ -119,72 +136,12 @@ class PositionCovarianceType(IntEnum):
 
 # --- schemas -------------------------------------------------------------------------------------
 
-_TIME: Final = {
-    "type": "object",
-    "title": "time",
-    "properties": {
-        "sec": {"type": "integer", "minimum": 0},
-        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
-    },
-    "required": ["sec", "nsec"],
-}
-
-# Field names and constraints as foxglove's schemas/jsonschema/LocationFix.json defines them.
-LOCATION_FIX_SCHEMA: Final[Mapping[str, Any]] = {
-    "title": "foxglove.LocationFix",
-    "description": "A navigation satellite fix for any Global Navigation Satellite System",
-    "type": "object",
-    "properties": {
-        "timestamp": {**_TIME, "description": "Timestamp of the message"},
-        "frame_id": {
-            "type": "string",
-            "description": "Frame for the sensor. Latitude and longitude readings are at the "
-            "origin of the frame.",
-        },
-        "latitude": {"type": "number", "description": "Latitude in degrees"},
-        "longitude": {"type": "number", "description": "Longitude in degrees"},
-        "altitude": {"type": "number", "description": "Altitude in meters"},
-        "position_covariance": {
-            "type": "array",
-            "items": {"type": "number"},
-            "minItems": 9,
-            "maxItems": 9,
-            "description": "Position covariance (m^2) defined relative to a tangential plane "
-            "through the reported position. The components are East, North, and Up (ENU), in "
-            "row-major order.",
-        },
-        "position_covariance_type": {
-            "title": "foxglove.PositionCovarianceType",
-            "description": "If `position_covariance` is available, `position_covariance_type` "
-            "must be set to indicate the type of covariance.",
-            "oneOf": [
-                {"title": "UNKNOWN", "const": 0},
-                {"title": "APPROXIMATED", "const": 1},
-                {"title": "DIAGONAL_KNOWN", "const": 2},
-                {"title": "KNOWN", "const": 3},
-            ],
-        },
-    },
-    "required": [
-        "timestamp",
-        "frame_id",
-        "latitude",
-        "longitude",
-        "altitude",
-        "position_covariance",
-        "position_covariance_type",
-    ],
-}
-
-GEOJSON_SCHEMA: Final[Mapping[str, Any]] = {
-    "title": "foxglove.GeoJSON",
-    "description": "GeoJSON data for annotating maps",
-    "type": "object",
-    "properties": {
-        "geojson": {"type": "string", "description": "GeoJSON data encoded as a UTF-8 string"}
-    },
-    "required": ["geojson"],
-}
+# Foxglove's schemas, verbatim from foxglove-sdk (gcs_alloc/mcaplog/foxglove_schemas).
+LOCATION_FIX_SCHEMA: Final[Mapping[str, Any]] = foxglove_schemas.load("LocationFix")
+GEOJSON_SCHEMA: Final[Mapping[str, Any]] = foxglove_schemas.load("GeoJSON")
+LOG_SCHEMA: Final[Mapping[str, Any]] = foxglove_schemas.load("Log")
+SCENE_UPDATE_SCHEMA: Final[Mapping[str, Any]] = foxglove_schemas.load("SceneUpdate")
+FRAME_TRANSFORMS_SCHEMA: Final[Mapping[str, Any]] = foxglove_schemas.load("FrameTransforms")
 
 # Our own schemas: generated from the record types (gcs_alloc.mcaplog.messages), never by hand.
 RAW_TELEMETRY_SCHEMA: Final[Mapping[str, Any]] = RawTelemetryRecord.json_schema()
@@ -192,6 +149,7 @@ ALLOCATION_INPUT_SCHEMA: Final[Mapping[str, Any]] = AllocationInputRecord.json_s
 DECISION_SCHEMA: Final[Mapping[str, Any]] = DecisionRecord.json_schema()
 UPLOAD_RESULT_SCHEMA: Final[Mapping[str, Any]] = UploadResultRecord.json_schema()
 DAEMON_EVENT_SCHEMA: Final[Mapping[str, Any]] = DaemonEventRecord.json_schema()
+VEHICLE_STATUS_SCHEMA: Final[Mapping[str, Any]] = VehicleStatusRecord.json_schema()
 
 TASKS_GEOJSON: Final = Topic(name="/tasks", schema_name="foxglove.GeoJSON", schema=GEOJSON_SCHEMA)
 RAW_TELEMETRY: Final = Topic.of_record("/telemetry/raw", RawTelemetryRecord)
@@ -199,6 +157,11 @@ ALLOCATION_INPUT: Final = Topic.of_record("/alloc/input", AllocationInputRecord)
 DECISION: Final = Topic.of_record("/alloc/decision", DecisionRecord)
 UPLOAD_RESULT: Final = Topic.of_record("/mission/upload", UploadResultRecord)
 DAEMON_EVENTS: Final = Topic.of_record("/daemon/events", DaemonEventRecord)
+PLAN_GEOJSON: Final = Topic(name="/plan", schema_name="foxglove.GeoJSON", schema=GEOJSON_SCHEMA)
+LOG: Final = Topic(name="/log", schema_name="foxglove.Log", schema=LOG_SCHEMA)
+SCENE: Final = Topic(name="/scene", schema_name="foxglove.SceneUpdate", schema=SCENE_UPDATE_SCHEMA)
+TRANSFORMS: Final = Topic(name="/tf", schema_name="foxglove.FrameTransforms",
+                          schema=FRAME_TRANSFORMS_SCHEMA)
 
 STATIC_TOPICS: Final = (
     TASKS_GEOJSON,
@@ -207,10 +170,14 @@ STATIC_TOPICS: Final = (
     DECISION,
     UPLOAD_RESULT,
     DAEMON_EVENTS,
+    PLAN_GEOJSON,
+    LOG,
+    SCENE,
+    TRANSFORMS,
 )
 """Every topic with a fixed name (per-vehicle location topics come from :func:`topic_for`)."""
 
-_VEHICLE_TOPIC_RE: Final = re.compile(r"^/vehicle/(\d{1,3})/(\d{1,3})/location$")
+_VEHICLE_TOPIC_RE: Final = re.compile(r"^/vehicle/(\d{1,3})/(\d{1,3})/(location|state)$")
 
 
 def _check_id(name: str, value: int) -> int:
@@ -230,10 +197,28 @@ def vehicle_location_topic(sysid: int, compid: int) -> Topic:
     )
 
 
+def vehicle_state_topic(sysid: int, compid: int) -> Topic:
+    """The ``gcs_alloc.VehicleStatus`` topic of one vehicle: ``/vehicle/<sysid>/<compid>/state``."""
+    s = _check_id("sysid", sysid)
+    c = _check_id("compid", compid)
+    return Topic(name=f"/vehicle/{s}/{c}/state", schema_name="gcs_alloc.VehicleStatus",
+                 schema=VEHICLE_STATUS_SCHEMA, record=VehicleStatusRecord)
+
+
+def _parse_vehicle_topic(name: str) -> tuple[int, int, str] | None:
+    m = _VEHICLE_TOPIC_RE.match(name)
+    if m is None:
+        return None
+    sysid, compid = int(m.group(1)), int(m.group(2))
+    if sysid > 255 or compid > 255:
+        return None
+    return sysid, compid, m.group(3)
+
+
 def parse_vehicle_location_topic(name: str) -> tuple[int, int] | None:
     """(sysid, compid) of a vehicle location topic name, ``None`` for any other topic."""
     m = _VEHICLE_TOPIC_RE.match(name)
-    if m is None:
+    if m is None or m.group(3) != "location":
         return None
     sysid, compid = int(m.group(1)), int(m.group(2))
     if sysid > 255 or compid > 255:
@@ -246,8 +231,12 @@ def topic_for(name: str) -> Topic | None:
     for t in STATIC_TOPICS:
         if t.name == name:
             return t
-    ids = parse_vehicle_location_topic(name)
-    return None if ids is None else vehicle_location_topic(*ids)
+    parsed = _parse_vehicle_topic(name)
+    if parsed is None:
+        return None
+    sysid, compid, kind = parsed
+    return (vehicle_location_topic(sysid, compid) if kind == "location"
+            else vehicle_state_topic(sysid, compid))
 
 
 # --- message builders ----------------------------------------------------------------------------

@@ -14,6 +14,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.mcaplog.foxglove import PlanTask, PlanVehicle
 from gcs_alloc.mcaplog.topics import Topic
 from gcs_alloc.mission.client import RoundTripEstimate
 from gcs_alloc.mission.items import HomePolicy, MissionItem
@@ -27,6 +29,7 @@ __all__ = [
     "Exchange",
     "JobError",
     "LogLocation",
+    "LogPlan",
     "Machine",
     "Record",
     "Send",
@@ -77,7 +80,9 @@ class Record:
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LogLocation:
     """Log a vehicle's position (``foxglove.LocationFix`` on its own topic, stamped by the
-    shell with the wall time)."""
+    shell with the wall time; ``cov_source`` decides its covariance type) and, with
+    ``position_enu_m``, its transform in the local ENU frame and the line to its task
+    (``task_enu_m``; None: it has none) in the 3D scene."""
 
     sysid: int
     compid: int
@@ -85,6 +90,22 @@ class LogLocation:
     lon_deg: float
     alt_msl_m: float
     cov_enu_m2: Any
+    cov_source: str = "default"
+    position_enu_m: tuple[float, float, float] | None = None
+    task_enu_m: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LogPlan:
+    """Draw decision ``decision_id`` for Foxglove: the plan on the map (``foxglove.GeoJSON``, in
+    ``frame``'s lat/lon) and in 3D (``foxglove.SceneUpdate``, stamped by the shell with the wall
+    time). Pictures, not records: the shell may make them once the decision's jobs are on their
+    way."""
+
+    decision_id: int
+    frame: LocalFrame
+    vehicles: tuple[PlanVehicle, ...]
+    tasks: tuple[PlanTask, ...]
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,7 +173,8 @@ class Stop:
     reason: str
 
 
-Action = Send | Tell | Record | LogLocation | Upload | Clear | Download | Exchange | CancelJob | Stop
+Action = (Send | Tell | Record | LogLocation | LogPlan | Upload | Clear | Download | Exchange
+          | CancelJob | Stop)
 
 JobAction = Upload | Clear | Download | Exchange
 JOB_ACTIONS: Sequence[type] = (Upload, Clear, Download, Exchange)

@@ -58,7 +58,7 @@ from gcs_alloc.mavlink_vocab import (
     MavState,
     MavType,
 )
-from gcs_alloc.mcaplog import records, topics
+from gcs_alloc.mcaplog import foxglove, records, topics
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
     FailureReason,
@@ -247,6 +247,21 @@ def _autopilot_key(sysid: int) -> VehicleKey:
     return VehicleKey(sysid, MavComponent.AUTOPILOT1)
 
 
+def _triple(v: Any) -> tuple[float, float, float]:
+    """A 2- or 3-vector as an (east, north, up) tuple of floats (up 0 when absent)."""
+    a = np.asarray(v, dtype=float).reshape(-1)
+    return float(a[0]), float(a[1]), float(a[2]) if a.size > 2 else 0.0
+
+
+def _matrix3(m: Any) -> tuple[tuple[float, ...], ...]:
+    """A 2x2 or 3x3 covariance as a 3x3 tuple (a 2x2 gets an exact up axis)."""
+    a = np.asarray(m, dtype=float)
+    full = np.zeros((3, 3))
+    n = min(3, a.shape[0])
+    full[:n, :n] = a[:n, :n]
+    return tuple(tuple(float(x) for x in row) for row in full)
+
+
 def retryable(final: Any, verified_differs: bool) -> bool:
     """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
     OPERATION_CANCELLED (the vehicle's own item timeout: a lossy link), a read-back that
@@ -297,6 +312,9 @@ class FleetSupervisor:
         self.missions: dict[int, MissionJob] = {}
         self._requested_at: dict[int, float] = {}
         self._location_logged_at: dict[int, float] = {}
+        # For the log's pictures: each task's place in the frame, the plan as of this tick.
+        self._task_enu: dict[str, tuple[float, float, float]] = {}
+        self._plan_logged: Mapping[int, str] = {}
         self._registered: set[str] = set()
         self._last_heartbeat_s = -math.inf
         # Set to tick at once (the eligible set may have grown); a deadline to tick at.
@@ -580,6 +598,8 @@ class FleetSupervisor:
                 cov = None if not t.sigma_m else np.eye(3) * t.sigma_m**2
             out.append(TaskSpec(id=t.id, name=t.name, enu_m=np.asarray(enu, dtype=float),
                                 cov_enu_m2=cov))
+        self._task_enu = {t.id: (float(t.enu_m[0]), float(t.enu_m[1]), float(t.enu_m[2]))
+                          for t in out}
         return out
 
     # --- telemetry requests -------------------------------------------------------------------
@@ -643,6 +663,7 @@ class FleetSupervisor:
         self._kicked = False
         self._wake_at_s = None
         if self.frame is not None:
+            self._plan_logged = self.engine.plan
             self._update_holds(now)
             states = self._eligible(now)
             ids = [st.key.sysid for st in states]
@@ -1167,15 +1188,43 @@ class FleetSupervisor:
             record["details"] = dict(details)
         self._out.append(act.Record(topics.DAEMON_EVENTS, record))
 
-    def _log_location(self, key: VehicleKey, state: Any, now: float) -> None:
+    def _log_location(self, key: VehicleKey, state: VehicleState, now: float) -> None:
+        """The vehicle's position (and its place in the 3D scene) and its decoded state, at most
+        every ``OperatorPolicy.location_log_period_s``."""
         if now - self._location_logged_at.get(key.sysid, -math.inf) < \
                 self.settings.operator.location_log_period_s:
             return
         self._location_logged_at[key.sysid] = now
-        self._out.append(act.LogLocation(sysid=key.sysid, compid=key.compid,
-                                         lat_deg=state.lat_deg, lon_deg=state.lon_deg,
-                                         alt_msl_m=state.alt_msl_m,
-                                         cov_enu_m2=state.cov_local_enu_m2))
+        task = self._plan_logged.get(key.sysid)
+        enu = state.position_enu_m
+        self._out.append(act.LogLocation(
+            sysid=key.sysid, compid=key.compid, lat_deg=state.lat_deg, lon_deg=state.lon_deg,
+            alt_msl_m=state.alt_msl_m, cov_enu_m2=state.cov_local_enu_m2,
+            cov_source=state.cov_source.value,
+            position_enu_m=None if enu is None else (float(enu[0]), float(enu[1]), float(enu[2])),
+            task_enu_m=None if task is None else self._task_enu.get(task)))
+        self._out.append(act.Record(topics.vehicle_state_topic(key.sysid, key.compid),
+                                    self._vehicle_status(key, state, task, now)))
+
+    def _vehicle_status(self, key: VehicleKey, state: VehicleState, task: str | None,
+                        now: float) -> dict[str, Any]:
+        """The ``gcs_alloc.VehicleStatus`` record of ``key`` (its mode, battery, fix, ...)."""
+        sysid = key.sysid
+        mode = self.modes.get(sysid)
+        battery = self.registry.sys_status(key) or self.registry.sys_status(_autopilot_key(sysid))
+        gps = self.registry.gps_raw(key)
+        mission = self.missions.get(sysid)
+        h = state.cov_local_enu_m2[:2, :2]
+        fix_type = None if gps is None else int(gps.fix_type)
+        return logging_records.vehicle_status_message(
+            sysid=sysid, compid=key.compid, now_s=now, fix_age_s=max(0.0, now - state.time_s),
+            mode=None if mode is None else mode[0].name,
+            mode_class=None if mode is None else mode[0].mode_class.value,
+            armed=None if mode is None else mode[1],
+            held=tuple(sorted(r.value for r in self._holds.get(sysid, {}))), task=task,
+            mission=None if mission is None else f"{mission.phase.value}: {mission.last_result}",
+            battery=battery, gps=gps, fix_type=fix_type, cov_source=state.cov_source.value,
+            horizontal_sigma_m=math.sqrt(max(0.0, float(np.linalg.eigvalsh(h)[-1]))))
 
     def _log_decision(self, out: EngineDecision, vehicles: Sequence[VehicleInput], now: float,
                       previous_plan: Mapping[int, str]) -> None:
@@ -1198,6 +1247,26 @@ class FleetSupervisor:
         if self.frame is not None:
             self._out.append(act.Record(topics.TASKS_GEOJSON, logging_records.tasks_geojson(
                 self.geo_tasks, self.engine.done_tasks)))
+            self._log_plan(out, vehicles)
+
+    def _log_plan(self, out: EngineDecision, vehicles: Sequence[VehicleInput]) -> None:
+        """The decision as pictures: ``/plan`` for the Map panel, ``/scene`` for the 3D one."""
+        assert self.frame is not None
+        rows = {r.sysid: r for r in out.rows}
+        plan = out.plan
+        fleet = tuple(foxglove.PlanVehicle(
+            sysid=v.sysid, enu_m=_triple(v.mean_enu_m), cov_enu_m2=_matrix3(v.cov_enu_m2),
+            task_id=plan.get(v.sysid), cov_source=v.covariance_source,
+            expected_cost=None if v.sysid not in rows else rows[v.sysid].expected_cost,
+            confidence=None if v.sysid not in rows else rows[v.sysid].confidence)
+            for v in vehicles)
+        done = self.engine.done_tasks
+        tasks = tuple(foxglove.PlanTask(
+            id=t.id, name=t.name, enu_m=_triple(t.enu_m),
+            cov_enu_m2=None if t.cov_enu_m2 is None else _matrix3(t.cov_enu_m2),
+            done=t.id in done) for t in self.engine.tasks.values())
+        self._out.append(act.LogPlan(decision_id=self.decision_id, frame=self.frame,
+                                     vehicles=fleet, tasks=tasks))
 
     def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
                     attempt: int, t0: float, now: float, *, verified: bool = False,
