@@ -97,7 +97,7 @@ def _settings(vehicles: int, tasks: int, log_dir: Path, live: bool) -> DaemonSet
                            alt_rel_m=10.0, sigma_m=3.0))
     kw: dict[str, Any] = {}
     if live:
-        from gcs_alloc.daemon.settings import LiveSettings  # type: ignore[attr-defined]
+        from gcs_alloc.daemon.settings import LiveSettings
 
         kw["live"] = LiveSettings(enabled=True, port=_free_port())
     return DaemonSettings(

@@ -49,7 +49,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from gcs_alloc.alloc.allocators import ALLOCATORS
 from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
 from gcs_alloc.alloc.sigma import SigmaParams
-from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
+from gcs_alloc.daemon.settings import DaemonSettings, GeoTask, LiveSettings
 from gcs_alloc.errors import ConfigError, GcsAllocError, InputError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.endpoints import Endpoint, parse_connection_string
@@ -615,6 +615,9 @@ SCHEMA: Final[tuple[Table, ...]] = (
           keys=_keys(CommandConfig, "settings.streams.interval_command", opts=_COMMAND_DOCS)),
     Table(path="operator", doc="What the operator's side sees, and how often.",
           keys=_keys(OperatorPolicy, "settings.operator")),
+    Table(path="live", doc="The live view: Foxglove connects to ws://BIND:PORT and sees the "
+          "fleet, the plan and the daemon's events as the log gets them (docs/foxglove.md).",
+          keys=_keys(LiveSettings, "settings.live")),
     Table(path="signing", optional=True, doc="MAVLink 2 signing (off without this table): links "
           'default to "require", or to "accept-unsigned" with accept_unsigned. Replayed packets '
           "(timestamp not increasing per link id, system id and component id) are always "

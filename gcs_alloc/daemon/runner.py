@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs_alloc import __version__
 from gcs_alloc.daemon.settings import DaemonError, DaemonSettings, GeoTask
@@ -63,6 +63,9 @@ from gcs_alloc.supervisor.supervisor import (
 from gcs_alloc.telemetry.registry import VehicleRegistry
 
 __all__ = ["Daemon", "DaemonError", "DaemonSettings", "GeoTask", "Hold", "HoldReason"]
+
+if TYPE_CHECKING:
+    from gcs_alloc.daemon.live import LiveView
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +129,8 @@ class Daemon:
         self.told: list[str] = []
         self._statustext_id = 0
         self._log_error_said_s = -math.inf
+        #: The live view (``[live]``), when it runs.
+        self._live: LiveView | None = None
         #: Decisions whose plans are still to be drawn (``_write_plans``).
         self._plans: list[act.LogPlan] = []
         self._plans_scheduled = False
@@ -217,11 +222,31 @@ class Daemon:
             raise DaemonError(f"log directory {s.log_dir}: cannot create a log file ({exc})") from None
         self._writer.register_all(topics.STATIC_TOPICS)
         self._registered.update(t.name for t in topics.STATIC_TOPICS)
+        if s.live.enabled:
+            try:
+                self._start_live()
+            except DaemonError:
+                for link in opened:
+                    await link.close()
+                self._writer.finish(now_s=self._clock())
+                raise
         for index, link in enumerate(opened):
             link.add_callback(functools.partial(self._on_received, index))
             self._links.append(link)
         self.supervisor.started(s.links, self._clock())
         self._apply()
+
+    def _start_live(self) -> None:
+        from gcs_alloc.daemon.live import LiveView  # imports foxglove-sdk: only with [live]
+
+        live = LiveView(self.settings.live)
+        live.start()
+        self._live = live
+
+    def _stop_live(self) -> None:
+        live, self._live = self._live, None
+        if live is not None:
+            live.stop()
 
     async def _teardown(self) -> None:
         self.supervisor.stop_jobs()
@@ -239,6 +264,7 @@ class Daemon:
             writer, self._writer = self._writer, None  # a job still unwinding logs nothing more
             writer.finish(now_s=now)
             self._finished_log = writer.path
+        self._stop_live()
 
     def reload(self, tasks: Sequence[GeoTask]) -> list[str]:
         """New task set (SIGHUP): the engine replans on its next tick. Returns changed ids."""
@@ -413,7 +439,10 @@ class Daemon:
             if topic.name not in self._registered:
                 self._writer.register(topic)
                 self._registered.add(topic.name)
-            self._writer.write(topic, message, log_time_ns=ns, publish_time_ns=ns, now_s=now)
+            data = self._writer.write(topic, message, log_time_ns=ns, publish_time_ns=ns,
+                                      now_s=now)
+            if self._live is not None:
+                self._live.publish(topic, data, ns)
             if flush:
                 self._writer.flush(now)
         except GcsAllocError as exc:
@@ -489,6 +518,7 @@ class Daemon:
             **self.supervisor.status(),
             "links": {str(link.endpoint): _link_stats(link) for link in self._links},
             "requests": dict(self._answers),
+            "live": None if self._live is None else self._live.status(),
         }
 
     def _take_requests(self) -> None:

@@ -33,7 +33,8 @@ from gcs_alloc.supervisor.policy import (
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
-__all__ = ["DISCOVERY_MIN_SOURCE_SYSTEM", "DaemonError", "DaemonSettings", "GeoTask"]
+__all__ = ["DISCOVERY_MIN_SOURCE_SYSTEM", "DaemonError", "DaemonSettings", "GeoTask",
+           "LiveSettings"]
 
 #: MAV_COMP_ID_AUTOPILOT1: a vehicle's autopilot. The daemon never calls itself that.
 _AUTOPILOT_COMPONENT = 1
@@ -150,6 +151,34 @@ class GeoTask:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class LiveSettings:
+    """The live view: Foxglove connects to the daemon (``ws://BIND:PORT``) and sees what the log
+    gets, as it happens."""
+
+    enabled: bool = False
+    """Start foxglove-sdk's WebSocket server inside the daemon (off: nothing is imported)."""
+    bind: str = "127.0.0.1"
+    """The address it listens on (0.0.0.0: every interface; it has no authentication)."""
+    port: int = 8765
+    """The TCP port it listens on (0: any free one; the status file says which)."""
+    backlog_messages: int = 1024
+    """Messages queued per viewer; a viewer that falls further behind loses its oldest ones
+    (the daemon never waits for a viewer)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.port, bool) or not isinstance(self.port, int) or \
+                not 0 <= self.port <= 65535:
+            raise InputError(f"LiveSettings.port: expected an integer in [0, 65535], got "
+                             f"{self.port!r}")
+        if not isinstance(self.bind, str) or not self.bind.strip():
+            raise InputError(f"LiveSettings.bind: expected an address, got {self.bind!r}")
+        if isinstance(self.backlog_messages, bool) or not isinstance(self.backlog_messages, int) \
+                or self.backlog_messages < 1:
+            raise InputError("LiveSettings.backlog_messages: expected an integer >= 1, got "
+                             f"{self.backlog_messages!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class DaemonSettings:
     """Everything the daemon needs: the shell's own settings and each unit's.
 
@@ -200,6 +229,7 @@ class DaemonSettings:
     streams: StreamPolicy = field(default_factory=StreamPolicy)
     start: StartPolicy = field(default_factory=StartPolicy)
     operator: OperatorPolicy = field(default_factory=OperatorPolicy)
+    live: LiveSettings = field(default_factory=LiveSettings)
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
     """Cruise speed per system id for the travel-time cost, m/s (others: the engine's
     ``default_speed_m_s``)."""
