@@ -8,7 +8,8 @@ for replay, and would take a viewer's bandwidth for nothing it draws). The fixed
 advertised at once; per-vehicle ones as they appear.
 
 Backpressure, as foxglove-sdk 0.30.3 does it (read from its source, ``connected_client.rs`` and
-``send_lossy.rs``, and measured: ``benchmarks/live_backpressure.py``): ``Channel.log`` never
+``send_lossy.rs``, and measured in ``tests/integration/test_daemon_live.py`` with a viewer that
+never reads): ``Channel.log`` never
 blocks. Each viewer has its own bounded queue of ``message_backlog_size`` messages
 (``LiveSettings.backlog_messages``), drained by its own task into its socket; when the queue of a
 slow or dead viewer is full its oldest message is dropped to make room, and no other viewer and
