@@ -169,13 +169,18 @@ def test_a_foxglove_client_gets_every_channel_the_daemon_streams(tmp_path: Path)
                 per_vehicle = {t for t in heard if t.startswith("/vehicle/")}
                 return wanted <= heard and len(per_vehicle) >= 6 and \
                     set(viewer.advertised()) <= heard
-            t_last = time.monotonic()
+            t_last = reloaded = time.monotonic()
 
             def watch() -> bool:
-                nonlocal t_last
+                nonlocal t_last, reloaded
                 now = time.monotonic()
                 tick_gaps.append(now - t_last)
                 t_last = now
+                if T.LOG.name not in viewer.messages and now - reloaded > 1.0:
+                    # Events come in bursts (start, uploads) that a late viewer may miss: a
+                    # task reload (SIGHUP's work) makes one now.
+                    reloaded = now
+                    daemon.reload(tasks)
                 return every_channel_heard()
             ok = await running.until(watch, 40.0)
             assert ok, (f"heard {sorted(viewer.messages)}; advertised "
