@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs_alloc import __version__
 from gcs_alloc.daemon.settings import DaemonError, DaemonSettings, GeoTask
@@ -49,7 +49,7 @@ from gcs_alloc.links.driver import (
 )
 from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link
 from gcs_alloc.links.statustext import statustext_messages
-from gcs_alloc.mcaplog import topics
+from gcs_alloc.mcaplog import foxglove, topics
 from gcs_alloc.mcaplog.rotating import RotatingLogWriter
 from gcs_alloc.mcaplog.writer import default_run_name
 from gcs_alloc.supervisor import actions as act
@@ -63,6 +63,9 @@ from gcs_alloc.supervisor.supervisor import (
 from gcs_alloc.telemetry.registry import VehicleRegistry
 
 __all__ = ["Daemon", "DaemonError", "DaemonSettings", "GeoTask", "Hold", "HoldReason"]
+
+if TYPE_CHECKING:
+    from gcs_alloc.daemon.live import LiveView
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +129,14 @@ class Daemon:
         self.told: list[str] = []
         self._statustext_id = 0
         self._log_error_said_s = -math.inf
+        #: The live view (``[live]``), when it runs.
+        self._live: LiveView | None = None
+        #: Decisions whose plans are still to be drawn (``_write_plans``).
+        self._plans: list[act.LogPlan] = []
+        self._plans_scheduled = False
+        #: Vehicles whose position was logged in this ``_apply``: their transforms and lines.
+        self._moved: dict[int, tuple[tuple[float, float, float],
+                                     tuple[float, float, float] | None]] = {}
 
     # --- what tests and the CLI read ----------------------------------------------------------
 
@@ -211,11 +222,31 @@ class Daemon:
             raise DaemonError(f"log directory {s.log_dir}: cannot create a log file ({exc})") from None
         self._writer.register_all(topics.STATIC_TOPICS)
         self._registered.update(t.name for t in topics.STATIC_TOPICS)
+        if s.live.enabled:
+            try:
+                self._start_live()
+            except DaemonError:
+                for link in opened:
+                    await link.close()
+                self._writer.finish(now_s=self._clock())
+                raise
         for index, link in enumerate(opened):
             link.add_callback(functools.partial(self._on_received, index))
             self._links.append(link)
         self.supervisor.started(s.links, self._clock())
         self._apply()
+
+    def _start_live(self) -> None:
+        from gcs_alloc.daemon.live import LiveView  # imports foxglove-sdk: only with [live]
+
+        live = LiveView(self.settings.live)
+        live.start()
+        self._live = live
+
+    def _stop_live(self) -> None:
+        live, self._live = self._live, None
+        if live is not None:
+            live.stop()
 
     async def _teardown(self) -> None:
         self.supervisor.stop_jobs()
@@ -227,11 +258,13 @@ class Daemon:
             await link.close()
         now = self._clock()
         self._write_status(now, force=True)
+        self._write_plans()
         if self._writer is not None:
             self._write_event("stop", f"stopped after {self.stats.decisions} decisions", now)
             writer, self._writer = self._writer, None  # a job still unwinding logs nothing more
             writer.finish(now_s=now)
             self._finished_log = writer.path
+        self._stop_live()
 
     def reload(self, tasks: Sequence[GeoTask]) -> list[str]:
         """New task set (SIGHUP): the engine replans on its next tick. Returns changed ids."""
@@ -305,6 +338,8 @@ class Daemon:
                 self._statustext(action.text, action.severity)
             elif isinstance(action, act.LogLocation):
                 self._log_location(action)
+            elif isinstance(action, act.LogPlan):
+                self._plans.append(action)
             elif isinstance(action, act.CancelJob):
                 task = self._jobs.pop(action.job, None)
                 if task is not None:
@@ -314,6 +349,9 @@ class Daemon:
                     self._stop.set()
             else:
                 self._spawn(action)
+        self._write_scene_moves()
+        if self._plans:
+            self._schedule_plans()
         deadline = self.supervisor.next_deadline()
         if deadline is not None and deadline <= self._clock():
             self._wake.set()
@@ -386,16 +424,25 @@ class Daemon:
     def _write_record(self, topic: topics.Topic, message: Mapping[str, Any], *,
                       flush: bool = False) -> None:
         now = self._clock()
-        if topic.name == topics.DAEMON_EVENTS.name:
-            log.info("%s: %s", message.get("kind"), message.get("message"))
         if self._writer is None:
+            if topic.name == topics.DAEMON_EVENTS.name:
+                log.info("%s: %s", message.get("kind"), message.get("message"))
             return
         ns = int(self._wall() * 1e9)
+        if topic.name == topics.DAEMON_EVENTS.name:
+            kind, text = str(message.get("kind")), str(message.get("message"))
+            log.info("%s: %s", kind, text)
+            # The same event for Foxglove's Log panel.
+            self._write_record(topics.LOG, foxglove.log_message(timestamp_ns=ns, kind=kind,
+                                                                message=text))
         try:
             if topic.name not in self._registered:
                 self._writer.register(topic)
                 self._registered.add(topic.name)
-            self._writer.write(topic, message, log_time_ns=ns, publish_time_ns=ns, now_s=now)
+            data = self._writer.write(topic, message, log_time_ns=ns, publish_time_ns=ns,
+                                      now_s=now)
+            if self._live is not None:
+                self._live.publish(topic, data, ns)
             if flush:
                 self._writer.flush(now)
         except GcsAllocError as exc:
@@ -407,10 +454,51 @@ class Daemon:
 
     def _log_location(self, fix: act.LogLocation) -> None:
         msg = topics.location_fix_message(
-            timestamp_ns=int(self._wall() * 1e9), frame_id=f"vehicle_{fix.sysid}",
+            timestamp_ns=int(self._wall() * 1e9), frame_id=foxglove.vehicle_frame_id(fix.sysid),
             lat_deg=fix.lat_deg, lon_deg=fix.lon_deg, alt_m=fix.alt_msl_m,
-            cov_enu_m2=fix.cov_enu_m2)
+            cov_enu_m2=fix.cov_enu_m2,
+            cov_type=foxglove.covariance_type(fix.cov_source, fix.cov_enu_m2))
         self._write_record(topics.vehicle_location_topic(fix.sysid, fix.compid), msg)
+        if fix.position_enu_m is not None:
+            self._moved[fix.sysid] = (fix.position_enu_m, fix.task_enu_m)
+
+    def _schedule_plans(self) -> None:
+        """Draw the decisions' plans once the loop has let their jobs start (the pictures cost
+        ~10 ms at 20 vehicles; the first MISSION_COUNT should not wait for them); at once when
+        no loop runs."""
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            self._write_plans()
+            return
+        if not self._plans_scheduled:
+            self._plans_scheduled = True
+            loop.call_soon(self._write_plans)
+
+    def _write_plans(self) -> None:
+        """``/plan`` (the Map panel) and ``/scene`` (the 3D panel) of each decision logged."""
+        self._plans_scheduled = False
+        plans, self._plans = self._plans, []
+        for plan in plans:
+            self._write_record(topics.PLAN_GEOJSON, foxglove.plan_geojson(
+                plan.frame, plan.vehicles, plan.tasks, decision_id=plan.decision_id))
+            self._write_record(topics.SCENE, foxglove.scene_update(
+                timestamp_ns=int(self._wall() * 1e9), vehicles=plan.vehicles, tasks=plan.tasks))
+
+    def _write_scene_moves(self) -> None:
+        """The vehicles whose positions were logged since the last call, in two messages: one
+        ``/tf`` with their transforms, one ``/scene`` that redraws their assignment lines."""
+        if not self._moved:
+            return
+        moved, self._moved = self._moved, {}
+        ns = int(self._wall() * 1e9)
+        self._write_record(topics.TRANSFORMS, foxglove.frame_transforms(
+            timestamp_ns=ns, positions_enu_m={s: p for s, (p, _) in moved.items()}))
+        lines = [foxglove.assignment_line_update(timestamp_ns=ns, sysid=s, from_enu_m=p,
+                                                 to_enu_m=t) for s, (p, t) in moved.items()]
+        self._write_record(topics.SCENE, {
+            "deletions": [d for m in lines for d in m["deletions"]],
+            "entities": [e for m in lines for e in m["entities"]]})
 
     def _log_write_failed(self, what: str, exc: GcsAllocError, now: float) -> None:
         """A write to the MCAP log failed (disk full, ...): counted, and said on stderr at most
@@ -430,6 +518,7 @@ class Daemon:
             **self.supervisor.status(),
             "links": {str(link.endpoint): _link_stats(link) for link in self._links},
             "requests": dict(self._answers),
+            "live": None if self._live is None else self._live.status(),
         }
 
     def _take_requests(self) -> None:
