@@ -2,7 +2,7 @@
 
 What this is for: these types are the log's contract. The JSON Schema each channel registers is
 generated from them (:mod:`gcs_alloc.mcaplog.schema`), the daemon writes through them
-(``records``, ``topics``, ``gcs_alloc.daemon.logging_records`` build them and call
+(``records``, ``topics``, ``gcs_alloc.mcaplog.daemon_records`` build them and call
 :meth:`~gcs_alloc.mcaplog.schema.JsonRecord.to_json`), and replay reads into them
 (:meth:`~gcs_alloc.mcaplog.schema.JsonRecord.from_json` validates first and names the bad
 field). A field without a default is required; every field is written (``None`` as ``null``)

@@ -46,7 +46,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
 from gcs_alloc.alloc.problem import FloatArray
-from gcs_alloc.daemon import logging_records
+from gcs_alloc.mcaplog import daemon_records
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mavlink_vocab import (
@@ -1234,7 +1234,7 @@ class FleetSupervisor:
         mission = self.missions.get(sysid)
         h = state.cov_local_enu_m2[:2, :2]
         fix_type = None if gps is None else int(gps.fix_type)
-        return logging_records.vehicle_status_message(
+        return daemon_records.vehicle_status_message(
             sysid=sysid, compid=key.compid, now_s=now, fix_age_s=max(0.0, now - state.time_s),
             mode=None if mode is None else mode[0].name,
             mode_class=None if mode is None else mode[0].mode_class.value,
@@ -1263,7 +1263,7 @@ class FleetSupervisor:
                                     records.decision_record_from(self.decision_id, out),
                                     flush=True))
         if self.frame is not None:
-            self._out.append(act.Record(topics.TASKS_GEOJSON, logging_records.tasks_geojson(
+            self._out.append(act.Record(topics.TASKS_GEOJSON, daemon_records.tasks_geojson(
                 self.geo_tasks, self.engine.done_tasks)))
             self._log_plan(out, vehicles)
 
@@ -1289,7 +1289,7 @@ class FleetSupervisor:
     def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
                     attempt: int, t0: float, now: float, *, verified: bool = False,
                     detail: str = "", differences: Sequence[ItemDifference] = ()) -> None:
-        message = logging_records.upload_message(
+        message = daemon_records.upload_message(
             sysid=sysid, task_id=task_id, items=items, result=result, attempt=attempt,
             duration_s=now - t0, verified=verified, detail=detail, now_s=now,
             differences=[d.as_record() for d in differences])

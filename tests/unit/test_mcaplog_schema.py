@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.alloc import PolicyConfig, Problem, Task, Vehicle, solve
-from gcs_alloc.daemon import logging_records
+from gcs_alloc.mcaplog import daemon_records
 from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog import messages as M
 from gcs_alloc.mcaplog import records as R
@@ -232,7 +232,7 @@ def written_records() -> dict[str, JsonRecord]:
             changes={1: (None, "t1"), 2: (None, "t2")}, kept_incumbent=False,
             incumbent_cost=None, candidate_cost=decision.total_expected_cost,
             reason="first decision", rows=[{"sysid": 1, "task_id": "t1"}], table="vehicle task"),
-        T.UPLOAD_RESULT.name: logging_records.upload_record(
+        T.UPLOAD_RESULT.name: daemon_records.upload_record(
             sysid=2, task_id="t2", items=[MissionItem(seq=0), MissionItem(seq=1, x=473977420,
                                                                           y=85455940, z=20.0)],
             result=failed, attempt=1, duration_s=0.4, verified=False, detail="no space",

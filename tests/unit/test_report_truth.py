@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from report_scenario import write_operator_log
 from supervisor_shell import upload_refused, upload_succeeded, upload_timed_out
 
-from gcs_alloc.daemon.logging_records import upload_message
+from gcs_alloc.mcaplog.daemon_records import upload_message
 from gcs_alloc.mcaplog.reader import read_stream
 from gcs_alloc.mission.client import ClearSucceeded
 from gcs_alloc.mission.items import MissionItem
