@@ -46,7 +46,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
 from gcs_alloc.alloc.problem import FloatArray
-from gcs_alloc.mcaplog import daemon_records
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mavlink_vocab import (
@@ -58,7 +57,7 @@ from gcs_alloc.mavlink_vocab import (
     MavState,
     MavType,
 )
-from gcs_alloc.mcaplog import foxglove, records, topics
+from gcs_alloc.mcaplog import daemon_records, foxglove, records, topics
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
     FailureReason,

@@ -20,8 +20,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.alloc import PolicyConfig, Problem, Task, Vehicle, solve
-from gcs_alloc.mcaplog import daemon_records
 from gcs_alloc.errors import InputError
+from gcs_alloc.mcaplog import daemon_records
 from gcs_alloc.mcaplog import messages as M
 from gcs_alloc.mcaplog import records as R
 from gcs_alloc.mcaplog import topics as T
