@@ -197,6 +197,11 @@ class Daemon:
         self._wake.set()
 
     async def _start(self) -> None:
+        # The core's compiled kernels first (seconds on a fresh install), while nothing listens:
+        # not in the first decision, with the fleet's telemetry queueing behind it.
+        t0 = time.perf_counter()
+        self.engine.warm_up()
+        log.info("allocation core ready in %.2f s", time.perf_counter() - t0)
         # Links first, then the log: a port in use or a bad link leaves nothing behind.
         s = self.settings
         opened: list[MavlinkLink] = []

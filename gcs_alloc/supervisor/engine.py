@@ -450,6 +450,26 @@ class AllocationEngine:
             return "period"
         return None
 
+    def warm_up(self) -> None:
+        """Solve two made-up problems with this engine's policy and cost, touching no state.
+
+        The allocation core's compiled kernels (numba, cached on disk) are then loaded — or, on
+        a fresh install, compiled: ~3 s measured — before the daemon listens, instead of inside
+        its first decision, where they held up the whole loop. 224 vehicles × 224 tasks is
+        enough work for the threaded repair kernel (``fast.PARALLEL_MIN_WORK``), 3 × 3 for the
+        serial one.
+        """
+        rng = np.random.default_rng(0)
+        d = 2 if self._config.horizontal else 3
+        for size in (3, 224):
+            problem = Problem.build(
+                [Vehicle(id=f"v{i}", position_m=rng.uniform(-500.0, 500.0, d),
+                         covariance_m2=np.eye(d) * 25.0, speed_m_s=5.0) for i in range(size)],
+                [Task(id=f"t{j}", position_m=rng.uniform(-500.0, 500.0, d))
+                 for j in range(size)])
+            cost = make_cost(self._config.cost, problem, self._config.default_speed_m_s)
+            solve(problem, self._config.policy, cost=cost, config=self._config.policy_config)
+
     def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str) -> EngineDecision:
         """Replan for the eligible ``vehicles``; updates the plan and returns what happened."""
         cfg = self._config

@@ -126,3 +126,20 @@ def test_a_decision_summary_keeps_what_an_operator_reads_and_drops_the_matrices(
                                                                out.candidate_cost, out.table())
     # The whole point: a history of summaries does not grow with vehicles × tasks.
     assert len(pickle.dumps(s)) * 5 < len(pickle.dumps(out))
+
+
+@pytest.mark.parametrize("kw", [{}, {"policy": "paper"},
+                                {"cost": "travel_time", "default_speed_m_s": 5.0},
+                                {"horizontal": False}])
+def test_warm_up_loads_both_repair_kernels_and_leaves_the_engine_as_it_was(kw):
+    """The daemon warms the core before it listens (its first decision held the loop ~3 s on
+    a fresh install while numba compiled): both kernels are loaded, and nothing of the
+    engine's own changes — the same first decision follows."""
+    from gcs_alloc.alloc import fast
+
+    e = engine(**kw)
+    e.warm_up()
+    assert fast._repair_serial.signatures and fast._repair_parallel.signatures
+    assert e.plan == {} and e.replan_reason(0.0, [1, 2]) is not None
+    out = e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
+    assert out.plan == {1: "A", 2: "B"}
