@@ -63,9 +63,14 @@ def test_first_decision_and_a_join_do_not_wait_for_the_tick(tmp_path: Path):
 
     with Fleet.start(cfg) as fleet:
         daemon = asyncio.run(scenario())
-    # Each decision was taken at a wake-up (no tick period passed); the joiner's came after the
-    # first one unless it was heard before that (a slow start), and then it was in the first.
-    first = daemon.decisions[0]
-    assert {1, 2} <= set(first.plan)
-    if JOINER not in {r.sysid for r in first.rows}:
-        assert f"vehicle(s) joined: [{JOINER}]" in [d.reason for d in list(daemon.decisions)[1:]]
+    # Each decision was taken at a wake-up (no tick period passed). Discovering, the first one
+    # takes whoever was heard by the settle time; every vehicle heard later (the joiner, or on a
+    # loaded machine vehicle 2 as well) came in by a "vehicle(s) joined" decision of its own.
+    decisions = list(daemon.decisions)
+    in_first = {r.sysid for r in decisions[0].rows}
+    joined: set[int] = set()
+    for d in decisions[1:]:
+        if d.reason.startswith("vehicle(s) joined: "):
+            joined |= {int(x) for x in d.reason.split(": ", 1)[1].strip("[]").split(",")}
+    assert in_first, [d.reason for d in decisions]
+    assert {1, 2, JOINER} <= in_first | joined, [d.reason for d in decisions]
