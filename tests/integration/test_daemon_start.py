@@ -18,7 +18,7 @@ import pytest
 
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mission.start import StartConfig
-from gcs_alloc.supervisor.policy import StartPolicy, StartupPolicy
+from gcs_alloc.supervisor.policy import StartPolicy, StartupPolicy, StreamPolicy
 from gcs_alloc.telemetry.codec import RejectReason
 from sitl_mock import Flavour, Fleet, default_fleet
 from sitl_mock.config import BootProfile
@@ -27,7 +27,8 @@ from sitl_mock.constants import FlightMode
 pytestmark = pytest.mark.integration
 TASKS_ENU = [(-12.0, 20.0), (12.0, 20.0)]
 # The real ArduCopter timeline (fix 10 s, home 20 s, pre-arm 24 s, EKF on GPS 42 s), compressed;
-# the fix late enough for the daemon to ask for the streams twice while it waits (every 3 s).
+# the fix late enough for the daemon to ask for the streams again while it waits (the test asks
+# every second: the daemon warms its core before it listens, so it hears the fleet a little late).
 ARDUPILOT_BOOT = BootProfile(mission_storage_s=0.5, imu_ok_s=1.0, gps_fix_s=4.0, position_s=4.0,
                              home_s=4.5, prearm_ok_s=5.0, ekf_gps_s=8.0)
 # PX4's (GLOBAL_POSITION_INT ~35 s, pre-arm ~36 s, mission checked within 3 s of an upload) / 6.
@@ -51,7 +52,8 @@ def test_every_mission_is_started_with_the_autopilots_sequence(tmp_path: Path, f
     with Fleet.start(cfg) as fleet:
         daemon = Daemon(harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2}),
                                              start=StartPolicy(auto=True),
-                                             startup=StartupPolicy(max_wait_s=15.0)))
+                                             startup=StartupPolicy(max_wait_s=15.0),
+                                             streams=StreamPolicy(rerequest_s=1.0)))
 
         async def go() -> None:
             async with harness.Running(daemon) as run:
@@ -68,7 +70,7 @@ def test_every_mission_is_started_with_the_autopilots_sequence(tmp_path: Path, f
     assert len(started) == 2 and all(steps in e["message"] for e in started), started
     assert not harness.events(daemon.log_path, "start_failed")
     if flavour is Flavour.ARDUPILOT:
-        # Asked while no position came (every 3 s), but a refused interval only once.
+        # Asked again while no position came, but a refused interval only once.
         refused = [e["details"] for e in harness.events(daemon.log_path, "interval_refused")]
         pairs = [(d["sysid"], d["message"]) for d in refused]
         assert sorted(pairs) == sorted((s, m) for s in (1, 2) for m in (
