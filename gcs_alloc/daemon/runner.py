@@ -357,8 +357,7 @@ class Daemon:
         self._write_scene_moves()
         if self._plans:
             self._schedule_plans()
-        deadline = self.supervisor.next_deadline()
-        if deadline is not None and deadline <= self._clock():
+        if self.supervisor.wants_tick:
             self._wake.set()
 
     def _send(self, message: Any, sysid: int | None) -> None:
@@ -390,6 +389,7 @@ class Daemon:
             self.supervisor.job_done(job.job, result, self._clock())
         self._note_decision()
         self._apply()
+        self._wake.set()  # a job's end may bring a deadline (a retry) nearer than the wait
 
     async def _work(self, link: MavlinkLink, job: act.JobAction) -> Any:
         cfg = self.settings.mission_protocol
