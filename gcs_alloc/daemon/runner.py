@@ -49,7 +49,7 @@ from gcs_alloc.links.driver import (
 )
 from gcs_alloc.links.mavlink_link import MavlinkLink, Received, open_link
 from gcs_alloc.links.statustext import statustext_messages
-from gcs_alloc.mcaplog import foxglove, topics
+from gcs_alloc.mcaplog import daemon_records, foxglove, topics
 from gcs_alloc.mcaplog.rotating import RotatingLogWriter
 from gcs_alloc.mcaplog.writer import default_run_name
 from gcs_alloc.supervisor import actions as act
@@ -68,9 +68,6 @@ if TYPE_CHECKING:
     from gcs_alloc.daemon.live import LiveView
 
 log = logging.getLogger(__name__)
-
-#: Kept for callers of the first release; the counters are the supervisor's.
-DaemonStats = SupervisorStats
 
 
 def _freeze_heap() -> None:
@@ -454,8 +451,8 @@ class Daemon:
             self._log_write_failed(f"{topic.name} record", exc, now)
 
     def _write_event(self, kind: str, message: str, now: float) -> None:
-        self._write_record(topics.DAEMON_EVENTS, {"kind": kind, "message": message,
-                                                  "monotonic_s": now})
+        self._write_record(topics.DAEMON_EVENTS, daemon_records.event_message(kind, message,
+                                                                           now_s=now))
 
     def _log_location(self, fix: act.LogLocation) -> None:
         msg = topics.location_fix_message(

@@ -1206,10 +1206,8 @@ class FleetSupervisor:
 
     def _event(self, kind: str, message: str, now: float,
                details: Mapping[str, Any] | None = None) -> None:
-        record: dict[str, Any] = {"kind": kind, "message": message, "monotonic_s": now}
-        if details:
-            record["details"] = dict(details)
-        self._out.append(act.Record(topics.DAEMON_EVENTS, record))
+        self._out.append(act.Record(topics.DAEMON_EVENTS, daemon_records.event_message(
+            kind, message, now_s=now, details=details)))
 
     def _log_location(self, key: VehicleKey, state: VehicleState, now: float) -> None:
         """The vehicle's position (and its place in the 3D scene) and its decoded state, at most
