@@ -354,7 +354,8 @@ class Daemon:
         self._write_scene_moves()
         if self._plans:
             self._schedule_plans()
-        if self.supervisor.wants_tick:
+        deadline = self.supervisor.next_deadline()
+        if deadline is not None and deadline <= self._clock():
             self._wake.set()
 
     def _send(self, message: Any, sysid: int | None) -> None:
@@ -386,7 +387,6 @@ class Daemon:
             self.supervisor.job_done(job.job, result, self._clock())
         self._note_decision()
         self._apply()
-        self._wake.set()  # a job's end may bring a deadline (a retry) nearer than the wait
 
     async def _work(self, link: MavlinkLink, job: act.JobAction) -> Any:
         cfg = self.settings.mission_protocol

@@ -356,12 +356,6 @@ class FleetSupervisor:
         out, self._out = self._out, []
         return out
 
-    @property
-    def wants_tick(self) -> bool:
-        """A tick is wanted at once (the eligible set may have grown): checked by the shell after
-        every message, so it costs a flag, not a scan of the fleet's deadlines."""
-        return self._kicked
-
     def next_deadline(self) -> float | None:
         """When the next :meth:`tick` is needed at the latest beyond the shell's period (-inf:
         at once), or None."""
