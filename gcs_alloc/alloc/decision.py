@@ -1,8 +1,11 @@
-"""The Decision: what a policy chose, and how sure the sigma points are of it.
+"""The Decision: what a policy chose, and how likely it is to be what perfect knowledge would do.
 
 A Decision is the one record every consumer reads (the CLI's JSON line, the MCAP log, replay), so
-it carries the whole story: the assignment, Γ0, Γs and Σs, per-vehicle expected cost and its
-standard deviation, the sigma-point weight behind each pair, and the parameters that produced it.
+it carries the whole story: the assignment, Γ0, per-vehicle expected cost and its standard
+deviation, the calibrated probabilities of :mod:`gcs_alloc.alloc.confidence` (the chance that the
+clairvoyant optimum agrees with each pair and with the whole plan, and that a vehicle's cost runs
+over its threshold), the paper's Γs and Σs where the framework was run, and the parameters that
+produced it.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from gcs_alloc.alloc.allocators import IntArray
+from gcs_alloc.alloc.confidence import PlanConfidence
 from gcs_alloc.alloc.problem import FloatArray
 
 
@@ -21,16 +25,21 @@ class VehicleOutcome:
     """One vehicle's share of a decision.
 
     ``expected_cost`` and ``cost_std`` are those of the chosen pair (None without a task).
-    ``confidence`` is the share of sigma-point weight Γs[i, j] that gives the vehicle this task,
-    clipped to [0, 1]; ``weight_share`` is the unclipped Γs[i, j] (outside [0, 1] when a sigma
-    weight is negative).
+    ``p_pair_optimal`` is the probability that the clairvoyant optimum (the best assignment had
+    the true positions been known) gives the vehicle this same task, or none where it has none;
+    ``p_cost_over`` the probability that its true cost exceeds ``cost_threshold`` (None without a
+    task); both None when the estimate is off. ``weight_share`` is the paper's Γs[i, j], the share
+    of sigma-point weight that gives the vehicle this task (not a probability; None unless the
+    framework was run).
     """
 
     vehicle_id: str
     task_id: str | None
     expected_cost: float | None
     cost_std: float | None
-    confidence: float | None
+    p_pair_optimal: float | None
+    p_cost_over: float | None
+    cost_threshold: float | None
     weight_share: float | None
 
 
@@ -53,10 +62,16 @@ class Decision:
     task_ids: tuple[str, ...]
     task_of_vehicle: IntArray
     gamma0: FloatArray
-    gamma_s: FloatArray
-    sigma_s: FloatArray
+    gamma_s: FloatArray | None
+    sigma_s: FloatArray | None
     expected_cost: FloatArray
     cost_std: FloatArray
+    confidence: PlanConfidence | None = None
+
+    @property
+    def p_plan_optimal(self) -> float | None:
+        """P(the clairvoyant optimum is this whole plan); None when the estimate is off."""
+        return None if self.confidence is None else self.confidence.p_plan_optimal
 
     @property
     def assignment(self) -> dict[str, str | None]:
@@ -68,20 +83,26 @@ class Decision:
     @property
     def vehicles(self) -> tuple[VehicleOutcome, ...]:
         out = []
+        conf = self.confidence
+        p_pairs = None if conf is None else conf.pair_probability(self.task_of_vehicle)
         for i, vid in enumerate(self.vehicle_ids):
             j = int(self.task_of_vehicle[i])
+            p_pair = None if p_pairs is None else float(p_pairs[i])
             if j < 0:
                 out.append(VehicleOutcome(vehicle_id=vid, task_id=None, expected_cost=None,
-                                          cost_std=None, confidence=None, weight_share=None))
+                                          cost_std=None, p_pair_optimal=p_pair, p_cost_over=None,
+                                          cost_threshold=None, weight_share=None))
                 continue
-            share = float(self.gamma_s[i, j])
             out.append(VehicleOutcome(
                 vehicle_id=vid,
                 task_id=self.task_ids[j],
                 expected_cost=float(self.expected_cost[i, j]),
                 cost_std=float(self.cost_std[i, j]),
-                confidence=min(1.0, max(0.0, share)),
-                weight_share=share,
+                p_pair_optimal=p_pair,
+                p_cost_over=None if conf is None else float(conf.cost_over[i, j]),
+                cost_threshold=None if conf is None else
+                float((1.0 + conf.cost_margin) * self.expected_cost[i, j]),
+                weight_share=None if self.gamma_s is None else float(self.gamma_s[i, j]),
             ))
         return tuple(out)
 
@@ -90,19 +111,26 @@ class Decision:
         rows = np.flatnonzero(self.task_of_vehicle >= 0)
         return float(self.expected_cost[rows, self.task_of_vehicle[rows]].sum())
 
-    def to_json(self) -> dict[str, Any]:
-        """A JSON-ready dict (non-finite numbers become null); the CLI and the log print this."""
-        return {
+    def to_json(self, matrices: bool = True) -> dict[str, Any]:
+        """A JSON-ready dict (non-finite numbers become null); the CLI and the log print this.
+
+        ``matrices=False`` leaves out the (m, n) matrices (``gamma0``, ``gamma_s``, ``sigma_s``,
+        ``expected_cost``, ``cost_std``): what ``gcs-alloc solve`` prints unless asked.
+        """
+        out: dict[str, Any] = {
             "policy": self.policy,
             "assignment": self.assignment,
             "total_expected_cost": self.total_expected_cost,
+            "p_plan_optimal": self.p_plan_optimal,
             "vehicles": [
                 {
                     "id": o.vehicle_id,
                     "task": o.task_id,
                     "expected_cost": o.expected_cost,
                     "cost_std": o.cost_std,
-                    "confidence": o.confidence,
+                    "p_pair_optimal": o.p_pair_optimal,
+                    "p_cost_over": o.p_cost_over,
+                    "cost_threshold": o.cost_threshold,
                     "weight_share": o.weight_share,
                 }
                 for o in self.vehicles
@@ -110,9 +138,14 @@ class Decision:
             "params": self.params,
             "vehicle_ids": list(self.vehicle_ids),
             "task_ids": list(self.task_ids),
-            "gamma0": _json_matrix(self.gamma0),
-            "gamma_s": _json_matrix(self.gamma_s),
-            "sigma_s": _json_matrix(self.sigma_s),
-            "expected_cost": _json_matrix(self.expected_cost),
-            "cost_std": _json_matrix(self.cost_std),
         }
+        if matrices:
+            out["gamma0"] = _json_matrix(self.gamma0)
+            out["gamma_s"] = None if self.gamma_s is None else _json_matrix(self.gamma_s)
+            out["sigma_s"] = None if self.sigma_s is None else _json_matrix(self.sigma_s)
+            out["expected_cost"] = _json_matrix(self.expected_cost)
+            out["cost_std"] = _json_matrix(self.cost_std)
+            conf = self.confidence
+            out["p_pair_optimal"] = None if conf is None else _json_matrix(conf.pair_optimal)
+            out["p_cost_over"] = None if conf is None else _json_matrix(conf.cost_over)
+        return out

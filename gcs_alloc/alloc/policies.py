@@ -7,8 +7,9 @@
   minimum expected total cost (risk-neutral optimum) up to the sigma-point estimate.
 * ``monte-carlo``: f_TA on E[c_ij] from seeded samples; the slow reference.
 
-Whatever the policy, the decision also carries Γ0, the framework's Γs and Σs (they are the
-confidence figures) and the expected cost of every pair.
+Whatever the policy, the decision also carries Γ0, the expected cost of every pair and the
+calibrated confidence of the plan (:mod:`gcs_alloc.alloc.confidence`); the framework's Γs and Σs
+where it was run (the ``paper`` policy, or ``framework=True``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from gcs_alloc import __version__
 from gcs_alloc.alloc.allocators import ALLOCATORS, Allocator, assignment_matrix, hungarian
+from gcs_alloc.alloc.confidence import ConfidenceParams, plan_confidence
 from gcs_alloc.alloc.costs import CostModel, DistanceCost
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.expected import (
@@ -52,7 +54,10 @@ class PolicyConfig:
 
     ``sigma`` drives the framework (Γs, Σs, and the ``paper`` policy); ``pair_sigma`` the pairwise
     E[c] of ``expected``; ``samples`` and ``seed`` the ``monte-carlo`` policy; ``allocator`` is
-    f_TA by name ("hungarian" or "greedy").
+    f_TA by name ("hungarian" or "greedy"); ``confidence`` the calibrated probabilities of every
+    decision. ``framework``: run the paper's framework (Γs, Σs) whatever the policy; the ``paper``
+    policy always runs it (it decides from it), the others only when asked (it costs more than
+    the rest of a decision: 0.69 s at m = 1000).
     """
 
     sigma: SigmaParams = field(default_factory=lambda: FRAMEWORK_SIGMA)
@@ -60,6 +65,8 @@ class PolicyConfig:
     samples: int = 20_000
     seed: int = 0
     allocator: str = "hungarian"
+    confidence: ConfidenceParams = field(default_factory=ConfidenceParams)
+    framework: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -68,6 +75,8 @@ class PolicyConfig:
             "samples": self.samples,
             "seed": self.seed,
             "allocator": self.allocator,
+            "confidence": self.confidence.to_dict(),
+            "framework": self.framework,
         }
 
 
@@ -112,7 +121,9 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
 
     mean_cost = cost_at(cost_model, problem, problem.vehicle_mean_m, problem.task_mean_m)
     gamma0_idx = f_ta(mean_cost)
-    framework = propagate_allocation(problem, cost_model, cfg.sigma, f_ta)
+    framework = None
+    if cfg.framework or policy == "paper":
+        framework = propagate_allocation(problem, cost_model, cfg.sigma, f_ta)
 
     if policy == "monte-carlo":
         moments = expected_cost_monte_carlo(problem, cost_model, cfg.samples,
@@ -123,9 +134,11 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
     if policy == "mean":
         chosen = gamma0_idx
     elif policy == "paper":
+        assert framework is not None
         chosen = interpret(framework, problem.forbidden, hungarian)
     else:
         chosen = f_ta(moments.mean)
+    confidence = plan_confidence(problem, cost_model, chosen, moments.mean, cfg.confidence)
 
     params: dict[str, Any] = {"cost": cost_model.name, **cfg.to_dict(), "version": __version__}
     if allocator is not None:
@@ -137,8 +150,9 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
         task_ids=problem.task_ids,
         task_of_vehicle=chosen,
         gamma0=assignment_matrix(gamma0_idx, problem.n),
-        gamma_s=framework.gamma_s,
-        sigma_s=framework.sigma_s,
+        gamma_s=None if framework is None else framework.gamma_s,
+        sigma_s=None if framework is None else framework.sigma_s,
         expected_cost=moments.mean,
         cost_std=moments.std,
+        confidence=confidence,
     )

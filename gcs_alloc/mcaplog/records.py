@@ -478,12 +478,16 @@ def _row_dict(row: Any, where: str) -> dict[str, Any]:
 
 
 def _applied_confidence(decision: Decision, plan: Mapping[str, str | None]) -> float | None:
+    """The lowest P(optimal pair) among the free vehicles' pairs as applied."""
+    conf = decision.confidence
+    if conf is None:
+        return None
     ti = {tid: j for j, tid in enumerate(decision.task_ids)}
     values = []
     for i, vid in enumerate(decision.vehicle_ids):
         tid = plan.get(vid)
         if tid is not None and tid in ti:
-            values.append(min(1.0, max(0.0, float(decision.gamma_s[i, ti[tid]]))))
+            values.append(float(conf.pair_optimal[i, ti[tid]]))
     return min(values) if values else None
 
 

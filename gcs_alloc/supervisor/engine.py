@@ -106,7 +106,10 @@ class PlanRow:
     task_id: str | None
     expected_cost: float | None
     cost_std: float | None
-    confidence: float | None
+    #: P(the clairvoyant optimum gives this vehicle this task): calibrated, see alloc.confidence.
+    p_pair_optimal: float | None
+    #: P(its true cost exceeds (1 + cost_margin) × E[cost]).
+    p_cost_over: float | None
     covariance_source: str
     pinned: bool
 
@@ -149,15 +152,18 @@ class EngineDecision:
                        summarised=True)
 
     def table(self) -> str:
-        """The compact table an operator reads: vehicle → task, cost, confidence, source."""
-        lines = [f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'conf':>5}  source"]
+        """The compact table an operator reads: vehicle → task, cost, P(optimal pair), P(cost
+        over its threshold), source."""
+        lines = [f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'P(opt)':>6} "
+                 f"{'P(over)':>7}  source"]
         for r in self.rows:
             cost = "-" if r.expected_cost is None else f"{r.expected_cost:9.2f}"
             std = "-" if r.cost_std is None else f"{r.cost_std:7.2f}"
-            conf = "-" if r.confidence is None else f"{r.confidence:5.2f}"
+            conf = "-" if r.p_pair_optimal is None else f"{r.p_pair_optimal:6.2f}"
+            over = "-" if r.p_cost_over is None else f"{r.p_cost_over:7.2f}"
             pin = " (dwell)" if r.pinned else ""
-            lines.append(f"{r.sysid:>7}  {r.task_id or '-'!s:<12} {cost:>9} {std:>7} {conf:>5}  "
-                         f"{r.covariance_source}{pin}")
+            lines.append(f"{r.sysid:>7}  {r.task_id or '-'!s:<12} {cost:>9} {std:>7} {conf:>6} "
+                         f"{over:>7}  {r.covariance_source}{pin}")
         return "\n".join(lines)
 
 
@@ -528,20 +534,31 @@ class AllocationEngine:
 
     def _rows(self, vehicles: Sequence[VehicleInput], decision: Decision | None,
               pinned: Mapping[int, str]) -> tuple[PlanRow, ...]:
-        outcome: dict[str, VehicleOutcome] = {}
+        # The figures of the plan as applied (the incumbent's pairs when it was kept), read from
+        # the decision's matrices: a solved vehicle's row is its pair in the plan, whoever chose it.
+        vi: dict[str, int] = {}
+        tj: dict[str, int] = {}
         if decision is not None:
-            outcome = {o.vehicle_id: o for o in decision.vehicles}
+            vi = {vid: i for i, vid in enumerate(decision.vehicle_ids)}
+            tj = {tid: j for j, tid in enumerate(decision.task_ids)}
+        conf = None if decision is None else decision.confidence
         rows = []
         for v in sorted(vehicles, key=lambda x: x.sysid):
             tid = self._plan.get(v.sysid)
-            o = outcome.get(str(v.sysid))
-            if o is not None and o.task_id != tid:
-                o = None  # the solver's pair is not the plan's: no figures for this row
+            i = vi.get(str(v.sysid))
+            j = None if tid is None else tj.get(tid)
+            cost = std = p_pair = p_over = None
+            if decision is not None and i is not None and (tid is None or j is not None):
+                if j is not None:
+                    cost = float(decision.expected_cost[i, j])
+                    std = float(decision.cost_std[i, j])
+                if conf is not None:
+                    p_pair = (float(conf.pair_optimal[i, j]) if j is not None
+                              else max(0.0, 1.0 - float(conf.pair_optimal[i].sum())))
+                    p_over = None if j is None else float(conf.cost_over[i, j])
             rows.append(PlanRow(
-                sysid=v.sysid, task_id=tid,
-                expected_cost=None if o is None else o.expected_cost,
-                cost_std=None if o is None else o.cost_std,
-                confidence=None if o is None else o.confidence,
+                sysid=v.sysid, task_id=tid, expected_cost=cost, cost_std=std,
+                p_pair_optimal=p_pair, p_cost_over=p_over,
                 covariance_source=v.covariance_source,
                 pinned=v.sysid in pinned,
             ))

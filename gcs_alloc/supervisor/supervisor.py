@@ -1273,7 +1273,7 @@ class FleetSupervisor:
             sysid=v.sysid, enu_m=_triple(v.mean_enu_m), cov_enu_m2=_matrix3(v.cov_enu_m2),
             task_id=plan.get(v.sysid), cov_source=v.covariance_source,
             expected_cost=None if v.sysid not in rows else rows[v.sysid].expected_cost,
-            confidence=None if v.sysid not in rows else rows[v.sysid].confidence)
+            confidence=None if v.sysid not in rows else rows[v.sysid].p_pair_optimal)
             for v in vehicles)
         done = self.engine.done_tasks
         tasks = tuple(foxglove.PlanTask(

@@ -1,0 +1,257 @@
+"""Calibrated confidence: how likely it is that the plan is what perfect knowledge would choose.
+
+The events, for a plan σ (vehicle i → task σ(i), or none):
+
+* **pair** (per vehicle): if the true positions were known, the minimum-cost assignment of the
+  true costs (the *clairvoyant optimum*) would give vehicle i the same task σ(i) (or, where the
+  plan gives it none, none);
+* **cost over** (per assigned vehicle): vehicle i's true cost to reach σ(i) exceeds its threshold,
+  ``(1 + cost_margin) × E[c_iσ(i)]``;
+* **plan** (per decision): the clairvoyant optimum is σ, every pair of it.
+
+All three are estimated from the same ``samples`` seeded draws of every true position (vehicles
+and uncertain tasks, from the problem's own distributions, correlated vehicles included), with the
+clairvoyant optimum of each draw solved exactly. A Monte Carlo frequency is an unbiased estimate of
+its probability, so it is calibrated up to its sampling noise (standard error at most
+0.5/√samples: 0.031 at the default 256); ``benchmarks/calibration.py`` measures it against an
+independent 1,000-draw ground truth. Three to a few dozen sigma points (the paper's Γs) cannot
+estimate the probability of a combinatorial event, and measured ECE 0.25 (issue 13).
+
+The draws come from ``numpy.random.default_rng(seed)`` alone, so every decision of a run uses the
+same standard-normal draws transformed by its own covariances: the same problem and seed give the
+same figures bit for bit (replay re-derives them), and a figure moves between decisions because the
+fleet moved, not because of fresh noise.
+
+Each draw's optimum is one assignment problem. For the straight-line costs of
+:mod:`gcs_alloc.alloc.costs` (distance, travel time) a numba kernel solves them all from the
+optimum of the expected-cost problem: with its column potentials v kept, each row's potential is
+its own minimum reduced cost in the draw, every row whose planned column is still its minimum keeps
+it, and only the rows that lost theirs are re-routed by shortest augmenting paths (the Jonker-
+Volgenant step, as in :mod:`gcs_alloc.alloc.fast`). The draws' costs are computed inside the kernel
+from the positions, never stored as m × n matrices. Small problems (where loading the kernel would
+cost more than the solves) and other cost models solve each draw with :func:`hungarian`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs_alloc.alloc.allocators import IntArray, hungarian
+from gcs_alloc.alloc.costs import CostModel, DistanceCost, TravelTimeCost
+from gcs_alloc.alloc.expected import sample_positions
+from gcs_alloc.alloc.problem import FloatArray, Problem
+from gcs_alloc.errors import InputError
+
+#: Up to this many vehicles or tasks each draw is solved with :func:`hungarian`; above it, by the
+#: warm-started numba kernel. Loading numba and the kernel costs ~0.4 s once per process, the
+#: kernel saves ~10 µs per draw at this size (benchmarks/calibration.py --timing).
+KERNEL_MIN_SIZE = 24
+#: Draws per batch of dense cost matrices on the Hungarian path (memory: batch × m × n doubles).
+_BATCH_ENTRIES = 2_000_000
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ConfidenceParams:
+    """How the confidence figures are estimated.
+
+    ``samples`` draws of the true positions from ``seed``; a vehicle's cost is "over" when it
+    exceeds ``(1 + cost_margin)`` times its expected cost. ``samples = 0`` turns the estimate off
+    (every figure is then None).
+    """
+
+    samples: int = 256
+    seed: int = 0
+    cost_margin: float = 0.2
+
+    def __post_init__(self) -> None:
+        if isinstance(self.samples, bool) or self.samples < 0:
+            raise InputError("confidence.samples: must be an integer >= 0")
+        if not (np.isfinite(self.cost_margin) and self.cost_margin >= 0.0):
+            raise InputError("confidence.cost_margin: must be a number >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"samples": self.samples, "seed": self.seed, "cost_margin": self.cost_margin}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class PlanConfidence:
+    """The confidence figures of one decision, over (m,) vehicles and (n,) tasks in the problem's
+    order.
+
+    Attributes
+    ----------
+    pair_optimal : (m, n) P(the clairvoyant optimum gives vehicle i task j): the calibrated
+        counterpart of the paper's Γs. A row sums to P(the optimum gives vehicle i a task).
+    cost_over : (m, n) P(c_ij > (1 + cost_margin) E[c_ij]); NaN for a forbidden pair.
+    p_plan_optimal : P(the clairvoyant optimum is the decided plan, every pair of it).
+    draw_optima : (samples, m) each draw's optimum (-1: no task), for :meth:`plan_probability`
+        of another plan (the incumbent the daemon keeps); not logged, re-derived on replay.
+    """
+
+    pair_optimal: FloatArray
+    cost_over: FloatArray
+    p_plan_optimal: float
+    samples: int
+    seed: int
+    cost_margin: float
+    method: str
+    draw_optima: NDArray[np.intp] = field(repr=False)
+
+    def pair_probability(self, plan: IntArray) -> FloatArray:
+        """(m,) P(the optimum gives vehicle i ``plan[i]``; for -1, no task)."""
+        plan = np.asarray(plan, dtype=np.intp)
+        rows = np.flatnonzero(plan >= 0)
+        out = 1.0 - self.pair_optimal.sum(axis=1)
+        out[rows] = self.pair_optimal[rows, plan[rows]]
+        return np.clip(out, 0.0, 1.0)
+
+    def cost_over_probability(self, plan: IntArray) -> FloatArray:
+        """(m,) P(vehicle i's cost on ``plan[i]`` runs over its threshold); NaN for -1."""
+        plan = np.asarray(plan, dtype=np.intp)
+        rows = np.flatnonzero(plan >= 0)
+        out = np.full(plan.shape[0], np.nan)
+        out[rows] = self.cost_over[rows, plan[rows]]
+        return out
+
+    def plan_probability(self, plan: IntArray) -> float:
+        """P(the clairvoyant optimum is ``plan``), from the same draws."""
+        plan = np.asarray(plan, dtype=np.intp)
+        return float((self.draw_optima == plan[None, :]).all(axis=1).mean())
+
+
+def _square(cost: FloatArray, big: float) -> FloatArray:
+    """(m, n) costs as a square matrix: zero-cost padding, ``big`` for forbidden pairs."""
+    m, n = cost.shape
+    size = max(m, n)
+    sq = np.zeros((size, size))
+    sq[:m, :n] = np.where(np.isinf(cost), big, cost)
+    return sq
+
+
+def _euclidean_scale(cost_model: CostModel, m: int) -> FloatArray | None:
+    """Per-vehicle factor s_i with c_ij = s_i ‖x_i − t_j‖, when the model is one of ours."""
+    if type(cost_model) is DistanceCost:
+        return np.ones(m)
+    if type(cost_model) is TravelTimeCost:
+        speed = np.asarray(cost_model.speed_m_s, dtype=np.float64)
+        if speed.shape == (m,):
+            return 1.0 / speed
+    return None
+
+
+def _optima_hungarian(problem: Problem, cost_model: CostModel, veh: FloatArray, task: FloatArray,
+                      threshold: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
+    """Each draw's optimum by :func:`hungarian`, and how many draws run over each threshold."""
+    from gcs_alloc.alloc.framework import cost_at
+
+    count = veh.shape[0]
+    m, n = problem.m, problem.n
+    out = np.empty((count, m), dtype=np.intp)
+    over = np.zeros((m, n))
+    batch = max(1, _BATCH_ENTRIES // max(1, m * n))
+    for lo in range(0, count, batch):
+        hi = min(count, lo + batch)
+        costs = cost_at(cost_model, problem, veh[lo:hi], task[lo:hi])
+        if np.any(np.isnan(costs)):
+            raise InputError("cost model returned NaN at a sampled position")
+        for k in range(hi - lo):
+            out[lo + k] = hungarian(costs[k])
+        over += (costs > threshold[None]).sum(axis=0)
+    return out, over
+
+
+def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, veh: FloatArray,
+                   task: FloatArray, threshold: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
+    """Each draw's optimum by the warm-started kernel (see the module docstring)."""
+    import numba
+
+    from gcs_alloc.alloc import confidence_kernel as ck
+    from gcs_alloc.alloc.fast import lsap_with_duals
+
+    m, n = problem.m, problem.n
+    finite = expected[np.isfinite(expected)]
+    # Above any sum of real costs in any draw: forbidden pairs are taken only when unavoidable
+    # (then reported as no task), as hungarian() does with its dummy columns.
+    reach = float(np.abs(finite).max()) if finite.size else 1.0
+    spread = 10.0 * float(np.sqrt(max(np.trace(problem.vehicle_cov_m2, axis1=1, axis2=2).max(),
+                                      np.trace(problem.task_cov_m2, axis1=1, axis2=2).max())))
+    big = 4.0 * (max(m, n) + 1) * (reach + float(scale.max()) * spread + 1.0)
+    col4row, _u, v = lsap_with_duals(_square(expected, big))
+    draws = veh.shape[0]
+    lanes = max(1, min(draws, numba.get_num_threads()))
+    out = np.empty((draws, m), dtype=np.int64)
+    over = np.zeros((lanes, m, n), dtype=np.int64)
+    ck.sample_optima(np.ascontiguousarray(veh), np.ascontiguousarray(task),
+                     np.ascontiguousarray(scale), np.ascontiguousarray(problem.forbidden),
+                     big, np.ascontiguousarray(v), np.ascontiguousarray(col4row, dtype=np.int64),
+                     np.ascontiguousarray(np.where(np.isfinite(threshold), threshold, np.inf)),
+                     out, over, lanes)
+    return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64)
+
+
+def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
+                    expected_cost: FloatArray, params: ConfidenceParams | None = None,
+                    *, method: str = "auto") -> PlanConfidence | None:
+    """The confidence figures of a decision whose plan is ``plan`` (m,) (task index, -1 none).
+
+    ``expected_cost`` is the (m, n) E[c] of the decision (+inf forbidden): the thresholds of
+    "cost over" and the warm start of the kernel. ``method``: "hungarian" (one solve per draw),
+    "kernel" (straight-line costs only), or "auto". Returns None when ``params.samples`` is 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gcs_alloc.alloc.costs import DistanceCost
+    >>> from gcs_alloc.alloc.problem import Problem, Task, Vehicle
+    >>> p = Problem.build(
+    ...     [Vehicle(id="a", position_m=[0, 0], covariance_m2=np.eye(2)),
+    ...      Vehicle(id="b", position_m=[10, 0], covariance_m2=np.eye(2))],
+    ...     [Task(id="t1", position_m=[9, 1]), Task(id="t2", position_m=[1, 1])])
+    >>> c = plan_confidence(p, DistanceCost(), np.array([1, 0]), np.array([[9., 1.], [1., 9.]]))
+    >>> c.p_plan_optimal
+    1.0
+    """
+    cfg = params or ConfidenceParams()
+    if cfg.samples == 0:
+        return None
+    m, n = problem.m, problem.n
+    plan = np.asarray(plan, dtype=np.intp)
+    if plan.shape != (m,):
+        raise InputError(f"plan: expected shape ({m},), got {plan.shape}")
+    expected = np.asarray(expected_cost, dtype=np.float64)
+    if expected.shape != (m, n):
+        raise InputError(f"expected_cost: expected shape ({m}, {n}), got {expected.shape}")
+    if method not in ("auto", "hungarian", "kernel"):
+        raise InputError(f"method: expected 'auto', 'hungarian' or 'kernel', got {method!r}")
+    scale = _euclidean_scale(cost_model, m)
+    if method == "kernel" and scale is None:
+        raise InputError("method 'kernel' needs the distance or travel_time cost")
+    use_kernel = method == "kernel" or (
+        method == "auto" and scale is not None and max(m, n) > KERNEL_MIN_SIZE)
+    threshold = (1.0 + cfg.cost_margin) * expected
+    veh, task = sample_positions(problem, np.random.default_rng(cfg.seed), cfg.samples)
+    if use_kernel:
+        assert scale is not None
+        optima, over = _optima_kernel(problem, scale, expected, veh, task, threshold)
+    else:
+        optima, over = _optima_hungarian(problem, cost_model, veh, task, threshold)
+    counts = np.zeros(m * n)
+    rows = np.broadcast_to(np.arange(m), optima.shape)
+    got = optima >= 0
+    np.add.at(counts, rows[got] * n + optima[got], 1.0)
+    cost_over = over / cfg.samples
+    cost_over[problem.forbidden] = np.nan
+    return PlanConfidence(
+        pair_optimal=counts.reshape(m, n) / cfg.samples,
+        cost_over=cost_over,
+        p_plan_optimal=float((optima == plan[None, :]).all(axis=1).mean()),
+        samples=cfg.samples,
+        seed=cfg.seed,
+        cost_margin=cfg.cost_margin,
+        method="kernel" if use_kernel else "hungarian",
+        draw_optima=optima,
+    )
