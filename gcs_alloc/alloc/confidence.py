@@ -89,7 +89,8 @@ class PlanConfidence:
     cost_over : (m, n) P(c_ij > (1 + cost_margin) E[c_ij]); NaN for a forbidden pair.
     p_plan_optimal : P(the clairvoyant optimum is the decided plan, every pair of it).
     draw_optima : (samples, m) each draw's optimum (-1: no task), for :meth:`plan_probability`
-        of another plan (the incumbent the daemon keeps); not logged, re-derived on replay.
+        of another plan (the incumbent the daemon keeps); not logged (None when read back from a
+        log), re-derived on replay.
     """
 
     pair_optimal: FloatArray
@@ -99,7 +100,7 @@ class PlanConfidence:
     seed: int
     cost_margin: float
     method: str
-    draw_optima: NDArray[np.intp] = field(repr=False)
+    draw_optima: NDArray[np.intp] | None = field(default=None, repr=False)
 
     def pair_probability(self, plan: IntArray) -> FloatArray:
         """(m,) P(the optimum gives vehicle i ``plan[i]``; for -1, no task)."""
@@ -119,6 +120,8 @@ class PlanConfidence:
 
     def plan_probability(self, plan: IntArray) -> float:
         """P(the clairvoyant optimum is ``plan``), from the same draws."""
+        if self.draw_optima is None:
+            raise InputError("plan_probability: the draws are not kept in a logged decision")
         plan = np.asarray(plan, dtype=np.intp)
         return float((self.draw_optima == plan[None, :]).all(axis=1).mean())
 
