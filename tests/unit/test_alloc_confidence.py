@@ -1,0 +1,162 @@
+"""The calibrated confidence (alloc/confidence.py): the events it estimates and how.
+
+Probabilities are checked against closed forms where a problem has one (a vehicle between two
+tasks picks the nearer: Φ(μ/σ)); the kernel against one Hungarian solve per draw, draw by draw.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs_alloc.alloc import Problem, Task, Vehicle, solve
+from gcs_alloc.alloc.allocators import hungarian
+from gcs_alloc.alloc.confidence import ConfidenceParams, plan_confidence
+from gcs_alloc.alloc.costs import DistanceCost, TravelTimeCost
+from gcs_alloc.alloc.expected import expected_cost_sigma
+from gcs_alloc.alloc.policies import PolicyConfig
+from gcs_alloc.errors import InputError
+
+
+def _phi(x: float) -> float:
+    return 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
+
+
+def _random_problem(rng: np.random.Generator, m: int, n: int, d: int = 2, sigma: float = 6.0,
+                    uncertain: bool = False, forbid: float = 0.0) -> Problem:
+    vs = [Vehicle(id=f"v{i}", position_m=rng.uniform(0, 100, d),
+                  covariance_m2=np.diag(rng.uniform(0.1, 1.0, d)) * sigma**2,
+                  speed_m_s=float(rng.uniform(1, 3))) for i in range(m)]
+    ts = [Task(id=f"t{j}", position_m=rng.uniform(0, 100, d),
+               covariance_m2=np.eye(d) * sigma**2 if uncertain and j % 2 else None)
+          for j in range(n)]
+    fb = [(f"v{i}", f"t{j}") for i in range(m) for j in range(n) if rng.random() < forbid]
+    return Problem.build(vs, ts, forbidden=fb)
+
+
+CASES = [
+    dict(m=30, n=30), dict(m=26, n=40), dict(m=40, n=26), dict(m=30, n=30, d=3, uncertain=True),
+    dict(m=30, n=30, forbid=0.3), dict(m=6, n=9, forbid=0.5), dict(m=5, n=5, sigma=30.0),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(f"{k}{v}" for k, v in c.items()))
+@pytest.mark.parametrize("travel_time", [False, True], ids=["distance", "travel_time"])
+def test_the_kernel_finds_the_same_optimum_as_hungarian_in_every_draw(case, travel_time):
+    p = _random_problem(np.random.default_rng(7), **case)
+    cost = TravelTimeCost(np.array(p.speed_m_s)) if travel_time else DistanceCost()
+    moments = expected_cost_sigma(p, cost)
+    plan = hungarian(moments.mean)
+    cfg = ConfidenceParams(samples=48, seed=3)
+    a = plan_confidence(p, cost, plan, moments.mean, cfg, method="hungarian")
+    b = plan_confidence(p, cost, plan, moments.mean, cfg, method="kernel")
+    assert a is not None and b is not None
+    assert b.method == "kernel" and a.method == "hungarian"
+    np.testing.assert_array_equal(a.draw_optima, b.draw_optima)
+    np.testing.assert_array_equal(a.pair_optimal, b.pair_optimal)
+    np.testing.assert_array_equal(a.cost_over, b.cost_over)
+    assert a.p_plan_optimal == b.p_plan_optimal
+    # Not a trivially agreeing case: the draws disagree with the plan somewhere.
+    assert (a.draw_optima != plan[None, :]).any()
+
+
+def test_a_vehicle_between_two_tasks_takes_the_nearer_with_the_normal_probability():
+    # One vehicle at x = 1 with σ = 2 along x, tasks at x = -5 and +5: it takes the right one
+    # exactly when its true x > 0, so P = Φ(1/2) = 0.691.
+    p = Problem.build([Vehicle(id="a", position_m=[1.0, 0.0], covariance_m2=np.diag([4.0, 0.0]))],
+                      [Task(id="left", position_m=[-5.0, 0.0]), Task(id="right", position_m=[5.0, 0.0])])
+    d = solve(p, config=PolicyConfig(confidence=ConfidenceParams(samples=20_000, seed=1)))
+    assert d.assignment == {"a": "right"}
+    (o,) = d.vehicles
+    se = math.sqrt(0.69 * 0.31 / 20_000)
+    assert o.p_pair_optimal == pytest.approx(_phi(0.5), abs=4 * se)
+    assert d.p_plan_optimal == o.p_pair_optimal
+    assert d.confidence is not None
+    assert d.confidence.pair_optimal[0].sum() == pytest.approx(1.0)
+
+
+def test_two_vehicles_for_one_task_the_unplanned_one_has_the_probability_of_no_task():
+    # a at x = -3, b at x = +4 (σ = 2 each, along x); task at 0. The optimum gives the task to
+    # whoever is nearer; a is planned. b gets no task unless it is nearer.
+    p = Problem.build([Vehicle(id="a", position_m=[-3.0, 0.0], covariance_m2=np.diag([4.0, 0.0])),
+                       Vehicle(id="b", position_m=[4.0, 0.0], covariance_m2=np.diag([4.0, 0.0]))],
+                      [Task(id="t", position_m=[0.0, 0.0])])
+    d = solve(p, config=PolicyConfig(confidence=ConfidenceParams(samples=20_000, seed=2)))
+    a, b = d.vehicles
+    assert a.task_id == "t" and b.task_id is None
+    assert b.p_pair_optimal == pytest.approx(a.p_pair_optimal)
+    assert b.p_cost_over is None and b.cost_threshold is None
+    rng = np.random.default_rng(0)
+    xa = -3.0 + 2.0 * rng.standard_normal(400_000)
+    xb = 4.0 + 2.0 * rng.standard_normal(400_000)
+    truth = float((np.abs(xa) < np.abs(xb)).mean())
+    assert a.p_pair_optimal == pytest.approx(truth, abs=0.015)
+
+
+def test_the_cost_over_probability_is_that_of_the_true_distance():
+    # Vehicle 10 m from the task, σ = 2 along the line: cost ≈ |10 + 2z|; the threshold is
+    # 1.2 × E[cost], so P(over) ≈ P(z > 0.2 · E/2) for the sign that moves away.
+    p = Problem.build([Vehicle(id="a", position_m=[0.0, 0.0], covariance_m2=np.diag([4.0, 0.0]))],
+                      [Task(id="t", position_m=[10.0, 0.0])])
+    d = solve(p, config=PolicyConfig(confidence=ConfidenceParams(samples=20_000, seed=4)))
+    (o,) = d.vehicles
+    assert o.cost_threshold == pytest.approx(1.2 * o.expected_cost)
+    z = (o.cost_threshold - 10.0) / 2.0
+    assert o.p_cost_over == pytest.approx(1.0 - _phi(z), abs=0.01)
+    # A larger margin makes it rarer.
+    d2 = solve(p, config=PolicyConfig(
+        confidence=ConfidenceParams(samples=20_000, seed=4, cost_margin=0.5)))
+    assert d2.vehicles[0].p_cost_over < o.p_cost_over
+
+
+def test_the_same_seed_gives_the_same_bits_and_another_seed_other_draws():
+    p = _random_problem(np.random.default_rng(3), 8, 8, sigma=15.0)
+    one = solve(p, config=PolicyConfig(confidence=ConfidenceParams(seed=11)))
+    two = solve(p, config=PolicyConfig(confidence=ConfidenceParams(seed=11)))
+    other = solve(p, config=PolicyConfig(confidence=ConfidenceParams(seed=12)))
+    assert one.confidence is not None and two.confidence is not None
+    assert other.confidence is not None
+    assert one.confidence.pair_optimal.tobytes() == two.confidence.pair_optimal.tobytes()
+    assert one.confidence.cost_over.tobytes() == two.confidence.cost_over.tobytes()
+    assert not np.array_equal(one.confidence.pair_optimal, other.confidence.pair_optimal)
+    assert one.params["confidence"] == {"samples": 256, "seed": 11, "cost_margin": 0.2}
+
+
+def test_forbidden_pairs_are_never_optimal_and_a_vehicle_with_none_left_is_sure_of_no_task():
+    vs = [Vehicle(id=f"v{i}", position_m=[10.0 * i, 0.0], covariance_m2=np.eye(2) * 25.0)
+          for i in range(3)]
+    ts = [Task(id=f"t{j}", position_m=[10.0 * j, 5.0]) for j in range(3)]
+    p = Problem.build(vs, ts, forbidden=[("v0", "t0"), ("v0", "t1"), ("v0", "t2"), ("v1", "t1")])
+    d = solve(p)
+    assert d.confidence is not None
+    assert d.assignment["v0"] is None
+    assert d.vehicles[0].p_pair_optimal == 1.0
+    assert (d.confidence.pair_optimal[p.forbidden] == 0.0).all()
+    assert np.isnan(d.confidence.cost_over[p.forbidden]).all()
+
+
+def test_plan_probability_of_the_decided_plan_and_of_another():
+    p = _random_problem(np.random.default_rng(5), 4, 4, sigma=20.0)
+    d = solve(p)
+    c = d.confidence
+    assert c is not None
+    assert c.plan_probability(d.task_of_vehicle) == d.p_plan_optimal
+    # Every draw's optimum is some plan: the probabilities of the distinct ones sum to 1.
+    plans = {tuple(row) for row in c.draw_optima.tolist()}
+    assert sum(c.plan_probability(np.array(pl)) for pl in plans) == pytest.approx(1.0)
+
+
+def test_no_samples_turns_the_estimate_off_and_bad_parameters_are_named():
+    p = _random_problem(np.random.default_rng(5), 3, 3)
+    d = solve(p, config=PolicyConfig(confidence=ConfidenceParams(samples=0)))
+    assert d.confidence is None and d.p_plan_optimal is None
+    assert all(o.p_pair_optimal is None and o.p_cost_over is None for o in d.vehicles)
+    with pytest.raises(InputError, match="confidence.samples"):
+        ConfidenceParams(samples=-1)
+    with pytest.raises(InputError, match="confidence.cost_margin"):
+        ConfidenceParams(cost_margin=float("nan"))
+    moments = expected_cost_sigma(p, DistanceCost())
+    with pytest.raises(InputError, match="plan: expected shape"):
+        plan_confidence(p, DistanceCost(), np.array([0, 1]), moments.mean)
