@@ -86,7 +86,9 @@ class PlanConfidence:
     ----------
     pair_optimal : (m, n) P(the clairvoyant optimum gives vehicle i task j): the calibrated
         counterpart of the paper's Γs. A row sums to P(the optimum gives vehicle i a task).
-    cost_over : (m, n) P(c_ij > (1 + cost_margin) E[c_ij]); NaN for a forbidden pair.
+    cost_over : (m, n) P(c_ij > (1 + cost_margin) E[c_ij]); NaN for a forbidden pair, and on
+        the kernel path for a pair that is not among its row's candidates (far from optimal in
+        the expected-cost problem; never a pair of the plan).
     p_plan_optimal : P(the clairvoyant optimum is the decided plan, every pair of it).
     draw_optima : (samples, m) each draw's optimum (-1: no task), for :meth:`plan_probability`
         of another plan (the incumbent the daemon keeps); not logged (None when read back from a
@@ -108,7 +110,8 @@ class PlanConfidence:
         rows = np.flatnonzero(plan >= 0)
         out = 1.0 - self.pair_optimal.sum(axis=1)
         out[rows] = self.pair_optimal[rows, plan[rows]]
-        return np.clip(out, 0.0, 1.0)
+        clipped: FloatArray = np.clip(out, 0.0, 1.0)
+        return clipped
 
     def cost_over_probability(self, plan: IntArray) -> FloatArray:
         """(m,) P(vehicle i's cost on ``plan[i]`` runs over its threshold); NaN for -1."""
@@ -167,33 +170,82 @@ def _optima_hungarian(problem: Problem, cost_model: CostModel, veh: FloatArray, 
     return out, over
 
 
+#: Candidate columns per row on the kernel path: the k cheapest by reduced cost in the
+#: expected-cost problem. At m = 1000 (3-D, σ ≈ spacing/12) 16 left 134 of 256 draws to the
+#: dense kernel and 32 left 1 (2.9 s and 1.5 s on a loaded 2-core machine; all dense: 7.3 s).
+CANDIDATES = 32
+
+
 def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, veh: FloatArray,
-                   task: FloatArray, threshold: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
-    """Each draw's optimum by the warm-started kernel (see the module docstring)."""
+                   task: FloatArray, threshold: FloatArray, plan: IntArray | None = None,
+                   candidates: int | None = CANDIDATES) -> tuple[NDArray[np.intp], FloatArray, int]:
+    """Each draw's optimum by the warm-started kernel (see the module docstring); also returns
+    how many draws needed the dense kernel. ``candidates=None``: every draw dense."""
     import numba
 
     from gcs_alloc.alloc import confidence_kernel as ck
     from gcs_alloc.alloc.fast import lsap_with_duals
 
     m, n = problem.m, problem.n
+    size = max(m, n)
     finite = expected[np.isfinite(expected)]
     # Above any sum of real costs in any draw: forbidden pairs are taken only when unavoidable
     # (then reported as no task), as hungarian() does with its dummy columns.
     reach = float(np.abs(finite).max()) if finite.size else 1.0
     spread = 10.0 * float(np.sqrt(max(np.trace(problem.vehicle_cov_m2, axis1=1, axis2=2).max(),
                                       np.trace(problem.task_cov_m2, axis1=1, axis2=2).max())))
-    big = 4.0 * (max(m, n) + 1) * (reach + float(scale.max()) * spread + 1.0)
-    col4row, _u, v = lsap_with_duals(_square(expected, big))
+    big = 4.0 * (size + 1) * (reach + float(scale.max()) * spread + 1.0)
+    square = _square(expected, big)
+    col4row, u, v = lsap_with_duals(square)
+    col4row = np.ascontiguousarray(col4row, dtype=np.int64)
     draws = veh.shape[0]
     lanes = max(1, min(draws, numba.get_num_threads()))
     out = np.empty((draws, m), dtype=np.int64)
     over = np.zeros((lanes, m, n), dtype=np.int64)
-    ck.sample_optima(np.ascontiguousarray(veh), np.ascontiguousarray(task),
-                     np.ascontiguousarray(scale), np.ascontiguousarray(problem.forbidden),
-                     big, np.ascontiguousarray(v), np.ascontiguousarray(col4row, dtype=np.int64),
-                     np.ascontiguousarray(np.where(np.isfinite(threshold), threshold, np.inf)),
-                     out, over, lanes)
-    return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64)
+    thr = np.ascontiguousarray(np.where(np.isfinite(threshold), threshold, np.inf))
+    forb = np.ascontiguousarray(problem.forbidden)
+    veh = np.ascontiguousarray(veh)
+    task = np.ascontiguousarray(task)
+    scale = np.ascontiguousarray(scale)
+    v = np.ascontiguousarray(v)
+    if candidates is None or candidates >= size:
+        ck.sample_optima(veh, task, scale, forb, big, v, col4row, thr, out, over, lanes)
+        return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
+
+    k = int(candidates)
+    reduced = square - u[:, None] - v[None, :]
+    # The expected-cost optimum's column and the plan's are always candidates (the plan's pair
+    # gets its cost-over figure whatever the policy).
+    reduced[np.arange(size), col4row] = -np.inf
+    if plan is not None:
+        rows = np.flatnonzero(plan >= 0)
+        reduced[rows, plan[rows]] = -np.inf
+    k = max(k, 2)
+    cand = np.argpartition(reduced, k - 1, axis=1)[:, :k]
+    cand.sort(axis=1)
+    chosen = np.zeros((size, size), dtype=bool)
+    chosen[np.arange(size)[:, None], cand] = True
+    # c0: the costs at the mean positions; padding 0 and forbidden ``big`` never move.
+    real = np.zeros((size, size), dtype=bool)
+    real[:m, :n] = ~problem.forbidden
+    c0 = np.zeros((size, size))
+    diff = problem.vehicle_mean_m[:, None, :] - problem.task_mean_m[None, :, :]
+    c0[:m, :n] = scale[:, None] * np.sqrt((diff * diff).sum(axis=-1))
+    c0[:m, :n][problem.forbidden] = big
+    a0 = c0 - v[None, :]
+    r_move = np.where(real & ~chosen, a0, np.inf).min(axis=1)
+    r_fixed = np.where(~real & ~chosen, a0, np.inf).min(axis=1)
+    ptr = np.arange(0, size * k + 1, k, dtype=np.int64)
+    dense = np.zeros(draws, dtype=np.bool_)
+    ck.sparse_optima(veh, task, np.ascontiguousarray(problem.vehicle_mean_m),
+                     np.ascontiguousarray(problem.task_mean_m),
+                     np.ascontiguousarray(problem.task_uncertain), scale, forb, big, v, col4row,
+                     ptr, np.ascontiguousarray(cand.ravel(), dtype=np.int64), r_move, r_fixed,
+                     thr, out, over, dense, lanes)
+    counts = over.sum(axis=0).astype(np.float64)
+    # The cost-over events are counted on the candidate edges only: elsewhere "not estimated".
+    counts[~chosen[:m, :n]] = np.nan
+    return out.astype(np.intp, copy=False), counts, int(dense.sum())
 
 
 def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
@@ -239,7 +291,8 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     veh, task = sample_positions(problem, np.random.default_rng(cfg.seed), cfg.samples)
     if use_kernel:
         assert scale is not None
-        optima, over = _optima_kernel(problem, scale, expected, veh, task, threshold)
+        optima, over, _dense = _optima_kernel(problem, scale, expected, veh, task, threshold,
+                                              plan)
     else:
         optima, over = _optima_hungarian(problem, cost_model, veh, task, threshold)
     counts = np.zeros(m * n)

@@ -35,7 +35,7 @@ def _c(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np.ndarray, b
     for k in range(veh.shape[2]):
         t = veh[s, i, k] - task[s, j, k]
         acc += t * t
-    return scale[i] * np.sqrt(acc)
+    return float(scale[i] * np.sqrt(acc))
 
 
 @njit(cache=True)
@@ -71,8 +71,7 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
     nfree = 0
     vmax = -np.inf
     for j in range(size):
-        if v[j] > vmax:
-            vmax = v[j]
+        vmax = max(vmax, v[j])
     tol = 1e-12 * (1.0 + abs(vmax))
     for i in range(size):
         j0 = col0[i]
@@ -90,8 +89,7 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
         row = cost[i]
         for j in range(size):
             a = row[j] - v[j]
-            if a < lo:
-                lo = a
+            lo = min(lo, a)
         u[i] = lo
         if row[j0] - v[j0] <= lo:
             col4row[i] = j0
@@ -181,3 +179,266 @@ def sample_optima(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np
             steps += _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane],
                                cost)
     return steps
+
+
+# --- the sparse kernel: candidate edges only, certified against the rest ------------------------
+#
+# Most pairs are never optimal in any draw: their reduced cost in the expected-cost problem is far
+# above what a draw can move it. Each row keeps its k cheapest columns by that reduced cost (its
+# planned one among them); a draw computes the costs of those edges only, and routes its free rows
+# over them with a heap. The rest is certified, not computed: for straight-line costs
+# |c_sij − c0_ij| ≤ scale_i (e_si + F_s), with c0 the cost at the mean positions, e_si how far
+# vehicle i's draw is from its mean and F_s the farthest any uncertain task's draw is from its
+# mean. Column potentials only fall during augmentation (v ≤ v0), so every left-out edge's reduced
+# cost is at least R_i − scale_i (e_si + F_s) − u_i, with R_i = min over left-out real columns of
+# c0_ij − v0_j, precomputed once (padding and forbidden columns do not move: their bound is
+# exact). A row whose bound is not ≥ 0 has its left-out edges computed; if one of them is
+# negative after all, the draw is solved again by the dense kernel above. Every draw's result is
+# therefore optimal; only the work differs.
+
+
+@njit(cache=True, inline="always")
+def _heap_push(hk: np.ndarray, hv: np.ndarray, size: int, key: float,
+               val: int) -> int:  # pragma: no cover - jit
+    pos = size
+    hk[pos] = key
+    hv[pos] = val
+    while pos > 0:
+        parent = (pos - 1) >> 1
+        if hk[parent] <= hk[pos]:
+            break
+        hk[parent], hk[pos] = hk[pos], hk[parent]
+        hv[parent], hv[pos] = hv[pos], hv[parent]
+        pos = parent
+    return size + 1
+
+
+@njit(cache=True, inline="always")
+def _heap_pop(hk: np.ndarray, hv: np.ndarray, size: int) -> int:  # pragma: no cover - jit
+    """Remove the root (read hk[0], hv[0] before calling); returns the new size."""
+    size -= 1
+    hk[0] = hk[size]
+    hv[0] = hv[size]
+    pos = 0
+    while True:
+        left = 2 * pos + 1
+        if left >= size:
+            break
+        small = left
+        if left + 1 < size and hk[left + 1] < hk[left]:
+            small = left + 1
+        if hk[pos] <= hk[small]:
+            break
+        hk[small], hk[pos] = hk[pos], hk[small]
+        hv[small], hv[pos] = hv[pos], hv[small]
+        pos = small
+    return size
+
+
+@njit(cache=True)
+def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
+                 tmean: np.ndarray, t_unc: np.ndarray, scale: np.ndarray, forb: np.ndarray,
+                 big: float, v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray,
+                 cols: np.ndarray, r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray,
+                 out: np.ndarray, over: np.ndarray, cc: np.ndarray,
+                 mark: np.ndarray) -> int:  # pragma: no cover - jit
+    """One draw on the candidate edges. Returns 0, or 1 when the draw needs the dense kernel
+    (``over`` is then left untouched for this draw)."""
+    m = veh.shape[1]
+    n = task.shape[1]
+    dim = veh.shape[2]
+    size = v0.shape[0]
+    # How far this draw moved each vehicle, and the farthest uncertain task.
+    far = 0.0
+    for j in range(n):
+        if t_unc[j]:
+            acc = 0.0
+            for k in range(dim):
+                t = task[s, j, k] - tmean[j, k]
+                acc += t * t
+            far = max(far, np.sqrt(acc))
+    slack = np.empty(size)
+    for i in range(size):
+        if i >= m:
+            slack[i] = 0.0
+            continue
+        acc = 0.0
+        for k in range(dim):
+            t = veh[s, i, k] - vmean[i, k]
+            acc += t * t
+        slack[i] = scale[i] * (np.sqrt(acc) + far)
+
+    v = v0.copy()
+    u = np.empty(size)
+    col4row = np.full(size, -1, np.int64)
+    row4col = np.full(size, -1, np.int64)
+    free = np.empty(size, np.int64)
+    nfree = 0
+    for i in range(size):
+        lo = np.inf
+        for t in range(ptr[i], ptr[i + 1]):
+            j = cols[t]
+            c = _c(veh, task, scale, forb, big, s, i, j, m, n)
+            cc[t] = c
+            lo = min(lo, c - v[j])
+        floor = min(r_move[i] - slack[i], r_fixed[i])
+        if lo > floor:  # a left-out column may be lower: this row's minimum over all of them
+            for t in range(ptr[i], ptr[i + 1]):
+                mark[cols[t]] = True
+            for j in range(size):
+                if not mark[j]:
+                    a = _c(veh, task, scale, forb, big, s, i, j, m, n) - v[j]
+                    lo = min(lo, a)
+            for t in range(ptr[i], ptr[i + 1]):
+                mark[cols[t]] = False
+        u[i] = lo
+        j0 = col0[i]
+        tight = False
+        for t in range(ptr[i], ptr[i + 1]):
+            if cols[t] == j0:
+                tight = cc[t] - v[j0] <= lo
+                break
+        if tight:
+            col4row[i] = j0
+            row4col[j0] = i
+        else:
+            free[nfree] = i
+            nfree += 1
+
+    spc = np.full(size, np.inf)
+    path = np.full(size, -1, np.int64)
+    sr = np.zeros(size, np.bool_)
+    sc = np.zeros(size, np.bool_)
+    rows_seen = np.empty(size, np.int64)
+    cols_seen = np.empty(size, np.int64)
+    touched = np.empty(size, np.int64)
+    cap = cols.shape[0] + size
+    hk = np.empty(cap)
+    hv = np.empty(cap, np.int64)
+    for f in range(nfree):
+        cur = free[f]
+        min_val = 0.0
+        nrows = 0
+        ncols = 0
+        ntouch = 0
+        hsize = 0
+        sink = -1
+        i = cur
+        while sink == -1:
+            sr[i] = True
+            rows_seen[nrows] = i
+            nrows += 1
+            base = min_val - u[i]
+            for t in range(ptr[i], ptr[i + 1]):
+                j = cols[t]
+                if sc[j]:
+                    continue
+                r = base + cc[t] - v[j]
+                if r < spc[j]:
+                    if spc[j] == np.inf:
+                        touched[ntouch] = j
+                        ntouch += 1
+                    spc[j] = r
+                    path[j] = i
+                    hsize = _heap_push(hk, hv, hsize, r, j)
+            j = -1
+            while hsize > 0:
+                key = hk[0]
+                cand = hv[0]
+                hsize = _heap_pop(hk, hv, hsize)
+                if not sc[cand] and key == spc[cand]:
+                    j = cand
+                    break
+            if j == -1:  # no augmenting path over the candidate edges
+                for t in range(ntouch):
+                    spc[touched[t]] = np.inf
+                for t in range(nrows):
+                    sr[rows_seen[t]] = False
+                for t in range(ncols):
+                    sc[cols_seen[t]] = False
+                return 1
+            min_val = spc[j]
+            sc[j] = True
+            cols_seen[ncols] = j
+            ncols += 1
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+        u[cur] += min_val
+        for t in range(nrows):
+            r = rows_seen[t]
+            if r != cur:
+                u[r] += min_val - spc[col4row[r]]
+        for t in range(ncols):
+            j = cols_seen[t]
+            v[j] -= min_val - spc[j]
+        j = sink
+        while True:
+            r = path[j]
+            row4col[j] = r
+            nxt = col4row[r]
+            col4row[r] = j
+            j = nxt
+            if r == cur:
+                break
+        for t in range(ntouch):
+            spc[touched[t]] = np.inf
+        for t in range(nrows):
+            sr[rows_seen[t]] = False
+        for t in range(ncols):
+            sc[cols_seen[t]] = False
+
+    # Certificate: no left-out edge has a negative reduced cost.
+    for i in range(size):
+        floor = min(r_move[i] - slack[i], r_fixed[i]) - u[i]
+        if floor >= -1e-9 * (1.0 + abs(u[i])):
+            continue
+        for t in range(ptr[i], ptr[i + 1]):
+            mark[cols[t]] = True
+        bad = False
+        for j in range(size):
+            if not mark[j]:
+                red = _c(veh, task, scale, forb, big, s, i, j, m, n) - u[i] - v[j]
+                if red < -1e-9 * (1.0 + abs(u[i]) + abs(v[j])):
+                    bad = True
+                    break
+        for t in range(ptr[i], ptr[i + 1]):
+            mark[cols[t]] = False
+        if bad:
+            return 1
+
+    for i in range(m):
+        j = col4row[i]
+        out[s, i] = j if (j < n and not forb[i, j]) else -1
+        orow = over[i]
+        trow = thr[i]
+        for t in range(ptr[i], ptr[i + 1]):
+            jj = cols[t]
+            if jj < n and cc[t] > trow[jj]:
+                orow[jj] += 1
+    return 0
+
+
+@njit(cache=True, parallel=True)
+def sparse_optima(veh: np.ndarray, task: np.ndarray, vmean: np.ndarray, tmean: np.ndarray,
+                  t_unc: np.ndarray, scale: np.ndarray, forb: np.ndarray, big: float,
+                  v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray, cols: np.ndarray,
+                  r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray, out: np.ndarray,
+                  over: np.ndarray, dense: np.ndarray, lanes: int) -> None:  # pragma: no cover
+    """:func:`sample_optima` on candidate edges (see above). ``over`` counts only the candidate
+    edges' cost-over events (the caller counts the rest where it needs them); ``dense[s]`` is set
+    for each draw that the dense kernel had to solve."""
+    draws = veh.shape[0]
+    size = v0.shape[0]
+    for lane in prange(lanes):
+        cc = np.empty(cols.shape[0])
+        mark = np.zeros(size, np.bool_)
+        buf = np.empty((0, 0))
+        for s in range(lane, draws, lanes):
+            if _sparse_draw(s, veh, task, vmean, tmean, t_unc, scale, forb, big, v0, col0, ptr,
+                            cols, r_move, r_fixed, thr, out, over[lane], cc, mark):
+                dense[s] = True
+                if buf.shape[0] != size:
+                    buf = np.empty((size, size))
+                _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane], buf)

@@ -43,7 +43,6 @@ from gcs_alloc.alloc import (
     Problem,
     Task,
     Vehicle,
-    VehicleOutcome,
     make_cost,
     solve,
 )
@@ -154,8 +153,8 @@ class EngineDecision:
     def table(self) -> str:
         """The compact table an operator reads: vehicle → task, cost, P(optimal pair), P(cost
         over its threshold), source."""
-        lines = [f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'P(opt)':>6} "
-                 f"{'P(over)':>7}  source"]
+        lines = [(f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'P(opt)':>6} "
+                 f"{'P(over)':>7}  source")]
         for r in self.rows:
             cost = "-" if r.expected_cost is None else f"{r.expected_cost:9.2f}"
             std = "-" if r.cost_std is None else f"{r.cost_std:7.2f}"

@@ -15,7 +15,7 @@ from gcs_alloc.alloc import Problem, Task, Vehicle, solve
 from gcs_alloc.alloc.allocators import hungarian
 from gcs_alloc.alloc.confidence import ConfidenceParams, plan_confidence
 from gcs_alloc.alloc.costs import DistanceCost, TravelTimeCost
-from gcs_alloc.alloc.expected import expected_cost_sigma
+from gcs_alloc.alloc.expected import expected_cost_sigma, sample_positions
 from gcs_alloc.alloc.policies import PolicyConfig
 from gcs_alloc.errors import InputError
 
@@ -37,8 +37,8 @@ def _random_problem(rng: np.random.Generator, m: int, n: int, d: int = 2, sigma:
 
 
 CASES = [
-    dict(m=30, n=30), dict(m=26, n=40), dict(m=40, n=26), dict(m=30, n=30, d=3, uncertain=True),
-    dict(m=30, n=30, forbid=0.3), dict(m=6, n=9, forbid=0.5), dict(m=5, n=5, sigma=30.0),
+    {"m": 30, "n": 30}, {"m": 26, "n": 40}, {"m": 40, "n": 26}, {"m": 30, "n": 30, "d": 3, "uncertain": True},
+    {"m": 30, "n": 30, "forbid": 0.3}, {"m": 6, "n": 9, "forbid": 0.5}, {"m": 5, "n": 5, "sigma": 30.0},
 ]
 
 
@@ -56,7 +56,9 @@ def test_the_kernel_finds_the_same_optimum_as_hungarian_in_every_draw(case, trav
     assert b.method == "kernel" and a.method == "hungarian"
     np.testing.assert_array_equal(a.draw_optima, b.draw_optima)
     np.testing.assert_array_equal(a.pair_optimal, b.pair_optimal)
-    np.testing.assert_array_equal(a.cost_over, b.cost_over)
+    known = ~np.isnan(b.cost_over)  # the kernel leaves pairs far from optimal unestimated
+    np.testing.assert_array_equal(a.cost_over[known], b.cost_over[known])
+    assert not np.isnan(b.cost_over_probability(plan)[plan >= 0]).any()
     assert a.p_plan_optimal == b.p_plan_optimal
     # Not a trivially agreeing case: the draws disagree with the plan somewhere.
     assert (a.draw_optima != plan[None, :]).any()
@@ -160,3 +162,25 @@ def test_no_samples_turns_the_estimate_off_and_bad_parameters_are_named():
     moments = expected_cost_sigma(p, DistanceCost())
     with pytest.raises(InputError, match="plan: expected shape"):
         plan_confidence(p, DistanceCost(), np.array([0, 1]), moments.mean)
+
+
+@pytest.mark.parametrize("sigma", [1.5, 12.0], ids=["certified", "dense-fallback"])
+def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_not(sigma):
+    # 60 × 60 at 13 m spacing: with σ = 1.5 m every draw is certified on its 32 candidate
+    # columns per row; with σ = 12 m draws need edges left out and go to the dense kernel.
+    from gcs_alloc.alloc.confidence import _optima_kernel
+
+    rng = np.random.default_rng(9)
+    p = _random_problem(rng, 60, 60, sigma=sigma)
+    cost = DistanceCost()
+    moments = expected_cost_sigma(p, cost)
+    veh, task = sample_positions(p, np.random.default_rng(1), 32)
+    thr = 1.2 * moments.mean
+    sparse, over_s, dense_draws = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr)
+    full, over_d, _ = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr,
+                                     candidates=None)
+    np.testing.assert_array_equal(sparse, full)
+    known = ~np.isnan(over_s)
+    np.testing.assert_array_equal(over_s[known], over_d[known])
+    assert (dense_draws == 0) if sigma < 5 else (dense_draws > 0)
+    assert (full != hungarian(moments.mean)[None, :]).any()
