@@ -170,17 +170,40 @@ def _optima_hungarian(problem: Problem, cost_model: CostModel, veh: FloatArray, 
     return out, over
 
 
-#: Candidate columns per row on the kernel path: the k cheapest by reduced cost in the
-#: expected-cost problem. At m = 1000 (3-D, σ ≈ spacing/12) 16 left 134 of 256 draws to the
+#: Fewest candidate columns per row on the kernel path (the k cheapest by reduced cost in the
+#: expected-cost problem); more where the fleet's uncertainty reaches further (see
+#: :func:`_candidate_count`). At m = 1000 (3-D, σ ≈ spacing/12) 16 left 134 of 256 draws to the
 #: dense kernel and 32 left 1 (2.9 s and 1.5 s on a loaded 2-core machine; all dense: 7.3 s).
 CANDIDATES = 32
 
 
+def _candidate_count(problem: Problem, scale: FloatArray, reduced: FloatArray, least: int) -> int:
+    """How many candidate columns per row: enough that 99% of the rows hold every column whose
+    reduced cost is within twice the vehicle's 1σ radius (plus the widest task's), as ``least``
+    times a power of two. Fewer and draws fail their certificate and go dense; more and each
+    augmenting step relaxes more edges. On benchmarks/scale.py's fleets this picks what was
+    fastest of 32..256: 128 at m = 1000 (σ ≈ spacing/3), 32 with σ four times smaller."""
+    m = problem.m
+    size = reduced.shape[0]
+    radius = np.sqrt(np.trace(problem.vehicle_cov_m2, axis1=1, axis2=2))
+    task_radius = float(np.sqrt(np.trace(problem.task_cov_m2, axis1=1, axis2=2).max()))
+    reach = np.zeros(size)
+    reach[:m] = 2.0 * scale * (radius + task_radius)
+    within = (reduced < reach[:, None]).sum(axis=1)
+    need = float(np.quantile(within, 0.99)) + 1.0
+    k = least
+    while k < need and k < size:
+        k *= 2
+    return min(k, size)
+
+
 def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, veh: FloatArray,
                    task: FloatArray, threshold: FloatArray, plan: IntArray | None = None,
-                   candidates: int | None = CANDIDATES) -> tuple[NDArray[np.intp], FloatArray, int]:
+                   candidates: int | None = CANDIDATES,
+                   adapt: bool = True) -> tuple[NDArray[np.intp], FloatArray, int]:
     """Each draw's optimum by the warm-started kernel (see the module docstring); also returns
-    how many draws needed the dense kernel. ``candidates=None``: every draw dense."""
+    how many draws needed the dense kernel. ``candidates=None``: every draw dense; ``adapt``:
+    more candidates where the uncertainty reaches further (else exactly ``candidates``)."""
     import numba
 
     from gcs_alloc.alloc import confidence_kernel as ck
@@ -212,8 +235,8 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
         ck.sample_optima(veh, task, scale, forb, big, v, col4row, thr, out, over, lanes)
         return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
 
-    k = int(candidates)
     reduced = square - u[:, None] - v[None, :]
+    k = _candidate_count(problem, scale, reduced, int(candidates)) if adapt else int(candidates)
     # The expected-cost optimum's column and the plan's are always candidates (the plan's pair
     # gets its cost-over figure whatever the policy).
     reduced[np.arange(size), col4row] = -np.inf

@@ -167,7 +167,8 @@ def test_no_samples_turns_the_estimate_off_and_bad_parameters_are_named():
 @pytest.mark.parametrize("sigma", [1.5, 12.0], ids=["certified", "dense-fallback"])
 def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_not(sigma):
     # 60 × 60 at 13 m spacing: with σ = 1.5 m every draw is certified on its 32 candidate
-    # columns per row; with σ = 12 m draws need edges left out and go to the dense kernel.
+    # columns per row; with σ = 12 m and only 6 candidates, draws need edges left out and go to
+    # the dense kernel.
     from gcs_alloc.alloc.confidence import _optima_kernel
 
     rng = np.random.default_rng(9)
@@ -176,7 +177,8 @@ def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_no
     moments = expected_cost_sigma(p, cost)
     veh, task = sample_positions(p, np.random.default_rng(1), 32)
     thr = 1.2 * moments.mean
-    sparse, over_s, dense_draws = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr)
+    sparse, over_s, dense_draws = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr,
+                                                 candidates=32 if sigma < 5 else 6, adapt=False)
     full, over_d, _ = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr,
                                      candidates=None)
     np.testing.assert_array_equal(sparse, full)
