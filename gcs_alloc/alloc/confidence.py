@@ -50,6 +50,9 @@ from gcs_alloc.errors import InputError
 #: warm-started numba kernel. Loading numba and the kernel costs ~0.4 s once per process, the
 #: kernel saves ~10 µs per draw at this size (benchmarks/calibration.py --timing).
 KERNEL_MIN_SIZE = 24
+#: From this many vehicles or tasks the kernel works on candidate edges; below it every draw is
+#: dense (side by side at m = 50..200, 3-D, the two were within the noise of a loaded machine).
+SPARSE_MIN_SIZE = 200
 #: Draws per batch of dense cost matrices on the Hungarian path (memory: batch × m × n doubles).
 _BATCH_ENTRIES = 2_000_000
 
@@ -194,7 +197,7 @@ def _candidate_count(problem: Problem, scale: FloatArray, reduced: FloatArray, l
     k = least
     while k < need and k < size:
         k *= 2
-    return min(k, size)
+    return int(min(k, size))
 
 
 def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, veh: FloatArray,
@@ -231,7 +234,7 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     task = np.ascontiguousarray(task)
     scale = np.ascontiguousarray(scale)
     v = np.ascontiguousarray(v)
-    if candidates is None or candidates >= size:
+    if candidates is None or candidates >= size or size < SPARSE_MIN_SIZE:
         ck.sample_optima(veh, task, scale, forb, big, v, col4row, thr, out, over, lanes)
         return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs_alloc.alloc import Problem, Task, Vehicle, solve
+from gcs_alloc.alloc import Problem, Task, Vehicle, confidence, solve
 from gcs_alloc.alloc.allocators import hungarian
 from gcs_alloc.alloc.confidence import ConfidenceParams, plan_confidence
 from gcs_alloc.alloc.costs import DistanceCost, TravelTimeCost
@@ -44,7 +44,10 @@ CASES = [
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(f"{k}{v}" for k, v in c.items()))
 @pytest.mark.parametrize("travel_time", [False, True], ids=["distance", "travel_time"])
-def test_the_kernel_finds_the_same_optimum_as_hungarian_in_every_draw(case, travel_time):
+@pytest.mark.parametrize("sparse", [False, True], ids=["dense", "candidates"])
+def test_the_kernel_finds_the_same_optimum_as_hungarian_in_every_draw(case, travel_time, sparse,
+                                                                      monkeypatch):
+    monkeypatch.setattr(confidence, "SPARSE_MIN_SIZE", 0 if sparse else 10**9)
     p = _random_problem(np.random.default_rng(7), **case)
     cost = TravelTimeCost(np.array(p.speed_m_s)) if travel_time else DistanceCost()
     moments = expected_cost_sigma(p, cost)
@@ -165,12 +168,14 @@ def test_no_samples_turns_the_estimate_off_and_bad_parameters_are_named():
 
 
 @pytest.mark.parametrize("sigma", [1.5, 12.0], ids=["certified", "dense-fallback"])
-def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_not(sigma):
+def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_not(sigma,
+                                                                                  monkeypatch):
     # 60 × 60 at 13 m spacing: with σ = 1.5 m every draw is certified on its 32 candidate
     # columns per row; with σ = 12 m and only 6 candidates, draws need edges left out and go to
     # the dense kernel.
     from gcs_alloc.alloc.confidence import _optima_kernel
 
+    monkeypatch.setattr(confidence, "SPARSE_MIN_SIZE", 0)
     rng = np.random.default_rng(9)
     p = _random_problem(rng, 60, 60, sigma=sigma)
     cost = DistanceCost()
