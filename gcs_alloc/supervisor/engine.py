@@ -456,24 +456,28 @@ class AllocationEngine:
         return None
 
     def warm_up(self) -> None:
-        """Solve two made-up problems with this engine's policy and cost, touching no state.
+        """Solve three made-up problems with this engine's policy and cost, touching no state.
 
         The allocation core's compiled kernels (numba, cached on disk) are then loaded — or, on
         a fresh install, compiled: ~3 s measured — before the daemon listens, instead of inside
         its first decision, where they held up the whole loop. 224 vehicles × 224 tasks is
-        enough work for the threaded repair kernel (``fast.PARALLEL_MIN_WORK``), 3 × 3 for the
-        serial one.
+        enough work for the threaded repair kernel of the framework (``fast.PARALLEL_MIN_WORK``)
+        and for the confidence kernel's candidate-edge path (``confidence.SPARSE_MIN_SIZE``),
+        30 × 30 for its dense path, 3 × 3 for the serial repair kernel. The confidence figures
+        are drawn 8 times only: the compiled code is the same for any count.
         """
         rng = np.random.default_rng(0)
         d = 2 if self._config.horizontal else 3
-        for size in (3, 224):
+        pc = self._config.policy_config
+        quick = replace(pc, confidence=replace(pc.confidence, samples=min(8, pc.confidence.samples)))
+        for size in (3, 30, 224):
             problem = Problem.build(
                 [Vehicle(id=f"v{i}", position_m=rng.uniform(-500.0, 500.0, d),
                          covariance_m2=np.eye(d) * 25.0, speed_m_s=5.0) for i in range(size)],
                 [Task(id=f"t{j}", position_m=rng.uniform(-500.0, 500.0, d))
                  for j in range(size)])
             cost = make_cost(self._config.cost, problem, self._config.default_speed_m_s)
-            solve(problem, self._config.policy, cost=cost, config=self._config.policy_config)
+            solve(problem, self._config.policy, cost=cost, config=quick)
 
     def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str) -> EngineDecision:
         """Replan for the eligible ``vehicles``; updates the plan and returns what happened."""
