@@ -131,15 +131,19 @@ def test_a_decision_summary_keeps_what_an_operator_reads_and_drops_the_matrices(
 @pytest.mark.parametrize("kw", [{}, {"policy": "paper"},
                                 {"cost": "travel_time", "default_speed_m_s": 5.0},
                                 {"horizontal": False}])
-def test_warm_up_loads_both_repair_kernels_and_leaves_the_engine_as_it_was(kw):
+def test_warm_up_loads_the_kernels_and_leaves_the_engine_as_it_was(kw):
     """The daemon warms the core before it listens (its first decision held the loop ~3 s on
-    a fresh install while numba compiled): both kernels are loaded, and nothing of the
-    engine's own changes — the same first decision follows."""
-    from gcs_alloc.alloc import fast
+    a fresh install while numba compiled): the confidence kernels (both paths) and, for the
+    paper's policy, the framework's repair kernels are loaded, and nothing of the engine's own
+    changes — the same first decision follows."""
+    from gcs_alloc.alloc import confidence_kernel, fast
 
     e = engine(**kw)
     e.warm_up()
-    assert fast._repair_serial.signatures and fast._repair_parallel.signatures
+    assert confidence_kernel.sample_optima.signatures
+    assert confidence_kernel.sparse_optima.signatures
+    if kw.get("policy") == "paper":
+        assert fast._repair_serial.signatures and fast._repair_parallel.signatures
     assert e.plan == {} and e.replan_reason(0.0, [1, 2]) is not None
     out = e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
     assert out.plan == {1: "A", 2: "B"}
