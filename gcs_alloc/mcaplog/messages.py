@@ -11,6 +11,12 @@ written them. Class docstrings and ``Meta`` descriptions become the schema's des
 removing a required field means bumping ``topics.LOG_SCHEMA_VERSION``; adding an optional one
 does not (readers ignore fields they do not know).
 
+Older logs. Schema 2 (the calibrated probabilities, issue 13) made the core decision's
+``gamma_s``/``sigma_s`` nullable (the framework runs only where asked) and replaced the Γs
+"confidence" with probabilities; a log of schema 1 still reads: the fields it lacks are optional
+and read as ``None``, and the fields only it has (``confidence``, marked "Log schema 1 only") are
+declared so that the schema documents them, never written, and ignored by the readers.
+
 The Foxglove messages (``foxglove.LocationFix``, ``GeoJSON``, ``Log``, ``SceneUpdate``,
 ``FrameTransforms``) are not here: their schemas are Foxglove's, vendored verbatim
 (``foxglove_schemas``), and ``foxglove`` builds them.
@@ -29,6 +35,7 @@ from gcs_alloc.mcaplog.schema import OMIT_NONE, JsonRecord, Meta
 
 __all__ = [
     "AllocationInputRecord",
+    "ConfidenceParamsRecord",
     "CoreDecisionRecord",
     "CoreVehicleRecord",
     "CostRecord",
@@ -91,6 +98,17 @@ class SigmaRecord(JsonRecord):
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class ConfidenceParamsRecord(JsonRecord):
+    """How the calibrated probabilities were estimated
+    (gcs_alloc.alloc.confidence.ConfidenceParams.to_dict): seeded draws of the true positions."""
+
+    samples: Annotated[int, Meta("Draws of the true positions (0: no probabilities)")]
+    seed: Annotated[int, Meta("Seed of numpy.random.default_rng the draws come from")]
+    cost_margin: Annotated[
+        float, Meta("A cost is 'over' above (1 + cost_margin) times its expected cost")]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class PolicyParamsRecord(JsonRecord):
     """The policy's configuration (gcs_alloc.alloc.policies.PolicyConfig.to_dict)."""
 
@@ -99,6 +117,17 @@ class PolicyParamsRecord(JsonRecord):
     samples: int
     seed: int
     allocator: str
+    # Absent from logs of schema 1, which predate both: those decisions always ran the framework
+    # and had no probabilities, and are read back so (framework on, confidence samples 0).
+    confidence: Annotated[
+        ConfidenceParamsRecord | None,
+        Meta("The calibrated probabilities' parameters; absent in log schema 1 (none computed)"),
+    ] = None
+    framework: Annotated[
+        bool | None,
+        Meta("Whether the paper's framework (Γs, Σs) ran whatever the policy; absent in log "
+             "schema 1 (it always ran)"),
+    ] = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -205,27 +234,68 @@ class CoreVehicleRecord(JsonRecord):
     task: str | None = None
     expected_cost: float | None = None
     cost_std: float | None = None
-    confidence: float | None = None
-    weight_share: float | None = None
+    p_pair_optimal: Annotated[
+        float | None,
+        Meta("P(the clairvoyant optimum - the best assignment had the true positions been known "
+             "- gives this vehicle this task, or none where it has none); null when not "
+             "estimated"),
+    ] = None
+    p_cost_over: Annotated[
+        float | None, Meta("P(its true cost on this task exceeds cost_threshold)")] = None
+    cost_threshold: Annotated[
+        float | None, Meta("(1 + cost_margin) x its expected cost on this task")] = None
+    weight_share: Annotated[
+        float | None,
+        Meta("The paper's Γs[i, j]: the share of sigma-point weight giving it this task (not a "
+             "probability); null unless the framework ran"),
+    ] = None
+    confidence: Annotated[
+        float | None,
+        Meta("Log schema 1 only: Γs[i, j] clipped to [0, 1]; no longer written, ignored"),
+        OMIT_NONE,
+    ] = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CoreDecisionRecord(JsonRecord):
     """The core's Decision.to_json() for the vehicles that were free to move (null when none
-    were); null in expected_cost/cost_std is +inf (a forbidden pair)."""
+    were), and how its probabilities were estimated (confidence_method); null in
+    expected_cost/cost_std is +inf (a forbidden pair), in p_cost_over a forbidden pair."""
 
     policy: str
     assignment: Mapping[str, str | None]
     total_expected_cost: float
+    p_plan_optimal: Annotated[
+        float | None,
+        Meta("P(the clairvoyant optimum is this whole assignment); null when not estimated "
+             "(and in log schema 1)"),
+    ] = None
     vehicles: tuple[CoreVehicleRecord, ...] = ()
     params: Mapping[str, Any]
     vehicle_ids: tuple[str, ...]
     task_ids: tuple[str, ...]
     gamma0: MatrixOrNulls
-    gamma_s: MatrixOrNulls
-    sigma_s: MatrixOrNulls
+    gamma_s: Annotated[
+        MatrixOrNulls | None, Meta("The paper's Γs; null unless the framework ran")]
+    sigma_s: Annotated[
+        MatrixOrNulls | None, Meta("The paper's Σs; null unless the framework ran")]
     expected_cost: MatrixOrNulls
     cost_std: MatrixOrNulls
+    p_pair_optimal: Annotated[
+        MatrixOrNulls | None,
+        Meta("P(the clairvoyant optimum gives vehicle i task j); null when not estimated (and "
+             "in log schema 1)"),
+    ] = None
+    p_cost_over: Annotated[
+        MatrixOrNulls | None,
+        Meta("P(c_ij > (1 + cost_margin) E[c_ij]); null when not estimated (and in log "
+             "schema 1)"),
+    ] = None
+    confidence_method: Annotated[
+        str | None,
+        Meta("How each draw's optimum was solved (kernel or hungarian); null when not "
+             "estimated"),
+    ] = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -254,9 +324,15 @@ class DecisionRecord(JsonRecord):
     candidate_cost: float | None
     expected_cost: Annotated[
         float | None, Meta("Expected total cost of the free vehicles' plan as applied")] = None
-    confidence: Annotated[
+    p_pair_optimal_min: Annotated[
         float | None,
-        Meta("The lowest confidence (clipped Γs) among the free vehicles' pairs"),
+        Meta("The lowest P(the clairvoyant optimum gives the vehicle this task) among the free "
+             "vehicles' pairs as applied"),
+    ] = None
+    p_plan_optimal: Annotated[
+        float | None,
+        Meta("P(the clairvoyant optimum is the free vehicles' plan as applied, every pair of "
+             "it)"),
     ] = None
     rows: Annotated[
         tuple[Mapping[str, Any], ...],
@@ -264,6 +340,12 @@ class DecisionRecord(JsonRecord):
     ] = ()
     core: CoreDecisionRecord | None
     table: Annotated[str | None, Meta("The operator's table as text"), OMIT_NONE] = None
+    confidence: Annotated[
+        float | None,
+        Meta("Log schema 1 only: the lowest clipped Γs among the free vehicles' pairs; no "
+             "longer written, ignored"),
+        OMIT_NONE,
+    ] = None
 
 
 # --- /mission/upload -----------------------------------------------------------------------------

@@ -20,6 +20,13 @@ written are the ones the :class:`Problem` holds (already symmetrised and clipped
 those exact arrays back, so a second symmetrise/clip pass cannot move a bit. ``+inf`` (a forbidden
 pair's cost) is JSON ``null`` in the decision's matrices and reads back as ``+inf``.
 
+Probabilities. The core decision's calibrated probabilities (``p_pair_optimal``, ``p_cost_over``,
+``p_plan_optimal``) are logged as they were computed, and their parameters (samples, seed, cost
+margin) are in the input's ``policy_params.confidence``: the draws depend only on the seed and the
+problem, so a re-solve of the logged input re-derives them bit for bit. The draws themselves are
+not logged; a decision read back has ``confidence.draw_optima`` None. A log of schema 1 predates
+them: its policy parameters read back as "framework on, no probabilities", what that version did.
+
 Records are not validated against their schema when written (they are built through their types,
 and checking a decision at 200 x 200 costs tens of milliseconds the daemon's decision path does
 not need to spend); they are when read, and the tests check every kind written.
@@ -41,6 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_alloc import __version__
+from gcs_alloc.alloc.confidence import ConfidenceParams, PlanConfidence
 from gcs_alloc.alloc.costs import CostModel, make_cost
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
@@ -72,6 +80,7 @@ __all__ = [
     "PipelineSettings",
     "RecordError",
     "allocation_input_record",
+    "applied_confidence",
     "build_allocation_input",
     "build_decision",
     "decision_record",
@@ -360,13 +369,23 @@ class AllocationInput:
     fleet: tuple[str, ...] = ()
 
 
+#: What a log of schema 1 (no ``confidence``/``framework`` in its policy parameters) was decided
+#: with: the framework always ran, and no probabilities were estimated.
+_LEGACY_CONFIDENCE: Final = ConfidenceParams(samples=0)
+_LEGACY_FRAMEWORK: Final = True
+
+
 def _policy_config(params: PolicyParamsRecord) -> PolicyConfig:
+    conf = params.confidence
     return PolicyConfig(
         sigma=SigmaParams.from_dict(params.sigma.to_json(), "policy_params.sigma"),
         pair_sigma=SigmaParams.from_dict(params.pair_sigma.to_json(), "policy_params.pair_sigma"),
         samples=params.samples,
         seed=params.seed,
         allocator=params.allocator,
+        confidence=_LEGACY_CONFIDENCE if conf is None else ConfidenceParams(
+            samples=conf.samples, seed=conf.seed, cost_margin=conf.cost_margin),
+        framework=_LEGACY_FRAMEWORK if params.framework is None else params.framework,
     )
 
 
@@ -477,18 +496,43 @@ def _row_dict(row: Any, where: str) -> dict[str, Any]:
     return dict(_plain(raw, where))
 
 
-def _applied_confidence(decision: Decision, plan: Mapping[str, str | None]) -> float | None:
-    """The lowest P(optimal pair) among the free vehicles' pairs as applied."""
+def applied_confidence(decision: Decision, plan: Mapping[str, str | None]
+                       ) -> tuple[float | None, float | None]:
+    """``(p_pair_optimal_min, p_plan_optimal)`` of the free vehicles' plan as applied.
+
+    ``plan`` maps vehicle ids (the decision's, as strings) to task ids; it is the decision's own
+    assignment, or the incumbent the hysteresis kept. ``p_pair_optimal_min`` is the lowest
+    P(the clairvoyant optimum gives the vehicle its planned task) among the decision's vehicles
+    that have a task in ``plan``; ``p_plan_optimal`` is P(the clairvoyant optimum is ``plan`` on
+    the decision's vehicles, every pair of it, a vehicle without a task included), from the
+    decision's own draws: known for the decision's own assignment, and for another plan only
+    while the draws are kept (a live decision, or one re-derived by replay; not one read back
+    from a log). Both None when the decision has no probabilities; the second also None for a
+    plan it cannot say (another plan without the draws, or a task outside the problem).
+    """
     conf = decision.confidence
     if conf is None:
-        return None
+        return None, None
     ti = {tid: j for j, tid in enumerate(decision.task_ids)}
+    index = np.full(len(decision.vehicle_ids), -1, dtype=np.intp)
     values = []
+    known = True
     for i, vid in enumerate(decision.vehicle_ids):
         tid = plan.get(vid)
-        if tid is not None and tid in ti:
-            values.append(float(conf.pair_optimal[i, ti[tid]]))
-    return min(values) if values else None
+        if tid is None:
+            continue
+        j = ti.get(tid)
+        if j is None:
+            known = False
+            continue
+        index[i] = j
+        values.append(float(conf.pair_optimal[i, j]))
+    p_min = min(values) if values else None
+    if known and np.array_equal(index, decision.task_of_vehicle):
+        return p_min, conf.p_plan_optimal
+    if known and conf.draw_optima is not None:
+        return p_min, conf.plan_probability(index)
+    return p_min, None
 
 
 def build_decision(
@@ -528,8 +572,9 @@ def build_decision(
     Notes
     -----
     ``expected_cost`` is the expected total cost of the free vehicles' plan as applied (the
-    incumbent's when kept, else the candidate's); ``confidence`` is the lowest clipped Γs among
-    the free vehicles' planned pairs (the weakest link).
+    incumbent's when kept, else the candidate's); ``p_pair_optimal_min`` and ``p_plan_optimal``
+    are the probabilities of that same plan (:func:`applied_confidence`): the weakest pair, and
+    the whole plan. The core record is ``decision.to_json()`` plus ``confidence_method``.
     """
     if isinstance(decision_id, bool) or not isinstance(decision_id, int | np.integer):
         raise InputError(f"decision_id must be an int, got {decision_id!r}")
@@ -541,10 +586,14 @@ def build_decision(
     inc = _opt_float(incumbent_cost, "incumbent_cost")
     cand = _opt_float(candidate_cost, "candidate_cost")
     core = None
+    p_min = p_plan = None
     if decision is not None:
         # The core's own JSON form, numpy-free and checked finite; trusted, so not validated.
-        core = CoreDecisionRecord.from_json(_plain(decision.to_json(), "decision"),
-                                            validate=False)
+        core_json = _plain(decision.to_json(), "decision")
+        core_json["confidence_method"] = (None if decision.confidence is None
+                                          else decision.confidence.method)
+        core = CoreDecisionRecord.from_json(core_json, validate=False)
+        p_min, p_plan = applied_confidence(decision, plan_s)
     return DecisionRecord(
         decision_id=int(decision_id),
         decision_monotonic_s=float(now_s),
@@ -557,7 +606,8 @@ def build_decision(
         incumbent_cost=inc,
         candidate_cost=cand,
         expected_cost=inc if kept_incumbent else cand,
-        confidence=None if decision is None else _applied_confidence(decision, plan_s),
+        p_pair_optimal_min=p_min,
+        p_plan_optimal=p_plan,
         rows=tuple(_row_dict(r, f"rows[{i}]") for i, r in enumerate(rows)),
         table=None if table is None else str(table),
         core=core,
@@ -583,7 +633,12 @@ def decision_record_from(decision_id: int, engine_decision: Any) -> dict[str, An
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class LoggedDecision:
-    """A ``/alloc/decision`` record read back; ``decision`` is the core's, rebuilt exactly."""
+    """A ``/alloc/decision`` record read back; ``decision`` is the core's, rebuilt exactly (its
+    ``confidence`` without the draws: ``draw_optima`` is None).
+
+    ``p_pair_optimal_min`` and ``p_plan_optimal`` are those of the plan as applied
+    (:func:`applied_confidence`); None when not estimated, and in a log of schema 1.
+    """
 
     decision_id: int
     now_s: float
@@ -595,7 +650,8 @@ class LoggedDecision:
     incumbent_cost: float | None
     candidate_cost: float | None
     expected_cost: float | None
-    confidence: float | None
+    p_pair_optimal_min: float | None
+    p_plan_optimal: float | None
     rows: tuple[Mapping[str, Any], ...]
     table: str | None
     decision: Decision | None
@@ -629,10 +685,42 @@ def _core_decision(core: CoreDecisionRecord) -> Decision:
         task_ids=tids,
         task_of_vehicle=chosen,
         gamma0=_matrix(core.gamma0, shape, math.nan, "core.gamma0"),
-        gamma_s=_matrix(core.gamma_s, shape, math.nan, "core.gamma_s"),
-        sigma_s=_matrix(core.sigma_s, shape, math.nan, "core.sigma_s"),
+        gamma_s=None if core.gamma_s is None
+        else _matrix(core.gamma_s, shape, math.nan, "core.gamma_s"),
+        sigma_s=None if core.sigma_s is None
+        else _matrix(core.sigma_s, shape, math.nan, "core.sigma_s"),
         expected_cost=_matrix(core.expected_cost, shape, math.inf, "core.expected_cost"),
         cost_std=_matrix(core.cost_std, shape, math.inf, "core.cost_std"),
+        confidence=_plan_confidence(core, shape),
+    )
+
+
+def _plan_confidence(core: CoreDecisionRecord, shape: tuple[int, int]) -> PlanConfidence | None:
+    """The decision's probabilities from its matrices and ``params.confidence``; no draws."""
+    if core.p_pair_optimal is None and core.p_cost_over is None:
+        return None  # not estimated (or a log of schema 1)
+    if core.p_pair_optimal is None or core.p_cost_over is None or core.p_plan_optimal is None:
+        raise InputError("core: p_pair_optimal, p_cost_over and p_plan_optimal go together")
+    raw = core.params.get("confidence")
+    where = "core.params.confidence"
+    if not isinstance(raw, Mapping):
+        raise InputError(f"{where}: expected samples, seed and cost_margin with the "
+                         f"probabilities, got {type(raw).__name__}")
+    samples, seed, margin = raw.get("samples"), raw.get("seed"), raw.get("cost_margin")
+    if (not isinstance(samples, int) or not isinstance(seed, int)
+            or isinstance(samples, bool) or isinstance(seed, bool)):
+        raise InputError(f"{where}: samples and seed must be integers")
+    if isinstance(margin, bool) or not isinstance(margin, int | float):
+        raise InputError(f"{where}: cost_margin must be a number")
+    params = ConfidenceParams(samples=samples, seed=seed, cost_margin=float(margin))
+    return PlanConfidence(
+        pair_optimal=_matrix(core.p_pair_optimal, shape, math.nan, "core.p_pair_optimal"),
+        cost_over=_matrix(core.p_cost_over, shape, math.nan, "core.p_cost_over"),
+        p_plan_optimal=core.p_plan_optimal,
+        samples=params.samples,
+        seed=params.seed,
+        cost_margin=params.cost_margin,
+        method=core.confidence_method or "unknown",
     )
 
 
@@ -661,7 +749,8 @@ def read_decision_record(rec: Any) -> LoggedDecision:
         incumbent_cost=r.incumbent_cost,
         candidate_cost=r.candidate_cost,
         expected_cost=r.expected_cost,
-        confidence=r.confidence,
+        p_pair_optimal_min=r.p_pair_optimal_min,
+        p_plan_optimal=r.p_plan_optimal,
         rows=tuple(dict(x) for x in r.rows),
         table=r.table,
         decision=decision,

@@ -24,7 +24,8 @@ decision, each upload's result, daemon events, and each vehicle's decoded state
 :mod:`gcs_alloc.mcaplog.messages` and registers the JSON Schema generated from it
 (:mod:`gcs_alloc.mcaplog.schema`). Their required fields are the contract replay relies on;
 extra fields are allowed (``additionalProperties`` is left open) so the daemon can add detail
-without a schema bump. Changing a required field means bumping :data:`LOG_SCHEMA_VERSION`.
+without a schema bump. Changing a required field means bumping :data:`LOG_SCHEMA_VERSION`
+(and saying in :data:`READABLE_LOG_SCHEMA_VERSIONS` which older ones still read).
 
 What it must not do: write files, or know how the allocation core computes anything.
 
@@ -66,6 +67,7 @@ __all__ = [
     "MESSAGE_ENCODING",
     "PLAN_GEOJSON",
     "RAW_TELEMETRY",
+    "READABLE_LOG_SCHEMA_VERSIONS",
     "SCENE",
     "SCHEMA_ENCODING",
     "SETUP_SIGNING_MSGID",
@@ -86,8 +88,15 @@ __all__ = [
     "vehicle_state_topic",
 ]
 
-LOG_SCHEMA_VERSION: Final = 1
-"""Version of the set of topics and required fields below, recorded in the log's metadata."""
+LOG_SCHEMA_VERSION: Final = 2
+"""Version of the set of topics and required fields below, recorded in the log's metadata.
+
+2: the core decision's ``gamma_s``/``sigma_s`` may be null (the paper's framework runs only where
+asked) and the Γs "confidence" gave way to calibrated probabilities (issue 13)."""
+
+READABLE_LOG_SCHEMA_VERSIONS: Final = frozenset({1, LOG_SCHEMA_VERSION})
+"""The versions this version reads: a log of schema 1 reads as
+:mod:`gcs_alloc.mcaplog.messages` says under "Older logs"."""
 
 LOG_METADATA_NAME: Final = "gcs_alloc"
 """Name of the MCAP Metadata record holding ``log_schema_version`` and ``software_version``."""

@@ -2,9 +2,10 @@
 
 What this is for: :func:`replay_decision` solves the logged problem again with the logged policy,
 cost and parameters and compares the result with the logged decision — the assignment exactly,
-every figure (Γ0, Γs, Σs, E[c], its spread, the total) within a tolerance — and, when the
-daemon recorded its hysteresis, re-derives the incumbent's cost, the verdict and the free
-vehicles' plan.
+every figure (Γ0, Γs and Σs where the framework ran, E[c], its spread, the total, and the
+calibrated probabilities: P(optimal pair), P(cost over), P(optimal plan), re-derived from the
+logged seed) within a tolerance — and, when the daemon recorded its hysteresis, re-derives the
+incumbent's cost, the verdict, the free vehicles' plan and the probabilities of that plan.
 :func:`what_if` re-decides the same problem under another policy and costs both plans.
 
 Tolerance: two numbers agree when ``|a - b| <= tolerance * max(1, |a|, |b|)`` (absolute below 1,
@@ -26,7 +27,7 @@ from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.policies import POLICIES, solve
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import GcsAllocError, InputError
-from gcs_alloc.mcaplog.records import AllocationInput, LoggedDecision
+from gcs_alloc.mcaplog.records import AllocationInput, LoggedDecision, applied_confidence
 from gcs_alloc.supervisor.engine import hysteresis
 
 __all__ = [
@@ -47,7 +48,20 @@ __all__ = [
 #: cost difference that matters.
 DEFAULT_TOLERANCE: Final = 1e-9
 
-_MATRICES: Final = ("gamma0", "gamma_s", "sigma_s", "expected_cost", "cost_std")
+_MATRICES: Final = ("gamma0", "gamma_s", "sigma_s", "expected_cost", "cost_std",
+                     "p_pair_optimal", "p_cost_over")
+
+
+def _matrix(decision: Decision, name: str) -> FloatArray | None:
+    """One of :data:`_MATRICES` of ``decision``; None where it was not computed (Γs and Σs
+    without the framework, the probabilities when not estimated)."""
+    conf = decision.confidence
+    if name == "p_pair_optimal":
+        return None if conf is None else conf.pair_optimal
+    if name == "p_cost_over":
+        return None if conf is None else conf.cost_over
+    matrix: FloatArray | None = getattr(decision, name)
+    return matrix
 
 
 class Status(StrEnum):
@@ -61,7 +75,8 @@ class Status(StrEnum):
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Difference:
-    """One thing that differs. ``field`` is a path (``assignment['3']``, ``gamma_s``)."""
+    """One thing that differs. ``field`` is a path (``assignment['3']``, ``gamma_s``); those of
+    the plan as applied (after hysteresis) start with ``applied.``."""
 
     field: str
     logged: Any
@@ -227,14 +242,27 @@ def compare_core(logged: Decision, replayed: Decision, tolerance: float,
     replayed_params = {k: v for k, v in replayed.params.items() if k != "version"}
     if logged_params != replayed_params:
         for key in sorted(set(logged_params) | set(replayed_params)):
-            if logged_params.get(key) != replayed_params.get(key):
+            if key not in logged_params:
+                # A parameter newer than the log (one of schema 1 has no ``confidence``): the
+                # reader gave it the value the writing version had; the figures say the rest.
+                notes.append(f"params.{key} is not in the log (older than it); replayed with "
+                             f"{replayed_params[key]!r}")
+            elif logged_params.get(key) != replayed_params.get(key):
                 diffs.append(Difference(field=f"params.{key}", logged=logged_params.get(key),
                                         replayed=replayed_params.get(key)))
     if logged.params.get("version") != replayed.params.get("version"):
         notes.append(f"decided by gcs-alloc {logged.params.get('version')}, replayed with "
                      f"{replayed.params.get('version')}")
     for name in _MATRICES:
-        a, b = getattr(logged, name), getattr(replayed, name)
+        a, b = _matrix(logged, name), _matrix(replayed, name)
+        if a is None or b is None:
+            if a is not b:
+                diffs.append(Difference(
+                    field=name, logged=None if a is None else list(a.shape),
+                    replayed=None if b is None else list(b.shape),
+                    detail="computed on one side only"))
+                worst = float("inf")
+            continue
         dev, where = _matrix_deviation(a, b)
         worst = max(worst, dev)
         if dev > tolerance:
@@ -253,6 +281,12 @@ def compare_core(logged: Decision, replayed: Decision, tolerance: float,
         diffs.append(Difference(field="total_expected_cost", logged=logged.total_expected_cost,
                                 replayed=replayed.total_expected_cost,
                                 detail=f"deviation {dev:.3g} > tolerance {tolerance:g}"))
+    worst = max(worst, _compare_number("p_plan_optimal", logged.p_plan_optimal,
+                                       replayed.p_plan_optimal, tolerance, diffs))
+    lc, rc = logged.confidence, replayed.confidence
+    if lc is not None and rc is not None and lc.method not in ("unknown", rc.method):
+        notes.append(f"probabilities solved by the {lc.method} method, replayed by the "
+                     f"{rc.method} method")
     return worst
 
 
@@ -286,8 +320,9 @@ def _compare_engine(inp: AllocationInput, logged: LoggedDecision, replayed: Deci
                 diffs.append(Difference(field="plan", logged=logged_free_plan, replayed=cand,
                                         detail="the plan applied is not the core's decision"))
                 return float("inf")
-        return _compare_number("candidate_cost", logged.candidate_cost,
-                               replayed.total_expected_cost, tolerance, diffs)
+        worst = _compare_number("candidate_cost", logged.candidate_cost,
+                                replayed.total_expected_cost, tolerance, diffs)
+        return max(worst, _compare_applied(logged, replayed, logged_free_plan, tolerance, diffs))
     verdict = hysteresis(replayed, inp.incumbent, inp.min_improvement)
     kept, inc_cost, cand_cost, plan = (verdict.kept_incumbent, verdict.incumbent_cost,
                                        verdict.candidate_cost, verdict.plan)
@@ -304,7 +339,18 @@ def _compare_engine(inp: AllocationInput, logged: LoggedDecision, replayed: Deci
         diffs.append(Difference(field="plan", logged=logged_free_plan, replayed=plan,
                                 detail="the free vehicles' plan after hysteresis"))
         worst = float("inf")
-    return worst
+    return max(worst, _compare_applied(logged, replayed, plan, tolerance, diffs))
+
+
+def _compare_applied(logged: LoggedDecision, replayed: Decision, plan: Mapping[str, str],
+                     tolerance: float, diffs: list[Difference]) -> float:
+    """The probabilities of the plan as applied (the incumbent's pairs when it was kept),
+    re-derived from the replayed decision's draws."""
+    p_min, p_plan = applied_confidence(replayed, plan)
+    worst = _compare_number("applied.p_pair_optimal_min", logged.p_pair_optimal_min, p_min,
+                            tolerance, diffs)
+    return max(worst, _compare_number("applied.p_plan_optimal", logged.p_plan_optimal, p_plan,
+                                      tolerance, diffs))
 
 
 def replay_decision(inp: AllocationInput, logged: LoggedDecision, *,

@@ -2,12 +2,13 @@
 
 What this is for: :func:`replay_log` is what ``gcs-alloc replay`` runs. It reads the log front to
 back with the crash-tolerant stream reader (a finished log and one cut short by a SIGKILL read
-alike; the report says which), refuses a log of another ``log_schema_version`` before replaying
-anything, pairs every ``/alloc/input`` with its ``/alloc/decision`` by ``decision_id``, keeps the
-decisions inside the ``start_s``/``end_s`` window (seconds since the log's first decision), and
-hands each pair to :func:`gcs_alloc.replay.compare.replay_decision` (or, with ``from_telemetry``,
-to :class:`gcs_alloc.replay.pipeline.TelemetryReplayer`) as soon as both records are read: a
-log of days is replayed in constant memory.
+alike; the report says which), refuses a log of a ``log_schema_version`` it does not read
+(``READABLE_LOG_SCHEMA_VERSIONS``) before replaying anything, pairs every ``/alloc/input`` with its
+``/alloc/decision`` by ``decision_id``, keeps the decisions inside the ``start_s``/``end_s`` window
+(seconds since the log's first decision), and hands each pair to
+:func:`gcs_alloc.replay.compare.replay_decision` (or, with ``from_telemetry``, to
+:class:`gcs_alloc.replay.pipeline.TelemetryReplayer`) as soon as both records are read: a log of
+days is replayed in constant memory.
 
 Pairs with a side missing: an input whose decision is not in the log is ``CUT`` when it is the
 last thing before the end of a truncated log (the daemon was killed between the two), and
@@ -39,8 +40,8 @@ from gcs_alloc.mcaplog.topics import (
     DAEMON_EVENTS,
     DECISION,
     LOG_METADATA_NAME,
-    LOG_SCHEMA_VERSION,
     RAW_TELEMETRY,
+    READABLE_LOG_SCHEMA_VERSIONS,
 )
 from gcs_alloc.replay.compare import (
     DEFAULT_TOLERANCE,
@@ -69,9 +70,9 @@ class LogVersionError(LogReadError):
                        "or cut short before its metadata")
         else:
             by = "" if software_version is None else f" by gcs-alloc {software_version}"
+            readable = " and ".join(str(v) for v in sorted(READABLE_LOG_SCHEMA_VERSIONS))
             message = (f"written{by} with log schema version {found}; this gcs-alloc reads "
-                       f"version {LOG_SCHEMA_VERSION} only (replay it with the version that "
-                       f"wrote it)")
+                       f"versions {readable} only (replay it with the version that wrote it)")
         super().__init__(path, message)
 
 
@@ -342,7 +343,7 @@ def replay_log(
     for n, m in enumerate(reader):
         if not checked:
             # Our metadata record precedes every chunk: refuse before replaying anything.
-            if reader.log_schema_version != LOG_SCHEMA_VERSION:
+            if reader.log_schema_version not in READABLE_LOG_SCHEMA_VERSIONS:
                 raise LogVersionError(name, reader.log_schema_version,
                                       reader.metadata.get(LOG_METADATA_NAME, {})
                                       .get("software_version"))
@@ -351,7 +352,7 @@ def replay_log(
         if progress is not None and size and n % 200 == 0:
             progress(reader.bytes_read, size)
     summary = reader.summary
-    if summary.log_schema_version != LOG_SCHEMA_VERSION:
+    if summary.log_schema_version not in READABLE_LOG_SCHEMA_VERSIONS:
         raise LogVersionError(name, summary.log_schema_version, summary.software_version)
     rp.close(summary)
     if progress is not None and size:

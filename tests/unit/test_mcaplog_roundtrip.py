@@ -244,7 +244,8 @@ def test_metadata_of_a_crashed_log() -> None:
     w = McapLogWriter(buf, software_version="2.0")
     w.start(now_s=0.0)  # metadata is written at start, outside any chunk
     meta = read_log_metadata(io.BytesIO(buf.getvalue()))
-    assert meta["gcs_alloc"] == {"log_schema_version": "1", "software_version": "2.0"}
+    assert meta["gcs_alloc"] == {"log_schema_version": str(T.LOG_SCHEMA_VERSION),
+                                 "software_version": "2.0"}
 
 
 def test_setup_signing_never_reaches_the_file() -> None:

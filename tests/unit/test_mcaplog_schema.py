@@ -251,8 +251,8 @@ BREAKS: dict[str, tuple[Any, str]] = {
                            r"\$\.arrival_monotonic_s: expected number"),
     T.ALLOCATION_INPUT.name: (lambda d: d["vehicles"][1].update(position_m="north"),
                               r"\$\.vehicles\[1\]\.position_m: expected array"),
-    T.DECISION.name: (lambda d: d["core"]["gamma_s"][1].__setitem__(0, "x"),
-                      r"\$\.core\.gamma_s\[1\]\[0\]: expected number or null"),
+    T.DECISION.name: (lambda d: d["core"]["p_pair_optimal"][1].__setitem__(0, "x"),
+                      r"\$\.core\.p_pair_optimal\[1\]\[0\]: expected number or null"),
     T.UPLOAD_RESULT.name: (lambda d: d["differences"][0].pop("received"),
                            r"\$\.differences\[0\]: 'received' is a required property"),
     T.DAEMON_EVENTS.name: (lambda d: d.update(kind=3), r"\$\.kind: expected string"),
@@ -326,10 +326,20 @@ def test_the_writer_takes_a_record_of_the_topic_and_refuses_another() -> None:
     assert m.data == records[T.DECISION.name].to_json()
 
 
+def _without_added(again: Any, original: Any) -> Any:
+    """``again`` without the fields ``original`` lacks that hold only a default (None, [], {}):
+    the optional fields added since ``original`` was written, at any depth."""
+    if isinstance(again, dict) and isinstance(original, dict):
+        return {k: _without_added(v, original[k]) for k, v in again.items()
+                if k in original or v not in (None, [], {})}
+    if isinstance(again, list) and isinstance(original, list) and len(again) == len(original):
+        return [_without_added(a, o) for a, o in zip(again, original, strict=True)]
+    return again
+
+
 def test_the_golden_log_reads_into_the_types() -> None:
-    # Written before the types existed, with the hand-written schemas: each record parses, and
-    # writing it back gives the same data, plus the fields added since (an upload's transfer,
-    # differences) at their defaults.
+    # Each record parses, and writing it back gives the same data, plus the fields added since
+    # it was written at their defaults.
     msgs, summary = read_stream(GOLDEN)
     assert summary.end.value == "complete"
     seen = set()
@@ -340,7 +350,27 @@ def test_the_golden_log_reads_into_the_types() -> None:
         record = topic.record.from_json(m.data, topic=m.topic)
         again = record.to_json()
         assert topic.record.from_json(again) == record
-        added = {k for k, v in again.items() if k not in m.data and v in (None, [], {})}
-        assert {k: v for k, v in again.items() if k not in added} == m.data
+        assert _without_added(again, m.data) == m.data
         seen.add(m.topic)
     assert seen == {t.name for t in our_topics()}
+
+
+def test_records_of_log_schema_1_read_into_the_types() -> None:
+    # Real records of gcs-alloc 0.1.0 (log schema 1, before the calibrated probabilities), with
+    # the legacy Γs confidence: they parse and write back as they were, plus the newer optional
+    # fields at their defaults (the legacy ones are kept, never written by the daemon itself).
+    legacy = GOLDEN.parent / "legacy" / "golden-demo-v1-decisions.jsonl"
+    kinds = set()
+    for line in legacy.read_text().splitlines():
+        m = json.loads(line)
+        topic = T.topic_for(m["topic"])
+        assert topic is not None and topic.record is not None
+        record = topic.record.from_json(m["data"], topic=m["topic"])
+        again = record.to_json()
+        # Schema 1 wrote its confidence as null when nothing was solved; the legacy field is
+        # OMIT_NONE now, so a null one is not written back.
+        data = {k: v for k, v in m["data"].items() if k in again or v is not None}
+        assert set(m["data"]) - set(data) <= {"confidence"}
+        assert _without_added(again, data) == data
+        kinds.add(m["topic"])
+    assert kinds == {T.ALLOCATION_INPUT.name, T.DECISION.name}

@@ -13,9 +13,12 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from gcs_alloc.alloc import solve
 from gcs_alloc.cli import replay as cli
+from gcs_alloc.mcaplog import records as R
 from gcs_alloc.mcaplog import topics as T
 from gcs_alloc.mcaplog import writer as writer_module
 from gcs_alloc.mcaplog.reader import read_finished
@@ -77,6 +80,67 @@ def test_an_unchanged_log_replays_identically_bit_for_bit(log_path: Path) -> Non
     assert [d.t_s for d in report.decisions] == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]
 
 
+@pytest.fixture(scope="module")
+def uncertain_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Vehicles close together and very uncertain: pairs in doubt, probabilities not 0 or 1."""
+    path = tmp_path_factory.mktemp("uncertain") / "uncertain.mcap"
+    write_synthetic_log(path, steps=3, seed=WHAT_IF_SEED, **WHAT_IF_OPTS)
+    return path
+
+
+def test_the_probabilities_are_rederived_bit_for_bit(uncertain_log: Path) -> None:
+    # Replay compares them; here the re-solve of every logged input is held against the logged
+    # probabilities directly, so "identical" cannot mean "not compared".
+    report = replay_log(uncertain_log)
+    assert report.exit_code == 0 and all(d.max_deviation == 0.0 for d in report.decisions)
+    inputs = {m.data["decision_id"]: R.read_allocation_input(m.data)
+              for m in read_finished(uncertain_log) if m.topic == T.ALLOCATION_INPUT.name}
+    checked = uncertain = 0
+    for m in read_finished(uncertain_log):
+        if m.topic != T.DECISION.name or m.data["core"] is None:
+            continue
+        logged = R.read_decision_record(m.data)
+        inp = inputs[logged.decision_id]
+        assert inp.problem is not None and logged.decision is not None
+        assert inp.policy_config.confidence.seed == 0  # the log's, not a default by chance
+        conf = logged.decision.confidence
+        assert conf is not None and conf.draw_optima is None  # no draws in the log
+        again = solve(inp.problem, inp.policy, cost=inp.cost, config=inp.policy_config)
+        assert again.confidence is not None
+        assert np.array_equal(conf.pair_optimal, again.confidence.pair_optimal)
+        assert np.array_equal(conf.cost_over, again.confidence.cost_over, equal_nan=True)
+        assert conf.p_plan_optimal == again.confidence.p_plan_optimal
+        p_min, p_plan = R.applied_confidence(again, logged.plan)
+        assert (p_min, p_plan) == (logged.p_pair_optimal_min, logged.p_plan_optimal)
+        assert p_plan is not None
+        checked += 1
+        uncertain += int(((conf.pair_optimal > 0.0) & (conf.pair_optimal < 1.0)).sum())
+    assert checked >= 2
+    assert uncertain > 0  # some pairs are in doubt: the figures are not all 0 or 1
+
+
+def test_a_changed_confidence_seed_makes_the_probabilities_differ(uncertain_log: Path,
+                                                                   tmp_path: Path) -> None:
+    # The decisions' figures are re-derived from the logged seed: under another seed the same
+    # inputs give other draws, and replay must name the probability matrices (it would not if
+    # it compared the logged figures with themselves or ignored them).
+    def reseed(topic: str, data: Any) -> Any:
+        if topic == T.ALLOCATION_INPUT.name:
+            data["policy_params"]["confidence"]["seed"] += 1
+        return data
+
+    path = tmp_path / "reseeded.mcap"
+    rewrite(uncertain_log.read_bytes(), path, reseed)
+    report = replay_log(path)
+    assert report.exit_code == 1
+    solved = [d for d in report.decisions if "nothing to solve" not in d.notes]
+    assert solved and all(d.status is Status.DIFFERENT for d in solved)
+    fields = {d.field.split("[")[0] for r in solved for d in r.differences}
+    assert {"params.confidence", "p_pair_optimal", "p_cost_over"} <= fields
+    # Nothing else moved: the assignment and the costs do not depend on these draws.
+    assert not any(f.startswith(("assignment", "expected_cost", "gamma0")) for f in fields)
+
+
 def test_a_changed_assignment_is_caught_and_named(log_bytes: bytes, tmp_path: Path) -> None:
     def swap(topic: str, data: Any) -> Any:
         if topic == T.DECISION.name and data["decision_id"] == 1:
@@ -100,18 +164,25 @@ def test_a_changed_assignment_is_caught_and_named(log_bytes: bytes, tmp_path: Pa
     assert {d["field"] for d in bad[0]["differences"]} >= {"assignment['1']", "assignment['2']"}
 
 
-def test_a_changed_figure_beyond_the_tolerance_is_caught(log_bytes: bytes,
-                                                         tmp_path: Path) -> None:
+@pytest.mark.parametrize("policy, matrix", [("expected", "p_cost_over"), ("paper", "gamma_s")])
+def test_a_changed_figure_beyond_the_tolerance_is_caught(log_bytes: bytes, tmp_path: Path,
+                                                         policy: str, matrix: str) -> None:
+    # A probability of every decision, and Γs where the framework ran (the paper policy).
+    if policy != "expected":
+        buf = io.BytesIO()
+        write_synthetic_log(buf, steps=6, policy=policy)
+        log_bytes = buf.getvalue()
+
     def nudge(topic: str, data: Any) -> Any:
         if topic == T.DECISION.name and data["decision_id"] == 3:
-            row = data["core"]["gamma_s"][0]
-            row[0] = row[0] + 1e-6
+            row = data["core"][matrix][0]
+            row[0] = row[0] + 1e-6 if row[0] < 0.5 else row[0] - 1e-6
         return data
 
     path = tmp_path / "nudged.mcap"
     rewrite(log_bytes, path, nudge)
     code, out, _ = run_cli(str(path))
-    assert code == 1 and "gamma_s['1', 'T1']" in out and "decision 3" in out
+    assert code == 1 and f"{matrix}['1', 'T1']" in out and "decision 3" in out
     code, out, _ = run_cli(str(path), "--tolerance", "1e-5")
     assert code == 0, out
 
@@ -243,7 +314,7 @@ def test_another_log_schema_version_is_refused_clearly(tmp_path: Path,
     monkeypatch.undo()
     code, out, err = run_cli(str(path))
     assert code == 2 and out == ""
-    assert "log schema version 99" in err and "reads version 1 only" in err
+    assert "log schema version 99" in err and "reads versions 1 and 2 only" in err
     assert "gcs-alloc synthetic" in err
 
 

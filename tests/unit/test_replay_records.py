@@ -22,6 +22,7 @@ from gcs_alloc.alloc import (
     make_cost,
     solve,
 )
+from gcs_alloc.alloc.confidence import ConfidenceParams
 from gcs_alloc.alloc.sigma import SigmaKind, SigmaParams
 from gcs_alloc.errors import InputError
 from gcs_alloc.geo import LocalFrame
@@ -32,6 +33,7 @@ from gcs_alloc.mcaplog.writer import encode_json
 
 FRAME = LocalFrame(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
 MATRICES = ("gamma0", "gamma_s", "sigma_s", "expected_cost", "cost_std", "task_of_vehicle")
+CONFIDENCE = ("pair_optimal", "cost_over")
 
 
 def rcov(rng: np.random.Generator, d: int) -> np.ndarray:
@@ -68,23 +70,39 @@ def input_record(p: Problem, policy: str, cfg: PolicyConfig, **kw: Any) -> dict[
     return R.allocation_input_record(**args)
 
 
+def assert_same_array(x: np.ndarray | None, y: np.ndarray | None, name: str) -> None:
+    assert (x is None) == (y is None), name
+    if x is not None and y is not None:
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert np.array_equal(x, y, equal_nan=True), name  # bit for bit, inf included
+
+
 def assert_same_decision(a: Decision, b: Decision) -> None:
     assert a.policy == b.policy and a.vehicle_ids == b.vehicle_ids and a.task_ids == b.task_ids
     assert a.assignment == b.assignment
     for name in MATRICES:
-        x, y = getattr(a, name), getattr(b, name)
-        assert x.dtype == y.dtype and x.shape == y.shape, name
-        assert np.array_equal(x, y, equal_nan=True), name  # bit for bit, inf included
+        assert_same_array(getattr(a, name), getattr(b, name), name)
     assert a.total_expected_cost == b.total_expected_cost
     assert a.params == b.params
+    assert (a.confidence is None) == (b.confidence is None)
+    if a.confidence is not None and b.confidence is not None:
+        for name in CONFIDENCE:
+            assert_same_array(getattr(a.confidence, name), getattr(b.confidence, name), name)
+        for name in ("p_plan_optimal", "samples", "seed", "cost_margin", "method"):
+            assert getattr(a.confidence, name) == getattr(b.confidence, name), name
+    assert a.vehicles == b.vehicles  # every per-vehicle figure, probabilities included
 
 
 @pytest.mark.parametrize("policy", POLICIES)
 def test_a_resolve_of_the_logged_input_is_bit_for_bit_the_logged_decision(policy: str) -> None:
     p = problem()
     cfg = PolicyConfig(samples=300, seed=11,
-                       sigma=SigmaParams(kind=SigmaKind.MERWE, alpha=0.7, beta=2.0, kappa=0.5))
+                       sigma=SigmaParams(kind=SigmaKind.MERWE, alpha=0.7, beta=2.0, kappa=0.5),
+                       confidence=ConfidenceParams(samples=100, seed=5, cost_margin=0.1),
+                       framework=policy == "mean")
     original = solve(p, policy, cost=make_cost("travel_time", p, 4.2), config=cfg)
+    assert original.confidence is not None
+    assert (original.gamma_s is None) == (policy not in ("paper", "mean"))
     rec = through_file(input_record(p, policy, cfg))
     assert schema_errors(rec, ALLOCATION_INPUT_SCHEMA) == []
     p2, cost2, policy2, cfg2 = R.problem_from_record(rec)
@@ -199,10 +217,48 @@ def test_the_decision_record_round_trips_the_core_decision_exactly() -> None:
     assert logged.expected_cost == d.total_expected_cost  # applied: the candidate's
     assert logged.rows == ({"sysid": 1, "task_id": "T0", "pinned": False},)
     assert logged.table == "the table" and logged.reason == "period"
-    # Confidence: the lowest clipped Γs of the free vehicles' planned pairs.
+    # The weakest P(optimal pair) of the free vehicles' pairs in the plan as applied.
     ti = {t: j for j, t in enumerate(d.task_ids)}
-    assert logged.confidence == min(min(1.0, max(0.0, float(d.gamma_s[0, ti["T0"]]))),
-                                    min(1.0, max(0.0, float(d.gamma_s[2, ti["T2"]]))))
+    assert d.confidence is not None and logged.decision.confidence is not None
+    assert logged.p_pair_optimal_min == min(float(d.confidence.pair_optimal[0, ti["T0"]]),
+                                            float(d.confidence.pair_optimal[2, ti["T2"]]))
+    # P(the optimum is that plan: vehicle 1 on T0, 3 on T2, the others on none), from the draws.
+    plan = np.full(len(d.vehicle_ids), -1)
+    plan[0], plan[2] = ti["T0"], ti["T2"]
+    assert logged.p_plan_optimal == d.confidence.plan_probability(plan)
+    # Read back, the decision has its probabilities but not their draws.
+    assert logged.decision.confidence.draw_optima is None
+    assert logged.decision.p_plan_optimal == d.p_plan_optimal
+    with pytest.raises(InputError, match="not kept"):
+        logged.decision.confidence.plan_probability(plan)
+
+
+def test_the_applied_plans_probabilities_are_those_of_the_kept_incumbent() -> None:
+    p = problem(seed=4, d=2, m=3, n=3)
+    d = solve(p, "expected", config=PolicyConfig(confidence=ConfidenceParams(samples=64)))
+    assert d.confidence is not None and d.confidence.draw_optima is not None
+    own = {vid: tid for vid, tid in d.assignment.items() if tid is not None}
+    assert R.applied_confidence(d, own) == (
+        min(o.p_pair_optimal for o in d.vehicles if o.task_id is not None), d.p_plan_optimal)
+    # Another plan (say the incumbent the hysteresis kept): its own pairs, from the same draws.
+    other = dict(zip(d.vehicle_ids, reversed(d.task_ids), strict=True))
+    ti = {t: j for j, t in enumerate(d.task_ids)}
+    index = np.array([ti[other[v]] for v in d.vehicle_ids])
+    p_min, p_plan = R.applied_confidence(d, other)
+    assert p_min == min(float(d.confidence.pair_optimal[i, index[i]]) for i in range(3))
+    assert p_plan == float((d.confidence.draw_optima == index).all(axis=1).mean())
+    # Read back from a log the draws are gone: another plan's P(plan) is unknown, not guessed.
+    logged = R.read_decision_record(through_file(decision_rec(d, plan=other)))
+    assert logged.p_plan_optimal == p_plan  # computed live, when it was written
+    assert logged.decision is not None
+    assert R.applied_confidence(logged.decision, other) == (p_min, None)
+    assert R.applied_confidence(logged.decision, own)[1] == d.p_plan_optimal
+    # No probabilities estimated: none reported.
+    off = solve(p, "expected", config=PolicyConfig(confidence=ConfidenceParams(samples=0)))
+    assert R.applied_confidence(off, own) == (None, None)
+    rec = R.read_decision_record(through_file(decision_rec(off)))
+    assert rec.decision is not None and rec.decision.confidence is None
+    assert rec.p_pair_optimal_min is None and rec.p_plan_optimal is None
 
 
 def test_decision_record_of_an_engine_decision_and_of_nothing_solved() -> None:
@@ -223,7 +279,8 @@ def test_decision_record_of_an_engine_decision_and_of_nothing_solved() -> None:
     nothing = through_file(decision_rec(None, kept_incumbent=False, incumbent_cost=None))
     assert schema_errors(nothing, DECISION_SCHEMA) == []
     got = R.read_decision_record(nothing)
-    assert got.decision is None and got.policy is None and got.confidence is None
+    assert got.decision is None and got.policy is None
+    assert got.p_pair_optimal_min is None and got.p_plan_optimal is None
 
 
 def test_malformed_decision_records_are_refused_with_the_field() -> None:
@@ -234,9 +291,21 @@ def test_malformed_decision_records_are_refused_with_the_field() -> None:
     with pytest.raises(R.RecordError, match="unknown task 'T99'"):
         R.read_decision_record(bad)
     bad = json.loads(json.dumps(good))
-    bad["core"]["gamma_s"] = bad["core"]["gamma_s"][:-1]
-    with pytest.raises(R.RecordError, match="core.gamma_s: shape"):
+    bad["core"]["p_pair_optimal"] = bad["core"]["p_pair_optimal"][:-1]
+    with pytest.raises(R.RecordError, match="core.p_pair_optimal: shape"):
         R.read_decision_record(bad)
+    bad = json.loads(json.dumps(good))
+    bad["core"]["p_cost_over"] = None
+    with pytest.raises(R.RecordError, match="go together"):
+        R.read_decision_record(bad)
+    bad = json.loads(json.dumps(good))
+    del bad["core"]["params"]["confidence"]
+    with pytest.raises(R.RecordError, match="core.params.confidence"):
+        R.read_decision_record(bad)
+    framework = through_file(decision_rec(solve(problem(), "paper")))
+    framework["core"]["gamma_s"] = framework["core"]["gamma_s"][:-1]
+    with pytest.raises(R.RecordError, match="core.gamma_s: shape"):
+        R.read_decision_record(framework)
     bad = json.loads(json.dumps(good))
     bad["changes"]["3"] = ["T1"]
     with pytest.raises(R.RecordError, match=r"\$\.changes\.3"):
@@ -254,7 +323,7 @@ def test_the_validator_agrees_with_stock_jsonschema() -> None:
     bad_in = json.loads(json.dumps(good_in))
     bad_in["vehicles"][0]["covariance_m2"] = [["x"]]
     bad_dec = json.loads(json.dumps(good_dec))
-    bad_dec["core"]["gamma_s"][2][1] = "0.5"
+    bad_dec["core"]["p_pair_optimal"][2][1] = "0.5"
     bad_dec["core"]["cost_std"][0][0] = True  # a bool is no JSON number
     for rec, schema in ((good_in, ALLOCATION_INPUT_SCHEMA), (good_dec, DECISION_SCHEMA),
                         (bad_in, ALLOCATION_INPUT_SCHEMA), (bad_dec, DECISION_SCHEMA)):
@@ -265,8 +334,8 @@ def test_the_validator_agrees_with_stock_jsonschema() -> None:
             "$" + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in e.absolute_path)
             for e in theirs)
     assert schema_errors(bad_dec, DECISION_SCHEMA) == [
-        "$.core.gamma_s[2][1]: expected number or null, got str '0.5'",
         "$.core.cost_std[0][0]: expected number or null, got bool True",
+        "$.core.p_pair_optimal[2][1]: expected number or null, got str '0.5'",
     ]
 
 
