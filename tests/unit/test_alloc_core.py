@@ -202,7 +202,12 @@ def test_framework_is_allocator_agnostic():
 
     d = solve(SCENARIO_2, "expected", allocator=counting)
     assert d.params["allocator"] == "custom"
+    assert len(calls) == 1 + 1  # Γ0 and the expected-cost solve: no framework unless asked
+    assert d.gamma_s is None and d.sigma_s is None
+    calls.clear()
+    d = solve(SCENARIO_2, "expected", allocator=counting, config=PolicyConfig(framework=True))
     assert len(calls) == 1 + 17 + 1  # Γ0, the 2L+1 sigma points (L = 8), the expected-cost solve
+    assert d.gamma_s is not None and d.params["framework"] is True
 
 
 # --- allocators ----------------------------------------------------------------------------------
@@ -216,9 +221,13 @@ def test_greedy_is_not_optimal_but_valid():
 def test_rectangular_more_tasks_than_vehicles():
     prob = Problem.build(vehicles([[0, 0], [10, 0]]), tasks([[9, 0], [50, 50], [1, 0]]))
     for policy in POLICIES:
-        d = solve(prob, policy, config=PolicyConfig(samples=1000))
+        d = solve(prob, policy, config=PolicyConfig(samples=1000, framework=True))
         assert d.assignment == {"v0": "t2", "v1": "t0"}
-        assert d.gamma_s.shape == (2, 3)
+        assert d.gamma_s is not None and d.gamma_s.shape == (2, 3)
+        assert d.confidence is not None and d.confidence.pair_optimal.shape == (2, 3)
+        assert d.confidence.cost_over.shape == (2, 3)
+        # A vehicle's row sums to P(the optimum gives it a task): 1 with more tasks than vehicles.
+        np.testing.assert_allclose(d.confidence.pair_optimal.sum(axis=1), 1.0)
 
 
 def test_rectangular_more_vehicles_than_tasks():
@@ -298,11 +307,22 @@ def test_decision_reports_confidence_and_costs():
     out = d.to_json()
     assert out["policy"] == "expected"
     for row in out["vehicles"]:
-        assert 0.0 <= row["confidence"] <= 1.0
+        assert 0.0 <= row["p_pair_optimal"] <= 1.0 and 0.0 <= row["p_cost_over"] <= 1.0
+        assert row["cost_threshold"] == pytest.approx(1.2 * row["expected_cost"])
         assert row["expected_cost"] > 0 and row["cost_std"] > 0
-    # Scenario 1 is unambiguous: every sigma point agrees.
-    assert all(o.confidence == pytest.approx(1.0) for o in d.vehicles)
+        assert row["weight_share"] is None  # Γs only where the framework ran
+    assert out["gamma_s"] is None and out["sigma_s"] is None
+    # Scenario 1 is unambiguous: the clairvoyant optimum is the plan in every draw.
+    assert all(o.p_pair_optimal == 1.0 for o in d.vehicles) and out["p_plan_optimal"] == 1.0
+    # Its costs still vary: each runs over its threshold in some draws, not in most.
+    assert all(0.0 < o.p_cost_over < 0.5 for o in d.vehicles)  # type: ignore[operator]
     assert out["total_expected_cost"] == pytest.approx(sum(r["expected_cost"] for r in out["vehicles"]))
+    # Where the framework ran, its Γs agrees too (every sigma point), reported as weight_share.
+    f = solve(SCENARIO_1, "expected", config=PolicyConfig(framework=True))
+    assert all(o.weight_share == pytest.approx(1.0) for o in f.vehicles)
+    assert f.assignment == d.assignment
+    # The paper policy decides from Γs, so it always runs the framework.
+    assert solve(SCENARIO_1, "paper").gamma_s is not None
 
 
 # --- validation -----------------------------------------------------------------------------------
