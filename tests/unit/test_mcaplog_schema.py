@@ -352,25 +352,27 @@ def test_the_golden_log_reads_into_the_types() -> None:
         assert topic.record.from_json(again) == record
         assert _without_added(again, m.data) == m.data
         seen.add(m.topic)
-    assert seen == {t.name for t in our_topics()}
+    vehicle_states = {t for t in seen if t.startswith("/vehicle/") and t.endswith("/state")}
+    assert vehicle_states and seen - vehicle_states == {t.name for t in our_topics()}
 
 
 def test_records_of_log_schema_1_read_into_the_types() -> None:
     # Real records of gcs-alloc 0.1.0 (log schema 1, before the calibrated probabilities), with
     # the legacy Γs confidence: they parse and write back as they were, plus the newer optional
     # fields at their defaults (the legacy ones are kept, never written by the daemon itself).
-    legacy = GOLDEN.parent / "legacy" / "golden-demo-v1-decisions.jsonl"
-    kinds = set()
-    for line in legacy.read_text().splitlines():
-        m = json.loads(line)
-        topic = T.topic_for(m["topic"])
-        assert topic is not None and topic.record is not None
-        record = topic.record.from_json(m["data"], topic=m["topic"])
+    msgs, summary = read_stream(GOLDEN.parent / "legacy" / "golden-demo-v1.mcap")
+    assert summary.log_schema_version == 1
+    seen = set()
+    for m in msgs:
+        topic = T.topic_for(m.topic)
+        if topic is None or topic.record is None:
+            continue
+        record = topic.record.from_json(m.data, topic=m.topic)
         again = record.to_json()
         # Schema 1 wrote its confidence as null when nothing was solved; the legacy field is
         # OMIT_NONE now, so a null one is not written back.
-        data = {k: v for k, v in m["data"].items() if k in again or v is not None}
-        assert set(m["data"]) - set(data) <= {"confidence"}
+        data = {k: v for k, v in m.data.items() if k in again or v is not None}
+        assert set(m.data) - set(data) <= {"confidence"}
         assert _without_added(again, data) == data
-        kinds.add(m["topic"])
-    assert kinds == {T.ALLOCATION_INPUT.name, T.DECISION.name}
+        seen.add(m.topic)
+    assert seen == {t.name for t in our_topics()}

@@ -2,7 +2,9 @@
 
 tests/data/golden-demo.mcap is a real run of `make demo`'s loop (paper scenario 2, four mock
 vehicles of both flavours). Regenerate it with `gcs-alloc demo` and copy the log it names, when a
-deliberate change of the log or of the decisions makes these tests fail.
+deliberate change of the log or of the decisions makes these tests fail (last: log schema 2, the
+calibrated probabilities). The one it replaced, of log schema 1, is kept as
+tests/data/legacy/golden-demo-v1.mcap (test_replay_legacy).
 """
 
 from __future__ import annotations
@@ -90,6 +92,7 @@ def test_every_message_of_the_golden_log_validates_against_its_schema():
     assert summary.end.value == "complete"
     by_name = {t.schema_name: t.schema for t in topics.STATIC_TOPICS}
     by_name["foxglove.LocationFix"] = topics.vehicle_location_topic(1, 1).schema
+    by_name["gcs_alloc.VehicleStatus"] = topics.vehicle_state_topic(1, 1).schema
     seen = set()
     for m in msgs:
         errors = schema_errors(m.data, by_name[m.schema_name])
@@ -97,4 +100,23 @@ def test_every_message_of_the_golden_log_validates_against_its_schema():
         seen.add(m.schema_name)
     assert {"foxglove.LocationFix", "foxglove.GeoJSON", "gcs_alloc.AllocationInput",
             "gcs_alloc.Decision", "gcs_alloc.UploadResult", "gcs_alloc.DaemonEvent",
-            "gcs_alloc.RawTelemetry"} <= seen
+            "gcs_alloc.RawTelemetry", "gcs_alloc.VehicleStatus", "foxglove.SceneUpdate",
+            "foxglove.FrameTransforms", "foxglove.Log"} <= seen
+
+
+def test_the_golden_log_carries_the_calibrated_probabilities():
+    # Written with log schema 2: its solved decisions have P(optimal pair), P(cost over) and
+    # P(optimal plan), the policy's (expected) framework did not run, and replay re-derives them
+    # (test_golden_log_replays_bit_for_bit compares them).
+    msgs, summary = read_stream(GOLDEN, topics=["/alloc/input", "/alloc/decision"])
+    assert summary.metadata["gcs_alloc"]["log_schema_version"] == str(topics.LOG_SCHEMA_VERSION)
+    solved = [m.data for m in msgs if m.topic == "/alloc/decision" and m.data["core"]]
+    assert solved
+    for d in solved:
+        core = d["core"]
+        assert core["policy"] == "expected" and core["gamma_s"] is None
+        assert core["p_pair_optimal"] is not None and core["p_cost_over"] is not None
+        assert 0.0 <= d["p_pair_optimal_min"] <= 1.0 and 0.0 <= d["p_plan_optimal"] <= 1.0
+        assert all(0.0 <= r["p_pair_optimal"] <= 1.0 for r in d["rows"] if r["task_id"])
+    inputs = [m.data for m in msgs if m.topic == "/alloc/input"]
+    assert all(i["policy_params"]["confidence"]["samples"] > 0 for i in inputs)

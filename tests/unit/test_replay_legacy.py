@@ -1,37 +1,30 @@
 """A log of schema 1 (before the calibrated probabilities) still reads and replays.
 
-tests/data/legacy/golden-demo-v1-decisions.jsonl holds every ``/alloc/input`` and
-``/alloc/decision`` of the golden demo log as it was written by gcs-alloc 0.1.0 with log schema 1
-(the Γs "confidence" fields, Γs always computed, no probabilities), one message per line:
-``{"topic", "log_time_ns", "publish_time_ns", "data"}``.
+tests/data/legacy/golden-demo-v1.mcap is the golden demo log as gcs-alloc 0.1.0 wrote it with log
+schema 1 (a real `gcs-alloc demo` run, the golden log until schema 2): the Γs "confidence" fields,
+Γs always computed, no probabilities.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 from gcs_alloc.mcaplog import records as R
 from gcs_alloc.mcaplog import topics as T
-from gcs_alloc.mcaplog import writer as writer_module
 from gcs_alloc.mcaplog.messages import DecisionRecord
+from gcs_alloc.mcaplog.reader import read_stream
 from gcs_alloc.mcaplog.schema import schema_errors
-from gcs_alloc.mcaplog.writer import McapLogWriter
 from gcs_alloc.replay import Status, replay_log
 from gcs_alloc.replay.compare import replay_decision
 
-LEGACY = Path(__file__).resolve().parents[1] / "data" / "legacy" / "golden-demo-v1-decisions.jsonl"
-
-
-def legacy_messages() -> list[dict[str, Any]]:
-    return [json.loads(line) for line in LEGACY.read_text().splitlines()]
+LEGACY = Path(__file__).resolve().parents[1] / "data" / "legacy" / "golden-demo-v1.mcap"
 
 
 def by_topic(topic: str) -> dict[int, dict[str, Any]]:
-    return {m["data"]["decision_id"]: m["data"] for m in legacy_messages() if m["topic"] == topic}
+    msgs, summary = read_stream(LEGACY, topics=[topic])
+    assert summary.log_schema_version == 1
+    return {m.data["decision_id"]: m.data for m in msgs}
 
 
 def test_the_legacy_records_are_what_schema_1_wrote() -> None:
@@ -49,6 +42,8 @@ def test_a_schema_1_decision_reads_with_none_for_the_probabilities() -> None:
         assert schema_errors(data, T.DECISION_SCHEMA) == []
         logged = R.read_decision_record(data)
         assert logged.p_pair_optimal_min is None and logged.p_plan_optimal is None
+        # The legacy Γs confidence is accepted and documented, not carried into the new fields.
+        assert DecisionRecord.from_json(data).confidence == data["confidence"]
         if logged.decision is None:
             continue
         d = logged.decision
@@ -57,9 +52,6 @@ def test_a_schema_1_decision_reads_with_none_for_the_probabilities() -> None:
         for o, raw in zip(d.vehicles, data["core"]["vehicles"], strict=True):
             assert o.p_pair_optimal is None and o.p_cost_over is None and o.cost_threshold is None
             assert o.weight_share == raw["weight_share"]  # Γs, as it was
-        # The legacy Γs confidence is accepted and documented, not carried into the new fields.
-        record = DecisionRecord.from_json(data)
-        assert record.confidence == data["confidence"]
 
 
 def test_a_schema_1_input_reads_as_that_version_decided() -> None:
@@ -83,21 +75,14 @@ def test_schema_1_decisions_replay_identically() -> None:
         assert result.max_deviation == 0.0
         if logged.decision is not None:
             solved += 1
+            # Said, not hidden: the log predates these parameters.
             assert any("params.confidence is not in the log" in n for n in result.notes)
     assert solved >= 1
 
 
-def test_a_schema_1_log_file_replays(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(writer_module, "LOG_SCHEMA_VERSION", 1)
-    path = tmp_path / "v1.mcap"
-    w = McapLogWriter(path, software_version="0.1.0")
-    w.start(now_s=0.0)
-    w.register_all(T.STATIC_TOPICS)
-    for m in legacy_messages():
-        w.write(m["topic"], m["data"], log_time_ns=m["log_time_ns"],
-                publish_time_ns=m["publish_time_ns"], now_s=0.0)
-    w.finish(now_s=0.0)
-    monkeypatch.undo()
-    report = replay_log(path)
-    assert report.log_schema_version == 1 and report.software_version == "0.1.0"
-    assert report.exit_code == 0 and len(report.decisions) == len(by_topic(T.DECISION.name))
+def test_a_schema_1_log_file_replays_also_from_its_telemetry() -> None:
+    for from_telemetry in (False, True):
+        report = replay_log(LEGACY, from_telemetry=from_telemetry)
+        assert report.log_schema_version == 1 and report.software_version == "0.1.0"
+        assert report.exit_code == 0, [str(d) for r in report.decisions for d in r.differences]
+        assert len(report.decisions) == len(by_topic(T.DECISION.name))
