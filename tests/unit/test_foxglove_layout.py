@@ -64,3 +64,6 @@ def test_the_plotted_fields_are_fields_of_their_record() -> None:
             topic_name, field = path["value"].split(".", 1)
             topic = T.topic_for(topic_name)
             assert topic is not None and field in topic.schema["properties"], path["value"]
+            # ... and one still written (not kept only to read older logs).
+            described = topic.schema["properties"][field].get("description", "")
+            assert not described.startswith("Log schema 1 only"), path["value"]
