@@ -60,3 +60,12 @@ def test_a_kept_incumbent_after_a_vehicle_left_replays_identically():
     logged = read_decision_record(json.loads(json.dumps(decision_record_from(3, out))))
     got = replay_decision(inp, logged)
     assert got.status is Status.IDENTICAL, got.differences
+    # The decision's figures are those of the plan applied (the kept incumbent), drawn from the
+    # same draws as the candidate's: here the clairvoyant optimum is the candidate, always.
+    assert logged.decision is not None and logged.decision.p_plan_optimal == 1.0
+    assert logged.p_plan_optimal == 0.0
+    vi = {vid: i for i, vid in enumerate(logged.decision.vehicle_ids)}
+    pair = logged.decision.confidence.pair_optimal  # type: ignore[union-attr]
+    tj = {tid: j for j, tid in enumerate(logged.decision.task_ids)}
+    assert logged.p_pair_optimal_min == min(
+        float(pair[vi[str(s)], tj[t]]) for s, t in engine.plan.items())
