@@ -47,6 +47,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.alloc.allocators import ALLOCATORS
+from gcs_alloc.alloc.confidence import ConfidenceParams
 from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
 from gcs_alloc.alloc.sigma import SigmaParams
 from gcs_alloc.daemon.settings import DaemonSettings, GeoTask, LiveSettings
@@ -536,9 +537,33 @@ SCHEMA: Final[tuple[Table, ...]] = (
                                  '"greedy".'},
                samples={"low": 1.0, "doc": "Samples of the true positions, for monte-carlo."},
                seed={"low": 0.0, "doc": "Seed of monte-carlo's random generator."}),
+        *_keys(PolicyConfig, "settings.engine.policy_config", "framework", framework={
+            "doc": 'Also run the paper\'s framework for every decision, for its Gamma_s (the '
+                   "sigma-point weight share of each pair, logged as weight_share: not a "
+                   'probability); the "paper" policy always runs it, as it decides from it. It '
+                   "costs more than the rest of a decision (0.69 s at 1000 vehicles)."}),
     )),
-    Table(path="policy.sigma", doc="Sigma points of the paper's framework (Gamma_s, Sigma_s, the "
-          '"paper" policy, and every decision\'s confidence).',
+    Table(path="policy.confidence", doc="The calibrated probabilities every decision carries "
+          "and the operator sees: P(optimal pair), that the best assignment had the true "
+          "positions been known would give a vehicle its planned task; P(cost over), that its "
+          "true cost exceeds its threshold; P(plan optimal), every pair at once. Each is the "
+          "frequency over seeded draws of the true positions (standard error at most "
+          "0.5/sqrt(samples)).",
+          keys=_keys(ConfidenceParams, "settings.engine.policy_config.confidence", opts={
+              "samples": {"low": 0.0,
+                          "doc": "Draws of the true positions, each solved exactly for its best "
+                                 "assignment (256: standard error <= 0.031); 0 turns the "
+                                 "probabilities off (the operator then sees \"-\")."},
+              "seed": {"low": 0.0,
+                       "doc": "Seed of the draws: the same problem and seed give the same "
+                              "probabilities bit for bit (replay re-derives them)."},
+              "cost_margin": {"low": 0.0,
+                              "doc": "A vehicle's cost is \"over\" when its true cost exceeds "
+                                     "(1 + cost_margin) times its expected cost (0.2: 20% "
+                                     "more): the event of P(cost over)."},
+          })),
+    Table(path="policy.sigma", doc="Sigma points of the paper's framework (Gamma_s, Sigma_s: "
+          'the "paper" policy, or any policy with framework = true).',
           keys=_keys(SigmaParams, "settings.engine.policy_config.sigma", opts=_SIGMA_DOCS)),
     Table(path="policy.pair_sigma", doc='Sigma points of each pair\'s expected cost, for '
           '"expected".',

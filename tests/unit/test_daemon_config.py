@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs_alloc.alloc.confidence import ConfidenceParams
 from gcs_alloc.alloc.sigma import SigmaKind
 from gcs_alloc.daemon import (
     DaemonSettings,
@@ -111,7 +112,7 @@ def test_example_sets_every_telemetry_parameter_and_mentions_every_section() -> 
     assert names <= set(doc["telemetry"])
     text = path.read_text()
     for section in ("[daemon]", "[mavlink]", "[[links]]", "[fleet]", "[frame]", "[policy]",
-                    "[policy.sigma]", "[policy.pair_sigma]", "[cost]", "[cost.cruise_speed_m_s]",
+                    "[policy.confidence]", "[policy.sigma]", "[policy.pair_sigma]", "[cost]", "[cost.cruise_speed_m_s]",
                     "[mission]", "[replan]", "[telemetry]", "[telemetry.message_rates_hz]",
                     "[signing]", "[[tasks]]", "tasks_file", "status_file", "sign_outgoing",
                     "accept_unsigned", "key_file", "link_id", "signing =", "[uploads]",
@@ -169,6 +170,11 @@ name = "monte-carlo"
 samples = 500
 seed = 7
 allocator = "greedy"
+framework = true
+[policy.confidence]
+samples = 64
+seed = 3
+cost_margin = 0.5
 [policy.sigma]
 kind = "merwe"
 alpha = 0.5
@@ -194,6 +200,8 @@ ATTITUDE = 10
     assert s.engine.policy == "monte-carlo"
     pc = s.engine.policy_config
     assert (pc.samples, pc.seed, pc.allocator) == (500, 7, "greedy")
+    assert pc.framework is True
+    assert pc.confidence == ConfidenceParams(samples=64, seed=3, cost_margin=0.5)
     assert pc.sigma.kind is SigmaKind.MERWE and pc.sigma.alpha == 0.5
     assert pc.sigma.kappa == 1.0  # the rest of the default framework sigma points
     e = s.engine
@@ -382,6 +390,16 @@ CASES = [
     ("[frame]", "[policy.sigma]\nkind = \"merwe\"\nalpha = -1\n[frame]", "policy.sigma.alpha",
      "> 0"),
     ("[frame]", "[policy]\nsamples = 0\n[frame]", "policy.samples", ">= 1"),
+    ("[frame]", "[policy]\nframework = 1\n[frame]", "policy.framework", "true or false"),
+    ("[frame]", "[policy.confidence]\nsamples = -1\n[frame]", "policy.confidence.samples",
+     ">= 0"),
+    ("[frame]", "[policy.confidence]\nsamples = 2.5\n[frame]", "policy.confidence.samples",
+     "expected an integer"),
+    ("[frame]", "[policy.confidence]\nseed = -3\n[frame]", "policy.confidence.seed", ">= 0"),
+    ("[frame]", "[policy.confidence]\ncost_margin = -0.1\n[frame]",
+     "policy.confidence.cost_margin", ">= 0"),
+    ("[frame]", "[policy.confidence]\nmargin = 0.1\n[frame]", "policy.confidence.margin",
+     "did you mean 'cost_margin'"),
     ("[frame]", '[cost]\ntype = "travel_time"\n[frame]', "cost.default_speed_m_s",
      "system id(s) [1, 2]"),
     ("[frame]", "[cost.cruise_speed_m_s]\n7 = 5.0\n[frame]", "cost.cruise_speed_m_s.7",
