@@ -43,7 +43,6 @@ from gcs_alloc.alloc import (
     Problem,
     Task,
     Vehicle,
-    VehicleOutcome,
     make_cost,
     solve,
 )
@@ -108,8 +107,10 @@ class PlanRow:
     cost_std: float | None
     #: P(the clairvoyant optimum gives this vehicle this task): calibrated, see alloc.confidence.
     p_pair_optimal: float | None
-    #: P(its true cost exceeds (1 + cost_margin) × E[cost]).
+    #: P(its true cost exceeds ``cost_threshold``).
     p_cost_over: float | None
+    #: (1 + cost_margin) × E[cost]: the threshold of ``p_cost_over``, in the cost's unit.
+    cost_threshold: float | None
     covariance_source: str
     pinned: bool
 
@@ -142,6 +143,9 @@ class EngineDecision:
     #: True for a copy from :meth:`summary`: ``decision``, ``problem`` and the solved inputs were
     #: dropped (None / empty), not "nothing was free".
     summarised: bool = False
+    #: The margin of the rows' P(cost over) (``ConfidenceParams.cost_margin``); None when the
+    #: probabilities are off or nothing was solved.
+    cost_margin: float | None = None
 
     def summary(self) -> EngineDecision:
         """This decision without the core's matrices, the Problem and the solved inputs: what a
@@ -154,8 +158,8 @@ class EngineDecision:
     def table(self) -> str:
         """The compact table an operator reads: vehicle → task, cost, P(optimal pair), P(cost
         over its threshold), source."""
-        lines = [f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'P(opt)':>6} "
-                 f"{'P(over)':>7}  source"]
+        lines = [(f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'P(opt)':>6} "
+                  f"{'P(over)':>7}  source")]
         for r in self.rows:
             cost = "-" if r.expected_cost is None else f"{r.expected_cost:9.2f}"
             std = "-" if r.cost_std is None else f"{r.cost_std:7.2f}"
@@ -164,6 +168,9 @@ class EngineDecision:
             pin = " (dwell)" if r.pinned else ""
             lines.append(f"{r.sysid:>7}  {r.task_id or '-'!s:<12} {cost:>9} {std:>7} {conf:>6} "
                          f"{over:>7}  {r.covariance_source}{pin}")
+        if self.cost_margin is not None:
+            lines.append(f"P(opt): P(the best assignment for the true positions gives it this "
+                         f"task); P(over): P(its cost > {1.0 + self.cost_margin:.4g} × E[cost])")
         return "\n".join(lines)
 
 
@@ -518,7 +525,9 @@ class AllocationEngine:
                               solved_vehicles=tuple(free_vehicles) if decision else (),
                               solved_tasks=tuple(free_tasks) if decision else (),
                               pinned=dict(pinned),
-                              problem=self._last_problem if decision is not None else None)
+                              problem=self._last_problem if decision is not None else None,
+                              cost_margin=None if decision is None or decision.confidence is None
+                              else decision.confidence.cost_margin)
 
     def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec]) -> Decision:
         d = 2 if self._config.horizontal else 3
@@ -547,7 +556,7 @@ class AllocationEngine:
             tid = self._plan.get(v.sysid)
             i = vi.get(str(v.sysid))
             j = None if tid is None else tj.get(tid)
-            cost = std = p_pair = p_over = None
+            cost = std = p_pair = p_over = threshold = None
             if decision is not None and i is not None and (tid is None or j is not None):
                 if j is not None:
                     cost = float(decision.expected_cost[i, j])
@@ -555,10 +564,12 @@ class AllocationEngine:
                 if conf is not None:
                     p_pair = (float(conf.pair_optimal[i, j]) if j is not None
                               else max(0.0, 1.0 - float(conf.pair_optimal[i].sum())))
-                    p_over = None if j is None else float(conf.cost_over[i, j])
+                    if j is not None and cost is not None:
+                        p_over = float(conf.cost_over[i, j])
+                        threshold = (1.0 + conf.cost_margin) * cost
             rows.append(PlanRow(
                 sysid=v.sysid, task_id=tid, expected_cost=cost, cost_std=std,
-                p_pair_optimal=p_pair, p_cost_over=p_over,
+                p_pair_optimal=p_pair, p_cost_over=p_over, cost_threshold=threshold,
                 covariance_source=v.covariance_source,
                 pinned=v.sysid in pinned,
             ))

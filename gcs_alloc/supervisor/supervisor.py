@@ -39,7 +39,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -93,6 +93,7 @@ from gcs_alloc.supervisor.engine import (
     AllocationEngine,
     EngineDecision,
     FlightModeInfo,
+    PlanRow,
     TaskSpec,
     VehicleInput,
     classify_flight_mode,
@@ -267,6 +268,38 @@ def _matrix3(m: Any) -> tuple[tuple[float, ...], ...]:
     n = min(3, a.shape[0])
     full[:n, :n] = a[:n, :n]
     return tuple(tuple(float(x) for x in row) for row in full)
+
+
+#: The unit of each cost model's figures (``EngineConfig.cost``).
+_COST_UNITS: Final[Mapping[str, str]] = {"distance": "m", "travel_time": "s"}
+
+
+def _finite(x: float | None) -> float | None:
+    """``x``, or None when it is None or not finite (the status file is strict JSON)."""
+    return x if x is not None and math.isfinite(x) else None
+
+
+def change_text(sysid: int, old: str | None, new: str | None, row: PlanRow | None,
+                unit: str = "") -> str:
+    """The STATUSTEXT of a vehicle's new task: banner first (``gcs-alloc: veh 3 -> T2 (was
+    T1)``), then the calibrated figures of its pair where the decision has them: ``P(opt)``,
+    the chance that the best assignment for the true positions gives it this task (or, for
+    "no task", none), and P(cost > its threshold).
+
+    >>> change_text(3, "T1", "T2", None)
+    'gcs-alloc: veh 3 -> T2 (was T1)'
+    """
+    was = "" if old is None else f" (was {old})"
+    text = f"gcs-alloc: veh {sysid} -> {new or 'no task'}{was}"
+    if row is None or row.task_id != new or _finite(row.p_pair_optimal) is None:
+        return text
+    assert row.p_pair_optimal is not None
+    text += f": P(opt) {row.p_pair_optimal:.2f}"
+    over, threshold = _finite(row.p_cost_over), _finite(row.cost_threshold)
+    if over is not None and threshold is not None:
+        limit = f"{threshold:.0f}" if abs(threshold) >= 100 else f"{threshold:.1f}"
+        text += f", P(cost > {limit}{' ' + unit if unit else ''}) {over:.2f}"
+    return text
 
 
 def retryable(final: Any, verified_differs: bool) -> bool:
@@ -760,9 +793,10 @@ class FleetSupervisor:
         self.stats.decisions += 1
         self.last_decision = out
         self._log_decision(out, vehicles, now, previous_plan)
+        rows = {r.sysid: r for r in out.rows}
+        unit = _COST_UNITS.get(self.settings.engine.cost, "")
         for sysid, (old, new) in sorted(out.changes.items()):
-            was = "" if old is None else f" (was {old})"
-            self._tell(f"gcs-alloc: veh {sysid} -> {new or 'no task'}{was}")
+            self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
 
     def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
@@ -1273,7 +1307,8 @@ class FleetSupervisor:
             sysid=v.sysid, enu_m=_triple(v.mean_enu_m), cov_enu_m2=_matrix3(v.cov_enu_m2),
             task_id=plan.get(v.sysid), cov_source=v.covariance_source,
             expected_cost=None if v.sysid not in rows else rows[v.sysid].expected_cost,
-            confidence=None if v.sysid not in rows else rows[v.sysid].p_pair_optimal)
+            p_pair_optimal=None if v.sysid not in rows else rows[v.sysid].p_pair_optimal,
+            p_cost_over=None if v.sysid not in rows else rows[v.sysid].p_cost_over)
             for v in vehicles)
         done = self.engine.done_tasks
         tasks = tuple(foxglove.PlanTask(
@@ -1320,4 +1355,23 @@ class FleetSupervisor:
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
             "intervals_refused": {str(k): dict(v)
                                   for k, v in sorted(self.intervals_refused.items()) if v},
+            "last_decision": self._decision_status(),
         }
+
+    def _decision_status(self) -> dict[str, Any] | None:
+        """The last decision's table as data: per vehicle its task, E[cost] and the calibrated
+        P(optimal pair) and P(cost over its threshold) of the pair as applied."""
+        out = self.last_decision
+        if out is None:
+            return None
+        vehicles = {str(r.sysid): {
+            "task": r.task_id, "expected_cost": _finite(r.expected_cost),
+            "cost_std": _finite(r.cost_std), "p_pair_optimal": _finite(r.p_pair_optimal),
+            "p_cost_over": _finite(r.p_cost_over), "cost_threshold": _finite(r.cost_threshold),
+            "cov_source": r.covariance_source, "dwell": r.pinned} for r in out.rows}
+        pairs = [p for r in out.rows if r.task_id is not None
+                 and (p := _finite(r.p_pair_optimal)) is not None]
+        return {"decision_id": self.decision_id, "monotonic_s": out.now_s, "reason": out.reason,
+                "cost_unit": _COST_UNITS.get(self.settings.engine.cost),
+                "cost_margin": out.cost_margin,
+                "p_pair_optimal_min": min(pairs) if pairs else None, "vehicles": vehicles}

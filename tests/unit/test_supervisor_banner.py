@@ -4,11 +4,15 @@ within that chunk; the details may follow in the next ones."""
 
 from __future__ import annotations
 
+import json
 import re
+from dataclasses import replace
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from supervisor_shell import (
     ARDUPILOT,
+    ENGINE,
     PX4,
     PX4_AUTO_LOITER,
     PX4_STABILIZED,
@@ -20,6 +24,7 @@ from supervisor_shell import (
     upload_refused,
 )
 
+from gcs_alloc.alloc.confidence import ConfidenceParams
 from gcs_alloc.links.statustext import STATUSTEXT_BYTES
 from gcs_alloc.mission.items import MissionItem
 from gcs_alloc.mission.start import StartConfig
@@ -102,8 +107,73 @@ def test_holds_their_ends_a_release_and_decisions_read_on_one_line():
                for t in texts), texts
     assert any(t.startswith(f"gcs-alloc: veh {planned} held (mission changed): not ours (")
                and len(t.encode()) > STATUSTEXT_BYTES for t in texts), texts
-    assert "gcs-alloc: veh 1 -> T1" in texts or "gcs-alloc: veh 3 -> T1" in texts
-    assert any(re.fullmatch(r"gcs-alloc: veh \d -> (T\d|no task) \(was T\d\)", t) for t in texts)
+    assert any(re.fullmatch(r"gcs-alloc: veh [13] -> T1: P\(opt\) [01]\.\d\d, "
+                            r"P\(cost > \d+\.\d m\) [01]\.\d\d", t) for t in texts), texts
+    assert any(re.fullmatch(r"gcs-alloc: veh \d -> (T\d|no task) \(was T\d\)"
+                            r"(: P\(opt\) [01]\.\d\d.*)?", t) for t in texts), texts
+
+
+def test_a_new_task_is_told_with_its_calibrated_p_opt_not_the_sigma_point_share():
+    """Γs (the framework's sigma-point share, run here with framework = true) and P(opt)
+    differ for these vehicles: the texts and the status file must give P(opt), the chance the
+    best assignment for the true positions gives the vehicle this task."""
+    vehicles = [FakeVehicle(1, (-2, -10, 0)), FakeVehicle(2, (2, -10, 0)),
+                FakeVehicle(3, (-10, 10, 0))]
+    engine = replace(ENGINE, policy_config=replace(ENGINE.policy_config, framework=True))
+    sh = Shell(settings(TASKS, fleet=frozenset({1, 2, 3}), engine=engine), vehicles)
+    sh.telemetry()
+    sh.settle()
+    out = sh.sup.last_decision
+    assert out is not None and out.decision is not None
+    d = out.decision
+    assert d.confidence is not None and d.gamma_s is not None
+    vi = {vid: i for i, vid in enumerate(d.vehicle_ids)}
+    tj = {tid: j for j, tid in enumerate(d.task_ids)}
+    texts = [t.text for t in sh.actions(act.Tell)]
+    check_banners(sh.actions(act.Tell))
+    status = sh.sup.status()["last_decision"]
+    assert status["cost_unit"] == "m" and status["cost_margin"] == 0.2
+    for sysid, tid in out.plan.items():
+        assert tid is not None
+        i, j = vi[str(sysid)], tj[tid]
+        p_opt = float(d.confidence.pair_optimal[i, j])
+        p_over = float(d.confidence.cost_over[i, j])
+        assert abs(p_opt - float(d.gamma_s[i, j])) > 0.05  # the two figures tell apart
+        threshold = 1.2 * float(d.expected_cost[i, j])
+        [said] = [t for t in texts if t.startswith(f"gcs-alloc: veh {sysid} -> {tid}")]
+        assert said == (f"gcs-alloc: veh {sysid} -> {tid}: P(opt) {p_opt:.2f}, "
+                        f"P(cost > {threshold:.1f} m) {p_over:.2f}")
+        assert len(first_chunk(said)) == STATUSTEXT_BYTES and f"P(opt) {p_opt:.2f}" in \
+            first_chunk(said)
+        row = status["vehicles"][str(sysid)]
+        assert row["task"] == tid
+        assert (row["p_pair_optimal"], row["p_cost_over"]) == (p_opt, p_over)
+        assert row["cost_threshold"] == pytest.approx(threshold)
+    pairs = [status["vehicles"][str(s)]["p_pair_optimal"] for s in out.plan]
+    assert status["p_pair_optimal_min"] == min(pairs)
+    # The vehicle left without a task: P(the best assignment gives it none), no cost figures.
+    [idle] = [s for s in (1, 2, 3) if s not in out.plan]
+    row = status["vehicles"][str(idle)]
+    i = vi[str(idle)]
+    assert row["task"] is None and row["p_cost_over"] is None
+    assert row["p_pair_optimal"] == pytest.approx(1.0 - float(d.confidence.pair_optimal[i].sum()))
+    json.dumps(sh.sup.status(), allow_nan=False)  # the status file is strict JSON
+    assert "P(opt)" in out.table() and "conf" not in out.table().split("\n")[0]
+
+
+def test_without_the_probabilities_the_text_is_the_banner_alone():
+    vehicles = three(PX4)[:2]
+    off = replace(ENGINE.policy_config, confidence=ConfidenceParams(samples=0))
+    sh = Shell(settings(TASKS, fleet=frozenset({1, 2}),
+                        engine=replace(ENGINE, policy_config=off)), vehicles)
+    sh.telemetry()
+    sh.settle()
+    texts = sorted(t.text for t in sh.actions(act.Tell))
+    assert texts == ["gcs-alloc: veh 1 -> T1", "gcs-alloc: veh 2 -> T2"], texts
+    status = sh.sup.status()["last_decision"]
+    assert status["p_pair_optimal_min"] is None and status["cost_margin"] is None
+    assert status["vehicles"]["1"]["p_pair_optimal"] is None
+    assert "P(opt):" not in sh.sup.last_decision.table()  # no legend for figures not shown
 
 
 def test_a_start_that_fails_reads_on_one_line():
