@@ -9,7 +9,9 @@ for layouts made in code), so every panel and key is one the SDK knows. Four pan
 * 3D: ``/scene`` (tasks, vehicles' covariance ellipsoids, assignment lines) in ``local_enu``,
   with ``/tf`` placing each ``vehicle_N``;
 * Log: ``/log`` (every daemon event, warnings for holds and failures);
-* Plot: each decision's lowest confidence and expected cost (``/alloc/decision``).
+* Plot: each decision's lowest P(optimal pair) (``p_pair_optimal_min``: the chance that the best
+  assignment for the true positions gives a vehicle its planned task, for the least likely of the
+  free vehicles' pairs) and expected cost (``/alloc/decision``).
 
     python scripts/gen_foxglove_layout.py          # rewrite the file
     python scripts/gen_foxglove_layout.py --check  # exit 1 if it is not current
@@ -47,8 +49,8 @@ def layout() -> fl.Layout:
     log_panel = fl.LogPanel(title="Daemon events", config=fl.LogConfig(
         topic_to_render=topics.LOG.name, min_log_level=2))
     plot = fl.PlotPanel(title="Decisions", config=fl.PlotConfig(
-        paths=[fl.PlotSeries(value=f"{topics.DECISION.name}.confidence",
-                             label="lowest confidence", enabled=True),
+        paths=[fl.PlotSeries(value=f"{topics.DECISION.name}.p_pair_optimal_min",
+                             label="lowest P(optimal pair)", enabled=True),
                fl.PlotSeries(value=f"{topics.DECISION.name}.expected_cost",
                              label="expected cost (free vehicles)", enabled=True)],
         show_legend=True, x_axis_val="timestamp"))

@@ -177,7 +177,9 @@ def _rgba(colour: str, alpha: float) -> dict[str, float]:
 @dataclass(frozen=True, slots=True, kw_only=True)
 class PlanVehicle:
     """A vehicle as one decision saw it: mean and covariance in the local ENU frame (m, m²), the
-    task the plan gives it, and the figures of its pair."""
+    task the plan gives it, and the figures of its pair: its expected cost, ``p_pair_optimal``
+    (P(the best assignment for the true positions gives it this task), shown as "P(opt)") and
+    ``p_cost_over`` (P(its cost exceeds (1 + cost_margin) × E[cost])); None when not known."""
 
     sysid: int
     enu_m: tuple[float, float, float]
@@ -185,7 +187,8 @@ class PlanVehicle:
     task_id: str | None
     cov_source: str
     expected_cost: float | None = None
-    confidence: float | None = None
+    p_pair_optimal: float | None = None
+    p_cost_over: float | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -311,11 +314,12 @@ def plan_geojson(frame: LocalFrame, vehicles: Sequence[PlanVehicle], tasks: Sequ
             "kind": "vehicle", "sysid": v.sysid, "task": v.task_id, "cov_source": v.cov_source,
             "name": f"vehicle {v.sysid} → {v.task_id or '-'}", "style": {"color": colour}}))
         if v.task_id is not None and v.task_id in task_at:
-            conf = "" if v.confidence is None else f", confidence {v.confidence:.2f}"
+            p_opt = "" if v.p_pair_optimal is None else f", P(opt) {v.p_pair_optimal:.2f}"
             features.append(_feature("LineString", [here, task_at[v.task_id]], {
                 "kind": "assignment", "sysid": v.sysid, "task": v.task_id,
-                "expected_cost": v.expected_cost, "confidence": v.confidence,
-                "name": f"vehicle {v.sysid} → {v.task_id}{conf}",
+                "expected_cost": v.expected_cost, "p_pair_optimal": v.p_pair_optimal,
+                "p_cost_over": v.p_cost_over,
+                "name": f"vehicle {v.sysid} → {v.task_id}{p_opt}",
                 "style": {"color": colour, "weight": 3, "opacity": 0.9}}))
     parts = [p for p in (*(_task_sigma_json(frame, t) for t in tasks), _dumps(features)) if p]
     return {"geojson": '{"type":"FeatureCollection","features":[' + ",".join(parts)
@@ -435,8 +439,8 @@ def scene_update(*, timestamp_ns: int, vehicles: Sequence[PlanVehicle],
     for v in vehicles:
         colour = vehicle_colour(v.sysid)
         label = f"{v.sysid} → {v.task_id or '-'}"
-        if v.confidence is not None:
-            label += f" ({v.confidence:.2f})"
+        if v.p_pair_optimal is not None:
+            label += f" (P(opt) {v.p_pair_optimal:.2f})"
         entities.append(_entity(
             timestamp=ts, frame_id=vehicle_frame_id(v.sysid), entity_id=f"vehicle/{v.sysid}",
             frame_locked=True, metadata={"sysid": str(v.sysid), "cov_source": v.cov_source},

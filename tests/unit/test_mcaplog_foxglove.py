@@ -25,7 +25,8 @@ COV = ((9.0, 0.0, 0.0), (0.0, 16.0, 0.0), (0.0, 0.0, 25.0))  # σ east 3 m, nort
 
 def vehicles() -> list[F.PlanVehicle]:
     return [F.PlanVehicle(sysid=1, enu_m=(-10.0, -10.0, 10.0), cov_enu_m2=COV, task_id="T1",
-                          cov_source="gps_raw_int_accuracy", expected_cost=22.4, confidence=0.9),
+                          cov_source="gps_raw_int_accuracy", expected_cost=22.4, p_pair_optimal=0.83,
+                          p_cost_over=0.12),
             F.PlanVehicle(sysid=2, enu_m=(10.0, -10.0, 10.0), cov_enu_m2=COV, task_id=None,
                           cov_source="default")]
 
@@ -127,6 +128,17 @@ def test_the_plan_has_a_line_from_each_assigned_vehicle_to_its_task() -> None:
     start, end = (FRAME.to_enu_m(lat, lon, FRAME.alt_m) for lon, lat in line["geometry"]["coordinates"])
     assert np.allclose(start[:2], (-10.0, -10.0), atol=0.05)
     assert np.allclose(end[:2], (0.0, 50.0), atol=0.05)
+
+
+def test_the_pair_s_probabilities_are_named_for_their_event() -> None:
+    [line] = _features("assignment")
+    props = line["properties"]
+    assert (props["p_pair_optimal"], props["p_cost_over"]) == (0.83, 0.12)
+    assert props["name"] == "vehicle 1 → T1, P(opt) 0.83"
+    assert "confidence" not in json.dumps(_messages()["GeoJSON"])
+    scene = _messages()["SceneUpdate"]
+    [label] = next(e for e in scene["entities"] if e["id"] == "vehicle/1")["texts"]
+    assert label["text"] == "1 → T1 (P(opt) 0.83)"
 
 
 def test_the_ellipses_are_the_one_and_two_sigma_contours_in_lat_lon() -> None:
