@@ -1,4 +1,4 @@
-"""The report's pictures: maps of decisions, the fleet timeline, cost and confidence, uploads.
+"""The report's pictures: maps of decisions, the fleet timeline, cost and P(optimal pair), uploads.
 
 matplotlib with the non-interactive Agg backend, writing PNG bytes; nothing here is needed by
 the daemon's decision path. Every figure colours a vehicle by :func:`vehicle_colour` — one
@@ -327,12 +327,14 @@ def _outcome_handles(outcomes: set[UploadOutcome]) -> list[Any]:
     return out
 
 
-def draw_cost_confidence(scale: TimeScale, cost_label: str,
-                         cost: Sequence[tuple[float, float | None, bool, bool]],
-                         confidence: Mapping[int, Sequence[tuple[float, float]]]) -> bytes:
+def draw_cost_probability(scale: TimeScale, cost_label: str,
+                          cost: Sequence[tuple[float, float | None, bool, bool]],
+                          pairs: Mapping[int, Sequence[tuple[float, float]]],
+                          pair_label: str) -> bytes:
     """E[cost] of the free vehicles' plan at each decision ((t, cost, changed, kept_out):
-    kept_out when the hysteresis kept the solver's different plan out) and each vehicle's
-    confidence in its planned pair, over the whole log."""
+    kept_out when the hysteresis kept the solver's different plan out) and, per vehicle, a
+    figure of its planned pair in [0, 1] ((t, value)), over the whole log: P(optimal pair), or
+    in an old log the Γs share; ``pair_label`` names it on its axis."""
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10.0, 6.4), sharex=True)
     f = scale.axis
     pts = [(f(t), c) for t, c, _, _ in cost if c is not None]
@@ -357,15 +359,15 @@ def draw_cost_confidence(scale: TimeScale, cost_label: str,
                  ha="center", va="center", color="0.4")
     ax1.set_ylabel(cost_label)
     ax1.grid(True, alpha=0.3)
-    for sysid, series in sorted(confidence.items()):
+    for sysid, series in sorted(pairs.items()):
         if series:
             ax2.plot([f(t) for t, _ in series], [c for _, c in series],
                      ".-" if len(series) <= _MARKER_LIMIT else "-", color=vehicle_colour(sysid),
                      label=f"vehicle {sysid}", alpha=0.9, ms=7)
     ax2.set_ylim(-0.05, 1.05)
-    ax2.set_ylabel("confidence in its pair, Γs (0–1)")
+    ax2.set_ylabel(pair_label)
     ax2.grid(True, alpha=0.3)
-    if confidence:
+    if pairs:
         ax2.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     _time_axis(ax2, scale)
     fig.tight_layout()

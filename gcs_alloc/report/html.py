@@ -2,8 +2,8 @@
 
 What this is for: show a decision log (finished or cut short) as an operator reads it: the fleet
 over time (each vehicle's planned task, when it was held or stale, its uploads), the expected
-cost and the confidence over time, the uploads as they ended (verified, accepted but not
-verified, failed and why, cleared) each linked to the decision it carried out, every decision
+cost and each vehicle's P(optimal pair) over time, the uploads as they ended (verified,
+accepted but not verified, failed and why, cleared) each linked to the decision it carried out, every decision
 with its map and what it did in words that agree with its record, and the daemon's events as
 sentences. :func:`gcs_alloc.report.data.collect` reads the log into ``ReportData``;
 :func:`render_html` turns it into the page; :func:`write_report` does both and writes the file
@@ -14,6 +14,11 @@ system id, the same in every figure): those the solver was given with their 1σ/
 those kept on their task by the dwell time, and — at their last logged position — those held
 out of the allocation or stale.
 
+P(optimal pair) is the calibrated probability a decision carries (``alloc.confidence``): that the
+best assignment for the true positions gives the vehicle its planned task. An old log has none;
+its Γs (the share of sigma-point weight behind a pair) is shown instead and said to be no
+probability.
+
 What it must not do: change the log, or be imported by the daemon (matplotlib is slow to load).
 """
 
@@ -22,11 +27,13 @@ from __future__ import annotations
 import base64
 import html
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
 
+from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.mcaplog.reader import EndState
 from gcs_alloc.mcaplog.records import LoggedDecision
 from gcs_alloc.report import figure
@@ -48,6 +55,80 @@ __all__ = ["DEFAULT_MAX_MAPS", "DecisionView", "ReportData", "collect", "render_
 DEFAULT_MAX_MAPS: Final = 24
 
 _COST_NAMES: Final = {"distance": "expected distance", "travel_time": "expected travel time"}
+#: The axis of each vehicle's figure of its planned pair: calibrated, or an old log's Γs.
+P_PAIR_LABEL: Final = "P(optimal pair) (0–1)"
+SHARE_LABEL: Final = "Γs share (old log; not a probability)"
+#: Γs in a log whose decisions had the probabilities turned off (samples = 0) but the framework on.
+SHARE_OFF_LABEL: Final = "Γs share (not a probability; P(optimal pair) was off)"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PairFigures:
+    """One free vehicle's pair as the plan applied it (the incumbent's when it was kept), read
+    from the core decision's matrices; None where the log has no such figure."""
+
+    vehicle_id: str
+    task_id: str | None
+    expected_cost: float | None
+    cost_std: float | None
+    #: P(the best assignment for the true positions gives it this task; for no task, none).
+    p_pair_optimal: float | None
+    #: P(its cost exceeds (1 + cost_margin) × E[cost]).
+    p_cost_over: float | None
+    #: Γs[i, j], clipped to [0, 1]: the paper's sigma-point share (not a probability).
+    weight_share: float | None
+
+
+def applied_pairs(dec: LoggedDecision) -> list[PairFigures]:
+    """The free vehicles' pairs of ``dec`` as applied, with their figures."""
+    core = dec.decision
+    if core is None:
+        return []
+    tj = {tid: j for j, tid in enumerate(core.task_ids)}
+    plan = np.array([tj.get(dec.plan.get(vid) or "", -1) for vid in core.vehicle_ids],
+                    dtype=np.intp)
+    conf = core.confidence
+    p_pair = None if conf is None else conf.pair_probability(plan)
+    p_over = None if conf is None else conf.cost_over_probability(plan)
+    out = []
+    for i, vid in enumerate(core.vehicle_ids):
+        j = int(plan[i])
+        if j < 0 and dec.plan.get(vid) is not None:
+            continue  # a task outside the solver's problem: no figures of it here
+        share = _entry(core.gamma_s, i, j)
+        out.append(PairFigures(
+            vehicle_id=vid, task_id=dec.plan.get(vid),
+            expected_cost=_entry(core.expected_cost, i, j), cost_std=_entry(core.cost_std, i, j),
+            p_pair_optimal=None if p_pair is None else float(p_pair[i]),
+            p_cost_over=None if p_over is None or j < 0 else _finite(float(p_over[i])),
+            weight_share=None if share is None else min(1.0, max(0.0, share))))
+    return out
+
+
+def _finite(x: float) -> float | None:
+    return x if np.isfinite(x) else None
+
+
+def _entry(m: FloatArray | None, i: int, j: int) -> float | None:
+    """``m[i, j]``; None without the matrix, a task (j < 0) or a finite entry."""
+    return None if m is None or j < 0 else _finite(float(m[i, j]))
+
+
+def _old_log(dec: LoggedDecision) -> bool:
+    """Written before decisions carried the calibrated probabilities (their params say)."""
+    return dec.decision is not None and "confidence" not in dec.decision.params
+
+
+def _pair_label(data: ReportData) -> str | None:
+    """What the figure of each vehicle's pair shows for this log: P(optimal pair) where any
+    decision has it, else Γs (named as no probability), else None (nothing to show)."""
+    decs = [v.dec for v in data.decisions if v.dec is not None and v.dec.decision is not None]
+    if any(d.decision is not None and d.decision.confidence is not None for d in decs):
+        return P_PAIR_LABEL
+    with_share = [d for d in decs if d.decision is not None and d.decision.gamma_s is not None]
+    if not with_share:
+        return None
+    return SHARE_LABEL if any(_old_log(d) for d in with_share) else SHARE_OFF_LABEL
 
 
 def _img(png: bytes, alt: str, name: str) -> str:
@@ -187,14 +268,26 @@ def render_html(data: ReportData, *, max_maps: int = DEFAULT_MAX_MAPS,
     else:
         out.append("<p>No vehicle in this log.</p>")
 
-    out.append("<h2 id='cost'>Expected cost and confidence over time</h2>")
+    pair_label = _pair_label(data)
+    calibrated = pair_label in (None, P_PAIR_LABEL)
+    out.append(f"<h2 id='cost'>Expected cost and {'P(optimal pair)' if calibrated else 'Γs share'}"
+               " over time</h2>")
     if not any(v.dec is not None for v in data.decisions):
         out.append("<p>No decision in this log.</p>")
     else:
-        png = _series_png(data)
-        sink["cost-confidence.png"] = png
-        out.append(_img(png, f"{_cost_label(data)} and each vehicle's confidence over time",
-                        "cost-confidence"))
+        png = _series_png(data, pair_label)
+        sink["cost-p-optimal.png"] = png
+        shown = "P(optimal pair)" if calibrated else pair_label
+        out.append(_img(png, f"{_cost_label(data)} and each vehicle's {shown} over time",
+                        "cost-p-optimal"))
+        if pair_label == P_PAIR_LABEL:
+            out.append("<p class='note'>P(optimal pair): the chance that the best assignment, "
+                       "had the true positions been known, would give the vehicle its planned "
+                       "task (0.83: in 83% of the possible true positions).</p>")
+        elif pair_label is not None:
+            out.append("<p class='note'>This log's decisions carry no P(optimal pair): shown "
+                       "instead is Γs, the share of sigma-point weight whose allocation gives "
+                       "the vehicle its task, which is not a probability.</p>")
 
     out.append("<h2 id='uploads'>Uploads</h2>")
     out.append(_uploads_html(data, sink))
@@ -246,25 +339,21 @@ def _timeline_png(data: ReportData) -> bytes:
                                       uploads, decisions, data.quiet)
 
 
-def _series_png(data: ReportData) -> bytes:
+def _series_png(data: ReportData, pair_label: str | None) -> bytes:
     cost: list[tuple[float, float | None, bool, bool]] = []
-    confidence: dict[int, list[tuple[float, float]]] = {}
+    pairs: dict[int, list[tuple[float, float]]] = {}
+    calibrated = pair_label == P_PAIR_LABEL
     for v in data.decisions:
         d = v.dec
         if d is None:
             continue
-        core = d.decision
         cost.append((v.t_s, d.expected_cost, bool(d.changes), _kept_out(d) is not None))
-        if core is None:
-            continue
-        tj = {tid: j for j, tid in enumerate(core.task_ids)}
-        for i, vid in enumerate(core.vehicle_ids):
-            tid = d.plan.get(vid)
-            if tid in tj and vid.isdigit():
-                share = float(core.gamma_s[i, tj[tid]])
-                confidence.setdefault(int(vid), []).append(
-                    (v.t_s, min(1.0, max(0.0, share))))
-    return figure.draw_cost_confidence(data.time, _cost_label(data), cost, confidence)
+        for p in applied_pairs(d):
+            value = p.p_pair_optimal if calibrated else p.weight_share
+            if p.task_id is not None and value is not None and p.vehicle_id.isdigit():
+                pairs.setdefault(int(p.vehicle_id), []).append((v.t_s, value))
+    return figure.draw_cost_probability(data.time, _cost_label(data), cost, pairs,
+                                        pair_label or P_PAIR_LABEL)
 
 
 # --- uploads ---------------------------------------------------------------------------------
@@ -368,8 +457,17 @@ def _verdict(v: DecisionView) -> list[str]:
         out.append(f"Applied the solver's plan: E[cost] {_cost(cand, unit)} against "
                    f"{_cost(inc, unit)} for the plan being flown ({gain.lstrip(', ')}; "
                    f"needs {need}).")
-    if dec.confidence is not None:
-        out[-1] += f" Lowest confidence in a planned pair: {dec.confidence:.2f}."
+    if dec.p_pair_optimal_min is not None:
+        out[-1] += f" Lowest P(optimal pair) of a planned pair: {dec.p_pair_optimal_min:.2f}"
+        if dec.p_plan_optimal is not None:
+            out[-1] += f"; P(optimal plan): {dec.p_plan_optimal:.2f}"
+        out[-1] += "."
+    elif _old_log(dec):
+        shares = [p.weight_share for p in applied_pairs(dec)
+                  if p.task_id is not None and p.weight_share is not None]
+        if shares:
+            out[-1] += (f" Lowest Γs share of a planned pair (old log; not a probability): "
+                        f"{min(shares):.2f}.")
     return out
 
 
@@ -516,19 +614,41 @@ def _decision_html(v: DecisionView, data: ReportData, with_map: bool,
             sink[f"decision-{v.decision_id:05d}.png"] = png
             parts.append(_img(png, f"map of decision {v.decision_id}",
                               f"decision-{v.decision_id}"))
-    unit = v.cost_unit
     if dec is not None and dec.table:
+        note = ""
+        if _old_log(dec):
+            note = ("<p class='note'>Its <code>conf</code> column is Γs, the share of "
+                    "sigma-point weight that gives the vehicle this task: not a "
+                    "probability (this log is older than P(optimal pair)).</p>")
         parts.append(f"<details><summary>operator table</summary><pre>{e(dec.table)}</pre>"
-                     "</details>")
+                     f"{note}</details>")
     elif dec is not None and dec.decision is not None:
-        rows = "".join(
-            f"<tr><td>{_swatch(o.vehicle_id)}</td><td>{_fmt(o.task_id)}</td>"
-            f"<td>{_cost(o.expected_cost, unit)}</td><td>{_cost(o.cost_std, unit)}</td>"
-            f"<td>{_fmt(o.confidence, '.2f')}</td></tr>" for o in dec.decision.vehicles)
-        parts.append("<table><tr><th>vehicle</th><th>task</th><th>E[cost]</th><th>± std</th>"
-                     f"<th>confidence</th></tr>{rows}</table>")
+        parts.append(_pairs_table(dec, v.cost_unit))
     parts.append("</section>")
     return "\n".join(parts)
+
+
+def _pairs_table(dec: LoggedDecision, unit: str | None) -> str:
+    """The free vehicles' pairs as applied: E[cost], its spread, P(opt) and P(over) (in an old
+    log, the Γs share in their place)."""
+    pairs = applied_pairs(dec)
+    old = _old_log(dec)
+    head = ("<th title='Γs: the share of sigma-point weight that gives it this task'>Γs share "
+            "(not a probability)</th>" if old else
+            "<th title='P(the best assignment for the true positions gives it this task)'>"
+            "P(opt)</th><th title='P(its cost exceeds (1 + cost_margin) × E[cost])'>P(over)"
+            "</th>")
+    rows = []
+    for p in pairs:
+        figures = (f"<td>{_fmt(p.weight_share, '.2f')}</td>" if old else
+                   f"<td class='p-opt'>{_fmt(p.p_pair_optimal, '.2f')}</td>"
+                   f"<td class='p-over'>{_fmt(p.p_cost_over, '.2f')}</td>")
+        rows.append(f"<tr data-vehicle='{html.escape(p.vehicle_id)}'>"
+                    f"<td>{_swatch(p.vehicle_id)}</td><td>{_fmt(p.task_id)}</td>"
+                    f"<td>{_cost(p.expected_cost, unit)}</td><td>{_cost(p.cost_std, unit)}</td>"
+                    f"{figures}</tr>")
+    return ("<table class='pairs'><tr><th>vehicle</th><th>task</th><th>E[cost]</th>"
+            f"<th>± std</th>{head}</tr>{''.join(rows)}</table>")
 
 
 # --- events --------------------------------------------------------------------------------------

@@ -123,7 +123,7 @@ def look(browser: Chromium, log: Path, tmp_path: Path) -> tuple[dict[str, Any], 
 def check_page(seen: dict[str, Any], problems: list[str], log: Path) -> None:
     assert problems == []
     names = [f["name"] for f in seen["figures"]]
-    for needed in ("fleet-timeline", "cost-confidence", "uploads"):
+    for needed in ("fleet-timeline", "cost-p-optimal", "uploads"):
         assert needed in names, names
     assert any(re.fullmatch(r"decision-\d+", n) for n in names), names
     for f in seen["figures"]:

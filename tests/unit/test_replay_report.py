@@ -45,16 +45,16 @@ def test_the_page_is_self_contained_with_maps_series_and_uploads(log_file: Path,
     page = out.read_text(encoding="utf-8")
     pngs = images(page)
     # One map per solved decision (4 of 5: one had every vehicle held by the dwell time, and
-    # this log holds no positions to draw them at), the fleet timeline, the cost/confidence
+    # this log holds no positions to draw them at), the fleet timeline, the cost/P(optimal pair)
     # series and the uploads figure.
     assert len(pngs) == 4 + 3 and all(p.startswith(PNG_MAGIC) for p in pngs)
     assert not re.search(r'(src|href)="(?!data:)', page)  # nothing fetched from elsewhere
-    for needle in ("Decision 1 at t = 100.0 s", "Expected cost and confidence", "Uploads",
+    for needle in ("Decision 1 at t = 100.0 s", "Expected cost and P(optimal pair)", "Uploads",
                    "operator table", "Daemon events", "is the one being flown"):
         assert needle in page, needle
     assert page.count("<tr id='upload-") == 4
     files = sorted(p.name for p in (tmp_path / "png").iterdir())
-    assert {"fleet-timeline.png", "cost-confidence.png", "uploads.png"} <= set(files)
+    assert {"fleet-timeline.png", "cost-p-optimal.png", "uploads.png"} <= set(files)
     assert sum(1 for f in files if f.startswith("decision-")) == 4
 
 

@@ -9,11 +9,13 @@ read-back that failed), and synthetic logs of the real engine (long, short, trav
 from __future__ import annotations
 
 import base64
+import dataclasses
 import io
 import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib.image
 import numpy as np
@@ -27,6 +29,7 @@ from gcs_alloc.mcaplog.reader import read_stream
 from gcs_alloc.mission.client import ClearSucceeded
 from gcs_alloc.mission.items import MissionItem
 from gcs_alloc.replay.testing import write_synthetic_log
+from gcs_alloc.report import figure
 from gcs_alloc.report.data import (
     ReportData,
     TimeScale,
@@ -237,7 +240,7 @@ def test_one_colour_per_vehicle_id_in_every_figure(operator: Rendered):
         return bool((np.abs(img - rgb).max(axis=-1) < 0.02).sum() > 20)
 
     # Vehicle 2 is in every map and line, whichever vehicles came before it there (not checked
-    # on the confidence plot: its line lies under vehicle 4's, of the same value).
+    # on the P(optimal pair) plot: its line lies under vehicle 4's, of the same value).
     for name in ("fleet-timeline.png", "uploads.png",
                  "decision-00001.png", "decision-00003.png", "decision-00006.png"):
         assert has(pngs[name], orange), name
@@ -269,9 +272,9 @@ def test_one_decision_is_drawn_against_the_whole_log_with_its_unit(tmp_path: Pat
     write_synthetic_log(path, steps=1, cost="travel_time")
     pngs: dict[str, bytes] = {}
     page = render_html(collect(path), png_sink=pngs)
-    assert "cost-confidence.png" in pngs and "E[cost] " in page
+    assert "cost-p-optimal.png" in pngs and "E[cost] " in page
     assert re.search(r"E\[cost\] \d+\.\d\d s", text(section(page, 1)))  # seconds, said so
-    img = matplotlib.image.imread(io.BytesIO(pngs["cost-confidence.png"]))
+    img = matplotlib.image.imread(io.BytesIO(pngs["cost-p-optimal.png"]))
     assert img.shape[0] > 300 and img.shape[1] > 600
 
 
@@ -284,6 +287,94 @@ def test_the_cost_axis_says_its_unit(tmp_path: Path, cost: str, label: str):
     page = render_html(collect(path))
     # The figure's y label, also its alt text.
     assert f'alt="{label} and each vehicle' in page.replace("&#x27;", "'")
+
+
+# --- P(optimal pair), not the sigma-point share -------------------------------------------------
+
+
+def _drawn_pairs(data: ReportData, monkeypatch: pytest.MonkeyPatch
+                 ) -> tuple[str, dict[int, list[tuple[float, float]]], str]:
+    """(the page, each vehicle's series on the pair figure, that figure's axis label)."""
+    drawn: dict[str, Any] = {}
+    real = figure.draw_cost_probability
+
+    def spy(*args: Any) -> bytes:
+        pairs, pair_label = args[3], args[4]
+        drawn.update(pairs={k: list(v) for k, v in pairs.items()}, label=pair_label)
+        return real(*args)
+
+    monkeypatch.setattr(figure, "draw_cost_probability", spy)
+    page = render_html(data)
+    return page, drawn["pairs"], drawn["label"]
+
+
+def _at_applied_pairs(data: ReportData, matrix: str) -> dict[int, list[tuple[float, float]]]:
+    """Each vehicle's entry of a core matrix at its pair as applied, decision by decision."""
+    out: dict[int, list[tuple[float, float]]] = {}
+    for v in data.decisions:
+        core = None if v.dec is None else v.dec.decision
+        if core is None:
+            continue
+        tj = {tid: j for j, tid in enumerate(core.task_ids)}
+        m = core.confidence.pair_optimal if matrix == "p" else np.clip(core.gamma_s, 0.0, 1.0)
+        for i, vid in enumerate(core.vehicle_ids):
+            tid = v.dec.plan.get(vid)
+            if tid in tj:
+                out.setdefault(int(vid), []).append((v.t_s, float(m[i, tj[tid]])))
+    return out
+
+
+def test_the_pair_figure_and_verdicts_give_p_optimal_not_the_sigma_point_share(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    path = tmp_path / "paper.mcap"
+    # The paper policy logs Γs too; uncertain enough vehicles for the two figures to differ.
+    write_synthetic_log(path, steps=4, policy="paper", sigma_range_m=(5.0, 20.0), spread_m=60.0)
+    data = collect(path)
+    page, pairs, label = _drawn_pairs(data, monkeypatch)
+    assert label == "P(optimal pair) (0–1)"
+    assert pairs == _at_applied_pairs(data, "p")
+    shares = _at_applied_pairs(data, "share")
+    assert any(abs(p - g) > 0.05 for k in pairs for (_, p), (_, g)
+               in zip(pairs[k], shares[k], strict=True))  # the two figures tell apart here
+    assert "each vehicle's P(optimal pair) over time" in page.replace("&#x27;", "'")
+    assert "in 83% of the possible true positions" in text(page)
+    said = 0
+    for v in data.decisions:
+        d = v.dec
+        if d is not None and d.p_pair_optimal_min is not None:
+            verdict = text(section(page, v.decision_id))
+            assert f"Lowest P(optimal pair) of a planned pair: {d.p_pair_optimal_min:.2f}" \
+                in verdict
+            said += 1
+    assert said
+    assert "Γs" not in page and "confidence" not in text(page).lower()
+    # A decision record without the operator's table text: the page's own table of the pairs.
+    bare = dataclasses.replace(data, decisions=tuple(
+        dataclasses.replace(v, dec=None if v.dec is None else dataclasses.replace(v.dec,
+                                                                                  table=None))
+        for v in data.decisions))
+    page = render_html(bare)
+    first = next(v for v in data.decisions if v.dec is not None and v.dec.decision is not None)
+    rows = dict(re.findall(r"<tr data-vehicle='(\d+)'>.*?<td class='p-opt'>([^<]*)</td>",
+                           section(page, first.decision_id)))
+    assert rows and rows == {str(k): f"{series[0][1]:.2f}" for k, series in pairs.items()
+                             if series[0][0] == first.t_s}
+    assert "<th title='P(the best assignment for the true positions gives it this task)'>" \
+        "P(opt)</th>" in page
+
+
+def test_an_old_log_shows_its_sigma_point_share_as_no_probability(
+        golden: Rendered, monkeypatch: pytest.MonkeyPatch):
+    page, pairs, label = _drawn_pairs(golden.data, monkeypatch)
+    assert label == "Γs share (old log; not a probability)"
+    assert pairs == _at_applied_pairs(golden.data, "share")
+    assert "each vehicle's Γs share (old log; not a probability) over time" in \
+        page.replace("&#x27;", "'")
+    first = text(section(page, 1))
+    assert re.search(r"Lowest Γs share of a planned pair \(old log; not a probability\): "
+                     r"[01]\.\d\d\.", first), first
+    assert "P(optimal pair) of a planned pair" not in page
+    assert "is Γs, the share of sigma-point weight" in first  # under its operator table
 
 
 def test_decision_texts_agree_with_the_record(golden: Rendered):
