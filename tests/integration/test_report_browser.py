@@ -31,7 +31,8 @@ from gcs_alloc.report.html import write_report
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
-GOLDEN = REPO / "tests" / "data" / "golden-demo.mcap"
+# The schema-1 demo log, kept whole: its uploads include two refusals made good.
+GOLDEN = REPO / "tests" / "data" / "legacy" / "golden-demo-v1.mcap"
 
 #: What the page shows, read in the browser: every figure (loaded, size, share of non-white
 #: pixels, drawn on a canvas), and every upload row's cells as the user reads them.

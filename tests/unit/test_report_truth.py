@@ -41,7 +41,9 @@ from gcs_alloc.report.figure import vehicle_colour
 from gcs_alloc.report.html import render_html
 from gcs_alloc.supervisor import actions as act
 
-GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden-demo.mcap"
+# The schema-1 demo log (kept whole): its uploads include refusals made good, which the current
+# demo run (tests/data/golden-demo.mcap) no longer has, and its decisions carry Γs, not P(opt).
+GOLDEN = Path(__file__).resolve().parents[1] / "data" / "legacy" / "golden-demo-v1.mcap"
 ITEMS = [MissionItem(seq=k, frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                      command=mavlink2.MAV_CMD_NAV_WAYPOINT, x=473977420, y=85455940, z=10.0)
          for k in range(3)]
