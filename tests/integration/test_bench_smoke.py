@@ -1,5 +1,8 @@
 """The load benchmarks run end to end at a tiny size, so they cannot rot unnoticed.
 
+(So does the calibration benchmark, with ``--quick``: its tables are printed, its figures in
+range, its reliability diagram written.)
+
 Each script runs as `make bench` runs it (a subprocess of the venv's python) with a handful of
 vehicles for a second or two; the test checks the exit status, that the table was printed, and
 the figures that do not depend on timing: nothing the fleet sent was lost by the daemon, every
@@ -67,3 +70,37 @@ def test_uploads_prints_its_table_and_every_upload_succeeds() -> None:
         failed, accepted = int(row[13]), int(row[14])
         assert failed == 0
         assert accepted >= 5 + 2  # every concurrent job and both single ones reached the vehicles
+
+
+
+def _markdown_table(out: str, title: str) -> list[dict[str, str]]:
+    """The rows of the markdown table printed under the line ``title``, keyed by header."""
+    lines = out.splitlines()
+    at = lines.index(title)
+    head = [c.strip() for c in lines[at + 1].strip("|").split("|")]
+    rows = []
+    for line in lines[at + 3:]:
+        if not line.startswith("|"):
+            break
+        rows.append(dict(zip(head, (c.strip() for c in line.strip("|").split("|")), strict=True)))
+    return rows
+
+
+def test_calibration_prints_its_tables_and_writes_the_diagram(tmp_path: Path) -> None:
+    png = tmp_path / "reliability.png"
+    out = _run("calibration.py", "--quick", "--out", str(png), timeout_s=120.0)
+    for event in ("pair", "cost over", "plan"):
+        rows = _markdown_table(out, f"{event} events, all families pooled:")
+        labels = [r["estimator"] for r in rows]
+        assert "**MC 256**" in labels and "MC 64" in labels
+        for r in rows:  # figures in range; nothing can beat the oracle floor
+            ece, brier, floor = float(r["ECE"]), float(r["Brier"]), float(r["floor"])
+            assert 0.0 <= ece <= 1.0
+            assert 0.0 <= floor <= brier + 1e-9 <= 1.0 + 1e-9
+            assert int(r["events"]) > 0
+    assert "Γs κ=1 (old)" in [r["estimator"] for r in
+                              _markdown_table(out, "pair events, all families pooled:")]
+    families = _markdown_table(out, "pair events by family (ECE · Brier/base):")
+    assert {"uniform", "fleet 50-80", "3-D", "forbidden"} <= {r["family"] for r in families}
+    assert png.stat().st_size > 10_000
+    assert f"reliability diagram: {png}" in out
