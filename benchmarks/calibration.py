@@ -12,7 +12,8 @@ Metrics, per estimator and event kind, per family and pooled over every event:
 
 * ECE: 10 equal-width bins of the reported p, Σ_b (n_b / N) |mean p_b − mean q_b|;
 * rms error: √(mean (p − q)² − mean q(1 − q)/(N − 1)), N the truth's draws: how far one reported
-  figure typically is from the true probability, the truth's own sampling noise taken out;
+  figure typically is from the true probability, the truth's own sampling noise taken out; worst:
+  the largest |p − q| (that noise included);
 * Brier: the mean squared error against the truth's draws as outcomes, mean of (p − q)² + q(1 − q);
 * base: the Brier of reporting the mean truth q̄ for every event, q̄(1 − q̄); Brier/base;
 * floor: the Brier of reporting q itself, mean q(1 − q): no estimator can score below it, so
@@ -426,6 +427,7 @@ class Metrics:
     floor: float
     contested: float  # share of events with 0.05 <= q <= 0.95
     rms_error: float  # of p against the true probability (the truth's own noise taken out)
+    worst: float  # the largest |p - q| (the truth's noise included)
 
     @property
     def ratio(self) -> float:
@@ -457,7 +459,8 @@ def metrics(pool: Pool, truth_draws: int) -> Metrics:
                    contested=float(np.mean((q >= 0.05) & (q <= 0.95))),
                    # E[(p - q)²] = (p - π)² + Var(q), and q(1 - q)/(N - 1) is unbiased for Var(q).
                    rms_error=float(np.sqrt(max(0.0, np.mean(
-                       (p - q) ** 2 - q * (1 - q) / (truth_draws - 1))))))
+                       (p - q) ** 2 - q * (1 - q) / (truth_draws - 1))))),
+                   worst=float(np.abs(p - q).max()))
 
 
 def reliability(pool: Pool) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -561,9 +564,9 @@ def _label(est: str) -> str:
 def overall_table(res: Results, ests: list[Estimator], event: str) -> list[str]:
     fams = list(FAMILIES)
     lines = [f"{event} events, all families pooled:",
-             ("| estimator | events | mean p | mean q | ECE | rms error | Brier | base | Brier/base "
-              "| floor | floor/base | ms/decision |"),
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             ("| estimator | events | mean p | mean q | ECE | rms error | worst | Brier | base "
+              "| Brier/base | floor | floor/base | ms/decision |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for est in ests:
         pool = res.merged(est.label, event, fams)
         if not pool.p:
@@ -571,7 +574,7 @@ def overall_table(res: Results, ests: list[Estimator], event: str) -> list[str]:
         mt = metrics(pool, res.truth_draws)
         ms = np.median([t for fam in fams for t in res.times_ms[(est.label, fam)]])
         lines.append(f"| {_label(est.label)} | {mt.events} | {_f(mt.mean_p)} | {_f(mt.mean_q)} | "
-                     f"{_f(mt.ece)} | {_f(mt.rms_error)} | {_f(mt.brier)} | {_f(mt.base)} | {_f(mt.ratio, 2)} | "
+                     f"{_f(mt.ece)} | {_f(mt.rms_error)} | {_f(mt.worst)} | {_f(mt.brier)} | {_f(mt.base)} | {_f(mt.ratio, 2)} | "
                      f"{_f(mt.floor)} | {_f(mt.floor_ratio, 2)} | {ms:.2f} |")
     return lines
 
@@ -579,15 +582,15 @@ def overall_table(res: Results, ests: list[Estimator], event: str) -> list[str]:
 def family_table(res: Results, ests: list[Estimator], event: str) -> list[str]:
     have = [e.label for e in ests if res.merged(e.label, event, list(FAMILIES)).p]
     head = "| family | events | contested | base | floor/base | " + " | ".join(
-        f"{_label(e)} ECE · B/b" for e in have) + " |"
-    lines = [f"{event} events by family (ECE · Brier/base):", head,
+        f"{_label(e)}" for e in have) + " |"
+    lines = [f"{event} events by family (ECE · rms error · Brier/base):", head,
              "|" + "---|" * (5 + len(have))]
     for fam in FAMILIES:
         ref = metrics(res.pool(have[0], event, fam), res.truth_draws)
         cells = []
         for e in have:
             mt = metrics(res.pool(e, event, fam), res.truth_draws)
-            cells.append(f"{_f(mt.ece)} · {_f(mt.ratio, 2)}")
+            cells.append(f"{_f(mt.ece)} · {_f(mt.rms_error)} · {_f(mt.ratio, 2)}")
         lines.append(f"| {fam} | {ref.events} | {100 * ref.contested:.0f}% | {_f(ref.base)} | "
                      f"{_f(ref.floor_ratio, 2)} | " + " | ".join(cells) + " |")
     return lines
@@ -616,7 +619,7 @@ def plot(res: Results, ests: list[Estimator], out: Path, title: str) -> None:
 
     fams = list(FAMILIES)
     fig, axes = plt.subplots(2, 3, figsize=(16, 9), gridspec_kw={"height_ratios": [3, 1]},
-                             sharex=True)
+                             sharex="col")
     colours = plt.get_cmap("tab10")
     for col, event in enumerate(EVENTS):
         ax, ax_n = axes[0, col], axes[1, col]
@@ -630,17 +633,20 @@ def plot(res: Results, ests: list[Estimator], out: Path, title: str) -> None:
             bold = est.label == CHOSEN
             ax.plot(xs, ys, marker="o", ms=4, lw=2.5 if bold else 1.2, color=colours(e),
                     label=f"{est.label}: ECE {mt.ece:.3f}, Brier/base {mt.ratio:.2f}")
-            if bold or est.label.startswith("Γs κ=1") or est.label == "normal tail":
+            if bold or est.label.startswith("Γs κ=1"):
                 for x, y, n in zip(xs, ys, ns, strict=True):
                     ax.annotate(str(n), (x, y), textcoords="offset points", xytext=(4, -10),
                                 fontsize=7, color=colours(e))
             edges = np.arange(BINS + 1) / BINS
             counts = np.histogram(np.asarray(pool.p), bins=edges)[0]
             ax_n.stairs(counts, edges, color=colours(e), lw=2.0 if bold else 0.8)
+        # P(c > 1.2 E[c]) < 1/1.2 (Markov) and is far lower in practice: zoom to the data.
+        top = max(0.5, float(np.ceil(10 * max(max(res.merged(e.label, event, fams).p, default=0)
+                                               for e in ests)) / 10))
         ax.set_title(f"{event} events")
         ax.set_ylabel("observed (truth frequency, mean per bin)")
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
+        ax.set_xlim(0, top)
+        ax.set_ylim(0, top)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower right" if event != "cost over" else "upper left")
         ax_n.set_yscale("log")
