@@ -46,8 +46,9 @@ the minor axis of a covariance, rotated at random):
 * mixed: m = n in 5..30, each vehicle GNSS-grade (as above, aspect 1..3) or, with probability
   0.2, degraded (major σ log-U [0.3, 1] s): a few contested pairs among near-certain ones.
 
-The first ten are stress families: 70-96% of their pair events are contested (truth between 0.05
-and 0.95), because in a random matching at this density a few metres decide between neighbours.
+The first ten are stress families: 79-95% of their pair events are contested (truth between 0.05
+and 0.95), because in a random matching at this density a few metres decide between neighbours;
+even GNSS-grade has about half.
 
 Estimators, side by side: the paper's Γs of the planned pair (clipped to [0, 1]; for a vehicle the
 plan leaves without a task, 1 − its row sum), with the framework's sigma points (Julier κ = 1: the
