@@ -34,6 +34,7 @@ cost more than the solves) and other cost models solve each draw with :func:`hun
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,9 +47,12 @@ from gcs_alloc.alloc.expected import sample_positions
 from gcs_alloc.alloc.problem import FloatArray, Problem
 from gcs_alloc.errors import InputError
 
-#: Up to this many vehicles or tasks each draw is solved with :func:`hungarian`; above it, by the
-#: warm-started numba kernel. Loading numba and the kernel costs ~0.4 s once per process, the
-#: kernel saves ~10 µs per draw at this size (benchmarks/calibration.py --timing).
+#: Up to this many vehicles or tasks each draw is solved with :func:`hungarian`, unless the kernel
+#: is loaded already (the daemon loads it in its warm-up); above it, by the warm-started numba
+#: kernel. The kernel is 4-5 times faster per draw at every size (benchmarks/calibration.py
+#: --timing: 4.4 against 22.5 µs at m = 8, 13 against 54 at m = 24), but loading numba and the
+#: kernel costs ~0.6 s once per process: more than a one-shot ``gcs-alloc solve`` of a small
+#: fleet takes in all.
 KERNEL_MIN_SIZE = 24
 #: From this many vehicles or tasks the kernel works on candidate edges; below it every draw is
 #: dense (side by side at m = 50..200, 3-D, the two were within the noise of a loaded machine).
@@ -312,7 +316,8 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     if method == "kernel" and scale is None:
         raise InputError("method 'kernel' needs the distance or travel_time cost")
     use_kernel = method == "kernel" or (
-        method == "auto" and scale is not None and max(m, n) > KERNEL_MIN_SIZE)
+        method == "auto" and scale is not None
+        and (max(m, n) > KERNEL_MIN_SIZE or f"{__package__}.confidence_kernel" in sys.modules))
     threshold = (1.0 + cfg.cost_margin) * expected
     veh, task = sample_positions(problem, np.random.default_rng(cfg.seed), cfg.samples)
     if use_kernel:
