@@ -191,3 +191,15 @@ def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_no
     np.testing.assert_array_equal(over_s[known], over_d[known])
     assert (dense_draws == 0) if sigma < 5 else (dense_draws > 0)
     assert (full != hungarian(moments.mean)[None, :]).any()
+
+
+def test_an_uncertain_task_close_to_its_vehicle_has_a_cost_spread_not_zero():
+    # κ = 3 − 4 makes the centre weight negative: the weighted variance came out negative and
+    # was clipped to 0 (std 0 where Monte Carlo gives ~3 m).
+    from gcs_alloc.alloc.expected import expected_cost_monte_carlo
+
+    p = Problem.build([Vehicle(id="a", position_m=[0.0, 0.0], covariance_m2=np.eye(2) * 16.0)],
+                      [Task(id="t", position_m=[0.5, 0.3], covariance_m2=np.eye(2) * 9.0)])
+    sigma = expected_cost_sigma(p, DistanceCost()).std[0, 0]
+    mc = expected_cost_monte_carlo(p, DistanceCost(), 100_000, np.random.default_rng(0)).std[0, 0]
+    assert 0.5 * mc < sigma < 1.5 * mc
