@@ -16,7 +16,7 @@ import numpy as np
 from gcs_alloc.alloc.costs import CostModel
 from gcs_alloc.alloc.framework import cost_at
 from gcs_alloc.alloc.problem import FloatArray, Problem
-from gcs_alloc.alloc.sigma import SigmaParams, make_points, sigma_spread
+from gcs_alloc.alloc.sigma import SigmaParams, sigma_spread, sigma_weights
 
 #: Sigma points for the pairwise estimate: Julier's κ = 3 − p puts them √3 σ out on each axis,
 #: matching the fourth moment of a Gaussian along each axis.
@@ -33,8 +33,8 @@ class CostMoments:
 
 def _unit_spread(params: SigmaParams, dim: int) -> tuple[float, FloatArray, FloatArray]:
     """Distance of the sigma points from the mean in σ units, and filterpy's weights."""
-    pts = make_points(params, dim)
-    return sigma_spread(params, dim), np.asarray(pts.Wm), np.asarray(pts.Wc)
+    wm, wc = sigma_weights(params, dim)
+    return sigma_spread(params, dim), wm, wc
 
 
 def expected_cost_sigma(problem: Problem, cost_model: CostModel,

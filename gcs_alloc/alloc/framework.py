@@ -18,7 +18,7 @@ import numpy as np
 from gcs_alloc.alloc.allocators import Allocator, IntArray, hungarian
 from gcs_alloc.alloc.costs import CostModel
 from gcs_alloc.alloc.problem import FloatArray, Problem
-from gcs_alloc.alloc.sigma import SigmaParams, make_points, sigma_spread, stacked_sigma_points
+from gcs_alloc.alloc.sigma import SigmaParams, sigma_spread, sigma_weights, stacked_sigma_points
 from gcs_alloc.errors import InputError
 
 #: Γs entries at or below this are "no net sigma-point support" for the interpretation policy.
@@ -125,9 +125,7 @@ def _propagate_fast(problem: Problem, cost_model: CostModel, params: SigmaParams
     size = max(m, n)
     unc = np.flatnonzero(problem.task_uncertain)
     big_l = d * (m + unc.size)
-    pts = make_points(params, big_l)
-    wm = np.asarray(pts.Wm, dtype=np.float64)
-    wc = np.asarray(pts.Wc, dtype=np.float64)
+    wm, wc = sigma_weights(params, big_l)
     spread = sigma_spread(params, big_l)
 
     mean_cost = np.asarray(cost_model(problem.vehicle_mean_m, problem.task_mean_m), dtype=np.float64)

@@ -5,19 +5,25 @@ L = d·(m + n_uncertain) with a block-diagonal covariance, and draws its 2L+1 si
 ``MerweScaledSigmaPoints`` / ``JulierSigmaPoints`` give the points and weights; we hand them a matrix
 square root that works block by block with an eigen-decomposition, because the Cholesky factor they
 use by default fails on a singular covariance (a coordinate known exactly), which is valid input.
+
+filterpy is imported only where its points are drawn (:func:`make_points`): its package imports
+``scipy.stats`` (0.9 s), and the weights alone (:func:`sigma_weights`, filterpy's formulas,
+equal to its ``Wm`` and ``Wc`` to the bit) are all that a decision without the framework needs.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
 from gcs_alloc.alloc.problem import FloatArray, Problem, psd_sqrt
 from gcs_alloc.errors import InputError
+
+if TYPE_CHECKING:
+    from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
 
 class SigmaKind(Enum):
@@ -68,19 +74,52 @@ class SigmaParams:
         return cls(**out)
 
 
-def make_points(params: SigmaParams, dim: int) -> MerweScaledSigmaPoints | JulierSigmaPoints:
-    """The filterpy sigma-point object for a ``dim``-dimensional state (weights in Wm, Wc)."""
+def _check(params: SigmaParams, dim: int) -> float:
+    """κ for ``dim``, once the set is known to be defined (L + λ > 0)."""
     kappa = params.kappa_for(dim)
     if params.kind is SigmaKind.MERWE:
         lam = params.alpha**2 * (dim + kappa) - dim
         if dim + lam <= 0:
             raise InputError(f"sigma: alpha²(L+kappa) must be > 0 (L={dim}, kappa={kappa})")
+    elif dim + kappa <= 0:
+        raise InputError(f"sigma: L + kappa must be > 0 (L={dim}, kappa={kappa})")
+    return kappa
+
+
+def make_points(params: SigmaParams, dim: int) -> MerweScaledSigmaPoints | JulierSigmaPoints:
+    """The filterpy sigma-point object for a ``dim``-dimensional state (weights in Wm, Wc)."""
+    from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
+
+    kappa = _check(params, dim)
+    if params.kind is SigmaKind.MERWE:
         return MerweScaledSigmaPoints(
             dim, alpha=params.alpha, beta=params.beta, kappa=kappa, sqrt_method=psd_sqrt
         )
-    if dim + kappa <= 0:
-        raise InputError(f"sigma: L + kappa must be > 0 (L={dim}, kappa={kappa})")
     return JulierSigmaPoints(dim, kappa=kappa, sqrt_method=psd_sqrt)
+
+
+def sigma_weights(params: SigmaParams, dim: int) -> tuple[FloatArray, FloatArray]:
+    """The mean and covariance weights (Wm, Wc), each (2·dim + 1,), without importing filterpy.
+
+    filterpy's ``_compute_weights`` for each family, the same operations in the same order, so
+    the weights equal :func:`make_points`' ``Wm`` and ``Wc`` exactly
+    (tests/unit/test_alloc_sigma_weights.py holds them to it). Julier: W0 = κ/(L+κ), Wk = 1/(2(L+κ)), Wc = Wm. Merwe:
+    λ = α²(L+κ) − L, Wk = 1/(2(L+λ)), Wm0 = λ/(L+λ), Wc0 = Wm0 + 1 − α² + β.
+    """
+    kappa = _check(params, dim)
+    n = dim
+    if params.kind is SigmaKind.MERWE:
+        alpha = params.alpha
+        lambda_ = alpha**2 * (n + kappa) - n
+        c = .5 / (n + lambda_)
+        wc = np.full(2 * n + 1, c)
+        wm = np.full(2 * n + 1, c)
+        wc[0] = lambda_ / (n + lambda_) + (1 - alpha**2 + params.beta)
+        wm[0] = lambda_ / (n + lambda_)
+        return wm, wc
+    wm = np.full(2 * n + 1, .5 / (n + kappa))
+    wm[0] = kappa / (n + kappa)
+    return wm, wm.copy()
 
 
 def sigma_spread(params: SigmaParams, dim: int) -> float:
