@@ -5,18 +5,21 @@ The paper's framework treats the allocator as a black box, so any callable
 marks a forbidden pair. Two ship here: the optimal :func:`hungarian` (SciPy's
 ``linear_sum_assignment``) and :func:`greedy`, the cheapest-pair-first heuristic, to show that the
 framework does not depend on which one it wraps.
+
+Small matrices are solved by :mod:`gcs_alloc.alloc.lsap`, SciPy's algorithm in plain Python with
+SciPy's results, so that a small decision never pays the 0.7 s of importing ``scipy.optimize``;
+a process that has loaded SciPy anyway (the daemon: its engine uses it) gets SciPy's speed.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
-# SciPy ships no type information and the project does not depend on scipy-stubs.
-from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
-
+from gcs_alloc.alloc import lsap
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError
 
@@ -29,9 +32,25 @@ def _checked(cost: FloatArray) -> FloatArray:
     c = np.asarray(cost, dtype=np.float64)
     if c.ndim != 2 or c.shape[0] == 0 or c.shape[1] == 0:
         raise InputError(f"cost matrix must be a non-empty 2-D array, got shape {c.shape}")
-    if np.any(np.isnan(c)) or np.any(c == -np.inf):
+    lowest = c.min()  # NaN if any entry is NaN
+    if np.isnan(lowest) or lowest == -np.inf:
         raise InputError("cost matrix contains NaN or -inf")
     return c
+
+
+def _linear_sum_assignment(c: FloatArray) -> tuple[IntArray, IntArray]:
+    """SciPy's ``linear_sum_assignment`` of ``c``, by whichever costs less here: the same result.
+
+    SciPy solves 10-30× faster but takes 0.7 s to import, so our copy takes the small matrices
+    of a process that has not loaded it.
+    """
+    if max(c.shape) <= lsap.SMALL_SIZE and "scipy.optimize" not in sys.modules:
+        return lsap.linear_sum_assignment(c)
+    # SciPy ships no type information and the project does not depend on scipy-stubs.
+    from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
+
+    rows, cols = linear_sum_assignment(c)
+    return rows, cols
 
 
 def hungarian(cost: FloatArray) -> IntArray:
@@ -51,7 +70,7 @@ def hungarian(cost: FloatArray) -> IntArray:
     out = np.full(m, UNASSIGNED, dtype=np.intp)
     forbidden = np.isinf(c)
     if not forbidden.any():
-        rows, cols = linear_sum_assignment(c)
+        rows, cols = _linear_sum_assignment(c)
         out[rows] = cols
         return out
     # Each vehicle may fall back to a private dummy column whose cost exceeds any sum of real
@@ -61,7 +80,7 @@ def hungarian(cost: FloatArray) -> IntArray:
     padded = np.full((m, n + m), np.inf)
     padded[:, :n] = c
     padded[np.arange(m), n + np.arange(m)] = big
-    rows, cols = linear_sum_assignment(padded)
+    rows, cols = _linear_sum_assignment(padded)
     real = cols < n
     out[rows[real]] = cols[real]
     return out
