@@ -11,11 +11,14 @@ import argparse
 import json
 import math
 import sys
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from gcs_alloc.alloc.policies import POLICIES
 from gcs_alloc.errors import GcsAllocError
-from gcs_alloc.replay import DEFAULT_TOLERANCE, ReplayReport, Status, replay_log
+from gcs_alloc.replay import DEFAULT_TOLERANCE
+
+if TYPE_CHECKING:
+    from gcs_alloc.replay import ReplayReport
 
 #: A log that cannot be read (0 identical and 1 differs come from ReplayReport.exit_code).
 EXIT_UNREADABLE = 2
@@ -84,6 +87,7 @@ def _fmt_t(t: float | None) -> str:
 
 def render_text(report: ReplayReport) -> str:
     """The human summary: header, counts, each difference, the what-if table."""
+    from gcs_alloc.replay import Status
     lines = []
     who = "" if report.software_version is None else f", written by gcs-alloc " \
                                                        f"{report.software_version}"
@@ -188,6 +192,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     if from_telemetry and args.policy is not None:
         err.write("gcs-alloc replay: --policy and --from-telemetry do not go together\n")
         return EXIT_UNREADABLE
+    from gcs_alloc.replay import replay_log  # the log reader and the engine: only when run
+
     progress = _Progress(err)
     try:
         pipeline = None if config_path is None else _pipeline_from_config(config_path)

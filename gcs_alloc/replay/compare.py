@@ -27,6 +27,7 @@ from gcs_alloc.alloc.policies import POLICIES, solve
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import GcsAllocError, InputError
 from gcs_alloc.mcaplog.records import AllocationInput, LoggedDecision
+from gcs_alloc.replay import DEFAULT_TOLERANCE
 from gcs_alloc.supervisor.engine import hysteresis
 
 __all__ = [
@@ -42,10 +43,6 @@ __all__ = [
     "replay_decision",
     "what_if",
 ]
-
-#: Default tolerance: far above the last-bit noise a different BLAS could bring, far below any
-#: cost difference that matters.
-DEFAULT_TOLERANCE: Final = 1e-9
 
 _MATRICES: Final = ("gamma0", "gamma_s", "sigma_s", "expected_cost", "cost_std")
 
