@@ -1,6 +1,10 @@
 """The ``gcs-alloc`` command line: sub-commands parse their flags and call the library.
 
 Exit status: 0 success, 2 a user's mistake (bad input or config, said in one line on stderr).
+
+People put ``gcs-alloc solve`` in scripts, so building the parser loads nothing heavy: each
+sub-command imports its modules when it runs (SciPy, filterpy, numba, matplotlib and pymavlink
+only where that command needs them).
 """
 
 from __future__ import annotations
@@ -27,6 +31,10 @@ def _parser() -> argparse.ArgumentParser:
     solve.add_argument("--policy", choices=POLICIES, default=None,
                        help=f"override each scenario's policy (default: the scenario's, else "
                             f"{DEFAULT_POLICY})")
+    solve.add_argument("--matrices", action="store_true",
+                       help="also print the m x n matrices (gamma0, gamma_s, sigma_s, "
+                            "expected_cost, cost_std, p_pair_optimal, p_cost_over), running the "
+                            "paper's framework so that gamma_s and sigma_s are there")
 
     paper = sub.add_parser("paper", help="reproduce the paper's scenarios and measure the policies")
     paper.add_argument("--samples", type=int, default=100_000,
@@ -74,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "solve":
         from gcs_alloc.cli.solve import run_solve
 
-        return run_solve(args.input, args.policy, sys.stdout, sys.stderr)
+        return run_solve(args.input, args.policy, sys.stdout, sys.stderr, matrices=args.matrices)
     if args.command == "paper":
         from gcs_alloc.cli.paper import run_paper
 

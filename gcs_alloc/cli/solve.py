@@ -1,11 +1,16 @@
 """``gcs-alloc solve``: scenarios in (JSON, JSON Lines or stdin), one decision per line out.
 
+A decision line holds the assignment, the per-vehicle figures and the plan's confidence; the
+m × n matrices only with ``--matrices`` (at m = 1000 they are tens of megabytes), which also runs
+the paper's framework so that Γs and Σs are among them.
+
 A user's mistake is one line on stderr naming the scenario and the field, and exit status 2;
 decisions already printed for earlier scenarios stay valid.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from collections.abc import Iterator
@@ -68,16 +73,23 @@ def _read_input(path: str) -> tuple[str, str, bool]:
     raise InputError(f"{path}: expected a .json or .jsonl file, or - for stdin")
 
 
-def run_solve(input_path: str, policy: str | None, out: TextIO, err: TextIO) -> int:
+def run_solve(input_path: str, policy: str | None, out: TextIO, err: TextIO, *,
+              matrices: bool = False) -> int:
+    """Decide every scenario of ``input_path`` and write one JSON line each to ``out``.
+
+    ``matrices``: include the (m, n) matrices, and run the framework for Γs and Σs. Returns the
+    exit status (2 on a user's mistake, said in one line on ``err``).
+    """
     try:
         text, name, jsonl = _read_input(input_path)
         for where, doc in _documents(text, name, jsonl):
             try:
                 sc = parse_scenario(doc, policy)
-                decision = solve(sc.problem, sc.policy, cost=sc.cost, config=sc.config)
+                config = dataclasses.replace(sc.config, framework=True) if matrices else sc.config
+                decision = solve(sc.problem, sc.policy, cost=sc.cost, config=config)
             except InputError as exc:
                 raise InputError(f"{where}: {exc}") from None
-            record = decision.to_json()
+            record = decision.to_json(matrices=matrices)
             if sc.id is not None:
                 record = {"id": sc.id, **record}
             out.write(json.dumps(record, allow_nan=False) + "\n")

@@ -1,4 +1,5 @@
-"""``gcs-alloc solve``: the contract of ARCHITECTURE.md, and its errors."""
+"""``gcs-alloc solve``: the contract of ARCHITECTURE.md (matrices only with --matrices), and its
+errors."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gcs_alloc.cli.main import main
@@ -22,17 +24,27 @@ SCEN2 = {
 }
 
 
-def solve_text(path: str, policy: str | None = None, stdin: str | None = None) -> tuple[int, str, str]:
+#: What every decision line holds, and the (m, n) matrices that only --matrices adds.
+FIELDS = {"policy", "assignment", "total_expected_cost", "p_plan_optimal", "vehicles", "params",
+          "vehicle_ids", "task_ids"}
+VEHICLE_FIELDS = {"id", "task", "expected_cost", "cost_std", "p_pair_optimal", "p_cost_over",
+                  "cost_threshold", "weight_share"}
+MATRICES = {"gamma0", "gamma_s", "sigma_s", "expected_cost", "cost_std", "p_pair_optimal",
+            "p_cost_over"}
+
+
+def solve_text(path: str, policy: str | None = None, stdin: str | None = None,
+               matrices: bool = False) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()
     if stdin is not None:
         old = sys.stdin
         sys.stdin = io.StringIO(stdin)
         try:
-            rc = run_solve(path, policy, out, err)
+            rc = run_solve(path, policy, out, err, matrices=matrices)
         finally:
             sys.stdin = old
     else:
-        rc = run_solve(path, policy, out, err)
+        rc = run_solve(path, policy, out, err, matrices=matrices)
     return rc, out.getvalue(), err.getvalue()
 
 
@@ -44,10 +56,72 @@ def test_json_file_gives_one_decision_with_the_contract_fields(tmp_path: Path):
     lines = out.splitlines()
     assert len(lines) == 1
     d = json.loads(lines[0])
+    assert set(d) == FIELDS  # no m x n matrix unless asked
     assert d["policy"] == "mean"
     assert d["assignment"] == {"D1": "T2", "D2": "T4", "D3": "T3", "D4": "T1"}
-    assert {"total_expected_cost", "vehicles", "gamma0", "gamma_s", "sigma_s", "params"} <= set(d)
-    assert d["vehicles"][0]["id"] == "D1" and 0 <= d["vehicles"][0]["confidence"] <= 1
+    assert 0 <= d["p_plan_optimal"] <= 1
+    first = d["vehicles"][0]
+    assert set(first) == VEHICLE_FIELDS
+    assert first["id"] == "D1" and first["task"] == "T2"
+    assert 0 <= first["p_pair_optimal"] <= 1 and 0 <= first["p_cost_over"] <= 1
+    assert first["weight_share"] is None  # the framework did not run
+
+
+def test_matrices_flag_adds_every_matrix_with_the_frameworks(tmp_path: Path):
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps(SCEN2))
+    _, plain, _ = solve_text(str(f))
+    rc, out, err = solve_text(str(f), matrices=True)
+    assert rc == 0 and err == ""
+    d, p = json.loads(out), json.loads(plain)
+    assert set(d) == FIELDS | MATRICES
+    for key in MATRICES:
+        assert len(d[key]) == 4 and all(len(row) == 4 for row in d[key]), key
+    assert d["params"]["framework"] is True
+    assert abs(sum(map(sum, d["gamma_s"])) - 4.0) < 1e-9  # Γs: one task per vehicle, on average
+    assert all(v["weight_share"] is not None for v in d["vehicles"])
+    # The same decision either way; --matrices only adds.
+    assert d["assignment"] == p["assignment"]
+    assert d["p_plan_optimal"] == p["p_plan_optimal"]
+    assert d["total_expected_cost"] == p["total_expected_cost"]
+
+
+def test_output_stays_small_at_a_large_fleet(tmp_path: Path):
+    m = 300
+    rng = np.random.default_rng(7)
+    scenario = {
+        "vehicles": [{"id": f"v{i}", "position_m": p, "covariance_m2": COV}
+                     for i, p in enumerate(rng.uniform(0, 500, (m, 2)).tolist())],
+        "tasks": [{"id": f"t{j}", "position_m": p}
+                  for j, p in enumerate(rng.uniform(0, 500, (m, 2)).tolist())],
+    }
+    f = tmp_path / "big.json"
+    f.write_text(json.dumps(scenario))
+    rc, out, _ = solve_text(str(f))
+    assert rc == 0
+    assert set(json.loads(out)) == FIELDS
+    # Linear in m (a few hundred bytes a vehicle), where the matrices would be 7 m² numbers.
+    assert len(out) < 400 * m
+
+
+_LIGHT = """
+import sys
+from gcs_alloc.cli.main import main
+rc = main(["solve", "--input", sys.argv[1]])
+heavy = ("scipy", "filterpy", "numba", "matplotlib", "pymavlink", "mcap")
+loaded = sorted({name.split(".")[0] for name in sys.modules} & set(heavy))
+sys.stderr.write(f"{rc} {loaded}\\n")
+"""
+
+
+def test_a_small_solve_loads_no_heavy_library(tmp_path: Path):
+    # What keeps `gcs-alloc solve` on a few vehicles fast (issue 13: <= 0.5 s of process time).
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps(SCEN2))
+    proc = subprocess.run([sys.executable, "-c", _LIGHT, str(f)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.stderr.strip() == "0 []"
+    assert set(json.loads(proc.stdout)) == FIELDS
 
 
 def test_jsonl_keeps_input_order_and_policy_flag_overrides(tmp_path: Path):
@@ -127,3 +201,5 @@ def test_main_dispatches_solve(tmp_path: Path, capsys):
     f.write_text(json.dumps(SCEN2))
     assert main(["solve", "--input", str(f), "--policy", "monte-carlo"]) == 0
     assert json.loads(capsys.readouterr().out)["policy"] == "monte-carlo"
+    assert main(["solve", "--input", str(f), "--matrices"]) == 0
+    assert MATRICES <= set(json.loads(capsys.readouterr().out))
