@@ -4,10 +4,11 @@ A decision at max(m, n) ≤ 24 solves about 258 assignment problems of its size 
 per confidence draw); above that the confidence draws go to the numba kernel and two remain.
 SciPy solves each 10-30× faster but costs ~0.7 s to import once per process. This prints, per
 size: the time of one solve both ways; of one whole decision (policies.solve, default config)
-in a child process that never imports SciPy (so hungarian() takes our solver up to
-lsap.SMALL_SIZE) and in this one, which has SciPy loaded (so it takes SciPy's); and the import of
-scipy.optimize in a fresh process. lsap.SMALL_SIZE is where our solves for one decision still
-cost well under the import.
+in a child process that never imports SciPy (hungarian() takes our solver up to
+allocators.SMALL_LSAP_SIZE; the child lifts the SMALL_LSAP_WORK budget so that it keeps to it) and
+in this one, which has SciPy loaded (so it takes SciPy's); and the import of scipy.optimize in a
+fresh process. SMALL_LSAP_SIZE is where our solves for one decision still cost well under the
+import; SMALL_LSAP_WORK (in rows × columns + 16 per solve) about the import's worth of them.
 
     python benchmarks/lsap.py
     python benchmarks/lsap.py --sizes 4 8 16
@@ -27,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_alloc.alloc import Problem, Task, Vehicle, lsap, solve
+from gcs_alloc.alloc import Problem, Task, Vehicle, allocators, lsap, solve
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -71,11 +72,12 @@ def decision_times(sizes: list[int]) -> dict[int, float]:
 
 
 def decision_times_without_scipy(sizes: list[int]) -> dict[int, float]:
-    small = [n for n in sizes if n <= lsap.SMALL_SIZE]
-    large = [n for n in sizes if n > lsap.SMALL_SIZE]
+    small = [n for n in sizes if n <= allocators.SMALL_LSAP_SIZE]
+    large = [n for n in sizes if n > allocators.SMALL_LSAP_SIZE]
     code = ("import json, sys; sys.path.insert(0, 'benchmarks'); import lsap as b; "
+            "b.allocators.SMALL_LSAP_WORK = 10**15; "
             f"t = b.decision_times({small!r}); "
-            "assert 'scipy' not in sys.modules, 'a small decision imported SciPy'; "
+            "assert 'scipy.optimize' not in sys.modules, 'a small decision imported SciPy'; "
             f"t.update(b.decision_times({large!r})); "
             "print(json.dumps(t))")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
@@ -95,15 +97,17 @@ def main(argv: list[str] | None = None) -> int:
 
     scipy_decision = decision_times(args.sizes)
     print(f"import scipy.optimize (fresh process, numpy loaded): {t_import:.3f} s; "
-          f"lsap.SMALL_SIZE = {lsap.SMALL_SIZE}")
-    print("| n | one solve, ours µs | one solve, scipy µs | ratio | decision without scipy ms "
-          "| decision with scipy ms |")
-    print("|---|---|---|---|---|---|")
+          f"SMALL_LSAP_SIZE = {allocators.SMALL_LSAP_SIZE}, "
+          f"SMALL_LSAP_WORK = {allocators.SMALL_LSAP_WORK:.0e} entries")
+    print("| n | one solve, ours µs | ours µs per entry (n² + 16) | one solve, scipy µs | ratio | "
+          "decision without scipy ms | decision with scipy ms |")
+    print("|---|---|---|---|---|---|---|")
     for n in args.sizes:
         mats = [rng.random((n, n)) * 100.0 for _ in range(max(20, 2000 // n))]
         t_ours = best_of(lambda: [lsap.linear_sum_assignment(c) for c in mats], 3) / len(mats)
         t_scipy = best_of(lambda: [scipy_lsap(c) for c in mats], 3) / len(mats)
-        print(f"| {n} | {t_ours * 1e6:.1f} | {t_scipy * 1e6:.1f} | {t_ours / t_scipy:.0f}× | "
+        print(f"| {n} | {t_ours * 1e6:.1f} | {t_ours * 1e6 / (n * n + 16):.2f} | "
+              f"{t_scipy * 1e6:.1f} | {t_ours / t_scipy:.0f}× | "
               f"{ours_decision[n] * 1e3:.1f} | {scipy_decision[n] * 1e3:.1f} |", flush=True)
     return 0
 

@@ -6,9 +6,11 @@ marks a forbidden pair. Two ship here: the optimal :func:`hungarian` (SciPy's
 ``linear_sum_assignment``) and :func:`greedy`, the cheapest-pair-first heuristic, to show that the
 framework does not depend on which one it wraps.
 
-Small matrices are solved by :mod:`gcs_alloc.alloc.lsap`, SciPy's algorithm in plain Python with
-SciPy's results, so that a small decision never pays the 0.7 s of importing ``scipy.optimize``;
-a process that has loaded SciPy anyway (the daemon: its engine uses it) gets SciPy's speed.
+:func:`hungarian` solves small matrices with :mod:`gcs_alloc.alloc.lsap`, SciPy's algorithm in
+plain Python with SciPy's results, so that a small decision never pays the 0.7 s of importing
+``scipy.optimize``; a process that has loaded SciPy anyway (the daemon: its engine uses it), or
+has done as much work in plain Python as the import would have cost (a long batch), gets SciPy's
+speed. Which solver ran never shows in a result.
 """
 
 from __future__ import annotations
@@ -38,13 +40,33 @@ def _checked(cost: FloatArray) -> FloatArray:
     return c
 
 
+#: Up to this many rows or columns (the larger side) the plain-Python solver may take a matrix:
+#: up to 24 a decision makes ~258 solves (Γ0, E[c], each confidence draw), 0.15 s at most
+#: against 0.7 s of import; from 25 the draws go to the numba kernel and two solves remain
+#: (benchmarks/lsap.py).
+SMALL_LSAP_SIZE = 32
+#: How much work the plain-Python solver does in one process before SciPy is imported instead, in
+#: matrix entries (a call counts rows × columns + 16 for its fixed cost, 0.5-1 µs each here): about
+#: the 0.7 s of the import. A one-off decision never pays for SciPy; a long batch pays at most
+#: about twice what it would have with SciPy from the start (the ski-rental rule).
+SMALL_LSAP_WORK = 1_000_000
+
+
+class _SmallLsapWork:
+    """Entries the plain-Python solver has done in this process (a cost account, not a result)."""
+
+    done = 0
+
+
 def _linear_sum_assignment(c: FloatArray) -> tuple[IntArray, IntArray]:
     """SciPy's ``linear_sum_assignment`` of ``c``, by whichever costs less here: the same result.
 
-    SciPy solves 10-30× faster but takes 0.7 s to import, so our copy takes the small matrices
-    of a process that has not loaded it.
+    SciPy solves 10-30× faster but takes 0.7 s to import: our copy takes the small matrices of a
+    process that has not loaded SciPy, until it has spent about what the import costs.
     """
-    if max(c.shape) <= lsap.SMALL_SIZE and "scipy.optimize" not in sys.modules:
+    if (max(c.shape) <= SMALL_LSAP_SIZE and _SmallLsapWork.done < SMALL_LSAP_WORK
+            and "scipy.optimize" not in sys.modules):
+        _SmallLsapWork.done += c.shape[0] * c.shape[1] + 16
         return lsap.linear_sum_assignment(c)
     # SciPy ships no type information and the project does not depend on scipy-stubs.
     from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]

@@ -4,10 +4,10 @@
 (Γ0, E[c], and one per confidence draw), and importing ``scipy.optimize`` for them costs ten
 times more than solving them. :func:`linear_sum_assignment` here is SciPy's algorithm step for
 step (Crouse's shortest augmenting path, ``scipy/optimize/rectangular_lsap/rectangular_lsap.cpp``
-as of the pinned SciPy 1.17: the same order of floating-point operations, the same tie-breaks), so it returns the same assignment as ``scipy.optimize.linear_sum_assignment``, ties
-included (``tests/unit/test_alloc_lsap.py`` compares them). It runs in O(n³) Python steps, 10-30×
-slower than SciPy's C++: :func:`gcs_alloc.alloc.allocators.hungarian` uses it for matrices up
-to :data:`SMALL_SIZE` on a side in a process that has not imported SciPy, and SciPy otherwise.
+as of the pinned SciPy 1.17: the same order of floating-point operations, the same tie-breaks),
+so it returns the same assignment as ``scipy.optimize.linear_sum_assignment``, ties included
+(``tests/unit/test_alloc_lsap.py`` compares them). It runs in O(n³) Python steps, 10-30× slower
+than SciPy's C++: :func:`gcs_alloc.alloc.allocators.hungarian` says when to use which.
 
 It must not import SciPy (that is its reason to exist).
 """
@@ -22,12 +22,6 @@ from numpy.typing import NDArray
 from gcs_alloc.alloc.problem import FloatArray
 
 IntArray = NDArray[np.intp]
-
-#: Up to this many rows or columns (the larger side), solving here beats importing SciPy for one
-#: decision: up to 24 a decision makes ~258 solves (Γ0, E[c], each confidence draw), 0.2 s at
-#: most against 0.7 s of import; from 25 the draws go to the numba kernel and two solves remain
-#: (benchmarks/lsap.py).
-SMALL_SIZE = 32
 
 
 def linear_sum_assignment(cost: FloatArray) -> tuple[IntArray, IntArray]:

@@ -74,7 +74,8 @@ print(json.dumps(out))
 
 def test_hungarian_without_scipy_loaded_gives_what_it_gives_with_scipy():
     # A child that never imports SciPy takes the plain-Python path for these (all ≤ 10 × 10, so
-    # ≤ 10 × 20 padded); this process has SciPy loaded, so here hungarian() uses SciPy's.
+    # ≤ 10 × 20 padded, well within SMALL_LSAP_WORK); this process has SciPy loaded, so here
+    # hungarian() uses SciPy's.
     assert "scipy.optimize" in sys.modules
     proc = subprocess.run([sys.executable, "-c", _CHILD], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
@@ -82,3 +83,28 @@ def test_hungarian_without_scipy_loaded_gives_what_it_gives_with_scipy():
     child = json.loads(proc.stdout)
     here = [hungarian(c).tolist() for c in matrices(seed=2, count=1500)]
     assert child == here
+
+
+_BATCH = """
+import json, sys
+import numpy as np
+from gcs_alloc.alloc import hungarian
+rng = np.random.default_rng(3)
+out, first_with_scipy = [], None
+for k in range(2500):
+    out.append(hungarian(rng.random((24, 24))).tolist())
+    if first_with_scipy is None and "scipy.optimize" in sys.modules:
+        first_with_scipy = k
+print(json.dumps({"out": out, "first_with_scipy": first_with_scipy}))
+"""
+
+
+def test_a_long_batch_moves_to_scipy_once_the_import_has_paid_and_nothing_changes():
+    proc = subprocess.run([sys.executable, "-c", _BATCH], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    child = json.loads(proc.stdout)
+    # A 24 × 24 solve counts 592 entries: SMALL_LSAP_WORK (10⁶) lasts some 1700 of them.
+    assert child["first_with_scipy"] is not None and 500 < child["first_with_scipy"] < 2500
+    rng = np.random.default_rng(3)
+    assert child["out"] == [hungarian(rng.random((24, 24))).tolist() for _ in range(2500)]
