@@ -41,6 +41,7 @@ def run_paper(samples: int, seed: int, figure: Path | None, out: TextIO) -> int:
         for key, label in ((paper.PAPER_AS_PUBLISHED, "paper's sigma points"),
                            ("paper", "default sigma points")):
             d = rep.decisions[key]
+            assert d.gamma_s is not None and d.sigma_s is not None  # the paper policy runs it
             out.write(f"  -- framework, {label} ({_sigma_label(d.params['sigma'])}):\n")
             _matrix("Γs", d.gamma_s, out)
             _matrix("Σs", d.sigma_s, out)
