@@ -111,6 +111,20 @@ class Decision:
         rows = np.flatnonzero(self.task_of_vehicle >= 0)
         return float(self.expected_cost[rows, self.task_of_vehicle[rows]].sum())
 
+    def matrices(self) -> dict[str, FloatArray | None]:
+        """The (m, n) matrices by their JSON names, in :meth:`to_json`'s order (None: not
+        computed — Γs and Σs without the framework, the probabilities when not estimated)."""
+        conf = self.confidence
+        return {
+            "gamma0": self.gamma0,
+            "gamma_s": self.gamma_s,
+            "sigma_s": self.sigma_s,
+            "expected_cost": self.expected_cost,
+            "cost_std": self.cost_std,
+            "p_pair_optimal": None if conf is None else conf.pair_optimal,
+            "p_cost_over": None if conf is None else conf.cost_over,
+        }
+
     def to_json(self, matrices: bool = True) -> dict[str, Any]:
         """A JSON-ready dict (non-finite numbers become null); the CLI and the log print this.
 
@@ -140,12 +154,6 @@ class Decision:
             "task_ids": list(self.task_ids),
         }
         if matrices:
-            out["gamma0"] = _json_matrix(self.gamma0)
-            out["gamma_s"] = None if self.gamma_s is None else _json_matrix(self.gamma_s)
-            out["sigma_s"] = None if self.sigma_s is None else _json_matrix(self.sigma_s)
-            out["expected_cost"] = _json_matrix(self.expected_cost)
-            out["cost_std"] = _json_matrix(self.cost_std)
-            conf = self.confidence
-            out["p_pair_optimal"] = None if conf is None else _json_matrix(conf.pair_optimal)
-            out["p_cost_over"] = None if conf is None else _json_matrix(conf.cost_over)
+            for name, matrix in self.matrices().items():
+                out[name] = None if matrix is None else _json_matrix(matrix)
         return out

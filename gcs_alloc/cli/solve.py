@@ -12,12 +12,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
+
 from gcs_alloc.alloc.policies import solve
+from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.alloc.scenario import parse_scenario
 from gcs_alloc.errors import InputError
 
@@ -73,6 +77,31 @@ def _read_input(path: str) -> tuple[str, str, bool]:
     raise InputError(f"{path}: expected a .json or .jsonl file, or - for stdin")
 
 
+def _write_line(out: TextIO, record: dict[str, Any],
+                matrices: Mapping[str, FloatArray | None]) -> None:
+    """``record`` plus ``matrices`` as one JSON line, the matrices written a row at a time: the
+    same text as ``json.dumps`` of ``Decision.to_json(matrices=True)`` without holding every
+    matrix as Python lists at once (at m = 1000 that peaked at 700 MB)."""
+    head = json.dumps(record, allow_nan=False)
+    if not matrices:
+        out.write(head + "\n")
+        return
+    out.write(head[:-1])
+    for name, matrix in matrices.items():
+        out.write(f", {json.dumps(name)}: ")
+        if matrix is None:
+            out.write("null")
+            continue
+        out.write("[")
+        for i, row in enumerate(np.asarray(matrix, dtype=np.float64)):
+            values: list[float | None] = row.tolist()
+            if not np.isfinite(row).all():
+                values = [v if math.isfinite(v) else None for v in values]  # type: ignore[arg-type]
+            out.write((", " if i else "") + json.dumps(values, allow_nan=False))
+        out.write("]")
+    out.write("}\n")
+
+
 def run_solve(input_path: str, policy: str | None, out: TextIO, err: TextIO, *,
               matrices: bool = False) -> int:
     """Decide every scenario of ``input_path`` and write one JSON line each to ``out``.
@@ -89,10 +118,10 @@ def run_solve(input_path: str, policy: str | None, out: TextIO, err: TextIO, *,
                 decision = solve(sc.problem, sc.policy, cost=sc.cost, config=config)
             except InputError as exc:
                 raise InputError(f"{where}: {exc}") from None
-            record = decision.to_json(matrices=matrices)
+            record = decision.to_json(matrices=False)
             if sc.id is not None:
                 record = {"id": sc.id, **record}
-            out.write(json.dumps(record, allow_nan=False) + "\n")
+            _write_line(out, record, decision.matrices() if matrices else {})
             out.flush()
     except InputError as exc:
         err.write(f"gcs-alloc solve: {exc}\n")

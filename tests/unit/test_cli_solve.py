@@ -3,6 +3,7 @@ errors."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import subprocess
@@ -84,6 +85,24 @@ def test_matrices_flag_adds_every_matrix_with_the_frameworks(tmp_path: Path):
     assert d["assignment"] == p["assignment"]
     assert d["p_plan_optimal"] == p["p_plan_optimal"]
     assert d["total_expected_cost"] == p["total_expected_cost"]
+
+
+def test_matrices_written_row_by_row_are_the_decisions_json(tmp_path: Path):
+    # Forbidden pairs make nulls in the matrices; the streamed line must be exactly what
+    # json.dumps of to_json(matrices=True) gives.
+    from gcs_alloc.alloc.policies import solve
+    from gcs_alloc.alloc.scenario import parse_scenario
+
+    scen = {**SCEN2, "forbidden": [["D1", "T1"], ["D3", "T2"]], "policy": "paper"}
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps(scen))
+    rc, out, err = solve_text(str(f), matrices=True)
+    assert rc == 0 and err == ""
+    sc = parse_scenario(scen)
+    d = solve(sc.problem, sc.policy, cost=sc.cost,
+              config=dataclasses.replace(sc.config, framework=True))
+    assert out == json.dumps(d.to_json(matrices=True), allow_nan=False) + "\n"
+    assert json.loads(out)["expected_cost"][0][0] is None
 
 
 def test_output_stays_small_at_a_large_fleet(tmp_path: Path):
