@@ -54,9 +54,13 @@ from gcs_alloc.errors import InputError
 #: kernel costs ~0.6 s once per process: more than a one-shot ``gcs-alloc solve`` of a small
 #: fleet takes in all.
 KERNEL_MIN_SIZE = 24
-#: From this many vehicles or tasks the kernel works on candidate edges; below it every draw is
-#: dense (side by side at m = 50..200, 3-D, the two were within the noise of a loaded machine).
-SPARSE_MIN_SIZE = 200
+#: The kernel works on candidate edges when they are at most this share of a row (k ≤ size / 6),
+#: else every draw is dense. Side by side on a quiet machine (benchmarks/scale.py's 3-D fleets,
+#: σ ≈ spacing/3, and the same with σ four times smaller), whole decisions: m = 50, 100, 300
+#: (σ/3): dense 12, 44, 493 ms, candidates 36, 105, 767 ms (k = 64-128 of the row); m = 300 (σ/12):
+#: dense 307, candidates 177 ms; m = 1000: dense 5.7 s / 3.4 s, candidates 3.2 s / 1.3 s (k = 128,
+#: 32).
+SPARSE_MAX_SHARE = 1.0 / 6.0
 #: Draws per batch of dense cost matrices on the Hungarian path (memory: batch × m × n doubles).
 _BATCH_ENTRIES = 2_000_000
 
@@ -238,12 +242,14 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     task = np.ascontiguousarray(task)
     scale = np.ascontiguousarray(scale)
     v = np.ascontiguousarray(v)
-    if candidates is None or candidates >= size or size < SPARSE_MIN_SIZE:
+    reduced = square - u[:, None] - v[None, :]
+    k = size
+    if candidates is not None:
+        k = _candidate_count(problem, scale, reduced, int(candidates)) if adapt else int(candidates)
+    if k > SPARSE_MAX_SHARE * size:
         ck.sample_optima(veh, task, scale, forb, big, v, col4row, thr, out, over, lanes)
         return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
 
-    reduced = square - u[:, None] - v[None, :]
-    k = _candidate_count(problem, scale, reduced, int(candidates)) if adapt else int(candidates)
     # The expected-cost optimum's column and the plan's are always candidates (the plan's pair
     # gets its cost-over figure whatever the policy).
     reduced[np.arange(size), col4row] = -np.inf

@@ -470,7 +470,7 @@ class AllocationEngine:
         a fresh install, compiled: ~3 s measured — before the daemon listens, instead of inside
         its first decision, where they held up the whole loop. 224 vehicles × 224 tasks is
         enough work for the threaded repair kernel of the framework (``fast.PARALLEL_MIN_WORK``)
-        and for the confidence kernel's candidate-edge path (``confidence.SPARSE_MIN_SIZE``),
+        and for the confidence kernel's candidate-edge path (``confidence.SPARSE_MAX_SHARE``),
         30 × 30 for its dense path, 3 × 3 for the serial repair kernel. The confidence figures
         are drawn 8 times only: the compiled code is the same for any count.
         """

@@ -47,7 +47,7 @@ CASES = [
 @pytest.mark.parametrize("sparse", [False, True], ids=["dense", "candidates"])
 def test_the_kernel_finds_the_same_optimum_as_hungarian_in_every_draw(case, travel_time, sparse,
                                                                       monkeypatch):
-    monkeypatch.setattr(confidence, "SPARSE_MIN_SIZE", 0 if sparse else 10**9)
+    monkeypatch.setattr(confidence, "SPARSE_MAX_SHARE", 1.0 if sparse else 0.0)
     p = _random_problem(np.random.default_rng(7), **case)
     cost = TravelTimeCost(np.array(p.speed_m_s)) if travel_time else DistanceCost()
     moments = expected_cost_sigma(p, cost)
@@ -175,7 +175,7 @@ def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_no
     # the dense kernel.
     from gcs_alloc.alloc.confidence import _optima_kernel
 
-    monkeypatch.setattr(confidence, "SPARSE_MIN_SIZE", 0)
+    monkeypatch.setattr(confidence, "SPARSE_MAX_SHARE", 1.0)
     rng = np.random.default_rng(9)
     p = _random_problem(rng, 60, 60, sigma=sigma)
     cost = DistanceCost()
