@@ -247,6 +247,16 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     if candidates is not None:
         k = _candidate_count(problem, scale, reduced, int(candidates)) if adapt else int(candidates)
     if k > SPARSE_MAX_SHARE * size:
+        # The solver's potentials are an extreme point of the optimal duals: besides the assigned
+        # pairs, m − 1 more are tight (98 at m = 100), so a draw that moves the fleet by centimetres
+        # still frees a third of the rows. Those of the transposed problem are the opposite extreme;
+        # their mean is optimal too, with about a third as many tight pairs (32), and the rows it
+        # frees fall with them: Dijkstra steps per draw 192 → 53 at σ ≈ 1 cm, 307 → 200 at σ ≈ 2.5 m
+        # (scale.py's fleet, m = 100). Not on the candidate path, where it measured
+        # slower (m = 1000: 1.7 s against 1.3 s with σ ≈ spacing/12).
+        _rt, u_t, v_t = lsap_with_duals(np.ascontiguousarray(square.T))
+        u = 0.5 * (u + v_t)
+        v = 0.5 * (v + u_t)
         ck.sample_optima(veh, task, scale, forb, big, v, col4row, thr, out, over, lanes)
         return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
 

@@ -98,11 +98,13 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
             free[nfree] = i
             nfree += 1
 
+    # Per free row only what it touches is reset (the rows and columns it settles); the first
+    # scan writes every column's distance, so those need no reset at all.
     spc = np.empty(size)
     path = np.full(size, -1, np.int64)
-    sr = np.zeros(size, np.bool_)
-    sc = np.zeros(size, np.bool_)
     remaining = np.empty(size, np.int64)
+    rows_seen = np.empty(size, np.int64)
+    cols_seen = np.empty(size, np.int64)
     steps = 0
     for f in range(nfree):
         cur = free[f]
@@ -110,43 +112,47 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
         num_rem = size
         for it in range(size):
             remaining[it] = size - it - 1
-        sr[:] = False
-        sc[:] = False
-        spc[:] = np.inf
+        nrows = 0
+        ncols = 0
         sink = -1
         i = cur
+        first = True
         while sink == -1:
             steps += 1
             index = -1
             lowest = np.inf
-            sr[i] = True
+            rows_seen[nrows] = i
+            nrows += 1
             row = cost[i]
             base = min_val - u[i]
             for it in range(num_rem):
                 j = remaining[it]
                 r = base + row[j] - v[j]
-                if r < spc[j]:
+                if first or r < spc[j]:
                     path[j] = i
                     spc[j] = r
                 if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
                     lowest = spc[j]
                     index = it
+            first = False
             min_val = lowest
             j = remaining[index]
             if row4col[j] == -1:
                 sink = j
             else:
                 i = row4col[j]
-            sc[j] = True
+            cols_seen[ncols] = j
+            ncols += 1
             num_rem -= 1
             remaining[index] = remaining[num_rem]
         u[cur] += min_val
-        for r in range(size):
-            if sr[r] and r != cur:
+        for t in range(nrows):
+            r = rows_seen[t]
+            if r != cur:
                 u[r] += min_val - spc[col4row[r]]
-        for j in range(size):
-            if sc[j]:
-                v[j] -= min_val - spc[j]
+        for t in range(ncols):
+            j = cols_seen[t]
+            v[j] -= min_val - spc[j]
         j = sink
         while True:
             r = path[j]
