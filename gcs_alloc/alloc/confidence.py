@@ -35,6 +35,8 @@ cost more than the solves) and other cost models solve each draw with :func:`hun
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -188,6 +190,25 @@ def _optima_hungarian(problem: Problem, cost_model: CostModel, veh: FloatArray, 
 CANDIDATES = 32
 
 
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _on_lanes(kernel: Callable[..., Any], args: tuple[Any, ...], lanes: int) -> None:
+    """Run ``kernel(*args, lane, lanes)`` for every lane: lane 0 on this thread, the others on a
+    pool kept for the process (the kernels release the GIL)."""
+    global _POOL
+    if lanes > 1:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=lanes - 1,
+                                       thread_name_prefix="gcs-alloc-confidence")
+        others = [_POOL.submit(kernel, *args, lane, lanes) for lane in range(1, lanes)]
+        kernel(*args, 0, lanes)
+        for f in others:
+            f.result()
+    else:
+        kernel(*args, 0, 1)
+
+
 def _candidate_count(problem: Problem, scale: FloatArray, reduced: FloatArray, least: int) -> int:
     """How many candidate columns per row: enough that 99% of the rows hold every column whose
     reduced cost is within twice the vehicle's 1σ radius (plus the widest task's), as ``least``
@@ -257,7 +278,8 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
         _rt, u_t, v_t = lsap_with_duals(np.ascontiguousarray(square.T))
         u = 0.5 * (u + v_t)
         v = 0.5 * (v + u_t)
-        ck.sample_optima(veh, task, scale, forb, big, v, col4row, thr, out, over, lanes)
+        _on_lanes(ck.sample_optima, (veh, task, scale, forb, big, v, col4row, thr, out, over),
+                  lanes)
         return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
 
     # The expected-cost optimum's column and the plan's are always candidates (the plan's pair
@@ -283,11 +305,11 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     r_fixed = np.where(~real & ~chosen, a0, np.inf).min(axis=1)
     ptr = np.arange(0, size * k + 1, k, dtype=np.int64)
     dense = np.zeros(draws, dtype=np.bool_)
-    ck.sparse_optima(veh, task, np.ascontiguousarray(problem.vehicle_mean_m),
+    _on_lanes(ck.sparse_optima, (veh, task, np.ascontiguousarray(problem.vehicle_mean_m),
                      np.ascontiguousarray(problem.task_mean_m),
                      np.ascontiguousarray(problem.task_uncertain), scale, forb, big, v, col4row,
                      ptr, np.ascontiguousarray(cand.ravel(), dtype=np.int64), r_move, r_fixed,
-                     thr, out, over, dense, lanes)
+                     thr, out, over, dense), lanes)
     counts = over.sum(axis=0).astype(np.float64)
     # The cost-over events are counted on the candidate edges only: elsewhere "not estimated".
     counts[~chosen[:m, :n]] = np.nan
@@ -342,10 +364,9 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
                                               plan)
     else:
         optima, over = _optima_hungarian(problem, cost_model, veh, task, threshold)
-    counts = np.zeros(m * n)
     rows = np.broadcast_to(np.arange(m), optima.shape)
     got = optima >= 0
-    np.add.at(counts, rows[got] * n + optima[got], 1.0)
+    counts = np.bincount(rows[got] * n + optima[got], minlength=m * n).astype(np.float64)
     cost_over = over / cfg.samples
     cost_over[problem.forbidden] = np.nan
     return PlanConfidence(

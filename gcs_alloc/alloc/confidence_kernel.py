@@ -21,7 +21,7 @@ short paths, instead of a full solve.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 
 @njit(cache=True, inline="always")
@@ -169,21 +169,26 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
     return steps
 
 
-@njit(cache=True, parallel=True)
+# The kernels below take one lane of the draws (s = lane, lane + lanes, ...) and release the GIL;
+# the caller runs the lanes on threads of its own. numba's prange over the lanes was slower: at
+# m = 100 (3-D, 256 draws) 31.6 ms on 2 cores against 24.3 ms for two threads each running the
+# serial kernel (46.6 ms on one), the same optima.
+
+
+@njit(cache=True, nogil=True)
 def sample_optima(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np.ndarray,
                   big: float, v0: np.ndarray, col0: np.ndarray, thr: np.ndarray,
-                  out: np.ndarray, over: np.ndarray, lanes: int) -> int:  # pragma: no cover - jit
-    """Optimum of every draw into ``out`` (draws, m) (-1: no task), on ``lanes`` threads; into
-    ``over[lane]`` (lanes, m, n) the count of draws in which c_ij > ``thr[i, j]``. Returns the
-    number of Dijkstra steps taken."""
+                  out: np.ndarray, over: np.ndarray, lane: int,
+                  lanes: int) -> int:  # pragma: no cover - jit
+    """Optimum of the lane's draws into ``out`` (draws, m) (-1: no task); into ``over[lane]``
+    (lanes, m, n) the count of its draws in which c_ij > ``thr[i, j]``. Returns the number of
+    Dijkstra steps taken."""
     draws = veh.shape[0]
     size = v0.shape[0]
     steps = 0
-    for lane in prange(lanes):
-        cost = np.empty((size, size))  # one draw's costs at a time, reused by the lane
-        for s in range(lane, draws, lanes):
-            steps += _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane],
-                               cost)
+    cost = np.empty((size, size))  # one draw's costs at a time, reused by the lane
+    for s in range(lane, draws, lanes):
+        steps += _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane], cost)
     return steps
 
 
@@ -426,25 +431,25 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
     return 0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def sparse_optima(veh: np.ndarray, task: np.ndarray, vmean: np.ndarray, tmean: np.ndarray,
                   t_unc: np.ndarray, scale: np.ndarray, forb: np.ndarray, big: float,
                   v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray, cols: np.ndarray,
                   r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray, out: np.ndarray,
-                  over: np.ndarray, dense: np.ndarray, lanes: int) -> None:  # pragma: no cover
+                  over: np.ndarray, dense: np.ndarray, lane: int,
+                  lanes: int) -> None:  # pragma: no cover - jit
     """:func:`sample_optima` on candidate edges (see above). ``over`` counts only the candidate
     edges' cost-over events (the caller counts the rest where it needs them); ``dense[s]`` is set
     for each draw that the dense kernel had to solve."""
     draws = veh.shape[0]
     size = v0.shape[0]
-    for lane in prange(lanes):
-        cc = np.empty(cols.shape[0])
-        mark = np.zeros(size, np.bool_)
-        buf = np.empty((0, 0))
-        for s in range(lane, draws, lanes):
-            if _sparse_draw(s, veh, task, vmean, tmean, t_unc, scale, forb, big, v0, col0, ptr,
-                            cols, r_move, r_fixed, thr, out, over[lane], cc, mark):
-                dense[s] = True
-                if buf.shape[0] != size:
-                    buf = np.empty((size, size))
-                _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane], buf)
+    cc = np.empty(cols.shape[0])
+    mark = np.zeros(size, np.bool_)
+    buf = np.empty((0, 0))
+    for s in range(lane, draws, lanes):
+        if _sparse_draw(s, veh, task, vmean, tmean, t_unc, scale, forb, big, v0, col0, ptr,
+                        cols, r_move, r_fixed, thr, out, over[lane], cc, mark):
+            dense[s] = True
+            if buf.shape[0] != size:
+                buf = np.empty((size, size))
+            _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane], buf)
