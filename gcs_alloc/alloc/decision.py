@@ -10,10 +10,12 @@ produced it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_alloc.alloc.allocators import IntArray
 from gcs_alloc.alloc.confidence import PlanConfidence
@@ -82,11 +84,33 @@ class Decision:
 
     @property
     def vehicles(self) -> tuple[VehicleOutcome, ...]:
+        return self.outcomes(self.task_of_vehicle)
+
+    def plan_index(self, plan: Mapping[str, str | None]) -> tuple[IntArray, NDArray[np.bool_]]:
+        """A plan by ids (vehicle id → task id or None) as task indices over this decision's
+        vehicles (-1: no task), and the (m,) mask of the vehicles whose task in ``plan`` is not one
+        of this decision's tasks (index -1 too, but no figures can be said for them)."""
+        tj = {tid: j for j, tid in enumerate(self.task_ids)}
+        index = np.full(len(self.vehicle_ids), -1, dtype=np.intp)
+        outside = np.zeros(len(self.vehicle_ids), dtype=bool)
+        for i, vid in enumerate(self.vehicle_ids):
+            tid = plan.get(vid)
+            if tid is not None:
+                j = tj.get(tid)
+                if j is None:
+                    outside[i] = True
+                else:
+                    index[i] = j
+        return index, outside
+
+    def outcomes(self, task_of_vehicle: IntArray) -> tuple[VehicleOutcome, ...]:
+        """Each vehicle's figures on the pairs of ``task_of_vehicle`` (m,) (-1: no task): this
+        decision's own plan (:attr:`vehicles`), or another one — the incumbent the daemon kept."""
         out = []
         conf = self.confidence
-        p_pairs = None if conf is None else conf.pair_probability(self.task_of_vehicle)
+        p_pairs = None if conf is None else conf.pair_probability(task_of_vehicle)
         for i, vid in enumerate(self.vehicle_ids):
-            j = int(self.task_of_vehicle[i])
+            j = int(task_of_vehicle[i])
             p_pair = None if p_pairs is None else float(p_pairs[i])
             if j < 0:
                 out.append(VehicleOutcome(vehicle_id=vid, task_id=None, expected_cost=None,

@@ -513,21 +513,10 @@ def applied_confidence(decision: Decision, plan: Mapping[str, str | None]
     conf = decision.confidence
     if conf is None:
         return None, None
-    ti = {tid: j for j, tid in enumerate(decision.task_ids)}
-    index = np.full(len(decision.vehicle_ids), -1, dtype=np.intp)
-    values = []
-    known = True
-    for i, vid in enumerate(decision.vehicle_ids):
-        tid = plan.get(vid)
-        if tid is None:
-            continue
-        j = ti.get(tid)
-        if j is None:
-            known = False
-            continue
-        index[i] = j
-        values.append(float(conf.pair_optimal[i, j]))
-    p_min = min(values) if values else None
+    index, outside = decision.plan_index(plan)
+    rows = np.flatnonzero(index >= 0)
+    p_min = float(conf.pair_optimal[rows, index[rows]].min()) if rows.size else None
+    known = not outside.any()
     if known and np.array_equal(index, decision.task_of_vehicle):
         return p_min, conf.p_plan_optimal
     if known and conf.draw_optima is not None:

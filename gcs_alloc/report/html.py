@@ -33,7 +33,6 @@ from typing import Any, Final
 
 import numpy as np
 
-from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.mcaplog.reader import EndState
 from gcs_alloc.mcaplog.records import LoggedDecision
 from gcs_alloc.report import figure
@@ -84,23 +83,16 @@ def applied_pairs(dec: LoggedDecision) -> list[PairFigures]:
     core = dec.decision
     if core is None:
         return []
-    tj = {tid: j for j, tid in enumerate(core.task_ids)}
-    plan = np.array([tj.get(dec.plan.get(vid) or "", -1) for vid in core.vehicle_ids],
-                    dtype=np.intp)
-    conf = core.confidence
-    p_pair = None if conf is None else conf.pair_probability(plan)
-    p_over = None if conf is None else conf.cost_over_probability(plan)
+    index, outside = core.plan_index(dec.plan)
     out = []
-    for i, vid in enumerate(core.vehicle_ids):
-        j = int(plan[i])
-        if j < 0 and dec.plan.get(vid) is not None:
+    for o, out_of_problem in zip(core.outcomes(index), outside, strict=True):
+        if out_of_problem:
             continue  # a task outside the solver's problem: no figures of it here
-        share = _entry(core.gamma_s, i, j)
+        share = _finite_or_none(o.weight_share)
         out.append(PairFigures(
-            vehicle_id=vid, task_id=dec.plan.get(vid),
-            expected_cost=_entry(core.expected_cost, i, j), cost_std=_entry(core.cost_std, i, j),
-            p_pair_optimal=None if p_pair is None else float(p_pair[i]),
-            p_cost_over=None if p_over is None or j < 0 else _finite(float(p_over[i])),
+            vehicle_id=o.vehicle_id, task_id=dec.plan.get(o.vehicle_id),
+            expected_cost=_finite_or_none(o.expected_cost), cost_std=_finite_or_none(o.cost_std),
+            p_pair_optimal=o.p_pair_optimal, p_cost_over=_finite_or_none(o.p_cost_over),
             weight_share=None if share is None else min(1.0, max(0.0, share))))
     return out
 
@@ -109,9 +101,8 @@ def _finite(x: float) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def _entry(m: FloatArray | None, i: int, j: int) -> float | None:
-    """``m[i, j]``; None without the matrix, a task (j < 0) or a finite entry."""
-    return None if m is None or j < 0 else _finite(float(m[i, j]))
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None else _finite(x)
 
 
 def _old_log(dec: LoggedDecision) -> bool:

@@ -43,6 +43,7 @@ from gcs_alloc.alloc import (
     Problem,
     Task,
     Vehicle,
+    VehicleOutcome,
     make_cost,
     solve,
 )
@@ -549,31 +550,23 @@ class AllocationEngine:
               pinned: Mapping[int, str]) -> tuple[PlanRow, ...]:
         # The figures of the plan as applied (the incumbent's pairs when it was kept), read from
         # the decision's matrices: a solved vehicle's row is its pair in the plan, whoever chose it.
-        vi: dict[str, int] = {}
-        tj: dict[str, int] = {}
+        figures: dict[int, VehicleOutcome] = {}
         if decision is not None:
-            vi = {vid: i for i, vid in enumerate(decision.vehicle_ids)}
-            tj = {tid: j for j, tid in enumerate(decision.task_ids)}
-        conf = None if decision is None else decision.confidence
+            index, outside = decision.plan_index(
+                {vid: self._plan.get(int(vid)) for vid in decision.vehicle_ids})
+            figures = {int(o.vehicle_id): o for o, out in
+                       zip(decision.outcomes(index), outside, strict=True) if not out}
         rows = []
         for v in sorted(vehicles, key=lambda x: x.sysid):
             tid = self._plan.get(v.sysid)
-            i = vi.get(str(v.sysid))
-            j = None if tid is None else tj.get(tid)
-            cost = std = p_pair = p_over = threshold = None
-            if decision is not None and i is not None and (tid is None or j is not None):
-                if j is not None:
-                    cost = float(decision.expected_cost[i, j])
-                    std = float(decision.cost_std[i, j])
-                if conf is not None:
-                    p_pair = (float(conf.pair_optimal[i, j]) if j is not None
-                              else max(0.0, 1.0 - float(conf.pair_optimal[i].sum())))
-                    if j is not None and cost is not None:
-                        p_over = float(conf.cost_over[i, j])
-                        threshold = (1.0 + conf.cost_margin) * cost
+            o = figures.get(v.sysid)
             rows.append(PlanRow(
-                sysid=v.sysid, task_id=tid, expected_cost=cost, cost_std=std,
-                p_pair_optimal=p_pair, p_cost_over=p_over, cost_threshold=threshold,
+                sysid=v.sysid, task_id=tid,
+                expected_cost=None if o is None else o.expected_cost,
+                cost_std=None if o is None else o.cost_std,
+                p_pair_optimal=None if o is None else o.p_pair_optimal,
+                p_cost_over=None if o is None else o.p_cost_over,
+                cost_threshold=None if o is None else o.cost_threshold,
                 covariance_source=v.covariance_source,
                 pinned=v.sysid in pinned,
             ))
