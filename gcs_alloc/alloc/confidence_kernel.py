@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from gcs_alloc.alloc.fast import flip_path
+
 
 @njit(cache=True, inline="always")
 def _c(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np.ndarray, big: float,
@@ -36,6 +38,23 @@ def _c(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np.ndarray, b
         t = veh[s, i, k] - task[s, j, k]
         acc += t * t
     return float(scale[i] * np.sqrt(acc))
+
+
+@njit(cache=True, inline="always")
+def _augment(cur: int, sink: int, min_val: float, rows_seen: np.ndarray, nrows: int,
+             cols_seen: np.ndarray, ncols: int, spc: np.ndarray, path: np.ndarray, u: np.ndarray,
+             v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray) -> None:  # pragma: no cover
+    """End of one free row's shortest path (length ``min_val``): the potentials of the rows and
+    columns it settled move by their slack, then the assignment flips along the path."""
+    u[cur] += min_val
+    for t in range(nrows):
+        r = rows_seen[t]
+        if r != cur:
+            u[r] += min_val - spc[col4row[r]]
+    for t in range(ncols):
+        j = cols_seen[t]
+        v[j] -= min_val - spc[j]
+    flip_path(cur, sink, path, col4row, row4col)
 
 
 @njit(cache=True)
@@ -145,23 +164,8 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
             ncols += 1
             num_rem -= 1
             remaining[index] = remaining[num_rem]
-        u[cur] += min_val
-        for t in range(nrows):
-            r = rows_seen[t]
-            if r != cur:
-                u[r] += min_val - spc[col4row[r]]
-        for t in range(ncols):
-            j = cols_seen[t]
-            v[j] -= min_val - spc[j]
-        j = sink
-        while True:
-            r = path[j]
-            row4col[j] = r
-            nxt = col4row[r]
-            col4row[r] = j
-            j = nxt
-            if r == cur:
-                break
+        _augment(cur, sink, min_val, rows_seen, nrows, cols_seen, ncols, spc, path, u, v,
+                 col4row, row4col)
 
     for i in range(m):
         j = col4row[i]
@@ -376,23 +380,8 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
                 sink = j
             else:
                 i = row4col[j]
-        u[cur] += min_val
-        for t in range(nrows):
-            r = rows_seen[t]
-            if r != cur:
-                u[r] += min_val - spc[col4row[r]]
-        for t in range(ncols):
-            j = cols_seen[t]
-            v[j] -= min_val - spc[j]
-        j = sink
-        while True:
-            r = path[j]
-            row4col[j] = r
-            nxt = col4row[r]
-            col4row[r] = j
-            j = nxt
-            if r == cur:
-                break
+        _augment(cur, sink, min_val, rows_seen, nrows, cols_seen, ncols, spc, path, u, v,
+                 col4row, row4col)
         for t in range(ntouch):
             spc[touched[t]] = np.inf
         for t in range(nrows):

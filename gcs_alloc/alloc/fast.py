@@ -30,6 +30,22 @@ from gcs_alloc.alloc.problem import FloatArray
 IntArray = NDArray[np.int64]
 
 
+@njit(cache=True, inline="always")
+def flip_path(cur: int, sink: int, path: np.ndarray, col4row: np.ndarray,
+              row4col: np.ndarray) -> None:  # pragma: no cover - jit
+    """Augment along the shortest path found from free row ``cur`` to free column ``sink``
+    (``path[j]``: the row that reached column j): each row on it moves to the next column."""
+    j = sink
+    while True:
+        r = path[j]
+        row4col[j] = r
+        nxt = col4row[r]
+        col4row[r] = j
+        j = nxt
+        if r == cur:
+            break
+
+
 @njit(cache=True)
 def _lsap(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - jit
     n = cost.shape[0]
@@ -83,15 +99,7 @@ def _lsap(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pra
         for j in range(n):
             if sc[j]:
                 v[j] -= min_val - spc[j]
-        j = sink
-        while True:
-            r = path[j]
-            row4col[j] = r
-            nxt = col4row[r]
-            col4row[r] = j
-            j = nxt
-            if r == cur:
-                break
+        flip_path(cur, sink, path, col4row, row4col)
     return col4row, u, v
 
 
