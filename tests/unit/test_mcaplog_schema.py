@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
@@ -337,19 +337,24 @@ def _without_added(again: Any, original: Any) -> Any:
     return again
 
 
+def _reread(msgs: list[Any]) -> Iterator[tuple[Any, Any, Any, Any]]:
+    """For each message of a topic with a record type: (message, type, record, its JSON again)."""
+    for m in msgs:
+        topic = T.topic_for(m.topic)
+        if topic is None or topic.record is None:
+            continue
+        record = topic.record.from_json(m.data, topic=m.topic)
+        yield m, topic.record, record, record.to_json()
+
+
 def test_the_golden_log_reads_into_the_types() -> None:
     # Each record parses, and writing it back gives the same data, plus the fields added since
     # it was written at their defaults.
     msgs, summary = read_stream(GOLDEN)
     assert summary.end.value == "complete"
     seen = set()
-    for m in msgs:
-        topic = T.topic_for(m.topic)
-        if topic is None or topic.record is None:
-            continue
-        record = topic.record.from_json(m.data, topic=m.topic)
-        again = record.to_json()
-        assert topic.record.from_json(again) == record
+    for m, kind, record, again in _reread(msgs):
+        assert kind.from_json(again) == record
         assert _without_added(again, m.data) == m.data
         seen.add(m.topic)
     vehicle_states = {t for t in seen if t.startswith("/vehicle/") and t.endswith("/state")}
@@ -363,12 +368,7 @@ def test_records_of_log_schema_1_read_into_the_types() -> None:
     msgs, summary = read_stream(GOLDEN.parent / "legacy" / "golden-demo-v1.mcap")
     assert summary.log_schema_version == 1
     seen = set()
-    for m in msgs:
-        topic = T.topic_for(m.topic)
-        if topic is None or topic.record is None:
-            continue
-        record = topic.record.from_json(m.data, topic=m.topic)
-        again = record.to_json()
+    for m, _kind, _record, again in _reread(msgs):
         # Schema 1 wrote its confidence as null when nothing was solved; the legacy field is
         # OMIT_NONE now, so a null one is not written back.
         data = {k: v for k, v in m.data.items() if k in again or v is not None}
