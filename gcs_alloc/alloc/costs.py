@@ -8,13 +8,17 @@ Forbidden pairs are applied by the caller, not here.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Final, Protocol
 
 import numpy as np
 
 from gcs_alloc.alloc.problem import FloatArray, Problem
 from gcs_alloc.errors import InputError
+
+#: The unit of each named cost model's figures (the names :func:`make_cost` takes).
+COST_UNITS: Final[Mapping[str, str]] = {"distance": "m", "travel_time": "s"}
 
 
 class CostModel(Protocol):

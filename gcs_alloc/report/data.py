@@ -36,6 +36,7 @@ from typing import IO, Any, Final
 
 import numpy as np
 
+from gcs_alloc.alloc.costs import COST_UNITS
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mavlink_vocab import MavMissionResult
 from gcs_alloc.mcaplog.reader import EndState, StreamLogReader
@@ -72,9 +73,6 @@ __all__ = [
 ]
 
 _NS: Final = 1e9
-
-#: The unit of each cost (the allocation input's ``cost.type``).
-COST_UNITS: Final[Mapping[str, str]] = {"distance": "m", "travel_time": "s"}
 
 #: A vehicle is stale once its position records stop for this many of its usual periods ...
 _STALE_PERIODS: Final = 3.0

@@ -39,12 +39,13 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
+from gcs_alloc.alloc.costs import COST_UNITS
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
@@ -268,10 +269,6 @@ def _matrix3(m: Any) -> tuple[tuple[float, ...], ...]:
     n = min(3, a.shape[0])
     full[:n, :n] = a[:n, :n]
     return tuple(tuple(float(x) for x in row) for row in full)
-
-
-#: The unit of each cost model's figures (``EngineConfig.cost``).
-_COST_UNITS: Final[Mapping[str, str]] = {"distance": "m", "travel_time": "s"}
 
 
 def _finite(x: float | None) -> float | None:
@@ -794,7 +791,7 @@ class FleetSupervisor:
         self.last_decision = out
         self._log_decision(out, vehicles, now, previous_plan)
         rows = {r.sysid: r for r in out.rows}
-        unit = _COST_UNITS.get(self.settings.engine.cost, "")
+        unit = COST_UNITS.get(self.settings.engine.cost, "")
         for sysid, (old, new) in sorted(out.changes.items()):
             self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
 
@@ -1372,6 +1369,6 @@ class FleetSupervisor:
         pairs = [p for r in out.rows if r.task_id is not None
                  and (p := _finite(r.p_pair_optimal)) is not None]
         return {"decision_id": self.decision_id, "monotonic_s": out.now_s, "reason": out.reason,
-                "cost_unit": _COST_UNITS.get(self.settings.engine.cost),
+                "cost_unit": COST_UNITS.get(self.settings.engine.cost),
                 "cost_margin": out.cost_margin,
                 "p_pair_optimal_min": min(pairs) if pairs else None, "vehicles": vehicles}
