@@ -88,21 +88,17 @@ def applied_pairs(dec: LoggedDecision) -> list[PairFigures]:
     for o, out_of_problem in zip(core.outcomes(index), outside, strict=True):
         if out_of_problem:
             continue  # a task outside the solver's problem: no figures of it here
-        share = _finite_or_none(o.weight_share)
+        share = _finite(o.weight_share)
         out.append(PairFigures(
             vehicle_id=o.vehicle_id, task_id=dec.plan.get(o.vehicle_id),
-            expected_cost=_finite_or_none(o.expected_cost), cost_std=_finite_or_none(o.cost_std),
-            p_pair_optimal=o.p_pair_optimal, p_cost_over=_finite_or_none(o.p_cost_over),
+            expected_cost=_finite(o.expected_cost), cost_std=_finite(o.cost_std),
+            p_pair_optimal=o.p_pair_optimal, p_cost_over=_finite(o.p_cost_over),
             weight_share=None if share is None else min(1.0, max(0.0, share))))
     return out
 
 
-def _finite(x: float) -> float | None:
-    return x if np.isfinite(x) else None
-
-
-def _finite_or_none(x: float | None) -> float | None:
-    return None if x is None else _finite(x)
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and np.isfinite(x) else None
 
 
 def _old_log(dec: LoggedDecision) -> bool:
