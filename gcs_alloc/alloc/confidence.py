@@ -261,6 +261,7 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     forb = np.ascontiguousarray(problem.forbidden)
     veh = np.ascontiguousarray(veh)
     task = np.ascontiguousarray(task)
+    task_t = np.ascontiguousarray(task.transpose(0, 2, 1))  # (draws, d, n) for the dense fill
     scale = np.ascontiguousarray(scale)
     v = np.ascontiguousarray(v)
     reduced = square - u[:, None] - v[None, :]
@@ -278,7 +279,7 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
         _rt, u_t, v_t = lsap_with_duals(np.ascontiguousarray(square.T))
         u = 0.5 * (u + v_t)
         v = 0.5 * (v + u_t)
-        _on_lanes(ck.sample_optima, (veh, task, scale, forb, big, v, col4row, thr, out, over),
+        _on_lanes(ck.sample_optima, (veh, task_t, scale, forb, big, v, col4row, thr, out, over),
                   lanes)
         return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
 
@@ -305,7 +306,7 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     r_fixed = np.where(~real & ~chosen, a0, np.inf).min(axis=1)
     ptr = np.arange(0, size * k + 1, k, dtype=np.int64)
     dense = np.zeros(draws, dtype=np.bool_)
-    _on_lanes(ck.sparse_optima, (veh, task, np.ascontiguousarray(problem.vehicle_mean_m),
+    _on_lanes(ck.sparse_optima, (veh, task, task_t, np.ascontiguousarray(problem.vehicle_mean_m),
                      np.ascontiguousarray(problem.task_mean_m),
                      np.ascontiguousarray(problem.task_uncertain), scale, forb, big, v, col4row,
                      ptr, np.ascontiguousarray(cand.ravel(), dtype=np.int64), r_move, r_fixed,

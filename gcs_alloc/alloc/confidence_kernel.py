@@ -57,31 +57,182 @@ def _augment(cur: int, sink: int, min_val: float, rows_seen: np.ndarray, nrows: 
     flip_path(cur, sink, path, col4row, row4col)
 
 
+#: Most bids one draw's row reduction may make, per row of the problem, before it leaves the
+#: rest to the augmenting paths (a chain of bids that each lower a price by a rounding error could
+#: otherwise run long).
+_BIDS_PER_ROW = 2
+
+
+@njit(cache=True, inline="always")
+def _bid(i: int, j1: int, u1: float, j2: int, u2: float, u: np.ndarray, v: np.ndarray,
+         col4row: np.ndarray, row4col: np.ndarray) -> tuple[int, bool]:  # pragma: no cover
+    """Free row i, whose two lowest reduced costs are u1 (column j1) and u2 (j2), takes j1 and
+    lowers its price until j2 is as good (or, on a tie with j1 held, takes j2 as it is). Returns
+    the row it pushed off (-1: none) and whether the price fell."""
+    strict = u1 < u2
+    if strict:
+        v[j1] -= u2 - u1
+    elif row4col[j1] >= 0:
+        j1 = j2
+    i0 = row4col[j1]
+    if i0 >= 0:
+        col4row[i0] = -1
+    col4row[i] = j1
+    row4col[j1] = i
+    u[i] = u2
+    return i0, strict
+
+
+@njit(cache=True, inline="always")
+def _requeue(free: np.ndarray, k: int, nfree: int, i0: int, strict: bool) -> tuple[int, int]:
+    # pragma: no cover - jit
+    """Where the row a bid pushed off goes: bid again at once if the price fell, else next pass."""
+    if i0 >= 0:
+        if strict:
+            k -= 1
+            free[k] = i0
+        else:
+            free[nfree] = i0
+            nfree += 1
+    return k, nfree
+
+
 @njit(cache=True)
-def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np.ndarray,
+def _reduce_dense(cost: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np.ndarray,
+                  row4col: np.ndarray, free: np.ndarray, nfree: int) -> int:  # pragma: no cover
+    """Jonker and Volgenant's augmenting row reduction (two passes over the free rows): each free
+    row bids for its cheapest column as in an auction without ε. The potentials stay feasible
+    and every assigned pair tight, so the augmenting paths that follow still end optimal; most
+    free rows are settled here by one scan of their row instead of a shortest-path search.
+    Returns how many rows are still free (``free[:count]``)."""
+    size = v.shape[0]
+    if size < 2:
+        return nfree
+    budget = _BIDS_PER_ROW * size
+    for _ in range(2):
+        k = 0
+        prv = nfree
+        nfree = 0
+        while k < prv:
+            if budget == 0:  # the rest, unprocessed, joins those for the next step
+                for t in range(k, prv):
+                    free[nfree] = free[t]
+                    nfree += 1
+                return nfree
+            budget -= 1
+            i = free[k]
+            k += 1
+            row = cost[i]
+            u1 = np.inf
+            u2 = np.inf
+            j1 = -1
+            j2 = -1
+            for j in range(size):
+                h = row[j] - v[j]
+                if h < u2:
+                    if h >= u1:
+                        u2 = h
+                        j2 = j
+                    else:
+                        u2 = u1
+                        j2 = j1
+                        u1 = h
+                        j1 = j
+            i0, strict = _bid(i, j1, u1, j2, u2, u, v, col4row, row4col)
+            k, nfree = _requeue(free, k, nfree, i0, strict)
+    return nfree
+
+
+#: Stands for "not reached" and "settled" in :func:`_route` (finite, unlike inf, so that the scan
+#: may add it; far above any cost: forbidden pairs cost ``big`` ≈ size × the largest cost).
+_FAR = 1e300
+
+
+@njit(cache=True)
+def _route(cur: int, cost: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np.ndarray,
+           row4col: np.ndarray, spc: np.ndarray, shut: np.ndarray, path: np.ndarray,
+           rows_seen: np.ndarray, cols_seen: np.ndarray) -> int:  # pragma: no cover - jit
+    """One free row's shortest augmenting path on dense costs (Dijkstra on reduced costs, the
+    step of :func:`gcs_alloc.alloc.fast._lsap`), then the augmentation. Returns its steps.
+
+    Each step scans every column, a settled one masked by adding ``_FAR`` (``shut``) rather than
+    skipped through an index list, so that the scan and the minimum are branch-free loops the
+    compiler vectorises: 4-5 times faster per step at 100 columns. The distances are the same
+    sums as the index-list form's; of tied columns the first free one, else the first, is taken.
+    """
+    size = v.shape[0]
+    for j in range(size):
+        spc[j] = _FAR
+        shut[j] = 0.0
+    min_val = 0.0
+    nrows = 0
+    ncols = 0
+    steps = 0
+    i = cur
+    while True:
+        steps += 1
+        rows_seen[nrows] = i
+        nrows += 1
+        row = cost[i]
+        base = min_val - u[i]
+        for j in range(size):
+            r = base + row[j] - v[j] + shut[j]
+            better = r < spc[j]
+            spc[j] = r if better else spc[j]
+            path[j] = i if better else path[j]
+        lowest = _FAR
+        for j in range(size):
+            lowest = min(lowest, spc[j] + shut[j])
+        pick = -1
+        for j in range(size):
+            if shut[j] == 0.0 and spc[j] == lowest:
+                if pick == -1:
+                    pick = j
+                if row4col[j] == -1:
+                    pick = j
+                    break
+        min_val = lowest
+        cols_seen[ncols] = pick
+        ncols += 1
+        shut[pick] = _FAR
+        if row4col[pick] == -1:
+            break
+        i = row4col[pick]
+    _augment(cur, pick, min_val, rows_seen, nrows, cols_seen, ncols, spc, path, u, v, col4row,
+             row4col)
+    return steps
+
+
+@njit(cache=True)
+def _one_draw(s: int, veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, forb: np.ndarray,
               big: float, v0: np.ndarray, col0: np.ndarray, thr: np.ndarray, out: np.ndarray,
               over: np.ndarray, cost: np.ndarray) -> int:  # pragma: no cover - jit
+    """Draw s. ``task_t`` is (draws, d, n), so that a row's costs are computed a coordinate at a
+    time along the tasks (loops the compiler vectorises: 4 ms instead of 20 for 256 draws of
+    100 × 100 in 3-D, the same bits); ``cost`` (size, size) is the lane's buffer, its padding
+    zero."""
     m = veh.shape[1]
-    n = task.shape[1]
+    n = task_t.shape[2]
     size = v0.shape[0]
-    cost[:, :] = 0.0
     dim = veh.shape[2]
     for i in range(m):
         row = cost[i]
         for j in range(n):
-            acc = 0.0
-            for k in range(dim):
-                t = veh[s, i, k] - task[s, j, k]
-                acc += t * t
-            row[j] = scale[i] * np.sqrt(acc)
+            row[j] = 0.0
+        for k in range(dim):
+            x = veh[s, i, k]
+            tk = task_t[s, k]
+            for j in range(n):
+                t = x - tk[j]
+                row[j] += t * t
+        sc = scale[i]
         orow = over[i]
         trow = thr[i]
+        frow = forb[i]
         for j in range(n):
-            if row[j] > trow[j]:
-                orow[j] += 1
-        for j in range(n):
-            if forb[i, j]:
-                row[j] = big
+            c = sc * np.sqrt(row[j])
+            orow[j] += c > trow[j]
+            row[j] = big if frow[j] else c
     v = v0.copy()
     u = np.empty(size)
     col4row = np.full(size, -1, np.int64)
@@ -117,55 +268,17 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
             free[nfree] = i
             nfree += 1
 
-    # Per free row only what it touches is reset (the rows and columns it settles); the first
-    # scan writes every column's distance, so those need no reset at all.
+    nfree = _reduce_dense(cost, u, v, col4row, row4col, free, nfree)
+
     spc = np.empty(size)
+    shut = np.empty(size)
     path = np.full(size, -1, np.int64)
-    remaining = np.empty(size, np.int64)
     rows_seen = np.empty(size, np.int64)
     cols_seen = np.empty(size, np.int64)
     steps = 0
     for f in range(nfree):
-        cur = free[f]
-        min_val = 0.0
-        num_rem = size
-        for it in range(size):
-            remaining[it] = size - it - 1
-        nrows = 0
-        ncols = 0
-        sink = -1
-        i = cur
-        first = True
-        while sink == -1:
-            steps += 1
-            index = -1
-            lowest = np.inf
-            rows_seen[nrows] = i
-            nrows += 1
-            row = cost[i]
-            base = min_val - u[i]
-            for it in range(num_rem):
-                j = remaining[it]
-                r = base + row[j] - v[j]
-                if first or r < spc[j]:
-                    path[j] = i
-                    spc[j] = r
-                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
-                    lowest = spc[j]
-                    index = it
-            first = False
-            min_val = lowest
-            j = remaining[index]
-            if row4col[j] == -1:
-                sink = j
-            else:
-                i = row4col[j]
-            cols_seen[ncols] = j
-            ncols += 1
-            num_rem -= 1
-            remaining[index] = remaining[num_rem]
-        _augment(cur, sink, min_val, rows_seen, nrows, cols_seen, ncols, spc, path, u, v,
-                 col4row, row4col)
+        steps += _route(free[f], cost, u, v, col4row, row4col, spc, shut, path, rows_seen,
+                        cols_seen)
 
     for i in range(m):
         j = col4row[i]
@@ -180,7 +293,7 @@ def _one_draw(s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb
 
 
 @njit(cache=True, nogil=True)
-def sample_optima(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np.ndarray,
+def sample_optima(veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, forb: np.ndarray,
                   big: float, v0: np.ndarray, col0: np.ndarray, thr: np.ndarray,
                   out: np.ndarray, over: np.ndarray, lane: int,
                   lanes: int) -> int:  # pragma: no cover - jit
@@ -190,9 +303,9 @@ def sample_optima(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np
     draws = veh.shape[0]
     size = v0.shape[0]
     steps = 0
-    cost = np.empty((size, size))  # one draw's costs at a time, reused by the lane
+    cost = np.zeros((size, size))  # one draw's costs at a time, reused by the lane
     for s in range(lane, draws, lanes):
-        steps += _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane], cost)
+        steps += _one_draw(s, veh, task_t, scale, forb, big, v0, col0, thr, out, over[lane], cost)
     return steps
 
 
@@ -421,8 +534,9 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def sparse_optima(veh: np.ndarray, task: np.ndarray, vmean: np.ndarray, tmean: np.ndarray,
-                  t_unc: np.ndarray, scale: np.ndarray, forb: np.ndarray, big: float,
+def sparse_optima(veh: np.ndarray, task: np.ndarray, task_t: np.ndarray, vmean: np.ndarray,
+                  tmean: np.ndarray, t_unc: np.ndarray, scale: np.ndarray, forb: np.ndarray,
+                  big: float,
                   v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray, cols: np.ndarray,
                   r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray, out: np.ndarray,
                   over: np.ndarray, dense: np.ndarray, lane: int,
@@ -440,5 +554,5 @@ def sparse_optima(veh: np.ndarray, task: np.ndarray, vmean: np.ndarray, tmean: n
                         cols, r_move, r_fixed, thr, out, over[lane], cc, mark):
             dense[s] = True
             if buf.shape[0] != size:
-                buf = np.empty((size, size))
-            _one_draw(s, veh, task, scale, forb, big, v0, col0, thr, out, over[lane], buf)
+                buf = np.zeros((size, size))
+            _one_draw(s, veh, task_t, scale, forb, big, v0, col0, thr, out, over[lane], buf)
