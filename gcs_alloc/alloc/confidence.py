@@ -57,11 +57,9 @@ from gcs_alloc.errors import InputError
 #: fleet takes in all.
 KERNEL_MIN_SIZE = 24
 #: The kernel works on candidate edges when they are at most this share of a row (k ≤ size / 6),
-#: else every draw is dense. Side by side on a quiet machine (benchmarks/scale.py's 3-D fleets,
-#: σ ≈ spacing/3, and the same with σ four times smaller), whole decisions: m = 50, 100, 300
-#: (σ/3): dense 12, 44, 493 ms, candidates 36, 105, 767 ms (k = 64-128 of the row); m = 300 (σ/12):
-#: dense 307, candidates 177 ms; m = 1000: dense 5.7 s / 3.4 s, candidates 3.2 s / 1.3 s (k = 128,
-#: 32).
+#: else every draw is dense. Side by side (benchmarks/scale.py's fleets, σ ≈ spacing/3, kernel
+#: only, 256 draws, 2 lanes): m = 50 dense 4 ms, 16 candidates 8 ms; m = 100 (3-D) 20 and 19 ms;
+#: m = 300 200 ms and 158 ms (32 candidates); m = 1000 1368 ms and 410 ms (σ/12, 16).
 SPARSE_MAX_SHARE = 1.0 / 6.0
 #: Draws per batch of dense cost matrices on the Hungarian path (memory: batch × m × n doubles).
 _BATCH_ENTRIES = 2_000_000
@@ -185,9 +183,8 @@ def _optima_hungarian(problem: Problem, cost_model: CostModel, veh: FloatArray, 
 
 #: Fewest candidate columns per row on the kernel path (the k cheapest by reduced cost in the
 #: expected-cost problem); more where the fleet's uncertainty reaches further (see
-#: :func:`_candidate_count`). At m = 1000 (3-D, σ ≈ spacing/12) 16 left 134 of 256 draws to the
-#: dense kernel and 32 left 1 (2.9 s and 1.5 s on a loaded 2-core machine; all dense: 7.3 s).
-CANDIDATES = 32
+#: :func:`_candidate_count`).
+CANDIDATES = 16
 
 
 _POOL: ThreadPoolExecutor | None = None
@@ -211,21 +208,21 @@ def _on_lanes(kernel: Callable[..., Any], args: tuple[Any, ...], lanes: int) -> 
 
 def _candidate_count(problem: Problem, scale: FloatArray, reduced: FloatArray, least: int) -> int:
     """How many candidate columns per row: enough that 99% of the rows hold every column whose
-    reduced cost is within twice the vehicle's 1σ radius (plus the widest task's), as ``least``
-    times a power of two. Fewer and draws fail their certificate and go dense; more and each
-    augmenting step relaxes more edges. On benchmarks/scale.py's fleets this picks what was
-    fastest of 32..256: 128 at m = 1000 (σ ≈ spacing/3), 32 with σ four times smaller."""
+    reduced cost is within the vehicle's 1σ radius (plus the widest task's), rounded up to a
+    multiple of 8, at least ``least``. Fewer, and draws need rows made wide or the dense kernel;
+    more, and each augmenting step relaxes more edges. Side by side on benchmarks/scale.py's
+    fleets (σ ≈ spacing/3, and σ four times smaller), kernel only, k = 16..64: m = 1000 2-D best
+    at 48 (835 ms; this rule's 32: 918), 3-D at 32 (751 ms), m = 300 at 32 (158 ms, dense 200);
+    σ/4: m = 1000 at 16 (410 ms, 32: 458), m = 300 at 16 (75 ms; the rule's 24: 89)."""
     m = problem.m
     size = reduced.shape[0]
     radius = np.sqrt(np.trace(problem.vehicle_cov_m2, axis1=1, axis2=2))
     task_radius = float(np.sqrt(np.trace(problem.task_cov_m2, axis1=1, axis2=2).max()))
     reach = np.zeros(size)
-    reach[:m] = 2.0 * scale * (radius + task_radius)
+    reach[:m] = scale * (radius + task_radius)
     within = (reduced < reach[:, None]).sum(axis=1)
-    need = float(np.quantile(within, 0.99)) + 1.0
-    k = least
-    while k < need and k < size:
-        k *= 2
+    need = int(np.ceil(np.quantile(within, 0.99))) + 1
+    k = max(least, 8 * -(-need // 8))
     return int(min(k, size))
 
 

@@ -10,12 +10,19 @@ potentials ``v0`` and assignment ``col0`` of the expected-cost problem:
 2. a padding row (all costs 0) keeps its column when that column's potential is the largest (to
    a relative 1e-12; the potentials of the columns padding rows hold are equal in exact
    arithmetic);
-3. each free row is routed by one shortest augmenting path (Dijkstra on reduced costs), exactly
+3. Jonker and Volgenant's augmenting row reduction settles most free rows: each bids for its
+   cheapest column, lowering that column's potential until its second cheapest is as good, and
+   pushes off the row that held it (an auction without ε, two passes, a bounded number of bids);
+4. each row still free is routed by one shortest augmenting path (Dijkstra on reduced costs),
    the step of :func:`gcs_alloc.alloc.fast._lsap`.
 
-The result is an optimal assignment of the draw: the potentials stay feasible and every assigned
-pair tight. Most rows keep their column, so a draw costs one pass over its m × n costs plus a few
-short paths, instead of a full solve.
+The potentials stay feasible and every assigned pair tight throughout, so the result is an optimal
+assignment of the draw. With scale.py's fleets (σ ≈ spacing/3) half the vehicles change task in a
+draw, so this is most of a solve's work, but only from a start that is already nearly right.
+
+numba passes an array to a called function with reference counting, tens of nanoseconds a call:
+the loops that run per edge, per heap operation and per bid are written out where they run, and
+the helpers below are called once per row or per path.
 """
 
 from __future__ import annotations
@@ -25,22 +32,20 @@ from numba import njit
 
 from gcs_alloc.alloc.fast import flip_path
 
-
-@njit(cache=True, inline="always")
-def _c(veh: np.ndarray, task: np.ndarray, scale: np.ndarray, forb: np.ndarray, big: float,
-       s: int, i: int, j: int, m: int, n: int) -> float:  # pragma: no cover - jit
-    if i >= m or j >= n:
-        return 0.0
-    if forb[i, j]:
-        return big
-    acc = 0.0
-    for k in range(veh.shape[2]):
-        t = veh[s, i, k] - task[s, j, k]
-        acc += t * t
-    return float(scale[i] * np.sqrt(acc))
+#: Most bids one draw's row reduction may make, per row of the problem, before it leaves the rest
+#: to the augmenting paths. Without ε an auction can trade a column back and forth by small price
+#: steps; at m = 100 (benchmarks/scale.py, 3-D, one lane) 2 bids per row took 22.5 ms for 256
+#: draws, against 24.4 with none, 25.5 with 4 and 33.5 with 8.
+_BIDS_PER_ROW = 2
+#: Stands for "not reached" and "settled" in :func:`_route` (finite, unlike inf, so that the scan
+#: may add it; far above any cost: forbidden pairs cost ``big`` ≈ size × the largest cost).
+_FAR = 1e300
+#: Rows of one draw that may take all their edges when the certificate finds one of their left-out
+#: edges needed; a draw that needs more is solved by the dense kernel.
+_WIDE_ROWS = 8
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _augment(cur: int, sink: int, min_val: float, rows_seen: np.ndarray, nrows: int,
              cols_seen: np.ndarray, ncols: int, spc: np.ndarray, path: np.ndarray, u: np.ndarray,
              v: np.ndarray, col4row: np.ndarray, row4col: np.ndarray) -> None:  # pragma: no cover
@@ -57,57 +62,23 @@ def _augment(cur: int, sink: int, min_val: float, rows_seen: np.ndarray, nrows: 
     flip_path(cur, sink, path, col4row, row4col)
 
 
-#: Most bids one draw's row reduction may make, per row of the problem, before it leaves the
-#: rest to the augmenting paths (a chain of bids that each lower a price by a rounding error could
-#: otherwise run long).
-_BIDS_PER_ROW = 2
-
-
-@njit(cache=True, inline="always")
-def _bid(i: int, j1: int, u1: float, j2: int, u2: float, u: np.ndarray, v: np.ndarray,
-         col4row: np.ndarray, row4col: np.ndarray) -> tuple[int, bool]:  # pragma: no cover
-    """Free row i, whose two lowest reduced costs are u1 (column j1) and u2 (j2), takes j1 and
-    lowers its price until j2 is as good (or, on a tie with j1 held, takes j2 as it is). Returns
-    the row it pushed off (-1: none) and whether the price fell."""
-    strict = u1 < u2
-    if strict:
-        v[j1] -= u2 - u1
-    elif row4col[j1] >= 0:
-        j1 = j2
-    i0 = row4col[j1]
-    if i0 >= 0:
-        col4row[i0] = -1
-    col4row[i] = j1
-    row4col[j1] = i
-    u[i] = u2
-    return i0, strict
-
-
-@njit(cache=True, inline="always")
-def _requeue(free: np.ndarray, k: int, nfree: int, i0: int, strict: bool) -> tuple[int, int]:
-    # pragma: no cover - jit
-    """Where the row a bid pushed off goes: bid again at once if the price fell, else next pass."""
-    if i0 >= 0:
-        if strict:
-            k -= 1
-            free[k] = i0
-        else:
-            free[nfree] = i0
-            nfree += 1
-    return k, nfree
-
-
 @njit(cache=True)
-def _reduce_dense(cost: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np.ndarray,
-                  row4col: np.ndarray, free: np.ndarray, nfree: int) -> int:  # pragma: no cover
-    """Jonker and Volgenant's augmenting row reduction (two passes over the free rows): each free
-    row bids for its cheapest column as in an auction without ε. The potentials stay feasible
-    and every assigned pair tight, so the augmenting paths that follow still end optimal; most
-    free rows are settled here by one scan of their row instead of a shortest-path search.
-    Returns how many rows are still free (``free[:count]``)."""
+def _reduce(cost: np.ndarray, cc: np.ndarray, ptr: np.ndarray, cols: np.ndarray,
+            lb: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np.ndarray,
+            row4col: np.ndarray, free: np.ndarray, nfree: int) -> int:  # pragma: no cover - jit
+    """Augmenting row reduction over the free rows ``free[:nfree]``; returns how many are still
+    free (``free[:count]``).
+
+    Dense when ``cost`` (size, size) has rows, else on the candidate edges: row i's are
+    ``cols[ptr[i]:ptr[i + 1]]`` with costs ``cc``, and ``lb[i]`` bounds its reduced costs on the
+    edges left out (it holds while potentials only fall, as they do here). A bid never raises
+    u_i above that bound, so the potentials stay feasible on every edge, computed or not; a row
+    whose bound does not clear its cheapest candidate is left to the augmenting paths.
+    """
     size = v.shape[0]
     if size < 2:
         return nfree
+    dense = cost.shape[0] > 0
     budget = _BIDS_PER_ROW * size
     for _ in range(2):
         k = 0
@@ -122,30 +93,60 @@ def _reduce_dense(cost: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np.nd
             budget -= 1
             i = free[k]
             k += 1
-            row = cost[i]
             u1 = np.inf
             u2 = np.inf
             j1 = -1
             j2 = -1
-            for j in range(size):
-                h = row[j] - v[j]
-                if h < u2:
-                    if h >= u1:
-                        u2 = h
-                        j2 = j
-                    else:
-                        u2 = u1
-                        j2 = j1
-                        u1 = h
-                        j1 = j
-            i0, strict = _bid(i, j1, u1, j2, u2, u, v, col4row, row4col)
-            k, nfree = _requeue(free, k, nfree, i0, strict)
+            if dense:
+                row = cost[i]
+                for j in range(size):
+                    h = row[j] - v[j]
+                    if h < u2:
+                        if h >= u1:
+                            u2 = h
+                            j2 = j
+                        else:
+                            u2 = u1
+                            j2 = j1
+                            u1 = h
+                            j1 = j
+            else:
+                for t in range(ptr[i], ptr[i + 1]):
+                    j = cols[t]
+                    h = cc[t] - v[j]
+                    if h < u2:
+                        if h >= u1:
+                            u2 = h
+                            j2 = j
+                        else:
+                            u2 = u1
+                            j2 = j1
+                            u1 = h
+                            j1 = j
+                if j2 == -1 or lb[i] <= u1:
+                    free[nfree] = i
+                    nfree += 1
+                    continue
+                u2 = min(u2, lb[i])
+            # Take j1, its price lowered until j2 is as good; on a tie with j1 held, take j2.
+            strict = u1 < u2
+            if strict:
+                v[j1] -= u2 - u1
+            elif row4col[j1] >= 0:
+                j1 = j2
+            i0 = row4col[j1]
+            col4row[i] = j1
+            row4col[j1] = i
+            u[i] = u2
+            if i0 >= 0:  # pushed off: bids again at once if the price fell, else next pass
+                col4row[i0] = -1
+                if strict:
+                    k -= 1
+                    free[k] = i0
+                else:
+                    free[nfree] = i0
+                    nfree += 1
     return nfree
-
-
-#: Stands for "not reached" and "settled" in :func:`_route` (finite, unlike inf, so that the scan
-#: may add it; far above any cost: forbidden pairs cost ``big`` ≈ size × the largest cost).
-_FAR = 1e300
 
 
 @njit(cache=True)
@@ -156,9 +157,9 @@ def _route(cur: int, cost: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np
     step of :func:`gcs_alloc.alloc.fast._lsap`), then the augmentation. Returns its steps.
 
     Each step scans every column, a settled one masked by adding ``_FAR`` (``shut``) rather than
-    skipped through an index list, so that the scan and the minimum are branch-free loops the
-    compiler vectorises: 4-5 times faster per step at 100 columns. The distances are the same
-    sums as the index-list form's; of tied columns the first free one, else the first, is taken.
+    skipped through an index list, so that the scan has no branches: 2.3 instead of 4 ns a
+    column at m = 100. The distances are the same sums as the index-list form's; of tied
+    columns the first free one, else the first, is taken.
     """
     size = v.shape[0]
     for j in range(size):
@@ -207,10 +208,10 @@ def _route(cur: int, cost: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np
 def _one_draw(s: int, veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, forb: np.ndarray,
               big: float, v0: np.ndarray, col0: np.ndarray, thr: np.ndarray, out: np.ndarray,
               over: np.ndarray, cost: np.ndarray) -> int:  # pragma: no cover - jit
-    """Draw s. ``task_t`` is (draws, d, n), so that a row's costs are computed a coordinate at a
-    time along the tasks (loops the compiler vectorises: 4 ms instead of 20 for 256 draws of
-    100 × 100 in 3-D, the same bits); ``cost`` (size, size) is the lane's buffer, its padding
-    zero."""
+    """Draw s on dense costs; returns its Dijkstra steps. ``task_t`` is (draws, d, n), so that a
+    row's costs are computed a coordinate at a time along the tasks (loops the compiler
+    vectorises: 4 ms instead of 20 for 256 draws of 100 × 100 in 3-D, the same bits); ``cost``
+    (size, size) is the lane's buffer, its padding zero."""
     m = veh.shape[1]
     n = task_t.shape[2]
     size = v0.shape[0]
@@ -268,7 +269,9 @@ def _one_draw(s: int, veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, fo
             free[nfree] = i
             nfree += 1
 
-    nfree = _reduce_dense(cost, u, v, col4row, row4col, free, nfree)
+    none_f = np.empty(0)
+    none_i = np.empty(0, np.int64)
+    nfree = _reduce(cost, none_f, none_i, none_i, none_f, u, v, col4row, row4col, free, nfree)
 
     spc = np.empty(size)
     shut = np.empty(size)
@@ -317,50 +320,141 @@ def sample_optima(veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, forb: 
 # over them with a heap. The rest is certified, not computed: for straight-line costs
 # |c_sij − c0_ij| ≤ scale_i (e_si + F_s), with c0 the cost at the mean positions, e_si how far
 # vehicle i's draw is from its mean and F_s the farthest any uncertain task's draw is from its
-# mean. Column potentials only fall during augmentation (v ≤ v0), so every left-out edge's reduced
-# cost is at least R_i − scale_i (e_si + F_s) − u_i, with R_i = min over left-out real columns of
-# c0_ij − v0_j, precomputed once (padding and forbidden columns do not move: their bound is
-# exact). A row whose bound is not ≥ 0 has its left-out edges computed; if one of them is
-# negative after all, the draw is solved again by the dense kernel above. Every draw's result is
-# therefore optimal; only the work differs.
+# mean. Column potentials only fall (v ≤ v0), so every left-out edge's reduced cost is at least
+# R_i − scale_i (e_si + F_s) − u_i, with R_i = min over left-out real columns of c0_ij − v0_j,
+# precomputed once (padding and forbidden columns do not move: their bound is exact). A row whose
+# bound is not ≥ 0 has its left-out edges computed; if one of them is negative after all, the row
+# takes all its edges ("wide"), its potential its true minimum, and is routed again, until every
+# row is certified. Only a draw that needs more than _WIDE_ROWS such rows is solved again by the
+# dense kernel. Every draw's result is therefore optimal; only the work differs.
 
 
-@njit(cache=True, inline="always")
-def _heap_push(hk: np.ndarray, hv: np.ndarray, size: int, key: float,
-               val: int) -> int:  # pragma: no cover - jit
-    pos = size
-    hk[pos] = key
-    hv[pos] = val
-    while pos > 0:
-        parent = (pos - 1) >> 1
-        if hk[parent] <= hk[pos]:
+@njit(cache=True)
+def _cost_row(s: int, i: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray,
+              forb: np.ndarray, big: float, row: np.ndarray) -> None:  # pragma: no cover - jit
+    """Row i's costs in draw s over all (size,) columns into ``row``; the same sums, bit for bit,
+    as the candidate edges' in :func:`_sparse_draw` and the dense kernel's."""
+    m = veh.shape[1]
+    n = task.shape[1]
+    size = row.shape[0]
+    if i >= m:
+        row[:] = 0.0
+        return
+    x = veh[s, i]
+    ts = task[s]
+    frow = forb[i]
+    sc = scale[i]
+    for j in range(size):
+        if j >= n:
+            row[j] = 0.0
+        elif frow[j]:
+            row[j] = big
+        else:
+            y = ts[j]
+            acc = 0.0
+            for k in range(x.shape[0]):
+                t = x[k] - y[k]
+                acc += t * t
+            row[j] = sc * np.sqrt(acc)
+
+
+@njit(cache=True)
+def _route_sparse(cur: int, s: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarray,
+                  forb: np.ndarray, big: float, cc: np.ndarray, ptr: np.ndarray, cols: np.ndarray,
+                  wide: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np.ndarray,
+                  row4col: np.ndarray, spc: np.ndarray, path: np.ndarray, sc: np.ndarray,
+                  rows_seen: np.ndarray, cols_seen: np.ndarray, touched: np.ndarray,
+                  hk: np.ndarray, hv: np.ndarray, row: np.ndarray) -> bool:  # pragma: no cover
+    """One free row's shortest augmenting path over the candidate edges (a wide row's: all its
+    edges, computed into ``row``), with a binary heap (keys ``hk``, columns ``hv``; stale
+    entries skipped), then the augmentation. False when there is no path over them. ``spc`` and
+    ``sc`` are left reset either way."""
+    size = v.shape[0]
+    min_val = 0.0
+    nrows = 0
+    ncols = 0
+    ntouch = 0
+    hsize = 0
+    sink = -1
+    i = cur
+    while sink == -1:
+        rows_seen[nrows] = i
+        nrows += 1
+        base = min_val - u[i]
+        is_wide = wide[i]
+        if is_wide:
+            _cost_row(s, i, veh, task, scale, forb, big, row)
+            lo_t, hi_t = 0, size
+        else:
+            lo_t, hi_t = ptr[i], ptr[i + 1]
+        for t in range(lo_t, hi_t):
+            if is_wide:
+                j = t
+                c = row[t]
+            else:
+                j = cols[t]
+                c = cc[t]
+            if sc[j]:
+                continue
+            r = base + c - v[j]
+            if r < spc[j]:
+                if spc[j] == np.inf:
+                    touched[ntouch] = j
+                    ntouch += 1
+                spc[j] = r
+                path[j] = i
+                pos = hsize  # push (r, j)
+                hsize += 1
+                hk[pos] = r
+                hv[pos] = j
+                while pos > 0:
+                    parent = (pos - 1) >> 1
+                    if hk[parent] <= hk[pos]:
+                        break
+                    hk[parent], hk[pos] = hk[pos], hk[parent]
+                    hv[parent], hv[pos] = hv[pos], hv[parent]
+                    pos = parent
+        j = -1
+        while hsize > 0:
+            key = hk[0]
+            cand = hv[0]
+            hsize -= 1  # pop the root
+            hk[0] = hk[hsize]
+            hv[0] = hv[hsize]
+            pos = 0
+            while True:
+                left = 2 * pos + 1
+                if left >= hsize:
+                    break
+                small = left
+                if left + 1 < hsize and hk[left + 1] < hk[left]:
+                    small = left + 1
+                if hk[pos] <= hk[small]:
+                    break
+                hk[small], hk[pos] = hk[pos], hk[small]
+                hv[small], hv[pos] = hv[pos], hv[small]
+                pos = small
+            if not sc[cand] and key == spc[cand]:
+                j = cand
+                break
+        if j == -1:
             break
-        hk[parent], hk[pos] = hk[pos], hk[parent]
-        hv[parent], hv[pos] = hv[pos], hv[parent]
-        pos = parent
-    return size + 1
-
-
-@njit(cache=True, inline="always")
-def _heap_pop(hk: np.ndarray, hv: np.ndarray, size: int) -> int:  # pragma: no cover - jit
-    """Remove the root (read hk[0], hv[0] before calling); returns the new size."""
-    size -= 1
-    hk[0] = hk[size]
-    hv[0] = hv[size]
-    pos = 0
-    while True:
-        left = 2 * pos + 1
-        if left >= size:
-            break
-        small = left
-        if left + 1 < size and hk[left + 1] < hk[left]:
-            small = left + 1
-        if hk[pos] <= hk[small]:
-            break
-        hk[small], hk[pos] = hk[pos], hk[small]
-        hv[small], hv[pos] = hv[pos], hv[small]
-        pos = small
-    return size
+        min_val = spc[j]
+        sc[j] = True
+        cols_seen[ncols] = j
+        ncols += 1
+        if row4col[j] == -1:
+            sink = j
+        else:
+            i = row4col[j]
+    if sink != -1:
+        _augment(cur, sink, min_val, rows_seen, nrows, cols_seen, ncols, spc, path, u, v,
+                 col4row, row4col)
+    for t in range(ntouch):
+        spc[touched[t]] = np.inf
+    for t in range(ncols):
+        sc[cols_seen[t]] = False
+    return sink != -1
 
 
 @njit(cache=True)
@@ -369,9 +463,9 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
                  big: float, v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray,
                  cols: np.ndarray, r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray,
                  out: np.ndarray, over: np.ndarray, cc: np.ndarray,
-                 mark: np.ndarray) -> int:  # pragma: no cover - jit
+                 row: np.ndarray) -> int:  # pragma: no cover - jit
     """One draw on the candidate edges. Returns 0, or 1 when the draw needs the dense kernel
-    (``over`` is then left untouched for this draw)."""
+    (``over`` is then left untouched for this draw). ``row`` (size,) is scratch."""
     m = veh.shape[1]
     n = task.shape[1]
     dim = veh.shape[2]
@@ -385,141 +479,112 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
                 t = task[s, j, k] - tmean[j, k]
                 acc += t * t
             far = max(far, np.sqrt(acc))
-    slack = np.empty(size)
-    for i in range(size):
-        if i >= m:
-            slack[i] = 0.0
-            continue
-        acc = 0.0
-        for k in range(dim):
-            t = veh[s, i, k] - vmean[i, k]
-            acc += t * t
-        slack[i] = scale[i] * (np.sqrt(acc) + far)
 
     v = v0.copy()
     u = np.empty(size)
+    lb = np.empty(size)
     col4row = np.full(size, -1, np.int64)
     row4col = np.full(size, -1, np.int64)
     free = np.empty(size, np.int64)
     nfree = 0
+    ts = task[s]
     for i in range(size):
-        lo = np.inf
-        for t in range(ptr[i], ptr[i + 1]):
-            j = cols[t]
-            c = _c(veh, task, scale, forb, big, s, i, j, m, n)
-            cc[t] = c
-            lo = min(lo, c - v[j])
-        floor = min(r_move[i] - slack[i], r_fixed[i])
-        if lo > floor:  # a left-out column may be lower: this row's minimum over all of them
-            for t in range(ptr[i], ptr[i + 1]):
-                mark[cols[t]] = True
-            for j in range(size):
-                if not mark[j]:
-                    a = _c(veh, task, scale, forb, big, s, i, j, m, n) - v[j]
-                    lo = min(lo, a)
-            for t in range(ptr[i], ptr[i + 1]):
-                mark[cols[t]] = False
-        u[i] = lo
         j0 = col0[i]
-        tight = False
-        for t in range(ptr[i], ptr[i + 1]):
-            if cols[t] == j0:
-                tight = cc[t] - v[j0] <= lo
-                break
-        if tight:
+        lo = np.inf
+        at_j0 = np.inf
+        if i < m:
+            acc = 0.0
+            x = veh[s, i]
+            for k in range(dim):
+                t = x[k] - vmean[i, k]
+                acc += t * t
+            lb[i] = min(r_move[i] - scale[i] * (np.sqrt(acc) + far), r_fixed[i])
+            frow = forb[i]
+            sc = scale[i]
+            for t in range(ptr[i], ptr[i + 1]):
+                j = cols[t]
+                if j >= n:
+                    c = 0.0
+                elif frow[j]:
+                    c = big
+                else:
+                    y = ts[j]
+                    acc = 0.0
+                    for k in range(dim):
+                        d = x[k] - y[k]
+                        acc += d * d
+                    c = sc * np.sqrt(acc)
+                cc[t] = c
+                a = c - v[j]
+                lo = min(lo, a)
+                if j == j0:
+                    at_j0 = a
+        else:
+            lb[i] = min(r_move[i], r_fixed[i])
+            for t in range(ptr[i], ptr[i + 1]):
+                j = cols[t]
+                cc[t] = 0.0
+                a = -v[j]
+                lo = min(lo, a)
+                if j == j0:
+                    at_j0 = a
+        if lo > lb[i]:  # a left-out column may be lower: this row's minimum over all of them
+            _cost_row(s, i, veh, task, scale, forb, big, row)
+            for j in range(size):
+                lo = min(lo, row[j] - v[j])
+        u[i] = lo
+        if at_j0 <= lo:
             col4row[i] = j0
             row4col[j0] = i
         else:
             free[nfree] = i
             nfree += 1
 
+    nfree = _reduce(np.empty((0, 0)), cc, ptr, cols, lb, u, v, col4row, row4col, free, nfree)
+
     spc = np.full(size, np.inf)
     path = np.full(size, -1, np.int64)
-    sr = np.zeros(size, np.bool_)
-    sc = np.zeros(size, np.bool_)
+    sc_ = np.zeros(size, np.bool_)
     rows_seen = np.empty(size, np.int64)
     cols_seen = np.empty(size, np.int64)
     touched = np.empty(size, np.int64)
-    cap = cols.shape[0] + size
-    hk = np.empty(cap)
-    hv = np.empty(cap, np.int64)
-    for f in range(nfree):
-        cur = free[f]
-        min_val = 0.0
-        nrows = 0
-        ncols = 0
-        ntouch = 0
-        hsize = 0
-        sink = -1
-        i = cur
-        while sink == -1:
-            sr[i] = True
-            rows_seen[nrows] = i
-            nrows += 1
-            base = min_val - u[i]
-            for t in range(ptr[i], ptr[i + 1]):
-                j = cols[t]
-                if sc[j]:
-                    continue
-                r = base + cc[t] - v[j]
-                if r < spc[j]:
-                    if spc[j] == np.inf:
-                        touched[ntouch] = j
-                        ntouch += 1
-                    spc[j] = r
-                    path[j] = i
-                    hsize = _heap_push(hk, hv, hsize, r, j)
-            j = -1
-            while hsize > 0:
-                key = hk[0]
-                cand = hv[0]
-                hsize = _heap_pop(hk, hv, hsize)
-                if not sc[cand] and key == spc[cand]:
-                    j = cand
-                    break
-            if j == -1:  # no augmenting path over the candidate edges
-                for t in range(ntouch):
-                    spc[touched[t]] = np.inf
-                for t in range(nrows):
-                    sr[rows_seen[t]] = False
-                for t in range(ncols):
-                    sc[cols_seen[t]] = False
+    hk = np.empty(cols.shape[0] + (_WIDE_ROWS + 1) * size)
+    hv = np.empty(hk.shape[0], np.int64)
+    wide = np.zeros(size, np.bool_)
+    nwide = 0
+    while True:
+        for f in range(nfree):
+            if not _route_sparse(free[f], s, veh, task, scale, forb, big, cc, ptr, cols, wide,
+                                 u, v, col4row, row4col, spc, path, sc_, rows_seen, cols_seen,
+                                 touched, hk, hv, row):
                 return 1
-            min_val = spc[j]
-            sc[j] = True
-            cols_seen[ncols] = j
-            ncols += 1
-            if row4col[j] == -1:
-                sink = j
-            else:
-                i = row4col[j]
-        _augment(cur, sink, min_val, rows_seen, nrows, cols_seen, ncols, spc, path, u, v,
-                 col4row, row4col)
-        for t in range(ntouch):
-            spc[touched[t]] = np.inf
-        for t in range(nrows):
-            sr[rows_seen[t]] = False
-        for t in range(ncols):
-            sc[cols_seen[t]] = False
-
-    # Certificate: no left-out edge has a negative reduced cost.
-    for i in range(size):
-        floor = min(r_move[i] - slack[i], r_fixed[i]) - u[i]
-        if floor >= -1e-9 * (1.0 + abs(u[i])):
-            continue
-        for t in range(ptr[i], ptr[i + 1]):
-            mark[cols[t]] = True
-        bad = False
-        for j in range(size):
-            if not mark[j]:
-                red = _c(veh, task, scale, forb, big, s, i, j, m, n) - u[i] - v[j]
-                if red < -1e-9 * (1.0 + abs(u[i]) + abs(v[j])):
-                    bad = True
+        # Certificate: no left-out edge has a negative reduced cost (a candidate's is ≥ 0 to
+        # rounding, which the tolerance allows). A row that has one is made wide.
+        nfree = 0
+        for i in range(size):
+            if wide[i] or lb[i] - u[i] >= -1e-9 * (1.0 + abs(u[i])):
+                continue
+            _cost_row(s, i, veh, task, scale, forb, big, row)
+            for j in range(size):
+                if row[j] - u[i] - v[j] < -1e-9 * (1.0 + abs(u[i]) + abs(v[j])):
+                    free[nfree] = i
+                    nfree += 1
                     break
-        for t in range(ptr[i], ptr[i + 1]):
-            mark[cols[t]] = False
-        if bad:
+        if nfree == 0:
+            break
+        if nwide + nfree > _WIDE_ROWS:
             return 1
+        for f in range(nfree):
+            i = free[f]
+            wide[i] = True
+            nwide += 1
+            _cost_row(s, i, veh, task, scale, forb, big, row)
+            lo = np.inf
+            for j in range(size):
+                lo = min(lo, row[j] - v[j])
+            u[i] = lo
+            row4col[col4row[i]] = -1
+            col4row[i] = -1
 
     for i in range(m):
         j = col4row[i]
@@ -536,10 +601,9 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
 @njit(cache=True, nogil=True)
 def sparse_optima(veh: np.ndarray, task: np.ndarray, task_t: np.ndarray, vmean: np.ndarray,
                   tmean: np.ndarray, t_unc: np.ndarray, scale: np.ndarray, forb: np.ndarray,
-                  big: float,
-                  v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray, cols: np.ndarray,
-                  r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray, out: np.ndarray,
-                  over: np.ndarray, dense: np.ndarray, lane: int,
+                  big: float, v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray,
+                  cols: np.ndarray, r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray,
+                  out: np.ndarray, over: np.ndarray, dense: np.ndarray, lane: int,
                   lanes: int) -> None:  # pragma: no cover - jit
     """:func:`sample_optima` on candidate edges (see above). ``over`` counts only the candidate
     edges' cost-over events (the caller counts the rest where it needs them); ``dense[s]`` is set
@@ -547,11 +611,11 @@ def sparse_optima(veh: np.ndarray, task: np.ndarray, task_t: np.ndarray, vmean: 
     draws = veh.shape[0]
     size = v0.shape[0]
     cc = np.empty(cols.shape[0])
-    mark = np.zeros(size, np.bool_)
+    row = np.empty(size)
     buf = np.empty((0, 0))
     for s in range(lane, draws, lanes):
         if _sparse_draw(s, veh, task, vmean, tmean, t_unc, scale, forb, big, v0, col0, ptr,
-                        cols, r_move, r_fixed, thr, out, over[lane], cc, mark):
+                        cols, r_move, r_fixed, thr, out, over[lane], cc, row):
             dense[s] = True
             if buf.shape[0] != size:
                 buf = np.zeros((size, size))
