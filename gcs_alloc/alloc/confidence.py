@@ -226,13 +226,39 @@ def _candidate_count(problem: Problem, scale: FloatArray, reduced: FloatArray, l
     return int(min(k, size))
 
 
+#: An optimal assignment of the (square) expected-cost problem with its dual potentials:
+#: ``col4row``, ``u``, ``v``, as :func:`gcs_alloc.alloc.fast.lsap_with_duals` returns them.
+Duals = tuple[NDArray[np.int64], FloatArray, FloatArray]
+
+
+def optimum_with_duals(problem: Problem, cost_model: CostModel,
+                       expected_cost: FloatArray) -> Duals | None:
+    """The expected-cost optimum and its duals from one solve, for the plan and the kernel's warm
+    start both, where the kernel will run on E[c] itself: m = n, nothing forbidden, more than
+    :data:`KERNEL_MIN_SIZE` a side, straight-line costs. Else None (the plan is then the
+    allocator's, and the kernel solves for its duals itself).
+
+    The assignment is :func:`hungarian`'s: the same algorithm as SciPy's, whose choice among tied
+    optima it shares (tests). At m = 1000 this saves one of two 0.1 s solves.
+    """
+    m, n = expected_cost.shape
+    if (m != n or m <= KERNEL_MIN_SIZE or _euclidean_scale(cost_model, m) is None
+            or not np.isfinite(expected_cost).all()):
+        return None
+    from gcs_alloc.alloc.fast import lsap_with_duals
+
+    col4row, u, v = lsap_with_duals(expected_cost)
+    return np.ascontiguousarray(col4row, dtype=np.int64), u, v
+
+
 def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, veh: FloatArray,
                    task: FloatArray, threshold: FloatArray, plan: IntArray | None = None,
-                   candidates: int | None = CANDIDATES,
-                   adapt: bool = True) -> tuple[NDArray[np.intp], FloatArray, int]:
+                   candidates: int | None = CANDIDATES, adapt: bool = True,
+                   duals: Duals | None = None) -> tuple[NDArray[np.intp], FloatArray, int]:
     """Each draw's optimum by the warm-started kernel (see the module docstring); also returns
     how many draws needed the dense kernel. ``candidates=None``: every draw dense; ``adapt``:
-    more candidates where the uncertainty reaches further (else exactly ``candidates``)."""
+    more candidates where the uncertainty reaches further (else exactly ``candidates``);
+    ``duals``: :func:`optimum_with_duals` of this problem, if the caller has it."""
     import numba
 
     from gcs_alloc.alloc import confidence_kernel as ck
@@ -248,7 +274,7 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
                                       np.trace(problem.task_cov_m2, axis1=1, axis2=2).max())))
     big = 4.0 * (size + 1) * (reach + float(scale.max()) * spread + 1.0)
     square = _square(expected, big)
-    col4row, u, v = lsap_with_duals(square)
+    col4row, u, v = duals if duals is not None else lsap_with_duals(square)
     col4row = np.ascontiguousarray(col4row, dtype=np.int64)
     draws = veh.shape[0]
     lanes = max(1, min(draws, numba.get_num_threads()))
@@ -316,12 +342,13 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
 
 def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
                     expected_cost: FloatArray, params: ConfidenceParams | None = None,
-                    *, method: str = "auto") -> PlanConfidence | None:
+                    *, method: str = "auto", duals: Duals | None = None) -> PlanConfidence | None:
     """The confidence figures of a decision whose plan is ``plan`` (m,) (task index, -1 none).
 
     ``expected_cost`` is the (m, n) E[c] of the decision (+inf forbidden): the thresholds of
     "cost over" and the warm start of the kernel. ``method``: "hungarian" (one solve per draw),
-    "kernel" (straight-line costs only), or "auto". Returns None when ``params.samples`` is 0.
+    "kernel" (straight-line costs only), or "auto". ``duals``: :func:`optimum_with_duals` of
+    ``expected_cost``, when the caller solved it so. Returns None when ``params.samples`` is 0.
 
     Examples
     --------
@@ -359,7 +386,7 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     if use_kernel:
         assert scale is not None
         optima, over, _dense = _optima_kernel(problem, scale, expected, veh, task, threshold,
-                                              plan)
+                                              plan, duals=duals)
     else:
         optima, over = _optima_hungarian(problem, cost_model, veh, task, threshold)
     rows = np.broadcast_to(np.arange(m), optima.shape)

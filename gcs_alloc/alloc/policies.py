@@ -21,7 +21,7 @@ import numpy as np
 
 from gcs_alloc import __version__
 from gcs_alloc.alloc.allocators import ALLOCATORS, Allocator, assignment_matrix, hungarian
-from gcs_alloc.alloc.confidence import ConfidenceParams, plan_confidence
+from gcs_alloc.alloc.confidence import ConfidenceParams, optimum_with_duals, plan_confidence
 from gcs_alloc.alloc.costs import CostModel, DistanceCost
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.expected import (
@@ -131,14 +131,18 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
     else:
         moments = expected_cost_sigma(problem, cost_model, cfg.pair_sigma)
 
+    duals = None
     if policy == "mean":
         chosen = gamma0_idx
     elif policy == "paper":
         assert framework is not None
         chosen = interpret(framework, problem.forbidden, hungarian)
     else:
-        chosen = f_ta(moments.mean)
-    confidence = plan_confidence(problem, cost_model, chosen, moments.mean, cfg.confidence)
+        if f_ta is hungarian and cfg.confidence.samples > 0:
+            duals = optimum_with_duals(problem, cost_model, moments.mean)
+        chosen = duals[0].astype(np.intp) if duals is not None else f_ta(moments.mean)
+    confidence = plan_confidence(problem, cost_model, chosen, moments.mean, cfg.confidence,
+                                 duals=duals)
 
     params: dict[str, Any] = {"cost": cost_model.name, **cfg.to_dict(), "version": __version__}
     if allocator is not None:

@@ -203,3 +203,32 @@ def test_an_uncertain_task_close_to_its_vehicle_has_a_cost_spread_not_zero():
     sigma = expected_cost_sigma(p, DistanceCost()).std[0, 0]
     mc = expected_cost_monte_carlo(p, DistanceCost(), 100_000, np.random.default_rng(0)).std[0, 0]
     assert 0.5 * mc < sigma < 1.5 * mc
+
+
+def test_the_plan_solved_with_its_duals_is_hungarians_also_among_tied_optima():
+    # The expected policy takes its plan from the same solve as the kernel's warm start where it
+    # can; it must be the plan hungarian() would have chosen, ties included.
+    from gcs_alloc.alloc.confidence import optimum_with_duals
+
+    rng = np.random.default_rng(11)
+    p = _random_problem(rng, 30, 30)
+    for trial in range(200):
+        n = 30
+        cost = (rng.integers(0, 3, size=(n, n)).astype(float) if trial % 2
+                else rng.uniform(0, 50, size=(n, n)))
+        duals = optimum_with_duals(p, DistanceCost(), cost)
+        assert duals is not None
+        col4row, u, v = duals
+        np.testing.assert_array_equal(col4row, hungarian(cost))
+        assert (cost - u[:, None] - v[None, :] >= -1e-9).all()
+        assert np.allclose(cost[np.arange(n), col4row], u + v[col4row])
+    # Where the kernel would not run on E[c] itself, the allocator decides alone.
+    assert optimum_with_duals(p, DistanceCost(), np.ones((30, 31))) is None
+    assert optimum_with_duals(p, DistanceCost(), np.where(np.eye(30) > 0, np.inf, 1.0)) is None
+    small = _random_problem(rng, 5, 5)
+    assert optimum_with_duals(small, DistanceCost(), np.ones((5, 5))) is None
+    for policy in ("expected", "mean"):
+        d = solve(p, policy)
+        assert d.task_of_vehicle.tolist() == hungarian(
+            d.expected_cost if policy == "expected" else
+            np.linalg.norm(p.vehicle_mean_m[:, None] - p.task_mean_m[None], axis=-1)).tolist()
