@@ -254,9 +254,11 @@ def optimum_with_duals(problem: Problem, cost_model: CostModel,
 def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, veh: FloatArray,
                    task: FloatArray, threshold: FloatArray, plan: IntArray | None = None,
                    candidates: int | None = CANDIDATES, adapt: bool = True,
-                   duals: Duals | None = None) -> tuple[NDArray[np.intp], FloatArray, int]:
-    """Each draw's optimum by the warm-started kernel (see the module docstring); also returns
-    how many draws needed the dense kernel. ``candidates=None``: every draw dense; ``adapt``:
+                   duals: Duals | None = None
+                   ) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.intp]]:
+    """Each draw's optimum by the warm-started kernel (see the module docstring); also how many
+    draws were solved on their candidate edges, with rows made wide, and by the dense kernel
+    (3,). ``candidates=None``: every draw dense; ``adapt``:
     more candidates where the uncertainty reaches further (else exactly ``candidates``);
     ``duals``: :func:`optimum_with_duals` of this problem, if the caller has it."""
     import numba
@@ -304,7 +306,8 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
         v = 0.5 * (v + u_t)
         _on_lanes(ck.sample_optima, (veh, task_t, scale, forb, big, v, col4row, thr, out, over),
                   lanes)
-        return out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64), draws
+        return (out.astype(np.intp, copy=False), over.sum(axis=0).astype(np.float64),
+                np.array([0, 0, draws], dtype=np.intp))
 
     # The expected-cost optimum's column and the plan's are always candidates (the plan's pair
     # gets its cost-over figure whatever the policy).
@@ -328,16 +331,16 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     r_move = np.where(real & ~chosen, a0, np.inf).min(axis=1)
     r_fixed = np.where(~real & ~chosen, a0, np.inf).min(axis=1)
     ptr = np.arange(0, size * k + 1, k, dtype=np.int64)
-    dense = np.zeros(draws, dtype=np.bool_)
+    how = np.zeros(draws, dtype=np.int64)
     _on_lanes(ck.sparse_optima, (veh, task, task_t, np.ascontiguousarray(problem.vehicle_mean_m),
                      np.ascontiguousarray(problem.task_mean_m),
                      np.ascontiguousarray(problem.task_uncertain), scale, forb, big, v, col4row,
                      ptr, np.ascontiguousarray(cand.ravel(), dtype=np.int64), r_move, r_fixed,
-                     thr, out, over, dense), lanes)
+                     thr, out, over, how), lanes)
     counts = over.sum(axis=0).astype(np.float64)
     # The cost-over events are counted on the candidate edges only: elsewhere "not estimated".
     counts[~chosen[:m, :n]] = np.nan
-    return out.astype(np.intp, copy=False), counts, int(dense.sum())
+    return out.astype(np.intp, copy=False), counts, np.bincount(how, minlength=3)
 
 
 def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
@@ -385,7 +388,7 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     veh, task = sample_positions(problem, np.random.default_rng(cfg.seed), cfg.samples)
     if use_kernel:
         assert scale is not None
-        optima, over, _dense = _optima_kernel(problem, scale, expected, veh, task, threshold,
+        optima, over, _how = _optima_kernel(problem, scale, expected, veh, task, threshold,
                                               plan, duals=duals)
     else:
         optima, over = _optima_hungarian(problem, cost_model, veh, task, threshold)

@@ -464,8 +464,9 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
                  cols: np.ndarray, r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray,
                  out: np.ndarray, over: np.ndarray, cc: np.ndarray,
                  row: np.ndarray) -> int:  # pragma: no cover - jit
-    """One draw on the candidate edges. Returns 0, or 1 when the draw needs the dense kernel
-    (``over`` is then left untouched for this draw). ``row`` (size,) is scratch."""
+    """One draw on the candidate edges. Returns 0 (certified on them), 1 (certified after rows
+    were made wide), or 2 when the draw needs the dense kernel (``over`` is then left untouched
+    for this draw). ``row`` (size,) is scratch."""
     m = veh.shape[1]
     n = task.shape[1]
     dim = veh.shape[2]
@@ -557,7 +558,7 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
             if not _route_sparse(free[f], s, veh, task, scale, forb, big, cc, ptr, cols, wide,
                                  u, v, col4row, row4col, spc, path, sc_, rows_seen, cols_seen,
                                  touched, hk, hv, row):
-                return 1
+                return 2
         # Certificate: no left-out edge has a negative reduced cost (a candidate's is ≥ 0 to
         # rounding, which the tolerance allows). A row that has one is made wide.
         nfree = 0
@@ -573,7 +574,7 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
         if nfree == 0:
             break
         if nwide + nfree > _WIDE_ROWS:
-            return 1
+            return 2
         for f in range(nfree):
             i = free[f]
             wide[i] = True
@@ -595,7 +596,7 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
             jj = cols[t]
             if jj < n and cc[t] > trow[jj]:
                 orow[jj] += 1
-    return 0
+    return 1 if nwide > 0 else 0
 
 
 @njit(cache=True, nogil=True)
@@ -603,20 +604,20 @@ def sparse_optima(veh: np.ndarray, task: np.ndarray, task_t: np.ndarray, vmean: 
                   tmean: np.ndarray, t_unc: np.ndarray, scale: np.ndarray, forb: np.ndarray,
                   big: float, v0: np.ndarray, col0: np.ndarray, ptr: np.ndarray,
                   cols: np.ndarray, r_move: np.ndarray, r_fixed: np.ndarray, thr: np.ndarray,
-                  out: np.ndarray, over: np.ndarray, dense: np.ndarray, lane: int,
+                  out: np.ndarray, over: np.ndarray, how: np.ndarray, lane: int,
                   lanes: int) -> None:  # pragma: no cover - jit
     """:func:`sample_optima` on candidate edges (see above). ``over`` counts only the candidate
-    edges' cost-over events (the caller counts the rest where it needs them); ``dense[s]`` is set
-    for each draw that the dense kernel had to solve."""
+    edges' cost-over events (the caller counts the rest where it needs them); ``how[s]`` says how
+    draw s was solved: 0 on its candidates, 1 with rows made wide, 2 by the dense kernel."""
     draws = veh.shape[0]
     size = v0.shape[0]
     cc = np.empty(cols.shape[0])
     row = np.empty(size)
     buf = np.empty((0, 0))
     for s in range(lane, draws, lanes):
-        if _sparse_draw(s, veh, task, vmean, tmean, t_unc, scale, forb, big, v0, col0, ptr,
-                        cols, r_move, r_fixed, thr, out, over[lane], cc, row):
-            dense[s] = True
+        how[s] = _sparse_draw(s, veh, task, vmean, tmean, t_unc, scale, forb, big, v0, col0,
+                              ptr, cols, r_move, r_fixed, thr, out, over[lane], cc, row)
+        if how[s] == 2:
             if buf.shape[0] != size:
                 buf = np.zeros((size, size))
             _one_draw(s, veh, task_t, scale, forb, big, v0, col0, thr, out, over[lane], buf)

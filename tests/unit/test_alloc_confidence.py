@@ -167,12 +167,13 @@ def test_no_samples_turns_the_estimate_off_and_bad_parameters_are_named():
         plan_confidence(p, DistanceCost(), np.array([0, 1]), moments.mean)
 
 
-@pytest.mark.parametrize("sigma", [1.5, 12.0], ids=["certified", "dense-fallback"])
-def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_not(sigma,
-                                                                                  monkeypatch):
+@pytest.mark.parametrize(("sigma", "k", "route"), [(1.5, 32, 0), (3.0, 8, 1), (12.0, 6, 2)],
+                         ids=["certified", "rows-made-wide", "dense-fallback"])
+def test_the_candidate_edges_kernel_is_exact_however_its_draws_are_certified(sigma, k, route,
+                                                                             monkeypatch):
     # 60 × 60 at 13 m spacing: with σ = 1.5 m every draw is certified on its 32 candidate
-    # columns per row; with σ = 12 m and only 6 candidates, draws need edges left out and go to
-    # the dense kernel.
+    # columns per row; with σ = 3 m and 8 candidates, draws need a few rows given all their edges;
+    # with σ = 12 m and only 6, more than the kernel widens, and draws go to the dense kernel.
     from gcs_alloc.alloc.confidence import _optima_kernel
 
     monkeypatch.setattr(confidence, "SPARSE_MAX_SHARE", 1.0)
@@ -182,15 +183,22 @@ def test_the_candidate_edges_kernel_is_exact_whether_its_certificate_holds_or_no
     moments = expected_cost_sigma(p, cost)
     veh, task = sample_positions(p, np.random.default_rng(1), 32)
     thr = 1.2 * moments.mean
-    sparse, over_s, dense_draws = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr,
-                                                 candidates=32 if sigma < 5 else 6, adapt=False)
-    full, over_d, _ = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr,
-                                     candidates=None)
+    sparse, over_s, how = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr,
+                                         candidates=k, adapt=False)
+    monkeypatch.setattr(confidence, "SPARSE_MAX_SHARE", 0.0)
+    full, over_d, how_d = _optima_kernel(p, np.ones(60), moments.mean, veh, task, thr)
+    assert how_d.tolist() == [0, 0, 32] and how.sum() == 32
     np.testing.assert_array_equal(sparse, full)
     known = ~np.isnan(over_s)
     np.testing.assert_array_equal(over_s[known], over_d[known])
-    assert (dense_draws == 0) if sigma < 5 else (dense_draws > 0)
+    # The route under test is the one most draws took.
+    assert how.argmax() == route
+    if route < 2:
+        assert how[route + 1:].sum() == 0
     assert (full != hungarian(moments.mean)[None, :]).any()
+    costs = np.linalg.norm(veh[:, :, None, :] - task[:, None, :, :], axis=-1)
+    for s in range(32):
+        np.testing.assert_array_equal(sparse[s], hungarian(costs[s]))
 
 
 def test_an_uncertain_task_close_to_its_vehicle_has_a_cost_spread_not_zero():
