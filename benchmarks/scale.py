@@ -210,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
                                repeat)
             t_exp, _ = timed(lambda: linear_sum_assignment(expected_cost_sigma(prob, cost).mean),
                              3 if m <= 1000 else 1)
-            t_dec, _ = timed(lambda: solve(prob), repeat if m <= 1000 else 1)
+            # Best of 3 at m = 300-1000 as well: one run there varied by ±20% on a shared VM.
+            t_dec, _ = timed(lambda: solve(prob), repeat if m <= 100 else 3 if m <= 1000 else 1)
             print(f"| {m:>5} | {d} | {k_total:>6} | {naive_txt:>10} | {t_fast:8.4f} | "
                   f"{t_naive / t_fast:8.0f}× | {mem:12.1f} | {same:>5} | {t_paper:8.4f} | {t_exp:10.4f} | "
                   f"{t_dec:10.4f} |", flush=True)
