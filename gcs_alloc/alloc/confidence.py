@@ -26,10 +26,12 @@ Each draw's optimum is one assignment problem. For the straight-line costs of
 :mod:`gcs_alloc.alloc.costs` (distance, travel time) a numba kernel solves them all from the
 optimum of the expected-cost problem: with its column potentials v kept, each row's potential is
 its own minimum reduced cost in the draw, every row whose planned column is still its minimum keeps
-it, and only the rows that lost theirs are re-routed by shortest augmenting paths (the Jonker-
-Volgenant step, as in :mod:`gcs_alloc.alloc.fast`). The draws' costs are computed inside the kernel
-from the positions, never stored as m × n matrices. Small problems (where loading the kernel would
-cost more than the solves) and other cost models solve each draw with :func:`hungarian`.
+it, and only the rows that lost theirs are re-assigned, first by Jonker and Volgenant's augmenting
+row reduction, then by shortest augmenting paths (as in :mod:`gcs_alloc.alloc.fast`). Large
+problems work on each row's cheapest candidate columns, certified against the rest per draw
+(:mod:`gcs_alloc.alloc.confidence_kernel`). The draws' costs are computed inside the kernel from
+the positions, never stored as m × n matrices. Small problems (where loading the kernel would cost
+more than the solves) and other cost models solve each draw with :func:`hungarian`.
 """
 
 from __future__ import annotations

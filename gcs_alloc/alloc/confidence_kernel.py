@@ -21,7 +21,7 @@ assignment of the draw. With scale.py's fleets (σ ≈ spacing/3) half the vehic
 draw, so this is most of a solve's work, but only from a start that is already nearly right.
 
 numba passes an array to a called function with reference counting, tens of nanoseconds a call:
-the loops that run per edge, per heap operation and per bid are written out where they run, and
+the loops that run per edge, per path step and per bid are written out where they run, and
 the helpers below are called once per row or per path.
 """
 
@@ -317,7 +317,7 @@ def sample_optima(veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, forb: 
 # Most pairs are never optimal in any draw: their reduced cost in the expected-cost problem is far
 # above what a draw can move it. Each row keeps its k cheapest columns by that reduced cost (its
 # planned one among them); a draw computes the costs of those edges only, and routes its free rows
-# over them with a heap. The rest is certified, not computed: for straight-line costs
+# over them. The rest is certified, not computed: for straight-line costs
 # |c_sij − c0_ij| ≤ scale_i (e_si + F_s), with c0 the cost at the mean positions, e_si how far
 # vehicle i's draw is from its mean and F_s the farthest any uncertain task's draw is from its
 # mean. Column potentials only fall (v ≤ v0), so every left-out edge's reduced cost is at least
@@ -364,17 +364,22 @@ def _route_sparse(cur: int, s: int, veh: np.ndarray, task: np.ndarray, scale: np
                   wide: np.ndarray, u: np.ndarray, v: np.ndarray, col4row: np.ndarray,
                   row4col: np.ndarray, spc: np.ndarray, path: np.ndarray, sc: np.ndarray,
                   rows_seen: np.ndarray, cols_seen: np.ndarray, touched: np.ndarray,
-                  hk: np.ndarray, hv: np.ndarray, row: np.ndarray) -> bool:  # pragma: no cover
+                  front: np.ndarray, row: np.ndarray) -> bool:  # pragma: no cover - jit
     """One free row's shortest augmenting path over the candidate edges (a wide row's: all its
-    edges, computed into ``row``), with a binary heap (keys ``hk``, columns ``hv``; stale
-    entries skipped), then the augmentation. False when there is no path over them. ``spc`` and
-    ``sc`` are left reset either way."""
+    edges, computed into ``row``), then the augmentation. False when there is no path over them.
+    ``spc`` and ``sc`` are left reset either way.
+
+    The columns reached and not yet settled are kept in an unordered list (``front``) and the
+    nearest found by scanning it, preferring a free column among tied ones as the dense
+    scan does. Against a binary heap, side by side (whole decisions, benchmarks/scale.py's
+    fleets): m = 300 150 against 175 ms, m = 1000 964 against 1041 ms; the list stays short
+    because the paths do."""
     size = v.shape[0]
     min_val = 0.0
     nrows = 0
     ncols = 0
     ntouch = 0
-    hsize = 0
+    nfront = 0
     sink = -1
     i = cur
     while sink == -1:
@@ -401,42 +406,22 @@ def _route_sparse(cur: int, s: int, veh: np.ndarray, task: np.ndarray, scale: np
                 if spc[j] == np.inf:
                     touched[ntouch] = j
                     ntouch += 1
+                    front[nfront] = j
+                    nfront += 1
                 spc[j] = r
                 path[j] = i
-                pos = hsize  # push (r, j)
-                hsize += 1
-                hk[pos] = r
-                hv[pos] = j
-                while pos > 0:
-                    parent = (pos - 1) >> 1
-                    if hk[parent] <= hk[pos]:
-                        break
-                    hk[parent], hk[pos] = hk[pos], hk[parent]
-                    hv[parent], hv[pos] = hv[pos], hv[parent]
-                    pos = parent
-        j = -1
-        while hsize > 0:
-            key = hk[0]
-            cand = hv[0]
-            hsize -= 1  # pop the root
-            hk[0] = hk[hsize]
-            hv[0] = hv[hsize]
-            pos = 0
-            while True:
-                left = 2 * pos + 1
-                if left >= hsize:
-                    break
-                small = left
-                if left + 1 < hsize and hk[left + 1] < hk[left]:
-                    small = left + 1
-                if hk[pos] <= hk[small]:
-                    break
-                hk[small], hk[pos] = hk[pos], hk[small]
-                hv[small], hv[pos] = hv[pos], hv[small]
-                pos = small
-            if not sc[cand] and key == spc[cand]:
-                j = cand
-                break
+        j = -1  # the nearest column reached and not settled; of tied ones, a free one
+        best = np.inf
+        at = -1
+        for q in range(nfront):
+            jq = front[q]
+            if spc[jq] < best or (spc[jq] == best and row4col[jq] == -1):
+                best = spc[jq]
+                at = q
+        if at >= 0:
+            j = front[at]
+            nfront -= 1
+            front[at] = front[nfront]
         if j == -1:
             break
         min_val = spc[j]
@@ -549,15 +534,14 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
     rows_seen = np.empty(size, np.int64)
     cols_seen = np.empty(size, np.int64)
     touched = np.empty(size, np.int64)
-    hk = np.empty(cols.shape[0] + (_WIDE_ROWS + 1) * size)
-    hv = np.empty(hk.shape[0], np.int64)
+    front = np.empty(size, np.int64)
     wide = np.zeros(size, np.bool_)
     nwide = 0
     while True:
         for f in range(nfree):
             if not _route_sparse(free[f], s, veh, task, scale, forb, big, cc, ptr, cols, wide,
                                  u, v, col4row, row4col, spc, path, sc_, rows_seen, cols_seen,
-                                 touched, hk, hv, row):
+                                 touched, front, row):
                 return 2
         # Certificate: no left-out edge has a negative reduced cost (a candidate's is ≥ 0 to
         # rounding, which the tolerance allows). A row that has one is made wide.
