@@ -1,7 +1,13 @@
 """Write config/foxglove-layout.json: the Foxglove layout for gcs-alloc's log and live view.
 
 Built with foxglove-sdk's own layout types (``foxglove.layouts``, the format Foxglove documents
-for layouts made in code), so every panel and key is one the SDK knows. Four panels:
+for layouts made in code), so every panel and key is one the SDK knows, then written in the form
+Foxglove's "Import from file…" reads: the app's layout data, ``configById`` (panel id →
+config) and ``layout`` (a binary tree of splits), as the SDK's own examples ship their layouts
+(python/foxglove-sdk-examples/*/foxglove/*.json) and as Foxglove Studio 1.48's import takes the
+file (``LayoutBrowser.importLayout`` saves the parsed JSON as the layout's data, unconverted:
+the SDK form, ``{"version", "content"}``, would be imported as a layout without panels). Four
+panels:
 
 * Map: the vehicles' ``foxglove.LocationFix`` (``/vehicle/*/*/location``, with their covariance
   ellipses) and the decision's plan (``/plan``: assignment lines, 1σ/2σ ellipses); ``/tasks``
@@ -25,6 +31,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import foxglove.layouts as fl
 
@@ -49,11 +56,11 @@ def layout() -> fl.Layout:
         topic_to_render=topics.LOG.name, min_log_level=2))
     plot = fl.PlotPanel(title="Decisions", config=fl.PlotConfig(
         paths=[fl.PlotSeries(value=f"{topics.DECISION.name}.p_pair_optimal_min",
-                             label="lowest P(optimal pair)", enabled=True),
+                             label="lowest P(optimal pair)", enabled=True, timestamp_method="receiveTime"),
                fl.PlotSeries(value=f"{topics.DECISION.name}.p_plan_optimal",
-                             label="P(optimal plan)", enabled=True),
+                             label="P(optimal plan)", enabled=True, timestamp_method="receiveTime"),
                fl.PlotSeries(value=f"{topics.DECISION.name}.expected_cost",
-                             label="expected cost (free vehicles)", enabled=True)],
+                             label="expected cost (free vehicles)", enabled=True, timestamp_method="receiveTime")],
         show_legend=True, x_axis_val="timestamp"))
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=1, content=fl.SplitContainer(direction="column", items=[
@@ -64,8 +71,46 @@ def layout() -> fl.Layout:
             fl.SplitItem(proportion=1, content=log_panel)]))]))
 
 
+#: The SDK's panel types as the app's panel registry names them (Foxglove Studio 1.48,
+#: src/panels/index.js; the Log panel keeps its legacy name).
+APP_PANEL_TYPE = {"Map": "map", "ThreeDee": "3D", "Log": "RosOut", "Plot": "Plot"}
+#: Where the app keeps a panel's own title (src/util/layout.js, PANEL_TITLE_CONFIG_KEY).
+TITLE_KEY = "foxglovePanelTitle"
+
+
+def import_format(sdk: dict[str, Any]) -> dict[str, Any]:
+    """The SDK's layout (``{"version": 1, "content": ...}``) as the app's layout data."""
+    config_by_id: dict[str, Any] = {}
+
+    def node(content: dict[str, Any]) -> Any:
+        if content["type"] == "panel":
+            kind = APP_PANEL_TYPE[content["panelType"]]
+            # Panel ids are "<type>!<anything unique>"; numbered, so the file is reproducible.
+            panel_id = f"{kind}!gcsalloc{len(config_by_id) + 1}"
+            config = dict(content.get("config", {}))
+            if content.get("title"):
+                config[TITLE_KEY] = content["title"]
+            config_by_id[panel_id] = config
+            return panel_id
+        items = content["items"]
+        first, rest = items[0], items[1:]
+        if not rest:
+            return node(first["content"])
+        share = float(first.get("proportion", 1))
+        total = share + sum(float(i.get("proportion", 1)) for i in rest)
+        second = rest[0]["content"] if len(rest) == 1 else {**content, "items": rest}
+        return {"direction": content["direction"], "first": node(first["content"]),
+                "second": node(second), "splitPercentage": round(100.0 * share / total, 3)}
+
+    tree = node(sdk["content"])
+    return {"configById": config_by_id, "layout": tree,
+            "globalVariables": sdk.get("variables") or {}, "userNodes": {},
+            "playbackConfig": {"speed": 1}}
+
+
 def text() -> str:
-    return json.dumps(json.loads(layout().to_json()), indent=2, ensure_ascii=False) + "\n"
+    data = import_format(json.loads(layout().to_json()))
+    return json.dumps(data, indent=2, ensure_ascii=False) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
