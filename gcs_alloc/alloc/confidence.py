@@ -53,8 +53,8 @@ from gcs_alloc.errors import InputError
 
 #: Up to this many vehicles or tasks each draw is solved with :func:`hungarian`, unless the kernel
 #: is loaded already (the daemon loads it in its warm-up); above it, by the warm-started numba
-#: kernel. The kernel is 4-5 times faster per draw at every size (benchmarks/calibration.py
-#: --timing: 4.4 against 22.5 µs at m = 8, 13 against 54 at m = 24), but loading numba and the
+#: kernel. The kernel is 5-12 times faster per draw (benchmarks/calibration.py
+#: --timing: 5.4 against 27.4 µs at m = 8, 10.8 against 69 at m = 24), but loading numba and the
 #: kernel costs ~0.6 s once per process: more than a one-shot ``gcs-alloc solve`` of a small
 #: fleet takes in all.
 KERNEL_MIN_SIZE = 24
