@@ -286,9 +286,14 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     over = np.zeros((lanes, m, n), dtype=np.int64)
     thr = np.ascontiguousarray(np.where(np.isfinite(threshold), threshold, np.inf))
     forb = np.ascontiguousarray(problem.forbidden)
-    veh = np.ascontiguousarray(veh)
+    # The kernels take the vehicles as (m, draws, d): sample_positions' draws are a transposed
+    # view of such an array, so this copies nothing.
+    veh = np.ascontiguousarray(veh.transpose(1, 0, 2))
     task = np.ascontiguousarray(task)
-    task_t = np.ascontiguousarray(task.transpose(0, 2, 1))  # (draws, d, n) for the dense fill
+    # (draws, d, n) for the dense fill: the same rows for every draw when no task is uncertain.
+    mean_t = problem.task_mean_m.T
+    task_t = (np.ascontiguousarray(task.transpose(0, 2, 1)) if problem.task_uncertain.any()
+              else np.ascontiguousarray(np.broadcast_to(mean_t, (draws, *mean_t.shape))))
     scale = np.ascontiguousarray(scale)
     v = np.ascontiguousarray(v)
     reduced = square - u[:, None] - v[None, :]

@@ -1,7 +1,8 @@
 """The clairvoyant optimum of many draws, warm-started from one optimum (numba).
 
 Called by :mod:`gcs_alloc.alloc.confidence`; kept apart so that importing the core does not
-import numba. For draw s, the costs are c_ij = scale_i ‖x_si − t_sj‖ over the square problem
+import numba. ``veh`` is (m, draws, d), vehicle first, as the draws are made (one matrix product
+per vehicle), so that it needs no copy. For draw s, the costs are c_ij = scale_i ‖x_si − t_sj‖ over the square problem
 padded with zero-cost rows or columns (``big`` for a forbidden pair). Starting from the column
 potentials ``v0`` and assignment ``col0`` of the expected-cost problem:
 
@@ -212,7 +213,7 @@ def _one_draw(s: int, veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, fo
     row's costs are computed a coordinate at a time along the tasks (loops the compiler
     vectorises: 4 ms instead of 20 for 256 draws of 100 × 100 in 3-D, the same bits); ``cost``
     (size, size) is the lane's buffer, its padding zero."""
-    m = veh.shape[1]
+    m = veh.shape[0]
     n = task_t.shape[2]
     size = v0.shape[0]
     dim = veh.shape[2]
@@ -221,7 +222,7 @@ def _one_draw(s: int, veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, fo
         for j in range(n):
             row[j] = 0.0
         for k in range(dim):
-            x = veh[s, i, k]
+            x = veh[i, s, k]
             tk = task_t[s, k]
             for j in range(n):
                 t = x - tk[j]
@@ -303,7 +304,7 @@ def sample_optima(veh: np.ndarray, task_t: np.ndarray, scale: np.ndarray, forb: 
     """Optimum of the lane's draws into ``out`` (draws, m) (-1: no task); into ``over[lane]``
     (lanes, m, n) the count of its draws in which c_ij > ``thr[i, j]``. Returns the number of
     Dijkstra steps taken."""
-    draws = veh.shape[0]
+    draws = veh.shape[1]
     size = v0.shape[0]
     steps = 0
     cost = np.zeros((size, size))  # one draw's costs at a time, reused by the lane
@@ -334,13 +335,13 @@ def _cost_row(s: int, i: int, veh: np.ndarray, task: np.ndarray, scale: np.ndarr
               forb: np.ndarray, big: float, row: np.ndarray) -> None:  # pragma: no cover - jit
     """Row i's costs in draw s over all (size,) columns into ``row``; the same sums, bit for bit,
     as the candidate edges' in :func:`_sparse_draw` and the dense kernel's."""
-    m = veh.shape[1]
+    m = veh.shape[0]
     n = task.shape[1]
     size = row.shape[0]
     if i >= m:
         row[:] = 0.0
         return
-    x = veh[s, i]
+    x = veh[i, s]
     ts = task[s]
     frow = forb[i]
     sc = scale[i]
@@ -452,7 +453,7 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
     """One draw on the candidate edges. Returns 0 (certified on them), 1 (certified after rows
     were made wide), or 2 when the draw needs the dense kernel (``over`` is then left untouched
     for this draw). ``row`` (size,) is scratch."""
-    m = veh.shape[1]
+    m = veh.shape[0]
     n = task.shape[1]
     dim = veh.shape[2]
     size = v0.shape[0]
@@ -480,7 +481,7 @@ def _sparse_draw(s: int, veh: np.ndarray, task: np.ndarray, vmean: np.ndarray,
         at_j0 = np.inf
         if i < m:
             acc = 0.0
-            x = veh[s, i]
+            x = veh[i, s]
             for k in range(dim):
                 t = x[k] - vmean[i, k]
                 acc += t * t
@@ -593,7 +594,7 @@ def sparse_optima(veh: np.ndarray, task: np.ndarray, task_t: np.ndarray, vmean: 
     """:func:`sample_optima` on candidate edges (see above). ``over`` counts only the candidate
     edges' cost-over events (the caller counts the rest where it needs them); ``how[s]`` says how
     draw s was solved: 0 on its candidates, 1 with rows made wide, 2 by the dense kernel."""
-    draws = veh.shape[0]
+    draws = veh.shape[1]
     size = v0.shape[0]
     cc = np.empty(cols.shape[0])
     row = np.empty(size)
