@@ -61,7 +61,7 @@ KERNEL_MIN_SIZE = 24
 #: The kernel works on candidate edges when they are at most this share of a row (k ≤ size / 6),
 #: else every draw is dense. Side by side (benchmarks/scale.py's fleets, σ ≈ spacing/3, kernel
 #: only, 256 draws, 2 lanes): m = 50 dense 4 ms, 16 candidates 8 ms; m = 100 (3-D) 20 and 19 ms;
-#: m = 300 200 ms and 158 ms (32 candidates); m = 1000 1368 ms and 410 ms (σ/12, 16).
+#: m = 300 200 ms and 158 ms (32 candidates); m = 1000 with σ ≈ spacing/12 1368 ms and 410 ms (16).
 SPARSE_MAX_SHARE = 1.0 / 6.0
 #: Draws per batch of dense cost matrices on the Hungarian path (memory: batch × m × n doubles).
 _BATCH_ENTRIES = 2_000_000
@@ -215,7 +215,7 @@ def _candidate_count(problem: Problem, scale: FloatArray, reduced: FloatArray, l
     more, and each augmenting step relaxes more edges. Side by side on benchmarks/scale.py's
     fleets (σ ≈ spacing/3, and σ four times smaller), kernel only, k = 16..64: m = 1000 2-D best
     at 48 (835 ms; this rule's 32: 918), 3-D at 32 (751 ms), m = 300 at 32 (158 ms, dense 200);
-    σ/4: m = 1000 at 16 (410 ms, 32: 458), m = 300 at 16 (75 ms; the rule's 24: 89)."""
+    σ ≈ spacing/12: m = 1000 at 16 (410 ms, 32: 458), m = 300 at 16 (75 ms; the rule's 24: 89)."""
     m = problem.m
     size = reduced.shape[0]
     radius = np.sqrt(np.trace(problem.vehicle_cov_m2, axis1=1, axis2=2))
@@ -260,9 +260,9 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
                    ) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.intp]]:
     """Each draw's optimum by the warm-started kernel (see the module docstring); also how many
     draws were solved on their candidate edges, with rows made wide, and by the dense kernel
-    (3,). ``candidates=None``: every draw dense; ``adapt``:
-    more candidates where the uncertainty reaches further (else exactly ``candidates``);
-    ``duals``: :func:`optimum_with_duals` of this problem, if the caller has it."""
+    (3,). ``candidates=None``: every draw dense; ``adapt``: more candidates where the
+    uncertainty reaches further (else exactly ``candidates``); ``duals``:
+    :func:`optimum_with_duals` of this problem, if the caller has it."""
     import numba
 
     from gcs_alloc.alloc import confidence_kernel as ck
@@ -396,7 +396,7 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     if use_kernel:
         assert scale is not None
         optima, over, _how = _optima_kernel(problem, scale, expected, veh, task, threshold,
-                                              plan, duals=duals)
+                                            plan, duals=duals)
     else:
         optima, over = _optima_hungarian(problem, cost_model, veh, task, threshold)
     rows = np.broadcast_to(np.arange(m), optima.shape)
