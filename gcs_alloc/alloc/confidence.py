@@ -322,7 +322,7 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     if plan is not None:
         rows = np.flatnonzero(plan >= 0)
         reduced[rows, plan[rows]] = -np.inf
-    k = max(k, 2)
+    k = min(size, max(k, 2))
     cand = np.argpartition(reduced, k - 1, axis=1)[:, :k]
     cand.sort(axis=1)
     chosen = np.zeros((size, size), dtype=bool)

@@ -240,3 +240,24 @@ def test_the_plan_solved_with_its_duals_is_hungarians_also_among_tied_optima():
         assert d.task_of_vehicle.tolist() == hungarian(
             d.expected_cost if policy == "expected" else
             np.linalg.norm(p.vehicle_mean_m[:, None] - p.task_mean_m[None], axis=-1)).tolist()
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 3), (3, 1), (2, 5), (7, 2)])
+@pytest.mark.parametrize("sparse", [False, True], ids=["dense", "candidates"])
+def test_the_kernel_handles_the_smallest_and_thinnest_problems(shape, sparse, monkeypatch):
+    # One vehicle, one task, or far more of one than the other: the candidate path must not ask
+    # for more candidates than a row has columns.
+    monkeypatch.setattr(confidence, "SPARSE_MAX_SHARE", 1.0 if sparse else 0.0)
+    m, n = shape
+    rng = np.random.default_rng(m * 10 + n)
+    p = Problem.build([Vehicle(id=f"v{i}", position_m=rng.uniform(0, 20, 2),
+                               covariance_m2=np.eye(2) * 9.0) for i in range(m)],
+                      [Task(id=f"t{j}", position_m=rng.uniform(0, 20, 2)) for j in range(n)])
+    moments = expected_cost_sigma(p, DistanceCost())
+    plan = hungarian(moments.mean)
+    cfg = ConfidenceParams(samples=64, seed=5)
+    a = plan_confidence(p, DistanceCost(), plan, moments.mean, cfg, method="hungarian")
+    b = plan_confidence(p, DistanceCost(), plan, moments.mean, cfg, method="kernel")
+    assert a is not None and b is not None
+    np.testing.assert_array_equal(a.draw_optima, b.draw_optima)
+    assert a.p_plan_optimal == b.p_plan_optimal
