@@ -6,8 +6,8 @@ Foxglove's "Import from file…" reads: the app's layout data, ``configById`` (p
 config) and ``layout`` (a binary tree of splits), as the SDK's own examples ship their layouts
 (python/foxglove-sdk-examples/*/foxglove/*.json) and as Foxglove Studio 1.48's import takes the
 file (``LayoutBrowser.importLayout`` saves the parsed JSON as the layout's data, unconverted:
-the SDK form, ``{"version", "content"}``, would be imported as a layout without panels). Four
-panels:
+by that code the SDK form, ``{"version", "content"}``, would be saved as a layout without
+panels). Four panels:
 
 * Map: the vehicles' ``foxglove.LocationFix`` (``/vehicle/*/*/location``, with their covariance
   ellipses) and the decision's plan (``/plan``: assignment lines, 1σ/2σ ellipses); ``/tasks``
