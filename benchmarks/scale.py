@@ -184,11 +184,14 @@ def main(argv: list[str] | None = None) -> int:
     print("fast s: default sigma points (Julier κ=1, spread √(L+1)); κ=3−L s: the paper's (spread √3)")
     print("expected s: E[c] by pairwise sigma points and its assignment; decision s: policies.solve "
           "at its defaults (E[c], the plan, its calibrated confidence; no framework)")
+    print("dec/fast: the decision in units of the framework's time in the same run, less tied "
+          "to how fast the machine is at the moment (issue 13's budgets: 20 ms / 3.6 ms = 5.6× "
+          "at m = 100, 1 s / 0.69 s = 1.45× at m = 1000)")
     print(f"| {'m':>5} | {'d':>1} | {'2L+1':>6} | {'naive s':>10} | {'fast s':>8} | {'speed-up':>9} | "
           f"{'fast peak MB':>12} | {'same':>5} | {'κ=3−L s':>8} | {'expected s':>10} | "
-          f"{'decision s':>10} |")
+          f"{'decision s':>10} | {'dec/fast':>8} |")
     print(f"|{'-' * 7}|{'-' * 3}|{'-' * 8}|{'-' * 12}|{'-' * 10}|{'-' * 11}|{'-' * 14}|{'-' * 7}|"
-          f"{'-' * 10}|{'-' * 12}|{'-' * 12}|")
+          f"{'-' * 10}|{'-' * 12}|{'-' * 12}|{'-' * 10}|")
     for d in args.dims:
         for m in args.sizes:
             prob = fleet(m, d, seed=m * 10 + d)
@@ -214,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             t_dec, _ = timed(lambda: solve(prob), repeat if m <= 100 else 3 if m <= 1000 else 1)
             print(f"| {m:>5} | {d} | {k_total:>6} | {naive_txt:>10} | {t_fast:8.4f} | "
                   f"{t_naive / t_fast:8.0f}× | {mem:12.1f} | {same:>5} | {t_paper:8.4f} | {t_exp:10.4f} | "
-                  f"{t_dec:10.4f} |", flush=True)
+                  f"{t_dec:10.4f} | {t_dec / t_fast:7.2f}× |", flush=True)
     if args.process_sizes:
         process_table(args.process_sizes, max(1, args.process_runs))
     return 0
