@@ -657,19 +657,22 @@ class MissionClient:
         if result == MavMissionResult.INVALID_SEQUENCE:
             self._retries += 1  # ArduPilot: out-of-order item, it keeps requesting
             return
-        if (result == MavMissionResult.ERROR and self._repeated_item
-                and self._all_items_sent()):
-            # An item went out twice (a re-request answered, or the last one offered again
-            # after the final ACK was lost), and ArduPilot answers an item that arrives after
-            # its upload ended with MAV_MISSION_ERROR. So this may be the answer to a copy, not
-            # a refusal: the upload ended, and its own ACK (maybe lost) said how. Read back.
+        if result == MavMissionResult.ERROR and self._all_items_sent():
+            # Once every item went out, ArduPilot answers any item that arrives after its upload
+            # ended with MAV_MISSION_ERROR: a copy of one, whether we sent it twice (a re-request
+            # answered, the last one offered again after the final ACK was lost) or the link did
+            # (a duplicated or delayed datagram: 5% of them in tests/integration/test_chaos.py,
+            # where an ACCEPTED lost and this ERROR read as a refusal held a vehicle that had
+            # the mission). So it may be the answer to a copy, not a refusal: the upload ended,
+            # and its own ACK (maybe lost) said how. Read back.
+            copy = "one of them twice" if self._repeated_item else "a copy perhaps made by the link"
             self._fail(
                 now_s,
                 FailureReason.TIMEOUT,
                 Fault.REMOTE,
                 _result_or_int(result),
-                f"{_result_name(result)} after every item went out, one of them twice: the "
-                "answer to a copy arriving after the upload ended (it may have the mission)",
+                f"{_result_name(result)} after every item went out ({copy}): the answer to a "
+                "copy arriving after the upload ended (it may have the mission)",
             )
             return
         self._fail(

@@ -1024,12 +1024,29 @@ def test_ardupilots_error_for_the_repeated_last_item_says_the_vehicle_may_have_i
     assert event.result == MavMissionResult.ERROR and "may have the mission" in event.detail
 
 
-def test_an_error_ack_before_any_repeat_is_still_a_refusal() -> None:
+def test_an_error_ack_once_every_item_went_out_may_answer_a_copy_the_link_made() -> None:
+    # No item went out twice from here, but a link can duplicate or delay a datagram: ArduPilot
+    # then answers the copy of the last item with MAV_MISSION_ERROR after its ACCEPTED, which may
+    # be lost. The upload may have landed: read back, do not hold the vehicle as refusing.
     client = make_client()
     client.start_upload(sample_items(2), 0.0)
     client.messages_to_send()
     client.receive_message(_request(0), 0.04)
     client.receive_message(_request(1), 0.08)
+    client.messages_to_send()
+    client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
+    event = client.next_event()
+    assert isinstance(event, TransferFailed) and event.maybe_accepted
+    assert "perhaps made by the link" in event.detail
+
+
+def test_an_error_ack_before_every_item_went_out_is_a_refusal() -> None:
+    client = make_client()
+    client.start_upload(sample_items(3), 0.0)
+    client.messages_to_send()
+    client.receive_message(_request(0), 0.04)
+    client.receive_message(_request(1), 0.08)
+    client.messages_to_send()
     client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
     event = client.next_event()
     assert isinstance(event, TransferFailed) and event.reason is FailureReason.ERROR_ACK
