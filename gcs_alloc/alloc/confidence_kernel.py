@@ -98,32 +98,24 @@ def _reduce(cost: np.ndarray, cc: np.ndarray, ptr: np.ndarray, cols: np.ndarray,
             u2 = np.inf
             j1 = -1
             j2 = -1
-            if dense:
-                row = cost[i]
-                for j in range(size):
-                    h = row[j] - v[j]
-                    if h < u2:
-                        if h >= u1:
-                            u2 = h
-                            j2 = j
-                        else:
-                            u2 = u1
-                            j2 = j1
-                            u1 = h
-                            j1 = j
-            else:
-                for t in range(ptr[i], ptr[i + 1]):
+            lo_t, hi_t = (0, size) if dense else (ptr[i], ptr[i + 1])
+            for t in range(lo_t, hi_t):  # the row's two lowest reduced costs
+                if dense:
+                    j = t
+                    h = cost[i, t] - v[t]
+                else:
                     j = cols[t]
                     h = cc[t] - v[j]
-                    if h < u2:
-                        if h >= u1:
-                            u2 = h
-                            j2 = j
-                        else:
-                            u2 = u1
-                            j2 = j1
-                            u1 = h
-                            j1 = j
+                if h < u2:
+                    if h >= u1:
+                        u2 = h
+                        j2 = j
+                    else:
+                        u2 = u1
+                        j2 = j1
+                        u1 = h
+                        j1 = j
+            if not dense:
                 if j2 == -1 or lb[i] <= u1:
                     free[nfree] = i
                     nfree += 1
