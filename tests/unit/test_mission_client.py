@@ -1004,16 +1004,23 @@ def test_a_late_duplicate_request_does_not_hide_the_final_ack() -> None:
     assert isinstance(event, UploadSucceeded) and event.duration_s == pytest.approx(0.32)
 
 
+def _requested(count: int, requested: int) -> MissionClient:
+    """A client uploading ``count`` items, the first ``requested`` of them asked for (0.04 s
+    apart) and sent."""
+    client = make_client()
+    client.start_upload(sample_items(count), 0.0)
+    client.messages_to_send()
+    for seq in range(requested):
+        client.receive_message(_request(seq), 0.04 * (seq + 1))
+    client.messages_to_send()
+    return client
+
+
 def test_ardupilots_error_for_the_repeated_last_item_says_the_vehicle_may_have_it() -> None:
     # The final ACK is lost; the client offers the last item again; ArduPilot, whose upload has
     # ended, answers an item outside an upload with MAV_MISSION_ERROR. That is no refusal of the
     # mission: the failure says maybe_accepted, so the caller reads the mission back.
-    client = make_client()
-    client.start_upload(sample_items(2), 0.0)
-    client.messages_to_send()
-    client.receive_message(_request(0), 0.04)
-    client.receive_message(_request(1), 0.08)
-    client.messages_to_send()
+    client = _requested(2, 2)
     deadline = client.next_deadline()
     assert deadline is not None
     client.handle_timer(deadline)
@@ -1028,12 +1035,7 @@ def test_an_error_ack_once_every_item_went_out_may_answer_a_copy_the_link_made()
     # No item went out twice from here, but a link can duplicate or delay a datagram: ArduPilot
     # then answers the copy of the last item with MAV_MISSION_ERROR after its ACCEPTED, which may
     # be lost. The upload may have landed: read back, do not hold the vehicle as refusing.
-    client = make_client()
-    client.start_upload(sample_items(2), 0.0)
-    client.messages_to_send()
-    client.receive_message(_request(0), 0.04)
-    client.receive_message(_request(1), 0.08)
-    client.messages_to_send()
+    client = _requested(2, 2)
     client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
     event = client.next_event()
     assert isinstance(event, TransferFailed) and event.maybe_accepted
@@ -1041,12 +1043,7 @@ def test_an_error_ack_once_every_item_went_out_may_answer_a_copy_the_link_made()
 
 
 def test_an_error_ack_before_every_item_went_out_is_a_refusal() -> None:
-    client = make_client()
-    client.start_upload(sample_items(3), 0.0)
-    client.messages_to_send()
-    client.receive_message(_request(0), 0.04)
-    client.receive_message(_request(1), 0.08)
-    client.messages_to_send()
+    client = _requested(3, 2)
     client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
     event = client.next_event()
     assert isinstance(event, TransferFailed) and event.reason is FailureReason.ERROR_ACK
