@@ -233,8 +233,7 @@ def _candidate_count(problem: Problem, scale: FloatArray, reduced: FloatArray, l
 Duals = tuple[NDArray[np.int64], FloatArray, FloatArray]
 
 
-def optimum_with_duals(problem: Problem, cost_model: CostModel,
-                       expected_cost: FloatArray) -> Duals | None:
+def optimum_with_duals(cost_model: CostModel, expected_cost: FloatArray) -> Duals | None:
     """The expected-cost optimum and its duals from one solve, for the plan and the kernel's warm
     start both, where the kernel will run on E[c] itself: m = n, nothing forbidden, more than
     :data:`KERNEL_MIN_SIZE` a side, straight-line costs. Else None (the plan is then the

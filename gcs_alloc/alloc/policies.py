@@ -139,7 +139,7 @@ def solve(problem: Problem, policy: str = DEFAULT_POLICY, cost: CostModel | None
         chosen = interpret(framework, problem.forbidden, hungarian)
     else:
         if f_ta is hungarian and cfg.confidence.samples > 0:
-            duals = optimum_with_duals(problem, cost_model, moments.mean)
+            duals = optimum_with_duals(cost_model, moments.mean)
         chosen = duals[0].astype(np.intp) if duals is not None else f_ta(moments.mean)
     confidence = plan_confidence(problem, cost_model, chosen, moments.mean, cfg.confidence,
                                  duals=duals)

@@ -224,17 +224,16 @@ def test_the_plan_solved_with_its_duals_is_hungarians_also_among_tied_optima():
         n = 30
         cost = (rng.integers(0, 3, size=(n, n)).astype(float) if trial % 2
                 else rng.uniform(0, 50, size=(n, n)))
-        duals = optimum_with_duals(p, DistanceCost(), cost)
+        duals = optimum_with_duals(DistanceCost(), cost)
         assert duals is not None
         col4row, u, v = duals
         np.testing.assert_array_equal(col4row, hungarian(cost))
         assert (cost - u[:, None] - v[None, :] >= -1e-9).all()
         assert np.allclose(cost[np.arange(n), col4row], u + v[col4row])
     # Where the kernel would not run on E[c] itself, the allocator decides alone.
-    assert optimum_with_duals(p, DistanceCost(), np.ones((30, 31))) is None
-    assert optimum_with_duals(p, DistanceCost(), np.where(np.eye(30) > 0, np.inf, 1.0)) is None
-    small = _random_problem(rng, 5, 5)
-    assert optimum_with_duals(small, DistanceCost(), np.ones((5, 5))) is None
+    assert optimum_with_duals(DistanceCost(), np.ones((30, 31))) is None
+    assert optimum_with_duals(DistanceCost(), np.where(np.eye(30) > 0, np.inf, 1.0)) is None
+    assert optimum_with_duals(DistanceCost(), np.ones((5, 5))) is None
     for policy in ("expected", "mean"):
         d = solve(p, policy)
         assert d.task_of_vehicle.tolist() == hungarian(
