@@ -54,9 +54,11 @@ Estimators, side by side: the paper's Γs of the planned pair (clipped to [0, 1]
 plan leaves without a task, 1 − its row sum), with the framework's sigma points (Julier κ = 1: the
 figure decisions showed before issue 13) and with the paper's (κ = 3 − L); for the plan, the
 sigma-point weight of the points whose assignment is the plan; for the cost, the normal tail of the
-sigma-point E[c] and std, P = Q(margin · E[c] / std). Then :func:`plan_confidence` at 64, 128 and
-256 draws (seed 0, as the daemon runs it), 1,024 draws (the trend), and 256 draws with a fresh
-seed per decision (does sharing one seed across decisions bias anything?).
+sigma-point E[c] and std, P = Q(margin · E[c] / std). Then :func:`plan_confidence` (seed 0, as the
+daemon runs it) from independent draws ("MC": 128, and 256, the default before the hypercube)
+and from a Latin hypercube ("LHS", the default sampling: 64, 128 (the default), 256, and 1,024 for
+the trend), and LHS 128 with a fresh seed per decision (does sharing one seed across decisions
+bias anything?).
 
     python benchmarks/calibration.py                 # 40 scenarios per family (a few minutes)
     python benchmarks/calibration.py --quick         # 2 per family, truth 500 draws: smoke test
@@ -95,7 +97,7 @@ BINS = 10
 MIN_BASE = 1e-3
 EVENTS = ("pair", "cost over", "plan")
 #: The estimator the daemon runs (ConfidenceParams' default), marked in the tables.
-CHOSEN = "MC 256"
+CHOSEN = "LHS 128"
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -377,11 +379,13 @@ def _normal_tail(case: Case) -> Events:
     return Events(pair=None, over=over, plan=None)
 
 
-def _monte_carlo(samples: int, fresh_seed: bool = False) -> Callable[[Case], Events]:
+def _monte_carlo(samples: int, sampling: str, fresh_seed: bool = False
+                 ) -> Callable[[Case], Events]:
     def run(case: Case) -> Events:
         seed = 1_000_003 + case.index if fresh_seed else 0
         conf = plan_confidence(case.scenario.problem, case.scenario.cost, case.plan, case.expected,
-                               ConfidenceParams(samples=samples, seed=seed, cost_margin=MARGIN))
+                               ConfidenceParams(samples=samples, seed=seed, cost_margin=MARGIN,
+                                                sampling=sampling))
         assert conf is not None
         return Events(pair=conf.pair_probability(case.plan),
                       over=conf.cost_over_probability(case.plan), plan=conf.p_plan_optimal)
@@ -389,15 +393,18 @@ def _monte_carlo(samples: int, fresh_seed: bool = False) -> Callable[[Case], Eve
 
 
 def estimators() -> list[Estimator]:
+    iid, lhs = "independent", "latin-hypercube"
     return [
         Estimator("Γs κ=1 (old)", _sigma_share(FRAMEWORK_SIGMA)),
         Estimator("Γs κ=3−L", _sigma_share(PAPER_SIGMA)),
         Estimator("normal tail", _normal_tail),
-        Estimator("MC 64", _monte_carlo(64)),
-        Estimator("MC 128", _monte_carlo(128)),
-        Estimator(CHOSEN, _monte_carlo(256)),
-        Estimator("MC 1024", _monte_carlo(1024)),
-        Estimator("MC 256 fresh seed", _monte_carlo(256, fresh_seed=True)),
+        Estimator("MC 128", _monte_carlo(128, iid)),
+        Estimator("MC 256", _monte_carlo(256, iid)),
+        Estimator("LHS 64", _monte_carlo(64, lhs)),
+        Estimator(CHOSEN, _monte_carlo(128, lhs)),
+        Estimator("LHS 256", _monte_carlo(256, lhs)),
+        Estimator("LHS 1024", _monte_carlo(1024, lhs)),
+        Estimator("LHS 128 fresh seed", _monte_carlo(128, lhs, fresh_seed=True)),
     ]
 
 

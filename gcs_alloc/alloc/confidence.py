@@ -11,16 +11,21 @@ The events, for a plan σ (vehicle i → task σ(i), or none):
 
 All three are estimated from the same ``samples`` seeded draws of every true position (vehicles
 and uncertain tasks, from the problem's own distributions, correlated vehicles included), with the
-clairvoyant optimum of each draw solved exactly. A Monte Carlo frequency is an unbiased estimate of
-its probability, so it is calibrated up to its sampling noise (standard error at most
-0.5/√samples: 0.031 at the default 256); ``benchmarks/calibration.py`` measures it against an
-independent 1,000-draw ground truth. Three to a few dozen sigma points (the paper's Γs) cannot
-estimate the probability of a combinatorial event, and measured ECE 0.25 (issue 13).
+clairvoyant optimum of each draw solved exactly. The draws are a Latin hypercube in the standard
+normals (:data:`gcs_alloc.alloc.expected.SAMPLINGS`): every coordinate of every vehicle takes one
+draw from each of ``samples`` equally likely strata. The frequency over them is an unbiased
+estimate of the probability, so it is calibrated up to its sampling noise, which is at most that
+of ``samples − 1`` independent draws (standard error ≤ 0.5/√(samples − 1): 0.044 at the default
+128) and, measured, as small at 128 as independent draws' at 256 (rms error 0.025 for a pair's
+probability, 0.014 for a cost-over one: ``benchmarks/calibration.py``, against an independent
+1,000-draw ground truth). Three to a few dozen sigma points (the paper's Γs) cannot estimate the
+probability of a combinatorial event, and measured ECE 0.25 (issue 13).
 
 The draws come from ``numpy.random.default_rng(seed)`` alone, so every decision of a run uses the
 same standard-normal draws transformed by its own covariances: the same problem and seed give the
 same figures bit for bit (replay re-derives them), and a figure moves between decisions because the
-fleet moved, not because of fresh noise.
+fleet moved, not because of fresh noise. (Logs written before the hypercube, which record no
+``sampling``, were decided from 256 independent draws, and replay re-derives them so.)
 
 Each draw's optimum is one assignment problem. For the straight-line costs of
 :mod:`gcs_alloc.alloc.costs` (distance, travel time) a numba kernel solves them all from the
@@ -47,7 +52,7 @@ from numpy.typing import NDArray
 
 from gcs_alloc.alloc.allocators import IntArray, hungarian
 from gcs_alloc.alloc.costs import CostModel, DistanceCost, TravelTimeCost
-from gcs_alloc.alloc.expected import sample_positions
+from gcs_alloc.alloc.expected import SAMPLINGS, sample_positions
 from gcs_alloc.alloc.problem import FloatArray, Problem
 from gcs_alloc.errors import InputError
 
@@ -71,23 +76,34 @@ _BATCH_ENTRIES = 2_000_000
 class ConfidenceParams:
     """How the confidence figures are estimated.
 
-    ``samples`` draws of the true positions from ``seed``; a vehicle's cost is "over" when it
-    exceeds ``(1 + cost_margin)`` times its expected cost. ``samples = 0`` turns the estimate off
-    (every figure is then None).
+    ``samples`` draws of the true positions from ``seed``, made as ``sampling`` says (one of
+    :data:`~gcs_alloc.alloc.expected.SAMPLINGS`); a vehicle's cost is "over" when it exceeds
+    ``(1 + cost_margin)`` times its expected cost. ``samples = 0`` turns the estimate off (every
+    figure is then None).
     """
 
-    samples: int = 256
+    samples: int = 128
     seed: int = 0
     cost_margin: float = 0.2
+    sampling: str = "latin-hypercube"
 
     def __post_init__(self) -> None:
         if isinstance(self.samples, bool) or self.samples < 0:
             raise InputError("confidence.samples: must be an integer >= 0")
         if not (np.isfinite(self.cost_margin) and self.cost_margin >= 0.0):
             raise InputError("confidence.cost_margin: must be a number >= 0")
+        if self.sampling not in SAMPLINGS:
+            raise InputError(f"confidence.sampling: expected one of {', '.join(SAMPLINGS)}, "
+                             f"got {self.sampling!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"samples": self.samples, "seed": self.seed, "cost_margin": self.cost_margin}
+        """As logged: ``sampling`` only when it is not "independent", the draws of every log
+        written before it (so that those replay to the same parameters)."""
+        out: dict[str, Any] = {"samples": self.samples, "seed": self.seed,
+                               "cost_margin": self.cost_margin}
+        if self.sampling != "independent":
+            out["sampling"] = self.sampling
+        return out
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -115,6 +131,8 @@ class PlanConfidence:
     seed: int
     cost_margin: float
     method: str
+    #: How the draws were made (:data:`~gcs_alloc.alloc.expected.SAMPLINGS`).
+    sampling: str
     draw_optima: NDArray[np.intp] | None = field(default=None, repr=False)
 
     def pair_probability(self, plan: IntArray) -> FloatArray:
@@ -391,7 +409,8 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
         method == "auto" and scale is not None
         and (max(m, n) > KERNEL_MIN_SIZE or f"{__package__}.confidence_kernel" in sys.modules))
     threshold = (1.0 + cfg.cost_margin) * expected
-    veh, task = sample_positions(problem, np.random.default_rng(cfg.seed), cfg.samples)
+    veh, task = sample_positions(problem, np.random.default_rng(cfg.seed), cfg.samples,
+                                 sampling=cfg.sampling)
     if use_kernel:
         assert scale is not None
         optima, over, _how = _optima_kernel(problem, scale, expected, veh, task, threshold,
@@ -411,5 +430,6 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
         seed=cfg.seed,
         cost_margin=cfg.cost_margin,
         method="kernel" if use_kernel else "hungarian",
+        sampling=cfg.sampling,
         draw_optima=optima,
     )

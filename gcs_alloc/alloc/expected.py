@@ -17,6 +17,7 @@ from gcs_alloc.alloc.costs import CostModel
 from gcs_alloc.alloc.framework import cost_at
 from gcs_alloc.alloc.problem import FloatArray, Problem
 from gcs_alloc.alloc.sigma import SigmaParams, sigma_spread, sigma_weights
+from gcs_alloc.errors import InputError
 
 #: Sigma points for the pairwise estimate: Julier's κ = 3 − p puts them √3 σ out on each axis,
 #: matching the fourth moment of a Gaussian along each axis.
@@ -99,11 +100,106 @@ def expected_cost_sigma(problem: Problem, cost_model: CostModel,
     return CostMoments(mean=mean, std=std)
 
 
-def sample_positions(problem: Problem, rng: np.random.Generator,
-                     count: int) -> tuple[FloatArray, FloatArray]:
-    """``count`` draws of all true positions: vehicles (count, m, d) and tasks (count, n, d)."""
+#: How draws of the true positions are made: "independent" standard normals, or a Latin
+#: hypercube in them, "latin-hypercube" (McKay, Beckman and Conover 1979): each coordinate of each
+#: vehicle and uncertain task takes exactly one draw from each of ``count`` equally likely strata,
+#: the strata in random order. Both are unbiased; the hypercube's variance is at most that of
+#: ``count − 1`` independent draws (Owen 1997) and far smaller for events that turn on a few
+#: coordinates, as the decision's probabilities do (benchmarks/calibration.py: 128 hypercube
+#: draws are as close to the truth as 256 independent ones).
+SAMPLINGS = ("latin-hypercube", "independent")
+
+# AS 241 (Wichura 1988), the inverse of the standard normal CDF to about 1e-16 relative: numerator
+# and denominator coefficients, highest power first, for |p − 0.5| ≤ 0.425 and for the two tails
+# (r = √−log(min(p, 1 − p)) ≤ 5, and beyond). The same algorithm as the standard library's
+# NormalDist.inv_cdf, vectorised; SciPy's ndtri would cost its 0.4 s import on the path of a
+# scripted `gcs-alloc solve` (issue 13: 0.5 s for four vehicles).
+_AS241 = (
+    ((2.5090809287301226727e+3, 3.3430575583588128105e+4, 6.7265770927008700853e+4,
+      4.5921953931549871457e+4, 1.3731693765509461125e+4, 1.9715909503065514427e+3,
+      1.3314166789178437745e+2, 3.3871328727963666080e+0),
+     (5.2264952788528545610e+3, 2.8729085735721942674e+4, 3.9307895800092710610e+4,
+      2.1213794301586595867e+4, 5.3941960214247511077e+3, 6.8718700749205790830e+2,
+      4.2313330701600911252e+1, 1.0)),
+    ((7.7454501427834140764e-4, 2.2723844989269184583e-2, 2.4178072517745061177e-1,
+      1.2704582524523683826e+0, 3.6478483247632046050e+0, 5.7694972214606914055e+0,
+      4.6303378461565452959e+0, 1.4234371107496835773e+0),
+     (1.0507500716444168432e-9, 5.4759380849953449460e-4, 1.5198666563616457197e-2,
+      1.4810397642748007459e-1, 6.8976733498510000455e-1, 1.6763848301838038494e+0,
+      2.0531916266377588219e+0, 1.0)),
+    ((2.0103343992922881327e-7, 2.7115555687434875782e-5, 1.2426609473880784386e-3,
+      2.6532189526576123093e-2, 2.9656057182850489123e-1, 1.7848265399172913358e+0,
+      5.4637849111641143699e+0, 6.6579046435011037772e+0),
+     (2.0442631033899397856e-15, 1.4215117583164458887e-7, 1.8463183175100546818e-5,
+      7.8686913114561325910e-4, 1.4875361290850614853e-2, 1.3692988092273580531e-1,
+      5.9983220655588793769e-1, 1.0)),
+)
+
+
+def _horner(coef: tuple[float, ...], r: FloatArray) -> FloatArray:
+    y = np.full_like(r, coef[0])
+    for c in coef[1:]:
+        y *= r
+        y += c
+    return y
+
+
+def normal_quantile(p: FloatArray) -> FloatArray:
+    """Φ⁻¹(p) elementwise for p in (0, 1) (AS 241; the same bits as ``NormalDist().inv_cdf``)."""
+    p = np.asarray(p, dtype=np.float64)
+    q = p - 0.5
+    out = np.empty_like(p)
+    mid = np.abs(q) <= 0.425
+    (num, den), near, far = _AS241
+    qm = q[mid]
+    r = 0.180625 - qm * qm
+    out[mid] = qm * _horner(num, r) / _horner(den, r)
+    tail = ~mid
+    pt = p[tail]
+    r = np.sqrt(-np.log(np.minimum(pt, 1.0 - pt)))
+    x = np.empty_like(r)
+    inner = r <= 5.0
+    for sel, (num, den), shift in ((inner, near, 1.6), (~inner, far, 5.0)):
+        rs = r[sel] - shift
+        x[sel] = _horner(num, rs) / _horner(den, rs)
+    out[tail] = np.where(q[tail] < 0.0, -x, x)
+    return out
+
+
+def _standard_normals(rng: np.random.Generator, count: int, k: int, d: int,
+                      sampling: str) -> FloatArray:
+    """(count, k, d) standard normals from ``rng``, drawn as ``sampling`` says."""
+    if sampling == "independent":
+        return rng.standard_normal((count, k, d))
+    dims = k * d
+    strata = rng.permuted(np.broadcast_to(np.arange(count, dtype=np.float64), (dims, count)),
+                          axis=1)
+    u = (strata.T + rng.random((count, dims))) / count
+    # u is in [0, 1): its bottom end (probability 2^-53 a coordinate) would be −∞.
+    z: FloatArray = normal_quantile(np.maximum(u, 2.0**-53)).reshape(count, k, d)
+    return z
+
+
+def sample_positions(problem: Problem, rng: np.random.Generator, count: int, *,
+                     sampling: str = "independent") -> tuple[FloatArray, FloatArray]:
+    """``count`` draws of all true positions: vehicles (count, m, d) and tasks (count, n, d).
+
+    ``sampling``: one of :data:`SAMPLINGS`. The vehicles' and uncertain tasks' normals are one
+    hypercube; independent draws take the vehicles' first, then the tasks' (as they always have,
+    so that a seed gives the draws it gave before).
+    """
+    if sampling not in SAMPLINGS:
+        raise InputError(f"sampling: expected one of {', '.join(SAMPLINGS)}, got {sampling!r}")
     m, n, d = problem.m, problem.n, problem.dim
-    zv = rng.standard_normal((count, m, d))
+    unc = np.flatnonzero(problem.task_uncertain)
+    zt: FloatArray | None = None
+    if sampling == "latin-hypercube":
+        z = _standard_normals(rng, count, m + unc.size, d, sampling)
+        zv, zt = z[:, :m], (z[:, m:] if unc.size else None)
+    else:
+        zv = _standard_normals(rng, count, m, d, sampling)
+        if unc.size:
+            zt = _standard_normals(rng, count, unc.size, d, sampling)
     if problem.joint_sqrt_m is not None:
         veh = problem.vehicle_mean_m[None] + (zv.reshape(count, m * d) @ problem.joint_sqrt_m.T).reshape(count, m, d)
     else:
@@ -112,9 +208,7 @@ def sample_positions(problem: Problem, rng: np.random.Generator,
         veh = problem.vehicle_mean_m[None] + np.matmul(
             zv.transpose(1, 0, 2), problem.vehicle_sqrt_m.transpose(0, 2, 1)).transpose(1, 0, 2)
     task = np.broadcast_to(problem.task_mean_m, (count, n, d)).copy()
-    unc = np.flatnonzero(problem.task_uncertain)
-    if unc.size:
-        zt = rng.standard_normal((count, unc.size, d))
+    if zt is not None:
         task[:, unc] += np.matmul(zt.transpose(1, 0, 2),
                                   problem.task_sqrt_m[unc].transpose(0, 2, 1)).transpose(1, 0, 2)
     return veh, task

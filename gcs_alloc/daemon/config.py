@@ -48,6 +48,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.alloc.allocators import ALLOCATORS
 from gcs_alloc.alloc.confidence import ConfidenceParams
+from gcs_alloc.alloc.expected import SAMPLINGS
 from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
 from gcs_alloc.alloc.sigma import SigmaParams
 from gcs_alloc.daemon.settings import DaemonSettings, GeoTask, LiveSettings
@@ -548,15 +549,21 @@ SCHEMA: Final[tuple[Table, ...]] = (
           "positions been known would give a vehicle its planned task; P(cost over), that its "
           "true cost exceeds its threshold; P(plan optimal), every pair at once. Each is the "
           "frequency over seeded draws of the true positions (standard error at most "
-          "0.5/sqrt(samples)).",
+          "0.5/sqrt(samples - 1)).",
           keys=_keys(ConfidenceParams, "settings.engine.policy_config.confidence", opts={
               "samples": {"low": 0.0,
                           "doc": "Draws of the true positions, each solved exactly for its best "
-                                 "assignment (256: standard error <= 0.031); 0 turns the "
-                                 "probabilities off (the operator then sees \"-\")."},
+                                 "assignment (128: standard error <= 0.044, measured rms error "
+                                 "0.025 for P(optimal pair)); 0 turns the probabilities off (the "
+                                 "operator then sees \"-\")."},
               "seed": {"low": 0.0,
                        "doc": "Seed of the draws: the same problem and seed give the same "
                               "probabilities bit for bit (replay re-derives them)."},
+              "sampling": {"choices": SAMPLINGS,
+                           "doc": 'How the draws are made: "latin-hypercube" (each coordinate of '
+                                  "each vehicle takes one draw from each of samples equally "
+                                  "likely strata: as accurate at 128 draws as 256 independent "
+                                  'ones) or "independent" normals (what logs before it used).'},
               "cost_margin": {"low": 0.0,
                               "doc": "A vehicle's cost is \"over\" when its true cost exceeds "
                                      "(1 + cost_margin) times its expected cost (0.2: 20% "

@@ -106,6 +106,11 @@ class ConfidenceParamsRecord(JsonRecord):
     seed: Annotated[int, Meta("Seed of numpy.random.default_rng the draws come from")]
     cost_margin: Annotated[
         float, Meta("A cost is 'over' above (1 + cost_margin) times its expected cost")]
+    # Written only for the hypercube: absent, the draws were independent (every log before it).
+    sampling: Annotated[
+        Literal["latin-hypercube"] | None, OMIT_NONE,
+        Meta("How the draws were made: latin-hypercube, a Latin hypercube in the standard "
+             "normals; absent, independent normals")] = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -82,6 +82,76 @@ def test_a_vehicle_between_two_tasks_takes_the_nearer_with_the_normal_probabilit
     assert d.confidence.pair_optimal[0].sum() == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("method", ["hungarian", "kernel"])
+def test_an_event_that_turns_on_one_coordinate_is_within_one_draw_of_its_probability(method):
+    # The same vehicle between two tasks, at the default 128 hypercube draws: its x takes one draw
+    # from each of 128 equally likely strata, so the draws with x > 0 number 128 Φ(1/2) = 88.4
+    # rounded down or up, for every seed: |p − Φ(1/2)| < 1/128. Independent draws' standard
+    # error is 0.041; some of these 12 seeds would be 0.02 off.
+    p = Problem.build([Vehicle(id="a", position_m=[1.0, 0.0], covariance_m2=np.diag([4.0, 1.0]))],
+                      [Task(id="left", position_m=[-5.0, 0.0]), Task(id="right", position_m=[5.0, 0.0])])
+    expected = np.array([[5.0, 5.0]])  # a stand-in: only the thresholds depend on it
+    errors = {}
+    for sampling in ("latin-hypercube", "independent"):
+        errors[sampling] = [
+            abs(plan_confidence(p, DistanceCost(), np.array([1]), expected,
+                                ConfidenceParams(seed=seed, sampling=sampling),
+                                method=method).p_plan_optimal - _phi(0.5))
+            for seed in range(12)]
+    assert max(errors["latin-hypercube"]) < 1 / 128
+    assert max(errors["independent"]) > 2 / 128
+
+
+def test_a_latin_hypercube_puts_one_draw_of_every_coordinate_in_every_stratum():
+    from statistics import NormalDist
+
+    vs = [Vehicle(id=f"v{i}", position_m=[10.0 * i, 0.0, 5.0], covariance_m2=np.eye(3) * 4.0)
+          for i in range(3)]
+    ts = [Task(id="t0", position_m=[0.0, 0.0, 0.0], covariance_m2=np.eye(3) * 9.0),
+          Task(id="t1", position_m=[5.0, 5.0, 0.0])]
+    p = Problem.build(vs, ts)
+    veh, task = sample_positions(p, np.random.default_rng(4), 50, sampling="latin-hypercube")
+    cdf = np.vectorize(NormalDist().cdf)
+    z = np.concatenate([(veh - p.vehicle_mean_m) / 2.0, (task[:, :1] - p.task_mean_m[:1]) / 3.0],
+                       axis=1)  # (50, 4, 3)
+    strata = np.floor(cdf(z) * 50).astype(int).reshape(50, -1)
+    assert (np.sort(strata, axis=0) == np.arange(50)[:, None]).all()
+    assert (task[:, 1] == p.task_mean_m[1]).all()  # a certain task never moves
+    # and not in the same order twice: the strata are shuffled per coordinate
+    assert len({tuple(col) for col in strata.T}) == strata.shape[1]
+    again, _ = sample_positions(p, np.random.default_rng(4), 50, sampling="latin-hypercube")
+    assert again.tobytes() == veh.tobytes()
+
+
+def test_the_normal_quantile_is_the_standard_librarys_to_the_bit():
+    from statistics import NormalDist
+
+    from gcs_alloc.alloc.expected import normal_quantile
+
+    rng = np.random.default_rng(8)
+    p = np.concatenate([rng.random(2000), 10.0 ** -rng.uniform(0, 300, 300),
+                        1.0 - 10.0 ** -rng.uniform(1, 16, 300), [2.0**-53, 0.075, 0.5, 0.925]])
+    ref = np.array([NormalDist().inv_cdf(x) for x in p])
+    assert normal_quantile(p).tobytes() == ref.tobytes()
+
+
+def test_an_unknown_sampling_is_refused_by_name():
+    with pytest.raises(InputError, match="confidence.sampling: expected one of latin-hypercube, "
+                                         "independent, got 'sobol'"):
+        ConfidenceParams(sampling="sobol")
+    p = _random_problem(np.random.default_rng(1), 3, 3)
+    with pytest.raises(InputError, match="sampling: expected one of"):
+        sample_positions(p, np.random.default_rng(0), 4, sampling="halton")
+
+
+def test_independent_draws_are_logged_as_before_the_hypercube():
+    # A log without "sampling" was decided from independent draws; a decision from them writes
+    # the parameters such a log holds, and the hypercube is named.
+    assert ConfidenceParams(samples=256, sampling="independent").to_dict() == {
+        "samples": 256, "seed": 0, "cost_margin": 0.2}
+    assert ConfidenceParams().to_dict()["sampling"] == "latin-hypercube"
+
+
 def test_two_vehicles_for_one_task_the_unplanned_one_has_the_probability_of_no_task():
     # a at x = -3, b at x = +4 (σ = 2 each, along x); task at 0. The optimum gives the task to
     # whoever is nearer; a is planned. b gets no task unless it is nearer.
@@ -126,7 +196,8 @@ def test_the_same_seed_gives_the_same_bits_and_another_seed_other_draws():
     assert one.confidence.pair_optimal.tobytes() == two.confidence.pair_optimal.tobytes()
     assert one.confidence.cost_over.tobytes() == two.confidence.cost_over.tobytes()
     assert not np.array_equal(one.confidence.pair_optimal, other.confidence.pair_optimal)
-    assert one.params["confidence"] == {"samples": 256, "seed": 11, "cost_margin": 0.2}
+    assert one.params["confidence"] == {"samples": 128, "seed": 11, "cost_margin": 0.2,
+                                        "sampling": "latin-hypercube"}
 
 
 def test_forbidden_pairs_are_never_optimal_and_a_vehicle_with_none_left_is_sure_of_no_task():
