@@ -274,10 +274,17 @@ class TransferFailed:
     def retry_later(self) -> bool:
         """Whether trying the same transfer again later is reasonable.
 
-        True for timeouts and for NO_SPACE (ArduPilot refuses uploads with it while booting:
-        "Only 0 items are supported"); the daemon decides, e.g. from HEARTBEAT.system_status.
+        True for timeouts; for NO_SPACE (ArduPilot refuses uploads with it while booting:
+        "Only 0 items are supported"); and for MAV_MISSION_ERROR, the generic code, which both
+        autopilots also send in answer to a stray item (ArduPilot to any item while it is not
+        receiving, PX4 to one while idle). A copy of an item of an earlier attempt or transfer,
+        duplicated or delayed by the link, gets that answer, and it can arrive in the middle of
+        the next upload: no refusal of this mission (tests/integration/test_chaos.py held a
+        vehicle that took its mission for one). The daemon decides, e.g. from
+        HEARTBEAT.system_status, and bounds the attempts.
         """
-        return self.reason is FailureReason.TIMEOUT or self.result == MavMissionResult.NO_SPACE
+        return self.reason is FailureReason.TIMEOUT or self.result in (
+            MavMissionResult.NO_SPACE, MavMissionResult.ERROR)
 
     def to_exception(self) -> ProtocolError:
         """The error to raise for this failure: local or remote, as ``fault`` says."""

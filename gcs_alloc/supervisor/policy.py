@@ -73,7 +73,7 @@ class UploadPolicy:
     """Read the mission back after each upload and compare it, by meaning, with what was sent."""
     attempts: int = 6
     """Attempts per assignment for failures worth retrying (timeouts, NO_SPACE while booting,
-    OPERATION_CANCELLED, a read-back that differs)."""
+    OPERATION_CANCELLED, MAV_MISSION_ERROR, a read-back that differs)."""
     retry_s: float = 2.0
     """Pause between attempts, and before an upload interrupted by silence is tried again."""
     refusal_hold_s: float = 60.0

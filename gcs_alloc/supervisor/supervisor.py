@@ -301,8 +301,9 @@ def change_text(sysid: int, old: str | None, new: str | None, row: PlanRow | Non
 
 def retryable(final: Any, verified_differs: bool) -> bool:
     """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
-    OPERATION_CANCELLED (the vehicle's own item timeout: a lossy link), a read-back that
-    differs. An error ACK that refuses the mission is final."""
+    MAV_MISSION_ERROR (maybe the answer to a stray copy of an earlier item:
+    ``TransferFailed.retry_later``), OPERATION_CANCELLED (the vehicle's own item timeout: a lossy
+    link), a read-back that differs. An error ACK that refuses the mission is final."""
     if not isinstance(final, TransferFailed):
         return True  # accepted, but the read-back failed or differed
     if final.retry_later or final.reason is FailureReason.TIMEOUT:

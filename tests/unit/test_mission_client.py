@@ -635,7 +635,7 @@ def test_ardupilot_nack_for_out_of_sequence_item_is_not_fatal() -> None:
     [
         (MavMissionResult.DENIED, False),
         (MavMissionResult.NO_SPACE, True),
-        (MavMissionResult.ERROR, False),
+        (MavMissionResult.ERROR, True),  # may answer a stray copy: not a refusal
     ],
 )
 def test_error_ack_to_count_ends_the_upload_with_its_result(
@@ -1042,9 +1042,16 @@ def test_an_error_ack_once_every_item_went_out_may_answer_a_copy_the_link_made()
     assert "perhaps made by the link" in event.detail
 
 
-def test_an_error_ack_before_every_item_went_out_is_a_refusal() -> None:
+def test_an_error_ack_before_every_item_went_out_ends_the_upload_to_be_tried_again() -> None:
+    # The vehicle cannot hold this mission yet (no read-back), but MAV_MISSION_ERROR may answer a
+    # copy of an earlier attempt's item still in flight, so it is no final refusal; a specific
+    # code (INVALID_PARAM1, DENIED) is.
     client = _requested(3, 2)
     client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
     event = client.next_event()
     assert isinstance(event, TransferFailed) and event.reason is FailureReason.ERROR_ACK
-    assert not event.maybe_accepted
+    assert not event.maybe_accepted and event.retry_later
+    client = _requested(3, 2)
+    client.receive_message(_ack(MavMissionResult.INVALID_PARAM1), 0.12)
+    event = client.next_event()
+    assert isinstance(event, TransferFailed) and not event.retry_later

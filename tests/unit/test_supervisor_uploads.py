@@ -271,6 +271,22 @@ def test_a_refusal_holds_the_vehicle_out_gives_its_task_to_another_then_retries_
     assert sh.task_of(1) == "T1" and sh.phase(1) == "held"
 
 
+def test_a_generic_mission_error_is_tried_again_not_held_as_a_refusal():
+    # MAV_MISSION_ERROR may answer a stray copy of an earlier item (test_chaos): the vehicle
+    # keeps its task, is tried again retry_s later, and takes it; DENIED (above) holds it out.
+    vehicles = three()
+    vehicles[0].upload_answer = answers(failed_upload(upload_refused(mavlink2.MAV_MISSION_ERROR)))
+    sh = fleet(vehicles, uploads=UploadPolicy(refusal_hold_s=60.0, retry_s=2.0))
+    sh.answer(act.Upload)
+    up = sh.sup.status()["uploads"]["1"]
+    assert up["phase"] == "retry_wait" and up["result"] == "ERROR" and not up["final"]
+    assert not sh.sup.holds and sh.sup.engine.plan.get(1) == "T1"
+    sh.run(2.0, 1.0)
+    up = sh.sup.status()["uploads"]["1"]
+    assert sh.phase(1) == "held" and (up["task"], up["verified"], up["attempts"]) == ("T1", True, 2)
+    assert sh.sup.stats.uploads_failed == 0
+
+
 def test_without_a_refusal_hold_a_refused_task_is_not_stuck():
     vehicles = three()
     refusal = failed_upload(upload_refused(mavlink2.MAV_MISSION_DENIED))
