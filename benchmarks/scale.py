@@ -4,7 +4,7 @@ For m vehicles and m tasks (2-D and 3-D, random positions at constant density, r
 3×3 covariances), times the 2L+1-point framework both ways, checks they agree, and reports peak
 memory (tracemalloc, which sees numpy's buffers), the `expected` policy's E[c] and assignment, and
 the whole calibrated decision (``policies.solve`` at its defaults: E[c], the plan and its
-confidence from 256 draws; no framework). The naive loop runs in full only where it takes under a
+confidence from 128 Latin-hypercube draws; no framework). The naive loop runs in full only where it takes under a
 minute; above that its time is extrapolated from a sample of sigma points and marked "est.".
 
 Then ``gcs-alloc solve`` as a script runs it, one process per run (``python -m

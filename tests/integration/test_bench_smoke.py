@@ -92,7 +92,7 @@ def test_calibration_prints_its_tables_and_writes_the_diagram(tmp_path: Path) ->
     for event in ("pair", "cost over", "plan"):
         rows = _markdown_table(out, f"{event} events, all families pooled:")
         labels = [r["estimator"] for r in rows]
-        assert "**MC 256**" in labels and "MC 64" in labels
+        assert "**LHS 128**" in labels and "MC 256" in labels and "LHS 64" in labels
         for r in rows:  # figures in range; nothing can beat the oracle floor
             ece, brier, floor = float(r["ECE"]), float(r["Brier"]), float(r["floor"])
             assert 0.0 <= ece <= 1.0
