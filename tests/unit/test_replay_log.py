@@ -103,6 +103,7 @@ def test_the_probabilities_are_rederived_bit_for_bit(uncertain_log: Path) -> Non
         inp = inputs[logged.decision_id]
         assert inp.problem is not None and logged.decision is not None
         assert inp.policy_config.confidence.seed == 0  # the log's, not a default by chance
+        assert inp.policy_config.confidence.sampling == "latin-hypercube"
         conf = logged.decision.confidence
         assert conf is not None and conf.draw_optima is None  # no draws in the log
         again = solve(inp.problem, inp.policy, cost=inp.cost, config=inp.policy_config)
@@ -139,6 +140,27 @@ def test_a_changed_confidence_seed_makes_the_probabilities_differ(uncertain_log:
     assert {"params.confidence", "p_pair_optimal", "p_cost_over"} <= fields
     # Nothing else moved: the assignment and the costs do not depend on these draws.
     assert not any(f.startswith(("assignment", "expected_cost", "gamma0")) for f in fields)
+
+
+def test_a_log_without_sampling_is_replayed_with_independent_draws(uncertain_log: Path,
+                                                                   tmp_path: Path) -> None:
+    # Logs from before the hypercube record no "sampling": their inputs are re-solved with
+    # independent draws, so stripping it from a hypercube log must change the figures (it would
+    # not if the reader fell back to the current default).
+    def strip(topic: str, data: Any) -> Any:
+        if topic == T.ALLOCATION_INPUT.name:
+            del data["policy_params"]["confidence"]["sampling"]
+        return data
+
+    path = tmp_path / "no-sampling.mcap"
+    rewrite(uncertain_log.read_bytes(), path, strip)
+    inputs = [R.read_allocation_input(m.data) for m in read_finished(path)
+              if m.topic == T.ALLOCATION_INPUT.name]
+    assert inputs and all(i.policy_config.confidence.sampling == "independent" for i in inputs)
+    report = replay_log(path)
+    solved = [d for d in report.decisions if "nothing to solve" not in d.notes]
+    fields = {d.field.split("[")[0] for r in solved for d in r.differences}
+    assert report.exit_code == 1 and {"params.confidence", "p_pair_optimal"} <= fields
 
 
 def test_a_changed_assignment_is_caught_and_named(log_bytes: bytes, tmp_path: Path) -> None:
