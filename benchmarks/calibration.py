@@ -6,7 +6,10 @@ clairvoyant optimum is the whole plan). This benchmark scores the estimators of 
 against a ground truth: for each seeded scenario, 1,000 independent draws of the true positions
 (its own sampler and seeds, not the estimator's), each draw's optimum solved exactly by scipy's
 ``linear_sum_assignment`` (``hungarian`` where pairs are forbidden); the truth q of an event is
-its frequency over the draws. The plan scored is the default policy's (``expected``).
+its frequency over the draws. The plan scored is the default policy's (``expected``); where the
+``mean`` policy's plan (Γ0) differs from it, that plan's events are scored too, from the same
+estimator runs and truth draws ("(other plan)": the daemon prints them for the incumbent its
+hysteresis keeps).
 
 Metrics, per estimator and event kind, per family and pooled over every event:
 
@@ -96,6 +99,10 @@ BINS = 10
 #: Below this base-rate Brier (every event near-certain) a ratio to it means nothing: shown as —.
 MIN_BASE = 1e-3
 EVENTS = ("pair", "cost over", "plan")
+#: The same events for another plan than the decision's: the daemon also prints them for the
+#: incumbent its hysteresis keeps (``plan_probability`` and friends, from the same draws).
+OTHER = " (other plan)"
+OTHER_EVENTS = tuple(e + OTHER for e in EVENTS)
 #: The estimator the daemon runs (ConfidenceParams' default), marked in the tables.
 CHOSEN = "LHS 128"
 
@@ -274,11 +281,13 @@ FAMILIES: dict[str, Callable[[np.random.Generator], Scenario]] = {
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Events:
-    """One scenario's reported events: (m,) pair, (m,) cost over (NaN: no task), the plan."""
+    """One scenario's reported events: (m,) pair, (m,) cost over (NaN: no task), the plan; and
+    the same for the case's other plan, where the estimator gives them."""
 
     pair: FloatArray | None
     over: FloatArray | None
     plan: float | None
+    other: Events | None = None
 
 
 def _sqrt(cov: FloatArray) -> FloatArray:
@@ -296,9 +305,10 @@ class Truth:
     plan: float
 
 
-def ground_truth(sc: Scenario, plan: IntArray, threshold: FloatArray, draws: int,
-                 rng: np.random.Generator) -> Truth:
-    """Event frequencies over ``draws`` independent draws, each draw's optimum solved exactly.
+def ground_truth(sc: Scenario, plans: list[IntArray], thresholds: list[FloatArray], draws: int,
+                 rng: np.random.Generator) -> list[Truth]:
+    """Event frequencies of each plan over ``draws`` independent draws, each draw's optimum
+    solved exactly (``thresholds[k]``: plan k's cost thresholds, inf where it has no task).
 
     Its own sampler (not :func:`gcs_alloc.alloc.expected.sample_positions`) and its own costs: a
     bug the estimator and the truth shared would cancel out.
@@ -308,9 +318,8 @@ def ground_truth(sc: Scenario, plan: IntArray, threshold: FloatArray, draws: int
     veh_sqrt = _sqrt(np.asarray(prob.vehicle_cov_m2))
     task_sqrt = _sqrt(np.asarray(prob.task_cov_m2))
     scale = np.ones(m) if sc.speed_m_s is None else 1.0 / sc.speed_m_s
-    rows = np.flatnonzero(plan >= 0)
     optima = np.empty((draws, m), dtype=np.intp)
-    over = np.zeros(m)
+    over = np.zeros((len(plans), m))
     has_forbidden = bool(prob.forbidden.any())
     batch = max(1, 500_000 // (m * n))
     for lo in range(0, draws, batch):
@@ -326,11 +335,17 @@ def ground_truth(sc: Scenario, plan: IntArray, threshold: FloatArray, draws: int
                 r, c = linear_sum_assignment(cost[s])
                 optima[lo + s] = -1
                 optima[lo + s, r] = c
-        over[rows] += (cost[:, rows, plan[rows]] > threshold[rows]).sum(axis=0)
-    over_q = np.full(m, np.nan)
-    over_q[rows] = over[rows] / draws
-    return Truth(pair=(optima == plan[None, :]).mean(axis=0), over=over_q,
-                  plan=float((optima == plan[None, :]).all(axis=1).mean()))
+        for p, (plan, threshold) in enumerate(zip(plans, thresholds, strict=True)):
+            rows = np.flatnonzero(plan >= 0)
+            over[p, rows] += (cost[:, rows, plan[rows]] > threshold[rows]).sum(axis=0)
+    out = []
+    for p, plan in enumerate(plans):
+        rows = np.flatnonzero(plan >= 0)
+        over_q = np.full(m, np.nan)
+        over_q[rows] = over[p, rows] / draws
+        out.append(Truth(pair=(optima == plan[None, :]).mean(axis=0), over=over_q,
+                         plan=float((optima == plan[None, :]).all(axis=1).mean())))
+    return out
 
 
 # --- the estimators ----------------------------------------------------------------------------
@@ -344,6 +359,9 @@ class Case:
     expected: FloatArray
     std: FloatArray
     index: int  # the scenario's number, for a fresh seed per decision
+    #: Another plan whose events are scored too: the `mean` policy's (Γ0), where it differs from
+    #: ``plan``; it stands for an incumbent the hysteresis keeps, optimal for stale positions.
+    other: IntArray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -387,8 +405,14 @@ def _monte_carlo(samples: int, sampling: str, fresh_seed: bool = False
                                ConfidenceParams(samples=samples, seed=seed, cost_margin=MARGIN,
                                                 sampling=sampling))
         assert conf is not None
+        other = None
+        if case.other is not None:
+            other = Events(pair=conf.pair_probability(case.other),
+                           over=conf.cost_over_probability(case.other),
+                           plan=conf.plan_probability(case.other))
         return Events(pair=conf.pair_probability(case.plan),
-                      over=conf.cost_over_probability(case.plan), plan=conf.p_plan_optimal)
+                      over=conf.cost_over_probability(case.plan), plan=conf.p_plan_optimal,
+                      other=other)
     return run
 
 
@@ -419,7 +443,8 @@ class Pool:
 
     def add(self, p: FloatArray | float, q: FloatArray | float) -> None:
         pa, qa = np.atleast_1d(np.asarray(p, dtype=float)), np.atleast_1d(np.asarray(q, dtype=float))
-        keep = np.isfinite(qa)
+        # NaN p: not estimated (a cost-over event off the kernel's candidate edges).
+        keep = np.isfinite(qa) & np.isfinite(pa)
         self.p.extend(pa[keep].tolist())
         self.q.extend(qa[keep].tolist())
 
@@ -521,8 +546,18 @@ def _warm_up(ests: list[Estimator]) -> None:
 def _case(sc: Scenario, index: int) -> Case:
     d = solve(sc.problem, "expected", sc.cost,
               PolicyConfig(confidence=ConfidenceParams(samples=0)))
-    return Case(scenario=sc, plan=d.task_of_vehicle, expected=d.expected_cost, std=d.cost_std,
-                index=index)
+    plan = d.task_of_vehicle
+    other = solve(sc.problem, "mean", sc.cost,
+                  PolicyConfig(confidence=ConfidenceParams(samples=0))).task_of_vehicle
+    return Case(scenario=sc, plan=plan, expected=d.expected_cost, std=d.cost_std, index=index,
+                other=None if np.array_equal(other, plan) else other)
+
+
+def _threshold(case: Case, plan: IntArray) -> FloatArray:
+    rows = np.flatnonzero(plan >= 0)
+    threshold = np.full(plan.shape[0], np.inf)
+    threshold[rows] = (1.0 + MARGIN) * case.expected[rows, plan[rows]]
+    return threshold
 
 
 def run(per_family: int, truth_draws: int, seed: int, ests: list[Estimator],
@@ -538,22 +573,26 @@ def run(per_family: int, truth_draws: int, seed: int, ests: list[Estimator],
             case = _case(sc, index)
             res.decide_ms.setdefault(fam, []).append(1e3 * (time.perf_counter() - t0))
             res.sizes.setdefault(fam, []).append((sc.problem.m, sc.problem.n))
-            rows = np.flatnonzero(case.plan >= 0)
-            threshold = np.full(sc.problem.m, np.inf)
-            threshold[rows] = (1.0 + MARGIN) * case.expected[rows, case.plan[rows]]
-            truth = ground_truth(sc, case.plan, threshold, truth_draws,
-                                 np.random.default_rng([seed, f, k, 7]))
+            plans = [case.plan] + ([] if case.other is None else [case.other])
+            truths = ground_truth(sc, plans, [_threshold(case, p) for p in plans], truth_draws,
+                                  np.random.default_rng([seed, f, k, 7]))
             for est in ests:
                 t0 = time.perf_counter()
                 got = est.run(case)
                 res.times_ms.setdefault((est.label, fam), []).append(
                     1e3 * (time.perf_counter() - t0))
-                if got.pair is not None:
-                    res.pool(est.label, "pair", fam).add(got.pair, truth.pair)
-                if got.over is not None:
-                    res.pool(est.label, "cost over", fam).add(got.over[rows], truth.over[rows])
-                if got.plan is not None:
-                    res.pool(est.label, "plan", fam).add(got.plan, truth.plan)
+                scored = [(got, truths[0], case.plan, "")]
+                if got.other is not None:
+                    scored.append((got.other, truths[1], plans[1], OTHER))
+                for ev, truth, plan, kind in scored:
+                    rows = np.flatnonzero(plan >= 0)
+                    if ev.pair is not None:
+                        res.pool(est.label, "pair" + kind, fam).add(ev.pair, truth.pair)
+                    if ev.over is not None:
+                        res.pool(est.label, "cost over" + kind, fam).add(ev.over[rows],
+                                                                        truth.over[rows])
+                    if ev.plan is not None:
+                        res.pool(est.label, "plan" + kind, fam).add(ev.plan, truth.plan)
             index += 1
         log(f"  {fam}: {per_family} scenarios in {time.perf_counter() - t_fam:.1f} s")
     return res
@@ -730,7 +769,7 @@ def main(argv: list[str] | None = None) -> int:
     res = run(per_family, truth_draws, args.seed, ests, print)
     total_s = time.perf_counter() - t0
     print(f"run: {total_s:.0f} s")
-    for event in EVENTS:
+    for event in EVENTS + OTHER_EVENTS:
         print()
         print("\n".join(overall_table(res, ests, event)))
     for event in EVENTS:

@@ -100,6 +100,9 @@ def test_calibration_prints_its_tables_and_writes_the_diagram(tmp_path: Path) ->
             assert int(r["events"]) > 0
     assert "Γs κ=1 (old)" in [r["estimator"] for r in
                               _markdown_table(out, "pair events, all families pooled:")]
+    # the incumbent's figures (another plan, from the same draws) are scored too
+    other = _markdown_table(out, "pair (other plan) events, all families pooled:")
+    assert "**LHS 128**" in [r["estimator"] for r in other]
     families = _markdown_table(out, "pair events by family (ECE · rms error · Brier/base):")
     assert {"uniform", "fleet 50-80", "3-D", "forbidden"} <= {r["family"] for r in families}
     assert png.stat().st_size > 10_000
