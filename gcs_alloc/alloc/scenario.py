@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs_alloc.alloc.confidence import ConfidenceParams
 from gcs_alloc.alloc.costs import CostModel, make_cost
 from gcs_alloc.alloc.policies import DEFAULT_POLICY, POLICIES, PolicyConfig
 from gcs_alloc.alloc.problem import Problem, Task, Vehicle
@@ -21,7 +22,8 @@ _SCENARIO_KEYS = {"id", "vehicles", "tasks", "policy", "cost", "forbidden", "par
                   "joint_covariance_m2"}
 _VEHICLE_KEYS = {"id", "position_m", "covariance_m2", "speed_m_s"}
 _TASK_KEYS = {"id", "position_m", "covariance_m2"}
-_PARAM_KEYS = {"sigma", "pair_sigma", "samples", "seed", "allocator"}
+_PARAM_KEYS = {"sigma", "pair_sigma", "samples", "seed", "allocator", "confidence"}
+_CONFIDENCE_KEYS = {"samples", "seed", "cost_margin", "sampling"}
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -100,7 +102,26 @@ def _config(raw: Any) -> PolicyConfig:
         if not isinstance(p["allocator"], str):
             raise InputError("params.allocator: expected a string")
         kwargs["allocator"] = p["allocator"]
+    if "confidence" in p:
+        kwargs["confidence"] = _confidence(_object(p["confidence"], "params.confidence",
+                                                   _CONFIDENCE_KEYS))
     return PolicyConfig(**kwargs)
+
+
+def _confidence(c: dict[str, Any]) -> ConfidenceParams:
+    """``params.confidence``: the calibrated probabilities' draws (ConfidenceParams' fields)."""
+    for key in ("samples", "seed"):
+        if key in c and (isinstance(c[key], bool) or not isinstance(c[key], int) or c[key] < 0):
+            raise InputError(f"params.confidence.{key}: expected an integer >= 0")
+    if "cost_margin" in c and (isinstance(c["cost_margin"], bool)
+                               or not isinstance(c["cost_margin"], int | float)):
+        raise InputError("params.confidence.cost_margin: expected a number >= 0")
+    if "sampling" in c and not isinstance(c["sampling"], str):
+        raise InputError("params.confidence.sampling: expected a string")
+    try:
+        return ConfidenceParams(**c)
+    except InputError as exc:
+        raise InputError(f"params.{exc}") from None
 
 
 def parse_scenario(raw: Any, policy_override: str | None = None) -> Scenario:

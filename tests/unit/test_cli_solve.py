@@ -160,6 +160,30 @@ def test_jsonl_keeps_input_order_and_policy_flag_overrides(tmp_path: Path):
     assert b["assignment"] == {"a": "y", "b": "x", "c": None}
 
 
+def test_the_confidence_draws_are_the_scenarios_own(tmp_path: Path):
+    # params.confidence sets the probabilities' draws as the daemon's [policy.confidence] does:
+    # another seed gives other figures, and the line says which draws made them.
+    from gcs_alloc.alloc.confidence import ConfidenceParams
+    from gcs_alloc.alloc.policies import PolicyConfig, solve
+    from gcs_alloc.alloc.scenario import parse_scenario
+
+    figures = {}
+    for seed in (0, 5):
+        conf = {"seed": seed, "samples": 64, "sampling": "independent"}
+        f = tmp_path / f"s{seed}.json"
+        f.write_text(json.dumps({**SCEN2, "params": {"confidence": conf}}))
+        rc, out, err = solve_text(str(f))
+        assert rc == 0 and err == ""
+        d = json.loads(out)
+        assert d["params"]["confidence"] == {"samples": 64, "seed": seed, "cost_margin": 0.2}
+        figures[seed] = [v["p_pair_optimal"] for v in d["vehicles"]]
+        sc = parse_scenario(SCEN2)
+        ref = solve(sc.problem, sc.policy, config=PolicyConfig(
+            confidence=ConfidenceParams(seed=seed, samples=64, sampling="independent")))
+        assert figures[seed] == [v.p_pair_optimal for v in ref.vehicles]
+    assert figures[0] != figures[5]
+
+
 def test_stdin_accepts_json_lines_and_a_single_object():
     rc, out, _ = solve_text("-", stdin=json.dumps(SCEN2) + "\n" + json.dumps(SCEN2) + "\n")
     assert rc == 0 and len(out.splitlines()) == 2
@@ -177,6 +201,10 @@ def test_stdin_accepts_json_lines_and_a_single_object():
     (lambda s: s["vehicles"][2].update(id="D1"), "line 2: duplicate vehicle id 'D1'"),
     (lambda s: s.update(colour="red"), "line 2: scenario: unknown key"),
     (lambda s: s.update(params={"samples": 0}), "line 2: params.samples"),
+    (lambda s: s.update(params={"confidence": {"sampling": "sobol"}}),
+     "line 2: params.confidence.sampling: expected one of latin-hypercube, independent"),
+    (lambda s: s.update(params={"confidence": {"samples": -4}}),
+     "line 2: params.confidence.samples: expected an integer >= 0"),
 ])
 def test_bad_scenario_is_exit_2_with_one_line_naming_line_and_field(tmp_path: Path, mutate, message):
     bad = json.loads(json.dumps(SCEN2))
