@@ -120,11 +120,15 @@ class VirtualLink:
     fate in every configuration run with the same seed.
     """
 
-    def __init__(self, *, latency_s: float, jitter_s: float) -> None:
+    def __init__(self, *, latency_s: float, jitter_s: float, duplicate: float = 0.0) -> None:
         self.latency_s = latency_s
         self.jitter_s = jitter_s
+        self.duplicate = duplicate
         self.loss = {UP: 0.0, DOWN: 0.0}
         self._rng = {UP: random.Random(0), DOWN: random.Random(1)}
+        # Copies from streams of their own, so that a row without them has the datagrams' fates
+        # of the rows before this option existed.
+        self._dup_rng = {UP: random.Random(2), DOWN: random.Random(3)}
         self._queue: list[tuple[float, int, str, bytes]] = []
         self._order = 0
         self.sent = {UP: 0, DOWN: 0}
@@ -135,6 +139,8 @@ class VirtualLink:
         self.loss = {UP: loss, DOWN: loss}
         self._rng = {UP: random.Random(seed * 8 + stream * 2),
                      DOWN: random.Random(seed * 8 + stream * 2 + 1)}
+        self._dup_rng = {UP: random.Random(10**9 + seed * 8 + stream * 2),
+                         DOWN: random.Random(10**9 + seed * 8 + stream * 2 + 1)}
 
     def send(self, direction: str, data: bytes, now_s: float) -> bool:
         """Put ``data`` on the wire; returns False if it is lost."""
@@ -148,6 +154,12 @@ class VirtualLink:
         self._order += 1
         arrival_s = now_s + self.latency_s + extra_s
         heapq.heappush(self._queue, (arrival_s, self._order, direction, data))
+        dup = self._dup_rng[direction]
+        copied, copy_extra_s = dup.random() < self.duplicate, dup.random() * self.jitter_s
+        if copied:  # a copy, with a delay of its own (so it may come first, or much later)
+            self._order += 1
+            heapq.heappush(self._queue, (now_s + self.latency_s + copy_extra_s, self._order,
+                                         direction, data))
         return True
 
     def next_time(self) -> float | None:
@@ -242,11 +254,12 @@ def _home() -> VehicleItem:
 
 
 def run_seed(*, seed: int, flavour: Flavour, loss: float, config: MissionProtocolConfig,
-             warmup: bool, items: int, latency_s: float, jitter_s: float) -> Outcome:
+             warmup: bool, items: int, latency_s: float, jitter_s: float,
+             duplicate: float = 0.0) -> Outcome:
     """One simulated vehicle: optional clean read, then one timed upload under loss."""
     server = MissionServer(system_id=VEHICLE_SYSTEM, flavour=flavour, home_item=_home)
     server.store([_vehicle_item(i) for i in mission(items, alt_m=35.0)])  # the older plan
-    link = VirtualLink(latency_s=latency_s, jitter_s=jitter_s)
+    link = VirtualLink(latency_s=latency_s, jitter_s=jitter_s, duplicate=duplicate)
     pair = Pair(server, link)
     trip = RoundTripEstimate()
 
@@ -348,6 +361,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--latency-ms", type=float, default=20.0, help="one-way latency")
     p.add_argument("--jitter-ms", type=float, default=0.0,
                    help="extra one-way delay, uniform in [0, this]")
+    p.add_argument("--duplicate", type=float, default=0.0,
+                   help="probability that a datagram is also delivered a second time, with a "
+                        "delay of its own (each direction)")
     p.add_argument("--loss", default="0.1,0.2",
                    help="comma-separated loss probabilities per datagram, each direction")
     p.add_argument("--flavours", default="px4,ardupilot",
@@ -365,6 +381,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error("--latency-ms must be a finite number >= 0")
     if not (args.jitter_ms >= 0 and math.isfinite(args.jitter_ms)):
         p.error("--jitter-ms must be a finite number >= 0")
+    if not 0.0 <= args.duplicate < 1.0:
+        p.error(f"--duplicate: {args.duplicate} is not a probability in [0, 1)")
     try:
         losses = [float(v) for v in args.loss.split(",")]
     except ValueError:
@@ -379,7 +397,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = " ".join(["python benchmarks/mission_loss.py", *(argv if argv is not None
                                                                else sys.argv[1:])])
     print(f"mission_loss: {args.seeds} seeds per row, {args.items} items, one-way latency "
-          f"{args.latency_ms:g} ms + U(0, {args.jitter_ms:g}) ms, loss each way "
+          f"{args.latency_ms:g} ms + U(0, {args.jitter_ms:g}) ms, duplicates "
+          f"{100 * args.duplicate:g}%, loss each way "
           f"{', '.join(f'{100 * v:g}%' for v in losses)}; client defaults (timeout 1.5 s, "
           f"5 retries; adaptive floor {WAITS['adaptive'].reply_floor_s:g} s), vehicle re-requests "
           f"after 0.25 s; virtual time; command: `{command.strip()}`")
@@ -395,7 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         run_seed(seed=s, flavour=FLAVOURS[flavour], loss=loss, config=WAITS[w],
                                  warmup=WARMUPS[warmup], items=args.items,
                                  latency_s=args.latency_ms / 1000.0,
-                                 jitter_s=args.jitter_ms / 1000.0)
+                                 jitter_s=args.jitter_ms / 1000.0,
+                                 duplicate=args.duplicate)
                         for s in range(args.seeds))
                     rows.append(Row(flavour=flavour, loss=loss, waits=w, warmup=warmup,
                                     outcomes=outcomes))
@@ -404,6 +424,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     if odd:
                         notes.append(f"{row}: {odd} uploads ACKed although the vehicle does not "
                                      "hold them (counted as failed)")
+                    acks = [o.detail for o in outcomes
+                            if o.kind == "failed" and o.detail.startswith("error_ack")]
+                    if acks:
+                        notes.append(f"{row}: {len(acks)} failed on an error ACK (first: "
+                                     f"{acks[0]})")
                     lost = sum(o.kind == "failed" and o.vehicle_holds for o in outcomes)
                     if lost:
                         notes.append(f"{row}: {lost} failed uploads (not maybe_accepted) although "

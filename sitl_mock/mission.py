@@ -15,7 +15,9 @@ MAV_MISSION_UNSUPPORTED) and the current item. A GCS drives it:
   upload with an error ACK. If our final ACK was lost, the GCS re-sends the last item: ``px4`` ACKs
   again; ``ardupilot`` answers MAV_MISSION_ERROR, as ArduPilot does for any item while not receiving.
   ``px4`` uploads are atomic (the old mission stays until the new one is complete); ``ardupilot``
-  writes items as they arrive, so a failed upload leaves a mix, as ArduPilot does.
+  writes items as they arrive, so a failed upload leaves a mix, as ArduPilot does. A MISSION_COUNT
+  from the same GCS in the middle of an upload: ``ardupilot`` starts over; ``px4``, once item 0
+  has arrived, answers MAV_MISSION_ERROR ("busy") and the upload goes on, as PX4 does.
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT; every MISSION_REQUEST(_INT) is answered with
   the item (MISSION_ITEM_INT for _INT, MISSION_ITEM for the legacy request). The GCS's final ACK is
   optional. ``ardupilot`` stores and reads back what ArduCopter's AP_Mission keeps of each item
@@ -374,6 +376,15 @@ class MissionServer:
             return
         if self._upload is not None and self._upload.peer != peer:
             self._ack(peer, MavMissionResult.DENIED)  # busy with another GCS
+            return
+        if (self.flavour is Flavour.PX4 and self._upload is not None
+                and self._upload.expected_seq > 0):
+            # PX4 (MavlinkMissionManager::handle_mission_count) in the middle of an upload from
+            # this GCS: "busy, already receiving seq N", MAV_MISSION_ERROR, and the upload goes
+            # on. (Before item 0 arrived it asks for item 0 again, as below.) ArduPilot restarts
+            # the upload (MissionItemProtocol::cancel_upload).
+            self._ack(peer, MavMissionResult.ERROR)
+            self._text(MavSeverity.CRITICAL, "WPM: REJ. CMD: Busy")
             return
         self._upload = None
         if self.reject_result is not None:

@@ -410,6 +410,9 @@ class MissionClient:
         self._sent_seqs: set[int] = set()
         self._last_sent_seq: int | None = None
         self._repeated_item = False  # some item went out more than once
+        # When a MAV_MISSION_ERROR came before every item went out (None: none did): perhaps the
+        # answer to a stray copy, so the upload waits for the vehicle to go on (see _on_upload_ack).
+        self._error_s: float | None = None
         self._reply_to = target_component
         self._download_count = 0
         self._downloaded: list[MissionItem] = []
@@ -464,6 +467,7 @@ class MissionClient:
         self._sent_seqs = set()
         self._last_sent_seq = None
         self._repeated_item = False
+        self._error_s = None
         self._send_count()
         self._await_reply(now_s)
 
@@ -544,6 +548,17 @@ class MissionClient:
         if self._deadline is None or now_s < self._deadline:
             return
         state = self._state
+        if (self._error_s is not None and self._progress_s <= self._error_s
+                and state in (_State.UPLOAD_AWAIT_FIRST_REQUEST, _State.UPLOAD_SENDING_ITEMS)):
+            self._fail(
+                now_s,
+                FailureReason.ERROR_ACK,
+                Fault.REMOTE,
+                MavMissionResult.ERROR,
+                f"vehicle answered MAV_MISSION_ERROR and went no further for "
+                f"{self.config.timeout_s:g} s",
+            )
+            return
         cap = self.config.item_timeout_s if state is _State.DOWNLOAD_AWAIT_ITEM else \
             self.config.timeout_s
         patience = (self.config.max_retries + 1) * cap
@@ -663,6 +678,19 @@ class MissionClient:
             return
         if result == MavMissionResult.INVALID_SEQUENCE:
             self._retries += 1  # ArduPilot: out-of-order item, it keeps requesting
+            return
+        if result == MavMissionResult.ERROR and not self._all_items_sent():
+            # The generic code, which both autopilots also send to a stray message and then go
+            # on with the upload they are in: PX4 to a MISSION_COUNT that arrives once it has
+            # requested past item 0 (a copy the link duplicated or delayed: "busy, already
+            # receiving"), ArduPilot to an item that arrived while it was not receiving (one of
+            # an earlier attempt's, its answer reaching us in this one). So it ends nothing by
+            # itself: the vehicle has timeout_s to request its next item, else the upload fails
+            # with it (handle_timer; TransferFailed.retry_later). A vehicle that does abort on it
+            # (ArduPilot when an item cannot be stored) costs that wait.
+            self._error_s = now_s
+            self._deadline = now_s + self.config.timeout_s
+            self._probe_s = None
             return
         if result == MavMissionResult.ERROR and self._all_items_sent():
             # Once every item went out, ArduPilot answers any item that arrives after its upload
@@ -929,6 +957,7 @@ class MissionClient:
     def _reset(self) -> None:
         self._state = _State.IDLE
         self._deadline = None
+        self._error_s = None
         self._upload = ()
         self._sent_seqs = set()
         self._last_sent_seq = None

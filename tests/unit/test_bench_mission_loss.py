@@ -88,3 +88,20 @@ def test_bad_option_is_refused_by_name() -> None:
     done = run("--loss", "1.5")
     assert done.returncode == 2
     assert "--loss" in done.stderr and "1.5" in done.stderr
+
+
+def test_duplicates_alone_lose_nothing_and_a_bad_probability_is_refused() -> None:
+    # Every datagram delivered twice half the time, none lost: no upload fails (the vehicle and
+    # the client take the copies for what they are; ArduPilot's ERROR to a late copy of the last
+    # item leaves "timed out, vehicle holds it", read back by the daemon), and the option is
+    # checked.
+    done = run("--seeds", "20", "--loss", "0", "--duplicate", "0.5", "--waits", "adaptive",
+               "--warmup", "no", "--jitter-ms", "50")
+    assert done.returncode == 0, done.stderr
+    rows = table(done.stdout)
+    assert [(r["flavour"], r["failed"]) for r in rows] == [("px4", "0"), ("ardupilot", "0")]
+    assert all(int(r["succeeded"]) + int(r["timed out, vehicle holds it"]) == 20 for r in rows)
+    assert rows[0]["succeeded"] == "20"  # PX4 re-ACKs a repeated last item
+    assert "duplicates 50%" in done.stdout
+    bad = run("--duplicate", "1.5")
+    assert bad.returncode == 2 and "--duplicate" in bad.stderr and "1.5" in bad.stderr

@@ -635,7 +635,6 @@ def test_ardupilot_nack_for_out_of_sequence_item_is_not_fatal() -> None:
     [
         (MavMissionResult.DENIED, False),
         (MavMissionResult.NO_SPACE, True),
-        (MavMissionResult.ERROR, True),  # may answer a stray copy: not a refusal
     ],
 )
 def test_error_ack_to_count_ends_the_upload_with_its_result(
@@ -1042,16 +1041,44 @@ def test_an_error_ack_once_every_item_went_out_may_answer_a_copy_the_link_made()
     assert "perhaps made by the link" in event.detail
 
 
-def test_an_error_ack_before_every_item_went_out_ends_the_upload_to_be_tried_again() -> None:
-    # The vehicle cannot hold this mission yet (no read-back), but MAV_MISSION_ERROR may answer a
-    # copy of an earlier attempt's item still in flight, so it is no final refusal; a specific
-    # code (INVALID_PARAM1, DENIED) is.
+def test_an_error_ack_before_every_item_went_out_is_a_stray_answer_if_the_vehicle_goes_on() -> None:
+    # PX4 answers a duplicated MISSION_COUNT with MAV_MISSION_ERROR ("busy, already receiving")
+    # and goes on requesting; ArduPilot's answer to an earlier attempt's item can arrive here.
+    # The upload goes on with the vehicle, to its ACCEPTED.
     client = _requested(3, 2)
     client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
+    assert client.next_event() is None and client.busy
+    client.receive_message(_request(2), 0.16)
+    assert [m.seq for m in client.messages_to_send()] == [2]
+    client.receive_message(_ack(MavMissionResult.ACCEPTED), 0.2)
+    event = client.next_event()
+    assert isinstance(event, UploadSucceeded) and event.item_count == 3
+
+
+def test_an_error_ack_the_vehicle_does_not_go_on_from_fails_the_upload_to_be_tried_again() -> None:
+    # An abort (ArduPilot when an item cannot be stored), or a busy vehicle: nothing follows the
+    # ERROR for timeout_s, and the upload ends with it. No read-back (items are missing), and it
+    # is no final refusal: the daemon tries again. A specific code (INVALID_PARAM1) ends it at once.
+    client = _requested(3, 2)
+    client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
+    timeout = client.config.timeout_s
+    assert client.next_deadline() == pytest.approx(0.12 + timeout)
+    client.handle_timer(0.12 + timeout)
     event = client.next_event()
     assert isinstance(event, TransferFailed) and event.reason is FailureReason.ERROR_ACK
+    assert event.result == MavMissionResult.ERROR and "went no further" in event.detail
     assert not event.maybe_accepted and event.retry_later
+    assert event.duration_s == pytest.approx(0.12 + timeout)
     client = _requested(3, 2)
     client.receive_message(_ack(MavMissionResult.INVALID_PARAM1), 0.12)
     event = client.next_event()
     assert isinstance(event, TransferFailed) and not event.retry_later
+
+
+def test_an_error_ack_to_count_with_nothing_after_it_fails_after_the_wait() -> None:
+    event, wire = upload(sample_items(3), ScriptedVehicle(refuse_count=MavMissionResult.ERROR))
+    assert isinstance(event, TransferFailed) and event.result == MavMissionResult.ERROR
+    assert event.retry_later and event.attempts == 1
+    assert [m.get_type() for m in wire.sent_up] == ["MISSION_COUNT"]
+
+

@@ -155,6 +155,31 @@ def test_out_of_sequence_item_is_ignored_and_the_expected_one_rerequested():
     assert [i.seq for i in m.items] == [0, 1, 2]
 
 
+def test_a_count_again_mid_upload_px4_says_busy_and_goes_on_ardupilot_starts_over():
+    # A copy of the GCS's MISSION_COUNT (the link duplicated or delayed it) after item 0:
+    # PX4 (handle_mission_count, "busy, already receiving seq 1") answers MAV_MISSION_ERROR and
+    # keeps the upload; ArduPilot (cancel_upload) starts it over from item 0.
+    px4 = make(Flavour.PX4)
+    px4.receive_message(count(3), 0.0)
+    px4.messages_to_send()
+    px4.receive_message(item_int(0), 0.01)
+    assert out_types(px4) == [("MISSION_REQUEST_INT", 1)]
+    px4.receive_message(count(3), 0.02)
+    assert out_types(px4) == [("MISSION_ACK", int(R.ERROR))]
+    assert px4.next_text().text == "WPM: REJ. CMD: Busy"
+    px4.receive_message(item_int(1), 0.03)
+    px4.receive_message(item_int(2), 0.04)
+    assert out_types(px4) == [("MISSION_REQUEST_INT", 2), ("MISSION_ACK", 0)]
+    assert [i.seq for i in px4.items] == [0, 1, 2]
+    ap = make(Flavour.ARDUPILOT)
+    ap.receive_message(count(3), 0.0)
+    ap.messages_to_send()
+    ap.receive_message(item_int(0), 0.01)
+    ap.messages_to_send()
+    ap.receive_message(count(3), 0.02)
+    assert out_types(ap) == [("MISSION_REQUEST", 0)]
+
+
 def test_lost_final_ack_is_sent_again_when_the_last_item_is_resent():
     m = make()
     upload(m, 2)
