@@ -131,8 +131,6 @@ class PlanConfidence:
     seed: int
     cost_margin: float
     method: str
-    #: How the draws were made (:data:`~gcs_alloc.alloc.expected.SAMPLINGS`).
-    sampling: str
     draw_optima: NDArray[np.intp] | None = field(default=None, repr=False)
 
     def pair_probability(self, plan: IntArray) -> FloatArray:
@@ -430,6 +428,5 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
         seed=cfg.seed,
         cost_margin=cfg.cost_margin,
         method="kernel" if use_kernel else "hungarian",
-        sampling=cfg.sampling,
         draw_optima=optima,
     )

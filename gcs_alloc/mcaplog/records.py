@@ -51,7 +51,6 @@ from gcs_alloc import __version__
 from gcs_alloc.alloc.confidence import ConfidenceParams, PlanConfidence
 from gcs_alloc.alloc.costs import CostModel, make_cost
 from gcs_alloc.alloc.decision import Decision
-from gcs_alloc.alloc.expected import SAMPLINGS
 from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
 from gcs_alloc.alloc.problem import FloatArray, Problem, Task, Vehicle, psd_sqrt
 from gcs_alloc.alloc.sigma import SigmaParams
@@ -703,12 +702,7 @@ def _plan_confidence(core: CoreDecisionRecord, shape: tuple[int, int]) -> PlanCo
         raise InputError(f"{where}: samples and seed must be integers")
     if isinstance(margin, bool) or not isinstance(margin, int | float):
         raise InputError(f"{where}: cost_margin must be a number")
-    sampling = raw.get("sampling", "independent")  # absent: a log from before the hypercube
-    if sampling not in SAMPLINGS:
-        raise InputError(f"{where}: sampling must be one of {', '.join(SAMPLINGS)}, "
-                         f"got {sampling!r}")
-    params = ConfidenceParams(samples=samples, seed=seed, cost_margin=float(margin),
-                              sampling=sampling)
+    params = ConfidenceParams(samples=samples, seed=seed, cost_margin=float(margin))
     return PlanConfidence(
         pair_optimal=_matrix(core.p_pair_optimal, shape, math.nan, "core.p_pair_optimal"),
         cost_over=_matrix(core.p_cost_over, shape, math.nan, "core.p_cost_over"),
@@ -717,7 +711,6 @@ def _plan_confidence(core: CoreDecisionRecord, shape: tuple[int, int]) -> PlanCo
         seed=params.seed,
         cost_margin=params.cost_margin,
         method=core.confidence_method or "unknown",
-        sampling=params.sampling,
     )
 
 
