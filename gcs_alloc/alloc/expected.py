@@ -166,11 +166,9 @@ def normal_quantile(p: FloatArray) -> FloatArray:
     return out
 
 
-def _standard_normals(rng: np.random.Generator, count: int, k: int, d: int,
-                      sampling: str) -> FloatArray:
-    """(count, k, d) standard normals from ``rng``, drawn as ``sampling`` says."""
-    if sampling == "independent":
-        return rng.standard_normal((count, k, d))
+def _latin_hypercube_normals(rng: np.random.Generator, count: int, k: int,
+                             d: int) -> FloatArray:
+    """(count, k, d) standard normals from ``rng``, a Latin hypercube over the k · d coordinates."""
     dims = k * d
     strata = rng.permuted(np.broadcast_to(np.arange(count, dtype=np.float64), (dims, count)),
                           axis=1)
@@ -194,12 +192,12 @@ def sample_positions(problem: Problem, rng: np.random.Generator, count: int, *,
     unc = np.flatnonzero(problem.task_uncertain)
     zt: FloatArray | None = None
     if sampling == "latin-hypercube":
-        z = _standard_normals(rng, count, m + unc.size, d, sampling)
+        z = _latin_hypercube_normals(rng, count, m + unc.size, d)
         zv, zt = z[:, :m], (z[:, m:] if unc.size else None)
     else:
-        zv = _standard_normals(rng, count, m, d, sampling)
+        zv = rng.standard_normal((count, m, d))
         if unc.size:
-            zt = _standard_normals(rng, count, unc.size, d, sampling)
+            zt = rng.standard_normal((count, unc.size, d))
     if problem.joint_sqrt_m is not None:
         veh = problem.vehicle_mean_m[None] + (zv.reshape(count, m * d) @ problem.joint_sqrt_m.T).reshape(count, m, d)
     else:

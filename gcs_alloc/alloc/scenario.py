@@ -116,9 +116,7 @@ def _confidence(c: dict[str, Any]) -> ConfidenceParams:
     if "cost_margin" in c and (isinstance(c["cost_margin"], bool)
                                or not isinstance(c["cost_margin"], int | float)):
         raise InputError("params.confidence.cost_margin: expected a number >= 0")
-    if "sampling" in c and not isinstance(c["sampling"], str):
-        raise InputError("params.confidence.sampling: expected a string")
-    try:
+    try:  # ConfidenceParams checks the rest (a sampling it does not know, a negative margin)
         return ConfidenceParams(**c)
     except InputError as exc:
         raise InputError(f"params.{exc}") from None
