@@ -679,27 +679,24 @@ class MissionClient:
         if result == MavMissionResult.INVALID_SEQUENCE:
             self._retries += 1  # ArduPilot: out-of-order item, it keeps requesting
             return
-        if result == MavMissionResult.ERROR and not self._all_items_sent():
-            # The generic code, which both autopilots also send to a stray message and then go
-            # on with the upload they are in: PX4 to a MISSION_COUNT that arrives once it has
-            # requested past item 0 (a copy the link duplicated or delayed: "busy, already
-            # receiving"), ArduPilot to an item that arrived while it was not receiving (one of
-            # an earlier attempt's, its answer reaching us in this one). So it ends nothing by
-            # itself: the vehicle has timeout_s to request its next item, else the upload fails
-            # with it (handle_timer; TransferFailed.retry_later). A vehicle that does abort on it
-            # (ArduPilot when an item cannot be stored) costs that wait.
-            self._error_s = now_s
-            self._deadline = now_s + self.config.timeout_s
-            self._probe_s = None
-            return
-        if result == MavMissionResult.ERROR and self._all_items_sent():
-            # Once every item went out, ArduPilot answers any item that arrives after its upload
-            # ended with MAV_MISSION_ERROR: a copy of one, whether we sent it twice (a re-request
-            # answered, the last one offered again after the final ACK was lost) or the link did
-            # (a duplicated or delayed datagram: 5% of them in tests/integration/test_chaos.py,
-            # where an ACCEPTED lost and this ERROR read as a refusal held a vehicle that had
-            # the mission). So it may be the answer to a copy, not a refusal: the upload ended,
-            # and its own ACK (maybe lost) said how. Read back.
+        if result == MavMissionResult.ERROR:
+            # The generic code, which both autopilots also send to a stray message: PX4 to a
+            # MISSION_COUNT that arrives once it has requested past item 0 (a copy the link
+            # duplicated or delayed: "busy, already receiving"), ArduPilot to any item that
+            # arrives while it is not receiving (a copy of one of ours, whether we sent it twice
+            # or the link did). Neither ends an upload under way by it.
+            if not self._all_items_sent():
+                # It ends nothing by itself: the vehicle has timeout_s to request its next item,
+                # else the upload fails with it (handle_timer; TransferFailed.retry_later). A
+                # vehicle that does abort on it (ArduPilot when an item cannot be stored) costs
+                # that wait.
+                self._error_s = now_s
+                self._deadline = now_s + self.config.timeout_s
+                self._probe_s = None
+                return
+            # Every item went out, so the upload ended, and its own ACK (maybe lost: in
+            # tests/integration/test_chaos.py an ACCEPTED lost and this ERROR read as a refusal
+            # held a vehicle that had the mission) said how. Read back.
             copy = "one of them twice" if self._repeated_item else "a copy perhaps made by the link"
             self._fail(
                 now_s,
