@@ -547,8 +547,8 @@ def _case(sc: Scenario, index: int) -> Case:
     d = solve(sc.problem, "expected", sc.cost,
               PolicyConfig(confidence=ConfidenceParams(samples=0)))
     plan = d.task_of_vehicle
-    other = solve(sc.problem, "mean", sc.cost,
-                  PolicyConfig(confidence=ConfidenceParams(samples=0))).task_of_vehicle
+    # The `mean` policy's plan is the decision's Γ0 (the allocator on the mean positions).
+    other = np.where(d.gamma0.any(axis=1), d.gamma0.argmax(axis=1), -1)
     return Case(scenario=sc, plan=plan, expected=d.expected_cost, std=d.cost_std, index=index,
                 other=None if np.array_equal(other, plan) else other)
 
