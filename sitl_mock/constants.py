@@ -30,6 +30,8 @@ class FlightMode(enum.Enum):
     RTL = "RTL"
     LAND = "LAND"
     TAKEOFF = "TAKEOFF"
+    BRAKE = "BRAKE"
+    """ArduCopter only: stop and hold where it is (Mode::Number::BRAKE)."""
 
 
 class Px4MainMode(enum.IntEnum):
@@ -67,6 +69,7 @@ _ARDUPILOT_MODES: dict[FlightMode, int] = {
     FlightMode.LOITER: CopterMode.LOITER,
     FlightMode.RTL: CopterMode.RTL,
     FlightMode.LAND: CopterMode.LAND,
+    FlightMode.BRAKE: CopterMode.BRAKE,
     # ArduCopter has no takeoff mode: a takeoff happens in GUIDED (or AUTO).
 }
 

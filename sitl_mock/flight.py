@@ -65,6 +65,7 @@ class _Goal:
     reached_sent: bool = False
     lands: bool = False
     extra: dict[str, int] = field(default_factory=dict)
+    target: Vec3 | None = None  # the mission item's place this goal flies to or holds at
 
 
 class Autopilot:
@@ -103,6 +104,15 @@ class Autopilot:
     def active(self) -> bool:
         """True while something moves (the core then updates the flight more often)."""
         return self.armed and (self._goal is not None or not self.landed)
+
+    @property
+    def mission_target_enu_m(self) -> Vec3 | None:
+        """Where its mission flies it now (the waypoint or loiter item it flies to or holds at,
+        in AUTO), or None: what a test watches to see two vehicles sent to one place."""
+        goal = self._goal
+        if not self.armed or self.mode is not FlightMode.AUTO or goal is None:
+            return None
+        return goal.target
 
     def next_event(self) -> FlightEvent | None:
         return self._events.popleft() if self._events else None
@@ -174,8 +184,20 @@ class Autopilot:
         return MavResult.ACCEPTED
 
     def on_mission_changed(self) -> None:
-        """A new mission was stored (or cleared)."""
+        """A new mission was stored (or cleared).
+
+        ArduCopter flying its mission keeps the nav command it has loaded: an upload during AUTO
+        only rewrites storage (``AP_Mission::replace_cmd`` writes storage, ``update`` reloads
+        nothing), so it flies on to the old item's place and takes the *next* item from the new
+        mission when that one is done — unless the GCS sets the current item
+        (``set_current_cmd`` reloads it). PX4's navigator takes the new mission at once.
+        """
         self._jumps_left.clear()
+        if (self.flavour is Flavour.ARDUPILOT and self.armed and self.mode is FlightMode.AUTO
+                and self.mission_state is MissionState.ACTIVE and self._goal is not None
+                and self._goal.seq is not None
+                and self.mission.stored_count > self.first_item_seq()):
+            return
         if self.mission.stored_count <= self.first_item_seq():
             self.mission_state = MissionState.NO_MISSION
         else:
@@ -351,8 +373,9 @@ class Autopilot:
                     hold = max(0.0, item.param1) * 2 * math.pi * r / self.speed_m_s
                 if hold is None or hold > 0:
                     radius = 0.0  # it holds *at* the point; a pass-through uses the radius
-                self._goal = _Goal(legs=deque([_Leg(self._item_target(item), radius)]),
-                                   hold_s=hold, seq=seq)
+                target = self._item_target(item)
+                self._goal = _Goal(legs=deque([_Leg(target, radius)]), hold_s=hold, seq=seq,
+                                   target=target)
                 return
             if cmd == MavCmd.NAV_LAND:
                 e, n, _ = self._item_target(item)

@@ -27,7 +27,9 @@ MAV_MISSION_UNSUPPORTED) and the current item. A GCS drives it:
   :class:`MissionText` from :meth:`MissionServer.next_text`, which the vehicle sends as STATUSTEXT) what ArduPilot says
   ("Flight plan received", "Only 0 items are supported", "got MISSION_REQUEST; use
   MISSION_REQUEST_INT!").
-* MISSION_CLEAR_ALL, MISSION_SET_CURRENT (answered with MISSION_CURRENT).
+* MISSION_CLEAR_ALL, MISSION_SET_CURRENT (answered with MISSION_CURRENT). ``ardupilot`` refuses
+  the clear with MAV_MISSION_ERROR while the vehicle is armed and flies its mission
+  (``AP_Mission::clear``); PX4 clears in flight.
 
 Inputs are decoded pymavlink messages and ``now_s`` (monotonic seconds); outputs are pymavlink
 message objects from :meth:`messages_to_send`, and :class:`MissionEvent` values from
@@ -274,6 +276,10 @@ class MissionServer:
         self.item_timeout_s = item_timeout_s
         self.retries = retries
         self.booting_until_s = booting_until_s
+        #: ``ardupilot``: asked before a MISSION_CLEAR_ALL; True refuses it (MAV_MISSION_ERROR), as
+        #: ``AP_Mission::clear`` does while the vehicle is armed and its mission runs (the vehicle
+        #: sets it: it knows both).
+        self.clear_refused: Callable[[], bool] = lambda: False
         self.reject_result = reject_result
         self._home_item = home_item
         self._items: list[MissionItem] = []
@@ -565,6 +571,11 @@ class MissionServer:
             self._ack(peer, MavMissionResult.UNSUPPORTED, mission_type)
             return
         self._upload = None
+        if self.flavour is Flavour.ARDUPILOT and self.clear_refused():
+            # MissionItemProtocol::handle_mission_clear_all: clear_all_items() -> AP_Mission::clear
+            # is false "while it is running unless disarmed"; the answer is MAV_MISSION_ERROR.
+            self._ack(peer, MavMissionResult.ERROR, mission_type)
+            return
         self._last_accepted = None
         self._clear()
         self._ack(peer, MavMissionResult.ACCEPTED, mission_type)

@@ -46,7 +46,7 @@ _AP_HEALTHY = ((_AP_PRESENT & ~(S.SENSOR_Z_ALTITUDE_CONTROL | S.SENSOR_XY_POSITI
                                 | S.AHRS | S.PREARM_CHECK)) | S.SENSOR_PROXIMITY)
 #: ArduCopter modes that control altitude and position (GCS_Copter), of those the mock has.
 _AP_POSITION_MODES = frozenset({FlightMode.GUIDED, FlightMode.AUTO, FlightMode.LOITER,
-                                FlightMode.RTL, FlightMode.LAND})
+                                FlightMode.RTL, FlightMode.LAND, FlightMode.BRAKE})
 
 _PX4_PRESENT = (S.SENSOR_3D_GYRO | S.SENSOR_3D_MAG | S.SENSOR_ABSOLUTE_PRESSURE | S.AHRS
                 | S.SENSOR_BATTERY)

@@ -116,7 +116,7 @@ ARDUPILOT_NO_AP_MESSAGE = frozenset({
 
 #: ArduCopter modes that need a position (``Mode::requires_position``), of those the mock has.
 _AP_MODES_NEEDING_POSITION = frozenset({
-    FlightMode.GUIDED, FlightMode.AUTO, FlightMode.LOITER, FlightMode.RTL})
+    FlightMode.GUIDED, FlightMode.AUTO, FlightMode.LOITER, FlightMode.RTL, FlightMode.BRAKE})
 #: ArduCopter modes that refuse to arm (``Mode::allows_arming``), with the name it prints.
 _AP_MODES_NOT_ARMABLE = {FlightMode.AUTO: "Auto", FlightMode.RTL: "RTL", FlightMode.LAND: "Land"}
 
@@ -142,6 +142,8 @@ class Truth:
     mission_state: MissionState
     mission_current_seq: int
     sim_time_s: float
+    #: Where its mission flies it now (AUTO: the waypoint it flies to or holds at), else None.
+    mission_target_enu_m: tuple[float, float, float] | None = None
 
 
 class VehicleCore:
@@ -173,6 +175,7 @@ class VehicleCore:
             retries=cfg.retries, booting_until_s=self.booting_until_s,
             reject_result=cfg.faults.mission_reject)
         self.autopilot = Autopilot(cfg, frame=self.frame, mission=self.mission)
+        self.mission.clear_refused = self._mission_running_armed
         self.params = ParameterServer(flavour=cfg.flavour, system_id=cfg.system_id)
         self.estimator = HonestEstimator(
             cov_enu_m2=np.array(cfg.cov_enu_m2), vel_sigma_m_s=cfg.vel_sigma_m_s,
@@ -195,6 +198,12 @@ class VehicleCore:
         self._mission_valid_from_s = start_s
         self._next_prearm_report_s = start_s + _PREARM_DISPLAY_PERIOD_S
         self._logging_until_s = -math.inf  # ArduPilot: logging while disarmed until then
+
+    def _mission_running_armed(self) -> bool:
+        """ArduPilot's ``AP_Mission`` state is MISSION_RUNNING and the vehicle armed: AUTO flies
+        it (leaving AUTO stops it: ``ModeAuto::exit``)."""
+        ap = self.autopilot
+        return ap.armed and ap.mode is FlightMode.AUTO and ap.mission_state is MissionState.ACTIVE
 
     # ------------------------------------------------------------------ sans-I/O API
 
@@ -294,7 +303,8 @@ class VehicleCore:
         return Truth(position=self.frame.to_geo(e, n, u), enu_m=(e, n, u),
                      vel_enu_m_s=ap.vel_enu_m_s, alt_rel_m=ap.alt_rel_m, armed=ap.armed,
                      landed=ap.landed, mode=ap.mode, mission_state=ap.mission_state,
-                     mission_current_seq=self.mission.current_seq, sim_time_s=self._sim_s)
+                     mission_current_seq=self.mission.current_seq, sim_time_s=self._sim_s,
+                     mission_target_enu_m=ap.mission_target_enu_m)
 
     def set_faults(self, faults: VehicleFaults) -> None:
         self.faults = faults
