@@ -59,11 +59,13 @@ from gcs_alloc.links.signing import LinkSigning, SigningKey, SigningMode, load_k
 from gcs_alloc.mission.client import MissionProtocolConfig
 from gcs_alloc.mission.command import CommandConfig
 from gcs_alloc.mission.planner import MissionTemplate
+from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
 from gcs_alloc.mission.start import StartConfig
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
     HoldPolicy,
     OperatorPolicy,
+    ReleasePolicy,
     StartPolicy,
     StartupPolicy,
     StreamPolicy,
@@ -626,6 +628,26 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="start.command", doc="Patience of each command of a start (arm, mode, "
           "MISSION_START).",
           keys=_keys(CommandConfig, "settings.start.exchange.command", opts=_COMMAND_DOCS)),
+    Table(path="release", doc="A vehicle that loses a task it may be flying: what it does, "
+          "and when another vehicle may be sent there (never while the first may still be "
+          "flying it).", keys=(
+              *_keys(ReleasePolicy, "settings.release", "action settle_s silent_s keep_s"),
+              *_keys(ModeChangeConfig, "settings.release.change", skip="command", confirm_s={
+                  "doc": "After the mode command is accepted, a HEARTBEAT must show the vehicle "
+                         "out of its mission's mode within this long, s (else it is sent "
+                         "again)."},
+                  retry_s={"doc": "After a refusal that may pass, or no confirmation, send the "
+                                  "mode command again this much later, s."},
+                  give_up_s={"doc": "A release not confirmed this long after it began has "
+                                    "failed: the vehicle keeps its task and the plan is made "
+                                    "around it, s."}),
+          )),
+    Table(path="release.command", doc="Patience of each mode command of a release.",
+          keys=_keys(CommandConfig, "settings.release.change.command", opts=_COMMAND_DOCS)),
+    Table(path="release.vehicle_action", doc="The release action per vehicle: system id = "
+          '"hold", "rtl" or "land" (with an allowlist, ids of fleet.system_ids).',
+          mapping=Key(name="SYSTEM_ID", node="settings.release", owner=ReleasePolicy,
+                      field="vehicle_actions", example={"2": "rtl"})),
     Table(path="holds", doc="When a vehicle is held out of the allocation because someone else "
           "is in charge of it.", keys=_keys(HoldPolicy, "settings.holds")),
     Table(path="startup", doc="The first decision, and what is read before it.",
@@ -1090,6 +1112,21 @@ def _cruise_speeds(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
     given.set(src, "settings", "vehicle_speeds_m_s", speeds, table.path)
 
 
+def _release_actions(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
+                     given: _Given) -> None:
+    table = _TABLES["release.vehicle_action"]
+    assert table.mapping is not None
+    actions: dict[int, ReleaseAction] = {}
+    for name, value in raw.items():
+        path = _join(table.path, name)
+        if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
+            raise src.error(path, "expected a system id in [1, 255] as the key")
+        if fleet.mode is FleetMode.ALLOWLIST and int(name) not in fleet.system_ids:
+            raise src.error(path, f"system id {name} is not in fleet.system_ids")
+        actions[int(name)] = _convert(src, path, value, replace(table.mapping, hint=ReleaseAction))
+    given.set(src, "settings.release", "vehicle_actions", actions, table.path)
+
+
 def _check_dir_writable(src: _Source, key: str, path: Path) -> None:
     probe = path
     while not probe.exists():
@@ -1187,6 +1224,11 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
         _cruise_speeds(src, _table(src, cruise, "cost.cruise_speed_m_s",
                                    list(cruise) if isinstance(cruise, dict) else ()),
                        fleet, given)
+    actions = _lookup(doc, "release.vehicle_action")
+    if actions is not None:
+        _release_actions(src, _table(src, actions, "release.vehicle_action",
+                                     list(actions) if isinstance(actions, dict) else ()),
+                         fleet, given)
     tasks, tasks_path = _tasks_of_document(src, doc, frame)
 
     own = given.values.get("settings", {}).get("source_system",

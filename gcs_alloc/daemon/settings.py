@@ -25,6 +25,7 @@ from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
     HoldPolicy,
     OperatorPolicy,
+    ReleasePolicy,
     StartPolicy,
     StartupPolicy,
     StreamPolicy,
@@ -228,6 +229,7 @@ class DaemonSettings:
     startup: StartupPolicy = field(default_factory=StartupPolicy)
     streams: StreamPolicy = field(default_factory=StreamPolicy)
     start: StartPolicy = field(default_factory=StartPolicy)
+    release: ReleasePolicy = field(default_factory=ReleasePolicy)
     operator: OperatorPolicy = field(default_factory=OperatorPolicy)
     live: LiveSettings = field(default_factory=LiveSettings)
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)

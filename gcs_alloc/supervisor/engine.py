@@ -28,7 +28,7 @@ It must not read clocks, touch sockets or MAVLink: times come in as ``now_s`` (m
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
@@ -357,6 +357,7 @@ class AllocationEngine:
         self._done: dict[str, float] = {}
         self._plan: dict[int, str] = {}
         self._changed_at: dict[int, float] = {}
+        self._kept_until: dict[int, float] = {}  # pinned after a release that failed
         self._last_decision_s: float | None = None
         self._last_vehicles: frozenset[int] = frozenset()
         self._pending: list[str] = []
@@ -418,6 +419,26 @@ class AllocationEngine:
         """Forget a vehicle's task (it left, or the operator took it over)."""
         if self._plan.pop(sysid, None) is not None:
             self._pending.append(f"vehicle {sysid} released")
+
+    def keep(self, sysid: int, task_id: str, now_s: float, until_s: float) -> list[int]:
+        """``sysid`` could not be released from ``task_id`` (it may still be flying there): it
+        keeps the task, pinned until ``until_s`` (or the dwell from ``now_s``, if longer), and
+        any vehicle the plan gave the task to loses it (returned). A replan follows. Nothing
+        happens for a task not open."""
+        if task_id not in self._tasks or task_id in self._done:
+            return []
+        losers = [vid for vid, tid in self._plan.items() if tid == task_id and vid != sysid]
+        for vid in losers:
+            del self._plan[vid]
+        self._plan[sysid] = task_id
+        self._changed_at[sysid] = now_s
+        self._kept_until[sysid] = until_s
+        self._pending.append(f"vehicle {sysid} kept {task_id}: could not be released")
+        return losers
+
+    def request_replan(self, reason: str) -> None:
+        """Decide again at the next chance (e.g. a task nobody could be given is free now)."""
+        self._pending.append(reason)
 
     def seed(self, sysid: int, task_id: str, now_s: float) -> bool:
         """The vehicle already holds the mission of ``task_id`` (read back after a restart):
@@ -488,21 +509,27 @@ class AllocationEngine:
             cost = make_cost(self._config.cost, problem, self._config.default_speed_m_s)
             solve(problem, self._config.policy, cost=cost, config=quick)
 
-    def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str) -> EngineDecision:
-        """Replan for the eligible ``vehicles``; updates the plan and returns what happened."""
+    def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
+               blocked: Collection[str] = ()) -> EngineDecision:
+        """Replan for the eligible ``vehicles``; updates the plan and returns what happened.
+
+        ``blocked`` tasks are left out (a vehicle outside this decision may still be flying to
+        them: ``gcs_alloc.supervisor.claims``); a pair of the plan on one is dropped."""
         cfg = self._config
         self._pending.clear()
         self._last_decision_s = now_s
         by_id = {v.sysid: v for v in vehicles}
         self._last_vehicles = frozenset(by_id)
-        open_ids = {t.id for t in self.open_tasks()}
+        open_ids = {t.id for t in self.open_tasks()} - set(blocked)
         before = dict(self._plan)
         # Drop pairs that are no longer valid: the vehicle left or the task is gone or done.
         valid = {vid: tid for vid, tid in before.items() if vid in by_id and tid in open_ids}
         pinned = {vid: tid for vid, tid in valid.items()
-                  if now_s - self._changed_at.get(vid, -np.inf) < cfg.min_dwell_s}
+                  if now_s - self._changed_at.get(vid, -np.inf) < cfg.min_dwell_s
+                  or now_s < self._kept_until.get(vid, -np.inf)}
         free_vehicles = [v for v in vehicles if v.sysid not in pinned]
-        free_tasks = [t for t in self.open_tasks() if t.id not in pinned.values()]
+        free_tasks = [t for t in self.open_tasks()
+                      if t.id in open_ids and t.id not in pinned.values()]
 
         decision: Decision | None = None
         kept = False

@@ -14,6 +14,7 @@ from types import MappingProxyType
 
 from gcs_alloc.errors import InputError
 from gcs_alloc.mission.command import CommandConfig
+from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
 from gcs_alloc.mission.start import StartConfig
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "MAX_MESSAGE_RATE_HZ",
     "HoldPolicy",
     "OperatorPolicy",
+    "ReleasePolicy",
     "StartPolicy",
     "StartupPolicy",
     "StreamPolicy",
@@ -180,3 +182,42 @@ class OperatorPolicy:
     def __post_init__(self) -> None:
         _check(self, at_least_zero=("status_period_s", "location_log_period_s"),
                positive_or_none=("heartbeat_period_s",))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ReleasePolicy:
+    """A vehicle that loses a task it may be flying (a re-plan gave the task to another, or the
+    task was removed): what it does, and when another vehicle may be sent there
+    (``gcs_alloc.supervisor.claims``: never while the first may still be flying it)."""
+
+    action: ReleaseAction = ReleaseAction.HOLD
+    """What a flying vehicle left with no task does, by a mode change its firmware accepts in
+    flight (ArduCopter refuses to clear a running mission): "hold" where it is (ArduCopter
+    BRAKE, PX4 AUTO.LOITER), "rtl" (RTL, AUTO.RTL), or "land" where it is (LAND, AUTO.LAND).
+    A vehicle re-tasked in flight is given its new mission at once (and started on it) unless
+    another vehicle may still be flying to that task: then it holds until that one is released."""
+    vehicle_actions: Mapping[int, ReleaseAction] = field(default_factory=dict)
+    """Per system id, instead of ``action``."""
+    settle_s: float = 1.5
+    """A HEARTBEAT saying a vehicle is not flying its mission releases it only if it came this
+    long after a start of ours last could have acted (one sent just before we cancelled it)."""
+    silent_s: float | None = 30.0
+    """A vehicle last seen flying its mission and silent this long is presumed lost: its task may
+    go to another (it may still be flying there; none: only the operator's release frees it)."""
+    keep_s: float = 30.0
+    """A vehicle that could not be released keeps its task this long (or its dwell, if
+    longer) before a re-plan may take the task from it again: a task never swings back and
+    forth between a vehicle that cannot be stopped and another."""
+    change: ModeChangeConfig = field(default_factory=ModeChangeConfig)
+    """Patience of the mode change (``gcs_alloc.mission.release``)."""
+
+    def __post_init__(self) -> None:
+        _check(self, at_least_zero=("settle_s", "keep_s"), positive_or_none=("silent_s",))
+        for name, value in (("action", self.action), *(
+                (f"vehicle_actions[{k}]", v) for k, v in self.vehicle_actions.items())):
+            if not isinstance(value, ReleaseAction):
+                raise InputError(f"ReleasePolicy.{name}: expected one of "
+                                 f"{[a.value for a in ReleaseAction]}, got {value!r}")
+
+    def action_for(self, sysid: int) -> ReleaseAction:
+        return self.vehicle_actions.get(sysid, self.action)

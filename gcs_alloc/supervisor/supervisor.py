@@ -75,6 +75,7 @@ from gcs_alloc.mission.items import (
     MissionItem,
 )
 from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_task_mission
+from gcs_alloc.mission.release import ModeChange, Released, ReleaseFailed, release_mode
 from gcs_alloc.mission.start import (
     MissionStarted,
     MissionStarter,
@@ -89,6 +90,7 @@ from gcs_alloc.mission.stored import (
     verify_readback,
 )
 from gcs_alloc.supervisor import actions as act
+from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import (
     AllocationEngine,
@@ -231,6 +233,7 @@ class _JobKind(StrEnum):
     MISSION = "mission"
     START = "start"
     INTERVAL = "interval"
+    RELEASE = "release"
 
 
 @dataclass(slots=True)
@@ -375,6 +378,13 @@ class FleetSupervisor:
         self._starts: dict[int, int] = {}  # sysid -> job
         self._intervals: dict[int, _Intervals] = {}
         self.intervals_refused: dict[int, dict[str, str]] = {}
+        # Who may be flying to which task; a vehicle's mode-change release job; uploads waiting
+        # for another vehicle's release (sysid -> (task, claimant), said once).
+        release = settings.release
+        self.claims = ClaimBook(settle_s=release.settle_s, silent_s=release.silent_s)
+        self._releases: dict[int, int] = {}  # sysid -> job
+        self._waiting: dict[int, tuple[str, int]] = {}
+        self._last_heard_s: dict[int, float] = {}
         self._done = False
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
@@ -412,6 +422,7 @@ class FleetSupervisor:
                 self._start_cancelled(job.mission, None)
             self._out.append(act.CancelJob(job_id))
         self._jobs.clear()
+        self._releases.clear()
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -439,7 +450,7 @@ class FleetSupervisor:
                 if mission.running:
                     self._cancel_job(mission.job)
                     mission.job = None
-                self._cancel_start(sysid, "task changed")
+                self._cancel_start(sysid, "task changed", now_s)
                 mission.phase = Phase.GAVE_UP
                 mission.verified = False
                 mission.ended_s = -math.inf
@@ -492,7 +503,9 @@ class FleetSupervisor:
             mission.ended_s = now
             mission.last_result = "cancelled: vehicle held"
         self._cancel_job(self._checks.pop(sysid, None))
-        self._cancel_start(sysid, "vehicle held")
+        self._cancel_start(sysid, "vehicle held", now)
+        if reason is not HoldReason.UPLOAD_FAILED:  # someone else is in charge: no mode fight
+            self._cancel_job(self._releases.pop(sysid, None))
         self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}", now)
         self._tell(f"gcs-alloc: veh {sysid} held ({_HOLD_LABEL[reason]}): {detail}",
                    MavSeverity.WARNING)
@@ -558,12 +571,18 @@ class FleetSupervisor:
         self._routed[sysid] = link
         self.registry.ingest(msg, now)
         kind = msg.get_type()
+        if msg.get_srcComponent() == MavComponent.AUTOPILOT1:
+            self._last_heard_s[sysid] = now
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
                 int(msg.autopilot) != MavAutopilot.INVALID:
             self._on_heartbeat(sysid, msg, now)
             self._read_if_new(_autopilot_key(sysid), now)
+            info, armed, _ = self.modes[sysid]
+            self.claims.heartbeat(sysid, flying_mission=self._flying_it(sysid), now_s=now,
+                                  mode=info.name if armed else f"{info.name}, disarmed")
+            self._claims_ended()
         elif (kind == "GLOBAL_POSITION_INT" and sysid in self.ready
               and sysid not in self._eligible_ids and not self.held(sysid)
               and self.registry.conflict(sysid, now) is None):
@@ -598,6 +617,7 @@ class FleetSupervisor:
                 or msg.seq != mission.task_seq:
             return
         if self.engine.task_done(mission.task_id, now):
+            self.claims.task_done(mission.task_id, now)
             self.stats.tasks_done += 1
             self._event("task_done", f"vehicle {sysid} reached task {mission.task_id}", now)
         if not mission.item_reached:  # the vehicle's own word, even after the position's
@@ -714,8 +734,11 @@ class FleetSupervisor:
             plan = self.engine.plan
             means = {st.key.sysid: mean_at(st, now) for st in states if st.key.sysid in plan}
             for tid in self.engine.check_arrivals(means, now):
+                self.claims.task_done(tid, now)
                 self.stats.tasks_done += 1
                 self._event("task_done", f"task {tid} reached (within acceptance radius)", now)
+            self.claims.expire_silent(self._last_heard_s, now)
+            self._claims_ended()
             reason = self.engine.replan_reason(now, ids)
             if reason is not None and states and self._may_decide(now, self._eligible_ids):
                 self._decide(now, [vehicle_input(st, now, self.settings.propagation,
@@ -723,11 +746,13 @@ class FleetSupervisor:
                                    for st in states], reason)
             self._retry_due(now, self._eligible_ids)
             if self.last_decision is not None:
+                self._follow_plan(now)
                 self._reconcile(now, ids)
             self._watch_missions(now)
         self._heartbeat(now)
         if (self.settings.exit_when_done and not self._done and self.frame is not None
-                and self.engine.tasks and not self.engine.open_tasks() and not self.uploading()):
+                and self.engine.tasks and not self.engine.open_tasks() and not self.uploading()
+                and not self.claims.releasing() and not self._releases):
             self._done = True
             self._event("done", "every task is done", now)
             self._out.append(act.Stop("every task is done"))
@@ -786,7 +811,13 @@ class FleetSupervisor:
 
     def _decide(self, now: float, vehicles: Sequence[VehicleInput], reason: str) -> None:
         previous_plan = self.engine.plan
-        out = self.engine.decide(now, vehicles, reason)
+        # A task another vehicle (held, stale, silent) may still be flying to is handed to none;
+        # one whose last HEARTBEAT says it flies no mission (disarmed, a pilot's mode) is free.
+        inside = {v.sysid for v in vehicles}
+        self.claims.follow_plan({k: t for k, t in previous_plan.items() if k in inside}, now)
+        self._claims_ended()
+        blocked = self.claims.blocked(inside)
+        out = self.engine.decide(now, vehicles, reason, blocked=blocked)
         self.decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out
@@ -808,6 +839,15 @@ class FleetSupervisor:
                 continue  # ArduPilot refuses uploads (NO_SPACE) until its storage is up
             want = plan.get(sysid)
             mission = self.missions.get(sysid)
+            if self.claims.releasing_of(sysid) and self._must_stop(sysid, want, mission):
+                self._begin_release(sysid, now)
+                continue
+            if sysid in self._releases:
+                continue  # being stopped: nothing else is sent until it is (or cannot be)
+            if want is not None and not self.claims.free_for(want, sysid):
+                self._wait_for(sysid, want, now)
+                continue
+            self._waiting.pop(sysid, None)
             if mission is None:
                 if want is not None:
                     self._start_mission_job(sysid, want, now)
@@ -818,6 +858,119 @@ class FleetSupervisor:
             elif (mission.phase is Phase.GAVE_UP and mission.ended_s is not None
                   and now - mission.ended_s >= self.settings.uploads.retry_s):
                 self._start_mission_job(sysid, want, now)  # e.g. it went silent during the last
+
+    # --- releasing a vehicle from a task it may be flying -------------------------------------
+
+    def _follow_plan(self, now: float) -> None:
+        """Claims whose task the plan took from their vehicle start releasing."""
+        for claim in self.claims.follow_plan(self.engine.plan, now):
+            self._event("release_due", f"vehicle {claim.sysid} may be flying to task "
+                                       f"{claim.task_id}, which it no longer has: no other "
+                                       "vehicle is sent there until it is released", now,
+                        details={"sysid": claim.sysid, "task_id": claim.task_id})
+        self._claims_ended()
+
+    def _must_stop(self, sysid: int, want: str | None, mission: MissionJob | None) -> bool:
+        """Does ``sysid``, releasing a task, need the release action now? Only a vehicle flying
+        its mission does (any other is released by its next HEARTBEAT, or by the clear of a
+        GENERIC autopilot); it is spared only while its new task's mission goes up and is
+        started, which releases it (``StartPolicy.auto``, a task nobody else may be flying to)."""
+        if not self._flying_it(sysid):
+            return False
+        autopilot = self._autopilot(_autopilot_key(sysid))
+        if release_mode(autopilot, self.settings.release.action_for(sysid)) is None:
+            return False
+        if want is None or not self.claims.free_for(want, sysid) or not self.settings.start.auto:
+            return True
+        if mission is None or mission.task_id != want or mission.running:
+            return False  # re-tasked in flight: its new mission goes up now
+        return not (mission.ok and sysid in self._starts)
+
+    def _begin_release(self, sysid: int, now: float) -> None:
+        """Command the vehicle's release action (a mode change its firmware takes in flight)."""
+        if sysid in self._releases or sysid not in self._routed:
+            return
+        mission = self.missions.get(sysid)
+        if mission is not None and mission.running:
+            self._cancel_job(mission.job)
+            mission.job = None
+            mission.phase = Phase.GAVE_UP
+            mission.ended_s = now
+            mission.last_result = "cancelled: the vehicle is being stopped"
+        self._cancel_start(sysid, "the vehicle is being stopped", now)
+        key = _autopilot_key(sysid)
+        action = self.settings.release.action_for(sysid)
+        target = release_mode(self._autopilot(key), action)
+        assert target is not None  # _must_stop asks only for vehicles with one
+        machine = ModeChange(own_system=self.settings.source_system,
+                             own_component=self.settings.source_component, target_system=sysid,
+                             autopilot=self._autopilot(key), target=target, now_s=now,
+                             config=self.settings.release.change)
+        tasks = [c.task_id for c in self.claims.releasing_of(sysid)]
+        self._releases[sysid] = self._run(
+            act.Exchange, _Job(_JobKind.RELEASE, sysid, machine=machine, why=action.value),
+            machine=machine, what=f"release ({target.name})")
+        self._event("release_started", f"vehicle {sysid}: {action.value} ({target.name}): it "
+                                       f"may be flying to {', '.join(tasks)}", now,
+                    details={"sysid": sysid, "action": action.value, "mode": target.name,
+                             "tasks": tasks})
+
+    def _release_done(self, job: _Job, result: Any, now: float) -> None:
+        sysid = job.sysid
+        if self._releases.get(sysid) is not None:
+            del self._releases[sysid]
+        event = job.machine.next_event()
+        tasks = [c.task_id for c in self.claims.releasing_of(sysid)]
+        if isinstance(event, Released):
+            self.claims.released(sysid, event.mode, now)
+            self._event("vehicle_released",
+                        f"vehicle {sysid}: {event.mode} after {event.elapsed_s:.1f} s "
+                        f"({event.attempts} attempt(s)); released from {', '.join(tasks)}", now,
+                        details={"sysid": sysid, "mode": event.mode, "tasks": tasks,
+                                 "elapsed_s": event.elapsed_s, "attempts": event.attempts})
+            self._tell(f"gcs-alloc: veh {sysid} {job.why}: {event.mode} "
+                       f"(was {', '.join(tasks) or 'its task'})")
+            self._claims_ended()
+            return
+        detail = event.detail if isinstance(event, ReleaseFailed) else \
+            getattr(result, "detail", "no answer")
+        claims = sorted(self.claims.releasing_of(sysid), key=lambda c: c.since_s)
+        kept = claims[0].task_id if claims else None
+        losers: list[int] = []
+        if kept is not None:
+            self.claims.keep(sysid, kept)
+            losers = self.engine.keep(sysid, kept, now, now + self.settings.release.keep_s)
+        self._event("release_failed", f"vehicle {sysid}: {detail}; it keeps {kept} and the plan "
+                                      f"is made around it", now,
+                    details={"sysid": sysid, "detail": detail, "task_id": kept,
+                             "losers": losers})
+        self._tell(f"gcs-alloc: veh {sysid} not stopped, keeps {kept}: {detail}",
+                   MavSeverity.WARNING)
+
+    def _wait_for(self, sysid: int, task_id: str, now: float) -> None:
+        claimant = self.claims.claimant(task_id)
+        assert claimant is not None
+        if self._waiting.get(sysid) == (task_id, claimant):
+            return
+        self._waiting[sysid] = (task_id, claimant)
+        self._event("upload_waits", f"vehicle {sysid}: task {task_id} waits: vehicle {claimant} "
+                                    "may still be flying to it", now,
+                    details={"sysid": sysid, "task_id": task_id, "claimant": claimant})
+
+    def _claims_ended(self) -> None:
+        for ended in self.claims.drain_ended():
+            claim = ended.claim
+            self._event("claim_ended", f"vehicle {claim.sysid} no longer flies to task "
+                                       f"{claim.task_id}: {ended.why}", ended.now_s,
+                        details={"sysid": claim.sysid, "task_id": claim.task_id,
+                                 "why": ended.why})
+            planned = set(self.engine.plan.values())
+            if claim.task_id not in planned and any(
+                    t.id == claim.task_id for t in self.engine.open_tasks()):
+                self.engine.request_replan(f"task {claim.task_id} released")
+            if "presumed lost" in ended.why:
+                self._tell(f"gcs-alloc: veh {claim.sysid} {ended.why}; {claim.task_id} may "
+                           "go to another", MavSeverity.WARNING)
 
     # --- startup: read what each vehicle holds ------------------------------------------------
 
@@ -852,6 +1005,8 @@ class FleetSupervisor:
         if found is not None:
             task_id, planned = found
             seeded = self.engine.seed(sysid, task_id, now)
+            if self.claims.free_for(task_id, sysid):  # it may be flying it
+                self.claims.take(sysid, task_id, now)
             # Known either way: if the plan gives that task to another, reconcile changes it.
             self.missions[sysid] = MissionJob(
                 task_id=task_id, phase=Phase.HELD, planned=planned, verified=True,
@@ -981,7 +1136,7 @@ class FleetSupervisor:
         if prev is not None and prev.running:
             self._cancel_job(prev.job)
         self._cancel_job(self._checks.pop(sysid, None))
-        self._cancel_start(sysid, "new upload")
+        self._cancel_start(sysid, "new upload", now)
         mission = MissionJob(task_id=task_id)
         self.missions[sysid] = mission
         # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
@@ -1002,6 +1157,7 @@ class FleetSupervisor:
         mission.task_seq = planned.task_seq
         mission.has_home = planned.has_home_item
         self.stats.uploads_started += 1
+        self.claims.take(sysid, task_id, now)  # reconcile asked free_for first
         self._attempt(sysid, mission, now)
 
     def _attempt(self, sysid: int, mission: MissionJob, now: float) -> None:
@@ -1045,6 +1201,9 @@ class FleetSupervisor:
             mission.last_result = type(result).__name__
             ok = not isinstance(result, TransferFailed)
             mission.phase = Phase.HELD if ok else Phase.GAVE_UP
+            if ok:  # a vehicle with no mission flies none (ArduCopter refuses while it flies)
+                self.claims.released(sysid, "mission cleared", now)
+                self._claims_ended()
             self._log_upload(sysid, None, [], result, 1, mission.attempt_started_s, now,
                              verified=ok)
             return
@@ -1112,7 +1271,7 @@ class FleetSupervisor:
         cancels it)."""
         if sysid not in self._routed or mission.task_seq is None:
             return
-        self._cancel_start(sysid, "superseded")
+        self._cancel_start(sysid, "superseded", now)
         mission.start_result = "starting"
         key = _autopilot_key(sysid)
         starter = MissionStarter(
@@ -1124,9 +1283,11 @@ class FleetSupervisor:
             act.Exchange, _Job(_JobKind.START, sysid, mission=mission, machine=starter, why=why),
             machine=starter, what="mission start")
 
-    def _cancel_start(self, sysid: int, why: str) -> None:
+    def _cancel_start(self, sysid: int, why: str, now: float) -> None:
         job_id = self._starts.pop(sysid, None)
         job = self._jobs.get(job_id) if job_id is not None else None
+        if job is not None:
+            self.claims.commanded(sysid, now)
         if job is not None and job.mission is not None:
             self._start_cancelled(job.mission, why)
         self._cancel_job(job_id)
@@ -1151,6 +1312,9 @@ class FleetSupervisor:
                                      "reasons": list(ev.reasons)})
             elif isinstance(ev, MissionStarted):
                 mission.start_result = "started"
+                if mission.task_id is not None:
+                    self.claims.started(sysid, mission.task_id, now)
+                    self._claims_ended()
                 self._event("mission_started",
                             f"vehicle {sysid} flies task {mission.task_id} ({job.why}; "
                             f"{', '.join(ev.steps) or 'already flying it'}; "
@@ -1201,6 +1365,7 @@ class FleetSupervisor:
             self._mission_done(job, result, now)
         elif job.kind is _JobKind.START:
             self._start_progress(job, now)
+            self.claims.commanded(job.sysid, now)
             if self._starts.get(job.sysid) == job_id:
                 del self._starts[job.sysid]
             if isinstance(result, act.JobError) and job.mission is not None:
@@ -1212,6 +1377,8 @@ class FleetSupervisor:
                            MavSeverity.WARNING)
         elif job.kind is _JobKind.INTERVAL:
             self._interval_done(job, now)
+        elif job.kind is _JobKind.RELEASE:
+            self._release_done(job, result, now)
 
     def job_failed(self, job_id: int, error: str, now: float) -> None:
         """A job ended without a result (the link closed, a local error): said, and treated

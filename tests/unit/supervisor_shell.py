@@ -211,6 +211,12 @@ class FakeVehicle:
         return downloaded(self.mission)
 
     def answer_clear(self, job: act.Clear) -> Any:
+        if self.autopilot == ARDUPILOT and self.armed and self.custom_mode == COPTER_AUTO:
+            # AP_Mission::clear refuses while armed with the mission running: MAV_MISSION_ERROR.
+            return TransferFailed(operation=Operation.CLEAR, reason=FailureReason.ERROR_ACK,
+                                  fault=Fault.REMOTE, result=mavlink2.MAV_MISSION_ERROR,
+                                  detail="MISSION_ACK MAV_MISSION_ERROR", attempts=1, retries=0,
+                                  duration_s=0.1, items_sent=0, item_count=0)
         self.mission = ()
         return ClearSucceeded(attempts=1, retries=0, duration_s=0.1)
 

@@ -30,6 +30,7 @@ from gcs_alloc.errors import ConfigError, GcsAllocError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links import LinkKind, SigningMode
 from gcs_alloc.mission import EndAction, MissionTemplate
+from gcs_alloc.mission.release import ReleaseAction
 from gcs_alloc.supervisor.policy import DEFAULT_MESSAGE_RATES_HZ, StartPolicy, UploadPolicy
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
@@ -117,6 +118,7 @@ def test_example_sets_every_telemetry_parameter_and_mentions_every_section() -> 
                     "[signing]", "[[tasks]]", "tasks_file", "status_file", "sign_outgoing",
                     "accept_unsigned", "key_file", "link_id", "signing =", "[uploads]",
                     "[holds]", "[startup]", "[start]", "[start.command]", "[operator]",
+                    "[release]", "[release.command]", "[release.vehicle_action]",
                     "[mission_protocol]", "[telemetry.interval_command]", "auto_start",
                     "start_timeout_s", "verify_after_upload"):
         assert section in text, section
@@ -405,6 +407,13 @@ CASES = [
     ("[frame]", "[cost.cruise_speed_m_s]\n7 = 5.0\n[frame]", "cost.cruise_speed_m_s.7",
      "not in fleet.system_ids"),
     ("[frame]", '[cost]\ntype = "energy"\n[frame]', "cost.type", "'distance', 'travel_time'"),
+    ("[frame]", '[release]\naction = "brake"\n[frame]', "release.action",
+     "'hold', 'rtl', 'land'"),
+    ("[frame]", "[release]\nsilent_s = 0\n[frame]", "release.silent_s", "> 0"),
+    ("[frame]", '[release.vehicle_action]\n2 = "loiter"\n[frame]', "release.vehicle_action.2",
+     "'hold', 'rtl', 'land'"),
+    ("[frame]", '[release.vehicle_action]\n9 = "rtl"\n[frame]', "release.vehicle_action.9",
+     "not in fleet.system_ids"),
     ("[frame]", '[mission]\nend_action = "loiter"\n[frame]', "mission.end_action",
      "'hold', 'rtl', 'land'"),
     ("[frame]", "[mission]\ntakeoff_alt_rel_m = 0\n[frame]", "mission.takeoff_alt_rel_m", "> 0"),
@@ -661,3 +670,12 @@ def test_other_sub_commands_are_still_there() -> None:
     assert done.returncode == 0
     for command in ("solve", "paper", "check-config"):
         assert command in done.stdout
+
+
+def test_the_release_action_is_read_for_the_fleet_and_per_vehicle(tmp_path: Path) -> None:
+    text = BASE.replace("[frame]", '[release]\naction = "land"\nsilent_s = "none"\n'
+                                   '[release.vehicle_action]\n2 = "rtl"\n[frame]', 1)
+    release = load_config(_write(tmp_path, text)).settings.release
+    assert release.action is ReleaseAction.LAND and release.silent_s is None
+    assert release.action_for(1) is ReleaseAction.LAND
+    assert release.action_for(2) is ReleaseAction.RTL
