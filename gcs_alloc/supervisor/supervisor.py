@@ -1518,6 +1518,12 @@ class FleetSupervisor:
                             if (why := self.registry.fix_problem(k)) is not None},
             "vehicles_ready": sorted(self.ready),
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
+            # Who may be flying to which task (no other vehicle is sent there), and who waits.
+            "claims": {tid: {"sysid": c.sysid, "since_monotonic_s": c.since_s,
+                             "releasing_since_monotonic_s": c.releasing_s}
+                       for tid, c in sorted(self.claims.all().items())},
+            "waiting": {str(k): {"task": t, "for_vehicle": c}
+                        for k, (t, c) in sorted(self._waiting.items())},
             "intervals_refused": {str(k): dict(v)
                                   for k, v in sorted(self.intervals_refused.items()) if v},
             "last_decision": self._decision_status(),

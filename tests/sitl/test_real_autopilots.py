@@ -14,6 +14,7 @@ operator's own mission holds it as not ours until `gcs-alloc release`.
 from __future__ import annotations
 
 import re
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -246,3 +247,62 @@ def test_operator_own_mission_holds_until_release_manual_mode_holds_auto_release
     assert any("manual_mode" in m for m in kinds(events, "vehicle_held"))
     assert any("mission_changed" in m for m in kinds(events, "vehicle_held"))
     assert kinds(events, "hold_released") and kinds(events, "hold_ended")
+
+
+HOLD_MODE = {"ardupilot": "BRAKE", "px4": "AUTO.LOITER"}  # the default release action, "hold"
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_a_vehicle_whose_task_is_removed_mid_flight_holds_within_two_seconds(
+        autopilot: str, tmp_path: Path) -> None:
+    """Issue 21, first part, on the firmware: T1 removed (SIGHUP) while its vehicle flies there:
+    the vehicle holds (ArduCopter BRAKE: it refuses to clear a running mission; PX4 AUTO.LOITER),
+    seen in its own HEARTBEAT within 2 s of the reload, stays put, and its mission is cleared
+    after; no task is started on a second vehicle while its first may still fly it (the
+    daemon's claims, read from its events)."""
+    need(autopilot)
+    tasks = [Task("T1", 0.0, 110.0), Task("T2", 20.0, -90.0)]
+    with RealFleet(autopilot, HOMES[:2], tmp_path) as fleet:
+        path = tmp_path / "daemon.toml"
+        cfg = write_config(path, fleet, tasks)
+        with DaemonProcess(cfg) as daemon:
+            st = daemon.wait_for(
+                "both flying", lambda st: sum(1 for u in verified_plan(st).values()
+                                              if u.get("start") == "started") == 2, REACH_S)
+            flier = int(next(k for k, v in st["plan"].items() if v == "T1"))
+            time.sleep(6.0)  # well on its way (110 m at 5-10 m/s)
+            write_config(path, fleet, tasks[1:])  # T1 removed ...
+            daemon.proc.send_signal(signal.SIGHUP)  # ... and the daemon told
+            events = wait_events(daemon, "vehicle_released", [f"vehicle {flier}:"], 30.0)
+            op = Operator(fleet.operator_endpoint(flier), flier)
+            try:
+                here = op.position()
+                time.sleep(3.0)
+                there = op.position()
+            finally:
+                op.close()
+            st = daemon.wait_for("T1's vehicle cleared", lambda st: st["uploads"].get(
+                str(flier), {}).get("task") is None and st["uploads"][str(flier)]["phase"] ==
+                "held", 30.0)
+            assert st["modes"][str(flier)]["mode"] in (HOLD_MODE[autopilot], "LAND"), st["modes"]
+            events = daemon.events()
+    reload_s = next(e["monotonic_s"] for e in events if e["kind"] == "config_reload")
+    [released] = [e for e in events if e["kind"] == "vehicle_released"]
+    assert released["details"]["mode"] == HOLD_MODE[autopilot]
+    assert released["monotonic_s"] - reload_s <= 2.0, (reload_s, released)
+    assert here is not None and there is not None and distance_m(here, there) < 3.0, \
+        (here, there)
+    # The invariant, over the whole run: every upload of a task went to a vehicle nobody else
+    # claimed it for (claim_ended comes before another vehicle's upload of that task).
+    holder: dict[str, int] = {}
+    for e in events:
+        d = e.get("details") or {}
+        if e["kind"] == "claim_ended":
+            holder.pop(d["task_id"], None)
+        elif e["kind"] == "mission_started" and d.get("task_id"):
+            assert holder.get(d["task_id"], d["sysid"]) == d["sysid"], (e, holder)
+            holder[d["task_id"]] = d["sysid"]
+    report(f"{autopilot} release", {
+        "reload_to_released_s": f"{released['monotonic_s'] - reload_s:.2f}",
+        "release_elapsed_s": f"{released['details']['elapsed_s']:.2f}",
+        "moved_after_release_m": f"{distance_m(here, there):.2f}"})

@@ -154,6 +154,10 @@ def test_a_task_moved_to_another_vehicle_is_uploaded_only_once_the_first_is_stop
     assert sh.uploads(2, mark) == [] and sh.sup.claims.claimant("T1") == 1
     [waits] = sh.events("upload_waits", mark)
     assert waits["details"] == {"sysid": 2, "task_id": "T1", "claimant": 1}
+    status = sh.sup.status()
+    assert status["waiting"] == {"2": {"task": "T1", "for_vehicle": 1}}
+    assert status["claims"]["T1"]["sysid"] == 1
+    assert status["claims"]["T1"]["releasing_since_monotonic_s"] == sh.now
     for _ in range(3):  # ticks and telemetry do not let it through
         sh.advance(0.5)
         sh.telemetry()
