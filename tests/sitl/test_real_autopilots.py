@@ -306,3 +306,37 @@ def test_a_vehicle_whose_task_is_removed_mid_flight_holds_within_two_seconds(
         "reload_to_released_s": f"{released['monotonic_s'] - reload_s:.2f}",
         "release_elapsed_s": f"{released['details']['elapsed_s']:.2f}",
         "moved_after_release_m": f"{distance_m(here, there):.2f}"})
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_a_vehicle_re_tasked_mid_flight_turns_to_its_new_task(autopilot: str,
+                                                               tmp_path: Path) -> None:
+    """T1 replaced by T3 (SIGHUP) while its vehicle flies to T1: the vehicle is given T3's
+    mission at once and started on it (ArduCopter: DO_SET_MISSION_CURRENT, without which it flies
+    on to T1's loaded waypoint), and reaches T3; its claim on T1 ends only once that start is
+    confirmed."""
+    need(autopilot)
+    t1, t3 = Task("T1", 0.0, 120.0), Task("T3", -70.0, 40.0)
+    with RealFleet(autopilot, HOMES[:1], tmp_path) as fleet:
+        path = tmp_path / "daemon.toml"
+        cfg = write_config(path, fleet, [t1])
+        with DaemonProcess(cfg) as daemon:
+            daemon.wait_for("flying to T1", lambda st: verified_plan(st).get("1", {}).get(
+                "start") == "started", REACH_S)
+            time.sleep(6.0)
+            write_config(path, fleet, [t3])
+            daemon.proc.send_signal(signal.SIGHUP)
+            wait_events(daemon, "task_item_reached", ["vehicle 1 reached task T3"], REACH_S)
+            events = daemon.events()
+    reload_s = next(e["monotonic_s"] for e in events if e["kind"] == "config_reload")
+    started = [e for e in events if e["kind"] == "mission_started"
+               and e["details"]["task_id"] == "T3"]
+    ended = [e for e in events if e["kind"] == "claim_ended" and e["details"]["task_id"] == "T1"]
+    assert started and ended, kinds(events, "claim_ended")
+    assert ended[0]["details"]["why"] == "flies task T3 now"
+    assert ended[0]["monotonic_s"] >= started[0]["monotonic_s"]
+    assert not kinds(events, "release_started")  # re-tasked, not stopped
+    assert not any("vehicle 1 reached task T1" in m for m in kinds(events, "task_item_reached"))
+    report(f"{autopilot} re-task", {
+        "reload_to_started_s": f"{started[0]['monotonic_s'] - reload_s:.2f}",
+        "steps": "+".join(started[0]["details"]["steps"]) or "none"})

@@ -1,0 +1,372 @@
+"""Route solvers behind one narrow interface: leg costs in, a :class:`RoutePlan` out.
+
+What this is for: choosing every vehicle's ordered route at once — minimum expected total cost
+(the paper's objective summed over legs), or the latest route's cost (makespan) — with optional
+tasks left out at their prize. The solvers never see our types beyond :class:`LegCosts`, and the
+core never sees theirs:
+
+* :func:`solve_pyvrp` — PyVRP (hybrid genetic search, state of the art on VRP benchmarks): one
+  start depot per vehicle, its own end depot (its home, or a free end for an open route), one
+  routing profile per speed, prizes for optional tasks. Integer costs: centimetres or centi-
+  seconds. Total cost only (PyVRP has no min-max objective).
+* :func:`solve_ortools` — OR-Tools' routing library (guided local search): the same model, and
+  makespan through its global span cost.
+* :func:`solve_exact` — Held-Karp over subsets per vehicle, then the best split of the tasks
+  between vehicles: the optimum, for the yardstick (at most :data:`EXACT_MAX_TASKS` tasks).
+* :func:`chain_one_at_a_time` — what gcs-alloc did before routes: each free vehicle is given one
+  task (Hungarian on the legs from where it is), the next when it gets there.
+
+What they must not do: no I/O; randomness only through ``seed``; time only as the ``stop_s``
+budget the solvers themselves keep.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any, Final
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
+
+from gcs_alloc.errors import InputError
+from gcs_alloc.routes.legs import LegCosts, plan_cost
+
+__all__ = ["EXACT_MAX_TASKS", "Objective", "RoutePlan", "chain_one_at_a_time", "solve_exact",
+           "solve_ortools", "solve_pyvrp"]
+
+#: Held-Karp is m · 2^n · n² and the split 3^n: 12 tasks take ~1 s in numpy.
+EXACT_MAX_TASKS: Final = 12
+_SCALE: Final = 100.0  # integer solvers: centimetres (or centiseconds)
+_MISSING: Final = 1 << 40  # an edge no route may take (PyVRP's own missing value is 2^44)
+
+
+class Objective(StrEnum):
+    TOTAL = "total"
+    """Minimum expected total cost over every route (plus the prizes of tasks left out)."""
+    MAKESPAN = "makespan"
+    """Minimum expected cost of the costliest route (the latest vehicle's finish)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RoutePlan:
+    """Each vehicle's route (task ids in order), the tasks left out, and the figures of the plan
+    as :func:`gcs_alloc.routes.legs.plan_cost` evaluates it (the same for every solver)."""
+
+    routes: Mapping[str, tuple[str, ...]]
+    left_out: tuple[str, ...]
+    total_cost: float
+    makespan: float
+    prizes_left: float
+    solver: str
+    solve_s: float
+
+    @property
+    def objective_total(self) -> float:
+        return self.total_cost + self.prizes_left
+
+
+def _plan(legs: LegCosts, routes: Mapping[int, Sequence[int]], solver: str,
+          t0: float) -> RoutePlan:
+    full = {i: list(routes.get(i, ())) for i in range(legs.m)}
+    seen = [j for r in full.values() for j in r]
+    if len(seen) != len(set(seen)):
+        raise AssertionError(f"{solver}: a task is in two routes")
+    left = tuple(legs.task_ids[j] for j in range(legs.n) if j not in set(seen))
+    required_left = [t for t in left if math.isinf(legs.prize[legs.task_ids.index(t)])]
+    if required_left:
+        raise InputError(f"{solver}: required task(s) {required_left} could not be planned")
+    total, makespan, prizes = plan_cost(legs, full)
+    return RoutePlan(routes={legs.vehicle_ids[i]: tuple(legs.task_ids[j] for j in r)
+                             for i, r in full.items()},
+                     left_out=left, total_cost=total, makespan=makespan, prizes_left=prizes,
+                     solver=solver, solve_s=time.perf_counter() - t0)
+
+
+def _first(legs: LegCosts) -> np.ndarray:
+    """The first legs with the service time of the task they arrive at (m, n)."""
+    return legs.first + legs.service[None, :]
+
+
+def _between(legs: LegCosts, vehicle: int) -> np.ndarray:
+    """Vehicle ``vehicle``'s task-to-task legs with the service time of the task they arrive at:
+    every visit has exactly one leg in, so the sum is exact."""
+    return legs.between_for(vehicle) + legs.service[None, :]
+
+
+def _speed_groups(legs: LegCosts) -> dict[float, list[int]]:
+    """Vehicles that share a task-to-task matrix (one speed), by scale."""
+    groups: dict[float, list[int]] = {}
+    for i in range(legs.m):
+        groups.setdefault(float(legs.scale[i]), []).append(i)
+    return groups
+
+
+# --- the exact optimum ---------------------------------------------------------------------------
+
+def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL) -> RoutePlan:
+    """The optimal routes (Held-Karp per vehicle, then the best split of the task set).
+
+    Raises InputError for more than :data:`EXACT_MAX_TASKS` tasks."""
+    t0 = time.perf_counter()
+    m, n = legs.m, legs.n
+    if n > EXACT_MAX_TASKS:
+        raise InputError(f"solve_exact: {n} tasks, at most {EXACT_MAX_TASKS}")
+    first = _first(legs)
+    between = np.stack([_between(legs, i) for i in range(m)])
+    full = 1 << n
+    # best[i, S]: the cheapest route of vehicle i over exactly the tasks of S, home leg included.
+    best = np.full((m, full), np.inf)
+    for i in range(m):
+        path = np.full((full, n), np.inf)  # path[S, j]: over S, ending at j
+        for j in range(n):
+            path[1 << j, j] = first[i, j]
+        for s in range(1, full):
+            row = path[s]
+            if not np.isfinite(row).any():
+                continue
+            for k in range(n):
+                if not s & (1 << k):
+                    t = s | (1 << k)
+                    path[t, k] = min(path[t, k], float(np.min(row + between[i, :, k])))
+        best[i] = (path + legs.home[i][None, :]).min(axis=1)
+        best[i, 0] = 0.0
+    # f[S]: vehicles 0..i covering exactly S, their costs summed (total) or the largest (makespan).
+    combine = _add if objective is Objective.TOTAL else _max
+    f = best[0].copy()
+    choice: list[np.ndarray] = [np.arange(full)]
+    for i in range(1, m):
+        g = np.full(full, np.inf)
+        arg = np.zeros(full, dtype=np.int64)
+        for s in range(full):
+            sub = s
+            while True:  # every subset of s, for vehicle i
+                v = combine(f[s ^ sub], best[i, sub])
+                if v < g[s]:
+                    g[s], arg[s] = v, sub
+                if sub == 0:
+                    break
+                sub = (sub - 1) & s
+        f = g
+        choice.append(arg)
+    # The tasks S leaves out cost their prizes (a required one: inf).
+    prizes = np.array([sum(legs.prize[j] for j in range(n) if not s & (1 << j))
+                       for s in range(full)])
+    scores = f + prizes
+    s = int(np.argmin(scores))
+    if not np.isfinite(scores[s]):
+        raise InputError("solve_exact: no plan covers every required task")
+    routes: dict[int, list[int]] = {}
+    for i in range(m - 1, -1, -1):
+        sub = int(choice[i][s]) if i > 0 else s
+        routes[i] = _unwind(legs, i, sub, first, between)
+        s ^= sub
+    return _plan(legs, routes, "exact", t0)
+
+
+def _add(a: float, b: float) -> float:
+    return a + b
+
+
+def _max(a: float, b: float) -> float:
+    return max(a, b)
+
+
+def _unwind(legs: LegCosts, i: int, s: int, first: np.ndarray, between: np.ndarray) -> list[int]:
+    """The order of set ``s`` for vehicle ``i`` (a small Held-Karp again, with its back-links)."""
+    if s == 0:
+        return []
+    members = [j for j in range(legs.n) if s & (1 << j)]
+    best: tuple[float, tuple[int, ...]] = (math.inf, ())
+    if len(members) <= 6:
+        for perm in itertools.permutations(members):
+            c = first[i, perm[0]] + sum(between[i, a, b] for a, b in itertools.pairwise(perm))
+            c += legs.home[i, perm[-1]]
+            if c < best[0]:
+                best = (float(c), perm)
+        return list(best[1])
+    # Larger sets: Held-Karp restricted to the members.
+    idx = {j: k for k, j in enumerate(members)}
+    q = len(members)
+    path = np.full((1 << q, q), np.inf)
+    prev = np.full((1 << q, q), -1, dtype=np.int64)
+    for j in members:
+        path[1 << idx[j], idx[j]] = first[i, j]
+    for t in range(1, 1 << q):
+        for k in range(q):
+            if t & (1 << k) or not np.isfinite(path[t]).any():
+                continue
+            cand = path[t] + np.array([between[i, members[a], members[k]] for a in range(q)])
+            a = int(np.argmin(cand))
+            if cand[a] < path[t | (1 << k), k]:
+                path[t | (1 << k), k] = cand[a]
+                prev[t | (1 << k), k] = a
+    ends = path[-1] + np.array([legs.home[i, j] for j in members])
+    k = int(np.argmin(ends))
+    t = (1 << q) - 1
+    order: list[int] = []
+    while k >= 0:
+        order.append(members[k])
+        k, t = int(prev[t, k]), t ^ (1 << k)
+    return order[::-1]
+
+
+# --- one task at a time (what the daemon did before routes) --------------------------------------
+
+def chain_one_at_a_time(legs: LegCosts) -> RoutePlan:
+    """Each free vehicle gets one task by a Hungarian solve over the legs from where it is; the
+    vehicle that arrives first (in cost) is free again there. No task is left out."""
+    t0 = time.perf_counter()
+    m, n = legs.m, legs.n
+    first = _first(legs)
+    between = [_between(legs, i) for i in range(m)]
+    at: list[int | None] = [None] * m  # the task a vehicle is at (None: its start)
+    busy_until = np.zeros(m)
+    going: dict[int, int] = {}
+    open_tasks = set(range(n))
+    routes: dict[int, list[int]] = {i: [] for i in range(m)}
+    while open_tasks or going:
+        free = [i for i in range(m) if i not in going]
+        if free and open_tasks:
+            cols = sorted(open_tasks)
+            cost = np.array([first[i, cols] if at[i] is None else between[i][at[i], cols]
+                             for i in free])
+            rows, picked = linear_sum_assignment(cost)
+            for r, c in zip(rows, picked, strict=True):
+                i, j = free[r], cols[c]
+                going[i] = j
+                busy_until[i] += cost[r, c]
+                open_tasks.discard(j)
+        if not going:
+            break
+        i = min(going, key=lambda k: busy_until[k])
+        j = going.pop(i)
+        routes[i].append(j)
+        at[i] = j
+    return _plan(legs, routes, "one-at-a-time", t0)
+
+
+# --- PyVRP ---------------------------------------------------------------------------------------
+
+def _ints(a: np.ndarray) -> np.ndarray:
+    out: np.ndarray = np.rint(np.minimum(a, 1e12) * _SCALE).astype(np.int64)
+    return out
+
+
+def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
+                seed: int = 0) -> RoutePlan:
+    """PyVRP's hybrid genetic search for ``stop_s`` seconds (total cost only)."""
+    if objective is not Objective.TOTAL:
+        raise InputError("solve_pyvrp: PyVRP minimises the total cost only; use ortools for "
+                         "makespan")
+    import pyvrp
+    from pyvrp.stop import MaxRuntime
+
+    t0 = time.perf_counter()
+    m, n = legs.m, legs.n
+    if n == 0:
+        return _plan(legs, {}, "pyvrp", t0)
+    first = _first(legs)
+    # Locations: each vehicle's start, each vehicle's end, then the tasks; one depot at each of
+    # the first 2m. Matrices straight from numpy (one per speed: a routing profile); an edge no
+    # route may take (another vehicle's depot) costs _MISSING.
+    size = 2 * m + n
+    f, h = _ints(first), _ints(legs.home)
+    mats: list[np.ndarray] = []
+    profile_of = [0] * m
+    for members in _speed_groups(legs).values():
+        mat = np.full((size, size), _MISSING, dtype=np.int64)
+        mat[2 * m:, 2 * m:] = _ints(_between(legs, members[0]))
+        for i in members:
+            profile_of[i] = len(mats)
+        mats.append(mat)
+    for i in range(m):
+        mat = mats[profile_of[i]]
+        mat[i, 2 * m:] = f[i]
+        mat[2 * m:, m + i] = h[i]
+        mat[i, m + i] = 0
+    for mat in mats:
+        np.fill_diagonal(mat, 0)
+    locations = [pyvrp.Location(0.0, 0.0) for _ in range(size)]
+    depots = [pyvrp.Depot(k) for k in range(2 * m)]
+    clients = [pyvrp.Client(2 * m + j, required=bool(math.isinf(legs.prize[j])),
+                            prize=0 if math.isinf(legs.prize[j])
+                            else int(_ints(legs.prize[j:j + 1])[0]), name=legs.task_ids[j])
+               for j in range(n)]
+    vehicle_types = [pyvrp.VehicleType(1, start_depot=i, end_depot=m + i, profile=profile_of[i],
+                                       name=legs.vehicle_ids[i]) for i in range(m)]
+    durations: list[Any] = [np.zeros_like(mat) for mat in mats]
+    data = pyvrp.ProblemData(locations, clients, depots, vehicle_types, list[Any](mats),
+                             durations)
+    result = pyvrp.solve(data, MaxRuntime(stop_s), seed=seed, collect_stats=False,
+                         display=False)
+    routes: dict[int, list[int]] = {}
+    for route in result.best.routes():  # its activities: start depot, clients (by index), end
+        routes[route.vehicle_type()] = [a.idx for a in route if a.is_client()]
+    return _plan(legs, routes, "pyvrp", t0)
+
+
+# --- OR-Tools ------------------------------------------------------------------------------------
+
+def solve_ortools(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
+                  seed: int = 0) -> RoutePlan:
+    """OR-Tools routing, guided local search for ``stop_s`` seconds (``seed`` unused: its search
+    is deterministic)."""
+    from ortools.constraint_solver import (  # type: ignore[import-untyped]
+        pywrapcp,
+        routing_enums_pb2,
+    )
+
+    t0 = time.perf_counter()
+    m, n = legs.m, legs.n
+    if n == 0:
+        return _plan(legs, {}, "ortools", t0)
+    f, h = _ints(_first(legs)), _ints(legs.home)
+    starts = list(range(n, n + m))
+    ends = list(range(n + m, n + 2 * m))
+    manager = pywrapcp.RoutingIndexManager(n + 2 * m, m, starts, ends)
+    routing = pywrapcp.RoutingModel(manager)
+    # One transit matrix per speed: each vehicle reads only its own start row and end column.
+    evaluators = [0] * m
+    for members in _speed_groups(legs).values():
+        mat = np.full((n + 2 * m, n + 2 * m), _MISSING, dtype=np.int64)
+        mat[:n, :n] = _ints(_between(legs, members[0]))
+        for i in members:
+            mat[n + i, :n] = f[i]
+            mat[:n, n + m + i] = h[i]
+            mat[n + i, n + m + i] = 0
+        np.fill_diagonal(mat, 0)
+        callback = routing.RegisterTransitMatrix(mat.tolist())
+        for i in members:
+            evaluators[i] = callback
+            routing.SetArcCostEvaluatorOfVehicle(callback, i)
+    big = int(_MISSING)
+    if objective is Objective.MAKESPAN:
+        routing.AddDimensionWithVehicleTransits(evaluators, 0, big, True, "cost")
+        routing.GetDimensionOrDie("cost").SetGlobalSpanCostCoefficient(1000)
+    for j in range(n):
+        if not math.isinf(legs.prize[j]):
+            routing.AddDisjunction([manager.NodeToIndex(j)], int(_ints(legs.prize[j:j + 1])[0]))
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
+    params.time_limit.FromMilliseconds(max(1, int(stop_s * 1000)))
+    solution = routing.SolveWithParameters(params)
+    if solution is None:
+        raise InputError("ortools: no solution found")
+    routes: dict[int, list[int]] = {}
+    for i in range(m):
+        index = routing.Start(i)
+        route = []
+        while not routing.IsEnd(index):
+            node = manager.IndexToNode(index)
+            if node < n:
+                route.append(node)
+            index = solution.Value(routing.NextVar(index))
+        routes[i] = route
+    return _plan(legs, routes, "ortools", t0)
