@@ -1,6 +1,7 @@
 """``gcs-alloc solve``: scenarios in (JSON, JSON Lines or stdin), one decision per line out.
 
-A decision line holds the assignment, the per-vehicle figures and the plan's confidence; the
+A decision line holds the assignment, the per-vehicle figures and the plan's confidence (a
+scenario with a ``routes`` object: each vehicle's route instead, ``gcs_alloc.routes.scenario``); the
 m × n matrices only with ``--matrices`` (at m = 1000 they are tens of megabytes), which also runs
 the paper's framework so that Γs and Σs are among them.
 
@@ -24,6 +25,7 @@ from gcs_alloc.alloc.policies import solve
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.alloc.scenario import parse_scenario
 from gcs_alloc.errors import InputError
+from gcs_alloc.routes.scenario import is_route_scenario, parse_route_scenario, solve_route_scenario
 
 EXIT_BAD_INPUT = 2
 
@@ -112,6 +114,14 @@ def run_solve(input_path: str, policy: str | None, out: TextIO, err: TextIO, *,
     try:
         text, name, jsonl = _read_input(input_path)
         for where, doc in _documents(text, name, jsonl):
+            if is_route_scenario(doc):
+                try:
+                    record = solve_route_scenario(parse_route_scenario(doc))
+                except InputError as exc:
+                    raise InputError(f"{where}: {exc}") from None
+                _write_line(out, record, {})
+                out.flush()
+                continue
             try:
                 sc = parse_scenario(doc, policy)
                 config = dataclasses.replace(sc.config, framework=True) if matrices else sc.config

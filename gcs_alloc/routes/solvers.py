@@ -31,7 +31,6 @@ from enum import StrEnum
 from typing import Any, Final
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
 from gcs_alloc.errors import InputError
 from gcs_alloc.routes.legs import LegCosts, plan_cost
@@ -220,6 +219,9 @@ def _unwind(legs: LegCosts, i: int, s: int, first: np.ndarray, between: np.ndarr
 def chain_one_at_a_time(legs: LegCosts) -> RoutePlan:
     """Each free vehicle gets one task by a Hungarian solve over the legs from where it is; the
     vehicle that arrives first (in cost) is free again there. No task is left out."""
+    # SciPy is not loaded for a scripted `gcs-alloc solve` that does not need it (issue 13).
+    from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
+
     t0 = time.perf_counter()
     m, n = legs.m, legs.n
     first = _first(legs)

@@ -250,3 +250,47 @@ def test_main_dispatches_solve(tmp_path: Path, capsys):
     assert json.loads(capsys.readouterr().out)["policy"] == "monte-carlo"
     assert main(["solve", "--input", str(f), "--matrices"]) == 0
     assert MATRICES <= set(json.loads(capsys.readouterr().out))
+
+
+ROUTE = {"id": "r1", "cost": {"type": "travel_time", "default_speed_m_s": 5.0},
+         "vehicles": [{"id": "a", "position_m": [0, 0], "covariance_m2": COV},
+                      {"id": "b", "position_m": [100, 0], "covariance_m2": COV,
+                       "home_m": [100, 0], "speed_m_s": 10.0}],
+         "tasks": [{"id": "t1", "position_m": [10, 10], "service_s": 5.0},
+                   {"id": "t2", "position_m": [20, 30]},
+                   {"id": "t3", "position_m": [90, 20], "covariance_m2": COV},
+                   {"id": "far", "position_m": [5000, 5000], "prize": 30.0}],
+         "routes": {"solver": "exact"}}
+
+
+@pytest.mark.parametrize("solver", ["exact", "pyvrp", "ortools"])
+def test_a_route_scenario_prints_every_vehicles_route_and_what_was_left_out(tmp_path: Path,
+                                                                             solver: str):
+    f = tmp_path / "r.json"
+    f.write_text(json.dumps({**ROUTE, "routes": {"solver": solver, "budget_s": 0.1}}))
+    rc, out, err = solve_text(str(f))
+    assert rc == 0, err
+    rec = json.loads(out)
+    assert rec["id"] == "r1" and rec["solver"] == solver and rec["unit"] == "s"
+    assert rec["routes"] == {"a": ["t1", "t2"], "b": ["t3"]} and rec["left_out"] == ["far"]
+    assert rec["prizes_left"] == 30.0
+    assert rec["total_cost"] == pytest.approx(sum(rec["route_costs"].values()))
+    assert rec["makespan"] == pytest.approx(max(rec["route_costs"].values()))
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"routes": {"solver": "best"}}, "routes.solver: expected one of"),
+    ({"routes": {"objective": "fastest"}}, "routes.objective: expected one of"),
+    ({"routes": {"budget_s": 0}}, "routes.budget_s: expected a number > 0"),
+    ({"routes": {"solver": "pyvrp", "objective": "makespan"}}, "total cost only"),
+    ({"tasks": [{"id": "t1", "position_m": [1, 1], "service_s": "long"}]},
+     "tasks[0].service_s: expected a number"),
+    ({"vehicles": [{"id": "a", "position_m": [0, 0], "covariance_m2": COV, "home": [0, 0]}]},
+     "vehicles[0]: unknown key(s) ['home']"),
+])
+def test_a_bad_route_scenario_is_one_line_naming_the_field(tmp_path: Path, change, message):
+    f = tmp_path / "r.json"
+    f.write_text(json.dumps({**ROUTE, **change}))
+    rc, out, err = solve_text(str(f))
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and message in err, err
