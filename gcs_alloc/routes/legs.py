@@ -58,7 +58,8 @@ class RouteTask:
 class LegCosts:
     """Every leg's expected cost, in ``unit`` (m for distance, s for travel time).
 
-    ``first[i, j]``: vehicle i to task j; ``between[j, k] * scale[i]``: task j to task k for
+    ``first[i, j]``: vehicle i to task j (``first_std``: its spread, from the vehicle's and the
+    task's covariance); ``between[j, k] * scale[i]``: task j to task k for
     vehicle i (``between`` in metres, the diagonal 0; ``scale`` 1 for distance, 1 / speed for
     travel time: one (n, n) matrix for the whole fleet); ``home[i, j]``: task j back to vehicle
     i's home (0 with no home); ``service[j]``: the time spent at task j in ``unit`` (0 for
@@ -68,6 +69,7 @@ class LegCosts:
     vehicle_ids: tuple[str, ...]
     task_ids: tuple[str, ...]
     first: FloatArray
+    first_std: FloatArray
     between: FloatArray
     scale: FloatArray
     home: FloatArray
@@ -131,7 +133,7 @@ def leg_costs(vehicles: Sequence[RouteVehicle], tasks: Sequence[RouteTask], *,
     if n == 0:
         empty = np.zeros((m, 0))
         return LegCosts(vehicle_ids=tuple(v.id for v in vehicles), task_ids=(), first=empty,
-                        between=np.zeros((0, 0)), scale=1.0 / speeds, home=empty,
+                        first_std=empty, between=np.zeros((0, 0)), scale=1.0 / speeds, home=empty,
                         service=np.zeros(0), prize=prize, unit="m" if cost == "distance" else "s")
     d = dim
     vs = [Vehicle(id=v.id, position_m=_array(v.position_m, f"vehicle {v.id}.position_m")[:d],
@@ -141,7 +143,8 @@ def leg_costs(vehicles: Sequence[RouteVehicle], tasks: Sequence[RouteTask], *,
                covariance_m2=None if t.covariance_m2 is None else
                _array(t.covariance_m2, f"task {t.id}.covariance_m2")[:d, :d]) for t in tasks]
     distance = DistanceCost()
-    first = expected_cost_sigma(Problem.build(vs, ts), distance).mean
+    moments = expected_cost_sigma(Problem.build(vs, ts), distance)
+    first = moments.mean
     # Task to task: the "vehicle" is the task it leaves (its covariance, or exact).
     zero = np.zeros((d, d))
     as_vehicles = [Vehicle(id=t.id, position_m=t.position_m,
@@ -158,7 +161,8 @@ def leg_costs(vehicles: Sequence[RouteVehicle], tasks: Sequence[RouteTask], *,
     scale = 1.0 / speeds
     service = np.zeros(n) if cost == "distance" else np.array([t.service_s for t in tasks])
     return LegCosts(vehicle_ids=tuple(v.id for v in vehicles), task_ids=tuple(t.id for t in tasks),
-                    first=first * scale[:, None], between=between, scale=scale,
+                    first=first * scale[:, None], first_std=moments.std * scale[:, None],
+                    between=between, scale=scale,
                     home=home * scale[:, None], service=service, prize=prize,
                     unit="m" if cost == "distance" else "s")
 
