@@ -153,8 +153,9 @@ def route_energy(model: EnergyModel, *, remaining_pct: float, distance_m: float,
 
 
 def max_route_distance_m(model: EnergyModel, *, remaining_pct: float, speed_m_s: float,
-                   reserve_pct: float, epsilon: float, distance_var_m2: float = 0.0) -> float:
-    """The longest route (metres, home leg included, no extra time) whose
+                         reserve_pct: float, epsilon: float, distance_var_m2: float = 0.0,
+                         extra_s: float = 0.0) -> float:
+    """The longest route (metres, home leg included, ``extra_s`` more airborne) whose
     ``p_return_with_reserve`` is at least 1 − ``epsilon``: what the route solver is given as the
     vehicle's limit (0 when even a short flight is unsafe). Bisection on a monotone function."""
     if not 0 < epsilon < 1:
@@ -162,8 +163,8 @@ def max_route_distance_m(model: EnergyModel, *, remaining_pct: float, speed_m_s:
 
     def p(d: float) -> float:
         return route_energy(model, remaining_pct=remaining_pct, distance_m=d,
-                            distance_var_m2=distance_var_m2, speed_m_s=speed_m_s, extra_s=0.0,
-                            reserve_pct=reserve_pct).p_return_with_reserve
+                            distance_var_m2=distance_var_m2, speed_m_s=speed_m_s,
+                            extra_s=extra_s, reserve_pct=reserve_pct).p_return_with_reserve
 
     if p(0.0) < 1 - epsilon:
         return 0.0

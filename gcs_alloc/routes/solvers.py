@@ -41,6 +41,7 @@ __all__ = ["EXACT_MAX_TASKS", "Objective", "RoutePlan", "chain_one_at_a_time", "
 #: Held-Karp is m · 2^n · n² and the split 3^n: 12 tasks take ~1 s in numpy.
 EXACT_MAX_TASKS: Final = 12
 _SCALE: Final = 100.0  # integer solvers: centimetres (or centiseconds)
+_LIMITLESS: Final = (1 << 63) - 1  # PyVRP's own default for "no max_distance"
 _MISSING: Final = 1 << 40  # an edge no route may take (PyVRP's own missing value is 2^44)
 
 
@@ -107,8 +108,10 @@ def _speed_groups(legs: LegCosts) -> dict[float, list[int]]:
 
 # --- the exact optimum ---------------------------------------------------------------------------
 
-def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL) -> RoutePlan:
-    """The optimal routes (Held-Karp per vehicle, then the best split of the task set).
+def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
+                max_cost: Sequence[float] | None = None) -> RoutePlan:
+    """The optimal routes (Held-Karp per vehicle, then the best split of the task set);
+    ``max_cost[i]``: the costliest route vehicle i may fly (its energy limit; None: any).
 
     Raises InputError for more than :data:`EXACT_MAX_TASKS` tasks."""
     t0 = time.perf_counter()
@@ -134,6 +137,8 @@ def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL) -> Route
                     path[t, k] = min(path[t, k], float(np.min(row + between[i, :, k])))
         best[i] = (path + legs.home[i][None, :]).min(axis=1)
         best[i, 0] = 0.0
+        if max_cost is not None:
+            best[i, best[i] > max_cost[i]] = np.inf
     # f[S]: vehicles 0..i covering exactly S, their costs summed (total) or the largest (makespan).
     combine = _add if objective is Objective.TOTAL else _max
     f = best[0].copy()
@@ -260,8 +265,9 @@ def _ints(a: np.ndarray) -> np.ndarray:
 
 
 def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
-                seed: int = 0) -> RoutePlan:
-    """PyVRP's hybrid genetic search for ``stop_s`` seconds (total cost only)."""
+                seed: int = 0, max_cost: Sequence[float] | None = None) -> RoutePlan:
+    """PyVRP's hybrid genetic search for ``stop_s`` seconds (total cost only); ``max_cost`` as
+    for :func:`solve_exact` (PyVRP's max_distance: the matrices carry the cost)."""
     if objective is not Objective.TOTAL:
         raise InputError("solve_pyvrp: PyVRP minimises the total cost only; use ortools for "
                          "makespan")
@@ -299,13 +305,19 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
                             prize=0 if math.isinf(legs.prize[j])
                             else int(_ints(legs.prize[j:j + 1])[0]), name=legs.task_ids[j])
                for j in range(n)]
+    limit = [_LIMITLESS if max_cost is None or math.isinf(max_cost[i])
+             else int(_ints(np.array([max_cost[i]]))[0]) for i in range(m)]
     vehicle_types = [pyvrp.VehicleType(1, start_depot=i, end_depot=m + i, profile=profile_of[i],
-                                       name=legs.vehicle_ids[i]) for i in range(m)]
+                                       max_distance=limit[i], name=legs.vehicle_ids[i])
+                     for i in range(m)]
     durations: list[Any] = [np.zeros_like(mat) for mat in mats]
     data = pyvrp.ProblemData(locations, clients, depots, vehicle_types, list[Any](mats),
                              durations)
     result = pyvrp.solve(data, MaxRuntime(stop_s), seed=seed, collect_stats=False,
                          display=False)
+    if not result.best.is_feasible():
+        raise InputError("pyvrp: no plan found that keeps every vehicle within its limit and "
+                         "plans every required task (make some tasks optional with a prize)")
     routes: dict[int, list[int]] = {}
     for route in result.best.routes():  # its activities: start depot, clients (by index), end
         routes[route.vehicle_type()] = [a.idx for a in route if a.is_client()]
@@ -315,9 +327,9 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
 # --- OR-Tools ------------------------------------------------------------------------------------
 
 def solve_ortools(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
-                  seed: int = 0) -> RoutePlan:
+                  seed: int = 0, max_cost: Sequence[float] | None = None) -> RoutePlan:
     """OR-Tools routing, guided local search for ``stop_s`` seconds (``seed`` unused: its search
-    is deterministic)."""
+    is deterministic); ``max_cost`` as for :func:`solve_exact` (a dimension's capacities)."""
     from ortools.constraint_solver import (  # type: ignore[import-untyped]
         pywrapcp,
         routing_enums_pb2,
@@ -347,6 +359,9 @@ def solve_ortools(legs: LegCosts, objective: Objective = Objective.TOTAL, *, sto
             evaluators[i] = callback
             routing.SetArcCostEvaluatorOfVehicle(callback, i)
     big = int(_MISSING)
+    if max_cost is not None:
+        caps = [int(_MISSING) if math.isinf(c) else int(_ints(np.array([c]))[0]) for c in max_cost]
+        routing.AddDimensionWithVehicleTransitAndCapacity(evaluators, 0, caps, True, "limit")
     if objective is Objective.MAKESPAN:
         routing.AddDimensionWithVehicleTransits(evaluators, 0, big, True, "cost")
         routing.GetDimensionOrDie("cost").SetGlobalSpanCostCoefficient(1000)

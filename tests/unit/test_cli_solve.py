@@ -294,3 +294,57 @@ def test_a_bad_route_scenario_is_one_line_naming_the_field(tmp_path: Path, chang
     rc, out, err = solve_text(str(f))
     assert rc == 2 and out == ""
     assert err.count("\n") == 1 and message in err, err
+
+
+ENERGY = {"id": "e1", "cost": {"type": "distance", "default_speed_m_s": 5.0},
+          "vehicles": [{"id": "full", "position_m": [0, 0], "covariance_m2": COV,
+                        "home_m": [0, 0], "energy": {"remaining_pct": 95}},
+                       {"id": "low", "position_m": [0, 10], "covariance_m2": COV,
+                        "home_m": [0, 10], "energy": {"remaining_pct": 30}}],
+          "tasks": [{"id": f"t{k}", "position_m": p, "prize": 2000}
+                    for k, p in enumerate([[400, 0], [400, 400], [0, 400], [-400, 400],
+                                           [-400, 0], [20, 20]])],
+          "routes": {"solver": "exact"}}
+
+
+@pytest.mark.parametrize("solver", ["exact", "pyvrp", "ortools"])
+def test_every_route_comes_home_with_its_reserve_with_probability_one_minus_epsilon(
+        tmp_path: Path, solver: str):
+    f = tmp_path / "e.json"
+    f.write_text(json.dumps({**ENERGY, "routes": {"solver": solver, "budget_s": 0.2}}))
+    rc, out, err = solve_text(str(f))
+    assert rc == 0, err
+    rec = json.loads(out)
+    energy = rec["energy"]
+    assert set(energy) == {"full", "low"}
+    for vid, e in energy.items():
+        assert e["p_return_with_reserve"] >= 0.99, (vid, e)
+        assert e["end_pct"] == pytest.approx(
+            ENERGY["vehicles"][0 if vid == "full" else 1]["energy"]["remaining_pct"]
+            - e["used_pct"])
+    assert rec["left_out"]  # not everything fits in one battery
+    # The low vehicle (30 %, reserve 20 %) may only hop: its limit is short, its route within it.
+    assert energy["low"]["limit"] < 400 and rec["route_costs"]["low"] <= energy["low"]["limit"]
+    assert rec["route_costs"]["full"] <= energy["full"]["limit"]
+
+
+def test_a_vehicles_history_changes_its_limit_and_bad_energy_is_named(tmp_path: Path):
+    f = tmp_path / "e.json"
+    hungry = {**ENERGY["vehicles"][0], "energy": {"remaining_pct": 95, "history": [
+        [100.0, 20.0, 10.0]] * 10}}  # 10 % every 100 m: four times what the prior says
+    f.write_text(json.dumps({**ENERGY, "vehicles": [hungry, ENERGY["vehicles"][1]]}))
+    rc, out, _ = solve_text(str(f))
+    f.write_text(json.dumps(ENERGY))
+    rc0, out0, _ = solve_text(str(f))
+    assert rc == rc0 == 0
+    assert json.loads(out)["energy"]["full"]["limit"] < \
+        json.loads(out0)["energy"]["full"]["limit"] / 2
+    for change, message in (
+            ({"home_m": None}, "needs vehicles[0].home_m"),
+            ({"energy": {"remaining_pct": 120}}, "remaining_pct: expected a number in [0, 100]"),
+            ({"energy": {"remaining_pct": 50, "history": [[1, 2]]}}, "history[0]: expected"),
+            ({"energy": {"remaining_pct": 50, "prior": {"per_m_pct": -1}}}, "prior: EnergyPrior")):
+        v = {k: val for k, val in {**ENERGY["vehicles"][0], **change}.items() if val is not None}
+        f.write_text(json.dumps({**ENERGY, "vehicles": [v]}))
+        rc, out, err = solve_text(str(f))
+        assert rc == 2 and message in err, err
