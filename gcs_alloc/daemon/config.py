@@ -52,6 +52,7 @@ from gcs_alloc.alloc.expected import SAMPLINGS
 from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
 from gcs_alloc.alloc.sigma import SigmaParams
 from gcs_alloc.daemon.settings import DaemonSettings, GeoTask, LiveSettings
+from gcs_alloc.energy import EnergyPrior
 from gcs_alloc.errors import ConfigError, GcsAllocError, InputError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.endpoints import Endpoint, parse_connection_string
@@ -63,6 +64,7 @@ from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
 from gcs_alloc.mission.start import StartConfig
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
+    EnergyPolicy,
     HoldPolicy,
     OperatorPolicy,
     ReleasePolicy,
@@ -648,6 +650,13 @@ SCHEMA: Final[tuple[Table, ...]] = (
           '"hold", "rtl" or "land" (with an allowlist, ids of fleet.system_ids).',
           mapping=Key(name="SYSTEM_ID", node="settings.release", owner=ReleasePolicy,
                       field="vehicle_actions", example={"2": "rtl"})),
+    Table(path="energy", doc="Batteries: a vehicle is given only a task it can fly to and come "
+          "home from with its reserve (probability at least 1 - epsilon), by its consumption "
+          "learned from its own telemetry; a flying vehicle that can do no task is sent home.",
+          keys=_keys(EnergyPolicy, "settings.energy", skip="prior")),
+    Table(path="energy.prior", doc="What flying costs a vehicle before its own telemetry says, in "
+          "% of its battery's capacity (each vehicle's model starts here and learns).",
+          keys=_keys(EnergyPrior, "settings.energy.prior")),
     Table(path="holds", doc="When a vehicle is held out of the allocation because someone else "
           "is in charge of it.", keys=_keys(HoldPolicy, "settings.holds")),
     Table(path="startup", doc="The first decision, and what is read before it.",

@@ -23,6 +23,7 @@ from gcs_alloc.mission.client import MissionProtocolConfig
 from gcs_alloc.mission.planner import MissionTemplate
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
+    EnergyPolicy,
     HoldPolicy,
     OperatorPolicy,
     ReleasePolicy,
@@ -230,6 +231,7 @@ class DaemonSettings:
     streams: StreamPolicy = field(default_factory=StreamPolicy)
     start: StartPolicy = field(default_factory=StartPolicy)
     release: ReleasePolicy = field(default_factory=ReleasePolicy)
+    energy: EnergyPolicy = field(default_factory=EnergyPolicy)
     operator: OperatorPolicy = field(default_factory=OperatorPolicy)
     live: LiveSettings = field(default_factory=LiveSettings)
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)

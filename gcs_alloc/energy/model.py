@@ -51,9 +51,13 @@ class EnergyPrior:
     narrows them."""
 
     per_m_pct: float = 0.005
+    """% of capacity per metre flown at cruise (beyond the time it takes)."""
     per_m_sd_pct: float = 0.0017
+    """How unsure that is (one sigma)."""
     per_s_pct: float = 0.1
+    """% of capacity per second airborne (hover, avionics)."""
     per_s_sd_pct: float = 0.033
+    """How unsure that is (one sigma)."""
     process_pct2_per_s: float = 0.0025
     """Variance of the disturbance per second airborne (0.0025: ± 1.2 % of capacity over a
     10-minute flight, one sigma)."""

@@ -310,10 +310,12 @@ def build_allocation_input(
         if problem is not None and previous_plan:
             prev = {str(k): v for k, v in previous_plan.items()}
             open_tasks = set(problem.task_ids)
+            banned = set(forbidden)  # the engine drops a forbidden pair from the incumbent too
             incumbent = {
                 vid: str(prev[vid])
                 for vid in problem.vehicle_ids
                 if prev.get(vid) is not None and prev[vid] in open_tasks
+                and (vid, str(prev[vid])) not in banned
             }
         hysteresis = HysteresisRecord(incumbent=incumbent,
                                       min_improvement=_finite(min_improvement, "min_improvement"))

@@ -510,11 +510,15 @@ class AllocationEngine:
             solve(problem, self._config.policy, cost=cost, config=quick)
 
     def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
-               blocked: Collection[str] = ()) -> EngineDecision:
+               blocked: Collection[str] = (),
+               forbidden: Collection[tuple[int, str]] = ()) -> EngineDecision:
         """Replan for the eligible ``vehicles``; updates the plan and returns what happened.
 
         ``blocked`` tasks are left out (a vehicle outside this decision may still be flying to
-        them: ``gcs_alloc.supervisor.claims``); a pair of the plan on one is dropped."""
+        them: ``gcs_alloc.supervisor.claims``); a pair of the plan on one is dropped.
+        ``forbidden`` (vehicle, task) pairs may not be planned (a battery that would not bring
+        the vehicle home: ``EnergyPolicy``); a pair of the plan among them is dropped, even
+        within its dwell."""
         cfg = self._config
         self._pending.clear()
         self._last_decision_s = now_s
@@ -523,7 +527,9 @@ class AllocationEngine:
         open_ids = {t.id for t in self.open_tasks()} - set(blocked)
         before = dict(self._plan)
         # Drop pairs that are no longer valid: the vehicle left or the task is gone or done.
-        valid = {vid: tid for vid, tid in before.items() if vid in by_id and tid in open_ids}
+        banned = set(forbidden)
+        valid = {vid: tid for vid, tid in before.items()
+                 if vid in by_id and tid in open_ids and (vid, tid) not in banned}
         pinned = {vid: tid for vid, tid in valid.items()
                   if now_s - self._changed_at.get(vid, -np.inf) < cfg.min_dwell_s
                   or now_s < self._kept_until.get(vid, -np.inf)}
@@ -536,7 +542,10 @@ class AllocationEngine:
         inc_cost = cand_cost = None
         new_plan = dict(pinned)
         if free_vehicles and free_tasks:
-            decision = self._solve(free_vehicles, free_tasks)
+            task_ids = {t.id for t in free_tasks}
+            decision = self._solve(free_vehicles, free_tasks,
+                                   [(str(v), t) for v, t in sorted(banned)
+                                    if t in task_ids and v in {x.sysid for x in free_vehicles}])
             incumbent = {str(vid): tid for vid, tid in valid.items() if vid not in pinned}
             verdict = hysteresis(decision, incumbent, cfg.min_improvement)
             kept, inc_cost, cand_cost = (verdict.kept_incumbent, verdict.incumbent_cost,
@@ -561,13 +570,15 @@ class AllocationEngine:
                               cost_margin=None if decision is None or decision.confidence is None
                               else decision.confidence.cost_margin)
 
-    def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec]) -> Decision:
+    def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec],
+               forbidden: Sequence[tuple[str, str]] = ()) -> Decision:
         d = 2 if self._config.horizontal else 3
         problem = Problem.build(
             [Vehicle(id=str(v.sysid), position_m=v.mean_enu_m[:d], covariance_m2=v.cov_enu_m2[:d, :d],
                      speed_m_s=v.speed_m_s) for v in vehicles],
             [Task(id=t.id, position_m=t.enu_m[:d],
                   covariance_m2=None if t.cov_enu_m2 is None else t.cov_enu_m2[:d, :d]) for t in tasks],
+            list(forbidden),
         )
         cost = make_cost(self._config.cost, problem, self._config.default_speed_m_s)
         self._last_problem = problem

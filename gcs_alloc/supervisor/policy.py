@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+from gcs_alloc.energy import EnergyPrior
 from gcs_alloc.errors import InputError
 from gcs_alloc.mission.command import CommandConfig
 from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
@@ -20,6 +21,7 @@ from gcs_alloc.mission.start import StartConfig
 __all__ = [
     "DEFAULT_MESSAGE_RATES_HZ",
     "MAX_MESSAGE_RATE_HZ",
+    "EnergyPolicy",
     "HoldPolicy",
     "OperatorPolicy",
     "ReleasePolicy",
@@ -221,3 +223,36 @@ class ReleasePolicy:
 
     def action_for(self, sysid: int) -> ReleaseAction:
         return self.vehicle_actions.get(sysid, self.action)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EnergyPolicy:
+    """Batteries (``gcs_alloc.energy``): a vehicle is given only a task it can fly to and come
+    home from with its reserve, with probability at least 1 − ``epsilon``, by its consumption
+    learned from its own SYS_STATUS ``battery_remaining``; a flying vehicle that can do no task
+    is sent home."""
+
+    enabled: bool = True
+    """Off: batteries are read and shown, and decide nothing."""
+    epsilon: float = 0.01
+    """The chance a task's flight may leave a vehicle home below its reserve."""
+    extra_s: float = 20.0
+    """Seconds airborne beyond the legs (takeoff, landing, the task's loiter)."""
+    speed_m_s: float = 5.0
+    """The cruise speed of a vehicle whose speed the config does not give (the time airborne
+    costs energy)."""
+    airborne_alt_m: float = 1.0
+    """Armed and at least this high above home: airborne (learning counts only flight)."""
+    send_home: bool = True
+    """Send a flying vehicle that can do no task home (RTL), with a GCS text saying why."""
+    prior: EnergyPrior = field(default_factory=EnergyPrior)
+    """What flying costs before a vehicle's own telemetry says (``gcs_alloc.energy``)."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.epsilon < 1:
+            raise InputError(f"EnergyPolicy.epsilon: expected a number in (0, 1), got "
+                             f"{self.epsilon!r}")
+        _check(self, at_least_zero=("extra_s", "airborne_alt_m"))
+        if not self.speed_m_s > 0:
+            raise InputError(f"EnergyPolicy.speed_m_s: expected a number > 0, got "
+                             f"{self.speed_m_s!r}")

@@ -39,6 +39,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from statistics import NormalDist
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -75,7 +76,13 @@ from gcs_alloc.mission.items import (
     MissionItem,
 )
 from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_task_mission
-from gcs_alloc.mission.release import ModeChange, Released, ReleaseFailed, release_mode
+from gcs_alloc.mission.release import (
+    ModeChange,
+    ReleaseAction,
+    Released,
+    ReleaseFailed,
+    release_mode,
+)
 from gcs_alloc.mission.start import (
     MissionStarted,
     MissionStarter,
@@ -92,6 +99,7 @@ from gcs_alloc.mission.stored import (
 from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
+from gcs_alloc.supervisor.energy import EnergyBook
 from gcs_alloc.supervisor.engine import (
     AllocationEngine,
     EngineDecision,
@@ -114,6 +122,7 @@ log = logging.getLogger(__name__)
 
 #: MISSION_CURRENT.total of a vehicle that does not fill the field in.
 UINT16_MAX = 65535
+_NORMAL = NormalDist()
 
 
 class HoldReason(StrEnum):
@@ -385,6 +394,12 @@ class FleetSupervisor:
         self._releases: dict[int, int] = {}  # sysid -> job
         self._waiting: dict[int, tuple[str, int]] = {}
         self._last_heard_s: dict[int, float] = {}
+        # Batteries: each vehicle's charge and consumption; where it took off (its home); the
+        # tasks its battery rules out now and the chance of coming home from its planned one.
+        self.energy = EnergyBook(settings.energy.prior)
+        self._home_enu: dict[int, FloatArray] = {}
+        self._energy_out: dict[int, dict[str, Any]] = {}
+        self._sent_home: set[int] = set()
         self._done = False
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
@@ -531,6 +546,8 @@ class FleetSupervisor:
         self.modes[sysid] = (info, armed, custom)
         if self._released_mode.get(sysid, custom) != custom:
             del self._released_mode[sysid]  # the mode changed since the release
+        if not armed:
+            self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
         piloted = info.manual and (armed or self.settings.holds.manual_when_disarmed)
         if piloted:
             self._manual_since.setdefault(sysid, now)
@@ -573,6 +590,8 @@ class FleetSupervisor:
         kind = msg.get_type()
         if msg.get_srcComponent() == MavComponent.AUTOPILOT1:
             self._last_heard_s[sysid] = now
+            if kind in ("SYS_STATUS", "GLOBAL_POSITION_INT"):
+                self._observe_energy(sysid, kind, now)
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
@@ -817,7 +836,8 @@ class FleetSupervisor:
         self.claims.follow_plan({k: t for k, t in previous_plan.items() if k in inside}, now)
         self._claims_ended()
         blocked = self.claims.blocked(inside)
-        out = self.engine.decide(now, vehicles, reason, blocked=blocked)
+        forbidden = self._energy_forbidden(vehicles, blocked)
+        out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=forbidden)
         self.decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out
@@ -826,6 +846,15 @@ class FleetSupervisor:
         unit = COST_UNITS.get(self.settings.engine.cost, "")
         for sysid, (old, new) in sorted(out.changes.items()):
             self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
+        self._energy_of_plan(out.plan)
+        if self._energy_out:
+            self._event("energy", f"decision {self.decision_id}: batteries: "
+                                  + "; ".join(f"veh {k} {e['remaining_pct']:.0f} %"
+                                              for k, e in sorted(self._energy_out.items())), now,
+                        details={"decision_id": self.decision_id, "forbidden": [
+                            [k, t] for k, t in forbidden], "vehicles": {
+                            str(k): e for k, e in sorted(self._energy_out.items())}})
+        self._send_home_if_stranded(vehicles, forbidden, now)
 
     def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
@@ -859,6 +888,111 @@ class FleetSupervisor:
                   and now - mission.ended_s >= self.settings.uploads.retry_s):
                 self._start_mission_job(sysid, want, now)  # e.g. it went silent during the last
 
+    # --- batteries ----------------------------------------------------------------------------
+
+    def _observe_energy(self, sysid: int, kind: str, now: float) -> None:
+        key = _autopilot_key(sysid)
+        if kind == "SYS_STATUS":
+            status = self.registry.sys_status(key)
+            if status is not None and status.battery_remaining_pct is not None:
+                self.energy.battery(sysid, remaining_pct=float(status.battery_remaining_pct),
+                                    now_s=now)
+            return
+        state = self.registry.state(key, now)
+        if state is None or state.position_enu_m is None:
+            return
+        mode = self.modes.get(sysid)
+        armed = mode is not None and mode[1]
+        airborne = armed and state.alt_rel_m >= self.settings.energy.airborne_alt_m
+        if not armed and state.alt_rel_m < self.settings.energy.airborne_alt_m:
+            self._home_enu[sysid] = np.array(state.position_enu_m, dtype=float)  # on the ground
+        v = state.velocity_enu_m_s
+        self.energy.motion(sysid, speed_m_s=float(math.hypot(v[0], v[1])), airborne=airborne,
+                           now_s=now)
+
+    def _energy_forbidden(self, vehicles: Sequence[VehicleInput],
+                          blocked: Mapping[str, int]) -> list[tuple[int, str]]:
+        """The (vehicle, task) pairs a battery rules out: P(fly to the task, come home, land with
+        the reserve) < 1 − epsilon, i.e. the margin left is under z(1 − epsilon) standard
+        deviations of the predicted use (``gcs_alloc.energy``; one numpy pass per vehicle)."""
+        policy = self.settings.energy
+        self._energy_out = {}
+        if not policy.enabled:
+            return []
+        d = 2 if self.settings.engine.horizontal else 3
+        tasks = [t for t in self.engine.open_tasks() if t.id not in blocked]
+        if not tasks:
+            return []
+        where = np.array([np.asarray(t.enu_m, dtype=float)[:d] for t in tasks])
+        z = _NORMAL.inv_cdf(1.0 - policy.epsilon)
+        out: list[tuple[int, str]] = []
+        for v in vehicles:
+            view = self.energy.view(v.sysid)
+            if view is None:
+                continue
+            mean = np.asarray(v.mean_enu_m, dtype=float)[:d]
+            home = self._home_enu.get(v.sysid, mean)[:d]
+            speed = v.speed_m_s or self.settings.engine.default_speed_m_s or policy.speed_m_s
+            dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
+            time_s = dist / speed + policy.extra_s
+            model = view.model
+            x = np.stack([dist, time_s])  # (2, n)
+            used = model.mean @ x
+            per_m = float(model.mean[0] + model.mean[1] / speed)
+            var_d = float(np.trace(np.asarray(v.cov_enu_m2)[:d, :d])) / d
+            var = np.einsum("in,ij,jn->n", x, model.cov, x) + model.process_pct2_per_s * time_s \
+                + per_m**2 * var_d
+            margin = view.remaining_pct - policy.prior.reserve_pct - used
+            ruled_out = margin < z * np.sqrt(np.maximum(var, 0.0))
+            out += [(v.sysid, t.id) for t, no in zip(tasks, ruled_out, strict=True) if no]
+            self._energy_out[v.sysid] = {
+                "remaining_pct": view.remaining_pct, "learned_from": view.learned_from,
+                "per_m_pct": float(model.mean[0]), "per_s_pct": float(model.mean[1]),
+                "reserve_pct": policy.prior.reserve_pct, "tasks_ruled_out": int(ruled_out.sum()),
+                "best_p_return_with_reserve": float(_NORMAL.cdf(float(np.max(
+                    margin / np.sqrt(np.maximum(var, 1e-12)))))),
+                "_p": {t.id: (float(m_), float(s_)) for t, m_, s_ in
+                       zip(tasks, margin, np.sqrt(np.maximum(var, 0.0)), strict=True)}}
+        return out
+
+    def _energy_of_plan(self, plan: Mapping[int, str | None]) -> None:
+        """Each vehicle's P(return with reserve) and predicted charge at home for its planned
+        task (the per-task figures are not kept: at 200 tasks they would fill the status)."""
+        for sysid, e in self._energy_out.items():
+            figures = e.pop("_p", {})
+            task = plan.get(sysid)
+            if task is not None and task in figures:
+                margin, sd = figures[task]
+                e["task"] = task
+                e["p_return_with_reserve"] = 1.0 if sd == 0 and margin >= 0 else \
+                    0.0 if sd == 0 else _NORMAL.cdf(margin / sd)
+                e["end_pct"] = margin + e["reserve_pct"]
+
+    def _send_home_if_stranded(self, vehicles: Sequence[VehicleInput],
+                               forbidden: Sequence[tuple[int, str]], now: float) -> None:
+        """A flying vehicle whose battery rules out every open task goes home (RTL), once."""
+        if not self.settings.energy.send_home:
+            return
+        open_ids = {t.id for t in self.engine.open_tasks()}
+        for v in vehicles:
+            out = self._energy_out.get(v.sysid)
+            mode = self.modes.get(v.sysid)
+            if (out is None or not open_ids or v.sysid in self._sent_home
+                    or mode is None or not mode[1] or self.engine.plan.get(v.sysid) is not None
+                    or not open_ids <= {t for s, t in forbidden if s == v.sysid}):
+                continue
+            best = float(out["best_p_return_with_reserve"])
+            self._sent_home.add(v.sysid)
+            self._event("sent_home", f"vehicle {v.sysid}: battery {out['remaining_pct']:.0f} %: "
+                                     f"no task it can fly and come home from with "
+                                     f"{out['reserve_pct']:.0f} % (best P {best:.2f})", now,
+                        details={"sysid": v.sysid, "remaining_pct": out["remaining_pct"],
+                                 "best_p_return_with_reserve": best})
+            self._tell(f"gcs-alloc: veh {v.sysid} sent home: battery "
+                       f"{out['remaining_pct']:.0f} %, no task it can do and come home from "
+                       f"(P {best:.2f})", MavSeverity.WARNING)
+            self._begin_release(v.sysid, now, action=ReleaseAction.RTL, why="sent home")
+
     # --- releasing a vehicle from a task it may be flying -------------------------------------
 
     def _follow_plan(self, now: float) -> None:
@@ -886,8 +1020,10 @@ class FleetSupervisor:
             return False  # re-tasked in flight: its new mission goes up now
         return not (mission.ok and sysid in self._starts)
 
-    def _begin_release(self, sysid: int, now: float) -> None:
-        """Command the vehicle's release action (a mode change its firmware takes in flight)."""
+    def _begin_release(self, sysid: int, now: float, action: ReleaseAction | None = None,
+                       why: str | None = None) -> None:
+        """Command the vehicle's release action (a mode change its firmware takes in flight);
+        ``action``: another than the configured one (RTL for a vehicle sent home)."""
         if sysid in self._releases or sysid not in self._routed:
             return
         mission = self.missions.get(sysid)
@@ -899,16 +1035,18 @@ class FleetSupervisor:
             mission.last_result = "cancelled: the vehicle is being stopped"
         self._cancel_start(sysid, "the vehicle is being stopped", now)
         key = _autopilot_key(sysid)
-        action = self.settings.release.action_for(sysid)
+        action = action or self.settings.release.action_for(sysid)
         target = release_mode(self._autopilot(key), action)
-        assert target is not None  # _must_stop asks only for vehicles with one
+        if target is None:  # a GENERIC autopilot: no mode we know (its clear releases it)
+            return
         machine = ModeChange(own_system=self.settings.source_system,
                              own_component=self.settings.source_component, target_system=sysid,
                              autopilot=self._autopilot(key), target=target, now_s=now,
                              config=self.settings.release.change)
         tasks = [c.task_id for c in self.claims.releasing_of(sysid)]
         self._releases[sysid] = self._run(
-            act.Exchange, _Job(_JobKind.RELEASE, sysid, machine=machine, why=action.value),
+            act.Exchange, _Job(_JobKind.RELEASE, sysid, machine=machine,
+                               why=why or action.value),
             machine=machine, what=f"release ({target.name})")
         self._event("release_started", f"vehicle {sysid}: {action.value} ({target.name}): it "
                                        f"may be flying to {', '.join(tasks)}", now,
@@ -1524,6 +1662,9 @@ class FleetSupervisor:
                        for tid, c in sorted(self.claims.all().items())},
             "waiting": {str(k): {"task": t, "for_vehicle": c}
                         for k, (t, c) in sorted(self._waiting.items())},
+            # Batteries: charge, learned consumption, P(return with reserve) per open task.
+            "energy": {str(k): e for k, e in sorted(self._energy_out.items())},
+            "sent_home": sorted(self._sent_home),
             "intervals_refused": {str(k): dict(v)
                                   for k, v in sorted(self.intervals_refused.items()) if v},
             "last_decision": self._decision_status(),

@@ -153,6 +153,7 @@ class FakeVehicle:
     booted_at_s: float = -60.0
     mission: tuple[MissionItem, ...] = ()
     prearm_ok: bool = True
+    battery_pct: int = -1  # SYS_STATUS battery_remaining (-1: it does not say)
     upload_answer: Callable[[act.Upload], Any] | None = None
     download_answer: Callable[[act.Download], Any] | None = None
     command_answer: Callable[[Any], int] | None = None  # COMMAND_LONG -> MAV_RESULT
@@ -186,7 +187,7 @@ class FakeVehicle:
         health = PREARM_CHECK if self.prearm_ok else 0
         return wire(mavlink2.MAVLink_sys_status_message(
             PREARM_CHECK, PREARM_CHECK, health,
-            0, 12000, -1, -1, 0, 0, 0, 0, 0, 0), self.sysid)
+            0, 12000, -1, self.battery_pct, 0, 0, 0, 0, 0, 0), self.sysid)
 
     def mission_current(self, seq: int, total: int) -> Any:
         return wire(mavlink2.MAVLink_mission_current_message(seq, total), self.sysid)

@@ -1,0 +1,91 @@
+"""Batteries in the supervisor (issue 21, "the chance of coming home"): a vehicle is not given a
+task it could not fly and come home from with its reserve; a flying vehicle that can do no task
+is sent home (RTL) and told; the pair is recorded as forbidden in the allocation input, so replay
+sees the same problem. Hand-advanced clock, fake vehicles (their SYS_STATUS says the charge)."""
+
+from __future__ import annotations
+
+from supervisor_shell import (
+    ARDUPILOT,
+    COPTER_AUTO,
+    FakeVehicle,
+    Shell,
+    geo_task,
+    settings,
+)
+
+from gcs_alloc.mcaplog import topics
+from gcs_alloc.supervisor import actions as act
+from gcs_alloc.supervisor.policy import EnergyPolicy, StartPolicy
+
+COPTER_RTL = 6
+FAR = geo_task("FAR", 0, 600)  # 1.2 km there and back: ~32 % of a battery by the prior
+NEAR = geo_task("NEAR", 20, 0)
+
+
+def fleet(batteries: dict[int, int], tasks=(FAR,), **kw) -> Shell:
+    vs = [FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=batteries[1]),
+          FakeVehicle(2, (0, -40, 0), autopilot=ARDUPILOT, battery_pct=batteries[2])]
+    sh = Shell(settings(tasks, fleet=frozenset({1, 2}), **kw), vs)
+    for v in vs:
+        sh.receive(v.heartbeat())
+        sh.receive(v.sys_status())
+    sh.telemetry()
+    sh.answer(act.Download)
+    sh.answer(act.Exchange)
+    sh.telemetry()
+    sh.tick()
+    return sh
+
+
+def allocation_inputs(sh: Shell) -> list[dict]:
+    return [dict(a.message) for a in sh.log if isinstance(a, act.Record)
+            and a.topic.name == topics.ALLOCATION_INPUT.name]
+
+
+def test_a_vehicle_that_could_not_come_home_is_not_given_the_task_another_is():
+    sh = fleet({1: 45, 2: 100})  # vehicle 1 is nearer, but 45 % is not enough for FAR and back
+    assert sh.sup.engine.plan == {2: "FAR"}
+    [inp] = allocation_inputs(sh)
+    assert ["1", "FAR"] in [list(p) for p in inp["forbidden"]]
+    energy = sh.sup.status()["energy"]
+    assert energy["1"]["tasks_ruled_out"] == 1 and energy["1"]["remaining_pct"] == 45.0
+    assert energy["2"]["task"] == "FAR" and energy["2"]["p_return_with_reserve"] > 0.99
+    assert 0 < energy["2"]["end_pct"] < 100
+    [ev] = sh.events("energy")
+    assert ev["details"]["forbidden"] == [[1, "FAR"]]
+
+
+def test_with_energy_off_batteries_decide_nothing():
+    sh = fleet({1: 45, 2: 100}, energy=EnergyPolicy(enabled=False))
+    assert sh.sup.engine.plan == {1: "FAR"}
+    assert sh.sup.status()["energy"] == {}
+
+
+def test_a_flying_vehicle_that_can_do_no_task_is_sent_home_and_told():
+    sh = fleet({1: 100, 2: 100}, tasks=(NEAR,), start=StartPolicy(auto=True))
+    sh.answer(act.Upload)
+    for start in sh.open_jobs(act.Exchange, what="mission start"):
+        sh.drive(start)
+    v1 = sh.vehicles[1]
+    assert sh.sup.engine.plan == {1: "NEAR"} and v1.custom_mode == COPTER_AUTO
+    v1.enu_m = (10, 0, 10)  # airborne, on its way
+    v1.battery_pct = 21  # and its battery nearly at the 20 % reserve
+    mark = sh.mark()
+    sh.receive(v1.sys_status())
+    sh.advance(6.0)  # the next periodic decision
+    sh.telemetry()
+    sh.tick()
+    assert 1 not in sh.sup.engine.plan
+    [home] = sh.events("sent_home", mark)
+    assert home["details"]["sysid"] == 1 and home["details"]["remaining_pct"] == 21.0
+    assert any(t.text.startswith("gcs-alloc: veh 1 sent home: battery 21 %")
+               for t in sh.actions(act.Tell, mark))
+    [job] = sh.open_jobs(act.Exchange, sysid=1, what="release")
+    sh.drive(job)
+    assert v1.custom_mode == COPTER_RTL
+    assert sh.sup.status()["sent_home"] == [1]
+    # Vehicle 2 (full) is not sent anywhere: it has NEAR to do once vehicle 1 is released.
+    sh.telemetry()
+    sh.settle()
+    assert sh.sup.engine.plan.get(2) == "NEAR" and len(sh.events("sent_home", mark)) == 1

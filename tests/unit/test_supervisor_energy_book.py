@@ -1,0 +1,63 @@
+"""The supervisor's battery book (``gcs_alloc.supervisor.energy``): increments close where the
+integer reading changes, so rounding does not bias what is learned; gaps and the ground teach
+nothing. Hand-advanced clock."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs_alloc.energy import EnergyPrior
+from gcs_alloc.supervisor.energy import EnergyBook
+
+
+def fly(book: EnergyBook, per_m: float, per_s: float, speed: float, seconds: float,
+        start_pct: float = 99.7, dt: float = 0.5) -> float:
+    """A vehicle flying at ``speed`` that truly uses ``per_m``/``per_s``; its integer reading."""
+    t, true_pct = 0.0, start_pct
+    while t < seconds:
+        book.motion(1, speed_m_s=speed, airborne=True, now_s=t)
+        book.battery(1, remaining_pct=float(math.floor(true_pct)), now_s=t)
+        t += dt
+        true_pct -= (per_m * speed + per_s) * dt
+    return true_pct
+
+
+def test_an_integer_reading_teaches_the_true_consumption_without_rounding_bias():
+    book = EnergyBook(EnergyPrior())
+    fly(book, per_m=0.004, per_s=0.08, speed=6.0, seconds=300.0)
+    model = book.view(1).model
+    # One speed cannot tell per-metre from per-second apart; their sum at that speed it can.
+    rate = model.mean @ [6.0, 1.0]
+    assert rate == pytest.approx(0.004 * 6 + 0.08, rel=0.03)
+    assert book.view(1).learned_from >= 25 and book.view(1).remaining_pct == pytest.approx(68.0)
+
+
+def test_two_speeds_separate_cruise_from_hover():
+    book = EnergyBook(EnergyPrior())
+    pct = fly(book, per_m=0.004, per_s=0.08, speed=2.0, seconds=200.0)
+    t0 = 200.0
+    t, true_pct = 0.0, pct
+    while t < 200.0:
+        book.motion(1, speed_m_s=9.0, airborne=True, now_s=t0 + t)
+        book.battery(1, remaining_pct=float(math.floor(true_pct)), now_s=t0 + t)
+        t += 0.5
+        true_pct -= (0.004 * 9.0 + 0.08) * 0.5
+    m = book.view(1).model
+    assert m.mean[0] == pytest.approx(0.004, rel=0.2) and m.mean[1] == pytest.approx(0.08, rel=0.1)
+    assert np.sqrt(m.cov[0, 0]) < EnergyPrior().per_m_sd_pct / 2
+
+
+def test_the_ground_and_a_silent_gap_teach_nothing():
+    book = EnergyBook(EnergyPrior(), max_gap_s=5.0)
+    for k in range(40):  # on the ground, draining (avionics): not flight
+        book.motion(1, speed_m_s=0.0, airborne=False, now_s=k)
+        book.battery(1, remaining_pct=100.0 - k // 4, now_s=k)
+    assert book.view(1).learned_from == 0
+    book.motion(1, speed_m_s=5.0, airborne=True, now_s=40.0)
+    book.battery(1, remaining_pct=89.0, now_s=40.0)
+    book.battery(1, remaining_pct=40.0, now_s=100.0)  # 60 s unheard, then 49 % less
+    assert book.view(1).learned_from == 0 and book.view(1).remaining_pct == 40.0
+    assert book.view(2) is None
