@@ -172,3 +172,39 @@ def test_a_task_removed_while_its_vehicle_flies_there_stops_it_within_two_second
     kinds = [e["kind"] for e in harness.events(daemon.log_path)]
     # Stopped first; the clear that followed (the vehicle's mission is empty) was accepted.
     assert kinds.index("release_started") < kinds.index("vehicle_released")
+
+
+def test_a_vehicle_whose_battery_runs_low_is_sent_home_and_its_log_replays(tmp_path: Path):
+    # Vehicle 1's battery lasts 300 simulated seconds (the mock drains it with flight time, as
+    # SYS_STATUS battery_remaining: 0.33 %/s where the prior says 0.1). T1 is 150 m north, T2
+    # 650 m: by the prior both are within reach; what it learns in flight rules T2 out, and with
+    # T1 done no task can bring it home with 20 %: it is sent home (RTL), and told.
+    from gcs_alloc.replay.compare import Status
+    from gcs_alloc.replay.log import replay_log
+
+    cfg = fleet_config(Flavour.ARDUPILOT, harness.free_udp_base(1), [(0.0, 0.0)])
+    cfg = dataclasses.replace(cfg, vehicles=(dataclasses.replace(
+        cfg.vehicles[0], battery_endurance_s=300.0),))
+    tasks = harness.tasks_at(cfg.home, [(0.0, 150.0), (0.0, 650.0)])
+    daemon = Daemon(settings(cfg, tasks, tmp_path))
+    with Fleet.start(cfg) as fleet:
+
+        async def scenario() -> None:
+            async with harness.Running(daemon) as run:
+                assert await run.until(lambda: 1 in daemon.supervisor.status()["sent_home"],
+                                       60.0), daemon.supervisor.status()["energy"]
+                assert await run.until(lambda: fleet.vehicle(1).truth().mode is FlightMode.RTL,
+                                       5.0)
+
+        asyncio.run(scenario())
+    [home] = harness.events(daemon.log_path, "sent_home")
+    assert 60.0 < home["details"]["remaining_pct"] < 95.0, home
+    assert "T1" in daemon.engine.done_tasks and "T2" not in daemon.engine.done_tasks
+    energy = harness.events(daemon.log_path, "energy")
+    assert energy[0]["details"]["forbidden"] == []  # the prior: within reach
+    assert energy[-1]["details"]["forbidden"] == [[1, "T2"]]  # learned: not
+    assert energy[-1]["details"]["vehicles"]["1"]["learned_from"] > 3
+    assert energy[-1]["details"]["vehicles"]["1"]["per_s_pct"] > 0.2
+    report = replay_log(daemon.log_path)
+    assert report.decisions and all(d.status is Status.IDENTICAL for d in report.decisions), \
+        [(d.status, d.differences) for d in report.decisions if d.status is not Status.IDENTICAL]
