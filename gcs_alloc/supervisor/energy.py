@@ -10,17 +10,68 @@ between them, whatever the rounding (it changed at the same place in each percen
 quantisation does not bias the fit. An increment longer than ``max_gap_s`` without a reading
 (the link was lost) is dropped rather than learned from.
 
+Each decision asks it to :meth:`EnergyBook.assess` the eligible vehicles against the open
+tasks: the (vehicle, task) pairs whose flight there and home (where it was last seen on the
+ground) would land it below its reserve with probability more than epsilon — the decision's
+forbidden pairs — and each vehicle's figures for the status and the log.
+
 What it must not do: no I/O, no clock (``now_s`` comes in), no MAVLink decoding.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from statistics import NormalDist
+from typing import Any
 
+import numpy as np
+
+from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.energy import EnergyModel, EnergyPrior
 
-__all__ = ["BatteryView", "EnergyBook"]
+__all__ = ["Assessment", "BatteryView", "EnergyBook", "Flier"]
+
+_NORMAL = NormalDist()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class Flier:
+    """A vehicle as a decision sees it: where it is (mean, covariance; local ENU m), its speed."""
+
+    sysid: int
+    mean_enu_m: FloatArray
+    cov_enu_m2: FloatArray
+    speed_m_s: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Assessment:
+    """What batteries make of one decision: the forbidden (vehicle, task) pairs and, per vehicle,
+    its figures (``figures``: JSON-ready; ``for_plan`` adds those of its planned task)."""
+
+    forbidden: tuple[tuple[int, str], ...]
+    figures: dict[int, dict[str, Any]]
+    _margins: dict[int, dict[str, tuple[float, float]]] = field(default_factory=dict)
+
+    def for_plan(self, plan: Mapping[int, str | None]) -> dict[int, dict[str, Any]]:
+        """``figures`` with, for each vehicle's planned task, ``task``, ``p_return_with_reserve``
+        and the predicted ``end_pct`` at home (the per-task figures are not kept: at 200 tasks
+        they would fill the status file)."""
+        out = {}
+        for sysid, fig in self.figures.items():
+            fig = dict(fig)
+            task = plan.get(sysid)
+            margin_sd = self._margins.get(sysid, {}).get(task) if task is not None else None
+            if margin_sd is not None:
+                margin, sd = margin_sd
+                fig["task"] = task
+                fig["p_return_with_reserve"] = (1.0 if margin >= 0 else 0.0) if sd == 0 \
+                    else _NORMAL.cdf(margin / sd)
+                fig["end_pct"] = margin + fig["reserve_pct"]
+            out[sysid] = fig
+        return out
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -51,6 +102,55 @@ class EnergyBook:
         self.prior = prior
         self.max_gap_s = max_gap_s
         self._tracks: dict[int, _Track] = {}
+        self._homes: dict[int, FloatArray] = {}
+
+    def ground(self, sysid: int, enu_m: FloatArray) -> None:
+        """The vehicle is on the ground, disarmed, at ``enu_m``: its home for the way back."""
+        self._homes[sysid] = np.array(enu_m, dtype=float)
+
+    def assess(self, fliers: Sequence[Flier], tasks: Sequence[tuple[str, FloatArray]], *,
+               epsilon: float, extra_s: float) -> Assessment:
+        """The pairs a battery rules out — P(fly to the task, come home, land with the reserve)
+        < 1 − ``epsilon``, i.e. the margin left is under z(1 − epsilon) standard deviations of
+        the predicted use (``gcs_alloc.energy``; one numpy pass per vehicle) — and the figures
+        of each vehicle with a battery reading. ``tasks``: (id, place) on the fliers' axes."""
+        if not tasks:
+            return Assessment(forbidden=(), figures={})
+        ids = [tid for tid, _ in tasks]
+        where = np.array([np.asarray(p, dtype=float) for _, p in tasks])
+        d = where.shape[1]
+        z = _NORMAL.inv_cdf(1.0 - epsilon)
+        reserve = self.prior.reserve_pct
+        forbidden: list[tuple[int, str]] = []
+        figures: dict[int, dict[str, Any]] = {}
+        margins: dict[int, dict[str, tuple[float, float]]] = {}
+        for v in fliers:
+            view = self.view(v.sysid)
+            if view is None:
+                continue
+            mean = np.asarray(v.mean_enu_m, dtype=float)[:d]
+            home = self._homes.get(v.sysid, mean)[:d]
+            dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
+            time_s = dist / v.speed_m_s + extra_s
+            model = view.model
+            x = np.stack([dist, time_s])  # (2, n)
+            per_m = float(model.mean[0] + model.mean[1] / v.speed_m_s)
+            var_d = float(np.trace(np.asarray(v.cov_enu_m2)[:d, :d])) / d
+            var = np.einsum("in,ij,jn->n", x, model.cov, x) + model.process_pct2_per_s * time_s \
+                + per_m**2 * var_d
+            sd = np.sqrt(np.maximum(var, 0.0))
+            margin = view.remaining_pct - reserve - model.mean @ x
+            ruled_out = margin < z * sd
+            forbidden += [(v.sysid, t) for t, no in zip(ids, ruled_out, strict=True) if no]
+            margins[v.sysid] = {t: (float(m), float(s)) for t, m, s in
+                                zip(ids, margin, sd, strict=True)}
+            figures[v.sysid] = {
+                "remaining_pct": view.remaining_pct, "learned_from": view.learned_from,
+                "per_m_pct": float(model.mean[0]), "per_s_pct": float(model.mean[1]),
+                "reserve_pct": reserve, "tasks_ruled_out": int(ruled_out.sum()),
+                "best_p_return_with_reserve": float(_NORMAL.cdf(float(np.max(
+                    margin / np.maximum(sd, 1e-12)))))}
+        return Assessment(forbidden=tuple(forbidden), figures=figures, _margins=margins)
 
     def view(self, sysid: int) -> BatteryView | None:
         """None until the vehicle has reported its remaining charge."""

@@ -36,10 +36,9 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from statistics import NormalDist
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -99,7 +98,7 @@ from gcs_alloc.mission.stored import (
 from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
-from gcs_alloc.supervisor.energy import EnergyBook
+from gcs_alloc.supervisor.energy import Assessment, EnergyBook, Flier
 from gcs_alloc.supervisor.engine import (
     AllocationEngine,
     EngineDecision,
@@ -122,7 +121,6 @@ log = logging.getLogger(__name__)
 
 #: MISSION_CURRENT.total of a vehicle that does not fill the field in.
 UINT16_MAX = 65535
-_NORMAL = NormalDist()
 
 
 class HoldReason(StrEnum):
@@ -394,10 +392,9 @@ class FleetSupervisor:
         self._releases: dict[int, int] = {}  # sysid -> job
         self._waiting: dict[int, tuple[str, int]] = {}
         self._last_heard_s: dict[int, float] = {}
-        # Batteries: each vehicle's charge and consumption; where it took off (its home); the
-        # tasks its battery rules out now and the chance of coming home from its planned one.
+        # Batteries: each vehicle's charge, consumption and home (EnergyBook); the last
+        # decision's figures per vehicle; the vehicles sent home.
         self.energy = EnergyBook(settings.energy.prior)
-        self._home_enu: dict[int, FloatArray] = {}
         self._energy_out: dict[int, dict[str, Any]] = {}
         self._sent_home: set[int] = set()
         self._done = False
@@ -836,7 +833,8 @@ class FleetSupervisor:
         self.claims.follow_plan({k: t for k, t in previous_plan.items() if k in inside}, now)
         self._claims_ended()
         blocked = self.claims.blocked(inside)
-        forbidden = self._energy_forbidden(vehicles, blocked)
+        batteries = self._assess_energy(vehicles, blocked)
+        forbidden = batteries.forbidden
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=forbidden)
         self.decision_id += 1
         self.stats.decisions += 1
@@ -846,7 +844,7 @@ class FleetSupervisor:
         unit = COST_UNITS.get(self.settings.engine.cost, "")
         for sysid, (old, new) in sorted(out.changes.items()):
             self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
-        self._energy_of_plan(out.plan)
+        self._energy_out = batteries.for_plan(out.plan)
         if self._energy_out:
             self._event("energy", f"decision {self.decision_id}: batteries: "
                                   + "; ".join(f"veh {k} {e['remaining_pct']:.0f} %"
@@ -905,71 +903,27 @@ class FleetSupervisor:
         armed = mode is not None and mode[1]
         airborne = armed and state.alt_rel_m >= self.settings.energy.airborne_alt_m
         if not armed and state.alt_rel_m < self.settings.energy.airborne_alt_m:
-            self._home_enu[sysid] = np.array(state.position_enu_m, dtype=float)  # on the ground
+            self.energy.ground(sysid, state.position_enu_m)  # where it took off: its way back
         v = state.velocity_enu_m_s
         self.energy.motion(sysid, speed_m_s=float(math.hypot(v[0], v[1])), airborne=airborne,
                            now_s=now)
 
-    def _energy_forbidden(self, vehicles: Sequence[VehicleInput],
-                          blocked: Mapping[str, int]) -> list[tuple[int, str]]:
-        """The (vehicle, task) pairs a battery rules out: P(fly to the task, come home, land with
-        the reserve) < 1 − epsilon, i.e. the margin left is under z(1 − epsilon) standard
-        deviations of the predicted use (``gcs_alloc.energy``; one numpy pass per vehicle)."""
+    def _assess_energy(self, vehicles: Sequence[VehicleInput],
+                       blocked: Mapping[str, int]) -> Assessment:
         policy = self.settings.energy
-        self._energy_out = {}
         if not policy.enabled:
-            return []
+            return Assessment(forbidden=(), figures={})
         d = 2 if self.settings.engine.horizontal else 3
-        tasks = [t for t in self.engine.open_tasks() if t.id not in blocked]
-        if not tasks:
-            return []
-        where = np.array([np.asarray(t.enu_m, dtype=float)[:d] for t in tasks])
-        z = _NORMAL.inv_cdf(1.0 - policy.epsilon)
-        out: list[tuple[int, str]] = []
-        for v in vehicles:
-            view = self.energy.view(v.sysid)
-            if view is None:
-                continue
-            mean = np.asarray(v.mean_enu_m, dtype=float)[:d]
-            home = self._home_enu.get(v.sysid, mean)[:d]
-            speed = v.speed_m_s or self.settings.engine.default_speed_m_s or policy.speed_m_s
-            dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
-            time_s = dist / speed + policy.extra_s
-            model = view.model
-            x = np.stack([dist, time_s])  # (2, n)
-            used = model.mean @ x
-            per_m = float(model.mean[0] + model.mean[1] / speed)
-            var_d = float(np.trace(np.asarray(v.cov_enu_m2)[:d, :d])) / d
-            var = np.einsum("in,ij,jn->n", x, model.cov, x) + model.process_pct2_per_s * time_s \
-                + per_m**2 * var_d
-            margin = view.remaining_pct - policy.prior.reserve_pct - used
-            ruled_out = margin < z * np.sqrt(np.maximum(var, 0.0))
-            out += [(v.sysid, t.id) for t, no in zip(tasks, ruled_out, strict=True) if no]
-            self._energy_out[v.sysid] = {
-                "remaining_pct": view.remaining_pct, "learned_from": view.learned_from,
-                "per_m_pct": float(model.mean[0]), "per_s_pct": float(model.mean[1]),
-                "reserve_pct": policy.prior.reserve_pct, "tasks_ruled_out": int(ruled_out.sum()),
-                "best_p_return_with_reserve": float(_NORMAL.cdf(float(np.max(
-                    margin / np.sqrt(np.maximum(var, 1e-12)))))),
-                "_p": {t.id: (float(m_), float(s_)) for t, m_, s_ in
-                       zip(tasks, margin, np.sqrt(np.maximum(var, 0.0)), strict=True)}}
-        return out
-
-    def _energy_of_plan(self, plan: Mapping[int, str | None]) -> None:
-        """Each vehicle's P(return with reserve) and predicted charge at home for its planned
-        task (the per-task figures are not kept: at 200 tasks they would fill the status)."""
-        for sysid, e in self._energy_out.items():
-            figures = e.pop("_p", {})
-            task = plan.get(sysid)
-            if task is not None and task in figures:
-                margin, sd = figures[task]
-                e["task"] = task
-                e["p_return_with_reserve"] = 1.0 if sd == 0 and margin >= 0 else \
-                    0.0 if sd == 0 else _NORMAL.cdf(margin / sd)
-                e["end_pct"] = margin + e["reserve_pct"]
+        speed = self.settings.engine.default_speed_m_s or policy.speed_m_s
+        fliers = [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
+                        cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
+                        speed_m_s=v.speed_m_s or speed) for v in vehicles]
+        tasks = [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in self.engine.open_tasks()
+                 if t.id not in blocked]
+        return self.energy.assess(fliers, tasks, epsilon=policy.epsilon, extra_s=policy.extra_s)
 
     def _send_home_if_stranded(self, vehicles: Sequence[VehicleInput],
-                               forbidden: Sequence[tuple[int, str]], now: float) -> None:
+                               forbidden: Collection[tuple[int, str]], now: float) -> None:
         """A flying vehicle whose battery rules out every open task goes home (RTL), once."""
         if not self.settings.energy.send_home:
             return
