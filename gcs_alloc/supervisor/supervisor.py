@@ -250,7 +250,7 @@ class _Job:
     mission: MissionJob | None = None
     machine: Any = None
     why: str = ""
-    message: str = ""  # INTERVAL: the message asked for
+    message: str = ""  # INTERVAL: the message asked for; RELEASE: the tasks it may fly to
 
 
 @dataclass(slots=True)
@@ -997,13 +997,14 @@ class FleetSupervisor:
                              own_component=self.settings.source_component, target_system=sysid,
                              autopilot=self._autopilot(key), target=target, now_s=now,
                              config=self.settings.release.change)
-        tasks = [c.task_id for c in self.claims.releasing_of(sysid)]
+        tasks = [c.task_id for c in self.claims.of(sysid)]
         self._releases[sysid] = self._run(
             act.Exchange, _Job(_JobKind.RELEASE, sysid, machine=machine,
-                               why=why or action.value),
+                               why=why or action.value, message=", ".join(tasks)),
             machine=machine, what=f"release ({target.name})")
-        self._event("release_started", f"vehicle {sysid}: {action.value} ({target.name}): it "
-                                       f"may be flying to {', '.join(tasks)}", now,
+        flying_to = f"it may be flying to {', '.join(tasks)}" if tasks else "no task of ours"
+        self._event("release_started", f"vehicle {sysid}: {why or action.value} "
+                                       f"({target.name}): {flying_to}", now,
                     details={"sysid": sysid, "action": action.value, "mode": target.name,
                              "tasks": tasks})
 
@@ -1012,12 +1013,13 @@ class FleetSupervisor:
         if self._releases.get(sysid) is not None:
             del self._releases[sysid]
         event = job.machine.next_event()
-        tasks = [c.task_id for c in self.claims.releasing_of(sysid)]
+        tasks = [t for t in job.message.split(", ") if t]  # what it may have flown to at the start
         if isinstance(event, Released):
             self.claims.released(sysid, event.mode, now)
             self._event("vehicle_released",
                         f"vehicle {sysid}: {event.mode} after {event.elapsed_s:.1f} s "
-                        f"({event.attempts} attempt(s)); released from {', '.join(tasks)}", now,
+                        f"({event.attempts} attempt(s)); released from "
+                        f"{', '.join(tasks) or 'no task of ours'}", now,
                         details={"sysid": sysid, "mode": event.mode, "tasks": tasks,
                                  "elapsed_s": event.elapsed_s, "attempts": event.attempts})
             self._tell(f"gcs-alloc: veh {sysid} {job.why}: {event.mode} "

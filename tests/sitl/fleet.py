@@ -51,12 +51,15 @@ def skip_reason(autopilot: str) -> str | None:
     return ardupilot_sitl.skip_reason() if autopilot == "ardupilot" else px4_sitl.skip_reason()
 
 
+PX4_BATTERY = {"SIM_BAT_DRAIN": 1200.0}
+
+
 class RealFleet:
     """``n`` instances of ``autopilot``'s SITL, vehicle k (sysid k) ``homes[k-1]`` east/north
     of :data:`HOME` in metres."""
 
     def __init__(self, autopilot: str, homes_en_m: Sequence[tuple[float, float]],
-                 workdir: Path) -> None:
+                 workdir: Path, px4_params: dict[str, float] | None = None) -> None:
         self.autopilot = autopilot
         self.homes = [offset(e, n) for e, n in homes_en_m]
         self.instances: list[Any] = []
@@ -67,7 +70,12 @@ class RealFleet:
                 self.instances.append(ardupilot_sitl.ArduCopterSitl(
                     i, home=(lat, lon, HOME[2], 0.0), workdir=wd))
             else:
-                self.instances.append(px4_sitl.Px4Sitl(i, home=(lat, lon, HOME[2]), workdir=wd))
+                # SIH's default battery is empty in a minute (SIM_BAT_DRAIN 60 s down to
+                # SIM_BAT_MIN_PCT 50 %); gcs-alloc learns that and sends vehicles home, as it
+                # should. Test fleets fly a 20-minute battery unless a test says otherwise.
+                self.instances.append(px4_sitl.Px4Sitl(
+                    i, home=(lat, lon, HOME[2]), workdir=wd,
+                    params={**PX4_BATTERY, **(px4_params or {})}))
 
     def __enter__(self) -> RealFleet:
         try:
