@@ -1105,19 +1105,27 @@ def _message_rates(src: _Source, raw: dict[str, Any], given: _Given) -> None:
               {name: hz for name, hz in merged.items() if hz > 0}, table.path)
 
 
+def _per_vehicle(src: _Source, raw: dict[str, Any], fleet: FleetConfig, path: str,
+                 key: Key) -> dict[int, Any]:
+    """A table of system id = value (``[cost.cruise_speed_m_s]``, ``[release.vehicle_action]``):
+    each key a system id (of the allowlist, with one), each value converted as ``key`` says."""
+    out: dict[int, Any] = {}
+    for name, value in raw.items():
+        where = _join(path, name)
+        if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
+            raise src.error(where, "expected a system id in [1, 255] as the key")
+        if fleet.mode is FleetMode.ALLOWLIST and int(name) not in fleet.system_ids:
+            raise src.error(where, f"system id {name} is not in fleet.system_ids")
+        out[int(name)] = _convert(src, where, value, key)
+    return out
+
+
 def _cruise_speeds(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
                    given: _Given) -> None:
     table = _TABLES["cost.cruise_speed_m_s"]
     assert table.mapping is not None
-    speeds: dict[int, float] = {}
-    for name, value in raw.items():
-        path = _join(table.path, name)
-        if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
-            raise src.error(path, "expected a system id in [1, 255] as the key")
-        if fleet.mode is FleetMode.ALLOWLIST and int(name) not in fleet.system_ids:
-            raise src.error(path, f"system id {name} is not in fleet.system_ids")
-        speeds[int(name)] = _convert(src, path, value,
-                                     replace(table.mapping, hint=float, low=0.0, low_open=True))
+    speeds = _per_vehicle(src, raw, fleet, table.path,
+                          replace(table.mapping, hint=float, low=0.0, low_open=True))
     given.set(src, "settings", "vehicle_speeds_m_s", speeds, table.path)
 
 
@@ -1125,14 +1133,7 @@ def _release_actions(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
                      given: _Given) -> None:
     table = _TABLES["release.vehicle_action"]
     assert table.mapping is not None
-    actions: dict[int, ReleaseAction] = {}
-    for name, value in raw.items():
-        path = _join(table.path, name)
-        if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
-            raise src.error(path, "expected a system id in [1, 255] as the key")
-        if fleet.mode is FleetMode.ALLOWLIST and int(name) not in fleet.system_ids:
-            raise src.error(path, f"system id {name} is not in fleet.system_ids")
-        actions[int(name)] = _convert(src, path, value, replace(table.mapping, hint=ReleaseAction))
+    actions = _per_vehicle(src, raw, fleet, table.path, replace(table.mapping, hint=ReleaseAction))
     given.set(src, "settings.release", "vehicle_actions", actions, table.path)
 
 
