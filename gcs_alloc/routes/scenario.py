@@ -41,8 +41,8 @@ from gcs_alloc.routes.solvers import (
 __all__ = ["SOLVERS", "RouteScenario", "is_route_scenario", "parse_route_scenario",
            "solve_route_scenario"]
 
-#: The default is PyVRP: on benchmarks/routes.py it is within 2.5 % of the best known plan at
-#: 20 × 200 in 0.3 s where OR-Tools is 30 % above it, and both find the optimum of small problems.
+#: The default is PyVRP: on benchmarks/routes.py it is 1.5 % above the best known plan at
+#: 20 × 200 in 0.3 s where OR-Tools is 21 % above it, and both find the optimum of small problems.
 SOLVERS: Final = ("pyvrp", "ortools", "exact")
 _KEYS = {"id", "vehicles", "tasks", "cost", "routes", "energy"}
 _VEHICLE_KEYS = {"id", "position_m", "covariance_m2", "speed_m_s", "home_m", "energy"}
