@@ -935,6 +935,8 @@ class FleetSupervisor:
                     or mode is None or not mode[1] or self.engine.plan.get(v.sysid) is not None
                     or not open_ids <= {t for s, t in forbidden if s == v.sysid}):
                 continue
+            if release_mode(self._autopilot(_autopilot_key(v.sysid)), ReleaseAction.RTL) is None:
+                continue  # a GENERIC autopilot: no RTL we know how to command
             best = float(out["best_p_return_with_reserve"])
             self._sent_home.add(v.sysid)
             self._event("sent_home", f"vehicle {v.sysid}: battery {out['remaining_pct']:.0f} %: "
