@@ -413,6 +413,7 @@ class MissionClient:
         # When a MAV_MISSION_ERROR came before every item went out (None: none did): perhaps the
         # answer to a stray copy, so the upload waits for the vehicle to go on (see _on_upload_ack).
         self._error_s: float | None = None
+        self._error_result = int(MavMissionResult.ERROR)
         self._reply_to = target_component
         self._download_count = 0
         self._downloaded: list[MissionItem] = []
@@ -554,8 +555,8 @@ class MissionClient:
                 now_s,
                 FailureReason.ERROR_ACK,
                 Fault.REMOTE,
-                MavMissionResult.ERROR,
-                f"vehicle answered MAV_MISSION_ERROR and went no further for "
+                _result_or_int(self._error_result),
+                f"vehicle answered {_result_name(self._error_result)} and went no further for "
                 f"{self.config.timeout_s:g} s",
             )
             return
@@ -686,6 +687,7 @@ class MissionClient:
             # arrives while it is not receiving (a copy of one of ours, whether we sent it twice
             # or the link did). Neither ends an upload under way by it.
             if not self._all_items_sent():
+                self._error_result = result
                 # It ends nothing by itself: the vehicle has timeout_s to request its next item,
                 # else the upload fails with it (handle_timer; TransferFailed.retry_later). A
                 # vehicle that does abort on it (ArduPilot when an item cannot be stored) costs
@@ -706,6 +708,19 @@ class MissionClient:
                 f"{_result_name(result)} after every item went out ({copy}): the answer to a "
                 "copy arriving after the upload ended (it may have the mission)",
             )
+            return
+        if (result == MavMissionResult.DENIED and self._state is _State.UPLOAD_SENDING_ITEMS
+                and not self._all_items_sent()):
+            # ArduPilot answers DENIED to a download request that arrives while it receives an
+            # upload (MissionItemProtocol::handle_mission_request_list / _request_int: "someone
+            # is uploading a mission; reject fetching of points"): a late copy of one of our
+            # read-back's requests (tests/integration/test_chaos.py held a vehicle for one). It
+            # never denies the items of an upload it is receiving from us (only another system's),
+            # and it has requested ours: so, as for ERROR, it has timeout_s to go on.
+            self._error_s = now_s
+            self._error_result = result
+            self._deadline = now_s + self.config.timeout_s
+            self._probe_s = None
             return
         self._fail(
             now_s,

@@ -1082,3 +1082,31 @@ def test_an_error_ack_to_count_with_nothing_after_it_fails_after_the_wait() -> N
     assert [m.get_type() for m in wire.sent_up] == ["MISSION_COUNT"]
 
 
+
+
+def test_a_denied_ack_mid_upload_is_the_answer_to_a_stray_download_request() -> None:
+    # ArduPilot answers DENIED to a MISSION_REQUEST_LIST / _INT that arrives while it receives an
+    # upload ("someone is uploading a mission; reject fetching of points"): a late copy of one of
+    # our read-back's requests. It never denies the items of our own upload, which it is
+    # requesting: the upload goes on with the vehicle (tests/integration/test_chaos.py was held
+    # for one). Nothing after it for timeout_s: it fails with DENIED, a refusal.
+    client = _requested(3, 2)
+    client.receive_message(_ack(MavMissionResult.DENIED), 0.12)
+    assert client.next_event() is None and client.busy
+    client.receive_message(_request(2), 0.16)
+    assert [m.seq for m in client.messages_to_send()] == [2]
+    client.receive_message(_ack(MavMissionResult.ACCEPTED), 0.2)
+    assert isinstance(client.next_event(), UploadSucceeded)
+    client = _requested(3, 2)
+    client.receive_message(_ack(MavMissionResult.DENIED), 0.12)
+    client.handle_timer(0.12 + client.config.timeout_s)
+    event = client.next_event()
+    assert isinstance(event, TransferFailed) and event.result == MavMissionResult.DENIED
+    assert "DENIED and went no further" in event.detail and not event.retry_later
+
+
+def test_a_denied_answer_to_count_is_a_refusal_at_once() -> None:
+    event, _ = upload(sample_items(3), ScriptedVehicle(refuse_count=MavMissionResult.DENIED))
+    assert isinstance(event, TransferFailed) and event.result == MavMissionResult.DENIED
+    assert event.reason is FailureReason.ERROR_ACK and not event.retry_later
+    assert event.duration_s == 0.0
