@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -76,6 +76,15 @@ class LegCosts:
     service: FloatArray
     prize: FloatArray
     unit: str
+
+    def in_metres(self) -> LegCosts:
+        """The same legs as distances (no service time): what a battery flies."""
+        if self.unit == "m":
+            return self
+        per = self.scale[:, None]
+        return replace(self, first=self.first / per, first_std=self.first_std / per,
+                       home=self.home / per, service=np.zeros_like(self.service),
+                       scale=np.ones_like(self.scale), unit="m")
 
     def between_for(self, vehicle: int) -> FloatArray:
         """Vehicle ``vehicle``'s task-to-task legs (n, n), in ``unit``."""

@@ -238,7 +238,7 @@ def solve_route_scenario(sc: RouteScenario) -> dict[str, Any]:
         "makespan": plan.makespan, "prizes_left": plan.prizes_left,
         "solve_s": plan.solve_s})
     if sc.energy:
-        metres = leg_costs(sc.vehicles, sc.tasks, cost="distance")
+        metres = legs.in_metres()
         service = {t.id: t.service_s for t in sc.tasks}
         out = {}
         for i, v in enumerate(sc.vehicles):

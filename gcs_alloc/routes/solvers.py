@@ -22,7 +22,6 @@ budget the solvers themselves keep.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -121,10 +120,15 @@ def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
     first = _first(legs)
     between = np.stack([_between(legs, i) for i in range(m)])
     full = 1 << n
-    # best[i, S]: the cheapest route of vehicle i over exactly the tasks of S, home leg included.
+    # best[i, S]: the cheapest route of vehicle i over exactly the tasks of S, home leg included;
+    # prev[i][S, j]: the task before j on the best path over S ending at j (-1: j is first), and
+    # last[i, S] the task that path ends at: the orders are read back from them.
     best = np.full((m, full), np.inf)
+    prevs: list[np.ndarray] = []
+    last = np.zeros((m, full), dtype=np.int64)
     for i in range(m):
         path = np.full((full, n), np.inf)  # path[S, j]: over S, ending at j
+        prev = np.full((full, n), -1, dtype=np.int64)
         for j in range(n):
             path[1 << j, j] = first[i, j]
         for s in range(1, full):
@@ -134,9 +138,15 @@ def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
             for k in range(n):
                 if not s & (1 << k):
                     t = s | (1 << k)
-                    path[t, k] = min(path[t, k], float(np.min(row + between[i, :, k])))
-        best[i] = (path + legs.home[i][None, :]).min(axis=1)
+                    cand = row + between[i, :, k]
+                    a = int(np.argmin(cand))
+                    if cand[a] < path[t, k]:
+                        path[t, k], prev[t, k] = cand[a], a
+        ends = path + legs.home[i][None, :]
+        last[i] = np.argmin(ends, axis=1)
+        best[i] = ends[np.arange(full), last[i]]
         best[i, 0] = 0.0
+        prevs.append(prev)
         if max_cost is not None:
             best[i, best[i] > max_cost[i]] = np.inf
     # f[S]: vehicles 0..i covering exactly S, their costs summed (total) or the largest (makespan).
@@ -167,7 +177,12 @@ def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
     routes: dict[int, list[int]] = {}
     for i in range(m - 1, -1, -1):
         sub = int(choice[i][s]) if i > 0 else s
-        routes[i] = _unwind(legs, i, sub, first, between)
+        order: list[int] = []
+        k, t = int(last[i, sub]), sub
+        while t:
+            order.append(k)
+            k, t = int(prevs[i][t, k]), t ^ (1 << k)
+        routes[i] = order[::-1]
         s ^= sub
     return _plan(legs, routes, "exact", t0)
 
@@ -178,45 +193,6 @@ def _add(a: float, b: float) -> float:
 
 def _max(a: float, b: float) -> float:
     return max(a, b)
-
-
-def _unwind(legs: LegCosts, i: int, s: int, first: np.ndarray, between: np.ndarray) -> list[int]:
-    """The order of set ``s`` for vehicle ``i`` (a small Held-Karp again, with its back-links)."""
-    if s == 0:
-        return []
-    members = [j for j in range(legs.n) if s & (1 << j)]
-    best: tuple[float, tuple[int, ...]] = (math.inf, ())
-    if len(members) <= 6:
-        for perm in itertools.permutations(members):
-            c = first[i, perm[0]] + sum(between[i, a, b] for a, b in itertools.pairwise(perm))
-            c += legs.home[i, perm[-1]]
-            if c < best[0]:
-                best = (float(c), perm)
-        return list(best[1])
-    # Larger sets: Held-Karp restricted to the members.
-    idx = {j: k for k, j in enumerate(members)}
-    q = len(members)
-    path = np.full((1 << q, q), np.inf)
-    prev = np.full((1 << q, q), -1, dtype=np.int64)
-    for j in members:
-        path[1 << idx[j], idx[j]] = first[i, j]
-    for t in range(1, 1 << q):
-        for k in range(q):
-            if t & (1 << k) or not np.isfinite(path[t]).any():
-                continue
-            cand = path[t] + np.array([between[i, members[a], members[k]] for a in range(q)])
-            a = int(np.argmin(cand))
-            if cand[a] < path[t | (1 << k), k]:
-                path[t | (1 << k), k] = cand[a]
-                prev[t | (1 << k), k] = a
-    ends = path[-1] + np.array([legs.home[i, j] for j in members])
-    k = int(np.argmin(ends))
-    t = (1 << q) - 1
-    order: list[int] = []
-    while k >= 0:
-        order.append(members[k])
-        k, t = int(prev[t, k]), t ^ (1 << k)
-    return order[::-1]
 
 
 # --- one task at a time (what the daemon did before routes) --------------------------------------
@@ -258,6 +234,11 @@ def chain_one_at_a_time(legs: LegCosts) -> RoutePlan:
 
 
 # --- PyVRP ---------------------------------------------------------------------------------------
+
+def _int(x: float) -> int:
+    """One cost in the integer solvers' unit."""
+    return int(_ints(np.array([x]))[0])
+
 
 def _ints(a: np.ndarray) -> np.ndarray:
     out: np.ndarray = np.rint(np.minimum(a, 1e12) * _SCALE).astype(np.int64)
@@ -303,10 +284,10 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     depots = [pyvrp.Depot(k) for k in range(2 * m)]
     clients = [pyvrp.Client(2 * m + j, required=bool(math.isinf(legs.prize[j])),
                             prize=0 if math.isinf(legs.prize[j])
-                            else int(_ints(legs.prize[j:j + 1])[0]), name=legs.task_ids[j])
+                            else _int(legs.prize[j]), name=legs.task_ids[j])
                for j in range(n)]
     limit = [_LIMITLESS if max_cost is None or math.isinf(max_cost[i])
-             else int(_ints(np.array([max_cost[i]]))[0]) for i in range(m)]
+             else _int(max_cost[i]) for i in range(m)]
     vehicle_types = [pyvrp.VehicleType(1, start_depot=i, end_depot=m + i, profile=profile_of[i],
                                        max_distance=limit[i], name=legs.vehicle_ids[i])
                      for i in range(m)]
@@ -360,14 +341,14 @@ def solve_ortools(legs: LegCosts, objective: Objective = Objective.TOTAL, *, sto
             routing.SetArcCostEvaluatorOfVehicle(callback, i)
     big = int(_MISSING)
     if max_cost is not None:
-        caps = [int(_MISSING) if math.isinf(c) else int(_ints(np.array([c]))[0]) for c in max_cost]
+        caps = [int(_MISSING) if math.isinf(c) else _int(c) for c in max_cost]
         routing.AddDimensionWithVehicleTransitAndCapacity(evaluators, 0, caps, True, "limit")
     if objective is Objective.MAKESPAN:
         routing.AddDimensionWithVehicleTransits(evaluators, 0, big, True, "cost")
         routing.GetDimensionOrDie("cost").SetGlobalSpanCostCoefficient(1000)
     for j in range(n):
         if not math.isinf(legs.prize[j]):
-            routing.AddDisjunction([manager.NodeToIndex(j)], int(_ints(legs.prize[j:j + 1])[0]))
+            routing.AddDisjunction([manager.NodeToIndex(j)], _int(legs.prize[j]))
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
     params.local_search_metaheuristic = (

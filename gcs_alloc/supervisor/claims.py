@@ -179,11 +179,6 @@ class ClaimBook:
             if heard is not None and now_s - heard >= self.silent_s:
                 self._end(claim, f"silent for {now_s - heard:.0f} s: presumed lost", now_s)
 
-    def forget(self, sysid: int, why: str, now_s: float) -> None:
-        """Every claim of ``sysid`` ends (the operator released it, or it rebooted)."""
-        for claim in self.of(sysid):
-            self._end(claim, why, now_s)
-
     def _end(self, claim: Claim, why: str, now_s: float) -> None:
         if self._by_task.get(claim.task_id) is not None:
             del self._by_task[claim.task_id]

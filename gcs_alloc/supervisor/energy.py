@@ -53,7 +53,9 @@ class Assessment:
 
     forbidden: tuple[tuple[int, str], ...]
     figures: dict[int, dict[str, Any]]
-    _margins: dict[int, dict[str, tuple[float, float]]] = field(default_factory=dict)
+    #: Per vehicle, the margin left above the reserve and its sd for every task of ``_index``.
+    _margins: dict[int, tuple[FloatArray, FloatArray]] = field(default_factory=dict)
+    _index: dict[str, int] = field(default_factory=dict)
 
     def for_plan(self, plan: Mapping[int, str | None]) -> dict[int, dict[str, Any]]:
         """``figures`` with, for each vehicle's planned task, ``task``, ``p_return_with_reserve``
@@ -63,9 +65,9 @@ class Assessment:
         for sysid, fig in self.figures.items():
             fig = dict(fig)
             task = plan.get(sysid)
-            margin_sd = self._margins.get(sysid, {}).get(task) if task is not None else None
-            if margin_sd is not None:
-                margin, sd = margin_sd
+            j = self._index.get(task) if task is not None else None
+            if j is not None and sysid in self._margins:
+                margin, sd = (float(a[j]) for a in self._margins[sysid])
                 fig["task"] = task
                 fig["p_return_with_reserve"] = (1.0 if margin >= 0 else 0.0) if sd == 0 \
                     else _NORMAL.cdf(margin / sd)
@@ -123,7 +125,7 @@ class EnergyBook:
         reserve = self.prior.reserve_pct
         forbidden: list[tuple[int, str]] = []
         figures: dict[int, dict[str, Any]] = {}
-        margins: dict[int, dict[str, tuple[float, float]]] = {}
+        margins: dict[int, tuple[FloatArray, FloatArray]] = {}
         for v in fliers:
             view = self.view(v.sysid)
             if view is None:
@@ -142,15 +144,15 @@ class EnergyBook:
             margin = view.remaining_pct - reserve - model.mean @ x
             ruled_out = margin < z * sd
             forbidden += [(v.sysid, t) for t, no in zip(ids, ruled_out, strict=True) if no]
-            margins[v.sysid] = {t: (float(m), float(s)) for t, m, s in
-                                zip(ids, margin, sd, strict=True)}
+            margins[v.sysid] = (margin, sd)
             figures[v.sysid] = {
                 "remaining_pct": view.remaining_pct, "learned_from": view.learned_from,
                 "per_m_pct": float(model.mean[0]), "per_s_pct": float(model.mean[1]),
                 "reserve_pct": reserve, "tasks_ruled_out": int(ruled_out.sum()),
                 "best_p_return_with_reserve": float(_NORMAL.cdf(float(np.max(
                     margin / np.maximum(sd, 1e-12)))))}
-        return Assessment(forbidden=tuple(forbidden), figures=figures, _margins=margins)
+        return Assessment(forbidden=tuple(forbidden), figures=figures, _margins=margins,
+                          _index={t: j for j, t in enumerate(ids)})
 
     def view(self, sysid: int) -> BatteryView | None:
         """None until the vehicle has reported its remaining charge."""

@@ -543,9 +543,10 @@ class AllocationEngine:
         new_plan = dict(pinned)
         if free_vehicles and free_tasks:
             task_ids = {t.id for t in free_tasks}
+            vehicle_ids = {v.sysid for v in free_vehicles}
             decision = self._solve(free_vehicles, free_tasks,
                                    [(str(v), t) for v, t in sorted(banned)
-                                    if t in task_ids and v in {x.sysid for x in free_vehicles}])
+                                    if t in task_ids and v in vehicle_ids])
             incumbent = {str(vid): tid for vid, tid in valid.items() if vid not in pinned}
             verdict = hysteresis(decision, incumbent, cfg.min_improvement)
             kept, inc_cost, cand_cost = (verdict.kept_incumbent, verdict.incumbent_cost,

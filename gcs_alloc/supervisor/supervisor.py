@@ -250,7 +250,8 @@ class _Job:
     mission: MissionJob | None = None
     machine: Any = None
     why: str = ""
-    message: str = ""  # INTERVAL: the message asked for; RELEASE: the tasks it may fly to
+    message: str = ""  # INTERVAL: the message asked for
+    tasks: tuple[str, ...] = ()  # RELEASE: the tasks it may have flown to when it began
 
 
 @dataclass(slots=True)
@@ -587,7 +588,7 @@ class FleetSupervisor:
         kind = msg.get_type()
         if msg.get_srcComponent() == MavComponent.AUTOPILOT1:
             self._last_heard_s[sysid] = now
-            if kind in ("SYS_STATUS", "GLOBAL_POSITION_INT"):
+            if kind in ("SYS_STATUS", "GLOBAL_POSITION_INT") and self.settings.energy.enabled:
                 self._observe_energy(sysid, kind, now)
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
@@ -928,12 +929,18 @@ class FleetSupervisor:
         if not self.settings.energy.send_home:
             return
         open_ids = {t.id for t in self.engine.open_tasks()}
+        if not open_ids:
+            return
+        plan = self.engine.plan
+        ruled_out: dict[int, set[str]] = {}
+        for s, t in forbidden:
+            ruled_out.setdefault(s, set()).add(t)
         for v in vehicles:
             out = self._energy_out.get(v.sysid)
             mode = self.modes.get(v.sysid)
-            if (out is None or not open_ids or v.sysid in self._sent_home
-                    or mode is None or not mode[1] or self.engine.plan.get(v.sysid) is not None
-                    or not open_ids <= {t for s, t in forbidden if s == v.sysid}):
+            if (out is None or v.sysid in self._sent_home or mode is None or not mode[1]
+                    or plan.get(v.sysid) is not None
+                    or not open_ids <= ruled_out.get(v.sysid, set())):
                 continue
             if release_mode(self._autopilot(_autopilot_key(v.sysid)), ReleaseAction.RTL) is None:
                 continue  # a GENERIC autopilot: no RTL we know how to command
@@ -1002,7 +1009,7 @@ class FleetSupervisor:
         tasks = [c.task_id for c in self.claims.of(sysid)]
         self._releases[sysid] = self._run(
             act.Exchange, _Job(_JobKind.RELEASE, sysid, machine=machine,
-                               why=why or action.value, message=", ".join(tasks)),
+                               why=why or action.value, tasks=tuple(tasks)),
             machine=machine, what=f"release ({target.name})")
         flying_to = f"it may be flying to {', '.join(tasks)}" if tasks else "no task of ours"
         self._event("release_started", f"vehicle {sysid}: {why or action.value} "
@@ -1015,7 +1022,7 @@ class FleetSupervisor:
         if self._releases.get(sysid) is not None:
             del self._releases[sysid]
         event = job.machine.next_event()
-        tasks = [t for t in job.message.split(", ") if t]  # what it may have flown to at the start
+        tasks = list(job.tasks)
         if isinstance(event, Released):
             self.claims.released(sysid, event.mode, now)
             self._event("vehicle_released",
@@ -1054,15 +1061,18 @@ class FleetSupervisor:
                     details={"sysid": sysid, "task_id": task_id, "claimant": claimant})
 
     def _claims_ended(self) -> None:
-        for ended in self.claims.drain_ended():
+        ended_claims = self.claims.drain_ended()
+        if not ended_claims:
+            return
+        planned = set(self.engine.plan.values())
+        open_ids = {t.id for t in self.engine.open_tasks()}
+        for ended in ended_claims:
             claim = ended.claim
             self._event("claim_ended", f"vehicle {claim.sysid} no longer flies to task "
                                        f"{claim.task_id}: {ended.why}", ended.now_s,
                         details={"sysid": claim.sysid, "task_id": claim.task_id,
                                  "why": ended.why})
-            planned = set(self.engine.plan.values())
-            if claim.task_id not in planned and any(
-                    t.id == claim.task_id for t in self.engine.open_tasks()):
+            if claim.task_id not in planned and claim.task_id in open_ids:
                 self.engine.request_replan(f"task {claim.task_id} released")
             if "presumed lost" in ended.why:
                 self._tell(f"gcs-alloc: veh {claim.sysid} {ended.why}; {claim.task_id} may "
