@@ -142,12 +142,18 @@ def test_instance_killed_mid_flight_loses_its_task_to_another(autopilot: str, tm
                 time.sleep(0.2)
             assert left.search(daemon.output()), daemon.output()[-3000:]
             left_s = time.monotonic() - killed_s  # seen as gone (staleness_timeout_s = 5 s)
-            st = daemon.wait_for(
-                "T1 given to another vehicle",
-                lambda st: any(v == "T1" and int(k) != victim for k, v in st["plan"].items()),
-                60.0)
+            # Given to another = started on another: the plan may name another vehicle sooner,
+            # but no mission of T1 goes up while the victim may still be flying there
+            # ([release] silent_s, 30 s).
+            started = re.compile(r"mission_started: vehicle (\d+) flies task T1 ")
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline and not any(
+                    int(m) != victim for m in started.findall(daemon.output())):
+                time.sleep(0.2)
             moved_s = time.monotonic() - killed_s
-            heir = int(next(k for k, v in st["plan"].items() if v == "T1"))
+            heirs = [int(m) for m in started.findall(daemon.output()) if int(m) != victim]
+            assert heirs, daemon.output()[-3000:]
+            heir = heirs[0]
             st = daemon.wait_for("T1 reached by its new vehicle", lambda st: "T1" in
                                  st.get("tasks_done", []), REACH_S)
             wait_events(daemon, "task_item_reached", [f"vehicle {heir} reached task T1"], 30.0)
