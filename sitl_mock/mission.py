@@ -478,7 +478,11 @@ class MissionServer:
         else:
             self._items = list(up.items)
         self._upload = None
-        self._current_seq = 1 if (self.flavour is Flavour.ARDUPILOT and up.count > 1) else 0
+        # ArduPilot starts at its first item after home; PX4 at the item the upload marked
+        # current (mavlink_mission.cpp: _transfer_current_seq), the first when none is.
+        self._current_seq = 1 if (self.flavour is Flavour.ARDUPILOT and up.count > 1) else \
+            0 if self.flavour is Flavour.ARDUPILOT else \
+            next((it.seq for it in up.items if it.current), 0)
         self._last_accepted = (peer, up.count)
         self._update_opaque_id()
         self.uploads_accepted += 1

@@ -73,6 +73,7 @@ from gcs_alloc.supervisor.policy import (
     StreamPolicy,
     UploadPolicy,
 )
+from gcs_alloc.supervisor.routing import RoutePolicy
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
@@ -603,8 +604,13 @@ SCHEMA: Final[tuple[Table, ...]] = (
               min_improvement={"doc": "A vehicle's mission changes only if the new plan is "
                                       "cheaper by more than this fraction (0.05 = 5%) ..."},
               min_dwell_s={"doc": "... and not within this long of its last change, s."})),
-    Table(path="mission", doc="Every task mission: (home at seq 0 for ArduPilot,) takeoff, the "
-          "task waypoint, then the end action.", keys=_keys(MissionTemplate, "settings.template")),
+    Table(path="routes", doc="Routes: each vehicle flies an ordered route of tasks, all planned "
+          "at once (one mission per vehicle holds its whole route; each task is done when the "
+          "vehicle reaches it), instead of one task at a time.",
+          keys=_keys(RoutePolicy, "settings.engine.routes")),
+    Table(path="mission", doc="Every mission: (home at seq 0 for ArduPilot,) takeoff, each "
+          "task's waypoint (one, or a route's), then the end action.",
+          keys=_keys(MissionTemplate, "settings.template")),
     Table(path="mission_protocol", doc="Timeouts and retries of mission uploads and downloads "
           "(defaults from the MAVLink spec).",
           keys=_keys(MissionProtocolConfig, "settings.mission_protocol")),

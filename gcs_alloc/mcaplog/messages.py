@@ -46,6 +46,9 @@ __all__ = [
     "ItemDifferenceRecord",
     "PolicyParamsRecord",
     "RawTelemetryRecord",
+    "RouteDecisionRecord",
+    "RouteTaskRecord",
+    "RouteVehicleRecord",
     "SigmaRecord",
     "TaskEntry",
     "UploadItemRecord",
@@ -418,6 +421,67 @@ class DaemonEventRecord(JsonRecord):
     message: str
     monotonic_s: float | None = None
     details: Annotated[Mapping[str, Any] | None, OMIT_NONE] = None
+
+
+# --- /alloc/routes --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RouteVehicleRecord(JsonRecord):
+    """A vehicle as a route decision received it (its mean and covariance brought to the
+    decision's time, local ENU)."""
+
+    sysid: int
+    position_m: Vec23
+    covariance_m2: Matrix
+    speed_m_s: float | None
+    cov_source: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RouteTaskRecord(JsonRecord):
+    """A task as a route decision received it (local ENU; covariance null: exact)."""
+
+    id: str
+    position_m: Vec23
+    covariance_m2: Matrix | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RouteDecisionRecord(JsonRecord):
+    """One route decision (``[routes] enabled``): its whole input (``gcs_alloc.supervisor.
+    routing.RouteInput``) and what it chose; ``gcs-alloc replay`` re-derives the routes from the
+    input bit for bit. Logged between the decision's ``/alloc/input`` and ``/alloc/decision``,
+    with the same ``decision_id``."""
+
+    SCHEMA_NAME: ClassVar[str] = "gcs_alloc.RouteDecision"
+
+    decision_id: int
+    decision_monotonic_s: float
+    trigger: str
+    vehicles: tuple[RouteVehicleRecord, ...]
+    tasks: tuple[RouteTaskRecord, ...]
+    pinned: Annotated[Mapping[str, str], Meta("sysid -> the task it keeps first (its dwell)")]
+    incumbent: Annotated[Mapping[str, tuple[str, ...]],
+                         Meta("sysid -> the route it was flying (open, free tasks)")]
+    forbidden: Annotated[Mapping[str, tuple[str, ...]],
+                         Meta("sysid -> tasks its battery rules out")]
+    cost: str
+    default_speed_m_s: float | None
+    horizontal: bool
+    min_improvement: float
+    iterations: int
+    seed: int
+    exact_max_tasks: int
+    routes: Annotated[Mapping[str, tuple[str, ...]], Meta("sysid -> its route as applied")]
+    candidate: Annotated[Mapping[str, tuple[str, ...]],
+                         Meta("The solver's routes beyond the kept heads")]
+    kept_incumbent: bool
+    incumbent_cost: float | None
+    candidate_cost: float
+    costs: Annotated[Mapping[str, float], Meta("sysid -> its route's expected cost")]
+    left_out: tuple[str, ...]
+    solver: str
 
 
 # --- /vehicle/<sysid>/<compid>/state -------------------------------------------------------------

@@ -52,6 +52,7 @@ from gcs_alloc.mcaplog.messages import (
     DaemonEventRecord,
     DecisionRecord,
     RawTelemetryRecord,
+    RouteDecisionRecord,
     UploadResultRecord,
     VehicleStatusRecord,
 )
@@ -68,6 +69,7 @@ __all__ = [
     "PLAN_GEOJSON",
     "RAW_TELEMETRY",
     "READABLE_LOG_SCHEMA_VERSIONS",
+    "ROUTES",
     "SCENE",
     "SCHEMA_ENCODING",
     "SETUP_SIGNING_MSGID",
@@ -164,6 +166,7 @@ TASKS_GEOJSON: Final = Topic(name="/tasks", schema_name="foxglove.GeoJSON", sche
 RAW_TELEMETRY: Final = Topic.of_record("/telemetry/raw", RawTelemetryRecord)
 ALLOCATION_INPUT: Final = Topic.of_record("/alloc/input", AllocationInputRecord)
 DECISION: Final = Topic.of_record("/alloc/decision", DecisionRecord)
+ROUTES: Final = Topic.of_record("/alloc/routes", RouteDecisionRecord)
 UPLOAD_RESULT: Final = Topic.of_record("/mission/upload", UploadResultRecord)
 DAEMON_EVENTS: Final = Topic.of_record("/daemon/events", DaemonEventRecord)
 PLAN_GEOJSON: Final = Topic(name="/plan", schema_name="foxglove.GeoJSON", schema=GEOJSON_SCHEMA)
@@ -177,6 +180,7 @@ STATIC_TOPICS: Final = (
     RAW_TELEMETRY,
     ALLOCATION_INPUT,
     DECISION,
+    ROUTES,
     UPLOAD_RESULT,
     DAEMON_EVENTS,
     PLAN_GEOJSON,

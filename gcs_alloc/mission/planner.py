@@ -1,8 +1,9 @@
-"""Mission planner: one task for one vehicle -> the mission items to upload.
+"""Mission planner: a vehicle's route of tasks -> the mission items to upload.
 
-What this is for: turning "vehicle V goes to task T" into a short MAVLink mission from the
-configured template: (home,) takeoff, the task waypoint with its acceptance radius and loiter
-(hold) time, then hold there, return to launch, or land there. ArduPilot vehicles (known from
+What this is for: turning "vehicle V flies tasks T1, T2, ... in order" into one MAVLink mission
+from the configured template: (home,) takeoff, each task's waypoint with its acceptance radius
+and loiter (hold) time, then hold at the last, return to launch, or land there. A route of one
+task is the single-task mission of :func:`plan_task_mission`, item for item. ArduPilot vehicles (known from
 HEARTBEAT.autopilot) get their home item at seq 0, which ArduPilot overwrites with its own home;
 exactly one item is marked current, because MAVSDK's vehicle side refuses an upload without one.
 
@@ -12,6 +13,7 @@ What it must not do: no I/O, no clock, no protocol state. It returns values; the
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -24,6 +26,7 @@ __all__ = [
     "GeoPoint",
     "MissionTemplate",
     "PlannedMission",
+    "plan_route_mission",
     "plan_task_mission",
 ]
 
@@ -117,14 +120,21 @@ class MissionTemplate:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class PlannedMission:
-    """The items to upload and where the task is among them.
+    """The items to upload and where each task is among them.
 
-    ``task_seq`` is the seq whose MISSION_ITEM_REACHED means "the task is reached".
+    ``task_seq`` is the seq of the first task, whose MISSION_ITEM_REACHED means "the task is
+    reached" (and the item a flying vehicle goes on from); ``task_seqs`` each task's seq, in
+    route order.
     """
 
     items: tuple[MissionItem, ...]
     task_seq: int
     has_home_item: bool
+    task_seqs: tuple[tuple[str, int], ...] = ()
+
+    def task_at(self, seq: int) -> str | None:
+        """The task whose waypoint is item ``seq`` (None: no task's)."""
+        return next((tid for tid, s in self.task_seqs if s == seq), None)
 
 
 def plan_task_mission(
@@ -136,30 +146,8 @@ def plan_task_mission(
     home_alt_amsl_m: float = 0.0,
     home: GeoPoint | None = None,
 ) -> PlannedMission:
-    """Plan the mission that takes one vehicle to one task.
-
-    Parameters
-    ----------
-    task : GeoPoint
-        Where to go; ``alt_rel_m`` is the altitude above home at the task (> 0 unless landing).
-    start : GeoPoint
-        The vehicle's current position; the takeoff item is placed there (PX4 uses its
-        lat/lon, ArduPilot takes off where it stands).
-    template : MissionTemplate
-        Takeoff altitude, acceptance radius, loiter time and end action.
-    autopilot : int
-        HEARTBEAT.autopilot of the vehicle; :attr:`MavAutopilot.ARDUPILOTMEGA` adds the home
-        item at seq 0.
-    home_alt_amsl_m : float
-        Home altitude above mean sea level, m, for the ArduPilot home item (ArduPilot replaces
-        the item with its own home; the value only has to be plausible).
-    home : GeoPoint | None
-        Home position for the home item; ``start`` when None.
-
-    Returns
-    -------
-    PlannedMission
-        Items with seq from 0, the first real (non-home) item marked current.
+    """Plan the mission that takes one vehicle to one task (a route of one task: see
+    :func:`plan_route_mission` for the parameters).
 
     Examples
     --------
@@ -169,9 +157,73 @@ def plan_task_mission(
     >>> [item.command.name for item in plan.items]
     ['NAV_TAKEOFF', 'NAV_WAYPOINT', 'NAV_LOITER_UNLIM']
     """
-    _check_finite("plan_task_mission", "home_alt_amsl_m", home_alt_amsl_m)
-    if task.alt_rel_m <= 0.0 and template.end_action is not EndAction.LAND:
-        raise InputError(f"task.alt_rel_m={task.alt_rel_m} must be > 0 (above home)")
+    return plan_route_mission(route=(("", task),), start=start, template=template,
+                              autopilot=autopilot, home_alt_amsl_m=home_alt_amsl_m, home=home)
+
+
+def plan_route_mission(
+    *,
+    route: Sequence[tuple[str, GeoPoint]],
+    start: GeoPoint,
+    template: MissionTemplate,
+    autopilot: int,
+    home_alt_amsl_m: float = 0.0,
+    home: GeoPoint | None = None,
+    from_first_task: bool = False,
+) -> PlannedMission:
+    """Plan the mission that takes one vehicle through its route of tasks, in order.
+
+    Parameters
+    ----------
+    route : sequence of (task id, GeoPoint)
+        The tasks in the order flown (at least one); each ``alt_rel_m`` is the altitude above
+        home at the task (> 0 unless the mission ends by landing at the last).
+    start : GeoPoint
+        The vehicle's current position; the takeoff item is placed there (PX4 uses its
+        lat/lon, ArduPilot takes off where it stands).
+    template : MissionTemplate
+        Takeoff altitude, acceptance radius, loiter time (at every task) and end action (after
+        the last).
+    autopilot : int
+        HEARTBEAT.autopilot of the vehicle; :attr:`MavAutopilot.ARDUPILOTMEGA` adds the home
+        item at seq 0.
+    home_alt_amsl_m : float
+        Home altitude above mean sea level, m, for the ArduPilot home item (ArduPilot replaces
+        the item with its own home; the value only has to be plausible).
+    home : GeoPoint | None
+        Home position for the home item; ``start`` when None.
+    from_first_task : bool
+        Mark the first task's waypoint current instead of the takeoff: for a vehicle already
+        flying, which PX4 then flies on from there (ArduPilot ignores the flag; its start sets
+        the current item).
+
+    Returns
+    -------
+    PlannedMission
+        Items with seq from 0, one marked current (the first real item, or the first task's).
+
+    Examples
+    --------
+    >>> plan = plan_route_mission(
+    ...     route=[("A", GeoPoint(lat_deg=47.3978, lon_deg=8.5456, alt_rel_m=20)),
+    ...            ("B", GeoPoint(lat_deg=47.3980, lon_deg=8.5460, alt_rel_m=20))],
+    ...     start=GeoPoint(lat_deg=47.3977, lon_deg=8.5455), template=MissionTemplate(),
+    ...     autopilot=MavAutopilot.ARDUPILOTMEGA)
+    >>> [item.command.name for item in plan.items], plan.task_seqs
+    (['NAV_WAYPOINT', 'NAV_TAKEOFF', 'NAV_WAYPOINT', 'NAV_WAYPOINT', 'NAV_LOITER_UNLIM'], (('A', 2), ('B', 3)))
+    """
+    _check_finite("plan_route_mission", "home_alt_amsl_m", home_alt_amsl_m)
+    if not route:
+        raise InputError("plan_route_mission: the route has no task")
+    ids = [tid for tid, _ in route]
+    if len(set(ids)) != len(ids):
+        raise InputError(f"plan_route_mission: a task twice in the route {ids}")
+    for k, (tid, point) in enumerate(route):
+        last = k == len(route) - 1
+        if point.alt_rel_m <= 0.0 and not (last and template.end_action is EndAction.LAND):
+            name = "task" if tid == "" else f"task {tid}"
+            raise InputError(f"{name}.alt_rel_m={point.alt_rel_m} must be > 0 (above home)")
+    task = route[-1][1]
     rel = MavFrame.GLOBAL_RELATIVE_ALT_INT
     nan = math.nan
     # Built without seq/current; both are assigned below so that they cannot disagree.
@@ -199,20 +251,22 @@ def plan_task_mission(
                 "z": float(template.takeoff_alt_rel_m),
             }
         )
-    task_index = len(bodies)
-    bodies.append(
-        {
-            "frame": rel,
-            "command": MavCmd.NAV_WAYPOINT,
-            "param1": float(template.loiter_time_s),  # hold time at the waypoint, s
-            "param2": float(template.acceptance_radius_m),
-            "param3": 0.0,  # pass through the waypoint centre
-            "param4": nan,  # yaw: unchanged
-            "x": task.lat_degE7,
-            "y": task.lon_degE7,
-            "z": float(task.alt_rel_m),
-        }
-    )
+    task_seqs: list[tuple[str, int]] = []
+    for tid, point in route:
+        task_seqs.append((tid, len(bodies)))
+        bodies.append(
+            {
+                "frame": rel,
+                "command": MavCmd.NAV_WAYPOINT,
+                "param1": float(template.loiter_time_s),  # hold time at the waypoint, s
+                "param2": float(template.acceptance_radius_m),
+                "param3": 0.0,  # pass through the waypoint centre
+                "param4": nan,  # yaw: unchanged
+                "x": point.lat_degE7,
+                "y": point.lon_degE7,
+                "z": float(point.alt_rel_m),
+            }
+        )
     if template.end_action is EndAction.HOLD:
         bodies.append(
             {
@@ -237,9 +291,10 @@ def plan_task_mission(
                 "z": 0.0,
             }
         )
-    first_real = 1 if has_home else 0
+    current = task_seqs[0][1] if from_first_task else (1 if has_home else 0)
     items = tuple(
-        MissionItem(seq=seq, current=seq == first_real, **body)  # type: ignore[arg-type]
+        MissionItem(seq=seq, current=seq == current, **body)  # type: ignore[arg-type]
         for seq, body in enumerate(bodies)
     )
-    return PlannedMission(items=items, task_seq=task_index, has_home_item=has_home)
+    return PlannedMission(items=items, task_seq=task_seqs[0][1], has_home_item=has_home,
+                          task_seqs=tuple(task_seqs))

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any, Final
 
+from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.mcaplog.errors import LogReadError
 from gcs_alloc.mcaplog.reader import EndState, LoggedMessage, ReadSummary, StreamLogReader
 from gcs_alloc.mcaplog.records import (
@@ -42,6 +43,7 @@ from gcs_alloc.mcaplog.topics import (
     LOG_METADATA_NAME,
     RAW_TELEMETRY,
     READABLE_LOG_SCHEMA_VERSIONS,
+    ROUTES,
 )
 from gcs_alloc.replay.compare import (
     DEFAULT_TOLERANCE,
@@ -163,6 +165,7 @@ class _Pair:
     error: str | None = None
     now_s: float | None = None
     seen: set[str] = field(default_factory=set)
+    routes: Any = None  # its /alloc/routes record (a route decision), as logged
 
 
 def _decision_id(data: Any) -> int | None:
@@ -172,6 +175,9 @@ def _decision_id(data: Any) -> int | None:
 
 def _add_record(pair: _Pair, m: LoggedMessage, did: int) -> None:
     pair.seen.add(m.topic)
+    if m.topic == ROUTES.name:
+        pair.routes = m.data
+        return
     try:
         if m.topic == ALLOCATION_INPUT.name:
             if pair.inp is not None:
@@ -335,7 +341,8 @@ def replay_log(
             size = os.path.getsize(source)
         except OSError:
             size = None  # the reader reports the real problem
-    topics = _TOPICS + ((RAW_TELEMETRY.name, DAEMON_EVENTS.name) if from_telemetry else ())
+    topics = _TOPICS + (ROUTES.name,) + (
+        (RAW_TELEMETRY.name, DAEMON_EVENTS.name) if from_telemetry else ())
     reader = StreamLogReader(source, topics=topics)
     rp = _Replayer(policy=policy, start_s=start_s, end_s=end_s, tolerance=tolerance,
                    from_telemetry=from_telemetry, pipeline=pipeline, name=name)
@@ -396,4 +403,27 @@ def _replay_pair(did: int, pair: _Pair, t: float | None, summary: ReadSummary | 
         return DecisionReplay(**base, status=Status.UNREPLAYABLE, differences=(
             Difference(field="/alloc/decision", logged=None, replayed=None,
                        detail="an allocation input without its decision"),))
-    return replay_decision(pair.inp, pair.dec, tolerance=tolerance, t_s=t, what_if_policy=policy)
+    out = replay_decision(pair.inp, pair.dec, tolerance=tolerance, t_s=t, what_if_policy=policy)
+    return out if pair.routes is None else _with_routes(out, pair.routes, tolerance)
+
+
+def _with_routes(out: DecisionReplay, data: Any, tolerance: float) -> DecisionReplay:
+    """``out`` (the decision's replay: a route decision solves no single-task problem) with the
+    replay of its ``/alloc/routes`` record."""
+    from gcs_alloc.supervisor.route_log import replay_route_record  # only for route logs
+
+    try:
+        found = replay_route_record(data, tolerance)
+    except GcsAllocError as exc:
+        diff = Difference(field=ROUTES.name, logged="a route decision", replayed=None,
+                          detail=f"cannot be replayed: {exc}")
+        return replace(out, status=Status.UNREPLAYABLE, differences=(*out.differences, diff))
+    diffs = tuple(Difference(field=f"routes.{name}", logged=logged, replayed=replayed,
+                             detail="the route decision re-derived differs")
+                  for name, logged, replayed in found)
+    notes = tuple(n for n in out.notes if n != "nothing to solve") + (
+        "route decision re-derived",)
+    status = Status.DIFFERENT if diffs or out.status is Status.DIFFERENT else out.status
+    return replace(out, status=status, differences=(*out.differences, *diffs), notes=notes,
+                   assignment={k: (None if not r else r[0]) for k, r in
+                               dict(data.get("routes", {})).items()} or dict(out.assignment))

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Final
@@ -108,17 +108,22 @@ def _speed_groups(legs: LegCosts) -> dict[float, list[int]]:
 # --- the exact optimum ---------------------------------------------------------------------------
 
 def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
-                max_cost: Sequence[float] | None = None) -> RoutePlan:
+                max_cost: Sequence[float] | None = None,
+                forbidden: Collection[tuple[int, int]] = ()) -> RoutePlan:
     """The optimal routes (Held-Karp per vehicle, then the best split of the task set);
-    ``max_cost[i]``: the costliest route vehicle i may fly (its energy limit; None: any).
+    ``max_cost[i]``: the costliest route vehicle i may fly (its energy limit; None: any);
+    ``forbidden``: (vehicle, task) index pairs no route may have.
 
     Raises InputError for more than :data:`EXACT_MAX_TASKS` tasks."""
     t0 = time.perf_counter()
     m, n = legs.m, legs.n
     if n > EXACT_MAX_TASKS:
         raise InputError(f"solve_exact: {n} tasks, at most {EXACT_MAX_TASKS}")
-    first = _first(legs)
+    first = _first(legs).copy()
     between = np.stack([_between(legs, i) for i in range(m)])
+    for i, j in forbidden:
+        first[i, j] = np.inf
+        between[i, :, j] = np.inf
     full = 1 << n
     # best[i, S]: the cheapest route of vehicle i over exactly the tasks of S, home leg included;
     # prev[i][S, j]: the task before j on the best path over S ending at j (-1: j is first), and
@@ -246,14 +251,19 @@ def _ints(a: np.ndarray) -> np.ndarray:
 
 
 def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
-                seed: int = 0, max_cost: Sequence[float] | None = None) -> RoutePlan:
-    """PyVRP's hybrid genetic search for ``stop_s`` seconds (total cost only); ``max_cost`` as
-    for :func:`solve_exact` (PyVRP's max_distance: the matrices carry the cost)."""
+                seed: int = 0, max_cost: Sequence[float] | None = None,
+                iterations: int | None = None,
+                forbidden: Collection[tuple[int, int]] = ()) -> RoutePlan:
+    """PyVRP's hybrid genetic search for ``stop_s`` seconds (total cost only), or for
+    ``iterations`` iterations: then the same legs and seed give the same plan on any machine
+    (what a replay needs). ``max_cost`` and ``forbidden`` as for :func:`solve_exact` (PyVRP's
+    max_distance: the matrices carry the cost; a vehicle with forbidden tasks gets a routing
+    profile of its own in which they cannot be reached)."""
     if objective is not Objective.TOTAL:
         raise InputError("solve_pyvrp: PyVRP minimises the total cost only; use ortools for "
                          "makespan")
     import pyvrp
-    from pyvrp.stop import MaxRuntime
+    from pyvrp.stop import MaxIterations, MaxRuntime
 
     t0 = time.perf_counter()
     m, n = legs.m, legs.n
@@ -267,15 +277,25 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     f, h = _ints(first), _ints(legs.home)
     mats: list[np.ndarray] = []
     profile_of = [0] * m
-    for members in _speed_groups(legs).values():
+    banned: dict[int, set[int]] = {}
+    for i, j in forbidden:
+        banned.setdefault(i, set()).add(j)
+    groups: dict[tuple[float, frozenset[int]], list[int]] = {}
+    for i in range(m):
+        groups.setdefault((float(legs.scale[i]), frozenset(banned.get(i, ()))), []).append(i)
+    for (_, out), members in groups.items():
         mat = np.full((size, size), _MISSING, dtype=np.int64)
         mat[2 * m:, 2 * m:] = _ints(_between(legs, members[0]))
+        cols = [2 * m + j for j in sorted(out)]
+        mat[:, cols] = _MISSING
         for i in members:
             profile_of[i] = len(mats)
         mats.append(mat)
     for i in range(m):
         mat = mats[profile_of[i]]
-        mat[i, 2 * m:] = f[i]
+        row = f[i].copy()
+        row[sorted(banned.get(i, ()))] = _MISSING
+        mat[i, 2 * m:] = row
         mat[2 * m:, m + i] = h[i]
         mat[i, m + i] = 0
     for mat in mats:
@@ -294,14 +314,19 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     durations: list[Any] = [np.zeros_like(mat) for mat in mats]
     data = pyvrp.ProblemData(locations, clients, depots, vehicle_types, list[Any](mats),
                              durations)
-    result = pyvrp.solve(data, MaxRuntime(stop_s), seed=seed, collect_stats=False,
-                         display=False)
+    stop = MaxRuntime(stop_s) if iterations is None else MaxIterations(iterations)
+    result = pyvrp.solve(data, stop, seed=seed, collect_stats=False, display=False)
     if not result.best.is_feasible():
         raise InputError("pyvrp: no plan found that keeps every vehicle within its limit and "
                          "plans every required task (make some tasks optional with a prize)")
     routes: dict[int, list[int]] = {}
     for route in result.best.routes():  # its activities: start depot, clients (by index), end
         routes[route.vehicle_type()] = [a.idx for a in route if a.is_client()]
+    # A forbidden edge is dear, not impossible, to PyVRP: a plan that needs one is no plan.
+    taken = [(i, legs.task_ids[j]) for i, r in routes.items() for j in r if j in banned.get(i, ())]
+    if taken:
+        raise InputError(f"pyvrp: every plan needs a forbidden (vehicle, task) pair, e.g. "
+                         f"{legs.vehicle_ids[taken[0][0]]} with {taken[0][1]}")
     return _plan(legs, routes, "pyvrp", t0)
 
 

@@ -23,7 +23,7 @@ seconds) and answers questions; the supervisor acts.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass, replace
 
 __all__ = ["Claim", "ClaimBook", "ClaimEnded"]
@@ -113,13 +113,17 @@ class ClaimBook:
         elif claim.releasing:  # given back before it was released: it keeps flying there
             self._by_task[task_id] = replace(claim, releasing_s=None)
 
-    def follow_plan(self, plan: Mapping[int, str | None], now_s: float) -> list[Claim]:
+    def follow_plan(self, plan: Mapping[int, str | Collection[str] | None],
+                    now_s: float) -> list[Claim]:
         """Claims whose task the plan no longer gives their vehicle start releasing (returned,
         those that did not end at once: a vehicle already seen not flying its mission is
-        released now); those the plan gives back stop releasing."""
+        released now); those the plan gives back stop releasing. ``plan``: each vehicle's task,
+        or the tasks of its route."""
         started = []
         for task_id, claim in list(self._by_task.items()):
-            planned = plan.get(claim.sysid) == task_id
+            given = plan.get(claim.sysid)
+            planned = given == task_id if given is None or isinstance(given, str) \
+                else task_id in given
             if not planned and not claim.releasing:
                 claim = replace(claim, releasing_s=now_s)
                 self._by_task[task_id] = claim
@@ -159,11 +163,14 @@ class ClaimBook:
         for claim in self.releasing_of(sysid):
             self._end(claim, f"released: {mode}", now_s)
 
-    def started(self, sysid: int, task_id: str, now_s: float) -> None:
-        """``sysid`` was seen to start the mission of ``task_id``: it flies nothing else."""
+    def started(self, sysid: int, task_id: str | Collection[str], now_s: float) -> None:
+        """``sysid`` was seen to start the mission of ``task_id`` (or of a route of those
+        tasks): it flies nothing else."""
+        tasks = {task_id} if isinstance(task_id, str) else set(task_id)
+        words = " > ".join(sorted(tasks)) if isinstance(task_id, str) else " > ".join(task_id)
         for claim in self.of(sysid):
-            if claim.task_id != task_id and claim.releasing:
-                self._end(claim, f"flies task {task_id} now", now_s)
+            if claim.task_id not in tasks and claim.releasing:
+                self._end(claim, f"flies task {words} now", now_s)
 
     def task_done(self, task_id: str, now_s: float) -> None:
         claim = self._by_task.get(task_id)

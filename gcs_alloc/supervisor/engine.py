@@ -50,6 +50,7 @@ from gcs_alloc.alloc import (
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError
 from gcs_alloc.mavlink_vocab import MavAutopilot, MavModeFlag
+from gcs_alloc.supervisor.routing import RouteInput, RoutePolicy, RouteVerdict, decide_routes
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -88,6 +89,8 @@ class EngineConfig:
     #: Allocate on the horizontal (east, north) plane only: the mission sets every altitude, so a
     #: vehicle's height now says nothing about its cost to reach a task.
     horizontal: bool = True
+    #: Routes of many tasks per vehicle (``gcs_alloc.supervisor.routing``); off: one task each.
+    routes: RoutePolicy = field(default_factory=RoutePolicy)
 
     def __post_init__(self) -> None:
         if self.replan_period_s <= 0:
@@ -147,6 +150,11 @@ class EngineDecision:
     #: The margin of the rows' P(cost over) (``ConfidenceParams.cost_margin``); None when the
     #: probabilities are off or nothing was solved.
     cost_margin: float | None = None
+    #: With routes: every vehicle's route afterwards (``plan`` holds each one's first task), and
+    #: the route decision's input and verdict (what the log keeps for replay).
+    routes: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
+    route_input: RouteInput | None = None
+    route_verdict: RouteVerdict | None = None
 
     def summary(self) -> EngineDecision:
         """This decision without the core's matrices, the Problem and the solved inputs: what a
@@ -154,7 +162,7 @@ class EngineDecision:
         grows with vehicles × tasks (~107 KiB at 48 × 40, ~1.6 MB at 200 × 200); the summary
         keeps the plan, the changes, the costs and the table (~9 KiB at 48 × 40)."""
         return replace(self, decision=None, problem=None, solved_vehicles=(), solved_tasks=(),
-                       summarised=True)
+                       route_input=None, summarised=True)
 
     def table(self) -> str:
         """The compact table an operator reads: vehicle → task, cost, P(optimal pair), P(cost
@@ -169,6 +177,8 @@ class EngineDecision:
             pin = " (dwell)" if r.pinned else ""
             lines.append(f"{r.sysid:>7}  {r.task_id or '-'!s:<12} {cost:>9} {std:>7} {conf:>6} "
                          f"{over:>7}  {r.covariance_source}{pin}")
+        for sysid, route in sorted(self.routes.items()):
+            lines.append(f"route {sysid}: {' > '.join(route)}")
         if self.cost_margin is not None:
             lines.append(f"P(opt): P(the best assignment for the true positions gives it this "
                          f"task); P(over): P(its cost > {1.0 + self.cost_margin:.4g} × E[cost])")
@@ -356,6 +366,7 @@ class AllocationEngine:
         self._tasks: dict[str, TaskSpec] = {}
         self._done: dict[str, float] = {}
         self._plan: dict[int, str] = {}
+        self._routes: dict[int, tuple[str, ...]] = {}  # with routes; _plan holds the heads
         self._changed_at: dict[int, float] = {}
         self._kept_until: dict[int, float] = {}  # pinned after a release that failed
         self._last_decision_s: float | None = None
@@ -372,7 +383,33 @@ class AllocationEngine:
 
     @property
     def plan(self) -> dict[int, str]:
+        """Each vehicle's (first) task."""
         return dict(self._plan)
+
+    @property
+    def routing(self) -> bool:
+        return self._config.routes.enabled
+
+    @property
+    def routes(self) -> dict[int, tuple[str, ...]]:
+        """Each vehicle's route of tasks in order (one task each without routes)."""
+        if not self.routing:
+            return {vid: (tid,) for vid, tid in self._plan.items()}
+        return dict(self._routes)
+
+    def _set_routes(self, routes: Mapping[int, Sequence[str]], now_s: float | None) -> None:
+        """Routes (empty ones dropped) and the plan of their heads; a vehicle whose head
+        changed (a task done, lost) counts from ``now_s`` for its dwell: it flies there now."""
+        self._routes = {vid: tuple(r) for vid, r in routes.items() if r}
+        heads = {vid: r[0] for vid, r in self._routes.items()}
+        for vid, tid in heads.items():
+            if now_s is not None and self._plan.get(vid) != tid:
+                self._changed_at[vid] = now_s
+        self._plan = heads
+
+    def _drop_from_routes(self, gone: Collection[str], now_s: float | None) -> None:
+        self._set_routes({vid: [t for t in r if t not in gone]
+                          for vid, r in self._routes.items()}, now_s)
 
     @property
     def tasks(self) -> dict[str, TaskSpec]:
@@ -397,6 +434,8 @@ class AllocationEngine:
                           if not np.array_equal(old[tid].enu_m, new[tid].enu_m))
         self._tasks = new
         self._done = {tid: t for tid, t in self._done.items() if tid in new}
+        if self.routing:
+            self._drop_from_routes(set(old) - set(new), None)
         for vid, tid in list(self._plan.items()):
             if tid not in new:
                 del self._plan[vid]
@@ -409,6 +448,8 @@ class AllocationEngine:
         if task_id not in self._tasks or task_id in self._done:
             return False
         self._done[task_id] = now_s
+        if self.routing:  # its vehicle goes on along its route: its next task is its head
+            self._drop_from_routes({task_id}, now_s)
         for vid, tid in list(self._plan.items()):
             if tid == task_id:
                 del self._plan[vid]
@@ -417,6 +458,7 @@ class AllocationEngine:
 
     def release(self, sysid: int) -> None:
         """Forget a vehicle's task (it left, or the operator took it over)."""
+        self._routes.pop(sysid, None)
         if self._plan.pop(sysid, None) is not None:
             self._pending.append(f"vehicle {sysid} released")
 
@@ -427,9 +469,15 @@ class AllocationEngine:
         happens for a task not open."""
         if task_id not in self._tasks or task_id in self._done:
             return []
-        losers = [vid for vid, tid in self._plan.items() if tid == task_id and vid != sysid]
-        for vid in losers:
-            del self._plan[vid]
+        if self.routing:
+            losers = [vid for vid, r in self._routes.items() if task_id in r and vid != sysid]
+            routes = {vid: [t for t in r if t != task_id] for vid, r in self._routes.items()}
+            routes[sysid] = [task_id, *routes.get(sysid, ())]
+            self._set_routes(routes, None)
+        else:
+            losers = [vid for vid, tid in self._plan.items() if tid == task_id and vid != sysid]
+            for vid in losers:
+                del self._plan[vid]
         self._plan[sysid] = task_id
         self._changed_at[sysid] = now_s
         self._kept_until[sysid] = until_s
@@ -445,11 +493,21 @@ class AllocationEngine:
         take the pair into the plan as if decided at ``now_s``, so the next decision keeps it
         unless a change is worth it. False (and nothing changes) if the task is not open or
         another vehicle already has it."""
-        if task_id not in self._tasks or task_id in self._done:
+        return self.seed_route(sysid, (task_id,), now_s)
+
+    def seed_route(self, sysid: int, route: Sequence[str], now_s: float) -> bool:
+        """:meth:`seed` for a mission of a route (its open tasks, in order; without routes, one
+        task). False (and nothing changes) if a task is not open or another vehicle has it."""
+        if not route or (len(route) > 1 and not self.routing):
             return False
-        if any(tid == task_id and vid != sysid for vid, tid in self._plan.items()):
+        if any(t not in self._tasks or t in self._done for t in route):
             return False
-        self._plan[sysid] = task_id
+        theirs = {t for vid, r in self.routes.items() if vid != sysid for t in r}
+        if theirs & set(route):
+            return False
+        if self.routing:
+            self._routes[sysid] = tuple(route)
+        self._plan[sysid] = route[0]
         self._changed_at[sysid] = now_s
         return True
 
@@ -520,6 +578,8 @@ class AllocationEngine:
         the vehicle home: ``EnergyPolicy``); a pair of the plan among them is dropped, even
         within its dwell."""
         cfg = self._config
+        if cfg.routes.enabled:
+            return self._decide_routes(now_s, vehicles, reason, blocked, forbidden)
         self._pending.clear()
         self._last_decision_s = now_s
         by_id = {v.sysid: v for v in vehicles}
@@ -570,6 +630,57 @@ class AllocationEngine:
                               problem=self._last_problem if decision is not None else None,
                               cost_margin=None if decision is None or decision.confidence is None
                               else decision.confidence.cost_margin)
+
+    def _decide_routes(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
+                       blocked: Collection[str],
+                       forbidden: Collection[tuple[int, str]]) -> EngineDecision:
+        """:meth:`decide` with routes (``gcs_alloc.supervisor.routing``): every vehicle's route
+        at once, its first task kept within its dwell, the incumbent kept unless the new routes
+        are cheaper by ``min_improvement``."""
+        cfg = self._config
+        self._pending.clear()
+        self._last_decision_s = now_s
+        by_id = {v.sysid: v for v in vehicles}
+        self._last_vehicles = frozenset(by_id)
+        open_ids = {t.id for t in self.open_tasks()} - set(blocked)
+        before, before_routes = dict(self._plan), dict(self._routes)
+        banned = {(s, t) for s, t in forbidden if s in by_id and t in open_ids}
+        valid = {vid: tuple(t for t in r if t in open_ids and (vid, t) not in banned)
+                 for vid, r in before_routes.items() if vid in by_id}
+        pinned = {vid: r[0] for vid, r in valid.items()
+                  if r and r[0] == before.get(vid) and (
+                      now_s - self._changed_at.get(vid, -np.inf) < cfg.min_dwell_s
+                      or now_s < self._kept_until.get(vid, -np.inf))}
+        tasks = tuple(t for t in self.open_tasks() if t.id in open_ids)
+        inp = RouteInput(vehicles=tuple(vehicles), tasks=tasks, pinned=pinned,
+                         incumbent={vid: r for vid, r in valid.items() if r},
+                         forbidden=tuple(sorted(banned)), cost=cfg.cost,
+                         default_speed_m_s=cfg.default_speed_m_s, horizontal=cfg.horizontal,
+                         min_improvement=cfg.min_improvement, policy=cfg.routes)
+        verdict = decide_routes(inp) if vehicles and tasks else None
+        self._set_routes({} if verdict is None else verdict.routes, None)
+        new_plan = self._plan
+        changes: dict[int, tuple[str | None, str | None]] = {}
+        for vid in set(before) | set(new_plan) | set(by_id):
+            old, new = before.get(vid), new_plan.get(vid)
+            if old != new:
+                changes[vid] = (old, new)
+                if new is not None:
+                    self._changed_at[vid] = now_s
+        rows = tuple(PlanRow(
+            sysid=v.sysid, task_id=new_plan.get(v.sysid),
+            expected_cost=None if verdict is None else verdict.costs.get(v.sysid),
+            cost_std=None if verdict is None else verdict.first_std.get(v.sysid),
+            p_pair_optimal=None, p_cost_over=None, cost_threshold=None,
+            covariance_source=v.covariance_source, pinned=v.sysid in pinned)
+            for v in sorted(vehicles, key=lambda x: x.sysid))
+        return EngineDecision(
+            now_s=now_s, reason=reason, decision=None, plan=dict(new_plan), changes=changes,
+            kept_incumbent=verdict is not None and verdict.kept_incumbent,
+            incumbent_cost=None if verdict is None else verdict.incumbent_cost,
+            candidate_cost=None if verdict is None else verdict.candidate_cost, rows=rows,
+            pinned=dict(pinned), routes=dict(self._routes),
+            route_input=inp if verdict is not None else None, route_verdict=verdict)
 
     def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec],
                forbidden: Sequence[tuple[str, str]] = ()) -> Decision:

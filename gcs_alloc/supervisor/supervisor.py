@@ -74,7 +74,7 @@ from gcs_alloc.mission.items import (
     MavMissionResult,
     MissionItem,
 )
-from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_task_mission
+from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_route_mission
 from gcs_alloc.mission.release import (
     ModeChange,
     ReleaseAction,
@@ -96,6 +96,7 @@ from gcs_alloc.mission.stored import (
     verify_readback,
 )
 from gcs_alloc.supervisor import actions as act
+from gcs_alloc.supervisor import route_log
 from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.energy import Assessment, EnergyBook, Flier
@@ -169,11 +170,12 @@ class Phase(StrEnum):
 
 @dataclass(slots=True)
 class MissionJob:
-    """What we last asked a vehicle to hold (``task_id`` None: an empty mission), and how it
-    went. ``items`` are what the vehicle holds once ``phase`` is HELD; ``ended_s`` when the
-    last attempt ended."""
+    """What we last asked a vehicle to hold (``task_id`` None: an empty mission; ``route``
+    its tasks in order, ``task_id`` the first), and how it went. ``items`` are what the vehicle
+    holds once ``phase`` is HELD; ``ended_s`` when the last attempt ended."""
 
     task_id: str | None
+    route: tuple[str, ...] = ()
     phase: Phase = Phase.SENDING
     job: int | None = None
     planned: PlannedMission | None = None
@@ -190,7 +192,7 @@ class MissionJob:
     checked_s: float | None = None
     differences: tuple[ItemDifference, ...] = ()
     start_result: str | None = None
-    item_reached: bool = False
+    reached: set[str] = field(default_factory=set)  # tasks the vehicle said it reached
 
     @property
     def running(self) -> bool:
@@ -459,7 +461,7 @@ class FleetSupervisor:
                  (before[tid].lat_deg, before[tid].lon_deg, before[tid].alt_rel_m)
                  != (t.lat_deg, t.lon_deg, t.alt_rel_m)}
         for sysid, mission in self.missions.items():
-            if mission.task_id in moved:
+            if moved & set(mission.route):
                 if mission.running:
                     self._cancel_job(mission.job)
                     mission.job = None
@@ -630,19 +632,21 @@ class FleetSupervisor:
 
     def _on_item_reached(self, sysid: int, msg: Any, now: float) -> None:
         mission = self.missions.get(sysid)
-        if mission is None or not mission.verified or mission.task_id is None \
-                or msg.seq != mission.task_seq:
+        if mission is None or not mission.verified or mission.planned is None:
             return
-        if self.engine.task_done(mission.task_id, now):
-            self.claims.task_done(mission.task_id, now)
+        task_id = mission.planned.task_at(int(msg.seq))
+        if task_id is None:
+            return
+        if self.engine.task_done(task_id, now):
+            self.claims.task_done(task_id, now)
             self.stats.tasks_done += 1
-            self._event("task_done", f"vehicle {sysid} reached task {mission.task_id}", now)
-        if not mission.item_reached:  # the vehicle's own word, even after the position's
-            mission.item_reached = True
+            self._event("task_done", f"vehicle {sysid} reached task {task_id}", now)
+        if task_id not in mission.reached:  # the vehicle's own word, even after the position's
+            mission.reached.add(task_id)
             self._event("task_item_reached",
-                        f"vehicle {sysid} reached task {mission.task_id} "
+                        f"vehicle {sysid} reached task {task_id} "
                         f"(MISSION_ITEM_REACHED seq {msg.seq})", now,
-                        details={"sysid": sysid, "task_id": mission.task_id, "seq": msg.seq})
+                        details={"sysid": sysid, "task_id": task_id, "seq": msg.seq})
 
     def _on_mission_current(self, sysid: int, msg: Any, now: float) -> None:
         """MISSION_CURRENT.total is the cheap sign that someone else changed the mission."""
@@ -831,7 +835,7 @@ class FleetSupervisor:
         # A task another vehicle (held, stale, silent) may still be flying to is handed to none;
         # one whose last HEARTBEAT says it flies no mission (disarmed, a pilot's mode) is free.
         inside = {v.sysid for v in vehicles}
-        self.claims.follow_plan({k: t for k, t in previous_plan.items() if k in inside}, now)
+        self.claims.follow_plan({k: r for k, r in self.engine.routes.items() if k in inside}, now)
         self._claims_ended()
         blocked = self.claims.blocked(inside)
         batteries = self._assess_energy(vehicles, blocked)
@@ -859,33 +863,50 @@ class FleetSupervisor:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
         vehicle is left alone until it is back). A vehicle that lost its task to another is
         cleared; one whose task is done keeps its mission."""
-        plan = self.engine.plan
-        done = self.engine.done_tasks
+        routes = self.engine.routes
         for sysid in sysids:
             hb = self.registry.heartbeat(_autopilot_key(sysid))
             if hb is not None and hb.system_status == MavState.BOOT:
                 continue  # ArduPilot refuses uploads (NO_SPACE) until its storage is up
-            want = plan.get(sysid)
+            planned = routes.get(sysid, ())
+            want = self._want(sysid)
             mission = self.missions.get(sysid)
             if self.claims.releasing_of(sysid) and self._must_stop(sysid, want, mission):
                 self._begin_release(sysid, now)
                 continue
             if sysid in self._releases:
                 continue  # being stopped: nothing else is sent until it is (or cannot be)
-            if want is not None and not self.claims.free_for(want, sysid):
-                self._wait_for(sysid, want, now)
-                continue
-            self._waiting.pop(sysid, None)
+            if len(want) < len(planned):  # a task of its route another may still be flying to
+                self._wait_for(sysid, planned[len(want)], now)
+                if not want:
+                    continue
+            else:
+                self._waiting.pop(sysid, None)
             if mission is None:
-                if want is not None:
+                if want:
                     self._start_mission_job(sysid, want, now)
-            elif mission.task_id != want:
-                if want is None and mission.task_id in done:
-                    continue  # its task is done: it finishes the mission (hold, RTL, land)
+            elif self._remaining(mission) != want:
+                if not want and not self._remaining(mission):
+                    continue  # its tasks are done: it finishes the mission (hold, RTL, land)
                 self._start_mission_job(sysid, want, now)
             elif (mission.phase is Phase.GAVE_UP and mission.ended_s is not None
                   and now - mission.ended_s >= self.settings.uploads.retry_s):
                 self._start_mission_job(sysid, want, now)  # e.g. it went silent during the last
+
+    def _want(self, sysid: int) -> tuple[str, ...]:
+        """What ``sysid``'s mission should hold now: its route as far as no other vehicle may
+        still be flying to one of its tasks (the rest is uploaded once they are released)."""
+        out = []
+        for task_id in self.engine.routes.get(sysid, ()):
+            if not self.claims.free_for(task_id, sysid):
+                break
+            out.append(task_id)
+        return tuple(out)
+
+    def _remaining(self, mission: MissionJob) -> tuple[str, ...]:
+        """The tasks of ``mission`` still open, in order (a done one is flown)."""
+        done = self.engine.done_tasks
+        return tuple(t for t in mission.route if t not in done)
 
     # --- batteries ----------------------------------------------------------------------------
 
@@ -960,14 +981,14 @@ class FleetSupervisor:
 
     def _follow_plan(self, now: float) -> None:
         """Claims whose task the plan took from their vehicle start releasing."""
-        for claim in self.claims.follow_plan(self.engine.plan, now):
+        for claim in self.claims.follow_plan(self.engine.routes, now):
             self._event("release_due", f"vehicle {claim.sysid} may be flying to task "
                                        f"{claim.task_id}, which it no longer has: no other "
                                        "vehicle is sent there until it is released", now,
                         details={"sysid": claim.sysid, "task_id": claim.task_id})
         self._claims_ended()
 
-    def _must_stop(self, sysid: int, want: str | None, mission: MissionJob | None) -> bool:
+    def _must_stop(self, sysid: int, want: tuple[str, ...], mission: MissionJob | None) -> bool:
         """Does ``sysid``, releasing a task, need the release action now? Only a vehicle flying
         its mission does (any other is released by its next HEARTBEAT, or by the clear of a
         GENERIC autopilot); it is spared only while its new task's mission goes up and is
@@ -977,9 +998,9 @@ class FleetSupervisor:
         autopilot = self._autopilot(_autopilot_key(sysid))
         if release_mode(autopilot, self.settings.release.action_for(sysid)) is None:
             return False
-        if want is None or not self.claims.free_for(want, sysid) or not self.settings.start.auto:
+        if not want or not self.settings.start.auto:
             return True
-        if mission is None or mission.task_id != want or mission.running:
+        if mission is None or self._remaining(mission) != want or mission.running:
             return False  # re-tasked in flight: its new mission goes up now
         return not (mission.ok and sysid in self._starts)
 
@@ -1064,7 +1085,7 @@ class FleetSupervisor:
         ended_claims = self.claims.drain_ended()
         if not ended_claims:
             return
-        planned = set(self.engine.plan.values())
+        planned = {t for r in self.engine.routes.values() for t in r}
         open_ids = {t.id for t in self.engine.open_tasks()}
         for ended in ended_claims:
             claim = ended.claim
@@ -1109,20 +1130,22 @@ class FleetSupervisor:
         self.stats.missions_read += 1
         found = self._task_held(key, got.items)
         if found is not None:
-            task_id, planned = found
-            seeded = self.engine.seed(sysid, task_id, now)
-            if self.claims.free_for(task_id, sysid):  # it may be flying it
-                self.claims.take(sysid, task_id, now)
+            route, planned = found
+            task_id = route[0]
+            seeded = self.engine.seed_route(sysid, route, now)
+            for tid in route:
+                if self.claims.free_for(tid, sysid):  # it may be flying it
+                    self.claims.take(sysid, tid, now)
             # Known either way: if the plan gives that task to another, reconcile changes it.
             self.missions[sysid] = MissionJob(
-                task_id=task_id, phase=Phase.HELD, planned=planned, verified=True,
+                task_id=task_id, route=route, phase=Phase.HELD, planned=planned, verified=True,
                 task_seq=planned.task_seq,
                 last_result="already held" if seeded else "holds a task planned for another",
                 items=planned.items, has_home=planned.has_home_item, ended_s=now, checked_s=now)
             if seeded:
                 self.stats.missions_already_held += 1
             self._event("mission_found", f"vehicle {sysid} already holds the mission of task "
-                                         f"{task_id}: " + ("kept, not uploaded" if seeded else
+                                         f"{' > '.join(route)}: " + ("kept, not uploaded" if seeded else
                                                            "planned for another vehicle"), now)
             if seeded and self.settings.start.auto and not self._flying_it(sysid):
                 # A kept mission must also be flown (e.g. the daemon restarted before the
@@ -1134,14 +1157,18 @@ class FleetSupervisor:
             self._event("mission_found", f"vehicle {sysid} holds a mission of {len(got.items)} "
                                          "items that is none of our tasks", now)
 
-    def _plan_for(self, task_id: str, autopilot: int, start: GeoPoint | None) -> PlannedMission:
-        task = self.geo_tasks[task_id]
+    def _plan_for(self, route: Sequence[str], autopilot: int, start: GeoPoint | None,
+                  flying: bool = False) -> PlannedMission:
+        """The mission of ``route`` (task ids in order); ``flying``: the vehicle is in the air
+        and goes on from the first task (its takeoff item is not marked current)."""
+        points = [(tid, GeoPoint(lat_deg=t.lat_deg, lon_deg=t.lon_deg, alt_rel_m=t.alt_rel_m))
+                  for tid in route for t in (self.geo_tasks[tid],)]
         if start is None:
-            start = GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg)
-        return plan_task_mission(
-            task=GeoPoint(lat_deg=task.lat_deg, lon_deg=task.lon_deg, alt_rel_m=task.alt_rel_m),
-            start=start, template=self.settings.template, autopilot=autopilot,
-            home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0)
+            start = GeoPoint(lat_deg=points[0][1].lat_deg, lon_deg=points[0][1].lon_deg)
+        return plan_route_mission(
+            route=points, start=start, template=self.settings.template, autopilot=autopilot,
+            home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0,
+            from_first_task=flying)
 
     def _round_trip(self, sysid: int) -> RoundTripEstimate:
         return self._round_trips.setdefault(sysid, RoundTripEstimate())
@@ -1161,29 +1188,52 @@ class FleetSupervisor:
         return HomePolicy.VEHICLE_REPORTS if self._autopilot(key) == MavAutopilot.ARDUPILOTMEGA \
             else HomePolicy.COMPARE
 
-    def _task_held(self, key: VehicleKey,
-                   items: Sequence[MissionItem]) -> tuple[str, PlannedMission] | None:
-        """The open task whose mission ``items`` are (by meaning; the takeoff item's place is the
-        vehicle's own start, so the planner is given that), or None."""
+    def _task_held(self, key: VehicleKey, items: Sequence[MissionItem]
+                   ) -> tuple[tuple[str, ...], PlannedMission] | None:
+        """The open tasks (a route of them with routes, else one) whose mission ``items`` are
+        (by meaning; the takeoff item's place is the vehicle's own start, so the planner is
+        given that), or None."""
         if not items:
             return None
         autopilot = self._autopilot(key)
         takeoff = next((it for it in items if it.command == MavCmd.NAV_TAKEOFF), None)
         start = None if takeoff is None else GeoPoint(lat_deg=takeoff.x * 1e-7,
                                                       lon_deg=takeoff.y * 1e-7)
-        for t in self.engine.open_tasks():
-            if t.id not in self.geo_tasks:
+        if self.engine.routing:
+            candidates = [self._route_in(items, autopilot)]
+        else:
+            candidates = [(t.id,) for t in self.engine.open_tasks()]
+        for route in candidates:
+            if not route or any(tid not in self.geo_tasks for tid in route):
                 continue
             try:
-                planned = self._plan_for(t.id, autopilot, start)
+                planned = self._plan_for(route, autopilot, start)
             except GcsAllocError as exc:  # e.g. a takeoff point the planner refuses
                 log.debug("vehicle %s: task %s not planned for its mission check: %s",
-                          key.sysid, t.id, exc)
+                          key.sysid, route, exc)
                 continue
             if not verify_readback(planned.items, items, model=self._storage(key),
                                    home=self._home_policy(key)):
-                return t.id, planned
+                return route, planned
         return None
+
+    def _route_in(self, items: Sequence[MissionItem], autopilot: int) -> tuple[str, ...]:
+        """The open tasks whose waypoints ``items`` has, in order (the planner then says whether
+        the mission is theirs): a waypoint at a task's place (1e-7 degree, 5 cm) is that task."""
+        places = {(round(t.lat_deg * 1e7), round(t.lon_deg * 1e7)): (tid, t.alt_rel_m)
+                  for tid, t in self.geo_tasks.items() if tid in self.engine.tasks
+                  and tid not in self.engine.done_tasks}
+        skip = 1 if autopilot == MavAutopilot.ARDUPILOTMEGA else 0  # its home item
+        out = []
+        for it in items[skip:]:
+            if it.command != MavCmd.NAV_WAYPOINT:
+                continue
+            hit = next((v for (x, y), v in places.items()
+                        if abs(x - it.x) <= 1 and abs(y - it.y) <= 1), None)
+            if hit is None or abs(hit[1] - it.z) > 0.05:
+                return ()
+            out.append(hit[0])
+        return tuple(out)
 
     # --- watching the missions we uploaded ----------------------------------------------------
 
@@ -1237,13 +1287,15 @@ class FleetSupervisor:
 
     # --- uploads ------------------------------------------------------------------------------
 
-    def _start_mission_job(self, sysid: int, task_id: str | None, now: float) -> None:
+    def _start_mission_job(self, sysid: int, route: tuple[str, ...], now: float) -> None:
+        """Upload the mission of ``route`` (empty: clear the vehicle's mission)."""
         prev = self.missions.get(sysid)
         if prev is not None and prev.running:
             self._cancel_job(prev.job)
         self._cancel_job(self._checks.pop(sysid, None))
         self._cancel_start(sysid, "new upload", now)
-        mission = MissionJob(task_id=task_id)
+        task_id = route[0] if route else None
+        mission = MissionJob(task_id=task_id, route=route)
         self.missions[sysid] = mission
         # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
         key = next((k for k in self.registry.keys() if k.sysid == sysid), None)  # noqa: SIM118
@@ -1258,12 +1310,14 @@ class FleetSupervisor:
             return
         state = self.registry.state(key, now)
         start = None if state is None else GeoPoint(lat_deg=state.lat_deg, lon_deg=state.lon_deg)
-        planned = self._plan_for(task_id, self._autopilot(key), start)
+        planned = self._plan_for(route, self._autopilot(key), start,
+                                 flying=self._flying_it(sysid))
         mission.planned = planned
         mission.task_seq = planned.task_seq
         mission.has_home = planned.has_home_item
         self.stats.uploads_started += 1
-        self.claims.take(sysid, task_id, now)  # reconcile asked free_for first
+        for tid in route:
+            self.claims.take(sysid, tid, now)  # reconcile asked free_for first
         self._attempt(sysid, mission, now)
 
     def _attempt(self, sysid: int, mission: MissionJob, now: float) -> None:
@@ -1287,7 +1341,8 @@ class FleetSupervisor:
             if mission.phase is not Phase.RETRY_WAIT or mission.retry_at_s is None \
                     or now < mission.retry_at_s:
                 continue
-            if sysid in eligible and plan.get(sysid) == mission.task_id:
+            if sysid in eligible and plan.get(sysid) == mission.task_id \
+                    and self._want(sysid) == self._remaining(mission):
                 self._attempt(sysid, mission, now)
                 continue
             mission.phase = Phase.GAVE_UP
@@ -1418,14 +1473,15 @@ class FleetSupervisor:
                                      "reasons": list(ev.reasons)})
             elif isinstance(ev, MissionStarted):
                 mission.start_result = "started"
-                if mission.task_id is not None:
-                    self.claims.started(sysid, mission.task_id, now)
+                if mission.route:
+                    self.claims.started(sysid, mission.route, now)
                     self._claims_ended()
                 self._event("mission_started",
-                            f"vehicle {sysid} flies task {mission.task_id} ({job.why}; "
+                            f"vehicle {sysid} flies task {' > '.join(mission.route)} ({job.why}; "
                             f"{', '.join(ev.steps) or 'already flying it'}; "
                             f"{ev.elapsed_s:.1f} s, {ev.attempts} attempt(s))", now,
                             details={"sysid": sysid, "task_id": mission.task_id,
+                                     "route": list(mission.route),
                                      "steps": list(ev.steps), "elapsed_s": ev.elapsed_s})
             elif isinstance(ev, StartFailed):
                 mission.start_result = f"failed: {ev.detail}"
@@ -1560,6 +1616,10 @@ class FleetSupervisor:
             previous_plan=previous_plan, min_improvement=cfg.min_improvement,
             pinned=out.pinned, fleet=[v.sysid for v in vehicles])
         self._out.append(act.Record(topics.ALLOCATION_INPUT, inp))
+        if out.route_input is not None and out.route_verdict is not None:
+            self._out.append(act.Record(topics.ROUTES, route_log.route_record(
+                decision_id=self.decision_id, now_s=now, trigger=out.reason,
+                inp=out.route_input, verdict=out.route_verdict)))
         # A decision is never lost: it goes to disk now, not at the next periodic flush.
         self._out.append(act.Record(topics.DECISION,
                                     records.decision_record_from(self.decision_id, out),
@@ -1606,7 +1666,10 @@ class FleetSupervisor:
             "plan": {str(k): v for k, v in sorted(plan.items())},
             "tasks_open": [t.id for t in self.engine.open_tasks()],
             "tasks_done": sorted(self.engine.done_tasks),
-            "uploads": {str(k): {"task": m.task_id, "result": m.last_result,
+            "routes": {str(k): list(v) for k, v in sorted(self.engine.routes.items())}
+            if self.engine.routing else None,
+            "uploads": {str(k): {"task": m.task_id, "route": list(m.route),
+                                 "result": m.last_result,
                                  "attempts": m.attempts, "verified": m.verified,
                                  "final": m.final, "phase": m.phase.value,
                                  "differences": [d.as_record() for d in m.differences],

@@ -31,6 +31,9 @@ from gcs_alloc.mcaplog.schema import OMIT_NONE, JsonRecord, Meta, json_schema, s
 from gcs_alloc.mcaplog.writer import McapLogWriter, encode_json
 from gcs_alloc.mission.client import FailureReason, Fault, Operation, TransferFailed
 from gcs_alloc.mission.items import ItemDifference, MavMissionResult, MissionItem
+from gcs_alloc.supervisor import route_log
+from gcs_alloc.supervisor.engine import TaskSpec, VehicleInput
+from gcs_alloc.supervisor.routing import RouteInput, RoutePolicy, decide_routes
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden-demo.mcap"
 
@@ -207,6 +210,22 @@ def _solved() -> tuple[Problem, Any]:
     return problem, solve(problem, "expected")
 
 
+def _routed() -> M.RouteDecisionRecord:
+    inp = RouteInput(
+        vehicles=(VehicleInput(sysid=1, mean_enu_m=np.array([1.0, 2.0, 3.0]),
+                               cov_enu_m2=np.eye(3) * 4.0, covariance_source="GPS_RAW_INT"),
+                  VehicleInput(sysid=2, mean_enu_m=np.array([30.0, 2.0, 3.0]),
+                               cov_enu_m2=np.eye(3), covariance_source="default")),
+        tasks=(TaskSpec(id="t1", name="t1", enu_m=np.array([10.0, 0.0, 10.0])),
+               TaskSpec(id="t2", name="t2", enu_m=np.array([25.0, 5.0, 10.0]),
+                        cov_enu_m2=np.eye(3)),
+               TaskSpec(id="t3", name="t3", enu_m=np.array([40.0, 5.0, 10.0]))),
+        pinned={1: "t1"}, incumbent={1: ("t1", "t2")}, forbidden=((2, "t1"),),
+        policy=RoutePolicy(enabled=True))
+    return M.RouteDecisionRecord.from_json(route_log.route_record(
+        decision_id=1, now_s=100.0, trigger="period", inp=inp, verdict=decide_routes(inp)))
+
+
 def written_records() -> dict[str, JsonRecord]:
     """One record per topic of ours, built by the code the daemon writes them with."""
     problem, decision = _solved()
@@ -242,6 +261,7 @@ def written_records() -> dict[str, JsonRecord]:
                                                      received=1).as_record()]),
         T.DAEMON_EVENTS.name: M.DaemonEventRecord(kind="start", message="gcs-alloc 0.1.0",
                                                   monotonic_s=0.0, details={"pipeline": {}}),
+        T.ROUTES.name: _routed(),
     }
 
 
@@ -256,6 +276,8 @@ BREAKS: dict[str, tuple[Any, str]] = {
     T.UPLOAD_RESULT.name: (lambda d: d["differences"][0].pop("received"),
                            r"\$\.differences\[0\]: 'received' is a required property"),
     T.DAEMON_EVENTS.name: (lambda d: d.update(kind=3), r"\$\.kind: expected string"),
+    T.ROUTES.name: (lambda d: d["routes"].update({"1": "t1"}),
+                    r"\$\.routes\.1: expected array"),
 }
 
 
@@ -358,7 +380,9 @@ def test_the_golden_log_reads_into_the_types() -> None:
         assert _without_added(again, m.data) == m.data
         seen.add(m.topic)
     vehicle_states = {t for t in seen if t.startswith("/vehicle/") and t.endswith("/state")}
-    assert vehicle_states and seen - vehicle_states == {t.name for t in our_topics()}
+    # The golden demo plans one task per vehicle: no route decisions (/alloc/routes).
+    assert vehicle_states and seen - vehicle_states == {t.name for t in our_topics()} - {
+        T.ROUTES.name}
 
 
 def test_records_of_log_schema_1_read_into_the_types() -> None:
@@ -375,4 +399,4 @@ def test_records_of_log_schema_1_read_into_the_types() -> None:
         assert set(m.data) - set(data) <= {"confidence"}
         assert _without_added(again, data) == data
         seen.add(m.topic)
-    assert seen == {t.name for t in our_topics()}
+    assert seen == {t.name for t in our_topics()} - {T.ROUTES.name}  # routes came later

@@ -201,8 +201,8 @@ def test_a_timed_out_upload_is_retried_at_its_deadline_and_not_before():
     assert second.items == first.items and mission.phase is Phase.SENDING
     sh.finish(second)
     assert sh.sup.status()["uploads"]["1"] == {
-        "task": "T1", "result": "verified", "attempts": 2, "verified": True, "final": False,
-        "phase": "held", "differences": [], "start": None}
+        "task": "T1", "route": ["T1"], "result": "verified", "attempts": 2, "verified": True,
+        "final": False, "phase": "held", "differences": [], "start": None}
     assert sh.events("upload_failed") == [] and not sh.sup.holds
     assert sh.sup.next_deadline() is None
 

@@ -1,0 +1,247 @@
+"""Route decisions: each vehicle's ordered route of tasks, re-planned with hysteresis. No I/O.
+
+What this is for: with ``[routes] enabled`` the engine plans every vehicle a whole route at once
+(``gcs_alloc.routes``: expected leg costs from the vehicles' uncertain positions, the exact
+optimum for a few tasks, PyVRP's hybrid genetic search beyond) instead of one task each. This
+module is that decision, a pure function of its :class:`RouteInput` (which the log keeps, so
+``replay`` re-derives it bit for bit):
+
+* **The head is kept.** A vehicle within its dwell (``min_dwell_s`` since its first task last
+  changed) keeps that task first: the route is planned from there (the vehicle's leg to it is a
+  constant added to its cost). A vehicle is never turned away from the task it is about to
+  reach by a marginal gain — nor by any gain, within the dwell.
+* **Hysteresis.** The incumbent routes (what the vehicles are flying, done and lost tasks taken
+  out) are extended by cheapest insertion over the tasks they lack, and kept unless the solver's
+  candidate is cheaper by more than ``min_improvement`` (a fraction of the routes' cost beyond
+  the kept heads).
+* **Forbidden pairs** (a battery that would not bring the vehicle home from that task,
+  ``EnergyPolicy``) are in no route; a task every vehicle is forbidden is left out, reported.
+* **Determinism.** PyVRP runs a fixed number of iterations with a fixed seed (never a time
+  limit): the same input gives the same routes on any machine.
+
+What it must not do: no clock, no sockets, no MAVLink, no engine state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from gcs_alloc.errors import InputError
+from gcs_alloc.routes import (
+    RouteTask,
+    RouteVehicle,
+    leg_costs,
+    route_cost,
+    solve_exact,
+    solve_pyvrp,
+)
+from gcs_alloc.routes.legs import LegCosts
+
+if TYPE_CHECKING:  # the engine imports this module; its input types are only annotations here
+    from gcs_alloc.supervisor.engine import TaskSpec, VehicleInput
+
+__all__ = ["RouteInput", "RoutePolicy", "RouteVerdict", "decide_routes"]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RoutePolicy:
+    """Routes (the config's ``[routes]``)."""
+
+    enabled: bool = False
+    """Plan each vehicle an ordered route of tasks, all at once (one mission per vehicle holds
+    its route). Off: one task per vehicle, as the paper (and every log before routes)."""
+    iterations: int = 2000
+    """PyVRP iterations per decision (a count, not a time: a replay re-derives the same routes;
+    ~0.1 s at 3 vehicles x 12 tasks, measured in benchmarks/routes.py)."""
+    seed: int = 0
+    """PyVRP's seed."""
+    exact_max_tasks: int = 8
+    """At most this many tasks to route: the exact optimum (Held-Karp and the best split)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) \
+                or self.iterations < 1:
+            raise InputError(f"RoutePolicy.iterations: expected an integer >= 1, got "
+                             f"{self.iterations!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise InputError(f"RoutePolicy.seed: expected an integer >= 0, got {self.seed!r}")
+        if isinstance(self.exact_max_tasks, bool) or not isinstance(self.exact_max_tasks, int) \
+                or not 0 <= self.exact_max_tasks <= 12:
+            raise InputError(f"RoutePolicy.exact_max_tasks: expected an integer in [0, 12], got "
+                             f"{self.exact_max_tasks!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class RouteInput:
+    """Everything one route decision is made of (what the log records)."""
+
+    vehicles: tuple[VehicleInput, ...]
+    tasks: tuple[TaskSpec, ...]
+    #: sysid -> the task it keeps first (its dwell).
+    pinned: Mapping[int, str] = field(default_factory=dict)
+    #: sysid -> the route it flies now (tasks still open and free, in order).
+    incumbent: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
+    forbidden: tuple[tuple[int, str], ...] = ()
+    cost: str = "distance"
+    default_speed_m_s: float | None = None
+    horizontal: bool = True
+    min_improvement: float = 0.05
+    policy: RoutePolicy = field(default_factory=RoutePolicy)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RouteVerdict:
+    """The routes applied (sysid -> tasks in order; a vehicle with none is absent), the
+    candidate's and the incumbent's costs (the routes beyond the kept heads), each vehicle's
+    expected route cost (its head leg included) and the spread of its first leg."""
+
+    routes: dict[int, tuple[str, ...]]
+    candidate: dict[int, tuple[str, ...]]
+    kept_incumbent: bool
+    incumbent_cost: float | None
+    candidate_cost: float
+    costs: dict[int, float]
+    first_std: dict[int, float]
+    left_out: tuple[str, ...]
+    solver: str
+
+
+def _insert(legs: LegCosts, routes: dict[int, list[int]], missing: Sequence[int],
+            banned: Mapping[int, set[int]]) -> None:
+    """Cheapest insertion of each task of ``missing`` (in order) into ``routes`` (in place)."""
+    for j in missing:
+        best: tuple[float, int, int] | None = None
+        for i in range(legs.m):
+            if j in banned.get(i, ()):
+                continue
+            route = routes.setdefault(i, [])
+            base = route_cost(legs, i, route)
+            for k in range(len(route) + 1):
+                delta = route_cost(legs, i, [*route[:k], j, *route[k:]]) - base
+                if best is None or delta < best[0]:
+                    best = (delta, i, k)
+        if best is not None:
+            routes[best[1]].insert(best[2], j)
+
+
+def decide_routes(inp: RouteInput) -> RouteVerdict:
+    """The routes for ``inp`` (see the module docstring)."""
+    d = 2 if inp.horizontal else 3
+    tasks = {t.id: t for t in inp.tasks}
+    vehicles = sorted(inp.vehicles, key=lambda v: v.sysid)
+    pinned = {s: t for s, t in inp.pinned.items() if t in tasks
+              and any(v.sysid == s for v in vehicles)}
+    kept_heads = set(pinned.values())
+    free = [t for t in inp.tasks if t.id not in kept_heads]
+
+    def exact(cov: np.ndarray | None) -> np.ndarray:
+        return np.zeros((d, d)) if cov is None else np.asarray(cov, dtype=float)[:d, :d]
+
+    # Each vehicle starts where it is, or (kept head) at its head task.
+    starts = []
+    for v in vehicles:
+        head = pinned.get(v.sysid)
+        if head is None:
+            starts.append(RouteVehicle(id=str(v.sysid), position_m=np.asarray(v.mean_enu_m)[:d],
+                                       covariance_m2=np.asarray(v.cov_enu_m2)[:d, :d],
+                                       speed_m_s=v.speed_m_s))
+        else:
+            t = tasks[head]
+            starts.append(RouteVehicle(id=str(v.sysid), position_m=np.asarray(t.enu_m)[:d],
+                                       covariance_m2=exact(t.cov_enu_m2), speed_m_s=v.speed_m_s))
+    head_cost: dict[int, tuple[float, float]] = {}
+    if pinned:
+        pv = [v for v in vehicles if v.sysid in pinned]
+        hl = leg_costs([RouteVehicle(id=str(v.sysid), position_m=np.asarray(v.mean_enu_m)[:d],
+                                     covariance_m2=np.asarray(v.cov_enu_m2)[:d, :d],
+                                     speed_m_s=v.speed_m_s) for v in pv],
+                       [RouteTask(id=pinned[v.sysid], position_m=np.asarray(
+                           tasks[pinned[v.sysid]].enu_m)[:d], covariance_m2=None if
+                           tasks[pinned[v.sysid]].cov_enu_m2 is None else exact(
+                               tasks[pinned[v.sysid]].cov_enu_m2)) for v in pv],
+                       cost=inp.cost, default_speed_m_s=inp.default_speed_m_s, dim=d)
+        head_cost = {v.sysid: (float(hl.first[k, k]), float(hl.first_std[k, k]))
+                     for k, v in enumerate(pv)}
+    legs = leg_costs(starts, [RouteTask(id=t.id, position_m=np.asarray(t.enu_m)[:d],
+                                        covariance_m2=None if t.cov_enu_m2 is None
+                                        else exact(t.cov_enu_m2)) for t in free],
+                     cost=inp.cost, default_speed_m_s=inp.default_speed_m_s, dim=d)
+    vi = {v.sysid: i for i, v in enumerate(vehicles)}
+    tj = {t.id: j for j, t in enumerate(free)}
+    banned: dict[int, set[int]] = {}
+    for who, what in inp.forbidden:
+        if who in vi and what in tj:
+            banned.setdefault(vi[who], set()).add(tj[what])
+    # A task every vehicle is forbidden cannot be planned: it is left out (and said so).
+    nobody = {j for j in range(legs.n) if all(j in banned.get(i, ()) for i in range(legs.m))}
+    solvable = [j for j in range(legs.n) if j not in nobody]
+    left_out = tuple(free[j].id for j in sorted(nobody))
+    if nobody:
+        keep = np.array(solvable, dtype=int)
+        legs = LegCosts(vehicle_ids=legs.vehicle_ids,
+                        task_ids=tuple(legs.task_ids[j] for j in solvable),
+                        first=legs.first[:, keep], first_std=legs.first_std[:, keep],
+                        between=legs.between[np.ix_(keep, keep)], scale=legs.scale,
+                        home=legs.home[:, keep], service=legs.service[keep],
+                        prize=legs.prize[keep], unit=legs.unit)
+        remap = {old: new for new, old in enumerate(solvable)}
+        banned = {i: {remap[j] for j in js if j in remap} for i, js in banned.items()}
+        tj = {t: j for j, t in enumerate(legs.task_ids)}
+    pairs = [(i, j) for i, js in banned.items() for j in sorted(js)]
+    policy = inp.policy
+    if legs.n == 0:
+        plan = None
+    elif legs.n <= policy.exact_max_tasks:
+        plan = solve_exact(legs, forbidden=pairs)
+    else:
+        plan = solve_pyvrp(legs, iterations=policy.iterations, seed=policy.seed, forbidden=pairs)
+    cand = {} if plan is None else {vi[int(vid)]: [tj[t] for t in r]
+                                    for vid, r in plan.routes.items() if r}
+    cand_cost = float(sum(route_cost(legs, i, r) for i, r in cand.items()))
+    # The incumbent, beyond the kept heads, over the tasks still to route; then extended.
+    inc: dict[int, list[int]] = {}
+    for sysid, route in inp.incumbent.items():
+        if sysid not in vi:
+            continue
+        tail = list(route[1:]) if sysid in pinned and route and route[0] == pinned[sysid] \
+            else list(route)
+        i = vi[sysid]
+        inc[i] = [tj[t] for t in tail if t in tj and tj[t] not in banned.get(i, ())]
+    seen = {j for r in inc.values() for j in r}
+    dup = len(seen) != sum(len(r) for r in inc.values())
+    applied, kept, inc_cost = cand, False, None
+    if inc and not dup and any(inc.values()):
+        _insert(legs, inc, [j for j in range(legs.n) if j not in seen], banned)
+        inc = {i: r for i, r in inc.items() if r}
+        if {j for r in inc.values() for j in r} == set(range(legs.n)):
+            inc_cost = float(sum(route_cost(legs, i, r) for i, r in inc.items()))
+            if not cand_cost < inc_cost * (1.0 - inp.min_improvement):
+                applied, kept = inc, inc != cand
+    routes: dict[int, tuple[str, ...]] = {}
+    costs: dict[int, float] = {}
+    first_std: dict[int, float] = {}
+    for v in vehicles:
+        i = vi[v.sysid]
+        rest = tuple(legs.task_ids[j] for j in applied.get(i, ()))
+        head = pinned.get(v.sysid)
+        whole: tuple[str, ...] = ((head,) if head is not None else ()) + rest
+        if not whole:
+            continue
+        routes[v.sysid] = whole
+        c = route_cost(legs, i, list(applied.get(i, ())))
+        if head is not None:
+            hc, hs = head_cost[v.sysid]
+            costs[v.sysid], first_std[v.sysid] = hc + c, hs
+        else:
+            costs[v.sysid] = c
+            first_std[v.sysid] = float(legs.first_std[i, applied[i][0]])
+    return RouteVerdict(
+        routes=routes,
+        candidate={int(legs.vehicle_ids[i]): tuple(legs.task_ids[j] for j in r)
+                   for i, r in cand.items()},
+        kept_incumbent=kept, incumbent_cost=inc_cost, candidate_cost=cand_cost, costs=costs,
+        first_std=first_std, left_out=left_out, solver="none" if plan is None else plan.solver)

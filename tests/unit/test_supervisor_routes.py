@@ -1,0 +1,348 @@
+"""Routes in the daemon (issue 21, "Missions for routes"): one mission per vehicle holds its whole
+route, each task is done when the vehicle says it reached it, a re-plan replaces only what is not
+flown yet, and no task is in the missions of two vehicles that may be flying them.
+
+The decision itself (``gcs_alloc.supervisor.routing``) is tested at the end on its own inputs.
+End to end on the mock fleet: test_daemon_routes; on real firmware: tests/sitl.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from supervisor_shell import (
+    ARDUPILOT,
+    COPTER_AUTO,
+    PX4,
+    PX4_AUTO_MISSION,
+    FakeVehicle,
+    Shell,
+    geo_task,
+    settings,
+    task_of_items,
+    waypoint_seq,
+)
+
+from gcs_alloc.mission.planner import (
+    GeoPoint,
+    MissionTemplate,
+    plan_route_mission,
+    plan_task_mission,
+)
+from gcs_alloc.routes import RouteTask, RouteVehicle, leg_costs, solve_exact
+from gcs_alloc.supervisor import actions as act
+from gcs_alloc.supervisor.engine import EngineConfig, TaskSpec, VehicleInput
+from gcs_alloc.supervisor.policy import StartPolicy
+from gcs_alloc.supervisor.routing import RouteInput, RoutePolicy, decide_routes
+
+# Two clusters of three tasks: west near vehicle 1, east near vehicle 2.
+WEST = [geo_task("W1", -110, 20), geo_task("W2", -105, 50), geo_task("W3", -95, 80)]
+EAST = [geo_task("E1", 110, 20), geo_task("E2", 105, 50), geo_task("E3", 95, 80)]
+ROUTES = EngineConfig(replan_period_s=5.0, min_dwell_s=0.0, min_improvement=0.05,
+                      routes=RoutePolicy(enabled=True))
+
+
+W4_BETWEEN = geo_task("W4", -100, 65)  # between W2 and W3
+W4_FIRST = geo_task("W4", -112, 5)  # before W1
+
+
+def waypoints(items) -> list[str]:
+    """The task ids of ``items``' waypoints, in order."""
+    tasks = {(round(t.lat_deg * 1e7), round(t.lon_deg * 1e7)): t.id
+             for t in [*WEST, *EAST, W4_BETWEEN, W4_FIRST]}
+    return [tasks[(it.x, it.y)] for it in items
+            if it.command == mavlink2.MAV_CMD_NAV_WAYPOINT and (it.x, it.y) in tasks]
+
+
+def fleet(autopilot: int = PX4, tasks=(*WEST, *EAST), **kw) -> Shell:
+    kw.setdefault("engine", ROUTES)
+    v1 = FakeVehicle(1, (-100, 0, 0), autopilot=autopilot)
+    v2 = FakeVehicle(2, (100, 0, 0), autopilot=autopilot)
+    sh = Shell(settings(tasks, fleet=frozenset({1, 2}), **kw), [v1, v2])
+    sh.telemetry()
+    sh.answer(act.Download)
+    sh.answer(act.Exchange)
+    sh.telemetry()
+    sh.tick()
+    return sh
+
+
+@pytest.mark.parametrize("autopilot", [PX4, ARDUPILOT])
+def test_each_vehicle_gets_one_mission_with_its_whole_route(autopilot: int) -> None:
+    sh = fleet(autopilot)
+    assert sh.sup.engine.routes == {1: ("W1", "W2", "W3"), 2: ("E1", "E2", "E3")}
+    ups = {u.sysid: u for u in sh.uploads()}
+    assert sorted(ups) == [1, 2] and len(sh.uploads()) == 2
+    assert waypoints(ups[1].items) == ["W1", "W2", "W3"]
+    assert waypoints(ups[2].items) == ["E1", "E2", "E3"]
+    # Every task of a route is claimed by the vehicle that holds it, from the upload on.
+    assert {t: c.sysid for t, c in sh.sup.claims.all().items()} == {
+        "W1": 1, "W2": 1, "W3": 1, "E1": 2, "E2": 2, "E3": 2}
+    sh.answer(act.Upload)
+    assert sh.sup.status()["routes"] == {"1": ["W1", "W2", "W3"], "2": ["E1", "E2", "E3"]}
+
+
+def test_a_vehicle_flies_on_along_its_route_without_a_new_upload() -> None:
+    sh = fleet()
+    sh.answer(act.Upload)
+    v1 = sh.vehicles[1]
+    seqs = [waypoint_seq(v1.mission, t) for t in WEST]
+    mark = sh.mark()
+    for k, seq in enumerate(seqs):
+        sh.receive(v1.item_reached(seq))
+        sh.advance(1.0)
+        sh.telemetry()
+        sh.settle()
+        assert WEST[k].id in sh.sup.engine.done_tasks
+        assert sh.sup.engine.routes.get(1, ()) == tuple(t.id for t in WEST[k + 1:])
+    assert sh.uploads(since=mark) == [], "the vehicle holds its route already"
+    assert [e["details"]["task_id"] for e in sh.events("task_item_reached")] == \
+        ["W1", "W2", "W3"]
+
+
+def test_a_new_task_replaces_only_the_unflown_part_and_a_flying_px4_goes_on_from_it() -> None:
+    sh = fleet(start=StartPolicy(auto=True))
+    sh.answer(act.Upload)
+    for job in sh.open_jobs(act.Exchange, what="mission start"):
+        sh.drive(job)
+    v1 = sh.vehicles[1]
+    assert v1.armed and v1.custom_mode == PX4_AUTO_MISSION
+    sh.receive(v1.item_reached(waypoint_seq(v1.mission, WEST[0])))  # W1 flown
+    sh.advance(1.0)
+    sh.telemetry()
+    sh.settle()
+    mark = sh.mark()
+    w4 = W4_BETWEEN  # it belongs in vehicle 1's route
+    sh.sup.reload([*WEST, w4, *EAST], sh.now)
+    sh.advance(1.0)
+    sh.telemetry()
+    sh.tick()
+    [up] = sh.uploads(since=mark)
+    assert up.sysid == 1 and waypoints(up.items) == ["W2", "W4", "W3"]
+    # It is in the air: the takeoff is not flown again (PX4 flies on from the item marked
+    # current, which is the first task's waypoint).
+    [current] = [it for it in up.items if it.current]
+    assert current.command == mavlink2.MAV_CMD_NAV_WAYPOINT and waypoints([current]) == ["W2"]
+
+
+def test_an_ardupilot_in_auto_is_set_to_its_new_routes_first_task() -> None:
+    sh = fleet(ARDUPILOT, start=StartPolicy(auto=True))
+    sh.answer(act.Upload)
+    for job in sh.open_jobs(act.Exchange, what="mission start"):
+        sh.drive(job)
+    v1 = sh.vehicles[1]
+    assert v1.armed and v1.custom_mode == COPTER_AUTO
+    w4 = W4_FIRST
+    sh.sup.reload([*WEST, w4, *EAST], sh.now)
+    sh.advance(1.0)
+    sh.telemetry()
+    sh.tick()
+    [up] = sh.uploads(sysid=1)[-1:]
+    assert waypoints(up.items) == ["W4", "W1", "W2", "W3"]
+    v1.commands.clear()
+    sh.answer(act.Upload)
+    [start] = sh.open_jobs(act.Exchange, sysid=1, what="mission start")
+    sh.drive(start)
+    [cmd] = v1.commands
+    assert cmd.command == mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT
+    assert int(cmd.param1) == waypoint_seq(up.items, w4)
+
+
+def test_a_task_moved_between_routes_is_uploaded_to_its_new_vehicle_only_once_released() -> None:
+    """Vehicle 2 is lost after its route goes up; E1..E3 stay claimed by it. Vehicle 1 is
+    planned them (routes are made around the claims of vehicles out of the decision only once
+    their claims end), so none of them is in vehicle 1's mission while vehicle 2 may fly them."""
+    sh = fleet(start=StartPolicy(auto=True))
+    sh.answer(act.Upload)
+    for job in sh.open_jobs(act.Exchange, what="mission start"):
+        sh.drive(job)
+    assert sh.vehicles[2].armed
+    for _ in range(40):  # vehicle 2 falls silent for 20 s, flying
+        sh.advance(0.5)
+        sh.telemetry(1)
+        sh.settle()
+        held = set(waypoints(sh.vehicles[1].mission))
+        assert not held & {"E1", "E2", "E3"}, sh.now
+    assert {c for c, k in sh.sup.claims.all().items() if k.sysid == 2} == {"E1", "E2", "E3"}
+    for _ in range(30):  # past silent_s (30 s): presumed lost, its tasks go to vehicle 1
+        sh.advance(0.5)
+        sh.telemetry(1)
+        sh.settle()
+    assert {"E1", "E2", "E3"} <= set(waypoints(sh.vehicles[1].mission))
+
+
+def test_a_vehicle_found_holding_a_route_keeps_it_without_an_upload() -> None:
+    """A restart: vehicle 1 holds the mission of W2 > W3 (W1 flown before the restart)."""
+    start = GeoPoint(lat_deg=0, lon_deg=0)
+    planned = plan_route_mission(
+        route=[(t.id, GeoPoint(lat_deg=t.lat_deg, lon_deg=t.lon_deg, alt_rel_m=t.alt_rel_m))
+               for t in WEST[1:]],
+        start=GeoPoint(lat_deg=47.397742, lon_deg=8.544, alt_rel_m=0) if start else start,
+        template=MissionTemplate(), autopilot=PX4)
+    v1 = FakeVehicle(1, (-100, 0, 0), autopilot=PX4, mission=planned.items)
+    v2 = FakeVehicle(2, (100, 0, 0), autopilot=PX4)
+    sh = Shell(settings([*WEST[1:], *EAST], fleet=frozenset({1, 2}), engine=ROUTES), [v1, v2])
+    sh.telemetry()
+    sh.answer(act.Download)
+    sh.answer(act.Exchange)
+    sh.telemetry()
+    sh.tick()
+    assert sh.sup.engine.routes[1] == ("W2", "W3")
+    assert [u.sysid for u in sh.uploads()] == [2]
+    assert {t for t, c in sh.sup.claims.all().items() if c.sysid == 1} == {"W2", "W3"}
+    assert "kept, not uploaded" in sh.events("mission_found")[0]["message"]
+
+
+def test_without_routes_each_vehicle_still_gets_one_task() -> None:
+    sh = fleet(engine=EngineConfig(replan_period_s=5.0, min_dwell_s=0.0, min_improvement=0.05))
+    assert all(len(waypoints(u.items)) == 1 for u in sh.uploads())
+    assert sh.sup.status()["routes"] is None
+
+
+def test_a_route_of_one_task_is_the_single_task_mission_item_for_item() -> None:
+    t = WEST[0]
+    point = GeoPoint(lat_deg=t.lat_deg, lon_deg=t.lon_deg, alt_rel_m=t.alt_rel_m)
+    start = GeoPoint(lat_deg=47.3977, lon_deg=8.5455)
+    for autopilot in (PX4, ARDUPILOT):
+        one = plan_task_mission(task=point, start=start, template=MissionTemplate(),
+                                autopilot=autopilot)
+        route = plan_route_mission(route=[("W1", point)], start=start,
+                                   template=MissionTemplate(), autopilot=autopilot)
+        assert route.items == one.items and route.task_seq == one.task_seq
+
+
+# --- the decision on its own ---------------------------------------------------------------------
+
+def _vehicle(sysid: int, east: float, north: float) -> VehicleInput:
+    return VehicleInput(sysid=sysid, mean_enu_m=np.array([east, north, 0.0]),
+                        cov_enu_m2=np.eye(3), covariance_source="test")
+
+
+def _task(tid: str, east: float, north: float) -> TaskSpec:
+    return TaskSpec(id=tid, name=tid, enu_m=np.array([east, north, 10.0]))
+
+
+def _scattered(n: int, seed: int) -> tuple[tuple[VehicleInput, ...], tuple[TaskSpec, ...]]:
+    rng = np.random.default_rng(seed)
+    vehicles = tuple(_vehicle(i + 1, *rng.uniform(-30, 30, 2)) for i in range(3))
+    tasks = tuple(_task(f"T{j}", *rng.uniform(-150, 150, 2)) for j in range(n))
+    return vehicles, tasks
+
+
+@pytest.mark.parametrize("n", [5, 8, 11])
+def test_the_routes_are_the_exact_optimum_on_small_problems(n: int) -> None:
+    """Up to exact_max_tasks the exact optimum; beyond (11 tasks), PyVRP matched it here."""
+    vehicles, tasks = _scattered(n, seed=n)
+    verdict = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
+                                   covariance_m2=v.cov_enu_m2[:2, :2]) for v in vehicles],
+                     [RouteTask(id=t.id, position_m=t.enu_m[:2]) for t in tasks])
+    best = solve_exact(legs)
+    assert verdict.solver == ("exact" if n <= 8 else "pyvrp")
+    assert sum(verdict.costs.values()) == pytest.approx(best.total_cost, rel=1e-9)
+    assert sorted(t for r in verdict.routes.values() for t in r) == sorted(t.id for t in tasks)
+
+
+def test_the_same_input_gives_the_same_routes() -> None:
+    vehicles, tasks = _scattered(20, seed=3)
+    a = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    b = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    assert a.solver == "pyvrp" and a.routes == b.routes and a.costs == b.costs
+
+
+def test_a_kept_head_stays_first_and_a_marginal_gain_keeps_the_incumbent() -> None:
+    vehicles, tasks = _scattered(7, seed=1)
+    best = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    # Pin vehicle 1 to a task the optimum gives vehicle 2: it stays vehicle 1's first.
+    other = best.routes[2][0]
+    pinned = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, pinned={1: other}))
+    assert pinned.routes[1][0] == other and other not in pinned.routes.get(2, ())
+    # An incumbent a little worse than the optimum (two tasks of one route swapped) is kept.
+    route = next(r for r in best.routes.values() if len(r) >= 3)
+    owner = next(k for k, r in best.routes.items() if r == route)
+    worse = {**best.routes, owner: (route[1], route[0], *route[2:])}
+    verdict = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, incumbent=worse,
+                                       min_improvement=0.5))
+    assert verdict.kept_incumbent and verdict.routes == worse
+    assert verdict.incumbent_cost > verdict.candidate_cost
+    taken = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, incumbent=worse,
+                                     min_improvement=0.0))
+    assert not taken.kept_incumbent and taken.routes == best.routes
+
+
+def test_forbidden_pairs_are_in_no_route_and_a_task_nobody_may_fly_is_left_out() -> None:
+    vehicles, tasks = _scattered(10, seed=2)
+    best = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    a = best.routes[1][0]
+    b = tasks[-1].id
+    forbidden = ((1, a), *((v.sysid, b) for v in vehicles))
+    verdict = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, forbidden=forbidden))
+    assert a not in verdict.routes.get(1, ()) and verdict.left_out == (b,)
+    assert all(b not in r for r in verdict.routes.values())
+    assert sorted(t for r in verdict.routes.values() for t in r) == \
+        sorted(t.id for t in tasks if t.id != b)
+
+
+def test_task_of_items_helper_still_finds_the_first_task() -> None:
+    sh = fleet()
+    [up1] = sh.uploads(sysid=1)
+    assert task_of_items(up1.items, WEST) == "W1"
+
+
+@pytest.mark.parametrize("autopilot", [PX4, ARDUPILOT])
+def test_a_task_moved_to_another_route_joins_it_only_after_its_first_vehicle_lets_go(
+        autopilot: int) -> None:
+    """E3 moves (same id, new place) next to the west cluster: the plan gives it to vehicle 1
+    while vehicle 2, flying, holds it in its mission. Vehicle 1 gets its route up to E3 at once;
+    E3 joins its mission only once vehicle 2 flies a mission without it."""
+    sh = fleet(autopilot, start=StartPolicy(auto=True))
+    sh.answer(act.Upload)
+    for job in sh.open_jobs(act.Exchange, what="mission start"):
+        sh.drive(job)
+    v1, v2 = sh.vehicles[1], sh.vehicles[2]
+    assert v1.armed and v2.armed
+    moved = geo_task("E3", -90, 95)
+    sh.sup.reload([*WEST, *EAST[:2], moved], sh.now)
+
+    def holds(items, task) -> bool:
+        return any(it.command == mavlink2.MAV_CMD_NAV_WAYPOINT and it.x == round(task.lat_deg * 1e7)
+                   and it.y == round(task.lon_deg * 1e7) for it in items)
+
+    for _ in range(20):
+        sh.advance(0.5)
+        sh.telemetry()
+        sh.tick()
+        for job in list(sh.open_jobs(act.Upload)):
+            sh.finish(job)
+            # Never in vehicle 1's mission while vehicle 2 may still be flying to E3.
+            assert not (holds(v1.mission, moved) and sh.sup.claims.claimant("E3") == 2)
+        for job in sh.open_jobs(act.Exchange, what="mission start"):
+            sh.drive(job)
+    assert sh.sup.engine.routes[1][-1] == "E3" and sh.sup.engine.routes[2] == ("E1", "E2")
+    assert holds(v1.mission, moved), "E3 ends up in vehicle 1's mission"
+    assert not holds(v2.mission, EAST[2]) and waypoints(v2.mission) == ["E1", "E2"]
+    assert sh.sup.claims.claimant("E3") == 1
+    assert any("flies task E1 > E2 now" in e["message"] for e in sh.events("claim_ended"))
+    waits = sh.events("upload_waits")
+    assert waits and waits[0]["details"] == {"sysid": 1, "task_id": "E3", "claimant": 2}
+
+
+def test_a_logged_route_decision_replays_bit_for_bit_and_a_changed_one_does_not() -> None:
+    from gcs_alloc.supervisor.route_log import read_route_record, replay_route_record, route_record
+
+    vehicles, tasks = _scattered(14, seed=5)
+    inp = RouteInput(vehicles=vehicles, tasks=tasks, pinned={2: "T3"},
+                     forbidden=((1, "T4"),), policy=RoutePolicy(enabled=True))
+    data = route_record(decision_id=4, now_s=12.5, trigger="period", inp=inp,
+                        verdict=decide_routes(inp))
+    import json
+
+    data = json.loads(json.dumps(data))  # as it lands in the file
+    _, again = read_route_record(data)
+    assert again.pinned == {2: "T3"} and again.forbidden == ((1, "T4"),)
+    assert replay_route_record(data) == []
+    route = data["routes"]["1"]
+    data["routes"]["1"] = [route[-1], *route[:-1]]
+    data["costs"]["1"] += 1e-9
+    assert [d[0] for d in replay_route_record(data)] == ["routes", "costs[1]"]
