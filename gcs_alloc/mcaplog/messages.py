@@ -482,6 +482,14 @@ class RouteDecisionRecord(JsonRecord):
     costs: Annotated[Mapping[str, float], Meta("sysid -> its route's expected cost")]
     left_out: tuple[str, ...]
     solver: str
+    limits: Annotated[Mapping[str, float], Meta(
+        "sysid -> the longest route its battery allows, m, the way home included")] = field(
+        default_factory=dict)
+    homes: Annotated[Mapping[str, Vec23], Meta("sysid -> where that way home ends (ENU)")] = \
+        field(default_factory=dict)
+    route_m: Annotated[Mapping[str, float], Meta(
+        "sysid -> its route's length with the way home, m (with limits)")] = field(
+        default_factory=dict)
 
 
 # --- /vehicle/<sysid>/<compid>/state -------------------------------------------------------------

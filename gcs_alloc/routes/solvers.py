@@ -32,7 +32,7 @@ from typing import Any, Final
 import numpy as np
 
 from gcs_alloc.errors import InputError
-from gcs_alloc.routes.legs import LegCosts, plan_cost
+from gcs_alloc.routes.legs import LegCosts, plan_cost, route_cost
 
 __all__ = ["EXACT_MAX_TASKS", "Objective", "RoutePlan", "chain_one_at_a_time", "solve_exact",
            "solve_ortools", "solve_pyvrp"]
@@ -107,12 +107,27 @@ def _speed_groups(legs: LegCosts) -> dict[float, list[int]]:
 
 # --- the exact optimum ---------------------------------------------------------------------------
 
+Limit = tuple[LegCosts, Sequence[float]]
+"""Legs of another measure (the metres a battery flies, the home leg included) and each
+vehicle's most of it on its route: a constraint beside the objective's legs."""
+
+
+def _within(limit: Limit | None, vehicle: int, order: Sequence[int]) -> bool:
+    if limit is None:
+        return True
+    legs, most = limit
+    return route_cost(legs, vehicle, order) <= most[vehicle]
+
+
 def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
                 max_cost: Sequence[float] | None = None,
-                forbidden: Collection[tuple[int, int]] = ()) -> RoutePlan:
+                forbidden: Collection[tuple[int, int]] = (),
+                limit: Limit | None = None) -> RoutePlan:
     """The optimal routes (Held-Karp per vehicle, then the best split of the task set);
     ``max_cost[i]``: the costliest route vehicle i may fly (its energy limit; None: any);
-    ``forbidden``: (vehicle, task) index pairs no route may have.
+    ``forbidden``: (vehicle, task) index pairs no route may have; ``limit``: each vehicle's
+    cheapest order of a task set must also keep within it (else that set is not its to fly: a
+    safe simplification, as another order of the set might).
 
     Raises InputError for more than :data:`EXACT_MAX_TASKS` tasks."""
     t0 = time.perf_counter()
@@ -154,6 +169,11 @@ def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
         prevs.append(prev)
         if max_cost is not None:
             best[i, best[i] > max_cost[i]] = np.inf
+        if limit is not None:
+            for sub in range(1, full):
+                if np.isfinite(best[i, sub]) and not _within(
+                        limit, i, _order(prev, int(last[i, sub]), sub)):
+                    best[i, sub] = np.inf
     # f[S]: vehicles 0..i covering exactly S, their costs summed (total) or the largest (makespan).
     combine = _add if objective is Objective.TOTAL else _max
     f = best[0].copy()
@@ -182,14 +202,19 @@ def solve_exact(legs: LegCosts, objective: Objective = Objective.TOTAL,
     routes: dict[int, list[int]] = {}
     for i in range(m - 1, -1, -1):
         sub = int(choice[i][s]) if i > 0 else s
-        order: list[int] = []
-        k, t = int(last[i, sub]), sub
-        while t:
-            order.append(k)
-            k, t = int(prevs[i][t, k]), t ^ (1 << k)
-        routes[i] = order[::-1]
+        routes[i] = _order(prevs[i], int(last[i, sub]), sub)
         s ^= sub
     return _plan(legs, routes, "exact", t0)
+
+
+def _order(prev: np.ndarray, end: int, sub: int) -> list[int]:
+    """The order of task set ``sub`` ending at ``end``, from Held-Karp's back-links."""
+    order: list[int] = []
+    k, t = end, sub
+    while t:
+        order.append(k)
+        k, t = int(prev[t, k]), t ^ (1 << k)
+    return order[::-1]
 
 
 def _add(a: float, b: float) -> float:
@@ -253,12 +278,14 @@ def _ints(a: np.ndarray) -> np.ndarray:
 def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
                 seed: int = 0, max_cost: Sequence[float] | None = None,
                 iterations: int | None = None,
-                forbidden: Collection[tuple[int, int]] = ()) -> RoutePlan:
+                forbidden: Collection[tuple[int, int]] = (),
+                limit: Limit | None = None) -> RoutePlan:
     """PyVRP's hybrid genetic search for ``stop_s`` seconds (total cost only), or for
     ``iterations`` iterations: then the same legs and seed give the same plan on any machine
     (what a replay needs). ``max_cost`` and ``forbidden`` as for :func:`solve_exact` (PyVRP's
     max_distance: the matrices carry the cost; a vehicle with forbidden tasks gets a routing
-    profile of its own in which they cannot be reached)."""
+    profile of its own in which they cannot be reached). ``limit``: its legs are PyVRP's
+    distances (max_distance each vehicle's most), the objective's legs its durations."""
     if objective is not Objective.TOTAL:
         raise InputError("solve_pyvrp: PyVRP minimises the total cost only; use ortools for "
                          "makespan")
@@ -269,13 +296,10 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     m, n = legs.m, legs.n
     if n == 0:
         return _plan(legs, {}, "pyvrp", t0)
-    first = _first(legs)
     # Locations: each vehicle's start, each vehicle's end, then the tasks; one depot at each of
     # the first 2m. Matrices straight from numpy (one per speed: a routing profile); an edge no
     # route may take (another vehicle's depot) costs _MISSING.
     size = 2 * m + n
-    f, h = _ints(first), _ints(legs.home)
-    mats: list[np.ndarray] = []
     profile_of = [0] * m
     banned: dict[int, set[int]] = {}
     for i, j in forbidden:
@@ -283,37 +307,47 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     groups: dict[tuple[float, frozenset[int]], list[int]] = {}
     for i in range(m):
         groups.setdefault((float(legs.scale[i]), frozenset(banned.get(i, ()))), []).append(i)
-    for (_, out), members in groups.items():
-        mat = np.full((size, size), _MISSING, dtype=np.int64)
-        mat[2 * m:, 2 * m:] = _ints(_between(legs, members[0]))
-        cols = [2 * m + j for j in sorted(out)]
-        mat[:, cols] = _MISSING
-        for i in members:
-            profile_of[i] = len(mats)
-        mats.append(mat)
-    for i in range(m):
-        mat = mats[profile_of[i]]
-        row = f[i].copy()
-        row[sorted(banned.get(i, ()))] = _MISSING
-        mat[i, 2 * m:] = row
-        mat[2 * m:, m + i] = h[i]
-        mat[i, m + i] = 0
-    for mat in mats:
-        np.fill_diagonal(mat, 0)
+    def matrices(costs: LegCosts) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        f, h = _ints(_first(costs)), _ints(costs.home)
+        for (_, banned_here), members in groups.items():
+            mat = np.full((size, size), _MISSING, dtype=np.int64)
+            mat[2 * m:, 2 * m:] = _ints(_between(costs, members[0]))
+            mat[:, [2 * m + j for j in sorted(banned_here)]] = _MISSING
+            for i in members:
+                profile_of[i] = len(out)
+            out.append(mat)
+        for i in range(m):
+            mat = out[profile_of[i]]
+            row = f[i].copy()
+            row[sorted(banned.get(i, ()))] = _MISSING
+            mat[i, 2 * m:] = row
+            mat[2 * m:, m + i] = h[i]
+            mat[i, m + i] = 0
+        for mat in out:
+            np.fill_diagonal(mat, 0)
+        return out
+
+    mats = matrices(legs)
+    # With a limit, PyVRP's distances are the limit's legs and its durations the objective's.
+    distances, durations = (mats, [np.zeros_like(mat) for mat in mats]) if limit is None \
+        else (matrices(limit[0]), mats)
     locations = [pyvrp.Location(0.0, 0.0) for _ in range(size)]
     depots = [pyvrp.Depot(k) for k in range(2 * m)]
     clients = [pyvrp.Client(2 * m + j, required=bool(math.isinf(legs.prize[j])),
                             prize=0 if math.isinf(legs.prize[j])
                             else _int(legs.prize[j]), name=legs.task_ids[j])
                for j in range(n)]
-    limit = [_LIMITLESS if max_cost is None or math.isinf(max_cost[i])
-             else _int(max_cost[i]) for i in range(m)]
+    most = max_cost if limit is None else limit[1]
+    caps = [_LIMITLESS if most is None or math.isinf(most[i]) else _int(most[i])
+            for i in range(m)]
+    per_distance, per_duration = (1, 0) if limit is None else (0, 1)
     vehicle_types = [pyvrp.VehicleType(1, start_depot=i, end_depot=m + i, profile=profile_of[i],
-                                       max_distance=limit[i], name=legs.vehicle_ids[i])
+                                       max_distance=caps[i], unit_distance_cost=per_distance,
+                                       unit_duration_cost=per_duration, name=legs.vehicle_ids[i])
                      for i in range(m)]
-    durations: list[Any] = [np.zeros_like(mat) for mat in mats]
-    data = pyvrp.ProblemData(locations, clients, depots, vehicle_types, list[Any](mats),
-                             durations)
+    data = pyvrp.ProblemData(locations, clients, depots, vehicle_types, list[Any](distances),
+                             list[Any](durations))
     stop = MaxRuntime(stop_s) if iterations is None else MaxIterations(iterations)
     result = pyvrp.solve(data, stop, seed=seed, collect_stats=False, display=False)
     if not result.best.is_feasible():

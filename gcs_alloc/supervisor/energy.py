@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from gcs_alloc.alloc.problem import FloatArray
-from gcs_alloc.energy import EnergyModel, EnergyPrior
+from gcs_alloc.energy import EnergyModel, EnergyPrior, max_route_distance_m, route_energy
 
 __all__ = ["Assessment", "BatteryView", "EnergyBook", "Flier"]
 
@@ -153,6 +153,42 @@ class EnergyBook:
                     margin / np.maximum(sd, 1e-12)))))}
         return Assessment(forbidden=tuple(forbidden), figures=figures, _margins=margins,
                           _index={t: j for j, t in enumerate(ids)})
+
+    def limits(self, fliers: Sequence[Flier], *, epsilon: float, extra_s: float
+               ) -> tuple[dict[int, float], dict[int, tuple[float, ...]]]:
+        """For routes: each flier's longest route (m, the way home included) whose
+        P(return with reserve) is at least 1 − ``epsilon`` (``max_route_distance_m``, its
+        position's spread in it), and where that way home ends (where it took off, else where
+        it is). Fliers without a battery reading have no limit."""
+        most: dict[int, float] = {}
+        homes: dict[int, tuple[float, ...]] = {}
+        for v in fliers:
+            view = self.view(v.sysid)
+            if view is None:
+                continue
+            mean = np.asarray(v.mean_enu_m, dtype=float)
+            d = mean.shape[0]
+            most[v.sysid] = max_route_distance_m(
+                view.model, remaining_pct=view.remaining_pct, speed_m_s=v.speed_m_s,
+                reserve_pct=self.prior.reserve_pct, epsilon=epsilon,
+                distance_var_m2=float(np.trace(np.asarray(v.cov_enu_m2)[:d, :d])) / d,
+                extra_s=extra_s)
+            homes[v.sysid] = tuple(float(x) for x in self._homes.get(v.sysid, mean)[:d])
+        return most, homes
+
+    def route_figures(self, flier: Flier, route_m: float, *, extra_s: float) -> dict[str, Any]:
+        """What flying ``route_m`` (the way home included) leaves: ``p_return_with_reserve`` and
+        the predicted ``end_pct`` (empty without a battery reading)."""
+        view = self.view(flier.sysid)
+        if view is None:
+            return {}
+        d = np.asarray(flier.mean_enu_m).shape[0]
+        e = route_energy(view.model, remaining_pct=view.remaining_pct, distance_m=route_m,
+                         distance_var_m2=float(np.trace(np.asarray(flier.cov_enu_m2)[:d, :d])) / d,
+                         speed_m_s=flier.speed_m_s, extra_s=extra_s,
+                         reserve_pct=self.prior.reserve_pct)
+        return {"route_m": route_m, "p_return_with_reserve": e.p_return_with_reserve,
+                "end_pct": e.end_pct, "end_sd_pct": e.used_sd_pct}
 
     def view(self, sysid: int) -> BatteryView | None:
         """None until the vehicle has reported its remaining charge."""

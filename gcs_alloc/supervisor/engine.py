@@ -569,17 +569,21 @@ class AllocationEngine:
 
     def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
                blocked: Collection[str] = (),
-               forbidden: Collection[tuple[int, str]] = ()) -> EngineDecision:
+               forbidden: Collection[tuple[int, str]] = (),
+               limits: Mapping[int, float] | None = None,
+               homes: Mapping[int, tuple[float, ...]] | None = None) -> EngineDecision:
         """Replan for the eligible ``vehicles``; updates the plan and returns what happened.
 
         ``blocked`` tasks are left out (a vehicle outside this decision may still be flying to
         them: ``gcs_alloc.supervisor.claims``); a pair of the plan on one is dropped.
         ``forbidden`` (vehicle, task) pairs may not be planned (a battery that would not bring
         the vehicle home: ``EnergyPolicy``); a pair of the plan among them is dropped, even
-        within its dwell."""
+        within its dwell. With routes, ``limits`` are each vehicle's longest route its battery
+        allows (m, the way home, to ``homes``, included: ``EnergyBook.limits``)."""
         cfg = self._config
         if cfg.routes.enabled:
-            return self._decide_routes(now_s, vehicles, reason, blocked, forbidden)
+            return self._decide_routes(now_s, vehicles, reason, blocked, forbidden,
+                                       limits or {}, homes or {})
         self._pending.clear()
         self._last_decision_s = now_s
         by_id = {v.sysid: v for v in vehicles}
@@ -632,8 +636,9 @@ class AllocationEngine:
                               else decision.confidence.cost_margin)
 
     def _decide_routes(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
-                       blocked: Collection[str],
-                       forbidden: Collection[tuple[int, str]]) -> EngineDecision:
+                       blocked: Collection[str], forbidden: Collection[tuple[int, str]],
+                       limits: Mapping[int, float],
+                       homes: Mapping[int, tuple[float, ...]]) -> EngineDecision:
         """:meth:`decide` with routes (``gcs_alloc.supervisor.routing``): every vehicle's route
         at once, its first task kept within its dwell, the incumbent kept unless the new routes
         are cheaper by ``min_improvement``."""
@@ -654,7 +659,10 @@ class AllocationEngine:
         tasks = tuple(t for t in self.open_tasks() if t.id in open_ids)
         inp = RouteInput(vehicles=tuple(vehicles), tasks=tasks, pinned=pinned,
                          incumbent={vid: r for vid, r in valid.items() if r},
-                         forbidden=tuple(sorted(banned)), cost=cfg.cost,
+                         forbidden=tuple(sorted(banned)),
+                         limits={s: m for s, m in limits.items() if s in by_id},
+                         homes={s: h for s, h in homes.items() if s in by_id and s in limits},
+                         cost=cfg.cost,
                          default_speed_m_s=cfg.default_speed_m_s, horizontal=cfg.horizontal,
                          min_improvement=cfg.min_improvement, policy=cfg.routes)
         verdict = decide_routes(inp) if vehicles and tasks else None

@@ -56,7 +56,10 @@ def route_record(*, decision_id: int, now_s: float, trigger: str, inp: RouteInpu
         kept_incumbent=verdict.kept_incumbent, incumbent_cost=verdict.incumbent_cost,
         candidate_cost=verdict.candidate_cost,
         costs={str(k): v for k, v in sorted(verdict.costs.items())},
-        left_out=verdict.left_out, solver=verdict.solver).to_json()
+        left_out=verdict.left_out, solver=verdict.solver,
+        limits={str(k): float(v) for k, v in sorted(inp.limits.items())},
+        homes={str(k): tuple(float(x) for x in v) for k, v in sorted(inp.homes.items())},
+        route_m={str(k): v for k, v in sorted(verdict.route_m.items())}).to_json()
 
 
 def read_route_record(data: Mapping[str, Any]) -> tuple[RouteDecisionRecord, RouteInput]:
@@ -76,6 +79,8 @@ def read_route_record(data: Mapping[str, Any]) -> tuple[RouteDecisionRecord, Rou
             vehicles=vehicles, tasks=tasks, pinned={int(k): v for k, v in rec.pinned.items()},
             incumbent={int(k): tuple(v) for k, v in rec.incumbent.items()},
             forbidden=tuple(sorted((int(k), t) for k, ts in rec.forbidden.items() for t in ts)),
+            limits={int(k): v for k, v in rec.limits.items()},
+            homes={int(k): tuple(v) for k, v in rec.homes.items()},
             cost=rec.cost, default_speed_m_s=rec.default_speed_m_s, horizontal=rec.horizontal,
             min_improvement=rec.min_improvement,
             policy=RoutePolicy(enabled=True, iterations=rec.iterations, seed=rec.seed,
@@ -105,7 +110,8 @@ def replay_route_record(data: Mapping[str, Any], tolerance: float = 0.0) -> Rout
             diffs.append((name, logged, replayed))
     costs = {"candidate_cost": (rec.candidate_cost, got.candidate_cost),
              "incumbent_cost": (rec.incumbent_cost, got.incumbent_cost),
-             **{f"costs[{k}]": (v, got.costs.get(int(k))) for k, v in rec.costs.items()}}
+             **{f"costs[{k}]": (v, got.costs.get(int(k))) for k, v in rec.costs.items()},
+             **{f"route_m[{k}]": (v, got.route_m.get(int(k))) for k, v in rec.route_m.items()}}
     for name, (logged_cost, replayed_cost) in costs.items():
         if logged_cost is None or replayed_cost is None:
             if logged_cost != replayed_cost:

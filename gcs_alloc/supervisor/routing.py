@@ -24,8 +24,9 @@ What it must not do: no clock, no sockets, no MAVLink, no engine state.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -40,6 +41,7 @@ from gcs_alloc.routes import (
     solve_pyvrp,
 )
 from gcs_alloc.routes.legs import LegCosts
+from gcs_alloc.routes.solvers import Limit
 
 if TYPE_CHECKING:  # the engine imports this module; its input types are only annotations here
     from gcs_alloc.supervisor.engine import TaskSpec, VehicleInput
@@ -54,9 +56,10 @@ class RoutePolicy:
     enabled: bool = False
     """Plan each vehicle an ordered route of tasks, all at once (one mission per vehicle holds
     its route). Off: one task per vehicle, as the paper (and every log before routes)."""
-    iterations: int = 2000
-    """PyVRP iterations per decision (a count, not a time: a replay re-derives the same routes;
-    ~0.1 s at 3 vehicles x 12 tasks, measured in benchmarks/routes.py)."""
+    iterations: int = 300
+    """PyVRP iterations per decision (a count, not a time: a replay re-derives the same routes).
+    Measured (docs/benchmarks.md#routes-in-the-daemon): 300 finds the optimum at 3 x 12 in
+    ~0.04 s; 20 x 100 takes ~0.45 s and ends ~0.6 % above a 5 s search."""
     seed: int = 0
     """PyVRP's seed."""
     exact_max_tasks: int = 8
@@ -86,6 +89,11 @@ class RouteInput:
     #: sysid -> the route it flies now (tasks still open and free, in order).
     incumbent: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
     forbidden: tuple[tuple[int, str], ...] = ()
+    #: sysid -> the longest route its battery allows (m, the way home included: its chance
+    #: constraint, ``EnergyBook.limits``); with any, a task no vehicle can fit is left out.
+    limits: Mapping[int, float] = field(default_factory=dict)
+    #: sysid -> where the way home of ``limits`` ends (ENU; none: where it is).
+    homes: Mapping[int, tuple[float, ...]] = field(default_factory=dict)
     cost: str = "distance"
     default_speed_m_s: float | None = None
     horizontal: bool = True
@@ -108,11 +116,14 @@ class RouteVerdict:
     first_std: dict[int, float]
     left_out: tuple[str, ...]
     solver: str
+    #: sysid -> its route's length with the way home (m), when ``limits`` were given.
+    route_m: dict[int, float] = field(default_factory=dict)
 
 
 def _insert(legs: LegCosts, routes: dict[int, list[int]], missing: Sequence[int],
-            banned: Mapping[int, set[int]]) -> None:
-    """Cheapest insertion of each task of ``missing`` (in order) into ``routes`` (in place)."""
+            banned: Mapping[int, set[int]], limit: Limit | None) -> None:
+    """Cheapest insertion of each task of ``missing`` (in order) into ``routes`` (in place),
+    within each vehicle's ``limit``; a task that fits nowhere stays out."""
     for j in missing:
         best: tuple[float, int, int] | None = None
         for i in range(legs.m):
@@ -121,11 +132,19 @@ def _insert(legs: LegCosts, routes: dict[int, list[int]], missing: Sequence[int]
             route = routes.setdefault(i, [])
             base = route_cost(legs, i, route)
             for k in range(len(route) + 1):
-                delta = route_cost(legs, i, [*route[:k], j, *route[k:]]) - base
+                trial = [*route[:k], j, *route[k:]]
+                if limit is not None and route_cost(limit[0], i, trial) > limit[1][i]:
+                    continue
+                delta = route_cost(legs, i, trial) - base
                 if best is None or delta < best[0]:
                     best = (delta, i, k)
         if best is not None:
             routes[best[1]].insert(best[2], j)
+
+
+def _within(limit: Limit | None, routes: Mapping[int, Sequence[int]]) -> bool:
+    return limit is None or all(route_cost(limit[0], i, r) <= limit[1][i]
+                                for i, r in routes.items())
 
 
 def decide_routes(inp: RouteInput) -> RouteVerdict:
@@ -136,72 +155,77 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
     pinned = {s: t for s, t in inp.pinned.items() if t in tasks
               and any(v.sysid == s for v in vehicles)}
     kept_heads = set(pinned.values())
-    free = [t for t in inp.tasks if t.id not in kept_heads]
+    # A task every vehicle is forbidden cannot be planned: it is left out (and said so).
+    sysids = {v.sysid for v in vehicles}
+    barred: dict[str, set[int]] = {}
+    for who, what in inp.forbidden:
+        if who in sysids:
+            barred.setdefault(what, set()).add(who)
+    left = [t.id for t in inp.tasks if t.id not in kept_heads and barred.get(t.id) == sysids]
+    free = [t for t in inp.tasks if t.id not in kept_heads and t.id not in left]
 
     def exact(cov: np.ndarray | None) -> np.ndarray:
         return np.zeros((d, d)) if cov is None else np.asarray(cov, dtype=float)[:d, :d]
+
+    def at(v: VehicleInput) -> RouteVehicle:
+        return RouteVehicle(id=str(v.sysid), position_m=np.asarray(v.mean_enu_m)[:d],
+                            covariance_m2=np.asarray(v.cov_enu_m2)[:d, :d], speed_m_s=v.speed_m_s)
+
+    def as_task(t: TaskSpec) -> RouteTask:
+        return RouteTask(id=t.id, position_m=np.asarray(t.enu_m)[:d],
+                         covariance_m2=None if t.cov_enu_m2 is None else exact(t.cov_enu_m2))
 
     # Each vehicle starts where it is, or (kept head) at its head task.
     starts = []
     for v in vehicles:
         head = pinned.get(v.sysid)
         if head is None:
-            starts.append(RouteVehicle(id=str(v.sysid), position_m=np.asarray(v.mean_enu_m)[:d],
-                                       covariance_m2=np.asarray(v.cov_enu_m2)[:d, :d],
-                                       speed_m_s=v.speed_m_s))
+            starts.append(at(v))
         else:
             t = tasks[head]
             starts.append(RouteVehicle(id=str(v.sysid), position_m=np.asarray(t.enu_m)[:d],
                                        covariance_m2=exact(t.cov_enu_m2), speed_m_s=v.speed_m_s))
-    head_cost: dict[int, tuple[float, float]] = {}
+    head_cost: dict[int, tuple[float, float, float]] = {}  # cost, its sd, metres
     if pinned:
         pv = [v for v in vehicles if v.sysid in pinned]
-        hl = leg_costs([RouteVehicle(id=str(v.sysid), position_m=np.asarray(v.mean_enu_m)[:d],
-                                     covariance_m2=np.asarray(v.cov_enu_m2)[:d, :d],
-                                     speed_m_s=v.speed_m_s) for v in pv],
-                       [RouteTask(id=pinned[v.sysid], position_m=np.asarray(
-                           tasks[pinned[v.sysid]].enu_m)[:d], covariance_m2=None if
-                           tasks[pinned[v.sysid]].cov_enu_m2 is None else exact(
-                               tasks[pinned[v.sysid]].cov_enu_m2)) for v in pv],
+        hl = leg_costs([at(v) for v in pv], [as_task(tasks[pinned[v.sysid]]) for v in pv],
                        cost=inp.cost, default_speed_m_s=inp.default_speed_m_s, dim=d)
-        head_cost = {v.sysid: (float(hl.first[k, k]), float(hl.first_std[k, k]))
-                     for k, v in enumerate(pv)}
-    legs = leg_costs(starts, [RouteTask(id=t.id, position_m=np.asarray(t.enu_m)[:d],
-                                        covariance_m2=None if t.cov_enu_m2 is None
-                                        else exact(t.cov_enu_m2)) for t in free],
-                     cost=inp.cost, default_speed_m_s=inp.default_speed_m_s, dim=d)
+        in_m = hl.in_metres()
+        head_cost = {v.sysid: (float(hl.first[k, k]), float(hl.first_std[k, k]),
+                               float(in_m.first[k, k])) for k, v in enumerate(pv)}
+    route_tasks = [as_task(t) for t in free]
+    limits = {s: m for s, m in inp.limits.items() if s in sysids}
+    if limits:  # optional at a prize no plan pays unless a battery leaves it no vehicle
+        prize = 1e3 * (1.0 + sum(float(np.linalg.norm(np.asarray(t.enu_m)[:d])) for t in free))
+        route_tasks = [replace(t, prize=prize) for t in route_tasks]
+    legs = leg_costs(starts, route_tasks, cost=inp.cost, default_speed_m_s=inp.default_speed_m_s,
+                     dim=d)
     vi = {v.sysid: i for i, v in enumerate(vehicles)}
     tj = {t.id: j for j, t in enumerate(free)}
     banned: dict[int, set[int]] = {}
     for who, what in inp.forbidden:
         if who in vi and what in tj:
             banned.setdefault(vi[who], set()).add(tj[what])
-    # A task every vehicle is forbidden cannot be planned: it is left out (and said so).
-    nobody = {j for j in range(legs.n) if all(j in banned.get(i, ()) for i in range(legs.m))}
-    solvable = [j for j in range(legs.n) if j not in nobody]
-    left_out = tuple(free[j].id for j in sorted(nobody))
-    if nobody:
-        keep = np.array(solvable, dtype=int)
-        legs = LegCosts(vehicle_ids=legs.vehicle_ids,
-                        task_ids=tuple(legs.task_ids[j] for j in solvable),
-                        first=legs.first[:, keep], first_std=legs.first_std[:, keep],
-                        between=legs.between[np.ix_(keep, keep)], scale=legs.scale,
-                        home=legs.home[:, keep], service=legs.service[keep],
-                        prize=legs.prize[keep], unit=legs.unit)
-        remap = {old: new for new, old in enumerate(solvable)}
-        banned = {i: {remap[j] for j in js if j in remap} for i, js in banned.items()}
-        tj = {t: j for j, t in enumerate(legs.task_ids)}
     pairs = [(i, j) for i, js in banned.items() for j in sorted(js)]
+    limit: Limit | None = None
+    if limits:  # metres, the way home included (a kept head: from the head, its leg counted)
+        homes = [replace(s0, home_m=np.asarray(inp.homes.get(v.sysid, v.mean_enu_m))[:d])
+                 for s0, v in zip(starts, vehicles, strict=True)]
+        metres = leg_costs(homes, route_tasks, cost="distance", dim=d)
+        limit = (metres, [limits.get(v.sysid, math.inf) - head_cost.get(v.sysid, (0, 0, 0.0))[2]
+                          for v in vehicles])
     policy = inp.policy
     if legs.n == 0:
         plan = None
     elif legs.n <= policy.exact_max_tasks:
-        plan = solve_exact(legs, forbidden=pairs)
+        plan = solve_exact(legs, forbidden=pairs, limit=limit)
     else:
-        plan = solve_pyvrp(legs, iterations=policy.iterations, seed=policy.seed, forbidden=pairs)
+        plan = solve_pyvrp(legs, iterations=policy.iterations, seed=policy.seed, forbidden=pairs,
+                           limit=limit)
     cand = {} if plan is None else {vi[int(vid)]: [tj[t] for t in r]
                                     for vid, r in plan.routes.items() if r}
     cand_cost = float(sum(route_cost(legs, i, r) for i, r in cand.items()))
+    covered = {j for r in cand.values() for j in r}
     # The incumbent, beyond the kept heads, over the tasks still to route; then extended.
     inc: dict[int, list[int]] = {}
     for sysid, route in inp.incumbent.items():
@@ -214,16 +238,19 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
     seen = {j for r in inc.values() for j in r}
     dup = len(seen) != sum(len(r) for r in inc.values())
     applied, kept, inc_cost = cand, False, None
-    if inc and not dup and any(inc.values()):
-        _insert(legs, inc, [j for j in range(legs.n) if j not in seen], banned)
+    if inc and not dup and any(inc.values()) and _within(limit, inc):
+        _insert(legs, inc, [j for j in range(legs.n) if j not in seen], banned, limit)
         inc = {i: r for i, r in inc.items() if r}
-        if {j for r in inc.values() for j in r} == set(range(legs.n)):
+        if {j for r in inc.values() for j in r} >= covered:
             inc_cost = float(sum(route_cost(legs, i, r) for i, r in inc.items()))
             if not cand_cost < inc_cost * (1.0 - inp.min_improvement):
                 applied, kept = inc, inc != cand
+    planned = {j for r in applied.values() for j in r}
+    left_out = tuple(sorted(left)) + tuple(t.id for j, t in enumerate(free) if j not in planned)
     routes: dict[int, tuple[str, ...]] = {}
     costs: dict[int, float] = {}
     first_std: dict[int, float] = {}
+    route_m: dict[int, float] = {}
     for v in vehicles:
         i = vi[v.sysid]
         rest = tuple(legs.task_ids[j] for j in applied.get(i, ()))
@@ -233,15 +260,15 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
             continue
         routes[v.sysid] = whole
         c = route_cost(legs, i, list(applied.get(i, ())))
-        if head is not None:
-            hc, hs = head_cost[v.sysid]
-            costs[v.sysid], first_std[v.sysid] = hc + c, hs
-        else:
-            costs[v.sysid] = c
-            first_std[v.sysid] = float(legs.first_std[i, applied[i][0]])
+        hc, hs, hm = head_cost.get(v.sysid, (0.0, 0.0, 0.0))
+        costs[v.sysid] = hc + c
+        first_std[v.sysid] = hs if head is not None else float(legs.first_std[i, applied[i][0]])
+        if limit is not None:
+            route_m[v.sysid] = hm + route_cost(limit[0], i, list(applied.get(i, ())))
     return RouteVerdict(
         routes=routes,
         candidate={int(legs.vehicle_ids[i]): tuple(legs.task_ids[j] for j in r)
                    for i, r in cand.items()},
         kept_incumbent=kept, incumbent_cost=inc_cost, candidate_cost=cand_cost, costs=costs,
-        first_std=first_std, left_out=left_out, solver="none" if plan is None else plan.solver)
+        first_std=first_std, left_out=left_out, solver="none" if plan is None else plan.solver,
+        route_m=route_m)

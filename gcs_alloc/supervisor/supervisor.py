@@ -840,7 +840,9 @@ class FleetSupervisor:
         blocked = self.claims.blocked(inside)
         batteries = self._assess_energy(vehicles, blocked)
         forbidden = batteries.forbidden
-        out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=forbidden)
+        limits, homes = self._energy_limits(vehicles)
+        out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=forbidden,
+                                 limits=limits, homes=homes)
         self.decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out
@@ -850,6 +852,8 @@ class FleetSupervisor:
         for sysid, (old, new) in sorted(out.changes.items()):
             self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
         self._energy_out = batteries.for_plan(out.plan)
+        if out.route_verdict is not None and limits:
+            self._route_energy(vehicles, out)
         if self._energy_out:
             self._event("energy", f"decision {self.decision_id}: batteries: "
                                   + "; ".join(f"veh {k} {e['remaining_pct']:.0f} %"
@@ -936,13 +940,39 @@ class FleetSupervisor:
         if not policy.enabled:
             return Assessment(forbidden=(), figures={})
         d = 2 if self.settings.engine.horizontal else 3
-        speed = self.settings.engine.default_speed_m_s or policy.speed_m_s
-        fliers = [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
-                        cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
-                        speed_m_s=v.speed_m_s or speed) for v in vehicles]
+        fliers = self._fliers(vehicles)
         tasks = [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in self.engine.open_tasks()
                  if t.id not in blocked]
         return self.energy.assess(fliers, tasks, epsilon=policy.epsilon, extra_s=policy.extra_s)
+
+    def _fliers(self, vehicles: Sequence[VehicleInput]) -> list[Flier]:
+        d = 2 if self.settings.engine.horizontal else 3
+        speed = self.settings.engine.default_speed_m_s or self.settings.energy.speed_m_s
+        return [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
+                      cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
+                      speed_m_s=v.speed_m_s or speed) for v in vehicles]
+
+    def _energy_limits(self, vehicles: Sequence[VehicleInput]
+                       ) -> tuple[dict[int, float], dict[int, tuple[float, ...]]]:
+        """With routes and batteries: each vehicle's longest safe route (EnergyBook.limits)."""
+        policy = self.settings.energy
+        if not policy.enabled or not self.engine.routing:
+            return {}, {}
+        return self.energy.limits(self._fliers(vehicles), epsilon=policy.epsilon,
+                                  extra_s=policy.extra_s)
+
+    def _route_energy(self, vehicles: Sequence[VehicleInput], out: EngineDecision) -> None:
+        """Each routed vehicle's battery figures for its whole route (not its first task)."""
+        assert out.route_verdict is not None
+        for f in self._fliers(vehicles):
+            route_m = out.route_verdict.route_m.get(f.sysid)
+            fig = self._energy_out.get(f.sysid)
+            if route_m is None or fig is None:
+                continue
+            fig = {k: v for k, v in fig.items() if k != "task"}
+            fig.update(self.energy.route_figures(f, route_m, extra_s=self.settings.energy.extra_s))
+            fig["route"] = list(out.routes.get(f.sysid, ()))
+            self._energy_out[f.sysid] = fig
 
     def _send_home_if_stranded(self, vehicles: Sequence[VehicleInput],
                                forbidden: Collection[tuple[int, str]], now: float) -> None:

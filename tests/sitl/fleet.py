@@ -120,8 +120,9 @@ class Task:
 
 
 def write_config(path: Path, fleet: RealFleet, tasks: Iterable[Task], *, auto_start: bool = True,
-                 extra_daemon: str = "") -> Path:
-    """A daemon config for ``fleet``: allowlist of its sysids, origin at :data:`HOME`."""
+                 extra_daemon: str = "", extra: str = "") -> Path:
+    """A daemon config for ``fleet``: allowlist of its sysids, origin at :data:`HOME`;
+    ``extra``: more tables (TOML) before the tasks."""
     logs = path.parent / "logs"
     logs.mkdir(exist_ok=True)
     lines = [
@@ -149,6 +150,7 @@ def write_config(path: Path, fleet: RealFleet, tasks: Iterable[Task], *, auto_st
         "min_dwell_s = 5.0",
         "[telemetry]",
         "staleness_timeout_s = 5.0",
+        extra,
     ]
     for t in tasks:
         lat, lon = t.lat_lon
@@ -217,6 +219,46 @@ class DaemonProcess:
                             out.append(json.loads(rec.data))
                 except Exception:  # noqa: BLE001 - a killed writer's last chunk is cut short
                     pass
+        return out
+
+    def topic(self, name: str) -> list[dict[str, Any]]:
+        """Every record of topic ``name`` in this run's log(s), in order (a stream read, as
+        :meth:`events`)."""
+        from mcap.records import Channel, Message
+        from mcap.stream_reader import StreamReader
+
+        out: list[dict[str, Any]] = []
+        for log in sorted(set(self.log_dir.glob("*.mcap")) - self._old_logs):
+            channels: dict[int, str] = {}
+            with open(log, "rb") as fh:
+                try:
+                    for rec in StreamReader(fh, skip_magic=False).records:
+                        if isinstance(rec, Channel):
+                            channels[rec.id] = rec.topic
+                        elif isinstance(rec, Message) and channels.get(rec.channel_id) == name:
+                            out.append(json.loads(rec.data))
+                except Exception:  # noqa: BLE001 - a killed writer's last chunk is cut short
+                    pass
+        return out
+
+    def tracks(self, min_rel_alt_m: float = 2.0) -> dict[int, list[tuple[float, float, float]]]:
+        """Each vehicle's (monotonic s, lat, lon) from every GLOBAL_POSITION_INT the daemon
+        logged (/telemetry/raw) while it was at least ``min_rel_alt_m`` above home: its flight."""
+        import base64
+
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+        parser = mavlink2.MAVLink(None)
+        parser.robust_parsing = True
+        out: dict[int, list[tuple[float, float, float]]] = {}
+        for rec in self.topic("/telemetry/raw"):
+            if rec.get("msg_name") != "GLOBAL_POSITION_INT":
+                continue
+            for msg in parser.parse_buffer(base64.b64decode(rec["data_b64"])) or []:
+                if msg.get_type() == "GLOBAL_POSITION_INT" and \
+                        msg.relative_alt >= min_rel_alt_m * 1000:
+                    out.setdefault(msg.get_srcSystem(), []).append(
+                        (float(rec["arrival_monotonic_s"]), msg.lat * 1e-7, msg.lon * 1e-7))
         return out
 
     def kill(self) -> None:

@@ -8,11 +8,13 @@ They show, per autopilot: every task reached (MISSION_ITEM_REACHED and position)
 upload verified and no vehicle held; a vehicle killed mid-flight loses its task to another; a
 daemon SIGKILLed and restarted uploads nothing already there and starts a kept mission the
 vehicle is not flying; an operator's manual mode holds a vehicle and AUTO gives it back; an
-operator's own mission holds it as not ours until `gcs-alloc release`.
+operator's own mission holds it as not ours until `gcs-alloc release`; with routes, three
+vehicles fly nine scattered tasks within 1.15x of the shortest routes from their homes.
 """
 
 from __future__ import annotations
 
+import itertools
 import re
 import signal
 import subprocess
@@ -346,3 +348,59 @@ def test_a_vehicle_re_tasked_mid_flight_turns_to_its_new_task(autopilot: str,
     report(f"{autopilot} re-task", {
         "reload_to_started_s": f"{started[0]['monotonic_s'] - reload_s:.2f}",
         "steps": "+".join(started[0]["details"]["steps"]) or "none"})
+
+
+# Nine tasks scattered over ~300 m x 300 m north of the homes (seeded; the issue's scenario).
+ROUTE_TASKS = [Task(f"R{k + 1}", e, n) for k, (e, n) in enumerate(
+    [(-96.0, 212.0), (121.0, 37.0), (-140.0, 96.0), (38.0, 281.0), (130.0, 190.0),
+     (-35.0, 58.0), (66.0, 128.0), (-118.0, 270.0), (10.0, 176.0)])]
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_three_vehicles_fly_nine_tasks_as_routes_near_the_shortest(autopilot: str,
+                                                                   tmp_path: Path) -> None:
+    """Issue 21, routes on the firmware: with [routes] enabled every task is reached (the
+    vehicle's own MISSION_ITEM_REACHED), one route mission per vehicle, and the distance the
+    vehicles flew (their GLOBAL_POSITION_INT in the daemon's log, airborne, until their last
+    task) is at most 1.15x the shortest open routes from their homes (the exact optimum).
+    Every route decision of the log replays bit for bit."""
+    import numpy as np
+
+    from gcs_alloc.routes import RouteTask, RouteVehicle, leg_costs, solve_exact
+
+    need(autopilot)
+    with RealFleet(autopilot, HOMES, tmp_path) as fleet:
+        t0 = time.monotonic()
+        cfg = write_config(tmp_path / "daemon.toml", fleet, ROUTE_TASKS,
+                           extra="[routes]\nenabled = true")
+        with DaemonProcess(cfg) as daemon:
+            daemon.wait_for("every task done", all_done(ROUTE_TASKS), REACH_S + 240.0)
+            elapsed = time.monotonic() - t0
+            events = wait_events(daemon, "task_item_reached",
+                                 [f"reached task {t.id} " for t in ROUTE_TASKS], 30.0)
+            tracks = daemon.tracks()
+            logs = sorted(daemon.log_dir.glob("*.mcap"))
+    last = {}
+    for e in events:
+        if e["kind"] == "task_item_reached":
+            last[e["details"]["sysid"]] = e["monotonic_s"]
+    flown = {}
+    for sysid, track in tracks.items():
+        pts = [(lat, lon) for t, lat, lon in track if t <= last.get(sysid, -1.0)]
+        flown[sysid] = sum(distance_m(a, b) for a, b in itertools.pairwise(pts))
+    legs = leg_costs([RouteVehicle(id=str(k + 1), position_m=np.array(h),
+                                   covariance_m2=np.zeros((2, 2))) for k, h in enumerate(HOMES)],
+                     [RouteTask(id=t.id, position_m=np.array([t.east_m, t.north_m]))
+                      for t in ROUTE_TASKS])
+    best = solve_exact(legs)
+    total = sum(flown.values())
+    started = [e for e in events if e["kind"] == "mission_started"]
+    replay = subprocess.run([str(BIN / "gcs-alloc"), "replay", *map(str, logs)],
+                            capture_output=True, text=True, timeout=300)
+    report(f"{autopilot} routes", {
+        "flown_m": f"{total:.0f}", "shortest_m": f"{best.total_cost:.0f}",
+        "ratio": f"{total / best.total_cost:.3f}", "start_to_all_reached_s": f"{elapsed:.0f}",
+        "missions_started": len(started), "routes_first": " | ".join(
+            "+".join(e["details"].get("route", [])) for e in started[:3])})
+    assert total <= 1.15 * best.total_cost, (flown, best.routes)
+    assert replay.returncode == 0, replay.stdout[-3000:] + replay.stderr[-2000:]

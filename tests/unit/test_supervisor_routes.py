@@ -346,3 +346,52 @@ def test_a_logged_route_decision_replays_bit_for_bit_and_a_changed_one_does_not(
     data["routes"]["1"] = [route[-1], *route[:-1]]
     data["costs"]["1"] += 1e-9
     assert [d[0] for d in replay_route_record(data)] == ["routes", "costs[1]"]
+
+
+@pytest.mark.parametrize("n", [7, 12], ids=["exact", "pyvrp"])
+def test_a_battery_limit_keeps_a_route_within_it_and_what_fits_nobody_is_left_out(n: int) -> None:
+    vehicles, tasks = _scattered(n, seed=11)
+    free = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    longest = max(free.routes, key=lambda k: len(free.routes[k]))
+    homes = {v.sysid: tuple(v.mean_enu_m[:2]) for v in vehicles}
+    # The longest route's vehicle may fly half of what its free route needs (home included).
+    from gcs_alloc.routes import route_cost
+
+    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
+                                   covariance_m2=v.cov_enu_m2[:2, :2], home_m=v.mean_enu_m[:2])
+                      for v in vehicles], [RouteTask(id=t.id, position_m=t.enu_m[:2])
+                                           for t in tasks])
+    index = {t.id: j for j, t in enumerate(tasks)}
+    vi = {v.sysid: i for i, v in enumerate(vehicles)}
+    need = route_cost(legs, vi[longest], [index[t] for t in free.routes[longest]])
+    limits = {v.sysid: 1e9 for v in vehicles} | {longest: need / 2}
+    verdict = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, limits=limits,
+                                       homes=homes))
+    assert verdict.route_m.get(longest, 0.0) <= need / 2 + 1e-6
+    for sysid, r in verdict.routes.items():
+        assert verdict.route_m[sysid] == pytest.approx(
+            route_cost(legs, vi[sysid], [index[t] for t in r]), rel=1e-9)
+    assert verdict.left_out == () and sum(len(r) for r in verdict.routes.values()) == n
+    # Nobody can fly anywhere and back: every task is left out, none is planned.
+    tiny = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, homes=homes,
+                                    limits={v.sysid: 5.0 for v in vehicles}))
+    assert tiny.routes == {} and sorted(tiny.left_out) == sorted(t.id for t in tasks)
+
+
+def test_with_batteries_a_routed_vehicle_is_told_the_chance_of_coming_home_from_its_route() -> None:
+    sh = fleet()
+    for sysid in (1, 2):
+        sh.vehicles[sysid].battery_pct = 60
+        sh.receive(sh.vehicles[sysid].sys_status())
+    sh.sup.engine.request_replan("test")
+    sh.advance(1.0)
+    sh.telemetry()
+    sh.tick()
+    energy = sh.sup.status()["energy"]
+    for sysid, route in sh.sup.engine.routes.items():
+        fig = energy[str(sysid)]
+        assert fig["route"] == list(route) and 0.0 <= fig["p_return_with_reserve"] <= 1.0
+        assert fig["route_m"] > 0 and fig["end_pct"] < 60.0
+    [rec] = [a.message for a in sh.log if isinstance(a, act.Record)
+             and a.topic.name == "/alloc/routes"][-1:]
+    assert set(rec["limits"]) == {"1", "2"} and rec["route_m"]
