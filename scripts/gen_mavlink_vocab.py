@@ -173,6 +173,7 @@ OUTPUTS: tuple[Output, ...] = (
             "HOME_POSITION",
             "EXTENDED_SYS_STATE",
             "ODOMETRY",
+            "BATTERY_STATUS",
         ),
         messages_doc="MAVLink message ids the mock streams or answers requests for.",
     ),

@@ -216,6 +216,7 @@ DEFAULT_RATES_HZ: dict[Flavour, dict[MsgId, float]] = {
         MsgId.ESTIMATOR_STATUS: 1.0,
         MsgId.MISSION_CURRENT: 1.0,
         MsgId.EXTENDED_SYS_STATE: 1.0,
+        MsgId.BATTERY_STATUS: 0.5,  # PX4 1.15 SITL (recorded: 0.50 Hz)
     },
     Flavour.ARDUPILOT: {MsgId.HEARTBEAT: 1.0},
 }
@@ -245,6 +246,12 @@ class VehicleConfig:
     disarm_delay_s : disarm this long after arming if still on the ground and not taking off
         (ArduCopter DISARM_DELAY, PX4 COM_DISARM_PRFLT: 10 s by default); 0 never.
     mission_capacity : most items it stores; a larger MISSION_COUNT is refused with NO_SPACE.
+    battery_endurance_s, battery_range_m : the battery is empty after this long armed, or this
+        far flown (horizontally), the two summed as fractions: ``used = time / endurance +
+        distance / range`` (range None: time only, as PX4 SIH's SIM_BAT_DRAIN drains by time;
+        ArduPilot's SITL draws more current in forward flight).
+    battery_capacity_mah : what its BATTERY_STATUS counts consumed against (ArduPilot's
+        BATT_CAPACITY, 3300 mAh by default).
     """
 
     system_id: int
@@ -267,6 +274,8 @@ class VehicleConfig:
     acceptance_radius_m: float = 2.0
     rtl_alt_m: float = 15.0
     battery_endurance_s: float = 1500.0
+    battery_range_m: float | None = None
+    battery_capacity_mah: float = 3300.0
     item_timeout_s: float = 0.25
     retries: int = 5
     faults: VehicleFaults = VehicleFaults()
@@ -295,10 +304,14 @@ class VehicleConfig:
                      "item_timeout_s", "rtl_alt_m", "disarm_delay_s"):
             _check_non_negative(name, getattr(self, name))
         for name in ("error_scale", "cruise_speed_m_s", "climb_rate_m_s", "descent_rate_m_s",
-                     "acceptance_radius_m", "battery_endurance_s"):
+                     "acceptance_radius_m", "battery_endurance_s", "battery_capacity_mah"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.battery_range_m is not None and not (
+                math.isfinite(self.battery_range_m) and self.battery_range_m > 0):
+            raise ConfigError(f"battery_range_m must be a finite number > 0 (or none), got "
+                              f"{self.battery_range_m!r}")
         if not (isinstance(self.mission_capacity, int) and self.mission_capacity >= 1):
             raise ConfigError(f"mission_capacity must be an integer >= 1, got {self.mission_capacity!r}")
         if not (isinstance(self.retries, int) and self.retries >= 0):

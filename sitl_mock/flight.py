@@ -85,6 +85,7 @@ class Autopilot:
         self.mission_state = MissionState.NO_MISSION
         self.speed_m_s = cfg.cruise_speed_m_s
         self.flight_time_s = 0.0
+        self.distance_m = 0.0  # horizontal, while armed: what the battery pays beside the time
         self._goal: _Goal | None = None
         self._jumps_left: dict[int, int] = {}
         self._events: deque[FlightEvent] = deque()
@@ -256,6 +257,7 @@ class Autopilot:
                 step_s = min(dt_s, need_s)
                 for i in range(3):
                     self.pos_enu_m[i] += unit[i] * speed * step_s
+                self.distance_m += math.hypot(unit[0], unit[1]) * speed * step_s
                 self.vel_enu_m_s = (unit[0] * speed, unit[1] * speed, unit[2] * speed)
                 if dh > 1e-9:
                     self.heading_deg = math.degrees(math.atan2(dx[0], dx[1])) % 360.0

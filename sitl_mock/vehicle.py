@@ -124,7 +124,8 @@ _ARDUPILOT_STREAMS: dict[MavDataStream, tuple[MsgId, ...]] = {
     MavDataStream.EXTENDED_STATUS: (
         MsgId.SYS_STATUS, MsgId.GPS_RAW_INT, MsgId.MISSION_CURRENT),
     MavDataStream.POSITION: (MsgId.GLOBAL_POSITION_INT,),
-    MavDataStream.EXTRA3: (MsgId.EKF_STATUS_REPORT, MsgId.EXTENDED_SYS_STATE),
+    MavDataStream.EXTRA3: (MsgId.EKF_STATUS_REPORT, MsgId.EXTENDED_SYS_STATE,
+                           MsgId.BATTERY_STATUS),  # GCS_MAVLink_Parameters.cpp STREAM_EXTRA3
 }
 
 
@@ -343,7 +344,7 @@ class VehicleCore:
     def supported_messages(self) -> frozenset[MsgId]:
         common = {MsgId.HEARTBEAT, MsgId.SYS_STATUS, MsgId.GPS_RAW_INT, MsgId.GLOBAL_POSITION_INT,
                   MsgId.MISSION_CURRENT, MsgId.HOME_POSITION, MsgId.AUTOPILOT_VERSION,
-                  MsgId.EXTENDED_SYS_STATE}
+                  MsgId.EXTENDED_SYS_STATE, MsgId.BATTERY_STATUS}
         if self.flavour is Flavour.PX4:
             common |= {MsgId.ODOMETRY, MsgId.ESTIMATOR_STATUS}
         else:
@@ -781,8 +782,38 @@ class VehicleCore:
             round(pos.alt_msl_m * 1000), h_acc_mm, v_acc_mm,
             round(self.cfg.vel_sigma_m_s * 1000), 0, 0)
 
+    def _battery_used(self) -> float:
+        """The fraction of the battery used: time armed and distance flown (VehicleConfig)."""
+        ap, cfg = self.autopilot, self.cfg
+        used = ap.flight_time_s / cfg.battery_endurance_s
+        if cfg.battery_range_m is not None:
+            used += ap.distance_m / cfg.battery_range_m
+        return min(1.0, used)
+
+    def _msg_battery_status(self, now_s: float) -> Any:
+        """BATTERY_STATUS as each firmware's SITL sends it (recorded, tests/data/battery):
+        the pack voltage in the first cell, the rest UINT16_MAX; ArduPilot: function and type
+        unknown, current measured, consumed mAh and hJ counted; PX4 SIH: function ALL, type LIPO,
+        current -1 A (sent as -100 cA), 0 mAh, energy -1. Temperature unknown, no time
+        remaining, charge state OK."""
+        used = self._battery_used()
+        remaining = round(100 * (1 - used))
+        voltage_mv = round(16800 - 2800 * used)
+        cells = [voltage_mv] + [65535] * 9
+        if self.flavour is Flavour.ARDUPILOT:
+            mah = used * self.cfg.battery_capacity_mah
+            current_ca = round(100 * self.cfg.battery_capacity_mah * 3.6
+                               / self.cfg.battery_endurance_s) if self.autopilot.armed else 0
+            fields = (0, 0, current_ca, round(mah), round(mah * voltage_mv / 1000 * 3.6 / 100))
+        else:
+            fields = (1, 1, -100, 0, -1)
+        function, kind, current, consumed, energy = fields
+        return mavlink2.MAVLink_battery_status_message(
+            0, function, kind, 32767, cells, current, consumed, energy, remaining, 0, 1,
+            [0, 0, 0, 0], 0, 0)
+
     def _msg_sys_status(self, now_s: float) -> Any:
-        used = min(1.0, self.autopilot.flight_time_s / self.cfg.battery_endurance_s)
+        used = self._battery_used()
         remaining = round(100 * (1 - used))
         voltage_mv = round(16800 - 2800 * used)
         current_ca = 1500 if self.autopilot.armed else 50

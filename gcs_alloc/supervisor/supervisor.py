@@ -400,6 +400,8 @@ class FleetSupervisor:
         self.energy = EnergyBook(settings.energy.prior)
         self._energy_out: dict[int, dict[str, Any]] = {}
         self._sent_home: set[int] = set()
+        self._battery_status_from: set[int] = set()  # vehicles whose BATTERY_STATUS says it
+        self._left_out: tuple[str, ...] = ()  # tasks the last route decision could not plan
         self._done = False
         if settings.origin is not None:
             self._set_frame(LocalFrame(lat_deg=settings.origin[0], lon_deg=settings.origin[1],
@@ -590,7 +592,8 @@ class FleetSupervisor:
         kind = msg.get_type()
         if msg.get_srcComponent() == MavComponent.AUTOPILOT1:
             self._last_heard_s[sysid] = now
-            if kind in ("SYS_STATUS", "GLOBAL_POSITION_INT") and self.settings.energy.enabled:
+            if kind in ("SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT") \
+                    and self.settings.energy.enabled:
                 self._observe_energy(sysid, kind, now)
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
@@ -854,6 +857,15 @@ class FleetSupervisor:
         self._energy_out = batteries.for_plan(out.plan)
         if out.route_verdict is not None and limits:
             self._route_energy(vehicles, out)
+        left = () if out.route_verdict is None else out.route_verdict.left_out
+        if left != self._left_out:
+            self._left_out = left
+            if left:
+                self._event("route_left_out", f"decision {self.decision_id}: no vehicle can fly "
+                                              f"{', '.join(left)} and come home with its reserve",
+                            now, details={"decision_id": self.decision_id, "tasks": list(left)})
+                self._tell(f"gcs-alloc: {', '.join(left)} left out: no vehicle can fly there and "
+                           "home with its reserve", MavSeverity.WARNING)
         if self._energy_out:
             self._event("energy", f"decision {self.decision_id}: batteries: "
                                   + "; ".join(f"veh {k} {e['remaining_pct']:.0f} %"
@@ -916,9 +928,16 @@ class FleetSupervisor:
 
     def _observe_energy(self, sysid: int, kind: str, now: float) -> None:
         key = _autopilot_key(sysid)
+        if kind == "BATTERY_STATUS":  # the battery's own message: preferred once it says
+            battery = self.registry.battery_status(key)
+            if battery is not None and battery.remaining_pct is not None:
+                self._battery_status_from.add(sysid)
+                self.energy.battery(sysid, remaining_pct=float(battery.remaining_pct), now_s=now)
+            return
         if kind == "SYS_STATUS":
             status = self.registry.sys_status(key)
-            if status is not None and status.battery_remaining_pct is not None:
+            if status is not None and status.battery_remaining_pct is not None \
+                    and sysid not in self._battery_status_from:
                 self.energy.battery(sysid, remaining_pct=float(status.battery_remaining_pct),
                                     now_s=now)
             return
@@ -1724,12 +1743,22 @@ class FleetSupervisor:
             "waiting": {str(k): {"task": t, "for_vehicle": c}
                         for k, (t, c) in sorted(self._waiting.items())},
             # Batteries: charge, learned consumption, P(return with reserve) per open task.
-            "energy": {str(k): e for k, e in sorted(self._energy_out.items())},
+            "energy": {str(k): {**e, **self._battery_readings(k)}
+                       for k, e in sorted(self._energy_out.items())},
             "sent_home": sorted(self._sent_home),
             "intervals_refused": {str(k): dict(v)
                                   for k, v in sorted(self.intervals_refused.items()) if v},
             "last_decision": self._decision_status(),
         }
+
+    def _battery_readings(self, sysid: int) -> dict[str, Any]:
+        """What the vehicle's BATTERY_STATUS says beside the percentage (for the operator)."""
+        b = self.registry.battery_status(_autopilot_key(sysid))
+        if b is None:
+            return {"battery_source": "SYS_STATUS"}
+        return {"battery_source": "BATTERY_STATUS", "voltage_v": b.voltage_v,
+                "current_a": b.current_a, "consumed_mah": b.consumed_mah,
+                "consumed_wh": b.consumed_wh, "time_remaining_s": b.time_remaining_s}
 
     def _decision_status(self) -> dict[str, Any] | None:
         """The last decision's table as data: per vehicle its task, E[cost] and the calibrated

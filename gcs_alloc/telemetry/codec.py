@@ -40,6 +40,12 @@ Unit and meaning notes (common.xml, checked against pymavlink 2.4.50):
 * SYS_STATUS (#1): ``voltage_battery`` mV (UINT16_MAX = unknown), ``current_battery`` cA (-1 =
   unknown), ``battery_remaining`` % (-1 = unknown); the sensor bitmasks as sent. Decoded for the
   log and the operator only: nothing about the allocation depends on it.
+* BATTERY_STATUS (#147): ``voltages`` mV per cell (UINT16_MAX = no cell; ArduPilot and PX4 SITL
+  put the pack's voltage in the first and leave the rest UINT16_MAX: the pack is the sum of the
+  cells given), ``current_battery`` cA (-1 = not measured; PX4 SIH sends -100, i.e. -1 A: read
+  as not measured too), ``current_consumed`` mAh and ``energy_consumed`` hJ (-1 = unknown),
+  ``battery_remaining`` % (-1 = unknown), ``time_remaining`` s (0 = unknown). Its percentage is
+  what the energy model learns from when a vehicle sends it (SYS_STATUS's otherwise).
 * An all-zero covariance block is read as "not given" (senders zero-fill what they do not know), not
   as perfect knowledge.
 """
@@ -313,6 +319,19 @@ class SysStatus:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class BatteryStatus:
+    """BATTERY_STATUS (#147), in units (``None`` = the vehicle does not say)."""
+
+    battery_id: int
+    remaining_pct: int | None
+    voltage_v: float | None
+    current_a: float | None
+    consumed_mah: float | None
+    consumed_wh: float | None
+    time_remaining_s: float | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class MissionItemReached:
     """MISSION_ITEM_REACHED (#46)."""
 
@@ -330,6 +349,7 @@ Decoded: TypeAlias = (
     | MissionCurrent
     | MissionItemReached
     | SysStatus
+    | BatteryStatus
 )
 
 
@@ -672,6 +692,24 @@ def _sys_status(msg: Any) -> SysStatus:
     )
 
 
+def _battery_status(msg: Any) -> BatteryStatus:
+    cells = [int(v) for v in msg.voltages if int(v) != UINT16_MAX]
+    current = int(msg.current_battery)
+    consumed = int(msg.current_consumed)
+    energy = int(msg.energy_consumed)
+    remaining = int(msg.battery_remaining)
+    left = int(msg.time_remaining)
+    return BatteryStatus(
+        battery_id=int(msg.id),
+        remaining_pct=None if not 0 <= remaining <= 100 else remaining,
+        voltage_v=sum(cells) / 1000.0 if cells else None,
+        current_a=None if current < 0 else current / 100.0,
+        consumed_mah=None if consumed < 0 else float(consumed),
+        consumed_wh=None if energy < 0 else energy / 36.0,
+        time_remaining_s=None if left <= 0 else float(left),
+    )
+
+
 def _mission_item_reached(msg: Any) -> MissionItemReached:
     return MissionItemReached(seq=int(msg.seq))
 
@@ -687,6 +725,7 @@ _DECODERS: Final[dict[str, Callable[[Any], Decoded]]] = {
     "MISSION_CURRENT": _mission_current,
     "MISSION_ITEM_REACHED": _mission_item_reached,
     "SYS_STATUS": _sys_status,
+    "BATTERY_STATUS": _battery_status,
 }
 
 DECODED_MESSAGE_NAMES: Final = frozenset(_DECODERS)

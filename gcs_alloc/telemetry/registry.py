@@ -54,6 +54,7 @@ import numpy as np
 from gcs_alloc.errors import InputError
 from gcs_alloc.geo import LocalFrame, vec_ned_to_enu
 from gcs_alloc.telemetry.codec import (
+    BatteryStatus,
     Decoded,
     EkfStatusReport,
     EstimatorStatus,
@@ -163,6 +164,7 @@ class _Record:
     heartbeat: Sample[Heartbeat] | None = None
     mission_current: Sample[MissionCurrent] | None = None
     sys_status: Sample[SysStatus] | None = None
+    battery_status: Sample[BatteryStatus] | None = None
     last_reached_seq: int | None = None
     identities_seen_s: dict[tuple[int, int], float] = field(default_factory=dict)
     last_seen_s: float = 0.0
@@ -258,7 +260,7 @@ class VehicleRegistry:
             return self._reject(key, name, exc.reason, str(exc), now_s)
         if decoded is None:
             return IngestOutcome(key=key, status=IngestStatus.IGNORED, message_name=name)
-        if isinstance(decoded, SysStatus):
+        if isinstance(decoded, SysStatus | BatteryStatus):
             return self._apply_sys_status(key, name, decoded, now_s)
         if isinstance(decoded, Heartbeat) and not decoded.is_vehicle:
             self._ignored_keys.add(key)
@@ -338,7 +340,7 @@ class VehicleRegistry:
             rec.last_reached_seq = decoded.seq
         return ok
 
-    def _apply_sys_status(self, key: VehicleKey, name: str, status: SysStatus,
+    def _apply_sys_status(self, key: VehicleKey, name: str, status: SysStatus | BatteryStatus,
                           now_s: float) -> IngestOutcome:
         """Kept for the log and the operator, apart from the rest: it never makes a vehicle
         known (no record, no ``vehicle_appeared``), counts as no sign of life and leaves the
@@ -347,7 +349,12 @@ class VehicleRegistry:
         if rec is None or key in self._ignored_keys:
             return IngestOutcome(key=key, status=IngestStatus.IGNORED, message_name=name,
                                  decoded=status)
-        rec.sys_status = Sample(value=status, time_s=now_s)
+        if isinstance(status, BatteryStatus):
+            if status.battery_id == 0 or rec.battery_status is None \
+                    or rec.battery_status.value.battery_id == status.battery_id:
+                rec.battery_status = Sample(value=status, time_s=now_s)  # the first battery
+        else:
+            rec.sys_status = Sample(value=status, time_s=now_s)
         return IngestOutcome(key=key, status=IngestStatus.ACCEPTED, message_name=name,
                              decoded=status)
 
@@ -490,6 +497,11 @@ class VehicleRegistry:
         """Arrival time of the last decodable message from ``key`` (a held-back jump counts)."""
         rec = self._records.get(key)
         return None if rec is None else rec.last_seen_s
+
+    def battery_status(self, key: VehicleKey) -> BatteryStatus | None:
+        """``key``'s latest BATTERY_STATUS of its first battery (id 0), or None."""
+        rec = self._records.get(key)
+        return None if rec is None or rec.battery_status is None else rec.battery_status.value
 
     def sys_status(self, key: VehicleKey) -> SysStatus | None:
         """``key``'s latest SYS_STATUS (battery, sensor bits), or None."""

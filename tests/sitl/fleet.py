@@ -59,7 +59,9 @@ class RealFleet:
     of :data:`HOME` in metres."""
 
     def __init__(self, autopilot: str, homes_en_m: Sequence[tuple[float, float]],
-                 workdir: Path, px4_params: dict[str, float] | None = None) -> None:
+                 workdir: Path, px4_params: dict[str, float] | None = None,
+                 vehicle_params: dict[int, dict[str, float]] | None = None) -> None:
+        """``vehicle_params``: more parameters of one vehicle, by system id (either autopilot)."""
         self.autopilot = autopilot
         self.homes = [offset(e, n) for e, n in homes_en_m]
         self.instances: list[Any] = []
@@ -68,14 +70,16 @@ class RealFleet:
             wd.mkdir(parents=True, exist_ok=True)
             if autopilot == "ardupilot":
                 self.instances.append(ardupilot_sitl.ArduCopterSitl(
-                    i, home=(lat, lon, HOME[2], 0.0), workdir=wd))
+                    i, home=(lat, lon, HOME[2], 0.0), workdir=wd,
+                    params=(vehicle_params or {}).get(i + 1)))
             else:
                 # SIH's default battery is empty in a minute (SIM_BAT_DRAIN 60 s down to
                 # SIM_BAT_MIN_PCT 50 %); gcs-alloc learns that and sends vehicles home, as it
                 # should. Test fleets fly a 20-minute battery unless a test says otherwise.
                 self.instances.append(px4_sitl.Px4Sitl(
                     i, home=(lat, lon, HOME[2]), workdir=wd,
-                    params={**PX4_BATTERY, **(px4_params or {})}))
+                    params={**PX4_BATTERY, **(px4_params or {}),
+                            **(vehicle_params or {}).get(i + 1, {})}))
 
     def __enter__(self) -> RealFleet:
         try:
@@ -120,7 +124,7 @@ class Task:
 
 
 def write_config(path: Path, fleet: RealFleet, tasks: Iterable[Task], *, auto_start: bool = True,
-                 extra_daemon: str = "", extra: str = "") -> Path:
+                 extra_daemon: str = "", extra: str = "", end_action: str = "hold") -> Path:
     """A daemon config for ``fleet``: allowlist of its sysids, origin at :data:`HOME`;
     ``extra``: more tables (TOML) before the tasks."""
     logs = path.parent / "logs"
@@ -143,7 +147,7 @@ def write_config(path: Path, fleet: RealFleet, tasks: Iterable[Task], *, auto_st
         "[mission]",
         "takeoff_alt_rel_m = 10.0",
         "acceptance_radius_m = 2.0",
-        'end_action = "hold"',
+        f'end_action = "{end_action}"',
         "[replan]",
         "period_s = 5.0",
         "min_improvement = 0.05",
@@ -259,6 +263,32 @@ class DaemonProcess:
                         msg.relative_alt >= min_rel_alt_m * 1000:
                     out.setdefault(msg.get_srcSystem(), []).append(
                         (float(rec["arrival_monotonic_s"]), msg.lat * 1e-7, msg.lon * 1e-7))
+        return out
+
+    def batteries(self) -> dict[int, list[tuple[float, int, bool]]]:
+        """Each vehicle's BATTERY_STATUS percentage over time from the daemon's log: (monotonic
+        s, battery_remaining, armed by its latest HEARTBEAT)."""
+        import base64
+
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+        parser = mavlink2.MAVLink(None)
+        parser.robust_parsing = True
+        armed: dict[int, bool] = {}
+        out: dict[int, list[tuple[float, int, bool]]] = {}
+        for rec in self.topic("/telemetry/raw"):
+            if rec.get("msg_name") not in ("BATTERY_STATUS", "HEARTBEAT"):
+                continue
+            for msg in parser.parse_buffer(base64.b64decode(rec["data_b64"])) or []:
+                sysid = msg.get_srcSystem()
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 \
+                        and msg.autopilot != 8:
+                    armed[sysid] = bool(msg.base_mode & 128)
+                elif msg.get_type() == "BATTERY_STATUS" and msg.id == 0 \
+                        and 0 <= msg.battery_remaining <= 100:
+                    out.setdefault(sysid, []).append((float(rec["arrival_monotonic_s"]),
+                                                      int(msg.battery_remaining),
+                                                      armed.get(sysid, False)))
         return out
 
     def kill(self) -> None:

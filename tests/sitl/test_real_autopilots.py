@@ -404,3 +404,67 @@ def test_three_vehicles_fly_nine_tasks_as_routes_near_the_shortest(autopilot: st
             "+".join(e["details"].get("route", [])) for e in started[:3])})
     assert total <= 1.15 * best.total_cost, (flown, best.routes)
     assert replay.returncode == 0, replay.stdout[-3000:] + replay.stderr[-2000:]
+
+
+#: One vehicle's battery made small: ArduCopter's 800 mAh (~100 s of hover at SITL's ~29 A),
+#: PX4 SIH's drained in 240 s down to 0 % (SIM_BAT_MIN_PCT 0; by default it stops at 50 %).
+SMALL_BATTERY = {"ardupilot": {"BATT_CAPACITY": 800.0},
+                 "px4": {"SIM_BAT_DRAIN": 240.0, "SIM_BAT_MIN_PCT": 0.0}}
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_routes_with_a_small_battery_come_home_above_the_reserve(autopilot: str,
+                                                                 tmp_path: Path) -> None:
+    """Issue 21, batteries on the firmware: the nine tasks as routes, ending in RTL, with vehicle
+    1's battery made small. Every task is done; no vehicle lands below its reserve (20 %) by its
+    own BATTERY_STATUS; vehicle 1 is sent home with a text saying why, or given only what it can
+    fly. Printed: per vehicle the predicted charge at the end of its route (from the decision
+    that gave it its last route) against what it reported once landed, with the z-score."""
+    need(autopilot)
+    with RealFleet(autopilot, HOMES, tmp_path,
+                   vehicle_params={1: SMALL_BATTERY[autopilot]}) as fleet:
+        cfg = write_config(tmp_path / "daemon.toml", fleet, ROUTE_TASKS, end_action="rtl",
+                           extra="[routes]\nenabled = true")
+        with DaemonProcess(cfg) as daemon:
+            daemon.wait_for("every task done", all_done(ROUTE_TASKS), REACH_S + 300.0)
+            # Every vehicle that flew lands (RTL) and disarms.
+            daemon.wait_for("every vehicle landed", lambda st: not any(
+                m["armed"] for m in st.get("modes", {}).values()), 240.0)
+            time.sleep(3.0)
+            events = daemon.events()
+            batteries = daemon.batteries()
+    landed = {}
+    for sysid, readings in batteries.items():
+        flew = [k for k, (_, _, armed) in enumerate(readings) if armed]
+        if flew:
+            after = readings[flew[-1] + 1:] or readings[flew[-1]:]
+            landed[sysid] = (after[0][1], min(r for _, r, _ in readings))
+    # Per vehicle: the last energy figures before its last mission started, against the landing.
+    started = {}
+    for e in events:
+        if e["kind"] == "mission_started":
+            started[e["details"]["sysid"]] = e["monotonic_s"]
+    predicted = {}
+    for e in events:
+        if e["kind"] != "energy":
+            continue
+        for k, fig in e["details"]["vehicles"].items():
+            if "end_pct" in fig and "route" in fig and e["monotonic_s"] <= started.get(int(k), 0):
+                predicted[int(k)] = (fig["end_pct"], fig.get("end_sd_pct"), fig["route"])
+    rows = {}
+    for sysid, (end, lowest) in sorted(landed.items()):
+        p = predicted.get(sysid)
+        z = None if p is None or not p[1] else (end - p[0]) / p[1]
+        rows[sysid] = {"landed_pct": end, "lowest_pct": lowest,
+                       "predicted_pct": None if p is None else round(p[0], 1),
+                       "sd_pct": None if p is None or p[1] is None else round(p[1], 1),
+                       "z": None if z is None else round(z, 2),
+                       "route": None if p is None else "+".join(p[2])}
+    sent_home = [e for e in events if e["kind"] == "sent_home"]
+    report(f"{autopilot} small battery", {
+        "vehicles": rows, "sent_home": [e["message"] for e in sent_home],
+        "tasks_left_out": [e["message"] for e in events if e["kind"] == "route_left_out"]})
+    assert landed, batteries.keys()
+    for sysid, (end, lowest) in landed.items():
+        assert end >= 20, (sysid, rows)
+    assert 1 in landed, "vehicle 1 flew"

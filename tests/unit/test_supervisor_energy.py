@@ -89,3 +89,25 @@ def test_a_flying_vehicle_that_can_do_no_task_is_sent_home_and_told():
     sh.telemetry()
     sh.settle()
     assert sh.sup.engine.plan.get(2) == "NEAR" and len(sh.events("sent_home", mark)) == 1
+
+
+def test_battery_status_is_the_charge_once_a_vehicle_sends_it() -> None:
+    """SYS_STATUS says 100 % (stale, or another estimate); the battery's own BATTERY_STATUS says
+    45 %: that is the charge the plan uses (vehicle 1 cannot fly FAR and back on it)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+    from supervisor_shell import wire
+
+    sh = fleet({1: 100, 2: 100})
+    msg = wire(mavlink2.MAVLink_battery_status_message(
+        0, 0, 0, 32767, [12600] + [65535] * 9, 2912, 153, 69, 45, 0, 1, [0, 0, 0, 0], 0, 0), 1)
+    sh.receive(msg)
+    sh.receive(sh.vehicles[1].sys_status())  # 100 % again: not believed over BATTERY_STATUS
+    sh.sup.engine.request_replan("test")
+    sh.advance(1.0)
+    sh.telemetry()
+    sh.tick()
+    energy = sh.sup.status()["energy"]
+    assert energy["1"]["remaining_pct"] == 45.0 and energy["1"]["tasks_ruled_out"] == 1
+    assert energy["1"]["battery_source"] == "BATTERY_STATUS"
+    assert energy["1"]["consumed_mah"] == 153.0 and energy["1"]["current_a"] == 29.12
+    assert energy["2"]["battery_source"] == "SYS_STATUS"

@@ -395,3 +395,22 @@ def test_with_batteries_a_routed_vehicle_is_told_the_chance_of_coming_home_from_
     [rec] = [a.message for a in sh.log if isinstance(a, act.Record)
              and a.topic.name == "/alloc/routes"][-1:]
     assert set(rec["limits"]) == {"1", "2"} and rec["route_m"]
+
+
+def test_a_task_no_battery_can_reach_is_reported_once_and_told() -> None:
+    far = geo_task("FAR", 0, 3000)  # 6 km there and back: beyond a 30 % battery by the prior
+    sh = fleet(tasks=(*WEST, far))
+    for sysid in (1, 2):
+        sh.vehicles[sysid].battery_pct = 30
+        sh.receive(sh.vehicles[sysid].sys_status())
+    for _ in range(3):
+        sh.sup.engine.request_replan("test")
+        sh.advance(1.0)
+        sh.telemetry()
+        sh.tick()
+    [ev] = sh.events("route_left_out")
+    assert ev["details"]["tasks"] == ["FAR"]
+    assert all("FAR" not in r for r in sh.sup.engine.routes.values())
+    assert sorted(t for r in sh.sup.engine.routes.values() for t in r) == ["W1", "W2", "W3"]
+    assert any("FAR left out" in a.message.text for a in sh.actions(act.Send)
+               if a.message.get_type() == "STATUSTEXT")
