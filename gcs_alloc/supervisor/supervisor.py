@@ -58,7 +58,7 @@ from gcs_alloc.mavlink_vocab import (
     MavState,
     MavType,
 )
-from gcs_alloc.mcaplog import daemon_records, foxglove, records, topics
+from gcs_alloc.mcaplog import daemon_records, records, topics
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
     FailureReason,
@@ -96,10 +96,10 @@ from gcs_alloc.mission.stored import (
     verify_readback,
 )
 from gcs_alloc.supervisor import actions as act
-from gcs_alloc.supervisor import route_log
+from gcs_alloc.supervisor import decision_log
+from gcs_alloc.supervisor.batteries import FleetBatteries
 from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
-from gcs_alloc.supervisor.energy import Assessment, EnergyBook, Flier
 from gcs_alloc.supervisor.engine import (
     AllocationEngine,
     EngineDecision,
@@ -269,21 +269,6 @@ def _autopilot_key(sysid: int) -> VehicleKey:
     return VehicleKey(sysid, MavComponent.AUTOPILOT1)
 
 
-def _triple(v: Any) -> tuple[float, float, float]:
-    """A 2- or 3-vector as an (east, north, up) tuple of floats (up 0 when absent)."""
-    a = np.asarray(v, dtype=float).reshape(-1)
-    return float(a[0]), float(a[1]), float(a[2]) if a.size > 2 else 0.0
-
-
-def _matrix3(m: Any) -> tuple[tuple[float, ...], ...]:
-    """A 2x2 or 3x3 covariance as a 3x3 tuple (a 2x2 gets an exact up axis)."""
-    a = np.asarray(m, dtype=float)
-    full = np.zeros((3, 3))
-    n = min(3, a.shape[0])
-    full[:n, :n] = a[:n, :n]
-    return tuple(tuple(float(x) for x in row) for row in full)
-
-
 def _finite(x: float | None) -> float | None:
     """``x``, or None when it is None or not finite (the status file is strict JSON)."""
     return x if x is not None and math.isfinite(x) else None
@@ -397,10 +382,10 @@ class FleetSupervisor:
         self._last_heard_s: dict[int, float] = {}
         # Batteries: each vehicle's charge, consumption and home (EnergyBook); the last
         # decision's figures per vehicle; the vehicles sent home.
-        self.energy = EnergyBook(settings.energy.prior)
-        self._energy_out: dict[int, dict[str, Any]] = {}
+        self.batteries = FleetBatteries(settings.energy, self.registry,
+                                        horizontal=settings.engine.horizontal,
+                                        default_speed_m_s=settings.engine.default_speed_m_s)
         self._sent_home: set[int] = set()
-        self._battery_status_from: set[int] = set()  # vehicles whose BATTERY_STATUS says it
         self._left_out: tuple[str, ...] = ()  # tasks the last route decision could not plan
         self._done = False
         if settings.origin is not None:
@@ -592,9 +577,9 @@ class FleetSupervisor:
         kind = msg.get_type()
         if msg.get_srcComponent() == MavComponent.AUTOPILOT1:
             self._last_heard_s[sysid] = now
-            if kind in ("SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT") \
-                    and self.settings.energy.enabled:
-                self._observe_energy(sysid, kind, now)
+            if kind in ("SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT"):
+                mode = self.modes.get(sysid)
+                self.batteries.observe(sysid, kind, now, armed=mode is not None and mode[1])
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
@@ -841,9 +826,9 @@ class FleetSupervisor:
         self.claims.follow_plan({k: r for k, r in self.engine.routes.items() if k in inside}, now)
         self._claims_ended()
         blocked = self.claims.blocked(inside)
-        batteries = self._assess_energy(vehicles, blocked)
+        batteries = self.batteries.assess(vehicles, self.engine.open_tasks(), blocked)
         forbidden = batteries.forbidden
-        limits, homes = self._energy_limits(vehicles)
+        limits, homes = self.batteries.limits(vehicles, self.engine.routing)
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=forbidden,
                                  limits=limits, homes=homes)
         self.decision_id += 1
@@ -854,9 +839,7 @@ class FleetSupervisor:
         unit = COST_UNITS.get(self.settings.engine.cost, "")
         for sysid, (old, new) in sorted(out.changes.items()):
             self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
-        self._energy_out = batteries.for_plan(out.plan)
-        if out.route_verdict is not None and limits:
-            self._route_energy(vehicles, out)
+        self.batteries.decided(vehicles, batteries, out)
         left = () if out.route_verdict is None else out.route_verdict.left_out
         if left != self._left_out:
             self._left_out = left
@@ -866,13 +849,14 @@ class FleetSupervisor:
                             now, details={"decision_id": self.decision_id, "tasks": list(left)})
                 self._tell(f"gcs-alloc: {', '.join(left)} left out: no vehicle can fly there and "
                            "home with its reserve", MavSeverity.WARNING)
-        if self._energy_out:
+        figures = self.batteries.figures
+        if figures:
             self._event("energy", f"decision {self.decision_id}: batteries: "
                                   + "; ".join(f"veh {k} {e['remaining_pct']:.0f} %"
-                                              for k, e in sorted(self._energy_out.items())), now,
+                                              for k, e in sorted(figures.items())), now,
                         details={"decision_id": self.decision_id, "forbidden": [
                             [k, t] for k, t in forbidden], "vehicles": {
-                            str(k): e for k, e in sorted(self._energy_out.items())}})
+                            str(k): e for k, e in sorted(figures.items())}})
         self._send_home_if_stranded(vehicles, forbidden, now)
 
     def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
@@ -926,73 +910,6 @@ class FleetSupervisor:
 
     # --- batteries ----------------------------------------------------------------------------
 
-    def _observe_energy(self, sysid: int, kind: str, now: float) -> None:
-        key = _autopilot_key(sysid)
-        if kind == "BATTERY_STATUS":  # the battery's own message: preferred once it says
-            battery = self.registry.battery_status(key)
-            if battery is not None and battery.remaining_pct is not None:
-                self._battery_status_from.add(sysid)
-                self.energy.battery(sysid, remaining_pct=float(battery.remaining_pct), now_s=now)
-            return
-        if kind == "SYS_STATUS":
-            status = self.registry.sys_status(key)
-            if status is not None and status.battery_remaining_pct is not None \
-                    and sysid not in self._battery_status_from:
-                self.energy.battery(sysid, remaining_pct=float(status.battery_remaining_pct),
-                                    now_s=now)
-            return
-        state = self.registry.state(key, now)
-        if state is None or state.position_enu_m is None:
-            return
-        mode = self.modes.get(sysid)
-        armed = mode is not None and mode[1]
-        airborne = armed and state.alt_rel_m >= self.settings.energy.airborne_alt_m
-        if not armed and state.alt_rel_m < self.settings.energy.airborne_alt_m:
-            self.energy.ground(sysid, state.position_enu_m)  # where it took off: its way back
-        v = state.velocity_enu_m_s
-        self.energy.motion(sysid, speed_m_s=float(math.hypot(v[0], v[1])), airborne=airborne,
-                           now_s=now)
-
-    def _assess_energy(self, vehicles: Sequence[VehicleInput],
-                       blocked: Mapping[str, int]) -> Assessment:
-        policy = self.settings.energy
-        if not policy.enabled:
-            return Assessment(forbidden=(), figures={})
-        d = 2 if self.settings.engine.horizontal else 3
-        fliers = self._fliers(vehicles)
-        tasks = [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in self.engine.open_tasks()
-                 if t.id not in blocked]
-        return self.energy.assess(fliers, tasks, epsilon=policy.epsilon, extra_s=policy.extra_s)
-
-    def _fliers(self, vehicles: Sequence[VehicleInput]) -> list[Flier]:
-        d = 2 if self.settings.engine.horizontal else 3
-        speed = self.settings.engine.default_speed_m_s or self.settings.energy.speed_m_s
-        return [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
-                      cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
-                      speed_m_s=v.speed_m_s or speed) for v in vehicles]
-
-    def _energy_limits(self, vehicles: Sequence[VehicleInput]
-                       ) -> tuple[dict[int, float], dict[int, tuple[float, ...]]]:
-        """With routes and batteries: each vehicle's longest safe route (EnergyBook.limits)."""
-        policy = self.settings.energy
-        if not policy.enabled or not self.engine.routing:
-            return {}, {}
-        return self.energy.limits(self._fliers(vehicles), epsilon=policy.epsilon,
-                                  extra_s=policy.extra_s)
-
-    def _route_energy(self, vehicles: Sequence[VehicleInput], out: EngineDecision) -> None:
-        """Each routed vehicle's battery figures for its whole route (not its first task)."""
-        assert out.route_verdict is not None
-        for f in self._fliers(vehicles):
-            route_m = out.route_verdict.route_m.get(f.sysid)
-            fig = self._energy_out.get(f.sysid)
-            if route_m is None or fig is None:
-                continue
-            fig = {k: v for k, v in fig.items() if k != "task"}
-            fig.update(self.energy.route_figures(f, route_m, extra_s=self.settings.energy.extra_s))
-            fig["route"] = list(out.routes.get(f.sysid, ()))
-            self._energy_out[f.sysid] = fig
-
     def _send_home_if_stranded(self, vehicles: Sequence[VehicleInput],
                                forbidden: Collection[tuple[int, str]], now: float) -> None:
         """A flying vehicle whose battery rules out every open task goes home (RTL), once."""
@@ -1006,7 +923,7 @@ class FleetSupervisor:
         for s, t in forbidden:
             ruled_out.setdefault(s, set()).add(t)
         for v in vehicles:
-            out = self._energy_out.get(v.sysid)
+            out = self.batteries.figures.get(v.sysid)
             mode = self.modes.get(v.sysid)
             if (out is None or v.sysid in self._sent_home or mode is None or not mode[1]
                     or plan.get(v.sysid) is not None
@@ -1653,50 +1570,11 @@ class FleetSupervisor:
 
     def _log_decision(self, out: EngineDecision, vehicles: Sequence[VehicleInput], now: float,
                       previous_plan: Mapping[int, str]) -> None:
-        """The allocation input exactly as the core received it, and the decision in full
-        (``gcs_alloc.mcaplog.records``: what replay reads), then the tasks for the map."""
-        cfg = self.settings.engine
-        inp = records.allocation_input_record(
-            decision_id=self.decision_id, now_s=now, problem=out.problem, cost_name=cfg.cost,
-            default_speed_m_s=cfg.default_speed_m_s, policy=cfg.policy,
-            policy_config=cfg.policy_config, frame=self.frame, trigger=out.reason,
-            vehicle_meta={str(v.sysid): {"sysid": v.sysid, "cov_source": v.covariance_source}
-                          for v in out.solved_vehicles},
-            previous_plan=previous_plan, min_improvement=cfg.min_improvement,
-            pinned=out.pinned, fleet=[v.sysid for v in vehicles])
-        self._out.append(act.Record(topics.ALLOCATION_INPUT, inp))
-        if out.route_input is not None and out.route_verdict is not None:
-            self._out.append(act.Record(topics.ROUTES, route_log.route_record(
-                decision_id=self.decision_id, now_s=now, trigger=out.reason,
-                inp=out.route_input, verdict=out.route_verdict)))
-        # A decision is never lost: it goes to disk now, not at the next periodic flush.
-        self._out.append(act.Record(topics.DECISION,
-                                    records.decision_record_from(self.decision_id, out),
-                                    flush=True))
-        if self.frame is not None:
-            self._out.append(act.Record(topics.TASKS_GEOJSON, daemon_records.tasks_geojson(
-                self.geo_tasks, self.engine.done_tasks)))
-            self._log_plan(out, vehicles)
-
-    def _log_plan(self, out: EngineDecision, vehicles: Sequence[VehicleInput]) -> None:
-        """The decision as pictures: ``/plan`` for the Map panel, ``/scene`` for the 3D one."""
-        assert self.frame is not None
-        rows = {r.sysid: r for r in out.rows}
-        plan = out.plan
-        fleet = tuple(foxglove.PlanVehicle(
-            sysid=v.sysid, enu_m=_triple(v.mean_enu_m), cov_enu_m2=_matrix3(v.cov_enu_m2),
-            task_id=plan.get(v.sysid), cov_source=v.covariance_source,
-            expected_cost=None if v.sysid not in rows else rows[v.sysid].expected_cost,
-            p_pair_optimal=None if v.sysid not in rows else rows[v.sysid].p_pair_optimal,
-            p_cost_over=None if v.sysid not in rows else rows[v.sysid].p_cost_over)
-            for v in vehicles)
-        done = self.engine.done_tasks
-        tasks = tuple(foxglove.PlanTask(
-            id=t.id, name=t.name, enu_m=_triple(t.enu_m),
-            cov_enu_m2=None if t.cov_enu_m2 is None else _matrix3(t.cov_enu_m2),
-            done=t.id in done) for t in self.engine.tasks.values())
-        self._out.append(act.LogPlan(decision_id=self.decision_id, frame=self.frame,
-                                     vehicles=fleet, tasks=tasks))
+        """The decision's records (``decision_log``): what replay reads, then the pictures."""
+        self._out.extend(decision_log.decision_actions(
+            decision_id=self.decision_id, out=out, vehicles=vehicles, now_s=now,
+            previous_plan=previous_plan, engine=self.settings.engine, frame=self.frame,
+            geo_tasks=self.geo_tasks, tasks=self.engine.tasks, done=self.engine.done_tasks))
 
     def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
                     attempt: int, t0: float, now: float, *, verified: bool = False,
@@ -1743,37 +1621,13 @@ class FleetSupervisor:
             "waiting": {str(k): {"task": t, "for_vehicle": c}
                         for k, (t, c) in sorted(self._waiting.items())},
             # Batteries: charge, learned consumption, P(return with reserve) per open task.
-            "energy": {str(k): {**e, **self._battery_readings(k)}
-                       for k, e in sorted(self._energy_out.items())},
+            "energy": self.batteries.status(),
             "sent_home": sorted(self._sent_home),
             "intervals_refused": {str(k): dict(v)
                                   for k, v in sorted(self.intervals_refused.items()) if v},
             "last_decision": self._decision_status(),
         }
 
-    def _battery_readings(self, sysid: int) -> dict[str, Any]:
-        """What the vehicle's BATTERY_STATUS says beside the percentage (for the operator)."""
-        b = self.registry.battery_status(_autopilot_key(sysid))
-        if b is None:
-            return {"battery_source": "SYS_STATUS"}
-        return {"battery_source": "BATTERY_STATUS", "voltage_v": b.voltage_v,
-                "current_a": b.current_a, "consumed_mah": b.consumed_mah,
-                "consumed_wh": b.consumed_wh, "time_remaining_s": b.time_remaining_s}
-
     def _decision_status(self) -> dict[str, Any] | None:
-        """The last decision's table as data: per vehicle its task, E[cost] and the calibrated
-        P(optimal pair) and P(cost over its threshold) of the pair as applied."""
-        out = self.last_decision
-        if out is None:
-            return None
-        vehicles = {str(r.sysid): {
-            "task": r.task_id, "expected_cost": _finite(r.expected_cost),
-            "cost_std": _finite(r.cost_std), "p_pair_optimal": _finite(r.p_pair_optimal),
-            "p_cost_over": _finite(r.p_cost_over), "cost_threshold": _finite(r.cost_threshold),
-            "cov_source": r.covariance_source, "dwell": r.pinned} for r in out.rows}
-        pairs = [p for r in out.rows if r.task_id is not None
-                 and (p := _finite(r.p_pair_optimal)) is not None]
-        return {"decision_id": self.decision_id, "monotonic_s": out.now_s, "reason": out.reason,
-                "cost_unit": COST_UNITS.get(self.settings.engine.cost),
-                "cost_margin": out.cost_margin,
-                "p_pair_optimal_min": min(pairs) if pairs else None, "vehicles": vehicles}
+        return None if self.last_decision is None else decision_log.decision_status(
+            self.decision_id, self.last_decision, COST_UNITS.get(self.settings.engine.cost))

@@ -444,23 +444,32 @@ def test_routes_with_a_small_battery_come_home_above_the_reserve(autopilot: str,
     for e in events:
         if e["kind"] == "mission_started":
             started[e["details"]["sysid"]] = e["monotonic_s"]
-    predicted = {}
+    sent_home = [e for e in events if e["kind"] == "sent_home"]
+    home_ids = {e["details"]["sysid"] for e in sent_home}
+    # Two predictions per vehicle that flew its last route to the end: the one it was given
+    # that route with (before takeoff: the prior's), and the first once it had learned from at
+    # least 5 of its own readings in flight.
+    predicted: dict[int, dict[str, Any]] = {}
     for e in events:
         if e["kind"] != "energy":
             continue
         for k, fig in e["details"]["vehicles"].items():
-            if "end_pct" in fig and "route" in fig and e["monotonic_s"] <= started.get(int(k), 0):
-                predicted[int(k)] = (fig["end_pct"], fig.get("end_sd_pct"), fig["route"])
+            sysid = int(k)
+            if "end_pct" not in fig or "route" not in fig or sysid in home_ids:
+                continue
+            if e["monotonic_s"] <= started.get(sysid, 0):
+                predicted.setdefault(sysid, {})["given"] = fig
+            elif fig.get("learned_from", 0) >= 5 and "learned" not in predicted.get(sysid, {}):
+                predicted.setdefault(sysid, {})["learned"] = fig
     rows = {}
     for sysid, (end, lowest) in sorted(landed.items()):
-        p = predicted.get(sysid)
-        z = None if p is None or not p[1] else (end - p[0]) / p[1]
-        rows[sysid] = {"landed_pct": end, "lowest_pct": lowest,
-                       "predicted_pct": None if p is None else round(p[0], 1),
-                       "sd_pct": None if p is None or p[1] is None else round(p[1], 1),
-                       "z": None if z is None else round(z, 2),
-                       "route": None if p is None else "+".join(p[2])}
-    sent_home = [e for e in events if e["kind"] == "sent_home"]
+        row: dict[str, Any] = {"landed_pct": end, "lowest_pct": lowest}
+        for when, fig in predicted.get(sysid, {}).items():
+            sd = fig.get("end_sd_pct") or float("nan")
+            row[when] = {"predicted_pct": round(fig["end_pct"], 1), "sd_pct": round(sd, 1),
+                         "z": round((end - fig["end_pct"]) / sd, 2),
+                         "learned_from": fig["learned_from"], "route": "+".join(fig["route"])}
+        rows[sysid] = row
     report(f"{autopilot} small battery", {
         "vehicles": rows, "sent_home": [e["message"] for e in sent_home],
         "tasks_left_out": [e["message"] for e in events if e["kind"] == "route_left_out"]})

@@ -398,10 +398,10 @@ def test_with_batteries_a_routed_vehicle_is_told_the_chance_of_coming_home_from_
 
 
 def test_a_task_no_battery_can_reach_is_reported_once_and_told() -> None:
-    far = geo_task("FAR", 0, 3000)  # 6 km there and back: beyond a 30 % battery by the prior
-    sh = fleet(tasks=(*WEST, far))
+    far = geo_task("FAR", 0, 3000)  # 6 km there and back: beyond a 40 % battery by the prior
+    sh = fleet(tasks=(*WEST, far))  # (the prior: 40 % is ~700 m above the 20 % reserve)
     for sysid in (1, 2):
-        sh.vehicles[sysid].battery_pct = 30
+        sh.vehicles[sysid].battery_pct = 40
         sh.receive(sh.vehicles[sysid].sys_status())
     for _ in range(3):
         sh.sup.engine.request_replan("test")
@@ -412,5 +412,5 @@ def test_a_task_no_battery_can_reach_is_reported_once_and_told() -> None:
     assert ev["details"]["tasks"] == ["FAR"]
     assert all("FAR" not in r for r in sh.sup.engine.routes.values())
     assert sorted(t for r in sh.sup.engine.routes.values() for t in r) == ["W1", "W2", "W3"]
-    assert any("FAR left out" in a.message.text for a in sh.actions(act.Send)
-               if a.message.get_type() == "STATUSTEXT")
+    assert [t.text for t in sh.actions(act.Tell) if "left out" in t.text] == [
+        "gcs-alloc: FAR left out: no vehicle can fly there and home with its reserve"]

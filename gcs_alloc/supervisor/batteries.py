@@ -1,0 +1,132 @@
+"""The supervisor's battery concern, one part of it: readings in, what a decision may plan out.
+
+What this is for: :class:`FleetBatteries` keeps each vehicle's charge and learned consumption
+(``EnergyBook``) from its telemetry — BATTERY_STATUS once a vehicle sends one, SYS_STATUS
+otherwise; ground speed and whether it is airborne from its position and HEARTBEAT — and answers
+the decision's questions: which (vehicle, task) pairs a battery rules out (``assess``), with
+routes each vehicle's longest safe route (``limits``), and the figures of the plan as decided
+(``decided``: per vehicle its charge, learned consumption and P(return with reserve) for its
+task or whole route) that the status file and the log's ``energy`` events show.
+
+What it must not do: no I/O, no clock, no actions; the supervisor logs, tells and sends home.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Collection, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gcs_alloc.supervisor.energy import Assessment, EnergyBook, Flier
+from gcs_alloc.supervisor.policy import EnergyPolicy
+from gcs_alloc.telemetry.registry import VehicleRegistry
+from gcs_alloc.telemetry.state import VehicleKey
+
+if TYPE_CHECKING:  # annotations only: the engine's types
+    from gcs_alloc.supervisor.engine import EngineDecision, TaskSpec, VehicleInput
+
+__all__ = ["FleetBatteries"]
+
+
+class FleetBatteries:
+    """Batteries of the fleet (see the module docstring)."""
+
+    def __init__(self, policy: EnergyPolicy, registry: VehicleRegistry, *, horizontal: bool,
+                 default_speed_m_s: float | None) -> None:
+        self.policy = policy
+        self.book = EnergyBook(policy.prior)
+        self._registry = registry
+        self._dim = 2 if horizontal else 3
+        self._speed = default_speed_m_s or policy.speed_m_s
+        self._from_battery_status: set[int] = set()
+        #: The last decision's figures, per vehicle (JSON-ready).
+        self.figures: dict[int, dict[str, Any]] = {}
+
+    # --- readings -------------------------------------------------------------------------------
+
+    def observe(self, sysid: int, kind: str, now_s: float, *, armed: bool) -> None:
+        """A SYS_STATUS, BATTERY_STATUS or GLOBAL_POSITION_INT of ``sysid`` was ingested."""
+        if not self.policy.enabled:
+            return
+        key = VehicleKey(sysid, 1)
+        if kind == "BATTERY_STATUS":  # the battery's own message: preferred once it says
+            battery = self._registry.battery_status(key)
+            if battery is not None and battery.remaining_pct is not None:
+                self._from_battery_status.add(sysid)
+                self.book.battery(sysid, remaining_pct=float(battery.remaining_pct), now_s=now_s)
+            return
+        if kind == "SYS_STATUS":
+            status = self._registry.sys_status(key)
+            if status is not None and status.battery_remaining_pct is not None \
+                    and sysid not in self._from_battery_status:
+                self.book.battery(sysid, remaining_pct=float(status.battery_remaining_pct),
+                                  now_s=now_s)
+            return
+        state = self._registry.state(key, now_s)
+        if state is None or state.position_enu_m is None:
+            return
+        low = state.alt_rel_m < self.policy.airborne_alt_m
+        if not armed and low:
+            self.book.ground(sysid, state.position_enu_m)  # where it took off: its way back
+        v = state.velocity_enu_m_s
+        self.book.motion(sysid, speed_m_s=float(math.hypot(v[0], v[1])),
+                         airborne=armed and not low, now_s=now_s)
+
+    def readings(self, sysid: int) -> dict[str, Any]:
+        """What the vehicle's BATTERY_STATUS says beside the percentage (for the operator)."""
+        b = self._registry.battery_status(VehicleKey(sysid, 1))
+        if b is None:
+            return {"battery_source": "SYS_STATUS"}
+        return {"battery_source": "BATTERY_STATUS", "voltage_v": b.voltage_v,
+                "current_a": b.current_a, "consumed_mah": b.consumed_mah,
+                "consumed_wh": b.consumed_wh, "time_remaining_s": b.time_remaining_s}
+
+    def status(self) -> dict[str, Any]:
+        """The status file's ``energy``: the last decision's figures and the latest readings."""
+        return {str(k): {**e, **self.readings(k)} for k, e in sorted(self.figures.items())}
+
+    # --- a decision -----------------------------------------------------------------------------
+
+    def fliers(self, vehicles: Sequence[VehicleInput]) -> list[Flier]:
+        d = self._dim
+        return [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
+                      cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
+                      speed_m_s=v.speed_m_s or self._speed) for v in vehicles]
+
+    def assess(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec],
+               blocked: Collection[str]) -> Assessment:
+        """The pairs batteries rule out and each vehicle's figures (EnergyBook.assess)."""
+        if not self.policy.enabled:
+            return Assessment(forbidden=(), figures={})
+        d = self._dim
+        return self.book.assess(self.fliers(vehicles),
+                                [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in tasks
+                                 if t.id not in blocked],
+                                epsilon=self.policy.epsilon, extra_s=self.policy.extra_s)
+
+    def limits(self, vehicles: Sequence[VehicleInput], routing: bool
+               ) -> tuple[dict[int, float], dict[int, tuple[float, ...]]]:
+        """With routes: each vehicle's longest safe route and its way home (EnergyBook.limits)."""
+        if not self.policy.enabled or not routing:
+            return {}, {}
+        return self.book.limits(self.fliers(vehicles), epsilon=self.policy.epsilon,
+                                extra_s=self.policy.extra_s)
+
+    def decided(self, vehicles: Sequence[VehicleInput], assessment: Assessment,
+                out: EngineDecision) -> None:
+        """The figures of the plan as decided: for each vehicle's task, or (routes) its route."""
+        self.figures = assessment.for_plan(out.plan)
+        verdict = out.route_verdict
+        if verdict is None or not verdict.route_m:
+            return
+        for f in self.fliers(vehicles):
+            route_m = verdict.route_m.get(f.sysid)
+            fig = self.figures.get(f.sysid)
+            if route_m is None or fig is None:
+                continue
+            fig = {k: v for k, v in fig.items() if k != "task"}
+            fig.update(self.book.route_figures(f, route_m, extra_s=self.policy.extra_s))
+            fig["route"] = list(out.routes.get(f.sysid, ()))
+            self.figures[f.sysid] = fig

@@ -1,0 +1,110 @@
+"""A decision in the log and the status file: the records replay reads, the pictures, the table.
+
+What this is for: each decision of the supervisor goes to the MCAP log as its allocation input
+exactly as the core received it, its route decision (with routes), the decision in full, the
+tasks for the map and the plan as pictures (``/plan``, ``/scene``); and to the status file as
+its table (per vehicle its task, E[cost] and the calibrated probabilities). These are pure
+functions of the decision: the supervisor composes them into its actions.
+
+What it must not do: no I/O, no state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.mcaplog import daemon_records, foxglove, records, topics
+from gcs_alloc.supervisor import actions as act
+from gcs_alloc.supervisor import route_log
+
+if TYPE_CHECKING:
+    from gcs_alloc.daemon.settings import GeoTask
+    from gcs_alloc.supervisor.engine import EngineConfig, EngineDecision, TaskSpec, VehicleInput
+
+__all__ = ["decision_actions", "decision_status"]
+
+
+def _triple(v: Any) -> tuple[float, float, float]:
+    """A 2- or 3-vector as an (east, north, up) tuple of floats (up 0 when absent)."""
+    a = np.asarray(v, dtype=float).reshape(-1)
+    return float(a[0]), float(a[1]), float(a[2]) if a.size > 2 else 0.0
+
+
+def _matrix3(m: Any) -> tuple[tuple[float, ...], ...]:
+    """A 2x2 or 3x3 covariance as a 3x3 tuple (a 2x2 gets an exact up axis)."""
+    a = np.asarray(m, dtype=float)
+    full = np.zeros((3, 3))
+    n = min(3, a.shape[0])
+    full[:n, :n] = a[:n, :n]
+    return tuple(tuple(float(x) for x in row) for row in full)
+
+
+def _finite(x: float | None) -> float | None:
+    """``x``, or None when it is None or not finite (the status file is strict JSON)."""
+    return x if x is not None and math.isfinite(x) else None
+
+
+def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequence[VehicleInput],
+                     now_s: float, previous_plan: Mapping[int, str], engine: EngineConfig,
+                     frame: LocalFrame | None, geo_tasks: Mapping[str, GeoTask],
+                     tasks: Mapping[str, TaskSpec], done: Mapping[str, float]
+                     ) -> list[act.Action]:
+    """The allocation input exactly as the core received it, the route decision (with routes),
+    the decision in full (flushed: a decision is never lost), then the tasks for the map and the
+    plan as pictures."""
+    inp = records.allocation_input_record(
+        decision_id=decision_id, now_s=now_s, problem=out.problem, cost_name=engine.cost,
+        default_speed_m_s=engine.default_speed_m_s, policy=engine.policy,
+        policy_config=engine.policy_config, frame=frame, trigger=out.reason,
+        vehicle_meta={str(v.sysid): {"sysid": v.sysid, "cov_source": v.covariance_source}
+                      for v in out.solved_vehicles},
+        previous_plan=previous_plan, min_improvement=engine.min_improvement,
+        pinned=out.pinned, fleet=[v.sysid for v in vehicles])
+    actions: list[act.Action] = [act.Record(topics.ALLOCATION_INPUT, inp)]
+    if out.route_input is not None and out.route_verdict is not None:
+        actions.append(act.Record(topics.ROUTES, route_log.route_record(
+            decision_id=decision_id, now_s=now_s, trigger=out.reason, inp=out.route_input,
+            verdict=out.route_verdict)))
+    actions.append(act.Record(topics.DECISION, records.decision_record_from(decision_id, out),
+                              flush=True))
+    if frame is None:
+        return actions
+    actions.append(act.Record(topics.TASKS_GEOJSON, daemon_records.tasks_geojson(geo_tasks, done)))
+    rows = {r.sysid: r for r in out.rows}
+    fleet = tuple(foxglove.PlanVehicle(
+        sysid=v.sysid, enu_m=_triple(v.mean_enu_m), cov_enu_m2=_matrix3(v.cov_enu_m2),
+        task_id=out.plan.get(v.sysid), cov_source=v.covariance_source,
+        expected_cost=None if v.sysid not in rows else rows[v.sysid].expected_cost,
+        p_pair_optimal=None if v.sysid not in rows else rows[v.sysid].p_pair_optimal,
+        p_cost_over=None if v.sysid not in rows else rows[v.sysid].p_cost_over)
+        for v in vehicles)
+    pictured = tuple(foxglove.PlanTask(
+        id=t.id, name=t.name, enu_m=_triple(t.enu_m),
+        cov_enu_m2=None if t.cov_enu_m2 is None else _matrix3(t.cov_enu_m2),
+        done=t.id in done) for t in tasks.values())
+    actions.append(act.LogPlan(decision_id=decision_id, frame=frame, vehicles=fleet,
+                               tasks=pictured))
+    return actions
+
+
+def decision_status(decision_id: int, out: EngineDecision, cost_unit: str | None
+                    ) -> dict[str, Any]:
+    """The decision's table as data: per vehicle its task (and route), E[cost] and the
+    calibrated P(optimal pair) and P(cost over its threshold) of the pair as applied."""
+    vehicles = {str(r.sysid): {
+        "task": r.task_id, "expected_cost": _finite(r.expected_cost),
+        "cost_std": _finite(r.cost_std), "p_pair_optimal": _finite(r.p_pair_optimal),
+        "p_cost_over": _finite(r.p_cost_over), "cost_threshold": _finite(r.cost_threshold),
+        "cov_source": r.covariance_source, "dwell": r.pinned,
+        **({"route": list(out.routes.get(r.sysid, ()))} if out.routes else {})}
+        for r in out.rows}
+    pairs = [p for r in out.rows if r.task_id is not None
+             and (p := _finite(r.p_pair_optimal)) is not None]
+    return {"decision_id": decision_id, "monotonic_s": out.now_s, "reason": out.reason,
+            "cost_unit": cost_unit, "cost_margin": out.cost_margin,
+            "p_pair_optimal_min": min(pairs) if pairs else None, "vehicles": vehicles}
