@@ -9,9 +9,12 @@ distance cost.
 2. Scale (2-100 vehicles × 5-1000 tasks): the whole re-plan — leg costs (E[c] of every leg from
    the uncertain positions) plus the solver at a fixed budget — and each plan's total against the
    best either solver finds in a long run, and one-at-a-time's.
+3. The daemon's budget: PyVRP for a fixed number of iterations (what ``[routes] iterations``
+   sets: a count replays bit for bit, a time does not) against a 5 s search.
 
-    python benchmarks/routes.py            # everything (about 4 minutes on 2 cores)
-    python benchmarks/routes.py --quick    # fewer seeds, no 100 × 1000
+    python benchmarks/routes.py                 # everything (about 6 minutes on 2 cores)
+    python benchmarks/routes.py --quick         # fewer seeds, no 100 × 1000
+    python benchmarks/routes.py --iterations    # only part 3
 
 Prints figures; asserts nothing about time.
 """
@@ -110,10 +113,35 @@ def scale(sizes: list[tuple[int, int, float]], seeds: int, reference_s: float) -
               f"{chain} |")
 
 
+def iterations(sizes: list[tuple[int, int]], counts: list[int], seeds: int) -> None:
+    print(f"\n## The daemon's budget: PyVRP iterations ({seeds} seeds; ratio to a 5 s search)\n")
+    print("| vehicles × tasks | " + " | ".join(f"{c} it: ratio mean / max, s" for c in counts)
+          + " |")
+    print("|---|" + "---|" * len(counts))
+    for m, n in sizes:
+        got: dict[int, list[tuple[float, float]]] = {c: [] for c in counts}
+        for seed in range(seeds):
+            legs = leg_costs(*instance(m, n, seed))
+            ref = solve_pyvrp(legs, stop_s=5.0, seed=seed).total_cost
+            for c in counts:
+                p = solve_pyvrp(legs, iterations=c, seed=0)
+                got[c].append((p.total_cost / ref, p.solve_s))
+        cells = []
+        for c in counts:
+            a = np.array(got[c])
+            cells.append(f"{a[:, 0].mean():.4f} / {a[:, 0].max():.4f}, {a[:, 1].mean():.3f}")
+        print(f"| {m} × {n} | " + " | ".join(cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--iterations", action="store_true", help="only the daemon's budget")
     args = ap.parse_args()
+    budget = [(3, 12), (5, 40), (20, 100)]
+    if args.iterations:
+        iterations(budget, [100, 300, 1000], 5)
+        return
     seeds = 5 if args.quick else 20
     yardstick(seeds, 0.1)
     sizes = [(2, 5, 0.05), (5, 20, 0.1), (10, 50, 0.1), (20, 100, 0.08), (20, 100, 0.15),
@@ -121,6 +149,7 @@ def main() -> None:
     if not args.quick:
         sizes += [(100, 1000, 1.0), (100, 1000, 1.5)]
     scale(sizes, 3 if args.quick else 5, 3.0)
+    iterations(budget, [100, 300, 1000], 3 if args.quick else 5)
 
 
 if __name__ == "__main__":

@@ -46,13 +46,28 @@ def summary(config: LoadedConfig) -> list[str]:
                    f"default {c.signing.default_mode}, "
                    f"{'signing' if c.signing.sign_outgoing else 'not signing'} outgoing")
     requested = sum(hz > 0 for hz in s.streams.message_rates_hz.values())
+    optional = [t.id for t in s.tasks if not t.required]
+    held = [f"{t.id} {t.service_s:g} s" for t in s.tasks if t.service_s is not None]
+    r = e.routes
+    routes = (f"on: each vehicle an ordered route of tasks (exact up to {r.exact_max_tasks} "
+              f"tasks, PyVRP {r.iterations} iterations, seed {r.seed})"
+              + (f"; optional: {', '.join(optional)}" if optional else "")
+              if r.enabled else "off: one task at a time")
+    en = s.energy
+    energy = (f"on: reserve {en.prior.reserve_pct:g} %, P(return with reserve) >= "
+              f"{1 - en.epsilon:g}; {en.ardupilot_extra_s:g} s (ArduPilot) / "
+              f"{en.px4_extra_s:g} s (PX4) airborne beyond the legs"
+              if en.enabled else "off: batteries decide nothing")
     return [
         f"{c.path}: ok",
         f"  mavlink:   system {s.source_system}, component {s.source_component}",
         f"  links:     {len(c.links)}: {links}",
         f"  fleet:     {fleet}",
         f"  tasks:     {len(s.tasks)} from {c.tasks_path.name}"
-        + (f" ({ids}; {uncertain} with uncertainty)" if s.tasks else ""),
+        + (f" ({ids}; {uncertain} with uncertainty)" if s.tasks else "")
+        + (f"; held at: {', '.join(held)}" if held else ""),
+        f"  routes:    {routes}",
+        f"  energy:    {energy}",
         f"  frame:     {frame}",
         f"  policy:    {e.policy} ({e.policy_config.allocator}), cost {cost}",
         (f"  mission:   takeoff {m.takeoff_alt_rel_m:g} m, acceptance {m.acceptance_radius_m:g} m, "

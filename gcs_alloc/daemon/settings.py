@@ -120,6 +120,16 @@ class GeoTask:
     cov_enu_m2: Matrix3 | None = None
     """Position covariance in the local ENU frame, m²: a 3x3 (or 2x2, the horizontal block)
     symmetric positive semi-definite matrix, kept as 3x3 (none: exact, or see ``sigma_m``)."""
+    service_s: float | None = None
+    """Time to hold at the task, s: its waypoint's hold time, and (travel_time cost, routes) part
+    of the route's cost (none: [mission] loiter_time_s)."""
+    required: bool = True
+    """With routes: the task must be planned (or is reported as not plannable, with why). False:
+    it is optional, flown only when that costs less than its ``priority``."""
+    priority: float | None = None
+    """For an optional task (required = false): what leaving it out costs the plan, in the cost's
+    unit (m for distance, s for travel_time); the tasks left out are those whose flight would
+    cost more than this."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not self.id.strip():
@@ -141,6 +151,20 @@ class GeoTask:
                                _number("GeoTask", "sigma_m", self.sigma_m, low=0.0))
         if self.cov_enu_m2 is not None:
             object.__setattr__(self, "cov_enu_m2", _covariance(self.cov_enu_m2))
+        if self.service_s is not None:
+            object.__setattr__(self, "service_s", _number("GeoTask", "service_s", self.service_s,
+                                                          low=0.0, high=86_400.0))
+        if not isinstance(self.required, bool):
+            raise InputError(f"GeoTask.required: expected true or false, got {self.required!r}")
+        if self.priority is not None:
+            if self.required:
+                raise InputError(f"GeoTask.priority: task {self.id} is required; a priority is "
+                                 "what leaving out an optional one costs (set required = false)")
+            object.__setattr__(self, "priority", _number("GeoTask", "priority", self.priority,
+                                                         low=0.0))
+        elif not self.required:
+            raise InputError(f"GeoTask.priority: task {self.id} is optional (required = false) "
+                             "and needs a priority: what leaving it out costs, in the cost's unit")
 
     def cov_enu_m2_array(self, dim: int = 3) -> np.ndarray[Any, np.dtype[np.float64]] | None:
         """The covariance as a (dim, dim) array (dim 2: the horizontal block), or None when the
@@ -268,3 +292,8 @@ class DaemonSettings:
         for sysid, speed in self.vehicle_speeds_m_s.items():
             _number("DaemonSettings", f"vehicle_speeds_m_s[{sysid}]", speed, low=0.0,
                     low_open=True)
+        optional = [t.id for t in self.tasks if not t.required]
+        if optional and not self.engine.routes.enabled:
+            raise InputError(f"GeoTask.required: {', '.join(optional)} optional, which only "
+                             "routes plan ([routes] enabled = true): one task at a time plans "
+                             "every task")

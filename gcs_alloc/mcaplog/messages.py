@@ -445,6 +445,9 @@ class RouteTaskRecord(JsonRecord):
     id: str
     position_m: Vec23
     covariance_m2: Matrix | None
+    service_s: Annotated[float, Meta("Time held at it, s")] = 0.0
+    prize: Annotated[float | None, Meta("Optional: what leaving it out costs; null: required")] \
+        = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -13,7 +13,7 @@ What it must not do: no I/O, no clock, no protocol state. It returns values; the
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -170,6 +170,7 @@ def plan_route_mission(
     home_alt_amsl_m: float = 0.0,
     home: GeoPoint | None = None,
     from_first_task: bool = False,
+    hold_s: Mapping[str, float] | None = None,
 ) -> PlannedMission:
     """Plan the mission that takes one vehicle through its route of tasks, in order.
 
@@ -196,6 +197,8 @@ def plan_route_mission(
         Mark the first task's waypoint current instead of the takeoff: for a vehicle already
         flying, which PX4 then flies on from there (ArduPilot ignores the flag; its start sets
         the current item).
+    hold_s : mapping of task id to seconds, optional
+        Each task's hold time at its waypoint (a task not in it: ``template.loiter_time_s``).
 
     Returns
     -------
@@ -252,13 +255,18 @@ def plan_route_mission(
             }
         )
     task_seqs: list[tuple[str, int]] = []
+    holds = dict(hold_s or {})
+    for tid, hold in holds.items():
+        _check_finite("plan_route_mission", f"hold_s[{tid!r}]", hold)
+        if hold < 0:
+            raise InputError(f"plan_route_mission: hold_s[{tid!r}]={hold} must be >= 0")
     for tid, point in route:
         task_seqs.append((tid, len(bodies)))
         bodies.append(
             {
                 "frame": rel,
                 "command": MavCmd.NAV_WAYPOINT,
-                "param1": float(template.loiter_time_s),  # hold time at the waypoint, s
+                "param1": float(holds.get(tid, template.loiter_time_s)),  # hold time, s
                 "param2": float(template.acceptance_radius_m),
                 "param3": 0.0,  # pass through the waypoint centre
                 "param4": nan,  # yaw: unchanged

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gcs_alloc.mavlink_vocab import MavAutopilot
 from gcs_alloc.supervisor.energy import Assessment, EnergyBook, Flier
 from gcs_alloc.supervisor.policy import EnergyPolicy
 from gcs_alloc.telemetry.registry import VehicleRegistry
@@ -90,10 +91,23 @@ class FleetBatteries:
     # --- a decision -----------------------------------------------------------------------------
 
     def fliers(self, vehicles: Sequence[VehicleInput]) -> list[Flier]:
+        """The decision's vehicles as the energy model sees them (speed, time beyond the legs
+        by autopilot: its RTL's climb and landing)."""
         d = self._dim
         return [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
                       cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
-                      speed_m_s=v.speed_m_s or self._speed) for v in vehicles]
+                      speed_m_s=v.speed_m_s or self._speed, extra_s=self.extra_s(v.sysid))
+                for v in vehicles]
+
+    def extra_s(self, sysid: int) -> float:
+        """Seconds airborne beyond the legs for ``sysid``, by its autopilot (EnergyPolicy)."""
+        hb = self._registry.heartbeat(VehicleKey(sysid, 1))
+        autopilot = None if hb is None else int(hb.autopilot)
+        if autopilot == MavAutopilot.PX4:
+            return self.policy.px4_extra_s
+        if autopilot == MavAutopilot.ARDUPILOTMEGA:
+            return self.policy.ardupilot_extra_s
+        return self.policy.extra_s
 
     def assess(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec],
                blocked: Collection[str]) -> Assessment:

@@ -44,6 +44,8 @@ class Flier:
     mean_enu_m: FloatArray
     cov_enu_m2: FloatArray
     speed_m_s: float
+    #: Seconds airborne beyond the legs for this vehicle (None: the call's ``extra_s``).
+    extra_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -133,7 +135,7 @@ class EnergyBook:
             mean = np.asarray(v.mean_enu_m, dtype=float)[:d]
             home = self._homes.get(v.sysid, mean)[:d]
             dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
-            time_s = dist / v.speed_m_s + extra_s
+            time_s = dist / v.speed_m_s + (extra_s if v.extra_s is None else v.extra_s)
             model = view.model
             x = np.stack([dist, time_s])  # (2, n)
             per_m = float(model.mean[0] + model.mean[1] / v.speed_m_s)
@@ -172,7 +174,7 @@ class EnergyBook:
                 view.model, remaining_pct=view.remaining_pct, speed_m_s=v.speed_m_s,
                 reserve_pct=self.prior.reserve_pct, epsilon=epsilon,
                 distance_var_m2=float(np.trace(np.asarray(v.cov_enu_m2)[:d, :d])) / d,
-                extra_s=extra_s)
+                extra_s=extra_s if v.extra_s is None else v.extra_s)
             homes[v.sysid] = tuple(float(x) for x in self._homes.get(v.sysid, mean)[:d])
         return most, homes
 
@@ -185,7 +187,8 @@ class EnergyBook:
         d = np.asarray(flier.mean_enu_m).shape[0]
         e = route_energy(view.model, remaining_pct=view.remaining_pct, distance_m=route_m,
                          distance_var_m2=float(np.trace(np.asarray(flier.cov_enu_m2)[:d, :d])) / d,
-                         speed_m_s=flier.speed_m_s, extra_s=extra_s,
+                         speed_m_s=flier.speed_m_s,
+                         extra_s=extra_s if flier.extra_s is None else flier.extra_s,
                          reserve_pct=self.prior.reserve_pct)
         return {"route_m": route_m, "p_return_with_reserve": e.p_return_with_reserve,
                 "end_pct": e.end_pct, "end_sd_pct": e.used_sd_pct}

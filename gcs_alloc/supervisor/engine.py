@@ -72,6 +72,10 @@ class TaskSpec:
     name: str
     enu_m: FloatArray
     cov_enu_m2: FloatArray | None = None
+    #: Time held at the task, s (a route's travel-time cost counts it).
+    service_s: float = 0.0
+    #: None: required; a number: optional, what leaving it out costs (routes only).
+    prize: float | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -431,7 +435,9 @@ class AllocationEngine:
         new = {t.id: t for t in tasks}
         changed = sorted(set(old) ^ set(new))
         changed += sorted(tid for tid in set(old) & set(new)
-                          if not np.array_equal(old[tid].enu_m, new[tid].enu_m))
+                          if not np.array_equal(old[tid].enu_m, new[tid].enu_m)
+                          or (old[tid].service_s, old[tid].prize)
+                          != (new[tid].service_s, new[tid].prize))
         self._tasks = new
         self._done = {tid: t for tid, t in self._done.items() if tid in new}
         if self.routing:

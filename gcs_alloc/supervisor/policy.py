@@ -237,7 +237,16 @@ class EnergyPolicy:
     epsilon: float = 0.01
     """The chance a task's flight may leave a vehicle home below its reserve."""
     extra_s: float = 20.0
-    """Seconds airborne beyond the legs (takeoff, landing, the task's loiter)."""
+    """Seconds airborne beyond the legs (takeoff, landing, the task's loiter), for a vehicle
+    whose autopilot is neither of the two below."""
+    ardupilot_extra_s: float = 40.0
+    """The same for an ArduCopter: its RTL climbs to RTL_ALT (15 m) and lands at LAND_SPEED
+    (0.5 m/s) for the last 10 m."""
+    px4_extra_s: float = 100.0
+    """The same for a PX4 vehicle: its RTL climbs to RTL_RETURN_ALT (60 m), descends to
+    RTL_DESCEND_ALT (30 m) and lands at MPC_LAND_SPEED (0.7 m/s) near the ground. Measured on PX4
+    1.15.2 SIH (issue 21): a vehicle sent home at 70 % landed at 12 % where 20 s allowed for
+    all that predicted 50 %+."""
     speed_m_s: float = 5.0
     """The cruise speed of a vehicle whose speed the config does not give (the time airborne
     costs energy)."""
@@ -252,7 +261,8 @@ class EnergyPolicy:
         if not 0 < self.epsilon < 1:
             raise InputError(f"EnergyPolicy.epsilon: expected a number in (0, 1), got "
                              f"{self.epsilon!r}")
-        _check(self, at_least_zero=("extra_s", "airborne_alt_m"))
+        _check(self, at_least_zero=("extra_s", "ardupilot_extra_s", "px4_extra_s",
+                                    "airborne_alt_m"))
         if not self.speed_m_s > 0:
             raise InputError(f"EnergyPolicy.speed_m_s: expected a number > 0, got "
                              f"{self.speed_m_s!r}")

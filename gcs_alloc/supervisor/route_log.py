@@ -43,7 +43,8 @@ def route_record(*, decision_id: int, now_s: float, trigger: str, inp: RouteInpu
             cov_source=v.covariance_source) for v in inp.vehicles),
         tasks=tuple(RouteTaskRecord(
             id=t.id, position_m=tuple(float(x) for x in t.enu_m),
-            covariance_m2=None if t.cov_enu_m2 is None else _matrix(t.cov_enu_m2))
+            covariance_m2=None if t.cov_enu_m2 is None else _matrix(t.cov_enu_m2),
+            service_s=float(t.service_s), prize=t.prize)
             for t in inp.tasks),
         pinned={str(k): v for k, v in sorted(inp.pinned.items())},
         incumbent={str(k): tuple(v) for k, v in sorted(inp.incumbent.items())},
@@ -73,7 +74,8 @@ def read_route_record(data: Mapping[str, Any]) -> tuple[RouteDecisionRecord, Rou
         speed_m_s=v.speed_m_s) for v in rec.vehicles)
     tasks = tuple(TaskSpec(id=t.id, name=t.id, enu_m=np.array(t.position_m, dtype=float),
                            cov_enu_m2=None if t.covariance_m2 is None
-                           else np.array(t.covariance_m2, dtype=float)) for t in rec.tasks)
+                           else np.array(t.covariance_m2, dtype=float),
+                           service_s=t.service_s, prize=t.prize) for t in rec.tasks)
     try:
         inp = RouteInput(
             vehicles=vehicles, tasks=tasks, pinned={int(k): v for k, v in rec.pinned.items()},

@@ -173,7 +173,8 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
 
     def as_task(t: TaskSpec) -> RouteTask:
         return RouteTask(id=t.id, position_m=np.asarray(t.enu_m)[:d],
-                         covariance_m2=None if t.cov_enu_m2 is None else exact(t.cov_enu_m2))
+                         covariance_m2=None if t.cov_enu_m2 is None else exact(t.cov_enu_m2),
+                         service_s=t.service_s, prize=t.prize)
 
     # Each vehicle starts where it is, or (kept head) at its head task.
     starts = []
@@ -195,9 +196,9 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
                                float(in_m.first[k, k])) for k, v in enumerate(pv)}
     route_tasks = [as_task(t) for t in free]
     limits = {s: m for s, m in inp.limits.items() if s in sysids}
-    if limits:  # optional at a prize no plan pays unless a battery leaves it no vehicle
+    if limits:  # a required one optional at a prize no plan pays unless no battery reaches it
         prize = 1e3 * (1.0 + sum(float(np.linalg.norm(np.asarray(t.enu_m)[:d])) for t in free))
-        route_tasks = [replace(t, prize=prize) for t in route_tasks]
+        route_tasks = [replace(t, prize=prize) if t.prize is None else t for t in route_tasks]
     legs = leg_costs(starts, route_tasks, cost=inp.cost, default_speed_m_s=inp.default_speed_m_s,
                      dim=d)
     vi = {v.sysid: i for i, v in enumerate(vehicles)}

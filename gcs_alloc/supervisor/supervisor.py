@@ -445,8 +445,9 @@ class FleetSupervisor:
         # A task that kept its id but moved: the vehicle given it holds the old place. Its
         # mission is made again at the next reconcile (if the plan still gives it that task).
         moved = {tid for tid, t in self.geo_tasks.items() if tid in before and
-                 (before[tid].lat_deg, before[tid].lon_deg, before[tid].alt_rel_m)
-                 != (t.lat_deg, t.lon_deg, t.alt_rel_m)}
+                 (before[tid].lat_deg, before[tid].lon_deg, before[tid].alt_rel_m,
+                  self._service_s(before[tid]))
+                 != (t.lat_deg, t.lon_deg, t.alt_rel_m, self._service_s(t))}
         for sysid, mission in self.missions.items():
             if moved & set(mission.route):
                 if mission.running:
@@ -669,7 +670,8 @@ class FleetSupervisor:
             else:
                 cov = None if not t.sigma_m else np.eye(3) * t.sigma_m**2
             out.append(TaskSpec(id=t.id, name=t.name, enu_m=np.asarray(enu, dtype=float),
-                                cov_enu_m2=cov))
+                                cov_enu_m2=cov, service_s=self._service_s(t),
+                                prize=None if t.required else t.priority))
         self._task_enu = {t.id: (float(t.enu_m[0]), float(t.enu_m[1]), float(t.enu_m[2]))
                           for t in out}
         return out
@@ -843,12 +845,20 @@ class FleetSupervisor:
         left = () if out.route_verdict is None else out.route_verdict.left_out
         if left != self._left_out:
             self._left_out = left
+            # A required task left out: no battery reaches it; an optional one: not worth it.
+            optional = [t for t in left if t in self.geo_tasks and not self.geo_tasks[t].required]
+            needed = [t for t in left if t not in optional]
             if left:
-                self._event("route_left_out", f"decision {self.decision_id}: no vehicle can fly "
-                                              f"{', '.join(left)} and come home with its reserve",
-                            now, details={"decision_id": self.decision_id, "tasks": list(left)})
-                self._tell(f"gcs-alloc: {', '.join(left)} left out: no vehicle can fly there and "
-                           "home with its reserve", MavSeverity.WARNING)
+                why = "; ".join(part for part in (
+                    f"no vehicle can fly {', '.join(needed)} and come home with its reserve"
+                    if needed else "", f"optional {', '.join(optional)} cost more than their "
+                    "priority" if optional else "") if part)
+                self._event("route_left_out", f"decision {self.decision_id}: {why}", now,
+                            details={"decision_id": self.decision_id, "tasks": list(left),
+                                     "optional": optional})
+            if needed:
+                self._tell(f"gcs-alloc: {', '.join(needed)} left out: no vehicle can fly there "
+                           "and home with its reserve", MavSeverity.WARNING)
         figures = self.batteries.figures
         if figures:
             self._event("energy", f"decision {self.decision_id}: batteries: "
@@ -1123,6 +1133,9 @@ class FleetSupervisor:
             self._event("mission_found", f"vehicle {sysid} holds a mission of {len(got.items)} "
                                          "items that is none of our tasks", now)
 
+    def _service_s(self, task: GeoTask) -> float:
+        return self.settings.template.loiter_time_s if task.service_s is None else task.service_s
+
     def _plan_for(self, route: Sequence[str], autopilot: int, start: GeoPoint | None,
                   flying: bool = False) -> PlannedMission:
         """The mission of ``route`` (task ids in order); ``flying``: the vehicle is in the air
@@ -1134,7 +1147,8 @@ class FleetSupervisor:
         return plan_route_mission(
             route=points, start=start, template=self.settings.template, autopilot=autopilot,
             home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0,
-            from_first_task=flying)
+            from_first_task=flying,
+            hold_s={tid: self._service_s(self.geo_tasks[tid]) for tid in route})
 
     def _round_trip(self, sysid: int) -> RoundTripEstimate:
         return self._round_trips.setdefault(sysid, RoundTripEstimate())

@@ -433,12 +433,13 @@ def test_routes_with_a_small_battery_come_home_above_the_reserve(autopilot: str,
             time.sleep(3.0)
             events = daemon.events()
             batteries = daemon.batteries()
+    # The charge at touchdown is the last reading while armed (PX4 SIH refills its simulated
+    # battery once disarmed), and the lowest while armed is what the reserve is about.
     landed = {}
     for sysid, readings in batteries.items():
-        flew = [k for k, (_, _, armed) in enumerate(readings) if armed]
-        if flew:
-            after = readings[flew[-1] + 1:] or readings[flew[-1]:]
-            landed[sysid] = (after[0][1], min(r for _, r, _ in readings))
+        armed = [r for _, r, a in readings if a]
+        if armed:
+            landed[sysid] = (armed[-1], min(armed))
     # Per vehicle: the last energy figures before its last mission started, against the landing.
     started = {}
     for e in events:
@@ -475,5 +476,5 @@ def test_routes_with_a_small_battery_come_home_above_the_reserve(autopilot: str,
         "tasks_left_out": [e["message"] for e in events if e["kind"] == "route_left_out"]})
     assert landed, batteries.keys()
     for sysid, (end, lowest) in landed.items():
-        assert end >= 20, (sysid, rows)
+        assert lowest >= 20, (sysid, rows)
     assert 1 in landed, "vehicle 1 flew"

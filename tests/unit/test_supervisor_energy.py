@@ -111,3 +111,25 @@ def test_battery_status_is_the_charge_once_a_vehicle_sends_it() -> None:
     assert energy["1"]["battery_source"] == "BATTERY_STATUS"
     assert energy["1"]["consumed_mah"] == 153.0 and energy["1"]["current_a"] == 29.12
     assert energy["2"]["battery_source"] == "SYS_STATUS"
+
+
+def test_a_px4_vehicle_is_given_more_time_beyond_its_legs_than_an_ardupilot() -> None:
+    """PX4's RTL climbs to 60 m and lands slowly (px4_extra_s 100 s), ArduCopter's to 15 m
+    (ardupilot_extra_s 40 s): at the same place and charge, the PX4 vehicle's chance of coming
+    home from the same task is lower."""
+    from supervisor_shell import PX4
+
+    vs = [FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=60),
+          FakeVehicle(2, (0, 0, 0), autopilot=PX4, battery_pct=60)]
+    sh = Shell(settings((FAR,), fleet=frozenset({1, 2})), vs)
+    for v in vs:
+        sh.receive(v.heartbeat())
+        sh.receive(v.sys_status())
+    sh.telemetry()
+    sh.answer(act.Download)
+    sh.answer(act.Exchange)
+    sh.telemetry()
+    sh.tick()
+    assert sh.sup.batteries.extra_s(1) == 40.0 and sh.sup.batteries.extra_s(2) == 100.0
+    energy = sh.sup.status()["energy"]
+    assert energy["2"]["best_p_return_with_reserve"] < energy["1"]["best_p_return_with_reserve"]

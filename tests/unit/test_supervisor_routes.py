@@ -398,10 +398,10 @@ def test_with_batteries_a_routed_vehicle_is_told_the_chance_of_coming_home_from_
 
 
 def test_a_task_no_battery_can_reach_is_reported_once_and_told() -> None:
-    far = geo_task("FAR", 0, 3000)  # 6 km there and back: beyond a 40 % battery by the prior
-    sh = fleet(tasks=(*WEST, far))  # (the prior: 40 % is ~700 m above the 20 % reserve)
+    far = geo_task("FAR", 0, 3000)  # 6 km there and back: beyond a 50 % battery by the prior
+    sh = fleet(tasks=(*WEST, far))  # (the prior: 50 % is ~800 m above the 20 % reserve)
     for sysid in (1, 2):
-        sh.vehicles[sysid].battery_pct = 40
+        sh.vehicles[sysid].battery_pct = 50
         sh.receive(sh.vehicles[sysid].sys_status())
     for _ in range(3):
         sh.sup.engine.request_replan("test")
@@ -414,3 +414,37 @@ def test_a_task_no_battery_can_reach_is_reported_once_and_told() -> None:
     assert sorted(t for r in sh.sup.engine.routes.values() for t in r) == ["W1", "W2", "W3"]
     assert [t.text for t in sh.actions(act.Tell) if "left out" in t.text] == [
         "gcs-alloc: FAR left out: no vehicle can fly there and home with its reserve"]
+
+
+def test_an_optional_task_is_flown_only_when_it_costs_less_than_its_priority() -> None:
+    vehicles, tasks = _scattered(6, seed=4)
+    far = TaskSpec(id="FAR", name="FAR", enu_m=np.array([900.0, 900.0, 10.0]), prize=50.0)
+    cheap = decide_routes(RouteInput(vehicles=vehicles, tasks=(*tasks, far)))
+    assert cheap.left_out == ("FAR",) and all("FAR" not in r for r in cheap.routes.values())
+    dear = TaskSpec(id="FAR", name="FAR", enu_m=far.enu_m, prize=1e5)
+    worth = decide_routes(RouteInput(vehicles=vehicles, tasks=(*tasks, dear)))
+    assert worth.left_out == () and any("FAR" in r for r in worth.routes.values())
+
+
+def test_a_tasks_hold_time_is_its_waypoints_and_the_tasks_config_is_checked() -> None:
+    from gcs_alloc.daemon.settings import GeoTask
+    from gcs_alloc.errors import InputError
+
+    held = geo_task("W1", -110, 20)
+    held = GeoTask(id="W1", lat_deg=held.lat_deg, lon_deg=held.lon_deg, alt_rel_m=10.0,
+                   service_s=7.5)
+    sh = fleet(tasks=(held, *WEST[1:], *EAST))
+    [up] = sh.uploads(sysid=1)
+    holds = [it.param1 for it in up.items if it.command == mavlink2.MAV_CMD_NAV_WAYPOINT
+             and waypoints([it])]
+    assert holds[0] == 7.5 and holds[1:] == [0.0, 0.0]
+    base = {"id": "T", "lat_deg": 47.0, "lon_deg": 8.0, "alt_rel_m": 10.0}
+    with pytest.raises(InputError, match="required; a priority is"):
+        GeoTask(**base, priority=3.0)
+    with pytest.raises(InputError, match="needs a priority"):
+        GeoTask(**base, required=False)
+    with pytest.raises(InputError, match="service_s"):
+        GeoTask(**base, service_s=-1.0)
+    with pytest.raises(InputError, match="only routes plan"):
+        settings([GeoTask(**base, required=False, priority=3.0)],
+                 engine=EngineConfig(routes=RoutePolicy(enabled=False)))
