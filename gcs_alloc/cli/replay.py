@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 from gcs_alloc.alloc.policies import POLICIES
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.replay import DEFAULT_TOLERANCE
+from gcs_alloc.supervisor.route_log import ONE_AT_A_TIME
 
 if TYPE_CHECKING:
     from gcs_alloc.replay import ReplayReport
@@ -35,9 +36,11 @@ def add_parser(subparsers: Any) -> None:
         "short (the daemon was killed) is replayed as far as it goes.",
     )
     p.add_argument("log", metavar="LOG.mcap", help="the log to replay")
-    p.add_argument("--policy", choices=POLICIES, default=None,
+    p.add_argument("--policy", choices=(*POLICIES, ONE_AT_A_TIME), default=None,
                    help="what-if: also re-decide every decision under this policy and report "
-                        "the expected cost of both plans and where they part")
+                        "the expected cost of both plans and where they part; "
+                        f"{ONE_AT_A_TIME}: each route decision's routes against one task at a "
+                        "time chained over the same legs")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--start", type=float, default=None, metavar="S",
                    help="only decisions at least S seconds after the log's first decision")

@@ -50,6 +50,7 @@ from gcs_alloc.replay.compare import (
     DecisionReplay,
     Difference,
     Status,
+    WhatIf,
     replay_decision,
 )
 
@@ -403,17 +404,23 @@ def _replay_pair(did: int, pair: _Pair, t: float | None, summary: ReadSummary | 
         return DecisionReplay(**base, status=Status.UNREPLAYABLE, differences=(
             Difference(field="/alloc/decision", logged=None, replayed=None,
                        detail="an allocation input without its decision"),))
-    out = replay_decision(pair.inp, pair.dec, tolerance=tolerance, t_s=t, what_if_policy=policy)
-    return out if pair.routes is None else _with_routes(out, pair.routes, tolerance)
+    from gcs_alloc.supervisor.route_log import ONE_AT_A_TIME
+
+    out = replay_decision(pair.inp, pair.dec, tolerance=tolerance, t_s=t,
+                          what_if_policy=None if policy == ONE_AT_A_TIME else policy)
+    return out if pair.routes is None else _with_routes(out, pair.routes, tolerance,
+                                                        policy == ONE_AT_A_TIME)
 
 
-def _with_routes(out: DecisionReplay, data: Any, tolerance: float) -> DecisionReplay:
+def _with_routes(out: DecisionReplay, data: Any, tolerance: float,
+                 one_at_a_time: bool) -> DecisionReplay:
     """``out`` (the decision's replay: a route decision solves no single-task problem) with the
-    replay of its ``/alloc/routes`` record."""
-    from gcs_alloc.supervisor.route_log import replay_route_record  # only for route logs
+    replay of its ``/alloc/routes`` record (and its what-if, one task at a time)."""
+    from gcs_alloc.supervisor import route_log  # only for route logs
 
     try:
-        found = replay_route_record(data, tolerance)
+        found = route_log.replay_route_record(data, tolerance)
+        costs = route_log.one_at_a_time(data) if one_at_a_time else None
     except GcsAllocError as exc:
         diff = Difference(field=ROUTES.name, logged="a route decision", replayed=None,
                           detail=f"cannot be replayed: {exc}")
@@ -424,6 +431,10 @@ def _with_routes(out: DecisionReplay, data: Any, tolerance: float) -> DecisionRe
     notes = tuple(n for n in out.notes if n != "nothing to solve") + (
         "route decision re-derived",)
     status = Status.DIFFERENT if diffs or out.status is Status.DIFFERENT else out.status
+    wi = out.what_if if costs is None else WhatIf(
+        decision_id=int(data.get("decision_id", -1)), logged_policy="routes",
+        policy=route_log.ONE_AT_A_TIME, logged_cost=costs[0], what_if_cost=costs[1], parts=())
     return replace(out, status=status, differences=(*out.differences, *diffs), notes=notes,
+                   what_if=wi,
                    assignment={k: (None if not r else r[0]) for k, r in
                                dict(data.get("routes", {})).items()} or dict(out.assignment))

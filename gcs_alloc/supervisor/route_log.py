@@ -19,10 +19,15 @@ import numpy as np
 
 from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog.messages import RouteDecisionRecord, RouteTaskRecord, RouteVehicleRecord
+from gcs_alloc.routes import RouteTask, RouteVehicle, chain_one_at_a_time, leg_costs, plan_cost
 from gcs_alloc.supervisor.engine import TaskSpec, VehicleInput
 from gcs_alloc.supervisor.routing import RouteInput, RoutePolicy, RouteVerdict, decide_routes
 
-__all__ = ["RouteReplay", "read_route_record", "replay_route_record", "route_record"]
+__all__ = ["ONE_AT_A_TIME", "RouteReplay", "one_at_a_time", "read_route_record",
+           "replay_route_record", "route_record"]
+
+#: The what-if of a route decision: one task at a time, as the daemon flies without routes.
+ONE_AT_A_TIME = "one-at-a-time"
 
 
 def _matrix(a: Any) -> tuple[tuple[float, ...], ...]:
@@ -122,3 +127,23 @@ def replay_route_record(data: Mapping[str, Any], tolerance: float = 0.0) -> Rout
                 and logged_cost != replayed_cost:
             diffs.append((name, logged_cost, replayed_cost))
     return diffs
+
+
+def one_at_a_time(data: Mapping[str, Any]) -> tuple[float, float]:
+    """(the logged routes' expected cost, one task at a time's) over the same legs: every vehicle
+    from where it was, every task of the decision (``chain_one_at_a_time``: each free vehicle
+    takes its cheapest task, the next when it gets there), both costed alike."""
+    rec, inp = read_route_record(data)
+    d = 2 if inp.horizontal else 3
+    vehicles = sorted(inp.vehicles, key=lambda v: v.sysid)
+    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:d],
+                                   covariance_m2=v.cov_enu_m2[:d, :d], speed_m_s=v.speed_m_s)
+                      for v in vehicles],
+                     [RouteTask(id=t.id, position_m=t.enu_m[:d], service_s=t.service_s,
+                                covariance_m2=None if t.cov_enu_m2 is None
+                                else t.cov_enu_m2[:d, :d]) for t in inp.tasks],
+                     cost=inp.cost, default_speed_m_s=inp.default_speed_m_s, dim=d)
+    index = {tid: j for j, tid in enumerate(legs.task_ids)}
+    logged = {i: [index[t] for t in rec.routes.get(str(v.sysid), ()) if t in index]
+              for i, v in enumerate(vehicles)}
+    return plan_cost(legs, logged)[0], chain_one_at_a_time(legs).total_cost

@@ -109,3 +109,9 @@ def test_three_vehicles_fly_nine_tasks_as_whole_routes(tmp_path: Path, flavour: 
     routed = [d for d in report.decisions if "route decision re-derived" in d.notes]
     assert routed and report.failures == 0, [d.differences for d in report.decisions
                                              if d.differences]
+    # The what-if of the day: each route decision against one task at a time over its legs.
+    what_if = replay_log(daemon.log_path, policy="one-at-a-time").what_if_totals()
+    assert what_if is not None and what_if["decisions"] == len(routed)
+    print(f"what-if one task at a time: {what_if['what_if_cost']:.0f} against the routes' "
+          f"{what_if['logged_cost']:.0f} ({what_if['delta_pct']:+.1f} %)")
+    assert what_if["what_if_cost"] > what_if["logged_cost"]
