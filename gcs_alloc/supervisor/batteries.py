@@ -28,7 +28,10 @@ from gcs_alloc.telemetry.state import VehicleKey
 if TYPE_CHECKING:  # annotations only: the engine's types
     from gcs_alloc.supervisor.engine import EngineDecision, TaskSpec, VehicleInput
 
-__all__ = ["FleetBatteries"]
+__all__ = ["CLIMBING_M_S", "FleetBatteries"]
+
+#: Faster than this up or down is a takeoff or a landing, not level flight, m/s.
+CLIMBING_M_S = 0.5
 
 
 class FleetBatteries:
@@ -73,14 +76,16 @@ class FleetBatteries:
             self.book.ground(sysid, state.position_enu_m)  # where it took off: its way back
         v = state.velocity_enu_m_s
         self.book.motion(sysid, speed_m_s=float(math.hypot(v[0], v[1])),
-                         airborne=armed and not low, now_s=now_s)
+                         airborne=armed and not low, now_s=now_s,
+                         climbing=abs(float(v[2])) > CLIMBING_M_S)
 
     def readings(self, sysid: int) -> dict[str, Any]:
         """What the vehicle's BATTERY_STATUS says beside the percentage (for the operator)."""
         b = self._registry.battery_status(VehicleKey(sysid, 1))
+        cruise = {"cruise_m_s": self.book.cruise_m_s(sysid)}
         if b is None:
-            return {"battery_source": "SYS_STATUS"}
-        return {"battery_source": "BATTERY_STATUS", "voltage_v": b.voltage_v,
+            return {"battery_source": "SYS_STATUS", **cruise}
+        return {"battery_source": "BATTERY_STATUS", **cruise, "voltage_v": b.voltage_v,
                 "current_a": b.current_a, "consumed_mah": b.consumed_mah,
                 "consumed_wh": b.consumed_wh, "time_remaining_s": b.time_remaining_s}
 
@@ -96,7 +101,8 @@ class FleetBatteries:
         d = self._dim
         return [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
                       cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
-                      speed_m_s=v.speed_m_s or self._speed, extra_s=self.extra_s(v.sysid))
+                      speed_m_s=v.speed_m_s or self.book.cruise_m_s(v.sysid) or self._speed,
+                      extra_s=self.extra_s(v.sysid))
                 for v in vehicles]
 
     def extra_s(self, sysid: int) -> float:

@@ -97,14 +97,21 @@ class _Track:
     last_s: float | None = None
     airborne: bool = False
     speed_m_s: float = 0.0
+    climbing: bool = False
+    climb_s: float = 0.0  # of airborne_s, climbing or descending (what extra_s pays for)
+    cruise_m_s: float | None = None  # its level-flight ground speed when moving, smoothed
 
 
 class EnergyBook:
     """Per-vehicle battery state and consumption model."""
 
-    def __init__(self, prior: EnergyPrior, *, max_gap_s: float = 10.0) -> None:
+    def __init__(self, prior: EnergyPrior, *, max_gap_s: float = 10.0,
+                 max_climb_share: float = 0.25) -> None:
         self.prior = prior
         self.max_gap_s = max_gap_s
+        self.max_climb_share = max_climb_share
+        self.moving_m_s = 2.0  # slower is a hover or a turn, not cruise
+        self.cruise_gain = 0.05  # per GLOBAL_POSITION_INT: a few seconds of memory at 5-10 Hz
         self._tracks: dict[int, _Track] = {}
         self._homes: dict[int, FloatArray] = {}
 
@@ -201,12 +208,26 @@ class EnergyBook:
         return BatteryView(remaining_pct=track.remaining_pct, model=track.model,
                            learned_from=track.model.observations)
 
-    def motion(self, sysid: int, *, speed_m_s: float, airborne: bool, now_s: float) -> None:
-        """The vehicle's ground speed and whether it is airborne, as of ``now_s``."""
+    def motion(self, sysid: int, *, speed_m_s: float, airborne: bool, now_s: float,
+               climbing: bool = False) -> None:
+        """The vehicle's ground speed, whether it is airborne and whether it climbs or descends
+        (a takeoff, a landing: what ``extra_s`` pays for, not the legs), as of ``now_s``."""
         track = self._track(sysid)
         self._advance(track, now_s)
         track.speed_m_s = speed_m_s if math.isfinite(speed_m_s) and speed_m_s >= 0 else 0.0
         track.airborne = airborne
+        track.climbing = climbing
+        if airborne and not climbing and track.speed_m_s >= self.moving_m_s:
+            old = track.cruise_m_s
+            track.cruise_m_s = track.speed_m_s if old is None else \
+                old + self.cruise_gain * (track.speed_m_s - old)
+
+    def cruise_m_s(self, sysid: int) -> float | None:
+        """The vehicle's own cruise speed, from its level flight while moving (None: not seen
+        yet): how long its legs take (ArduCopter SITL flies 10 m/s where a config might guess
+        5)."""
+        track = self._tracks.get(sysid)
+        return None if track is None else track.cruise_m_s
 
     def battery(self, sysid: int, *, remaining_pct: float, now_s: float) -> None:
         """A reading of the remaining charge (0-100 %)."""
@@ -217,11 +238,14 @@ class EnergyBook:
             # far into its percent the first reading was is unknown).
             if track.anchor_pct is not None:
                 used = track.anchor_pct - remaining_pct
-                if used > 0 and track.airborne_s > 0:
+                # The model is of level flight: an increment mostly climbing or descending (a
+                # takeoff draws ~1.5x a hover's current on ArduCopter SITL) teaches it nothing.
+                level = track.climb_s <= self.max_climb_share * track.airborne_s
+                if used > 0 and track.airborne_s > 0 and level:
                     track.model = track.model.updated(track.distance_m, track.airborne_s, used)
             # A rise (a battery swap, a reboot's new estimate) only restarts the counting.
             track.anchor_pct = remaining_pct
-            track.distance_m = track.airborne_s = 0.0
+            track.distance_m = track.airborne_s = track.climb_s = 0.0
         track.remaining_pct = remaining_pct
 
     def _track(self, sysid: int) -> _Track:
@@ -234,8 +258,10 @@ class EnergyBook:
             dt = now_s - track.last_s
             if dt > self.max_gap_s:  # silent: what it used meanwhile is not this flight's
                 track.anchor_pct = None
-                track.distance_m = track.airborne_s = 0.0
+                track.distance_m = track.airborne_s = track.climb_s = 0.0
             elif dt > 0 and track.airborne:
                 track.distance_m += track.speed_m_s * dt
                 track.airborne_s += dt
+                if track.climbing:
+                    track.climb_s += dt
         track.last_s = now_s

@@ -61,3 +61,42 @@ def test_the_ground_and_a_silent_gap_teach_nothing():
     book.battery(1, remaining_pct=40.0, now_s=100.0)  # 60 s unheard, then 49 % less
     assert book.view(1).learned_from == 0 and book.view(1).remaining_pct == 40.0
     assert book.view(2) is None
+
+
+def test_what_a_takeoff_or_landing_uses_does_not_teach_the_level_flight_model() -> None:
+    """ArduCopter SITL draws ~1.5x its hover current climbing: increments that are mostly climb
+    or descent are not learned from (extra_s pays for them)."""
+    from gcs_alloc.energy import EnergyPrior
+    from gcs_alloc.supervisor.energy import EnergyBook
+
+    book = EnergyBook(EnergyPrior())
+    t = 0.0
+    book.battery(1, remaining_pct=100.0, now_s=t)
+    book.motion(1, speed_m_s=0.0, airborne=True, now_s=t, climbing=True)
+    for pct in (99.0, 98.0, 97.0):  # climbing: one change opens, the others close climbs
+        t += 2.0
+        book.motion(1, speed_m_s=0.0, airborne=True, now_s=t, climbing=True)
+        book.battery(1, remaining_pct=pct, now_s=t)
+    view = book.view(1)
+    assert view is not None and view.learned_from == 0
+    book.motion(1, speed_m_s=5.0, airborne=True, now_s=t, climbing=False)
+    for pct in (96.0, 95.0):
+        t += 5.0
+        book.motion(1, speed_m_s=5.0, airborne=True, now_s=t)
+        book.battery(1, remaining_pct=pct, now_s=t)
+    view = book.view(1)
+    assert view is not None and view.learned_from == 2
+
+
+def test_a_vehicles_cruise_speed_is_learned_from_its_level_flight() -> None:
+    from gcs_alloc.energy import EnergyPrior
+    from gcs_alloc.supervisor.energy import EnergyBook
+
+    book = EnergyBook(EnergyPrior())
+    assert book.cruise_m_s(1) is None
+    t = 0.0
+    for speed, climbing in [(0.5, True), (1.0, False)] + [(10.0, False)] * 200 + [(3.0, True)]:
+        t += 0.2
+        book.motion(1, speed_m_s=speed, airborne=True, now_s=t, climbing=climbing)
+    cruise = book.cruise_m_s(1)
+    assert cruise is not None and cruise == pytest.approx(10.0, abs=0.01)
