@@ -297,6 +297,23 @@ def change_text(sysid: int, old: str | None, new: str | None, row: PlanRow | Non
     return text
 
 
+def route_text(sysid: int, route: Sequence[str], row: PlanRow | None, unit: str = "",
+               energy: Mapping[str, Any] | None = None) -> str:
+    """The STATUSTEXT of a vehicle's new route: ``gcs-alloc: veh 2 route T4 > T1 > T7 (310 m,
+    home with 20 %: P 0.99)``; ``no route`` when it has none."""
+    if not route:
+        return f"gcs-alloc: veh {sysid}: no route"
+    text = f"gcs-alloc: veh {sysid} route {' > '.join(route)}"
+    parts = []
+    cost = None if row is None else _finite(row.expected_cost)
+    if cost is not None:
+        parts.append(f"{cost:.0f}{' ' + unit if unit else ''}")
+    if energy is not None and "p_return_with_reserve" in energy:
+        parts.append(f"home with {energy['reserve_pct']:.0f} %: "
+                     f"P {energy['p_return_with_reserve']:.2f}")
+    return text + (f" ({', '.join(parts)})" if parts else "")
+
+
 def retryable(final: Any, verified_differs: bool) -> bool:
     """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
     MAV_MISSION_ERROR (maybe the answer to a stray copy of an earlier item:
@@ -822,6 +839,7 @@ class FleetSupervisor:
 
     def _decide(self, now: float, vehicles: Sequence[VehicleInput], reason: str) -> None:
         previous_plan = self.engine.plan
+        previous_routes = self.engine.routes if self.engine.routing else {}
         # A task another vehicle (held, stale, silent) may still be flying to is handed to none;
         # one whose last HEARTBEAT says it flies no mission (disarmed, a pilot's mode) is free.
         inside = {v.sysid for v in vehicles}
@@ -839,9 +857,16 @@ class FleetSupervisor:
         self._log_decision(out, vehicles, now, previous_plan)
         rows = {r.sysid: r for r in out.rows}
         unit = COST_UNITS.get(self.settings.engine.cost, "")
-        for sysid, (old, new) in sorted(out.changes.items()):
-            self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
         self.batteries.decided(vehicles, batteries, out)
+        if out.route_verdict is None:
+            for sysid, (old, new) in sorted(out.changes.items()):
+                self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
+        else:  # a route changed: said whole, with its cost and its chance of coming home
+            for sysid in sorted(set(previous_routes) | set(out.routes)):
+                route = tuple(out.routes.get(sysid, ()))
+                if route != previous_routes.get(sysid, ()):
+                    self._tell(route_text(sysid, route, rows.get(sysid), unit,
+                                          self.batteries.figures.get(sysid)))
         left = () if out.route_verdict is None else out.route_verdict.left_out
         if left != self._left_out:
             self._left_out = left

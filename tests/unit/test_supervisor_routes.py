@@ -448,3 +448,22 @@ def test_a_tasks_hold_time_is_its_waypoints_and_the_tasks_config_is_checked() ->
     with pytest.raises(InputError, match="only routes plan"):
         settings([GeoTask(**base, required=False, priority=3.0)],
                  engine=EngineConfig(routes=RoutePolicy(enabled=False)))
+
+
+def test_the_gcs_is_told_each_new_route_with_its_cost_and_its_chance_of_coming_home() -> None:
+    sh = fleet()
+    texts = [t.text for t in sh.actions(act.Tell)]
+    assert "gcs-alloc: veh 1 route W1 > W2 > W3 (" in " ".join(texts)
+    assert any(t.startswith("gcs-alloc: veh 2 route E1 > E2 > E3 (") and " m" in t
+               for t in texts), texts
+    mark = sh.mark()
+    for sysid in (1, 2):
+        sh.vehicles[sysid].battery_pct = 90
+        sh.receive(sh.vehicles[sysid].sys_status())
+    sh.sup.reload([*WEST, W4_BETWEEN, *EAST], sh.now)
+    sh.advance(1.0)
+    sh.telemetry()
+    sh.tick()
+    [told] = [t.text for t in sh.actions(act.Tell, mark) if "route" in t.text]
+    assert told.startswith("gcs-alloc: veh 1 route W1 > W2 > W4 > W3 (")
+    assert "home with 20 %: P " in told
