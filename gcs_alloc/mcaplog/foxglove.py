@@ -189,6 +189,8 @@ class PlanVehicle:
     expected_cost: float | None = None
     p_pair_optimal: float | None = None
     p_cost_over: float | None = None
+    #: With routes: its whole route (``task_id`` first); the map draws the rest of it.
+    route: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -286,7 +288,8 @@ def plan_geojson(frame: LocalFrame, vehicles: Sequence[PlanVehicle], tasks: Sequ
     """The ``foxglove.GeoJSON`` message of one decision (see the module docstring).
 
     Every feature has ``properties.kind`` (``task``, ``task_sigma``, ``vehicle``,
-    ``vehicle_sigma``, ``assignment``), a ``name`` (the Map panel's tooltip) and a Leaflet-style
+    ``vehicle_sigma``, ``assignment``, with routes ``route``: the rest of it, dashed), a ``name``
+    (the Map panel's tooltip) and a Leaflet-style
     ``style`` (colour per vehicle id); sigma polygons carry ``sigma`` (1 or 2). Coordinates are
     [lon, lat] in degrees, rounded to 1e-7 (~1 cm).
     """
@@ -321,6 +324,12 @@ def plan_geojson(frame: LocalFrame, vehicles: Sequence[PlanVehicle], tasks: Sequ
                 "p_cost_over": v.p_cost_over,
                 "name": f"vehicle {v.sysid} → {v.task_id}{p_opt}",
                 "style": {"color": colour, "weight": 3, "opacity": 0.9}}))
+        rest = [task_at[t] for t in v.route if t in task_at]
+        if len(rest) > 1:  # the route beyond its first task
+            features.append(_feature("LineString", rest, {
+                "kind": "route", "sysid": v.sysid, "route": list(v.route),
+                "name": f"vehicle {v.sysid} route {' > '.join(v.route)}",
+                "style": {"color": colour, "weight": 2, "opacity": 0.7, "dashArray": "6 4"}}))
     parts = [p for p in (*(_task_sigma_json(frame, t) for t in tasks), _dumps(features)) if p]
     return {"geojson": '{"type":"FeatureCollection","features":[' + ",".join(parts)
             + '],"properties":{"decision_id":' + str(int(decision_id)) + "}}"}

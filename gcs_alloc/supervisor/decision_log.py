@@ -81,7 +81,8 @@ def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequenc
         task_id=out.plan.get(v.sysid), cov_source=v.covariance_source,
         expected_cost=None if v.sysid not in rows else rows[v.sysid].expected_cost,
         p_pair_optimal=None if v.sysid not in rows else rows[v.sysid].p_pair_optimal,
-        p_cost_over=None if v.sysid not in rows else rows[v.sysid].p_cost_over)
+        p_cost_over=None if v.sysid not in rows else rows[v.sysid].p_cost_over,
+        route=tuple(out.routes.get(v.sysid, ())))
         for v in vehicles)
     pictured = tuple(foxglove.PlanTask(
         id=t.id, name=t.name, enu_m=_triple(t.enu_m),

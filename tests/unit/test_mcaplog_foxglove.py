@@ -4,6 +4,7 @@ each vehicle to its task, the right covariance type and log level)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from typing import Any
@@ -202,3 +203,15 @@ def test_log_levels_follow_the_event_kind(kind: str, level: F.LogLevel) -> None:
 def test_one_colour_per_vehicle_id() -> None:
     assert F.vehicle_colour(3) == F.vehicle_colour(3) != F.vehicle_colour(4)
     assert F.vehicle_colour(1) == F.vehicle_colour(11)  # the palette has ten
+
+
+def test_a_route_is_drawn_beyond_its_first_task_and_one_task_is_not() -> None:
+    routed = [dataclasses.replace(vehicles()[0], route=("T1", "T2"))]
+    msg = json.loads(F.plan_geojson(FRAME, routed, tasks(), decision_id=4)["geojson"])
+    [route] = [f for f in msg["features"] if f["properties"]["kind"] == "route"]
+    assert route["properties"]["route"] == ["T1", "T2"]
+    ends = [FRAME.to_enu_m(lat, lon, FRAME.alt_m) for lon, lat in route["geometry"]["coordinates"]]
+    assert np.allclose(ends[0][:2], (0.0, 50.0), atol=0.05)
+    assert np.allclose(ends[1][:2], (0.0, -50.0), atol=0.05)
+    single = json.loads(F.plan_geojson(FRAME, vehicles(), tasks(), decision_id=4)["geojson"])
+    assert not [f for f in single["features"] if f["properties"]["kind"] == "route"]
