@@ -1,4 +1,5 @@
-"""A decision in the log and the status file: the records replay reads, the pictures, the table.
+"""A decision in the log, the status file and the GCS: the records replay reads, the pictures,
+the table, the operator's texts.
 
 What this is for: each decision of the supervisor goes to the MCAP log as its allocation input
 exactly as the core received it, its route decision (with routes), the decision in full, the
@@ -24,9 +25,15 @@ from gcs_alloc.supervisor import route_log
 
 if TYPE_CHECKING:
     from gcs_alloc.daemon.settings import GeoTask
-    from gcs_alloc.supervisor.engine import EngineConfig, EngineDecision, TaskSpec, VehicleInput
+    from gcs_alloc.supervisor.engine import (
+        EngineConfig,
+        EngineDecision,
+        PlanRow,
+        TaskSpec,
+        VehicleInput,
+    )
 
-__all__ = ["decision_actions", "decision_status"]
+__all__ = ["change_text", "decision_actions", "decision_status", "route_text"]
 
 
 def _triple(v: Any) -> tuple[float, float, float]:
@@ -109,3 +116,43 @@ def decision_status(decision_id: int, out: EngineDecision, cost_unit: str | None
     return {"decision_id": decision_id, "monotonic_s": out.now_s, "reason": out.reason,
             "cost_unit": cost_unit, "cost_margin": out.cost_margin,
             "p_pair_optimal_min": min(pairs) if pairs else None, "vehicles": vehicles}
+
+
+def change_text(sysid: int, old: str | None, new: str | None, row: PlanRow | None,
+                unit: str = "") -> str:
+    """The STATUSTEXT of a vehicle's new task: banner first (``gcs-alloc: veh 3 -> T2 (was
+    T1)``), then the calibrated figures of its pair where the decision has them: ``P(opt)``,
+    the chance that the best assignment for the true positions gives it this task (or, for
+    "no task", none), and P(cost > its threshold).
+
+    >>> change_text(3, "T1", "T2", None)
+    'gcs-alloc: veh 3 -> T2 (was T1)'
+    """
+    was = "" if old is None else f" (was {old})"
+    text = f"gcs-alloc: veh {sysid} -> {new or 'no task'}{was}"
+    if row is None or row.task_id != new or _finite(row.p_pair_optimal) is None:
+        return text
+    assert row.p_pair_optimal is not None
+    text += f": P(opt) {row.p_pair_optimal:.2f}"
+    over, threshold = _finite(row.p_cost_over), _finite(row.cost_threshold)
+    if over is not None and threshold is not None:
+        limit = f"{threshold:.0f}" if abs(threshold) >= 100 else f"{threshold:.1f}"
+        text += f", P(cost > {limit}{' ' + unit if unit else ''}) {over:.2f}"
+    return text
+
+
+def route_text(sysid: int, route: Sequence[str], row: PlanRow | None, unit: str = "",
+               energy: Mapping[str, Any] | None = None) -> str:
+    """The STATUSTEXT of a vehicle's new route: ``gcs-alloc: veh 2 route T4 > T1 > T7 (310 m,
+    home with 20 %: P 0.99)``; ``no route`` when it has none."""
+    if not route:
+        return f"gcs-alloc: veh {sysid}: no route"
+    text = f"gcs-alloc: veh {sysid} route {' > '.join(route)}"
+    parts = []
+    cost = None if row is None else _finite(row.expected_cost)
+    if cost is not None:
+        parts.append(f"{cost:.0f}{' ' + unit if unit else ''}")
+    if energy is not None and "p_return_with_reserve" in energy:
+        parts.append(f"home with {energy['reserve_pct']:.0f} %: "
+                     f"P {energy['p_return_with_reserve']:.2f}")
+    return text + (f" ({', '.join(parts)})" if parts else "")

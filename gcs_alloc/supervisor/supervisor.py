@@ -104,7 +104,6 @@ from gcs_alloc.supervisor.engine import (
     AllocationEngine,
     EngineDecision,
     FlightModeInfo,
-    PlanRow,
     TaskSpec,
     VehicleInput,
     classify_flight_mode,
@@ -267,51 +266,6 @@ class _Intervals:
 def _autopilot_key(sysid: int) -> VehicleKey:
     """The vehicle's autopilot (component 1): its HEARTBEAT, its missions."""
     return VehicleKey(sysid, MavComponent.AUTOPILOT1)
-
-
-def _finite(x: float | None) -> float | None:
-    """``x``, or None when it is None or not finite (the status file is strict JSON)."""
-    return x if x is not None and math.isfinite(x) else None
-
-
-def change_text(sysid: int, old: str | None, new: str | None, row: PlanRow | None,
-                unit: str = "") -> str:
-    """The STATUSTEXT of a vehicle's new task: banner first (``gcs-alloc: veh 3 -> T2 (was
-    T1)``), then the calibrated figures of its pair where the decision has them: ``P(opt)``,
-    the chance that the best assignment for the true positions gives it this task (or, for
-    "no task", none), and P(cost > its threshold).
-
-    >>> change_text(3, "T1", "T2", None)
-    'gcs-alloc: veh 3 -> T2 (was T1)'
-    """
-    was = "" if old is None else f" (was {old})"
-    text = f"gcs-alloc: veh {sysid} -> {new or 'no task'}{was}"
-    if row is None or row.task_id != new or _finite(row.p_pair_optimal) is None:
-        return text
-    assert row.p_pair_optimal is not None
-    text += f": P(opt) {row.p_pair_optimal:.2f}"
-    over, threshold = _finite(row.p_cost_over), _finite(row.cost_threshold)
-    if over is not None and threshold is not None:
-        limit = f"{threshold:.0f}" if abs(threshold) >= 100 else f"{threshold:.1f}"
-        text += f", P(cost > {limit}{' ' + unit if unit else ''}) {over:.2f}"
-    return text
-
-
-def route_text(sysid: int, route: Sequence[str], row: PlanRow | None, unit: str = "",
-               energy: Mapping[str, Any] | None = None) -> str:
-    """The STATUSTEXT of a vehicle's new route: ``gcs-alloc: veh 2 route T4 > T1 > T7 (310 m,
-    home with 20 %: P 0.99)``; ``no route`` when it has none."""
-    if not route:
-        return f"gcs-alloc: veh {sysid}: no route"
-    text = f"gcs-alloc: veh {sysid} route {' > '.join(route)}"
-    parts = []
-    cost = None if row is None else _finite(row.expected_cost)
-    if cost is not None:
-        parts.append(f"{cost:.0f}{' ' + unit if unit else ''}")
-    if energy is not None and "p_return_with_reserve" in energy:
-        parts.append(f"home with {energy['reserve_pct']:.0f} %: "
-                     f"P {energy['p_return_with_reserve']:.2f}")
-    return text + (f" ({', '.join(parts)})" if parts else "")
 
 
 def retryable(final: Any, verified_differs: bool) -> bool:
@@ -860,12 +814,12 @@ class FleetSupervisor:
         self.batteries.decided(vehicles, batteries, out)
         if out.route_verdict is None:
             for sysid, (old, new) in sorted(out.changes.items()):
-                self._tell(change_text(sysid, old, new, rows.get(sysid), unit))
+                self._tell(decision_log.change_text(sysid, old, new, rows.get(sysid), unit))
         else:  # a route changed: said whole, with its cost and its chance of coming home
             for sysid in sorted(set(previous_routes) | set(out.routes)):
                 route = tuple(out.routes.get(sysid, ()))
                 if route != previous_routes.get(sysid, ()):
-                    self._tell(route_text(sysid, route, rows.get(sysid), unit,
+                    self._tell(decision_log.route_text(sysid, route, rows.get(sysid), unit,
                                           self.batteries.figures.get(sysid)))
         left = () if out.route_verdict is None else out.route_verdict.left_out
         if left != self._left_out:
