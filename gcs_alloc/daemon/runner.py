@@ -222,8 +222,8 @@ class Daemon:
             for link in opened:
                 await link.close()
             raise DaemonError(f"log directory {s.log_dir}: cannot create a log file ({exc})") from None
-        self._writer.register_all(topics.STATIC_TOPICS)
-        self._registered.update(t.name for t in topics.STATIC_TOPICS)
+        self._writer.register_all(self._static_topics())
+        self._registered.update(t.name for t in self._static_topics())
         if s.live.enabled:
             try:
                 self._start_live()
@@ -242,8 +242,13 @@ class Daemon:
         from gcs_alloc.daemon.live import LiveView  # imports foxglove-sdk: only with [live]
 
         live = LiveView(self.settings.live)
-        live.start()
+        live.start(self._static_topics())
         self._live = live
+
+    def _static_topics(self) -> tuple[topics.Topic, ...]:
+        """The fixed topics this run writes: /alloc/routes only with routes."""
+        routing = self.settings.engine.routes.enabled
+        return tuple(t for t in topics.STATIC_TOPICS if routing or t is not topics.ROUTES)
 
     def _stop_live(self) -> None:
         live, self._live = self._live, None
