@@ -35,6 +35,9 @@ from gcs_alloc.alloc.sigma import SigmaKind, SigmaParams
 from gcs_alloc.errors import InputError
 
 POLICIES = ("mean", "paper", "expected", "monte-carlo")
+#: Not a policy of the core: the what-if of a route decision (``gcs-alloc replay --policy``), one
+#: task at a time chained over the same legs (``gcs_alloc.supervisor.route_log``).
+ONE_AT_A_TIME = "one-at-a-time"
 #: The default policy of ``solve`` and of the daemon; benchmarks/policies.py is the evidence.
 DEFAULT_POLICY = "expected"
 #: Default sigma points for the paper's framework (Γs, Σs, the ``paper`` policy and every

@@ -13,10 +13,9 @@ import math
 import sys
 from typing import TYPE_CHECKING, Any, TextIO
 
-from gcs_alloc.alloc.policies import POLICIES
+from gcs_alloc.alloc.policies import ONE_AT_A_TIME, POLICIES
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.replay import DEFAULT_TOLERANCE
-from gcs_alloc.supervisor.route_log import ONE_AT_A_TIME
 
 if TYPE_CHECKING:
     from gcs_alloc.replay import ReplayReport

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any, Final
 
+from gcs_alloc.alloc.policies import ONE_AT_A_TIME
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.mcaplog.errors import LogReadError
 from gcs_alloc.mcaplog.reader import EndState, LoggedMessage, ReadSummary, StreamLogReader
@@ -404,8 +405,6 @@ def _replay_pair(did: int, pair: _Pair, t: float | None, summary: ReadSummary | 
         return DecisionReplay(**base, status=Status.UNREPLAYABLE, differences=(
             Difference(field="/alloc/decision", logged=None, replayed=None,
                        detail="an allocation input without its decision"),))
-    from gcs_alloc.supervisor.route_log import ONE_AT_A_TIME
-
     out = replay_decision(pair.inp, pair.dec, tolerance=tolerance, t_s=t,
                           what_if_policy=None if policy == ONE_AT_A_TIME else policy)
     return out if pair.routes is None else _with_routes(out, pair.routes, tolerance,

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs_alloc.alloc.policies import ONE_AT_A_TIME
 from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog.messages import RouteDecisionRecord, RouteTaskRecord, RouteVehicleRecord
 from gcs_alloc.routes import RouteTask, RouteVehicle, chain_one_at_a_time, leg_costs, plan_cost
@@ -26,8 +27,7 @@ from gcs_alloc.supervisor.routing import RouteInput, RoutePolicy, RouteVerdict, 
 __all__ = ["ONE_AT_A_TIME", "RouteReplay", "one_at_a_time", "read_route_record",
            "replay_route_record", "route_record"]
 
-#: The what-if of a route decision: one task at a time, as the daemon flies without routes.
-ONE_AT_A_TIME = "one-at-a-time"
+
 
 
 def _matrix(a: Any) -> tuple[tuple[float, ...], ...]:
