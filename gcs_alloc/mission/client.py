@@ -687,14 +687,10 @@ class MissionClient:
             # arrives while it is not receiving (a copy of one of ours, whether we sent it twice
             # or the link did). Neither ends an upload under way by it.
             if not self._all_items_sent():
-                self._error_result = result
-                # It ends nothing by itself: the vehicle has timeout_s to request its next item,
-                # else the upload fails with it (handle_timer; TransferFailed.retry_later). A
+                # It ends nothing by itself (TransferFailed.retry_later if nothing follows). A
                 # vehicle that does abort on it (ArduPilot when an item cannot be stored) costs
                 # that wait.
-                self._error_s = now_s
-                self._deadline = now_s + self.config.timeout_s
-                self._probe_s = None
+                self._await_the_vehicle(result, now_s)
                 return
             # Every item went out, so the upload ended, and its own ACK (maybe lost: in
             # tests/integration/test_chaos.py an ACCEPTED lost and this ERROR read as a refusal
@@ -717,10 +713,7 @@ class MissionClient:
             # read-back's requests (tests/integration/test_chaos.py held a vehicle for one). It
             # never denies the items of an upload it is receiving from us (only another system's),
             # and it has requested ours: so, as for ERROR, it has timeout_s to go on.
-            self._error_s = now_s
-            self._error_result = result
-            self._deadline = now_s + self.config.timeout_s
-            self._probe_s = None
+            self._await_the_vehicle(result, now_s)
             return
         self._fail(
             now_s,
@@ -729,6 +722,14 @@ class MissionClient:
             _result_or_int(result),
             f"vehicle refused the upload with {_result_name(result)}",
         )
+
+    def _await_the_vehicle(self, result: int, now_s: float) -> None:
+        """An error ACK that may be a stray answer: the vehicle has timeout_s to request its next
+        item, else the upload fails with ``result`` (handle_timer)."""
+        self._error_s = now_s
+        self._error_result = result
+        self._deadline = now_s + self.config.timeout_s
+        self._probe_s = None
 
     def _on_download_count(self, msg: Any, now_s: float) -> None:
         count = int(msg.count)

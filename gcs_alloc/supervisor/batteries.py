@@ -115,33 +115,34 @@ class FleetBatteries:
             return self.policy.ardupilot_extra_s
         return self.policy.extra_s
 
-    def assess(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec],
+    def assess(self, fliers: Sequence[Flier], tasks: Sequence[TaskSpec],
                blocked: Collection[str]) -> Assessment:
-        """The pairs batteries rule out and each vehicle's figures (EnergyBook.assess)."""
+        """The pairs batteries rule out and each vehicle's figures (EnergyBook.assess);
+        ``fliers``: the decision's vehicles (:meth:`fliers`)."""
         if not self.policy.enabled:
             return Assessment(forbidden=(), figures={})
         d = self._dim
-        return self.book.assess(self.fliers(vehicles),
+        return self.book.assess(fliers,
                                 [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in tasks
                                  if t.id not in blocked],
                                 epsilon=self.policy.epsilon, extra_s=self.policy.extra_s)
 
-    def limits(self, vehicles: Sequence[VehicleInput], routing: bool
+    def limits(self, fliers: Sequence[Flier], routing: bool
                ) -> tuple[dict[int, float], dict[int, tuple[float, ...]]]:
         """With routes: each vehicle's longest safe route and its way home (EnergyBook.limits)."""
         if not self.policy.enabled or not routing:
             return {}, {}
-        return self.book.limits(self.fliers(vehicles), epsilon=self.policy.epsilon,
+        return self.book.limits(fliers, epsilon=self.policy.epsilon,
                                 extra_s=self.policy.extra_s)
 
-    def decided(self, vehicles: Sequence[VehicleInput], assessment: Assessment,
+    def decided(self, fliers: Sequence[Flier], assessment: Assessment,
                 out: EngineDecision) -> None:
         """The figures of the plan as decided: for each vehicle's task, or (routes) its route."""
         self.figures = assessment.for_plan(out.plan)
         verdict = out.route_verdict
         if verdict is None or not verdict.route_m:
             return
-        for f in self.fliers(vehicles):
+        for f in fliers:
             route_m = verdict.route_m.get(f.sysid)
             fig = self.figures.get(f.sysid)
             if route_m is None or fig is None:

@@ -33,7 +33,7 @@ if TYPE_CHECKING:
         VehicleInput,
     )
 
-__all__ = ["change_text", "decision_actions", "decision_status", "route_text"]
+__all__ = ["change_text", "decision_actions", "decision_status", "left_out_texts", "route_text"]
 
 
 def _triple(v: Any) -> tuple[float, float, float]:
@@ -156,3 +156,17 @@ def route_text(sysid: int, route: Sequence[str], row: PlanRow | None, unit: str 
         parts.append(f"home with {energy['reserve_pct']:.0f} %: "
                      f"P {energy['p_return_with_reserve']:.2f}")
     return text + (f" ({', '.join(parts)})" if parts else "")
+
+
+def left_out_texts(left: Sequence[str], optional: Sequence[str]) -> tuple[str, str | None]:
+    """Why a route decision left ``left`` out (its log event's words) and what the GCS is told
+    (None: nothing, only optional tasks not worth their priority): a required task left out is
+    one no battery reaches."""
+    needed = [t for t in left if t not in optional]
+    why = "; ".join(part for part in (
+        f"no vehicle can fly {', '.join(needed)} and come home with its reserve" if needed
+        else "", f"optional {', '.join(optional)} cost more than their priority"
+        if optional else "") if part)
+    told = None if not needed else (f"gcs-alloc: {', '.join(needed)} left out: no vehicle can "
+                                    "fly there and home with its reserve")
+    return why, told

@@ -102,6 +102,17 @@ class _Track:
     cruise_m_s: float | None = None  # its level-flight ground speed when moving, smoothed
 
 
+def _beyond_s(flier: Flier, extra_s: float) -> float:
+    """Its seconds airborne beyond the legs: its own, else the call's."""
+    return extra_s if flier.extra_s is None else flier.extra_s
+
+
+def _position_var(flier: Flier) -> float:
+    """The variance of its distance to anywhere, from its position's covariance (m²)."""
+    d = int(np.asarray(flier.mean_enu_m).shape[0])
+    return float(np.trace(np.asarray(flier.cov_enu_m2)[:d, :d])) / d
+
+
 class EnergyBook:
     """Per-vehicle battery state and consumption model."""
 
@@ -142,7 +153,7 @@ class EnergyBook:
             mean = np.asarray(v.mean_enu_m, dtype=float)[:d]
             home = self._homes.get(v.sysid, mean)[:d]
             dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
-            time_s = dist / v.speed_m_s + (extra_s if v.extra_s is None else v.extra_s)
+            time_s = dist / v.speed_m_s + _beyond_s(v, extra_s)
             model = view.model
             x = np.stack([dist, time_s])  # (2, n)
             per_m = float(model.mean[0] + model.mean[1] / v.speed_m_s)
@@ -176,13 +187,11 @@ class EnergyBook:
             if view is None:
                 continue
             mean = np.asarray(v.mean_enu_m, dtype=float)
-            d = mean.shape[0]
             most[v.sysid] = max_route_distance_m(
                 view.model, remaining_pct=view.remaining_pct, speed_m_s=v.speed_m_s,
                 reserve_pct=self.prior.reserve_pct, epsilon=epsilon,
-                distance_var_m2=float(np.trace(np.asarray(v.cov_enu_m2)[:d, :d])) / d,
-                extra_s=extra_s if v.extra_s is None else v.extra_s)
-            homes[v.sysid] = tuple(float(x) for x in self._homes.get(v.sysid, mean)[:d])
+                distance_var_m2=_position_var(v), extra_s=_beyond_s(v, extra_s))
+            homes[v.sysid] = tuple(float(x) for x in self._homes.get(v.sysid, mean)[:mean.size])
         return most, homes
 
     def route_figures(self, flier: Flier, route_m: float, *, extra_s: float) -> dict[str, Any]:
@@ -191,12 +200,9 @@ class EnergyBook:
         view = self.view(flier.sysid)
         if view is None:
             return {}
-        d = np.asarray(flier.mean_enu_m).shape[0]
         e = route_energy(view.model, remaining_pct=view.remaining_pct, distance_m=route_m,
-                         distance_var_m2=float(np.trace(np.asarray(flier.cov_enu_m2)[:d, :d])) / d,
-                         speed_m_s=flier.speed_m_s,
-                         extra_s=extra_s if flier.extra_s is None else flier.extra_s,
-                         reserve_pct=self.prior.reserve_pct)
+                         distance_var_m2=_position_var(flier), speed_m_s=flier.speed_m_s,
+                         extra_s=_beyond_s(flier, extra_s), reserve_pct=self.prior.reserve_pct)
         return {"route_m": route_m, "p_return_with_reserve": e.p_return_with_reserve,
                 "end_pct": e.end_pct, "end_sd_pct": e.used_sd_pct}
 

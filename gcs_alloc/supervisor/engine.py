@@ -401,6 +401,16 @@ class AllocationEngine:
             return {vid: (tid,) for vid, tid in self._plan.items()}
         return dict(self._routes)
 
+    def route_of(self, sysid: int) -> tuple[str, ...]:
+        """``sysid``'s route (its task, without routes; empty: none), without copying the plan."""
+        if not self.routing:
+            tid = self._plan.get(sysid)
+            return () if tid is None else (tid,)
+        return self._routes.get(sysid, ())
+
+    def is_done(self, task_id: str) -> bool:
+        return task_id in self._done
+
     def _set_routes(self, routes: Mapping[int, Sequence[str]], now_s: float | None) -> None:
         """Routes (empty ones dropped) and the plan of their heads; a vehicle whose head
         changed (a task done, lost) counts from ``now_s`` for its dwell: it flies there now."""
@@ -623,13 +633,7 @@ class AllocationEngine:
                                          verdict.candidate_cost)
             new_plan.update({int(vid): tid for vid, tid in verdict.plan.items()})
         self._plan = new_plan
-        changes: dict[int, tuple[str | None, str | None]] = {}
-        for vid in set(before) | set(new_plan) | set(by_id):
-            old, new = before.get(vid), new_plan.get(vid)
-            if old != new:
-                changes[vid] = (old, new)
-                if new is not None:
-                    self._changed_at[vid] = now_s
+        changes = self._changes(before, by_id, now_s)
         rows = self._rows(vehicles, decision, pinned)
         return EngineDecision(now_s=now_s, reason=reason, decision=decision, plan=dict(new_plan),
                               changes=changes, kept_incumbent=kept, incumbent_cost=inc_cost,
@@ -674,13 +678,7 @@ class AllocationEngine:
         verdict = decide_routes(inp) if vehicles and tasks else None
         self._set_routes({} if verdict is None else verdict.routes, None)
         new_plan = self._plan
-        changes: dict[int, tuple[str | None, str | None]] = {}
-        for vid in set(before) | set(new_plan) | set(by_id):
-            old, new = before.get(vid), new_plan.get(vid)
-            if old != new:
-                changes[vid] = (old, new)
-                if new is not None:
-                    self._changed_at[vid] = now_s
+        changes = self._changes(before, by_id, now_s)
         rows = tuple(PlanRow(
             sysid=v.sysid, task_id=new_plan.get(v.sysid),
             expected_cost=None if verdict is None else verdict.costs.get(v.sysid),
@@ -695,6 +693,19 @@ class AllocationEngine:
             candidate_cost=None if verdict is None else verdict.candidate_cost, rows=rows,
             pinned=dict(pinned), routes=dict(self._routes),
             route_input=inp if verdict is not None else None, route_verdict=verdict)
+
+    def _changes(self, before: Mapping[int, str], vehicles: Collection[int],
+                 now_s: float) -> dict[int, tuple[str | None, str | None]]:
+        """Each vehicle whose (first) task the decision changed: (old, new); a new one counts
+        from ``now_s`` for its dwell."""
+        changes: dict[int, tuple[str | None, str | None]] = {}
+        for vid in set(before) | set(self._plan) | set(vehicles):
+            old, new = before.get(vid), self._plan.get(vid)
+            if old != new:
+                changes[vid] = (old, new)
+                if new is not None:
+                    self._changed_at[vid] = now_s
+        return changes
 
     def _solve(self, vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec],
                forbidden: Sequence[tuple[str, str]] = ()) -> Decision:

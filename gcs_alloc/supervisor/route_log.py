@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -20,14 +21,19 @@ import numpy as np
 from gcs_alloc.alloc.policies import ONE_AT_A_TIME
 from gcs_alloc.errors import InputError
 from gcs_alloc.mcaplog.messages import RouteDecisionRecord, RouteTaskRecord, RouteVehicleRecord
-from gcs_alloc.routes import RouteTask, RouteVehicle, chain_one_at_a_time, leg_costs, plan_cost
+from gcs_alloc.routes import chain_one_at_a_time, leg_costs, plan_cost
 from gcs_alloc.supervisor.engine import TaskSpec, VehicleInput
-from gcs_alloc.supervisor.routing import RouteInput, RoutePolicy, RouteVerdict, decide_routes
+from gcs_alloc.supervisor.routing import (
+    RouteInput,
+    RoutePolicy,
+    RouteVerdict,
+    decide_routes,
+    route_task,
+    route_vehicle,
+)
 
 __all__ = ["ONE_AT_A_TIME", "RouteReplay", "one_at_a_time", "read_route_record",
            "replay_route_record", "route_record"]
-
-
 
 
 def _matrix(a: Any) -> tuple[tuple[float, ...], ...]:
@@ -123,8 +129,7 @@ def replay_route_record(data: Mapping[str, Any], tolerance: float = 0.0) -> Rout
         if logged_cost is None or replayed_cost is None:
             if logged_cost != replayed_cost:
                 diffs.append((name, logged_cost, replayed_cost))
-        elif not math.isclose(logged_cost, replayed_cost, rel_tol=tolerance, abs_tol=0.0) \
-                and logged_cost != replayed_cost:
+        elif not math.isclose(logged_cost, replayed_cost, rel_tol=tolerance, abs_tol=0.0):
             diffs.append((name, logged_cost, replayed_cost))
     return diffs
 
@@ -136,12 +141,9 @@ def one_at_a_time(data: Mapping[str, Any]) -> tuple[float, float]:
     rec, inp = read_route_record(data)
     d = 2 if inp.horizontal else 3
     vehicles = sorted(inp.vehicles, key=lambda v: v.sysid)
-    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:d],
-                                   covariance_m2=v.cov_enu_m2[:d, :d], speed_m_s=v.speed_m_s)
-                      for v in vehicles],
-                     [RouteTask(id=t.id, position_m=t.enu_m[:d], service_s=t.service_s,
-                                covariance_m2=None if t.cov_enu_m2 is None
-                                else t.cov_enu_m2[:d, :d]) for t in inp.tasks],
+    # Required, whatever the log's prizes: one task at a time plans every task.
+    legs = leg_costs([route_vehicle(v, d) for v in vehicles],
+                     [replace(route_task(t, d), prize=None) for t in inp.tasks],
                      cost=inp.cost, default_speed_m_s=inp.default_speed_m_s, dim=d)
     index = {tid: j for j, tid in enumerate(legs.task_ids)}
     logged = {i: [index[t] for t in rec.routes.get(str(v.sysid), ()) if t in index]

@@ -46,7 +46,8 @@ from gcs_alloc.routes.solvers import Limit
 if TYPE_CHECKING:  # the engine imports this module; its input types are only annotations here
     from gcs_alloc.supervisor.engine import TaskSpec, VehicleInput
 
-__all__ = ["RouteInput", "RoutePolicy", "RouteVerdict", "decide_routes"]
+__all__ = ["RouteInput", "RoutePolicy", "RouteVerdict", "decide_routes", "route_task",
+           "route_vehicle"]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -147,16 +148,32 @@ def _within(limit: Limit | None, routes: Mapping[int, Sequence[int]]) -> bool:
                                 for i, r in routes.items())
 
 
+def _exact(cov: np.ndarray | None, d: int) -> np.ndarray:
+    return np.zeros((d, d)) if cov is None else np.asarray(cov, dtype=float)[:d, :d]
+
+
+def route_vehicle(v: VehicleInput, d: int) -> RouteVehicle:
+    """A decision's vehicle as the routes core takes it, on its first ``d`` axes."""
+    return RouteVehicle(id=str(v.sysid), position_m=np.asarray(v.mean_enu_m)[:d],
+                        covariance_m2=np.asarray(v.cov_enu_m2)[:d, :d], speed_m_s=v.speed_m_s)
+
+
+def route_task(t: TaskSpec, d: int) -> RouteTask:
+    """A decision's task as the routes core takes it, on its first ``d`` axes."""
+    return RouteTask(id=t.id, position_m=np.asarray(t.enu_m)[:d],
+                     covariance_m2=None if t.cov_enu_m2 is None else _exact(t.cov_enu_m2, d),
+                     service_s=t.service_s, prize=t.prize)
+
+
 def decide_routes(inp: RouteInput) -> RouteVerdict:
     """The routes for ``inp`` (see the module docstring)."""
     d = 2 if inp.horizontal else 3
     tasks = {t.id: t for t in inp.tasks}
     vehicles = sorted(inp.vehicles, key=lambda v: v.sysid)
-    pinned = {s: t for s, t in inp.pinned.items() if t in tasks
-              and any(v.sysid == s for v in vehicles)}
+    sysids = {v.sysid for v in vehicles}
+    pinned = {s: t for s, t in inp.pinned.items() if t in tasks and s in sysids}
     kept_heads = set(pinned.values())
     # A task every vehicle is forbidden cannot be planned: it is left out (and said so).
-    sysids = {v.sysid for v in vehicles}
     barred: dict[str, set[int]] = {}
     for who, what in inp.forbidden:
         if who in sysids:
@@ -164,37 +181,27 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
     left = [t.id for t in inp.tasks if t.id not in kept_heads and barred.get(t.id) == sysids]
     free = [t for t in inp.tasks if t.id not in kept_heads and t.id not in left]
 
-    def exact(cov: np.ndarray | None) -> np.ndarray:
-        return np.zeros((d, d)) if cov is None else np.asarray(cov, dtype=float)[:d, :d]
-
-    def at(v: VehicleInput) -> RouteVehicle:
-        return RouteVehicle(id=str(v.sysid), position_m=np.asarray(v.mean_enu_m)[:d],
-                            covariance_m2=np.asarray(v.cov_enu_m2)[:d, :d], speed_m_s=v.speed_m_s)
-
-    def as_task(t: TaskSpec) -> RouteTask:
-        return RouteTask(id=t.id, position_m=np.asarray(t.enu_m)[:d],
-                         covariance_m2=None if t.cov_enu_m2 is None else exact(t.cov_enu_m2),
-                         service_s=t.service_s, prize=t.prize)
-
     # Each vehicle starts where it is, or (kept head) at its head task.
     starts = []
     for v in vehicles:
         head = pinned.get(v.sysid)
         if head is None:
-            starts.append(at(v))
+            starts.append(route_vehicle(v, d))
         else:
             t = tasks[head]
             starts.append(RouteVehicle(id=str(v.sysid), position_m=np.asarray(t.enu_m)[:d],
-                                       covariance_m2=exact(t.cov_enu_m2), speed_m_s=v.speed_m_s))
+                                       covariance_m2=_exact(t.cov_enu_m2, d),
+                                       speed_m_s=v.speed_m_s))
     head_cost: dict[int, tuple[float, float, float]] = {}  # cost, its sd, metres
     if pinned:
         pv = [v for v in vehicles if v.sysid in pinned]
-        hl = leg_costs([at(v) for v in pv], [as_task(tasks[pinned[v.sysid]]) for v in pv],
+        hl = leg_costs([route_vehicle(v, d) for v in pv],
+                       [route_task(tasks[pinned[v.sysid]], d) for v in pv],
                        cost=inp.cost, default_speed_m_s=inp.default_speed_m_s, dim=d)
         in_m = hl.in_metres()
         head_cost = {v.sysid: (float(hl.first[k, k]), float(hl.first_std[k, k]),
                                float(in_m.first[k, k])) for k, v in enumerate(pv)}
-    route_tasks = [as_task(t) for t in free]
+    route_tasks = [route_task(t, d) for t in free]
     limits = {s: m for s, m in inp.limits.items() if s in sysids}
     if limits:  # a required one optional at a prize no plan pays unless no battery reaches it
         prize = 1e3 * (1.0 + sum(float(np.linalg.norm(np.asarray(t.enu_m)[:d])) for t in free))
@@ -225,7 +232,7 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
                            limit=limit)
     cand = {} if plan is None else {vi[int(vid)]: [tj[t] for t in r]
                                     for vid, r in plan.routes.items() if r}
-    cand_cost = float(sum(route_cost(legs, i, r) for i, r in cand.items()))
+    cand_cost = 0.0 if plan is None else plan.total_cost
     covered = {j for r in cand.values() for j in r}
     # The incumbent, beyond the kept heads, over the tasks still to route; then extended.
     inc: dict[int, list[int]] = {}

@@ -800,9 +800,10 @@ class FleetSupervisor:
         self.claims.follow_plan({k: r for k, r in self.engine.routes.items() if k in inside}, now)
         self._claims_ended()
         blocked = self.claims.blocked(inside)
-        batteries = self.batteries.assess(vehicles, self.engine.open_tasks(), blocked)
+        fliers = self.batteries.fliers(vehicles)
+        batteries = self.batteries.assess(fliers, self.engine.open_tasks(), blocked)
         forbidden = batteries.forbidden
-        limits, homes = self.batteries.limits(vehicles, self.engine.routing)
+        limits, homes = self.batteries.limits(fliers, self.engine.routing)
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=forbidden,
                                  limits=limits, homes=homes)
         self.decision_id += 1
@@ -811,7 +812,7 @@ class FleetSupervisor:
         self._log_decision(out, vehicles, now, previous_plan)
         rows = {r.sysid: r for r in out.rows}
         unit = COST_UNITS.get(self.settings.engine.cost, "")
-        self.batteries.decided(vehicles, batteries, out)
+        self.batteries.decided(fliers, batteries, out)
         if out.route_verdict is None:
             for sysid, (old, new) in sorted(out.changes.items()):
                 self._tell(decision_log.change_text(sysid, old, new, rows.get(sysid), unit))
@@ -824,20 +825,14 @@ class FleetSupervisor:
         left = () if out.route_verdict is None else out.route_verdict.left_out
         if left != self._left_out:
             self._left_out = left
-            # A required task left out: no battery reaches it; an optional one: not worth it.
             optional = [t for t in left if t in self.geo_tasks and not self.geo_tasks[t].required]
-            needed = [t for t in left if t not in optional]
+            why, told = decision_log.left_out_texts(left, optional)
             if left:
-                why = "; ".join(part for part in (
-                    f"no vehicle can fly {', '.join(needed)} and come home with its reserve"
-                    if needed else "", f"optional {', '.join(optional)} cost more than their "
-                    "priority" if optional else "") if part)
                 self._event("route_left_out", f"decision {self.decision_id}: {why}", now,
                             details={"decision_id": self.decision_id, "tasks": list(left),
                                      "optional": optional})
-            if needed:
-                self._tell(f"gcs-alloc: {', '.join(needed)} left out: no vehicle can fly there "
-                           "and home with its reserve", MavSeverity.WARNING)
+            if told is not None:
+                self._tell(told, MavSeverity.WARNING)
         figures = self.batteries.figures
         if figures:
             self._event("energy", f"decision {self.decision_id}: batteries: "
@@ -852,12 +847,11 @@ class FleetSupervisor:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
         vehicle is left alone until it is back). A vehicle that lost its task to another is
         cleared; one whose task is done keeps its mission."""
-        routes = self.engine.routes
         for sysid in sysids:
             hb = self.registry.heartbeat(_autopilot_key(sysid))
             if hb is not None and hb.system_status == MavState.BOOT:
                 continue  # ArduPilot refuses uploads (NO_SPACE) until its storage is up
-            planned = routes.get(sysid, ())
+            planned = self.engine.route_of(sysid)
             want = self._want(sysid)
             mission = self.missions.get(sysid)
             if self.claims.releasing_of(sysid) and self._must_stop(sysid, want, mission):
@@ -874,8 +868,8 @@ class FleetSupervisor:
             if mission is None:
                 if want:
                     self._start_mission_job(sysid, want, now)
-            elif self._remaining(mission) != want:
-                if not want and not self._remaining(mission):
+            elif (remaining := self._remaining(mission)) != want:
+                if not want and not remaining:
                     continue  # its tasks are done: it finishes the mission (hold, RTL, land)
                 self._start_mission_job(sysid, want, now)
             elif (mission.phase is Phase.GAVE_UP and mission.ended_s is not None
@@ -886,7 +880,7 @@ class FleetSupervisor:
         """What ``sysid``'s mission should hold now: its route as far as no other vehicle may
         still be flying to one of its tasks (the rest is uploaded once they are released)."""
         out = []
-        for task_id in self.engine.routes.get(sysid, ()):
+        for task_id in self.engine.route_of(sysid):
             if not self.claims.free_for(task_id, sysid):
                 break
             out.append(task_id)
@@ -894,8 +888,7 @@ class FleetSupervisor:
 
     def _remaining(self, mission: MissionJob) -> tuple[str, ...]:
         """The tasks of ``mission`` still open, in order (a done one is flown)."""
-        done = self.engine.done_tasks
-        return tuple(t for t in mission.route if t not in done)
+        return tuple(t for t in mission.route if not self.engine.is_done(t))
 
     # --- batteries ----------------------------------------------------------------------------
 
@@ -1179,9 +1172,9 @@ class FleetSupervisor:
     def _route_in(self, items: Sequence[MissionItem], autopilot: int) -> tuple[str, ...]:
         """The open tasks whose waypoints ``items`` has, in order (the planner then says whether
         the mission is theirs): a waypoint at a task's place (1e-7 degree, 5 cm) is that task."""
+        open_ids = {t.id for t in self.engine.open_tasks()}
         places = {(round(t.lat_deg * 1e7), round(t.lon_deg * 1e7)): (tid, t.alt_rel_m)
-                  for tid, t in self.geo_tasks.items() if tid in self.engine.tasks
-                  and tid not in self.engine.done_tasks}
+                  for tid, t in self.geo_tasks.items() if tid in open_ids}
         skip = 1 if autopilot == MavAutopilot.ARDUPILOTMEGA else 0  # its home item
         out = []
         for it in items[skip:]:
@@ -1295,12 +1288,12 @@ class FleetSupervisor:
         """The next attempt of each upload whose retry deadline has come — only to a vehicle
         that still takes part and is still planned for that task: one that left (stale, held)
         or lost the task gives up, and reconcile deals with it when it is back."""
-        plan = self.engine.plan if self.last_decision is not None else {}
+        decided = self.last_decision is not None
         for sysid, mission in self.missions.items():
             if mission.phase is not Phase.RETRY_WAIT or mission.retry_at_s is None \
                     or now < mission.retry_at_s:
                 continue
-            if sysid in eligible and plan.get(sysid) == mission.task_id \
+            if decided and sysid in eligible and mission.route \
                     and self._want(sysid) == self._remaining(mission):
                 self._attempt(sysid, mission, now)
                 continue

@@ -207,29 +207,13 @@ class DaemonProcess:
     def events(self) -> list[dict[str, Any]]:
         """Every /daemon/events record of this run's log(s), in order (stream reader: works
         after SIGKILL)."""
-        from mcap.records import Channel, Message
-        from mcap.stream_reader import StreamReader  # the real mcap library
-
-        out: list[dict[str, Any]] = []
-        for log in sorted(set(self.log_dir.glob("*.mcap")) - self._old_logs):
-            channels: dict[int, str] = {}
-            with open(log, "rb") as fh:
-                try:
-                    for rec in StreamReader(fh, skip_magic=False).records:
-                        if isinstance(rec, Channel):
-                            channels[rec.id] = rec.topic
-                        elif isinstance(rec, Message) and channels.get(rec.channel_id) == \
-                                "/daemon/events":
-                            out.append(json.loads(rec.data))
-                except Exception:  # noqa: BLE001 - a killed writer's last chunk is cut short
-                    pass
-        return out
+        return self.topic("/daemon/events")
 
     def topic(self, name: str) -> list[dict[str, Any]]:
-        """Every record of topic ``name`` in this run's log(s), in order (a stream read, as
-        :meth:`events`)."""
+        """Every record of topic ``name`` in this run's log(s), in order (stream reader: works
+        after SIGKILL)."""
         from mcap.records import Channel, Message
-        from mcap.stream_reader import StreamReader
+        from mcap.stream_reader import StreamReader  # the real mcap library
 
         out: list[dict[str, Any]] = []
         for log in sorted(set(self.log_dir.glob("*.mcap")) - self._old_logs):

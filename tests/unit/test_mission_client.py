@@ -1041,12 +1041,18 @@ def test_an_error_ack_once_every_item_went_out_may_answer_a_copy_the_link_made()
     assert "perhaps made by the link" in event.detail
 
 
-def test_an_error_ack_before_every_item_went_out_is_a_stray_answer_if_the_vehicle_goes_on() -> None:
+@pytest.mark.parametrize("result", [MavMissionResult.ERROR, MavMissionResult.DENIED])
+def test_an_error_ack_before_every_item_went_out_is_a_stray_answer_if_the_vehicle_goes_on(
+        result: MavMissionResult) -> None:
     # PX4 answers a duplicated MISSION_COUNT with MAV_MISSION_ERROR ("busy, already receiving")
     # and goes on requesting; ArduPilot's answer to an earlier attempt's item can arrive here.
-    # The upload goes on with the vehicle, to its ACCEPTED.
+    # ArduPilot answers DENIED to a MISSION_REQUEST_LIST / _INT that arrives while it receives an
+    # upload ("someone is uploading a mission; reject fetching of points"): a late copy of one of
+    # our read-back's requests; it never denies the items of our own upload, which it is
+    # requesting (tests/integration/test_chaos.py was held for one). The upload goes on with the
+    # vehicle, to its ACCEPTED.
     client = _requested(3, 2)
-    client.receive_message(_ack(MavMissionResult.ERROR), 0.12)
+    client.receive_message(_ack(result), 0.12)
     assert client.next_event() is None and client.busy
     client.receive_message(_request(2), 0.16)
     assert [m.seq for m in client.messages_to_send()] == [2]
@@ -1082,21 +1088,9 @@ def test_an_error_ack_to_count_with_nothing_after_it_fails_after_the_wait() -> N
     assert [m.get_type() for m in wire.sent_up] == ["MISSION_COUNT"]
 
 
-
-
-def test_a_denied_ack_mid_upload_is_the_answer_to_a_stray_download_request() -> None:
-    # ArduPilot answers DENIED to a MISSION_REQUEST_LIST / _INT that arrives while it receives an
-    # upload ("someone is uploading a mission; reject fetching of points"): a late copy of one of
-    # our read-back's requests. It never denies the items of our own upload, which it is
-    # requesting: the upload goes on with the vehicle (tests/integration/test_chaos.py was held
-    # for one). Nothing after it for timeout_s: it fails with DENIED, a refusal.
-    client = _requested(3, 2)
-    client.receive_message(_ack(MavMissionResult.DENIED), 0.12)
-    assert client.next_event() is None and client.busy
-    client.receive_message(_request(2), 0.16)
-    assert [m.seq for m in client.messages_to_send()] == [2]
-    client.receive_message(_ack(MavMissionResult.ACCEPTED), 0.2)
-    assert isinstance(client.next_event(), UploadSucceeded)
+def test_a_denied_ack_mid_upload_that_nothing_follows_is_a_refusal() -> None:
+    # The DENIED of a stray download request (above); nothing after it for timeout_s: it fails
+    # with DENIED, a refusal.
     client = _requested(3, 2)
     client.receive_message(_ack(MavMissionResult.DENIED), 0.12)
     client.handle_timer(0.12 + client.config.timeout_s)

@@ -23,9 +23,10 @@ FAR = geo_task("FAR", 0, 600)  # 1.2 km there and back: ~32 % of a battery by th
 NEAR = geo_task("NEAR", 20, 0)
 
 
-def fleet(batteries: dict[int, int], tasks=(FAR,), **kw) -> Shell:
-    vs = [FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=batteries[1]),
-          FakeVehicle(2, (0, -40, 0), autopilot=ARDUPILOT, battery_pct=batteries[2])]
+def fleet(batteries: dict[int, int], tasks=(FAR,), vehicles: list[FakeVehicle] | None = None,
+          **kw) -> Shell:
+    vs = vehicles or [FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=batteries[1]),
+                      FakeVehicle(2, (0, -40, 0), autopilot=ARDUPILOT, battery_pct=batteries[2])]
     sh = Shell(settings(tasks, fleet=frozenset({1, 2}), **kw), vs)
     for v in vs:
         sh.receive(v.heartbeat())
@@ -119,17 +120,8 @@ def test_a_px4_vehicle_is_given_more_time_beyond_its_legs_than_an_ardupilot() ->
     home from the same task is lower."""
     from supervisor_shell import PX4
 
-    vs = [FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=60),
-          FakeVehicle(2, (0, 0, 0), autopilot=PX4, battery_pct=60)]
-    sh = Shell(settings((FAR,), fleet=frozenset({1, 2})), vs)
-    for v in vs:
-        sh.receive(v.heartbeat())
-        sh.receive(v.sys_status())
-    sh.telemetry()
-    sh.answer(act.Download)
-    sh.answer(act.Exchange)
-    sh.telemetry()
-    sh.tick()
+    sh = fleet({}, vehicles=[FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=60),
+                             FakeVehicle(2, (0, 0, 0), autopilot=PX4, battery_pct=60)])
     assert sh.sup.batteries.extra_s(1) == 40.0 and sh.sup.batteries.extra_s(2) == 100.0
     energy = sh.sup.status()["energy"]
     assert energy["2"]["best_p_return_with_reserve"] < energy["1"]["best_p_return_with_reserve"]
