@@ -140,6 +140,8 @@ def toml_value(value: Any) -> str:
         return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if value is None:
         return json.dumps(cfg.NONE)
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
     raise TypeError(f"no TOML for {value!r}")
 
 
@@ -311,7 +313,9 @@ def reference() -> str:
                 out.append(f"| `{name}` | number | `{toml_value(v)}` | Asked at this rate (0: "
                            f"not asked). | `{_field_name(m)}` |")
             other = "any other message name" if values else f"`{m.name}`"
-            out.append(f"| {other} | number | none | {markdown(doc_of(m))} | `{_field_name(m)}` |")
+            kind = "table" if isinstance(m.example, dict) and any(
+                isinstance(v, dict) for v in m.example.values()) else "number"
+            out.append(f"| {other} | {kind} | none | {markdown(doc_of(m))} | `{_field_name(m)}` |")
         for key in table.keys:
             if not key.alias_of:
                 meaning = doc_of(key)

@@ -7,13 +7,23 @@ but the config, its tasks file and its key file; nothing is created.
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import TextIO
 
 from gcs_alloc.daemon.config import FleetMode, LoadedConfig, load_config
+from gcs_alloc.energy import EnergyPrior
 from gcs_alloc.errors import ConfigError
 
 EXIT_BAD_CONFIG = 2
 
+
+
+def _prior_text(prior: EnergyPrior, fleet: EnergyPrior) -> str:
+    """A vehicle's own prior: what differs from the fleet's."""
+    units = {"per_m_pct": "%/m", "per_s_pct": "%/s", "reserve_pct": "% reserve"}
+    diff = [f"{getattr(prior, f.name):g} {units.get(f.name, f.name)}" for f in fields(prior)
+            if getattr(prior, f.name) != getattr(fleet, f.name)]
+    return ", ".join(diff) or "the fleet's prior"
 
 def summary(config: LoadedConfig) -> list[str]:
     """The lines printed on success (no key material: the key shows as its fingerprint)."""
@@ -56,7 +66,10 @@ def summary(config: LoadedConfig) -> list[str]:
     en = s.energy
     energy = (f"on: reserve {en.prior.reserve_pct:g} %, P(return with reserve) >= "
               f"{1 - en.epsilon:g}; {en.ardupilot_extra_s:g} s (ArduPilot) / "
-              f"{en.px4_extra_s:g} s (PX4) airborne beyond the legs"
+              f"{en.px4_extra_s:g} s (PX4) airborne beyond the legs, {en.ardupilot_visit_s:g} s / "
+              f"{en.px4_visit_s:g} s more per task visited" + "".join(
+                  f"; vehicle {sysid}: " + _prior_text(prior, en.prior)
+                  for sysid, prior in sorted(en.vehicle_priors.items()))
               if en.enabled else "off: batteries decide nothing")
     return [
         f"{c.path}: ok",

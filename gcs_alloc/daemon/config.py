@@ -659,10 +659,16 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="energy", doc="Batteries: a vehicle is given only a task it can fly to and come "
           "home from with its reserve (probability at least 1 - epsilon), by its consumption "
           "learned from its own telemetry; a flying vehicle that can do no task is sent home.",
-          keys=_keys(EnergyPolicy, "settings.energy", skip="prior")),
+          keys=_keys(EnergyPolicy, "settings.energy", skip="prior vehicle_priors")),
     Table(path="energy.prior", doc="What flying costs a vehicle before its own telemetry says, in "
           "% of its battery's capacity (each vehicle's model starts here and learns).",
           keys=_keys(EnergyPrior, "settings.energy.prior")),
+    Table(path="energy.vehicle", doc="Per vehicle, system id = a table of [energy.prior]'s keys: "
+          "its own prior and reserve (another battery, another airframe); what it leaves out is "
+          "the fleet's [energy.prior]. With an allowlist, ids of fleet.system_ids.",
+          mapping=Key(name="SYSTEM_ID", node="settings.energy", owner=EnergyPolicy,
+                      field="vehicle_priors",
+                      example={"2": {"per_s_pct": 0.25, "reserve_pct": 30.0}})),
     Table(path="holds", doc="When a vehicle is held out of the allocation because someone else "
           "is in charge of it.", keys=_keys(HoldPolicy, "settings.holds")),
     Table(path="startup", doc="The first decision, and what is read before it.",
@@ -1111,6 +1117,15 @@ def _message_rates(src: _Source, raw: dict[str, Any], given: _Given) -> None:
               {name: hz for name, hz in merged.items() if hz > 0}, table.path)
 
 
+def _sysid_key(src: _Source, where: str, name: str, fleet: FleetConfig) -> int:
+    """A per-vehicle table's key: a system id (of the allowlist, with one)."""
+    if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
+        raise src.error(where, "expected a system id in [1, 255] as the key")
+    if fleet.mode is FleetMode.ALLOWLIST and int(name) not in fleet.system_ids:
+        raise src.error(where, f"system id {name} is not in fleet.system_ids")
+    return int(name)
+
+
 def _per_vehicle(src: _Source, raw: dict[str, Any], fleet: FleetConfig, path: str,
                  key: Key) -> dict[int, Any]:
     """A table of system id = value (``[cost.cruise_speed_m_s]``, ``[release.vehicle_action]``):
@@ -1118,11 +1133,28 @@ def _per_vehicle(src: _Source, raw: dict[str, Any], fleet: FleetConfig, path: st
     out: dict[int, Any] = {}
     for name, value in raw.items():
         where = _join(path, name)
-        if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
-            raise src.error(where, "expected a system id in [1, 255] as the key")
-        if fleet.mode is FleetMode.ALLOWLIST and int(name) not in fleet.system_ids:
-            raise src.error(where, f"system id {name} is not in fleet.system_ids")
-        out[int(name)] = _convert(src, where, value, key)
+        out[_sysid_key(src, where, name, fleet)] = _convert(src, where, value, key)
+    return out
+
+
+def _vehicle_priors(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
+                    prior: EnergyPrior) -> dict[int, EnergyPrior]:
+    """``[energy.vehicle]``: system id = a table of [energy.prior]'s keys, on top of ``prior``
+    (the fleet's, as the file gave it)."""
+    keys = {k.name: k for k in _TABLES["energy.prior"].keys}
+    out: dict[int, EnergyPrior] = {}
+    for name, value in raw.items():
+        where = _join("energy.vehicle", name)
+        sysid = _sysid_key(src, where, name, fleet)
+        if not isinstance(value, dict):
+            raise src.error(where, f"expected a table of [energy.prior]'s keys, got "
+                            f"{_kind(value)}")
+        given = {keys[k].field: _convert(src, _join(where, k), v, keys[k])
+                 for k, v in _table(src, value, where, list(keys)).items()}
+        try:
+            out[sysid] = replace(prior, **given)
+        except GcsAllocError as exc:
+            raise src.error(where, str(exc)) from None
     return out
 
 
@@ -1272,6 +1304,13 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
     for name, (value, key) in root.items():
         given.put("settings", name, value, key)
     settings: DaemonSettings = _settings_node(src, "settings", given)
+    priors = _lookup(doc, "energy.vehicle")
+    if priors is not None:
+        energy = settings.energy
+        energy = replace(energy, vehicle_priors=_vehicle_priors(
+            src, _table(src, priors, "energy.vehicle", list(priors) if isinstance(priors, dict)
+                        else ()), fleet, energy.prior))
+        settings = replace(settings, energy=energy)
 
     engine = settings.engine
     if engine.cost == "travel_time" and engine.default_speed_m_s is None:

@@ -117,15 +117,16 @@ class EnergyModel:
                            flown_s=self.flown_s + time_s)
 
     def predict(self, distance_m: float, time_s: float, distance_var_m2: float = 0.0,
-                time_per_m_s: float = 0.0) -> tuple[float, float]:
+                time_per_m_s: float = 0.0, time_var_s2: float = 0.0) -> tuple[float, float]:
         """Mean and variance of the % used flying ``distance_m`` (variance ``distance_var_m2``)
         in ``time_s`` airborne, of which ``time_per_m_s`` per metre of distance (1 / speed: an
-        uncertain distance makes the time uncertain too)."""
+        uncertain distance makes the time uncertain too) and the rest uncertain by
+        ``time_var_s2`` (how long the vehicle takes to slow down at each task, say)."""
         x = np.array([distance_m, time_s])
         mean = float(self.mean @ x)
         per_m_total = float(self.mean[0] + self.mean[1] * time_per_m_s)
         var = float(x @ self.cov @ x) + self.process_pct2_per_s * time_s \
-            + per_m_total**2 * distance_var_m2
+            + per_m_total**2 * distance_var_m2 + float(self.mean[1])**2 * time_var_s2
         return mean, var
 
 
@@ -143,12 +144,13 @@ class RouteEnergy:
 
 def route_energy(model: EnergyModel, *, remaining_pct: float, distance_m: float,
                  distance_var_m2: float, speed_m_s: float, extra_s: float,
-                 reserve_pct: float) -> RouteEnergy:
+                 reserve_pct: float, extra_var_s2: float = 0.0) -> RouteEnergy:
     """The energy of a route of ``distance_m`` (home leg included) flown at ``speed_m_s`` with
-    ``extra_s`` seconds more airborne (service at its tasks, takeoff, landing)."""
+    ``extra_s`` seconds more airborne (service at its tasks, slowing down at each, takeoff,
+    landing), those uncertain by ``extra_var_s2``."""
     _positive("route_energy", "speed_m_s", speed_m_s)
     time_s = distance_m / speed_m_s + extra_s
-    mean, var = model.predict(distance_m, time_s, distance_var_m2, 1.0 / speed_m_s)
+    mean, var = model.predict(distance_m, time_s, distance_var_m2, 1.0 / speed_m_s, extra_var_s2)
     sd = math.sqrt(max(var, 0.0))
     margin = remaining_pct - reserve_pct - mean
     p = (1.0 if margin >= 0 else 0.0) if sd == 0 else _NORMAL.cdf(margin / sd)
@@ -158,7 +160,7 @@ def route_energy(model: EnergyModel, *, remaining_pct: float, distance_m: float,
 
 def max_route_distance_m(model: EnergyModel, *, remaining_pct: float, speed_m_s: float,
                          reserve_pct: float, epsilon: float, distance_var_m2: float = 0.0,
-                         extra_s: float = 0.0) -> float:
+                         extra_s: float = 0.0, extra_var_s2: float = 0.0) -> float:
     """The longest route (metres, home leg included, ``extra_s`` more airborne) whose
     ``p_return_with_reserve`` is at least 1 − ``epsilon``: what the route solver is given as the
     vehicle's limit (0 when even a short flight is unsafe). Bisection on a monotone function."""
@@ -168,7 +170,8 @@ def max_route_distance_m(model: EnergyModel, *, remaining_pct: float, speed_m_s:
     def p(d: float) -> float:
         return route_energy(model, remaining_pct=remaining_pct, distance_m=d,
                             distance_var_m2=distance_var_m2, speed_m_s=speed_m_s,
-                            extra_s=extra_s, reserve_pct=reserve_pct).p_return_with_reserve
+                            extra_s=extra_s, reserve_pct=reserve_pct,
+                            extra_var_s2=extra_var_s2).p_return_with_reserve
 
     if p(0.0) < 1 - epsilon:
         return 0.0

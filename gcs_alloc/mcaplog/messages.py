@@ -493,6 +493,12 @@ class RouteDecisionRecord(JsonRecord):
     route_m: Annotated[Mapping[str, float], Meta(
         "sysid -> its route's length with the way home, m (with limits)")] = field(
         default_factory=dict)
+    visit_s: Annotated[Mapping[str, float], Meta(
+        "sysid -> the seconds a task visited adds to its flight (with limits)")] = field(
+        default_factory=dict)
+    limit_speeds_m_s: Annotated[Mapping[str, float], Meta(
+        "sysid -> the speed at which its seconds at tasks count against its limit, m/s")] = \
+        field(default_factory=dict)
 
 
 # --- /vehicle/<sysid>/<compid>/state -------------------------------------------------------------

@@ -22,6 +22,7 @@ import numpy as np
 from gcs_alloc.mavlink_vocab import MavAutopilot
 from gcs_alloc.supervisor.energy import Assessment, EnergyBook, Flier
 from gcs_alloc.supervisor.policy import EnergyPolicy
+from gcs_alloc.supervisor.routing import BatteryLimits
 from gcs_alloc.telemetry.registry import VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey
 
@@ -40,13 +41,14 @@ class FleetBatteries:
     def __init__(self, policy: EnergyPolicy, registry: VehicleRegistry, *, horizontal: bool,
                  default_speed_m_s: float | None) -> None:
         self.policy = policy
-        self.book = EnergyBook(policy.prior)
+        self.book = EnergyBook(policy.prior, vehicle_priors=policy.vehicle_priors)
         self._registry = registry
         self._dim = 2 if horizontal else 3
         self._speed = default_speed_m_s or policy.speed_m_s
         self._from_battery_status: set[int] = set()
         #: The last decision's figures, per vehicle (JSON-ready).
         self.figures: dict[int, dict[str, Any]] = {}
+        self._service_s: dict[str, float] = {}  # the last assessed tasks' service, s
 
     # --- readings -------------------------------------------------------------------------------
 
@@ -102,18 +104,26 @@ class FleetBatteries:
         return [Flier(sysid=v.sysid, mean_enu_m=np.asarray(v.mean_enu_m)[:d],
                       cov_enu_m2=np.asarray(v.cov_enu_m2)[:d, :d],
                       speed_m_s=v.speed_m_s or self.book.cruise_m_s(v.sysid) or self._speed,
-                      extra_s=self.extra_s(v.sysid))
+                      extra_s=self.extra_s(v.sysid), visit_s=self.visit_s(v.sysid),
+                      visit_sd_s=self.policy.visit_sd_s)
                 for v in vehicles]
 
-    def extra_s(self, sysid: int) -> float:
-        """Seconds airborne beyond the legs for ``sysid``, by its autopilot (EnergyPolicy)."""
+    def _by_autopilot(self, sysid: int, px4: float, ardupilot: float, other: float) -> float:
         hb = self._registry.heartbeat(VehicleKey(sysid, 1))
         autopilot = None if hb is None else int(hb.autopilot)
         if autopilot == MavAutopilot.PX4:
-            return self.policy.px4_extra_s
-        if autopilot == MavAutopilot.ARDUPILOTMEGA:
-            return self.policy.ardupilot_extra_s
-        return self.policy.extra_s
+            return px4
+        return ardupilot if autopilot == MavAutopilot.ARDUPILOTMEGA else other
+
+    def extra_s(self, sysid: int) -> float:
+        """Seconds airborne beyond the legs for ``sysid``, by its autopilot (EnergyPolicy)."""
+        p = self.policy
+        return self._by_autopilot(sysid, p.px4_extra_s, p.ardupilot_extra_s, p.extra_s)
+
+    def visit_s(self, sysid: int) -> float:
+        """Seconds each task visited adds for ``sysid``, by its autopilot (EnergyPolicy)."""
+        p = self.policy
+        return self._by_autopilot(sysid, p.px4_visit_s, p.ardupilot_visit_s, p.visit_s)
 
     def assess(self, fliers: Sequence[Flier], tasks: Sequence[TaskSpec],
                blocked: Collection[str]) -> Assessment:
@@ -122,18 +132,23 @@ class FleetBatteries:
         if not self.policy.enabled:
             return Assessment(forbidden=(), figures={})
         d = self._dim
+        self._service_s = {t.id: t.service_s for t in tasks}
+        open_tasks = [t for t in tasks if t.id not in blocked]
         return self.book.assess(fliers,
-                                [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in tasks
-                                 if t.id not in blocked],
-                                epsilon=self.policy.epsilon, extra_s=self.policy.extra_s)
+                                [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in open_tasks],
+                                epsilon=self.policy.epsilon, extra_s=self.policy.extra_s,
+                                service_s=[t.service_s for t in open_tasks])
 
-    def limits(self, fliers: Sequence[Flier], routing: bool
-               ) -> tuple[dict[int, float], dict[int, tuple[float, ...]]]:
-        """With routes: each vehicle's longest safe route and its way home (EnergyBook.limits)."""
+    def limits(self, fliers: Sequence[Flier], routing: bool) -> BatteryLimits:
+        """With routes: each vehicle's longest safe route and its way home (EnergyBook.limits),
+        the seconds a visit adds and its speed (a visit's and a service's time as distance)."""
         if not self.policy.enabled or not routing:
-            return {}, {}
-        return self.book.limits(fliers, epsilon=self.policy.epsilon,
-                                extra_s=self.policy.extra_s)
+            return BatteryLimits()
+        most, homes = self.book.limits(fliers, epsilon=self.policy.epsilon,
+                                       extra_s=self.policy.extra_s)
+        return BatteryLimits(most_m=most, homes=homes,
+                             visit_s={f.sysid: f.visit_s for f in fliers if f.sysid in most},
+                             speeds_m_s={f.sysid: f.speed_m_s for f in fliers if f.sysid in most})
 
     def decided(self, fliers: Sequence[Flier], assessment: Assessment,
                 out: EngineDecision) -> None:
@@ -148,6 +163,9 @@ class FleetBatteries:
             if route_m is None or fig is None:
                 continue
             fig = {k: v for k, v in fig.items() if k != "task"}
-            fig.update(self.book.route_figures(f, route_m, extra_s=self.policy.extra_s))
-            fig["route"] = list(out.routes.get(f.sysid, ()))
+            route = list(out.routes.get(f.sysid, ()))
+            fig.update(self.book.route_figures(
+                f, route_m, extra_s=self.policy.extra_s, visits=len(route),
+                service_s=sum(self._service_s.get(t, 0.0) for t in route)))
+            fig["route"] = route
             self.figures[f.sysid] = fig

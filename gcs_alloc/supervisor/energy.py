@@ -46,6 +46,10 @@ class Flier:
     speed_m_s: float
     #: Seconds airborne beyond the legs for this vehicle (None: the call's ``extra_s``).
     extra_s: float | None = None
+    #: Seconds each task visited adds beyond its leg at cruise (slowing down to reach it,
+    #: speeding up after), and how unsure that is (one sigma, each visit apart).
+    visit_s: float = 0.0
+    visit_sd_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -100,6 +104,7 @@ class _Track:
     climbing: bool = False
     climb_s: float = 0.0  # of airborne_s, climbing or descending (what extra_s pays for)
     cruise_m_s: float | None = None  # its level-flight ground speed when moving, smoothed
+    moving_since_s: float | None = None  # when it first moved in level flight
 
 
 def _beyond_s(flier: Flier, extra_s: float) -> float:
@@ -117,32 +122,45 @@ class EnergyBook:
     """Per-vehicle battery state and consumption model."""
 
     def __init__(self, prior: EnergyPrior, *, max_gap_s: float = 10.0,
-                 max_climb_share: float = 0.25) -> None:
+                 max_climb_share: float = 0.25,
+                 vehicle_priors: Mapping[int, EnergyPrior] | None = None) -> None:
         self.prior = prior
+        self.vehicle_priors = dict(vehicle_priors or {})
         self.max_gap_s = max_gap_s
         self.max_climb_share = max_climb_share
         self.moving_m_s = 2.0  # slower is a hover or a turn, not cruise
-        self.cruise_gain = 0.05  # per GLOBAL_POSITION_INT: a few seconds of memory at 5-10 Hz
+        # Cruise is the speed a vehicle holds between tasks (slowing down at each is visit_s):
+        # a faster sample pulls the estimate up quickly, a slower one (accelerating, braking)
+        # barely down; none is trusted before this many seconds of level flight while moving.
+        self.cruise_gain_up = 0.3
+        self.cruise_gain_down = 0.01
+        self.cruise_after_s = 5.0
         self._tracks: dict[int, _Track] = {}
         self._homes: dict[int, FloatArray] = {}
+
+    def prior_of(self, sysid: int) -> EnergyPrior:
+        """Vehicle ``sysid``'s prior and reserve: its own, else the fleet's."""
+        return self.vehicle_priors.get(sysid, self.prior)
 
     def ground(self, sysid: int, enu_m: FloatArray) -> None:
         """The vehicle is on the ground, disarmed, at ``enu_m``: its home for the way back."""
         self._homes[sysid] = np.array(enu_m, dtype=float)
 
     def assess(self, fliers: Sequence[Flier], tasks: Sequence[tuple[str, FloatArray]], *,
-               epsilon: float, extra_s: float) -> Assessment:
+               epsilon: float, extra_s: float,
+               service_s: Sequence[float] | None = None) -> Assessment:
         """The pairs a battery rules out — P(fly to the task, come home, land with the reserve)
         < 1 − ``epsilon``, i.e. the margin left is under z(1 − epsilon) standard deviations of
         the predicted use (``gcs_alloc.energy``; one numpy pass per vehicle) — and the figures
-        of each vehicle with a battery reading. ``tasks``: (id, place) on the fliers' axes."""
+        of each vehicle with a battery reading. ``tasks``: (id, place) on the fliers' axes;
+        ``service_s``: the seconds spent at each (none: 0)."""
         if not tasks:
             return Assessment(forbidden=(), figures={})
         ids = [tid for tid, _ in tasks]
         where = np.array([np.asarray(p, dtype=float) for _, p in tasks])
+        service = np.zeros(len(ids)) if service_s is None else np.asarray(service_s, dtype=float)
         d = where.shape[1]
         z = _NORMAL.inv_cdf(1.0 - epsilon)
-        reserve = self.prior.reserve_pct
         forbidden: list[tuple[int, str]] = []
         figures: dict[int, dict[str, Any]] = {}
         margins: dict[int, tuple[FloatArray, FloatArray]] = {}
@@ -150,16 +168,16 @@ class EnergyBook:
             view = self.view(v.sysid)
             if view is None:
                 continue
+            reserve = self.prior_of(v.sysid).reserve_pct
             mean = np.asarray(v.mean_enu_m, dtype=float)[:d]
             home = self._homes.get(v.sysid, mean)[:d]
             dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
-            time_s = dist / v.speed_m_s + _beyond_s(v, extra_s)
+            time_s = dist / v.speed_m_s + _beyond_s(v, extra_s) + v.visit_s + service
             model = view.model
             x = np.stack([dist, time_s])  # (2, n)
             per_m = float(model.mean[0] + model.mean[1] / v.speed_m_s)
-            var_d = float(np.trace(np.asarray(v.cov_enu_m2)[:d, :d])) / d
             var = np.einsum("in,ij,jn->n", x, model.cov, x) + model.process_pct2_per_s * time_s \
-                + per_m**2 * var_d
+                + per_m**2 * _position_var(v) + float(model.mean[1])**2 * v.visit_sd_s**2
             sd = np.sqrt(np.maximum(var, 0.0))
             margin = view.remaining_pct - reserve - model.mean @ x
             ruled_out = margin < z * sd
@@ -189,20 +207,24 @@ class EnergyBook:
             mean = np.asarray(v.mean_enu_m, dtype=float)
             most[v.sysid] = max_route_distance_m(
                 view.model, remaining_pct=view.remaining_pct, speed_m_s=v.speed_m_s,
-                reserve_pct=self.prior.reserve_pct, epsilon=epsilon,
+                reserve_pct=self.prior_of(v.sysid).reserve_pct, epsilon=epsilon,
                 distance_var_m2=_position_var(v), extra_s=_beyond_s(v, extra_s))
             homes[v.sysid] = tuple(float(x) for x in self._homes.get(v.sysid, mean)[:mean.size])
         return most, homes
 
-    def route_figures(self, flier: Flier, route_m: float, *, extra_s: float) -> dict[str, Any]:
-        """What flying ``route_m`` (the way home included) leaves: ``p_return_with_reserve`` and
-        the predicted ``end_pct`` (empty without a battery reading)."""
+    def route_figures(self, flier: Flier, route_m: float, *, extra_s: float, visits: int = 0,
+                      service_s: float = 0.0) -> dict[str, Any]:
+        """What flying ``route_m`` (the way home included) through ``visits`` tasks, with
+        ``service_s`` seconds at them, leaves: ``p_return_with_reserve`` and the predicted
+        ``end_pct`` (empty without a battery reading)."""
         view = self.view(flier.sysid)
         if view is None:
             return {}
         e = route_energy(view.model, remaining_pct=view.remaining_pct, distance_m=route_m,
                          distance_var_m2=_position_var(flier), speed_m_s=flier.speed_m_s,
-                         extra_s=_beyond_s(flier, extra_s), reserve_pct=self.prior.reserve_pct)
+                         extra_s=_beyond_s(flier, extra_s) + visits * flier.visit_s + service_s,
+                         extra_var_s2=visits * flier.visit_sd_s**2,
+                         reserve_pct=self.prior_of(flier.sysid).reserve_pct)
         return {"route_m": route_m, "p_return_with_reserve": e.p_return_with_reserve,
                 "end_pct": e.end_pct, "end_sd_pct": e.used_sd_pct}
 
@@ -224,16 +246,23 @@ class EnergyBook:
         track.airborne = airborne
         track.climbing = climbing
         if airborne and not climbing and track.speed_m_s >= self.moving_m_s:
+            if track.moving_since_s is None:
+                track.moving_since_s = now_s
             old = track.cruise_m_s
+            gain = self.cruise_gain_up if old is None or track.speed_m_s > old \
+                else self.cruise_gain_down
             track.cruise_m_s = track.speed_m_s if old is None else \
-                old + self.cruise_gain * (track.speed_m_s - old)
+                old + gain * (track.speed_m_s - old)
 
     def cruise_m_s(self, sysid: int) -> float | None:
         """The vehicle's own cruise speed, from its level flight while moving (None: not seen
         yet): how long its legs take (ArduCopter SITL flies 10 m/s where a config might guess
         5)."""
         track = self._tracks.get(sysid)
-        return None if track is None else track.cruise_m_s
+        if track is None or track.moving_since_s is None or track.last_s is None \
+                or track.last_s - track.moving_since_s < self.cruise_after_s:
+            return None
+        return track.cruise_m_s
 
     def battery(self, sysid: int, *, remaining_pct: float, now_s: float) -> None:
         """A reading of the remaining charge (0-100 %)."""
@@ -256,7 +285,7 @@ class EnergyBook:
 
     def _track(self, sysid: int) -> _Track:
         if sysid not in self._tracks:
-            self._tracks[sysid] = _Track(model=self.prior.model())
+            self._tracks[sysid] = _Track(model=self.prior_of(sysid).model())
         return self._tracks[sysid]
 
     def _advance(self, track: _Track, now_s: float) -> None:

@@ -50,7 +50,13 @@ from gcs_alloc.alloc import (
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError
 from gcs_alloc.mavlink_vocab import MavAutopilot, MavModeFlag
-from gcs_alloc.supervisor.routing import RouteInput, RoutePolicy, RouteVerdict, decide_routes
+from gcs_alloc.supervisor.routing import (
+    BatteryLimits,
+    RouteInput,
+    RoutePolicy,
+    RouteVerdict,
+    decide_routes,
+)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -586,20 +592,20 @@ class AllocationEngine:
     def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
                blocked: Collection[str] = (),
                forbidden: Collection[tuple[int, str]] = (),
-               limits: Mapping[int, float] | None = None,
-               homes: Mapping[int, tuple[float, ...]] | None = None) -> EngineDecision:
+               limits: BatteryLimits | None = None) -> EngineDecision:
         """Replan for the eligible ``vehicles``; updates the plan and returns what happened.
 
         ``blocked`` tasks are left out (a vehicle outside this decision may still be flying to
         them: ``gcs_alloc.supervisor.claims``); a pair of the plan on one is dropped.
         ``forbidden`` (vehicle, task) pairs may not be planned (a battery that would not bring
         the vehicle home: ``EnergyPolicy``); a pair of the plan among them is dropped, even
-        within its dwell. With routes, ``limits`` are each vehicle's longest route its battery
-        allows (m, the way home, to ``homes``, included: ``EnergyBook.limits``)."""
+        within its dwell. With routes, ``limits`` are what each vehicle's battery allows
+        (its longest route, the way home included, and what a visit costs it:
+        ``FleetBatteries.limits``)."""
         cfg = self._config
         if cfg.routes.enabled:
             return self._decide_routes(now_s, vehicles, reason, blocked, forbidden,
-                                       limits or {}, homes or {})
+                                       limits or BatteryLimits())
         self._pending.clear()
         self._last_decision_s = now_s
         by_id = {v.sysid: v for v in vehicles}
@@ -647,8 +653,7 @@ class AllocationEngine:
 
     def _decide_routes(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
                        blocked: Collection[str], forbidden: Collection[tuple[int, str]],
-                       limits: Mapping[int, float],
-                       homes: Mapping[int, tuple[float, ...]]) -> EngineDecision:
+                       limits: BatteryLimits) -> EngineDecision:
         """:meth:`decide` with routes (``gcs_alloc.supervisor.routing``): every vehicle's route
         at once, its first task kept within its dwell, the incumbent kept unless the new routes
         are cheaper by ``min_improvement``."""
@@ -670,8 +675,13 @@ class AllocationEngine:
         inp = RouteInput(vehicles=tuple(vehicles), tasks=tasks, pinned=pinned,
                          incumbent={vid: r for vid, r in valid.items() if r},
                          forbidden=tuple(sorted(banned)),
-                         limits={s: m for s, m in limits.items() if s in by_id},
-                         homes={s: h for s, h in homes.items() if s in by_id and s in limits},
+                         limits={s: m for s, m in limits.most_m.items() if s in by_id},
+                         homes={s: h for s, h in limits.homes.items()
+                                if s in by_id and s in limits.most_m},
+                         visit_s={s: x for s, x in limits.visit_s.items()
+                                  if s in by_id and s in limits.most_m},
+                         limit_speeds_m_s={s: x for s, x in limits.speeds_m_s.items()
+                                           if s in by_id and s in limits.most_m},
                          cost=cfg.cost,
                          default_speed_m_s=cfg.default_speed_m_s, horizontal=cfg.horizontal,
                          min_improvement=cfg.min_improvement, policy=cfg.routes)

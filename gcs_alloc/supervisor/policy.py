@@ -247,6 +247,17 @@ class EnergyPolicy:
     RTL_DESCEND_ALT (30 m) and lands at MPC_LAND_SPEED (0.7 m/s) near the ground. Measured on PX4
     1.15.2 SIH (issue 21): a vehicle sent home at 70 % landed at 12 % where 20 s allowed for
     all that predicted 50 %+."""
+    visit_s: float = 5.0
+    """Seconds each task visited adds to a flight beyond its legs at cruise (slowing down to
+    reach it, speeding up after), for a vehicle whose autopilot is neither of the two below."""
+    ardupilot_visit_s: float = 3.0
+    """The same for an ArduCopter. Measured on ArduCopter 4.8.0-dev SITL (issue 21, 7 legs of
+    60-130 m at 10 m/s): 1.2-5.1 s, mean 2.8 s."""
+    px4_visit_s: float = 5.0
+    """The same for a PX4 vehicle. Measured on PX4 1.15.2 SIH (7 legs of 60-130 m at 5 m/s):
+    2.6-6.2 s, mean 4.7 s."""
+    visit_sd_s: float = 1.5
+    """How unsure a visit's seconds are (one sigma, each visit apart; measured: 1.3-1.4 s)."""
     speed_m_s: float = 5.0
     """The cruise speed of a vehicle whose speed the config does not give (the time airborne
     costs energy)."""
@@ -256,12 +267,20 @@ class EnergyPolicy:
     """Send a flying vehicle that can do no task home (RTL), with a GCS text saying why."""
     prior: EnergyPrior = field(default_factory=EnergyPrior)
     """What flying costs before a vehicle's own telemetry says (``gcs_alloc.energy``)."""
+    vehicle_priors: Mapping[int, EnergyPrior] = field(default_factory=dict)
+    """Per vehicle (system id), its own prior and reserve where it is not the fleet's: another
+    battery, another airframe (the config's ``[energy.vehicle]``)."""
+
+    def prior_of(self, sysid: int) -> EnergyPrior:
+        """Vehicle ``sysid``'s prior: its own, else the fleet's."""
+        return self.vehicle_priors.get(sysid, self.prior)
 
     def __post_init__(self) -> None:
         if not 0 < self.epsilon < 1:
             raise InputError(f"EnergyPolicy.epsilon: expected a number in (0, 1), got "
                              f"{self.epsilon!r}")
         _check(self, at_least_zero=("extra_s", "ardupilot_extra_s", "px4_extra_s",
+                                    "visit_s", "ardupilot_visit_s", "px4_visit_s", "visit_sd_s",
                                     "airborne_alt_m"))
         if not self.speed_m_s > 0:
             raise InputError(f"EnergyPolicy.speed_m_s: expected a number > 0, got "

@@ -71,7 +71,10 @@ def route_record(*, decision_id: int, now_s: float, trigger: str, inp: RouteInpu
         left_out=verdict.left_out, solver=verdict.solver,
         limits={str(k): float(v) for k, v in sorted(inp.limits.items())},
         homes={str(k): tuple(float(x) for x in v) for k, v in sorted(inp.homes.items())},
-        route_m={str(k): v for k, v in sorted(verdict.route_m.items())}).to_json()
+        route_m={str(k): v for k, v in sorted(verdict.route_m.items())},
+        visit_s={str(k): float(v) for k, v in sorted(inp.visit_s.items())},
+        limit_speeds_m_s={str(k): float(v) for k, v in sorted(inp.limit_speeds_m_s.items())}
+    ).to_json()
 
 
 def read_route_record(data: Mapping[str, Any]) -> tuple[RouteDecisionRecord, RouteInput]:
@@ -94,6 +97,8 @@ def read_route_record(data: Mapping[str, Any]) -> tuple[RouteDecisionRecord, Rou
             forbidden=tuple(sorted((int(k), t) for k, ts in rec.forbidden.items() for t in ts)),
             limits={int(k): v for k, v in rec.limits.items()},
             homes={int(k): tuple(v) for k, v in rec.homes.items()},
+            visit_s={int(k): v for k, v in rec.visit_s.items()},
+            limit_speeds_m_s={int(k): v for k, v in rec.limit_speeds_m_s.items()},
             cost=rec.cost, default_speed_m_s=rec.default_speed_m_s, horizontal=rec.horizontal,
             min_improvement=rec.min_improvement,
             policy=RoutePolicy(enabled=True, iterations=rec.iterations, seed=rec.seed,

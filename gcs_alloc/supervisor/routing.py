@@ -79,6 +79,18 @@ class RoutePolicy:
                              f"{self.exact_max_tasks!r}")
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class BatteryLimits:
+    """What batteries allow the routes (``FleetBatteries.limits``), sysid -> each: the longest
+    route (``most_m``, the way home to ``homes`` included), the seconds each visit adds and the
+    speed at which seconds count as metres (:class:`RouteInput`)."""
+
+    most_m: Mapping[int, float] = field(default_factory=dict)
+    homes: Mapping[int, tuple[float, ...]] = field(default_factory=dict)
+    visit_s: Mapping[int, float] = field(default_factory=dict)
+    speeds_m_s: Mapping[int, float] = field(default_factory=dict)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class RouteInput:
     """Everything one route decision is made of (what the log records)."""
@@ -95,6 +107,11 @@ class RouteInput:
     limits: Mapping[int, float] = field(default_factory=dict)
     #: sysid -> where the way home of ``limits`` ends (ENU; none: where it is).
     homes: Mapping[int, tuple[float, ...]] = field(default_factory=dict)
+    #: sysid -> the seconds each task visited adds to its flight beyond the legs (slowing down
+    #: at it), and the speed (m/s) at which those and a task's service seconds count against
+    #: its ``limits``: time airborne costs energy as distance at cruise (none: 0, nothing).
+    visit_s: Mapping[int, float] = field(default_factory=dict)
+    limit_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
     cost: str = "distance"
     default_speed_m_s: float | None = None
     horizontal: bool = True
@@ -141,6 +158,25 @@ def _insert(legs: LegCosts, routes: dict[int, list[int]], missing: Sequence[int]
                     best = (delta, i, k)
         if best is not None:
             routes[best[1]].insert(best[2], j)
+
+
+def _with_visits(metres: LegCosts, inp: RouteInput, tasks: Sequence[TaskSpec]) -> LegCosts:
+    """The limit's legs with, at each task, the metres its visit and service cost a battery:
+    (service + the vehicle's ``visit_s``) x its ``limit_speeds_m_s``, the most over the limited
+    vehicles (the solvers share one service per task; a slower vehicle is held to a little more
+    than it spends, never less)."""
+    speeds = {s: v for s, v in inp.limit_speeds_m_s.items() if s in inp.limits}
+    if not speeds:
+        return metres
+    per = np.array([max(_visit_m(inp, s, t) for s in speeds) for t in tasks])
+    return replace(metres, service=per)
+
+
+def _visit_m(inp: RouteInput, sysid: int, task: TaskSpec | None) -> float:
+    """The metres of ``sysid``'s limit its visit of ``task`` costs (0 for none)."""
+    if task is None:
+        return 0.0
+    return (task.service_s + inp.visit_s.get(sysid, 0.0)) * inp.limit_speeds_m_s.get(sysid, 0.0)
 
 
 def _within(limit: Limit | None, routes: Mapping[int, Sequence[int]]) -> bool:
@@ -220,8 +256,10 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
         homes = [replace(s0, home_m=np.asarray(inp.homes.get(v.sysid, v.mean_enu_m))[:d])
                  for s0, v in zip(starts, vehicles, strict=True)]
         metres = leg_costs(homes, route_tasks, cost="distance", dim=d)
-        limit = (metres, [limits.get(v.sysid, math.inf) - head_cost.get(v.sysid, (0, 0, 0.0))[2]
-                          for v in vehicles])
+        limit = (_with_visits(metres, inp, free), [
+            limits.get(v.sysid, math.inf) - head_cost.get(v.sysid, (0, 0, 0.0))[2]
+            - _visit_m(inp, v.sysid, tasks[pinned[v.sysid]] if v.sysid in pinned else None)
+            for v in vehicles])
     policy = inp.policy
     if legs.n == 0:
         plan = None
@@ -272,7 +310,7 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
         costs[v.sysid] = hc + c
         first_std[v.sysid] = hs if head is not None else float(legs.first_std[i, applied[i][0]])
         if limit is not None:
-            route_m[v.sysid] = hm + route_cost(limit[0], i, list(applied.get(i, ())))
+            route_m[v.sysid] = hm + route_cost(metres, i, list(applied.get(i, ())))
     return RouteVerdict(
         routes=routes,
         candidate={int(legs.vehicle_ids[i]): tuple(legs.task_ids[j] for j in r)

@@ -803,9 +803,8 @@ class FleetSupervisor:
         fliers = self.batteries.fliers(vehicles)
         batteries = self.batteries.assess(fliers, self.engine.open_tasks(), blocked)
         forbidden = batteries.forbidden
-        limits, homes = self.batteries.limits(fliers, self.engine.routing)
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=forbidden,
-                                 limits=limits, homes=homes)
+                                 limits=self.batteries.limits(fliers, self.engine.routing))
         self.decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out

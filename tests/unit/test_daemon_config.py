@@ -119,6 +119,7 @@ def test_example_sets_every_telemetry_parameter_and_mentions_every_section() -> 
                     "accept_unsigned", "key_file", "link_id", "signing =", "[uploads]",
                     "[holds]", "[startup]", "[start]", "[start.command]", "[operator]",
                     "[release]", "[release.command]", "[release.vehicle_action]",
+                    "[energy]", "[energy.prior]", "[energy.vehicle]",
                     "[mission_protocol]", "[telemetry.interval_command]", "auto_start",
                     "start_timeout_s", "verify_after_upload"):
         assert section in text, section
@@ -414,6 +415,14 @@ CASES = [
      "'hold', 'rtl', 'land'"),
     ("[frame]", '[release.vehicle_action]\n9 = "rtl"\n[frame]', "release.vehicle_action.9",
      "not in fleet.system_ids"),
+    ("[frame]", "[energy.vehicle.9]\nreserve_pct = 30.0\n[frame]", "energy.vehicle.9",
+     "not in fleet.system_ids"),
+    ("[frame]", "[energy.vehicle.2]\nper_s = 0.2\n[frame]", "energy.vehicle.2.per_s",
+     "did you mean 'per_s_pct'"),
+    ("[frame]", "[energy.vehicle]\n2 = 0.2\n[frame]", "energy.vehicle.2",
+     "expected a table of [energy.prior]'s keys"),
+    ("[frame]", "[energy.vehicle.2]\nper_s_pct = 0.0\n[frame]", "energy.vehicle.2",
+     "per_s_pct: expected a number > 0"),
     ("[frame]", '[mission]\nend_action = "loiter"\n[frame]', "mission.end_action",
      "'hold', 'rtl', 'land'"),
     ("[frame]", "[mission]\ntakeoff_alt_rel_m = 0\n[frame]", "mission.takeoff_alt_rel_m", "> 0"),
@@ -679,3 +688,19 @@ def test_the_release_action_is_read_for_the_fleet_and_per_vehicle(tmp_path: Path
     assert release.action is ReleaseAction.LAND and release.silent_s is None
     assert release.action_for(1) is ReleaseAction.LAND
     assert release.action_for(2) is ReleaseAction.RTL
+
+
+def test_a_vehicles_energy_prior_is_its_own_on_top_of_the_fleets(tmp_path: Path) -> None:
+    """``[energy.vehicle.N]``: the keys it gives are its own, the rest the fleet's
+    ``[energy.prior]``; check-config says what differs."""
+    text = BASE.replace("[frame]", "[energy.prior]\nper_s_pct = 0.2\n"
+                                   "[energy.vehicle.2]\nreserve_pct = 30.0\nper_m_pct = 0.01\n"
+                                   "[frame]", 1)
+    path = _write(tmp_path, text)
+    energy = load_config(path).settings.energy
+    assert energy.prior_of(1) == energy.prior and energy.prior.per_s_pct == 0.2
+    own = energy.prior_of(2)
+    assert (own.reserve_pct, own.per_m_pct, own.per_s_pct) == (30.0, 0.01, 0.2)
+    done = _run("check-config", str(path))
+    assert done.returncode == 0, done.stderr
+    assert "vehicle 2: 0.01 %/m, 30 % reserve" in done.stdout

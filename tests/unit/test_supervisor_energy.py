@@ -125,3 +125,60 @@ def test_a_px4_vehicle_is_given_more_time_beyond_its_legs_than_an_ardupilot() ->
     assert sh.sup.batteries.extra_s(1) == 40.0 and sh.sup.batteries.extra_s(2) == 100.0
     energy = sh.sup.status()["energy"]
     assert energy["2"]["best_p_return_with_reserve"] < energy["1"]["best_p_return_with_reserve"]
+
+
+def test_a_vehicles_own_prior_and_reserve_are_its_own() -> None:
+    """``[energy.vehicle]``: vehicle 2's own reserve (60 %) and hover cost rule FAR out for it
+    alone; vehicle 1, beside it at the same charge, keeps the fleet's prior and may fly it."""
+    from dataclasses import replace
+
+    from gcs_alloc.energy import EnergyPrior
+
+    own = replace(EnergyPrior(), reserve_pct=60.0, per_s_pct=0.2)
+    sh = fleet({1: 90, 2: 90}, energy=EnergyPolicy(vehicle_priors={2: own}))
+    energy = sh.sup.status()["energy"]
+    assert energy["1"]["reserve_pct"] == 20.0 and energy["2"]["reserve_pct"] == 60.0
+    assert energy["2"]["per_s_pct"] == 0.2
+    assert energy["1"]["per_s_pct"] == EnergyPrior().per_s_pct
+    assert [tuple(p) for p in allocation_inputs(sh)[-1]["forbidden"]] == [("2", "FAR")]
+
+
+def test_each_visit_and_its_service_cost_time_and_spread() -> None:
+    """The seconds a task's visit adds (slowing down at it: ardupilot_visit_s) and its service
+    are paid for: the same route with 60 s of service leaves less at landing, and the visits'
+    spread widens the stated uncertainty by exactly its share."""
+    import numpy as np
+    import pytest
+
+    from gcs_alloc.energy import EnergyPrior
+    from gcs_alloc.supervisor.energy import EnergyBook, Flier
+
+    book = EnergyBook(EnergyPrior())
+    book.battery(1, remaining_pct=40.0, now_s=0.0)
+    at = {"sysid": 1, "mean_enu_m": np.zeros(2), "cov_enu_m2": np.zeros((2, 2)),
+          "speed_m_s": 5.0, "extra_s": 40.0}
+    base = book.route_figures(Flier(**at), 500.0, extra_s=0.0, visits=3)
+    visiting = Flier(**at, visit_s=3.0, visit_sd_s=1.5)
+    visited = book.route_figures(visiting, 500.0, extra_s=0.0, visits=3)
+    served = book.route_figures(visiting, 500.0, extra_s=0.0, visits=3, service_s=60.0)
+    per_s = EnergyPrior().per_s_pct
+    assert base["end_pct"] - visited["end_pct"] == pytest.approx(3 * 3.0 * per_s)
+    assert visited["end_pct"] - served["end_pct"] == pytest.approx(60.0 * per_s)
+    sure = book.route_figures(Flier(**at, visit_s=3.0), 500.0, extra_s=0.0, visits=3)
+    assert visited["end_sd_pct"] ** 2 - sure["end_sd_pct"] ** 2 == pytest.approx(
+        3 * 1.5**2 * per_s**2)
+    assert served["p_return_with_reserve"] < visited["p_return_with_reserve"] \
+        < base["p_return_with_reserve"]
+
+
+def test_a_single_tasks_service_counts_against_the_battery() -> None:
+    """Without routes too: a task held for 10 minutes is out of reach where the same task
+    without service is not (the prior's 0.1 %/s: 60 % more)."""
+    from dataclasses import replace
+
+    held = replace(FAR, service_s=600.0)
+    sh = fleet({1: 100, 2: 100}, tasks=(held,))
+    free = fleet({1: 100, 2: 100}, tasks=(FAR,))
+    assert allocation_inputs(free)[-1]["forbidden"] == []
+    assert {tuple(p) for p in allocation_inputs(sh)[-1]["forbidden"]} == {("1", "FAR"),
+                                                                          ("2", "FAR")}

@@ -100,3 +100,25 @@ def test_a_vehicles_cruise_speed_is_learned_from_its_level_flight() -> None:
         book.motion(1, speed_m_s=speed, airborne=True, now_s=t, climbing=climbing)
     cruise = book.cruise_m_s(1)
     assert cruise is not None and cruise == pytest.approx(10.0, abs=0.01)
+
+
+def test_cruise_is_the_speed_held_between_tasks_not_the_speed_of_speeding_up() -> None:
+    """PX4 SIH takes seconds to reach its 5 m/s and brakes at each task: the estimate is not
+    given before 5 s of level flight while moving, follows the climb to cruise quickly and
+    barely dips at a task (what slowing down there costs is EnergyPolicy.visit_s). Issue 21's
+    SITL run learned 2.5 m/s from the first second of speeding up, halving a vehicle's reach."""
+    from gcs_alloc.energy import EnergyPrior
+    from gcs_alloc.supervisor.energy import EnergyBook
+
+    book = EnergyBook(EnergyPrior())
+    t = 0.0
+    profile = [2.0 + 0.15 * k for k in range(20)] + [5.0] * 50 \
+        + [5.0 - 0.3 * k for k in range(10)] + [2.0 + 0.3 * k for k in range(10)] + [5.0] * 20
+    seen = []
+    for speed in profile:  # 10 Hz
+        t += 0.1
+        book.motion(1, speed_m_s=speed, airborne=True, now_s=t)
+        seen.append(book.cruise_m_s(1))
+    assert seen[40] is None and seen[55] is not None  # 5 s after it first moved
+    assert min(s for s in seen if s is not None) > 4.6  # the 2 s at the task: 5 % low
+    assert seen[-1] == pytest.approx(5.0, abs=0.1)

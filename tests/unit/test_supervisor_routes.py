@@ -378,6 +378,46 @@ def test_a_battery_limit_keeps_a_route_within_it_and_what_fits_nobody_is_left_ou
     assert tiny.routes == {} and sorted(tiny.left_out) == sorted(t.id for t in tasks)
 
 
+def test_a_visits_seconds_count_against_the_battery_limit_and_replay() -> None:
+    """Each task visited costs a limited vehicle (service + visit_s) x its speed of its limit:
+    a limit that holds one vehicle's whole free route holds fewer tasks once visits cost 20 s
+    at 5 m/s (100 m each), and its route, visits included, stays within it. The record keeps
+    the visits, so the decision replays bit for bit."""
+    import json
+
+    from gcs_alloc.routes import route_cost
+    from gcs_alloc.supervisor.route_log import read_route_record, replay_route_record, route_record
+
+    vehicles, tasks = _scattered(7, seed=11)
+    homes = {v.sysid: tuple(v.mean_enu_m[:2]) for v in vehicles}
+    free = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    longest = max(free.routes, key=lambda k: len(free.routes[k]))
+    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
+                                   covariance_m2=v.cov_enu_m2[:2, :2], home_m=v.mean_enu_m[:2])
+                      for v in vehicles], [RouteTask(id=t.id, position_m=t.enu_m[:2])
+                                           for t in tasks])
+    index = {t.id: j for j, t in enumerate(tasks)}
+    vi = {v.sysid: i for i, v in enumerate(vehicles)}
+    need = route_cost(legs, vi[longest], [index[t] for t in free.routes[longest]])
+    limits = {v.sysid: 1e9 for v in vehicles} | {longest: need * 1.01}
+    without = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, limits=limits,
+                                       homes=homes))
+    assert len(without.routes[longest]) == len(free.routes[longest])
+    inp = RouteInput(vehicles=vehicles, tasks=tasks, limits=limits, homes=homes,
+                     visit_s={v.sysid: 20.0 for v in vehicles},
+                     limit_speeds_m_s={v.sysid: 5.0 for v in vehicles})
+    visits = decide_routes(inp)
+    mine = visits.routes.get(longest, ())
+    assert len(mine) < len(free.routes[longest])
+    assert visits.route_m[longest] + 100.0 * len(mine) <= need * 1.01 + 1e-6
+    assert visits.left_out == ()  # the others, unlimited, take what it cannot
+    data = json.loads(json.dumps(route_record(decision_id=1, now_s=1.0, trigger="test", inp=inp,
+                                              verdict=visits)))
+    _, again = read_route_record(data)
+    assert again.visit_s == inp.visit_s and again.limit_speeds_m_s == inp.limit_speeds_m_s
+    assert replay_route_record(data) == []
+
+
 def test_with_batteries_a_routed_vehicle_is_told_the_chance_of_coming_home_from_its_route() -> None:
     sh = fleet()
     for sysid in (1, 2):
