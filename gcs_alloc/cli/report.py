@@ -23,7 +23,9 @@ def add_parser(subparsers: Any) -> None:
         help="write an HTML page of a decision log: maps, cost and confidence, uploads",
         description="Write a self-contained HTML page (PNG figures embedded) of a gcs-alloc "
         "MCAP log: the map of vehicles with 1-sigma and 2-sigma ellipses, tasks and assignments "
-        "at each decision; expected cost and confidence over time; uploads and their retries. "
+        "at each decision; expected cost and confidence over time; uploads and their retries; "
+        "with routes, each vehicle's route in order; with batteries, each decision's charge, "
+        "P(return with reserve) and predicted end, and the charge over time. "
         "A log cut short is shown as far as it goes.",
     )
     p.add_argument("log", metavar="LOG.mcap", help="the log")

@@ -17,7 +17,14 @@ needs to read it is derived here, once, for every figure and table alike:
   appeared (component 1)"; "task T3 reached" names the vehicle the plan had on T3);
 * each vehicle's track: its logged positions, when it was held (``vehicle_held``,
   ``hold_ended``, ``hold_released``) and when it was stale (its position records stop while
-  the other vehicles' go on; a gap of all of them at once is the daemon's, kept apart).
+  the other vehicles' go on; a gap of all of them at once is the daemon's, kept apart);
+* with routes (``/alloc/routes``), each route decision's routes per vehicle as its record holds
+  them (:class:`RouteDecisionView`: order, expected cost, the head kept by the dwell, length
+  and battery limit, the tasks left out and why, in the words the daemon uses for them);
+* with batteries (``energy`` events), each decision's figures per vehicle
+  (:class:`EnergyFigures`: charge, learned consumption, P(return with reserve), predicted end
+  ± sd), and each vehicle's charge over time from its ``/vehicle/<sysid>/<compid>/state``
+  records (:class:`BatterySeries`).
 
 What it must not do: change the log, draw, or import matplotlib (:mod:`.figure` draws).
 """
@@ -39,6 +46,7 @@ import numpy as np
 from gcs_alloc.alloc.costs import COST_UNITS
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mavlink_vocab import MavMissionResult
+from gcs_alloc.mcaplog.messages import RouteDecisionRecord
 from gcs_alloc.mcaplog.reader import EndState, StreamLogReader
 from gcs_alloc.mcaplog.records import (
     AllocationInput,
@@ -52,6 +60,7 @@ from gcs_alloc.mcaplog.topics import (
     DAEMON_EVENTS,
     DECISION,
     LOG_SCHEMA_VERSION,
+    ROUTES,
     TASKS_GEOJSON,
     UPLOAD_RESULT,
     parse_vehicle_location_topic,
@@ -59,10 +68,15 @@ from gcs_alloc.mcaplog.topics import (
 
 __all__ = [
     "COST_UNITS",
+    "BatterySeries",
     "DecisionView",
+    "EnergyFigures",
     "EventView",
     "HoldSpan",
+    "LeftOut",
     "ReportData",
+    "RouteDecisionView",
+    "RouteOfVehicle",
     "TaskPoint",
     "TimeScale",
     "UploadOutcome",
@@ -350,6 +364,101 @@ class TaskPoint:
     done: bool
 
 
+# --- routes and batteries --------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RouteOfVehicle:
+    """One vehicle's route in one route decision, as its ``/alloc/routes`` record holds it.
+
+    ``tasks`` in the order it flies them; ``pinned`` the head it kept for the dwell time (its
+    first task, not re-planned), None when the whole route was planned; ``cost`` its expected
+    cost (the head's leg included) in the decision's cost unit; ``route_m`` its length with the
+    way home and ``limit_m`` the longest its battery allows (both None without batteries);
+    ``start_m`` where it was (east, north; m) as the decision received it; ``forbidden`` the
+    tasks its battery ruled out."""
+
+    sysid: int
+    tasks: tuple[str, ...]
+    pinned: str | None
+    cost: float | None
+    route_m: float | None
+    limit_m: float | None
+    start_m: tuple[float, float] | None
+    forbidden: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LeftOut:
+    """A task a route decision left out, and why (what the record says of it)."""
+
+    task_id: str
+    why: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class RouteDecisionView:
+    """One ``/alloc/routes`` record: the routes applied per vehicle (a vehicle with none is
+    absent), what the solver proposed, whether the hysteresis kept the routes being flown, the
+    tasks left out; ``task_m`` each routed task's place (east, north; m)."""
+
+    decision_id: int
+    routes: Mapping[int, RouteOfVehicle]
+    left_out: tuple[LeftOut, ...]
+    kept_incumbent: bool
+    incumbent_cost: float | None
+    candidate_cost: float
+    candidate: Mapping[int, tuple[str, ...]]
+    incumbent: Mapping[int, tuple[str, ...]]
+    min_improvement: float
+    solver: str
+    cost: str
+    task_m: Mapping[str, tuple[float, float]]
+    record: RouteDecisionRecord
+
+    @property
+    def total_cost(self) -> float:
+        """The expected cost of the routes as applied, summed over the vehicles."""
+        return float(sum(r.cost or 0.0 for r in self.routes.values()))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EnergyFigures:
+    """One vehicle's battery figures of one decision (its ``energy`` event's, as logged).
+
+    ``remaining_pct`` the charge the decision used; ``learned_from`` how many increments its
+    learned ``per_m_pct`` / ``per_s_pct`` come from; ``reserve_pct`` the reserve to land with.
+    For its planned task (``task``) or, with routes, its whole route (``route``, ``route_m``):
+    ``p_return_with_reserve`` and the predicted ``end_pct`` at home, ``end_sd_pct`` its sd
+    (route figures only; None where the event has no such figure)."""
+
+    sysid: int
+    remaining_pct: float | None
+    learned_from: int | None
+    per_m_pct: float | None
+    per_s_pct: float | None
+    reserve_pct: float | None
+    tasks_ruled_out: int | None
+    best_p_return_with_reserve: float | None
+    task: str | None
+    route: tuple[str, ...] | None
+    route_m: float | None
+    p_return_with_reserve: float | None
+    end_pct: float | None
+    end_sd_pct: float | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class BatterySeries:
+    """A vehicle's charge over time, from its ``/vehicle/<sysid>/<compid>/state`` records'
+    ``battery_remaining_pct`` (its SYS_STATUS): ``t_s`` ascending, ``pct`` beside it (records
+    that say nothing are left out)."""
+
+    sysid: int
+    t_s: np.ndarray
+    pct: np.ndarray
+
+
 # --- decisions and the whole -----------------------------------------------------------------
 
 
@@ -358,7 +467,9 @@ class DecisionView:
     """One decision with its input (either may be missing in a log cut short).
 
     ``tasks`` is the ``/tasks`` map written with it (every task, done ones flagged), when the
-    log has one; ``done_before`` the tasks a ``task_done`` event said were reached before it.
+    log has one; ``done_before`` the tasks a ``task_done`` event said were reached before it;
+    ``routes`` its route decision (with routes); ``energy`` its vehicles' battery figures (its
+    ``energy`` event, with batteries).
     """
 
     decision_id: int
@@ -367,6 +478,8 @@ class DecisionView:
     dec: LoggedDecision | None
     tasks: tuple[TaskPoint, ...] = ()
     done_before: frozenset[str] = frozenset()
+    routes: RouteDecisionView | None = None
+    energy: Mapping[int, EnergyFigures] = field(default_factory=dict)
 
     @property
     def cost_unit(self) -> str | None:
@@ -392,6 +505,12 @@ class ReportData:
     decision_ids_inferred: bool = False
     quiet: tuple[tuple[float, float], ...] = ()
     """Spans with no vehicle position logged at all (the daemon logged nothing then)."""
+    batteries: Mapping[int, BatterySeries] = field(default_factory=dict)
+    """Each vehicle's charge over time (its state records), by system id."""
+    done_by: Mapping[str, tuple[int | None, float]] = field(default_factory=dict)
+    """Each task done: (the vehicle that did it, when), from ``task_done`` and
+    ``task_item_reached`` (the first that says it; the vehicle: the event's, else the one the
+    plan had on it)."""
 
     @property
     def sysids(self) -> list[int]:
@@ -410,12 +529,37 @@ class ReportData:
     def uploads_of(self, decision_id: int) -> list[UploadView]:
         return [u for u in self.uploads if u.decision_id == decision_id]
 
+    @property
+    def routed(self) -> bool:
+        """Whether the log has route decisions (``[routes] enabled``)."""
+        return any(v.routes is not None for v in self.decisions)
+
+    @property
+    def with_energy(self) -> bool:
+        """Whether any decision has battery figures (``[energy]`` on and a charge reported)."""
+        return any(v.energy for v in self.decisions)
+
+    def routes_at(self, t_s: float) -> RouteDecisionView | None:
+        """The route decision in force at ``t_s``: the last one at or before it."""
+        last = None
+        for v in self.decisions:
+            if v.t_s > t_s + 1e-9:
+                break
+            if v.routes is not None:
+                last = v.routes
+        return last
+
 
 def _location_topics() -> frozenset[str]:
     # The reader filters by exact name; a vehicle's topic is /vehicle/<sysid>/<compid>/location.
     names = frozenset(f"/vehicle/{s}/{c}/location" for s in range(256) for c in range(256))
     assert parse_vehicle_location_topic("/vehicle/1/1/location") == (1, 1)
     return names
+
+
+def _state_topics() -> frozenset[str]:
+    # Its decoded state (gcs_alloc.VehicleStatus): /vehicle/<sysid>/<compid>/state.
+    return frozenset(f"/vehicle/{s}/{c}/state" for s in range(256) for c in range(256))
 
 
 def collect(source: Path | str | IO[bytes]) -> ReportData:
@@ -429,11 +573,15 @@ def collect(source: Path | str | IO[bytes]) -> ReportData:
         The file cannot be read at all (see :mod:`gcs_alloc.mcaplog.reader`).
     """
     name = str(source) if isinstance(source, Path | str) else "<stream>"
+    states = _state_topics()
     reader = StreamLogReader(source, topics=(ALLOCATION_INPUT.name, DECISION.name,
                                              UPLOAD_RESULT.name, DAEMON_EVENTS.name,
-                                             TASKS_GEOJSON.name) + tuple(_location_topics()))
+                                             TASKS_GEOJSON.name, ROUTES.name)
+                             + tuple(_location_topics()) + tuple(states))
     inputs: dict[int, AllocationInput] = {}
     decisions: dict[int, LoggedDecision] = {}
+    route_records: dict[int, RouteDecisionRecord] = {}
+    state_records: list[Mapping[str, Any]] = []
     uploads: list[tuple[float, dict[str, Any]]] = []
     events: list[tuple[float, dict[str, Any]]] = []
     tasks_maps: dict[int, Any] = {}  # by the decision written just before it
@@ -455,6 +603,12 @@ def collect(source: Path | str | IO[bytes]) -> ReportData:
                 last_decision = dec.decision_id
             except RecordError as exc:
                 errors.append(str(exc))
+        elif m.topic == ROUTES.name:
+            try:
+                rec = RouteDecisionRecord.from_json(m.data, topic=ROUTES.name)
+                route_records[rec.decision_id] = rec
+            except RecordError as exc:
+                errors.append(str(exc))
         elif not isinstance(m.data, dict):
             errors.append(f"{m.topic}: a record that is not a JSON object")
         elif m.topic == UPLOAD_RESULT.name:
@@ -463,6 +617,8 @@ def collect(source: Path | str | IO[bytes]) -> ReportData:
             events.append((log_s, m.data))
         elif m.topic == TASKS_GEOJSON.name:
             tasks_maps[last_decision] = m.data.get("geojson")
+        elif m.topic in states:
+            state_records.append(m.data)
         else:
             ids = parse_vehicle_location_topic(m.topic)
             if ids is not None:
@@ -503,17 +659,22 @@ def collect(source: Path | str | IO[bytes]) -> ReportData:
             if tid is not None:
                 done_at.append((t, tid))
 
+    energy = _energy_figures(raw_events)
     views = []
-    for did in sorted(set(inputs) | set(decisions)):
+    for did in sorted(set(inputs) | set(decisions) | set(route_records)):
         view_inp, view_dec = inputs.get(did), decisions.get(did)
+        route_rec = route_records.get(did)
         now = (view_inp.now_s if view_inp is not None
-               else (view_dec.now_s if view_dec is not None else t0))
+               else view_dec.now_s if view_dec is not None
+               else route_rec.decision_monotonic_s if route_rec is not None else t0)
         t = now - t0
         maps = [tp for d, tp in sorted(task_points.items()) if d <= did]
         views.append(DecisionView(
             decision_id=did, t_s=t, inp=view_inp, dec=view_dec,
             tasks=tuple(maps[-1]) if maps else (),
-            done_before=frozenset(tid for td, tid in done_at if td <= t)))
+            done_before=frozenset(tid for td, tid in done_at if td <= t),
+            routes=None if route_rec is None else _route_view(route_rec),
+            energy=energy.get(did, {})))
 
     upload_views, inferred = _uploads(uploads, views, mono, t0)
     quiet = _quiet([np.sort(np.array([s - offset - t0 for s, _ in fx])) for fx in fixes.values()])
@@ -523,13 +684,123 @@ def collect(source: Path | str | IO[bytes]) -> ReportData:
     for sysid in {_hold_sysid(r) for _, r in raw_events} - set(tracks) - {None}:
         assert sysid is not None
         tracks[sysid] = _track(sysid, [], raw_events, frame, t_end - t0, quiet)
+    event_views = tuple(_event_view(t, r, views) for t, r in raw_events)
+    done_by: dict[str, tuple[int | None, float]] = {}
+    for ev in event_views:
+        if ev.kind in ("task_done", "task_item_reached") and ev.task_id is not None:
+            done_by.setdefault(ev.task_id, (ev.sysid, ev.t_s))
     return ReportData(
         path=name, software_version=summary.software_version,
         log_schema_version=summary.log_schema_version, end=summary.end,
         good_bytes=summary.good_bytes, decisions=tuple(views), uploads=tuple(upload_views),
-        events=tuple(_event_view(t, r, views) for t, r in raw_events),
+        events=event_views,
         vehicles=dict(sorted(tracks.items())), time=scale, errors=tuple(errors),
-        t0_monotonic_s=t0, decision_ids_inferred=inferred, quiet=quiet)
+        t0_monotonic_s=t0, decision_ids_inferred=inferred, quiet=quiet,
+        batteries=_batteries(state_records, t0), done_by=done_by)
+
+
+def _number(x: Any) -> float | None:
+    """``x`` as a finite float, None for anything else (a missing figure, a bool, NaN)."""
+    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        return None
+    return float(x)
+
+
+def _route_view(rec: RouteDecisionRecord) -> RouteDecisionView:
+    """The record's routes per vehicle and its left-out tasks with why, as it says."""
+    starts = {v.sysid: (float(v.position_m[0]), float(v.position_m[1])) for v in rec.vehicles}
+    routes = {}
+    for key, tasks in rec.routes.items():
+        if not key.isdigit():
+            continue
+        sysid = int(key)
+        head = rec.pinned.get(key)
+        routes[sysid] = RouteOfVehicle(
+            sysid=sysid, tasks=tuple(tasks),
+            pinned=head if head is not None and tasks and tasks[0] == head else None,
+            cost=_number(rec.costs.get(key)), route_m=_number(rec.route_m.get(key)),
+            limit_m=_number(rec.limits.get(key)), start_m=starts.get(sysid),
+            forbidden=tuple(rec.forbidden.get(key, ())))
+    return RouteDecisionView(
+        decision_id=rec.decision_id, routes=dict(sorted(routes.items())),
+        left_out=tuple(LeftOut(task_id=t, why=_left_out_why(rec, t)) for t in rec.left_out),
+        kept_incumbent=rec.kept_incumbent, incumbent_cost=_number(rec.incumbent_cost),
+        candidate_cost=float(rec.candidate_cost),
+        candidate={int(k): tuple(v) for k, v in sorted(rec.candidate.items()) if k.isdigit()},
+        incumbent={int(k): tuple(v) for k, v in sorted(rec.incumbent.items()) if k.isdigit()},
+        min_improvement=float(rec.min_improvement), solver=rec.solver, cost=rec.cost,
+        task_m={t.id: (float(t.position_m[0]), float(t.position_m[1])) for t in rec.tasks},
+        record=rec)
+
+
+def _left_out_why(rec: RouteDecisionRecord, task_id: str) -> str:
+    """Why a route decision left ``task_id`` out, from what its record holds — the way
+    ``gcs_alloc.supervisor.routing.decide_routes`` leaves a task out: every vehicle's battery
+    rules it out (``forbidden``); a required task fits no vehicle's battery limit (``limits``);
+    an optional one (with a ``prize``) costs more than its priority."""
+    vehicles = {str(v.sysid) for v in rec.vehicles}
+    barred = {k for k, ts in rec.forbidden.items() if task_id in ts}
+    task = next((t for t in rec.tasks if t.id == task_id), None)
+    if vehicles and vehicles <= barred:
+        return ("no vehicle can fly it and come home with its reserve (every vehicle's "
+                "battery rules it out)")
+    if task is not None and task.prize is not None:
+        return f"optional: it costs more than its priority ({task.prize:g})"
+    if rec.limits:
+        return ("no vehicle can fly it and come home with its reserve (it fits no vehicle's "
+                "battery limit)")
+    return "not planned (the record says no more)"
+
+
+def _energy_figures(events: Sequence[tuple[float, Mapping[str, Any]]]
+                    ) -> dict[int, dict[int, EnergyFigures]]:
+    """Each decision's battery figures per vehicle, from its ``energy`` event."""
+    out: dict[int, dict[int, EnergyFigures]] = {}
+    for _, r in events:
+        if r.get("kind") != "energy":
+            continue
+        details = _details(r)
+        did, vehicles = details.get("decision_id"), details.get("vehicles")
+        if isinstance(did, bool) or not isinstance(did, int) or not isinstance(vehicles, Mapping):
+            continue
+        figures = {}
+        for key, fig in vehicles.items():
+            if not str(key).isdigit() or not isinstance(fig, Mapping):
+                continue
+            route = fig.get("route")
+            learned = fig.get("learned_from")
+            ruled = fig.get("tasks_ruled_out")
+            figures[int(key)] = EnergyFigures(
+                sysid=int(key), remaining_pct=_number(fig.get("remaining_pct")),
+                learned_from=learned if isinstance(learned, int) else None,
+                per_m_pct=_number(fig.get("per_m_pct")), per_s_pct=_number(fig.get("per_s_pct")),
+                reserve_pct=_number(fig.get("reserve_pct")),
+                tasks_ruled_out=ruled if isinstance(ruled, int) else None,
+                best_p_return_with_reserve=_number(fig.get("best_p_return_with_reserve")),
+                task=None if fig.get("task") is None else str(fig["task"]),
+                route=tuple(str(t) for t in route) if isinstance(route, list) else None,
+                route_m=_number(fig.get("route_m")),
+                p_return_with_reserve=_number(fig.get("p_return_with_reserve")),
+                end_pct=_number(fig.get("end_pct")), end_sd_pct=_number(fig.get("end_sd_pct")))
+        out[did] = dict(sorted(figures.items()))
+    return out
+
+
+def _batteries(states: Sequence[Mapping[str, Any]], t0: float) -> dict[int, BatterySeries]:
+    """Each vehicle's ``battery_remaining_pct`` over time from its state records."""
+    points: dict[int, list[tuple[float, float]]] = {}
+    for r in states:
+        sysid, t, pct = r.get("sysid"), _number(r.get("monotonic_s")), \
+            _number(r.get("battery_remaining_pct"))
+        if isinstance(sysid, int) and not isinstance(sysid, bool) and t is not None \
+                and pct is not None and pct >= 0:  # -1: the vehicle does not say
+            points.setdefault(sysid, []).append((t - t0, pct))
+    out = {}
+    for sysid, pts in sorted(points.items()):
+        pts.sort()
+        out[sysid] = BatterySeries(sysid=sysid, t_s=np.array([t for t, _ in pts]),
+                                   pct=np.array([p for _, p in pts]))
+    return out
 
 
 def _task_points(geojson: Any, frame: LocalFrame | None) -> list[TaskPoint]:

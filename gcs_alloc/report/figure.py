@@ -126,7 +126,11 @@ class MapState(StrEnum):
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MapVehicle:
     """A vehicle on a map: where (east, north in m), its covariance (2x2 m², None: unknown),
-    its state, the task it is drawn to (None: no line) and a note (e.g. "held: manual_mode")."""
+    its state, the task it is drawn to (None: no line) and a note (e.g. "held: manual_mode").
+
+    With routes, ``route`` is its tasks in order (``task_id`` its first): drawn as one line
+    from the vehicle through them, each task numbered by its place in the route; the first
+    leg dotted when ``state`` is PINNED (its head kept by the dwell time)."""
 
     sysid: int | str
     mean_m: tuple[float, float]
@@ -134,6 +138,7 @@ class MapVehicle:
     state: MapState
     task_id: str | None = None
     note: str = ""
+    route: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -145,16 +150,32 @@ class MapTask:
 
 
 def draw_decision_map(title: str, vehicles: Sequence[MapVehicle], tasks: Sequence[MapTask],
-                      candidate: Mapping[int | str, str] | None = None) -> bytes:
+                      candidate: Mapping[int | str, str] | None = None,
+                      left_out: Sequence[str] = (),
+                      tracks: Mapping[int | str, np.ndarray] | None = None) -> bytes:
     """One decision's map: every vehicle known at that time in its colour and state, every
-    task, the plan's lines (vehicle → task, in the vehicle's colour) and, when the hysteresis
-    kept the solver's plan out, that plan dashed grey (``candidate``: sysid → task)."""
+    task, the plan's lines (vehicle → task, or with routes vehicle → its tasks in order, in the
+    vehicle's colour) and, when the hysteresis kept the solver's plan out, that plan dashed grey
+    (``candidate``: sysid → task). ``left_out``: tasks a route decision left out (labelled so);
+    ``tracks``: positions flown ((n, 2) east, north in m), drawn thin in the vehicle's colour."""
     fig, ax = plt.subplots(figsize=(7.2, 6.4))
     where = {t.id: (t.east_m, t.north_m) for t in tasks}
     xs: list[float] = [t.east_m for t in tasks]
     ys: list[float] = [t.north_m for t in tasks]
+    for sysid, track in (tracks or {}).items():
+        pts = np.asarray(track, dtype=float).reshape(-1, 2)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if pts.shape[0] > 1:
+            ax.plot(pts[:, 0], pts[:, 1], color=vehicle_colour(sysid), lw=0.9, alpha=0.45,
+                    zorder=1)
+            xs += pts[:, 0].tolist()
+            ys += pts[:, 1].tolist()
     for t in tasks:
-        if t.done:
+        if t.id in left_out:
+            ax.plot(t.east_m, t.north_m, "x", color="0.45", ms=11, mew=2.0)
+            ax.annotate(f"{t.id} (left out)", (t.east_m, t.north_m), textcoords="offset points",
+                        xytext=(7, -13), fontsize=9, color="0.35")
+        elif t.done:
             ax.plot(t.east_m, t.north_m, "P", color="0.6", ms=10, mew=0)
             ax.annotate(f"{t.id} (done)", (t.east_m, t.north_m), textcoords="offset points",
                         xytext=(7, -13), fontsize=9, color="0.45")
@@ -186,7 +207,18 @@ def draw_decision_map(title: str, vehicles: Sequence[MapVehicle], tasks: Sequenc
                        x + ns * math.sqrt(max(m.cov_m2[0, 0], 0))]
                 ys += [y - ns * math.sqrt(max(m.cov_m2[1, 1], 0)),
                        y + ns * math.sqrt(max(m.cov_m2[1, 1], 0))]
-        if m.task_id is not None and m.task_id in where:
+        if m.route:
+            stops = [where[t] for t in m.route if t in where]
+            if stops:
+                ls = ":" if m.state is MapState.PINNED else "-"
+                ax.plot([x, stops[0][0]], [y, stops[0][1]], color=col, ls=ls, lw=2.2, zorder=2)
+                ax.plot([p[0] for p in stops], [p[1] for p in stops], color=col, lw=2.2,
+                        zorder=2)
+            for k, stop_id in enumerate(tid for tid in m.route if tid in where):
+                ax.annotate(str(k + 1), where[stop_id], textcoords="offset points", xytext=(-13, 5),
+                            fontsize=8, color="white", weight="bold", zorder=6,
+                            bbox={"boxstyle": "circle,pad=0.2", "fc": col, "ec": "none"})
+        elif m.task_id is not None and m.task_id in where:
             tx, ty = where[m.task_id]
             ls = ":" if m.state is MapState.PINNED else "-"
             ax.plot([x, tx], [y, ty], color=col, ls=ls, lw=2.2, zorder=2)
@@ -213,18 +245,27 @@ def draw_decision_map(title: str, vehicles: Sequence[MapVehicle], tasks: Sequenc
     ax.set_ylabel("north of the frame origin (m)")
     ax.set_title(title, fontsize=11)
     states = {m.state for m in vehicles}
+    routed = any(m.route for m in vehicles)
     handles: list[Any] = [
         Line2D([], [], ls="none", marker="x", color=_TASK_COLOUR, mew=2.4, ms=9,
                label="open task"),
-        Line2D([], [], color="0.2", lw=2.2, label="plan: vehicle → task"),
+        Line2D([], [], color="0.2", lw=2.2,
+               label="route: vehicle → its tasks in order (1, 2, ...)" if routed
+               else "plan: vehicle → task"),
         Patch(facecolor="0.5", alpha=0.35, label="1σ / 2σ position ellipse"),
     ]
     if any(t.done for t in tasks):
         handles.insert(1, Line2D([], [], ls="none", marker="P", color="0.6", ms=9,
                                  label="task done"))
+    if left_out:
+        handles.insert(1, Line2D([], [], ls="none", marker="x", color="0.45", mew=2.0, ms=9,
+                                 label="task left out"))
+    if tracks:
+        handles.append(Line2D([], [], color="0.4", lw=0.9, alpha=0.6, label="positions flown"))
     if MapState.PINNED in states:
         handles.append(Line2D([], [], color="0.2", ls=":", lw=2.2,
-                              label="kept on its task (dwell time)"))
+                              label="first task kept (dwell time)" if routed
+                              else "kept on its task (dwell time)"))
     if candidate:
         handles.append(Line2D([], [], color="0.5", ls="--", lw=1.4,
                               label="solver's plan, not applied (hysteresis)"))
@@ -370,6 +411,63 @@ def draw_cost_probability(scale: TimeScale, cost_label: str,
     if pairs:
         ax2.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     _time_axis(ax2, scale)
+    fig.tight_layout()
+    return fig_png(fig)
+
+
+def draw_batteries(scale: TimeScale, charge: Mapping[int, tuple[np.ndarray, np.ndarray]],
+                   decided: Mapping[int, Sequence[tuple[float, float | None, float | None,
+                                                        float | None]]],
+                   reserves: Sequence[float], sent_home: Sequence[tuple[int, float]] = ()
+                   ) -> bytes:
+    """Each vehicle's battery over the whole log, in its colour: its charge as its state records
+    say (``charge``: sysid → (t, %)); at each decision ((t, charge used, predicted end %, its
+    sd)) the charge the decision used (a dot) and the predicted charge at home after its task or
+    route (a hollow diamond, with ± 1 sd bars when the log has one), drawn at the decision's
+    time; the reserve (red dashed line); a vehicle sent home (▼)."""
+    fig, ax = plt.subplots(figsize=(10.0, 4.2))
+    f = scale.axis
+    sysids = sorted(set(charge) | set(decided))
+    for sysid in sysids:
+        col = vehicle_colour(sysid)
+        if sysid in charge:
+            t, pct = charge[sysid]
+            ax.step([f(x) for x in t.tolist()], pct.tolist(), where="post", color=col, lw=1.6,
+                    alpha=0.9)
+        used = [(f(t), r) for t, r, _, _ in decided.get(sysid, ()) if r is not None]
+        if used:
+            ax.plot(*zip(*used, strict=True), "o", color=col, mec="black", mew=0.5, ms=5,
+                    zorder=4)
+        ends = [(f(t), e, sd) for t, _, e, sd in decided.get(sysid, ()) if e is not None]
+        if ends:
+            ax.errorbar([x for x, _, _ in ends], [e for _, e, _ in ends],
+                        yerr=[0.0 if sd is None else sd for _, _, sd in ends], fmt="D",
+                        mfc="white", mec=col, ecolor=col, ms=6, mew=1.4, capsize=3, lw=1.0,
+                        zorder=3)
+    for r in sorted(set(reserves)):
+        ax.axhline(r, color=_HELD_COLOUR, ls="--", lw=1.2, zorder=1)
+    for sysid, sent_s in sent_home:
+        ax.plot(f(sent_s), 2.0, "v", color=vehicle_colour(sysid), mec=_HELD_COLOUR, mew=1.4, ms=10,
+                zorder=5)
+    ax.set_ylim(0.0, 102.0)
+    ax.set_ylabel("battery remaining (%)")
+    _time_axis(ax, scale)
+    ax.grid(True, alpha=0.3)
+    handles: list[Any] = [Patch(color=vehicle_colour(s), label=f"vehicle {s}") for s in sysids]
+    handles.append(Line2D([], [], color="0.3", lw=1.6, label="charge (its state records)"))
+    handles.append(Line2D([], [], ls="none", marker="o", color="0.5", mec="black", mew=0.5,
+                          ms=5, label="charge a decision used"))
+    if any(e is not None for series in decided.values() for _, _, e, _ in series):
+        handles.append(Line2D([], [], ls="none", marker="D", mfc="white", mec="0.3", ms=6,
+                              mew=1.4, label="predicted at home after its\n"
+                                             "task or route (± 1 sd),\nat the decision"))
+    if reserves:
+        handles.append(Line2D([], [], color=_HELD_COLOUR, ls="--", lw=1.2, label="reserve"))
+    if sent_home:
+        handles.append(Line2D([], [], ls="none", marker="v", color="0.5", mec=_HELD_COLOUR,
+                              ms=9, label="sent home"))
+    ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+              frameon=False)
     fig.tight_layout()
     return fig_png(fig)
 

@@ -14,6 +14,14 @@ system id, the same in every figure): those the solver was given with their 1σ/
 those kept on their task by the dwell time, and — at their last logged position — those held
 out of the allocation or stale.
 
+With routes (``/alloc/routes``) each decision says its routes per vehicle in order (the first
+task kept by the dwell time, the expected cost, the length and the battery's limit, the tasks
+left out and why) and its map draws each route from the vehicle through its tasks, numbered;
+a section shows the routes in force at the end of the log with the tasks done. With batteries
+(``energy`` events) each decision gives per vehicle its charge, P(return with reserve) and the
+predicted end ± sd, and a figure each vehicle's charge over time with the reserve. A log with
+neither renders as it did before them.
+
 P(optimal pair) is the calibrated probability a decision carries (``alloc.confidence``): that the
 best assignment for the true positions gives the vehicle its planned task. An old log has none;
 its Γs (the share of sigma-point weight behind a pair) is shown instead and said to be no
@@ -26,7 +34,7 @@ from __future__ import annotations
 
 import base64
 import html
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -39,6 +47,7 @@ from gcs_alloc.report import figure
 from gcs_alloc.report.data import (
     COST_UNITS,
     DecisionView,
+    EnergyFigures,
     EventView,
     ReportData,
     UploadOutcome,
@@ -146,11 +155,11 @@ def _cost(x: float | None, unit: str | None) -> str:
 
 
 def _drawable(v: DecisionView, data: ReportData) -> bool:
-    """A map has something to show: the solver's problem, or pinned vehicles whose positions
-    the log holds."""
+    """A map has something to show: the solver's problem, a route decision, or pinned vehicles
+    whose positions the log holds."""
     if v.inp is None:
         return False
-    return v.inp.problem is not None or (
+    return v.inp.problem is not None or v.routes is not None or (
         bool(v.inp.pinned) and any(t.enu_m.shape[0] for t in data.vehicles.values()))
 
 
@@ -276,6 +285,13 @@ def render_html(data: ReportData, *, max_maps: int = DEFAULT_MAX_MAPS,
                        "instead is Γs, the share of sigma-point weight whose allocation gives "
                        "the vehicle its task, which is not a probability.</p>")
 
+    if data.routed or data.with_energy:
+        out.append("<h2 id='routes'>Routes and batteries</h2>"
+                   if data.routed and data.with_energy
+                   else "<h2 id='routes'>Routes</h2>" if data.routed
+                   else "<h2 id='routes'>Batteries</h2>")
+        out.append(_routes_energy_html(data, sink))
+
     out.append("<h2 id='uploads'>Uploads</h2>")
     out.append(_uploads_html(data, sink))
 
@@ -343,6 +359,100 @@ def _series_png(data: ReportData, pair_label: str | None) -> bytes:
                                         pair_label or P_PAIR_LABEL)
 
 
+# --- routes and batteries ----------------------------------------------------------------------
+
+
+def _routes_energy_html(data: ReportData, sink: dict[str, bytes]) -> str:
+    """The batteries over time (with batteries) and the routes in force at the end of the log
+    with what was done of them (with routes)."""
+    parts = []
+    if data.with_energy:
+        png = _batteries_png(data)
+        sink["batteries.png"] = png
+        parts.append(_img(png, "each vehicle's battery over time, the charge each decision used "
+                               "and its predicted end, and the reserve", "batteries"))
+        parts.append("<p class='note'>The line is each vehicle's charge as its state records "
+                     "say (SYS_STATUS <code>battery_remaining</code>); the dots the charge each "
+                     "decision used (its <code>energy</code> event: BATTERY_STATUS once the "
+                     "vehicle sends one); the diamonds the charge it was predicted to land with "
+                     "after its task or route, ± 1 sd where the log has it, drawn at the time "
+                     "of the decision.</p>")
+    last = next((v for v in reversed(data.decisions) if v.routes is not None), None)
+    if last is None or last.routes is None:
+        return "\n".join(parts)
+    rv = last.routes
+    when = data.time.text(last.t_s)
+    parts.append(f"<h3>Routes in force at the end of the log: <a href='#decision-"
+                 f"{last.decision_id}'>decision {last.decision_id}</a> at t = "
+                 f"{html.escape(when)}</h3>")
+    end = data.time.span_s
+    done = {t for t, (_, at) in data.done_by.items() if at <= end + 1e-9}
+    vehicles = []
+    for sysid, r in rv.routes.items():
+        rec = next((x for x in rv.record.vehicles if x.sysid == sysid), None)
+        if rec is None or r.start_m is None:
+            continue
+        vehicles.append(MapVehicle(
+            sysid=sysid, mean_m=r.start_m, cov_m2=np.asarray(rec.covariance_m2)[:2, :2],
+            state=MapState.FREE, task_id=r.tasks[0] if r.tasks else None, route=r.tasks))
+    if last.tasks:
+        tasks = [MapTask(id=t.id, east_m=t.east_m, north_m=t.north_m,
+                         done=t.done or t.id in done) for t in last.tasks]
+    else:
+        tasks = [MapTask(id=tid, east_m=e, north_m=n, done=tid in done)
+                 for tid, (e, n) in rv.task_m.items()]
+    tracks: dict[int | str, np.ndarray] = {s: tr.enu_m[:, :2] for s, tr in data.vehicles.items()
+                                           if tr.enu_m.shape[0] > 1}
+    png = figure.draw_decision_map(
+        f"routes of decision {last.decision_id} (t = {when}), done tasks as at the log's end",
+        vehicles, tasks, left_out=tuple(x.task_id for x in rv.left_out), tracks=tracks)
+    sink["routes-end.png"] = png
+    parts.append(_img(png, "the routes in force at the end of the log, the tasks done and the "
+                           "positions flown", "routes-end"))
+    rows = [("<table class='routes-end'><tr><th>vehicle</th><th>route as last decided "
+            "(✓ done by the log's end)</th><th>tasks it did (when)</th><th>battery at the end"
+            "</th><th>predicted end ± sd</th><th>P(return with reserve)</th></tr>")]
+    did: dict[int, list[str]] = {}
+    for t, (who, at) in sorted(data.done_by.items(), key=lambda kv: kv[1][1]):
+        if who is not None:
+            did.setdefault(who, []).append(f"{t} ({data.time.text(at)})")
+    for sysid in sorted(set(rv.routes) | set(did)):
+        route = rv.routes.get(sysid)
+        fig = last.energy.get(sysid)
+        charge = data.batteries.get(sysid)
+        at_end = None if charge is None or not charge.pct.size else float(charge.pct[-1])
+        rows.append(
+            f"<tr data-vehicle='{sysid}'><td>{_swatch(sysid)}</td>"
+            f"<td class='route'>"
+            f"{html.escape(route_text(route.tasks, None, done)) if route else 'none'}"
+            f"</td><td class='did'>{html.escape(', '.join(did.get(sysid, [])) or '-')}</td>"
+            f"<td class='battery'{_value(at_end)}>{_pct(at_end)}</td>"
+            f"<td class='end'>{_end(fig)}</td>"
+            f"<td class='p-return'>{_p(None if fig is None else fig.p_return_with_reserve)}"
+            f"</td></tr>")
+    rows.append("</table>")
+    parts.append("\n".join(rows))
+    if rv.left_out:
+        left = "; ".join(f"{html.escape(x.task_id)}: {html.escape(x.why)}" for x in rv.left_out)
+        parts.append(f"<p class='left-out'>Left out: {left}.</p>")
+    return "\n".join(parts)
+
+
+def _batteries_png(data: ReportData) -> bytes:
+    decided: dict[int, list[tuple[float, float | None, float | None, float | None]]] = {}
+    reserves: set[float] = set()
+    for v in data.decisions:
+        for sysid, fig in v.energy.items():
+            decided.setdefault(sysid, []).append((v.t_s, fig.remaining_pct, fig.end_pct,
+                                                  fig.end_sd_pct))
+            if fig.reserve_pct is not None:
+                reserves.add(fig.reserve_pct)
+    charge = {s: (b.t_s, b.pct) for s, b in data.batteries.items()}
+    home = [(ev.sysid, ev.t_s) for ev in data.events
+            if ev.kind == "sent_home" and ev.sysid is not None]
+    return figure.draw_batteries(data.time, charge, decided, sorted(reserves), home)
+
+
 # --- uploads ---------------------------------------------------------------------------------
 
 
@@ -398,10 +508,67 @@ def _names(vids: Sequence[str]) -> str:
     return ", ".join(f"vehicle {v}" for v in vids)
 
 
+def _route_verdict(v: DecisionView) -> list[str]:
+    """What a route decision did, in sentences that follow its ``/alloc/routes`` record (the
+    hysteresis of ``gcs_alloc.supervisor.routing.decide_routes``: the routes being flown, with
+    the tasks they lack inserted where cheapest, kept unless the solver's are cheaper by more
+    than ``min_improvement``)."""
+    rv = v.routes
+    assert rv is not None
+    unit = COST_UNITS.get(rv.cost)
+    cand, inc, mi = rv.candidate_cost, rv.incumbent_cost, rv.min_improvement
+    heads = any(r.pinned is not None for r in rv.routes.values())
+    beyond = " beyond the kept first tasks" if heads else ""
+    gain = "" if inc is None or not inc else f", {100 * (inc - cand) / inc:.1f} % cheaper"
+    if not rv.routes:
+        out = ["No route: no task was planned for any vehicle."]
+    elif inc is None:
+        out = [f"New routes (solver {rv.solver}): E[cost]{beyond} {_cost(cand, unit)}."]
+    elif cand < inc * (1.0 - mi):
+        out = [(f"Applied the solver's routes (solver {rv.solver}): E[cost]{beyond} "
+               f"{_cost(cand, unit)} against {_cost(inc, unit)} for the routes being flown "
+               f"({gain.lstrip(', ')}; needs {mi:.0%}).")]
+    elif rv.kept_incumbent:
+        out = [(f"Kept the routes being flown (E[cost]{beyond} {_cost(inc, unit)}): the "
+               f"solver's ({_cost(cand, unit)}{gain}) are not {mi:.0%} cheaper.")]
+    else:
+        out = [(f"The solver's best routes are the ones being flown (E[cost]{beyond} "
+               f"{_cost(cand, unit)}).")]
+    flown = {t for r in rv.incumbent.values() for t in r}
+    added = [t for r in rv.routes.values() for t in r.tasks if inc is not None
+             and t not in flown and t != r.pinned]
+    if added and inc is not None and not cand < inc * (1.0 - mi):
+        out.append(f"Inserted into them: {', '.join(added)}.")
+    if rv.routes:
+        out.append(f"E[cost] of the whole routes: {_cost(rv.total_cost, unit)}.")
+    return out
+
+
+def _route_changes(v: DecisionView, data: ReportData) -> str | None:
+    """Each vehicle whose route differs from the last route decision's (less the tasks done
+    since): "vehicle 2: E2 → E3, now E2"."""
+    rv = v.routes
+    assert rv is not None
+    before = next((p.routes for p in reversed(data.decisions)
+                   if p.routes is not None and p.decision_id < v.decision_id), None)
+    if before is None:
+        return None
+    items = []
+    for sysid in sorted(set(before.routes) | set(rv.routes)):
+        old = tuple(t for t in (before.routes[sysid].tasks if sysid in before.routes else ())
+                    if t not in v.done_before)
+        new = rv.routes[sysid].tasks if sysid in rv.routes else ()
+        if old != new:
+            items.append(f"vehicle {sysid}: {route_text(old)}, now {route_text(new)}")
+    return "; ".join(items) or None
+
+
 def _verdict(v: DecisionView) -> list[str]:
     """What the decision did, in sentences that follow its record."""
     dec, inp = v.dec, v.inp
     assert dec is not None
+    if v.routes is not None:
+        return _route_verdict(v)
     unit = v.cost_unit
     out: list[str] = []
     pinned = dict(inp.pinned) if inp is not None else {}
@@ -499,7 +666,20 @@ def _map_content(v: DecisionView, data: ReportData) -> tuple[list[MapVehicle], l
     vehicles: list[MapVehicle] = []
     seen: set[str] = set()
     prob = inp.problem
-    if prob is not None:
+    rv = v.routes
+    if rv is not None:
+        for sysid, r in rv.routes.items():
+            rec = next((x for x in rv.record.vehicles if x.sysid == sysid), None)
+            if rec is None or r.start_m is None:
+                continue
+            seen.add(str(sysid))
+            vehicles.append(MapVehicle(
+                sysid=sysid, mean_m=r.start_m,
+                cov_m2=np.asarray(rec.covariance_m2, dtype=float)[:2, :2],
+                state=MapState.PINNED if r.pinned is not None else MapState.FREE,
+                task_id=r.tasks[0] if r.tasks else None, route=r.tasks,
+                note="dwell" if r.pinned is not None else ""))
+    elif prob is not None:
         for i, vid in enumerate(prob.vehicle_ids):
             seen.add(vid)
             mean = prob.vehicle_mean_m[i]
@@ -534,6 +714,8 @@ def _map_content(v: DecisionView, data: ReportData) -> tuple[list[MapVehicle], l
     if v.tasks:
         tasks = [MapTask(id=t.id, east_m=t.east_m, north_m=t.north_m,
                          done=t.done or t.id in v.done_before) for t in v.tasks]
+    elif rv is not None:
+        tasks = [MapTask(id=tid, east_m=e, north_m=n) for tid, (e, n) in rv.task_m.items()]
     elif prob is not None:
         tasks = [MapTask(id=tid, east_m=float(prob.task_mean_m[j, 0]),
                          north_m=float(prob.task_mean_m[j, 1]))
@@ -569,7 +751,19 @@ def _decision_html(v: DecisionView, data: ReportData, with_map: bool,
         changes = _changes(v, data)
         if changes:
             parts.append(f"<p class='changes'>{changes}</p>")
-    if inp is not None and inp.pinned:
+    if v.routes is not None:
+        pins = ", ".join(f"vehicle {r.sysid} → {e(r.pinned)}" for r in v.routes.routes.values()
+                         if r.pinned is not None)
+        if pins:
+            parts.append(f"<p class='pinned'>First task kept by the dwell time (the rest of the "
+                         f"route planned from it): {pins}.</p>")
+        changed = _route_changes(v, data)
+        if changed:
+            parts.append(f"<p class='route-changes'>Routes changed: {e(changed)}.</p>")
+        if v.routes.left_out:
+            left = "; ".join(f"{e(x.task_id)}: {e(x.why)}" for x in v.routes.left_out)
+            parts.append(f"<p class='left-out'>Left out: {left}.</p>")
+    elif inp is not None and inp.pinned:
         pins = ", ".join(f"vehicle {e(k)} → {e(t)}" for k, t in sorted(inp.pinned.items()))
         parts.append(f"<p>Kept on their task by the dwell time (not in the solver's problem): "
                      f"{pins}.</p>")
@@ -597,10 +791,13 @@ def _decision_html(v: DecisionView, data: ReportData, with_map: bool,
             title = f"decision {v.decision_id} at t = {when}"
             if inp.trigger:
                 title += f" ({inp.trigger})"
-            png = figure.draw_decision_map(title, vehicles, tasks, candidate)
+            left_ids = () if v.routes is None else tuple(x.task_id for x in v.routes.left_out)
+            png = figure.draw_decision_map(title, vehicles, tasks, candidate, left_out=left_ids)
             sink[f"decision-{v.decision_id:05d}.png"] = png
             parts.append(_img(png, f"map of decision {v.decision_id}",
                               f"decision-{v.decision_id}"))
+    if v.routes is not None or v.energy:
+        parts.append(_routes_table(v))
     if dec is not None and dec.table:
         note = ""
         if _old_log(dec):
@@ -613,6 +810,99 @@ def _decision_html(v: DecisionView, data: ReportData, with_map: bool,
         parts.append(_pairs_table(dec, v.cost_unit))
     parts.append("</section>")
     return "\n".join(parts)
+
+
+def _p(x: float | None) -> str:
+    """A probability to 3 places, never rounded to a certainty it is not (0.99999 is
+    "> 0.999", not "1.000")."""
+    if x is None:
+        return "-"
+    if 0.9995 <= x < 1.0:
+        return "> 0.999"
+    if 0.0 < x < 0.0005:
+        return "< 0.001"
+    return f"{x:.3f}"
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1f} %"
+
+
+def _end(fig: EnergyFigures | None) -> str:
+    if fig is None or fig.end_pct is None:
+        return "-"
+    sd = "" if fig.end_sd_pct is None else f" ± {fig.end_sd_pct:.1f}"
+    return f"{fig.end_pct:.1f}{sd} %"
+
+
+def _value(x: float | None) -> str:
+    """A figure's exact value (shortest repr) for a cell's ``data-value``."""
+    return "" if x is None else f" data-value='{x!r}'"
+
+
+def route_text(tasks: Sequence[str], pinned: str | None = None,
+               done: Collection[str] = ()) -> str:
+    """A route as the page writes it: ``W1 → W2 → W3``; a head kept by the dwell time marked
+    "(kept)", a task done marked ✓."""
+    return " → ".join(t + (" (kept)" if t == pinned and k == 0 else "")
+                      + (" ✓" if t in done else "") for k, t in enumerate(tasks)) or "none"
+
+
+def _routes_table(v: DecisionView) -> str:
+    """The decision's routes and batteries per vehicle: its route in order (with routes), its
+    expected cost, length and battery limit; its charge, learned consumption and, for its task
+    or route, P(return with reserve) and the predicted end ± sd (with batteries)."""
+    e = html.escape
+    rv = v.routes
+    unit = None if rv is None else COST_UNITS.get(rv.cost)
+    sysids = sorted(set(rv.routes if rv is not None else ()) | set(v.energy))
+    head = "<tr><th>vehicle</th>"
+    if rv is not None:
+        head += ("<th>route (in order)</th><th>E[cost]</th>"
+                 "<th title='its length with the way home'>length (m)</th>"
+                 "<th title='the longest route its battery allows, the way home included'>"
+                 "battery limit (m)</th>")
+    else:
+        head += "<th>task</th>"
+    if v.energy:
+        head += ("<th>battery</th><th title='how many increments its consumption is learned "
+                 "from'>learned from</th><th>per m / per s (%)</th>"
+                 "<th title='P(it flies its task or route and home and lands with its "
+                 "reserve)'>P(return with reserve)</th><th>predicted end ± sd</th>"
+                 "<th>reserve</th>")
+    rows = [head + "</tr>"]
+    for sysid in sysids:
+        r = None if rv is None else rv.routes.get(sysid)
+        fig = v.energy.get(sysid)
+        cells = f"<td>{_swatch(sysid)}</td>"
+        if rv is not None:
+            cells += (f"<td class='route'>{e(route_text(r.tasks, r.pinned)) if r else 'none'}"
+                      f"</td><td class='cost'{_value(r.cost if r else None)}>"
+                      f"{_cost(r.cost if r else None, unit)}</td>"
+                      f"<td{_value(r.route_m if r else None)}>"
+                      f"{_fmt(r.route_m if r else None, '.0f')}</td>"
+                      f"<td{_value(r.limit_m if r else None)}>"
+                      f"{_fmt(r.limit_m if r else None, '.0f')}</td>")
+        else:
+            cells += f"<td>{_fmt(None if fig is None else fig.task)}</td>"
+        if v.energy:
+            if fig is None:
+                cells += "<td>-</td>" * 6
+            else:
+                per = ("-" if fig.per_m_pct is None or fig.per_s_pct is None
+                       else f"{fig.per_m_pct:.4f} / {fig.per_s_pct:.3f}")
+                cells += (f"<td class='battery'{_value(fig.remaining_pct)}>"
+                          f"{_pct(fig.remaining_pct)}</td><td>{_fmt(fig.learned_from)}</td>"
+                          f"<td>{per}</td>"
+                          f"<td class='p-return'{_value(fig.p_return_with_reserve)}>"
+                          f"{_p(fig.p_return_with_reserve)}</td>"
+                          f"<td class='end'{_value(fig.end_pct)}"
+                          f"{'' if fig.end_sd_pct is None else f' data-sd={fig.end_sd_pct!r}'}>"
+                          f"{_end(fig)}</td><td>{_pct(fig.reserve_pct)}</td>")
+        rows.append(f"<tr data-vehicle='{sysid}'>{cells}</tr>")
+    title = ("routes and batteries" if rv is not None and v.energy
+             else "routes" if rv is not None else "batteries")
+    return f"<table class='routes' data-what='{title}'>{''.join(rows)}</table>"
 
 
 def _pairs_table(dec: LoggedDecision, unit: str | None) -> str:
