@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import base64
 import html
-from collections.abc import Collection, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -385,8 +385,7 @@ def _routes_energy_html(data: ReportData, sink: dict[str, bytes]) -> str:
     parts.append(f"<h3>Routes in force at the end of the log: <a href='#decision-"
                  f"{last.decision_id}'>decision {last.decision_id}</a> at t = "
                  f"{html.escape(when)}</h3>")
-    end = data.time.span_s
-    done = {t for t, (_, at) in data.done_by.items() if at <= end + 1e-9}
+    done = set(data.done_by)  # by the log's end
     vehicles = []
     for sysid, r in rv.routes.items():
         rec = next((x for x in rv.record.vehicles if x.sysid == sysid), None)
@@ -409,8 +408,8 @@ def _routes_energy_html(data: ReportData, sink: dict[str, bytes]) -> str:
     sink["routes-end.png"] = png
     parts.append(_img(png, "the routes in force at the end of the log, the tasks done and the "
                            "positions flown", "routes-end"))
-    rows = [("<table class='routes-end'><tr><th>vehicle</th><th>route as last decided "
-            "(✓ done by the log's end)</th><th>tasks it did (when)</th><th>battery at the end"
+    rows = [("<table class='routes-end'><tr><th>vehicle</th><th>route as last decided"
+            "</th><th>tasks it did (when)</th><th>battery at the end"
             "</th><th>predicted end ± sd</th><th>P(return with reserve)</th></tr>")]
     did: dict[int, list[str]] = {}
     for t, (who, at) in sorted(data.done_by.items(), key=lambda kv: kv[1][1]):
@@ -424,7 +423,7 @@ def _routes_energy_html(data: ReportData, sink: dict[str, bytes]) -> str:
         rows.append(
             f"<tr data-vehicle='{sysid}'><td>{_swatch(sysid)}</td>"
             f"<td class='route'>"
-            f"{html.escape(route_text(route.tasks, None, done)) if route else 'none'}"
+            f"{html.escape(route_text(route.tasks)) if route else 'none'}"
             f"</td><td class='did'>{html.escape(', '.join(did.get(sysid, [])) or '-')}</td>"
             f"<td class='battery'{_value(at_end)}>{_pct(at_end)}</td>"
             f"<td class='end'>{_end(fig)}</td>"
@@ -840,12 +839,11 @@ def _value(x: float | None) -> str:
     return "" if x is None else f" data-value='{x!r}'"
 
 
-def route_text(tasks: Sequence[str], pinned: str | None = None,
-               done: Collection[str] = ()) -> str:
-    """A route as the page writes it: ``W1 → W2 → W3``; a head kept by the dwell time marked
-    "(kept)", a task done marked ✓."""
+def route_text(tasks: Sequence[str], pinned: str | None = None) -> str:
+    """A route as the page writes it: ``W1 → W2 → W3``, a head kept by the dwell time marked
+    "(kept)"; "none" for no task."""
     return " → ".join(t + (" (kept)" if t == pinned and k == 0 else "")
-                      + (" ✓" if t in done else "") for k, t in enumerate(tasks)) or "none"
+                      for k, t in enumerate(tasks)) or "none"
 
 
 def _routes_table(v: DecisionView) -> str:
