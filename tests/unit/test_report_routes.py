@@ -288,3 +288,57 @@ def test_a_log_without_routes_or_batteries_has_no_such_section(tmp_path: Path) -
     assert not data.routed and not data.with_energy
     page = render_html(data)
     assert "id='routes'" not in page and "class='routes'" not in page
+
+
+def test_a_single_task_log_with_batteries_shows_each_vehicles_task_figures(
+        tmp_path: Path) -> None:
+    """Routes off, energy on: each decision's batteries table gives the planned task's
+    P(return with reserve) and predicted end as its energy event logged them (no sd: a
+    single-task decision logs none)."""
+    from report_scenario import WALL0_NS, _StampedShell, records
+    from supervisor_shell import ARDUPILOT, FakeVehicle, geo_task, settings
+
+    from gcs_alloc.mcaplog import topics
+    from gcs_alloc.mcaplog.writer import McapLogWriter
+    from gcs_alloc.supervisor import actions as act
+
+    vs = [FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=45),
+          FakeVehicle(2, (0, -40, 0), autopilot=ARDUPILOT, battery_pct=100)]
+    sh = _StampedShell(settings((geo_task("FAR", 0, 600),), fleet=frozenset({1, 2})), vs)
+    for v in vs:
+        sh.receive(v.heartbeat())
+        sh.receive(v.sys_status())
+    sh.telemetry()
+    sh.settle()
+    sh.run(2.0)
+    path = tmp_path / "single.mcap"
+    w = McapLogWriter(path, software_version="scenario")
+    w.start(now_s=0.0)
+    w.register_all(topics.STATIC_TOPICS)
+    registered = {x.name for x in topics.STATIC_TOPICS}
+    for t, topic, message in records(sh):
+        if topic.name not in registered:
+            w.register(topic)
+            registered.add(topic.name)
+        w.write(topic, message, log_time_ns=WALL0_NS + int(t * 1e9),
+                publish_time_ns=WALL0_NS + int(t * 1e9), now_s=t)
+    w.finish(sh.now)
+    [ev] = [dict(a.message) for _, a in sh.stamped if isinstance(a, act.Record)
+            and a.topic.name == "/daemon/events" and a.message["kind"] == "energy"]
+    data = collect(path)
+    assert not data.routed and data.with_energy
+    page = render_html(data)
+    html = section(page, ev["details"]["decision_id"])
+    assert "data-what='batteries'" in html
+    v2 = ev["details"]["vehicles"]["2"]
+    tr = row(html, "routes", 2)
+    assert "<td>FAR</td>" in tr and v2["task"] == "FAR"
+    assert cell(tr, "p-return")[1] == repr(v2["p_return_with_reserve"])
+    end_text, end_value = cell(tr, "end")
+    assert end_value == repr(v2["end_pct"]) and end_text == f"{v2['end_pct']:.1f} %"
+    assert "end_sd_pct" not in v2
+    # Vehicle 1's battery rules FAR out: it has no task, so no task figures.
+    v1 = ev["details"]["vehicles"]["1"]
+    assert v1["tasks_ruled_out"] == 1 and "p_return_with_reserve" not in v1
+    assert cell(row(html, "routes", 1), "p-return")[0] == "-"
+    assert cell(row(html, "routes", 1), "battery")[1] == repr(v1["remaining_pct"])
