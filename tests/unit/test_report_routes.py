@@ -160,9 +160,12 @@ def test_tasks_left_out_are_said_with_why_as_the_record_says(routed: Routed) -> 
         everyone = {str(v["sysid"]) for v in rec["vehicles"]}
         for tid in rec["left_out"]:
             barred = {k for k, ts in rec["forbidden"].items() if tid in ts}
-            assert barred == everyone  # in this log: every vehicle's battery rules them out
-            assert (f"{tid}: no vehicle can fly it and come home with its reserve (every "
-                    "vehicle's battery rules it out)") in said
+            # In this log a task is left out by batteries only: every vehicle's rules it out
+            # on its own, or it fits in no vehicle's route limit (the visits' time included).
+            why = "every vehicle's battery rules it out" if barred == everyone \
+                else "it fits no vehicle's battery limit"
+            assert barred == everyone or rec["limits"]
+            assert f"{tid}: no vehicle can fly it and come home with its reserve ({why})" in said
         view = routed.data.decision(rec["decision_id"])
         assert view is not None and view.routes is not None
         assert tuple(x.task_id for x in view.routes.left_out) == tuple(rec["left_out"])
