@@ -7,8 +7,10 @@ its logs, or let this find them under ``--logs``) holds every packet the daemon 
 battery part (``FleetBatteries``) over the packets, and at each decision predicts, for each
 vehicle with a route, the charge it lands with — once with the ``EnergyPolicy`` as it is and
 once per variant (``no visits``: the seconds a task's visit adds left out, as before issue 21's
-SITL runs found them) — and scores it against the last battery reading before the vehicle
-disarmed: z = (landed − predicted) / stated sd. A prediction counts only when the vehicle then
+SITL runs found them; the others as named) — and scores it against the last battery reading
+while the vehicle was still airborne (armed, at least ``airborne_alt_m`` up: PX4 SIH's estimate
+falls 8-11 % in the seconds its motors spool down on the ground, then refills at disarm):
+z = (landed − predicted) / stated sd. A prediction counts only when the vehicle then
 flew exactly that route (its own MISSION_ITEM_REACHED, in order) and landed (no ``sent_home``):
 otherwise the truth is of another flight. Decisions come every few seconds, so a vehicle's
 predictions are many and correlated: the table gives, per vehicle, the first (the prior's,
@@ -36,6 +38,7 @@ from typing import Any
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_alloc.energy import EnergyPrior
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.replay.pipeline import DEFAULT_PIPELINE, pipeline_from_events
 from gcs_alloc.supervisor.batteries import FleetBatteries
@@ -43,10 +46,18 @@ from gcs_alloc.supervisor.policy import EnergyPolicy
 from gcs_alloc.supervisor.route_log import read_route_record
 from gcs_alloc.telemetry.registry import VehicleRegistry
 
-VARIANTS: dict[str, EnergyPolicy] = {
-    "as configured": EnergyPolicy(),
-    "no visits": replace(EnergyPolicy(), visit_s=0.0, ardupilot_visit_s=0.0, px4_visit_s=0.0,
-                         visit_sd_s=0.0),
+NO_VISITS = replace(EnergyPolicy(), visit_s=0.0, ardupilot_visit_s=0.0, px4_visit_s=0.0,
+                    visit_sd_s=0.0)
+#: name -> (the policy, attributes of the battery book set otherwise).
+VARIANTS: dict[str, tuple[EnergyPolicy, dict[str, float]]] = {
+    "as configured": (EnergyPolicy(), {}),
+    "no visits": (NO_VISITS, {}),
+    "cruise averaged": (EnergyPolicy(), {"cruise_gain_up": 0.05, "cruise_gain_down": 0.05,
+                                         "cruise_after_s": 0.0}),
+    "every change counted": (EnergyPolicy(), {"max_rise_pct": 0.0}),
+    "voltage readings exact": (replace(EnergyPolicy(), voltage_reading_sd_pct=0.0), {}),
+    "per-metre prior 0.005": (replace(EnergyPolicy(), prior=replace(
+        EnergyPrior(), per_m_pct=0.005, per_m_sd_pct=0.0017)), {}),
 }
 
 
@@ -78,8 +89,8 @@ def _packets(data: dict[str, Any]) -> Iterator[Any]:
             yield msg
 
 
-def score(path: Path, policy: EnergyPolicy) -> tuple[list[Prediction], dict[int, float],
-                                                      dict[int, list[str]]]:
+def score(path: Path, policy: EnergyPolicy, book: dict[str, float] | None = None
+          ) -> tuple[list[Prediction], dict[int, float], dict[int, list[str]]]:
     """The log's predictions under ``policy``, each vehicle's landed charge and the tasks it
     reached in order (with the times, for the truth test)."""
     events = [d for _, d in _messages(path, ["/daemon/events"])]
@@ -95,8 +106,11 @@ def score(path: Path, policy: EnergyPolicy) -> tuple[list[Prediction], dict[int,
     registry = VehicleRegistry(pipeline.registry)
     batteries = FleetBatteries(policy, registry, horizontal=pipeline.horizontal,
                                default_speed_m_s=None)
+    for name, value in (book or {}).items():
+        setattr(batteries.book, name, value)
     armed: dict[int, bool] = {}
-    landed: dict[int, float] = {}
+    alt: dict[int, float] = {}
+    landed: dict[int, float] = {}  # the last reading airborne: the charge it lands with
     predictions: list[Prediction] = []
     framed = False
     for topic, data in _messages(path, ["/telemetry/raw", "/alloc/input", "/alloc/routes"]):
@@ -114,7 +128,10 @@ def score(path: Path, policy: EnergyPolicy) -> tuple[list[Prediction], dict[int,
                     armed[sysid] = bool(msg.base_mode & 128)
                 elif kind in ("SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT"):
                     batteries.observe(sysid, kind, now, armed=armed.get(sysid, False))
-                    if kind == "BATTERY_STATUS" and armed.get(sysid) \
+                    if kind == "GLOBAL_POSITION_INT":
+                        alt[sysid] = msg.relative_alt / 1000.0
+                    elif kind == "BATTERY_STATUS" and armed.get(sysid) \
+                            and alt.get(sysid, 0.0) >= policy.airborne_alt_m \
                             and msg.battery_remaining >= 0:
                         landed[sysid] = float(msg.battery_remaining)
         elif topic == "/alloc/routes" and framed:
@@ -164,8 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for path in paths:
         print(f"== {path}")
-        for name, policy in VARIANTS.items():
-            predictions, landed, flown = score(path, policy)
+        for name, (policy, book) in VARIANTS.items():
+            predictions, landed, flown = score(path, policy, book)
             zs = [p.z(landed[p.sysid]) for p in predictions]
             if not zs:
                 print(f"  {name}: no prediction of a route then flown to its end")

@@ -46,13 +46,17 @@ class EnergyPrior:
     """What a vehicle's flying costs before its telemetry says, in % of capacity.
 
     The defaults are a small quadcopter's: 0.1 %/s airborne (17 minutes of hover on a full
-    battery) and 0.005 %/m more at cruise (a 2 km route at 5 m/s: 10 % + 40 % = 50 %). The
-    spreads are wide on purpose (a third of each mean): the vehicle's own consumption soon
-    narrows them."""
+    battery) and 0.001 %/m more at cruise (a 2 km route at 5 m/s: 2 % + 40 % = 42 %): a
+    multicopter's power is mostly its hover's, and cruise costs little more (ArduCopter SITL
+    draws 30.4 A at 10 m/s against 27.7 A hovering). The spreads are wide on purpose: the
+    vehicle's own consumption soon narrows them. Level flight at one speed cannot tell the two
+    rates apart, only their sum at that speed: the prior decides how it is split, and a per-metre
+    prior as large as the hover's share (0.005 %/m, before issue 21's SITL runs) had a learned
+    ArduCopter price its hovering seconds (its RTL's descent, a task's stop) 15 % too cheaply."""
 
-    per_m_pct: float = 0.005
+    per_m_pct: float = 0.001
     """% of capacity per metre flown at cruise (beyond the time it takes)."""
-    per_m_sd_pct: float = 0.0017
+    per_m_sd_pct: float = 0.001
     """How unsure that is (one sigma)."""
     per_s_pct: float = 0.1
     """% of capacity per second airborne (hover, avionics)."""
@@ -86,35 +90,56 @@ class EnergyModel:
     observations: int = 0
     flown_m: float = 0.0
     flown_s: float = 0.0
+    #: The disturbance's scale as the vehicle's own increments say (an inverse-gamma posterior
+    #: of the factor on ``process_pct2_per_s``, prior mean 1): ``noise_a``, ``noise_b``.
+    noise_a: float = 3.0
+    noise_b: float = 2.0
     _precision: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_precision", np.linalg.inv(self.cov))
 
-    def updated(self, distance_m: float, time_s: float, used_pct: float) -> EnergyModel:
+    def updated(self, distance_m: float, time_s: float, used_pct: float,
+                reading_var_pct2: float = 0.0) -> EnergyModel:
         """The posterior after the vehicle used ``used_pct`` flying ``distance_m`` in ``time_s``
-        airborne (one increment; those of a flight are independent given the parameters).
+        airborne (one increment; those of a flight are independent given the parameters),
+        its two readings each uncertain by ``reading_var_pct2`` (a charge estimated from the
+        voltage; 0 for one counted from the current).
 
         An increment with no time airborne says nothing (on the ground) and changes nothing."""
         for name, value in (("distance_m", distance_m), ("time_s", time_s),
-                            ("used_pct", used_pct)):
+                            ("used_pct", used_pct), ("reading_var_pct2", reading_var_pct2)):
             if not (isinstance(value, int | float) and math.isfinite(value)):
                 raise InputError(f"EnergyModel.updated: {name} must be a finite number, "
                                  f"got {value!r}")
-        if distance_m < 0 or time_s < 0:
-            raise InputError("EnergyModel.updated: distance_m and time_s must be >= 0")
+        if distance_m < 0 or time_s < 0 or reading_var_pct2 < 0:
+            raise InputError("EnergyModel.updated: distance_m, time_s and reading_var_pct2 "
+                             "must be >= 0")
         if time_s <= 0:
             return self
         x = np.array([distance_m, time_s])
-        noise = self.process_pct2_per_s * time_s
+        noise = self.process_pct2_per_s * time_s + 2.0 * reading_var_pct2
         if noise <= 0:
             noise = 1e-12
         precision = self._precision + np.outer(x, x) / noise
         cov = np.linalg.inv(precision)
         mean = cov @ (self._precision @ self.mean + x * used_pct / noise)
+        # The scale's posterior (normal-inverse-gamma, the parameters' prior taken at scale 1):
+        # half of this increment's squared surprise, in units of its expected spread.
+        surprise = (used_pct - float(x @ self.mean))**2 / (noise + float(x @ self.cov @ x))
         return EnergyModel(mean=mean, cov=(cov + cov.T) / 2, process_pct2_per_s=self.process_pct2_per_s,
                            observations=self.observations + 1, flown_m=self.flown_m + distance_m,
-                           flown_s=self.flown_s + time_s)
+                           flown_s=self.flown_s + time_s, noise_a=self.noise_a + 0.5,
+                           noise_b=self.noise_b + 0.5 * surprise)
+
+    @property
+    def noise_scale(self) -> float:
+        """How much more uncertain than the prior says the vehicle's use has proven: the
+        posterior mean of the disturbance's factor, never below 1 (a vehicle whose readings
+        step evenly does not make the prediction surer than the prior's disturbance). PX4
+        SIH's charge estimate steps by 1 % after 2 s or after 26 s at one rate (issue 21):
+        that spread is the vehicle's, and its predictions carry it."""
+        return max(1.0, self.noise_b / (self.noise_a - 1.0))
 
     def predict(self, distance_m: float, time_s: float, distance_var_m2: float = 0.0,
                 time_per_m_s: float = 0.0, time_var_s2: float = 0.0) -> tuple[float, float]:
@@ -125,7 +150,7 @@ class EnergyModel:
         x = np.array([distance_m, time_s])
         mean = float(self.mean @ x)
         per_m_total = float(self.mean[0] + self.mean[1] * time_per_m_s)
-        var = float(x @ self.cov @ x) + self.process_pct2_per_s * time_s \
+        var = self.noise_scale * (float(x @ self.cov @ x) + self.process_pct2_per_s * time_s) \
             + per_m_total**2 * distance_var_m2 + float(self.mean[1])**2 * time_var_s2
         return mean, var
 

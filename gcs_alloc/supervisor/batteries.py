@@ -61,14 +61,21 @@ class FleetBatteries:
             battery = self._registry.battery_status(key)
             if battery is not None and battery.remaining_pct is not None:
                 self._from_battery_status.add(sysid)
-                self.book.battery(sysid, remaining_pct=float(battery.remaining_pct), now_s=now_s)
+                # No current measured (PX4 SIH says -1 A, flying or not): the charge is the
+                # autopilot's estimate from the voltage, which wavers under load.
+                counted = (battery.current_a or 0.0) > 0.0
+                self.book.battery(sysid, remaining_pct=float(battery.remaining_pct), now_s=now_s,
+                                  reading_sd_pct=0.0 if counted
+                                  else self.policy.voltage_reading_sd_pct)
             return
         if kind == "SYS_STATUS":
             status = self._registry.sys_status(key)
             if status is not None and status.battery_remaining_pct is not None \
                     and sysid not in self._from_battery_status:
                 self.book.battery(sysid, remaining_pct=float(status.battery_remaining_pct),
-                                  now_s=now_s)
+                                  now_s=now_s, reading_sd_pct=0.0
+                                  if (status.battery_current_a or 0.0) > 0.0
+                                  else self.policy.voltage_reading_sd_pct)
             return
         state = self._registry.state(key, now_s)
         if state is None or state.position_enu_m is None:

@@ -95,7 +95,8 @@ class BatteryView:
 class _Track:
     model: EnergyModel
     remaining_pct: float | None = None  # the latest reading
-    anchor_pct: float | None = None  # the reading at the last change (None: none yet)
+    anchor_pct: float | None = None  # the reading at the last new low (None: none yet)
+    low_pct: float | None = None  # the lowest reading since the counting (re)started
     distance_m: float = 0.0  # since the last change
     airborne_s: float = 0.0
     last_s: float | None = None
@@ -128,6 +129,7 @@ class EnergyBook:
         self.vehicle_priors = dict(vehicle_priors or {})
         self.max_gap_s = max_gap_s
         self.max_climb_share = max_climb_share
+        self.max_rise_pct = 3.0  # a rise up to this is the estimate wavering, not a new battery
         self.moving_m_s = 2.0  # slower is a hover or a turn, not cruise
         # Cruise is the speed a vehicle holds between tasks (slowing down at each is visit_s):
         # a faster sample pulls the estimate up quickly, a slower one (accelerating, braking)
@@ -176,7 +178,8 @@ class EnergyBook:
             model = view.model
             x = np.stack([dist, time_s])  # (2, n)
             per_m = float(model.mean[0] + model.mean[1] / v.speed_m_s)
-            var = np.einsum("in,ij,jn->n", x, model.cov, x) + model.process_pct2_per_s * time_s \
+            var = model.noise_scale * (np.einsum("in,ij,jn->n", x, model.cov, x)
+                                       + model.process_pct2_per_s * time_s) \
                 + per_m**2 * _position_var(v) + float(model.mean[1])**2 * v.visit_sd_s**2
             sd = np.sqrt(np.maximum(var, 0.0))
             margin = view.remaining_pct - reserve - model.mean @ x
@@ -229,11 +232,13 @@ class EnergyBook:
                 "end_pct": e.end_pct, "end_sd_pct": e.used_sd_pct}
 
     def view(self, sysid: int) -> BatteryView | None:
-        """None until the vehicle has reported its remaining charge."""
+        """None until the vehicle has reported its remaining charge. The charge is the lowest
+        reading since the counting began (a wavering estimate's upper percent is not trusted)."""
         track = self._tracks.get(sysid)
         if track is None or track.remaining_pct is None:
             return None
-        return BatteryView(remaining_pct=track.remaining_pct, model=track.model,
+        low = track.remaining_pct if track.low_pct is None else track.low_pct
+        return BatteryView(remaining_pct=min(track.remaining_pct, low), model=track.model,
                            learned_from=track.model.observations)
 
     def motion(self, sysid: int, *, speed_m_s: float, airborne: bool, now_s: float,
@@ -264,23 +269,38 @@ class EnergyBook:
             return None
         return track.cruise_m_s
 
-    def battery(self, sysid: int, *, remaining_pct: float, now_s: float) -> None:
-        """A reading of the remaining charge (0-100 %)."""
+    def battery(self, sysid: int, *, remaining_pct: float, now_s: float,
+                reading_sd_pct: float = 0.0) -> None:
+        """A reading of the remaining charge (0-100 %).
+
+        The charge only falls in flight; an estimate that wavers by a percent (PX4's, from the
+        voltage under a changing load: 98, 99, 98, 97, 98, ...) would, counted as it comes, make
+        each return to the lower percent look like a percent used in two seconds. So an
+        increment closes only at a new low, over the time since the last new low; a rise of up
+        to ``max_rise_pct`` is the estimate wavering and is not counted; a larger one (a
+        battery swap, a reboot's new estimate) restarts the counting. ``reading_sd_pct``: how
+        far the reading may be from the truth where it changes (an estimate from the voltage
+        alone), which each increment's weight allows for."""
         track = self._track(sysid)
         self._advance(track, now_s)
-        if track.remaining_pct is not None and remaining_pct != track.remaining_pct:
-            # The reading changed: an increment closes (the first change only opens one: how
-            # far into its percent the first reading was is unknown).
-            if track.anchor_pct is not None:
+        low = track.low_pct
+        if track.remaining_pct is not None and low is not None and remaining_pct != low \
+                and not 0 < remaining_pct - low <= self.max_rise_pct:
+            # A new low: an increment closes (the first change only opens one: how far into its
+            # percent the first reading was is unknown).
+            if track.anchor_pct is not None and remaining_pct < low:
                 used = track.anchor_pct - remaining_pct
                 # The model is of level flight: an increment mostly climbing or descending (a
                 # takeoff draws ~1.5x a hover's current on ArduCopter SITL) teaches it nothing.
                 level = track.climb_s <= self.max_climb_share * track.airborne_s
                 if used > 0 and track.airborne_s > 0 and level:
-                    track.model = track.model.updated(track.distance_m, track.airborne_s, used)
-            # A rise (a battery swap, a reboot's new estimate) only restarts the counting.
-            track.anchor_pct = remaining_pct
+                    track.model = track.model.updated(track.distance_m, track.airborne_s, used,
+                                                      reading_sd_pct**2)
+            track.anchor_pct = remaining_pct if remaining_pct < low else None
+            track.low_pct = remaining_pct
             track.distance_m = track.airborne_s = track.climb_s = 0.0
+        if track.low_pct is None:
+            track.low_pct = remaining_pct
         track.remaining_pct = remaining_pct
 
     def _track(self, sysid: int) -> _Track:

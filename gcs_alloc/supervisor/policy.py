@@ -252,12 +252,19 @@ class EnergyPolicy:
     reach it, speeding up after), for a vehicle whose autopilot is neither of the two below."""
     ardupilot_visit_s: float = 3.0
     """The same for an ArduCopter. Measured on ArduCopter 4.8.0-dev SITL (issue 21, 7 legs of
-    60-130 m at 10 m/s): 1.2-5.1 s, mean 2.8 s."""
-    px4_visit_s: float = 5.0
+    60-130 m at 10 m/s, each leg's time against its straight length at cruise): 1.0-5.1 s,
+    mean 2.6 s."""
+    px4_visit_s: float = 7.0
     """The same for a PX4 vehicle. Measured on PX4 1.15.2 SIH (7 legs of 60-130 m at 5 m/s):
-    2.6-6.2 s, mean 4.7 s."""
-    visit_sd_s: float = 1.5
-    """How unsure a visit's seconds are (one sigma, each visit apart; measured: 1.3-1.4 s)."""
+    2.6-9.1 s, mean 6.9 s."""
+    visit_sd_s: float = 2.0
+    """How unsure a visit's seconds are (one sigma, each visit apart; measured: 1.5 s on
+    ArduCopter, 2.3 s on PX4)."""
+    voltage_reading_sd_pct: float = 1.0
+    """How far a charge the autopilot estimates from the voltage alone (no current measured:
+    BATTERY_STATUS current -1 A, as PX4 SIH sends, or none) may be from the truth where it
+    changes, one sigma: PX4 SIH's wavers by a percent under load and gives up a percent 2 s or
+    26 s after the last at one rate. Each increment learned from it is weighted so."""
     speed_m_s: float = 5.0
     """The cruise speed of a vehicle whose speed the config does not give (the time airborne
     costs energy)."""
@@ -281,6 +288,7 @@ class EnergyPolicy:
                              f"{self.epsilon!r}")
         _check(self, at_least_zero=("extra_s", "ardupilot_extra_s", "px4_extra_s",
                                     "visit_s", "ardupilot_visit_s", "px4_visit_s", "visit_sd_s",
+                                    "voltage_reading_sd_pct",
                                     "airborne_alt_m"))
         if not self.speed_m_s > 0:
             raise InputError(f"EnergyPolicy.speed_m_s: expected a number > 0, got "

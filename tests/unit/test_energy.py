@@ -44,7 +44,8 @@ def test_the_chance_of_coming_home_is_the_normal_tail_of_the_predicted_use():
     e = route_energy(model, remaining_pct=80.0, distance_m=1000.0, distance_var_m2=25.0,
                      speed_m_s=5.0, extra_s=60.0, reserve_pct=20.0)
     mean, var = model.predict(1000.0, 260.0, 25.0, 0.2)
-    assert e.used_pct == pytest.approx(0.005 * 1000 + 0.1 * 260)
+    prior = EnergyPrior()
+    assert e.used_pct == pytest.approx(prior.per_m_pct * 1000 + prior.per_s_pct * 260)
     assert e.used_pct == pytest.approx(mean) and e.used_sd_pct == pytest.approx(np.sqrt(var))
     assert e.end_pct == pytest.approx(80.0 - mean)
     assert e.p_return_with_reserve == pytest.approx(

@@ -37,16 +37,16 @@ def test_an_integer_reading_teaches_the_true_consumption_without_rounding_bias()
 
 def test_two_speeds_separate_cruise_from_hover():
     book = EnergyBook(EnergyPrior())
-    pct = fly(book, per_m=0.004, per_s=0.08, speed=2.0, seconds=200.0)
-    t0 = 200.0
+    pct = fly(book, per_m=0.002, per_s=0.08, speed=2.0, seconds=400.0)
+    t0 = 400.0
     t, true_pct = 0.0, pct
-    while t < 200.0:
+    while t < 400.0:
         book.motion(1, speed_m_s=9.0, airborne=True, now_s=t0 + t)
         book.battery(1, remaining_pct=float(math.floor(true_pct)), now_s=t0 + t)
         t += 0.5
-        true_pct -= (0.004 * 9.0 + 0.08) * 0.5
+        true_pct -= (0.002 * 9.0 + 0.08) * 0.5
     m = book.view(1).model
-    assert m.mean[0] == pytest.approx(0.004, rel=0.2) and m.mean[1] == pytest.approx(0.08, rel=0.1)
+    assert m.mean[0] == pytest.approx(0.002, rel=0.2) and m.mean[1] == pytest.approx(0.08, rel=0.1)
     assert np.sqrt(m.cov[0, 0]) < EnergyPrior().per_m_sd_pct / 2
 
 
@@ -122,3 +122,59 @@ def test_cruise_is_the_speed_held_between_tasks_not_the_speed_of_speeding_up() -
     assert seen[40] is None and seen[55] is not None  # 5 s after it first moved
     assert min(s for s in seen if s is not None) > 4.6  # the 2 s at the task: 5 % low
     assert seen[-1] == pytest.approx(5.0, abs=0.1)
+
+
+def test_a_wavering_estimate_teaches_only_at_its_new_lows() -> None:
+    """PX4's charge, estimated from the voltage, goes 98, 99, 98, 97, 98, 97, 96 at a true
+    0.05 %/s: counted as it comes, each return to the lower percent would be a percent used in
+    seconds. Only new lows close increments, so the rate learned is the true one's order, and
+    the charge the book trusts is the lowest seen."""
+    from gcs_alloc.energy import EnergyPrior
+    from gcs_alloc.supervisor.energy import EnergyBook
+
+    book = EnergyBook(EnergyPrior())
+    changes = {0: 99, 20: 98, 22: 99, 24: 98, 40: 97, 42: 98, 44: 97, 60: 96, 61: 97, 80: 95,
+               100: 94, 101: 95, 120: 93}
+    pct = 99
+    for t in range(121):  # telemetry every second, the reading as it stands
+        pct = changes.get(t, pct)
+        book.motion(1, speed_m_s=0.0, airborne=True, now_s=float(t))
+        book.battery(1, remaining_pct=float(pct), now_s=float(t))
+    view = book.view(1)
+    assert view.learned_from == 5  # 98->97, 97->96, 96->95, 95->94, 94->93; none at a return
+    assert view.model.mean[1] == pytest.approx(0.05, rel=0.3)
+    assert view.remaining_pct == 93.0
+    book.battery(1, remaining_pct=94.0, now_s=121.0)  # wavering up: still 93 to plan with
+    assert book.view(1).remaining_pct == 93.0
+    book.battery(1, remaining_pct=100.0, now_s=122.0)  # a new battery: counting restarts
+    assert book.view(1).remaining_pct == 100.0 and book.view(1).learned_from == 5
+
+
+def test_irregular_increments_widen_the_prediction_and_even_ones_do_not_narrow_it() -> None:
+    """The disturbance's scale is learned from the vehicle's own surprises, never below the
+    prior's: a vehicle whose percents come after 2 s or 26 s at one rate predicts with a wider
+    spread than one whose come evenly, which predicts as the prior's disturbance says."""
+    from gcs_alloc.energy import EnergyPrior
+
+    even = uneven = EnergyPrior().model()
+    for k in range(12):
+        even = even.updated(0.0, 10.0, 1.0)
+        uneven = uneven.updated(0.0, 2.0 if k % 2 else 18.0, 1.0)
+    assert even.noise_scale == 1.0
+    assert uneven.noise_scale > 3.0
+    _, var_even = even.predict(0.0, 100.0)
+    _, var_uneven = uneven.predict(0.0, 100.0)
+    assert var_uneven > 3.0 * var_even
+
+
+def test_a_voltage_estimate_after_its_plateau_does_not_teach_a_rate_on_its_own() -> None:
+    """PX4 SIH reads 100 % for minutes, then gives up a percent after 4 s: from a counted
+    (current-integrated) charge that would be 0.25 %/s; from a voltage estimate, uncertain by
+    1 % where it changes, the rate barely leaves the prior's 0.1 %/s."""
+    from gcs_alloc.energy import EnergyPrior
+
+    prior = EnergyPrior().model()
+    counted = prior.updated(0.0, 4.0, 1.0)
+    voltage = prior.updated(0.0, 4.0, 1.0, reading_var_pct2=1.0)
+    assert counted.mean[1] > 0.17
+    assert voltage.mean[1] == pytest.approx(0.1, abs=0.01)
