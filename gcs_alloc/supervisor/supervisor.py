@@ -53,7 +53,6 @@ from gcs_alloc.mavlink_vocab import (
     MavAutopilot,
     MavComponent,
     MavDataStream,
-    MavModeFlag,
     MavSeverity,
     MavState,
     MavType,
@@ -100,14 +99,8 @@ from gcs_alloc.supervisor import decision_log
 from gcs_alloc.supervisor.batteries import FleetBatteries
 from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
-from gcs_alloc.supervisor.engine import (
-    AllocationEngine,
-    EngineDecision,
-    FlightModeInfo,
-    TaskSpec,
-    VehicleInput,
-    classify_flight_mode,
-)
+from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
+from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
@@ -121,35 +114,6 @@ log = logging.getLogger(__name__)
 
 #: MISSION_CURRENT.total of a vehicle that does not fill the field in.
 UINT16_MAX = 65535
-
-
-class HoldReason(StrEnum):
-    """Why a vehicle is held out of the allocation. Values appear in logs: keep them stable."""
-
-    MANUAL_MODE = "manual_mode"
-    """A pilot flies it; ends when it is back in an automatic mode (or on release)."""
-    MISSION_CHANGED = "mission_changed"
-    """Its mission is no longer the one we uploaded; ends on release."""
-    UPLOAD_FAILED = "upload_failed"
-    """It refused our mission; ends after ``UploadPolicy.refusal_hold_s`` (or on release)."""
-
-
-#: How a hold reads on a GCS's one-line banner.
-_HOLD_LABEL: dict[HoldReason, str] = {
-    HoldReason.MANUAL_MODE: "manual mode",
-    HoldReason.MISSION_CHANGED: "mission changed",
-    HoldReason.UPLOAD_FAILED: "upload failed",
-}
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Hold:
-    """One reason a vehicle is out of the allocation; ``until_s`` None: until released."""
-
-    reason: HoldReason
-    since_s: float
-    detail: str
-    until_s: float | None = None
 
 
 class Phase(StrEnum):
@@ -333,11 +297,8 @@ class FleetSupervisor:
         self._first_eligible_s: float | None = None
         self._reading: dict[int, int] = {}  # sysid -> job
         self.ready: set[int] = set()
-        # The operator: holds, flight modes, suspected mission changes, mission checks.
-        self._holds: dict[int, dict[HoldReason, Hold]] = {}
-        self.modes: dict[int, tuple[FlightModeInfo, bool, int]] = {}
-        self._manual_since: dict[int, float] = {}
-        self._released_mode: dict[int, int] = {}
+        # The operator: holds and flight modes, suspected mission changes, mission checks.
+        self.hold_book = HoldBook(settings.holds)
         self._suspect: dict[int, str] = {}
         self._checks: dict[int, int] = {}  # sysid -> job
         self._round_trips: dict[int, RoundTripEstimate] = {}
@@ -436,37 +397,44 @@ class FleetSupervisor:
     @property
     def holds(self) -> dict[int, dict[HoldReason, Hold]]:
         """Vehicles held out of the allocation, with why (a copy)."""
-        return {k: dict(v) for k, v in self._holds.items() if v}
+        return self.hold_book.holds()
 
     def held(self, sysid: int) -> bool:
-        return bool(self._holds.get(sysid))
+        return self.hold_book.held(sysid)
 
     def release(self, sysid: int, now_s: float) -> bool:
         """The operator gives ``sysid`` back: every hold ends, and it rejoins the allocation on
         the next tick (a manual mode it is in now no longer holds it; a new one will). Its
         mission is then made the planned one again. False if it was not held."""
-        held = self._holds.pop(sysid, {})
+        held = self.hold_book.release(sysid)
         if not held:
             return False  # nothing changes: a manual mode it is in may still hold it
-        mode = self.modes.get(sysid)
-        if mode is not None:
-            self._released_mode[sysid] = mode[2]
-        self._manual_since.pop(sysid, None)
         self._suspect.pop(sysid, None)
         mission = self.missions.get(sysid)
         if mission is not None and HoldReason.UPLOAD_FAILED in held and mission.final:
             mission.phase = Phase.GAVE_UP
         self._event("hold_released", f"vehicle {sysid}: released by the operator "
-                                     f"(was held: {', '.join(sorted(held))})", now_s)
+                                     f"(was held: {', '.join(held)})", now_s)
         self._tell(f"gcs-alloc: veh {sysid} released by the operator")
         return True
 
     def _hold(self, sysid: int, reason: HoldReason, detail: str, now: float,
               until_s: float | None = None) -> None:
-        holds = self._holds.setdefault(sysid, {})
-        if reason in holds:
+        started = self.hold_book.hold(sysid, reason, detail, now, until_s)
+        if started is not None:
+            self._hold_changed(started, now)
+
+    def _hold_changed(self, change: HoldChange, now: float) -> None:
+        """React to a hold that started (hands off the vehicle) or ended."""
+        sysid = change.sysid
+        if isinstance(change, HoldEnded):
+            mission = self.missions.get(sysid)
+            if change.reason is HoldReason.UPLOAD_FAILED and mission is not None and mission.final:
+                mission.phase = Phase.GAVE_UP  # tried again
+            self._event("hold_ended", change.logged, now)
+            self._tell(change.told)
             return
-        holds[reason] = Hold(reason=reason, since_s=now, detail=detail, until_s=until_s)
+        reason = change.hold.reason
         self.stats.holds += 1
         # Hands off: no upload or check runs to a held vehicle.
         mission = self.missions.get(sysid)
@@ -480,61 +448,8 @@ class FleetSupervisor:
         self._cancel_start(sysid, "vehicle held", now)
         if reason is not HoldReason.UPLOAD_FAILED:  # someone else is in charge: no mode fight
             self._cancel_job(self._releases.pop(sysid, None))
-        self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}", now)
-        self._tell(f"gcs-alloc: veh {sysid} held ({_HOLD_LABEL[reason]}): {detail}",
-                   MavSeverity.WARNING)
-
-    def _unhold(self, sysid: int, reason: HoldReason, why: str, now: float) -> None:
-        holds = self._holds.get(sysid, {})
-        if holds.pop(reason, None) is None:
-            return
-        self._event("hold_ended", f"vehicle {sysid}: {reason.value}: {why}", now)
-        if holds:  # another reason still holds it
-            still = ", ".join(_HOLD_LABEL[r] for r in sorted(holds))
-            self._tell(f"gcs-alloc: veh {sysid} still held ({still}); "
-                       f"{_HOLD_LABEL[reason]} over: {why}")
-        else:
-            self._tell(f"gcs-alloc: veh {sysid} back ({_HOLD_LABEL[reason]} over): {why}")
-            self._holds.pop(sysid, None)
-
-    def _on_heartbeat(self, sysid: int, msg: Any, now: float) -> None:
-        info = classify_flight_mode(autopilot=int(msg.autopilot), base_mode=int(msg.base_mode),
-                                    custom_mode=int(msg.custom_mode))
-        armed = bool(int(msg.base_mode) & MavModeFlag.SAFETY_ARMED)
-        custom = int(msg.custom_mode)
-        self.modes[sysid] = (info, armed, custom)
-        if self._released_mode.get(sysid, custom) != custom:
-            del self._released_mode[sysid]  # the mode changed since the release
-        if not armed:
-            self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
-        piloted = info.manual and (armed or self.settings.holds.manual_when_disarmed)
-        if piloted:
-            self._manual_since.setdefault(sysid, now)
-        else:
-            self._manual_since.pop(sysid, None)
-
-    def _update_holds(self, now: float) -> None:
-        policy = self.settings.holds
-        for sysid, holds in list(self._holds.items()):
-            hold = holds.get(HoldReason.MANUAL_MODE)
-            if hold is not None and sysid not in self._manual_since:
-                info = self.modes[sysid][0]
-                self._unhold(sysid, HoldReason.MANUAL_MODE, f"in {info.name}", now)
-            hold = holds.get(HoldReason.UPLOAD_FAILED)
-            if hold is not None and hold.until_s is not None and now >= hold.until_s:
-                mission = self.missions.get(sysid)
-                if mission is not None and mission.final:
-                    mission.phase = Phase.GAVE_UP
-                self._unhold(sysid, HoldReason.UPLOAD_FAILED, "hold time over, trying again", now)
-        if not policy.manual_modes:
-            return
-        for sysid, since in self._manual_since.items():
-            if now - since < policy.manual_debounce_s or sysid in self._released_mode:
-                continue
-            if HoldReason.MANUAL_MODE not in self._holds.get(sysid, {}):
-                info, armed, _ = self.modes[sysid]
-                self._hold(sysid, HoldReason.MANUAL_MODE,
-                           f"{info.name}{' armed' if armed else ''}", now)
+        self._event("vehicle_held", change.logged, now)
+        self._tell(change.told, MavSeverity.WARNING)
 
     # --- ingest -------------------------------------------------------------------------------
 
@@ -550,17 +465,21 @@ class FleetSupervisor:
         if msg.get_srcComponent() == MavComponent.AUTOPILOT1:
             self._last_heard_s[sysid] = now
             if kind in ("SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT"):
-                mode = self.modes.get(sysid)
-                self.batteries.observe(sysid, kind, now, armed=mode is not None and mode[1])
+                mode = self.hold_book.mode(sysid)
+                self.batteries.observe(sysid, kind, now, armed=mode is not None and mode.armed)
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
                 int(msg.autopilot) != MavAutopilot.INVALID:
-            self._on_heartbeat(sysid, msg, now)
+            mode = self.hold_book.heartbeat(sysid, autopilot=int(msg.autopilot),
+                                            base_mode=int(msg.base_mode),
+                                            custom_mode=int(msg.custom_mode), now_s=now)
+            if not mode.armed:
+                self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
             self._read_if_new(_autopilot_key(sysid), now)
-            info, armed, _ = self.modes[sysid]
+            name = mode.info.name
             self.claims.heartbeat(sysid, flying_mission=self._flying_it(sysid), now_s=now,
-                                  mode=info.name if armed else f"{info.name}, disarmed")
+                                  mode=name if mode.armed else f"{name}, disarmed")
             self._claims_ended()
         elif (kind == "GLOBAL_POSITION_INT" and sysid in self.ready
               and sysid not in self._eligible_ids and not self.held(sysid)
@@ -709,7 +628,8 @@ class FleetSupervisor:
         self._wake_at_s = None
         if self.frame is not None:
             self._plan_logged = self.engine.plan
-            self._update_holds(now)
+            for change in self.hold_book.update(now):
+                self._hold_changed(change, now)
             states = self._eligible(now)
             ids = [st.key.sysid for st in states]
             self._eligible_ids = frozenset(ids)
@@ -906,8 +826,8 @@ class FleetSupervisor:
             ruled_out.setdefault(s, set()).add(t)
         for v in vehicles:
             out = self.batteries.figures.get(v.sysid)
-            mode = self.modes.get(v.sysid)
-            if (out is None or v.sysid in self._sent_home or mode is None or not mode[1]
+            mode = self.hold_book.mode(v.sysid)
+            if (out is None or v.sysid in self._sent_home or mode is None or not mode.armed
                     or plan.get(v.sysid) is not None
                     or not open_ids <= ruled_out.get(v.sysid, set())):
                 continue
@@ -1375,9 +1295,10 @@ class FleetSupervisor:
 
     def _flying_it(self, sysid: int) -> bool:
         """Armed in the mode that flies a mission (ArduPilot AUTO, PX4 AUTO.MISSION)."""
-        mode = self.modes.get(sysid)
+        mode = self.hold_book.mode(sysid)
         return mode is not None and flies_mission(
-            autopilot=self._autopilot(_autopilot_key(sysid)), armed=mode[1], custom_mode=mode[2])
+            autopilot=self._autopilot(_autopilot_key(sysid)), armed=mode.armed,
+            custom_mode=mode.custom_mode)
 
     def _begin_start(self, sysid: int, mission: MissionJob, why: str, now: float) -> None:
         """Make the vehicle fly the mission it holds (a job of its own; a new upload or a hold
@@ -1538,7 +1459,7 @@ class FleetSupervisor:
                         now: float) -> dict[str, Any]:
         """The ``gcs_alloc.VehicleStatus`` record of ``key`` (its mode, battery, fix, ...)."""
         sysid = key.sysid
-        mode = self.modes.get(sysid)
+        mode = self.hold_book.mode(sysid)
         battery = self.registry.sys_status(key) or self.registry.sys_status(_autopilot_key(sysid))
         gps = self.registry.gps_raw(key)
         mission = self.missions.get(sysid)
@@ -1546,10 +1467,10 @@ class FleetSupervisor:
         fix_type = None if gps is None else int(gps.fix_type)
         return daemon_records.vehicle_status_message(
             sysid=sysid, compid=key.compid, now_s=now, fix_age_s=max(0.0, now - state.time_s),
-            mode=None if mode is None else mode[0].name,
-            mode_class=None if mode is None else mode[0].mode_class.value,
-            armed=None if mode is None else mode[1],
-            held=tuple(sorted(r.value for r in self._holds.get(sysid, {}))), task=task,
+            mode=None if mode is None else mode.info.name,
+            mode_class=None if mode is None else mode.info.mode_class.value,
+            armed=None if mode is None else mode.armed,
+            held=tuple(r.value for r in self.hold_book.reasons(sysid)), task=task,
             mission=None if mission is None else f"{mission.phase.value}: {mission.last_result}",
             battery=battery, gps=gps, fix_type=fix_type, cov_source=state.cov_source.value,
             horizontal_sigma_m=math.sqrt(max(0.0, float(np.linalg.eigvalsh(h)[-1]))))
@@ -1590,9 +1511,10 @@ class FleetSupervisor:
                         for k, m in sorted(self.missions.items())},
             "held": {str(k): {r.value: {"detail": h.detail, "since_monotonic_s": h.since_s,
                                         "until_monotonic_s": h.until_s} for r, h in v.items()}
-                     for k, v in sorted(self._holds.items()) if v},
-            "modes": {str(k): {"mode": m[0].name, "class": m[0].mode_class.value, "armed": m[1]}
-                      for k, m in sorted(self.modes.items())},
+                     for k, v in sorted(self.hold_book.holds().items())},
+            "modes": {str(k): {"mode": m.info.name, "class": m.info.mode_class.value,
+                               "armed": m.armed}
+                      for k, m in sorted(self.hold_book.modes().items())},
             # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
             "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),  # noqa: SIM118
             # Heard, but no position the allocation may use, and why (no 3-D fix, (0, 0), ...).
