@@ -52,7 +52,6 @@ from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mavlink_vocab import (
     MavAutopilot,
     MavComponent,
-    MavDataStream,
     MavSeverity,
     MavState,
     MavType,
@@ -65,7 +64,6 @@ from gcs_alloc.mission.client import (
     TransferFailed,
     UploadSucceeded,
 )
-from gcs_alloc.mission.command import CommandAcked, CommandExchange, result_name
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
@@ -101,6 +99,7 @@ from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
+from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
@@ -215,16 +214,7 @@ class _Job:
     mission: MissionJob | None = None
     machine: Any = None
     why: str = ""
-    message: str = ""  # INTERVAL: the message asked for
     tasks: tuple[str, ...] = ()  # RELEASE: the tasks it may have flown to when it began
-
-
-@dataclass(slots=True)
-class _Intervals:
-    """The SET_MESSAGE_INTERVAL requests still to ask a vehicle, one at a time."""
-
-    pending: list[tuple[str, int, float]] = field(default_factory=list)
-    job: int | None = None
 
 
 def _autopilot_key(sysid: int) -> VehicleKey:
@@ -281,7 +271,6 @@ class FleetSupervisor:
         self._next_job = 0
         self._routed: dict[int, int] = {}  # sysid -> link index
         self.missions: dict[int, MissionJob] = {}
-        self._requested_at: dict[int, float] = {}
         self._location_logged_at: dict[int, float] = {}
         # For the log's pictures: each task's place in the frame, the plan as of this tick.
         self._task_enu: dict[str, tuple[float, float, float]] = {}
@@ -303,8 +292,8 @@ class FleetSupervisor:
         self._checks: dict[int, int] = {}  # sysid -> job
         self._round_trips: dict[int, RoundTripEstimate] = {}
         self._starts: dict[int, int] = {}  # sysid -> job
-        self._intervals: dict[int, _Intervals] = {}
-        self.intervals_refused: dict[int, dict[str, str]] = {}
+        self.streams = StreamRequester(settings.streams, own_system=settings.source_system,
+                                       own_component=settings.source_component)
         # Who may be flying to which task; a vehicle's mode-change release job; uploads waiting
         # for another vehicle's release (sysid -> (task, claimant), said once).
         release = settings.release
@@ -402,6 +391,11 @@ class FleetSupervisor:
     def held(self, sysid: int) -> bool:
         return self.hold_book.held(sysid)
 
+    @property
+    def intervals_refused(self) -> dict[int, dict[str, str]]:
+        """The telemetry each vehicle refused (a copy): ``{sysid: {message: MAV_RESULT}}``."""
+        return self.streams.refused()
+
     def release(self, sysid: int, now_s: float) -> bool:
         """The operator gives ``sysid`` back: every hold ends, and it rejoins the allocation on
         the next tick (a manual mode it is in now no longer holds it; a new one will). Its
@@ -491,7 +485,7 @@ class FleetSupervisor:
             self._event(ev.kind.value, f"{ev.key}: {ev.detail}", now)
             if ev.kind in (RegistryEventKind.VEHICLE_APPEARED, RegistryEventKind.VEHICLE_REBOOTED):
                 if ev.kind is RegistryEventKind.VEHICLE_REBOOTED:
-                    self.intervals_refused.pop(ev.key.sysid, None)  # new firmware, maybe
+                    self.streams.rebooted(ev.key.sysid)  # new firmware, maybe
                 self._request_streams(ev.key.sysid, now)
                 if self._first_heard_s is None:
                     self._first_heard_s = now
@@ -571,53 +565,21 @@ class FleetSupervisor:
     def _request_streams(self, sysid: int, now: float) -> None:
         if sysid not in self._routed:
             return
-        policy = self.settings.streams
-        self._requested_at[sysid] = now
         self.stats.stream_requests += 1
-        # ArduPilot listens to REQUEST_DATA_STREAM; PX4 and ArduPilot both to SET_MESSAGE_INTERVAL.
-        self._out.append(act.Send(mavlink2.MAVLink_request_data_stream_message(
-            sysid, MavComponent.AUTOPILOT1, MavDataStream.ALL, policy.data_stream_rate_hz, 1), sysid))
-        queue = self._intervals.setdefault(sysid, _Intervals())
-        if queue.job is not None:
-            return  # asking already; what this round adds is asked next time
-        refused = self.intervals_refused.setdefault(sysid, {})
-        queue.pending = []
-        for name, rate in policy.message_rates_hz.items():
-            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
-            if msgid is not None and rate > 0 and name not in refused:
-                queue.pending.append((name, int(msgid), float(rate)))
-        self._ask_next_interval(sysid, now)
+        data_stream, ask = self.streams.request(sysid, now)
+        self._out.append(act.Send(data_stream, sysid))
+        self._ask_interval(ask)
 
-    def _ask_next_interval(self, sysid: int, now: float) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for the next message, reading its ACK before the next.
-        A refusal (ArduPilot: DENIED for what it never sends; PX4: FAILED) is logged once and
-        not asked again; an unanswered one is asked again next time."""
-        queue = self._intervals[sysid]
-        queue.job = None
-        if not queue.pending:
-            return
-        name, msgid, rate = queue.pending.pop(0)
-        exchange = CommandExchange(
-            own_system=self.settings.source_system, own_component=self.settings.source_component,
-            target_system=sysid, target_component=MavComponent.AUTOPILOT1, command=MavCmd.SET_MESSAGE_INTERVAL,
-            params=(float(msgid), 1e6 / rate), now_s=now,
-            config=self.settings.streams.interval_command)
-        queue.job = self._run(act.Exchange, _Job(_JobKind.INTERVAL, sysid, machine=exchange,
-                                                 message=name),
-                              machine=exchange, what=f"SET_MESSAGE_INTERVAL {name}")
+    def _ask_interval(self, ask: IntervalAsk | None) -> None:
+        if ask is not None:
+            self._run(act.Exchange, _Job(_JobKind.INTERVAL, ask.sysid), machine=ask.exchange,
+                      what=f"SET_MESSAGE_INTERVAL {ask.message}")
 
     def _interval_done(self, job: _Job, now: float) -> None:
-        verdict = job.machine.next_event()
-        if isinstance(verdict, CommandAcked) and not verdict.accepted:
-            name = job.message
-            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
-            self.intervals_refused.setdefault(job.sysid, {})[name] = result_name(verdict.result)
-            self._event("interval_refused",
-                        f"vehicle {job.sysid}: SET_MESSAGE_INTERVAL {name} ({msgid}): "
-                        f"{result_name(verdict.result)}; not asked again", now,
-                        details={"sysid": job.sysid, "message": name, "msgid": msgid,
-                                 "result": int(verdict.result)})
-        self._ask_next_interval(job.sysid, now)
+        refusal, ask = self.streams.answered(job.sysid, now)
+        if refusal is not None:
+            self._event("interval_refused", refusal.logged, now, details=refusal.details)
+        self._ask_interval(ask)
 
     # --- the tick -----------------------------------------------------------------------------
 
@@ -667,8 +629,7 @@ class FleetSupervisor:
             if self.settings.fleet is not None and key.sysid not in self.settings.fleet:
                 continue
             if self.registry.state(key, now) is None:
-                if now - self._requested_at.get(key.sysid, -math.inf) > \
-                        self.settings.streams.rerequest_s:
+                if self.streams.due(key.sysid, now):
                     self._request_streams(key.sysid, now)
                 continue
             state = positioned(self.registry, key, now, self.settings.propagation)
@@ -1531,8 +1492,7 @@ class FleetSupervisor:
             # Batteries: charge, learned consumption, P(return with reserve) per open task.
             "energy": self.batteries.status(),
             "sent_home": sorted(self._sent_home),
-            "intervals_refused": {str(k): dict(v)
-                                  for k, v in sorted(self.intervals_refused.items()) if v},
+            "intervals_refused": {str(k): v for k, v in sorted(self.streams.refused().items())},
             "last_decision": self._decision_status(),
         }
 
