@@ -99,6 +99,7 @@ from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
+from gcs_alloc.supervisor.startup import StartupGate, route_in
 from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
@@ -282,10 +283,7 @@ class FleetSupervisor:
         self._wake_at_s: float | None = None
         self._eligible_ids: frozenset[int] = frozenset()
         # Startup: each vehicle's mission is read before its first decision.
-        self._first_heard_s: float | None = None
-        self._first_eligible_s: float | None = None
-        self._reading: dict[int, int] = {}  # sysid -> job
-        self.ready: set[int] = set()
+        self.startup = StartupGate(settings.startup, settings.fleet)
         # The operator: holds and flight modes, suspected mission changes, mission checks.
         self.hold_book = HoldBook(settings.holds)
         self._suspect: dict[int, str] = {}
@@ -475,7 +473,7 @@ class FleetSupervisor:
             self.claims.heartbeat(sysid, flying_mission=self._flying_it(sysid), now_s=now,
                                   mode=name if mode.armed else f"{name}, disarmed")
             self._claims_ended()
-        elif (kind == "GLOBAL_POSITION_INT" and sysid in self.ready
+        elif (kind == "GLOBAL_POSITION_INT" and self.startup.is_ready(sysid)
               and sysid not in self._eligible_ids and not self.held(sysid)
               and self.registry.conflict(sysid, now) is None):
             self._kicked = True  # it may be eligible now (a first fix, or back from stale)
@@ -487,8 +485,7 @@ class FleetSupervisor:
                 if ev.kind is RegistryEventKind.VEHICLE_REBOOTED:
                     self.streams.rebooted(ev.key.sysid)  # new firmware, maybe
                 self._request_streams(ev.key.sysid, now)
-                if self._first_heard_s is None:
-                    self._first_heard_s = now
+                self.startup.heard(now)
         if self.frame is None and self.settings.origin is None and kind == "GLOBAL_POSITION_INT":
             state = self.registry.state(VehicleKey(sysid, msg.get_srcComponent()), now)
             if state is not None:
@@ -636,7 +633,7 @@ class FleetSupervisor:
             if state is None:
                 continue
             self._log_location(key, state, now)
-            if key.sysid not in self.ready or self.held(key.sysid):
+            if not self.startup.is_ready(key.sysid) or self.held(key.sysid):
                 continue
             out.append(state)
         return out
@@ -648,26 +645,9 @@ class FleetSupervisor:
         a time) — at most ``StartupPolicy.max_wait_s`` after the first vehicle was eligible."""
         if self.last_decision is not None:
             return True
-        first = self._first_heard_s
-        if first is None:
-            return False
-        if self._first_eligible_s is None:
-            self._first_eligible_s = now
-        policy = self.settings.startup
-        deadline = max(first, self._first_eligible_s) + policy.max_wait_s
-        if now >= deadline:
-            return True
-        # Tick at the deadline that may let it decide (reads finishing kick on their own).
-        self._wake_at_s = deadline
-        fleet = self.settings.fleet
-        if fleet is not None:  # a configured fleet: every member
-            return bool(fleet <= self.ready and fleet <= eligible)
-        if now - first < policy.settle_s:
-            self._wake_at_s = first + policy.settle_s
-            return False
-        if self._reading:
-            return False
-        return self.ready <= eligible
+        verdict = self.startup.may_decide(now, eligible)
+        self._wake_at_s = verdict.wake_at_s  # the deadline that may let it decide
+        return verdict.decide
 
     def uploading(self) -> bool:
         return any(m.running for m in self.missions.values())
@@ -934,23 +914,18 @@ class FleetSupervisor:
         """Start the startup read of ``key``'s mission, once, as soon as it can be done: on its
         first HEARTBEAT, or when the frame is set if that came later (not on every tick)."""
         sysid = key.sysid
-        if sysid in self.ready or sysid in self._reading or self.frame is None:
-            return
-        if self.settings.fleet is not None and sysid not in self.settings.fleet:
-            return
-        if self.registry.heartbeat(key) is None or sysid not in self._routed:
+        if self.frame is None or self.registry.heartbeat(key) is None or sysid not in self._routed:
             return  # its autopilot decides what its missions look like
-        if not self.settings.startup.read_missions_first:
-            self.ready.add(sysid)
+        read = self.startup.begin_read(sysid)
+        if read:
+            self._run(act.Download, _Job(_JobKind.READ, sysid))
+        elif read is not None:  # ready at once: StartupPolicy.read_missions_first is off
             self._kicked = True
-            return
-        self._reading[sysid] = self._run(act.Download, _Job(_JobKind.READ, sysid))
 
     def _read_done(self, job: _Job, got: Any, now: float) -> None:
         sysid = job.sysid
         key = _autopilot_key(sysid)
-        self._reading.pop(sysid, None)
-        self.ready.add(sysid)
+        self.startup.read_done(sysid)
         self._kicked = True
         if not isinstance(got, DownloadSucceeded):
             self._event("mission_read_failed",
@@ -1033,7 +1008,10 @@ class FleetSupervisor:
         start = None if takeoff is None else GeoPoint(lat_deg=takeoff.x * 1e-7,
                                                       lon_deg=takeoff.y * 1e-7)
         if self.engine.routing:
-            candidates = [self._route_in(items, autopilot)]
+            open_ids = {t.id for t in self.engine.open_tasks()}
+            candidates = [route_in(items, {tid: (t.lat_deg, t.lon_deg, t.alt_rel_m)
+                                           for tid, t in self.geo_tasks.items() if tid in open_ids},
+                                   home_first=autopilot == MavAutopilot.ARDUPILOTMEGA)]
         else:
             candidates = [(t.id,) for t in self.engine.open_tasks()]
         for route in candidates:
@@ -1049,24 +1027,6 @@ class FleetSupervisor:
                                    home=self._home_policy(key)):
                 return route, planned
         return None
-
-    def _route_in(self, items: Sequence[MissionItem], autopilot: int) -> tuple[str, ...]:
-        """The open tasks whose waypoints ``items`` has, in order (the planner then says whether
-        the mission is theirs): a waypoint at a task's place (1e-7 degree, 5 cm) is that task."""
-        open_ids = {t.id for t in self.engine.open_tasks()}
-        places = {(round(t.lat_deg * 1e7), round(t.lon_deg * 1e7)): (tid, t.alt_rel_m)
-                  for tid, t in self.geo_tasks.items() if tid in open_ids}
-        skip = 1 if autopilot == MavAutopilot.ARDUPILOTMEGA else 0  # its home item
-        out = []
-        for it in items[skip:]:
-            if it.command != MavCmd.NAV_WAYPOINT:
-                continue
-            hit = next((v for (x, y), v in places.items()
-                        if abs(x - it.x) <= 1 and abs(y - it.y) <= 1), None)
-            if hit is None or abs(hit[1] - it.z) > 0.05:
-                return ()
-            out.append(hit[0])
-        return tuple(out)
 
     # --- watching the missions we uploaded ----------------------------------------------------
 
@@ -1481,7 +1441,7 @@ class FleetSupervisor:
             # Heard, but no position the allocation may use, and why (no 3-D fix, (0, 0), ...).
             "no_position": {str(k.sysid): why for k in sorted(self.registry.keys())
                             if (why := self.registry.fix_problem(k)) is not None},
-            "vehicles_ready": sorted(self.ready),
+            "vehicles_ready": sorted(self.startup.ready),
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
             # Who may be flying to which task (no other vehicle is sent there), and who waits.
             "claims": {tid: {"sysid": c.sysid, "since_monotonic_s": c.since_s,
