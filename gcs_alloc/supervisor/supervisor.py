@@ -37,7 +37,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Collection, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
@@ -59,7 +59,6 @@ from gcs_alloc.mavlink_vocab import (
 from gcs_alloc.mcaplog import daemon_records, records, topics
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
-    FailureReason,
     RoundTripEstimate,
     TransferFailed,
     UploadSucceeded,
@@ -68,7 +67,6 @@ from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
     MavCmd,
-    MavMissionResult,
     MissionItem,
 )
 from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_route_mission
@@ -99,6 +97,7 @@ from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
+from gcs_alloc.supervisor.missions import MissionJob, Phase, differences_text
 from gcs_alloc.supervisor.startup import StartupGate, route_in
 from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
 from gcs_alloc.telemetry.propagate import mean_at
@@ -111,70 +110,6 @@ if TYPE_CHECKING:  # the shell's settings type composes the units' policies; no 
 __all__ = ["FleetSupervisor", "Hold", "HoldReason", "MissionJob", "Phase", "SupervisorStats"]
 
 log = logging.getLogger(__name__)
-
-#: MISSION_CURRENT.total of a vehicle that does not fill the field in.
-UINT16_MAX = 65535
-
-
-class Phase(StrEnum):
-    """Where a vehicle's mission job stands."""
-
-    SENDING = "sending"
-    """An upload (or clear) job runs."""
-    RETRY_WAIT = "retry_wait"
-    """An attempt failed in a way worth retrying; the next starts at ``retry_at_s``."""
-    HELD = "held"
-    """The vehicle holds the mission (verified, accepted, or cleared)."""
-    GAVE_UP = "gave_up"
-    """Every attempt failed, or the job was cut short; reconcile tries again later."""
-    REFUSED = "refused"
-    """The vehicle refused it (an error ACK): not retried until released or the hold is over."""
-
-
-@dataclass(slots=True)
-class MissionJob:
-    """What we last asked a vehicle to hold (``task_id`` None: an empty mission; ``route``
-    its tasks in order, ``task_id`` the first), and how it went. ``items`` are what the vehicle
-    holds once ``phase`` is HELD; ``ended_s`` when the last attempt ended."""
-
-    task_id: str | None
-    route: tuple[str, ...] = ()
-    phase: Phase = Phase.SENDING
-    job: int | None = None
-    planned: PlannedMission | None = None
-    verified: bool = False
-    task_seq: int | None = None
-    attempts: int = 0
-    attempt_started_s: float = 0.0
-    retry_at_s: float | None = None
-    last_result: str = "pending"
-    items: tuple[MissionItem, ...] = ()
-    has_home: bool = False
-    ended_s: float | None = None
-    total_seen: bool = False
-    checked_s: float | None = None
-    differences: tuple[ItemDifference, ...] = ()
-    start_result: str | None = None
-    reached: set[str] = field(default_factory=set)  # tasks the vehicle said it reached
-
-    @property
-    def running(self) -> bool:
-        """An attempt runs or the next one is due: the vehicle's mission is being changed."""
-        return self.phase in (Phase.SENDING, Phase.RETRY_WAIT)
-
-    @property
-    def ok(self) -> bool:
-        return self.phase is Phase.HELD
-
-    @property
-    def final(self) -> bool:
-        return self.phase is Phase.REFUSED
-
-    @property
-    def expected_total(self) -> int:
-        """MISSION_CURRENT.total for our mission (it excludes an ArduPilot home item)."""
-        return len(self.items) - (1 if self.has_home else 0)
-
 
 @dataclass(slots=True)
 class SupervisorStats:
@@ -221,37 +156,6 @@ class _Job:
 def _autopilot_key(sysid: int) -> VehicleKey:
     """The vehicle's autopilot (component 1): its HEARTBEAT, its missions."""
     return VehicleKey(sysid, MavComponent.AUTOPILOT1)
-
-
-def retryable(final: Any, verified_differs: bool) -> bool:
-    """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
-    MAV_MISSION_ERROR (maybe the answer to a stray copy of an earlier item:
-    ``TransferFailed.retry_later``), OPERATION_CANCELLED (the vehicle's own item timeout: a lossy
-    link), a read-back that differs. An error ACK that refuses the mission is final."""
-    if not isinstance(final, TransferFailed):
-        return True  # accepted, but the read-back failed or differed
-    if final.retry_later or final.reason is FailureReason.TIMEOUT:
-        return True
-    return final.result == MavMissionResult.OPERATION_CANCELLED or verified_differs
-
-
-def differences_text(diffs: Sequence[ItemDifference], shown: int = 4) -> str:
-    """``2 differences: seq 2 param2: sent 2, expected 0, got 5; ...`` for logs and operators."""
-    head = "; ".join(d.describe() for d in diffs[:shown])
-    more = f"; and {len(diffs) - shown} more" if len(diffs) > shown else ""
-    return f"{len(diffs)} difference{'s' if len(diffs) != 1 else ''}: {head}{more}"
-
-
-def failure_name(final: Any) -> str:
-    """MAV_MISSION_RESULT name of a failure's ACK, else its reason (``timeout``, ...)."""
-    result = getattr(final, "result", None)
-    if result is not None:
-        try:
-            return MavMissionResult(int(result)).name
-        except ValueError:
-            return str(result)
-    reason = getattr(final, "reason", None)
-    return str(getattr(reason, "value", None) or type(final).__name__)
 
 
 class FleetSupervisor:
@@ -340,7 +244,7 @@ class FleetSupervisor:
         """The daemon stops: every job is cancelled (and said so in the status)."""
         for job_id, job in list(self._jobs.items()):
             if job.kind is _JobKind.START and job.mission is not None:
-                self._start_cancelled(job.mission, None)
+                job.mission.start_cancelled(None)
             self._out.append(act.CancelJob(job_id))
         self._jobs.clear()
         self._releases.clear()
@@ -368,15 +272,10 @@ class FleetSupervisor:
                   self._service_s(before[tid]))
                  != (t.lat_deg, t.lon_deg, t.alt_rel_m, self._service_s(t))}
         for sysid, mission in self.missions.items():
-            if moved & set(mission.route):
-                if mission.running:
-                    self._cancel_job(mission.job)
-                    mission.job = None
-                self._cancel_start(sysid, "task changed", now_s)
-                mission.phase = Phase.GAVE_UP
+            if moved & set(mission.route):  # a job runs only while it is running
+                self._cancel_job(mission.give_up(-math.inf, "task changed: to be uploaded again"))
                 mission.verified = False
-                mission.ended_s = -math.inf
-                mission.last_result = "task changed: to be uploaded again"
+                self._cancel_start(sysid, "task changed", now_s)
         return changed
 
     # --- the operator -------------------------------------------------------------------------
@@ -431,11 +330,7 @@ class FleetSupervisor:
         # Hands off: no upload or check runs to a held vehicle.
         mission = self.missions.get(sysid)
         if mission is not None and mission.running and reason is not HoldReason.UPLOAD_FAILED:
-            self._cancel_job(mission.job)
-            mission.job = None
-            mission.phase = Phase.GAVE_UP
-            mission.ended_s = now
-            mission.last_result = "cancelled: vehicle held"
+            self._cancel_job(mission.give_up(now, "cancelled: vehicle held"))
         self._cancel_job(self._checks.pop(sysid, None))
         self._cancel_start(sysid, "vehicle held", now)
         if reason is not HoldReason.UPLOAD_FAILED:  # someone else is in charge: no mode fight
@@ -525,13 +420,9 @@ class FleetSupervisor:
                 or mission.task_id is None or mission.ended_s is None
                 or now < mission.ended_s + self.settings.holds.total_grace_s):
             return
-        total = int(getattr(msg, "total", 0))
-        if total == mission.expected_total:
-            mission.total_seen = True
-        elif (total not in (0, UINT16_MAX) or mission.total_seen) and sysid not in self._suspect:
-            # 0 / UINT16_MAX: no mission, or a vehicle that does not fill the field in; only
-            # believed from one that has shown our count before.
-            self._suspect[sysid] = f"MISSION_CURRENT.total {total}, ours {mission.expected_total}"
+        why = mission.foreign_total(int(getattr(msg, "total", 0)))
+        if why is not None:
+            self._suspect.setdefault(sysid, why)
 
     def _set_frame(self, frame: LocalFrame, now: float = 0.0) -> None:
         self.frame = frame
@@ -821,11 +712,7 @@ class FleetSupervisor:
             return
         mission = self.missions.get(sysid)
         if mission is not None and mission.running:
-            self._cancel_job(mission.job)
-            mission.job = None
-            mission.phase = Phase.GAVE_UP
-            mission.ended_s = now
-            mission.last_result = "cancelled: the vehicle is being stopped"
+            self._cancel_job(mission.give_up(now, "cancelled: the vehicle is being stopped"))
         self._cancel_start(sysid, "the vehicle is being stopped", now)
         key = _autopilot_key(sysid)
         action = action or self.settings.release.action_for(sysid)
@@ -1062,10 +949,8 @@ class FleetSupervisor:
         if not diffs:
             return
         self.stats.missions_changed += 1
-        mission.phase = Phase.GAVE_UP
+        mission.give_up(now, "changed by someone else")
         mission.verified = False
-        mission.last_result = "changed by someone else"
-        mission.ended_s = now
         mission.differences = tuple(diffs)
         self._hold(sysid, HoldReason.MISSION_CHANGED,
                    f"not ours ({job.why}; {differences_text(diffs)})", now)
@@ -1116,10 +1001,7 @@ class FleetSupervisor:
     def _attempt(self, sysid: int, mission: MissionJob, now: float) -> None:
         assert mission.planned is not None
         key = _autopilot_key(sysid)
-        mission.attempts += 1
-        mission.attempt_started_s = now
-        mission.phase = Phase.SENDING
-        mission.retry_at_s = None
+        mission.begin_attempt(now)
         mission.job = self._run(act.Upload, _Job(_JobKind.MISSION, sysid, mission=mission),
                                 items=tuple(mission.planned.items),
                                 verify=self.settings.uploads.verify,
@@ -1138,11 +1020,8 @@ class FleetSupervisor:
                     and self._want(sysid) == self._remaining(mission):
                 self._attempt(sysid, mission, now)
                 continue
-            mission.phase = Phase.GAVE_UP
-            mission.retry_at_s = None
-            mission.ended_s = now
-            mission.last_result = (f"{mission.last_result}; not retried: "
-                                   + ("vehicle left" if sysid not in eligible else "plan changed"))
+            mission.give_up(now, f"{mission.last_result}; not retried: "
+                            + ("vehicle left" if sysid not in eligible else "plan changed"))
 
     def _mission_done(self, job: _Job, result: Any, now: float) -> None:
         sysid = job.sysid
@@ -1182,24 +1061,13 @@ class FleetSupervisor:
                          mission.attempt_started_s, now, verified=ok, detail=detail,
                          differences=mission.differences)
         if ok:
-            mission.phase = Phase.HELD
-            mission.verified = True
-            mission.items = tuple(items)
-            mission.checked_s = now
-            mission.last_result = "verified" if policy.verify else "accepted"
+            mission.succeeded(now, "verified" if policy.verify else "accepted")
             self.stats.uploads_succeeded += 1
             if self.settings.start.auto:
                 self._begin_start(sysid, mission, "uploaded", now)
             return
-        mission.last_result = failure_name(final) if isinstance(final, TransferFailed) else detail
-        if not retryable(final, differs):
-            mission.phase = Phase.REFUSED
-        elif mission.attempts < policy.attempts:
-            mission.phase = Phase.RETRY_WAIT
-            mission.retry_at_s = now + policy.retry_s
-            return
-        else:
-            mission.phase = Phase.GAVE_UP
+        if not mission.failed(final, detail=detail, differs=differs, now_s=now, policy=policy):
+            return  # the next attempt is due at retry_at_s
         self.stats.uploads_failed += 1
         self._event("upload_failed", f"vehicle {sysid}: task {mission.task_id}: "
                                      f"{mission.last_result} after {mission.attempts} attempt(s)",
@@ -1244,16 +1112,8 @@ class FleetSupervisor:
         if job is not None:
             self.claims.commanded(sysid, now)
         if job is not None and job.mission is not None:
-            self._start_cancelled(job.mission, why)
+            job.mission.start_cancelled(why)
         self._cancel_job(job_id)
-
-    @staticmethod
-    def _start_cancelled(mission: MissionJob, why: str | None) -> None:
-        result = mission.start_result or ""
-        if result == "starting":
-            mission.start_result = f"cancelled: {why}" if why else "cancelled"
-        elif result.startswith("refused"):
-            mission.start_result = "cancelled"
 
     def _start_progress(self, job: _Job, now: float) -> None:
         mission = job.mission
