@@ -100,6 +100,7 @@ from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, Ho
 from gcs_alloc.supervisor.missions import MissionJob, Phase, differences_text
 from gcs_alloc.supervisor.startup import StartupGate, route_in
 from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
+from gcs_alloc.supervisor.watch import MissionWatch
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
@@ -190,8 +191,7 @@ class FleetSupervisor:
         self.startup = StartupGate(settings.startup, settings.fleet)
         # The operator: holds and flight modes, suspected mission changes, mission checks.
         self.hold_book = HoldBook(settings.holds)
-        self._suspect: dict[int, str] = {}
-        self._checks: dict[int, int] = {}  # sysid -> job
+        self.watch = MissionWatch(settings.holds)
         self._round_trips: dict[int, RoundTripEstimate] = {}
         self._starts: dict[int, int] = {}  # sysid -> job
         self.streams = StreamRequester(settings.streams, own_system=settings.source_system,
@@ -300,7 +300,7 @@ class FleetSupervisor:
         held = self.hold_book.release(sysid)
         if not held:
             return False  # nothing changes: a manual mode it is in may still hold it
-        self._suspect.pop(sysid, None)
+        self.watch.released(sysid)
         mission = self.missions.get(sysid)
         if mission is not None and HoldReason.UPLOAD_FAILED in held and mission.final:
             mission.phase = Phase.GAVE_UP
@@ -331,7 +331,7 @@ class FleetSupervisor:
         mission = self.missions.get(sysid)
         if mission is not None and mission.running and reason is not HoldReason.UPLOAD_FAILED:
             self._cancel_job(mission.give_up(now, "cancelled: vehicle held"))
-        self._cancel_job(self._checks.pop(sysid, None))
+        self._cancel_job(self.watch.stop(sysid))
         self._cancel_start(sysid, "vehicle held", now)
         if reason is not HoldReason.UPLOAD_FAILED:  # someone else is in charge: no mode fight
             self._cancel_job(self._releases.pop(sysid, None))
@@ -373,7 +373,9 @@ class FleetSupervisor:
               and self.registry.conflict(sysid, now) is None):
             self._kicked = True  # it may be eligible now (a first fix, or back from stale)
         elif kind == "MISSION_CURRENT":
-            self._on_mission_current(sysid, msg, now)
+            # MISSION_CURRENT.total is the cheap sign that someone else changed the mission.
+            self.watch.mission_current(sysid, self.missions.get(sysid),
+                                       int(getattr(msg, "total", 0)), now)
         for ev in self.registry.drain_events():
             self._event(ev.kind.value, f"{ev.key}: {ev.detail}", now)
             if ev.kind in (RegistryEventKind.VEHICLE_APPEARED, RegistryEventKind.VEHICLE_REBOOTED):
@@ -412,17 +414,6 @@ class FleetSupervisor:
                         f"vehicle {sysid} reached task {task_id} "
                         f"(MISSION_ITEM_REACHED seq {msg.seq})", now,
                         details={"sysid": sysid, "task_id": task_id, "seq": msg.seq})
-
-    def _on_mission_current(self, sysid: int, msg: Any, now: float) -> None:
-        """MISSION_CURRENT.total is the cheap sign that someone else changed the mission."""
-        mission = self.missions.get(sysid)
-        if (not self.settings.holds.watch_missions or mission is None or not mission.ok
-                or mission.task_id is None or mission.ended_s is None
-                or now < mission.ended_s + self.settings.holds.total_grace_s):
-            return
-        why = mission.foreign_total(int(getattr(msg, "total", 0)))
-        if why is not None:
-            self._suspect.setdefault(sysid, why)
 
     def _set_frame(self, frame: LocalFrame, now: float = 0.0) -> None:
         self.frame = frame
@@ -918,27 +909,14 @@ class FleetSupervisor:
     # --- watching the missions we uploaded ----------------------------------------------------
 
     def _watch_missions(self, now: float) -> None:
-        policy = self.settings.holds
-        if not policy.watch_missions:
-            return
-        for sysid, mission in self.missions.items():
-            if (not mission.ok or mission.task_id is None or self.held(sysid)
-                    or sysid in self._checks or mission.checked_s is None):
-                continue
-            why = self._suspect.pop(sysid, None)
-            if why is None and policy.mission_check_period_s is not None and \
-                    now - mission.checked_s >= policy.mission_check_period_s:
-                why = "periodic check"
-            if why is None:
-                continue
-            mission.checked_s = now
-            self._checks[sysid] = self._run(act.Download, _Job(_JobKind.CHECK, sysid,
-                                                               mission=mission, why=why))
+        for sysid, mission, why in self.watch.due(self.missions, self.held, now):
+            self.watch.checking(sysid, self._run(act.Download, _Job(_JobKind.CHECK, sysid,
+                                                                    mission=mission, why=why)))
 
     def _check_done(self, job: _Job, got: Any, now: float) -> None:
         sysid = job.sysid
         mission = job.mission
-        self._checks.pop(sysid, None)
+        self.watch.check_ended(sysid)
         self.stats.mission_checks += 1
         if not isinstance(got, DownloadSucceeded) or self.missions.get(sysid) is not mission \
                 or mission is None or mission.running:
@@ -970,7 +948,7 @@ class FleetSupervisor:
         prev = self.missions.get(sysid)
         if prev is not None and prev.running:
             self._cancel_job(prev.job)
-        self._cancel_job(self._checks.pop(sysid, None))
+        self._cancel_job(self.watch.stop(sysid))
         self._cancel_start(sysid, "new upload", now)
         task_id = route[0] if route else None
         mission = MissionJob(task_id=task_id, route=route)
