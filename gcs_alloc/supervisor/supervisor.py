@@ -30,6 +30,12 @@ shell carries out on sockets, files and the clock. Its jobs, in the daemon's wor
 Each vehicle's mission is a :class:`MissionJob` whose :class:`Phase` says where it is, with the
 deadline of its next step. A tick is cheap when nothing is decided: states are the registry's
 cached ones and only their means are brought to now; covariances are propagated for a decision.
+
+Each concern is a small sans-I/O part of its own, with its own unit tests, that the supervisor
+composes: ``claims`` (who may fly where), ``batteries``, ``holds`` (holds and flight modes),
+``streams`` (telemetry requests), ``startup`` (the startup reads, the first decision's wait),
+``missions`` (the mission job), ``watch`` (is our mission still the vehicle's), ``decision_log``.
+They are told facts and answer; the supervisor keeps the glue: jobs, the log, the GCS.
 """
 
 from __future__ import annotations
@@ -272,7 +278,7 @@ class FleetSupervisor:
                   self._service_s(before[tid]))
                  != (t.lat_deg, t.lon_deg, t.alt_rel_m, self._service_s(t))}
         for sysid, mission in self.missions.items():
-            if moved & set(mission.route):  # a job runs only while it is running
+            if moved & set(mission.route):  # only a running mission has a job to cancel
                 self._cancel_job(mission.give_up(-math.inf, "task changed: to be uploaded again"))
                 mission.verified = False
                 self._cancel_start(sysid, "task changed", now_s)
