@@ -30,6 +30,12 @@ shell carries out on sockets, files and the clock. Its jobs, in the daemon's wor
 Each vehicle's mission is a :class:`MissionJob` whose :class:`Phase` says where it is, with the
 deadline of its next step. A tick is cheap when nothing is decided: states are the registry's
 cached ones and only their means are brought to now; covariances are propagated for a decision.
+
+Each concern is a small sans-I/O part of its own, with its own unit tests, that the supervisor
+composes: ``claims`` (who may fly where), ``batteries``, ``holds`` (holds and flight modes),
+``streams`` (telemetry requests), ``startup`` (the startup reads, the first decision's wait),
+``missions`` (the mission job), ``watch`` (is our mission still the vehicle's), ``decision_log``.
+They are told facts and answer; the supervisor keeps the glue: jobs, the log, the GCS.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Collection, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
@@ -52,8 +58,6 @@ from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mavlink_vocab import (
     MavAutopilot,
     MavComponent,
-    MavDataStream,
-    MavModeFlag,
     MavSeverity,
     MavState,
     MavType,
@@ -61,17 +65,14 @@ from gcs_alloc.mavlink_vocab import (
 from gcs_alloc.mcaplog import daemon_records, records, topics
 from gcs_alloc.mission.client import (
     DownloadSucceeded,
-    FailureReason,
     RoundTripEstimate,
     TransferFailed,
     UploadSucceeded,
 )
-from gcs_alloc.mission.command import CommandAcked, CommandExchange, result_name
 from gcs_alloc.mission.items import (
     HomePolicy,
     ItemDifference,
     MavCmd,
-    MavMissionResult,
     MissionItem,
 )
 from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_route_mission
@@ -100,14 +101,12 @@ from gcs_alloc.supervisor import decision_log
 from gcs_alloc.supervisor.batteries import FleetBatteries
 from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
-from gcs_alloc.supervisor.engine import (
-    AllocationEngine,
-    EngineDecision,
-    FlightModeInfo,
-    TaskSpec,
-    VehicleInput,
-    classify_flight_mode,
-)
+from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
+from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
+from gcs_alloc.supervisor.missions import MissionJob, Phase, differences_text
+from gcs_alloc.supervisor.startup import StartupGate, route_in
+from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
+from gcs_alloc.supervisor.watch import MissionWatch
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
@@ -118,99 +117,6 @@ if TYPE_CHECKING:  # the shell's settings type composes the units' policies; no 
 __all__ = ["FleetSupervisor", "Hold", "HoldReason", "MissionJob", "Phase", "SupervisorStats"]
 
 log = logging.getLogger(__name__)
-
-#: MISSION_CURRENT.total of a vehicle that does not fill the field in.
-UINT16_MAX = 65535
-
-
-class HoldReason(StrEnum):
-    """Why a vehicle is held out of the allocation. Values appear in logs: keep them stable."""
-
-    MANUAL_MODE = "manual_mode"
-    """A pilot flies it; ends when it is back in an automatic mode (or on release)."""
-    MISSION_CHANGED = "mission_changed"
-    """Its mission is no longer the one we uploaded; ends on release."""
-    UPLOAD_FAILED = "upload_failed"
-    """It refused our mission; ends after ``UploadPolicy.refusal_hold_s`` (or on release)."""
-
-
-#: How a hold reads on a GCS's one-line banner.
-_HOLD_LABEL: dict[HoldReason, str] = {
-    HoldReason.MANUAL_MODE: "manual mode",
-    HoldReason.MISSION_CHANGED: "mission changed",
-    HoldReason.UPLOAD_FAILED: "upload failed",
-}
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Hold:
-    """One reason a vehicle is out of the allocation; ``until_s`` None: until released."""
-
-    reason: HoldReason
-    since_s: float
-    detail: str
-    until_s: float | None = None
-
-
-class Phase(StrEnum):
-    """Where a vehicle's mission job stands."""
-
-    SENDING = "sending"
-    """An upload (or clear) job runs."""
-    RETRY_WAIT = "retry_wait"
-    """An attempt failed in a way worth retrying; the next starts at ``retry_at_s``."""
-    HELD = "held"
-    """The vehicle holds the mission (verified, accepted, or cleared)."""
-    GAVE_UP = "gave_up"
-    """Every attempt failed, or the job was cut short; reconcile tries again later."""
-    REFUSED = "refused"
-    """The vehicle refused it (an error ACK): not retried until released or the hold is over."""
-
-
-@dataclass(slots=True)
-class MissionJob:
-    """What we last asked a vehicle to hold (``task_id`` None: an empty mission; ``route``
-    its tasks in order, ``task_id`` the first), and how it went. ``items`` are what the vehicle
-    holds once ``phase`` is HELD; ``ended_s`` when the last attempt ended."""
-
-    task_id: str | None
-    route: tuple[str, ...] = ()
-    phase: Phase = Phase.SENDING
-    job: int | None = None
-    planned: PlannedMission | None = None
-    verified: bool = False
-    task_seq: int | None = None
-    attempts: int = 0
-    attempt_started_s: float = 0.0
-    retry_at_s: float | None = None
-    last_result: str = "pending"
-    items: tuple[MissionItem, ...] = ()
-    has_home: bool = False
-    ended_s: float | None = None
-    total_seen: bool = False
-    checked_s: float | None = None
-    differences: tuple[ItemDifference, ...] = ()
-    start_result: str | None = None
-    reached: set[str] = field(default_factory=set)  # tasks the vehicle said it reached
-
-    @property
-    def running(self) -> bool:
-        """An attempt runs or the next one is due: the vehicle's mission is being changed."""
-        return self.phase in (Phase.SENDING, Phase.RETRY_WAIT)
-
-    @property
-    def ok(self) -> bool:
-        return self.phase is Phase.HELD
-
-    @property
-    def final(self) -> bool:
-        return self.phase is Phase.REFUSED
-
-    @property
-    def expected_total(self) -> int:
-        """MISSION_CURRENT.total for our mission (it excludes an ArduPilot home item)."""
-        return len(self.items) - (1 if self.has_home else 0)
-
 
 @dataclass(slots=True)
 class SupervisorStats:
@@ -251,52 +157,12 @@ class _Job:
     mission: MissionJob | None = None
     machine: Any = None
     why: str = ""
-    message: str = ""  # INTERVAL: the message asked for
     tasks: tuple[str, ...] = ()  # RELEASE: the tasks it may have flown to when it began
-
-
-@dataclass(slots=True)
-class _Intervals:
-    """The SET_MESSAGE_INTERVAL requests still to ask a vehicle, one at a time."""
-
-    pending: list[tuple[str, int, float]] = field(default_factory=list)
-    job: int | None = None
 
 
 def _autopilot_key(sysid: int) -> VehicleKey:
     """The vehicle's autopilot (component 1): its HEARTBEAT, its missions."""
     return VehicleKey(sysid, MavComponent.AUTOPILOT1)
-
-
-def retryable(final: Any, verified_differs: bool) -> bool:
-    """Is a failed upload worth another attempt? Timeouts, NO_SPACE (ArduPilot booting),
-    MAV_MISSION_ERROR (maybe the answer to a stray copy of an earlier item:
-    ``TransferFailed.retry_later``), OPERATION_CANCELLED (the vehicle's own item timeout: a lossy
-    link), a read-back that differs. An error ACK that refuses the mission is final."""
-    if not isinstance(final, TransferFailed):
-        return True  # accepted, but the read-back failed or differed
-    if final.retry_later or final.reason is FailureReason.TIMEOUT:
-        return True
-    return final.result == MavMissionResult.OPERATION_CANCELLED or verified_differs
-
-
-def differences_text(diffs: Sequence[ItemDifference], shown: int = 4) -> str:
-    """``2 differences: seq 2 param2: sent 2, expected 0, got 5; ...`` for logs and operators."""
-    head = "; ".join(d.describe() for d in diffs[:shown])
-    more = f"; and {len(diffs) - shown} more" if len(diffs) > shown else ""
-    return f"{len(diffs)} difference{'s' if len(diffs) != 1 else ''}: {head}{more}"
-
-
-def failure_name(final: Any) -> str:
-    """MAV_MISSION_RESULT name of a failure's ACK, else its reason (``timeout``, ...)."""
-    result = getattr(final, "result", None)
-    if result is not None:
-        try:
-            return MavMissionResult(int(result)).name
-        except ValueError:
-            return str(result)
-    reason = getattr(final, "reason", None)
-    return str(getattr(reason, "value", None) or type(final).__name__)
 
 
 class FleetSupervisor:
@@ -317,7 +183,6 @@ class FleetSupervisor:
         self._next_job = 0
         self._routed: dict[int, int] = {}  # sysid -> link index
         self.missions: dict[int, MissionJob] = {}
-        self._requested_at: dict[int, float] = {}
         self._location_logged_at: dict[int, float] = {}
         # For the log's pictures: each task's place in the frame, the plan as of this tick.
         self._task_enu: dict[str, tuple[float, float, float]] = {}
@@ -329,21 +194,14 @@ class FleetSupervisor:
         self._wake_at_s: float | None = None
         self._eligible_ids: frozenset[int] = frozenset()
         # Startup: each vehicle's mission is read before its first decision.
-        self._first_heard_s: float | None = None
-        self._first_eligible_s: float | None = None
-        self._reading: dict[int, int] = {}  # sysid -> job
-        self.ready: set[int] = set()
-        # The operator: holds, flight modes, suspected mission changes, mission checks.
-        self._holds: dict[int, dict[HoldReason, Hold]] = {}
-        self.modes: dict[int, tuple[FlightModeInfo, bool, int]] = {}
-        self._manual_since: dict[int, float] = {}
-        self._released_mode: dict[int, int] = {}
-        self._suspect: dict[int, str] = {}
-        self._checks: dict[int, int] = {}  # sysid -> job
+        self.startup = StartupGate(settings.startup, settings.fleet)
+        # The operator: holds and flight modes, suspected mission changes, mission checks.
+        self.hold_book = HoldBook(settings.holds)
+        self.watch = MissionWatch(settings.holds)
         self._round_trips: dict[int, RoundTripEstimate] = {}
         self._starts: dict[int, int] = {}  # sysid -> job
-        self._intervals: dict[int, _Intervals] = {}
-        self.intervals_refused: dict[int, dict[str, str]] = {}
+        self.streams = StreamRequester(settings.streams, own_system=settings.source_system,
+                                       own_component=settings.source_component)
         # Who may be flying to which task; a vehicle's mode-change release job; uploads waiting
         # for another vehicle's release (sysid -> (task, claimant), said once).
         release = settings.release
@@ -392,7 +250,7 @@ class FleetSupervisor:
         """The daemon stops: every job is cancelled (and said so in the status)."""
         for job_id, job in list(self._jobs.items()):
             if job.kind is _JobKind.START and job.mission is not None:
-                self._start_cancelled(job.mission, None)
+                job.mission.start_cancelled(None)
             self._out.append(act.CancelJob(job_id))
         self._jobs.clear()
         self._releases.clear()
@@ -420,15 +278,10 @@ class FleetSupervisor:
                   self._service_s(before[tid]))
                  != (t.lat_deg, t.lon_deg, t.alt_rel_m, self._service_s(t))}
         for sysid, mission in self.missions.items():
-            if moved & set(mission.route):
-                if mission.running:
-                    self._cancel_job(mission.job)
-                    mission.job = None
-                self._cancel_start(sysid, "task changed", now_s)
-                mission.phase = Phase.GAVE_UP
+            if moved & set(mission.route):  # only a running mission has a job to cancel
+                self._cancel_job(mission.give_up(-math.inf, "task changed: to be uploaded again"))
                 mission.verified = False
-                mission.ended_s = -math.inf
-                mission.last_result = "task changed: to be uploaded again"
+                self._cancel_start(sysid, "task changed", now_s)
         return changed
 
     # --- the operator -------------------------------------------------------------------------
@@ -436,105 +289,60 @@ class FleetSupervisor:
     @property
     def holds(self) -> dict[int, dict[HoldReason, Hold]]:
         """Vehicles held out of the allocation, with why (a copy)."""
-        return {k: dict(v) for k, v in self._holds.items() if v}
+        return self.hold_book.holds()
 
     def held(self, sysid: int) -> bool:
-        return bool(self._holds.get(sysid))
+        return self.hold_book.held(sysid)
+
+    @property
+    def intervals_refused(self) -> dict[int, dict[str, str]]:
+        """The telemetry each vehicle refused (a copy): ``{sysid: {message: MAV_RESULT}}``."""
+        return self.streams.refused()
 
     def release(self, sysid: int, now_s: float) -> bool:
         """The operator gives ``sysid`` back: every hold ends, and it rejoins the allocation on
         the next tick (a manual mode it is in now no longer holds it; a new one will). Its
         mission is then made the planned one again. False if it was not held."""
-        held = self._holds.pop(sysid, {})
+        held = self.hold_book.release(sysid)
         if not held:
             return False  # nothing changes: a manual mode it is in may still hold it
-        mode = self.modes.get(sysid)
-        if mode is not None:
-            self._released_mode[sysid] = mode[2]
-        self._manual_since.pop(sysid, None)
-        self._suspect.pop(sysid, None)
+        self.watch.released(sysid)
         mission = self.missions.get(sysid)
         if mission is not None and HoldReason.UPLOAD_FAILED in held and mission.final:
             mission.phase = Phase.GAVE_UP
         self._event("hold_released", f"vehicle {sysid}: released by the operator "
-                                     f"(was held: {', '.join(sorted(held))})", now_s)
+                                     f"(was held: {', '.join(held)})", now_s)
         self._tell(f"gcs-alloc: veh {sysid} released by the operator")
         return True
 
     def _hold(self, sysid: int, reason: HoldReason, detail: str, now: float,
               until_s: float | None = None) -> None:
-        holds = self._holds.setdefault(sysid, {})
-        if reason in holds:
+        started = self.hold_book.hold(sysid, reason, detail, now, until_s)
+        if started is not None:
+            self._hold_changed(started, now)
+
+    def _hold_changed(self, change: HoldChange, now: float) -> None:
+        """React to a hold that started (hands off the vehicle) or ended."""
+        sysid = change.sysid
+        if isinstance(change, HoldEnded):
+            mission = self.missions.get(sysid)
+            if change.reason is HoldReason.UPLOAD_FAILED and mission is not None and mission.final:
+                mission.phase = Phase.GAVE_UP  # tried again
+            self._event("hold_ended", change.logged, now)
+            self._tell(change.told)
             return
-        holds[reason] = Hold(reason=reason, since_s=now, detail=detail, until_s=until_s)
+        reason = change.hold.reason
         self.stats.holds += 1
         # Hands off: no upload or check runs to a held vehicle.
         mission = self.missions.get(sysid)
         if mission is not None and mission.running and reason is not HoldReason.UPLOAD_FAILED:
-            self._cancel_job(mission.job)
-            mission.job = None
-            mission.phase = Phase.GAVE_UP
-            mission.ended_s = now
-            mission.last_result = "cancelled: vehicle held"
-        self._cancel_job(self._checks.pop(sysid, None))
+            self._cancel_job(mission.give_up(now, "cancelled: vehicle held"))
+        self._cancel_job(self.watch.stop(sysid))
         self._cancel_start(sysid, "vehicle held", now)
         if reason is not HoldReason.UPLOAD_FAILED:  # someone else is in charge: no mode fight
             self._cancel_job(self._releases.pop(sysid, None))
-        self._event("vehicle_held", f"vehicle {sysid}: {reason.value}: {detail}", now)
-        self._tell(f"gcs-alloc: veh {sysid} held ({_HOLD_LABEL[reason]}): {detail}",
-                   MavSeverity.WARNING)
-
-    def _unhold(self, sysid: int, reason: HoldReason, why: str, now: float) -> None:
-        holds = self._holds.get(sysid, {})
-        if holds.pop(reason, None) is None:
-            return
-        self._event("hold_ended", f"vehicle {sysid}: {reason.value}: {why}", now)
-        if holds:  # another reason still holds it
-            still = ", ".join(_HOLD_LABEL[r] for r in sorted(holds))
-            self._tell(f"gcs-alloc: veh {sysid} still held ({still}); "
-                       f"{_HOLD_LABEL[reason]} over: {why}")
-        else:
-            self._tell(f"gcs-alloc: veh {sysid} back ({_HOLD_LABEL[reason]} over): {why}")
-            self._holds.pop(sysid, None)
-
-    def _on_heartbeat(self, sysid: int, msg: Any, now: float) -> None:
-        info = classify_flight_mode(autopilot=int(msg.autopilot), base_mode=int(msg.base_mode),
-                                    custom_mode=int(msg.custom_mode))
-        armed = bool(int(msg.base_mode) & MavModeFlag.SAFETY_ARMED)
-        custom = int(msg.custom_mode)
-        self.modes[sysid] = (info, armed, custom)
-        if self._released_mode.get(sysid, custom) != custom:
-            del self._released_mode[sysid]  # the mode changed since the release
-        if not armed:
-            self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
-        piloted = info.manual and (armed or self.settings.holds.manual_when_disarmed)
-        if piloted:
-            self._manual_since.setdefault(sysid, now)
-        else:
-            self._manual_since.pop(sysid, None)
-
-    def _update_holds(self, now: float) -> None:
-        policy = self.settings.holds
-        for sysid, holds in list(self._holds.items()):
-            hold = holds.get(HoldReason.MANUAL_MODE)
-            if hold is not None and sysid not in self._manual_since:
-                info = self.modes[sysid][0]
-                self._unhold(sysid, HoldReason.MANUAL_MODE, f"in {info.name}", now)
-            hold = holds.get(HoldReason.UPLOAD_FAILED)
-            if hold is not None and hold.until_s is not None and now >= hold.until_s:
-                mission = self.missions.get(sysid)
-                if mission is not None and mission.final:
-                    mission.phase = Phase.GAVE_UP
-                self._unhold(sysid, HoldReason.UPLOAD_FAILED, "hold time over, trying again", now)
-        if not policy.manual_modes:
-            return
-        for sysid, since in self._manual_since.items():
-            if now - since < policy.manual_debounce_s or sysid in self._released_mode:
-                continue
-            if HoldReason.MANUAL_MODE not in self._holds.get(sysid, {}):
-                info, armed, _ = self.modes[sysid]
-                self._hold(sysid, HoldReason.MANUAL_MODE,
-                           f"{info.name}{' armed' if armed else ''}", now)
+        self._event("vehicle_held", change.logged, now)
+        self._tell(change.told, MavSeverity.WARNING)
 
     # --- ingest -------------------------------------------------------------------------------
 
@@ -550,32 +358,37 @@ class FleetSupervisor:
         if msg.get_srcComponent() == MavComponent.AUTOPILOT1:
             self._last_heard_s[sysid] = now
             if kind in ("SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT"):
-                mode = self.modes.get(sysid)
-                self.batteries.observe(sysid, kind, now, armed=mode is not None and mode[1])
+                mode = self.hold_book.mode(sysid)
+                self.batteries.observe(sysid, kind, now, armed=mode is not None and mode.armed)
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
                 int(msg.autopilot) != MavAutopilot.INVALID:
-            self._on_heartbeat(sysid, msg, now)
+            mode = self.hold_book.heartbeat(sysid, autopilot=int(msg.autopilot),
+                                            base_mode=int(msg.base_mode),
+                                            custom_mode=int(msg.custom_mode), now_s=now)
+            if not mode.armed:
+                self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
             self._read_if_new(_autopilot_key(sysid), now)
-            info, armed, _ = self.modes[sysid]
+            name = mode.info.name
             self.claims.heartbeat(sysid, flying_mission=self._flying_it(sysid), now_s=now,
-                                  mode=info.name if armed else f"{info.name}, disarmed")
+                                  mode=name if mode.armed else f"{name}, disarmed")
             self._claims_ended()
-        elif (kind == "GLOBAL_POSITION_INT" and sysid in self.ready
+        elif (kind == "GLOBAL_POSITION_INT" and self.startup.is_ready(sysid)
               and sysid not in self._eligible_ids and not self.held(sysid)
               and self.registry.conflict(sysid, now) is None):
             self._kicked = True  # it may be eligible now (a first fix, or back from stale)
         elif kind == "MISSION_CURRENT":
-            self._on_mission_current(sysid, msg, now)
+            # MISSION_CURRENT.total is the cheap sign that someone else changed the mission.
+            self.watch.mission_current(sysid, self.missions.get(sysid),
+                                       int(getattr(msg, "total", 0)), now)
         for ev in self.registry.drain_events():
             self._event(ev.kind.value, f"{ev.key}: {ev.detail}", now)
             if ev.kind in (RegistryEventKind.VEHICLE_APPEARED, RegistryEventKind.VEHICLE_REBOOTED):
                 if ev.kind is RegistryEventKind.VEHICLE_REBOOTED:
-                    self.intervals_refused.pop(ev.key.sysid, None)  # new firmware, maybe
+                    self.streams.rebooted(ev.key.sysid)  # new firmware, maybe
                 self._request_streams(ev.key.sysid, now)
-                if self._first_heard_s is None:
-                    self._first_heard_s = now
+                self.startup.heard(now)
         if self.frame is None and self.settings.origin is None and kind == "GLOBAL_POSITION_INT":
             state = self.registry.state(VehicleKey(sysid, msg.get_srcComponent()), now)
             if state is not None:
@@ -608,21 +421,6 @@ class FleetSupervisor:
                         f"(MISSION_ITEM_REACHED seq {msg.seq})", now,
                         details={"sysid": sysid, "task_id": task_id, "seq": msg.seq})
 
-    def _on_mission_current(self, sysid: int, msg: Any, now: float) -> None:
-        """MISSION_CURRENT.total is the cheap sign that someone else changed the mission."""
-        mission = self.missions.get(sysid)
-        if (not self.settings.holds.watch_missions or mission is None or not mission.ok
-                or mission.task_id is None or mission.ended_s is None
-                or now < mission.ended_s + self.settings.holds.total_grace_s):
-            return
-        total = int(getattr(msg, "total", 0))
-        if total == mission.expected_total:
-            mission.total_seen = True
-        elif (total not in (0, UINT16_MAX) or mission.total_seen) and sysid not in self._suspect:
-            # 0 / UINT16_MAX: no mission, or a vehicle that does not fill the field in; only
-            # believed from one that has shown our count before.
-            self._suspect[sysid] = f"MISSION_CURRENT.total {total}, ours {mission.expected_total}"
-
     def _set_frame(self, frame: LocalFrame, now: float = 0.0) -> None:
         self.frame = frame
         self.registry.set_frame(frame)
@@ -652,53 +450,21 @@ class FleetSupervisor:
     def _request_streams(self, sysid: int, now: float) -> None:
         if sysid not in self._routed:
             return
-        policy = self.settings.streams
-        self._requested_at[sysid] = now
         self.stats.stream_requests += 1
-        # ArduPilot listens to REQUEST_DATA_STREAM; PX4 and ArduPilot both to SET_MESSAGE_INTERVAL.
-        self._out.append(act.Send(mavlink2.MAVLink_request_data_stream_message(
-            sysid, MavComponent.AUTOPILOT1, MavDataStream.ALL, policy.data_stream_rate_hz, 1), sysid))
-        queue = self._intervals.setdefault(sysid, _Intervals())
-        if queue.job is not None:
-            return  # asking already; what this round adds is asked next time
-        refused = self.intervals_refused.setdefault(sysid, {})
-        queue.pending = []
-        for name, rate in policy.message_rates_hz.items():
-            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
-            if msgid is not None and rate > 0 and name not in refused:
-                queue.pending.append((name, int(msgid), float(rate)))
-        self._ask_next_interval(sysid, now)
+        data_stream, ask = self.streams.request(sysid, now)
+        self._out.append(act.Send(data_stream, sysid))
+        self._ask_interval(ask)
 
-    def _ask_next_interval(self, sysid: int, now: float) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for the next message, reading its ACK before the next.
-        A refusal (ArduPilot: DENIED for what it never sends; PX4: FAILED) is logged once and
-        not asked again; an unanswered one is asked again next time."""
-        queue = self._intervals[sysid]
-        queue.job = None
-        if not queue.pending:
-            return
-        name, msgid, rate = queue.pending.pop(0)
-        exchange = CommandExchange(
-            own_system=self.settings.source_system, own_component=self.settings.source_component,
-            target_system=sysid, target_component=MavComponent.AUTOPILOT1, command=MavCmd.SET_MESSAGE_INTERVAL,
-            params=(float(msgid), 1e6 / rate), now_s=now,
-            config=self.settings.streams.interval_command)
-        queue.job = self._run(act.Exchange, _Job(_JobKind.INTERVAL, sysid, machine=exchange,
-                                                 message=name),
-                              machine=exchange, what=f"SET_MESSAGE_INTERVAL {name}")
+    def _ask_interval(self, ask: IntervalAsk | None) -> None:
+        if ask is not None:
+            self._run(act.Exchange, _Job(_JobKind.INTERVAL, ask.sysid), machine=ask.exchange,
+                      what=f"SET_MESSAGE_INTERVAL {ask.message}")
 
     def _interval_done(self, job: _Job, now: float) -> None:
-        verdict = job.machine.next_event()
-        if isinstance(verdict, CommandAcked) and not verdict.accepted:
-            name = job.message
-            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
-            self.intervals_refused.setdefault(job.sysid, {})[name] = result_name(verdict.result)
-            self._event("interval_refused",
-                        f"vehicle {job.sysid}: SET_MESSAGE_INTERVAL {name} ({msgid}): "
-                        f"{result_name(verdict.result)}; not asked again", now,
-                        details={"sysid": job.sysid, "message": name, "msgid": msgid,
-                                 "result": int(verdict.result)})
-        self._ask_next_interval(job.sysid, now)
+        refusal, ask = self.streams.answered(job.sysid, now)
+        if refusal is not None:
+            self._event("interval_refused", refusal.logged, now, details=refusal.details)
+        self._ask_interval(ask)
 
     # --- the tick -----------------------------------------------------------------------------
 
@@ -709,7 +475,8 @@ class FleetSupervisor:
         self._wake_at_s = None
         if self.frame is not None:
             self._plan_logged = self.engine.plan
-            self._update_holds(now)
+            for change in self.hold_book.update(now):
+                self._hold_changed(change, now)
             states = self._eligible(now)
             ids = [st.key.sysid for st in states]
             self._eligible_ids = frozenset(ids)
@@ -747,15 +514,14 @@ class FleetSupervisor:
             if self.settings.fleet is not None and key.sysid not in self.settings.fleet:
                 continue
             if self.registry.state(key, now) is None:
-                if now - self._requested_at.get(key.sysid, -math.inf) > \
-                        self.settings.streams.rerequest_s:
+                if self.streams.due(key.sysid, now):
                     self._request_streams(key.sysid, now)
                 continue
             state = positioned(self.registry, key, now, self.settings.propagation)
             if state is None:
                 continue
             self._log_location(key, state, now)
-            if key.sysid not in self.ready or self.held(key.sysid):
+            if not self.startup.is_ready(key.sysid) or self.held(key.sysid):
                 continue
             out.append(state)
         return out
@@ -767,26 +533,9 @@ class FleetSupervisor:
         a time) — at most ``StartupPolicy.max_wait_s`` after the first vehicle was eligible."""
         if self.last_decision is not None:
             return True
-        first = self._first_heard_s
-        if first is None:
-            return False
-        if self._first_eligible_s is None:
-            self._first_eligible_s = now
-        policy = self.settings.startup
-        deadline = max(first, self._first_eligible_s) + policy.max_wait_s
-        if now >= deadline:
-            return True
-        # Tick at the deadline that may let it decide (reads finishing kick on their own).
-        self._wake_at_s = deadline
-        fleet = self.settings.fleet
-        if fleet is not None:  # a configured fleet: every member
-            return bool(fleet <= self.ready and fleet <= eligible)
-        if now - first < policy.settle_s:
-            self._wake_at_s = first + policy.settle_s
-            return False
-        if self._reading:
-            return False
-        return self.ready <= eligible
+        verdict = self.startup.may_decide(now, eligible)
+        self._wake_at_s = verdict.wake_at_s  # the deadline that may let it decide
+        return verdict.decide
 
     def uploading(self) -> bool:
         return any(m.running for m in self.missions.values())
@@ -905,8 +654,8 @@ class FleetSupervisor:
             ruled_out.setdefault(s, set()).add(t)
         for v in vehicles:
             out = self.batteries.figures.get(v.sysid)
-            mode = self.modes.get(v.sysid)
-            if (out is None or v.sysid in self._sent_home or mode is None or not mode[1]
+            mode = self.hold_book.mode(v.sysid)
+            if (out is None or v.sysid in self._sent_home or mode is None or not mode.armed
                     or plan.get(v.sysid) is not None
                     or not open_ids <= ruled_out.get(v.sysid, set())):
                 continue
@@ -959,11 +708,7 @@ class FleetSupervisor:
             return
         mission = self.missions.get(sysid)
         if mission is not None and mission.running:
-            self._cancel_job(mission.job)
-            mission.job = None
-            mission.phase = Phase.GAVE_UP
-            mission.ended_s = now
-            mission.last_result = "cancelled: the vehicle is being stopped"
+            self._cancel_job(mission.give_up(now, "cancelled: the vehicle is being stopped"))
         self._cancel_start(sysid, "the vehicle is being stopped", now)
         key = _autopilot_key(sysid)
         action = action or self.settings.release.action_for(sysid)
@@ -1052,23 +797,18 @@ class FleetSupervisor:
         """Start the startup read of ``key``'s mission, once, as soon as it can be done: on its
         first HEARTBEAT, or when the frame is set if that came later (not on every tick)."""
         sysid = key.sysid
-        if sysid in self.ready or sysid in self._reading or self.frame is None:
-            return
-        if self.settings.fleet is not None and sysid not in self.settings.fleet:
-            return
-        if self.registry.heartbeat(key) is None or sysid not in self._routed:
+        if self.frame is None or self.registry.heartbeat(key) is None or sysid not in self._routed:
             return  # its autopilot decides what its missions look like
-        if not self.settings.startup.read_missions_first:
-            self.ready.add(sysid)
+        read = self.startup.begin_read(sysid)
+        if read:
+            self._run(act.Download, _Job(_JobKind.READ, sysid))
+        elif read is not None:  # ready at once: StartupPolicy.read_missions_first is off
             self._kicked = True
-            return
-        self._reading[sysid] = self._run(act.Download, _Job(_JobKind.READ, sysid))
 
     def _read_done(self, job: _Job, got: Any, now: float) -> None:
         sysid = job.sysid
         key = _autopilot_key(sysid)
-        self._reading.pop(sysid, None)
-        self.ready.add(sysid)
+        self.startup.read_done(sysid)
         self._kicked = True
         if not isinstance(got, DownloadSucceeded):
             self._event("mission_read_failed",
@@ -1151,7 +891,10 @@ class FleetSupervisor:
         start = None if takeoff is None else GeoPoint(lat_deg=takeoff.x * 1e-7,
                                                       lon_deg=takeoff.y * 1e-7)
         if self.engine.routing:
-            candidates = [self._route_in(items, autopilot)]
+            open_ids = {t.id for t in self.engine.open_tasks()}
+            candidates = [route_in(items, {tid: (t.lat_deg, t.lon_deg, t.alt_rel_m)
+                                           for tid, t in self.geo_tasks.items() if tid in open_ids},
+                                   home_first=autopilot == MavAutopilot.ARDUPILOTMEGA)]
         else:
             candidates = [(t.id,) for t in self.engine.open_tasks()]
         for route in candidates:
@@ -1168,48 +911,17 @@ class FleetSupervisor:
                 return route, planned
         return None
 
-    def _route_in(self, items: Sequence[MissionItem], autopilot: int) -> tuple[str, ...]:
-        """The open tasks whose waypoints ``items`` has, in order (the planner then says whether
-        the mission is theirs): a waypoint at a task's place (1e-7 degree, 5 cm) is that task."""
-        open_ids = {t.id for t in self.engine.open_tasks()}
-        places = {(round(t.lat_deg * 1e7), round(t.lon_deg * 1e7)): (tid, t.alt_rel_m)
-                  for tid, t in self.geo_tasks.items() if tid in open_ids}
-        skip = 1 if autopilot == MavAutopilot.ARDUPILOTMEGA else 0  # its home item
-        out = []
-        for it in items[skip:]:
-            if it.command != MavCmd.NAV_WAYPOINT:
-                continue
-            hit = next((v for (x, y), v in places.items()
-                        if abs(x - it.x) <= 1 and abs(y - it.y) <= 1), None)
-            if hit is None or abs(hit[1] - it.z) > 0.05:
-                return ()
-            out.append(hit[0])
-        return tuple(out)
-
     # --- watching the missions we uploaded ----------------------------------------------------
 
     def _watch_missions(self, now: float) -> None:
-        policy = self.settings.holds
-        if not policy.watch_missions:
-            return
-        for sysid, mission in self.missions.items():
-            if (not mission.ok or mission.task_id is None or self.held(sysid)
-                    or sysid in self._checks or mission.checked_s is None):
-                continue
-            why = self._suspect.pop(sysid, None)
-            if why is None and policy.mission_check_period_s is not None and \
-                    now - mission.checked_s >= policy.mission_check_period_s:
-                why = "periodic check"
-            if why is None:
-                continue
-            mission.checked_s = now
-            self._checks[sysid] = self._run(act.Download, _Job(_JobKind.CHECK, sysid,
-                                                               mission=mission, why=why))
+        for sysid, mission, why in self.watch.due(self.missions, self.held, now):
+            self.watch.checking(sysid, self._run(act.Download, _Job(_JobKind.CHECK, sysid,
+                                                                    mission=mission, why=why)))
 
     def _check_done(self, job: _Job, got: Any, now: float) -> None:
         sysid = job.sysid
         mission = job.mission
-        self._checks.pop(sysid, None)
+        self.watch.check_ended(sysid)
         self.stats.mission_checks += 1
         if not isinstance(got, DownloadSucceeded) or self.missions.get(sysid) is not mission \
                 or mission is None or mission.running:
@@ -1220,10 +932,8 @@ class FleetSupervisor:
         if not diffs:
             return
         self.stats.missions_changed += 1
-        mission.phase = Phase.GAVE_UP
+        mission.give_up(now, "changed by someone else")
         mission.verified = False
-        mission.last_result = "changed by someone else"
-        mission.ended_s = now
         mission.differences = tuple(diffs)
         self._hold(sysid, HoldReason.MISSION_CHANGED,
                    f"not ours ({job.why}; {differences_text(diffs)})", now)
@@ -1243,7 +953,7 @@ class FleetSupervisor:
         prev = self.missions.get(sysid)
         if prev is not None and prev.running:
             self._cancel_job(prev.job)
-        self._cancel_job(self._checks.pop(sysid, None))
+        self._cancel_job(self.watch.stop(sysid))
         self._cancel_start(sysid, "new upload", now)
         task_id = route[0] if route else None
         mission = MissionJob(task_id=task_id, route=route)
@@ -1274,10 +984,7 @@ class FleetSupervisor:
     def _attempt(self, sysid: int, mission: MissionJob, now: float) -> None:
         assert mission.planned is not None
         key = _autopilot_key(sysid)
-        mission.attempts += 1
-        mission.attempt_started_s = now
-        mission.phase = Phase.SENDING
-        mission.retry_at_s = None
+        mission.begin_attempt(now)
         mission.job = self._run(act.Upload, _Job(_JobKind.MISSION, sysid, mission=mission),
                                 items=tuple(mission.planned.items),
                                 verify=self.settings.uploads.verify,
@@ -1296,11 +1003,8 @@ class FleetSupervisor:
                     and self._want(sysid) == self._remaining(mission):
                 self._attempt(sysid, mission, now)
                 continue
-            mission.phase = Phase.GAVE_UP
-            mission.retry_at_s = None
-            mission.ended_s = now
-            mission.last_result = (f"{mission.last_result}; not retried: "
-                                   + ("vehicle left" if sysid not in eligible else "plan changed"))
+            mission.give_up(now, f"{mission.last_result}; not retried: "
+                            + ("vehicle left" if sysid not in eligible else "plan changed"))
 
     def _mission_done(self, job: _Job, result: Any, now: float) -> None:
         sysid = job.sysid
@@ -1340,24 +1044,13 @@ class FleetSupervisor:
                          mission.attempt_started_s, now, verified=ok, detail=detail,
                          differences=mission.differences)
         if ok:
-            mission.phase = Phase.HELD
-            mission.verified = True
-            mission.items = tuple(items)
-            mission.checked_s = now
-            mission.last_result = "verified" if policy.verify else "accepted"
+            mission.succeeded(now, "verified" if policy.verify else "accepted")
             self.stats.uploads_succeeded += 1
             if self.settings.start.auto:
                 self._begin_start(sysid, mission, "uploaded", now)
             return
-        mission.last_result = failure_name(final) if isinstance(final, TransferFailed) else detail
-        if not retryable(final, differs):
-            mission.phase = Phase.REFUSED
-        elif mission.attempts < policy.attempts:
-            mission.phase = Phase.RETRY_WAIT
-            mission.retry_at_s = now + policy.retry_s
-            return
-        else:
-            mission.phase = Phase.GAVE_UP
+        if not mission.failed(final, detail=detail, differs=differs, now_s=now, policy=policy):
+            return  # the next attempt is due at retry_at_s
         self.stats.uploads_failed += 1
         self._event("upload_failed", f"vehicle {sysid}: task {mission.task_id}: "
                                      f"{mission.last_result} after {mission.attempts} attempt(s)",
@@ -1374,9 +1067,10 @@ class FleetSupervisor:
 
     def _flying_it(self, sysid: int) -> bool:
         """Armed in the mode that flies a mission (ArduPilot AUTO, PX4 AUTO.MISSION)."""
-        mode = self.modes.get(sysid)
+        mode = self.hold_book.mode(sysid)
         return mode is not None and flies_mission(
-            autopilot=self._autopilot(_autopilot_key(sysid)), armed=mode[1], custom_mode=mode[2])
+            autopilot=self._autopilot(_autopilot_key(sysid)), armed=mode.armed,
+            custom_mode=mode.custom_mode)
 
     def _begin_start(self, sysid: int, mission: MissionJob, why: str, now: float) -> None:
         """Make the vehicle fly the mission it holds (a job of its own; a new upload or a hold
@@ -1401,16 +1095,8 @@ class FleetSupervisor:
         if job is not None:
             self.claims.commanded(sysid, now)
         if job is not None and job.mission is not None:
-            self._start_cancelled(job.mission, why)
+            job.mission.start_cancelled(why)
         self._cancel_job(job_id)
-
-    @staticmethod
-    def _start_cancelled(mission: MissionJob, why: str | None) -> None:
-        result = mission.start_result or ""
-        if result == "starting":
-            mission.start_result = f"cancelled: {why}" if why else "cancelled"
-        elif result.startswith("refused"):
-            mission.start_result = "cancelled"
 
     def _start_progress(self, job: _Job, now: float) -> None:
         mission = job.mission
@@ -1537,7 +1223,7 @@ class FleetSupervisor:
                         now: float) -> dict[str, Any]:
         """The ``gcs_alloc.VehicleStatus`` record of ``key`` (its mode, battery, fix, ...)."""
         sysid = key.sysid
-        mode = self.modes.get(sysid)
+        mode = self.hold_book.mode(sysid)
         battery = self.registry.sys_status(key) or self.registry.sys_status(_autopilot_key(sysid))
         gps = self.registry.gps_raw(key)
         mission = self.missions.get(sysid)
@@ -1545,10 +1231,10 @@ class FleetSupervisor:
         fix_type = None if gps is None else int(gps.fix_type)
         return daemon_records.vehicle_status_message(
             sysid=sysid, compid=key.compid, now_s=now, fix_age_s=max(0.0, now - state.time_s),
-            mode=None if mode is None else mode[0].name,
-            mode_class=None if mode is None else mode[0].mode_class.value,
-            armed=None if mode is None else mode[1],
-            held=tuple(sorted(r.value for r in self._holds.get(sysid, {}))), task=task,
+            mode=None if mode is None else mode.info.name,
+            mode_class=None if mode is None else mode.info.mode_class.value,
+            armed=None if mode is None else mode.armed,
+            held=tuple(r.value for r in self.hold_book.reasons(sysid)), task=task,
             mission=None if mission is None else f"{mission.phase.value}: {mission.last_result}",
             battery=battery, gps=gps, fix_type=fix_type, cov_source=state.cov_source.value,
             horizontal_sigma_m=math.sqrt(max(0.0, float(np.linalg.eigvalsh(h)[-1]))))
@@ -1589,15 +1275,16 @@ class FleetSupervisor:
                         for k, m in sorted(self.missions.items())},
             "held": {str(k): {r.value: {"detail": h.detail, "since_monotonic_s": h.since_s,
                                         "until_monotonic_s": h.until_s} for r, h in v.items()}
-                     for k, v in sorted(self._holds.items()) if v},
-            "modes": {str(k): {"mode": m[0].name, "class": m[0].mode_class.value, "armed": m[1]}
-                      for k, m in sorted(self.modes.items())},
+                     for k, v in sorted(self.hold_book.holds().items())},
+            "modes": {str(k): {"mode": m.info.name, "class": m.info.mode_class.value,
+                               "armed": m.armed}
+                      for k, m in sorted(self.hold_book.modes().items())},
             # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
             "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),  # noqa: SIM118
             # Heard, but no position the allocation may use, and why (no 3-D fix, (0, 0), ...).
             "no_position": {str(k.sysid): why for k in sorted(self.registry.keys())
                             if (why := self.registry.fix_problem(k)) is not None},
-            "vehicles_ready": sorted(self.ready),
+            "vehicles_ready": sorted(self.startup.ready),
             "stats": {f: getattr(self.stats, f) for f in self.stats.__dataclass_fields__},
             # Who may be flying to which task (no other vehicle is sent there), and who waits.
             "claims": {tid: {"sysid": c.sysid, "since_monotonic_s": c.since_s,
@@ -1608,8 +1295,7 @@ class FleetSupervisor:
             # Batteries: charge, learned consumption, P(return with reserve) per open task.
             "energy": self.batteries.status(),
             "sent_home": sorted(self._sent_home),
-            "intervals_refused": {str(k): dict(v)
-                                  for k, v in sorted(self.intervals_refused.items()) if v},
+            "intervals_refused": {str(k): v for k, v in sorted(self.streams.refused().items())},
             "last_decision": self._decision_status(),
         }
 
