@@ -8,7 +8,7 @@ core never sees theirs:
 * :func:`solve_pyvrp` — PyVRP (hybrid genetic search, state of the art on VRP benchmarks): one
   start depot per vehicle, its own end depot (its home, or a free end for an open route), one
   routing profile per speed, prizes for optional tasks. Integer costs: centimetres or centi-
-  seconds. Total cost only (PyVRP has no min-max objective).
+  seconds. Makespan (PyVRP has no min-max objective) by bisection on a cap on every route.
 * :func:`solve_ortools` — OR-Tools' routing library (guided local search): the same model, and
   makespan through its global span cost.
 * :func:`solve_exact` — Held-Karp over subsets per vehicle, then the best split of the tasks
@@ -34,7 +34,7 @@ import numpy as np
 from gcs_alloc.errors import InputError
 from gcs_alloc.routes.legs import LegCosts, plan_cost, route_cost
 
-__all__ = ["EXACT_MAX_TASKS", "Objective", "RoutePlan", "chain_one_at_a_time", "solve_exact",
+__all__ = ["EXACT_MAX_TASKS", "MAKESPAN_STEPS", "Objective", "RoutePlan", "chain_one_at_a_time", "solve_exact",
            "solve_ortools", "solve_pyvrp"]
 
 #: Held-Karp is m · 2^n · n² and the split 3^n: 12 tasks take ~1 s in numpy.
@@ -275,20 +275,31 @@ def _ints(a: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Bisection steps of :func:`solve_pyvrp`'s makespan (each one PyVRP run under a cap on every
+#: route): measured in benchmarks/routes.py.
+MAKESPAN_STEPS: Final = 6
+
+
 def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
                 seed: int = 0, max_cost: Sequence[float] | None = None,
                 iterations: int | None = None,
                 forbidden: Collection[tuple[int, int]] = (),
-                limit: Limit | None = None) -> RoutePlan:
-    """PyVRP's hybrid genetic search for ``stop_s`` seconds (total cost only), or for
-    ``iterations`` iterations: then the same legs and seed give the same plan on any machine
-    (what a replay needs). ``max_cost`` and ``forbidden`` as for :func:`solve_exact` (PyVRP's
-    max_distance: the matrices carry the cost; a vehicle with forbidden tasks gets a routing
-    profile of its own in which they cannot be reached). ``limit``: its legs are PyVRP's
-    distances (max_distance each vehicle's most), the objective's legs its durations."""
-    if objective is not Objective.TOTAL:
-        raise InputError("solve_pyvrp: PyVRP minimises the total cost only; use ortools for "
-                         "makespan")
+                limit: Limit | None = None, steps: int = MAKESPAN_STEPS) -> RoutePlan:
+    """PyVRP's iterated local search for ``stop_s`` seconds, or for ``iterations`` iterations:
+    then the same legs and seed give the same plan on any machine (what a replay needs).
+    ``max_cost`` and ``forbidden`` as for :func:`solve_exact` (PyVRP's max_distance: the
+    matrices carry the cost; a vehicle with forbidden tasks gets a routing profile of its own in
+    which they cannot be reached). ``limit``: its legs are PyVRP's distances (max_distance each
+    vehicle's most), the objective's legs its durations.
+
+    Makespan (PyVRP has no min-max objective): bisection on a cap on every route's cost (PyVRP's
+    shift_duration over the objective's legs). The total-cost plan gives the first upper bound,
+    the dearest task's cheapest round trip the lower; each of ``steps`` further runs minimises
+    the total under the cap halfway (an optional task's prize raised above any detour: under
+    the cap it costs the makespan nothing), warm-started from the best plan so far: a plan
+    better in makespan plus prizes left out lowers the upper bound to its makespan, any other
+    raises the lower to the cap (:func:`_bisect_makespan`). ``stop_s`` is shared evenly by the 1 + ``steps`` runs;
+    ``iterations`` is each run's."""
     import pyvrp
     from pyvrp.stop import MaxIterations, MaxRuntime
 
@@ -296,6 +307,8 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     m, n = legs.m, legs.n
     if n == 0:
         return _plan(legs, {}, "pyvrp", t0)
+    makespan = objective is Objective.MAKESPAN
+    runs = 1 + max(0, steps) if makespan else 1
     # Locations: each vehicle's start, each vehicle's end, then the tasks; one depot at each of
     # the first 2m. Matrices straight from numpy (one per speed: a routing profile); an edge no
     # route may take (another vehicle's depot) costs _MISSING.
@@ -329,9 +342,13 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
         return out
 
     mats = matrices(legs)
-    # With a limit, PyVRP's distances are the limit's legs and its durations the objective's.
-    distances, durations = (mats, [np.zeros_like(mat) for mat in mats]) if limit is None \
-        else (matrices(limit[0]), mats)
+    # With a limit, PyVRP's distances are the limit's legs and its durations the objective's;
+    # for the makespan the durations are the objective's legs too (the cap is on them).
+    if limit is None:
+        distances = mats
+        durations = mats if makespan else [np.zeros_like(mat) for mat in mats]
+    else:
+        distances, durations = matrices(limit[0]), mats
     locations = [pyvrp.Location(0.0, 0.0) for _ in range(size)]
     depots = [pyvrp.Depot(k) for k in range(2 * m)]
     clients = [pyvrp.Client(2 * m + j, required=bool(math.isinf(legs.prize[j])),
@@ -342,20 +359,43 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     caps = [_LIMITLESS if most is None or math.isinf(most[i]) else _int(most[i])
             for i in range(m)]
     per_distance, per_duration = (1, 0) if limit is None else (0, 1)
-    vehicle_types = [pyvrp.VehicleType(1, start_depot=i, end_depot=m + i, profile=profile_of[i],
-                                       max_distance=caps[i], unit_distance_cost=per_distance,
-                                       unit_duration_cost=per_duration, name=legs.vehicle_ids[i])
-                     for i in range(m)]
-    data = pyvrp.ProblemData(locations, clients, depots, vehicle_types, list[Any](distances),
-                             list[Any](durations))
-    stop = MaxRuntime(stop_s) if iterations is None else MaxIterations(iterations)
-    result = pyvrp.solve(data, stop, seed=seed, collect_stats=False, display=False)
-    if not result.best.is_feasible():
+
+    def vehicle_types(cap: int) -> list[Any]:
+        return [pyvrp.VehicleType(1, start_depot=i, end_depot=m + i, profile=profile_of[i],
+                                  max_distance=caps[i], shift_duration=cap,
+                                  unit_distance_cost=per_distance,
+                                  unit_duration_cost=per_duration, name=legs.vehicle_ids[i])
+                for i in range(m)]
+
+    data = pyvrp.ProblemData(locations, clients, depots, vehicle_types(_LIMITLESS),
+                             list[Any](distances), list[Any](durations))
+
+    def run(data: Any, warm: dict[int, list[int]] | None) -> dict[int, list[int]] | None:
+        stop = MaxRuntime(stop_s / runs) if iterations is None else MaxIterations(iterations)
+        init = None if warm is None else pyvrp.Solution(
+            data, [pyvrp.Route(data, r, i) for i, r in warm.items() if r])
+        result = pyvrp.solve(data, stop, seed=seed, collect_stats=False, display=False,
+                             initial_solution=init)
+        if not result.best.is_feasible():
+            return None
+        got: dict[int, list[int]] = {}
+        for route in result.best.routes():  # its activities: start depot, clients, end depot
+            got[route.vehicle_type()] = [a.idx for a in route if a.is_client()]
+        return got
+
+    routes = run(data, None)
+    if routes is None:
         raise InputError("pyvrp: no plan found that keeps every vehicle within its limit and "
                          "plans every required task (make some tasks optional with a prize)")
-    routes: dict[int, list[int]] = {}
-    for route in result.best.routes():  # its activities: start depot, clients (by index), end
-        routes[route.vehicle_type()] = [a.idx for a in route if a.is_client()]
+    if makespan:
+        # Under a cap an optional task costs the makespan nothing: its prize is raised above any
+        # detour (the uncapped plan's cost), so each capped run plans what fits, dearest first.
+        dear = _int(sum(route_cost(legs, i, r) for i, r in routes.items())) + 1
+        capped_clients = [c if c.required else pyvrp.Client(
+            2 * m + j, required=False, prize=c.prize + dear, name=c.name)
+            for j, c in enumerate(clients)]
+        routes = _bisect_makespan(legs, routes, steps, lambda cap, warm: run(
+            data.replace(clients=capped_clients, vehicle_types=vehicle_types(cap)), warm))
     # A forbidden edge is dear, not impossible, to PyVRP: a plan that needs one is no plan.
     taken = [(i, legs.task_ids[j]) for i, r in routes.items() for j in r if j in banned.get(i, ())]
     if taken:
@@ -364,10 +404,42 @@ def solve_pyvrp(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_
     return _plan(legs, routes, "pyvrp", t0)
 
 
+def _bisect_makespan(legs: LegCosts, routes: dict[int, list[int]], steps: int,
+                     capped: Any) -> dict[int, list[int]]:
+    """The makespan bisection of :func:`solve_pyvrp` from the total-cost ``routes``;
+    ``capped(cap, warm)``: PyVRP's routes with every route's cost at most ``cap`` (integer
+    units), warm-started from ``warm``, or None when it found none. A plan's score is its
+    makespan plus the prizes it leaves out; a capped plan that scores better than the best so
+    far lowers the upper bound to its makespan, any other (or none) raises the lower bound to
+    the cap. No plan beats the dearest required task's cheapest way there and home, and none
+    whose makespan is above the total plan's score beats that plan."""
+    def score(r: Mapping[int, Sequence[int]]) -> int:
+        _, span, prizes = plan_cost(legs, r)
+        return _int(span + prizes)
+
+    best, best_score = routes, score(routes)
+    upper = best_score
+    required = [j for j in range(legs.n) if math.isinf(legs.prize[j])]
+    lower = 0 if not required else _int(float(np.max(np.min(
+        (_first(legs) + legs.home)[:, required], axis=0))))
+    for _ in range(max(0, steps)):
+        if upper - lower <= 1:
+            break
+        cap = (lower + upper) // 2
+        got = capped(cap, best)
+        if got is not None and score(got) < best_score:
+            best, best_score = got, score(got)
+            upper = min(cap, _int(plan_cost(legs, got)[1]))
+        else:
+            lower = cap
+    return best
+
+
 # --- OR-Tools ------------------------------------------------------------------------------------
 
 def solve_ortools(legs: LegCosts, objective: Objective = Objective.TOTAL, *, stop_s: float = 1.0,
-                  seed: int = 0, max_cost: Sequence[float] | None = None) -> RoutePlan:
+                  seed: int = 0, max_cost: Sequence[float] | None = None,
+                  first_solution: str | None = None) -> RoutePlan:
     """OR-Tools routing, guided local search for ``stop_s`` seconds (``seed`` unused: its search
     is deterministic); ``max_cost`` as for :func:`solve_exact` (a dimension's capacities)."""
     from ortools.constraint_solver import (  # type: ignore[import-untyped]
@@ -409,7 +481,8 @@ def solve_ortools(legs: LegCosts, objective: Objective = Objective.TOTAL, *, sto
         if not math.isinf(legs.prize[j]):
             routing.AddDisjunction([manager.NodeToIndex(j)], _int(legs.prize[j]))
     params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy,
+                                             first_solution or "PATH_CHEAPEST_ARC")
     params.local_search_metaheuristic = (
         routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
     params.time_limit.FromMilliseconds(max(1, int(stop_s * 1000)))

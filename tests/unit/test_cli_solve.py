@@ -278,11 +278,27 @@ def test_a_route_scenario_prints_every_vehicles_route_and_what_was_left_out(tmp_
     assert rec["makespan"] == pytest.approx(max(rec["route_costs"].values()))
 
 
+@pytest.mark.parametrize("solver", ["exact", "pyvrp", "ortools"])
+def test_a_makespan_scenario_is_planned_by_every_solver(tmp_path: Path, solver: str):
+    """PyVRP too (by bisection on a cap on every route): each gives the exact makespan here."""
+    f = tmp_path / "r.json"
+    f.write_text(json.dumps({**ROUTE, "routes": {"solver": solver, "objective": "makespan",
+                                                 "budget_s": 0.2}}))
+    rc, out, err = solve_text(str(f))
+    assert rc == 0, err
+    rec = json.loads(out)
+    f.write_text(json.dumps({**ROUTE, "routes": {"solver": "exact", "objective": "makespan"}}))
+    best = json.loads(solve_text(str(f))[1])
+    assert rec["objective"] == "makespan" and rec["solver"] == solver
+    assert rec["makespan"] == pytest.approx(max(rec["route_costs"].values()))
+    assert rec["makespan"] + rec["prizes_left"] == pytest.approx(
+        best["makespan"] + best["prizes_left"], rel=1e-3)
+
+
 @pytest.mark.parametrize(("change", "message"), [
     ({"routes": {"solver": "best"}}, "routes.solver: expected one of"),
     ({"routes": {"objective": "fastest"}}, "routes.objective: expected one of"),
     ({"routes": {"budget_s": 0}}, "routes.budget_s: expected a number > 0"),
-    ({"routes": {"solver": "pyvrp", "objective": "makespan"}}, "total cost only"),
     ({"tasks": [{"id": "t1", "position_m": [1, 1], "service_s": "long"}]},
      "tasks[0].service_s: expected a number"),
     ({"vehicles": [{"id": "a", "position_m": [0, 0], "covariance_m2": COV, "home": [0, 0]}]},

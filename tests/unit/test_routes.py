@@ -149,8 +149,63 @@ def test_ortools_makespan_is_within_its_optimum_and_below_the_total_plans():
     plan = solve_ortools(legs, Objective.MAKESPAN, stop_s=0.3)
     assert best.makespan <= plan.makespan <= best.makespan * 1.05
     assert plan.makespan <= solve_exact(legs).makespan + 1e-9
-    with pytest.raises(InputError, match="total cost only"):
-        solve_pyvrp(legs, Objective.MAKESPAN)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pyvrp_makespan_by_bisection_finds_the_makespan_optimum_of_small_problems(seed):
+    """Homes, two speeds, service times (travel time); the total-cost plan's makespan is far
+    above the optimum on these, so a bisection that did nothing would fail."""
+    legs = leg_costs(*instance(seed, m=3, n=8, homes=seed % 2 == 0, speeds=seed > 2),
+                     cost="travel_time")
+    best = solve_exact(legs, Objective.MAKESPAN)
+    plan = solve_pyvrp(legs, Objective.MAKESPAN, iterations=200, seed=0)
+    assert plan.makespan == pytest.approx(best.makespan, rel=1e-3)
+    assert sorted(t for r in plan.routes.values() for t in r) == sorted(legs.task_ids)
+    # The same legs and seed give the same plan (a count, not a time).
+    again = solve_pyvrp(legs, Objective.MAKESPAN, iterations=200, seed=0)
+    assert again.routes == plan.routes
+
+
+def test_pyvrp_makespan_without_bisection_steps_is_the_total_plan():
+    legs = leg_costs(*instance(3, m=3, n=8))
+    total = solve_pyvrp(legs, iterations=200, seed=0)
+    none = solve_pyvrp(legs, Objective.MAKESPAN, iterations=200, seed=0, steps=0)
+    assert none.routes == total.routes
+    span = solve_pyvrp(legs, Objective.MAKESPAN, iterations=200, seed=0)
+    assert span.makespan < total.makespan * 0.99  # this instance: the bisection gains
+    assert span.total_cost >= total.total_cost - 1e-6
+
+
+@pytest.mark.parametrize(("seed", "factor"), [(0, 0.8), (2, 0.7), (5, 0.7), (5, 0.8)])
+def test_pyvrp_makespan_keeps_a_battery_limit_and_finds_the_optimum_within_it(seed, factor):
+    """Travel time at two speeds, a limit in metres that binds (the exact makespan optimum
+    without it flies farther): PyVRP's makespan is the exact optimum within the limit."""
+    vs, ts = instance(seed, m=3, n=7, speeds=True)
+    legs, metres = leg_costs(vs, ts, cost="travel_time"), leg_costs(vs, ts)
+    index = {t: j for j, t in enumerate(legs.task_ids)}
+
+    def longest(plan):
+        return max(route_cost(metres, i, [index[t] for t in plan.routes[v]])
+                   for i, v in enumerate(legs.vehicle_ids))
+    most = [factor * longest(solve_exact(legs, Objective.MAKESPAN))] * 3
+    best = solve_exact(legs, Objective.MAKESPAN, limit=(metres, most))
+    plan = solve_pyvrp(legs, Objective.MAKESPAN, iterations=200, seed=0, limit=(metres, most))
+    assert longest(plan) <= most[0] + 1e-6
+    assert plan.makespan == pytest.approx(best.makespan, rel=1e-3)
+
+
+@pytest.mark.parametrize("seed", range(3, 6))
+def test_pyvrp_makespan_with_optional_tasks_is_never_worse_than_the_total_plan(seed):
+    """With prizes the bisection starts from the total plan's choice of what to leave out: its
+    makespan plus prizes left is never above that plan's (and not far above the optimum's)."""
+    legs = leg_costs(*instance(seed, m=2, n=7, prizes=True))
+    total = solve_pyvrp(legs, iterations=200, seed=0)
+    plan = solve_pyvrp(legs, Objective.MAKESPAN, iterations=200, seed=0)
+    best = solve_exact(legs, Objective.MAKESPAN)
+    assert plan.makespan + plan.prizes_left <= total.makespan + total.prizes_left + 1e-6
+    assert plan.makespan + plan.prizes_left <= 1.1 * (best.makespan + best.prizes_left)
+    assert all(legs.prize[index] < np.inf for index in
+               (legs.task_ids.index(t) for t in plan.left_out))
 
 
 def test_an_optional_task_far_away_with_a_small_prize_is_left_out_a_required_one_never():
