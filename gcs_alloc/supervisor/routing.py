@@ -17,7 +17,9 @@ module is that decision, a pure function of its :class:`RouteInput` (which the l
 * **Forbidden pairs** (a battery that would not bring the vehicle home from that task,
   ``EnergyPolicy``) are in no route; a task every vehicle is forbidden is left out, reported.
 * **Determinism.** PyVRP runs a fixed number of iterations with a fixed seed (never a time
-  limit): the same input gives the same routes on any machine.
+  limit): the same input gives the same routes on any machine. The count is the policy's, or
+  (``iterations = 0``, the default) :func:`pyvrp_iterations` of the decision's size: a pure
+  function of the input, so a replay re-derives it too.
 
 What it must not do: no clock, no sockets, no MAVLink, no engine state.
 """
@@ -46,8 +48,8 @@ from gcs_alloc.routes.solvers import Limit
 if TYPE_CHECKING:  # the engine imports this module; its input types are only annotations here
     from gcs_alloc.supervisor.engine import TaskSpec, VehicleInput
 
-__all__ = ["RouteInput", "RoutePolicy", "RouteVerdict", "decide_routes", "route_task",
-           "route_vehicle"]
+__all__ = ["RouteInput", "RoutePolicy", "RouteVerdict", "decide_routes", "pyvrp_iterations",
+           "route_task", "route_vehicle"]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -57,10 +59,10 @@ class RoutePolicy:
     enabled: bool = False
     """Plan each vehicle an ordered route of tasks, all at once (one mission per vehicle holds
     its route). Off: one task per vehicle, as the paper (and every log before routes)."""
-    iterations: int = 300
-    """PyVRP iterations per decision (a count, not a time: a replay re-derives the same routes).
-    Measured (docs/benchmarks.md#routes-in-the-daemon): 300 finds the optimum at 3 x 12 in
-    ~0.04 s; 20 x 100 takes ~0.45 s and ends ~0.6 % above a 5 s search."""
+    iterations: int = 0
+    """PyVRP iterations per decision (a count, not a time: a replay re-derives the same routes);
+    0: derived from the decision's size (``pyvrp_iterations``: within the re-plan budgets of
+    docs/benchmarks.md#routes-in-the-daemon-the-iteration-budget)."""
     seed: int = 0
     """PyVRP's seed."""
     exact_max_tasks: int = 8
@@ -68,15 +70,39 @@ class RoutePolicy:
 
     def __post_init__(self) -> None:
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) \
-                or self.iterations < 1:
-            raise InputError(f"RoutePolicy.iterations: expected an integer >= 1, got "
-                             f"{self.iterations!r}")
+                or self.iterations < 0:
+            raise InputError(f"RoutePolicy.iterations: expected an integer >= 0 (0: derived "
+                             f"from the decision's size), got {self.iterations!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise InputError(f"RoutePolicy.seed: expected an integer >= 0, got {self.seed!r}")
         if isinstance(self.exact_max_tasks, bool) or not isinstance(self.exact_max_tasks, int) \
                 or not 0 <= self.exact_max_tasks <= 12:
             raise InputError(f"RoutePolicy.exact_max_tasks: expected an integer in [0, 12], got "
                              f"{self.exact_max_tasks!r}")
+
+
+#: (most tasks to route, PyVRP iterations): :func:`pyvrp_iterations`' steps, chosen by
+#: ``benchmarks/routes.py --part budget`` (docs/benchmarks.md, "Routes in the daemon: the
+#: iteration budget"): 300 where they are cheap (at most 20 tasks: 0.1 s of CPU, and the optimum
+#: in every family measured), 100 beyond, which keeps every family within the issue's re-plan
+#: budgets (max(0.2 s, 2 ms a task)) with a margin for a shared machine: 20 x 100 0.12 s of
+#: CPU, 100 x 1000 1.2 s.
+ITERATION_STEPS: tuple[tuple[int, int], ...] = ((20, 300),)
+#: Beyond the last step.
+ITERATIONS_BEYOND: int = 100
+
+
+def pyvrp_iterations(vehicles: int, tasks: int) -> int:
+    """The PyVRP iterations of a decision routing ``tasks`` tasks over ``vehicles`` vehicles
+    (``[routes] iterations = 0``): a pure function of the size, so a replay re-derives it.
+    ``vehicles`` is unused by the steps measured so far (the time of a PyVRP iteration grows
+    with the tasks, hardly with the vehicles)."""
+    if isinstance(tasks, bool) or not isinstance(tasks, int) or tasks < 0:
+        raise InputError(f"pyvrp_iterations: tasks: expected an integer >= 0, got {tasks!r}")
+    for most, iterations in ITERATION_STEPS:
+        if tasks <= most:
+            return iterations
+    return ITERATIONS_BEYOND
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -228,8 +254,8 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
     elif legs.n <= policy.exact_max_tasks:
         plan = solve_exact(legs, forbidden=pairs, limit=limit)
     else:
-        plan = solve_pyvrp(legs, iterations=policy.iterations, seed=policy.seed, forbidden=pairs,
-                           limit=limit)
+        plan = solve_pyvrp(legs, iterations=policy.iterations or pyvrp_iterations(legs.m, legs.n),
+                           seed=policy.seed, forbidden=pairs, limit=limit)
     cand = {} if plan is None else {vi[int(vid)]: [tj[t] for t in r]
                                     for vid, r in plan.routes.items() if r}
     cand_cost = 0.0 if plan is None else plan.total_cost

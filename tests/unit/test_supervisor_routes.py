@@ -24,6 +24,7 @@ from supervisor_shell import (
     waypoint_seq,
 )
 
+from gcs_alloc.errors import InputError
 from gcs_alloc.mission.planner import (
     GeoPoint,
     MissionTemplate,
@@ -467,3 +468,55 @@ def test_the_gcs_is_told_each_new_route_with_its_cost_and_its_chance_of_coming_h
     [told] = [t.text for t in sh.actions(act.Tell, mark) if "route" in t.text]
     assert told.startswith("gcs-alloc: veh 1 route W1 > W2 > W4 > W3 (")
     assert "home with 20 %: P " in told
+
+
+# --- the iteration budget -------------------------------------------------------------------------
+
+def test_the_iteration_budget_is_a_pure_step_function_of_the_tasks_to_route() -> None:
+    """The steps docs/benchmarks.md measured: 300 up to 20 tasks (cheap: quality there), 100
+    beyond (20 x 100 within 200 ms, 100 x 1000 within 2 s)."""
+    from gcs_alloc.supervisor.routing import pyvrp_iterations
+
+    assert [pyvrp_iterations(3, n) for n in (0, 9, 12, 20)] == [300, 300, 300, 300]
+    assert [pyvrp_iterations(20, n) for n in (21, 40, 100, 200)] == [100, 100, 100, 100]
+    assert [pyvrp_iterations(100, n) for n in (1000, 5000)] == [100, 100]
+    assert pyvrp_iterations(20, 100) == pyvrp_iterations(5, 100)  # the vehicles do not count
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InputError, match="tasks"):
+            pyvrp_iterations(3, bad)  # type: ignore[arg-type]
+
+
+def test_iterations_zero_is_the_derived_budget_and_a_count_is_kept() -> None:
+    """The default (0) runs pyvrp_iterations of the tasks routed (kept heads and tasks nobody
+    may fly excluded); a count given is run as it is. 79 tasks: 100 iterations, where 300 find
+    another plan on this instance (so a budget ignored would show)."""
+    from gcs_alloc.supervisor.routing import pyvrp_iterations
+
+    vehicles, tasks = _scattered(80, seed=3)
+    pinned = {1: "T0"}  # one task kept as a head: 79 to route
+    assert pyvrp_iterations(3, 79) == 100
+    auto = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, pinned=pinned))
+    fixed = {c: decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, pinned=pinned,
+                                         policy=RoutePolicy(iterations=c))) for c in (100, 300)}
+    assert auto.solver == "pyvrp"
+    assert auto.routes == fixed[100].routes and auto.costs == fixed[100].costs
+    assert fixed[300].routes != fixed[100].routes
+    assert RoutePolicy().iterations == 0
+    with pytest.raises(InputError, match="iterations"):
+        RoutePolicy(iterations=-1)
+
+
+def test_a_logged_decision_with_the_derived_budget_replays_and_an_old_count_still_does() -> None:
+    """The log keeps the policy's iterations (0, or the count of an older log): either replays
+    bit for bit, the derived budget re-derived from the logged input."""
+    import json
+
+    from gcs_alloc.supervisor.route_log import replay_route_record, route_record
+
+    vehicles, tasks = _scattered(46, seed=11)
+    for policy in (RoutePolicy(enabled=True), RoutePolicy(enabled=True, iterations=300)):
+        inp = RouteInput(vehicles=vehicles, tasks=tasks, policy=policy)
+        data = json.loads(json.dumps(route_record(decision_id=1, now_s=1.0, trigger="period",
+                                                  inp=inp, verdict=decide_routes(inp))))
+        assert data["iterations"] == policy.iterations
+        assert replay_route_record(data) == []
