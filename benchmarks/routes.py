@@ -92,6 +92,17 @@ def first(objective: Objective) -> str:
     return "PATH_CHEAPEST_ARC" if objective is Objective.TOTAL else "LOCAL_CHEAPEST_INSERTION"
 
 
+def _ortools(legs: LegCosts, objective: Objective, stop_s: float) -> RoutePlan | None:
+    """OR-Tools' plan, or None when it found none in its time (its makespan's first solution
+    at 100 × 1000)."""
+    from gcs_alloc.errors import InputError
+
+    try:
+        return solve_ortools(legs, objective, stop_s=stop_s, first_solution=first(objective))
+    except InputError:
+        return None
+
+
 def value(plan: RoutePlan, objective: Objective) -> float:
     return plan.total_cost if objective is Objective.TOTAL else plan.makespan
 
@@ -165,10 +176,10 @@ def best_known(legs: LegCosts, objective: Objective, seed: int) -> float:
             _KNOWN[key] = value(solve_exact(legs, objective), objective)
         else:
             s = long_s(legs.n)
+            o = _ortools(legs, objective, s)
             _KNOWN[key] = min(
                 value(solve_pyvrp(legs, objective, stop_s=s, seed=seed + 1000), objective),
-                value(solve_ortools(legs, objective, stop_s=s, first_solution=first(objective)),
-                      objective))
+                np.inf if o is None else value(o, objective))
     return _KNOWN[key]
 
 
@@ -246,14 +257,14 @@ def objectives(families: list[tuple[int, int]], seeds: int) -> None:
                 legs = leg_costs(*instance(m, n, seed))
                 p, wall, cpu = timed(lambda legs=legs, o=objective: solve_pyvrp(
                     legs, o, iterations=its, seed=0), 1)
-                o = solve_ortools(legs, objective, stop_s=max(wall, 0.01),
-                                  first_solution=first(objective))
+                o = _ortools(legs, objective, max(wall, 0.01))
                 c = chain_one_at_a_time(legs) if n <= 200 else None
                 ref_total = min(best_known(legs, Objective.TOTAL, seed), p.total_cost,
-                                o.total_cost)
+                                np.inf if o is None else o.total_cost)
                 ref_span = min(best_known(legs, Objective.MAKESPAN, seed), p.makespan,
-                               o.makespan)
-                for name, plan, s in (("pyvrp", p, cpu), ("ortools", o, o.solve_s),
+                               np.inf if o is None else o.makespan)
+                for name, plan, s in (("pyvrp", p, cpu),
+                                      ("ortools", o, 0.0 if o is None else o.solve_s),
                                       ("chain", c, 0.0)):
                     if plan is not None:
                         rows[name].append((plan.total_cost / ref_total,
