@@ -18,6 +18,13 @@ EXIT_BAD_CONFIG = 2
 
 
 
+def _by_size() -> str:
+    """``[routes] iterations = 0``: PyVRP's iterations by the tasks to route, in words."""
+    from gcs_alloc.supervisor.routing import ITERATION_STEPS, ITERATIONS_BEYOND
+
+    steps = ", ".join(f"{it} up to {most} tasks" for most, it in ITERATION_STEPS)
+    return f"by size ({steps}, {ITERATIONS_BEYOND} beyond)"
+
 def _prior_text(prior: EnergyPrior, fleet: EnergyPrior) -> str:
     """A vehicle's own prior: what differs from the fleet's."""
     units = {"per_m_pct": "%/m", "per_s_pct": "%/s", "reserve_pct": "% reserve"}
@@ -60,7 +67,7 @@ def summary(config: LoadedConfig) -> list[str]:
     held = [f"{t.id} {t.service_s:g} s" for t in s.tasks if t.service_s is not None]
     r = e.routes
     routes = (f"on: each vehicle an ordered route of tasks (exact up to {r.exact_max_tasks} "
-              f"tasks, PyVRP {r.iterations} iterations, seed {r.seed})"
+              f"tasks, PyVRP {r.iterations or _by_size()} iterations, seed {r.seed})"
               + (f"; optional: {', '.join(optional)}" if optional else "")
               if r.enabled else "off: one task at a time")
     en = s.energy
