@@ -285,8 +285,9 @@ class Probe:
         self.parts: dict[str, list[float]] = {name: [] for name in PARTS}
         for name in PARTS:
             self._time_method(daemon if name == "_on_received" else daemon.supervisor, name)
-        self.ready = _TimedSet(daemon.supervisor.ready, clock)
-        daemon.supervisor.ready = self.ready
+        gate = daemon.supervisor.startup  # the startup part keeps the ready vehicles
+        self.ready = _TimedSet(gate._ready, clock)
+        gate._ready = self.ready
 
 
 _SEND_HOOKS: list[Callable[[Any], None]] = []

@@ -90,10 +90,6 @@ class EnergyModel:
     observations: int = 0
     flown_m: float = 0.0
     flown_s: float = 0.0
-    #: The disturbance's scale as the vehicle's own increments say (an inverse-gamma posterior
-    #: of the factor on ``process_pct2_per_s``, prior mean 1): ``noise_a``, ``noise_b``.
-    noise_a: float = 3.0
-    noise_b: float = 2.0
     _precision: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -124,22 +120,9 @@ class EnergyModel:
         precision = self._precision + np.outer(x, x) / noise
         cov = np.linalg.inv(precision)
         mean = cov @ (self._precision @ self.mean + x * used_pct / noise)
-        # The scale's posterior (normal-inverse-gamma, the parameters' prior taken at scale 1):
-        # half of this increment's squared surprise, in units of its expected spread.
-        surprise = (used_pct - float(x @ self.mean))**2 / (noise + float(x @ self.cov @ x))
         return EnergyModel(mean=mean, cov=(cov + cov.T) / 2, process_pct2_per_s=self.process_pct2_per_s,
                            observations=self.observations + 1, flown_m=self.flown_m + distance_m,
-                           flown_s=self.flown_s + time_s, noise_a=self.noise_a + 0.5,
-                           noise_b=self.noise_b + 0.5 * surprise)
-
-    @property
-    def noise_scale(self) -> float:
-        """How much more uncertain than the prior says the vehicle's use has proven: the
-        posterior mean of the disturbance's factor, never below 1 (a vehicle whose readings
-        step evenly does not make the prediction surer than the prior's disturbance). PX4
-        SIH's charge estimate steps by 1 % after 2 s or after 26 s at one rate (issue 21):
-        that spread is the vehicle's, and its predictions carry it."""
-        return max(1.0, self.noise_b / (self.noise_a - 1.0))
+                           flown_s=self.flown_s + time_s)
 
     def predict(self, distance_m: float, time_s: float, distance_var_m2: float = 0.0,
                 time_per_m_s: float = 0.0, time_var_s2: float = 0.0) -> tuple[float, float]:
@@ -150,7 +133,7 @@ class EnergyModel:
         x = np.array([distance_m, time_s])
         mean = float(self.mean @ x)
         per_m_total = float(self.mean[0] + self.mean[1] * time_per_m_s)
-        var = self.noise_scale * (float(x @ self.cov @ x) + self.process_pct2_per_s * time_s) \
+        var = float(x @ self.cov @ x) + self.process_pct2_per_s * time_s \
             + per_m_total**2 * distance_var_m2 + float(self.mean[1])**2 * time_var_s2
         return mean, var
 

@@ -136,7 +136,7 @@ class EnergyBook:
         # barely down; none is trusted before this many seconds of level flight while moving.
         self.cruise_gain_up = 0.3
         self.cruise_gain_down = 0.01
-        self.cruise_after_s = 5.0
+        self.cruise_after_s = 2.0
         self._tracks: dict[int, _Track] = {}
         self._homes: dict[int, FloatArray] = {}
 
@@ -178,8 +178,7 @@ class EnergyBook:
             model = view.model
             x = np.stack([dist, time_s])  # (2, n)
             per_m = float(model.mean[0] + model.mean[1] / v.speed_m_s)
-            var = model.noise_scale * (np.einsum("in,ij,jn->n", x, model.cov, x)
-                                       + model.process_pct2_per_s * time_s) \
+            var = np.einsum("in,ij,jn->n", x, model.cov, x) + model.process_pct2_per_s * time_s \
                 + per_m**2 * _position_var(v) + float(model.mean[1])**2 * v.visit_sd_s**2
             sd = np.sqrt(np.maximum(var, 0.0))
             margin = view.remaining_pct - reserve - model.mean @ x

@@ -75,7 +75,7 @@ from gcs_alloc.mission.items import (
     MavCmd,
     MissionItem,
 )
-from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_route_mission
+from gcs_alloc.mission.planner import EndAction, GeoPoint, PlannedMission, plan_route_mission
 from gcs_alloc.mission.release import (
     ModeChange,
     ReleaseAction,
@@ -215,6 +215,8 @@ class FleetSupervisor:
                                         horizontal=settings.engine.horizontal,
                                         default_speed_m_s=settings.engine.default_speed_m_s)
         self._sent_home: set[int] = set()
+        #: Vehicles we stopped in the air (release action hold) and gave nothing since.
+        self._holding: set[int] = set()
         self._left_out: tuple[str, ...] = ()  # tasks the last route decision could not plan
         self._done = False
         if settings.origin is not None:
@@ -369,6 +371,7 @@ class FleetSupervisor:
                                             custom_mode=int(msg.custom_mode), now_s=now)
             if not mode.armed:
                 self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
+                self._holding.discard(sysid)
             self._read_if_new(_autopilot_key(sysid), now)
             name = mode.info.name
             self.claims.heartbeat(sysid, flying_mission=self._flying_it(sysid), now_s=now,
@@ -590,6 +593,7 @@ class FleetSupervisor:
                             [k, t] for k, t in forbidden], "vehicles": {
                             str(k): e for k, e in sorted(figures.items())}})
         self._send_home_if_stranded(vehicles, forbidden, now)
+        self._end_when_done(now)
 
     def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
@@ -673,6 +677,25 @@ class FleetSupervisor:
                        f"(P {best:.2f})", MavSeverity.WARNING)
             self._begin_release(v.sysid, now, action=ReleaseAction.RTL, why="sent home")
 
+    def _end_when_done(self, now: float) -> None:
+        """Every task done: a vehicle we stopped in the air (release action hold) and gave
+        nothing since would hover until its battery ran out; it does what every mission ends
+        with (``[mission] end_action``: RTL or land; hold leaves it holding)."""
+        if self.engine.open_tasks() or not self._holding:
+            return
+        end = self.settings.template.end_action
+        action = {EndAction.RTL: ReleaseAction.RTL, EndAction.LAND: ReleaseAction.LAND}.get(end)
+        for sysid in sorted(self._holding):
+            mode = self.hold_book.mode(sysid)
+            if action is None or mode is None or not mode.armed or self.held(sysid) \
+                    or sysid in self._releases:
+                continue
+            self._holding.discard(sysid)
+            self._event("work_done", f"vehicle {sysid}: every task done; it was holding where it "
+                                     f"was stopped: {action.value}", now,
+                        details={"sysid": sysid, "action": action.value})
+            self._begin_release(sysid, now, action=action, why="every task done")
+
     # --- releasing a vehicle from a task it may be flying -------------------------------------
 
     def _follow_plan(self, now: float) -> None:
@@ -738,6 +761,8 @@ class FleetSupervisor:
         tasks = list(job.tasks)
         if isinstance(event, Released):
             self.claims.released(sysid, event.mode, now)
+            if job.why == ReleaseAction.HOLD.value:
+                self._holding.add(sysid)
             self._event("vehicle_released",
                         f"vehicle {sysid}: {event.mode} after {event.elapsed_s:.1f} s "
                         f"({event.attempts} attempt(s)); released from "
@@ -950,6 +975,8 @@ class FleetSupervisor:
 
     def _start_mission_job(self, sysid: int, route: tuple[str, ...], now: float) -> None:
         """Upload the mission of ``route`` (empty: clear the vehicle's mission)."""
+        if route:
+            self._holding.discard(sysid)
         prev = self.missions.get(sysid)
         if prev is not None and prev.running:
             self._cancel_job(prev.job)

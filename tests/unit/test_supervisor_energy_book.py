@@ -104,7 +104,7 @@ def test_a_vehicles_cruise_speed_is_learned_from_its_level_flight() -> None:
 
 def test_cruise_is_the_speed_held_between_tasks_not_the_speed_of_speeding_up() -> None:
     """PX4 SIH takes seconds to reach its 5 m/s and brakes at each task: the estimate is not
-    given before 5 s of level flight while moving, follows the climb to cruise quickly and
+    given before 2 s of level flight while moving, follows the climb to cruise quickly and
     barely dips at a task (what slowing down there costs is EnergyPolicy.visit_s). Issue 21's
     SITL run learned 2.5 m/s from the first second of speeding up, halving a vehicle's reach."""
     from gcs_alloc.energy import EnergyPrior
@@ -119,7 +119,7 @@ def test_cruise_is_the_speed_held_between_tasks_not_the_speed_of_speeding_up() -
         t += 0.1
         book.motion(1, speed_m_s=speed, airborne=True, now_s=t)
         seen.append(book.cruise_m_s(1))
-    assert seen[40] is None and seen[55] is not None  # 5 s after it first moved
+    assert seen[10] is None and seen[25] is not None  # 2 s after it first moved
     assert min(s for s in seen if s is not None) > 4.6  # the 2 s at the task: 5 % low
     assert seen[-1] == pytest.approx(5.0, abs=0.1)
 
@@ -148,23 +148,6 @@ def test_a_wavering_estimate_teaches_only_at_its_new_lows() -> None:
     assert book.view(1).remaining_pct == 93.0
     book.battery(1, remaining_pct=100.0, now_s=122.0)  # a new battery: counting restarts
     assert book.view(1).remaining_pct == 100.0 and book.view(1).learned_from == 5
-
-
-def test_irregular_increments_widen_the_prediction_and_even_ones_do_not_narrow_it() -> None:
-    """The disturbance's scale is learned from the vehicle's own surprises, never below the
-    prior's: a vehicle whose percents come after 2 s or 26 s at one rate predicts with a wider
-    spread than one whose come evenly, which predicts as the prior's disturbance says."""
-    from gcs_alloc.energy import EnergyPrior
-
-    even = uneven = EnergyPrior().model()
-    for k in range(12):
-        even = even.updated(0.0, 10.0, 1.0)
-        uneven = uneven.updated(0.0, 2.0 if k % 2 else 18.0, 1.0)
-    assert even.noise_scale == 1.0
-    assert uneven.noise_scale > 3.0
-    _, var_even = even.predict(0.0, 100.0)
-    _, var_uneven = uneven.predict(0.0, 100.0)
-    assert var_uneven > 3.0 * var_even
 
 
 def test_a_voltage_estimate_after_its_plateau_does_not_teach_a_rate_on_its_own() -> None:

@@ -141,6 +141,39 @@ def test_exit_when_done_waits_for_a_vehicle_that_flies_a_removed_task():
     assert [s.reason for s in sh.actions(act.Stop)] == ["every task is done"]
 
 
+@pytest.mark.parametrize("autopilot", [ARDUPILOT, PX4], ids=["ardupilot", "px4"])
+def test_a_vehicle_left_holding_in_the_air_does_the_end_action_once_every_task_is_done(
+        autopilot):
+    """Released to hold (its task removed) and given nothing since, a vehicle would hover until
+    its battery ran out: PX4 SITL's vehicle 3 did, in AUTO.LOITER, after its route moved to
+    another. Once every task is done it does what the missions end with (here RTL); with
+    end_action hold it keeps holding."""
+    from gcs_alloc.mission.planner import EndAction, MissionTemplate
+
+    for end, mode in ((EndAction.RTL, MODES[(autopilot, "rtl")]),
+                      (EndAction.HOLD, MODES[(autopilot, "hold")])):
+        sh = flying(autopilot, template=MissionTemplate(end_action=end))
+        v1 = sh.vehicles[1]
+        sh.sup.reload([], sh.now)
+        sh.telemetry()
+        sh.tick()
+        sh.drive(release_job(sh, 1))
+        assert v1.custom_mode == MODES[(autopilot, "hold")]
+        mark = sh.mark()
+        sh.advance(6.0)  # the next decision: nothing is open
+        sh.telemetry()
+        sh.settle()
+        for job in sh.open_jobs(act.Exchange, sysid=1, what="release"):
+            sh.drive(job)
+        assert v1.custom_mode == mode, end
+        done = sh.events("work_done", mark)
+        assert len(done) == (1 if end is EndAction.RTL else 0)
+        sh.advance(6.0)  # once only
+        sh.telemetry()
+        sh.settle()
+        assert len(sh.events("work_done", mark)) == len(done)
+
+
 # --- a task given to another vehicle -------------------------------------------------------------
 
 @pytest.mark.parametrize("autopilot", [ARDUPILOT, PX4], ids=["ardupilot", "px4"])
