@@ -89,7 +89,8 @@ def _packets(data: dict[str, Any]) -> Iterator[Any]:
             yield msg
 
 
-def score(path: Path, policy: EnergyPolicy, book: dict[str, float] | None = None
+def score(path: Path, policy: EnergyPolicy, book: dict[str, float] | None = None,
+          every: list[Prediction] | None = None
           ) -> tuple[list[Prediction], dict[int, float], dict[int, list[str]]]:
     """The log's predictions under ``policy``, each vehicle's landed charge and the tasks it
     reached in order (with the times, for the truth test)."""
@@ -153,6 +154,8 @@ def score(path: Path, policy: EnergyPolicy, book: dict[str, float] | None = None
                         end_pct=fig["end_pct"], sd_pct=fig["end_sd_pct"],
                         learned_from=view.learned_from))
     flown = {s: [t for _, t in r] for s, r in reached.items()}
+    if every is not None:  # every prediction, flown to its end or not
+        every.extend(predictions)
 
     def true(p: Prediction) -> bool:
         after = [t for ts, t in reached.get(p.sysid, []) if ts > p.t_s]

@@ -260,11 +260,15 @@ class EnergyPolicy:
     visit_sd_s: float = 2.0
     """How unsure a visit's seconds are (one sigma, each visit apart; measured: 1.5 s on
     ArduCopter, 2.3 s on PX4)."""
-    voltage_reading_sd_pct: float = 1.0
+    voltage_reading_sd_pct: float = 0.0
     """How far a charge the autopilot estimates from the voltage alone (no current measured:
     BATTERY_STATUS current -1 A, as PX4 SIH sends, or none) may be from the truth where it
-    changes, one sigma: PX4 SIH's wavers by a percent under load and gives up a percent 2 s or
-    26 s after the last at one rate. Each increment learned from it is weighted so."""
+    changes, one sigma; each increment learned from it is weighted so. 0 by default, and
+    measured so: at 1 % a PX4 SIH vehicle with a 240 s battery learned its drain too slowly, was
+    sent home at 62 % and landed at 14 %, below its 20 % reserve (issue 21); at 0 its fourth
+    increment already predicts the landing at 10 % and it goes home at once. What 1 % buys, a
+    slow-draining PX4 whose estimate gives up a percent 4 s after its full plateau not learning
+    too fast a rate, errs on the safe side (it lands with more than predicted)."""
     speed_m_s: float = 5.0
     """The cruise speed of a vehicle whose speed the config does not give (the time airborne
     costs energy)."""
