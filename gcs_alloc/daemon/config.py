@@ -607,7 +607,8 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="routes", doc="Routes: each vehicle flies an ordered route of tasks, all planned "
           "at once (one mission per vehicle holds its whole route; each task is done when the "
           "vehicle reaches it), instead of one task at a time.",
-          keys=_keys(RoutePolicy, "settings.engine.routes")),
+          keys=_keys(RoutePolicy, "settings.engine.routes",
+                     objective={"choices": ("total", "makespan")})),
     Table(path="mission", doc="Every mission: (home at seq 0 for ArduPilot,) takeoff, each "
           "task's waypoint (one, or a route's), then the end action.",
           keys=_keys(MissionTemplate, "settings.template")),

@@ -499,6 +499,7 @@ class RouteDecisionRecord(JsonRecord):
     limit_speeds_m_s: Annotated[Mapping[str, float], Meta(
         "sysid -> the speed at which its seconds at tasks count against its limit, m/s")] = \
         field(default_factory=dict)
+    objective: str = "total"
 
 
 # --- /vehicle/<sysid>/<compid>/state -------------------------------------------------------------

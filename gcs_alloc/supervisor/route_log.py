@@ -73,8 +73,8 @@ def route_record(*, decision_id: int, now_s: float, trigger: str, inp: RouteInpu
         homes={str(k): tuple(float(x) for x in v) for k, v in sorted(inp.homes.items())},
         route_m={str(k): v for k, v in sorted(verdict.route_m.items())},
         visit_s={str(k): float(v) for k, v in sorted(inp.visit_s.items())},
-        limit_speeds_m_s={str(k): float(v) for k, v in sorted(inp.limit_speeds_m_s.items())}
-    ).to_json()
+        limit_speeds_m_s={str(k): float(v) for k, v in sorted(inp.limit_speeds_m_s.items())},
+        objective=inp.policy.objective).to_json()
 
 
 def read_route_record(data: Mapping[str, Any]) -> tuple[RouteDecisionRecord, RouteInput]:
@@ -102,8 +102,8 @@ def read_route_record(data: Mapping[str, Any]) -> tuple[RouteDecisionRecord, Rou
             cost=rec.cost, default_speed_m_s=rec.default_speed_m_s, horizontal=rec.horizontal,
             min_improvement=rec.min_improvement,
             policy=RoutePolicy(enabled=True, iterations=rec.iterations, seed=rec.seed,
-                               exact_max_tasks=rec.exact_max_tasks))
-    except ValueError as exc:  # a sysid key that is not a number
+                               exact_max_tasks=rec.exact_max_tasks, objective=rec.objective))
+    except (ValueError, InputError) as exc:  # a sysid key that is not a number, a bad objective
         raise InputError(f"/alloc/routes decision {rec.decision_id}: {exc}") from exc
     return rec, inp
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from gcs_alloc.errors import InputError
 from gcs_alloc.routes import (
+    Objective,
     RouteTask,
     RouteVehicle,
     leg_costs,
@@ -67,8 +68,16 @@ class RoutePolicy:
     """PyVRP's seed."""
     exact_max_tasks: int = 8
     """At most this many tasks to route: the exact optimum (Held-Karp and the best split)."""
+    objective: str = "total"
+    """"total": the least expected cost summed over every route (the paper's objective);
+    "makespan": the least expected cost of the costliest route (the latest vehicle's finish;
+    PyVRP by bisection on a cap on every route). Both over the routes beyond the kept heads;
+    the hysteresis compares the same figure."""
 
     def __post_init__(self) -> None:
+        if self.objective not in ("total", "makespan"):
+            raise InputError(f"RoutePolicy.objective: expected 'total' or 'makespan', got "
+                             f"{self.objective!r}")
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) \
                 or self.iterations < 0:
             raise InputError(f"RoutePolicy.iterations: expected an integer >= 0 (0: derived "
@@ -290,13 +299,15 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
     if legs.n == 0:
         plan = None
     elif legs.n <= policy.exact_max_tasks:
-        plan = solve_exact(legs, forbidden=pairs, limit=limit)
+        plan = solve_exact(legs, Objective(policy.objective), forbidden=pairs, limit=limit)
     else:
-        plan = solve_pyvrp(legs, iterations=policy.iterations or pyvrp_iterations(legs.m, legs.n),
+        plan = solve_pyvrp(legs, Objective(policy.objective),
+                           iterations=policy.iterations or pyvrp_iterations(legs.m, legs.n),
                            seed=policy.seed, forbidden=pairs, limit=limit)
     cand = {} if plan is None else {vi[int(vid)]: [tj[t] for t in r]
                                     for vid, r in plan.routes.items() if r}
-    cand_cost = 0.0 if plan is None else plan.total_cost
+    makespan = policy.objective == "makespan"
+    cand_cost = 0.0 if plan is None else plan.makespan if makespan else plan.total_cost
     covered = {j for r in cand.values() for j in r}
     # The incumbent, beyond the kept heads, over the tasks still to route; then extended.
     inc: dict[int, list[int]] = {}
@@ -314,7 +325,8 @@ def decide_routes(inp: RouteInput) -> RouteVerdict:
         _insert(legs, inc, [j for j in range(legs.n) if j not in seen], banned, limit)
         inc = {i: r for i, r in inc.items() if r}
         if {j for r in inc.values() for j in r} >= covered:
-            inc_cost = float(sum(route_cost(legs, i, r) for i, r in inc.items()))
+            each = [route_cost(legs, i, r) for i, r in inc.items()]
+            inc_cost = float(max(each, default=0.0) if makespan else sum(each))
             if not cand_cost < inc_cost * (1.0 - inp.min_improvement):
                 applied, kept = inc, inc != cand
     planned = {j for r in applied.values() for j in r}

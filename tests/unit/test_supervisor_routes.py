@@ -560,3 +560,47 @@ def test_a_logged_decision_with_the_derived_budget_replays_and_an_old_count_stil
                                                   inp=inp, verdict=decide_routes(inp))))
         assert data["iterations"] == policy.iterations
         assert replay_route_record(data) == []
+
+
+@pytest.mark.parametrize("n", [7, 14], ids=["exact", "pyvrp"])
+def test_the_makespan_objective_plans_the_latest_finish_and_replays(n: int) -> None:
+    """``[routes] objective = "makespan"``: the costliest route is the exact optimum's (7 tasks)
+    or, with PyVRP's bisection (14 tasks), earlier than the total plan's; the hysteresis keeps
+    an incumbent by the same figure; the record replays bit for bit with its objective, and not
+    with the other."""
+    import json
+
+    from gcs_alloc.routes import Objective
+    from gcs_alloc.supervisor.route_log import read_route_record, replay_route_record, route_record
+
+    vehicles, tasks = _scattered(n, seed=21)
+    total = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
+    policy = RoutePolicy(enabled=True, objective="makespan")
+    inp = RouteInput(vehicles=vehicles, tasks=tasks, policy=policy)
+    late = decide_routes(inp)
+    assert max(late.costs.values()) < max(total.costs.values())
+    assert sorted(t for r in late.routes.values() for t in r) == sorted(t.id for t in tasks)
+    if n <= 8:
+        legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
+                                       covariance_m2=v.cov_enu_m2[:2, :2]) for v in vehicles],
+                         [RouteTask(id=t.id, position_m=t.enu_m[:2]) for t in tasks])
+        best = solve_exact(legs, Objective.MAKESPAN)
+        assert max(late.costs.values()) == pytest.approx(best.makespan, rel=1e-9)
+    assert late.candidate_cost == pytest.approx(max(late.costs.values()), rel=1e-9)
+    # The total plan as the incumbent: kept only if the makespan plan is not 5 % later-better.
+    kept = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks, policy=policy,
+                                    incumbent=total.routes))
+    assert kept.incumbent_cost == pytest.approx(max(total.costs.values()), rel=1e-9)
+    assert kept.kept_incumbent is (not late.candidate_cost < kept.incumbent_cost * 0.95)
+    data = json.loads(json.dumps(route_record(decision_id=1, now_s=1.0, trigger="test", inp=inp,
+                                              verdict=late)))
+    assert data["objective"] == "makespan"
+    _, again = read_route_record(data)
+    assert again.policy.objective == "makespan" and replay_route_record(data) == []
+    data["objective"] = "total"
+    assert replay_route_record(data) != []
+
+
+def test_an_objective_that_is_neither_is_named() -> None:
+    with pytest.raises(InputError, match="RoutePolicy.objective: expected 'total' or 'makespan'"):
+        RoutePolicy(objective="fastest")
