@@ -191,6 +191,20 @@ class PlanVehicle:
     p_cost_over: float | None = None
     #: With routes: its whole route (``task_id`` first); the map draws the rest of it.
     route: tuple[str, ...] = ()
+    #: With batteries: its charge (%), and for its task or route P(it lands with its reserve)
+    #: and the charge predicted at landing (%).
+    battery_pct: float | None = None
+    p_return_with_reserve: float | None = None
+    end_pct: float | None = None
+
+    def energy_text(self) -> str:
+        """``battery 62 %, home with 41 % (P 0.99)``, as far as known ("" without a battery)."""
+        if self.battery_pct is None:
+            return ""
+        text = f"battery {self.battery_pct:.0f} %"
+        if self.end_pct is not None and self.p_return_with_reserve is not None:
+            text += f", home with {self.end_pct:.0f} % (P {self.p_return_with_reserve:.2f})"
+        return text
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -313,9 +327,13 @@ def plan_geojson(frame: LocalFrame, vehicles: Sequence[PlanVehicle], tasks: Sequ
                 "kind": "vehicle_sigma", "sysid": v.sysid, "sigma": k,
                 "name": f"vehicle {v.sysid} {k}σ ({v.cov_source})",
                 "style": _polygon_style(colour, k)}))
+        energy = v.energy_text()
         features.append(_feature("Point", here, {
             "kind": "vehicle", "sysid": v.sysid, "task": v.task_id, "cov_source": v.cov_source,
-            "name": f"vehicle {v.sysid} → {v.task_id or '-'}", "style": {"color": colour}}))
+            **({"battery_pct": v.battery_pct, "p_return_with_reserve": v.p_return_with_reserve,
+                "end_pct": v.end_pct} if v.battery_pct is not None else {}),
+            "name": f"vehicle {v.sysid} → {v.task_id or '-'}" + (f"; {energy}" if energy else ""),
+            "style": {"color": colour}}))
         if v.task_id is not None and v.task_id in task_at:
             p_opt = "" if v.p_pair_optimal is None else f", P(opt) {v.p_pair_optimal:.2f}"
             features.append(_feature("LineString", [here, task_at[v.task_id]], {
@@ -409,14 +427,16 @@ def _entity(*, timestamp: dict[str, int], frame_id: str, entity_id: str, frame_l
     return entity
 
 
-def _line(timestamp: dict[str, int], sysid: int, from_enu_m: Sequence[float],
-          to_enu_m: Sequence[float]) -> dict[str, Any]:
+def _line(timestamp: dict[str, int], sysid: int, *points_enu_m: Sequence[float],
+          entity: str | None = None, thickness: float = 3.0, alpha: float = 0.9
+          ) -> dict[str, Any]:
+    """A line strip through ``points_enu_m`` (the assignment: vehicle to task; a route)."""
     colour = vehicle_colour(sysid)
     return _entity(
-        timestamp=timestamp, frame_id=ENU_FRAME_ID, entity_id=f"assignment/{sysid}",
+        timestamp=timestamp, frame_id=ENU_FRAME_ID, entity_id=entity or f"assignment/{sysid}",
         lines=[{"type": 0, "pose": {"position": _vec((0, 0, 0)), "orientation": _IDENTITY},
-                "thickness": 3.0, "scale_invariant": True,
-                "points": [_vec(from_enu_m), _vec(to_enu_m)], "color": _rgba(colour, 0.9),
+                "thickness": thickness, "scale_invariant": True,
+                "points": [_vec(p) for p in points_enu_m], "color": _rgba(colour, alpha),
                 "colors": [], "indices": []}])
 
 
@@ -427,7 +447,10 @@ def scene_update(*, timestamp_ns: int, vehicles: Sequence[PlanVehicle],
     * ``task/<id>`` in :data:`ENU_FRAME_ID`: a cube at the task, its 1σ/2σ ellipsoids, its name;
     * ``vehicle/<sysid>`` in ``vehicle_<sysid>`` (frame-locked: it follows the vehicle's
       transform): the 1σ/2σ ellipsoids of the decision's covariance and a label;
-    * ``assignment/<sysid>`` in :data:`ENU_FRAME_ID`: a line from the vehicle to its task.
+    * ``assignment/<sysid>`` in :data:`ENU_FRAME_ID`: a line from the vehicle to its task;
+    * with routes, ``route/<sysid>``: a thinner line through the rest of its route.
+
+    A vehicle's label carries its battery and its chance of coming home, with batteries.
     """
     ts = _time(timestamp_ns)
     task_enu = {t.id: t.enu_m for t in tasks}
@@ -450,6 +473,8 @@ def scene_update(*, timestamp_ns: int, vehicles: Sequence[PlanVehicle],
         label = f"{v.sysid} → {v.task_id or '-'}"
         if v.p_pair_optimal is not None:
             label += f" (P(opt) {v.p_pair_optimal:.2f})"
+        if v.energy_text():
+            label += f"\n{v.energy_text()}"
         entities.append(_entity(
             timestamp=ts, frame_id=vehicle_frame_id(v.sysid), entity_id=f"vehicle/{v.sysid}",
             frame_locked=True, metadata={"sysid": str(v.sysid), "cov_source": v.cov_source},
@@ -457,6 +482,10 @@ def scene_update(*, timestamp_ns: int, vehicles: Sequence[PlanVehicle],
             texts=[_text((0.0, 0.0, 4.0), label, colour)]))
         if v.task_id is not None and v.task_id in task_enu:
             entities.append(_line(ts, v.sysid, v.enu_m, task_enu[v.task_id]))
+        rest = [task_enu[t] for t in v.route if t in task_enu]
+        if len(rest) > 1:  # the route beyond its first task, thinner
+            entities.append(_line(ts, v.sysid, *rest, entity=f"route/{v.sysid}",
+                                  thickness=1.5, alpha=0.6))
     return {"deletions": [{"timestamp": ts, "type": 1, "id": ""}], "entities": entities}
 
 

@@ -56,14 +56,24 @@ def _finite(x: float | None) -> float | None:
     return x if x is not None and math.isfinite(x) else None
 
 
+def _energy_of(fig: Mapping[str, Any] | None) -> dict[str, float | None]:
+    """A vehicle's battery figures for its picture (none without a battery reading)."""
+    if not fig:
+        return {}
+    return {"battery_pct": _finite(fig.get("remaining_pct")),
+            "p_return_with_reserve": _finite(fig.get("p_return_with_reserve")),
+            "end_pct": _finite(fig.get("end_pct"))}
+
+
 def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequence[VehicleInput],
                      now_s: float, previous_plan: Mapping[int, str], engine: EngineConfig,
                      frame: LocalFrame | None, geo_tasks: Mapping[str, GeoTask],
-                     tasks: Mapping[str, TaskSpec], done: Mapping[str, float]
+                     tasks: Mapping[str, TaskSpec], done: Mapping[str, float],
+                     energy: Mapping[int, Mapping[str, Any]] | None = None
                      ) -> list[act.Action]:
     """The allocation input exactly as the core received it, the route decision (with routes),
     the decision in full (flushed: a decision is never lost), then the tasks for the map and the
-    plan as pictures."""
+    plan as pictures (with ``energy``, each vehicle's battery figures on them)."""
     inp = records.allocation_input_record(
         decision_id=decision_id, now_s=now_s, problem=out.problem, cost_name=engine.cost,
         default_speed_m_s=engine.default_speed_m_s, policy=engine.policy,
@@ -89,7 +99,8 @@ def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequenc
         expected_cost=None if v.sysid not in rows else rows[v.sysid].expected_cost,
         p_pair_optimal=None if v.sysid not in rows else rows[v.sysid].p_pair_optimal,
         p_cost_over=None if v.sysid not in rows else rows[v.sysid].p_cost_over,
-        route=tuple(out.routes.get(v.sysid, ())))
+        route=tuple(out.routes.get(v.sysid, ())),
+        **_energy_of((energy or {}).get(v.sysid)))
         for v in vehicles)
     pictured = tuple(foxglove.PlanTask(
         id=t.id, name=t.name, enu_m=_triple(t.enu_m),

@@ -560,10 +560,10 @@ class FleetSupervisor:
         self.decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out
+        self.batteries.decided(fliers, batteries, out)
         self._log_decision(out, vehicles, now, previous_plan)
         rows = {r.sysid: r for r in out.rows}
         unit = COST_UNITS.get(self.settings.engine.cost, "")
-        self.batteries.decided(fliers, batteries, out)
         if out.route_verdict is None:
             for sysid, (old, new) in sorted(out.changes.items()):
                 self._tell(decision_log.change_text(sysid, old, new, rows.get(sysid), unit))
@@ -1272,7 +1272,8 @@ class FleetSupervisor:
         self._out.extend(decision_log.decision_actions(
             decision_id=self.decision_id, out=out, vehicles=vehicles, now_s=now,
             previous_plan=previous_plan, engine=self.settings.engine, frame=self.frame,
-            geo_tasks=self.geo_tasks, tasks=self.engine.tasks, done=self.engine.done_tasks))
+            geo_tasks=self.geo_tasks, tasks=self.engine.tasks, done=self.engine.done_tasks,
+            energy=self.batteries.figures))
 
     def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
                     attempt: int, t0: float, now: float, *, verified: bool = False,

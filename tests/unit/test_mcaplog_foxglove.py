@@ -215,3 +215,30 @@ def test_a_route_is_drawn_beyond_its_first_task_and_one_task_is_not() -> None:
     assert np.allclose(ends[1][:2], (0.0, -50.0), atol=0.05)
     single = json.loads(F.plan_geojson(FRAME, vehicles(), tasks(), decision_id=4)["geojson"])
     assert not [f for f in single["features"] if f["properties"]["kind"] == "route"]
+
+
+def test_the_3d_scene_draws_the_route_beyond_its_first_task() -> None:
+    routed = [dataclasses.replace(vehicles()[0], route=("T1", "T2"))]
+    scene = F.scene_update(timestamp_ns=NS, vehicles=routed, tasks=tasks())
+    [route] = [e for e in scene["entities"] if e["id"] == f"route/{routed[0].sysid}"]
+    points = [(p["x"], p["y"]) for p in route["lines"][0]["points"]]
+    assert np.allclose(points, [(0.0, 50.0), (0.0, -50.0)], atol=1e-9)
+    single = F.scene_update(timestamp_ns=NS, vehicles=vehicles(), tasks=tasks())
+    assert not [e for e in single["entities"] if e["id"].startswith("route/")]
+
+
+def test_a_vehicles_battery_and_chance_of_coming_home_are_on_the_map_and_its_label() -> None:
+    v = dataclasses.replace(vehicles()[0], battery_pct=62.0, p_return_with_reserve=0.987,
+                            end_pct=41.4)
+    msg = json.loads(F.plan_geojson(FRAME, [v], tasks(), decision_id=4)["geojson"])
+    [point] = [f for f in msg["features"] if f["properties"]["kind"] == "vehicle"]
+    props = point["properties"]
+    assert (props["battery_pct"], props["p_return_with_reserve"], props["end_pct"]) == \
+        (62.0, 0.987, 41.4)
+    assert props["name"].endswith("; battery 62 %, home with 41 % (P 0.99)")
+    scene = F.scene_update(timestamp_ns=NS, vehicles=[v], tasks=tasks())
+    [entity] = [e for e in scene["entities"] if e["id"] == f"vehicle/{v.sysid}"]
+    assert entity["texts"][0]["text"].endswith("\nbattery 62 %, home with 41 % (P 0.99)")
+    plain = json.loads(F.plan_geojson(FRAME, vehicles()[:1], tasks(), decision_id=4)["geojson"])
+    [point] = [f for f in plain["features"] if f["properties"]["kind"] == "vehicle"]
+    assert "battery_pct" not in point["properties"] and "battery" not in point["properties"]["name"]

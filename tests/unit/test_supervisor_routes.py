@@ -436,6 +436,12 @@ def test_with_batteries_a_routed_vehicle_is_told_the_chance_of_coming_home_from_
     [rec] = [a.message for a in sh.log if isinstance(a, act.Record)
              and a.topic.name == "/alloc/routes"][-1:]
     assert set(rec["limits"]) == {"1", "2"} and rec["route_m"]
+    # The decision's pictures (Foxglove's map and 3D panel) carry the same figures.
+    [plan] = [a for a in sh.log if isinstance(a, act.LogPlan)][-1:]
+    for v in plan.vehicles:
+        fig = energy[str(v.sysid)]
+        assert (v.battery_pct, v.p_return_with_reserve, v.end_pct) == (
+            fig["remaining_pct"], fig.get("p_return_with_reserve"), fig.get("end_pct"))
 
 
 def test_a_task_no_battery_can_reach_is_reported_once_and_told() -> None:
