@@ -55,7 +55,7 @@ VARIANTS: dict[str, tuple[EnergyPolicy, dict[str, float]]] = {
     "cruise averaged": (EnergyPolicy(), {"cruise_gain_up": 0.05, "cruise_gain_down": 0.05,
                                          "cruise_after_s": 0.0}),
     "every change counted": (EnergyPolicy(), {"max_rise_pct": 0.0}),
-    "voltage readings exact": (replace(EnergyPolicy(), voltage_reading_sd_pct=0.0), {}),
+    "voltage readings ±1 %": (replace(EnergyPolicy(), voltage_reading_sd_pct=1.0), {}),
     "per-metre prior 0.005": (replace(EnergyPolicy(), prior=replace(
         EnergyPrior(), per_m_pct=0.005, per_m_sd_pct=0.0017)), {}),
 }
