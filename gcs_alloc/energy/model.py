@@ -130,11 +130,21 @@ class EnergyModel:
         in ``time_s`` airborne, of which ``time_per_m_s`` per metre of distance (1 / speed: an
         uncertain distance makes the time uncertain too) and the rest uncertain by
         ``time_var_s2`` (how long the vehicle takes to slow down at each task, say)."""
-        x = np.array([distance_m, time_s])
-        mean = float(self.mean @ x)
+        mean, var = self.predict_many(np.array([distance_m]), np.array([time_s]),
+                                      distance_var_m2, time_per_m_s, time_var_s2)
+        return float(mean[0]), float(var[0])
+
+    def predict_many(self, distance_m: FloatArray, time_s: FloatArray,
+                     distance_var_m2: float = 0.0, time_per_m_s: float = 0.0,
+                     time_var_s2: float = 0.0) -> tuple[FloatArray, FloatArray]:
+        """:meth:`predict` for many flights at once (arrays of distances and times, the same
+        spreads): one numpy pass, what a decision's every task needs."""
+        x = np.stack([np.asarray(distance_m, dtype=float), np.asarray(time_s, dtype=float)])
+        mean: FloatArray = self.mean @ x
         per_m_total = float(self.mean[0] + self.mean[1] * time_per_m_s)
-        var = float(x @ self.cov @ x) + self.process_pct2_per_s * time_s \
-            + per_m_total**2 * distance_var_m2 + float(self.mean[1])**2 * time_var_s2
+        var: FloatArray = np.einsum("in,ij,jn->n", x, self.cov, x) \
+            + self.process_pct2_per_s * x[1] + per_m_total**2 * distance_var_m2 \
+            + float(self.mean[1])**2 * time_var_s2
         return mean, var
 
 
@@ -168,7 +178,7 @@ def route_energy(model: EnergyModel, *, remaining_pct: float, distance_m: float,
 
 def max_route_distance_m(model: EnergyModel, *, remaining_pct: float, speed_m_s: float,
                          reserve_pct: float, epsilon: float, distance_var_m2: float = 0.0,
-                         extra_s: float = 0.0, extra_var_s2: float = 0.0) -> float:
+                         extra_s: float = 0.0) -> float:
     """The longest route (metres, home leg included, ``extra_s`` more airborne) whose
     ``p_return_with_reserve`` is at least 1 − ``epsilon``: what the route solver is given as the
     vehicle's limit (0 when even a short flight is unsafe). Bisection on a monotone function."""
@@ -178,8 +188,7 @@ def max_route_distance_m(model: EnergyModel, *, remaining_pct: float, speed_m_s:
     def p(d: float) -> float:
         return route_energy(model, remaining_pct=remaining_pct, distance_m=d,
                             distance_var_m2=distance_var_m2, speed_m_s=speed_m_s,
-                            extra_s=extra_s, reserve_pct=reserve_pct,
-                            extra_var_s2=extra_var_s2).p_return_with_reserve
+                            extra_s=extra_s, reserve_pct=reserve_pct).p_return_with_reserve
 
     if p(0.0) < 1 - epsilon:
         return 0.0

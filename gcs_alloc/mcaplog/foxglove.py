@@ -473,8 +473,8 @@ def scene_update(*, timestamp_ns: int, vehicles: Sequence[PlanVehicle],
         label = f"{v.sysid} → {v.task_id or '-'}"
         if v.p_pair_optimal is not None:
             label += f" (P(opt) {v.p_pair_optimal:.2f})"
-        if v.energy_text():
-            label += f"\n{v.energy_text()}"
+        if energy := v.energy_text():
+            label += f"\n{energy}"
         entities.append(_entity(
             timestamp=ts, frame_id=vehicle_frame_id(v.sysid), entity_id=f"vehicle/{v.sysid}",
             frame_locked=True, metadata={"sysid": str(v.sysid), "cov_source": v.cov_source},

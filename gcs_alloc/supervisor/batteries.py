@@ -48,7 +48,6 @@ class FleetBatteries:
         self._from_battery_status: set[int] = set()
         #: The last decision's figures, per vehicle (JSON-ready).
         self.figures: dict[int, dict[str, Any]] = {}
-        self._service_s: dict[str, float] = {}  # the last assessed tasks' service, s
 
     # --- readings -------------------------------------------------------------------------------
 
@@ -61,21 +60,16 @@ class FleetBatteries:
             battery = self._registry.battery_status(key)
             if battery is not None and battery.remaining_pct is not None:
                 self._from_battery_status.add(sysid)
-                # No current measured (PX4 SIH says -1 A, flying or not): the charge is the
-                # autopilot's estimate from the voltage, which wavers under load.
-                counted = (battery.current_a or 0.0) > 0.0
                 self.book.battery(sysid, remaining_pct=float(battery.remaining_pct), now_s=now_s,
-                                  reading_sd_pct=0.0 if counted
-                                  else self.policy.voltage_reading_sd_pct)
+                                  reading_sd_pct=self._reading_sd(battery.current_a))
             return
         if kind == "SYS_STATUS":
             status = self._registry.sys_status(key)
             if status is not None and status.battery_remaining_pct is not None \
                     and sysid not in self._from_battery_status:
                 self.book.battery(sysid, remaining_pct=float(status.battery_remaining_pct),
-                                  now_s=now_s, reading_sd_pct=0.0
-                                  if (status.battery_current_a or 0.0) > 0.0
-                                  else self.policy.voltage_reading_sd_pct)
+                                  now_s=now_s,
+                                  reading_sd_pct=self._reading_sd(status.battery_current_a))
             return
         state = self._registry.state(key, now_s)
         if state is None or state.position_enu_m is None:
@@ -87,6 +81,12 @@ class FleetBatteries:
         self.book.motion(sysid, speed_m_s=float(math.hypot(v[0], v[1])),
                          airborne=armed and not low, now_s=now_s,
                          climbing=abs(float(v[2])) > CLIMBING_M_S)
+
+    def _reading_sd(self, current_a: float | None) -> float:
+        """How unsure a charge reading is where it changes: exact when counted from a measured
+        current; else (PX4 SIH says -1 A, flying or not) the autopilot's estimate from the
+        voltage, which wavers under load (``voltage_reading_sd_pct``)."""
+        return 0.0 if (current_a or 0.0) > 0.0 else self.policy.voltage_reading_sd_pct
 
     def readings(self, sysid: int) -> dict[str, Any]:
         """What the vehicle's BATTERY_STATUS says beside the percentage (for the operator)."""
@@ -139,7 +139,6 @@ class FleetBatteries:
         if not self.policy.enabled:
             return Assessment(forbidden=(), figures={})
         d = self._dim
-        self._service_s = {t.id: t.service_s for t in tasks}
         open_tasks = [t for t in tasks if t.id not in blocked]
         return self.book.assess(fliers,
                                 [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in open_tasks],
@@ -162,8 +161,9 @@ class FleetBatteries:
         """The figures of the plan as decided: for each vehicle's task, or (routes) its route."""
         self.figures = assessment.for_plan(out.plan)
         verdict = out.route_verdict
-        if verdict is None or not verdict.route_m:
+        if verdict is None or not verdict.route_m or out.route_input is None:
             return
+        service = {t.id: t.service_s for t in out.route_input.tasks}
         for f in fliers:
             route_m = verdict.route_m.get(f.sysid)
             fig = self.figures.get(f.sysid)
@@ -173,6 +173,6 @@ class FleetBatteries:
             route = list(out.routes.get(f.sysid, ()))
             fig.update(self.book.route_figures(
                 f, route_m, extra_s=self.policy.extra_s, visits=len(route),
-                service_s=sum(self._service_s.get(t, 0.0) for t in route)))
+                service_s=sum(service.get(t, 0.0) for t in route)))
             fig["route"] = route
             self.figures[f.sysid] = fig

@@ -176,12 +176,10 @@ class EnergyBook:
             dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
             time_s = dist / v.speed_m_s + _beyond_s(v, extra_s) + v.visit_s + service
             model = view.model
-            x = np.stack([dist, time_s])  # (2, n)
-            per_m = float(model.mean[0] + model.mean[1] / v.speed_m_s)
-            var = np.einsum("in,ij,jn->n", x, model.cov, x) + model.process_pct2_per_s * time_s \
-                + per_m**2 * _position_var(v) + float(model.mean[1])**2 * v.visit_sd_s**2
+            used, var = model.predict_many(dist, time_s, _position_var(v), 1.0 / v.speed_m_s,
+                                           v.visit_sd_s**2)
             sd = np.sqrt(np.maximum(var, 0.0))
-            margin = view.remaining_pct - reserve - model.mean @ x
+            margin = view.remaining_pct - reserve - used
             ruled_out = margin < z * sd
             forbidden += [(v.sysid, t) for t, no in zip(ids, ruled_out, strict=True) if no]
             margins[v.sysid] = (margin, sd)

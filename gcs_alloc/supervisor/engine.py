@@ -672,16 +672,12 @@ class AllocationEngine:
                       now_s - self._changed_at.get(vid, -np.inf) < cfg.min_dwell_s
                       or now_s < self._kept_until.get(vid, -np.inf))}
         tasks = tuple(t for t in self.open_tasks() if t.id in open_ids)
+        battery = limits.of(by_id)
         inp = RouteInput(vehicles=tuple(vehicles), tasks=tasks, pinned=pinned,
                          incumbent={vid: r for vid, r in valid.items() if r},
-                         forbidden=tuple(sorted(banned)),
-                         limits={s: m for s, m in limits.most_m.items() if s in by_id},
-                         homes={s: h for s, h in limits.homes.items()
-                                if s in by_id and s in limits.most_m},
-                         visit_s={s: x for s, x in limits.visit_s.items()
-                                  if s in by_id and s in limits.most_m},
-                         limit_speeds_m_s={s: x for s, x in limits.speeds_m_s.items()
-                                           if s in by_id and s in limits.most_m},
+                         forbidden=tuple(sorted(banned)), limits=battery.most_m,
+                         homes=battery.homes, visit_s=battery.visit_s,
+                         limit_speeds_m_s=battery.speeds_m_s,
                          cost=cfg.cost,
                          default_speed_m_s=cfg.default_speed_m_s, horizontal=cfg.horizontal,
                          min_improvement=cfg.min_improvement, policy=cfg.routes)

@@ -27,7 +27,7 @@ What it must not do: no clock, no sockets, no MAVLink, no engine state.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -100,6 +100,15 @@ class BatteryLimits:
     homes: Mapping[int, tuple[float, ...]] = field(default_factory=dict)
     visit_s: Mapping[int, float] = field(default_factory=dict)
     speeds_m_s: Mapping[int, float] = field(default_factory=dict)
+
+    def of(self, sysids: Collection[int]) -> BatteryLimits:
+        """Those of ``sysids`` that have a limit."""
+        keep = {s for s in self.most_m if s in sysids}
+        return BatteryLimits(
+            most_m={s: m for s, m in self.most_m.items() if s in keep},
+            homes={s: h for s, h in self.homes.items() if s in keep},
+            visit_s={s: x for s, x in self.visit_s.items() if s in keep},
+            speeds_m_s={s: x for s, x in self.speeds_m_s.items() if s in keep})
 
 
 #: (most tasks to route, PyVRP iterations): :func:`pyvrp_iterations`' steps, chosen by

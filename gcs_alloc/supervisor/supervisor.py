@@ -75,7 +75,7 @@ from gcs_alloc.mission.items import (
     MavCmd,
     MissionItem,
 )
-from gcs_alloc.mission.planner import EndAction, GeoPoint, PlannedMission, plan_route_mission
+from gcs_alloc.mission.planner import GeoPoint, PlannedMission, plan_route_mission
 from gcs_alloc.mission.release import (
     ModeChange,
     ReleaseAction,
@@ -681,14 +681,12 @@ class FleetSupervisor:
         """Every task done: a vehicle we stopped in the air (release action hold) and gave
         nothing since would hover until its battery ran out; it does what every mission ends
         with (``[mission] end_action``: RTL or land; hold leaves it holding)."""
-        if self.engine.open_tasks() or not self._holding:
+        action = ReleaseAction(self.settings.template.end_action.value)  # the same three
+        if self.engine.open_tasks() or not self._holding or action is ReleaseAction.HOLD:
             return
-        end = self.settings.template.end_action
-        action = {EndAction.RTL: ReleaseAction.RTL, EndAction.LAND: ReleaseAction.LAND}.get(end)
         for sysid in sorted(self._holding):
             mode = self.hold_book.mode(sysid)
-            if action is None or mode is None or not mode.armed or self.held(sysid) \
-                    or sysid in self._releases:
+            if mode is None or not mode.armed or self.held(sysid) or sysid in self._releases:
                 continue
             self._holding.discard(sysid)
             self._event("work_done", f"vehicle {sysid}: every task done; it was holding where it "
