@@ -21,11 +21,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from report_scenario import WALL0_NS, _StampedShell, records
+from report_scenario import _StampedShell, write_log
 from supervisor_shell import PX4, FakeVehicle, geo_task, settings, waypoint_seq
 
-from gcs_alloc.mcaplog import topics
-from gcs_alloc.mcaplog.writer import McapLogWriter
 from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.routing import RoutePolicy
@@ -85,19 +83,7 @@ def run_routes_scenario() -> _StampedShell:
 
 def write_routes_log(path: Path) -> _StampedShell:
     """Run the scenario and write its log to ``path``; returns the shell (its actions)."""
-    sh = run_routes_scenario()
-    w = McapLogWriter(path, software_version="scenario")
-    w.start(now_s=0.0)
-    w.register_all(topics.STATIC_TOPICS)
-    registered = {t.name for t in topics.STATIC_TOPICS}
-    for t, topic, message in records(sh):
-        if topic.name not in registered:
-            w.register(topic)
-            registered.add(topic.name)
-        ns = WALL0_NS + int(t * 1e9)
-        w.write(topic, message, log_time_ns=ns, publish_time_ns=ns, now_s=t)
-    w.finish(sh.now)
-    return sh
+    return write_log(path, run_routes_scenario())
 
 
 def logged(sh: _StampedShell, topic: str) -> list[dict[str, object]]:

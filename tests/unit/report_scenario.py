@@ -17,6 +17,7 @@ daemon logs, in a log whose story is known:
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -112,9 +113,9 @@ def records(sh: _StampedShell) -> Iterator[tuple[float, topics.Topic, dict[str, 
                 cov_enu_m2=a.cov_enu_m2)
 
 
-def write_operator_log(path: Path) -> _StampedShell:
-    """Run the scenario and write its log to ``path``; returns the shell (its actions)."""
-    sh = run_operator_scenario()
+def write_log(path: Path, sh: _StampedShell) -> _StampedShell:
+    """Write what the shell's supervisor asked to log to ``path``, as the daemon's writer
+    would (each record at its time); returns the shell."""
     w = McapLogWriter(path, software_version="scenario")
     w.start(now_s=0.0)
     w.register_all(topics.STATIC_TOPICS)
@@ -127,3 +128,22 @@ def write_operator_log(path: Path) -> _StampedShell:
         w.write(topic, message, log_time_ns=ns, publish_time_ns=ns, now_s=t)
     w.finish(sh.now)
     return sh
+
+
+def write_operator_log(path: Path) -> _StampedShell:
+    """Run the scenario and write its log to ``path``; returns the shell (its actions)."""
+    return write_log(path, run_operator_scenario())
+
+
+def section(page: str, decision_id: int) -> str:
+    """A decision's section of a rendered report page."""
+    m = re.search(rf"<section class='decision' id='decision-{decision_id}'>(.*?)</section>",
+                  page, re.DOTALL)
+    assert m, f"no decision {decision_id}"
+    return m.group(1)
+
+
+def text(fragment: str) -> str:
+    """A page fragment's text, as a reader sees it (tags out, cells spaced)."""
+    spaced = re.sub(r"</t[dh]>", " ", fragment)
+    return re.sub(r"\s+", " ", re.sub(r"<[^>]+>", "", spaced)).replace("&#x27;", "'").strip()

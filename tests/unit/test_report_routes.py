@@ -22,6 +22,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 from report_routes_scenario import write_routes_log
+from report_scenario import section, text, write_log
 
 from gcs_alloc.mcaplog.reader import read_stream
 from gcs_alloc.report import figure
@@ -53,18 +54,6 @@ def routed() -> Routed:
           for t in ("/alloc/routes", "/daemon/events")}
     states = [dict(m.data) for m in messages if re.fullmatch(r"/vehicle/\d+/\d+/state", m.topic)]
     return Routed(data, page, pngs, by["/alloc/routes"], by["/daemon/events"], states)
-
-
-def section(page: str, decision_id: int) -> str:
-    m = re.search(rf"<section class='decision' id='decision-{decision_id}'>(.*?)</section>",
-                  page, re.DOTALL)
-    assert m, f"no decision {decision_id}"
-    return m.group(1)
-
-
-def text(fragment: str) -> str:
-    spaced = re.sub(r"</t[dh]>", " ", fragment)
-    return re.sub(r"\s+", " ", re.sub(r"<[^>]+>", "", spaced)).replace("&#x27;", "'").strip()
 
 
 def row(fragment: str, table: str, sysid: int) -> str:
@@ -298,11 +287,9 @@ def test_a_single_task_log_with_batteries_shows_each_vehicles_task_figures(
     """Routes off, energy on: each decision's batteries table gives the planned task's
     P(return with reserve) and predicted end as its energy event logged them (no sd: a
     single-task decision logs none)."""
-    from report_scenario import WALL0_NS, _StampedShell, records
+    from report_scenario import _StampedShell
     from supervisor_shell import ARDUPILOT, FakeVehicle, geo_task, settings
 
-    from gcs_alloc.mcaplog import topics
-    from gcs_alloc.mcaplog.writer import McapLogWriter
     from gcs_alloc.supervisor import actions as act
 
     vs = [FakeVehicle(1, (0, 0, 0), autopilot=ARDUPILOT, battery_pct=45),
@@ -315,17 +302,7 @@ def test_a_single_task_log_with_batteries_shows_each_vehicles_task_figures(
     sh.settle()
     sh.run(2.0)
     path = tmp_path / "single.mcap"
-    w = McapLogWriter(path, software_version="scenario")
-    w.start(now_s=0.0)
-    w.register_all(topics.STATIC_TOPICS)
-    registered = {x.name for x in topics.STATIC_TOPICS}
-    for t, topic, message in records(sh):
-        if topic.name not in registered:
-            w.register(topic)
-            registered.add(topic.name)
-        w.write(topic, message, log_time_ns=WALL0_NS + int(t * 1e9),
-                publish_time_ns=WALL0_NS + int(t * 1e9), now_s=t)
-    w.finish(sh.now)
+    write_log(path, sh)
     [ev] = [dict(a.message) for _, a in sh.stamped if isinstance(a, act.Record)
             and a.topic.name == "/daemon/events" and a.message["kind"] == "energy"]
     data = collect(path)

@@ -21,7 +21,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-from report_scenario import write_operator_log
+from report_scenario import section, text, write_operator_log
 from supervisor_shell import upload_refused, upload_succeeded, upload_timed_out
 
 from gcs_alloc.mcaplog.daemon_records import upload_message
@@ -74,18 +74,6 @@ def operator() -> Rendered:
 @pytest.fixture(scope="module")
 def golden() -> Rendered:
     return rendered(GOLDEN)
-
-
-def section(page: str, decision_id: int) -> str:
-    m = re.search(rf"<section class='decision' id='decision-{decision_id}'>(.*?)</section>",
-                  page, re.DOTALL)
-    assert m, f"no decision {decision_id}"
-    return m.group(1)
-
-
-def text(fragment: str) -> str:
-    spaced = re.sub(r"</t[dh]>", " ", fragment)
-    return re.sub(r"\s+", " ", re.sub(r"<[^>]+>", "", spaced)).replace("&#x27;", "'").strip()
 
 
 def upload_rows(page: str) -> list[str]:

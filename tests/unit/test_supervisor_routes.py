@@ -8,6 +8,8 @@ End to end on the mock fleet: test_daemon_routes; on real firmware: tests/sitl.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -31,7 +33,7 @@ from gcs_alloc.mission.planner import (
     plan_route_mission,
     plan_task_mission,
 )
-from gcs_alloc.routes import RouteTask, RouteVehicle, leg_costs, solve_exact
+from gcs_alloc.routes import LegCosts, RouteTask, RouteVehicle, leg_costs, solve_exact
 from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor.engine import EngineConfig, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.policy import StartPolicy
@@ -231,14 +233,22 @@ def _scattered(n: int, seed: int) -> tuple[tuple[VehicleInput, ...], tuple[TaskS
     return vehicles, tasks
 
 
+def _legs(vehicles: Sequence[VehicleInput], tasks: Sequence[TaskSpec], *,
+          homes: bool = False) -> LegCosts:
+    """The decision's legs in the plane (distance cost), each vehicle's home where it is."""
+    return leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
+                                   covariance_m2=v.cov_enu_m2[:2, :2],
+                                   home_m=v.mean_enu_m[:2] if homes else None)
+                      for v in vehicles], [RouteTask(id=t.id, position_m=t.enu_m[:2])
+                                           for t in tasks])
+
+
 @pytest.mark.parametrize("n", [5, 8, 11])
 def test_the_routes_are_the_exact_optimum_on_small_problems(n: int) -> None:
     """Up to exact_max_tasks the exact optimum; beyond (11 tasks), PyVRP matched it here."""
     vehicles, tasks = _scattered(n, seed=n)
     verdict = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
-    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
-                                   covariance_m2=v.cov_enu_m2[:2, :2]) for v in vehicles],
-                     [RouteTask(id=t.id, position_m=t.enu_m[:2]) for t in tasks])
+    legs = _legs(vehicles, tasks)
     best = solve_exact(legs)
     assert verdict.solver == ("exact" if n <= 8 else "pyvrp")
     assert sum(verdict.costs.values()) == pytest.approx(best.total_cost, rel=1e-9)
@@ -358,10 +368,7 @@ def test_a_battery_limit_keeps_a_route_within_it_and_what_fits_nobody_is_left_ou
     # The longest route's vehicle may fly half of what its free route needs (home included).
     from gcs_alloc.routes import route_cost
 
-    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
-                                   covariance_m2=v.cov_enu_m2[:2, :2], home_m=v.mean_enu_m[:2])
-                      for v in vehicles], [RouteTask(id=t.id, position_m=t.enu_m[:2])
-                                           for t in tasks])
+    legs = _legs(vehicles, tasks, homes=True)
     index = {t.id: j for j, t in enumerate(tasks)}
     vi = {v.sysid: i for i, v in enumerate(vehicles)}
     need = route_cost(legs, vi[longest], [index[t] for t in free.routes[longest]])
@@ -393,10 +400,7 @@ def test_a_visits_seconds_count_against_the_battery_limit_and_replay() -> None:
     homes = {v.sysid: tuple(v.mean_enu_m[:2]) for v in vehicles}
     free = decide_routes(RouteInput(vehicles=vehicles, tasks=tasks))
     longest = max(free.routes, key=lambda k: len(free.routes[k]))
-    legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
-                                   covariance_m2=v.cov_enu_m2[:2, :2], home_m=v.mean_enu_m[:2])
-                      for v in vehicles], [RouteTask(id=t.id, position_m=t.enu_m[:2])
-                                           for t in tasks])
+    legs = _legs(vehicles, tasks, homes=True)
     index = {t.id: j for j, t in enumerate(tasks)}
     vi = {v.sysid: i for i, v in enumerate(vehicles)}
     need = route_cost(legs, vi[longest], [index[t] for t in free.routes[longest]])
@@ -587,9 +591,7 @@ def test_the_makespan_objective_plans_the_latest_finish_and_replays(n: int) -> N
     assert max(late.costs.values()) < max(total.costs.values())
     assert sorted(t for r in late.routes.values() for t in r) == sorted(t.id for t in tasks)
     if n <= 8:
-        legs = leg_costs([RouteVehicle(id=str(v.sysid), position_m=v.mean_enu_m[:2],
-                                       covariance_m2=v.cov_enu_m2[:2, :2]) for v in vehicles],
-                         [RouteTask(id=t.id, position_m=t.enu_m[:2]) for t in tasks])
+        legs = _legs(vehicles, tasks)
         best = solve_exact(legs, Objective.MAKESPAN)
         assert max(late.costs.values()) == pytest.approx(best.makespan, rel=1e-9)
     assert late.candidate_cost == pytest.approx(max(late.costs.values()), rel=1e-9)
