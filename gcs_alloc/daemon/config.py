@@ -1118,6 +1118,15 @@ def _message_rates(src: _Source, raw: dict[str, Any], given: _Given) -> None:
               {name: hz for name, hz in merged.items() if hz > 0}, table.path)
 
 
+def _free_table(src: _Source, doc: Mapping[str, Any], path: str) -> dict[str, Any] | None:
+    """The table at ``path`` whose keys are free names (system ids), checked to be a table;
+    None when the file has none."""
+    raw = _lookup(doc, path)
+    if raw is None:
+        return None
+    return _table(src, raw, path, list(raw) if isinstance(raw, dict) else ())
+
+
 def _sysid_key(src: _Source, where: str, name: str, fleet: FleetConfig) -> int:
     """A per-vehicle table's key: a system id (of the allowlist, with one)."""
     if not re.fullmatch(r"\d{1,3}", name) or not 1 <= int(name) <= 255:
@@ -1268,16 +1277,12 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
         except GcsAllocError as exc:
             raise src.error(given.path("signing", "key_file", "signing"), str(exc)) from None
     links = _links(src, doc.get("links"), signing)
-    cruise = _lookup(doc, "cost.cruise_speed_m_s")
+    cruise = _free_table(src, doc, "cost.cruise_speed_m_s")
     if cruise is not None:
-        _cruise_speeds(src, _table(src, cruise, "cost.cruise_speed_m_s",
-                                   list(cruise) if isinstance(cruise, dict) else ()),
-                       fleet, given)
-    actions = _lookup(doc, "release.vehicle_action")
+        _cruise_speeds(src, cruise, fleet, given)
+    actions = _free_table(src, doc, "release.vehicle_action")
     if actions is not None:
-        _release_actions(src, _table(src, actions, "release.vehicle_action",
-                                     list(actions) if isinstance(actions, dict) else ()),
-                         fleet, given)
+        _release_actions(src, actions, fleet, given)
     tasks, tasks_path = _tasks_of_document(src, doc, frame)
 
     own = given.values.get("settings", {}).get("source_system",
@@ -1305,13 +1310,11 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
     for name, (value, key) in root.items():
         given.put("settings", name, value, key)
     settings: DaemonSettings = _settings_node(src, "settings", given)
-    priors = _lookup(doc, "energy.vehicle")
+    priors = _free_table(src, doc, "energy.vehicle")
     if priors is not None:
         energy = settings.energy
-        energy = replace(energy, vehicle_priors=_vehicle_priors(
-            src, _table(src, priors, "energy.vehicle", list(priors) if isinstance(priors, dict)
-                        else ()), fleet, energy.prior))
-        settings = replace(settings, energy=energy)
+        settings = replace(settings, energy=replace(energy, vehicle_priors=_vehicle_priors(
+            src, priors, fleet, energy.prior)))
 
     engine = settings.engine
     if engine.cost == "travel_time" and engine.default_speed_m_s is None:
