@@ -34,12 +34,21 @@ def add_parser(subparsers: Any) -> None:
         description="Write what the daemon planned, as its MCAP log holds it, at the end of the "
         "log or at --at: with --format plan one QGroundControl .plan per vehicle "
         "(veh<sysid>.plan) holding the mission the vehicle was last uploaded, its items as "
-        "uploaded; with geojson one FeatureCollection (plan.geojson) of the tasks, each "
-        "vehicle's route and position; with kml the same as a KML document (plan.kml), a "
-        "folder per vehicle and one of unassigned tasks. Only from a log: the running "
-        "daemon's plan (--live) is not there yet.",
+        "uploaded, and tasks.plan holding the tasks themselves and the fences (what "
+        "gcs-alloc reads back as a tasks_file); with geojson one FeatureCollection "
+        "(plan.geojson) of the tasks, each vehicle's route and position and the fences; with "
+        "kml the same as a KML document (plan.kml), a folder per vehicle, one of unassigned "
+        "tasks and one of fences. With --live instead of a log: the running daemon's plan, "
+        "from the log it is writing (its status file names it).",
     )
-    p.add_argument("log", metavar="LOG.mcap", help="the log")
+    p.add_argument("log", metavar="LOG.mcap", nargs="?", default=None,
+                   help="the log (or --live)")
+    p.add_argument("--live", action="store_true",
+                   help="the running daemon's plan now: read the log it is writing (named in "
+                        "its status file, --file), every part of this run so far")
+    p.add_argument("--file", type=Path, default=Path("logs/status.json"), metavar="FILE",
+                   help="with --live: the daemon's status file ([daemon] status_file; default "
+                        "%(default)s)")
     p.add_argument("--format", required=True, choices=FORMATS, help="what to write")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="the directory to write into, made if missing (default: LOG-export "
@@ -67,6 +76,25 @@ def _config(path: str | None) -> tuple[MissionTemplate | None, dict[str, float]]
                                if t.service_s is not None}
 
 
+def _tasks_plan(snapshot: PlanSnapshot) -> tuple[str, str, str] | None:
+    """``tasks.plan``: the tasks (done ones too: the task set as the daemon had it) and the
+    fences, as a ``.plan`` that ``tasks_file`` reads back (None: the log lacks the home or a
+    task's altitude)."""
+    from gcs_alloc.daemon.settings import GeoTask
+    from gcs_alloc.export.qgc import tasks_plan_document
+
+    if snapshot.origin is None or any(t.alt_rel_m is None for t in snapshot.tasks):
+        return None
+    tasks = [GeoTask(id=t.id, name=t.name, lat_deg=t.lat_deg, lon_deg=t.lon_deg,
+                     alt_rel_m=float(t.alt_rel_m or 0.0), service_s=t.service_s)
+             for t in snapshot.tasks]
+    doc = tasks_plan_document(tasks, home=snapshot.origin, fences=snapshot.fences)
+    done = sum(t.done for t in snapshot.tasks)
+    what = (f"{len(tasks)} tasks ({done} done), {len(snapshot.fences)} fences: the task set, "
+            "readable as a tasks_file")
+    return "tasks.plan", json.dumps(doc, indent=4, sort_keys=True, allow_nan=False) + "\n", what
+
+
 def _documents(snapshot: PlanSnapshot, fmt: str) -> list[tuple[str, str, str]]:
     """(file name, text, what it holds) of each file to write."""
     if fmt == "plan":
@@ -84,6 +112,8 @@ def _documents(snapshot: PlanSnapshot, fmt: str) -> list[tuple[str, str, str]]:
             # Keys sorted, four spaces: as QGC writes its .plan files (a Qt JSON object).
             text = json.dumps(doc, indent=4, sort_keys=True, allow_nan=False) + "\n"
             out.append((f"veh{v.sysid}.plan", text, what))
+        if out and (tasks := _tasks_plan(snapshot)) is not None:
+            out.append(tasks)
         return out
     if fmt == "geojson":
         from gcs_alloc.export.geojson_doc import geojson_document
@@ -97,6 +127,52 @@ def _documents(snapshot: PlanSnapshot, fmt: str) -> list[tuple[str, str, str]]:
     return [("plan.kml", kml_document(snapshot), what)]
 
 
+#: A status file older than this (s) is from a daemon that may have stopped: said, not refused.
+STALE_STATUS_S = 30.0
+
+
+def _live_log(status_path: Path) -> tuple[Path, list[Path], list[str]]:
+    """The log the running daemon is writing (from its status file), every part of its run so
+    far in order (``<run>.mcap``, ``<run>-part002.mcap``, ... up to it; parts retention removed
+    are missing), and notes."""
+    import re
+    import time
+
+    try:
+        status = json.loads(status_path.read_text())
+    except FileNotFoundError:
+        raise GcsAllocError(f"--live: {status_path}: no status file (is the daemon running "
+                            "with [daemon] status_file set? --file names it)") from None
+    except (OSError, ValueError) as exc:
+        raise GcsAllocError(f"--live: {status_path}: unreadable ({exc})") from None
+    current = status.get("log_file") if isinstance(status, dict) else None
+    if not isinstance(current, str) or not current:
+        raise GcsAllocError(f"--live: {status_path} names no log file (the daemon has not "
+                            "opened its log yet)")
+    log_path = Path(current)
+    if not log_path.is_absolute():
+        log_path = status_path.parent / log_path if not log_path.exists() else log_path
+    match = re.fullmatch(r"(.+?)(?:-part(\d+))?", log_path.stem)
+    assert match is not None
+    run_stem, current_no = match.group(1), int(match.group(2) or 1)
+    parts = []
+    for path in log_path.parent.glob(f"{run_stem}*.mcap"):
+        m = re.fullmatch(re.escape(run_stem) + r"(?:-part(\d+))?", path.stem)
+        if m is not None and int(m.group(1) or 1) <= current_no:
+            parts.append((int(m.group(1) or 1), path))
+    if not any(p == log_path for _, p in parts):
+        raise GcsAllocError(f"--live: {log_path} (named in {status_path}) does not exist")
+    notes = []
+    updated = status.get("updated_unix_s")
+    if isinstance(updated, int | float) and time.time() - updated > STALE_STATUS_S:
+        notes.append(f"{status_path} was last written {time.time() - updated:.0f} s ago: the "
+                     "daemon may have stopped; this is its log as it stands")
+    if len(parts) < current_no:
+        notes.append(f"{current_no - len(parts)} earlier part(s) of the run are gone (log "
+                     "retention?): exported from the parts there are")
+    return log_path, [p for _, p in sorted(parts)], notes
+
+
 def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """Run ``gcs-alloc export`` with parsed ``args``; returns the exit status."""
     out = sys.stdout if out is None else out
@@ -107,9 +183,21 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     from gcs_alloc.export import snapshot_at
     from gcs_alloc.mcaplog.reader import EndState, read_stream
 
+    if (args.log is None) == (not args.live):
+        err.write("gcs-alloc export: give a LOG.mcap or --live (the running daemon's), "
+                  "one of them\n")
+        return EXIT_UNUSABLE
     try:
         template, holds = _config(args.config)
-        messages, summary = read_stream(args.log)
+        if args.live:
+            log_path, parts, live_notes = _live_log(args.file)
+            messages = []
+            for part in parts:
+                part_messages, summary = read_stream(part)
+                messages.extend(part_messages)
+        else:
+            log_path, live_notes = Path(args.log), []
+            messages, summary = read_stream(args.log)
         snapshot = snapshot_at(messages, at_s=args.at, template=template, hold_s=holds)
         documents = _documents(snapshot, args.format)
     except GcsAllocError as exc:
@@ -120,8 +208,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
         err.write(f"gcs-alloc export: no vehicle had accepted a mission by "
                   f"{snapshot.at_s:.1f} s, no .plan to write ({notes or 'no vehicle'})\n")
         return EXIT_UNUSABLE
-    target = Path(args.out) if args.out else Path(args.log).with_name(Path(args.log).stem
-                                                                      + "-export")
+    target = Path(args.out) if args.out else log_path.with_name(log_path.stem + "-export")
     try:
         target.mkdir(parents=True, exist_ok=True)
         for name, text, _ in documents:
@@ -139,9 +226,9 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
                 out.write(f"vehicle {v.sysid}: no .plan ({v.mission_note})\n")
             elif v.mission_note is not None:
                 out.write(f"vehicle {v.sysid}: {v.mission_note}\n")
-    for note in snapshot.notes:
+    for note in (*live_notes, *snapshot.notes):
         err.write(f"gcs-alloc export: note: {note}\n")
-    if summary.end is EndState.TRUNCATED:
+    if summary.end is EndState.TRUNCATED and not args.live:
         err.write(f"gcs-alloc export: {args.log} was cut short (the writer did not finish it); "
                   "exported what it holds\n")
     return EXIT_OK

@@ -7,10 +7,15 @@ What this is for: the whole plan on any map (QGIS, geojson.io, Foxglove's Map pa
   home, null: unknown), ``vehicle`` (the sysid whose route holds it, null: unassigned), ``order``
   (its place in that route, from 1), ``done``;
 * each vehicle's route a LineString from where the vehicle was through its tasks in route order,
-  ``kind: "route"``, ``vehicle``, ``tasks`` (their ids in order); a route needs two positions, so
-  a vehicle whose position is unknown starts at its first task (and one with a single task and no
-  position has no line);
-* each vehicle's position a Point, ``kind: "vehicle"``, ``vehicle``, ``alt_msl_m``, ``t_s``.
+  by the pass-through waypoints its mission holds (the ways round the fences), ``kind: "route"``,
+  ``vehicle``, ``tasks`` (their ids in order); a route needs two positions, so a vehicle whose
+  position is unknown starts at its first task (and one with a single task and no position has no
+  line);
+* each vehicle's position a Point, ``kind: "vehicle"``, ``vehicle``, ``alt_msl_m``, ``t_s``;
+* each fence a Polygon, ``kind: "fence"``, ``fence: "exclusion"|"inclusion"``, ``name``: what
+  ``gcs_alloc.sources`` reads as a fence, so the file given back as a ``tasks_file`` gives the
+  same tasks and fences (a circle is written as a polygon round it,
+  :data:`~gcs_alloc.export.snapshot.CIRCLE_SIDES` sides).
 
 Positions are [longitude, latitude] in degrees, to 7 decimals (what MAVLink's degE7 carries).
 
@@ -24,7 +29,7 @@ from typing import Any, Final
 
 import geojson
 
-from gcs_alloc.export.snapshot import ExportError, PlanSnapshot
+from gcs_alloc.export.snapshot import ExportError, PlanSnapshot, fence_ring
 
 __all__ = ["PRECISION", "geojson_document"]
 
@@ -47,10 +52,11 @@ def geojson_document(snapshot: PlanSnapshot) -> dict[str, Any]:
     places = {t.id: (t.lon_deg, t.lat_deg) for t in snapshot.tasks}
     features = [geojson.Feature(geometry=_point(t.lon_deg, t.lat_deg), properties={
         "kind": "task", "id": t.id, "name": t.name, "alt_rel_m": t.alt_rel_m,
-        "vehicle": t.sysid, "order": t.order, "done": t.done}) for t in snapshot.tasks]
+        "service_s": t.service_s, "vehicle": t.sysid, "order": t.order, "done": t.done})
+        for t in snapshot.tasks]
     for v in snapshot.vehicles:
         here = None if v.lon_deg is None or v.lat_deg is None else (v.lon_deg, v.lat_deg)
-        line = ([here] if here is not None else []) + [places[t] for t in v.route if t in places]
+        line = snapshot.path_of(v)
         if len(line) >= 2:
             features.append(geojson.Feature(
                 geometry=geojson.LineString(line, precision=PRECISION),
@@ -60,6 +66,12 @@ def geojson_document(snapshot: PlanSnapshot) -> dict[str, Any]:
             features.append(geojson.Feature(geometry=_point(*here), properties={
                 "kind": "vehicle", "vehicle": v.sysid, "name": f"vehicle {v.sysid}",
                 "alt_msl_m": v.alt_msl_m, "t_s": v.position_t_s}))
+    for f in snapshot.fences:
+        ring = [(lon, lat) for lat, lon in fence_ring(f)]
+        features.append(geojson.Feature(
+            geometry=geojson.Polygon([[*ring, ring[0]]], precision=PRECISION),
+            properties={"kind": "fence", "fence": f.kind, "name": f.name,
+                        "radius_m": f.radius_m}))
     collection = geojson.FeatureCollection(features)
     if not collection.is_valid:
         raise ExportError(f"the plan is not valid GeoJSON: {collection.errors()}")

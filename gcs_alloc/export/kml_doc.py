@@ -4,8 +4,12 @@ the GIS tools that read KML.
 What this is for: the same plan as the GeoJSON export, in folders: one ``Folder`` per vehicle
 (``vehicle <sysid>``) with its position (Placemark ``vehicle <sysid>``), its route (a LineString,
 Placemark ``route of vehicle <sysid>``) and its tasks in route order (Placemarks named
-``<order>. <task name>``), then a ``Folder`` ``unassigned tasks``. Every task Placemark carries
-its figures as ``ExtendedData`` (``id``, ``alt_rel_m``, ``vehicle``, ``order``, ``done``).
+``<order>. <task name>``), then a ``Folder`` ``unassigned tasks``, then (when the decision had
+fences) a ``Folder`` ``fences`` with a Polygon Placemark per fence (its ``ExtendedData`` ``fence``
+says exclusion or inclusion, as ``gcs_alloc.sources`` reads it back; a circle is written as a
+polygon round it). Every task Placemark carries its figures as ``ExtendedData`` (``id``,
+``alt_rel_m``, ``service_s``, ``vehicle``, ``order``, ``done``). The route follows the
+pass-through waypoints of the vehicle's mission (the ways round the fences).
 Coordinates are longitude, latitude on the ground (clamped): KML's
 altitude modes know the ground and the sea, not the vehicle's home.
 
@@ -21,11 +25,12 @@ import pygeoif.geometry as geo
 from fastkml import Data, Document, ExtendedData, Folder, Placemark, kml
 
 from gcs_alloc.export.geojson_doc import PRECISION
-from gcs_alloc.export.snapshot import PlanSnapshot, TaskAt, VehicleAt
+from gcs_alloc.export.snapshot import PlanSnapshot, TaskAt, VehicleAt, fence_ring
 
-__all__ = ["UNASSIGNED_FOLDER", "kml_document"]
+__all__ = ["FENCES_FOLDER", "UNASSIGNED_FOLDER", "kml_document"]
 
 UNASSIGNED_FOLDER: Final = "unassigned tasks"
+FENCES_FOLDER: Final = "fences"
 _XML_DECLARATION: Final = '<?xml version="1.0" encoding="UTF-8"?>\n'
 
 
@@ -54,11 +59,13 @@ def _task_placemark(task: TaskAt) -> Placemark:
         name=name, description=f"task {task.id} ({state}{alt})",
         geometry=geo.Point(*_lon_lat(task.lon_deg, task.lat_deg)),
         extended_data=_data((("id", task.id), ("alt_rel_m", task.alt_rel_m),
+                             ("service_s", task.service_s),
                              ("vehicle", task.sysid), ("order", task.order),
                              ("done", task.done))))
 
 
-def _vehicle_folder(vehicle: VehicleAt, tasks: dict[str, TaskAt]) -> Folder:
+def _vehicle_folder(vehicle: VehicleAt, tasks: dict[str, TaskAt],
+                    path: list[tuple[float, float]]) -> Folder:
     features: list[Placemark] = []
     here = None if vehicle.lon_deg is None or vehicle.lat_deg is None \
         else _lon_lat(vehicle.lon_deg, vehicle.lat_deg)
@@ -67,9 +74,10 @@ def _vehicle_folder(vehicle: VehicleAt, tasks: dict[str, TaskAt]) -> Folder:
             name=f"vehicle {vehicle.sysid}", geometry=geo.Point(*here),
             description=f"vehicle {vehicle.sysid} at {vehicle.position_t_s:.1f} s"
             + ("" if vehicle.alt_msl_m is None else f", {vehicle.alt_msl_m:.1f} m AMSL"),
-            extended_data=_data((("vehicle", vehicle.sysid), ("alt_msl_m", vehicle.alt_msl_m)))))
+            extended_data=_data((("kind", "vehicle"), ("vehicle", vehicle.sysid),
+                                 ("alt_msl_m", vehicle.alt_msl_m)))))
     route = [tasks[t] for t in vehicle.route if t in tasks]
-    line = ([here] if here is not None else []) + [_lon_lat(t.lon_deg, t.lat_deg) for t in route]
+    line = [_lon_lat(lon, lat) for lon, lat in path]
     if len(line) >= 2:
         features.append(Placemark(
             name=f"route of vehicle {vehicle.sysid}", geometry=geo.LineString(line),
@@ -83,10 +91,16 @@ def _vehicle_folder(vehicle: VehicleAt, tasks: dict[str, TaskAt]) -> Folder:
 def kml_document(snapshot: PlanSnapshot, *, name: str = "gcs-alloc plan") -> str:
     """The KML text of ``snapshot`` (UTF-8, with its XML declaration)."""
     tasks = {t.id: t for t in snapshot.tasks}
-    folders = [_vehicle_folder(v, tasks) for v in snapshot.vehicles]
+    folders = [_vehicle_folder(v, tasks, snapshot.path_of(v)) for v in snapshot.vehicles]
     routed = {t for v in snapshot.vehicles for t in v.route}
     folders.append(Folder(name=UNASSIGNED_FOLDER, features=[
         _task_placemark(t) for t in snapshot.tasks if t.id not in routed]))
+    if snapshot.fences:
+        folders.append(Folder(name=FENCES_FOLDER, features=[
+            Placemark(name=f.name or f"fence {k}", description=f"{f.kind} fence",
+                      geometry=geo.Polygon([_lon_lat(lon, lat) for lat, lon in fence_ring(f)]),
+                      extended_data=_data((("fence", f.kind),)))
+            for k, f in enumerate(snapshot.fences, start=1)]))
     doc = Document(name=name, description=(
         f"decision {snapshot.decision_id} (at {snapshot.decision_t_s:.1f} s), the plan at "
         f"{snapshot.at_s:.1f} s after the log's start"), features=folders)

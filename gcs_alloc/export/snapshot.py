@@ -8,9 +8,11 @@ timeline counts them. From the log, in order of trust:
 * the plan: the last ``/alloc/decision`` at or before the moment; its routes from the
   ``/alloc/routes`` record of the same ``decision_id`` (else one task per vehicle, its
   ``assignment``);
-* the tasks: the last ``/tasks`` map (id, name, place, done, ``alt_rel_m``); a task is done too if
-  a ``task_done`` event said so before the moment; an ``alt_rel_m`` the map lacks (older logs)
-  is its waypoint's altitude in an upload;
+* the tasks: the last ``/tasks`` map (id, name, place, done, ``alt_rel_m``, ``service_s``); a task
+  is done too if a ``task_done`` event said so before the moment; an ``alt_rel_m`` the map lacks
+  (older logs) is its waypoint's altitude in an upload;
+* the fences: those of the decision's ``/alloc/input`` (kept in its local frame, whose origin the
+  same record gives), turned back into latitude and longitude;
 * each vehicle: its last ``/vehicle/<sysid>/<compid>/location``; its autopilot from its state
   records (``autopilot``), else its last HEARTBEAT in ``/telemetry/raw``, else ArduPilot when its
   mission has ArduPilot's home item;
@@ -35,8 +37,11 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any, Final
 
+from gcs_alloc.daemon.settings import Fence
 from gcs_alloc.errors import InputError
 from gcs_alloc.export.rebuild import rebuild_params
+from gcs_alloc.geo import LocalFrame
+from gcs_alloc.geofence import FenceRules
 from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame, MavMissionResult
 from gcs_alloc.mcaplog import topics
 from gcs_alloc.mcaplog.reader import LoggedMessage
@@ -50,6 +55,7 @@ __all__ = [
     "TaskAt",
     "UploadedMission",
     "VehicleAt",
+    "fence_ring",
     "snapshot_at",
 ]
 
@@ -88,6 +94,8 @@ class TaskAt:
     """The vehicle whose route holds it (None: unassigned)."""
     order: int | None
     """Its place in that vehicle's route, from 1."""
+    service_s: float | None = None
+    """Its own hold time, s (None: the log does not say, or the [mission] default)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -104,6 +112,20 @@ class UploadedMission:
     """The tasks whose waypoints it holds, in order (matched by place)."""
     verified: bool | None
     """Read back and found the same (None: the log does not say)."""
+
+    def ways(self) -> dict[str, tuple[tuple[float, float], ...]]:
+        """The pass-through waypoints before each task's waypoint (the ways round the fences),
+        (lat_deg, lon_deg), by task id: the route's ``#<seq>`` waypoints just before it."""
+        waypoints = [it for it in self.items
+                     if it.command == MavCmd.NAV_WAYPOINT and it.frame != MavFrame.GLOBAL_INT]
+        out: dict[str, tuple[tuple[float, float], ...]] = {}
+        pending: list[tuple[float, float]] = []
+        for tid, it in zip(self.route, waypoints, strict=True):
+            if tid.startswith("#"):
+                pending.append((it.x / 1e7, it.y / 1e7))
+            else:
+                out[tid], pending = tuple(pending), []
+        return out
 
     @property
     def home_item(self) -> MissionItem | None:
@@ -146,12 +168,52 @@ class PlanSnapshot:
     tasks: tuple[TaskAt, ...]
     vehicles: tuple[VehicleAt, ...]
     notes: tuple[str, ...] = ()
+    fences: tuple[Fence, ...] = ()
+    """The fences the decision kept clear of (none: none configured, or an older log)."""
+    origin: tuple[float, float, float] | None = None
+    """The local frame's origin, (lat_deg, lon_deg, alt_msl_m): the daemon's home (None: not
+    logged)."""
 
     def vehicle(self, sysid: int) -> VehicleAt:
         return next(v for v in self.vehicles if v.sysid == sysid)
 
     def task(self, task_id: str) -> TaskAt:
         return next(t for t in self.tasks if t.id == task_id)
+
+    def path_of(self, vehicle: VehicleAt) -> list[tuple[float, float]]:
+        """Where ``vehicle`` flies, (lon_deg, lat_deg): from its position (if known) through
+        its route's tasks in order, by the pass-through waypoints its mission holds before each
+        (the ways round the fences) where the mission is that route's."""
+        places = {t.id: (t.lon_deg, t.lat_deg) for t in self.tasks}
+        ways = vehicle.mission.ways() if vehicle.mission is not None else {}
+        line = [] if vehicle.lon_deg is None or vehicle.lat_deg is None \
+            else [(vehicle.lon_deg, vehicle.lat_deg)]
+        for tid in vehicle.route:
+            if tid in places:
+                line.extend((lon, lat) for lat, lon in ways.get(tid, ()))
+                line.append(places[tid])
+        return line
+
+
+#: Sides of the polygon a circular fence is written as where a format has no circle (GeoJSON,
+#: KML): drawn round the circle, so an exclusion zone read back is no smaller.
+CIRCLE_SIDES: Final = 72
+
+
+def fence_ring(fence: Fence) -> list[tuple[float, float]]:
+    """The fence's boundary as an open ring of (lat_deg, lon_deg): its polygon, or for a circle
+    a regular :data:`CIRCLE_SIDES`-gon whose edges touch the circle from outside."""
+    if fence.polygon:
+        return list(fence.polygon)
+    assert fence.center is not None and fence.radius_m is not None
+    local = LocalFrame(lat_deg=fence.center[0], lon_deg=fence.center[1], alt_m=0.0)
+    r = fence.radius_m / math.cos(math.pi / CIRCLE_SIDES)
+    ring = []
+    for k in range(CIRCLE_SIDES):
+        a = 2.0 * math.pi * k / CIRCLE_SIDES
+        lat, lon = local.to_geodetic((r * math.sin(a), r * math.cos(a), 0.0))[:2]
+        ring.append((float(lat), float(lon)))
+    return ring
 
 
 # --- reading the records ---------------------------------------------------------------------
@@ -296,8 +358,41 @@ def _task_map(log: _Log, at_ns: int) -> list[dict[str, Any]]:
         out.append({"id": str(props["id"]), "name": str(props.get("name") or props["id"]),
                     "lon_deg": float(coords[0]), "lat_deg": float(coords[1]),
                     "done": bool(props.get("done", False)),
-                    "alt_rel_m": _number(props.get("alt_rel_m"))})
+                    "alt_rel_m": _number(props.get("alt_rel_m")),
+                    "service_s": _number(props.get("service_s"))})
     return out
+
+
+def _fences(inp: Mapping[str, Any] | None) -> tuple[tuple[Fence, ...], str | None]:
+    """The fences of a decision's input record in latitude and longitude, and a note when the
+    record has fences that cannot be read."""
+    rec, frame = (inp or {}).get("fences"), (inp or {}).get("frame")
+    if not rec:
+        return (), None
+    if not isinstance(frame, Mapping):
+        return (), "the decision has fences but no frame origin: none exported"
+    try:
+        rules = FenceRules.from_json(rec)
+        local = LocalFrame(lat_deg=float(frame["lat_deg"]), lon_deg=float(frame["lon_deg"]),
+                           alt_m=float(frame["alt_m"]))
+    except (InputError, KeyError, TypeError, ValueError) as exc:
+        return (), f"the decision's fences cannot be read ({exc}): none exported"
+
+    def geo(e: float, n: float) -> tuple[float, float]:
+        lat, lon = local.to_geodetic((e, n, 0.0))[:2]
+        return float(lat), float(lon)
+
+    out = []
+    for k, s in enumerate(rules.fences.shapes):
+        source = f"log: /alloc/input fences[{k}]"
+        if s.polygon:
+            out.append(Fence(kind=s.kind, polygon=tuple(geo(e, n) for e, n in s.polygon),
+                             name=s.name, source=source))
+        else:
+            assert s.center is not None
+            out.append(Fence(kind=s.kind, center=geo(*s.center), radius_m=s.radius_m,
+                             name=s.name, source=source))
+    return tuple(out), None
 
 
 def _done_by_events(log: _Log, at_ns: int) -> set[str]:
@@ -510,7 +605,8 @@ def snapshot_at(messages: Iterable[LoggedMessage], *, at_s: float | None = None,
         alt_rel_m=t["alt_rel_m"] if t["alt_rel_m"] is not None else waypoint_alt.get(t["id"]),
         done=t["done"] or t["id"] in done,
         sysid=given[t["id"]][0] if t["id"] in given else None,
-        order=given[t["id"]][1] if t["id"] in given else None) for t in task_map)
+        order=given[t["id"]][1] if t["id"] in given else None,
+        service_s=t["service_s"]) for t in task_map)
     missing = sorted(set(given) - {t.id for t in tasks})
     if missing and task_map:
         notes.append(f"routed tasks not on the task map: {', '.join(missing)}")
@@ -518,8 +614,13 @@ def snapshot_at(messages: Iterable[LoggedMessage], *, at_s: float | None = None,
         notes.append(f"the log ends at {(log.end_ns - log.start_ns) / _NS:.1f} s, before that "
                      "moment: this is the plan at its end")
     frame = (inp or {}).get("frame") or {}
+    fences, fence_note = _fences(inp)
+    if fence_note is not None:
+        notes.append(fence_note)
+    origin = tuple(_number(frame.get(k)) for k in ("lat_deg", "lon_deg", "alt_m"))
     return PlanSnapshot(
         at_s=(at_ns - log.start_ns) / _NS, decision_id=int(decision_id or 0),
         decision_t_s=(decision_ns - log.start_ns) / _NS,
         home_alt_amsl_m=_number(frame.get("alt_m")), tasks=tasks, vehicles=tuple(vehicles),
-        notes=tuple(notes))
+        notes=tuple(notes), fences=fences,
+        origin=None if None in origin else origin)  # type: ignore[arg-type]

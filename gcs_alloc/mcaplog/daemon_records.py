@@ -91,7 +91,7 @@ def tasks_geojson(geo_tasks: Mapping[str, Any], done: Mapping[str, float]) -> di
     features = [{"type": "Feature",
                  "geometry": {"type": "Point", "coordinates": [t.lon_deg, t.lat_deg]},
                  "properties": {"name": t.name, "id": tid, "done": tid in done,
-                                "alt_rel_m": t.alt_rel_m}}
+                                "alt_rel_m": t.alt_rel_m, "service_s": t.service_s}}
                 for tid, t in geo_tasks.items()]
     return topics.geojson_message({"type": "FeatureCollection", "features": features})
 

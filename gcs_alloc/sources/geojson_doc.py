@@ -16,6 +16,8 @@ Rules:
   :class:`~gcs_alloc.daemon.settings.GeoTask` means by one); ``required: true`` with a priority is
   an error, and so is ``required: false`` without one. Numbers may be JSON numbers or strings
   holding one (some editors store every property as text).
+- A Point whose property ``kind`` is ``"vehicle"`` is a vehicle's position, as
+  ``gcs-alloc export --format geojson`` writes it beside the tasks: skipped, with a line.
 - A Polygon or MultiPolygon feature with property ``"fence": "exclusion"`` or ``"inclusion"`` is
   a fence (one per polygon), named by its ``name`` (else its id). Its ring must be closed (the last
   position repeats the first), with at least 3 distinct vertices and no crossing edges; holes
@@ -47,7 +49,7 @@ from gcs_alloc.sources._build import (
 
 __all__ = ["read_geojson"]
 
-_PROPERTIES = (*TASK_FIELDS, "fence")
+_PROPERTIES = (*TASK_FIELDS, "fence", "kind")
 _HINT = " (GeoJSON positions are [longitude, latitude]: swapped?)"
 _GEOMETRIES = ("Point", "MultiPoint", "LineString", "MultiLineString", "Polygon",
                "MultiPolygon", "GeometryCollection")
@@ -125,7 +127,9 @@ def _feature(b: Builder, base: str, feature: object, index: int) -> None:
                           f"{', '.join(_GEOMETRIES)})")
         coordinates = geometry.get("coordinates")
         fence = present(fields, "fence")
-        if kind == "Point":
+        if kind == "Point" and present(fields, "kind") == "vehicle":
+            b.skip(where, "a vehicle's position (kind \"vehicle\"): not a task")
+        elif kind == "Point":
             if fence is not None:
                 raise Problem("fence: a Point is no fence (only a Polygon or a MultiPolygon)")
             lat, lon, alt = _position("coordinates", coordinates)

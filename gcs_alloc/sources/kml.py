@@ -23,6 +23,8 @@ Rules:
   contains "inclusion" (any case). Its ring must be closed (KML's rule: the last coordinate repeats
   the first), with at least 3 distinct vertices and no crossing edges; holes
   (``innerBoundaryIs``) are refused.
+- A Point Placemark with ExtendedData ``kind`` ``vehicle`` is a vehicle's position, as
+  ``gcs-alloc export --format kml`` writes it beside the tasks: skipped, with a line.
 - Placemarks with other geometries (LineString, a MultiGeometry with Points, a Model) or none are
   skipped, each with a line in ``skipped``. Other ExtendedData names are ignored unless close to a
   known one (a typo is an error).
@@ -55,7 +57,7 @@ from gcs_alloc.sources._build import (
 
 __all__ = ["read_kml", "read_kmz"]
 
-_PROPERTIES = (*TASK_FIELDS, "fence")
+_PROPERTIES = (*TASK_FIELDS, "fence", "kind")
 _HINT = " (KML coordinates are longitude,latitude: swapped?)"
 #: A doc.kml larger than this, uncompressed, is refused (a zip bomb would fill memory).
 MAX_KML_BYTES = 64 * 2**20
@@ -182,7 +184,9 @@ def _placemark(b: Builder, where: str, n: int, placemark: Placemark, name: str,
                folders: list[str]) -> None:
     fields = _fields(placemark, name)
     geometry = placemark.kml_geometry
-    if isinstance(geometry, Point):
+    if isinstance(geometry, Point) and fields.get("kind") == "vehicle":
+        b.skip(where, "a vehicle's position (ExtendedData kind \"vehicle\"): not a task")
+    elif isinstance(geometry, Point):
         if fields.get("fence"):
             raise Problem("fence: a Point is no fence (only a Polygon)")
         coords = geometry.kml_coordinates.coords if geometry.kml_coordinates else []

@@ -242,7 +242,8 @@ def test_plan_per_vehicle_is_its_last_uploaded_mission(routes, tmp_path):
     path, sh = routes
     code, out, err = _cli("export", str(path), "--format", "plan", "--out", str(tmp_path))
     assert code == 0, err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["veh1.plan", "veh2.plan"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tasks.plan", "veh1.plan",
+                                                          "veh2.plan"]
     logged = {m.data["sysid"]: m.data for m in _messages(path)
               if m.topic == topics.UPLOAD_RESULT.name}  # the last upload record of each
     for sysid in (1, 2):
@@ -386,7 +387,7 @@ def test_a_refused_or_unverified_upload_is_said(tmp_path):
                         "--out", str(tmp_path / "early"))
     assert code == 0
     assert sorted(p.name for p in (tmp_path / "early").iterdir()) == \
-        ["veh1.plan", "veh3.plan", "veh4.plan"]
+        ["tasks.plan", "veh1.plan", "veh3.plan", "veh4.plan"]
     assert "vehicle 2: no .plan (an upload at 0.0 s failed (MAV_MISSION_NO_SPACE)" in out
     late = snapshot_at(_messages(path))
     assert all(v.mission is not None and v.mission_note is None and v.mission.verified
@@ -552,13 +553,6 @@ def test_bad_input_is_one_line_and_exit_2(routes, tmp_path, case):
         assert "no decision" in err
     if case == "before the first":
         assert "before the log's first decision" in err
-
-
-def test_help_says_live_is_not_there_yet(capsys):
-    with pytest.raises(SystemExit):
-        main(["export", "--help"])
-    text = " ".join(capsys.readouterr().out.split())
-    assert "(--live) is not there yet" in text
 
 
 def test_a_log_cut_short_exports_what_it_holds(routes, tmp_path):
