@@ -42,13 +42,13 @@ async def _run(config_path: Path, exit_when_done: bool) -> int:
     def reload() -> None:
         nonlocal cfg
         try:
-            tasks, diff = reload_tasks(cfg)
+            read = reload_tasks(cfg)
         except GcsAllocError as exc:
             log.error("SIGHUP: keeping the current tasks: %s", exc)
             return
-        daemon.reload(tasks)
-        cfg = cfg.with_tasks(tasks)
-        log.info("SIGHUP: %s", diff.summary())
+        daemon.reload(read.tasks, fences=read.fences if read.fences_changed else None)
+        cfg = cfg.with_reload(read)
+        log.info("SIGHUP: %s", read.summary())
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)

@@ -99,6 +99,7 @@ __all__ = [
     "TaskChange",
     "TaskDiff",
     "TaskFile",
+    "TaskReload",
     "default_of",
     "diff_tasks",
     "load_config",
@@ -345,6 +346,12 @@ class LoadedConfig:
     def with_tasks(self, tasks: Sequence[GeoTask]) -> LoadedConfig:
         """The same config with other tasks (after a reload)."""
         return replace(self, settings=replace(self.settings, tasks=tuple(tasks)))
+
+    def with_reload(self, reload: TaskReload) -> LoadedConfig:
+        """The same config with what a reload read (tasks, fences, rally points, files)."""
+        return replace(self, task_files=reload.task_files or self.task_files,
+                       settings=replace(self.settings, tasks=reload.tasks,
+                                        fences=reload.fences, rally=reload.rally))
 
 
 # ================================================================================ task reload
@@ -1485,22 +1492,46 @@ def load_tasks(path: str | os.PathLike[str],
     return _tasks_of_document(src, doc, frame)[0]
 
 
-def reload_tasks(config: LoadedConfig) -> tuple[tuple[GeoTask, ...], TaskDiff]:
-    """The tasks as the files say now, and how they differ from ``config.tasks`` (SIGHUP).
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TaskReload:
+    """What :func:`reload_tasks` read: the tasks, how they differ from the running ones, and
+    the files' fences and rally points now (those of the config when its tasks are its own
+    ``[[tasks]]``)."""
 
-    On error the caller keeps its current tasks: nothing here has side effects. Fences are
-    read at start only: a reload whose files' fences changed is refused (restart to apply
-    them), so that no plan is made against fences other than the running ones.
+    tasks: tuple[GeoTask, ...]
+    diff: TaskDiff
+    fences: tuple[Fence, ...]
+    rally: tuple[RallyPoint, ...]
+    task_files: tuple[TaskFile, ...]
+    fences_changed: bool
+    """The fences differ from the running ones (the daemon then applies them: every mission is
+    made again against them)."""
+
+    def summary(self) -> str:
+        return self.diff.summary() + ("; fences changed" if self.fences_changed else "")
+
+
+def reload_tasks(config: LoadedConfig) -> TaskReload:
+    """The tasks and fences as the files say now, and how the tasks differ from
+    ``config.tasks`` (SIGHUP).
+
+    On error the caller keeps its current tasks: nothing here has side effects.
     """
+    settings = config.settings
     if not config.task_files:  # this file's own [[tasks]]
         tasks = load_tasks(config.path, config.frame)
-    else:
-        files = [_read_task_file(_Source(tf.path, tf.name), config.frame)
-                 for tf in config.task_files]
-        tasks = _joined(files)
-        for old, new in zip(config.task_files, files, strict=True):
-            if (old.fences, old.rally) != (new.fences, new.rally):
-                raise ConfigError(new.name, "fences", "its fences or rally points changed: "
-                                  "they are read at start only, restart the daemon to apply "
-                                  "them (nothing reloaded)")
-    return tasks, diff_tasks(config.tasks, tasks)
+        return TaskReload(tasks=tasks, diff=diff_tasks(config.tasks, tasks),
+                          fences=settings.fences, rally=settings.rally, task_files=(),
+                          fences_changed=False)
+    files = tuple(_read_task_file(_Source(tf.path, tf.name), config.frame)
+                  for tf in config.task_files)
+    tasks = _joined(files)
+    fences = tuple(f for tf in files for f in tf.fences)
+    return TaskReload(tasks=tasks, diff=diff_tasks(config.tasks, tasks), fences=fences,
+                      rally=tuple(r for tf in files for r in tf.rally), task_files=files,
+                      fences_changed=_fence_shapes(fences) != _fence_shapes(settings.fences))
+
+
+def _fence_shapes(fences: Sequence[Fence]) -> list[tuple[object, ...]]:
+    """What makes a fence a fence (not where it was read from)."""
+    return [(f.kind, f.polygon, f.center, f.radius_m, f.name) for f in fences]

@@ -16,7 +16,8 @@ Requests (``op`` and its fields):
 - ``set-priority``: ``id`` and ``priority`` (a number: the task becomes optional with that prize;
   null: required again);
 - ``import``: ``path`` — a task file in any format ``tasks_file`` takes; its tasks are added (every
-  id must be new). Its fences are not applied (they are read at start only) and the answer says so.
+  id must be new). Its fences are not applied (fences come from ``tasks_file``, re-read on SIGHUP)
+  and the answer says so.
 
 Nothing is half-applied: the first problem refuses the whole request, with one line.
 """
@@ -153,6 +154,6 @@ def apply_request(tasks: Sequence[GeoTask], request: Any, *,
     _new_ids(current, read.tasks, f"import {path}")
     answer: dict[str, Any] = {"ok": True, "added": [t.id for t in read.tasks]}
     if read.fences:
-        answer["note"] = (f"its {len(read.fences)} fence(s) not applied: fences are read at "
-                          "start only (add the file to tasks_file and restart)")
+        answer["note"] = (f"its {len(read.fences)} fence(s) not applied: fences come from "
+                          "tasks_file (add the file there and send SIGHUP)")
     return (*tasks, *read.tasks), answer

@@ -40,6 +40,7 @@ They are told facts and answer; the supervisor keeps the glue: jobs, the log, th
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Collection, Mapping, Sequence
@@ -113,7 +114,7 @@ from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
 
 if TYPE_CHECKING:  # the shell's settings type composes the units' policies; no import at run time
-    from gcs_alloc.daemon.settings import DaemonSettings, GeoTask
+    from gcs_alloc.daemon.settings import DaemonSettings, Fence, GeoTask
 
 __all__ = ["FleetSupervisor", "Hold", "HoldReason", "MissionJob", "Phase", "SupervisorStats"]
 
@@ -273,11 +274,18 @@ class FleetSupervisor:
                         horizontal=s.engine.horizontal, speeds_m_s=s.vehicle_speeds_m_s)})
 
     def reload(self, tasks: Sequence[GeoTask], now_s: float, *,
-               told: str | None = None) -> list[str]:
+               told: str | None = None, fences: Sequence[Fence] | None = None) -> list[str]:
         """New task set (SIGHUP, or the operator's ``gcs-alloc tasks``): the engine replans on
         its next tick. Returns changed ids. ``told``: what changed, in words, also said to the
-        GCS (a STATUSTEXT) and logged with the event."""
+        GCS (a STATUSTEXT) and logged with the event. ``fences``: new fences (None: the same);
+        then every mission is made again against them, from where its vehicle is (a task now
+        inside an exclusion zone is refused, and the vehicle flying it ends its mission)."""
         before = self.geo_tasks
+        if fences is not None:
+            was = len(self.settings.fences)
+            self.settings = dataclasses.replace(self.settings, fences=tuple(fences))
+            if self.frame is not None:
+                self._set_fences(self.frame)
         self.geo_tasks = {t.id: t for t in tasks}
         changed = self.engine.set_tasks(self._task_specs()) if self.frame is not None else []
         self._event("config_reload", f"tasks reloaded; changed: {changed}"
@@ -291,11 +299,19 @@ class FleetSupervisor:
                  (before[tid].lat_deg, before[tid].lon_deg, before[tid].alt_rel_m,
                   self._service_s(before[tid]))
                  != (t.lat_deg, t.lon_deg, t.alt_rel_m, self._service_s(t))}
+        if fences is not None:
+            self._event("fences_changed", f"fences changed ({was} -> {len(fences)}): every "
+                        "mission made again against them", now_s,
+                        details={"fences": [f.name or f.kind for f in fences]})
+            self._tell(f"gcs-alloc: fences changed ({was} -> {len(fences)}): re-planning",
+                       MavSeverity.WARNING)
         for sysid, mission in self.missions.items():
-            if moved & set(mission.route):  # only a running mission has a job to cancel
-                self._cancel_job(mission.give_up(-math.inf, "task changed: to be uploaded again"))
+            if (moved & set(mission.route)) or (fences is not None and mission.route):
+                # Only a running mission has a job to cancel.
+                why = "task changed" if moved & set(mission.route) else "fences changed"
+                self._cancel_job(mission.give_up(-math.inf, f"{why}: to be uploaded again"))
                 mission.verified = False
-                self._cancel_start(sysid, "task changed", now_s)
+                self._cancel_start(sysid, why, now_s)
         return changed
 
     # --- the operator -------------------------------------------------------------------------
@@ -439,16 +455,23 @@ class FleetSupervisor:
     def _set_frame(self, frame: LocalFrame, now: float = 0.0) -> None:
         self.frame = frame
         self.registry.set_frame(frame)
+        self._set_fences(frame)
+        self.engine.set_tasks(self._task_specs())
+        self._tell_refused(now)
+        for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
+            self._read_if_new(key, now)  # those heard before the frame: HEARTBEAT came early
+
+    def _set_fences(self, frame: LocalFrame) -> None:
+        """The configured fences in ``frame``, for the supervisor and the engine (none: no
+        fence, and no task refused by one)."""
         if self.settings.fences:
             policy = self.settings.fence_policy
             self.fences = FenceRules(
                 fences=FenceSet(to_shapes(frame, self.settings.fences), margin_m=policy.margin_m),
                 crossing=policy.crossing)
-            self.engine.fences = self.fences
-        self.engine.set_tasks(self._task_specs())
-        self._tell_refused(now)
-        for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
-            self._read_if_new(key, now)  # those heard before the frame: HEARTBEAT came early
+        else:
+            self.fences, self.refused = None, {}
+        self.engine.fences = self.fences
 
     def _task_specs(self) -> list[TaskSpec]:
         assert self.frame is not None

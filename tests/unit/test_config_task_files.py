@@ -101,21 +101,28 @@ def test_a_task_far_from_home_in_a_task_file_names_its_item(tmp_path: Path) -> N
     assert "beyond frame.max_task_distance_m" in info.value.problem
 
 
-def test_reload_reads_every_file_again_and_refuses_changed_fences(tmp_path: Path) -> None:
+def test_reload_reads_every_file_again_fences_included(tmp_path: Path) -> None:
     path = _config(tmp_path, '["site.geojson", "tasks.csv"]', "site.geojson", "tasks.csv")
     config = load_config(path)
     csv = tmp_path / "tasks.csv"
     csv.write_text(csv.read_text(encoding="utf-8-sig").replace("C3,", "C9,"), encoding="utf-8")
-    tasks, diff = reload_tasks(config)
-    assert [t.id for t in diff.added] == ["C9"] and [t.id for t in diff.removed] == ["C3"]
-    assert len(tasks) == len(config.tasks)
+    read = reload_tasks(config)
+    assert [t.id for t in read.diff.added] == ["C9"] and [t.id for t in read.diff.removed] == ["C3"]
+    assert len(read.tasks) == len(config.tasks)
+    assert not read.fences_changed and read.fences == config.settings.fences
     geo = tmp_path / "site.geojson"
     text = geo.read_text()
     assert '"exclusion"' in text
     geo.write_text(text.replace('"exclusion"', '"inclusion"', 1))
-    with pytest.raises(ConfigError) as info:
-        reload_tasks(config)
-    assert info.value.key == "fences" and "restart the daemon" in info.value.problem
+    read = reload_tasks(config)
+    assert read.fences_changed and read.summary().endswith("; fences changed")
+    kinds = [f.kind for f in read.fences]
+    assert kinds != [f.kind for f in config.settings.fences] and "inclusion" in kinds
+    # Taken in, the next reload of the same files changes nothing.
+    config = config.with_reload(read)
+    assert config.settings.fences == read.fences
+    again = reload_tasks(config)
+    assert not again.fences_changed and again.diff.empty
 
 
 def test_check_config_shows_what_each_file_gave(tmp_path: Path) -> None:

@@ -592,7 +592,9 @@ def test_tasks_file_reload_and_diff(tmp_path: Path) -> None:
     tasks.write_text(task.format(id="A", name="renamed", lat=47.3978)
                      + task.format(id="B", name="b", lat=47.3990)
                      + task.format(id="D", name="d", lat=47.3981))
-    new, diff = reload_tasks(config)
+    read = reload_tasks(config)
+    new, diff = read.tasks, read.diff
+    assert not read.fences_changed
     assert [t.id for t in new] == ["A", "B", "D"]
     assert [t.id for t in diff.added] == ["D"]
     assert [t.id for t in diff.removed] == ["C"]

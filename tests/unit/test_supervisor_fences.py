@@ -12,7 +12,18 @@ import json
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-from supervisor_shell import FRAME, PX4, FakeVehicle, Shell, geo_task, settings, waypoint_seq
+from supervisor_shell import (
+    ARDUPILOT,
+    FRAME,
+    PX4,
+    FakeVehicle,
+    Shell,
+    geo_task,
+    settings,
+    waypoint_seq,
+)
+from test_supervisor_release import T1 as NEAR
+from test_supervisor_release import flying
 
 from gcs_alloc.daemon.settings import Fence, FencePolicy
 from gcs_alloc.geofence import FenceRules, FenceSet, FenceShape, to_shapes
@@ -209,3 +220,56 @@ def test_fenced_routes_go_round_and_replay_bit_for_bit() -> None:
     changed = dict(rec)
     del changed["fences"]
     assert replay_route_record(changed) != [], "the legs' detours are in the logged costs"
+
+
+def test_fences_changed_on_reload_send_a_flying_vehicle_round_the_new_zone() -> None:
+    """A no-fly zone drawn while a vehicle flies straight through where it now is: told, and
+    its mission is made again round the zone from where the vehicle is; every decision, before
+    and after, replays with the fences it was made with."""
+    sh = fleet(tasks=(T1,))
+    sh.sup.reload([T1], sh.now, fences=())  # no fence at all: the straight way
+    sh.run(12.0, 0.5, 1)
+    sh.answer(act.Upload)
+    v1 = sh.vehicles[1]
+    straight = [it for it in v1.mission if it.command == mavlink2.MAV_CMD_NAV_WAYPOINT]
+    assert len(straight) == 1, "no fence: no pass-through waypoint"
+    assert sh.sup.status()["tasks_refused"] == {}
+    v1.enu_m, v1.armed = (0.0, 30.0, 10.0), True  # flying north, the wall ahead
+    mark = sh.mark()
+    sh.sup.reload([T1], sh.now, fences=(FENCES[0],))
+    sh.run(12.0, 0.5, 1)
+    cleared, ev = sh.events("fences_changed")
+    assert (cleared["details"], ev["details"]) == ({"fences": []}, {"fences": ["wall"]})
+    assert "gcs-alloc: fences changed (0 -> 1): re-planning" in [
+        a.text for a in sh.actions(act.Tell)]
+    [up] = sh.uploads(1, since=mark)
+    points = [(0.0, 30.0)] + [enu(it) for it in up.items
+                              if it.command == mavlink2.MAV_CMD_NAV_WAYPOINT]
+    assert len(points) > 2, "round the wall by pass-through waypoints"
+    wall = grown_wall()
+    assert all(not wall.crosses(a, b) for a, b in itertools.pairwise(points)), points
+    inputs = _records(sh, topics.ALLOCATION_INPUT.name)
+    assert "fences" not in inputs[0] or inputs[0]["fences"]["shapes"][0]["name"] == "wall"
+    assert inputs[-1]["fences"]["shapes"][0]["name"] == "wall"
+    for raw_in, raw_dec in zip(inputs, _records(sh, topics.DECISION.name), strict=True):
+        got = replay_decision(read_allocation_input(raw_in), read_decision_record(raw_dec))
+        assert got.status is Status.IDENTICAL, got.differences
+
+
+@pytest.mark.parametrize("autopilot", [ARDUPILOT, PX4], ids=["ardupilot", "px4"])
+def test_a_new_zone_round_the_task_being_flown_refuses_it_and_releases_the_vehicle(autopilot):
+    sh = flying(autopilot)
+    assert sh.sup.claims.claimant("T1") == 1
+    mark = sh.mark()
+    tower = fence("tower", [(-30.0, -40.0), (10.0, -40.0), (10.0, -15.0), (-30.0, -15.0)])
+    sh.sup.reload([NEAR], sh.now, fences=(tower,))
+    sh.telemetry()
+    sh.tick()
+    assert sh.sup.status()["tasks_refused"] == {"T1": "inside exclusion zone 'tower'"}
+    assert any("T1 refused: inside exclusion zone 'tower'" in a.text
+               for a in sh.actions(act.Tell, mark))
+    [job] = sh.open_jobs(act.Exchange, sysid=1, what="release")
+    sh.drive(job)
+    [released] = sh.events("vehicle_released", mark)
+    assert released["details"]["tasks"] == ["T1"]
+    assert sh.sup.engine.plan == {} and sh.sup.claims.all() == {}
