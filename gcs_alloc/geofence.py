@@ -558,6 +558,41 @@ class FenceSet:
                     return f"within the {m} m margin inside inclusion zone {z.label}"
         return None
 
+    def ways_out(self, points: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Where legs from each point may start, and how far that is: the point itself (0 m)
+        when it is clear; for one in a margin or inside a zone (a vehicle that cut a corner by
+        its waypoint's acceptance radius, drifted, or was there when a fence was drawn) the
+        nearest point just outside every guard, flown to in a straight line first; NaN (and
+        inf m) when no such point is found.
+
+        Only for the legs' starts, where vehicles are: a task there is refused instead."""
+        xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        out, dist = xy.copy(), np.zeros(len(xy))
+        bad = np.flatnonzero(~self._points_ok(xy)) if len(xy) else np.zeros(0, dtype=np.intp)
+        if not len(bad):
+            return out, dist
+        edges = []
+        if not shapely.is_empty(self._blocked_waypoints):
+            edges.append(shapely.boundary(self._blocked_waypoints))
+        if self._free_inside is not None:
+            edges.append(shapely.boundary(self._free_inside))
+        for i in bad:
+            p, best = xy[i], None
+            for edge in edges:
+                q = shapely.get_coordinates(shapely.shortest_line(shapely.points(p), edge))[1]
+                step = q - p
+                norm = float(np.hypot(*step))
+                if norm > 0.0:  # a hair past the edge, away from where the point is
+                    q = q + step / norm * _CLEARANCE_M
+                    norm += _CLEARANCE_M
+                if self._points_ok(q[None])[0] and (best is None or norm < best[1]):
+                    best = (q, norm)
+            if best is None:
+                out[i], dist[i] = np.nan, np.inf
+            else:
+                out[i], dist[i] = best
+        return out, dist
+
     def crosses(self, a: ArrayLike, b: ArrayLike) -> bool:
         """Whether the straight leg a -> b (points (east_m, north_m)) comes within the margin of
         an exclusion zone or of the edge of an inclusion zone (an endpoint refused included)."""
@@ -573,9 +608,14 @@ class FenceSet:
         -------
         tuple of (east_m, north_m), or None
             ``()`` when the straight leg is clear; the waypoints in flying order when the leg
-            must go round; None when there is no way (a refused endpoint, or b cut off from a).
+            must go round; None when there is no way (a refused end, b cut off from a). A start
+            ``a`` within a margin or a zone first goes its way out (:meth:`ways_out`).
         """
         pa, pb = _as_point(a, "a"), _as_point(b, "b")
+        if not self._points_ok(pa[None])[0]:  # a start in a margin or a zone: out first
+            (out,), _ = self.ways_out(pa[None])
+            rest = None if np.isnan(out[0]) else self.path(out, pb)
+            return None if rest is None else ((float(out[0]), float(out[1])), *rest)
         ends = np.stack([pa, pb])
         if not np.all(self._points_ok(ends)):
             return None
@@ -602,10 +642,17 @@ class FenceSet:
         return float(self.lengths_m(np.stack([pa, pb]))[0, 1])
 
     def lengths_between_m(self, a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-        """(m, n): :meth:`length_m` from each point of ``a`` (m, 2) to each of ``b`` (n, 2)."""
+        """(m, n): :meth:`length_m` from each point of ``a`` (m, 2) to each of ``b`` (n, 2);
+        a start within a margin or a zone goes its way out first (:meth:`ways_out`)."""
         pa = np.asarray(a, dtype=np.float64).reshape(-1, 2)
         pb = np.asarray(b, dtype=np.float64).reshape(-1, 2)
-        return self.lengths_m(np.concatenate([pa, pb]))[: len(pa), len(pa):]
+        starts, out_m = self.ways_out(pa)
+        found = np.isfinite(out_m)
+        lengths = np.full((len(pa), len(pb)), np.inf)
+        if found.any():
+            s = starts[found]
+            lengths[found] = self.lengths_m(np.concatenate([s, pb]))[: len(s), len(s):]
+        return lengths + out_m[:, None]
 
     def lengths_m(self, points: ArrayLike) -> NDArray[np.float64]:
         """All-pairs path lengths, m.
@@ -704,7 +751,13 @@ class FenceRules:
         banned = ~np.isfinite(ways)
         if self.crossing == "forbid":
             # A detour is longer than the straight leg by more than rounding: that leg crosses.
-            banned |= ways > straight * (1.0 + 1e-12) + 1e-9
+            # From a start in a margin, the leg after its way out is the one that must be clear.
+            starts, out_m = self.fences.ways_out(pa)
+            fine = np.isfinite(out_m)
+            after = np.full_like(straight, np.inf)
+            after[fine] = np.hypot(starts[fine, None, 0] - pb[None, :, 0],
+                                   starts[fine, None, 1] - pb[None, :, 1])
+            banned |= ways - out_m[:, None] > after * (1.0 + 1e-12) + 1e-9
             return np.zeros_like(straight), banned
         extra = np.where(banned, 0.0, np.maximum(ways - straight, 0.0))
         return extra, banned

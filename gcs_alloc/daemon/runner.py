@@ -609,6 +609,12 @@ class Daemon:
             diff = diff_tasks(tasks, new)
             answer["summary"] = diff.summary()
             self.reload(new, told=diff.summary())
+            fenced = [f"{t.id} is refused by the fences ({self.supervisor.refused[t.id]}): "
+                      "kept as a task, never planned"
+                      for t in (*diff.added, *(c.new for c in diff.changed))
+                      if t.id in self.supervisor.refused]
+            if fenced:
+                answer["note"] = "; ".join([*fenced, *filter(None, [answer.get("note")])])
         return answer
 
     def _write_status(self, now: float, force: bool = False) -> None:

@@ -31,9 +31,8 @@ TASKS = [(0.0, 140.0), (25.0, 150.0), (-20.0, 135.0)]
 WALL_EN = [(-60.0, 50.0), (70.0, 50.0), (70.0, 80.0), (-60.0, 80.0)]
 
 
-@pytest.mark.parametrize("routes", [False, True], ids=["single", "routes"])
-def test_vehicles_fly_round_a_fence_between_them_and_their_tasks(tmp_path: Path,
-                                                                  routes: bool) -> None:
+def test_vehicles_fly_round_a_fence_between_them_and_their_tasks(tmp_path: Path) -> None:
+    """One task per vehicle (routes are flown round a fence in test_daemon_tasks_live)."""
     cfg = dataclasses.replace(fleet_config(Flavour.PX4, harness.free_udp_base(2), STARTS),
                               speedup=5.0)
     home = cfg.home
@@ -41,7 +40,7 @@ def test_vehicles_fly_round_a_fence_between_them_and_their_tasks(tmp_path: Path,
     wall = Fence(kind="exclusion", name="wall", source="test",
                  polygon=tuple(frame.to_geodetic((e, n, 0.0))[:2] for e, n in WALL_EN))
     engine = EngineConfig(replan_period_s=1.0, min_dwell_s=5.0, min_improvement=0.05,
-                          routes=RoutePolicy(enabled=routes))
+                          routes=RoutePolicy(enabled=False))
     settings = harness.settings_for(
         cfg, harness.tasks_at(home, TASKS), tmp_path, fleet=frozenset({1, 2}), engine=engine,
         start=StartPolicy(auto=True), startup=StartupPolicy(max_wait_s=1.0),

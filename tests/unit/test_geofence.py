@@ -61,6 +61,32 @@ def test_a_square_between_a_and_b_is_passed_round_its_two_nearer_corners() -> No
     assert fences.path(b, a) == via[::-1]
 
 
+@pytest.mark.parametrize("start", [(-53.0, 20.0), (-40.0, 20.0)], ids=["in the margin", "inside"])
+def test_a_vehicle_in_a_margin_or_a_zone_goes_out_by_the_nearest_way_first(start: Pt) -> None:
+    """A vehicle that cut a corner into the margin (a waypoint's acceptance radius), or was
+    inside when the fence was drawn, still has a way to every task: straight out, then round.
+    (Found on the mock fleet: a vehicle 3 m into the margin lost its task to one 290 m away.)"""
+    from gcs_alloc.geofence import FenceRules
+
+    fences = FenceSet([square(50.0, name="hangar")], margin_m=5.0)
+    b = (0.0, 200.0)  # north, beyond the square: out, then round its north-west corner
+    assert fences.refusal(*start) is not None
+    via = fences.path(start, b)
+    assert via is not None and fences.refusal(*via[0]) is None
+    assert via[0] == pytest.approx((-55.0, start[1]), abs=1e-4), "the nearest way out: west"
+    line = polyline(start, b, via)
+    for p, q in itertools.pairwise(line[1:]):
+        assert not fences.crosses(p, q)
+    [[length]] = fences.lengths_between_m([start], [b])
+    assert length == pytest.approx(polyline_length(line), rel=1e-9)
+    extra, banned = FenceRules(fences=fences).legs_m([start], [b])
+    assert not banned[0, 0] and extra[0, 0] > 0.0
+    assert len(via) == 2 and via[1] == pytest.approx((-55.0, 55.0), abs=1e-4)
+    forbid = FenceRules(fences=fences, crossing="forbid")
+    _, banned = forbid.legs_m([start], [b, (-100.0, 200.0)])
+    assert banned.tolist() == [[True, False]], "forbid: the leg after the way out must be clear"
+
+
 def test_overlapping_exclusions_are_passed_round_as_one() -> None:
     # [-50, 50] and [30, 130] overlap: together the box [-50, 130] x [-50, 50], grown by 5 m.
     fences = FenceSet([square(50.0), rect(30.0, -50.0, 130.0, 50.0)], margin_m=5.0)
@@ -322,6 +348,15 @@ def test_paths_keep_the_margin_and_are_never_shorter_than_straight(
             if i >= j:
                 continue
             via = fences.path(a, b)
+            if fences.refusal(*a) is not None and fences.refusal(*b) is None and via:
+                # A start in a margin or a zone goes its way out first, then keeps the margin.
+                out, rest = via[0], via[1:]
+                assert fences.refusal(*out) is None
+                assert fences.path(out, b) == rest
+                [[length]] = fences.lengths_between_m([a], [b])
+                assert length == pytest.approx(polyline_length(polyline(a, b, via)), rel=1e-9)
+                assert lengths[i, j] == math.inf, "all pairs: a refused point has no leg"
+                continue
             refused = fences.refusal(*a) is not None or fences.refusal(*b) is not None
             if via is None:
                 assert refused or fences.crosses(a, b)
