@@ -27,6 +27,7 @@ from gcs_alloc.telemetry.registry import VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey
 
 if TYPE_CHECKING:  # annotations only: the engine's types
+    from gcs_alloc.geofence import FenceRules
     from gcs_alloc.supervisor.engine import EngineDecision, TaskSpec, VehicleInput
 
 __all__ = ["CLIMBING_M_S", "FleetBatteries"]
@@ -133,9 +134,10 @@ class FleetBatteries:
         return self._by_autopilot(sysid, p.px4_visit_s, p.ardupilot_visit_s, p.visit_s)
 
     def assess(self, fliers: Sequence[Flier], tasks: Sequence[TaskSpec],
-               blocked: Collection[str]) -> Assessment:
+               blocked: Collection[str], fences: FenceRules | None = None) -> Assessment:
         """The pairs batteries rule out and each vehicle's figures (EnergyBook.assess);
-        ``fliers``: the decision's vehicles (:meth:`fliers`)."""
+        ``fliers``: the decision's vehicles (:meth:`fliers`); ``fences``: the ways round them
+        count."""
         if not self.policy.enabled:
             return Assessment(forbidden=(), figures={})
         d = self._dim
@@ -143,7 +145,7 @@ class FleetBatteries:
         return self.book.assess(fliers,
                                 [(t.id, np.asarray(t.enu_m, dtype=float)[:d]) for t in open_tasks],
                                 epsilon=self.policy.epsilon, extra_s=self.policy.extra_s,
-                                service_s=[t.service_s for t in open_tasks])
+                                service_s=[t.service_s for t in open_tasks], fences=fences)
 
     def limits(self, fliers: Sequence[Flier], routing: bool) -> BatteryLimits:
         """With routes: each vehicle's longest safe route and its way home (EnergyBook.limits),

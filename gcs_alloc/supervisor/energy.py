@@ -30,6 +30,7 @@ import numpy as np
 
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.energy import EnergyModel, EnergyPrior, max_route_distance_m, route_energy
+from gcs_alloc.geofence import FenceRules
 
 __all__ = ["Assessment", "BatteryView", "EnergyBook", "Flier"]
 
@@ -154,12 +155,14 @@ class EnergyBook:
 
     def assess(self, fliers: Sequence[Flier], tasks: Sequence[tuple[str, FloatArray]], *,
                epsilon: float, extra_s: float,
-               service_s: Sequence[float] | None = None) -> Assessment:
+               service_s: Sequence[float] | None = None,
+               fences: FenceRules | None = None) -> Assessment:
         """The pairs a battery rules out — P(fly to the task, come home, land with the reserve)
         < 1 − ``epsilon``, i.e. the margin left is under z(1 − epsilon) standard deviations of
         the predicted use (``gcs_alloc.energy``; one numpy pass per vehicle) — and the figures
         of each vehicle with a battery reading. ``tasks``: (id, place) on the fliers' axes;
-        ``service_s``: the seconds spent at each (none: 0)."""
+        ``service_s``: the seconds spent at each (none: 0); ``fences``: the way there and the
+        way home go round them (``around``: their extra metres count)."""
         if not tasks:
             return Assessment(forbidden=(), figures={})
         ids = [tid for tid, _ in tasks]
@@ -178,6 +181,10 @@ class EnergyBook:
             mean = np.asarray(v.mean_enu_m, dtype=float)[:d]
             home = self._homes.get(v.sysid, mean)[:d]
             dist = np.linalg.norm(where - mean, axis=1) + np.linalg.norm(home - where, axis=1)
+            if fences is not None and fences.crossing == "around":
+                there, _ = fences.legs_m(mean[None, :2], where[:, :2])
+                back, _ = fences.legs_m(home[None, :2], where[:, :2])
+                dist = dist + there[0] + back[0]
             time_s = dist / v.speed_m_s + _beyond_s(v, extra_s) + v.visit_s + service
             model = view.model
             used, var = model.predict_many(dist, time_s, _position_var(v), 1.0 / v.speed_m_s,

@@ -648,7 +648,7 @@ class FleetSupervisor:
         self._claims_ended()
         blocked = self.claims.blocked(inside)
         fliers = self.batteries.fliers(vehicles)
-        batteries = self.batteries.assess(fliers, self.engine.open_tasks(), blocked)
+        batteries = self.batteries.assess(fliers, self.engine.open_tasks(), blocked, self.fences)
         forbidden = batteries.forbidden
         # The fences' forbidden pairs (the routes find their own, from where each route starts).
         cut = set() if self.engine.routing else self._fence_cut(vehicles)

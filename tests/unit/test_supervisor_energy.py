@@ -178,3 +178,20 @@ def test_a_single_tasks_service_counts_against_the_battery() -> None:
     assert allocation_inputs(free)[-1]["forbidden"] == []
     assert {tuple(p) for p in allocation_inputs(sh)[-1]["forbidden"]} == {("1", "FAR"),
                                                                           ("2", "FAR")}
+
+
+def test_a_single_tasks_way_round_a_fence_counts_against_the_battery() -> None:
+    """Without routes: 90 % takes a vehicle to FAR and back in a straight line, not round a
+    wall 800 m wide across the way (there and back, ~1.5 km more)."""
+    from test_supervisor_fences import fence
+
+    from gcs_alloc.daemon.settings import FencePolicy
+
+    wall = fence("wall", [(-400.0, 250.0), (400.0, 250.0), (400.0, 300.0), (-400.0, 300.0)])
+    free = fleet({1: 90, 2: 90}, tasks=(FAR,))
+    walled = fleet({1: 90, 2: 90}, tasks=(FAR,), fences=(wall,),
+                   fence_policy=FencePolicy(margin_m=5.0))
+    assert allocation_inputs(free)[-1]["forbidden"] == [] and free.sup.engine.plan
+    assert {tuple(p) for p in allocation_inputs(walled)[-1]["forbidden"]} == {
+        ("1", "FAR"), ("2", "FAR")}
+    assert walled.sup.engine.plan == {}
