@@ -46,7 +46,8 @@ async def _run(config_path: Path, exit_when_done: bool) -> int:
         except GcsAllocError as exc:
             log.error("SIGHUP: keeping the current tasks: %s", exc)
             return
-        daemon.reload(read.tasks, fences=read.fences if read.fences_changed else None)
+        daemon.reload(read.tasks, fences=read.fences if read.fences_changed else None,
+                      rally=read.rally)
         cfg = cfg.with_reload(read)
         log.info("SIGHUP: %s", read.summary())
 

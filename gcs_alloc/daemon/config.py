@@ -66,7 +66,7 @@ from gcs_alloc.links.endpoints import Endpoint, parse_connection_string
 from gcs_alloc.links.signing import LinkSigning, SigningKey, SigningMode, load_key_file
 from gcs_alloc.mission.client import MissionProtocolConfig
 from gcs_alloc.mission.command import CommandConfig
-from gcs_alloc.mission.planner import MissionTemplate
+from gcs_alloc.mission.planner import EndAction, MissionTemplate
 from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
 from gcs_alloc.mission.start import StartConfig
 from gcs_alloc.supervisor.engine import EngineConfig
@@ -1370,6 +1370,9 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
                    else f"system id(s) {missing}")
             raise src.error("cost.default_speed_m_s",
                             f'required for type = "travel_time": {who} have no cruise_speed_m_s')
+    if settings.template.end_action is EndAction.RALLY and not settings.rally:
+        raise src.error("mission.end_action", '"rally" needs rally points: none of the tasks '
+                        "files has any (a QGroundControl .plan's rallyPoints)")
     return LoadedConfig(path=src.file, settings=settings, tasks_path=tasks_path, links=links,
                         fleet=fleet, frame=frame, signing=signing, task_files=task_files)
 
@@ -1527,8 +1530,12 @@ def reload_tasks(config: LoadedConfig) -> TaskReload:
                   for tf in config.task_files)
     tasks = _joined(files)
     fences = tuple(f for tf in files for f in tf.fences)
+    rally = tuple(r for tf in files for r in tf.rally)
+    if settings.template.end_action is EndAction.RALLY and not rally:
+        raise ConfigError(files[0].name, "rally", 'no rally point left, and [mission] '
+                          'end_action is "rally" (nothing reloaded)')
     return TaskReload(tasks=tasks, diff=diff_tasks(config.tasks, tasks), fences=fences,
-                      rally=tuple(r for tf in files for r in tf.rally), task_files=files,
+                      rally=rally, task_files=files,
                       fences_changed=_fence_shapes(fences) != _fence_shapes(settings.fences))
 
 

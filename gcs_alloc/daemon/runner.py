@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 from gcs_alloc import __version__
 from gcs_alloc.daemon.notify import Notifier
 from gcs_alloc.daemon.retention import prune_logs
-from gcs_alloc.daemon.settings import DaemonError, DaemonSettings, Fence, GeoTask
+from gcs_alloc.daemon.settings import DaemonError, DaemonSettings, Fence, GeoTask, RallyPoint
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
 from gcs_alloc.links.driver import (
@@ -299,11 +299,13 @@ class Daemon:
         self._stop_live()
 
     def reload(self, tasks: Sequence[GeoTask], told: str | None = None,
-               fences: Sequence[Fence] | None = None) -> list[str]:
+               fences: Sequence[Fence] | None = None,
+               rally: Sequence[RallyPoint] | None = None) -> list[str]:
         """New task set (SIGHUP, ``gcs-alloc tasks``): the engine replans on its next tick.
-        Returns changed ids; ``told`` is said to the GCS; ``fences``: new fences (None: the
-        same)."""
-        changed = self.supervisor.reload(tasks, self._clock(), told=told, fences=fences)
+        Returns changed ids; ``told`` is said to the GCS; ``fences``, ``rally``: new fences
+        and rally points (None: the same)."""
+        changed = self.supervisor.reload(tasks, self._clock(), told=told, fences=fences,
+                                         rally=rally)
         self._apply()
         return changed
 

@@ -40,6 +40,10 @@ class EndAction(Enum):
     """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
     LAND = "land"
     """Land at the task (MAV_CMD_NAV_LAND)."""
+    RALLY = "rally"
+    """Fly to the rally point nearest the last task (the way round the fences) and land there
+    (MAV_CMD_NAV_WAYPOINT, then MAV_CMD_NAV_LAND at it): the safe places the operator's plan
+    names, in place of home."""
 
 
 def _check_finite(owner: str, name: str, value: float) -> None:
@@ -87,7 +91,8 @@ class MissionTemplate:
     loiter_time_s : float
         Time to hold at the task before the end action, s (>= 0).
     end_action : EndAction
-        Hold at the task, return to launch, or land at the task.
+        Hold at the task, return to launch, land at the task, or fly to the rally point
+        nearest the last task (the tasks files' rally points) and land there.
     include_takeoff : bool
         Start with a takeoff item (turn off for vehicles that are always airborne).
     """
@@ -153,6 +158,7 @@ def plan_task_mission(
     autopilot: int,
     home_alt_amsl_m: float = 0.0,
     home: GeoPoint | None = None,
+    rally: GeoPoint | None = None,
 ) -> PlannedMission:
     """Plan the mission that takes one vehicle to one task (a route of one task: see
     :func:`plan_route_mission` for the parameters).
@@ -166,7 +172,8 @@ def plan_task_mission(
     ['NAV_TAKEOFF', 'NAV_WAYPOINT', 'NAV_LOITER_UNLIM']
     """
     return plan_route_mission(route=(("", task),), start=start, template=template,
-                              autopilot=autopilot, home_alt_amsl_m=home_alt_amsl_m, home=home)
+                              autopilot=autopilot, home_alt_amsl_m=home_alt_amsl_m, home=home,
+                              rally=rally)
 
 
 def plan_route_mission(
@@ -181,6 +188,7 @@ def plan_route_mission(
     hold_s: Mapping[str, float] | None = None,
     via: Mapping[str, Sequence[tuple[float, float]]] | None = None,
     home_via: Sequence[tuple[float, float]] = (),
+    rally: GeoPoint | None = None,
 ) -> PlannedMission:
     """Plan the mission that takes one vehicle through its route of tasks, in order.
 
@@ -214,7 +222,10 @@ def plan_route_mission(
         the task's altitude) flown just before its waypoint.
     home_via : (lat_deg, lon_deg) points
         The way round on the leg home, flown before NAV_RETURN_TO_LAUNCH (at the last task's
-        altitude); only with ``EndAction.RTL``.
+        altitude), or with ``EndAction.RALLY`` on the leg to the rally point; only with those.
+    rally : GeoPoint | None
+        With ``EndAction.RALLY`` (and only then; required): the rally point to land at. Its
+        ``alt_rel_m`` is the altitude it is flown to (0 or less: the last task's).
 
     Returns
     -------
@@ -242,6 +253,9 @@ def plan_route_mission(
         if point.alt_rel_m <= 0.0 and not (last and template.end_action is EndAction.LAND):
             name = "task" if tid == "" else f"task {tid}"
             raise InputError(f"{name}.alt_rel_m={point.alt_rel_m} must be > 0 (above home)")
+    if (rally is not None) != (template.end_action is EndAction.RALLY):
+        raise InputError("plan_route_mission: a rally point goes with end_action rally, and "
+                         "only with it")
     task = route[-1][1]
     rel = MavFrame.GLOBAL_RELATIVE_ALT_INT
     nan = math.nan
@@ -319,6 +333,14 @@ def plan_route_mission(
         for lat, lon in home_via:
             bodies.append(passing(lat, lon, task.alt_rel_m))
         bodies.append({"frame": MavFrame.MISSION, "command": MavCmd.NAV_RETURN_TO_LAUNCH})
+    elif template.end_action is EndAction.RALLY:
+        assert rally is not None
+        alt = rally.alt_rel_m if rally.alt_rel_m > 0.0 else task.alt_rel_m
+        for lat, lon in home_via:
+            bodies.append(passing(lat, lon, alt))
+        bodies.append(passing(rally.lat_deg, rally.lon_deg, alt))
+        bodies.append({"frame": rel, "command": MavCmd.NAV_LAND, "param4": nan,
+                       "x": rally.lat_degE7, "y": rally.lon_degE7, "z": 0.0})
     else:
         bodies.append(
             {

@@ -114,7 +114,7 @@ from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
 
 if TYPE_CHECKING:  # the shell's settings type composes the units' policies; no import at run time
-    from gcs_alloc.daemon.settings import DaemonSettings, Fence, GeoTask
+    from gcs_alloc.daemon.settings import DaemonSettings, Fence, GeoTask, RallyPoint
 
 __all__ = ["FleetSupervisor", "Hold", "HoldReason", "MissionJob", "Phase", "SupervisorStats"]
 
@@ -274,13 +274,17 @@ class FleetSupervisor:
                         horizontal=s.engine.horizontal, speeds_m_s=s.vehicle_speeds_m_s)})
 
     def reload(self, tasks: Sequence[GeoTask], now_s: float, *,
-               told: str | None = None, fences: Sequence[Fence] | None = None) -> list[str]:
+               told: str | None = None, fences: Sequence[Fence] | None = None,
+               rally: Sequence[RallyPoint] | None = None) -> list[str]:
         """New task set (SIGHUP, or the operator's ``gcs-alloc tasks``): the engine replans on
         its next tick. Returns changed ids. ``told``: what changed, in words, also said to the
         GCS (a STATUSTEXT) and logged with the event. ``fences``: new fences (None: the same);
         then every mission is made again against them, from where its vehicle is (a task now
-        inside an exclusion zone is refused, and the vehicle flying it ends its mission)."""
+        inside an exclusion zone is refused, and the vehicle flying it ends its mission).
+        ``rally``: new rally points (None: the same), for the missions made from now on."""
         before = self.geo_tasks
+        if rally is not None:
+            self.settings = dataclasses.replace(self.settings, rally=tuple(rally))
         if fences is not None:
             was = len(self.settings.fences)
             self.settings = dataclasses.replace(self.settings, fences=tuple(fences))
@@ -520,7 +524,8 @@ class FleetSupervisor:
                                                  tuple[tuple[float, float], ...]]:
         """The ways round the fences of a mission from ``start`` through ``points``: per task
         the (lat_deg, lon_deg) pass-through points before it, and those of the way ``home``
-        (with RTL). Empty without fences or with ``forbid`` (a crossing leg is not planned)."""
+        (with RTL; with RALLY, ``home`` is the rally point). Empty without fences or with
+        ``forbid`` (a crossing leg is not planned)."""
         rules, frame = self.fences, self.frame
         if rules is None or frame is None or rules.crossing != "around":
             return {}, ()
@@ -539,7 +544,8 @@ class FleetSupervisor:
                 via[tid] = geo(way)
             here = there
         home_via: tuple[tuple[float, float], ...] = ()
-        if home is not None and self.settings.template.end_action is EndAction.RTL:
+        if home is not None and self.settings.template.end_action in (EndAction.RTL,
+                                                                      EndAction.RALLY):
             home_via = geo(rules.path(here, en(home)))
         return via, home_via
 
@@ -781,8 +787,10 @@ class FleetSupervisor:
     def _end_when_done(self, now: float) -> None:
         """Every task done: a vehicle we stopped in the air (release action hold) and gave
         nothing since would hover until its battery ran out; it does what every mission ends
-        with (``[mission] end_action``: RTL or land; hold leaves it holding)."""
-        action = ReleaseAction(self.settings.template.end_action.value)  # the same three
+        with (``[mission] end_action``: RTL or land; hold leaves it holding; rally is RTL here,
+        since a mode change cannot name the point)."""
+        end = self.settings.template.end_action
+        action = ReleaseAction.RTL if end is EndAction.RALLY else ReleaseAction(end.value)
         if self.engine.open_tasks() or not self._holding or action is ReleaseAction.HOLD:
             return
         for sysid in sorted(self._holding):
@@ -986,13 +994,32 @@ class FleetSupervisor:
         if took_off is not None and self.frame is not None:
             lat, lon, _ = self.frame.to_geodetic(took_off)
             home = GeoPoint(lat_deg=lat, lon_deg=lon)
-        via, home_via = self._detours(points, start, home)
+        rally = self._rally_for(points[-1][1])
+        via, home_via = self._detours(points, start, rally if rally is not None else home)
         return plan_route_mission(
             route=points, start=start, template=self.settings.template, autopilot=autopilot,
             home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0,
             from_first_task=flying,
             hold_s={tid: self._service_s(self.geo_tasks[tid]) for tid in route},
-            via=via, home_via=home_via)
+            via=via, home_via=home_via, rally=rally)
+
+    def _rally_for(self, last: GeoPoint) -> GeoPoint | None:
+        """With ``end_action = "rally"``: the rally point nearest ``last`` (the last task), by
+        the way round the fences where there are fences; None otherwise (or no rally point)."""
+        points = self.settings.rally
+        if self.settings.template.end_action is not EndAction.RALLY or not points:
+            return None
+        best = points[0]
+        if len(points) > 1 and self.frame is not None:
+            frame = self.frame
+            here = frame.to_enu_m(last.lat_deg, last.lon_deg, frame.alt_m)[:2]
+            there = np.array([frame.to_enu_m(r.lat_deg, r.lon_deg, frame.alt_m)[:2]
+                              for r in points])
+            length = np.hypot(*(there - here).T)
+            if self.fences is not None:
+                length = self.fences.fences.lengths_between_m(here[None], there)[0]
+            best = points[int(np.argmin(length))]
+        return GeoPoint(lat_deg=best.lat_deg, lon_deg=best.lon_deg, alt_rel_m=best.alt_rel_m)
 
     def _round_trip(self, sysid: int) -> RoundTripEstimate:
         return self._round_trips.setdefault(sysid, RoundTripEstimate())

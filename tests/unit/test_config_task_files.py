@@ -7,6 +7,7 @@ twice, a fence changed on reload) with one line naming the file, and shows it in
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -135,3 +136,22 @@ def test_check_config_shows_what_each_file_gave(tmp_path: Path) -> None:
             f"{len(plan.rally)} rally points, {len(plan.skipped)} items skipped") in out.stdout
     assert "tasks.csv (csv): 3 tasks" in out.stdout
     assert "skipped " + plan.skipped[0].split(": ", 1)[1] in out.stdout  # left out, and why
+
+
+def test_end_action_rally_needs_rally_points(tmp_path: Path) -> None:
+    path = _config(tmp_path, '["site.plan", "tasks.csv"]', "site.plan", "tasks.csv")
+    path.write_text(path.read_text() + '\n[mission]\nend_action = "rally"\n')
+    config = load_config(path)
+    assert config.settings.rally, "site.plan has rally points"
+    lone = _config(tmp_path, '"tasks.csv"')
+    lone.write_text(lone.read_text() + '\n[mission]\nend_action = "rally"\n')
+    with pytest.raises(ConfigError) as info:
+        load_config(lone)
+    assert info.value.key == "mission.end_action" and "needs rally points" in info.value.problem
+    # A reload that would leave none is refused; the running ones are kept.
+    plan = tmp_path / "site.plan"
+    doc = json.loads(plan.read_text())
+    doc["rallyPoints"]["points"] = []
+    plan.write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match="no rally point left"):
+        reload_tasks(config)

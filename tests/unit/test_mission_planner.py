@@ -23,10 +23,14 @@ TASK = GeoPoint(lat_deg=47.3981234, lon_deg=8.5461234, alt_rel_m=25.0)
 START = GeoPoint(lat_deg=47.3977, lon_deg=8.5455, alt_rel_m=0.0)
 
 
+RALLY = GeoPoint(lat_deg=47.3990001, lon_deg=8.5440001, alt_rel_m=15.0)
+
+
 def plan(autopilot: int = MavAutopilot.PX4, **template: Any) -> Any:
+    rally = RALLY if template.get("end_action") is EndAction.RALLY else None
     return plan_task_mission(
-        task=TASK, start=START, template=MissionTemplate(**template), autopilot=autopilot
-    )
+        task=TASK, start=START, template=MissionTemplate(**template), autopilot=autopilot,
+        rally=rally)
 
 
 def test_px4_mission_is_takeoff_task_hold_with_template_values() -> None:
@@ -94,6 +98,33 @@ def test_end_actions() -> None:
         85_461_234,
         0.0,
     )
+
+
+def test_rally_flies_to_the_rally_point_and_lands_there() -> None:
+    from gcs_alloc.mission.planner import plan_route_mission
+
+    rally = RALLY
+    template = MissionTemplate(end_action=EndAction.RALLY)
+    planned = plan_route_mission(route=[("T", TASK)], start=START, template=template,
+                                 autopilot=MavAutopilot.PX4, rally=rally,
+                                 home_via=[(47.3985, 8.5450)])
+    *_, via, to, land = planned.items
+    assert [i.command for i in (via, to, land)] == [MavCmd.NAV_WAYPOINT, MavCmd.NAV_WAYPOINT,
+                                                    MavCmd.NAV_LAND]
+    assert (via.x, via.y, via.z) == (473_985_000, 85_450_000, 15.0), "the way round first"
+    assert (to.x, to.y, to.z, to.param1) == (473_990_001, 85_440_001, 15.0, 0.0)
+    assert (land.x, land.y, land.z) == (473_990_001, 85_440_001, 0.0)
+    assert planned.task_seqs == (("T", 1),), "neither is a task"
+    low = plan_route_mission(route=[("T", TASK)], start=START, template=template,
+                             autopilot=MavAutopilot.PX4,
+                             rally=GeoPoint(lat_deg=47.399, lon_deg=8.544, alt_rel_m=0.0))
+    assert low.items[-2].z == TASK.alt_rel_m, "a rally point on the ground: flown at the task's"
+    with pytest.raises(InputError, match="rally point goes with end_action rally"):
+        plan_route_mission(route=[("T", TASK)], start=START, template=template,
+                           autopilot=MavAutopilot.PX4)
+    with pytest.raises(InputError, match="rally point goes with end_action rally"):
+        plan_route_mission(route=[("T", TASK)], start=START, template=MissionTemplate(),
+                           autopilot=MavAutopilot.PX4, rally=rally)
 
 
 def test_takeoff_can_be_left_out() -> None:

@@ -54,7 +54,8 @@ FENCES = (fence("wall", WALL_EN), fence("airport", AIRPORT_EN))
 
 def fleet(tasks=(T1,), vehicles=((1, (0.0, 0.0, 0.0)),), crossing: str = "around",
           **kw) -> Shell:
-    sh = Shell(settings(tasks, fleet=frozenset(s for s, _ in vehicles), fences=FENCES,
+    kw.setdefault("fences", FENCES)
+    sh = Shell(settings(tasks, fleet=frozenset(s for s, _ in vehicles),
                         fence_policy=FencePolicy(margin_m=MARGIN_M, crossing=crossing), **kw),
                [FakeVehicle(s, enu, autopilot=PX4) for s, enu in vehicles])
     sh.through_startup()
@@ -273,3 +274,26 @@ def test_a_new_zone_round_the_task_being_flown_refuses_it_and_releases_the_vehic
     [released] = sh.events("vehicle_released", mark)
     assert released["details"]["tasks"] == ["T1"]
     assert sh.sup.engine.plan == {} and sh.sup.claims.all() == {}
+
+
+def test_rally_ends_at_the_rally_point_nearest_by_the_way_round() -> None:
+    """``end_action = "rally"``: after its task the vehicle lands at the rally point nearest it
+    by the way that keeps clear of the fences: the one east (150 m, clear), not the one south
+    (140 m straight, but behind the wall: ~165 m round it)."""
+    from gcs_alloc.daemon.settings import RallyPoint
+
+    def rally(e: float, n: float) -> RallyPoint:
+        lat, lon, _ = FRAME.to_geodetic((e, n, 0.0))
+        return RallyPoint(lat_deg=lat, lon_deg=lon, alt_rel_m=12.0)
+
+    south, east = rally(0.0, 60.0), rally(150.0, 200.0)
+    template = MissionTemplate(end_action=EndAction.RALLY)
+    sh = fleet(template=template, rally=(south, east))
+    [up] = sh.uploads(1)
+    *_, to, land = up.items
+    assert land.command == mavlink2.MAV_CMD_NAV_LAND and to.command == mavlink2.MAV_CMD_NAV_WAYPOINT
+    assert enu(land) == pytest.approx((150.0, 200.0), abs=0.05) and enu(to) == enu(land)
+    assert to.z == 12.0 and land.z == 0.0
+    plain = fleet(template=template, rally=(south, east), fences=())
+    [up] = plain.uploads(1)
+    assert enu(up.items[-1]) == pytest.approx((0.0, 60.0), abs=0.05), "no fence: the straight"
