@@ -4,11 +4,15 @@ Candidates, each fed one vehicle's covariance samples (and its GPS_RAW_INT) as t
 
 * ``persistence``: sigma stays as last reported (what the daemon assumes today).
 * ``trend log``: a Theil-Sen line through log sigma over the last ``--window-s`` seconds (at least
-  the last 3 samples) of the current *segment* (a new one starts where sigma changed by more than
+  the last 3 samples kept: one of a burst closer than 0.1 s) of the current *segment* (a new one starts where sigma changed by more than
   x3 between consecutive samples: a reset or a collapse), extrapolated; a fall stops at the
   vehicle's settled level (the median of the last flat stretch, |slope| <= 0.01/s over >= 3 s),
   or at 0.05 m if it has none, and never below the last sample when that is under it.
-* ``trend lin``: the same on sigma itself (a straight line in metres).
+* ``trend lin``: the same on sigma itself (a straight line in metres). ``slow rises kept``: a
+  rise by more than x3 starts a segment only if the two samples were at most 2 s apart (a
+  reset), not across a longer gap (fast growth in a thinned stream); ``falls damped``: a fall
+  goes on at the slower of the window's rate and its newest half's. The ``receiver`` rows use
+  both unless they say otherwise.
 * ``receiver, fused ...``: a trend, except while the source is an estimator's (ODOMETRY,
   ESTIMATOR_STATUS, GLOBAL_POSITION_INT_COV) and a fresh (<= 10 s) GPS_RAW_INT has a 3-D fix
   whose accuracy is more than 3x below the estimator's sigma (*the evidence*): then the estimator
@@ -45,7 +49,10 @@ Scored on:
 
 Columns per dt: mean |log(sigma forecast / sigma true)| (natural log; 0.69 = a factor 2) and the
 share of forecasts *on the wrong side of persistence* (forecast and truth both move more than
-10 % from the last sample, in opposite directions).
+10 % from the last sample, in opposite directions). ``this module`` is
+``gcs_alloc.telemetry.forecast.CovarianceForecaster`` with its defaults, fed the same way; then
+the share of true sigma inside its ``horizontal_band_m``, and its vertical forecast on the PX4
+boots against persistence.
 
     python benchmarks/forecast.py [--seeds 20] [--window-s 10]
 
@@ -69,7 +76,8 @@ sys.path.insert(0, str(ROOT / "tests" / "unit"))
 
 import covariance_transcripts as ct
 
-from gcs_alloc.telemetry.state import CovarianceSource
+from gcs_alloc.telemetry.forecast import CovarianceForecaster
+from gcs_alloc.telemetry.state import CovarianceSource, VehicleKey
 
 DTS_S = (1.0, 2.0, 5.0, 10.0)
 ESTIMATOR_SOURCES = frozenset({CovarianceSource.ODOMETRY, CovarianceSource.ESTIMATOR_STATUS,
@@ -81,6 +89,7 @@ MAX_SIGMA_M = 10_000.0
 EVIDENCE_RATIO = 3.0
 RECEIVER_FRESH_S = 10.0
 SIDE_DEADBAND = math.log(1.1)
+BURST_S = 0.1  # a sample this close to the last one appended replaces it (bounds the fit's cost)
 
 Feed = ct.CovarianceFeed | ct.ReceiverFeed
 
@@ -121,12 +130,15 @@ class History:
     the settled level (log sigma), the latest GPS_RAW_INT and when the evidence began."""
 
     window_s: float
+    rise_gap_s: float = math.inf
+    appended: float = -math.inf
     source: CovarianceSource | None = None
     t: list[float] = field(default_factory=list)
     y: list[float] = field(default_factory=list)
     seg: int = 0
     slope_log: float | None = None
     slope_lin: float | None = None
+    slope_lin_recent: float | None = None
     settled: float | None = None
     rx: ct.ReceiverFeed | None = None
     evidence_since: float | None = None
@@ -157,17 +169,22 @@ class History:
             self.evidence_since = None
         if self.t and f.time_s < self.t[-1]:
             return
-        if self.t and abs(y - self.y[-1]) > JUMP:
+        if self.t and (self.y[-1] - y > JUMP or (
+                y - self.y[-1] > JUMP and f.time_s - self.t[-1] <= self.rise_gap_s)):
             self.seg = len(self.t)
-        self.t.append(f.time_s)
-        self.y.append(y)
+        if self.t and len(self.t) > self.seg and f.time_s - self.appended < BURST_S:
+            self.t[-1], self.y[-1] = f.time_s, y  # a burst: its newest sample stands for it
+        else:
+            self.t.append(f.time_s)
+            self.y.append(y)
+            self.appended = f.time_s
         last = len(self.t) - 1
         first = last
         while first > self.seg and (self.t[last] - self.t[first - 1] <= self.window_s
                                     or last - first < 2):
             first -= 1
         idx = range(first, last + 1)
-        self.slope_log = self.slope_lin = None
+        self.slope_log = self.slope_lin = self.slope_lin_recent = None
         if len(idx) >= 3 and self.t[last] - self.t[first] >= 1.0:
             pairs = [(i, j) for a, i in enumerate(idx) for j in idx[a + 1:]
                      if self.t[j] > self.t[i]]
@@ -176,6 +193,11 @@ class History:
             i, j = np.array(pairs).T
             self.slope_log = float(np.median((ys[j] - ys[i]) / (ts[j] - ts[i])))
             self.slope_lin = float(np.median((np.exp(ys[j]) - np.exp(ys[i])) / (ts[j] - ts[i])))
+            recent = [(i, j) for i, j in pairs if i >= first + (last - first + 1) // 2]
+            if recent:
+                i, j = np.array(recent).T
+                self.slope_lin_recent = float(np.median((np.exp(ys[j]) - np.exp(ys[i]))
+                                                        / (ts[j] - ts[i])))
             if abs(self.slope_log) <= FLAT_PER_S and self.t[last] - self.t[first] >= 3.0:
                 self.settled = float(np.median(ys[first:last + 1]))
 
@@ -183,8 +205,8 @@ class History:
 class Forecaster:
     name = ""
 
-    def __init__(self, window_s: float) -> None:
-        self.h = History(window_s)
+    def __init__(self, window_s: float, rise_gap_s: float = math.inf) -> None:
+        self.h = History(window_s, rise_gap_s)
 
     def feed(self, f: Feed) -> None:
         self.h.add(f)
@@ -200,11 +222,26 @@ class Persistence(Forecaster):
         return math.exp(self.h.y[-1])
 
 
+@dataclass(frozen=True)
+class Segments:
+    """How the trend is fitted: ``rise_gap_s`` (a rise by more than x3 starts a segment only
+    across at most this gap; a fall always does), ``damp`` (a fall goes on at the slower of the
+    window's rate and its newest half's)."""
+
+    rise_gap_s: float
+    damp: bool
+    label: str
+
+
+ANY_JUMP = Segments(math.inf, False, "")
+NEW = Segments(2.0, True, ", slow rises kept, falls damped")
+
+
 class Trend(Forecaster):
-    def __init__(self, window_s: float, linear: bool) -> None:
-        super().__init__(window_s)
-        self.linear = linear
-        self.name = "trend lin" if linear else "trend log"
+    def __init__(self, window_s: float, linear: bool, seg: Segments = ANY_JUMP) -> None:
+        super().__init__(window_s, seg.rise_gap_s)
+        self.linear, self.damp = linear, seg.damp
+        self.name = ("trend lin" if linear else "trend log") + seg.label
 
     def floor(self, target: float | None = None) -> float:
         if self.h.settled is not None:
@@ -216,7 +253,11 @@ class Trend(Forecaster):
         return min(f, self.h.y[-1])
 
     def slope(self) -> float | None:
-        return self.h.slope_lin if self.linear else self.h.slope_log
+        b = self.h.slope_lin if self.linear else self.h.slope_log
+        r = self.h.slope_lin_recent
+        if self.damp and self.linear and b is not None and b < 0 and r is not None:
+            return max(b, min(r, 0.0))
+        return b
 
     def trend(self, horizon_s: float, target: float | None = None) -> float:
         """log sigma extrapolated by horizon_s."""
@@ -236,11 +277,12 @@ class Trend(Forecaster):
 
 class Receiver(Trend):
     def __init__(self, window_s: float, linear: bool, wait: Wait, mode: str = "median",
-                 use_settled: bool = True) -> None:
-        super().__init__(window_s, linear)
+                 use_settled: bool = True, seg: Segments = NEW) -> None:
+        super().__init__(window_s, linear, seg)
         self.wait, self.mode, self.use_settled = wait, mode, use_settled
         extra = "" if use_settled else ", h_acc target"
         extra += "" if mode == "median" else f", {mode}"
+        extra += "" if seg is NEW else seg.label or ", any x3 jump splits, falls undamped"
         self.name = f"receiver, fused {wait.label} ({'lin' if linear else 'log'}{extra})"
 
     def forecast(self, now_s: float, dt_s: float) -> float:
@@ -268,9 +310,12 @@ def candidates(window_s: float) -> list[Callable[[], Forecaster]]:
         lambda: Persistence(w),
         lambda: Trend(w, linear=False),
         lambda: Trend(w, linear=True),
+        lambda: Trend(w, linear=True, seg=Segments(2.0, False, ", slow rises kept")),
+        lambda: Trend(w, linear=True, seg=NEW),
         lambda: Receiver(w, True, IMMEDIATE),
         lambda: Receiver(w, True, Wait(-1, 30, -1, 30, "Exp(mean 30 s)")),
         lambda: Receiver(w, True, Wait(-1, 10, -1, 10, "Exp(mean 10 s)")),
+        lambda: Receiver(w, True, boot, seg=ANY_JUMP),
         lambda: Receiver(w, True, boot),
         lambda: Receiver(w, False, boot),
         lambda: Receiver(w, True, boot, use_settled=False),
@@ -291,15 +336,19 @@ class Case:
     last_sample_s: Callable[[float], float] = field(default=lambda t: t)
 
 
-def transcript_case(group: str, name: str, kinds: frozenset[str]) -> Case:
-    truth = [s for s in ct.sigma_samples(name) if s.kind in kinds]
+def transcript_case(group: str, name: str, kinds: frozenset[str], vertical: bool = False
+                    ) -> Case:
+    truth = [s for s in ct.sigma_samples(name)
+             if s.kind in kinds and (s.sigma_v_m is not None or not vertical)]
     checks: list[tuple[float, float, float]] = []
     for i, s in enumerate(truth):
         later = truth[i + 1:]
         for dt in DTS_S:
             best = min(later, key=lambda u: abs(u.time_s - s.time_s - dt), default=None)
             if best is not None and abs(best.time_s - s.time_s - dt) <= 0.2 * dt:
-                checks.append((s.time_s, best.time_s - s.time_s, best.sigma_h_m))
+                true = best.sigma_v_m if vertical else best.sigma_h_m
+                assert true is not None
+                checks.append((s.time_s, best.time_s - s.time_s, true))
     return Case(group, ct.feed(name), checks)
 
 
@@ -420,26 +469,33 @@ def cases(seeds: int) -> list[Case]:
 class Score:
     err: list[float] = field(default_factory=list)
     wrong: int = 0
+    banded: int = 0
+    inside: int = 0
 
-    def add(self, last: float, forecast: float, true: float) -> None:
+    def add(self, last: float, forecast: float, true: float,
+            band: tuple[float, float] | None = None) -> None:
         self.err.append(abs(math.log(forecast / true)))
         df, dy = math.log(forecast / last), math.log(true / last)
         if abs(df) > SIDE_DEADBAND and abs(dy) > SIDE_DEADBAND and df * dy < 0:
             self.wrong += 1
+        if band is not None:
+            self.banded += 1
+            self.inside += int(band[0] <= true <= band[1])
 
     def cell(self) -> str:
         if not self.err:
             return "-"
         return f"{np.mean(self.err):.2f} / {100.0 * self.wrong / len(self.err):.0f} %"
 
-
-Make = Callable[[], "Forecaster | Adapter"]
+    def coverage(self) -> str:
+        return "-" if not self.banded else f"{100.0 * self.inside / self.banded:.0f} %"
 
 
 class Adapter:
-    """Seam for forecasters defined elsewhere (the module's, once it exists)."""
+    """Seam for a forecaster defined elsewhere: the module's."""
 
     name = ""
+    band: tuple[float, float] | None = None
 
     def feed(self, f: Feed) -> None:
         raise NotImplementedError
@@ -447,8 +503,50 @@ class Adapter:
     def forecast(self, now_s: float, dt_s: float) -> float:
         raise NotImplementedError
 
-    def last_sigma(self) -> float:
+    def last_sigma(self) -> float | None:
         raise NotImplementedError
+
+
+class Module(Adapter):
+    """:class:`gcs_alloc.telemetry.forecast.CovarianceForecaster` with its defaults."""
+
+    def __init__(self, vertical: bool = False) -> None:
+        self.fc = CovarianceForecaster()
+        self.key = VehicleKey(1, 1)
+        self.vertical = vertical
+        self.last: float | None = None
+        self.name = "this module" + (" (vertical)" if vertical else "")
+
+    def feed(self, f: Feed) -> None:
+        if isinstance(f, ct.ReceiverFeed):
+            self.fc.observe_receiver(self.key, time_s=f.time_s, fix_type=f.fix_type,
+                                     h_acc_m=f.h_acc_m, v_acc_m=f.v_acc_m)
+            return
+        self.fc.observe(self.key, time_s=f.time_s, cov_enu_m2=f.cov_enu_m2, source=f.source)
+        c = f.cov_enu_m2
+        self.last = math.sqrt(c[2, 2] if self.vertical else (c[0, 0] + c[1, 1]) / 2.0)
+
+    def forecast(self, now_s: float, dt_s: float) -> float:
+        out = self.fc.forecast(self.key, now_s, dt_s)
+        assert out is not None
+        self.band = None if self.vertical else out.horizontal_band_m
+        return out.vertical_sigma_m if self.vertical else out.horizontal_sigma_m
+
+    def last_sigma(self) -> float | None:
+        return self.last
+
+
+class VerticalPersistence(Module):
+    def __init__(self) -> None:
+        super().__init__(vertical=True)
+        self.name = "persistence (vertical)"
+
+    def forecast(self, now_s: float, dt_s: float) -> float:
+        assert self.last is not None
+        return self.last
+
+
+Make = Callable[[], "Forecaster | Adapter"]
 
 
 def run_case(case: Case, make: Make) -> dict[float, Score]:
@@ -469,7 +567,9 @@ def run_case(case: Case, make: Make) -> dict[float, Score]:
         if last_sigma is None:
             continue
         nominal = min(DTS_S, key=lambda d: abs(d - dt))
-        scores[nominal].add(last_sigma, fc.forecast(t, dt), true)
+        sigma = fc.forecast(t, dt)
+        scores[nominal].add(last_sigma, sigma, true,
+                            fc.band if isinstance(fc, Adapter) else None)
     return scores
 
 
@@ -489,12 +589,14 @@ def merge(parts: Iterable[dict[float, Score]]) -> dict[float, Score]:
         for dt in DTS_S:
             out[dt].err += p[dt].err
             out[dt].wrong += p[dt].wrong
+            out[dt].banded += p[dt].banded
+            out[dt].inside += p[dt].inside
     return out
 
 
 def report(all_cases: list[Case], makes: Sequence[Make]) -> str:
     groups = list(dict.fromkeys(c.group for c in all_cases))
-    results = {g: [] for g in groups}  # type: dict[str, list[tuple[str, dict[float, Score]]]]
+    results: dict[str, list[tuple[str, dict[float, Score]]]] = {g: [] for g in groups}
     synthetic: list[tuple[str, dict[float, Score]]] = []
     for make in makes:
         name = make().name
@@ -505,7 +607,18 @@ def report(all_cases: list[Case], makes: Sequence[Make]) -> str:
         synthetic.append((name, merge(v for g, v in per_group.items()
                                       if g.startswith("synthetic"))))
     out = [table(g, results[g]) for g in groups]
-    out.append(table("all synthetic histories", synthetic))
+    if len(groups) > 1:
+        out.append(table("all synthetic histories", synthetic))
+    banded = [(g, dict(rows)) for g, rows in [*results.items(), ("all synthetic", synthetic)]]
+    for name in (n for n, _ in synthetic):
+        if not any(s[dt].banded for _, rows in banded for s in [rows[name]] for dt in DTS_S):
+            continue
+        lines = [f"### {name}: share of true sigma inside horizontal_band_m", "",
+                 "| histories | " + " | ".join(f"dt {dt:g} s" for dt in DTS_S) + " |",
+                 "|---" * (len(DTS_S) + 1) + "|"]
+        lines += [f"| {g} | " + " | ".join(rows[name][dt].coverage() for dt in DTS_S) + " |"
+                  for g, rows in banded]
+        out.append("\n".join(lines))
     return "\n\n".join(out)
 
 
@@ -516,7 +629,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = ap.parse_args(argv)
     print("Mean |ln(sigma forecast / sigma true)| / share on the wrong side of persistence; "
           "horizontal sigma per axis.\n")
-    print(report(cases(args.seeds), candidates(args.window_s)))
+    makes: list[Make] = [*candidates(args.window_s), Module]
+    print(report(cases(args.seeds), makes))
+    print()
+    vertical = [transcript_case("PX4 SITL boots, vertical sigma", n,
+                                frozenset({"ODOMETRY", "ESTIMATOR_STATUS"}), vertical=True)
+                for n in ("px4-boot", "px4-arming", "px4-start")]
+    print(report(vertical, [VerticalPersistence, lambda: Module(vertical=True)]))
 
 
 if __name__ == "__main__":
