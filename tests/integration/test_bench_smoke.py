@@ -61,7 +61,7 @@ def test_daemon_load_prints_its_tables_with_no_message_lost() -> None:
 
 def test_uploads_prints_its_table_and_every_upload_succeeds() -> None:
     out = _run("uploads.py", "--vehicles", "5", "--singles", "2", "--seeds", "0",
-               "--telemetry", "heartbeat")
+               "--telemetry", "heartbeat", "--loss", "0.02", "--items", "4")
     rows = _table_rows(out, "telemetry", "waits", "seed")
     assert [r[:3] for r in rows] == [["heartbeat", "adaptive", "0"], ["heartbeat", "spec", "0"]]
     for row in rows:

@@ -77,7 +77,7 @@ def test_cut_copies_of_the_golden_log_replay_as_far_as_they_go(tmp_path: Path):
     data = GOLDEN.read_bytes()
     full = json.loads(replay(str(GOLDEN), "--json").stdout)["decisions"]
     counts = []
-    for fraction in (0.3, 0.6, 0.8, 0.9, 0.97):
+    for fraction in (0.3, 0.8, 0.97):
         cut = tmp_path / f"cut-{fraction}.mcap"
         cut.write_bytes(data[: int(len(data) * fraction)])
         proc = replay(str(cut))

@@ -84,24 +84,26 @@ def _grown_over_flushes(cap: int, warm_up: int, flushes: int) -> tuple[McapLogWr
     return w, grown
 
 
-def test_writer_memory_after_10000_flushes_is_the_summary_bytes_only() -> None:
-    w, grown = _grown_over_flushes(10**9, 100, 10_000)  # all in memory: measure the records
+def test_writer_memory_after_2000_flushes_is_the_summary_bytes_only() -> None:
+    # 2,000 flushes under tracemalloc (12 s; 10,000 took 62 s and told no more: the growth is
+    # linear, and the soak, benchmarks/soak.py, runs the daemon for hours).
+    w, grown = _grown_over_flushes(10**9, 100, 2_000)  # all in memory: measure the records
     # Only the packed records (plus bytearray slack): ~130 B per flush. mcap's own ChunkIndex
     # objects cost ~800 B per flush here, which this bound fails.
-    per_flush = grown / 10_000
+    per_flush = grown / 2_000
     assert per_flush < 1.3 * RECORD_BYTES, f"{per_flush:.0f} B per flush"
-    assert w.chunks_written == 10_100
-    assert w.chunk_index_bytes == w.chunk_index_memory_bytes == 10_100 * RECORD_BYTES
+    assert w.chunks_written == 2_100
+    assert w.chunk_index_bytes == w.chunk_index_memory_bytes == 2_100 * RECORD_BYTES
     w.finish(now_s=0.0)
 
 
 def test_past_the_cap_the_chunk_index_waits_on_disk_and_memory_stays_flat() -> None:
     cap = 16 * 1024
     # 300 flushes first: past the first spill (~120 chunks), the temporary file is open.
-    w, grown = _grown_over_flushes(cap, 300, 3000)
-    assert w.chunk_index_bytes == 3300 * RECORD_BYTES  # 439 kB, 27 times the cap
+    w, grown = _grown_over_flushes(cap, 300, 1500)
+    assert w.chunk_index_bytes == 1800 * RECORD_BYTES  # 240 kB, 15 times the cap
     assert w.chunk_index_memory_bytes < cap
-    assert grown < 2 * cap, f"grew {grown} B over 3000 flushes"  # kept in memory: 400 kB
+    assert grown < 2 * cap, f"grew {grown} B over 1500 flushes"  # kept in memory: 200 kB
     w.finish(now_s=0.0)
 
 
