@@ -15,6 +15,7 @@ vehicles fly nine scattered tasks within 1.15x of the shortest routes from their
 from __future__ import annotations
 
 import itertools
+import math
 import re
 import signal
 import subprocess
@@ -25,12 +26,15 @@ from typing import Any
 import pytest
 from fleet import (  # this folder is on sys.path (conftest.py)
     BIN,
+    HOME,
+    M_PER_DEG_LAT,
     DaemonProcess,
     Operator,
     RealFleet,
     Task,
     distance_m,
     kinds,
+    offset,
     skip_reason,
     write_config,
 )
@@ -380,6 +384,56 @@ def test_a_task_added_mid_flight_by_the_operator_is_flown(autopilot: str, tmp_pa
     report(f"{autopilot} task added mid-flight", {
         "added_to_done_s": f"{t_done - t_added:.0f}",
         "uploads": len(kinds(events, "mission_started"))})
+
+
+# A wall across the way north (east/north m from HOME), with a 5 m margin.
+WALL_EN = [(-40.0, 50.0), (40.0, 50.0), (40.0, 80.0), (-40.0, 80.0)]
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_a_vehicle_flies_round_a_no_fly_zone_to_its_task(autopilot: str, tmp_path: Path) -> None:
+    """Issue 22, fences on the firmware: the task (a GeoJSON tasks_file) is behind an exclusion
+    zone; the vehicle reaches it by its own MISSION_ITEM_REACHED, and no GLOBAL_POSITION_INT it
+    sent in flight is inside the zone, nor nearer it than the 5 m margin less the 2 m acceptance
+    radius within which the firmware turns for the next waypoint (ArduCopter: 4.6 m).
+    """
+    import json
+
+    import shapely
+
+    need(autopilot)
+    t1 = Task("T1", 0.0, 130.0)
+    site = tmp_path / "site.geojson"
+    ring = [list(reversed(offset(e, n))) for e, n in WALL_EN]
+    site.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"id": "T1", "alt_rel_m": 10.0},
+         "geometry": {"type": "Point", "coordinates": list(reversed(t1.lat_lon))}},
+        {"type": "Feature", "properties": {"name": "wall", "fence": "exclusion"},
+         "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]}}]}))
+    with RealFleet(autopilot, HOMES[:1], tmp_path) as fleet:
+        cfg = write_config(tmp_path / "daemon.toml", fleet, [], extra="[fences]\nmargin_m = 5.0")
+        text = cfg.read_text()
+        cfg.write_text(f'tasks_file = "{site}"\n' + text)
+        with DaemonProcess(cfg) as daemon:
+            daemon.wait_for("T1 done", all_done([t1]), REACH_S)
+            events = wait_events(daemon, "task_item_reached", ["vehicle 1 reached task T1"], 30.0)
+            tracks = daemon.tracks()
+    zone = shapely.Polygon(WALL_EN)
+    track = tracks.get(1, [])
+    assert track, "the vehicle flew"
+    en = [((lon - HOME[1]) * M_PER_DEG_LAT * math.cos(math.radians(HOME[0])),
+           (lat - HOME[0]) * M_PER_DEG_LAT) for _, lat, lon in track]
+    inside = [p for p in en if zone.contains(shapely.Point(p))]
+    assert inside == [], inside[:5]
+    clearance = min(zone.exterior.distance(shapely.Point(p)) for p in en)
+    assert clearance >= 5.0 - 2.0, f"{clearance:.1f} m from the zone"
+    flown = sum(math.dist(a, b) for a, b in itertools.pairwise(en))
+    assert flown > math.hypot(t1.east_m, t1.north_m) + 10.0, "round the zone, not through"
+    started = kinds(events, "mission_started")
+    assert started, "a mission was started"
+    report(f"{autopilot} fence", {
+        "straight_m": f"{math.hypot(t1.east_m, t1.north_m):.0f}", "flown_m": f"{flown:.0f}",
+        "closest_to_zone_m": f"{clearance:.1f}", "positions": len(en)})
 
 
 # Nine tasks scattered over ~300 m x 300 m north of the homes (seeded; the issue's scenario).
