@@ -37,6 +37,23 @@ problems work on each row's cheapest candidate columns, certified against the re
 (:mod:`gcs_alloc.alloc.confidence_kernel`). The draws' costs are computed inside the kernel from
 the positions, never stored as m × n matrices. Small problems (where loading the kernel would cost
 more than the solves) and other cost models solve each draw with :func:`hungarian`.
+
+**Expected regret** (per decision, and each vehicle's share): from the same draws, the mean of
+C(σ) − C*, the true cost of the plan minus that of the draw's clairvoyant optimum, in the cost
+model's unit (metres for distance, seconds for travel time: :data:`~gcs_alloc.alloc.costs.
+COST_UNITS`). It is what committing to σ now is expected to cost over allocating with perfect
+knowledge of where everyone is: ≥ 0 in every draw, up to the last bits of rounding, for a plan
+of as many pairs as the forbidden pairs allow (every policy's with the Hungarian allocator, and
+the daemon's incumbent, which its hysteresis extends to as many), since the optimum is the
+cheapest of those; 0 when the optimum is σ in every draw. Vehicle i's share is the mean of c_iσ(i) − c_i,opt(i); the shares sum to the total, and one
+can be negative (a vehicle the optimum would send farther to free a nearer task for another). As
+the allocation does, it counts the pairs only: a vehicle without a task, or a task without a
+vehicle, costs nothing in the plan or the optimum (the single-task problem has no prizes; route
+decisions, which have them, carry no confidence figures). Both solve paths give the same optima,
+and the costs of both assignments are computed the same way from the draws (:class:`DrawCosts`),
+so the figure does not depend on the path. Its standard error is the draws' standard deviation of
+C(σ) − C* over √(samples − 1) for the hypercube (an upper bound: Owen 1997), over √samples for
+independent draws.
 """
 
 from __future__ import annotations
@@ -51,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_alloc.alloc.allocators import IntArray, hungarian
-from gcs_alloc.alloc.costs import CostModel, DistanceCost, TravelTimeCost
+from gcs_alloc.alloc.costs import COST_UNITS, CostModel, DetourCost, DistanceCost, TravelTimeCost
 from gcs_alloc.alloc.expected import SAMPLINGS, sample_positions
 from gcs_alloc.alloc.problem import FloatArray, Problem
 from gcs_alloc.errors import InputError
@@ -107,6 +124,117 @@ class ConfidenceParams:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class Regret:
+    """The expected regret of committing to a plan now: its expected extra cost over the
+    allocation perfect knowledge of the true positions would make (see the module docstring).
+
+    Attributes
+    ----------
+    total : E[C(plan) − C(clairvoyant optimum)] over the draws, in ``unit``; ≥ 0 (to rounding)
+        for a plan of as many pairs as the optimum; +inf when the plan holds a forbidden pair.
+    standard_error : its sampling error (one standard error: the draws' standard deviation of
+        C(plan) − C* over √(samples − 1) for the hypercube, an upper bound, over √samples for
+        independent draws); None with a single draw or an infinite total.
+    per_vehicle : (m,) each vehicle's share, E[c_i,plan(i) − c_i,opt(i)] (0 for a vehicle
+        without a task in both); they sum to ``total``; one may be negative.
+    unit : the cost model's unit, "m" (distance) or "s" (travel time); None for a model of
+        unknown unit.
+    """
+
+    total: float
+    standard_error: float | None
+    per_vehicle: FloatArray
+    unit: str | None
+
+
+def _pair_costs(cost_model: CostModel, problem: Problem, veh: FloatArray, task: FloatArray,
+                cols: NDArray[np.intp]) -> FloatArray:
+    """(S, m) cost of vehicle i to task ``cols[s, i]`` (≥ 0) at draw s's positions ``veh``
+    (S, m, d) and ``task`` (S, n, d): the same operations, so the same bits, as the model's
+    (S, m, n) matrices hold there, without forming them for the straight-line models."""
+    if type(cost_model) is DistanceCost or type(cost_model) is TravelTimeCost:
+        at = np.take_along_axis(task, cols[..., None], axis=1)  # (S, m, d)
+        acc: FloatArray | None = None
+        for k in range(veh.shape[-1]):  # as costs._distance: one coordinate at a time
+            t = veh[..., k] - at[..., k]
+            t *= t
+            acc = t if acc is None else np.add(acc, t, out=acc)
+        assert acc is not None
+        dist: FloatArray = np.sqrt(acc)
+        if type(cost_model) is TravelTimeCost:
+            time_s: FloatArray = dist / np.asarray(cost_model.speed_m_s)[None, :]
+            return time_s
+        return dist
+    if isinstance(cost_model, DetourCost):
+        base = _pair_costs(cost_model.base, problem, veh, task, cols)
+        out: FloatArray = base + cost_model.extra[np.arange(problem.m)[None, :], cols]
+        return out
+    # Any other model: its (b, m, n) matrices a batch of draws at a time, the pairs read off.
+    count = veh.shape[0]
+    got = np.empty(cols.shape)
+    batch = max(1, _BATCH_ENTRIES // max(1, problem.m * problem.n))
+    for lo in range(0, count, batch):
+        hi = min(count, lo + batch)
+        c = np.asarray(cost_model(veh[lo:hi], task[lo:hi]), dtype=np.float64)
+        got[lo:hi] = np.take_along_axis(c, cols[lo:hi, :, None], axis=2)[..., 0]
+    return got
+
+
+def draw_pair_cost(problem: Problem, cost_model: CostModel, veh: FloatArray, task: FloatArray,
+                   plans: IntArray) -> FloatArray:
+    """(samples, m) true cost of each vehicle's pair in each draw (positions ``veh`` (samples,
+    m, d), ``task`` (samples, n, d)), for one plan (m,) or one per draw (samples, m): task
+    index, -1 none (cost 0); +inf for a forbidden pair."""
+    m = problem.m
+    idx = np.broadcast_to(np.asarray(plans, dtype=np.intp), (veh.shape[0], m))
+    has = idx >= 0
+    cols = np.where(has, idx, 0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        cost = _pair_costs(cost_model, problem, veh, task, cols)
+    out: FloatArray = np.where(has, cost, 0.0)
+    if problem.forbidden.any():
+        out[has & problem.forbidden[np.arange(m)[None, :], cols]] = np.inf
+    return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class DrawCosts:
+    """What the regret of a plan needs from a decision's draws: the true positions of every
+    draw, ``vehicle_m`` (samples, m, d) and ``task_m`` (samples, n, d), the cost model, and each
+    draw's clairvoyant optimum's cost per vehicle, ``optimum_cost`` (samples, m) (0 where it
+    gives the vehicle no task). O(samples × (m + n)) numbers; no m × n matrix is kept."""
+
+    problem: Problem
+    cost_model: CostModel
+    vehicle_m: FloatArray = field(repr=False)
+    task_m: FloatArray = field(repr=False)
+    optimum_cost: FloatArray = field(repr=False)
+    sampling: str
+
+    def pair_cost(self, plans: IntArray) -> FloatArray:
+        """:func:`draw_pair_cost` at these draws."""
+        return draw_pair_cost(self.problem, self.cost_model, self.vehicle_m, self.task_m, plans)
+
+    def regret(self, plan: IntArray) -> tuple[Regret, FloatArray]:
+        """The :class:`Regret` of ``plan`` (m,), and each draw's plan cost (samples,)."""
+        plan_cost = self.pair_cost(plan)
+        per_draw = plan_cost.sum(axis=1)
+        diff = per_draw - self.optimum_cost.sum(axis=1)
+        count = diff.shape[0]
+        total = float(diff.mean())
+        se = None
+        if count > 1 and np.isfinite(total):
+            spread = float(diff.std(ddof=1))
+            se = spread / float(np.sqrt(count - 1 if self.sampling == "latin-hypercube"
+                                        else count))
+        with np.errstate(invalid="ignore"):
+            per_vehicle: FloatArray = (plan_cost - self.optimum_cost).mean(axis=0)
+        unit = COST_UNITS.get(self.cost_model.name)
+        return Regret(total=total, standard_error=se, per_vehicle=per_vehicle,
+                      unit=unit), per_draw
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class PlanConfidence:
     """The confidence figures of one decision, over (m,) vehicles and (n,) tasks in the problem's
     order.
@@ -119,9 +247,19 @@ class PlanConfidence:
         the kernel path for a pair that is not among its row's candidates (far from optimal in
         the expected-cost problem; never a pair of the plan).
     p_plan_optimal : P(the clairvoyant optimum is the decided plan, every pair of it).
+    regret : the decided plan's expected regret, E[C(plan) − C(clairvoyant optimum)], in
+        ``cost_unit`` (see the module docstring); None in a decision logged before it.
+    regret_se : its standard error (:class:`Regret`); None with one draw, and where ``regret``
+        is None.
+    vehicle_regret : (m,) each vehicle's share of ``regret`` (they sum to it); None with it.
+    cost_unit : "m" (distance) or "s" (travel time): the unit of the regret; None for a cost
+        model of unknown unit (and in a decision logged before the regret).
     draw_optima : (samples, m) each draw's optimum (-1: no task), for :meth:`plan_probability`
         of another plan (the incumbent the daemon keeps); not logged (None when read back from a
         log), re-derived on replay.
+    draw_plan_cost, draw_optimum_cost : (samples,) each draw's true cost of the decided plan and
+        of its clairvoyant optimum (their mean difference is ``regret``); ``draw_costs`` what
+        :meth:`plan_regret` of another plan needs. Not logged, as ``draw_optima``.
     """
 
     pair_optimal: FloatArray
@@ -131,7 +269,22 @@ class PlanConfidence:
     seed: int
     cost_margin: float
     method: str
+    regret: float | None = None
+    regret_se: float | None = None
+    vehicle_regret: FloatArray | None = None
+    cost_unit: str | None = None
     draw_optima: NDArray[np.intp] | None = field(default=None, repr=False)
+    draw_plan_cost: FloatArray | None = field(default=None, repr=False)
+    draw_optimum_cost: FloatArray | None = field(default=None, repr=False)
+    draw_costs: DrawCosts | None = field(default=None, repr=False)
+
+    @property
+    def regret_estimate(self) -> Regret | None:
+        """The decided plan's :class:`Regret`; None where ``regret`` is (a log before it)."""
+        if self.regret is None or self.vehicle_regret is None:
+            return None
+        return Regret(total=self.regret, standard_error=self.regret_se,
+                      per_vehicle=self.vehicle_regret, unit=self.cost_unit)
 
     def pair_probability(self, plan: IntArray) -> FloatArray:
         """(m,) P(the optimum gives vehicle i ``plan[i]``; for -1, no task)."""
@@ -156,6 +309,23 @@ class PlanConfidence:
             raise InputError("plan_probability: the draws are not kept in a logged decision")
         plan = np.asarray(plan, dtype=np.intp)
         return float((self.draw_optima == plan[None, :]).all(axis=1).mean())
+
+    def plan_regret(self, plan: IntArray) -> Regret:
+        """The expected regret of committing to ``plan`` (m,) instead (the incumbent the daemon
+        keeps), from the same draws."""
+        if self.draw_costs is None:
+            raise InputError("plan_regret: the draws are not kept in a logged decision")
+        return self.draw_costs.regret(_checked_plan(plan, self.pair_optimal.shape))[0]
+
+
+def _checked_plan(plan: IntArray, shape: tuple[int, int]) -> IntArray:
+    m, n = shape
+    out = np.asarray(plan, dtype=np.intp)
+    if out.shape != (m,):
+        raise InputError(f"plan: expected shape ({m},), got {out.shape}")
+    if ((out < -1) | (out >= n)).any():
+        raise InputError(f"plan: task indices must be -1 (no task) or in [0, {n})")
+    return out
 
 
 def _square(cost: FloatArray, big: float) -> FloatArray:
@@ -392,9 +562,7 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     if cfg.samples == 0:
         return None
     m, n = problem.m, problem.n
-    plan = np.asarray(plan, dtype=np.intp)
-    if plan.shape != (m,):
-        raise InputError(f"plan: expected shape ({m},), got {plan.shape}")
+    plan = _checked_plan(plan, (m, n))
     expected = np.asarray(expected_cost, dtype=np.float64)
     if expected.shape != (m, n):
         raise InputError(f"expected_cost: expected shape ({m}, {n}), got {expected.shape}")
@@ -420,6 +588,11 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     counts = np.bincount(rows[got] * n + optima[got], minlength=m * n).astype(np.float64)
     cost_over = over / cfg.samples
     cost_over[problem.forbidden] = np.nan
+    # The regret: both assignments costed the same way from the draws, whichever path solved them.
+    opt_cost = draw_pair_cost(problem, cost_model, veh, task, optima)
+    draws = DrawCosts(problem=problem, cost_model=cost_model, vehicle_m=veh, task_m=task,
+                      optimum_cost=opt_cost, sampling=cfg.sampling)
+    regret, plan_cost = draws.regret(plan)
     return PlanConfidence(
         pair_optimal=counts.reshape(m, n) / cfg.samples,
         cost_over=cost_over,
@@ -428,5 +601,12 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
         seed=cfg.seed,
         cost_margin=cfg.cost_margin,
         method="kernel" if use_kernel else "hungarian",
+        regret=regret.total,
+        regret_se=regret.standard_error,
+        vehicle_regret=regret.per_vehicle,
+        cost_unit=regret.unit,
         draw_optima=optima,
+        draw_plan_cost=plan_cost,
+        draw_optimum_cost=opt_cost.sum(axis=1),
+        draw_costs=draws,
     )

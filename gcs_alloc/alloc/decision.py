@@ -4,8 +4,9 @@ A Decision is the one record every consumer reads (the CLI's JSON line, the MCAP
 it carries the whole story: the assignment, Γ0, per-vehicle expected cost and its standard
 deviation, the calibrated probabilities of :mod:`gcs_alloc.alloc.confidence` (the chance that the
 clairvoyant optimum agrees with each pair and with the whole plan, and that a vehicle's cost runs
-over its threshold), the paper's Γs and Σs where the framework was run, and the parameters that
-produced it.
+over its threshold) and the plan's expected regret (its expected extra cost over the clairvoyant
+optimum, in the cost's unit, and each vehicle's share), the paper's Γs and Σs where the framework
+was run, and the parameters that produced it.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_alloc.alloc.allocators import IntArray
-from gcs_alloc.alloc.confidence import PlanConfidence
+from gcs_alloc.alloc.confidence import PlanConfidence, Regret
 from gcs_alloc.alloc.problem import FloatArray
 
 
@@ -32,7 +33,9 @@ class VehicleOutcome:
     ``p_cost_over`` the probability that its true cost exceeds ``cost_threshold`` (None without a
     task); both None when the estimate is off. ``weight_share`` is the paper's Γs[i, j], the share
     of sigma-point weight that gives the vehicle this task (not a probability; None unless the
-    framework was run).
+    framework was run). ``regret`` is its share of the plan's expected regret,
+    E[c_i,plan(i) − c_i,opt(i)] in the cost's unit (None when not estimated, and for another plan
+    than the decision's once its draws are gone: a decision read back from a log).
     """
 
     vehicle_id: str
@@ -43,6 +46,11 @@ class VehicleOutcome:
     p_cost_over: float | None
     cost_threshold: float | None
     weight_share: float | None
+    regret: float | None = None
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not np.isfinite(x) else float(x)
 
 
 def _json_matrix(a: FloatArray) -> list[list[float | None]]:
@@ -74,6 +82,23 @@ class Decision:
     def p_plan_optimal(self) -> float | None:
         """P(the clairvoyant optimum is this whole plan); None when the estimate is off."""
         return None if self.confidence is None else self.confidence.p_plan_optimal
+
+    @property
+    def expected_regret(self) -> float | None:
+        """E[cost of this plan − cost of the clairvoyant optimum], in the cost's unit
+        (``confidence.cost_unit``); None when the estimate is off."""
+        return None if self.confidence is None else self.confidence.regret
+
+    def regret_of(self, task_of_vehicle: IntArray) -> Regret | None:
+        """The expected regret of the plan ``task_of_vehicle`` (m,) (-1: no task): this
+        decision's own, or another one (the incumbent the daemon kept) while the draws are kept.
+        None when the estimate is off, or for another plan without the draws."""
+        conf = self.confidence
+        if conf is None:
+            return None
+        if np.array_equal(task_of_vehicle, self.task_of_vehicle):
+            return conf.regret_estimate
+        return None if conf.draw_costs is None else conf.plan_regret(task_of_vehicle)
 
     @property
     def assignment(self) -> dict[str, str | None]:
@@ -109,13 +134,16 @@ class Decision:
         out = []
         conf = self.confidence
         p_pairs = None if conf is None else conf.pair_probability(task_of_vehicle)
+        regret = self.regret_of(task_of_vehicle)
+        shares = None if regret is None else regret.per_vehicle
         for i, vid in enumerate(self.vehicle_ids):
             j = int(task_of_vehicle[i])
             p_pair = None if p_pairs is None else float(p_pairs[i])
+            share = None if shares is None else _finite_or_none(float(shares[i]))
             if j < 0:
                 out.append(VehicleOutcome(vehicle_id=vid, task_id=None, expected_cost=None,
                                           cost_std=None, p_pair_optimal=p_pair, p_cost_over=None,
-                                          cost_threshold=None, weight_share=None))
+                                          cost_threshold=None, weight_share=None, regret=share))
                 continue
             out.append(VehicleOutcome(
                 vehicle_id=vid,
@@ -127,6 +155,7 @@ class Decision:
                 cost_threshold=None if conf is None else
                 float((1.0 + conf.cost_margin) * self.expected_cost[i, j]),
                 weight_share=None if self.gamma_s is None else float(self.gamma_s[i, j]),
+                regret=share,
             ))
         return tuple(out)
 
@@ -154,12 +183,18 @@ class Decision:
 
         ``matrices=False`` leaves out the (m, n) matrices (``gamma0``, ``gamma_s``, ``sigma_s``,
         ``expected_cost``, ``cost_std``): what ``gcs-alloc solve`` prints unless asked.
+        ``expected_regret`` (with ``expected_regret_se``, its standard error) is in
+        ``regret_unit``, each vehicle's share in its ``regret``.
         """
+        conf = self.confidence
         out: dict[str, Any] = {
             "policy": self.policy,
             "assignment": self.assignment,
             "total_expected_cost": self.total_expected_cost,
             "p_plan_optimal": self.p_plan_optimal,
+            "expected_regret": None if conf is None else _finite_or_none(conf.regret),
+            "expected_regret_se": None if conf is None else _finite_or_none(conf.regret_se),
+            "regret_unit": None if conf is None or conf.regret is None else conf.cost_unit,
             "vehicles": [
                 {
                     "id": o.vehicle_id,
@@ -170,6 +205,7 @@ class Decision:
                     "p_cost_over": o.p_cost_over,
                     "cost_threshold": o.cost_threshold,
                     "weight_share": o.weight_share,
+                    "regret": o.regret,
                 }
                 for o in self.vehicles
             ],

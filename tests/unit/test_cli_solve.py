@@ -26,10 +26,10 @@ SCEN2 = {
 
 
 #: What every decision line holds, and the (m, n) matrices that only --matrices adds.
-FIELDS = {"policy", "assignment", "total_expected_cost", "p_plan_optimal", "vehicles", "params",
-          "vehicle_ids", "task_ids"}
+FIELDS = {"policy", "assignment", "total_expected_cost", "p_plan_optimal", "expected_regret",
+          "expected_regret_se", "regret_unit", "vehicles", "params", "vehicle_ids", "task_ids"}
 VEHICLE_FIELDS = {"id", "task", "expected_cost", "cost_std", "p_pair_optimal", "p_cost_over",
-                  "cost_threshold", "weight_share"}
+                  "cost_threshold", "weight_share", "regret"}
 MATRICES = {"gamma0", "gamma_s", "sigma_s", "expected_cost", "cost_std", "p_pair_optimal",
             "p_cost_over"}
 
