@@ -281,6 +281,12 @@ class CoreVehicleRecord(JsonRecord):
         Meta("The paper's Γs[i, j]: the share of sigma-point weight giving it this task (not a "
              "probability); null unless the framework ran"),
     ] = None
+    regret: Annotated[
+        float | None,
+        Meta("Its share of the plan's expected_regret, E[c_i,plan(i) - c_i,opt(i)] in the "
+             "decision's regret_unit (the shares sum to it; one may be negative); null when "
+             "not estimated, and in logs written before it"),
+    ] = None
     confidence: Annotated[
         float | None,
         Meta("Log schema 1 only: Γs[i, j] clipped to [0, 1]; no longer written, ignored"),
@@ -302,6 +308,19 @@ class CoreDecisionRecord(JsonRecord):
         Meta("P(the clairvoyant optimum is this whole assignment); null when not estimated "
              "(and in log schema 1)"),
     ] = None
+    expected_regret: Annotated[
+        float | None,
+        Meta("E[true cost of this assignment - true cost of the clairvoyant optimum] over the "
+             "confidence draws, in regret_unit: its expected extra cost over allocating with "
+             "perfect knowledge of the positions; null when not estimated, and in logs written "
+             "before it"),
+    ] = None
+    expected_regret_se: Annotated[
+        float | None,
+        Meta("The standard error of expected_regret (an upper bound for the hypercube draws)"),
+    ] = None
+    regret_unit: Annotated[
+        str | None, Meta("The unit of the regret: m (distance cost) or s (travel time)")] = None
     vehicles: tuple[CoreVehicleRecord, ...] = ()
     params: Mapping[str, Any]
     vehicle_ids: tuple[str, ...]
@@ -365,6 +384,21 @@ class DecisionRecord(JsonRecord):
         float | None,
         Meta("P(the clairvoyant optimum is the free vehicles' plan as applied, every pair of "
              "it)"),
+    ] = None
+    expected_regret: Annotated[
+        float | None,
+        Meta("E[true cost of the free vehicles' plan as applied - true cost of the clairvoyant "
+             "optimum], in regret_unit: what committing to it now is expected to cost over "
+             "allocating with perfect knowledge of the positions; null when not estimated, and "
+             "in logs written before it"),
+    ] = None
+    expected_regret_se: Annotated[
+        float | None, Meta("The standard error of expected_regret")] = None
+    regret_unit: Annotated[
+        str | None, Meta("The unit of the regret: m (distance cost) or s (travel time)")] = None
+    vehicle_regret: Annotated[
+        Mapping[str, float] | None,
+        Meta("Free vehicle id -> its share of expected_regret (the shares sum to it)"),
     ] = None
     rows: Annotated[
         tuple[Mapping[str, Any], ...],

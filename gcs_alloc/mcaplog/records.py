@@ -21,11 +21,14 @@ those exact arrays back, so a second symmetrise/clip pass cannot move a bit. ``+
 pair's cost) is JSON ``null`` in the decision's matrices and reads back as ``+inf``.
 
 Probabilities. The core decision's calibrated probabilities (``p_pair_optimal``, ``p_cost_over``,
-``p_plan_optimal``) are logged as they were computed, and their parameters (samples, seed, cost
-margin) are in the input's ``policy_params.confidence``: the draws depend only on the seed and the
-problem, so a re-solve of the logged input re-derives them bit for bit. The draws themselves are
-not logged; a decision read back has ``confidence.draw_optima`` None. A log of schema 1 predates
-them: its policy parameters read back as "framework on, no probabilities", what that version did.
+``p_plan_optimal``) and its expected regret (``expected_regret`` with its standard error and unit,
+each vehicle's ``regret``) are logged as they were computed, and their parameters (samples, seed,
+cost margin) are in the input's ``policy_params.confidence``: the draws depend only on the seed
+and the problem, so a re-solve of the logged input re-derives them bit for bit. The draws
+themselves are not logged; a decision read back has ``confidence.draw_optima`` (and
+``draw_costs``) None. A log of schema 1 predates them: its policy parameters read back as
+"framework on, no probabilities", what that version did. A log written before the regret has
+none (``expected_regret`` None where the probabilities are there).
 
 Records are not validated against their schema when written (they are built through their types,
 and checking a decision at 200 x 200 costs tens of milliseconds the daemon's decision path does
@@ -48,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_alloc import __version__
-from gcs_alloc.alloc.confidence import ConfidenceParams, PlanConfidence
+from gcs_alloc.alloc.confidence import ConfidenceParams, PlanConfidence, Regret
 from gcs_alloc.alloc.costs import CostModel, fenced_cost, make_cost
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.policies import POLICIES, PolicyConfig
@@ -83,6 +86,7 @@ __all__ = [
     "RecordError",
     "allocation_input_record",
     "applied_confidence",
+    "applied_regret",
     "build_allocation_input",
     "build_decision",
     "decision_record",
@@ -539,6 +543,30 @@ def applied_confidence(decision: Decision, plan: Mapping[str, str | None]
     return p_min, None
 
 
+def applied_regret(decision: Decision, plan: Mapping[str, str | None]) -> Regret | None:
+    """The expected regret of the free vehicles' plan as applied (``plan`` as in
+    :func:`applied_confidence`): the decision's own, or another plan's from its draws while they
+    are kept. None when the decision has no figures, for another plan without the draws, and
+    for a plan with a task outside the problem."""
+    if decision.confidence is None:
+        return None
+    index, outside = decision.plan_index(plan)
+    return None if outside.any() else decision.regret_of(index)
+
+
+def _regret_fields(decision: Decision | None, plan: Mapping[str, str | None]
+                   ) -> tuple[float | None, float | None, str | None, dict[str, float] | None]:
+    """``(expected_regret, its standard error, unit, per vehicle)`` of the plan as applied, as
+    logged (a non-finite figure, a plan with a forbidden pair, as null)."""
+    regret = None if decision is None else applied_regret(decision, plan)
+    if regret is None or not math.isfinite(regret.total):
+        return None, None, None, None
+    assert decision is not None
+    shares = {vid: float(x) for vid, x in zip(decision.vehicle_ids, regret.per_vehicle.tolist(),
+                                               strict=True)}
+    return regret.total, regret.standard_error, regret.unit, shares
+
+
 def build_decision(
     *,
     decision_id: int,
@@ -578,7 +606,9 @@ def build_decision(
     ``expected_cost`` is the expected total cost of the free vehicles' plan as applied (the
     incumbent's when kept, else the candidate's); ``p_pair_optimal_min`` and ``p_plan_optimal``
     are the probabilities of that same plan (:func:`applied_confidence`): the weakest pair, and
-    the whole plan. The core record is ``decision.to_json()`` plus ``confidence_method``.
+    the whole plan; ``expected_regret``, ``expected_regret_se``, ``regret_unit`` and
+    ``vehicle_regret`` its expected regret (:func:`applied_regret`). The core record is
+    ``decision.to_json()`` plus ``confidence_method``.
     """
     if isinstance(decision_id, bool) or not isinstance(decision_id, int | np.integer):
         raise InputError(f"decision_id must be an int, got {decision_id!r}")
@@ -598,6 +628,7 @@ def build_decision(
                                           else decision.confidence.method)
         core = CoreDecisionRecord.from_json(core_json, validate=False)
         p_min, p_plan = applied_confidence(decision, plan_s)
+    regret, regret_se, regret_unit, shares = _regret_fields(decision, plan_s)
     return DecisionRecord(
         decision_id=int(decision_id),
         decision_monotonic_s=float(now_s),
@@ -612,6 +643,10 @@ def build_decision(
         expected_cost=inc if kept_incumbent else cand,
         p_pair_optimal_min=p_min,
         p_plan_optimal=p_plan,
+        expected_regret=regret,
+        expected_regret_se=regret_se,
+        regret_unit=regret_unit,
+        vehicle_regret=shares,
         rows=tuple(_row_dict(r, f"rows[{i}]") for i, r in enumerate(rows)),
         table=None if table is None else str(table),
         core=core,
@@ -642,6 +677,8 @@ class LoggedDecision:
 
     ``p_pair_optimal_min`` and ``p_plan_optimal`` are those of the plan as applied
     (:func:`applied_confidence`); None when not estimated, and in a log of schema 1.
+    ``expected_regret`` (``expected_regret_se``, in ``regret_unit``) and ``vehicle_regret`` are
+    its expected regret (:func:`applied_regret`); None also in a log written before it.
     """
 
     decision_id: int
@@ -659,6 +696,10 @@ class LoggedDecision:
     rows: tuple[Mapping[str, Any], ...]
     table: str | None
     decision: Decision | None
+    expected_regret: float | None = None
+    expected_regret_se: float | None = None
+    regret_unit: str | None = None
+    vehicle_regret: Mapping[str, float] | None = None
 
 
 def _matrix(raw: Sequence[Sequence[float | None]], shape: tuple[int, int], null: float,
@@ -717,6 +758,13 @@ def _plan_confidence(core: CoreDecisionRecord, shape: tuple[int, int]) -> PlanCo
     if isinstance(margin, bool) or not isinstance(margin, int | float):
         raise InputError(f"{where}: cost_margin must be a number")
     params = ConfidenceParams(samples=samples, seed=seed, cost_margin=float(margin))
+    shares = None
+    if core.expected_regret is not None:  # a log written before the regret has none
+        by_id = {v.id: v.regret for v in core.vehicles}
+        got = [by_id.get(vid) for vid in core.vehicle_ids]
+        if any(x is None for x in got):
+            raise InputError("core.vehicles: every vehicle's regret goes with expected_regret")
+        shares = np.array(got, dtype=np.float64)
     return PlanConfidence(
         pair_optimal=_matrix(core.p_pair_optimal, shape, math.nan, "core.p_pair_optimal"),
         cost_over=_matrix(core.p_cost_over, shape, math.nan, "core.p_cost_over"),
@@ -725,6 +773,10 @@ def _plan_confidence(core: CoreDecisionRecord, shape: tuple[int, int]) -> PlanCo
         seed=params.seed,
         cost_margin=params.cost_margin,
         method=core.confidence_method or "unknown",
+        regret=core.expected_regret,
+        regret_se=core.expected_regret_se,
+        vehicle_regret=shares,
+        cost_unit=core.regret_unit,
     )
 
 
@@ -758,6 +810,10 @@ def read_decision_record(rec: Any) -> LoggedDecision:
         rows=tuple(dict(x) for x in r.rows),
         table=r.table,
         decision=decision,
+        expected_regret=r.expected_regret,
+        expected_regret_se=r.expected_regret_se,
+        regret_unit=r.regret_unit,
+        vehicle_regret=None if r.vehicle_regret is None else dict(r.vehicle_regret),
     )
 
 

@@ -3,9 +3,11 @@
 What this is for: :func:`replay_decision` solves the logged problem again with the logged policy,
 cost and parameters and compares the result with the logged decision — the assignment exactly,
 every figure (Γ0, Γs and Σs where the framework ran, E[c], its spread, the total, and the
-calibrated probabilities: P(optimal pair), P(cost over), P(optimal plan), re-derived from the
-logged seed) within a tolerance — and, when the daemon recorded its hysteresis, re-derives the
-incumbent's cost, the verdict, the free vehicles' plan and the probabilities of that plan.
+calibrated probabilities: P(optimal pair), P(cost over), P(optimal plan), and the expected regret
+with its standard error and per-vehicle shares, re-derived from the logged seed) within a
+tolerance — and, when the daemon recorded its hysteresis, re-derives the incumbent's cost, the
+verdict, the free vehicles' plan and the probabilities and regret of that plan. A log written
+before the regret has none: replay says so in a note, not as a difference.
 :func:`what_if` re-decides the same problem under another policy and costs both plans.
 
 Tolerance: two numbers agree when ``|a - b| <= tolerance * max(1, |a|, |b|)`` (absolute below 1,
@@ -23,11 +25,17 @@ from typing import Any, Final, TypedDict
 
 import numpy as np
 
+from gcs_alloc.alloc.confidence import Regret
 from gcs_alloc.alloc.decision import Decision
 from gcs_alloc.alloc.policies import POLICIES, solve
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import GcsAllocError, InputError
-from gcs_alloc.mcaplog.records import AllocationInput, LoggedDecision, applied_confidence
+from gcs_alloc.mcaplog.records import (
+    AllocationInput,
+    LoggedDecision,
+    applied_confidence,
+    applied_regret,
+)
 from gcs_alloc.replay import DEFAULT_TOLERANCE
 from gcs_alloc.supervisor.engine import hysteresis
 
@@ -281,6 +289,10 @@ def compare_core(logged: Decision, replayed: Decision, tolerance: float,
     worst = max(worst, _compare_number("p_plan_optimal", logged.p_plan_optimal,
                                        replayed.p_plan_optimal, tolerance, diffs))
     lc, rc = logged.confidence, replayed.confidence
+    worst = max(worst, _compare_regret(
+        "", None if lc is None else lc.regret_estimate,
+        None if rc is None else rc.regret_estimate, replayed.vehicle_ids, tolerance, diffs,
+        notes))
     if lc is not None and rc is not None and lc.method not in ("unknown", rc.method):
         notes.append(f"probabilities solved by the {lc.method} method, replayed by the "
                      f"{rc.method} method")
@@ -299,6 +311,59 @@ def _compare_number(name: str, logged: float | None, replayed: float | None, tol
         diffs.append(Difference(field=name, logged=logged, replayed=replayed,
                                 detail=f"deviation {dev:.3g} > tolerance {tolerance:g}"))
     return dev
+
+
+def _compare_regret(prefix: str, logged: Regret | None, replayed: Regret | None,
+                    vehicle_ids: Sequence[str], tolerance: float, diffs: list[Difference],
+                    notes: list[str] | None) -> float:
+    """The expected regret (total, standard error, each vehicle's share) of one plan, logged
+    and re-derived. ``notes`` None: the log has the regret, so a missing one is a difference;
+    else a log written before the regret, which has none, gets a note."""
+    if replayed is not None and not np.isfinite(replayed.total):
+        replayed = None  # a plan with a forbidden pair: logged as null
+    if logged is None and replayed is not None:
+        if notes is None:
+            diffs.append(Difference(field=f"{prefix}expected_regret", logged=None,
+                                    replayed=replayed.total))
+            return float("inf")
+        notes.append(f"{prefix}expected_regret is not in the log (written before it); "
+                     f"replayed {replayed.total!r}")
+        return 0.0
+    if logged is None:
+        return 0.0
+    if replayed is None:
+        diffs.append(Difference(field=f"{prefix}expected_regret", logged=logged.total,
+                                replayed=None))
+        return float("inf")
+    worst = _compare_number(f"{prefix}expected_regret", logged.total, replayed.total, tolerance,
+                            diffs)
+    worst = max(worst, _compare_number(f"{prefix}expected_regret_se", logged.standard_error,
+                                       replayed.standard_error, tolerance, diffs))
+    if logged.unit != replayed.unit:
+        diffs.append(Difference(field=f"{prefix}regret_unit", logged=logged.unit,
+                                replayed=replayed.unit))
+    a, b = logged.per_vehicle, replayed.per_vehicle
+    if a.shape != b.shape:
+        diffs.append(Difference(field=f"{prefix}vehicle_regret", logged=list(a.shape),
+                                replayed=list(b.shape), detail="shapes differ"))
+        return float("inf")
+    dev, where = _matrix_deviation(a[None, :], b[None, :])
+    if dev > tolerance and where is not None:
+        i = where[1]
+        diffs.append(Difference(field=f"{prefix}vehicle_regret[{vehicle_ids[i]!r}]",
+                                logged=float(a[i]), replayed=float(b[i]),
+                                detail=f"largest deviation {dev:.3g} > tolerance {tolerance:g}"))
+    return max(worst, dev)
+
+
+def _logged_applied_regret(logged: LoggedDecision, vehicle_ids: Sequence[str]) -> Regret | None:
+    """The logged regret of the plan as applied, as a :class:`Regret` over ``vehicle_ids``."""
+    if logged.expected_regret is None:
+        return None
+    shares = logged.vehicle_regret or {}
+    return Regret(total=logged.expected_regret, standard_error=logged.expected_regret_se,
+                  per_vehicle=np.array([shares.get(v, np.nan) for v in vehicle_ids]),
+                  unit=logged.regret_unit)
 
 
 def _compare_engine(inp: AllocationInput, logged: LoggedDecision, replayed: Decision,
@@ -341,13 +406,21 @@ def _compare_engine(inp: AllocationInput, logged: LoggedDecision, replayed: Deci
 
 def _compare_applied(logged: LoggedDecision, replayed: Decision, plan: Mapping[str, str],
                      tolerance: float, diffs: list[Difference]) -> float:
-    """The probabilities of the plan as applied (the incumbent's pairs when it was kept),
-    re-derived from the replayed decision's draws."""
+    """The probabilities and the regret of the plan as applied (the incumbent's pairs when it
+    was kept), re-derived from the replayed decision's draws."""
     p_min, p_plan = applied_confidence(replayed, plan)
     worst = _compare_number("applied.p_pair_optimal_min", logged.p_pair_optimal_min, p_min,
                             tolerance, diffs)
-    return max(worst, _compare_number("applied.p_plan_optimal", logged.p_plan_optimal, p_plan,
-                                      tolerance, diffs))
+    worst = max(worst, _compare_number("applied.p_plan_optimal", logged.p_plan_optimal, p_plan,
+                                       tolerance, diffs))
+    # The core's regret says whether the log has any: the note, if one is due, is the core's.
+    core = logged.decision
+    has_regret = core is not None and core.confidence is not None and (
+        core.confidence.regret is not None)
+    return max(worst, _compare_regret(
+        "applied.", _logged_applied_regret(logged, replayed.vehicle_ids),
+        applied_regret(replayed, plan), replayed.vehicle_ids, tolerance, diffs,
+        None if has_regret else []))
 
 
 def replay_decision(inp: AllocationInput, logged: LoggedDecision, *,

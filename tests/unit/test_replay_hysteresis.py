@@ -69,3 +69,13 @@ def test_a_kept_incumbent_after_a_vehicle_left_replays_identically():
     tj = {tid: j for j, tid in enumerate(logged.decision.task_ids)}
     assert logged.p_pair_optimal_min == min(
         float(pair[vi[str(s)], tj[t]]) for s, t in engine.plan.items())
+    # And its expected regret: the candidate, the optimum in every draw, regrets nothing; the
+    # incumbent kept costs what it is dearer by, draw by draw (re-derived by the replay above).
+    assert out.decision is not None and out.decision.confidence is not None
+    assert out.decision.expected_regret == 0.0
+    conf = out.decision.confidence
+    assert conf.draw_costs is not None and conf.draw_optimum_cost is not None
+    index = np.array([tj[engine.plan[int(v)]] for v in logged.decision.vehicle_ids])
+    per_draw = conf.draw_costs.pair_cost(index).sum(axis=1) - conf.draw_optimum_cost
+    assert logged.expected_regret == float(per_draw.mean()) > 0.0
+    assert logged.regret_unit == "m"

@@ -88,8 +88,10 @@ def assert_same_decision(a: Decision, b: Decision) -> None:
     if a.confidence is not None and b.confidence is not None:
         for name in CONFIDENCE:
             assert_same_array(getattr(a.confidence, name), getattr(b.confidence, name), name)
-        for name in ("p_plan_optimal", "samples", "seed", "cost_margin", "method"):
+        for name in ("p_plan_optimal", "samples", "seed", "cost_margin", "method", "regret",
+                     "regret_se", "cost_unit"):
             assert getattr(a.confidence, name) == getattr(b.confidence, name), name
+        assert_same_array(a.confidence.vehicle_regret, b.confidence.vehicle_regret, "regret")
     assert a.vehicles == b.vehicles  # every per-vehicle figure, probabilities included
 
 
@@ -226,11 +228,21 @@ def test_the_decision_record_round_trips_the_core_decision_exactly() -> None:
     plan = np.full(len(d.vehicle_ids), -1)
     plan[0], plan[2] = ti["T0"], ti["T2"]
     assert logged.p_plan_optimal == d.confidence.plan_probability(plan)
+    # Its expected regret, from the same draws, in seconds (travel time), per free vehicle.
+    regret = d.confidence.plan_regret(plan)
+    assert logged.expected_regret == regret.total and logged.regret_unit == "s"
+    assert logged.expected_regret_se == regret.standard_error
+    assert logged.vehicle_regret == dict(zip(d.vehicle_ids, regret.per_vehicle.tolist(),
+                                             strict=True))
+    assert logged.decision.expected_regret == d.expected_regret
     # Read back, the decision has its probabilities but not their draws.
     assert logged.decision.confidence.draw_optima is None
+    assert logged.decision.confidence.draw_costs is None
     assert logged.decision.p_plan_optimal == d.p_plan_optimal
     with pytest.raises(InputError, match="not kept"):
         logged.decision.confidence.plan_probability(plan)
+    with pytest.raises(InputError, match="not kept"):
+        logged.decision.confidence.plan_regret(plan)
 
 
 def test_the_applied_plans_probabilities_are_those_of_the_kept_incumbent() -> None:
@@ -253,12 +265,80 @@ def test_the_applied_plans_probabilities_are_those_of_the_kept_incumbent() -> No
     assert logged.decision is not None
     assert R.applied_confidence(logged.decision, other) == (p_min, None)
     assert R.applied_confidence(logged.decision, own)[1] == d.p_plan_optimal
+    # The regret likewise: the decision's own, another plan's from the draws, then unknown.
+    mine = R.applied_regret(d, own)
+    assert mine is not None and mine.total == d.expected_regret
+    theirs = R.applied_regret(d, other)
+    assert theirs is not None and theirs.total == d.confidence.plan_regret(index).total
+    assert theirs.total == np.inf  # it holds the forbidden pair ("2", "T1"): logged as null
+    assert logged.expected_regret is None and logged.vehicle_regret is None
+    swap = dict(own)  # 1 and 3 trade tasks; 2, whose pair with T1 is forbidden, keeps its own
+    swap["1"], swap["3"] = swap["3"], swap["1"]
+    rec_swap = R.read_decision_record(through_file(decision_rec(d, plan=swap)))
+    swapped = R.applied_regret(d, swap)
+    assert swapped is not None and rec_swap.expected_regret == swapped.total > mine.total
+    assert R.applied_regret(logged.decision, other) is None
+    back = R.applied_regret(logged.decision, own)
+    assert back is not None and back.total == mine.total
+    assert R.applied_regret(d, {**own, d.vehicle_ids[0]: "elsewhere"}) is None
     # No probabilities estimated: none reported.
     off = solve(p, "expected", config=PolicyConfig(confidence=ConfidenceParams(samples=0)))
     assert R.applied_confidence(off, own) == (None, None)
+    assert R.applied_regret(off, own) is None
     rec = R.read_decision_record(through_file(decision_rec(off)))
     assert rec.decision is not None and rec.decision.confidence is None
+    assert rec.expected_regret is None and rec.vehicle_regret is None
     assert rec.p_pair_optimal_min is None and rec.p_plan_optimal is None
+
+
+def test_a_decision_logged_before_the_regret_replays_identically_and_a_changed_one_does_not(
+        ) -> None:
+    from gcs_alloc.replay.compare import Status, replay_decision
+
+    rng = np.random.default_rng(6)
+    p = Problem.build([Vehicle(id=str(i + 1), position_m=[10.0 * i, 0.0],
+                               covariance_m2=rcov(rng, 2) * 4.0, speed_m_s=3.0 + i)
+                       for i in range(4)],
+                      [Task(id=f"T{j}", position_m=[10.0 * j + 4.0, 5.0]) for j in range(4)])
+    cfg = PolicyConfig(confidence=ConfidenceParams(samples=64, seed=3))
+    d = solve(p, "expected", cost=make_cost("travel_time", p, 4.2), config=cfg)
+    inp = R.read_allocation_input(through_file(input_record(p, "expected", cfg)))
+    plan = {vid: tid for vid, tid in d.assignment.items() if tid is not None}
+    rec = through_file(decision_rec(d, plan=plan, candidate_cost=d.total_expected_cost))
+    assert rec["expected_regret"] == d.expected_regret and rec["expected_regret"] > 0.0
+    got = replay_decision(inp, R.read_decision_record(rec))
+    assert got.status is Status.IDENTICAL and got.max_deviation == 0.0, got.differences
+    assert not any("regret" in n for n in got.notes)
+    # As a log written before the regret: none of its fields. It replays, and says so.
+    old = json.loads(json.dumps(rec))
+    for key in ("expected_regret", "expected_regret_se", "regret_unit", "vehicle_regret"):
+        del old[key]
+    for key in ("expected_regret", "expected_regret_se", "regret_unit"):
+        del old["core"][key]
+    for v in old["core"]["vehicles"]:
+        del v["regret"]
+    assert schema_errors(old, DECISION_SCHEMA) == []
+    logged = R.read_decision_record(old)
+    assert logged.expected_regret is None and logged.decision is not None
+    assert logged.decision.confidence is not None and logged.decision.confidence.regret is None
+    assert [o.regret for o in logged.decision.vehicles] == [None] * 4
+    got = replay_decision(inp, logged)
+    assert got.status is Status.IDENTICAL, got.differences
+    assert [n for n in got.notes if "regret" in n] == [
+        f"expected_regret is not in the log (written before it); replayed {d.expected_regret!r}"]
+    # A regret that is not the one re-derived is caught, in the core and as applied.
+    changed = json.loads(json.dumps(rec))
+    changed["core"]["vehicles"][1]["regret"] += 0.5
+    changed["expected_regret"] *= 1.01
+    got = replay_decision(inp, R.read_decision_record(changed))
+    assert got.status is Status.DIFFERENT
+    assert {x.field for x in got.differences} == {
+        f"vehicle_regret[{d.vehicle_ids[1]!r}]", "applied.expected_regret"}
+    # Logged without the applied figure while the core has one: a difference, not a note.
+    dropped = json.loads(json.dumps(rec))
+    dropped["expected_regret"] = None
+    got = replay_decision(inp, R.read_decision_record(dropped))
+    assert [x.field for x in got.differences] == ["applied.expected_regret"]
 
 
 def test_decision_record_of_an_engine_decision_and_of_nothing_solved() -> None:
