@@ -15,8 +15,9 @@ panels). Four panels:
 * 3D: ``/scene`` (tasks, vehicles' covariance ellipsoids, assignment lines) in ``local_enu``,
   with ``/tf`` placing each ``vehicle_N``;
 * Log: ``/log`` (every daemon event, warnings for holds and failures);
-* Plot: each decision's lowest P(optimal pair), P(optimal plan) and expected cost
-  (``/alloc/decision``; the probabilities that the clairvoyant optimum agrees with the plan).
+* Plot: each decision's lowest P(optimal pair), P(optimal plan), expected regret and expected
+  cost (``/alloc/decision``; the probabilities that the clairvoyant optimum agrees with the plan,
+  and what the plan is expected to cost over it, in the cost's unit).
 
     python scripts/gen_foxglove_layout.py          # rewrite the file
     python scripts/gen_foxglove_layout.py --check  # exit 1 if it is not current
@@ -59,6 +60,9 @@ def layout() -> fl.Layout:
                              label="lowest P(optimal pair)", enabled=True, timestamp_method="receiveTime"),
                fl.PlotSeries(value=f"{topics.DECISION.name}.p_plan_optimal",
                              label="P(optimal plan)", enabled=True, timestamp_method="receiveTime"),
+               fl.PlotSeries(value=f"{topics.DECISION.name}.expected_regret",
+                             label="expected regret (free vehicles; m or s, regret_unit)",
+                             enabled=True, timestamp_method="receiveTime"),
                fl.PlotSeries(value=f"{topics.DECISION.name}.expected_cost",
                              label="expected cost (free vehicles)", enabled=True, timestamp_method="receiveTime")],
         show_legend=True, x_axis_val="timestamp"))

@@ -25,7 +25,9 @@ neither renders as it did before them.
 P(optimal pair) is the calibrated probability a decision carries (``alloc.confidence``): that the
 best assignment for the true positions gives the vehicle its planned task. An old log has none;
 its Γs (the share of sigma-point weight behind a pair) is shown instead and said to be no
-probability.
+probability. Beside P(optimal plan), a decision says its expected regret (what the plan is
+expected to cost over that best assignment, in the cost's unit, ± its standard error) and each
+pair its share of it, where the log has them (not in logs written before them).
 
 What it must not do: change the log, or be imported by the daemon (matplotlib is slow to load).
 """
@@ -85,6 +87,8 @@ class PairFigures:
     p_cost_over: float | None
     #: Γs[i, j], clipped to [0, 1]: the paper's sigma-point share (not a probability).
     weight_share: float | None
+    #: Its share of the plan's expected regret, in the cost's unit (None: not in the log).
+    regret: float | None = None
 
 
 def applied_pairs(dec: LoggedDecision) -> list[PairFigures]:
@@ -93,6 +97,7 @@ def applied_pairs(dec: LoggedDecision) -> list[PairFigures]:
     if core is None:
         return []
     index, outside = core.plan_index(dec.plan)
+    regret = dec.vehicle_regret or {}  # of the plan as applied, as logged
     out = []
     for o, out_of_problem in zip(core.outcomes(index), outside, strict=True):
         if out_of_problem:
@@ -102,7 +107,8 @@ def applied_pairs(dec: LoggedDecision) -> list[PairFigures]:
             vehicle_id=o.vehicle_id, task_id=dec.plan.get(o.vehicle_id),
             expected_cost=_finite(o.expected_cost), cost_std=_finite(o.cost_std),
             p_pair_optimal=o.p_pair_optimal, p_cost_over=_finite(o.p_cost_over),
-            weight_share=None if share is None else min(1.0, max(0.0, share))))
+            weight_share=None if share is None else min(1.0, max(0.0, share)),
+            regret=_finite(regret.get(o.vehicle_id))))
     return out
 
 
@@ -614,6 +620,11 @@ def _verdict(v: DecisionView) -> list[str]:
         out[-1] += f" Lowest P(optimal pair) of a planned pair: {dec.p_pair_optimal_min:.2f}"
         if dec.p_plan_optimal is not None:
             out[-1] += f"; P(optimal plan): {dec.p_plan_optimal:.2f}"
+        if dec.expected_regret is not None:
+            se = ("" if dec.expected_regret_se is None
+                  else f" ± {_cost(dec.expected_regret_se, dec.regret_unit)}")
+            out[-1] += (f"; expected regret (over the best assignment for the true positions): "
+                        f"{_cost(dec.expected_regret, dec.regret_unit)}{se}")
         out[-1] += "."
     elif _old_log(dec):
         shares = [p.weight_share for p in applied_pairs(dec)
@@ -908,16 +919,22 @@ def _pairs_table(dec: LoggedDecision, unit: str | None) -> str:
     log, the Γs share in their place)."""
     pairs = applied_pairs(dec)
     old = _old_log(dec)
+    with_regret = dec.vehicle_regret is not None
     head = ("<th title='Γs: the share of sigma-point weight that gives it this task'>Γs share "
             "(not a probability)</th>" if old else
             "<th title='P(the best assignment for the true positions gives it this task)'>"
             "P(opt)</th><th title='P(its cost exceeds (1 + cost_margin) × E[cost])'>P(over)"
             "</th>")
+    if with_regret:
+        head += ("<th title='Its share of the expected regret: E[its cost − its cost in the "
+                 "best assignment for the true positions]'>regret</th>")
     rows = []
     for p in pairs:
         figures = (f"<td>{_fmt(p.weight_share, '.2f')}</td>" if old else
                    f"<td class='p-opt'>{_fmt(p.p_pair_optimal, '.2f')}</td>"
                    f"<td class='p-over'>{_fmt(p.p_cost_over, '.2f')}</td>")
+        if with_regret:
+            figures += f"<td class='regret'>{_cost(p.regret, unit)}</td>"
         rows.append(f"<tr data-vehicle='{html.escape(p.vehicle_id)}'>"
                     f"<td>{_swatch(p.vehicle_id)}</td><td>{_fmt(p.task_id)}</td>"
                     f"<td>{_cost(p.expected_cost, unit)}</td><td>{_cost(p.cost_std, unit)}</td>"

@@ -114,20 +114,33 @@ def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequenc
 
 def decision_status(decision_id: int, out: EngineDecision, cost_unit: str | None
                     ) -> dict[str, Any]:
-    """The decision's table as data: per vehicle its task (and route), E[cost] and the
-    calibrated P(optimal pair) and P(cost over its threshold) of the pair as applied."""
+    """The decision's table as data: per vehicle its task (and route), E[cost], the calibrated
+    P(optimal pair) and P(cost over its threshold) of the pair as applied and its share of the
+    expected regret; for the free vehicles' plan as applied, P(optimal plan) and its expected
+    regret (E[its cost − the clairvoyant optimum's], in ``cost_unit``) with its standard error,
+    as the log's ``/alloc/decision`` has them."""
     vehicles = {str(r.sysid): {
         "task": r.task_id, "expected_cost": _finite(r.expected_cost),
         "cost_std": _finite(r.cost_std), "p_pair_optimal": _finite(r.p_pair_optimal),
         "p_cost_over": _finite(r.p_cost_over), "cost_threshold": _finite(r.cost_threshold),
-        "cov_source": r.covariance_source, "dwell": r.pinned,
+        "regret": _finite(r.regret), "cov_source": r.covariance_source, "dwell": r.pinned,
         **({"route": list(out.routes.get(r.sysid, ()))} if out.routes else {})}
         for r in out.rows}
     pairs = [p for r in out.rows if r.task_id is not None
              and (p := _finite(r.p_pair_optimal)) is not None]
+    p_plan = regret = None
+    if out.decision is not None:
+        plan = {str(k): v for k, v in out.plan.items()}
+        p_plan = records.applied_confidence(out.decision, plan)[1]
+        regret = records.applied_regret(out.decision, plan)
+    total = None if regret is None else _finite(regret.total)
     return {"decision_id": decision_id, "monotonic_s": out.now_s, "reason": out.reason,
             "cost_unit": cost_unit, "cost_margin": out.cost_margin,
-            "p_pair_optimal_min": min(pairs) if pairs else None, "vehicles": vehicles}
+            "p_pair_optimal_min": min(pairs) if pairs else None, "p_plan_optimal": p_plan,
+            "expected_regret": total,
+            "expected_regret_se": None if regret is None or total is None
+            else _finite(regret.standard_error),
+            "vehicles": vehicles}
 
 
 def change_text(sysid: int, old: str | None, new: str | None, row: PlanRow | None,

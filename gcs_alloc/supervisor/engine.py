@@ -129,6 +129,9 @@ class PlanRow:
     cost_threshold: float | None
     covariance_source: str
     pinned: bool
+    #: Its share of the plan's expected regret, E[its cost − its cost in the clairvoyant
+    #: optimum], in the cost's unit (see alloc.confidence); None where not estimated.
+    regret: float | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -178,22 +181,25 @@ class EngineDecision:
 
     def table(self) -> str:
         """The compact table an operator reads: vehicle → task, cost, P(optimal pair), P(cost
-        over its threshold), source."""
+        over its threshold), its share of the expected regret, source."""
         lines = [(f"{'vehicle':>7}  {'task':<12} {'E[cost]':>9} {'± std':>7} {'P(opt)':>6} "
-                  f"{'P(over)':>7}  source")]
+                  f"{'P(over)':>7} {'regret':>7}  source")]
         for r in self.rows:
             cost = "-" if r.expected_cost is None else f"{r.expected_cost:9.2f}"
             std = "-" if r.cost_std is None else f"{r.cost_std:7.2f}"
             conf = "-" if r.p_pair_optimal is None else f"{r.p_pair_optimal:6.2f}"
             over = "-" if r.p_cost_over is None else f"{r.p_cost_over:7.2f}"
+            regret = "-" if r.regret is None else f"{r.regret:7.2f}"
             pin = " (dwell)" if r.pinned else ""
             lines.append(f"{r.sysid:>7}  {r.task_id or '-'!s:<12} {cost:>9} {std:>7} {conf:>6} "
-                         f"{over:>7}  {r.covariance_source}{pin}")
+                         f"{over:>7} {regret:>7}  {r.covariance_source}{pin}")
         for sysid, route in sorted(self.routes.items()):
             lines.append(f"route {sysid}: {' > '.join(route)}")
         if self.cost_margin is not None:
             lines.append(f"P(opt): P(the best assignment for the true positions gives it this "
-                         f"task); P(over): P(its cost > {1.0 + self.cost_margin:.4g} × E[cost])")
+                         f"task); P(over): P(its cost > {1.0 + self.cost_margin:.4g} × E[cost]); "
+                         f"regret: its share of E[cost of this plan − cost of that best "
+                         f"assignment], in the cost's unit")
         return "\n".join(lines)
 
 
@@ -756,5 +762,6 @@ class AllocationEngine:
                 cost_threshold=None if o is None else o.cost_threshold,
                 covariance_source=v.covariance_source,
                 pinned=v.sysid in pinned,
+                regret=None if o is None else o.regret,
             ))
         return tuple(rows)

@@ -335,6 +335,11 @@ def test_the_pair_figure_and_verdicts_give_p_optimal_not_the_sigma_point_share(
             verdict = text(section(page, v.decision_id))
             assert f"Lowest P(optimal pair) of a planned pair: {d.p_pair_optimal_min:.2f}" \
                 in verdict
+            # Beside P(optimal plan): the expected regret, with its unit and standard error.
+            assert d.expected_regret is not None and d.expected_regret_se is not None
+            assert d.regret_unit == "m"
+            assert (f"expected regret (over the best assignment for the true positions): "
+                    f"{d.expected_regret:.2f} m ± {d.expected_regret_se:.2f} m") in verdict
             said += 1
     assert said
     assert "Γs" not in page and "confidence" not in text(page).lower()
@@ -351,6 +356,10 @@ def test_the_pair_figure_and_verdicts_give_p_optimal_not_the_sigma_point_share(
                              if series[0][0] == first.t_s}
     assert "<th title='P(the best assignment for the true positions gives it this task)'>" \
         "P(opt)</th>" in page
+    assert first.dec is not None and first.dec.vehicle_regret is not None
+    shares = dict(re.findall(r"<tr data-vehicle='(\d+)'>.*?<td class='regret'>([^<]*)</td>",
+                             section(page, first.decision_id)))
+    assert shares == {vid: f"{x:.2f} m" for vid, x in first.dec.vehicle_regret.items()}
 
 
 def test_an_old_log_shows_its_sigma_point_share_as_no_probability(

@@ -151,6 +151,13 @@ def test_a_new_task_is_told_with_its_calibrated_p_opt_not_the_sigma_point_share(
         assert row["cost_threshold"] == pytest.approx(threshold)
     pairs = [status["vehicles"][str(s)]["p_pair_optimal"] for s in out.plan]
     assert status["p_pair_optimal_min"] == min(pairs)
+    # Beside P(optimal plan), the plan's expected regret in the cost's unit and each share.
+    assert status["p_plan_optimal"] == d.p_plan_optimal
+    assert status["expected_regret"] == d.expected_regret and d.expected_regret is not None
+    assert status["expected_regret_se"] == d.confidence.regret_se
+    shares = [status["vehicles"][str(s)]["regret"] for s in (1, 2, 3)]
+    assert shares == [float(d.confidence.vehicle_regret[vi[str(s)]]) for s in (1, 2, 3)]
+    assert sum(shares) == pytest.approx(status["expected_regret"])
     # The vehicle left without a task: P(the best assignment gives it none), no cost figures.
     [idle] = [s for s in (1, 2, 3) if s not in out.plan]
     row = status["vehicles"][str(idle)]
@@ -159,6 +166,7 @@ def test_a_new_task_is_told_with_its_calibrated_p_opt_not_the_sigma_point_share(
     assert row["p_pair_optimal"] == pytest.approx(1.0 - float(d.confidence.pair_optimal[i].sum()))
     json.dumps(sh.sup.status(), allow_nan=False)  # the status file is strict JSON
     assert "P(opt)" in out.table() and "conf" not in out.table().split("\n")[0]
+    assert "regret" in out.table().split("\n")[0]
 
 
 def test_without_the_probabilities_the_text_is_the_banner_alone():
@@ -172,7 +180,9 @@ def test_without_the_probabilities_the_text_is_the_banner_alone():
     assert texts == ["gcs-alloc: veh 1 -> T1", "gcs-alloc: veh 2 -> T2"], texts
     status = sh.sup.status()["last_decision"]
     assert status["p_pair_optimal_min"] is None and status["cost_margin"] is None
+    assert status["p_plan_optimal"] is None and status["expected_regret"] is None
     assert status["vehicles"]["1"]["p_pair_optimal"] is None
+    assert status["vehicles"]["1"]["regret"] is None
     assert "P(opt):" not in sh.sup.last_decision.table()  # no legend for figures not shown
 
 
