@@ -58,6 +58,7 @@ independent draws.
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -149,89 +150,116 @@ class Regret:
 
 def _pair_costs(cost_model: CostModel, problem: Problem, veh: FloatArray, task: FloatArray,
                 cols: NDArray[np.intp]) -> FloatArray:
-    """(S, m) cost of vehicle i to task ``cols[s, i]`` (≥ 0) at draw s's positions ``veh``
-    (S, m, d) and ``task`` (S, n, d): the same operations, so the same bits, as the model's
-    (S, m, n) matrices hold there, without forming them for the straight-line models."""
+    """(..., S, m) cost of vehicle i to task ``cols[..., s, i]`` (≥ 0) at draw s's positions:
+    ``veh`` (S, m, d), ``task`` (S, n, d) or, the same in every draw, (n, d). The same
+    operations, so the same bits, as the model's (S, m, n) matrices hold there; for the
+    straight-line models without forming them, a coordinate at a time over (..., m, S): the
+    layout sample_positions makes the vehicles in, and a gather of one coordinate of the tasks
+    (measured 3-6 times faster than gathering (S, m, d) points with take_along_axis at
+    m = 8-1000 with the tasks known, 1.4-3 times with them uncertain)."""
     if type(cost_model) is DistanceCost or type(cost_model) is TravelTimeCost:
-        at = np.take_along_axis(task, cols[..., None], axis=1)  # (S, m, d)
+        count, d = veh.shape[0], veh.shape[2]
+        vt = veh.transpose(1, 0, 2)  # (m, S, d): contiguous for sample_positions' draws
+        ct = np.swapaxes(cols, -1, -2)  # (..., m, S)
+        if task.ndim == 2:
+            coords = [np.ascontiguousarray(task[:, k]) for k in range(d)]
+            flat = None
+        else:
+            n = task.shape[1]
+            flat = np.ascontiguousarray(task).reshape(-1)
+            at = ct * d
+            at += np.arange(count) * (n * d)
         acc: FloatArray | None = None
-        for k in range(veh.shape[-1]):  # as costs._distance: one coordinate at a time
-            t = veh[..., k] - at[..., k]
+        for k in range(d):  # as costs._distance: one coordinate at a time, squared, summed
+            tk = coords[k].take(ct) if flat is None else flat.take(at + k)
+            t = vt[..., k] - tk
             t *= t
             acc = t if acc is None else np.add(acc, t, out=acc)
         assert acc is not None
-        dist: FloatArray = np.sqrt(acc)
+        dist: FloatArray = np.sqrt(acc, out=acc)
         if type(cost_model) is TravelTimeCost:
-            time_s: FloatArray = dist / np.asarray(cost_model.speed_m_s)[None, :]
-            return time_s
-        return dist
+            dist /= np.asarray(cost_model.speed_m_s)[:, None]
+        out: FloatArray = np.ascontiguousarray(np.swapaxes(dist, -1, -2))
+        return out
     if isinstance(cost_model, DetourCost):
         base = _pair_costs(cost_model.base, problem, veh, task, cols)
-        out: FloatArray = base + cost_model.extra[np.arange(problem.m)[None, :], cols]
-        return out
+        detour: FloatArray = base + cost_model.extra[np.arange(problem.m), cols]
+        return detour
     # Any other model: its (b, m, n) matrices a batch of draws at a time, the pairs read off.
     count = veh.shape[0]
-    got = np.empty(cols.shape)
+    every = np.broadcast_to(task, (count, *task.shape[-2:]))
+    lead = cols.reshape(-1, count, problem.m)
+    got = np.empty(lead.shape)
     batch = max(1, _BATCH_ENTRIES // max(1, problem.m * problem.n))
     for lo in range(0, count, batch):
         hi = min(count, lo + batch)
-        c = np.asarray(cost_model(veh[lo:hi], task[lo:hi]), dtype=np.float64)
-        got[lo:hi] = np.take_along_axis(c, cols[lo:hi, :, None], axis=2)[..., 0]
-    return got
+        c = np.asarray(cost_model(veh[lo:hi], every[lo:hi]), dtype=np.float64)
+        for q in range(lead.shape[0]):
+            got[q, lo:hi] = np.take_along_axis(c, lead[q, lo:hi, :, None], axis=2)[..., 0]
+    return got.reshape(cols.shape)
 
 
 def draw_pair_cost(problem: Problem, cost_model: CostModel, veh: FloatArray, task: FloatArray,
                    plans: IntArray) -> FloatArray:
-    """(samples, m) true cost of each vehicle's pair in each draw (positions ``veh`` (samples,
-    m, d), ``task`` (samples, n, d)), for one plan (m,) or one per draw (samples, m): task
-    index, -1 none (cost 0); +inf for a forbidden pair."""
+    """(..., samples, m) true cost of each vehicle's pair in each draw, at the vehicles'
+    positions ``veh`` (samples, m, d) and the tasks' ``task`` (samples, n, d), or (n, d) when
+    every draw has them the same: for one plan (m,), one per draw (samples, m), or several of
+    those (..., samples, m). Task index, -1 none (cost 0); +inf for a forbidden pair."""
     m = problem.m
-    idx = np.broadcast_to(np.asarray(plans, dtype=np.intp), (veh.shape[0], m))
-    has = idx >= 0
-    cols = np.where(has, idx, 0)
-    with np.errstate(invalid="ignore", over="ignore"):
-        cost = _pair_costs(cost_model, problem, veh, task, cols)
-    out: FloatArray = np.where(has, cost, 0.0)
+    idx = np.asarray(plans, dtype=np.intp)
+    if idx.ndim == 1:
+        idx = np.broadcast_to(idx, (veh.shape[0], m))
+    none = idx < 0
+    cols = np.maximum(idx, 0)
+    out = _pair_costs(cost_model, problem, veh, task, cols)
+    if none.any():
+        out[none] = 0.0
     if problem.forbidden.any():
-        out[has & problem.forbidden[np.arange(m)[None, :], cols]] = np.inf
+        out[~none & problem.forbidden[np.arange(m), cols]] = np.inf
     return out
+
+
+def _regret(plan_cost: FloatArray, plan_total: FloatArray, optimum_cost: FloatArray,
+            optimum_total: FloatArray, sampling: str, unit: str | None) -> Regret:
+    """The :class:`Regret` from each draw's costs of the plan and of the optimum, per vehicle
+    (samples, m) and in all (samples,)."""
+    diff = plan_total - optimum_total
+    count = diff.shape[0]
+    total = float(diff.mean())
+    se = None
+    if count > 1 and math.isfinite(total):
+        dev = diff - total
+        var = float(dev @ dev) / (count - 1)  # the draws' variance of C(plan) − C*
+        se = math.sqrt(var / (count - 1 if sampling == "latin-hypercube" else count))
+    per_vehicle: FloatArray = (plan_cost - optimum_cost).mean(axis=0)
+    return Regret(total=total, standard_error=se, per_vehicle=per_vehicle, unit=unit)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class DrawCosts:
     """What the regret of a plan needs from a decision's draws: the true positions of every
-    draw, ``vehicle_m`` (samples, m, d) and ``task_m`` (samples, n, d), the cost model, and each
-    draw's clairvoyant optimum's cost per vehicle, ``optimum_cost`` (samples, m) (0 where it
-    gives the vehicle no task). O(samples × (m + n)) numbers; no m × n matrix is kept."""
+    draw, ``vehicle_m`` (samples, m, d) and ``task_m`` (samples, n, d), or (n, d) when no task is
+    uncertain, the cost model, and each draw's clairvoyant optimum's cost per vehicle,
+    ``optimum_cost`` (samples, m) (0 where it gives the vehicle no task) and in all,
+    ``optimum_total`` (samples,). O(samples × (m + n)) numbers; no m × n matrix is kept."""
 
     problem: Problem
     cost_model: CostModel
     vehicle_m: FloatArray = field(repr=False)
     task_m: FloatArray = field(repr=False)
     optimum_cost: FloatArray = field(repr=False)
+    optimum_total: FloatArray = field(repr=False)
     sampling: str
 
     def pair_cost(self, plans: IntArray) -> FloatArray:
         """:func:`draw_pair_cost` at these draws."""
         return draw_pair_cost(self.problem, self.cost_model, self.vehicle_m, self.task_m, plans)
 
-    def regret(self, plan: IntArray) -> tuple[Regret, FloatArray]:
-        """The :class:`Regret` of ``plan`` (m,), and each draw's plan cost (samples,)."""
-        plan_cost = self.pair_cost(plan)
-        per_draw = plan_cost.sum(axis=1)
-        diff = per_draw - self.optimum_cost.sum(axis=1)
-        count = diff.shape[0]
-        total = float(diff.mean())
-        se = None
-        if count > 1 and np.isfinite(total):
-            spread = float(diff.std(ddof=1))
-            se = spread / float(np.sqrt(count - 1 if self.sampling == "latin-hypercube"
-                                        else count))
-        with np.errstate(invalid="ignore"):
-            per_vehicle: FloatArray = (plan_cost - self.optimum_cost).mean(axis=0)
-        unit = COST_UNITS.get(self.cost_model.name)
-        return Regret(total=total, standard_error=se, per_vehicle=per_vehicle,
-                      unit=unit), per_draw
+    def regret(self, plan: IntArray) -> Regret:
+        """The :class:`Regret` of ``plan`` (m,)."""
+        cost = self.pair_cost(plan)
+        return _regret(cost, cost.sum(axis=1), self.optimum_cost, self.optimum_total,
+                       self.sampling, COST_UNITS.get(self.cost_model.name))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -315,7 +343,7 @@ class PlanConfidence:
         keeps), from the same draws."""
         if self.draw_costs is None:
             raise InputError("plan_regret: the draws are not kept in a logged decision")
-        return self.draw_costs.regret(_checked_plan(plan, self.pair_optimal.shape))[0]
+        return self.draw_costs.regret(_checked_plan(plan, self.pair_optimal.shape))
 
 
 def _checked_plan(plan: IntArray, shape: tuple[int, int]) -> IntArray:
@@ -535,6 +563,29 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     return out.astype(np.intp, copy=False), counts, np.bincount(how, minlength=3)
 
 
+def draw_regret(problem: Problem, cost_model: CostModel, veh: FloatArray, task: FloatArray,
+                optima: NDArray[np.intp], plan: IntArray, sampling: str
+                ) -> tuple[DrawCosts, Regret, FloatArray]:
+    """The regret step of :func:`plan_confidence`, once each draw's optimum ``optima``
+    (samples, m) is known: the draws' costs, the :class:`Regret` of ``plan`` and each draw's
+    plan cost (samples,). Both assignments are costed the same way from the draws (``veh``,
+    ``task`` as :func:`~gcs_alloc.alloc.expected.sample_positions` made them), whichever path
+    solved them."""
+    # The tasks' draws are their means, every one, when no task is uncertain: kept once.
+    task_at = task if problem.task_uncertain.any() else problem.task_mean_m
+    both = np.empty((2, *optima.shape), dtype=np.intp)
+    both[0] = optima
+    both[1] = plan
+    opt_cost, plan_rows = draw_pair_cost(problem, cost_model, veh, task_at, both)
+    draws = DrawCosts(problem=problem, cost_model=cost_model, vehicle_m=veh, task_m=task_at,
+                      optimum_cost=opt_cost, optimum_total=opt_cost.sum(axis=1),
+                      sampling=sampling)
+    plan_total = plan_rows.sum(axis=1)
+    regret = _regret(plan_rows, plan_total, opt_cost, draws.optimum_total, sampling,
+                     COST_UNITS.get(cost_model.name))
+    return draws, regret, plan_total
+
+
 def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
                     expected_cost: FloatArray, params: ConfidenceParams | None = None,
                     *, method: str = "auto", duals: Duals | None = None) -> PlanConfidence | None:
@@ -588,11 +639,8 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     counts = np.bincount(rows[got] * n + optima[got], minlength=m * n).astype(np.float64)
     cost_over = over / cfg.samples
     cost_over[problem.forbidden] = np.nan
-    # The regret: both assignments costed the same way from the draws, whichever path solved them.
-    opt_cost = draw_pair_cost(problem, cost_model, veh, task, optima)
-    draws = DrawCosts(problem=problem, cost_model=cost_model, vehicle_m=veh, task_m=task,
-                      optimum_cost=opt_cost, sampling=cfg.sampling)
-    regret, plan_cost = draws.regret(plan)
+    draws, regret, plan_cost = draw_regret(problem, cost_model, veh, task, optima, plan,
+                                           cfg.sampling)
     return PlanConfidence(
         pair_optimal=counts.reshape(m, n) / cfg.samples,
         cost_over=cost_over,
@@ -607,6 +655,6 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
         cost_unit=regret.unit,
         draw_optima=optima,
         draw_plan_cost=plan_cost,
-        draw_optimum_cost=opt_cost.sum(axis=1),
+        draw_optimum_cost=draws.optimum_total,
         draw_costs=draws,
     )

@@ -266,19 +266,27 @@ class _Manhattan:
 
 
 @pytest.mark.parametrize("model", ["distance", "travel_time", "detour", "other"])
-def test_the_draws_pair_costs_are_the_cost_models_own_bits(model):
-    p = _random_problem(np.random.default_rng(3), 9, 11, uncertain=True, forbid=0.1)
+@pytest.mark.parametrize("uncertain", [True, False], ids=["uncertain-tasks", "tasks-known"])
+@pytest.mark.parametrize("sampling", ["independent", "latin-hypercube"])
+def test_the_draws_pair_costs_are_the_cost_models_own_bits(model, uncertain, sampling):
+    p = _random_problem(np.random.default_rng(3), 9, 11, uncertain=uncertain, forbid=0.1)
     speed = np.array(p.speed_m_s)
     base = TravelTimeCost(speed) if model == "travel_time" else DistanceCost()
     cost = {"detour": DetourCost(base, np.random.default_rng(1).uniform(0, 30, (9, 11))),
             "other": _Manhattan()}.get(model, base)
-    veh, task = sample_positions(p, np.random.default_rng(8), 40)
+    veh, task = sample_positions(p, np.random.default_rng(8), 40, sampling=sampling)
     full = cost_at(cost, p, veh, task)  # (40, 9, 11), +inf forbidden
-    plans = np.random.default_rng(2).integers(-1, 11, (40, 9))
-    got = draw_pair_cost(p, cost, veh, task, plans)
-    want = np.where(plans >= 0, np.take_along_axis(full, np.maximum(plans, 0)[..., None],
-                                                   axis=2)[..., 0], 0.0)
-    np.testing.assert_array_equal(got, want)
+    plans = np.random.default_rng(2).integers(-1, 11, (3, 40, 9))
+    want = np.where(plans >= 0, np.take_along_axis(
+        full[None], np.maximum(plans, 0)[..., None], axis=3)[..., 0], 0.0)
+    # Tasks known exactly are passed once, (n, d), as plan_confidence keeps them.
+    at = task if uncertain else p.task_mean_m
+    np.testing.assert_array_equal(draw_pair_cost(p, cost, veh, at, plans), want)
+    np.testing.assert_array_equal(draw_pair_cost(p, cost, veh, at, plans[1]), want[1])
+    np.testing.assert_array_equal(draw_pair_cost(p, cost, veh, at, plans[0, 5]),
+                                  np.where(plans[0, 5] >= 0, np.take_along_axis(
+                                      full, np.maximum(plans[0, 5], 0)[None, :, None],
+                                      axis=2)[..., 0], 0.0))
     moments = expected_cost_sigma(p, cost)
     c = plan_confidence(p, cost, hungarian(moments.mean), moments.mean,
                         ConfidenceParams(samples=32))
