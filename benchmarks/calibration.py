@@ -66,6 +66,14 @@ bias anything?).
     python benchmarks/calibration.py                 # 40 scenarios per family (a few minutes)
     python benchmarks/calibration.py --quick         # 2 per family, truth 500 draws: smoke test
     python benchmarks/calibration.py --timing        # per draw: hungarian vs kernel, by size
+    python benchmarks/calibration.py --regret        # the expected regret: error and added time
+
+``--regret`` scores each decision's expected regret, E[C(plan) − C(clairvoyant optimum)], the
+same way: its truth is the mean of C(plan) − C* over 1,000 independent draws of the truth's own
+sampler (each draw's optimum by ``linear_sum_assignment``), its error is reported against that
+(the truth's own noise taken out, as for the probabilities), with how often the reported standard
+error covers it; then what the regret adds to the confidence figures' time (and to the whole
+decision) at m = 8, 24, 100, on both solve paths.
 
 Writes the reliability diagram (``--out``, default logs/calibration-reliability.png) and prints
 markdown tables. Prints figures; asserts nothing about time.
@@ -78,6 +86,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -87,8 +96,14 @@ from scipy.special import ndtr
 
 from gcs_alloc.alloc import PolicyConfig, Problem, Task, Vehicle, solve
 from gcs_alloc.alloc.allocators import hungarian
-from gcs_alloc.alloc.confidence import KERNEL_MIN_SIZE, ConfidenceParams, plan_confidence
+from gcs_alloc.alloc.confidence import (
+    KERNEL_MIN_SIZE,
+    ConfidenceParams,
+    draw_regret,
+    plan_confidence,
+)
 from gcs_alloc.alloc.costs import CostModel, DistanceCost, TravelTimeCost
+from gcs_alloc.alloc.expected import sample_positions
 from gcs_alloc.alloc.framework import propagate_allocation
 from gcs_alloc.alloc.policies import FRAMEWORK_SIGMA, PAPER_SIGMA
 from gcs_alloc.alloc.sigma import SigmaParams
@@ -745,6 +760,148 @@ def kernel_timing(sizes: list[int], draws: int) -> list[str]:
     return lines
 
 
+# --- the expected regret -----------------------------------------------------------------------
+
+def regret_truth(sc: Scenario, plan: IntArray, draws: int,
+                 rng: np.random.Generator) -> tuple[float, float]:
+    """E[C(plan) − C*] over ``draws`` independent draws (its own sampler, as
+    :func:`ground_truth`), and its standard error."""
+    prob = sc.problem
+    m, n, d = prob.m, prob.n, prob.dim
+    veh_sqrt = _sqrt(np.asarray(prob.vehicle_cov_m2))
+    task_sqrt = _sqrt(np.asarray(prob.task_cov_m2))
+    scale = np.ones(m) if sc.speed_m_s is None else 1.0 / sc.speed_m_s
+    rows = np.flatnonzero(plan >= 0)
+    has_forbidden = bool(prob.forbidden.any())
+    out = np.empty(draws)
+    batch = max(1, 500_000 // (m * n))
+    for lo in range(0, draws, batch):
+        k = min(batch, draws - lo)
+        veh = prob.vehicle_mean_m + np.einsum("ide,kie->kid", veh_sqrt, rng.normal(size=(k, m, d)))
+        task = prob.task_mean_m + np.einsum("jde,kje->kjd", task_sqrt, rng.normal(size=(k, n, d)))
+        cost = np.linalg.norm(veh[:, :, None, :] - task[:, None, :, :], axis=-1) * scale[:, None]
+        cost[:, prob.forbidden] = np.inf
+        for s in range(k):
+            if has_forbidden:
+                opt = hungarian(cost[s])
+                r = np.flatnonzero(opt >= 0)
+                best = float(cost[s][r, opt[r]].sum())
+            else:
+                r, c = linear_sum_assignment(cost[s])
+                best = float(cost[s][r, c].sum())
+            out[lo + s] = float(cost[s][rows, plan[rows]].sum()) - best
+    return float(out.mean()), float(out.std(ddof=1) / np.sqrt(draws))
+
+
+@dataclass(slots=True)
+class RegretPool:
+    """One estimator's regret figures against their truths, scenario by scenario."""
+
+    est: list[float] = field(default_factory=list)
+    se: list[float] = field(default_factory=list)
+    truth: list[float] = field(default_factory=list)
+    truth_se: list[float] = field(default_factory=list)
+
+    def row(self, label: str) -> str:
+        e, s = np.array(self.est), np.array(self.se)
+        t, ts = np.array(self.truth), np.array(self.truth_se)
+        err = e - t
+        raw = float(np.sqrt(np.mean(err**2)))
+        noise = float(np.sqrt(np.mean(ts**2)))
+        rms = float(np.sqrt(max(0.0, raw**2 - noise**2)))
+        cover = float(np.mean(np.abs(err) <= 2.0 * np.hypot(s, ts)))
+        return (f"| {label} | {len(e)} | {t.mean():.3f} | {raw:.3f} | {noise:.3f} | {rms:.3f} | "
+                f"{rms / max(t.mean(), 1e-12):.1%} | {np.abs(err).max():.3f} | "
+                f"{float(np.sqrt(np.mean(s**2))):.3f} | {cover:.0%} |")
+
+
+REGRET_ESTIMATORS = (("LHS 128 (default)", 128, "latin-hypercube"),
+                     ("MC 128", 128, "independent"), ("LHS 256", 256, "latin-hypercube"))
+#: rms error: of the estimate against the truth, raw and with the truth's own noise (its rms
+#: standard error) taken out; worst: the largest |error| (noise included); reported se: the
+#: rms of the standard errors the estimate reports; within 2 se: how often |error| ≤ 2 √(se² +
+#: the truth's se²).
+REGRET_HEAD = [("| family | scenarios | mean truth | rms error (raw) | truth's se | rms error | "
+                "/ mean truth | worst | reported se | within 2 se |"),
+               "|---|---|---|---|---|---|---|---|---|---|"]
+
+
+def regret_accuracy(per_family: int, truth_draws: int, seed: int,
+                    log: Callable[[str], None]) -> list[str]:
+    """Tables of the regret's error against the truth, per family and pooled, per estimator."""
+    pools: dict[tuple[str, str], RegretPool] = {}
+    for f, (fam, make) in enumerate(FAMILIES.items()):
+        gen = np.random.default_rng([seed, f])
+        t_fam = time.perf_counter()
+        for k in range(per_family):
+            sc = make(gen)
+            case = _case(sc, k)
+            truth, truth_se = regret_truth(sc, case.plan, truth_draws,
+                                           np.random.default_rng([seed, f, k, 11]))
+            for label, samples, sampling in REGRET_ESTIMATORS:
+                conf = plan_confidence(sc.problem, sc.cost, case.plan, case.expected,
+                                       ConfidenceParams(samples=samples, sampling=sampling))
+                assert conf is not None and conf.regret is not None
+                assert conf.regret_se is not None
+                for key in ((label, fam), (label, "all")):
+                    pool = pools.setdefault(key, RegretPool())
+                    pool.est.append(conf.regret)
+                    pool.se.append(conf.regret_se)
+                    pool.truth.append(truth)
+                    pool.truth_se.append(truth_se)
+        log(f"  {fam}: {per_family} scenarios in {time.perf_counter() - t_fam:.1f} s")
+    lines = []
+    for label, _, _ in REGRET_ESTIMATORS:
+        title = (f"**{label}**: expected regret against the truth (cost units: m; s for "
+                 "travel time)")
+        lines += ["", title, "", *REGRET_HEAD]
+        lines += [pools[(label, fam)].row(fam) for fam in FAMILIES]
+        lines.append(pools[(label, "all")].row("**all**"))
+    return lines
+
+
+def _best_ms(fn: Callable[[], object], repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best
+
+
+def regret_timing(sizes: list[int], repeat: int) -> list[str]:
+    """Milliseconds of the confidence figures without and with the regret, per solve path, at
+    the daemon's defaults (128 hypercube draws), and of the whole decision (``solve``). "without"
+    is the whole call less the regret's own step (``draw_regret``, which the call runs once),
+    timed alone on the same draws: the costs of each draw's optimum and of the plan's pairs, and
+    their means."""
+    cfg = ConfidenceParams()
+    lines = [("| m = n | path | confidence without regret ms | with regret ms | "
+              "regret's step ms | added | whole decision ms |"), "|---|---|---|---|---|---|---|"]
+    for m in sizes:
+        rng = np.random.default_rng(m)
+        side = SPACING_M * np.sqrt(m)
+        covs = [_cov(rng, 2, float(_log_u(rng, 0.05, 0.6)) * SPACING_M, 1.0, 3.0)
+                for _ in range(m)]
+        sc = _scenario("timing", _square(rng, m, side), covs, _square(rng, m, side))
+        case = _case(sc, 0)
+        prob, cost = sc.problem, sc.cost
+        decide_ms = _best_ms(partial(solve, prob, "expected", cost), repeat)
+        veh, task = sample_positions(prob, np.random.default_rng(cfg.seed), cfg.samples,
+                                     sampling=cfg.sampling)
+        for method in ("hungarian", "kernel"):
+            conf = plan_confidence(prob, cost, case.plan, case.expected, cfg, method=method)
+            assert conf is not None and conf.draw_optima is not None
+            with_ms = _best_ms(partial(plan_confidence, prob, cost, case.plan, case.expected,
+                                       cfg, method=method), repeat)
+            step_ms = _best_ms(partial(draw_regret, prob, cost, veh, task, conf.draw_optima,
+                                       case.plan, cfg.sampling), repeat)
+            lines.append(f"| {m} | {method} | {with_ms - step_ms:.2f} | {with_ms:.2f} | "
+                         f"{step_ms:.3f} | {step_ms / (with_ms - step_ms):.1%} | "
+                         f"{decide_ms:.2f} |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -755,9 +912,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("logs/calibration-reliability.png"))
     ap.add_argument("--timing", action="store_true",
                     help="only time plan_confidence's hungarian and kernel paths by size")
+    ap.add_argument("--regret", action="store_true",
+                    help="only the expected regret: its error against the truth (10 scenarios "
+                         "per family; quick 2) and its added time at m = 8, 24, 100")
     args = ap.parse_args(argv)
     if args.timing:
         print("\n".join(kernel_timing([8, 16, 24, 32, 48, 64, 128, 256], 256)))
+        return 0
+    if args.regret:
+        per_family = args.scenarios or (2 if args.quick else 10)
+        truth_draws = args.truth_draws or (500 if args.quick else 1000)
+        _warm_up([Estimator(CHOSEN, _monte_carlo(128, "latin-hypercube"))])
+        t0 = time.perf_counter()
+        print(f"regret: {per_family} scenarios per family × {len(FAMILIES)} families, truth "
+              f"{truth_draws} independent draws each, seed {args.seed}")
+        lines = regret_accuracy(per_family, truth_draws, args.seed, print)
+        print(f"run: {time.perf_counter() - t0:.0f} s")
+        print("\n".join(lines))
+        print()
+        print("\n".join(regret_timing([8, 24, 100], 5 if args.quick else 20)))
         return 0
     per_family = args.scenarios or (2 if args.quick else 40)
     truth_draws = args.truth_draws or (500 if args.quick else 1000)
