@@ -103,6 +103,25 @@ def test_the_regret_is_the_brute_force_of_the_same_draws(case, travel_time, samp
         spread / math.sqrt(63 if sampling == "latin-hypercube" else 64), rel=1e-9)
 
 
+def test_the_regret_of_correlated_vehicles_is_the_brute_force_of_their_joint_draws():
+    # A shared error (a joint covariance): the draws come as (samples, m, d), not vehicle first.
+    rng = np.random.default_rng(3)
+    m = 6
+    vs = [Vehicle(id=f"v{i}", position_m=rng.uniform(0, 60, 2), covariance_m2=np.eye(2) * 30.0)
+          for i in range(m)]
+    ts = [Task(id=f"t{j}", position_m=rng.uniform(0, 60, 2)) for j in range(m)]
+    joint = np.kron(np.full((m, m), 20.0) + np.eye(m) * 10.0, np.eye(2))
+    p = Problem.build(vs, ts, joint_covariance_m2=joint)
+    d = solve(p)
+    c = d.confidence
+    assert c is not None and c.regret is not None and c.vehicle_regret is not None
+    veh, task = sample_positions(p, np.random.default_rng(0), 128, sampling="latin-hypercube")
+    total, per = _brute_force(p, veh, task, None, d.task_of_vehicle)
+    assert c.regret > 0.0
+    assert c.regret == pytest.approx(float(total.mean()), rel=1e-9)
+    np.testing.assert_allclose(c.vehicle_regret, per.mean(axis=0), rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize("case", CASES[:5], ids=_ids)
 def test_the_regret_is_within_its_standard_error_of_independent_draws(case):
     # The truth from 4,000 independent draws of its own (its own sampler and seed).
