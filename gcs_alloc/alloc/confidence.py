@@ -37,10 +37,28 @@ problems work on each row's cheapest candidate columns, certified against the re
 (:mod:`gcs_alloc.alloc.confidence_kernel`). The draws' costs are computed inside the kernel from
 the positions, never stored as m × n matrices. Small problems (where loading the kernel would cost
 more than the solves) and other cost models solve each draw with :func:`hungarian`.
+
+**Expected regret** (per decision, and each vehicle's share): from the same draws, the mean of
+C(σ) − C*, the true cost of the plan minus that of the draw's clairvoyant optimum, in the cost
+model's unit (metres for distance, seconds for travel time: :data:`~gcs_alloc.alloc.costs.
+COST_UNITS`). It is what committing to σ now is expected to cost over allocating with perfect
+knowledge of where everyone is: ≥ 0 in every draw, up to the last bits of rounding, for a plan
+of as many pairs as the forbidden pairs allow (every policy's with the Hungarian allocator, and
+the daemon's incumbent, which its hysteresis extends to as many), since the optimum is the
+cheapest of those; 0 when the optimum is σ in every draw. Vehicle i's share is the mean of c_iσ(i) − c_i,opt(i); the shares sum to the total, and one
+can be negative (a vehicle the optimum would send farther to free a nearer task for another). As
+the allocation does, it counts the pairs only: a vehicle without a task, or a task without a
+vehicle, costs nothing in the plan or the optimum (the single-task problem has no prizes; route
+decisions, which have them, carry no confidence figures). Both solve paths give the same optima,
+and the costs of both assignments are computed the same way from the draws (:class:`DrawCosts`),
+so the figure does not depend on the path. Its standard error is the draws' standard deviation of
+C(σ) − C* over √(samples − 1) for the hypercube (an upper bound: Owen 1997), over √samples for
+independent draws.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -51,7 +69,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_alloc.alloc.allocators import IntArray, hungarian
-from gcs_alloc.alloc.costs import CostModel, DistanceCost, TravelTimeCost
+from gcs_alloc.alloc.costs import COST_UNITS, CostModel, DetourCost, DistanceCost, TravelTimeCost
 from gcs_alloc.alloc.expected import SAMPLINGS, sample_positions
 from gcs_alloc.alloc.problem import FloatArray, Problem
 from gcs_alloc.errors import InputError
@@ -107,6 +125,144 @@ class ConfidenceParams:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class Regret:
+    """The expected regret of committing to a plan now: its expected extra cost over the
+    allocation perfect knowledge of the true positions would make (see the module docstring).
+
+    Attributes
+    ----------
+    total : E[C(plan) − C(clairvoyant optimum)] over the draws, in ``unit``; ≥ 0 (to rounding)
+        for a plan of as many pairs as the optimum; +inf when the plan holds a forbidden pair.
+    standard_error : its sampling error (one standard error: the draws' standard deviation of
+        C(plan) − C* over √(samples − 1) for the hypercube, an upper bound, over √samples for
+        independent draws); None with a single draw or an infinite total.
+    per_vehicle : (m,) each vehicle's share, E[c_i,plan(i) − c_i,opt(i)] (0 for a vehicle
+        without a task in both); they sum to ``total``; one may be negative.
+    unit : the cost model's unit, "m" (distance) or "s" (travel time); None for a model of
+        unknown unit.
+    """
+
+    total: float
+    standard_error: float | None
+    per_vehicle: FloatArray
+    unit: str | None
+
+
+def _pair_costs(cost_model: CostModel, problem: Problem, veh: FloatArray, task: FloatArray,
+                cols: NDArray[np.intp]) -> FloatArray:
+    """(..., S, m) cost of vehicle i to task ``cols[..., s, i]`` (≥ 0) at draw s's positions:
+    ``veh`` (S, m, d), ``task`` (S, n, d) or, the same in every draw, (n, d). The same
+    operations, so the same bits, as the model's (S, m, n) matrices hold there; for the
+    straight-line models without forming them, a coordinate at a time over (..., m, S): the
+    layout sample_positions makes the vehicles in, and a gather of one coordinate of the tasks
+    (measured 3-6 times faster than gathering (S, m, d) points with take_along_axis at
+    m = 8-1000 with the tasks known, 1.4-3 times with them uncertain)."""
+    if type(cost_model) is DistanceCost or type(cost_model) is TravelTimeCost:
+        count, d = veh.shape[0], veh.shape[2]
+        vt = veh.transpose(1, 0, 2)  # (m, S, d): contiguous for sample_positions' draws
+        ct = np.swapaxes(cols, -1, -2)  # (..., m, S)
+        if task.ndim == 2:
+            coords = [np.ascontiguousarray(task[:, k]) for k in range(d)]
+            flat = None
+        else:
+            n = task.shape[1]
+            flat = np.ascontiguousarray(task).reshape(-1)
+            at = ct * d
+            at += np.arange(count) * (n * d)
+        acc: FloatArray | None = None
+        for k in range(d):  # as costs._distance: one coordinate at a time, squared, summed
+            tk = coords[k].take(ct) if flat is None else flat.take(at + k)
+            t = vt[..., k] - tk
+            t *= t
+            acc = t if acc is None else np.add(acc, t, out=acc)
+        assert acc is not None
+        dist: FloatArray = np.sqrt(acc, out=acc)
+        if type(cost_model) is TravelTimeCost:
+            dist /= np.asarray(cost_model.speed_m_s)[:, None]
+        out: FloatArray = np.ascontiguousarray(np.swapaxes(dist, -1, -2))
+        return out
+    if isinstance(cost_model, DetourCost):
+        base = _pair_costs(cost_model.base, problem, veh, task, cols)
+        detour: FloatArray = base + cost_model.extra[np.arange(problem.m), cols]
+        return detour
+    # Any other model: its (b, m, n) matrices a batch of draws at a time, the pairs read off.
+    count = veh.shape[0]
+    every = np.broadcast_to(task, (count, *task.shape[-2:]))
+    lead = cols.reshape(-1, count, problem.m)
+    got = np.empty(lead.shape)
+    batch = max(1, _BATCH_ENTRIES // max(1, problem.m * problem.n))
+    for lo in range(0, count, batch):
+        hi = min(count, lo + batch)
+        c = np.asarray(cost_model(veh[lo:hi], every[lo:hi]), dtype=np.float64)
+        for q in range(lead.shape[0]):
+            got[q, lo:hi] = np.take_along_axis(c, lead[q, lo:hi, :, None], axis=2)[..., 0]
+    return got.reshape(cols.shape)
+
+
+def draw_pair_cost(problem: Problem, cost_model: CostModel, veh: FloatArray, task: FloatArray,
+                   plans: IntArray) -> FloatArray:
+    """(..., samples, m) true cost of each vehicle's pair in each draw, at the vehicles'
+    positions ``veh`` (samples, m, d) and the tasks' ``task`` (samples, n, d), or (n, d) when
+    every draw has them the same: for one plan (m,), one per draw (samples, m), or several of
+    those (..., samples, m). Task index, -1 none (cost 0); +inf for a forbidden pair."""
+    m = problem.m
+    idx = np.asarray(plans, dtype=np.intp)
+    if idx.ndim == 1:
+        idx = np.broadcast_to(idx, (veh.shape[0], m))
+    none = idx < 0
+    cols = np.maximum(idx, 0)
+    out = _pair_costs(cost_model, problem, veh, task, cols)
+    if none.any():
+        out[none] = 0.0
+    if problem.forbidden.any():
+        out[~none & problem.forbidden[np.arange(m), cols]] = np.inf
+    return out
+
+
+def _regret(plan_cost: FloatArray, plan_total: FloatArray, optimum_cost: FloatArray,
+            optimum_total: FloatArray, sampling: str, unit: str | None) -> Regret:
+    """The :class:`Regret` from each draw's costs of the plan and of the optimum, per vehicle
+    (samples, m) and in all (samples,)."""
+    diff = plan_total - optimum_total
+    count = diff.shape[0]
+    total = float(diff.mean())
+    se = None
+    if count > 1 and math.isfinite(total):
+        dev = diff - total
+        var = float(dev @ dev) / (count - 1)  # the draws' variance of C(plan) − C*
+        se = math.sqrt(var / (count - 1 if sampling == "latin-hypercube" else count))
+    per_vehicle: FloatArray = (plan_cost - optimum_cost).mean(axis=0)
+    return Regret(total=total, standard_error=se, per_vehicle=per_vehicle, unit=unit)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class DrawCosts:
+    """What the regret of a plan needs from a decision's draws: the true positions of every
+    draw, ``vehicle_m`` (samples, m, d) and ``task_m`` (samples, n, d), or (n, d) when no task is
+    uncertain, the cost model, and each draw's clairvoyant optimum's cost per vehicle,
+    ``optimum_cost`` (samples, m) (0 where it gives the vehicle no task) and in all,
+    ``optimum_total`` (samples,). O(samples × (m + n)) numbers; no m × n matrix is kept."""
+
+    problem: Problem
+    cost_model: CostModel
+    vehicle_m: FloatArray = field(repr=False)
+    task_m: FloatArray = field(repr=False)
+    optimum_cost: FloatArray = field(repr=False)
+    optimum_total: FloatArray = field(repr=False)
+    sampling: str
+
+    def pair_cost(self, plans: IntArray) -> FloatArray:
+        """:func:`draw_pair_cost` at these draws."""
+        return draw_pair_cost(self.problem, self.cost_model, self.vehicle_m, self.task_m, plans)
+
+    def regret(self, plan: IntArray) -> Regret:
+        """The :class:`Regret` of ``plan`` (m,)."""
+        cost = self.pair_cost(plan)
+        return _regret(cost, cost.sum(axis=1), self.optimum_cost, self.optimum_total,
+                       self.sampling, COST_UNITS.get(self.cost_model.name))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class PlanConfidence:
     """The confidence figures of one decision, over (m,) vehicles and (n,) tasks in the problem's
     order.
@@ -119,9 +275,19 @@ class PlanConfidence:
         the kernel path for a pair that is not among its row's candidates (far from optimal in
         the expected-cost problem; never a pair of the plan).
     p_plan_optimal : P(the clairvoyant optimum is the decided plan, every pair of it).
+    regret : the decided plan's expected regret, E[C(plan) − C(clairvoyant optimum)], in
+        ``cost_unit`` (see the module docstring); None in a decision logged before it.
+    regret_se : its standard error (:class:`Regret`); None with one draw, and where ``regret``
+        is None.
+    vehicle_regret : (m,) each vehicle's share of ``regret`` (they sum to it); None with it.
+    cost_unit : "m" (distance) or "s" (travel time): the unit of the regret; None for a cost
+        model of unknown unit (and in a decision logged before the regret).
     draw_optima : (samples, m) each draw's optimum (-1: no task), for :meth:`plan_probability`
         of another plan (the incumbent the daemon keeps); not logged (None when read back from a
         log), re-derived on replay.
+    draw_plan_cost, draw_optimum_cost : (samples,) each draw's true cost of the decided plan and
+        of its clairvoyant optimum (their mean difference is ``regret``); ``draw_costs`` what
+        :meth:`plan_regret` of another plan needs. Not logged, as ``draw_optima``.
     """
 
     pair_optimal: FloatArray
@@ -131,7 +297,22 @@ class PlanConfidence:
     seed: int
     cost_margin: float
     method: str
+    regret: float | None = None
+    regret_se: float | None = None
+    vehicle_regret: FloatArray | None = None
+    cost_unit: str | None = None
     draw_optima: NDArray[np.intp] | None = field(default=None, repr=False)
+    draw_plan_cost: FloatArray | None = field(default=None, repr=False)
+    draw_optimum_cost: FloatArray | None = field(default=None, repr=False)
+    draw_costs: DrawCosts | None = field(default=None, repr=False)
+
+    @property
+    def regret_estimate(self) -> Regret | None:
+        """The decided plan's :class:`Regret`; None where ``regret`` is (a log before it)."""
+        if self.regret is None or self.vehicle_regret is None:
+            return None
+        return Regret(total=self.regret, standard_error=self.regret_se,
+                      per_vehicle=self.vehicle_regret, unit=self.cost_unit)
 
     def pair_probability(self, plan: IntArray) -> FloatArray:
         """(m,) P(the optimum gives vehicle i ``plan[i]``; for -1, no task)."""
@@ -156,6 +337,23 @@ class PlanConfidence:
             raise InputError("plan_probability: the draws are not kept in a logged decision")
         plan = np.asarray(plan, dtype=np.intp)
         return float((self.draw_optima == plan[None, :]).all(axis=1).mean())
+
+    def plan_regret(self, plan: IntArray) -> Regret:
+        """The expected regret of committing to ``plan`` (m,) instead (the incumbent the daemon
+        keeps), from the same draws."""
+        if self.draw_costs is None:
+            raise InputError("plan_regret: the draws are not kept in a logged decision")
+        return self.draw_costs.regret(_checked_plan(plan, self.pair_optimal.shape))
+
+
+def _checked_plan(plan: IntArray, shape: tuple[int, int]) -> IntArray:
+    m, n = shape
+    out = np.asarray(plan, dtype=np.intp)
+    if out.shape != (m,):
+        raise InputError(f"plan: expected shape ({m},), got {out.shape}")
+    if ((out < -1) | (out >= n)).any():
+        raise InputError(f"plan: task indices must be -1 (no task) or in [0, {n})")
+    return out
 
 
 def _square(cost: FloatArray, big: float) -> FloatArray:
@@ -365,6 +563,29 @@ def _optima_kernel(problem: Problem, scale: FloatArray, expected: FloatArray, ve
     return out.astype(np.intp, copy=False), counts, np.bincount(how, minlength=3)
 
 
+def draw_regret(problem: Problem, cost_model: CostModel, veh: FloatArray, task: FloatArray,
+                optima: NDArray[np.intp], plan: IntArray, sampling: str
+                ) -> tuple[DrawCosts, Regret, FloatArray]:
+    """The regret step of :func:`plan_confidence`, once each draw's optimum ``optima``
+    (samples, m) is known: the draws' costs, the :class:`Regret` of ``plan`` and each draw's
+    plan cost (samples,). Both assignments are costed the same way from the draws (``veh``,
+    ``task`` as :func:`~gcs_alloc.alloc.expected.sample_positions` made them), whichever path
+    solved them."""
+    # The tasks' draws are their means, every one, when no task is uncertain: kept once.
+    task_at = task if problem.task_uncertain.any() else problem.task_mean_m
+    both = np.empty((2, *optima.shape), dtype=np.intp)
+    both[0] = optima
+    both[1] = plan
+    opt_cost, plan_rows = draw_pair_cost(problem, cost_model, veh, task_at, both)
+    draws = DrawCosts(problem=problem, cost_model=cost_model, vehicle_m=veh, task_m=task_at,
+                      optimum_cost=opt_cost, optimum_total=opt_cost.sum(axis=1),
+                      sampling=sampling)
+    plan_total = plan_rows.sum(axis=1)
+    regret = _regret(plan_rows, plan_total, opt_cost, draws.optimum_total, sampling,
+                     COST_UNITS.get(cost_model.name))
+    return draws, regret, plan_total
+
+
 def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
                     expected_cost: FloatArray, params: ConfidenceParams | None = None,
                     *, method: str = "auto", duals: Duals | None = None) -> PlanConfidence | None:
@@ -392,9 +613,7 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     if cfg.samples == 0:
         return None
     m, n = problem.m, problem.n
-    plan = np.asarray(plan, dtype=np.intp)
-    if plan.shape != (m,):
-        raise InputError(f"plan: expected shape ({m},), got {plan.shape}")
+    plan = _checked_plan(plan, (m, n))
     expected = np.asarray(expected_cost, dtype=np.float64)
     if expected.shape != (m, n):
         raise InputError(f"expected_cost: expected shape ({m}, {n}), got {expected.shape}")
@@ -420,6 +639,8 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
     counts = np.bincount(rows[got] * n + optima[got], minlength=m * n).astype(np.float64)
     cost_over = over / cfg.samples
     cost_over[problem.forbidden] = np.nan
+    draws, regret, plan_cost = draw_regret(problem, cost_model, veh, task, optima, plan,
+                                           cfg.sampling)
     return PlanConfidence(
         pair_optimal=counts.reshape(m, n) / cfg.samples,
         cost_over=cost_over,
@@ -428,5 +649,12 @@ def plan_confidence(problem: Problem, cost_model: CostModel, plan: IntArray,
         seed=cfg.seed,
         cost_margin=cfg.cost_margin,
         method="kernel" if use_kernel else "hungarian",
+        regret=regret.total,
+        regret_se=regret.standard_error,
+        vehicle_regret=regret.per_vehicle,
+        cost_unit=regret.unit,
         draw_optima=optima,
+        draw_plan_cost=plan_cost,
+        draw_optimum_cost=draws.optimum_total,
+        draw_costs=draws,
     )
