@@ -15,7 +15,8 @@ of each kind, every change of what matters in it, and one per 5 s). ``t_s`` is s
 names the files ``*-DEV-from-mock.json``: for developing the conformance test only, never as if
 they were the firmware's.
 
-Scenarios: boot, intervals, mission, arming, start (see each function's docstring).
+Scenarios: boot, intervals, mission, arming, start, gps-outage, estimator-reset (see each
+function's docstring; ``gps-outage`` is ``scenario_gps_outage``).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import datetime as _dt
 import json
 import math
 import os
+import struct
 import sys
 import tempfile
 import time
@@ -38,27 +40,36 @@ from pymavlink import mavutil
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests" / "sitl"))  # the launchers import sitl_process flat
 
 OUT_DIR = REPO / "tests" / "data" / "transcripts"
 HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home; ArduCopter is given the same
 GCS_SYSID, GCS_COMPID = 250, 190
-SCENARIOS = ("boot", "intervals", "mission", "arming", "start")
+SCENARIOS = ("boot", "intervals", "mission", "arming", "start", "gps-outage", "estimator-reset")
 
 #: Telemetry kept as a sample (first SAMPLE_FIRST, then one per SAMPLE_PERIOD_S per type).
 SAMPLED = frozenset({"GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYS_STATUS", "HEARTBEAT",
                      "EKF_STATUS_REPORT", "HOME_POSITION", "MISSION_CURRENT", "ODOMETRY",
                      "ESTIMATOR_STATUS", "EXTENDED_SYS_STATE", "GPS_GLOBAL_ORIGIN"})
 #: Replies always kept.
-KEPT = frozenset({"COMMAND_ACK", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
+KEPT = frozenset({"SERIAL_CONTROL", "COMMAND_ACK", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
                   "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ITEM_REACHED",
                   "STATUSTEXT", "AUTOPILOT_VERSION"})
 SAMPLE_FIRST = 3
 SAMPLE_PERIOD_S = 5.0
+#: Scenarios that follow the estimate's uncertainty over time keep what carries it more often
+#: (seconds between samples, per message kind; ESTIMATOR_STATUS comes at 1 Hz anyway).
+FINE_PERIODS_S: dict[str, dict[str, float]] = {
+    "gps-outage": {"ESTIMATOR_STATUS": 1.0, "EKF_STATUS_REPORT": 1.0, "GPS_RAW_INT": 2.0,
+                   "GLOBAL_POSITION_INT": 2.0, "ODOMETRY": 3.0},
+    "estimator-reset": {"ESTIMATOR_STATUS": 1.0, "GPS_RAW_INT": 2.0, "GLOBAL_POSITION_INT": 2.0,
+                        "ODOMETRY": 3.0},
+}
 
 #: What of a telemetry message matters for the comparison: a sample is also kept whenever it
 #: changes (fix, lat = 0, health bits, EKF flags, mode and state, mission item).
 _SIGNATURE = {
-    "GPS_RAW_INT": lambda f: (f["fix_type"], f["lat"] == 0),
+    "GPS_RAW_INT": lambda f: (f["fix_type"], f["lat"] == 0, f["satellites_visible"]),
     "GLOBAL_POSITION_INT": lambda f: (f["lat"] == 0 and f["lon"] == 0,),
     "SYS_STATUS": lambda f: (f["onboard_control_sensors_present"],
                              f["onboard_control_sensors_health"]),
@@ -67,12 +78,16 @@ _SIGNATURE = {
     "MISSION_CURRENT": lambda f: (f["seq"], f.get("mission_state")),
     "EXTENDED_SYS_STATE": lambda f: (f["landed_state"],),
     "HOME_POSITION": lambda f: (f["latitude"], f["longitude"]),
+    "ESTIMATOR_STATUS": lambda f: (f["flags"],),
+    "ODOMETRY": lambda f: (f["reset_counter"],),
 }
 
 
-def thin(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def thin(messages: list[dict[str, Any]],
+         periods_s: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """Keep every GCS message and reply; of telemetry the first SAMPLE_FIRST of each kind, every
-    change of its signature, and one per SAMPLE_PERIOD_S."""
+    change of its signature, and one per SAMPLE_PERIOD_S (or ``periods_s[kind]``)."""
+    periods_s = periods_s or {}
     out = []
     state: dict[str, tuple[int, float, Any]] = {}
     for m in messages:
@@ -82,7 +97,8 @@ def thin(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         sig = _SIGNATURE.get(kind, lambda f: None)(m["fields"])
         n, last_t, last_sig = state.get(kind, (0, -1e9, object()))
-        if n < SAMPLE_FIRST or sig != last_sig or m["t_s"] - last_t >= SAMPLE_PERIOD_S:
+        period = periods_s.get(kind, SAMPLE_PERIOD_S)
+        if n < SAMPLE_FIRST or sig != last_sig or m["t_s"] - last_t >= period:
             out.append(m)
             state[kind] = (n + 1, m["t_s"], sig)
     return out
@@ -122,6 +138,7 @@ class Session:
         self.messages: list[dict[str, Any]] = []
         self._next_hb = 0.0
         self.last: dict[str, Any] = {}
+        self.watched_params: set[str] = set()  # PARAM_VALUEs of these are kept
 
     def t(self) -> float:
         return time.monotonic() - self.t0
@@ -135,6 +152,8 @@ class Session:
         kind = msg.get_type()
         if kind in KEPT:
             return True
+        if kind == "PARAM_VALUE":
+            return str(msg.param_id).rstrip("\x00") in self.watched_params
         return kind in SAMPLED  # sampled by thin() when written
 
     def pump(self, duration_s: float, until: Callable[[Any], bool] | None = None) -> Any:
@@ -170,6 +189,29 @@ class Session:
             return self.command(MAV_CMD_DO_SET_MODE, 1, number)
         sub = {"LOITER": PX4_SUB_LOITER, "MISSION": PX4_SUB_MISSION}[mode]
         return self.command(MAV_CMD_DO_SET_MODE, 1, PX4_MAIN_AUTO, sub)
+
+    def set_param(self, name: str, value: float, *, int32: bool, wait_s: float = 3.0) -> Any:
+        """PARAM_SET (an INT32 encoded bytewise, as PX4 wants it); returns the PARAM_VALUE echo."""
+        self.watched_params.add(name)
+        if int32:
+            wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+            ptype = mavutil.mavlink.MAV_PARAM_TYPE_INT32
+        else:
+            wire, ptype = float(value), mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        self.send(self.conn.mav.param_set_encode(self.sysid, 1, name.encode(), wire, ptype))
+        return self.pump(wait_s, lambda m: m.get_type() == "PARAM_VALUE"
+                         and str(m.param_id).rstrip("\x00") == name)
+
+    def shell(self, line: str, wait_s: float = 2.0) -> None:
+        """One line to PX4's MAVLink shell (SERIAL_CONTROL, device SHELL, RESPOND); its output
+        comes back as SERIAL_CONTROL replies (kept)."""
+        data = (line + "\n").encode()
+        assert len(data) <= 70, line
+        self.send(self.conn.mav.serial_control_encode(
+            mavutil.mavlink.SERIAL_CONTROL_DEV_SHELL,
+            mavutil.mavlink.SERIAL_CONTROL_FLAG_RESPOND | mavutil.mavlink.SERIAL_CONTROL_FLAG_EXCLUSIVE,
+            0, 0, len(data), list(data) + [0] * (70 - len(data))))  # no target: broadcast
+        self.pump(wait_s)
 
     def wait_heartbeat(self, timeout_s: float = 60.0) -> Any:
         return self.pump(timeout_s, lambda m: m.get_type() == "HEARTBEAT")
@@ -371,6 +413,55 @@ def scenario_start(s: Session, autopilot: str) -> str:
             "is reached.")
 
 
+#: How each SITL's simulated GPS is switched off and on again (parameter, off, on, INT32?).
+#: ArduPilot: SIM_GPS1_ENABLE (libraries/SITL/SIM_GPS.cpp: ``have_lock = params.enabled && ...``).
+#: PX4 SIH: SIM_GPS_USED, the satellites sensor_gps_sim reports (SensorGpsSim.cpp: fewer than 4
+#: gives fix_type 0, eph = epv = 100 m); MAV_CMD_INJECT_FAILURE(GPS) is handled only by
+#: SimulatorMavlink (not SIH), so SIH ignores it.
+GPS_SWITCH = {"ardupilot": ("SIM_GPS1_ENABLE", 0, 1, False), "px4": ("SIM_GPS_USED", 0, 10, True)}
+OUTAGE_S = 40.0
+
+
+def scenario_gps_outage(s: Session, autopilot: str) -> str:
+    """Boot until the estimator uses GPS, 20 s steady, the simulated GPS off for OUTAGE_S, on
+    again, 40 s more: the fix, the reported accuracies and the estimator's flags through it."""
+    s.wait_heartbeat()
+    s.request_streams(autopilot)
+    if autopilot == "ardupilot":
+        # EKF_STATUS_REPORT flags with POS_HORIZ_ABS (16) and not CONST_POS_MODE (128).
+        s.pump(90.0, lambda m: m.get_type() == "EKF_STATUS_REPORT"
+               and m.flags & 16 and not m.flags & 128)
+    else:
+        s.wait_ready(autopilot)
+    s.pump(20.0)
+    name, off, on, int32 = GPS_SWITCH[autopilot]
+    s.set_param(name, off, int32=int32)
+    s.pump(OUTAGE_S)
+    s.set_param(name, on, int32=int32)
+    s.pump(40.0)
+    return (f"disarmed on the ground: streams requested, the estimator using GPS, 20 s, then "
+            f"PARAM_SET {name} {off} (the simulated GPS off) for {OUTAGE_S:.0f} s, {name} {on} "
+            "again, 40 s more.")
+
+
+def scenario_estimator_reset(s: Session, autopilot: str) -> str:
+    """PX4: boot until ready, 20 s, then its estimator restarted from the MAVLink shell
+    (``ekf2 stop``, ``ekf2 start``), 60 s more. ArduPilot has no way to restart EKF3 alone
+    (a reboot is a boot: see the boot scenario)."""
+    if autopilot != "px4":
+        raise SystemExit("record.py: estimator-reset is PX4 only (ArduPilot restarts its EKF "
+                         "only with a reboot, which the boot scenario records)")
+    s.wait_heartbeat()
+    s.wait_ready(autopilot)
+    s.pump(20.0)
+    s.shell("ekf2 stop")
+    s.shell("ekf2 start")
+    s.pump(60.0)
+    s.shell("", wait_s=0.5)
+    return ("disarmed on the ground: ready, 20 s, then `ekf2 stop` and `ekf2 start` sent to the "
+            "MAVLink shell (SERIAL_CONTROL), 60 s more.")
+
+
 # ----------------------------------------------------------------------------- vehicles
 
 @contextmanager
@@ -435,7 +526,8 @@ def mock_vehicle(autopilot: str, workdir: Path) -> Iterator[tuple[Any, float, in
 
 def _firmware_of(autopilot: str) -> str:
     env = REPO / ".sitl" / f"{autopilot}.env"
-    kv = {}
+    # The launchers also take the build from the environment (e.g. a worktree without .sitl/).
+    kv = {k: v for k, v in os.environ.items() if k.startswith(("PX4_", "ARDUPILOT_"))}
     for line in env.read_text().splitlines() if env.exists() else []:
         if "=" in line and not line.startswith("#"):
             k, _, v = line.partition("=")
@@ -456,7 +548,7 @@ def _firmware_of(autopilot: str) -> str:
 
 
 def record(autopilot: str, scenario: str, *, from_mock: bool, out_dir: Path) -> Path:
-    fn = globals()[f"scenario_{scenario}"]
+    fn = globals()[f"scenario_{scenario.replace('-', '_')}"]
     with tempfile.TemporaryDirectory(prefix="record-") as tmp:
         ctx = mock_vehicle if from_mock else real_vehicle
         with ctx(autopilot, Path(tmp)) as (conn, t0, sysid, firmware):
@@ -470,7 +562,7 @@ def record(autopilot: str, scenario: str, *, from_mock: bool, out_dir: Path) -> 
         "home": list(HOME),
         "gcs": [GCS_SYSID, GCS_COMPID],
         "notes": notes,
-        "messages": thin(s.messages),
+        "messages": thin(s.messages, FINE_PERIODS_S.get(scenario)),
     }
     suffix = "-DEV-from-mock" if from_mock else ""
     out_dir.mkdir(parents=True, exist_ok=True)
