@@ -14,12 +14,15 @@ The pieces, from the wire inwards:
   parameter protocol, and the SYS_STATUS sensor bits, per flavour as the firmware has them;
 * :mod:`sitl_mock.flight`, :mod:`sitl_mock.estimator`, :mod:`sitl_mock.faults` -- truth,
   honest noise, link impairments;
+* :mod:`sitl_mock.uncertainty` -- what the estimator reports over time (boot, GPS outages,
+  resets), fitted to the firmware's SITL;
 * :mod:`sitl_mock.config` -- frozen configuration and scenario TOML loading;
 * :mod:`sitl_mock.cli` -- ``sitl-mock``.
 """
 
 from .config import (
     DEFAULT_HOME,
+    GpsOutage,
     LinkFaults,
     MockFleetConfig,
     SilenceWindow,
@@ -35,16 +38,19 @@ from .fleet import Fleet, VehicleHandle
 from .geo import GeoPosition, LocalFrame
 from .mavlink_vocab import MavMissionResult
 from .mission import MissionItem, MissionServer
+from .uncertainty import EstimatorProfile
 from .vehicle import Truth, VehicleCore
 
 __all__ = [
     "DEFAULT_HOME",
     "ConfigError",
+    "EstimatorProfile",
     "Flavour",
     "Fleet",
     "FleetError",
     "FlightMode",
     "GeoPosition",
+    "GpsOutage",
     "LinkFaults",
     "LocalFrame",
     "MavMissionResult",

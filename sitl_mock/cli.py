@@ -2,7 +2,7 @@
 
     sitl-mock --vehicles N [--base-port 14540] [--flavour ardupilot|px4] [--seed S]
               [--speedup X] [--home LAT,LON,ALT] [--router-port P] [--boot-time-s T]
-              [--boot short|firmware]
+              [--boot short|firmware] [--estimator fixed|firmware]
     sitl-mock --scenario config/sitl-paper-scenario-2.toml [--base-port ...] [...]
 
 Vehicle k (system id k) sends to UDP 127.0.0.1:(base_port + k - 1) and answers whoever talks to it
@@ -23,9 +23,11 @@ from typing import Any
 from .config import (
     BOOT_PRESETS,
     DEFAULT_HOME,
+    ESTIMATOR_PRESETS,
     MockFleetConfig,
     boot_from_name,
     default_fleet,
+    estimator_from_name,
     load_scenario,
 )
 from .constants import Flavour
@@ -63,8 +65,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="short boot: every boot milestone this many seconds after start (default 2)")
     p.add_argument("--boot", choices=BOOT_PRESETS,
                    help="boot milestones: 'short' (default, fast) or 'firmware' (~30-37 s, as the "
-                        "real SITL binaries)")
+                        "real SITL binaries; implies --estimator firmware)")
+    p.add_argument("--estimator", choices=ESTIMATOR_PRESETS,
+                   help="reported uncertainty over time: 'fixed' (default: the configured "
+                        "covariance) or 'firmware' (as the SITL binaries report it at boot, "
+                        "after resets and in GPS outages)")
     return p
+
+
+def _estimator_name(args: argparse.Namespace) -> str | None:
+    """--estimator, else 'firmware' if --boot firmware (the firmware boots so), else None."""
+    if args.estimator is not None:
+        return str(args.estimator)
+    return "firmware" if args.boot == "firmware" else None
 
 
 def build_config(args: argparse.Namespace) -> MockFleetConfig:
@@ -90,11 +103,16 @@ def build_config(args: argparse.Namespace) -> MockFleetConfig:
         if args.boot is not None:
             vehicles = tuple(dataclasses.replace(v, boot=boot_from_name(args.boot, v.flavour))
                              for v in vehicles)
+        if (name := _estimator_name(args)) is not None:
+            vehicles = tuple(dataclasses.replace(v, estimator=estimator_from_name(name, v.flavour))
+                             for v in vehicles)
         return dataclasses.replace(cfg, vehicles=vehicles, **overrides)  # type: ignore[arg-type]
     extra: dict[str, Any] = {} if args.boot_time_s is None else {"boot_time_s": args.boot_time_s}
     flavour = Flavour(args.flavour) if args.flavour else Flavour.PX4
     if args.boot is not None:
         extra["boot"] = boot_from_name(args.boot, flavour)
+    if (name := _estimator_name(args)) is not None:
+        extra["estimator"] = estimator_from_name(name, flavour)
     return default_fleet(
         args.vehicles,
         flavour=flavour,

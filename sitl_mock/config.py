@@ -20,8 +20,14 @@ Scenario TOML layout::
     [[vehicles]]
     system_id = 1
     enu_m = [10.0, 15.0, 0.0]   # start position, metres East, North, Up of home
+    boot = "firmware"           # boot, and report its uncertainty, as the firmware does
+    [vehicles.faults]
+    estimator_reset_at_s = [300.0]          # the estimator restarts (fleet seconds)
     [vehicles.faults.downlink]
     loss_probability = 0.1
+    [[vehicles.faults.gps_outage]]          # or one [vehicles.faults.gps_outage] table
+    start_s = 60.0
+    duration_s = 40.0                       # or end_s; neither: for good
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from .constants import Flavour
 from .errors import ConfigError
 from .geo import GeoPosition
 from .mavlink_vocab import MavMissionResult, MsgId
+from .uncertainty import EstimatorProfile
 
 #: Home of the default fleet: PX4 SITL's default home (Zurich), ground at 488 m MSL.
 DEFAULT_HOME = GeoPosition(lat_deg=47.397742, lon_deg=8.545594, alt_msl_m=488.0)
@@ -110,23 +117,50 @@ class LinkFaults:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class GpsOutage:
+    """The vehicle's GPS has no fix from ``start_s`` to ``end_s`` (None: for good), fleet
+    seconds, as when the SITL's simulated GPS is switched off (ArduPilot SIM_GPS1_ENABLE 0, PX4
+    SIH SIM_GPS_USED 0): the fix drops, the estimator dead-reckons (see
+    :mod:`sitl_mock.uncertainty` for what each flavour then reports)."""
+
+    start_s: float
+    end_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_non_negative("gps_outage start_s", self.start_s)
+        if self.end_s is not None and not (math.isfinite(self.end_s)
+                                           and self.end_s > self.start_s):
+            raise ConfigError(f"gps_outage end_s ({self.end_s}) must be > start_s "
+                              f"({self.start_s})")
+
+    def covers(self, t_s: float) -> bool:
+        return t_s >= self.start_s and (self.end_s is None or t_s < self.end_s)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class VehicleFaults:
     """Faults of one vehicle.
 
     ``uplink`` is GCS -> vehicle, ``downlink`` vehicle -> GCS. ``mission_reject`` makes every
     upload end with that MAV_MISSION_RESULT right after MISSION_COUNT. ``response_delay_s`` makes a
     slow responder: every mission-protocol and command reply leaves that much later.
+    ``gps_outages`` are windows without a GPS fix; ``estimator_reset_at_s`` the (fleet) times its
+    estimator restarts, as at boot (:mod:`sitl_mock.uncertainty`).
     """
 
     uplink: LinkFaults = LinkFaults()
     downlink: LinkFaults = LinkFaults()
     mission_reject: MavMissionResult | None = None
     response_delay_s: float = 0.0
+    gps_outages: tuple[GpsOutage, ...] = ()
+    estimator_reset_at_s: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         _check_non_negative("response_delay_s", self.response_delay_s)
         if self.mission_reject is MavMissionResult.ACCEPTED:
             raise ConfigError("mission_reject must be an error result, not MAV_MISSION_ACCEPTED")
+        for t in self.estimator_reset_at_s:
+            _check_non_negative("estimator_reset_at_s", t)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -152,7 +186,9 @@ class BootProfile:
         the new mission, and MISSION_START is DENIED ("No valid mission").
 
     :meth:`short` (every milestone at one time, the mock's fast default) and :meth:`firmware_like`
-    (the milestones spread as the real SITL binaries reach them) are the two presets.
+    (the milestones spread as the real SITL binaries reach them) are the two presets. The
+    estimator fuses GPS at ``position_s`` (``px4``) or ``ekf_gps_s`` (``ardupilot``): what it
+    reports before and after is :class:`~sitl_mock.uncertainty.EstimatorProfile`'s.
     """
 
     mission_storage_s: float = 0.0
@@ -203,6 +239,10 @@ FIRMWARE_BOOT: dict[Flavour, BootProfile] = {
 
 #: Names accepted for ``boot`` in a scenario or on the command line.
 BOOT_PRESETS = ("short", "firmware")
+#: Names accepted for ``estimator``: the configured covariance throughout ("fixed", the default),
+#: or as the firmware reports it over time ("firmware"). ``boot = "firmware"`` implies the latter
+#: unless ``estimator`` is given.
+ESTIMATOR_PRESETS = ("fixed", "firmware")
 
 
 #: Default telemetry rates (Hz) per flavour. ArduPilot sends only HEARTBEAT until asked.
@@ -231,7 +271,9 @@ class VehicleConfig:
     system_id : MAVLink system id, 1..255 (component id is always 1).
     flavour : which autopilot it imitates on the wire.
     start_enu_m : start (and home) position, metres East/North/Up of the fleet home.
-    cov_enu_m2 : the position covariance it *reports* (3x3, local ENU, m^2).
+    cov_enu_m2 : the position covariance it *reports* (3x3, local ENU, m^2); with an
+        ``estimator`` profile (or a GPS outage or estimator reset fault), the one its estimator
+        converges to, and what it reports is this plus the profile's excess at each time.
     vel_sigma_m_s : 1-sigma of each velocity component it reports.
     error_scale : its actual errors are ``error_scale`` times the reported sigmas: > 1 makes an
         over-confident vehicle, < 1 an under-confident one, 1 an honest one.
@@ -243,6 +285,10 @@ class VehicleConfig:
         after start (see :class:`BootProfile`); ignored when ``boot`` is given.
     boot : the boot milestones one by one (:meth:`BootProfile.firmware_like` for the firmware's
         ~30 s); None: :meth:`BootProfile.short` of ``boot_time_s``.
+    estimator : how its reported uncertainty moves over time, at boot and after resets
+        (:meth:`EstimatorProfile.firmware_like`); None: ``cov_enu_m2`` throughout, except while a
+        GPS outage or an estimator reset fault acts (which then follow the flavour's firmware
+        profile).
     disarm_delay_s : disarm this long after arming if still on the ground and not taking off
         (ArduCopter DISARM_DELAY, PX4 COM_DISARM_PRFLT: 10 s by default); 0 never.
     mission_capacity : most items it stores; a larger MISSION_COUNT is refused with NO_SPACE.
@@ -266,6 +312,7 @@ class VehicleConfig:
     send_global_position_int_cov: bool = False
     boot_time_s: float = 2.0
     boot: BootProfile | None = None
+    estimator: EstimatorProfile | None = None
     disarm_delay_s: float = 10.0
     mission_capacity: int = 500
     cruise_speed_m_s: float = 5.0
@@ -326,6 +373,13 @@ class VehicleConfig:
     def boot_profile(self) -> BootProfile:
         """The boot milestones in force (``boot``, else the short boot of ``boot_time_s``)."""
         return self.boot if self.boot is not None else BootProfile.short(self.boot_time_s)
+
+    @property
+    def estimator_profile(self) -> EstimatorProfile:
+        """The estimator dynamics in force (``estimator``, else the flavour's firmware profile,
+        which then acts only through faults)."""
+        return self.estimator if self.estimator is not None else \
+            EstimatorProfile.firmware_like(self.flavour)
 
     def default_rates_hz(self) -> dict[MsgId, float]:
         """The rates it streams at start (flavour defaults, then ``rates_hz`` overrides)."""
@@ -446,8 +500,47 @@ def _link_faults(table: Mapping[str, Any], where: str) -> LinkFaults:
         raise ConfigError(f"{where}: {exc}") from None
 
 
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} must be a number of seconds, got {value!r}")
+    return float(value)
+
+
+def _gps_outages(value: Any, where: str) -> tuple[GpsOutage, ...]:
+    """One ``{start_s, duration_s | end_s}`` table or an array of them."""
+    tables = [value] if isinstance(value, Mapping) else value
+    if not isinstance(tables, list):
+        raise ConfigError(f"{where} must be a table {{start_s, duration_s or end_s}} or an "
+                          f"array of them, got {value!r}")
+    out = []
+    for i, w in enumerate(tables):
+        at = where if isinstance(value, Mapping) else f"{where}[{i}]"
+        if not isinstance(w, Mapping):
+            raise ConfigError(f"{at} must be a table {{start_s, duration_s or end_s}}")
+        _reject_unknown(w, {"start_s", "duration_s", "end_s"}, at)
+        if "start_s" not in w:
+            raise ConfigError(f"{at}: start_s is missing")
+        if "duration_s" in w and "end_s" in w:
+            raise ConfigError(f"{at}: give duration_s or end_s, not both")
+        start = _number(w["start_s"], f"{at}.start_s")
+        end = None
+        if "duration_s" in w:
+            duration = _number(w["duration_s"], f"{at}.duration_s")
+            if not duration > 0:
+                raise ConfigError(f"{at}.duration_s must be > 0, got {duration!r}")
+            end = start + duration
+        elif "end_s" in w:
+            end = _number(w["end_s"], f"{at}.end_s")
+        try:
+            out.append(GpsOutage(start_s=start, end_s=end))
+        except ConfigError as exc:
+            raise ConfigError(f"{at}: {exc}") from None
+    return tuple(out)
+
+
 def _vehicle_faults(table: Mapping[str, Any], where: str) -> VehicleFaults:
-    _reject_unknown(table, {"uplink", "downlink", "mission_reject", "response_delay_s"}, where)
+    _reject_unknown(table, {"uplink", "downlink", "mission_reject", "response_delay_s",
+                            "gps_outage", "estimator_reset_at_s"}, where)
     reject = table.get("mission_reject")
     if reject is not None:
         try:
@@ -456,12 +549,18 @@ def _vehicle_faults(table: Mapping[str, Any], where: str) -> VehicleFaults:
                       if isinstance(reject, str) else MavMissionResult(int(reject)))
         except (KeyError, ValueError):
             raise ConfigError(f"{where}.mission_reject: not a MAV_MISSION_RESULT: {reject!r}") from None
+    resets = table.get("estimator_reset_at_s", [])
+    if not isinstance(resets, list):
+        resets = [resets]
     try:
         return VehicleFaults(
             uplink=_link_faults(table.get("uplink", {}), f"{where}.uplink"),
             downlink=_link_faults(table.get("downlink", {}), f"{where}.downlink"),
             mission_reject=reject,
             response_delay_s=float(table.get("response_delay_s", 0.0)),
+            gps_outages=_gps_outages(table.get("gps_outage", []), f"{where}.gps_outage"),
+            estimator_reset_at_s=tuple(
+                _number(t, f"{where}.estimator_reset_at_s[{i}]") for i, t in enumerate(resets)),
         )
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
@@ -474,6 +573,16 @@ def boot_from_name(name: str, flavour: Flavour) -> BootProfile | None:
     if name == "short":
         return None
     raise ConfigError(f"boot must be one of {list(BOOT_PRESETS)} or a table, got {name!r}")
+
+
+def estimator_from_name(name: str, flavour: Flavour) -> EstimatorProfile | None:
+    """``"firmware"`` -> :meth:`EstimatorProfile.firmware_like`, ``"fixed"`` -> None (the
+    default)."""
+    if name == "firmware":
+        return EstimatorProfile.firmware_like(flavour)
+    if name == "fixed":
+        return None
+    raise ConfigError(f"estimator must be one of {list(ESTIMATOR_PRESETS)}, got {name!r}")
 
 
 def _boot(value: Any, flavour: Flavour, where: str) -> BootProfile | None:
@@ -497,6 +606,12 @@ _VEHICLE_KEYS = {f.name for f in fields(VehicleConfig)} - {"start_enu_m"} | {"en
 def _vehicle(table: Mapping[str, Any], where: str) -> VehicleConfig:
     _reject_unknown(table, _VEHICLE_KEYS, where)
     kwargs: dict[str, Any] = {}
+    # A preset depends on the flavour; an unknown flavour is reported by its own key.
+    flavour_name = table.get("flavour", Flavour.PX4.value)
+    flavour = (Flavour(flavour_name) if flavour_name in Flavour._value2member_map_
+               else Flavour.PX4)
+    if table.get("boot") == "firmware" and "estimator" not in table:
+        kwargs["estimator"] = EstimatorProfile.firmware_like(flavour)
     for key, value in table.items():
         if key == "enu_m":
             kwargs["start_enu_m"] = tuple(float(v) for v in value)
@@ -518,10 +633,15 @@ def _vehicle(table: Mapping[str, Any], where: str) -> VehicleConfig:
         elif key == "faults":
             kwargs["faults"] = _vehicle_faults(value, f"{where}.faults")
         elif key == "boot":
-            # A preset depends on the flavour; an unknown flavour is reported by its own key.
-            flavour = table.get("flavour", Flavour.PX4.value)
-            kwargs["boot"] = _boot(value, Flavour(flavour) if flavour in Flavour._value2member_map_
-                                   else Flavour.PX4, f"{where}.boot")
+            kwargs["boot"] = _boot(value, flavour, f"{where}.boot")
+        elif key == "estimator":
+            if not isinstance(value, str):
+                raise ConfigError(f"{where}.estimator must be one of {list(ESTIMATOR_PRESETS)}, "
+                                  f"got {value!r}")
+            try:
+                kwargs["estimator"] = estimator_from_name(value, flavour)
+            except ConfigError as exc:
+                raise ConfigError(f"{where}.estimator: {exc}") from None
         elif key == "rates_hz":
             kwargs["rates_hz"] = {str(k): float(v) for k, v in value.items()}
         else:
