@@ -17,7 +17,9 @@ the SITL binaries give them, from tests/data/transcripts/:
   before its first health report (~3 s), then present 0x220000d (gyro, mag, baro, AHRS,
   battery; the GPS once the estimator uses it), enabled = present + RC receiver, health
   0x2220803f (healthy bits also for sensors not present; RC unhealthy: SITL has none), and
-  PREARM_CHECK in health only, when it could arm in its current mode. PX4 sets no GEOFENCE bit at
+  PREARM_CHECK in health only, when it could arm in its current mode (not without a position);
+  in a GPS outage the GPS unhealthy, and not present once the estimator stops using it.
+  PX4 sets no GEOFENCE bit at
   all, so MAVProxy says "fence breach" once for a real PX4 too.
 
 Not emulated: PX4's AHRS health dropping for ~2 s while EKF2 starts fusing GPS (px4-boot 35.5 s).
@@ -61,7 +63,9 @@ class SensorState:
 
     sensors_reported : PX4 has sent its first health report (before it nothing is present).
     gps_detected : a GPS is connected (ArduPilot marks it present only then).
-    gps_fix : the GPS has a 3D fix.
+    gps_fix : the GPS has had its first 3D fix.
+    gps_lost : the GPS has lost its fix (an outage): PX4 then reports it unhealthy; ArduPilot's
+        GPS health stays (the receiver still talks: ardupilot-gps-outage).
     ekf_ok : ArduPilot's EKF has its origin (AHRS enabled and healthy).
     gps_in_use : PX4's estimator uses the GPS (GPS present and enabled).
     prearm_ok : the pre-arm checks of the current mode pass.
@@ -73,6 +77,7 @@ class SensorState:
     sensors_reported: bool = True
     gps_detected: bool = True
     gps_fix: bool = True
+    gps_lost: bool = False
     ekf_ok: bool = True
     gps_in_use: bool = True
     prearm_ok: bool = True
@@ -102,6 +107,8 @@ def sys_status_bits(flavour: Flavour, s: SensorState) -> tuple[int, int, int]:
             health |= S.PREARM_CHECK
         return int(present), int(enabled), int(health)
     health = _PX4_HEALTH | (S.PREARM_CHECK if s.prearm_ok else 0)
+    if s.gps_lost:  # px4-gps-outage: health 0x3220803f -> 0x3220801f
+        health &= ~S.SENSOR_GPS
     if not s.sensors_reported:
         return 0, 0, int(health | S.SENSOR_RC_RECEIVER)
     present = _PX4_PRESENT | (S.SENSOR_GPS if s.gps_in_use else 0)

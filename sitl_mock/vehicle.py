@@ -46,6 +46,25 @@ Arming and starting, per flavour (the firmware's own code, see docs/sitl-mock-fi
 
 The estimate reported is ``truth + error`` with the error drawn from the reported covariance
 (:mod:`sitl_mock.estimator`); :meth:`VehicleCore.truth` gives the truth.
+
+The reported uncertainty over time (:mod:`sitl_mock.uncertainty`: the ``estimator`` profile, GPS
+outages and estimator resets), per flavour as the SITL binaries show it:
+
+* ``px4``: ODOMETRY, ESTIMATOR_STATUS (and GLOBAL_POSITION_INT_COV) carry the estimator's
+  covariance at each time; ESTIMATOR_STATUS flags 228 before GPS is fused, 831 with it, 229 once
+  an outage outlasts the aiding timeout; ODOMETRY reset_counter counts position resets;
+  GLOBAL_POSITION_INT only while the estimator gives a position. GPS_RAW_INT is the receiver:
+  ``gps_ratio`` times the converged sigma in h_acc/v_acc, and in an outage fix_type 0, no
+  satellites, eph = epv = 10000, h_acc = v_acc = vel_acc = 100 m (SIH's no-fix figures);
+  "Preflight: GPS fix too low" when the fix goes while disarmed.
+* ``ardupilot``: no covariance is sent: GPS_RAW_INT keeps the receiver's h_acc/v_acc even in an
+  outage, with fix_type 1 and 3 satellites (so a GCS must not read h_acc as the estimate's sigma
+  then); the estimate in GLOBAL_POSITION_INT drifts by the estimator's sigma, then holds still
+  ("EKF3 IMU0 stopped aiding"); EKF_STATUS_REPORT flags 831 -> 39 ("EKF variance: position
+  lost") -> 167, and "Need Position Estimate" for modes that need one; "EKF3 IMU0 is using GPS"
+  when it fuses GPS again.
+
+GPS_RAW_INT's position is the receiver's (truth + the steady error), not the estimate's.
 """
 
 from __future__ import annotations
@@ -69,7 +88,7 @@ from .constants import (
     mode_from_custom,
     px4_custom_mode,
 )
-from .estimator import HonestEstimator
+from .estimator import HonestEstimator, sigma_h_axis_m, sigma_h_drms_m
 from .flight import AutoDisarmed, Autopilot, CurrentChanged, ItemReached, Landed
 from .geo import GeoPosition, LocalFrame
 from .mavlink_vocab import (
@@ -101,12 +120,19 @@ from .mission import (
 )
 from .params import ParameterServer
 from .sys_status import SensorState, sys_status_bits
+from .uncertainty import EstimatorEvent, EstimatorPhase, EstimatorTimeline
 
 _UERE_M = 1.5  # assumed user-equivalent range error: HDOP·UERE = sqrt(var_E + var_N), VDOP·UERE = sigma_U
 _FLIGHT_TICK_S = 0.1  # wall seconds between flight updates while the vehicle moves
 _ARM_FORCE_MAGIC = 21196
 _PREARM_DISPLAY_PERIOD_S = 30.0  # AP_Arming PREARM_DISPLAY_PERIOD
 _LOG_PERSIST_S = 15.0  # AP_Logger HAL_LOGGER_ARM_PERSIST: logs this long after a refusal/disarm
+#: PX4 SIH's receiver without a fix (SensorGpsSim.cpp: eph = epv = 100 m, s_variance 100 m/s):
+#: GPS_RAW_INT eph/epv (x100) and h_acc/v_acc/vel_acc (mm), px4-gps-outage.
+_PX4_NO_FIX_EPH = 10000
+_PX4_NO_FIX_ACC_MM = 100_000
+#: ArduPilot SITL's u-blox without a lock reports 3 satellites (ardupilot-gps-outage).
+_AP_NO_FIX_SATELLITES = 3
 
 
 #: Messages ArduPilot has no ap_message for (``mavlink_id_to_ap_message_id`` gives MSG_LAST): a
@@ -180,7 +206,14 @@ class VehicleCore:
         self.params = ParameterServer(flavour=cfg.flavour, system_id=cfg.system_id)
         self.estimator = HonestEstimator(
             cov_enu_m2=np.array(cfg.cov_enu_m2), vel_sigma_m_s=cfg.vel_sigma_m_s,
-            error_scale=cfg.error_scale, correlation_time_s=cfg.noise_correlation_time_s, rng=rng)
+            error_scale=cfg.error_scale, correlation_time_s=cfg.noise_correlation_time_s, rng=rng,
+            timeline=self._timeline(cfg.faults))
+        # The receiver's accuracy over the converged estimate's (1 without an estimator profile).
+        profile = cfg.estimator
+        self._gps_ratio = (1.0, 1.0) if profile is None else (profile.gps_ratio_h,
+                                                            profile.gps_ratio_v)
+        self._estimator_seen_s = start_s  # estimator events up to here have been acted on
+        self._held: tuple[int, GeoPosition, float] | None = None  # (segment, estimate, rel alt)
         self.home_geo = self.frame.to_geo(*cfg.start_enu_m)
         self._rates_hz: dict[MsgId, float] = cfg.default_rates_hz()
         self._next_due: dict[MsgId, float] = {}
@@ -245,6 +278,7 @@ class VehicleCore:
         self._drain_flight()
         while self._delayed and self._delayed[0][0] <= now_s:
             self._out.append(heapq.heappop(self._delayed)[2])
+        self._on_estimator_events(now_s)
         if not self._home_announced and self._reached("home_s", now_s):
             # Both autopilots send HOME_POSITION when home is set (AP_AHRS::set_home sends
             # MSG_HOME); a home set at start, before anyone listens, is not announced.
@@ -286,6 +320,9 @@ class VehicleCore:
             candidates.append(self.start_s + self.boot.home_s)
         if self.flavour is Flavour.ARDUPILOT:
             candidates.append(self._next_prearm_report_s)
+        event = self.timeline.next_event_after(self._estimator_seen_s)
+        if event is not None:
+            candidates.append(event)
         return min(candidates) if candidates else None
 
     def messages_to_send(self) -> list[Any]:
@@ -310,6 +347,30 @@ class VehicleCore:
     def set_faults(self, faults: VehicleFaults) -> None:
         self.faults = faults
         self.mission.reject_result = faults.mission_reject
+        outages = tuple((w.start_s, w.end_s) for w in faults.gps_outages)
+        if (outages, faults.estimator_reset_at_s) != (self.timeline.outages,
+                                                     self.timeline.resets_s):
+            self.estimator.timeline = self._timeline(faults)
+            self._held = None
+
+    def _timeline(self, faults: VehicleFaults) -> EstimatorTimeline:
+        """The estimator's phases for these faults (the boot milestones say when it fuses GPS)."""
+        cfg, boot = self.cfg, self.boot
+        cov = np.array(cfg.cov_enu_m2)
+        fusion = boot.position_s if cfg.flavour is Flavour.PX4 else boot.ekf_gps_s
+        return EstimatorTimeline(
+            profile=cfg.estimator_profile, sigma_h_m=sigma_h_axis_m(cov),
+            sigma_v_m=math.sqrt(cov[2, 2]), start_s=self.start_s,
+            gps_fix_s=self.start_s + boot.gps_fix_s, fusion_s=self.start_s + fusion,
+            converged_at_boot=cfg.estimator is None,
+            outages=[(w.start_s, w.end_s) for w in faults.gps_outages],
+            resets_s=faults.estimator_reset_at_s)
+
+    @property
+    def timeline(self) -> EstimatorTimeline:
+        timeline = self.estimator.timeline
+        assert timeline is not None  # always given by the core
+        return timeline
 
     # The operator's hand: what a pilot with an RC transmitter, or another GCS the vehicle talks
     # to behind a router, does to the vehicle without the GCS under test seeing the exchange.
@@ -425,9 +486,9 @@ class VehicleCore:
             # No "GPS 1: Bad fix" before the GPS is detected: there is no GPS instance to check.
             if not self._reached("home_s", now_s):
                 reasons.append("AHRS: waiting for home")
-            elif not self._reached("ekf_gps_s", now_s):
+            elif not self.timeline.state_at(now_s).horizontally_aided:
                 # copter.position_ok() needs the EKF on GPS (ardupilot-start: refused until 42 s
-                # although the SYS_STATUS pre-arm bit was set at 24 s).
+                # although the SYS_STATUS pre-arm bit was set at 24 s; again in a GPS outage).
                 reasons.append("Need Position Estimate")
         if mode is FlightMode.AUTO and self.mission.stored_count <= 1:
             reasons.append("Mode requires mission")  # AP_Arming::mission_checks
@@ -450,7 +511,8 @@ class VehicleCore:
         # (px4-arming: the bit drops when AUTO.MISSION is entered without one).
         if self.autopilot.mode is FlightMode.AUTO and not self._px4_mission_valid(now_s):
             return False
-        return self._reached("prearm_ok_s", now_s)
+        # Without a position (an outage, an estimator reset) its checks fail (px4-gps-outage).
+        return self._reached("prearm_ok_s", now_s) and self.timeline.state_at(now_s).position_valid
 
     def _arm(self, now_s: float, *, report: bool = True, forced: bool = False) -> MavResult:
         """Arm as the flavour's firmware does (see the module docstring)."""
@@ -475,7 +537,8 @@ class VehicleCore:
         # PX4 Commander::arm: a refusal is TRANSITION_DENIED -> TEMPORARILY_REJECTED.
         # A mode's requirements are arming checks too: AUTO.MISSION needs a valid mission.
         no_mission = ap.mode is FlightMode.AUTO and not self._px4_mission_valid(now_s)
-        if not forced and (no_mission or not self._reached("prearm_ok_s", now_s)):
+        ready = self._reached("prearm_ok_s", now_s) and self.timeline.state_at(now_s).position_valid
+        if not forced and (no_mission or not ready):
             if report:
                 self._text(MavSeverity.CRITICAL,
                            "Arming denied: Resolve system health failures first")
@@ -713,11 +776,43 @@ class VehicleCore:
 
     def _estimate(self, now_s: float) -> tuple[GeoPosition, tuple[float, float, float], float]:
         """Estimated (position, velocity ENU, relative altitude) at wall time ``now_s``."""
+        state = self.estimator.state_at(round(now_s, 6))
+        if state is not None and state.phase is EstimatorPhase.HELD:
+            # ArduPilot's constant-position mode: the estimate stays where it was, at rest.
+            if self._held is None or self._held[0] != state.segment:
+                pos, _, rel = self._estimate_from(self.estimator.errors_at(round(now_s, 6)))
+                self._held = (state.segment, pos, rel)
+            return self._held[1], (0.0, 0.0, 0.0), self._held[2]
+        return self._estimate_from(self.estimator.errors_at(round(now_s, 6)))
+
+    def _reading(self, now_s: float) -> tuple[GeoPosition, tuple[float, float, float], float]:
+        """The GPS receiver's reading: truth + the steady error, whatever the estimator does."""
+        return self._estimate_from(self.estimator.steady_errors_at(round(now_s, 6)))
+
+    def _estimate_from(self, errors: tuple[np.ndarray, np.ndarray]
+                       ) -> tuple[GeoPosition, tuple[float, float, float], float]:
         ap = self.autopilot
-        dp, dv = self.estimator.errors_at(round(now_s, 6))
+        dp, dv = errors
         e, n, u = (ap.pos_enu_m[0] + dp[0], ap.pos_enu_m[1] + dp[1], ap.pos_enu_m[2] + dp[2])
         vel = (ap.vel_enu_m_s[0] + dv[0], ap.vel_enu_m_s[1] + dv[1], ap.vel_enu_m_s[2] + dv[2])
         return self.frame.to_geo(e, n, u), vel, u - ap.home_enu_m[2]
+
+    def _on_estimator_events(self, now_s: float) -> None:
+        """What each firmware says when its estimator changes (the transcripts' texts)."""
+        timeline = self.timeline
+        for t, event in timeline.events_between(self._estimator_seen_s, now_s):
+            if self.flavour is Flavour.ARDUPILOT:
+                if event is EstimatorEvent.AIDING_LOST:
+                    self._text(MavSeverity.CRITICAL, "EKF variance: position lost")  # ekf_check
+                elif event is EstimatorEvent.HELD:
+                    for imu in (0, 1):
+                        self._text(MavSeverity.WARNING, f"EKF3 IMU{imu} stopped aiding")
+                elif event is EstimatorEvent.FUSED:
+                    for imu in (0, 1):
+                        self._text(MavSeverity.INFO, f"EKF3 IMU{imu} is using GPS")
+            elif event is EstimatorEvent.FIX_LOST and not self.autopilot.armed:
+                self._text(MavSeverity.CRITICAL, "Preflight: GPS fix too low")
+        self._estimator_seen_s = max(self._estimator_seen_s, now_s)
 
     def _build(self, msg_id: MsgId, now_s: float) -> Any:
         builder = getattr(self, "_msg_" + msg_id.name.lower(), None)
@@ -747,9 +842,9 @@ class VehicleCore:
 
     def _msg_global_position_int(self, now_s: float) -> Any:
         pos, vel, rel = self._estimate(now_s)
+        if self.flavour is Flavour.PX4 and not self.timeline.state_at(now_s).position_valid:
+            return None  # PX4 publishes no global position while its estimator has none
         if not self._reached("position_s", now_s):
-            if self.flavour is Flavour.PX4:
-                return None  # PX4 publishes no global position before the estimator has one
             # ArduPilot: ahrs.get_location() fails, the message goes out with lat = lon = 0.
             return mavlink2.MAVLink_global_position_int_message(
                 self._time_boot_ms, 0, 0, 0, round(self.autopilot.alt_rel_m * 1000), 0, 0, 0,
@@ -761,12 +856,16 @@ class VehicleCore:
             round(self.autopilot.heading_deg * 100) % 36000)
 
     def _msg_gps_raw_int(self, now_s: float) -> Any:
-        pos, vel, _ = self._estimate(now_s)
+        pos, vel, _ = self._reading(now_s)
         est = self.estimator
-        h_acc_mm = round(est.sigma_h_axis_m * 1000)
-        v_acc_mm = round(est.sigma_v_m * 1000)
-        eph = min(65534, round(max(0.5, est.sigma_h_drms_m / _UERE_M) * 100))
-        epv = min(65534, round(max(0.5, est.sigma_v_m / _UERE_M) * 100))
+        sigma_h = est.sigma_h_axis_m * self._gps_ratio[0]
+        sigma_v = est.sigma_v_m * self._gps_ratio[1]
+        h_acc_mm = round(sigma_h * 1000)
+        v_acc_mm = round(sigma_v * 1000)
+        eph = min(65534, round(max(0.5, sigma_h * math.sqrt(2.0) / _UERE_M) * 100))
+        epv = min(65534, round(max(0.5, sigma_v / _UERE_M) * 100))
+        vel_acc_mm = round(self.cfg.vel_sigma_m_s * 1000)
+        fix, satellites = GpsFixType.TYPE_3D_FIX, 14
         ground = math.hypot(vel[0], vel[1])
         cog = round(math.degrees(math.atan2(vel[0], vel[1])) % 360 * 100) if ground > 0.2 else 65535
         if not self._reached("gps_fix_s", now_s):
@@ -776,11 +875,18 @@ class VehicleCore:
             return mavlink2.MAVLink_gps_raw_int_message(
                 self._time_usec, int(fix), 0, 0, 0, 65535, 65535, 0,
                 65535, 0, 0, 0, 0, 0, 0, 0)
+        if not self.timeline.gps_fix(now_s):  # a GPS outage
+            if self.flavour is Flavour.ARDUPILOT:
+                # The u-blox without a lock: NO_FIX, 3 satellites, its accuracies as they were.
+                fix, satellites = GpsFixType.NO_FIX, _AP_NO_FIX_SATELLITES
+            else:
+                fix, satellites = GpsFixType.NO_GPS, 0  # SIH's sensor_gps_sim: fix_type 0
+                eph = epv = _PX4_NO_FIX_EPH
+                h_acc_mm = v_acc_mm = vel_acc_mm = _PX4_NO_FIX_ACC_MM
         return mavlink2.MAVLink_gps_raw_int_message(
-            self._time_usec, int(GpsFixType.TYPE_3D_FIX), round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
-            round(pos.alt_msl_m * 1000), eph, epv, min(65534, round(ground * 100)), cog, 14,
-            round(pos.alt_msl_m * 1000), h_acc_mm, v_acc_mm,
-            round(self.cfg.vel_sigma_m_s * 1000), 0, 0)
+            self._time_usec, int(fix), round(pos.lat_deg * 1e7), round(pos.lon_deg * 1e7),
+            round(pos.alt_msl_m * 1000), eph, epv, min(65534, round(ground * 100)), cog,
+            satellites, round(pos.alt_msl_m * 1000), h_acc_mm, v_acc_mm, vel_acc_mm, 0, 0)
 
     def _battery_used(self) -> float:
         """The fraction of the battery used: time armed and distance flown (VehicleConfig)."""
@@ -828,12 +934,14 @@ class VehicleCore:
         origin at ``home_s``; PX4 reports its sensors from ``imu_ok_s`` and uses the GPS from
         ``position_s``."""
         ap = self.autopilot
+        timeline = self.timeline
         return SensorState(
             sensors_reported=self._reached("imu_ok_s", now_s),
             gps_detected=self._reached("gps_fix_s", now_s),
             gps_fix=self._reached("gps_fix_s", now_s),
+            gps_lost=timeline.in_outage(now_s),
             ekf_ok=self._reached("home_s", now_s),
-            gps_in_use=self._reached("position_s", now_s),
+            gps_in_use=timeline.state_at(now_s).horizontally_aided,
             prearm_ok=self._prearm_ok(now_s),
             mode=ap.mode,
             fence_enabled=self.params.value("FENCE_ENABLE") != 0
@@ -884,7 +992,7 @@ class VehicleCore:
         pos, vel, _ = self._estimate(now_s)
         e, n, u = self.frame.to_enu(pos.lat_deg, pos.lon_deg, pos.alt_msl_m)
         he, hn, hu = self.autopilot.home_enu_m
-        c = self.estimator.cov_enu_m2
+        c = self.estimator.cov_at(round(now_s, 6))
         # ENU -> NED: swap E/N, negate U.
         t = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
         cn = t @ c @ t.T
@@ -907,28 +1015,40 @@ class VehicleCore:
             self._time_usec, int(MavFrame.LOCAL_NED), int(MavFrame.BODY_FRD),
             n - hn, e - he, -(u - hu), q,
             vel[1], vel[0], -vel[2], 0.0, 0.0, 0.0,
-            [float(x) for x in pose[iu]], [float(x) for x in vcov[iu]], 0,
-            int(MavEstimatorType.AUTOPILOT), 100)
+            [float(x) for x in pose[iu]], [float(x) for x in vcov[iu]],
+            self.timeline.state_at(now_s).reset_counter & 0xFF, int(MavEstimatorType.AUTOPILOT),
+            100)
 
     def _msg_estimator_status(self, now_s: float) -> Any:
-        est = self.estimator
+        c = self.estimator.cov_at(round(now_s, 6))
+        state = self.timeline.state_at(now_s)
         E = EstimatorStatusFlags
-        flags = (E.ATTITUDE | E.VELOCITY_HORIZ | E.VELOCITY_VERT | E.POS_HORIZ_REL
-                 | E.POS_HORIZ_ABS | E.POS_VERT_ABS | E.PRED_POS_HORIZ_REL | E.PRED_POS_HORIZ_ABS)
+        if state.horizontally_aided:
+            flags = (E.ATTITUDE | E.VELOCITY_HORIZ | E.VELOCITY_VERT | E.POS_HORIZ_REL
+                     | E.POS_HORIZ_ABS | E.POS_VERT_ABS | E.PRED_POS_HORIZ_REL
+                     | E.PRED_POS_HORIZ_ABS)
+        else:  # 228 before GPS is fused, 229 when an outage has outlasted the aiding timeout
+            flags = E.VELOCITY_VERT | E.POS_VERT_ABS | E.POS_VERT_AGL | E.CONST_POS_MODE
+            if state.phase is not EstimatorPhase.UNAIDED:
+                flags |= E.ATTITUDE
         return mavlink2.MAVLink_estimator_status_message(
             self._time_usec, int(flags), 0.1, 0.1, 0.1, 0.05, 0.0, 0.0,
-            est.sigma_h_drms_m, est.sigma_v_m)
+            sigma_h_drms_m(c), math.sqrt(c[2, 2]))
 
     def _msg_ekf_status_report(self, now_s: float) -> Any:
         # Square roots of innovation test ratios: unitless, small when healthy.
         r = self._ekf_rng.uniform(0.02, 0.25, size=4)
         F = EkfStatusFlags
+        state = self.timeline.state_at(now_s)
         if not self._reached("imu_ok_s", now_s):
             flags = F.UNINITIALIZED
-        elif not self._reached("ekf_gps_s", now_s):
-            # Aligned, not using GPS: constant-position mode (167 in ardupilot-boot).
+        elif state.phase in (EstimatorPhase.UNAIDED, EstimatorPhase.HELD):
+            # Aligned, not using GPS: constant-position mode (167 in ardupilot-boot, and once
+            # EKF3 "stopped aiding" in ardupilot-gps-outage).
             flags = (F.ATTITUDE | F.VELOCITY_HORIZ | F.VELOCITY_VERT
                      | F.POS_VERT_ABS | F.CONST_POS_MODE)
+        elif not state.horizontally_aided:  # "position lost" in an outage (39)
+            flags = F.ATTITUDE | F.VELOCITY_HORIZ | F.VELOCITY_VERT | F.POS_VERT_ABS
         else:  # using GPS (831 in ardupilot-boot)
             flags = (F.ATTITUDE | F.VELOCITY_HORIZ | F.VELOCITY_VERT
                      | F.POS_HORIZ_REL | F.POS_HORIZ_ABS | F.POS_VERT_ABS
@@ -938,7 +1058,7 @@ class VehicleCore:
 
     def _msg_global_position_int_cov(self, now_s: float) -> Any:
         pos, vel, rel = self._estimate(now_s)
-        c = self.estimator.cov_enu_m2
+        c = self.estimator.cov_at(round(now_s, 6))
         # Order (north, east, up, vn, ve, vd): swap E/N of the ENU covariance.
         cov = np.zeros((6, 6))
         perm = [1, 0, 2]
