@@ -51,7 +51,7 @@ The reported uncertainty over time (:mod:`sitl_mock.uncertainty`: the ``estimato
 outages and estimator resets), per flavour as the SITL binaries show it:
 
 * ``px4``: ODOMETRY, ESTIMATOR_STATUS (and GLOBAL_POSITION_INT_COV) carry the estimator's
-  covariance at each time; ESTIMATOR_STATUS flags 228 before GPS is fused, 831 with it, 229 once
+  covariance at each time; ESTIMATOR_STATUS flags 228 before GPS is fused, 895 with it, 229 once
   an outage outlasts the aiding timeout; ODOMETRY reset_counter counts position resets;
   GLOBAL_POSITION_INT only while the estimator gives a position. GPS_RAW_INT is the receiver:
   ``gps_ratio`` times the converged sigma in h_acc/v_acc, and in an outage fix_type 0, no
@@ -1023,9 +1023,9 @@ class VehicleCore:
         c = self.estimator.cov_at(round(now_s, 6))
         state = self.timeline.state_at(now_s)
         E = EstimatorStatusFlags
-        if state.horizontally_aided:
+        if state.horizontally_aided:  # 895 in px4-boot once GPS is fused
             flags = (E.ATTITUDE | E.VELOCITY_HORIZ | E.VELOCITY_VERT | E.POS_HORIZ_REL
-                     | E.POS_HORIZ_ABS | E.POS_VERT_ABS | E.PRED_POS_HORIZ_REL
+                     | E.POS_HORIZ_ABS | E.POS_VERT_ABS | E.POS_VERT_AGL | E.PRED_POS_HORIZ_REL
                      | E.PRED_POS_HORIZ_ABS)
         else:  # 228 before GPS is fused, 229 when an outage has outlasted the aiding timeout
             flags = E.VELOCITY_VERT | E.POS_VERT_ABS | E.POS_VERT_AGL | E.CONST_POS_MODE
