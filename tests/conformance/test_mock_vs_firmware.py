@@ -15,6 +15,11 @@ sysid) on a hand-advanced clock, and the answers are compared by meaning:
 * SYS_STATUS: every present/enabled/health bit the firmware reports at a time is reported so by
   the mock within the milestone tolerance (what a GCS shows as fence, AHRS, GPS, pre-arm...).
 
+The mock is configured as the SITL was: the firmware's boot and estimator
+(:data:`~sitl_mock.uncertainty.SITL_SIGMA_ENU_M`), and the faults the GCS caused (the simulated
+GPS switched off with SIM_GPS1_ENABLE / SIM_GPS_USED, EKF2 restarted from the shell): see
+:func:`faults_of`. The reported uncertainty over time is compared in test_mock_uncertainty.py.
+
 What the mock cannot emulate is listed in :data:`EXCLUSIONS`, by name, with the reason; every
 other difference fails the test. Files named ``*-DEV-from-mock.json`` were recorded from the mock
 itself (for developing this test) and are not used unless ``CONFORMANCE_DEV=1``.
@@ -26,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,10 +41,11 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import GeoPosition, VehicleConfig, VehicleCore
-from sitl_mock.config import BootProfile
+from sitl_mock.config import BootProfile, GpsOutage, VehicleFaults
 from sitl_mock.constants import Flavour
 from sitl_mock.mavlink_vocab import MavSysStatusSensor
 from sitl_mock.testing import CoreDriver, GcsCodec
+from sitl_mock.uncertainty import SITL_SIGMA_ENU_M, EstimatorProfile
 
 DIR = Path(__file__).resolve().parents[1] / "data" / "transcripts"
 _DEV = os.environ.get("CONFORMANCE_DEV") == "1"
@@ -48,7 +55,7 @@ TRANSCRIPTS = sorted(p for p in DIR.glob("*.json") if _DEV or "DEV-from-mock" no
 #: using GPS", "Barometer 1 calibration complete", parameter/board banners...) is not emulated.
 RELEVANT_TEXT = ("Arm: ", "No ap_message", "Flight plan received", "Only ", "Auto: ",
                  "Mode change to", "Mission start denied", "got MISSION_REQUEST", "Arming motors", "Arming denied",
-                 "Disarming motors")
+                 "Disarming motors", "EKF variance", "stopped aiding", "is using GPS")
 
 #: Named differences the mock does not emulate, and why. A check whose name is here is skipped
 #: for that autopilot; everything else must match.
@@ -61,6 +68,10 @@ EXCLUSIONS: dict[tuple[str, str], str] = {
         "PX4's EKF2 reports AHRS unhealthy for a moment while it starts fusing GPS (px4-boot "
         "and px4-arming at 35.5 s, with 'Preflight Fail: horizontal velocity unstable') or in "
         "its first health report (px4-start at 2.7 s): transients the mock does not emulate",
+    ("px4", "SYS_STATUS present AHRS=0"):
+        "px4-estimator-reset: for the 2 s between the shell's `ekf2 stop` and `ekf2 start` "
+        "there is no AHRS; the mock's estimator reset is a restart in one step",
+    ("px4", "SYS_STATUS enabled AHRS=0"): "as above",
 }
 
 #: Boot milestone tolerance: max(_TOL_S, _TOL_REL * firmware time).
@@ -93,13 +104,65 @@ def _build(kind: str, fields: dict[str, Any]) -> Any:
     cls = getattr(mavlink2, f"MAVLink_{kind.lower()}_message")
     names = cls.fieldnames
     args = {k: _num(v) for k, v in fields.items() if k in names}
-    if "text" in args:
-        args["text"] = args["text"].encode()
+    for name, field_type in zip(names, cls.fieldtypes, strict=True):
+        if field_type == "char" and isinstance(args.get(name), str):  # text, param_id
+            args[name] = args[name].encode()
     return cls(**args)
 
 
 def _entries(doc: dict[str, Any]) -> list[Entry]:
     return [Entry(m["t_s"], m["from"], m["type"], m["fields"]) for m in doc["messages"]]
+
+
+def _gps_switched_on(fields: dict[str, Any]) -> bool | None:
+    """What a recorded PARAM_SET did to the SITL's simulated GPS (record.py GPS_SWITCH), if
+    anything: ArduPilot SIM_GPS1_ENABLE 0/1, PX4 SIH SIM_GPS_USED (an INT32 sent bytewise:
+    fewer than 4 satellites is no fix)."""
+    name = str(fields["param_id"]).rstrip("\x00")
+    value = _num(fields["param_value"])
+    if name == "SIM_GPS1_ENABLE":
+        return value >= 0.5
+    if name == "SIM_GPS_USED":
+        return struct.unpack("<i", struct.pack("<f", value))[0] >= 4
+    return None
+
+
+def faults_of(doc: dict[str, Any]) -> VehicleFaults:
+    """The faults the recorded GCS caused, as the mock's fault config: the simulated GPS
+    switched off and on again, EKF2 restarted (``ekf2 start`` to PX4's MAVLink shell)."""
+    outages, resets, off_at = [], [], None
+    for e in _entries(doc):
+        if e.source != "gcs":
+            continue
+        if e.kind == "PARAM_SET":
+            on = _gps_switched_on(e.fields)
+            if on is False and off_at is None:
+                off_at = e.t_s
+            elif on is True and off_at is not None:
+                outages.append(GpsOutage(start_s=off_at, end_s=e.t_s))
+                off_at = None
+        elif e.kind == "SERIAL_CONTROL":
+            text = bytes(e.fields["data"][:e.fields["count"]]).decode(errors="replace")
+            if text.strip() == "ekf2 start":
+                resets.append(e.t_s)
+    if off_at is not None:
+        outages.append(GpsOutage(start_s=off_at))
+    return VehicleFaults(gps_outages=tuple(outages), estimator_reset_at_s=tuple(resets))
+
+
+def firmware_config(doc: dict[str, Any]) -> VehicleConfig:
+    """The mock vehicle that stands for the SITL of ``doc``: its flavour, sysid, boot, estimator,
+    converged sigma and the faults its GCS caused."""
+    flavour = Flavour(doc["autopilot"])
+    sysid = next((m["fields"].get("target_system") for m in doc["messages"]
+                  if m["from"] == "gcs" and m["fields"].get("target_system")), 1)
+    sigma = SITL_SIGMA_ENU_M[flavour]
+    return VehicleConfig(system_id=int(sysid), flavour=flavour,
+                         boot=BootProfile.firmware_like(flavour),
+                         estimator=EstimatorProfile.firmware_like(flavour),
+                         cov_enu_m2=tuple(tuple(sigma[i] ** 2 if i == j else 0.0 for j in range(3))
+                                          for i in range(3)),
+                         faults=faults_of(doc))
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,12 +175,8 @@ class Replay:
 
 def replay(doc: dict[str, Any]) -> Replay:
     """The GCS side of ``doc`` played to a mock vehicle at its recorded times."""
-    flavour = Flavour(doc["autopilot"])
     lat, lon, alt = doc["home"]
-    sysid = next((m["fields"].get("target_system") for m in doc["messages"]
-                  if m["from"] == "gcs" and m["fields"].get("target_system")), 1)
-    cfg = VehicleConfig(system_id=int(sysid), flavour=flavour,
-                        boot=BootProfile.firmware_like(flavour))
+    cfg = firmware_config(doc)
     core = VehicleCore(cfg, home=GeoPosition(lat_deg=lat, lon_deg=lon, alt_msl_m=alt),
                        rng=np.random.default_rng(0), start_s=0.0)
     gcs_sys, gcs_comp = doc.get("gcs", [250, 190])
