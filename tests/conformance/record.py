@@ -501,7 +501,7 @@ def real_vehicle(autopilot: str, workdir: Path) -> Iterator[tuple[Any, float, in
 def mock_vehicle(autopilot: str, workdir: Path) -> Iterator[tuple[Any, float, int, str]]:
     import socket
 
-    from sitl_mock import Fleet, GeoPosition, MockFleetConfig, VehicleConfig
+    from sitl_mock import EstimatorProfile, Fleet, GeoPosition, MockFleetConfig, VehicleConfig
     from sitl_mock.config import BootProfile
     from sitl_mock.constants import Flavour
 
@@ -513,7 +513,9 @@ def mock_vehicle(autopilot: str, workdir: Path) -> Iterator[tuple[Any, float, in
                                       source_component=GCS_COMPID)
     cfg = MockFleetConfig(home=GeoPosition(lat_deg=HOME[0], lon_deg=HOME[1], alt_msl_m=HOME[2]),
                           vehicles=(VehicleConfig(system_id=1, flavour=flavour,
-                                                  boot=BootProfile.firmware_like(flavour)),),
+                                                  boot=BootProfile.firmware_like(flavour),
+                                                  estimator=EstimatorProfile.firmware_like(
+                                                      flavour)),),
                           base_port=port)
     t0 = time.monotonic()
     fleet = Fleet.start(cfg)
