@@ -106,3 +106,56 @@ def test_a_request_is_due_again_after_rerequest_s():
     req.request(1, 10.0)
     assert not req.due(1, 13.0)
     assert req.due(1, 13.01)
+
+
+# --- rates set per vehicle (what gcs_alloc.supervisor.rates decides) ----------------------------
+
+def accept_all(req: StreamRequester, sysid: int, ask: IntervalAsk | None, now_s: float,
+               refuse: set[str] = frozenset()) -> list[tuple[str, float]]:
+    """Answer ``ask`` and every interval after it; (message, Hz) asked, in order."""
+    asked = []
+    while ask is not None:
+        asked.append((ask.message, ask.exchange.messages_to_send()[0].param2))
+        answer(ask, DENIED if ask.message in refuse else ACCEPTED, now_s)
+        _, ask = req.answered(sysid, now_s)
+    return [(m, 1e6 / us) for m, us in asked]
+
+
+def test_set_rates_asks_only_what_the_vehicle_has_not_accepted_and_never_what_it_refused():
+    req = requester()
+    _, ask = req.request(1, 0.0)
+    assert accept_all(req, 1, ask, 0.0, refuse={"ODOMETRY"}) == [
+        ("GLOBAL_POSITION_INT", 4.0), ("ODOMETRY", 2.0), ("GPS_RAW_INT", 1.0)]
+    # The accepted rates are not asked again; a refused message is not asked at all.
+    assert req.set_rates(1, {"GLOBAL_POSITION_INT": 4.0, "GPS_RAW_INT": 1.0}, 1.0) is None
+    assert req.set_rates(1, {"ODOMETRY": 1.0}, 1.0) is None
+    ask = req.set_rates(1, {"GLOBAL_POSITION_INT": 1.0, "GPS_RAW_INT": 1.0}, 2.0)
+    assert accept_all(req, 1, ask, 2.0) == [("GLOBAL_POSITION_INT", 1.0)]
+    assert req.rates_hz(1)["GLOBAL_POSITION_INT"] == 1.0
+    assert req.rates_hz(2)["GLOBAL_POSITION_INT"] == 4.0  # per vehicle
+
+
+def test_set_rates_while_an_exchange_runs_queues_one_ask_per_message_at_its_latest_rate():
+    req = requester()
+    _, first = req.request(1, 0.0)  # GLOBAL_POSITION_INT at 4 Hz running, two more queued
+    assert first is not None and first.message == "GLOBAL_POSITION_INT"
+    assert req.set_rates(1, {"GLOBAL_POSITION_INT": 4.0, "ODOMETRY": 1.0}, 0.1) is None
+    assert req.set_rates(1, {"ODOMETRY": 0.5}, 0.2) is None
+    answer(first, ACCEPTED, 0.3)
+    _, ask = req.answered(1, 0.3)
+    assert accept_all(req, 1, ask, 0.3) == [("GPS_RAW_INT", 1.0), ("ODOMETRY", 0.5)]
+
+
+def test_an_unanswered_rate_is_asked_again_and_a_request_asks_the_rates_set():
+    req = requester()
+    _, ask = req.request(1, 0.0)
+    accept_all(req, 1, ask, 0.0)
+    ask = req.set_rates(1, {"GLOBAL_POSITION_INT": 1.0}, 1.0)
+    assert ask is not None
+    assert req.answered(1, 1.6) == (None, None)  # timed out: not accepted
+    again = req.set_rates(1, {"GLOBAL_POSITION_INT": 1.0}, 5.0)
+    assert accept_all(req, 1, again, 5.0) == [("GLOBAL_POSITION_INT", 1.0)]
+    # A new request (a reconnect, a reboot) asks everything again, at the rates set.
+    _, ask = req.request(1, 9.0)
+    assert accept_all(req, 1, ask, 9.0) == [
+        ("GLOBAL_POSITION_INT", 1.0), ("ODOMETRY", 2.0), ("GPS_RAW_INT", 1.0)]
