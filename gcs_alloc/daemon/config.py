@@ -71,6 +71,7 @@ from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
 from gcs_alloc.mission.start import StartConfig
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
+    AdaptiveRatePolicy,
     EnergyPolicy,
     HoldPolicy,
     OperatorPolicy,
@@ -736,6 +737,14 @@ SCHEMA: Final[tuple[Table, ...]] = (
                       field="message_rates_hz")),
     Table(path="telemetry.interval_command", doc="Patience of each SET_MESSAGE_INTERVAL.",
           keys=_keys(CommandConfig, "settings.streams.interval_command", opts=_COMMAND_DOCS)),
+    Table(path="telemetry.adaptive", doc="Telemetry that follows the decision: after each "
+          "decision, the position (GLOBAL_POSITION_INT) and covariance carriers (GLOBAL_POSITION_"
+          "INT_COV, ODOMETRY, GPS_RAW_INT, ESTIMATOR_STATUS: those of [telemetry.message_rates_hz]) "
+          "of a vehicle whose pair is contested are asked at the high rates, those of a settled "
+          "one at the low rates, with hysteresis; a vehicle flying its mission keeps its position "
+          "at least at cruise speed / (2 x acceptance radius). Other messages keep their rates "
+          "(docs/guide-daemon.md#telemetry-that-follows-the-decision).",
+          keys=_keys(AdaptiveRatePolicy, "settings.streams.adaptive")),
     Table(path="operator", doc="What the operator's side sees, and how often.",
           keys=_keys(OperatorPolicy, "settings.operator")),
     Table(path="fences", doc="How the fences the task files give (a .plan's geoFence, GeoJSON "
@@ -1373,8 +1382,31 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
     if settings.template.end_action is EndAction.RALLY and not settings.rally:
         raise src.error("mission.end_action", '"rally" needs rally points: none of the tasks '
                         "files has any (a QGroundControl .plan's rallyPoints)")
+    _check_adaptive_rates(src, settings)
     return LoadedConfig(path=src.file, settings=settings, tasks_path=tasks_path, links=links,
                         fleet=fleet, frame=frame, signing=signing, task_files=task_files)
+
+
+def _check_adaptive_rates(src: _Source, settings: DaemonSettings) -> None:
+    """The low rates of ``[telemetry.adaptive]`` must keep a settled vehicle in the allocation:
+    two positions per staleness timeout, two covariances per freshness window (one may be
+    lost)."""
+    adaptive = settings.streams.adaptive
+    if not adaptive.enabled:
+        return
+    stale_s = settings.propagation.staleness_timeout_s
+    fresh_s = settings.registry.freshness_s
+    if adaptive.low_hz * stale_s < 2.0:
+        raise src.error("telemetry.adaptive.low_hz",
+                        f"{adaptive.low_hz:g} Hz is a position every {1 / adaptive.low_hz:.3g} s; "
+                        f"a vehicle is stale after telemetry.staleness_timeout_s = {stale_s:g} s: "
+                        f"expected at least {2.0 / stale_s:.3g} Hz (two per timeout)")
+    if adaptive.covariance_low_hz * fresh_s < 2.0:
+        raise src.error("telemetry.adaptive.covariance_low_hz",
+                        f"{adaptive.covariance_low_hz:g} Hz is a covariance every "
+                        f"{1 / adaptive.covariance_low_hz:.3g} s; one counts only within "
+                        f"telemetry.freshness_s = {fresh_s:g} s of its fix: expected at least "
+                        f"{2.0 / fresh_s:.3g} Hz (two per window)")
 
 
 def _link_signing(links: Sequence[LinkConfig],

@@ -19,8 +19,11 @@ from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
 from gcs_alloc.mission.start import StartConfig
 
 __all__ = [
+    "COVARIANCE_CARRIERS",
     "DEFAULT_MESSAGE_RATES_HZ",
     "MAX_MESSAGE_RATE_HZ",
+    "POSITION_MESSAGE",
+    "AdaptiveRatePolicy",
     "EnergyPolicy",
     "HoldPolicy",
     "OperatorPolicy",
@@ -47,6 +50,13 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
 })
 #: The fastest rate a message may be asked for (SET_MESSAGE_INTERVAL takes an interval in µs).
 MAX_MESSAGE_RATE_HZ = 1000.0
+#: The message whose rate :class:`AdaptiveRatePolicy` sets with ``high_hz``/``low_hz``: the
+#: position every decision, the staleness test and the arrival check read.
+POSITION_MESSAGE = "GLOBAL_POSITION_INT"
+#: The messages a covariance comes from (``gcs_alloc.telemetry.state``, best first): PX4 sends
+#: GLOBAL_POSITION_INT_COV (if at all), ODOMETRY and ESTIMATOR_STATUS; ArduPilot only GPS_RAW_INT
+#: (h_acc), which PX4 sends too. :class:`AdaptiveRatePolicy` sets them with ``covariance_*_hz``.
+COVARIANCE_CARRIERS = ("GLOBAL_POSITION_INT_COV", "ODOMETRY", "GPS_RAW_INT", "ESTIMATOR_STATUS")
 
 
 def _check(owner: object, *, at_least_zero: tuple[str, ...] = (),
@@ -132,6 +142,74 @@ class StartupPolicy:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class AdaptiveRatePolicy:
+    """Telemetry that follows the decision (``gcs_alloc.supervisor.rates``): after each decision
+    a vehicle whose pair is contested is asked for its position and covariance at the high
+    rates, a settled one at the low rates.
+
+    Contested: P(pair optimal) below ``p_raise``, or its share of the plan's expected regret at
+    least ``regret_share`` of the total and at least ``min_regret``. Settled: P(pair optimal) at
+    least ``p_lower``, its regret share below ``settle_fraction`` of what would raise it, and
+    raised at least ``hold_s`` ago. In between, or without figures (a vehicle within its dwell,
+    route decisions, ``[policy.confidence] samples = 0``), its rates stay as they are. Until its
+    first figures a vehicle streams ``message_rates_hz``. A vehicle flying its mission keeps its
+    position at least at cruise speed / (2 × acceptance radius), so that a fix falls inside the
+    acceptance circle as it passes (capped at ``high_hz``). Only the messages of
+    ``message_rates_hz`` (rate > 0) are governed, each never below its rate there when high and
+    never above it when low; only a rate that changed is asked again."""
+
+    enabled: bool = False
+    """Follow the decision; off: every vehicle streams ``message_rates_hz`` throughout."""
+    high_hz: float = 5.0
+    """GLOBAL_POSITION_INT of a contested vehicle, Hz (at least its configured rate)."""
+    low_hz: float = 1.0
+    """GLOBAL_POSITION_INT of a settled vehicle, Hz (at most its configured rate; a vehicle is
+    stale after ``staleness_timeout_s`` without one: at least two fixes per timeout)."""
+    covariance_high_hz: float = 2.0
+    """Each covariance carrier (GLOBAL_POSITION_INT_COV, ODOMETRY, GPS_RAW_INT,
+    ESTIMATOR_STATUS) of a contested vehicle, Hz (at least its configured rate)."""
+    covariance_low_hz: float = 1.0
+    """... of a settled vehicle, Hz (at most its configured rate; a covariance counts only
+    within ``freshness_s`` of its fix: at least two per ``freshness_s``)."""
+    p_raise: float = 0.9
+    """Contested when its P(pair optimal) is below this ..."""
+    regret_share: float = 0.05
+    """... or when its share of the plan's expected regret is at least this fraction of the
+    total ..."""
+    min_regret: float = 1.0
+    """... and at least this, in the cost's unit (metres for distance, seconds for travel
+    time)."""
+    p_lower: float = 0.97
+    """Settled only when its P(pair optimal) is at least this ..."""
+    settle_fraction: float = 0.5
+    """... and its regret share below this fraction of what raises one ..."""
+    hold_s: float = 30.0
+    """... and it was raised at least this long ago, s."""
+
+    def __post_init__(self) -> None:
+        cls = type(self).__name__
+        _check(self, at_least_zero=("min_regret", "hold_s"))
+        for name in ("high_hz", "low_hz", "covariance_high_hz", "covariance_low_hz"):
+            hz = getattr(self, name)
+            if isinstance(hz, bool) or not isinstance(hz, int | float) \
+                    or not math.isfinite(hz) or not 0 < hz <= MAX_MESSAGE_RATE_HZ:
+                raise InputError(f"{cls}.{name}: expected a rate in (0, "
+                                 f"{MAX_MESSAGE_RATE_HZ:g}] Hz, got {hz!r}")
+        for low, high in (("low_hz", "high_hz"), ("covariance_low_hz", "covariance_high_hz")):
+            if getattr(self, low) > getattr(self, high):
+                raise InputError(f"{cls}.{low}: expected at most {high} "
+                                 f"({getattr(self, high):g} Hz), got {getattr(self, low):g}")
+        for name in ("p_raise", "p_lower", "regret_share", "settle_fraction"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not 0.0 <= value <= 1.0:
+                raise InputError(f"{cls}.{name}: expected a number in [0, 1], got {value!r}")
+        if self.p_lower < self.p_raise:
+            raise InputError(f"{cls}.p_lower: expected at least p_raise ({self.p_raise:g}), "
+                             f"got {self.p_lower:g}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class StreamPolicy:
     """The telemetry each vehicle is asked for."""
 
@@ -145,6 +223,8 @@ class StreamPolicy:
     interval_command: CommandConfig = field(
         default_factory=lambda: CommandConfig(ack_timeout_s=0.5, max_resends=1))
     """Patience of each SET_MESSAGE_INTERVAL exchange."""
+    adaptive: AdaptiveRatePolicy = field(default_factory=AdaptiveRatePolicy)
+    """Position and covariance rates that follow the decision."""
 
     def __post_init__(self) -> None:
         _check(self, positive_or_none=("rerequest_s",))

@@ -120,7 +120,8 @@ def test_example_sets_every_telemetry_parameter_and_mentions_every_section() -> 
                     "[holds]", "[startup]", "[start]", "[start.command]", "[operator]",
                     "[release]", "[release.command]", "[release.vehicle_action]",
                     "[energy]", "[energy.prior]", "[energy.vehicle]",
-                    "[mission_protocol]", "[telemetry.interval_command]", "auto_start",
+                    "[mission_protocol]", "[telemetry.interval_command]",
+                    "[telemetry.adaptive]", "auto_start",
                     "start_timeout_s", "verify_after_upload"):
         assert section in text, section
 
@@ -298,6 +299,10 @@ max_resends = 1
 rerequest_s = 1.5
 [telemetry.interval_command]
 max_resends = 3
+[telemetry.adaptive]
+enabled = true
+low_hz = 0.5
+hold_s = 60
 [operator]
 heartbeat_period_s = "none"
 [mission_protocol]
@@ -314,6 +319,9 @@ horizontal = false
     assert (s.streams.interval_command.max_resends, s.streams.interval_command.ack_timeout_s) == (
         3, 0.5)
     assert s.streams.rerequest_s == 1.5 and s.operator.heartbeat_period_s is None
+    adaptive = s.streams.adaptive
+    assert (adaptive.enabled, adaptive.low_hz, adaptive.hold_s, adaptive.high_hz) == (
+        True, 0.5, 60.0, 5.0)
     assert s.mission_protocol.timeout_s == 2.0 and s.engine.horizontal is False
 
 
@@ -440,6 +448,18 @@ CASES = [
      "telemetry.message_rates_hz.GLOBAL_POSITION_IN", "did you mean 'GLOBAL_POSITION_INT'"),
     ("[frame]", "[telemetry.message_rates_hz]\nSETUP_SIGNING = 1\n[frame]",
      "telemetry.message_rates_hz.SETUP_SIGNING", "never requested"),
+    ("[frame]", "[telemetry.adaptive]\nlow_hz = 6\n[frame]", "telemetry.adaptive.low_hz",
+     "expected at most high_hz (5 Hz), got 6"),
+    ("[frame]", "[telemetry.adaptive]\np_lower = 0.5\n[frame]", "telemetry.adaptive.p_lower",
+     "expected at least p_raise (0.9)"),
+    ("[frame]", "[telemetry.adaptive]\nhigh_hz = 0\n[frame]", "telemetry.adaptive.high_hz",
+     "expected a rate in (0, 1000] Hz"),
+    ("[frame]", "[telemetry.adaptive]\nenabled = true\nlow_hz = 0.3\n[frame]",
+     "telemetry.adaptive.low_hz",
+     "a vehicle is stale after telemetry.staleness_timeout_s = 5 s: expected at least 0.4 Hz"),
+    ("[frame]", "[telemetry.adaptive]\nenabled = true\ncovariance_low_hz = 0.5\n[frame]",
+     "telemetry.adaptive.covariance_low_hz",
+     "within telemetry.freshness_s = 3 s of its fix: expected at least 0.667 Hz"),
     ("[frame]", "[daemon]\nauto_start = \"yes\"\n[frame]", "daemon.auto_start",
      "expected true or false"),
     ("[frame]", "[signing]\nkey_file = \"absent.key\"\n[frame]", "signing.key_file",
