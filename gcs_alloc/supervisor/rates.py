@@ -1,0 +1,222 @@
+"""Telemetry that follows the decision: each vehicle's position and covariance rates, from the
+last decision's figures.
+
+What this is for: a vehicle whose pair is contested (its uncertainty drives the plan's expected
+regret, or the clairvoyant optimum often gives it another task) is worth hearing often; one whose
+pair is settled is not, and at 200 vehicles the difference is most of the link. After each
+decision :class:`RateGovernor` puts every vehicle of it at one of three levels:
+
+* ``configured`` -- before its first figures: ``StreamPolicy.message_rates_hz``, as without it;
+* ``high`` -- contested: P(pair optimal) below ``p_raise``, or its regret share at least
+  ``max(min_regret, regret_share × total)``. Raised at once;
+* ``low`` -- settled: P(pair optimal) at least ``p_lower`` and its regret share below
+  ``settle_fraction`` of that threshold. Lowered only ``hold_s`` after it was last raised.
+
+Between the two thresholds, and without figures (a vehicle pinned by its dwell, a route
+decision, probabilities off), a vehicle keeps its level: the hysteresis that keeps rates from
+flapping with the sampling noise of the figures (P(pair optimal) has a standard error up to
+0.044 at 128 draws). A level sets GLOBAL_POSITION_INT (``high_hz``/``low_hz``) and each covariance
+carrier of :data:`~gcs_alloc.supervisor.policy.COVARIANCE_CARRIERS` (``covariance_*_hz``) that
+the policy asks at all, never below its configured rate when high, never above it when low (so
+ODOMETRY's configured 5 Hz stays 5 Hz when high); a vehicle flying its mission keeps its position at least at
+:func:`mission_floor_hz` (the arrival check needs a fix inside the acceptance circle).
+MISSION_CURRENT, SYS_STATUS, HEARTBEAT and the rest are never touched.
+
+What it must not do: no I/O, no clock, no MAVLink. It is told each decision's figures with
+``now_s`` (monotonic seconds) and answers with :class:`RateChange` values; the supervisor logs
+them and has :class:`~gcs_alloc.supervisor.streams.StreamRequester` ask the vehicle (only the
+rates it has not accepted yet, never one it refused).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from gcs_alloc.supervisor.engine import PlanRow, VehicleInput
+from gcs_alloc.supervisor.policy import COVARIANCE_CARRIERS, POSITION_MESSAGE, AdaptiveRatePolicy
+
+__all__ = ["RateChange", "RateGovernor", "RateLevel", "VehicleFigures", "figures_of",
+           "mission_floor_hz"]
+
+
+class RateLevel(StrEnum):
+    """Where a vehicle's rates stand. Values appear in logs: keep them stable."""
+
+    CONFIGURED = "configured"
+    HIGH = "high"
+    LOW = "low"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleFigures:
+    """What a vehicle's rates follow, from one decision (None: not estimated)."""
+
+    sysid: int
+    p_pair_optimal: float | None
+    regret: float | None
+    """Its share of the plan's expected regret, in the cost's unit."""
+    covariance_source: str = ""
+    sigma_m: float | None = None
+    """Its horizontal 1σ at the decision (the larger axis), m: said in the log, decides nothing."""
+    mission_floor_hz: float = 0.0
+    """The least GLOBAL_POSITION_INT rate its mission needs (0: it flies none)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RateChange:
+    """``sysid``'s rates changed: ``level`` and every governed message's rate, before and now."""
+
+    sysid: int
+    level: RateLevel
+    rates_hz: Mapping[str, float]
+    previous_hz: Mapping[str, float]
+    why: str
+
+    @property
+    def changed(self) -> dict[str, tuple[float, float]]:
+        """Message -> (before, now) Hz, of the messages whose rate changed."""
+        return {m: (self.previous_hz[m], hz) for m, hz in self.rates_hz.items()
+                if self.previous_hz.get(m) != hz}
+
+    @property
+    def logged(self) -> str:
+        rates = ", ".join(f"{m} {a:g} -> {b:g} Hz" for m, (a, b) in self.changed.items())
+        return f"vehicle {self.sysid}: telemetry {self.level.value}: {rates} ({self.why})"
+
+    @property
+    def details(self) -> dict[str, Any]:
+        return {"sysid": self.sysid, "level": self.level.value, "why": self.why,
+                "rates_hz": {m: b for m, (_, b) in self.changed.items()},
+                "previous_hz": {m: a for m, (a, _) in self.changed.items()}}
+
+
+def mission_floor_hz(speed_m_s: float, acceptance_radius_m: float) -> float:
+    """The least position rate at which a vehicle passing straight through a task's acceptance
+    circle at ``speed_m_s`` has a fix inside it: one fix per diameter flown.
+
+    >>> mission_floor_hz(5.0, 2.0)
+    1.25
+    """
+    if not (math.isfinite(speed_m_s) and speed_m_s >= 0 and acceptance_radius_m > 0):
+        return 0.0
+    return speed_m_s / (2.0 * acceptance_radius_m)
+
+
+def figures_of(rows: Sequence[PlanRow], vehicles: Sequence[VehicleInput], *,
+               flying: Collection[int] = (), speed_m_s: float = 5.0,
+               acceptance_radius_m: float = 2.0) -> list[VehicleFigures]:
+    """The figures of a decision's ``rows`` for each of its ``vehicles``; those ``flying``
+    their mission get :func:`mission_floor_hz` of their own speed (else ``speed_m_s``)."""
+    by_id = {r.sysid: r for r in rows}
+    out = []
+    for v in vehicles:
+        row = by_id.get(v.sysid)
+        cov = np.asarray(v.cov_enu_m2, dtype=float)[:2, :2]
+        sigma = math.sqrt(max(0.0, float(np.linalg.eigvalsh(cov)[-1]))) if cov.size else None
+        floor = 0.0
+        if v.sysid in flying:
+            floor = mission_floor_hz(v.speed_m_s or speed_m_s, acceptance_radius_m)
+        out.append(VehicleFigures(
+            sysid=v.sysid, p_pair_optimal=None if row is None else row.p_pair_optimal,
+            regret=None if row is None else row.regret, covariance_source=v.covariance_source,
+            sigma_m=sigma, mission_floor_hz=floor))
+    return out
+
+
+class RateGovernor:
+    """Each vehicle's level and rates (see the module docstring). ``message_rates_hz``: what
+    every vehicle is asked for otherwise (``StreamPolicy.message_rates_hz``); the messages it
+    governs are GLOBAL_POSITION_INT and the covariance carriers among them (rate > 0)."""
+
+    def __init__(self, policy: AdaptiveRatePolicy, message_rates_hz: Mapping[str, float]) -> None:
+        self.policy = policy
+        self.configured_hz = {m: float(hz) for m, hz in message_rates_hz.items()
+                              if m in (POSITION_MESSAGE, *COVARIANCE_CARRIERS) and hz > 0}
+        self._level: dict[int, RateLevel] = {}
+        self._raised_s: dict[int, float] = {}
+        self._rates: dict[int, dict[str, float]] = {}
+
+    @property
+    def governed(self) -> tuple[str, ...]:
+        """The messages whose rates it sets, in the policy's order."""
+        return tuple(self.configured_hz)
+
+    def level(self, sysid: int) -> RateLevel:
+        return self._level.get(sysid, RateLevel.CONFIGURED)
+
+    def rates_hz(self, sysid: int) -> dict[str, float]:
+        """The governed messages' rates ``sysid`` should stream now (a copy)."""
+        return dict(self._rates.get(sysid, self.configured_hz))
+
+    def levels(self) -> dict[int, RateLevel]:
+        """Every vehicle's level but those still configured (a copy)."""
+        return {k: v for k, v in self._level.items() if v is not RateLevel.CONFIGURED}
+
+    def decided(self, figures: Sequence[VehicleFigures], now_s: float) -> list[RateChange]:
+        """A decision's ``figures`` (its vehicles only: the others keep their rates): the
+        vehicles whose rates change, in ``figures``' order."""
+        p = self.policy
+        total = sum(f.regret for f in figures if f.regret is not None)
+        threshold = max(p.min_regret, p.regret_share * max(total, 0.0))
+        out = []
+        for f in figures:
+            before = self.level(f.sysid)
+            level, why = self._verdict(f, before, threshold, total, now_s)
+            if level is RateLevel.HIGH and before is not RateLevel.HIGH:
+                self._raised_s[f.sysid] = now_s
+            self._level[f.sysid] = level
+            rates = self._rates_at(level, f.mission_floor_hz)
+            previous = self.rates_hz(f.sysid)
+            if rates == previous:
+                continue
+            self._rates[f.sysid] = rates
+            if f.mission_floor_hz > 0 and rates.get(POSITION_MESSAGE, 0.0) > \
+                    self._rates_at(level, 0.0).get(POSITION_MESSAGE, 0.0):
+                why += f"; flying its mission: position at least {f.mission_floor_hz:.3g} Hz"
+            out.append(RateChange(sysid=f.sysid, level=level, rates_hz=rates,
+                                  previous_hz=previous, why=why))
+        return out
+
+    def _verdict(self, f: VehicleFigures, before: RateLevel, threshold: float, total: float,
+                 now_s: float) -> tuple[RateLevel, str]:
+        """The level ``f`` puts its vehicle at, and why."""
+        p = self.policy
+        prob, regret = f.p_pair_optimal, f.regret
+        seen = f.covariance_source + ("" if f.sigma_m is None else f", σ {f.sigma_m:.2f} m")
+        if prob is None and regret is None:
+            return before, f"no figures ({seen})"
+        if prob is not None and prob < p.p_raise:
+            return RateLevel.HIGH, f"contested: P(pair optimal) {prob:.3f} < {p.p_raise:g} ({seen})"
+        if regret is not None and regret >= threshold:
+            return RateLevel.HIGH, (f"contested: regret {regret:.3g} >= {threshold:.3g} "
+                                    f"(total {total:.3g}; {seen})")
+        settled = (prob is None or prob >= p.p_lower) and (
+            regret is None or regret < p.settle_fraction * threshold)
+        if not settled:
+            return (RateLevel.HIGH if before is RateLevel.CONFIGURED else before,
+                    f"neither contested nor settled ({seen})")
+        if before is RateLevel.HIGH and now_s - self._raised_s.get(f.sysid, -math.inf) < p.hold_s:
+            return before, f"settled, but raised less than {p.hold_s:g} s ago ({seen})"
+        shown = "-" if prob is None else f"{prob:.3f}"
+        told = "-" if regret is None else f"{regret:.3g}"
+        return RateLevel.LOW, (f"settled: P(pair optimal) {shown} >= {p.p_lower:g}, regret "
+                               f"{told} < {p.settle_fraction * threshold:.3g} ({seen})")
+
+    def _rates_at(self, level: RateLevel, floor_hz: float) -> dict[str, float]:
+        p = self.policy
+        rates = dict(self.configured_hz)
+        if level is RateLevel.HIGH:  # raised, never below what is configured
+            rates = {m: max(hz, p.high_hz if m == POSITION_MESSAGE else p.covariance_high_hz)
+                     for m, hz in rates.items()}
+        elif level is RateLevel.LOW:  # lowered, never above
+            rates = {m: min(hz, p.low_hz if m == POSITION_MESSAGE else p.covariance_low_hz)
+                     for m, hz in rates.items()}
+        if POSITION_MESSAGE in rates and floor_hz > 0:
+            rates[POSITION_MESSAGE] = max(rates[POSITION_MESSAGE], min(floor_hz, p.high_hz))
+        return rates
