@@ -158,9 +158,11 @@ class RateGovernor:
         """Every vehicle's level but those still configured (a copy)."""
         return {k: v for k, v in self._level.items() if v is not RateLevel.CONFIGURED}
 
-    def decided(self, figures: Sequence[VehicleFigures], now_s: float) -> list[RateChange]:
+    def decided(self, figures: Sequence[VehicleFigures], now_s: float,
+                refused: Mapping[int, Collection[str]] | None = None) -> list[RateChange]:
         """A decision's ``figures`` (its vehicles only: the others keep their rates): the
-        vehicles whose rates change, in ``figures``' order."""
+        vehicles whose rates change, in ``figures``' order. A message a vehicle ``refused``
+        (sysid -> names) is left out of its changes: it is not asked."""
         p = self.policy
         total = sum(f.regret for f in figures if f.regret is not None)
         threshold = max(p.min_regret, p.regret_share * max(total, 0.0))
@@ -173,14 +175,18 @@ class RateGovernor:
             self._level[f.sysid] = level
             rates = self._rates_at(level, f.mission_floor_hz)
             previous = self.rates_hz(f.sysid)
-            if rates == previous:
-                continue
             self._rates[f.sysid] = rates
+            gone = (refused or {}).get(f.sysid, ())
+            if {m: hz for m, hz in rates.items() if m not in gone} == \
+                    {m: hz for m, hz in previous.items() if m not in gone}:
+                continue
             if f.mission_floor_hz > 0 and rates.get(POSITION_MESSAGE, 0.0) > \
                     self._rates_at(level, 0.0).get(POSITION_MESSAGE, 0.0):
                 why += f"; flying its mission: position at least {f.mission_floor_hz:.3g} Hz"
-            out.append(RateChange(sysid=f.sysid, level=level, rates_hz=rates,
-                                  previous_hz=previous, why=why))
+            out.append(RateChange(
+                sysid=f.sysid, level=level, why=why,
+                rates_hz={m: hz for m, hz in rates.items() if m not in gone},
+                previous_hz={m: hz for m, hz in previous.items() if m not in gone}))
         return out
 
     def _verdict(self, f: VehicleFigures, before: RateLevel, threshold: float, total: float,

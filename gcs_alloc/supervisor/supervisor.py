@@ -33,8 +33,9 @@ cached ones and only their means are brought to now; covariances are propagated 
 
 Each concern is a small sans-I/O part of its own, with its own unit tests, that the supervisor
 composes: ``claims`` (who may fly where), ``batteries``, ``holds`` (holds and flight modes),
-``streams`` (telemetry requests), ``startup`` (the startup reads, the first decision's wait),
-``missions`` (the mission job), ``watch`` (is our mission still the vehicle's), ``decision_log``.
+``streams`` (telemetry requests), ``rates`` (telemetry rates that follow the decision),
+``startup`` (the startup reads, the first decision's wait), ``missions`` (the mission job),
+``watch`` (is our mission still the vehicle's), ``decision_log``.
 They are told facts and answer; the supervisor keeps the glue: jobs, the log, the GCS.
 """
 
@@ -106,6 +107,7 @@ from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
 from gcs_alloc.supervisor.missions import MissionJob, Phase, differences_text
+from gcs_alloc.supervisor.rates import RateGovernor, figures_of
 from gcs_alloc.supervisor.startup import StartupGate, route_in
 from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
 from gcs_alloc.supervisor.watch import MissionWatch
@@ -204,6 +206,10 @@ class FleetSupervisor:
         self._starts: dict[int, int] = {}  # sysid -> job
         self.streams = StreamRequester(settings.streams, own_system=settings.source_system,
                                        own_component=settings.source_component)
+        # Position and covariance rates that follow each decision (None: off).
+        adaptive = settings.streams.adaptive
+        self.rates = RateGovernor(adaptive, settings.streams.message_rates_hz) \
+            if adaptive.enabled else None
         # Who may be flying to which task; a vehicle's mode-change release job; uploads waiting
         # for another vehicle's release (sysid -> (task, claimant), said once).
         release = settings.release
@@ -570,6 +576,24 @@ class FleetSupervisor:
             self._event("interval_refused", refusal.logged, now, details=refusal.details)
         self._ask_interval(ask)
 
+    def _follow_rates(self, out: EngineDecision, vehicles: Sequence[VehicleInput],
+                      now: float) -> None:
+        """The decision's vehicles' position and covariance rates (``rates``): each change
+        logged, and each rate a vehicle has not accepted yet asked."""
+        if self.rates is None:
+            return
+        engine = self.settings.engine
+        figures = figures_of(out.rows, vehicles,
+                             flying={v.sysid for v in vehicles if self._flying_it(v.sysid)},
+                             speed_m_s=engine.default_speed_m_s or self.settings.energy.speed_m_s,
+                             acceptance_radius_m=engine.acceptance_radius_m)
+        for change in self.rates.decided(figures, now, self.streams.refused()):
+            self._event("telemetry_rates", change.logged, now, details=change.details)
+        for v in vehicles:
+            if v.sysid in self._routed:
+                self._ask_interval(self.streams.set_rates(v.sysid, self.rates.rates_hz(v.sysid),
+                                                          now))
+
     # --- the tick -----------------------------------------------------------------------------
 
     def tick(self, now: float) -> None:
@@ -669,6 +693,7 @@ class FleetSupervisor:
         self.last_decision = out
         self.batteries.decided(fliers, batteries, out)
         self._log_decision(out, vehicles, now, previous_plan)
+        self._follow_rates(out, vehicles, now)
         rows = {r.sysid: r for r in out.rows}
         unit = COST_UNITS.get(self.settings.engine.cost, "")
         if out.route_verdict is None:

@@ -175,3 +175,12 @@ def test_the_policy_refuses_what_makes_no_sense_naming_the_field(kw: dict[str, f
     with pytest.raises(InputError) as err:
         AdaptiveRatePolicy(**kw)  # type: ignore[arg-type]
     assert str(err.value).startswith(says)
+
+
+def test_a_message_a_vehicle_refused_is_left_out_of_its_changes():
+    g = governor()
+    assert g.decided([fig(1, 0.5, 0.0)], now_s=0.0, refused={1: {"ESTIMATOR_STATUS"}}) == []
+    assert g.level(1) is RateLevel.HIGH
+    [down] = g.decided([fig(1, *SETTLED)], now_s=40.0, refused={1: {"ODOMETRY", "GPS_RAW_INT"}})
+    assert set(down.changed) == {"GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT_COV",
+                                 "ESTIMATOR_STATUS"}
