@@ -740,10 +740,10 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="telemetry.adaptive", doc="Telemetry that follows the decision: after each "
           "decision, the position (GLOBAL_POSITION_INT) and covariance carriers (GLOBAL_POSITION_"
           "INT_COV, ODOMETRY, GPS_RAW_INT, ESTIMATOR_STATUS: those of [telemetry.message_rates_hz]) "
-          "of a vehicle whose pair is contested are asked at the high rates, those of a settled "
-          "one at the low rates, with hysteresis; a vehicle flying its mission keeps its position "
-          "at least at cruise speed / (2 x acceptance radius). Other messages keep their rates "
-          "(docs/guide-daemon.md#telemetry-that-follows-the-decision).",
+          "of a vehicle whose own uncertainty drives the expected regret are asked at the high "
+          "rates, those of a settled one at the low rates, with hysteresis; a vehicle flying its "
+          "mission keeps its position at least at cruise speed / (2 x acceptance radius). Other "
+          "messages keep their rates (docs/guide-daemon.md#telemetry-that-follows-the-decision).",
           keys=_keys(AdaptiveRatePolicy, "settings.streams.adaptive")),
     Table(path="operator", doc="What the operator's side sees, and how often.",
           keys=_keys(OperatorPolicy, "settings.operator")),

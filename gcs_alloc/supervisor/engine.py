@@ -47,7 +47,7 @@ from gcs_alloc.alloc import (
     make_cost,
     solve,
 )
-from gcs_alloc.alloc.costs import fenced_cost
+from gcs_alloc.alloc.costs import CostModel, fenced_cost
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError
 from gcs_alloc.geofence import FenceRules
@@ -391,6 +391,8 @@ class AllocationEngine:
         self._last_vehicles: frozenset[int] = frozenset()
         self._pending: list[str] = []
         self._last_problem: Problem | None = None
+        #: The cost model of the last problem solved (with its fences' detours).
+        self.last_cost_model: CostModel | None = None
         #: The fences the legs keep clear of (None: none); set with the supervisor's frame.
         self.fences: FenceRules | None = None
         self.set_tasks(tasks)
@@ -737,6 +739,7 @@ class AllocationEngine:
         cost = fenced_cost(make_cost(self._config.cost, problem, self._config.default_speed_m_s),
                            problem, self.fences)
         self._last_problem = problem
+        self.last_cost_model = cost
         return solve(problem, self._config.policy, cost=cost, config=self._config.policy_config)
 
     def _rows(self, vehicles: Sequence[VehicleInput], decision: Decision | None,

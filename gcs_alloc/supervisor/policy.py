@@ -144,19 +144,20 @@ class StartupPolicy:
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AdaptiveRatePolicy:
     """Telemetry that follows the decision (``gcs_alloc.supervisor.rates``): after each decision
-    a vehicle whose pair is contested is asked for its position and covariance at the high
-    rates, a settled one at the low rates.
+    a vehicle whose own uncertainty drives the expected regret is asked for its position and
+    covariance at the high rates, a settled one at the low rates.
 
-    Contested: P(pair optimal) below ``p_raise``, or its share of the plan's expected regret at
-    least ``regret_share`` of the total and at least ``min_regret``. Settled: P(pair optimal) at
-    least ``p_lower``, its regret share below ``settle_fraction`` of what would raise it, and
-    raised at least ``hold_s`` ago. In between, or without figures (a vehicle within its dwell,
-    route decisions, ``[policy.confidence] samples = 0``), its rates stay as they are. Until its
-    first figures a vehicle streams ``message_rates_hz``. A vehicle flying its mission keeps its
-    position at least at cruise speed / (2 × acceptance radius), so that a fix falls inside the
-    acceptance circle as it passes (capped at ``high_hz``). Only the messages of
-    ``message_rates_hz`` (rate > 0) are governed, each never below its rate there when high and
-    never above it when low; only a rate that changed is asked again."""
+    Contested: its own expected regret (what knowing its position would save the decision,
+    ``gcs_alloc.alloc.attribution``) at least ``regret_share`` of the fleet's and at least
+    ``min_regret``, or its P(pair optimal) below ``p_raise``. Settled: its own regret below
+    ``settle_fraction`` of that, its P(pair optimal) at least ``p_lower``, and raised at least
+    ``hold_s`` ago. In between, or without figures (a vehicle within its dwell, route decisions,
+    forbidden pairs), its rates stay as they are. Until its first figures a vehicle streams
+    ``message_rates_hz``. A vehicle flying its mission keeps its position at least at cruise
+    speed / (2 × acceptance radius), so that a fix falls inside the acceptance circle as it
+    passes (capped at ``high_hz``). Only the messages of ``message_rates_hz`` (rate > 0) are
+    governed, each never below its rate there when high and never above it when low; only a
+    rate that changed is asked again."""
 
     enabled: bool = False
     """Follow the decision; off: every vehicle streams ``message_rates_hz`` throughout."""
@@ -171,18 +172,18 @@ class AdaptiveRatePolicy:
     covariance_low_hz: float = 1.0
     """... of a settled vehicle, Hz (at most its configured rate; a covariance counts only
     within ``freshness_s`` of its fix: at least two per ``freshness_s``)."""
-    p_raise: float = 0.9
-    """Contested when its P(pair optimal) is below this ..."""
-    regret_share: float = 0.05
-    """... or when its share of the plan's expected regret is at least this fraction of the
-    total ..."""
-    min_regret: float = 1.0
+    regret_share: float = 0.02
+    """Contested when its own expected regret is at least this fraction of the fleet's ..."""
+    min_regret: float = 0.5
     """... and at least this, in the cost's unit (metres for distance, seconds for travel
-    time)."""
-    p_lower: float = 0.97
-    """Settled only when its P(pair optimal) is at least this ..."""
+    time) ..."""
+    p_raise: float = 0.0
+    """... or when its P(pair optimal) is below this (0: never; in a large fleet it is low for
+    nearly every vehicle, whatever its own uncertainty: ties and chains)."""
     settle_fraction: float = 0.5
-    """... and its regret share below this fraction of what raises one ..."""
+    """Settled only when its own regret is below this fraction of what raises one ..."""
+    p_lower: float = 0.0
+    """... and its P(pair optimal) at least this ..."""
     hold_s: float = 30.0
     """... and it was raised at least this long ago, s."""
 

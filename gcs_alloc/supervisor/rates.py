@@ -1,25 +1,34 @@
 """Telemetry that follows the decision: each vehicle's position and covariance rates, from the
 last decision's figures.
 
-What this is for: a vehicle whose pair is contested (its uncertainty drives the plan's expected
-regret, or the clairvoyant optimum often gives it another task) is worth hearing often; one whose
-pair is settled is not, and at 200 vehicles the difference is most of the link. After each
-decision :class:`RateGovernor` puts every vehicle of it at one of three levels:
+What this is for: a vehicle whose own uncertainty drives the plan's expected regret is worth
+hearing often; one whose position is known well enough for its pair is not, and at 200 vehicles
+the difference is most of the link. After each decision :class:`RateGovernor` puts every vehicle
+of it at one of three levels:
 
 * ``configured`` -- before its first figures: ``StreamPolicy.message_rates_hz``, as without it;
-* ``high`` -- contested: P(pair optimal) below ``p_raise``, or its regret share at least
-  ``max(min_regret, regret_share × total)``. Raised at once;
-* ``low`` -- settled: P(pair optimal) at least ``p_lower`` and its regret share below
-  ``settle_fraction`` of that threshold. Lowered only ``hold_s`` after it was last raised.
+* ``high`` -- contested: its own expected regret (``gcs_alloc.alloc.attribution``: what knowing
+  its position would save the decision) at least ``max(min_regret, regret_share × total)``, the
+  total being the fleet's, or its P(pair optimal) below ``p_raise``. Raised at once;
+* ``low`` -- settled: its own regret below ``settle_fraction`` of that threshold and its
+  P(pair optimal) at least ``p_lower``. Lowered only ``hold_s`` after it was last raised.
+
+Why its *own* regret, not its share of the plan's (``PlanRow.regret``): in a large fleet the
+clairvoyant optimum moves long chains of vehicles whose positions are well known when one
+uncertain vehicle moves, so the shares of well-known vehicles swing both ways (-14 to +31 m for
+0.3 m vehicles among 0.3-3 m ones, 200 vehicles on a 5 m grid) and P(pair optimal) is below 0.9
+for nearly all of them (106 of 110): ties and chains, not their own uncertainty. Their own
+regret was 0 m at the median (p90 0.006 m) against 0.23 m (max 1.9 m) for the 3 m vehicles. So
+P(pair optimal) decides nothing by default (``p_raise = p_lower = 0``).
 
 Between the two thresholds, and without figures (a vehicle pinned by its dwell, a route
-decision, probabilities off), a vehicle keeps its level: the hysteresis that keeps rates from
-flapping with the sampling noise of the figures (P(pair optimal) has a standard error up to
-0.044 at 128 draws). A level sets GLOBAL_POSITION_INT (``high_hz``/``low_hz``) and each covariance
-carrier of :data:`~gcs_alloc.supervisor.policy.COVARIANCE_CARRIERS` (``covariance_*_hz``) that
-the policy asks at all, never below its configured rate when high, never above it when low (so
-ODOMETRY's configured 5 Hz stays 5 Hz when high); a vehicle flying its mission keeps its position at least at
-:func:`mission_floor_hz` (the arrival check needs a fix inside the acceptance circle).
+decision, a problem with forbidden pairs), a vehicle keeps its level: the hysteresis that keeps
+rates from flapping with the figures' sampling noise. A level sets GLOBAL_POSITION_INT
+(``high_hz``/``low_hz``) and each covariance carrier of
+:data:`~gcs_alloc.supervisor.policy.COVARIANCE_CARRIERS` (``covariance_*_hz``) that the policy
+asks at all, never below its configured rate when high, never above it when low (so ODOMETRY's
+configured 5 Hz stays 5 Hz when high); a vehicle flying its mission keeps its position at least
+at :func:`mission_floor_hz` (the arrival check needs a fix inside the acceptance circle).
 MISSION_CURRENT, SYS_STATUS, HEARTBEAT and the rest are never touched.
 
 What it must not do: no I/O, no clock, no MAVLink. It is told each decision's figures with
@@ -38,7 +47,9 @@ from typing import Any
 
 import numpy as np
 
-from gcs_alloc.supervisor.engine import PlanRow, VehicleInput
+from gcs_alloc.alloc.attribution import own_regret
+from gcs_alloc.alloc.costs import CostModel
+from gcs_alloc.supervisor.engine import EngineDecision, VehicleInput
 from gcs_alloc.supervisor.policy import COVARIANCE_CARRIERS, POSITION_MESSAGE, AdaptiveRatePolicy
 
 __all__ = ["RateChange", "RateGovernor", "RateLevel", "VehicleFigures", "figures_of",
@@ -59,8 +70,9 @@ class VehicleFigures:
 
     sysid: int
     p_pair_optimal: float | None
-    regret: float | None
-    """Its share of the plan's expected regret, in the cost's unit."""
+    own_regret: float | None
+    """The expected regret its own uncertainty causes, in the cost's unit
+    (:func:`~gcs_alloc.alloc.attribution.own_regret`)."""
     covariance_source: str = ""
     sigma_m: float | None = None
     """Its horizontal 1σ at the decision (the larger axis), m: said in the log, decides nothing."""
@@ -108,25 +120,39 @@ def mission_floor_hz(speed_m_s: float, acceptance_radius_m: float) -> float:
     return speed_m_s / (2.0 * acceptance_radius_m)
 
 
-def figures_of(rows: Sequence[PlanRow], vehicles: Sequence[VehicleInput], *,
-               flying: Collection[int] = (), speed_m_s: float = 5.0,
-               acceptance_radius_m: float = 2.0) -> list[VehicleFigures]:
-    """The figures of a decision's ``rows`` for each of its ``vehicles``; those ``flying``
-    their mission get :func:`mission_floor_hz` of their own speed (else ``speed_m_s``)."""
-    by_id = {r.sysid: r for r in rows}
-    out = []
+def figures_of(out: EngineDecision, vehicles: Sequence[VehicleInput],
+               cost_model: CostModel | None, *, flying: Collection[int] = (),
+               speed_m_s: float = 5.0, acceptance_radius_m: float = 2.0,
+               draws: int = 32) -> list[VehicleFigures]:
+    """The figures of decision ``out`` for each of its ``vehicles``: its row's P(pair optimal),
+    its own regret over ``draws`` draws of its position (those free to move in ``out``'s
+    problem; ``cost_model``: the one it was solved with), its σ; those ``flying`` their mission
+    get :func:`mission_floor_hz` of their own speed (else ``speed_m_s``)."""
+    rows = {r.sysid: r for r in out.rows}
+    own: dict[int, float] = {}
+    if out.problem is not None and out.decision is not None and cost_model is not None:
+        regret = own_regret(out.problem, cost_model, out.decision.expected_cost, draws=draws)
+        if regret is not None:
+            own = {int(vid): float(r) for vid, r in zip(out.problem.vehicle_ids, regret,
+                                                        strict=True)}
+    figures = []
     for v in vehicles:
-        row = by_id.get(v.sysid)
+        row = rows.get(v.sysid)
         cov = np.asarray(v.cov_enu_m2, dtype=float)[:2, :2]
         sigma = math.sqrt(max(0.0, float(np.linalg.eigvalsh(cov)[-1]))) if cov.size else None
         floor = 0.0
         if v.sysid in flying:
             floor = mission_floor_hz(v.speed_m_s or speed_m_s, acceptance_radius_m)
-        out.append(VehicleFigures(
+        figures.append(VehicleFigures(
             sysid=v.sysid, p_pair_optimal=None if row is None else row.p_pair_optimal,
-            regret=None if row is None else row.regret, covariance_source=v.covariance_source,
+            own_regret=own.get(v.sysid), covariance_source=v.covariance_source,
             sigma_m=sigma, mission_floor_hz=floor))
-    return out
+    return figures
+
+
+def _shown(x: float) -> str:
+    """A figure for the log: 3 significant digits, and rounding noise as 0."""
+    return f"{x:.3g}" if abs(x) >= 5e-4 else "0"
 
 
 class RateGovernor:
@@ -164,8 +190,8 @@ class RateGovernor:
         vehicles whose rates change, in ``figures``' order. A message a vehicle ``refused``
         (sysid -> names) is left out of its changes: it is not asked."""
         p = self.policy
-        total = sum(f.regret for f in figures if f.regret is not None)
-        threshold = max(p.min_regret, p.regret_share * max(total, 0.0))
+        total = sum(f.own_regret for f in figures if f.own_regret is not None)
+        threshold = max(p.min_regret, p.regret_share * total)
         out = []
         for f in figures:
             before = self.level(f.sysid)
@@ -193,26 +219,24 @@ class RateGovernor:
                  now_s: float) -> tuple[RateLevel, str]:
         """The level ``f`` puts its vehicle at, and why."""
         p = self.policy
-        prob, regret = f.p_pair_optimal, f.regret
+        prob, regret = f.p_pair_optimal, f.own_regret
         seen = f.covariance_source + ("" if f.sigma_m is None else f", σ {f.sigma_m:.2f} m")
-        if prob is None and regret is None:
+        if regret is None:
             return before, f"no figures ({seen})"
         if prob is not None and prob < p.p_raise:
             return RateLevel.HIGH, f"contested: P(pair optimal) {prob:.3f} < {p.p_raise:g} ({seen})"
-        if regret is not None and regret >= threshold:
-            return RateLevel.HIGH, (f"contested: regret {regret:.3g} >= {threshold:.3g} "
-                                    f"(total {total:.3g}; {seen})")
-        settled = (prob is None or prob >= p.p_lower) and (
-            regret is None or regret < p.settle_fraction * threshold)
+        if regret >= threshold:
+            return RateLevel.HIGH, (f"contested: own regret {_shown(regret)} >= "
+                                    f"{_shown(threshold)} (fleet {_shown(total)}; {seen})")
+        settled = (prob is None or prob >= p.p_lower) and regret < p.settle_fraction * threshold
         if not settled:
             return (RateLevel.HIGH if before is RateLevel.CONFIGURED else before,
                     f"neither contested nor settled ({seen})")
         if before is RateLevel.HIGH and now_s - self._raised_s.get(f.sysid, -math.inf) < p.hold_s:
             return before, f"settled, but raised less than {p.hold_s:g} s ago ({seen})"
-        shown = "-" if prob is None else f"{prob:.3f}"
-        told = "-" if regret is None else f"{regret:.3g}"
-        return RateLevel.LOW, (f"settled: P(pair optimal) {shown} >= {p.p_lower:g}, regret "
-                               f"{told} < {p.settle_fraction * threshold:.3g} ({seen})")
+        shown = "" if prob is None or not p.p_lower else f"P(pair optimal) {prob:.3f}, "
+        return RateLevel.LOW, (f"settled: {shown}own regret {_shown(regret)} < "
+                               f"{_shown(p.settle_fraction * threshold)} ({seen})")
 
     def _rates_at(self, level: RateLevel, floor_hz: float) -> dict[str, float]:
         p = self.policy

@@ -583,7 +583,7 @@ class FleetSupervisor:
         if self.rates is None:
             return
         engine = self.settings.engine
-        figures = figures_of(out.rows, vehicles,
+        figures = figures_of(out, vehicles, self.engine.last_cost_model,
                              flying={v.sysid for v in vehicles if self._flying_it(v.sysid)},
                              speed_m_s=engine.default_speed_m_s or self.settings.energy.speed_m_s,
                              acceptance_radius_m=engine.acceptance_radius_m)

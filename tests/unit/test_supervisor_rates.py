@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gcs_alloc.errors import InputError
-from gcs_alloc.supervisor.engine import PlanRow, VehicleInput
+from gcs_alloc.supervisor.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.policy import DEFAULT_MESSAGE_RATES_HZ, AdaptiveRatePolicy
 from gcs_alloc.supervisor.rates import (
     RateGovernor,
@@ -34,8 +34,9 @@ def governor(**kw: Any) -> RateGovernor:
                         DEFAULT_MESSAGE_RATES_HZ)
 
 
-def fig(sysid: int, p: float | None, regret: float | None, floor_hz: float = 0.0) -> VehicleFigures:
-    return VehicleFigures(sysid=sysid, p_pair_optimal=p, regret=regret,
+def fig(sysid: int, p: float | None, regret: float | None,
+        floor_hz: float = 0.0) -> VehicleFigures:
+    return VehicleFigures(sysid=sysid, p_pair_optimal=p, own_regret=regret,
                           covariance_source="odometry", sigma_m=0.5, mission_floor_hz=floor_hz)
 
 
@@ -56,7 +57,7 @@ def test_contested_vehicles_are_raised_settled_ones_lowered_and_the_rest_untouch
     assert changes[1].changed == {"GLOBAL_POSITION_INT": (5.0, 1.0), "GPS_RAW_INT": (2.0, 1.0),
                                   "GLOBAL_POSITION_INT_COV": (2.0, 1.0), "ODOMETRY": (5.0, 1.0)}
     assert "contested: P(pair optimal) 0.600 < 0.9" in changes[0].why
-    assert changes[2].why.startswith("contested: regret 4 >= 1")
+    assert changes[2].why.startswith("contested: own regret 4 >= 1")
     assert changes[1].why.startswith("settled") and "σ 0.50 m" in changes[1].why
     assert changes[1].details == {
         "sysid": 2, "level": "low", "why": changes[1].why,
@@ -72,7 +73,7 @@ def test_contested_vehicles_are_raised_settled_ones_lowered_and_the_rest_untouch
     assert g.decided([fig(1, 0.6, 2.0), fig(2, *SETTLED), fig(3, 0.99, 4.0)], now_s=10.0) == []
 
 
-def test_a_regret_share_counts_when_it_is_a_material_part_of_the_total_and_above_the_floor():
+def test_an_own_regret_counts_when_it_is_a_material_part_of_the_fleets_and_above_the_floor():
     g = governor()
     # Total 40: the threshold is max(1, 5 % of 40) = 2; 1.5 is below it (not settled either:
     # >= half of 2), 0.5 is settled.
@@ -114,9 +115,9 @@ def test_without_figures_a_vehicle_keeps_its_level():
     assert g.level(1) is RateLevel.CONFIGURED
     g.decided([fig(1, 0.5, 0.0)], now_s=1.0)
     assert g.decided([fig(1, None, None)], now_s=100.0) == []  # pinned by its dwell
+    # Its P(pair optimal) without its own regret (forbidden pairs) says nothing either.
+    assert g.decided([fig(1, 1.0, None)], now_s=101.0) == []
     assert g.level(1) is RateLevel.HIGH
-    # Only P(pair optimal) known (a plan with a forbidden pair has no regret): judged on it.
-    assert [c.level for c in g.decided([fig(1, 1.0, None)], now_s=101.0)] == [RateLevel.LOW]
 
 
 def test_a_vehicle_flying_its_mission_keeps_the_position_rate_its_arrival_check_needs():
@@ -134,6 +135,12 @@ def test_a_vehicle_flying_its_mission_keeps_the_position_rate_its_arrival_check_
     assert g.rates_hz(1)["GLOBAL_POSITION_INT"] == 5.0
 
 
+def test_by_default_p_pair_optimal_decides_nothing():
+    g = RateGovernor(AdaptiveRatePolicy(enabled=True), DEFAULT_MESSAGE_RATES_HZ)
+    [c] = g.decided([fig(1, 0.05, 0.0)], now_s=0.0)
+    assert c.level is RateLevel.LOW and c.why.startswith("settled: own regret 0 < 0.25")
+
+
 def test_bounds_high_never_below_the_configured_rate_low_never_above_and_dropped_stays_dropped():
     configured = {"GLOBAL_POSITION_INT": 10.0, "ODOMETRY": 0.0, "GPS_RAW_INT": 0.5,
                   "MISSION_CURRENT": 1.0, "SYS_STATUS": 1.0}
@@ -144,20 +151,29 @@ def test_bounds_high_never_below_the_configured_rate_low_never_above_and_dropped
     assert g.rates_hz(2) == {"GLOBAL_POSITION_INT": 1.0, "GPS_RAW_INT": 0.5}
 
 
-def test_figures_of_a_decision_its_rows_and_each_vehicles_sigma_and_floor():
-    vehicles = [VehicleInput(sysid=s, mean_enu_m=np.zeros(3), cov_enu_m2=np.diag([4.0, 1.0, 9.0]),
-                             covariance_source="gps_raw_int_accuracy", speed_m_s=speed)
-                for s, speed in ((1, None), (2, 8.0), (3, None))]
-    rows = (PlanRow(sysid=1, task_id="T1", expected_cost=3.0, cost_std=1.0, p_pair_optimal=0.7,
-                    p_cost_over=0.1, cost_threshold=3.6, covariance_source="gps_raw_int_accuracy",
-                    pinned=False, regret=0.4),
-            PlanRow(sysid=2, task_id="T2", expected_cost=None, cost_std=None, p_pair_optimal=None,
-                    p_cost_over=None, cost_threshold=None, covariance_source="gps_raw_int_accuracy",
-                    pinned=True))
-    f1, f2, f3 = figures_of(rows, vehicles, flying={2, 3}, speed_m_s=5.0, acceptance_radius_m=2.0)
-    assert (f1.p_pair_optimal, f1.regret, f1.sigma_m, f1.mission_floor_hz) == (0.7, 0.4, 2.0, 0.0)
-    assert (f2.p_pair_optimal, f2.regret, f2.mission_floor_hz) == (None, None, 2.0)  # 8 m/s
-    assert (f3.p_pair_optimal, f3.mission_floor_hz) == (None, 1.25)  # not in the rows; 5 m/s
+def test_figures_of_a_decision_its_rows_own_regret_sigma_and_floor():
+    engine = AllocationEngine(EngineConfig(min_dwell_s=0.0), [
+        TaskSpec(id="T1", name="a", enu_m=np.array([0.0, 30.0, 0.0])),
+        TaskSpec(id="T2", name="b", enu_m=np.array([0.0, -30.0, 0.0])),
+        TaskSpec(id="T3", name="c", enu_m=np.array([200.0, 0.0, 0.0]))])
+    cov = np.diag([25.0, 25.0, 1.0])
+    vehicles = [VehicleInput(sysid=1, mean_enu_m=np.array([0.0, 0.5, 0.0]), cov_enu_m2=cov,
+                             covariance_source="default"),
+                VehicleInput(sysid=2, mean_enu_m=np.array([0.0, -0.5, 0.0]), cov_enu_m2=cov,
+                             covariance_source="default", speed_m_s=8.0),
+                VehicleInput(sysid=3, mean_enu_m=np.array([199.0, 0.0, 0.0]),
+                             cov_enu_m2=np.diag([0.01, 0.04, 1.0]), covariance_source="odometry")]
+    out = engine.decide(0.0, vehicles, "first")
+    f1, f2, f3 = figures_of(out, vehicles, engine.last_cost_model, flying={2, 3},
+                            speed_m_s=5.0, acceptance_radius_m=2.0)
+    assert f1.own_regret is not None and f1.own_regret > 0.5  # between T1 and T2, 5 m sigma
+    assert f3.own_regret == pytest.approx(0.0, abs=1e-9) and f3.sigma_m == pytest.approx(0.2)
+    assert f1.p_pair_optimal == out.rows[0].p_pair_optimal
+    assert (f1.mission_floor_hz, f2.mission_floor_hz, f3.mission_floor_hz) == (0.0, 2.0, 1.25)
+    # Without the decision's problem (nothing was free) or its cost model: no own regret.
+    [none] = figures_of(out.summary(), vehicles[:1], engine.last_cost_model)
+    assert none.own_regret is None
+    assert figures_of(out, vehicles[:1], None)[0].own_regret is None
 
 
 @pytest.mark.parametrize(("kw", "says"), [
@@ -166,7 +182,8 @@ def test_figures_of_a_decision_its_rows_and_each_vehicles_sigma_and_floor():
     ({"covariance_low_hz": 3.0},
      "AdaptiveRatePolicy.covariance_low_hz: expected at most covariance_high_hz"),
     ({"p_raise": 1.5}, "AdaptiveRatePolicy.p_raise: expected a number in [0, 1]"),
-    ({"p_lower": 0.5}, "AdaptiveRatePolicy.p_lower: expected at least p_raise (0.9)"),
+    ({"p_raise": 0.9, "p_lower": 0.5},
+     "AdaptiveRatePolicy.p_lower: expected at least p_raise (0.9)"),
     ({"hold_s": -1.0}, "AdaptiveRatePolicy.hold_s: expected a number >= 0"),
     ({"min_regret": float("nan")}, "AdaptiveRatePolicy.min_regret: expected a number >= 0"),
 ])

@@ -78,7 +78,7 @@ def test_after_a_decision_contested_vehicles_are_raised_and_settled_ones_lowered
     assert levels(sh, mark) == {1: "high", 2: "high", 3: "low"}
     [low] = sh.events("telemetry_rates", mark)[2:]
     assert low["message"].startswith("vehicle 3: telemetry low: GLOBAL_POSITION_INT 5 -> 1 Hz")
-    assert "settled: P(pair optimal) 1.000" in low["details"]["why"]
+    assert low["details"]["why"].startswith("settled: own regret 0 < 0.25 (default, σ 10.00 m)")
     # Only what changed is asked: the settled vehicle's four lowered messages; the contested
     # ones' ESTIMATOR_STATUS (1 -> 2 Hz: the rest is at or above the high rates already).
     assert sh.interval_requests(3, mark) == LOWERED
