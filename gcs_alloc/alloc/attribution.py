@@ -29,6 +29,7 @@ What it must not do: no clock, no I/O; randomness only from ``seed``.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_alloc.alloc.costs import CostModel, DetourCost, DistanceCost, TravelTimeCost
 from gcs_alloc.alloc.problem import FloatArray, Problem
@@ -36,14 +37,19 @@ from gcs_alloc.errors import InputError
 
 __all__ = ["own_regret"]
 
+#: Entries of the (vehicles, draws, columns) cost block worked on at a time (memory: 8 bytes
+#: each, and as many again for the draws' assignments): at 1000 vehicles × 32 draws the whole
+#: would be 256 MB.
+_BLOCK_ENTRIES = 2_000_000
 
-def _row_costs(cost_model: CostModel, points: FloatArray,
+
+def _row_costs(cost_model: CostModel, vehicle: NDArray[np.intp], points: FloatArray,
                task_m: FloatArray) -> FloatArray | None:
-    """(m, K, n) costs of each vehicle i at each of its ``points`` (m, K, d) to every task;
-    None for a model this does not know."""
+    """(b, K, n) costs of each vehicle of ``vehicle`` (b,) at each of its ``points`` (b, K, d)
+    to every task; None for a model this does not know."""
     if isinstance(cost_model, DetourCost):
-        base = _row_costs(cost_model.base, points, task_m)
-        return None if base is None else base + cost_model.extra[:, None, :]
+        base = _row_costs(cost_model.base, vehicle, points, task_m)
+        return None if base is None else base + cost_model.extra[vehicle][:, None, :]
     if type(cost_model) is not DistanceCost and type(cost_model) is not TravelTimeCost:
         return None
     acc: FloatArray | None = None
@@ -54,7 +60,7 @@ def _row_costs(cost_model: CostModel, points: FloatArray,
     assert acc is not None
     dist: FloatArray = np.sqrt(acc, out=acc)
     if isinstance(cost_model, TravelTimeCost):
-        dist /= np.asarray(cost_model.speed_m_s, dtype=np.float64)[:, None, None]
+        dist /= np.asarray(cost_model.speed_m_s, dtype=np.float64)[vehicle][:, None, None]
     return dist
 
 
@@ -80,9 +86,10 @@ def own_regret(problem: Problem, cost_model: CostModel, expected_cost: FloatArra
     Examples
     --------
     >>> from gcs_alloc.alloc.problem import Task, Vehicle
-    >>> p = Problem.build([Vehicle(id="a", position_m=[0.0, 0.0], covariance_m2=np.eye(2) * 1e-6),
-    ...                    Vehicle(id="b", position_m=[0.0, 1.0], covariance_m2=np.eye(2) * 25.0)],
-    ...                   [Task(id="t1", position_m=[0.0, 10.0]), Task(id="t2", position_m=[0.0, -10.0])])
+    >>> known = Vehicle(id="a", position_m=[0.0, 0.0], covariance_m2=np.eye(2) * 1e-6)
+    >>> unsure = Vehicle(id="b", position_m=[0.0, 1.0], covariance_m2=np.eye(2) * 25.0)
+    >>> p = Problem.build([known, unsure], [Task(id="t1", position_m=[0.0, 10.0]),
+    ...                                     Task(id="t2", position_m=[0.0, -10.0])])
     >>> from gcs_alloc.alloc.costs import DistanceCost
     >>> e = DistanceCost()(p.vehicle_mean_m, p.task_mean_m)
     >>> r = own_regret(p, DistanceCost(), e)
@@ -105,32 +112,42 @@ def own_regret(problem: Problem, cost_model: CostModel, expected_cost: FloatArra
     col4row, u, v = lsap_with_duals(square)
     d = problem.vehicle_mean_m.shape[1]
     z = np.random.default_rng(seed).standard_normal((draws, d))
-    # x_ik = μ_i + S_i z_k for every vehicle at once: (m, K, d).
-    points = problem.vehicle_mean_m[:, None, :] + np.einsum(
-        "kd,med->mke", z, np.asarray(problem.vehicle_sqrt_m))
-    c = _row_costs(cost_model, points, problem.task_mean_m)
-    if c is None:
-        return None
-    rows = np.zeros((m, draws, size))
-    rows[:, :, :n] = c
-    out = np.empty((m * draws, m), dtype=np.intp)
-    index = np.arange(m * draws, dtype=np.int64).reshape(m, draws)
-    RowRepair(square, u, v, col4row).rows(np.arange(m, dtype=np.int64), rows, index, out, m, n)
-    # The optimum of each draw against σ, over the real rows: the other rows at E[c], row i at
-    # its draw (-1: a dummy column, no task, costs nothing).
+    repair = RowRepair(square, u, v, col4row)
     plan = np.asarray(col4row[:m], dtype=np.intp)
     e_pad = np.concatenate([e, np.zeros((m, 1))], axis=1)  # column n: "no task"
-    plan_pad = np.where(plan < n, plan, n)
-    base = e_pad[np.arange(m), plan_pad]  # (m,) E[c] of each vehicle's pair in σ
-    cols = np.where(out >= 0, out, n).reshape(m, draws, m)  # (i, k, r)
-    others = e_pad[np.arange(m)[None, None, :], cols]  # row r at E[c] on its new column
-    vehicle = np.arange(m)
-    others[vehicle, :, vehicle] = 0.0
-    mine = np.take_along_axis(rows[:, :, :n], np.minimum(cols[vehicle, :, vehicle], n - 1)[..., None],
-                              axis=2)[..., 0]
-    mine = np.where(cols[vehicle, :, vehicle] < n, mine, 0.0)  # (m, K): row i on its draw
-    optimum_less_base = others.sum(axis=2) + mine - (base.sum() - base)[:, None]
-    at_plan = np.where(plan < n, rows[vehicle, :, np.minimum(plan, n - 1)].T, 0.0).T  # (m, K)
-    regret = (at_plan - optimum_less_base).mean(axis=1)
-    result: FloatArray = np.maximum(regret, 0.0)  # >= 0 up to rounding
-    return result
+    base = e_pad[np.arange(m), np.where(plan < n, plan, n)]  # (m,) E[c] of each pair in σ
+    others_base = base.sum() - base  # (m,) Σ_{r≠i} E[c_rσ(r)]
+    result = np.empty(m)
+    block = max(1, _BLOCK_ENTRIES // (draws * size))  # (block, K, size) costs at a time
+    for lo in range(0, m, block):
+        hi = min(m, lo + block)
+        vehicle = np.arange(lo, hi)
+        # x_ik = μ_i + S_i z_k for the block's vehicles at once: (b, K, d).
+        points = problem.vehicle_mean_m[lo:hi, None, :] + np.einsum(
+            "kd,med->mke", z, np.asarray(problem.vehicle_sqrt_m[lo:hi]))
+        c = _row_costs(cost_model, vehicle, points, problem.task_mean_m)
+        if c is None:
+            return None
+        rows = np.zeros((hi - lo, draws, size))
+        rows[:, :, :n] = c
+        out = np.empty(((hi - lo) * draws, m), dtype=np.intp)
+        index = np.arange((hi - lo) * draws, dtype=np.int64).reshape(hi - lo, draws)
+        repair.rows(vehicle.astype(np.int64), rows, index, out, m, n)
+        # Each draw's optimum, over the real rows: the other rows at E[c] on their columns
+        # now, row i at its draw (-1: a dummy column, no task, costs nothing).
+        cols = np.where(out >= 0, out, n).reshape(hi - lo, draws, m)  # (i, k, r)
+        others = e_pad[np.arange(m)[None, None, :], cols]
+        local = np.arange(hi - lo)
+        others[local, :, vehicle] = 0.0
+        own_col = cols[local, :, vehicle]  # (b, K): vehicle i's column in each of its draws
+        mine = np.take_along_axis(rows[:, :, :n], np.minimum(own_col, n - 1)[..., None],
+                                  axis=2)[..., 0]
+        mine = np.where(own_col < n, mine, 0.0)
+        optimum = others.sum(axis=2) + mine  # (b, K): C* of each draw
+        mine_col = np.minimum(plan[lo:hi], n - 1)
+        at_plan = np.take_along_axis(rows[:, :, :n], np.broadcast_to(
+            mine_col[:, None, None], (hi - lo, draws, 1)), axis=2)[..., 0]
+        at_plan = np.where((plan[lo:hi] < n)[:, None], at_plan, 0.0)  # c′_iσ(i) per draw
+        result[lo:hi] = (at_plan + others_base[lo:hi, None] - optimum).mean(axis=1)
+    regret: FloatArray = np.maximum(result, 0.0)  # >= 0 up to rounding
+    return regret

@@ -96,3 +96,15 @@ def test_what_it_does_not_compute_is_none_and_bad_input_is_refused() -> None:
         own_regret(p, DistanceCost(), e, draws=0)
     with pytest.raises(InputError, match="expected_cost"):
         own_regret(p, DistanceCost(), e[:, :3])
+
+
+def test_blocks_of_a_few_vehicles_give_the_same_figures(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gcs_alloc.alloc import attribution
+
+    p = problem(12, 10, 7)
+    model = DistanceCost()
+    e = expected(p, model)
+    whole = own_regret(p, model, e, draws=6, seed=3)
+    monkeypatch.setattr(attribution, "_BLOCK_ENTRIES", 6 * 12 * 3)  # 3 vehicles a block
+    assert whole is not None
+    np.testing.assert_array_equal(own_regret(p, model, e, draws=6, seed=3), whole)

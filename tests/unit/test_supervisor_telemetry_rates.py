@@ -60,7 +60,8 @@ def asked_hz(sh: Shell, sysid: int, since: int) -> dict[str, float]:
 
 
 def levels(sh: Shell, since: int = 0) -> dict[int, str]:
-    return {e["details"]["sysid"]: e["details"]["level"] for e in sh.events("telemetry_rates", since)}
+    return {e["details"]["sysid"]: e["details"]["level"]
+            for e in sh.events("telemetry_rates", since)}
 
 
 def test_after_a_decision_contested_vehicles_are_raised_and_settled_ones_lowered():
@@ -157,8 +158,8 @@ def test_a_vehicle_flying_its_mission_keeps_the_position_rate_of_its_arrival_che
     assert sh.sup.streams.rates_hz(3)["SYS_STATUS"] == 1.0
 
 
-@pytest.mark.parametrize("adaptive", [AdaptiveRatePolicy(), AdaptiveRatePolicy(enabled=False,
-                                                                               hold_s=0.0)])
+@pytest.mark.parametrize("adaptive", [AdaptiveRatePolicy(enabled=False),
+                                      AdaptiveRatePolicy(enabled=False, hold_s=0.0)])
 def test_off_no_rate_changes_and_nothing_asked_after_the_first_request(adaptive):
     sh = shell(fleet(), adaptive)
     assert sh.sup.rates is None and sh.events("telemetry_rates") == []
