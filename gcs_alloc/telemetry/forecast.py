@@ -149,6 +149,7 @@ not beat persistence on the PX4 boots:
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
@@ -183,6 +184,11 @@ ESTIMATOR_SOURCES: Final = frozenset({
 
 _MAX_FIT_POINTS: Final = 24  # Theil-Sen over at most this many samples (evenly strided)
 _MIN_STORED_SPACING_S: Final = 0.1  # a sample this close to the last appended one replaces it
+#: A track is fitted again at most this often as samples come (and always before a query): the
+#: registry feeds every covariance message, 30-50 a second per PX4 vehicle. Fitting at each one
+#: cost 2.4 ms per message (tested on one ODOMETRY stream at 33 Hz); a fit a second, the settled
+#: level kept up to date within it.
+_FIT_PERIOD_S: Final = 1.0
 _TIME_TOLERANCE_S: Final = 1e-9
 _LOG_MAX_SIGMA: Final = math.log(MAX_POSITION_SIGMA_M)
 _NO_TREND_SPREAD: Final = math.log(2.0)
@@ -395,17 +401,38 @@ def _m(sigma_m: float) -> str:
     return f"{sigma_m:.1f} m" if sigma_m >= 1.0 else f"{sigma_m:.2f} m"
 
 
+@functools.cache
+def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    i, j = np.triu_indices(n, k=1)
+    return i, j
+
+
+def _quantiles(s: NDArray[np.float64]) -> tuple[float, float, float]:
+    """The 25th, 50th and 75th percentiles of ``s`` (numpy's linear interpolation), from one
+    sort: ``np.percentile`` costs ~0.3 ms a call in overhead on these few hundred slopes."""
+    s = np.sort(s)
+    last = len(s) - 1
+
+    def at(q: float) -> float:
+        x = q * last
+        lo = math.floor(x)
+        hi = min(lo + 1, last)
+        return float(s[lo] + (s[hi] - s[lo]) * (x - lo))
+
+    return at(0.25), at(0.5), at(0.75)
+
+
 def _theil_sen(t: NDArray[np.float64], y: NDArray[np.float64]
                ) -> tuple[float, float] | None:
     """(median pairwise slope, its spread: IQR / 1.349) over pairs with distinct times."""
-    i, j = np.triu_indices(len(t), k=1)
+    i, j = _pairs(len(t))
     dt = t[j] - t[i]
     keep = dt > _TIME_TOLERANCE_S
     if not np.any(keep):
         return None
     s = (y[j][keep] - y[i][keep]) / dt[keep]
-    q1, med, q3 = np.percentile(s, [25.0, 50.0, 75.0])
-    return float(med), float(q3 - q1) / 1.349
+    q1, med, q3 = _quantiles(s)
+    return med, (q3 - q1) / 1.349
 
 
 @dataclass(slots=True)
@@ -430,14 +457,18 @@ class _Track:
     scatter_log: float = 0.0
     settled: float | None = None  # log sigma
     evidence_since_s: float | None = None
+    fitted_at_s: float = -math.inf
+    dirty: bool = False
 
     def add(self, time_s: float, y: float, cfg: ForecastConfig) -> None:
         jump = math.log(cfg.jump_ratio)
         quick = time_s - self.last_t <= cfg.jump_gap_s
+        segment = False
         if self.t and (self.last_y - y > jump or (y - self.last_y > jump and quick)):
             self.reset_at_s = time_s if quick else None
             self.t.clear()
             self.y.clear()
+            segment = True
         if self.t and time_s - self.appended_s < _MIN_STORED_SPACING_S:
             self.t[-1], self.y[-1] = time_s, y  # a burst: its newest sample stands for it
         else:
@@ -448,9 +479,19 @@ class _Track:
         while len(self.t) > cfg.min_samples and time_s - self.t[0] > cfg.window_s:
             self.t.popleft()
             self.y.popleft()
-        self._fit(cfg)
+        self.dirty = True
+        if segment or time_s - self.fitted_at_s >= _FIT_PERIOD_S:
+            self._fit(cfg)
+
+    def fitted(self, cfg: ForecastConfig) -> _Track:
+        """This track with its fit up to its newest sample (for a query)."""
+        if self.dirty:
+            self._fit(cfg)
+        return self
 
     def _fit(self, cfg: ForecastConfig) -> None:
+        self.dirty = False
+        self.fitted_at_s = self.last_t
         self.slope_m_s = self.slope_recent_m_s = self.slope_log = None
         n = len(self.t)
         span = self.t[-1] - self.t[0] if n else 0.0
@@ -702,6 +743,9 @@ class CovarianceForecaster:
         if veh is not None and now < veh.last_time_s - 1e-6:
             raise InputError(f"{owner}: now_s {now_s!r} is before the last sample "
                              f"{veh.last_time_s!r} (use the registry's monotonic clock)")
+        if veh is not None:
+            veh.h.fitted(self._config)
+            veh.v.fitted(self._config)
         return veh
 
     def _wait(self, track: _Track) -> tuple[float, float]:

@@ -70,6 +70,7 @@ from gcs_alloc.telemetry.codec import (
     TelemetryRejected,
     decode,
 )
+from gcs_alloc.telemetry.forecast import CovarianceForecast, CovarianceForecaster, SettleEstimate
 from gcs_alloc.telemetry.state import (
     ConflictKind,
     RegistryConfig,
@@ -171,6 +172,12 @@ class _Record:
     rejections: Counter[RejectReason] = field(default_factory=Counter)
 
 
+#: The forecaster is fed a vehicle's covariance at most this often (s): PX4 sends 30-50 covariance
+#: messages a second, and each sample costs the forecaster ~0.4 ms (its checks, its fit); two a
+#: second keep its trend (it was scored on SITL transcripts thinned to one per 5 s).
+FORECAST_FEED_PERIOD_S = 0.5
+
+
 class VehicleRegistry:
     """The latest state of every vehicle heard, keyed by (sysid, compid).
 
@@ -210,6 +217,10 @@ class VehicleRegistry:
         self._events: list[RegistryEvent] = []
         self._rejections_total: Counter[RejectReason] = Counter()
         self._last_now_s: float = -math.inf
+        #: Each vehicle's covariance as it changes, fed by every covariance message (even before
+        #: a position: PX4 sends none until it fuses), for what it will be in a few seconds.
+        self.forecaster = CovarianceForecaster()
+        self._fed_s: dict[VehicleKey, float] = {}
 
     # --- configuration ---------------------------------------------------------------------------
 
@@ -332,6 +343,7 @@ class VehicleRegistry:
                 return self._out_of_order(key, name, "time_usec", decoded.time_usec,
                                           held.value.time_usec, now_s)
             setattr(rec, slot, Sample(value=decoded, time_s=now_s))
+            self._feed_forecast(key, rec, decoded, now_s)
         elif isinstance(decoded, EkfStatusReport):
             rec.ekf_status = Sample(value=decoded, time_s=now_s)  # kept for logs, never a cov
         elif isinstance(decoded, MissionCurrent):
@@ -339,6 +351,43 @@ class VehicleRegistry:
         elif isinstance(decoded, MissionItemReached):
             rec.last_reached_seq = decoded.seq
         return ok
+
+    def _feed_forecast(self, key: VehicleKey, rec: _Record, decoded: Decoded,
+                       now_s: float) -> None:
+        """The covariance the vehicle's state would use now, and its receiver's figures, to the
+        forecaster (:mod:`gcs_alloc.telemetry.forecast`, "How it is meant to be fed")."""
+        f = self.forecaster
+        try:
+            if isinstance(decoded, GpsRaw):
+                f.observe_receiver(key, time_s=now_s, fix_type=int(decoded.fix_type),
+                                   h_acc_m=decoded.h_acc_m, v_acc_m=decoded.v_acc_m)
+            if now_s - self._fed_s.get(key, -math.inf) < FORECAST_FEED_PERIOD_S:
+                return
+            self._fed_s[key] = now_s
+            samples = SourceSamples(global_position_cov=rec.global_position_cov,
+                                    odometry=rec.odometry, gps_raw=rec.gps_raw,
+                                    estimator_status=rec.estimator_status)
+            cov, source, cov_time_s = select_covariance(samples, ref_time_s=now_s,
+                                                        config=self._config)
+            f.observe(key, time_s=cov_time_s, cov_enu_m2=cov, source=source)
+        except InputError:
+            pass  # a figure the forecaster cannot use (the state's own checks are the codec's)
+
+    def forecast(self, key: VehicleKey, now_s: float, dt_s: float) -> CovarianceForecast | None:
+        """What ``key``'s covariance is expected to be ``dt_s`` from ``now_s`` (None: no history
+        yet); :meth:`CovarianceForecaster.forecast`."""
+        try:
+            return self.forecaster.forecast(key, now_s, dt_s)
+        except InputError:
+            return None
+
+    def settle(self, key: VehicleKey, now_s: float) -> SettleEstimate | None:
+        """When ``key``'s estimate is expected to settle, and where
+        (:meth:`CovarianceForecaster.settle`); None: no history, or nothing to settle."""
+        try:
+            return self.forecaster.settle(key, now_s)
+        except InputError:
+            return None
 
     def _apply_sys_status(self, key: VehicleKey, name: str, status: SysStatus | BatteryStatus,
                           now_s: float) -> IngestOutcome:
@@ -393,6 +442,8 @@ class VehicleRegistry:
                 return self._out_of_order(key, name, "time_boot_ms", pos.time_boot_ms,
                                           last.value.time_boot_ms, now_s)
             if pos.time_boot_ms + cfg.reboot_backstep_ms < last.value.time_boot_ms:
+                self.forecaster.forget(key)
+                self._fed_s.pop(key, None)
                 self._events.append(
                     RegistryEvent(
                         kind=RegistryEventKind.VEHICLE_REBOOTED,

@@ -385,3 +385,36 @@ def test_a_stale_receiver_is_no_evidence() -> None:
 def test_the_module_example_runs() -> None:
     result = doctest.testmod(forecast_module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_the_registry_feeds_it_from_the_vehicles_own_messages_before_any_position() -> None:
+    """PX4's boot (real SITL) through ``VehicleRegistry.ingest``: at 30 s there is no position
+    yet (PX4 sends none before it fuses), but the registry's forecast already awaits the fusion
+    and settle() says so; after the fusion it is settled near 0.2 m."""
+    from covariance_transcripts import _wire, load
+
+    from gcs_alloc.telemetry.registry import VehicleRegistry
+    from gcs_alloc.telemetry.state import RegistryConfig, VehicleKey
+
+    reg = VehicleRegistry(RegistryConfig())
+    key = VehicleKey(1, 1)
+    seen_at_30 = None
+    for m in load("px4-boot")["messages"]:
+        if m["from"] != "vehicle":
+            continue
+        try:
+            msg = _wire(m["type"], m["fields"])
+        except (TypeError, ValueError, AttributeError):
+            continue
+        if seen_at_30 is None and m["t_s"] >= 30.0:
+            seen_at_30 = (reg.state(key, m["t_s"]), reg.forecast(key, m["t_s"], 10.0),
+                          reg.settle(key, m["t_s"]))
+        reg.ingest(msg, m["t_s"])
+    assert seen_at_30 is not None
+    state, ahead, settle = seen_at_30
+    assert state is None, "no position yet"
+    assert ahead is not None and ahead.regime.value == "awaiting_fusion"
+    assert ahead.horizontal_sigma_m < 2.0, "converged within 10 s, by the wait prior"
+    assert settle is not None and "once the estimator fuses" in settle.describe()
+    last = reg.forecast(key, 60.0, 0.0)
+    assert last is not None and last.horizontal_sigma_m < 0.5
