@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 # SciPy ships no type information and the project does not depend on scipy-stubs.
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
@@ -88,9 +89,12 @@ class WaitVerdict:
     """Per vehicle, the share of draws in which the plan made then differs for it."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"wait": self.wait, "horizon_s": self.horizon_s, "value": self.value,
-                "value_se": self.value_se, "cost": self.cost, "contested": list(self.contested),
-                "switch_share": list(self.switch_share)}
+        """Plain JSON (a figure that is not finite as null)."""
+        def num(x: float | None) -> float | None:
+            return x if x is not None and math.isfinite(x) else None
+        return {"wait": self.wait, "horizon_s": self.horizon_s, "value": num(self.value),
+                "value_se": num(self.value_se), "cost": num(self.cost),
+                "contested": list(self.contested), "switch_share": list(self.switch_share)}
 
 
 def _revealed_costs(problem: Problem, cost_model: CostModel, veh: FloatArray, task: FloatArray,
@@ -112,8 +116,8 @@ def _revealed_costs(problem: Problem, cost_model: CostModel, veh: FloatArray, ta
 def value_of_waiting(problem: Problem, cost_model: CostModel, plan: IntArray,
                      expected_cost: FloatArray, reveal: FloatArray, *, horizon_s: float,
                      wait_cost_per_s: FloatArray, samples: int, seed: int,
-                     sampling: str = "latin-hypercube", contested_share: float = 0.1
-                     ) -> WaitVerdict:
+                     sampling: str = "latin-hypercube", contested_share: float = 0.1,
+                     may_wait: NDArray[np.bool_] | None = None) -> WaitVerdict:
     """The value and cost of waiting ``horizon_s`` before committing ``plan``.
 
     Parameters
@@ -133,6 +137,9 @@ def value_of_waiting(problem: Problem, cost_model: CostModel, plan: IntArray,
         The draws (those of the decision's confidence figures: the same seed gives the same).
     contested_share
         A vehicle whose task differs in at least this share of the draws is contested.
+    may_wait : (m,) bool, optional
+        Which vehicles may wait this long (one that has waited its longest may not: it is not
+        counted contested, and so not in the cost); all of them by default.
     """
     m, n = problem.m, problem.n
     idx = np.asarray(plan, dtype=np.intp)
@@ -170,7 +177,8 @@ def value_of_waiting(problem: Problem, cost_model: CostModel, plan: IntArray,
     value = float(gains.mean())
     se = float(gains.std(ddof=1) / math.sqrt(max(samples - 1, 1))) if samples > 1 else None
     share = switched / samples
-    contested = tuple(int(i) for i in np.flatnonzero(share >= contested_share))
+    allowed = np.ones(m, dtype=bool) if may_wait is None else np.asarray(may_wait, dtype=bool)
+    contested = tuple(int(i) for i in np.flatnonzero((share >= contested_share) & allowed))
     cost = float(horizon_s * cost_s[list(contested)].sum()) if contested else 0.0
     return WaitVerdict(wait=bool(contested) and value > cost, horizon_s=horizon_s, value=value,
                        value_se=se, cost=cost, contested=contested,
@@ -181,10 +189,10 @@ def verdict_from_json(data: Mapping[str, Any]) -> WaitVerdict:
     """:meth:`WaitVerdict.to_json` read back (raises InputError naming what is wrong)."""
     try:
         return WaitVerdict(wait=bool(data["wait"]), horizon_s=float(data["horizon_s"]),
-                           value=float(data["value"]),
+                           value=math.inf if data["value"] is None else float(data["value"]),
                            value_se=None if data.get("value_se") is None
                            else float(data["value_se"]),
-                           cost=float(data["cost"]),
+                           cost=math.inf if data["cost"] is None else float(data["cost"]),
                            contested=tuple(int(i) for i in data["contested"]),
                            switch_share=tuple(float(x) for x in data["switch_share"]))
     except (KeyError, TypeError, ValueError) as exc:

@@ -71,6 +71,7 @@ from gcs_alloc.mission.release import ModeChangeConfig, ReleaseAction
 from gcs_alloc.mission.start import StartConfig
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
+    CommitPolicy,
     EnergyPolicy,
     HoldPolicy,
     OperatorPolicy,
@@ -708,6 +709,11 @@ SCHEMA: Final[tuple[Table, ...]] = (
           "home from with its reserve (probability at least 1 - epsilon), by its consumption "
           "learned from its own telemetry; a flying vehicle that can do no task is sent home.",
           keys=_keys(EnergyPolicy, "settings.energy", skip="prior vehicle_priors")),
+    Table(path="commit", doc="Commit now or wait: while a vehicle's estimator converges (its "
+          "covariance forecast to shrink: PX4 at boot, a GPS outage, an estimator reset), the "
+          "vehicles whose tasks depend on where it is wait while the regret the coming fix "
+          "removes is worth more than their time; the others are committed at once.",
+          keys=_keys(CommitPolicy, "settings.commit")),
     Table(path="energy.prior", doc="What flying costs a vehicle before its own telemetry says, in "
           "% of its battery's capacity (each vehicle's model starts here and learns).",
           keys=_keys(EnergyPrior, "settings.energy.prior")),

@@ -23,6 +23,7 @@ from gcs_alloc.mission.client import MissionProtocolConfig
 from gcs_alloc.mission.planner import MissionTemplate
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
+    CommitPolicy,
     EnergyPolicy,
     HoldPolicy,
     OperatorPolicy,
@@ -356,6 +357,7 @@ class DaemonSettings:
     start: StartPolicy = field(default_factory=StartPolicy)
     release: ReleasePolicy = field(default_factory=ReleasePolicy)
     energy: EnergyPolicy = field(default_factory=EnergyPolicy)
+    commit: CommitPolicy = field(default_factory=CommitPolicy)
     operator: OperatorPolicy = field(default_factory=OperatorPolicy)
     live: LiveSettings = field(default_factory=LiveSettings)
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)

@@ -406,6 +406,14 @@ class DecisionRecord(JsonRecord):
     ] = ()
     core: CoreDecisionRecord | None
     table: Annotated[str | None, Meta("The operator's table as text"), OMIT_NONE] = None
+    commit: Annotated[
+        Mapping[str, Any] | None,
+        Meta("The commit gate's verdict: while a vehicle's estimator converges, who waits for "
+             "the fix on its way and the figures weighed (each horizon's reveal per vehicle and "
+             "value_of_waiting's verdict; sysids, seed, samples, wait costs), which replay "
+             "re-derives; absent when nothing was weighed"),
+        OMIT_NONE,
+    ] = None
     confidence: Annotated[
         float | None,
         Meta("Log schema 1 only: the lowest clipped Γs among the free vehicles' pairs; no "

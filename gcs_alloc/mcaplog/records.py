@@ -580,6 +580,7 @@ def build_decision(
     reason: str,
     rows: Sequence[Any] = (),
     table: str | None = None,
+    commit: Mapping[str, Any] | None = None,
 ) -> DecisionRecord:
     """The ``gcs_alloc.Decision`` record for one replan (the engine's ``EngineDecision``).
 
@@ -650,6 +651,7 @@ def build_decision(
         rows=tuple(_row_dict(r, f"rows[{i}]") for i, r in enumerate(rows)),
         table=None if table is None else str(table),
         core=core,
+        commit=None if commit is None else _plain(dict(commit), "commit"),
     )
 
 
@@ -666,7 +668,7 @@ def decision_record_from(decision_id: int, engine_decision: Any) -> dict[str, An
         decision_id=decision_id, now_s=ed.now_s, decision=ed.decision, plan=ed.plan,
         changes=ed.changes, kept_incumbent=ed.kept_incumbent, incumbent_cost=ed.incumbent_cost,
         candidate_cost=ed.candidate_cost, reason=ed.reason, rows=getattr(ed, "rows", ()),
-        table=table,
+        table=table, commit=getattr(ed, "commit", None),
     )
 
 
@@ -700,6 +702,8 @@ class LoggedDecision:
     expected_regret_se: float | None = None
     regret_unit: str | None = None
     vehicle_regret: Mapping[str, float] | None = None
+    commit: Mapping[str, Any] | None = None
+    """The commit gate's verdict as logged (``gcs_alloc.supervisor.commit``); None: none."""
 
 
 def _matrix(raw: Sequence[Sequence[float | None]], shape: tuple[int, int], null: float,
@@ -814,6 +818,7 @@ def read_decision_record(rec: Any) -> LoggedDecision:
         expected_regret_se=r.expected_regret_se,
         regret_unit=r.regret_unit,
         vehicle_regret=None if r.vehicle_regret is None else dict(r.vehicle_regret),
+        commit=None if r.commit is None else dict(r.commit),
     )
 
 

@@ -466,10 +466,46 @@ def replay_decision(inp: AllocationInput, logged: LoggedDecision, *,
                               max_deviation=float("inf"), assignment=dict(logged.plan))
     worst = compare_core(logged.decision, replayed, tolerance, diffs, notes)
     worst = max(worst, _compare_engine(inp, logged, replayed, tolerance, diffs))
+    _compare_commit(inp, logged, replayed, diffs)
     wi = None if what_if_policy is None else what_if(inp, logged, what_if_policy)
     return DecisionReplay(**base, status=Status.DIFFERENT if diffs else Status.IDENTICAL,
                           differences=tuple(diffs), max_deviation=worst, notes=tuple(notes),
                           what_if=wi, assignment=dict(logged.plan))
+
+
+def _compare_commit(inp: AllocationInput, logged: LoggedDecision, replayed: Decision,
+                    diffs: list[Difference]) -> None:
+    """The commit gate's verdict (``gcs_alloc.supervisor.commit``), re-derived from the logged
+    problem, the replayed expected costs, the logged plan and what the gate was told (each
+    horizon's reveal per vehicle, the wait costs, the draws): every figure bit for bit."""
+    rec = logged.commit
+    if rec is None or inp.problem is None or inp.cost is None:
+        return
+    from gcs_alloc.alloc.commit import value_of_waiting
+
+    try:
+        sysids = [str(s) for s in rec["sysids"]]
+        if sysids != list(replayed.vehicle_ids):
+            diffs.append(Difference(field="commit.sysids", logged=sysids,
+                                    replayed=list(replayed.vehicle_ids),
+                                    detail="the gate weighed other vehicles than the decision's"))
+            return
+        plan, _ = replayed.plan_index(logged.plan)
+        costs = np.asarray(rec["wait_cost_per_s"], dtype=float)
+        for k, entry in enumerate(rec["weighed"]):
+            got = value_of_waiting(
+                inp.problem, inp.cost, plan, replayed.expected_cost,
+                np.asarray(entry["reveal"], dtype=float),
+                horizon_s=float(entry["verdict"]["horizon_s"]), wait_cost_per_s=costs,
+                samples=int(rec["samples"]), seed=int(rec["seed"]),
+                contested_share=float(rec["contested_share"]),
+                may_wait=np.asarray(entry["may_wait"], dtype=bool)).to_json()
+            if got != entry["verdict"]:
+                diffs.append(Difference(field=f"commit.weighed[{k}]", logged=entry["verdict"],
+                                        replayed=got, detail="the value of waiting differs"))
+    except (KeyError, TypeError, ValueError, GcsAllocError) as exc:
+        diffs.append(Difference(field="commit", logged="a verdict", replayed=None,
+                                detail=f"the logged verdict cannot be re-derived: {exc}"))
 
 
 def what_if(inp: AllocationInput, logged: LoggedDecision, policy: str) -> WhatIf | None:

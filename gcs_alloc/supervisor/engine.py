@@ -31,6 +31,7 @@ from __future__ import annotations
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -170,6 +171,9 @@ class EngineDecision:
     routes: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
     route_input: RouteInput | None = None
     route_verdict: RouteVerdict | None = None
+    #: The commit gate's verdict (``gcs_alloc.supervisor.commit``: who waits for a fix on its
+    #: way, and the figures it weighed), as the log keeps it; None when nothing was weighed.
+    commit: Mapping[str, Any] | None = None
 
     def summary(self) -> EngineDecision:
         """This decision without the core's matrices, the Problem and the solved inputs: what a

@@ -297,3 +297,43 @@ class EnergyPolicy:
         if not self.speed_m_s > 0:
             raise InputError(f"EnergyPolicy.speed_m_s: expected a number > 0, got "
                              f"{self.speed_m_s!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CommitPolicy:
+    """Commit now or wait (issue 23, ``gcs_alloc.alloc.commit``): when a vehicle's estimator is
+    converging (its covariance forecast to shrink: PX4 at boot, after a GPS outage or an
+    estimator reset), the vehicles whose tasks depend on where it really is wait, on the
+    ground or on the mission they fly, while the regret the coming fix removes is worth more
+    than their time; every other vehicle is committed at once."""
+
+    enabled: bool = True
+    """Off: every decision is committed at once (as before)."""
+    max_wait_s: float = 20.0
+    """The longest a vehicle is held back for information (then it is committed whatever the
+    forecast says)."""
+    wait_cost_s_per_s: float = 0.2
+    """What a second of a waiting vehicle costs, in seconds of its flying (with the distance
+    cost, times its speed in metres): the price the regret removed must beat."""
+    horizons_s: tuple[float, ...] = (2.0, 5.0, 10.0, 20.0)
+    """The waits weighed at each decision (within ``max_wait_s`` less what was waited)."""
+    contested_share: float = 0.1
+    """A vehicle whose task the coming fix changes in at least this share of the draws is
+    contested: it waits."""
+    samples: int = 64
+    """Draws of the true positions the value of waiting is estimated from."""
+
+    def __post_init__(self) -> None:
+        _check(self, at_least_zero=("max_wait_s", "wait_cost_s_per_s"))
+        if not 0.0 < self.contested_share <= 1.0:
+            raise InputError(f"CommitPolicy.contested_share: expected a number in (0, 1], got "
+                             f"{self.contested_share!r}")
+        if isinstance(self.samples, bool) or not isinstance(self.samples, int) \
+                or self.samples < 2:
+            raise InputError(f"CommitPolicy.samples: expected an int >= 2, got "
+                             f"{self.samples!r}")
+        hs = tuple(self.horizons_s)
+        if not hs or any(not (isinstance(h, int | float) and math.isfinite(h) and h > 0)
+                         for h in hs):
+            raise InputError(f"CommitPolicy.horizons_s: expected numbers > 0, got {hs!r}")
+        object.__setattr__(self, "horizons_s", tuple(sorted(float(h) for h in hs)))

@@ -52,7 +52,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
-from gcs_alloc.alloc.costs import COST_UNITS
+from gcs_alloc.alloc import make_cost
+from gcs_alloc.alloc.costs import COST_UNITS, fenced_cost
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
@@ -102,6 +103,7 @@ from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor import decision_log
 from gcs_alloc.supervisor.batteries import FleetBatteries
 from gcs_alloc.supervisor.claims import ClaimBook
+from gcs_alloc.supervisor.commit import CommitGate, wait_cost_per_s
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
@@ -208,6 +210,8 @@ class FleetSupervisor:
         # for another vehicle's release (sysid -> (task, claimant), said once).
         release = settings.release
         self.claims = ClaimBook(settle_s=release.settle_s, silent_s=release.silent_s)
+        self.commit = CommitGate(settings.commit)
+        self._wait_told: set[int] = set()
         self._releases: dict[int, int] = {}  # sysid -> job
         self._waiting: dict[int, tuple[str, int]] = {}
         self._last_heard_s: dict[int, float] = {}
@@ -592,6 +596,8 @@ class FleetSupervisor:
                 self._event("task_done", f"task {tid} reached (within acceptance radius)", now)
             self.claims.expire_silent(self._last_heard_s, now)
             self._claims_ended()
+            for sysid in self.commit.expired(now):
+                self.engine.request_replan(f"vehicle {sysid}'s wait for a fix is over")
             reason = self.engine.replan_reason(now, ids)
             if reason is not None and states and self._may_decide(now, self._eligible_ids):
                 self._decide(now, [vehicle_input(st, now, self.settings.propagation,
@@ -664,6 +670,7 @@ class FleetSupervisor:
         banned = sorted(set(forbidden) | cut) if cut else forbidden
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=banned,
                                  limits=self.batteries.limits(fliers, self.engine.routing))
+        out = self._judge_commit(out, now)
         self.decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out
@@ -701,6 +708,58 @@ class FleetSupervisor:
                             str(k): e for k, e in sorted(figures.items())}})
         self._send_home_if_stranded(vehicles, forbidden, now)
         self._end_when_done(now)
+        self._tell_waits(now)
+
+    # --- commit now or wait ---------------------------------------------------------------------
+
+    def _judge_commit(self, out: EngineDecision, now: float) -> EngineDecision:
+        """The commit gate's verdict on a single-task decision (routes: committed at once); the
+        verdict rides on the decision into the log (``commit``), where replay re-derives it."""
+        decision, problem = out.decision, out.problem
+        if decision is None or problem is None or out.route_verdict is not None:
+            self.commit.clear()
+            return out
+        cfg = self.settings.engine
+        d = problem.dim
+        index, _ = decision.plan_index({vid: self.engine.plan.get(int(vid))
+                                        for vid in decision.vehicle_ids})
+        sysids = [int(v) for v in decision.vehicle_ids]
+
+        def forecast(sysid: int, dt_s: float) -> tuple[FloatArray, FloatArray] | None:
+            key = _autopilot_key(sysid)
+            now_f = self.registry.forecast(key, now, 0.0)
+            then = self.registry.forecast(key, now, dt_s)
+            if now_f is None or then is None:
+                return None
+            return now_f.cov_enu_m2[:d, :d], then.cov_enu_m2[:d, :d]
+
+        def settle_text(sysid: int) -> str | None:
+            est = self.registry.settle(_autopilot_key(sysid), now)
+            return None if est is None else f"veh {sysid}: {est.describe()}"
+
+        speed = cfg.default_speed_m_s or self.settings.energy.speed_m_s
+        per_s = wait_cost_per_s(self.settings.commit, cfg.cost, self.settings.vehicle_speeds_m_s,
+                                speed)
+        cost = fenced_cost(make_cost(cfg.cost, problem, cfg.default_speed_m_s), problem,
+                           self.fences)
+        record = self.commit.judge(now_s=now, problem=problem, cost_model=cost, plan=index,
+                                   expected_cost=decision.expected_cost, sysids=sysids,
+                                   forecast=forecast, settle_text=settle_text,
+                                   wait_cost_per_s={s: per_s(s) for s in sysids})
+        return out if record is None else dataclasses.replace(out, commit=record)
+
+    def _tell_waits(self, now: float) -> None:
+        """Each vehicle that starts waiting: an event and a GCS text, once per wait."""
+        waits = self.commit.waits()
+        for sysid, w in sorted(waits.items()):
+            if sysid in self._wait_told:
+                continue
+            self._wait_told.add(sysid)
+            self._event("commit_wait", f"vehicle {sysid}: {w.why}", now,
+                        details={"sysid": sysid, "until_s": w.until_s, "since_s": w.since_s,
+                                 "decision_id": self.decision_id})
+            self._tell(f"gcs-alloc: veh {sysid} {w.why}"[:200])
+        self._wait_told &= set(waits)
 
     def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
@@ -724,6 +783,9 @@ class FleetSupervisor:
                     continue
             else:
                 self._waiting.pop(sysid, None)
+            if self.commit.waiting(sysid, now) is not None and (
+                    mission is None or self._remaining(mission) != want):
+                continue  # its plan waits for a fix on its way (the commit gate)
             if mission is None:
                 if want:
                     self._start_mission_job(sysid, want, now)
@@ -1459,6 +1521,8 @@ class FleetSupervisor:
                        for tid, c in sorted(self.claims.all().items())},
             "waiting": {str(k): {"task": t, "for_vehicle": c}
                         for k, (t, c) in sorted(self._waiting.items())},
+            # Held back for a fix on its way (the commit gate), and each estimator's outlook.
+            "commit_waits": self.commit.status(),
             # Batteries: charge, learned consumption, P(return with reserve) per open task.
             "energy": self.batteries.status(),
             "sent_home": sorted(self._sent_home),
