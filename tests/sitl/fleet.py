@@ -60,9 +60,14 @@ class RealFleet:
 
     def __init__(self, autopilot: str, homes_en_m: Sequence[tuple[float, float]],
                  workdir: Path, px4_params: dict[str, float] | None = None,
-                 vehicle_params: dict[int, dict[str, float]] | None = None) -> None:
-        """``vehicle_params``: more parameters of one vehicle, by system id (either autopilot)."""
+                 vehicle_params: dict[int, dict[str, float]] | None = None,
+                 start_after_s: dict[int, float] | None = None) -> None:
+        """``vehicle_params``: more parameters of one vehicle, by system id (either autopilot);
+        ``start_after_s``: a vehicle (by system id) started that long after the others (it
+        boots while they are ready)."""
         self.autopilot = autopilot
+        self.start_after_s = dict(start_after_s or {})
+        self._timers: list[Any] = []
         self.homes = [offset(e, n) for e, n in homes_en_m]
         self.instances: list[Any] = []
         for i, (lat, lon) in enumerate(self.homes):
@@ -82,9 +87,17 @@ class RealFleet:
                             **(vehicle_params or {}).get(i + 1, {})}))
 
     def __enter__(self) -> RealFleet:
+        import threading
+
         try:
-            for inst in self.instances:
-                inst.start()
+            for k, inst in enumerate(self.instances, start=1):
+                if k in self.start_after_s:
+                    timer = threading.Timer(self.start_after_s[k], inst.start)
+                    timer.daemon = True
+                    timer.start()
+                    self._timers.append(timer)
+                else:
+                    inst.start()
         except BaseException:
             self.stop()
             raise
@@ -94,6 +107,9 @@ class RealFleet:
         self.stop()
 
     def stop(self) -> None:
+        for timer in self._timers:
+            timer.cancel()
+            timer.join()
         for inst in self.instances:
             inst.stop()
 

@@ -436,6 +436,44 @@ def test_a_vehicle_flies_round_a_no_fly_zone_to_its_task(autopilot: str, tmp_pat
         "closest_to_zone_m": f"{clearance:.1f}", "positions": len(en)})
 
 
+def test_px4_a_late_vehicle_converging_turns_no_flying_vehicle_round(tmp_path: Path) -> None:
+    """Issue 23 on PX4 SIH: four vehicles, three tasks; vehicle 4 boots 20 s after the others,
+    so that its estimator is still converging (PX4 dead-reckons for ~35 s, its sigma growing to
+    ~150 m, then fuses GPS: 0.2 m) while they are ready, and once settled it is the best placed
+    for a task. Every task is reached, no vehicle is given a second task after its first mission
+    went up (no flying vehicle turned round), and the log says whether and why the first
+    decisions waited (commit_wait) and what the gate weighed."""
+    need("px4")
+    homes = [(0.0, 0.0), (8.0, 0.0), (16.0, 0.0), (-60.0, 90.0)]
+    tasks = [Task("T1", -70.0, 110.0), Task("T2", 40.0, 60.0), Task("T3", 70.0, -30.0)]
+    with RealFleet("px4", homes, tmp_path, start_after_s={4: 20.0}) as fleet:
+        t0 = time.monotonic()
+        cfg = write_config(tmp_path / "daemon.toml", fleet, tasks,
+                           extra="[startup]\nmax_wait_s = 90.0")
+        with DaemonProcess(cfg) as daemon:
+            daemon.wait_for("every task done", all_done(tasks), REACH_S + 60.0)
+            elapsed = time.monotonic() - t0
+            events = wait_events(daemon, "task_item_reached",
+                                 [f"reached task {t.id} " for t in tasks], 30.0)
+            decisions = daemon.topic("/alloc/decision")
+    started: dict[int, list[str]] = {}
+    for e in events:
+        if e["kind"] == "mission_started":
+            m = re.match(r"vehicle (\d+) flies task (\S+)", e["message"])
+            if m:
+                started.setdefault(int(m.group(1)), []).append(m.group(2))
+    turned = {s: ts for s, ts in started.items() if len(set(ts)) > 1}
+    waits = [e for e in events if e["kind"] == "commit_wait"]
+    weighed = [d for d in decisions if d.get("commit")]
+    report("px4 converging vehicle", {
+        "start_to_all_reached_s": f"{elapsed:.0f}", "missions_started": sum(map(len,
+                                                                                started.values())),
+        "turned_round": len(turned), "commit_waits": len(waits),
+        "decisions_weighed": len(weighed),
+        "first_wait": waits[0]["message"] if waits else "none"})
+    assert turned == {}, f"vehicles given another task after their first: {turned}"
+
+
 # Nine tasks scattered over ~300 m x 300 m north of the homes (seeded; the issue's scenario).
 ROUTE_TASKS = [Task(f"R{k + 1}", e, n) for k, (e, n) in enumerate(
     [(-96.0, 212.0), (121.0, 37.0), (-140.0, 96.0), (38.0, 281.0), (130.0, 190.0),
