@@ -222,6 +222,12 @@ class HysteresisRecord(JsonRecord):
 
     incumbent: Mapping[str, str]
     min_improvement: float
+    switch_cost: Annotated[
+        Mapping[str, float],
+        Meta("Per flying vehicle of the incumbent, what turning it round costs in the cost's "
+             "unit (the metres it flew toward its task), added to the candidate when it gives "
+             "that vehicle another task; empty in logs written before it"),
+    ] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

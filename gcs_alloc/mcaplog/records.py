@@ -44,7 +44,7 @@ import dataclasses
 import functools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Final, Literal, ParamSpec, TypeVar
 
 import numpy as np
@@ -233,6 +233,7 @@ def build_allocation_input(
     fleet: Sequence[Any] | None = None,
     software_version: str = __version__,
     fences: FenceRules | None = None,
+    switch_cost: Mapping[str, float] | None = None,
 ) -> AllocationInputRecord:
     """The ``gcs_alloc.AllocationInput`` record for one decision.
 
@@ -327,8 +328,10 @@ def build_allocation_input(
                 if prev.get(vid) is not None and prev[vid] in open_tasks
                 and (vid, str(prev[vid])) not in banned
             }
-        hysteresis = HysteresisRecord(incumbent=incumbent,
-                                      min_improvement=_finite(min_improvement, "min_improvement"))
+        hysteresis = HysteresisRecord(
+            incumbent=incumbent, min_improvement=_finite(min_improvement, "min_improvement"),
+            switch_cost={str(k): _finite(v, f"switch_cost[{k}]")
+                         for k, v in (switch_cost or {}).items()})
     return AllocationInputRecord(
         decision_id=int(decision_id),
         decision_monotonic_s=float(now_s),
@@ -379,6 +382,7 @@ class AllocationInput:
     vehicle_meta: Mapping[str, Mapping[str, Any]]
     incumbent: Mapping[str, str] | None
     min_improvement: float | None
+    switch_cost: Mapping[str, float] = field(default_factory=dict)
     pinned: Mapping[str, str] = dataclasses.field(default_factory=dict)
     fleet: tuple[str, ...] = ()
     fences: FenceRules | None = None
@@ -479,6 +483,7 @@ def read_allocation_input(rec: Any) -> AllocationInput:
         vehicle_meta={v.id: v.meta() for v in r.vehicles},
         incumbent=None if hyst is None else dict(hyst.incumbent),
         min_improvement=None if hyst is None else hyst.min_improvement,
+        switch_cost={} if hyst is None else dict(hyst.switch_cost),
         pinned=dict(r.pinned),
         fleet=r.fleet,
         fences=fences,

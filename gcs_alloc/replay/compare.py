@@ -385,7 +385,7 @@ def _compare_engine(inp: AllocationInput, logged: LoggedDecision, replayed: Deci
         worst = _compare_number("candidate_cost", logged.candidate_cost,
                                 replayed.total_expected_cost, tolerance, diffs)
         return max(worst, _compare_applied(logged, replayed, logged_free_plan, tolerance, diffs))
-    verdict = hysteresis(replayed, inp.incumbent, inp.min_improvement)
+    verdict = hysteresis(replayed, inp.incumbent, inp.min_improvement, inp.switch_cost)
     kept, inc_cost, cand_cost, plan = (verdict.kept_incumbent, verdict.incumbent_cost,
                                        verdict.candidate_cost, verdict.plan)
     worst = 0.0

@@ -82,7 +82,8 @@ def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequenc
         vehicle_meta={str(v.sysid): {"sysid": v.sysid, "cov_source": v.covariance_source}
                       for v in out.solved_vehicles},
         previous_plan=previous_plan, min_improvement=engine.min_improvement,
-        pinned=out.pinned, fleet=[v.sysid for v in vehicles], fences=fences)
+        pinned=out.pinned, fleet=[v.sysid for v in vehicles], fences=fences,
+        switch_cost=out.switch_cost)
     actions: list[act.Action] = [act.Record(topics.ALLOCATION_INPUT, inp)]
     if out.route_input is not None and out.route_verdict is not None:
         actions.append(act.Record(topics.ROUTES, route_log.route_record(

@@ -171,6 +171,9 @@ class EngineDecision:
     routes: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
     route_input: RouteInput | None = None
     route_verdict: RouteVerdict | None = None
+    #: What turning each flying vehicle of the incumbent round was counted to cost in the
+    #: hysteresis (vehicle id → the plan's unit); empty: none flying, or none counted.
+    switch_cost: Mapping[str, float] = field(default_factory=dict)
     #: The commit gate's verdict (``gcs_alloc.supervisor.commit``: who waits for a fix on its
     #: way, and the figures it weighed), as the log keeps it; None when nothing was weighed.
     commit: Mapping[str, Any] | None = None
@@ -331,11 +334,15 @@ class HysteresisVerdict:
 
 
 def hysteresis(decision: Decision, incumbent: Mapping[str, str],
-               min_improvement: float) -> HysteresisVerdict:
+               min_improvement: float,
+               switch_cost: Mapping[str, float] | None = None) -> HysteresisVerdict:
     """Keep the incumbent (the free vehicles' previous pairs, vehicle id → task id) unless the
     core's candidate is cheaper by more than ``min_improvement``. An incumbent that covers fewer
     pairs than the candidate (a vehicle left, a task appeared) is first extended at least
     expected cost over the vehicles and tasks it leaves free, and that is what is compared.
+    ``switch_cost``: what turning each flying vehicle round costs (vehicle id → cost in the
+    plan's unit: the metres it flew toward its task); the candidate must beat the incumbent by
+    ``min_improvement`` with the switch costs of the vehicles it gives another task added.
 
     The engine decides with it and ``gcs-alloc replay`` re-derives with it: one rule.
     """
@@ -349,7 +356,9 @@ def hysteresis(decision: Decision, incumbent: Mapping[str, str],
         inc = _extend(inc, decision, vi, ti)
     if inc and len(inc) == len(cand):
         inc_cost = float(sum(decision.expected_cost[vi[v], ti[t]] for v, t in inc.items()))
-        if not cand_cost < inc_cost * (1.0 - min_improvement):
+        turning = sum(float(c) for v, c in (switch_cost or {}).items()
+                      if v in incumbent and cand.get(v) != incumbent[v])
+        if not cand_cost + turning < inc_cost * (1.0 - min_improvement):
             return HysteresisVerdict(kept_incumbent=complete or inc != cand,
                                      incumbent_cost=inc_cost, candidate_cost=cand_cost, plan=inc)
         return HysteresisVerdict(kept_incumbent=False, incumbent_cost=inc_cost,
@@ -606,7 +615,8 @@ class AllocationEngine:
     def decide(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
                blocked: Collection[str] = (),
                forbidden: Collection[tuple[int, str]] = (),
-               limits: BatteryLimits | None = None) -> EngineDecision:
+               limits: BatteryLimits | None = None,
+               switch_cost: Mapping[int, float] | None = None) -> EngineDecision:
         """Replan for the eligible ``vehicles``; updates the plan and returns what happened.
 
         ``blocked`` tasks are left out (a vehicle outside this decision may still be flying to
@@ -615,7 +625,8 @@ class AllocationEngine:
         the vehicle home: ``EnergyPolicy``); a pair of the plan among them is dropped, even
         within its dwell. With routes, ``limits`` are what each vehicle's battery allows
         (its longest route, the way home included, and what a visit costs it:
-        ``FleetBatteries.limits``)."""
+        ``FleetBatteries.limits``). ``switch_cost``: per flying vehicle, what turning it round
+        costs (:func:`hysteresis`)."""
         cfg = self._config
         if cfg.routes.enabled:
             return self._decide_routes(now_s, vehicles, reason, blocked, forbidden,
@@ -640,6 +651,7 @@ class AllocationEngine:
         decision: Decision | None = None
         kept = False
         inc_cost = cand_cost = None
+        turning: dict[str, float] = {}
         new_plan = dict(pinned)
         if free_vehicles and free_tasks:
             task_ids = {t.id for t in free_tasks}
@@ -648,7 +660,9 @@ class AllocationEngine:
                                    [(str(v), t) for v, t in sorted(banned)
                                     if t in task_ids and v in vehicle_ids])
             incumbent = {str(vid): tid for vid, tid in valid.items() if vid not in pinned}
-            verdict = hysteresis(decision, incumbent, cfg.min_improvement)
+            turning = {str(v): float(c) for v, c in sorted((switch_cost or {}).items())
+                       if str(v) in incumbent and c > 0}
+            verdict = hysteresis(decision, incumbent, cfg.min_improvement, turning)
             kept, inc_cost, cand_cost = (verdict.kept_incumbent, verdict.incumbent_cost,
                                          verdict.candidate_cost)
             new_plan.update({int(vid): tid for vid, tid in verdict.plan.items()})
@@ -663,7 +677,7 @@ class AllocationEngine:
                               pinned=dict(pinned),
                               problem=self._last_problem if decision is not None else None,
                               cost_margin=None if decision is None or decision.confidence is None
-                              else decision.confidence.cost_margin)
+                              else decision.confidence.cost_margin, switch_cost=turning)
 
     def _decide_routes(self, now_s: float, vehicles: Sequence[VehicleInput], reason: str,
                        blocked: Collection[str], forbidden: Collection[tuple[int, str]],

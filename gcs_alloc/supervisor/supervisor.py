@@ -211,6 +211,9 @@ class FleetSupervisor:
         release = settings.release
         self.claims = ClaimBook(settle_s=release.settle_s, silent_s=release.silent_s)
         self.commit = CommitGate(settings.commit)
+        # Where each vehicle was when its mission (that route) started: what it flew toward its
+        # task since counts against turning it round (the hysteresis' switch cost).
+        self._started_at: dict[int, tuple[tuple[str, ...], FloatArray]] = {}
         self._wait_told: set[int] = set()
         self._releases: dict[int, int] = {}  # sysid -> job
         self._waiting: dict[int, tuple[str, int]] = {}
@@ -669,7 +672,8 @@ class FleetSupervisor:
                         and inside_ids and all((s, t.id) in cut for s in inside_ids))
         banned = sorted(set(forbidden) | cut) if cut else forbidden
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=banned,
-                                 limits=self.batteries.limits(fliers, self.engine.routing))
+                                 limits=self.batteries.limits(fliers, self.engine.routing),
+                                 switch_cost=self._switch_costs(vehicles))
         out = self._judge_commit(out, now)
         self.decision_id += 1
         self.stats.decisions += 1
@@ -709,6 +713,28 @@ class FleetSupervisor:
         self._send_home_if_stranded(vehicles, forbidden, now)
         self._end_when_done(now)
         self._tell_waits(now)
+
+    def _switch_costs(self, vehicles: Sequence[VehicleInput]) -> dict[int, float]:
+        """Per vehicle flying the mission of its planned task, the metres it has flown since the
+        mission started (seconds at its speed with the travel-time cost): what giving it another
+        task now throws away, which the hysteresis adds to the candidate's cost."""
+        out: dict[int, float] = {}
+        d = 2 if self.settings.engine.horizontal else 3
+        for v in vehicles:
+            started = self._started_at.get(v.sysid)
+            mission = self.missions.get(v.sysid)
+            planned = self.engine.plan.get(v.sysid)
+            if (started is None or mission is None or tuple(mission.route) != started[0]
+                    or planned is None or planned not in mission.route
+                    or not self._flying_it(v.sysid)):
+                continue
+            flown = float(np.linalg.norm(np.asarray(v.mean_enu_m)[:d] - started[1][:d]))
+            if self.settings.engine.cost == "travel_time":
+                speed = v.speed_m_s or self.settings.engine.default_speed_m_s
+                flown = flown / speed if speed else 0.0
+            if flown > 0.0:
+                out[v.sysid] = flown
+        return out
 
     # --- commit now or wait ---------------------------------------------------------------------
 
@@ -1335,6 +1361,10 @@ class FleetSupervisor:
                                      "reasons": list(ev.reasons)})
             elif isinstance(ev, MissionStarted):
                 mission.start_result = "started"
+                state = self.registry.state(_autopilot_key(sysid), now)
+                if state is not None and state.position_enu_m is not None:
+                    self._started_at[sysid] = (tuple(mission.route),
+                                               np.asarray(mean_at(state, now), dtype=float))
                 if mission.route:
                     self.claims.started(sysid, mission.route, now)
                     self._claims_ended()

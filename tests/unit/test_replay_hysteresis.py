@@ -79,3 +79,46 @@ def test_a_kept_incumbent_after_a_vehicle_left_replays_identically():
     per_draw = conf.draw_costs.pair_cost(index).sum(axis=1) - conf.draw_optimum_cost
     assert logged.expected_regret == float(per_draw.mean()) > 0.0
     assert logged.regret_unit == "m"
+
+
+def test_a_flying_vehicle_is_not_turned_round_unless_the_switch_pays_for_what_it_flew():
+    """Issue 23: vehicle 1 flew 60 m toward A; B appears behind it and the candidate gives it
+    B (and A to vehicle 2): 50 m against the incumbent's 107 m. Without the switch cost it turns
+    round; counting the 60 m it flew (110 m), the candidate is no longer cheaper: kept. The switch cost
+    is logged with the incumbent and replay re-derives the verdict (a changed one is caught)."""
+    cfg = EngineConfig(min_dwell_s=0.0, min_improvement=0.05)
+    tasks = [TaskSpec(id="A", name="A", enu_m=np.array([0.0, 100.0, 0.0]))]
+    engine = AllocationEngine(cfg, tasks)
+    engine.decide(0.0, [veh(1, 0, 0)], "first")
+    assert engine.plan == {1: "A"}
+    b = TaskSpec(id="B", name="B", enu_m=np.array([0.0, 40.0, 0.0]))
+    engine.set_tasks([*tasks, b])
+    flying = [veh(1, 0, 60), veh(2, 30, 100)]  # vehicle 1 60 m along; vehicle 2 by A
+
+    def decide(switch_cost):
+        e = AllocationEngine(cfg, tasks)
+        e.decide(0.0, [veh(1, 0, 0)], "first")
+        e.set_tasks([*tasks, b])
+        prev = e.plan
+        return e, prev, e.decide(10.0, flying, "tasks changed", switch_cost=switch_cost)
+
+    e, _, plain = decide(None)
+    assert e.plan[1] == "B", "without the switch cost it turns round"
+    e, previous, out = decide({1: 60.0})
+    assert out.switch_cost == {"1": 60.0}
+    assert e.plan[1] == "A", "the 60 m it flew toward A count against the switch"
+    assert plain.candidate_cost == out.candidate_cost
+
+    def logged_input(switch_cost):
+        return read_allocation_input(json.loads(json.dumps(allocation_input_record(
+            decision_id=2, now_s=10.0, problem=out.problem, cost_name=cfg.cost,
+            default_speed_m_s=cfg.default_speed_m_s, policy=cfg.policy,
+            policy_config=cfg.policy_config,
+            frame=LocalFrame(lat_deg=47.0, lon_deg=8.0, alt_m=400.0), trigger=out.reason,
+            vehicle_meta={}, previous_plan=previous, min_improvement=cfg.min_improvement,
+            pinned=out.pinned, fleet=[1, 2], software_version="test",
+            switch_cost=switch_cost))))
+
+    logged = read_decision_record(json.loads(json.dumps(decision_record_from(2, out))))
+    assert replay_decision(logged_input(out.switch_cost), logged).status is Status.IDENTICAL
+    assert replay_decision(logged_input({}), logged).status is Status.DIFFERENT
