@@ -692,6 +692,12 @@ class FleetSupervisor:
                     self._tell(decision_log.route_text(sysid, route, rows.get(sysid), unit,
                                           self.batteries.figures.get(sysid)))
         left = tuple(walled) if out.route_verdict is None else out.route_verdict.left_out
+        if out.route_verdict is not None and left and self.fences is not None:
+            # With routes the fences' cut is the routes' own: a task left out that no vehicle
+            # has a way to is the fences' doing, not the batteries'.
+            cut = self._fence_cut(vehicles)
+            walled = sorted(t for t in left if inside_ids
+                            and all((s, t) in cut for s in inside_ids))
         if left != self._left_out:
             self._left_out = left
             optional = [t for t in left if t in self.geo_tasks and not self.geo_tasks[t].required]

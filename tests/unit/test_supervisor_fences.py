@@ -297,3 +297,14 @@ def test_rally_ends_at_the_rally_point_nearest_by_the_way_round() -> None:
     plain = fleet(template=template, rally=(south, east), fences=())
     [up] = plain.uploads(1)
     assert enu(up.items[-1]) == pytest.approx((0.0, 60.0), abs=0.05), "no fence: the straight"
+
+
+def test_with_routes_a_task_no_way_reaches_is_said_to_be_the_fences_doing() -> None:
+    """A required task the routes leave out because no leg to it may be flown (``forbid``, the
+    wall across every way) is told as the fences' doing, not as a battery's."""
+    routes = EngineConfig(replan_period_s=5.0, min_dwell_s=0.0, min_improvement=0.05,
+                          routes=RoutePolicy(enabled=True))
+    sh = fleet(crossing="forbid", engine=routes)
+    [ev] = sh.events("route_left_out")
+    assert "no vehicle's way to T1 keeps clear of the fences" in ev["message"], ev
+    assert "come home with its reserve" not in ev["message"]
