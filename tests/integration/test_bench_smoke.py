@@ -11,6 +11,7 @@ joining vehicle was measured, every upload succeeded. No assertion on any time.
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -107,3 +108,28 @@ def test_calibration_prints_its_tables_and_writes_the_diagram(tmp_path: Path) ->
     assert {"uniform", "fleet 50-80", "3-D", "forbidden"} <= {r["family"] for r in families}
     assert png.stat().st_size > 10_000
     assert f"reliability diagram: {png}" in out
+
+
+#: The churn benchmark's metrics, as its tables head them (each cell "mean / worst").
+CHURN_METRICS = ("retasked", "stopped", "abandoned m", "flown m", "done s", "regret m",
+                 "uploads", "σ max m")
+
+
+def test_churn_quick_prints_every_metric_and_does_every_task() -> None:
+    # Two runs of today's daemon against the mock fleet (the late PX4 vehicle, and the
+    # steady control), ~30 s. Sane figures only: nothing about time, nor about which way the
+    # late vehicle's first decision went (a race: see the benchmark's docstring).
+    out = _run("churn.py", "--quick", "--policy", "today", timeout_s=120.0)
+    for scenario in ("late-px4", "steady"):
+        [today] = [r for r in _markdown_table(out, f"{scenario}, 1 seed(s):")
+                   if r["policy"] == "today"]
+        assert today["runs"] == today["all done"] == "1", today
+        for metric in CHURN_METRICS:
+            mean, worst = (float(x) for x in today[f"{metric} mean / worst"].split(" / "))
+            assert math.isfinite(mean) and 0.0 <= mean <= worst, (metric, today)
+        assert float(today["flown m mean / worst"].split(" / ")[0]) > 100.0  # they flew
+        assert float(today["uploads mean / worst"].split(" / ")[0]) >= 3  # one per task at least
+        assert float(today["σ max m mean / worst"].split(" / ")[0]) > 0.0
+    runs = _markdown_table(out, "Every run:")
+    assert [(r["scenario"], r["all done"]) for r in runs] == [("late-px4", "yes"),
+                                                               ("steady", "yes")]
