@@ -7,17 +7,18 @@ that story and its neighbours end to end, the way tests/integration runs a daemo
 this process against a seeded sitl_mock fleet over loopback UDP whose estimators converge and
 degrade as the firmware's do (``sitl_mock.uncertainty``), once per policy, and measures each run.
 
-Scenarios, 4 vehicles and 3 tasks in the issue's layout (``VEHICLES_ENU``, ``TASKS_ENU``: converged, vehicle 4 is the
-best for task 1, and giving it task 1 moves every other vehicle one task along), jittered and
-turned per seed:
+Scenarios, 4 vehicles and 3 tasks in the issue's layout (``VEHICLES_ENU``, ``TASKS_ENU``:
+converged, vehicle 4 is the best for task 1, and giving it task 1 moves every other vehicle one
+task along), jittered and turned per seed:
 
 * ``late-px4`` (the issue's): PX4 firmware boots (GPS fused at 35 s); vehicle 4 powers on 0-3 s
   late (silent, its milestones later), so that when the others have their positions its σ is
   still growing (~150-170 m per axis when GPS is fused, then 0.9 m, 0.2 m within ~5 s), and its
-  first position falls within the first decision's wait.
-* ``outage-px4``: PX4 vehicles, converged at once; vehicle 4 loses its GPS 0-1 s after
-  power-on for 8-14 s: the first decision is made without it; it comes back (reset onto the GPS:
-  0.9 m, converging) while the others fly.
+  first position falls within the first decision's wait (and completes the fleet).
+* ``outage-px4``: PX4 vehicles, short boots (GPS fused at power-on: 0.9 m, 0.2 m within 5 s);
+  vehicle 4 has no GPS for its first 8-14 s (it dead-reckons: σ 14-33 m per axis when the GPS
+  is back, then reset onto it): the first decision is made without it, and it comes in while
+  the others fly.
 * ``late-ardupilot``: ``late-px4`` with ArduCopter's boot (position at 10 s, armable only at
   42 s; no estimator covariance sent: σ is the receiver's 0.3 m throughout), vehicle 4 3-8 s
   late.
@@ -34,8 +35,9 @@ the firmware (a HEARTBEAT-confirmed start takes simulated, not wall, seconds). T
 timeouts stay in wall seconds, as the mock keeps them. Batteries decide nothing (they learn per
 wall second; no flight here comes near a reserve). "Today" is the daemon as the issue ran it
 (tests/sitl/fleet.py: replan every 5 s, dwell 5 s, 5 % improvement; the rest the defaults).
-Times below are simulated seconds from power-on. At k = 4 the daemon keeps up (loop lag, per
-run, mostly under 30 ms wall) and the figures match k = 2's; at k = 10 uploads time out.
+Times below are simulated seconds from power-on. At k = 4 the daemon keeps up (the loop's lag,
+per run, mostly under 30 ms wall) and the figures are k = 2's; from k = 8 on, on 2 shared CPUs,
+uploads and starts fall behind and runs stall.
 
 Per run, from the daemon's MCAP log (``read_stream``: ``/alloc/decision``, ``/alloc/input``,
 ``/mission/upload``, ``/daemon/events``) and the fleet's truth (every vehicle sampled at 20 Hz
@@ -55,13 +57,15 @@ wall):
 * ``uploads``: missions uploaded (with a task; clears not counted);
 * ``σ max m``, the cause: the largest horizontal σ (per axis) of a vehicle in a decision.
 
-Vehicle 4's σ when first decided is a race, on the mock as on the firmware: its first
-GLOBAL_POSITION_INT completes the fleet and the daemon decides on it at once, paired with the
-latest ODOMETRY. If that is the one from before GPS was fused the decision sees σ ~150 m (the
-issue); if the first fused ODOMETRY came in first, 0.8 m. The mock sends both in one instant
-(GLOBAL_POSITION_INT first), so which the daemon has read when it decides depends on the event
-loop and the machine's load (about a third of the runs here). Each run says which it had; a
-scenario's table has a row for each kind when both happened.
+Vehicle 4's σ when first decided. Its first GLOBAL_POSITION_INT completes the fleet and the
+daemon decides on it at once, with the latest ODOMETRY: if that is the one from before GPS was
+fused, the decision sees σ ~150 m (the issue); if the first fused one came in first, 0.8 m.
+PX4 runs each stream on its own schedule, so either order happens; the mock sends both in one
+instant (GLOBAL_POSITION_INT first), and the order the daemon reads them in is then a race of
+its event loop and the machine's load (on this machine, one run in six went the issue's way).
+``late-px4`` and ``outage-px4`` relay vehicle 4's ODOMETRY 30-90 % of its period behind
+(:class:`OdometryLag`, ``--no-odometry-lag`` to leave the mock's order): the issue's order,
+every run. Each run says what σ vehicle 4 had when first decided.
 
 Policies: ``today`` (the daemon as it is) and ``commit`` (the commit-or-wait rule:
 ``DaemonSettings.commit = CommitPolicy(enabled=True)``, when
@@ -69,10 +73,11 @@ Policies: ``today`` (the daemon as it is) and ``commit`` (the commit-or-wait rul
 ``today`` runs). One markdown table per scenario (policy × metric: the mean over its seeds and
 the worst), one pooled over every scenario, and a line per run before them.
 
-    python benchmarks/churn.py                      # 4 scenarios, both policies (~4 min a policy)
-    python benchmarks/churn.py --quick              # late-px4 and steady, 1 seed each (~30 s a policy)
+    python benchmarks/churn.py                      # 4 scenarios × 3 seeds (~2.5 min a policy)
+    python benchmarks/churn.py --quick              # late-px4 and steady, 1 seed (~30 s a policy)
     python benchmarks/churn.py --policy today --scenario late-px4 --seeds 10
     python benchmarks/churn.py --speedup 2          # the same at another k (twice as long)
+    python benchmarks/churn.py --no-odometry-lag    # the mock's own stream order (a race)
 
 Prints figures; asserts nothing about time.
 """
@@ -81,7 +86,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import datetime
 import itertools
 import math
@@ -170,13 +174,14 @@ def compressed_estimator(p: EstimatorProfile, k: float) -> EstimatorProfile:
         return None if g is None else Growth(rate_m=g.rate_m * k ** g.exponent,
                                              exponent=g.exponent)
 
-    def conv(c: Convergence | None) -> Convergence | None:
-        return None if c is None else replace(c, time_constant_s=c.time_constant_s / k)
+    def conv(c: Convergence) -> Convergence:
+        return replace(c, time_constant_s=c.time_constant_s / k)
 
     return replace(
-        p, boot_h=grow(p.boot_h), boot_v=conv(p.boot_v), aided_h=conv(p.aided_h),
-        aided_v=conv(p.aided_v), dead_reckoning_h=grow(p.dead_reckoning_h),
-        dead_reckoning_v=conv(p.dead_reckoning_v),
+        p, boot_h=grow(p.boot_h), boot_v=None if p.boot_v is None else conv(p.boot_v),
+        aided_h=conv(p.aided_h), aided_v=conv(p.aided_v),
+        dead_reckoning_h=grow(p.dead_reckoning_h),
+        dead_reckoning_v=None if p.dead_reckoning_v is None else conv(p.dead_reckoning_v),
         refusion_delay_s=p.refusion_delay_s / k, reset_fusion_delay_s=p.reset_fusion_delay_s / k,
         position_timeout_s=None if p.position_timeout_s is None else p.position_timeout_s / k,
         aiding_timeout_s=p.aiding_timeout_s / k,
@@ -215,8 +220,9 @@ def layout(rng: np.random.Generator, jitter_m: float = 8.0) -> Layout:
 
 
 def _sigma_cov(flavour: Flavour) -> tuple[tuple[float, float, float], ...]:
-    s = SITL_SIGMA_ENU_M[flavour]
-    return tuple(tuple(s[i] ** 2 if i == j else 0.0 for j in range(3)) for i in range(3))
+    """The SITL binary's converged covariance (diagonal, ENU m²)."""
+    e, n, u = SITL_SIGMA_ENU_M[flavour]
+    return ((e * e, 0.0, 0.0), (0.0, n * n, 0.0), (0.0, 0.0, u * u))
 
 
 def _vehicle(sysid: int, flavour: Flavour, at: tuple[float, float], **kw: Any) -> VehicleConfig:
@@ -227,15 +233,20 @@ def _vehicle(sysid: int, flavour: Flavour, at: tuple[float, float], **kw: Any) -
 def _late(flavour: Flavour, k: float, late_s: float) -> dict[str, Any]:
     """A vehicle powered on ``late_s`` (simulated) after the others: silent until then and its
     boot milestones that much later (its estimator dead-reckons from the fleet's start, so a
-    PX4's σ when GPS is fused is a little larger: 166-180 m per axis for 3-5 s late, within
-    the spread of the firmware's boots)."""
+    PX4's σ when GPS is fused is a little larger than at an on-time boot: 146-166 m per axis
+    for 0-3 s late, within the spread of the firmware's boots, 146-171 m)."""
     quiet = LinkFaults(silences=(SilenceWindow(start_s=0.0, end_s=late_s / k),))
     return {"boot": compressed_boot(BootProfile.firmware_like(flavour), k, late_s),
             "faults": VehicleFaults(uplink=quiet, downlink=quiet)}
 
 
-def fleet_late(flavour: Flavour, late_range_s: tuple[float, float]
-               ) -> Callable[[np.random.Generator, float], tuple[tuple[VehicleConfig, ...], Layout, str]]:
+#: A scenario's fleet: (the seed's generator, the speedup) -> (vehicles, layout, a note on the
+#: seed's draw).
+Builder = Callable[[np.random.Generator, float], tuple[tuple[VehicleConfig, ...], Layout, str]]
+
+
+def fleet_late(flavour: Flavour, late_range_s: tuple[float, float]) -> Builder:
+    """Firmware boots; vehicle 4 ``late_range_s`` (simulated, drawn per seed) late."""
     def build(rng: np.random.Generator, k: float
               ) -> tuple[tuple[VehicleConfig, ...], Layout, str]:
         lay = layout(rng)
@@ -254,25 +265,25 @@ def fleet_late(flavour: Flavour, late_range_s: tuple[float, float]
 
 def fleet_outage(rng: np.random.Generator, k: float
                  ) -> tuple[tuple[VehicleConfig, ...], Layout, str]:
-    """Converged PX4 vehicles; vehicle 4 loses its GPS from 0-1 s for 8-14 s: the first
-    decision is made without it, and it comes back (reset onto the GPS, σ 0.9 m converging)
-    while the others fly."""
+    """PX4 vehicles, short boots; vehicle 4 has no GPS for its first 8-14 s: its estimator
+    dead-reckons from power-on (σ 14-33 m per axis when the GPS comes back, then reset onto it),
+    the first decision is made without it, and it comes in while the others fly."""
     lay = layout(rng)
-    start_s, length_s = float(rng.uniform(0.0, 1.0)), float(rng.uniform(8.0, 14.0))
+    length_s = float(rng.uniform(8.0, 14.0))
     est = compressed_estimator(EstimatorProfile.firmware_like(Flavour.PX4), k)
     vs = []
     for i, at in enumerate(lay.vehicles_enu_m, start=1):
         faults = VehicleFaults()
         if i == LATE:
-            faults = VehicleFaults(gps_outages=(GpsOutage(start_s=start_s / k,
-                                                          end_s=(start_s + length_s) / k),))
+            faults = VehicleFaults(gps_outages=(GpsOutage(start_s=0.0, end_s=length_s / k),))
         vs.append(_vehicle(i, Flavour.PX4, at, boot_time_s=1.0 / k, estimator=est,
                            faults=faults))
-    return tuple(vs), lay, f"vehicle {LATE} GPS out {start_s:.1f}-{start_s + length_s:.1f} s"
+    return tuple(vs), lay, f"vehicle {LATE} without GPS for {length_s:.1f} s"
 
 
 def fleet_steady(rng: np.random.Generator, k: float
                  ) -> tuple[tuple[VehicleConfig, ...], Layout, str]:
+    """The control: PX4 vehicles, short boots, the SITL's converged σ throughout."""
     lay = layout(rng)
     return (tuple(_vehicle(i, Flavour.PX4, at, boot_time_s=1.0 / k)
                   for i, at in enumerate(lay.vehicles_enu_m, start=1)), lay, "")
@@ -280,18 +291,19 @@ def fleet_steady(rng: np.random.Generator, k: float
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
-    """A fleet builder (the seed's generator and the speedup in; the vehicles, the layout and a
-    note on this seed's draw out) and how many seeds a full run gives it."""
+    """A fleet builder and how many seeds a full run gives it."""
 
     name: str
-    build: Callable[[np.random.Generator, float], tuple[tuple[VehicleConfig, ...], Layout, str]]
+    build: Builder
     seeds: int = 3
+    #: Vehicle 4's ODOMETRY a seeded fraction of its period behind its GLOBAL_POSITION_INT, as
+    #: PX4's streams may be (:class:`OdometryLag`).
+    odometry_lag: bool = False
 
 
 SCENARIOS = {s.name: s for s in (
-    # More seeds: whether vehicle 4 is first decided at σ 150 m or 0.8 m is a race (docstring).
-    Scenario(name="late-px4", build=fleet_late(Flavour.PX4, (0.0, 3.0)), seeds=6),
-    Scenario(name="outage-px4", build=fleet_outage),
+    Scenario(name="late-px4", build=fleet_late(Flavour.PX4, (0.0, 3.0)), odometry_lag=True),
+    Scenario(name="outage-px4", build=fleet_outage, odometry_lag=True),
     Scenario(name="late-ardupilot", build=fleet_late(Flavour.ARDUPILOT, (3.0, 8.0))),
     Scenario(name="steady", build=fleet_steady),
 )}
@@ -306,16 +318,19 @@ def commit_policy() -> Any | None:
 
 
 def settings_for(cfg: MockFleetConfig, tasks: tuple[GeoTask, ...], log_dir: Path,
-                 policy: str) -> DaemonSettings:
+                 policy: str, ports: Mapping[int, int] | None = None) -> DaemonSettings:
     """Today's daemon as the issue ran it (tests/sitl/fleet.py), in simulated time (its clocks
     divided by the speedup, the telemetry it asks for multiplied by it); ``commit``: the same
     with the commit-or-wait rule on. Batteries decide nothing (their rates are learned per
-    wall second; nothing here comes near a reserve)."""
+    wall second; nothing here comes near a reserve). ``ports``: where the daemon listens for a
+    vehicle, where not at the fleet's port for it (a relay between)."""
     k = cfg.speedup
     home = cfg.home
     rel = ReleasePolicy()
+    ports = ports or {}
     settings = DaemonSettings(
-        links=tuple(f"udpin:127.0.0.1:{cfg.port_of(v.system_id)}" for v in cfg.vehicles),
+        links=tuple(f"udpin:127.0.0.1:{ports.get(v.system_id, cfg.port_of(v.system_id))}"
+                    for v in cfg.vehicles),
         tasks=tasks, log_dir=log_dir, origin=(home.lat_deg, home.lon_deg, home.alt_msl_m),
         fleet=frozenset(v.system_id for v in cfg.vehicles), tick_s=0.1 / k,
         engine=EngineConfig(replan_period_s=5.0 / k, min_dwell_s=5.0 / k, min_improvement=0.05,
@@ -336,7 +351,7 @@ def settings_for(cfg: MockFleetConfig, tasks: tuple[GeoTask, ...], log_dir: Path
     if policy == "commit":
         cls = commit_policy()
         assert cls is not None
-        settings = dataclasses.replace(settings, commit=cls(enabled=True))  # type: ignore[call-arg]
+        settings = replace(settings, commit=cls(enabled=True))  # type: ignore[call-arg]
     return settings
 
 
@@ -375,6 +390,76 @@ def geo_tasks(cfg: MockFleetConfig, enu: Sequence[tuple[float, float]]) -> tuple
         out.append(GeoTask(id=f"T{j}", lat_deg=float(lat), lon_deg=float(lon),
                            alt_rel_m=TASK_ALT_M))
     return tuple(out)
+
+
+# --- PX4's stream phases -------------------------------------------------------------------------
+
+#: MAVLink 2 magic and ODOMETRY's message id.
+_MAVLINK2 = 0xFD
+_ODOMETRY = 331
+
+
+class OdometryLag:
+    """A loopback relay between one mock vehicle and the daemon that delivers the vehicle's
+    ODOMETRY ``lag_s`` (wall) after it was sent, everything else at once, both ways.
+
+    Why: PX4 runs each stream on its own schedule, so its ODOMETRY comes anywhere within a
+    period of its GLOBAL_POSITION_INT; on the issue's SITL run the first GLOBAL_POSITION_INT
+    after GPS fusion came before the first fused ODOMETRY, and the daemon, which decides as the
+    last vehicle's first position comes in, paired it with the σ ~150 m of the one before. The
+    mock sends every stream of a rate at one instant (GLOBAL_POSITION_INT first), and which of
+    the two the daemon has read when it decides is then a race of its event loop (about one
+    run in six here). A lag of a fraction of ODOMETRY's period is the issue's order, every run.
+    """
+
+    def __init__(self, daemon_port: int, lag_s: float) -> None:
+        self.daemon = ("127.0.0.1", daemon_port)
+        self.lag_s = lag_s
+        self.vehicle: tuple[str, int] | None = None
+        self.up: asyncio.DatagramTransport | None = None  # the vehicle's side
+        self.down: asyncio.DatagramTransport | None = None  # the daemon's side
+
+    @classmethod
+    async def open(cls, vehicle_port: int, daemon_port: int, lag_s: float) -> OdometryLag:
+        """Listen where the vehicle sends (``vehicle_port``), pass on to the daemon's
+        ``udpin`` at ``daemon_port`` from a port of its own (where the daemon answers)."""
+        loop = asyncio.get_running_loop()
+        relay = cls(daemon_port, lag_s)
+        relay.up, _ = await loop.create_datagram_endpoint(
+            lambda: _Side(relay.from_vehicle), local_addr=("127.0.0.1", vehicle_port))
+        relay.down, _ = await loop.create_datagram_endpoint(
+            lambda: _Side(relay.from_daemon), local_addr=("127.0.0.1", 0))
+        return relay
+
+    def from_vehicle(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.vehicle = addr
+        assert self.down is not None
+        msgid = data[7] | data[8] << 8 | data[9] << 16 if len(data) > 9 else -1
+        if data[:1] == bytes([_MAVLINK2]) and msgid == _ODOMETRY:
+            asyncio.get_running_loop().call_later(self.lag_s, self._to_daemon, data)
+        else:
+            self._to_daemon(data)
+
+    def _to_daemon(self, data: bytes) -> None:
+        if self.down is not None and not self.down.is_closing():  # closed: the run is over
+            self.down.sendto(data, self.daemon)
+
+    def from_daemon(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.vehicle is not None and self.up is not None:
+            self.up.sendto(data, self.vehicle)
+
+    def close(self) -> None:
+        for t in (self.up, self.down):
+            if t is not None:
+                t.close()
+
+
+class _Side(asyncio.DatagramProtocol):
+    def __init__(self, received: Callable[[bytes, tuple[str, int]], None]) -> None:
+        self.received = received
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.received(data, (str(addr[0]), int(addr[1])))
 
 
 # --- one run ------------------------------------------------------------------------------------
@@ -416,17 +501,23 @@ def _task_of(target: tuple[float, float, float] | None,
 
 
 async def _fly(cfg: MockFleetConfig, daemon: Daemon, tasks_enu: Mapping[str, tuple[float, float]],
-               timeout_s: float) -> tuple[dict[int, list[Sample]], float, list[float]]:
-    """Start the daemon, then (once it listens) power the fleet on; run until every task is
-    done (or the timeout), sampling the fleet's truth. Returns the samples, the power-on and
-    the loop's lateness at each sample (s)."""
+               timeout_s: float, relays: Mapping[int, tuple[int, float]]
+               ) -> tuple[dict[int, list[Sample]], float, list[float]]:
+    """Start the daemon, then (once it listens) the relays (vehicle -> (the daemon's port for
+    it, ODOMETRY's lag s)), then power the fleet on; run until every task is done (or the
+    timeout), sampling the fleet's truth. Returns the samples, the power-on and the loop's
+    lateness at each sample (s)."""
     track: dict[int, list[Sample]] = {v.system_id: [] for v in cfg.vehicles}
     lags: list[float] = []
+    opened: list[OdometryLag] = []
+    power_on_s = math.nan
     stop = asyncio.Event()
     runner = asyncio.create_task(daemon.run(stop))
     try:
         while daemon.log_path is None and not runner.done():  # its links open: it listens
             await asyncio.sleep(0.01)
+        for sysid, (port, lag_s) in relays.items():
+            opened.append(await OdometryLag.open(cfg.port_of(sysid), port, lag_s))
         with Fleet.start(cfg) as fleet:
             power_on_s = time.monotonic()
             t_end = power_on_s + timeout_s
@@ -444,21 +535,34 @@ async def _fly(cfg: MockFleetConfig, daemon: Daemon, tasks_enu: Mapping[str, tup
     finally:
         stop.set()
         await asyncio.wait_for(runner, 10.0)
+        for relay in opened:
+            relay.close()
     return track, power_on_s, lags
 
 
-def fly(scenario: Scenario, seed: int, policy: str, k: float
+def fly(scenario: Scenario, seed: int, policy: str, k: float, odometry_lag: bool = True
         ) -> tuple[Flight, str, dict[str, tuple[float, float]]]:
-    """One run of ``scenario`` (``seed``) under ``policy`` at speedup ``k``."""
+    """One run of ``scenario`` (``seed``) under ``policy`` at speedup ``k`` (``odometry_lag``
+    False: no relay, whatever the scenario says)."""
     rng = np.random.default_rng([23, seed])
     vehicles, lay, note = scenario.build(rng, k)
+    n = len(vehicles)
+    base = free_udp_base(n + 1)  # one more: the daemon's side of vehicle 4's relay
     cfg = MockFleetConfig(vehicles=tuple(scaled_rates(v, k) for v in vehicles),
-                          base_port=free_udp_base(len(vehicles)), speedup=k, seed=seed)
+                          base_port=base, speedup=k, seed=seed)
+    relays: dict[int, tuple[int, float]] = {}
+    if scenario.odometry_lag and odometry_lag:
+        # 30-90 % of ODOMETRY's period (5 Hz): behind GLOBAL_POSITION_INT, ahead of the next.
+        lag_s = float(rng.uniform(0.3, 0.9)) * 0.2 / k
+        relays[LATE] = (base + n, lag_s)
+        note += f", ODOMETRY {lag_s * k * 1000:.0f} ms behind"
     tasks = geo_tasks(cfg, lay.tasks_enu_m)
     tasks_enu = {t.id: p for t, p in zip(tasks, lay.tasks_enu_m, strict=True)}
     with tempfile.TemporaryDirectory() as td:
-        daemon = Daemon(settings_for(cfg, tasks, Path(td), policy))
-        track, power_on_s, lags = asyncio.run(_fly(cfg, daemon, tasks_enu, TIMEOUT_SIM_S / k))
+        daemon = Daemon(settings_for(cfg, tasks, Path(td), policy,
+                                     {s: port for s, (port, _) in relays.items()}))
+        track, power_on_s, lags = asyncio.run(_fly(cfg, daemon, tasks_enu, TIMEOUT_SIM_S / k,
+                                                   relays))
         assert daemon.log_path is not None
         messages, _ = read_stream(daemon.log_path, topics=(
             "/alloc/decision", "/alloc/input", "/mission/upload", "/daemon/events"))
@@ -604,9 +708,10 @@ def measure(scenario: str, policy: str, seed: int, note: str, flight: Flight,
         decisions=len(decisions), lag_p95_ms=flight.lag_p95_ms)
 
 
-def run_one(scenario: Scenario, seed: int, policy: str, k: float) -> RunFigures:
+def run_one(scenario: Scenario, seed: int, policy: str, k: float,
+            odometry_lag: bool = True) -> RunFigures:
     wall0 = time.monotonic()
-    flight, note, tasks_enu = fly(scenario, seed, policy, k)
+    flight, note, tasks_enu = fly(scenario, seed, policy, k, odometry_lag)
     return replace(measure(scenario.name, policy, seed, note, flight, tasks_enu),
                    wall_s=time.monotonic() - wall0)
 
@@ -670,9 +775,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help=f"1 seed, scenarios {', '.join(QUICK)}")
     ap.add_argument("--policy", choices=("today", "commit", "both"), default="both")
     ap.add_argument("--scenario", choices=sorted(SCENARIOS), action="append")
-    ap.add_argument("--seeds", type=int, default=None,
-                    help="seeds per scenario (late-px4 6, the others 3; --quick 1)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario (3; --quick 1)")
     ap.add_argument("--speedup", type=float, default=SPEEDUP)
+    ap.add_argument("--no-odometry-lag", action="store_true",
+                    help="no relay: the mock's own order of GLOBAL_POSITION_INT and ODOMETRY")
     args = ap.parse_args(argv)
     names = args.scenario or (list(QUICK) if args.quick else list(SCENARIOS))
 
@@ -703,7 +809,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in names:
         for seed in range(seeds_of(name)):
             for pol in wanted:
-                r = run_one(SCENARIOS[name], seed, pol, args.speedup)
+                r = run_one(SCENARIOS[name], seed, pol, args.speedup,
+                            odometry_lag=not args.no_odometry_lag)
                 runs.append(r)
                 print(run_line(r), flush=True)
     for name in names:
