@@ -791,7 +791,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                          text=True, check=False, cwd=Path(__file__).parent).stdout.strip()
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M")
-    print(f"benchmarks/churn.py {' '.join(sys.argv[1:] if argv is None else argv)} "
+    given = " ".join(sys.argv[1:] if argv is None else argv)
+    print(f"benchmarks/churn.py{' ' + given if given else ''} "
           f"({stamp} UTC, commit {rev or '?'}; speedup {args.speedup:g})")
     if "commit" in wanted and commit_policy() is None:
         print("policy commit: not available (gcs_alloc.supervisor.policy has no CommitPolicy "
