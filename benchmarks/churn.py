@@ -348,10 +348,18 @@ def settings_for(cfg: MockFleetConfig, tasks: tuple[GeoTask, ...], log_dir: Path
                               silent_s=None if rel.silent_s is None else rel.silent_s / k),
         energy=EnergyPolicy(enabled=False),
         status_path=log_dir / "status.json")
+    cls = commit_policy()
     if policy == "commit":
-        cls = commit_policy()
         assert cls is not None
-        settings = replace(settings, commit=cls(enabled=True))  # type: ignore[call-arg]
+        # The gate's horizons and waits in the daemon's (scaled) seconds; its forecaster runs
+        # on the wall clock, so a speedup other than 1 misjudges when a fix comes (use 1).
+        settings = replace(settings, commit=cls(
+            enabled=True, max_wait_s=20.0 / k, horizons_s=tuple(h / k for h in (2.0, 5.0, 10.0,
+                                                                               20.0)),
+            wait_cost_s_per_s=0.2 * k))
+    elif cls is not None:  # today: the daemon as it was before issue 23
+        settings = replace(settings, commit=cls(enabled=False),
+                           engine=replace(settings.engine, switch_cost=False))
     return settings
 
 

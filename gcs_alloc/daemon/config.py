@@ -646,12 +646,15 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="replan", doc="When to decide again, and the hysteresis that keeps missions "
           "from flapping.", keys=_keys(
               EngineConfig, "settings.engine",
-              "period_s=replan_period_s min_improvement min_dwell_s",
+              "period_s=replan_period_s min_improvement min_dwell_s switch_cost",
               period_s={"doc": "Decide again this often, s (and on events: a vehicle joins or "
                                "leaves, a task is done, the tasks are reloaded)."},
               min_improvement={"doc": "A vehicle's mission changes only if the new plan is "
                                       "cheaper by more than this fraction (0.05 = 5%) ..."},
-              min_dwell_s={"doc": "... and not within this long of its last change, s."})),
+              min_dwell_s={"doc": "... and not within this long of its last change, s."},
+              switch_cost={"doc": "... counting, against a plan that turns a flying vehicle "
+                                  "round, the metres it flew toward its task since its "
+                                  "mission started (off: as before issue 23)."})),
     Table(path="routes", doc="Routes: each vehicle flies an ordered route of tasks, all planned "
           "at once (one mission per vehicle holds its whole route; each task is done when the "
           "vehicle reaches it), instead of one task at a time.",

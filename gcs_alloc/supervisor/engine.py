@@ -104,6 +104,9 @@ class EngineConfig:
     horizontal: bool = True
     #: Routes of many tasks per vehicle (``gcs_alloc.supervisor.routing``); off: one task each.
     routes: RoutePolicy = field(default_factory=RoutePolicy)
+    #: Count what a flying vehicle flew toward its task against a plan that turns it round
+    #: (:func:`hysteresis`' ``switch_cost``).
+    switch_cost: bool = True
 
     def __post_init__(self) -> None:
         if self.replan_period_s <= 0:

@@ -725,6 +725,8 @@ class FleetSupervisor:
         mission started (seconds at its speed with the travel-time cost): what giving it another
         task now throws away, which the hysteresis adds to the candidate's cost."""
         out: dict[int, float] = {}
+        if not self.settings.engine.switch_cost:
+            return out
         d = 2 if self.settings.engine.horizontal else 3
         for v in vehicles:
             started = self._started_at.get(v.sysid)
