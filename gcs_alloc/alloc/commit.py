@@ -21,7 +21,9 @@ a few seconds on the ground. This module prices both sides for one decision:
   out of the later plan's costs, which makes the value a little high);
 * the **cost of waiting**: ``dt`` times the cost of a second of each waiting vehicle's time (in
   the plan's unit: metres for the distance cost, the vehicle's speed times the configured
-  seconds; seconds for travel time);
+  seconds; seconds for travel time), for the waiting vehicles today's plan gives a task: one it
+  gives none idles whether it waits or not (on the mock fleet, counting it left the issue's
+  rotation in place in one seed of two: value 18.4 m against 20.0 m, four vehicles counted);
 * who waits: only the **contested** vehicles, those the plan made then gives another task (or
   none) in at least ``contested_share`` of the draws; every other vehicle is committed now.
 
@@ -179,7 +181,8 @@ def value_of_waiting(problem: Problem, cost_model: CostModel, plan: IntArray,
     share = switched / samples
     allowed = np.ones(m, dtype=bool) if may_wait is None else np.asarray(may_wait, dtype=bool)
     contested = tuple(int(i) for i in np.flatnonzero((share >= contested_share) & allowed))
-    cost = float(horizon_s * cost_s[list(contested)].sum()) if contested else 0.0
+    working = [i for i in contested if idx[i] >= 0]  # an idle vehicle's wait costs nothing
+    cost = float(horizon_s * cost_s[working].sum()) if working else 0.0
     return WaitVerdict(wait=bool(contested) and value > cost, horizon_s=horizon_s, value=value,
                        value_se=se, cost=cost, contested=contested,
                        switch_share=tuple(float(x) for x in share))

@@ -55,11 +55,26 @@ def test_a_converging_vehicle_makes_its_neighbours_wait_and_no_one_else() -> Non
 
 def test_waiting_is_refused_when_it_costs_more_than_it_saves() -> None:
     problem = _problem(ISSUE, ISSUE_TASKS)
-    _, cheap = _verdict(problem, [0.0, 0.0, 0.0, 1.0, 0.0], wait_cost=0.01)
+    decision, cheap = _verdict(problem, [0.0, 0.0, 0.0, 1.0, 0.0], wait_cost=0.01,
+                               contested_share=0.05)
     assert cheap.wait
-    dear = cheap.value / (5.0 * len(cheap.contested)) * 1.01  # just above break-even
-    _, refused = _verdict(problem, [0.0, 0.0, 0.0, 1.0, 0.0], wait_cost=dear)
+    working = [i for i in cheap.contested if decision.task_of_vehicle[i] >= 0]
+    assert working
+    dear = cheap.value / (5.0 * len(working)) * 1.01  # just above break-even
+    _, refused = _verdict(problem, [0.0, 0.0, 0.0, 1.0, 0.0], wait_cost=dear,
+                          contested_share=0.05)
     assert not refused.wait and refused.cost > refused.value and refused.contested
+
+
+def test_a_contested_vehicle_without_a_task_waits_for_nothing() -> None:
+    """Vehicle 4 has no task in today's plan (nothing to send it yet): its wait is free; only
+    the working contested vehicles' time is counted."""
+    problem = _problem(ISSUE, ISSUE_TASKS)
+    decision, v = _verdict(problem, [0.0, 0.0, 0.0, 1.0, 0.0], wait_cost=1.0)
+    idle = [i for i in v.contested if decision.task_of_vehicle[i] < 0]
+    working = [i for i in v.contested if decision.task_of_vehicle[i] >= 0]
+    assert idle, "the scene has an idle contested vehicle"
+    assert v.cost == pytest.approx(5.0 * len(working))
 
 
 def test_a_settled_fleet_has_nothing_to_wait_for() -> None:
