@@ -72,6 +72,7 @@ from gcs_alloc.mission.start import StartConfig
 from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import (
     AdaptiveRatePolicy,
+    CommitPolicy,
     EnergyPolicy,
     HoldPolicy,
     OperatorPolicy,
@@ -646,12 +647,15 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="replan", doc="When to decide again, and the hysteresis that keeps missions "
           "from flapping.", keys=_keys(
               EngineConfig, "settings.engine",
-              "period_s=replan_period_s min_improvement min_dwell_s",
+              "period_s=replan_period_s min_improvement min_dwell_s switch_cost",
               period_s={"doc": "Decide again this often, s (and on events: a vehicle joins or "
                                "leaves, a task is done, the tasks are reloaded)."},
               min_improvement={"doc": "A vehicle's mission changes only if the new plan is "
                                       "cheaper by more than this fraction (0.05 = 5%) ..."},
-              min_dwell_s={"doc": "... and not within this long of its last change, s."})),
+              min_dwell_s={"doc": "... and not within this long of its last change, s."},
+              switch_cost={"doc": "... counting, against a plan that turns a flying vehicle "
+                                  "round, the metres it flew toward its task since its "
+                                  "mission started (off: as before issue 23)."})),
     Table(path="routes", doc="Routes: each vehicle flies an ordered route of tasks, all planned "
           "at once (one mission per vehicle holds its whole route; each task is done when the "
           "vehicle reaches it), instead of one task at a time.",
@@ -709,6 +713,11 @@ SCHEMA: Final[tuple[Table, ...]] = (
           "home from with its reserve (probability at least 1 - epsilon), by its consumption "
           "learned from its own telemetry; a flying vehicle that can do no task is sent home.",
           keys=_keys(EnergyPolicy, "settings.energy", skip="prior vehicle_priors")),
+    Table(path="commit", doc="Commit now or wait: while a vehicle's estimator converges (its "
+          "covariance forecast to shrink: PX4 at boot, a GPS outage, an estimator reset), the "
+          "vehicles whose tasks depend on where it is wait while the regret the coming fix "
+          "removes is worth more than their time; the others are committed at once.",
+          keys=_keys(CommitPolicy, "settings.commit")),
     Table(path="energy.prior", doc="What flying costs a vehicle before its own telemetry says, in "
           "% of its battery's capacity (each vehicle's model starts here and learns).",
           keys=_keys(EnergyPrior, "settings.energy.prior")),

@@ -222,6 +222,12 @@ class HysteresisRecord(JsonRecord):
 
     incumbent: Mapping[str, str]
     min_improvement: float
+    switch_cost: Annotated[
+        Mapping[str, float],
+        Meta("Per flying vehicle of the incumbent, what turning it round costs in the cost's "
+             "unit (the metres it flew toward its task), added to the candidate when it gives "
+             "that vehicle another task; empty in logs written before it"),
+    ] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -406,6 +412,14 @@ class DecisionRecord(JsonRecord):
     ] = ()
     core: CoreDecisionRecord | None
     table: Annotated[str | None, Meta("The operator's table as text"), OMIT_NONE] = None
+    commit: Annotated[
+        Mapping[str, Any] | None,
+        Meta("The commit gate's verdict: while a vehicle's estimator converges, who waits for "
+             "the fix on its way and the figures weighed (each horizon's reveal per vehicle and "
+             "value_of_waiting's verdict; sysids, seed, samples, wait costs), which replay "
+             "re-derives; absent when nothing was weighed"),
+        OMIT_NONE,
+    ] = None
     confidence: Annotated[
         float | None,
         Meta("Log schema 1 only: the lowest clipped Γs among the free vehicles' pairs; no "

@@ -44,7 +44,7 @@ import dataclasses
 import functools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Final, Literal, ParamSpec, TypeVar
 
 import numpy as np
@@ -233,6 +233,7 @@ def build_allocation_input(
     fleet: Sequence[Any] | None = None,
     software_version: str = __version__,
     fences: FenceRules | None = None,
+    switch_cost: Mapping[str, float] | None = None,
 ) -> AllocationInputRecord:
     """The ``gcs_alloc.AllocationInput`` record for one decision.
 
@@ -327,8 +328,10 @@ def build_allocation_input(
                 if prev.get(vid) is not None and prev[vid] in open_tasks
                 and (vid, str(prev[vid])) not in banned
             }
-        hysteresis = HysteresisRecord(incumbent=incumbent,
-                                      min_improvement=_finite(min_improvement, "min_improvement"))
+        hysteresis = HysteresisRecord(
+            incumbent=incumbent, min_improvement=_finite(min_improvement, "min_improvement"),
+            switch_cost={str(k): _finite(v, f"switch_cost[{k}]")
+                         for k, v in (switch_cost or {}).items()})
     return AllocationInputRecord(
         decision_id=int(decision_id),
         decision_monotonic_s=float(now_s),
@@ -379,6 +382,7 @@ class AllocationInput:
     vehicle_meta: Mapping[str, Mapping[str, Any]]
     incumbent: Mapping[str, str] | None
     min_improvement: float | None
+    switch_cost: Mapping[str, float] = field(default_factory=dict)
     pinned: Mapping[str, str] = dataclasses.field(default_factory=dict)
     fleet: tuple[str, ...] = ()
     fences: FenceRules | None = None
@@ -479,6 +483,7 @@ def read_allocation_input(rec: Any) -> AllocationInput:
         vehicle_meta={v.id: v.meta() for v in r.vehicles},
         incumbent=None if hyst is None else dict(hyst.incumbent),
         min_improvement=None if hyst is None else hyst.min_improvement,
+        switch_cost={} if hyst is None else dict(hyst.switch_cost),
         pinned=dict(r.pinned),
         fleet=r.fleet,
         fences=fences,
@@ -580,6 +585,7 @@ def build_decision(
     reason: str,
     rows: Sequence[Any] = (),
     table: str | None = None,
+    commit: Mapping[str, Any] | None = None,
 ) -> DecisionRecord:
     """The ``gcs_alloc.Decision`` record for one replan (the engine's ``EngineDecision``).
 
@@ -650,6 +656,7 @@ def build_decision(
         rows=tuple(_row_dict(r, f"rows[{i}]") for i, r in enumerate(rows)),
         table=None if table is None else str(table),
         core=core,
+        commit=None if commit is None else _plain(dict(commit), "commit"),
     )
 
 
@@ -666,7 +673,7 @@ def decision_record_from(decision_id: int, engine_decision: Any) -> dict[str, An
         decision_id=decision_id, now_s=ed.now_s, decision=ed.decision, plan=ed.plan,
         changes=ed.changes, kept_incumbent=ed.kept_incumbent, incumbent_cost=ed.incumbent_cost,
         candidate_cost=ed.candidate_cost, reason=ed.reason, rows=getattr(ed, "rows", ()),
-        table=table,
+        table=table, commit=getattr(ed, "commit", None),
     )
 
 
@@ -700,6 +707,8 @@ class LoggedDecision:
     expected_regret_se: float | None = None
     regret_unit: str | None = None
     vehicle_regret: Mapping[str, float] | None = None
+    commit: Mapping[str, Any] | None = None
+    """The commit gate's verdict as logged (``gcs_alloc.supervisor.commit``); None: none."""
 
 
 def _matrix(raw: Sequence[Sequence[float | None]], shape: tuple[int, int], null: float,
@@ -814,6 +823,7 @@ def read_decision_record(rec: Any) -> LoggedDecision:
         expected_regret_se=r.expected_regret_se,
         regret_unit=r.regret_unit,
         vehicle_regret=None if r.vehicle_regret is None else dict(r.vehicle_regret),
+        commit=None if r.commit is None else dict(r.commit),
     )
 
 

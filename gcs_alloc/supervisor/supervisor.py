@@ -53,7 +53,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
-from gcs_alloc.alloc.costs import COST_UNITS
+from gcs_alloc.alloc import make_cost
+from gcs_alloc.alloc.costs import COST_UNITS, fenced_cost
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
@@ -103,6 +104,7 @@ from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor import decision_log
 from gcs_alloc.supervisor.batteries import FleetBatteries
 from gcs_alloc.supervisor.claims import ClaimBook
+from gcs_alloc.supervisor.commit import CommitGate, wait_cost_per_s
 from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
@@ -214,6 +216,11 @@ class FleetSupervisor:
         # for another vehicle's release (sysid -> (task, claimant), said once).
         release = settings.release
         self.claims = ClaimBook(settle_s=release.settle_s, silent_s=release.silent_s)
+        self.commit = CommitGate(settings.commit)
+        # Where each vehicle was when its mission (that route) started: what it flew toward its
+        # task since counts against turning it round (the hysteresis' switch cost).
+        self._started_at: dict[int, tuple[tuple[str, ...], FloatArray]] = {}
+        self._wait_told: set[int] = set()
         self._releases: dict[int, int] = {}  # sysid -> job
         self._waiting: dict[int, tuple[str, int]] = {}
         self._last_heard_s: dict[int, float] = {}
@@ -616,6 +623,8 @@ class FleetSupervisor:
                 self._event("task_done", f"task {tid} reached (within acceptance radius)", now)
             self.claims.expire_silent(self._last_heard_s, now)
             self._claims_ended()
+            for sysid in self.commit.expired(now):
+                self.engine.request_replan(f"vehicle {sysid}'s wait for a fix is over")
             reason = self.engine.replan_reason(now, ids)
             if reason is not None and states and self._may_decide(now, self._eligible_ids):
                 self._decide(now, [vehicle_input(st, now, self.settings.propagation,
@@ -687,7 +696,9 @@ class FleetSupervisor:
                         and inside_ids and all((s, t.id) in cut for s in inside_ids))
         banned = sorted(set(forbidden) | cut) if cut else forbidden
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=banned,
-                                 limits=self.batteries.limits(fliers, self.engine.routing))
+                                 limits=self.batteries.limits(fliers, self.engine.routing),
+                                 switch_cost=self._switch_costs(vehicles))
+        out = self._judge_commit(out, now)
         self.decision_id += 1
         self.stats.decisions += 1
         self.last_decision = out
@@ -706,6 +717,12 @@ class FleetSupervisor:
                     self._tell(decision_log.route_text(sysid, route, rows.get(sysid), unit,
                                           self.batteries.figures.get(sysid)))
         left = tuple(walled) if out.route_verdict is None else out.route_verdict.left_out
+        if out.route_verdict is not None and left and self.fences is not None:
+            # With routes the fences' cut is the routes' own: a task left out that no vehicle
+            # has a way to is the fences' doing, not the batteries'.
+            cut = self._fence_cut(vehicles)
+            walled = sorted(t for t in left if inside_ids
+                            and all((s, t) in cut for s in inside_ids))
         if left != self._left_out:
             self._left_out = left
             optional = [t for t in left if t in self.geo_tasks and not self.geo_tasks[t].required]
@@ -726,6 +743,82 @@ class FleetSupervisor:
                             str(k): e for k, e in sorted(figures.items())}})
         self._send_home_if_stranded(vehicles, forbidden, now)
         self._end_when_done(now)
+        self._tell_waits(now)
+
+    def _switch_costs(self, vehicles: Sequence[VehicleInput]) -> dict[int, float]:
+        """Per vehicle flying the mission of its planned task, the metres it has flown since the
+        mission started (seconds at its speed with the travel-time cost): what giving it another
+        task now throws away, which the hysteresis adds to the candidate's cost."""
+        out: dict[int, float] = {}
+        if not self.settings.engine.switch_cost:
+            return out
+        d = 2 if self.settings.engine.horizontal else 3
+        for v in vehicles:
+            started = self._started_at.get(v.sysid)
+            mission = self.missions.get(v.sysid)
+            planned = self.engine.plan.get(v.sysid)
+            if (started is None or mission is None or tuple(mission.route) != started[0]
+                    or planned is None or planned not in mission.route
+                    or not self._flying_it(v.sysid)):
+                continue
+            flown = float(np.linalg.norm(np.asarray(v.mean_enu_m)[:d] - started[1][:d]))
+            if self.settings.engine.cost == "travel_time":
+                speed = v.speed_m_s or self.settings.engine.default_speed_m_s
+                flown = flown / speed if speed else 0.0
+            if flown > 0.0:
+                out[v.sysid] = flown
+        return out
+
+    # --- commit now or wait ---------------------------------------------------------------------
+
+    def _judge_commit(self, out: EngineDecision, now: float) -> EngineDecision:
+        """The commit gate's verdict on a single-task decision (routes: committed at once); the
+        verdict rides on the decision into the log (``commit``), where replay re-derives it."""
+        decision, problem = out.decision, out.problem
+        if decision is None or problem is None or out.route_verdict is not None:
+            self.commit.clear()
+            return out
+        cfg = self.settings.engine
+        d = problem.dim
+        index, _ = decision.plan_index({vid: self.engine.plan.get(int(vid))
+                                        for vid in decision.vehicle_ids})
+        sysids = [int(v) for v in decision.vehicle_ids]
+
+        def forecast(sysid: int, dt_s: float) -> tuple[FloatArray, FloatArray] | None:
+            key = _autopilot_key(sysid)
+            now_f = self.registry.forecast(key, now, 0.0)
+            then = self.registry.forecast(key, now, dt_s)
+            if now_f is None or then is None:
+                return None
+            return now_f.cov_enu_m2[:d, :d], then.cov_enu_m2[:d, :d]
+
+        def settle_text(sysid: int) -> str | None:
+            est = self.registry.settle(_autopilot_key(sysid), now)
+            return None if est is None else f"veh {sysid}: {est.describe()}"
+
+        speed = cfg.default_speed_m_s or self.settings.energy.speed_m_s
+        per_s = wait_cost_per_s(self.settings.commit, cfg.cost, self.settings.vehicle_speeds_m_s,
+                                speed)
+        cost = fenced_cost(make_cost(cfg.cost, problem, cfg.default_speed_m_s), problem,
+                           self.fences)
+        record = self.commit.judge(now_s=now, problem=problem, cost_model=cost, plan=index,
+                                   expected_cost=decision.expected_cost, sysids=sysids,
+                                   forecast=forecast, settle_text=settle_text,
+                                   wait_cost_per_s={s: per_s(s) for s in sysids})
+        return out if record is None else dataclasses.replace(out, commit=record)
+
+    def _tell_waits(self, now: float) -> None:
+        """Each vehicle that starts waiting: an event and a GCS text, once per wait."""
+        waits = self.commit.waits()
+        for sysid, w in sorted(waits.items()):
+            if sysid in self._wait_told:
+                continue
+            self._wait_told.add(sysid)
+            self._event("commit_wait", f"vehicle {sysid}: {w.why}", now,
+                        details={"sysid": sysid, "until_s": w.until_s, "since_s": w.since_s,
+                                 "decision_id": self.decision_id})
+            self._tell(f"gcs-alloc: veh {sysid} {w.why}"[:200])
+        self._wait_told &= set(waits)
 
     def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
@@ -749,6 +842,9 @@ class FleetSupervisor:
                     continue
             else:
                 self._waiting.pop(sysid, None)
+            if self.commit.waiting(sysid, now) is not None and (
+                    mission is None or self._remaining(mission) != want):
+                continue  # its plan waits for a fix on its way (the commit gate)
             if mission is None:
                 if want:
                     self._start_mission_job(sysid, want, now)
@@ -1298,6 +1394,10 @@ class FleetSupervisor:
                                      "reasons": list(ev.reasons)})
             elif isinstance(ev, MissionStarted):
                 mission.start_result = "started"
+                state = self.registry.state(_autopilot_key(sysid), now)
+                if state is not None and state.position_enu_m is not None:
+                    self._started_at[sysid] = (tuple(mission.route),
+                                               np.asarray(mean_at(state, now), dtype=float))
                 if mission.route:
                     self.claims.started(sysid, mission.route, now)
                     self._claims_ended()
@@ -1484,6 +1584,8 @@ class FleetSupervisor:
                        for tid, c in sorted(self.claims.all().items())},
             "waiting": {str(k): {"task": t, "for_vehicle": c}
                         for k, (t, c) in sorted(self._waiting.items())},
+            # Held back for a fix on its way (the commit gate), and each estimator's outlook.
+            "commit_waits": self.commit.status(),
             # Batteries: charge, learned consumption, P(return with reserve) per open task.
             "energy": self.batteries.status(),
             "sent_home": sorted(self._sent_home),
