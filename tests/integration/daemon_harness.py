@@ -274,3 +274,20 @@ if __name__ == "__main__":  # figures for the notes: python tests/integration/da
                 r = measure(args.vehicles, loss, seed, Path(td), mission_protocol=protocol)
             print(" ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}"
                            for k, v in r.items()))
+
+
+async def watch_zone(fleet: Any, zone: Any, inside: list[tuple[int, float, float]], *,
+                     every_s: float = 0.05, also: Callable[[], None] | None = None) -> None:
+    """Until cancelled: every ``every_s``, each vehicle's true position (east, north) inside the
+    shapely geometry ``zone`` appended to ``inside`` as (sysid, east_m, north_m); ``also`` is
+    called each round (what else a test samples as often)."""
+    import shapely
+
+    while True:
+        if also is not None:
+            also()
+        for h in fleet:
+            e, n = (float(x) for x in h.truth().enu_m[:2])
+            if zone.intersects(shapely.Point(e, n)):
+                inside.append((h.system_id, e, n))
+        await asyncio.sleep(every_s)

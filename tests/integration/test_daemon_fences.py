@@ -51,15 +51,8 @@ def test_vehicles_fly_round_a_fence_between_them_and_their_tasks(tmp_path: Path)
     with Fleet.start(cfg) as fleet:
         async def scenario() -> None:
             async with harness.Running(daemon) as run:
-                async def sampling() -> None:
-                    while True:
-                        for h in fleet:
-                            e, n = (float(x) for x in h.truth().enu_m[:2])
-                            if zone.intersects(shapely.Point(e, n)):
-                                inside.append((h.system_id, e, n))
-                        await asyncio.sleep(0.05)
-
-                sampler = asyncio.get_running_loop().create_task(sampling())
+                sampler = asyncio.get_running_loop().create_task(
+                    harness.watch_zone(fleet, zone, inside))
                 try:
                     ok = await run.until(lambda: len(daemon.engine.done_tasks) == 3, 150.0)
                 finally:

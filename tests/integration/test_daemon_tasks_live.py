@@ -101,16 +101,8 @@ def test_tasks_changed_live_round_a_fence_reach_the_plan_and_replay(tmp_path: Pa
     async def scenario(fleet: Fleet) -> dict[str, subprocess.CompletedProcess[str]]:
         out = {}
         async with harness.Running(daemon) as run:
-            async def sampling() -> None:
-                while True:
-                    planned_ever.update(_planned(daemon))
-                    for h in fleet:
-                        e, n = (float(x) for x in h.truth().enu_m[:2])
-                        if zone.intersects(shapely.Point(e, n)):
-                            inside.append((h.system_id, e, n))
-                    await asyncio.sleep(0.05)
-
-            sampler = asyncio.get_running_loop().create_task(sampling())
+            sampler = asyncio.get_running_loop().create_task(harness.watch_zone(
+                fleet, zone, inside, also=lambda: planned_ever.update(_planned(daemon))))
             try:
                 assert await run.until(lambda: _planned(daemon) == {"T1", "T2"}
                                        and status.exists(), 20.0), daemon.status()
