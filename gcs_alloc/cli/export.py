@@ -150,8 +150,8 @@ def _live_log(status_path: Path) -> tuple[Path, list[Path], list[str]]:
         raise GcsAllocError(f"--live: {status_path} names no log file (the daemon has not "
                             "opened its log yet)")
     log_path = Path(current)
-    if not log_path.is_absolute():
-        log_path = status_path.parent / log_path if not log_path.exists() else log_path
+    if not log_path.is_absolute() and not log_path.exists():  # relative to the daemon's cwd
+        log_path = status_path.parent / log_path
     match = re.fullmatch(r"(.+?)(?:-part(\d+))?", log_path.stem)
     assert match is not None
     run_stem, current_no = match.group(1), int(match.group(2) or 1)

@@ -759,10 +759,13 @@ class FleetSupervisor:
                                         for vid in decision.vehicle_ids})
         sysids = [int(v) for v in decision.vehicle_ids]
 
+        # Each vehicle's covariance now, once (the gate asks it for every horizon).
+        current = {s: self.registry.forecast(_autopilot_key(s), now, 0.0) for s in sysids}
+
         def forecast(sysid: int, dt_s: float) -> tuple[FloatArray, FloatArray] | None:
-            key = _autopilot_key(sysid)
-            now_f = self.registry.forecast(key, now, 0.0)
-            then = self.registry.forecast(key, now, dt_s)
+            now_f = current.get(sysid)
+            then = None if now_f is None else self.registry.forecast(_autopilot_key(sysid),
+                                                                     now, dt_s)
             if now_f is None or then is None:
                 return None
             return now_f.cov_enu_m2[:d, :d], then.cov_enu_m2[:d, :d]
@@ -1111,9 +1114,8 @@ class FleetSupervisor:
             here = frame.to_enu_m(last.lat_deg, last.lon_deg, frame.alt_m)[:2]
             there = np.array([frame.to_enu_m(r.lat_deg, r.lon_deg, frame.alt_m)[:2]
                               for r in points])
-            length = np.hypot(*(there - here).T)
-            if self.fences is not None:
-                length = self.fences.fences.lengths_between_m(here[None], there)[0]
+            length = (np.hypot(*(there - here).T) if self.fences is None
+                      else self.fences.fences.lengths_between_m(here[None], there)[0])
             best = points[int(np.argmin(length))]
         return GeoPoint(lat_deg=best.lat_deg, lon_deg=best.lon_deg, alt_rel_m=best.alt_rel_m)
 
