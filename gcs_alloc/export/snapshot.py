@@ -12,7 +12,8 @@ timeline counts them. From the log, in order of trust:
   is done too if a ``task_done`` event said so before the moment; an ``alt_rel_m`` the map lacks
   (older logs) is its waypoint's altitude in an upload;
 * the fences: those of the decision's ``/alloc/input`` (kept in its local frame, whose origin the
-  same record gives), turned back into latitude and longitude;
+  same record gives), turned back into latitude and longitude; its rally points, as logged (in
+  latitude and longitude);
 * each vehicle: its last ``/vehicle/<sysid>/<compid>/location``; its autopilot from its state
   records (``autopilot``), else its last HEARTBEAT in ``/telemetry/raw``, else ArduPilot when its
   mission has ArduPilot's home item;
@@ -37,7 +38,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any, Final
 
-from gcs_alloc.daemon.settings import Fence
+from gcs_alloc.daemon.settings import Fence, RallyPoint
 from gcs_alloc.errors import InputError
 from gcs_alloc.export.rebuild import rebuild_params
 from gcs_alloc.geo import LocalFrame
@@ -170,6 +171,8 @@ class PlanSnapshot:
     notes: tuple[str, ...] = ()
     fences: tuple[Fence, ...] = ()
     """The fences the decision kept clear of (none: none configured, or an older log)."""
+    rally: tuple[RallyPoint, ...] = ()
+    """The rally points the daemon had at the decision (none: none, or an older log)."""
     origin: tuple[float, float, float] | None = None
     """The local frame's origin, (lat_deg, lon_deg, alt_msl_m): the daemon's home (None: not
     logged)."""
@@ -395,6 +398,18 @@ def _fences(inp: Mapping[str, Any] | None) -> tuple[tuple[Fence, ...], str | Non
     return tuple(out), None
 
 
+def _rally(inp: Mapping[str, Any] | None) -> tuple[tuple[RallyPoint, ...], str | None]:
+    """The rally points of a decision's input record, and a note when they cannot be read."""
+    rec = (inp or {}).get("rally")
+    if not rec:
+        return (), None
+    try:
+        return tuple(RallyPoint(lat_deg=float(p["lat_deg"]), lon_deg=float(p["lon_deg"]),
+                                alt_rel_m=float(p["alt_rel_m"])) for p in rec), None
+    except (InputError, KeyError, TypeError, ValueError) as exc:
+        return (), f"the decision's rally points cannot be read ({exc}): none exported"
+
+
 def _done_by_events(log: _Log, at_ns: int) -> set[str]:
     done = set()
     for t, ev in log.events:
@@ -615,12 +630,12 @@ def snapshot_at(messages: Iterable[LoggedMessage], *, at_s: float | None = None,
                      "moment: this is the plan at its end")
     frame = (inp or {}).get("frame") or {}
     fences, fence_note = _fences(inp)
-    if fence_note is not None:
-        notes.append(fence_note)
+    rally, rally_note = _rally(inp)
+    notes.extend(n for n in (fence_note, rally_note) if n is not None)
     origin = tuple(_number(frame.get(k)) for k in ("lat_deg", "lon_deg", "alt_m"))
     return PlanSnapshot(
         at_s=(at_ns - log.start_ns) / _NS, decision_id=int(decision_id or 0),
         decision_t_s=(decision_ns - log.start_ns) / _NS,
         home_alt_amsl_m=_number(frame.get("alt_m")), tasks=tasks, vehicles=tuple(vehicles),
-        notes=tuple(notes), fences=fences,
+        notes=tuple(notes), fences=fences, rally=rally,
         origin=None if None in origin else origin)  # type: ignore[arg-type]

@@ -45,6 +45,7 @@ __all__ = [
     "HysteresisRecord",
     "ItemDifferenceRecord",
     "PolicyParamsRecord",
+    "RallyPointRecord",
     "RawTelemetryRecord",
     "RouteDecisionRecord",
     "RouteTaskRecord",
@@ -216,6 +217,18 @@ class FencesRecord(JsonRecord):
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class RallyPointRecord(JsonRecord):
+    """One rally point of the tasks files (``gcs_alloc.daemon.settings.RallyPoint``): where a
+    mission ends with ``[mission] end_action = "rally"``. In latitude and longitude, as read, not
+    in the decision's frame: the mission planner flies to it by its place, and the allocation
+    core never sees it."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_rel_m: Annotated[float, Meta("Metres above home (0: on the ground)")]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class HysteresisRecord(JsonRecord):
     """What the daemon's hysteresis compared the new plan with: the incumbent pairs of the
     vehicles in this problem, and the improvement it needed."""
@@ -259,6 +272,11 @@ class AllocationInputRecord(JsonRecord):
         tuple[str, ...], Meta("Every vehicle eligible at this decision, pinned ones included")
     ] = ()
     fences: Annotated[FencesRecord | None, OMIT_NONE] = None
+    rally: Annotated[
+        tuple[RallyPointRecord, ...] | None, OMIT_NONE,
+        Meta("The rally points the daemon had at this decision (for the missions' end, not the "
+             "allocation); absent when it had none, and in logs written before them"),
+    ] = None
 
 
 # --- /alloc/decision -----------------------------------------------------------------------------

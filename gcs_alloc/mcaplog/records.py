@@ -45,7 +45,7 @@ import functools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final, Literal, ParamSpec, TypeVar
+from typing import Any, Final, Literal, ParamSpec, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,11 +70,13 @@ from gcs_alloc.mcaplog.messages import (
     FrameRecord,
     HysteresisRecord,
     PolicyParamsRecord,
+    RallyPointRecord,
     TaskEntry,
     VehicleEntry,
 )
 from gcs_alloc.mcaplog.schema import JsonRecord
 from gcs_alloc.mcaplog.topics import ALLOCATION_INPUT, DECISION
+from gcs_alloc.mission.planner import GeoPoint
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
 
@@ -215,6 +217,17 @@ def _frozen(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
 # --- /alloc/input --------------------------------------------------------------------------------
 
 
+class Place(Protocol):
+    """A place with an altitude above home (a ``RallyPoint`` of the settings, a ``GeoPoint``)."""
+
+    @property
+    def lat_deg(self) -> float: ...
+    @property
+    def lon_deg(self) -> float: ...
+    @property
+    def alt_rel_m(self) -> float: ...
+
+
 def build_allocation_input(
     *,
     decision_id: int,
@@ -234,6 +247,7 @@ def build_allocation_input(
     software_version: str = __version__,
     fences: FenceRules | None = None,
     switch_cost: Mapping[str, float] | None = None,
+    rally: Sequence[Place] | None = None,
 ) -> AllocationInputRecord:
     """The ``gcs_alloc.AllocationInput`` record for one decision.
 
@@ -276,6 +290,10 @@ def build_allocation_input(
     fences
         The fences the legs kept clear of (their detours are in the cost; none: not written,
         as in every log before fences).
+    rally
+        The rally points the daemon had (``[mission] end_action = "rally"`` ends missions at
+        them; the allocation does not use them): written in latitude and longitude so that
+        ``gcs-alloc export`` gives them back; none or empty: not written, as before them.
 
     Raises
     ------
@@ -350,6 +368,10 @@ def build_allocation_input(
         fleet=tuple(str(v) for v in (fleet or ())),
         fences=None if fences is None else FencesRecord.from_json(fences.to_json(),
                                                                     validate=False),
+        rally=tuple(RallyPointRecord(lat_deg=_finite(r.lat_deg, "rally.lat_deg"),
+                                     lon_deg=_finite(r.lon_deg, "rally.lon_deg"),
+                                     alt_rel_m=_finite(r.alt_rel_m, "rally.alt_rel_m"))
+                    for r in rally) if rally else None,
     )
 
 
@@ -386,6 +408,8 @@ class AllocationInput:
     pinned: Mapping[str, str] = dataclasses.field(default_factory=dict)
     fleet: tuple[str, ...] = ()
     fences: FenceRules | None = None
+    rally: tuple[GeoPoint, ...] = ()
+    """The rally points the daemon had (none: none, or a log written before them)."""
 
 
 #: What a log of schema 1 (no ``confidence``/``framework`` in its policy parameters) was decided
@@ -461,6 +485,8 @@ def read_allocation_input(rec: Any) -> AllocationInput:
         problem: Problem | None = None
         cost: CostModel | None = None
         fences = None if r.fences is None else FenceRules.from_json(r.fences.to_json())
+        rally = tuple(GeoPoint(lat_deg=p.lat_deg, lon_deg=p.lon_deg, alt_rel_m=p.alt_rel_m)
+                      for p in r.rally or ())
         if r.vehicles and r.tasks:
             problem = _exact_problem(r)
             cost = fenced_cost(make_cost(r.cost.type, problem, r.cost.default_speed_m_s),
@@ -487,6 +513,7 @@ def read_allocation_input(rec: Any) -> AllocationInput:
         pinned=dict(r.pinned),
         fleet=r.fleet,
         fences=fences,
+        rally=rally,
     )
 
 

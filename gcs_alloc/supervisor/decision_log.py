@@ -25,7 +25,7 @@ from gcs_alloc.supervisor import actions as act
 from gcs_alloc.supervisor import route_log
 
 if TYPE_CHECKING:
-    from gcs_alloc.daemon.settings import GeoTask
+    from gcs_alloc.daemon.settings import GeoTask, RallyPoint
     from gcs_alloc.supervisor.engine import (
         EngineConfig,
         EngineDecision,
@@ -71,10 +71,12 @@ def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequenc
                      frame: LocalFrame | None, geo_tasks: Mapping[str, GeoTask],
                      tasks: Mapping[str, TaskSpec], done: Mapping[str, float],
                      energy: Mapping[int, Mapping[str, Any]] | None = None,
-                     fences: FenceRules | None = None) -> list[act.Action]:
-    """The allocation input exactly as the core received it, the route decision (with routes),
-    the decision in full (flushed: a decision is never lost), then the tasks for the map and the
-    plan as pictures (with ``energy``, each vehicle's battery figures on them)."""
+                     fences: FenceRules | None = None,
+                     rally: Sequence[RallyPoint] = ()) -> list[act.Action]:
+    """The allocation input exactly as the core received it (with the fences it kept clear of,
+    and the rally points the missions end at), the route decision (with routes), the decision in
+    full (flushed: a decision is never lost), then the tasks for the map and the plan as
+    pictures (with ``energy``, each vehicle's battery figures on them)."""
     inp = records.allocation_input_record(
         decision_id=decision_id, now_s=now_s, problem=out.problem, cost_name=engine.cost,
         default_speed_m_s=engine.default_speed_m_s, policy=engine.policy,
@@ -83,7 +85,7 @@ def decision_actions(*, decision_id: int, out: EngineDecision, vehicles: Sequenc
                       for v in out.solved_vehicles},
         previous_plan=previous_plan, min_improvement=engine.min_improvement,
         pinned=out.pinned, fleet=[v.sysid for v in vehicles], fences=fences,
-        switch_cost=out.switch_cost)
+        switch_cost=out.switch_cost, rally=rally)
     actions: list[act.Action] = [act.Record(topics.ALLOCATION_INPUT, inp)]
     if out.route_input is not None and out.route_verdict is not None:
         actions.append(act.Record(topics.ROUTES, route_log.route_record(

@@ -1537,7 +1537,7 @@ class FleetSupervisor:
             decision_id=self.decision_id, out=out, vehicles=vehicles, now_s=now,
             previous_plan=previous_plan, engine=self.settings.engine, frame=self.frame,
             geo_tasks=self.geo_tasks, tasks=self.engine.tasks, done=self.engine.done_tasks,
-            energy=self.batteries.figures, fences=self.fences))
+            energy=self.batteries.figures, fences=self.fences, rally=self.settings.rally))
 
     def _log_upload(self, sysid: int, task_id: str | None, items: Sequence[Any], result: Any,
                     attempt: int, t0: float, now: float, *, verified: bool = False,
