@@ -34,11 +34,11 @@ def add_parser(subparsers: Any) -> None:
         description="Write what the daemon planned, as its MCAP log holds it, at the end of the "
         "log or at --at: with --format plan one QGroundControl .plan per vehicle "
         "(veh<sysid>.plan) holding the mission the vehicle was last uploaded, its items as "
-        "uploaded, and tasks.plan holding the tasks themselves and the fences (what "
-        "gcs-alloc reads back as a tasks_file); with geojson one FeatureCollection "
-        "(plan.geojson) of the tasks, each vehicle's route and position and the fences; with "
-        "kml the same as a KML document (plan.kml), a folder per vehicle, one of unassigned "
-        "tasks and one of fences. With --live instead of a log: the running daemon's plan, "
+        "uploaded, and tasks.plan holding the tasks themselves, the fences and the rally points "
+        "(what gcs-alloc reads back as a tasks_file); with geojson one FeatureCollection "
+        "(plan.geojson) of the tasks, each vehicle's route and position, the fences and the "
+        "rally points; with kml the same as a KML document (plan.kml), a folder per vehicle, "
+        "one of unassigned tasks, one of fences and one of rally points. With --live instead of a log: the running daemon's plan, "
         "from the log it is writing (its status file names it).",
     )
     p.add_argument("log", metavar="LOG.mcap", nargs="?", default=None,
@@ -77,9 +77,9 @@ def _config(path: str | None) -> tuple[MissionTemplate | None, dict[str, float]]
 
 
 def _tasks_plan(snapshot: PlanSnapshot) -> tuple[str, str, str] | None:
-    """``tasks.plan``: the tasks (done ones too: the task set as the daemon had it) and the
-    fences, as a ``.plan`` that ``tasks_file`` reads back (None: the log lacks the home or a
-    task's altitude)."""
+    """``tasks.plan``: the tasks (done ones too: the task set as the daemon had it), the
+    fences and the rally points, as a ``.plan`` that ``tasks_file`` reads back (None: the log
+    lacks the home or a task's altitude)."""
     from gcs_alloc.daemon.settings import GeoTask
     from gcs_alloc.export.qgc import tasks_plan_document
 
@@ -88,10 +88,11 @@ def _tasks_plan(snapshot: PlanSnapshot) -> tuple[str, str, str] | None:
     tasks = [GeoTask(id=t.id, name=t.name, lat_deg=t.lat_deg, lon_deg=t.lon_deg,
                      alt_rel_m=float(t.alt_rel_m or 0.0), service_s=t.service_s)
              for t in snapshot.tasks]
-    doc = tasks_plan_document(tasks, home=snapshot.origin, fences=snapshot.fences)
+    doc = tasks_plan_document(tasks, home=snapshot.origin, fences=snapshot.fences,
+                              rally=snapshot.rally)
     done = sum(t.done for t in snapshot.tasks)
-    what = (f"{len(tasks)} tasks ({done} done), {len(snapshot.fences)} fences: the task set, "
-            "readable as a tasks_file")
+    what = (f"{len(tasks)} tasks ({done} done), {len(snapshot.fences)} fences, "
+            f"{len(snapshot.rally)} rally points: the task set, readable as a tasks_file")
     return "tasks.plan", json.dumps(doc, indent=4, sort_keys=True, allow_nan=False) + "\n", what
 
 

@@ -15,7 +15,9 @@ What this is for: the whole plan on any map (QGIS, geojson.io, Foxglove's Map pa
 * each fence a Polygon, ``kind: "fence"``, ``fence: "exclusion"|"inclusion"``, ``name``: what
   ``gcs_alloc.sources`` reads as a fence, so the file given back as a ``tasks_file`` gives the
   same tasks and fences (a circle is written as a polygon round it,
-  :data:`~gcs_alloc.export.snapshot.CIRCLE_SIDES` sides).
+  :data:`~gcs_alloc.export.snapshot.CIRCLE_SIDES` sides);
+* each rally point a Point, ``kind: "rally"``, ``name`` (``rally <n>``, from 1), ``alt_rel_m``:
+  what ``gcs_alloc.sources`` reads back as a rally point, not a task.
 
 Positions are [longitude, latitude] in degrees, to 7 decimals (what MAVLink's degE7 carries).
 
@@ -42,7 +44,8 @@ def _point(lon: float, lat: float) -> geojson.Point:
 
 
 def geojson_document(snapshot: PlanSnapshot) -> dict[str, Any]:
-    """The FeatureCollection of ``snapshot`` (tasks, routes, vehicles), as plain JSON data.
+    """The FeatureCollection of ``snapshot`` (tasks, routes, vehicles, fences, rally points),
+    as plain JSON data.
 
     Raises
     ------
@@ -72,6 +75,9 @@ def geojson_document(snapshot: PlanSnapshot) -> dict[str, Any]:
             geometry=geojson.Polygon([[*ring, ring[0]]], precision=PRECISION),
             properties={"kind": "fence", "fence": f.kind, "name": f.name,
                         "radius_m": f.radius_m}))
+    features.extend(geojson.Feature(geometry=_point(r.lon_deg, r.lat_deg), properties={
+        "kind": "rally", "name": f"rally {k}", "alt_rel_m": r.alt_rel_m})
+        for k, r in enumerate(snapshot.rally, start=1))
     collection = geojson.FeatureCollection(features)
     if not collection.is_valid:
         raise ExportError(f"the plan is not valid GeoJSON: {collection.errors()}")

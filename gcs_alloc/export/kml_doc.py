@@ -7,7 +7,9 @@ Placemark ``route of vehicle <sysid>``) and its tasks in route order (Placemarks
 ``<order>. <task name>``), then a ``Folder`` ``unassigned tasks``, then (when the decision had
 fences) a ``Folder`` ``fences`` with a Polygon Placemark per fence (its ``ExtendedData`` ``fence``
 says exclusion or inclusion, as ``gcs_alloc.sources`` reads it back; a circle is written as a
-polygon round it). Every task Placemark carries its figures as ``ExtendedData`` (``id``,
+polygon round it), then (when the daemon had rally points) a ``Folder`` ``rally`` with a Point
+Placemark per rally point (``rally <n>``; ``ExtendedData`` ``kind`` ``rally`` and ``alt_rel_m``),
+which ``gcs_alloc.sources`` reads back as rally points, not tasks. Every task Placemark carries its figures as ``ExtendedData`` (``id``,
 ``alt_rel_m``, ``service_s``, ``vehicle``, ``order``, ``done``). The route follows the
 pass-through waypoints of the vehicle's mission (the ways round the fences).
 Coordinates are longitude, latitude on the ground (clamped): KML's
@@ -27,10 +29,11 @@ from fastkml import Data, Document, ExtendedData, Folder, Placemark, kml
 from gcs_alloc.export.geojson_doc import PRECISION
 from gcs_alloc.export.snapshot import PlanSnapshot, TaskAt, VehicleAt, fence_ring
 
-__all__ = ["FENCES_FOLDER", "UNASSIGNED_FOLDER", "kml_document"]
+__all__ = ["FENCES_FOLDER", "RALLY_FOLDER", "UNASSIGNED_FOLDER", "kml_document"]
 
 UNASSIGNED_FOLDER: Final = "unassigned tasks"
 FENCES_FOLDER: Final = "fences"
+RALLY_FOLDER: Final = "rally"
 _XML_DECLARATION: Final = '<?xml version="1.0" encoding="UTF-8"?>\n'
 
 
@@ -101,6 +104,12 @@ def kml_document(snapshot: PlanSnapshot, *, name: str = "gcs-alloc plan") -> str
                       geometry=geo.Polygon([_lon_lat(lon, lat) for lat, lon in fence_ring(f)]),
                       extended_data=_data((("fence", f.kind),)))
             for k, f in enumerate(snapshot.fences, start=1)]))
+    if snapshot.rally:
+        folders.append(Folder(name=RALLY_FOLDER, features=[
+            Placemark(name=f"rally {k}", description=f"rally point, {r.alt_rel_m:g} m above home",
+                      geometry=geo.Point(*_lon_lat(r.lon_deg, r.lat_deg)),
+                      extended_data=_data((("kind", "rally"), ("alt_rel_m", r.alt_rel_m))))
+            for k, r in enumerate(snapshot.rally, start=1)]))
     doc = Document(name=name, description=(
         f"decision {snapshot.decision_id} (at {snapshot.decision_t_s:.1f} s), the plan at "
         f"{snapshot.at_s:.1f} s after the log's start"), features=folders)

@@ -120,8 +120,8 @@ class Builder:
         self._fences.append(Fence(kind=kind, center=center, radius_m=radius_m, name=name,
                                   source=f"{self.file}: {where}"))
 
-    def rally(self, lat_deg: float, lon_deg: float, alt_rel_m: float) -> None:
-        position(lat_deg, lon_deg)
+    def rally(self, lat_deg: float, lon_deg: float, alt_rel_m: float, hint: str = "") -> None:
+        position(lat_deg, lon_deg, hint)
         self._rally.append(RallyPoint(lat_deg=lat_deg, lon_deg=lon_deg, alt_rel_m=alt_rel_m))
 
     def contents(self, path: Path) -> SourceContents:
@@ -249,6 +249,31 @@ def task_from_fields(b: Builder, where: str, fields: Mapping[str, Any], *, lat_d
            else b.default_alt_rel_m if alt_rel_m is None else alt_rel_m,
            sigma_m=opt("sigma_m"), service_s=opt("service_s"), priority=opt("priority"),
            required=None if required is None else boolean("required", required), hint=hint)
+
+
+#: A task's own fields, which a rally point has not (given one, it is a task marked by mistake).
+_TASK_ONLY_FIELDS = ("sigma_m", "service_s", "priority", "required")
+
+
+def rally_from_fields(b: Builder, fields: Mapping[str, Any], *, lat_deg: float,
+                      lon_deg: float, alt_rel_m: float | None, hint: str = "") -> None:
+    """A rally point from the named fields of a Point marked as one (GeoJSON ``kind: "rally"``,
+    KML's ``rally`` folder). Its altitude is ``alt_rel_m`` if given, else the geometry's
+    (``alt_rel_m`` argument), else 0 m (on the ground: the mission flies to it at its last
+    task's altitude); a task's own fields (``priority``, ...) are refused."""
+    for key in _TASK_ONLY_FIELDS:
+        if present(fields, key) is not None:
+            raise Problem(f"{key}: a rally point has no {key} (it is no task)")
+    alt = present(fields, "alt_rel_m")
+    b.rally(lat_deg, lon_deg, number("alt_rel_m", alt) if alt is not None
+            else 0.0 if alt_rel_m is None else alt_rel_m, hint=hint)
+
+
+def point_kind(fields: Mapping[str, Any]) -> str | None:
+    """A Point's ``kind`` field (``vehicle``, ``rally``, ``task``), lower case; None: not
+    given."""
+    kind = present(fields, "kind")
+    return None if kind is None else text("kind", kind).lower()
 
 
 def fence_kind(value: object) -> Literal["exclusion", "inclusion"]:

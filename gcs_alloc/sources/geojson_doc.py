@@ -1,5 +1,5 @@
-"""GeoJSON (RFC 7946) files, as geojson.io and GIS tools write them: Points as tasks, Polygons
-marked ``fence`` as fences.
+"""GeoJSON (RFC 7946) files, as geojson.io and GIS tools write them: Points as tasks (or, marked
+``kind: "rally"``, rally points), Polygons marked ``fence`` as fences.
 
 Rules:
 
@@ -16,8 +16,13 @@ Rules:
   :class:`~gcs_alloc.daemon.settings.GeoTask` means by one); ``required: true`` with a priority is
   an error, and so is ``required: false`` without one. Numbers may be JSON numbers or strings
   holding one (some editors store every property as text).
+- A Point whose property ``kind`` is ``"rally"`` is a rally point, as ``gcs-alloc export
+  --format geojson`` writes them: its altitude above home is ``alt_rel_m``, else the Point's
+  third coordinate, else 0 (on the ground); a task's own properties (``priority``, ``sigma_m``,
+  ``service_s``, ``required``) on it are an error.
 - A Point whose property ``kind`` is ``"vehicle"`` is a vehicle's position, as
   ``gcs-alloc export --format geojson`` writes it beside the tasks: skipped, with a line.
+  (``kind`` is matched in any case; ``"task"``, or none, is a task.)
 - A Polygon or MultiPolygon feature with property ``"fence": "exclusion"`` or ``"inclusion"`` is
   a fence (one per polygon), named by its ``name`` (else its id). Its ring must be closed (the last
   position repeats the first), with at least 3 distinct vertices and no crossing edges; holes
@@ -42,7 +47,9 @@ from gcs_alloc.sources._build import (
     json_document,
     label,
     number,
+    point_kind,
     present,
+    rally_from_fields,
     task_from_fields,
     text,
 )
@@ -127,14 +134,18 @@ def _feature(b: Builder, base: str, feature: object, index: int) -> None:
                           f"{', '.join(_GEOMETRIES)})")
         coordinates = geometry.get("coordinates")
         fence = present(fields, "fence")
-        if kind == "Point" and present(fields, "kind") == "vehicle":
+        if kind == "Point" and point_kind(fields) == "vehicle":
             b.skip(where, "a vehicle's position (kind \"vehicle\"): not a task")
         elif kind == "Point":
             if fence is not None:
                 raise Problem("fence: a Point is no fence (only a Polygon or a MultiPolygon)")
             lat, lon, alt = _position("coordinates", coordinates)
-            task_from_fields(b, where, fields, lat_deg=lat, lon_deg=lon, alt_rel_m=alt,
-                             id_fallback=f"P{index + 1}", hint=_HINT)
+            if point_kind(fields) == "rally":
+                rally_from_fields(b, fields, lat_deg=lat, lon_deg=lon, alt_rel_m=alt,
+                                  hint=_HINT)
+            else:
+                task_from_fields(b, where, fields, lat_deg=lat, lon_deg=lon, alt_rel_m=alt,
+                                 id_fallback=f"P{index + 1}", hint=_HINT)
         elif kind in ("Polygon", "MultiPolygon"):
             if fence is None:
                 b.skip(where, f"a {kind} without a \"fence\" property (exclusion or inclusion): "

@@ -1,5 +1,5 @@
-"""KML and KMZ files, as Google Earth and GIS tools write them: Point Placemarks as tasks, Polygon
-Placemarks as fences.
+"""KML and KMZ files, as Google Earth and GIS tools write them: Point Placemarks as tasks (in a
+``rally`` folder, rally points), Polygon Placemarks as fences.
 
 Rules:
 
@@ -23,6 +23,12 @@ Rules:
   contains "inclusion" (any case). Its ring must be closed (KML's rule: the last coordinate repeats
   the first), with at least 3 distinct vertices and no crossing edges; holes
   (``innerBoundaryIs``) are refused.
+- A Point Placemark with ExtendedData ``kind`` ``rally``, or without a ``kind`` in a Folder whose
+  name contains "rally" (any case), is a rally point, as ``gcs-alloc export --format kml`` writes
+  them (a Folder ``rally``): its altitude above home is an ExtendedData ``alt_rel_m``, else the
+  third coordinate with ``relativeToGround``, else 0 (on the ground); a task's own ExtendedData
+  (``priority``, ``sigma_m``, ``service_s``, ``required``) on it is an error. ExtendedData
+  ``kind`` ``task`` keeps a Point a task whatever its folder.
 - A Point Placemark with ExtendedData ``kind`` ``vehicle`` is a vehicle's position, as
   ``gcs-alloc export --format kml`` writes it beside the tasks: skipped, with a line.
 - Placemarks with other geometries (LineString, a MultiGeometry with Points, a Model) or none are
@@ -52,6 +58,8 @@ from gcs_alloc.sources._build import (
     Problem,
     check_names,
     fence_kind,
+    point_kind,
+    rally_from_fields,
     task_from_fields,
 )
 
@@ -184,7 +192,8 @@ def _placemark(b: Builder, where: str, n: int, placemark: Placemark, name: str,
                folders: list[str]) -> None:
     fields = _fields(placemark, name)
     geometry = placemark.kml_geometry
-    if isinstance(geometry, Point) and fields.get("kind") == "vehicle":
+    marked = point_kind(fields)
+    if isinstance(geometry, Point) and marked == "vehicle":
         b.skip(where, "a vehicle's position (ExtendedData kind \"vehicle\"): not a task")
     elif isinstance(geometry, Point):
         if fields.get("fence"):
@@ -194,8 +203,11 @@ def _placemark(b: Builder, where: str, n: int, placemark: Placemark, name: str,
             raise Problem(f"a Point has one position, got {len(coords)}")
         lon, lat, *z = (float(v) for v in coords[0])
         alt = z[0] if z and geometry.altitude_mode == AltitudeMode.relative_to_ground else None
-        task_from_fields(b, where, fields, lat_deg=lat, lon_deg=lon, alt_rel_m=alt,
-                         id_fallback=f"K{n}", hint=_HINT)
+        if marked == "rally" or (marked is None and any("rally" in f.lower() for f in folders)):
+            rally_from_fields(b, fields, lat_deg=lat, lon_deg=lon, alt_rel_m=alt, hint=_HINT)
+        else:
+            task_from_fields(b, where, fields, lat_deg=lat, lon_deg=lon, alt_rel_m=alt,
+                             id_fallback=f"K{n}", hint=_HINT)
     elif isinstance(geometry, Polygon) or (
             isinstance(geometry, MultiGeometry) and geometry.kml_geometries
             and all(isinstance(g, Polygon) for g in geometry.kml_geometries)):

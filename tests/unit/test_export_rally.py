@@ -1,17 +1,24 @@
-"""Rally points through the log (issue 22, "Plans out").
+"""Rally points through the log and out of ``gcs-alloc export`` (issue 22, "Plans out").
 
 The daemon logs its rally points with each decision's ``/alloc/input`` (in latitude and
-longitude); replay and the export's snapshot read them back. A log without them has none.
+longitude); ``export`` writes them into every format — the tasks ``.plan``'s ``rallyPoints``,
+GeoJSON Points of ``kind: "rally"``, a KML ``rally`` folder — and each file given back to
+``gcs_alloc.sources`` gives the same rally points, not tasks. A log without them exports none.
 """
 
 from __future__ import annotations
 
+import io
+import json
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import pytest
 from report_scenario import _StampedShell, write_log
 from supervisor_shell import FRAME, PX4, FakeVehicle, geo_task, settings
 
+from gcs_alloc.cli.main import main
+from gcs_alloc.daemon.config import read_task_file
 from gcs_alloc.daemon.settings import RallyPoint
 from gcs_alloc.export import snapshot_at
 from gcs_alloc.mcaplog import topics
@@ -20,6 +27,7 @@ from gcs_alloc.mcaplog.records import read_allocation_input
 from gcs_alloc.mission.planner import EndAction, GeoPoint, MissionTemplate
 
 TASKS = (geo_task("T1", 0, 120), geo_task("T2", 40, 60))
+FORMATS = [("geojson", "plan.geojson"), ("kml", "plan.kml"), ("plan", "tasks.plan")]
 
 
 def _rally(east_m: float, north_m: float, alt_rel_m: float) -> RallyPoint:
@@ -51,6 +59,14 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return out
 
 
+def _export(log: Path, fmt: str, out: Path) -> str:
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with redirect_stdout(stdout), redirect_stderr(stderr):
+        code = main(["export", str(log), "--format", fmt, "--out", str(out)])
+    assert code == 0, stderr.getvalue()
+    return stdout.getvalue()
+
+
 def _inputs(log: Path) -> list[dict]:
     return [m.data for m in read_stream(log)[0] if m.topic == topics.ALLOCATION_INPUT.name]
 
@@ -73,3 +89,40 @@ def test_each_decision_logs_the_rally_points_and_replay_reads_them(logs):
 def test_the_snapshot_has_them_exactly_as_logged(logs):
     assert snapshot_at(read_stream(logs["rally"])[0]).rally == RALLY
     assert snapshot_at(read_stream(logs["none"])[0]).rally == ()
+
+
+@pytest.mark.parametrize("fmt, name", FORMATS)
+def test_each_format_read_back_gives_the_same_rally_points_not_tasks(logs, tmp_path, fmt, name):
+    out = _export(logs["rally"], fmt, tmp_path)
+    assert str(tmp_path / name) in out
+    read = read_task_file(tmp_path / name)
+    assert len(read.rally) == len(RALLY)
+    for got, want in zip(read.rally, RALLY, strict=True):
+        assert got.lat_deg == pytest.approx(want.lat_deg, abs=1e-7)
+        assert got.lon_deg == pytest.approx(want.lon_deg, abs=1e-7)
+        assert got.alt_rel_m == want.alt_rel_m
+    assert len(read.tasks) == len(TASKS), "a rally point read back is no task"
+
+
+def test_the_files_hold_them_in_each_formats_own_way(logs, tmp_path):
+    _export(logs["rally"], "plan", tmp_path)
+    plan = json.loads((tmp_path / "tasks.plan").read_text())
+    assert plan["rallyPoints"] == {"version": 2, "points": [
+        [r.lat_deg, r.lon_deg, r.alt_rel_m] for r in RALLY]}
+    _export(logs["rally"], "geojson", tmp_path)
+    doc = json.loads((tmp_path / "plan.geojson").read_text())
+    assert [f["properties"] for f in doc["features"] if f["properties"]["kind"] == "rally"] == [
+        {"kind": "rally", "name": "rally 1", "alt_rel_m": 12.0},
+        {"kind": "rally", "name": "rally 2", "alt_rel_m": 0.0}]
+    _export(logs["rally"], "kml", tmp_path)
+    kml = (tmp_path / "plan.kml").read_text()
+    assert "<name>rally</name>" in kml and "<name>rally 2</name>" in kml
+
+
+@pytest.mark.parametrize("fmt, name", FORMATS)
+def test_a_log_without_rally_points_exports_none(logs, tmp_path, fmt, name):
+    _export(logs["none"], fmt, tmp_path)
+    read = read_task_file(tmp_path / name)
+    assert read.rally == () and len(read.tasks) == len(TASKS)
+    text = (tmp_path / name).read_text()
+    assert '"rally"' not in text and "<name>rally" not in text

@@ -347,6 +347,44 @@ def test_geojson_a_single_feature_and_the_features_own_id(here: Path) -> None:
         GeoTask(id="7", name="Mast", lat_deg=47.3985, lon_deg=8.5462, alt_rel_m=22.0),)
 
 
+def test_geojson_points_of_kind_rally_are_rally_points_not_tasks(here: Path) -> None:
+    write("r.geojson", collection(
+        feature(point(8.5462, 47.3985), id="T1"),
+        feature(point(8.5470, 47.3990), kind="Rally", name="north", alt_rel_m="25"),
+        feature(point(8.5440, 47.3975, 18), kind="rally"),
+        feature(point(8.5441, 47.3976), kind="rally"),
+        feature(point(8.5442, 47.3977), kind="task", id="T2"),
+    ))
+    got = read_source("r.geojson")
+    assert [t.id for t in got.tasks] == ["T1", "T2"]
+    assert got.rally == (RallyPoint(lat_deg=47.3990, lon_deg=8.5470, alt_rel_m=25.0),
+                         RallyPoint(lat_deg=47.3975, lon_deg=8.5440, alt_rel_m=18.0),
+                         RallyPoint(lat_deg=47.3976, lon_deg=8.5441, alt_rel_m=0.0))
+
+
+def test_kml_points_in_a_rally_folder_or_of_kind_rally_are_rally_points(here: Path) -> None:
+    def placemark(name: str, coordinates: str, data: str = "", mode: str = "") -> str:
+        extended = f"<ExtendedData>{data}</ExtendedData>" if data else ""
+        return (f"<Placemark><name>{name}</name>{extended}<Point>{mode}<coordinates>"
+                f"{coordinates}</coordinates></Point></Placemark>")
+
+    kind = '<Data name="kind"><value>{}</value></Data>'
+    write("r.kml", kml(
+        placemark("T1", "8.5462,47.3985")
+        + "<Folder><name>Rally points</name>"
+        + placemark("R1", "8.5470,47.3990,30", mode="<altitudeMode>relativeToGround"
+                    "</altitudeMode>")
+        + placemark("R2", "8.5440,47.3975", '<Data name="alt_rel_m"><value>12</value></Data>')
+        + placemark("T2", "8.5441,47.3976", kind.format("task"))
+        + "</Folder>"
+        + placemark("R3", "8.5442,47.3977", kind.format("rally"))))
+    got = read_source("r.kml")
+    assert [t.id for t in got.tasks] == ["T1", "T2"]
+    assert got.rally == (RallyPoint(lat_deg=47.3990, lon_deg=8.5470, alt_rel_m=30.0),
+                         RallyPoint(lat_deg=47.3975, lon_deg=8.5440, alt_rel_m=12.0),
+                         RallyPoint(lat_deg=47.3977, lon_deg=8.5442, alt_rel_m=0.0))
+
+
 # ================================================================== mistakes, one line each
 
 
@@ -582,6 +620,18 @@ def test_a_fence_property_on_a_point_or_an_unknown_fence_kind(here: Path) -> Non
     assert error("k.geojson", collection(feature({"type": "Polygon", "coordinates": [SQUARE]},
                                                  fence="keep-out"))) == \
         "k.geojson: features[0]: fence: expected 'exclusion' or 'inclusion', got 'keep-out'"
+
+
+def test_a_tasks_own_property_on_a_rally_point(here: Path) -> None:
+    assert error("r.geojson", collection(feature(point(8.5462, 47.3985), id="R1", kind="rally",
+                                                 priority=40))) == \
+        "r.geojson: features[0] (id 'R1'): priority: a rally point has no priority (it is no " \
+        "task)"
+    assert error("r.kml", kml(
+        "<Folder><name>rally</name><Placemark><name>R1</name><ExtendedData><Data "
+        'name="service_s"><value>5</value></Data></ExtendedData><Point><coordinates>8.5462,'
+        "47.3985</coordinates></Point></Placemark></Folder>")) == \
+        "r.kml: Placemark 'R1': service_s: a rally point has no service_s (it is no task)"
 
 
 def test_a_file_that_cannot_be_read(here: Path) -> None:
