@@ -42,12 +42,13 @@ async def _run(config_path: Path, exit_when_done: bool) -> int:
     def reload() -> None:
         nonlocal cfg
         try:
-            read = reload_tasks(cfg)
+            # Against the fences in force: those an import added go when the files lack them.
+            read = reload_tasks(cfg, daemon.supervisor.settings.fences)
+            daemon.reload(read.tasks, fences=read.fences if read.fences_changed else None,
+                          rally=read.rally)
         except GcsAllocError as exc:
             log.error("SIGHUP: keeping the current tasks: %s", exc)
             return
-        daemon.reload(read.tasks, fences=read.fences if read.fences_changed else None,
-                      rally=read.rally)
         cfg = cfg.with_reload(read)
         log.info("SIGHUP: %s", read.summary())
 

@@ -1555,18 +1555,21 @@ class TaskReload:
         return self.diff.summary() + ("; fences changed" if self.fences_changed else "")
 
 
-def reload_tasks(config: LoadedConfig) -> TaskReload:
+def reload_tasks(config: LoadedConfig, running: Sequence[Fence] | None = None) -> TaskReload:
     """The tasks and fences as the files say now, and how the tasks differ from
-    ``config.tasks`` (SIGHUP).
+    ``config.tasks`` (SIGHUP). ``running``: the fences the daemon has now (those
+    ``gcs-alloc tasks import`` added included; None: the config's), which the files' are
+    compared with.
 
     On error the caller keeps its current tasks: nothing here has side effects.
     """
     settings = config.settings
+    now = [f.shape for f in (settings.fences if running is None else running)]
     if not config.task_files:  # this file's own [[tasks]]
         tasks = load_tasks(config.path, config.frame)
         return TaskReload(tasks=tasks, diff=diff_tasks(config.tasks, tasks),
                           fences=settings.fences, rally=settings.rally, task_files=(),
-                          fences_changed=False)
+                          fences_changed=[f.shape for f in settings.fences] != now)
     files = tuple(_read_task_file(_Source(tf.path, tf.name), config.frame)
                   for tf in config.task_files)
     tasks = _joined(files)
@@ -1577,9 +1580,4 @@ def reload_tasks(config: LoadedConfig) -> TaskReload:
                           'end_action is "rally" (nothing reloaded)')
     return TaskReload(tasks=tasks, diff=diff_tasks(config.tasks, tasks), fences=fences,
                       rally=rally, task_files=files,
-                      fences_changed=_fence_shapes(fences) != _fence_shapes(settings.fences))
-
-
-def _fence_shapes(fences: Sequence[Fence]) -> list[tuple[object, ...]]:
-    """What makes a fence a fence (not where it was read from)."""
-    return [(f.kind, f.polygon, f.center, f.radius_m, f.name) for f in fences]
+                      fences_changed=[f.shape for f in fences] != now)

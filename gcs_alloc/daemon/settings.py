@@ -234,6 +234,12 @@ class Fence:
                 raise InputError(f"Fence.radius_m: expected a number > 0, got {r!r}")
             object.__setattr__(self, "radius_m", float(r))
 
+    @property
+    def shape(self) -> tuple[object, ...]:
+        """What makes it this fence (kind, geometry, name), not where it was read from: two
+        fences of one ``shape`` are the same fence."""
+        return (self.kind, self.polygon, self.center, self.radius_m, self.name)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class RallyPoint:

@@ -171,6 +171,13 @@ def _autopilot_key(sysid: int) -> VehicleKey:
     return VehicleKey(sysid, MavComponent.AUTOPILOT1)
 
 
+def _frame_at(fence: Fence) -> LocalFrame:
+    """A local frame at ``fence`` (its first vertex, or its centre): where fences are checked
+    before the daemon has its own frame."""
+    lat, lon = fence.polygon[0] if fence.polygon else fence.center or (0.0, 0.0)
+    return LocalFrame(lat_deg=lat, lon_deg=lon, alt_m=0.0)
+
+
 class FleetSupervisor:
     """The daemon's decisions (see the module docstring); of ``settings`` only the units'
     policies, the fleet, the origin, the tasks and our MAVLink identity are read here."""
@@ -294,7 +301,17 @@ class FleetSupervisor:
         GCS (a STATUSTEXT) and logged with the event. ``fences``: new fences (None: the same);
         then every mission is made again against them, from where its vehicle is (a task now
         inside an exclusion zone is refused, and the vehicle flying it ends its mission).
-        ``rally``: new rally points (None: the same), for the missions made from now on."""
+        ``rally``: new rally points (None: the same), for the missions made from now on.
+
+        Raises
+        ------
+        InputError
+            The new fences cannot be kept together (inclusion zones with no common area, one
+            that leaves no room inside the margin): nothing changes.
+        """
+        rules: FenceRules | None = None
+        if fences:  # checked before anything changes (before the frame: in one at a fence)
+            rules = self._fence_rules(fences, self.frame or _frame_at(fences[0]))
         before = self.geo_tasks
         if rally is not None:
             self.settings = dataclasses.replace(self.settings, rally=tuple(rally))
@@ -302,7 +319,7 @@ class FleetSupervisor:
             was = len(self.settings.fences)
             self.settings = dataclasses.replace(self.settings, fences=tuple(fences))
             if self.frame is not None:
-                self._set_fences(self.frame)
+                self._set_fences(rules)
         self.geo_tasks = {t.id: t for t in tasks}
         changed = self.engine.set_tasks(self._task_specs()) if self.frame is not None else []
         self._event("config_reload", f"tasks reloaded; changed: {changed}"
@@ -472,23 +489,28 @@ class FleetSupervisor:
     def _set_frame(self, frame: LocalFrame, now: float = 0.0) -> None:
         self.frame = frame
         self.registry.set_frame(frame)
-        self._set_fences(frame)
+        self._set_fences(self._fence_rules(self.settings.fences, frame))
         self.engine.set_tasks(self._task_specs())
         self._tell_refused(now)
         for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
             self._read_if_new(key, now)  # those heard before the frame: HEARTBEAT came early
 
-    def _set_fences(self, frame: LocalFrame) -> None:
-        """The configured fences in ``frame``, for the supervisor and the engine (none: no
-        fence, and no task refused by one)."""
-        if self.settings.fences:
-            policy = self.settings.fence_policy
-            self.fences = FenceRules(
-                fences=FenceSet(to_shapes(frame, self.settings.fences), margin_m=policy.margin_m),
-                crossing=policy.crossing)
-        else:
-            self.fences, self.refused = None, {}
-        self.engine.fences = self.fences
+    def _fence_rules(self, fences: Sequence[Fence], frame: LocalFrame) -> FenceRules | None:
+        """``fences`` in ``frame``, kept with the configured margin and crossing (None: no
+        fence). Raises InputError when they cannot be kept together."""
+        if not fences:
+            return None
+        policy = self.settings.fence_policy
+        return FenceRules(fences=FenceSet(to_shapes(frame, fences), margin_m=policy.margin_m),
+                          crossing=policy.crossing)
+
+    def _set_fences(self, rules: FenceRules | None) -> None:
+        """The fences for the supervisor and the engine (none: no fence, and no task refused
+        by one)."""
+        self.fences = rules
+        if rules is None:
+            self.refused = {}
+        self.engine.fences = rules
 
     def _task_specs(self) -> list[TaskSpec]:
         assert self.frame is not None

@@ -126,6 +126,23 @@ def test_reload_reads_every_file_again_fences_included(tmp_path: Path) -> None:
     assert not again.fences_changed and again.diff.empty
 
 
+def test_reload_goes_back_to_the_files_fences_after_an_import_added_some(tmp_path: Path) -> None:
+    """SIGHUP compares the files' fences with those in force, so fences ``gcs-alloc tasks
+    import`` added (not in the files) count as a change, and the files' are applied again."""
+    path = _config(tmp_path, '["site.geojson", "tasks.csv"]', "site.geojson", "tasks.csv")
+    config = load_config(path)
+    imported = read_source(DATA / "site.plan").fences
+    assert imported
+    read = reload_tasks(config, running=(*config.settings.fences, *imported))
+    assert read.fences_changed and read.fences == config.settings.fences
+    assert not reload_tasks(config, running=config.settings.fences).fences_changed
+    # A config whose tasks are its own [[tasks]] has no fences: an import's go too.
+    own = tmp_path / "own.toml"
+    own.write_text(HEAD + '\n[[tasks]]\nid = "T1"\nlat_deg = 47.3978\nlon_deg = 8.5457\n'
+                   "alt_rel_m = 10\n")
+    assert reload_tasks(load_config(own), running=imported).fences_changed
+
+
 def test_check_config_shows_what_each_file_gave(tmp_path: Path) -> None:
     path = _config(tmp_path, '["site.plan", "tasks.csv"]', "site.plan", "tasks.csv")
     out = subprocess.run([str(GCS_ALLOC), "check-config", str(path)], capture_output=True,
