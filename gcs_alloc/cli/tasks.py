@@ -27,7 +27,10 @@ def add_parser(subparsers: Any) -> None:
         description="Change the running daemon's tasks while the fleet flies. Each change is "
         "one decision with reason 'tasks changed', logged (replay re-derives it) and told to "
         "the GCS; removing a task a vehicle is flying ends its mission with the end action "
-        "(as a SIGHUP reload does). Talks to the daemon through its status file's request box.")
+        "(as a SIGHUP reload does). 'import FILE' adds a task file's tasks, fences and rally "
+        "points: its fences are added to those in force (never in their place) and applied as a "
+        "SIGHUP applies them, until a SIGHUP or a restart goes back to the tasks_file files. "
+        "Talks to the daemon through its status file's request box.")
     p.add_argument("--file", type=Path, default=Path("logs/status.json"), metavar="FILE",
                    help="the [daemon] status_file of the running daemon's config")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
@@ -49,7 +52,8 @@ def add_parser(subparsers: Any) -> None:
     sp = ops.add_parser("set-priority", help="make a task optional with a prize, or required")
     sp.add_argument("id")
     sp.add_argument("priority", help="a number >= 0, or 'required'")
-    imp = ops.add_parser("import", help="add every task of a task file (any tasks_file format)")
+    imp = ops.add_parser("import", help="add every task, fence and rally point of a task file "
+                         "(any tasks_file format); fences are added to those in force")
     imp.add_argument("path", type=Path)
 
 

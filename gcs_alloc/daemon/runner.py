@@ -595,28 +595,16 @@ class Daemon:
 
     def _tasks_request(self, file: Path) -> dict[str, Any]:
         """Carry out one ``gcs-alloc tasks`` request; the answer the CLI prints."""
-        from gcs_alloc.daemon.config import diff_tasks, read_task_file
-        from gcs_alloc.daemon.task_requests import RequestRefused, apply_request
+        from gcs_alloc.daemon.config import read_task_file
+        from gcs_alloc.daemon.task_requests import carry_out
 
         try:
             with open(file, "rb") as f:
                 request = json.loads(f.read(1 << 20))
-            tasks = tuple(self.supervisor.geo_tasks.values())
-            new, answer = apply_request(tasks, request, read_file=read_task_file)
         except (OSError, ValueError) as exc:
             return {"ok": False, "error": f"unreadable request: {exc}"}
-        except RequestRefused as exc:
-            return {"ok": False, "error": str(exc)}
-        if new is not None:
-            diff = diff_tasks(tasks, new)
-            answer["summary"] = diff.summary()
-            self.reload(new, told=diff.summary())
-            fenced = [f"{t.id} is refused by the fences ({self.supervisor.refused[t.id]}): "
-                      "kept as a task, never planned"
-                      for t in (*diff.added, *(c.new for c in diff.changed))
-                      if t.id in self.supervisor.refused]
-            if fenced:
-                answer["note"] = "; ".join([*fenced, *filter(None, [answer.get("note")])])
+        answer = carry_out(self.supervisor, request, self._clock(), read_file=read_task_file)
+        self._apply()
         return answer
 
     def _write_status(self, now: float, force: bool = False) -> None:

@@ -1,7 +1,8 @@
 """Issue 22, tasks changed while flying: ``gcs-alloc tasks`` against a running daemon and a mock
 fleet over real sockets, round an exclusion zone. Each change is in the plan within a tick of its
 answer, told to the GCS, logged, and the log replays identically; a refused change changes
-nothing; no vehicle is given a task inside the zone or a way across it."""
+nothing; no vehicle is given a task inside the zone or a way across it; an imported file's zone
+is added to it."""
 
 from __future__ import annotations
 
@@ -46,6 +47,8 @@ def _planned(daemon: Daemon) -> set[str]:
 
 # A wall across the way north: every task is behind it, and one (T4, added live) inside it.
 WALL_EN = [(-120.0, 40.0), (140.0, 40.0), (140.0, 70.0), (-120.0, 70.0)]
+# A tower far from every way, imported live with a task (T5) inside it.
+TOWER_EN = [(300.0, 300.0), (340.0, 300.0), (340.0, 340.0), (300.0, 340.0)]
 MARGIN_M = 5.0
 
 
@@ -82,6 +85,14 @@ def test_tasks_changed_live_round_a_fence_reach_the_plan_and_replay(tmp_path: Pa
     tasks = harness.tasks_at(home, [(-60.0, 120.0), (80.0, 120.0)])
     far = harness.tasks_at(home, [(0.0, 200.0)])[0]
     walled = harness.tasks_at(home, [(10.0, 55.0)])[0]
+    tower = [list(frame.to_geodetic((e, n, 0.0))[1::-1]) for e, n in TOWER_EN]
+    in_tower = frame.to_geodetic((320.0, 320.0, 0.0))
+    found = tmp_path / "found.geojson"
+    found.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"fence": "exclusion", "name": "tower"},
+         "geometry": {"type": "Polygon", "coordinates": [[*tower, tower[0]]]}},
+        {"type": "Feature", "properties": {"id": "T5"}, "geometry": {
+            "type": "Point", "coordinates": [in_tower[1], in_tower[0]]}}]}))
     engine = EngineConfig(replan_period_s=1.0, min_dwell_s=2.0, min_improvement=0.05,
                           routes=RoutePolicy(enabled=True))
     settings = harness.settings_for(cfg, tasks, tmp_path, fleet=frozenset({1, 2}),
@@ -126,6 +137,9 @@ def test_tasks_changed_live_round_a_fence_reach_the_plan_and_replay(tmp_path: Pa
                 # On to T1, behind the wall: the way round is flown, never through.
                 assert await run.until(lambda: "T1" in daemon.engine.done_tasks, 60.0), \
                     daemon.status()
+                # A file's new zone, with a task in it: the zone is added to the wall.
+                out["import"] = await asyncio.to_thread(_tasks, status, "import", str(found))
+                assert [f.name for f in daemon.supervisor.settings.fences] == ["wall", "tower"]
             finally:
                 sampler.cancel()
         return out
@@ -143,15 +157,23 @@ def test_tasks_changed_live_round_a_fence_reach_the_plan_and_replay(tmp_path: Pa
     assert [line.split("\t")[0] for line in out["list"].stdout.splitlines()] == ["T1", "T3", "T4"]
     assert "priority=1.0 required=False" in out["list"].stdout
     assert out["unknown"].returncode == 1 and "'NOPE' is not a task" in out["unknown"].stderr
+    assert out["import"].returncode == 0 and out["import"].stdout.startswith(
+        "done: +T5 fences +1\nnote: T5 is refused by the fences (inside exclusion zone "
+        "'tower'): kept as a task, never planned; 1 fence(s) added to the 1 in force (now 2)"), \
+        out["import"]
     assert [t for t in daemon.told if t.startswith("gcs-alloc: tasks changed")] == [
         "gcs-alloc: tasks changed: +T3", "gcs-alloc: tasks changed: +T4",
-        "gcs-alloc: tasks changed: ~T3(required,priority)", "gcs-alloc: tasks changed: -T2"]
+        "gcs-alloc: tasks changed: ~T3(required,priority)", "gcs-alloc: tasks changed: -T2",
+        "gcs-alloc: tasks changed: +T5"]
     assert "gcs-alloc: T4 refused: inside exclusion zone 'wall'" in daemon.told
+    assert "gcs-alloc: fences changed (1 -> 2): re-planning" in daemon.told
     reloads = harness.events(daemon.log_path, "config_reload")
-    assert [e["message"].split(" (", 1)[1] for e in reloads][-4:] == [
-        "+T3)", "+T4)", "~T3(required,priority))", "-T2)"]
-    # The fence: T4 never planned, no leg of any upload across the zone, no vehicle in it.
-    assert "T4" not in planned_ever and {"T1", "T2", "T3"} <= planned_ever
+    assert [e["message"].split(" (", 1)[1] for e in reloads][-5:] == [
+        "+T3)", "+T4)", "~T3(required,priority))", "-T2)", "+T5)"]
+    [changed] = harness.events(daemon.log_path, "fences_changed")
+    assert changed["details"] == {"fences": ["wall", "tower"]}
+    # The fences: T4 and T5 never planned, no leg of any upload across the wall, no vehicle in it.
+    assert not {"T4", "T5"} & planned_ever and {"T1", "T2", "T3"} <= planned_ever
     legs = _uploaded_legs(daemon.log_path, frame)
     assert legs, "missions were uploaded"
     for points in legs:
