@@ -91,6 +91,17 @@ def test_the_snapshot_has_them_exactly_as_logged(logs):
     assert snapshot_at(read_stream(logs["none"])[0]).rally == ()
 
 
+def test_rally_points_that_cannot_be_read_are_said_and_not_exported(logs):
+    messages = read_stream(logs["rally"])[0]
+    bad = [m._replace(data={**m.data, "rally": [{"lat_deg": 95.0, "lon_deg": 8.5,
+                                                 "alt_rel_m": 0.0}]})
+           if m.topic == topics.ALLOCATION_INPUT.name else m for m in messages]
+    snap = snapshot_at(bad)
+    assert snap.rally == ()
+    assert "the decision's rally points cannot be read (RallyPoint: (95, 8.5) is outside " \
+           "[-90, 90] x [-180, 180]): none exported" in snap.notes, snap.notes
+
+
 @pytest.mark.parametrize("fmt, name", FORMATS)
 def test_each_format_read_back_gives_the_same_rally_points_not_tasks(logs, tmp_path, fmt, name):
     out = _export(logs["rally"], fmt, tmp_path)
