@@ -2,8 +2,9 @@
 
 The format is QGroundControl's published one (docs.qgroundcontrol.com, "Plan File Format"):
 ``fileType`` must be ``"Plan"``; ``mission.items`` holds ``SimpleItem`` objects (``command``,
-``frame``, ``params`` = [param1..param4, latitude, longitude, altitude], ``doJumpId``) and
-``ComplexItem`` objects; ``mission.plannedHomePosition`` is [lat, lon, AMSL altitude].
+``frame``, ``params`` = [param1..param4, latitude, longitude, altitude], ``doJumpId``; in
+the older form QGroundControl still reads, four ``params`` and ``coordinate`` [lat, lon, alt])
+and ``ComplexItem`` objects; ``mission.plannedHomePosition`` is [lat, lon, AMSL altitude].
 
 Rules (the command and frame rules are :mod:`gcs_alloc.sources.commands`'):
 
@@ -20,6 +21,8 @@ Rules (the command and frame rules are :mod:`gcs_alloc.sources.commands`'):
   task, so the allocator may split a survey between vehicles. A complex item without them (a
   structure scan, whose path QGroundControl generates on load) is skipped with why; so is a
   landing pattern.
+- An older plan's version 1 ``geoFence`` with an empty ``polygon`` has no fence; one with a
+  polygon is refused (save the plan again in a current QGroundControl).
 - ``geoFence.polygons`` (``polygon`` [[lat, lon], ...] without the first vertex repeated,
   ``inclusion``) and ``geoFence.circles`` (``circle`` {``center`` [lat, lon], ``radius`` m},
   ``inclusion``) are fences; a circle with ``homeCentered`` is centred on the planned home.
@@ -114,8 +117,17 @@ def _simple(b: Builder, where: str, item: dict[str, Any], make_id: Callable[[], 
         b.skip(where, skip_reason(command))
         return
     params = item.get("params")
+    coordinate = item.get("coordinate")
+    if isinstance(params, list) and len(params) == 4 and coordinate is not None:
+        # QGroundControl's older item form, which it still reads (MissionItem::load converts
+        # it): four params, the position apart in ``coordinate`` [lat, lon, alt].
+        if not isinstance(coordinate, list) or len(coordinate) != 3:
+            raise Problem(f"coordinate: expected [latitude, longitude, altitude], got "
+                          f"{label(coordinate)}")
+        params = [*params, *coordinate]
     if not isinstance(params, list) or len(params) != 7:
-        raise Problem("params: expected 7 values (param1-param4, latitude, longitude, altitude)")
+        raise Problem("params: expected 7 values (param1-param4, latitude, longitude, altitude)"
+                      ", or 4 and a coordinate")
     values = [None if p is None else number(f"params[{k}]", p, text=False)
               for k, p in enumerate(params)]
     lat, lon = check_position(command, values[4], values[5])
@@ -199,6 +211,8 @@ def _geofence(b: Builder, raw: object, home: tuple[float, float, float | None] |
     if not isinstance(raw, dict):
         raise b.error("geoFence", "expected an object")
     if "polygon" in raw and "polygons" not in raw:
+        if raw["polygon"] in ([], None):  # QGC's older plans write an empty one: no fence
+            return
         raise b.error("geoFence", "a version 1 geofence (one 'polygon'): open the plan in a "
                                   "current QGroundControl and save it again")
     for k, fence in enumerate(_list(b, "geoFence.polygons", raw.get("polygons"))):

@@ -340,6 +340,38 @@ def test_plan_items_without_doJumpId_structure_scans_and_other_nav_commands(here
     )
 
 
+def test_a_plan_in_qgroundcontrols_older_item_form_reads_as_qgc_reads_it(here: Path) -> None:
+    """QGroundControl's own older plans (its unit-test SectionTest.plan is one) write four params
+    and the position apart in ``coordinate``, a version 1 geoFence with an empty ``polygon``
+    and version 1 rallyPoints; QGC converts them on load, and so is each read here."""
+    def old(command: int, lat: float, lon: float, alt: float, *, jump: int,
+            frame: int = 3, hold: float = 0) -> dict[str, object]:
+        return {"autoContinue": True, "command": command, "coordinate": [lat, lon, alt],
+                "doJumpId": jump, "frame": frame, "params": [hold, 0, 0, None],
+                "type": "SimpleItem"}
+
+    items = [old(22, 47.3980, 8.5455, 20, jump=1), old(16, 47.3986, 8.5468, 25, jump=2),
+             old(205, 0, 0, 2, jump=3, frame=2),  # DO_MOUNT_CONTROL: a command
+             old(19, 47.3992, 8.5461, 30, jump=4, hold=12)]
+    document = json.loads(plan(items))
+    document["geoFence"] = {"polygon": [], "version": 1}
+    document["rallyPoints"] = {"points": [], "version": 1}
+    write("old.plan", json.dumps(document))
+    contents = read_source("old.plan")
+    assert [(t.id, t.lat_deg, t.lon_deg, t.alt_rel_m, t.service_s) for t in contents.tasks] == [
+        ("M2", 47.3986, 8.5468, 25.0, None), ("M4", 47.3992, 8.5461, 30.0, 12.0)]
+    assert contents.fences == () and contents.rally == ()
+    document["mission"]["items"] = [{**old(16, 47.3986, 8.5468, 25, jump=2),
+                                     "coordinate": [47.3986, 8.5468]}]
+    assert error("bad.plan", json.dumps(document)) == (
+        "bad.plan: mission.items[0]: coordinate: expected [latitude, longitude, altitude], got "
+        "[47.3986, 8.5468]")
+    document["mission"]["items"] = items
+    document["geoFence"] = {"polygon": [[47.39, 8.54], [47.40, 8.54], [47.40, 8.55]],
+                            "version": 1}
+    assert "a version 1 geofence (one 'polygon')" in error("fenced.plan", json.dumps(document))
+
+
 def test_geojson_a_single_feature_and_the_features_own_id(here: Path) -> None:
     write("one.geojson", json.dumps({**feature(point(8.5462, 47.3985, 22), name="Mast"),
                                      "id": 7}))
