@@ -23,6 +23,14 @@ Theory of operation:
   a vehicle that said "no fix" has not said otherwise. A vehicle that never sends GPS_RAW_INT is
   judged on GLOBAL_POSITION_INT alone. The first position after a fix (or after (0, 0)) starts
   afresh: it is not compared with the one before for a jump.
+* The first position of a run (the first usable one after none, no 3-D fix, (0, 0) or a reboot;
+  and an estimator reset, a jump two fixes confirmed) dates the estimator's covariances: those
+  that arrived before it are the estimator's from before it had this position, and are not
+  paired with it (the receiver's GPS_RAW_INT accuracy is, until the estimator speaks again).
+  PX4 sends no GLOBAL_POSITION_INT until EKF2 fuses GPS, and its ODOMETRY just before says
+  sigma ~130 m, just after 0.3 m (``tests/data/transcripts/px4-boot.json``: ODOMETRY sigma 136 m
+  at 31.0 s, the first position at 35.0 s, ODOMETRY 0.31 m at 36.0 s, its reset_counter 3 -> 7);
+  paired, the fused position looked 136 m unsure until the next ODOMETRY.
 * Messages from a component whose HEARTBEAT says it is not a flight controller (GCS, camera,
   companion computer, ...) are ignored.
 * A position far from the last accepted one (more than ``jump_min_distance_m`` and faster than
@@ -156,6 +164,11 @@ class _Record:
     position_had_fix: bool = False
     # Arrival time of a (0, 0) GLOBAL_POSITION_INT newer than the position held, if it is the last.
     no_position_s: float | None = None
+    # Arrival time of the first position of the current run: since the vehicle last had no usable
+    # position (none yet, no 3-D fix, (0, 0), a reboot) or its estimator reset (a jump accepted).
+    position_since_s: float | None = None
+    # A GPS_RAW_INT without a 3-D fix came since the position held: the next one starts a run.
+    fix_lost: bool = False
     pending_jump: Sample[GlobalPosition] | None = None
     global_position_cov: Sample[GlobalPositionCov] | None = None
     odometry: Sample[Odometry] | None = None
@@ -176,6 +189,21 @@ class _Record:
 #: messages a second, and each sample costs the forecaster ~0.4 ms (its checks, its fit); two a
 #: second keep its trend (it was scored on SITL transcripts thinned to one per 5 s).
 FORECAST_FEED_PERIOD_S = 0.5
+
+
+def _samples(rec: _Record) -> SourceSamples:
+    """The covariance sources the vehicle's position may be paired with: the estimator's own
+    (GLOBAL_POSITION_INT_COV, ODOMETRY, ESTIMATOR_STATUS) only from the current run of positions
+    on, the receiver's (GPS_RAW_INT) whenever it came."""
+    since = rec.position_since_s
+
+    def own(sample: Sample[Any] | None) -> Sample[Any] | None:
+        return None if sample is None or (since is not None and sample.time_s < since) \
+            else sample
+
+    return SourceSamples(global_position_cov=own(rec.global_position_cov),
+                         odometry=own(rec.odometry), gps_raw=rec.gps_raw,
+                         estimator_status=own(rec.estimator_status))
 
 
 class VehicleRegistry:
@@ -343,6 +371,8 @@ class VehicleRegistry:
                 return self._out_of_order(key, name, "time_usec", decoded.time_usec,
                                           held.value.time_usec, now_s)
             setattr(rec, slot, Sample(value=decoded, time_s=now_s))
+            if isinstance(decoded, GpsRaw) and not decoded.has_3d_fix:
+                rec.fix_lost = True
             self._feed_forecast(key, rec, decoded, now_s)
         elif isinstance(decoded, EkfStatusReport):
             rec.ekf_status = Sample(value=decoded, time_s=now_s)  # kept for logs, never a cov
@@ -364,10 +394,7 @@ class VehicleRegistry:
             if now_s - self._fed_s.get(key, -math.inf) < FORECAST_FEED_PERIOD_S:
                 return
             self._fed_s[key] = now_s
-            samples = SourceSamples(global_position_cov=rec.global_position_cov,
-                                    odometry=rec.odometry, gps_raw=rec.gps_raw,
-                                    estimator_status=rec.estimator_status)
-            cov, source, cov_time_s = select_covariance(samples, ref_time_s=now_s,
+            cov, source, cov_time_s = select_covariance(_samples(rec), ref_time_s=now_s,
                                                         config=self._config)
             f.observe(key, time_s=cov_time_s, cov_enu_m2=cov, source=source)
         except InputError:
@@ -434,6 +461,9 @@ class VehicleRegistry:
         cfg = self._config
         last = rec.position
         with_fix = not self._has_no_fix(rec)
+        # A position that starts a run (the state had none usable) dates the estimator's own
+        # covariances: those that arrived before it are not this position's (``_samples``).
+        new_run = last is None or rec.fix_lost or self._fix_problem(rec) is not None
         # Only fixes with a 3-D fix, with no (0, 0) between them, are compared for a jump: the
         # first position after a fix is where the vehicle is, whatever its estimator said before.
         compare = with_fix and rec.position_had_fix and rec.no_position_s is None
@@ -442,6 +472,7 @@ class VehicleRegistry:
                 return self._out_of_order(key, name, "time_boot_ms", pos.time_boot_ms,
                                           last.value.time_boot_ms, now_s)
             if pos.time_boot_ms + cfg.reboot_backstep_ms < last.value.time_boot_ms:
+                new_run = True
                 self.forecaster.forget(key)
                 self._fed_s.pop(key, None)
                 self._events.append(
@@ -458,8 +489,9 @@ class VehicleRegistry:
             if compare and self._is_jump(last, pos, now_s):
                 pending = rec.pending_jump
                 if pending is not None and not self._is_jump(pending, pos, now_s):
-                    # Two fixes in a row agree on the new place: the vehicle really is there.
-                    self._hold_position(rec, pos, now_s, with_fix)
+                    # Two fixes in a row agree on the new place: the vehicle really is there
+                    # (its estimator reset: what it said of itself before is not said now).
+                    self._hold_position(rec, pos, now_s, with_fix, new_run=True)
                     return ok
                 rec.pending_jump = Sample(value=pos, time_s=now_s)
                 dist = _ground_distance_m(
@@ -474,11 +506,15 @@ class VehicleRegistry:
                     f"{now_s - last.time_s:.3f} s earlier",
                     now_s,
                 )
-        self._hold_position(rec, pos, now_s, with_fix)
+        self._hold_position(rec, pos, now_s, with_fix, new_run=new_run)
         return ok
 
     @staticmethod
-    def _hold_position(rec: _Record, pos: GlobalPosition, now_s: float, with_fix: bool) -> None:
+    def _hold_position(rec: _Record, pos: GlobalPosition, now_s: float, with_fix: bool, *,
+                       new_run: bool) -> None:
+        if new_run:
+            rec.position_since_s = now_s
+        rec.fix_lost = False
         rec.pending_jump = None
         rec.position = Sample(value=pos, time_s=now_s)
         rec.position_had_fix = with_fix
@@ -633,14 +669,8 @@ class VehicleRegistry:
             return cached
         pos = rec.position.value
         t = rec.position.time_s
-        samples = SourceSamples(
-            global_position_cov=rec.global_position_cov,
-            odometry=rec.odometry,
-            gps_raw=rec.gps_raw,
-            estimator_status=rec.estimator_status,
-        )
         cov_local, source, cov_time_s = select_covariance(
-            samples, ref_time_s=t, config=self._config
+            _samples(rec), ref_time_s=t, config=self._config
         )
         vel_local = vec_ned_to_enu(pos.vel_ned_m_s)
         frame = self._frame

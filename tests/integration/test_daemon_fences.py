@@ -31,6 +31,15 @@ TASKS = [(0.0, 140.0), (25.0, 150.0), (-20.0, 135.0)]
 WALL_EN = [(-60.0, 50.0), (70.0, 50.0), (70.0, 80.0), (-60.0, 80.0)]
 
 
+def reached_in(log: Path) -> set[str]:
+    """The tasks the log says a vehicle reached by its own MISSION_ITEM_REACHED."""
+    try:
+        return {e["details"]["task_id"] for e in harness.events(log)
+                if e["kind"] == "task_item_reached"}
+    except Exception:  # noqa: BLE001 - a log being written may not read yet
+        return set()
+
+
 def test_vehicles_fly_round_a_fence_between_them_and_their_tasks(tmp_path: Path) -> None:
     """One task per vehicle (routes are flown round a fence in test_daemon_tasks_live)."""
     cfg = dataclasses.replace(fleet_config(Flavour.PX4, harness.free_udp_base(2), STARTS),
@@ -54,7 +63,9 @@ def test_vehicles_fly_round_a_fence_between_them_and_their_tasks(tmp_path: Path)
                 sampler = asyncio.get_running_loop().create_task(
                     harness.watch_zone(fleet, zone, inside))
                 try:
-                    ok = await run.until(lambda: len(daemon.engine.done_tasks) == 3, 150.0)
+                    ok = await run.until(lambda: len(daemon.engine.done_tasks) == 3, 100.0)
+                    # A task done by the position is said reached by its vehicle a moment later.
+                    await run.until(lambda: len(reached_in(daemon.log_path)) == 3, 5.0)
                 finally:
                     sampler.cancel()
                 assert ok, daemon.status()

@@ -266,10 +266,10 @@ def test_absurd_position_is_rejected_counted_and_last_good_state_kept() -> None:
 def test_absurd_covariance_is_rejected_and_previous_sample_kept() -> None:
     reg, v = registry(), Vehicle()
     good = [[4.0, 0.0, 0.0], [0.0, 9.0, 0.0], [0.0, 0.0, 16.0]]
-    reg.ingest(v.cov(good), 0.0)
-    out = reg.ingest(v.cov([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), 0.1)
+    reg.ingest(v.gpi(), 0.0)
+    reg.ingest(v.cov(good), 0.1)
+    out = reg.ingest(v.cov([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), 0.2)
     assert out.reason is RejectReason.COVARIANCE_NOT_PSD
-    reg.ingest(v.gpi(), 0.2)
     s = reg.state(V1, 0.2)
     assert s is not None and s.cov_source is CovarianceSource.GLOBAL_POSITION_INT_COV
     assert np.allclose(np.diag(s.cov_enu_m2), [9.0, 4.0, 16.0], rtol=1e-6)
@@ -559,3 +559,54 @@ def test_position_0_0_after_a_fix_withdraws_the_state_and_a_late_one_does_not() 
     s = reg.state(V1, 30.0)
     assert s is not None and s.lat_deg == pytest.approx((LAT_E7 + 450_000) / 1e7)
     assert reg.rejection_counts(V1) == {RejectReason.NO_POSITION: 2}
+
+
+# --- a covariance belongs to the run of positions it came in ------------------------------------
+
+
+def test_px4_fusing_its_gps_is_not_paired_with_the_odometry_from_before() -> None:
+    """PX4 v1.15.2 SITL boot (``tests/data/transcripts/px4-boot.json``): ODOMETRY says 136 m
+    while EKF2 waits to fuse, the first GLOBAL_POSITION_INT comes once it has, and the next
+    ODOMETRY says 0.31 m. Until then the position is the receiver's (h_acc 0.9 m), not 136 m."""
+    reg, v = registry(freshness_s=5.0), Vehicle()
+    reg.ingest(v.heartbeat(autopilot=mavlink2.MAV_AUTOPILOT_PX4), 0.0)
+    reg.ingest(v.gps(h_acc=900, v_acc=1780, t_us=30_000_000), 30.9)
+    reg.ingest(v.px4_odometry(18438.8, 18438.8, 2000.0, t_us=31_000_000), 31.0)
+    reg.ingest(v.gpi(t_ms=34_328), 34.977)
+    s = reg.state(V1, 34.977)
+    assert s is not None and s.cov_source is CovarianceSource.GPS_RAW_INT_ACCURACY
+    assert np.allclose(np.diag(s.cov_local_enu_m2)[:2], [0.81, 0.81])
+    reg.ingest(v.px4_odometry(0.0961, 0.0961, 0.2, t_us=36_000_000), 36.035)
+    s = reg.state(V1, 36.035)
+    assert s is not None and s.cov_source is CovarianceSource.ODOMETRY
+    assert np.allclose(np.diag(s.cov_local_enu_m2)[:2], [0.0961, 0.0961])
+
+
+def test_an_odometry_during_the_run_is_paired_however_the_positions_interleave() -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gpi(t_ms=1000), 0.0)
+    reg.ingest(v.px4_odometry(0.04, 0.04, 0.09, t_us=1_050_000), 0.05)
+    reg.ingest(v.gpi(t_ms=1100), 0.1)
+    s = reg.state(V1, 0.1)
+    assert s is not None and s.cov_source is CovarianceSource.ODOMETRY
+
+
+@pytest.mark.parametrize("restart", ["reboot", "no fix", "estimator reset"])
+def test_a_new_run_of_positions_drops_the_estimators_covariance_from_before(restart: str) -> None:
+    reg, v = registry(), Vehicle()
+    reg.ingest(v.gpi(t_ms=600_000), 0.0)
+    reg.ingest(v.px4_odometry(0.04, 0.04, 0.09, t_us=600_000_000), 0.1)
+    assert reg.state(V1, 0.1).cov_source is CovarianceSource.ODOMETRY  # type: ignore[union-attr]
+    if restart == "reboot":
+        reg.ingest(v.gpi(t_ms=500), 0.5)
+    elif restart == "no fix":
+        reg.ingest(v.gps(fix_type=1, t_us=600_300_000), 0.3)
+        assert reg.state(V1, 0.3) is None
+        reg.ingest(v.gps(t_us=600_400_000), 0.4)
+        reg.ingest(v.gpi(t_ms=600_500), 0.5)
+    else:
+        far = LAT_E7 + 450_000
+        reg.ingest(v.gpi(t_ms=600_400, lat=far), 0.4)
+        reg.ingest(v.gpi(t_ms=600_500, lat=far + 10), 0.5)
+    s = reg.state(V1, 0.5)
+    assert s is not None and s.cov_source is not CovarianceSource.ODOMETRY
