@@ -456,6 +456,12 @@ def test_px4_a_late_vehicle_converging_turns_no_flying_vehicle_round(tmp_path: P
             events = wait_events(daemon, "task_item_reached",
                                  [f"reached task {t.id} " for t in tasks], 30.0)
             decisions = daemon.topic("/alloc/decision")
+            inputs = daemon.topic("/alloc/input")
+    # Vehicle 4's sigma (per axis) in the first decision that had it: its position comes once
+    # EKF2 has fused, and the ODOMETRY of before (~150 m) is not paired with it.
+    first4 = next((v for i in inputs for v in i.get("vehicles", []) if v.get("sysid") == 4), None)
+    assert first4 is not None, "vehicle 4 was never in a decision"
+    sigma4 = math.sqrt(max(first4["covariance_m2"][0][0], first4["covariance_m2"][1][1]))
     started: dict[int, list[str]] = {}
     for e in events:
         if e["kind"] == "mission_started":
@@ -470,8 +476,10 @@ def test_px4_a_late_vehicle_converging_turns_no_flying_vehicle_round(tmp_path: P
                                                                                 started.values())),
         "turned_round": len(turned), "commit_waits": len(waits),
         "decisions_weighed": len(weighed),
-        "first_wait": waits[0]["message"] if waits else "none"})
+        "first_wait": waits[0]["message"] if waits else "none",
+        "vehicle_4_first_sigma_m": f"{sigma4:.2f} ({first4.get('cov_source')})"})
     assert turned == {}, f"vehicles given another task after their first: {turned}"
+    assert sigma4 < 5.0, f"vehicle 4 first decided at sigma {sigma4:.1f} m: {first4}"
 
 
 # Nine tasks scattered over ~300 m x 300 m north of the homes (seeded; the issue's scenario).
