@@ -714,7 +714,8 @@ SCHEMA: Final[tuple[Table, ...]] = (
           "learned from its own telemetry; a flying vehicle that can do no task is sent home.",
           keys=_keys(EnergyPolicy, "settings.energy", skip="prior vehicle_priors")),
     Table(path="commit", doc="Commit now or wait: while a vehicle's estimator converges (its "
-          "covariance forecast to shrink: PX4 at boot, a GPS outage, an estimator reset), the "
+          "covariance forecast to shrink: a receiver after a cold start, an estimator recovering "
+          "from a GPS outage or a reset), the "
           "vehicles whose tasks depend on where it is wait while the regret the coming fix "
           "removes is worth more than their time; the others are committed at once.",
           keys=_keys(CommitPolicy, "settings.commit")),
