@@ -27,7 +27,8 @@ import math
 from gcs_alloc.mavlink_vocab import MavCmd, MavFrame
 from gcs_alloc.sources._build import Problem
 
-__all__ = ["TASK_COMMANDS", "alt_above_home", "check_position", "command_label", "service_s",
+__all__ = ["TASK_COMMANDS", "alt_above_home", "at_the_vehicle", "check_position", "command_label",
+           "service_s",
            "skip_reason"]
 
 #: The commands read as tasks.
@@ -88,17 +89,25 @@ def service_s(command: int, param1: float | None) -> float | None:
     return None
 
 
+def at_the_vehicle(command: int, lat_deg: float | None, lon_deg: float | None) -> str | None:
+    """Why a task command at latitude and longitude 0 is not a task (None: it is not at 0, 0).
+    ArduPilot reads 0, 0 as "where the vehicle is" (ArduCopter ``ModeAuto::loc_from_cmd``: a
+    loiter or a waypoint in place), as PX4 does for its loiters: part of the vehicle's own
+    flight, not a place to send one to."""
+    if lat_deg == 0 and lon_deg == 0:
+        return (f"{command_label(command)} at latitude and longitude 0: \"where the vehicle "
+                "is\", not a place")
+    return None
+
+
 def check_position(command: int, lat_deg: float | None,
                    lon_deg: float | None) -> tuple[float, float]:
-    """A task command's latitude and longitude, which must be a position: given, and not 0, 0
-    (which the autopilots read as "where the vehicle is")."""
-    what = command_label(command)
+    """A task command's latitude and longitude, which must be given (0, 0 is
+    :func:`at_the_vehicle`'s, asked first)."""
     if lat_deg is None or lon_deg is None or not (math.isfinite(lat_deg)
                                                   and math.isfinite(lon_deg)):
-        raise Problem(f"{what} has no position (its latitude and longitude are not given)")
-    if lat_deg == 0 and lon_deg == 0:
-        raise Problem(f"{what} has no position (latitude and longitude 0 mean \"where the "
-                      "vehicle is\")")
+        raise Problem(f"{command_label(command)} has no position (its latitude and longitude "
+                      "are not given)")
     return (lat_deg, lon_deg)
 
 

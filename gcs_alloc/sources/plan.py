@@ -41,6 +41,7 @@ from gcs_alloc.sources._build import Builder, Problem, integer, json_document, l
 from gcs_alloc.sources.commands import (
     TASK_COMMANDS,
     alt_above_home,
+    at_the_vehicle,
     check_position,
     command_label,
     service_s,
@@ -130,6 +131,10 @@ def _simple(b: Builder, where: str, item: dict[str, Any], make_id: Callable[[], 
                       ", or 4 and a coordinate")
     values = [None if p is None else number(f"params[{k}]", p, text=False)
               for k, p in enumerate(params)]
+    here = at_the_vehicle(command, values[4], values[5])
+    if here is not None:
+        b.skip(where, here)
+        return
     lat, lon = check_position(command, values[4], values[5])
     alt = values[6]
     raw_frame = item.get("frame")

@@ -11,11 +11,17 @@ its altitude, AMSL when its frame is 0, is the home altitude that items in frame
 relative to. Every other item follows :mod:`gcs_alloc.sources.commands` (a waypoint or a loiter
 is a task, anything else is skipped with why), with id ``W<seq>``. A param1-4 of ``nan`` (what
 QGroundControl writes for "unset") is allowed; a latitude, longitude or altitude of a task must
-be a number. Blank lines are ignored. The format has no fences or rally points.
+be a number. Blank lines and comment lines (``#``: ArduPilot's own mission files have them,
+pymavlink's ``mavwp`` skips them) are ignored. As ArduPilot flies them (ArduCopter
+``ModeAuto::loc_from_cmd``): a task item at latitude and longitude 0 is "where the vehicle is"
+(skipped, with why), and one at altitude 0 is at the altitude the vehicle is at, the last one
+given before it (by a takeoff or a task item; the reader's default if none was). The format has
+no fences or rally points.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -23,6 +29,7 @@ from gcs_alloc.sources._build import Builder, Problem, decode, integer
 from gcs_alloc.sources.commands import (
     TASK_COMMANDS,
     alt_above_home,
+    at_the_vehicle,
     check_position,
     command_label,
     service_s,
@@ -35,6 +42,7 @@ HEADER = "QGC WPL 110"
 _FIELDS = ("seq", "current", "frame", "command", "param1", "param2", "param3", "param4",
            "lat", "lon", "alt", "autocontinue")
 _AMSL_FRAMES = (0, 5)
+_NAV_TAKEOFF = 22
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -79,12 +87,14 @@ def read_wpl(b: Builder, data: bytes) -> None:
                                 f"waypoint file), got {first[:40]!r}")
     rows: list[_Row] = []
     for n, text in enumerate(lines[1:], start=2):
-        if text.strip():
+        if text.strip() and not text.startswith("#"):  # a comment, as pymavlink's mavwp reads
             with b.at(f"line {n}"):
                 rows.append(_row(n, text))
     home = next((r for r in rows if r.seq == 0), None)
     home_alt = home.alt if home is not None and home.frame in _AMSL_FRAMES else None
     home_name = "the home line (seq 0)" if home is not None else "the file (no home line, seq 0)"
+    # The altitude the vehicle is at when an item gives none (0): the last one given before it.
+    held_alt: float | None = None
     for r in rows:
         where = f"line {r.line}"
         with b.at(where):
@@ -93,11 +103,22 @@ def read_wpl(b: Builder, data: bytes) -> None:
                     raise Problem(f"a second seq 0 (the home is line {home.line if home else 0})")
                 b.skip(where, "the home position (seq 0), not a task")
             elif r.command not in TASK_COMMANDS:
+                if r.command == _NAV_TAKEOFF and r.alt != 0 and math.isfinite(r.alt):
+                    with contextlib.suppress(Problem):  # a takeoff is not a task: no refusal
+                        held_alt = alt_above_home(r.frame, r.alt, home_alt, home_name)
                 b.skip(where, skip_reason(r.command))
             else:
-                lat, lon = check_position(r.command, r.lat, r.lon)
                 if not math.isfinite(r.alt):
                     raise Problem(f"{command_label(r.command)}: its altitude is not a number")
+                # Altitude 0: ArduPilot keeps the altitude it is at (loc_from_cmd).
+                alt = held_alt if r.alt == 0 else alt_above_home(r.frame, r.alt, home_alt,
+                                                                 home_name, r.command)
+                held_alt = alt
+                here = at_the_vehicle(r.command, r.lat, r.lon)
+                if here is not None:
+                    b.skip(where, here)
+                    continue
+                lat, lon = check_position(r.command, r.lat, r.lon)
                 b.task(where, id=f"W{r.seq}", lat_deg=lat, lon_deg=lon,
-                       alt_rel_m=alt_above_home(r.frame, r.alt, home_alt, home_name, r.command),
+                       alt_rel_m=b.default_alt_rel_m if alt is None else alt,
                        service_s=service_s(r.command, r.param1))

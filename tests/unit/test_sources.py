@@ -488,18 +488,46 @@ def test_a_missing_or_duplicate_id(here: Path) -> None:
 
 
 def test_a_task_command_without_a_position(here: Path) -> None:
-    assert error("m.plan", plan([waypoint(jump=1), waypoint(lat=0, lon=0, jump=2)])) == \
-        "m.plan: mission.items[1]: MAV_CMD_NAV_WAYPOINT (16) has no position (latitude and " \
-        "longitude 0 mean \"where the vehicle is\")"
     loiter = waypoint(command=19, jump=3)
     loiter["params"] = [10, 0, 0, None, None, None, 30]
     assert error("l.plan", plan([loiter])) == \
         "l.plan: mission.items[0]: MAV_CMD_NAV_LOITER_TIME (19) has no position (its latitude " \
         "and longitude are not given)"
-    assert error("w.waypoints", "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.39\t8.54\t488\t1\n"
-                                "1\t0\t3\t16\t0\t0\t0\t0\t0\t0\t30\t1\n") == \
-        "w.waypoints: line 3: MAV_CMD_NAV_WAYPOINT (16) has no position (latitude and " \
-        "longitude 0 mean \"where the vehicle is\")"
+
+
+def test_a_task_command_at_0_0_is_where_the_vehicle_is_and_skipped(here: Path) -> None:
+    write("m.plan", plan([waypoint(jump=1), waypoint(lat=0, lon=0, jump=2)]))
+    contents = read_source("m.plan")
+    assert [t.id for t in contents.tasks] == ["M1"]
+    assert contents.skipped == (("m.plan: mission.items[1]: MAV_CMD_NAV_WAYPOINT (16) at "
+                                 "latitude and longitude 0: \"where the vehicle is\", not a "
+                                 "place"),)
+
+
+def test_an_ardupilot_mission_file_reads_as_ardupilot_flies_it(here: Path) -> None:
+    """As ArduPilot's own mission files are written (its autotest missions: comment lines, a
+    waypoint at altitude 0, a loiter at 0, 0) and as ArduCopter flies them
+    (``ModeAuto::loc_from_cmd``): altitude 0 is the altitude it is at, 0, 0 where it is."""
+    write("ap.waypoints", "QGC WPL 110\n"
+          "# home\n"
+          "0\t1\t0\t16\t0\t0\t0\t0\t-35.362881\t149.165222\t582.000000\t1\n"
+          "1\t0\t3\t22\t0\t0\t0\t0\t-35.362881\t149.165222\t20.000000\t1\n"
+          "# the first leg, at the takeoff's altitude\n"
+          "2\t0\t3\t16\t0\t0\t0\t0\t-35.364652\t149.163501\t0.000000\t1\n"
+          "3\t0\t3\t19\t5\t0\t0\t1\t0\t0\t25.000000\t1\n"
+          "4\t0\t3\t16\t0\t0\t0\t0\t-35.365000\t149.164000\t0\t1\n"
+          "5\t0\t0\t16\t0\t0\t0\t0\t-35.366000\t149.165000\t612.5\t1\n")
+    contents = read_source("ap.waypoints")
+    # W2 at the takeoff's 20 m; the loiter in place (25 m) is skipped but the vehicle is then at
+    # 25 m, W4's; W5 AMSL less home.
+    assert [(t.id, t.alt_rel_m) for t in contents.tasks] == [("W2", 20.0), ("W4", 25.0),
+                                                            ("W5", 30.5)]
+    assert "ap.waypoints: line 7: MAV_CMD_NAV_LOITER_TIME (19) at latitude and longitude 0: " \
+        "\"where the vehicle is\", not a place" in contents.skipped
+    write("first.waypoints", "QGC WPL 110\n"
+          "1\t0\t3\t16\t0\t0\t0\t0\t-35.364652\t149.163501\t0\t1\n")
+    assert [t.alt_rel_m for t in read_source("first.waypoints", default_alt_rel_m=12.0).tasks] \
+        == [12.0]  # no altitude before it: the reader's default
 
 
 def test_an_altitude_the_daemon_cannot_make_relative_to_home(here: Path) -> None:
