@@ -272,25 +272,32 @@ async def _wait(cond: Any, timeout_s: float, poll_s: float = 0.2) -> bool:
     return bool(cond())
 
 
+def daemon_settings(variant: str, fleet: Fleet, port: int, tasks: int, seed: int,
+                    log_dir: Path, rates_hz: dict[str, float]) -> DaemonSettings:
+    """The daemon's settings of one variant (``benchmarks/ingest_cpu.py`` makes them again)."""
+    n = len(fleet.config.vehicles)
+    home = fleet.config.home
+    side_m = SPACING_M * math.ceil(math.sqrt(n))
+    adaptive = AdaptiveRatePolicy(enabled=variant == "on")
+    return DaemonSettings(
+        links=(f"udpin:127.0.0.1:{port}",), tasks=make_tasks(home, tasks, side_m, seed),
+        log_dir=log_dir, origin=(home.lat_deg, home.lon_deg, home.alt_msl_m),
+        fleet=frozenset(range(1, n + 1)), engine=EngineConfig(),
+        streams=StreamPolicy(message_rates_hz={**DEFAULT_MESSAGE_RATES_HZ, **rates_hz},
+                             adaptive=adaptive))
+
+
 async def run_variant(variant: str, fleet: Fleet, port: int, tasks: int, seed: int,
                       window_start_s: float, window_s: float, log_dir: Path,
                       warmup_timeout_s: float, rates_hz: dict[str, float],
                       verbose: bool = False) -> RunResult:
     n = len(fleet.config.vehicles)
     home = fleet.config.home
-    side_m = SPACING_M * math.ceil(math.sqrt(n))
-    geo_tasks = make_tasks(home, tasks, side_m, seed)
+    settings = daemon_settings(variant, fleet, port, tasks, seed, log_dir, rates_hz)
     frame = LocalFrame(lat_deg=home.lat_deg, lon_deg=home.lon_deg, alt_m=home.alt_msl_m)
     task_enu = {t.id: tuple(float(x) for x in frame.to_enu_m(t.lat_deg, t.lon_deg,
                                                             home.alt_msl_m)[:2])
-                for t in geo_tasks}
-    adaptive = AdaptiveRatePolicy(enabled=variant == "on")
-    settings = DaemonSettings(
-        links=(f"udpin:127.0.0.1:{port}",), tasks=geo_tasks, log_dir=log_dir,
-        origin=(home.lat_deg, home.lon_deg, home.alt_msl_m),
-        fleet=frozenset(range(1, n + 1)), engine=EngineConfig(),
-        streams=StreamPolicy(message_rates_hz={**DEFAULT_MESSAGE_RATES_HZ, **rates_hz},
-                             adaptive=adaptive))
+                for t in settings.tasks}
     daemon = Daemon(settings)
     probe = Probe(daemon)
     fleet_cpu, own_cpus = split_cpus()
@@ -529,6 +536,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--warmup-timeout-s", type=float, default=240.0)
     p.add_argument("--quick", action="store_true", help="30 vehicles, a 40 s window")
     p.add_argument("--verbose", action="store_true", help="the warm-up's progress every 10 s")
+    p.add_argument("--keep-logs", type=Path, default=None, metavar="DIR",
+                   help="keep each variant's MCAP log in DIR/VARIANT-K (e.g. for "
+                        "benchmarks/ingest_cpu.py); default: a temporary directory")
     args = p.parse_args(argv)
     n = args.vehicles or (30 if args.quick else 60)
     window_s = args.window_s or (40.0 if args.quick else 120.0)
@@ -557,11 +567,16 @@ def main(argv: Sequence[str] | None = None) -> int:
           f">= {args.window_start_s:g} s; variants {variants}; seed {args.seed}; "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
     results = []
-    for variant in variants:
-        with tempfile.TemporaryDirectory(prefix="telemetry_rates_") as tmp:
+    for k, variant in enumerate(variants):
+        with contextlib.ExitStack() as stack:
+            if args.keep_logs is None:
+                log_dir = Path(stack.enter_context(
+                    tempfile.TemporaryDirectory(prefix="telemetry_rates_")))
+            else:
+                log_dir = args.keep_logs / f"{variant}-{k}"
             t = time.monotonic()
             r = asyncio.run(run_variant(variant, fleet, port, n + 10, args.seed,
-                                        args.window_start_s, window_s, Path(tmp),
+                                        args.window_start_s, window_s, log_dir,
                                         args.warmup_timeout_s, rates, args.verbose))
         results.append(r)
         print(f"{variant}: every vehicle planned after {r.warmup_s:.0f} s, {r.verified} uploads "
