@@ -110,6 +110,7 @@ class Daemon:
         self._wall = wall_clock
         self.supervisor = FleetSupervisor(settings)
         self._links: list[MavlinkLink] = []
+        self._link_names: list[str] = []  # str(endpoint) of each link, for every raw record
         self._jobs: dict[int, asyncio.Task[None]] = {}
         self._writer: RotatingLogWriter | None = None
         self._registered: set[str] = set()
@@ -257,6 +258,7 @@ class Daemon:
         for index, link in enumerate(opened):
             link.add_callback(functools.partial(self._on_received, index))
             self._links.append(link)
+            self._link_names.append(str(link.endpoint))
         self.supervisor.started(s.links, self._clock())
         self._apply()
         self._prune_logs(self._clock())
@@ -324,7 +326,7 @@ class Daemon:
         if self._writer is not None:
             try:
                 self._writer.write_raw_telemetry(
-                    data=bytes(msg.get_msgbuf()), link=str(self._links[index].endpoint),
+                    data=bytes(msg.get_msgbuf()), link=self._link_names[index],
                     arrival_monotonic_s=now, msg_name=msg.get_type(),
                     log_time_ns=int(self._wall() * 1e9), now_s=now)
             except GcsAllocError as exc:

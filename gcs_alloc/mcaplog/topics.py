@@ -83,6 +83,7 @@ __all__ = [
     "geojson_message",
     "location_fix_message",
     "parse_vehicle_location_topic",
+    "raw_telemetry_json",
     "raw_telemetry_message",
     "raw_telemetry_record",
     "topic_for",
@@ -394,3 +395,45 @@ def raw_telemetry_message(
     record = raw_telemetry_record(data=data, link=link, arrival_monotonic_s=arrival_monotonic_s,
                                   msg_name=msg_name)
     return None if record is None else record.to_json()
+
+
+#: JSON strings of link and message names as ``json.dumps`` writes them, kept as they are met
+#: (a daemon has a few links and a few hundred message names): bounded, see ``_json_str``.
+_JSON_STRINGS: dict[str, bytes] = {}
+_JSON_STRINGS_MAX: Final = 4096
+
+
+def _json_str(text: str) -> bytes:
+    out = _JSON_STRINGS.get(text)
+    if out is None:
+        out = json.dumps(text).encode("utf-8")
+        if len(_JSON_STRINGS) < _JSON_STRINGS_MAX:
+            _JSON_STRINGS[text] = out
+    return out
+
+
+def raw_telemetry_json(
+    *, data: bytes, link: str, arrival_monotonic_s: float, msg_name: str | None = None
+) -> bytes | None:
+    """:func:`raw_telemetry_message` as the writer encodes it, byte for byte, without building
+    the record and its dict (the daemon logs every packet it receives: this is its hot path).
+
+    ``None`` for a SETUP_SIGNING frame, as :func:`raw_telemetry_record`; the same checks
+    (``data`` bytes, a finite arrival time).
+    """
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise InputError(f"data must be bytes, got {type(data).__name__}")
+    raw = bytes(data)
+    if contains_setup_signing(raw):
+        return None
+    arrival = _finite("arrival_monotonic_s", arrival_monotonic_s)
+    parts = [b'{"link":', _json_str(link), b',"arrival_monotonic_s":',
+             float.__repr__(arrival).encode("ascii"), b',"data_b64":"',
+             base64.b64encode(raw), b'"']
+    ids = _frame_ids(raw)
+    if ids is not None:
+        parts.append(b',"sysid":%d,"compid":%d,"msgid":%d' % ids)
+    if msg_name is not None:
+        parts += (b',"msg_name":', _json_str(msg_name))
+    parts.append(b"}")
+    return b"".join(parts)

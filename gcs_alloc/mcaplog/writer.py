@@ -71,7 +71,7 @@ from gcs_alloc.mcaplog.topics import (
     SCHEMA_ENCODING,
     Topic,
     contains_setup_signing,
-    raw_telemetry_message,
+    raw_telemetry_json,
 )
 
 __all__ = [
@@ -588,6 +588,11 @@ class McapLogWriter:
         if name == RAW_TELEMETRY.name:
             self._check_raw_record(message)
         data = encode_json(message)
+        self._append(writer, name, channel_id, data, log_time_ns, publish_time_ns, now_s)
+        return data
+
+    def _append(self, writer: Writer, name: str, channel_id: int, data: bytes,
+                log_time_ns: int, publish_time_ns: int, now_s: float) -> None:
         sequence = self._sequences.get(name, 0) % 0xFFFF_FFFF + 1
         writer.add_message(
             channel_id=channel_id,
@@ -600,7 +605,6 @@ class McapLogWriter:
         self._messages_written += 1
         self._pending += 1
         self._maybe_flush(_check_now(now_s))
-        return data
 
     def _check_raw_record(self, message: Mapping[str, Any]) -> None:
         # Last line of defence: the raw topic never carries SETUP_SIGNING, however it was built.
@@ -626,21 +630,22 @@ class McapLogWriter:
         """Log one MAVLink packet as it arrived on ``link``; ``False`` if dropped (SETUP_SIGNING).
 
         Registers the raw topic on first use. ``publish_time`` is the arrival (= ``log_time_ns``).
+        The record's bytes are what :meth:`write` would write for
+        :func:`~gcs_alloc.mcaplog.topics.raw_telemetry_message` (``raw_telemetry_json``), made
+        without the dict, its schema check and its second look for SETUP_SIGNING: the one look
+        is at the packet's own bytes, before anything is encoded.
         """
-        message = raw_telemetry_message(
+        encoded = raw_telemetry_json(
             data=data, link=link, arrival_monotonic_s=arrival_monotonic_s, msg_name=msg_name
         )
-        if message is None:
+        if encoded is None:
             self._dropped_signing += 1
             return False
-        self.register(RAW_TELEMETRY)
-        self.write(
-            RAW_TELEMETRY,
-            message,
-            log_time_ns=log_time_ns,
-            publish_time_ns=log_time_ns,
-            now_s=now_s,
-        )
+        writer = self._require(WriterState.STARTED, "write")
+        entry = self._channels.get(RAW_TELEMETRY.name)
+        channel_id = self.register(RAW_TELEMETRY) if entry is None else entry[0]
+        self._append(writer, RAW_TELEMETRY.name, channel_id, encoded, log_time_ns, log_time_ns,
+                     now_s)
         return True
 
     def _maybe_flush(self, now_s: float) -> None:

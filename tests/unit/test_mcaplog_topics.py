@@ -245,6 +245,38 @@ def test_raw_telemetry_records_what_arrived_and_never_setup_signing() -> None:
     assert not T.contains_setup_signing(hb + hb)
 
 
+@pytest.mark.parametrize("link", ["udpin:127.0.0.1:14550", "serial:/dev/ttyUSB0:57600",
+                                  'odd "link"\\ é\n'])
+@pytest.mark.parametrize("msg_name", [None, "HEARTBEAT", "ODD\u00e9\"NAME"])
+def test_raw_telemetry_json_is_the_record_the_writer_would_encode(link: str,
+                                                                    msg_name: str | None) -> None:
+    """The daemon's hot path (``raw_telemetry_json``) writes, byte for byte, what encoding the
+    record's dict gives: MAVLink 2 and 1 frames, several in one datagram, bytes that are no
+    frame, and arrival times of every shape of float."""
+    from gcs_alloc.mcaplog.writer import encode_json
+
+    mav2 = mavlink2.MAVLink(None, srcSystem=250, srcComponent=190)
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav2)
+    pos = mavlink2.MAVLink_global_position_int_message(1, 2, 3, 4, 5, 6, 7, 8, 9).pack(mav2)
+    mav1 = mavlink2.MAVLink(None, srcSystem=3, srcComponent=1)
+    mav1.WIRE_PROTOCOL_VERSION = "1.0"
+    v1 = bytes(mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav1, force_mavlink1=True))
+    for data in (hb, bytearray(pos), memoryview(hb + pos), v1, b"", b"\x00junk\xff", b"\xfd"):
+        for arrival in (0.0, 1.25, 12345.678901234567, 1e-7, 3e16, 7, -2.5):
+            fast = T.raw_telemetry_json(data=data, link=link, arrival_monotonic_s=arrival,
+                                        msg_name=msg_name)
+            slow = T.raw_telemetry_message(data=data, link=link, arrival_monotonic_s=arrival,
+                                           msg_name=msg_name)
+            assert slow is not None and fast == encode_json(slow)
+    for bad in (math.nan, math.inf):
+        with pytest.raises(InputError):
+            T.raw_telemetry_json(data=hb, link=link, arrival_monotonic_s=bad)
+    with pytest.raises(InputError):
+        T.raw_telemetry_json(data="not bytes", link=link, arrival_monotonic_s=1.0)  # type: ignore[arg-type]
+    assert T.raw_telemetry_json(data=hb + signing_packet(bytes(range(1, 33))), link=link,
+                                arrival_monotonic_s=1.0) is None
+
+
 def test_every_message_of_a_written_log_validates() -> None:
     buf = io.BytesIO()
     w = McapLogWriter(buf, software_version="test")
