@@ -40,6 +40,8 @@ __all__ = [
     "cov_ned_to_enu",
     "cov_neu_to_enu",
     "ecef_to_enu_rotation",
+    "rotate_cov",
+    "rotate_vec",
     "vec_ned_to_enu",
 ]
 
@@ -82,6 +84,21 @@ def _symmetrize(cov: NDArray[np.float64]) -> NDArray[np.float64]:
     # Rotations of a symmetric matrix are symmetric up to rounding; keep them exactly so.
     out: NDArray[np.float64] = 0.5 * (cov + cov.T)
     return out
+
+
+def rotate_vec(rotation: NDArray[np.float64], vec: ArrayLike,
+               name: str = "vec_enu") -> NDArray[np.float64]:
+    """``rotation @ vec`` of a finite 3-vector (e.g. a rotation of
+    :meth:`LocalFrame.point_to_frame_rotation`, computed once for several rotations)."""
+    out: NDArray[np.float64] = rotation @ _as_vec3(vec, name)
+    return out
+
+
+def rotate_cov(rotation: NDArray[np.float64], cov: ArrayLike,
+               name: str = "cov_enu_m2") -> NDArray[np.float64]:
+    """``rotation @ cov @ rotation.T`` (symmetrised) of a finite 3x3 covariance."""
+    c = _as_cov3(cov, name)
+    return _symmetrize(rotation @ c @ rotation.T)
 
 
 def cov_ned_to_enu(cov_ned_m2: ArrayLike) -> NDArray[np.float64]:

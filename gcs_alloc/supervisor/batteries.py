@@ -72,13 +72,13 @@ class FleetBatteries:
                                   now_s=now_s,
                                   reading_sd_pct=self._reading_sd(status.battery_current_a))
             return
-        state = self._registry.state(key, now_s)
-        if state is None or state.position_enu_m is None:
+        motion = self._registry.motion(key)  # not the whole state: no covariance needed here
+        if motion is None or motion.position_enu_m is None:
             return
-        low = state.alt_rel_m < self.policy.airborne_alt_m
+        low = motion.alt_rel_m < self.policy.airborne_alt_m
         if not armed and low:
-            self.book.ground(sysid, state.position_enu_m)  # where it took off: its way back
-        v = state.velocity_enu_m_s
+            self.book.ground(sysid, motion.position_enu_m)  # where it took off: its way back
+        v = motion.velocity_enu_m_s
         self.book.motion(sysid, speed_m_s=float(math.hypot(v[0], v[1])),
                          airborne=armed and not low, now_s=now_s,
                          climbing=abs(float(v[2])) > CLIMBING_M_S)

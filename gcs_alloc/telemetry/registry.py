@@ -50,9 +50,10 @@ from enum import StrEnum
 from typing import Any, Final
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_alloc.errors import InputError
-from gcs_alloc.geo import LocalFrame, vec_ned_to_enu
+from gcs_alloc.geo import LocalFrame, rotate_cov, rotate_vec, vec_ned_to_enu
 from gcs_alloc.telemetry.codec import (
     BatteryStatus,
     Decoded,
@@ -85,6 +86,7 @@ from gcs_alloc.telemetry.state import (
 __all__ = [
     "IngestOutcome",
     "IngestStatus",
+    "Motion",
     "RegistryEvent",
     "RegistryEventKind",
     "VehicleRegistry",
@@ -145,6 +147,30 @@ def _ground_distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> fl
     dl = math.radians(lon2 - lon1)
     a = math.sin(dp / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
     return 2.0 * _EARTH_RADIUS_M * math.asin(min(1.0, math.sqrt(a)))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class Motion:
+    """Where a vehicle is and how it moves, as of its last position fix (the parts of its
+    :class:`VehicleState` that only its GLOBAL_POSITION_INT and the frame decide).
+
+    ``position_enu_m``: in the local frame, ``None`` while there is no frame; ``velocity_enu_m_s``
+    on the frame's axes (on the vehicle's own local ENU axes while there is none). Read-only
+    arrays: the registry hands the same object out until the next accepted position.
+    """
+
+    position_enu_m: NDArray[np.float64] | None
+    velocity_enu_m_s: NDArray[np.float64]
+    alt_rel_m: float
+    # Private: the position it was built from, and the rotation of its point onto the frame.
+    _sample: Sample[GlobalPosition]
+    _rotation: NDArray[np.float64] | None
+
+
+def _frozen(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    out = np.array(a, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out
 
 
 @dataclass(slots=True)
@@ -211,6 +237,9 @@ class VehicleRegistry:
         self._records: dict[VehicleKey, _Record] = {}
         # state() per key, built once per change of its record (its arrays are read-only).
         self._states: dict[VehicleKey, VehicleState] = {}
+        # motion() per key, built once per accepted position (and frame): the part of state()
+        # that the covariance messages in between leave as it is.
+        self._motions: dict[VehicleKey, Motion] = {}
         self._ignored_keys: set[VehicleKey] = set()
         self._conflicts: dict[int, SysidConflict] = {}
         self._jump_times: dict[int, deque[float]] = {}
@@ -238,6 +267,7 @@ class VehicleRegistry:
         """Set (or replace) the local frame; states computed afterwards use it."""
         self._frame = frame
         self._states.clear()
+        self._motions.clear()
 
     # --- input -----------------------------------------------------------------------------------
 
@@ -642,16 +672,10 @@ class VehicleRegistry:
         cov_local, source, cov_time_s = select_covariance(
             samples, ref_time_s=t, config=self._config
         )
-        vel_local = vec_ned_to_enu(pos.vel_ned_m_s)
-        frame = self._frame
-        if frame is None:
-            position_enu = None
-            vel = vel_local
-            cov = cov_local
-        else:
-            position_enu = frame.to_enu_m(pos.lat_deg, pos.lon_deg, pos.alt_msl_m)
-            vel, cov = frame.vec_and_cov_at_point_to_frame(vel_local, cov_local, pos.lat_deg,
-                                                           pos.lon_deg)
+        motion = self._motion(key, rec.position)
+        position_enu = motion.position_enu_m
+        vel = motion.velocity_enu_m_s
+        cov = cov_local if motion._rotation is None else rotate_cov(motion._rotation, cov_local)
         hb = rec.heartbeat
         mc = rec.mission_current
         state = VehicleState(
@@ -677,6 +701,36 @@ class VehicleRegistry:
         )
         self._states[key] = state
         return state
+
+    def motion(self, key: VehicleKey) -> Motion | None:
+        """``key``'s position in the frame and velocity as :meth:`state` has them, without its
+        covariance; ``None`` exactly when :meth:`state` is ``None``. Built once per accepted
+        position (a reader of every GLOBAL_POSITION_INT need not build the whole state)."""
+        rec = self._records.get(key)
+        if rec is None or rec.position is None or self._fix_problem(rec) is not None:
+            return None
+        return self._motion(key, rec.position)
+
+    def _motion(self, key: VehicleKey, position: Sample[GlobalPosition]) -> Motion:
+        cached = self._motions.get(key)
+        if cached is not None and cached._sample is position:
+            return cached
+        pos = position.value
+        vel_local = vec_ned_to_enu(pos.vel_ned_m_s)
+        frame = self._frame
+        if frame is None:
+            motion = Motion(position_enu_m=None, velocity_enu_m_s=_frozen(vel_local),
+                            alt_rel_m=pos.alt_rel_m, _sample=position, _rotation=None)
+        else:
+            # As LocalFrame.vec_and_cov_at_point_to_frame, with the rotation kept for the
+            # covariance (each covariance message changes it, not the rotation).
+            position_enu = frame.to_enu_m(pos.lat_deg, pos.lon_deg, pos.alt_msl_m)
+            rotation = frame.point_to_frame_rotation(pos.lat_deg, pos.lon_deg)
+            motion = Motion(position_enu_m=_frozen(position_enu),
+                            velocity_enu_m_s=_frozen(rotate_vec(rotation, vel_local)),
+                            alt_rel_m=pos.alt_rel_m, _sample=position, _rotation=rotation)
+        self._motions[key] = motion
+        return motion
 
     def states(self, now_s: float) -> dict[VehicleKey, VehicleState]:
         """:meth:`state` of every vehicle that has a usable position, by key (sorted)."""
