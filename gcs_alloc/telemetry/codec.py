@@ -404,6 +404,29 @@ def _mat3(c: NDArray[np.float64]) -> Mat3:
     )
 
 
+def _diagonal_accepted(rows: list[list[float]]) -> Mat3 | None:
+    """What :func:`_check_position_covariance` returns for a diagonal covariance it accepts,
+    in plain floats (PX4's ODOMETRY: its correlations are NaN, read as 0, at 30-50 Hz); ``None``
+    for any other (numpy decides it, and says why it refuses). A diagonal matrix is symmetric,
+    and its eigenvalues are its variances, checked >= 0 here: the same verdict; the values are
+    ``0.5 * (c + c.T)`` as there, element by element."""
+    (a, ab, ac), (ba, b, bc), (ca, cb, cc) = rows
+    if not (ab == ac == ba == bc == ca == cb == 0.0):  # False for NaN too
+        return None
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(cc)):
+        return None
+    if not (a or b or cc):
+        return None  # all zeros: no covariance, said by the general path
+    if not (0.0 <= a <= MAX_POSITION_VARIANCE_M2 and 0.0 <= b <= MAX_POSITION_VARIANCE_M2
+            and 0.0 <= cc <= MAX_POSITION_VARIANCE_M2):
+        return None
+    return (
+        (0.5 * (a + a), 0.5 * (ab + ba), 0.5 * (ac + ca)),
+        (0.5 * (ba + ab), 0.5 * (b + b), 0.5 * (bc + cb)),
+        (0.5 * (ca + ac), 0.5 * (cb + bc), 0.5 * (cc + cc)),
+    )
+
+
 def check_position_covariance(
     cov_m2: NDArray[np.float64] | Sequence[Sequence[float]], *, message_name: str, field: str
 ) -> Mat3 | None:
@@ -434,6 +457,9 @@ def _check_position_covariance(
             field,
             f"shape {c.shape} != (3, 3){note}",
         )
+    accepted = _diagonal_accepted(c.tolist())
+    if accepted is not None:
+        return accepted
     if not np.all(np.isfinite(c)):
         bad = c[~np.isfinite(c)].tolist()
         raise TelemetryRejected(

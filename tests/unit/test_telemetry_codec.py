@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from gcs_alloc import mavlink_vocab as enums
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.telemetry.codec import (
+    MAX_POSITION_VARIANCE_M2,
     EkfStatusReport,
     GlobalPosition,
     GpsRaw,
@@ -494,3 +495,41 @@ def test_a_matrix_with_a_negative_eigenvalue_is_refused(values: list[float], dip
         RejectReason.COVARIANCE_NOT_PSD,
         RejectReason.COVARIANCE_NEGATIVE_VARIANCE,
     )
+
+
+_VARIANCE_EDGES = [0.0, -0.0, 1e-300, 0.041, 1.0, 2.5e7, MAX_POSITION_VARIANCE_M2,
+                   MAX_POSITION_VARIANCE_M2 * (1 + 1e-15), MAX_POSITION_VARIANCE_M2 * 2,
+                   -1e-300, -0.5, math.nan, math.inf, -math.inf]
+
+
+def _verdict(cov: np.ndarray) -> Any:
+    try:
+        got = check_position_covariance(cov, message_name="T", field="f")
+    except TelemetryRejected as exc:
+        return (exc.reason, str(exc))
+    return None if got is None else np.array(got).tobytes()
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(st.lists(st.sampled_from(_VARIANCE_EDGES) | st.floats(allow_nan=True), min_size=3,
+                max_size=3),
+       st.lists(st.sampled_from([0.0, -0.0, 0.0, 0.0, 1e-300, 0.5, math.nan]), min_size=3,
+                max_size=3))
+def test_the_diagonal_shortcut_gives_the_general_checks_verdict(
+        variances: list[float], off: list[float]) -> None:
+    """Diagonal covariances (PX4's ODOMETRY, at 30-50 Hz) are judged in plain floats: the same
+    verdict, the same values bit for bit (signed zeros too), the same refusal, as numpy's."""
+    from gcs_alloc.telemetry import codec
+
+    cov = np.diag(variances)
+    cov[0, 1], cov[1, 0] = off[0], off[0]
+    cov[0, 2], cov[2, 0] = off[1], off[1]
+    cov[1, 2], cov[2, 1] = off[2], -off[2] if off[2] == 0.0 else off[2]
+    fast = _verdict(cov)
+    shortcut = codec._diagonal_accepted
+    codec._diagonal_accepted = lambda rows: None
+    try:
+        slow = _verdict(cov)
+    finally:
+        codec._diagonal_accepted = shortcut
+    assert fast == slow
