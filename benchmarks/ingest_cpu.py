@@ -93,7 +93,8 @@ def read_packets(log: Path) -> list[tuple[float, bytes, str]]:
 
 
 def run(packets: list[tuple[float, bytes, str]], *, vehicles: int, seed: int, variant: str,
-        tick_s: float, profile: cProfile.Profile | None) -> dict[str, Any]:
+        tick_s: float, profile: cProfile.Profile | None,
+        profile_ticks: cProfile.Profile | None = None) -> dict[str, Any]:
     clock = _Clock()
     t0 = packets[0][0]
     clock.now_s = t0
@@ -131,6 +132,8 @@ def run(packets: list[tuple[float, bytes, str]], *, vehicles: int, seed: int, va
         for arrival, data, name in packets:
             while next_tick <= arrival:
                 clock.now_s = next_tick
+                if profile_ticks is not None:
+                    profile_ticks.enable()
                 c = pt()
                 for job in jobs[:]:
                     jobs.remove(job)
@@ -139,6 +142,8 @@ def run(packets: list[tuple[float, bytes, str]], *, vehicles: int, seed: int, va
                 daemon._apply()
                 daemon._tick()
                 tick_cpu += pt() - c
+                if profile_ticks is not None:
+                    profile_ticks.disable()
                 ticks += 1
                 next_tick += tick_s
             clock.now_s = arrival
@@ -168,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=1, help="runs (each a fresh daemon)")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="cProfile the datagrams' path (one more run) and print its top N")
+    p.add_argument("--profile-ticks", action="store_true",
+                   help="with --profile: the ticks' path instead of the datagrams'")
     args = p.parse_args(argv)
     packets = read_packets(args.log)
     print(f"ingest_cpu: gcs_alloc from {Path(gcs_alloc.__file__).parent}; {len(packets)} "
@@ -188,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.profile:
         prof = cProfile.Profile()
         run(packets, vehicles=args.vehicles, seed=args.seed, variant=args.variant,
-            tick_s=args.tick_s, profile=prof)
+            tick_s=args.tick_s, profile=None if args.profile_ticks else prof,
+            profile_ticks=prof if args.profile_ticks else None)
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(args.profile)
         print(out.getvalue())

@@ -896,6 +896,16 @@ class CovarianceForecaster:
         return estimate(target, None)
 
 
+def _diagonal_ok(rows: list[list[float]]) -> bool:
+    """A diagonal covariance that :func:`_check_cov` accepts (finite variances in
+    (0, MAX_POSITION_VARIANCE_M2]; it is then symmetric, and PSD): told in plain floats, for
+    the registry's feed (each vehicle twice a second, mostly diagonal)."""
+    (a, ab, ac), (ba, b, bc), (ca, cb, cc) = rows
+    return (ab == ac == ba == bc == ca == cb == 0.0
+            and 0.0 < a <= MAX_POSITION_VARIANCE_M2 and 0.0 < b <= MAX_POSITION_VARIANCE_M2
+            and 0.0 < cc <= MAX_POSITION_VARIANCE_M2)
+
+
 def _check_cov(owner: str, cov_enu_m2: ArrayLike) -> NDArray[np.float64]:
     try:
         c = np.array(cov_enu_m2, dtype=np.float64)
@@ -903,6 +913,8 @@ def _check_cov(owner: str, cov_enu_m2: ArrayLike) -> NDArray[np.float64]:
         raise InputError(f"{owner}: cov_enu_m2 is not a 3x3 array of numbers ({exc})") from exc
     if c.shape != (3, 3):
         raise InputError(f"{owner}: cov_enu_m2 must have shape (3, 3), got {c.shape}")
+    if _diagonal_ok(c.tolist()):
+        return 0.5 * (c + c.T)  # as below, without the checks a diagonal passes by itself
     if not np.all(np.isfinite(c)):
         bad = c[~np.isfinite(c)].tolist()
         raise InputError(f"{owner}: cov_enu_m2 has non-finite entries {bad}")

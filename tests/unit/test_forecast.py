@@ -418,3 +418,37 @@ def test_the_registry_feeds_it_from_the_vehicles_own_messages_before_any_positio
     assert settle is not None and "once the estimator fuses" in settle.describe()
     last = reg.forecast(key, 60.0, 0.0)
     assert last is not None and last.horizontal_sigma_m < 0.5
+
+
+def test_the_diagonal_shortcut_gives_the_general_checks_verdict() -> None:
+    """Diagonal covariances skip the general checks: the same verdict and values bit for bit
+    (signed zeros too), the same refusal."""
+    import itertools
+
+    import gcs_alloc.telemetry.forecast as fc
+    from gcs_alloc.telemetry.codec import MAX_POSITION_VARIANCE_M2 as big
+
+    def verdict(cov: np.ndarray) -> object:
+        try:
+            return fc._check_cov("t", cov).tobytes()
+        except InputError as exc:
+            return str(exc)
+
+    variances = [0.0, -0.0, 5e-324, 0.041, 2.0, big, big * (1 + 1e-15), -1.0, math.nan,
+                 math.inf]
+    offs = [0.0, -0.0, 1e-300, math.nan]
+    cases = 0
+    for a, b, c in itertools.product(variances, repeat=3):
+        for off in offs:
+            cov = np.diag([a, b, c])
+            cov[0, 1] = cov[1, 0] = off
+            cov[2, 1] = -0.0
+            fast = verdict(cov)
+            shortcut, fc._diagonal_ok = fc._diagonal_ok, lambda rows: False
+            try:
+                slow = verdict(cov)
+            finally:
+                fc._diagonal_ok = shortcut
+            assert fast == slow, (a, b, c, off)
+            cases += isinstance(fast, bytes)
+    assert cases > 0
