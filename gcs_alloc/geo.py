@@ -66,7 +66,7 @@ def _as_cov3(cov: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.asarray(cov, dtype=np.float64)
     if arr.shape != (3, 3):
         raise InputError(f"{name}: expected a 3x3 covariance, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # the method: np.all() costs a wrapper per call
         raise InputError(f"{name}: covariance has a non-finite entry")
     return arr
 
@@ -75,7 +75,7 @@ def _as_vec3(vec: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.asarray(vec, dtype=np.float64)
     if arr.shape != (3,):
         raise InputError(f"{name}: expected a 3-vector, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{name}: vector has a non-finite entry")
     return arr
 
