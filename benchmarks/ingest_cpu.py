@@ -170,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="as recorded")
     p.add_argument("--variant", default="off", choices=("off", "on"), help="as recorded")
     p.add_argument("--tick-s", type=float, default=0.1, help="the runner's tick")
+    p.add_argument("--span-s", type=float, default=None,
+                   help="only the datagrams of the recording's first SPAN_S seconds")
     p.add_argument("--repeat", type=int, default=1, help="runs (each a fresh daemon)")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="cProfile the datagrams' path (one more run) and print its top N")
@@ -177,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --profile: the ticks' path instead of the datagrams'")
     args = p.parse_args(argv)
     packets = read_packets(args.log)
+    if args.span_s is not None:
+        packets = [p for p in packets if p[0] - packets[0][0] <= args.span_s]
     print(f"ingest_cpu: gcs_alloc from {Path(gcs_alloc.__file__).parent}; {len(packets)} "
           f"datagrams over {packets[-1][0] - packets[0][0]:.0f} s of {args.log}", flush=True)
     for k in range(args.repeat):
