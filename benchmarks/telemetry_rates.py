@@ -37,10 +37,12 @@ alike: a warm-up until every vehicle is planned (and at least until fleet time
   level's vehicles at its end.
 
 Why 60 vehicles and not 200: on the 2-core machine of issue 23 the daemon took 0.6-0.8 ms of CPU
-per message received (daemon_load at 40 vehicles: 700 msg/s at 55 % CPU), so one core ingests
+per message received (daemon_load at 40 vehicles: 700 msg/s at 55 % CPU), so one core ingested
 ~1,200-1,600 messages/s; 200 vehicles at the default rates send ~3,600/s and the run collapses
 (kernel drops from the first minute, vehicles going stale, a decision at every tick, uploads
-failing). ``--vehicles 200`` runs where the daemon keeps up.
+failing). The ingest now costs ~0.35 ms a message (``benchmarks/ingest_cpu.py``), but the tick
+(~0.27 ms per vehicle at 10 Hz), decisions and uploads come on top: 200 still collapsed there
+(docs/benchmarks.md). ``--vehicles 200`` runs where the daemon keeps up.
 
     python benchmarks/telemetry_rates.py                 # 60 vehicles, off and on, ~9 min
     python benchmarks/telemetry_rates.py --quick         # 30 vehicles, a 40 s window, ~4 min
