@@ -40,6 +40,8 @@ __all__ = [
     "cov_ned_to_enu",
     "cov_neu_to_enu",
     "ecef_to_enu_rotation",
+    "rotate_cov",
+    "rotate_vec",
     "vec_ned_to_enu",
 ]
 
@@ -64,7 +66,7 @@ def _as_cov3(cov: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.asarray(cov, dtype=np.float64)
     if arr.shape != (3, 3):
         raise InputError(f"{name}: expected a 3x3 covariance, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # the method: np.all() costs a wrapper per call
         raise InputError(f"{name}: covariance has a non-finite entry")
     return arr
 
@@ -73,7 +75,7 @@ def _as_vec3(vec: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.asarray(vec, dtype=np.float64)
     if arr.shape != (3,):
         raise InputError(f"{name}: expected a 3-vector, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{name}: vector has a non-finite entry")
     return arr
 
@@ -82,6 +84,21 @@ def _symmetrize(cov: NDArray[np.float64]) -> NDArray[np.float64]:
     # Rotations of a symmetric matrix are symmetric up to rounding; keep them exactly so.
     out: NDArray[np.float64] = 0.5 * (cov + cov.T)
     return out
+
+
+def rotate_vec(rotation: NDArray[np.float64], vec: ArrayLike,
+               name: str = "vec_enu") -> NDArray[np.float64]:
+    """``rotation @ vec`` of a finite 3-vector (e.g. a rotation of
+    :meth:`LocalFrame.point_to_frame_rotation`, computed once for several rotations)."""
+    out: NDArray[np.float64] = rotation @ _as_vec3(vec, name)
+    return out
+
+
+def rotate_cov(rotation: NDArray[np.float64], cov: ArrayLike,
+               name: str = "cov_enu_m2") -> NDArray[np.float64]:
+    """``rotation @ cov @ rotation.T`` (symmetrised) of a finite 3x3 covariance."""
+    c = _as_cov3(cov, name)
+    return _symmetrize(rotation @ c @ rotation.T)
 
 
 def cov_ned_to_enu(cov_ned_m2: ArrayLike) -> NDArray[np.float64]:
