@@ -125,7 +125,7 @@ gs_checkout() {
   if ! git -C "$dir" -c advice.detachedHead=false checkout -q --detach "$commit" 2>"$err"; then
     cat "$err" >&2
     rm -f "$err"
-    gs_die "$dir: 'git checkout $commit' failed (source $url)"
+    gs_die "$dir: 'git checkout $commit' failed (source $url); local changes in the way? commit or discard them, or remove $dir"
   fi
   gitdir=$(git -C "$dir" rev-parse --absolute-git-dir)
   grep -v -e 'unable to read sha1 file of' -e '^error: invalid object [0-9]* [0-9a-f]* for ' "$err" >&2 || true
@@ -173,9 +173,7 @@ gs_get() {
     for want in "$commit" ${subst:+"$subst"}; do
       if gs_has_commit "$dir" "$want"; then
         gs_say "$shown: present at ${head:-no commit}, checking out $want"
-        if [[ "$head" != "$want" && -n "$(git -C "$dir" status --porcelain --untracked-files=no 2>/dev/null)" ]]; then
-          gs_die "$shown: $dir has local changes and is at ${head:-?}, not $want; commit or discard them, or remove $dir"
-        fi
+        # (git checkout itself refuses to overwrite local changes: then gs_checkout stops)
         gs_checkout "$dir" "$want" "$url"
         GS_FETCHED=$((GS_FETCHED + 1))
         gs_get_done "$dir" "$label" "$want" "$url" "$(gs_recorded_note "$dir")" "$probe"
@@ -259,6 +257,9 @@ gs_try_clone() {
     return 0
   fi
   GS_WHY="fetch of $commit failed: $(tail -n 2 "$log" | tr '\n' ' ')"
+  if grep -q -e 'early EOF' -e 'index-pack' "$log"; then
+    GS_WHY="$GS_WHY(the server could not pack it: a mirror that lacks blobs? as a local directory it can be cloned: --base DIR)"
+  fi
   rm -f "$log"
   rm -rf "$dir"
   mkdir -p "$dir" # the superproject's checkout made it; leave it as it was
