@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-unit lint typecheck test-sitl sitl-ardupilot sitl-px4 bench soak clean
+.PHONY: venv demo test test-unit lint typecheck test-sitl sitl-ardupilot sitl-px4 sitl-sources-check bench soak clean
 
 venv: $(STAMP)
 
@@ -39,13 +39,35 @@ lint: venv
 typecheck: venv
 	$(BIN)/mypy gcs_alloc sitl_mock scripts/gen_mavlink_vocab.py
 
-# Real autopilots, outside `make test`: build the SITL binaries from a source checkout you point
-# at (the scripts say what they need), then fly gcs-alloc against them (README: Real autopilots).
+# Real autopilots, outside `make test`: build the SITL binaries, then fly gcs-alloc against them
+# (README: Real autopilots). With ARDUPILOT_SRC / PX4_SRC set, from that checkout, as before;
+# without, the pinned sources are first got (scripts/sitl/get-*.sh: idempotent, a rerun only
+# verifies) into $(SITL_SRC_DIR)/ardupilot or /px4, outside the repository, from GIT_BASE
+# (default https://github.com; GIT_BASE=/work/.mirror for the local mirrors, GIT_LAYOUT to map
+# owner/name otherwise: see the scripts' --help).
+SITL_SRC_DIR ?= $(abspath $(CURDIR)/..)/sitl-src
+
 sitl-ardupilot:
-	scripts/sitl/build-ardupilot.sh
+	@if [ -n "$(ARDUPILOT_SRC)" ]; then \
+	  ARDUPILOT_SRC="$(ARDUPILOT_SRC)" scripts/sitl/build-ardupilot.sh; \
+	else \
+	  scripts/sitl/get-ardupilot.sh "$(SITL_SRC_DIR)/ardupilot" && \
+	  ARDUPILOT_SRC="$(SITL_SRC_DIR)/ardupilot" scripts/sitl/build-ardupilot.sh; \
+	fi
 
 sitl-px4:
-	scripts/sitl/build-px4.sh
+	@if [ -n "$(PX4_SRC)" ]; then \
+	  PX4_SRC="$(PX4_SRC)" scripts/sitl/build-px4.sh; \
+	else \
+	  scripts/sitl/get-px4.sh "$(SITL_SRC_DIR)/px4" && \
+	  PX4_SRC="$(SITL_SRC_DIR)/px4" scripts/sitl/build-px4.sh; \
+	fi
+
+# The get scripts checked for real (about 20 s here, ~1 GB in /tmp, no build): both trees from
+# the mirrors at GIT_BASE (default /work/.mirror) into /tmp/getsrc-test, every commit checked
+# against the pins and /work/sitl; see tests/sitl/check-get-sources.sh.
+sitl-sources-check:
+	tests/sitl/check-get-sources.sh
 
 test-sitl: venv
 	$(BIN)/python -m pytest -q -m sitl -s tests/sitl
