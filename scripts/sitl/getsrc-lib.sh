@@ -129,7 +129,13 @@ gs_checkout() {
   fi
   gitdir=$(git -C "$dir" rev-parse --absolute-git-dir)
   grep -v -e 'unable to read sha1 file of' -e '^error: invalid object [0-9]* [0-9a-f]* for ' "$err" >&2 || true
-  sed -n 's/^error: unable to read sha1 file of \(.*\) ([0-9a-f]*)$/\1/p' "$err" >"$gitdir/getsrc-missing-blobs"
+  # the files now absent for want of their blob: this checkout's errors and an earlier run's list
+  local f
+  {
+    sed -n 's/^error: unable to read sha1 file of \(.*\) ([0-9a-f]*)$/\1/p' "$err"
+    cat "$gitdir/getsrc-missing-blobs" 2>/dev/null || true
+  } | sort -u | while IFS= read -r f; do [[ -e "$dir/$f" ]] || echo "$f"; done >"$err.list"
+  mv "$err.list" "$gitdir/getsrc-missing-blobs"
   rm -f "$err"
   n=$(wc -l <"$gitdir/getsrc-missing-blobs")
   if ((n)); then
@@ -169,7 +175,24 @@ gs_get() {
         return 0
       fi
     done
-    # a repository that is there but not (fully) at the commit: complete it
+    # at the commit, but files are gone (an interrupted checkout, say): restore the deleted ones
+    # (not those whose blobs the source lacks; local edits are left alone)
+    for want in "$commit" ${subst:+"$subst"}; do
+      if [[ "$head" == "$want" ]]; then
+        local gitdir gone
+        gitdir=$(git -C "$dir" rev-parse --absolute-git-dir)
+        gone=$(git -C "$dir" ls-files -d | grep -vxF -f <(cat "$gitdir/getsrc-missing-blobs" 2>/dev/null; echo /) || true)
+        if [[ -n "$gone" ]]; then
+          gs_say "$shown: at $want but $(wc -l <<<"$gone") tracked file(s) deleted: restoring them"
+          git -C "$dir" checkout HEAD --pathspec-from-file=- <<<"$gone" ||
+            gs_die "$shown: could not restore the deleted files of $dir at $want (source $url)"
+          GS_FETCHED=$((GS_FETCHED + 1))
+          gs_get_done "$dir" "$label" "$want" "$url" "$(gs_recorded_note "$dir")" "$probe"
+          return 0
+        fi
+      fi
+    done
+    # a repository that is there but not at the commit: check it out
     for want in "$commit" ${subst:+"$subst"}; do
       if gs_has_commit "$dir" "$want"; then
         gs_say "$shown: present at ${head:-no commit}, checking out $want"
@@ -351,6 +374,13 @@ gs_main() {
     for line in "${GS_REPORT[@]}"; do echo "$line"; done
   } >"$tmp"
   if cmp -s "$tmp" "$out"; then rm -f "$tmp"; else mv "$tmp" "$out"; fi
+  # keep `git status` of the superproject clean of it
+  local exclude
+  exclude=$(git -C "$dest" rev-parse --absolute-git-dir)/info/exclude
+  if ! grep -qx '/SOURCES.txt' "$exclude" 2>/dev/null; then
+    mkdir -p "$(dirname "$exclude")"
+    echo '/SOURCES.txt' >>"$exclude"
+  fi
   echo
   echo "== $GS_PROG: $((${#GS_REPORT[@]})) repositories in $dest ($GS_FETCHED fetched or checked out, $((${#GS_REPORT[@]} - GS_FETCHED)) verified), $((SECONDS - t0)) s:"
   for line in "${GS_REPORT[@]}"; do

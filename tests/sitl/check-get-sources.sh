@@ -109,13 +109,13 @@ mkdir -p "$work"
 echo "== base $base, work $work ($(date -u +%FT%TZ))"
 for which in ardupilot px4; do
   rm -rf "${work:?}/$which"
-  echo "== $which: fresh"
+  echo "== $which: fresh (t=${SECONDS} s)"
   run_get "$which" "$which-1"
   check "$which: fresh run exits 0 (${took} s)" test "$rc" == 0
   tail -n +"$(grep -n '^== get-' "$work/$which-1.log" | cut -d: -f1)" "$work/$which-1.log" | sed 's/^/        /'
   check_tree "$which"
 
-  echo "== $which: again on the complete tree"
+  echo "== $which: again on the complete tree (t=${SECONDS} s)"
   cp "$work/$which/SOURCES.txt" "$work/$which.sources.before"
   touch -d '2000-01-01' "$work/$which/SOURCES.txt"
   run_get "$which" "$which-2"
@@ -125,7 +125,7 @@ for which in ardupilot px4; do
     test "$(stat -c %Y "$work/$which/SOURCES.txt")" == "$(date -d 2000-01-01 +%s)"
   check "$which: SOURCES.txt the same" cmp -s "$work/$which.sources.before" "$work/$which/SOURCES.txt"
 
-  echo "== $which: partial tree (one submodule removed, one at another commit)"
+  echo "== $which: partial tree, one submodule removed, one at another commit (t=${SECONDS} s)"
   gone=$(awk -F'\t' '!/^#/ && $1 != "." {p=$1} END {print p}' "$work/$which/SOURCES.txt")
   moved=$(awk -F'\t' '!/^#/ && $1 != "." {print $1; exit}' "$work/$which/SOURCES.txt")
   rm -rf "${work:?}/$which/$gone" && mkdir "$work/$which/$gone"
@@ -137,7 +137,7 @@ for which in ardupilot px4; do
   check_tree "$which"
 done
 
-echo "== errors: a base with none of the repositories"
+echo "== errors: a base with none of the repositories (t=${SECONDS} s)"
 mkdir -p "$work/empty-base"
 rc=0
 "$repo_root/scripts/sitl/get-px4.sh" --base "$work/empty-base" --layout plus "$work/px4-fail" >"$work/fail.log" 2>&1 || rc=$?
@@ -148,7 +148,7 @@ sed 's/^/        /' "$work/fail.log"
 rm -rf "${work:?}/px4-fail" "$work/empty-base"
 
 if [[ -d "$base" && -x "$(git --exec-path)/git-daemon" ]]; then
-  echo "== remote URLs: git daemon on 127.0.0.1:$port serving $base (depth-1 fetch of each commit)"
+  echo "== remote URLs: git daemon on 127.0.0.1:$port serving $base, depth-1 fetch of each commit (t=${SECONDS} s)"
   git daemon --listen=127.0.0.1 --port="$port" --base-path="$base" --export-all --reuseaddr "$base" \
     >"$work/daemon.log" 2>&1 &
   dpid=$!
@@ -193,5 +193,6 @@ else
   echo "== remote URLs: skipped (base $base is not a directory, or git-daemon is not installed)"
 fi
 
+echo "== done (t=${SECONDS} s)"
 echo "$passed passed, $failed failed"
 ((failed == 0))
