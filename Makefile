@@ -63,7 +63,7 @@ sitl-px4:
 	  PX4_SRC="$(SITL_SRC_DIR)/px4" scripts/sitl/build-px4.sh; \
 	fi
 
-# The get scripts checked for real (about 20 s here, ~1 GB in /tmp, no build): both trees from
+# The get scripts checked for real (20-30 s here, ~1 GB in /tmp, no build): both trees from
 # the mirrors at GIT_BASE (default /work/.mirror) into /tmp/getsrc-test, every commit checked
 # against the pins and /work/sitl; see tests/sitl/check-get-sources.sh.
 sitl-sources-check:

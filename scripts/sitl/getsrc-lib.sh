@@ -328,11 +328,11 @@ gs_main() {
 
   local repo_root
   repo_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd -P)
-  mkdir -p "$(dirname "$dest")"
-  dest=$(cd "$(dirname "$dest")" && pwd -P)/$(basename "$dest")
+  dest=$(realpath -m -- "$dest")
   case "$dest/" in
     "$repo_root"/*) gs_die "DEST $dest is inside this repository; keep the sources outside $repo_root" ;;
   esac
+  mkdir -p "$(dirname "$dest")"
   gs_say "DEST $dest; sources $GS_TEMPLATE with base $GS_BASE"
   local t0=$SECONDS
 
