@@ -25,8 +25,10 @@ demo: venv
 	$(BIN)/gcs-alloc demo
 	$(BIN)/gcs-alloc paper --out logs/paper-scenarios.png
 
+# Two workers (pytest-xdist): the daemon's integration tests one at a time on one, the rest on
+# the other (tests/integration/conftest.py); about 7 minutes on 2 cores.
 test: venv
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 # The unit tests alone (no sockets): about a minute and a half, for the edit-test loop.
 test-unit: venv
