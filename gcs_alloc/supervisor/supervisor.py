@@ -53,8 +53,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc import __version__
-from gcs_alloc.alloc import make_cost
-from gcs_alloc.alloc.costs import COST_UNITS, fenced_cost
+from gcs_alloc.alloc.costs import COST_UNITS
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import GcsAllocError
 from gcs_alloc.geo import LocalFrame
@@ -824,8 +823,8 @@ class FleetSupervisor:
         speed = cfg.default_speed_m_s or self.settings.energy.speed_m_s
         per_s = wait_cost_per_s(self.settings.commit, cfg.cost, self.settings.vehicle_speeds_m_s,
                                 speed)
-        cost = fenced_cost(make_cost(cfg.cost, problem, cfg.default_speed_m_s), problem,
-                           self.fences)
+        cost = self.engine.last_cost_model  # the decision's own (its fences' detours built once)
+        assert cost is not None
         record = self.commit.judge(now_s=now, problem=problem, cost_model=cost, plan=index,
                                    expected_cost=decision.expected_cost, sysids=sysids,
                                    forecast=forecast, settle_text=settle_text,
