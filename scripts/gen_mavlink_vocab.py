@@ -94,6 +94,8 @@ _COMMON: dict[str, str] = {
     "MAV_TYPE": "what kind of system a HEARTBEAT describes.",
     "MAV_VTOL_STATE": "EXTENDED_SYS_STATE.vtol_state (UNDEFINED: not a VTOL).",
     "MISSION_STATE": "MISSION_CURRENT.mission_state.",
+    "PLANE_MODE": "ArduPlane's HEARTBEAT.custom_mode numbers (ardupilotmega.xml).",
+    "ROVER_MODE": "ArduPilot Rover's HEARTBEAT.custom_mode numbers (ardupilotmega.xml).",
 }
 
 
@@ -124,6 +126,8 @@ OUTPUTS: tuple[Output, ...] = (
             "MAV_SYS_STATUS_SENSOR",
             "MAV_TYPE",
             "MISSION_STATE",
+            "PLANE_MODE",
+            "ROVER_MODE",
         ),
     ),
     Output(
@@ -155,6 +159,8 @@ OUTPUTS: tuple[Output, ...] = (
             "MAV_TYPE",
             "MAV_VTOL_STATE",
             "MISSION_STATE",
+            "PLANE_MODE",
+            "ROVER_MODE",
         ),
         # Membership matters: these are the messages the mock knows (scenario rates_hz keys,
         # SET_MESSAGE_INTERVAL and REQUEST_MESSAGE targets).

@@ -39,6 +39,8 @@ __all__ = [
     "MavVtolState",
     "MissionState",
     "MsgId",
+    "PlaneMode",
+    "RoverMode",
 ]
 
 
@@ -1384,3 +1386,58 @@ class MsgId(IntEnum):
     HOME_POSITION = 242
     EXTENDED_SYS_STATE = 245
     ODOMETRY = 331
+
+
+class PlaneMode(IntEnum):
+    """PLANE_MODE: ArduPlane's HEARTBEAT.custom_mode numbers (ardupilotmega.xml)."""
+
+    MANUAL = 0
+    CIRCLE = 1
+    STABILIZE = 2
+    TRAINING = 3
+    ACRO = 4
+    #: FBWA
+    FLY_BY_WIRE_A = 5
+    #: FBWB
+    FLY_BY_WIRE_B = 6
+    CRUISE = 7
+    AUTOTUNE = 8
+    AUTO = 10
+    RTL = 11
+    LOITER = 12
+    TAKEOFF = 13
+    AVOID_ADSB = 14
+    GUIDED = 15
+    #: INITIALISING
+    INITIALIZING = 16
+    QSTABILIZE = 17
+    QHOVER = 18
+    QLOITER = 19
+    QLAND = 20
+    QRTL = 21
+    QAUTOTUNE = 22
+    QACRO = 23
+    THERMAL = 24
+    #: LOITER2QLAND
+    LOITER_ALT_QLAND = 25
+    AUTOLAND = 26
+
+
+class RoverMode(IntEnum):
+    """ROVER_MODE: ArduPilot Rover's HEARTBEAT.custom_mode numbers (ardupilotmega.xml)."""
+
+    MANUAL = 0
+    ACRO = 1
+    STEERING = 3
+    HOLD = 4
+    LOITER = 5
+    FOLLOW = 6
+    SIMPLE = 7
+    DOCK = 8
+    CIRCLE = 9
+    AUTO = 10
+    RTL = 11
+    SMART_RTL = 12
+    GUIDED = 15
+    #: INITIALISING
+    INITIALIZING = 16

@@ -85,6 +85,7 @@ from gcs_alloc.supervisor.policy import (
 from gcs_alloc.supervisor.routing import RoutePolicy
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
+from gcs_alloc.vehicle_types import VehicleType
 
 __all__ = [
     "COST_TYPES",
@@ -548,6 +549,14 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="fleet", doc="The systems that take part.", keys=_keys(FleetConfig, "fleet",
           system_ids={"example": [1, 2, 3], "needed": True}),
           required='mode = "allowlist" with system_ids = [...], or mode = "discovery"'),
+    Table(path="fleet.vehicle_type", doc="What a vehicle is, where its HEARTBEAT does not say "
+          "(MAV_TYPE GENERIC, MAVSDK's vehicle) or says wrong: system id = \"copter\", "
+          "\"plane\", \"vtol\" or \"rover\" (with an allowlist, ids of fleet.system_ids). "
+          "The type gives the mission's shape, the start and release modes, and the cost "
+          "(docs/vehicle-types-firmware.md); a vehicle not here is what its MAV_TYPE says, "
+          "a copter if that says nothing.",
+          mapping=Key(name="SYSTEM_ID", node="settings", owner=DaemonSettings,
+                      field="vehicle_types", example={"3": "plane"})),
     Table(path="frame", doc="The local East-North-Up frame the allocation works in.",
           keys=_keys(FrameConfig, "frame", origin={"example": "home"},
                      lat_deg={"example": 47.397742},
@@ -958,6 +967,15 @@ def _at(value: Any, at: str) -> Any:
     return value
 
 
+def _enum_items(hint: Any) -> type[Enum] | None:
+    """The enum of a ``tuple[SomeEnum, ...]`` hint, else None."""
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple and len(args) == 2 and args[1] is Ellipsis \
+            and isinstance(args[0], type) and issubclass(args[0], Enum):
+        return args[0]
+    return None
+
+
 def _convert(src: _Source, path: str, raw: Any, key: Key) -> Any:
     """``raw`` (decoded TOML) as the key's type, or a ConfigError at ``path``."""
     hint = key.hint if key.hint is not None else _hints(key.owner)[key.field]
@@ -981,6 +999,13 @@ def _convert(src: _Source, path: str, raw: Any, key: Key) -> Any:
         if raw not in values:
             raise src.error(path, f"expected one of {_quoted(values)}, got {_kind(raw)}")
         return base(raw)
+    item = _enum_items(base)
+    if item is not None:  # a list of an enum's values (tasks' vehicle_types)
+        if not isinstance(raw, list):
+            raise src.error(path, f"expected an array of {_quoted([e.value for e in item])}, "
+                                  f"got {_kind(raw)}")
+        return tuple(_convert(src, f"{path}[{k}]", v, replace(key, hint=item))
+                     for k, v in enumerate(raw))
     try:
         value = msgspec.convert(raw, base)
     except msgspec.ValidationError as exc:
@@ -1247,6 +1272,14 @@ def _release_actions(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
     given.set(src, "settings.release", "vehicle_actions", actions, table.path)
 
 
+def _vehicle_types(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
+                   given: _Given) -> None:
+    table = _TABLES["fleet.vehicle_type"]
+    assert table.mapping is not None
+    kinds = _per_vehicle(src, raw, fleet, table.path, replace(table.mapping, hint=VehicleType))
+    given.set(src, "settings", "vehicle_types", kinds, table.path)
+
+
 def _check_dir_writable(src: _Source, key: str, path: Path) -> None:
     probe = path
     while not probe.exists():
@@ -1346,6 +1379,9 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
     actions = _free_table(src, doc, "release.vehicle_action")
     if actions is not None:
         _release_actions(src, actions, fleet, given)
+    kinds = _free_table(src, doc, "fleet.vehicle_type")
+    if kinds is not None:
+        _vehicle_types(src, kinds, fleet, given)
     tasks, tasks_path, task_files = _tasks_of_document(src, doc, frame)
 
     own = given.values.get("settings", {}).get("source_system",

@@ -35,6 +35,7 @@ from gcs_alloc.supervisor.policy import (
 )
 from gcs_alloc.telemetry.propagate import PropagationConfig
 from gcs_alloc.telemetry.state import RegistryConfig
+from gcs_alloc.vehicle_types import VehicleType
 
 __all__ = ["DISCOVERY_MIN_SOURCE_SYSTEM", "DaemonError", "DaemonSettings", "Fence", "FencePolicy",
            "GeoTask", "LatLon", "LiveSettings", "RallyPoint"]
@@ -131,8 +132,17 @@ class GeoTask:
     """For an optional task (required = false): what leaving it out costs the plan, in the cost's
     unit (m for distance, s for travel_time); the tasks left out are those whose flight would
     cost more than this."""
+    vehicle_types: tuple[VehicleType, ...] = ()
+    """The kinds of vehicle that may do it ("copter", "plane", "vtol", "rover"; e.g. a landing
+    pad only for copters and VTOLs); empty: any. Another kind is never given it."""
 
     def __post_init__(self) -> None:
+        kinds = self.vehicle_types
+        if not isinstance(kinds, tuple) or not all(isinstance(k, VehicleType) for k in kinds):
+            raise InputError(f"GeoTask.vehicle_types: expected a list of "
+                             f"{[t.value for t in VehicleType]}, got {kinds!r}")
+        if len(set(kinds)) != len(kinds):
+            raise InputError(f"GeoTask.vehicle_types: a type twice in {[k.value for k in kinds]}")
         if not isinstance(self.id, str) or not self.id.strip():
             raise InputError(f"GeoTask.id: must not be empty, got {self.id!r}")
         if not isinstance(self.name, str):
@@ -369,6 +379,9 @@ class DaemonSettings:
     vehicle_speeds_m_s: Mapping[int, float] = field(default_factory=dict)
     """Cruise speed per system id for the travel-time cost, m/s (others: the engine's
     ``default_speed_m_s``)."""
+    vehicle_types: Mapping[int, VehicleType] = field(default_factory=dict)
+    """What each system id is, where its HEARTBEAT's MAV_TYPE does not say or says wrong
+    (others: from MAV_TYPE; a GENERIC one is a copter)."""
     fences: tuple[Fence, ...] = ()
     """The geofences the task files give (a QGC plan's geoFence, GeoJSON and KML polygons)."""
     rally: tuple[RallyPoint, ...] = ()
@@ -409,6 +422,10 @@ class DaemonSettings:
                                                 or self.log_keep_bytes <= 0):
             raise InputError(f"DaemonSettings.log_keep_bytes: expected an integer > 0 (or "
                              f"None), got {self.log_keep_bytes!r}")
+        for sysid, kind in self.vehicle_types.items():
+            if not isinstance(kind, VehicleType):
+                raise InputError(f"DaemonSettings.vehicle_types[{sysid}]: expected one of "
+                                 f"{[t.value for t in VehicleType]}, got {kind!r}")
         for sysid, speed in self.vehicle_speeds_m_s.items():
             _number("DaemonSettings", f"vehicle_speeds_m_s[{sysid}]", speed, low=0.0,
                     low_open=True)

@@ -20,6 +20,7 @@ from enum import Enum
 from gcs_alloc.errors import InputError
 from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame
 from gcs_alloc.mission.items import MissionItem
+from gcs_alloc.vehicle_types import VehicleType
 
 __all__ = [
     "EndAction",
@@ -95,6 +96,17 @@ class MissionTemplate:
         nearest the last task (the tasks files' rally points) and land there.
     include_takeoff : bool
         Start with a takeoff item (turn off for vehicles that are always airborne).
+    takeoff_pitch_deg : float
+        A fixed-wing takeoff's minimum climb pitch, degrees (NAV_TAKEOFF param 1; ArduPlane
+        and PX4 read it; 0..45).
+    loiter_radius_m : float
+        The circle a fixed-wing (or a VTOL in forward flight) flies where a copter would
+        hold (NAV_LOITER_TIME / NAV_LOITER_UNLIM param 3), m; 0: the firmware's own
+        (ArduPlane WP_LOITER_RAD, PX4 NAV_LOITER_RAD).
+    plane_end_action : EndAction
+        What a fixed-wing does after its last task when ``end_action`` is ``land`` or
+        ``rally``: it cannot land at a point without an approach, so it holds (circles) or
+        returns to launch (``hold`` or ``rtl``).
     """
 
     takeoff_alt_rel_m: float = 10.0
@@ -102,8 +114,21 @@ class MissionTemplate:
     loiter_time_s: float = 0.0
     end_action: EndAction = EndAction.HOLD
     include_takeoff: bool = True
+    takeoff_pitch_deg: float = 15.0
+    loiter_radius_m: float = 0.0
+    plane_end_action: EndAction = EndAction.RTL
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.takeoff_pitch_deg <= 45.0:
+            raise InputError(
+                f"MissionTemplate.takeoff_pitch_deg={self.takeoff_pitch_deg} is outside [0, 45]")
+        if not (math.isfinite(self.loiter_radius_m) and self.loiter_radius_m >= 0.0):
+            raise InputError(
+                f"MissionTemplate.loiter_radius_m={self.loiter_radius_m} must be >= 0")
+        if self.plane_end_action not in (EndAction.HOLD, EndAction.RTL):
+            raise InputError(
+                f"MissionTemplate.plane_end_action must be 'hold' or 'rtl' (a fixed-wing cannot "
+                f"land at a point), got {getattr(self.plane_end_action, 'value', self.plane_end_action)!r}")
         for name in ("takeoff_alt_rel_m", "acceptance_radius_m", "loiter_time_s"):
             _check_finite("MissionTemplate", name, getattr(self, name))
         if self.takeoff_alt_rel_m <= 0.0:
@@ -159,6 +184,7 @@ def plan_task_mission(
     home_alt_amsl_m: float = 0.0,
     home: GeoPoint | None = None,
     rally: GeoPoint | None = None,
+    vehicle_type: VehicleType = VehicleType.COPTER,
 ) -> PlannedMission:
     """Plan the mission that takes one vehicle to one task (a route of one task: see
     :func:`plan_route_mission` for the parameters).
@@ -173,7 +199,7 @@ def plan_task_mission(
     """
     return plan_route_mission(route=(("", task),), start=start, template=template,
                               autopilot=autopilot, home_alt_amsl_m=home_alt_amsl_m, home=home,
-                              rally=rally)
+                              rally=rally, vehicle_type=vehicle_type)
 
 
 def plan_route_mission(
@@ -189,6 +215,7 @@ def plan_route_mission(
     via: Mapping[str, Sequence[tuple[float, float]]] | None = None,
     home_via: Sequence[tuple[float, float]] = (),
     rally: GeoPoint | None = None,
+    vehicle_type: VehicleType = VehicleType.COPTER,
 ) -> PlannedMission:
     """Plan the mission that takes one vehicle through its route of tasks, in order.
 
@@ -226,6 +253,14 @@ def plan_route_mission(
     rally : GeoPoint | None
         With ``EndAction.RALLY`` (and only then; required): the rally point to land at. Its
         ``alt_rel_m`` is the altitude it is flown to (0 or less: the last task's).
+    vehicle_type : VehicleType
+        The mission's shape (docs/vehicle-types-firmware.md): a copter's as above; a
+        fixed-wing takes off with ``takeoff_pitch_deg``, flies through each task and circles
+        it (NAV_LOITER_TIME, ``loiter_radius_m``) for its hold, holds by circling
+        (NAV_LOITER_UNLIM) and, told to land, does ``plane_end_action`` instead; a VTOL takes
+        off and lands vertically (NAV_VTOL_TAKEOFF / NAV_VTOL_LAND) and circles like a
+        fixed-wing; a rover has no takeoff, its items are at altitude 0, it waits at a task
+        for its hold and "lands" by holding where it is.
 
     Returns
     -------
@@ -248,9 +283,13 @@ def plan_route_mission(
     ids = [tid for tid, _ in route]
     if len(set(ids)) != len(ids):
         raise InputError(f"plan_route_mission: a task twice in the route {ids}")
+    end_action = template.end_action
+    if vehicle_type is VehicleType.PLANE and end_action in (EndAction.LAND, EndAction.RALLY):
+        end_action = template.plane_end_action
+    airborne = vehicle_type.airborne
     for k, (tid, point) in enumerate(route):
         last = k == len(route) - 1
-        if point.alt_rel_m <= 0.0 and not (last and template.end_action is EndAction.LAND):
+        if airborne and point.alt_rel_m <= 0.0 and not (last and end_action is EndAction.LAND):
             name = "task" if tid == "" else f"task {tid}"
             raise InputError(f"{name}.alt_rel_m={point.alt_rel_m} must be > 0 (above home)")
     if (rally is not None) != (template.end_action is EndAction.RALLY):
@@ -259,6 +298,12 @@ def plan_route_mission(
     task = route[-1][1]
     rel = MavFrame.GLOBAL_RELATIVE_ALT_INT
     nan = math.nan
+    circles = vehicle_type in (VehicleType.PLANE, VehicleType.VTOL)  # cannot wait in place
+    radius = float(template.loiter_radius_m)
+
+    def alt(alt_rel_m: float) -> float:
+        return float(alt_rel_m) if airborne else 0.0  # a rover's items are on the ground
+
     # Built without seq/current; both are assigned below so that they cannot disagree.
     bodies: list[dict[str, object]] = []
     has_home = autopilot == MavAutopilot.ARDUPILOTMEGA
@@ -273,17 +318,20 @@ def plan_route_mission(
                 "z": float(home_alt_amsl_m),
             }
         )
-    if template.include_takeoff:
-        bodies.append(
-            {
-                "frame": rel,
-                "command": MavCmd.NAV_TAKEOFF,
-                "param4": nan,  # yaw: keep current heading
-                "x": start.lat_degE7,
-                "y": start.lon_degE7,
-                "z": float(template.takeoff_alt_rel_m),
-            }
-        )
+    if template.include_takeoff and airborne:
+        takeoff: dict[str, object] = {
+            "frame": rel,
+            "command": MavCmd.NAV_TAKEOFF,
+            "param4": nan,  # yaw: keep current heading
+            "x": start.lat_degE7,
+            "y": start.lon_degE7,
+            "z": float(template.takeoff_alt_rel_m),
+        }
+        if vehicle_type is VehicleType.PLANE:
+            takeoff["param1"] = float(template.takeoff_pitch_deg)  # minimum climb pitch
+        elif vehicle_type is VehicleType.VTOL:
+            takeoff["command"] = MavCmd.NAV_VTOL_TAKEOFF  # up as a copter, then transition
+        bodies.append(takeoff)
     task_seqs: list[tuple[str, int]] = []
     holds = dict(hold_s or {})
     for tid, hold in holds.items():
@@ -297,7 +345,11 @@ def plan_route_mission(
         p = GeoPoint(lat_deg=lat_deg, lon_deg=lon_deg, alt_rel_m=alt_rel_m)
         return {"frame": rel, "command": MavCmd.NAV_WAYPOINT, "param1": 0.0,
                 "param2": float(template.acceptance_radius_m), "param3": 0.0, "param4": nan,
-                "x": p.lat_degE7, "y": p.lon_degE7, "z": float(alt_rel_m)}
+                "x": p.lat_degE7, "y": p.lon_degE7, "z": alt(alt_rel_m)}
+
+    def circle(command: MavCmd, point: GeoPoint, **params: float) -> dict[str, object]:
+        return {"frame": rel, "command": command, "param3": radius, "param4": nan, **params,
+                "x": point.lat_degE7, "y": point.lon_degE7, "z": alt(point.alt_rel_m)}
 
     for tid, point in route:
         for lat, lon in ways.get(tid, ()):
@@ -305,53 +357,45 @@ def plan_route_mission(
                 resume = len(bodies)
             bodies.append(passing(lat, lon, point.alt_rel_m))
         task_seqs.append((tid, len(bodies)))
+        hold = float(holds.get(tid, template.loiter_time_s))
         bodies.append(
             {
                 "frame": rel,
                 "command": MavCmd.NAV_WAYPOINT,
-                "param1": float(holds.get(tid, template.loiter_time_s)),  # hold time, s
+                # hold time, s: a copter or rover waits at the waypoint; an aircraft that
+                # circles flies a NAV_LOITER_TIME there instead (below)
+                "param1": 0.0 if circles else hold,
                 "param2": float(template.acceptance_radius_m),
                 "param3": 0.0,  # pass through the waypoint centre
                 "param4": nan,  # yaw: unchanged
                 "x": point.lat_degE7,
                 "y": point.lon_degE7,
-                "z": float(point.alt_rel_m),
+                "z": alt(point.alt_rel_m),
             }
         )
-    if template.end_action is EndAction.HOLD:
-        bodies.append(
-            {
-                "frame": rel,
-                "command": MavCmd.NAV_LOITER_UNLIM,
-                "param4": nan,
-                "x": task.lat_degE7,
-                "y": task.lon_degE7,
-                "z": float(task.alt_rel_m),
-            }
-        )
-    elif template.end_action is EndAction.RTL:
+        if circles and hold > 0.0:
+            # param 4 (xtrack) 0: from the centre; ArduPilot refuses a NaN in any of its params
+            # (AP_Mission::sanity_check_params)
+            bodies.append(circle(MavCmd.NAV_LOITER_TIME, point, param1=hold, param2=0.0,
+                                 param4=0.0))
+    if end_action is EndAction.HOLD or (end_action is EndAction.LAND and not airborne):
+        hold_item = circle(MavCmd.NAV_LOITER_UNLIM, task)
+        if not circles:
+            hold_item["param3"] = 0.0
+        bodies.append(hold_item)
+    elif end_action is EndAction.RTL:
         for lat, lon in home_via:
             bodies.append(passing(lat, lon, task.alt_rel_m))
         bodies.append({"frame": MavFrame.MISSION, "command": MavCmd.NAV_RETURN_TO_LAUNCH})
-    elif template.end_action is EndAction.RALLY:
+    elif end_action is EndAction.RALLY:
         assert rally is not None
-        alt = rally.alt_rel_m if rally.alt_rel_m > 0.0 else task.alt_rel_m
+        rally_alt = rally.alt_rel_m if rally.alt_rel_m > 0.0 else task.alt_rel_m
         for lat, lon in home_via:
-            bodies.append(passing(lat, lon, alt))
-        bodies.append(passing(rally.lat_deg, rally.lon_deg, alt))
-        bodies.append({"frame": rel, "command": MavCmd.NAV_LAND, "param4": nan,
-                       "x": rally.lat_degE7, "y": rally.lon_degE7, "z": 0.0})
-    else:
-        bodies.append(
-            {
-                "frame": rel,
-                "command": MavCmd.NAV_LAND,
-                "param4": nan,
-                "x": task.lat_degE7,
-                "y": task.lon_degE7,
-                "z": 0.0,
-            }
-        )
+            bodies.append(passing(lat, lon, rally_alt))
+        bodies.append(passing(rally.lat_deg, rally.lon_deg, rally_alt))
+        bodies.append(_landing(vehicle_type, rel, rally))
+    else:  # land (a plane's was replaced by plane_end_action above)
+        bodies.append(_landing(vehicle_type, rel, task))
     first = task_seqs[0][1] if resume is None else resume
     current = first if from_first_task else (1 if has_home else 0)
     items = tuple(
@@ -360,3 +404,14 @@ def plan_route_mission(
     )
     return PlannedMission(items=items, task_seq=task_seqs[0][1], has_home_item=has_home,
                           task_seqs=tuple(task_seqs), resume_seq=resume)
+
+
+def _landing(vehicle_type: VehicleType, frame: int, where: GeoPoint) -> dict[str, object]:
+    """Land at ``where``: NAV_LAND for a copter, NAV_VTOL_LAND for a VTOL (transition back,
+    then down); a rover has nothing to land and holds there."""
+    if not vehicle_type.airborne:
+        return {"frame": frame, "command": MavCmd.NAV_LOITER_UNLIM, "param4": math.nan,
+                "x": where.lat_degE7, "y": where.lon_degE7, "z": 0.0}
+    command = MavCmd.NAV_VTOL_LAND if vehicle_type is VehicleType.VTOL else MavCmd.NAV_LAND
+    return {"frame": frame, "command": command, "param4": math.nan,
+            "x": where.lat_degE7, "y": where.lon_degE7, "z": 0.0}

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Final
 
-from gcs_alloc.mavlink_vocab import CopterMode, MavAutopilot, MavCmd, MavModeFlag, MavResult
+from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavModeFlag, MavResult
 from gcs_alloc.mission.command import (
     CommandAcked,
     CommandConfig,
@@ -43,6 +43,7 @@ from gcs_alloc.mission.command import (
     result_name,
 )
 from gcs_alloc.mission.start import flies_mission
+from gcs_alloc.vehicle_types import VehicleType, ardupilot_modes
 
 __all__ = [
     "ModeChange",
@@ -80,22 +81,43 @@ class ModeTarget:
     custom_mode: int
 
 
-def release_mode(autopilot: int, action: ReleaseAction) -> ModeTarget | None:
+def release_mode(autopilot: int, action: ReleaseAction,
+                 vehicle_type: VehicleType = VehicleType.COPTER) -> ModeTarget | None:
     """The mode that carries out ``action`` on ``autopilot``, or None when we know none.
+
+    ``vehicle_type`` picks the ArduPilot firmware's numbers. A vehicle that cannot do the
+    action gets the nearest it can: an ArduPlane without VTOL motors cannot land where it
+    is and returns to launch (RTL, where it circles home); a rover "lands" by holding. PX4
+    names its modes alike for every type (a rover has no AUTO.LAND: it holds in AUTO.LOITER).
 
     >>> release_mode(3, ReleaseAction.HOLD).name
     'BRAKE'
+    >>> release_mode(3, ReleaseAction.HOLD, VehicleType.PLANE).name
+    'LOITER'
+    >>> release_mode(3, ReleaseAction.LAND, VehicleType.PLANE).name
+    'RTL'
     >>> release_mode(12, ReleaseAction.RTL).custom_mode == (4 << 16) | (5 << 24)
     True
     """
     ap = int(autopilot)
     if ap == MavAutopilot.ARDUPILOTMEGA:
-        mode = {ReleaseAction.HOLD: CopterMode.BRAKE, ReleaseAction.RTL: CopterMode.RTL,
-                ReleaseAction.LAND: CopterMode.LAND}[action]
-        return ModeTarget(name=mode.name, params=(float(MavModeFlag.CUSTOM_MODE_ENABLED),
-                                                  float(mode)), custom_mode=int(mode))
+        modes = ardupilot_modes(vehicle_type)
+        if action is ReleaseAction.HOLD:
+            number = modes.hold
+        elif action is ReleaseAction.RTL or modes.land is None and vehicle_type.airborne:
+            number = modes.rtl
+        elif modes.land is None:
+            number = modes.hold
+        else:
+            number = modes.land
+        return ModeTarget(name=modes.names[number],
+                          params=(float(MavModeFlag.CUSTOM_MODE_ENABLED), float(number)),
+                          custom_mode=int(number))
     if ap == MavAutopilot.PX4:
-        sub = _PX4_SUB[action.value]
+        value = action.value
+        if action is ReleaseAction.LAND and not vehicle_type.airborne:
+            value = "hold"
+        sub = _PX4_SUB[value]
         name = {3: "AUTO.LOITER", 5: "AUTO.RTL", 6: "AUTO.LAND"}[sub]
         return ModeTarget(name=name, params=(float(MavModeFlag.CUSTOM_MODE_ENABLED),
                                              float(_PX4_MAIN_AUTO), float(sub)),
@@ -155,8 +177,10 @@ class ModeChange:
 
     def __init__(self, *, own_system: int, own_component: int, target_system: int,
                  autopilot: int, target: ModeTarget, now_s: float,
-                 config: ModeChangeConfig | None = None, target_component: int = 1) -> None:
+                 config: ModeChangeConfig | None = None, target_component: int = 1,
+                 vehicle_type: VehicleType = VehicleType.COPTER) -> None:
         self.config = config or ModeChangeConfig()
+        self.vehicle_type = vehicle_type
         self.own_system = own_system
         self.own_component = own_component
         self.target_system = target_system
@@ -210,7 +234,8 @@ class ModeChange:
             base = int(msg.base_mode)
             armed = bool(base & MavModeFlag.SAFETY_ARMED)
             custom = int(msg.custom_mode) if base & MavModeFlag.CUSTOM_MODE_ENABLED else None
-            if not flies_mission(autopilot=self.autopilot, armed=armed, custom_mode=custom):
+            if not flies_mission(autopilot=self.autopilot, armed=armed, custom_mode=custom,
+                                 vehicle_type=self.vehicle_type):
                 self._finish(Released(mode=self._mode_name(custom, armed), armed=armed,
                                       attempts=self.attempts, elapsed_s=now_s - self._started_s))
         self.handle_timer(now_s)

@@ -41,7 +41,6 @@ from enum import Enum
 from typing import Any, Final
 
 from gcs_alloc.mavlink_vocab import (
-    CopterMode,
     GpsFixType,
     MavAutopilot,
     MavCmd,
@@ -56,6 +55,7 @@ from gcs_alloc.mission.command import (
     CommandTimedOut,
     result_name,
 )
+from gcs_alloc.vehicle_types import VehicleType, ardupilot_modes
 
 __all__ = [
     "MissionStarted",
@@ -126,20 +126,30 @@ def _set_current(seq: int) -> StartStep:
 
 
 def start_steps(*, autopilot: int, armed: bool, custom_mode: int | None,
-                task_seq: int) -> tuple[StartStep, ...]:
+                task_seq: int,
+                vehicle_type: VehicleType = VehicleType.COPTER) -> tuple[StartStep, ...]:
     """The command sequence that makes a vehicle fly the mission it holds.
 
     ``custom_mode`` is HEARTBEAT.custom_mode (None when unknown); ``task_seq`` the item an
-    armed (flying) vehicle continues from.
+    armed (flying) vehicle continues from; ``vehicle_type`` picks the ArduPilot firmware's
+    mode numbers (ArduCopter, ArduPlane, Rover) and, for ArduPlane, its sequence: a plane
+    arms in AUTO (``ArduPlane/mode_auto.cpp``: ``ModeAuto::_pre_arm_checks`` lets it), where
+    GUIDED on the ground would have it circle its own position; a copter may not
+    (``Arm: Auto mode not armable``).
     """
     ap = int(autopilot)
     if ap == MavAutopilot.ARDUPILOTMEGA:
+        modes = ardupilot_modes(vehicle_type)
         if not armed:
+            if vehicle_type in (VehicleType.PLANE, VehicleType.VTOL):
+                return (StartStep(name="set mode AUTO", command=MavCmd.DO_SET_MODE,
+                                  params=(MavModeFlag.CUSTOM_MODE_ENABLED, modes.auto)),
+                        _arm())
             return (StartStep(name="set mode GUIDED", command=MavCmd.DO_SET_MODE,
-                              params=(MavModeFlag.CUSTOM_MODE_ENABLED, CopterMode.GUIDED)),
+                              params=(MavModeFlag.CUSTOM_MODE_ENABLED, modes.guided)),
                     _arm(),
                     StartStep(name="start mission", command=MavCmd.MISSION_START))
-        if custom_mode == CopterMode.AUTO:
+        if custom_mode == modes.auto:
             return (_set_current(task_seq),)
         return (_set_current(task_seq),
                 StartStep(name="start mission", command=MavCmd.MISSION_START))
@@ -160,14 +170,16 @@ def start_steps(*, autopilot: int, armed: bool, custom_mode: int | None,
     return (StartStep(name="start mission", command=MavCmd.MISSION_START),)
 
 
-def flies_mission(*, autopilot: int, armed: bool, custom_mode: int | None) -> bool:
+def flies_mission(*, autopilot: int, armed: bool, custom_mode: int | None,
+                  vehicle_type: VehicleType = VehicleType.COPTER) -> bool:
     """Whether a HEARTBEAT (``armed``, ``custom_mode``) says the vehicle is flying its mission:
-    armed in ArduPilot's AUTO or PX4's AUTO.MISSION (any mode for other autopilots)."""
+    armed in ArduPilot's AUTO (its firmware's number for ``vehicle_type``) or PX4's
+    AUTO.MISSION (any mode for other autopilots)."""
     if not armed:
         return False
     ap = int(autopilot)
     if ap == MavAutopilot.ARDUPILOTMEGA:
-        return custom_mode == CopterMode.AUTO
+        return custom_mode == ardupilot_modes(vehicle_type).auto
     if ap == MavAutopilot.PX4:
         return custom_mode == _PX4_AUTO_MISSION
     return True
@@ -230,8 +242,10 @@ class MissionStarter:
 
     def __init__(self, *, own_system: int, own_component: int, target_system: int,
                  target_component: int = 1, autopilot: int, task_seq: int, now_s: float,
-                 config: StartConfig | None = None, heartbeat: Any = None) -> None:
+                 config: StartConfig | None = None, heartbeat: Any = None,
+                 vehicle_type: VehicleType = VehicleType.COPTER) -> None:
         self.config = config or StartConfig()
+        self.vehicle_type = vehicle_type
         self.own_system = own_system
         self.own_component = own_component
         self.target_system = target_system
@@ -352,7 +366,7 @@ class MissionStarter:
 
     def _confirmed(self) -> bool:
         return flies_mission(autopilot=self.autopilot, armed=bool(self._armed),
-                             custom_mode=self._custom_mode)
+                             custom_mode=self._custom_mode, vehicle_type=self.vehicle_type)
 
     def _advance(self, now_s: float) -> None:
         if self._phase is _Phase.DONE:
@@ -380,7 +394,8 @@ class MissionStarter:
     def _begin_sequence(self, now_s: float) -> None:
         self.attempts += 1
         self._steps = start_steps(autopilot=self.autopilot, armed=bool(self._armed),
-                                  custom_mode=self._custom_mode, task_seq=self.task_seq)
+                                  custom_mode=self._custom_mode, task_seq=self.task_seq,
+                                  vehicle_type=self.vehicle_type)
         self._step = 0
         self._gate_s = -math.inf
         if self._steps:

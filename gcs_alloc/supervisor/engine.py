@@ -60,6 +60,7 @@ from gcs_alloc.supervisor.routing import (
     RouteVerdict,
     decide_routes,
 )
+from gcs_alloc.vehicle_types import VehicleType
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -257,6 +258,40 @@ ARDUCOPTER_MODES: Mapping[int, tuple[str, ModeClass]] = {
     27: ("AUTO_RTL", ModeClass.AUTOMATIC), 28: ("TURTLE", ModeClass.MANUAL),
 }
 
+#: ArduPlane ``custom_mode`` (PLANE_MODE) -> (name, class). Plane's LOITER circles on its own
+#: (no stick holds it there), so it is automatic; its Q- hover modes fly the sticks.
+ARDUPLANE_MODES: Mapping[int, tuple[str, ModeClass]] = {
+    0: ("MANUAL", ModeClass.MANUAL), 1: ("CIRCLE", ModeClass.AUTOMATIC),
+    2: ("STABILIZE", ModeClass.MANUAL), 3: ("TRAINING", ModeClass.MANUAL),
+    4: ("ACRO", ModeClass.MANUAL), 5: ("FLY_BY_WIRE_A", ModeClass.MANUAL),
+    6: ("FLY_BY_WIRE_B", ModeClass.MANUAL), 7: ("CRUISE", ModeClass.MANUAL),
+    8: ("AUTOTUNE", ModeClass.MANUAL), 10: ("AUTO", ModeClass.AUTOMATIC),
+    11: ("RTL", ModeClass.AUTOMATIC), 12: ("LOITER", ModeClass.AUTOMATIC),
+    13: ("TAKEOFF", ModeClass.AUTOMATIC), 14: ("AVOID_ADSB", ModeClass.AUTOMATIC),
+    15: ("GUIDED", ModeClass.AUTOMATIC), 16: ("INITIALISING", ModeClass.UNKNOWN),
+    17: ("QSTABILIZE", ModeClass.MANUAL), 18: ("QHOVER", ModeClass.MANUAL),
+    19: ("QLOITER", ModeClass.MANUAL), 20: ("QLAND", ModeClass.AUTOMATIC),
+    21: ("QRTL", ModeClass.AUTOMATIC), 22: ("QAUTOTUNE", ModeClass.MANUAL),
+    23: ("QACRO", ModeClass.MANUAL), 24: ("THERMAL", ModeClass.AUTOMATIC),
+    25: ("LOITER_ALT_QLAND", ModeClass.AUTOMATIC), 26: ("AUTOLAND", ModeClass.AUTOMATIC),
+}
+
+#: ArduPilot Rover ``custom_mode`` (ROVER_MODE) -> (name, class).
+ARDUROVER_MODES: Mapping[int, tuple[str, ModeClass]] = {
+    0: ("MANUAL", ModeClass.MANUAL), 1: ("ACRO", ModeClass.MANUAL),
+    3: ("STEERING", ModeClass.MANUAL), 4: ("HOLD", ModeClass.AUTOMATIC),
+    5: ("LOITER", ModeClass.AUTOMATIC), 6: ("FOLLOW", ModeClass.AUTOMATIC),
+    7: ("SIMPLE", ModeClass.MANUAL), 8: ("DOCK", ModeClass.AUTOMATIC),
+    9: ("CIRCLE", ModeClass.AUTOMATIC), 10: ("AUTO", ModeClass.AUTOMATIC),
+    11: ("RTL", ModeClass.AUTOMATIC), 12: ("SMART_RTL", ModeClass.AUTOMATIC),
+    15: ("GUIDED", ModeClass.AUTOMATIC), 16: ("INITIALISING", ModeClass.UNKNOWN),
+}
+
+_ARDUPILOT_MODES: Mapping[VehicleType, Mapping[int, tuple[str, ModeClass]]] = {
+    VehicleType.COPTER: ARDUCOPTER_MODES, VehicleType.PLANE: ARDUPLANE_MODES,
+    VehicleType.VTOL: ARDUPLANE_MODES, VehicleType.ROVER: ARDUROVER_MODES,
+}
+
 #: PX4's AUTO main mode, whose sub mode (bits 24..31) names it (not a MAVLink enum).
 _PX4_MAIN_AUTO = 4
 
@@ -276,7 +311,8 @@ PX4_AUTO_SUB_MODES: Mapping[int, str] = {
 }
 
 
-def classify_flight_mode(*, autopilot: int, base_mode: int, custom_mode: int) -> FlightModeInfo:
+def classify_flight_mode(*, autopilot: int, base_mode: int, custom_mode: int,
+                         vehicle_type: VehicleType = VehicleType.COPTER) -> FlightModeInfo:
     """Decode a HEARTBEAT's flight mode into a name and manual/automatic.
 
     Parameters
@@ -288,10 +324,13 @@ def classify_flight_mode(*, autopilot: int, base_mode: int, custom_mode: int) ->
         MAV_MODE_FLAG_CUSTOM_MODE_ENABLED set.
     custom_mode : int
         HEARTBEAT.custom_mode.
+    vehicle_type : VehicleType
+        What the vehicle is: ArduCopter, ArduPlane (planes and quadplanes) and Rover number
+        their modes differently.
 
     Notes
     -----
-    ArduPilot numbers are those of ArduCopter (the vehicles this daemon flies). PX4 packs
+    ArduPilot numbers are those of the firmware for ``vehicle_type``. PX4 packs
     ``main_mode`` in bits 16..23 and, for AUTO, ``sub_mode`` in bits 24..31. Other autopilots
     (MAVSDK's vehicle calls itself GENERIC) are read from the standard flags: AUTO or GUIDED
     enabled is automatic, MANUAL_INPUT alone is manual, nothing set is unknown. An unknown
@@ -307,7 +346,8 @@ def classify_flight_mode(*, autopilot: int, base_mode: int, custom_mode: int) ->
     custom = int(custom_mode) & 0xFFFFFFFF
     has_custom = bool(int(base_mode) & MavModeFlag.CUSTOM_MODE_ENABLED)
     if has_custom and autopilot == MavAutopilot.ARDUPILOTMEGA:
-        name, cls = ARDUCOPTER_MODES.get(custom, (f"MODE_{custom}", ModeClass.UNKNOWN))
+        table = _ARDUPILOT_MODES[vehicle_type]
+        name, cls = table.get(custom, (f"MODE_{custom}", ModeClass.UNKNOWN))
         return FlightModeInfo(name=name, mode_class=cls)
     if has_custom and autopilot == MavAutopilot.PX4:
         main = (custom >> 16) & 0xFF

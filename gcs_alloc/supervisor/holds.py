@@ -22,6 +22,7 @@ from enum import StrEnum
 from gcs_alloc.mavlink_vocab import MavModeFlag
 from gcs_alloc.supervisor.engine import FlightModeInfo, classify_flight_mode
 from gcs_alloc.supervisor.policy import HoldPolicy
+from gcs_alloc.vehicle_types import VehicleType
 
 __all__ = ["Hold", "HoldBook", "HoldEnded", "HoldReason", "HoldStarted", "VehicleMode"]
 
@@ -141,10 +142,10 @@ class HoldBook:
     # --- facts ----------------------------------------------------------------------------------
 
     def heartbeat(self, sysid: int, *, autopilot: int, base_mode: int, custom_mode: int,
-                  now_s: float) -> VehicleMode:
+                  now_s: float, vehicle_type: VehicleType = VehicleType.COPTER) -> VehicleMode:
         """An autopilot's HEARTBEAT: its mode (returned) and whether a pilot flies it."""
         info = classify_flight_mode(autopilot=autopilot, base_mode=base_mode,
-                                    custom_mode=custom_mode)
+                                    custom_mode=custom_mode, vehicle_type=vehicle_type)
         mode = VehicleMode(info=info, armed=bool(base_mode & MavModeFlag.SAFETY_ARMED),
                            custom_mode=custom_mode)
         self._modes[sysid] = mode

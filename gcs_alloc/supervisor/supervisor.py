@@ -115,6 +115,7 @@ from gcs_alloc.supervisor.watch import MissionWatch
 from gcs_alloc.telemetry.propagate import mean_at
 from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
+from gcs_alloc.vehicle_types import VehicleType, vehicle_type_of
 
 if TYPE_CHECKING:  # the shell's settings type composes the units' policies; no import at run time
     from gcs_alloc.daemon.settings import DaemonSettings, Fence, GeoTask, RallyPoint
@@ -429,7 +430,8 @@ class FleetSupervisor:
                 int(msg.autopilot) != MavAutopilot.INVALID:
             mode = self.hold_book.heartbeat(sysid, autopilot=int(msg.autopilot),
                                             base_mode=int(msg.base_mode),
-                                            custom_mode=int(msg.custom_mode), now_s=now)
+                                            custom_mode=int(msg.custom_mode), now_s=now,
+                                            vehicle_type=self._vehicle_type(sysid, msg))
             if not mode.armed:
                 self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
                 self._holding.discard(sysid)
@@ -715,7 +717,8 @@ class FleetSupervisor:
         inside_ids = {v.sysid for v in vehicles}
         walled = sorted(t.id for t in self.engine.open_tasks() if t.id not in blocked
                         and inside_ids and all((s, t.id) in cut for s in inside_ids))
-        banned = sorted(set(forbidden) | cut) if cut else forbidden
+        kinds = self._type_cut(vehicles)
+        banned = sorted(set(forbidden) | cut | kinds) if cut or kinds else forbidden
         out = self.engine.decide(now, vehicles, reason, blocked=blocked, forbidden=banned,
                                  limits=self.batteries.limits(fliers, self.engine.routing),
                                  switch_cost=self._switch_costs(vehicles))
@@ -915,7 +918,8 @@ class FleetSupervisor:
                     or plan.get(v.sysid) is not None
                     or not open_ids <= ruled_out.get(v.sysid, set())):
                 continue
-            if release_mode(self._autopilot(_autopilot_key(v.sysid)), ReleaseAction.RTL) is None:
+            if release_mode(self._autopilot(_autopilot_key(v.sysid)), ReleaseAction.RTL,
+                            self._vehicle_type(v.sysid)) is None:
                 continue  # a GENERIC autopilot: no RTL we know how to command
             best = float(out["best_p_return_with_reserve"])
             self._sent_home.add(v.sysid)
@@ -967,7 +971,8 @@ class FleetSupervisor:
         if not self._flying_it(sysid):
             return False
         autopilot = self._autopilot(_autopilot_key(sysid))
-        if release_mode(autopilot, self.settings.release.action_for(sysid)) is None:
+        if release_mode(autopilot, self.settings.release.action_for(sysid),
+                        self._vehicle_type(sysid)) is None:
             return False
         if not want or not self.settings.start.auto:
             return True
@@ -987,13 +992,14 @@ class FleetSupervisor:
         self._cancel_start(sysid, "the vehicle is being stopped", now)
         key = _autopilot_key(sysid)
         action = action or self.settings.release.action_for(sysid)
-        target = release_mode(self._autopilot(key), action)
+        vehicle_type = self._vehicle_type(sysid)
+        target = release_mode(self._autopilot(key), action, vehicle_type)
         if target is None:  # a GENERIC autopilot: no mode we know (its clear releases it)
             return
         machine = ModeChange(own_system=self.settings.source_system,
                              own_component=self.settings.source_component, target_system=sysid,
                              autopilot=self._autopilot(key), target=target, now_s=now,
-                             config=self.settings.release.change)
+                             config=self.settings.release.change, vehicle_type=vehicle_type)
         tasks = [c.task_id for c in self.claims.of(sysid)]
         self._releases[sysid] = self._run(
             act.Exchange, _Job(_JobKind.RELEASE, sysid, machine=machine,
@@ -1146,7 +1152,8 @@ class FleetSupervisor:
             home_alt_amsl_m=self.frame.alt_m if self.frame is not None else 0.0,
             from_first_task=flying,
             hold_s={tid: self._service_s(self.geo_tasks[tid]) for tid in route},
-            via=via, home_via=home_via, rally=rally)
+            via=via, home_via=home_via, rally=rally,
+            vehicle_type=VehicleType.COPTER if sysid is None else self._vehicle_type(sysid))
 
     def _rally_for(self, last: GeoPoint) -> GeoPoint | None:
         """With ``end_action = "rally"``: the rally point nearest ``last`` (the last task), by
@@ -1171,6 +1178,33 @@ class FleetSupervisor:
     def _autopilot(self, key: VehicleKey) -> int:
         hb = self.registry.heartbeat(key)
         return int(hb.autopilot) if hb is not None else 0
+
+    def _type_cut(self, vehicles: Sequence[VehicleInput]) -> set[tuple[int, str]]:
+        """The (vehicle, task) pairs a task's ``vehicle_types`` rule out: a vehicle of another
+        kind is never given it (it is not a battery's doing: nobody is sent home for it)."""
+        out: set[tuple[int, str]] = set()
+        for task in self.engine.open_tasks():
+            geo = self.geo_tasks.get(task.id)
+            if geo is None or not geo.vehicle_types:
+                continue
+            out.update((v.sysid, task.id) for v in vehicles
+                       if self._vehicle_type(v.sysid) not in geo.vehicle_types)
+        return out
+
+    def _vehicle_type(self, sysid: int, heartbeat: Any = None) -> VehicleType:
+        """What ``sysid`` is: ``[fleet.vehicle_type]`` where the config says, else its
+        HEARTBEAT's MAV_TYPE (``heartbeat``: one just received), else a copter (a GENERIC
+        system, MAVSDK's vehicle: what the daemon flew before it knew of types)."""
+        configured = self.settings.vehicle_types.get(sysid)
+        if configured is not None:
+            return configured
+        if heartbeat is None:
+            heartbeat = self.registry.heartbeat(_autopilot_key(sysid))
+            mav_type = None if heartbeat is None else heartbeat.mav_type
+        else:
+            mav_type = heartbeat.type
+        found = None if mav_type is None else vehicle_type_of(int(mav_type))
+        return VehicleType.COPTER if found is None else found
 
     def _storage(self, key: VehicleKey) -> StorageModel:
         """What the vehicle's autopilot keeps of an item (its read-back is compared with that)."""
@@ -1377,7 +1411,7 @@ class FleetSupervisor:
         mode = self.hold_book.mode(sysid)
         return mode is not None and flies_mission(
             autopilot=self._autopilot(_autopilot_key(sysid)), armed=mode.armed,
-            custom_mode=mode.custom_mode)
+            custom_mode=mode.custom_mode, vehicle_type=self._vehicle_type(sysid))
 
     def _begin_start(self, sysid: int, mission: MissionJob, why: str, now: float) -> None:
         """Make the vehicle fly the mission it holds (a job of its own; a new upload or a hold
@@ -1391,7 +1425,8 @@ class FleetSupervisor:
             own_system=self.settings.source_system, own_component=self.settings.source_component,
             target_system=sysid, autopilot=self._autopilot(key), task_seq=mission.task_seq,
             now_s=now, config=self.settings.start.exchange,
-            heartbeat=self.registry.heartbeat(key))  # a fresh one follows within a second
+            heartbeat=self.registry.heartbeat(key),  # a fresh one follows within a second
+            vehicle_type=self._vehicle_type(sysid))
         self._starts[sysid] = self._run(
             act.Exchange, _Job(_JobKind.START, sysid, mission=mission, machine=starter, why=why),
             machine=starter, what="mission start")
