@@ -84,9 +84,14 @@ def has_location(command: int) -> bool:
     return command in _LOCATION_COMMANDS
 
 
-def store(item: MissionItem) -> MissionItem | MavMissionResult:
-    """The item as ArduCopter reads it back after storing it, or the MAV_MISSION_RESULT it
-    refuses it with (``seq``, ``autocontinue`` kept; ``current`` 0)."""
+def store(item: MissionItem, *, plane: bool = False) -> MissionItem | MavMissionResult:
+    """The item as ArduCopter (or Rover) reads it back after storing it, or the
+    MAV_MISSION_RESULT it refuses it with (``seq``, ``autocontinue`` kept; ``current`` 0).
+
+    ``plane``: as ArduPlane stores it (``APM_BUILD_TYPE(APM_BUILD_ArduPlane)`` in
+    ``mavlink_int_to_mission_cmd``): a NAV_WAYPOINT keeps its acceptance radius (param2) and
+    pass-by distance (param3), each in a byte (at most 255 m), and not its hold time.
+    """
     params = (item.param1, item.param2, item.param3, item.param4)
     cmd = item.command
     for i, p in enumerate(params):
@@ -96,7 +101,11 @@ def store(item: MissionItem) -> MissionItem | MavMissionResult:
     out = [0.0, 0.0, 0.0, 0.0]
     x_int = y_int = 0
     z = 0.0
-    if cmd == MavCmd.NAV_WAYPOINT:
+    if cmd == MavCmd.NAV_WAYPOINT and plane:
+        # uint16_t acp = packet.param2; passby = packet.param3; each MIN(0xFF, ...)
+        out[1] = float(min(0xFF, _uint(p2, 16)))
+        out[2] = float(min(0xFF, _uint(p3, 16)))
+    elif cmd == MavCmd.NAV_WAYPOINT:
         if p1 < 0 or p1 > 0xFFFF:
             return MavMissionResult.INVALID_PARAM1
         out[0] = float(int(p1))

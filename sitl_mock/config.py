@@ -39,7 +39,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .constants import Flavour
+from .constants import Airframe, Flavour
 from .errors import ConfigError
 from .geo import GeoPosition
 from .mavlink_vocab import MavMissionResult, MsgId
@@ -298,6 +298,12 @@ class VehicleConfig:
         ArduPilot's SITL draws more current in forward flight).
     battery_capacity_mah : what its BATTERY_STATUS counts consumed against (ArduPilot's
         BATT_CAPACITY, 3300 mAh by default).
+    airframe : what it is (copter, plane, rover): its HEARTBEAT type, its firmware's mode
+        numbers (ArduCopter, ArduPlane, Rover), how it moves.
+    turn_radius_m : a plane's smallest turning radius, m (its heading turns at most
+        ``cruise_speed_m_s / turn_radius_m`` rad/s).
+    loiter_radius_m : the circle a plane flies where it holds, m, when the item gives none
+        (ArduPlane's WP_LOITER_RAD, PX4's NAV_LOITER_RAD).
     """
 
     system_id: int
@@ -326,8 +332,18 @@ class VehicleConfig:
     item_timeout_s: float = 0.25
     retries: int = 5
     faults: VehicleFaults = VehicleFaults()
+    airframe: Airframe = Airframe.COPTER
+    turn_radius_m: float = 50.0
+    loiter_radius_m: float = 60.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.airframe, Airframe):
+            raise ConfigError(f"airframe must be one of {[a.value for a in Airframe]}, "
+                              f"got {self.airframe!r}")
+        for name in ("turn_radius_m", "loiter_radius_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
         if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 255):
             raise ConfigError(f"system_id must be an integer in 1..255, got {self.system_id!r}")
         if len(self.start_enu_m) != 3 or not all(math.isfinite(v) for v in self.start_enu_m):
@@ -630,6 +646,12 @@ def _vehicle(table: Mapping[str, Any], where: str) -> VehicleConfig:
                 kwargs["flavour"] = Flavour(value)
             except ValueError:
                 raise ConfigError(f"{where}.flavour must be 'ardupilot' or 'px4', got {value!r}") from None
+        elif key == "airframe":
+            try:
+                kwargs["airframe"] = Airframe(value)
+            except ValueError:
+                raise ConfigError(f"{where}.airframe must be one of "
+                                  f"{[a.value for a in Airframe]}, got {value!r}") from None
         elif key == "faults":
             kwargs["faults"] = _vehicle_faults(value, f"{where}.faults")
         elif key == "boot":

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 
-from .mavlink_vocab import CopterMode
+from .mavlink_vocab import CopterMode, MavType, PlaneMode, RoverMode
 
 
 class Flavour(enum.Enum):
@@ -18,6 +18,25 @@ class Flavour(enum.Enum):
 
     ARDUPILOT = "ardupilot"
     PX4 = "px4"
+
+
+class Airframe(enum.Enum):
+    """What the vehicle is: how it flies (or drives), and with ArduPilot which firmware
+    (ArduCopter, ArduPlane, Rover: each numbers its modes its own way)."""
+
+    COPTER = "copter"
+    """A multicopter: hovers, turns on the spot, lands."""
+    PLANE = "plane"
+    """A fixed-wing aircraft: always moving at its cruise speed, turns on ``turn_radius_m``,
+    circles where a copter would hover, never lands by itself (RTL circles home)."""
+    ROVER = "rover"
+    """A ground rover: on the ground (altitude 0), stops where it holds, no takeoff."""
+
+    @property
+    def mav_type(self) -> int:
+        """Its HEARTBEAT ``type``."""
+        return {Airframe.COPTER: MavType.QUADROTOR, Airframe.PLANE: MavType.FIXED_WING,
+                Airframe.ROVER: MavType.GROUND_ROVER}[self]
 
 
 class FlightMode(enum.Enum):
@@ -32,6 +51,8 @@ class FlightMode(enum.Enum):
     TAKEOFF = "TAKEOFF"
     BRAKE = "BRAKE"
     """ArduCopter only: stop and hold where it is (Mode::Number::BRAKE)."""
+    HOLD = "HOLD"
+    """Rover only: stop where it is (Rover's Mode::Number::HOLD)."""
 
 
 class Px4MainMode(enum.IntEnum):
@@ -73,6 +94,27 @@ _ARDUPILOT_MODES: dict[FlightMode, int] = {
     # ArduCopter has no takeoff mode: a takeoff happens in GUIDED (or AUTO).
 }
 
+# ArduPlane (PLANE_MODE): it boots in MANUAL (the mock's STABILIZE); LOITER circles; it has no
+# LAND or BRAKE (QLAND is a quadplane's).
+_ARDUPLANE_MODES: dict[FlightMode, int] = {
+    FlightMode.STABILIZE: PlaneMode.MANUAL,
+    FlightMode.GUIDED: PlaneMode.GUIDED,
+    FlightMode.AUTO: PlaneMode.AUTO,
+    FlightMode.LOITER: PlaneMode.LOITER,
+    FlightMode.RTL: PlaneMode.RTL,
+    FlightMode.TAKEOFF: PlaneMode.TAKEOFF,
+}
+
+# Rover (ROVER_MODE): MANUAL at boot; HOLD stops it.
+_ARDUROVER_MODES: dict[FlightMode, int] = {
+    FlightMode.STABILIZE: RoverMode.MANUAL,
+    FlightMode.GUIDED: RoverMode.GUIDED,
+    FlightMode.AUTO: RoverMode.AUTO,
+    FlightMode.LOITER: RoverMode.LOITER,
+    FlightMode.RTL: RoverMode.RTL,
+    FlightMode.HOLD: RoverMode.HOLD,
+}
+
 _PX4_MODES: dict[FlightMode, int] = {
     FlightMode.STABILIZE: px4_custom_mode(Px4MainMode.STABILIZED),
     FlightMode.GUIDED: px4_custom_mode(Px4MainMode.OFFBOARD),
@@ -84,22 +126,31 @@ _PX4_MODES: dict[FlightMode, int] = {
 }
 
 
-def custom_mode_of(flavour: Flavour, mode: FlightMode) -> int:
+def _table(flavour: Flavour, airframe: Airframe) -> dict[FlightMode, int]:
+    if flavour is Flavour.PX4:
+        return _PX4_MODES  # PX4 numbers its modes alike for every airframe
+    return {Airframe.COPTER: _ARDUPILOT_MODES, Airframe.PLANE: _ARDUPLANE_MODES,
+            Airframe.ROVER: _ARDUROVER_MODES}[airframe]
+
+
+def custom_mode_of(flavour: Flavour, mode: FlightMode,
+                   airframe: Airframe = Airframe.COPTER) -> int:
     """The HEARTBEAT ``custom_mode`` a flavour reports for ``mode``."""
-    table = _ARDUPILOT_MODES if flavour is Flavour.ARDUPILOT else _PX4_MODES
+    table = _table(flavour, airframe)
     if mode not in table:
         # ArduCopter reports a GUIDED takeoff as GUIDED.
         return table[FlightMode.GUIDED]
     return table[mode]
 
 
-def mode_from_custom(flavour: Flavour, custom_mode: int) -> FlightMode | None:
+def mode_from_custom(flavour: Flavour, custom_mode: int,
+                     airframe: Airframe = Airframe.COPTER) -> FlightMode | None:
     """The flight mode a flavour's ``custom_mode`` number means, or None if the mock lacks it.
 
     For PX4 only the main mode and (for AUTO) the sub mode count; the low 16 bits are ignored.
     """
     if flavour is Flavour.ARDUPILOT:
-        table = _ARDUPILOT_MODES
+        table = _table(flavour, airframe)
         key = int(custom_mode)
     else:
         table = _PX4_MODES

@@ -15,7 +15,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .config import VehicleConfig
-from .constants import Flavour, FlightMode
+from .constants import Airframe, Flavour, FlightMode
 from .geo import LocalFrame
 from .mavlink_vocab import MavCmd, MavFrame, MavResult, MissionState
 from .mission import MissionItem, MissionServer
@@ -90,6 +90,8 @@ class Autopilot:
         self._jumps_left: dict[int, int] = {}
         self._events: deque[FlightEvent] = deque()
         self._ground_idle_s = 0.0
+        self.airframe = cfg.airframe
+        self._leg_from: Vec3 | None = None  # a plane's leg: where it began (its finish line)
 
     # ------------------------------------------------------------------ state
 
@@ -98,13 +100,19 @@ class Autopilot:
         return self.pos_enu_m[2] <= self.home_enu_m[2] + 1e-6
 
     @property
+    def on_ground_vehicle(self) -> bool:
+        """A rover: always on the ground, never "landing"."""
+        return self.airframe is Airframe.ROVER
+
+    @property
     def alt_rel_m(self) -> float:
         return self.pos_enu_m[2] - self.home_enu_m[2]
 
     @property
     def active(self) -> bool:
         """True while something moves (the core then updates the flight more often)."""
-        return self.armed and (self._goal is not None or not self.landed)
+        return self.armed and (self._goal is not None or not self.landed
+                               or self.airframe is Airframe.PLANE)
 
     @property
     def mission_target_enu_m(self) -> Vec3 | None:
@@ -129,9 +137,10 @@ class Autopilot:
             return MavResult.ACCEPTED
         if booting:
             return MavResult.TEMPORARILY_REJECTED
-        if self.flavour is Flavour.ARDUPILOT and not any_mode and self.mode in (
-                FlightMode.AUTO, FlightMode.RTL, FlightMode.LAND):
-            return MavResult.FAILED  # ArduCopter: "Mode not armable"
+        refused = ((FlightMode.AUTO, FlightMode.RTL, FlightMode.LAND)
+                   if self.airframe is Airframe.COPTER else (FlightMode.RTL,))
+        if self.flavour is Flavour.ARDUPILOT and not any_mode and self.mode in refused:
+            return MavResult.FAILED  # ArduCopter: "Mode not armable" (Plane, Rover: RTL)
         self.armed = True
         self._ground_idle_s = 0.0
         self._enter_mode(self.mode)
@@ -176,6 +185,7 @@ class Autopilot:
         if seq >= self.mission.stored_count:
             return MavResult.DENIED
         if (self.flavour is Flavour.ARDUPILOT and self.armed and self.landed
+                and self.airframe is Airframe.COPTER
                 and self.mission.stored_item(seq).command != MavCmd.NAV_TAKEOFF):
             return MavResult.FAILED  # "Auto: Missing Takeoff Cmd"
         self.mode = FlightMode.AUTO
@@ -219,8 +229,12 @@ class Autopilot:
             return
         if self.armed:
             self.flight_time_s += dt_s
+        if self.airframe is Airframe.PLANE:
+            self._advance_plane(dt_s)
+            return
         delay = self.cfg.disarm_delay_s
-        if self.armed and self.landed and self._goal is None and delay > 0:
+        if self.armed and self.landed and self._goal is None and delay > 0 \
+                and not self.on_ground_vehicle:
             # Copter::auto_disarm_check / PX4 COM_DISARM_PRFLT: on the ground, not taking off.
             self._ground_idle_s += dt_s
             if self._ground_idle_s >= delay:
@@ -277,6 +291,79 @@ class Autopilot:
             if goal.hold_s <= 1e-12:
                 self._hold_done(goal)
 
+    # ------------------------------------------------------------------ a plane's flight
+
+    def _advance_plane(self, dt_s: float) -> None:
+        """A fixed-wing aircraft: in the air it always flies at ``speed_m_s``, its heading
+        turning at most ``speed_m_s / turn_radius_m`` rad/s toward where it goes; it reaches a
+        waypoint within its radius or on passing the line through it square to its leg
+        (ArduPlane's ``verify_nav_wp``: the finish line); it holds by circling (clockwise,
+        ArduPlane's default) at the hold's radius. Stepped at 0.1 s."""
+        while dt_s > 1e-12:
+            step = min(0.1, dt_s)
+            dt_s -= step
+            if not self.armed:
+                self.vel_enu_m_s = (0.0, 0.0, 0.0)
+                return
+            self._plane_step(step)
+
+    def _plane_step(self, h: float) -> None:
+        goal = self._goal
+        if goal is None:
+            if self.landed:  # armed on the ground with nothing to fly: throttle held back
+                self.vel_enu_m_s = (0.0, 0.0, 0.0)
+                return
+            goal = self._goal = _Goal(legs=deque(), hold_s=None, then="hold")
+        x, y, z = self.pos_enu_m
+        psi = math.radians(self.heading_deg)
+        want_z = z
+        if goal.legs:
+            leg = goal.legs[0]
+            tgt = leg.target
+            if self._leg_from is None:
+                self._leg_from = (x, y, z)
+            start = self._leg_from
+            dx, dy = tgt[0] - x, tgt[1] - y
+            if math.hypot(tgt[0] - start[0], tgt[1] - start[1]) < 1.0:  # climb straight on
+                desired = psi
+                done = abs(tgt[2] - z) <= 0.5
+            else:
+                desired = math.atan2(dx, dy)
+                fx, fy = tgt[0] - start[0], tgt[1] - start[1]
+                done = math.hypot(dx, dy) <= max(leg.radius_m, 1.0) or dx * fx + dy * fy <= 0.0
+            if done:
+                goal.legs.popleft()
+                self._leg_from = None
+                if not goal.legs:
+                    self._arrived(goal)
+                return
+            want_z = tgt[2]
+        else:
+            if goal.target is None:
+                goal.target = (x, y, z)
+            cx, cy, want_z = goal.target
+            radius = float(goal.extra.get("radius_m", 0)) or self.cfg.loiter_radius_m
+            d = math.hypot(x - cx, y - cy)
+            theta = math.atan2(x - cx, y - cy)  # bearing of the aircraft from the centre
+            inward = max(-1.0, min(1.0, (d - radius) / radius))
+            desired = theta + math.pi / 2 + inward * math.pi / 2  # clockwise, onto the circle
+            if goal.hold_s is not None:
+                goal.hold_s -= h
+                if goal.hold_s <= 1e-12:
+                    self._hold_done(goal)
+        turn = (desired - psi + math.pi) % (2 * math.pi) - math.pi
+        most = self.speed_m_s / self.cfg.turn_radius_m * h
+        psi += max(-most, min(most, turn))
+        v = self.speed_m_s
+        rate = self.cfg.climb_rate_m_s if want_z > z else self.cfg.descent_rate_m_s
+        vz = max(-rate, min(rate, (want_z - z) / h))
+        self.pos_enu_m[0] += v * math.sin(psi) * h
+        self.pos_enu_m[1] += v * math.cos(psi) * h
+        self.pos_enu_m[2] = max(self.home_enu_m[2], z + vz * h)
+        self.distance_m += v * h
+        self.vel_enu_m_s = (v * math.sin(psi), v * math.cos(psi), vz)
+        self.heading_deg = math.degrees(psi) % 360.0
+
     # ------------------------------------------------------------------ internals
 
     def _here_at(self, up_m: float) -> Vec3:
@@ -311,7 +398,16 @@ class Autopilot:
 
     def _rtl_goal(self, seq: int | None) -> _Goal:
         home = self.home_enu_m
+        then = "next" if seq is not None else "hold"
+        if self.airframe is Airframe.ROVER:  # Rover's RTL: drive home and stop there
+            return _Goal(legs=deque([_Leg(home, self.cfg.acceptance_radius_m)]), hold_s=None,
+                         seq=seq, then=then, target=home)
         climb_to = max(self.pos_enu_m[2], home[2] + self.cfg.rtl_alt_m)
+        if self.airframe is Airframe.PLANE:  # ArduPlane's RTL circles home at its altitude
+            over = (home[0], home[1], climb_to)
+            return _Goal(legs=deque([_Leg(over, self.cfg.loiter_radius_m)]), hold_s=None,
+                         seq=seq, then=then, target=over,
+                         extra={"radius_m": round(self.cfg.loiter_radius_m)})
         legs = deque([
             _Leg(self._here_at(climb_to), 0.0),
             _Leg((home[0], home[1], climb_to), 0.0),
@@ -324,7 +420,9 @@ class Autopilot:
             e, n, _ = self.frame.to_enu(item.lat_deg, item.lon_deg, self.frame.origin.alt_msl_m)
         else:
             e, n = self.pos_enu_m[0], self.pos_enu_m[1]
-        if item.frame in (MavFrame.GLOBAL, MavFrame.GLOBAL_INT):
+        if self.airframe is Airframe.ROVER:
+            up = self.home_enu_m[2]  # on the ground, whatever the item's altitude
+        elif item.frame in (MavFrame.GLOBAL, MavFrame.GLOBAL_INT):
             up = item.z - self.frame.origin.alt_msl_m
         else:
             up = self.home_enu_m[2] + item.z
@@ -373,11 +471,16 @@ class Autopilot:
                 elif cmd == MavCmd.NAV_LOITER_TURNS:
                     r = abs(item.param3) or self.cfg.acceptance_radius_m
                     hold = max(0.0, item.param1) * 2 * math.pi * r / self.speed_m_s
+                extra: dict[str, int] = {}
                 if hold is None or hold > 0:
                     radius = 0.0  # it holds *at* the point; a pass-through uses the radius
+                    if self.airframe is Airframe.PLANE:  # a plane holds on a circle round it
+                        given = abs(item.param3) if cmd == MavCmd.NAV_LOITER_UNLIM else 0.0
+                        radius = given if given > 1.0 else self.cfg.loiter_radius_m
+                        extra["radius_m"] = round(radius)
                 target = self._item_target(item)
                 self._goal = _Goal(legs=deque([_Leg(target, radius)]), hold_s=hold, seq=seq,
-                                   target=target)
+                                   target=target, extra=extra)
                 return
             if cmd == MavCmd.NAV_LAND:
                 e, n, _ = self._item_target(item)
@@ -394,7 +497,12 @@ class Autopilot:
         if goal.lands:
             self.pos_enu_m[2] = self.home_enu_m[2]
             self.vel_enu_m_s = (0.0, 0.0, 0.0)
-        if goal.seq is not None and not goal.reached_sent:
+        # ArduPlane says an item is reached when it is done (verify_command_callback), so its
+        # loiter is reached when its time is up, an unlimited one never (PX4: on arrival).
+        holds_on = goal.hold_s is None or goal.hold_s > 0
+        if goal.seq is not None and not goal.reached_sent and not (
+                self.airframe is Airframe.PLANE and self.flavour is Flavour.ARDUPILOT
+                and holds_on):
             goal.reached_sent = True
             self._events.append(ItemReached(seq=goal.seq))
         if goal.lands:

@@ -269,9 +269,12 @@ class MissionServer:
         retries: int = 5,
         booting_until_s: float = 0.0,
         reject_result: MavMissionResult | None = None,
+        plane: bool = False,
     ) -> None:
         self.system_id = system_id
         self.flavour = flavour
+        #: ``ardupilot``: store items as ArduPlane does (``ap_mission.store(plane=True)``).
+        self.plane = plane
         self.capacity = capacity
         self.item_timeout_s = item_timeout_s
         self.retries = retries
@@ -447,7 +450,8 @@ class MissionServer:
             if msg.get_type() == "MISSION_ITEM" and ap_mission.has_location(item.command):
                 item = replace(item, x_int=ap_mission.legacy_degE7(msg.x),
                                y_int=ap_mission.legacy_degE7(msg.y))
-            stored = (ap_mission.store(item) if item.command in SUPPORTED_MISSION_COMMANDS
+            stored = (ap_mission.store(item, plane=self.plane)
+                      if item.command in SUPPORTED_MISSION_COMMANDS
                       else MavMissionResult.UNSUPPORTED)
             if isinstance(stored, MavMissionResult):
                 self._fail(peer, stored)
@@ -504,7 +508,7 @@ class MissionServer:
         for seq, item in enumerate(items):
             item = replace(item, seq=seq)
             if self.flavour is Flavour.ARDUPILOT and seq > 0:
-                kept = ap_mission.store(item)
+                kept = ap_mission.store(item, plane=self.plane)
                 if isinstance(kept, MavMissionResult):
                     raise ValueError(f"ArduPilot refuses item {seq} with {kept.name}: {item!r}")
                 item = kept

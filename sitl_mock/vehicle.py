@@ -81,6 +81,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from . import ap_mission
 from .config import DEFAULT_RATES_HZ, VehicleConfig, VehicleFaults
 from .constants import (
+    Airframe,
     Flavour,
     FlightMode,
     Px4MainMode,
@@ -106,7 +107,6 @@ from .mavlink_vocab import (
     MavResult,
     MavSeverity,
     MavState,
-    MavType,
     MavVtolState,
     MissionState,
     MsgId,
@@ -145,6 +145,11 @@ _AP_MODES_NEEDING_POSITION = frozenset({
     FlightMode.GUIDED, FlightMode.AUTO, FlightMode.LOITER, FlightMode.RTL, FlightMode.BRAKE})
 #: ArduCopter modes that refuse to arm (``Mode::allows_arming``), with the name it prints.
 _AP_MODES_NOT_ARMABLE = {FlightMode.AUTO: "Auto", FlightMode.RTL: "RTL", FlightMode.LAND: "Land"}
+#: ArduPlane (``ModeRTL::_pre_arm_checks`` false; AUTO arms) and Rover (``ModeRTL``,
+#: ``ModeSmartRTL``: ``allows_arming`` false) refuse fewer.
+_AP_NOT_ARMABLE_BY_AIRFRAME = {Airframe.COPTER: _AP_MODES_NOT_ARMABLE,
+                               Airframe.PLANE: {FlightMode.RTL: "RTL"},
+                               Airframe.ROVER: {FlightMode.RTL: "RTL"}}
 
 _ARDUPILOT_STREAMS: dict[MavDataStream, tuple[MsgId, ...]] = {
     MavDataStream.EXTENDED_STATUS: (
@@ -200,7 +205,7 @@ class VehicleCore:
             system_id=cfg.system_id, flavour=cfg.flavour, home_item=self._home_item,
             capacity=cfg.mission_capacity, item_timeout_s=cfg.item_timeout_s,
             retries=cfg.retries, booting_until_s=self.booting_until_s,
-            reject_result=cfg.faults.mission_reject)
+            reject_result=cfg.faults.mission_reject, plane=cfg.airframe is Airframe.PLANE)
         self.autopilot = Autopilot(cfg, frame=self.frame, mission=self.mission)
         self.mission.clear_refused = self._mission_running_armed
         self.params = ParameterServer(flavour=cfg.flavour, system_id=cfg.system_id)
@@ -522,8 +527,9 @@ class VehicleCore:
         if self.flavour is Flavour.ARDUPILOT:
             # AP_Arming::arm: pre_arm_checks() && arm_checks(); a forced arm skips both.
             reasons = [] if forced else self._ardupilot_prearm_failures(ap.mode, now_s)
-            if not reasons and not forced and ap.mode in _AP_MODES_NOT_ARMABLE:
-                reasons = [f"{_AP_MODES_NOT_ARMABLE[ap.mode]} mode not armable"]
+            not_armable = _AP_NOT_ARMABLE_BY_AIRFRAME[self.cfg.airframe]
+            if not reasons and not forced and ap.mode in not_armable:
+                reasons = [f"{not_armable[ap.mode]} mode not armable"]
             if reasons:
                 if report:
                     for reason in reasons:
@@ -562,8 +568,9 @@ class VehicleCore:
                 failure = "requires position"
             elif self.mission.stored_count <= ap.first_item_seq():
                 failure = "init failed"
-            elif ap.landed and self.mission.stored_item(ap.first_item_seq()).command \
-                    != MavCmd.NAV_TAKEOFF:
+            elif (self.cfg.airframe is Airframe.COPTER and ap.landed
+                  and self.mission.stored_item(ap.first_item_seq()).command
+                  != MavCmd.NAV_TAKEOFF):  # ArduCopter's ModeAuto::init only
                 self._text(MavSeverity.CRITICAL, "Auto: Missing Takeoff Cmd")
                 failure = "init failed"
             if failure is not None:
@@ -699,7 +706,7 @@ class VehicleCore:
             if custom not in Px4MainMode._value2member_map_:
                 return MavResult.DENIED
             custom = px4_custom_mode(Px4MainMode(custom), sub if custom == Px4MainMode.AUTO else 0)
-        mode = mode_from_custom(self.flavour, custom)
+        mode = mode_from_custom(self.flavour, custom, self.cfg.airframe)
         if mode is None:
             return MavResult.DENIED
         return self.autopilot.set_mode(mode)
@@ -837,7 +844,8 @@ class VehicleCore:
         autopilot = (MavAutopilot.ARDUPILOTMEGA if self.flavour is Flavour.ARDUPILOT
                      else MavAutopilot.PX4)
         return mavlink2.MAVLink_heartbeat_message(
-            MavType.QUADROTOR, autopilot, int(base), custom_mode_of(self.flavour, ap.mode),
+            self.cfg.airframe.mav_type, autopilot, int(base),
+            custom_mode_of(self.flavour, ap.mode, self.cfg.airframe),
             int(state), 3)
 
     def _msg_global_position_int(self, now_s: float) -> Any:

@@ -1631,6 +1631,9 @@ class FleetSupervisor:
                       for k, m in sorted(self.hold_book.modes().items())},
             # SIM118 does not apply: VehicleRegistry.keys() is a sorted list, not a dict view
             "vehicles_heard": sorted({k.sysid for k in self.registry.keys()}),  # noqa: SIM118
+            # What each vehicle is ([fleet.vehicle_type], else its HEARTBEAT's MAV_TYPE).
+            "vehicle_types": {str(k): self._vehicle_type(k).value for k in sorted(
+                {k.sysid for k in self.registry.keys()})},  # noqa: SIM118
             # Heard, but no position the allocation may use, and why (no 3-D fix, (0, 0), ...).
             "no_position": {str(k.sysid): why for k in sorted(self.registry.keys())
                             if (why := self.registry.fix_problem(k)) is not None},

@@ -1,0 +1,94 @@
+"""A mixed mock fleet in one allocation: an ArduCopter, an ArduPlane, an ArduPilot Rover and a PX4
+fixed-wing, each found out from its HEARTBEAT, each given the mission shape and start sequence its
+firmware wants, and only the tasks its kind may do (a pad for copters, a ground task for the rover).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import daemon_harness as harness
+import pytest
+
+from gcs_alloc.daemon.runner import Daemon
+from gcs_alloc.mission.planner import MissionTemplate
+from gcs_alloc.supervisor.policy import StartPolicy, StartupPolicy
+from gcs_alloc.vehicle_types import VehicleType
+from sitl_mock import Fleet
+from sitl_mock.config import BootProfile, MockFleetConfig, VehicleConfig
+from sitl_mock.constants import Airframe, Flavour, FlightMode
+from sitl_mock.mavlink_vocab import MavCmd
+
+pytestmark = pytest.mark.integration
+
+PLANE = {"airframe": Airframe.PLANE, "cruise_speed_m_s": 16.0, "turn_radius_m": 35.0,
+         "loiter_radius_m": 45.0, "climb_rate_m_s": 4.0}
+
+
+def mixed_fleet(base_port: int) -> MockFleetConfig:
+    boot = BootProfile.short(0.5)
+    return MockFleetConfig(vehicles=(
+        VehicleConfig(system_id=1, flavour=Flavour.ARDUPILOT, start_enu_m=(0.0, 0.0, 0.0),
+                      boot=boot, cruise_speed_m_s=8.0),
+        VehicleConfig(system_id=2, flavour=Flavour.ARDUPILOT, start_enu_m=(10.0, 0.0, 0.0),
+                      boot=boot, **PLANE),
+        VehicleConfig(system_id=3, flavour=Flavour.ARDUPILOT, start_enu_m=(-10.0, 0.0, 0.0),
+                      boot=boot, airframe=Airframe.ROVER, cruise_speed_m_s=6.0),
+        VehicleConfig(system_id=4, flavour=Flavour.PX4, start_enu_m=(0.0, -10.0, 0.0),
+                      boot=boot, **PLANE),
+    ), base_port=base_port, speedup=4.0, seed=5)
+
+
+def test_a_mixed_fleet_flies_each_kind_its_own_way(tmp_path: Path) -> None:
+    cfg = mixed_fleet(harness.free_udp_base(4))
+    # T1: a landing pad, copters only; T2: a ground task, the rover only; T3, T4: anyone (the
+    # copter and the rover are nearer to both, but each has its own task to do).
+    points = [(-30.0, 40.0), (-40.0, -30.0), (160.0, 120.0), (-140.0, 150.0)]
+    tasks = harness.tasks_at(cfg.home, points, alt_rel_m=30.0)
+    tasks = (replace(tasks[0], vehicle_types=(VehicleType.COPTER,)),
+             replace(tasks[1], vehicle_types=(VehicleType.ROVER,)), tasks[2], tasks[3])
+    with Fleet.start(cfg) as fleet:
+        daemon = Daemon(harness.settings_for(
+            cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3, 4}),
+            start=StartPolicy(auto=True), startup=StartupPolicy(max_wait_s=10.0),
+            template=MissionTemplate(takeoff_alt_rel_m=20.0, loiter_radius_m=45.0)))
+
+        async def go() -> None:
+            async with harness.Running(daemon) as run:
+                assert await run.until(lambda: len(daemon.engine.done_tasks) == 4, 60.0), \
+                    daemon.status()
+                await asyncio.sleep(1.0)  # the planes circle on
+
+        asyncio.run(go())
+        truths = {h.system_id: h.truth() for h in fleet}
+        missions = {h.system_id: h.mission_items for h in fleet}
+    status = daemon.status()
+    started = harness.events(daemon.log_path, "mission_started")
+    flown_by = {e["details"]["task_id"]: e["details"]["sysid"] for e in started}
+    assert flown_by["T1"] == 1 and flown_by["T2"] == 3, flown_by
+    assert {flown_by["T3"], flown_by["T4"]} == {2, 4}, flown_by
+    assert sorted(daemon.engine.done_tasks) == ["T1", "T2", "T3", "T4"]
+    assert all(u["verified"] and u["start"] == "started" for u in status["uploads"].values()), \
+        status["uploads"]
+    assert not harness.events(daemon.log_path, "start_failed")
+    steps = {e["details"]["sysid"]: e["message"] for e in started}
+    assert "set mode AUTO, arm" in steps[2] and "start mission" not in steps[2], steps
+    assert "set mode GUIDED, arm, start mission" in steps[1], steps
+    assert "set mode GUIDED, arm, start mission" in steps[3], steps
+    # Each kind was read from its HEARTBEAT and given its own shape.
+    assert {k: status["vehicle_types"][str(k)] for k in (1, 2, 3, 4)} == {
+        1: "copter", 2: "plane", 3: "rover", 4: "plane"}
+    plane = [it for it in missions[2] if it.command == MavCmd.NAV_TAKEOFF]
+    assert len(plane) == 1 and plane[0].param1 == 15.0  # ArduPlane kept the climb pitch
+    rover = missions[3]
+    assert not any(it.command == MavCmd.NAV_TAKEOFF for it in rover)
+    assert all(it.z == 0.0 for it in rover[1:])
+    # The planes never stop: they circle their last task in AUTO, at their speed.
+    for k in (2, 4):
+        t = truths[k]
+        assert t.armed and t.mode is FlightMode.AUTO and not t.landed
+        assert math.hypot(t.vel_enu_m_s[0], t.vel_enu_m_s[1]) == pytest.approx(16.0, rel=0.05)
+    assert truths[3].alt_rel_m == 0.0 and truths[1].alt_rel_m > 25.0
