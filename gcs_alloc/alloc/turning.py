@@ -13,7 +13,7 @@ Conventions (the allocation's local ENU frame, metres): x east, y north; a headi
 direction of travel, in radians counter-clockwise from east (ψ = 0 east, π/2 north).
 :func:`enu_heading_rad` converts MAVLink's compass heading (degrees clockwise from north, as the
 telemetry codec gives GLOBAL_POSITION_INT.hdg) and :func:`course_enu_rad` the direction of a
-north/east/down velocity.
+velocity (north/east/down as MAVLink sends it, or the registry's east/north/up).
 
 What it must not do: no clock, no I/O, no loop over pairs; the path's geometry only (no wind,
 no acceleration limits). See docs/method-fixed-wing.md for the derivation and the measurements.
@@ -70,18 +70,27 @@ def enu_heading_rad(compass_deg: ArrayLike) -> FloatArray:
     return out
 
 
-def course_enu_rad(vel_ned_m_s: ArrayLike, *, min_speed_m_s: float = 1.0) -> float | None:
-    """ENU direction of travel ψ (rad) of a velocity (north, east[, down]) m/s, e.g.
-    GLOBAL_POSITION_INT (vx, vy, vz) / 100; None when the horizontal speed is below
-    ``min_speed_m_s`` (the direction of a vehicle at rest is noise).
+def course_enu_rad(velocity_m_s: ArrayLike, *, frame: Literal["ned", "enu"] = "ned",
+                   min_speed_m_s: float = 1.0) -> float | None:
+    """ENU direction of travel ψ (rad, in (−π, π]) of a velocity; None when the horizontal
+    speed is below ``min_speed_m_s`` (the direction of a vehicle at rest is noise).
+
+    ``frame="ned"``: (north, east[, down]) m/s, as MAVLink GLOBAL_POSITION_INT (vx, vy, vz) / 100
+    (``GlobalPosition.vel_ned_m_s``); ``frame="enu"``: (east, north[, up]), as
+    ``VehicleState.velocity_enu_m_s``.
 
     >>> round(course_enu_rad([10.0, 0.0, 0.0]), 6)  # due north
     1.570796
     """
-    v = np.asarray(vel_ned_m_s, dtype=np.float64)
+    v = np.asarray(velocity_m_s, dtype=np.float64)
     if v.shape not in ((2,), (3,)) or not np.all(np.isfinite(v)):
-        raise InputError(f"course: vel_ned_m_s must be 2 or 3 finite numbers, got {v!r}")
-    north, east = float(v[0]), float(v[1])
+        raise InputError(f"course: velocity_m_s must be 2 or 3 finite numbers, got {v!r}")
+    if frame == "ned":
+        north, east = float(v[0]), float(v[1])
+    elif frame == "enu":
+        east, north = float(v[0]), float(v[1])
+    else:
+        raise InputError(f"course: unknown frame {frame!r} (expected 'ned' or 'enu')")
     if np.hypot(north, east) < min_speed_m_s:
         return None
     return float(np.arctan2(north, east))
@@ -107,7 +116,7 @@ def _left_straight(x: FloatArray, y: FloatArray,
     inside = l2 < -_TANGENT_RTOL * (x * x + y * y + r * r)
     tangent = np.sqrt(np.maximum(l2, 0.0))
     turn = _turn_angle(np.arctan2(x * r + (y - r) * tangent, x * tangent - (y - r) * r))
-    out: FloatArray = r * turn + tangent
+    out: FloatArray = np.asarray(r * turn + tangent)  # an array even for 0-d inputs
     return out, inside
 
 
@@ -124,7 +133,7 @@ def _right_left(x: FloatArray, y: FloatArray, r: FloatArray) -> FloatArray:
     about C' and turns left to P.
     """
     yr = y + r
-    rho = np.hypot(x, yr)
+    rho = np.sqrt(x * x + yr * yr)
     with np.errstate(divide="ignore", invalid="ignore"):
         k = (rho * rho + 3.0 * r * r) / (4.0 * r * rho)
     a = np.mod(np.arctan2(x, yr) + np.arccos(np.clip(k, -1.0, 1.0)), _TWO_PI)
@@ -207,8 +216,9 @@ def _exact_body(x: FloatArray, y: FloatArray, r: FloatArray) -> FloatArray:
     """Bui et al.'s synthesis for a body-frame point on the left (y ≥ 0), r > 0: outside the
     left turning circle turn towards the point then straight (LS); inside it turn away, then
     back along a circle through the point (RL, the second arc longer than π)."""
-    ls, inside = _left_straight(x, y, r)
-    out: FloatArray = np.where(inside, _right_left(x, y, r), ls)
+    out, inside = _left_straight(x, y, r)
+    if inside.any():  # a few % of the pairs in a scene of a few km: only those pay for RL
+        out[inside] = _right_left(x[inside], y[inside], r[inside])
     return out
 
 
@@ -225,7 +235,9 @@ def turn_penalty_length_m(offset_east_m: ArrayLike, offset_north_m: ArrayLike,
     x, y, r = _body_frame(offset_east_m, offset_north_m, heading_rad, radius_m)
     dist = np.hypot(offset_east_m, offset_north_m)
     alpha = np.arctan2(y, x)  # y ≥ 0: α in [0, π]
-    out: FloatArray = dist + r * (alpha - np.sin(alpha))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sin_alpha = np.where(dist > 0.0, y / dist, 0.0)  # sin α without a second sin()
+    out: FloatArray = dist + r * (alpha - sin_alpha)
     return out
 
 
@@ -336,7 +348,8 @@ class TurningTimeCost:
                 path = _exact_body(x, y, rb)
             else:
                 path = turn_penalty_length_m(-dx[0], -dx[1], psi, r)
-            horizontal2 = np.where(turning, path * path, horizontal2)
+            path *= path
+            horizontal2 = path if turning.all() else np.where(turning, path, horizontal2)
         if len(dx) == 3:
             horizontal2 += dx[2] * dx[2]
         out: FloatArray = np.sqrt(horizontal2)

@@ -404,8 +404,13 @@ def test_course_from_ned_velocity() -> None:
     for hdg in (10.0, 100.0, 200.0, 300.0):
         vel = 20.0 * np.array([np.cos(np.radians(hdg)), np.sin(np.radians(hdg)), 0.0])
         assert course_enu_rad(vel) == pytest.approx(float(enu_heading_rad(hdg)))
-    with pytest.raises(InputError, match="vel_ned_m_s"):
+    # The registry's ENU velocity: (east, north, up).
+    assert course_enu_rad([0.0, 10.0, 0.0], frame="enu") == pytest.approx(np.pi / 2)
+    assert course_enu_rad([-3.0, 0.0], frame="enu") == pytest.approx(np.pi)
+    with pytest.raises(InputError, match="velocity_m_s"):
         course_enu_rad([np.nan, 1.0, 0.0])
+    with pytest.raises(InputError, match="unknown frame 'ecef'"):
+        course_enu_rad([1.0, 1.0], frame="ecef")  # type: ignore[arg-type]
 
 
 # --- bad input -------------------------------------------------------------------------------
