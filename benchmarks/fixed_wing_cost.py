@@ -16,7 +16,7 @@ Dubins library (fixed final heading, minimised over a dense set of headings) whe
 loaded, and the CPU cost of one evaluation on a Monte Carlo batch.
 
     python benchmarks/fixed_wing_cost.py                 # 300 scenes per cell (about a minute)
-    python benchmarks/fixed_wing_cost.py --quick         # 40 per cell, fewer checks (< 20 s)
+    python benchmarks/fixed_wing_cost.py --quick         # 30 per cell, fewer checks (< 20 s)
     python benchmarks/fixed_wing_cost.py --dubins-lib /tmp/libdubins.so   # the C library by ctypes
 
 ``pip install dubins`` (1.0.1) does not build on Python 3.11 (its shipped Cython output includes
@@ -37,7 +37,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
+from gcs_alloc.alloc import Problem, Task, Vehicle, solve
 from gcs_alloc.alloc.costs import CostModel, TravelTimeCost
+from gcs_alloc.alloc.expected import expected_cost_monte_carlo, expected_cost_sigma
+from gcs_alloc.alloc.policies import POLICIES
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.alloc.turning import TurningTimeCost, turn_penalty_length_m, turning_path_length_m
 
@@ -218,34 +221,107 @@ def third_party_check(checks: int, headings: int, seed: int, lib_path: str | Non
     print()
 
 
+def uncertainty_table(per_row: int, samples: int, seed: int) -> None:
+    """E[c_ij] by the pair sigma points (the ``expected`` policy's) against Monte Carlo, for
+    the turn-limited and the straight model, and the plan each gives: the exact cost is
+    discontinuous on the front of the turning circles, which sigma points may straddle."""
+    print(f"## Under position uncertainty: E[c] by sigma points vs Monte Carlo ({samples} draws), "
+          f"{per_row} scenes per row (1 km square, 3-10 aircraft, m to 2m tasks)")
+    print("pairs 'near': the task within 2r of the aircraft; err = |sigma − MC| / MC; "
+          "plan excess = MC-expected time of the sigma-point plan over the MC-expected optimum")
+    print()
+    print(f"| {'r m':>4} | {'σ m':>6} | {'model':<8} | {'err far mean':>12} | {'err near mean':>13} | "
+          f"{'near max':>8} | {'plans differ':>12} | {'excess mean':>11} | {'worst':>6} |")
+    print("|" + "|".join("-" * (w + 2) for w in (4, 6, 8, 12, 13, 8, 12, 11, 6)) + "|")
+    for i, (radius, sigma) in enumerate(((40.0, 5.0), (95.0, 5.0), (95.0, 20.0), (150.0, 20.0))):
+        rows: dict[str, list[tuple[FloatArray, FloatArray, bool, float]]] = {"turning": [],
+                                                                               "straight": []}
+        near_all = []
+        for k in range(per_row):
+            rng = np.random.default_rng([seed, 11, i, k])
+            sc = scene(rng, 1000.0, radius)
+            sig = sigma * np.asarray(rng.uniform(0.5, 1.0, sc.vehicles_m.shape[0]), dtype=np.float64)
+            problem = Problem.build(
+                [Vehicle(id=f"v{j}", position_m=p, covariance_m2=np.eye(2) * sg**2,
+                         speed_m_s=float(sp))
+                 for j, (p, sg, sp) in enumerate(zip(sc.vehicles_m, sig, sc.speed_m_s))],
+                [Task(id=f"t{j}", position_m=p) for j, p in enumerate(sc.tasks_m)])
+            d = np.linalg.norm(sc.vehicles_m[:, None, :] - sc.tasks_m[None, :, :], axis=-1)
+            near_all.append(d < 2.0 * radius)
+            models: dict[str, CostModel] = {
+                "turning": TurningTimeCost(sc.heading_rad, sc.radius_m, sc.speed_m_s),
+                "straight": TravelTimeCost(sc.speed_m_s)}
+            for name, model in models.items():
+                ut = expected_cost_sigma(problem, model).mean
+                mc = expected_cost_monte_carlo(problem, model, samples,
+                                               np.random.default_rng([seed, 12, i, k])).mean
+                p_ut, p_mc = _plan(ut), _plan(mc)
+                excess = 100.0 * (mc[p_ut].sum() - mc[p_mc].sum()) / mc[p_mc].sum()
+                rows[name].append((ut, mc, not np.array_equal(p_ut[1], p_mc[1]), float(excess)))
+        near = np.concatenate([a.ravel() for a in near_all])
+        for name, got in rows.items():
+            err = np.concatenate([(np.abs(ut - mc) / mc).ravel() for ut, mc, _, _ in got])
+            ex = np.array([e for *_, e in got])
+            e_near = err[near]
+            near_mean = f"{100 * e_near.mean():12.2f}%" if e_near.size else f"{'-':>13}"
+            near_max = f"{100 * e_near.max():7.1f}%" if e_near.size else f"{'-':>8}"
+            print(f"| {radius:4.0f} | {sigma:6.0f} | {name:<8} | {100 * err[~near].mean():11.3f}% | "
+                  f"{near_mean} | {near_max} | "
+                  f"{np.mean([dd for _, _, dd, _ in got]):12.0%} | {ex.mean():10.3f}% | "
+                  f"{ex.max():5.2f}% |")
+    print("(σ: each aircraft's 1-sigma position error is drawn in [σ/2, σ], isotropic; the heading "
+          "is taken as known)")
+    print()
+
+
+def core_smoke(seed: int) -> None:
+    """Every policy of the core runs with the model (shapes and the unit the core expects)."""
+    rng = np.random.default_rng([seed, 13])
+    sc = scene(rng, 1000.0, 95.0)
+    problem = Problem.build(
+        [Vehicle(id=f"v{j}", position_m=np.append(p, 100.0), covariance_m2=np.eye(3) * 25.0)
+         for j, p in enumerate(sc.vehicles_m)],
+        [Task(id=f"t{j}", position_m=np.append(p, 50.0), covariance_m2=np.eye(3) * 4.0)
+         for j, p in enumerate(sc.tasks_m)])
+    cost = TurningTimeCost(sc.heading_rad, sc.radius_m, sc.speed_m_s)
+    done = []
+    for policy in POLICIES:
+        decision = solve(problem, policy, cost=cost)
+        done.append(f"{policy} ({sum(1 for a in decision.assignment.values() if a)} assigned)")
+    print(f"## The core's policies with TurningTimeCost on a 3-D problem with uncertain tasks "
+          f"({problem.m} aircraft, {problem.n} tasks): " + ", ".join(done))
+    print()
+
+
 def cpu_table(draws: int, m: int, n: int, repeats: int, seed: int) -> None:
     print(f"## CPU: one evaluation on {draws} draws × {m} vehicles × {n} tasks "
           f"(median of {repeats}, this machine)")
     print()
-    print(f"| {'model':<34} | {'d':>1} | {'ms':>7} | {'× travel_time':>13} |")
-    print("|" + "|".join("-" * (w + 2) for w in (34, 1, 7, 13)) + "|")
+    print(f"| {'model':<34} | {'d':>1} | {'min ms':>7} | {'median ms':>9} | "
+          f"{'× travel_time (min)':>19} |")
+    print("|" + "|".join("-" * (w + 2) for w in (34, 1, 7, 9, 19)) + "|")
     rng = np.random.default_rng([seed, 3])
     heading = rng.uniform(-np.pi, np.pi, m)
     radius = rng.uniform(40.0, 150.0, m)
     speed = rng.uniform(15.0, 25.0, m)
-    models: list[tuple[str, CostModel]] = [("TravelTimeCost", TravelTimeCost(speed)),
-              ("TurningTimeCost exact", TurningTimeCost(heading, radius, speed)),
-              ("TurningTimeCost turn_penalty",
-               TurningTimeCost(heading, radius, speed, method="turn_penalty"))]
+    models: list[tuple[str, CostModel]] = [
+        ("TravelTimeCost", TravelTimeCost(speed)),
+        ("TurningTimeCost exact", TurningTimeCost(heading, radius, speed)),
+        ("TurningTimeCost turn_penalty",
+         TurningTimeCost(heading, radius, speed, method="turn_penalty"))]
     for d in (2, 3):
         v = rng.uniform(0.0, 1000.0, (draws, m, d))
         t = rng.uniform(0.0, 1000.0, (n, d))
-        base = None
-        for label, model in models:
-            model(v, t)
-            times = []
-            for _ in range(repeats):
+        times: list[list[float]] = [[] for _ in models]
+        for _ in range(repeats):  # interleaved: the other jobs on the machine hit all alike
+            for k, (_, model) in enumerate(models):
                 t0 = time.perf_counter()
                 model(v, t)
-                times.append(time.perf_counter() - t0)
-            ms = 1e3 * float(np.median(times))
-            base = ms if base is None else base
-            print(f"| {label:<34} | {d} | {ms:7.3f} | {ms / base:13.1f} |")
+                times[k].append(time.perf_counter() - t0)
+        base = min(times[0])
+        for (label, _), ts in zip(models, times):
+            print(f"| {label:<34} | {d} | {1e3 * min(ts):7.3f} | {1e3 * float(np.median(ts)):9.3f} | "
+                  f"{min(ts) / base:19.1f} |")
     print()
 
 
@@ -254,7 +330,8 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="a smoke run (< 20 s)")
     ap.add_argument("--seeds", type=int, default=None,
-                    help="scenes per (side, r) cell (default 300, quick 40)")
+                    help="scenes per (side, r) cell (default 300, quick 30); a tenth of it "
+                         "per row of the uncertainty table")
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--pairs", type=int, default=None,
                     help="random pairs per row of the approximation table (default 200000)")
@@ -265,13 +342,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="poses of the third-party check (default 300, quick 40)")
     ap.add_argument("--repeats", type=int, default=None, help="timing repeats (default 50)")
     args = ap.parse_args(argv)
-    per_cell = args.seeds or (40 if args.quick else 300)
+    per_cell = args.seeds or (30 if args.quick else 300)
     pairs = args.pairs or (20_000 if args.quick else 200_000)
     checks = args.checks or (40 if args.quick else 300)
     repeats = args.repeats or (10 if args.quick else 50)
+    per_unc = max(1, per_cell // 10)
     plans_table(per_cell, args.seed)
     approximation_table(pairs, args.seed)
     third_party_check(checks, 360 if args.quick else 720, args.seed, args.dubins_lib)
+    uncertainty_table(per_unc, 500 if args.quick else 4000, args.seed)
+    core_smoke(args.seed)
     cpu_table(256, 10, 20, repeats, args.seed)
     return 0
 
