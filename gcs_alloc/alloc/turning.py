@@ -253,7 +253,7 @@ def _vector(raw: ArrayLike, what: str) -> FloatArray:
     return a
 
 
-def _first(bad: FloatArray | np.ndarray) -> int:
+def _first(bad: NDArray[np.bool_]) -> int:
     return int(np.flatnonzero(bad)[0])
 
 
