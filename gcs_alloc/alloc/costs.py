@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_alloc.alloc.problem import FloatArray, Problem
+from gcs_alloc.alloc.turning import TurningTimeCost
 from gcs_alloc.errors import InputError
 
 if TYPE_CHECKING:
@@ -119,7 +120,7 @@ def with_detours(cost: CostModel, problem: Problem, extra_m: FloatArray) -> Cost
         raise InputError(f"detours: expected shape {(problem.m, problem.n)}, got {extra.shape}")
     if not extra.any():
         return cost
-    if isinstance(cost, TravelTimeCost):
+    if isinstance(cost, TravelTimeCost | TurningTimeCost):
         extra = extra / cost.speed_m_s[:, None]
     return DetourCost(cost, extra)
 
@@ -134,11 +135,35 @@ def fenced_cost(cost: CostModel, problem: Problem, fences: FenceRules | None) ->
     return with_detours(cost, problem, extra)
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class TurningDistanceCost:
+    """The length in metres of each vehicle's shortest path to the task as it can turn
+    (:class:`~gcs_alloc.alloc.turning.TurningTimeCost` at 1 m/s): the straight distance for a
+    vehicle with radius 0."""
+
+    turning: TurningTimeCost
+
+    @property
+    def name(self) -> str:
+        return "distance"
+
+    def __call__(self, vehicle_pos_m: FloatArray, task_pos_m: FloatArray) -> FloatArray:
+        return self.turning.length_m(vehicle_pos_m, task_pos_m)
+
+
 def make_cost(name: str, problem: Problem, default_speed_m_s: float | None = None) -> CostModel:
     """The cost model called ``name`` ("distance" or "travel_time") for ``problem``.
 
-    Travel time needs every vehicle's ``speed_m_s`` or a ``default_speed_m_s``.
+    Travel time needs every vehicle's ``speed_m_s`` or a ``default_speed_m_s``. A problem whose
+    vehicles have turning radii (fixed-wing aircraft) gets the turning model of
+    :mod:`gcs_alloc.alloc.turning`, in metres or seconds; the others' rows are unchanged.
     """
+    turning = problem.turn_radius_m is not None and problem.heading_rad is not None
+    if name == "distance" and turning:
+        assert problem.heading_rad is not None and problem.turn_radius_m is not None
+        heading = np.nan_to_num(problem.heading_rad, nan=0.0)  # radius 0 where NaN
+        return TurningDistanceCost(TurningTimeCost(heading, problem.turn_radius_m,
+                                                   np.ones(problem.m)))
     if name == "distance":
         return DistanceCost()
     if name == "travel_time":
@@ -153,5 +178,9 @@ def make_cost(name: str, problem: Problem, default_speed_m_s: float | None = Non
             if not (np.isfinite(default_speed_m_s) and default_speed_m_s > 0):
                 raise InputError("cost travel_time: default_speed_m_s must be a positive number")
             speeds[missing] = default_speed_m_s
+        if turning:
+            assert problem.heading_rad is not None and problem.turn_radius_m is not None
+            return TurningTimeCost(np.nan_to_num(problem.heading_rad, nan=0.0),
+                                   problem.turn_radius_m, speeds)
         return TravelTimeCost(speeds)
     raise InputError(f"cost: unknown cost {name!r} (expected 'distance' or 'travel_time')")

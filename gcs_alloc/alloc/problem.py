@@ -31,13 +31,18 @@ _ScalarT = TypeVar("_ScalarT", bound=np.generic)
 class Vehicle:
     """A vehicle's position estimate: mean ``position_m`` (d,) and ``covariance_m2`` (d, d).
 
-    ``speed_m_s`` is used only by the travel-time cost.
+    ``speed_m_s`` is used only by the travel-time cost. ``turn_radius_m`` > 0 (a fixed-wing)
+    makes its cost the shortest path it can turn along from its ``heading_rad`` (ENU, radians
+    counter-clockwise from east; :mod:`gcs_alloc.alloc.turning`); 0, or no heading: a straight
+    line.
     """
 
     id: str
     position_m: FloatArray
     covariance_m2: FloatArray
     speed_m_s: float | None = None
+    heading_rad: float | None = None
+    turn_radius_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -179,6 +184,8 @@ class Problem:
     task_uncertain : (n,) bool array, True where the task has a non-zero covariance
     forbidden : (m, n) bool array, True for pairs that may never be assigned
     speed_m_s : (m,) array of cruise speeds (NaN where not given; only travel time needs them)
+    heading_rad : (m,) array of ENU headings (NaN where not known)
+    turn_radius_m : (m,) array of turning radii (0: turns on the spot, or no heading known)
     """
 
     vehicle_ids: tuple[str, ...]
@@ -191,6 +198,8 @@ class Problem:
     forbidden: NDArray[np.bool_]
     speed_m_s: FloatArray
     vehicle_sqrt_m: FloatArray = field(repr=False)
+    heading_rad: FloatArray | None = None
+    turn_radius_m: FloatArray | None = None
     task_sqrt_m: FloatArray = field(repr=False)
     joint_cov_m2: FloatArray | None = None
     joint_sqrt_m: FloatArray | None = field(default=None, repr=False)
@@ -274,6 +283,22 @@ class Problem:
                 raise InputError(f"vehicle {v.id!r}: speed_m_s must be a positive number")
             else:
                 speeds.append(float(v.speed_m_s))
+        headings, radii = [], []
+        for v in vehicles:
+            radius = v.turn_radius_m
+            if isinstance(radius, bool) or not isinstance(radius, int | float) \
+                    or not (np.isfinite(radius) and radius >= 0):
+                raise InputError(f"vehicle {v.id!r}: turn_radius_m must be a number >= 0, "
+                                 f"got {radius!r}")
+            if v.heading_rad is not None and not np.isfinite(v.heading_rad):
+                raise InputError(f"vehicle {v.id!r}: heading_rad must be finite (or None), "
+                                 f"got {v.heading_rad!r}")
+            if v.heading_rad is None:  # no heading: no turn to model
+                headings.append(np.nan)
+                radii.append(0.0)
+            else:
+                headings.append(float(v.heading_rad))
+                radii.append(float(radius))
 
         v_index = {v.id: i for i, v in enumerate(vehicles)}
         t_index = {t.id: j for j, t in enumerate(tasks)}
@@ -312,6 +337,8 @@ class Problem:
             forbidden=frozen(mask),
             speed_m_s=frozen(np.array(speeds)),
             vehicle_sqrt_m=frozen(_psd_sqrt_stack(vc)),
+            heading_rad=frozen(np.array(headings)) if any(radii) else None,
+            turn_radius_m=frozen(np.array(radii)) if any(radii) else None,
             task_sqrt_m=frozen(_psd_sqrt_stack(tc)),
             joint_cov_m2=joint,
             joint_sqrt_m=joint_sqrt,

@@ -644,10 +644,17 @@ SCHEMA: Final[tuple[Table, ...]] = (
             doc='"distance" (metres) or "travel_time" (seconds at each vehicle\'s cruise '
                 "speed: every vehicle needs one, from [cost.cruise_speed_m_s] or "
                 "default_speed_m_s)."),
-        *_keys(EngineConfig, "settings.engine", "default_speed_m_s horizontal",
+        *_keys(EngineConfig, "settings.engine", "default_speed_m_s horizontal turn_radius_m",
                default_speed_m_s={"low": 0.0, "low_open": True, "example": 5.0,
                                   "doc": "The cruise speed of a vehicle not in "
-                                         "[cost.cruise_speed_m_s], m/s (travel_time)."}),
+                                         "[cost.cruise_speed_m_s], m/s (travel_time)."},
+               turn_radius_m={"low": 0.0,
+                              "doc": "The radius a fixed-wing (a plane, or a VTOL in forward "
+                                     "flight) turns on, m: its cost (distance or time) is the "
+                                     "shortest path it can fly from the way it is heading "
+                                     "(docs/method-fixed-wing.md), not the straight line; 0: "
+                                     "straight lines. About v^2 / (g tan(bank)): 49 m at 22 m/s "
+                                     "and 45 degrees (ArduPlane ROLL_LIMIT_DEG, PX4 FW_R_LIM)."}),
     )),
     Table(path="cost.cruise_speed_m_s", doc="Cruise speed per vehicle: system id = m/s (with an "
           'allowlist, ids of fleet.system_ids).',

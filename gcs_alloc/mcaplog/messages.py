@@ -171,10 +171,14 @@ class VehicleEntry(JsonRecord):
     fix_monotonic_s: Annotated[float | None, OMIT_NONE] = None
     age_s: Annotated[float | None, OMIT_NONE] = None
     velocity_m_s: Annotated[Vec23 | None, OMIT_NONE] = None
+    #: A fixed-wing's: the heading its path starts on (ENU rad, counter-clockwise from east)
+    #: and the radius it turns on, m (absent: it turns on the spot; older logs).
+    heading_rad: Annotated[float | None, OMIT_NONE] = None
+    turn_radius_m: Annotated[float | None, OMIT_NONE] = None
 
     #: Fields the core's problem owns (the rest is what the daemon knew: ``meta``).
     CORE_FIELDS: ClassVar[frozenset[str]] = frozenset(
-        {"id", "position_m", "covariance_m2", "speed_m_s"})
+        {"id", "position_m", "covariance_m2", "speed_m_s", "heading_rad", "turn_radius_m"})
 
     def meta(self) -> dict[str, Any]:
         """The daemon's facts about the vehicle that were recorded (its non-core fields)."""

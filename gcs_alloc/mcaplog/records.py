@@ -190,6 +190,10 @@ def _vehicle_entry(problem: Problem, i: int, extra: Mapping[str, Any]) -> Vehicl
         "speed_m_s": _opt_float(float(problem.speed_m_s[i]), f"vehicle {vid!r} speed_m_s"),
         **_plain(dict(extra), f"vehicle_meta[{vid!r}]"),
     }
+    if problem.turn_radius_m is not None and problem.turn_radius_m[i] > 0:
+        assert problem.heading_rad is not None
+        entry["heading_rad"] = float(problem.heading_rad[i])
+        entry["turn_radius_m"] = float(problem.turn_radius_m[i])
     return VehicleEntry.from_json(entry, validate=False)  # lists to tuples, as read back
 
 
@@ -437,7 +441,8 @@ def _exact_problem(rec: AllocationInputRecord) -> Problem:
     vehicles = [
         Vehicle(id=v.id, position_m=np.asarray(v.position_m, dtype=np.float64),
                 covariance_m2=np.asarray(v.covariance_m2, dtype=np.float64),
-                speed_m_s=v.speed_m_s)
+                speed_m_s=v.speed_m_s, heading_rad=v.heading_rad,
+                turn_radius_m=v.turn_radius_m or 0.0)
         for v in rec.vehicles
     ]
     tasks = [

@@ -221,10 +221,15 @@ class TelemetryReplayer:
         assert problem is not None and logged.decision is not None
         d = problem.dim
         try:
+            # A fixed-wing's radius is the daemon's (its type and [cost]), from the log; its
+            # heading is re-derived from the telemetry like its position.
+            radii = problem.turn_radius_m
             rebuilt = Problem.build(
                 [Vehicle(id=vid, position_m=by_id[vid].mean_enu_m[:d],
                          covariance_m2=by_id[vid].cov_enu_m2[:d, :d],
-                         speed_m_s=by_id[vid].speed_m_s) for vid in problem.vehicle_ids],
+                         speed_m_s=by_id[vid].speed_m_s, heading_rad=by_id[vid].heading_rad,
+                         turn_radius_m=0.0 if radii is None else float(radii[i]))
+                 for i, vid in enumerate(problem.vehicle_ids)],
                 [Task(id=tid, position_m=problem.task_mean_m[j],
                       covariance_m2=problem.task_cov_m2[j] if problem.task_uncertain[j] else None)
                  for j, tid in enumerate(problem.task_ids)],

@@ -13,12 +13,13 @@ from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
 
+from gcs_alloc.alloc.turning import course_enu_rad, enu_heading_rad
 from gcs_alloc.supervisor.engine import VehicleInput
 from gcs_alloc.telemetry.propagate import PropagationConfig, is_stale, propagate
 from gcs_alloc.telemetry.registry import VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
 
-__all__ = ["eligible_inputs", "positioned", "vehicle_input"]
+__all__ = ["eligible_inputs", "positioned", "travel_heading_rad", "vehicle_input"]
 
 
 def positioned(registry: VehicleRegistry, key: VehicleKey, now_s: float,
@@ -39,7 +40,21 @@ def vehicle_input(state: VehicleState, now_s: float, propagation: PropagationCon
     p = propagate(state, now_s, propagation)
     return VehicleInput(sysid=state.key.sysid, mean_enu_m=np.array(p.position_enu_m),
                         cov_enu_m2=np.array(p.cov_enu_m2), covariance_source=p.cov_source.value,
-                        speed_m_s=speeds_m_s.get(state.key.sysid))
+                        speed_m_s=speeds_m_s.get(state.key.sysid),
+                        heading_rad=travel_heading_rad(state))
+
+
+def travel_heading_rad(state: VehicleState) -> float | None:
+    """Where ``state``'s vehicle is going, ENU radians counter-clockwise from east: its course
+    over ground when it moves (>= 1 m/s: a fixed-wing's path starts along it, whatever the
+    wind does to its nose), else its heading (a plane on the ground points where it will
+    take off), else None."""
+    course = course_enu_rad(state.velocity_enu_m_s, frame="enu")
+    if course is not None:
+        return course
+    if state.heading_deg is None:
+        return None
+    return float(enu_heading_rad(state.heading_deg))
 
 
 def eligible_inputs(registry: VehicleRegistry, now_s: float, *, fleet: Iterable[int] | None,

@@ -28,6 +28,7 @@ It must not read clocks, touch sockets or MAVLink: times come in as ``now_s`` (m
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -72,6 +73,10 @@ class VehicleInput:
     cov_enu_m2: FloatArray
     covariance_source: str
     speed_m_s: float | None = None
+    #: Direction of travel, ENU radians counter-clockwise from east (None: not known).
+    heading_rad: float | None = None
+    #: The radius it turns on (a fixed-wing's), m; 0: it turns on the spot.
+    turn_radius_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -108,8 +113,14 @@ class EngineConfig:
     #: Count what a flying vehicle flew toward its task against a plan that turns it round
     #: (:func:`hysteresis`' ``switch_cost``).
     switch_cost: bool = True
+    #: A fixed-wing's (and a VTOL's in forward flight) turning radius, m: its cost is the
+    #: shortest path it can fly from its heading (gcs_alloc.alloc.turning); 0: straight lines.
+    turn_radius_m: float = 50.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.turn_radius_m, int | float) and math.isfinite(self.turn_radius_m)
+                and self.turn_radius_m >= 0):
+            raise InputError(f"turn_radius_m must be a number >= 0, got {self.turn_radius_m!r}")
         if self.replan_period_s <= 0:
             raise InputError("replan_period_s must be > 0")
         if not 0.0 <= self.min_improvement < 1.0:
@@ -792,7 +803,8 @@ class AllocationEngine:
         d = 2 if self._config.horizontal else 3
         problem = Problem.build(
             [Vehicle(id=str(v.sysid), position_m=v.mean_enu_m[:d], covariance_m2=v.cov_enu_m2[:d, :d],
-                     speed_m_s=v.speed_m_s) for v in vehicles],
+                     speed_m_s=v.speed_m_s, heading_rad=v.heading_rad,
+                     turn_radius_m=v.turn_radius_m) for v in vehicles],
             [Task(id=t.id, position_m=t.enu_m[:d],
                   covariance_m2=None if t.cov_enu_m2 is None else t.cov_enu_m2[:d, :d]) for t in tasks],
             list(forbidden),

@@ -650,9 +650,9 @@ class FleetSupervisor:
                 self.engine.request_replan(f"vehicle {sysid}'s wait for a fix is over")
             reason = self.engine.replan_reason(now, ids)
             if reason is not None and states and self._may_decide(now, self._eligible_ids):
-                self._decide(now, [vehicle_input(st, now, self.settings.propagation,
-                                                 self.settings.vehicle_speeds_m_s)
-                                   for st in states], reason)
+                self._decide(now, [self._turning(vehicle_input(
+                    st, now, self.settings.propagation, self.settings.vehicle_speeds_m_s))
+                    for st in states], reason)
             self._retry_due(now, self._eligible_ids)
             if self.last_decision is not None:
                 self._follow_plan(now)
@@ -1178,6 +1178,14 @@ class FleetSupervisor:
     def _autopilot(self, key: VehicleKey) -> int:
         hb = self.registry.heartbeat(key)
         return int(hb.autopilot) if hb is not None else 0
+
+    def _turning(self, vehicle: VehicleInput) -> VehicleInput:
+        """A fixed-wing (or VTOL, in forward flight) turns on ``[cost] turn_radius_m``: its
+        cost is the path it can fly from where it heads (others turn on the spot). Replay
+        takes the radius from the log (``turn_radius_m`` of the vehicle's entry)."""
+        if self._vehicle_type(vehicle.sysid) not in (VehicleType.PLANE, VehicleType.VTOL):
+            return vehicle
+        return dataclasses.replace(vehicle, turn_radius_m=self.settings.engine.turn_radius_m)
 
     def _type_cut(self, vehicles: Sequence[VehicleInput]) -> set[tuple[int, str]]:
         """The (vehicle, task) pairs a task's ``vehicle_types`` rule out: a vehicle of another

@@ -216,6 +216,13 @@ def events(log_path: Path, kind: str | None = None) -> list[dict[str, Any]]:
             and (kind is None or m.data["kind"] == kind)]
 
 
+def messages(log_path: Path, topic: str) -> list[dict[str, Any]]:
+    """The records of one topic of a finished log."""
+    from gcs_alloc.mcaplog.reader import read_finished
+
+    return [m.data for m in read_finished(log_path) if m.topic == topic]
+
+
 def mixed_fleet(n: int, *, loss: float, seed: int, spacing_m: float = 10.0) -> Any:
     """``n`` mock vehicles on a grid, odd system ids ArduPilot, even ones PX4, ``loss`` on both
     directions of every link (seeded per vehicle)."""

@@ -15,6 +15,7 @@ import pytest
 
 from gcs_alloc.daemon.runner import Daemon
 from gcs_alloc.mission.planner import MissionTemplate
+from gcs_alloc.replay.log import replay_log
 from gcs_alloc.supervisor.policy import StartPolicy, StartupPolicy
 from gcs_alloc.vehicle_types import VehicleType
 from sitl_mock import Fleet
@@ -92,3 +93,11 @@ def test_a_mixed_fleet_flies_each_kind_its_own_way(tmp_path: Path) -> None:
         assert t.armed and t.mode is FlightMode.AUTO and not t.landed
         assert math.hypot(t.vel_enu_m_s[0], t.vel_enu_m_s[1]) == pytest.approx(16.0, rel=0.05)
     assert truths[3].alt_rel_m == 0.0 and truths[1].alt_rel_m > 25.0
+    # The planes' costs were their turning paths, and replay re-derives every decision.
+    inputs = harness.messages(daemon.log_path, "/alloc/input")
+    planes = [v for rec in inputs for v in rec["vehicles"] if v.get("sysid") in (2, 4)]
+    assert planes and all(v["turn_radius_m"] == 50.0 and "heading_rad" in v for v in planes)
+    assert not any("turn_radius_m" in v for rec in inputs for v in rec["vehicles"]
+                   if v.get("sysid") in (1, 3))
+    report = replay_log(daemon.log_path)
+    assert report.failures == 0, [d.differences for d in report.decisions if d.differences]
