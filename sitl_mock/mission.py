@@ -76,7 +76,7 @@ SUPPORTED_MISSION_COMMANDS = frozenset({
     MavCmd.DO_SET_HOME, MavCmd.DO_SET_SERVO, MavCmd.DO_SET_ROI_LOCATION,
     MavCmd.DO_DIGICAM_CONTROL, MavCmd.DO_MOUNT_CONTROL,
     MavCmd.DO_SET_CAM_TRIGG_DIST, MavCmd.IMAGE_START_CAPTURE,
-    MavCmd.IMAGE_STOP_CAPTURE,
+    MavCmd.IMAGE_STOP_CAPTURE, MavCmd.DO_LAND_START,
 })
 
 #: Commands PX4 takes in a global frame (MavlinkMissionManager::parse_mavlink_mission_item);
@@ -469,6 +469,10 @@ class MissionServer:
                 item.frame in _GLOBAL_FRAMES and item.command not in _PX4_GLOBAL_COMMANDS):
             self._fail(peer, MavMissionResult.UNSUPPORTED)
             return
+        if item.command == MavCmd.NAV_TAKEOFF:
+            # PX4's parse_mavlink_mission_item keeps a takeoff's position, altitude and yaw
+            # (param 4) only: params 1..3 read back 0 (SITL v1.15.2, measured).
+            item = replace(item, param1=0.0, param2=0.0, param3=0.0)
         up.items.append(item)
         up.expected_seq += 1
         up.retries_left = self.retries

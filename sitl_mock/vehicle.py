@@ -592,6 +592,11 @@ class VehicleCore:
         return ap.start_mission(int(first) if first > 0 else None)
 
     def _px4_mission_valid(self, now_s: float) -> bool:
+        if self.cfg.airframe is Airframe.PLANE and not any(
+                it.command in (MavCmd.NAV_LAND, MavCmd.NAV_VTOL_LAND)
+                for it in self.mission.items):
+            # rc.fw_defaults: MIS_TKO_LAND_REQ 2, "Landing waypoint/pattern required"
+            return False
         return self.mission.stored_count > 0 and now_s >= self._mission_valid_from_s
 
     def _text(self, severity: MavSeverity, text: str) -> None:

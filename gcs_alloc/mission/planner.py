@@ -97,8 +97,8 @@ class MissionTemplate:
     include_takeoff : bool
         Start with a takeoff item (turn off for vehicles that are always airborne).
     takeoff_pitch_deg : float
-        A fixed-wing takeoff's minimum climb pitch, degrees (NAV_TAKEOFF param 1; ArduPlane
-        and PX4 read it; 0..45).
+        A fixed-wing takeoff's minimum climb pitch, degrees (NAV_TAKEOFF param 1, sent to
+        ArduPlane; PX4 keeps no param 1 of a takeoff; 0..45).
     loiter_radius_m : float
         The circle a fixed-wing (or a VTOL in forward flight) flies where a copter would
         hold (NAV_LOITER_TIME / NAV_LOITER_UNLIM param 3), m; 0: the firmware's own
@@ -260,7 +260,10 @@ def plan_route_mission(
         (NAV_LOITER_UNLIM) and, told to land, does ``plane_end_action`` instead; a VTOL takes
         off and lands vertically (NAV_VTOL_TAKEOFF / NAV_VTOL_LAND) and circles like a
         fixed-wing; a rover has no takeoff, its items are at altitude 0, it waits at a task
-        for its hold and "lands" by holding where it is.
+        for its hold and "lands" by holding where it is. A PX4 fixed-wing or VTOL mission
+        must hold a landing, so it ends with one at ``home`` (else ``start``): after the hold,
+        or as the return (DO_LAND_START, an approach on a 4 degree glide from the last
+        task's side, NAV_LAND; a VTOL: NAV_VTOL_LAND).
 
     Returns
     -------
@@ -327,8 +330,9 @@ def plan_route_mission(
             "y": start.lon_degE7,
             "z": float(template.takeoff_alt_rel_m),
         }
-        if vehicle_type is VehicleType.PLANE:
-            takeoff["param1"] = float(template.takeoff_pitch_deg)  # minimum climb pitch
+        if vehicle_type is VehicleType.PLANE and has_home:  # ArduPlane's minimum climb pitch
+            # (PX4's parse_mavlink_mission_item keeps no param 1 of a takeoff: it reads back 0)
+            takeoff["param1"] = float(template.takeoff_pitch_deg)
         elif vehicle_type is VehicleType.VTOL:
             takeoff["command"] = MavCmd.NAV_VTOL_TAKEOFF  # up as a copter, then transition
         bodies.append(takeoff)
@@ -378,15 +382,25 @@ def plan_route_mission(
             # (AP_Mission::sanity_check_params)
             bodies.append(circle(MavCmd.NAV_LOITER_TIME, point, param1=hold, param2=0.0,
                                  param4=0.0))
+    # PX4 refuses a fixed-wing or VTOL mission without a landing (MIS_TKO_LAND_REQ 2 in
+    # rc.fw_defaults and rc.vtol_defaults; FeasibilityChecker::checkTakeoffLandAvailable): its
+    # missions end with one at home, after the hold (never reached) or as the return.
+    px4_lands = autopilot == MavAutopilot.PX4 and circles
+    back = home if home is not None else start
     if end_action is EndAction.HOLD or (end_action is EndAction.LAND and not airborne):
         hold_item = circle(MavCmd.NAV_LOITER_UNLIM, task)
         if not circles:
             hold_item["param3"] = 0.0
         bodies.append(hold_item)
+        if px4_lands:
+            bodies.extend(_px4_landing(vehicle_type, rel, back, task))
     elif end_action is EndAction.RTL:
         for lat, lon in home_via:
             bodies.append(passing(lat, lon, task.alt_rel_m))
-        bodies.append({"frame": MavFrame.MISSION, "command": MavCmd.NAV_RETURN_TO_LAUNCH})
+        if px4_lands:
+            bodies.extend(_px4_landing(vehicle_type, rel, back, task))
+        else:
+            bodies.append({"frame": MavFrame.MISSION, "command": MavCmd.NAV_RETURN_TO_LAUNCH})
     elif end_action is EndAction.RALLY:
         assert rally is not None
         rally_alt = rally.alt_rel_m if rally.alt_rel_m > 0.0 else task.alt_rel_m
@@ -404,6 +418,54 @@ def plan_route_mission(
     )
     return PlannedMission(items=items, task_seq=task_seqs[0][1], has_home_item=has_home,
                           task_seqs=tuple(task_seqs), resume_seq=resume)
+
+
+#: The glide slope of a PX4 fixed-wing's approach, degrees: shallower than FW_LND_ANG (5 by
+#: default), which FeasibilityChecker::checkFixedWindLandApproach refuses to exceed.
+_FW_GLIDE_DEG = 4.0
+
+
+def _px4_landing(vehicle_type: VehicleType, frame: int, home: GeoPoint,
+                 last: GeoPoint) -> list[dict[str, object]]:
+    """Land at ``home`` as PX4 wants it: a VTOL comes down vertically there (NAV_VTOL_LAND); a
+    fixed-wing flies DO_LAND_START (frame MISSION: PX4 refuses it in a global frame), an
+    approach waypoint on the line from home toward ``last`` (the last task) at the glide
+    slope's distance for ``last``'s altitude, and NAV_LAND at home."""
+    if vehicle_type is VehicleType.VTOL:
+        return [_landing(vehicle_type, frame, home)]
+    alt = max(last.alt_rel_m, 1.0)
+    reach_m = alt / math.tan(math.radians(_FW_GLIDE_DEG))
+    east, north = _offset_m(home, last)
+    span = math.hypot(east, north)
+    ux, uy = (east / span, north / span) if span > 1.0 else (0.0, 1.0)
+    lat, lon = _moved(home, ux * reach_m, uy * reach_m)
+    approach = GeoPoint(lat_deg=lat, lon_deg=lon, alt_rel_m=alt)
+    return [
+        {"frame": MavFrame.MISSION, "command": MavCmd.DO_LAND_START},
+        {"frame": frame, "command": MavCmd.NAV_WAYPOINT, "param4": math.nan,
+         "x": approach.lat_degE7, "y": approach.lon_degE7, "z": float(alt)},
+        {"frame": frame, "command": MavCmd.NAV_LAND, "param4": math.nan,
+         "x": home.lat_degE7, "y": home.lon_degE7, "z": 0.0},
+    ]
+
+
+_EARTH_RADIUS_M = 6_378_137.0
+
+
+def _offset_m(origin: GeoPoint, to: GeoPoint) -> tuple[float, float]:
+    """East, north metres from ``origin`` to ``to`` (equirectangular: a few km at most)."""
+    north = math.radians(to.lat_deg - origin.lat_deg) * _EARTH_RADIUS_M
+    east = (math.radians(to.lon_deg - origin.lon_deg) * _EARTH_RADIUS_M
+            * math.cos(math.radians(origin.lat_deg)))
+    return east, north
+
+
+def _moved(origin: GeoPoint, east_m: float, north_m: float) -> tuple[float, float]:
+    """The latitude and longitude ``east_m``, ``north_m`` from ``origin``."""
+    lat = origin.lat_deg + math.degrees(north_m / _EARTH_RADIUS_M)
+    lon = origin.lon_deg + math.degrees(
+        east_m / (_EARTH_RADIUS_M * math.cos(math.radians(origin.lat_deg))))
+    return lat, lon
 
 
 def _landing(vehicle_type: VehicleType, frame: int, where: GeoPoint) -> dict[str, object]:

@@ -132,19 +132,14 @@ def start_steps(*, autopilot: int, armed: bool, custom_mode: int | None,
 
     ``custom_mode`` is HEARTBEAT.custom_mode (None when unknown); ``task_seq`` the item an
     armed (flying) vehicle continues from; ``vehicle_type`` picks the ArduPilot firmware's
-    mode numbers (ArduCopter, ArduPlane, Rover) and, for ArduPlane, its sequence: a plane
-    arms in AUTO (``ArduPlane/mode_auto.cpp``: ``ModeAuto::_pre_arm_checks`` lets it), where
-    GUIDED on the ground would have it circle its own position; a copter may not
-    (``Arm: Auto mode not armable``).
+    mode numbers (ArduCopter, ArduPlane, Rover). The sequence is the same for the three:
+    ArduPlane SITL took GUIDED, arm ("Throttle armed"), MISSION_START ("Mission: 1 Takeoff")
+    as ArduCopter does (docs/vehicle-types-firmware.md, measured); Rover's GUIDED arms too.
     """
     ap = int(autopilot)
     if ap == MavAutopilot.ARDUPILOTMEGA:
         modes = ardupilot_modes(vehicle_type)
         if not armed:
-            if vehicle_type in (VehicleType.PLANE, VehicleType.VTOL):
-                return (StartStep(name="set mode AUTO", command=MavCmd.DO_SET_MODE,
-                                  params=(MavModeFlag.CUSTOM_MODE_ENABLED, modes.auto)),
-                        _arm())
             return (StartStep(name="set mode GUIDED", command=MavCmd.DO_SET_MODE,
                               params=(MavModeFlag.CUSTOM_MODE_ENABLED, modes.guided)),
                     _arm(),

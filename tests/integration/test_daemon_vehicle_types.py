@@ -76,14 +76,16 @@ def test_a_mixed_fleet_flies_each_kind_its_own_way(tmp_path: Path) -> None:
         status["uploads"]
     assert not harness.events(daemon.log_path, "start_failed")
     steps = {e["details"]["sysid"]: e["message"] for e in started}
-    assert "set mode AUTO, arm" in steps[2] and "start mission" not in steps[2], steps
-    assert "set mode GUIDED, arm, start mission" in steps[1], steps
-    assert "set mode GUIDED, arm, start mission" in steps[3], steps
+    for k in (1, 2, 3):  # ArduCopter, ArduPlane, Rover: each in its own GUIDED number
+        assert "set mode GUIDED, arm, start mission" in steps[k], steps
+    assert "start mission" in steps[4] and "arm" not in steps[4], steps  # PX4: one command
     # Each kind was read from its HEARTBEAT and given its own shape.
     assert {k: status["vehicle_types"][str(k)] for k in (1, 2, 3, 4)} == {
         1: "copter", 2: "plane", 3: "rover", 4: "plane"}
     plane = [it for it in missions[2] if it.command == MavCmd.NAV_TAKEOFF]
     assert len(plane) == 1 and plane[0].param1 == 15.0  # ArduPlane kept the climb pitch
+    px4 = [it.command for it in missions[4]]  # PX4 wants a landing in a plane's mission
+    assert px4[-3:] == [MavCmd.DO_LAND_START, MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND], px4
     rover = missions[3]
     assert not any(it.command == MavCmd.NAV_TAKEOFF for it in rover)
     assert all(it.z == 0.0 for it in rover[1:])

@@ -154,3 +154,28 @@ def test_a_rover_drives_on_the_ground_waits_at_a_task_and_stops_where_it_holds()
     end = track[-1]
     assert math.hypot(end[0] - 40.0, end[1] - 30.0) < 0.1 and math.hypot(end[3], end[4]) == 0.0
     assert d.core.truth().armed  # it does not disarm itself on the ground: it is at work
+
+
+def test_px4_refuses_to_start_a_plane_mission_without_a_landing() -> None:
+    """rc.fw_defaults sets MIS_TKO_LAND_REQ 2: a fixed-wing mission needs a landing."""
+    d = vehicle(Flavour.PX4, **PLANE)
+    d.run_until(2.0)
+
+    def px4_upload(items: list[tuple[int, float, float]]) -> None:
+        d.send(mavlink2.MAVLink_mission_count_message(3, 1, len(items), 0))
+        for seq, (cmd, north, z) in enumerate(items):
+            geo = FRAME.to_geo(0.0, north, 0.0)
+            frame = 2 if cmd == MavCmd.DO_LAND_START else 6
+            d.send(mavlink2.MAVLink_mission_item_int_message(
+                3, 1, seq, frame, cmd, int(seq == 0), 1, 15.0 if seq == 0 else 0.0, 0.0, 0.0,
+                0.0, round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), z, 0))
+        d.run_until(d.now_s + 2.0)
+
+    px4_upload([(MavCmd.NAV_TAKEOFF, 0.0, 30.0), (MavCmd.NAV_WAYPOINT, 300.0, 30.0),
+                (MavCmd.NAV_LOITER_UNLIM, 300.0, 30.0)])
+    assert command(d, MavCmd.MISSION_START).result == MavResult.DENIED
+    assert d.core.mission.items[0].param1 == 0.0  # PX4 keeps no takeoff pitch
+    px4_upload([(MavCmd.NAV_TAKEOFF, 0.0, 30.0), (MavCmd.NAV_WAYPOINT, 300.0, 30.0),
+                (MavCmd.NAV_LOITER_UNLIM, 300.0, 30.0), (MavCmd.DO_LAND_START, 0.0, 0.0),
+                (MavCmd.NAV_WAYPOINT, 430.0, 30.0), (MavCmd.NAV_LAND, 0.0, 0.0)])
+    assert command(d, MavCmd.MISSION_START).result == MavResult.ACCEPTED

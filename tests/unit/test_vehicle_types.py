@@ -81,23 +81,23 @@ def test_copter_mission_is_unchanged_by_the_new_keys() -> None:
 
 
 def test_plane_takes_off_with_its_pitch_and_circles_each_task_for_its_hold() -> None:
-    planned = plan(VehicleType.PLANE, loiter_time_s=20.0, loiter_radius_m=70.0,
+    planned = plan(VehicleType.PLANE, autopilot=AP, loiter_time_s=20.0, loiter_radius_m=70.0,
                    takeoff_pitch_deg=12.0)
-    assert commands(planned) == ["NAV_TAKEOFF", "NAV_WAYPOINT", "NAV_LOITER_TIME",
+    assert commands(planned) == ["NAV_WAYPOINT", "NAV_TAKEOFF", "NAV_WAYPOINT", "NAV_LOITER_TIME",
                                  "NAV_WAYPOINT", "NAV_LOITER_TIME", "NAV_LOITER_UNLIM"]
-    takeoff, wp_a, loiter_a = planned.items[:3]
+    takeoff, wp_a, loiter_a = planned.items[1:4]
     assert takeoff.param1 == 12.0
     assert wp_a.param1 == 0.0  # an aircraft cannot wait at a waypoint
     assert (loiter_a.param1, loiter_a.param3, loiter_a.param4) == (20.0, 70.0, 0.0)
     assert (loiter_a.x, loiter_a.y, loiter_a.z) == (wp_a.x, wp_a.y, wp_a.z)
     assert planned.items[-1].param3 == 70.0  # the hold circles
     # MISSION_ITEM_REACHED of the waypoint says the task is reached: it is the task's item
-    assert planned.task_seqs == (("A", 1), ("B", 3))
+    assert planned.task_seqs == (("A", 2), ("B", 4))
 
 
 def test_plane_without_a_hold_flies_through_its_tasks() -> None:
-    assert commands(plan(VehicleType.PLANE)) == ["NAV_TAKEOFF", "NAV_WAYPOINT", "NAV_WAYPOINT",
-                                                "NAV_LOITER_UNLIM"]
+    assert commands(plan(VehicleType.PLANE, autopilot=AP)) == [
+        "NAV_WAYPOINT", "NAV_TAKEOFF", "NAV_WAYPOINT", "NAV_WAYPOINT", "NAV_LOITER_UNLIM"]
 
 
 @pytest.mark.parametrize("end_action", [EndAction.LAND, EndAction.RALLY])
@@ -105,7 +105,7 @@ def test_plane_without_a_hold_flies_through_its_tasks() -> None:
 def test_a_plane_told_to_land_does_its_plane_end_action(end_action: EndAction,
                                                         plane_end: EndAction) -> None:
     rally = RALLY if end_action is EndAction.RALLY else None
-    planned = plan(VehicleType.PLANE, rally=rally, end_action=end_action,
+    planned = plan(VehicleType.PLANE, autopilot=AP, rally=rally, end_action=end_action,
                    plane_end_action=plane_end)
     assert "NAV_LAND" not in commands(planned)
     assert commands(planned)[-1] == ("NAV_RETURN_TO_LAUNCH" if plane_end is EndAction.RTL
@@ -180,16 +180,13 @@ def test_every_shape_is_one_ardupilot_accepts(vehicle_type: VehicleType,
                      else StorageModel.ARDUPILOT)
 
 
-def test_plane_start_arms_in_auto_and_copter_in_guided() -> None:
-    plane = start_steps(autopilot=AP, armed=False, custom_mode=0, task_seq=2,
-                        vehicle_type=VehicleType.PLANE)
-    assert [s.name for s in plane] == ["set mode AUTO", "arm"]
-    assert plane[0].params == (MavModeFlag.CUSTOM_MODE_ENABLED, 10)
-    copter = start_steps(autopilot=AP, armed=False, custom_mode=0, task_seq=2)
-    assert [s.name for s in copter] == ["set mode GUIDED", "arm", "start mission"]
-    rover = start_steps(autopilot=AP, armed=False, custom_mode=0, task_seq=2,
-                        vehicle_type=VehicleType.ROVER)
-    assert rover[0].params == (MavModeFlag.CUSTOM_MODE_ENABLED, RoverMode.GUIDED)
+def test_every_ardupilot_firmware_starts_in_its_own_guided() -> None:
+    for vehicle_type, guided in ((VehicleType.COPTER, 4), (VehicleType.PLANE, 15),
+                                 (VehicleType.ROVER, RoverMode.GUIDED)):
+        steps = start_steps(autopilot=AP, armed=False, custom_mode=0, task_seq=2,
+                            vehicle_type=vehicle_type)
+        assert [s.name for s in steps] == ["set mode GUIDED", "arm", "start mission"]
+        assert steps[0].params == (MavModeFlag.CUSTOM_MODE_ENABLED, guided)
 
 
 @pytest.mark.parametrize(("vehicle_type", "auto"), [
@@ -237,3 +234,30 @@ def test_plane_storage_verifies_its_own_shape() -> None:
     back = stored_mission(planned.items, StorageModel.ARDUPLANE)
     assert back[3].param3 == 1.0  # NAV_LOITER_TIME: only the direction (clockwise) survives
     assert verify_readback(planned.items, back, model=StorageModel.ARDUPLANE) == []
+
+
+def test_px4_fixed_wing_missions_end_with_a_landing_pattern_at_home() -> None:
+    """PX4 refuses a fixed-wing mission without a landing (MIS_TKO_LAND_REQ 2): after the
+    hold, or as the return, it lands at home along a glide no steeper than FW_LND_ANG."""
+    from gcs_alloc.mission.planner import _offset_m
+    hold = plan(VehicleType.PLANE, takeoff_pitch_deg=12.0)
+    assert commands(hold) == ["NAV_TAKEOFF", "NAV_WAYPOINT", "NAV_WAYPOINT", "NAV_LOITER_UNLIM",
+                              "DO_LAND_START", "NAV_WAYPOINT", "NAV_LAND"]
+    assert hold.items[0].param1 == 0.0  # PX4 keeps no takeoff pitch: not sent
+    land_start, approach, land = hold.items[-3:]
+    assert land_start.frame == 2  # MISSION: PX4 refuses DO_LAND_START in a global frame
+    assert (land.x, land.y, land.z) == (START.lat_degE7, START.lon_degE7, 0.0)
+    east, north = _offset_m(START, GeoPoint(lat_deg=approach.lat_deg, lon_deg=approach.lon_deg))
+    to_b = _offset_m(START, B)
+    glide = math.degrees(math.atan2(approach.z, math.hypot(east, north)))
+    assert 3.9 < glide < 4.1 and approach.z == B.alt_rel_m
+    assert east * to_b[1] - north * to_b[0] == pytest.approx(0.0, abs=1.0)  # on home -> B
+    assert east * to_b[0] + north * to_b[1] > 0
+    rtl = plan(VehicleType.PLANE, end_action=EndAction.RTL)
+    assert commands(rtl)[-4:] == ["NAV_WAYPOINT", "DO_LAND_START", "NAV_WAYPOINT", "NAV_LAND"]
+    assert "NAV_RETURN_TO_LAUNCH" not in commands(rtl)
+    vtol = plan(VehicleType.VTOL)
+    assert commands(vtol)[-2:] == ["NAV_LOITER_UNLIM", "NAV_VTOL_LAND"]
+    ardu = plan(VehicleType.PLANE, autopilot=AP)  # ArduPlane refuses to arm with DO_LAND_START
+    assert "DO_LAND_START" not in commands(ardu) and commands(ardu)[-1] == "NAV_LOITER_UNLIM"
+    assert ardu.items[1].param1 == 15.0  # its takeoff pitch (seq 0 is home)
