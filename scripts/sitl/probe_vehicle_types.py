@@ -1,0 +1,637 @@
+#!/usr/bin/env python3
+"""Probe real SITL of the vehicle types beyond multicopters, as a pymavlink GCS, and record it.
+
+    PYTHONPATH=. .venv/bin/python scripts/sitl/probe_vehicle_types.py --vehicle arduplane --scenario missions
+    ... --vehicle rover --scenario flight      # vehicles: arduplane rover px4-fw px4-vtol
+
+One vehicle at a time, a fresh process per scenario (tests/sitl/vehicle_types_sitl.py launches it
+the way tests/sitl/ardupilot_sitl.py and px4_sitl.py do; instance --instance, default 6):
+
+* ``missions``: boot (what HEARTBEAT says, which position/covariance messages come and when the
+  first position does), then each candidate mission shape of :data:`SHAPES` uploaded
+  (MISSION_COUNT / ITEM_INT / ACK), the STATUSTEXTs it caused (PX4's feasibility checks run
+  after the upload), and read back; sent vs stored per item.
+* ``flight``: the shape :data:`FLIGHT` names flown: the start sequence (refusals before ready,
+  then the one that works, every COMMAND_ACK and STATUSTEXT), MISSION_ITEM_REACHED /
+  MISSION_CURRENT, and from GLOBAL_POSITION_INT: climb-out distance, cruise ground speed, the
+  radius of the turn back to the task (which is placed behind the vehicle), the time to the
+  task and the radius flown around it.
+
+Writes ``tests/data/transcripts/vehicle-types/<prefix>-<scenario>.json`` in the format of
+tests/conformance/record.py (its Session and thin() are used; GLOBAL_POSITION_INT kept at 1 Hz
+in flights) -- in a subfolder because tests/conformance/test_mock_vs_firmware.py replays every
+``tests/data/transcripts/*.json`` against the (multicopter) mock -- and the measured summary
+to ``<prefix>-<scenario>.summary.json`` beside it. ``t_s`` is seconds since process launch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "tests" / "conformance"))
+sys.path.insert(0, str(REPO / "tests" / "sitl"))
+
+import record  # noqa: E402  (sets MAVLINK20=1 before pymavlink is imported)
+from record import Session, thin  # noqa: E402
+
+from vehicle_types_sitl import ArduPilotVehicleSitl, Px4SihSitl  # noqa: E402
+
+OUT_DIR = REPO / "tests" / "data" / "transcripts" / "vehicle-types"
+HOME = record.HOME  # (47.397742, 8.545594, 488.0): PX4 SIH's default; ArduPilot given the same
+HOME_HDG = 0.0  # ArduPilot --home heading: the aircraft points north
+M_PER_DEG_LAT = 111_320.0
+TASK_SOUTH_M = 350.0  # the task, behind the vehicle: a 180-degree turn after take-off
+CRUISE_ALT_M = 50.0
+
+VEHICLES = {
+    # name: (file prefix, autopilot, launcher factory)
+    "arduplane": ("arduplane", "ardupilot"),
+    "rover": ("rover", "ardupilot"),
+    "px4-fw": ("px4-fw", "px4"),
+    "px4-vtol": ("px4-vtol", "px4"),
+}
+
+# MAV_CMD numbers (common.xml)
+WAYPOINT, LOITER_UNLIM, LOITER_TIME, RTL, LAND, TAKEOFF = 16, 17, 19, 20, 21, 22
+LOITER_TO_ALT, VTOL_TAKEOFF, VTOL_LAND, DO_LAND_START, DO_VTOL_TRANSITION = 31, 84, 85, 189, 3000
+DO_SET_MODE, ARM, MISSION_START, SET_INTERVAL = 176, 400, 300, 511
+FRAME_REL, FRAME_MISSION, FRAME_GLOBAL = 6, 2, 0
+# ArduPilot custom modes
+PLANE_MODES = {"MANUAL": 0, "AUTO": 10, "GUIDED": 15, "RTL": 11, "LOITER": 12}
+ROVER_MODES = {"MANUAL": 0, "HOLD": 4, "AUTO": 10, "GUIDED": 15, "RTL": 11}
+PX4_AUTO, PX4_MISSION, PX4_LOITER = 4, 4, 3
+
+
+def offset(north_m: float, east_m: float) -> tuple[int, int]:
+    """degE7 of the point north_m / east_m from HOME."""
+    lat = HOME[0] + north_m / M_PER_DEG_LAT
+    lon = HOME[1] + east_m / (M_PER_DEG_LAT * math.cos(math.radians(HOME[0])))
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+TASK = offset(-TASK_SOUTH_M, 0.0)
+HOME_E7 = offset(0.0, 0.0)
+
+
+def it(cmd: int, *, p: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+       at: tuple[int, int] = (0, 0), z: float = 0.0, frame: int = FRAME_REL) -> tuple[Any, ...]:
+    return (frame, cmd, *p, at[0], at[1], z)
+
+
+def ap_home() -> tuple[Any, ...]:
+    return it(WAYPOINT, at=HOME_E7, z=0.0, frame=FRAME_GLOBAL)
+
+
+APPROACH = offset(400.0, 0.0)  # landing approach: from the north, down to home
+#: Candidate shapes per vehicle (name -> items). ArduPilot: seq 0 is home.
+SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
+    "arduplane": {
+        "loiter-unlim": [ap_home(), it(TAKEOFF, p=(15, 0, 0, 0), z=CRUISE_ALT_M),
+                         it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                         it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                         it(LOITER_UNLIM, p=(0, 0, 80, 0), at=TASK, z=CRUISE_ALT_M)],
+        "rtl-end": [ap_home(), it(TAKEOFF, p=(15, 0, 0, 0), z=CRUISE_ALT_M),
+                    it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                    it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M), it(RTL)],
+        "land-end": [ap_home(), it(TAKEOFF, p=(15, 0, 0, 0), z=CRUISE_ALT_M),
+                     it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                     it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                     it(DO_LAND_START, frame=FRAME_MISSION), it(WAYPOINT, at=APPROACH, z=30.0),
+                     it(LAND, at=HOME_E7, z=0.0)],
+        "odd-params": [ap_home(), it(TAKEOFF, p=(15, 0, 0, math.nan), z=CRUISE_ALT_M),
+                       it(WAYPOINT, p=(5, 20, 30, math.nan), at=TASK, z=CRUISE_ALT_M),
+                       it(LOITER_TIME, p=(30, 0, -80, math.nan), at=TASK, z=CRUISE_ALT_M),
+                       it(LOITER_UNLIM, p=(0, 0, -80, math.nan), at=TASK, z=CRUISE_ALT_M)],
+        "no-takeoff": [ap_home(), it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                       it(LOITER_UNLIM, p=(0, 0, 80, 0), at=TASK, z=CRUISE_ALT_M)],
+    },
+    "rover": {
+        "wp-only": [ap_home(), it(WAYPOINT, p=(5, 0, 0, 0), at=TASK, z=0.0)],
+        "loiter-unlim": [ap_home(), it(WAYPOINT, p=(5, 0, 0, 0), at=TASK, z=0.0),
+                         it(LOITER_UNLIM, p=(0, 0, 10, 0), at=TASK, z=0.0)],
+        "rtl-end": [ap_home(), it(WAYPOINT, at=TASK, z=0.0), it(RTL)],
+        "with-takeoff": [ap_home(), it(TAKEOFF, p=(15, 0, 0, 0), z=10.0),
+                         it(WAYPOINT, at=TASK, z=0.0),
+                         it(LOITER_UNLIM, p=(0, 0, 10, 0), at=TASK, z=0.0)],
+        "loiter-time": [ap_home(), it(WAYPOINT, p=(0, 2, 0, 0), at=TASK, z=0.0),
+                        it(LOITER_TIME, p=(20, 0, 10, 0), at=TASK, z=0.0)],
+    },
+    "px4-fw": {
+        "loiter-unlim": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=CRUISE_ALT_M),
+                         it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                         it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                         it(LOITER_UNLIM, p=(0, 0, 80, math.nan), at=TASK, z=CRUISE_ALT_M)],
+        "land-end": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=CRUISE_ALT_M),
+                     it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                     it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                     it(DO_LAND_START, frame=FRAME_MISSION),
+                     it(WAYPOINT, at=APPROACH, z=30.0), it(LAND, at=HOME_E7, z=0.0)],
+        "land-start-global": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=CRUISE_ALT_M),
+                              it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                              it(DO_LAND_START, at=APPROACH, frame=FRAME_REL),
+                              it(WAYPOINT, at=APPROACH, z=30.0), it(LAND, at=HOME_E7, z=0.0)],
+        "land-loiter-to-alt": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=CRUISE_ALT_M),
+                               it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                               it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                               it(DO_LAND_START, frame=FRAME_MISSION),
+                               it(LOITER_TO_ALT, p=(1, 80, 0, 0), at=APPROACH, z=30.0),
+                               it(LAND, at=HOME_E7, z=0.0)],
+        "rtl-end": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=CRUISE_ALT_M),
+                    it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                    it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                    it(RTL, frame=FRAME_MISSION)],
+        "rtl-end-global-frame": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=CRUISE_ALT_M),
+                                 it(WAYPOINT, at=TASK, z=CRUISE_ALT_M), it(RTL)],
+        "takeoff-no-position": [it(TAKEOFF, p=(15, 0, 0, math.nan), z=CRUISE_ALT_M),
+                                it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                                it(DO_LAND_START, frame=FRAME_MISSION),
+                                it(WAYPOINT, at=APPROACH, z=30.0), it(LAND, at=HOME_E7, z=0.0)],
+        "steep-land": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=CRUISE_ALT_M),
+                       it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                       it(DO_LAND_START, frame=FRAME_MISSION),
+                       it(WAYPOINT, at=offset(100, 0), z=30.0), it(LAND, at=HOME_E7, z=0.0)],
+        "vtol-items": [it(VTOL_TAKEOFF, at=offset(200, 0), z=CRUISE_ALT_M),
+                       it(WAYPOINT, at=TASK, z=CRUISE_ALT_M), it(VTOL_LAND, at=HOME_E7, z=0.0)],
+        "takeoff-too-low": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=-5.0),
+                            it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                            it(DO_LAND_START, frame=FRAME_MISSION),
+                            it(WAYPOINT, at=APPROACH, z=30.0), it(LAND, at=HOME_E7, z=0.0)],
+    },
+    "px4-vtol": {
+        "vtol-land": [it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), at=offset(-100, 0), z=CRUISE_ALT_M),
+                      it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                      it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                      it(VTOL_LAND, p=(0, 0, 0, math.nan), at=HOME_E7, z=0.0)],
+        "loiter-unlim": [it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), at=offset(-100, 0), z=CRUISE_ALT_M),
+                         it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                         it(LOITER_UNLIM, p=(0, 0, 80, math.nan), at=TASK, z=CRUISE_ALT_M)],
+        "mc-takeoff-transition": [it(TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
+                                  it(DO_VTOL_TRANSITION, p=(4, 0, 0, 0), frame=FRAME_MISSION),
+                                  it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                                  it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
+                                  it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
+                                  it(LAND, at=HOME_E7, z=0.0)],
+        "no-takeoff": [it(WAYPOINT, at=TASK, z=CRUISE_ALT_M), it(VTOL_LAND, at=HOME_E7, z=0.0)],
+    },
+}
+
+#: The shape each flight flies, and the seq of its task waypoint.
+FLIGHT = {"arduplane": ("land-end", 2), "rover": ("with-takeoff", 2),
+          "px4-fw": ("land-end", 1), "px4-vtol": ("vtol-land", 1)}
+FLIGHT_LONG_LOITER_S = 60.0  # the LOITER_TIME of a flight (enough laps to measure a radius)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def encode(s: Session, items: list[tuple[Any, ...]]) -> list[Any]:
+    out = []
+    for seq, (frame, cmd, p1, p2, p3, p4, x, y, z) in enumerate(items):
+        out.append(s.conn.mav.mission_item_int_encode(
+            s.sysid, 1, seq, frame, cmd, 1 if seq == 0 else 0, 1, p1, p2, p3, p4, x, y, z, 0))
+    return out
+
+
+def _f(v: Any) -> Any:
+    return "NaN" if isinstance(v, float) and math.isnan(v) else v
+
+
+def compare(sent: list[Any], got: list[Any]) -> list[dict[str, Any]]:
+    """Per item: the fields whose stored value differs from the sent one (x/y: by > 1 degE7)."""
+    rows = []
+    for k in range(max(len(sent), len(got))):
+        a = sent[k] if k < len(sent) else None
+        b = got[k] if k < len(got) else None
+        row: dict[str, Any] = {"seq": k, "command": getattr(a or b, "command", None)}
+        if a is None or b is None:
+            row["missing"] = "stored" if b is None else "sent"
+            rows.append(row)
+            continue
+        diffs = {}
+        for name in ("frame", "command", "param1", "param2", "param3", "param4", "x", "y", "z",
+                     "autocontinue"):
+            va, vb = getattr(a, name), getattr(b, name)
+            same = (va == vb or (isinstance(va, float) and isinstance(vb, float)
+                                 and (math.isnan(va) and math.isnan(vb) or abs(va - vb) < 1e-3)))
+            if name in ("x", "y") and abs(int(va) - int(vb)) <= 1:
+                same = True
+            if not same:
+                diffs[name] = {"sent": _f(va), "stored": _f(vb)}
+        row["changed"] = diffs
+        rows.append(row)
+    return rows
+
+
+def texts_since(s: Session, t0: float) -> list[str]:
+    out = []
+    for m in s.messages:
+        if m["from"] == "vehicle" and m["type"] == "STATUSTEXT" and m["t_s"] >= t0:
+            out.append(f'{m["t_s"]:.1f} s sev {m["fields"]["severity"]}: {m["fields"]["text"].rstrip()}')
+    return out
+
+
+def shell_text_since(s: Session, t0: float) -> str:
+    """PX4 MAVLink shell output (SERIAL_CONTROL replies) received since t0."""
+    out = bytearray()
+    for m in s.messages:
+        if m["from"] == "vehicle" and m["type"] == "SERIAL_CONTROL" and m["t_s"] >= t0:
+            f = m["fields"]
+            out += bytes(f["data"][: f["count"]])
+    return out.decode("utf-8", "replace")
+
+
+def px4_mission_valid(s: Session) -> dict[str, Any]:
+    """navigator's verdict on the stored mission: ``listener mission_result`` in the shell."""
+    t0 = s.t()
+    s.shell("listener mission_result", wait_s=2.0)
+    text = shell_text_since(s, t0)
+    fields = {}
+    for line in text.splitlines():
+        line = line.strip()
+        for key in ("valid", "warning", "seq_total", "finished", "failure"):
+            if line.startswith(key + ":"):
+                fields[key] = line.split(":", 1)[1].strip()
+    return fields
+
+
+def request_streams(s: Session, autopilot: str, hz: float = 4.0) -> dict[int, int | None]:
+    """SET_MESSAGE_INTERVAL for the position/covariance messages; the ACK result of each."""
+    results: dict[int, int | None] = {}
+    rates = {33: hz, 24: 1, 1: 1, 42: 2, 62: 1, 230: 1, 331: 1, 63: 1, 193: 1, 245: 1, 242: 0.2}
+    for msg_id, rate in rates.items():
+        if autopilot == "px4" and msg_id in (33, 1):
+            continue  # sent already at a high rate on the onboard link
+        ack = s.command(SET_INTERVAL, msg_id, 1e6 / rate, wait_s=1.0)
+        results[msg_id] = None if ack is None else int(ack.result)
+    return results
+
+
+def boot_facts(s: Session, t_launch_first_hb: float | None) -> dict[str, Any]:
+    """What came in: HEARTBEATs, the kinds and the first time of each, first position."""
+    kinds: dict[str, float] = {}
+    first_pos = None
+    hb: dict[str, Any] = {}
+    modes: list[int] = []
+    for m in s.messages:
+        if m["from"] != "vehicle":
+            continue
+        kinds.setdefault(m["type"], m["t_s"])
+        f = m["fields"]
+        if m["type"] == "HEARTBEAT":
+            hb = {"type": f["type"], "autopilot": f["autopilot"]}
+            if f["custom_mode"] not in modes:
+                modes.append(f["custom_mode"])
+        if m["type"] == "GLOBAL_POSITION_INT" and first_pos is None and (f["lat"] or f["lon"]):
+            first_pos = m["t_s"]
+    gps = [m["fields"] for m in s.messages if m["type"] == "GPS_RAW_INT" and m["fields"]["fix_type"] >= 3]
+    est = [m["fields"] for m in s.messages if m["type"] == "ESTIMATOR_STATUS"]
+    odo = [m["fields"] for m in s.messages if m["type"] == "ODOMETRY"]
+    return {
+        "heartbeat": hb, "custom_modes_seen": modes,
+        "first_seen_s": dict(sorted(kinds.items(), key=lambda kv: kv[1])),
+        "first_position_s": first_pos,
+        "gps_raw_int_last": ({k: gps[-1][k] for k in ("fix_type", "eph", "epv", "h_acc", "v_acc")}
+                             if gps else None),
+        "estimator_status_last_pos_horiz_accuracy_m": est[-1]["pos_horiz_accuracy"] if est else None,
+        "odometry_last_pose_cov_diag": ([odo[-1]["pose_covariance"][i] for i in (0, 6, 11)]
+                                        if odo else None),
+    }
+
+
+def wait_ready(s: Session, autopilot: str, timeout_s: float = 120.0) -> float | None:
+    ok = s.wait_ready(autopilot, timeout_s)
+    return round(s.t(), 1) if ok else None
+
+
+def set_mode(s: Session, vehicle: str, mode: str) -> Any:
+    if vehicle in ("px4-fw", "px4-vtol"):
+        sub = {"MISSION": PX4_MISSION, "LOITER": PX4_LOITER}[mode]
+        return s.command(DO_SET_MODE, 1, PX4_AUTO, sub)
+    modes = PLANE_MODES if vehicle == "arduplane" else ROVER_MODES
+    return s.command(DO_SET_MODE, 1, modes[mode])
+
+
+def ack_of(s: Session, name: str, ack: Any, t0: float, log: list[dict[str, Any]]) -> int | None:
+    result = None if ack is None else int(ack.result)
+    s.pump(1.0)
+    log.append({"t_s": round(t0, 1), "step": name, "result": result, "texts": texts_since(s, t0)})
+    return result
+
+
+def command_logged(s: Session, log: list[dict[str, Any]], name: str, cmd: int, *params: float) -> int | None:
+    t0 = s.t()
+    return ack_of(s, name, s.command(cmd, *params), t0, log)
+
+
+# ----------------------------------------------------------------------------- geometry
+
+def _ne(lat_e7: int, lon_e7: int) -> tuple[float, float]:
+    """metres north/east of HOME."""
+    n = (lat_e7 * 1e-7 - HOME[0]) * M_PER_DEG_LAT
+    e = (lon_e7 * 1e-7 - HOME[1]) * M_PER_DEG_LAT * math.cos(math.radians(HOME[0]))
+    return n, e
+
+
+def fit_circle(pts: list[tuple[float, float]]) -> tuple[float, float, float] | None:
+    """Least-squares (Kasa) circle (centre n, centre e, radius) through points; None if < 8."""
+    if len(pts) < 8:
+        return None
+    import numpy as np
+
+    a = np.array([[2 * n, 2 * e, 1.0] for n, e in pts])
+    b = np.array([n * n + e * e for n, e in pts])
+    (cn, ce, c), *_ = np.linalg.lstsq(a, b, rcond=None)
+    r2 = c + cn * cn + ce * ce
+    return (float(cn), float(ce), float(math.sqrt(r2))) if r2 > 0 else None
+
+
+def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: float) -> dict[str, Any]:
+    pos = [(m["t_s"], m["fields"]) for m in s.messages
+           if m["type"] == "GLOBAL_POSITION_INT" and m["t_s"] >= t_start and m["fields"]["lat"]]
+    reached: dict[int, float] = {}
+    for m in s.messages:
+        if m["type"] == "MISSION_ITEM_REACHED" and m["t_s"] >= t_start:
+            reached.setdefault(m["fields"]["seq"], m["t_s"])
+    current: list[tuple[float, int]] = []
+    for m in s.messages:
+        if m["type"] == "MISSION_CURRENT" and m["t_s"] >= t_start:
+            if not current or current[-1][1] != m["fields"]["seq"]:
+                current.append((m["t_s"], m["fields"]["seq"]))
+    out: dict[str, Any] = {"start_t_s": round(t_start, 1),
+                           "item_reached_s_after_start": {k: round(v - t_start, 1) for k, v in sorted(reached.items())},
+                           "mission_current_changes": [(round(t - t_start, 1), q) for t, q in current]}
+    if not pos:
+        return out
+    track = [(t, *_ne(f["lat"], f["lon"]), f["relative_alt"] / 1000.0,
+              math.hypot(f["vx"], f["vy"]) / 100.0) for t, f in pos]
+    # movement starts
+    moving = next((p for p in track if p[4] > 1.0), None)
+    out["first_moving_s_after_start"] = round(moving[0] - t_start, 1) if moving else None
+    climbed = next((p for p in track if p[3] >= 0.9 * takeoff_alt_m), None) if takeoff_alt_m > 0 else None
+    if climbed is not None:
+        out["reached_90pct_takeoff_alt"] = {"s_after_start": round(climbed[0] - t_start, 1),
+                                            "ground_distance_from_home_m": round(math.hypot(climbed[1], climbed[2]), 1),
+                                            "north_m": round(climbed[1], 1), "east_m": round(climbed[2], 1)}
+    tn, te = _ne(*TASK)
+    dist_task = [(p[0], math.hypot(p[1] - tn, p[2] - te)) for p in track]
+    close = next((t for t, d in dist_task if d < 100.0), None)
+    out["within_100m_of_task_s_after_start"] = round(close - t_start, 1) if close else None
+    out["closest_to_task_m"] = round(min(d for _, d in dist_task), 1)
+    out["max_alt_rel_m"] = round(max(p[3] for p in track), 1)
+    # cruise speed: between 90 % takeoff altitude (or moving) and 100 m from the task
+    t_a = climbed[0] if climbed else (moving[0] if moving else t_start)
+    t_b = close or track[-1][0]
+    speeds = sorted(p[4] for p in track if t_a <= p[0] <= t_b)
+    if speeds:
+        out["ground_speed_m_s_to_task"] = {"median": round(speeds[len(speeds) // 2], 1),
+                                           "max": round(speeds[-1], 1)}
+    # the turn back: points between take-off and the task where the course is 30..150 deg off north
+    turn = []
+    for (t, n, e, _alt, v), f in zip(track, (f for _, f in pos)):
+        if t_a <= t <= t_b and v > 0.5:
+            course = math.degrees(math.atan2(f["vy"], f["vx"])) % 360.0
+            off = min(abs(course - 0.0), 360.0 - abs(course - 0.0))
+            if 30.0 <= off <= 150.0:
+                turn.append((n, e))
+    c = fit_circle(turn)
+    out["turn_back"] = ({"points": len(turn), "fitted_radius_m": round(c[2], 1),
+                         "centre_north_m": round(c[0], 1), "centre_east_m": round(c[1], 1)}
+                        if c else {"points": len(turn)})
+    # around the task: from reaching it until the next item after the loiter starts
+    loiter_seq = task_seq + 1
+    t_l0 = reached.get(task_seq)
+    t_l1 = reached.get(loiter_seq) or next((t for t, q in current if q > loiter_seq), None) or track[-1][0]
+    if t_l0:
+        pts = [(n, e) for t, n, e, _a, _v in track if t_l0 + 5.0 <= t <= t_l1]
+        c = fit_circle(pts)
+        dists = sorted(math.hypot(n - tn, e - te) for n, e in pts)
+        out["around_task"] = {
+            "from_s_after_start": round(t_l0 + 5.0 - t_start, 1), "to_s_after_start": round(t_l1 - t_start, 1),
+            "points": len(pts),
+            "distance_to_task_m": ({"median": round(dists[len(dists) // 2], 1), "min": round(dists[0], 1),
+                                    "max": round(dists[-1], 1)} if dists else None),
+            "fitted_circle": ({"radius_m": round(c[2], 1), "centre_offset_from_task_m":
+                               round(math.hypot(c[0] - tn, c[1] - te), 1)} if c else None),
+        }
+    land = [p for p in track if p[0] > (t_l1 or 0)]
+    if land:
+        out["last_position"] = {"s_after_start": round(land[-1][0] - t_start, 1), "north_m": round(land[-1][1], 1),
+                                "east_m": round(land[-1][2], 1), "alt_rel_m": round(land[-1][3], 1),
+                                "ground_speed_m_s": round(land[-1][4], 1)}
+    return out
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+def scenario_missions(s: Session, vehicle: str, autopilot: str) -> tuple[str, dict[str, Any]]:
+    s.wait_heartbeat()
+    s.pump(1.0)
+    intervals = request_streams(s, autopilot)
+    ready = wait_ready(s, autopilot)
+    s.pump(90.0, lambda m: m.get_type() == "HOME_POSITION")
+    s.pump(5.0)
+    if autopilot == "px4":
+        t0 = s.t()
+        s.shell("param show MIS_TKO_LAND_REQ", wait_s=1.5)
+        s.shell("param show MIS_TAKEOFF_ALT", wait_s=1.5)
+        s.shell("param show FW_LND_ANG", wait_s=1.5)
+        s.shell("param show NAV_LOITER_RAD", wait_s=1.5)
+        params_text = shell_text_since(s, t0)
+    else:
+        params_text = None
+    summary: dict[str, Any] = {"set_message_interval_results": intervals, "ready_s": ready,
+                               "px4_params_shell": params_text,
+                               "boot": boot_facts(s, None), "shapes": {}}
+    for name, items in SHAPES[vehicle].items():
+        t0 = s.t()
+        sent = encode(s, items)
+        result = s.upload(sent)
+        s.pump(4.0)  # PX4 checks a new mission asynchronously; its verdict comes as STATUSTEXT
+        mc = s.last.get("MISSION_CURRENT")
+        verdict = px4_mission_valid(s) if autopilot == "px4" else None
+        got = s.download()
+        summary["shapes"][name] = {
+            "t_s": round(t0, 1), "mission_ack": result, "texts": texts_since(s, t0),
+            "px4_mission_result": verdict,
+            "mission_current_after": (None if mc is None else {k: getattr(mc, k, None) for k in (
+                "seq", "total", "mission_state", "mission_mode")}),
+            "stored_count": len(got), "sent_count": len(sent), "items": compare(sent, got)}
+        print(f"  {name}: ACK {result}, {len(got)} stored, verdict {verdict}; texts {texts_since(s, t0)}", flush=True)
+    return (f"{vehicle}: boot, streams requested, ready, then each candidate shape "
+            f"({', '.join(SHAPES[vehicle])}) uploaded and read back (task {TASK_SOUTH_M:.0f} m south of home)."), summary
+
+
+def scenario_flight(s: Session, vehicle: str, autopilot: str) -> tuple[str, dict[str, Any]]:
+    shape, task_seq = FLIGHT[vehicle]
+    items = list(SHAPES[vehicle][shape])
+    items = [(fr, c, FLIGHT_LONG_LOITER_S if c == LOITER_TIME else p1, p2, p3, p4, x, y, z)
+             for fr, c, p1, p2, p3, p4, x, y, z in items]
+    log: list[dict[str, Any]] = []
+    s.wait_heartbeat()
+    s.pump(1.0)
+    request_streams(s, autopilot)
+    sent = encode(s, items)
+    t_up = s.t()
+    up = s.upload(sent)
+    log.append({"t_s": round(t_up, 1), "step": f"upload {shape}", "result": up, "texts": texts_since(s, t_up)})
+    # refusals before ready
+    s.pump(3.0)
+    if autopilot == "ardupilot":
+        command_logged(s, log, "arm (boot mode, early)", ARM, 1)
+        set_mode(s, vehicle, "AUTO")
+        command_logged(s, log, "arm in AUTO (early)", ARM, 1)
+    else:
+        command_logged(s, log, "MISSION_START (early)", MISSION_START, 0, 0)
+    ready = wait_ready(s, autopilot)
+    s.pump(90.0, lambda m: m.get_type() == "HOME_POSITION")
+    s.pump(3.0)
+    # re-upload once home is known (ArduPilot's seq 0) and read back
+    t_up = s.t()
+    up = s.upload(encode(s, items))
+    s.pump(4.0)
+    got = s.download()
+    log.append({"t_s": round(t_up, 1), "step": f"upload {shape} (ready)", "result": up,
+                "texts": texts_since(s, t_up), "stored": compare(sent, got)})
+    t_start = None
+    if autopilot == "ardupilot":
+        # the daemon's sequence (gcs_alloc/mission/start.py): GUIDED, arm, MISSION_START
+        command_logged(s, log, "set mode GUIDED", DO_SET_MODE, 1,
+                       (PLANE_MODES if vehicle == "arduplane" else ROVER_MODES)["GUIDED"])
+        for _ in range(15):
+            s.pump(1.5)
+            t0 = s.t()
+            r = command_logged(s, log, "arm in GUIDED", ARM, 1)
+            if r == 0:
+                t_start = t0
+                break
+        if t_start is not None:
+            command_logged(s, log, "MISSION_START", MISSION_START, 0, 0)
+    else:
+        for _ in range(15):
+            t0 = s.t()
+            r = command_logged(s, log, "MISSION_START (disarmed)", MISSION_START, 0, 0)
+            if r == 0:
+                t_start = t0
+                break
+            s.pump(2.0)
+    summary: dict[str, Any] = {"shape": shape, "ready_s": ready, "start_log": log}
+    if t_start is None:
+        summary["flight"] = "not started"
+        return f"{vehicle}: {shape} uploaded; the start was refused (see start_log).", summary
+    last_seq = len(items) - 1
+    ends_landed = items[-1][1] in (LAND, VTOL_LAND, RTL)
+    budget = FLIGHT_LONG_LOITER_S + (420.0 if vehicle == "rover" else 300.0)
+
+    def done(m: Any) -> bool:
+        if m.get_type() == "HEARTBEAT" and ends_landed and s.t() - t_start > 60:
+            return not (m.base_mode & 128)  # disarmed after landing
+        return False
+
+    s.pump(budget, done)
+    s.pump(3.0)
+    if not ends_landed:
+        pass
+    hb = s.last.get("HEARTBEAT")
+    summary["end_heartbeat"] = None if hb is None else {"custom_mode": hb.custom_mode, "armed": bool(hb.base_mode & 128),
+                                                         "system_status": hb.system_status}
+    takeoff_alt = next((z for fr, c, *_r, z in items if c in (TAKEOFF, VTOL_TAKEOFF)), 0.0)
+    summary["figures"] = flight_figures(s, t_start, task_seq, takeoff_alt if vehicle != "rover" else 0.0)
+    summary["last_seq"] = last_seq
+    summary["boot"] = boot_facts(s, None)
+    return (f"{vehicle}: shape {shape} (task {TASK_SOUTH_M:.0f} m south of home, the vehicle facing north; "
+            f"LOITER_TIME {FLIGHT_LONG_LOITER_S:.0f} s) uploaded at the first HEARTBEAT, start refusals "
+            "probed before ready, uploaded again once home is set, started with the daemon's sequence, "
+            "flown to the end."), summary
+
+
+# ----------------------------------------------------------------------------- main
+
+def launcher(vehicle: str, instance: int, workdir: Path) -> Any:
+    if vehicle in ("arduplane", "rover"):
+        return ArduPilotVehicleSitl("plane" if vehicle == "arduplane" else "rover", instance,
+                                    home=(*HOME, HOME_HDG), workdir=workdir,
+                                    params={"LOG_BACKEND_TYPE": 0})
+    return Px4SihSitl("airplane" if vehicle == "px4-fw" else "xvert", instance, home=HOME, workdir=workdir)
+
+
+def firmware_of(vehicle: str, v: Any) -> str:
+    if vehicle in ("arduplane", "rover"):
+        src = Path(v.command[0]).resolve().parents[3]
+        sub = "ArduPlane" if vehicle == "arduplane" else "Rover"
+        ver = next((line.split('"')[1] for line in (src / sub / "version.h").read_text().splitlines()
+                    if line.startswith("#define THISFIRMWARE")), "?")
+        commit = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True,
+                                text=True).stdout.strip()
+        return f"{ver} SITL --model {v.model}, commit {commit}"
+    env = record.REPO / ".sitl" / "px4.env"
+    kv = dict(line.split("=", 1) for line in env.read_text().splitlines() if "=" in line and not line.startswith("#"))
+    return f"PX4 {kv.get('PX4_VERSION', '?')} SIH {v.sim_model} (airframe {v.autostart}), commit {kv.get('PX4_COMMIT', '?')}"
+
+
+def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path | None = None) -> Path:
+    prefix, autopilot = VEHICLES[vehicle]
+    fn = {"missions": scenario_missions, "flight": scenario_flight}[scenario]
+    with tempfile.TemporaryDirectory(prefix="probe-types-") as tmp:
+        v = launcher(vehicle, instance, Path(tmp))
+        from pymavlink import mavutil
+        if autopilot == "px4":
+            conn = mavutil.mavlink_connection(v.endpoint, source_system=record.GCS_SYSID,
+                                              source_component=record.GCS_COMPID)
+            t0 = time.monotonic()
+            v.start()
+        else:
+            t0 = time.monotonic()
+            v.start()
+            conn = mavutil.mavlink_connection(v.endpoint, source_system=record.GCS_SYSID,
+                                              source_component=record.GCS_COMPID)
+        try:
+            s = Session(conn, t0, v.sysid)
+            notes, summary = fn(s, vehicle, autopilot)
+            firmware = firmware_of(vehicle, v)
+        finally:
+            conn.close()
+            v.stop()
+            if log_dir is not None:  # the autopilot's console (PX4's PX4_WARN lines, ArduPilot's stdout)
+                log_dir.mkdir(parents=True, exist_ok=True)
+                shutil.copy(v.log_path, log_dir / f"{prefix}-{scenario}.log")
+    periods = {"GLOBAL_POSITION_INT": 1.0} if scenario == "flight" else None
+    doc = {"firmware": firmware, "autopilot": autopilot,
+           "recorded_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+           "scenario": f"{prefix}-{scenario}", "home": list(HOME), "gcs": [record.GCS_SYSID, record.GCS_COMPID],
+           "notes": notes, "messages": thin(s.messages, periods)}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{prefix}-{scenario}.json"
+    path.write_text(json.dumps(doc, indent=0, separators=(",", ":")) + "\n")
+    summary.update(firmware=firmware, transcript=path.name, task_north_m=-TASK_SOUTH_M)
+    (out_dir / f"{prefix}-{scenario}.summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--vehicle", choices=sorted(VEHICLES), action="append", required=True)
+    p.add_argument("--scenario", choices=("missions", "flight"), action="append")
+    p.add_argument("--instance", type=int, default=6)
+    p.add_argument("--out", type=Path, default=OUT_DIR)
+    p.add_argument("--log-dir", type=Path, help="copy the autopilot's console log here")
+    args = p.parse_args(argv)
+    for vehicle in args.vehicle:
+        for scenario in args.scenario or ("missions", "flight"):
+            print(f"== {vehicle} {scenario}", flush=True)
+            path = run(vehicle, scenario, args.instance, args.out, args.log_dir)
+            print(f"{path} ({path.stat().st_size // 1024} KiB)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,173 @@
+"""Launch the other vehicle types' SITL: ArduPlane and Rover (ArduPilot), PX4 SIH airplane and
+tailsitter -- the way ``ardupilot_sitl.ArduCopterSitl`` and ``px4_sitl.Px4Sitl`` launch theirs.
+
+Standard library only, no pytest (as the launchers it extends).
+
+    from vehicle_types_sitl import ArduPilotVehicleSitl, Px4SihSitl
+    with ArduPilotVehicleSitl("plane", 0, home=(47.397742, 8.545594, 488.0, 0.0), workdir=d) as ap:
+        conn = ap.connect()
+    with Px4SihSitl("airplane", 0, home=(47.397742, 8.545594, 488.0), workdir=d) as px4:
+        conn = px4.connect()
+
+Where the builds are: ``.sitl/ardupilot.env`` (``ARDUPLANE_BIN`` / ``ARDUROVER_BIN``, written by
+``scripts/sitl/build-ardupilot.sh`` with ``SITL_VEHICLES`` containing plane / rover) or env vars
+of the same names; ``ARDUPILOT_SRC`` for the defaults files. PX4: as ``px4_sitl`` (one build,
+``px4_sitl_default``, holds all SIH airframes: nothing is rebuilt per type).
+
+Facts (measured 2026-12-24, see tests/sitl/ARDUPILOT_NOTES.md, PX4_NOTES.md and
+docs/vehicle-types-firmware.md):
+  * ArduPlane: ``--model plane --defaults Tools/autotest/models/plane.parm`` (what
+    Tools/autotest/pysim/vehicleinfo.py gives frame "plane"); Rover: ``--model rover --defaults
+    Tools/autotest/default_params/rover.parm``. Same TCP port scheme as ArduCopter
+    (5760+10*instance, ``--serial0 tcp:0`` so boot does not wait for a client).
+  * PX4 SIH fixed wing = airframe 10041 ``sihsim_airplane``, tailsitter = 10042 ``sihsim_xvert``:
+    rcS takes ``PX4_SYS_AUTOSTART`` (the airframe number) before ``PX4_SIM_MODEL``; both are in
+    the v1.15.2 px4_sitl_default build's ROMFS.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import ardupilot_sitl
+import px4_sitl
+from sitl_process import read_env_file
+
+#: ArduPilot vehicle -> (env key of the binary, binary under build/sitl/bin, SITL --model,
+#: defaults file relative to the source tree)
+ARDUPILOT_VEHICLES: dict[str, tuple[str, str, str, Path]] = {
+    "copter": ("ARDUCOPTER_BIN", "arducopter", "+",
+               Path("Tools") / "autotest" / "default_params" / "copter.parm"),
+    "plane": ("ARDUPLANE_BIN", "arduplane", "plane", Path("Tools") / "autotest" / "models" / "plane.parm"),
+    "rover": ("ARDUROVER_BIN", "ardurover", "rover",
+              Path("Tools") / "autotest" / "default_params" / "rover.parm"),
+}
+
+#: PX4 SIH airframes in the v1.15.2 ROMFS (etc/init.d-posix/airframes/<N>_<model>)
+PX4_SIH_AIRFRAMES: dict[str, tuple[int, str]] = {
+    "quadx": (10040, "sihsim_quadx"),
+    "airplane": (10041, "sihsim_airplane"),
+    "xvert": (10042, "sihsim_xvert"),
+}
+
+
+def find_ardupilot_vehicle(vehicle: str) -> tuple[Path, Path] | None:
+    """(binary, source tree) of an ArduPilot SITL vehicle ("copter", "plane", "rover"), or None."""
+    key, name, _model, defaults = ARDUPILOT_VEHICLES[vehicle]
+    env = read_env_file(ardupilot_sitl.ENV_FILE)
+    src_s = os.environ.get("ARDUPILOT_SRC") or env.get("ARDUPILOT_SRC")
+    bin_s = os.environ.get(key) or env.get(key)
+    src = Path(src_s) if src_s else None
+    binary = Path(bin_s) if bin_s else (src / "build" / "sitl" / "bin" / name if src else None)
+    if binary is None or not (binary.is_file() and os.access(binary, os.X_OK)):
+        return None
+    if src is None:
+        src = binary.resolve().parents[3]
+    if not (src / defaults).is_file():
+        return None
+    return binary.resolve(), src.resolve()
+
+
+class ArduPilotVehicleSitl(ardupilot_sitl.ArduCopterSitl):
+    """An ArduPlane / Rover (or ArduCopter) SITL process; otherwise as :class:`ArduCopterSitl`
+    (``rundir`` is ``workdir/ardu<vehicle>-<instance>``)."""
+
+    def __init__(self, vehicle: str, instance: int, **kwargs: object) -> None:
+        if vehicle not in ARDUPILOT_VEHICLES:
+            raise ValueError(f"vehicle must be one of {sorted(ARDUPILOT_VEHICLES)}, got {vehicle!r}")
+        kwargs.setdefault("model", ARDUPILOT_VEHICLES[vehicle][2])
+        super().__init__(instance, **kwargs)  # type: ignore[arg-type]
+        self.vehicle = vehicle
+        self.rundir = self.workdir / f"ardu{vehicle}-{instance}"
+        self.log_path = self.rundir / f"ardu{vehicle}.log"
+
+    def start(self) -> None:
+        if self.running():
+            raise RuntimeError(f"{self!r} is already running")
+        found = find_ardupilot_vehicle(self.vehicle)
+        if found is None:
+            raise RuntimeError(
+                f"no Ardu{self.vehicle} SITL build: run SITL_VEHICLES={self.vehicle} "
+                f"{ardupilot_sitl.BUILD_HINT}")
+        binary, src = self._binary or found[0], found[1]
+        if ardupilot_sitl._listening(self.port):
+            raise RuntimeError(f"TCP port {self.port} is already in use: pick another instance")
+        self.rundir.mkdir(parents=True, exist_ok=True)
+        if self.log_path.exists():
+            self.log_path.replace(self.log_path.with_suffix(".log.1"))
+        defaults = [str(src / ARDUPILOT_VEHICLES[self.vehicle][3])]
+        if self.params:
+            extra = self.rundir / "extra.parm"
+            extra.write_text("# written by tests/sitl/vehicle_types_sitl.py\n"
+                             + "".join(f"{k} {float(v)!r}\n" for k, v in self.params.items()))
+            defaults.append(str(extra))
+        lat, lon, alt, hdg = self.home
+        self.command = [
+            str(binary), "-I", str(self.instance), "--sysid", str(self.sysid),
+            "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{hdg:.2f}", "--model", self.model,
+            "--speedup", f"{self.speedup:g}", "--defaults", ",".join(defaults),
+            "--serial0", "tcp:0", *(["-w"] if self.wipe else []), *self.extra_args,
+        ]
+        self._log_file = open(self.log_path, "wb")
+        self.started_at = time.monotonic()
+        self._proc = subprocess.Popen(
+            self.command, cwd=self.rundir, stdin=subprocess.DEVNULL, stdout=self._log_file,
+            stderr=subprocess.STDOUT, start_new_session=True)
+        self._wait_listening()
+
+    def __repr__(self) -> str:
+        state = f"pid {self.pid}" if self.running() else "stopped"
+        return f"ArduPilotVehicleSitl({self.vehicle}, instance={self.instance}, {self.endpoint}, {state})"
+
+
+class Px4SihSitl(px4_sitl.Px4Sitl):
+    """A PX4 SIH process of any SIH airframe ("quadx", "airplane", "xvert"); otherwise as
+    :class:`Px4Sitl`."""
+
+    def __init__(self, airframe: str, instance: int, **kwargs: object) -> None:
+        if airframe not in PX4_SIH_AIRFRAMES:
+            raise ValueError(f"airframe must be one of {sorted(PX4_SIH_AIRFRAMES)}, got {airframe!r}")
+        super().__init__(instance, **kwargs)  # type: ignore[arg-type]
+        self.airframe = airframe
+        self.autostart, self.sim_model = PX4_SIH_AIRFRAMES[airframe]
+
+    def start(self) -> None:
+        # Px4Sitl.start() with this airframe's PX4_SYS_AUTOSTART / PX4_SIM_MODEL
+        if self.running():
+            raise RuntimeError(f"{self!r} is already running")
+        build = self._build or px4_sitl.find_px4()
+        if build is None:
+            raise RuntimeError(px4_sitl.skip_reason() or "PX4 SITL build not found")
+        if not (build / "etc" / "init.d-posix" / "airframes" / f"{self.autostart}_{self.sim_model}").is_file():
+            raise RuntimeError(f"PX4 build {build} has no airframe {self.autostart}_{self.sim_model}")
+        self._check_instance_free()
+        if not self.keep_state and self.rootfs.exists():
+            shutil.rmtree(self.rootfs)
+        self.rootfs.mkdir(parents=True, exist_ok=True)
+        self._write_rc_params()
+        if self.log_path.exists():
+            self.log_path.replace(self.log_path.with_suffix(".log.1"))
+        lat, lon, _alt = self.home
+        env = {k: v for k, v in os.environ.items() if k not in (
+            "PX4_SIM_SPEED_FACTOR", "PX4_GZ_STANDALONE", "PX4_SIM_HOSTNAME", "PX4_SIM_HOST_ADDR")}
+        env.update(
+            PX4_SYS_AUTOSTART=str(self.autostart), PX4_SIMULATOR="sihsim", PX4_SIM_MODEL=self.sim_model,
+            PX4_HOME_LAT=str(round(lat * 1e7)), PX4_HOME_LON=str(round(lon * 1e7)),  # deg*1e7
+            HEADLESS="1", PATH=f"{self.rootfs}:{env.get('PATH', '/usr/bin:/bin')}",
+        )
+        cmd = [str(build / "bin" / "px4"), "-d", "-i", str(self.instance), "-w", str(self.rootfs),
+               str(build / "etc")]
+        self._log_file = open(self.log_path, "wb")
+        self.started_at = time.monotonic()
+        self._proc = subprocess.Popen(cmd, cwd=self.rootfs, env=env, stdin=subprocess.DEVNULL,
+                                      stdout=self._log_file, stderr=subprocess.STDOUT,
+                                      start_new_session=True)
+        self._wait_started()
+
+    def __repr__(self) -> str:
+        state = f"pid {self.pid}" if self.running() else "stopped"
+        return f"Px4SihSitl({self.airframe}, instance={self.instance}, {self.endpoint}, {state})"
