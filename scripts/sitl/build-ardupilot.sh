@@ -1,18 +1,33 @@
 #!/usr/bin/env bash
-# Build ArduCopter SITL (board sitl, target copter) from an ArduPilot checkout OUTSIDE this
-# repository and record where it is in .sitl/ardupilot.env, which tests/sitl/ardupilot_sitl.py reads.
+# Build ArduPilot SITL (board sitl; ArduCopter, ArduPlane and Rover by default) from an ArduPilot
+# checkout OUTSIDE this repository and record where the binaries are in .sitl/ardupilot.env, which
+# tests/sitl/ardupilot_sitl.py (copter) and tests/sitl/vehicle_types_sitl.py (plane, rover) read.
 #
 #   ARDUPILOT_SRC=/work/sitl/ardupilot scripts/sitl/build-ardupilot.sh
+#   ARDUPILOT_SRC=/work/sitl/ardupilot SITL_VEHICLES=plane scripts/sitl/build-ardupilot.sh
 #
 # ARDUPILOT_SRC must be an ArduPilot checkout whose SITL submodules are already in place (this
 # script never clones or updates anything: waf runs with --no-submodule-update). The Python
 # packages waf's generators need go into a venv at $ARDUPILOT_SRC/.venv-sitl. Idempotent: a rerun
 # on a built tree skips venv and configure and only runs waf's (no-op) incremental build.
 #
-# Env: SITL_JOBS (default: nproc) parallel compile jobs; SITL_RECONFIGURE=1 forces `waf configure`.
+# Env: SITL_VEHICLES (default "copter plane rover"; waf targets, one build each) which vehicles to
+# build; SITL_JOBS (default: nproc) parallel compile jobs; SITL_RECONFIGURE=1 forces `waf configure`.
+# The env file lists every vehicle whose binary exists (built now or by an earlier run), so building
+# one vehicle later keeps the others' lines.
 set -euo pipefail
 
 die() { echo "build-ardupilot.sh: $*" >&2; exit 1; }
+
+# waf target -> binary name, source dir (for version.h), env key prefix
+declare -A BIN_OF=([copter]=arducopter [plane]=arduplane [rover]=ardurover)
+declare -A DIR_OF=([copter]=ArduCopter [plane]=ArduPlane [rover]=Rover)
+declare -A KEY_OF=([copter]=ARDUCOPTER [plane]=ARDUPLANE [rover]=ARDUROVER)
+read -r -a vehicles <<<"${SITL_VEHICLES:-copter plane rover}"
+((${#vehicles[@]})) || die "SITL_VEHICLES is empty: name one or more of: copter plane rover"
+for v in "${vehicles[@]}"; do
+  [[ -n "${BIN_OF[$v]:-}" ]] || die "SITL_VEHICLES: unknown vehicle '$v' (known: copter plane rover)"
+done
 
 repo_root=$(cd "$(dirname "$0")/../.." && pwd)
 env_file="$repo_root/.sitl/ardupilot.env"
@@ -24,13 +39,17 @@ ARDUPILOT_SRC=$(cd "$ARDUPILOT_SRC" && pwd)
 [[ -f "$ARDUPILOT_SRC/waf" && -f "$ARDUPILOT_SRC/wscript" && -f "$ARDUPILOT_SRC/ArduCopter/version.h" &&
    -d "$ARDUPILOT_SRC/libraries/AP_HAL_SITL" ]] ||
   die "ARDUPILOT_SRC=$ARDUPILOT_SRC is not an ArduPilot tree (no waf / wscript / ArduCopter/version.h / libraries/AP_HAL_SITL)"
+for v in "${vehicles[@]}"; do
+  [[ -f "$ARDUPILOT_SRC/${DIR_OF[$v]}/version.h" ]] ||
+    die "ARDUPILOT_SRC=$ARDUPILOT_SRC has no ${DIR_OF[$v]}/version.h: it cannot build '$v'"
+done
 case "$ARDUPILOT_SRC/" in
   "$repo_root"/*) die "ARDUPILOT_SRC=$ARDUPILOT_SRC is inside this repository; keep ArduPilot (code and build) outside $repo_root" ;;
 esac
 
 # --- submodules: path and one file that proves it is checked out -----------------------------
 # (the others in .gitmodules -- ChibiOS, gtest, gbenchmark, gsoap, Micro-*, CrashDebug -- are not
-# needed for `./waf copter` on board sitl)
+# needed for `./waf copter`, `./waf plane` or `./waf rover` on board sitl)
 missing=()
 while read -r path probe; do
   [[ -e "$ARDUPILOT_SRC/$path/$probe" ]] || missing+=("$path")
@@ -95,29 +114,37 @@ if [[ "${SITL_RECONFIGURE:-0}" == 1 || ! -f build/sitl/ap_config.h || ! -f build
   ./waf configure --board sitl --no-submodule-update
 fi
 
-# --- build -----------------------------------------------------------------------------------
-echo "== ./waf copter -j$jobs (a first build takes ~16 min on 2 cores)"
-t0=$(date +%s)
-./waf copter -j"$jobs" --no-submodule-update
-t1=$(date +%s)
-bin="$ARDUPILOT_SRC/build/sitl/bin/arducopter"
-[[ -x "$bin" ]] || die "build finished but $bin is missing"
+# --- build: one waf run per vehicle (each takes ~15 min from scratch on 2 cores) -------------
+declare -A built_s=()
+for v in "${vehicles[@]}"; do
+  echo "== ./waf $v -j$jobs"
+  t0=$(date +%s)
+  ./waf "$v" -j"$jobs" --no-submodule-update
+  t1=$(date +%s)
+  built_s[$v]=$((t1 - t0))
+  bin="$ARDUPILOT_SRC/build/sitl/bin/${BIN_OF[$v]}"
+  [[ -x "$bin" ]] || die "build of '$v' finished but $bin is missing"
+  echo "== $v built in ${built_s[$v]} s: $bin"
+done
 
-fw=$(sed -n 's/^#define THISFIRMWARE "\(.*\)"$/\1/p' ArduCopter/version.h)
 githash=$(sed -n 's/^#define GIT_VERSION "\(.*\)"$/\1/p' build/sitl/ap_version.h 2>/dev/null || true)
 commit=$(git -C "$ARDUPILOT_SRC" rev-parse HEAD 2>/dev/null || echo unknown)
-echo "== built in $((t1 - t0)) s"
-echo "binary:  $bin"
-echo "version: ${fw:-unknown} (${githash:-?}) commit $commit"
 
 mkdir -p "$(dirname "$env_file")"
 tmp="$env_file.tmp.$$"
 {
   echo "# written by scripts/sitl/build-ardupilot.sh on $(date -u +%Y-%m-%dT%H:%M:%SZ); machine-specific, do not commit"
   echo "ARDUPILOT_SRC=$ARDUPILOT_SRC"
-  echo "ARDUCOPTER_BIN=$bin"
-  echo "ARDUCOPTER_VERSION=${fw:-unknown} (${githash:-?})"
+  for v in copter plane rover; do  # every vehicle whose binary is there, built now or before
+    bin="$ARDUPILOT_SRC/build/sitl/bin/${BIN_OF[$v]}"
+    [[ -x "$bin" ]] || continue
+    fw=$(sed -n 's/^#define THISFIRMWARE "\(.*\)"$/\1/p' "${DIR_OF[$v]}/version.h")
+    echo "${KEY_OF[$v]}_BIN=$bin"
+    echo "${KEY_OF[$v]}_VERSION=${fw:-unknown} (${githash:-?})"
+    echo "version: ${fw:-unknown} (${githash:-?}) $bin" >&2
+  done
   echo "ARDUPILOT_COMMIT=$commit"
 } >"$tmp"
 mv "$tmp" "$env_file"
+echo "commit $commit"
 echo "wrote $env_file"

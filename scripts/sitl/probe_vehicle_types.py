@@ -97,10 +97,11 @@ APPROACH = offset(400.0, 0.0)  # landing approach: from the north, down to home
 #: Candidate shapes per vehicle (name -> items). ArduPilot: seq 0 is home.
 SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
     "arduplane": {
+        # radius 150 m, not plane.parm's WP_LOITER_RAD 80: which item's radius is flown
         "loiter-unlim": [ap_home(), it(TAKEOFF, p=(15, 0, 0, 0), z=CRUISE_ALT_M),
                          it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
-                         it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M),
-                         it(LOITER_UNLIM, p=(0, 0, 80, 0), at=TASK, z=CRUISE_ALT_M)],
+                         it(LOITER_TIME, p=(30, 0, 150, 1), at=TASK, z=CRUISE_ALT_M),
+                         it(LOITER_UNLIM, p=(0, 0, 150, 0), at=TASK, z=CRUISE_ALT_M)],
         "rtl-end": [ap_home(), it(TAKEOFF, p=(15, 0, 0, 0), z=CRUISE_ALT_M),
                     it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
                     it(LOITER_TIME, p=(30, 0, 80, 1), at=TASK, z=CRUISE_ALT_M), it(RTL)],
@@ -189,6 +190,11 @@ SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
 #: The shape each flight flies, and the seq of its task waypoint.
 FLIGHT = {"arduplane": ("land-end", 2), "rover": ("with-takeoff", 2),
           "px4-fw": ("land-end", 1), "px4-vtol": ("vtol-land", 1)}
+#: Telemetry kept in a flight's transcript (seconds between samples): the track at 2 s, the rest
+#: sparser than record.py's 5 s so that a flight stays well under 200 kB.
+FLIGHT_PERIODS_S = {"GLOBAL_POSITION_INT": 2.0, "ODOMETRY": 20.0, "ESTIMATOR_STATUS": 10.0,
+                    "SYS_STATUS": 10.0, "HOME_POSITION": 30.0, "GPS_RAW_INT": 10.0,
+                    "EXTENDED_SYS_STATE": 10.0, "MISSION_CURRENT": 10.0}
 FLIGHT_LONG_LOITER_S = 60.0  # the LOITER_TIME of a flight (enough laps to measure a radius)
 
 
@@ -423,6 +429,20 @@ def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: flo
             "fitted_circle": ({"radius_m": round(c[2], 1), "centre_offset_from_task_m":
                                round(math.hypot(c[0] - tn, c[1] - te), 1)} if c else None),
         }
+    # every MISSION_CURRENT segment of 20 s or more from the task on: the circle flown in it
+    segs = []
+    bounds = current + [(track[-1][0], -1)]
+    for (ta, q), (tb, _q) in zip(bounds, bounds[1:]):
+        if q < task_seq or tb - ta < 20.0:
+            continue
+        pts = [(n, e) for t, n, e, _a, _v in track if ta + 5.0 <= t <= tb]
+        c = fit_circle(pts)
+        dists = sorted(math.hypot(n - tn, e - te) for n, e in pts)
+        segs.append({"seq": q, "from_s_after_start": round(ta - t_start, 1), "to_s_after_start": round(tb - t_start, 1),
+                     "median_distance_to_task_m": round(dists[len(dists) // 2], 1) if dists else None,
+                     "fitted_radius_m": round(c[2], 1) if c else None,
+                     "centre_offset_from_task_m": round(math.hypot(c[0] - tn, c[1] - te), 1) if c else None})
+    out["segments_from_task"] = segs
     land = [p for p in track if p[0] > (t_l1 or 0)]
     if land:
         out["last_position"] = {"s_after_start": round(land[-1][0] - t_start, 1), "north_m": round(land[-1][1], 1),
@@ -471,8 +491,9 @@ def scenario_missions(s: Session, vehicle: str, autopilot: str) -> tuple[str, di
             f"({', '.join(SHAPES[vehicle])}) uploaded and read back (task {TASK_SOUTH_M:.0f} m south of home)."), summary
 
 
-def scenario_flight(s: Session, vehicle: str, autopilot: str) -> tuple[str, dict[str, Any]]:
-    shape, task_seq = FLIGHT[vehicle]
+def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None = None) -> tuple[str, dict[str, Any]]:
+    default_shape, task_seq = FLIGHT[vehicle]
+    shape = shape or default_shape
     items = list(SHAPES[vehicle][shape])
     items = [(fr, c, FLIGHT_LONG_LOITER_S if c == LOITER_TIME else p1, p2, p3, p4, x, y, z)
              for fr, c, p1, p2, p3, p4, x, y, z in items]
@@ -514,6 +535,13 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str) -> tuple[str, dict
             if r == 0:
                 t_start = t0
                 break
+            if any("RTL_AUTOLAND" in text for text in log[-1]["texts"]) and vehicle == "arduplane":
+                # ArduPlane refuses to arm with a DO_LAND_START while RTL_AUTOLAND is 0
+                # (AP_Arming_Plane::mission_checks); 2 = RTL goes straight to the landing sequence
+                t1 = s.t()
+                echo = s.set_param("RTL_AUTOLAND", 2, int32=False)
+                log.append({"t_s": round(t1, 1), "step": "PARAM_SET RTL_AUTOLAND 2",
+                            "result": None if echo is None else echo.param_value, "texts": texts_since(s, t1)})
         if t_start is not None:
             command_logged(s, log, "MISSION_START", MISSION_START, 0, 0)
     else:
@@ -532,9 +560,14 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str) -> tuple[str, dict
     ends_landed = items[-1][1] in (LAND, VTOL_LAND, RTL)
     budget = FLIGHT_LONG_LOITER_S + (420.0 if vehicle == "rover" else 300.0)
 
+    at_last: list[float] = []
+
     def done(m: Any) -> bool:
         if m.get_type() == "HEARTBEAT" and ends_landed and s.t() - t_start > 60:
             return not (m.base_mode & 128)  # disarmed after landing
+        if m.get_type() == "MISSION_CURRENT" and not ends_landed and m.seq == last_seq:
+            at_last.append(s.t())  # the open end (LOITER_UNLIM, last waypoint): 90 s of it
+            return at_last[-1] - at_last[0] > 90.0
         return False
 
     s.pump(budget, done)
@@ -578,8 +611,10 @@ def firmware_of(vehicle: str, v: Any) -> str:
     return f"PX4 {kv.get('PX4_VERSION', '?')} SIH {v.sim_model} (airframe {v.autostart}), commit {kv.get('PX4_COMMIT', '?')}"
 
 
-def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path | None = None) -> Path:
+def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path | None = None,
+        shape: str | None = None) -> Path:
     prefix, autopilot = VEHICLES[vehicle]
+    name = f"{scenario}-{shape or FLIGHT[vehicle][0]}" if scenario == "flight" else scenario
     fn = {"missions": scenario_missions, "flight": scenario_flight}[scenario]
     with tempfile.TemporaryDirectory(prefix="probe-types-") as tmp:
         v = launcher(vehicle, instance, Path(tmp))
@@ -596,24 +631,25 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
                                               source_component=record.GCS_COMPID)
         try:
             s = Session(conn, t0, v.sysid)
-            notes, summary = fn(s, vehicle, autopilot)
+            notes, summary = (fn(s, vehicle, autopilot, shape) if scenario == "flight"
+                              else fn(s, vehicle, autopilot))
             firmware = firmware_of(vehicle, v)
         finally:
             conn.close()
             v.stop()
             if log_dir is not None:  # the autopilot's console (PX4's PX4_WARN lines, ArduPilot's stdout)
                 log_dir.mkdir(parents=True, exist_ok=True)
-                shutil.copy(v.log_path, log_dir / f"{prefix}-{scenario}.log")
-    periods = {"GLOBAL_POSITION_INT": 1.0} if scenario == "flight" else None
+                shutil.copy(v.log_path, log_dir / f"{prefix}-{name}.log")
+    periods = FLIGHT_PERIODS_S if scenario == "flight" else None
     doc = {"firmware": firmware, "autopilot": autopilot,
            "recorded_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-           "scenario": f"{prefix}-{scenario}", "home": list(HOME), "gcs": [record.GCS_SYSID, record.GCS_COMPID],
+           "scenario": f"{prefix}-{name}", "home": list(HOME), "gcs": [record.GCS_SYSID, record.GCS_COMPID],
            "notes": notes, "messages": thin(s.messages, periods)}
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{prefix}-{scenario}.json"
+    path = out_dir / f"{prefix}-{name}.json"
     path.write_text(json.dumps(doc, indent=0, separators=(",", ":")) + "\n")
     summary.update(firmware=firmware, transcript=path.name, task_north_m=-TASK_SOUTH_M)
-    (out_dir / f"{prefix}-{scenario}.summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    (out_dir / f"{prefix}-{name}.summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     return path
 
 
@@ -624,11 +660,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--instance", type=int, default=6)
     p.add_argument("--out", type=Path, default=OUT_DIR)
     p.add_argument("--log-dir", type=Path, help="copy the autopilot's console log here")
+    p.add_argument("--shape", help="the flight's mission shape (a key of SHAPES[vehicle]; default FLIGHT[vehicle])")
     args = p.parse_args(argv)
     for vehicle in args.vehicle:
         for scenario in args.scenario or ("missions", "flight"):
             print(f"== {vehicle} {scenario}", flush=True)
-            path = run(vehicle, scenario, args.instance, args.out, args.log_dir)
+            path = run(vehicle, scenario, args.instance, args.out, args.log_dir, args.shape)
             print(f"{path} ({path.stat().st_size // 1024} KiB)", flush=True)
     return 0
 
