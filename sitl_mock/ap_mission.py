@@ -42,7 +42,7 @@ _ALT_MAX_M = 83000.0
 _LOCATION_COMMANDS = frozenset({
     MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TURNS,
     MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF,
-    MavCmd.DO_SET_HOME, MavCmd.DO_SET_ROI_LOCATION,
+    MavCmd.DO_SET_HOME, MavCmd.DO_SET_ROI_LOCATION, MavCmd.DO_LAND_START,
 })
 
 #: ``sanity_check_params``: commands whose param4 may be NaN (none may have NaN elsewhere).
@@ -127,8 +127,8 @@ def store(item: MissionItem, *, plane: bool = False) -> MissionItem | MavMission
         out[0] = float(_uint(p1, 16))
         out[2] = -1.0 if p3 < 0 else 1.0
         out[3] = 1.0 if p4 > 0 else 0.0
-    elif cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
-        pass
+    elif cmd in (MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.DO_LAND_START):
+        pass  # RTL: nothing kept; DO_LAND_START: its location only
     elif cmd == MavCmd.NAV_LAND:
         out[0] = float(_uint(p1, 16))
         out[3] = -1.0 if (not math.isnan(p4) and p4 < 0) else 1.0

@@ -101,7 +101,11 @@ def test_mavsdk_connects_reads_position_and_round_trips_a_mission(flavour):
                 back = await mission.download_mission()
         assert len(back) == len(items)
         if flavour is Flavour.PX4:
-            assert [_key(b) for b in back] == [_key(i) for i in items]  # unchanged
+            # As sent, but the takeoff's params 1-3: PX4 keeps only its yaw (param4;
+            # mavlink_mission.cpp, parse_mavlink_mission_item's NAV_TAKEOFF), they read back 0.
+            sent = [_key(i) for i in items]
+            sent[0] = sent[0][:4] + (0.0, 0.0, 0.0) + sent[0][7:]
+            assert [_key(b) for b in back] == sent
         else:
             # ArduCopter's rules (AP_Mission, and real SITL's read-back in
             # tests/data/transcripts): seq 0 is home (frame GLOBAL, MSL), items come back in the

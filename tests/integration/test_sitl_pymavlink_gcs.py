@@ -166,8 +166,9 @@ def test_px4_streams_and_mission_round_trip(gcs):
         assert _upload(gcs, 1, items) == 0
         back = _download(gcs, 1)
         fields = ("seq", "frame", "command", "param1", "param2", "x", "y", "z")
-        assert [[getattr(m, f) for f in fields] for m in back] == \
-            [[getattr(m, f) for f in fields] for m in items]
+        sent = [[getattr(m, f) for f in fields] for m in items]
+        sent[0][4] = 0.0  # PX4 keeps no param2 of a takeoff (parse_mavlink_mission_item)
+        assert [[getattr(m, f) for f in fields] for m in back] == sent
         assert len(fleet.vehicle(1).mission_items) == 4
 
 
