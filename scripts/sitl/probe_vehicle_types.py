@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import itertools
 import json
 import math
 import shutil
@@ -42,10 +43,9 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "tests" / "conformance"))
 sys.path.insert(0, str(REPO / "tests" / "sitl"))
 
-import record  # noqa: E402  (sets MAVLINK20=1 before pymavlink is imported)
-from record import Session, thin  # noqa: E402
-
-from vehicle_types_sitl import ArduPilotVehicleSitl, Px4SihSitl  # noqa: E402
+import record  # (sets MAVLINK20=1 before pymavlink is imported)
+from record import Session, thin
+from vehicle_types_sitl import ArduPilotVehicleSitl, Px4SihSitl
 
 OUT_DIR = REPO / "tests" / "data" / "transcripts" / "vehicle-types"
 HOME = record.HOME  # (47.397742, 8.545594, 488.0): PX4 SIH's default; ArduPilot given the same
@@ -190,8 +190,8 @@ SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
 #: The shape each flight flies, and the seq of its task waypoint.
 FLIGHT = {"arduplane": ("land-end", 2), "rover": ("with-takeoff", 2),
           "px4-fw": ("land-end", 1), "px4-vtol": ("vtol-land", 1)}
-#: Telemetry kept in a flight's transcript (seconds between samples): the track at 2 s, the rest
-#: sparser than record.py's 5 s so that a flight stays well under 200 kB.
+#: Telemetry kept in a transcript (seconds between samples): a flight's track at 2 s (5 s in a
+#: missions run), the rest sparser than record.py's 5 s, so that a file stays under 200 kB.
 FLIGHT_PERIODS_S = {"GLOBAL_POSITION_INT": 2.0, "ODOMETRY": 20.0, "ESTIMATOR_STATUS": 10.0,
                     "SYS_STATUS": 10.0, "HOME_POSITION": 30.0, "GPS_RAW_INT": 10.0,
                     "EXTENDED_SYS_STATE": 10.0, "MISSION_CURRENT": 10.0}
@@ -370,9 +370,9 @@ def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: flo
             reached.setdefault(m["fields"]["seq"], m["t_s"])
     current: list[tuple[float, int]] = []
     for m in s.messages:
-        if m["type"] == "MISSION_CURRENT" and m["t_s"] >= t_start:
-            if not current or current[-1][1] != m["fields"]["seq"]:
-                current.append((m["t_s"], m["fields"]["seq"]))
+        if (m["type"] == "MISSION_CURRENT" and m["t_s"] >= t_start
+                and (not current or current[-1][1] != m["fields"]["seq"])):
+            current.append((m["t_s"], m["fields"]["seq"]))
     out: dict[str, Any] = {"start_t_s": round(t_start, 1),
                            "item_reached_s_after_start": {k: round(v - t_start, 1) for k, v in sorted(reached.items())},
                            "mission_current_changes": [(round(t - t_start, 1), q) for t, q in current]}
@@ -432,7 +432,7 @@ def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: flo
     # every MISSION_CURRENT segment of 20 s or more from the task on: the circle flown in it
     segs = []
     bounds = current + [(track[-1][0], -1)]
-    for (ta, q), (tb, _q) in zip(bounds, bounds[1:]):
+    for (ta, q), (tb, _q) in itertools.pairwise(bounds):
         if q < task_seq or tb - ta < 20.0:
             continue
         pts = [(n, e) for t, n, e, _a, _v in track if ta + 5.0 <= t <= tb]
@@ -453,7 +453,9 @@ def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: flo
 
 # ----------------------------------------------------------------------------- scenarios
 
-def scenario_missions(s: Session, vehicle: str, autopilot: str) -> tuple[str, dict[str, Any]]:
+def scenario_missions(s: Session, vehicle: str, autopilot: str,
+                      shape: str | None = None) -> tuple[str, dict[str, Any]]:
+    """Every shape of SHAPES[vehicle] (``shape`` is unused: all are tried)."""
     s.wait_heartbeat()
     s.pump(1.0)
     intervals = request_streams(s, autopilot)
@@ -564,7 +566,7 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
 
     def done(m: Any) -> bool:
         if m.get_type() == "HEARTBEAT" and ends_landed and s.t() - t_start > 60:
-            return not (m.base_mode & 128)  # disarmed after landing
+            return not m.base_mode & 128  # disarmed after landing
         if m.get_type() == "MISSION_CURRENT" and not ends_landed and m.seq == last_seq:
             at_last.append(s.t())  # the open end (LOITER_UNLIM, last waypoint): 90 s of it
             return at_last[-1] - at_last[0] > 90.0
@@ -572,8 +574,6 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
 
     s.pump(budget, done)
     s.pump(3.0)
-    if not ends_landed:
-        pass
     hb = s.last.get("HEARTBEAT")
     summary["end_heartbeat"] = None if hb is None else {"custom_mode": hb.custom_mode, "armed": bool(hb.base_mode & 128),
                                                          "system_status": hb.system_status}
@@ -604,7 +604,7 @@ def firmware_of(vehicle: str, v: Any) -> str:
         ver = next((line.split('"')[1] for line in (src / sub / "version.h").read_text().splitlines()
                     if line.startswith("#define THISFIRMWARE")), "?")
         commit = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True,
-                                text=True).stdout.strip()
+                                text=True, check=False).stdout.strip()
         return f"{ver} SITL --model {v.model}, commit {commit}"
     env = record.REPO / ".sitl" / "px4.env"
     kv = dict(line.split("=", 1) for line in env.read_text().splitlines() if "=" in line and not line.startswith("#"))
@@ -631,8 +631,7 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
                                               source_component=record.GCS_COMPID)
         try:
             s = Session(conn, t0, v.sysid)
-            notes, summary = (fn(s, vehicle, autopilot, shape) if scenario == "flight"
-                              else fn(s, vehicle, autopilot))
+            notes, summary = fn(s, vehicle, autopilot, shape)
             firmware = firmware_of(vehicle, v)
         finally:
             conn.close()
@@ -640,7 +639,7 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
             if log_dir is not None:  # the autopilot's console (PX4's PX4_WARN lines, ArduPilot's stdout)
                 log_dir.mkdir(parents=True, exist_ok=True)
                 shutil.copy(v.log_path, log_dir / f"{prefix}-{name}.log")
-    periods = FLIGHT_PERIODS_S if scenario == "flight" else None
+    periods = FLIGHT_PERIODS_S if scenario == "flight" else {**FLIGHT_PERIODS_S, "GLOBAL_POSITION_INT": 5.0}
     doc = {"firmware": firmware, "autopilot": autopilot,
            "recorded_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
            "scenario": f"{prefix}-{name}", "home": list(HOME), "gcs": [record.GCS_SYSID, record.GCS_COMPID],

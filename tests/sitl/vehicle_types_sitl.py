@@ -80,7 +80,7 @@ class ArduPilotVehicleSitl(ardupilot_sitl.ArduCopterSitl):
         if vehicle not in ARDUPILOT_VEHICLES:
             raise ValueError(f"vehicle must be one of {sorted(ARDUPILOT_VEHICLES)}, got {vehicle!r}")
         kwargs.setdefault("model", ARDUPILOT_VEHICLES[vehicle][2])
-        super().__init__(instance, **kwargs)  # type: ignore[arg-type]
+        super().__init__(instance, **kwargs)
         self.vehicle = vehicle
         self.rundir = self.workdir / f"ardu{vehicle}-{instance}"
         self.log_path = self.rundir / f"ardu{vehicle}.log"
@@ -131,7 +131,7 @@ class Px4SihSitl(px4_sitl.Px4Sitl):
     def __init__(self, airframe: str, instance: int, **kwargs: object) -> None:
         if airframe not in PX4_SIH_AIRFRAMES:
             raise ValueError(f"airframe must be one of {sorted(PX4_SIH_AIRFRAMES)}, got {airframe!r}")
-        super().__init__(instance, **kwargs)  # type: ignore[arg-type]
+        super().__init__(instance, **kwargs)
         self.airframe = airframe
         self.autostart, self.sim_model = PX4_SIH_AIRFRAMES[airframe]
 
