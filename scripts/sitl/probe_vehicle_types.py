@@ -60,12 +60,13 @@ VEHICLES = {
     "rover": ("rover", "ardupilot"),
     "px4-fw": ("px4-fw", "px4"),
     "px4-vtol": ("px4-vtol", "px4"),
+    "px4-quad": ("px4-quad", "px4"),  # control: the SIH quad, under the same load, same probe
 }
 
 # MAV_CMD numbers (common.xml)
 WAYPOINT, LOITER_UNLIM, LOITER_TIME, RTL, LAND, TAKEOFF = 16, 17, 19, 20, 21, 22
 LOITER_TO_ALT, VTOL_TAKEOFF, VTOL_LAND, DO_LAND_START, DO_VTOL_TRANSITION = 31, 84, 85, 189, 3000
-DO_SET_MODE, ARM, MISSION_START, SET_INTERVAL = 176, 400, 300, 511
+DO_SET_MODE, ARM, MISSION_START, SET_INTERVAL, SET_CURRENT = 176, 400, 300, 511, 224
 FRAME_REL, FRAME_MISSION, FRAME_GLOBAL = 6, 2, 0
 # ArduPilot custom modes
 PLANE_MODES = {"MANUAL": 0, "AUTO": 10, "GUIDED": 15, "RTL": 11, "LOITER": 12}
@@ -81,6 +82,7 @@ def offset(north_m: float, east_m: float) -> tuple[int, int]:
 
 
 TASK = offset(-TASK_SOUTH_M, 0.0)
+RETASK = offset(0.0, 300.0)  # the second task of a re-tasking (--retask): 300 m east of home
 HOME_E7 = offset(0.0, 0.0)
 
 
@@ -185,11 +187,17 @@ SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
                                   it(LAND, at=HOME_E7, z=0.0)],
         "no-takeoff": [it(WAYPOINT, at=TASK, z=CRUISE_ALT_M), it(VTOL_LAND, at=HOME_E7, z=0.0)],
     },
+    "px4-quad": {
+        "wp-rtl": [it(TAKEOFF, p=(0, 0, 0, math.nan), at=HOME_E7, z=CRUISE_ALT_M),
+                   it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
+                   it(LOITER_TIME, p=(10, 0, 0, math.nan), at=TASK, z=CRUISE_ALT_M),
+                   it(RTL, frame=FRAME_MISSION)],
+    },
 }
 
 #: The shape each flight flies, and the seq of its task waypoint.
 FLIGHT = {"arduplane": ("land-end", 2), "rover": ("with-takeoff", 2),
-          "px4-fw": ("land-end", 1), "px4-vtol": ("vtol-land", 1)}
+          "px4-fw": ("land-end", 1), "px4-vtol": ("vtol-land", 1), "px4-quad": ("wp-rtl", 1)}
 #: Telemetry kept in a transcript (seconds between samples): a flight's track at 2 s (5 s in a
 #: missions run), the rest sparser than record.py's 5 s, so that a file stays under 200 kB.
 FLIGHT_PERIODS_S = {"GLOBAL_POSITION_INT": 2.0, "ODOMETRY": 20.0, "ESTIMATOR_STATUS": 10.0,
@@ -320,7 +328,7 @@ def wait_ready(s: Session, autopilot: str, timeout_s: float = 120.0) -> float | 
 
 
 def set_mode(s: Session, vehicle: str, mode: str) -> Any:
-    if vehicle in ("px4-fw", "px4-vtol"):
+    if vehicle.startswith("px4-"):
         sub = {"MISSION": PX4_MISSION, "LOITER": PX4_LOITER}[mode]
         return s.command(DO_SET_MODE, 1, PX4_AUTO, sub)
     modes = PLANE_MODES if vehicle == "arduplane" else ROVER_MODES
@@ -361,7 +369,8 @@ def fit_circle(pts: list[tuple[float, float]]) -> tuple[float, float, float] | N
     return (float(cn), float(ce), float(math.sqrt(r2))) if r2 > 0 else None
 
 
-def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: float) -> dict[str, Any]:
+def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: float,
+                   task: tuple[int, int] = TASK) -> dict[str, Any]:
     pos = [(m["t_s"], m["fields"]) for m in s.messages
            if m["type"] == "GLOBAL_POSITION_INT" and m["t_s"] >= t_start and m["fields"]["lat"]]
     reached: dict[int, float] = {}
@@ -388,7 +397,7 @@ def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: flo
         out["reached_90pct_takeoff_alt"] = {"s_after_start": round(climbed[0] - t_start, 1),
                                             "ground_distance_from_home_m": round(math.hypot(climbed[1], climbed[2]), 1),
                                             "north_m": round(climbed[1], 1), "east_m": round(climbed[2], 1)}
-    tn, te = _ne(*TASK)
+    tn, te = _ne(*task)
     dist_task = [(p[0], math.hypot(p[1] - tn, p[2] - te)) for p in track]
     close = next((t for t, d in dist_task if d < 100.0), None)
     out["within_100m_of_task_s_after_start"] = round(close - t_start, 1) if close else None
@@ -493,7 +502,30 @@ def scenario_missions(s: Session, vehicle: str, autopilot: str,
             f"({', '.join(SHAPES[vehicle])}) uploaded and read back (task {TASK_SOUTH_M:.0f} m south of home)."), summary
 
 
-def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None = None) -> tuple[str, dict[str, Any]]:
+def retask(s: Session, vehicle: str, items: list[tuple[Any, ...]], task_seq: int,
+           log: list[dict[str, Any]]) -> dict[str, Any]:
+    """In flight at the open end: the same shape to RETASK uploaded, then the task item made
+    current (MAV_CMD_DO_SET_MISSION_CURRENT, what gcs_alloc's start does for an armed ArduPilot
+    in AUTO); the time to reach the new task and the circle flown there."""
+    moved = [(fr, c, p1, p2, p3, p4, *(RETASK if (x, y) == TASK else (x, y)), z)
+             for fr, c, p1, p2, p3, p4, x, y, z in items]
+    t0 = s.t()
+    result = s.upload(encode(s, moved))
+    s.pump(1.0)
+    log.append({"t_s": round(t0, 1), "step": "re-task upload (in flight)", "result": result,
+                "texts": texts_since(s, t0)})
+    mc = s.last.get("MISSION_CURRENT")
+    log[-1]["mission_current_after_upload"] = None if mc is None else int(mc.seq)
+    t1 = s.t()
+    command_logged(s, log, f"DO_SET_MISSION_CURRENT {task_seq}", SET_CURRENT, task_seq)
+    s.pump(150.0, lambda m: m.get_type() == "MISSION_ITEM_REACHED" and m.seq == task_seq
+           and s.t() > t1 + 1.0)
+    s.pump(90.0 if vehicle == "arduplane" else 30.0)
+    return flight_figures(s, t1, task_seq, 0.0, task=RETASK)
+
+
+def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None = None,
+                    do_retask: bool = False) -> tuple[str, dict[str, Any]]:
     default_shape, task_seq = FLIGHT[vehicle]
     shape = shape or default_shape
     items = list(SHAPES[vehicle][shape])
@@ -574,6 +606,8 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
 
     s.pump(budget, done)
     s.pump(3.0)
+    if do_retask and not ends_landed and autopilot == "ardupilot":
+        summary["retask"] = retask(s, vehicle, items, task_seq, log)
     hb = s.last.get("HEARTBEAT")
     summary["end_heartbeat"] = None if hb is None else {"custom_mode": hb.custom_mode, "armed": bool(hb.base_mode & 128),
                                                          "system_status": hb.system_status}
@@ -594,7 +628,8 @@ def launcher(vehicle: str, instance: int, workdir: Path) -> Any:
         return ArduPilotVehicleSitl("plane" if vehicle == "arduplane" else "rover", instance,
                                     home=(*HOME, HOME_HDG), workdir=workdir,
                                     params={"LOG_BACKEND_TYPE": 0})
-    return Px4SihSitl("airplane" if vehicle == "px4-fw" else "xvert", instance, home=HOME, workdir=workdir)
+    airframe = {"px4-fw": "airplane", "px4-vtol": "xvert", "px4-quad": "quadx"}[vehicle]
+    return Px4SihSitl(airframe, instance, home=HOME, workdir=workdir)
 
 
 def firmware_of(vehicle: str, v: Any) -> str:
@@ -612,10 +647,13 @@ def firmware_of(vehicle: str, v: Any) -> str:
 
 
 def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path | None = None,
-        shape: str | None = None) -> Path:
+        shape: str | None = None, do_retask: bool = False) -> Path:
     prefix, autopilot = VEHICLES[vehicle]
     name = f"{scenario}-{shape or FLIGHT[vehicle][0]}" if scenario == "flight" else scenario
-    fn = {"missions": scenario_missions, "flight": scenario_flight}[scenario]
+    if scenario == "flight" and do_retask:
+        name += "-retask"
+    if scenario not in ("missions", "flight"):
+        raise ValueError(f"unknown scenario {scenario!r}")
     with tempfile.TemporaryDirectory(prefix="probe-types-") as tmp:
         v = launcher(vehicle, instance, Path(tmp))
         from pymavlink import mavutil
@@ -631,7 +669,14 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
                                               source_component=record.GCS_COMPID)
         try:
             s = Session(conn, t0, v.sysid)
-            notes, summary = fn(s, vehicle, autopilot, shape)
+            if scenario == "flight":
+                notes, summary = scenario_flight(s, vehicle, autopilot, shape, do_retask)
+                if do_retask:
+                    notes += (" Then, at the open end, the same shape to a task 300 m east of home "
+                              "uploaded in flight and its task item made current "
+                              "(DO_SET_MISSION_CURRENT).")
+            else:
+                notes, summary = scenario_missions(s, vehicle, autopilot)
             firmware = firmware_of(vehicle, v)
         finally:
             conn.close()
@@ -660,11 +705,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=OUT_DIR)
     p.add_argument("--log-dir", type=Path, help="copy the autopilot's console log here")
     p.add_argument("--shape", help="the flight's mission shape (a key of SHAPES[vehicle]; default FLIGHT[vehicle])")
+    p.add_argument("--retask", action="store_true",
+                   help="ArduPilot flight with an open end: re-task it in flight to a second task")
     args = p.parse_args(argv)
     for vehicle in args.vehicle:
         for scenario in args.scenario or ("missions", "flight"):
             print(f"== {vehicle} {scenario}", flush=True)
-            path = run(vehicle, scenario, args.instance, args.out, args.log_dir, args.shape)
+            path = run(vehicle, scenario, args.instance, args.out, args.log_dir, args.shape, args.retask)
             print(f"{path} ({path.stat().st_size // 1024} KiB)", flush=True)
     return 0
 
