@@ -497,11 +497,12 @@ class Autopilot:
         if goal.lands:
             self.pos_enu_m[2] = self.home_enu_m[2]
             self.vel_enu_m_s = (0.0, 0.0, 0.0)
-        # ArduPlane says an item is reached when it is done (verify_command_callback), so its
-        # loiter is reached when its time is up, an unlimited one never (PX4: on arrival).
+        # ArduPlane and Rover say an item is reached when it is done (verify_command_callback),
+        # so a hold is reached when its time is up, an unlimited one never (ArduCopter and PX4:
+        # on arrival; Rover SITL: "MISSION_ITEM_REACHED 1 only after the hold").
         holds_on = goal.hold_s is None or goal.hold_s > 0
         if goal.seq is not None and not goal.reached_sent and not (
-                self.airframe is Airframe.PLANE and self.flavour is Flavour.ARDUPILOT
+                self.airframe is not Airframe.COPTER and self.flavour is Flavour.ARDUPILOT
                 and holds_on):
             goal.reached_sent = True
             self._events.append(ItemReached(seq=goal.seq))

@@ -150,7 +150,8 @@ def test_a_rover_drives_on_the_ground_waits_at_a_task_and_stops_where_it_holds()
     track = fly(d, 40.0)
     assert np.all(track[:, 2] == 0.0)  # an altitude in an item does not lift it
     times = {m.seq: t for t, m in d.sent if m.get_type() == "MISSION_ITEM_REACHED"}
-    assert times[1] == pytest.approx(10.0, abs=0.3)  # 40 m at 4 m/s
+    assert times[1] == pytest.approx(15.0, abs=0.3)  # 40 m at 4 m/s, then its 5 s hold
+    assert 2 not in times  # an unlimited loiter is never done
     end = track[-1]
     assert math.hypot(end[0] - 40.0, end[1] - 30.0) < 0.1 and math.hypot(end[3], end[4]) == 0.0
     assert d.core.truth().armed  # it does not disarm itself on the ground: it is at work
