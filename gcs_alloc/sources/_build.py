@@ -11,6 +11,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import re
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,9 +22,11 @@ import shapely
 from gcs_alloc.daemon.settings import GeoTask
 from gcs_alloc.errors import ConfigError, InputError
 from gcs_alloc.sources.contents import Fence, LatLon, RallyPoint, SourceContents
+from gcs_alloc.vehicle_types import VehicleType
 
 #: The fields a task's properties (GeoJSON), ExtendedData (KML) or columns (CSV) may give.
-TASK_FIELDS = ("id", "name", "alt_rel_m", "sigma_m", "service_s", "priority", "required")
+TASK_FIELDS = ("id", "name", "alt_rel_m", "sigma_m", "service_s", "priority", "required",
+               "vehicle_types")
 _TRUE = ("true", "yes", "1")
 _FALSE = ("false", "no", "0")
 
@@ -63,7 +66,7 @@ class Builder:
     def task(self, where: str, *, id: str, lat_deg: float, lon_deg: float, alt_rel_m: float,
              name: str = "", sigma_m: float | None = None, service_s: float | None = None,
              required: bool | None = None, priority: float | None = None,
-             hint: str = "") -> None:
+             vehicle_types: tuple[VehicleType, ...] = (), hint: str = "") -> None:
         """Add a task. ``required`` None: optional if a priority is given, else required."""
         position(lat_deg, lon_deg, hint)
         if not alt_rel_m > 0:
@@ -75,7 +78,7 @@ class Builder:
             task = GeoTask(id=id, name=name, lat_deg=lat_deg, lon_deg=lon_deg,
                            alt_rel_m=alt_rel_m, sigma_m=sigma_m, service_s=service_s,
                            required=(priority is None) if required is None else required,
-                           priority=priority)
+                           priority=priority, vehicle_types=vehicle_types)
         except InputError as exc:  # "GeoTask.field: ..." -> "field: ..."
             raise Problem(str(exc).removeprefix("GeoTask.")) from None
         self._where_of_id[id] = where
@@ -198,6 +201,25 @@ def boolean(key: str, value: object) -> bool:
     raise Problem(f"{key}: expected true or false, got {label(value)}")
 
 
+def vehicle_types(key: str, value: object) -> tuple[VehicleType, ...]:
+    """The kinds of vehicle that may do a task: a list of names (GeoJSON), or one string of
+    names separated by ``;``, ``,`` or spaces (CSV, KML: ``copter;vtol``)."""
+    if isinstance(value, str):
+        names: list[object] = [w for w in re.split(r"[;,\s]+", value.strip()) if w]
+    elif isinstance(value, list):
+        names = list(value)
+    else:
+        raise Problem(f"{key}: expected a list of {[t.value for t in VehicleType]}, "
+                      f"got {label(value)}")
+    known = {t.value: t for t in VehicleType}
+    out = []
+    for name in names:
+        if not isinstance(name, str) or name.strip().lower() not in known:
+            raise Problem(f"{key}: {name!r} is not one of {list(known)}")
+        out.append(known[name.strip().lower()])
+    return tuple(dict.fromkeys(out))
+
+
 def text(key: str, value: object) -> str:
     """A string, or a whole number written as one (an id of 3 is ``'3'``)."""
     if isinstance(value, str):
@@ -244,7 +266,9 @@ def task_from_fields(b: Builder, where: str, fields: Mapping[str, Any], *, lat_d
         return None if v is None else number(key, v)
 
     required = present(fields, "required")
+    kinds = present(fields, "vehicle_types")
     b.task(where, id=task_id, name=name, lat_deg=lat_deg, lon_deg=lon_deg,
+           vehicle_types=() if kinds is None else vehicle_types("vehicle_types", kinds),
            alt_rel_m=number("alt_rel_m", alt) if alt is not None
            else b.default_alt_rel_m if alt_rel_m is None else alt_rel_m,
            sigma_m=opt("sigma_m"), service_s=opt("service_s"), priority=opt("priority"),
@@ -252,7 +276,7 @@ def task_from_fields(b: Builder, where: str, fields: Mapping[str, Any], *, lat_d
 
 
 #: A task's own fields, which a rally point has not (given one, it is a task marked by mistake).
-_TASK_ONLY_FIELDS = ("sigma_m", "service_s", "priority", "required")
+_TASK_ONLY_FIELDS = ("sigma_m", "service_s", "priority", "required", "vehicle_types")
 
 
 def rally_from_fields(b: Builder, fields: Mapping[str, Any], *, lat_deg: float,

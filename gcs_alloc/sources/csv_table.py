@@ -7,7 +7,7 @@ Rules:
 - The header names the columns, in any order and any case: ``id``, ``lat_deg`` (or ``lat``,
   ``latitude``) and ``lon_deg`` (or ``lon``, ``lng``, ``longitude``) are required; ``alt_rel_m``
   (metres above home; else the reader's default), ``name``, ``priority``, ``required``
-  (true/false, yes/no, 1/0), ``sigma_m`` and ``service_s`` are optional. A priority with no
+  (true/false, yes/no, 1/0), ``sigma_m``, ``service_s`` and ``vehicle_types`` (``copter;vtol``) are optional. A priority with no
   ``required`` makes the task optional, as in GeoJSON. Other columns are ignored, except one
   whose name is close to a known one (``prority``): that is an error, so a typo never drops a
   column.
@@ -28,7 +28,7 @@ __all__ = ["ALIASES", "read_csv"]
 ALIASES: dict[str, tuple[str, ...]] = {
     "id": (), "name": (), "lat_deg": ("lat", "latitude"),
     "lon_deg": ("lon", "lng", "longitude"), "alt_rel_m": (), "priority": (), "required": (),
-    "sigma_m": (), "service_s": (),
+    "sigma_m": (), "service_s": (), "vehicle_types": ("types",),
 }
 _REQUIRED = ("id", "lat_deg", "lon_deg")
 _CANONICAL = {alias: column for column, aliases in ALIASES.items()

@@ -11,7 +11,7 @@ Rules:
 - A Point feature is a task. Its properties: ``id`` (else the Feature's own ``id``, else
   ``name``, else ``P<index + 1>``), ``name``, ``alt_rel_m`` (metres above home; else the Point's
   third coordinate, read as metres above home, not RFC 7946's height above the ellipsoid; else the
-  reader's default), ``sigma_m``, ``service_s``, ``priority``, ``required``. A ``priority`` with no
+  reader's default), ``sigma_m``, ``service_s``, ``priority``, ``required``, ``vehicle_types``. A ``priority`` with no
   ``required`` makes the task optional, flown only when that costs less than its priority (what
   :class:`~gcs_alloc.daemon.settings.GeoTask` means by one); ``required: true`` with a priority is
   an error, and so is ``required: false`` without one. Numbers may be JSON numbers or strings

@@ -15,7 +15,7 @@ Rules:
   ``altitudeMode`` is ``relativeToGround`` (read as metres above home: the same on flat ground),
   else the reader's default (``clampToGround``, the KML default, and ``absolute`` do not give an
   altitude above home). ExtendedData ``<Data name="...">`` (or a SchemaData's ``<SimpleData>``)
-  ``sigma_m``, ``service_s``, ``priority``, ``required`` map as GeoJSON properties do (a
+  ``sigma_m``, ``service_s``, ``priority``, ``required``, ``vehicle_types`` map as GeoJSON properties do (a
   priority with no ``required`` makes the task optional).
 - A Placemark with a Polygon is a fence (a MultiGeometry of Polygons: one fence each): an
   ExtendedData ``fence`` of ``exclusion`` or ``inclusion`` says which; without one it is an

@@ -759,3 +759,21 @@ def test_a_damaged_file_gives_a_config_error_never_a_traceback(here: Path, name:
             read_source(name)
         except ConfigError as exc:
             assert str(exc).startswith(f"{name}: ") and "\n" not in str(exc), (k, str(exc))
+
+
+def test_a_task_file_may_name_the_kinds_of_vehicle_for_each_task(here: Path) -> None:
+    from gcs_alloc.vehicle_types import VehicleType
+    write("pads.geojson", json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [8.5456, 47.3978]},
+         "properties": {"id": "PAD", "alt_rel_m": 10, "vehicle_types": ["copter", "VTOL"]}},
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [8.5460, 47.3980]},
+         "properties": {"id": "ANY", "alt_rel_m": 10}}]}))
+    tasks = {t.id: t for t in read_source("pads.geojson").tasks}
+    assert tasks["PAD"].vehicle_types == (VehicleType.COPTER, VehicleType.VTOL)
+    assert tasks["ANY"].vehicle_types == ()
+    write("ground.csv", "id,lat_deg,lon_deg,alt_rel_m,types\nG1,47.3978,8.5456,5,rover\n"
+                        "G2,47.3979,8.5457,5,copter; rover\n")
+    rows = {t.id: t.vehicle_types for t in read_source("ground.csv").tasks}
+    assert rows == {"G1": (VehicleType.ROVER,), "G2": (VehicleType.COPTER, VehicleType.ROVER)}
+    bad = error("bad.csv", "id,lat_deg,lon_deg,alt_rel_m,vehicle_types\nB,47.3,8.5,5,boat\n")
+    assert "bad.csv: line 2" in bad and "'boat' is not one of" in bad, bad
