@@ -103,3 +103,36 @@ def test_a_mixed_fleet_flies_each_kind_its_own_way(tmp_path: Path) -> None:
                    if v.get("sysid") in (1, 3))
     report = replay_log(daemon.log_path)
     assert report.failures == 0, [d.differences for d in report.decisions if d.differences]
+
+
+def test_routes_give_each_kind_only_the_tasks_it_may_do(tmp_path: Path) -> None:
+    from gcs_alloc.supervisor.engine import EngineConfig
+    from gcs_alloc.supervisor.routing import RoutePolicy
+
+    cfg = mixed_fleet(harness.free_udp_base(4))
+    points = [(-30.0, 40.0), (30.0, 40.0), (-40.0, -30.0), (-60.0, -60.0), (160.0, 120.0),
+              (-140.0, 150.0), (200.0, -100.0)]
+    tasks = harness.tasks_at(cfg.home, points, alt_rel_m=30.0)
+    kinds = {"T1": (VehicleType.COPTER,), "T2": (VehicleType.COPTER,),
+             "T3": (VehicleType.ROVER,), "T4": (VehicleType.ROVER,)}
+    tasks = tuple(replace(t, vehicle_types=kinds.get(t.id, ())) for t in tasks)
+    engine = EngineConfig(replan_period_s=2.0, min_dwell_s=5.0, routes=RoutePolicy(enabled=True))
+    with Fleet.start(cfg):
+        daemon = Daemon(harness.settings_for(
+            cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3, 4}), engine=engine,
+            start=StartPolicy(auto=True), startup=StartupPolicy(max_wait_s=10.0),
+            template=MissionTemplate(takeoff_alt_rel_m=20.0, loiter_radius_m=45.0)))
+
+        async def go() -> None:
+            async with harness.Running(daemon) as run:
+                assert await run.until(lambda: len(daemon.engine.done_tasks) == 7, 90.0), \
+                    daemon.status()
+
+        asyncio.run(go())
+    reached = {e["details"]["task_id"]: int(e["message"].split()[1])
+               for e in harness.events(daemon.log_path, "task_item_reached")}
+    assert reached["T1"] == reached["T2"] == 1, reached  # the copter's pads
+    assert reached["T3"] == reached["T4"] == 3, reached  # the rover's ground tasks
+    assert sorted(reached) == [f"T{k}" for k in range(1, 8)], reached
+    report = replay_log(daemon.log_path)
+    assert report.failures == 0, [d.differences for d in report.decisions if d.differences]
