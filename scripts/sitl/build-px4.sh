@@ -10,6 +10,15 @@
 # point MICRO_CDR_GIT at a local clone of it (default: /work/.mirror/eProsima+Micro-CDR/repo when it
 # exists) and the clone is redirected there via git's url.<local>.insteadOf (env only, no git config
 # is written). Idempotent: a second run only re-runs the (no-op) incremental build.
+#
+# Opt-in PX4_SIH_FW_FIX=1: first apply scripts/sitl/px4-sih-fw-fix.patch (upstream PR #24034's SIH
+# airplane fix, ported to v1.15.2) to PX4_SRC -- give it a COPY of the v1.15.2 tree, since the
+# quad tests use the unpatched one -- and record that build as PX4_FW_SRC / PX4_FW_BUILD in
+# .sitl/px4.env (the other lines are kept). Refuses a tree whose HEAD is not v1.15.2; skips the
+# patch when it is applied already. PX4_MAKE_JOBS=N passes -jN to the build (ninja's default is
+# nproc + 2).
+#
+#   PX4_SIH_FW_FIX=1 PX4_SRC=/work/sitl/px4-fw PX4_MAKE_JOBS=2 nice -n 19 scripts/sitl/build-px4.sh
 set -euo pipefail
 
 die() { echo "build-px4.sh: $*" >&2; exit 1; }
@@ -79,6 +88,26 @@ if [[ "$(git -C "$PX4_SRC" rev-parse HEAD 2>/dev/null)" == "$v1152" ]] &&
   git -C "$PX4_SRC" tag v1.15.2 "$v1152"
 fi
 
+# --- opt-in: the SIH airplane/tailsitter fix (PX4_SIH_FW_FIX=1) --------------------------------
+fw_fix=${PX4_SIH_FW_FIX:-0}
+if [[ "$fw_fix" == 1 ]]; then
+  patch="$repo_root/scripts/sitl/px4-sih-fw-fix.patch"
+  [[ -f "$patch" ]] || die "PX4_SIH_FW_FIX=1 but $patch is missing"
+  head=$(git -C "$PX4_SRC" rev-parse HEAD 2>/dev/null || echo none)
+  [[ "$head" == "$v1152" ]] ||
+    die "PX4_SIH_FW_FIX=1: $PX4_SRC is at $head, not v1.15.2 ($v1152); the patch is for v1.15.2 only"
+  if git -C "$PX4_SRC" apply --check --reverse "$patch" 2>/dev/null; then
+    echo "== SIH fix already applied in $PX4_SRC"
+  elif git -C "$PX4_SRC" apply --check "$patch" 2>/dev/null; then
+    echo "== applying $patch to $PX4_SRC"
+    git -C "$PX4_SRC" apply "$patch"
+  else
+    die "PX4_SIH_FW_FIX=1: $patch neither applies to nor is applied in $PX4_SRC (local changes to sih.cpp?)"
+  fi
+elif [[ "$fw_fix" != 0 ]]; then
+  die "PX4_SIH_FW_FIX must be 0 or 1, got '$fw_fix'"
+fi
+
 # --- Micro-CDR redirect ----------------------------------------------------------------------
 MICRO_CDR_GIT=${MICRO_CDR_GIT:-/work/.mirror/eProsima+Micro-CDR/repo}
 if [[ -d "$MICRO_CDR_GIT" ]]; then
@@ -94,7 +123,12 @@ export GIT_SUBMODULES_ARE_EVIL=1
 build="$PX4_SRC/build/px4_sitl_default"
 echo "== make px4_sitl_default in $PX4_SRC"
 t0=$(date +%s)
-make -C "$PX4_SRC" px4_sitl_default
+jobs=()
+if [[ -n "${PX4_MAKE_JOBS:-}" ]]; then
+  [[ "$PX4_MAKE_JOBS" =~ ^[1-9][0-9]*$ ]] || die "PX4_MAKE_JOBS must be a positive integer, got '$PX4_MAKE_JOBS'"
+  jobs=("-j$PX4_MAKE_JOBS" "j=$PX4_MAKE_JOBS")  # j=: PX4's Makefile finds -j via 'ps T', not without a tty
+fi
+make -C "$PX4_SRC" px4_sitl_default "${jobs[@]}"
 t1=$(date +%s)
 [[ -x "$build/bin/px4" ]] || die "build finished but $build/bin/px4 is missing"
 
@@ -106,12 +140,27 @@ echo "version: $version ($commit)"
 
 mkdir -p "$(dirname "$env_file")"
 tmp="$env_file.tmp.$$"
+if [[ "$fw_fix" == 1 ]]; then
+  # keep the unpatched build's lines; replace only the PX4_FW_* ones
+  {
+    if [[ -f "$env_file" ]]; then grep -v '^PX4_FW_' "$env_file" || true
+    else echo "# written by scripts/sitl/build-px4.sh; machine-specific, do not commit"; fi
+    echo "PX4_FW_SRC=$PX4_SRC"
+    echo "PX4_FW_BUILD=$build"
+    echo "PX4_FW_VERSION=$version+px4-sih-fw-fix.patch"
+  } >"$tmp"
+  mv "$tmp" "$env_file"
+  echo "wrote PX4_FW_* to $env_file"
+  exit 0
+fi
 {
   echo "# written by scripts/sitl/build-px4.sh on $(date -u +%Y-%m-%dT%H:%M:%SZ); machine-specific, do not commit"
   echo "PX4_SRC=$PX4_SRC"
   echo "PX4_BUILD=$build"
   echo "PX4_VERSION=$version"
   echo "PX4_COMMIT=$commit"
+  # a later PX4_SIH_FW_FIX=1 build's lines survive a rebuild of the plain tree
+  if [[ -f "$env_file" ]]; then grep '^PX4_FW_' "$env_file" || true; fi
 } >"$tmp"
 mv "$tmp" "$env_file"
 echo "wrote $env_file"

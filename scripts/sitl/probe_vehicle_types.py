@@ -94,6 +94,12 @@ def ap_home() -> tuple[Any, ...]:
 
 
 APPROACH = offset(400.0, 0.0)  # landing approach: from the north, down to home
+# gcs-alloc's own PX4 fixed-wing shape (gcs_alloc/mission/planner.py, _px4_landing): the task
+# ~400 m away, the approach on the line from home toward the task at alt / tan(4 deg)
+TASK_FAR_M = 400.0
+TASK_FAR = offset(-TASK_FAR_M, 0.0)
+GCS_ALLOC_APPROACH_M = CRUISE_ALT_M / math.tan(math.radians(4.0))  # 715 m for 50 m
+APPROACH_TASK_SIDE = offset(-GCS_ALLOC_APPROACH_M, 0.0)
 #: Candidate shapes per vehicle (name -> items). ArduPilot: seq 0 is home.
 SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
     "arduplane": {
@@ -164,6 +170,14 @@ SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
                        it(WAYPOINT, at=offset(100, 0), z=30.0), it(LAND, at=HOME_E7, z=0.0)],
         "vtol-items": [it(VTOL_TAKEOFF, at=offset(200, 0), z=CRUISE_ALT_M),
                        it(WAYPOINT, at=TASK, z=CRUISE_ALT_M), it(VTOL_LAND, at=HOME_E7, z=0.0)],
+        # what gcs-alloc plans now: take-off at the start position (param1 0), the task, an
+        # open-ended loiter there (radius 0 = NAV_LOITER_RAD), the landing from the task's side
+        "gcs-alloc": [it(TAKEOFF, p=(0, 0, 0, math.nan), at=HOME_E7, z=CRUISE_ALT_M),
+                      it(WAYPOINT, at=TASK_FAR, z=CRUISE_ALT_M),
+                      it(LOITER_UNLIM, p=(0, 0, 0, math.nan), at=TASK_FAR, z=CRUISE_ALT_M),
+                      it(DO_LAND_START, frame=FRAME_MISSION),
+                      it(WAYPOINT, p=(0, 0, 0, math.nan), at=APPROACH_TASK_SIDE, z=CRUISE_ALT_M),
+                      it(LAND, p=(0, 0, 0, math.nan), at=HOME_E7, z=0.0)],
         "takeoff-too-low": [it(TAKEOFF, p=(15, 0, 0, math.nan), at=offset(200, 0), z=-5.0),
                             it(WAYPOINT, at=TASK, z=CRUISE_ALT_M),
                             it(DO_LAND_START, frame=FRAME_MISSION),
@@ -184,8 +198,16 @@ SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
                                   it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
                                   it(LAND, at=HOME_E7, z=0.0)],
         "no-takeoff": [it(WAYPOINT, at=TASK, z=CRUISE_ALT_M), it(VTOL_LAND, at=HOME_E7, z=0.0)],
+        # what gcs-alloc plans for a VTOL: VTOL take-off at the start position, task, open loiter,
+        # VTOL_LAND at home
+        "gcs-alloc": [it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), at=HOME_E7, z=CRUISE_ALT_M),
+                      it(WAYPOINT, at=TASK_FAR, z=CRUISE_ALT_M),
+                      it(LOITER_UNLIM, p=(0, 0, 0, math.nan), at=TASK_FAR, z=CRUISE_ALT_M),
+                      it(VTOL_LAND, p=(0, 0, 0, math.nan), at=HOME_E7, z=0.0)],
     },
 }
+#: Shapes whose task is not TASK (350 m south): the task position the figures are measured from.
+SHAPE_TASK = {"gcs-alloc": TASK_FAR}
 
 #: The shape each flight flies, and the seq of its task waypoint.
 FLIGHT = {"arduplane": ("land-end", 2), "rover": ("with-takeoff", 2),
@@ -361,7 +383,8 @@ def fit_circle(pts: list[tuple[float, float]]) -> tuple[float, float, float] | N
     return (float(cn), float(ce), float(math.sqrt(r2))) if r2 > 0 else None
 
 
-def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: float) -> dict[str, Any]:
+def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: float,
+                   task: tuple[int, int] = TASK) -> dict[str, Any]:
     pos = [(m["t_s"], m["fields"]) for m in s.messages
            if m["type"] == "GLOBAL_POSITION_INT" and m["t_s"] >= t_start and m["fields"]["lat"]]
     reached: dict[int, float] = {}
@@ -388,7 +411,7 @@ def flight_figures(s: Session, t_start: float, task_seq: int, takeoff_alt_m: flo
         out["reached_90pct_takeoff_alt"] = {"s_after_start": round(climbed[0] - t_start, 1),
                                             "ground_distance_from_home_m": round(math.hypot(climbed[1], climbed[2]), 1),
                                             "north_m": round(climbed[1], 1), "east_m": round(climbed[2], 1)}
-    tn, te = _ne(*TASK)
+    tn, te = _ne(*task)
     dist_task = [(p[0], math.hypot(p[1] - tn, p[2] - te)) for p in track]
     close = next((t for t, d in dist_task if d < 100.0), None)
     out["within_100m_of_task_s_after_start"] = round(close - t_start, 1) if close else None
@@ -491,7 +514,8 @@ def scenario_missions(s: Session, vehicle: str, autopilot: str) -> tuple[str, di
             f"({', '.join(SHAPES[vehicle])}) uploaded and read back (task {TASK_SOUTH_M:.0f} m south of home)."), summary
 
 
-def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None = None) -> tuple[str, dict[str, Any]]:
+def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None = None,
+                    rtl_after_s: float | None = None) -> tuple[str, dict[str, Any]]:
     default_shape, task_seq = FLIGHT[vehicle]
     shape = shape or default_shape
     items = list(SHAPES[vehicle][shape])
@@ -570,15 +594,42 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
             return at_last[-1] - at_last[0] > 90.0
         return False
 
-    s.pump(budget, done)
+    if rtl_after_s is not None:
+        # an open-ended loiter at the task (seq task_seq + 1): rtl_after_s of it, then
+        # MAV_CMD_NAV_RETURN_TO_LAUNCH, then wait for the landing (disarm)
+        loiter_seq = task_seq + 1
+        in_loiter: list[float] = []
+
+        def loitered(m: Any) -> bool:
+            if m.get_type() == "MISSION_CURRENT" and m.seq == loiter_seq:
+                in_loiter.append(s.t())
+                return in_loiter[-1] - in_loiter[0] >= rtl_after_s
+            return m.get_type() == "HEARTBEAT" and not (m.base_mode & 128) and s.t() - t_start > 60
+
+        s.pump(budget, loitered)
+        summary["loiter_seen_s"] = (round(in_loiter[0] - t_start, 1), round(in_loiter[-1] - t_start, 1)) if in_loiter else None
+        t_rtl = s.t()
+        rtl = command_logged(s, log, "NAV_RETURN_TO_LAUNCH", RTL, 0)
+        summary["rtl"] = {"t_s_after_start": round(t_rtl - t_start, 1), "ack": rtl}
+        s.pump(420.0, lambda m: m.get_type() == "HEARTBEAT" and not (m.base_mode & 128))
+        summary["rtl"]["texts"] = texts_since(s, t_rtl)
+        disarm = next((m["t_s"] for m in s.messages if m["type"] == "HEARTBEAT" and m["t_s"] > t_rtl
+                       and not (m["fields"]["base_mode"] & 128)), None)
+        summary["rtl"]["disarmed_s_after_rtl"] = round(disarm - t_rtl, 1) if disarm else None
+        summary["rtl"]["modes_after"] = sorted({m["fields"]["custom_mode"] for m in s.messages
+                                                if m["type"] == "HEARTBEAT" and m["t_s"] > t_rtl})
+    else:
+        s.pump(budget, done)
     s.pump(3.0)
-    if not ends_landed:
-        pass
     hb = s.last.get("HEARTBEAT")
     summary["end_heartbeat"] = None if hb is None else {"custom_mode": hb.custom_mode, "armed": bool(hb.base_mode & 128),
                                                          "system_status": hb.system_status}
     takeoff_alt = next((z for fr, c, *_r, z in items if c in (TAKEOFF, VTOL_TAKEOFF)), 0.0)
-    summary["figures"] = flight_figures(s, t_start, task_seq, takeoff_alt if vehicle != "rover" else 0.0)
+    summary["figures"] = flight_figures(s, t_start, task_seq, takeoff_alt if vehicle != "rover" else 0.0,
+                                        SHAPE_TASK.get(shape, TASK))
+    summary["all_statustext"] = texts_since(s, 0.0)
+    summary["all_command_ack"] = [{"t_s": m["t_s"], **m["fields"]} for m in s.messages
+                                  if m["from"] == "vehicle" and m["type"] == "COMMAND_ACK"]
     summary["last_seq"] = last_seq
     summary["boot"] = boot_facts(s, None)
     return (f"{vehicle}: shape {shape} (task {TASK_SOUTH_M:.0f} m south of home, the vehicle facing north; "
@@ -589,12 +640,13 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
 
 # ----------------------------------------------------------------------------- main
 
-def launcher(vehicle: str, instance: int, workdir: Path) -> Any:
+def launcher(vehicle: str, instance: int, workdir: Path, sih_fw_fix: bool = False) -> Any:
     if vehicle in ("arduplane", "rover"):
         return ArduPilotVehicleSitl("plane" if vehicle == "arduplane" else "rover", instance,
                                     home=(*HOME, HOME_HDG), workdir=workdir,
                                     params={"LOG_BACKEND_TYPE": 0})
-    return Px4SihSitl("airplane" if vehicle == "px4-fw" else "xvert", instance, home=HOME, workdir=workdir)
+    return Px4SihSitl("airplane" if vehicle == "px4-fw" else "xvert", instance, home=HOME, workdir=workdir,
+                      sih_fw_fix=sih_fw_fix)
 
 
 def firmware_of(vehicle: str, v: Any) -> str:
@@ -606,18 +658,30 @@ def firmware_of(vehicle: str, v: Any) -> str:
         commit = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True,
                                 text=True).stdout.strip()
         return f"{ver} SITL --model {v.model}, commit {commit}"
+    if getattr(v, "sih_fw_fix", False):
+        src = Path(v._build).parents[1]
+        ver = subprocess.run(["git", "-C", str(src), "describe", "--tags", "--dirty"], check=False,
+                             capture_output=True, text=True).stdout.strip()
+        commit = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], check=False,
+                                capture_output=True, text=True).stdout.strip()
+        return (f"PX4 {ver} + scripts/sitl/px4-sih-fw-fix.patch (PR #24034's SIH fix) SIH {v.sim_model} "
+                f"(airframe {v.autostart}), commit {commit}")
     env = record.REPO / ".sitl" / "px4.env"
     kv = dict(line.split("=", 1) for line in env.read_text().splitlines() if "=" in line and not line.startswith("#"))
     return f"PX4 {kv.get('PX4_VERSION', '?')} SIH {v.sim_model} (airframe {v.autostart}), commit {kv.get('PX4_COMMIT', '?')}"
 
 
 def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path | None = None,
-        shape: str | None = None) -> Path:
+        shape: str | None = None, sih_fw_fix: bool = False, rtl_after_s: float | None = None) -> Path:
     prefix, autopilot = VEHICLES[vehicle]
+    if sih_fw_fix:
+        prefix += "-fixed"
     name = f"{scenario}-{shape or FLIGHT[vehicle][0]}" if scenario == "flight" else scenario
+    if scenario == "flight" and rtl_after_s is not None:
+        name += "-rtl"
     fn = {"missions": scenario_missions, "flight": scenario_flight}[scenario]
     with tempfile.TemporaryDirectory(prefix="probe-types-") as tmp:
-        v = launcher(vehicle, instance, Path(tmp))
+        v = launcher(vehicle, instance, Path(tmp), sih_fw_fix)
         from pymavlink import mavutil
         if autopilot == "px4":
             conn = mavutil.mavlink_connection(v.endpoint, source_system=record.GCS_SYSID,
@@ -631,7 +695,7 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
                                               source_component=record.GCS_COMPID)
         try:
             s = Session(conn, t0, v.sysid)
-            notes, summary = (fn(s, vehicle, autopilot, shape) if scenario == "flight"
+            notes, summary = (fn(s, vehicle, autopilot, shape, rtl_after_s) if scenario == "flight"
                               else fn(s, vehicle, autopilot))
             firmware = firmware_of(vehicle, v)
         finally:
@@ -661,11 +725,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=OUT_DIR)
     p.add_argument("--log-dir", type=Path, help="copy the autopilot's console log here")
     p.add_argument("--shape", help="the flight's mission shape (a key of SHAPES[vehicle]; default FLIGHT[vehicle])")
+    p.add_argument("--sih-fw-fix", action="store_true",
+                   help="PX4: the build with PR #24034's SIH fix (PX4_FW_BUILD); files named <prefix>-fixed-*")
+    p.add_argument("--rtl-after-loiter", type=float, metavar="S",
+                   help="flight: after S s in the loiter after the task, MAV_CMD_NAV_RETURN_TO_LAUNCH, "
+                        "then wait for the landing")
     args = p.parse_args(argv)
     for vehicle in args.vehicle:
         for scenario in args.scenario or ("missions", "flight"):
             print(f"== {vehicle} {scenario}", flush=True)
-            path = run(vehicle, scenario, args.instance, args.out, args.log_dir, args.shape)
+            path = run(vehicle, scenario, args.instance, args.out, args.log_dir, args.shape,
+                       args.sih_fw_fix, args.rtl_after_loiter)
             print(f"{path} ({path.stat().st_size // 1024} KiB)", flush=True)
     return 0
 

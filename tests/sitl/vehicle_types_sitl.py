@@ -12,7 +12,10 @@ Standard library only, no pytest (as the launchers it extends).
 Where the builds are: ``.sitl/ardupilot.env`` (``ARDUPLANE_BIN`` / ``ARDUROVER_BIN``, written by
 ``scripts/sitl/build-ardupilot.sh`` with ``SITL_VEHICLES`` containing plane / rover) or env vars
 of the same names; ``ARDUPILOT_SRC`` for the defaults files. PX4: as ``px4_sitl`` (one build,
-``px4_sitl_default``, holds all SIH airframes: nothing is rebuilt per type).
+``px4_sitl_default``, holds all SIH airframes: nothing is rebuilt per type). ``Px4SihSitl(...,
+sih_fw_fix=True)`` takes instead the build with PX4 PR #24034's SIH fix
+(scripts/sitl/px4-sih-fw-fix.patch): env ``PX4_FW_BUILD``, else ``PX4_FW_BUILD`` in
+``.sitl/px4.env`` (``PX4_SIH_FW_FIX=1 scripts/sitl/build-px4.sh`` writes it).
 
 Facts (measured 2026-12-24, see tests/sitl/ARDUPILOT_NOTES.md, PX4_NOTES.md and
 docs/vehicle-types-firmware.md):
@@ -53,6 +56,16 @@ PX4_SIH_AIRFRAMES: dict[str, tuple[int, str]] = {
     "airplane": (10041, "sihsim_airplane"),
     "xvert": (10042, "sihsim_xvert"),
 }
+
+
+def find_px4_fw_build() -> Path | None:
+    """The PX4 build patched with scripts/sitl/px4-sih-fw-fix.patch (its SIH airplane flies), or
+    None: env ``PX4_FW_BUILD``, else ``PX4_FW_BUILD`` in ``.sitl/px4.env``."""
+    s = os.environ.get("PX4_FW_BUILD") or read_env_file(px4_sitl.ENV_FILE).get("PX4_FW_BUILD")
+    if not s:
+        return None
+    build = Path(s)
+    return build.resolve() if px4_sitl._usable(build) else None
 
 
 def find_ardupilot_vehicle(vehicle: str) -> tuple[Path, Path] | None:
@@ -126,12 +139,21 @@ class ArduPilotVehicleSitl(ardupilot_sitl.ArduCopterSitl):
 
 class Px4SihSitl(px4_sitl.Px4Sitl):
     """A PX4 SIH process of any SIH airframe ("quadx", "airplane", "xvert"); otherwise as
-    :class:`Px4Sitl`."""
+    :class:`Px4Sitl`. ``sih_fw_fix=True``: the build from :func:`find_px4_fw_build` (v1.15.2 with
+    the upstream SIH fix; plain v1.15.2's airplane and tailsitter do not fly) unless ``build`` is
+    given."""
 
-    def __init__(self, airframe: str, instance: int, **kwargs: object) -> None:
+    def __init__(self, airframe: str, instance: int, *, sih_fw_fix: bool = False, **kwargs: object) -> None:
         if airframe not in PX4_SIH_AIRFRAMES:
             raise ValueError(f"airframe must be one of {sorted(PX4_SIH_AIRFRAMES)}, got {airframe!r}")
+        if sih_fw_fix and kwargs.get("build") is None:
+            fw_build = find_px4_fw_build()
+            if fw_build is None:
+                raise RuntimeError("no PX4 build with the SIH fix: set PX4_FW_BUILD or run "
+                                   "PX4_SIH_FW_FIX=1 PX4_SRC=/path/to/copy-of-v1.15.2 scripts/sitl/build-px4.sh")
+            kwargs["build"] = fw_build
         super().__init__(instance, **kwargs)  # type: ignore[arg-type]
+        self.sih_fw_fix = sih_fw_fix
         self.airframe = airframe
         self.autostart, self.sim_model = PX4_SIH_AIRFRAMES[airframe]
 
