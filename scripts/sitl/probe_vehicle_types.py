@@ -632,10 +632,13 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
                                   if m["from"] == "vehicle" and m["type"] == "COMMAND_ACK"]
     summary["last_seq"] = last_seq
     summary["boot"] = boot_facts(s, None)
-    return (f"{vehicle}: shape {shape} (task {TASK_SOUTH_M:.0f} m south of home, the vehicle facing north; "
+    task_m = -_ne(*SHAPE_TASK.get(shape, TASK))[0]
+    end = (f"after {rtl_after_s:.0f} s in the loiter MAV_CMD_NAV_RETURN_TO_LAUNCH, flown until disarmed"
+           if rtl_after_s is not None else "flown to the end")
+    return (f"{vehicle}: shape {shape} (task {task_m:.0f} m south of home, the vehicle facing north; "
             f"LOITER_TIME {FLIGHT_LONG_LOITER_S:.0f} s) uploaded at the first HEARTBEAT, start refusals "
             "probed before ready, uploaded again once home is set, started with the daemon's sequence, "
-            "flown to the end."), summary
+            f"{end}."), summary
 
 
 # ----------------------------------------------------------------------------- main
@@ -712,7 +715,8 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{prefix}-{name}.json"
     path.write_text(json.dumps(doc, indent=0, separators=(",", ":")) + "\n")
-    summary.update(firmware=firmware, transcript=path.name, task_north_m=-TASK_SOUTH_M)
+    task = SHAPE_TASK.get(shape or FLIGHT[vehicle][0], TASK) if scenario == "flight" else TASK
+    summary.update(firmware=firmware, transcript=path.name, task_north_m=round(_ne(*task)[0], 1))
     (out_dir / f"{prefix}-{name}.summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     return path
 
