@@ -4,8 +4,10 @@ allocation (`make test-sitl`; skipped, saying what to build, without their binar
 Each vehicle's kind comes from its HEARTBEAT; a pad only a copter may take, a ground task only the
 rover may, the far task the plane's. Every task reached, every upload verified, each start with
 its firmware's own GUIDED number and no refusal that is not transient; the plane circles on in AUTO
-after its task. The PX4 fixed-wing and tailsitter of the issue are not here: their SIH models do
-not fly in PX4 v1.15.2 (docs/vehicle-types-firmware.md).
+after its task. The second test adds a PX4 fixed-wing: PX4 v1.15.2's SIH airplane does not fly as
+released, so it runs on the build patched with scripts/sitl/px4-sih-fw-fix.patch
+(``PX4_SIH_FW_FIX=1 scripts/sitl/build-px4.sh``), and is skipped, saying so, without it. (The SIH
+tailsitter does not climb even patched: docs/vehicle-types-firmware.md.)
 """
 
 from __future__ import annotations
@@ -18,7 +20,12 @@ from typing import Any
 
 import pytest
 from fleet import HOME, DaemonProcess, Operator, Task, distance_m, kinds, offset, write_config
-from vehicle_types_sitl import ArduPilotVehicleSitl, find_ardupilot_vehicle
+from vehicle_types_sitl import (
+    ArduPilotVehicleSitl,
+    Px4SihSitl,
+    find_ardupilot_vehicle,
+    find_px4_fw_build,
+)
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
 
@@ -35,27 +42,41 @@ def report(name: str, figures: dict[str, Any]) -> None:
     print(f"\nSITL FIGURES {name}: " + ", ".join(f"{k}={v}" for k, v in figures.items()))
 
 
-def test_copter_plane_and_rover_each_fly_their_own_task(tmp_path: Path) -> None:
+def _need_ardupilot() -> None:
     for kind, _ in VEHICLES:
         if find_ardupilot_vehicle(kind) is None:
             pytest.skip(f"no Ardu{kind} SITL build: run SITL_VEHICLES='copter plane rover' "
                         "ARDUPILOT_SRC=... scripts/sitl/build-ardupilot.sh (make sitl-ardupilot)")
-    instances = []
+
+
+def _fly(tmp_path: Path, px4_plane: bool) -> dict[str, Any]:
+    """Start the fleet (and a PX4 airplane, sysid 4, when ``px4_plane``), run the daemon until
+    every task is done; the figures the tests check."""
+    tasks = list(TASKS) + ([(Task("WEST", -500.0, 300.0, 50.0), [])] if px4_plane else [])
+    instances: list[Any] = []
     for k, (kind, (east, north)) in enumerate(VEHICLES):
         lat, lon = offset(east, north)
         wd = tmp_path / f"{kind}-{k}"
         wd.mkdir()
         instances.append(ArduPilotVehicleSitl(kind, k, home=(lat, lon, HOME[2], 0.0),
                                               workdir=wd))
+    if px4_plane:
+        lat, lon = offset(0.0, -40.0)
+        wd = tmp_path / "px4-airplane-3"
+        wd.mkdir()
+        instances.append(Px4SihSitl("airplane", 3, home=(lat, lon, HOME[2]), workdir=wd,
+                                    sih_fw_fix=True, params={"SIM_BAT_DRAIN": 1200.0}))
     try:
         for inst in instances:
             inst.start()
         t0 = time.monotonic()
         fleet = SimpleNamespace(links=[i.endpoint for i in instances], instances=instances)
         cfg = write_config(tmp_path / "daemon.toml", fleet, [],  # type: ignore[arg-type]
-                           extra="[cost]\nturn_radius_m = 60.0")
+                           # batteries off: a copter whose battery cannot take it to the far
+                           # task another flies would be sent home, as it should; not this test
+                           extra="[cost]\nturn_radius_m = 60.0\n[energy]\nenabled = false")
         text = cfg.read_text().replace("takeoff_alt_rel_m = 10.0", "takeoff_alt_rel_m = 30.0")
-        for task, types in TASKS:
+        for task, types in tasks:
             lat, lon = task.lat_lon
             text += (f'[[tasks]]\nid = "{task.id}"\nlat_deg = {lat:.9f}\nlon_deg = {lon:.9f}\n'
                      f"alt_rel_m = {task.alt_rel_m}\n"
@@ -63,48 +84,97 @@ def test_copter_plane_and_rover_each_fly_their_own_task(tmp_path: Path) -> None:
         cfg.write_text(text)
         with DaemonProcess(cfg) as daemon:
             st = daemon.wait_for("every task done", lambda s: sorted(s.get("tasks_done", []))
-                                 == sorted(t.id for t, _ in TASKS), 420.0)
+                                 == sorted(t.id for t, _ in tasks), 480.0)
             elapsed = time.monotonic() - t0
-            time.sleep(8.0)  # the plane circles on; the rover and the copter hold
+            time.sleep(8.0)  # the planes circle on; the rover and the copter hold
             st = daemon.status()
             events = daemon.events()
-            # The operator's own link, opened now: Rover's and Plane's defaults stream on it from
-            # boot, and a link opened early would read its first positions from then.
-            ops = [Operator(f"tcp:127.0.0.1:{5762 + 10 * k}", k + 1)
-                   for k in range(len(instances))]
-            positions = {k + 1: ops[k].position(10.0) for k in range(len(instances))}
+            # The operator's own link to the ArduPilot vehicles, opened now: Rover's and Plane's
+            # defaults stream on it from boot, and a link opened early would read its first
+            # positions from then.
+            ops = [Operator(f"tcp:127.0.0.1:{5762 + 10 * k}", k + 1) for k in range(3)]
+            positions = {k + 1: ops[k].position(10.0) for k in range(3)}
             speeds = {}
-            for k in range(len(instances)):
+            for k in range(3):
                 msg = ops[k].recv(["GLOBAL_POSITION_INT"], 5.0)
-                speeds[k + 1] = (None if msg is None
-                                 else math.hypot(msg.vx, msg.vy) / 100.0)
+                speeds[k + 1] = (None if msg is None else math.hypot(msg.vx, msg.vy) / 100.0)
+            tracks = daemon.tracks()
         for op in ops:
             op.close()
     finally:
         for inst in instances:
             inst.stop()
+    return {"st": st, "events": events, "positions": positions, "speeds": speeds,
+            "elapsed": elapsed, "tasks": tasks, "tracks": tracks}
+
+
+def _check_ardupilot_part(r: dict[str, Any]) -> dict[str, Any]:
+    st, events, positions, speeds = r["st"], r["events"], r["positions"], r["speeds"]
     flown = {int(k): u["task"] for k, u in st["uploads"].items() if u.get("task")}
-    assert flown == {1: "PAD", 2: "FAR", 3: "GROUND"}, flown
-    assert st["vehicle_types"] == {"1": "copter", "2": "plane", "3": "rover"}, st["vehicle_types"]
+    assert flown[1] == "PAD" and flown[3] == "GROUND", flown
     for sysid, up in st["uploads"].items():
         assert up["verified"] and up["differences"] == [], (sysid, up)
         assert up["start"] == "started", (sysid, up)
     assert not kinds(events, "upload_failed") and not kinds(events, "start_failed")
-    started = {e["details"]["sysid"]: e["message"] for e in events
-               if e["kind"] == "mission_started"}
-    assert all("set mode GUIDED, arm, start mission" in m for m in started.values()), started
-    by_task = {t.id: t for t, _ in TASKS}
+    by_task = {t.id: t for t, _ in r["tasks"]}
     assert distance_m(positions[1], by_task["PAD"].lat_lon) < 5.0, positions
     assert distance_m(positions[3], by_task["GROUND"].lat_lon) < 5.0, positions
     # The plane passed its task and circles it (WP_LOITER_RAD-ish), at its cruise speed.
-    plane_off = distance_m(positions[2], by_task["FAR"].lat_lon)
+    plane_off = distance_m(positions[2], by_task[flown[2]].lat_lon)
     assert 20.0 < plane_off < 200.0 and speeds[2] is not None and speeds[2] > 10.0, \
         (plane_off, speeds)
     assert st["modes"]["2"]["mode"] == "AUTO" and st["modes"]["2"]["armed"]
-    refused = kinds(events, "start_refused")
-    report("mixed ardupilot", {"start_to_all_reached_s": f"{elapsed:.0f}",
+    return flown
+
+
+def test_copter_plane_and_rover_each_fly_their_own_task(tmp_path: Path) -> None:
+    _need_ardupilot()
+    r = _fly(tmp_path, px4_plane=False)
+    st, events = r["st"], r["events"]
+    flown = _check_ardupilot_part(r)
+    assert flown == {1: "PAD", 2: "FAR", 3: "GROUND"}, flown
+    assert st["vehicle_types"] == {"1": "copter", "2": "plane", "3": "rover"}, st["vehicle_types"]
+    started = {e["details"]["sysid"]: e["message"] for e in events
+               if e["kind"] == "mission_started"}
+    assert all("set mode GUIDED, arm, start mission" in m for m in started.values()), started
+    by_task = {t.id: t for t, _ in r["tasks"]}
+    report("mixed ardupilot", {"start_to_all_reached_s": f"{r['elapsed']:.0f}",
                                "uploads": st["stats"]["uploads_started"],
                                "upload_retries": st["stats"]["upload_retries"],
-                               "start_refusals": len(refused),
-                               "plane_from_task_m": f"{plane_off:.0f}",
-                               "plane_speed_m_s": f"{speeds[2]:.1f}"})
+                               "start_refusals": len(kinds(events, "start_refused")),
+                               "plane_from_task_m": "{:.0f}".format(distance_m(
+                                   r["positions"][2], by_task["FAR"].lat_lon)),
+                               "plane_speed_m_s": f"{r['speeds'][2]:.1f}"})
+
+
+def test_a_px4_fixed_wing_beside_them_flies_its_task_and_circles(tmp_path: Path) -> None:
+    _need_ardupilot()
+    if find_px4_fw_build() is None:
+        pytest.skip("no PX4 build with the SIH airplane fix (PX4 v1.15.2's SIH airplane fails "
+                    "on arming as released): PX4_SIH_FW_FIX=1 PX4_SRC=<a copy of v1.15.2> "
+                    "scripts/sitl/build-px4.sh")
+    r = _fly(tmp_path, px4_plane=True)
+    st, events = r["st"], r["events"]
+    flown = _check_ardupilot_part(r)
+    assert {flown[2], flown[4]} == {"FAR", "WEST"}, flown
+    assert st["vehicle_types"] == {"1": "copter", "2": "plane", "3": "rover", "4": "plane"}
+    started = {e["details"]["sysid"]: e["message"] for e in events
+               if e["kind"] == "mission_started"}
+    assert "start mission" in started[4] and "arm" not in started[4], started  # PX4: one command
+    by_task = {t.id: t for t, _ in r["tasks"]}
+    # After its task the PX4 plane circles it (NAV_LOITER_RAD, 80 m) in AUTO.MISSION, armed.
+    last = r["tracks"].get(4, [])[-20:]
+    assert last, "no track of the PX4 plane"
+    off = [distance_m((lat, lon), by_task[flown[4]].lat_lon) for _t, lat, lon in last]
+    assert all(40.0 < d < 160.0 for d in off), off
+    assert st["modes"]["4"]["mode"] == "AUTO.MISSION" and st["modes"]["4"]["armed"]
+    reached = {e["details"]["task_id"]: e["monotonic_s"] for e in events
+               if e["kind"] == "task_item_reached"}
+    report("mixed ardupilot + px4 plane", {
+        "start_to_all_reached_s": f"{r['elapsed']:.0f}",
+        "uploads": st["stats"]["uploads_started"],
+        "upload_retries": st["stats"]["upload_retries"],
+        "start_refusals": len(kinds(events, "start_refused")),
+        "px4_plane_task": flown[4],
+        "px4_plane_from_task_m": f"{min(off):.0f}-{max(off):.0f}",
+        "tasks_reached": sorted(reached)})
