@@ -2,7 +2,8 @@
 """Probe real SITL of the vehicle types beyond multicopters, as a pymavlink GCS, and record it.
 
     PYTHONPATH=. .venv/bin/python scripts/sitl/probe_vehicle_types.py --vehicle arduplane --scenario missions
-    ... --vehicle rover --scenario flight      # vehicles: arduplane rover px4-fw px4-vtol
+    ... --vehicle rover --scenario flight --shape wp-only   # vehicles: arduplane rover px4-fw px4-vtol
+    ... --vehicle arduplane --scenario flight --shape loiter-unlim --retask   # (px4-quad: a control)
 
 One vehicle at a time, a fresh process per scenario (tests/sitl/vehicle_types_sitl.py launches it
 the way tests/sitl/ardupilot_sitl.py and px4_sitl.py do; instance --instance, default 6):
@@ -15,13 +16,15 @@ the way tests/sitl/ardupilot_sitl.py and px4_sitl.py do; instance --instance, de
   then the one that works, every COMMAND_ACK and STATUSTEXT), MISSION_ITEM_REACHED /
   MISSION_CURRENT, and from GLOBAL_POSITION_INT: climb-out distance, cruise ground speed, the
   radius of the turn back to the task (which is placed behind the vehicle), the time to the
-  task and the radius flown around it.
+  task and the radius flown around it. ``--retask`` (ArduPilot, a shape with an open end): then
+  the same shape to a second task uploaded in flight and its task item made current.
 
-Writes ``tests/data/transcripts/vehicle-types/<prefix>-<scenario>.json`` in the format of
-tests/conformance/record.py (its Session and thin() are used; GLOBAL_POSITION_INT kept at 1 Hz
-in flights) -- in a subfolder because tests/conformance/test_mock_vs_firmware.py replays every
+Writes ``tests/data/transcripts/vehicle-types/<prefix>-<scenario>[-<shape>[-retask]].json`` in
+the format of tests/conformance/record.py (its Session and thin() are used; GLOBAL_POSITION_INT
+kept every 2 s in flights; the figures are computed from every message, before thinning) -- in a subfolder because tests/conformance/test_mock_vs_firmware.py replays every
 ``tests/data/transcripts/*.json`` against the (multicopter) mock -- and the measured summary
-to ``<prefix>-<scenario>.summary.json`` beside it. ``t_s`` is seconds since process launch.
+to ``<name>.summary.json`` beside it. ``t_s`` is seconds since process launch. PX4 keeps the
+reasons of its mission checks on its console: ``--log-dir`` copies it (and ArduPilot's stdout).
 """
 
 from __future__ import annotations
