@@ -204,6 +204,9 @@ class FleetSupervisor:
         # Set to tick at once (the eligible set may have grown); a deadline to tick at.
         self._kicked = False
         self._wake_at_s: float | None = None
+        # The vehicles whose mission may wait for a retry (only MissionJob.failed starts a wait):
+        # next_deadline looks at these, not at every mission.
+        self._retry_waits: set[int] = set()
         self._eligible_ids: frozenset[int] = frozenset()
         # Startup: each vehicle's mission is read before its first decision.
         self.startup = StartupGate(settings.startup, settings.fleet)
@@ -260,8 +263,13 @@ class FleetSupervisor:
         at once), or None."""
         if self._kicked:
             return -math.inf
-        times = [m.retry_at_s for m in self.missions.values()
-                 if m.phase is Phase.RETRY_WAIT and m.retry_at_s is not None]
+        times = []
+        for sysid in list(self._retry_waits):  # called for every message: not every mission
+            m = self.missions.get(sysid)
+            if m is None or m.phase is not Phase.RETRY_WAIT:
+                self._retry_waits.discard(sysid)
+            elif m.retry_at_s is not None:
+                times.append(m.retry_at_s)
         if self._wake_at_s is not None:
             times.append(self._wake_at_s)
         return min(times) if times else None
@@ -1357,6 +1365,7 @@ class FleetSupervisor:
                 self._begin_start(sysid, mission, "uploaded", now)
             return
         if not mission.failed(final, detail=detail, differs=differs, now_s=now, policy=policy):
+            self._retry_waits.add(sysid)
             return  # the next attempt is due at retry_at_s
         self.stats.uploads_failed += 1
         self._event("upload_failed", f"vehicle {sysid}: task {mission.task_id}: "
