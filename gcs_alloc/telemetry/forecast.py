@@ -407,6 +407,23 @@ def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return i, j
 
 
+@functools.cache
+def _strided(n: int) -> NDArray[np.intp]:
+    """``_MAX_FIT_POINTS`` indices of ``n`` samples, evenly strided, the newest always in."""
+    return np.unique(np.round(np.linspace(0, n - 1, _MAX_FIT_POINTS)).astype(int))
+
+
+def _median(x: NDArray[np.float64]) -> float:
+    """``np.median(x)`` of a non-empty 1-D array, bit for bit (the middle of one sort, or the
+    mean of the middle two), without its overhead (~50 us a call, three calls a fit)."""
+    s = np.sort(x)
+    n = len(s)
+    if math.isnan(s[-1]):  # np.sort puts NaN last; np.median of anything with NaN is NaN
+        return math.nan
+    h = n // 2
+    return float(s[h]) if n % 2 else float((s[h - 1] + s[h]) / 2)
+
+
 def _quantiles(s: NDArray[np.float64]) -> tuple[float, float, float]:
     """The 25th, 50th and 75th percentiles of ``s`` (numpy's linear interpolation), from one
     sort: ``np.percentile`` costs ~0.3 ms a call in overhead on these few hundred slopes."""
@@ -428,9 +445,12 @@ def _theil_sen(t: NDArray[np.float64], y: NDArray[np.float64]
     i, j = _pairs(len(t))
     dt = t[j] - t[i]
     keep = dt > _TIME_TOLERANCE_S
-    if not np.any(keep):
+    if not keep.any():
         return None
-    s = (y[j][keep] - y[i][keep]) / dt[keep]
+    if keep.all():  # the usual case: every pair has distinct times (the same slopes, unmasked)
+        s = (y[j] - y[i]) / dt
+    else:
+        s = (y[j][keep] - y[i][keep]) / dt[keep]
     q1, med, q3 = _quantiles(s)
     return med, (q3 - q1) / 1.349
 
@@ -500,7 +520,7 @@ class _Track:
         t = np.fromiter(self.t, dtype=np.float64, count=n)
         y = np.fromiter(self.y, dtype=np.float64, count=n)
         if n > _MAX_FIT_POINTS:  # evenly strided, the newest always in
-            pick = np.unique(np.round(np.linspace(0, n - 1, _MAX_FIT_POINTS)).astype(int))
+            pick = _strided(n)
             t, y = t[pick], y[pick]
         fit_log = _theil_sen(t, y)
         fit_m = _theil_sen(t, np.exp(y))
@@ -512,10 +532,10 @@ class _Track:
         fit_recent = _theil_sen(t[half:], np.exp(y[half:]))
         self.slope_recent_m_s = None if fit_recent is None else fit_recent[0]
         resid = y - self.slope_log * t
-        resid -= np.median(resid)
-        self.scatter_log = float(1.4826 * np.median(np.abs(resid)))
+        resid -= _median(resid)
+        self.scatter_log = float(1.4826 * _median(np.abs(resid)))
         if abs(self.slope_log) <= cfg.flat_per_s and span >= cfg.settle_span_s:
-            self.settled = float(np.median(y))
+            self.settled = _median(y)
 
     def regime(self, now_s: float, evidence: bool, cfg: ForecastConfig) -> Regime:
         if self.reset_at_s is not None and now_s - self.reset_at_s <= cfg.reset_hold_s:
