@@ -187,6 +187,34 @@ def _origin_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, f
     return float(x), float(y), float(z)
 
 
+_ELLIPSOID: Final = pymap3d.Ellipsoid.from_name("wgs84")  # what pymap3d uses by default
+
+
+def _geodetic2ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+    """``pymap3d.geodetic2ecef(lat_deg, lon_deg, alt_m, deg=True)``, bit for bit: its
+    expressions, its numpy functions on the same scalars, without building its ellipsoid and
+    dispatching on types for every point (the daemon converts every fix of every vehicle)."""
+    lat = np.radians(lat_deg)
+    lon = np.radians(lon_deg)
+    a, b = _ELLIPSOID.semimajor_axis, _ELLIPSOID.semiminor_axis
+    cos_lat = float(np.cos(lat))
+    sin_lat = float(np.sin(lat))
+    n = a**2 / float(np.hypot(a * cos_lat, b * sin_lat))
+    x = (n + alt_m) * cos_lat * float(np.cos(lon))
+    y = (n + alt_m) * cos_lat * float(np.sin(lon))
+    z = (n * (b / a) ** 2 + alt_m) * sin_lat
+    return x, y, z
+
+
+@functools.lru_cache(maxsize=64)
+def _uvw2enu_trig(lat0_deg: float, lon0_deg: float) -> tuple[float, float, float, float]:
+    """cos, sin of an origin's longitude and latitude as ``pymap3d.uvw2enu`` computes them."""
+    lat0 = np.radians(lat0_deg)
+    lon0 = np.radians(lon0_deg)
+    return (float(np.cos(lon0)), float(np.sin(lon0)), float(np.cos(lat0)),
+            float(np.sin(lat0)))
+
+
 @functools.lru_cache(maxsize=64)
 def _enu_from_ecef(lat_deg: float, lon_deg: float) -> NDArray[np.float64]:
     r = ecef_to_enu_rotation(lat_deg, lon_deg)
@@ -229,11 +257,17 @@ class LocalFrame:
     def to_enu_m(self, lat_deg: float, lon_deg: float, alt_m: float) -> NDArray[np.float64]:
         """Position of a geodetic point in this frame: array([east_m, north_m, up_m])."""
         _check_geodetic(lat_deg, lon_deg, alt_m, "point")
-        # pymap3d.geodetic2enu's steps, with the origin's ECEF computed once per frame.
-        x1, y1, z1 = pymap3d.geodetic2ecef(lat_deg, lon_deg, alt_m, deg=True)
+        # pymap3d.geodetic2enu's steps and arithmetic (bit for bit), with the origin's ECEF and
+        # the trigonometry of uvw2enu computed once per frame, in plain floats.
+        x1, y1, z1 = _geodetic2ecef(lat_deg, lon_deg, alt_m)
         x2, y2, z2 = _origin_ecef(self.lat_deg, self.lon_deg, self.alt_m)
-        e, n, u = pymap3d.uvw2enu(x1 - x2, y1 - y2, z1 - z2, self.lat_deg, self.lon_deg, deg=True)
-        return np.array([float(e), float(n), float(u)])
+        du, dv, dw = x1 - x2, y1 - y2, z1 - z2
+        cos_lon0, sin_lon0, cos_lat0, sin_lat0 = _uvw2enu_trig(self.lat_deg, self.lon_deg)
+        t = cos_lon0 * du + sin_lon0 * dv
+        e = -sin_lon0 * du + cos_lon0 * dv
+        u = cos_lat0 * t + sin_lat0 * dw
+        n = -sin_lat0 * t + cos_lat0 * dw
+        return np.array([e, n, u])
 
     def to_geodetic(self, enu_m: ArrayLike) -> tuple[float, float, float]:
         """The geodetic point of a position in this frame: (lat_deg, lon_deg, alt_m)."""
