@@ -140,10 +140,11 @@ def covariance_type(source: str, cov_enu_m2: ArrayLike) -> PositionCovarianceTyp
     if src is CovarianceSource.GLOBAL_POSITION_INT_COV:
         return PositionCovarianceType.KNOWN
     if src is CovarianceSource.ODOMETRY:
-        c = np.asarray(cov_enu_m2, dtype=float)
-        off = c - np.diag(np.diag(c))
-        return (PositionCovarianceType.KNOWN if np.any(off != 0.0)
-                else PositionCovarianceType.DIAGONAL_KNOWN)
+        # c - diag(diag(c)) != 0 anywhere, in plain floats (x - x is NaN for x inf or NaN).
+        rows = np.asarray(cov_enu_m2, dtype=float).tolist()
+        known = any(x != 0.0 if i != j else not math.isfinite(x)
+                    for i, row in enumerate(rows) for j, x in enumerate(row))
+        return PositionCovarianceType.KNOWN if known else PositionCovarianceType.DIAGONAL_KNOWN
     if src in (CovarianceSource.GPS_RAW_INT_ACCURACY, CovarianceSource.ESTIMATOR_STATUS):
         return PositionCovarianceType.DIAGONAL_KNOWN
     return PositionCovarianceType.APPROXIMATED  # DOP x UERE, or the default

@@ -285,11 +285,15 @@ def location_fix_message(
     """
     if isinstance(timestamp_ns, bool) or not isinstance(timestamp_ns, int) or timestamp_ns < 0:
         raise InputError(f"timestamp_ns must be a non-negative int, got {timestamp_ns!r}")
-    rows = [list(r) for r in cov_enu_m2]
-    if len(rows) != 3 or any(len(r) != 3 for r in rows):
+    tolist = getattr(cov_enu_m2, "tolist", None)  # a numpy array: its floats in one call
+    rows = tolist() if callable(tolist) else [list(r) for r in cov_enu_m2]
+    if len(rows) != 3 or any(not isinstance(r, list) or len(r) != 3 for r in rows):
         raise InputError("cov_enu_m2 must be 3x3")
     values = [x for row in rows for x in row]
-    flat = [_finite(f"cov_enu_m2[{i // 3}][{i % 3}]", x) for i, x in enumerate(values)]
+    flat = [float(x) for x in values]
+    if not all(map(math.isfinite, flat)):  # the names only for the error (a location a second)
+        for i, x in enumerate(values):
+            _finite(f"cov_enu_m2[{i // 3}][{i % 3}]", x)
     sec, nsec = divmod(timestamp_ns, 1_000_000_000)
     return {
         "timestamp": {"sec": sec, "nsec": nsec},
