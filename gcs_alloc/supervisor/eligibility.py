@@ -12,25 +12,47 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
+from numpy.typing import NDArray
 
+from gcs_alloc.errors import InputError
 from gcs_alloc.supervisor.engine import VehicleInput
-from gcs_alloc.telemetry.propagate import PropagationConfig, is_stale, propagate
-from gcs_alloc.telemetry.registry import VehicleRegistry
+from gcs_alloc.telemetry.propagate import PropagationConfig, fix_age_s, propagate
+from gcs_alloc.telemetry.registry import Motion, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
 
-__all__ = ["eligible_inputs", "positioned", "vehicle_input"]
+__all__ = ["eligible_inputs", "mean_of", "positioned", "positioned_motion", "vehicle_input"]
+
+
+def positioned_motion(registry: VehicleRegistry, key: VehicleKey, now_s: float,
+                      propagation: PropagationConfig) -> Motion | None:
+    """:func:`positioned`'s verdict on ``key`` without building its state (the supervisor asks
+    it of every vehicle at every tick, and most states change between two ticks): its motion
+    if it may be allocated on, None otherwise."""
+    motion = registry.motion(key)  # None exactly when the state is
+    if motion is None or motion.position_enu_m is None \
+            or registry.conflict(key.sysid, now_s) is not None:
+        return None
+    if fix_age_s(key, motion.time_s, now_s) > propagation.staleness_timeout_s:
+        return None  # stale
+    return motion
 
 
 def positioned(registry: VehicleRegistry, key: VehicleKey, now_s: float,
                propagation: PropagationConfig) -> VehicleState | None:
     """``key``'s state if it may be allocated on: a local position, no system-id conflict, a
     fix that is not stale. None otherwise."""
-    state = registry.state(key, now_s)
-    if state is None or state.position_enu_m is None or state.sysid_conflict is not None:
+    if positioned_motion(registry, key, now_s, propagation) is None:
         return None
-    if is_stale(state, now_s, propagation):
-        return None
-    return state
+    return registry.state(key, now_s)
+
+
+def mean_of(key: VehicleKey, motion: Motion, now_s: float) -> NDArray[np.float64]:
+    """``propagate.mean_at`` of ``key``'s state (the same numbers), from its motion."""
+    if motion.position_enu_m is None:
+        raise InputError(f"vehicle {key}: no local ENU position (the registry has no frame)")
+    out: NDArray[np.float64] = (motion.position_enu_m
+                                + motion.velocity_enu_m_s * fix_age_s(key, motion.time_s, now_s))
+    return out
 
 
 def vehicle_input(state: VehicleState, now_s: float, propagation: PropagationConfig,

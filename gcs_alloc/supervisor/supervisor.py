@@ -104,7 +104,7 @@ from gcs_alloc.supervisor import decision_log
 from gcs_alloc.supervisor.batteries import FleetBatteries
 from gcs_alloc.supervisor.claims import ClaimBook
 from gcs_alloc.supervisor.commit import CommitGate, wait_cost_per_s
-from gcs_alloc.supervisor.eligibility import positioned, vehicle_input
+from gcs_alloc.supervisor.eligibility import mean_of, positioned_motion, vehicle_input
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
 from gcs_alloc.supervisor.missions import MissionJob, Phase, differences_text
@@ -113,7 +113,7 @@ from gcs_alloc.supervisor.startup import StartupGate, route_in
 from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
 from gcs_alloc.supervisor.watch import MissionWatch
 from gcs_alloc.telemetry.propagate import mean_at
-from gcs_alloc.telemetry.registry import RegistryEventKind, VehicleRegistry
+from gcs_alloc.telemetry.registry import Motion, RegistryEventKind, VehicleRegistry
 from gcs_alloc.telemetry.state import VehicleKey, VehicleState
 
 if TYPE_CHECKING:  # the shell's settings type composes the units' policies; no import at run time
@@ -641,11 +641,12 @@ class FleetSupervisor:
             self._plan_logged = self.engine.plan
             for change in self.hold_book.update(now):
                 self._hold_changed(change, now)
-            states = self._eligible(now)
-            ids = [st.key.sysid for st in states]
+            eligible = self._eligible(now)
+            ids = [key.sysid for key, _ in eligible]
             self._eligible_ids = frozenset(ids)
             plan = self.engine.plan
-            means = {st.key.sysid: mean_at(st, now) for st in states if st.key.sysid in plan}
+            means = {key.sysid: mean_of(key, motion, now) for key, motion in eligible
+                     if key.sysid in plan}
             for tid in self.engine.check_arrivals(means, now):
                 self.claims.task_done(tid, now)
                 self.stats.tasks_done += 1
@@ -655,10 +656,11 @@ class FleetSupervisor:
             for sysid in self.commit.expired(now):
                 self.engine.request_replan(f"vehicle {sysid}'s wait for a fix is over")
             reason = self.engine.replan_reason(now, ids)
-            if reason is not None and states and self._may_decide(now, self._eligible_ids):
-                self._decide(now, [vehicle_input(st, now, self.settings.propagation,
+            if reason is not None and eligible and self._may_decide(now, self._eligible_ids):
+                self._decide(now, [vehicle_input(self._state(key, now), now,
+                                                 self.settings.propagation,
                                                  self.settings.vehicle_speeds_m_s)
-                                   for st in states], reason)
+                                   for key, _ in eligible], reason)
             self._retry_due(now, self._eligible_ids)
             if self.last_decision is not None:
                 self._follow_plan(now)
@@ -672,25 +674,34 @@ class FleetSupervisor:
             self._event("done", "every task is done", now)
             self._out.append(act.Stop("every task is done"))
 
-    def _eligible(self, now: float) -> list[VehicleState]:
-        """The states of the vehicles that take part now (fresh, ready, not held, no conflict);
-        vehicles heard without a position are asked again, positions logged."""
+    def _eligible(self, now: float) -> list[tuple[VehicleKey, Motion]]:
+        """The vehicles that take part now (fresh, ready, not held, no conflict), with their
+        motions; vehicles heard without a position are asked again, positions logged. Their
+        states are built only where they are read (a location logged, a decision): most change
+        between two ticks, and a tick needs only where each vehicle is."""
         out = []
         for key in self.registry.keys():  # noqa: SIM118 - a VehicleRegistry, not a dict
             if self.settings.fleet is not None and key.sysid not in self.settings.fleet:
                 continue
-            if self.registry.state(key, now) is None:
+            if self.registry.motion(key) is None:  # None exactly when its state is
                 if self.streams.due(key.sysid, now):
                     self._request_streams(key.sysid, now)
                 continue
-            state = positioned(self.registry, key, now, self.settings.propagation)
-            if state is None:
+            motion = positioned_motion(self.registry, key, now, self.settings.propagation)
+            if motion is None:
                 continue
-            self._log_location(key, state, now)
+            if self._location_due(key, now):
+                self._log_location(key, self._state(key, now), now)
             if not self.startup.is_ready(key.sysid) or self.held(key.sysid):
                 continue
-            out.append(state)
+            out.append((key, motion))
         return out
+
+    def _state(self, key: VehicleKey, now: float) -> VehicleState:
+        """The state of a vehicle :func:`positioned_motion` has just let in."""
+        state = self.registry.state(key, now)
+        assert state is not None  # the motion was there: so is the state
+        return state
 
     def _may_decide(self, now: float, eligible: frozenset[int]) -> bool:
         """The first decision waits for the fleet to be heard, its missions read and its
@@ -1521,11 +1532,14 @@ class FleetSupervisor:
         self._out.append(act.Record(topics.DAEMON_EVENTS, daemon_records.event_message(
             kind, message, now_s=now, details=details)))
 
+    def _location_due(self, key: VehicleKey, now: float) -> bool:
+        return now - self._location_logged_at.get(key.sysid, -math.inf) >= \
+            self.settings.operator.location_log_period_s
+
     def _log_location(self, key: VehicleKey, state: VehicleState, now: float) -> None:
         """The vehicle's position (and its place in the 3D scene) and its decoded state, at most
         every ``OperatorPolicy.location_log_period_s``."""
-        if now - self._location_logged_at.get(key.sysid, -math.inf) < \
-                self.settings.operator.location_log_period_s:
+        if not self._location_due(key, now):
             return
         self._location_logged_at[key.sysid] = now
         task = self._plan_logged.get(key.sysid)

@@ -197,12 +197,18 @@ class PropagatedState:
 
 def age_s(state: VehicleState, now_s: float) -> float:
     """Seconds since the state's fix; raises if ``now_s`` is before it (a clock mix-up)."""
+    return fix_age_s(state.key, state.time_s, now_s)
+
+
+def fix_age_s(key: VehicleKey, time_s: float, now_s: float) -> float:
+    """:func:`age_s` of ``key``'s fix that arrived at ``time_s`` (``VehicleState.time_s``), for
+    a caller that has the fix's time without the state."""
     if not math.isfinite(now_s):
         raise InputError(f"now_s must be finite, got {now_s!r}")
-    dt = now_s - state.time_s
+    dt = now_s - time_s
     if dt < -_TIME_TOLERANCE_S:
         raise InputError(
-            f"now_s {now_s!r} is before the fix time {state.time_s!r} of vehicle {state.key}"
+            f"now_s {now_s!r} is before the fix time {time_s!r} of vehicle {key}"
         )
     return max(0.0, dt)
 

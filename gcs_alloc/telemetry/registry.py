@@ -174,6 +174,11 @@ class Motion:
     _sample: Sample[GlobalPosition]
     _rotation: NDArray[np.float64] | None
 
+    @property
+    def time_s(self) -> float:
+        """Arrival time of its fix (monotonic s): the state's ``VehicleState.time_s``."""
+        return self._sample.time_s
+
 
 def _frozen(a: NDArray[np.float64]) -> NDArray[np.float64]:
     out = np.array(a, dtype=np.float64, copy=True)
@@ -493,7 +498,7 @@ class VehicleRegistry:
         with_fix = not self._has_no_fix(rec)
         # A position that starts a run (the state had none usable) dates the estimator's own
         # covariances: those that arrived before it are not this position's (``_samples``).
-        new_run = last is None or rec.fix_lost or self._fix_problem(rec) is not None
+        new_run = last is None or rec.fix_lost or self._unusable(rec)
         # Only fixes with a 3-D fix, with no (0, 0) between them, are compared for a jump: the
         # first position after a fix is where the vehicle is, whatever its estimator said before.
         compare = with_fix and rec.position_had_fix and rec.no_position_s is None
@@ -667,6 +672,14 @@ class VehicleRegistry:
         rec = self._records.get(key)
         return None if rec is None else self._fix_problem(rec)
 
+    @staticmethod
+    def _unusable(rec: _Record) -> bool:
+        """``_fix_problem(rec) is not None``, without building the words (asked for every
+        vehicle at every tick and for every position)."""
+        gps = rec.gps_raw
+        return ((gps is not None and not gps.value.has_3d_fix) or rec.no_position_s is not None
+                or rec.position is None or not rec.position_had_fix)
+
     def _fix_problem(self, rec: _Record) -> str | None:
         problems = []
         gps = rec.gps_raw
@@ -691,7 +704,7 @@ class VehicleRegistry:
         its own fix time ``VehicleState.time_s``; use ``propagate`` to bring it to ``now_s``.
         """
         rec = self._records.get(key)
-        if rec is None or rec.position is None or self._fix_problem(rec) is not None:
+        if rec is None or rec.position is None or self._unusable(rec):
             return None
         conflict = self.conflict(key.sysid, now_s)
         cached = self._states.get(key)
@@ -737,7 +750,7 @@ class VehicleRegistry:
         covariance; ``None`` exactly when :meth:`state` is ``None``. Built once per accepted
         position (a reader of every GLOBAL_POSITION_INT need not build the whole state)."""
         rec = self._records.get(key)
-        if rec is None or rec.position is None or self._fix_problem(rec) is not None:
+        if rec is None or rec.position is None or self._unusable(rec):
             return None
         return self._motion(key, rec.position)
 
