@@ -44,11 +44,14 @@ import base64
 import binascii
 import functools
 import importlib.metadata
+import io
 import json
 import logging
 import math
 import os
+import struct
 import tempfile
+from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping
 from datetime import UTC, datetime
 from enum import Enum
@@ -56,8 +59,9 @@ from pathlib import Path
 from typing import IO, Any, Final, Self
 
 import numpy as np
+from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
-from mcap.records import ChunkIndex
+from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from gcs_alloc.errors import InputError
@@ -203,6 +207,81 @@ def _pack_chunk_indexes(writer: Writer, memory_cap_bytes: int) -> PackedChunkInd
     packed = PackedChunkIndexes(memory_cap_bytes)
     setattr(writer, attribute, packed)
     return packed
+
+
+#: mcap's Message record ahead of its data: opcode, record length, channel id, sequence, log
+#: and publish times (what ``Message.write`` writes in six calls and a seek back).
+_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")
+_MESSAGE_OPCODE: Final = 0x05
+_MESSAGE_FIXED_LEN: Final = 22
+_FAST_APPEND_MCAP: Final = "1.6.0"  # the version whose add_message this was checked against
+
+
+class _MessageAppender:
+    """``mcap.writer.Writer.add_message`` of a chunked writer, byte for byte, in one pack: the
+    same statistics, chunk bookkeeping, message index entry and record bytes, then the same
+    chunk-size check. The daemon appends a record for every message it receives (~3,500/s
+    from 200 vehicles); mcap's own call builds a ``Message`` and writes it in six struct calls
+    and a seek back, ~14 us of the ~26 us a record cost (mcap 1.6.0, this machine).
+
+    The second place that reads mcap's private attributes (``_pack_chunk_indexes`` is the
+    first), so it is used only with the mcap version it was checked against and only when they
+    are what it expects; :func:`message_appender` returns None otherwise and the writer calls
+    ``add_message``. ``tests/unit/test_mcaplog_roundtrip.py`` compares both ways' bytes.
+    """
+
+    __slots__ = ("_chunk", "_finalize", "_limit", "_stats")
+
+    def __init__(self, writer: Writer, chunk: ChunkBuilder, chunk_size: int) -> None:
+        self._stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        self._chunk = chunk
+        self._finalize = writer._Writer__finalize_chunk  # type: ignore[attr-defined]
+        self._limit = chunk_size
+
+    def add(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+            sequence: int) -> None:
+        stats = self._stats
+        if stats.message_count == 0:
+            stats.message_start_time = log_time
+        else:
+            stats.message_start_time = min(log_time, stats.message_start_time)
+        stats.message_end_time = max(log_time, stats.message_end_time)
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        chunk = self._chunk
+        if chunk.num_messages == 0:
+            chunk.message_start_time = log_time
+        else:
+            chunk.message_start_time = min(chunk.message_start_time, log_time)
+        chunk.message_end_time = max(chunk.message_end_time, log_time)
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                     records=[])
+        buffer = chunk.record_writer._buffer  # a new BytesIO after each chunk: fetched here
+        index.records.append((log_time, buffer.tell()))
+        chunk.num_messages += 1
+        buffer.write(_MESSAGE_HEAD.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED_LEN + len(data),
+                                        channel_id, sequence, log_time, publish_time))
+        buffer.write(data)
+        if buffer.tell() > self._limit:  # Writer.__maybe_finalize_chunk
+            self._finalize()
+
+
+def message_appender(writer: Writer, chunk_size: int) -> _MessageAppender | None:
+    """A :class:`_MessageAppender` for ``writer`` (just started), or None to use
+    ``add_message``: another mcap version, no chunking, or internals not as expected."""
+    if importlib.metadata.version("mcap") != _FAST_APPEND_MCAP or type(writer) is not Writer:
+        return None
+    chunk = getattr(writer, "_Writer__chunk_builder", None)
+    stats = getattr(writer, "_Writer__statistics", None)
+    if not isinstance(chunk, ChunkBuilder) or not isinstance(
+            getattr(chunk.record_writer, "_buffer", None), io.BytesIO) \
+            or not isinstance(getattr(stats, "channel_message_counts", None), defaultdict) \
+            or not callable(getattr(writer, "_Writer__finalize_chunk", None)) \
+            or getattr(writer, "_Writer__chunk_size", None) != chunk_size:
+        return None
+    return _MessageAppender(writer, chunk, chunk_size)
 
 
 @functools.cache
@@ -381,6 +460,7 @@ class McapLogWriter:
         self._stream: IO[bytes] | None = None
         self._owns_stream = False
         self._writer: Writer | None = None
+        self._appender: _MessageAppender | None = None
         self._chunk_indexes: PackedChunkIndexes | None = None
         self._state = WriterState.NEW
         self._schema_ids: dict[str, tuple[int, bytes]] = {}
@@ -495,6 +575,7 @@ class McapLogWriter:
         )
         self._chunk_indexes = _pack_chunk_indexes(self._writer, self._chunk_index_cap)
         self._writer.start(profile="", library=f"gcs-alloc {self._software_version}")
+        self._appender = message_appender(self._writer, self._chunk_size)
         meta = {
             **self._metadata,
             "log_schema_version": str(LOG_SCHEMA_VERSION),
@@ -594,13 +675,13 @@ class McapLogWriter:
     def _append(self, writer: Writer, name: str, channel_id: int, data: bytes,
                 log_time_ns: int, publish_time_ns: int, now_s: float) -> None:
         sequence = self._sequences.get(name, 0) % 0xFFFF_FFFF + 1
-        writer.add_message(
-            channel_id=channel_id,
-            log_time=_check_ns("log_time_ns", log_time_ns),
-            data=data,
-            publish_time=_check_ns("publish_time_ns", publish_time_ns),
-            sequence=sequence,
-        )
+        log_time = _check_ns("log_time_ns", log_time_ns)
+        publish_time = _check_ns("publish_time_ns", publish_time_ns)
+        if self._appender is not None:
+            self._appender.add(channel_id, log_time, data, publish_time, sequence)
+        else:
+            writer.add_message(channel_id=channel_id, log_time=log_time, data=data,
+                               publish_time=publish_time, sequence=sequence)
         self._sequences[name] = sequence
         self._messages_written += 1
         self._pending += 1

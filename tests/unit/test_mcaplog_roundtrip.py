@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_alloc.errors import GcsAllocError, InputError
 from gcs_alloc.mcaplog import topics as T
+from gcs_alloc.mcaplog import writer as writer_module
 from gcs_alloc.mcaplog.errors import LogReadError, LogStateError
 from gcs_alloc.mcaplog.reader import (
     EndState,
@@ -76,6 +77,36 @@ def test_round_trip_finished_log_through_bytesio() -> None:
     assert summary.software_version == "9.9.9"
     assert summary.metadata["gcs_alloc"]["run"] == "test"
     assert summary.library == "gcs-alloc 9.9.9"
+
+
+@pytest.mark.parametrize("chunk_size_bytes", [64, 1024, 256 * 1024])
+def test_the_writers_own_message_append_writes_what_mcaps_add_message_writes(
+        monkeypatch: pytest.MonkeyPatch, chunk_size_bytes: int) -> None:
+    # The same messages (three channels, raw packets among them, chunks cut small or not, log
+    # times out of order) with the writer's one-pack append and with mcap's add_message.
+    def write(fast: bool) -> bytes:
+        if not fast:
+            monkeypatch.setattr(writer_module, "message_appender", lambda *a: None)
+        buf = io.BytesIO()
+        w = McapLogWriter(buf, software_version="9.9.9", chunk_size_bytes=chunk_size_bytes,
+                          flush_every_messages=7)
+        w.start(now_s=0.0)
+        assert (w._appender is not None) is fast
+        for i in range(60):
+            t = 1000 + (i * 7919) % 61  # out of order, as two clocks' records can be
+            if i % 4 == 3:
+                w.write_raw_telemetry(bytes([0xFE, 9, i % 256, 1, 1, 0]) + bytes(11), link="l",
+                                      arrival_monotonic_s=0.1 * i, log_time_ns=t, now_s=0.1 * i)
+                continue
+            topic = (V1, V2, T.DAEMON_EVENTS)[i % 3]
+            w.register(topic)
+            msg = event(i) if topic is T.DAEMON_EVENTS else fix(i)
+            w.write(topic, msg, log_time_ns=t, publish_time_ns=500 + i, now_s=0.1 * i)
+        w.finish(now_s=9.0)
+        monkeypatch.undo()
+        return buf.getvalue()
+
+    assert write(True) == write(False)
 
 
 def test_topic_filter() -> None:
