@@ -40,13 +40,13 @@ Why 60 vehicles and not 200: on the 2-core machine of issue 23 the daemon took 0
 per message received (daemon_load at 40 vehicles: 700 msg/s at 55 % CPU), so one core ingested
 ~1,200-1,600 messages/s; 200 vehicles at the default rates send ~3,600/s and the run collapses
 (kernel drops from the first minute, vehicles going stale, a decision at every tick, uploads
-failing). In the replay of ``benchmarks/ingest_cpu.py`` a message now costs ~0.26-0.34 ms and
-the 10 Hz tick ~0.17 ms per vehicle (2026-12-24, a loaded machine: docs/benchmarks.md), and live
+failing). In the replay of ``benchmarks/ingest_cpu.py`` a message now costs ~0.24-0.26 ms and
+the 10 Hz tick ~0.15 ms per vehicle (2026-12-24, load ~1: docs/benchmarks.md), and live
 the event loop, the sockets and the uploads come on top (20 vehicles: ~350 msg/s at 25 % of a
 core, all included). 200 vehicles need more than that core: the cold start's ~3,700 msg/s took
 95 % of it and the run collapsed again, adaptive rates off or on (on: 2,733 msg/s read at 49 s,
 with drops, the cold start's traffic not yet brought down); on the same shared machine (load
-1-6) so did 120 and, in three of four runs (the code before included), 90; 60 held. ``--vehicles 200`` runs where the daemon keeps up.
+1-6) so did 120 and, in four of five runs (the code before included), 90; 60 held. ``--vehicles 200`` runs where the daemon keeps up.
 
     python benchmarks/telemetry_rates.py                 # 60 vehicles, off and on, ~9 min
     python benchmarks/telemetry_rates.py --quick         # 30 vehicles, a 40 s window, ~4 min
