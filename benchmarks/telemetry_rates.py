@@ -46,7 +46,8 @@ the event loop, the sockets and the uploads come on top (20 vehicles: ~350 msg/s
 core, all included). 200 vehicles need more than that core: the cold start's ~3,700 msg/s took
 95 % of it and the run collapsed again, adaptive rates off or on (on: 2,733 msg/s read at 49 s,
 with drops, the cold start's traffic not yet brought down); on the same shared machine (load
-1-6) so did 120 and, in four of five runs (the code before included), 90; 60 held. ``--vehicles 200`` runs where the daemon keeps up.
+1-6) so did 120 and, in four of five runs (the code before included), 90; 60 held.
+``--vehicles 200`` runs where the daemon keeps up.
 
     python benchmarks/telemetry_rates.py                 # 60 vehicles, off and on, ~9 min
     python benchmarks/telemetry_rates.py --quick         # 30 vehicles, a 40 s window, ~4 min
