@@ -4,7 +4,7 @@ What this is for: a multicopter hovers and turns on the spot; a fixed-wing aircr
 and circles where a copter would hold; a VTOL takes off and lands like a copter and cruises like
 a plane; a rover (or boat) never leaves the ground. The daemon learns which one a system is from
 its HEARTBEAT (``type``, MAV_TYPE) and the configuration may say it instead
-(``[vehicle_types] by_sysid``). :func:`vehicle_type_of` reads MAV_TYPE; :func:`ardupilot_modes`
+(``[fleet.vehicle_type]``). :func:`vehicle_type_of` reads MAV_TYPE; :func:`ardupilot_modes`
 gives the ``custom_mode`` numbers of the ArduPilot firmware that flies each type (ArduCopter,
 ArduPlane, Rover number their modes differently; PX4 numbers its modes alike for every type).
 
@@ -18,7 +18,7 @@ hold, a return and a landing for each type is from the firmware (``ArduPlane/mod
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import Final
 
@@ -50,11 +50,6 @@ class VehicleType(StrEnum):
     def airborne(self) -> bool:
         """Whether it flies (a takeoff, an altitude at each task)."""
         return self is not VehicleType.ROVER
-
-    @property
-    def hovers(self) -> bool:
-        """Whether it can hold still over a point (a copter, or a VTOL in its copter mode)."""
-        return self in (VehicleType.COPTER, VehicleType.VTOL)
 
 
 _BY_MAV_TYPE: Final[Mapping[int, VehicleType]] = {
@@ -105,7 +100,6 @@ class ArduPilotModes:
     motors, a rover).
     """
 
-    firmware: str
     auto: int
     guided: int
     rtl: int
@@ -125,17 +119,15 @@ def _names(enum: type[CopterMode | PlaneMode | RoverMode]) -> dict[int, str]:
 
 
 _ARDUCOPTER: Final = ArduPilotModes(
-    firmware="ArduCopter", auto=CopterMode.AUTO, guided=CopterMode.GUIDED, rtl=CopterMode.RTL,
+    auto=CopterMode.AUTO, guided=CopterMode.GUIDED, rtl=CopterMode.RTL,
     hold=CopterMode.BRAKE, land=CopterMode.LAND, names=_names(CopterMode))
 _ARDUPLANE: Final = ArduPilotModes(
-    firmware="ArduPlane", auto=PlaneMode.AUTO, guided=PlaneMode.GUIDED, rtl=PlaneMode.RTL,
+    auto=PlaneMode.AUTO, guided=PlaneMode.GUIDED, rtl=PlaneMode.RTL,
     hold=PlaneMode.LOITER, land=None, names=_names(PlaneMode))
 # A quadplane is ArduPlane too: QLAND lands where it is, vertically.
-_ARDUPLANE_VTOL: Final = ArduPilotModes(
-    firmware="ArduPlane", auto=PlaneMode.AUTO, guided=PlaneMode.GUIDED, rtl=PlaneMode.RTL,
-    hold=PlaneMode.LOITER, land=PlaneMode.QLAND, names=_names(PlaneMode))
+_ARDUPLANE_VTOL: Final = replace(_ARDUPLANE, land=PlaneMode.QLAND)
 _ARDUROVER: Final = ArduPilotModes(
-    firmware="Rover", auto=RoverMode.AUTO, guided=RoverMode.GUIDED, rtl=RoverMode.RTL,
+    auto=RoverMode.AUTO, guided=RoverMode.GUIDED, rtl=RoverMode.RTL,
     hold=RoverMode.HOLD, land=None, names=_names(RoverMode))
 
 

@@ -104,12 +104,12 @@ def release_mode(autopilot: int, action: ReleaseAction,
         modes = ardupilot_modes(vehicle_type)
         if action is ReleaseAction.HOLD:
             number = modes.hold
-        elif action is ReleaseAction.RTL or modes.land is None and vehicle_type.airborne:
+        elif action is ReleaseAction.RTL:
             number = modes.rtl
-        elif modes.land is None:
-            number = modes.hold
-        else:
+        elif modes.land is not None:
             number = modes.land
+        else:  # no landing where it is: an aircraft returns, a rover holds
+            number = modes.rtl if vehicle_type.airborne else modes.hold
         return ModeTarget(name=modes.names[number],
                           params=(float(MavModeFlag.CUSTOM_MODE_ENABLED), float(number)),
                           custom_mode=int(number))

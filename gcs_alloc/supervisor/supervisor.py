@@ -439,7 +439,7 @@ class FleetSupervisor:
             mode = self.hold_book.heartbeat(sysid, autopilot=int(msg.autopilot),
                                             base_mode=int(msg.base_mode),
                                             custom_mode=int(msg.custom_mode), now_s=now,
-                                            vehicle_type=self._vehicle_type(sysid, msg))
+                                            vehicle_type=self._vehicle_type(sysid))
             if not mode.armed:
                 self._sent_home.discard(sysid)  # landed: it may fly again (a new battery)
                 self._holding.discard(sysid)
@@ -1209,27 +1209,25 @@ class FleetSupervisor:
         """The (vehicle, task) pairs a task's ``vehicle_types`` rule out: a vehicle of another
         kind is never given it (it is not a battery's doing: nobody is sent home for it)."""
         out: set[tuple[int, str]] = set()
+        kinds = {v.sysid: self._vehicle_type(v.sysid) for v in vehicles}
         for task in self.engine.open_tasks():
             geo = self.geo_tasks.get(task.id)
             if geo is None or not geo.vehicle_types:
                 continue
-            out.update((v.sysid, task.id) for v in vehicles
-                       if self._vehicle_type(v.sysid) not in geo.vehicle_types)
+            out.update((sysid, task.id) for sysid, kind in kinds.items()
+                       if kind not in geo.vehicle_types)
         return out
 
-    def _vehicle_type(self, sysid: int, heartbeat: Any = None) -> VehicleType:
-        """What ``sysid`` is: ``[fleet.vehicle_type]`` where the config says, else its
-        HEARTBEAT's MAV_TYPE (``heartbeat``: one just received), else a copter (a GENERIC
-        system, MAVSDK's vehicle: what the daemon flew before it knew of types)."""
+    def _vehicle_type(self, sysid: int) -> VehicleType:
+        """What ``sysid`` is: ``[fleet.vehicle_type]`` where the config says, else its latest
+        HEARTBEAT's MAV_TYPE (the registry has it before :meth:`receive` reads the message),
+        else a copter (a GENERIC system, MAVSDK's vehicle: what the daemon flew before it
+        knew of types)."""
         configured = self.settings.vehicle_types.get(sysid)
         if configured is not None:
             return configured
-        if heartbeat is None:
-            heartbeat = self.registry.heartbeat(_autopilot_key(sysid))
-            mav_type = None if heartbeat is None else heartbeat.mav_type
-        else:
-            mav_type = heartbeat.type
-        found = None if mav_type is None else vehicle_type_of(int(mav_type))
+        heartbeat = self.registry.heartbeat(_autopilot_key(sysid))
+        found = None if heartbeat is None else vehicle_type_of(heartbeat.mav_type)
         return VehicleType.COPTER if found is None else found
 
     def _storage(self, key: VehicleKey) -> StorageModel:
