@@ -53,7 +53,7 @@ from gcs_alloc.alloc.costs import CostModel, fenced_cost
 from gcs_alloc.alloc.problem import FloatArray
 from gcs_alloc.errors import InputError
 from gcs_alloc.geofence import FenceRules
-from gcs_alloc.mavlink_vocab import MavAutopilot, MavModeFlag
+from gcs_alloc.mavlink_vocab import CopterMode, MavAutopilot, MavModeFlag, PlaneMode, RoverMode
 from gcs_alloc.supervisor.routing import (
     BatteryLimits,
     RouteInput,
@@ -251,52 +251,35 @@ class FlightModeInfo:
         return self.mode_class is ModeClass.MANUAL
 
 
+def _classified(modes: type[CopterMode | PlaneMode | RoverMode], manual: Collection[int],
+                unknown: Collection[int] = ()) -> Mapping[int, tuple[str, ModeClass]]:
+    """Every mode of an ArduPilot firmware (its name as ardupilotmega.xml gives it) -> (name,
+    class): ``manual`` fly the pilot's sticks, ``unknown`` say nothing, the others are
+    automatic."""
+    return {int(m): (m.name, ModeClass.MANUAL if m in manual else
+                     ModeClass.UNKNOWN if m in unknown else ModeClass.AUTOMATIC) for m in modes}
+
+
 #: ArduCopter ``custom_mode`` (COPTER_MODE in ardupilotmega.xml) -> (name, class). LOITER and
 #: POSHOLD hold position but fly the pilot's sticks, so they are manual; BRAKE, RTL, LAND are not.
-ARDUCOPTER_MODES: Mapping[int, tuple[str, ModeClass]] = {
-    0: ("STABILIZE", ModeClass.MANUAL), 1: ("ACRO", ModeClass.MANUAL),
-    2: ("ALT_HOLD", ModeClass.MANUAL), 3: ("AUTO", ModeClass.AUTOMATIC),
-    4: ("GUIDED", ModeClass.AUTOMATIC), 5: ("LOITER", ModeClass.MANUAL),
-    6: ("RTL", ModeClass.AUTOMATIC), 7: ("CIRCLE", ModeClass.AUTOMATIC),
-    9: ("LAND", ModeClass.AUTOMATIC), 11: ("DRIFT", ModeClass.MANUAL),
-    13: ("SPORT", ModeClass.MANUAL), 14: ("FLIP", ModeClass.MANUAL),
-    15: ("AUTOTUNE", ModeClass.MANUAL), 16: ("POSHOLD", ModeClass.MANUAL),
-    17: ("BRAKE", ModeClass.AUTOMATIC), 18: ("THROW", ModeClass.MANUAL),
-    19: ("AVOID_ADSB", ModeClass.AUTOMATIC), 20: ("GUIDED_NOGPS", ModeClass.AUTOMATIC),
-    21: ("SMART_RTL", ModeClass.AUTOMATIC), 22: ("FLOWHOLD", ModeClass.MANUAL),
-    23: ("FOLLOW", ModeClass.AUTOMATIC), 24: ("ZIGZAG", ModeClass.MANUAL),
-    25: ("SYSTEMID", ModeClass.MANUAL), 26: ("AUTOROTATE", ModeClass.AUTOMATIC),
-    27: ("AUTO_RTL", ModeClass.AUTOMATIC), 28: ("TURTLE", ModeClass.MANUAL),
-}
+ARDUCOPTER_MODES: Mapping[int, tuple[str, ModeClass]] = _classified(CopterMode, manual=(
+    CopterMode.STABILIZE, CopterMode.ACRO, CopterMode.ALT_HOLD, CopterMode.LOITER,
+    CopterMode.DRIFT, CopterMode.SPORT, CopterMode.FLIP, CopterMode.AUTOTUNE, CopterMode.POSHOLD,
+    CopterMode.THROW, CopterMode.FLOWHOLD, CopterMode.ZIGZAG, CopterMode.SYSTEMID,
+    CopterMode.TURTLE))
 
 #: ArduPlane ``custom_mode`` (PLANE_MODE) -> (name, class). Plane's LOITER circles on its own
 #: (no stick holds it there), so it is automatic; its Q- hover modes fly the sticks.
-ARDUPLANE_MODES: Mapping[int, tuple[str, ModeClass]] = {
-    0: ("MANUAL", ModeClass.MANUAL), 1: ("CIRCLE", ModeClass.AUTOMATIC),
-    2: ("STABILIZE", ModeClass.MANUAL), 3: ("TRAINING", ModeClass.MANUAL),
-    4: ("ACRO", ModeClass.MANUAL), 5: ("FLY_BY_WIRE_A", ModeClass.MANUAL),
-    6: ("FLY_BY_WIRE_B", ModeClass.MANUAL), 7: ("CRUISE", ModeClass.MANUAL),
-    8: ("AUTOTUNE", ModeClass.MANUAL), 10: ("AUTO", ModeClass.AUTOMATIC),
-    11: ("RTL", ModeClass.AUTOMATIC), 12: ("LOITER", ModeClass.AUTOMATIC),
-    13: ("TAKEOFF", ModeClass.AUTOMATIC), 14: ("AVOID_ADSB", ModeClass.AUTOMATIC),
-    15: ("GUIDED", ModeClass.AUTOMATIC), 16: ("INITIALISING", ModeClass.UNKNOWN),
-    17: ("QSTABILIZE", ModeClass.MANUAL), 18: ("QHOVER", ModeClass.MANUAL),
-    19: ("QLOITER", ModeClass.MANUAL), 20: ("QLAND", ModeClass.AUTOMATIC),
-    21: ("QRTL", ModeClass.AUTOMATIC), 22: ("QAUTOTUNE", ModeClass.MANUAL),
-    23: ("QACRO", ModeClass.MANUAL), 24: ("THERMAL", ModeClass.AUTOMATIC),
-    25: ("LOITER_ALT_QLAND", ModeClass.AUTOMATIC), 26: ("AUTOLAND", ModeClass.AUTOMATIC),
-}
+ARDUPLANE_MODES: Mapping[int, tuple[str, ModeClass]] = _classified(PlaneMode, manual=(
+    PlaneMode.MANUAL, PlaneMode.STABILIZE, PlaneMode.TRAINING, PlaneMode.ACRO,
+    PlaneMode.FLY_BY_WIRE_A, PlaneMode.FLY_BY_WIRE_B, PlaneMode.CRUISE, PlaneMode.AUTOTUNE,
+    PlaneMode.QSTABILIZE, PlaneMode.QHOVER, PlaneMode.QLOITER, PlaneMode.QAUTOTUNE,
+    PlaneMode.QACRO), unknown=(PlaneMode.INITIALIZING,))
 
 #: ArduPilot Rover ``custom_mode`` (ROVER_MODE) -> (name, class).
-ARDUROVER_MODES: Mapping[int, tuple[str, ModeClass]] = {
-    0: ("MANUAL", ModeClass.MANUAL), 1: ("ACRO", ModeClass.MANUAL),
-    3: ("STEERING", ModeClass.MANUAL), 4: ("HOLD", ModeClass.AUTOMATIC),
-    5: ("LOITER", ModeClass.AUTOMATIC), 6: ("FOLLOW", ModeClass.AUTOMATIC),
-    7: ("SIMPLE", ModeClass.MANUAL), 8: ("DOCK", ModeClass.AUTOMATIC),
-    9: ("CIRCLE", ModeClass.AUTOMATIC), 10: ("AUTO", ModeClass.AUTOMATIC),
-    11: ("RTL", ModeClass.AUTOMATIC), 12: ("SMART_RTL", ModeClass.AUTOMATIC),
-    15: ("GUIDED", ModeClass.AUTOMATIC), 16: ("INITIALISING", ModeClass.UNKNOWN),
-}
+ARDUROVER_MODES: Mapping[int, tuple[str, ModeClass]] = _classified(RoverMode, manual=(
+    RoverMode.MANUAL, RoverMode.ACRO, RoverMode.STEERING, RoverMode.SIMPLE),
+    unknown=(RoverMode.INITIALIZING,))
 
 _ARDUPILOT_MODES: Mapping[VehicleType, Mapping[int, tuple[str, ModeClass]]] = {
     VehicleType.COPTER: ARDUCOPTER_MODES, VehicleType.PLANE: ARDUPLANE_MODES,
