@@ -158,14 +158,15 @@ def make_cost(name: str, problem: Problem, default_speed_m_s: float | None = Non
     vehicles have turning radii (fixed-wing aircraft) gets the turning model of
     :mod:`gcs_alloc.alloc.turning`, in metres or seconds; the others' rows are unchanged.
     """
-    turning = problem.turn_radius_m is not None and problem.heading_rad is not None
-    if name == "distance" and turning:
-        assert problem.heading_rad is not None and problem.turn_radius_m is not None
-        heading = np.nan_to_num(problem.heading_rad, nan=0.0)  # radius 0 where NaN
-        return TurningDistanceCost(TurningTimeCost(heading, problem.turn_radius_m,
-                                                   np.ones(problem.m)))
+    def turning(speeds_m_s: FloatArray) -> TurningTimeCost | None:
+        if problem.turn_radius_m is None or problem.heading_rad is None:  # set together
+            return None
+        heading = np.nan_to_num(problem.heading_rad, nan=0.0)  # its radius is 0 where NaN
+        return TurningTimeCost(heading, problem.turn_radius_m, speeds_m_s)
+
     if name == "distance":
-        return DistanceCost()
+        unit = turning(np.ones(problem.m))
+        return DistanceCost() if unit is None else TurningDistanceCost(unit)
     if name == "travel_time":
         speeds = np.array(problem.speed_m_s, dtype=np.float64)
         missing = np.isnan(speeds)
@@ -178,9 +179,6 @@ def make_cost(name: str, problem: Problem, default_speed_m_s: float | None = Non
             if not (np.isfinite(default_speed_m_s) and default_speed_m_s > 0):
                 raise InputError("cost travel_time: default_speed_m_s must be a positive number")
             speeds[missing] = default_speed_m_s
-        if turning:
-            assert problem.heading_rad is not None and problem.turn_radius_m is not None
-            return TurningTimeCost(np.nan_to_num(problem.heading_rad, nan=0.0),
-                                   problem.turn_radius_m, speeds)
-        return TravelTimeCost(speeds)
+        timed = turning(speeds)
+        return TravelTimeCost(speeds) if timed is None else timed
     raise InputError(f"cost: unknown cost {name!r} (expected 'distance' or 'travel_time')")

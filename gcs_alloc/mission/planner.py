@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 from gcs_alloc.errors import InputError
+from gcs_alloc.geo import LocalFrame
 from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame
 from gcs_alloc.mission.items import MissionItem
 from gcs_alloc.vehicle_types import VehicleType
@@ -425,47 +426,29 @@ def plan_route_mission(
 _FW_GLIDE_DEG = 4.0
 
 
-def _px4_landing(vehicle_type: VehicleType, frame: int, home: GeoPoint,
+def _px4_landing(vehicle_type: VehicleType, frame_of_items: int, home: GeoPoint,
                  last: GeoPoint) -> list[dict[str, object]]:
     """Land at ``home`` as PX4 wants it: a VTOL comes down vertically there (NAV_VTOL_LAND); a
     fixed-wing flies DO_LAND_START (frame MISSION: PX4 refuses it in a global frame), an
     approach waypoint on the line from home toward ``last`` (the last task) at the glide
     slope's distance for ``last``'s altitude, and NAV_LAND at home."""
     if vehicle_type is VehicleType.VTOL:
-        return [_landing(vehicle_type, frame, home)]
+        return [_landing(vehicle_type, frame_of_items, home)]
     alt = max(last.alt_rel_m, 1.0)
     reach_m = alt / math.tan(math.radians(_FW_GLIDE_DEG))
-    east, north = _offset_m(home, last)
+    frame = LocalFrame(lat_deg=home.lat_deg, lon_deg=home.lon_deg, alt_m=0.0)
+    east, north, _ = frame.to_enu_m(last.lat_deg, last.lon_deg, 0.0)
     span = math.hypot(east, north)
     ux, uy = (east / span, north / span) if span > 1.0 else (0.0, 1.0)
-    lat, lon = _moved(home, ux * reach_m, uy * reach_m)
+    lat, lon, _ = frame.to_geodetic((ux * reach_m, uy * reach_m, 0.0))
     approach = GeoPoint(lat_deg=lat, lon_deg=lon, alt_rel_m=alt)
     return [
         {"frame": MavFrame.MISSION, "command": MavCmd.DO_LAND_START},
-        {"frame": frame, "command": MavCmd.NAV_WAYPOINT, "param4": math.nan,
+        {"frame": frame_of_items, "command": MavCmd.NAV_WAYPOINT, "param4": math.nan,
          "x": approach.lat_degE7, "y": approach.lon_degE7, "z": float(alt)},
-        {"frame": frame, "command": MavCmd.NAV_LAND, "param4": math.nan,
+        {"frame": frame_of_items, "command": MavCmd.NAV_LAND, "param4": math.nan,
          "x": home.lat_degE7, "y": home.lon_degE7, "z": 0.0},
     ]
-
-
-_EARTH_RADIUS_M = 6_378_137.0
-
-
-def _offset_m(origin: GeoPoint, to: GeoPoint) -> tuple[float, float]:
-    """East, north metres from ``origin`` to ``to`` (equirectangular: a few km at most)."""
-    north = math.radians(to.lat_deg - origin.lat_deg) * _EARTH_RADIUS_M
-    east = (math.radians(to.lon_deg - origin.lon_deg) * _EARTH_RADIUS_M
-            * math.cos(math.radians(origin.lat_deg)))
-    return east, north
-
-
-def _moved(origin: GeoPoint, east_m: float, north_m: float) -> tuple[float, float]:
-    """The latitude and longitude ``east_m``, ``north_m`` from ``origin``."""
-    lat = origin.lat_deg + math.degrees(north_m / _EARTH_RADIUS_M)
-    lon = origin.lon_deg + math.degrees(
-        east_m / (_EARTH_RADIUS_M * math.cos(math.radians(origin.lat_deg))))
-    return lat, lon
 
 
 def _landing(vehicle_type: VehicleType, frame: int, where: GeoPoint) -> dict[str, object]:

@@ -239,7 +239,12 @@ def test_plane_storage_verifies_its_own_shape() -> None:
 def test_px4_fixed_wing_missions_end_with_a_landing_pattern_at_home() -> None:
     """PX4 refuses a fixed-wing mission without a landing (MIS_TKO_LAND_REQ 2): after the
     hold, or as the return, it lands at home along a glide no steeper than FW_LND_ANG."""
-    from gcs_alloc.mission.planner import _offset_m
+    from gcs_alloc.geo import LocalFrame
+
+    def _offset_m(origin: GeoPoint, to: GeoPoint) -> tuple[float, float]:
+        east, north, _ = LocalFrame(lat_deg=origin.lat_deg, lon_deg=origin.lon_deg,
+                                    alt_m=0.0).to_enu_m(to.lat_deg, to.lon_deg, 0.0)
+        return float(east), float(north)
     hold = plan(VehicleType.PLANE, takeoff_pitch_deg=12.0)
     assert commands(hold) == ["NAV_TAKEOFF", "NAV_WAYPOINT", "NAV_WAYPOINT", "NAV_LOITER_UNLIM",
                               "DO_LAND_START", "NAV_WAYPOINT", "NAV_LAND"]
