@@ -1262,29 +1262,18 @@ def _vehicle_priors(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
     return out
 
 
-def _cruise_speeds(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
-                   given: _Given) -> None:
-    table = _TABLES["cost.cruise_speed_m_s"]
-    assert table.mapping is not None
-    speeds = _per_vehicle(src, raw, fleet, table.path,
-                          replace(table.mapping, hint=float, low=0.0, low_open=True))
-    given.set(src, "settings", "vehicle_speeds_m_s", speeds, table.path)
-
-
-def _release_actions(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
-                     given: _Given) -> None:
-    table = _TABLES["release.vehicle_action"]
-    assert table.mapping is not None
-    actions = _per_vehicle(src, raw, fleet, table.path, replace(table.mapping, hint=ReleaseAction))
-    given.set(src, "settings.release", "vehicle_actions", actions, table.path)
-
-
-def _vehicle_types(src: _Source, raw: dict[str, Any], fleet: FleetConfig,
-                   given: _Given) -> None:
-    table = _TABLES["fleet.vehicle_type"]
-    assert table.mapping is not None
-    kinds = _per_vehicle(src, raw, fleet, table.path, replace(table.mapping, hint=VehicleType))
-    given.set(src, "settings", "vehicle_types", kinds, table.path)
+def _per_vehicle_table(src: _Source, doc: Mapping[str, Any], path: str, fleet: FleetConfig,
+                       given: _Given, **key: Any) -> None:
+    """A table of system id = value at ``path`` (``[cost.cruise_speed_m_s]``,
+    ``[release.vehicle_action]``, ``[fleet.vehicle_type]``), if the file has one, into the
+    field its mapping key names; ``key``: how each value is converted (its hint, bounds)."""
+    raw = _free_table(src, doc, path)
+    if raw is None:
+        return
+    mapping = _TABLES[path].mapping
+    assert mapping is not None
+    values = _per_vehicle(src, raw, fleet, path, replace(mapping, **key))
+    given.set(src, mapping.node, mapping.field, values, path)
 
 
 def _check_dir_writable(src: _Source, key: str, path: Path) -> None:
@@ -1380,15 +1369,10 @@ def load_config(path: str | os.PathLike[str]) -> LoadedConfig:
         except GcsAllocError as exc:
             raise src.error(given.path("signing", "key_file", "signing"), str(exc)) from None
     links = _links(src, doc.get("links"), signing)
-    cruise = _free_table(src, doc, "cost.cruise_speed_m_s")
-    if cruise is not None:
-        _cruise_speeds(src, cruise, fleet, given)
-    actions = _free_table(src, doc, "release.vehicle_action")
-    if actions is not None:
-        _release_actions(src, actions, fleet, given)
-    kinds = _free_table(src, doc, "fleet.vehicle_type")
-    if kinds is not None:
-        _vehicle_types(src, kinds, fleet, given)
+    _per_vehicle_table(src, doc, "cost.cruise_speed_m_s", fleet, given, hint=float, low=0.0,
+                       low_open=True)
+    _per_vehicle_table(src, doc, "release.vehicle_action", fleet, given, hint=ReleaseAction)
+    _per_vehicle_table(src, doc, "fleet.vehicle_type", fleet, given, hint=VehicleType)
     tasks, tasks_path, task_files = _tasks_of_document(src, doc, frame)
 
     own = given.values.get("settings", {}).get("source_system",
