@@ -100,11 +100,6 @@ class Autopilot:
         return self.pos_enu_m[2] <= self.home_enu_m[2] + 1e-6
 
     @property
-    def on_ground_vehicle(self) -> bool:
-        """A rover: always on the ground, never "landing"."""
-        return self.airframe is Airframe.ROVER
-
-    @property
     def alt_rel_m(self) -> float:
         return self.pos_enu_m[2] - self.home_enu_m[2]
 
@@ -131,16 +126,13 @@ class Autopilot:
 
     # ------------------------------------------------------------------ commands
 
-    def arm(self, *, booting: bool, any_mode: bool = False) -> MavResult:
-        """Arm (the vehicle core decides about pre-arm checks; ``booting`` refuses)."""
+    def arm(self, *, booting: bool) -> MavResult:
+        """Arm (the vehicle core decides about pre-arm checks and the modes that may not arm,
+        per firmware; ``booting`` refuses)."""
         if self.armed:
             return MavResult.ACCEPTED
         if booting:
             return MavResult.TEMPORARILY_REJECTED
-        refused = ((FlightMode.AUTO, FlightMode.RTL, FlightMode.LAND)
-                   if self.airframe is Airframe.COPTER else (FlightMode.RTL,))
-        if self.flavour is Flavour.ARDUPILOT and not any_mode and self.mode in refused:
-            return MavResult.FAILED  # ArduCopter: "Mode not armable" (Plane, Rover: RTL)
         self.armed = True
         self._ground_idle_s = 0.0
         self._enter_mode(self.mode)
@@ -234,7 +226,7 @@ class Autopilot:
             return
         delay = self.cfg.disarm_delay_s
         if self.armed and self.landed and self._goal is None and delay > 0 \
-                and not self.on_ground_vehicle:
+                and self.airframe is not Airframe.ROVER:  # a rover is at work on the ground
             # Copter::auto_disarm_check / PX4 COM_DISARM_PRFLT: on the ground, not taking off.
             self._ground_idle_s += dt_s
             if self._ground_idle_s >= delay:

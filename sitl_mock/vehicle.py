@@ -536,7 +536,7 @@ class VehicleCore:
                         self._text(MavSeverity.CRITICAL, "Arm: " + reason)
                 self._logging_until_s = now_s + _LOG_PERSIST_S  # AP_Logger logs the refusal
                 return MavResult.FAILED
-            result = ap.arm(booting=False, any_mode=forced)
+            result = ap.arm(booting=False)
             if result is MavResult.ACCEPTED and report:
                 self._text(MavSeverity.INFO, "Arming motors")  # SITL builds say so
             return result
