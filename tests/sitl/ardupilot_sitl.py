@@ -201,6 +201,7 @@ class ArduCopterSitl(SitlProcess):
         self.start_timeout = start_timeout
         self.stop_timeout = stop_timeout
         self._binary = Path(binary) if binary is not None else None
+        self.defaults_rel = DEFAULTS_REL  # relative to the ArduPilot tree (another vehicle's: a subclass)
         self._proc: subprocess.Popen[bytes] | None = None
         self._log_file = None
         self.started_at: float | None = None  # time.monotonic() at launch
@@ -234,7 +235,7 @@ class ArduCopterSitl(SitlProcess):
         self.rundir.mkdir(parents=True, exist_ok=True)
         if self.log_path.exists():
             self.log_path.replace(self.log_path.with_suffix(".log.1"))
-        defaults = [str(src / DEFAULTS_REL)]
+        defaults = [str(src / self.defaults_rel)]
         if self.params:
             extra = self.rundir / "extra.parm"
             extra.write_text("# written by tests/sitl/ardupilot_sitl.py\n"

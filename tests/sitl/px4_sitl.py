@@ -174,6 +174,8 @@ class Px4Sitl(SitlProcess):
         self.start_timeout = start_timeout
         self.stop_timeout = stop_timeout
         self._build = Path(build) if build is not None else None
+        # The SIH airframe rcS starts (a subclass may fly another: tests/sitl/vehicle_types_sitl.py)
+        self.autostart, self.sim_model = AUTOSTART_SIH_QUADX, "sihsim_quadx"
         self._proc: subprocess.Popen[bytes] | None = None
         self._log_file: IO[bytes] | None = None
         self.started_at: float | None = None  # time.monotonic() at launch
@@ -199,6 +201,9 @@ class Px4Sitl(SitlProcess):
                 f"PX4 SITL build {build} has no executable bin/px4 or no etc/init.d-posix/rcS: "
                 f"(re)build it with `{BUILD_HINT}`"
             )
+        airframe = build / "etc" / "init.d-posix" / "airframes" / f"{self.autostart}_{self.sim_model}"
+        if not airframe.is_file():
+            raise RuntimeError(f"PX4 build {build} has no airframe {airframe.name}")
         self._check_instance_free()
 
         if not self.keep_state and self.rootfs.exists():
@@ -218,9 +223,9 @@ class Px4Sitl(SitlProcess):
         ):
             env.pop(key, None)
         env.update(
-            PX4_SYS_AUTOSTART=str(AUTOSTART_SIH_QUADX),
+            PX4_SYS_AUTOSTART=str(self.autostart),
             PX4_SIMULATOR="sihsim",
-            PX4_SIM_MODEL="sihsim_quadx",
+            PX4_SIM_MODEL=self.sim_model,
             PX4_HOME_LAT=str(round(lat * 1e7)),  # SIH_LOC_LAT0 is INT32 deg*1e7
             PX4_HOME_LON=str(round(lon * 1e7)),
             HEADLESS="1",

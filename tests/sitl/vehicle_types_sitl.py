@@ -31,9 +31,6 @@ docs/vehicle-types-firmware.md):
 from __future__ import annotations
 
 import os
-import shutil
-import subprocess
-import time
 from pathlib import Path
 
 import ardupilot_sitl
@@ -97,40 +94,17 @@ class ArduPilotVehicleSitl(ardupilot_sitl.ArduCopterSitl):
         self.vehicle = vehicle
         self.rundir = self.workdir / f"ardu{vehicle}-{instance}"
         self.log_path = self.rundir / f"ardu{vehicle}.log"
+        self.defaults_rel = ARDUPILOT_VEHICLES[vehicle][3]
 
-    def start(self) -> None:
-        if self.running():
-            raise RuntimeError(f"{self!r} is already running")
+    def _resolve(self) -> tuple[Path, Path]:
+        """This vehicle's binary and tree (ArduCopterSitl.start launches it as it launches
+        ArduCopter, with this vehicle's defaults file)."""
         found = find_ardupilot_vehicle(self.vehicle)
         if found is None:
             raise RuntimeError(
                 f"no Ardu{self.vehicle} SITL build: run SITL_VEHICLES={self.vehicle} "
                 f"{ardupilot_sitl.BUILD_HINT}")
-        binary, src = self._binary or found[0], found[1]
-        if ardupilot_sitl._listening(self.port):
-            raise RuntimeError(f"TCP port {self.port} is already in use: pick another instance")
-        self.rundir.mkdir(parents=True, exist_ok=True)
-        if self.log_path.exists():
-            self.log_path.replace(self.log_path.with_suffix(".log.1"))
-        defaults = [str(src / ARDUPILOT_VEHICLES[self.vehicle][3])]
-        if self.params:
-            extra = self.rundir / "extra.parm"
-            extra.write_text("# written by tests/sitl/vehicle_types_sitl.py\n"
-                             + "".join(f"{k} {float(v)!r}\n" for k, v in self.params.items()))
-            defaults.append(str(extra))
-        lat, lon, alt, hdg = self.home
-        self.command = [
-            str(binary), "-I", str(self.instance), "--sysid", str(self.sysid),
-            "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{hdg:.2f}", "--model", self.model,
-            "--speedup", f"{self.speedup:g}", "--defaults", ",".join(defaults),
-            "--serial0", "tcp:0", *(["-w"] if self.wipe else []), *self.extra_args,
-        ]
-        self._log_file = open(self.log_path, "wb")
-        self.started_at = time.monotonic()
-        self._proc = subprocess.Popen(
-            self.command, cwd=self.rundir, stdin=subprocess.DEVNULL, stdout=self._log_file,
-            stderr=subprocess.STDOUT, start_new_session=True)
-        self._wait_listening()
+        return self._binary or found[0], found[1]
 
     def __repr__(self) -> str:
         state = f"pid {self.pid}" if self.running() else "stopped"
@@ -156,39 +130,6 @@ class Px4SihSitl(px4_sitl.Px4Sitl):
         self.sih_fw_fix = sih_fw_fix
         self.airframe = airframe
         self.autostart, self.sim_model = PX4_SIH_AIRFRAMES[airframe]
-
-    def start(self) -> None:
-        # Px4Sitl.start() with this airframe's PX4_SYS_AUTOSTART / PX4_SIM_MODEL
-        if self.running():
-            raise RuntimeError(f"{self!r} is already running")
-        build = self._build or px4_sitl.find_px4()
-        if build is None:
-            raise RuntimeError(px4_sitl.skip_reason() or "PX4 SITL build not found")
-        if not (build / "etc" / "init.d-posix" / "airframes" / f"{self.autostart}_{self.sim_model}").is_file():
-            raise RuntimeError(f"PX4 build {build} has no airframe {self.autostart}_{self.sim_model}")
-        self._check_instance_free()
-        if not self.keep_state and self.rootfs.exists():
-            shutil.rmtree(self.rootfs)
-        self.rootfs.mkdir(parents=True, exist_ok=True)
-        self._write_rc_params()
-        if self.log_path.exists():
-            self.log_path.replace(self.log_path.with_suffix(".log.1"))
-        lat, lon, _alt = self.home
-        env = {k: v for k, v in os.environ.items() if k not in (
-            "PX4_SIM_SPEED_FACTOR", "PX4_GZ_STANDALONE", "PX4_SIM_HOSTNAME", "PX4_SIM_HOST_ADDR")}
-        env.update(
-            PX4_SYS_AUTOSTART=str(self.autostart), PX4_SIMULATOR="sihsim", PX4_SIM_MODEL=self.sim_model,
-            PX4_HOME_LAT=str(round(lat * 1e7)), PX4_HOME_LON=str(round(lon * 1e7)),  # deg*1e7
-            HEADLESS="1", PATH=f"{self.rootfs}:{env.get('PATH', '/usr/bin:/bin')}",
-        )
-        cmd = [str(build / "bin" / "px4"), "-d", "-i", str(self.instance), "-w", str(self.rootfs),
-               str(build / "etc")]
-        self._log_file = open(self.log_path, "wb")
-        self.started_at = time.monotonic()
-        self._proc = subprocess.Popen(cmd, cwd=self.rootfs, env=env, stdin=subprocess.DEVNULL,
-                                      stdout=self._log_file, stderr=subprocess.STDOUT,
-                                      start_new_session=True)
-        self._wait_started()
 
     def __repr__(self) -> str:
         state = f"pid {self.pid}" if self.running() else "stopped"
