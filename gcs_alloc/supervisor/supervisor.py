@@ -1577,10 +1577,8 @@ class FleetSupervisor:
             self.settings.operator.location_log_period_s
 
     def _log_location(self, key: VehicleKey, state: VehicleState, now: float) -> None:
-        """The vehicle's position (and its place in the 3D scene) and its decoded state, at most
-        every ``OperatorPolicy.location_log_period_s``."""
-        if not self._location_due(key, now):
-            return
+        """The vehicle's position (and its place in the 3D scene) and its decoded state; called
+        when :meth:`_location_due` (at most every ``OperatorPolicy.location_log_period_s``)."""
         self._location_logged_at[key.sysid] = now
         task = self._plan_logged.get(key.sysid)
         enu = state.position_enu_m
