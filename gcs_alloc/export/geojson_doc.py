@@ -4,8 +4,9 @@ package before it is handed back.
 What this is for: the whole plan on any map (QGIS, geojson.io, Foxglove's Map panel):
 
 * each task a Point, ``properties``: ``kind: "task"``, ``id``, ``name``, ``alt_rel_m`` (m above
-  home, null: unknown), ``vehicle`` (the sysid whose route holds it, null: unassigned), ``order``
-  (its place in that route, from 1), ``done``;
+  home, null: unknown), ``service_s``, ``vehicle`` (the sysid whose route holds it, null:
+  unassigned), ``order`` (its place in that route, from 1), ``done``, and ``vehicle_types`` (the
+  kinds that may do it, as the task file named them) where it names some;
 * each vehicle's route a LineString from where the vehicle was through its tasks in route order,
   by the pass-through waypoints its mission holds (the ways round the fences), ``kind: "route"``,
   ``vehicle``, ``tasks`` (their ids in order); a route needs two positions, so a vehicle whose
@@ -55,7 +56,8 @@ def geojson_document(snapshot: PlanSnapshot) -> dict[str, Any]:
     places = {t.id: (t.lon_deg, t.lat_deg) for t in snapshot.tasks}
     features = [geojson.Feature(geometry=_point(t.lon_deg, t.lat_deg), properties={
         "kind": "task", "id": t.id, "name": t.name, "alt_rel_m": t.alt_rel_m,
-        "service_s": t.service_s, "vehicle": t.sysid, "order": t.order, "done": t.done})
+        "service_s": t.service_s, "vehicle": t.sysid, "order": t.order, "done": t.done}
+        | ({"vehicle_types": list(t.vehicle_types)} if t.vehicle_types else {}))
         for t in snapshot.tasks]
     for v in snapshot.vehicles:
         here = None if v.lon_deg is None or v.lat_deg is None else (v.lon_deg, v.lat_deg)

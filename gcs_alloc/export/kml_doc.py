@@ -10,7 +10,8 @@ says exclusion or inclusion, as ``gcs_alloc.sources`` reads it back; a circle is
 polygon round it), then (when the daemon had rally points) a ``Folder`` ``rally`` with a Point
 Placemark per rally point (``rally <n>``; ``ExtendedData`` ``kind`` ``rally`` and ``alt_rel_m``),
 which ``gcs_alloc.sources`` reads back as rally points, not tasks. Every task Placemark carries its figures as ``ExtendedData`` (``id``,
-``alt_rel_m``, ``service_s``, ``vehicle``, ``order``, ``done``). The route follows the
+``alt_rel_m``, ``service_s``, ``vehicle``, ``order``, ``done``, and ``vehicle_types`` such as
+``copter;vtol`` where the task names the kinds that may do it). The route follows the
 pass-through waypoints of the vehicle's mission (the ways round the fences).
 Coordinates are longitude, latitude on the ground (clamped): KML's
 altitude modes know the ground and the sea, not the vehicle's home.
@@ -64,7 +65,9 @@ def _task_placemark(task: TaskAt) -> Placemark:
         extended_data=_data((("id", task.id), ("alt_rel_m", task.alt_rel_m),
                              ("service_s", task.service_s),
                              ("vehicle", task.sysid), ("order", task.order),
-                             ("done", task.done))))
+                             ("done", task.done))
+                            + ((("vehicle_types", ";".join(task.vehicle_types)),)
+                               if task.vehicle_types else ())))
 
 
 def _vehicle_folder(vehicle: VehicleAt, tasks: dict[str, TaskAt],

@@ -8,9 +8,9 @@ timeline counts them. From the log, in order of trust:
 * the plan: the last ``/alloc/decision`` at or before the moment; its routes from the
   ``/alloc/routes`` record of the same ``decision_id`` (else one task per vehicle, its
   ``assignment``);
-* the tasks: the last ``/tasks`` map (id, name, place, done, ``alt_rel_m``, ``service_s``); a task
-  is done too if a ``task_done`` event said so before the moment; an ``alt_rel_m`` the map lacks
-  (older logs) is its waypoint's altitude in an upload;
+* the tasks: the last ``/tasks`` map (id, name, place, done, ``alt_rel_m``, ``service_s``,
+  ``vehicle_types``); a task is done too if a ``task_done`` event said so before the moment; an
+  ``alt_rel_m`` the map lacks (older logs) is its waypoint's altitude in an upload;
 * the fences: those of the decision's ``/alloc/input`` (kept in its local frame, whose origin the
   same record gives), turned back into latitude and longitude; its rally points, as logged (in
   latitude and longitude);
@@ -97,6 +97,8 @@ class TaskAt:
     """Its place in that vehicle's route, from 1."""
     service_s: float | None = None
     """Its own hold time, s (None: the log does not say, or the [mission] default)."""
+    vehicle_types: tuple[str, ...] = ()
+    """The kinds of vehicle that may do it (``copter``, ``plane``, ...; empty: any)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -362,8 +364,16 @@ def _task_map(log: _Log, at_ns: int) -> list[dict[str, Any]]:
                     "lon_deg": float(coords[0]), "lat_deg": float(coords[1]),
                     "done": bool(props.get("done", False)),
                     "alt_rel_m": _number(props.get("alt_rel_m")),
-                    "service_s": _number(props.get("service_s"))})
+                    "service_s": _number(props.get("service_s")),
+                    "vehicle_types": _kinds(props.get("vehicle_types"))})
     return out
+
+
+def _kinds(value: object) -> tuple[str, ...]:
+    """A task's ``vehicle_types`` as the log has them (a list of names; anything else: none)."""
+    if not isinstance(value, list):
+        return ()
+    return tuple(str(k) for k in value if isinstance(k, str))
 
 
 def _fences(inp: Mapping[str, Any] | None) -> tuple[tuple[Fence, ...], str | None]:
@@ -621,7 +631,7 @@ def snapshot_at(messages: Iterable[LoggedMessage], *, at_s: float | None = None,
         done=t["done"] or t["id"] in done,
         sysid=given[t["id"]][0] if t["id"] in given else None,
         order=given[t["id"]][1] if t["id"] in given else None,
-        service_s=t["service_s"]) for t in task_map)
+        service_s=t["service_s"], vehicle_types=t["vehicle_types"]) for t in task_map)
     missing = sorted(set(given) - {t.id for t in tasks})
     if missing and task_map:
         notes.append(f"routed tasks not on the task map: {', '.join(missing)}")

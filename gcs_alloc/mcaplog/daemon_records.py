@@ -87,13 +87,21 @@ def event_message(kind: str, message: str, *, now_s: float,
 
 
 def tasks_geojson(geo_tasks: Mapping[str, Any], done: Mapping[str, float]) -> dict[str, Any]:
-    """The ``foxglove.GeoJSON`` message of the task set (done tasks flagged)."""
+    """The ``foxglove.GeoJSON`` message of the task set (done tasks flagged; a task's
+    ``vehicle_types``, the kinds that may do it, only where it names some)."""
     features = [{"type": "Feature",
                  "geometry": {"type": "Point", "coordinates": [t.lon_deg, t.lat_deg]},
-                 "properties": {"name": t.name, "id": tid, "done": tid in done,
-                                "alt_rel_m": t.alt_rel_m, "service_s": t.service_s}}
+                 "properties": _task_properties(tid, t, tid in done)}
                 for tid, t in geo_tasks.items()]
     return topics.geojson_message({"type": "FeatureCollection", "features": features})
+
+
+def _task_properties(tid: str, t: Any, done: bool) -> dict[str, Any]:
+    props = {"name": t.name, "id": tid, "done": done, "alt_rel_m": t.alt_rel_m,
+             "service_s": t.service_s}
+    if t.vehicle_types:
+        props["vehicle_types"] = [k.value for k in t.vehicle_types]
+    return props
 
 
 def vehicle_status_message(*, sysid: int, compid: int, now_s: float, fix_age_s: float,
