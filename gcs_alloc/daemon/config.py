@@ -663,9 +663,12 @@ SCHEMA: Final[tuple[Table, ...]] = (
     Table(path="replan", doc="When to decide again, and the hysteresis that keeps missions "
           "from flapping.", keys=_keys(
               EngineConfig, "settings.engine",
-              "period_s=replan_period_s min_improvement min_dwell_s switch_cost",
+              "period_s=replan_period_s min_interval_s min_improvement min_dwell_s switch_cost",
               period_s={"doc": "Decide again this often, s (and on events: a vehicle joins or "
                                "leaves, a task is done, the tasks are reloaded)."},
+              min_interval_s={"doc": "... but never sooner than this after the last decision, "
+                                     "s: the events of that time are decided together (a large "
+                                     "fleet's come several a second); 0: each at once."},
               min_improvement={"doc": "A vehicle's mission changes only if the new plan is "
                                       "cheaper by more than this fraction (0.05 = 5%) ..."},
               min_dwell_s={"doc": "... and not within this long of its last change, s."},

@@ -102,6 +102,12 @@ class EngineConfig:
     cost: str = "distance"
     default_speed_m_s: float | None = None
     replan_period_s: float = 10.0
+    #: No decision sooner than this after the last, s, whatever asks for it (a vehicle joining
+    #: or leaving, a task done, a wait over): the events of that time are decided together. A
+    #: large fleet's events come several a second, and a decision for each left the daemon no
+    #: time to read its telemetry (docs/benchmarks.md#200-vehicles). The first decision waits
+    #: for none of it.
+    min_interval_s: float = 1.0
     min_improvement: float = 0.05
     min_dwell_s: float = 20.0
     acceptance_radius_m: float = 2.0
@@ -123,6 +129,10 @@ class EngineConfig:
             raise InputError(f"turn_radius_m must be a number >= 0, got {self.turn_radius_m!r}")
         if self.replan_period_s <= 0:
             raise InputError("replan_period_s must be > 0")
+        if not (isinstance(self.min_interval_s, int | float) and math.isfinite(self.min_interval_s)
+                and 0 <= self.min_interval_s <= self.replan_period_s):
+            raise InputError(f"min_interval_s must be a number in [0, replan_period_s "
+                             f"({self.replan_period_s:g})], got {self.min_interval_s!r}")
         if not 0.0 <= self.min_improvement < 1.0:
             raise InputError("min_improvement must be a fraction in [0, 1)")
         if self.min_dwell_s < 0 or self.acceptance_radius_m <= 0:
@@ -613,10 +623,12 @@ class AllocationEngine:
     def replan_reason(self, now_s: float, vehicles: Iterable[int]) -> str | None:
         """Why a replan is due now, or None."""
         current = frozenset(vehicles)
+        if self._last_decision_s is None:
+            return self._pending[0] if self._pending else "first decision"
+        if now_s - self._last_decision_s < self._config.min_interval_s:
+            return None  # asked again later: what asks now is still asking then
         if self._pending:
             return self._pending[0]
-        if self._last_decision_s is None:
-            return "first decision"
         joined = current - self._last_vehicles
         left = self._last_vehicles - current
         if joined:

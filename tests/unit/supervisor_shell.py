@@ -67,7 +67,11 @@ PX4_AUTO_LOITER = px4_mode(4, 3)
 PX4_AUTO_MISSION = px4_mode(4, 4)
 
 # An engine that decides at once and changes a plan for a 5 % gain: what the loopback tests use.
-ENGINE = EngineConfig(replan_period_s=5.0, min_dwell_s=0.0, min_improvement=0.05)
+#: ``min_interval_s=0``: these tests step the supervisor one event at a time and look at the
+#: decision each makes; the interval that gathers a second's events into one decision has its
+#: own tests (test_daemon_engine.py, test_supervisor_startup.py).
+ENGINE = EngineConfig(replan_period_s=5.0, min_dwell_s=0.0, min_improvement=0.05,
+                      min_interval_s=0.0)
 
 
 def geo_task(tid: str, east_m: float, north_m: float, alt_rel_m: float = 10.0) -> GeoTask:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gcs_alloc.errors import InputError
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineConfig, TaskSpec, VehicleInput
 
 COV = np.eye(3) * 1.0
@@ -73,6 +74,35 @@ def test_a_vehicle_that_leaves_has_its_task_reallocated_and_returns_later():
     assert e.replan_reason(2.0, [1, 2, 3]) == "vehicle(s) joined: [2]"
     out = e.decide(2.0, [veh(1, 0, 0), veh(2, 50, 0), veh(3, 45, 0)], "joined")
     assert out.plan == {1: "A", 3: "B"}  # both pinned by dwell; 2 waits, nothing free
+
+
+def test_events_sooner_than_min_interval_after_a_decision_are_decided_together_then():
+    e = engine(min_interval_s=1.0)
+    assert e.replan_reason(0.0, [1]) is not None  # the first waits for nothing
+    e.decide(0.0, [veh(1, 0, 0)], "first")
+    # Within the interval nothing asks: a join, a leave, a task done, a tasks reload.
+    assert e.replan_reason(0.3, [1, 2]) is None
+    e.request_replan("vehicle 2's wait for a fix is over")
+    assert e.replan_reason(0.6, [2]) is None
+    assert e.replan_reason(0.99, [1, 2, 3]) is None
+    # At the interval, one decision for all of it, the oldest reason first.
+    assert e.replan_reason(1.0, [1, 2, 3]) == "vehicle 2's wait for a fix is over"
+    out = e.decide(1.0, [veh(1, 0, 0), veh(2, 50, 0), veh(3, 45, 0)], "gathered")
+    assert set(out.plan) == {1, 2}
+    assert e.replan_reason(1.5, [1, 3]) is None
+    assert e.replan_reason(2.0, [1, 3]) == "vehicle(s) left: [2]"
+
+
+def test_min_interval_zero_decides_each_event_at_once():
+    e = engine(min_interval_s=0.0)
+    e.decide(0.0, [veh(1, 0, 0)], "first")
+    assert e.replan_reason(0.1, [1, 2]) == "vehicle(s) joined: [2]"
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), 6.0, "1"])
+def test_min_interval_must_be_a_number_within_the_period(bad):
+    with pytest.raises(InputError, match="min_interval_s"):
+        EngineConfig(replan_period_s=5.0, min_interval_s=bad)
 
 
 def test_task_done_by_arrival_frees_the_vehicle_and_asks_for_a_replan():

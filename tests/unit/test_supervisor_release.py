@@ -48,7 +48,7 @@ def flying(autopilot: int, tasks=(T1,), extra: list[FakeVehicle] | None = None,
     v1 = FakeVehicle(1, (-10, -10, 0), autopilot=autopilot)
     kw.setdefault("start", StartPolicy(auto=True))
     kw.setdefault("engine", EngineConfig(replan_period_s=5.0, min_dwell_s=0.0,
-                                         min_improvement=0.05))
+                                         min_improvement=0.05, min_interval_s=0.0))
     fleet = frozenset({1} | {v.sysid for v in extra or ()})
     sh = Shell(settings(tasks, fleet=None if extra else fleet, **kw), [v1, *(extra or ())])
     sh.telemetry(1)

@@ -26,6 +26,7 @@ from supervisor_shell import (
 
 from gcs_alloc.mission.items import MissionItem
 from gcs_alloc.supervisor import actions as act
+from gcs_alloc.supervisor.engine import EngineConfig
 from gcs_alloc.supervisor.policy import DEFAULT_MESSAGE_RATES_HZ, StartPolicy, StartupPolicy
 
 TASKS = (geo_task("T1", -10, -25), geo_task("T2", 10, -25))
@@ -281,6 +282,42 @@ def test_a_joining_vehicle_is_decided_on_at_the_tick_after_its_position():
     assert sh.sup.engine.plan == {1: "T1", 2: "T2", 3: "T3"}
     [up] = sh.uploads(since=mark)
     assert up.sysid == 3 and task_of_items(up.items, tasks) == "T3"
+
+
+def test_joins_within_min_interval_of_a_decision_are_decided_together_when_it_has_passed():
+    """``[replan] min_interval_s`` (1 s by default): two vehicles joining 0.2 and 0.6 s after a
+    decision cause one decision, at 1 s, for both, not one each (at 200 vehicles a decision for
+    each event left the daemon no time to read)."""
+    tasks = (geo_task("T1", -10, 30), geo_task("T2", 10, 30), geo_task("T3", 0, -30),
+             geo_task("T4", 30, 0))
+    vehicles = [FakeVehicle(1, (-10, 0, 0)), FakeVehicle(2, (10, 0, 0)),
+                FakeVehicle(3, (0, -20, 0)), FakeVehicle(4, (25, 0, 0))]
+    sh = Shell(settings(tasks, startup=StartupPolicy(settle_s=0.5, max_wait_s=1.0),
+                        engine=EngineConfig(replan_period_s=5.0, min_dwell_s=0.0,
+                                            min_improvement=0.05)), vehicles)
+    assert sh.sup.settings.engine.min_interval_s == 1.0
+    sh.telemetry(1, 2)
+    sh.settle()
+    sh.advance(0.5)
+    sh.telemetry(1, 2)
+    sh.settle()
+    decided = sh.sup.last_decision.now_s
+    count = sh.sup.stats.decisions
+    for sysid, at in ((3, 0.2), (4, 0.6)):
+        sh.advance(decided + at - sh.now)
+        sh.receive(vehicles[sysid - 1].heartbeat())
+        sh.answer()
+        sh.receive(vehicles[sysid - 1].position(sh.now))
+        sh.telemetry(1, 2)
+        sh.tick()
+        assert sh.sup.stats.decisions == count  # asked, not yet decided
+    sh.advance(decided + 1.0 - sh.now)
+    sh.telemetry(1, 2, 3, 4)
+    sh.tick()
+    assert sh.sup.stats.decisions == count + 1
+    assert sh.sup.last_decision.now_s == decided + 1.0
+    assert sh.sup.last_decision.reason == "vehicle(s) joined: [3, 4]"
+    assert sh.sup.engine.plan == {1: "T1", 2: "T2", 3: "T3", 4: "T4"}
 
 
 # --- restart: what the vehicles already hold ----------------------------------------------------
