@@ -4,6 +4,7 @@
     PYTHONPATH=. .venv/bin/python scripts/sitl/probe_vehicle_types.py --vehicle arduplane --scenario missions
     ... --vehicle rover --scenario flight --shape wp-only   # vehicles: arduplane rover px4-fw px4-vtol
     ... --vehicle arduplane --scenario flight --shape loiter-unlim --retask   # (px4-quad: a control)
+    ... --vehicle quadplane --scenario flight --shape gcs-alloc-hold --rtl-after-loiter 60 --release-mode QLAND
 
 One vehicle at a time, a fresh process per scenario (tests/sitl/vehicle_types_sitl.py launches it
 the way tests/sitl/ardupilot_sitl.py and px4_sitl.py do; instance --instance, default 6):
@@ -60,6 +61,7 @@ CRUISE_ALT_M = 50.0
 VEHICLES = {
     # name: (file prefix, autopilot, launcher factory)
     "arduplane": ("arduplane", "ardupilot"),
+    "quadplane": ("quadplane", "ardupilot"),  # the ArduPlane binary, --model quadplane
     "rover": ("rover", "ardupilot"),
     "px4-fw": ("px4-fw", "px4"),
     "px4-vtol": ("px4-vtol", "px4"),
@@ -72,7 +74,8 @@ LOITER_TO_ALT, VTOL_TAKEOFF, VTOL_LAND, DO_LAND_START, DO_VTOL_TRANSITION = 31, 
 DO_SET_MODE, ARM, MISSION_START, SET_INTERVAL, SET_CURRENT = 176, 400, 300, 511, 224
 FRAME_REL, FRAME_MISSION, FRAME_GLOBAL = 6, 2, 0
 # ArduPilot custom modes
-PLANE_MODES = {"MANUAL": 0, "AUTO": 10, "GUIDED": 15, "RTL": 11, "LOITER": 12}
+PLANE_MODES = {"MANUAL": 0, "AUTO": 10, "GUIDED": 15, "RTL": 11, "LOITER": 12, "QHOVER": 18,
+               "QLOITER": 19, "QLAND": 20, "QRTL": 21}
 ROVER_MODES = {"MANUAL": 0, "HOLD": 4, "AUTO": 10, "GUIDED": 15, "RTL": 11}
 PX4_AUTO, PX4_MISSION, PX4_LOITER = 4, 4, 3
 
@@ -217,11 +220,64 @@ SHAPES: dict[str, dict[str, list[tuple[Any, ...]]]] = {
                    it(RTL, frame=FRAME_MISSION)],
     },
 }
+
+
+def gcs_alloc_vtol(end_action: str, loiter_time_s: float = 60.0,
+                   route: tuple[tuple[int, int], ...] = (TASK,)) -> list[tuple[Any, ...]]:
+    """What gcs_alloc's planner uploads to an ArduPilot VTOL (home, take-off at home, each task
+    of ``route`` (default TASK) with its hold for ``loiter_time_s``, ``end_action``), as probe
+    items (the planner of the checkout this runs from)."""
+    sys.path.insert(0, str(REPO))
+    from gcs_alloc.mission.planner import EndAction, GeoPoint, MissionTemplate, plan_route_mission
+    from gcs_alloc.vehicle_types import VehicleType
+
+    at = GeoPoint(lat_deg=HOME[0], lon_deg=HOME[1])
+    plan = plan_route_mission(
+        route=[(f"T{k + 1}", GeoPoint(lat_deg=t[0] * 1e-7, lon_deg=t[1] * 1e-7,
+                                      alt_rel_m=CRUISE_ALT_M)) for k, t in enumerate(route)],
+        start=at, home=at, home_alt_amsl_m=HOME[2], autopilot=3, vehicle_type=VehicleType.VTOL,
+        template=MissionTemplate(takeoff_alt_rel_m=CRUISE_ALT_M, loiter_time_s=loiter_time_s,
+                                 end_action=EndAction(end_action)))
+    return [(int(i.frame), int(i.command), i.param1, i.param2, i.param3, i.param4, i.x, i.y, i.z)
+            for i in plan.items]
+
+
+# the QuadPlane (ArduPlane --model quadplane): gcs-alloc's own VTOL shapes, from its planner, and
+# the candidates for hovering at the task (ArduPlane flies a NAV_LOITER_* in VTOL only when
+# auto_state.vtol_mode is set by a DO_VTOL_TRANSITION(MC), or with Q_GUIDED_MODE 1:
+# QuadPlane::in_vtol_auto, Plane::update_loiter_update_nav)
+SHAPES["quadplane"] = {
+    # (recorded with the planner of 0055369, before the QuadPlane's hover: LOITER_TIME circling)
+    "gcs-alloc-land": gcs_alloc_vtol("land"),
+    # the planner since: DO_VTOL_TRANSITION to VTOL flight after the task's waypoint, the hold
+    # hovering, back to forward flight before the next leg
+    "gcs-alloc-hold": gcs_alloc_vtol("hold"),
+    "gcs-alloc-route": gcs_alloc_vtol("hold", 30.0, (TASK, RETASK)),
+    "hover-land": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
+                   it(WAYPOINT, p=(0, 2, 0, math.nan), at=TASK, z=CRUISE_ALT_M),
+                   it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
+                   it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
+                   it(VTOL_LAND, p=(0, 0, 0, math.nan), at=TASK, z=0.0)],
+    "hover-hold": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
+                   it(WAYPOINT, p=(0, 2, 0, math.nan), at=TASK, z=CRUISE_ALT_M),
+                   it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
+                   it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
+                   it(LOITER_UNLIM, p=(0, 0, 0, math.nan), at=TASK, z=CRUISE_ALT_M)],
+    # a route: hover at the first task, back to forward flight (DO_VTOL_TRANSITION FW) to the next
+    "hover-route": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
+                    it(WAYPOINT, p=(0, 2, 0, math.nan), at=TASK, z=CRUISE_ALT_M),
+                    it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
+                    it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
+                    it(DO_VTOL_TRANSITION, p=(4, 0, 0, 0), frame=FRAME_MISSION),
+                    it(WAYPOINT, p=(0, 2, 0, math.nan), at=RETASK, z=CRUISE_ALT_M),
+                    it(VTOL_LAND, p=(0, 0, 0, math.nan), at=RETASK, z=0.0)],
+}
+
 #: Shapes whose task is not TASK (350 m south): the task position the figures are measured from.
 SHAPE_TASK = {"gcs-alloc": TASK_FAR}
 
 #: The shape each flight flies, and the seq of its task waypoint.
-FLIGHT = {"arduplane": ("land-end", 2), "rover": ("with-takeoff", 2),
+FLIGHT = {"arduplane": ("land-end", 2), "quadplane": ("gcs-alloc-land", 2), "rover": ("with-takeoff", 2),
           "px4-fw": ("land-end", 1), "px4-vtol": ("vtol-land", 1), "px4-quad": ("wp-rtl", 1)}
 #: Telemetry kept in a transcript (seconds between samples): a flight's track at 2 s (5 s in a
 #: missions run), the rest sparser than record.py's 5 s, so that a file stays under 200 kB.
@@ -356,7 +412,7 @@ def set_mode(s: Session, vehicle: str, mode: str) -> Any:
     if vehicle.startswith("px4-"):
         sub = {"MISSION": PX4_MISSION, "LOITER": PX4_LOITER}[mode]
         return s.command(DO_SET_MODE, 1, PX4_AUTO, sub)
-    modes = PLANE_MODES if vehicle == "arduplane" else ROVER_MODES
+    modes = ROVER_MODES if vehicle == "rover" else PLANE_MODES
     return s.command(DO_SET_MODE, 1, modes[mode])
 
 
@@ -545,13 +601,14 @@ def retask(s: Session, vehicle: str, items: list[tuple[Any, ...]], task_seq: int
     command_logged(s, log, f"DO_SET_MISSION_CURRENT {task_seq}", SET_CURRENT, task_seq)
     s.pump(150.0, lambda m: m.get_type() == "MISSION_ITEM_REACHED" and m.seq == task_seq
            and s.t() > t1 + 1.0)
-    s.pump(90.0 if vehicle == "arduplane" else 30.0)
+    s.pump(30.0 if vehicle == "rover" else 90.0)
     return flight_figures(s, t1, task_seq, 0.0, task=RETASK)
 
 
 def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None = None,
-                    do_retask: bool = False,
-                    rtl_after_s: float | None = None) -> tuple[str, dict[str, Any]]:
+                    do_retask: bool = False, rtl_after_s: float | None = None,
+                    release_mode: str | None = None,
+                    release_seq: int | None = None) -> tuple[str, dict[str, Any]]:
     default_shape, task_seq = FLIGHT[vehicle]
     shape = shape or default_shape
     items = list(SHAPES[vehicle][shape])
@@ -587,7 +644,7 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
     if autopilot == "ardupilot":
         # the daemon's sequence (gcs_alloc/mission/start.py): GUIDED, arm, MISSION_START
         command_logged(s, log, "set mode GUIDED", DO_SET_MODE, 1,
-                       (PLANE_MODES if vehicle == "arduplane" else ROVER_MODES)["GUIDED"])
+                       (ROVER_MODES if vehicle == "rover" else PLANE_MODES)["GUIDED"])
         for _ in range(15):
             s.pump(1.5)
             t0 = s.t()
@@ -633,7 +690,9 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
     if rtl_after_s is not None:
         # an open-ended loiter at the task (seq task_seq + 1): rtl_after_s of it, then
         # MAV_CMD_NAV_RETURN_TO_LAUNCH, then wait for the landing (disarm)
-        loiter_seq = task_seq + 1
+        # (the open end's loiter: the last NAV_LOITER_UNLIM, else the item after the task's)
+        loiter_seq = release_seq if release_seq is not None else max(
+            (k for k, i in enumerate(items) if i[1] == LOITER_UNLIM), default=task_seq + 1)
         in_loiter: list[float] = []
 
         def loitered(m: Any) -> bool:
@@ -645,7 +704,11 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
         s.pump(budget, loitered)
         summary["loiter_seen_s"] = (round(in_loiter[0] - t_start, 1), round(in_loiter[-1] - t_start, 1)) if in_loiter else None
         t_rtl = s.t()
-        rtl = command_logged(s, log, "NAV_RETURN_TO_LAUNCH", RTL, 0)
+        if release_mode is None:
+            rtl = command_logged(s, log, "NAV_RETURN_TO_LAUNCH", RTL, 0)
+        else:  # the daemon's release of an ArduPilot vehicle: DO_SET_MODE to the mode's number
+            rtl = command_logged(s, log, f"set mode {release_mode}", DO_SET_MODE, 1,
+                                 PLANE_MODES[release_mode])
         summary["rtl"] = {"t_s_after_start": round(t_rtl - t_start, 1), "ack": rtl}
         s.pump(420.0, lambda m: m.get_type() == "HEARTBEAT" and not (m.base_mode & 128))
         summary["rtl"]["texts"] = texts_since(s, t_rtl)
@@ -671,7 +734,8 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
     summary["last_seq"] = last_seq
     summary["boot"] = boot_facts(s, None)
     task_m = -_ne(*SHAPE_TASK.get(shape, TASK))[0]
-    end = (f"after {rtl_after_s:.0f} s in the loiter MAV_CMD_NAV_RETURN_TO_LAUNCH, flown until disarmed"
+    release = "MAV_CMD_NAV_RETURN_TO_LAUNCH" if release_mode is None else f"DO_SET_MODE {release_mode}"
+    end = (f"after {rtl_after_s:.0f} s in the loiter {release}, flown until disarmed"
            if rtl_after_s is not None else "flown to the end")
     return (f"{vehicle}: shape {shape} (task {task_m:.0f} m south of home, the vehicle facing north; "
             f"LOITER_TIME {FLIGHT_LONG_LOITER_S:.0f} s) uploaded at the first HEARTBEAT, start refusals "
@@ -682,8 +746,9 @@ def scenario_flight(s: Session, vehicle: str, autopilot: str, shape: str | None 
 # ----------------------------------------------------------------------------- main
 
 def launcher(vehicle: str, instance: int, workdir: Path, sih_fw_fix: bool = False) -> Any:
-    if vehicle in ("arduplane", "rover"):
-        return ArduPilotVehicleSitl("plane" if vehicle == "arduplane" else "rover", instance,
+    if vehicle in ("arduplane", "quadplane", "rover"):
+        kind = {"arduplane": "plane", "quadplane": "quadplane", "rover": "rover"}[vehicle]
+        return ArduPilotVehicleSitl(kind, instance,
                                     home=(*HOME, HOME_HDG), workdir=workdir,
                                     params={"LOG_BACKEND_TYPE": 0})
     airframe = {"px4-fw": "airplane", "px4-vtol": "xvert", "px4-quad": "quadx"}[vehicle]
@@ -691,9 +756,9 @@ def launcher(vehicle: str, instance: int, workdir: Path, sih_fw_fix: bool = Fals
 
 
 def firmware_of(vehicle: str, v: Any) -> str:
-    if vehicle in ("arduplane", "rover"):
+    if vehicle in ("arduplane", "quadplane", "rover"):
         src = Path(v.command[0]).resolve().parents[3]
-        sub = "ArduPlane" if vehicle == "arduplane" else "Rover"
+        sub = "Rover" if vehicle == "rover" else "ArduPlane"
         ver = next((line.split('"')[1] for line in (src / sub / "version.h").read_text().splitlines()
                     if line.startswith("#define THISFIRMWARE")), "?")
         commit = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True,
@@ -714,7 +779,8 @@ def firmware_of(vehicle: str, v: Any) -> str:
 
 def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path | None = None,
         shape: str | None = None, do_retask: bool = False, sih_fw_fix: bool = False,
-        rtl_after_s: float | None = None) -> Path:
+        rtl_after_s: float | None = None, release_mode: str | None = None,
+        release_seq: int | None = None) -> Path:
     prefix, autopilot = VEHICLES[vehicle]
     if sih_fw_fix:
         prefix += "-fixed"
@@ -722,7 +788,7 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
     if scenario == "flight" and do_retask:
         name += "-retask"
     if scenario == "flight" and rtl_after_s is not None:
-        name += "-rtl"
+        name += "-rtl" if release_mode is None else f"-{release_mode.lower()}"
     if scenario not in ("missions", "flight"):
         raise ValueError(f"unknown scenario {scenario!r}")
     with tempfile.TemporaryDirectory(prefix="probe-types-") as tmp:
@@ -742,7 +808,7 @@ def run(vehicle: str, scenario: str, instance: int, out_dir: Path, log_dir: Path
             s = Session(conn, t0, v.sysid)
             if scenario == "flight":
                 notes, summary = scenario_flight(s, vehicle, autopilot, shape, do_retask,
-                                                rtl_after_s)
+                                                rtl_after_s, release_mode, release_seq)
                 if do_retask:
                     notes += (" Then, at the open end, the same shape to a task 300 m east of home "
                               "uploaded in flight and its task item made current "
@@ -785,12 +851,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rtl-after-loiter", type=float, metavar="S",
                    help="flight: after S s in the loiter after the task, MAV_CMD_NAV_RETURN_TO_LAUNCH, "
                         "then wait for the landing")
+    p.add_argument("--release-mode", choices=sorted(PLANE_MODES),
+                   help="with --rtl-after-loiter: DO_SET_MODE to this ArduPlane mode instead "
+                        "(the daemon's release; QLAND for a QuadPlane)")
+    p.add_argument("--release-seq", type=int, metavar="SEQ",
+                   help="with --rtl-after-loiter: count its seconds from MISSION_CURRENT SEQ "
+                        "(default: the open end's NAV_LOITER_UNLIM)")
     args = p.parse_args(argv)
     for vehicle in args.vehicle:
         for scenario in args.scenario or ("missions", "flight"):
             print(f"== {vehicle} {scenario}", flush=True)
             path = run(vehicle, scenario, args.instance, args.out, args.log_dir, args.shape,
-                       args.retask, args.sih_fw_fix, args.rtl_after_loiter)
+                       args.retask, args.sih_fw_fix, args.rtl_after_loiter, args.release_mode,
+                       args.release_seq)
             print(f"{path} ({path.stat().st_size // 1024} KiB)", flush=True)
     return 0
 

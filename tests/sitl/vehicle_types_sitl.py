@@ -1,4 +1,4 @@
-"""Launch the other vehicle types' SITL: ArduPlane and Rover (ArduPilot), PX4 SIH airplane and
+"""Launch the other vehicle types' SITL: ArduPlane, its QuadPlane and Rover (ArduPilot), PX4 SIH airplane and
 tailsitter -- the way ``ardupilot_sitl.ArduCopterSitl`` and ``px4_sitl.Px4Sitl`` launch theirs.
 
 Standard library only, no pytest (as the launchers it extends).
@@ -20,7 +20,9 @@ sih_fw_fix=True)`` takes instead the build with PX4 PR #24034's SIH fix
 Facts (measured 2026-12-24, see tests/sitl/ARDUPILOT_NOTES.md, PX4_NOTES.md and
 docs/vehicle-types-firmware.md):
   * ArduPlane: ``--model plane --defaults Tools/autotest/models/plane.parm`` (what
-    Tools/autotest/pysim/vehicleinfo.py gives frame "plane"); Rover: ``--model rover --defaults
+    Tools/autotest/pysim/vehicleinfo.py gives frame "plane"); the QuadPlane: the same binary,
+    ``--model quadplane --defaults Tools/autotest/default_params/quadplane.parm`` (frame
+    "quadplane"); Rover: ``--model rover --defaults
     Tools/autotest/default_params/rover.parm``. Same TCP port scheme as ArduCopter
     (5760+10*instance, ``--serial0 tcp:0`` so boot does not wait for a client).
   * PX4 SIH fixed wing = airframe 10041 ``sihsim_airplane``, tailsitter = 10042 ``sihsim_xvert``:
@@ -43,6 +45,10 @@ ARDUPILOT_VEHICLES: dict[str, tuple[str, str, str, Path]] = {
     "copter": ("ARDUCOPTER_BIN", "arducopter", "+",
                Path("Tools") / "autotest" / "default_params" / "copter.parm"),
     "plane": ("ARDUPLANE_BIN", "arduplane", "plane", Path("Tools") / "autotest" / "models" / "plane.parm"),
+    # the ArduPlane binary as a QuadPlane (Q_ENABLE 1, four lift motors): vehicleinfo.py's frame
+    # "quadplane" is --model quadplane with default_params/quadplane.parm alone
+    "quadplane": ("ARDUPLANE_BIN", "arduplane", "quadplane",
+                  Path("Tools") / "autotest" / "default_params" / "quadplane.parm"),
     "rover": ("ARDUROVER_BIN", "ardurover", "rover",
               Path("Tools") / "autotest" / "default_params" / "rover.parm"),
 }
@@ -66,7 +72,8 @@ def find_px4_fw_build() -> Path | None:
 
 
 def find_ardupilot_vehicle(vehicle: str) -> tuple[Path, Path] | None:
-    """(binary, source tree) of an ArduPilot SITL vehicle ("copter", "plane", "rover"), or None."""
+    """(binary, source tree) of an ArduPilot SITL vehicle ("copter", "plane", "quadplane",
+    "rover"), or None."""
     key, name, _model, defaults = ARDUPILOT_VEHICLES[vehicle]
     env = read_env_file(ardupilot_sitl.ENV_FILE)
     src_s = os.environ.get("ARDUPILOT_SRC") or env.get("ARDUPILOT_SRC")
@@ -83,8 +90,8 @@ def find_ardupilot_vehicle(vehicle: str) -> tuple[Path, Path] | None:
 
 
 class ArduPilotVehicleSitl(ardupilot_sitl.ArduCopterSitl):
-    """An ArduPlane / Rover (or ArduCopter) SITL process; otherwise as :class:`ArduCopterSitl`
-    (``rundir`` is ``workdir/ardu<vehicle>-<instance>``)."""
+    """An ArduPlane (fixed-wing or QuadPlane) / Rover (or ArduCopter) SITL process; otherwise as
+    :class:`ArduCopterSitl` (``rundir`` is ``workdir/ardu<vehicle>-<instance>``)."""
 
     def __init__(self, vehicle: str, instance: int, **kwargs: object) -> None:
         if vehicle not in ARDUPILOT_VEHICLES:
