@@ -108,6 +108,7 @@ from gcs_alloc.supervisor.eligibility import mean_of, positioned_motion, vehicle
 from gcs_alloc.supervisor.engine import AllocationEngine, EngineDecision, TaskSpec, VehicleInput
 from gcs_alloc.supervisor.holds import Hold, HoldBook, HoldChange, HoldEnded, HoldReason
 from gcs_alloc.supervisor.missions import MissionJob, Phase, differences_text
+from gcs_alloc.supervisor.quadplane import QuadPlaneCheck
 from gcs_alloc.supervisor.rates import RateGovernor, figures_of
 from gcs_alloc.supervisor.startup import StartupGate, route_in
 from gcs_alloc.supervisor.streams import IntervalAsk, StreamRequester
@@ -218,6 +219,9 @@ class FleetSupervisor:
         self._starts: dict[int, int] = {}  # sysid -> job
         self.streams = StreamRequester(settings.streams, own_system=settings.source_system,
                                        own_component=settings.source_component)
+        # Which ArduPlanes are QuadPlanes (their HEARTBEAT says FIXED_WING either way).
+        self.quadplanes = QuadPlaneCheck(own_system=settings.source_system,
+                                         own_component=settings.source_component)
         # Position and covariance rates that follow each decision (None: off).
         adaptive = settings.streams.adaptive
         self.rates = RateGovernor(adaptive, settings.streams.message_rates_hz) \
@@ -434,8 +438,20 @@ class FleetSupervisor:
                 self.batteries.observe(sysid, kind, now, armed=mode is not None and mode.armed)
         if kind == "MISSION_ITEM_REACHED":
             self._on_item_reached(sysid, msg, now)
+        elif kind == "PARAM_VALUE" and msg.get_srcComponent() == MavComponent.AUTOPILOT1:
+            if self.quadplanes.param_value(sysid, msg.param_id, float(msg.param_value)):
+                self._event("vehicle_type", f"vehicle {sysid}: Q_ENABLE "
+                            f"{float(msg.param_value):g}: {self._vehicle_type(sysid).value}",
+                            now, details={"sysid": sysid,
+                                          "vehicle_type": self._vehicle_type(sysid).value})
+                self._kicked = True  # it may be allocated now
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
                 int(msg.autopilot) != MavAutopilot.INVALID:
+            if sysid not in self.settings.vehicle_types:  # the config says: nothing to ask
+                ask = self.quadplanes.heartbeat(sysid, autopilot=int(msg.autopilot),
+                                                mav_type=int(msg.type), now_s=now)
+                if ask is not None:
+                    self._out.append(act.Send(ask, sysid))
             mode = self.hold_book.heartbeat(sysid, autopilot=int(msg.autopilot),
                                             base_mode=int(msg.base_mode),
                                             custom_mode=int(msg.custom_mode), now_s=now,
@@ -461,6 +477,7 @@ class FleetSupervisor:
             if ev.kind in (RegistryEventKind.VEHICLE_APPEARED, RegistryEventKind.VEHICLE_REBOOTED):
                 if ev.kind is RegistryEventKind.VEHICLE_REBOOTED:
                     self.streams.rebooted(ev.key.sysid)  # new firmware, maybe
+                    self.quadplanes.rebooted(ev.key.sysid)
                 self._request_streams(ev.key.sysid, now)
                 self.startup.heard(now)
         if self.frame is None and self.settings.origin is None and kind == "GLOBAL_POSITION_INT":
@@ -694,6 +711,8 @@ class FleetSupervisor:
             if self._location_due(key, now):
                 self._log_location(key, self._state(key, now), now)
             if not self.startup.is_ready(key.sysid) or self.held(key.sysid):
+                continue
+            if not self.quadplanes.settled(key.sysid, now):  # plane or QuadPlane: not known yet
                 continue
             out.append((key, motion))
         return out
@@ -1220,14 +1239,16 @@ class FleetSupervisor:
 
     def _vehicle_type(self, sysid: int) -> VehicleType:
         """What ``sysid`` is: ``[fleet.vehicle_type]`` where the config says, else its latest
-        HEARTBEAT's MAV_TYPE (the registry has it before :meth:`receive` reads the message),
-        else a copter (a GENERIC system, MAVSDK's vehicle: what the daemon flew before it
+        HEARTBEAT's MAV_TYPE (the registry has it before :meth:`receive` reads the message) --
+        an ArduPlane that answered ``Q_ENABLE`` 1 is a VTOL --, else a copter (a GENERIC system, MAVSDK's vehicle: what the daemon flew before it
         knew of types)."""
         configured = self.settings.vehicle_types.get(sysid)
         if configured is not None:
             return configured
         heartbeat = self.registry.heartbeat(_autopilot_key(sysid))
         found = None if heartbeat is None else vehicle_type_of(heartbeat.mav_type)
+        if found is VehicleType.PLANE and self.quadplanes.is_quadplane(sysid):
+            return VehicleType.VTOL  # an ArduPlane with Q_ENABLE 1 (it says FIXED_WING)
         return VehicleType.COPTER if found is None else found
 
     def _storage(self, key: VehicleKey) -> StorageModel:

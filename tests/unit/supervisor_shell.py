@@ -154,6 +154,7 @@ class FakeVehicle:
     mission: tuple[MissionItem, ...] = ()
     prearm_ok: bool = True
     battery_pct: int = -1  # SYS_STATUS battery_remaining (-1: it does not say)
+    mav_type: int = mavlink2.MAV_TYPE_QUADROTOR  # HEARTBEAT type
     upload_answer: Callable[[act.Upload], Any] | None = None
     download_answer: Callable[[act.Download], Any] | None = None
     command_answer: Callable[[Any], int] | None = None  # COMMAND_LONG -> MAV_RESULT
@@ -168,7 +169,7 @@ class FakeVehicle:
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
             mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
         return wire(mavlink2.MAVLink_heartbeat_message(
-            mavlink2.MAV_TYPE_QUADROTOR, self.autopilot, base, self.custom_mode or 0,
+            self.mav_type, self.autopilot, base, self.custom_mode or 0,
             self.system_status, 3), self.sysid)
 
     def position(self, now_s: float) -> Any:
@@ -188,6 +189,11 @@ class FakeVehicle:
         return wire(mavlink2.MAVLink_sys_status_message(
             PREARM_CHECK, PREARM_CHECK, health,
             0, 12000, -1, self.battery_pct, 0, 0, 0, 0, 0, 0), self.sysid)
+
+    def param_value(self, name: str, value: float) -> Any:
+        """PARAM_VALUE of ``name`` as ArduPilot answers a read by name (index 65535, i.e. -1)."""
+        return wire(mavlink2.MAVLink_param_value_message(
+            name.encode(), value, mavlink2.MAV_PARAM_TYPE_INT8, 1, 65535), self.sysid)
 
     def mission_current(self, seq: int, total: int) -> Any:
         return wire(mavlink2.MAVLink_mission_current_message(seq, total), self.sysid)
