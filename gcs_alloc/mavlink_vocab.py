@@ -31,6 +31,7 @@ __all__ = [
     "MavState",
     "MavSysStatusSensor",
     "MavType",
+    "MavVtolState",
     "MissionState",
     "PlaneMode",
     "RoverMode",
@@ -1190,6 +1191,21 @@ class MavType(IntEnum):
     #: VTOL hybrid of helicopter and autogyro.
     VTOL_GYRODYNE = 47
     GRIPPER = 48
+
+
+class MavVtolState(IntEnum):
+    """MAV_VTOL_STATE: EXTENDED_SYS_STATE.vtol_state (UNDEFINED: not a VTOL)."""
+
+    #: MAV is not configured as VTOL
+    UNDEFINED = 0
+    #: VTOL is in transition from multicopter to fixed-wing
+    TRANSITION_TO_FW = 1
+    #: VTOL is in transition from fixed-wing to multicopter
+    TRANSITION_TO_MC = 2
+    #: VTOL is in multicopter state
+    MC = 3
+    #: VTOL is in fixed-wing state
+    FW = 4
 
 
 class MissionState(IntEnum):

@@ -125,6 +125,7 @@ OUTPUTS: tuple[Output, ...] = (
             "MAV_STATE",
             "MAV_SYS_STATUS_SENSOR",
             "MAV_TYPE",
+            "MAV_VTOL_STATE",
             "MISSION_STATE",
             "PLANE_MODE",
             "ROVER_MODE",

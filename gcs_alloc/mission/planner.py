@@ -19,7 +19,7 @@ from enum import Enum
 
 from gcs_alloc.errors import InputError
 from gcs_alloc.geo import LocalFrame
-from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame
+from gcs_alloc.mavlink_vocab import MavAutopilot, MavCmd, MavFrame, MavVtolState
 from gcs_alloc.mission.items import MissionItem
 from gcs_alloc.vehicle_types import VehicleType
 
@@ -157,7 +157,12 @@ class PlannedMission:
     reached"; ``task_seqs`` each task's seq, in route order; ``resume_seq`` the item a flying
     vehicle goes on from: the first task's, or the first pass-through waypoint of the way round
     a fence before it (None: ``task_seq``). A pass-through waypoint is no task's: its
-    MISSION_ITEM_REACHED marks nothing done.
+    MISSION_ITEM_REACHED marks nothing done. ``reached_as`` (task id, seq): items whose
+    MISSION_ITEM_REACHED stands for a task's, because the firmware says only theirs -- an
+    ArduPilot DO_ item right after a task's waypoint completes in the same loop, and ArduPilot
+    sends one MISSION_ITEM_REACHED per loop, of the last item done
+    (``GCS::send_mission_item_reached_message`` keeps one index per channel: measured on
+    ArduPlane SITL, the waypoint seq 2 followed by a DO_VTOL_TRANSITION said "reached 3" only).
     """
 
     items: tuple[MissionItem, ...]
@@ -165,6 +170,7 @@ class PlannedMission:
     has_home_item: bool
     task_seqs: tuple[tuple[str, int], ...] = ()
     resume_seq: int | None = None
+    reached_as: tuple[tuple[str, int], ...] = ()
 
     @property
     def start_seq(self) -> int:
@@ -172,8 +178,9 @@ class PlannedMission:
         return self.task_seq if self.resume_seq is None else self.resume_seq
 
     def task_at(self, seq: int) -> str | None:
-        """The task whose waypoint is item ``seq`` (None: no task's)."""
-        return next((tid for tid, s in self.task_seqs if s == seq), None)
+        """The task item ``seq``'s MISSION_ITEM_REACHED says is reached: the task whose waypoint
+        it is, or whose ``reached_as`` it is (None: no task's)."""
+        return next((tid for tid, s in (*self.task_seqs, *self.reached_as) if s == seq), None)
 
 
 def plan_task_mission(
@@ -259,8 +266,12 @@ def plan_route_mission(
         fixed-wing takes off with ``takeoff_pitch_deg``, flies through each task and circles
         it (NAV_LOITER_TIME, ``loiter_radius_m``) for its hold, holds by circling
         (NAV_LOITER_UNLIM) and, told to land, does ``plane_end_action`` instead; a VTOL takes
-        off and lands vertically (NAV_VTOL_TAKEOFF / NAV_VTOL_LAND) and circles like a
-        fixed-wing; a rover has no takeoff, its items are at altitude 0, it waits at a task
+        off and lands vertically (NAV_VTOL_TAKEOFF / NAV_VTOL_LAND) and flies between tasks
+        as a fixed-wing; on ArduPilot (a QuadPlane) it hovers at a task for its hold and at
+        the last for ``hold`` (DO_VTOL_TRANSITION to VTOL flight, then NAV_LOITER_TIME /
+        NAV_LOITER_UNLIM: ArduPlane flies a loiter on its lift motors only in VTOL flight,
+        ``QuadPlane::in_vtol_auto``) and goes back to forward flight (DO_VTOL_TRANSITION)
+        before the next leg; on PX4 it circles like a fixed-wing; a rover has no takeoff, its items are at altitude 0, it waits at a task
         for its hold and "lands" by holding where it is. A PX4 fixed-wing or VTOL mission
         must hold a landing, so it ends with one at ``home`` (else ``start``): after the hold,
         or as the return (DO_LAND_START, an approach on a 4 degree glide from the last
@@ -302,7 +313,11 @@ def plan_route_mission(
     task = route[-1][1]
     rel = MavFrame.GLOBAL_RELATIVE_ALT_INT
     nan = math.nan
-    circles = vehicle_type in (VehicleType.PLANE, VehicleType.VTOL)  # cannot wait in place
+    has_home = autopilot == MavAutopilot.ARDUPILOTMEGA
+    # A QuadPlane hovers where a copter would wait; a plane (and PX4's VTOL, never flown here)
+    # cannot wait in place and circles.
+    hovers = vehicle_type is VehicleType.VTOL and has_home
+    circles = vehicle_type in (VehicleType.PLANE, VehicleType.VTOL) and not hovers
     radius = float(template.loiter_radius_m)
 
     def alt(alt_rel_m: float) -> float:
@@ -310,7 +325,6 @@ def plan_route_mission(
 
     # Built without seq/current; both are assigned below so that they cannot disagree.
     bodies: list[dict[str, object]] = []
-    has_home = autopilot == MavAutopilot.ARDUPILOTMEGA
     if has_home:
         where = home if home is not None else start
         bodies.append(
@@ -345,6 +359,29 @@ def plan_route_mission(
             raise InputError(f"plan_route_mission: hold_s[{tid!r}]={hold} must be >= 0")
     ways = dict(via or {})
     resume: int | None = None
+    reached_as: list[tuple[str, int]] = []
+    in_vtol = False  # a QuadPlane after a DO_VTOL_TRANSITION to VTOL flight, until one back
+
+    def transition(state: MavVtolState) -> dict[str, object]:
+        return {"frame": MavFrame.MISSION, "command": MavCmd.DO_VTOL_TRANSITION,
+                "param1": float(state)}
+
+    def to_vtol(after_task: str | None) -> None:
+        """Into VTOL flight (a QuadPlane's hover) here; right after ``after_task``'s waypoint
+        its MISSION_ITEM_REACHED is this item's (PlannedMission.reached_as)."""
+        nonlocal in_vtol
+        if hovers and not in_vtol:
+            if after_task is not None:
+                reached_as.append((after_task, len(bodies)))
+            bodies.append(transition(MavVtolState.MC))
+            in_vtol = True
+
+    def to_forward() -> None:
+        """Back to forward flight before a leg (AUTO keeps VTOL flight until told)."""
+        nonlocal in_vtol
+        if in_vtol:
+            bodies.append(transition(MavVtolState.FW))
+            in_vtol = False
 
     def passing(lat_deg: float, lon_deg: float, alt_rel_m: float) -> dict[str, object]:
         p = GeoPoint(lat_deg=lat_deg, lon_deg=lon_deg, alt_rel_m=alt_rel_m)
@@ -356,7 +393,15 @@ def plan_route_mission(
         return {"frame": rel, "command": command, "param3": radius, "param4": nan, **params,
                 "x": point.lat_degE7, "y": point.lon_degE7, "z": alt(point.alt_rel_m)}
 
+    if hovers and from_first_task and has_home:
+        # A flying QuadPlane re-tasked may be hovering (in VTOL flight since its last task):
+        # it goes on from a transition to forward flight (DO_SET_MISSION_CURRENT to a DO_ item
+        # runs it, then the next NAV item: AP_Mission::set_current_cmd).
+        resume = len(bodies)
+        in_vtol = True
+        to_forward()
     for tid, point in route:
+        to_forward()
         for lat, lon in ways.get(tid, ()):
             if resume is None and not task_seqs:
                 resume = len(bodies)
@@ -369,7 +414,7 @@ def plan_route_mission(
                 "command": MavCmd.NAV_WAYPOINT,
                 # hold time, s: a copter or rover waits at the waypoint; an aircraft that
                 # circles flies a NAV_LOITER_TIME there instead (below)
-                "param1": 0.0 if circles else hold,
+                "param1": 0.0 if circles or hovers else hold,
                 "param2": float(template.acceptance_radius_m),
                 "param3": 0.0,  # pass through the waypoint centre
                 "param4": nan,  # yaw: unchanged
@@ -378,9 +423,11 @@ def plan_route_mission(
                 "z": alt(point.alt_rel_m),
             }
         )
-        if circles and hold > 0.0:
+        if (circles or hovers) and hold > 0.0:
             # param 4 (xtrack) 0: from the centre; ArduPilot refuses a NaN in any of its params
-            # (AP_Mission::sanity_check_params)
+            # (AP_Mission::sanity_check_params). A QuadPlane hovers there (its loiter timer
+            # starts on arrival, before the overshoot of its slow-down: measured).
+            to_vtol(tid)
             bodies.append(circle(MavCmd.NAV_LOITER_TIME, point, param1=hold, param2=0.0,
                                  param4=0.0))
     # PX4 refuses a fixed-wing or VTOL mission without a landing (MIS_TKO_LAND_REQ 2 in
@@ -388,7 +435,9 @@ def plan_route_mission(
     # missions end with one at home, after the hold (never reached) or as the return.
     px4_lands = autopilot == MavAutopilot.PX4 and circles
     back = home if home is not None else start
+    last_id = route[-1][0]
     if end_action is EndAction.HOLD or (end_action is EndAction.LAND and not airborne):
+        to_vtol(last_id if not in_vtol else None)  # a QuadPlane hovers on at the last task
         hold_item = circle(MavCmd.NAV_LOITER_UNLIM, task)
         if not circles:
             hold_item["param3"] = 0.0
@@ -396,6 +445,7 @@ def plan_route_mission(
         if px4_lands:
             bodies.extend(_px4_landing(vehicle_type, rel, back, task))
     elif end_action is EndAction.RTL:
+        to_forward()
         for lat, lon in home_via:
             bodies.append(passing(lat, lon, task.alt_rel_m))
         if px4_lands:
@@ -405,6 +455,7 @@ def plan_route_mission(
     elif end_action is EndAction.RALLY:
         assert rally is not None
         rally_alt = rally.alt_rel_m if rally.alt_rel_m > 0.0 else task.alt_rel_m
+        to_forward()
         for lat, lon in home_via:
             bodies.append(passing(lat, lon, rally_alt))
         bodies.append(passing(rally.lat_deg, rally.lon_deg, rally_alt))
@@ -418,7 +469,8 @@ def plan_route_mission(
         for seq, body in enumerate(bodies)
     )
     return PlannedMission(items=items, task_seq=task_seqs[0][1], has_home_item=has_home,
-                          task_seqs=tuple(task_seqs), resume_seq=resume)
+                          task_seqs=tuple(task_seqs), resume_seq=resume,
+                          reached_as=tuple(reached_as))
 
 
 #: The glide slope of a PX4 fixed-wing's approach, degrees: shallower than FW_LND_ANG (5 by

@@ -93,7 +93,11 @@ def _alt_cm_to_m(z_m: float) -> float:
 _HAS_LOCATION = frozenset({
     MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TURNS,
     MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF, MavCmd.DO_SET_HOME,
+    MavCmd.NAV_VTOL_TAKEOFF, MavCmd.NAV_VTOL_LAND,
 })
+#: Commands without a Location that gcs-alloc plans; read back as the zeroed packet with the
+#: params ``mission_cmd_to_mavlink_int`` writes.
+_NO_LOCATION = frozenset({MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.DO_VTOL_TRANSITION})
 _RELATIVE_FRAMES = frozenset({MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT})
 
 
@@ -117,6 +121,15 @@ def _ardupilot_params(item: MissionItem, plane: bool) -> tuple[float, float, flo
         return _u16(p1), 0.0, 0.0, 0.0
     if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
         return 0.0, 0.0, 0.0, 0.0
+    # The QuadPlane's (AP_Mission.cpp, mavlink_int_to_mission_cmd / mission_cmd_to_mavlink_int):
+    # NAV_VTOL_TAKEOFF keeps its location only (param4 NaN reads back 0; measured on ArduPlane
+    # SITL), NAV_VTOL_LAND its options (p1, uint16), DO_VTOL_TRANSITION its target state (uint8).
+    if cmd == MavCmd.NAV_VTOL_TAKEOFF:
+        return 0.0, 0.0, 0.0, 0.0
+    if cmd == MavCmd.NAV_VTOL_LAND:
+        return _u16(p1), 0.0, 0.0, 0.0
+    if cmd == MavCmd.DO_VTOL_TRANSITION:
+        return _u8(p1), 0.0, 0.0, 0.0
     # Commands gcs-alloc does not plan: assume they survive (compared as sent).
     return p1, p2, p3, p4
 
@@ -134,7 +147,7 @@ def stored_form(item: MissionItem, model: StorageModel) -> MissionItem:
     """
     if model is StorageModel.EXACT:
         return item
-    if item.command not in _HAS_LOCATION and item.command != MavCmd.NAV_RETURN_TO_LAUNCH:
+    if item.command not in _HAS_LOCATION and item.command not in _NO_LOCATION:
         return item
     p1, p2, p3, p4 = _ardupilot_params(item, model is StorageModel.ARDUPLANE)
     changes: dict[str, object] = {

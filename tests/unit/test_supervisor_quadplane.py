@@ -84,3 +84,22 @@ def test_neither_a_copter_nor_a_configured_vehicle_is_asked() -> None:
     assert _reads(told) == []
     assert MavCmd.NAV_VTOL_TAKEOFF in _uploaded_commands(told)
 
+
+def test_the_transition_after_its_waypoint_says_a_quadplane_reached_its_task() -> None:
+    """ArduPlane sends one MISSION_ITEM_REACHED per loop: of the DO_VTOL_TRANSITION that
+    completes with the task's waypoint (SITL: "reached 3", never 2). That one marks it done."""
+    from gcs_alloc.mission.planner import MissionTemplate
+    sh = _shell(template=MissionTemplate(loiter_time_s=20.0))
+    sh.through_startup()
+    sh.receive(sh.vehicles[1].param_value("Q_ENABLE", 1.0))
+    sh.run(1.0)
+    [up] = sh.actions(act.Upload)
+    seqs = {int(i.command): i.seq for i in up.items if i.seq > 0}
+    wp, transition = seqs[MavCmd.NAV_WAYPOINT], seqs[MavCmd.DO_VTOL_TRANSITION]
+    assert transition == wp + 1
+    sh.receive(sh.vehicles[1].item_reached(transition))
+    sh.tick()
+    [done] = sh.events("task_done")
+    assert "T1" in done["message"]
+    [reached] = sh.events("task_item_reached")
+    assert reached["details"] == {"sysid": 1, "task_id": "T1", "seq": transition}
