@@ -7,7 +7,10 @@ the mock accepts, as built for Copter (not Plane) at ArduPilot 64a9c7877b
 (libraries/AP_Mission/AP_Mission.cpp). In short:
 
 * NaN is refused (MAV_MISSION_INVALID_PARAMn) except in param4 of NAV_WAYPOINT, NAV_LOITER_UNLIM,
-  NAV_LAND and NAV_TAKEOFF; +-inf is refused everywhere.
+  NAV_LAND, NAV_TAKEOFF, NAV_VTOL_TAKEOFF and NAV_VTOL_LAND (and its param3); +-inf is refused
+  everywhere.
+* The QuadPlane's: NAV_VTOL_TAKEOFF keeps its location only, NAV_VTOL_LAND param1 (options),
+  DO_VTOL_TRANSITION param1 (the target state) without a location.
 * NAV_WAYPOINT keeps param1 (hold, whole seconds, 0..65535) only: param2..4 read back 0.
   NAV_TAKEOFF keeps param1 only; NAV_LAND keeps param1 and reads param4 back as -1/+1
   (1 for NaN); NAV_LOITER_UNLIM keeps |param3| (radius) and its sign; NAV_LOITER_TIME reads
@@ -43,13 +46,16 @@ _LOCATION_COMMANDS = frozenset({
     MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TURNS,
     MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF,
     MavCmd.DO_SET_HOME, MavCmd.DO_SET_ROI_LOCATION, MavCmd.DO_LAND_START,
+    MavCmd.NAV_VTOL_TAKEOFF, MavCmd.NAV_VTOL_LAND,
 })
 
 #: ``sanity_check_params``: commands whose param4 may be NaN (none may have NaN elsewhere).
 _NAN_PARAM4_OK = frozenset({
     MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LAND,
-    MavCmd.NAV_TAKEOFF,
+    MavCmd.NAV_TAKEOFF, MavCmd.NAV_VTOL_TAKEOFF, MavCmd.NAV_VTOL_LAND,
 })
+#: ... and NAV_VTOL_LAND's param3 too.
+_NAN_PARAM3_OK = frozenset({MavCmd.NAV_VTOL_LAND})
 
 _INVALID_PARAM = (MavMissionResult.INVALID_PARAM1,
                   MavMissionResult.INVALID_PARAM2,
@@ -95,7 +101,8 @@ def store(item: MissionItem, *, plane: bool = False) -> MissionItem | MavMission
     params = (item.param1, item.param2, item.param3, item.param4)
     cmd = item.command
     for i, p in enumerate(params):
-        if math.isinf(p) or (math.isnan(p) and not (i == 3 and cmd in _NAN_PARAM4_OK)):
+        if math.isinf(p) or (math.isnan(p) and not (i == 3 and cmd in _NAN_PARAM4_OK)
+                             and not (i == 2 and cmd in _NAN_PARAM3_OK)):
             return _INVALID_PARAM[i]
     p1, p2, p3, p4 = params
     out = [0.0, 0.0, 0.0, 0.0]
@@ -134,6 +141,12 @@ def store(item: MissionItem, *, plane: bool = False) -> MissionItem | MavMission
         out[3] = -1.0 if (not math.isnan(p4) and p4 < 0) else 1.0
     elif cmd == MavCmd.NAV_TAKEOFF:
         out[0] = float(_uint(p1, 16))
+    elif cmd == MavCmd.NAV_VTOL_TAKEOFF:
+        pass  # its location only
+    elif cmd == MavCmd.NAV_VTOL_LAND:
+        out[0] = float(_uint(p1, 16))  # cmd.p1 = (NAV_VTOL_LAND_OPTIONS)packet.param1
+    elif cmd == MavCmd.DO_VTOL_TRANSITION:
+        out[0] = float(_uint(p1, 8))  # content.do_vtol_transition.target_state (uint8_t)
     elif cmd == MavCmd.NAV_DELAY:
         out = [_f32(p1), float(_int(p2, 8)), float(_int(p3, 8)), float(_int(p4, 8))]
     elif cmd == MavCmd.CONDITION_DELAY:

@@ -298,12 +298,18 @@ class VehicleConfig:
         ArduPilot's SITL draws more current in forward flight).
     battery_capacity_mah : what its BATTERY_STATUS counts consumed against (ArduPilot's
         BATT_CAPACITY, 3300 mAh by default).
-    airframe : what it is (copter, plane, rover): its HEARTBEAT type, its firmware's mode
-        numbers (ArduCopter, ArduPlane, Rover), how it moves.
+    airframe : what it is (copter, plane, rover, vtol): its HEARTBEAT type, its firmware's mode
+        numbers (ArduCopter, ArduPlane, Rover; a vtol is ArduPlane's QuadPlane, ArduPilot
+        only), how it moves. A vtol climbs and descends at ``climb_rate_m_s`` /
+        ``descent_rate_m_s`` on its lift motors, flies as a plane at ``cruise_speed_m_s``.
     turn_radius_m : a plane's smallest turning radius, m (its heading turns at most
         ``cruise_speed_m_s / turn_radius_m`` rad/s).
     loiter_radius_m : the circle a plane flies where it holds, m, when the item gives none
         (ArduPlane's WP_LOITER_RAD, PX4's NAV_LOITER_RAD).
+    vtol_speed_m_s : a vtol's horizontal speed in VTOL flight (hovering to a point, landing), m/s.
+    transition_s : a vtol's transition to forward flight, s: it speeds up from
+        ``vtol_speed_m_s`` to ``cruise_speed_m_s`` in this time (ArduPlane SITL: "Transition
+        started" to "Transition done" 9.5 s).
     """
 
     system_id: int
@@ -335,12 +341,19 @@ class VehicleConfig:
     airframe: Airframe = Airframe.COPTER
     turn_radius_m: float = 50.0
     loiter_radius_m: float = 60.0
+    vtol_speed_m_s: float = 5.0
+    transition_s: float = 9.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.airframe, Airframe):
             raise ConfigError(f"airframe must be one of {[a.value for a in Airframe]}, "
                               f"got {self.airframe!r}")
-        for name in ("turn_radius_m", "loiter_radius_m"):
+        if self.airframe is Airframe.VTOL and self.flavour is not Flavour.ARDUPILOT:
+            raise ConfigError("airframe vtol is ArduPlane's QuadPlane: flavour must be "
+                              "ardupilot (PX4's SIH tailsitter never flew to be followed)")
+        if not (math.isfinite(self.transition_s) and self.transition_s >= 0):
+            raise ConfigError(f"transition_s must be a finite number >= 0, got {self.transition_s!r}")
+        for name in ("turn_radius_m", "loiter_radius_m", "vtol_speed_m_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")

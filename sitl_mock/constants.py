@@ -31,12 +31,22 @@ class Airframe(enum.Enum):
     circles where a copter would hover, never lands by itself (RTL circles home)."""
     ROVER = "rover"
     """A ground rover: on the ground (altitude 0), stops where it holds, no takeoff."""
+    VTOL = "vtol"
+    """ArduPlane's QuadPlane: takes off and lands vertically on its lift motors, flies between
+    waypoints as a plane, circles as a plane at a NAV_LOITER_* unless a DO_VTOL_TRANSITION put
+    it in VTOL flight, where it hovers; QLAND lands it where it is (ArduPilot only)."""
 
     @property
     def mav_type(self) -> int:
-        """Its HEARTBEAT ``type``."""
+        """Its HEARTBEAT ``type`` (a QuadPlane's is FIXED_WING: ``Q_MAV_TYPE`` 0, the default,
+        ``QuadPlane::get_mav_type``; measured on SITL ``--model quadplane``)."""
         return {Airframe.COPTER: MavType.QUADROTOR, Airframe.PLANE: MavType.FIXED_WING,
-                Airframe.ROVER: MavType.GROUND_ROVER}[self]
+                Airframe.ROVER: MavType.GROUND_ROVER, Airframe.VTOL: MavType.FIXED_WING}[self]
+
+    @property
+    def is_arduplane(self) -> bool:
+        """Flown by ArduPlane (its mode numbers, its mission storage)."""
+        return self in (Airframe.PLANE, Airframe.VTOL)
 
 
 class FlightMode(enum.Enum):
@@ -104,6 +114,8 @@ _ARDUPLANE_MODES: dict[FlightMode, int] = {
     FlightMode.RTL: PlaneMode.RTL,
     FlightMode.TAKEOFF: PlaneMode.TAKEOFF,
 }
+# A QuadPlane has ArduPlane's modes and its Q modes: QLAND lands where it is.
+_QUADPLANE_MODES: dict[FlightMode, int] = {**_ARDUPLANE_MODES, FlightMode.LAND: PlaneMode.QLAND}
 
 # Rover (ROVER_MODE): MANUAL at boot; HOLD stops it.
 _ARDUROVER_MODES: dict[FlightMode, int] = {
@@ -130,7 +142,7 @@ def _table(flavour: Flavour, airframe: Airframe) -> dict[FlightMode, int]:
     if flavour is Flavour.PX4:
         return _PX4_MODES  # PX4 numbers its modes alike for every airframe
     return {Airframe.COPTER: _ARDUPILOT_MODES, Airframe.PLANE: _ARDUPLANE_MODES,
-            Airframe.ROVER: _ARDUROVER_MODES}[airframe]
+            Airframe.ROVER: _ARDUROVER_MODES, Airframe.VTOL: _QUADPLANE_MODES}[airframe]
 
 
 def custom_mode_of(flavour: Flavour, mode: FlightMode,

@@ -17,12 +17,20 @@ from dataclasses import dataclass, field
 from .config import VehicleConfig
 from .constants import Airframe, Flavour, FlightMode
 from .geo import LocalFrame
-from .mavlink_vocab import MavCmd, MavFrame, MavResult, MissionState
+from .mavlink_vocab import MavCmd, MavFrame, MavResult, MavVtolState, MissionState
 from .mission import MissionItem, MissionServer
 
 Vec3 = tuple[float, float, float]
 
 _MAX_STEPS_PER_ITEM_START = 1000  # bounds DO_JUMP loops without a NAV item
+# A QuadPlane's landing (ArduPlane defaults Q_LAND_FINAL_ALT 6 m, Q_LAND_SPEED 50 cm/s; SITL:
+# "Land final started" then "SIM Hit ground at 0.49-0.51 m/s" 12 s later).
+_QLAND_FINAL_ALT_M = 6.0
+_QLAND_FINAL_SPEED_M_S = 0.5
+_VTOL_STATE_MC, _VTOL_STATE_FW = int(MavVtolState.MC), int(MavVtolState.FW)
+# A QuadPlane leaving forward flight brakes along its course before it hovers (SITL: QLAND at
+# 25.6 m/s, stopped 84 m on 6 s later; at a task "VTOL Overshoot", back within 10 m 34 s later).
+_AIRBRAKE_DECEL_M_S2 = 3.7
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -52,6 +60,7 @@ FlightEvent = ItemReached | CurrentChanged | Landed | AutoDisarmed
 class _Leg:
     target: Vec3
     radius_m: float
+    rate_m_s: float | None = None  # its vertical rate (None: the climb or descent rate)
 
 
 @dataclass(slots=True)
@@ -66,6 +75,7 @@ class _Goal:
     lands: bool = False
     extra: dict[str, int] = field(default_factory=dict)
     target: Vec3 | None = None  # the mission item's place this goal flies to or holds at
+    vtol: bool = False  # a QuadPlane flies it on its lift motors (take-off, landing)
 
 
 class Autopilot:
@@ -92,6 +102,11 @@ class Autopilot:
         self._ground_idle_s = 0.0
         self.airframe = cfg.airframe
         self._leg_from: Vec3 | None = None  # a plane's leg: where it began (its finish line)
+        # A QuadPlane: in VTOL flight by a DO_VTOL_TRANSITION (ArduPlane's auto_state.vtol_mode,
+        # cleared by entering AUTO: ModeAuto::_enter); in forward flight, at what speed.
+        self.vtol_mode = False
+        self.forward = False
+        self._forward_speed_m_s = 0.0
 
     # ------------------------------------------------------------------ state
 
@@ -108,6 +123,15 @@ class Autopilot:
         """True while something moves (the core then updates the flight more often)."""
         return self.armed and (self._goal is not None or not self.landed
                                or self.airframe is Airframe.PLANE)
+
+    @property
+    def hovering(self) -> bool:
+        """A QuadPlane on its lift motors now (False for every other airframe)."""
+        if self.airframe is not Airframe.VTOL:
+            return False
+        goal = self._goal
+        return (self.landed or self.vtol_mode or self.mode is FlightMode.LAND
+                or (goal is not None and goal.vtol))
 
     @property
     def mission_target_enu_m(self) -> Vec3 | None:
@@ -154,6 +178,8 @@ class Autopilot:
     def set_mode(self, mode: FlightMode) -> MavResult:
         if mode is FlightMode.TAKEOFF and self.flavour is Flavour.ARDUPILOT:
             return MavResult.UNSUPPORTED
+        if mode is FlightMode.AUTO and self.mode is not FlightMode.AUTO:
+            self.vtol_mode = False  # ModeAuto::_enter (Q_ENABLE 1)
         self.mode = mode
         self._enter_mode(mode)
         return MavResult.ACCEPTED
@@ -180,6 +206,8 @@ class Autopilot:
                 and self.airframe is Airframe.COPTER
                 and self.mission.stored_item(seq).command != MavCmd.NAV_TAKEOFF):
             return MavResult.FAILED  # "Auto: Missing Takeoff Cmd"
+        if self.mode is not FlightMode.AUTO:
+            self.vtol_mode = False  # ModeAuto::_enter (Q_ENABLE 1)
         self.mode = FlightMode.AUTO
         self.mission.set_current(seq)
         self._jumps_left.clear()
@@ -224,6 +252,9 @@ class Autopilot:
         if self.airframe is Airframe.PLANE:
             self._advance_plane(dt_s)
             return
+        if self.airframe is Airframe.VTOL:
+            self._advance_vtol(dt_s)
+            return
         delay = self.cfg.disarm_delay_s
         if self.armed and self.landed and self._goal is None and delay > 0 \
                 and self.airframe is not Airframe.ROVER:  # a rover is at work on the ground
@@ -235,6 +266,11 @@ class Autopilot:
                 return
         else:
             self._ground_idle_s = 0.0
+        self._advance_point(dt_s, self.speed_m_s)
+
+    def _advance_point(self, dt_s: float, speed_m_s: float) -> None:
+        """A multicopter's flight (or a QuadPlane's on its lift motors): straight legs at
+        ``speed_m_s``, the climb and descent rates bounding the vertical part, then the hold."""
         guard = 0
         while dt_s > 1e-12 and guard < 10000:
             guard += 1
@@ -254,8 +290,10 @@ class Autopilot:
                 dh = math.hypot(dx[0], dx[1])
                 speed = math.inf
                 if dh > 1e-9:
-                    speed = self.speed_m_s * dist / dh
+                    speed = speed_m_s * dist / dh
                 rate = self.cfg.climb_rate_m_s if dx[2] > 0 else self.cfg.descent_rate_m_s
+                if leg.rate_m_s is not None:
+                    rate = leg.rate_m_s
                 if abs(dx[2]) > 1e-9:
                     speed = min(speed, rate * dist / abs(dx[2]))
                 unit = [d / dist for d in dx]
@@ -299,7 +337,66 @@ class Autopilot:
                 return
             self._plane_step(step)
 
-    def _plane_step(self, h: float) -> None:
+    def _advance_vtol(self, dt_s: float) -> None:
+        """ArduPlane's QuadPlane: on its lift motors (:attr:`hovering`: a VTOL take-off or
+        landing, VTOL flight after a DO_VTOL_TRANSITION, QLAND) it flies as a multicopter at
+        ``vtol_speed_m_s``; otherwise as a plane, after a transition in which its speed grows
+        from ``vtol_speed_m_s`` to ``cruise_speed_m_s`` over ``transition_s`` (SITL:
+        "Transition started" to "Transition done" 9.5 s). Stepped at 0.1 s."""
+        while dt_s > 1e-12:
+            step = min(0.1, dt_s)
+            dt_s -= step
+            if not self.armed:
+                self.vel_enu_m_s = (0.0, 0.0, 0.0)
+                self.forward = False
+                return
+            goal = self._goal
+            if goal is not None and goal.legs and goal.hold_s is not None and goal.extra.get(
+                    "timer_on_start"):
+                # ArduPlane's VTOL loiter timer runs from the item's start, through the
+                # overshoot of its braking (reached_loiter_target: wp_distance < 3 m at once)
+                goal.hold_s = max(0.0, goal.hold_s - step)
+                if goal.hold_s <= 1e-12:
+                    goal.legs.clear()
+                    self._arrived(goal)
+                    continue
+            if self.hovering:
+                if self.forward and self._forward_speed_m_s > self.cfg.vtol_speed_m_s:
+                    self._brake(step)  # out of forward flight: it slows down on its course
+                    continue
+                self.forward = False
+                self._leg_from = None
+                self._advance_point(step, self.cfg.vtol_speed_m_s)
+                continue
+            if not self.forward:
+                self.forward = True
+                self._forward_speed_m_s = self.cfg.vtol_speed_m_s
+            cruise = self.speed_m_s
+            if self._forward_speed_m_s < cruise:
+                gain = (cruise - self.cfg.vtol_speed_m_s) / max(self.cfg.transition_s, 1e-3)
+                self._forward_speed_m_s = min(cruise, self._forward_speed_m_s + gain * step)
+            self._plane_step(step, self._forward_speed_m_s)
+
+    def _brake(self, h: float) -> None:
+        v = max(self.cfg.vtol_speed_m_s, self._forward_speed_m_s - _AIRBRAKE_DECEL_M_S2 * h)
+        mean = 0.5 * (v + self._forward_speed_m_s)
+        psi = math.radians(self.heading_deg)
+        self.pos_enu_m[0] += mean * math.sin(psi) * h
+        self.pos_enu_m[1] += mean * math.cos(psi) * h
+        self.distance_m += mean * h
+        self._forward_speed_m_s = v
+        self.vel_enu_m_s = (v * math.sin(psi), v * math.cos(psi), 0.0)
+
+    def _stop_point(self) -> tuple[float, float]:
+        """Where a QuadPlane in forward flight comes to hover if it brakes now."""
+        if not self.forward:
+            return self.pos_enu_m[0], self.pos_enu_m[1]
+        v, low = self._forward_speed_m_s, self.cfg.vtol_speed_m_s
+        run = max(0.0, v * v - low * low) / (2 * _AIRBRAKE_DECEL_M_S2)
+        psi = math.radians(self.heading_deg)
+        return self.pos_enu_m[0] + run * math.sin(psi), self.pos_enu_m[1] + run * math.cos(psi)
+
+    def _plane_step(self, h: float, speed_m_s: float | None = None) -> None:
         goal = self._goal
         if goal is None:
             if self.landed:  # armed on the ground with nothing to fly: throttle held back
@@ -344,9 +441,9 @@ class Autopilot:
                 if goal.hold_s <= 1e-12:
                     self._hold_done(goal)
         turn = (desired - psi + math.pi) % (2 * math.pi) - math.pi
-        most = self.speed_m_s / self.cfg.turn_radius_m * h
+        v = self.speed_m_s if speed_m_s is None else speed_m_s
+        most = v / self.cfg.turn_radius_m * h
         psi += max(-most, min(most, turn))
-        v = self.speed_m_s
         rate = self.cfg.climb_rate_m_s if want_z > z else self.cfg.descent_rate_m_s
         vz = max(-rate, min(rate, (want_z - z) / h))
         self.pos_enu_m[0] += v * math.sin(psi) * h
@@ -374,6 +471,12 @@ class Autopilot:
             self._start_item(seq)
         elif mode is FlightMode.RTL:
             self._goal = self._rtl_goal(seq=None)
+        elif mode is FlightMode.LAND and self.airframe is Airframe.VTOL:
+            # QLAND: down where it stops, on the lift motors (from forward flight it brakes
+            # first: SITL landed 84 m on along its course)
+            e, n = self._stop_point()
+            self._goal = _Goal(legs=self._vtol_landing(e, n), lands=True, then="hold",
+                               vtol=True)
         elif mode is FlightMode.LAND:
             self._goal = _Goal(legs=deque([_Leg(self._here_at(self.home_enu_m[2]), 0.0)]),
                                lands=True, then="hold")
@@ -388,6 +491,16 @@ class Autopilot:
     def _hold_here(self) -> None:
         self._goal = None if self.landed else _Goal(legs=deque(), hold_s=None, then="hold")
 
+    def _vtol_landing(self, east_m: float, north_m: float) -> deque[_Leg]:
+        """A QuadPlane's landing at (east, north): over it at its altitude, down at the
+        descent rate to Q_LAND_FINAL_ALT, then at Q_LAND_SPEED."""
+        ground = self.home_enu_m[2]
+        legs = deque([_Leg((east_m, north_m, self.pos_enu_m[2]), 0.5)])
+        if self.pos_enu_m[2] > ground + _QLAND_FINAL_ALT_M:
+            legs.append(_Leg((east_m, north_m, ground + _QLAND_FINAL_ALT_M), 0.0))
+        legs.append(_Leg((east_m, north_m, ground), 0.0, rate_m_s=_QLAND_FINAL_SPEED_M_S))
+        return legs
+
     def _rtl_goal(self, seq: int | None) -> _Goal:
         home = self.home_enu_m
         then = "next" if seq is not None else "hold"
@@ -395,7 +508,7 @@ class Autopilot:
             return _Goal(legs=deque([_Leg(home, self.cfg.acceptance_radius_m)]), hold_s=None,
                          seq=seq, then=then, target=home)
         climb_to = max(self.pos_enu_m[2], home[2] + self.cfg.rtl_alt_m)
-        if self.airframe is Airframe.PLANE:  # ArduPlane's RTL circles home at its altitude
+        if self.airframe.is_arduplane:  # ArduPlane's RTL circles home at its altitude
             over = (home[0], home[1], climb_to)
             return _Goal(legs=deque([_Leg(over, self.cfg.loiter_radius_m)]), hold_s=None,
                          seq=seq, then=then, target=over,
@@ -448,10 +561,23 @@ class Autopilot:
             if cmd in (MavCmd.NAV_DELAY, MavCmd.CONDITION_DELAY):
                 self._goal = _Goal(legs=deque(), hold_s=max(0.0, item.param1), seq=seq)
                 return
-            if cmd == MavCmd.NAV_TAKEOFF:
+            if cmd == MavCmd.DO_VTOL_TRANSITION and self.airframe is Airframe.VTOL:
+                # QuadPlane::handle_do_vtol_transition: MC -> VTOL flight, FW -> forward
+                if int(item.param1) in (_VTOL_STATE_MC, _VTOL_STATE_FW):
+                    self.vtol_mode = int(item.param1) == _VTOL_STATE_MC
+                # It completes in the loop that completed the item before it, and ArduPilot
+                # sends one MISSION_ITEM_REACHED per loop, of the last item done
+                # (GCS::send_mission_item_reached_message): SITL said 3, never 2.
+                self._drop_reached_just_sent()
+                self._events.append(ItemReached(seq=seq))
+                seq += 1
+                continue
+            if cmd == MavCmd.NAV_TAKEOFF or (cmd == MavCmd.NAV_VTOL_TAKEOFF
+                                             and self.airframe is Airframe.VTOL):
+                # (a QuadPlane takes a NAV_TAKEOFF as a VTOL take-off: QuadPlane::is_vtol_takeoff)
                 up = self._item_target(item)[2]
                 legs = deque([_Leg(self._here_at(up), 0.0)]) if up > self.pos_enu_m[2] else deque()
-                self._goal = _Goal(legs=legs, seq=seq)
+                self._goal = _Goal(legs=legs, seq=seq, vtol=self.airframe is Airframe.VTOL)
                 return
             if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME,
                        MavCmd.NAV_LOITER_UNLIM, MavCmd.NAV_LOITER_TURNS):
@@ -466,13 +592,24 @@ class Autopilot:
                 extra: dict[str, int] = {}
                 if hold is None or hold > 0:
                     radius = 0.0  # it holds *at* the point; a pass-through uses the radius
-                    if self.airframe is Airframe.PLANE:  # a plane holds on a circle round it
+                    if self.airframe is Airframe.PLANE or (
+                            self.airframe is Airframe.VTOL and not self.vtol_mode):
+                        # a plane holds on a circle round it; so does a QuadPlane in forward
+                        # flight (SITL: LOITER_TIME circled ~71 m off its task)
                         given = abs(item.param3) if cmd == MavCmd.NAV_LOITER_UNLIM else 0.0
                         radius = given if given > 1.0 else self.cfg.loiter_radius_m
                         extra["radius_m"] = round(radius)
+                if self.airframe is Airframe.VTOL and self.vtol_mode and hold is not None \
+                        and cmd == MavCmd.NAV_LOITER_TIME:
+                    extra["timer_on_start"] = 1
                 target = self._item_target(item)
                 self._goal = _Goal(legs=deque([_Leg(target, radius)]), hold_s=hold, seq=seq,
                                    target=target, extra=extra)
+                return
+            if self.airframe is Airframe.VTOL and cmd in (MavCmd.NAV_LAND, MavCmd.NAV_VTOL_LAND):
+                # QuadPlane::is_vtol_land: both land vertically at the item's place
+                e, n, _ = self._item_target(item)
+                self._goal = _Goal(legs=self._vtol_landing(e, n), seq=seq, lands=True, vtol=True)
                 return
             if cmd == MavCmd.NAV_LAND:
                 e, n, _ = self._item_target(item)
@@ -485,6 +622,16 @@ class Autopilot:
             seq += 1  # other DO_/CONDITION_ items: accepted, nothing to fly
         self._mission_complete()
 
+    def _drop_reached_just_sent(self) -> None:
+        """Forget the ItemReached queued just before (only CurrentChanged after it)."""
+        for k in range(len(self._events) - 1, -1, -1):
+            event = self._events[k]
+            if isinstance(event, ItemReached):
+                del self._events[k]
+                return
+            if not isinstance(event, CurrentChanged):
+                return
+
     def _arrived(self, goal: _Goal) -> None:
         if goal.lands:
             self.pos_enu_m[2] = self.home_enu_m[2]
@@ -493,7 +640,10 @@ class Autopilot:
         # so a hold is reached when its time is up, an unlimited one never (ArduCopter and PX4:
         # on arrival; Rover SITL: "MISSION_ITEM_REACHED 1 only after the hold").
         holds_on = goal.hold_s is None or goal.hold_s > 0
-        if goal.seq is not None and not goal.reached_sent and not (
+        # A QuadPlane's landing disarms before it is verified done: no MISSION_ITEM_REACHED
+        # (SITL: none for the NAV_VTOL_LAND, "Land complete", "Throttle disarmed").
+        vtol_landed = goal.lands and self.airframe is Airframe.VTOL
+        if goal.seq is not None and not goal.reached_sent and not vtol_landed and not (
                 self.airframe is not Airframe.COPTER and self.flavour is Flavour.ARDUPILOT
                 and holds_on):
             goal.reached_sent = True

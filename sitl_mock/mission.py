@@ -77,6 +77,7 @@ SUPPORTED_MISSION_COMMANDS = frozenset({
     MavCmd.DO_DIGICAM_CONTROL, MavCmd.DO_MOUNT_CONTROL,
     MavCmd.DO_SET_CAM_TRIGG_DIST, MavCmd.IMAGE_START_CAPTURE,
     MavCmd.IMAGE_STOP_CAPTURE, MavCmd.DO_LAND_START,
+    MavCmd.NAV_VTOL_TAKEOFF, MavCmd.NAV_VTOL_LAND, MavCmd.DO_VTOL_TRANSITION,
 })
 
 #: Commands PX4 takes in a global frame (MavlinkMissionManager::parse_mavlink_mission_item);

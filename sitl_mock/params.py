@@ -45,7 +45,7 @@ from .constants import Flavour
 from .mavlink_vocab import MavParamType, MavSeverity
 
 __all__ = ["ARDUPILOT_PARAMS", "PX4_PARAMS", "ParamSpec", "ParamText", "ParameterServer",
-           "decode_value", "encode_value"]
+           "arduplane_params", "decode_value", "encode_value"]
 
 #: PARAM_VALUE.param_index of a value not sent as part of a list (uint16 -1).
 NO_INDEX = 0xFFFF
@@ -93,6 +93,13 @@ ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
               meaning="arming checks bitmask, 1 = all (MAVProxy says 'Arming checks disabled' "
                       "on arming otherwise)"),
 )
+
+#: What an ArduPlane adds (ArduPlane/quadplane.cpp ``QuadPlane::var_info``): Q_ENABLE, 0 on a plane,
+#: 1 on a QuadPlane -- what tells a GCS a QuadPlane, whose HEARTBEAT says FIXED_WING.
+def arduplane_params(*, quadplane: bool) -> tuple[ParamSpec, ...]:
+    return (ParamSpec(name="Q_ENABLE", type=MavParamType.INT8, default=1 if quadplane else 0,
+                      meaning="QuadPlane (VTOL lift motors) enabled"),)
+
 
 #: PX4 v1.15 parameters (``mavlink_main``, ``mc_pos_control``, ``navigator`` param files), in
 #: name order as PX4 indexes them. MAV_SYS_ID is replaced by the vehicle's system id.
@@ -162,13 +169,15 @@ class ParameterServer:
     ----------
     flavour : whose parameter set and protocol behaviour.
     system_id, component_id : the vehicle's address (requests for others are ignored).
+    extra : parameters of its firmware beside the flavour's (ArduPlane's: :func:`arduplane_params`).
     """
 
-    def __init__(self, *, flavour: Flavour, system_id: int, component_id: int = 1) -> None:
+    def __init__(self, *, flavour: Flavour, system_id: int, component_id: int = 1,
+                 extra: tuple[ParamSpec, ...] = ()) -> None:
         self.flavour = flavour
         self.system_id = system_id
         self.component_id = component_id
-        specs = ARDUPILOT_PARAMS if flavour is Flavour.ARDUPILOT else PX4_PARAMS
+        specs = (ARDUPILOT_PARAMS if flavour is Flavour.ARDUPILOT else PX4_PARAMS) + extra
         self.specs: tuple[ParamSpec, ...] = specs
         self._index = {p.name: i for i, p in enumerate(specs)}
         self._values: dict[str, float] = {p.name: float(p.default) for p in specs}

@@ -118,7 +118,7 @@ from .mission import (
     MissionServer,
     MissionUploaded,
 )
-from .params import ParameterServer
+from .params import ParameterServer, arduplane_params
 from .sys_status import SensorState, sys_status_bits
 from .uncertainty import EstimatorEvent, EstimatorPhase, EstimatorTimeline
 
@@ -149,6 +149,7 @@ _AP_MODES_NOT_ARMABLE = {FlightMode.AUTO: "Auto", FlightMode.RTL: "RTL", FlightM
 #: ``ModeSmartRTL``: ``allows_arming`` false) refuse fewer.
 _AP_NOT_ARMABLE_BY_AIRFRAME = {Airframe.COPTER: _AP_MODES_NOT_ARMABLE,
                                Airframe.PLANE: {FlightMode.RTL: "RTL"},
+                               Airframe.VTOL: {FlightMode.RTL: "RTL"},
                                Airframe.ROVER: {FlightMode.RTL: "RTL"}}
 
 _ARDUPILOT_STREAMS: dict[MavDataStream, tuple[MsgId, ...]] = {
@@ -205,10 +206,13 @@ class VehicleCore:
             system_id=cfg.system_id, flavour=cfg.flavour, home_item=self._home_item,
             capacity=cfg.mission_capacity, item_timeout_s=cfg.item_timeout_s,
             retries=cfg.retries, booting_until_s=self.booting_until_s,
-            reject_result=cfg.faults.mission_reject, plane=cfg.airframe is Airframe.PLANE)
+            reject_result=cfg.faults.mission_reject, plane=cfg.airframe.is_arduplane)
         self.autopilot = Autopilot(cfg, frame=self.frame, mission=self.mission)
         self.mission.clear_refused = self._mission_running_armed
-        self.params = ParameterServer(flavour=cfg.flavour, system_id=cfg.system_id)
+        self.params = ParameterServer(
+            flavour=cfg.flavour, system_id=cfg.system_id,
+            extra=arduplane_params(quadplane=cfg.airframe is Airframe.VTOL)
+            if cfg.airframe.is_arduplane and cfg.flavour is Flavour.ARDUPILOT else ())
         self.estimator = HonestEstimator(
             cov_enu_m2=np.array(cfg.cov_enu_m2), vel_sigma_m_s=cfg.vel_sigma_m_s,
             error_scale=cfg.error_scale, correlation_time_s=cfg.noise_correlation_time_s, rng=rng,

@@ -180,3 +180,91 @@ def test_px4_refuses_to_start_a_plane_mission_without_a_landing() -> None:
                 (MavCmd.NAV_LOITER_UNLIM, 300.0, 30.0), (MavCmd.DO_LAND_START, 0.0, 0.0),
                 (MavCmd.NAV_WAYPOINT, 430.0, 30.0), (MavCmd.NAV_LAND, 0.0, 0.0)])
     assert command(d, MavCmd.MISSION_START).result == MavResult.ACCEPTED
+
+
+VTOL = {"airframe": Airframe.VTOL, "cruise_speed_m_s": 25.0, "turn_radius_m": 46.0,
+        "loiter_radius_m": 70.0, "climb_rate_m_s": 2.5, "descent_rate_m_s": 1.4,
+        "vtol_speed_m_s": 5.0, "transition_s": 9.5}
+TRANSITION = MavCmd.DO_VTOL_TRANSITION
+
+
+def _quadplane_flight(d: CoreDriver, items: list[Any]) -> np.ndarray:
+    upload(d, items)
+    assert command(d, MavCmd.DO_SET_MODE, 1, PlaneMode.GUIDED).result == MavResult.ACCEPTED
+    assert command(d, MavCmd.COMPONENT_ARM_DISARM, 1).result == MavResult.ACCEPTED
+    assert command(d, MavCmd.MISSION_START).result == MavResult.ACCEPTED
+    return fly(d, 200.0)
+
+
+def test_a_quadplane_says_fixed_wing_and_its_q_enable_says_vtol() -> None:
+    d = vehicle(**VTOL)
+    d.run_until(1.5)
+    assert d.of_type("HEARTBEAT")[-1].type == mavlink2.MAV_TYPE_FIXED_WING  # as ArduPlane SITL
+    out = d.send(mavlink2.MAVLink_param_request_read_message(3, 1, b"Q_ENABLE", -1))
+    [value] = [m for m in out if m.get_type() == "PARAM_VALUE"]
+    assert value.param_id == "Q_ENABLE" and value.param_value == 1.0
+    plane = vehicle(**PLANE)
+    out = plane.send(mavlink2.MAVLink_param_request_read_message(3, 1, b"Q_ENABLE", -1))
+    assert [m.param_value for m in out if m.get_type() == "PARAM_VALUE"] == [0.0]
+    assert command(d, MavCmd.DO_SET_MODE, 1, PlaneMode.QLAND).result == MavResult.ACCEPTED
+    assert command(plane, MavCmd.DO_SET_MODE, 1, PlaneMode.QLAND).result == MavResult.DENIED
+
+
+def test_a_quadplane_climbs_straight_up_flies_as_a_plane_hovers_at_its_task_and_lands_there() -> None:
+    d = vehicle(**VTOL)
+    track = _quadplane_flight(d, [
+        (MavCmd.NAV_VTOL_TAKEOFF, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 50.0),
+        (MavCmd.NAV_WAYPOINT, (0.0, 2.0, 0.0, 0.0), 0.0, -350.0, 50.0),
+        (TRANSITION, (3.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0),
+        (MavCmd.NAV_LOITER_TIME, (60.0, 0.0, 0.0, 0.0), 0.0, -350.0, 50.0),
+        (MavCmd.NAV_VTOL_LAND, (0.0, 0.0, 0.0, 0.0), 0.0, -350.0, 0.0)])
+    climb = track[track[:, 2] < 49.0]
+    climb = climb[: np.argmax(climb[:, 2])]
+    assert np.all(np.hypot(climb[:, 0], climb[:, 1]) < 1e-6)  # straight up, on the spot
+    up_s = np.argmax(track[:, 2] >= 49.9) * 0.1
+    assert up_s == pytest.approx(50.0 / 2.5, abs=0.5)
+    speed = np.hypot(track[:, 3], track[:, 4])
+    assert speed.max() == pytest.approx(25.0, abs=0.01)  # forward flight at cruise
+    ramp = speed[round(up_s / 0.1) + 5]
+    assert 5.0 < ramp < 25.0  # the transition: it speeds up, it does not jump
+    # ArduPlane says the transition after the waypoint was reached (seq 3), never the waypoint
+    reached = [m.seq for m in d.of_type("MISSION_ITEM_REACHED")]
+    assert reached == [1, 3, 4], reached
+    # the hold: it brakes on its course past the task, comes back and hovers on it (no
+    # circle); the 60 s count from its start, as ArduPlane's do (SITL: back within 10 m 34 s
+    # into its 60 s), then straight down there
+    t_reached = {m.seq: t for t, m in d.sent if m.get_type() == "MISSION_ITEM_REACHED"}
+    assert t_reached[4] - t_reached[3] == pytest.approx(60.0, abs=0.2)
+    task = np.hypot(track[:, 0], track[:, 1] + 350.0)
+    t = np.arange(len(track)) * 0.1
+    hold = (t > t_reached[3] - d.sent[0][0]) & (t < t_reached[4] - d.sent[0][0])
+    assert 50.0 < task[hold].max() < 120.0  # the overshoot
+    back = hold & (t > t[hold][np.argmax(task[hold])])
+    hovering = back & (task < 0.01)
+    assert 20.0 < hovering.sum() * 0.1 < 50.0
+    assert np.all(speed[hovering][1:] < 1e-6)
+    truth = d.core.truth()
+    assert truth.landed and not truth.armed and math.hypot(truth.enu_m[0], truth.enu_m[1] + 350.0) < 1.0
+    # the last 6 m at Q_LAND_SPEED (0.5 m/s): 12 s
+    final = track[(track[:, 2] < 6.0) & (track[:, 2] > 0.0) & (track[:, 5] < 0)]
+    assert np.allclose(final[:, 5], -0.5) and len(final) * 0.1 == pytest.approx(12.0, abs=0.3)
+
+
+def test_a_quadplane_in_forward_flight_circles_its_loiter_and_qland_brakes_then_lands() -> None:
+    d = vehicle(**VTOL)
+    track = _quadplane_flight(d, [
+        (MavCmd.NAV_VTOL_TAKEOFF, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 50.0),
+        (MavCmd.NAV_WAYPOINT, (0.0, 2.0, 0.0, 0.0), 0.0, -350.0, 50.0),
+        (MavCmd.NAV_LOITER_UNLIM, (0.0, 0.0, 0.0, 0.0), 0.0, -350.0, 50.0)])
+    last = track[-300:]
+    r = np.hypot(last[:, 0], last[:, 1] + 350.0)
+    assert np.all(np.abs(r - 70.0) < 7.0), (r.min(), r.max())  # WP_LOITER_RAD, as a plane
+    here, vel = d.core.truth().enu_m, d.core.truth().vel_enu_m_s
+    assert command(d, MavCmd.DO_SET_MODE, 1, PlaneMode.QLAND).result == MavResult.ACCEPTED
+    fly(d, 70.0)
+    truth = d.core.truth()
+    assert truth.landed and not truth.armed
+    # it brakes on its course first (SITL: QLAND at 25.6 m/s, landed 84 m on), then goes down
+    run = np.array(truth.enu_m[:2]) - np.array(here[:2])
+    ahead = float(run @ np.array(vel[:2])) / math.hypot(*vel[:2])
+    assert 70.0 < ahead < 95.0 and math.hypot(*run) == pytest.approx(ahead, rel=0.05)
