@@ -306,10 +306,12 @@ class VehicleConfig:
         ``cruise_speed_m_s / turn_radius_m`` rad/s).
     loiter_radius_m : the circle a plane flies where it holds, m, when the item gives none
         (ArduPlane's WP_LOITER_RAD, PX4's NAV_LOITER_RAD).
-    vtol_speed_m_s : a vtol's horizontal speed in VTOL flight (hovering to a point, landing), m/s.
+    vtol_speed_m_s : a vtol's horizontal speed in VTOL flight (hovering to a point, landing), m/s
+        (ArduPlane SITL: 127 m back to its task in ~31 s after braking past it: ~4 m/s).
     transition_s : a vtol's transition to forward flight, s: it speeds up from
-        ``vtol_speed_m_s`` to ``cruise_speed_m_s`` in this time (ArduPlane SITL: "Transition
-        started" to "Transition done" 9.5 s).
+        ``vtol_speed_m_s`` to ``cruise_speed_m_s`` in this time (ArduPlane SITL: ground speed
+        5.8, 16.3, 22.3, 25.5 m/s 2, 4, 6, 8 s after "Transition started"; "Transition done"
+        at 9.5 s).
     """
 
     system_id: int
@@ -341,8 +343,8 @@ class VehicleConfig:
     airframe: Airframe = Airframe.COPTER
     turn_radius_m: float = 50.0
     loiter_radius_m: float = 60.0
-    vtol_speed_m_s: float = 5.0
-    transition_s: float = 9.5
+    vtol_speed_m_s: float = 4.0
+    transition_s: float = 7.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.airframe, Airframe):

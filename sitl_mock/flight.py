@@ -28,9 +28,11 @@ _MAX_STEPS_PER_ITEM_START = 1000  # bounds DO_JUMP loops without a NAV item
 _QLAND_FINAL_ALT_M = 6.0
 _QLAND_FINAL_SPEED_M_S = 0.5
 _VTOL_STATE_MC, _VTOL_STATE_FW = int(MavVtolState.MC), int(MavVtolState.FW)
-# A QuadPlane leaving forward flight brakes along its course before it hovers (SITL: QLAND at
-# 25.6 m/s, stopped 84 m on 6 s later; at a task "VTOL Overshoot", back within 10 m 34 s later).
-_AIRBRAKE_DECEL_M_S2 = 3.7
+# A QuadPlane leaving forward flight brakes along its course before it hovers. SITL: QLAND at
+# 25.6 m/s stopped 84 m on (3.7 m/s2); into VTOL flight at a task at 26 m/s ("VTOL Overshoot")
+# it went 127 m past it (2.6 m/s2), back on it 39.5 s after the waypoint.
+_QLAND_DECEL_M_S2 = 3.7
+_VTOL_DECEL_M_S2 = 2.6
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -341,8 +343,8 @@ class Autopilot:
         """ArduPlane's QuadPlane: on its lift motors (:attr:`hovering`: a VTOL take-off or
         landing, VTOL flight after a DO_VTOL_TRANSITION, QLAND) it flies as a multicopter at
         ``vtol_speed_m_s``; otherwise as a plane, after a transition in which its speed grows
-        from ``vtol_speed_m_s`` to ``cruise_speed_m_s`` over ``transition_s`` (SITL:
-        "Transition started" to "Transition done" 9.5 s). Stepped at 0.1 s."""
+        from ``vtol_speed_m_s`` to ``cruise_speed_m_s`` over ``transition_s``. Stepped at
+        0.1 s."""
         while dt_s > 1e-12:
             step = min(0.1, dt_s)
             dt_s -= step
@@ -362,7 +364,9 @@ class Autopilot:
                     continue
             if self.hovering:
                 if self.forward and self._forward_speed_m_s > self.cfg.vtol_speed_m_s:
-                    self._brake(step)  # out of forward flight: it slows down on its course
+                    # out of forward flight: it slows down on its course
+                    self._brake(step, _QLAND_DECEL_M_S2 if self.mode is FlightMode.LAND
+                                else _VTOL_DECEL_M_S2)
                     continue
                 self.forward = False
                 self._leg_from = None
@@ -377,8 +381,8 @@ class Autopilot:
                 self._forward_speed_m_s = min(cruise, self._forward_speed_m_s + gain * step)
             self._plane_step(step, self._forward_speed_m_s)
 
-    def _brake(self, h: float) -> None:
-        v = max(self.cfg.vtol_speed_m_s, self._forward_speed_m_s - _AIRBRAKE_DECEL_M_S2 * h)
+    def _brake(self, h: float, decel_m_s2: float) -> None:
+        v = max(self.cfg.vtol_speed_m_s, self._forward_speed_m_s - decel_m_s2 * h)
         mean = 0.5 * (v + self._forward_speed_m_s)
         psi = math.radians(self.heading_deg)
         self.pos_enu_m[0] += mean * math.sin(psi) * h
@@ -392,7 +396,7 @@ class Autopilot:
         if not self.forward:
             return self.pos_enu_m[0], self.pos_enu_m[1]
         v, low = self._forward_speed_m_s, self.cfg.vtol_speed_m_s
-        run = max(0.0, v * v - low * low) / (2 * _AIRBRAKE_DECEL_M_S2)
+        run = max(0.0, v * v - low * low) / (2 * _QLAND_DECEL_M_S2)
         psi = math.radians(self.heading_deg)
         return self.pos_enu_m[0] + run * math.sin(psi), self.pos_enu_m[1] + run * math.cos(psi)
 

@@ -25,8 +25,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_mock import ap_mission
+from sitl_mock.config import VehicleConfig
 from sitl_mock.constants import Airframe, Flavour, FlightMode, custom_mode_of
-from sitl_mock.mavlink_vocab import MavMissionResult
+from sitl_mock.mavlink_vocab import MavCmd, MavMissionResult
 from sitl_mock.mission import MissionItem
 
 DIR = Path(__file__).resolve().parents[1] / "data" / "transcripts" / "vehicle-types"
@@ -123,3 +124,152 @@ def test_the_mock_stores_and_refuses_as_the_firmware(path: Path) -> None:
             assert abs(ours.z - theirs.z) <= 0.011, (where, ours.z, theirs.z)
             checked += 1
     assert checked > 0
+
+
+# --- the QuadPlane's flights -----------------------------------------------------------------
+
+QUADPLANE_FLIGHTS = sorted(p for p in DIR.glob("quadplane-flight-*.json")
+                           if not p.name.endswith(".summary.json"))
+#: The mock QuadPlane as quadplane.parm's SITL flew: 26.2 m/s ground speed (AIRSPEED_CRUISE 25),
+#: a 46 m turn, a ~72 m circle (WP_LOITER_RAD 60 flown wider, as ArduPlane's), 2.5 m/s up
+#: (Q_WP_SPEED_UP), 1.4 m/s down (measured 50 m -> 6 m in 32 s).
+QUADPLANE = VehicleConfig(system_id=7, flavour=Flavour.ARDUPILOT, airframe=Airframe.VTOL,
+                          boot_time_s=0.0, cruise_speed_m_s=26.2, turn_radius_m=46.0,
+                          loiter_radius_m=72.0, climb_rate_m_s=2.5, descent_rate_m_s=1.4)
+_M_PER_DEG = 111_320.0
+
+
+def _flight_of(messages: list[dict[str, Any]]) -> dict[str, Any]:
+    """What the probe did: the mission flown (the last upload before the start), the start
+    (the arm's time) and the mode changes after it, each as (the MISSION_ITEM_REACHED seq
+    before it, s after that, custom mode): the probe changed modes some time into an item."""
+    ups = _exchanges(messages)
+    arm = next(m["t_s"] for m in messages if m["from"] == "vehicle" and m["type"] == "COMMAND_ACK"
+               and m["fields"]["command"] == 400 and m["fields"]["result"] == 0)
+    items = [sent for sent, ack, _ in ups if ack == 0][-1]
+    modes = []
+    for m in messages:
+        if m["from"] == "gcs" and m["type"] == "COMMAND_LONG" \
+                and m["fields"]["command"] == 176 and m["t_s"] > arm + 2.0:
+            t, seq = max((r["t_s"], r["fields"]["seq"]) for r in messages
+                         if r["type"] == "MISSION_ITEM_REACHED" and arm < r["t_s"] < m["t_s"])
+            modes.append((seq, m["t_s"] - t, int(m["fields"]["param2"])))
+    return {"items": items, "start_s": arm, "modes": modes}
+
+
+def _figures(track: list[tuple[float, float, float, float]], reached: list[tuple[float, int]],
+             task: tuple[float, float], hold: tuple[float, float] | None) -> dict[str, Any]:
+    """From (s after start, north m, east m, alt m) and (s, MISSION_ITEM_REACHED seq): the
+    figures the mock must match."""
+    off = [(t, math.hypot(n - task[0], e - task[1]), a) for t, n, e, a in track]
+    up = next(p for p in track if p[3] >= 45.0)
+    out: dict[str, Any] = {"reached": [s for _, s in reached],
+                           "climb_off_home_m": math.hypot(up[1], up[2]),
+                           "reached_s": {s: t for t, s in reached}}
+    if hold is not None:
+        during = [(t, d) for t, d, _ in off if hold[0] + 5.0 <= t <= hold[1]]
+        out["hold_median_m"] = sorted(d for _, d in during)[len(during) // 2]
+        far_t, out["hold_max_m"] = max(during, key=lambda p: p[1])
+        # a hover: back within 10 m of the task after its braking overshoot (None: a circle)
+        out["hover_back_s"] = next((t - hold[0] for t, d in during if t > far_t and d < 10.0),
+                                   None)
+    last = track[-1]
+    out["end"] = (last[1], last[2], last[3])
+    landed = next((t for t, _n, _e, a in track if a < 0.3 and t > 30.0), None)
+    out["landed_s"] = landed
+    return out
+
+
+def _firmware_track(messages: list[dict[str, Any]], start_s: float) -> list[tuple[float, ...]]:
+    home_lat, home_lon = 47.397742, 8.545594
+    out = []
+    for m in messages:
+        if m["type"] == "GLOBAL_POSITION_INT" and m["t_s"] >= start_s:
+            f = m["fields"]
+            out.append((m["t_s"] - start_s, (f["lat"] * 1e-7 - home_lat) * _M_PER_DEG,
+                        (f["lon"] * 1e-7 - home_lon) * _M_PER_DEG * math.cos(math.radians(home_lat)),
+                        f["relative_alt"] / 1000.0))
+    return out
+
+
+def _fly_mock(flight: dict[str, Any], seconds: float) -> tuple[list[tuple[float, ...]],
+                                                                 list[tuple[float, int]]]:
+    from sitl_mock import DEFAULT_HOME, VehicleCore
+    from sitl_mock.testing import CoreDriver
+
+    d = CoreDriver(VehicleCore(QUADPLANE, home=DEFAULT_HOME, rng=np.random.default_rng(1)))
+    sysid = QUADPLANE.system_id
+    items = flight["items"]
+    d.send(mavlink2.MAVLink_mission_count_message(sysid, 1, len(items), 0))
+    for it in items:
+        d.send(mavlink2.MAVLink_mission_item_int_message(
+            sysid, 1, it.seq, it.frame, it.command, 0, 1, it.param1, it.param2, it.param3,
+            it.param4, it.x_int, it.y_int, it.z, 0))
+
+    def command(cmd: int, *p: float) -> None:
+        args = list(p) + [0.0] * (7 - len(p))
+        d.send(mavlink2.MAVLink_command_long_message(sysid, 1, cmd, 0, *args))
+
+    command(176, 1, 15)  # GUIDED, arm, MISSION_START: the daemon's (and the probe's) start
+    command(400, 1)
+    t0 = d.now_s
+    command(300)
+    modes = list(flight["modes"])
+    track, reached = [], []
+    due: float | None = None
+    while d.now_s - t0 < seconds:
+        if modes and due is not None and d.now_s - t0 >= due:
+            command(176, 1, modes.pop(0)[2])
+            due = None
+        for m in d.advance(0.5):
+            if m.get_type() == "MISSION_ITEM_REACHED":
+                reached.append((d.now_s - t0, int(m.seq)))
+                if modes and int(m.seq) == modes[0][0]:
+                    due = d.now_s - t0 + modes[0][1]
+        t = d.core.truth()
+        track.append((d.now_s - t0, t.enu_m[1], t.enu_m[0], t.alt_rel_m))
+    return track, reached
+
+
+@pytest.mark.skipif(not QUADPLANE_FLIGHTS, reason=f"no quadplane flights in {DIR}")
+@pytest.mark.parametrize("path", QUADPLANE_FLIGHTS, ids=lambda p: p.stem)
+def test_the_mock_quadplane_flies_as_arduplane_did(path: Path) -> None:
+    """The mission each flight flew, flown by the mock vtol with the same start and mode changes:
+    the same MISSION_ITEM_REACHED sequence, a vertical climb, the task reached as soon within
+    20 %, the hold (a hover with its braking overshoot, or a plane's circle) alike within 25 %,
+    the landing where the firmware landed within 25 m (and as long after the start within 15 %)."""
+    messages = _messages(path)
+    beat = next(m["fields"] for m in messages if m["from"] == "vehicle" and m["type"] == "HEARTBEAT")
+    assert Airframe.VTOL.mav_type == beat["type"] == 1  # a QuadPlane says FIXED_WING
+    flight = _flight_of(messages)
+    fw_track = _firmware_track(messages, flight["start_s"])
+    fw_reached = [(m["t_s"] - flight["start_s"], int(m["fields"]["seq"])) for m in messages
+                  if m["type"] == "MISSION_ITEM_REACHED" and m["t_s"] > flight["start_s"]]
+    mock_track, mock_reached = _fly_mock(flight, fw_track[-1][0])
+    task_it = next(it for it in flight["items"][2:] if it.command == MavCmd.NAV_WAYPOINT)
+    task = ((task_it.lat_deg - 47.397742) * _M_PER_DEG,
+            (task_it.lon_deg - 8.545594) * _M_PER_DEG * math.cos(math.radians(47.397742)))
+
+    def hold(reached: list[tuple[float, int]]) -> tuple[float, float]:
+        """From the task reached (its waypoint's, or the transition's after it) to the next."""
+        task_t = next(t for t, s in reached if s in (task_it.seq, task_it.seq + 1))
+        return task_t, next(t for t, _ in reached if t > task_t)
+
+    fw = _figures(fw_track, fw_reached, task, hold(fw_reached))
+    mock = _figures(mock_track, mock_reached, task, hold(mock_reached))
+    where = f"{path.name}: firmware {fw}, mock {mock}"
+    assert mock["reached"] == fw["reached"], where
+    assert fw["climb_off_home_m"] < 2.0 and mock["climb_off_home_m"] < 2.0, where
+    for seq, t in fw["reached_s"].items():
+        assert mock["reached_s"][seq] == pytest.approx(t, rel=0.2), (seq, where)
+    if fw["hover_back_s"] is None:  # circled, as a plane
+        assert mock["hover_back_s"] is None, where
+        assert mock["hold_median_m"] == pytest.approx(fw["hold_median_m"], rel=0.25), where
+    else:  # hovered, after braking past the task
+        assert mock["hover_back_s"] == pytest.approx(fw["hover_back_s"], rel=0.25), where
+        assert mock["hold_max_m"] == pytest.approx(fw["hold_max_m"], rel=0.25), where
+    # (a QLAND in forward flight lands where its braking ends: 19 m from the firmware's after
+    # a hover, a transition and 8 s of a leg; at the task, within a metre)
+    assert math.hypot(mock["end"][0] - fw["end"][0], mock["end"][1] - fw["end"][1]) < 25.0, where
+    assert fw["landed_s"] is not None and mock["landed_s"] is not None, where
+    assert mock["landed_s"] == pytest.approx(fw["landed_s"], rel=0.15), where

@@ -184,7 +184,7 @@ def test_px4_refuses_to_start_a_plane_mission_without_a_landing() -> None:
 
 VTOL = {"airframe": Airframe.VTOL, "cruise_speed_m_s": 25.0, "turn_radius_m": 46.0,
         "loiter_radius_m": 70.0, "climb_rate_m_s": 2.5, "descent_rate_m_s": 1.4,
-        "vtol_speed_m_s": 5.0, "transition_s": 9.5}
+        "vtol_speed_m_s": 4.0, "transition_s": 7.5}
 TRANSITION = MavCmd.DO_VTOL_TRANSITION
 
 
