@@ -1,5 +1,6 @@
 """A mixed mock fleet in one allocation: an ArduCopter, an ArduPlane, an ArduPilot Rover and a PX4
-fixed-wing, each found out from its HEARTBEAT, each given the mission shape and start sequence its
+fixed-wing (and, in the last test, an ArduPlane QuadPlane), each found out from its HEARTBEAT (the
+QuadPlane, which says FIXED_WING, from its Q_ENABLE), each given the mission shape and start sequence its
 firmware wants, and only the tasks its kind may do (a pad for copters, a ground task for the rover).
 """
 
@@ -14,7 +15,7 @@ import daemon_harness as harness
 import pytest
 
 from gcs_alloc.daemon.runner import Daemon
-from gcs_alloc.mission.planner import MissionTemplate
+from gcs_alloc.mission.planner import EndAction, MissionTemplate
 from gcs_alloc.replay.log import replay_log
 from gcs_alloc.supervisor.policy import StartPolicy, StartupPolicy
 from gcs_alloc.vehicle_types import VehicleType
@@ -136,3 +137,71 @@ def test_routes_give_each_kind_only_the_tasks_it_may_do(tmp_path: Path) -> None:
     assert sorted(reached) == [f"T{k}" for k in range(1, 8)], reached
     report = replay_log(daemon.log_path)
     assert report.failures == 0, [d.differences for d in report.decisions if d.differences]
+
+
+QUADPLANE = {"airframe": Airframe.VTOL, "cruise_speed_m_s": 16.0, "turn_radius_m": 35.0,
+             "loiter_radius_m": 45.0, "climb_rate_m_s": 4.0, "descent_rate_m_s": 2.0,
+             "vtol_speed_m_s": 4.0, "transition_s": 4.0}
+
+
+def test_a_quadplane_is_found_out_hovers_at_its_pad_and_lands_on_it(tmp_path: Path) -> None:
+    """A mock QuadPlane says FIXED_WING, as ArduPlane's does: the daemon asks its Q_ENABLE,
+    flies it as a VTOL (vertical take-off, forward flight, DO_VTOL_TRANSITION to hover its hold,
+    NAV_VTOL_LAND on the pad), and a pad only a VTOL may take is its; a plane beside it (Q_ENABLE
+    0) stays a plane."""
+    boot = BootProfile.short(0.5)
+    cfg = MockFleetConfig(vehicles=(
+        VehicleConfig(system_id=1, flavour=Flavour.ARDUPILOT, start_enu_m=(0.0, 0.0, 0.0),
+                      boot=boot, cruise_speed_m_s=8.0),
+        VehicleConfig(system_id=2, flavour=Flavour.ARDUPILOT, start_enu_m=(10.0, 0.0, 0.0),
+                      boot=boot, **QUADPLANE),
+        VehicleConfig(system_id=3, flavour=Flavour.ARDUPILOT, start_enu_m=(-10.0, 0.0, 0.0),
+                      boot=boot, **PLANE),
+    ), base_port=harness.free_udp_base(3), speedup=4.0, seed=7)
+    points = [(-30.0, 40.0), (20.0, -250.0), (160.0, 220.0)]
+    tasks = harness.tasks_at(cfg.home, points, alt_rel_m=30.0)
+    tasks = (replace(tasks[0], vehicle_types=(VehicleType.COPTER,)),
+             replace(tasks[1], vehicle_types=(VehicleType.VTOL,)),
+             replace(tasks[2], vehicle_types=(VehicleType.PLANE,)))
+    with Fleet.start(cfg) as fleet:
+        daemon = Daemon(harness.settings_for(
+            cfg, tasks, tmp_path, fleet=frozenset({1, 2, 3}),
+            start=StartPolicy(auto=True), startup=StartupPolicy(max_wait_s=10.0),
+            template=MissionTemplate(takeoff_alt_rel_m=20.0, loiter_time_s=15.0,
+                                     end_action=EndAction.LAND, loiter_radius_m=45.0)))
+        by_id = {h.system_id: h for h in fleet}
+
+        async def go() -> None:
+            async with harness.Running(daemon) as run:
+                assert await run.until(lambda: len(daemon.engine.done_tasks) == 3, 60.0), \
+                    daemon.status()
+                assert await run.until(lambda: not by_id[2].truth().armed, 60.0), \
+                    by_id[2].truth()
+
+        asyncio.run(go())
+        truths = {h.system_id: h.truth() for h in fleet}
+        missions = {h.system_id: h.mission_items for h in fleet}
+    status = daemon.status()
+    assert {k: status["vehicle_types"][str(k)] for k in (1, 2, 3)} == {
+        1: "copter", 2: "vtol", 3: "plane"}
+    found = {e["details"]["sysid"]: e["details"]["vehicle_type"]
+             for e in harness.events(daemon.log_path, "vehicle_type")}
+    assert found == {2: "vtol", 3: "plane"}, found
+    started = harness.events(daemon.log_path, "mission_started")
+    assert {e["details"]["task_id"]: e["details"]["sysid"] for e in started} == {
+        "T1": 1, "T2": 2, "T3": 3}
+    assert all(u["verified"] and u["start"] == "started" for u in status["uploads"].values()), \
+        status["uploads"]
+    commands = [it.command for it in missions[2]]
+    assert commands[1:] == [MavCmd.NAV_VTOL_TAKEOFF, MavCmd.NAV_WAYPOINT,
+                            MavCmd.DO_VTOL_TRANSITION, MavCmd.NAV_LOITER_TIME,
+                            MavCmd.NAV_VTOL_LAND], commands
+    # Its task was reached by the transition's MISSION_ITEM_REACHED (ArduPlane's one per loop).
+    reached = {e["details"]["task_id"]: e["details"]["seq"]
+               for e in harness.events(daemon.log_path, "task_item_reached")}
+    assert reached["T2"] == commands.index(MavCmd.DO_VTOL_TRANSITION), reached
+    # It came down on its pad and disarmed; the plane circles on (its end is RTL).
+    t = truths[2]
+    assert t.landed and not t.armed
+    assert math.hypot(t.enu_m[0] - points[1][0], t.enu_m[1] - points[1][1]) < 2.0, t.enu_m
+    assert truths[3].armed and not truths[3].landed
