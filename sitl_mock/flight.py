@@ -29,10 +29,11 @@ _QLAND_FINAL_ALT_M = 6.0
 _QLAND_FINAL_SPEED_M_S = 0.5
 _VTOL_STATE_MC, _VTOL_STATE_FW = int(MavVtolState.MC), int(MavVtolState.FW)
 # A QuadPlane leaving forward flight brakes along its course before it hovers. SITL: QLAND at
-# 25.6 m/s stopped 84 m on (3.7 m/s2); into VTOL flight at a task at 26 m/s ("VTOL Overshoot")
-# it went 127 m past it (2.6 m/s2), back on it 39.5 s after the waypoint.
+# 25.6 m/s stopped 84 m on (3.7 m/s2); into VTOL flight at 26-27 m/s ("VTOL Overshoot") it ran
+# 127 m past its task (2.6 m/s2; back on it 39.5 s after the waypoint), or 165 m on its course
+# 190 m short of it (2.1 m/s2).
 _QLAND_DECEL_M_S2 = 3.7
-_VTOL_DECEL_M_S2 = 2.6
+_VTOL_DECEL_M_S2 = 2.4
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -276,6 +277,8 @@ class Autopilot:
         guard = 0
         while dt_s > 1e-12 and guard < 10000:
             guard += 1
+            if self.airframe is Airframe.VTOL and not self.hovering:
+                return  # a QuadPlane's next item is flown forward: not by this step
             goal = self._goal
             if goal is None or not self.armed:
                 self.vel_enu_m_s = (0.0, 0.0, 0.0)
@@ -355,8 +358,8 @@ class Autopilot:
             goal = self._goal
             if goal is not None and goal.legs and goal.hold_s is not None and goal.extra.get(
                     "timer_on_start"):
-                # ArduPlane's VTOL loiter timer runs from the item's start, through the
-                # overshoot of its braking (reached_loiter_target: wp_distance < 3 m at once)
+                # ArduPlane's VTOL loiter timer, started on the point, runs through the
+                # overshoot of its braking
                 goal.hold_s = max(0.0, goal.hold_s - step)
                 if goal.hold_s <= 1e-12:
                     goal.legs.clear()
@@ -603,10 +606,14 @@ class Autopilot:
                         given = abs(item.param3) if cmd == MavCmd.NAV_LOITER_UNLIM else 0.0
                         radius = given if given > 1.0 else self.cfg.loiter_radius_m
                         extra["radius_m"] = round(radius)
-                if self.airframe is Airframe.VTOL and self.vtol_mode and hold is not None \
-                        and cmd == MavCmd.NAV_LOITER_TIME:
-                    extra["timer_on_start"] = 1
                 target = self._item_target(item)
+                if self.airframe is Airframe.VTOL and self.vtol_mode and hold is not None \
+                        and cmd == MavCmd.NAV_LOITER_TIME and math.dist(
+                            self.pos_enu_m[:2], target[:2]) < 3.0:
+                    # ArduPlane's timer starts when within 3 m of the point (VTOL flight:
+                    # reached_loiter_target): at once when it starts on the waypoint just
+                    # passed, before its braking overshoot; else on arrival
+                    extra["timer_on_start"] = 1
                 self._goal = _Goal(legs=deque([_Leg(target, radius)]), hold_s=hold, seq=seq,
                                    target=target, extra=extra)
                 return
