@@ -263,6 +263,14 @@ SHAPES["quadplane"] = {
                    it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
                    it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
                    it(LOITER_UNLIM, p=(0, 0, 0, math.nan), at=TASK, z=CRUISE_ALT_M)],
+    # slowing down before the task: forward flight to an approach point 200 m short of it (on
+    # the line home -> task), VTOL flight from there (DO_VTOL_TRANSITION MC), the hold at the task
+    "approach-hover": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
+                       it(WAYPOINT, p=(0, 2, 0, math.nan), at=offset(-TASK_SOUTH_M + 200.0, 0.0),
+                          z=CRUISE_ALT_M),
+                       it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
+                       it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
+                       it(VTOL_LAND, p=(0, 0, 0, math.nan), at=TASK, z=0.0)],
     # a route: hover at the first task, back to forward flight (DO_VTOL_TRANSITION FW) to the next
     "hover-route": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
                     it(WAYPOINT, p=(0, 2, 0, math.nan), at=TASK, z=CRUISE_ALT_M),

@@ -7,7 +7,9 @@ its firmware's own GUIDED number and no refusal that is not transient; the plane
 after its task. The second test adds a PX4 fixed-wing: PX4 v1.15.2's SIH airplane does not fly as
 released, so it runs on the build patched with scripts/sitl/px4-sih-fw-fix.patch
 (``PX4_SIH_FW_FIX=1 scripts/sitl/build-px4.sh``), and is skipped, saying so, without it. (The SIH
-tailsitter does not climb even patched: docs/vehicle-types-firmware.md.)
+tailsitter does not climb even patched: docs/vehicle-types-firmware.md.) The third flies an
+ArduPlane QuadPlane (``--model quadplane``, HEARTBEAT FIXED_WING: the daemon asks its Q_ENABLE)
+beside an ArduCopter, an ArduPlane and a Rover: its pad reached, hovered on and landed on.
 """
 
 from __future__ import annotations
@@ -178,3 +180,118 @@ def test_a_px4_fixed_wing_beside_them_flies_its_task_and_circles(tmp_path: Path)
         "px4_plane_task": flown[4],
         "px4_plane_from_task_m": f"{min(off):.0f}-{max(off):.0f}",
         "tasks_reached": sorted(reached)})
+
+
+#: The QuadPlane fleet: ArduCopter, an ArduPlane QuadPlane, ArduPlane and Rover (sysid k + 1).
+QUAD_FLEET = [("copter", (0.0, 0.0)), ("quadplane", (30.0, 0.0)), ("plane", (60.0, 0.0)),
+              ("rover", (-30.0, 0.0))]
+QUAD_TASKS = [
+    (Task("PAD", -40.0, 60.0, 15.0), ["copter"]),
+    (Task("VPAD", 30.0, -400.0, 40.0), ["vtol"]),  # a landing pad far behind: the QuadPlane's
+    (Task("FAR", 60.0, 600.0, 50.0), ["plane"]),
+    (Task("GROUND", -70.0, -40.0, 5.0), ["rover"]),
+]
+#: Each task's hold: a QuadPlane's counts from its waypoint, its braking overshoot (~127 m, back
+#: on the point ~40 s later on SITL) included: 60 s leave it ~20 s of hovering on its pad.
+HOLD_S = 60.0
+
+
+def test_a_quadplane_beside_them_hovers_at_its_pad_and_lands_on_it(tmp_path: Path) -> None:
+    """ArduPlane's QuadPlane says FIXED_WING: the daemon asks its Q_ENABLE and flies it as a
+    VTOL -- vertical take-off, forward flight to a pad 400 m behind it, a hover there for the
+    hold (DO_VTOL_TRANSITION), NAV_VTOL_LAND on it -- beside a copter, a plane and a rover."""
+    for kind, _ in QUAD_FLEET:
+        if find_ardupilot_vehicle(kind) is None:
+            pytest.skip(f"no {kind} SITL build: SITL_VEHICLES='copter plane rover' "
+                        "ARDUPILOT_SRC=... scripts/sitl/build-ardupilot.sh")
+    load_before = Path("/proc/loadavg").read_text().split()[:3]
+    instances = []
+    for k, (kind, (east, north)) in enumerate(QUAD_FLEET):
+        lat, lon = offset(east, north)
+        wd = tmp_path / f"{kind}-{k}"
+        wd.mkdir()
+        instances.append(ArduPilotVehicleSitl(kind, k, home=(lat, lon, HOME[2], 0.0),
+                                              workdir=wd))
+    try:
+        for inst in instances:
+            inst.start()
+        t0 = time.monotonic()
+        fleet = SimpleNamespace(links=[i.endpoint for i in instances], instances=instances)
+        cfg = write_config(tmp_path / "daemon.toml", fleet, [],  # type: ignore[arg-type]
+                           end_action="land",
+                           extra="[cost]\nturn_radius_m = 60.0\n[energy]\nenabled = false")
+        text = cfg.read_text().replace("takeoff_alt_rel_m = 10.0",
+                                       f"takeoff_alt_rel_m = 30.0\nloiter_time_s = {HOLD_S}")
+        for task, types in QUAD_TASKS:
+            lat, lon = task.lat_lon
+            text += (f'[[tasks]]\nid = "{task.id}"\nlat_deg = {lat:.9f}\nlon_deg = {lon:.9f}\n'
+                     f"alt_rel_m = {task.alt_rel_m}\n"
+                     f"vehicle_types = [{', '.join(repr(t) for t in types)}]\n".replace("'", '"'))
+        cfg.write_text(text)
+        with DaemonProcess(cfg) as daemon:
+            daemon.wait_for("every task done", lambda s: sorted(s.get("tasks_done", []))
+                            == sorted(t.id for t, _ in QUAD_TASKS), 600.0)
+            elapsed = time.monotonic() - t0
+            # the QuadPlane hovers out its hold, then lands on the pad and disarms
+            st = daemon.wait_for("the QuadPlane landed", lambda s: s.get("modes", {}).get(
+                "2", {}).get("armed") is False, 300.0)
+            landed_s = time.monotonic() - t0
+            events = daemon.events()
+            tracks = daemon.tracks()
+            load_after = Path("/proc/loadavg").read_text().split()[:3]
+            op = Operator(f"tcp:127.0.0.1:{5762 + 10 * 1}", 2)
+            at_rest = op.position(10.0)
+            op.close()
+    finally:
+        for inst in instances:
+            inst.stop()
+    by_task = {t.id: t for t, _ in QUAD_TASKS}
+    assert st["vehicle_types"] == {"1": "copter", "2": "vtol", "3": "plane", "4": "rover"}, \
+        st["vehicle_types"]
+    asked = {e["details"]["sysid"]: e["details"]["vehicle_type"] for e in events
+             if e["kind"] == "vehicle_type"}
+    assert asked == {2: "vtol", 3: "plane"}, asked  # the two ArduPlanes, by their Q_ENABLE
+    flown = {int(k): u["task"] for k, u in st["uploads"].items() if u.get("task")}
+    assert flown == {1: "PAD", 2: "VPAD", 3: "FAR", 4: "GROUND"}, flown
+    for sysid, up in st["uploads"].items():
+        assert up["verified"] and up["differences"] == [], (sysid, up)
+        assert up["start"] == "started", (sysid, up)
+    assert not kinds(events, "upload_failed") and not kinds(events, "start_failed")
+    refusals = kinds(events, "start_refused")
+    assert not refusals, refusals
+    # The QuadPlane's task was reached by its own word: the transition after the waypoint.
+    reached = {e["details"]["task_id"]: e for e in events if e["kind"] == "task_item_reached"}
+    assert set(reached) == {"PAD", "VPAD", "FAR", "GROUND"}, sorted(reached)
+    vtol_reached_s = reached["VPAD"]["monotonic_s"]
+    # It braked past the pad, came back and hovered on it to the end of its hold (ArduPlane's
+    # loiter timer runs from the waypoint), then came down on it: no circle round the pad.
+    pad = by_task["VPAD"].lat_lon
+    track = tracks.get(2, [])
+    hold = [distance_m((lat, lon), pad) for t, lat, lon in track
+            if vtol_reached_s <= t <= vtol_reached_s + HOLD_S]
+    last_10_s = [distance_m((lat, lon), pad) for t, lat, lon in track
+                 if vtol_reached_s + HOLD_S - 10.0 <= t <= vtol_reached_s + HOLD_S]
+    after = [distance_m((lat, lon), pad) for t, lat, lon in track if t > vtol_reached_s + HOLD_S]
+    assert hold and last_10_s and after, "no track of the QuadPlane at its pad"
+    assert max(hold) > 30.0, max(hold)  # the overshoot of its braking from cruise speed
+    assert max(last_10_s) < 5.0, last_10_s  # hovering on the pad
+    assert max(after) < 5.0, max(after)  # and straight down there
+    off_pad_m = distance_m(at_rest, pad)
+    assert off_pad_m < 5.0, off_pad_m
+    report("quadplane mixed ardupilot", {
+        "start_to_all_reached_s": f"{elapsed:.0f}",
+        "start_to_quadplane_landed_s": f"{landed_s:.0f}",
+        "uploads": st["stats"]["uploads_started"],
+        "upload_retries": st["stats"]["upload_retries"],
+        "start_refusals": len(refusals),
+        "quadplane_reached_seq": reached["VPAD"]["details"]["seq"],
+        "quadplane_hold_off_pad_m": f"{min(hold):.0f}-{max(hold):.0f}",
+        "quadplane_last_10_s_of_hold_off_pad_m": f"{max(last_10_s):.1f}",
+        "quadplane_back_within_5m_after_reached_s": next(
+            (round(t - vtol_reached_s, 1) for t, lat, lon in track
+             if t >= vtol_reached_s + 5.0 and distance_m((lat, lon), pad) < 5.0), None),
+        "quadplane_landing_off_pad_m": f"{max(after):.1f}",
+        "quadplane_at_rest_off_pad_m": f"{off_pad_m:.1f}",
+        "task_reached_s_after_start": {k: round(e["monotonic_s"] - t0) for k, e in
+                                       sorted(reached.items())},
+        "load_before": "/".join(load_before), "load_after": "/".join(load_after)})
