@@ -445,6 +445,7 @@ class FleetSupervisor:
                             now, details={"sysid": sysid,
                                           "vehicle_type": self._vehicle_type(sysid).value})
                 self._kicked = True  # it may be allocated now
+                self._read_if_new(_autopilot_key(sysid), now)  # its mission read, now for its kind
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
                 int(msg.autopilot) != MavAutopilot.INVALID:
             if sysid not in self.settings.vehicle_types:  # the config says: nothing to ask
@@ -1115,10 +1116,13 @@ class FleetSupervisor:
 
     def _read_if_new(self, key: VehicleKey, now: float) -> None:
         """Start the startup read of ``key``'s mission, once, as soon as it can be done: on its
-        first HEARTBEAT, or when the frame is set if that came later (not on every tick)."""
+        first HEARTBEAT, or when the frame is set if that came later, or when an ArduPlane's
+        kind is known (not on every tick)."""
         sysid = key.sysid
         if self.frame is None or self.registry.heartbeat(key) is None or sysid not in self._routed:
             return  # its autopilot decides what its missions look like
+        if not self.quadplanes.settled(sysid, now):
+            return  # and its kind (plane or QuadPlane): read once that is known
         read = self.startup.begin_read(sysid)
         if read:
             self._run(act.Download, _Job(_JobKind.READ, sysid))
@@ -1270,7 +1274,8 @@ class FleetSupervisor:
         if not items:
             return None
         autopilot = self._autopilot(key)
-        takeoff = next((it for it in items if it.command == MavCmd.NAV_TAKEOFF), None)
+        takeoff = next((it for it in items if it.command in (MavCmd.NAV_TAKEOFF,
+                                                             MavCmd.NAV_VTOL_TAKEOFF)), None)
         start = None if takeoff is None else GeoPoint(lat_deg=takeoff.x * 1e-7,
                                                       lon_deg=takeoff.y * 1e-7)
         if self.engine.routing:

@@ -103,3 +103,25 @@ def test_the_transition_after_its_waypoint_says_a_quadplane_reached_its_task() -
     assert "T1" in done["message"]
     [reached] = sh.events("task_item_reached")
     assert reached["details"] == {"sysid": 1, "task_id": "T1", "seq": transition}
+
+
+def test_a_restarted_daemon_keeps_the_mission_a_quadplane_already_holds() -> None:
+    """The startup read waits for the answer: compared with a plane's mission, the QuadPlane's
+    own would not be recognised, and would be uploaded again."""
+    first = _shell()
+    first.through_startup()
+    first.receive(first.vehicles[1].param_value("Q_ENABLE", 1.0))
+    first.run(1.0)
+    assert len(first.actions(act.Upload)) == 1
+    vehicle = first.vehicles[1]
+    assert any(i.command == MavCmd.NAV_VTOL_TAKEOFF for i in vehicle.mission)
+    second = Shell(settings(TASKS, fleet=frozenset({1})), [vehicle])
+    second.telemetry()
+    second.settle()
+    assert second.actions(act.Download) == []  # not read before its kind is known
+    second.receive(vehicle.param_value("Q_ENABLE", 1.0))
+    second.settle()
+    second.run(1.0)
+    assert second.actions(act.Download) and second.actions(act.Upload) == []
+    [found] = second.events("mission_found")
+    assert "already holds the mission of task T1" in found["message"], found
