@@ -2,9 +2,9 @@
 """Probe real SITL of the vehicle types beyond multicopters, as a pymavlink GCS, and record it.
 
     PYTHONPATH=. .venv/bin/python scripts/sitl/probe_vehicle_types.py --vehicle arduplane --scenario missions
-    ... --vehicle rover --scenario flight --shape wp-only   # vehicles: arduplane rover px4-fw px4-vtol
+    ... --vehicle rover --scenario flight --shape wp-only   # vehicles: arduplane quadplane rover px4-fw px4-vtol
     ... --vehicle arduplane --scenario flight --shape loiter-unlim --retask   # (px4-quad: a control)
-    ... --vehicle quadplane --scenario flight --shape gcs-alloc-hold --rtl-after-loiter 60 --release-mode QLAND
+    ... --vehicle quadplane --scenario flight --shape gcs-alloc-hold --rtl-after-loiter 30 --release-mode QLAND
 
 One vehicle at a time, a fresh process per scenario (tests/sitl/vehicle_types_sitl.py launches it
 the way tests/sitl/ardupilot_sitl.py and px4_sitl.py do; instance --instance, default 6):
