@@ -271,8 +271,9 @@ def plan_route_mission(
         the last for ``hold`` (DO_VTOL_TRANSITION to VTOL flight, then NAV_LOITER_TIME /
         NAV_LOITER_UNLIM: ArduPlane flies a loiter on its lift motors only in VTOL flight,
         ``QuadPlane::in_vtol_auto``) and goes back to forward flight (DO_VTOL_TRANSITION)
-        before the next leg; on PX4 it circles like a fixed-wing; a rover has no takeoff, its items are at altitude 0, it waits at a task
-        for its hold and "lands" by holding where it is. A PX4 fixed-wing or VTOL mission
+        before the next leg; on PX4 it circles like a fixed-wing; a rover has no takeoff, its
+        items are at altitude 0, it waits at a task for its hold and "lands" by holding where
+        it is. A PX4 fixed-wing or VTOL mission
         must hold a landing, so it ends with one at ``home`` (else ``start``): after the hold,
         or as the return (DO_LAND_START, an approach on a 4 degree glide from the last
         task's side, NAV_LAND; a VTOL: NAV_VTOL_LAND).

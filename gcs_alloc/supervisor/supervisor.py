@@ -1244,8 +1244,8 @@ class FleetSupervisor:
     def _vehicle_type(self, sysid: int) -> VehicleType:
         """What ``sysid`` is: ``[fleet.vehicle_type]`` where the config says, else its latest
         HEARTBEAT's MAV_TYPE (the registry has it before :meth:`receive` reads the message) --
-        an ArduPlane that answered ``Q_ENABLE`` 1 is a VTOL --, else a copter (a GENERIC system, MAVSDK's vehicle: what the daemon flew before it
-        knew of types)."""
+        an ArduPlane that answered ``Q_ENABLE`` 1 is a VTOL --, else a copter (a GENERIC
+        system, MAVSDK's vehicle: what the daemon flew before it knew of types)."""
         configured = self.settings.vehicle_types.get(sysid)
         if configured is not None:
             return configured
