@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from typing import Any, Protocol, cast
 
 from gcs_alloc.errors import LocalProtocolError
 from gcs_alloc.links.mavlink_link import MavlinkLink
 from gcs_alloc.mavlink_vocab import MavMissionType
 from gcs_alloc.mission.client import (
+    MISSION_MESSAGES,
     ClearSucceeded,
     DownloadSucceeded,
     Event,
@@ -57,7 +58,7 @@ async def run_client(
     """
     until = _UntilEvent(client)
     start(clock())
-    await pump(link, until, client.target_system, clock=clock)
+    await pump(link, until, client.target_system, clock=clock, kinds=MISSION_MESSAGES)
     assert until.event is not None
     return until.event
 
@@ -225,10 +226,12 @@ async def pump(
     *,
     clock: Callable[[], float] = time.monotonic,
     on_progress: Callable[[], None] | None = None,
+    kinds: Collection[str] | None = None,
 ) -> None:
-    """Feed ``machine`` every message from ``target_system`` and its timers until it is done;
-    send what it hands back. ``on_progress`` runs after each step (to read its events)."""
-    queue = link.subscribe(target_system)
+    """Feed ``machine`` every message from ``target_system`` (only those of ``kinds``, where
+    the machine reads no other) and its timers until it is done; send what it hands back.
+    ``on_progress`` runs after each step (to read its events)."""
+    queue = link.subscribe(target_system, kinds)
     try:
         while True:
             for msg in machine.messages_to_send():
@@ -270,7 +273,7 @@ async def run_command(
         own_system=link.source_system, own_component=link.source_component,
         target_system=target_system, target_component=target_component, command=command,
         params=params, now_s=clock(), config=config)
-    await pump(link, exchange, target_system, clock=clock)
+    await pump(link, exchange, target_system, clock=clock, kinds=("COMMAND_ACK",))
     event = exchange.next_event()
     assert event is not None
     return event

@@ -21,7 +21,7 @@ import socket
 import struct
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Final, Self
 
@@ -295,6 +295,9 @@ class MavlinkLink:
         self._wall_clock = wall_clock
         self._subscribers: list[asyncio.Queue[Received]] = []
         self._by_system: dict[int, list[asyncio.Queue[Received]]] = {}
+        # A per-system queue's message types, where it asked for some only (a mission transfer
+        # need not wake for the vehicle's telemetry).
+        self._kinds: dict[asyncio.Queue[Received], frozenset[str]] = {}
         self._callbacks: list[Callable[[Received], None]] = []
         self._transport: asyncio.DatagramTransport | None = None
         self._peers_by_system: dict[int, Address] = {}
@@ -409,18 +412,26 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ receiving
 
-    def subscribe(self, system_id: int | None = None) -> asyncio.Queue[Received]:
+    def subscribe(self, system_id: int | None = None,
+                  kinds: Collection[str] | None = None) -> asyncio.Queue[Received]:
         """A new queue that gets every message received from now on — or, with ``system_id``,
-        only that system's (a mission transfer to one vehicle need not wake for 199 others)."""
+        only that system's (a mission transfer to one vehicle need not wake for 199 others),
+        and with ``kinds`` too, only messages of those types (``get_type()`` names: nor for
+        the vehicle's own telemetry, ~18 messages a second)."""
+        if kinds is not None and system_id is None:
+            raise ValueError("subscribe: kinds are for one system's queue (give system_id)")
         queue: asyncio.Queue[Received] = asyncio.Queue(maxsize=self._queue_size)
         if system_id is None:
             self._subscribers.append(queue)
         else:
             self._by_system.setdefault(int(system_id), []).append(queue)
+            if kinds is not None:
+                self._kinds[queue] = frozenset(kinds)
         return queue
 
     def unsubscribe(self, queue: asyncio.Queue[Received]) -> None:
         """Stop feeding ``queue`` (no error if it was not subscribed)."""
+        self._kinds.pop(queue, None)
         if queue in self._subscribers:
             self._subscribers.remove(queue)
             return
@@ -488,7 +499,10 @@ class MavlinkLink:
             targets = self._subscribers
             per_system = self._by_system.get(int(msg.get_srcSystem())) if self._by_system else None
             if per_system:
-                targets = [*targets, *per_system]
+                kinds = self._kinds
+                kind = msg.get_type() if kinds else ""
+                targets = [*targets, *(q for q in per_system
+                                       if not kinds or q not in kinds or kind in kinds[q])]
             for queue in targets:
                 try:
                     queue.put_nowait(received)

@@ -64,6 +64,7 @@ from gcs_alloc.mavlink_vocab import MavMissionResult, MavMissionType
 from gcs_alloc.mission.items import MissionItem, item_from_message, item_to_message
 
 __all__ = [
+    "MISSION_MESSAGES",
     "ClearSucceeded",
     "DownloadSucceeded",
     "Event",
@@ -322,7 +323,8 @@ _OPERATION_OF: Final = {
     _State.CLEAR_AWAIT_ACK: Operation.CLEAR,
 }
 
-_MISSION_MESSAGES: Final = frozenset(
+#: The message types a transfer reads (any other is ignored: the driver need not feed them).
+MISSION_MESSAGES: Final = frozenset(
     {
         "MISSION_ACK",
         "MISSION_COUNT",
@@ -524,7 +526,7 @@ class MissionClient:
     def receive_message(self, msg: Any, now_s: float) -> None:
         """Feed one decoded MAVLink message (any type; the irrelevant ones are ignored)."""
         kind = msg.get_type()
-        if kind not in _MISSION_MESSAGES:
+        if kind not in MISSION_MESSAGES:
             return
         if not self._is_for_us(msg):
             self.ignored_messages += 1
