@@ -47,7 +47,10 @@ core, all included). 200 vehicles need more than that core: the cold start's ~3,
 95 % of it and the run collapsed again, adaptive rates off or on (on: 2,733 msg/s read at 49 s,
 with drops, the cold start's traffic not yet brought down); on the same shared machine (load
 1-6) so did 120 and, in four of five runs (the code before included), 90; 60 held.
-``--vehicles 200`` runs where the daemon keeps up.
+With decisions at most one a second (``[replan] min_interval_s``) 200 still collapsed on a
+quiet machine (2026-12-24 21:26, load 1-2), at the default rates and with lower ones asked
+(``--rates``): the cold start is the firmware's default streams, sent before the daemon's
+rates land (docs/benchmarks.md#200-vehicles). ``--vehicles 200`` runs where the daemon keeps up.
 
     python benchmarks/telemetry_rates.py                 # 60 vehicles, off and on, ~9 min
     python benchmarks/telemetry_rates.py --quick         # 30 vehicles, a 40 s window, ~4 min
