@@ -499,10 +499,9 @@ class MavlinkLink:
             targets = self._subscribers
             per_system = self._by_system.get(int(msg.get_srcSystem())) if self._by_system else None
             if per_system:
-                kinds = self._kinds
-                kind = msg.get_type() if kinds else ""
-                targets = [*targets, *(q for q in per_system
-                                       if not kinds or q not in kinds or kind in kinds[q])]
+                kind = msg.get_type()
+                targets = [*targets, *(q for q in per_system if (wanted := self._kinds.get(q))
+                                       is None or kind in wanted)]
             for queue in targets:
                 try:
                     queue.put_nowait(received)

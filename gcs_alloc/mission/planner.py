@@ -394,7 +394,7 @@ def plan_route_mission(
         return {"frame": rel, "command": command, "param3": radius, "param4": nan, **params,
                 "x": point.lat_degE7, "y": point.lon_degE7, "z": alt(point.alt_rel_m)}
 
-    if hovers and from_first_task and has_home:
+    if hovers and from_first_task:
         # A flying QuadPlane re-tasked may be hovering (in VTOL flight since its last task):
         # it goes on from a transition to forward flight (DO_SET_MISSION_CURRENT to a DO_ item
         # runs it, then the next NAV item: AP_Mission::set_current_cmd).
@@ -438,7 +438,7 @@ def plan_route_mission(
     back = home if home is not None else start
     last_id = route[-1][0]
     if end_action is EndAction.HOLD or (end_action is EndAction.LAND and not airborne):
-        to_vtol(last_id if not in_vtol else None)  # a QuadPlane hovers on at the last task
+        to_vtol(last_id)  # a QuadPlane hovers on at the last task (once in VTOL flight)
         hold_item = circle(MavCmd.NAV_LOITER_UNLIM, task)
         if not circles:
             hold_item["param3"] = 0.0

@@ -440,10 +440,10 @@ class FleetSupervisor:
             self._on_item_reached(sysid, msg, now)
         elif kind == "PARAM_VALUE" and msg.get_srcComponent() == MavComponent.AUTOPILOT1:
             if self.quadplanes.param_value(sysid, msg.param_id, float(msg.param_value)):
+                found = self._vehicle_type(sysid).value
                 self._event("vehicle_type", f"vehicle {sysid}: Q_ENABLE "
-                            f"{float(msg.param_value):g}: {self._vehicle_type(sysid).value}",
-                            now, details={"sysid": sysid,
-                                          "vehicle_type": self._vehicle_type(sysid).value})
+                            f"{float(msg.param_value):g}: {found}", now,
+                            details={"sysid": sysid, "vehicle_type": found})
                 self._kicked = True  # it may be allocated now
                 self._read_if_new(_autopilot_key(sysid), now)  # its mission read, now for its kind
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == MavComponent.AUTOPILOT1 and \
