@@ -242,6 +242,15 @@ def gcs_alloc_vtol(end_action: str, loiter_time_s: float = 60.0,
             for i in plan.items]
 
 
+def _hover_at(task: tuple[int, int]) -> list[tuple[Any, ...]]:
+    """A QuadPlane's way to hover 30 s at ``task``: home, a VTOL take-off, the task's waypoint,
+    DO_VTOL_TRANSITION to VTOL flight (MC, 3), NAV_LOITER_TIME."""
+    return [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
+            it(WAYPOINT, p=(0, 2, 0, math.nan), at=task, z=CRUISE_ALT_M),
+            it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
+            it(LOITER_TIME, p=(30, 0, 0, 0), at=task, z=CRUISE_ALT_M)]
+
+
 # the QuadPlane (ArduPlane --model quadplane): gcs-alloc's own VTOL shapes, from its planner, and
 # the candidates for hovering at the task (ArduPlane flies a NAV_LOITER_* in VTOL only when
 # auto_state.vtol_mode is set by a DO_VTOL_TRANSITION(MC), or with Q_GUIDED_MODE 1:
@@ -253,15 +262,8 @@ SHAPES["quadplane"] = {
     # hovering, back to forward flight before the next leg
     "gcs-alloc-hold": gcs_alloc_vtol("hold"),
     "gcs-alloc-route": gcs_alloc_vtol("hold", 30.0, (TASK, RETASK)),
-    "hover-land": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
-                   it(WAYPOINT, p=(0, 2, 0, math.nan), at=TASK, z=CRUISE_ALT_M),
-                   it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
-                   it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
-                   it(VTOL_LAND, p=(0, 0, 0, math.nan), at=TASK, z=0.0)],
-    "hover-hold": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
-                   it(WAYPOINT, p=(0, 2, 0, math.nan), at=TASK, z=CRUISE_ALT_M),
-                   it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
-                   it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
+    "hover-land": [*_hover_at(TASK), it(VTOL_LAND, p=(0, 0, 0, math.nan), at=TASK, z=0.0)],
+    "hover-hold": [*_hover_at(TASK),
                    it(LOITER_UNLIM, p=(0, 0, 0, math.nan), at=TASK, z=CRUISE_ALT_M)],
     # slowing down before the task: forward flight to an approach point 200 m short of it (on
     # the line home -> task), VTOL flight from there (DO_VTOL_TRANSITION MC), the hold at the task
@@ -272,10 +274,7 @@ SHAPES["quadplane"] = {
                        it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
                        it(VTOL_LAND, p=(0, 0, 0, math.nan), at=TASK, z=0.0)],
     # a route: hover at the first task, back to forward flight (DO_VTOL_TRANSITION FW) to the next
-    "hover-route": [ap_home(), it(VTOL_TAKEOFF, p=(0, 0, 0, math.nan), z=CRUISE_ALT_M),
-                    it(WAYPOINT, p=(0, 2, 0, math.nan), at=TASK, z=CRUISE_ALT_M),
-                    it(DO_VTOL_TRANSITION, p=(3, 0, 0, 0), frame=FRAME_MISSION),
-                    it(LOITER_TIME, p=(30, 0, 0, 0), at=TASK, z=CRUISE_ALT_M),
+    "hover-route": [*_hover_at(TASK),
                     it(DO_VTOL_TRANSITION, p=(4, 0, 0, 0), frame=FRAME_MISSION),
                     it(WAYPOINT, p=(0, 2, 0, math.nan), at=RETASK, z=CRUISE_ALT_M),
                     it(VTOL_LAND, p=(0, 0, 0, math.nan), at=RETASK, z=0.0)],
