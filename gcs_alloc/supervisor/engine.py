@@ -639,6 +639,13 @@ class AllocationEngine:
             return "period"
         return None
 
+    def replan_deferred(self, now_s: float) -> bool:
+        """Is a replan asked for (the tasks reloaded, a task done, a vehicle released) and held
+        back by ``min_interval_s``? The plan is then known to be stale, for at most that long:
+        what it took from a vehicle may be given back by the decision to come."""
+        return (bool(self._pending) and self._last_decision_s is not None
+                and now_s - self._last_decision_s < self._config.min_interval_s)
+
     def warm_up(self) -> None:
         """Solve three made-up problems with this engine's policy and cost, touching no state.
 

@@ -682,7 +682,8 @@ class FleetSupervisor:
                     self.settings.vehicle_speeds_m_s)) for key, _ in eligible], reason)
             self._retry_due(now, self._eligible_ids)
             if self.last_decision is not None:
-                self._follow_plan(now)
+                if not self.engine.replan_deferred(now):  # not on a plan known to be stale
+                    self._follow_plan(now)
                 self._reconcile(now, ids)
             self._watch_missions(now)
         self._heartbeat(now)

@@ -23,6 +23,7 @@ from supervisor_shell import (
     geo_task,
     px4_mode,
     settings,
+    task_of_items,
 )
 
 from gcs_alloc.mission.release import ReleaseAction
@@ -229,6 +230,33 @@ def test_a_vehicle_re_tasked_in_flight_gets_its_new_mission_at_once_and_frees_th
     sh.tick()
     assert len(sh.uploads(2, mark)) == 1
     assert sh.sup.claims.claimant("T1") == 2 and sh.sup.claims.claimant("T2") == 1
+
+
+@pytest.mark.parametrize("autopilot", [ARDUPILOT, PX4])
+def test_a_task_replaced_within_min_interval_re_tasks_its_flying_vehicle_not_stops_it(autopilot):
+    """``[replan] min_interval_s``: the reload that replaces T1 by T2 comes 0.2 s after a
+    decision, so its decision waits for the interval; meanwhile the plan, which no longer has
+    T1, is known to be stale, and the vehicle flying to T1 is not stopped for it: the decision
+    gives it T2, and it is re-tasked (found on PX4 SITL: it was held in AUTO.LOITER first)."""
+    sh = flying(autopilot, engine=EngineConfig(replan_period_s=5.0, min_dwell_s=0.0,
+                                               min_improvement=0.05, min_interval_s=1.0))
+    decided = sh.sup.last_decision.now_s
+    sh.advance(decided + 0.2 - sh.now)
+    mark = sh.mark()
+    sh.sup.reload([T2], sh.now)
+    sh.telemetry()
+    sh.tick()
+    assert sh.sup.last_decision.now_s == decided  # deferred
+    assert sh.open_jobs(act.Exchange, what="release") == []
+    assert not sh.events("release_due", mark)
+    sh.advance(decided + 1.0 - sh.now)
+    sh.telemetry()
+    sh.tick()
+    assert sh.sup.last_decision.now_s == decided + 1.0
+    assert sh.sup.engine.plan == {1: "T2"}
+    assert sh.open_jobs(act.Exchange, what="release") == []  # re-tasked, not stopped
+    [upload] = sh.uploads(1, mark)
+    assert task_of_items(upload.items, (T2,)) == "T2"
 
 
 def test_a_re_task_whose_new_task_another_may_be_flying_to_stops_first():
