@@ -198,9 +198,9 @@ def print_table(results: Sequence[SeedResult]) -> None:
         med_a = statistics.median(a)
         ratio = r.total_s / med_a
         kd = "n/a" if r.kernel_drops is None else str(r.kernel_drops)
-        print(f"{r.telemetry:>9} {r.waits:>8} {r.seed:>4} {med_a:>11.2f} {max(a):>11.2f} {r.total_s:>7.2f} "
-              f"{ratio:>5.1f} {r.total_s / max(a):>18.1f} {statistics.median(c):>10.2f} "
-              f"{_p(c, 95):>10.2f} {statistics.mean(j.retries for j in r.singles):>13.1f} "
+        print(f"{r.telemetry:>9} {r.waits:>8} {r.seed:>4} {med_a:>11.3f} {max(a):>11.3f} {r.total_s:>7.3f} "
+              f"{ratio:>5.1f} {r.total_s / max(a):>18.1f} {statistics.median(c):>10.3f} "
+              f"{_p(c, 95):>10.3f} {statistics.mean(j.retries for j in r.singles):>13.1f} "
               f"{statistics.mean(j.retries for j in r.concurrent):>12.1f} "
               f"{sum(j.attempts > 1 for j in r.concurrent):>10} "
               f"{sum(not j.ok for j in r.concurrent):>6} {r.accepted:>8} "
@@ -248,7 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                          seed=seed, singles=args.singles, attempts=args.attempts,
                                          telemetry=kind, waits=w))
                 results.append(r)
-                print(f"telemetry {kind}, waits {w}, seed {seed}: total {r.total_s:.2f} s",
+                print(f"telemetry {kind}, waits {w}, seed {seed}: total {r.total_s:.3f} s",
                       flush=True)
     print_table(results)
     return 0
