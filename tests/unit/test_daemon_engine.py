@@ -177,3 +177,23 @@ def test_warm_up_loads_the_kernels_and_leaves_the_engine_as_it_was(kw):
     assert e.plan == {} and e.replan_reason(0.0, [1, 2]) is not None
     out = e.decide(0.0, [veh(1, 0, 0), veh(2, 50, 0)], "first")
     assert out.plan == {1: "A", 2: "B"}
+
+
+def test_a_freed_vehicle_does_not_take_a_flying_vehicles_task_on_a_near_tie():
+    # The mixed-fleet SITL scene: vehicle 2 finishes its task and is free, 583 m from the task
+    # vehicle 4 is flying to from 600 m. Its candidate is compared with the incumbent like any
+    # other: 3 % cheaper is not the 5 % asked, with vehicle 4's 90 m flown on top.
+    e = AllocationEngine(EngineConfig(min_dwell_s=0.0, min_improvement=0.05,
+                                      replan_period_s=5.0),
+                         [task("FAR", 0, 600), task("WEST", -500, 300)])
+    e.decide(0.0, [veh(2, 0, 300), veh(4, -500, -390)], "first")
+    assert e.plan == {2: "FAR", 4: "WEST"}
+    assert e.check_arrivals({2: np.array([0.0, 600.0, 0.0])}, 30.0) == ["FAR"]
+    near = [veh(2, 0, 600), veh(4, -500, -300)]
+    out = e.decide(30.0, near, "task FAR done", switch_cost={4: 90.0})
+    assert out.kept_incumbent and out.plan == {4: "WEST"} and out.changes == {}
+    assert out.candidate_cost < out.incumbent_cost < out.candidate_cost * 1.05 + 90.0
+    # Without the flown metres a clear gain does move it: the rule is the hysteresis, not a pin.
+    far = [veh(2, 0, 600), veh(4, -500, -800)]
+    out = e.decide(40.0, far, "period")
+    assert not out.kept_incumbent and out.plan == {2: "WEST"}
