@@ -682,9 +682,10 @@ class FleetSupervisor:
                     self.settings.vehicle_speeds_m_s)) for key, _ in eligible], reason)
             self._retry_due(now, self._eligible_ids)
             if self.last_decision is not None:
-                if not self.engine.replan_deferred(now):  # not on a plan known to be stale
+                stale = self.engine.replan_deferred(now)  # a plan known to be stale
+                if not stale:
                     self._follow_plan(now)
-                self._reconcile(now, ids)
+                self._reconcile(now, ids, stale=stale)
             self._watch_missions(now)
         self._heartbeat(now)
         if (self.settings.exit_when_done and not self._done and self.frame is not None
@@ -886,10 +887,13 @@ class FleetSupervisor:
             self._tell(f"gcs-alloc: veh {sysid} {w.why}"[:200])
         self._wait_told &= set(waits)
 
-    def _reconcile(self, now: float, sysids: Sequence[int]) -> None:
+    def _reconcile(self, now: float, sysids: Sequence[int], *, stale: bool = False) -> None:
         """Bring each live, free vehicle's mission in line with the plan (a stale or held
         vehicle is left alone until it is back). A vehicle that lost its task to another is
-        cleared; one whose task is done keeps its mission."""
+        cleared; one whose task is done keeps its mission. ``stale``: a replan is asked for and
+        held back (``AllocationEngine.replan_deferred``): no mission is cleared for a plan that
+        the decision to come may change (a clear makes PX4 loiter: "No valid mission
+        available, loitering", found on SITL when a reload came 0.3 s after a decision)."""
         for sysid in sysids:
             hb = self.registry.heartbeat(_autopilot_key(sysid))
             if hb is not None and hb.system_status == MavState.BOOT:
@@ -917,6 +921,8 @@ class FleetSupervisor:
             elif (remaining := self._remaining(mission)) != want:
                 if not want and not remaining:
                     continue  # its tasks are done: it finishes the mission (hold, RTL, land)
+                if not want and stale:
+                    continue  # the decision to come may give it a task: its clear waits
                 self._start_mission_job(sysid, want, now)
             elif (mission.phase is Phase.GAVE_UP and mission.ended_s is not None
                   and now - mission.ended_s >= self.settings.uploads.retry_s):

@@ -140,9 +140,10 @@ class Task:
 
 
 def write_config(path: Path, fleet: RealFleet, tasks: Iterable[Task], *, auto_start: bool = True,
-                 extra_daemon: str = "", extra: str = "", end_action: str = "hold") -> Path:
+                 extra_daemon: str = "", extra: str = "", end_action: str = "hold",
+                 extra_replan: str = "") -> Path:
     """A daemon config for ``fleet``: allowlist of its sysids, origin at :data:`HOME`;
-    ``extra``: more tables (TOML) before the tasks."""
+    ``extra``: more tables (TOML) before the tasks; ``extra_*``: more keys of that table."""
     logs = path.parent / "logs"
     logs.mkdir(exist_ok=True)
     lines = [
@@ -168,6 +169,7 @@ def write_config(path: Path, fleet: RealFleet, tasks: Iterable[Task], *, auto_st
         "period_s = 5.0",
         "min_improvement = 0.05",
         "min_dwell_s = 5.0",
+        extra_replan,
         "[telemetry]",
         "staleness_timeout_s = 5.0",
         extra,

@@ -324,19 +324,25 @@ def test_a_vehicle_whose_task_is_removed_mid_flight_holds_within_two_seconds(
 def test_a_vehicle_re_tasked_mid_flight_turns_to_its_new_task(autopilot: str,
                                                                tmp_path: Path) -> None:
     """T1 replaced by T3 (SIGHUP) while its vehicle flies to T1: the vehicle is given T3's
-    mission at once and started on it (ArduCopter: DO_SET_MISSION_CURRENT, without which it flies
+    mission and started on it (ArduCopter: DO_SET_MISSION_CURRENT, without which it flies
     on to T1's loaded waypoint), and reaches T3; its claim on T1 ends only once that start is
-    confirmed."""
+    confirmed. The reload comes just after a decision, so its own decision waits for
+    ``[replan] min_interval_s`` (3 s here): meanwhile the vehicle is neither stopped nor its
+    mission cleared (PX4 SITL: a clear made it loiter, "No valid mission available")."""
     need(autopilot)
     t1, t3 = Task("T1", 0.0, 120.0), Task("T3", -70.0, 40.0)
+    interval = "min_interval_s = 3.0"
     with RealFleet(autopilot, HOMES[:1], tmp_path) as fleet:
         path = tmp_path / "daemon.toml"
-        cfg = write_config(path, fleet, [t1])
+        cfg = write_config(path, fleet, [t1], extra_replan=interval)
         with DaemonProcess(cfg) as daemon:
             daemon.wait_for("flying to T1", lambda st: verified_plan(st).get("1", {}).get(
                 "start") == "started", REACH_S)
-            time.sleep(6.0)
-            write_config(path, fleet, [t3])
+            time.sleep(4.0)
+            n = daemon.status()["stats"]["decisions"]
+            daemon.wait_for("the next decision", lambda st: st["stats"]["decisions"] > n,
+                            15.0, poll_s=0.1)
+            write_config(path, fleet, [t3], extra_replan=interval)
             daemon.proc.send_signal(signal.SIGHUP)
             wait_events(daemon, "task_item_reached", ["vehicle 1 reached task T3"], REACH_S)
             events = daemon.events()
@@ -349,7 +355,13 @@ def test_a_vehicle_re_tasked_mid_flight_turns_to_its_new_task(autopilot: str,
     assert ended[0]["monotonic_s"] >= started[0]["monotonic_s"]
     assert not kinds(events, "release_started")  # re-tasked, not stopped
     assert not any("vehicle 1 reached task T1" in m for m in kinds(events, "task_item_reached"))
+    uploads = daemon.topic("/mission/upload")
+    assert [u["task_id"] for u in uploads] == ["T1", "T3"], uploads  # no clear between
+    decided = [d["decision_monotonic_s"] for d in daemon.topic("/alloc/decision")]
+    deferred_s = min(t for t in decided if t >= reload_s) - reload_s
+    assert deferred_s > 0.5, deferred_s  # the reload's decision did wait
     report(f"{autopilot} re-task", {
+        "reload_deferred_s": f"{deferred_s:.2f}",
         "reload_to_started_s": f"{started[0]['monotonic_s'] - reload_s:.2f}",
         "steps": "+".join(started[0]["details"]["steps"]) or "none"})
 

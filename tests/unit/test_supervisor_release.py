@@ -237,7 +237,8 @@ def test_a_task_replaced_within_min_interval_re_tasks_its_flying_vehicle_not_sto
     """``[replan] min_interval_s``: the reload that replaces T1 by T2 comes 0.2 s after a
     decision, so its decision waits for the interval; meanwhile the plan, which no longer has
     T1, is known to be stale, and the vehicle flying to T1 is not stopped for it: the decision
-    gives it T2, and it is re-tasked (found on PX4 SITL: it was held in AUTO.LOITER first)."""
+    gives it T2, and it is re-tasked (found on PX4 SITL: it was held in AUTO.LOITER first;
+    then, not stopped, its mission was still cleared, and PX4 loitered by itself)."""
     sh = flying(autopilot, engine=EngineConfig(replan_period_s=5.0, min_dwell_s=0.0,
                                                min_improvement=0.05, min_interval_s=1.0))
     decided = sh.sup.last_decision.now_s
@@ -249,6 +250,8 @@ def test_a_task_replaced_within_min_interval_re_tasks_its_flying_vehicle_not_sto
     assert sh.sup.last_decision.now_s == decided  # deferred
     assert sh.open_jobs(act.Exchange, what="release") == []
     assert not sh.events("release_due", mark)
+    # Nor is its mission cleared (PX4 SITL: "No valid mission available, loitering").
+    assert sh.uploads(1, mark) == [] and [c.sysid for c in sh.actions(act.Clear, mark)] == []
     sh.advance(decided + 1.0 - sh.now)
     sh.telemetry()
     sh.tick()
