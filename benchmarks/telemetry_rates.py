@@ -52,7 +52,7 @@ quiet machine (2026-12-24 21:26, load 1-2), at the default rates and with lower 
 (``--rates``): the cold start is the firmware's default streams, sent before the daemon's
 rates land (docs/benchmarks.md#200-vehicles). ``--vehicles 200`` runs where the daemon keeps up:
 on a faster 2-core machine (2026-12-24 23:04) it held with adaptive rates in 3 runs of 3 and
-without in 2 of 3, 3.5 min a run (docs/benchmarks.md#200-vehicles-measured).
+without in 3 of 5, 3.5 min a run (docs/benchmarks.md#200-vehicles-measured).
 
     python benchmarks/telemetry_rates.py                 # 60 vehicles, off and on, ~9 min
     python benchmarks/telemetry_rates.py --quick         # 30 vehicles, a 40 s window, ~4 min
