@@ -625,7 +625,7 @@ class AllocationEngine:
         current = frozenset(vehicles)
         if self._last_decision_s is None:
             return self._pending[0] if self._pending else "first decision"
-        if now_s - self._last_decision_s < self._config.min_interval_s:
+        if self._held_back(now_s):
             return None  # asked again later: what asks now is still asking then
         if self._pending:
             return self._pending[0]
@@ -643,7 +643,11 @@ class AllocationEngine:
         """Is a replan asked for (the tasks reloaded, a task done, a vehicle released) and held
         back by ``min_interval_s``? The plan is then known to be stale, for at most that long:
         what it took from a vehicle may be given back by the decision to come."""
-        return (bool(self._pending) and self._last_decision_s is not None
+        return bool(self._pending) and self._held_back(now_s)
+
+    def _held_back(self, now_s: float) -> bool:
+        """Within ``min_interval_s`` of the last decision (before the first: no)."""
+        return (self._last_decision_s is not None
                 and now_s - self._last_decision_s < self._config.min_interval_s)
 
     def warm_up(self) -> None:
